@@ -1,0 +1,307 @@
+"""Identification of Prandtl–Ishlinskii models from measured voltage and displacement.
+
+``fit_pi`` places play thresholds over the input range and fits the weights by
+constrained least squares, so the result always has an exact inverse:
+
+* classical model: linear least squares ``x ≈ c + sum_i w_i F_{r_i}[v]`` with
+  ``w_0 > 0`` and ``w_i >= 0`` (bounded-variable least squares);
+* modified (asymmetric) model ``x ≈ c + S[sum_i w_i F_{r_i}[v]]``: starts from
+  the classical fit, then minimises the output error over the play weights,
+  the segment slopes of ``S`` (each kept ``> 0``, so ``S`` stays invertible)
+  and the offset with a bounded Gauss–Newton method (``scipy.optimize.least_squares``,
+  analytic Jacobian).  The slope of ``S`` around zero is fixed to 1, which
+  removes the scale ambiguity between ``S`` and the play weights.
+
+Both work in scaled units (input and output divided by their ranges) so the
+problem is well conditioned whatever the units of the data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.optimize import least_squares, lsq_linear
+
+from piezodob._validation import as_finite_1d, check_int
+from piezodob.errors import DataError, ParameterError
+from piezodob.hysteresis.base import PlayHysteresis
+from piezodob.hysteresis.deadzone import DeadZone
+from piezodob.hysteresis.modified import ModifiedPI
+from piezodob.hysteresis.pi import PrandtlIshlinskii
+from piezodob.hysteresis.play import operator_outputs
+
+__all__ = ["FitReport", "PIFit", "fit_pi", "fit_report", "uniform_thresholds"]
+
+_MODELS = ("classical", "asymmetric")
+#: lower bound of w_0 and of the dead-zone slopes, in scaled units; keeps the
+#: inverse's gains bounded (w'_0 = 1/w_0).
+_MIN_SCALED_GAIN = 1e-6
+_MIN_SLOPE = 1e-3
+
+
+@dataclass(frozen=True)
+class FitReport:
+    """How well a model reproduces measured data.
+
+    Attributes
+    ----------
+    rms_error, max_error : float
+        RMS and maximum absolute error, in the data's unit.
+    rms_error_pct, max_error_pct : float
+        The same in % of the measured output range ``max(x) - min(x)``.
+    output_range : float
+        ``max(x) - min(x)``.
+    n_samples : int
+        Number of samples compared.
+    """
+
+    rms_error: float
+    max_error: float
+    rms_error_pct: float
+    max_error_pct: float
+    output_range: float
+    n_samples: int
+
+    def __str__(self) -> str:
+        return (
+            f"RMS error {self.rms_error:.4g} ({self.rms_error_pct:.3f} % of range), "
+            f"max error {self.max_error:.4g} ({self.max_error_pct:.3f} % of range), "
+            f"range {self.output_range:.4g}, {self.n_samples} samples"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class PIFit:
+    """Result of :func:`fit_pi`.
+
+    Attributes
+    ----------
+    model : PrandtlIshlinskii or ModifiedPI
+        The fitted, invertible model.
+    report : FitReport
+        Fit quality on the identification data.
+    """
+
+    model: PrandtlIshlinskii | ModifiedPI
+    report: FitReport
+
+
+def fit_report(
+    model: PlayHysteresis, v: np.ndarray, x: np.ndarray, state: np.ndarray | None = None
+) -> FitReport:
+    """Compare ``model`` evaluated along ``v`` (from ``state``) with measured ``x``."""
+    va, xa = _check_data(v, x, min_length=1)
+    err = np.asarray(model.apply(va, state)) - xa
+    rng = float(np.ptp(xa))
+    if rng <= 0.0:
+        raise DataError("x is constant; the output range must be > 0 to report errors in %")
+    rms = float(np.sqrt(np.mean(err**2)))
+    mx = float(np.max(np.abs(err)))
+    return FitReport(rms, mx, 100.0 * rms / rng, 100.0 * mx / rng, rng, int(xa.size))
+
+
+def uniform_thresholds(v: np.ndarray, n_operators: int) -> np.ndarray:
+    """``r_i = i (max v - min v) / (2 n)`` for ``i = 0..n-1``.
+
+    The largest threshold stays below half the input span, so every play
+    operator moves on the major loop of the data.
+    """
+    n = check_int("n_operators", n_operators, minimum=1)
+    return np.arange(n) * float(np.ptp(v)) / (2.0 * n)
+
+
+def _check_data(v: object, x: object, min_length: int) -> tuple[np.ndarray, np.ndarray]:
+    va = as_finite_1d("v", v, min_length=min_length)
+    xa = as_finite_1d("x", x, min_length=min_length)
+    if va.shape != xa.shape:
+        raise DataError(f"v and x must have the same length, got {va.size} and {xa.size}")
+    return va, xa
+
+
+def fit_pi(
+    v: np.ndarray,
+    x: np.ndarray,
+    n_operators: int = 10,
+    model: Literal["classical", "asymmetric"] = "classical",
+    *,
+    thresholds: np.ndarray | None = None,
+    n_deadzone: int = 4,
+    dz_thresholds: np.ndarray | None = None,
+) -> PIFit:
+    """Identify a PI model from measured input ``v`` and output ``x``.
+
+    Parameters
+    ----------
+    v, x : array_like, shape (N,)
+        Measured voltage and displacement (any consistent units), finite,
+        with at least one reversal of the input's direction.
+    n_operators : int, default 10
+        Number of play operators, the linear ``r_0 = 0`` one included;
+        ignored when ``thresholds`` is given.
+    model : {"classical", "asymmetric"}
+        Classical PI (:class:`PrandtlIshlinskii`) or Kuhnen's modified PI
+        (:class:`ModifiedPI`).
+    thresholds : array_like, optional
+        Play thresholds ``0 = r_0 < r_1 < ...``; default :func:`uniform_thresholds`.
+    n_deadzone : int, default 4
+        Asymmetric model only: number of dead-zone thresholds besides 0,
+        spread uniformly over the range of the play sum.
+    dz_thresholds : array_like, optional
+        Asymmetric model only: explicit dead-zone thresholds (one must be 0).
+
+    Returns
+    -------
+    PIFit
+        ``.model`` (invertible by construction: ``w_0 > 0``, ``w_i >= 0``,
+        dead-zone slopes ``> 0``) and ``.report``.
+
+    Raises
+    ------
+    DataError
+        NaN/inf in the data (names the index), mismatched lengths, fewer
+        than 3 samples, or an input with no reversal of direction.
+    ParameterError
+        ``n_operators < 1``, bad thresholds, unknown ``model``.
+    """
+    if model not in _MODELS:
+        raise ParameterError(f"model must be one of {_MODELS}, got {model!r}")
+    va, xa = _check_data(v, x, min_length=3)
+    dv = np.diff(va)
+    if not ((dv > 0).any() and (dv < 0).any()):
+        raise DataError(
+            "v has no reversal of direction; a monotone input cannot identify hysteresis"
+        )
+    if thresholds is None:
+        r = uniform_thresholds(va, n_operators)
+    else:
+        r = PrandtlIshlinskii(thresholds, np.ones(np.size(thresholds))).thresholds
+    vs = float(np.ptp(va))
+    xs = float(np.ptp(xa))
+    if xs <= 0.0:
+        raise DataError("x is constant; there is nothing to identify")
+    # scaled problem: v/vs, x/xs
+    F = operator_outputs(va / vs, r / vs, np.zeros(r.size))
+    w_s, c_s = _fit_classical_scaled(F, xa / xs)
+    if model == "classical":
+        fitted: PrandtlIshlinskii | ModifiedPI = PrandtlIshlinskii(
+            r, w_s * xs / vs, offset=c_s * xs
+        )
+    else:
+        fitted = _fit_asymmetric_scaled(F, xa / xs, w_s, c_s, r, vs, xs, n_deadzone, dz_thresholds)
+    return PIFit(fitted, fit_report(fitted, va, xa))
+
+
+def _fit_classical_scaled(F: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    n = F.shape[1]
+    A = np.hstack([F, np.ones((F.shape[0], 1))])
+    lb = np.zeros(n + 1)
+    lb[0] = _MIN_SCALED_GAIN
+    lb[-1] = -np.inf
+    ub = np.full(n + 1, np.inf)
+    sol = lsq_linear(A, y, bounds=(lb, ub), method="bvls", tol=1e-13)
+    return sol.x[:n], float(sol.x[-1])
+
+
+class _Segments:
+    """The dead-zone map ``S`` parameterised by its segment slopes.
+
+    ``d`` are the sorted thresholds (one is 0).  Segment 0 is the central one
+    around zero (slope fixed to 1); the others are listed outward, positive
+    side first.
+    """
+
+    def __init__(self, d: np.ndarray) -> None:
+        self.d = d
+        i0 = int(np.flatnonzero(d == 0.0)[0])
+        self.pos = d[i0 + 1 :]
+        self.neg = d[:i0][::-1]  # outward: d_{-1}, d_{-2}, ...
+        self.n_free = self.pos.size + self.neg.size
+
+    def basis(self, p: np.ndarray) -> np.ndarray:
+        """Matrix ``B`` with ``S(p) = B @ [1, s_free...]`` (signed overlaps)."""
+        lo = self.neg[0] if self.neg.size else -np.inf
+        hi = self.pos[0] if self.pos.size else np.inf
+        cols = [np.clip(p, lo, hi)]
+        for j, dj in enumerate(self.pos):
+            nxt = self.pos[j + 1] if j + 1 < self.pos.size else np.inf
+            cols.append(np.clip(p - dj, 0.0, nxt - dj))
+        for j, dj in enumerate(self.neg):
+            nxt = self.neg[j + 1] if j + 1 < self.neg.size else -np.inf
+            cols.append(np.clip(p - dj, nxt - dj, 0.0))
+        return np.column_stack(cols)
+
+    def slope_at(self, p: np.ndarray, slopes: np.ndarray) -> np.ndarray:
+        """``S'(p)`` for the full slope vector ``[1, s_free...]``."""
+        s = np.full(p.shape, slopes[0])
+        for j, dj in enumerate(self.pos):
+            s[p > dj] = slopes[1 + j]
+        for j, dj in enumerate(self.neg):
+            s[p < dj] = slopes[1 + self.pos.size + j]
+        return s
+
+    def weights(self, slopes: np.ndarray) -> np.ndarray:
+        """Kuhnen dead-zone weights (aligned with ``d``) from segment slopes."""
+        sp = np.concatenate([[slopes[0]], slopes[1 : 1 + self.pos.size]])
+        sn = np.concatenate([[slopes[0]], slopes[1 + self.pos.size :]])
+        gp = np.diff(sp, prepend=0.0)  # g_0, g_1, ... outward
+        gn = np.diff(sn)  # g_{-1}, g_{-2}, ...
+        return np.concatenate([gn[::-1], gp])
+
+
+def _default_dz_thresholds(p: np.ndarray, n_deadzone: int) -> np.ndarray:
+    n = check_int("n_deadzone", n_deadzone, minimum=0)
+    lo, hi = float(p.min()), float(p.max())
+    step = (hi - lo) / (n + 1)
+    cand = lo + step * np.arange(1, n + 1)
+    cand = cand[np.abs(cand) > 0.5 * step]
+    return np.sort(np.append(cand, 0.0))
+
+
+def _fit_asymmetric_scaled(
+    F: np.ndarray,
+    y: np.ndarray,
+    w0: np.ndarray,
+    c0: float,
+    r: np.ndarray,
+    vs: float,
+    xs: float,
+    n_deadzone: int,
+    dz_thresholds: np.ndarray | None,
+) -> ModifiedPI:
+    n = F.shape[1]
+    if dz_thresholds is None:
+        d = _default_dz_thresholds(F @ w0, n_deadzone)
+    else:
+        d = np.asarray(dz_thresholds, dtype=np.float64) / xs
+        DeadZone(d, np.ones(d.size) / d.size)  # validates the thresholds
+    seg = _Segments(d)
+
+    def unpack(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        return theta[:n], np.concatenate([[1.0], theta[n : n + seg.n_free]]), float(theta[-1])
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        w, slopes, c = unpack(theta)
+        return c + seg.basis(F @ w) @ slopes - y
+
+    def jac(theta: np.ndarray) -> np.ndarray:
+        w, slopes, _ = unpack(theta)
+        p = F @ w
+        J = np.empty((F.shape[0], n + seg.n_free + 1))
+        J[:, :n] = seg.slope_at(p, slopes)[:, None] * F
+        J[:, n : n + seg.n_free] = seg.basis(p)[:, 1:]
+        J[:, -1] = 1.0
+        return J
+
+    theta0 = np.concatenate([w0, np.ones(seg.n_free), [c0]])
+    lb = np.concatenate([np.zeros(n), np.full(seg.n_free, _MIN_SLOPE), [-np.inf]])
+    lb[0] = _MIN_SCALED_GAIN
+    ub = np.full(theta0.size, np.inf)
+    theta0 = np.maximum(theta0, lb)
+    sol = least_squares(
+        residual, theta0, jac=jac, bounds=(lb, ub), method="trf", x_scale="jac",
+        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200,
+    )
+    w, slopes, c = unpack(sol.x)
+    return ModifiedPI(r, w * xs / vs, d * xs, seg.weights(slopes), offset=c * xs)
