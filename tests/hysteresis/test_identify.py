@@ -94,3 +94,41 @@ def test_fitted_models_are_invertible(model: str) -> None:
 def test_bad_input(v, x, kwargs, error, match) -> None:
     with pytest.raises(error, match=match):
         fit_pi(np.asarray(v, dtype=float), np.asarray(x, dtype=float), **kwargs)
+
+
+def _bouc_wen_identification_data(noise_rms: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    from piezodob.hysteresis.boucwen import BoucWenHysteresis
+    from piezodob.hysteresis.signals import decreasing_triangle
+
+    _, v = decreasing_triangle(-20.0, 120.0, 10, 2.0, 1e-3)
+    x = BoucWenHysteresis().apply(v)
+    if noise_rms:
+        x = x + np.random.default_rng(7).normal(0.0, noise_rms, x.size)
+    return v, x
+
+
+@pytest.mark.parametrize("noise_rms", [0.0, 1e-9])
+@pytest.mark.parametrize("model", ["classical", "asymmetric"])
+def test_fits_bouc_wen_truth_below_one_percent(noise_rms: float, model: str) -> None:
+    # The acceptance level (DESIGN.md: literature reaches 0.5-2 % of range);
+    # 1 nm RMS noise is 2e-4 % of the 420 um range, so it must not change the verdict.
+    v, x = _bouc_wen_identification_data(noise_rms)
+    fit = fit_pi(v, x, n_operators=10, model=model)  # type: ignore[arg-type]
+    assert fit.report.rms_error_pct < 1.0
+    # about 420 um on the closed major loop; the first cycle starts on the virgin curve
+    assert 400e-6 < fit.report.output_range < 460e-6
+    fit.model.inverse()
+
+
+def test_bouc_wen_validation_on_minor_loops() -> None:
+    from piezodob.hysteresis import fit_report
+    from piezodob.hysteresis.boucwen import BoucWenHysteresis
+    from piezodob.hysteresis.signals import random_quasistatic
+
+    v, x = _bouc_wen_identification_data()
+    model = fit_pi(v, x, n_operators=10).model
+    _, v_val = random_quasistatic(-20.0, 120.0, 20, 70.0, 1e-3, np.random.default_rng(1))
+    rep = fit_report(model, v_val, BoucWenHysteresis().apply(v_val))
+    # minor loops of Bouc-Wen do not close (a real model error for any PI model);
+    # DESIGN.md's upper end of realistic identification errors is 2 % of range
+    assert rep.rms_error_pct < 2.0

@@ -33,6 +33,9 @@ __all__ = [
     "chain_step",
     "deadzone_eval",
     "operator_outputs",
+    "pack_chain",
+    "packed_chain_step",
+    "packed_length",
     "play",
     "play_kernel",
 ]
@@ -159,3 +162,39 @@ def operator_outputs(v: np.ndarray, r: np.ndarray, z0: np.ndarray) -> np.ndarray
             z[i] = zi
             out[k, i] = zi
     return out
+
+
+def pack_chain(arrays: tuple) -> np.ndarray:
+    """Pack a model's chain arrays (``model.chain_arrays()``) into one float array.
+
+    Layout: ``[c_in, c_out, n_pre, n_play, n_post, pre_d, pre_g, r, w, post_d,
+    post_g]`` (the counts stored as floats).  A compiled controller carries the
+    packed array among its parameters and evaluates it with
+    :func:`packed_chain_step`.
+    """
+    c_in, pre_d, pre_g, r, w, post_d, post_g, c_out = arrays
+    head = np.array([c_in, c_out, pre_d.size, r.size, post_d.size], dtype=np.float64)
+    return np.concatenate([head, pre_d, pre_g, r, w, post_d, post_g])
+
+
+@numba.njit(cache=True)
+def packed_chain_step(x: float, z: np.ndarray, q: np.ndarray) -> float:
+    """:func:`chain_step` on a packed array (see :func:`pack_chain`); ``z`` in place."""
+    n_pre = int(q[2])
+    n_play = int(q[3])
+    n_post = int(q[4])
+    i = 5
+    pre_d = q[i : i + n_pre]
+    pre_g = q[i + n_pre : i + 2 * n_pre]
+    i += 2 * n_pre
+    r = q[i : i + n_play]
+    w = q[i + n_play : i + 2 * n_play]
+    i += 2 * n_play
+    post_d = q[i : i + n_post]
+    post_g = q[i + n_post : i + 2 * n_post]
+    return chain_step(x, z, q[0], pre_d, pre_g, r, w, post_d, post_g, q[1])
+
+
+def packed_length(q: np.ndarray) -> int:
+    """Length of the packed chain that starts at ``q[0]``."""
+    return 5 + 2 * int(q[2]) + 2 * int(q[3]) + 2 * int(q[4])
