@@ -1,0 +1,223 @@
+"""Simple controllers: an open-loop voltage sequence, a linear PI feedback, and
+inverse-hysteresis feedforward with optional PI feedback.
+
+They exist to exercise the simulator; the paper's controllers build on the
+same interface (:mod:`piezodob.control.base`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numba
+import numpy as np
+
+from piezodob._validation import as_finite_1d, check_finite, check_nonnegative
+from piezodob.errors import ParameterError
+from piezodob.hysteresis.base import PlayHysteresis
+from piezodob.hysteresis.play import pack_chain, packed_chain_step
+
+__all__ = [
+    "KIND_INVERSE_FEEDFORWARD",
+    "KIND_LINEAR_FEEDBACK",
+    "KIND_OPEN_LOOP",
+    "InverseFeedforward",
+    "LinearFeedback",
+    "OpenLoop",
+    "inverse_feedforward_step",
+    "linear_feedback_step",
+    "open_loop_step",
+]
+
+KIND_OPEN_LOOP = 0
+KIND_LINEAR_FEEDBACK = 1
+
+
+@numba.njit(cache=True)
+def open_loop_step(
+    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+) -> None:
+    """Open loop: ``u_k = p[min(k, len(p) - 1)]`` (the last value is held)."""
+    u_out[0] = p[min(k, p.shape[0] - 1)]
+
+
+@dataclass(frozen=True, eq=False)
+class OpenLoop:
+    """Apply a given command sequence, one value per tick (the last one is held).
+
+    Parameters
+    ----------
+    commands : array_like, shape (N,)
+        Commands (volts for the piezo actuator), finite.
+    """
+
+    commands: np.ndarray
+
+    kind: ClassVar[int] = KIND_OPEN_LOOP
+    signal_names: ClassVar[tuple[str, ...]] = ()
+    uses_oracle: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        a = as_finite_1d("commands", self.commands, error=ParameterError)
+        a.setflags(write=False)
+        object.__setattr__(self, "commands", a)
+
+    def params(self) -> np.ndarray:
+        """The command sequence."""
+        return np.array(self.commands)
+
+    def initial_state(self) -> np.ndarray:
+        """No state."""
+        return np.zeros(0)
+
+    def step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """See :mod:`piezodob.control.base`."""
+        open_loop_step(self.commands, state, k, y, ref, oracle, u_out, sig)
+
+
+@numba.njit(cache=True)
+def linear_feedback_step(
+    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+) -> None:
+    """``u = u0 + g r + kp e + ki Ts sum(e)``, ``e = r - y`` (forward-Euler integral)."""
+    e = ref[0, 0] - y[0]
+    s[0] += p[4] * e
+    u_out[0] = p[0] + p[1] * ref[0, 0] + p[2] * e + p[3] * s[0]
+    sig[0] = e
+
+
+@dataclass(frozen=True)
+class LinearFeedback:
+    """Linear PI feedback with a static feedforward, for tests of the loop.
+
+    ``u_k = u0 + g_ff r_k + kp e_k + ki Ts sum_{j<=k} e_j``, ``e = r - y``.
+
+    Parameters
+    ----------
+    kp : float
+        Proportional gain (command unit per measurement unit), >= 0.
+    ki : float, default 0
+        Integral gain (per second), >= 0.
+    Ts : float, default 1e-3
+        Sampling period the integral uses [s].
+    u0, g_ff : float, default 0
+        Constant and reference feedforward.
+    """
+
+    kp: float
+    ki: float = 0.0
+    Ts: float = 1e-3
+    u0: float = 0.0
+    g_ff: float = 0.0
+
+    kind: ClassVar[int] = KIND_LINEAR_FEEDBACK
+    signal_names: ClassVar[tuple[str, ...]] = ("error",)
+    uses_oracle: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kp", check_nonnegative("kp", self.kp))
+        object.__setattr__(self, "ki", check_nonnegative("ki", self.ki))
+        object.__setattr__(self, "Ts", check_finite("Ts", self.Ts))
+        if self.Ts <= 0:
+            raise ParameterError(f"Ts must be > 0, got {self.Ts!r}")
+        object.__setattr__(self, "u0", check_finite("u0", self.u0))
+        object.__setattr__(self, "g_ff", check_finite("g_ff", self.g_ff))
+
+    def params(self) -> np.ndarray:
+        """``[u0, g_ff, kp, ki, Ts]``."""
+        return np.array([self.u0, self.g_ff, self.kp, self.ki, self.Ts])
+
+    def initial_state(self) -> np.ndarray:
+        """``[sum of Ts * e]``, zero."""
+        return np.zeros(1)
+
+    def step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """See :mod:`piezodob.control.base`."""
+        linear_feedback_step(self.params(), state, k, y, ref, oracle, u_out, sig)
+
+
+KIND_INVERSE_FEEDFORWARD = 2
+
+
+@numba.njit(cache=True)
+def inverse_feedforward_step(
+    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+) -> None:
+    """``v = H^-1(r + kp e + ki Ts sum e)``; ``s = [sum Ts e, inverse play states]``."""
+    e = ref[0, 0] - y[0]
+    s[0] += p[2] * e
+    x_cmd = ref[0, 0] + p[0] * e + p[1] * s[0]
+    u_out[0] = packed_chain_step(x_cmd, s[1:], p[3:])
+    sig[0] = e
+    sig[1] = x_cmd
+
+
+@dataclass(frozen=True, eq=False)
+class InverseFeedforward:
+    """Inverse-hysteresis compensation of the reference, with optional PI feedback.
+
+    ``v_k = H^{-1}(x_d,k + kp e_k + ki Ts sum_{j<=k} e_j)``, ``e = x_d - y``: the
+    feedback acts on the linearised actuator (in metres), and the exact inverse of
+    the identified model turns the commanded position into a voltage.  With
+    ``kp = ki = 0`` it is open-loop inverse feedforward (the ``ff`` baseline).
+
+    Parameters
+    ----------
+    model : PlayHysteresis
+        The identified model ``x = H(v)`` (classical or modified PI); its exact
+        inverse is used, started from the state matching ``model.initial_state()``.
+    kp : float, default 0
+        Proportional gain [m/m], >= 0.
+    ki : float, default 0
+        Integral gain [1/s], >= 0.
+    Ts : float, default 1e-3
+        Sampling period [s].
+    """
+
+    model: object
+    kp: float = 0.0
+    ki: float = 0.0
+    Ts: float = 1e-3
+
+    kind: ClassVar[int] = KIND_INVERSE_FEEDFORWARD
+    signal_names: ClassVar[tuple[str, ...]] = ("error", "x_cmd")
+    uses_oracle: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, PlayHysteresis):
+            raise ParameterError(
+                f"model must be a PI hysteresis model, got {type(self.model).__name__}"
+            )
+        object.__setattr__(self, "kp", check_nonnegative("kp", self.kp))
+        object.__setattr__(self, "ki", check_nonnegative("ki", self.ki))
+        if check_finite("Ts", self.Ts) <= 0:
+            raise ParameterError(f"Ts must be > 0, got {self.Ts!r}")
+        inv = self.model.inverse()  # raises if the model is not invertible
+        object.__setattr__(self, "_packed", np.concatenate(
+            [[self.kp, self.ki, float(self.Ts)], pack_chain(inv.chain_arrays())]))
+        object.__setattr__(self, "_z0", self.model.inverse_state(self.model.initial_state()))
+
+    def params(self) -> np.ndarray:
+        """``[kp, ki, Ts, packed inverse chain...]``."""
+        return self._packed.copy()
+
+    def initial_state(self) -> np.ndarray:
+        """``[0, inverse play states]``."""
+        return np.concatenate([[0.0], self._z0])
+
+    def step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """See :mod:`piezodob.control.base`."""
+        inverse_feedforward_step(self._packed, state, k, y, ref, oracle, u_out, sig)

@@ -1,0 +1,268 @@
+"""The piezo actuator of the paper's eq. 24/26, as the simulated bench sees it.
+
+Model (SI units)::
+
+    m x1'' + c x1' + k x1 = k X_s(t) - f_ext(t, x1, x1') - f_2
+    X_s    = creep[ x_h ],          x_h = BoucWen(v)          (static position, m)
+    f_2    = k2 (x1 - x2) + c2 (x1' - x2')     (optional second mode)
+    m2 x2'' = f_2
+
+``x1`` is the measured position.  ``k X_s`` is the hysteretic actuation force of
+eq. 26 (``H_F = k H_x``): the Bouc–Wen hysteresis ``x_h`` of the held voltage
+followed by linear creep.  ``f_ext`` is the external force of
+:mod:`piezodob.plants.forces` (positive pushes towards negative ``x``).  The
+optional second mode is a payload mass on a stiff, lightly damped spring: an
+unmodelled resonance that a controller designed for the second-order model
+does not know about.
+
+Continuous state layout (``PiezoActuator.n_state = 4 + n_creep``)::
+
+    s = [x1, x1', x2, x2', z_0, ..., z_{n_creep-1}]
+
+(``x2, x2'`` stay 0 without a second mode; ``z_k`` are the creep lags, driven
+by ``x_h``: ``z_k' = (x_h - z_k) / tau_k``).  The Bouc–Wen state ``h`` is a
+discrete state: the voltage is piecewise constant, so ``h`` changes only when
+the voltage jumps, and is advanced exactly then
+(:func:`~piezodob.hysteresis.boucwen.bw_advance`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from piezodob._validation import check_positive
+from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob.hysteresis.boucwen import BoucWenParams, bw_advance, bw_position
+from piezodob.hysteresis.creep import CREEP_HEADER, CreepParams
+from piezodob.plants.forces import force_eval
+
+__all__ = [
+    "PZ_C",
+    "PZ_C2",
+    "PZ_HAS2",
+    "PZ_K",
+    "PZ_K2",
+    "PZ_M",
+    "PZ_M2",
+    "PZ_NCREEP",
+    "PiezoActuator",
+    "SecondMode",
+    "piezo_rhs",
+]
+
+PZ_M, PZ_C, PZ_K, PZ_HAS2, PZ_M2, PZ_C2, PZ_K2, PZ_NCREEP = range(8)
+_PZ_N = 8
+
+
+@dataclass(frozen=True)
+class SecondMode:
+    """A payload on a spring: the unmodelled, lightly damped mode.
+
+    Parameters
+    ----------
+    mass : float
+        Payload mass [kg], > 0.
+    frequency_hz : float
+        Natural frequency of the payload on its spring (first mass held) [Hz], > 0.
+    damping_ratio : float
+        Damping ratio of that spring, > 0.
+    """
+
+    mass: float = 0.1
+    frequency_hz: float = 300.0
+    damping_ratio: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "frequency_hz", "damping_ratio"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+
+    @property
+    def stiffness(self) -> float:
+        """Spring stiffness ``k2 = m2 (2 pi f)^2`` [N/m]."""
+        return self.mass * (2.0 * math.pi * self.frequency_hz) ** 2
+
+    @property
+    def damping(self) -> float:
+        """Damping ``c2 = 2 zeta sqrt(k2 m2)`` [N s/m]."""
+        return 2.0 * self.damping_ratio * math.sqrt(self.stiffness * self.mass)
+
+
+@dataclass(frozen=True)
+class PiezoActuator:
+    """Piezo actuator ``m x'' + c x' + k x = k H_x(v) - f_ext`` with a realistic truth.
+
+    Parameters
+    ----------
+    m, c, k : float
+        Mass [kg], damping [N s/m] and stiffness [N/m]; defaults from the
+        paper's Table 1 (m = 2, c = 3000, k = 70 000), > 0.
+    hysteresis : BoucWenParams
+        The true hysteresis ``x_h(v)`` (a P-615-class stage by default, about
+        420 µm over -20…120 V); its ``v_min``/``v_max`` are the amplifier limits.
+    creep : CreepParams or None
+        Creep after the hysteresis; ``None`` for none.
+    second_mode : SecondMode or None
+        Optional unmodelled payload mode (default none).
+    """
+
+    m: float = 2.0
+    c: float = 3000.0
+    k: float = 70000.0
+    hysteresis: BoucWenParams = field(default_factory=BoucWenParams)
+    creep: CreepParams | None = field(default_factory=CreepParams)
+    second_mode: SecondMode | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("m", "c", "k"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+        if not isinstance(self.hysteresis, BoucWenParams):
+            raise PiezodobTypeError(
+                f"hysteresis must be a BoucWenParams, got {type(self.hysteresis).__name__}"
+            )
+        if self.creep is not None and not isinstance(self.creep, CreepParams):
+            raise PiezodobTypeError(
+                f"creep must be a CreepParams or None, got {type(self.creep).__name__}"
+            )
+        if self.second_mode is not None and not isinstance(self.second_mode, SecondMode):
+            raise PiezodobTypeError(
+                f"second_mode must be a SecondMode or None, got "
+                f"{type(self.second_mode).__name__}"
+            )
+
+    # ---- limits and sizes -------------------------------------------------------------
+    @property
+    def v_min(self) -> float:
+        """Lower amplifier limit [V]."""
+        return self.hysteresis.v_min
+
+    @property
+    def v_max(self) -> float:
+        """Upper amplifier limit [V]."""
+        return self.hysteresis.v_max
+
+    @property
+    def n_creep(self) -> int:
+        """Number of creep lags."""
+        return 0 if self.creep is None else self.creep.n_modes
+
+    @property
+    def n_state(self) -> int:
+        """Length of the continuous state vector (see module docstring)."""
+        return 4 + self.n_creep
+
+    # ---- arrays for the compiled kernels ------------------------------------------------
+    def params_array(self) -> np.ndarray:
+        """``[m, c, k, has_second_mode, m2, c2, k2, n_creep]`` (indices ``PZ_*``),
+        then ``[1/tau_k, c_k, w_k]`` for each creep mode ``k``."""
+        p = np.zeros(_PZ_N + 3 * self.n_creep)
+        p[PZ_M], p[PZ_C], p[PZ_K] = self.m, self.c, self.k
+        if self.second_mode is not None:
+            p[PZ_HAS2] = 1.0
+            p[PZ_M2] = self.second_mode.mass
+            p[PZ_C2] = self.second_mode.damping
+            p[PZ_K2] = self.second_mode.stiffness
+        p[PZ_NCREEP] = self.n_creep
+        if self.creep is not None:
+            cp = self.creep.as_array()
+            n = self.n_creep
+            p[_PZ_N::3] = 1.0 / cp[CREEP_HEADER : CREEP_HEADER + n]
+            p[_PZ_N + 1 :: 3] = cp[CREEP_HEADER + n : CREEP_HEADER + 2 * n]
+            p[_PZ_N + 2 :: 3] = cp[CREEP_HEADER + 2 * n : CREEP_HEADER + 3 * n]
+        return p
+
+    def bw_array(self) -> np.ndarray:
+        """Parameter array of the Bouc–Wen truth."""
+        return self.hysteresis.as_array()
+
+    # ---- initial conditions -------------------------------------------------------------
+    def rest_state(self, v0: float = 0.0, h0: float = 0.0) -> tuple[np.ndarray, float]:
+        """Continuous state and Bouc–Wen state of the actuator at rest at voltage ``v0``.
+
+        Rest means: the creep has settled and both masses sit at the static
+        position (no external force).
+        """
+        if not (self.v_min <= v0 <= self.v_max):
+            raise ParameterError(
+                f"v0 must be within the amplifier range [{self.v_min}, {self.v_max}] V, "
+                f"got {v0!r}"
+            )
+        x_h = float(bw_position(float(v0), float(h0), self.bw_array()))
+        s = np.zeros(self.n_state)
+        s[4:] = x_h
+        s[0] = s[2] = self.static_position(x_h, s)
+        return s, float(h0)
+
+    def static_position(self, x_h: float, s: np.ndarray) -> float:
+        """Static position ``X_s`` (hysteresis then creep) for state ``s``."""
+        return float(_static_position(x_h, s, self.params_array()))
+
+    def advance_hysteresis(self, h: float, v_prev: float, v_new: float) -> float:
+        """Bouc–Wen state after the voltage jumps from ``v_prev`` to ``v_new``."""
+        return float(bw_advance(h, v_prev, v_new, self.bw_array()))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _static_position(x_h: float, s: np.ndarray, pp: np.ndarray) -> float:
+    """``X_s = x_h + sum_k c_k (z_k - w_k x_h)`` (creep of :mod:`..creep`)."""
+    x = x_h
+    n = int(pp[PZ_NCREEP])
+    for i in range(n):
+        j = _PZ_N + 3 * i
+        x += pp[j + 1] * (s[4 + i] - pp[j + 2] * x_h)
+    return x
+
+
+@numba.njit(cache=True, error_model="numpy")
+def piezo_rhs(
+    t: float,
+    s: np.ndarray,
+    x_h: float,
+    pp: np.ndarray,
+    ftab: np.ndarray,
+    out: np.ndarray,
+) -> float:
+    """Time derivative of the continuous state; returns the external force.
+
+    Parameters
+    ----------
+    t : float
+        Time [s] (for the external force).
+    s : numpy.ndarray
+        State (module docstring layout).
+    x_h : float
+        Bouc–Wen position of the held voltage [m].
+    pp, ftab : numpy.ndarray
+        Plant array (:meth:`PiezoActuator.params_array`) and force table
+        (``force.table()``).
+    out : numpy.ndarray
+        Receives ``ds/dt``.
+    """
+    m = pp[PZ_M]
+    c = pp[PZ_C]
+    k = pp[PZ_K]
+    x1 = s[0]
+    v1 = s[1]
+    x_s = x_h
+    n = int(pp[PZ_NCREEP])
+    for i in range(n):
+        j = _PZ_N + 3 * i
+        zi = s[4 + i]
+        x_s += pp[j + 1] * (zi - pp[j + 2] * x_h)
+        out[4 + i] = (x_h - zi) * pp[j]
+    f_ext = force_eval(ftab, t, x1, v1)
+    f = k * x_s - f_ext - c * v1 - k * x1
+    if pp[PZ_HAS2] > 0.0:
+        f2 = pp[PZ_K2] * (x1 - s[2]) + pp[PZ_C2] * (v1 - s[3])
+        f -= f2
+        out[2] = s[3]
+        out[3] = f2 / pp[PZ_M2]
+    else:
+        out[2] = 0.0
+        out[3] = 0.0
+    out[0] = v1
+    out[1] = f / m
+    return f_ext

@@ -1,0 +1,135 @@
+"""Sensor (noise, ADC) and DAC/amplifier models of the sampled-data loop.
+
+Both quantize onto a uniform grid of ``2**bits`` codes spanning ``[lo, hi]``
+(``lsb = (hi - lo) / (2**bits - 1)``, code 0 at ``lo`` and the last code at
+``hi``) and clip outside it: an ADC saturates at the ends of its range and the
+amplifier at its voltage limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from piezodob._validation import check_finite, check_int, check_nonnegative
+from piezodob.errors import ParameterError
+
+__all__ = ["DAC", "Sensor", "quantize"]
+
+
+@numba.njit(cache=True)
+def quantize(x: float, p: np.ndarray) -> float:
+    """Clip ``x`` to ``[p[0], p[1]]`` and round it to the grid of step ``p[2]``
+    (no rounding when ``p[2] == 0``)."""
+    lo = p[0]
+    hi = p[1]
+    lsb = p[2]
+    if x < lo:
+        x = lo
+    elif x > hi:
+        x = hi
+    if lsb > 0.0:
+        x = lo + math.floor((x - lo) / lsb + 0.5) * lsb
+        if x > hi:
+            x = hi
+    return x
+
+
+def _grid(name: str, lo: float, hi: float, bits: int | None) -> np.ndarray:
+    if not lo < hi:
+        raise ParameterError(f"{name} range must have lo < hi, got lo={lo!r}, hi={hi!r}")
+    lsb = 0.0
+    if bits is not None:
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ParameterError(f"{name} with bits={bits} needs a finite range, got [{lo}, {hi}]")
+        lsb = (hi - lo) / (2**bits - 1)
+    return np.array([lo, hi, lsb])
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Position sensor: additive Gaussian noise, then an ADC.
+
+    Parameters
+    ----------
+    noise_rms : float, default 1e-9
+        Standard deviation of the white measurement noise [m] (1 nm RMS at 1 kHz,
+        a capacitive sensor).
+    bits : int or None, default 16
+        ADC resolution; ``None`` for no quantization.
+    lo, hi : float
+        ADC range [m]; default -10…340 µm (a P-615 closed-loop range of 350 µm),
+        so 16 bits give a 5.3 nm step.
+    """
+
+    noise_rms: float = 1e-9
+    bits: int | None = 16
+    lo: float = -10e-6
+    hi: float = 340e-6
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "noise_rms", check_nonnegative("noise_rms", self.noise_rms))
+        if self.bits is not None:
+            object.__setattr__(self, "bits", check_int("sensor bits", self.bits, minimum=1))
+        for name in ("lo", "hi"):
+            v = getattr(self, name)
+            if isinstance(v, float) and math.isinf(v):
+                continue
+            object.__setattr__(self, name, check_finite(f"sensor {name}", v))
+        _grid("sensor", self.lo, self.hi, self.bits)
+
+    @classmethod
+    def ideal(cls) -> Sensor:
+        """No noise, no quantization, unlimited range."""
+        return cls(noise_rms=0.0, bits=None, lo=-math.inf, hi=math.inf)
+
+    @property
+    def lsb(self) -> float:
+        """Quantization step [m] (0 without quantization)."""
+        return float(self.array()[2])
+
+    def array(self) -> np.ndarray:
+        """``[lo, hi, lsb]`` for :func:`quantize`."""
+        return _grid("sensor", self.lo, self.hi, self.bits)
+
+
+@dataclass(frozen=True)
+class DAC:
+    """DAC and amplifier: saturation to the amplifier limits, then quantization.
+
+    Parameters
+    ----------
+    bits : int or None, default 16
+        DAC resolution over the amplifier range; ``None`` for none.
+    lo, hi : float or None
+        Amplifier limits [V]; ``None`` takes the plant's (-20…120 V for the piezo).
+    """
+
+    bits: int | None = 16
+    lo: float | None = None
+    hi: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.bits is not None:
+            object.__setattr__(self, "bits", check_int("DAC bits", self.bits, minimum=1))
+        for name in ("lo", "hi"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, float) and math.isinf(v)):
+                object.__setattr__(self, name, check_finite(f"DAC {name}", v))
+        if self.lo is not None and self.hi is not None:
+            _grid("DAC", self.lo, self.hi, self.bits)
+
+    @classmethod
+    def ideal(cls) -> DAC:
+        """No quantization and no saturation."""
+        return cls(bits=None, lo=-math.inf, hi=math.inf)
+
+    def array(self, lo: float, hi: float) -> np.ndarray:
+        """``[lo, hi, lsb]`` with the plant limits filling unset ends."""
+        return _grid(
+            "DAC", lo if self.lo is None else self.lo, hi if self.hi is None else self.hi,
+            self.bits,
+        )

@@ -1,0 +1,397 @@
+r"""The sampled-data loop: the one engine every scenario, test and benchmark uses.
+
+Semantics (``Ts`` the period, ``n_sub`` the RK4 sub-steps, tick ``k = 0..N-1``):
+
+``t_k = k * Ts``
+    computed from the integer tick, never as a running float sum.
+At ``t_k^-``
+    the plant state ``s(t_k)`` is what the integration of the previous period
+    left; the held input is still ``v_{k-1}`` (``v_{-1} = v0``, the voltage the
+    actuator rested at before ``t = 0``).
+Sampling at ``t_k``
+    the sensor reads the true position, adds Gaussian noise ``n_k`` (drawn,
+    for every tick at once before the run, from ``numpy.random.default_rng(seed)``),
+    then the ADC clips to its range and rounds to its grid: ``y_k``.
+Controller at ``t_k``
+    called exactly once per tick with ``y_k`` and the reference at ``t_k``
+    (and the true state only if it declares ``uses_oracle``); it returns the
+    command ``u_k``.  **The first controller update is at ``t = 0``.**
+DAC and amplifier
+    ``u_k`` is clipped to the amplifier limits and rounded to the DAC grid:
+    ``v_cmd,k``.  Without delay ``v_k = v_cmd,k``; with ``delay=True`` (one
+    sample of computation delay) ``v_k = v_cmd,k-1`` (``v_cmd,-1 = v0``).
+At ``t_k^+``
+    the held input jumps from ``v_{k-1}`` to ``v_k``; the true hysteresis
+    (Bouc–Wen) is advanced exactly along that jump.  The recorded
+    ``actuator_force`` is the force right after the jump.
+``(t_k, t_{k+1})``
+    ``v_k`` is held (zero-order hold); the continuous plant (mechanics, creep
+    lags, second mode) is integrated with ``n_sub`` classical RK4 steps of
+    ``Ts / n_sub``; external forces are evaluated at the RK4 stage times.
+
+Recorded per tick: ``x, xdot`` at ``t_k`` (before the period's integration),
+``y_k``, ``u_k``, ``v_k``, forces, and the controller's signals.  The run
+stops with :class:`SimulationDivergedError` as soon as the state or the command is
+not finite; the error carries the time, the state and the partial result.
+
+Two implementations of these semantics exist: a compiled one (piezo actuator,
+built-in controllers and forces; :mod:`piezodob.sim.fast`) and a Python one
+that accepts any plant of :mod:`piezodob.plants` and any controller with the
+:class:`~piezodob.control.base.Controller` interface.  ``engine="auto"``
+picks the compiled one whenever it can; the two agree to rounding (tested).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, is_dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+import piezodob
+from piezodob._validation import check_finite, check_int, check_positive
+from piezodob.control.base import KIND_PYTHON, Controller
+from piezodob.control.compiled import COMPILED_KINDS
+from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob.hysteresis.boucwen import bw_advance, bw_position
+from piezodob.plants.forces import Force, NoForce, force_eval
+from piezodob.plants.general import ControlAffinePlant
+from piezodob.plants.piezo import PZ_C2, PZ_HAS2, PZ_K, PZ_K2, PiezoActuator, piezo_rhs
+from piezodob.sim.components import DAC, Sensor, quantize
+from piezodob.sim.fast import piezo_loop
+from piezodob.sim.reference import Reference
+from piezodob.sim.result import SimulationResult
+
+__all__ = ["SimulationDivergedError", "simulate"]
+
+
+class SimulationDivergedError(ValueError):
+    """The state or the command became non-finite.
+
+    Attributes
+    ----------
+    t : float
+        Time of the tick at which it was detected [s].
+    state : numpy.ndarray
+        The plant state then.
+    result : SimulationResult
+        The partial result up to the last good tick (``status == "diverged"``).
+    """
+
+    def __init__(self, t: float, state: np.ndarray, result: SimulationResult) -> None:
+        self.t = t
+        self.state = state
+        self.result = result
+        super().__init__(
+            f"simulation diverged at t = {t:.6g} s (tick {result.t.size}): non-finite "
+            f"state or command; state = {np.array2string(state, precision=4)}"
+        )
+
+
+def _describe(obj: object) -> Any:
+    if is_dataclass(obj) and not isinstance(obj, type):
+        try:
+            d = asdict(obj)
+        except TypeError:
+            d = {}
+        return {"type": type(obj).__name__, **{k: _jsonable(v) for k, v in d.items()}}
+    return {"type": type(obj).__name__}
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist() if v.size <= 64 else f"array(shape={v.shape})"
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    return v
+
+
+def simulate(
+    plant: PiezoActuator | ControlAffinePlant,
+    controller: Controller,
+    reference: Reference,
+    duration: float,
+    *,
+    Ts: float = 1e-3,
+    n_sub: int = 10,
+    sensor: Sensor | None = None,
+    dac: DAC | None = None,
+    force: Force | Callable[[float], np.ndarray] | None = None,
+    delay: bool = False,
+    seed: int = 0,
+    v0: float | np.ndarray = 0.0,
+    engine: Literal["auto", "compiled", "python"] = "auto",
+) -> SimulationResult:
+    """Run the sampled-data loop (semantics in the module docstring).
+
+    Parameters
+    ----------
+    plant : PiezoActuator or ControlAffinePlant
+        The continuous-time plant.
+    controller : Controller
+        The discrete-time controller.
+    reference : Reference
+        Reference and its derivatives, evaluated at the tick times.
+    duration : float
+        Simulated time [s]; ``N = round(duration / Ts)`` ticks.
+    Ts : float, default 1e-3
+        Sampling period [s] (1 kHz).
+    n_sub : int, default 10
+        RK4 sub-steps per period.
+    sensor : Sensor, optional
+        Default ``Sensor()`` (1 nm RMS, 16-bit ADC) for the piezo,
+        ``Sensor.ideal()`` for general plants.
+    dac : DAC, optional
+        Default ``DAC()`` (16 bits over the amplifier range) for the piezo,
+        ``DAC.ideal()`` for general plants.
+    force : Force or callable, optional
+        Piezo: the external force (:mod:`piezodob.plants.forces`). General
+        plant: ``d(t) -> (m,)`` array, the disturbance of eq. 3.
+    delay : bool, default False
+        One sample of computation delay.
+    seed : int, default 0
+        Seed of the noise generator (same seed, same result, bit for bit).
+    v0 : float or array, default 0
+        Input applied before ``t = 0``; the piezo starts at rest there.
+    engine : {"auto", "compiled", "python"}
+        Which implementation to use; ``"compiled"`` raises if it cannot.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    ParameterError
+        Bad sampling settings (``Ts <= 0``, ``n_sub < 1``, NaN, ...), a compiled
+        engine requested for components it does not know, mismatched sizes.
+    SimulationDivergedError
+        Non-finite state or command (carries the partial result).
+    """
+    Ts = check_positive("Ts", Ts)
+    n_sub = check_int("n_sub", n_sub, minimum=1)
+    duration = check_positive("duration", duration)
+    seed = check_int("seed", seed, minimum=0)
+    if engine not in ("auto", "compiled", "python"):
+        raise ParameterError(f"engine must be 'auto', 'compiled' or 'python', got {engine!r}")
+    if not isinstance(controller, Controller):
+        raise PiezodobTypeError(
+            f"controller must implement the Controller interface, got {type(controller).__name__}"
+        )
+    n_ticks = round(duration / Ts)
+    if n_ticks < 1:
+        raise ParameterError(f"duration must be at least one period Ts={Ts}, got {duration}")
+    t = np.arange(n_ticks) * Ts
+    ref = np.ascontiguousarray(reference.evaluate(t), dtype=np.float64)
+    if isinstance(plant, PiezoActuator):
+        return _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
+                               delay, seed, float(check_finite("v0", v0)), engine)
+    if isinstance(plant, ControlAffinePlant):
+        if engine == "compiled":
+            raise ParameterError("engine='compiled' supports the piezo actuator only; "
+                                 "use engine='python' or 'auto' for a ControlAffinePlant")
+        return _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
+                                delay, seed, v0)
+    raise PiezodobTypeError(
+        f"plant must be a PiezoActuator or a ControlAffinePlant, got {type(plant).__name__}"
+    )
+
+
+def _noise(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal((n, *shape)) * rms if rms > 0 else np.zeros((n, *shape))
+
+
+def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed, v0,
+                    engine) -> SimulationResult:
+    sensor = Sensor() if sensor is None else sensor
+    dac = DAC() if dac is None else dac
+    force = NoForce() if force is None else force
+    if not isinstance(force, Force):
+        raise PiezodobTypeError(f"force must be a Force for the piezo, got {type(force).__name__}")
+    if ref.shape[1:] != (3, 1):
+        raise ParameterError(f"the piezo needs a 1-coordinate, order-2 reference; got rows "
+                             f"{ref.shape[1:]}")
+    compiled_ok = controller.kind in COMPILED_KINDS and controller.kind != KIND_PYTHON
+    if engine == "compiled" and not compiled_ok:
+        raise ParameterError(f"engine='compiled' needs a built-in controller; "
+                             f"{type(controller).__name__} has kind {controller.kind}")
+    use_compiled = compiled_ok and engine != "python"
+    N = t.size
+    noise = _noise(seed, N, (), sensor.noise_rms)
+    s, h = plant.rest_state(v0)
+    pp, bwp, ftab = plant.params_array(), plant.bw_array(), force.table()
+    sp, dp = sensor.array(), dac.array(plant.v_min, plant.v_max)
+    out = {n: np.zeros(N) for n in ("x", "xdot", "y", "u", "v", "actuator_force",
+                                    "external_force")}
+    sig = np.zeros((N, len(controller.signal_names)))
+    cstate = controller.initial_state()
+    hv = np.array([h])
+    args = (N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref)
+    tail = (delay, v0, s, hv, controller.uses_oracle, out["x"], out["xdot"], out["y"],
+            out["u"], out["v"], out["actuator_force"], out["external_force"], sig)
+    if use_compiled:
+        done = piezo_loop(*args, controller.kind, controller.params(), cstate, *tail)
+    else:
+        done = _piezo_loop_py(*args, controller, cstate, *tail)
+    result = SimulationResult(
+        t=t, reference=ref[:, 0, 0].copy(), x=out["x"], xdot=out["xdot"], y=out["y"],
+        u=out["u"], v=out["v"], actuator_force=out["actuator_force"],
+        external_force=out["external_force"],
+        signals={n: sig[:, i] for i, n in enumerate(controller.signal_names)},
+        params={"plant": _describe(plant), "controller": _describe(controller),
+                "sensor": _describe(sensor), "dac": _describe(dac), "force": _describe(force),
+                "Ts": Ts, "n_sub": n_sub, "delay": delay, "v0": v0,
+                "engine": "compiled" if use_compiled else "python"},
+        seed=seed, version=piezodob.__version__,
+    )
+    if done < N:
+        part = result.truncated(done)
+        part.status = "diverged"
+        err = SimulationDivergedError(float(t[done]), s.copy(), part)
+        part.message = str(err)
+        raise err
+    return result
+
+
+def _rk4(rhs: Callable[[float, np.ndarray], np.ndarray], t: float, s: np.ndarray,
+         h: float) -> np.ndarray:
+    k1 = rhs(t, s)
+    k2 = rhs(t + 0.5 * h, s + 0.5 * h * k1)
+    k3 = rhs(t + 0.5 * h, s + 0.5 * h * k2)
+    k4 = rhs(t + h, s + h * k3)
+    return s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, cstate,
+                   delay, v0, s, hv, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_force, o_fext,
+                   o_sig) -> int:
+    """The Python path of the piezo loop (same steps as ``fast.piezo_loop``)."""
+    from piezodob.plants.piezo import _static_position
+
+    y = np.empty(1)
+    u = np.empty(1)
+    oracle = np.full(3, np.nan)
+    h = hv[0]
+    v_prev = v_pending = v0
+    dt = Ts / n_sub
+    for k in range(N):
+        tk = k * Ts
+        x1 = s[0]
+        if not (math.isfinite(x1) and math.isfinite(s[1])):
+            hv[0] = h
+            return k
+        y[0] = quantize(x1 + noise[k], sp)
+        f_ext = force_eval(ftab, tk, x1, s[1])
+        if pp[PZ_HAS2] > 0.0:
+            f_ext += pp[PZ_K2] * (x1 - s[2]) + pp[PZ_C2] * (s[1] - s[3])
+        if oracle_on:
+            oracle[:] = (x1, s[1], f_ext)
+        controller.step(cstate, k, y, ref[k], oracle, u, o_sig[k])
+        if not math.isfinite(u[0]):
+            hv[0] = h
+            return k
+        v_cmd = quantize(u[0], dp)
+        if delay:
+            v_app, v_pending = v_pending, v_cmd
+        else:
+            v_app = v_cmd
+        h = bw_advance(h, v_prev, v_app, bwp)
+        x_h = bw_position(v_app, h, bwp)
+        o_x[k], o_xd[k], o_y[k], o_u[k], o_v[k] = x1, s[1], y[0], u[0], v_app
+        o_force[k] = pp[PZ_K] * _static_position(x_h, s, pp)
+        o_fext[k] = f_ext
+
+        def rhs(tt: float, ss: np.ndarray, x_h: float = x_h) -> np.ndarray:
+            d = np.empty_like(ss)
+            piezo_rhs(tt, ss, x_h, pp, ftab, d)
+            return d
+
+        for j in range(n_sub):
+            s[:] = _rk4(rhs, tk + j * dt, s, dt)
+        v_prev = v_app
+    hv[0] = h
+    return N
+
+
+def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed,
+                     v0) -> SimulationResult:
+    m, order = plant.n_coords, plant.order
+    sensor = Sensor.ideal() if sensor is None else sensor
+    dac = DAC.ideal() if dac is None else dac
+    if ref.shape[1:] != (order + 1, m):
+        raise ParameterError(f"reference rows must be (order + 1, n_coords) = "
+                             f"{(order + 1, m)}, got {ref.shape[1:]}")
+    if force is not None and not callable(force):
+        raise PiezodobTypeError("force of a general plant must be a callable d(t) -> (m,) array")
+    zero = np.zeros(m)
+
+    def dist(tt: float) -> np.ndarray:
+        return zero if force is None else np.asarray(force(tt), dtype=np.float64)
+
+    N = t.size
+    noise = _noise(seed, N, (m,), sensor.noise_rms)
+    sp = sensor.array()
+    dp = dac.array(-math.inf, math.inf)
+    s = np.zeros(order * m)
+    v_pending = np.broadcast_to(np.asarray(v0, dtype=np.float64), (m,)).copy()
+    shape = (N,) if m == 1 else (N, m)
+    o = {n: np.zeros((N, m)) for n in ("x", "xdot", "y", "u", "v", "f")}
+    sig = np.zeros((N, len(controller.signal_names)))
+    cstate = controller.initial_state()
+    y = np.empty(m)
+    u = np.empty(m)
+    oracle = np.full(order * m + m, np.nan)
+    dt = Ts / n_sub
+    done = N
+    for k in range(N):
+        tk = k * Ts
+        if not np.all(np.isfinite(s)):
+            done = k
+            break
+        for i in range(m):
+            y[i] = quantize(s[i] + noise[k, i], sp)
+        d_k = dist(tk)
+        if controller.uses_oracle:
+            oracle[: order * m] = s
+            oracle[order * m :] = d_k
+        controller.step(cstate, k, y, ref[k], oracle, u, sig[k])
+        if not np.all(np.isfinite(u)):
+            done = k
+            break
+        v_cmd = np.array([quantize(ui, dp) for ui in u])
+        if delay:
+            v_app, v_pending = v_pending, v_cmd
+        else:
+            v_app = v_cmd
+        o["x"][k], o["xdot"][k], o["y"][k], o["u"][k], o["v"][k], o["f"][k] = (
+            s[:m], s[m : 2 * m] if order > 1 else zero, y, u, v_app, d_k)
+
+        def rhs(tt: float, ss: np.ndarray, v_app: np.ndarray = v_app) -> np.ndarray:
+            return plant.rhs(tt, ss, v_app, dist(tt))
+
+        for j in range(n_sub):
+            s = _rk4(rhs, tk + j * dt, s, dt)
+    result = SimulationResult(
+        t=t, reference=ref[:, 0, :].reshape(shape).copy(),
+        **{n: o[n].reshape(shape) for n in ("x", "xdot", "y", "u", "v")},
+        actuator_force=np.full(shape, np.nan), external_force=o["f"].reshape(shape),
+        signals={n: sig[:, i] for i, n in enumerate(controller.signal_names)},
+        params={"plant": _describe(plant), "controller": _describe(controller),
+                "sensor": _describe(sensor), "dac": _describe(dac), "Ts": Ts, "n_sub": n_sub,
+                "delay": delay, "engine": "python"},
+        seed=seed, version=piezodob.__version__,
+    )
+    if done < N:
+        part = result.truncated(done)
+        part.status = "diverged"
+        err = SimulationDivergedError(float(t[done]), s.copy(), part)
+        part.message = str(err)
+        raise err
+    return result
