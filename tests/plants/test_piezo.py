@@ -19,8 +19,8 @@ from piezodob.plants.piezo import PiezoActuator, SecondMode, piezo_rhs
 def test_rest_state_is_an_equilibrium(plant: PiezoActuator, v0: float) -> None:
     s, h = plant.rest_state(v0)
     x_h = float(BoucWenHysteresis(plant.hysteresis).position([v0], [h])[0])
-    d = np.empty_like(s)
-    piezo_rhs(0.0, s, x_h, plant.params_array(), NoForce().table(), d)
+    d = np.empty(4)
+    piezo_rhs(0.0, s, plant.static_position(x_h, s), plant.params_array(), NoForce().table(), d)
     np.testing.assert_allclose(d, 0.0, atol=1e-12)
     if plant.creep is None:
         assert s[0] == x_h

@@ -24,6 +24,15 @@ by ``x_h``: ``z_k' = (x_h - z_k) / tau_k``).  The Bouc–Wen state ``h`` is a
 discrete state: the voltage is piecewise constant, so ``h`` changes only when
 the voltage jumps, and is advanced exactly then
 (:func:`~piezodob.hysteresis.boucwen.bw_advance`).
+
+Only the mechanical part ``s[0:4]`` is integrated numerically (RK4,
+:func:`piezo_rhs`).  The creep lags are linear, driven by ``x_h`` (constant over
+a period) and independent of the mechanics, so they are solved exactly:
+``z_k(t_k + tau) = x_h + (z_k(t_k) - x_h) exp(-tau / tau_k)``.  The loop
+precomputes these decay factors on the half-sub-step grid
+(:func:`creep_decay_table`), evaluates the static position ``X_s`` at every RK4
+stage time (:func:`static_positions`) and advances ``z`` to the period's end
+(:func:`creep_advance`).
 """
 
 from __future__ import annotations
@@ -51,7 +60,11 @@ __all__ = [
     "PZ_NCREEP",
     "PiezoActuator",
     "SecondMode",
+    "creep_advance",
+    "creep_decay_table",
+    "piezo_mech",
     "piezo_rhs",
+    "static_positions",
 ]
 
 PZ_M, PZ_C, PZ_K, PZ_HAS2, PZ_M2, PZ_C2, PZ_K2, PZ_NCREEP = range(8)
@@ -217,52 +230,100 @@ def _static_position(x_h: float, s: np.ndarray, pp: np.ndarray) -> float:
 
 
 @numba.njit(cache=True, error_model="numpy")
+def creep_decay_table(pp: np.ndarray, dt: float, n_sub: int) -> np.ndarray:
+    """Creep decay factors ``E[k, q] = exp(-(q dt / 2) / tau_k)``, ``q = 0..2 n_sub``.
+
+    ``q dt / 2`` runs over the RK4 stage offsets of one period (sub-step ``j``:
+    ``q = 2j, 2j + 1, 2j + 2``).
+    """
+    n = int(pp[PZ_NCREEP])
+    nq = 2 * n_sub + 1
+    e = np.empty((n, nq))
+    half = 0.5 * dt
+    for i in range(n):
+        inv_tau = pp[_PZ_N + 3 * i]
+        for q in range(nq):
+            e[i, q] = math.exp(-(q * half) * inv_tau)
+    return e
+
+
+@numba.njit(cache=True, error_model="numpy")
+def static_positions(
+    x_h: float, s: np.ndarray, pp: np.ndarray, e: np.ndarray, out: np.ndarray
+) -> None:
+    """Static position ``X_s`` at the stage offsets of :func:`creep_decay_table`.
+
+    ``out[q] = x_h + sum_k c_k (x_h + (z_k - x_h) E[k, q] - w_k x_h)`` with ``z_k``
+    the creep lags of ``s`` at the period's start (exact solution of the lags).
+    """
+    n = e.shape[0]
+    nq = e.shape[1]
+    for q in range(nq):
+        out[q] = x_h
+    for i in range(n):
+        j = _PZ_N + 3 * i
+        ci = pp[j + 1]
+        wx = pp[j + 2] * x_h
+        dz = s[4 + i] - x_h
+        for q in range(nq):
+            out[q] += ci * (x_h + dz * e[i, q] - wx)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def creep_advance(x_h: float, s: np.ndarray, e: np.ndarray) -> None:
+    """Advance the creep lags of ``s`` exactly to the period's end (``q = 2 n_sub``)."""
+    n = e.shape[0]
+    qe = e.shape[1] - 1
+    for i in range(n):
+        s[4 + i] = x_h + (s[4 + i] - x_h) * e[i, qe]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def piezo_mech(t, x1, v1, x2, v2, x_s, m, c, k, has2, m2, c2, k2, ftab):
+    """Scalar mechanical derivatives ``(x1', v1', x2', v2', f_ext)`` for static
+    position ``x_s`` (``has2``: second mode present)."""
+    f_ext = force_eval(ftab, t, x1, v1)
+    f = k * x_s - f_ext - c * v1 - k * x1
+    if has2:
+        f2 = k2 * (x1 - x2) + c2 * (v1 - v2)
+        f -= f2
+        return v1, f / m, v2, f2 / m2, f_ext
+    return v1, f / m, 0.0, 0.0, f_ext
+
+
+@numba.njit(cache=True, error_model="numpy")
 def piezo_rhs(
     t: float,
     s: np.ndarray,
-    x_h: float,
+    x_s: float,
     pp: np.ndarray,
     ftab: np.ndarray,
     out: np.ndarray,
 ) -> float:
-    """Time derivative of the continuous state; returns the external force.
+    """Time derivative of the mechanical state ``s[0:4]``; returns the external force.
 
     Parameters
     ----------
     t : float
         Time [s] (for the external force).
     s : numpy.ndarray
-        State (module docstring layout).
-    x_h : float
-        Bouc–Wen position of the held voltage [m].
+        State (module docstring layout); only ``s[0:4]`` is read.
+    x_s : float
+        Static position (hysteresis then creep) at time ``t`` [m]; see
+        :func:`static_positions`.
     pp, ftab : numpy.ndarray
         Plant array (:meth:`PiezoActuator.params_array`) and force table
         (``force.table()``).
     out : numpy.ndarray
-        Receives ``ds/dt``.
+        Receives ``d s[0:4] / dt`` in ``out[0:4]`` (further entries untouched;
+        the creep lags are solved exactly, not integrated).
     """
-    m = pp[PZ_M]
-    c = pp[PZ_C]
-    k = pp[PZ_K]
-    x1 = s[0]
-    v1 = s[1]
-    x_s = x_h
-    n = int(pp[PZ_NCREEP])
-    for i in range(n):
-        j = _PZ_N + 3 * i
-        zi = s[4 + i]
-        x_s += pp[j + 1] * (zi - pp[j + 2] * x_h)
-        out[4 + i] = (x_h - zi) * pp[j]
-    f_ext = force_eval(ftab, t, x1, v1)
-    f = k * x_s - f_ext - c * v1 - k * x1
-    if pp[PZ_HAS2] > 0.0:
-        f2 = pp[PZ_K2] * (x1 - s[2]) + pp[PZ_C2] * (v1 - s[3])
-        f -= f2
-        out[2] = s[3]
-        out[3] = f2 / pp[PZ_M2]
-    else:
-        out[2] = 0.0
-        out[3] = 0.0
-    out[0] = v1
-    out[1] = f / m
+    d0, d1, d2, d3, f_ext = piezo_mech(
+        t, s[0], s[1], s[2], s[3], x_s, pp[PZ_M], pp[PZ_C], pp[PZ_K], pp[PZ_HAS2] > 0.0,
+        pp[PZ_M2], pp[PZ_C2], pp[PZ_K2], ftab,
+    )
+    out[0] = d0
+    out[1] = d1
+    out[2] = d2
+    out[3] = d3
     return f_ext

@@ -14,27 +14,70 @@ import numpy as np
 from piezodob.control.compiled import controller_step
 from piezodob.hysteresis.boucwen import bw_advance, bw_position
 from piezodob.plants.forces import force_eval
-from piezodob.plants.piezo import PZ_C2, PZ_HAS2, PZ_K, PZ_K2, _static_position, piezo_rhs
+from piezodob.plants.piezo import (
+    PZ_C,
+    PZ_C2,
+    PZ_HAS2,
+    PZ_K,
+    PZ_K2,
+    PZ_M,
+    PZ_M2,
+    _static_position,
+    creep_advance,
+    creep_decay_table,
+    piezo_mech,
+    static_positions,
+)
 from piezodob.sim.components import quantize
 
 __all__ = ["piezo_loop"]
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _rk4_piezo(t, s, h, x_h, pp, ftab, k1, k2, k3, k4, tmp):
-    n = s.shape[0]
-    piezo_rhs(t, s, x_h, pp, ftab, k1)
-    for i in range(n):
-        tmp[i] = s[i] + 0.5 * h * k1[i]
-    piezo_rhs(t + 0.5 * h, tmp, x_h, pp, ftab, k2)
-    for i in range(n):
-        tmp[i] = s[i] + 0.5 * h * k2[i]
-    piezo_rhs(t + 0.5 * h, tmp, x_h, pp, ftab, k3)
-    for i in range(n):
-        tmp[i] = s[i] + h * k3[i]
-    piezo_rhs(t + h, tmp, x_h, pp, ftab, k4)
-    for i in range(n):
-        s[i] = s[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+def _period_piezo(t, dt, n_sub, s, xs, m, c, k, has2, m2, c2, k2, ftab):
+    """``n_sub`` RK4 steps of the mechanical state ``s[0:4]`` over one period;
+    ``xs`` holds the static position at the stage offsets (``q = 0..2 n_sub``)."""
+    x1 = s[0]
+    v1 = s[1]
+    x2 = s[2]
+    v2 = s[3]
+    hh = 0.5 * dt
+    h6 = dt / 6.0
+    if has2:
+        for j in range(n_sub):
+            tj = t + j * dt
+            a1, b1, c1, d1, _ = piezo_mech(tj, x1, v1, x2, v2, xs[2 * j],
+                                           m, c, k, True, m2, c2, k2, ftab)
+            a2, b2, c2_, d2, _ = piezo_mech(tj + hh, x1 + hh * a1, v1 + hh * b1,
+                                            x2 + hh * c1, v2 + hh * d1, xs[2 * j + 1],
+                                            m, c, k, True, m2, c2, k2, ftab)
+            a3, b3, c3, d3, _ = piezo_mech(tj + hh, x1 + hh * a2, v1 + hh * b2,
+                                           x2 + hh * c2_, v2 + hh * d2, xs[2 * j + 1],
+                                           m, c, k, True, m2, c2, k2, ftab)
+            a4, b4, c4, d4, _ = piezo_mech(tj + dt, x1 + dt * a3, v1 + dt * b3,
+                                           x2 + dt * c3, v2 + dt * d3, xs[2 * j + 2],
+                                           m, c, k, True, m2, c2, k2, ftab)
+            x1 = x1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            v1 = v1 + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            x2 = x2 + h6 * (c1 + 2.0 * c2_ + 2.0 * c3 + c4)
+            v2 = v2 + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        s[2] = x2
+        s[3] = v2
+    else:  # x2, v2 have zero derivative: integrate the 2 states of the first mass only
+        for j in range(n_sub):
+            tj = t + j * dt
+            a1, b1, _, _, _ = piezo_mech(tj, x1, v1, x2, v2, xs[2 * j],
+                                         m, c, k, False, m2, c2, k2, ftab)
+            a2, b2, _, _, _ = piezo_mech(tj + hh, x1 + hh * a1, v1 + hh * b1, x2, v2,
+                                         xs[2 * j + 1], m, c, k, False, m2, c2, k2, ftab)
+            a3, b3, _, _, _ = piezo_mech(tj + hh, x1 + hh * a2, v1 + hh * b2, x2, v2,
+                                         xs[2 * j + 1], m, c, k, False, m2, c2, k2, ftab)
+            a4, b4, _, _, _ = piezo_mech(tj + dt, x1 + dt * a3, v1 + dt * b3, x2, v2,
+                                         xs[2 * j + 2], m, c, k, False, m2, c2, k2, ftab)
+            x1 = x1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            v1 = v1 + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+    s[0] = x1
+    s[1] = v1
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -47,12 +90,6 @@ def piezo_loop(
     if the state or the command became non-finite).  ``s`` and ``hv[0]`` end as
     the plant state at the last completed tick's end; outputs are written per tick.
     """
-    n = s.shape[0]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    tmp = np.empty(n)
     y = np.empty(1)
     u = np.empty(1)
     oracle = np.full(3, np.nan)
@@ -60,6 +97,15 @@ def piezo_loop(
     v_prev = v_init
     v_pending = v_init
     dt = Ts / n_sub
+    e = creep_decay_table(pp, dt, n_sub)
+    xs = np.empty(2 * n_sub + 1)
+    m = pp[PZ_M]
+    c = pp[PZ_C]
+    kk = pp[PZ_K]
+    has2 = pp[PZ_HAS2] > 0.0
+    m2 = pp[PZ_M2]
+    c2 = pp[PZ_C2]
+    k2 = pp[PZ_K2]
     for k in range(n_ticks):
         t = k * Ts
         x1 = s[0]
@@ -69,8 +115,8 @@ def piezo_loop(
         # --- t_k: sample (noise, then ADC), then the controller
         y[0] = quantize(x1 + noise[k], sensor_p)
         f_ext = force_eval(ftab, t, x1, s[1])
-        if pp[PZ_HAS2] > 0.0:
-            f_ext += pp[PZ_K2] * (x1 - s[2]) + pp[PZ_C2] * (s[1] - s[3])
+        if has2:
+            f_ext += k2 * (x1 - s[2]) + c2 * (s[1] - s[3])
         if oracle_on:
             oracle[0] = x1
             oracle[1] = s[1]
@@ -93,11 +139,13 @@ def piezo_loop(
         o_y[k] = y[0]
         o_u[k] = u[0]
         o_v[k] = v_app
-        o_force[k] = pp[PZ_K] * _static_position(x_h, s, pp)
+        o_force[k] = kk * _static_position(x_h, s, pp)
         o_fext[k] = f_ext
-        # --- (t_k, t_{k+1}): n_sub RK4 steps with the voltage held
-        for j in range(n_sub):
-            _rk4_piezo(t + j * dt, s, dt, x_h, pp, ftab, k1, k2, k3, k4, tmp)
+        # --- (t_k, t_{k+1}): n_sub RK4 steps of the mechanics with the voltage held;
+        # the creep lags solved exactly
+        static_positions(x_h, s, pp, e, xs)
+        _period_piezo(t, dt, n_sub, s, xs, m, c, kk, has2, m2, c2, k2, ftab)
+        creep_advance(x_h, s, e)
         v_prev = v_app
     hv[0] = h
     return n_ticks

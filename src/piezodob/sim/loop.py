@@ -25,9 +25,11 @@ At ``t_k^+``
     (Bouc–Wen) is advanced exactly along that jump.  The recorded
     ``actuator_force`` is the force right after the jump.
 ``(t_k, t_{k+1})``
-    ``v_k`` is held (zero-order hold); the continuous plant (mechanics, creep
-    lags, second mode) is integrated with ``n_sub`` classical RK4 steps of
-    ``Ts / n_sub``; external forces are evaluated at the RK4 stage times.
+    ``v_k`` is held (zero-order hold); the mechanical plant (actuator mass,
+    second mode) is integrated with ``n_sub`` classical RK4 steps of
+    ``Ts / n_sub``; external forces are evaluated at the RK4 stage times.  The
+    creep lags (linear, driven by the held hysteresis output) are solved
+    exactly; the static position enters the RK4 stages at their exact times.
 
 Recorded per tick: ``x, xdot`` at ``t_k`` (before the period's integration),
 ``y_k``, ``u_k``, ``v_k``, forces, and the controller's signals.  The run
@@ -273,7 +275,12 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
                    delay, v0, s, hv, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_force, o_fext,
                    o_sig) -> int:
     """The Python path of the piezo loop (same steps as ``fast.piezo_loop``)."""
-    from piezodob.plants.piezo import _static_position
+    from piezodob.plants.piezo import (
+        _static_position,
+        creep_advance,
+        creep_decay_table,
+        static_positions,
+    )
 
     y = np.empty(1)
     u = np.empty(1)
@@ -281,6 +288,9 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
     h = hv[0]
     v_prev = v_pending = v0
     dt = Ts / n_sub
+    e = creep_decay_table(pp, dt, n_sub)
+    xs = np.empty(2 * n_sub + 1)
+    k1, k2, k3, k4 = (np.empty(4) for _ in range(4))
     for k in range(N):
         tk = k * Ts
         x1 = s[0]
@@ -308,13 +318,20 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
         o_force[k] = pp[PZ_K] * _static_position(x_h, s, pp)
         o_fext[k] = f_ext
 
-        def rhs(tt: float, ss: np.ndarray, x_h: float = x_h) -> np.ndarray:
-            d = np.empty_like(ss)
-            piezo_rhs(tt, ss, x_h, pp, ftab, d)
-            return d
-
+        # mechanics by RK4 at the static positions of the stage times; creep exact
+        static_positions(x_h, s, pp, e, xs)
+        mech = s[:4].copy()
+        hh = 0.5 * dt
+        h6 = dt / 6.0
         for j in range(n_sub):
-            s[:] = _rk4(rhs, tk + j * dt, s, dt)
+            tj = tk + j * dt
+            piezo_rhs(tj, mech, xs[2 * j], pp, ftab, k1)
+            piezo_rhs(tj + hh, mech + hh * k1, xs[2 * j + 1], pp, ftab, k2)
+            piezo_rhs(tj + hh, mech + hh * k2, xs[2 * j + 1], pp, ftab, k3)
+            piezo_rhs(tj + dt, mech + dt * k3, xs[2 * j + 2], pp, ftab, k4)
+            mech = mech + h6 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        s[:4] = mech
+        creep_advance(x_h, s, e)
         v_prev = v_app
     hv[0] = h
     return N
