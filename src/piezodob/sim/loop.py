@@ -205,6 +205,17 @@ def simulate(
     )
 
 
+def _finish(result: SimulationResult, done: int, state: np.ndarray) -> SimulationResult:
+    """Return ``result`` if all ticks ran; else raise with the partial result kept."""
+    if done == result.t.size:
+        return result
+    part = result.truncated(done)
+    part.status = "diverged"
+    err = SimulationDivergedError(float(result.t[done]), state.copy(), part)
+    part.message = str(err)
+    raise err
+
+
 def _noise(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarray:
     rng = np.random.default_rng(seed)
     return rng.standard_normal((n, *shape)) * rms if rms > 0 else np.zeros((n, *shape))
@@ -253,13 +264,7 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
                 "engine": "compiled" if use_compiled else "python"},
         seed=seed, version=piezodob.__version__,
     )
-    if done < N:
-        part = result.truncated(done)
-        part.status = "diverged"
-        err = SimulationDivergedError(float(t[done]), s.copy(), part)
-        part.message = str(err)
-        raise err
-    return result
+    return _finish(result, done, s)
 
 
 def _rk4(rhs: Callable[[float, np.ndarray], np.ndarray], t: float, s: np.ndarray,
@@ -405,10 +410,4 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
                 "delay": delay, "engine": "python"},
         seed=seed, version=piezodob.__version__,
     )
-    if done < N:
-        part = result.truncated(done)
-        part.status = "diverged"
-        err = SimulationDivergedError(float(t[done]), s.copy(), part)
-        part.message = str(err)
-        raise err
-    return result
+    return _finish(result, done, s)
