@@ -22,7 +22,6 @@ from piezodob.plants.piezo import (
     PZ_K2,
     PZ_M,
     PZ_M2,
-    _static_position,
     creep_advance,
     creep_decay_table,
     piezo_mech,
@@ -139,11 +138,11 @@ def piezo_loop(
         o_y[k] = y[0]
         o_u[k] = u[0]
         o_v[k] = v_app
-        o_force[k] = kk * _static_position(x_h, s, pp)
-        o_fext[k] = f_ext
         # --- (t_k, t_{k+1}): n_sub RK4 steps of the mechanics with the voltage held;
-        # the creep lags solved exactly
+        # the creep lags solved exactly (xs: static position at the stage times)
         static_positions(x_h, s, pp, e, xs)
+        o_force[k] = kk * xs[0]
+        o_fext[k] = f_ext
         _period_piezo(t, dt, n_sub, s, xs, m, c, kk, has2, m2, c2, k2, ftab)
         creep_advance(x_h, s, e)
         v_prev = v_app

@@ -281,7 +281,6 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
                    o_sig) -> int:
     """The Python path of the piezo loop (same steps as ``fast.piezo_loop``)."""
     from piezodob.plants.piezo import (
-        _static_position,
         creep_advance,
         creep_decay_table,
         static_positions,
@@ -320,11 +319,10 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
         h = bw_advance(h, v_prev, v_app, bwp)
         x_h = bw_position(v_app, h, bwp)
         o_x[k], o_xd[k], o_y[k], o_u[k], o_v[k] = x1, s[1], y[0], u[0], v_app
-        o_force[k] = pp[PZ_K] * _static_position(x_h, s, pp)
-        o_fext[k] = f_ext
-
         # mechanics by RK4 at the static positions of the stage times; creep exact
         static_positions(x_h, s, pp, e, xs)
+        o_force[k] = pp[PZ_K] * xs[0]
+        o_fext[k] = f_ext
         mech = s[:4].copy()
         hh = 0.5 * dt
         h6 = dt / 6.0
