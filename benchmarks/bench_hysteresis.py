@@ -26,21 +26,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 
 import numpy as np
 
+from _timing import median_time
 from piezodob.hysteresis import PrandtlIshlinskii, fit_pi, uniform_thresholds
-
-
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def _reference_pi(model: PrandtlIshlinskii, v: np.ndarray) -> np.ndarray:
@@ -75,16 +66,16 @@ def main() -> None:
     inverse.apply(y[:10])
     compile_s = time.perf_counter() - t0
 
-    t_fwd = _median_time(lambda: model.apply(v), repeats)
-    t_inv = _median_time(lambda: inverse.apply(y, state=model.inverse_state()), repeats)
+    t_fwd = median_time(lambda: model.apply(v), repeats)
+    t_inv = median_time(lambda: inverse.apply(y, state=model.inverse_state()), repeats)
     n_ref = 20_000
-    t_ref = _median_time(lambda: _reference_pi(model, v[:n_ref]), 3)
+    t_ref = median_time(lambda: _reference_pi(model, v[:n_ref]), 3)
     np.testing.assert_allclose(_reference_pi(model, v[:n_ref]), y[:n_ref], rtol=1e-12)
 
     n_fit = 100_000
     x_fit = y[:n_fit] + rng.normal(0.0, 1e-9, n_fit)
-    t_fit = _median_time(lambda: fit_pi(v[:n_fit], x_fit, n_operators=n_ops), repeats)
-    t_fit_asym = _median_time(
+    t_fit = median_time(lambda: fit_pi(v[:n_fit], x_fit, n_operators=n_ops), repeats)
+    t_fit_asym = median_time(
         lambda: fit_pi(v[:n_fit], x_fit, n_operators=n_ops, model="asymmetric"), 1
     )
 

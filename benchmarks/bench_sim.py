@@ -105,7 +105,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -115,6 +114,7 @@ import numba
 import numpy as np
 
 import control
+from _timing import median_time
 from piezodob.control.basic import InverseFeedforward
 from piezodob.hysteresis import fit_pi
 from piezodob.hysteresis.boucwen import BoucWenHysteresis, bw_advance, bw_position
@@ -128,15 +128,6 @@ from piezodob.sim.fast import piezo_loop
 
 TS = 1e-3
 N_SUB = 10
-
-
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def _build_case() -> dict:
@@ -285,11 +276,11 @@ def main() -> None:
 
     n_ticks = round(duration / TS)
     engine = _run(case, duration).params["engine"]
-    t_ours = _median_time(lambda: _run(case, duration), repeats)
+    t_ours = median_time(lambda: _run(case, duration), repeats)
 
     pc_ticks = round(pc_duration / TS)
     _run_python_control(case, 10)  # warm-up: JIT of plant_rhs, first-call paths
-    t_pc = _median_time(lambda: _run_python_control(case, pc_ticks), pc_repeats)
+    t_pc = median_time(lambda: _run_python_control(case, pc_ticks), pc_repeats)
     pc = _run_python_control(case, pc_ticks)
     ours = _run(case, pc_duration, sensor=Sensor.ideal())
     ns = case["plant"].n_state

@@ -249,7 +249,7 @@ def test_result_export_round_trip(tmp_path) -> None:
     data = np.genfromtxt(res.to_csv(tmp_path / "r.csv"), delimiter=",", names=True,
                          skip_header=1)
     np.testing.assert_array_equal(data["y"], res.y)
-    assert list(tmp_path.iterdir())  # no temporary files left behind
+    # no temporary files left behind
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.npz"]
     fig = res.plot()
     assert len(fig.axes) == 3

@@ -201,6 +201,12 @@ class ControlAffinePlant:
 
     def _fb(self, t: float, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = self.n_coords
+        if self.fb_kernel is not None:  # one kernel call fills both f and b
+            Xc = np.ascontiguousarray(Xs, dtype=np.float64)
+            f_out = np.empty(m)
+            b_out = np.empty((m, m))
+            self.fb_kernel(Xc[0], Xc[1], self.params, f_out, b_out)
+            return f_out, b_out
         f = np.asarray(self.f(t, Xs), dtype=np.float64)
         if f.shape != (m,):
             raise ParameterError(
@@ -310,22 +316,13 @@ class ControlAffinePlant:
         return out
 
 
-def _kernel_f(kernel: Callable[..., None], p: np.ndarray, m: int, t: float, Xs: np.ndarray
-              ) -> np.ndarray:
+def _kernel_part(kernel: Callable[..., None], p: np.ndarray, m: int, which: int, t: float,
+                 Xs: np.ndarray) -> np.ndarray:
+    """``f`` (``which = 0``) or ``b`` (``which = 1``) from a kernel filling both."""
     Xs = np.ascontiguousarray(Xs, dtype=np.float64)
-    f_out = np.empty(m)
-    b_out = np.empty((m, m))
-    kernel(Xs[0], Xs[1], p, f_out, b_out)
-    return f_out
-
-
-def _kernel_b(kernel: Callable[..., None], p: np.ndarray, m: int, t: float, Xs: np.ndarray
-              ) -> np.ndarray:
-    Xs = np.ascontiguousarray(Xs, dtype=np.float64)
-    f_out = np.empty(m)
-    b_out = np.empty((m, m))
-    kernel(Xs[0], Xs[1], p, f_out, b_out)
-    return b_out
+    out = (np.empty(m), np.empty((m, m)))
+    kernel(Xs[0], Xs[1], p, *out)
+    return out[which]
 
 
 def _kernel_plant(kernel: Callable[..., None], params: np.ndarray, m: int
@@ -334,7 +331,7 @@ def _kernel_plant(kernel: Callable[..., None], params: np.ndarray, m: int
     p.setflags(write=False)  # one read-only array shared by f, b and the plant
     return ControlAffinePlant(
         n_coords=m, order=2,
-        f=partial(_kernel_f, kernel, p, m), b=partial(_kernel_b, kernel, p, m),
+        f=partial(_kernel_part, kernel, p, m, 0), b=partial(_kernel_part, kernel, p, m, 1),
         fb_kernel=kernel, params=p,
     )
 
