@@ -253,3 +253,21 @@ def test_result_export_round_trip(tmp_path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.npz"]
     fig = res.plot()
     assert len(fig.axes) == 3
+
+
+def test_lumped_disturbance_is_what_the_nominal_model_misses() -> None:
+    # Open loop at a constant voltage with no creep: once settled the actuator force
+    # k X_s equals k x, so with u = k X_s the lumped d of eq. 31 is the external force.
+    plant = PiezoActuator(creep=None)
+    kw = {"sensor": Sensor.ideal(), "dac": DAC.ideal()}
+    res = simulate(plant, OpenLoop([40.0]), Constant([0.0]), 0.3,
+                   force=SwitchedForce(3.0, 0.1), **kw)
+    d = res.lumped_disturbance(res.actuator_force)
+    np.testing.assert_array_equal(d, res.external_force)
+    assert d[150] == 3.0 and d[50] == 0.0
+    # a controller force 1 N above the actuator's shows up as +1 N of disturbance
+    np.testing.assert_allclose(res.lumped_disturbance(res.actuator_force + 1.0) - d, 1.0)
+    with pytest.raises(ValueError, match="u_force"):
+        res.lumped_disturbance()
+    with pytest.raises(ValueError, match="shape"):
+        res.lumped_disturbance(np.zeros(3))

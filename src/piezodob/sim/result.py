@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from piezodob._io import atomic_write
+from piezodob.errors import DataError
 
 __all__ = ["SimulationResult"]
 
@@ -77,6 +78,43 @@ class SimulationResult:
     def error(self) -> np.ndarray:
         """True tracking error ``x - x_d``."""
         return self.x - self.reference
+
+    def lumped_disturbance(self, control_force: np.ndarray | None = None) -> np.ndarray:
+        """True lumped disturbance ``d`` of the paper's eq. 31 at each tick [N].
+
+        The controller's nominal model is ``m x'' + c x' + k x = u - d``; the truth is
+        ``m x'' + c x' + k x = k X_s - f_ext`` (same ``m, c, k``), so
+
+            ``d = u - k X_s + f_ext``
+
+        collects the hysteresis-compensation error, creep, the external force and the
+        reaction of an unmodelled mode, exactly as a disturbance observer should see it.
+
+        Parameters
+        ----------
+        control_force : array_like, optional
+            The controller's force ``u`` per tick [N]; default the controller's
+            ``"u_force"`` signal.
+
+        Raises
+        ------
+        DataError
+            If no force is given and the controller exposes no ``"u_force"``, or the
+            length differs from the run's.
+        """
+        if control_force is None:
+            if "u_force" not in self.signals:
+                raise DataError(
+                    "lumped_disturbance needs the controller's force: pass control_force "
+                    f"or use a controller exposing 'u_force' (signals: {sorted(self.signals)})"
+                )
+            control_force = self.signals["u_force"]
+        u = np.asarray(control_force, dtype=np.float64)
+        if u.shape != self.actuator_force.shape:
+            raise DataError(
+                f"control_force must have shape {self.actuator_force.shape}, got {u.shape}"
+            )
+        return u - self.actuator_force + self.external_force
 
     def truncated(self, n: int) -> SimulationResult:
         """The first ``n`` ticks (used to keep the partial result of a diverged run)."""
