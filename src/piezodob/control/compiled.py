@@ -17,11 +17,14 @@ from piezodob.control.basic import (
     linear_feedback_step,
     open_loop_step,
 )
+from piezodob.control.piezo_smc import KIND_PIEZO_SMC, piezo_smc_step
 
 __all__ = ["COMPILED_KINDS", "controller_step"]
 
 #: kind codes the compiled loop knows
-COMPILED_KINDS = frozenset({KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD})
+COMPILED_KINDS = frozenset(
+    {KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD, KIND_PIEZO_SMC}
+)
 
 
 @numba.njit(cache=True)
@@ -36,3 +39,5 @@ def controller_step(
         linear_feedback_step(p, s, k, y, ref, oracle, u_out, sig)
     elif kind == KIND_INVERSE_FEEDFORWARD:
         inverse_feedforward_step(p, s, k, y, ref, oracle, u_out, sig)
+    elif kind == KIND_PIEZO_SMC:
+        piezo_smc_step(p, s, k, y, ref, oracle, u_out, sig)

@@ -38,6 +38,7 @@ __all__ = [
     "packed_length",
     "play",
     "play_kernel",
+    "state_map",
 ]
 
 
@@ -198,3 +199,18 @@ def packed_chain_step(x: float, z: np.ndarray, q: np.ndarray) -> float:
 def packed_length(q: np.ndarray) -> int:
     """Length of the packed chain that starts at ``q[0]``."""
     return 5 + 2 * int(q[2]) + 2 * int(q[3]) + 2 * int(q[4])
+
+
+@numba.njit(cache=True)
+def state_map(w: np.ndarray, z: np.ndarray, shift: float, out: np.ndarray) -> None:
+    """Compiled Kuhnen state map ``out_i = W_i z_i + sum_{j>i} w_j z_j + shift``
+    (forward play states to the inverse model's; see ``pi.kuhnen_state_map``)."""
+    n = w.shape[0]
+    tail = 0.0
+    for i in range(n - 1, -1, -1):
+        out[i] = tail + shift  # sum_{j>i} w_j z_j
+        tail += w[i] * z[i]
+    partial = 0.0
+    for i in range(n):
+        partial += w[i]
+        out[i] += partial * z[i]
