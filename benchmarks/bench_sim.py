@@ -54,6 +54,10 @@ max_abs_difference_v
 compare_window_s
     The compared window ``[0, T)`` [s].  The force switches on at 25 s, so it is
     zero there (its evaluation still runs in both).
+affine_control_steps_per_s
+    Ticks per second of ``simulate`` on the XY stage (``xy_stage()``, compiled engine,
+    ``LinearFeedback(kp=2e5, ki=2e7, n_coords=2)``, constant reference, no disturbance,
+    ideal sensor and DAC), 10 s of simulated time, end to end, median of repeats.
 targets
     ``{"control_steps_per_s": 5e5, "python_control_ratio": 100}``.
 
@@ -115,14 +119,15 @@ import numpy as np
 
 import control
 from _timing import median_time
-from piezodob.control.basic import InverseFeedforward
+from piezodob.control.basic import InverseFeedforward, LinearFeedback
 from piezodob.hysteresis import fit_pi
 from piezodob.hysteresis.boucwen import BoucWenHysteresis, bw_advance, bw_position
 from piezodob.hysteresis.creep import CREEP_HEADER
 from piezodob.hysteresis.signals import decreasing_triangle
 from piezodob.plants.forces import SwitchedForce, force_eval
+from piezodob.plants.general import xy_stage
 from piezodob.plants.piezo import PiezoActuator
-from piezodob.sim import DAC, MultiSine, Sensor, simulate
+from piezodob.sim import DAC, Constant, MultiSine, Sensor, simulate
 from piezodob.sim.components import quantize
 from piezodob.sim.fast import piezo_loop
 
@@ -288,6 +293,12 @@ def main() -> None:
     # the state at t_{k+1} holds v_k
     dv = np.max(np.abs(ours.v[:-1] - pc.states[ns + 1, 1:]))
 
+    xy_ctrl = LinearFeedback(kp=2e5, ki=2e7, Ts=TS, n_coords=2)
+    xy_run = lambda: simulate(xy_stage(), xy_ctrl, Constant([100e-6, 150e-6]), 10.0,  # noqa: E731
+                              Ts=TS, n_sub=N_SUB, engine="compiled")
+    xy_run()  # first call: cache load or compilation
+    affine_rate = round(10.0 / TS) / median_time(xy_run, repeats)
+
     rate = n_ticks / t_ours
     pc_rate = pc_ticks / t_pc
     print(
@@ -310,6 +321,7 @@ def main() -> None:
                 "max_abs_difference_um": float(dx) * 1e6,
                 "max_abs_difference_v": float(dv),
                 "compare_window_s": pc_duration,
+                "affine_control_steps_per_s": affine_rate,
                 "targets": {"control_steps_per_s": 5e5, "python_control_ratio": 100},
             },
             indent=2,

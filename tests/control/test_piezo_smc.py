@@ -17,7 +17,7 @@ from piezodob.hysteresis import (
 )
 from piezodob.plants import SwitchedForce
 from piezodob.plants.piezo import PiezoActuator
-from piezodob.sim import Constant, MultiSine, simulate
+from piezodob.sim import Constant, MultiSine, Sensor, simulate
 
 M, C, K, TS = 2.0, 3000.0, 70000.0, 1e-3
 LINEAR = PrandtlIshlinskii([0.0], [3.0e-6])  # x = 3 um/V, exactly invertible
@@ -143,8 +143,8 @@ def test_positive_external_force_is_estimated_positive_and_rejected(identified) 
     d_tilde = np.max(np.abs(dh[after] - d_true[after]))
     assert d_tilde < 0.05
     # rejected: on the surface e = S / lambda and m S' = -eta1 S - d_tilde, so the static
-    # error is at most d_tilde / (eta1 lambda), plus the sensor (quantization 5.3 nm)
-    bound = d_tilde / (1100.0 * 150.0) + 3 * 5.3e-9
+    # error is at most d_tilde / (eta1 lambda), plus the sensor (3 quantization steps)
+    bound = d_tilde / (1100.0 * 150.0) + 3 * Sensor().lsb
     assert np.sqrt(np.mean(res.error[after] ** 2)) < bound
 
 

@@ -13,7 +13,7 @@ from typing import ClassVar
 import numba
 import numpy as np
 
-from piezodob._validation import as_finite_1d, check_finite, check_nonnegative
+from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.play import pack_chain, packed_chain_step
@@ -85,18 +85,23 @@ def linear_feedback_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
 ) -> None:
-    """``u = u0 + g r + kp e + ki Ts sum(e)``, ``e = r - y`` (forward-Euler integral)."""
-    e = ref[0, 0] - y[0]
-    s[0] += p[4] * e
-    u_out[0] = p[0] + p[1] * ref[0, 0] + p[2] * e + p[3] * s[0]
-    sig[0] = e
+    """``u = u0 + g r + kp e + ki Ts sum(e)``, ``e = r - y`` (forward-Euler integral),
+    for each coordinate ``i < len(s)`` (within the sizes of ``y``, ``ref`` and ``u_out``)."""
+    n = min(s.shape[0], y.shape[0], ref.shape[1], u_out.shape[0])
+    for i in range(n):
+        e = ref[0, i] - y[i]
+        s[i] += p[4] * e
+        u_out[i] = p[0] + p[1] * ref[0, i] + p[2] * e + p[3] * s[i]
+        sig[i] = e
 
 
 @dataclass(frozen=True)
 class LinearFeedback:
     """Linear PI feedback with a static feedforward, for tests of the loop.
 
-    ``u_k = u0 + g_ff r_k + kp e_k + ki Ts sum_{j<=k} e_j``, ``e = r - y``.
+    ``u_k = u0 + g_ff r_k + kp e_k + ki Ts sum_{j<=k} e_j``, ``e = r - y``, applied to
+    each of the first ``n_coords`` coordinates independently (same gains; command ``i``
+    from measurement ``i`` and reference ``i``).
 
     Parameters
     ----------
@@ -108,6 +113,9 @@ class LinearFeedback:
         Sampling period the integral uses [s].
     u0, g_ff : float, default 0
         Constant and reference feedforward.
+    n_coords : int, default 1
+        Number of coordinates controlled.  Signals: ``"error"`` for one coordinate,
+        ``"error_0"``, ``"error_1"``, ... for several.
     """
 
     kp: float
@@ -115,6 +123,7 @@ class LinearFeedback:
     Ts: float = 1e-3
     u0: float = 0.0
     g_ff: float = 0.0
+    n_coords: int = 1
 
     kind: ClassVar[int] = KIND_LINEAR_FEEDBACK
     signal_names: ClassVar[tuple[str, ...]] = ("error",)
@@ -128,14 +137,18 @@ class LinearFeedback:
             raise ParameterError(f"Ts must be > 0, got {self.Ts!r}")
         object.__setattr__(self, "u0", check_finite("u0", self.u0))
         object.__setattr__(self, "g_ff", check_finite("g_ff", self.g_ff))
+        object.__setattr__(self, "n_coords", check_int("n_coords", self.n_coords, minimum=1))
+        if self.n_coords > 1:  # per-instance names shadow the one-coordinate class default
+            object.__setattr__(self, "signal_names",
+                               tuple(f"error_{i}" for i in range(self.n_coords)))
 
     def params(self) -> np.ndarray:
         """``[u0, g_ff, kp, ki, Ts]``."""
         return np.array([self.u0, self.g_ff, self.kp, self.ki, self.Ts])
 
     def initial_state(self) -> np.ndarray:
-        """``[sum of Ts * e]``, zero."""
-        return np.zeros(1)
+        """``[sum of Ts * e]`` per coordinate, zero."""
+        return np.zeros(self.n_coords)
 
     def step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,

@@ -31,6 +31,14 @@ Both kernels have the signature ``kernel(X, Xd, p, f_out, b_out)`` (position and
 velocity ``(m,)``, float64 parameter array ``p``, outputs ``f_out`` ``(m,)`` and
 ``b_out`` ``(m, m)`` filled in place), are time invariant, and are the code the plant's
 Python ``f``/``b`` call, so a compiled loop gets the same numbers.
+
+Compiled loop
+-------------
+:attr:`ControlAffinePlant.kind` is the code under which the compiled simulation loop
+(:mod:`piezodob.sim.fast_affine`) calls a built-in kernel: ``AFFINE_KIND_TWO_LINK``
+(:func:`two_link_fb`), ``AFFINE_KIND_XY_STAGE`` (:func:`xy_stage_fb`), and
+``AFFINE_KIND_PYTHON`` (``-1``) for every other plant (a Python ``f``/``b`` or a
+kernel of one's own), which then runs on the Python path.
 """
 
 from __future__ import annotations
@@ -54,6 +62,9 @@ from piezodob._validation import (
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 
 __all__ = [
+    "AFFINE_KIND_PYTHON",
+    "AFFINE_KIND_TWO_LINK",
+    "AFFINE_KIND_XY_STAGE",
     "TL_FV1",
     "TL_FV2",
     "TL_G",
@@ -156,6 +167,22 @@ class ControlAffinePlant:
                 p = p.copy()
                 p.setflags(write=False)
             object.__setattr__(self, "params", p)
+
+    @property
+    def kind(self) -> int:
+        """Kind code of :attr:`fb_kernel` for the compiled loop (module docstring).
+
+        ``AFFINE_KIND_TWO_LINK`` or ``AFFINE_KIND_XY_STAGE`` when ``fb_kernel`` is that
+        built-in kernel, ``n_coords == 2`` and ``params`` has the kernel's length;
+        otherwise ``AFFINE_KIND_PYTHON``. Always ``AFFINE_KIND_PYTHON`` for a subclass
+        (it may override :meth:`rhs`, which the compiled loop would bypass).
+        """
+        if type(self) is not ControlAffinePlant or self.n_coords != 2 or self.params is None:
+            return AFFINE_KIND_PYTHON
+        for kernel, code, n_params in _BUILTIN_KERNELS:
+            if self.fb_kernel is kernel and self.params.size == n_params:
+                return code
+        return AFFINE_KIND_PYTHON
 
     @property
     def state_size(self) -> int:
@@ -636,3 +663,15 @@ def xy_stage(
     """
     params = XYStageParams(m=m, c=c, k=k, coupling=coupling)
     return _kernel_plant(xy_stage_fb, params.as_array(), 2)
+
+
+# --- kind codes of the built-in kernels (compiled loop) --------------------------------
+AFFINE_KIND_PYTHON = -1  #: no built-in kernel: the plant runs on the Python path
+AFFINE_KIND_TWO_LINK = 0  #: ``fb_kernel`` is :func:`two_link_fb`
+AFFINE_KIND_XY_STAGE = 1  #: ``fb_kernel`` is :func:`xy_stage_fb`
+
+#: (kernel, kind code, length of its parameter array) of the built-in kernels
+_BUILTIN_KERNELS = (
+    (two_link_fb, AFFINE_KIND_TWO_LINK, TL_N_PARAMS),
+    (xy_stage_fb, AFFINE_KIND_XY_STAGE, XY_N_PARAMS),
+)

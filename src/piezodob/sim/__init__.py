@@ -3,7 +3,7 @@ DAC models), its compiled fast path, and :class:`SimulationResult`."""
 
 from piezodob.sim.components import DAC, Sensor
 from piezodob.sim.loop import SimulationDivergedError, simulate
-from piezodob.sim.reference import Constant, MultiSine, Reference
+from piezodob.sim.reference import Constant, MultiSine, Reference, Sampled
 from piezodob.sim.result import SimulationResult
 
 __all__ = [
@@ -11,6 +11,7 @@ __all__ = [
     "Constant",
     "MultiSine",
     "Reference",
+    "Sampled",
     "Sensor",
     "SimulationDivergedError",
     "SimulationResult",

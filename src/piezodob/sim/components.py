@@ -61,14 +61,14 @@ class Sensor:
     bits : int or None, default 16
         ADC resolution; ``None`` for no quantization.
     lo, hi : float
-        ADC range [m]; default -10…340 µm (a P-615 closed-loop range of 350 µm),
-        so 16 bits give a 5.3 nm step.
+        ADC range [m]; default -50…400 µm, covering the whole open-loop travel of
+        the default stage (-38…383 µm over -20…120 V), so 16 bits give a 6.9 nm step.
     """
 
     noise_rms: float = 1e-9
     bits: int | None = 16
-    lo: float = -10e-6
-    hi: float = 340e-6
+    lo: float = -50e-6
+    hi: float = 400e-6
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "noise_rms", check_nonnegative("noise_rms", self.noise_rms))

@@ -36,11 +36,28 @@ Recorded per tick: ``x, xdot`` at ``t_k`` (before the period's integration),
 stops with :class:`SimulationDivergedError` as soon as the state or the command is
 not finite; the error carries the time, the state and the partial result.
 
-Two implementations of these semantics exist: a compiled one (piezo actuator,
-built-in controllers and forces; :mod:`piezodob.sim.fast`) and a Python one
-that accepts any plant of :mod:`piezodob.plants` and any controller with the
-:class:`~piezodob.control.base.Controller` interface.  ``engine="auto"``
-picks the compiled one whenever it can; the two agree to rounding (tested).
+General control-affine plants (:class:`~piezodob.plants.general.ControlAffinePlant`)
+follow the same steps without hysteresis or creep: every coordinate is sampled
+(noise, ADC) and commanded (DAC) separately, the flat state ``[X, ..., X^(n-1)]`` is
+integrated with the same RK4 sub-steps, and the oracle is ``[state, d(t_k)]``.  The
+disturbance ``d(t)`` (a Python callable) is evaluated once, before the run, at every
+time the loop needs it -- the tick times ``t_k`` and the RK4 stage times
+``t_k + j dt + {0, dt/2, dt}`` (``dt = Ts / n_sub``), in loop order -- and both
+implementations below use those values; ``d(t_k)`` is recorded as
+``external_force``.
+
+Two implementations of these semantics exist: compiled ones and a Python one that
+accepts any plant of :mod:`piezodob.plants` and any controller with the
+:class:`~piezodob.control.base.Controller` interface.  The compiled ones need a
+built-in controller (``kind`` in
+:data:`~piezodob.control.compiled.COMPILED_KINDS`) and either the piezo actuator
+with its built-in forces (:mod:`piezodob.sim.fast`) or a ``ControlAffinePlant``
+whose ``fb_kernel`` is a built-in kernel, ``two_link_fb`` or ``xy_stage_fb``
+(``plant.kind != AFFINE_KIND_PYTHON``, e.g. from ``two_link_manipulator()`` or
+``xy_stage()``; :mod:`piezodob.sim.fast_affine`).  ``engine="auto"`` picks the
+compiled one whenever it can, ``engine="compiled"`` raises
+:class:`~piezodob.errors.ParameterError` when it cannot, and
+``result.params["engine"]`` says which ran; the two agree to rounding (tested).
 """
 
 from __future__ import annotations
@@ -59,10 +76,11 @@ from piezodob.control.compiled import COMPILED_KINDS
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.boucwen import bw_advance, bw_position
 from piezodob.plants.forces import Force, NoForce, force_eval
-from piezodob.plants.general import ControlAffinePlant
+from piezodob.plants.general import AFFINE_KIND_PYTHON, ControlAffinePlant
 from piezodob.plants.piezo import PZ_C2, PZ_HAS2, PZ_K, PZ_K2, PiezoActuator, piezo_rhs
 from piezodob.sim.components import DAC, Sensor, quantize
 from piezodob.sim.fast import piezo_loop
+from piezodob.sim.fast_affine import affine_loop, disturbance_times
 from piezodob.sim.reference import Reference
 from piezodob.sim.result import SimulationResult
 
@@ -154,7 +172,8 @@ def simulate(
         ``DAC.ideal()`` for general plants.
     force : Force or callable, optional
         Piezo: the external force (:mod:`piezodob.plants.forces`). General
-        plant: ``d(t) -> (m,)`` array, the disturbance of eq. 3.
+        plant: ``d(t) -> (m,)`` array (or scalar), the disturbance of eq. 3, called
+        before the run at every tick and RK4 stage time (module docstring).
     delay : bool, default False
         One sample of computation delay.
     seed : int, default 0
@@ -195,11 +214,8 @@ def simulate(
         return _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
                                delay, seed, float(check_finite("v0", v0)), engine)
     if isinstance(plant, ControlAffinePlant):
-        if engine == "compiled":
-            raise ParameterError("engine='compiled' supports the piezo actuator only; "
-                                 "use engine='python' or 'auto' for a ControlAffinePlant")
         return _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
-                                delay, seed, v0)
+                                delay, seed, v0, engine)
     raise PiezodobTypeError(
         f"plant must be a PiezoActuator or a ControlAffinePlant, got {type(plant).__name__}"
     )
@@ -267,15 +283,6 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     return _finish(result, done, s)
 
 
-def _rk4(rhs: Callable[[float, np.ndarray], np.ndarray], t: float, s: np.ndarray,
-         h: float) -> np.ndarray:
-    k1 = rhs(t, s)
-    k2 = rhs(t + 0.5 * h, s + 0.5 * h * k1)
-    k3 = rhs(t + 0.5 * h, s + 0.5 * h * k2)
-    k4 = rhs(t + h, s + h * k3)
-    return s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
 def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, cstate,
                    delay, v0, s, hv, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_force, o_fext,
                    o_sig) -> int:
@@ -340,8 +347,43 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
     return N
 
 
+def _disturbance(plant: ControlAffinePlant, force: Callable[[float], np.ndarray] | None,
+                 n_ticks: int, Ts: float, n_sub: int) -> np.ndarray:
+    """``d`` at every time the loop needs (:func:`~piezodob.sim.fast_affine.disturbance_times`,
+    called in loop order, with Python floats): shape ``(N, n_sub, 3, m)``; a scalar
+    value is applied to every coordinate.  No disturbance: one zero row
+    ``(1, n_sub, 3, m)``, which both loops use for every period."""
+    m = plant.n_coords
+    if force is None:
+        return np.zeros((1, n_sub, 3, m))
+    times = disturbance_times(n_ticks, Ts, n_sub)
+    flat = times.ravel().tolist()
+    out = np.empty((len(flat), m))
+    chunk = 1 << 16
+    for lo in range(0, len(flat), chunk):
+        vals = [force(tt) for tt in flat[lo : lo + chunk]]
+        try:
+            a = np.asarray(vals, dtype=np.float64)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape[1:] not in ((), (m,)):  # mixed or bad shapes: check each
+            a = np.array([plant._vector("d", v) for v in vals])
+        out[lo : lo + len(vals)] = a if a.ndim == 2 else a[:, None]
+    return out.reshape(*times.shape, m)
+
+
+def _rk4_affine(plant: ControlAffinePlant, t: float, s: np.ndarray, h: float, u: np.ndarray,
+                d: np.ndarray) -> np.ndarray:
+    """One classical RK4 step; ``d`` the disturbance at ``t + (0, h/2, h)``."""
+    k1 = plant.rhs(t, s, u, d[0])
+    k2 = plant.rhs(t + 0.5 * h, s + 0.5 * h * k1, u, d[1])
+    k3 = plant.rhs(t + 0.5 * h, s + 0.5 * h * k2, u, d[1])
+    k4 = plant.rhs(t + h, s + h * k3, u, d[2])
+    return s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
 def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed,
-                     v0) -> SimulationResult:
+                     v0, engine) -> SimulationResult:
     m, order = plant.n_coords, plant.order
     sensor = Sensor.ideal() if sensor is None else sensor
     dac = DAC.ideal() if dac is None else dac
@@ -350,54 +392,37 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
                              f"{(order + 1, m)}, got {ref.shape[1:]}")
     if force is not None and not callable(force):
         raise PiezodobTypeError("force of a general plant must be a callable d(t) -> (m,) array")
-    zero = np.zeros(m)
-
-    def dist(tt: float) -> np.ndarray:
-        return zero if force is None else np.asarray(force(tt), dtype=np.float64)
-
+    plant_kind = plant.kind
+    ctrl_ok = controller.kind in COMPILED_KINDS and controller.kind != KIND_PYTHON
+    if engine == "compiled" and plant_kind == AFFINE_KIND_PYTHON:
+        raise ParameterError(
+            "engine='compiled' needs a ControlAffinePlant with a built-in fb_kernel "
+            "(two_link_fb or xy_stage_fb, e.g. from two_link_manipulator() or xy_stage()); "
+            "this plant has kind AFFINE_KIND_PYTHON: use engine='python' or 'auto'")
+    if engine == "compiled" and not ctrl_ok:
+        raise ParameterError(f"engine='compiled' needs a built-in controller; "
+                             f"{type(controller).__name__} has kind {controller.kind}")
+    use_compiled = plant_kind != AFFINE_KIND_PYTHON and ctrl_ok and engine != "python"
     N = t.size
+    # d(t) at the tick and RK4 stage times, once, shared by both paths
+    dist = _disturbance(plant, force, N, Ts, n_sub)
     noise = _noise(seed, N, (m,), sensor.noise_rms)
     sp = sensor.array()
     dp = dac.array(-math.inf, math.inf)
     s = np.zeros(order * m)
-    v_pending = np.broadcast_to(np.asarray(v0, dtype=np.float64), (m,)).copy()
+    v_init = np.broadcast_to(np.asarray(v0, dtype=np.float64), (m,)).copy()
     shape = (N,) if m == 1 else (N, m)
     o = {n: np.zeros((N, m)) for n in ("x", "xdot", "y", "u", "v", "f")}
     sig = np.zeros((N, len(controller.signal_names)))
     cstate = controller.initial_state()
-    y = np.empty(m)
-    u = np.empty(m)
-    oracle = np.full(order * m + m, np.nan)
-    dt = Ts / n_sub
-    done = N
-    for k in range(N):
-        tk = k * Ts
-        if not np.all(np.isfinite(s)):
-            done = k
-            break
-        for i in range(m):
-            y[i] = quantize(s[i] + noise[k, i], sp)
-        d_k = dist(tk)
-        if controller.uses_oracle:
-            oracle[: order * m] = s
-            oracle[order * m :] = d_k
-        controller.step(cstate, k, y, ref[k], oracle, u, sig[k])
-        if not np.all(np.isfinite(u)):
-            done = k
-            break
-        v_cmd = np.array([quantize(ui, dp) for ui in u])
-        if delay:
-            v_app, v_pending = v_pending, v_cmd
-        else:
-            v_app = v_cmd
-        o["x"][k], o["xdot"][k], o["y"][k], o["u"][k], o["v"][k], o["f"][k] = (
-            s[:m], s[m : 2 * m] if order > 1 else zero, y, u, v_app, d_k)
-
-        def rhs(tt: float, ss: np.ndarray, v_app: np.ndarray = v_app) -> np.ndarray:
-            return plant.rhs(tt, ss, v_app, dist(tt))
-
-        for j in range(n_sub):
-            s = _rk4(rhs, tk + j * dt, s, dt)
+    if use_compiled:
+        done = affine_loop(N, Ts, n_sub, plant_kind, plant.params, sp, dp, noise, dist, ref,
+                           controller.kind, controller.params(), cstate, delay, v_init, s,
+                           controller.uses_oracle, o["x"], o["xdot"], o["y"], o["u"],
+                           o["v"], o["f"], sig)
+    else:
+        done, s = _affine_loop_py(plant, controller, cstate, N, Ts, n_sub, sp, dp, noise,
+                                  dist, ref, delay, v_init, s, o, sig)
     result = SimulationResult(
         t=t, reference=ref[:, 0, :].reshape(shape).copy(),
         **{n: o[n].reshape(shape) for n in ("x", "xdot", "y", "u", "v")},
@@ -405,7 +430,44 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
         signals={n: sig[:, i] for i, n in enumerate(controller.signal_names)},
         params={"plant": _describe(plant), "controller": _describe(controller),
                 "sensor": _describe(sensor), "dac": _describe(dac), "Ts": Ts, "n_sub": n_sub,
-                "delay": delay, "engine": "python"},
+                "delay": delay, "engine": "compiled" if use_compiled else "python"},
         seed=seed, version=piezodob.__version__,
     )
     return _finish(result, done, s)
+
+
+def _affine_loop_py(plant, controller, cstate, N, Ts, n_sub, sp, dp, noise, dist, ref, delay,
+                    v_init, s, o, sig) -> tuple[int, np.ndarray]:
+    """The Python path of the affine loop (same steps as ``fast_affine.affine_loop``);
+    returns the ticks completed and the final state."""
+    m, order = plant.n_coords, plant.order
+    zero = np.zeros(m)
+    y = np.empty(m)
+    u = np.zeros(m)
+    oracle = np.full(order * m + m, np.nan)
+    v_pending = v_init
+    dt = Ts / n_sub
+    for k in range(N):
+        tk = k * Ts
+        if not np.all(np.isfinite(s)):
+            return k, s
+        for i in range(m):
+            y[i] = quantize(s[i] + noise[k, i], sp)
+        d_row = dist[min(k, dist.shape[0] - 1)]
+        d_k = d_row[0, 0]
+        if controller.uses_oracle:
+            oracle[: order * m] = s
+            oracle[order * m :] = d_k
+        controller.step(cstate, k, y, ref[k], oracle, u, sig[k])
+        if not np.all(np.isfinite(u)):
+            return k, s
+        v_cmd = np.array([quantize(ui, dp) for ui in u])
+        if delay:
+            v_app, v_pending = v_pending, v_cmd
+        else:
+            v_app = v_cmd
+        o["x"][k], o["xdot"][k], o["y"][k], o["u"][k], o["v"][k], o["f"][k] = (
+            s[:m], s[m : 2 * m] if order > 1 else zero, y, u, v_app, d_k)
+        for j in range(n_sub):
+            s = _rk4_affine(plant, tk + j * dt, s, dt, v_app, d_row[j])
+    return N, s

@@ -9,7 +9,7 @@ import numpy as np
 from piezodob._validation import as_finite_1d, check_finite
 from piezodob.errors import ParameterError
 
-__all__ = ["Constant", "MultiSine", "Reference"]
+__all__ = ["Constant", "MultiSine", "Reference", "Sampled"]
 
 
 class Reference:
@@ -107,4 +107,42 @@ class Constant(Reference):
         """``(N, order + 1, n_coords)``."""
         out = np.zeros((np.size(t), self.order + 1, self.value.size))
         out[:, 0, :] = self.value
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Sampled(Reference):
+    """A reference given by its samples at the tick times ``k Ts`` (one coordinate).
+
+    Derivatives are second-order central differences (``numpy.gradient``); past the
+    last sample the last value is held.
+
+    Parameters
+    ----------
+    values : array_like, shape (N,)
+        ``x_d(k Ts)`` [m].
+    Ts : float
+        Sampling period [s].
+    """
+
+    values: np.ndarray
+    Ts: float = 1e-3
+
+    def __post_init__(self) -> None:
+        v = as_finite_1d("values", self.values, min_length=2, error=ParameterError)
+        object.__setattr__(self, "values", v)
+        ts = check_finite("Ts", self.Ts)
+        if ts <= 0:
+            raise ParameterError(f"Ts must be > 0, got {ts!r}")
+        object.__setattr__(self, "Ts", ts)
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """``(N, 3, 1)``: value, velocity, acceleration at the ticks nearest ``t``."""
+        idx = np.minimum(np.rint(np.asarray(t) / self.Ts).astype(int), self.values.size - 1)
+        v1 = np.gradient(self.values, self.Ts)
+        v2 = np.gradient(v1, self.Ts)
+        out = np.empty((idx.size, 3, 1))
+        out[:, 0, 0] = self.values[idx]
+        out[:, 1, 0] = v1[idx]
+        out[:, 2, 0] = v2[idx]
         return out
