@@ -2,9 +2,34 @@
 
 Knows nothing of the simulator: a controller sees sampled measurements and the
 reference, one tick at a time (:mod:`piezodob.control.base`).
+
+Piezo actuator: :class:`PiezoSMC` (``smc``, ``dob-smc``, ``mdob-smc``),
+:class:`InverseFeedforward` (``ff``), :class:`PIDFeedforward` (``pid-ff``),
+:class:`ADRCFeedforward` (``adrc-ff``).  General control-affine plants:
+:class:`GeneralSMC` and :func:`smc`, :func:`dob_smc`, :func:`modified_dob_smc`.
 """
 
 from piezodob.control.base import KIND_PYTHON, Controller
+from piezodob.control.baselines import ADRCFeedforward, PIDFeedforward
 from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
+from piezodob.control.general import GeneralSMC, dob_smc, modified_dob_smc, smc
+from piezodob.control.piezo_smc import PiezoSMC
+from piezodob.control.velocity import FilteredDifference, LevantDifferentiator, ModelObserver
 
-__all__ = ["KIND_PYTHON", "Controller", "InverseFeedforward", "LinearFeedback", "OpenLoop"]
+__all__ = [
+    "KIND_PYTHON",
+    "ADRCFeedforward",
+    "Controller",
+    "FilteredDifference",
+    "GeneralSMC",
+    "InverseFeedforward",
+    "LevantDifferentiator",
+    "LinearFeedback",
+    "ModelObserver",
+    "OpenLoop",
+    "PIDFeedforward",
+    "PiezoSMC",
+    "dob_smc",
+    "modified_dob_smc",
+    "smc",
+]

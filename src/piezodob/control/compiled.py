@@ -9,6 +9,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from piezodob.control.baselines import KIND_ADRC_FF, KIND_PID_FF, adrc_ff_step, pid_ff_step
 from piezodob.control.basic import (
     KIND_INVERSE_FEEDFORWARD,
     KIND_LINEAR_FEEDBACK,
@@ -23,7 +24,8 @@ __all__ = ["COMPILED_KINDS", "controller_step"]
 
 #: kind codes the compiled loop knows
 COMPILED_KINDS = frozenset(
-    {KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD, KIND_PIEZO_SMC}
+    {KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD, KIND_PIEZO_SMC,
+     KIND_PID_FF, KIND_ADRC_FF}
 )
 
 
@@ -41,3 +43,7 @@ def controller_step(
         inverse_feedforward_step(p, s, k, y, ref, oracle, u_out, sig)
     elif kind == KIND_PIEZO_SMC:
         piezo_smc_step(p, s, k, y, ref, oracle, u_out, sig)
+    elif kind == KIND_PID_FF:
+        pid_ff_step(p, s, k, y, ref, oracle, u_out, sig)
+    elif kind == KIND_ADRC_FF:
+        adrc_ff_step(p, s, k, y, ref, oracle, u_out, sig)
