@@ -58,6 +58,12 @@ affine_control_steps_per_s
     Ticks per second of ``simulate`` on the XY stage (``xy_stage()``, compiled engine,
     ``LinearFeedback(kp=2e5, ki=2e7, n_coords=2)``, constant reference, no disturbance,
     ideal sensor and DAC), 10 s of simulated time, end to end, median of repeats.
+controllers
+    Per built-in piezo controller (``ff``, ``pid-ff``, ``smc``, ``dob-smc``,
+    ``mdob-smc``, ``adrc-ff``, as the scenarios build them):
+    ``closed_loop_steps_per_s`` of the same closed loop (20 s, 2 s with --quick),
+    and ``step_us``, the controller's own step cost in microseconds, measured by a
+    compiled loop calling it 2e5 times on a synthetic measurement (target < 5 us).
 targets
     ``{"control_steps_per_s": 5e5, "python_control_ratio": 100}``.
 
@@ -108,6 +114,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -120,6 +127,8 @@ import numpy as np
 import control
 from _timing import median_time
 from piezodob.control.basic import InverseFeedforward, LinearFeedback
+from piezodob.control.compiled import controller_step
+from piezodob.experiments.registry import CONTROLLERS, build_controller
 from piezodob.hysteresis import fit_pi
 from piezodob.hysteresis.boucwen import BoucWenHysteresis, bw_advance, bw_position
 from piezodob.hysteresis.creep import CREEP_HEADER
@@ -144,6 +153,7 @@ def _build_case() -> dict:
         "controller": InverseFeedforward(model, kp=0.5, ki=200.0, Ts=TS),
         "reference": MultiSine(150e-6, [120e-6], [3.0]),
         "force": SwitchedForce(2.0, 25.0, 50.0, rise_time=0.1),
+        "model": model,
     }
 
 
@@ -258,6 +268,40 @@ def _run_python_control(case: dict, n_ticks: int) -> control.TimeResponseData:
     return control.input_output_response(sys_pc, T, U, x0)
 
 
+@numba.njit(cache=True)
+def _step_loop(kind: int, p: np.ndarray, s: np.ndarray, n: int, ref: np.ndarray,
+               y_amp: float, u: np.ndarray, sig: np.ndarray) -> float:
+    """``n`` controller ticks on a synthetic measurement; the controller's own cost."""
+    y = np.empty(1)
+    oracle = np.full(3, np.nan)
+    acc = 0.0
+    for k in range(n):
+        y[0] = ref[0, 0] + y_amp * math.sin(1e-3 * k)
+        controller_step(kind, p, s, k, y, ref, oracle, u, sig)
+        acc += u[0]
+    return acc
+
+
+def _controller_costs(case: dict, duration: float, repeats: int) -> dict[str, dict]:
+    """Per built-in piezo controller: closed-loop control steps/s and the step cost [us]."""
+    out = {}
+    ref = np.array([[150e-6], [0.0], [0.0]])
+    n_steps = 200_000
+    for name in CONTROLLERS:
+        ctrl = build_controller(name, case["model"], Ts=TS)
+        run = lambda ctrl=ctrl: simulate(case["plant"], ctrl, case["reference"], duration,  # noqa: E731
+                                         force=case["force"], Ts=TS, n_sub=N_SUB)
+        run()
+        t_loop = median_time(run, repeats)
+        args = (ctrl.kind, ctrl.params(), ctrl.initial_state(), n_steps, ref, 1e-6,
+                np.empty(1), np.empty(len(ctrl.signal_names)))
+        _step_loop(*args)
+        t_step = median_time(lambda args=args: _step_loop(*args), repeats)
+        out[name] = {"closed_loop_steps_per_s": round(duration / TS) / t_loop,
+                     "step_us": 1e6 * t_step / n_steps}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
@@ -322,7 +366,9 @@ def main() -> None:
                 "max_abs_difference_v": float(dv),
                 "compare_window_s": pc_duration,
                 "affine_control_steps_per_s": affine_rate,
-                "targets": {"control_steps_per_s": 5e5, "python_control_ratio": 100},
+                "controllers": _controller_costs(case, 2.0 if args.quick else 20.0, repeats),
+                "targets": {"control_steps_per_s": 5e5, "python_control_ratio": 100,
+                            "controller_step_us": 5.0},
             },
             indent=2,
         )
