@@ -271,3 +271,24 @@ def test_lumped_disturbance_is_what_the_nominal_model_misses() -> None:
         res.lumped_disturbance()
     with pytest.raises(ValueError, match="shape"):
         res.lumped_disturbance(np.zeros(3))
+
+
+def test_pi_truth_replaces_bouc_wen() -> None:
+    # held voltages, 0.6 s each: the slow pole (23.8 1/s) settles to e^-14, so the
+    # position at the end of each hold is the PI truth's static output
+    from piezodob.hysteresis import PrandtlIshlinskii
+
+    truth = PrandtlIshlinskii([0.0, 5.0, 20.0], [2.5e-6, 0.6e-6, 0.3e-6], offset=1e-6)
+    levels = np.array([0.0, 80.0, 30.0, 60.0, 10.0])
+    v = np.repeat(levels, 600)
+    plant = PiezoActuator(creep=None, pi_truth=truth)
+    kw = {"sensor": Sensor.ideal(), "dac": DAC.ideal()}
+    fast = simulate(plant, OpenLoop(v), Constant([0.0]), v.size * 1e-3, **kw)
+    slow = simulate(plant, OpenLoop(v), Constant([0.0]), v.size * 1e-3, engine="python", **kw)
+    np.testing.assert_array_equal(fast.x, slow.x)
+    ends = np.arange(1, levels.size + 1) * 600 - 1
+    expected = truth.apply(levels, state=truth.apply([0.0], return_state=True)[1])
+    slow_pole = (3000.0 - np.sqrt(3000.0**2 - 4 * 2.0 * 70000.0)) / (2 * 2.0)  # 23.8 1/s
+    step = np.max(np.abs(np.diff(expected)))
+    np.testing.assert_allclose(fast.x[ends], expected, rtol=0,
+                               atol=2 * step * np.exp(-slow_pole * 0.6))

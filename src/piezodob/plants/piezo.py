@@ -45,8 +45,10 @@ import numpy as np
 
 from piezodob._validation import check_positive
 from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.boucwen import BoucWenParams, bw_advance, bw_position
 from piezodob.hysteresis.creep import CREEP_HEADER, CreepParams
+from piezodob.hysteresis.play import pack_chain, packed_chain_step
 from piezodob.plants.forces import force_eval
 
 __all__ = [
@@ -65,6 +67,7 @@ __all__ = [
     "piezo_mech",
     "piezo_rhs",
     "static_positions",
+    "truth_advance",
 ]
 
 PZ_M, PZ_C, PZ_K, PZ_HAS2, PZ_M2, PZ_C2, PZ_K2, PZ_NCREEP = range(8)
@@ -120,6 +123,11 @@ class PiezoActuator:
         Creep after the hysteresis; ``None`` for none.
     second_mode : SecondMode or None
         Optional unmodelled payload mode (default none).
+    pi_truth : PlayHysteresis or None
+        If given, the true hysteresis ``x_h(v)`` is this PI model instead of the
+        Bouc–Wen one (whose ``v_min``/``v_max`` still set the amplifier range): with
+        the identified model here, its inverse is exact, which isolates the
+        hysteresis-model residual in an error budget.
     """
 
     m: float = 2.0
@@ -128,6 +136,7 @@ class PiezoActuator:
     hysteresis: BoucWenParams = field(default_factory=BoucWenParams)
     creep: CreepParams | None = field(default_factory=CreepParams)
     second_mode: SecondMode | None = None
+    pi_truth: PlayHysteresis | None = None
 
     def __post_init__(self) -> None:
         for name in ("m", "c", "k"):
@@ -139,6 +148,11 @@ class PiezoActuator:
         if self.creep is not None and not isinstance(self.creep, CreepParams):
             raise PiezodobTypeError(
                 f"creep must be a CreepParams or None, got {type(self.creep).__name__}"
+            )
+        if self.pi_truth is not None and not isinstance(self.pi_truth, PlayHysteresis):
+            raise PiezodobTypeError(
+                f"pi_truth must be a PI hysteresis model or None, got "
+                f"{type(self.pi_truth).__name__}"
             )
         if self.second_mode is not None and not isinstance(self.second_mode, SecondMode):
             raise PiezodobTypeError(
@@ -191,6 +205,25 @@ class PiezoActuator:
         """Parameter array of the Bouc–Wen truth."""
         return self.hysteresis.as_array()
 
+    def truth_packed(self) -> np.ndarray:
+        """Packed chain of ``pi_truth`` (empty: the Bouc–Wen truth is used)."""
+        if self.pi_truth is None:
+            return np.zeros(0)
+        return pack_chain(self.pi_truth.chain_arrays())
+
+    def truth_state(self, v0: float = 0.0, h0: float = 0.0) -> np.ndarray:
+        """Hysteresis memory of the truth at rest at ``v0``: ``[h, PI play states...]``
+        (``h`` is the Bouc–Wen state, the plays are those of ``pi_truth`` if any)."""
+        if self.pi_truth is None:
+            return np.array([float(h0)])
+        _, z = self.pi_truth.apply([float(v0)], return_state=True)
+        return np.concatenate([[float(h0)], z])
+
+    def _x_h_rest(self, v0: float, h0: float) -> float:
+        if self.pi_truth is None:
+            return float(bw_position(float(v0), float(h0), self.bw_array()))
+        return float(self.pi_truth.apply([float(v0)])[0])
+
     # ---- initial conditions -------------------------------------------------------------
     def rest_state(self, v0: float = 0.0, h0: float = 0.0) -> tuple[np.ndarray, float]:
         """Continuous state and Bouc–Wen state of the actuator at rest at voltage ``v0``.
@@ -203,7 +236,7 @@ class PiezoActuator:
                 f"v0 must be within the amplifier range [{self.v_min}, {self.v_max}] V, "
                 f"got {v0!r}"
             )
-        x_h = float(bw_position(float(v0), float(h0), self.bw_array()))
+        x_h = self._x_h_rest(v0, h0)
         s = np.zeros(self.n_state)
         s[4:] = x_h
         s[0] = s[2] = self.static_position(x_h, s)
@@ -216,6 +249,18 @@ class PiezoActuator:
     def advance_hysteresis(self, h: float, v_prev: float, v_new: float) -> float:
         """Bouc–Wen state after the voltage jumps from ``v_prev`` to ``v_new``."""
         return float(bw_advance(h, v_prev, v_new, self.bw_array()))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def truth_advance(hv: np.ndarray, v_prev: float, v_new: float, bwp: np.ndarray,
+                  tq: np.ndarray) -> float:
+    """Advance the true hysteresis along the jump ``v_prev -> v_new`` (in place on
+    ``hv``, see :meth:`PiezoActuator.truth_state`) and return ``x_h(v_new)``."""
+    if tq.shape[0] > 0:
+        return packed_chain_step(v_new, hv[1:], tq)
+    h = bw_advance(hv[0], v_prev, v_new, bwp)
+    hv[0] = h
+    return bw_position(v_new, h, bwp)
 
 
 @numba.njit(cache=True, error_model="numpy")

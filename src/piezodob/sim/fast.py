@@ -12,7 +12,6 @@ import numba
 import numpy as np
 
 from piezodob.control.compiled import controller_step
-from piezodob.hysteresis.boucwen import bw_advance, bw_position
 from piezodob.plants.forces import force_eval
 from piezodob.plants.piezo import (
     PZ_C,
@@ -26,6 +25,7 @@ from piezodob.plants.piezo import (
     creep_decay_table,
     piezo_mech,
     static_positions,
+    truth_advance,
 )
 from piezodob.sim.components import quantize
 
@@ -81,18 +81,18 @@ def _period_piezo(t, dt, n_sub, s, xs, m, c, k, has2, m2, c2, k2, ftab):
 
 @numba.njit(cache=True, error_model="numpy")
 def piezo_loop(
-    n_ticks, Ts, n_sub, pp, bwp, ftab, sensor_p, dac_p, noise, ref, kind, cpar, cstate,
+    n_ticks, Ts, n_sub, pp, bwp, tq, ftab, sensor_p, dac_p, noise, ref, kind, cpar, cstate,
     delay, v_init, s, hv, oracle_on,
     o_x, o_xd, o_y, o_u, o_v, o_force, o_fext, o_sig,
 ):
     """Run ``n_ticks`` ticks; returns the number of ticks completed (``< n_ticks``
-    if the state or the command became non-finite).  ``s`` and ``hv[0]`` end as
+    if the state or the command became non-finite).  ``s`` and ``hv`` (true
+    hysteresis memory, ``PiezoActuator.truth_state``) end as
     the plant state at the last completed tick's end; outputs are written per tick.
     """
     y = np.empty(1)
     u = np.empty(1)
     oracle = np.full(3, np.nan)
-    h = hv[0]
     v_prev = v_init
     v_pending = v_init
     dt = Ts / n_sub
@@ -109,7 +109,6 @@ def piezo_loop(
         t = k * Ts
         x1 = s[0]
         if not (math.isfinite(x1) and math.isfinite(s[1])):
-            hv[0] = h
             return k
         # --- t_k: sample (noise, then ADC), then the controller
         y[0] = quantize(x1 + noise[k], sensor_p)
@@ -122,7 +121,6 @@ def piezo_loop(
             oracle[2] = f_ext
         controller_step(kind, cpar, cstate, k, y, ref[k], oracle, u, o_sig[k])
         if not math.isfinite(u[0]):
-            hv[0] = h
             return k
         v_cmd = quantize(u[0], dac_p)
         if delay:
@@ -131,8 +129,7 @@ def piezo_loop(
         else:
             v_app = v_cmd
         # --- t_k^+: the held voltage jumps; the hysteresis follows it exactly
-        h = bw_advance(h, v_prev, v_app, bwp)
-        x_h = bw_position(v_app, h, bwp)
+        x_h = truth_advance(hv, v_prev, v_app, bwp, tq)
         o_x[k] = x1
         o_xd[k] = s[1]
         o_y[k] = y[0]
@@ -146,5 +143,4 @@ def piezo_loop(
         _period_piezo(t, dt, n_sub, s, xs, m, c, kk, has2, m2, c2, k2, ftab)
         creep_advance(x_h, s, e)
         v_prev = v_app
-    hv[0] = h
     return n_ticks

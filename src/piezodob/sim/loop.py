@@ -74,7 +74,6 @@ from piezodob._validation import check_finite, check_int, check_positive
 from piezodob.control.base import KIND_PYTHON, Controller
 from piezodob.control.compiled import COMPILED_KINDS
 from piezodob.errors import ParameterError, PiezodobTypeError
-from piezodob.hysteresis.boucwen import bw_advance, bw_position
 from piezodob.plants.forces import Force, NoForce, force_eval
 from piezodob.plants.general import AFFINE_KIND_PYTHON, ControlAffinePlant
 from piezodob.plants.piezo import PZ_C2, PZ_HAS2, PZ_K, PZ_K2, PiezoActuator, piezo_rhs
@@ -255,14 +254,15 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     N = t.size
     noise = _noise(seed, N, (), sensor.noise_rms)
     s, h = plant.rest_state(v0)
-    pp, bwp, ftab = plant.params_array(), plant.bw_array(), force.table()
+    pp, bwp, tq, ftab = (plant.params_array(), plant.bw_array(), plant.truth_packed(),
+                         force.table())
     sp, dp = sensor.array(), dac.array(plant.v_min, plant.v_max)
     out = {n: np.zeros(N) for n in ("x", "xdot", "y", "u", "v", "actuator_force",
                                     "external_force")}
     sig = np.zeros((N, len(controller.signal_names)))
     cstate = controller.initial_state()
-    hv = np.array([h])
-    args = (N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref)
+    hv = plant.truth_state(v0, h)
+    args = (N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, ref)
     tail = (delay, v0, s, hv, controller.uses_oracle, out["x"], out["xdot"], out["y"],
             out["u"], out["v"], out["actuator_force"], out["external_force"], sig)
     if use_compiled:
@@ -283,7 +283,7 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     return _finish(result, done, s)
 
 
-def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, cstate,
+def _piezo_loop_py(N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, ref, controller, cstate,
                    delay, v0, s, hv, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_force, o_fext,
                    o_sig) -> int:
     """The Python path of the piezo loop (same steps as ``fast.piezo_loop``)."""
@@ -291,12 +291,12 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
         creep_advance,
         creep_decay_table,
         static_positions,
+        truth_advance,
     )
 
     y = np.empty(1)
     u = np.empty(1)
     oracle = np.full(3, np.nan)
-    h = hv[0]
     v_prev = v_pending = v0
     dt = Ts / n_sub
     e = creep_decay_table(pp, dt, n_sub)
@@ -306,7 +306,6 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
         tk = k * Ts
         x1 = s[0]
         if not (math.isfinite(x1) and math.isfinite(s[1])):
-            hv[0] = h
             return k
         y[0] = quantize(x1 + noise[k], sp)
         f_ext = force_eval(ftab, tk, x1, s[1])
@@ -316,15 +315,13 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
             oracle[:] = (x1, s[1], f_ext)
         controller.step(cstate, k, y, ref[k], oracle, u, o_sig[k])
         if not math.isfinite(u[0]):
-            hv[0] = h
             return k
         v_cmd = quantize(u[0], dp)
         if delay:
             v_app, v_pending = v_pending, v_cmd
         else:
             v_app = v_cmd
-        h = bw_advance(h, v_prev, v_app, bwp)
-        x_h = bw_position(v_app, h, bwp)
+        x_h = truth_advance(hv, v_prev, v_app, bwp, tq)
         o_x[k], o_xd[k], o_y[k], o_u[k], o_v[k] = x1, s[1], y[0], u[0], v_app
         # mechanics by RK4 at the static positions of the stage times; creep exact
         static_positions(x_h, s, pp, e, xs)
@@ -343,7 +340,6 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, ftab, sp, dp, noise, ref, controller, 
         s[:4] = mech
         creep_advance(x_h, s, e)
         v_prev = v_app
-    hv[0] = h
     return N
 
 
