@@ -60,9 +60,11 @@ from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.control.velocity import (
     N_VEL_PARAMS,
     N_VEL_STATE,
+    VEL_ORACLE,
     FilteredDifference,
     LevantDifferentiator,
     ModelObserver,
+    OracleVelocity,
     velocity_step,
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -77,8 +79,9 @@ _SMC, _DOB, _MDOB = 0, 1, 2
 
 # parameter layout
 (P_MODE, P_M, P_C, P_K, P_LAM, P_ETA1, P_ETA2, P_PHI, P_L, P_GAMMA, P_TS, P_K_ON,
- P_VMIN, P_VMAX, P_VEL_KIND, P_N_OPS, P_SHIFT, P_I_FWD, P_I_INV, P_I_W, P_AW) = range(21)
-P_VEL = 21
+ P_VMIN, P_VMAX, P_VEL_KIND, P_N_OPS, P_SHIFT, P_I_FWD, P_I_INV, P_I_W, P_AW,
+ P_PREVIEW) = range(22)
+P_VEL = 22
 P_HEAD = P_VEL + N_VEL_PARAMS
 # state layout
 S_Z, S_UEFF, S_DHAT, S_ACTIVE = range(4)
@@ -100,10 +103,18 @@ def piezo_smc_step(
     L = p[P_L]
     n = int(p[P_N_OPS])
     yk = y[0]
-    v_hat = velocity_step(int(p[P_VEL_KIND]), p[P_VEL:P_HEAD], s[S_VEL:S_ZF], yk,
-                          s[S_UEFF] - s[S_DHAT])
-    e = yk - ref[0, 0]
-    ed = v_hat - ref[1, 0]
+    vel_kind = int(p[P_VEL_KIND])
+    if vel_kind == VEL_ORACLE:
+        v_hat = oracle[1]
+    else:
+        v_hat = velocity_step(vel_kind, p[P_VEL:P_HEAD], s[S_VEL:S_ZF], yk,
+                              s[S_UEFF] - s[S_DHAT])
+    # reference previewed by tau (Taylor): compensates the hold's half-period delay
+    tau = p[P_PREVIEW]
+    xd = ref[0, 0] + tau * (ref[1, 0] + 0.5 * tau * ref[2, 0])
+    vd = ref[1, 0] + tau * ref[2, 0]
+    e = yk - xd
+    ed = v_hat - vd
     S = ed + lam * e
     observe = mode != _SMC and k >= int(p[P_K_ON])
     pv = -L * m * v_hat
@@ -186,9 +197,14 @@ class PiezoSMC:
     anti_windup : bool
         Feed the observer the force really commanded after clamping (default
         True); False feeds it the unclamped law output (for comparison only).
-    velocity : FilteredDifference, LevantDifferentiator or ModelObserver
+    velocity : FilteredDifference, LevantDifferentiator, ModelObserver or OracleVelocity
         Velocity estimator; default ``FilteredDifference(50)`` (chosen by
         measurement: ``python benchmarks/tune_piezo_smc.py``, see ``docs/theory.md``).
+        ``OracleVelocity`` (true velocity) is for error budgets only.
+    preview : float
+        Reference preview ``tau`` [s], >= 0: the law tracks ``x_d(t_k + tau)``
+        (second-order Taylor from the reference's derivatives).  ``Ts / 2`` offsets
+        the zero-order hold's average delay; default 0 (the paper's law).
     """
 
     model: PlayHysteresis
@@ -207,9 +223,9 @@ class PiezoSMC:
     v_min: float = -20.0
     v_max: float = 120.0
     anti_windup: bool = True
-    velocity: FilteredDifference | LevantDifferentiator | ModelObserver = field(
-        default_factory=lambda: FilteredDifference(50.0)
-    )
+    velocity: FilteredDifference | LevantDifferentiator | ModelObserver | OracleVelocity = (
+        field(default_factory=lambda: FilteredDifference(50.0)))
+    preview: float = 0.0
 
     kind: ClassVar[int] = KIND_PIEZO_SMC
     signal_names: ClassVar[tuple[str, ...]] = ("S", "d_hat", "u_force", "v_hat")
@@ -236,11 +252,14 @@ class PiezoSMC:
                 f"needs 0 < L*Ts < 1 (its pole 1 - L*Ts in (0, 1)), i.e. L < {1 / self.Ts:g}"
             )
         if not isinstance(self.velocity, FilteredDifference | LevantDifferentiator
-                          | ModelObserver):
+                          | ModelObserver | OracleVelocity):
             raise PiezodobTypeError(
-                "velocity must be a FilteredDifference, LevantDifferentiator or "
-                f"ModelObserver, got {type(self.velocity).__name__}"
+                "velocity must be a FilteredDifference, LevantDifferentiator, ModelObserver "
+                f"or OracleVelocity, got {type(self.velocity).__name__}"
             )
+        object.__setattr__(self, "preview", check_nonnegative("preview", self.preview))
+        # the true velocity comes through the oracle input: declare it
+        object.__setattr__(self, "uses_oracle", isinstance(self.velocity, OracleVelocity))
         object.__setattr__(self, "_p", self._build_params())
 
     def _build_params(self) -> np.ndarray:
@@ -263,6 +282,7 @@ class PiezoSMC:
         head[P_VEL:P_HEAD] = vel_q
         head[P_N_OPS] = n
         head[P_AW] = 1.0 if self.anti_windup else 0.0
+        head[P_PREVIEW] = self.preview
         head[P_SHIFT] = shift
         head[P_I_FWD] = P_HEAD
         head[P_I_INV] = P_HEAD + fwd.size

@@ -12,6 +12,8 @@ fixed-size parameter vector (8 slots) and state vector (4 slots):
     ``z0 += Ts (-l1 sqrt(L) |z0 - y|^(1/2) sgn(z0 - y) + z1)``,
     ``z1 += Ts (-l0 L sgn(z0 - y))``, ``v = z1``; exact for ``|x''| <= L`` without
     noise; with noise of size ``eps`` its accuracy is ``O(sqrt(L eps))``.
+``OracleVelocity()``  (kind 3)
+    The true velocity, for verification and error budgets only.
 ``ModelObserver(bandwidth)``  (kind 2)
     A current-estimator Luenberger observer on the known linear model
     ``m x'' + c x' + k x = u - d_hat`` discretized exactly for the held input
@@ -38,11 +40,12 @@ __all__ = [
     "FilteredDifference",
     "LevantDifferentiator",
     "ModelObserver",
+    "OracleVelocity",
     "VelocityEstimator",
     "velocity_step",
 ]
 
-VEL_FILTERED, VEL_LEVANT, VEL_MODEL = 0, 1, 2
+VEL_FILTERED, VEL_LEVANT, VEL_MODEL, VEL_ORACLE = 0, 1, 2, 3
 N_VEL_PARAMS = 8
 N_VEL_STATE = 4
 
@@ -115,7 +118,17 @@ class ModelObserver:
         return VEL_MODEL, q
 
 
-VelocityEstimator = FilteredDifference | LevantDifferentiator | ModelObserver
+@dataclass(frozen=True)
+class OracleVelocity:
+    """The true velocity (verification and error budgets only: a real controller
+    cannot have it).  A controller using it declares ``uses_oracle``."""
+
+    def arrays(self, m: float, c: float, k: float, Ts: float) -> tuple[int, np.ndarray]:
+        """Kind code (the controller reads the oracle itself)."""
+        return VEL_ORACLE, np.zeros(N_VEL_PARAMS)
+
+
+VelocityEstimator = FilteredDifference | LevantDifferentiator | ModelObserver | OracleVelocity
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -1,0 +1,186 @@
+"""The ``piezodob`` command: parses, calls experiments/report, prints.
+
+Exit codes: 0 success, 2 bad input or usage (one line on stderr, no traceback unless
+``--debug``), 1 internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+class UsageError(ValueError):
+    """Bad command-line usage."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse exits 2 itself; keep one line
+        raise UsageError(f"{self.prog}: {message}")
+
+
+class _Progress:
+    """A one-line progress display on stderr, only when it is a terminal."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled and sys.stderr.isatty()
+        self.t0 = time.monotonic()
+
+    def __call__(self, msg: str) -> None:
+        if self.enabled:
+            sys.stderr.write(f"\r[{time.monotonic() - self.t0:6.1f} s] {msg:<60}")
+            sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\r" + " " * 72 + "\r")
+            sys.stderr.flush()
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="piezodob", description="Precision motion control of piezo "
+                "micropositioners: reproduce the reference paper's experiments.")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    r = sub.add_parser("reproduce", help="run every scenario; write metrics, traces, "
+                       "figures and an HTML report")
+    r.add_argument("--out", default="piezodob-out", help="output directory "
+                   "(default ./piezodob-out)")
+    r.add_argument("--quick", action="store_true", help="shortened runs (CI, first tries)")
+    s = sub.add_parser("simulate", help="run one scenario (built-in name or TOML file)")
+    s.add_argument("scenario", metavar="NAME_OR_FILE")
+    s.add_argument("--controller", action="append", help="controller to run "
+                   "(repeatable; default: the scenario's list)")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. force.magnitude_n=5")
+    s.add_argument("--out", help="write metrics.json and traces CSV here")
+    s.add_argument("--quick", action="store_true", help="shortened run")
+    s.add_argument("--json", action="store_true", help="print metrics as JSON")
+    i = sub.add_parser("identify", help="identify a PI model from a CSV with columns v, x")
+    i.add_argument("data", metavar="DATA.csv")
+    i.add_argument("--operators", type=int, default=10, help="play operators (default 10)")
+    i.add_argument("--model", choices=("classical", "asymmetric"), default="classical")
+    i.add_argument("--out", help="write the model as JSON here")
+    i.add_argument("--json", action="store_true", help="print the report as JSON")
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+    return p
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from piezodob.experiments.config import builtin_names, load_scenario
+
+    for name in builtin_names():
+        sc = load_scenario(name)
+        print(f"{name:16s} {sc.data.get('title', '')}")
+    return 0
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from piezodob.experiments.csvdata import read_vx_csv
+    from piezodob.experiments.modelio import save_model
+    from piezodob.hysteresis import fit_pi
+
+    if args.operators < 1:
+        raise UsageError(f"--operators must be >= 1, got {args.operators}")
+    v, x, _ = read_vx_csv(args.data)
+    try:
+        fit = fit_pi(v, x, args.operators, model=args.model)
+    except ValueError as exc:
+        raise UsageError(f"{args.data}: {exc}") from None
+    rep = fit.report
+    info = {"model": args.model, "operators": fit.model.n_operators,
+            "rms_error": rep.rms_error, "max_error": rep.max_error,
+            "rms_error_pct": rep.rms_error_pct, "max_error_pct": rep.max_error_pct,
+            "output_range": rep.output_range, "n_samples": rep.n_samples}
+    if args.out:
+        save_model(fit.model, args.out, extra=info)
+        info["written"] = str(args.out)
+    print(json.dumps(info, indent=2) if args.json else f"{args.model} PI, "
+          f"{fit.model.n_operators} operators: {rep}"
+          + (f"\nmodel written to {args.out}" if args.out else ""))
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
+    from piezodob._io import atomic_write
+    from piezodob.experiments.config import apply_overrides, load_scenario
+    from piezodob.experiments.runner import TrackingOutcome, dumps, run_scenario
+    from piezodob.report.html import markdown_table
+
+    sc = load_scenario(args.scenario)
+    if args.set:
+        sc = apply_overrides(sc, args.set)
+    outcome = run_scenario(sc, quick=args.quick, controllers=args.controller,
+                           progress=progress)
+    progress.done()
+    if isinstance(outcome, TrackingOutcome):
+        metrics = {"version": 1, "quick": args.quick,
+                   "scenarios": {sc.name: {"controllers": outcome.metrics}}}
+    else:
+        metrics = {"version": 1, "quick": args.quick,
+                   "scenarios": {sc.name: outcome.metrics}}
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        text = dumps(metrics) + "\n"
+        atomic_write(out / "metrics.json", lambda tmp: Path(tmp).write_text(text))
+        if isinstance(outcome, TrackingOutcome):
+            from piezodob.report.reproduce import _write_traces
+
+            _write_traces(out / f"{sc.name}.csv", outcome)
+    print(dumps(metrics) if args.json else markdown_table(metrics))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace, progress: _Progress) -> int:
+    from piezodob.report.reproduce import reproduce
+
+    metrics = reproduce(args.out, quick=args.quick, progress=progress)
+    progress.done()
+    print(metrics["markdown"])
+    print(f"\nwritten: {Path(args.out) / 'metrics.json'}, {Path(args.out) / 'report.html'}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``piezodob`` console script; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    try:
+        args = _parser().parse_args(argv)
+        progress = _Progress(enabled=not getattr(args, "json", False))
+        if args.command == "scenarios":
+            return _cmd_scenarios(args)
+        if args.command == "identify":
+            return _cmd_identify(args)
+        if args.command == "simulate":
+            return _cmd_simulate(args, progress)
+        return _cmd_reproduce(args, progress)
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    except KeyboardInterrupt:
+        print("piezodob: interrupted; completed outputs are intact", file=sys.stderr)
+        return 130
+    except (ValueError, TypeError, OSError) as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"piezodob: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
+              file=sys.stderr)
+        return 2
+    except Exception as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"piezodob: internal error: {type(exc).__name__}: {exc} (rerun with --debug)",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,277 @@
+"""Scenario files: TOML, validated in one place.
+
+Every problem is reported as a :class:`ScenarioError` (a ``ValueError``) whose
+one-line message names the file, the key (or line) and what is allowed.  Files
+are parsed with :mod:`tomllib` only: nothing in a scenario is ever executed.
+
+Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
+
+    name, kind ("tracking" | "identification"), title, description   strings
+    duration                      s, > 0                 (tracking)
+    controllers                   names, see registry.CONTROLLERS
+    [reference]  offset_um, amplitudes_um (list), omegas (list, rad/s)
+    [force]      magnitude_n, t_on, t_off (default inf), rise_time
+    [observer]   on                s: observer-based controllers start with it off
+    [windows]    name = [from, to] switch times (each skips 0.5 s after its start)
+    [gains]      lam, eta1, eta2, phi, L, gamma (piezo sliding-mode controllers)
+    [model]      operators, kind ("classical" | "asymmetric"), file (model JSON)
+    [bench]      noise_nm, adc_bits, dac_bits, delay, seed, n_sub, Ts
+    [input]      v_min, v_max, cycles, period            (identification)
+    [validation] reversals, rate, seed                   (identification)
+    [quick]      time_scale (tracking: every time above is scaled by it),
+                 cycles, reversals (identification)
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "apply_overrides",
+    "builtin_names",
+    "load_scenario",
+    "parse_scenario",
+]
+
+WINDOW_SKIP = 0.5  # s skipped after every switch (window start, run start)
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override is invalid (one-line message, names file and key)."""
+
+
+_NUM = "number"
+_POS = "number > 0"
+_NONNEG = "number >= 0"
+_INT = "integer >= 1"
+_INT0 = "integer >= 0"
+_BOOL = "boolean"
+_STR = "string"
+_NUMLIST = "list of numbers"
+_STRLIST = "list of strings"
+_PAIR = "[from, to] pair of numbers with from < to"
+
+_TOP = {"name": _STR, "kind": _STR, "title": _STR, "description": _STR, "duration": _POS,
+        "controllers": _STRLIST}
+_SECTIONS: dict[str, dict[str, str]] = {
+    "reference": {"offset_um": _NUM, "amplitudes_um": _NUMLIST, "omegas": _NUMLIST},
+    "force": {"magnitude_n": _NUM, "t_on": _NONNEG, "t_off": _POS, "rise_time": _NONNEG},
+    "observer": {"on": _NONNEG},
+    "gains": {"lam": _POS, "eta1": _POS, "eta2": _NONNEG, "phi": _NONNEG, "L": _POS,
+              "gamma": _POS},
+    "model": {"operators": _INT, "kind": _STR, "file": _STR},
+    "bench": {"noise_nm": _NONNEG, "adc_bits": _INT, "dac_bits": _INT, "delay": _BOOL,
+              "seed": _INT0, "n_sub": _INT, "Ts": _POS},
+    "input": {"v_min": _NUM, "v_max": _NUM, "cycles": _INT, "period": _POS},
+    "validation": {"reversals": _INT, "rate": _POS, "seed": _INT0},
+    "quick": {"time_scale": _POS, "cycles": _INT, "reversals": _INT},
+    "windows": {},  # free names, each a pair
+}
+_KINDS = ("tracking", "identification")
+_MODEL_KINDS = ("classical", "asymmetric")
+
+
+def _is_num(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and not (
+        isinstance(v, float) and math.isnan(v))
+
+
+def _check(where: str, key: str, value: object, rule: str) -> Any:
+    bad = False
+    if rule in (_NUM, _POS, _NONNEG):
+        bad = not _is_num(value) or (rule == _POS and not value > 0) or (
+            rule == _NONNEG and not value >= 0)
+        if not bad and math.isinf(float(value)) and key != "t_off":
+            bad = True
+    elif rule in (_INT, _INT0):
+        bad = not isinstance(value, int) or isinstance(value, bool) or value < (
+            1 if rule == _INT else 0)
+    elif rule == _BOOL:
+        bad = not isinstance(value, bool)
+    elif rule == _STR:
+        bad = not isinstance(value, str) or not value
+    elif rule == _NUMLIST:
+        bad = not isinstance(value, list) or not value or not all(
+            _is_num(x) and math.isfinite(x) for x in value)
+    elif rule == _STRLIST:
+        bad = not isinstance(value, list) or not value or not all(
+            isinstance(x, str) for x in value)
+    elif rule == _PAIR:
+        bad = not (isinstance(value, list) and len(value) == 2 and all(
+            _is_num(x) and math.isfinite(x) for x in value) and value[0] < value[1])
+    if bad:
+        raise ScenarioError(f"{where}: key '{key}': expected a {rule}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: its raw tables and where it came from."""
+
+    data: dict[str, Any]
+    source: str
+
+    @property
+    def name(self) -> str:
+        """Scenario name."""
+        return self.data["name"]
+
+    @property
+    def kind(self) -> str:
+        """``"tracking"`` or ``"identification"``."""
+        return self.data["kind"]
+
+    def section(self, name: str) -> dict[str, Any]:
+        """A table (empty if absent)."""
+        return self.data.get(name, {})
+
+    def timed(self, quick: bool) -> dict[str, Any]:
+        """The data with ``--quick`` applied (times scaled, counts replaced)."""
+        d = copy.deepcopy(self.data)
+        if not quick:
+            return d
+        q = d.get("quick", {})
+        if self.kind == "identification":
+            for key, sec in (("cycles", "input"), ("reversals", "validation")):
+                if key in q:
+                    d.setdefault(sec, {})[key] = q[key]
+            return d
+        s = q.get("time_scale", 1.0)
+        d["duration"] = d["duration"] * s
+        for key in ("t_on", "t_off", "rise_time"):
+            if key in d.get("force", {}):
+                d["force"][key] = d["force"][key] * s
+        if "on" in d.get("observer", {}):
+            d["observer"]["on"] *= s
+        for name, (a, b) in d.get("windows", {}).items():
+            d["windows"][name] = [a * s, b * s]
+        return d
+
+
+def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
+    """Validate parsed TOML ``data`` (``source`` names the file in messages)."""
+    from piezodob.experiments.registry import CONTROLLERS
+
+    for key, value in data.items():
+        if key in _SECTIONS:
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{source}: key '{key}': expected a table [{key}]")
+            for sub, v in value.items():
+                rule = _PAIR if key == "windows" else _SECTIONS[key].get(sub)
+                if rule is None:
+                    raise ScenarioError(
+                        f"{source}: unknown key '{key}.{sub}'; allowed in [{key}]: "
+                        f"{', '.join(sorted(_SECTIONS[key]))}")
+                _check(source, f"{key}.{sub}", v, rule)
+        elif key in _TOP:
+            _check(source, key, value, _TOP[key])
+        else:
+            raise ScenarioError(
+                f"{source}: unknown key '{key}'; allowed: "
+                f"{', '.join(sorted([*_TOP, *_SECTIONS]))}")
+    for key in ("name", "kind"):
+        if key not in data:
+            raise ScenarioError(f"{source}: missing key '{key}'")
+    if data["kind"] not in _KINDS:
+        raise ScenarioError(f"{source}: key 'kind': expected one of {_KINDS}, "
+                            f"got {data['kind']!r}")
+    mk = data.get("model", {}).get("kind")
+    if mk is not None and mk not in _MODEL_KINDS:
+        raise ScenarioError(f"{source}: key 'model.kind': expected one of {_MODEL_KINDS}, "
+                            f"got {mk!r}")
+    if data["kind"] == "tracking":
+        for key in ("duration", "controllers", "reference"):
+            if key not in data:
+                raise ScenarioError(f"{source}: missing key '{key}' (tracking scenario)")
+        ref = data["reference"]
+        for key in ("offset_um", "amplitudes_um", "omegas"):
+            if key not in ref:
+                raise ScenarioError(f"{source}: missing key 'reference.{key}'")
+        if len(ref["amplitudes_um"]) != len(ref["omegas"]):
+            raise ScenarioError(f"{source}: keys 'reference.amplitudes_um' and "
+                                "'reference.omegas' must have the same length")
+        for i, name in enumerate(data["controllers"]):
+            if name not in CONTROLLERS:
+                raise ScenarioError(f"{source}: key 'controllers[{i}]': unknown controller "
+                                    f"{name!r}; known: {', '.join(CONTROLLERS)}")
+        f = data.get("force")
+        if f is not None:
+            for key in ("magnitude_n", "t_on"):
+                if key not in f:
+                    raise ScenarioError(f"{source}: missing key 'force.{key}'")
+            if f.get("t_off", math.inf) <= f["t_on"]:
+                raise ScenarioError(f"{source}: key 'force.t_off' must be > force.t_on")
+    else:
+        inp = data.get("input", {})
+        if inp.get("v_min", -20.0) >= inp.get("v_max", 120.0):
+            raise ScenarioError(f"{source}: key 'input.v_min' must be < input.v_max")
+    return Scenario(data, source)
+
+
+def builtin_names() -> list[str]:
+    """Names of the scenarios shipped with the package."""
+    files = resources.files("piezodob.experiments") / "scenarios"
+    return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_file: str) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path."""
+    path = Path(name_or_file)
+    if name_or_file in builtin_names():
+        res = resources.files("piezodob.experiments") / "scenarios" / f"{name_or_file}.toml"
+        text, source = res.read_text(encoding="utf-8"), f"<built-in {name_or_file}>.toml"
+    elif path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"{name_or_file}: no such scenario file")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{name_or_file}: cannot read: {exc}") from None
+        source = str(path)
+    else:
+        raise ScenarioError(f"unknown scenario {name_or_file!r}; built-in: "
+                            f"{', '.join(builtin_names())} (or give a .toml file)")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    if not data:
+        raise ScenarioError(f"{source}: empty scenario file")
+    return parse_scenario(data, source)
+
+
+def _parse_value(text: str) -> object:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare string
+
+
+def apply_overrides(scenario: Scenario, settings: list[str]) -> Scenario:
+    """Apply ``--set key=value`` overrides (``key`` may be ``section.key``); the result
+    is validated like a file."""
+    data = copy.deepcopy(scenario.data)
+    for item in settings:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ScenarioError(f"--set {item!r}: expected key=value (e.g. force.magnitude_n=5)")
+        value = _parse_value(text.strip())
+        parts = key.strip().split(".")
+        if len(parts) > 2:
+            raise ScenarioError(f"--set {item!r}: key must be 'name' or 'section.name'")
+        if len(parts) == 2:
+            sec = data.setdefault(parts[0], {})
+            if not isinstance(sec, dict):
+                raise ScenarioError(f"--set {item!r}: '{parts[0]}' is not a table")
+            sec[parts[1]] = value
+        else:
+            data[parts[0]] = value
+    return parse_scenario(data, f"{scenario.source} (with --set)")

@@ -1,0 +1,98 @@
+"""The identification experiment (paper Fig. 8) on the simulated bench.
+
+1. The quasi-static decreasing triangle is applied to the true actuator through the
+   sampled loop (DAC, amplifier, sensor noise and ADC); the voltage applied over
+   ``[t_k, t_{k+1})`` is paired with the sample taken at ``t_{k+1}``, the response
+   to it.
+2. ``fit_pi`` identifies the model; the fit report is in % of the output range.
+3. Validation: a different quasi-static input with nested minor loops.
+4. Hysteresis width of the major loop, open loop (voltage to position) and with the
+   inverse compensation (``ff``: desired to measured position), last of two cycles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from piezodob.control.basic import InverseFeedforward, OpenLoop
+from piezodob.experiments.bench import Bench
+from piezodob.experiments.metrics import loop_width_pct
+from piezodob.hysteresis import decreasing_triangle, fit_pi, fit_report, random_quasistatic
+from piezodob.hysteresis.base import PlayHysteresis
+from piezodob.sim import Constant, Sampled, simulate
+
+__all__ = ["IdentificationOutcome", "run_identification"]
+
+DEFAULTS = {"v_min": -20.0, "v_max": 120.0, "cycles": 10, "period": 20.0,
+            "reversals": 20, "rate": 10.0, "val_seed": 1, "operators": 10,
+            "kind": "classical"}
+
+
+@dataclass(frozen=True, eq=False)
+class IdentificationOutcome:
+    """Model, metrics and traces of the identification experiment."""
+
+    model: PlayHysteresis
+    metrics: dict[str, float]
+    traces: dict[str, dict[str, np.ndarray]]
+
+
+def _triangle(lo: float, hi: float, n_half: int, cycles: int) -> np.ndarray:
+    up = np.linspace(lo, hi, n_half + 1)
+    cycle = np.concatenate([up[:-1], up[::-1][:-1]])
+    return np.concatenate([np.tile(cycle, cycles), up[:1]])
+
+
+def _open_loop(bench: Bench, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Applied voltage and the sample that answers it (``v_k`` -> ``y_{k+1}``); the
+    actuator starts at rest at the first voltage."""
+    res = simulate(bench.plant, OpenLoop(v), Constant([0.0]), (v.size + 1) * bench.Ts,
+                   v0=float(v[0]), **bench.kwargs())
+    return res.v[:-1], res.y[1:]
+
+
+def run_identification(data: dict[str, Any], bench: Bench) -> IdentificationOutcome:
+    """Run the experiment described by a (timed) identification scenario."""
+    inp, val, mod = data.get("input", {}), data.get("validation", {}), data.get("model", {})
+    v_min = inp.get("v_min", DEFAULTS["v_min"])
+    v_max = inp.get("v_max", DEFAULTS["v_max"])
+    period = inp.get("period", DEFAULTS["period"])
+    _, v_id = decreasing_triangle(v_min, v_max, inp.get("cycles", DEFAULTS["cycles"]),
+                                  period, bench.Ts)
+    va, ya = _open_loop(bench, v_id)
+    fit = fit_pi(va, ya, mod.get("operators", DEFAULTS["operators"]),
+                 model=mod.get("kind", DEFAULTS["kind"]))
+    rng = np.random.default_rng(val.get("seed", DEFAULTS["val_seed"]))
+    _, v_val = random_quasistatic(v_min, v_max, val.get("reversals", DEFAULTS["reversals"]),
+                                  val.get("rate", DEFAULTS["rate"]), bench.Ts, rng)
+    vv, yv = _open_loop(bench, v_val)
+    val_rep = fit_report(fit.model, vv, yv)
+    # major loops: open loop, and desired -> measured with the inverse compensation
+    n_half = round(period / (2 * bench.Ts))
+    vl, yl = _open_loop(bench, _triangle(v_min, v_max, n_half, 2))
+    width_open = loop_width_pct(vl, yl, n_half)
+    lo, hi = float(np.min(yl)), float(np.max(yl))
+    x_d = _triangle(lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo), n_half, 2)
+    res = simulate(bench.plant, InverseFeedforward(fit.model, Ts=bench.Ts),
+                   Sampled(np.append(x_d, x_d[-1]), bench.Ts), (x_d.size + 1) * bench.Ts,
+                   **bench.kwargs())
+    width_comp = loop_width_pct(x_d, res.y[1:], n_half)
+    metrics = {
+        "fit_rms_pct": fit.report.rms_error_pct,
+        "fit_max_pct": fit.report.max_error_pct,
+        "validation_rms_pct": val_rep.rms_error_pct,
+        "validation_max_pct": val_rep.max_error_pct,
+        "hysteresis_pct_open_loop": width_open,
+        "hysteresis_pct_compensated": width_comp,
+        "output_range_um": fit.report.output_range * 1e6,
+    }
+    traces = {
+        "identification": {"v": va, "y": ya, "model": np.asarray(fit.model.apply(va))},
+        "validation": {"v": vv, "y": yv, "model": np.asarray(fit.model.apply(vv))},
+        "loop_open": {"v": vl, "y": yl},
+        "loop_compensated": {"x_d": x_d, "y": res.y[1:]},
+    }
+    return IdentificationOutcome(fit.model, metrics, traces)

@@ -1,0 +1,103 @@
+"""Identified models as JSON files with a schema version (never pickled)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from piezodob._io import atomic_write
+from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
+from piezodob.hysteresis.base import PlayHysteresis
+
+__all__ = ["MODEL_SCHEMA", "ModelFileError", "load_model", "model_to_dict", "save_model"]
+
+#: schema identifier and version of model files
+MODEL_SCHEMA = "piezodob.model/1"
+
+
+class ModelFileError(ValueError):
+    """A model file is unreadable or invalid (the message names the file and key)."""
+
+
+def model_to_dict(model: PlayHysteresis) -> dict[str, Any]:
+    """JSON-able description of a classical or modified PI model."""
+    d: dict[str, Any] = {"schema": MODEL_SCHEMA, "thresholds": model.thresholds.tolist(),
+                         "weights": model.weights.tolist(), "offset": float(model.offset)}
+    if isinstance(model, ModifiedPI):
+        d["type"] = "modified"
+        d["dz_thresholds"] = model.dz_thresholds.tolist()
+        d["dz_weights"] = model.dz_weights.tolist()
+    elif isinstance(model, PrandtlIshlinskii):
+        d["type"] = "classical"
+    else:
+        raise TypeError(f"cannot save a {type(model).__name__}; classical or modified PI only")
+    return d
+
+
+def save_model(model: PlayHysteresis, path: str | Path, extra: dict | None = None) -> Path:
+    """Write ``model`` (and ``extra`` metadata under ``"fit"``) to ``path`` atomically."""
+    d = model_to_dict(model)
+    if extra:
+        d["fit"] = extra
+
+    def write(tmp: str) -> None:
+        Path(tmp).write_text(json.dumps(d, indent=2) + "\n", encoding="utf-8")
+
+    return atomic_write(path, write)
+
+
+def _floats(path: Path, data: dict, key: str) -> list[float]:
+    v = data.get(key)
+    if not isinstance(v, list) or not v or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+            for x in v):
+        raise ModelFileError(f"{path}: key '{key}': expected a non-empty list of finite "
+                             f"numbers, got {v!r}"[:200])
+    return [float(x) for x in v]
+
+
+def load_model(path: str | Path) -> PlayHysteresis:
+    """Read a model file written by :func:`save_model` (validated; one-line errors)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{p}: cannot read model file: {exc}") from None
+    if not text.strip():
+        raise ModelFileError(f"{p}: empty model file")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(f"{p}: line {exc.lineno}: invalid JSON: {exc.msg}") from None
+    if not isinstance(data, dict):
+        raise ModelFileError(f"{p}: expected a JSON object")
+    if data.get("schema") != MODEL_SCHEMA:
+        raise ModelFileError(f"{p}: key 'schema': expected {MODEL_SCHEMA!r}, "
+                             f"got {data.get('schema')!r}")
+    allowed = {"schema", "type", "thresholds", "weights", "offset", "dz_thresholds",
+               "dz_weights", "fit"}
+    for key in data:
+        if key not in allowed:
+            raise ModelFileError(f"{p}: unknown key '{key}'; allowed: {', '.join(sorted(allowed))}")
+    kind = data.get("type")
+    r, w = _floats(p, data, "thresholds"), _floats(p, data, "weights")
+    off = data.get("offset", 0.0)
+    if not isinstance(off, int | float) or isinstance(off, bool) or not math.isfinite(off):
+        raise ModelFileError(f"{p}: key 'offset': expected a finite number, got {off!r}")
+    try:
+        if kind == "classical":
+            model: PlayHysteresis = PrandtlIshlinskii(r, w, offset=off)
+        elif kind == "modified":
+            model = ModifiedPI(r, w, _floats(p, data, "dz_thresholds"),
+                               _floats(p, data, "dz_weights"), offset=off)
+        else:
+            raise ModelFileError(f"{p}: key 'type': expected 'classical' or 'modified', "
+                                 f"got {kind!r}")
+        model.inverse()
+    except ValueError as exc:
+        if isinstance(exc, ModelFileError):
+            raise
+        raise ModelFileError(f"{p}: {exc}") from None
+    return model

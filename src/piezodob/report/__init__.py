@@ -1,0 +1,1 @@
+"""Report layer: figures (matplotlib, headless) and the self-contained HTML report."""

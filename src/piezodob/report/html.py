@@ -1,0 +1,106 @@
+"""The self-contained HTML report (figures embedded as base64 PNG)."""
+
+from __future__ import annotations
+
+import base64
+import html
+from typing import Any
+
+__all__ = ["budget_table", "markdown_table", "render_report"]
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+    return str(v)
+
+
+def markdown_table(metrics: dict[str, Any]) -> str:
+    """A short Markdown results table (RMS error in µm per scenario and controller)."""
+    scen = [s for s, m in metrics["scenarios"].items() if "controllers" in m]
+    ctrls: list[str] = []
+    for s in scen:
+        for c in metrics["scenarios"][s]["controllers"]:
+            if c not in ctrls:
+                ctrls.append(c)
+    lines = ["| RMS error [µm] | " + " | ".join(ctrls) + " |",
+             "|---|" + "---|" * len(ctrls)]
+    for s in scen:
+        row = metrics["scenarios"][s]["controllers"]
+        lines.append(f"| {s} | " + " | ".join(
+            _fmt(row.get(c, {}).get("rms_error_um")) for c in ctrls) + " |")
+        for w in next(iter(row.values()), {}).get("windows", {}):
+            lines.append(f"| {s} / {w} | " + " | ".join(
+                _fmt(row.get(c, {}).get("windows", {}).get(w, {}).get("rms_error_um"))
+                for c in ctrls) + " |")
+    ident = metrics["scenarios"].get("identification")
+    if ident:
+        lines.append("")
+        lines.append("| identification | fit RMS % | validation RMS % | hysteresis open loop %"
+                     " | compensated % |")
+        lines.append("|---|---|---|---|---|")
+        lines.append(f"| PI model | {_fmt(ident['fit_rms_pct'])} | "
+                     f"{_fmt(ident['validation_rms_pct'])} | "
+                     f"{_fmt(ident['hysteresis_pct_open_loop'])} | "
+                     f"{_fmt(ident['hysteresis_pct_compensated'])} |")
+    return "\n".join(lines)
+
+
+def budget_table(rows: list[dict[str, Any]]) -> str:
+    """Markdown table of an error budget (see ``experiments.budget``)."""
+    wins = list(rows[0]["windows"]) if rows else []
+    head = "| cause removed | how | RMS [µm] | change | " + " | ".join(
+        f"{w} [µm] | change" for w in wins) + " |"
+    lines = [head, "|---|---|---|---|" + "---|---|" * len(wins)]
+    for r in rows:
+        cells = [r["cause"], r["how"], _fmt(r["rms_error_um"]), f"{r['change_pct']:+.0f} %"]
+        for w in wins:
+            cells += [_fmt(r["windows"][w]), f"{r['windows_change_pct'][w]:+.0f} %"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _table_html(md: str) -> str:
+    out = []
+    for block in md.split("\n\n"):
+        rows = [r for r in block.splitlines() if r.strip() and not set(r) <= set("|-")]
+        if not rows:
+            continue
+        out.append("<table>")
+        for i, r in enumerate(rows):
+            cells = [html.escape(c.strip()) for c in r.strip("|").split("|")]
+            tag = "th" if i == 0 else "td"
+            out.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
+        out.append("</table>")
+    return "\n".join(out)
+
+
+def render_report(metrics: dict[str, Any], figures: dict[str, bytes],
+                  sections: list[tuple[str, str]]) -> str:
+    """HTML text: title, the results tables, extra ``(heading, markdown-table)``
+    sections, then every figure (PNG bytes) embedded."""
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        "<title>piezodob reproduction report</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
+        "padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}</style>",
+        "</head><body>",
+        "<h1>piezodob: reproduction of the paper's experiments</h1>",
+        f"<p>piezodob {html.escape(str(metrics.get('version')))}"
+        f"{' (quick mode: shortened runs)' if metrics.get('quick') else ''}. "
+        "Errors are of the true position; whole-run figures skip the first 0.5 s, "
+        "windows skip 0.5 s after each switch.</p>",
+        "<h2>Results</h2>", _table_html(markdown_table(metrics)),
+    ]
+    for heading, md in sections:
+        parts += [f"<h2>{html.escape(heading)}</h2>", _table_html(md)]
+    parts.append("<h2>Figures</h2>")
+    for name, png in figures.items():
+        b64 = base64.b64encode(png).decode("ascii")
+        parts.append(f"<h3>{html.escape(name)}</h3><img alt='{html.escape(name)}' "
+                     f"src='data:image/png;base64,{b64}'>")
+    parts.append("</body></html>")
+    return "\n".join(parts)

@@ -1,0 +1,206 @@
+"""The piezodob command, run for real (quick mode, temporary directories)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from piezodob.cli import main
+from piezodob.hysteresis import BoucWenHysteresis, decreasing_triangle
+
+CONTROLLERS = {"ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff"}
+WINDOWS = {"force-dob-late": {"before_force", "force_no_dob", "force_dob"},
+           "force-dob-on": {"before_force", "during_force", "after_force"}}
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, int]:
+    out = tmp_path_factory.mktemp("reproduce")
+    rc = main(["reproduce", "--quick", "--out", str(out)])
+    return out, json.loads((out / "metrics.json").read_text()), rc
+
+
+def test_reproduce_writes_every_output(quick_run) -> None:
+    out, _, rc = quick_run
+    assert rc == 0
+    names = {p.name for p in (out / "figures").iterdir()}
+    for fig in ("fig08_identification.png", "fig09_sine.png", "fig10_multisine.png",
+                "fig11_control_input.png", "fig12_force_dob_late.png",
+                "fig13_force_dob_on.png", "comparison.png"):
+        assert fig in names
+    traces = {p.name for p in (out / "traces").iterdir()}
+    assert traces == {"sine.csv", "multisine.csv", "force-dob-late.csv", "force-dob-on.csv"}
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 7 and "<img" in html
+    assert "src='http" not in html  # self-contained
+    assert not [p for p in out.rglob("*.tmp")]
+
+
+def test_metrics_schema(quick_run) -> None:
+    _, m, _ = quick_run
+    assert m["version"] == 1 and m["quick"] is True
+    ident = m["scenarios"]["identification"]
+    for key in ("fit_rms_pct", "fit_max_pct", "validation_rms_pct",
+                "hysteresis_pct_open_loop", "hysteresis_pct_compensated"):
+        assert isinstance(ident[key], float)
+    for name in ("sine", "multisine", "force-dob-late", "force-dob-on"):
+        ctrls = m["scenarios"][name]["controllers"]
+        assert set(ctrls) == CONTROLLERS
+        for c in ctrls.values():
+            for key in ("rms_error_um", "max_error_um", "rms_error_pct", "rms_voltage_v",
+                        "chattering_v"):
+                assert isinstance(c[key], float) and c[key] >= 0
+            assert set(c["windows"]) == WINDOWS.get(name, set())
+            for w in c["windows"].values():
+                assert set(w) == {"rms_error_um", "max_error_um"}
+    assert set(m["error_budget"]["scenarios"]) == {"sine", "force-dob-on"}
+
+
+def test_quick_metrics_show_what_the_paper_claims(quick_run) -> None:
+    _, m, _ = quick_run
+    ident = m["scenarios"]["identification"]
+    assert ident["fit_rms_pct"] <= 1.0
+    assert ident["validation_rms_pct"] <= 1.5
+    assert ident["hysteresis_pct_open_loop"] >= 5 * ident["hysteresis_pct_compensated"]
+    late = m["scenarios"]["force-dob-late"]["controllers"]["mdob-smc"]["windows"]
+    assert late["force_dob"]["rms_error_um"] <= late["force_no_dob"]["rms_error_um"] / 5
+    on = m["scenarios"]["force-dob-on"]["controllers"]
+    w = on["mdob-smc"]["windows"]
+    assert w["during_force"]["rms_error_um"] <= 2 * w["before_force"]["rms_error_um"]
+    smc_during = on["smc"]["windows"]["during_force"]["rms_error_um"]
+    assert w["during_force"]["rms_error_um"] * 5 <= smc_during
+
+
+def test_scenarios_lists_builtins(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    for name in ("identification", "sine", "multisine", "force-dob-late", "force-dob-on"):
+        assert name in out
+
+
+def test_console_script_exit_code_on_bad_scenario() -> None:
+    p = subprocess.run([sys.executable, "-m", "piezodob.cli", "simulate", "no-such"],
+                       capture_output=True, text=True, check=False)
+    assert p.returncode == 2
+    assert "unknown scenario 'no-such'" in p.stderr
+    assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def _err(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    return err
+
+
+def test_unknown_controller(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", "sine", "--quick", "--controller", "lqr"]) == 2
+    assert "unknown controller 'lqr'" in _err(capsys)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ('name = "x"\nkind = "tracking"\nduration = = 3\n', "line 3"),
+        ('name = "x"\nkind = "tracking"\nduration = -1.0\n', "key 'duration'"),
+        ('name = "x"\nkind = "tracking"\ncolour = 1\n', "unknown key 'colour'"),
+        ('name = "x"\nkind = "tracking"\nduration = 1.0\ncontrollers = ["smc"]\n',
+         "missing key 'reference'"),
+        ('name = "x"\nkind = "tracking"\nduration = 1.0\ncontrollers = ["smc"]\n'
+         '[reference]\noffset_um = 1\namplitudes_um = [1]\nomegas = ["fast"]\n',
+         "key 'reference.omegas'"),
+        ("", "empty scenario file"),
+    ],
+)
+def test_bad_toml(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str,
+                  match: str) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    assert main(["simulate", str(f), "--quick"]) == 2
+    err = _err(capsys)
+    assert match in err and "bad.toml" in err
+
+
+def test_bad_set_value(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", "sine", "--quick", "--set", "force.magnitude_n=strong"]) == 2
+    assert "force.magnitude_n" in _err(capsys)
+
+
+def test_simulate_with_set_and_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["simulate", "force-dob-on", "--quick", "--controller", "mdob-smc",
+               "--set", "force.magnitude_n=1.5", "--json", "--out", str(tmp_path)])
+    assert rc == 0
+    printed = json.loads(capsys.readouterr().out)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert printed == saved
+    assert set(saved["scenarios"]["force-dob-on"]["controllers"]) == {"mdob-smc"}
+    assert (tmp_path / "force-dob-on.csv").exists()
+
+
+def _write_csv(path: Path, rows: str) -> Path:
+    path.write_text(rows)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        ("", "empty file"),
+        ("t,volts,x\n0,1,2\n", "missing column 'v'"),
+        ("v,x\n0,1\n1,abc\n2,3\n", "line 3, column 'x': not a number"),
+        ("v,x\n0,1\n1,nan\n2,3\n", "line 3, column 'x'"),
+        ("v,x\n0,1\n1\n", "line 3: 1 cells"),
+        ("v,x\n0,1\n1,2\n", "at least 3"),
+        ("v,x\n0,0\n1,1\n2,2\n3,3\n", "no reversal"),
+    ],
+)
+def test_identify_bad_csv(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str,
+                          match: str) -> None:
+    f = _write_csv(tmp_path / "data.csv", content)
+    assert main(["identify", str(f)]) == 2
+    err = _err(capsys)
+    assert match in err and "data.csv" in err
+
+
+def test_identify_writes_model_and_simulate_uses_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _, v = decreasing_triangle(-20.0, 120.0, 4, 2.0, 1e-3)
+    x = BoucWenHysteresis().apply(v)
+    data = np.column_stack([np.arange(v.size) * 1e-3, v, x])
+    csv = tmp_path / "meas.csv"
+    np.savetxt(csv, data, delimiter=",", header="t,v,x", comments="")
+    model = tmp_path / "model.json"
+    assert main(["identify", str(csv), "--operators", "8", "--out", str(model),
+                 "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["operators"] == 8 and report["rms_error_pct"] < 1.0
+    saved = json.loads(model.read_text())
+    assert saved["schema"] == "piezodob.model/1" and saved["type"] == "classical"
+    scen = tmp_path / "mine.toml"
+    scen.write_text('name = "mine"\nkind = "tracking"\nduration = 1.0\n'
+                    'controllers = ["ff"]\n[reference]\noffset_um = 150.0\n'
+                    'amplitudes_um = [100.0]\nomegas = [3.0]\n[model]\nfile = "model.json"\n')
+    assert main(["simulate", str(scen), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["scenarios"]["mine"]["controllers"]["ff"]["rms_error_um"] < 30.0
+
+
+def test_model_file_of_another_schema(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "model.json").write_text(json.dumps({"schema": "piezodob.model/99"}))
+    scen = tmp_path / "mine.toml"
+    scen.write_text('name = "mine"\nkind = "tracking"\nduration = 1.0\n'
+                    'controllers = ["ff"]\n[reference]\noffset_um = 150.0\n'
+                    'amplitudes_um = [100.0]\nomegas = [3.0]\n[model]\nfile = "model.json"\n')
+    assert main(["simulate", str(scen)]) == 2
+    assert "key 'schema'" in _err(capsys)
+
+
+def test_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["frobnicate"]) == 2
+    assert "invalid choice" in _err(capsys)
+    assert main(["identify", "x.csv", "--operators", "0"]) == 2
+    assert "--operators must be >= 1" in _err(capsys)
