@@ -10,7 +10,9 @@ sensor noise, quantization  ideal sensor and DAC (no noise, no ADC/DAC grid)
 hysteresis-model residual   the truth *is* the identified PI model
                             (``PiezoActuator(pi_truth=model)``): exact inverse
 creep                       ``PiezoActuator(creep=None)``
-sampling and hold           a 10x faster loop (``Ts = 0.1 ms``)
+sampling and hold           a 10x faster loop (``Ts = 0.1 ms``), with the bench's
+                            sensor and with an ideal one (compare with the ideal-
+                            sensor row: the faster loop amplifies ADC steps)
 velocity estimation         the true velocity (``OracleVelocity``)
 observer bandwidth          ``L = 100`` instead of 20 (5x)
 ==========================  ===================================================
@@ -53,6 +55,8 @@ def error_budget(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
          replace(bench, plant=replace(bench.plant, pi_truth=model)), {}),
         ("creep", "no creep", replace(bench, plant=replace(bench.plant, creep=None)), {}),
         ("sampling and zero-order hold", "Ts = 0.1 ms", replace(bench, Ts=bench.Ts / 10), {}),
+        ("sampling and hold, ideal sensor", "Ts = 0.1 ms, ideal sensor and DAC",
+         replace(bench, Ts=bench.Ts / 10, sensor=Sensor.ideal(), dac=DAC.ideal()), {}),
         ("velocity estimation", "true velocity", bench, {"velocity": OracleVelocity()}),
         ("observer bandwidth", "L = 100 (5x)", bench, {"L": 100.0}),
         ("(law change) reference preview", "tau = Ts/2", bench, {"preview": bench.Ts / 2}),
