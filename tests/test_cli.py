@@ -76,6 +76,22 @@ def test_quick_metrics_show_what_the_paper_claims(quick_run) -> None:
     assert w["during_force"]["rms_error_um"] * 5 <= smc_during
 
 
+def test_fault_scenarios_in_metrics(quick_run) -> None:
+    # every fault run completes with a finite, in-limits voltage, detects exactly the
+    # injected faults (stuck: after its 20 ms detection time) and recovers within 0.3 s
+    _, m, _ = quick_run
+    expected = {"faults-nan": {"nan": 50}, "faults-dropout": {"dropout": 50},
+                "faults-stuck": {"stuck": 181}, "faults-spike": {"spike": 10},
+                "faults-saturation": {}}
+    assert set(m["faults"]) == set(expected)
+    for scen, ctrls in m["faults"].items():
+        assert set(ctrls) == {"smc", "dob-smc", "mdob-smc"}
+        for r in ctrls.values():
+            assert r["v_finite"] and r["v_within_limits"]
+            assert {k: v for k, v in r["counts"].items() if v} == expected[scen]
+            assert r["recovery_s"] is not None and r["recovery_s"] <= 0.3
+
+
 def test_scenarios_lists_builtins(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["scenarios"]) == 0
     out = capsys.readouterr().out

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from piezodob.control.guard import Guard
 from piezodob.control.piezo_smc import S_Z, PiezoSMC
 from piezodob.control.velocity import FilteredDifference, LevantDifferentiator, ModelObserver
 from piezodob.errors import ParameterError
@@ -31,7 +32,7 @@ def identified():
 
 def _tick(ctrl: PiezoSMC, s: np.ndarray, k: int, y: float, r=(0.0, 0.0, 0.0)):
     u = np.empty(1)
-    sig = np.empty(4)
+    sig = np.empty(len(ctrl.signal_names))
     ctrl.step(s, k, np.array([y]), np.array(r, dtype=float).reshape(3, 1),
               np.full(3, np.nan), u, sig)
     return u[0], dict(zip(ctrl.signal_names, sig, strict=True))
@@ -42,7 +43,7 @@ def test_law_and_observer_update_order() -> None:
     used in u_k, then z_{k+1} = z_k + Ts (L (u_eff_k - c v_k - k y_k - d_hat_k) - gamma S_k)."""
     lam, eta1, L, gamma = 150.0, 1100.0, 20.0, 7.0
     ctrl = PiezoSMC(LINEAR, mode="mdob-smc", L=L, gamma=gamma,
-                    velocity=FilteredDifference(50.0))
+                    velocity=FilteredDifference(50.0), guard=Guard(enabled=False))
     a = np.exp(-2 * np.pi * 50.0 * TS)
     s = ctrl.initial_state()
     ys = [1e-6, 1.3e-6, 1.1e-6, 0.9e-6]
@@ -70,7 +71,8 @@ def test_law_and_observer_update_order() -> None:
 def test_acceleration_free_equals_measured_acceleration_form() -> None:
     """d_hat = z + p reproduces the observer d_hat' = L (u - m a - c v - k x - d_hat) - gamma S
     when the acceleration is the one consistent with the Euler step, a_k = (v_k+1 - v_k)/Ts."""
-    ctrl = PiezoSMC(LINEAR, mode="mdob-smc", gamma=5.0, velocity=FilteredDifference(50.0))
+    ctrl = PiezoSMC(LINEAR, mode="mdob-smc", gamma=5.0, velocity=FilteredDifference(50.0),
+                    guard=Guard(enabled=False))
     s = ctrl.initial_state()
     rng = np.random.default_rng(0)
     ys = 1e-6 * np.cumsum(rng.normal(size=40))
@@ -162,10 +164,11 @@ def test_observer_switch_on_is_bumpless(identified) -> None:
 
 
 def test_saturation_does_not_wind_up_the_observer(identified) -> None:
-    # A 40 N force needs more than the amplifier can give: the voltage clamps at 120 V
-    # for a second.  With anti-windup the observer integrates the force really
-    # commanded; without it, the unreachable one, and its estimate runs away.
-    force = SwitchedForce(40.0, 0.5, 1.5, rise_time=0.01)
+    # A 25 N force needs more than the amplifier can give: the voltage clamps at 120 V
+    # for a second (the actuator is pushed to ~25 um, still inside the sensor's range).
+    # With anti-windup the observer integrates the force really commanded; without
+    # it, the unreachable one, and its estimate runs away.
+    force = SwitchedForce(25.0, 0.5, 1.5, rise_time=0.01)
     runs = {}
     for aw in (True, False):
         ctrl = PiezoSMC(identified, mode="mdob-smc", anti_windup=aw)

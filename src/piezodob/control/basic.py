@@ -137,7 +137,8 @@ class LinearFeedback:
             raise ParameterError(f"Ts must be > 0, got {self.Ts!r}")
         object.__setattr__(self, "u0", check_finite("u0", self.u0))
         object.__setattr__(self, "g_ff", check_finite("g_ff", self.g_ff))
-        object.__setattr__(self, "n_coords", check_int("n_coords", self.n_coords, minimum=1))
+        object.__setattr__(self, "n_coords",
+                           check_int("n_coords", self.n_coords, minimum=1, maximum=1000))
         if self.n_coords > 1:  # per-instance names shadow the one-coordinate class default
             object.__setattr__(self, "signal_names",
                                tuple(f"error_{i}" for i in range(self.n_coords)))

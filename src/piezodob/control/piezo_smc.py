@@ -42,6 +42,11 @@ Discrete implementation at tick ``k`` (what the tests pin):
 4. ``z_{k+1} = z_k + Ts (L (u_eff,k - c v_k - k y_k - d_hat_k) - gamma S_k)``
    (forward Euler; stable and non-oscillating for ``0 < L Ts < 1``).
 
+Measurement faults (:mod:`piezodob.control.guard`): a bad sample (NaN, dropout,
+out of range, spike, stuck) is replaced by its prediction, the velocity estimate is
+held and the observer frozen; after a timeout the voltage ramps to a safe value.
+The command is never NaN.
+
 Anti-windup: the observer and the hysteresis memory see ``u_eff`` (the clamped
 force), never the unreachable one.  The observer can be switched on at a tick
 ``k_on`` without a bump: ``z`` is set so that ``d_hat = 0`` there, before it the
@@ -57,6 +62,20 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
+from piezodob.control.guard import (
+    G_RAMP,
+    G_SLEW,
+    G_TIMEOUT_TICKS,
+    G_V_SAFE,
+    GS_BAD,
+    GS_HAVE_V,
+    GS_LAST,
+    GS_VPREV,
+    N_GUARD_PARAMS,
+    N_GUARD_STATE,
+    Guard,
+    guard_sample,
+)
 from piezodob.control.velocity import (
     N_VEL_PARAMS,
     N_VEL_STATE,
@@ -65,6 +84,7 @@ from piezodob.control.velocity import (
     LevantDifferentiator,
     ModelObserver,
     OracleVelocity,
+    velocity_hold,
     velocity_step,
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -82,11 +102,13 @@ _SMC, _DOB, _MDOB = 0, 1, 2
  P_VMIN, P_VMAX, P_VEL_KIND, P_N_OPS, P_SHIFT, P_I_FWD, P_I_INV, P_I_W, P_AW,
  P_PREVIEW) = range(22)
 P_VEL = 22
-P_HEAD = P_VEL + N_VEL_PARAMS
+P_GUARD = P_VEL + N_VEL_PARAMS
+P_HEAD = P_GUARD + N_GUARD_PARAMS
 # state layout
 S_Z, S_UEFF, S_DHAT, S_ACTIVE = range(4)
 S_VEL = 4
-S_ZF = S_VEL + N_VEL_STATE
+S_GUARD = S_VEL + N_VEL_STATE
+S_ZF = S_GUARD + N_GUARD_STATE
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -102,13 +124,28 @@ def piezo_smc_step(
     lam = p[P_LAM]
     L = p[P_L]
     n = int(p[P_N_OPS])
-    yk = y[0]
     vel_kind = int(p[P_VEL_KIND])
-    if vel_kind == VEL_ORACLE:
-        v_hat = oracle[1]
-    else:
-        v_hat = velocity_step(vel_kind, p[P_VEL:P_HEAD], s[S_VEL:S_ZF], yk,
-                              s[S_UEFF] - s[S_DHAT])
+    q_vel = p[P_VEL:P_GUARD]
+    s_vel = s[S_VEL:S_GUARD]
+    q_g = p[P_GUARD:P_HEAD]
+    g = s[S_GUARD:S_ZF]
+    valid = y[1] if y.shape[0] > 1 else 1.0
+    bad_before = g[GS_BAD]
+    code = guard_sample(q_g, g, y[0], valid, ref[1, 0], p[P_TS])
+    ok = code == 0
+    u_prev = s[S_UEFF] - s[S_DHAT]
+    if ok:
+        yk = y[0]
+        if bad_before >= q_g[G_TIMEOUT_TICKS]:
+            s_vel[3] = 0.0  # after a timeout: re-acquire the velocity from scratch
+        if vel_kind == VEL_ORACLE:
+            v_hat = oracle[1]
+        else:
+            v_hat = velocity_step(vel_kind, q_vel, s_vel, yk, u_prev)
+    else:  # a bad sample: predict it, hold the velocity (module docstring)
+        yk = g[GS_LAST] + s_vel[1] * p[P_TS] * g[GS_BAD]
+        v_hat = oracle[1] if vel_kind == VEL_ORACLE else velocity_hold(
+            vel_kind, q_vel, s_vel, yk, u_prev)
     # reference previewed by tau (Taylor): compensates the hold's half-period delay
     tau = p[P_PREVIEW]
     xd = ref[0, 0] + tau * (ref[1, 0] + 0.5 * tau * ref[2, 0])
@@ -139,10 +176,18 @@ def piezo_smc_step(
     i_w = int(p[P_I_W])
     state_map(p[i_w : i_w + n], zf, p[P_SHIFT], zi)
     v = packed_chain_step(u / kk, zi, p[int(p[P_I_INV]) :])
+    v_prev = g[GS_VPREV]
+    if g[GS_HAVE_V] > 0.0:
+        if q_g[G_SLEW] > 0.0:  # slew-rate limit
+            v = min(v_prev + q_g[G_SLEW], max(v_prev - q_g[G_SLEW], v))
+        if g[GS_BAD] >= q_g[G_TIMEOUT_TICKS]:  # blind too long: ramp to the safe voltage
+            v = v_prev + min(q_g[G_RAMP], max(-q_g[G_RAMP], q_g[G_V_SAFE] - v_prev))
     v = min(p[P_VMAX], max(p[P_VMIN], v))
+    g[GS_VPREV] = v
+    g[GS_HAVE_V] = 1.0
     u_eff = kk * packed_chain_step(v, zf, p[int(p[P_I_FWD]) :])
     u_obs = u_eff if p[P_AW] > 0.0 else u  # without anti-windup: the unreachable force
-    if observe:
+    if observe and ok:  # frozen on bad samples
         upd = L * (u_obs - c * v_hat - kk * yk - dhat)
         if mode == _MDOB:
             upd -= p[P_GAMMA] * S
@@ -154,6 +199,7 @@ def piezo_smc_step(
     sig[1] = dhat
     sig[2] = u_eff
     sig[3] = v_hat
+    sig[4] = code
 
 
 @dataclass(frozen=True, eq=False)
@@ -201,6 +247,9 @@ class PiezoSMC:
         Velocity estimator; default ``FilteredDifference(50)`` (chosen by
         measurement: ``python benchmarks/tune_piezo_smc.py``, see ``docs/theory.md``).
         ``OracleVelocity`` (true velocity) is for error budgets only.
+    guard : Guard
+        Measurement supervision, fault handling, slew limit and the safe ramp
+        (:mod:`piezodob.control.guard`); on by default.
     preview : float
         Reference preview ``tau`` [s], >= 0: the law tracks ``x_d(t_k + tau)``
         (second-order Taylor from the reference's derivatives).  ``Ts / 2`` offsets
@@ -226,9 +275,10 @@ class PiezoSMC:
     velocity: FilteredDifference | LevantDifferentiator | ModelObserver | OracleVelocity = (
         field(default_factory=lambda: FilteredDifference(50.0)))
     preview: float = 0.0
+    guard: Guard = field(default_factory=Guard)
 
     kind: ClassVar[int] = KIND_PIEZO_SMC
-    signal_names: ClassVar[tuple[str, ...]] = ("S", "d_hat", "u_force", "v_hat")
+    signal_names: ClassVar[tuple[str, ...]] = ("S", "d_hat", "u_force", "v_hat", "fault")
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
@@ -258,6 +308,8 @@ class PiezoSMC:
                 f"or OracleVelocity, got {type(self.velocity).__name__}"
             )
         object.__setattr__(self, "preview", check_nonnegative("preview", self.preview))
+        if not isinstance(self.guard, Guard):
+            raise PiezodobTypeError(f"guard must be a Guard, got {type(self.guard).__name__}")
         # the true velocity comes through the oracle input: declare it
         object.__setattr__(self, "uses_oracle", isinstance(self.velocity, OracleVelocity))
         object.__setattr__(self, "_p", self._build_params())
@@ -279,7 +331,8 @@ class PiezoSMC:
         head[P_K_ON] = round(self.observer_on / self.Ts)
         head[P_VMIN], head[P_VMAX] = self.v_min, self.v_max
         head[P_VEL_KIND] = vel_kind
-        head[P_VEL:P_HEAD] = vel_q
+        head[P_VEL:P_GUARD] = vel_q
+        head[P_GUARD:P_HEAD] = self.guard.array(self.Ts)
         head[P_N_OPS] = n
         head[P_AW] = 1.0 if self.anti_windup else 0.0
         head[P_PREVIEW] = self.preview
@@ -294,11 +347,13 @@ class PiezoSMC:
         return self._p.copy()
 
     def initial_state(self) -> np.ndarray:
-        """``[z, u_eff, d_hat, active, velocity state (4), forward plays (n), scratch (n)]``;
+        """``[z, u_eff, d_hat, active, velocity state (4), guard state (8), forward plays (n),
+        scratch (n)]``;
         the forward plays start at the model's initial state."""
         n = self.model.n_operators
         s = np.zeros(S_ZF + 2 * n)
         s[S_ZF : S_ZF + n] = self.model.initial_state()
+        s[S_GUARD + GS_HAVE_V] = 1.0  # the amplifier starts at 0 V (slew limit from there)
         return s
 
     def step(

@@ -42,6 +42,7 @@ __all__ = [
     "ModelObserver",
     "OracleVelocity",
     "VelocityEstimator",
+    "velocity_hold",
     "velocity_step",
 ]
 
@@ -167,4 +168,23 @@ def velocity_step(kind: int, q: np.ndarray, s: np.ndarray, y: float, u_prev: flo
     innov = y - xp
     s[0] = xp + q[6] * innov
     s[1] = vp + q[7] * innov
+    return s[1]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def velocity_hold(kind: int, q: np.ndarray, s: np.ndarray, y_pred: float,
+                  u_prev: float) -> float:
+    """Advance the estimator over a tick without a valid sample; return the held estimate.
+
+    The difference-based estimators take ``y_pred`` as their last position (so the next
+    valid sample is differenced against the prediction); the model observer predicts
+    without a correction.
+    """
+    if kind == VEL_MODEL and s[3] != 0.0:
+        xp = q[0] * s[0] + q[1] * s[1] + q[4] * u_prev
+        vp = q[2] * s[0] + q[3] * s[1] + q[5] * u_prev
+        s[0] = xp
+        s[1] = vp
+    elif s[3] != 0.0:
+        s[0] = y_pred
     return s[1]

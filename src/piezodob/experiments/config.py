@@ -12,6 +12,8 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
     [reference]  offset_um, amplitudes_um (list), omegas (list, rad/s)
     [force]      magnitude_n, t_on, t_off (default inf), rise_time
     [observer]   on                s: observer-based controllers start with it off
+    [fault]      kind ("nan" | "dropout" | "stuck" | "spike"), t_start, t_end,
+                 magnitude_um (spike), every (spike period in ticks)
     [windows]    name = [from, to] switch times (each skips 0.5 s after its start)
     [gains]      lam, eta1, eta2, phi, L, gamma (piezo sliding-mode controllers)
     [model]      operators, kind ("classical" | "asymmetric"), file (model JSON)
@@ -31,6 +33,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+from piezodob._validation import describe as _show  # one-line, bounded repr
 
 __all__ = [
     "Scenario",
@@ -53,6 +57,7 @@ _POS = "number > 0"
 _NONNEG = "number >= 0"
 _INT = "integer >= 1"
 _INT0 = "integer >= 0"
+_BITS = "integer in [1, 64]"  # ADC/DAC resolution (sim.components.MAX_BITS)
 _BOOL = "boolean"
 _STR = "string"
 _NUMLIST = "list of numbers"
@@ -65,10 +70,12 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "reference": {"offset_um": _NUM, "amplitudes_um": _NUMLIST, "omegas": _NUMLIST},
     "force": {"magnitude_n": _NUM, "t_on": _NONNEG, "t_off": _POS, "rise_time": _NONNEG},
     "observer": {"on": _NONNEG},
+    "fault": {"kind": _STR, "t_start": _NONNEG, "t_end": _POS, "magnitude_um": _NUM,
+              "every": _INT},
     "gains": {"lam": _POS, "eta1": _POS, "eta2": _NONNEG, "phi": _NONNEG, "L": _POS,
               "gamma": _POS},
     "model": {"operators": _INT, "kind": _STR, "file": _STR},
-    "bench": {"noise_nm": _NONNEG, "adc_bits": _INT, "dac_bits": _INT, "delay": _BOOL,
+    "bench": {"noise_nm": _NONNEG, "adc_bits": _BITS, "dac_bits": _BITS, "delay": _BOOL,
               "seed": _INT0, "n_sub": _INT, "Ts": _POS},
     "input": {"v_min": _NUM, "v_max": _NUM, "cycles": _INT, "period": _POS},
     "validation": {"reversals": _INT, "rate": _POS, "seed": _INT0},
@@ -80,8 +87,13 @@ _MODEL_KINDS = ("classical", "asymmetric")
 
 
 def _is_num(v: object) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and not (
-        isinstance(v, float) and math.isnan(v))
+    """A real number that is not NaN and fits a float (TOML integers are unbounded)."""
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:
+        return not math.isnan(float(v))
+    except OverflowError:  # an integer beyond the float range
+        return False
 
 
 def _check(where: str, key: str, value: object, rule: str) -> Any:
@@ -91,9 +103,9 @@ def _check(where: str, key: str, value: object, rule: str) -> Any:
             rule == _NONNEG and not value >= 0)
         if not bad and math.isinf(float(value)) and key != "t_off":
             bad = True
-    elif rule in (_INT, _INT0):
+    elif rule in (_INT, _INT0, _BITS):
         bad = not isinstance(value, int) or isinstance(value, bool) or value < (
-            1 if rule == _INT else 0)
+            0 if rule == _INT0 else 1) or (rule == _BITS and value > 64)
     elif rule == _BOOL:
         bad = not isinstance(value, bool)
     elif rule == _STR:
@@ -108,7 +120,9 @@ def _check(where: str, key: str, value: object, rule: str) -> Any:
         bad = not (isinstance(value, list) and len(value) == 2 and all(
             _is_num(x) and math.isfinite(x) for x in value) and value[0] < value[1])
     if bad:
-        raise ScenarioError(f"{where}: key '{key}': expected a {rule}, got {value!r}")
+        article = "an" if rule[0] in "aeiou" else "a"
+        raise ScenarioError(f"{where}: key {key!r}: expected {article} {rule}, "
+                            f"got {_show(value)}")
     return value
 
 
@@ -151,6 +165,9 @@ class Scenario:
                 d["force"][key] = d["force"][key] * s
         if "on" in d.get("observer", {}):
             d["observer"]["on"] *= s
+        for key in ("t_start", "t_end"):
+            if key in d.get("fault", {}):
+                d["fault"][key] *= s
         for name, (a, b) in d.get("windows", {}).items():
             d["windows"][name] = [a * s, b * s]
         return d
@@ -160,33 +177,35 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     """Validate parsed TOML ``data`` (``source`` names the file in messages)."""
     from piezodob.experiments.registry import CONTROLLERS
 
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: expected a table of keys, got {type(data).__name__}")
     for key, value in data.items():
         if key in _SECTIONS:
             if not isinstance(value, dict):
-                raise ScenarioError(f"{source}: key '{key}': expected a table [{key}]")
+                raise ScenarioError(f"{source}: key {key!r}: expected a table [{key}]")
             for sub, v in value.items():
                 rule = _PAIR if key == "windows" else _SECTIONS[key].get(sub)
                 if rule is None:
                     raise ScenarioError(
-                        f"{source}: unknown key '{key}.{sub}'; allowed in [{key}]: "
+                        f"{source}: unknown key {_show(f'{key}.{sub}')}; allowed in [{key}]: "
                         f"{', '.join(sorted(_SECTIONS[key]))}")
                 _check(source, f"{key}.{sub}", v, rule)
         elif key in _TOP:
             _check(source, key, value, _TOP[key])
         else:
             raise ScenarioError(
-                f"{source}: unknown key '{key}'; allowed: "
+                f"{source}: unknown key {_show(key)}; allowed: "
                 f"{', '.join(sorted([*_TOP, *_SECTIONS]))}")
     for key in ("name", "kind"):
         if key not in data:
             raise ScenarioError(f"{source}: missing key '{key}'")
     if data["kind"] not in _KINDS:
         raise ScenarioError(f"{source}: key 'kind': expected one of {_KINDS}, "
-                            f"got {data['kind']!r}")
+                            f"got {_show(data['kind'])}")
     mk = data.get("model", {}).get("kind")
     if mk is not None and mk not in _MODEL_KINDS:
         raise ScenarioError(f"{source}: key 'model.kind': expected one of {_MODEL_KINDS}, "
-                            f"got {mk!r}")
+                            f"got {_show(mk)}")
     if data["kind"] == "tracking":
         for key in ("duration", "controllers", "reference"):
             if key not in data:
@@ -201,7 +220,7 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         for i, name in enumerate(data["controllers"]):
             if name not in CONTROLLERS:
                 raise ScenarioError(f"{source}: key 'controllers[{i}]': unknown controller "
-                                    f"{name!r}; known: {', '.join(CONTROLLERS)}")
+                                    f"{_show(name)}; known: {', '.join(CONTROLLERS)}")
         f = data.get("force")
         if f is not None:
             for key in ("magnitude_n", "t_on"):
@@ -209,6 +228,16 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
                     raise ScenarioError(f"{source}: missing key 'force.{key}'")
             if f.get("t_off", math.inf) <= f["t_on"]:
                 raise ScenarioError(f"{source}: key 'force.t_off' must be > force.t_on")
+        fl = data.get("fault")
+        if fl is not None:
+            for key in ("kind", "t_start", "t_end"):
+                if key not in fl:
+                    raise ScenarioError(f"{source}: missing key 'fault.{key}'")
+            if fl["kind"] not in ("nan", "dropout", "stuck", "spike"):
+                raise ScenarioError(f"{source}: key 'fault.kind': expected one of nan, "
+                                    f"dropout, stuck, spike; got {fl['kind']!r}")
+            if fl["t_end"] <= fl["t_start"]:
+                raise ScenarioError(f"{source}: key 'fault.t_end' must be > fault.t_start")
     else:
         inp = data.get("input", {})
         if inp.get("v_min", -20.0) >= inp.get("v_max", 120.0):
@@ -243,6 +272,10 @@ def load_scenario(name_or_file: str) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
+    except ValueError as exc:  # e.g. an integer with more than 4300 digits
+        raise ScenarioError(f"{source}: invalid value: {str(exc).split(':')[0]}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: arrays or inline tables nested too deeply") from None
     if not data:
         raise ScenarioError(f"{source}: empty scenario file")
     return parse_scenario(data, source)
@@ -251,7 +284,7 @@ def load_scenario(name_or_file: str) -> Scenario:
 def _parse_value(text: str) -> object:
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (ValueError, RecursionError):  # TOMLDecodeError, too many digits, too deep
         return text  # a bare string
 
 
@@ -260,6 +293,8 @@ def apply_overrides(scenario: Scenario, settings: list[str]) -> Scenario:
     is validated like a file."""
     data = copy.deepcopy(scenario.data)
     for item in settings:
+        if not isinstance(item, str):
+            raise ScenarioError(f"--set {_show(item)}: expected a 'key=value' string")
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ScenarioError(f"--set {item!r}: expected key=value (e.g. force.magnitude_n=5)")

@@ -7,7 +7,10 @@ import numpy as np
 from piezodob.experiments.config import WINDOW_SKIP
 from piezodob.sim.result import SimulationResult
 
-__all__ = ["loop_width_pct", "tracking_metrics", "window_metrics"]
+__all__ = ["fault_metrics", "loop_width_pct", "tracking_metrics", "window_metrics"]
+
+#: smallest recovery level [m] (see fault_metrics)
+RECOVERY_ERROR = 1e-6
 
 
 def _rms(a: np.ndarray) -> float:
@@ -35,7 +38,8 @@ def tracking_metrics(res: SimulationResult, windows: dict[str, list[float]],
     return {
         "rms_error_um": whole["rms_error_um"],
         "max_error_um": whole["max_error_um"],
-        "rms_error_pct": 100.0 * whole["rms_error_um"] * 1e-6 / ref_ptp,
+        "rms_error_pct": (100.0 * whole["rms_error_um"] * 1e-6 / ref_ptp if ref_ptp > 0
+                          else float("nan")),
         "rms_voltage_v": _rms(res.v[sl]),
         "chattering_v": float(np.mean(np.abs(np.diff(res.v[sl])))),
         "windows": {name: window_metrics(res, a, b) for name, (a, b) in windows.items()},
@@ -56,3 +60,39 @@ def loop_width_pct(u: np.ndarray, y: np.ndarray, n_half: int) -> float:
     if not np.allclose(last_u[: n_half + 1], last_u[n_half:][::-1]):
         raise ValueError("loop_width_pct: the input's last cycle is not a symmetric triangle")
     return float(100.0 * np.max(np.abs(down - up)) / np.ptp(last_y))
+
+
+def fault_metrics(res: SimulationResult, fault_start: float, fault_end: float,
+                  v_min: float, v_max: float) -> dict[str, object]:
+    """What the fault scenarios check: fault counts, command sanity, recovery.
+
+    ``counts`` are the controller's per-kind counts of rejected samples (its
+    ``"fault"`` signal), ``injected`` the injected fault ticks per kind;
+    ``recovery_s`` is the time after ``fault_end`` until ``|error|`` stays below the
+    recovery level for the rest of the run (``None`` if it never does): twice the
+    largest error before the fault (after the first 0.5 s), and at least 1 µm.
+    """
+    from piezodob.control.guard import FAULT_NAMES
+    from piezodob.sim.faults import FAULT_CODES
+
+    codes = res.signals.get("fault", np.zeros(res.t.size)).astype(int)
+    counts = {name: int(np.sum(codes == i)) for i, name in enumerate(FAULT_NAMES) if i}
+    inj = res.injected_faults
+    injected = {name: int(np.sum(inj == c)) for name, c in FAULT_CODES.items() if c}
+    pre = (res.t >= WINDOW_SKIP) & (res.t < fault_start)
+    level = max(RECOVERY_ERROR, 2.0 * float(np.max(np.abs(res.error[pre]))) if pre.any()
+                else RECOVERY_ERROR)
+    late = np.abs(res.error) >= level
+    after = res.t >= fault_end
+    bad_after = np.flatnonzero(late & after)
+    if bad_after.size == 0:
+        recovery = 0.0
+    elif bad_after[-1] == res.t.size - 1:
+        recovery = float("nan")
+    else:
+        recovery = float(res.t[bad_after[-1] + 1] - fault_end)
+    return {"counts": counts, "injected": injected,
+            "v_finite": bool(np.all(np.isfinite(res.v))),
+            "v_within_limits": bool(np.all((res.v >= v_min) & (res.v <= v_max))),
+            "recovery_s": recovery, "recovery_level_um": level * 1e6,
+            "max_error_um_after": float(np.max(np.abs(res.error[after]))) * 1e6}

@@ -20,6 +20,7 @@ from piezodob.experiments.registry import build_controller
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.plants.forces import NoForce, SwitchedForce
 from piezodob.sim import MultiSine, SimulationResult, simulate
+from piezodob.sim.faults import SensorFault
 
 __all__ = ["TrackingOutcome", "run_scenario", "run_tracking"]
 
@@ -52,6 +53,15 @@ def force_of(data: dict[str, Any]) -> SwitchedForce | NoForce:
                          rise_time=f.get("rise_time", 0.0))
 
 
+def faults_of(data: dict[str, Any]) -> tuple[SensorFault, ...]:
+    """The scenario's injected measurement fault (none if absent)."""
+    f = data.get("fault")
+    if not f:
+        return ()
+    return (SensorFault(f["kind"], f["t_start"], f["t_end"],
+                        magnitude=f.get("magnitude_um", 0.0) * 1e-6, every=f.get("every", 1)),)
+
+
 def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                  controllers: list[str] | None = None,
                  progress: Progress | None = None) -> TrackingOutcome:
@@ -66,7 +76,8 @@ def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
         ctrl = build_controller(name, model, Ts=bench.Ts,
                                 observer_on=data.get("observer", {}).get("on", 0.0),
                                 gains=data.get("gains"))
-        res = simulate(bench.plant, ctrl, ref, data["duration"], force=force, **bench.kwargs())
+        res = simulate(bench.plant, ctrl, ref, data["duration"], force=force,
+                       faults=faults_of(data), **bench.kwargs())
         out.results[name] = res
         out.metrics[name] = tracking_metrics(res, data.get("windows", {}), ptp)
     return out

@@ -95,11 +95,21 @@ class SecondMode:
     def __post_init__(self) -> None:
         for name in ("mass", "frequency_hz", "damping_ratio"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+        for name in ("stiffness", "damping"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ParameterError(
+                    f"second mode {name} = {value!r} (from mass, frequency_hz, "
+                    "damping_ratio) must be finite and > 0"
+                )
 
     @property
     def stiffness(self) -> float:
         """Spring stiffness ``k2 = m2 (2 pi f)^2`` [N/m]."""
-        return self.mass * (2.0 * math.pi * self.frequency_hz) ** 2
+        try:
+            return self.mass * (2.0 * math.pi * self.frequency_hz) ** 2
+        except OverflowError:
+            return math.inf
 
     @property
     def damping(self) -> float:

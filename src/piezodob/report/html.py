@@ -6,7 +6,7 @@ import base64
 import html
 from typing import Any
 
-__all__ = ["budget_table", "markdown_table", "render_report"]
+__all__ = ["budget_table", "faults_table", "markdown_table", "render_report"]
 
 
 def _fmt(v: Any) -> str:
@@ -59,6 +59,20 @@ def budget_table(rows: list[dict[str, Any]]) -> str:
         for w in wins:
             cells += [_fmt(r["windows"][w]), f"{r['windows_change_pct'][w]:+.0f} %"]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def faults_table(faults: dict[str, Any]) -> str:
+    """Markdown table of the fault-injection runs."""
+    lines = ["| scenario | controller | injected | detected | v finite, in limits | "
+             "recovery [s] | max error after [µm] |", "|---|---|---|---|---|---|---|"]
+    for scen, ctrls in faults.items():
+        for c, m in ctrls.items():
+            inj = ", ".join(f"{k} {v}" for k, v in m["injected"].items() if v) or "–"
+            det = ", ".join(f"{k} {v}" for k, v in m["counts"].items() if v) or "–"
+            ok = "yes" if m["v_finite"] and m["v_within_limits"] else "NO"
+            lines.append(f"| {scen} | {c} | {inj} | {det} | {ok} | {_fmt(m['recovery_s'])} |"
+                         f" {_fmt(m['max_error_um_after'])} |")
     return "\n".join(lines)
 
 

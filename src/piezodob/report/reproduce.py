@@ -2,7 +2,8 @@
 
 Outputs (all written atomically: temporary file, then rename)::
 
-    DIR/metrics.json           schema in docs/metrics.md
+    DIR/metrics.json           schema in docs/metrics.md (with the error budget and the
+                               fault-injection results)
     DIR/traces/<scenario>.csv  t, reference and, per controller, x, v (and d_hat)
     DIR/figures/*.png          fig08 ... fig13 and the controller comparison
     DIR/report.html            self-contained (figures embedded)
@@ -23,15 +24,18 @@ from piezodob._io import atomic_write
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.budget import error_budget
 from piezodob.experiments.config import load_scenario
+from piezodob.experiments.metrics import fault_metrics
 from piezodob.experiments.runner import TrackingOutcome, jsonable, run_scenario
 from piezodob.report.figures import comparison_figure, identification_figure, tracking_figure
-from piezodob.report.html import budget_table, markdown_table, render_report
+from piezodob.report.html import budget_table, faults_table, markdown_table, render_report
 
 __all__ = ["METRICS_VERSION", "TRACKING_SCENARIOS", "reproduce"]
 
 METRICS_VERSION = 1
 TRACKING_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
 BUDGET_SCENARIOS = ("sine", "force-dob-on")
+FAULT_SCENARIOS = ("faults-nan", "faults-dropout", "faults-stuck", "faults-spike",
+                   "faults-saturation")
 
 Progress = Callable[[str], None]
 
@@ -78,12 +82,28 @@ def _switches(data: dict[str, Any]) -> list[float]:
     return s
 
 
+def _run_faults(quick: bool, model: Any, progress: Progress | None) -> dict[str, Any]:
+    """Run the faults-* scenarios; per scenario and controller, fault_metrics."""
+    out: dict[str, Any] = {}
+    for name in FAULT_SCENARIOS:
+        sc = load_scenario(name)
+        oc = run_scenario(sc, quick=quick, identified=model, progress=progress)
+        d = oc.data
+        span = d.get("fault") or {"t_start": d["force"]["t_on"], "t_end": d["force"]["t_off"]}
+        out[name] = {c: fault_metrics(r, span["t_start"], span["t_end"], -20.0, 120.0)
+                     | {"windows": oc.metrics[c]["windows"]}
+                     for c, r in oc.results.items()}
+    return out
+
+
 def reproduce(out_dir: str | Path, *, quick: bool = False,
               progress: Progress | None = None) -> dict[str, Any]:
     """Run every scenario and write the outputs; return the metrics dictionary."""
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     (out / "traces").mkdir(parents=True, exist_ok=True)
+    for stale in [*out.glob(".*.tmp"), *out.glob("*/.*.tmp")]:  # left by a killed run
+        stale.unlink(missing_ok=True)
     metrics: dict[str, Any] = {"version": METRICS_VERSION,
                                "piezodob_version": piezodob.__version__,
                                "quick": quick, "scenarios": {}}
@@ -123,13 +143,15 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
     budget = {name: error_budget(outcomes[name].data, bench_from(outcomes[name].data.get(
         "bench", {})), ident.model) for name in BUDGET_SCENARIOS}
     metrics["error_budget"] = {"controller": "mdob-smc", "scenarios": budget}
+    metrics["faults"] = _run_faults(quick, ident.model, progress)
     figures["controller comparison"] = _write_png(
         out / "figures" / "comparison.png", comparison_figure(metrics["scenarios"]))
     _write_text(out / "metrics.json", json.dumps(jsonable(metrics), indent=2) + "\n")
     sections = [(f"Error budget, mdob-smc, {name}", budget_table(rows))
                 for name, rows in budget.items()]
+    sections.append(("Fault injection", faults_table(metrics["faults"])))
     _write_text(out / "report.html", render_report(metrics, figures, sections))
     metrics["markdown"] = markdown_table(metrics) + "\n\n" + "\n\n".join(
         f"Error budget, mdob-smc, {name}:\n\n{budget_table(rows)}" for name, rows in
-        budget.items())
+        budget.items()) + "\n\nFault injection:\n\n" + faults_table(metrics["faults"])
     return metrics

@@ -28,6 +28,7 @@ from piezodob.plants.piezo import (
     truth_advance,
 )
 from piezodob.sim.components import quantize
+from piezodob.sim.faults import apply_fault
 
 __all__ = ["piezo_loop"]
 
@@ -81,8 +82,8 @@ def _period_piezo(t, dt, n_sub, s, xs, m, c, k, has2, m2, c2, k2, ftab):
 
 @numba.njit(cache=True, error_model="numpy")
 def piezo_loop(
-    n_ticks, Ts, n_sub, pp, bwp, tq, ftab, sensor_p, dac_p, noise, ref, kind, cpar, cstate,
-    delay, v_init, s, hv, oracle_on,
+    n_ticks, Ts, n_sub, pp, bwp, tq, ftab, sensor_p, dac_p, noise, fcode, fvalue, ref, kind,
+    cpar, cstate, delay, v_init, s, hv, oracle_on,
     o_x, o_xd, o_y, o_u, o_v, o_force, o_fext, o_sig,
 ):
     """Run ``n_ticks`` ticks; returns the number of ticks completed (``< n_ticks``
@@ -90,7 +91,8 @@ def piezo_loop(
     hysteresis memory, ``PiezoActuator.truth_state``) end as
     the plant state at the last completed tick's end; outputs are written per tick.
     """
-    y = np.empty(1)
+    y = np.zeros(2)  # [value, valid]
+    stuck = 0.0
     u = np.empty(1)
     oracle = np.full(3, np.nan)
     v_prev = v_init
@@ -111,7 +113,9 @@ def piezo_loop(
         if not (math.isfinite(x1) and math.isfinite(s[1])):
             return k
         # --- t_k: sample (noise, then ADC), then the controller
-        y[0] = quantize(x1 + noise[k], sensor_p)
+        if fcode[k] == 3 and (k == 0 or fcode[k - 1] != 3):
+            stuck = y[0]
+        apply_fault(fcode[k], fvalue[k], x1 + noise[k], y, stuck, sensor_p)
         f_ext = force_eval(ftab, t, x1, s[1])
         if has2:
             f_ext += k2 * (x1 - s[2]) + c2 * (s[1] - s[3])

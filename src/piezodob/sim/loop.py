@@ -11,7 +11,9 @@ At ``t_k^-``
 Sampling at ``t_k``
     the sensor reads the true position, adds Gaussian noise ``n_k`` (drawn,
     for every tick at once before the run, from ``numpy.random.default_rng(seed)``),
-    then the ADC clips to its range and rounds to its grid: ``y_k``.
+    then the ADC clips to its range and rounds to its grid: ``y_k``.  For the piezo
+    the controller receives ``y = [y_k, valid]`` with a data-valid flag; injected
+    measurement faults (:mod:`piezodob.sim.faults`) change what is delivered.
 Controller at ``t_k``
     called exactly once per tick with ``y_k`` and the reference at ``t_k``
     (and the true state only if it declares ``uses_oracle``); it returns the
@@ -80,10 +82,16 @@ from piezodob.plants.piezo import PZ_C2, PZ_HAS2, PZ_K, PZ_K2, PiezoActuator, pi
 from piezodob.sim.components import DAC, Sensor, quantize
 from piezodob.sim.fast import piezo_loop
 from piezodob.sim.fast_affine import affine_loop, disturbance_times
+from piezodob.sim.faults import SensorFault, apply_fault, fault_schedule
 from piezodob.sim.reference import Reference
 from piezodob.sim.result import SimulationResult
 
-__all__ = ["SimulationDivergedError", "simulate"]
+__all__ = ["MAX_SUBSTEPS", "MAX_TICKS", "SimulationDivergedError", "simulate"]
+
+#: largest number of ticks of one run (the records need ~100 bytes per tick)
+MAX_TICKS = 50_000_000
+#: largest number of RK4 sub-steps per period
+MAX_SUBSTEPS = 10_000
 
 
 class SimulationDivergedError(ValueError):
@@ -146,6 +154,7 @@ def simulate(
     seed: int = 0,
     v0: float | np.ndarray = 0.0,
     engine: Literal["auto", "compiled", "python"] = "auto",
+    faults: tuple[SensorFault, ...] | list[SensorFault] = (),
 ) -> SimulationResult:
     """Run the sampled-data loop (semantics in the module docstring).
 
@@ -175,6 +184,8 @@ def simulate(
         before the run at every tick and RK4 stage time (module docstring).
     delay : bool, default False
         One sample of computation delay.
+    faults : sequence of SensorFault, optional
+        Measurement faults to inject (piezo only; :mod:`piezodob.sim.faults`).
     seed : int, default 0
         Seed of the noise generator (same seed, same result, bit for bit).
     v0 : float or array, default 0
@@ -204,6 +215,12 @@ def simulate(
         raise PiezodobTypeError(
             f"controller must implement the Controller interface, got {type(controller).__name__}"
         )
+    if n_sub > MAX_SUBSTEPS:
+        raise ParameterError(f"n_sub must be <= {MAX_SUBSTEPS}, got {n_sub}")
+    if not duration / Ts <= MAX_TICKS:
+        raise ParameterError(
+            f"duration / Ts = {duration / Ts:.3g} ticks is too many (at most {MAX_TICKS:.0e}; "
+            f"duration={duration}, Ts={Ts})")
     n_ticks = round(duration / Ts)
     if n_ticks < 1:
         raise ParameterError(f"duration must be at least one period Ts={Ts}, got {duration}")
@@ -211,7 +228,11 @@ def simulate(
     ref = np.ascontiguousarray(reference.evaluate(t), dtype=np.float64)
     if isinstance(plant, PiezoActuator):
         return _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
-                               delay, seed, float(check_finite("v0", v0)), engine)
+                               delay, seed, float(check_finite("v0", v0)), engine,
+                               tuple(faults))
+    if faults:
+        raise ParameterError("sensor fault injection is implemented for the piezo actuator "
+                             "only")
     if isinstance(plant, ControlAffinePlant):
         return _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
                                 delay, seed, v0, engine)
@@ -237,7 +258,7 @@ def _noise(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarray:
 
 
 def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed, v0,
-                    engine) -> SimulationResult:
+                    engine, faults) -> SimulationResult:
     sensor = Sensor() if sensor is None else sensor
     dac = DAC() if dac is None else dac
     force = NoForce() if force is None else force
@@ -262,7 +283,8 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     sig = np.zeros((N, len(controller.signal_names)))
     cstate = controller.initial_state()
     hv = plant.truth_state(v0, h)
-    args = (N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, ref)
+    fcode, fvalue = fault_schedule(faults, N, Ts)
+    args = (N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, fcode, fvalue, ref)
     tail = (delay, v0, s, hv, controller.uses_oracle, out["x"], out["xdot"], out["y"],
             out["u"], out["v"], out["actuator_force"], out["external_force"], sig)
     if use_compiled:
@@ -277,13 +299,15 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
         params={"plant": _describe(plant), "controller": _describe(controller),
                 "sensor": _describe(sensor), "dac": _describe(dac), "force": _describe(force),
                 "Ts": Ts, "n_sub": n_sub, "delay": delay, "v0": v0,
+                "faults": [_describe(f) for f in faults],
                 "engine": "compiled" if use_compiled else "python"},
-        seed=seed, version=piezodob.__version__,
+        seed=seed, version=piezodob.__version__, injected_faults=fcode,
     )
     return _finish(result, done, s)
 
 
-def _piezo_loop_py(N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, ref, controller, cstate,
+def _piezo_loop_py(N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, fcode, fvalue, ref,
+                   controller, cstate,
                    delay, v0, s, hv, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_force, o_fext,
                    o_sig) -> int:
     """The Python path of the piezo loop (same steps as ``fast.piezo_loop``)."""
@@ -294,7 +318,8 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, ref, controll
         truth_advance,
     )
 
-    y = np.empty(1)
+    y = np.zeros(2)  # [value, valid]
+    stuck = 0.0
     u = np.empty(1)
     oracle = np.full(3, np.nan)
     v_prev = v_pending = v0
@@ -307,7 +332,9 @@ def _piezo_loop_py(N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, ref, controll
         x1 = s[0]
         if not (math.isfinite(x1) and math.isfinite(s[1])):
             return k
-        y[0] = quantize(x1 + noise[k], sp)
+        if fcode[k] == 3 and (k == 0 or fcode[k - 1] != 3):
+            stuck = y[0]
+        apply_fault(int(fcode[k]), fvalue[k], x1 + noise[k], y, stuck, sp)
         f_ext = force_eval(ftab, tk, x1, s[1])
         if pp[PZ_HAS2] > 0.0:
             f_ext += pp[PZ_K2] * (x1 - s[2]) + pp[PZ_C2] * (s[1] - s[3])

@@ -54,6 +54,10 @@ class SimulationResult:
         ``"ok"`` or ``"diverged"`` (then the arrays stop at the last good tick).
     message : str
         Empty or the divergence message.
+    injected_faults : ndarray of int
+        Per tick, the code of the measurement fault injected (0 none; see
+        :mod:`piezodob.sim.faults`); all zeros when none were scheduled (empty for
+        general plants).
     """
 
     t: np.ndarray
@@ -71,6 +75,7 @@ class SimulationResult:
     version: str = ""
     status: str = "ok"
     message: str = ""
+    injected_faults: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     _BASE = ("t", "reference", "x", "xdot", "y", "u", "v", "actuator_force", "external_force")
 
@@ -122,6 +127,7 @@ class SimulationResult:
         return SimulationResult(
             **kw, signals={k: v[:n] for k, v in self.signals.items()}, params=self.params,
             seed=self.seed, version=self.version, status=self.status, message=self.message,
+            injected_faults=self.injected_faults[:n],
         )
 
     def columns(self) -> dict[str, np.ndarray]:

@@ -1,0 +1,116 @@
+"""Measurement faults injected into the sampled loop (piezo actuator).
+
+The sensor delivers, at each tick, ``y = [value, valid]``: the (noisy, quantized)
+position and a data-valid flag (1 when a new sample arrived, 0 on a dropout), as a
+DAQ board reports it.  A :class:`SensorFault` changes what is delivered during
+``[t_start, t_end)``:
+
+=========  ====  ==============================================================
+kind       code  what the controller receives
+=========  ====  ==============================================================
+nan        1     ``value = NaN`` (flag 1: a corrupted sample)
+dropout    2     no new sample: the previous value again, flag 0
+stuck      3     the value of the last sample before the fault, flag 1 (a stuck
+                 sensor looks valid)
+spike      4     ``magnitude`` added to the position before the ADC, on every
+                 ``every``-th tick of the window (clipped by the ADC's range)
+=========  ====  ==============================================================
+
+The per-tick codes are computed once before the run (:func:`fault_schedule`),
+recorded in ``SimulationResult.injected_faults``, and applied identically by both
+engines.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from piezodob._validation import check_finite, check_int, check_nonnegative
+from piezodob.errors import ParameterError
+from piezodob.sim.components import quantize
+
+__all__ = ["FAULT_CODES", "SensorFault", "apply_fault", "fault_schedule"]
+
+FAULT_CODES = {"none": 0, "nan": 1, "dropout": 2, "stuck": 3, "spike": 4}
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """One measurement fault over ``[t_start, t_end)`` [s] (see the module table).
+
+    Parameters
+    ----------
+    kind : {"nan", "dropout", "stuck", "spike"}
+    t_start, t_end : float
+        Window [s], ``0 <= t_start < t_end``.
+    magnitude : float
+        Spike size [m] (spike only).
+    every : int
+        Spike period in ticks (spike only), >= 1.
+    """
+
+    kind: str
+    t_start: float
+    t_end: float
+    magnitude: float = 0.0
+    every: int = 1
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_CODES or self.kind == "none":
+            raise ParameterError(f"fault kind must be one of nan, dropout, stuck, spike; "
+                                 f"got {self.kind!r}")
+        a = check_nonnegative("t_start", self.t_start)
+        b = check_finite("t_end", self.t_end)
+        if not b > a:
+            raise ParameterError(f"t_end must be > t_start, got {a} and {b}")
+        object.__setattr__(self, "t_start", a)
+        object.__setattr__(self, "t_end", b)
+        object.__setattr__(self, "magnitude", check_finite("magnitude", self.magnitude))
+        object.__setattr__(self, "every", check_int("every", self.every, minimum=1))
+
+
+def fault_schedule(faults: tuple[SensorFault, ...] | list[SensorFault], n: int,
+                   Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-tick fault codes (``int64``) and values (spike magnitude) for ``n`` ticks.
+
+    Later faults override earlier ones where windows overlap.
+    """
+    code = np.zeros(n, dtype=np.int64)
+    value = np.zeros(n)
+    for f in faults:
+        if not isinstance(f, SensorFault):
+            raise ParameterError(f"faults must be SensorFault objects, got {type(f).__name__}")
+        k0 = math.ceil(f.t_start / Ts - 1e-9)
+        k1 = min(n, math.ceil(f.t_end / Ts - 1e-9))
+        ks = np.arange(k0, k1)
+        if f.kind == "spike":
+            ks = ks[(ks - k0) % f.every == 0]
+        code[ks] = FAULT_CODES[f.kind]
+        value[ks] = f.magnitude
+    return code, value
+
+
+@numba.njit(cache=True)
+def apply_fault(code: int, value: float, x_noisy: float, y: np.ndarray, stuck_value: float,
+                sensor_p: np.ndarray) -> None:
+    """Write the delivered ``y = [value, valid]`` for fault ``code`` (in place).
+
+    ``y`` holds the previous delivery on entry; ``x_noisy`` is the true position plus
+    noise; ``stuck_value`` is the last sample delivered before a stuck episode.
+    """
+    x = quantize(x_noisy + value if code == 4 else x_noisy, sensor_p)
+    if code == 1:
+        y[0] = math.nan
+        y[1] = 1.0
+    elif code == 2:
+        y[1] = 0.0  # y[0] keeps the previous value
+    elif code == 3:
+        y[0] = stuck_value
+        y[1] = 1.0
+    else:
+        y[0] = x
+        y[1] = 1.0

@@ -1,0 +1,155 @@
+"""Measurement faults: one test per kind, the safe ramp, the slew limit (piezo SMC)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from piezodob.control.guard import FAULT_NAMES, Guard
+from piezodob.control.piezo_smc import PiezoSMC
+from piezodob.errors import ParameterError
+from piezodob.experiments.metrics import fault_metrics
+from piezodob.hysteresis import BoucWenHysteresis, decreasing_triangle, fit_pi
+from piezodob.plants import SwitchedForce
+from piezodob.plants.piezo import PiezoActuator
+from piezodob.sim import Constant, MultiSine, simulate
+from piezodob.sim.faults import SensorFault
+
+REF = MultiSine(150e-6, [120e-6], [3.0])
+T0, RECOVERY_BOUND = 1.5, 0.3  # fault start [s]; stated recovery time after it ends [s]
+
+
+@pytest.fixture(scope="module")
+def model():
+    _, v = decreasing_triangle(-20.0, 120.0, 6, 2.0, 1e-3)
+    return fit_pi(v, BoucWenHysteresis().apply(v), 10).model
+
+
+def _run(model, fault: SensorFault, guard: Guard | None = None, duration: float = 3.0,
+         mode: str = "mdob-smc", engine: str = "auto"):
+    ctrl = PiezoSMC(model, mode=mode, guard=guard or Guard())
+    return simulate(PiezoActuator(), ctrl, REF, duration, faults=[fault], engine=engine)
+
+
+def _check(res, fault: SensorFault, expected: dict[str, int]) -> dict:
+    m = fault_metrics(res, fault.t_start, fault.t_end, -20.0, 120.0)
+    assert m["v_finite"] and m["v_within_limits"]
+    assert np.all(np.isfinite(res.u))
+    want = dict.fromkeys(FAULT_NAMES[1:], 0) | expected
+    assert m["counts"] == want
+    assert m["recovery_s"] is not None and m["recovery_s"] <= RECOVERY_BOUND
+    return m
+
+
+@pytest.mark.parametrize("mode", ["smc", "dob-smc", "mdob-smc"])
+def test_nan_burst(model, mode: str) -> None:
+    f = SensorFault("nan", T0, T0 + 0.05)
+    res = _run(model, f, mode=mode)
+    assert int(np.sum(res.injected_faults == 1)) == 50
+    _check(res, f, {"nan": 50})
+
+
+def test_dropout_freezes_the_observer(model) -> None:
+    f = SensorFault("dropout", T0, T0 + 0.05)
+    res = _run(model, f)
+    _check(res, f, {"dropout": 50})
+    dh = res.signals["d_hat"]
+    k0, k1 = 1500, 1550
+    assert np.all(dh[k0 + 1 : k1] == dh[k0])  # held while blind
+
+
+def test_stuck_sensor_is_detected_after_stuck_time(model) -> None:
+    # the first stuck sample repeats the last one; the stuck_time = 20 ms detection
+    # needs 20 repeats, so 200 injected ticks give 200 - 19 detected ones
+    f = SensorFault("stuck", T0, T0 + 0.2)
+    res = _run(model, f)
+    _check(res, f, {"stuck": 181})
+
+
+def test_spikes_are_rejected(model) -> None:
+    f = SensorFault("spike", T0, T0 + 0.1, magnitude=30e-6, every=10)
+    res = _run(model, f)
+    _check(res, f, {"spike": 10})
+    clean = _run(model, SensorFault("spike", T0, T0 + 0.1, magnitude=0.0))
+    # a rejected spike barely moves the trajectory (the prediction replaces it)
+    assert np.max(np.abs(res.x - clean.x)) < 0.2e-6
+
+
+def test_out_of_range_samples(model) -> None:
+    f = SensorFault("spike", T0, T0 + 0.03, magnitude=1e-3)  # beyond the ADC's rail
+    res = _run(model, f)
+    _check(res, f, {"range": 30})
+
+
+def test_timeout_ramps_to_the_safe_voltage_then_recovers(model) -> None:
+    g = Guard(timeout=0.05, v_safe=60.0, ramp_rate=400.0)
+    f = SensorFault("nan", T0, T0 + 0.3)
+    res = _run(model, f, guard=g)
+    k_ramp = 1500 + 50
+    dv = np.diff(res.v[k_ramp : 1800])
+    dac_lsb = 140.0 / (2**16 - 1)
+    assert np.all(np.abs(dv) <= 400.0 * 1e-3 + dac_lsb)  # ramp rate respected
+    assert abs(res.v[k_ramp] - 60.0) > 10.0  # it started far from v_safe
+    assert res.v[1799] == pytest.approx(60.0, abs=dac_lsb)  # and reached it
+    m = _check(res, f, {"nan": 300})
+    assert m["max_error_um_after"] > 10.0  # it really was left alone, then recovered
+
+
+def test_slew_rate_limit(model) -> None:
+    g = Guard(max_slew=2000.0)  # 2 V per tick
+    res = simulate(PiezoActuator(), PiezoSMC(model, guard=g), Constant([200e-6]), 0.5)
+    dac_lsb = 140.0 / (2**16 - 1)
+    steps = np.abs(np.diff(np.concatenate([[0.0], res.v])))  # from 0 V at rest
+    assert np.max(steps) <= 2.0 + dac_lsb
+    assert np.all(steps[:5] == pytest.approx(2.0, abs=dac_lsb))  # it did bind
+
+
+def test_saturating_force_recovers(model) -> None:
+    force = SwitchedForce(25.0, 1.0, 2.0, rise_time=0.01)
+    res = simulate(PiezoActuator(), PiezoSMC(model), Constant([300e-6]), 4.0, force=force)
+    assert np.max(res.v) == 120.0
+    m = fault_metrics(res, 1.0, 2.0, -20.0, 120.0)
+    assert m["recovery_s"] <= RECOVERY_BOUND
+    assert np.max(np.abs(res.signals["d_hat"][res.t > 2.5])) < 5.0  # no diverging estimate
+
+
+def test_fault_handling_is_the_same_in_both_engines(model) -> None:
+    f = SensorFault("stuck", 0.2, 0.35)
+    a = _run(model, f, duration=0.6, engine="compiled")
+    b = _run(model, f, duration=0.6, engine="python")
+    np.testing.assert_array_equal(a.signals["fault"], b.signals["fault"])
+    np.testing.assert_allclose(a.v, b.v, rtol=1e-12, atol=1e-9)
+
+
+def test_without_guard_a_nan_poisons_the_observer(model) -> None:
+    # what the guard prevents: one NaN sample makes the observer state NaN for good
+    # (the clamp then hides it as a rail voltage)
+    res = _run(model, SensorFault("nan", 0.1, 0.101), guard=Guard(enabled=False),
+               duration=0.3)
+    assert np.isnan(res.signals["d_hat"][-1])
+    assert np.all(np.isfinite(_run(model, SensorFault("nan", 0.1, 0.101),
+                                   duration=0.3).signals["d_hat"]))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"y_min": 1.0, "y_max": 0.0}, "y_min must be < y_max"),
+     ({"spike_threshold": 0.0}, "spike_threshold must be > 0"),
+     ({"max_slew": -1.0}, "max_slew must be >= 0"),
+     ({"enabled": "yes"}, "enabled must be True or False")],
+)
+def test_bad_guard_settings(kwargs: dict, match: str) -> None:
+    with pytest.raises(ParameterError, match=match):
+        Guard(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"kind": "glitch"}, "fault kind must be one of"),
+     ({"t_start": 2.0, "t_end": 1.0}, "t_end must be > t_start"),
+     ({"every": 0}, "every must be >= 1")],
+)
+def test_bad_fault_events(kwargs: dict, match: str) -> None:
+    args = {"kind": "nan", "t_start": 0.0, "t_end": 1.0} | kwargs
+    with pytest.raises(ParameterError, match=match):
+        SensorFault(**args)
