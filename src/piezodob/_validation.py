@@ -19,13 +19,29 @@ __all__ = [
     "check_nonnegative",
     "check_positive",
     "check_strictly_increasing",
+    "describe",
 ]
+
+
+def describe(value: object, limit: int = 80) -> str:
+    """``repr(value)`` for an error message: one line, at most ``limit`` characters
+    (also for an integer too long for ``str``)."""
+    try:
+        text = " ".join(repr(value).split())  # arrays print on several lines
+    except ValueError:  # an int with more digits than sys.get_int_max_str_digits()
+        text = f"<{type(value).__name__} too large to display>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _as_float(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, Real | np.floating | np.integer):
-        raise PiezodobTypeError(f"{name} must be a real number, got {value!r}")
-    return float(value)
+        raise PiezodobTypeError(f"{name} must be a real number, got {describe(value)}")
+    try:
+        return float(value)
+    except OverflowError:  # an int (or Fraction) beyond the float range
+        raise ParameterError(
+            f"{name} must be finite, got {describe(value)} (beyond the float range)"
+        ) from None
 
 
 def check_finite(name: str, value: object) -> float:
@@ -65,13 +81,18 @@ def check_in_range(
     return x
 
 
-def check_int(name: str, value: object, minimum: int | None = None) -> int:
-    """Return ``value`` as an int; raise unless it is an integer ``>= minimum``."""
+def check_int(
+    name: str, value: object, minimum: int | None = None, maximum: int | None = None
+) -> int:
+    """Return ``value`` as an int; raise unless it is an integer in
+    ``[minimum, maximum]`` (either bound may be ``None``)."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise PiezodobTypeError(f"{name} must be an integer, got {value!r}")
+        raise PiezodobTypeError(f"{name} must be an integer, got {describe(value)}")
     n = int(value)
     if minimum is not None and n < minimum:
-        raise ParameterError(f"{name} must be >= {minimum}, got {n}")
+        raise ParameterError(f"{name} must be >= {minimum}, got {describe(n)}")
+    if maximum is not None and n > maximum:
+        raise ParameterError(f"{name} must be <= {maximum}, got {describe(n)}")
     return n
 
 
@@ -91,9 +112,15 @@ def as_finite_1d(
         a NaN/inf (the message names the first bad index).
     """
     try:
-        arr = np.ascontiguousarray(values, dtype=np.float64)
+        is_complex = np.iscomplexobj(values)  # a cast would silently drop imaginary parts
+        arr = None if is_complex else np.ascontiguousarray(values, dtype=np.float64)
+    except OverflowError:  # a Python int beyond the float range
+        raise error(f"{name} holds a number beyond the float range; all samples must be "
+                    "finite") from None
     except (TypeError, ValueError) as exc:
         raise PiezodobTypeError(f"{name} must be an array of real numbers ({exc})") from None
+    if arr is None:
+        raise PiezodobTypeError(f"{name} must be an array of real numbers, got complex values")
     if arr.ndim != 1:
         raise error(f"{name} must be 1-D, got shape {arr.shape}")
     if arr.size < min_length:

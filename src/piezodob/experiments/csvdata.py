@@ -15,6 +15,13 @@ class DataFileError(ValueError):
     """A data file is unusable (the message names the file, line and column)."""
 
 
+def _cells(p: Path, line_no: int, line: str) -> list[str]:
+    try:
+        return next(csv.reader([line]))
+    except csv.Error as exc:  # e.g. a field longer than csv.field_size_limit()
+        raise DataFileError(f"{p}: line {line_no}: {exc}") from None
+
+
 def read_vx_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Read columns ``v`` and ``x`` (and optionally ``t``) from a CSV with a header.
 
@@ -30,7 +37,7 @@ def read_vx_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | 
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a leading BOM (spreadsheets) is dropped
     except (OSError, UnicodeDecodeError) as exc:
         raise DataFileError(f"{p}: cannot read: {exc}") from None
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
@@ -38,7 +45,7 @@ def read_vx_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | 
     if not lines:
         raise DataFileError(f"{p}: empty file (expected a header with columns v and x)")
     header_no, header_line = lines[0]
-    header = [h.strip() for h in next(csv.reader([header_line]))]
+    header = [h.strip() for h in _cells(p, header_no, header_line)]
     for col in ("v", "x"):
         if col not in header:
             raise DataFileError(f"{p}: line {header_no}: missing column '{col}' in header "
@@ -46,7 +53,7 @@ def read_vx_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | 
     idx = {c: header.index(c) for c in ("v", "x", "t") if c in header}
     cols: dict[str, list[float]] = {c: [] for c in idx}
     for line_no, line in lines[1:]:
-        row = next(csv.reader([line]))
+        row = _cells(p, line_no, line)
         if len(row) != len(header):
             raise DataFileError(f"{p}: line {line_no}: {len(row)} cells, header has "
                                 f"{len(header)}")

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from piezodob._io import atomic_write
+from piezodob._validation import describe as _show  # one-line, bounded repr
 from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
 from piezodob.hysteresis.base import PlayHysteresis
 
@@ -48,13 +49,21 @@ def save_model(model: PlayHysteresis, path: str | Path, extra: dict | None = Non
     return atomic_write(path, write)
 
 
+def _is_finite(x: object) -> bool:
+    """A real number that is finite as a float (JSON integers are unbounded)."""
+    if not isinstance(x, int | float) or isinstance(x, bool):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an integer beyond the float range
+        return False
+
+
 def _floats(path: Path, data: dict, key: str) -> list[float]:
     v = data.get(key)
-    if not isinstance(v, list) or not v or not all(
-            isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-            for x in v):
+    if not isinstance(v, list) or not v or not all(_is_finite(x) for x in v):
         raise ModelFileError(f"{path}: key '{key}': expected a non-empty list of finite "
-                             f"numbers, got {v!r}"[:200])
+                             f"numbers, got {_show(v)}")
     return [float(x) for x in v]
 
 
@@ -62,7 +71,7 @@ def load_model(path: str | Path) -> PlayHysteresis:
     """Read a model file written by :func:`save_model` (validated; one-line errors)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a leading BOM is dropped
     except (OSError, UnicodeDecodeError) as exc:
         raise ModelFileError(f"{p}: cannot read model file: {exc}") from None
     if not text.strip():
@@ -71,21 +80,26 @@ def load_model(path: str | Path) -> PlayHysteresis:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"{p}: line {exc.lineno}: invalid JSON: {exc.msg}") from None
+    except ValueError as exc:  # an integer with more than 4300 digits
+        raise ModelFileError(f"{p}: invalid JSON value: {str(exc).split(':')[0]}") from None
+    except RecursionError:
+        raise ModelFileError(f"{p}: invalid JSON: arrays or objects nested too deeply") from None
     if not isinstance(data, dict):
-        raise ModelFileError(f"{p}: expected a JSON object")
+        raise ModelFileError(f"{p}: expected a JSON object, got a {type(data).__name__}")
     if data.get("schema") != MODEL_SCHEMA:
         raise ModelFileError(f"{p}: key 'schema': expected {MODEL_SCHEMA!r}, "
-                             f"got {data.get('schema')!r}")
+                             f"got {_show(data.get('schema'))}")
     allowed = {"schema", "type", "thresholds", "weights", "offset", "dz_thresholds",
                "dz_weights", "fit"}
     for key in data:
         if key not in allowed:
-            raise ModelFileError(f"{p}: unknown key '{key}'; allowed: {', '.join(sorted(allowed))}")
+            raise ModelFileError(f"{p}: unknown key {_show(key)}; allowed: "
+                                 f"{', '.join(sorted(allowed))}")
     kind = data.get("type")
     r, w = _floats(p, data, "thresholds"), _floats(p, data, "weights")
     off = data.get("offset", 0.0)
-    if not isinstance(off, int | float) or isinstance(off, bool) or not math.isfinite(off):
-        raise ModelFileError(f"{p}: key 'offset': expected a finite number, got {off!r}")
+    if not _is_finite(off):
+        raise ModelFileError(f"{p}: key 'offset': expected a finite number, got {_show(off)}")
     try:
         if kind == "classical":
             model: PlayHysteresis = PrandtlIshlinskii(r, w, offset=off)
@@ -94,7 +108,7 @@ def load_model(path: str | Path) -> PlayHysteresis:
                                _floats(p, data, "dz_weights"), offset=off)
         else:
             raise ModelFileError(f"{p}: key 'type': expected 'classical' or 'modified', "
-                                 f"got {kind!r}")
+                                 f"got {_show(kind)}")
         model.inverse()
     except ValueError as exc:
         if isinstance(exc, ModelFileError):

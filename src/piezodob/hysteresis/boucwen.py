@@ -247,17 +247,24 @@ class BoucWenParams:
                 "otherwise h can stall away from zero on a reversal"
             )
         slope_max = 2.0 * A * beta / (beta + gamma)
-        if d_p <= slope_max:
+        if not d_p > slope_max:  # also rejects a NaN bound (A * beta overflowed)
             raise ParameterError(
                 f"d_p must be > 2*A*beta/(beta+gamma) = {slope_max!r} so that every "
                 f"branch is strictly increasing, got d_p={d_p!r}"
             )
         if v_min >= v_max:
             raise ParameterError(f"v_min must be < v_max, got v_min={v_min!r}, v_max={v_max!r}")
+        travel = 0.5 * d_p * (v_max - v_min)
+        if not (0.0 < travel < math.inf and self.h_max < math.inf):
+            raise ParameterError(
+                f"the linear half travel d_p*(v_max - v_min)/2 = {travel!r} m and h_max = "
+                f"A/(beta+gamma) = {self.h_max!r} m must be finite and > 0 (got d_p={d_p!r}, "
+                f"v_min={v_min!r}, v_max={v_max!r}, A={A!r})"
+            )
         xi_lo, xi_hi = self._xi_range()
         for where, xi in (("bottom", xi_lo), ("top", xi_hi)):
             slope = _f_slope(xi, a, s)
-            if slope <= 0.0:
+            if not slope > 0.0:  # also rejects NaN
                 raise ParameterError(
                     f"asymmetry={a!r} and saturation={s!r} make the output map g "
                     f"non-increasing at the {where} of the range (g' = {slope!r} at "

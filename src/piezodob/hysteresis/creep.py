@@ -66,6 +66,7 @@ from piezodob._validation import (
     check_nonnegative,
     check_positive,
     check_strictly_increasing,
+    describe,
 )
 from piezodob.errors import DataError, ParameterError
 
@@ -135,9 +136,16 @@ class CreepParams:
             check_nonnegative(f"c[{k}]", c[k])
         check_strictly_increasing("tau", tau)
         t_ref = self.t_ref
-        if isinstance(t_ref, bool) or not isinstance(t_ref, int | float | np.floating):
-            raise ParameterError(f"t_ref must be a real number >= 0, got {t_ref!r}")
-        t_ref = float(t_ref)
+        if isinstance(t_ref, bool) or not isinstance(t_ref, int | float | np.integer
+                                                     | np.floating):
+            raise ParameterError(f"t_ref must be a real number >= 0, got {describe(t_ref)}")
+        try:
+            t_ref = float(t_ref)
+        except OverflowError:  # an int beyond the float range
+            raise ParameterError(
+                f"t_ref must be >= 0 (inf allowed), got {describe(t_ref)} (beyond the float "
+                "range; use math.inf)"
+            ) from None
         if math.isnan(t_ref) or t_ref < 0.0:
             raise ParameterError(f"t_ref must be >= 0 (inf allowed), got {t_ref!r}")
         object.__setattr__(self, "tau", tuple(float(x) for x in tau))

@@ -18,13 +18,14 @@ problem is well conditioned whatever the units of the data.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from scipy.optimize import least_squares, lsq_linear
 
-from piezodob._validation import as_finite_1d, check_int
+from piezodob._validation import as_finite_1d, check_int, describe
 from piezodob.errors import DataError, ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.deadzone import DeadZone
@@ -97,8 +98,9 @@ def fit_report(
     rng = float(np.ptp(xa))
     if rng <= 0.0:
         raise DataError("x is constant; the output range must be > 0 to report errors in %")
-    rms = float(np.sqrt(np.mean(err**2)))
     mx = float(np.max(np.abs(err)))
+    # scaled by the largest error so that err**2 cannot overflow
+    rms = mx * float(np.sqrt(np.mean((err / mx) ** 2))) if mx > 0.0 else 0.0
     return FitReport(rms, mx, 100.0 * rms / rng, 100.0 * mx / rng, rng, int(xa.size))
 
 
@@ -161,26 +163,39 @@ def fit_pi(
     ------
     DataError
         NaN/inf in the data (names the index), mismatched lengths, fewer
-        than 3 samples, or an input with no reversal of direction.
+        than 3 samples, an input with no reversal of direction, a data range
+        beyond float64, or ranges of ``v`` and ``x`` so far apart that the fitted
+        model cannot be inverted in float64.
     ParameterError
-        ``n_operators < 1``, bad thresholds, unknown ``model``.
+        ``n_operators`` (or ``n_deadzone``) below 1 (0) or above the number of
+        samples, bad thresholds, unknown ``model``.
     """
     if model not in _MODELS:
-        raise ParameterError(f"model must be one of {_MODELS}, got {model!r}")
+        raise ParameterError(f"model must be one of {_MODELS}, got {describe(model)}")
     va, xa = _check_data(v, x, min_length=3)
     dv = np.diff(va)
     if not ((dv > 0).any() and (dv < 0).any()):
         raise DataError(
             "v has no reversal of direction; a monotone input cannot identify hysteresis"
         )
-    if thresholds is None:
-        r = uniform_thresholds(va, n_operators)
-    else:
-        r = PrandtlIshlinskii(thresholds, np.ones(np.size(thresholds))).thresholds
-    vs = float(np.ptp(va))
-    xs = float(np.ptp(xa))
+    with np.errstate(over="ignore"):
+        vs = float(np.ptp(va))
+        xs = float(np.ptp(xa))
     if xs <= 0.0:
         raise DataError("x is constant; there is nothing to identify")
+    for name, span in (("v", vs), ("x", xs)):
+        if not math.isfinite(span):
+            raise DataError(f"the range max({name}) - min({name}) overflows float64; "
+                            "rescale the data")
+    if thresholds is None:
+        n = check_int("n_operators", n_operators, minimum=1)
+        if n > va.size:
+            raise ParameterError(
+                f"n_operators must be <= the number of samples ({va.size}), got {describe(n)}"
+            )
+        r = uniform_thresholds(va, n)
+    else:
+        r = PrandtlIshlinskii(thresholds, np.ones(np.size(thresholds))).thresholds
     # scaled problem: v/vs, x/xs
     F = operator_outputs(va / vs, r / vs, np.zeros(r.size))
     w_s, c_s = _fit_classical_scaled(F, xa / xs)
@@ -190,6 +205,13 @@ def fit_pi(
         )
     else:
         fitted = _fit_asymmetric_scaled(F, xa / xs, w_s, c_s, r, vs, xs, n_deadzone, dz_thresholds)
+    try:  # invertible by construction, unless rescaling to the data's units under/overflows
+        fitted.inverse()
+    except ParameterError:
+        raise DataError(
+            f"the identified model is not numerically invertible: the ranges of x ({xs!r}) "
+            f"and v ({vs!r}) are too far apart for float64; rescale the data"
+        ) from None
     return PIFit(fitted, fit_report(fitted, va, xa))
 
 
@@ -252,6 +274,10 @@ class _Segments:
 
 def _default_dz_thresholds(p: np.ndarray, n_deadzone: int) -> np.ndarray:
     n = check_int("n_deadzone", n_deadzone, minimum=0)
+    if n > p.size:
+        raise ParameterError(
+            f"n_deadzone must be <= the number of samples ({p.size}), got {describe(n)}"
+        )
     lo, hi = float(p.min()), float(p.max())
     step = (hi - lo) / (n + 1)
     cand = lo + step * np.arange(1, n + 1)
@@ -274,7 +300,7 @@ def _fit_asymmetric_scaled(
     if dz_thresholds is None:
         d = _default_dz_thresholds(F @ w0, n_deadzone)
     else:
-        d = np.asarray(dz_thresholds, dtype=np.float64) / xs
+        d = as_finite_1d("dz_thresholds", dz_thresholds, error=ParameterError) / xs
         DeadZone(d, np.ones(d.size) / d.size)  # validates the thresholds
     seg = _Segments(d)
 

@@ -61,11 +61,18 @@ def kuhnen_inverse(
     algebra inverts the play sum of the PI model and each side of a dead-zone
     superposition (thresholds taken as distances from zero).
     """
-    partial = check_invertible(weights, name)
-    r_inv = partial * thresholds - np.cumsum(weights * thresholds)
-    w_inv = np.empty_like(weights)
-    w_inv[0] = 1.0 / weights[0]
-    w_inv[1:] = -weights[1:] / (partial[1:] * partial[:-1])
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        partial = check_invertible(weights, name)
+        r_inv = partial * thresholds - np.cumsum(weights * thresholds)
+        w_inv = np.empty_like(weights)
+        w_inv[0] = 1.0 / weights[0]
+        w_inv[1:] = -weights[1:] / (partial[1:] * partial[:-1])
+    if not (np.isfinite(r_inv).all() and np.isfinite(w_inv).all()):
+        raise ParameterError(
+            f"the inverse is not representable in float64: thresholds up to "
+            f"{float(np.max(np.abs(thresholds)))!r} and {name} up to "
+            f"{float(np.max(np.abs(weights)))!r} overflow (or the partial sums underflow)"
+        )
     return r_inv, w_inv
 
 

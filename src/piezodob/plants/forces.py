@@ -56,7 +56,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from piezodob._validation import check_finite, check_nonnegative, check_positive
+from piezodob._validation import check_finite, check_nonnegative, check_positive, describe
 from piezodob.errors import ParameterError, PiezodobTypeError
 
 __all__ = [
@@ -164,8 +164,14 @@ def _check_window(t_on: object, t_off: object) -> tuple[float, float]:
     """Validate a switching window: finite ``t_on`` and ``t_off > t_on`` (inf allowed)."""
     on = check_finite("t_on", t_on)
     if isinstance(t_off, bool) or not isinstance(t_off, int | float | np.integer | np.floating):
-        raise PiezodobTypeError(f"t_off must be a real number, got {t_off!r}")
-    off = float(t_off)
+        raise PiezodobTypeError(f"t_off must be a real number, got {describe(t_off)}")
+    try:
+        off = float(t_off)
+    except OverflowError:  # an int beyond the float range
+        raise ParameterError(
+            f"t_off must be a number > t_on or +inf, got {describe(t_off)} (beyond the float "
+            "range; use math.inf for never)"
+        ) from None
     if math.isnan(off) or off == -math.inf:
         raise ParameterError(f"t_off must be a number > t_on or +inf, got {off!r}")
     if off <= on:

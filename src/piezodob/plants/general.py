@@ -58,6 +58,7 @@ from piezodob._validation import (
     check_int,
     check_nonnegative,
     check_positive,
+    describe,
 )
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 
@@ -365,9 +366,14 @@ def _kernel_plant(kernel: Callable[..., None], params: np.ndarray, m: int
 
 def _pair(name: str, value: object, check: Callable[[str, object], float]
           ) -> tuple[float, float]:
-    if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != 2:
-        raise ParameterError(f"{name} must be a pair (x, y) of numbers, got {value!r}")
-    return check(f"{name}[0]", value[0]), check(f"{name}[1]", value[1])
+    try:  # a sequence; not a dict or set (no order), a string or a 0-d array
+        items = None if isinstance(value, str | bytes | dict | set | frozenset) else tuple(
+            value)  # type: ignore[call-overload]
+    except TypeError:
+        items = None
+    if items is None or len(items) != 2:
+        raise ParameterError(f"{name} must be a pair (x, y) of numbers, got {describe(value)}")
+    return check(f"{name}[0]", items[0]), check(f"{name}[1]", items[1])
 
 
 # --- example a: two-link planar manipulator --------------------------------------------

@@ -17,7 +17,10 @@ import numpy as np
 from piezodob._validation import check_finite, check_int, check_nonnegative
 from piezodob.errors import ParameterError
 
-__all__ = ["DAC", "Sensor", "quantize"]
+__all__ = ["DAC", "MAX_BITS", "Sensor", "quantize"]
+
+#: largest ADC/DAC resolution accepted (``2**bits`` must stay a sane float grid)
+MAX_BITS = 64
 
 
 @numba.njit(cache=True)
@@ -46,6 +49,11 @@ def _grid(name: str, lo: float, hi: float, bits: int | None) -> np.ndarray:
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ParameterError(f"{name} with bits={bits} needs a finite range, got [{lo}, {hi}]")
         lsb = (hi - lo) / (2**bits - 1)
+        if not 0.0 < lsb < math.inf:
+            raise ParameterError(
+                f"{name} range [{lo!r}, {hi!r}] with bits={bits} gives a quantization step "
+                f"of {lsb!r}; it must be finite and > 0"
+            )
     return np.array([lo, hi, lsb])
 
 
@@ -73,7 +81,8 @@ class Sensor:
     def __post_init__(self) -> None:
         object.__setattr__(self, "noise_rms", check_nonnegative("noise_rms", self.noise_rms))
         if self.bits is not None:
-            object.__setattr__(self, "bits", check_int("sensor bits", self.bits, minimum=1))
+            object.__setattr__(self, "bits", check_int("sensor bits", self.bits, minimum=1,
+                                                       maximum=MAX_BITS))
         for name in ("lo", "hi"):
             v = getattr(self, name)
             if isinstance(v, float) and math.isinf(v):
@@ -114,7 +123,8 @@ class DAC:
 
     def __post_init__(self) -> None:
         if self.bits is not None:
-            object.__setattr__(self, "bits", check_int("DAC bits", self.bits, minimum=1))
+            object.__setattr__(self, "bits", check_int("DAC bits", self.bits, minimum=1,
+                                                       maximum=MAX_BITS))
         for name in ("lo", "hi"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, float) and math.isinf(v)):

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piezodob._validation import as_finite_1d, check_finite
-from piezodob.errors import ParameterError
+from piezodob._validation import as_finite_1d, check_finite, check_int
+from piezodob.errors import DataError, ParameterError
 
 __all__ = ["Constant", "MultiSine", "Reference", "Sampled"]
 
@@ -56,6 +56,15 @@ class MultiSine(Reference):
                 f"amplitudes, omegas and phases must have the same length, got "
                 f"{a.size}, {w.size}, {ph.size}"
             )
+        with np.errstate(over="ignore"):
+            bounds = (abs(self.offset) + float(np.sum(np.abs(a))),
+                      float(np.sum(np.abs(a * w))), float(np.sum(np.abs(a * w**2))))
+        if not np.isfinite(bounds).all():
+            raise ParameterError(
+                "amplitudes and omegas must keep the reference, its velocity and its "
+                f"acceleration within float64; bounds {bounds[0]!r}, {bounds[1]!r}, "
+                f"{bounds[2]!r}"
+            )
         object.__setattr__(self, "amplitudes", a)
         object.__setattr__(self, "omegas", w)
         object.__setattr__(self, "phases", ph)
@@ -95,8 +104,7 @@ class Constant(Reference):
     def __post_init__(self) -> None:
         v = as_finite_1d("value", np.atleast_1d(self.value), error=ParameterError)
         object.__setattr__(self, "value", v)
-        if int(self.order) < 1:
-            raise ParameterError(f"order must be >= 1, got {self.order!r}")
+        object.__setattr__(self, "order", check_int("order", self.order, minimum=1))
 
     @property
     def n_coords(self) -> int:  # type: ignore[override]
@@ -115,7 +123,7 @@ class Sampled(Reference):
     """A reference given by its samples at the tick times ``k Ts`` (one coordinate).
 
     Derivatives are second-order central differences (``numpy.gradient``); past the
-    last sample the last value is held.
+    last sample the last value is held (and before ``t = 0`` the first).
 
     Parameters
     ----------
@@ -138,7 +146,13 @@ class Sampled(Reference):
 
     def evaluate(self, t: np.ndarray) -> np.ndarray:
         """``(N, 3, 1)``: value, velocity, acceleration at the ticks nearest ``t``."""
-        idx = np.minimum(np.rint(np.asarray(t) / self.Ts).astype(int), self.values.size - 1)
+        tt = np.asarray(t, dtype=np.float64)
+        if np.isnan(tt).any():
+            raise DataError("t must not contain NaN")
+        with np.errstate(over="ignore"):  # a huge t / Ts is clipped to the last sample
+            k = np.rint(tt / self.Ts)
+        # before t = 0 the first sample, past the end the last one is held
+        idx = np.clip(k, 0, self.values.size - 1).astype(int)
         v1 = np.gradient(self.values, self.Ts)
         v2 = np.gradient(v1, self.Ts)
         out = np.empty((idx.size, 3, 1))
