@@ -153,3 +153,16 @@ def test_bad_fault_events(kwargs: dict, match: str) -> None:
     args = {"kind": "nan", "t_start": 0.0, "t_end": 1.0} | kwargs
     with pytest.raises(ParameterError, match=match):
         SensorFault(**args)
+
+
+@pytest.mark.parametrize("name", ["ff", "pid-ff", "adrc-ff"])
+@pytest.mark.parametrize("kind", ["nan", "dropout"])
+def test_baselines_never_output_nan(model, name: str, kind: str) -> None:
+    from piezodob.experiments.registry import build_controller
+
+    ctrl = build_controller(name, model)
+    f = SensorFault(kind, T0, T0 + 0.05)
+    res = simulate(PiezoActuator(), ctrl, REF, 3.0, faults=[f])
+    m = fault_metrics(res, f.t_start, f.t_end, -20.0, 120.0)
+    assert m["v_finite"] and m["v_within_limits"]
+    assert m["recovery_s"] is not None and m["recovery_s"] <= RECOVERY_BOUND

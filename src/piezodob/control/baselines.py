@@ -38,6 +38,11 @@ voltage, which gives ``x_app = H(v)``.  So the hysteresis memory only ever sees 
 the amplifier can produce, and the integrator / observer can be told what was really
 applied.  ``u_out[0]`` is the clamped voltage.
 
+Measurement faults: a NaN sample or a dropout (``y[1] == 0``) is not used: the PID
+holds its last error and freezes its integrator and derivative; the ESO runs on its
+prediction.  (The sliding-mode controllers have the full supervision of
+:mod:`piezodob.control.guard`.)
+
 Derivations and tuning rules: ``docs/theory.md`` (section "Baselines").
 """
 
@@ -219,7 +224,19 @@ def pid_ff_step(
     tau = p[PID_TAU]
     Ts = p[PID_TS]
     xd = ref[0, 0]
-    e = xd - y[0]
+    bad = not math.isfinite(y[0]) or (y.shape[0] > 1 and y[1] == 0.0)
+    if bad and s[PID_S_STARTED] != 0.0:
+        # a NaN sample or a dropout: hold the last error, freeze I and D (no NaN out)
+        x_cmd = xd + kp * s[PID_S_EPREV] + ki * s[PID_S_I] + s[PID_S_D]
+        v, x_app, _ = compensate(x_cmd, p, _PID_CB, s, PID_STATE_HEAD)
+        u_out[0] = v
+        sig[0] = s[PID_S_EPREV]
+        sig[1] = x_cmd
+        sig[2] = x_app
+        sig[3] = s[PID_S_I]
+        sig[4] = s[PID_S_D]
+        return
+    e = xd - y[0] if not bad else 0.0
     if s[PID_S_STARTED] == 0.0:  # no derivative kick on the first sample
         s[PID_S_EPREV] = e
         s[PID_S_STARTED] = 1.0
@@ -503,6 +520,9 @@ def adrc_ff_step(
     c = p[ADRC_C]
     kk = p[ADRC_K]
     yk = y[0]
+    bad = not math.isfinite(yk) or (y.shape[0] > 1 and y[1] == 0.0)
+    if bad and s[ADRC_S_STARTED] == 0.0:
+        yk = 0.0  # no valid first sample: start from rest at 0
     if s[ADRC_S_STARTED] == 0.0:
         # at rest at the first sample: x = y, x' = 0, f = 0, previous command y
         s[ADRC_S_X] = yk
@@ -521,8 +541,9 @@ def adrc_ff_step(
         bx = p[ph] * zx + p[ph + 1] * zv + p[ph + 2] * zf + p[g] * u
         bv = p[ph + 3] * zx + p[ph + 4] * zv + p[ph + 5] * zf + p[g + 1] * u
         bf = p[ph + 6] * zx + p[ph + 7] * zv + p[ph + 8] * zf + p[g + 2] * u
-        # correction with the current sample
-        r = yk - bx
+        # correction with the current sample (none for a NaN sample or a dropout:
+        # the observer then runs on its prediction)
+        r = 0.0 if bad else yk - bx
         s[ADRC_S_X] = bx + p[ADRC_L] * r
         s[ADRC_S_V] = bv + p[ADRC_L + 1] * r
         s[ADRC_S_F] = bf + p[ADRC_L + 2] * r
@@ -535,7 +556,7 @@ def adrc_ff_step(
     v, x_app, _ = compensate(x_cmd, p, _ADRC_CB, s, ADRC_STATE_HEAD)
     s[ADRC_S_U] = x_app if p[ADRC_AW] > 0.0 else x_cmd
     u_out[0] = v
-    sig[0] = ref[0, 0] - yk
+    sig[0] = ref[0, 0] - (xh if bad else yk)
     sig[1] = x_cmd
     sig[2] = x_app
     sig[3] = xh

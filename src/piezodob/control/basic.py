@@ -7,6 +7,7 @@ same interface (:mod:`piezodob.control.base`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -167,8 +168,12 @@ def inverse_feedforward_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
 ) -> None:
-    """``v = H^-1(r + kp e + ki Ts sum e)``; ``s = [sum Ts e, inverse play states]``."""
-    e = ref[0, 0] - y[0]
+    """``v = H^-1(r + kp e + ki Ts sum e)``; ``s = [sum Ts e, inverse play states]``.
+
+    A NaN sample or a dropout (``y[1] == 0``) counts as zero error (the integral holds).
+    """
+    bad = not math.isfinite(y[0]) or (y.shape[0] > 1 and y[1] == 0.0)
+    e = 0.0 if bad else ref[0, 0] - y[0]
     s[0] += p[2] * e
     x_cmd = ref[0, 0] + p[0] * e + p[1] * s[0]
     u_out[0] = packed_chain_step(x_cmd, s[1:], p[3:])

@@ -17,6 +17,7 @@ from piezodob.experiments.identification import IdentificationOutcome, run_ident
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.modelio import load_model
 from piezodob.experiments.registry import build_controller
+from piezodob.hysteresis import ModifiedPI
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.plants.forces import NoForce, SwitchedForce
 from piezodob.sim import MultiSine, SimulationResult, simulate
@@ -85,16 +86,20 @@ def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
 
 def model_for(data: dict[str, Any], identified: PlayHysteresis | None, bench: Bench,
               source: str) -> PlayHysteresis:
-    """The model a tracking scenario uses: its ``[model].file``, else ``identified``,
-    else a fresh identification with the scenario's ``[model]`` settings."""
+    """The model a tracking scenario uses: its ``[model].file``; else ``identified``
+    when it matches the scenario's ``[model]`` settings (operators, kind); else a
+    fresh identification with those settings."""
     mod = data.get("model", {})
     if "file" in mod:
         path = Path(mod["file"])
         if not path.is_absolute() and not source.startswith("<"):
             path = Path(source).parent / path
         return load_model(path)
-    if identified is not None and "operators" not in mod and "kind" not in mod:
-        return identified
+    if identified is not None:
+        kind = "asymmetric" if isinstance(identified, ModifiedPI) else "classical"
+        if (mod.get("operators", identified.n_operators) == identified.n_operators
+                and mod.get("kind", kind) == kind):
+            return identified
     return run_identification({"model": mod}, bench).model
 
 
