@@ -58,9 +58,9 @@ from scipy.linalg import expm
 from scipy.signal import cont2discrete
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
+from piezodob.control.compensator import CB_LEN, compensate, compensator_block
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
-from piezodob.hysteresis.play import pack_chain, packed_chain_step, state_map
 
 __all__ = [
     "ADRC_PARAMS_HEAD",
@@ -86,59 +86,6 @@ _M, _C, _K = 2.0, 3000.0, 70000.0
 #: The sliding-mode design's surface pole lambda [rad/s]: the common bandwidth
 DEFAULT_BANDWIDTH = 150.0
 
-# ---- the hysteresis compensator block ---------------------------------------------------
-# Seven parameter slots, at offset h of a controller's parameter vector:
-#   [v_min, v_max, n_ops, shift, i_fwd, i_inv, i_w]
-# i_fwd / i_inv / i_w: absolute indices of the packed forward chain, the packed inverse
-# chain and the forward play weights (for the state map).  State slots at offset s0:
-#   [forward play states (n_ops), scratch for the inverse play states (n_ops)].
-_CB_VMIN, _CB_VMAX, _CB_N, _CB_SHIFT, _CB_FWD, _CB_INV, _CB_W = range(7)
-_CB_LEN = 7
-
-
-@numba.njit(cache=True)
-def compensate(
-    x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int,
-) -> tuple[float, float, int]:
-    """Exact inverse with amplifier clamping; advances the forward model's memory.
-
-    Parameters
-    ----------
-    x_cmd : float
-        Commanded position [m].
-    p : numpy.ndarray
-        Controller parameters; the compensator block starts at ``p[h]`` (layout in the
-        module source: ``[v_min, v_max, n_ops, shift, i_fwd, i_inv, i_w]``).
-    s : numpy.ndarray
-        Controller state; ``s[s0 : s0 + n]`` are the forward play states (updated),
-        ``s[s0 + n : s0 + 2 n]`` scratch for the inverse ones.
-
-    Returns
-    -------
-    v : float
-        ``H^{-1}(x_cmd)`` clamped to ``[v_min, v_max]`` [V].
-    x_app : float
-        ``H(v)`` [m], the position the applied voltage stands for.
-    sat : int
-        ``+1`` / ``-1`` if the upper / lower limit clamped the voltage, else 0.
-    """
-    n = int(p[h + _CB_N])
-    zf = s[s0 : s0 + n]
-    zi = s[s0 + n : s0 + 2 * n]
-    i_w = int(p[h + _CB_W])
-    state_map(p[i_w : i_w + n], zf, p[h + _CB_SHIFT], zi)
-    v = packed_chain_step(x_cmd, zi, p[int(p[h + _CB_INV]) :])
-    sat = 0
-    if v > p[h + _CB_VMAX]:
-        v = p[h + _CB_VMAX]
-        sat = 1
-    elif v < p[h + _CB_VMIN]:
-        v = p[h + _CB_VMIN]
-        sat = -1
-    x_app = packed_chain_step(v, zf, p[int(p[h + _CB_FWD]) :])
-    return v, x_app, sat
-
-
 def _check_model(model: object) -> PlayHysteresis:
     if not isinstance(model, PlayHysteresis) or not hasattr(model, "weights"):
         raise PiezodobTypeError(
@@ -146,30 +93,6 @@ def _check_model(model: object) -> PlayHysteresis:
             f"ModifiedPI), got {type(model).__name__}"
         )
     return model
-
-
-def _compensator(model: Any, v_min: float, v_max: float,
-                 head: int) -> tuple[np.ndarray, np.ndarray]:
-    """The compensator block (7 values) and the tail ``[fwd, inv, weights]`` that
-    starts at index ``head`` of the parameter vector."""
-    n = model.n_operators
-    inverse = model.inverse()  # raises ParameterError for a non-invertible model
-    fwd = pack_chain(model.chain_arrays())
-    inv = pack_chain(inverse.chain_arrays())
-    w = np.asarray(model.weights, dtype=np.float64)
-    shift = float(model.inverse_state(np.zeros(n))[0])
-    # the compiled state map must reproduce the model's own (Kuhnen) map
-    z = np.linspace(-1.0, 1.0, n) * (1.0 + np.abs(w).sum())
-    mapped = np.empty(n)
-    state_map(w, z, shift, mapped)
-    if not np.allclose(mapped, model.inverse_state(z), rtol=1e-12, atol=1e-15):
-        raise ParameterError(
-            f"model {type(model).__name__}: its inverse state is not Kuhnen's state map "
-            "of its weights; use a PrandtlIshlinskii or ModifiedPI model"
-        )
-    block = np.array([v_min, v_max, n, shift, head, head + fwd.size,
-                      head + fwd.size + inv.size], dtype=np.float64)
-    return block, np.concatenate([fwd, inv, w])
 
 
 def _check_limits(v_min: object, v_max: object) -> tuple[float, float]:
@@ -205,7 +128,7 @@ def _zoh_plant(m: float, c: float, k: float, Ts: float) -> tuple[np.ndarray, np.
 PID_KP, PID_KI, PID_KD, PID_TAU, PID_TS, PID_AW = range(6)
 _PID_CB = 6
 #: length of the PID parameter head (the packed chains follow)
-PID_PARAMS_HEAD = _PID_CB + _CB_LEN
+PID_PARAMS_HEAD = _PID_CB + CB_LEN
 # state layout
 PID_S_I, PID_S_D, PID_S_EPREV, PID_S_STARTED = range(4)
 #: index of the first forward play state in the PID state vector
@@ -383,7 +306,7 @@ class PIDFeedforward:
         object.__setattr__(self, "v_min", lo)
         object.__setattr__(self, "v_max", hi)
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
-        block, tail = _compensator(self.model, lo, hi, PID_PARAMS_HEAD)
+        block, tail = compensator_block(self.model, lo, hi, PID_PARAMS_HEAD)
         head = np.zeros(PID_PARAMS_HEAD)
         head[:_PID_CB] = (self.kp, self.ki, self.kd, self.tau_d, self.Ts,
                           1.0 if self.anti_windup else 0.0)
@@ -500,7 +423,7 @@ class PIDFeedforward:
 # =========================================================================================
 ADRC_WC, ADRC_WO, ADRC_TS, ADRC_AW, ADRC_M, ADRC_C, ADRC_K, ADRC_KX, ADRC_KV = range(9)
 _ADRC_CB = 9
-ADRC_PHI = _ADRC_CB + _CB_LEN  # 9 values, row-major
+ADRC_PHI = _ADRC_CB + CB_LEN  # 9 values, row-major
 ADRC_GAMMA = ADRC_PHI + 9  # 3 values
 ADRC_L = ADRC_GAMMA + 3  # 3 values
 #: length of the ADRC parameter head (the packed chains follow)
@@ -708,7 +631,7 @@ class ADRCFeedforward:
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
         Phi, Gamma, L = eso_design(self.m, self.c, self.k, self.omega_o, Ts)
         K = _law_gains(Phi, Gamma, self.omega_c, Ts)
-        block, tail = _compensator(self.model, lo, hi, ADRC_PARAMS_HEAD)
+        block, tail = compensator_block(self.model, lo, hi, ADRC_PARAMS_HEAD)
         head = np.zeros(ADRC_PARAMS_HEAD)
         head[:_ADRC_CB] = (self.omega_c, self.omega_o, Ts, 1.0 if self.anti_windup else 0.0,
                            self.m, self.c, self.k, K[0], K[1])

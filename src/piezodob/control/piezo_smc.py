@@ -62,6 +62,14 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
+from piezodob.control.compensator import (
+    CB_LEN,
+    CB_VMAX,
+    CB_VMIN,
+    apply_voltage,
+    compensator_block,
+    inverse_voltage,
+)
 from piezodob.control.guard import (
     G_RAMP,
     G_SLEW,
@@ -89,7 +97,6 @@ from piezodob.control.velocity import (
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
-from piezodob.hysteresis.play import pack_chain, packed_chain_step, state_map
 
 __all__ = ["KIND_PIEZO_SMC", "PiezoSMC", "piezo_smc_step"]
 
@@ -99,11 +106,11 @@ _SMC, _DOB, _MDOB = 0, 1, 2
 
 # parameter layout
 (P_MODE, P_M, P_C, P_K, P_LAM, P_ETA1, P_ETA2, P_PHI, P_L, P_GAMMA, P_TS, P_K_ON,
- P_VMIN, P_VMAX, P_VEL_KIND, P_N_OPS, P_SHIFT, P_I_FWD, P_I_INV, P_I_W, P_AW,
- P_PREVIEW) = range(22)
-P_VEL = 22
+ P_VEL_KIND, P_AW, P_PREVIEW) = range(15)
+P_VEL = 15
 P_GUARD = P_VEL + N_VEL_PARAMS
-P_HEAD = P_GUARD + N_GUARD_PARAMS
+P_CB = P_GUARD + N_GUARD_PARAMS  # the compensator block (control.compensator)
+P_HEAD = P_CB + CB_LEN
 # state layout
 S_Z, S_UEFF, S_DHAT, S_ACTIVE = range(4)
 S_VEL = 4
@@ -123,11 +130,10 @@ def piezo_smc_step(
     kk = p[P_K]
     lam = p[P_LAM]
     L = p[P_L]
-    n = int(p[P_N_OPS])
     vel_kind = int(p[P_VEL_KIND])
     q_vel = p[P_VEL:P_GUARD]
     s_vel = s[S_VEL:S_GUARD]
-    q_g = p[P_GUARD:P_HEAD]
+    q_g = p[P_GUARD:P_CB]
     g = s[S_GUARD:S_ZF]
     valid = y[1] if y.shape[0] > 1 else 1.0
     bad_before = g[GS_BAD]
@@ -170,22 +176,18 @@ def piezo_smc_step(
         else:
             sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
         u -= eta2 * sw
-    # exact inverse from the forward memory; clamp; the force really commanded
-    zf = s[S_ZF : S_ZF + n]
-    zi = s[S_ZF + n : S_ZF + 2 * n]
-    i_w = int(p[P_I_W])
-    state_map(p[i_w : i_w + n], zf, p[P_SHIFT], zi)
-    v = packed_chain_step(u / kk, zi, p[int(p[P_I_INV]) :])
+    # exact inverse from the forward memory; limit; the force really commanded
+    v = inverse_voltage(u / kk, p, P_CB, s, S_ZF)
     v_prev = g[GS_VPREV]
     if g[GS_HAVE_V] > 0.0:
         if q_g[G_SLEW] > 0.0:  # slew-rate limit
             v = min(v_prev + q_g[G_SLEW], max(v_prev - q_g[G_SLEW], v))
         if g[GS_BAD] >= q_g[G_TIMEOUT_TICKS]:  # blind too long: ramp to the safe voltage
             v = v_prev + min(q_g[G_RAMP], max(-q_g[G_RAMP], q_g[G_V_SAFE] - v_prev))
-    v = min(p[P_VMAX], max(p[P_VMIN], v))
+    v = min(p[P_CB + CB_VMAX], max(p[P_CB + CB_VMIN], v))
     g[GS_VPREV] = v
     g[GS_HAVE_V] = 1.0
-    u_eff = kk * packed_chain_step(v, zf, p[int(p[P_I_FWD]) :])
+    u_eff = kk * apply_voltage(v, p, P_CB, s, S_ZF)
     u_obs = u_eff if p[P_AW] > 0.0 else u  # without anti-windup: the unreachable force
     if observe and ok:  # frozen on bad samples
         upd = L * (u_obs - c * v_hat - kk * yk - dhat)
@@ -315,12 +317,7 @@ class PiezoSMC:
         object.__setattr__(self, "_p", self._build_params())
 
     def _build_params(self) -> np.ndarray:
-        model = self.model
-        n = model.n_operators
-        inverse = model.inverse()  # raises for a non-invertible model
-        fwd = pack_chain(model.chain_arrays())
-        inv = pack_chain(inverse.chain_arrays())
-        shift = float(model.inverse_state(np.zeros(n))[0])
+        block, tail = compensator_block(self.model, self.v_min, self.v_max, P_HEAD)
         vel_kind, vel_q = self.velocity.arrays(self.m, self.c, self.k, self.Ts)
         head = np.zeros(P_HEAD)
         head[P_MODE] = MODES[self.mode]
@@ -329,18 +326,13 @@ class PiezoSMC:
             self.lam, self.eta1, self.eta2, self.phi)
         head[P_L], head[P_GAMMA], head[P_TS] = self.L, self.gamma, self.Ts
         head[P_K_ON] = round(self.observer_on / self.Ts)
-        head[P_VMIN], head[P_VMAX] = self.v_min, self.v_max
         head[P_VEL_KIND] = vel_kind
         head[P_VEL:P_GUARD] = vel_q
-        head[P_GUARD:P_HEAD] = self.guard.array(self.Ts)
-        head[P_N_OPS] = n
+        head[P_GUARD:P_CB] = self.guard.array(self.Ts)
         head[P_AW] = 1.0 if self.anti_windup else 0.0
         head[P_PREVIEW] = self.preview
-        head[P_SHIFT] = shift
-        head[P_I_FWD] = P_HEAD
-        head[P_I_INV] = P_HEAD + fwd.size
-        head[P_I_W] = P_HEAD + fwd.size + inv.size
-        return np.concatenate([head, fwd, inv, model.weights])
+        head[P_CB:P_HEAD] = block
+        return np.concatenate([head, tail])
 
     def params(self) -> np.ndarray:
         """Parameter vector of :func:`piezo_smc_step` (layout: ``P_*`` constants)."""
