@@ -1,0 +1,176 @@
+"""Benchmark of the exact one-period piezo update; prints one JSON object.
+
+Plants: ``PiezoActuator()`` (7 creep lags) without and with ``SecondMode()``,
+``Ts = 1 ms``. Every figure is wall time per simulated period, in a compiled loop,
+median of repeats.
+
+Keys
+----
+advance_exact_ns
+    One :func:`piezodob.plants.piezo_exact.advance_exact` call (fixed force
+    coefficients), loop of ``n_exact`` calls (1e6; 1e5 with ``--quick``).
+exact_period_sine_ns
+    One period of the exact scheme with a force: three ``force_eval`` of a
+    ``SineForce`` table, ``force_quadratic`` and ``advance_exact``.
+rk4_period_ns, rk4_period_sine_ns
+    One period of the previous integrator, ``n_sub = 10`` RK4 sub-steps
+    (``static_positions``, the RK4 kernel, ``creep_advance``, as in the compiled loop),
+    without a force (empty table) and with the same sine; loop of ``n_rk4`` periods.
+    The kernel is ``piezodob.sim.fast._period_piezo`` or, where it has moved,
+    ``piezodob.plants.piezo.rk4_period`` (named in ``rk4_kernel``); the keys are left
+    out if neither exists.
+speedup, speedup_sine
+    ``rk4_period_ns / advance_exact_ns`` and the same with the sine force.
+compile_seconds
+    First calls of the timing loops (JIT or cache load), reported separately.
+
+Run: ``python benchmarks/bench_exact.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+
+import numba
+import numpy as np
+
+from _timing import median_time
+from piezodob.plants.forces import NoForce, SineForce, force_eval
+from piezodob.plants.piezo import PiezoActuator, SecondMode
+from piezodob.plants.piezo_exact import advance_exact, force_quadratic, period_matrices
+
+TS = 1e-3
+N_SUB = 10
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _loop_exact(M, e, s, n):
+    for i in range(n):
+        advance_exact(M, e, s, 100e-6, 1e-3 * (i & 7), 0.5, -200.0)
+    return s[0]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _loop_exact_force(M, e, s, ftab, n):
+    half = 0.5 * TS
+    for i in range(n):
+        t = i * TS
+        fa = force_eval(ftab, t, s[0], s[1])
+        fb = force_eval(ftab, t + half, s[0], s[1])
+        fc = force_eval(ftab, t + TS, s[0], s[1])
+        f0, f1, f2 = force_quadratic(fa, fb, fc, TS)
+        advance_exact(M, e, s, 100e-6, f0, f1, f2)
+    return s[0]
+
+
+def _rk4_loop() -> tuple[Callable | None, str | None]:
+    """The previous integrator's per-period work as a compiled loop, and the kernel it
+    uses: ``piezodob.sim.fast._period_piezo`` or, where it has moved,
+    ``piezodob.plants.piezo.rk4_period``; ``(None, None)`` if neither exists."""
+    try:
+        from piezodob.plants.piezo import (
+            creep_advance,
+            creep_decay_table,
+            static_positions,
+        )
+    except ImportError:
+        return None, None
+    try:
+        from piezodob.sim.fast import _period_piezo  # type: ignore[import-not-found]
+    except ImportError:
+        _period_piezo = None
+    if _period_piezo is not None:
+        from piezodob.plants.piezo import PZ_C, PZ_C2, PZ_HAS2, PZ_K, PZ_K2, PZ_M, PZ_M2
+
+        @numba.njit(error_model="numpy")
+        def loop_old(pp, s, ftab, n):
+            dt = TS / N_SUB
+            e = creep_decay_table(pp, dt, N_SUB)
+            xs = np.empty(2 * N_SUB + 1)
+            has2 = pp[PZ_HAS2] > 0.0
+            for i in range(n):
+                static_positions(100e-6, s, pp, e, xs)
+                _period_piezo(i * TS, dt, N_SUB, s, xs, pp[PZ_M], pp[PZ_C], pp[PZ_K], has2,
+                              pp[PZ_M2], pp[PZ_C2], pp[PZ_K2], ftab)
+                creep_advance(100e-6, s, e)
+            return s[0]
+
+        return loop_old, "piezodob.sim.fast._period_piezo"
+    try:
+        from piezodob.plants.piezo import rk4_period
+    except ImportError:
+        return None, None
+
+    @numba.njit(error_model="numpy")
+    def loop(pp, s, ftab, n):
+        dt = TS / N_SUB
+        e = creep_decay_table(pp, dt, N_SUB)
+        xs = np.empty(2 * N_SUB + 1)
+        for i in range(n):
+            static_positions(100e-6, s, pp, e, xs)
+            rk4_period(i * TS, dt, N_SUB, s, xs, pp, ftab)
+            creep_advance(100e-6, s, e)
+        return s[0]
+
+    return loop, "piezodob.plants.piezo.rk4_period"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
+    args = parser.parse_args()
+    n_exact = 100_000 if args.quick else 1_000_000
+    n_rk4 = 20_000 if args.quick else 200_000
+    repeats = 3 if args.quick else 5
+    plants = {"creep": PiezoActuator(), "creep_mode2": PiezoActuator(second_mode=SecondMode())}
+    sine = SineForce(2.0, 50.0).table()
+    zero = NoForce().table()
+    rk4, rk4_kernel = _rk4_loop()
+
+    out: dict[str, object] = {"Ts": TS, "n_exact": n_exact, "repeats": repeats}
+    keys = ("advance_exact_ns", "exact_period_sine_ns", "rk4_period_ns", "rk4_period_sine_ns",
+            "speedup", "speedup_sine")
+    res: dict[str, dict[str, float]] = {k: {} for k in keys}
+    t0 = time.perf_counter()
+    for plant in plants.values():
+        pp = plant.params_array()
+        M, e = period_matrices(pp, TS)
+        s = np.zeros(plant.n_state)
+        _loop_exact(M, e, s, 10)
+        _loop_exact_force(M, e, s, sine, 10)
+        if rk4 is not None:
+            rk4(pp, s, zero, 10)
+            rk4(pp, s, sine, 10)
+    out["compile_seconds"] = time.perf_counter() - t0
+
+    for name, plant in plants.items():
+        pp = plant.params_array()
+        M, e = period_matrices(pp, TS)
+        s = np.zeros(plant.n_state)
+        t = median_time(lambda: _loop_exact(M, e, s, n_exact), repeats)  # noqa: B023
+        res["advance_exact_ns"][name] = t / n_exact * 1e9
+        s = np.zeros(plant.n_state)
+        t = median_time(lambda: _loop_exact_force(M, e, s, sine, n_exact), repeats)  # noqa: B023
+        res["exact_period_sine_ns"][name] = t / n_exact * 1e9
+        if rk4 is None:
+            continue
+        for key, tab in (("rk4_period_ns", zero), ("rk4_period_sine_ns", sine)):
+            s = np.zeros(plant.n_state)
+            t = median_time(lambda: rk4(pp, s, tab, n_rk4), repeats)  # noqa: B023
+            res[key][name] = t / n_rk4 * 1e9
+        res["speedup"][name] = res["rk4_period_ns"][name] / res["advance_exact_ns"][name]
+        res["speedup_sine"][name] = (res["rk4_period_sine_ns"][name]
+                                     / res["exact_period_sine_ns"][name])
+    if rk4 is not None:
+        out["n_rk4"] = n_rk4
+        out["n_sub"] = N_SUB
+        out["rk4_kernel"] = rk4_kernel
+    out.update({k: v for k, v in res.items() if v})
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
