@@ -62,12 +62,12 @@ def test_rk4_is_fourth_order() -> None:
 
 
 def test_piezo_path_converges_at_fourth_order() -> None:
-    # the piezo loop (hysteresis jumps at ticks, creep lags, contact-free force) against
-    # a fine sub-step reference: the same 2^4 ratio
+    # the piezo loop's RK4 path (hysteresis jumps at ticks, creep lags, contact-free
+    # force) against a fine sub-step reference: the same 2^4 ratio
     plant = PiezoActuator()
     v = np.linspace(0.0, 100.0, 200)
     ctrl = OpenLoop(v)
-    kw = {"sensor": Sensor.ideal(), "dac": DAC.ideal(),
+    kw = {"sensor": Sensor.ideal(), "dac": DAC.ideal(), "integrator": "rk4",
           "force": SwitchedForce(1.0, 0.05, rise_time=0.02)}
     x = {n: simulate(plant, ctrl, Constant([0.0]), 0.2, n_sub=n, **kw).x for n in (5, 10, 160)}
     e5, e10 = (np.max(np.abs(x[n] - x[160])) for n in (5, 10))

@@ -58,9 +58,10 @@ from scipy.linalg import expm
 from scipy.signal import cont2discrete
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
-from piezodob.control.compensator import CB_LEN, compensate, compensator_block
+from piezodob.control.compensator import COMPENSATOR, compensate, compensator_block
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
+from piezodob.layout import Layout
 
 __all__ = [
     "ADRC_PARAMS_HEAD",
@@ -124,18 +125,32 @@ def _zoh_plant(m: float, c: float, k: float, Ts: float) -> tuple[np.ndarray, np.
 # =========================================================================================
 # PID with inverse feedforward
 # =========================================================================================
-# parameter layout
-PID_KP, PID_KI, PID_KD, PID_TAU, PID_TS, PID_AW = range(6)
-_PID_CB = 6
+#: PID parameter head (the compensator's packed chains follow it).
+PID_PARAMS = Layout("pid_ff_params", ["kp", "ki", "kd", "tau_d", "Ts", "anti_windup",
+                                      ("cb", COMPENSATOR)])
+#: PID state head (the compensator's play states follow it).
+PID_STATE = Layout("pid_ff_state", ["integral", "derivative", "e_prev", "started"])
+PID_SIGNALS = Layout("pid_ff_signals", ["error", "x_cmd", "x_applied", "integral",
+                                        "derivative"])
+PID_KP = PID_PARAMS.index("kp")
+PID_KI = PID_PARAMS.index("ki")
+PID_KD = PID_PARAMS.index("kd")
+PID_TAU = PID_PARAMS.index("tau_d")
+PID_TS = PID_PARAMS.index("Ts")
+PID_AW = PID_PARAMS.index("anti_windup")
+_PID_CB = PID_PARAMS.index("cb")
 #: length of the PID parameter head (the packed chains follow)
-PID_PARAMS_HEAD = _PID_CB + CB_LEN
-# state layout
-PID_S_I, PID_S_D, PID_S_EPREV, PID_S_STARTED = range(4)
+PID_PARAMS_HEAD = PID_PARAMS.size
+PID_S_I = PID_STATE.index("integral")
+PID_S_D = PID_STATE.index("derivative")
+PID_S_EPREV = PID_STATE.index("e_prev")
+PID_S_STARTED = PID_STATE.index("started")
 #: index of the first forward play state in the PID state vector
-PID_STATE_HEAD = 4
+PID_STATE_HEAD = PID_STATE.size
+_PS_E, _PS_XCMD, _PS_XAPP, _PS_I, _PS_D = (PID_SIGNALS.index(n) for n in PID_SIGNALS.names())
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def pid_ff_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
@@ -153,11 +168,11 @@ def pid_ff_step(
         x_cmd = xd + kp * s[PID_S_EPREV] + ki * s[PID_S_I] + s[PID_S_D]
         v, x_app, _ = compensate(x_cmd, p, _PID_CB, s, PID_STATE_HEAD)
         u_out[0] = v
-        sig[0] = s[PID_S_EPREV]
-        sig[1] = x_cmd
-        sig[2] = x_app
-        sig[3] = s[PID_S_I]
-        sig[4] = s[PID_S_D]
+        sig[_PS_E] = s[PID_S_EPREV]
+        sig[_PS_XCMD] = x_cmd
+        sig[_PS_XAPP] = x_app
+        sig[_PS_I] = s[PID_S_I]
+        sig[_PS_D] = s[PID_S_D]
         return
     e = xd - y[0] if not bad else 0.0
     if s[PID_S_STARTED] == 0.0:  # no derivative kick on the first sample
@@ -174,11 +189,11 @@ def pid_ff_step(
     s[PID_S_D] = d
     s[PID_S_EPREV] = e
     u_out[0] = v
-    sig[0] = e
-    sig[1] = x_cmd
-    sig[2] = x_app
-    sig[3] = integral
-    sig[4] = d
+    sig[_PS_E] = e
+    sig[_PS_XCMD] = x_cmd
+    sig[_PS_XAPP] = x_app
+    sig[_PS_I] = integral
+    sig[_PS_D] = d
 
 
 def _pid_polys(kp: float, ki: float, kd: float, tau: float,
@@ -293,8 +308,7 @@ class PIDFeedforward:
     anti_windup: bool = True
 
     kind: ClassVar[int] = KIND_PID_FF
-    signal_names: ClassVar[tuple[str, ...]] = (
-        "error", "x_cmd", "x_applied", "integral", "derivative")
+    signal_names: ClassVar[tuple[str, ...]] = PID_SIGNALS.names()
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
@@ -307,10 +321,9 @@ class PIDFeedforward:
         object.__setattr__(self, "v_max", hi)
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
         block, tail = compensator_block(self.model, lo, hi, PID_PARAMS_HEAD)
-        head = np.zeros(PID_PARAMS_HEAD)
-        head[:_PID_CB] = (self.kp, self.ki, self.kd, self.tau_d, self.Ts,
-                          1.0 if self.anti_windup else 0.0)
-        head[_PID_CB:] = block
+        head = PID_PARAMS.pack(kp=self.kp, ki=self.ki, kd=self.kd, tau_d=self.tau_d,
+                               Ts=self.Ts, anti_windup=1.0 if self.anti_windup else 0.0,
+                               cb=block)
         p = np.concatenate([head, tail])
         p.setflags(write=False)
         object.__setattr__(self, "_p", p)
@@ -421,19 +434,40 @@ class PIDFeedforward:
 # =========================================================================================
 # Linear ADRC with inverse feedforward
 # =========================================================================================
-ADRC_WC, ADRC_WO, ADRC_TS, ADRC_AW, ADRC_M, ADRC_C, ADRC_K, ADRC_KX, ADRC_KV = range(9)
-_ADRC_CB = 9
-ADRC_PHI = _ADRC_CB + CB_LEN  # 9 values, row-major
-ADRC_GAMMA = ADRC_PHI + 9  # 3 values
-ADRC_L = ADRC_GAMMA + 3  # 3 values
+#: ADRC parameter head (the compensator's packed chains follow it): bandwidths, ``Ts``,
+#: anti-windup (0/1), the nominal model, the law's gains, the compensator block, and the
+#: ESO's ``Phi`` (3x3, row-major), ``Gamma`` (3) and ``L`` (3).
+ADRC_PARAMS = Layout("adrc_ff_params", [
+    "omega_c", "omega_o", "Ts", "anti_windup", "m", "c", "k", "K_x", "K_v",
+    ("cb", COMPENSATOR), ("Phi", 9), ("Gamma", 3), ("L", 3)])
+#: ADRC state head (the compensator's play states follow it).
+ADRC_STATE = Layout("adrc_ff_state", ["x_hat", "v_hat", "f_hat", "u_prev", "started"])
+ADRC_SIGNALS = Layout("adrc_ff_signals", ["error", "x_cmd", "x_applied", "x_hat", "v_hat",
+                                          "f_hat", "d_hat"])
+ADRC_AW = ADRC_PARAMS.index("anti_windup")
+ADRC_M = ADRC_PARAMS.index("m")
+ADRC_C = ADRC_PARAMS.index("c")
+ADRC_K = ADRC_PARAMS.index("k")
+ADRC_KX = ADRC_PARAMS.index("K_x")
+ADRC_KV = ADRC_PARAMS.index("K_v")
+_ADRC_CB = ADRC_PARAMS.index("cb")
+ADRC_PHI = ADRC_PARAMS.index("Phi")
+ADRC_GAMMA = ADRC_PARAMS.index("Gamma")
+ADRC_L = ADRC_PARAMS.index("L")
 #: length of the ADRC parameter head (the packed chains follow)
-ADRC_PARAMS_HEAD = ADRC_L + 3
-ADRC_S_X, ADRC_S_V, ADRC_S_F, ADRC_S_U, ADRC_S_STARTED = range(5)
+ADRC_PARAMS_HEAD = ADRC_PARAMS.size
+ADRC_S_X = ADRC_STATE.index("x_hat")
+ADRC_S_V = ADRC_STATE.index("v_hat")
+ADRC_S_F = ADRC_STATE.index("f_hat")
+ADRC_S_U = ADRC_STATE.index("u_prev")
+ADRC_S_STARTED = ADRC_STATE.index("started")
 #: index of the first forward play state in the ADRC state vector
-ADRC_STATE_HEAD = 5
+ADRC_STATE_HEAD = ADRC_STATE.size
+_AS_E, _AS_XCMD, _AS_XAPP, _AS_XH, _AS_VH, _AS_FH, _AS_DH = (
+    ADRC_SIGNALS.index(n) for n in ADRC_SIGNALS.names())
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def adrc_ff_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
@@ -479,13 +513,13 @@ def adrc_ff_step(
     v, x_app, _ = compensate(x_cmd, p, _ADRC_CB, s, ADRC_STATE_HEAD)
     s[ADRC_S_U] = x_app if p[ADRC_AW] > 0.0 else x_cmd
     u_out[0] = v
-    sig[0] = ref[0, 0] - (xh if bad else yk)
-    sig[1] = x_cmd
-    sig[2] = x_app
-    sig[3] = xh
-    sig[4] = vh
-    sig[5] = fh
-    sig[6] = -m * fh
+    sig[_AS_E] = ref[0, 0] - (xh if bad else yk)
+    sig[_AS_XCMD] = x_cmd
+    sig[_AS_XAPP] = x_app
+    sig[_AS_XH] = xh
+    sig[_AS_VH] = vh
+    sig[_AS_FH] = fh
+    sig[_AS_DH] = -m * fh
 
 
 def eso_design(m: float, c: float, k: float, omega_o: float,
@@ -609,8 +643,7 @@ class ADRCFeedforward:
     anti_windup: bool = True
 
     kind: ClassVar[int] = KIND_ADRC_FF
-    signal_names: ClassVar[tuple[str, ...]] = (
-        "error", "x_cmd", "x_applied", "x_hat", "v_hat", "f_hat", "d_hat")
+    signal_names: ClassVar[tuple[str, ...]] = ADRC_SIGNALS.names()
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
@@ -632,13 +665,10 @@ class ADRCFeedforward:
         Phi, Gamma, L = eso_design(self.m, self.c, self.k, self.omega_o, Ts)
         K = _law_gains(Phi, Gamma, self.omega_c, Ts)
         block, tail = compensator_block(self.model, lo, hi, ADRC_PARAMS_HEAD)
-        head = np.zeros(ADRC_PARAMS_HEAD)
-        head[:_ADRC_CB] = (self.omega_c, self.omega_o, Ts, 1.0 if self.anti_windup else 0.0,
-                           self.m, self.c, self.k, K[0], K[1])
-        head[_ADRC_CB:ADRC_PHI] = block
-        head[ADRC_PHI:ADRC_GAMMA] = Phi.ravel()
-        head[ADRC_GAMMA:ADRC_L] = Gamma
-        head[ADRC_L:ADRC_PARAMS_HEAD] = L
+        head = ADRC_PARAMS.pack(
+            omega_c=self.omega_c, omega_o=self.omega_o, Ts=Ts,
+            anti_windup=1.0 if self.anti_windup else 0.0, m=self.m, c=self.c, k=self.k,
+            K_x=K[0], K_v=K[1], cb=block, Phi=Phi, Gamma=Gamma, L=L)
         p = np.concatenate([head, tail])
         p.setflags(write=False)
         object.__setattr__(self, "_p", p)
@@ -652,8 +682,8 @@ class ADRCFeedforward:
     def eso(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Phi, Gamma, L)`` of the observer (see :func:`eso_design`)."""
         p = self._p
-        return (p[ADRC_PHI:ADRC_GAMMA].reshape(3, 3).copy(),
-                p[ADRC_GAMMA:ADRC_L].copy(), p[ADRC_L:ADRC_PARAMS_HEAD].copy())
+        return (p[ADRC_PARAMS.slice("Phi")].reshape(3, 3).copy(),
+                p[ADRC_PARAMS.slice("Gamma")].copy(), p[ADRC_PARAMS.slice("L")].copy())
 
     def closed_loop_poles(self) -> np.ndarray:
         """Poles (z-plane) of the sampled loop on the nominal linear actuator, by the

@@ -17,7 +17,8 @@ import numpy as np
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
-from piezodob.hysteresis.play import pack_chain, packed_chain_step
+from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
+from piezodob.layout import Layout
 
 __all__ = [
     "KIND_INVERSE_FEEDFORWARD",
@@ -35,7 +36,7 @@ KIND_OPEN_LOOP = 0
 KIND_LINEAR_FEEDBACK = 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def open_loop_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
@@ -81,7 +82,12 @@ class OpenLoop:
         open_loop_step(self.commands, state, k, y, ref, oracle, u_out, sig)
 
 
-@numba.njit(cache=True)
+#: :class:`LinearFeedback` parameters.
+LF_PARAMS = Layout("linear_feedback_params", ["u0", "g_ff", "kp", "ki", "Ts"])
+_LF_U0, _LF_G, _LF_KP, _LF_KI, _LF_TS = (LF_PARAMS.index(n) for n in LF_PARAMS.names())
+
+
+@numba.njit(cache=True, _nrt=False)
 def linear_feedback_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
@@ -91,8 +97,8 @@ def linear_feedback_step(
     n = min(s.shape[0], y.shape[0], ref.shape[1], u_out.shape[0])
     for i in range(n):
         e = ref[0, i] - y[i]
-        s[i] += p[4] * e
-        u_out[i] = p[0] + p[1] * ref[0, i] + p[2] * e + p[3] * s[i]
+        s[i] += p[_LF_TS] * e
+        u_out[i] = p[_LF_U0] + p[_LF_G] * ref[0, i] + p[_LF_KP] * e + p[_LF_KI] * s[i]
         sig[i] = e
 
 
@@ -146,7 +152,7 @@ class LinearFeedback:
 
     def params(self) -> np.ndarray:
         """``[u0, g_ff, kp, ki, Ts]``."""
-        return np.array([self.u0, self.g_ff, self.kp, self.ki, self.Ts])
+        return LF_PARAMS.pack(u0=self.u0, g_ff=self.g_ff, kp=self.kp, ki=self.ki, Ts=self.Ts)
 
     def initial_state(self) -> np.ndarray:
         """``[sum of Ts * e]`` per coordinate, zero."""
@@ -161,9 +167,22 @@ class LinearFeedback:
 
 
 KIND_INVERSE_FEEDFORWARD = 2
+#: :class:`InverseFeedforward` parameter head (the packed inverse chain follows it).
+IFF_PARAMS = Layout("inverse_feedforward_params", ["kp", "ki", "Ts"])
+#: Its state head (the inverse play states follow it).
+IFF_STATE = Layout("inverse_feedforward_state", ["integral"])
+IFF_SIGNALS = Layout("inverse_feedforward_signals", ["error", "x_cmd"])
+_IF_KP = IFF_PARAMS.index("kp")
+_IF_KI = IFF_PARAMS.index("ki")
+_IF_TS = IFF_PARAMS.index("Ts")
+_IF_I = IFF_STATE.index("integral")
+_IF_SE = IFF_SIGNALS.index("error")
+_IF_SX = IFF_SIGNALS.index("x_cmd")
+_IF_P_HEAD = IFF_PARAMS.size  # the packed inverse chain starts here
+_IF_S_HEAD = IFF_STATE.size  # the inverse play states start here
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def inverse_feedforward_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
@@ -174,11 +193,11 @@ def inverse_feedforward_step(
     """
     bad = not math.isfinite(y[0]) or (y.shape[0] > 1 and y[1] == 0.0)
     e = 0.0 if bad else ref[0, 0] - y[0]
-    s[0] += p[2] * e
-    x_cmd = ref[0, 0] + p[0] * e + p[1] * s[0]
-    u_out[0] = packed_chain_step(x_cmd, s[1:], p[3:])
-    sig[0] = e
-    sig[1] = x_cmd
+    s[_IF_I] += p[_IF_TS] * e
+    x_cmd = ref[0, 0] + p[_IF_KP] * e + p[_IF_KI] * s[_IF_I]
+    u_out[0] = packed_chain_step_at(x_cmd, s, _IF_S_HEAD, p, _IF_P_HEAD)
+    sig[_IF_SE] = e
+    sig[_IF_SX] = x_cmd
 
 
 @dataclass(frozen=True, eq=False)
@@ -209,7 +228,7 @@ class InverseFeedforward:
     Ts: float = 1e-3
 
     kind: ClassVar[int] = KIND_INVERSE_FEEDFORWARD
-    signal_names: ClassVar[tuple[str, ...]] = ("error", "x_cmd")
+    signal_names: ClassVar[tuple[str, ...]] = IFF_SIGNALS.names()
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
@@ -223,7 +242,8 @@ class InverseFeedforward:
             raise ParameterError(f"Ts must be > 0, got {self.Ts!r}")
         inv = self.model.inverse()  # raises if the model is not invertible
         object.__setattr__(self, "_packed", np.concatenate(
-            [[self.kp, self.ki, float(self.Ts)], pack_chain(inv.chain_arrays())]))
+            [IFF_PARAMS.pack(kp=self.kp, ki=self.ki, Ts=self.Ts),
+             pack_chain(inv.chain_arrays())]))
         object.__setattr__(self, "_z0", self.model.inverse_state(self.model.initial_state()))
 
     def params(self) -> np.ndarray:
@@ -232,7 +252,7 @@ class InverseFeedforward:
 
     def initial_state(self) -> np.ndarray:
         """``[0, inverse play states]``."""
-        return np.concatenate([[0.0], self._z0])
+        return np.concatenate([IFF_STATE.pack(integral=0.0), self._z0])
 
     def step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,

@@ -15,49 +15,52 @@ from typing import Any
 import numba
 import numpy as np
 
-from piezodob.errors import ParameterError
-from piezodob.hysteresis.play import pack_chain, packed_chain_step, state_map
+from piezodob.errors import PiezodobTypeError
+from piezodob.hysteresis.modified import ModifiedPI
+from piezodob.hysteresis.pi import PrandtlIshlinskii
+from piezodob.hysteresis.play import pack_chain, packed_chain_step_at, state_map_at
+from piezodob.layout import Layout
 
 __all__ = [
-    "CB_LEN",
-    "CB_VMAX",
-    "CB_VMIN",
+    "COMPENSATOR",
     "apply_voltage",
     "compensate",
     "compensator_block",
     "inverse_voltage",
 ]
 
-# ---- the hysteresis compensator block ---------------------------------------------------
-# Seven parameter slots, at offset h of a controller's parameter vector:
-#   [v_min, v_max, n_ops, shift, i_fwd, i_inv, i_w]
-# i_fwd / i_inv / i_w: absolute indices of the packed forward chain, the packed inverse
-# chain and the forward play weights (for the state map).  State slots at offset s0:
-#   [forward play states (n_ops), scratch for the inverse play states (n_ops)].
-CB_VMIN, CB_VMAX, CB_N, CB_SHIFT, CB_FWD, CB_INV, CB_W = range(7)
-CB_LEN = 7
+#: The compensator block inside a controller's parameter vector (at offset ``h``):
+#: amplifier range, number of plays, the Kuhnen map's shift, and the absolute indices
+#: of the packed forward chain, the packed inverse chain and the forward play weights
+#: in the same vector (the tail).  Its state (at offset ``s0`` of the controller state)
+#: is ``[forward play states (n_ops), scratch for the inverse play states (n_ops)]``.
+COMPENSATOR = Layout("compensator", ["v_min", "v_max", "n_ops", "shift", "i_fwd", "i_inv",
+                                     "i_w"])
+CB_VMIN = COMPENSATOR.index("v_min")
+CB_VMAX = COMPENSATOR.index("v_max")
+_N = COMPENSATOR.index("n_ops")
+_SHIFT = COMPENSATOR.index("shift")
+_FWD = COMPENSATOR.index("i_fwd")
+_INV = COMPENSATOR.index("i_inv")
+_W = COMPENSATOR.index("i_w")
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def inverse_voltage(x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int) -> float:
     """``H^{-1}(x_cmd)`` from the forward memory ``s[s0:s0+n]`` (not clamped, memory
     unchanged; ``s[s0+n:s0+2n]`` is scratch)."""
-    n = int(p[h + CB_N])
-    zf = s[s0 : s0 + n]
-    zi = s[s0 + n : s0 + 2 * n]
-    i_w = int(p[h + CB_W])
-    state_map(p[i_w : i_w + n], zf, p[h + CB_SHIFT], zi)
-    return packed_chain_step(x_cmd, zi, p[int(p[h + CB_INV]) :])
+    n = int(p[h + _N])
+    state_map_at(p, int(p[h + _W]), n, s, s0, p[h + _SHIFT], s, s0 + n)
+    return packed_chain_step_at(x_cmd, s, s0 + n, p, int(p[h + _INV]))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def apply_voltage(v: float, p: np.ndarray, h: int, s: np.ndarray, s0: int) -> float:
     """Advance the forward memory with the applied voltage ``v``; return ``H(v)``."""
-    n = int(p[h + CB_N])
-    return packed_chain_step(v, s[s0 : s0 + n], p[int(p[h + CB_FWD]) :])
+    return packed_chain_step_at(v, s, s0, p, int(p[h + _FWD]))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def compensate(
     x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int,
 ) -> tuple[float, float, int]:
@@ -68,11 +71,15 @@ def compensate(
     x_cmd : float
         Commanded position [m].
     p : numpy.ndarray
-        Controller parameters; the compensator block starts at ``p[h]`` (layout in the
-        module source: ``[v_min, v_max, n_ops, shift, i_fwd, i_inv, i_w]``).
+        Controller parameters; the compensator block (:data:`COMPENSATOR`) starts at
+        ``p[h]``.
+    h : int
+        Offset of the block in ``p``.
     s : numpy.ndarray
         Controller state; ``s[s0 : s0 + n]`` are the forward play states (updated),
         ``s[s0 + n : s0 + 2 n]`` scratch for the inverse ones.
+    s0 : int
+        Offset of the compensator state in ``s``.
 
     Returns
     -------
@@ -95,24 +102,29 @@ def compensate(
 
 
 def compensator_block(model: Any, v_min: float, v_max: float,
-                 head: int) -> tuple[np.ndarray, np.ndarray]:
-    """The compensator block (7 values) and the tail ``[fwd, inv, weights]`` that
-    starts at index ``head`` of the parameter vector."""
+                      head: int) -> tuple[np.ndarray, np.ndarray]:
+    """The compensator block (:data:`COMPENSATOR`) and the tail ``[fwd, inv, weights]``
+    that starts at index ``head`` of the parameter vector.
+
+    Raises
+    ------
+    PiezodobTypeError
+        If ``model`` is not a :class:`PrandtlIshlinskii` or :class:`ModifiedPI` (whose
+        inverse state is Kuhnen's state map of its weights, which the compiled
+        compensator evaluates).
+    ParameterError
+        If the model is not invertible.
+    """
+    if not isinstance(model, PrandtlIshlinskii | ModifiedPI):
+        raise PiezodobTypeError(
+            "model must be an identified PI hysteresis model (PrandtlIshlinskii or "
+            f"ModifiedPI), got {type(model).__name__}")
     n = model.n_operators
     inverse = model.inverse()  # raises ParameterError for a non-invertible model
     fwd = pack_chain(model.chain_arrays())
     inv = pack_chain(inverse.chain_arrays())
     w = np.asarray(model.weights, dtype=np.float64)
     shift = float(model.inverse_state(np.zeros(n))[0])
-    # the compiled state map must reproduce the model's own (Kuhnen) map
-    z = np.linspace(-1.0, 1.0, n) * (1.0 + np.abs(w).sum())
-    mapped = np.empty(n)
-    state_map(w, z, shift, mapped)
-    if not np.allclose(mapped, model.inverse_state(z), rtol=1e-12, atol=1e-15):
-        raise ParameterError(
-            f"model {type(model).__name__}: its inverse state is not Kuhnen's state map "
-            "of its weights; use a PrandtlIshlinskii or ModifiedPI model"
-        )
-    block = np.array([v_min, v_max, n, shift, head, head + fwd.size,
-                      head + fwd.size + inv.size], dtype=np.float64)
+    block = COMPENSATOR.pack(v_min=v_min, v_max=v_max, n_ops=n, shift=shift, i_fwd=head,
+                             i_inv=head + fwd.size, i_w=head + fwd.size + inv.size)
     return block, np.concatenate([fwd, inv, w])

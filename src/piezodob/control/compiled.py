@@ -1,7 +1,10 @@
 """Dispatch of built-in controllers inside the compiled simulation loop.
 
 ``controller_step(kind, ...)`` calls the numba kernel of the controller whose
-``kind`` code is given; the Python ``step`` methods call the same kernels.
+``kind`` code is given; the Python ``step`` methods call the same kernels.  It is
+inlined into its caller; the simulation's loops are compiled once per controller kind
+with ``kind`` a compile-time constant, so numba prunes the other branches and each loop
+contains (and compiles) only its own controller.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ COMPILED_KINDS = frozenset(
 )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def controller_step(
     kind: int, p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,

@@ -35,19 +35,50 @@ import numpy as np
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.errors import ParameterError
+from piezodob.layout import Layout
 
-__all__ = ["FAULT_NAMES", "Guard", "guard_sample"]
+__all__ = [
+    "FAULT_NAMES",
+    "GUARD_PARAMS",
+    "GUARD_STATE",
+    "Guard",
+    "guard_limit",
+    "guard_sample",
+    "guard_store",
+]
 
 OK, NAN, DROPOUT, STUCK, SPIKE, RANGE = 0, 1, 2, 3, 4, 5
 FAULT_NAMES = ("none", "nan", "dropout", "stuck", "spike", "range")
-# parameter layout (N_GUARD_PARAMS floats)
-(G_ON, G_LO, G_HI, G_SPIKE, G_STUCK_TICKS, G_STUCK_TRAVEL, G_TIMEOUT_TICKS, G_V_SAFE,
- G_RAMP, G_SLEW) = range(10)
-N_GUARD_PARAMS = 10
-# state layout (N_GUARD_STATE floats)
-(GS_LAST, GS_HAVE, GS_SEEN, GS_REPEAT, GS_TRAVEL, GS_BAD, GS_VPREV, GS_HAVE_V,
- GS_LAST2) = range(9)
-N_GUARD_STATE = 9
+
+#: Guard parameters (:meth:`Guard.array`); the stuck and timeout durations in ticks,
+#: the ramp and slew limits in volts per tick.
+GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_ticks",
+                                       "stuck_travel", "timeout_ticks", "v_safe", "ramp",
+                                       "slew"])
+#: Guard state: last valid sample, whether there is one, the last value seen, its
+#: repeat count and the reference travel meanwhile, consecutive bad samples, the last
+#: voltage and whether there is one, the valid sample before the last (re-spaced).
+GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel", "bad",
+                                     "v_prev", "have_v", "last2"])
+G_ON = GUARD_PARAMS.index("on")
+G_LO = GUARD_PARAMS.index("y_min")
+G_HI = GUARD_PARAMS.index("y_max")
+G_SPIKE = GUARD_PARAMS.index("spike")
+G_STUCK_TICKS = GUARD_PARAMS.index("stuck_ticks")
+G_STUCK_TRAVEL = GUARD_PARAMS.index("stuck_travel")
+G_TIMEOUT_TICKS = GUARD_PARAMS.index("timeout_ticks")
+G_V_SAFE = GUARD_PARAMS.index("v_safe")
+G_RAMP = GUARD_PARAMS.index("ramp")
+G_SLEW = GUARD_PARAMS.index("slew")
+GS_LAST = GUARD_STATE.index("last")
+GS_HAVE = GUARD_STATE.index("have")
+GS_SEEN = GUARD_STATE.index("seen")
+GS_REPEAT = GUARD_STATE.index("repeat")
+GS_TRAVEL = GUARD_STATE.index("travel")
+GS_BAD = GUARD_STATE.index("bad")
+GS_VPREV = GUARD_STATE.index("v_prev")
+GS_HAVE_V = GUARD_STATE.index("have_v")
+GS_LAST2 = GUARD_STATE.index("last2")
 _REACQUIRE = 5
 
 
@@ -108,54 +139,78 @@ class Guard:
 
     def array(self, Ts: float) -> np.ndarray:
         """Parameter vector (``G_*`` layout) for a controller sampled at ``Ts``."""
-        q = np.zeros(N_GUARD_PARAMS)
-        q[G_ON] = 1.0 if self.enabled else 0.0
-        q[G_LO], q[G_HI] = self.y_min, self.y_max
-        q[G_SPIKE] = self.spike_threshold
-        q[G_STUCK_TICKS] = max(1, round(self.stuck_time / Ts))
-        q[G_STUCK_TRAVEL] = self.stuck_travel
-        q[G_TIMEOUT_TICKS] = max(1, round(self.timeout / Ts))
-        q[G_V_SAFE] = self.v_safe
-        q[G_RAMP] = self.ramp_rate * Ts
-        q[G_SLEW] = self.max_slew * Ts
-        return q
+        return GUARD_PARAMS.pack(
+            on=1.0 if self.enabled else 0.0, y_min=self.y_min, y_max=self.y_max,
+            spike=self.spike_threshold, stuck_ticks=max(1, round(self.stuck_time / Ts)),
+            stuck_travel=self.stuck_travel, timeout_ticks=max(1, round(self.timeout / Ts)),
+            v_safe=self.v_safe, ramp=self.ramp_rate * Ts, slew=self.max_slew * Ts)
 
 
-@numba.njit(cache=True, error_model="numpy")
-def guard_sample(q: np.ndarray, g: np.ndarray, y: float, valid: float,
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid: float,
                  ref_speed: float, Ts: float) -> int:
-    """Classify sample ``y`` (module docstring) and update the guard state ``g``."""
-    if q[G_ON] == 0.0:
+    """Classify sample ``y`` (module docstring) and update the guard state.
+
+    ``q[qo:]`` holds the parameters (:data:`GUARD_PARAMS`) and ``g[go:]`` the state
+    (:data:`GUARD_STATE`), both inside a controller's vectors (offsets, no slices).
+    """
+    if q[qo + G_ON] == 0.0:
         return OK
-    bad = g[GS_BAD]
-    pred = g[GS_LAST] + (g[GS_LAST] - g[GS_LAST2]) * (bad + 1.0)
+    bad = g[go + GS_BAD]
+    last = g[go + GS_LAST]
+    last2 = g[go + GS_LAST2]
+    have = g[go + GS_HAVE] > 0.0
+    pred = last + (last - last2) * (bad + 1.0)
     if valid == 0.0:
         code = DROPOUT
     elif not math.isfinite(y):
         code = NAN
-    elif y <= q[G_LO] or y >= q[G_HI]:
+    elif y <= q[qo + G_LO] or y >= q[qo + G_HI]:
         code = RANGE
-    elif (g[GS_HAVE] > 0.0 and bad < _REACQUIRE
-          and abs(y - pred) > q[G_SPIKE] + abs(g[GS_LAST] - g[GS_LAST2])):
+    elif (have and bad < _REACQUIRE
+          and abs(y - pred) > q[qo + G_SPIKE] + abs(last - last2)):
         code = SPIKE
     else:
-        if g[GS_HAVE] > 0.0 and y == g[GS_SEEN]:
-            g[GS_REPEAT] += 1.0
-            g[GS_TRAVEL] += abs(ref_speed) * Ts
+        if have and y == g[go + GS_SEEN]:
+            g[go + GS_REPEAT] += 1.0
+            g[go + GS_TRAVEL] += abs(ref_speed) * Ts
         else:
-            g[GS_REPEAT] = 0.0
-            g[GS_TRAVEL] = 0.0
-        g[GS_SEEN] = y
-        if g[GS_REPEAT] >= q[G_STUCK_TICKS] and g[GS_TRAVEL] >= q[G_STUCK_TRAVEL]:
+            g[go + GS_REPEAT] = 0.0
+            g[go + GS_TRAVEL] = 0.0
+        g[go + GS_SEEN] = y
+        if (g[go + GS_REPEAT] >= q[qo + G_STUCK_TICKS]
+                and g[go + GS_TRAVEL] >= q[qo + G_STUCK_TRAVEL]):
             code = STUCK
         else:
             code = OK
     if code == OK:
         # the previous valid sample, re-spaced to one tick before this one
-        g[GS_LAST2] = y - (y - g[GS_LAST]) / (bad + 1.0) if g[GS_HAVE] > 0.0 else y
-        g[GS_LAST] = y
-        g[GS_HAVE] = 1.0
-        g[GS_BAD] = 0.0
+        g[go + GS_LAST2] = y - (y - last) / (bad + 1.0) if have else y
+        g[go + GS_LAST] = y
+        g[go + GS_HAVE] = 1.0
+        g[go + GS_BAD] = 0.0
     else:
-        g[GS_BAD] = bad + 1.0
+        g[go + GS_BAD] = bad + 1.0
     return code
+
+
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> float:
+    """The guard's limits on a voltage command ``v``: the slew-rate limit from the
+    previous command, and, after ``timeout`` consecutive bad samples, the ramp towards
+    ``v_safe`` in place of the law's command (the caller then clamps to the amplifier
+    range and stores the result with :func:`guard_store`)."""
+    if g[go + GS_HAVE_V] > 0.0:
+        v_prev = g[go + GS_VPREV]
+        if q[qo + G_SLEW] > 0.0:  # slew-rate limit
+            v = min(v_prev + q[qo + G_SLEW], max(v_prev - q[qo + G_SLEW], v))
+        if g[go + GS_BAD] >= q[qo + G_TIMEOUT_TICKS]:  # blind too long: ramp to safety
+            v = v_prev + min(q[qo + G_RAMP], max(-q[qo + G_RAMP], q[qo + G_V_SAFE] - v_prev))
+    return v
+
+
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def guard_store(g: np.ndarray, go: int, v: float) -> None:
+    """Remember the command ``v`` really sent (for the next tick's limits)."""
+    g[go + GS_VPREV] = v
+    g[go + GS_HAVE_V] = 1.0

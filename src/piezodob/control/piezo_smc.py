@@ -63,31 +63,28 @@ import numpy as np
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.control.compensator import (
-    CB_LEN,
-    CB_VMAX,
-    CB_VMIN,
+    COMPENSATOR,
     apply_voltage,
     compensator_block,
     inverse_voltage,
 )
 from piezodob.control.guard import (
-    G_RAMP,
-    G_SLEW,
     G_TIMEOUT_TICKS,
-    G_V_SAFE,
     GS_BAD,
-    GS_HAVE_V,
     GS_LAST,
-    GS_VPREV,
-    N_GUARD_PARAMS,
-    N_GUARD_STATE,
+    GUARD_PARAMS,
+    GUARD_STATE,
     Guard,
+    guard_limit,
     guard_sample,
+    guard_store,
 )
 from piezodob.control.velocity import (
     N_VEL_PARAMS,
-    N_VEL_STATE,
     VEL_ORACLE,
+    VEL_STATE,
+    VS_STARTED,
+    VS_V,
     FilteredDifference,
     LevantDifferentiator,
     ModelObserver,
@@ -97,28 +94,66 @@ from piezodob.control.velocity import (
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
+from piezodob.layout import Layout
 
-__all__ = ["KIND_PIEZO_SMC", "PiezoSMC", "piezo_smc_step"]
+__all__ = ["KIND_PIEZO_SMC", "SMC_PARAMS", "SMC_SIGNALS", "SMC_STATE", "PiezoSMC",
+           "piezo_smc_step"]
 
 KIND_PIEZO_SMC = 3
 MODES = {"smc": 0, "dob-smc": 1, "mdob-smc": 2}
 _SMC, _DOB, _MDOB = 0, 1, 2
 
-# parameter layout
-(P_MODE, P_M, P_C, P_K, P_LAM, P_ETA1, P_ETA2, P_PHI, P_L, P_GAMMA, P_TS, P_K_ON,
- P_VEL_KIND, P_AW, P_PREVIEW) = range(15)
-P_VEL = 15
-P_GUARD = P_VEL + N_VEL_PARAMS
-P_CB = P_GUARD + N_GUARD_PARAMS  # the compensator block (control.compensator)
-P_HEAD = P_CB + CB_LEN
-# state layout
-S_Z, S_UEFF, S_DHAT, S_ACTIVE = range(4)
-S_VEL = 4
-S_GUARD = S_VEL + N_VEL_STATE
-S_ZF = S_GUARD + N_GUARD_STATE
+#: Parameter vector head of :func:`piezo_smc_step` (the compensator's packed chains
+#: follow it): the mode, the nominal model, the gains, ``Ts``, the observer's switch-on
+#: tick, the velocity estimator's kind, anti-windup (0/1), the preview ``tau``, then the
+#: velocity estimator's, the guard's and the compensator's blocks.
+SMC_PARAMS = Layout("piezo_smc_params", [
+    "mode", "m", "c", "k", "lam", "eta1", "eta2", "phi", "L", "gamma", "Ts", "k_on",
+    "vel_kind", "anti_windup", "preview", ("velocity", N_VEL_PARAMS),
+    ("guard", GUARD_PARAMS), ("cb", COMPENSATOR)])
+#: State head (the compensator's play states follow it): the observer's ``z``, the
+#: force fed to it last tick, the last ``d_hat``, whether the observer is on, then the
+#: velocity estimator's and the guard's blocks.
+SMC_STATE = Layout("piezo_smc_state", ["z", "u_eff", "d_hat", "active",
+                                       ("velocity", VEL_STATE), ("guard", GUARD_STATE)])
+#: Recorded signals.
+SMC_SIGNALS = Layout("piezo_smc_signals", ["S", "d_hat", "u_force", "v_hat", "fault"])
+
+P_MODE = SMC_PARAMS.index("mode")
+P_M = SMC_PARAMS.index("m")
+P_C = SMC_PARAMS.index("c")
+P_K = SMC_PARAMS.index("k")
+P_LAM = SMC_PARAMS.index("lam")
+P_ETA1 = SMC_PARAMS.index("eta1")
+P_ETA2 = SMC_PARAMS.index("eta2")
+P_PHI = SMC_PARAMS.index("phi")
+P_L = SMC_PARAMS.index("L")
+P_GAMMA = SMC_PARAMS.index("gamma")
+P_TS = SMC_PARAMS.index("Ts")
+P_K_ON = SMC_PARAMS.index("k_on")
+P_VEL_KIND = SMC_PARAMS.index("vel_kind")
+P_AW = SMC_PARAMS.index("anti_windup")
+P_PREVIEW = SMC_PARAMS.index("preview")
+P_VEL = SMC_PARAMS.index("velocity")
+P_GUARD = SMC_PARAMS.index("guard")
+P_CB = SMC_PARAMS.index("cb")
+P_VMIN = SMC_PARAMS.index("cb.v_min")
+P_VMAX = SMC_PARAMS.index("cb.v_max")
+S_Z = SMC_STATE.index("z")
+S_UEFF = SMC_STATE.index("u_eff")
+S_DHAT = SMC_STATE.index("d_hat")
+S_ACTIVE = SMC_STATE.index("active")
+S_VEL = SMC_STATE.index("velocity")
+S_GUARD = SMC_STATE.index("guard")
+S_ZF = SMC_STATE.size  # the compensator's forward plays, then its scratch
+SIG_S = SMC_SIGNALS.index("S")
+SIG_DHAT = SMC_SIGNALS.index("d_hat")
+SIG_UF = SMC_SIGNALS.index("u_force")
+SIG_VHAT = SMC_SIGNALS.index("v_hat")
+SIG_FAULT = SMC_SIGNALS.index("fault")
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def piezo_smc_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
@@ -130,28 +165,25 @@ def piezo_smc_step(
     kk = p[P_K]
     lam = p[P_LAM]
     L = p[P_L]
+    Ts = p[P_TS]
     vel_kind = int(p[P_VEL_KIND])
-    q_vel = p[P_VEL:P_GUARD]
-    s_vel = s[S_VEL:S_GUARD]
-    q_g = p[P_GUARD:P_CB]
-    g = s[S_GUARD:S_ZF]
     valid = y[1] if y.shape[0] > 1 else 1.0
-    bad_before = g[GS_BAD]
-    code = guard_sample(q_g, g, y[0], valid, ref[1, 0], p[P_TS])
+    bad_before = s[S_GUARD + GS_BAD]
+    code = guard_sample(p, P_GUARD, s, S_GUARD, y[0], valid, ref[1, 0], Ts)
     ok = code == 0
     u_prev = s[S_UEFF] - s[S_DHAT]
     if ok:
         yk = y[0]
-        if bad_before >= q_g[G_TIMEOUT_TICKS]:
-            s_vel[3] = 0.0  # after a timeout: re-acquire the velocity from scratch
+        if bad_before >= p[P_GUARD + G_TIMEOUT_TICKS]:
+            s[S_VEL + VS_STARTED] = 0.0  # after a timeout: re-acquire the velocity
         if vel_kind == VEL_ORACLE:
             v_hat = oracle[1]
         else:
-            v_hat = velocity_step(vel_kind, q_vel, s_vel, yk, u_prev)
+            v_hat = velocity_step(vel_kind, p, P_VEL, s, S_VEL, yk, u_prev)
     else:  # a bad sample: predict it, hold the velocity (module docstring)
-        yk = g[GS_LAST] + s_vel[1] * p[P_TS] * g[GS_BAD]
+        yk = s[S_GUARD + GS_LAST] + s[S_VEL + VS_V] * Ts * s[S_GUARD + GS_BAD]
         v_hat = oracle[1] if vel_kind == VEL_ORACLE else velocity_hold(
-            vel_kind, q_vel, s_vel, yk, u_prev)
+            vel_kind, p, P_VEL, s, S_VEL, yk, u_prev)
     # reference previewed by tau (Taylor): compensates the hold's half-period delay
     tau = p[P_PREVIEW]
     xd = ref[0, 0] + tau * (ref[1, 0] + 0.5 * tau * ref[2, 0])
@@ -178,30 +210,24 @@ def piezo_smc_step(
         u -= eta2 * sw
     # exact inverse from the forward memory; limit; the force really commanded
     v = inverse_voltage(u / kk, p, P_CB, s, S_ZF)
-    v_prev = g[GS_VPREV]
-    if g[GS_HAVE_V] > 0.0:
-        if q_g[G_SLEW] > 0.0:  # slew-rate limit
-            v = min(v_prev + q_g[G_SLEW], max(v_prev - q_g[G_SLEW], v))
-        if g[GS_BAD] >= q_g[G_TIMEOUT_TICKS]:  # blind too long: ramp to the safe voltage
-            v = v_prev + min(q_g[G_RAMP], max(-q_g[G_RAMP], q_g[G_V_SAFE] - v_prev))
-    v = min(p[P_CB + CB_VMAX], max(p[P_CB + CB_VMIN], v))
-    g[GS_VPREV] = v
-    g[GS_HAVE_V] = 1.0
+    v = guard_limit(p, P_GUARD, s, S_GUARD, v)
+    v = min(p[P_VMAX], max(p[P_VMIN], v))
+    guard_store(s, S_GUARD, v)
     u_eff = kk * apply_voltage(v, p, P_CB, s, S_ZF)
     u_obs = u_eff if p[P_AW] > 0.0 else u  # without anti-windup: the unreachable force
     if observe and ok:  # frozen on bad samples
         upd = L * (u_obs - c * v_hat - kk * yk - dhat)
         if mode == _MDOB:
             upd -= p[P_GAMMA] * S
-        s[S_Z] += p[P_TS] * upd
+        s[S_Z] += Ts * upd
     s[S_UEFF] = u_obs
     s[S_DHAT] = dhat
     u_out[0] = v
-    sig[0] = S
-    sig[1] = dhat
-    sig[2] = u_eff
-    sig[3] = v_hat
-    sig[4] = code
+    sig[SIG_S] = S
+    sig[SIG_DHAT] = dhat
+    sig[SIG_UF] = u_eff
+    sig[SIG_VHAT] = v_hat
+    sig[SIG_FAULT] = code
 
 
 @dataclass(frozen=True, eq=False)
@@ -280,7 +306,7 @@ class PiezoSMC:
     guard: Guard = field(default_factory=Guard)
 
     kind: ClassVar[int] = KIND_PIEZO_SMC
-    signal_names: ClassVar[tuple[str, ...]] = ("S", "d_hat", "u_force", "v_hat", "fault")
+    signal_names: ClassVar[tuple[str, ...]] = SMC_SIGNALS.names()
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
@@ -317,35 +343,30 @@ class PiezoSMC:
         object.__setattr__(self, "_p", self._build_params())
 
     def _build_params(self) -> np.ndarray:
-        block, tail = compensator_block(self.model, self.v_min, self.v_max, P_HEAD)
+        block, tail = compensator_block(self.model, self.v_min, self.v_max,
+                                        SMC_PARAMS.size)
         vel_kind, vel_q = self.velocity.arrays(self.m, self.c, self.k, self.Ts)
-        head = np.zeros(P_HEAD)
-        head[P_MODE] = MODES[self.mode]
-        head[P_M], head[P_C], head[P_K] = self.m, self.c, self.k
-        head[P_LAM], head[P_ETA1], head[P_ETA2], head[P_PHI] = (
-            self.lam, self.eta1, self.eta2, self.phi)
-        head[P_L], head[P_GAMMA], head[P_TS] = self.L, self.gamma, self.Ts
-        head[P_K_ON] = round(self.observer_on / self.Ts)
-        head[P_VEL_KIND] = vel_kind
-        head[P_VEL:P_GUARD] = vel_q
-        head[P_GUARD:P_CB] = self.guard.array(self.Ts)
-        head[P_AW] = 1.0 if self.anti_windup else 0.0
-        head[P_PREVIEW] = self.preview
-        head[P_CB:P_HEAD] = block
+        head = SMC_PARAMS.pack(
+            mode=MODES[self.mode], m=self.m, c=self.c, k=self.k, lam=self.lam,
+            eta1=self.eta1, eta2=self.eta2, phi=self.phi, L=self.L, gamma=self.gamma,
+            Ts=self.Ts, k_on=round(self.observer_on / self.Ts), vel_kind=vel_kind,
+            anti_windup=1.0 if self.anti_windup else 0.0, preview=self.preview,
+            velocity=vel_q, guard=self.guard.array(self.Ts), cb=block)
         return np.concatenate([head, tail])
 
     def params(self) -> np.ndarray:
-        """Parameter vector of :func:`piezo_smc_step` (layout: ``P_*`` constants)."""
+        """Parameter vector of :func:`piezo_smc_step` (:data:`SMC_PARAMS`, then the
+        compensator's packed chains)."""
         return self._p.copy()
 
     def initial_state(self) -> np.ndarray:
-        """``[z, u_eff, d_hat, active, velocity state (4), guard state (8), forward plays (n),
-        scratch (n)]``;
-        the forward plays start at the model's initial state."""
+        """:data:`SMC_STATE`, then the forward plays (n) and scratch (n); the forward
+        plays start at the model's initial state."""
         n = self.model.n_operators
         s = np.zeros(S_ZF + 2 * n)
         s[S_ZF : S_ZF + n] = self.model.initial_state()
-        s[S_GUARD + GS_HAVE_V] = 1.0  # the amplifier starts at 0 V (slew limit from there)
+        # the amplifier starts at 0 V (the slew limit counts from there)
+        s[SMC_STATE.index("guard.have_v")] = 1.0
         return s
 
     def step(

@@ -35,6 +35,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from piezodob._validation import check_positive
+from piezodob.layout import Layout
 
 __all__ = [
     "FilteredDifference",
@@ -47,8 +48,32 @@ __all__ = [
 ]
 
 VEL_FILTERED, VEL_LEVANT, VEL_MODEL, VEL_ORACLE = 0, 1, 2, 3
-N_VEL_PARAMS = 8
-N_VEL_STATE = 4
+
+#: The estimators' parameter blocks (one block of :data:`N_VEL_PARAMS` slots, read
+#: by kind): the filtered difference's pole ``a`` and ``Ts``; Levant's bound ``L``,
+#: gains ``lambda1``, ``lambda0`` and ``Ts``; the model observer's ``Ad`` (2x2,
+#: row-major), ``Bd`` (2) and gain ``K`` (2).
+FILTERED_PARAMS = Layout("filtered_difference", ["a", "Ts"])
+LEVANT_PARAMS = Layout("levant", ["L", "lambda1", "lambda0", "Ts"])
+MODEL_PARAMS = Layout("model_observer", [("Ad", 4), ("Bd", 2), ("K", 2)])
+N_VEL_PARAMS = max(FILTERED_PARAMS.size, LEVANT_PARAMS.size, MODEL_PARAMS.size)
+#: Estimator state: position-like and velocity-like states, a spare slot, and the
+#: initialisation flag.
+VEL_STATE = Layout("velocity_state", ["x", "v", "spare", "started"])
+N_VEL_STATE = VEL_STATE.size
+VS_X = VEL_STATE.index("x")
+VS_V = VEL_STATE.index("v")
+VS_SPARE = VEL_STATE.index("spare")
+VS_STARTED = VEL_STATE.index("started")
+_FA = FILTERED_PARAMS.index("a")
+_FTS = FILTERED_PARAMS.index("Ts")
+_LL = LEVANT_PARAMS.index("L")
+_L1 = LEVANT_PARAMS.index("lambda1")
+_L0 = LEVANT_PARAMS.index("lambda0")
+_LTS = LEVANT_PARAMS.index("Ts")
+_AD = MODEL_PARAMS.index("Ad")
+_BD = MODEL_PARAMS.index("Bd")
+_KO = MODEL_PARAMS.index("K")
 
 
 @dataclass(frozen=True)
@@ -63,8 +88,8 @@ class FilteredDifference:
     def arrays(self, m: float, c: float, k: float, Ts: float) -> tuple[int, np.ndarray]:
         """Kind code and parameter vector for :func:`velocity_step`."""
         q = np.zeros(N_VEL_PARAMS)
-        q[0] = math.exp(-2.0 * math.pi * self.cutoff_hz * Ts)
-        q[1] = Ts
+        q[: FILTERED_PARAMS.size] = FILTERED_PARAMS.pack(
+            a=math.exp(-2.0 * math.pi * self.cutoff_hz * Ts), Ts=Ts)
         return VEL_FILTERED, q
 
 
@@ -83,7 +108,8 @@ class LevantDifferentiator:
     def arrays(self, m: float, c: float, k: float, Ts: float) -> tuple[int, np.ndarray]:
         """Kind code and parameter vector for :func:`velocity_step`."""
         q = np.zeros(N_VEL_PARAMS)
-        q[:4] = (self.accel_bound, self.lambda1, self.lambda0, Ts)
+        q[: LEVANT_PARAMS.size] = LEVANT_PARAMS.pack(
+            L=self.accel_bound, lambda1=self.lambda1, lambda0=self.lambda0, Ts=Ts)
         return VEL_LEVANT, q
 
 
@@ -115,7 +141,8 @@ class ModelObserver:
         obs = np.vstack([C @ Ad, C @ Ad @ Ad])
         p_Ad = Ad @ Ad - 2.0 * zp * Ad + zp**2 * np.eye(2)
         K = p_Ad @ np.linalg.solve(obs, np.array([0.0, 1.0]))
-        q = np.concatenate([Ad.ravel(), Bd, K])
+        q = np.zeros(N_VEL_PARAMS)
+        q[: MODEL_PARAMS.size] = MODEL_PARAMS.pack(Ad=Ad, Bd=Bd, K=K)
         return VEL_MODEL, q
 
 
@@ -132,47 +159,59 @@ class OracleVelocity:
 VelocityEstimator = FilteredDifference | LevantDifferentiator | ModelObserver | OracleVelocity
 
 
-@numba.njit(cache=True, error_model="numpy")
-def velocity_step(kind: int, q: np.ndarray, s: np.ndarray, y: float, u_prev: float) -> float:
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def velocity_step(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y: float,
+                  u_prev: float) -> float:
     """Advance the estimator with sample ``y`` and return the velocity estimate.
 
-    ``u_prev`` is the net force of the previous period (applied force minus the
-    disturbance estimate), used by the model observer only.  ``s[3]`` is the
-    initialisation flag (0 before the first sample).
+    ``q[qo:]`` are its parameters (the layout of its kind) and ``s[so:]`` its state
+    (:data:`VEL_STATE`), inside the controller's vectors.  ``u_prev`` is the net force
+    of the previous period (applied force minus the disturbance estimate), used by the
+    model observer only.
     """
-    if s[3] == 0.0:
-        s[0] = y
-        s[1] = 0.0
-        s[2] = 0.0
-        s[3] = 1.0
+    if s[so + VS_STARTED] == 0.0:
+        s[so + VS_X] = y
+        s[so + VS_V] = 0.0
+        s[so + VS_SPARE] = 0.0
+        s[so + VS_STARTED] = 1.0
         return 0.0
     if kind == VEL_FILTERED:
-        a = q[0]
-        v = a * s[1] + (1.0 - a) * (y - s[0]) / q[1]
-        s[0] = y
-        s[1] = v
+        a = q[qo + _FA]
+        v = a * s[so + VS_V] + (1.0 - a) * (y - s[so + VS_X]) / q[qo + _FTS]
+        s[so + VS_X] = y
+        s[so + VS_V] = v
         return v
     if kind == VEL_LEVANT:
-        L = q[0]
-        Ts = q[3]
-        d = s[0] - y
+        L = q[qo + _LL]
+        Ts = q[qo + _LTS]
+        d = s[so + VS_X] - y
         sg = 1.0 if d > 0.0 else (-1.0 if d < 0.0 else 0.0)
-        z0 = s[0] + Ts * (-q[1] * math.sqrt(L * abs(d)) * sg + s[1])
-        z1 = s[1] + Ts * (-q[2] * L * sg)
-        s[0] = z0
-        s[1] = z1
+        z0 = s[so + VS_X] + Ts * (-q[qo + _L1] * math.sqrt(L * abs(d)) * sg + s[so + VS_V])
+        z1 = s[so + VS_V] + Ts * (-q[qo + _L0] * L * sg)
+        s[so + VS_X] = z0
+        s[so + VS_V] = z1
         return z1
     # model observer: predict with the held net force, correct with the sample
-    xp = q[0] * s[0] + q[1] * s[1] + q[4] * u_prev
-    vp = q[2] * s[0] + q[3] * s[1] + q[5] * u_prev
+    xp, vp = _model_predict(q, qo, s, so, u_prev)
     innov = y - xp
-    s[0] = xp + q[6] * innov
-    s[1] = vp + q[7] * innov
-    return s[1]
+    s[so + VS_X] = xp + q[qo + _KO] * innov
+    s[so + VS_V] = vp + q[qo + _KO + 1] * innov
+    return s[so + VS_V]
 
 
-@numba.njit(cache=True, error_model="numpy")
-def velocity_hold(kind: int, q: np.ndarray, s: np.ndarray, y_pred: float,
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def _model_predict(q: np.ndarray, qo: int, s: np.ndarray, so: int,
+                   u_prev: float) -> tuple[float, float]:
+    """The model observer's one-period prediction ``Ad [x, v] + Bd u_prev``."""
+    x = s[so + VS_X]
+    v = s[so + VS_V]
+    xp = q[qo + _AD] * x + q[qo + _AD + 1] * v + q[qo + _BD] * u_prev
+    vp = q[qo + _AD + 2] * x + q[qo + _AD + 3] * v + q[qo + _BD + 1] * u_prev
+    return xp, vp
+
+
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def velocity_hold(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y_pred: float,
                   u_prev: float) -> float:
     """Advance the estimator over a tick without a valid sample; return the held estimate.
 
@@ -180,11 +219,10 @@ def velocity_hold(kind: int, q: np.ndarray, s: np.ndarray, y_pred: float,
     valid sample is differenced against the prediction); the model observer predicts
     without a correction.
     """
-    if kind == VEL_MODEL and s[3] != 0.0:
-        xp = q[0] * s[0] + q[1] * s[1] + q[4] * u_prev
-        vp = q[2] * s[0] + q[3] * s[1] + q[5] * u_prev
-        s[0] = xp
-        s[1] = vp
-    elif s[3] != 0.0:
-        s[0] = y_pred
-    return s[1]
+    if kind == VEL_MODEL and s[so + VS_STARTED] != 0.0:
+        xp, vp = _model_predict(q, qo, s, so, u_prev)
+        s[so + VS_X] = xp
+        s[so + VS_V] = vp
+    elif s[so + VS_STARTED] != 0.0:
+        s[so + VS_X] = y_pred
+    return s[so + VS_V]

@@ -146,29 +146,20 @@ BW_H_MAX = 13  #: bound of |h|, A/(beta + gamma) [m]
 BW_N_PARAMS = 14  #: length of the parameter array
 
 
+@numba.njit(cache=True, inline="always")
 def _f_poly(xi: float, a: float, s: float) -> float:
     return xi + a * xi * xi - (s / 3.0) * xi * xi * xi
 
 
+@numba.njit(cache=True, inline="always")
 def _f_slope(xi: float, a: float, s: float) -> float:
     return 1.0 + 2.0 * a * xi - s * xi * xi
 
 
-_f_poly_nb = numba.njit(cache=True)(_f_poly)
-_f_slope_nb = numba.njit(cache=True)(_f_slope)
-
-
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _f_ext(xi: float, a: float, s: float, lo: float, hi: float) -> float:
-    """Polynomial ``f`` on ``[lo, hi]``, continued by its tangent lines outside."""
-    if xi < lo:
-        return _f_poly_nb(lo, a, s) + _f_slope_nb(lo, a, s) * (xi - lo)
-    if xi > hi:
-        return _f_poly_nb(hi, a, s) + _f_slope_nb(hi, a, s) * (xi - hi)
-    return _f_poly_nb(xi, a, s)
-
-
-def _f_ext_py(xi: float, a: float, s: float, lo: float, hi: float) -> float:
+    """Polynomial ``f`` on ``[lo, hi]``, continued by its tangent lines outside (the one
+    implementation: the Python code calls this compiled one)."""
     if xi < lo:
         return _f_poly(lo, a, s) + _f_slope(lo, a, s) * (xi - lo)
     if xi > hi:
@@ -298,7 +289,7 @@ class BoucWenParams:
         y_c = 0.5 * self.d_p * (self.v_min + self.v_max)
         R = 0.5 * self.d_p * (self.v_max - self.v_min)
         xi_lo, xi_hi = self._xi_range()
-        g_off = _f_ext_py(-y_c / R, self.asymmetry, self.saturation, xi_lo, xi_hi)
+        g_off = _f_ext(-y_c / R, self.asymmetry, self.saturation, xi_lo, xi_hi)
         p = np.empty(BW_N_PARAMS, dtype=np.float64)
         p[BW_D_P] = self.d_p
         p[BW_A] = self.A
@@ -318,7 +309,7 @@ class BoucWenParams:
 
 
 # --- numba kernels --------------------------------------------------------------------
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _relax(h: float, sA: float, lam: float, u: float) -> float:
     """Exact solution of ``dh/du = sA - lam*h`` after a distance ``u >= 0``."""
     if lam == 0.0:
@@ -327,7 +318,7 @@ def _relax(h: float, sA: float, lam: float, u: float) -> float:
     return h * e + sA * (-math.expm1(-lam * u) / lam)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def bw_advance(h: float, v_prev: float, v_new: float, p: np.ndarray) -> float:
     """Advance the Bouc–Wen state exactly along a monotone input from ``v_prev`` to ``v_new``.
 
@@ -370,7 +361,7 @@ def bw_advance(h: float, v_prev: float, v_new: float, p: np.ndarray) -> float:
     return _relax(h, s * A, beta + gamma, u)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def bw_position(v: float, h: float, p: np.ndarray) -> float:
     """Static position ``x = g(d_p v - h)`` [m] for input ``v`` [V] and state ``h`` [m].
 

@@ -19,6 +19,7 @@ import numpy as np
 from piezodob._validation import as_finite_1d, check_finite, check_strictly_increasing
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.base import ChainArrays, PlayHysteresis, empty, frozen_array
+from piezodob.hysteresis.play import state_map
 
 __all__ = [
     "PrandtlIshlinskii",
@@ -82,11 +83,14 @@ def kuhnen_state_map(weights: np.ndarray, state: np.ndarray) -> np.ndarray:
     ``z'_i = W_i z_i + sum_{j>i} w_j z_j``: the state of inverse operator
     ``i`` is the value the forward output would have if every operator with a
     larger threshold stayed where it is and the smaller ones moved with ``z_i``.
+    (Evaluated by the compiled :func:`~piezodob.hysteresis.play.state_map`, the one
+    implementation, which the controllers' compensators use too.)
     """
-    partial = np.cumsum(weights)
-    tail = np.cumsum((weights * state)[::-1])[::-1]  # sum_{j>=i} w_j z_j
-    tail_after = np.append(tail[1:], 0.0)  # sum_{j>i} w_j z_j
-    return partial * state + tail_after
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    z = np.ascontiguousarray(state, dtype=np.float64)
+    out = np.empty_like(z)
+    state_map(w, z, 0.0, out)
+    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -35,10 +35,12 @@ __all__ = [
     "operator_outputs",
     "pack_chain",
     "packed_chain_step",
+    "packed_chain_step_at",
     "packed_length",
     "play",
     "play_kernel",
     "state_map",
+    "state_map_at",
 ]
 
 
@@ -178,22 +180,54 @@ def pack_chain(arrays: tuple) -> np.ndarray:
     return np.concatenate([head, pre_d, pre_g, r, w, post_d, post_g])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
+def _deadzone_at(x: float, q: np.ndarray, i: int, n: int) -> float:
+    """:func:`deadzone_eval` of the ``n`` dead zones ``d = q[i:i+n]``, ``g = q[i+n:i+2n]``
+    (the same arithmetic, without slicing)."""
+    if n == 0:
+        return x
+    y = 0.0
+    for j in range(n):
+        dj = q[i + j]
+        if dj > 0.0:
+            if x > dj:
+                y += q[i + n + j] * (x - dj)
+        elif dj < 0.0:
+            if x < dj:
+                y += q[i + n + j] * (x - dj)
+        else:
+            y += q[i + n + j] * x
+    return y
+
+
+@numba.njit(cache=True, _nrt=False)
+def packed_chain_step_at(x: float, z: np.ndarray, zo: int, q: np.ndarray, qo: int) -> float:
+    """:func:`chain_step` of the packed chain starting at ``q[qo]`` (:func:`pack_chain`),
+    play states ``z[zo : zo + n_play]`` updated in place.
+
+    Written flat (offsets, no array slices): the hot path of every compensator.  The
+    arithmetic is that of :func:`chain_step`, in the same order.
+    """
+    n_pre = int(q[qo + 2])
+    n_play = int(q[qo + 3])
+    n_post = int(q[qo + 4])
+    i = qo + 5
+    u = _deadzone_at(x - q[qo], q, i, n_pre)
+    i += 2 * n_pre
+    p = 0.0
+    for j in range(n_play):
+        r = q[i + j]
+        zi = max(u - r, min(u + r, z[zo + j]))
+        z[zo + j] = zi
+        p += q[i + n_play + j] * zi
+    i += 2 * n_play
+    return q[qo + 1] + _deadzone_at(p, q, i, n_post)
+
+
+@numba.njit(cache=True, _nrt=False)
 def packed_chain_step(x: float, z: np.ndarray, q: np.ndarray) -> float:
     """:func:`chain_step` on a packed array (see :func:`pack_chain`); ``z`` in place."""
-    n_pre = int(q[2])
-    n_play = int(q[3])
-    n_post = int(q[4])
-    i = 5
-    pre_d = q[i : i + n_pre]
-    pre_g = q[i + n_pre : i + 2 * n_pre]
-    i += 2 * n_pre
-    r = q[i : i + n_play]
-    w = q[i + n_play : i + 2 * n_play]
-    i += 2 * n_play
-    post_d = q[i : i + n_post]
-    post_g = q[i + n_post : i + 2 * n_post]
-    return chain_step(x, z, q[0], pre_d, pre_g, r, w, post_d, post_g, q[1])
+    return packed_chain_step_at(x, z, 0, q, 0)
 
 
 def packed_length(q: np.ndarray) -> int:
@@ -201,16 +235,24 @@ def packed_length(q: np.ndarray) -> int:
     return 5 + 2 * int(q[2]) + 2 * int(q[3]) + 2 * int(q[4])
 
 
-@numba.njit(cache=True)
-def state_map(w: np.ndarray, z: np.ndarray, shift: float, out: np.ndarray) -> None:
-    """Compiled Kuhnen state map ``out_i = W_i z_i + sum_{j>i} w_j z_j + shift``
-    (forward play states to the inverse model's; see ``pi.kuhnen_state_map``)."""
-    n = w.shape[0]
+@numba.njit(cache=True, _nrt=False)
+def state_map_at(w: np.ndarray, wo: int, n: int, z: np.ndarray, zo: int, shift: float,
+                 out: np.ndarray, oo: int) -> None:
+    """Kuhnen state map of :func:`state_map` on offsets: weights ``w[wo : wo + n]``,
+    forward states ``z[zo : zo + n]``, result in ``out[oo : oo + n]`` (flat, no slices)."""
     tail = 0.0
     for i in range(n - 1, -1, -1):
-        out[i] = tail + shift  # sum_{j>i} w_j z_j
-        tail += w[i] * z[i]
+        out[oo + i] = tail + shift  # sum_{j>i} w_j z_j
+        tail += w[wo + i] * z[zo + i]
     partial = 0.0
     for i in range(n):
-        partial += w[i]
-        out[i] += partial * z[i]
+        partial += w[wo + i]
+        out[oo + i] += partial * z[zo + i]
+
+
+@numba.njit(cache=True, _nrt=False)
+def state_map(w: np.ndarray, z: np.ndarray, shift: float, out: np.ndarray) -> None:
+    """Compiled Kuhnen state map ``out_i = W_i z_i + sum_{j>i} w_j z_j + shift``
+    (forward play states to the inverse model's; ``W_i = sum_{j<=i} w_j``).  The one
+    implementation: ``pi.kuhnen_state_map`` calls it."""
+    state_map_at(w, 0, w.shape[0], z, 0, shift, out, 0)

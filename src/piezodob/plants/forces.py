@@ -82,7 +82,7 @@ FORCE_TABLE_WIDTH = 8  #: number of columns of a force table: kind and p0 … p6
 
 
 # --- compiled evaluation ---------------------------------------------------------------
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _switched(t: float, mag: float, t_on: float, t_off: float, rise: float) -> float:
     if t < t_on:
         return 0.0
@@ -99,7 +99,7 @@ def _switched(t: float, mag: float, t_on: float, t_off: float, rise: float) -> f
     return mag
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _sine(
     t: float, amp: float, freq: float, phase: float, offset: float, t_on: float, t_off: float
 ) -> float:
@@ -108,7 +108,7 @@ def _sine(
     return offset + amp * math.sin(2.0 * math.pi * freq * t + phase)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _contact(x: float, xdot: float, wall: float, stiffness: float, damping: float) -> float:
     if x <= wall:
         return 0.0
@@ -116,7 +116,7 @@ def _contact(x: float, xdot: float, wall: float, stiffness: float, damping: floa
     return f if f > 0.0 else 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def force_eval(table: np.ndarray, t: float, x: float, xdot: float) -> float:
     """Compiled external force: the sum of the rows of a force table.
 

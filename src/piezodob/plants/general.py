@@ -216,7 +216,9 @@ class ControlAffinePlant:
             )
         return s.reshape(self.order, self.n_coords)
 
-    def _vector(self, name: str, value: ArrayLike | None) -> np.ndarray:
+    def vector(self, name: str, value: ArrayLike | None) -> np.ndarray:
+        """``value`` as an ``(n_coords,)`` float array (a scalar applies to every
+        coordinate, ``None`` is zero); :class:`DataError` naming ``name`` otherwise."""
         m = self.n_coords
         if value is None:
             return np.zeros(m)
@@ -251,8 +253,8 @@ class ControlAffinePlant:
     def _highest(
         self, t: float, Xs: np.ndarray, u: ArrayLike, d: ArrayLike | None
     ) -> np.ndarray:
-        u_v = self._vector("u", u)
-        d_v = self._vector("d", d)
+        u_v = self.vector("u", u)
+        d_v = self.vector("d", d)
         f, b = self._fb(t, Xs)
         return f + b @ u_v + d_v
 

@@ -48,7 +48,7 @@ from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.boucwen import BoucWenParams, bw_advance, bw_position
 from piezodob.hysteresis.creep import CREEP_HEADER, CreepParams
-from piezodob.hysteresis.play import pack_chain, packed_chain_step
+from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
 from piezodob.plants.forces import force_eval
 
 __all__ = [
@@ -64,8 +64,11 @@ __all__ = [
     "SecondMode",
     "creep_advance",
     "creep_decay_table",
+    "mode2_force",
     "piezo_mech",
     "piezo_rhs",
+    "rk4_period",
+    "static_position_at",
     "static_positions",
     "truth_advance",
 ]
@@ -169,6 +172,8 @@ class PiezoActuator:
                 f"second_mode must be a SecondMode or None, got "
                 f"{type(self.second_mode).__name__}"
             )
+        # derived arrays, computed once per instance (the instance is immutable)
+        object.__setattr__(self, "_derived", {})
 
     # ---- limits and sizes -------------------------------------------------------------
     @property
@@ -210,6 +215,21 @@ class PiezoActuator:
             p[_PZ_N + 1 :: 3] = cp[CREEP_HEADER + n : CREEP_HEADER + 2 * n]
             p[_PZ_N + 2 :: 3] = cp[CREEP_HEADER + 2 * n : CREEP_HEADER + 3 * n]
         return p
+
+    def period_matrices(self, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact one-period transition ``(M, e)`` of the mechanics and creep at ``Ts``
+        (:func:`piezodob.plants.piezo_exact.period_matrices`), computed once per ``Ts``."""
+        from piezodob.plants.piezo_exact import period_matrices
+
+        key = ("exact", float(Ts))
+        cache = self._derived  # type: ignore[attr-defined]
+        if key not in cache:
+            cache[key] = period_matrices(self.params_array(), Ts)
+        return cache[key]
+
+    def creep_decay_table(self, Ts: float, n_sub: int) -> np.ndarray:
+        """Creep decay factors at the RK4 stage offsets (:func:`creep_decay_table`)."""
+        return creep_decay_table(self.params_array(), Ts / n_sub, n_sub)
 
     def bw_array(self) -> np.ndarray:
         """Parameter array of the Bouc–Wen truth."""
@@ -254,27 +274,27 @@ class PiezoActuator:
 
     def static_position(self, x_h: float, s: np.ndarray) -> float:
         """Static position ``X_s`` (hysteresis then creep) for state ``s``."""
-        return float(_static_position(x_h, s, self.params_array()))
+        return float(static_position_at(x_h, s, self.params_array()))
 
     def advance_hysteresis(self, h: float, v_prev: float, v_new: float) -> float:
         """Bouc–Wen state after the voltage jumps from ``v_prev`` to ``v_new``."""
         return float(bw_advance(h, v_prev, v_new, self.bw_array()))
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def truth_advance(hv: np.ndarray, v_prev: float, v_new: float, bwp: np.ndarray,
                   tq: np.ndarray) -> float:
     """Advance the true hysteresis along the jump ``v_prev -> v_new`` (in place on
     ``hv``, see :meth:`PiezoActuator.truth_state`) and return ``x_h(v_new)``."""
     if tq.shape[0] > 0:
-        return packed_chain_step(v_new, hv[1:], tq)
+        return packed_chain_step_at(v_new, hv, 1, tq, 0)
     h = bw_advance(hv[0], v_prev, v_new, bwp)
     hv[0] = h
     return bw_position(v_new, h, bwp)
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _static_position(x_h: float, s: np.ndarray, pp: np.ndarray) -> float:
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def static_position_at(x_h: float, s: np.ndarray, pp: np.ndarray) -> float:
     """``X_s = x_h + sum_k c_k (z_k - w_k x_h)`` (creep of :mod:`..creep`)."""
     x = x_h
     n = int(pp[PZ_NCREEP])
@@ -302,7 +322,7 @@ def creep_decay_table(pp: np.ndarray, dt: float, n_sub: int) -> np.ndarray:
     return e
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def static_positions(
     x_h: float, s: np.ndarray, pp: np.ndarray, e: np.ndarray, out: np.ndarray
 ) -> None:
@@ -324,7 +344,7 @@ def static_positions(
             out[q] += ci * (x_h + dz * e[i, q] - wx)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def creep_advance(x_h: float, s: np.ndarray, e: np.ndarray) -> None:
     """Advance the creep lags of ``s`` exactly to the period's end (``q = 2 n_sub``)."""
     n = e.shape[0]
@@ -333,14 +353,21 @@ def creep_advance(x_h: float, s: np.ndarray, e: np.ndarray) -> None:
         s[4 + i] = x_h + (s[4 + i] - x_h) * e[i, qe]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def mode2_force(k2: float, c2: float, x1: float, v1: float, x2: float, v2: float) -> float:
+    """Force of the second mode's spring and damper, ``f_2 = k2 (x1 - x2) + c2 (x1' - x2')``
+    (on the payload; its reaction acts on the actuator mass)."""
+    return k2 * (x1 - x2) + c2 * (v1 - v2)
+
+
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def piezo_mech(t, x1, v1, x2, v2, x_s, m, c, k, has2, m2, c2, k2, ftab):
     """Scalar mechanical derivatives ``(x1', v1', x2', v2', f_ext)`` for static
     position ``x_s`` (``has2``: second mode present)."""
     f_ext = force_eval(ftab, t, x1, v1)
     f = k * x_s - f_ext - c * v1 - k * x1
     if has2:
-        f2 = k2 * (x1 - x2) + c2 * (v1 - v2)
+        f2 = mode2_force(k2, c2, x1, v1, x2, v2)
         f -= f2
         return v1, f / m, v2, f2 / m2, f_ext
     return v1, f / m, 0.0, 0.0, f_ext
@@ -382,3 +409,45 @@ def piezo_rhs(
     out[2] = d2
     out[3] = d3
     return f_ext
+
+
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def rk4_period(t, dt, n_sub, s, xs, pp, ftab):
+    """``n_sub`` classical RK4 steps of the mechanical state ``s[0:4]`` over one period
+    (for forces that depend on the state, e.g. contact); ``xs`` holds the static
+    position at the stage offsets ``q = 0..2 n_sub`` (:func:`static_positions`)."""
+    m = pp[PZ_M]
+    c = pp[PZ_C]
+    k = pp[PZ_K]
+    has2 = pp[PZ_HAS2] > 0.0
+    m2 = pp[PZ_M2]
+    c2 = pp[PZ_C2]
+    k2 = pp[PZ_K2]
+    x1 = s[0]
+    v1 = s[1]
+    x2 = s[2]
+    v2 = s[3]
+    hh = 0.5 * dt
+    h6 = dt / 6.0
+    for j in range(n_sub):  # without a second mode x2, v2 have zero derivative
+        tj = t + j * dt
+        a1, b1, c1, d1, _ = piezo_mech(tj, x1, v1, x2, v2, xs[2 * j],
+                                       m, c, k, has2, m2, c2, k2, ftab)
+        a2, b2, c2_, d2, _ = piezo_mech(tj + hh, x1 + hh * a1, v1 + hh * b1,
+                                        x2 + hh * c1, v2 + hh * d1, xs[2 * j + 1],
+                                        m, c, k, has2, m2, c2, k2, ftab)
+        a3, b3, c3, d3, _ = piezo_mech(tj + hh, x1 + hh * a2, v1 + hh * b2,
+                                       x2 + hh * c2_, v2 + hh * d2, xs[2 * j + 1],
+                                       m, c, k, has2, m2, c2, k2, ftab)
+        a4, b4, c4, d4, _ = piezo_mech(tj + dt, x1 + dt * a3, v1 + dt * b3,
+                                       x2 + dt * c3, v2 + dt * d3, xs[2 * j + 2],
+                                       m, c, k, has2, m2, c2, k2, ftab)
+        x1 = x1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        v1 = v1 + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        if has2:
+            x2 = x2 + h6 * (c1 + 2.0 * c2_ + 2.0 * c3 + c4)
+            v2 = v2 + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+    s[0] = x1
+    s[1] = v1
+    s[2] = x2
+    s[3] = v2

@@ -23,7 +23,7 @@ __all__ = ["DAC", "MAX_BITS", "Sensor", "quantize"]
 MAX_BITS = 64
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def quantize(x: float, p: np.ndarray) -> float:
     """Clip ``x`` to ``[p[0], p[1]]`` and round it to the grid of step ``p[2]``
     (no rounding when ``p[2] == 0``)."""

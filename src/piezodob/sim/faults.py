@@ -94,7 +94,7 @@ def fault_schedule(faults: tuple[SensorFault, ...] | list[SensorFault], n: int,
     return code, value
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def apply_fault(code: int, value: float, x_noisy: float, y: np.ndarray, stuck_value: float,
                 sensor_p: np.ndarray) -> None:
     """Write the delivered ``y = [value, valid]`` for fault ``code`` (in place).

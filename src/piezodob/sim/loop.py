@@ -1,6 +1,6 @@
 r"""The sampled-data loop: the one engine every scenario, test and benchmark uses.
 
-Semantics (``Ts`` the period, ``n_sub`` the RK4 sub-steps, tick ``k = 0..N-1``):
+Semantics (``Ts`` the period, tick ``k = 0..N-1``):
 
 ``t_k = k * Ts``
     computed from the integer tick, never as a running float sum.
@@ -27,46 +27,56 @@ At ``t_k^+``
     (Bouc–Wen) is advanced exactly along that jump.  The recorded
     ``actuator_force`` is the force right after the jump.
 ``(t_k, t_{k+1})``
-    ``v_k`` is held (zero-order hold); the mechanical plant (actuator mass,
-    second mode) is integrated with ``n_sub`` classical RK4 steps of
-    ``Ts / n_sub``; external forces are evaluated at the RK4 stage times.  The
-    creep lags (linear, driven by the held hysteresis output) are solved
-    exactly; the static position enters the RK4 stages at their exact times.
+    ``v_k`` is held (zero-order hold).  Piezo: the held voltage makes the mechanics
+    (actuator mass, second mode) and the creep lags linear with known input, so they
+    are advanced **exactly** (:mod:`piezodob.plants.piezo_exact`; an external force
+    that depends on time only is held as the quadratic through its values at ``t_k``,
+    ``t_k + Ts/2`` and ``t_{k+1}``, which agrees with the true force's response to
+    femtometres).  A force that depends on the state (a contact) needs the ODE:
+    ``n_sub`` classical RK4 steps of ``Ts / n_sub``, the force evaluated at the stage
+    times, the creep lags still solved exactly.  ``integrator="auto"`` (default)
+    picks the exact one whenever it applies; ``"rk4"`` forces the sub-steps;
+    ``result.params["integrator"]`` says which ran.
 
 Recorded per tick: ``x, xdot`` at ``t_k`` (before the period's integration),
-``y_k``, ``u_k``, ``v_k``, forces, and the controller's signals.  The run
+``y_k``, ``u_k``, ``v_k``, forces, and the controller's signals, each as float64:
+``8 (7 + n_signals)`` bytes per tick (96 B for the SMC, 112 B for ADRC), plus the
+reference (8 B).  ``record=(names...)`` keeps only the named channels (the others are
+empty arrays) and ``decimate=D`` keeps every ``D``-th tick (``t`` is then ``t_0, t_D,
+...``), so a long run costs ``8 n_kept / D`` bytes per tick.  In-kernel metrics of
+the tracking error (sums over windows, :data:`~piezodob.sim.piezo.WINDOW_METRICS`) are
+accumulated whatever is recorded: ``result.window_metrics``.  The run
 stops with :class:`SimulationDivergedError` as soon as the state or the command is
 not finite; the error carries the time, the state and the partial result.
 
 General control-affine plants (:class:`~piezodob.plants.general.ControlAffinePlant`)
 follow the same steps without hysteresis or creep: every coordinate is sampled
 (noise, ADC) and commanded (DAC) separately, the flat state ``[X, ..., X^(n-1)]`` is
-integrated with the same RK4 sub-steps, and the oracle is ``[state, d(t_k)]``.  The
+integrated with ``n_sub`` RK4 sub-steps, and the oracle is ``[state, d(t_k)]``.  The
 disturbance ``d(t)`` (a Python callable) is evaluated once, before the run, at every
 time the loop needs it -- the tick times ``t_k`` and the RK4 stage times
 ``t_k + j dt + {0, dt/2, dt}`` (``dt = Ts / n_sub``), in loop order -- and both
 implementations below use those values; ``d(t_k)`` is recorded as
 ``external_force``.
 
-Two implementations of these semantics exist: compiled ones and a Python one that
-accepts any plant of :mod:`piezodob.plants` and any controller with the
-:class:`~piezodob.control.base.Controller` interface.  The compiled ones need a
-built-in controller (``kind`` in
-:data:`~piezodob.control.compiled.COMPILED_KINDS`) and either the piezo actuator
-with its built-in forces (:mod:`piezodob.sim.fast`) or a ``ControlAffinePlant``
-whose ``fb_kernel`` is a built-in kernel, ``two_link_fb`` or ``xy_stage_fb``
-(``plant.kind != AFFINE_KIND_PYTHON``, e.g. from ``two_link_manipulator()`` or
-``xy_stage()``; :mod:`piezodob.sim.fast_affine`).  ``engine="auto"`` picks the
-compiled one whenever it can, ``engine="compiled"`` raises
-:class:`~piezodob.errors.ParameterError` when it cannot, and
-``result.params["engine"]`` says which ran; the two agree to rounding (tested).
+Each tick is written once, per plant family (:mod:`piezodob.sim.piezo`,
+:mod:`piezodob.sim.affine`), as compiled tick functions.  A built-in controller
+(``kind`` in :data:`~piezodob.control.compiled.COMPILED_KINDS`) runs in a compiled
+loop (one per controller kind) around them; any other controller with the
+:class:`~piezodob.control.base.Controller` interface runs in a Python loop that calls
+the same compiled tick functions around its ``step``.  General plants whose ``f``,
+``b`` are Python code (``plant.kind == AFFINE_KIND_PYTHON``) run in Python entirely.
+``engine="auto"`` picks the compiled loop whenever it can, ``engine="compiled"`` raises
+:class:`~piezodob.errors.ParameterError` when it cannot, ``engine="python"`` runs the
+controller's ``step`` from Python, and ``result.params["engine"]`` says which ran; the
+results are identical (tested for every built-in controller).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import asdict, is_dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import fields, is_dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -76,13 +86,13 @@ from piezodob._validation import check_finite, check_int, check_positive
 from piezodob.control.base import KIND_PYTHON, Controller
 from piezodob.control.compiled import COMPILED_KINDS
 from piezodob.errors import ParameterError, PiezodobTypeError
-from piezodob.plants.forces import Force, NoForce, force_eval
-from piezodob.plants.general import AFFINE_KIND_PYTHON, ControlAffinePlant
-from piezodob.plants.piezo import PZ_C2, PZ_HAS2, PZ_K, PZ_K2, PiezoActuator, piezo_rhs
-from piezodob.sim.components import DAC, Sensor, quantize
-from piezodob.sim.fast import piezo_loop
-from piezodob.sim.fast_affine import affine_loop, disturbance_times
-from piezodob.sim.faults import SensorFault, apply_fault, fault_schedule
+from piezodob.plants.forces import Force, NoForce
+from piezodob.plants.general import ControlAffinePlant
+from piezodob.plants.piezo import PiezoActuator
+from piezodob.sim import affine as _affine
+from piezodob.sim import piezo as _piezo
+from piezodob.sim.components import DAC, Sensor
+from piezodob.sim.faults import SensorFault, fault_schedule
 from piezodob.sim.reference import Reference
 from piezodob.sim.result import SimulationResult
 
@@ -92,6 +102,8 @@ __all__ = ["MAX_SUBSTEPS", "MAX_TICKS", "SimulationDivergedError", "simulate"]
 MAX_TICKS = 50_000_000
 #: largest number of RK4 sub-steps per period
 MAX_SUBSTEPS = 10_000
+
+Integrator = Literal["auto", "exact", "rk4"]
 
 
 class SimulationDivergedError(ValueError):
@@ -117,26 +129,32 @@ class SimulationDivergedError(ValueError):
         )
 
 
-def _describe(obj: object) -> Any:
+def _describe(obj: object, depth: int = 0) -> Any:
+    """A JSON-able description of a parameter object (its type and dataclass fields,
+    nested dataclasses likewise; large arrays summarised)."""
     if is_dataclass(obj) and not isinstance(obj, type):
-        try:
-            d = asdict(obj)
-        except TypeError:
-            d = {}
-        return {"type": type(obj).__name__, **{k: _jsonable(v) for k, v in d.items()}}
+        d: dict[str, Any] = {"type": type(obj).__name__}
+        if depth < 4:
+            for f in fields(obj):
+                d[f.name] = _jsonable(getattr(obj, f.name), depth + 1)
+        return d
     return {"type": type(obj).__name__}
 
 
-def _jsonable(v: Any) -> Any:
+def _jsonable(v: Any, depth: int = 0) -> Any:
     if isinstance(v, np.ndarray):
         return v.tolist() if v.size <= 64 else f"array(shape={v.shape})"
+    if is_dataclass(v) and not isinstance(v, type):
+        return _describe(v, depth)
     if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
+        return {k: _jsonable(x, depth) for k, x in v.items()}
     if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
+        return [_jsonable(x, depth) for x in v]
     if isinstance(v, float) and not math.isfinite(v):
         return str(v)
-    return v
+    if isinstance(v, str | int | float | bool) or v is None:
+        return v
+    return {"type": type(v).__name__}
 
 
 def simulate(
@@ -155,6 +173,10 @@ def simulate(
     v0: float | np.ndarray = 0.0,
     engine: Literal["auto", "compiled", "python"] = "auto",
     faults: tuple[SensorFault, ...] | list[SensorFault] = (),
+    integrator: Integrator = "auto",
+    record: Sequence[str] | None = None,
+    decimate: int = 1,
+    metric_windows: Sequence[tuple[float, float]] | None = None,
 ) -> SimulationResult:
     """Run the sampled-data loop (semantics in the module docstring).
 
@@ -171,7 +193,7 @@ def simulate(
     Ts : float, default 1e-3
         Sampling period [s] (1 kHz).
     n_sub : int, default 10
-        RK4 sub-steps per period.
+        RK4 sub-steps per period (general plants; the piezo when it needs RK4).
     sensor : Sensor, optional
         Default ``Sensor()`` (1 nm RMS, 16-bit ADC) for the piezo,
         ``Sensor.ideal()`` for general plants.
@@ -184,14 +206,26 @@ def simulate(
         before the run at every tick and RK4 stage time (module docstring).
     delay : bool, default False
         One sample of computation delay.
-    faults : sequence of SensorFault, optional
-        Measurement faults to inject (piezo only; :mod:`piezodob.sim.faults`).
     seed : int, default 0
         Seed of the noise generator (same seed, same result, bit for bit).
     v0 : float or array, default 0
         Input applied before ``t = 0``; the piezo starts at rest there.
     engine : {"auto", "compiled", "python"}
-        Which implementation to use; ``"compiled"`` raises if it cannot.
+        Which loop runs the controller; ``"compiled"`` raises if it cannot.
+    faults : sequence of SensorFault, optional
+        Measurement faults to inject (piezo only; :mod:`piezodob.sim.faults`).
+    integrator : {"auto", "exact", "rk4"}
+        Piezo: how the plant is advanced over a period (module docstring);
+        ``"exact"`` raises for a force that depends on the state.
+    record : sequence of str, optional
+        Channels to keep (``x``, ``xdot``, ``y``, ``u``, ``v``, ``actuator_force``,
+        ``external_force`` and the controller's signal names); default all.  Piezo
+        only.
+    decimate : int, default 1
+        Keep every ``decimate``-th tick of the recorded channels (piezo only).
+    metric_windows : sequence of (t0, t1), optional
+        Windows ``[t0, t1)`` [s] of the in-kernel metrics (piezo only); default the
+        whole run.
 
     Returns
     -------
@@ -201,7 +235,8 @@ def simulate(
     ------
     ParameterError
         Bad sampling settings (``Ts <= 0``, ``n_sub < 1``, NaN, ...), a compiled
-        engine requested for components it does not know, mismatched sizes.
+        engine requested for components it does not know, mismatched sizes, unknown
+        channel names.
     SimulationDivergedError
         Non-finite state or command (carries the partial result).
     """
@@ -209,8 +244,12 @@ def simulate(
     n_sub = check_int("n_sub", n_sub, minimum=1)
     duration = check_positive("duration", duration)
     seed = check_int("seed", seed, minimum=0)
+    decimate = check_int("decimate", decimate, minimum=1)
     if engine not in ("auto", "compiled", "python"):
         raise ParameterError(f"engine must be 'auto', 'compiled' or 'python', got {engine!r}")
+    if integrator not in ("auto", "exact", "rk4"):
+        raise ParameterError(
+            f"integrator must be 'auto', 'exact' or 'rk4', got {integrator!r}")
     if not isinstance(controller, Controller):
         raise PiezodobTypeError(
             f"controller must implement the Controller interface, got {type(controller).__name__}"
@@ -229,10 +268,13 @@ def simulate(
     if isinstance(plant, PiezoActuator):
         return _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
                                delay, seed, float(check_finite("v0", v0)), engine,
-                               tuple(faults))
+                               tuple(faults), integrator, record, decimate, metric_windows)
     if faults:
         raise ParameterError("sensor fault injection is implemented for the piezo actuator "
                              "only")
+    if record is not None or decimate != 1 or metric_windows is not None:
+        raise ParameterError("record, decimate and metric_windows are implemented for the "
+                             "piezo actuator only")
     if isinstance(plant, ControlAffinePlant):
         return _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
                                 delay, seed, v0, engine)
@@ -241,24 +283,97 @@ def simulate(
     )
 
 
-def _finish(result: SimulationResult, done: int, state: np.ndarray) -> SimulationResult:
+def _finish(result: SimulationResult, done: int, n_ticks: int,
+            state: np.ndarray) -> SimulationResult:
     """Return ``result`` if all ticks ran; else raise with the partial result kept."""
-    if done == result.t.size:
+    if done == n_ticks:
         return result
-    part = result.truncated(done)
+    dec = int(result.params.get("decimate", 1))
+    part = result.truncated(-(-done // dec))
     part.status = "diverged"
-    err = SimulationDivergedError(float(result.t[done]), state.copy(), part)
+    err = SimulationDivergedError(done * float(result.params["Ts"]), state.copy(), part)
     part.message = str(err)
     raise err
 
 
-def _noise(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarray:
+def noise_of(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarray:
+    """The sensor noise of a run: ``default_rng(seed).standard_normal((n, *shape)) * rms``
+    (zeros for ``rms == 0``)."""
     rng = np.random.default_rng(seed)
     return rng.standard_normal((n, *shape)) * rms if rms > 0 else np.zeros((n, *shape))
 
 
+def _compiled_ok(controller: Controller) -> bool:
+    return controller.kind in COMPILED_KINDS and controller.kind != KIND_PYTHON
+
+
+def tick_windows(windows: Sequence[tuple[float, float]] | None, n_ticks: int,
+                 Ts: float) -> np.ndarray:
+    """Metric windows ``[t0, t1)`` [s] as ticks ``[k0, k1)`` (int64, ``(W, 2)``); the
+    whole run when ``None``.  A tick belongs to a window when ``t0 <= t_k < t1``."""
+    if windows is None:
+        return np.array([[0, n_ticks]], dtype=np.int64)
+    out = np.empty((len(windows), 2), dtype=np.int64)
+    for i, w in enumerate(windows):
+        if len(w) != 2:
+            raise ParameterError(f"metric_windows[{i}] must be (t0, t1), got {w!r}")
+        t0 = check_finite(f"metric_windows[{i}] t0", w[0])
+        t1 = float(w[1])
+        if not t1 > t0:
+            raise ParameterError(f"metric_windows[{i}] must have t1 > t0, got {w!r}")
+        out[i, 0] = min(n_ticks, max(0, math.ceil(t0 / Ts - 1e-9)))
+        out[i, 1] = n_ticks if math.isinf(t1) else min(n_ticks, max(0, math.ceil(
+            t1 / Ts - 1e-9)))
+    return out
+
+
+def piezo_bench(plant: PiezoActuator, sensor: Sensor, dac: DAC, force: Force, Ts: float,
+                n_sub: int, delay: bool, oracle: bool, integrator: Integrator,
+                decimate: int) -> tuple[_piezo.PiezoBench, bool]:
+    """The :class:`~piezodob.sim.piezo.PiezoBench` of a run and whether it is exact."""
+    ftab = force.table()
+    time_only = _piezo.force_is_time_only(ftab)
+    if integrator == "exact" and not time_only:
+        raise ParameterError("integrator='exact' needs a force that depends on time only; "
+                             "this one has a contact term: use 'auto' or 'rk4'")
+    exact = integrator == "exact" or (integrator == "auto" and time_only)
+    pp = plant.params_array()
+    if exact:
+        M, e = plant.period_matrices(Ts)
+        ce = np.zeros((plant.n_creep, 0))
+    else:
+        M, e = np.zeros((0, 0)), np.zeros(0)
+        ce = plant.creep_decay_table(Ts, n_sub)
+    lp = _piezo.LOOP_PARAMS.pack(Ts=Ts, n_sub=n_sub, delay=1.0 if delay else 0.0,
+                                 oracle_on=1.0 if oracle else 0.0,
+                                 exact=1.0 if exact else 0.0, decimate=decimate)
+    b = _piezo.PiezoBench(lp, pp, plant.bw_array(), plant.truth_packed(), ftab,
+                          sensor.array(), dac.array(plant.v_min, plant.v_max), M, e, ce)
+    return b, exact
+
+
+def _channels(controller: Controller, record: Sequence[str] | None) -> tuple[tuple[str, ...],
+                                                                             np.ndarray]:
+    names = _piezo.CHANNELS.names() + tuple(controller.signal_names)
+    if record is None:
+        return names, np.arange(len(names), dtype=np.int64)
+    if isinstance(record, str):
+        raise PiezodobTypeError(f"record must be a sequence of channel names, got {record!r}")
+    chan = np.full(len(names), -1, dtype=np.int64)
+    kept: list[str] = []
+    for r in record:
+        if r not in names:
+            raise ParameterError(f"record: unknown channel {r!r}; channels: {', '.join(names)}")
+        if r not in kept:
+            kept.append(r)
+    for j, n in enumerate(names):
+        if n in kept:
+            chan[j] = len([m for m in names[:j] if m in kept])
+    return tuple(n for n in names if n in kept), chan
+
+
 def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed, v0,
-                    engine, faults) -> SimulationResult:
+                    engine, faults, integrator, record, decimate, windows) -> SimulationResult:
     sensor = Sensor() if sensor is None else sensor
     dac = DAC() if dac is None else dac
     force = NoForce() if force is None else force
@@ -267,142 +382,48 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     if ref.shape[1:] != (3, 1):
         raise ParameterError(f"the piezo needs a 1-coordinate, order-2 reference; got rows "
                              f"{ref.shape[1:]}")
-    compiled_ok = controller.kind in COMPILED_KINDS and controller.kind != KIND_PYTHON
+    compiled_ok = _compiled_ok(controller)
     if engine == "compiled" and not compiled_ok:
         raise ParameterError(f"engine='compiled' needs a built-in controller; "
                              f"{type(controller).__name__} has kind {controller.kind}")
     use_compiled = compiled_ok and engine != "python"
     N = t.size
-    noise = _noise(seed, N, (), sensor.noise_rms)
-    s, h = plant.rest_state(v0)
-    pp, bwp, tq, ftab = (plant.params_array(), plant.bw_array(), plant.truth_packed(),
-                         force.table())
-    sp, dp = sensor.array(), dac.array(plant.v_min, plant.v_max)
-    out = {n: np.zeros(N) for n in ("x", "xdot", "y", "u", "v", "actuator_force",
-                                    "external_force")}
-    sig = np.zeros((N, len(controller.signal_names)))
-    cstate = controller.initial_state()
-    hv = plant.truth_state(v0, h)
+    b, exact = piezo_bench(plant, sensor, dac, force, Ts, n_sub, delay,
+                           controller.uses_oracle, integrator, decimate)
     fcode, fvalue = fault_schedule(faults, N, Ts)
-    args = (N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, fcode, fvalue, ref)
-    tail = (delay, v0, s, hv, controller.uses_oracle, out["x"], out["xdot"], out["y"],
-            out["u"], out["v"], out["actuator_force"], out["external_force"], sig)
+    sc = _piezo.PiezoSchedule(noise_of(seed, N, (), sensor.noise_rms), fcode, fvalue, ref)
+    kept, chan = _channels(controller, record)
+    n_rows = -(-N // decimate)
+    s, h = plant.rest_state(v0)
+    win = tick_windows(windows, N, Ts)
+    n_sig = len(controller.signal_names)
+    r = _piezo.PiezoRun(
+        s, plant.truth_state(v0, h), _piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0),
+        np.zeros(2), np.full(3, np.nan), np.empty(1), np.zeros(n_sig),
+        np.empty(2 * n_sub + 1), np.zeros((n_rows, len(kept))), chan, win,
+        np.zeros((win.shape[0], _piezo.WINDOW_METRICS.size)))
+    cstate = controller.initial_state()
     if use_compiled:
-        done = piezo_loop(*args, controller.kind, controller.params(), cstate, *tail)
+        done = _piezo.piezo_loop(controller.kind, N, b, sc, r, controller.params(), cstate)
     else:
-        done = _piezo_loop_py(*args, controller, cstate, *tail)
+        done = _piezo.run_python(N, b, sc, r, controller, cstate)
+    cols = {n: r.rec[:, i] for i, n in enumerate(kept)}
+    empty = np.empty(0)
+    base = {n: cols.pop(n, empty) for n in _piezo.CHANNELS.names()}
     result = SimulationResult(
-        t=t, reference=ref[:, 0, 0].copy(), x=out["x"], xdot=out["xdot"], y=out["y"],
-        u=out["u"], v=out["v"], actuator_force=out["actuator_force"],
-        external_force=out["external_force"],
-        signals={n: sig[:, i] for i, n in enumerate(controller.signal_names)},
+        t=t[::decimate], reference=ref[::decimate, 0, 0].copy(), **base,
+        signals=cols,
         params={"plant": _describe(plant), "controller": _describe(controller),
                 "sensor": _describe(sensor), "dac": _describe(dac), "force": _describe(force),
                 "Ts": Ts, "n_sub": n_sub, "delay": delay, "v0": v0,
                 "faults": [_describe(f) for f in faults],
-                "engine": "compiled" if use_compiled else "python"},
-        seed=seed, version=piezodob.__version__, injected_faults=fcode,
+                "engine": "compiled" if use_compiled else "python",
+                "integrator": "exact" if exact else "rk4", "decimate": decimate,
+                "recorded": list(kept)},
+        seed=seed, version=piezodob.__version__, injected_faults=fcode[::decimate],
+        window_metrics=r.met,
     )
-    return _finish(result, done, s)
-
-
-def _piezo_loop_py(N, Ts, n_sub, pp, bwp, tq, ftab, sp, dp, noise, fcode, fvalue, ref,
-                   controller, cstate,
-                   delay, v0, s, hv, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_force, o_fext,
-                   o_sig) -> int:
-    """The Python path of the piezo loop (same steps as ``fast.piezo_loop``)."""
-    from piezodob.plants.piezo import (
-        creep_advance,
-        creep_decay_table,
-        static_positions,
-        truth_advance,
-    )
-
-    y = np.zeros(2)  # [value, valid]
-    stuck = 0.0
-    u = np.empty(1)
-    oracle = np.full(3, np.nan)
-    v_prev = v_pending = v0
-    dt = Ts / n_sub
-    e = creep_decay_table(pp, dt, n_sub)
-    xs = np.empty(2 * n_sub + 1)
-    k1, k2, k3, k4 = (np.empty(4) for _ in range(4))
-    for k in range(N):
-        tk = k * Ts
-        x1 = s[0]
-        if not (math.isfinite(x1) and math.isfinite(s[1])):
-            return k
-        if fcode[k] == 3 and (k == 0 or fcode[k - 1] != 3):
-            stuck = y[0]
-        apply_fault(int(fcode[k]), fvalue[k], x1 + noise[k], y, stuck, sp)
-        f_ext = force_eval(ftab, tk, x1, s[1])
-        if pp[PZ_HAS2] > 0.0:
-            f_ext += pp[PZ_K2] * (x1 - s[2]) + pp[PZ_C2] * (s[1] - s[3])
-        if oracle_on:
-            oracle[:] = (x1, s[1], f_ext)
-        controller.step(cstate, k, y, ref[k], oracle, u, o_sig[k])
-        if not math.isfinite(u[0]):
-            return k
-        v_cmd = quantize(u[0], dp)
-        if delay:
-            v_app, v_pending = v_pending, v_cmd
-        else:
-            v_app = v_cmd
-        x_h = truth_advance(hv, v_prev, v_app, bwp, tq)
-        o_x[k], o_xd[k], o_y[k], o_u[k], o_v[k] = x1, s[1], y[0], u[0], v_app
-        # mechanics by RK4 at the static positions of the stage times; creep exact
-        static_positions(x_h, s, pp, e, xs)
-        o_force[k] = pp[PZ_K] * xs[0]
-        o_fext[k] = f_ext
-        mech = s[:4].copy()
-        hh = 0.5 * dt
-        h6 = dt / 6.0
-        for j in range(n_sub):
-            tj = tk + j * dt
-            piezo_rhs(tj, mech, xs[2 * j], pp, ftab, k1)
-            piezo_rhs(tj + hh, mech + hh * k1, xs[2 * j + 1], pp, ftab, k2)
-            piezo_rhs(tj + hh, mech + hh * k2, xs[2 * j + 1], pp, ftab, k3)
-            piezo_rhs(tj + dt, mech + dt * k3, xs[2 * j + 2], pp, ftab, k4)
-            mech = mech + h6 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        s[:4] = mech
-        creep_advance(x_h, s, e)
-        v_prev = v_app
-    return N
-
-
-def _disturbance(plant: ControlAffinePlant, force: Callable[[float], np.ndarray] | None,
-                 n_ticks: int, Ts: float, n_sub: int) -> np.ndarray:
-    """``d`` at every time the loop needs (:func:`~piezodob.sim.fast_affine.disturbance_times`,
-    called in loop order, with Python floats): shape ``(N, n_sub, 3, m)``; a scalar
-    value is applied to every coordinate.  No disturbance: one zero row
-    ``(1, n_sub, 3, m)``, which both loops use for every period."""
-    m = plant.n_coords
-    if force is None:
-        return np.zeros((1, n_sub, 3, m))
-    times = disturbance_times(n_ticks, Ts, n_sub)
-    flat = times.ravel().tolist()
-    out = np.empty((len(flat), m))
-    chunk = 1 << 16
-    for lo in range(0, len(flat), chunk):
-        vals = [force(tt) for tt in flat[lo : lo + chunk]]
-        try:
-            a = np.asarray(vals, dtype=np.float64)
-        except (TypeError, ValueError):
-            a = None
-        if a is None or a.shape[1:] not in ((), (m,)):  # mixed or bad shapes: check each
-            a = np.array([plant._vector("d", v) for v in vals])
-        out[lo : lo + len(vals)] = a if a.ndim == 2 else a[:, None]
-    return out.reshape(*times.shape, m)
-
-
-def _rk4_affine(plant: ControlAffinePlant, t: float, s: np.ndarray, h: float, u: np.ndarray,
-                d: np.ndarray) -> np.ndarray:
-    """One classical RK4 step; ``d`` the disturbance at ``t + (0, h/2, h)``."""
-    k1 = plant.rhs(t, s, u, d[0])
-    k2 = plant.rhs(t + 0.5 * h, s + 0.5 * h * k1, u, d[1])
-    k3 = plant.rhs(t + 0.5 * h, s + 0.5 * h * k2, u, d[1])
-    k4 = plant.rhs(t + h, s + h * k3, u, d[2])
-    return s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return _finish(result, done, N, s)
 
 
 def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed,
@@ -416,8 +437,9 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
     if force is not None and not callable(force):
         raise PiezodobTypeError("force of a general plant must be a callable d(t) -> (m,) array")
     plant_kind = plant.kind
-    ctrl_ok = controller.kind in COMPILED_KINDS and controller.kind != KIND_PYTHON
-    if engine == "compiled" and plant_kind == AFFINE_KIND_PYTHON:
+    ctrl_ok = _compiled_ok(controller)
+    builtin_plant = plant_kind != _affine.AFFINE_KIND_PYTHON
+    if engine == "compiled" and not builtin_plant:
         raise ParameterError(
             "engine='compiled' needs a ControlAffinePlant with a built-in fb_kernel "
             "(two_link_fb or xy_stage_fb, e.g. from two_link_manipulator() or xy_stage()); "
@@ -425,11 +447,11 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
     if engine == "compiled" and not ctrl_ok:
         raise ParameterError(f"engine='compiled' needs a built-in controller; "
                              f"{type(controller).__name__} has kind {controller.kind}")
-    use_compiled = plant_kind != AFFINE_KIND_PYTHON and ctrl_ok and engine != "python"
+    use_compiled = builtin_plant and ctrl_ok and engine != "python"
     N = t.size
-    # d(t) at the tick and RK4 stage times, once, shared by both paths
-    dist = _disturbance(plant, force, N, Ts, n_sub)
-    noise = _noise(seed, N, (m,), sensor.noise_rms)
+    # d(t) at the tick and RK4 stage times, once, shared by every path
+    dist = _affine.disturbance(plant, force, N, Ts, n_sub)
+    noise = noise_of(seed, N, (m,), sensor.noise_rms)
     sp = sensor.array()
     dp = dac.array(-math.inf, math.inf)
     s = np.zeros(order * m)
@@ -439,13 +461,16 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
     sig = np.zeros((N, len(controller.signal_names)))
     cstate = controller.initial_state()
     if use_compiled:
-        done = affine_loop(N, Ts, n_sub, plant_kind, plant.params, sp, dp, noise, dist, ref,
-                           controller.kind, controller.params(), cstate, delay, v_init, s,
-                           controller.uses_oracle, o["x"], o["xdot"], o["y"], o["u"],
-                           o["v"], o["f"], sig)
+        done = _affine.affine_loop(controller.kind, N, Ts, n_sub, plant_kind, plant.params,
+                                   sp, dp, noise, dist, ref, controller.params(), cstate,
+                                   delay, v_init, s, controller.uses_oracle, o, sig)
+    elif builtin_plant:
+        done = _affine.run_controller_python(N, Ts, n_sub, plant_kind, plant.params, sp, dp,
+                                             noise, dist, ref, controller, cstate, delay,
+                                             v_init, s, o, sig)
     else:
-        done, s = _affine_loop_py(plant, controller, cstate, N, Ts, n_sub, sp, dp, noise,
-                                  dist, ref, delay, v_init, s, o, sig)
+        done, s = _affine.run_python(plant, controller, cstate, N, Ts, n_sub, sp, dp, noise,
+                                     dist, ref, delay, v_init, s, o, sig)
     result = SimulationResult(
         t=t, reference=ref[:, 0, :].reshape(shape).copy(),
         **{n: o[n].reshape(shape) for n in ("x", "xdot", "y", "u", "v")},
@@ -456,41 +481,4 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
                 "delay": delay, "engine": "compiled" if use_compiled else "python"},
         seed=seed, version=piezodob.__version__,
     )
-    return _finish(result, done, s)
-
-
-def _affine_loop_py(plant, controller, cstate, N, Ts, n_sub, sp, dp, noise, dist, ref, delay,
-                    v_init, s, o, sig) -> tuple[int, np.ndarray]:
-    """The Python path of the affine loop (same steps as ``fast_affine.affine_loop``);
-    returns the ticks completed and the final state."""
-    m, order = plant.n_coords, plant.order
-    zero = np.zeros(m)
-    y = np.empty(m)
-    u = np.zeros(m)
-    oracle = np.full(order * m + m, np.nan)
-    v_pending = v_init
-    dt = Ts / n_sub
-    for k in range(N):
-        tk = k * Ts
-        if not np.all(np.isfinite(s)):
-            return k, s
-        for i in range(m):
-            y[i] = quantize(s[i] + noise[k, i], sp)
-        d_row = dist[min(k, dist.shape[0] - 1)]
-        d_k = d_row[0, 0]
-        if controller.uses_oracle:
-            oracle[: order * m] = s
-            oracle[order * m :] = d_k
-        controller.step(cstate, k, y, ref[k], oracle, u, sig[k])
-        if not np.all(np.isfinite(u)):
-            return k, s
-        v_cmd = np.array([quantize(ui, dp) for ui in u])
-        if delay:
-            v_app, v_pending = v_pending, v_cmd
-        else:
-            v_app = v_cmd
-        o["x"][k], o["xdot"][k], o["y"][k], o["u"][k], o["v"][k], o["f"][k] = (
-            s[:m], s[m : 2 * m] if order > 1 else zero, y, u, v_app, d_k)
-        for j in range(n_sub):
-            s = _rk4_affine(plant, tk + j * dt, s, dt, v_app, d_row[j])
-    return N, s
+    return _finish(result, done, N, s)

@@ -58,6 +58,13 @@ class SimulationResult:
         Per tick, the code of the measurement fault injected (0 none; see
         :mod:`piezodob.sim.faults`); all zeros when none were scheduled (empty for
         general plants).
+    window_metrics : ndarray or None
+        Piezo: the in-kernel metric sums, one row per metric window, columns
+        :data:`piezodob.sim.piezo.WINDOW_METRICS` (accumulated over every tick,
+        whatever was recorded); ``None`` for general plants.
+
+    Channels not kept (``simulate(record=...)``) are empty arrays; with
+    ``simulate(decimate=D)`` every array has one row per ``D`` ticks.
     """
 
     t: np.ndarray
@@ -76,6 +83,7 @@ class SimulationResult:
     status: str = "ok"
     message: str = ""
     injected_faults: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    window_metrics: np.ndarray | None = None
 
     _BASE = ("t", "reference", "x", "xdot", "y", "u", "v", "actuator_force", "external_force")
 
@@ -127,7 +135,7 @@ class SimulationResult:
         return SimulationResult(
             **kw, signals={k: v[:n] for k, v in self.signals.items()}, params=self.params,
             seed=self.seed, version=self.version, status=self.status, message=self.message,
-            injected_faults=self.injected_faults[:n],
+            injected_faults=self.injected_faults[:n], window_metrics=self.window_metrics,
         )
 
     def columns(self) -> dict[str, np.ndarray]:

@@ -28,7 +28,7 @@ from piezodob.sim import (
     SimulationDivergedError,
     simulate,
 )
-from piezodob.sim.fast_affine import disturbance_times
+from piezodob.sim.affine import disturbance_times
 
 FIELDS = ("x", "xdot", "y", "u", "v", "external_force")
 

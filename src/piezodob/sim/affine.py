@@ -1,0 +1,325 @@
+"""The control-affine family of the sampled-data loop (general plants, eq. 3).
+
+Semantics in :mod:`piezodob.sim.simulate`.  A tick is two compiled functions around the
+controller: :func:`tick_sense` (divergence check, sampling of every coordinate, the
+oracle) and :func:`tick_apply` (DAC and delay, recording, ``n_sub`` RK4 steps of a
+built-in plant kernel).  The compiled loop (one per controller kind) and
+:func:`run_controller_python` (a Python controller on a built-in plant) call the same
+two; a plant whose ``f``, ``b`` are Python code runs in :func:`run_python`, the
+reference implementation of the same steps in Python.
+
+The disturbance ``d(t)`` is a Python callable: :func:`disturbance` evaluates it before
+the run at every time the loop needs (:func:`disturbance_times`) and every path uses
+those values.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numba
+import numpy as np
+
+from piezodob.control.compiled import COMPILED_KINDS, controller_step
+from piezodob.plants.general import (
+    AFFINE_KIND_PYTHON,
+    AFFINE_KIND_TWO_LINK,
+    AFFINE_KIND_XY_STAGE,
+    ControlAffinePlant,
+    two_link_fb,
+    xy_stage_fb,
+)
+from piezodob.sim.components import quantize
+
+__all__ = ["AFFINE_KIND_PYTHON", "affine_loop", "disturbance", "disturbance_times",
+           "run_controller_python", "run_python", "tick_apply", "tick_sense"]
+
+
+def disturbance_times(n_ticks: int, Ts: float, n_sub: int) -> np.ndarray:
+    """The times at which the loop evaluates the disturbance, shape ``(N, n_sub, 3)``.
+
+    ``[k, j, :] = t_kj + (0, dt/2, dt)`` with ``t_kj = k Ts + j dt`` and
+    ``dt = Ts / n_sub``: the stage times of RK4 sub-step ``j`` of period ``k``
+    (computed exactly as the loop computes them).  ``[k, 0, 0]`` is the tick time
+    ``t_k``.
+    """
+    dt = Ts / n_sub
+    tj = (np.arange(n_ticks) * Ts)[:, None] + np.arange(n_sub) * dt
+    return np.stack([tj, tj + 0.5 * dt, tj + dt], axis=-1)
+
+
+def disturbance(plant: ControlAffinePlant, force: Callable[[float], np.ndarray] | None,
+                n_ticks: int, Ts: float, n_sub: int) -> np.ndarray:
+    """``d`` at every time the loop needs (:func:`disturbance_times`, called in loop
+    order, with Python floats): shape ``(N, n_sub, 3, m)``; a scalar value is applied to
+    every coordinate.  No disturbance: one zero row ``(1, n_sub, 3, m)``, which every
+    path uses for every period."""
+    m = plant.n_coords
+    if force is None:
+        return np.zeros((1, n_sub, 3, m))
+    times = disturbance_times(n_ticks, Ts, n_sub)
+    flat = times.ravel().tolist()
+    out = np.empty((len(flat), m))
+    chunk = 1 << 16
+    for lo in range(0, len(flat), chunk):
+        vals = [force(tt) for tt in flat[lo : lo + chunk]]
+        try:
+            a = np.asarray(vals, dtype=np.float64)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape[1:] not in ((), (m,)):  # mixed or bad shapes: check each
+            a = np.array([plant.vector("d", v) for v in vals])
+        out[lo : lo + len(vals)] = a if a.ndim == 2 else a[:, None]
+    return out.reshape(*times.shape, m)
+
+
+# The plant kernels, inlined at numba-IR level from their Python source (the same code,
+# so the same operations as the dispatchers).  Calling the cached dispatchers directly
+# works too, but they are then linked as object code, LLVM cannot inline them into the
+# RK4 loop, and the loop runs about 4x slower.
+_two_link_fb = numba.njit(inline="always")(two_link_fb.py_func)
+_xy_stage_fb = numba.njit(inline="always")(xy_stage_fb.py_func)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _affine_rhs(kind, p, X, Xd, u, d, f, b, out):
+    """``out = [X', f + b u + d]`` for the order-2 state ``[X, X']``; ``f``, ``b``
+    scratch; ``X``, ``Xd`` views of the state made once by the caller."""
+    if kind == AFFINE_KIND_TWO_LINK:
+        _two_link_fb(X, Xd, p, f, b)
+    elif kind == AFFINE_KIND_XY_STAGE:
+        _xy_stage_fb(X, Xd, p, f, b)
+    m = X.shape[0]
+    for i in range(m):
+        out[i] = Xd[i]
+        acc = 0.0
+        for j in range(m):
+            acc += b[i, j] * u[j]
+        out[m + i] = f[i] + acc + d[i]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _period(kind, p, dist_k, n_sub, dt, s, v, st, f, b, k):
+    """``n_sub`` classical RK4 steps of ``s`` with the input ``v`` held; ``dist_k``
+    ``(n_sub, 3, m)`` the disturbance at the stage times; ``st``, ``f``, ``b``, ``k``
+    (4 rows) scratch.  Inlined where called with a constant ``kind``, so the kernel
+    dispatch leaves the inner loop."""
+    n = s.shape[0]
+    m = n // 2
+    hh = 0.5 * dt
+    h6 = dt / 6.0
+    s_X = s[:m]
+    s_Xd = s[m:]
+    st_X = st[:m]
+    st_Xd = st[m:]
+    k1 = k[0]
+    k2 = k[1]
+    k3 = k[2]
+    k4 = k[3]
+    for j in range(n_sub):
+        _affine_rhs(kind, p, s_X, s_Xd, v, dist_k[j, 0], f, b, k1)
+        for i in range(n):
+            st[i] = s[i] + hh * k1[i]
+        _affine_rhs(kind, p, st_X, st_Xd, v, dist_k[j, 1], f, b, k2)
+        for i in range(n):
+            st[i] = s[i] + hh * k2[i]
+        _affine_rhs(kind, p, st_X, st_Xd, v, dist_k[j, 1], f, b, k3)
+        for i in range(n):
+            st[i] = s[i] + dt * k3[i]
+        _affine_rhs(kind, p, st_X, st_Xd, v, dist_k[j, 2], f, b, k4)
+        for i in range(n):
+            s[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
+    """``t_k``: ``False`` if the state is not finite; else sample every coordinate
+    (noise, then ADC) into ``y`` and set the oracle ``[state, d(t_k)]``."""
+    n = s.shape[0]
+    m = y.shape[0]
+    for i in range(n):
+        if not math.isfinite(s[i]):
+            return False
+    for i in range(m):
+        y[i] = quantize(s[i] + noise[k, i], sensor_p)
+    if oracle_on:
+        d_k = dist[min(k, dist.shape[0] - 1), 0, 0]
+        for i in range(n):
+            oracle[i] = s[i]
+        for i in range(m):
+            oracle[n + i] = d_k[i]
+    return True
+
+
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
+def tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
+               v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, st, f, b, kbuf):
+    """After the controller: ``False`` if the command is not finite; else DAC and
+    delay, recording, and the period's RK4 steps of the built-in plant."""
+    m = y.shape[0]
+    for i in range(m):
+        if not math.isfinite(u[i]):
+            return False
+    for i in range(m):
+        v_cmd = quantize(u[i], dac_p)
+        if delay:
+            v_app[i] = v_pending[i]
+            v_pending[i] = v_cmd
+        else:
+            v_app[i] = v_cmd
+    kd = min(k, dist.shape[0] - 1)  # a single row: the same disturbance every period
+    d_k = dist[kd, 0, 0]
+    for i in range(m):
+        o_x[k, i] = s[i]
+        o_xd[k, i] = s[m + i]
+        o_y[k, i] = y[i]
+        o_u[k, i] = u[i]
+        o_v[k, i] = v_app[i]
+        o_f[k, i] = d_k[i]
+    dt = Ts / n_sub
+    if plant_kind == AFFINE_KIND_TWO_LINK:
+        _period(AFFINE_KIND_TWO_LINK, pp, dist[kd], n_sub, dt, s, v_app, st, f, b, kbuf)
+    else:
+        _period(AFFINE_KIND_XY_STAGE, pp, dist[kd], n_sub, dt, s, v_app, st, f, b, kbuf)
+    return True
+
+
+def _make_loop(kind: int):
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def loop(n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist, ref,
+             cpar, cstate, delay, v_init, s, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_f,
+             o_sig):
+        m = v_init.shape[0]
+        n = 2 * m
+        y = np.empty(m)
+        u = np.zeros(m)
+        oracle = np.full(n + m, np.nan)
+        v_app = np.empty(m)
+        v_pending = v_init.copy()
+        f = np.empty(m)
+        b = np.empty((m, m))
+        kbuf = np.empty((4, n))
+        st = np.empty(n)
+        for k in range(n_ticks):
+            if not tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
+                return k
+            controller_step(kind, cpar, cstate, k, y, ref[k], oracle, u, o_sig[k])
+            if not tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s,
+                              v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, st, f, b,
+                              kbuf):
+                return k
+        return n_ticks
+
+    return loop
+
+
+#: The compiled loop of each built-in controller kind (compiled on first use, cached).
+_LOOPS = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
+
+
+def _check_kind(plant_kind: int) -> None:
+    if plant_kind not in (AFFINE_KIND_TWO_LINK, AFFINE_KIND_XY_STAGE):
+        raise ValueError(f"affine loop: unknown plant kind code {plant_kind}")
+
+
+def affine_loop(kind: int, n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
+                pp: np.ndarray, sensor_p: np.ndarray, dac_p: np.ndarray, noise: np.ndarray,
+                dist: np.ndarray, ref: np.ndarray, cpar: np.ndarray, cstate: np.ndarray,
+                delay: bool, v_init: np.ndarray, s: np.ndarray, oracle_on: bool,
+                o: dict[str, np.ndarray], sig: np.ndarray) -> int:
+    """Run ``n_ticks`` ticks of a built-in plant (``plant_kind``) with the built-in
+    controller ``kind``; return the ticks completed.  ``s`` (``[X, X']``) ends as the
+    state at the last completed tick's end; ``o`` holds the ``(N, m)`` outputs ``x,
+    xdot, y, u, v, f``; ``noise`` is ``(N, m)``, ``dist`` from :func:`disturbance`,
+    ``ref`` ``(N, 3, m)``, ``v_init`` ``(m,)``."""
+    _check_kind(plant_kind)
+    return int(_LOOPS[kind](n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist,
+                            ref, cpar, cstate, delay, v_init, s, oracle_on, o["x"], o["xdot"],
+                            o["y"], o["u"], o["v"], o["f"], sig))
+
+
+def run_controller_python(n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
+                          pp: np.ndarray, sensor_p: np.ndarray, dac_p: np.ndarray,
+                          noise: np.ndarray, dist: np.ndarray, ref: np.ndarray,
+                          controller: object, cstate: np.ndarray, delay: bool,
+                          v_init: np.ndarray, s: np.ndarray, o: dict[str, np.ndarray],
+                          sig: np.ndarray) -> int:
+    """:func:`affine_loop` for a controller with a Python ``step`` (the compiled tick
+    functions around it)."""
+    _check_kind(plant_kind)
+    m = v_init.shape[0]
+    n = 2 * m
+    y = np.empty(m)
+    u = np.zeros(m)
+    oracle = np.full(n + m, np.nan)
+    v_app = np.empty(m)
+    v_pending = v_init.copy()
+    f = np.empty(m)
+    b = np.empty((m, m))
+    kbuf = np.empty((4, n))
+    st = np.empty(n)
+    oracle_on = bool(controller.uses_oracle)  # type: ignore[attr-defined]
+    step = controller.step  # type: ignore[attr-defined]
+    for k in range(n_ticks):
+        if not tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
+            return k
+        step(cstate, k, y, ref[k], oracle, u, sig[k])
+        if not tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
+                          v_pending, o["x"], o["xdot"], o["y"], o["u"], o["v"], o["f"], st,
+                          f, b, kbuf):
+            return k
+    return n_ticks
+
+
+def _rk4(plant: ControlAffinePlant, t: float, s: np.ndarray, h: float, u: np.ndarray,
+         d: np.ndarray) -> np.ndarray:
+    """One classical RK4 step of a Python plant; ``d`` the disturbance at
+    ``t + (0, h/2, h)``."""
+    k1 = plant.rhs(t, s, u, d[0])
+    k2 = plant.rhs(t + 0.5 * h, s + 0.5 * h * k1, u, d[1])
+    k3 = plant.rhs(t + 0.5 * h, s + 0.5 * h * k2, u, d[1])
+    k4 = plant.rhs(t + h, s + h * k3, u, d[2])
+    return s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def run_python(plant: ControlAffinePlant, controller: object, cstate: np.ndarray,
+               n_ticks: int, Ts: float, n_sub: int, sp: np.ndarray, dp: np.ndarray,
+               noise: np.ndarray, dist: np.ndarray, ref: np.ndarray, delay: bool,
+               v_init: np.ndarray, s: np.ndarray, o: dict[str, np.ndarray],
+               sig: np.ndarray) -> tuple[int, np.ndarray]:
+    """The loop for a plant of any order whose ``f``, ``b`` are Python code; returns the
+    ticks completed and the final state."""
+    m, order = plant.n_coords, plant.order
+    zero = np.zeros(m)
+    y = np.empty(m)
+    u = np.zeros(m)
+    oracle = np.full(order * m + m, np.nan)
+    v_pending = v_init
+    dt = Ts / n_sub
+    uses_oracle = bool(controller.uses_oracle)  # type: ignore[attr-defined]
+    step = controller.step  # type: ignore[attr-defined]
+    for k in range(n_ticks):
+        tk = k * Ts
+        if not np.all(np.isfinite(s)):
+            return k, s
+        for i in range(m):
+            y[i] = quantize(s[i] + noise[k, i], sp)
+        d_row = dist[min(k, dist.shape[0] - 1)]
+        d_k = d_row[0, 0]
+        if uses_oracle:
+            oracle[: order * m] = s
+            oracle[order * m :] = d_k
+        step(cstate, k, y, ref[k], oracle, u, sig[k])
+        if not np.all(np.isfinite(u)):
+            return k, s
+        v_cmd = np.array([quantize(ui, dp) for ui in u])
+        if delay:
+            v_app, v_pending = v_pending, v_cmd
+        else:
+            v_app = v_cmd
+        o["x"][k], o["xdot"][k], o["y"][k], o["u"][k], o["v"][k], o["f"][k] = (
+            s[:m], s[m : 2 * m] if order > 1 else zero, y, u, v_app, d_k)
+        for j in range(n_sub):
+            s = _rk4(plant, tk + j * dt, s, dt, v_app, d_row[j])
+    return n_ticks, s
