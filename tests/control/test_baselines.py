@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import pytest
 from scipy.signal import cont2discrete
@@ -19,9 +18,8 @@ from piezodob.control.baselines import (
     PID_STATE_HEAD,
     ADRCFeedforward,
     PIDFeedforward,
-    adrc_ff_step,
-    pid_ff_step,
 )
+from piezodob.control.compiled import controller_step
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis import (
     BoucWenHysteresis,
@@ -549,16 +547,9 @@ def test_interface(model) -> None:
     assert not pid.uses_oracle and not adrc.uses_oracle
 
 
-@numba.njit(cache=False)
-def _dispatch(kind, p, s, k, y, ref, oracle, u_out, sig):  # as controller_step will
-    if kind == KIND_PID_FF:
-        pid_ff_step(p, s, k, y, ref, oracle, u_out, sig)
-    elif kind == KIND_ADRC_FF:
-        adrc_ff_step(p, s, k, y, ref, oracle, u_out, sig)
-
-
 def test_kernels_run_compiled_with_params_as_the_python_step(model) -> None:
-    # the compiled loop will call kernel(params(), ...): same numbers as step()
+    # the compiled loops call the kernel through controller_step(kind, params(), ...):
+    # the real dispatcher gives the same numbers as step()
     rng = np.random.default_rng(7)
     y = 150e-6 + 1e-6 * rng.standard_normal(300)
     ref = np.column_stack([150e-6 + 120e-6 * np.sin(3.0 * TS * np.arange(300)),
@@ -569,7 +560,8 @@ def test_kernels_run_compiled_with_params_as_the_python_step(model) -> None:
         u, sig = np.empty(1), np.empty(len(ctrl.signal_names))
         nan = np.full(3, np.nan)
         for k in range(y.size):
-            _dispatch(ctrl.kind, p, s, k, y[k : k + 1], ref[k].reshape(3, 1), nan, u, sig)
+            controller_step(ctrl.kind, p, s, k, y[k : k + 1],
+                            np.ascontiguousarray(ref[k].reshape(3, 1)), nan, u, sig)
             assert u[0] == u_py[k]
         np.testing.assert_array_equal(sig, sig_py[-1])
         np.testing.assert_array_equal(s, s_py)

@@ -129,14 +129,24 @@ class SimulationDivergedError(ValueError):
         )
 
 
+_MEMO = "_piezodob_description"
+
+
 def _describe(obj: object, depth: int = 0) -> Any:
     """A JSON-able description of a parameter object (its type and dataclass fields,
-    nested dataclasses likewise; large arrays summarised)."""
+    nested dataclasses likewise; large arrays summarised).  Frozen dataclasses are
+    immutable, so their description is kept on the instance after the first call."""
     if is_dataclass(obj) and not isinstance(obj, type):
+        memo = getattr(obj, "__dict__", {}).get(_MEMO)
+        if memo is not None:
+            return memo
         d: dict[str, Any] = {"type": type(obj).__name__}
         if depth < 4:
             for f in fields(obj):
                 d[f.name] = _jsonable(getattr(obj, f.name), depth + 1)
+        if getattr(type(obj), "__dataclass_params__", None) is not None and \
+                type(obj).__dataclass_params__.frozen and hasattr(obj, "__dict__"):
+            object.__setattr__(obj, _MEMO, d)
         return d
     return {"type": type(obj).__name__}
 

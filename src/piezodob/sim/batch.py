@@ -1,0 +1,258 @@
+"""Batch runs: K closed loops of the piezo bench in one call, metrics only.
+
+:func:`simulate_batch` runs ``K`` loops that differ in the controller (gains: any
+built-in controller of one kind and one parameter layout), the true plant (``m``, ``c``,
+``k``, hysteresis, creep, second mode, all of one structure), the sensor (noise, ADC),
+the computation delay and the noise seed, over one reference, force and fault
+schedule.  Every run is the same tick functions as :func:`~piezodob.sim.simulate`
+(:mod:`piezodob.sim.piezo`), so run ``i`` of a batch gives exactly the metrics of
+``simulate(plants[i], controllers[i], ..., seed=seeds[i])`` (tested).  No traces are
+stored: each run accumulates the in-kernel window metrics
+(:data:`~piezodob.sim.piezo.WINDOW_METRICS`), so the memory is ``O(K)`` besides the
+per-run sensor noise (``8 N`` bytes a run, drawn before the run from
+``numpy.random.default_rng(seed)`` exactly as ``simulate`` draws it).  The runs are
+spread over threads (``threads``, default one per core): the compiled loops release the GIL.
+
+Metrics per run and window (:class:`BatchResult`): RMS and maximum tracking error of
+the true position, RMS voltage rate ``(v_k - v_{k-1}) / Ts`` (chattering), the number
+of ticks whose command the amplifier clipped, and whether the run diverged.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from piezodob._validation import check_int, check_positive
+from piezodob.control.base import Controller
+from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob.plants.forces import Force, NoForce
+from piezodob.plants.piezo import PiezoActuator
+from piezodob.sim import piezo as _piezo
+from piezodob.sim.components import DAC, Sensor
+from piezodob.sim.faults import SensorFault, fault_schedule
+from piezodob.sim.loop import (
+    MAX_TICKS,
+    Integrator,
+    _compiled_ok,
+    noise_of,
+    piezo_bench,
+    tick_windows,
+)
+from piezodob.sim.reference import Reference
+
+__all__ = ["BatchResult", "simulate_batch", "window_summary"]
+
+_E2 = _piezo.WINDOW_METRICS.index("sum_e2")
+_MAX = _piezo.WINDOW_METRICS.index("max_abs_e")
+_N = _piezo.WINDOW_METRICS.index("count")
+_DV2 = _piezo.WINDOW_METRICS.index("sum_dv2")
+_SAT = _piezo.WINDOW_METRICS.index("n_sat")
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Metrics of a batch run; arrays of shape ``(K, W)`` (runs, windows) unless noted.
+
+    Attributes
+    ----------
+    rms_error : ndarray
+        RMS of ``x - x_d`` over the window [m] (NaN for an empty window).
+    max_error : ndarray
+        Maximum ``|x - x_d|`` [m].
+    rms_voltage_rate : ndarray
+        RMS of ``(v_k - v_{k-1}) / Ts`` [V/s].
+    saturated_ticks : ndarray of int
+        Ticks whose command was outside the amplifier range.
+    ticks : ndarray of int
+        Ticks that fell in the window (fewer than its length for a diverged run).
+    diverged : ndarray of bool, shape (K,)
+        The state or the command became non-finite (metrics up to that tick).
+    completed : ndarray of int, shape (K,)
+        Ticks completed.
+    raw : ndarray, shape (K, W, WINDOW_METRICS.size)
+        The in-kernel sums.
+    """
+
+    rms_error: np.ndarray
+    max_error: np.ndarray
+    rms_voltage_rate: np.ndarray
+    saturated_ticks: np.ndarray
+    ticks: np.ndarray
+    diverged: np.ndarray
+    completed: np.ndarray
+    raw: np.ndarray
+
+
+def window_summary(met: np.ndarray) -> dict[str, np.ndarray]:
+    """RMS / max error, RMS voltage rate, saturated and counted ticks from window sums
+    (:data:`~piezodob.sim.piezo.WINDOW_METRICS` along the last axis)."""
+    n = met[..., _N]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.where(n > 0, np.sqrt(met[..., _E2] / n), np.nan)
+        dv = np.where(n > 0, np.sqrt(met[..., _DV2] / n), np.nan)
+    return {"rms_error": rms, "max_error": np.where(n > 0, met[..., _MAX], np.nan),
+            "rms_voltage_rate": dv, "saturated_ticks": met[..., _SAT].astype(np.int64),
+            "ticks": n.astype(np.int64)}
+
+
+_WHAT = {"lp": "loop settings", "pp": "plant parameter", "bwp": "Bouc–Wen parameter",
+         "tq": "PI truth", "sensor_p": "sensor", "dac_p": "DAC", "M": "exact period matrix",
+         "e": "creep decay", "ce": "creep decay table"}
+
+
+def _per_run(name: str, value: object, K: int) -> list:
+    if isinstance(value, list | tuple):
+        if len(value) != K:
+            raise ParameterError(f"{name} has {len(value)} entries; there are {K} runs")
+        return list(value)
+    return [value] * K
+
+
+def _stack(name: str, arrays: list[np.ndarray]) -> np.ndarray:
+    shapes = {a.shape for a in arrays}
+    if len(shapes) != 1:
+        raise ParameterError(
+            f"every run of a batch needs the same {name} layout; got shapes "
+            f"{sorted(shapes)} (same plant structure: creep modes, second mode, truth "
+            "model; same controller kind and model size)")
+    return np.ascontiguousarray(np.stack(arrays))
+
+
+def simulate_batch(
+    plants: PiezoActuator | Sequence[PiezoActuator],
+    controllers: Sequence[Controller],
+    reference: Reference,
+    duration: float,
+    *,
+    seeds: Sequence[int] | int = 0,
+    Ts: float = 1e-3,
+    n_sub: int = 10,
+    sensors: Sensor | Sequence[Sensor] | None = None,
+    dac: DAC | None = None,
+    force: Force | None = None,
+    delays: bool | Sequence[bool] = False,
+    faults: Sequence[SensorFault] = (),
+    v0: float = 0.0,
+    integrator: Integrator = "auto",
+    metric_windows: Sequence[tuple[float, float]] | None = None,
+    threads: int | None = None,
+) -> BatchResult:
+    """Run ``K = len(controllers)`` closed loops in parallel; metrics only.
+
+    Parameters
+    ----------
+    plants : PiezoActuator or sequence of them
+        One per run (or one for all); every plant of one structure.
+    controllers : sequence of Controller
+        Built-in controllers of one kind with parameter and state vectors of one size.
+    reference, duration, Ts, n_sub, dac, force, faults, v0, integrator
+        As in :func:`~piezodob.sim.simulate`, shared by the runs.
+    seeds : int or sequence of int
+        Noise seed per run (an int: the same for all).
+    sensors : Sensor or sequence of Sensor, optional
+        Per run or shared; default ``Sensor()``.
+    delays : bool or sequence of bool
+        One-sample computation delay, per run or shared.
+    metric_windows : sequence of (t0, t1), optional
+        Windows of the metrics [s]; default the whole run.
+    threads : int, optional
+        Threads to run on (default ``os.cpu_count()``).
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    ParameterError
+        Empty batch, mismatched lengths or layouts, a controller without a compiled
+        kernel, bad sampling settings.
+    """
+    ctrls = list(controllers)
+    K = len(ctrls)
+    if K == 0:
+        raise ParameterError("simulate_batch needs at least one controller")
+    for i, c in enumerate(ctrls):
+        if not isinstance(c, Controller) or not _compiled_ok(c):
+            raise PiezodobTypeError(
+                f"controllers[{i}] ({type(c).__name__}) has no compiled kernel; batch runs "
+                "need built-in controllers")
+    kind = ctrls[0].kind
+    if any(c.kind != kind for c in ctrls):
+        raise ParameterError("every controller of a batch must be of one kind, got kinds "
+                             f"{sorted({c.kind for c in ctrls})}")
+    Ts = check_positive("Ts", Ts)
+    n_sub = check_int("n_sub", n_sub, minimum=1)
+    duration = check_positive("duration", duration)
+    if not duration / Ts <= MAX_TICKS:
+        raise ParameterError(f"duration / Ts = {duration / Ts:.3g} ticks is too many "
+                             f"(at most {MAX_TICKS:.0e})")
+    N = round(duration / Ts)
+    if N < 1:
+        raise ParameterError(f"duration must be at least one period Ts={Ts}, got {duration}")
+    plist = _per_run("plants", plants if isinstance(plants, PiezoActuator) else list(plants), K)
+    for i, p in enumerate(plist):
+        if not isinstance(p, PiezoActuator):
+            raise PiezodobTypeError(f"plants[{i}] must be a PiezoActuator, got "
+                                    f"{type(p).__name__}")
+    seed_list = [check_int(f"seeds[{i}]", s, minimum=0)
+                 for i, s in enumerate(_per_run("seeds", seeds, K))]
+    sensor_list = [Sensor() if s is None else s for s in _per_run("sensors", sensors, K)]
+    delay_list = [bool(d) for d in _per_run("delays", delays, K)]
+    dac = DAC() if dac is None else dac
+    force = NoForce() if force is None else force
+    t = np.arange(N) * Ts
+    ref = np.ascontiguousarray(reference.evaluate(t), dtype=np.float64)
+    if ref.shape[1:] != (3, 1):
+        raise ParameterError(f"the piezo needs a 1-coordinate, order-2 reference; got rows "
+                             f"{ref.shape[1:]}")
+    uses_oracle = bool(ctrls[0].uses_oracle)
+    benches = [piezo_bench(p, sn, dac, force, Ts, n_sub, d, uses_oracle, integrator, 0)[0]
+               for p, sn, d in zip(plist, sensor_list, delay_list, strict=True)]
+    B = _piezo.PiezoBench(*(benches[0].ftab if name == "ftab" else
+                            _stack(_WHAT.get(name, name), [getattr(b, name) for b in benches])
+                            for name in _piezo.PiezoBench._fields))
+    fcode, fvalue = fault_schedule(tuple(faults), N, Ts)
+    noise = np.empty((K, N))
+    for i in range(K):
+        noise[i] = noise_of(seed_list[i], N, (), sensor_list[i].noise_rms)
+    SC = _piezo.PiezoSchedule(noise, fcode, fvalue, ref)
+    win = tick_windows(metric_windows, N, Ts)
+    rest = [p.rest_state(v0) for p in plist]
+    n_sig = len(ctrls[0].signal_names)
+    R = _piezo.PiezoRun(
+        _stack("plant state", [s for s, _ in rest]),
+        _stack("hysteresis memory", [p.truth_state(v0, h) for p, (_, h) in
+                                     zip(plist, rest, strict=True)]),
+        np.tile(_piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0), (K, 1)), np.zeros((K, 2)),
+        np.full((K, 3), np.nan), np.zeros((K, 1)), np.zeros((K, n_sig)),
+        np.zeros((K, 2 * n_sub + 1)), np.zeros((0, 0)),
+        np.full(len(_piezo.CHANNELS.names()) + n_sig, -1, dtype=np.int64), win,
+        np.zeros((K, win.shape[0], _piezo.WINDOW_METRICS.size)))
+    CP = _stack("controller parameters", [c.params() for c in ctrls])
+    CS = _stack("controller state", [c.initial_state() for c in ctrls])
+    done = np.zeros(K, dtype=np.int64)
+    n_threads = (os.cpu_count() or 1) if threads is None else check_int(
+        "threads", threads, minimum=1, maximum=1024)
+    run = _piezo.piezo_batch_loops[kind]
+    # small ranges, so that threads stay busy when some runs end early (divergence)
+    step = max(1, K // (4 * n_threads))
+    ranges = [(i, min(K, i + step)) for i in range(0, K, step)]
+    if n_threads == 1 or len(ranges) == 1:
+        for i0, i1 in ranges:
+            run(N, B, SC, R, CP, CS, done, i0, i1)
+    else:
+        with ThreadPoolExecutor(max_workers=n_threads) as pool:
+            for f in [pool.submit(run, N, B, SC, R, CP, CS, done, i0, i1)
+                      for i0, i1 in ranges]:
+                f.result()
+    summary = window_summary(R.met)
+    return BatchResult(summary["rms_error"], summary["max_error"],
+                       summary["rms_voltage_rate"], summary["saturated_ticks"],
+                       summary["ticks"], done < N, done, R.met)
+
