@@ -50,7 +50,7 @@ class _AsPython:
     kind = KIND_PYTHON
 
     @property
-    def signal_names(self):  # noqa: ANN201
+    def signal_names(self):
         return self.inner.signal_names
 
     @property
@@ -63,7 +63,7 @@ class _AsPython:
     def initial_state(self) -> np.ndarray:
         return self.inner.initial_state()
 
-    def step(self, *args) -> None:  # noqa: ANN002
+    def step(self, *args) -> None:
         self.inner.step(*args)
 
 
