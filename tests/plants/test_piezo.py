@@ -69,3 +69,22 @@ def test_rest_voltage_must_be_in_range() -> None:
         PiezoActuator().rest_state(150.0)
     with pytest.raises(ParameterError, match="frequency_hz must be > 0"):
         SecondMode(frequency_hz=0.0)
+
+
+def test_plant_creep_is_the_creep_model() -> None:
+    # the plant array rearranges CreepParams per mode (two layouts of one model): the
+    # plant's static position along a held hysteresis output must be LinearCreep's
+    from piezodob.control import OpenLoop
+    from piezodob.hysteresis import BoucWenHysteresis
+    from piezodob.hysteresis.creep import LinearCreep
+    from piezodob.sim import DAC, Constant, Sensor, simulate
+
+    plant = PiezoActuator()
+    v = np.concatenate([[0.0], np.linspace(0.0, 100.0, 50), np.full(450, 100.0)])
+    res = simulate(plant, OpenLoop(v), Constant([0.0]), v.size * 1e-3, sensor=Sensor.ideal(),
+                   dac=DAC.ideal())
+    x_h = BoucWenHysteresis(plant.hysteresis).apply(v)
+    expected = LinearCreep(plant.creep).apply(x_h, 1e-3)
+    # both solve the same lags exactly (z + (1 - e)(u - z) against u + (z - u) e):
+    # rounding only
+    np.testing.assert_allclose(res.actuator_force / plant.k, expected, rtol=1e-12, atol=0)

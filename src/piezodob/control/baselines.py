@@ -54,11 +54,11 @@ from typing import Any, ClassVar
 
 import numba
 import numpy as np
-from scipy.linalg import expm
-from scipy.signal import cont2discrete
+from scipy.signal import ss2tf
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.control.compensator import COMPENSATOR, compensate, compensator_block
+from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
@@ -117,7 +117,9 @@ def _check_ts(Ts: object) -> float:
 def _zoh_plant(m: float, c: float, k: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     """``G(z)`` of ``k / (m s^2 + c s + k)`` behind a zero-order hold: ``(num, den)``,
     coefficients in *increasing* powers of ``z``."""
-    num, den, _ = cont2discrete(([k], [m, c, k]), Ts, method="zoh")
+    A = np.array([[0.0, 1.0], [-k / m, -c / m]])
+    Ad, Bd = zoh(A, np.array([0.0, k / m]), Ts)
+    num, den = ss2tf(Ad, Bd[:, None], np.array([[1.0, 0.0]]), np.zeros((1, 1)))
     num = np.trim_zeros(np.atleast_1d(np.squeeze(num)), "f")
     return num[::-1].astype(np.float64), np.asarray(den, dtype=np.float64)[::-1]
 
@@ -535,11 +537,7 @@ def eso_design(m: float, c: float, k: float, omega_o: float,
     """
     A = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, 1.0], [0.0, 0.0, 0.0]])
     B = np.array([0.0, k / m, 0.0])
-    aug = np.zeros((4, 4))
-    aug[:3, :3] = A * Ts
-    aug[:3, 3] = B * Ts
-    E = expm(aug)
-    Phi, Gamma = E[:3, :3].copy(), E[:3, 3].copy()
+    Phi, Gamma = zoh(A, B, Ts)
     S = np.diag([1.0, Ts, Ts * Ts])
     Si = np.diag([1.0, 1.0 / Ts, 1.0 / (Ts * Ts)])
     Ps = S @ Phi @ Si

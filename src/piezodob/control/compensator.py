@@ -45,7 +45,7 @@ _INV = COMPENSATOR.index("i_inv")
 _W = COMPENSATOR.index("i_w")
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def inverse_voltage(x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int) -> float:
     """``H^{-1}(x_cmd)`` from the forward memory ``s[s0:s0+n]`` (not clamped, memory
     unchanged; ``s[s0+n:s0+2n]`` is scratch)."""
@@ -54,13 +54,13 @@ def inverse_voltage(x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int)
     return packed_chain_step_at(x_cmd, s, s0 + n, p, int(p[h + _INV]))
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def apply_voltage(v: float, p: np.ndarray, h: int, s: np.ndarray, s0: int) -> float:
     """Advance the forward memory with the applied voltage ``v``; return ``H(v)``."""
     return packed_chain_step_at(v, s, s0, p, int(p[h + _FWD]))
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def compensate(
     x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int,
 ) -> tuple[float, float, int]:

@@ -146,7 +146,7 @@ class Guard:
             v_safe=self.v_safe, ramp=self.ramp_rate * Ts, slew=self.max_slew * Ts)
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid: float,
                  ref_speed: float, Ts: float) -> int:
     """Classify sample ``y`` (module docstring) and update the guard state.
@@ -194,7 +194,7 @@ def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid
     return code
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> float:
     """The guard's limits on a voltage command ``v``: the slew-rate limit from the
     previous command, and, after ``timeout`` consecutive bad samples, the ramp towards
@@ -209,7 +209,7 @@ def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> flo
     return v
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def guard_store(g: np.ndarray, go: int, v: float) -> None:
     """Remember the command ``v`` really sent (for the next tick's limits)."""
     g[go + GS_VPREV] = v

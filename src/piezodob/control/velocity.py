@@ -32,9 +32,9 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.linalg import expm
 
 from piezodob._validation import check_positive
+from piezodob.discrete import zoh
 from piezodob.layout import Layout
 
 __all__ = [
@@ -130,11 +130,7 @@ class ModelObserver:
         """
         A = np.array([[0.0, 1.0], [-k / m, -c / m]])
         B = np.array([0.0, 1.0 / m])
-        big = np.zeros((3, 3))
-        big[:2, :2] = A
-        big[:2, 2] = B
-        e = expm(big * Ts)
-        Ad, Bd = e[:2, :2], e[:2, 2]
+        Ad, Bd = zoh(A, B, Ts)
         zp = math.exp(-self.bandwidth * Ts)
         # Ackermann for the pair (Ad, C Ad): char. poly (z - zp)^2
         C = np.array([1.0, 0.0])
@@ -159,7 +155,7 @@ class OracleVelocity:
 VelocityEstimator = FilteredDifference | LevantDifferentiator | ModelObserver | OracleVelocity
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def velocity_step(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y: float,
                   u_prev: float) -> float:
     """Advance the estimator with sample ``y`` and return the velocity estimate.
@@ -199,7 +195,7 @@ def velocity_step(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y: 
     return s[so + VS_V]
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def _model_predict(q: np.ndarray, qo: int, s: np.ndarray, so: int,
                    u_prev: float) -> tuple[float, float]:
     """The model observer's one-period prediction ``Ad [x, v] + Bd u_prev``."""
@@ -210,7 +206,7 @@ def _model_predict(q: np.ndarray, qo: int, s: np.ndarray, so: int,
     return xp, vp
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def velocity_hold(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y_pred: float,
                   u_prev: float) -> float:
     """Advance the estimator over a tick without a valid sample; return the held estimate.

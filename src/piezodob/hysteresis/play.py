@@ -180,7 +180,7 @@ def pack_chain(arrays: tuple) -> np.ndarray:
     return np.concatenate([head, pre_d, pre_g, r, w, post_d, post_g])
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def _deadzone_at(x: float, q: np.ndarray, i: int, n: int) -> float:
     """:func:`deadzone_eval` of the ``n`` dead zones ``d = q[i:i+n]``, ``g = q[i+n:i+2n]``
     (the same arithmetic, without slicing)."""
@@ -200,7 +200,7 @@ def _deadzone_at(x: float, q: np.ndarray, i: int, n: int) -> float:
     return y
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def packed_chain_step_at(x: float, z: np.ndarray, zo: int, q: np.ndarray, qo: int) -> float:
     """:func:`chain_step` of the packed chain starting at ``q[qo]`` (:func:`pack_chain`),
     play states ``z[zo : zo + n_play]`` updated in place.
@@ -235,7 +235,7 @@ def packed_length(q: np.ndarray) -> int:
     return 5 + 2 * int(q[2]) + 2 * int(q[3]) + 2 * int(q[4])
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def state_map_at(w: np.ndarray, wo: int, n: int, z: np.ndarray, zo: int, shift: float,
                  out: np.ndarray, oo: int) -> None:
     """Kuhnen state map of :func:`state_map` on offsets: weights ``w[wo : wo + n]``,

@@ -49,11 +49,15 @@ from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.boucwen import BoucWenParams, bw_advance, bw_position
 from piezodob.hysteresis.creep import CREEP_HEADER, CreepParams
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
+from piezodob.layout import Layout
 from piezodob.plants.forces import force_eval
 
 __all__ = [
+    "CREEP_MODE",
+    "PIEZO_PARAMS",
     "PZ_C",
     "PZ_C2",
+    "PZ_CREEP",
     "PZ_HAS2",
     "PZ_K",
     "PZ_K2",
@@ -73,8 +77,26 @@ __all__ = [
     "truth_advance",
 ]
 
-PZ_M, PZ_C, PZ_K, PZ_HAS2, PZ_M2, PZ_C2, PZ_K2, PZ_NCREEP = range(8)
-_PZ_N = 8
+#: Head of the plant array (:meth:`PiezoActuator.params_array`); the creep modes
+#: follow it, ``[1/tau_k, c_k, w_k]`` per mode (:data:`CREEP_MODE`).
+PIEZO_PARAMS = Layout("piezo_params", ["m", "c", "k", "has2", "m2", "c2", "k2", "n_creep"])
+#: One creep mode in the plant array (the same quantities as
+#: :class:`~piezodob.hysteresis.creep.CreepParams`, rearranged per mode for the kernels).
+CREEP_MODE = Layout("creep_mode", ["inv_tau", "c", "w"])
+PZ_M = PIEZO_PARAMS.index("m")
+PZ_C = PIEZO_PARAMS.index("c")
+PZ_K = PIEZO_PARAMS.index("k")
+PZ_HAS2 = PIEZO_PARAMS.index("has2")
+PZ_M2 = PIEZO_PARAMS.index("m2")
+PZ_C2 = PIEZO_PARAMS.index("c2")
+PZ_K2 = PIEZO_PARAMS.index("k2")
+PZ_NCREEP = PIEZO_PARAMS.index("n_creep")
+#: first slot of the creep modes in the plant array
+PZ_CREEP = PIEZO_PARAMS.size
+_CM = CREEP_MODE.size
+_CM_INV_TAU = CREEP_MODE.index("inv_tau")
+_CM_C = CREEP_MODE.index("c")
+_CM_W = CREEP_MODE.index("w")
 
 
 @dataclass(frozen=True)
@@ -198,9 +220,9 @@ class PiezoActuator:
 
     # ---- arrays for the compiled kernels ------------------------------------------------
     def params_array(self) -> np.ndarray:
-        """``[m, c, k, has_second_mode, m2, c2, k2, n_creep]`` (indices ``PZ_*``),
-        then ``[1/tau_k, c_k, w_k]`` for each creep mode ``k``."""
-        p = np.zeros(_PZ_N + 3 * self.n_creep)
+        """:data:`PIEZO_PARAMS` (indices ``PZ_*``), then :data:`CREEP_MODE`
+        ``[1/tau_k, c_k, w_k]`` for each creep mode ``k``."""
+        p = np.zeros(PZ_CREEP + _CM * self.n_creep)
         p[PZ_M], p[PZ_C], p[PZ_K] = self.m, self.c, self.k
         if self.second_mode is not None:
             p[PZ_HAS2] = 1.0
@@ -211,9 +233,10 @@ class PiezoActuator:
         if self.creep is not None:
             cp = self.creep.as_array()
             n = self.n_creep
-            p[_PZ_N::3] = 1.0 / cp[CREEP_HEADER : CREEP_HEADER + n]
-            p[_PZ_N + 1 :: 3] = cp[CREEP_HEADER + n : CREEP_HEADER + 2 * n]
-            p[_PZ_N + 2 :: 3] = cp[CREEP_HEADER + 2 * n : CREEP_HEADER + 3 * n]
+            modes = p[PZ_CREEP:].reshape(n, _CM)
+            modes[:, _CM_INV_TAU] = 1.0 / cp[CREEP_HEADER : CREEP_HEADER + n]
+            modes[:, _CM_C] = cp[CREEP_HEADER + n : CREEP_HEADER + 2 * n]
+            modes[:, _CM_W] = cp[CREEP_HEADER + 2 * n : CREEP_HEADER + 3 * n]
         return p
 
     def period_matrices(self, Ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -299,8 +322,8 @@ def static_position_at(x_h: float, s: np.ndarray, pp: np.ndarray) -> float:
     x = x_h
     n = int(pp[PZ_NCREEP])
     for i in range(n):
-        j = _PZ_N + 3 * i
-        x += pp[j + 1] * (s[4 + i] - pp[j + 2] * x_h)
+        j = PZ_CREEP + _CM * i
+        x += pp[j + _CM_C] * (s[4 + i] - pp[j + _CM_W] * x_h)
     return x
 
 
@@ -316,7 +339,7 @@ def creep_decay_table(pp: np.ndarray, dt: float, n_sub: int) -> np.ndarray:
     e = np.empty((n, nq))
     half = 0.5 * dt
     for i in range(n):
-        inv_tau = pp[_PZ_N + 3 * i]
+        inv_tau = pp[PZ_CREEP + _CM * i + _CM_INV_TAU]
         for q in range(nq):
             e[i, q] = math.exp(-(q * half) * inv_tau)
     return e
@@ -336,9 +359,9 @@ def static_positions(
     for q in range(nq):
         out[q] = x_h
     for i in range(n):
-        j = _PZ_N + 3 * i
-        ci = pp[j + 1]
-        wx = pp[j + 2] * x_h
+        j = PZ_CREEP + _CM * i
+        ci = pp[j + _CM_C]
+        wx = pp[j + _CM_W] * x_h
         dz = s[4 + i] - x_h
         for q in range(nq):
             out[q] += ci * (x_h + dz * e[i, q] - wx)

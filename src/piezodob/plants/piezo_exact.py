@@ -142,9 +142,10 @@ from piezodob._validation import as_finite_1d, check_nonnegative, check_positive
 from piezodob.discrete import zoh_poly
 from piezodob.errors import ParameterError
 from piezodob.plants.piezo import (
-    _PZ_N,  # private in piezo.py: first slot of the creep triples [1/tau, c, w]
+    CREEP_MODE,
     PZ_C,
     PZ_C2,
+    PZ_CREEP,
     PZ_HAS2,
     PZ_K,
     PZ_K2,
@@ -162,14 +163,14 @@ __all__ = [
 
 
 def _check_pp(pp: npt.ArrayLike) -> np.ndarray:
-    p = as_finite_1d("pp", pp, min_length=_PZ_N, error=ParameterError)
+    p = as_finite_1d("pp", pp, min_length=PZ_CREEP, error=ParameterError)
     n = p[PZ_NCREEP]
     if not (n >= 0 and n == int(n)):
         raise ParameterError(f"pp[PZ_NCREEP] = {n!r} must be a whole number >= 0")
-    if p.size != _PZ_N + 3 * int(n):
+    if p.size != PZ_CREEP + CREEP_MODE.size * int(n):
         raise ParameterError(
-            f"pp has {p.size} entries, expected {_PZ_N} + 3 * n_creep = "
-            f"{_PZ_N + 3 * int(n)} (PiezoActuator.params_array())"
+            f"pp has {p.size} entries, expected {PZ_CREEP} + {CREEP_MODE.size} * n_creep = "
+            f"{PZ_CREEP + CREEP_MODE.size * int(n)} (PiezoActuator.params_array())"
         )
     return p
 
@@ -198,8 +199,8 @@ def _continuous_system(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         a[3, 3] = -c2 / m2
     gain = 1.0
     for i in range(n):
-        j = _PZ_N + 3 * i
-        inv_tau, ci, wi = p[j], p[j + 1], p[j + 2]
+        mode = p[PZ_CREEP + CREEP_MODE.size * i : PZ_CREEP + CREEP_MODE.size * (i + 1)]
+        inv_tau, ci, wi = (mode[CREEP_MODE.index(f)] for f in ("inv_tau", "c", "w"))
         a[1, nm + i] = k * ci / m
         a[nm + i, nm + i] = -inv_tau
         b[nm + i, 0] = inv_tau
@@ -245,7 +246,7 @@ def period_matrices(pp: npt.ArrayLike, Ts: float) -> tuple[np.ndarray, np.ndarra
     mat[:, nm + n + 1] = g[0][:nm, 1]
     mat[:, nm + n + 2] = g[1][:nm, 1]
     mat[:, nm + n + 3] = g[2][:nm, 1]
-    inv_tau = p[_PZ_N :: 3]
+    inv_tau = p[PZ_CREEP + CREEP_MODE.index("inv_tau") :: CREEP_MODE.size]
     e = np.exp(-ts * inv_tau)
     return np.ascontiguousarray(mat), np.ascontiguousarray(e)
 

@@ -236,21 +236,23 @@ def simulate_batch(
         np.zeros((K, win.shape[0], _piezo.WINDOW_METRICS.size)))
     CP = _stack("controller parameters", [c.params() for c in ctrls])
     CS = _stack("controller state", [c.initial_state() for c in ctrls])
-    done = np.zeros(K, dtype=np.int64)
     n_threads = (os.cpu_count() or 1) if threads is None else check_int(
         "threads", threads, minimum=1, maximum=1024)
-    run = _piezo.piezo_batch_loops[kind]
-    # small ranges, so that threads stay busy when some runs end early (divergence)
-    step = max(1, K // (4 * n_threads))
-    ranges = [(i, min(K, i + step)) for i in range(0, K, step)]
-    if n_threads == 1 or len(ranges) == 1:
-        for i0, i1 in ranges:
-            run(N, B, SC, R, CP, CS, done, i0, i1)
+    loop = _piezo.piezo_loops[kind]
+
+    def run(i: int) -> int:
+        b = _piezo.PiezoBench(*(B.ftab if name == "ftab" else getattr(B, name)[i]
+                                for name in _piezo.PiezoBench._fields))
+        sc = _piezo.PiezoSchedule(SC.noise[i], SC.fcode, SC.fvalue, SC.ref)
+        r = _piezo.PiezoRun(*(getattr(R, name) if name in ("rec", "chan", "win")
+                              else getattr(R, name)[i] for name in _piezo.PiezoRun._fields))
+        return int(loop(N, b, sc, r, CP[i], CS[i]))
+
+    if n_threads == 1 or K == 1:
+        done = np.array([run(i) for i in range(K)], dtype=np.int64)
     else:
         with ThreadPoolExecutor(max_workers=n_threads) as pool:
-            for f in [pool.submit(run, N, B, SC, R, CP, CS, done, i0, i1)
-                      for i0, i1 in ranges]:
-                f.result()
+            done = np.array(list(pool.map(run, range(K))), dtype=np.int64)
     summary = window_summary(R.met)
     return BatchResult(summary["rms_error"], summary["max_error"],
                        summary["rms_voltage_rate"], summary["saturated_ticks"],

@@ -30,12 +30,17 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_nonnegative
+from piezodob.control.guard import FAULT_NAMES
 from piezodob.errors import ParameterError
 from piezodob.sim.components import quantize
 
 __all__ = ["FAULT_CODES", "SensorFault", "apply_fault", "fault_schedule"]
 
-FAULT_CODES = {"none": 0, "nan": 1, "dropout": 2, "stuck": 3, "spike": 4}
+#: Injected fault codes: the same codes the controllers' guard reports for the faults it
+#: detects (:data:`piezodob.control.guard.FAULT_NAMES`), declared there once.
+FAULT_CODES = {name: FAULT_NAMES.index(name) for name in ("none", "nan", "dropout", "stuck",
+                                                           "spike")}
+_NAN, _DROPOUT, _STUCK, _SPIKE = (FAULT_CODES[n] for n in ("nan", "dropout", "stuck", "spike"))
 
 
 @dataclass(frozen=True)
@@ -102,13 +107,13 @@ def apply_fault(code: int, value: float, x_noisy: float, y: np.ndarray, stuck_va
     ``y`` holds the previous delivery on entry; ``x_noisy`` is the true position plus
     noise; ``stuck_value`` is the last sample delivered before a stuck episode.
     """
-    x = quantize(x_noisy + value if code == 4 else x_noisy, sensor_p)
-    if code == 1:
+    x = quantize(x_noisy + value if code == _SPIKE else x_noisy, sensor_p)
+    if code == _NAN:
         y[0] = math.nan
         y[1] = 1.0
-    elif code == 2:
+    elif code == _DROPOUT:
         y[1] = 0.0  # y[0] keeps the previous value
-    elif code == 3:
+    elif code == _STUCK:
         y[0] = stuck_value
         y[1] = 1.0
     else:

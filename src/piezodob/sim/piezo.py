@@ -65,7 +65,6 @@ __all__ = [
     "PiezoRun",
     "PiezoSchedule",
     "force_is_time_only",
-    "piezo_batch_loops",
     "piezo_loop",
     "piezo_loops",
     "run_python",
@@ -321,53 +320,33 @@ def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_o
     return True
 
 
-@numba.njit(cache=True, error_model="numpy", inline="always")
-def _run_ticks(kind, n_ticks, b, sc, r, cp, cs):
-    """The compiled loop body: ``n_ticks`` ticks with the built-in controller ``kind``
-    (inlined where ``kind`` is a compile-time constant)."""
-    lp, pp, bwp, tq, ftab, sensor_p, dac_p, M, e, ce = b
-    noise, fcode, fvalue, ref = sc
-    s, hv, ls, y, oracle, u, sig, xs, rec, chan, win, met = r
-    for k in range(n_ticks):
-        if not tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle):
-            return k
-        controller_step(kind, cp, cs, k, y, ref[k], oracle, u, sig)
-        if not tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u,
-                          sig, xs, rec, chan, win, met):
-            return k
-    return n_ticks
+def _make_loop(kind: int):
+    """The compiled loop of controller ``kind`` (a compile-time constant: the dispatch in
+    ``controller_step`` keeps only that controller's branch, so each loop compiles only
+    its own controller)."""
 
-
-def _make_loops(kind: int):
-    """The compiled loop and batch loop of controller ``kind`` (a compile-time constant:
-    the dispatch in ``controller_step`` keeps only that controller's branch)."""
-
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    @numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
     def loop(n_ticks, b, sc, r, cp, cs):
-        return _run_ticks(kind, n_ticks, b, sc, r, cp, cs)
+        lp, pp, bwp, tq, ftab, sensor_p, dac_p, M, e, ce = b
+        noise, fcode, fvalue, ref = sc
+        s, hv, ls, y, oracle, u, sig, xs, rec, chan, win, met = r
+        for k in range(n_ticks):
+            if not tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y,
+                              oracle):
+                return k
+            controller_step(kind, cp, cs, k, y, ref[k], oracle, u, sig)
+            if not tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y,
+                              u, sig, xs, rec, chan, win, met):
+                return k
+        return n_ticks
 
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def batch(n_ticks, B, SC, R, CP, CS, done, i0, i1):
-        # runs i0 <= i < i1; B, R: bundles of stacked arrays (one row per run); SC:
-        # per-run noise, shared faults and reference.  Without the GIL: several
-        # threads run disjoint ranges at once.
-        for i in range(i0, i1):
-            b = PiezoBench(B.lp[i], B.pp[i], B.bwp[i], B.tq[i], B.ftab, B.sensor_p[i],
-                           B.dac_p[i], B.M[i], B.e[i], B.ce[i])
-            sc = PiezoSchedule(SC.noise[i], SC.fcode, SC.fvalue, SC.ref)
-            r = PiezoRun(R.s[i], R.hv[i], R.ls[i], R.y[i], R.oracle[i], R.u[i], R.sig[i],
-                         R.xs[i], R.rec, R.chan, R.win, R.met[i])
-            done[i] = _run_ticks(kind, n_ticks, b, sc, r, CP[i], CS[i])
-
-    return loop, batch
+    return loop
 
 
-_LOOPS = {kind: _make_loops(kind) for kind in sorted(COMPILED_KINDS)}
-#: The compiled loop of each built-in controller kind (compiled on first use, cached).
-piezo_loops = {kind: pair[0] for kind, pair in _LOOPS.items()}
-#: The compiled batch loop of each kind: the runs ``i0 <= i < i1`` of stacked bundles,
-#: without the GIL (:func:`piezodob.sim.batch.simulate_batch` runs ranges on threads).
-piezo_batch_loops = {kind: pair[1] for kind, pair in _LOOPS.items()}
+#: The compiled loop of each built-in controller kind (compiled on first use, cached;
+#: it releases the GIL, so :func:`piezodob.sim.batch.simulate_batch` runs several at
+#: once on threads).
+piezo_loops = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
 
 
 def piezo_loop(kind: int, n_ticks: int, b: PiezoBench, sc: PiezoSchedule, r: PiezoRun,
