@@ -1,40 +1,99 @@
-"""Benchmark of the sampled-data simulator against python-control; prints one JSON object.
+"""Benchmark of the sampled-data simulator (engine v2) against python-control; prints one
+JSON object.
 
-Case (the paper's Fig. 13 set-up): ``PiezoActuator()`` (Bouc–Wen truth + 7 creep
-lags, 11 continuous states), 1 kHz, ``n_sub = 10`` RK4 sub-steps per period, default
-``Sensor()`` (1 nm RMS noise, 16-bit ADC) and ``DAC()`` (16 bits over -20…120 V),
-reference ``MultiSine(150e-6, [120e-6], [3.0])`` (150 + 120 sin 3t µm), force
-``SwitchedForce(2.0, 25.0, 50.0, rise_time=0.1)``, controller
-``InverseFeedforward(model, kp=0.5, ki=200.0)`` with ``model = fit_pi(v, x, 10).model``
+Case (the paper's Fig. 13, scenario ``force-dob-on`` as ``piezodob reproduce`` runs it):
+``PiezoActuator()`` (Bouc–Wen truth + 7 creep lags, 11 continuous states), 1 kHz,
+``n_sub = 10``, default ``Sensor()`` (1 nm RMS noise, 16-bit ADC) and ``DAC()`` (16 bits
+over -20…120 V) -- the scenario's ``[bench]`` via ``bench_from``, which is exactly that
+bench --, reference ``MultiSine(150e-6, [120e-6], [3.0])`` (150 + 120 sin 3t µm), force
+``SwitchedForce(3.0, 25.0, 50.0, rise_time=0.1)`` (3 N from 25 s to 50 s; both read
+from the scenario file with ``reference_of``/``force_of`` of
+``piezodob.experiments.runner``), 75 s, controller
+``build_controller("mdob-smc", model, Ts=1e-3)`` with ``model = fit_pi(v, x, 10).model``
 identified on ``decreasing_triangle(-20, 120, 10, 2.0, 1e-3)`` and
-``BoucWenHysteresis().apply(v)``.
+``BoucWenHysteresis().apply(v)``.  The force depends on time only, so ``simulate``'s
+default ``integrator="auto"`` advances the mechanics and the creep exactly over each
+period (``params["integrator"] == "exact"``).
 
 Keys
 ----
 control_steps_per_s
     Controller updates (ticks) per wall-clock second of ``piezodob.sim.simulate`` on
-    75 s of simulated time (75 000 ticks; 10 s with ``--quick``), median of repeats.
-    End to end: reference evaluation, noise draw, the compiled loop and building the
-    ``SimulationResult`` are all inside the timing.  Target: >= 5e5.
+    the full Fig. 13 loop: 75 s of simulated time (75 000 ticks; 10 s with
+    ``--quick``), median of repeats.  End to end: the reference evaluation, the noise
+    draw, building the bench (the period matrices are cached on the plant after the
+    first call), the compiled loop and building the ``SimulationResult`` (full record)
+    are all inside the timing.  Target: >= 4e6 (aim 7e6).
 real_time_factor
     Simulated seconds per wall-clock second (``control_steps_per_s * Ts``).
 n_ticks, median_seconds, repeats
     Ticks of the timed run, its median wall time [s] and the number of repeats.
-engine
-    The engine ``simulate`` picked (``"compiled"`` expected).
+engine, integrator
+    ``params["engine"]`` (``"compiled"`` expected) and ``params["integrator"]``
+    (``"exact"`` expected) of that run.
 compile_seconds
-    Wall time of the first short call (10 ticks) of ``simulate`` in this (fresh)
-    process, nothing subtracted, reported separately from the timings above.  The
-    kernels use numba's on-disk cache (``cache=True``), so when a valid cache exists
-    this is the *cache-load* time, not a compilation.  Kernels already run while
-    building the case (Bouc–Wen, PI fit) are not included.
+    Wall time of the first short call (10 ticks) of ``simulate`` with the Fig. 13 case
+    in this process, nothing subtracted, reported separately from the timings above.
+    The kernels use numba's on-disk cache (``cache=True``), so when a valid cache exists
+    this is the *cache-load* time, not a compilation (the package's cache is keyed on
+    a hash of all its sources: any edit under ``src/`` makes it a compilation).
+    Kernels already run while building the case (Bouc–Wen, PI fit) are not included.
 compile_cache_hit
-    Whether that first call loaded ``piezo_loop`` from the numba cache (from the
-    dispatcher's ``stats``; ``null`` if numba does not expose them).
+    Whether that first call loaded ``piezodob.sim.piezo.piezo_loops[kind]`` (``kind``
+    of ``mdob-smc``) from the numba cache (from the dispatcher's ``stats``; ``null``
+    if numba does not expose them).
 compile_seconds_cold
-    The same first call in a child process whose ``NUMBA_CACHE_DIR`` is an empty
-    temporary directory: a real JIT compilation, independent of the cache state
-    (the project's own cache is neither read nor written).
+    A compile-only probe in a child process whose ``NUMBA_CACHE_DIR`` is an empty
+    temporary directory (a real JIT compilation of everything, independent of the
+    cache state; the project's own cache is neither read nor written).  Timed in the
+    child, after its imports: (1) ``run_identification`` of the built-in
+    ``identification`` scenario (quick timing, as ``piezodob reproduce --quick`` runs it,
+    on its bench from ``bench_from``: three open-loop runs with ``OpenLoop``, the PI
+    fit, the validation report, the loop widths), then (2) each built-in controller
+    (``CONTROLLERS``) built around the identified model and run for 10 ticks of the Fig.
+    13 loop.  Together that compiles every kernel ``piezodob reproduce`` uses (the open
+    loop, the four closed-loop kinds, the PI and Bouc–Wen kernels, the exact-period
+    matrices).  Besides the compilations it contains the identification's own
+    computation (~0.1 s warm).  Target: <= 5 s.
+compile_cold_identification_seconds, compile_cold_controllers_seconds
+    The two parts (1) and (2) of ``compile_seconds_cold``.
+compile_cold_process_seconds
+    Wall time of that whole child process, seen from the parent: interpreter start,
+    imports (numpy, numba, piezodob; not python-control) and the probe.
+reproduce_quick_seconds_cold
+    Wall time of ``piezodob.report.reproduce.reproduce(tmpdir, quick=True)`` (every
+    scenario, metrics, traces, figures, report; default workers) in another child
+    process with another empty ``NUMBA_CACHE_DIR``, timed in the child around the call
+    (its imports excluded).
+reproduce_quick_seconds_warm
+    The same call in a third child process that reuses the cache directory the cold
+    run filled: the difference to the cold figure is roughly what compilation costs a
+    first ``piezodob reproduce --quick``.
+reproduce_quick_warm_cache_reused
+    Whether the warm run's numba cache stamp (``piezodob._numba_cache``'s hash of the
+    package sources) was the cold run's, i.e. whether it could load what the cold run
+    compiled.  An edit under ``src/`` between the two invalidates the whole cache; the
+    warm run is then repeated once (against the first warm run's stamp), and if the
+    sources changed again this is ``false`` and the warm figure includes compilations.
+simulate_fixed_cost_s
+    The fixed cost of one ``simulate()`` call: median wall time of a 1-tick run of the
+    Fig. 13 case (mdob-smc, default bench, the Fig. 13 force), after warm-up, over many
+    repeats (201; 51 with ``--quick``).  Target: <= 1e-4 s.
+batch_steps_per_s_1, batch_steps_per_s_2
+    Throughput of ``piezodob.sim.simulate_batch`` (ticks per wall-clock second summed
+    over the runs: ``K * N / wall``) with ``threads=1`` and ``threads=2``: ``K = 256``
+    runs (32 with ``--quick``) of 10 s (``N = 10 000`` ticks) of mdob-smc (one
+    controller, shared) on plant variants ``PiezoActuator(m, c, k)`` with ``m``, ``c``,
+    ``k`` each ``U(0.8, 1.2)`` times the default (``default_rng(20240)``), noise seeds
+    ``0..K-1``, the Fig. 13 reference and force (zero over 0–10 s), default sensor and
+    DAC, metrics only.  End to end (noise draws, bench stacking, the threads); the
+    plants are built once and each call is warmed up once before timing (so their
+    period matrices are cached).  Median of repeats, the two thread counts timed
+    alternately in one process so that machine noise hits both alike.
+batch_thread_speedup
+    ``batch_steps_per_s_2 / batch_steps_per_s_1``.  Target: >= 1.7 (on 2 idle cores).
+batch_runs, batch_n_ticks, batch_repeats
+    ``K``, ``N`` and the repeats of the batch timing.
 python_control_steps_per_s
     Ticks per second of the same loop written as a python-control user would
     (``python_control_version`` below), on 2 s of simulated time (1 s with
@@ -47,45 +106,68 @@ control_package_version
     Version of python-control used.
 max_abs_difference_um
     Max ``|x_ours - x_python_control|`` [µm] over the python-control horizon, with
-    the noise off in both: ours with ``Sensor.ideal()`` (no noise, no ADC), the
-    python-control version reading the true position; both with the same ``DAC()``.
+    the noise off in both: ours with ``Sensor.ideal()`` (no noise, no ADC) and
+    ``integrator="rk4"`` (the python-control version integrates with RK4 too, so the
+    comparison is like for like), the python-control version reading the true
+    position; both with the same ``DAC()`` and controller (mdob-smc).
+max_abs_difference_um_exact
+    The same against our default (exact) integrator: the difference is then the RK4
+    truncation error of the python-control version (plus the exact path's quadratic
+    hold of the force, zero here).  With ``n_sub = 10`` that error is ~1e-5 µm (~10 pm)
+    in open-loop terms, the fast mechanical pole (~1500 /s, ``h lambda ~ 0.15``) being
+    the limit; it falls as ``h^4`` (the exact run agrees with ``n_sub = 100`` RK4 to
+    ~1e-9 µm, codes identical).  In the closed loop that error occasionally moves a
+    command across a DAC rounding boundary (a few ticks after ~1.2 s here); one LSB
+    (2.1 mV) then shows as a few 1e-4 µm: see ``max_abs_difference_v_exact``.
 max_abs_difference_v
-    Same for the applied (held) voltage [V].
+    Max difference of the applied (held) voltage [V], ours with ``"rk4"`` (0 expected:
+    the same DAC codes).
+max_abs_difference_v_exact
+    The same with our exact integrator (0 or a DAC LSB, 2.1 mV; see above).
 compare_window_s
     The compared window ``[0, T)`` [s].  The force switches on at 25 s, so it is
     zero there (its evaluation still runs in both).
 affine_control_steps_per_s
-    Ticks per second of ``simulate`` on the XY stage (``xy_stage()``, compiled engine,
-    ``LinearFeedback(kp=2e5, ki=2e7, n_coords=2)``, constant reference, no disturbance,
-    ideal sensor and DAC), 10 s of simulated time, end to end, median of repeats.
+    Ticks per second of ``simulate`` on the XY stage (``xy_stage()``, compiled engine
+    of ``piezodob.sim.affine``, ``LinearFeedback(kp=2e5, ki=2e7, n_coords=2)``, constant
+    reference, no disturbance, ideal sensor and DAC), 10 s of simulated time, end to
+    end, median of repeats.
+record_bytes_per_tick
+    Bytes per tick of a full record for mdob-smc: ``8 * (CHANNELS.size + n_signals)``
+    (``piezodob.sim.piezo.CHANNELS``, ``len(ctrl.signal_names)``); ``t`` and the
+    reference (8 B each) are not counted.  Checked against the arrays of a real run.
+record_decimated_bytes_per_tick
+    The same with ``record=["x", "v"], decimate=10``: ``8 * 2 / 10``; checked likewise.
 controllers
-    Per built-in piezo controller (``ff``, ``pid-ff``, ``smc``, ``dob-smc``,
-    ``mdob-smc``, ``adrc-ff``, as the scenarios build them):
-    ``closed_loop_steps_per_s`` of the same closed loop (20 s, 2 s with --quick),
-    and ``step_us``, the controller's own step cost in microseconds, measured by a
-    compiled loop calling it 2e5 times on a synthetic measurement (target < 5 us).
+    Per built-in piezo controller (``CONTROLLERS``: ``ff``, ``pid-ff``, ``smc``,
+    ``dob-smc``, ``mdob-smc``, ``adrc-ff``, built by ``build_controller(name, model)``
+    as the scenarios build them): ``closed_loop_steps_per_s`` of the same Fig. 13
+    closed loop (20 s, 2 s with --quick; end to end through ``simulate``, median of
+    repeats; target >= 3e6 each), and ``step_us``, the controller's own step cost in
+    microseconds, measured by a compiled loop calling ``controller_step`` 2e5 times on
+    a synthetic measurement ``y = [value, valid = 1]`` (target < 5 us).
 targets
-    ``{"control_steps_per_s": 5e5, "python_control_ratio": 100}``.
+    The targets above.
 
 python-control version
 ----------------------
 A discrete-time ``control.nlsys(updfcn, outfcn, dt=Ts, ...)`` whose state is
 ``[plant state (11), Bouc–Wen h, previous voltage, controller state]`` and whose input
 is the reference and its two derivatives.  ``updfcn(t, x, u)`` does, in Python, what
-one tick of the loop does: read the position (no noise, no quantization), call the
-controller's ``step`` (the same numba kernel), clip and quantize with the DAC, advance
-the Bouc–Wen state across the voltage jump (``bw_advance``/``bw_position``), then
-integrate the whole continuous state (mechanics *and* the 7 creep lags, as ODEs) over
-the period with 10 classical RK4 steps, numpy arithmetic between the stages.  The
-right-hand side :func:`plant_rhs` is model code compiled with numba (it calls
-piezodob's ``force_eval``), as a python-control user reusing the project's model
-code would have it; it is compiled (no disk cache) in a warm-up run before timing.
-It is written here rather than taken from ``piezodob.plants.piezo.piezo_rhs`` because
-that kernel now covers the mechanics only: the loop solves the creep lags exactly,
-and ``piezo_rhs`` leaves their derivatives unwritten.  ``outfcn`` returns position and
-velocity.  It is run by ``control.input_output_response(sys, T, U, X0)``.  ``updfcn``
-works on a copy of the state: ``input_output_response`` keeps a reference to every
-state it is given.
+one tick of the loop does: read the position (no noise, no quantization; ``y = [x,
+1]``), call the controller's ``step`` (the same numba kernel), clip and quantize with
+the DAC, advance the Bouc–Wen state across the voltage jump
+(``bw_advance``/``bw_position``), then integrate the whole continuous state (mechanics
+*and* the 7 creep lags, as ODEs) over the period with 10 classical RK4 steps, numpy
+arithmetic between the stages.  The right-hand side :func:`plant_rhs` is model code
+compiled with numba (it calls piezodob's ``force_eval``), as a python-control user
+reusing the project's model code would have it; it is compiled (no disk cache) in a
+warm-up run before timing.  It is written here rather than taken from
+``piezodob.plants.piezo.piezo_rhs`` because that kernel covers the mechanics only: the
+loop solves the creep lags exactly, and ``piezo_rhs`` leaves their derivatives
+unwritten.  ``outfcn`` returns position and velocity.  It is run by
+``control.input_output_response(sys, T, U, X0)``.  ``updfcn`` works on a copy of the
+state: ``input_output_response`` keeps a reference to every state it is given.
 
 The comparison is conservative: a compiled right-hand side makes the python-control
 side much faster than one written in numpy (a call from Python costs well under a
@@ -99,82 +181,190 @@ Semantics and the difference
 For a discrete-time system python-control evaluates, at each ``t_k``, the output
 ``y_k = outfcn(t_k, x_k, u_k)`` *before* the update ``x_{k+1} = updfcn(t_k, x_k,
 u_k)``.  That is exactly what ``simulate`` records (the state at ``t_k^-``, before the
-period's integration), so the trajectories line up tick for tick with no shift.  The
-one semantic difference left is the creep: ``simulate`` solves the linear lags
-exactly and feeds the RK4 stages the static position at the stage times, while the
-python-control version integrates the lags with RK4 together with the mechanics.
-With ``tau_min = 10 ms`` and sub-steps of 0.1 ms the RK4 truncation error of the lags
-is of order ``(dt/tau)^5`` relative, so ``max_abs_difference_um`` is at the femtometre
-level; the DAC codes (``max_abs_difference_v``) come out identical.
+period's integration), so the trajectories line up tick for tick with no shift.  With
+``integrator="rk4"`` the one semantic difference left is the creep: ``simulate`` solves
+the linear lags exactly and feeds the RK4 stages the static position at the stage
+times, while the python-control version integrates the lags with RK4 together with the
+mechanics.  With ``tau_min = 10 ms`` and sub-steps of 0.1 ms the RK4 truncation error
+of the lags is of order ``(dt/tau)^5`` relative, so ``max_abs_difference_um`` is at the
+femtometre level; the DAC codes (``max_abs_difference_v``) come out identical.  Against
+the exact integrator the difference is the RK4 error of the mechanics as well
+(``max_abs_difference_um_exact``: ~1e-5 µm, or a few 1e-4 µm once a DAC code flips;
+see that key).
 
-Run: ``python benchmarks/bench_sim.py [--quick]``.
+Run: ``python benchmarks/bench_sim.py [--quick]``.  Internal modes (child processes):
+``--compile-probe`` and ``--reproduce-probe DIR``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
 
-import control
 from _timing import median_time
-from piezodob.control.basic import InverseFeedforward, LinearFeedback
+from piezodob.control.basic import LinearFeedback
 from piezodob.control.compiled import controller_step
+from piezodob.experiments.bench import bench_from
+from piezodob.experiments.config import load_scenario
 from piezodob.experiments.registry import CONTROLLERS, build_controller
+from piezodob.experiments.runner import force_of, reference_of
 from piezodob.hysteresis import fit_pi
 from piezodob.hysteresis.boucwen import BoucWenHysteresis, bw_advance, bw_position
 from piezodob.hysteresis.creep import CREEP_HEADER
 from piezodob.hysteresis.signals import decreasing_triangle
-from piezodob.plants.forces import SwitchedForce, force_eval
+from piezodob.plants.forces import force_eval
 from piezodob.plants.general import xy_stage
 from piezodob.plants.piezo import PiezoActuator
-from piezodob.sim import DAC, Constant, MultiSine, Sensor, simulate
+from piezodob.sim import DAC, Constant, Sensor, simulate, simulate_batch
 from piezodob.sim.components import quantize
-from piezodob.sim.fast import piezo_loop
+from piezodob.sim.piezo import CHANNELS, piezo_loops
 
-TS = 1e-3
-N_SUB = 10
+if TYPE_CHECKING:
+    import control
+
+SCENARIO = "force-dob-on"
+CONTROLLER = "mdob-smc"
+BATCH_SEED = 20240  # plant variants of the batch timing
+BATCH_DURATION = 10.0
+TARGETS = {
+    "control_steps_per_s": 4e6,
+    "control_steps_per_s_aim": 7e6,
+    "controllers_closed_loop_steps_per_s": 3e6,
+    "controller_step_us": 5.0,
+    "compile_seconds_cold": 5.0,
+    "simulate_fixed_cost_s": 1e-4,
+    "batch_thread_speedup": 1.7,
+    "python_control_ratio": 100,
+}
+
+
+def _identified_model() -> Any:
+    _, v = decreasing_triangle(-20, 120, 10, 2.0, 1e-3)
+    x = BoucWenHysteresis().apply(v)
+    return fit_pi(v, x, 10).model
 
 
 def _build_case() -> dict:
-    _, v = decreasing_triangle(-20, 120, 10, 2.0, 1e-3)
-    x = BoucWenHysteresis().apply(v)
-    model = fit_pi(v, x, 10).model
+    """The Fig. 13 loop as the ``force-dob-on`` scenario runs it (model as before)."""
+    data = load_scenario(SCENARIO).timed(False)
+    bench = bench_from(data.get("bench", {}))
+    if (bench.plant, bench.sensor, bench.dac) != (PiezoActuator(), Sensor(), DAC()):
+        raise RuntimeError(f"the {SCENARIO} bench is no longer the default one: {bench}")
+    model = _identified_model()
     return {
-        "plant": PiezoActuator(),
-        "controller": InverseFeedforward(model, kp=0.5, ki=200.0, Ts=TS),
-        "reference": MultiSine(150e-6, [120e-6], [3.0]),
-        "force": SwitchedForce(2.0, 25.0, 50.0, rise_time=0.1),
+        "plant": bench.plant,
+        "bench": bench,
+        "controller": build_controller(CONTROLLER, model, Ts=bench.Ts,
+                                       observer_on=data.get("observer", {}).get("on", 0.0),
+                                       gains=data.get("gains")),
+        "reference": reference_of(data),
+        "force": force_of(data),
+        "duration": float(data["duration"]),
         "model": model,
+        "Ts": bench.Ts,
+        "n_sub": bench.n_sub,
     }
 
 
-def _run(case: dict, duration: float, **kw) -> object:
-    return simulate(case["plant"], case["controller"], case["reference"], duration,
-                    Ts=TS, n_sub=N_SUB, force=case["force"], **kw)
+def _run(case: dict, duration: float, ctrl: object = None, **kw) -> Any:
+    """One run of the case end to end through ``simulate`` (the scenario's bench)."""
+    bench_kw = case["bench"].kwargs() | kw
+    return simulate(case["plant"], case["controller"] if ctrl is None else ctrl,
+                    case["reference"], duration, force=case["force"], **bench_kw)
 
 
 def _first_call_seconds(case: dict) -> float:
     t0 = time.perf_counter()
-    _run(case, 10 * TS)
+    _run(case, 10 * case["Ts"])
     return time.perf_counter() - t0
 
 
-def _cold_compile_seconds() -> float:
-    """First-call time in a child process with an empty numba cache directory."""
+# --- cold-cache child processes ---------------------------------------------------------
+def _child(args: list[str], cache_dir: str) -> tuple[dict, float]:
+    """Run this file with ``args`` in a child process with ``NUMBA_CACHE_DIR=cache_dir``;
+    its last stdout line (JSON) and the child's wall time seen from here."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, __file__, *args], env=env, capture_output=True,
+                         text=True, check=False)
+    wall = time.perf_counter() - t0
+    if out.returncode != 0:
+        raise RuntimeError(f"child {args} failed ({out.returncode}):\n{out.stderr[-4000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1]), wall
+
+
+def _compile_probe() -> dict:
+    """Child: the identification of ``reproduce --quick`` and 10 ticks of every built-in
+    controller on the Fig. 13 loop; times of the two parts [s]."""
+    from piezodob.experiments.identification import run_identification
+
+    t0 = time.perf_counter()
+    ident = load_scenario("identification").timed(True)
+    outcome = run_identification(ident, bench_from(ident.get("bench", {})))
+    t1 = time.perf_counter()
+    data = load_scenario(SCENARIO).timed(False)
+    bench = bench_from(data.get("bench", {}))
+    for name in CONTROLLERS:
+        ctrl = build_controller(name, outcome.model, Ts=bench.Ts)
+        simulate(bench.plant, ctrl, reference_of(data), 10 * bench.Ts, force=force_of(data),
+                 **bench.kwargs())
+    t2 = time.perf_counter()
+    return {"identification": t1 - t0, "controllers": t2 - t1, "total": t2 - t0}
+
+
+def _source_hash() -> str | None:
+    """The package-source hash the numba cache of this process is stamped with."""
+    try:
+        from piezodob._numba_cache import package_source_hash
+    except ImportError:
+        return None
+    return package_source_hash()
+
+
+def _reproduce_probe(out_dir: str) -> dict:
+    """Child: ``reproduce(out_dir, quick=True)`` [s] (imports excluded) and the source
+    hash its numba cache entries were stamped with."""
+    from piezodob.report.reproduce import reproduce
+
+    t0 = time.perf_counter()
+    reproduce(out_dir, quick=True)
+    return {"total": time.perf_counter() - t0, "source_hash": _source_hash()}
+
+
+def _cold_runs() -> dict[str, float]:
+    """The compile-only probe and ``reproduce --quick`` on empty numba caches."""
+    out: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="bench_sim_numba_") as cache_dir:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
-        out = subprocess.run([sys.executable, __file__, "--first-call-probe"], env=env,
-                             capture_output=True, text=True, check=True)
-    return float(out.stdout.strip())
+        probe, wall = _child(["--compile-probe"], cache_dir)
+    out["compile_seconds_cold"] = probe["total"]
+    out["compile_cold_identification_seconds"] = probe["identification"]
+    out["compile_cold_controllers_seconds"] = probe["controllers"]
+    out["compile_cold_process_seconds"] = wall
+    with tempfile.TemporaryDirectory(prefix="bench_sim_numba_") as cache_dir, \
+            tempfile.TemporaryDirectory(prefix="bench_sim_reproduce_") as rep_dir:
+        cold, _ = _child(["--reproduce-probe", os.path.join(rep_dir, "cold")], cache_dir)
+        warm, _ = _child(["--reproduce-probe", os.path.join(rep_dir, "warm")], cache_dir)
+        reused = warm["source_hash"] == cold["source_hash"]
+        if not reused:  # src/ changed in between: the cache was stale; once more
+            prev = warm["source_hash"]
+            warm, _ = _child(["--reproduce-probe", os.path.join(rep_dir, "warm2")], cache_dir)
+            reused = warm["source_hash"] == prev
+    out["reproduce_quick_seconds_cold"] = cold["total"]
+    out["reproduce_quick_seconds_warm"] = warm["total"]
+    out["reproduce_quick_warm_cache_reused"] = reused
+    return out
 
 
 # --- the python-control version ---------------------------------------------------------
@@ -200,9 +390,13 @@ def plant_rhs(t, s, x_h, m, c, k, inv_tau, cw, w, ftab, out):
 
 def python_control_version(case: dict) -> tuple[control.NonlinearIOSystem, np.ndarray]:
     """The loop as a discrete-time ``control.nlsys`` and its initial state."""
-    plant, ctrl = case["plant"], case["controller"]
-    if plant.second_mode is not None or plant.creep is None:
-        raise ValueError("this benchmark's python-control plant has creep and no second mode")
+    import control
+
+    plant, ctrl, dac = case["plant"], case["controller"], case["bench"].dac
+    if plant.second_mode is not None or plant.creep is None or plant.pi_truth is not None:
+        raise ValueError("this benchmark's python-control plant has a Bouc–Wen truth, creep "
+                         "and no second mode")
+    ts, n_sub = case["Ts"], case["n_sub"]
     m, c, k = plant.m, plant.c, plant.k
     n = plant.creep.n_modes
     cp = plant.creep.as_array()
@@ -210,13 +404,13 @@ def python_control_version(case: dict) -> tuple[control.NonlinearIOSystem, np.nd
     cw = cp[CREEP_HEADER + n:CREEP_HEADER + 2 * n].copy()
     w = cp[CREEP_HEADER + 2 * n:CREEP_HEADER + 3 * n].copy()
     bwp, ftab = plant.bw_array(), case["force"].table()
-    dac_p = DAC().array(plant.v_min, plant.v_max)
+    dac_p = dac.array(plant.v_min, plant.v_max)
     s0, h0 = plant.rest_state(0.0)
     c0 = ctrl.initial_state()
     ns, nc = s0.size, c0.size
-    dt = TS / N_SUB
-    # scratch arrays of the controller interface
-    y = np.empty(1)
+    dt = ts / n_sub
+    # scratch arrays of the controller interface: y = [value, valid]
+    y = np.array([0.0, 1.0])
     ref = np.zeros((3, 1))
     oracle = np.full(3, np.nan)
     u_out = np.empty(1)
@@ -232,13 +426,13 @@ def python_control_version(case: dict) -> tuple[control.NonlinearIOSystem, np.nd
         s = xn[:ns]
         cstate = xn[ns + 2:]
         v_prev = xn[ns + 1]
-        y[0] = s[0]  # ideal sensor
+        y[0] = s[0]  # ideal sensor, always valid
         ref[:, 0] = u
-        ctrl.step(cstate, round(t / TS), y, ref, oracle, u_out, sig)  # cstate in place
+        ctrl.step(cstate, round(t / ts), y, ref, oracle, u_out, sig)  # cstate in place
         v = quantize(u_out[0], dac_p)
         h = bw_advance(xn[ns], v_prev, v, bwp)
         x_h = bw_position(v, h, bwp)
-        for j in range(N_SUB):
+        for j in range(n_sub):
             tj = t + j * dt
             k1 = rhs(tj, s, x_h)
             k2 = rhs(tj + 0.5 * dt, s + 0.5 * dt * k1, x_h)
@@ -254,7 +448,7 @@ def python_control_version(case: dict) -> tuple[control.NonlinearIOSystem, np.nd
 
     states = (["x1", "x1dot", "x2", "x2dot"] + [f"z{i}" for i in range(ns - 4)]
               + ["h", "v_prev"] + [f"c{i}" for i in range(nc)])
-    sys_pc = control.nlsys(updfcn, outfcn, dt=TS, states=states,
+    sys_pc = control.nlsys(updfcn, outfcn, dt=ts, states=states,
                            inputs=["xd", "xd_dot", "xd_ddot"], outputs=["x", "xdot"],
                            name="piezo_loop")
     x0 = np.concatenate([s0, [h0, 0.0], c0])
@@ -262,17 +456,50 @@ def python_control_version(case: dict) -> tuple[control.NonlinearIOSystem, np.nd
 
 
 def _run_python_control(case: dict, n_ticks: int) -> control.TimeResponseData:
+    import control
+
     sys_pc, x0 = python_control_version(case)
-    T = np.arange(n_ticks) * TS
+    T = np.arange(n_ticks) * case["Ts"]
     U = case["reference"].evaluate(T)[:, :, 0].T  # (3, N): x_d, x_d', x_d''
     return control.input_output_response(sys_pc, T, U, x0)
 
 
+def _python_control_comparison(case: dict, duration: float, repeats: int) -> dict:
+    import control
+
+    ts = case["Ts"]
+    n_ticks = round(duration / ts)
+    _run_python_control(case, 10)  # warm-up: JIT of plant_rhs, first-call paths
+    t_pc = median_time(lambda: _run_python_control(case, n_ticks), repeats)
+    pc = _run_python_control(case, n_ticks)
+    ours = _run(case, duration, sensor=Sensor.ideal(), integrator="rk4")
+    ours_exact = _run(case, duration, sensor=Sensor.ideal())
+    if ours.params["integrator"] != "rk4" or ours_exact.params["integrator"] != "exact":
+        raise RuntimeError("unexpected integrators: "
+                           f"{ours.params['integrator']}, {ours_exact.params['integrator']}")
+    ns = case["plant"].n_state
+    dx = np.max(np.abs(ours.x - pc.outputs[0]))
+    dx_exact = np.max(np.abs(ours_exact.x - pc.outputs[0]))
+    # the state at t_{k+1} holds v_k
+    dv = np.max(np.abs(ours.v[:-1] - pc.states[ns + 1, 1:]))
+    dv_exact = np.max(np.abs(ours_exact.v[:-1] - pc.states[ns + 1, 1:]))
+    return {"python_control_steps_per_s": n_ticks / t_pc,
+            "python_control_n_ticks": n_ticks,
+            "python_control_median_seconds": t_pc,
+            "control_package_version": control.__version__,
+            "max_abs_difference_um": float(dx) * 1e6,
+            "max_abs_difference_um_exact": float(dx_exact) * 1e6,
+            "max_abs_difference_v": float(dv),
+            "max_abs_difference_v_exact": float(dv_exact),
+            "compare_window_s": duration}
+
+
+# --- controllers ------------------------------------------------------------------------
 @numba.njit(cache=True)
 def _step_loop(kind: int, p: np.ndarray, s: np.ndarray, n: int, ref: np.ndarray,
                y_amp: float, u: np.ndarray, sig: np.ndarray) -> float:
     """``n`` controller ticks on a synthetic measurement; the controller's own cost."""
-    y = np.empty(1)
+    y = np.array([0.0, 1.0])  # [value, valid]
     oracle = np.full(3, np.nan)
     acc = 0.0
     for k in range(n):
@@ -287,88 +514,143 @@ def _controller_costs(case: dict, duration: float, repeats: int) -> dict[str, di
     out = {}
     ref = np.array([[150e-6], [0.0], [0.0]])
     n_steps = 200_000
+    n_ticks = round(duration / case["Ts"])
     for name in CONTROLLERS:
-        ctrl = build_controller(name, case["model"], Ts=TS)
-        run = lambda ctrl=ctrl: simulate(case["plant"], ctrl, case["reference"], duration,  # noqa: E731
-                                         force=case["force"], Ts=TS, n_sub=N_SUB)
+        ctrl = build_controller(name, case["model"], Ts=case["Ts"])
+        run = lambda ctrl=ctrl: _run(case, duration, ctrl)  # noqa: E731
         run()
         t_loop = median_time(run, repeats)
         args = (ctrl.kind, ctrl.params(), ctrl.initial_state(), n_steps, ref, 1e-6,
                 np.empty(1), np.empty(len(ctrl.signal_names)))
         _step_loop(*args)
         t_step = median_time(lambda args=args: _step_loop(*args), repeats)
-        out[name] = {"closed_loop_steps_per_s": round(duration / TS) / t_loop,
+        out[name] = {"closed_loop_steps_per_s": n_ticks / t_loop,
                      "step_us": 1e6 * t_step / n_steps}
     return out
+
+
+# --- batch ------------------------------------------------------------------------------
+def _batch(case: dict, K: int, repeats: int) -> dict:
+    """``simulate_batch`` throughput with 1 and 2 threads, timed alternately."""
+    rng = np.random.default_rng(BATCH_SEED)
+    base = case["plant"]
+    f = rng.uniform(0.8, 1.2, size=(K, 3))
+    plants = [dataclasses.replace(base, m=base.m * a, c=base.c * b, k=base.k * c)
+              for a, b, c in f]
+    ctrls = [case["controller"]] * K
+    bench = case["bench"]
+    n_ticks = round(BATCH_DURATION / bench.Ts)
+
+    def run(threads: int) -> Any:
+        return simulate_batch(plants, ctrls, case["reference"], BATCH_DURATION,
+                              seeds=list(range(K)), Ts=bench.Ts, n_sub=bench.n_sub,
+                              sensors=bench.sensor, dac=bench.dac, force=case["force"],
+                              threads=threads)
+
+    for threads in (1, 2):  # warm-up: compiled loop, period matrices of the plants
+        res = run(threads)
+    if bool(res.diverged.any()):
+        raise RuntimeError("a batch run diverged")
+    times: dict[int, list[float]] = {1: [], 2: []}
+    for _ in range(repeats):
+        for threads in (1, 2):
+            t0 = time.perf_counter()
+            run(threads)
+            times[threads].append(time.perf_counter() - t0)
+    r1 = K * n_ticks / statistics.median(times[1])
+    r2 = K * n_ticks / statistics.median(times[2])
+    return {"batch_steps_per_s_1": r1, "batch_steps_per_s_2": r2,
+            "batch_thread_speedup": r2 / r1, "batch_runs": K, "batch_n_ticks": n_ticks,
+            "batch_repeats": repeats}
+
+
+# --- record sizes -----------------------------------------------------------------------
+def _recorded_bytes(res: Any) -> int:
+    arrays = [getattr(res, n) for n in CHANNELS.names()] + list(res.signals.values())
+    return sum(a.nbytes for a in arrays)
+
+
+def _record_sizes(case: dict) -> dict:
+    """Bytes per tick of the record, from the layout, checked against real runs."""
+    ctrl = case["controller"]
+    full = 8 * (CHANNELS.size + len(ctrl.signal_names))
+    kept, dec = ["x", "v"], 10
+    decimated = 8 * len(kept) / dec
+    n = 1000
+    duration = n * case["Ts"]
+    got_full = _recorded_bytes(_run(case, duration)) / n
+    got_dec = _recorded_bytes(_run(case, duration, record=kept, decimate=dec)) / n
+    if got_full != full or got_dec != decimated:
+        raise RuntimeError(f"record sizes: layout says {full} / {decimated} B per tick, the "
+                           f"runs have {got_full} / {got_dec}")
+    return {"record_bytes_per_tick": full, "record_decimated_bytes_per_tick": decimated}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
-    parser.add_argument("--first-call-probe", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--compile-probe", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--reproduce-probe", metavar="DIR", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.compile_probe:  # child processes of _cold_runs
+        print(json.dumps(_compile_probe()))
+        return
+    if args.reproduce_probe:
+        print(json.dumps(_reproduce_probe(args.reproduce_probe)))
+        return
 
     case = _build_case()
-    if args.first_call_probe:  # child process of _cold_compile_seconds
-        print(_first_call_seconds(case))
-        return
-    duration = 10.0 if args.quick else 75.0
+    ts = case["Ts"]
+    duration = 10.0 if args.quick else case["duration"]
     repeats = 3 if args.quick else 7
     pc_duration = 1.0 if args.quick else 2.0
     pc_repeats = 1 if args.quick else 3
 
-    # first call in this fresh process (cache load or compilation), reported separately
+    # first call in this process (cache load or compilation), reported separately
     compile_s = _first_call_seconds(case)
-    stats = getattr(piezo_loop, "stats", None)
+    stats = getattr(piezo_loops[case["controller"].kind], "stats", None)
     cache_hit = None if stats is None else sum(stats.cache_hits.values()) > 0
-    compile_cold_s = _cold_compile_seconds()
+    cold = _cold_runs()
 
-    n_ticks = round(duration / TS)
-    engine = _run(case, duration).params["engine"]
+    n_ticks = round(duration / ts)
+    res = _run(case, duration)
     t_ours = median_time(lambda: _run(case, duration), repeats)
-
-    pc_ticks = round(pc_duration / TS)
-    _run_python_control(case, 10)  # warm-up: JIT of plant_rhs, first-call paths
-    t_pc = median_time(lambda: _run_python_control(case, pc_ticks), pc_repeats)
-    pc = _run_python_control(case, pc_ticks)
-    ours = _run(case, pc_duration, sensor=Sensor.ideal())
-    ns = case["plant"].n_state
-    dx = np.max(np.abs(ours.x - pc.outputs[0]))
-    # the state at t_{k+1} holds v_k
-    dv = np.max(np.abs(ours.v[:-1] - pc.states[ns + 1, 1:]))
-
-    xy_ctrl = LinearFeedback(kp=2e5, ki=2e7, Ts=TS, n_coords=2)
-    xy_run = lambda: simulate(xy_stage(), xy_ctrl, Constant([100e-6, 150e-6]), 10.0,  # noqa: E731
-                              Ts=TS, n_sub=N_SUB, engine="compiled")
-    xy_run()  # first call: cache load or compilation
-    affine_rate = round(10.0 / TS) / median_time(xy_run, repeats)
-
     rate = n_ticks / t_ours
-    pc_rate = pc_ticks / t_pc
+
+    _run(case, ts)
+    fixed = median_time(lambda: _run(case, ts), 51 if args.quick else 201)
+
+    batch = _batch(case, 32 if args.quick else 256, repeats)
+    pc = _python_control_comparison(case, pc_duration, pc_repeats)
+
+    xy_ctrl = LinearFeedback(kp=2e5, ki=2e7, Ts=ts, n_coords=2)
+    xy_run = lambda: simulate(xy_stage(), xy_ctrl, Constant([100e-6, 150e-6]), 10.0,  # noqa: E731
+                              Ts=ts, n_sub=case["n_sub"], engine="compiled")
+    xy_run()  # first call: cache load or compilation
+    affine_rate = round(10.0 / ts) / median_time(xy_run, repeats)
+
     print(
         json.dumps(
             {
                 "control_steps_per_s": rate,
-                "real_time_factor": rate * TS,
+                "real_time_factor": rate * ts,
                 "n_ticks": n_ticks,
                 "median_seconds": t_ours,
                 "repeats": repeats,
-                "engine": engine,
+                "engine": res.params["engine"],
+                "integrator": res.params["integrator"],
                 "compile_seconds": compile_s,
                 "compile_cache_hit": cache_hit,
-                "compile_seconds_cold": compile_cold_s,
-                "python_control_steps_per_s": pc_rate,
-                "python_control_ratio": rate / pc_rate,
-                "python_control_n_ticks": pc_ticks,
-                "python_control_median_seconds": t_pc,
-                "control_package_version": control.__version__,
-                "max_abs_difference_um": float(dx) * 1e6,
-                "max_abs_difference_v": float(dv),
-                "compare_window_s": pc_duration,
+                **cold,
+                "simulate_fixed_cost_s": fixed,
+                **batch,
+                "python_control_steps_per_s": pc["python_control_steps_per_s"],
+                "python_control_ratio": rate / pc["python_control_steps_per_s"],
+                **{k: v for k, v in pc.items() if k != "python_control_steps_per_s"},
                 "affine_control_steps_per_s": affine_rate,
+                **_record_sizes(case),
                 "controllers": _controller_costs(case, 2.0 if args.quick else 20.0, repeats),
-                "targets": {"control_steps_per_s": 5e5, "python_control_ratio": 100,
-                            "controller_step_us": 5.0},
+                "targets": TARGETS,
             },
             indent=2,
         )

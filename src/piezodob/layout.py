@@ -107,12 +107,19 @@ class Layout:
         self.fields: tuple[Field, ...] = tuple(out)
         self.size: int = offset
         self._by_name = {f.name: f for f in out}
+        self._paths: dict[str, tuple[int, Field]] = {}
 
     def __repr__(self) -> str:
         return f"Layout({self.name!r}, size={self.size})"
 
     def field(self, path: str) -> tuple[int, Field]:
         """The absolute offset and :class:`Field` of a dotted ``path``."""
+        hit = self._paths.get(path)
+        if hit is None:
+            hit = self._paths[path] = self._find(path)
+        return hit
+
+    def _find(self, path: str) -> tuple[int, Field]:
         head, _, rest = path.partition(".")
         f = self._by_name.get(head)
         if f is None:
@@ -159,6 +166,9 @@ class Layout:
         out = np.zeros(self.size)
         for path, value in items.items():
             off, f = self.field(path)
+            if f.size == 1 and isinstance(value, int | float):  # the common case, fast
+                out[off] = value
+                continue
             a = np.asarray(value, dtype=np.float64)
             if a.size != f.size:
                 raise ParameterError(

@@ -39,7 +39,7 @@ from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["KIND_PYTHON", "Controller"]
+__all__ = ["KIND_PYTHON", "Controller", "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1
@@ -73,3 +73,13 @@ class Controller(Protocol):
     ) -> None:
         """Compute the command of tick ``k``; update ``state`` in place."""
         ...
+
+
+_MEMBERS = ("kind", "signal_names", "uses_oracle", "params", "initial_state", "step")
+
+
+def is_controller(obj: object) -> bool:
+    """Whether ``obj`` has the members of :class:`Controller` (the same test as
+    ``isinstance(obj, Controller)``, without the typing machinery's cost, which is tens
+    of microseconds a call)."""
+    return all(hasattr(obj, name) for name in _MEMBERS)

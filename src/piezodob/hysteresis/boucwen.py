@@ -102,6 +102,7 @@ from piezodob._validation import (
     check_positive,
 )
 from piezodob.errors import ParameterError
+from piezodob.layout import Layout
 
 __all__ = [
     "BW_A",
@@ -129,21 +130,29 @@ __all__ = [
 ]
 
 # --- layout of the float64 parameter array returned by BoucWenParams.as_array() -------
-BW_D_P = 0  #: piezo gain d_p [m/V]
-BW_A = 1  #: Bouc–Wen A [m/V]
-BW_BETA = 2  #: Bouc–Wen beta [1/V]
-BW_GAMMA = 3  #: Bouc–Wen gamma [1/V]
-BW_ASYMMETRY = 4  #: quadratic coefficient a of f [-]
-BW_SATURATION = 5  #: cubic coefficient s of f [-]
-BW_Y_C = 6  #: centre of the linear travel, d_p (v_min + v_max)/2 [m]
-BW_R = 7  #: half-span of the linear travel, d_p (v_max - v_min)/2 [m]
-BW_XI_LO = 8  #: lower end of the polynomial part of F, -1 - h_max/R [-]
-BW_XI_HI = 9  #: upper end of the polynomial part of F, 1 + h_max/R [-]
-BW_G_OFFSET = 10  #: F(xi_0), so that g(0) = 0 [-]
-BW_V_MIN = 11  #: lower amplifier limit [V]
-BW_V_MAX = 12  #: upper amplifier limit [V]
-BW_H_MAX = 13  #: bound of |h|, A/(beta + gamma) [m]
-BW_N_PARAMS = 14  #: length of the parameter array
+#: d_p [m/V], Bouc–Wen A [m/V], beta [1/V], gamma [1/V], the quadratic (asymmetry) and
+#: cubic (saturation) coefficients of f, the centre d_p (v_min + v_max)/2 [m] and
+#: half-span d_p (v_max - v_min)/2 [m] of the linear travel, the polynomial part
+#: [xi_lo, xi_hi] = [-1 - h_max/R, 1 + h_max/R] of F, F(xi_0) (so that g(0) = 0), the
+#: amplifier limits [V] and the bound h_max = A/(beta + gamma) of |h| [m].
+BW_PARAMS = Layout("bouc_wen_params", ["d_p", "A", "beta", "gamma", "asymmetry",
+                                       "saturation", "y_c", "R", "xi_lo", "xi_hi",
+                                       "g_offset", "v_min", "v_max", "h_max"])
+BW_D_P = BW_PARAMS.index("d_p")
+BW_A = BW_PARAMS.index("A")
+BW_BETA = BW_PARAMS.index("beta")
+BW_GAMMA = BW_PARAMS.index("gamma")
+BW_ASYMMETRY = BW_PARAMS.index("asymmetry")
+BW_SATURATION = BW_PARAMS.index("saturation")
+BW_Y_C = BW_PARAMS.index("y_c")
+BW_R = BW_PARAMS.index("R")
+BW_XI_LO = BW_PARAMS.index("xi_lo")
+BW_XI_HI = BW_PARAMS.index("xi_hi")
+BW_G_OFFSET = BW_PARAMS.index("g_offset")
+BW_V_MIN = BW_PARAMS.index("v_min")
+BW_V_MAX = BW_PARAMS.index("v_max")
+BW_H_MAX = BW_PARAMS.index("h_max")
+BW_N_PARAMS = BW_PARAMS.size  #: length of the parameter array
 
 
 @numba.njit(cache=True, inline="always")

@@ -38,6 +38,7 @@ stage time (:func:`static_positions`) and advances ``z`` to the period's end
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba
@@ -221,7 +222,10 @@ class PiezoActuator:
     # ---- arrays for the compiled kernels ------------------------------------------------
     def params_array(self) -> np.ndarray:
         """:data:`PIEZO_PARAMS` (indices ``PZ_*``), then :data:`CREEP_MODE`
-        ``[1/tau_k, c_k, w_k]`` for each creep mode ``k``."""
+        ``[1/tau_k, c_k, w_k]`` for each creep mode ``k`` (a new array)."""
+        return self._cached("pp", self._params_array).copy()
+
+    def _params_array(self) -> np.ndarray:
         p = np.zeros(PZ_CREEP + _CM * self.n_creep)
         p[PZ_M], p[PZ_C], p[PZ_K] = self.m, self.c, self.k
         if self.second_mode is not None:
@@ -255,14 +259,23 @@ class PiezoActuator:
         return creep_decay_table(self.params_array(), Ts / n_sub, n_sub)
 
     def bw_array(self) -> np.ndarray:
-        """Parameter array of the Bouc–Wen truth."""
-        return self.hysteresis.as_array()
+        """Parameter array of the Bouc–Wen truth (a new array)."""
+        return self._cached("bw", self.hysteresis.as_array).copy()
 
     def truth_packed(self) -> np.ndarray:
-        """Packed chain of ``pi_truth`` (empty: the Bouc–Wen truth is used)."""
+        """Packed chain of ``pi_truth`` (empty: the Bouc–Wen truth is used; a new array)."""
         if self.pi_truth is None:
             return np.zeros(0)
-        return pack_chain(self.pi_truth.chain_arrays())
+        pi = self.pi_truth
+        return self._cached("tq", lambda: pack_chain(pi.chain_arrays())).copy()
+
+    def _cached(self, key: str, make: Callable[[], np.ndarray]) -> np.ndarray:
+        cache = self._derived  # type: ignore[attr-defined]
+        if key not in cache:
+            a = make()
+            a.setflags(write=False)
+            cache[key] = a
+        return cache[key]
 
     def truth_state(self, v0: float = 0.0, h0: float = 0.0) -> np.ndarray:
         """Hysteresis memory of the truth at rest at ``v0``: ``[h, PI play states...]``

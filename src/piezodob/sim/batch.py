@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezodob._validation import check_int, check_positive
-from piezodob.control.base import Controller
+from piezodob.control.base import Controller, is_controller
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.plants.forces import Force, NoForce
 from piezodob.plants.piezo import PiezoActuator
@@ -178,7 +178,7 @@ def simulate_batch(
     if K == 0:
         raise ParameterError("simulate_batch needs at least one controller")
     for i, c in enumerate(ctrls):
-        if not isinstance(c, Controller) or not _compiled_ok(c):
+        if not is_controller(c) or not _compiled_ok(c):
             raise PiezodobTypeError(
                 f"controllers[{i}] ({type(c).__name__}) has no compiled kernel; batch runs "
                 "need built-in controllers")

@@ -83,7 +83,7 @@ import numpy as np
 
 import piezodob
 from piezodob._validation import check_finite, check_int, check_positive
-from piezodob.control.base import KIND_PYTHON, Controller
+from piezodob.control.base import KIND_PYTHON, Controller, is_controller
 from piezodob.control.compiled import COMPILED_KINDS
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.plants.forces import Force, NoForce
@@ -104,6 +104,10 @@ MAX_TICKS = 50_000_000
 MAX_SUBSTEPS = 10_000
 
 Integrator = Literal["auto", "exact", "rk4"]
+# the piezo bench's defaults (immutable)
+_SENSOR = Sensor()
+_DAC = DAC()
+_NO_FORCE = NoForce()
 
 
 class SimulationDivergedError(ValueError):
@@ -260,7 +264,7 @@ def simulate(
     if integrator not in ("auto", "exact", "rk4"):
         raise ParameterError(
             f"integrator must be 'auto', 'exact' or 'rk4', got {integrator!r}")
-    if not isinstance(controller, Controller):
+    if not is_controller(controller):
         raise PiezodobTypeError(
             f"controller must implement the Controller interface, got {type(controller).__name__}"
         )
@@ -384,9 +388,9 @@ def _channels(controller: Controller, record: Sequence[str] | None) -> tuple[tup
 
 def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed, v0,
                     engine, faults, integrator, record, decimate, windows) -> SimulationResult:
-    sensor = Sensor() if sensor is None else sensor
-    dac = DAC() if dac is None else dac
-    force = NoForce() if force is None else force
+    sensor = _SENSOR if sensor is None else sensor
+    dac = _DAC if dac is None else dac
+    force = _NO_FORCE if force is None else force
     if not isinstance(force, Force):
         raise PiezodobTypeError(f"force must be a Force for the piezo, got {type(force).__name__}")
     if ref.shape[1:] != (3, 1):
