@@ -99,12 +99,12 @@ def _affine_rhs(kind, p, X, Xd, u, d, f, b, out):
         out[m + i] = f[i] + acc + d[i]
 
 
-@numba.njit(cache=True, error_model="numpy", inline="always")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def _period(kind, p, dist_k, n_sub, dt, s, v, st, f, b, k):
     """``n_sub`` classical RK4 steps of ``s`` with the input ``v`` held; ``dist_k``
     ``(n_sub, 3, m)`` the disturbance at the stage times; ``st``, ``f``, ``b``, ``k``
-    (4 rows) scratch.  Inlined where called with a constant ``kind``, so the kernel
-    dispatch leaves the inner loop."""
+    (4 rows) scratch.  Compiled without reference counting (``_nrt=False``): its array
+    arguments and views would otherwise be reference counted on every sub-step."""
     n = s.shape[0]
     m = n // 2
     hh = 0.5 * dt

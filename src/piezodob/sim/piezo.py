@@ -213,7 +213,7 @@ def force_is_time_only(ftab: np.ndarray) -> bool:
     return not bool(np.any(ftab[:, 0] == FORCE_CONTACT)) if ftab.shape[0] else True
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle):
     """``t_k``: check the state, deliver the sample ``y`` and set the oracle;
     ``False`` if the state is not finite (the run stops).
@@ -222,8 +222,9 @@ def tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle
     :class:`PiezoSchedule`, :class:`PiezoRun`) of the same names, unpacked once per
     run by the caller: reading a field of a numba tuple in the hot loop costs a
     reference count each time.  Both tick functions are inlined into the compiled loop
-    at numba-IR level (a real call would pass some 80 words of array structs per
-    tick); the functions they call take one to three arrays each.
+    at numba-IR level (a call would pass some 240 words of array structs per tick); the
+    loop, like every hot kernel, is compiled without reference counting
+    (``_nrt=False``), so the inlined arguments cost nothing.
     """
     x1 = s[0]
     if not (math.isfinite(x1) and math.isfinite(s[1])):
@@ -245,7 +246,7 @@ def tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle
     return True
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_out, sig,
                xs, rec, chan, win, met):
     """After the controller: DAC, amplifier and delay, the truth's jump at ``t_k^+``,
@@ -283,8 +284,8 @@ def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_o
     ls[_VPREV] = v_app
     # --- record (every `decimate` ticks) and the metric sums
     dec = int(lp[_DEC])
-    if dec > 0 and k % dec == 0:
-        row = k // dec
+    if dec == 1 or (dec > 1 and k % dec == 0):
+        row = k if dec == 1 else k // dec
         ch = chan
         if ch[_CH_X] >= 0:
             rec[row, ch[_CH_X]] = x1
