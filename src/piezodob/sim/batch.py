@@ -123,6 +123,28 @@ def _stack(name: str, arrays: list[np.ndarray]) -> np.ndarray:
     return np.ascontiguousarray(np.stack(arrays))
 
 
+_LINE = 64  # bytes of a cache line
+
+
+def _apart(a: np.ndarray) -> np.ndarray:
+    """``a`` (one row per run) copied so that no two rows share a cache line.
+
+    The runs' states are written on every tick by different threads: rows packed next
+    to each other would share cache lines, and the threads would slow each other down
+    (false sharing).  Each row starts a whole number of cache lines after the previous
+    one, with at least one line between them; the result is a strided view.
+    """
+    K = a.shape[0]
+    row = a[0].nbytes
+    stride = (row // _LINE + 2) * _LINE
+    buf = np.zeros(K * stride + _LINE, dtype=np.uint8)
+    start = (-buf.ctypes.data) % _LINE
+    out = np.ndarray(a.shape, dtype=a.dtype, buffer=buf, offset=start,
+                     strides=(stride, *a.strides[1:]))
+    out[...] = a
+    return out
+
+
 def simulate_batch(
     plants: PiezoActuator | Sequence[PiezoActuator],
     controllers: Sequence[Controller],
@@ -226,16 +248,16 @@ def simulate_batch(
     rest = [p.rest_state(v0) for p in plist]
     n_sig = len(ctrls[0].signal_names)
     R = _piezo.PiezoRun(
-        _stack("plant state", [s for s, _ in rest]),
-        _stack("hysteresis memory", [p.truth_state(v0, h) for p, (_, h) in
-                                     zip(plist, rest, strict=True)]),
-        np.tile(_piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0), (K, 1)), np.zeros((K, 2)),
-        np.full((K, 3), np.nan), np.zeros((K, 1)), np.zeros((K, n_sig)),
-        np.zeros((K, 2 * n_sub + 1)), np.zeros((0, 0)),
+        _apart(_stack("plant state", [s for s, _ in rest])),
+        _apart(_stack("hysteresis memory", [p.truth_state(v0, h) for p, (_, h) in
+                                            zip(plist, rest, strict=True)])),
+        _apart(np.tile(_piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0), (K, 1))),
+        _apart(np.zeros((K, 2))), _apart(np.full((K, 3), np.nan)), _apart(np.zeros((K, 1))),
+        _apart(np.zeros((K, n_sig))), _apart(np.zeros((K, 2 * n_sub + 1))), np.zeros((0, 0)),
         np.full(len(_piezo.CHANNELS.names()) + n_sig, -1, dtype=np.int64), win,
-        np.zeros((K, win.shape[0], _piezo.WINDOW_METRICS.size)))
+        _apart(np.zeros((K, win.shape[0], _piezo.WINDOW_METRICS.size))))
     CP = _stack("controller parameters", [c.params() for c in ctrls])
-    CS = _stack("controller state", [c.initial_state() for c in ctrls])
+    CS = _apart(_stack("controller state", [c.initial_state() for c in ctrls]))
     n_threads = (os.cpu_count() or 1) if threads is None else check_int(
         "threads", threads, minimum=1, maximum=1024)
     loop = _piezo.piezo_loops[kind]
