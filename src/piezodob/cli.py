@@ -54,6 +54,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="piezodob-out", help="output directory "
                    "(default ./piezodob-out)")
     r.add_argument("--quick", action="store_true", help="shortened runs (CI, first tries)")
+    r.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="threads for the simulations (default: the number of CPUs; "
+                   "1: serial); the outputs are the same for any number")
     s = sub.add_parser("simulate", help="run one scenario (built-in name or TOML file)")
     s.add_argument("scenario", metavar="NAME_OR_FILE")
     s.add_argument("--controller", action="append", help="controller to run "
@@ -142,7 +145,9 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
 def _cmd_reproduce(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.report.reproduce import reproduce
 
-    metrics = reproduce(args.out, quick=args.quick, progress=progress)
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    metrics = reproduce(args.out, quick=args.quick, progress=progress, workers=args.workers)
     progress.done()
     print(metrics["markdown"])
     print(f"\nwritten: {Path(args.out) / 'metrics.json'}, {Path(args.out) / 'report.html'}")

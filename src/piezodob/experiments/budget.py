@@ -27,6 +27,7 @@ none), and the changes from the baseline.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -34,20 +35,19 @@ from piezodob.control.velocity import OracleVelocity
 from piezodob.experiments.bench import Bench
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import build_controller
-from piezodob.experiments.runner import force_of, reference_of
+from piezodob.experiments.runner import Job, force_of, reference_of, run_jobs
 from piezodob.hysteresis.base import PlayHysteresis
-from piezodob.sim import DAC, Sensor, simulate
+from piezodob.sim import DAC, Sensor, SimulationResult, simulate
 
-__all__ = ["error_budget"]
+__all__ = ["budget_jobs", "budget_metrics", "budget_rows", "budget_variants", "error_budget"]
 
 
-def error_budget(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
-                 controller: str = "mdob-smc") -> list[dict[str, Any]]:
-    """Rows ``{"cause", "how", "rms_error_um", "change_pct"}``; the first is the baseline."""
-    ref, force = reference_of(data), force_of(data)
-    obs_on = data.get("observer", {}).get("on", 0.0)
+def budget_variants(bench: Bench, model: PlayHysteresis
+                    ) -> list[tuple[str, str, Bench, dict[str, Any]]]:
+    """The budget's runs: ``(cause, how, bench, extra controller arguments)``; the
+    first is the baseline (the default bench and law)."""
     filt_lag = 1.0 / (2 * math.pi * 50.0)  # the default velocity filter (50 Hz)
-    variants = [
+    return [
         ("baseline", "default bench and law", bench, {}),
         ("sensor noise and quantization", "ideal sensor and DAC",
          replace(bench, sensor=Sensor.ideal(), dac=DAC.ideal()), {}),
@@ -63,15 +63,74 @@ def error_budget(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
         ("(law change) reference preview", "tau = Ts/2 + filter lag", bench,
          {"preview": bench.Ts / 2 + filt_lag}),
     ]
+
+
+def _windows(data: dict[str, Any]) -> dict[str, list[float]]:
+    return data.get("windows") or {"second_half": [data["duration"] / 2, data["duration"]]}
+
+
+def budget_metrics(data: dict[str, Any], result: SimulationResult) -> dict[str, Any]:
+    """Tracking metrics of one budget run, over the budget's windows (the scenario's,
+    or the second half of the run if it has none)."""
+    return tracking_metrics(result, _windows(data), reference_of(data).peak_to_peak)
+
+
+def _budget_run(data: dict[str, Any], bench: Bench, model: PlayHysteresis, controller: str,
+                extra: dict[str, Any]) -> dict[str, Any]:
+    ctrl = build_controller(controller, model, Ts=bench.Ts,
+                            observer_on=data.get("observer", {}).get("on", 0.0),
+                            gains=data.get("gains"), extra=extra)
+    res = simulate(bench.plant, ctrl, reference_of(data), data["duration"],
+                   force=force_of(data), **bench.kwargs())
+    return budget_metrics(data, res)
+
+
+def budget_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
+                controller: str = "mdob-smc", *,
+                baseline: bool = True) -> list[Job[dict[str, Any]]]:
+    """One job per budget run (:func:`budget_variants` order), each returning the
+    run's :func:`budget_metrics`.
+
+    Parameters
+    ----------
+    data : dict
+        The timed tracking scenario.
+    bench : Bench
+        The default bench of the scenario.
+    model : PlayHysteresis
+        The identified model.
+    controller : str, default "mdob-smc"
+        The controller whose error is budgeted.
+    baseline : bool, default True
+        Include the baseline run; leave it out when the caller already has it (the
+        scenario's own run of ``controller`` on ``bench`` with ``model``, no faults:
+        the same run) and passes its :func:`budget_metrics` to :func:`budget_rows`.
+
+    Returns
+    -------
+    list of Job
+    """
+    variants = budget_variants(bench, model)[0 if baseline else 1:]
+    return [Job(_budget_run, (data, b, model, controller, extra),
+                label=f"error budget ({controller}), {data['name']}: {how}",
+                cost=data["duration"] / b.Ts * b.n_sub)
+            for _, how, b, extra in variants]
+
+
+def budget_rows(bench: Bench, model: PlayHysteresis,
+                metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The budget table from the runs' metrics (baseline first, then the
+    :func:`budget_variants` order).
+
+    Returns
+    -------
+    list of dict
+        Rows ``{"cause", "how", "rms_error_um", "windows", "change_pct",
+        "windows_change_pct"}``; the first is the baseline.
+    """
     rows: list[dict[str, Any]] = []
     base = None
-    for cause, how, b, extra in variants:
-        ctrl = build_controller(controller, model, Ts=b.Ts, observer_on=obs_on,
-                                gains=data.get("gains"), extra=extra)
-        res = simulate(b.plant, ctrl, ref, data["duration"], force=force, **b.kwargs())
-        windows = data.get("windows") or {"second_half": [data["duration"] / 2,
-                                                          data["duration"]]}
-        m = tracking_metrics(res, windows, ref.peak_to_peak)
+    for (cause, how, _, _), m in zip(budget_variants(bench, model), metrics, strict=True):
         row = {"cause": cause, "how": how, "rms_error_um": m["rms_error_um"],
                "windows": {w: v["rms_error_um"] for w, v in m["windows"].items()}}
         base = row if base is None else base
@@ -80,3 +139,38 @@ def error_budget(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                                      for w, v in row["windows"].items()}
         rows.append(row)
     return rows
+
+
+def error_budget(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
+                 controller: str = "mdob-smc", *, baseline: SimulationResult | None = None,
+                 workers: int = 1) -> list[dict[str, Any]]:
+    """The error budget of ``controller`` on a (timed) tracking scenario.
+
+    Parameters
+    ----------
+    data : dict
+        The timed tracking scenario.
+    bench : Bench
+        Its default bench.
+    model : PlayHysteresis
+        The identified model.
+    controller : str, default "mdob-smc"
+        The controller.
+    baseline : SimulationResult, optional
+        The baseline run if already done (``controller`` on ``bench`` with
+        ``model``, no faults); otherwise it is run.
+    workers : int, default 1
+        Threads for the runs (see :func:`piezodob.experiments.runner.run_jobs`);
+        the rows are the same for any number.
+
+    Returns
+    -------
+    list of dict
+        Rows ``{"cause", "how", "rms_error_um", "change_pct", ...}`` (see
+        :func:`budget_rows`); the first is the baseline.
+    """
+    jobs = budget_jobs(data, bench, model, controller, baseline=baseline is None)
+    metrics = run_jobs(jobs, workers)
+    if baseline is not None:
+        metrics.insert(0, budget_metrics(data, baseline))
+    return budget_rows(bench, model, metrics)

@@ -54,25 +54,46 @@ def _open_loop(bench: Bench, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return res.v[:-1], res.y[1:]
 
 
-def run_identification(data: dict[str, Any], bench: Bench) -> IdentificationOutcome:
-    """Run the experiment described by a (timed) identification scenario."""
+def run_identification(data: dict[str, Any], bench: Bench, *,
+                       workers: int = 1) -> IdentificationOutcome:
+    """Run the experiment described by a (timed) identification scenario.
+
+    Parameters
+    ----------
+    data : dict
+        The timed identification scenario.
+    bench : Bench
+        The simulated bench.
+    workers : int, default 1
+        Threads for the three open-loop runs (identification, validation, major
+        loop), which are independent.  The outcome is the same for any number.
+
+    Returns
+    -------
+    IdentificationOutcome
+    """
+    from piezodob.experiments.runner import Job, run_jobs  # runner imports this module
+
     inp, val, mod = data.get("input", {}), data.get("validation", {}), data.get("model", {})
     v_min = inp.get("v_min", DEFAULTS["v_min"])
     v_max = inp.get("v_max", DEFAULTS["v_max"])
     period = inp.get("period", DEFAULTS["period"])
     _, v_id = decreasing_triangle(v_min, v_max, inp.get("cycles", DEFAULTS["cycles"]),
                                   period, bench.Ts)
-    va, ya = _open_loop(bench, v_id)
-    fit = fit_pi(va, ya, mod.get("operators", DEFAULTS["operators"]),
-                 model=mod.get("kind", DEFAULTS["kind"]))
     rng = np.random.default_rng(val.get("seed", DEFAULTS["val_seed"]))
     _, v_val = random_quasistatic(v_min, v_max, val.get("reversals", DEFAULTS["reversals"]),
                                   val.get("rate", DEFAULTS["rate"]), bench.Ts, rng)
-    vv, yv = _open_loop(bench, v_val)
+    n_half = round(period / (2 * bench.Ts))
+    runs = [Job(_open_loop, (bench, v), label=label, cost=v.size) for v, label in (
+        (v_id, "identification: open loop"), (v_val, "identification: validation"),
+        (_triangle(v_min, v_max, n_half, 2), "identification: major loop"))]
+    # all three before the fit: the fit's least squares use the BLAS threads, which
+    # compete badly with running simulations
+    (va, ya), (vv, yv), (vl, yl) = run_jobs(runs, workers)
+    fit = fit_pi(va, ya, mod.get("operators", DEFAULTS["operators"]),
+                 model=mod.get("kind", DEFAULTS["kind"]))
     val_rep = fit_report(fit.model, vv, yv)
     # major loops: open loop, and desired -> measured with the inverse compensation
-    n_half = round(period / (2 * bench.Ts))
-    vl, yl = _open_loop(bench, _triangle(v_min, v_max, n_half, 2))
     width_open = loop_width_pct(vl, yl, n_half)
     lo, hi = float(np.min(yl)), float(np.max(yl))
     x_d = _triangle(lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo), n_half, 2)

@@ -1,13 +1,22 @@
-"""Run scenarios: the identification experiment and the tracking comparisons."""
+"""Run scenarios: the identification experiment and the tracking comparisons.
+
+Independent simulations (the controllers of a scenario, the error-budget variants,
+...) are described as :class:`Job` objects and run by :func:`run_jobs` /
+:func:`iter_jobs`, serially or on a thread pool; results come back in job order
+whatever the schedule, so a run's outputs do not depend on the number of workers.
+"""
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
+import os
+import threading
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -23,9 +32,204 @@ from piezodob.plants.forces import NoForce, SwitchedForce
 from piezodob.sim import MultiSine, SimulationResult, simulate
 from piezodob.sim.faults import SensorFault
 
-__all__ = ["TrackingOutcome", "run_scenario", "run_tracking"]
+__all__ = ["Job", "JobResults", "TrackingOutcome", "default_workers", "iter_jobs", "run_jobs",
+           "run_scenario", "run_tracking", "tracking_jobs", "tracking_outcome"]
 
 Progress = Callable[[str], None]
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, eq=False)
+class Job(Generic[T]):
+    """One independent piece of work, ``fn(*args, **kwargs)``.
+
+    Parameters
+    ----------
+    fn : callable
+        The work; it must not depend on other jobs of the same batch (it may run on
+        another thread, concurrently with them).
+    args : tuple, optional
+        Positional arguments of ``fn``.
+    kwargs : dict, optional
+        Keyword arguments of ``fn``.
+    label : str, optional
+        Progress message shown when the job starts.
+    cost : float, default 1.0
+        Estimate of the run time (any unit, e.g. simulated ticks); used only by
+        callers that order the start of the jobs (``start_order``).
+    """
+
+    fn: Callable[..., T]
+    args: tuple[Any, ...] = ()
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    label: str | None = None
+    cost: float = 1.0
+
+    def __call__(self) -> T:
+        """Run the job; return ``fn``'s result."""
+        return self.fn(*self.args, **self.kwargs)
+
+
+def default_workers() -> int:
+    """The default number of worker threads: ``os.cpu_count()`` (at least 1)."""
+    return max(1, os.cpu_count() or 1)
+
+
+def _reporter(progress: Progress | None) -> Callable[[str | None], None]:
+    """``progress`` made safe to call from several threads (one message at a time)."""
+    lock = threading.Lock()
+
+    def report(label: str | None) -> None:
+        if progress is not None and label is not None:
+            with lock:
+                progress(label)
+
+    return report
+
+
+def _start(job: Job[T] | Callable[[], T], report: Callable[[str | None], None]) -> T:
+    report(job.label if isinstance(job, Job) else None)
+    return job()
+
+
+class JobResults(Iterator[T]):
+    """The results of a batch of jobs, in job order (returned by :func:`iter_jobs`).
+
+    An iterator and a context manager: leaving the ``with`` block (or :meth:`close`)
+    cancels the jobs not yet started and waits for those running.
+    """
+
+    def __init__(self, jobs: list[Job[T] | Callable[[], T]],
+                 report: Callable[[str | None], None],
+                 futures: list[Future[T]] | None, pool: ThreadPoolExecutor | None) -> None:
+        self._jobs = jobs
+        self._report = report
+        self._futures = futures
+        self._pool = pool
+        self._next = 0
+
+    def __next__(self) -> T:
+        i = self._next
+        if i >= len(self._jobs):
+            self.close()
+            raise StopIteration
+        self._next = i + 1
+        try:
+            if self._futures is None:  # serial: run it now, in this thread
+                return _start(self._jobs[i], self._report)
+            return self._futures[i].result()
+        except BaseException:
+            self._next = len(self._jobs)
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Cancel the jobs not yet started; wait for the running ones."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._next = len(self._jobs)
+
+    def __enter__(self) -> JobResults[T]:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def iter_jobs(jobs: Iterable[Job[T] | Callable[[], T]], workers: int | None = None,
+              progress: Progress | None = None, *,
+              start_order: Sequence[int] | None = None) -> JobResults[T]:
+    """Start independent jobs; iterate over their results in job order.
+
+    With more than one worker, every job is submitted to a thread pool at once
+    (the caller can do other work meanwhile); the results are then taken in job
+    order, each as soon as it is ready.
+
+    Parameters
+    ----------
+    jobs : iterable of Job or zero-argument callables
+        The work; the jobs must be independent of each other.
+    workers : int, optional
+        Worker threads (default :func:`default_workers`); 1 runs the jobs one after
+        the other in the calling thread, each when its result is asked for.
+    progress : callable, optional
+        Called with a job's ``label`` when it starts (from the thread running it;
+        calls are serialised by a lock).
+    start_order : sequence of int, optional
+        With threads, the order in which the jobs are started (a permutation of
+        ``range(len(jobs))``, e.g. the longest first); default, job order.  It has
+        no effect on the results or their order.
+
+    Returns
+    -------
+    JobResults
+        Iterator of the results, in job order; use it in a ``with`` block.
+
+    Raises
+    ------
+    ValueError
+        ``workers < 1`` or a ``start_order`` that is not a permutation.
+
+    Notes
+    -----
+    Iterating re-raises the exception of the first job, in job order, that raised,
+    when its result is reached (after the results before it); the jobs not yet
+    started are then cancelled and those running waited for.  The threads run
+    concurrently only where the work releases the GIL (numpy, compiled loops built
+    with ``nogil=True``); otherwise the results are the same, just not sooner.
+    """
+    jobs = list(jobs)
+    n_workers = default_workers() if workers is None else int(workers)
+    if n_workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    order = list(range(len(jobs))) if start_order is None else [int(i) for i in start_order]
+    if sorted(order) != list(range(len(jobs))):
+        raise ValueError(f"start_order must be a permutation of range({len(jobs)})")
+    report = _reporter(progress)
+    if n_workers == 1 or len(jobs) <= 1:
+        return JobResults(jobs, report, None, None)
+    pool = ThreadPoolExecutor(max_workers=min(n_workers, len(jobs)),
+                              thread_name_prefix="piezodob-job")
+    futures: dict[int, Future[T]] = {}
+    try:
+        for i in order:
+            futures[i] = pool.submit(_start, jobs[i], report)
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    return JobResults(jobs, report, [futures[i] for i in range(len(jobs))], pool)
+
+
+def run_jobs(jobs: Iterable[Job[T] | Callable[[], T]], workers: int | None = None,
+             progress: Progress | None = None, *,
+             start_order: Sequence[int] | None = None) -> list[T]:
+    """Run independent jobs (see :func:`iter_jobs`); return the results in job order.
+
+    Parameters
+    ----------
+    jobs : iterable of Job or zero-argument callables
+        The work; the jobs must be independent of each other.
+    workers : int, optional
+        Worker threads (default :func:`default_workers`; 1: serial).
+    progress : callable, optional
+        Called with each job's ``label`` when it starts.
+    start_order : sequence of int, optional
+        The order in which the jobs are started (results are in job order anyway).
+
+    Returns
+    -------
+    list
+        ``[job() for job in jobs]``, computed concurrently.
+
+    Raises
+    ------
+    ValueError
+        Bad ``workers`` or ``start_order``.
+    Exception
+        The exception of the first failing job (in job order), as raised by it.
+    """
+    with iter_jobs(jobs, workers, progress, start_order=start_order) as results:
+        return list(results)
 
 
 @dataclass(eq=False)
@@ -63,25 +267,67 @@ def faults_of(data: dict[str, Any]) -> tuple[SensorFault, ...]:
                         magnitude=f.get("magnitude_um", 0.0) * 1e-6, every=f.get("every", 1)),)
 
 
+def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
+                    name: str) -> tuple[SimulationResult, dict[str, Any]]:
+    """One controller on a (timed) tracking scenario: its run and metrics."""
+    ref = reference_of(data)
+    ctrl = build_controller(name, model, Ts=bench.Ts,
+                            observer_on=data.get("observer", {}).get("on", 0.0),
+                            gains=data.get("gains"))
+    res = simulate(bench.plant, ctrl, ref, data["duration"], force=force_of(data),
+                   faults=faults_of(data), **bench.kwargs())
+    return res, tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak)
+
+
+def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
+                  controllers: Sequence[str] | None = None
+                  ) -> list[Job[tuple[SimulationResult, dict[str, Any]]]]:
+    """One job per controller of a (timed) tracking scenario.
+
+    Parameters
+    ----------
+    data : dict
+        The timed scenario (``Scenario.timed``).
+    bench : Bench
+        The simulated bench.
+    model : PlayHysteresis
+        The identified model the controllers are built around.
+    controllers : sequence of str, optional
+        Default: the scenario's ``controllers``.
+
+    Returns
+    -------
+    list of Job
+        Each returns ``(SimulationResult, tracking metrics)``; feed the results to
+        :func:`tracking_outcome`.
+    """
+    return [Job(_run_controller, (data, bench, model, name), label=f"{data['name']}: {name}",
+                cost=data["duration"] / bench.Ts * bench.n_sub)
+            for name in (controllers or data["controllers"])]
+
+
+def tracking_outcome(data: dict[str, Any], controllers: Sequence[str],
+                     runs: Sequence[tuple[SimulationResult, dict[str, Any]]]
+                     ) -> TrackingOutcome:
+    """The outcome of a tracking scenario from its jobs' results (in controller order)."""
+    out = TrackingOutcome(data["name"], data)
+    for name, (res, metrics) in zip(controllers, runs, strict=True):
+        out.results[name] = res
+        out.metrics[name] = metrics
+    return out
+
+
 def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                  controllers: list[str] | None = None,
-                 progress: Progress | None = None) -> TrackingOutcome:
-    """Run each controller of a (timed) tracking scenario on the bench."""
-    ref = reference_of(data)
-    force = force_of(data)
-    ptp = ref.peak_to_peak
-    out = TrackingOutcome(data["name"], data)
-    for name in controllers or data["controllers"]:
-        if progress:
-            progress(f"{data['name']}: {name}")
-        ctrl = build_controller(name, model, Ts=bench.Ts,
-                                observer_on=data.get("observer", {}).get("on", 0.0),
-                                gains=data.get("gains"))
-        res = simulate(bench.plant, ctrl, ref, data["duration"], force=force,
-                       faults=faults_of(data), **bench.kwargs())
-        out.results[name] = res
-        out.metrics[name] = tracking_metrics(res, data.get("windows", {}), ptp)
-    return out
+                 progress: Progress | None = None, *, workers: int = 1) -> TrackingOutcome:
+    """Run each controller of a (timed) tracking scenario on the bench.
+
+    ``workers`` threads run the controllers concurrently (see :func:`run_jobs`);
+    the outcome is the same for any number.
+    """
+    names = list(controllers or data["controllers"])
+    runs = run_jobs(tracking_jobs(data, bench, model, names), workers, progress)
+    return tracking_outcome(data, names, runs)
 
 
 def model_for(data: dict[str, Any], identified: PlayHysteresis | None, bench: Bench,
@@ -105,14 +351,16 @@ def model_for(data: dict[str, Any], identified: PlayHysteresis | None, bench: Be
 
 def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[str] | None
                  = None, identified: PlayHysteresis | None = None,
-                 progress: Progress | None = None) -> IdentificationOutcome | TrackingOutcome:
-    """Run one scenario (``quick`` shortens it)."""
+                 progress: Progress | None = None,
+                 workers: int = 1) -> IdentificationOutcome | TrackingOutcome:
+    """Run one scenario (``quick`` shortens it; ``workers`` threads run its independent
+    simulations, with the same outcome for any number)."""
     data = scenario.timed(quick)
     bench = bench_from(data.get("bench", {}))
     if scenario.kind == "identification":
         if progress:
             progress(f"{scenario.name}: fit and validation")
-        return run_identification(data, bench)
+        return run_identification(data, bench, workers=workers)
     if controllers:
         from piezodob.experiments.registry import CONTROLLERS
 
@@ -120,7 +368,7 @@ def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[s
             if c not in CONTROLLERS:
                 raise ScenarioError(f"unknown controller {c!r}; known: {', '.join(CONTROLLERS)}")
     model = model_for(data, identified, bench, scenario.source)
-    return run_tracking(data, bench, model, controllers, progress)
+    return run_tracking(data, bench, model, controllers, progress, workers=workers)
 
 
 def jsonable(obj: Any) -> Any:

@@ -1,7 +1,15 @@
 """The paper's figures (8-13) and a controller comparison, from experiment outcomes.
 
 Every function returns a :class:`matplotlib.figure.Figure` built without pyplot
-(no display needed); positions in µm, time in s.
+(no display needed) on the Agg canvas, with fixed margins (no layout engine);
+positions in µm, time in s.
+
+Long traces (a 75 s run at 1 kHz is 75 000 samples per line) are decimated before
+plotting by :func:`decimate`: per bucket of consecutive samples, only the samples
+holding each column's minimum and maximum are kept, so every extreme, and with it
+the drawn envelope, survives.  With ``DECIMATE_BUCKETS`` = 1000 buckets (about one
+per pixel column at the report's 90 dpi) a time series keeps at most about
+4000 points.
 """
 
 from __future__ import annotations
@@ -9,37 +17,111 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["comparison_figure", "identification_figure", "tracking_figure"]
+__all__ = ["DECIMATE_BUCKETS", "comparison_figure", "decimate", "identification_figure",
+           "tracking_figure"]
 
 UM = 1e6
+#: buckets per line of :func:`decimate` (the figures are about 900 px wide at 90 dpi)
+DECIMATE_BUCKETS = 1000
 COLORS = {"ff": "#7f7f7f", "pid-ff": "#9467bd", "smc": "#1f77b4", "dob-smc": "#ff7f0e",
           "mdob-smc": "#d62728", "adrc-ff": "#2ca02c"}
 
 
+def decimate(*columns: np.ndarray,
+             buckets: int = DECIMATE_BUCKETS) -> tuple[np.ndarray, ...]:
+    """Thin equally long 1-D arrays for plotting, keeping every bucket's extremes.
+
+    The samples are split into ``buckets`` runs of ``ceil(n / buckets)`` consecutive
+    samples (the last run may be shorter); in each run, the samples holding the minimum and the
+    maximum of *each* column are kept, in their original order.  For a time series
+    ``decimate(t, y)`` this keeps each run's first and last sample (``t`` is
+    increasing) and ``y``'s extremes; for a parametric curve ``decimate(v, y)`` the
+    extremes of both coordinates.
+
+    Parameters
+    ----------
+    *columns : numpy.ndarray
+        1-D arrays of one length ``n`` (NaN allowed: it is ignored when picking an
+        extreme, and an all-NaN run keeps a NaN sample, drawn as a gap).
+    buckets : int, default DECIMATE_BUCKETS
+        Number of runs.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        The kept samples of each column (the inputs themselves if ``n`` is at most
+        ``2 * len(columns) * buckets``, too few to gain anything).
+    """
+    if not columns:
+        return ()
+    cols = [np.asarray(c) for c in columns]
+    n = cols[0].size
+    if any(c.ndim != 1 or c.size != n for c in cols):
+        raise ValueError("decimate: columns must be 1-D arrays of one length")
+    if buckets < 1:
+        raise ValueError(f"decimate: buckets must be >= 1, got {buckets}")
+    if n <= 2 * len(cols) * buckets:
+        return tuple(cols)
+    size = -(-n // buckets)  # ceil: the last run is padded with the last sample
+    runs = -(-n // size)
+    base = np.arange(runs) * size
+    keep = [np.array([0, n - 1])]
+    for c in cols:
+        head = np.concatenate([c, np.repeat(c[-1:], runs * size - n)]).reshape(runs, size)
+        nan = np.isnan(head)
+        if nan.any():
+            keep += [base + np.where(nan, np.inf, head).argmin(axis=1),
+                     base + np.where(nan, -np.inf, head).argmax(axis=1)]
+        else:
+            keep += [base + head.argmin(axis=1), base + head.argmax(axis=1)]
+    idx = np.unique(np.minimum(np.concatenate(keep), n - 1))
+    return tuple(c[idx] for c in cols)
+
+
+# Fixed margins [in], about what constrained layout finds for these figures: a layout
+# engine measures every text first, which costs about half as much as drawing.
+_LEFT, _RIGHT, _TOP = 0.7, 0.1, 0.3
+
+
+def _figure(size: tuple[float, float], rows: int = 1, cols: int = 1, *, bottom: float = 0.5,
+            hgap: float = 0.15, wgap: float = 0.0, sharex: bool = False) -> tuple[Figure, Any]:
+    """A figure on the Agg canvas and its grid of axes, with fixed margins and gaps
+    (``bottom``, ``hgap`` between rows, ``wgap`` between columns, in inches)."""
+    w, h = size
+    fig = Figure(figsize=size)
+    FigureCanvasAgg(fig)
+    ax_h = (h - _TOP - bottom - (rows - 1) * hgap) / rows
+    ax_w = (w - _LEFT - _RIGHT - (cols - 1) * wgap) / cols
+    fig.subplots_adjust(left=_LEFT / w, right=1 - _RIGHT / w, bottom=bottom / h,
+                        top=1 - _TOP / h, hspace=hgap / ax_h, wspace=wgap / ax_w)
+    return fig, fig.subplots(rows, cols, sharex=sharex)
+
+
 def identification_figure(traces: dict[str, dict[str, np.ndarray]]) -> Figure:
     """Fig. 8: identification voltage, measured vs model loops, and compensation."""
-    fig = Figure(figsize=(11, 7.5), layout="constrained")
-    ax = fig.subplots(2, 2)
+    fig, ax = _figure((11, 7.5), 2, 2, hgap=0.75, wgap=0.7)
     idt = traces["identification"]
     t = np.arange(idt["v"].size) * 1e-3
-    ax[0, 0].plot(t, idt["v"], lw=0.8)
+    ax[0, 0].plot(*decimate(t, idt["v"]), lw=0.8)
     ax[0, 0].set(xlabel="time [s]", ylabel="voltage [V]",
                  title="quasi-static identification input (Fig. 8)")
-    ax[0, 1].plot(idt["v"], idt["y"] * UM, lw=0.8, label="measured")
-    ax[0, 1].plot(idt["v"], idt["model"] * UM, "--", lw=0.8, label="PI model")
+    ax[0, 1].plot(*decimate(idt["v"], idt["y"] * UM), lw=0.8, label="measured")
+    ax[0, 1].plot(*decimate(idt["v"], idt["model"] * UM), "--", lw=0.8, label="PI model")
     ax[0, 1].set(xlabel="voltage [V]", ylabel="position [µm]", title="identification fit")
     ax[0, 1].legend()
     val = traces["validation"]
-    ax[1, 0].plot(val["v"], val["y"] * UM, lw=0.8, label="measured")
-    ax[1, 0].plot(val["v"], val["model"] * UM, "--", lw=0.8, label="PI model")
+    ax[1, 0].plot(*decimate(val["v"], val["y"] * UM), lw=0.8, label="measured")
+    ax[1, 0].plot(*decimate(val["v"], val["model"] * UM), "--", lw=0.8, label="PI model")
     ax[1, 0].set(xlabel="voltage [V]", ylabel="position [µm]",
                  title="validation with minor loops")
     ax[1, 0].legend()
     comp = traces["loop_compensated"]
-    ax[1, 1].plot(comp["x_d"] * UM, comp["y"] * UM, lw=0.8, label="with inverse")
-    ax[1, 1].plot(comp["x_d"] * UM, comp["x_d"] * UM, "k:", lw=0.8, label="identity")
+    ax[1, 1].plot(*decimate(comp["x_d"] * UM, comp["y"] * UM), lw=0.8, label="with inverse")
+    ax[1, 1].plot(*decimate(comp["x_d"] * UM, comp["x_d"] * UM), "k:", lw=0.8,
+                  label="identity")
     ax[1, 1].set(xlabel="desired position [µm]", ylabel="position [µm]",
                  title="inverse-compensated major loop")
     ax[1, 1].legend()
@@ -55,16 +137,15 @@ def tracking_figure(outcome: Any, title: str, controllers: list[str] | None = No
     ``show_voltage`` also the applied voltage (Fig. 11)."""
     names = controllers or list(outcome.results)
     rows = 3 if show_voltage else 2
-    fig = Figure(figsize=(11, 2.8 * rows + 0.5), layout="constrained")
-    axes = fig.subplots(rows, 1, sharex=True)
+    fig, axes = _figure((11, 2.8 * rows + 0.5), rows, sharex=True)
     first = outcome.results[names[0]]
-    axes[0].plot(first.t, first.reference * UM, "k--", lw=1.0, label="reference")
+    axes[0].plot(*decimate(first.t, first.reference * UM), "k--", lw=1.0, label="reference")
     for n in names:
         r = outcome.results[n]
-        axes[0].plot(r.t, r.x * UM, lw=0.8, color=COLORS.get(n), label=n)
-        axes[1].plot(r.t, r.error * UM, lw=0.8, color=COLORS.get(n), label=n)
+        axes[0].plot(*decimate(r.t, r.x * UM), lw=0.8, color=COLORS.get(n), label=n)
+        axes[1].plot(*decimate(r.t, r.error * UM), lw=0.8, color=COLORS.get(n), label=n)
         if show_voltage:
-            axes[2].plot(r.t, r.v, lw=0.6, color=COLORS.get(n), label=n)
+            axes[2].plot(*decimate(r.t, r.v), lw=0.6, color=COLORS.get(n), label=n)
     axes[0].set(ylabel="position [µm]", title=title)
     axes[1].set(ylabel="error [µm]")
     lim = max(np.percentile(np.abs(outcome.results[n].error[500:]) * UM, 99.5) for n in names)
@@ -88,8 +169,7 @@ def comparison_figure(metrics: dict[str, dict[str, Any]]) -> Figure:
         for c in metrics[s]["controllers"]:
             if c not in ctrls:
                 ctrls.append(c)
-    fig = Figure(figsize=(11, 4.5), layout="constrained")
-    ax = fig.subplots()
+    fig, ax = _figure((11, 4.5), bottom=0.3)
     width = 0.8 / max(len(ctrls), 1)
     x = np.arange(len(scen))
     for i, c in enumerate(ctrls):

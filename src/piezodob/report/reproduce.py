@@ -7,6 +7,14 @@ Outputs (all written atomically: temporary file, then rename)::
     DIR/traces/<scenario>.csv  t, reference and, per controller, x, v (and d_hat)
     DIR/figures/*.png          fig08 ... fig13 and the controller comparison
     DIR/report.html            self-contained (figures embedded)
+
+After the identification, every simulation (each controller of each tracking
+scenario, the error-budget variants, the fault scenarios) is independent: they are
+all submitted at once to a pool of ``workers`` threads
+(:func:`piezodob.experiments.runner.iter_jobs`), and the main thread writes each
+scenario's traces and figures as soon as its runs are done, while the others run.
+Results are used in a fixed order, so the outputs are the same for any number of
+workers.  The error budget's baseline is the scenario's own ``mdob-smc`` run.
 """
 
 from __future__ import annotations
@@ -22,10 +30,21 @@ import numpy as np
 import piezodob
 from piezodob._io import atomic_write
 from piezodob.experiments.bench import bench_from
-from piezodob.experiments.budget import error_budget
+from piezodob.experiments.budget import budget_jobs, budget_metrics, budget_rows
 from piezodob.experiments.config import load_scenario
 from piezodob.experiments.metrics import fault_metrics
-from piezodob.experiments.runner import TrackingOutcome, jsonable, run_scenario
+from piezodob.experiments.runner import (
+    Job,
+    TrackingOutcome,
+    default_workers,
+    iter_jobs,
+    jsonable,
+    model_for,
+    run_scenario,
+    tracking_jobs,
+    tracking_outcome,
+)
+from piezodob.report.csvtext import write_csv
 from piezodob.report.figures import comparison_figure, identification_figure, tracking_figure
 from piezodob.report.html import budget_table, faults_table, markdown_table, render_report
 
@@ -34,8 +53,22 @@ __all__ = ["METRICS_VERSION", "TRACKING_SCENARIOS", "reproduce"]
 METRICS_VERSION = 1
 TRACKING_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
 BUDGET_SCENARIOS = ("sine", "force-dob-on")
+BUDGET_CONTROLLER = "mdob-smc"
 FAULT_SCENARIOS = ("faults-nan", "faults-dropout", "faults-stuck", "faults-spike",
                    "faults-saturation")
+#: (label, file, scenario, title, with the voltage) of the tracking figures
+FIGURES = (
+    ("fig09 sine", "fig09_sine.png", "sine", "Fig. 9: x_d = 150 + 120 sin 3t µm", False),
+    ("fig10 multisine", "fig10_multisine.png", "multisine",
+     "Fig. 10: multi-frequency tracking", False),
+    ("fig11 control input", "fig11_control_input.png", "multisine",
+     "Fig. 11: control input, multi-frequency tracking", True),
+    ("fig12 force, observer late", "fig12_force_dob_late.png", "force-dob-late",
+     "Fig. 12: force at 23 s, observer switched on at 47 s", False),
+    ("fig13 force, observer on", "fig13_force_dob_on.png", "force-dob-on",
+     "Fig. 13: force from 25 s to 50 s, observer on", False),
+)
+FIGURE_CONTROLLERS = ("ff", "smc", "mdob-smc")
 
 Progress = Callable[[str], None]
 
@@ -53,6 +86,7 @@ def _write_png(path: Path, fig: Any) -> bytes:
 
 
 def _write_traces(path: Path, outcome: TrackingOutcome) -> None:
+    """t, reference and, per controller, x, v (and d_hat), as CSV (``"%.10g"``)."""
     first = next(iter(outcome.results.values()))
     cols = {"t": first.t, "reference_um": first.reference * 1e6}
     for name, r in outcome.results.items():
@@ -60,14 +94,7 @@ def _write_traces(path: Path, outcome: TrackingOutcome) -> None:
         cols[f"{name}:v_V"] = r.v
         if "d_hat" in r.signals:
             cols[f"{name}:d_hat_N"] = r.signals["d_hat"]
-    data = np.column_stack(list(cols.values()))
-
-    def write(tmp: str) -> None:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            np.savetxt(fh, data, delimiter=",", header=",".join(cols), comments="",
-                       fmt="%.10g")
-
-    atomic_write(path, write)
+    write_csv(path, np.column_stack(list(cols.values())), list(cols))
 
 
 def _switches(data: dict[str, Any]) -> list[float]:
@@ -82,23 +109,64 @@ def _switches(data: dict[str, Any]) -> list[float]:
     return s
 
 
-def _run_faults(quick: bool, model: Any, progress: Progress | None) -> dict[str, Any]:
-    """Run the faults-* scenarios; per scenario and controller, fault_metrics."""
-    out: dict[str, Any] = {}
-    for name in FAULT_SCENARIOS:
-        sc = load_scenario(name)
-        oc = run_scenario(sc, quick=quick, identified=model, progress=progress)
-        d = oc.data
-        span = d.get("fault") or {"t_start": d["force"]["t_on"], "t_end": d["force"]["t_off"]}
-        out[name] = {c: fault_metrics(r, span["t_start"], span["t_end"], -20.0, 120.0)
-                     | {"windows": oc.metrics[c]["windows"]}
-                     for c, r in oc.results.items()}
-    return out
+class _Plan:
+    """The simulation jobs of a reproduction, in the order their results are used:
+    tracking scenarios, error budgets, fault scenarios."""
+
+    def __init__(self) -> None:
+        self.jobs: list[Job[Any]] = []
+        self.n_tracking = 0
+
+    def add(self, jobs: list[Job[Any]]) -> slice:
+        first = len(self.jobs)
+        self.jobs += jobs
+        return slice(first, len(self.jobs))
+
+    def start_order(self) -> list[int]:
+        """Tracking runs first, in order (their traces and figures are made while
+        the rest runs), then the others longest first (no long run left for last)."""
+        rest = sorted(range(self.n_tracking, len(self.jobs)), key=lambda i: -self.jobs[i].cost)
+        return [*range(self.n_tracking), *rest]
+
+
+def _scenario(name: str, quick: bool, model: Any) -> tuple[dict[str, Any], Any, Any]:
+    """A built-in scenario's timed data, bench and model (as ``run_scenario`` has them)."""
+    sc = load_scenario(name)
+    data = sc.timed(quick)
+    bench = bench_from(data.get("bench", {}))
+    return data, bench, model_for(data, model, bench, sc.source)
 
 
 def reproduce(out_dir: str | Path, *, quick: bool = False,
-              progress: Progress | None = None) -> dict[str, Any]:
-    """Run every scenario and write the outputs; return the metrics dictionary."""
+              progress: Progress | None = None, workers: int | None = None) -> dict[str, Any]:
+    """Run every scenario and write the outputs; return the metrics dictionary.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output directory (created if needed); see the module docstring.
+    quick : bool, default False
+        Shortened runs.
+    progress : callable, optional
+        Called with a short message as each step starts (from worker threads too,
+        one call at a time).
+    workers : int, optional
+        Threads for the simulations (default ``os.cpu_count()``; 1 runs everything
+        in the calling thread).  The outputs are the same for any number.
+
+    Returns
+    -------
+    dict
+        The metrics (as in metrics.json) and ``"markdown"``, the results tables.
+
+    Raises
+    ------
+    ValueError
+        ``workers < 1``.
+    """
+    n_workers = default_workers() if workers is None else int(workers)
+    if n_workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     (out / "traces").mkdir(parents=True, exist_ok=True)
@@ -107,51 +175,91 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
     metrics: dict[str, Any] = {"version": METRICS_VERSION,
                                "piezodob_version": piezodob.__version__,
                                "quick": quick, "scenarios": {}}
-    figures: dict[str, bytes] = {}
-    ident = run_scenario(load_scenario("identification"), quick=quick, progress=progress)
+    ident = run_scenario(load_scenario("identification"), quick=quick, progress=progress,
+                         workers=n_workers)
     metrics["scenarios"]["identification"] = ident.metrics
-    figures["fig08 identification"] = _write_png(out / "figures" / "fig08_identification.png",
-                                                 identification_figure(ident.traces))
-    outcomes: dict[str, TrackingOutcome] = {}
+
+    # every simulation left is independent of the others: plan them all, run them on
+    # the pool, and use the results in order while the later ones run
+    plan = _Plan()
+    tracking = []
     for name in TRACKING_SCENARIOS:
-        sc = load_scenario(name)
-        oc = run_scenario(sc, quick=quick, identified=ident.model, progress=progress)
-        outcomes[name] = oc
-        metrics["scenarios"][name] = {"title": sc.data.get("title", name),
-                                      "controllers": oc.metrics}
-        _write_traces(out / "traces" / f"{name}.csv", oc)
-    sel = ["ff", "smc", "mdob-smc"]
-    specs = [
-        ("fig09 sine", "fig09_sine.png", "sine", "Fig. 9: x_d = 150 + 120 sin 3t µm", False),
-        ("fig10 multisine", "fig10_multisine.png", "multisine",
-         "Fig. 10: multi-frequency tracking", False),
-        ("fig11 control input", "fig11_control_input.png", "multisine",
-         "Fig. 11: control input, multi-frequency tracking", True),
-        ("fig12 force, observer late", "fig12_force_dob_late.png", "force-dob-late",
-         "Fig. 12: force at 23 s, observer switched on at 47 s", False),
-        ("fig13 force, observer on", "fig13_force_dob_on.png", "force-dob-on",
-         "Fig. 13: force from 25 s to 50 s, observer on", False),
-    ]
-    for label, fname, scen, title, volt in specs:
-        oc = outcomes[scen]
-        figures[label] = _write_png(
-            out / "figures" / fname,
-            tracking_figure(oc, title, [c for c in sel if c in oc.results], volt,
-                            _switches(oc.data)))
-    if progress:
-        progress("error budget (mdob-smc): sine, force-dob-on")
-    budget = {name: error_budget(outcomes[name].data, bench_from(outcomes[name].data.get(
-        "bench", {})), ident.model) for name in BUDGET_SCENARIOS}
-    metrics["error_budget"] = {"controller": "mdob-smc", "scenarios": budget}
-    metrics["faults"] = _run_faults(quick, ident.model, progress)
-    figures["controller comparison"] = _write_png(
-        out / "figures" / "comparison.png", comparison_figure(metrics["scenarios"]))
+        data, bench, model = _scenario(name, quick, ident.model)
+        names = list(data["controllers"])
+        tracking.append((name, data, bench, model, names,
+                         plan.add(tracking_jobs(data, bench, model, names))))
+    plan.n_tracking = len(plan.jobs)
+    budgets = []
+    for name, data, bench, model, names, _ in tracking:
+        if name not in BUDGET_SCENARIOS:
+            continue
+        # the budget's baseline is the scenario's own run of the controller if that
+        # had the same bench, model and no faults
+        reuse = (BUDGET_CONTROLLER in names and model is ident.model
+                 and not data.get("fault"))
+        budgets.append((name, data, bench, reuse, plan.add(budget_jobs(
+            data, bench, ident.model, BUDGET_CONTROLLER, baseline=not reuse))))
+    faults = []
+    for name in FAULT_SCENARIOS:
+        data, bench, model = _scenario(name, quick, ident.model)
+        names = list(data["controllers"])
+        faults.append((name, data, names, plan.add(tracking_jobs(data, bench, model, names))))
+
+    pngs: dict[str, bytes] = {}
+    outcomes: dict[str, TrackingOutcome] = {}
+    with iter_jobs(plan.jobs, n_workers, progress, start_order=plan.start_order()) as results:
+
+        taken = 0
+
+        def take(sl: slice) -> list[Any]:  # the plan's results, consumed in plan order
+            nonlocal taken
+            if sl.start != taken:
+                raise RuntimeError(f"reproduce: results {sl} taken out of order")
+            taken = sl.stop
+            return [next(results) for _ in range(sl.start, sl.stop)]
+
+        pngs["fig08 identification"] = _write_png(
+            out / "figures" / "fig08_identification.png", identification_figure(ident.traces))
+        for name, data, _, _, names, sl in tracking:
+            oc = tracking_outcome(data, names, take(sl))
+            outcomes[name] = oc
+            metrics["scenarios"][name] = {"title": data.get("title", name),
+                                          "controllers": oc.metrics}
+            _write_traces(out / "traces" / f"{name}.csv", oc)
+            for label, fname, scen, title, volt in FIGURES:
+                if scen == name:
+                    pngs[label] = _write_png(out / "figures" / fname, tracking_figure(
+                        oc, title, [c for c in FIGURE_CONTROLLERS if c in oc.results], volt,
+                        _switches(data)))
+        # every tracking metric is in: the comparison too, while the rest runs
+        pngs["controller comparison"] = _write_png(
+            out / "figures" / "comparison.png", comparison_figure(metrics["scenarios"]))
+        budget = {}
+        for name, data, bench, reuse, sl in budgets:
+            runs = take(sl)
+            if reuse:
+                runs.insert(0, budget_metrics(data, outcomes[name].results[BUDGET_CONTROLLER]))
+            budget[name] = budget_rows(bench, ident.model, runs)
+        metrics["error_budget"] = {"controller": BUDGET_CONTROLLER, "scenarios": budget}
+        metrics["faults"] = {}
+        for name, data, names, sl in faults:
+            oc = tracking_outcome(data, names, take(sl))
+            span = data.get("fault") or {"t_start": data["force"]["t_on"],
+                                         "t_end": data["force"]["t_off"]}
+            metrics["faults"][name] = {
+                c: fault_metrics(r, span["t_start"], span["t_end"], -20.0, 120.0)
+                | {"windows": oc.metrics[c]["windows"]} for c, r in oc.results.items()}
+
+    figures = {label: pngs[label] for label in ("fig08 identification",
+                                                *(f[0] for f in FIGURES),
+                                                "controller comparison")}
     _write_text(out / "metrics.json", json.dumps(jsonable(metrics), indent=2) + "\n")
-    sections = [(f"Error budget, mdob-smc, {name}", budget_table(rows))
+    sections = [(f"Error budget, {BUDGET_CONTROLLER}, {name}", budget_table(rows))
                 for name, rows in budget.items()]
     sections.append(("Fault injection", faults_table(metrics["faults"])))
     _write_text(out / "report.html", render_report(metrics, figures, sections))
     metrics["markdown"] = markdown_table(metrics) + "\n\n" + "\n\n".join(
-        f"Error budget, mdob-smc, {name}:\n\n{budget_table(rows)}" for name, rows in
-        budget.items()) + "\n\nFault injection:\n\n" + faults_table(metrics["faults"])
+        f"Error budget, {BUDGET_CONTROLLER}, {name}:\n\n{budget_table(rows)}"
+        for name, rows in budget.items()) + "\n\nFault injection:\n\n" + faults_table(
+        metrics["faults"])
     return metrics
