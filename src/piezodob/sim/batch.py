@@ -9,9 +9,10 @@ schedule.  Every run is the same tick functions as :func:`~piezodob.sim.simulate
 ``simulate(plants[i], controllers[i], ..., seed=seeds[i])`` (tested).  No traces are
 stored: each run accumulates the in-kernel window metrics
 (:data:`~piezodob.sim.piezo.WINDOW_METRICS`), so the memory is ``O(K)`` besides the
-per-run sensor noise (``8 N`` bytes a run, drawn before the run from
-``numpy.random.default_rng(seed)`` exactly as ``simulate`` draws it).  The runs are
-spread over threads (``threads``, default one per core): the compiled loops release the GIL.
+sensor noise of the runs in flight (``8 N`` bytes a run, drawn at the run's start
+from ``numpy.random.default_rng(seed)`` exactly as ``simulate`` draws it).  The runs
+are spread over threads (``threads``, default one per core): the compiled loops and
+numpy's noise draw release the GIL.
 
 Metrics per run and window (:class:`BatchResult`): RMS and maximum tracking error of
 the true position, RMS voltage rate ``(v_k - v_{k-1}) / Ts`` (chattering), the number
@@ -240,10 +241,6 @@ def simulate_batch(
                             _stack(_WHAT.get(name, name), [getattr(b, name) for b in benches])
                             for name in _piezo.PiezoBench._fields))
     fcode, fvalue = fault_schedule(tuple(faults), N, Ts)
-    noise = np.empty((K, N))
-    for i in range(K):
-        noise[i] = noise_of(seed_list[i], N, (), sensor_list[i].noise_rms)
-    SC = _piezo.PiezoSchedule(noise, fcode, fvalue, ref)
     win = tick_windows(metric_windows, N, Ts)
     rest = [p.rest_state(v0) for p in plist]
     n_sig = len(ctrls[0].signal_names)
@@ -265,7 +262,9 @@ def simulate_batch(
     def run(i: int) -> int:
         b = _piezo.PiezoBench(*(B.ftab if name == "ftab" else getattr(B, name)[i]
                                 for name in _piezo.PiezoBench._fields))
-        sc = _piezo.PiezoSchedule(SC.noise[i], SC.fcode, SC.fvalue, SC.ref)
+        # the run's noise is drawn on its thread (numpy releases the GIL for it)
+        sc = _piezo.PiezoSchedule(noise_of(seed_list[i], N, (), sensor_list[i].noise_rms),
+                                  fcode, fvalue, ref)
         r = _piezo.PiezoRun(*(getattr(R, name) if name in ("rec", "chan", "win")
                               else getattr(R, name)[i] for name in _piezo.PiezoRun._fields))
         return int(loop(N, b, sc, r, CP[i], CS[i]))
