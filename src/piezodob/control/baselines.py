@@ -54,7 +54,6 @@ from typing import Any, ClassVar
 
 import numba
 import numpy as np
-from scipy.signal import ss2tf
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.control.compensator import COMPENSATOR, compensate, compensator_block
@@ -119,8 +118,11 @@ def _zoh_plant(m: float, c: float, k: float, Ts: float) -> tuple[np.ndarray, np.
     coefficients in *increasing* powers of ``z``."""
     A = np.array([[0.0, 1.0], [-k / m, -c / m]])
     Ad, Bd = zoh(A, np.array([0.0, k / m]), Ts)
-    num, den = ss2tf(Ad, Bd[:, None], np.array([[1.0, 0.0]]), np.zeros((1, 1)))
-    num = np.trim_zeros(np.atleast_1d(np.squeeze(num)), "f")
+    # SISO transfer function of (Ad, Bd, C = [1, 0]): den = det(zI - Ad) and
+    # num = det(zI - Ad + Bd C) - det(zI - Ad) (the identity scipy.signal.ss2tf uses)
+    C = np.array([1.0, 0.0])
+    den = np.poly(Ad)
+    num = np.trim_zeros(np.poly(Ad - np.outer(Bd, C)) - den, "f")
     return num[::-1].astype(np.float64), np.asarray(den, dtype=np.float64)[::-1]
 
 

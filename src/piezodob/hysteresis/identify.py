@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.optimize import least_squares, lsq_linear
 
 from piezodob._validation import as_finite_1d, check_int, describe
 from piezodob.errors import DataError, ParameterError
@@ -222,6 +221,8 @@ def _fit_classical_scaled(F: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, flo
     lb[0] = _MIN_SCALED_GAIN
     lb[-1] = -np.inf
     ub = np.full(n + 1, np.inf)
+    from scipy.optimize import lsq_linear  # imported on use: scipy.optimize takes 0.3 s
+
     sol = lsq_linear(A, y, bounds=(lb, ub), method="bvls", tol=1e-13)
     return sol.x[:n], float(sol.x[-1])
 
@@ -325,6 +326,8 @@ def _fit_asymmetric_scaled(
     lb[0] = _MIN_SCALED_GAIN
     ub = np.full(theta0.size, np.inf)
     theta0 = np.maximum(theta0, lb)
+    from scipy.optimize import least_squares  # imported on use (0.3 s)
+
     sol = least_squares(
         residual, theta0, jac=jac, bounds=(lb, ub), method="trf", x_scale="jac",
         xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200,

@@ -188,19 +188,8 @@ def tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
 def _make_loop(kind: int):
     @numba.njit(cache=True, nogil=True, error_model="numpy")
     def loop(n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist, ref,
-             cpar, cstate, delay, v_init, s, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_f,
-             o_sig):
-        m = v_init.shape[0]
-        n = 2 * m
-        y = np.empty(m)
-        u = np.zeros(m)
-        oracle = np.full(n + m, np.nan)
-        v_app = np.empty(m)
-        v_pending = v_init.copy()
-        f = np.empty(m)
-        b = np.empty((m, m))
-        kbuf = np.empty((4, n))
-        st = np.empty(n)
+             cpar, cstate, delay, s, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig,
+             y, u, oracle, v_app, v_pending, f, b, kbuf, st):
         for k in range(n_ticks):
             if not tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
                 return k
@@ -216,6 +205,16 @@ def _make_loop(kind: int):
 
 #: The compiled loop of each built-in controller kind (compiled on first use, cached).
 _LOOPS = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
+
+
+def _scratch(v_init: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The loop's work arrays for ``m = len(v_init)`` coordinates: the sample ``y``, the
+    command ``u``, the oracle, the applied and the pending (delayed) input, ``f``, ``b``,
+    the four RK4 stages and the stage state."""
+    m = v_init.shape[0]
+    n = 2 * m
+    return (np.empty(m), np.zeros(m), np.full(n + m, np.nan), np.empty(m), v_init.copy(),
+            np.empty(m), np.empty((m, m)), np.empty((4, n)), np.empty(n))
 
 
 def _check_kind(plant_kind: int) -> None:
@@ -235,8 +234,8 @@ def affine_loop(kind: int, n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
     ``ref`` ``(N, 3, m)``, ``v_init`` ``(m,)``."""
     _check_kind(plant_kind)
     return int(_LOOPS[kind](n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist,
-                            ref, cpar, cstate, delay, v_init, s, oracle_on, o["x"], o["xdot"],
-                            o["y"], o["u"], o["v"], o["f"], sig))
+                            ref, cpar, cstate, delay, s, oracle_on, o["x"], o["xdot"], o["y"],
+                            o["u"], o["v"], o["f"], sig, *_scratch(v_init)))
 
 
 def run_controller_python(n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
@@ -248,17 +247,7 @@ def run_controller_python(n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
     """:func:`affine_loop` for a controller with a Python ``step`` (the compiled tick
     functions around it)."""
     _check_kind(plant_kind)
-    m = v_init.shape[0]
-    n = 2 * m
-    y = np.empty(m)
-    u = np.zeros(m)
-    oracle = np.full(n + m, np.nan)
-    v_app = np.empty(m)
-    v_pending = v_init.copy()
-    f = np.empty(m)
-    b = np.empty((m, m))
-    kbuf = np.empty((4, n))
-    st = np.empty(n)
+    y, u, oracle, v_app, v_pending, f, b, kbuf, st = _scratch(v_init)
     oracle_on = bool(controller.uses_oracle)  # type: ignore[attr-defined]
     step = controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
