@@ -39,10 +39,16 @@ from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["KIND_PYTHON", "Controller", "is_controller"]
+from piezodob.layout import Layout
+
+__all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "Controller", "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1
+
+#: The oracle of the piezo loop: true position, velocity and external force at ``t_k``
+#: (general plants: ``[state, d(t_k)]``, see the module docstring).
+PIEZO_ORACLE = Layout("piezo_oracle", ["x", "xdot", "f_ext"])
 
 
 @runtime_checkable

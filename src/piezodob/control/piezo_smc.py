@@ -62,6 +62,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
+from piezodob.control.base import PIEZO_ORACLE
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
@@ -151,6 +152,7 @@ SIG_DHAT = SMC_SIGNALS.index("d_hat")
 SIG_UF = SMC_SIGNALS.index("u_force")
 SIG_VHAT = SMC_SIGNALS.index("v_hat")
 SIG_FAULT = SMC_SIGNALS.index("fault")
+_ORACLE_XDOT = PIEZO_ORACLE.index("xdot")
 
 
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
@@ -177,12 +179,12 @@ def piezo_smc_step(
         if bad_before >= p[P_GUARD + G_TIMEOUT_TICKS]:
             s[S_VEL + VS_STARTED] = 0.0  # after a timeout: re-acquire the velocity
         if vel_kind == VEL_ORACLE:
-            v_hat = oracle[1]
+            v_hat = oracle[_ORACLE_XDOT]
         else:
             v_hat = velocity_step(vel_kind, p, P_VEL, s, S_VEL, yk, u_prev)
     else:  # a bad sample: predict it, hold the velocity (module docstring)
         yk = s[S_GUARD + GS_LAST] + s[S_VEL + VS_V] * Ts * s[S_GUARD + GS_BAD]
-        v_hat = oracle[1] if vel_kind == VEL_ORACLE else velocity_hold(
+        v_hat = oracle[_ORACLE_XDOT] if vel_kind == VEL_ORACLE else velocity_hold(
             vel_kind, p, P_VEL, s, S_VEL, yk, u_prev)
     # reference previewed by tau (Taylor): compensates the hold's half-period delay
     tau = p[P_PREVIEW]

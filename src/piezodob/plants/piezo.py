@@ -56,6 +56,12 @@ from piezodob.plants.forces import force_eval
 __all__ = [
     "CREEP_MODE",
     "PIEZO_PARAMS",
+    "PIEZO_STATE",
+    "PS_CREEP",
+    "PS_V1",
+    "PS_V2",
+    "PS_X1",
+    "PS_X2",
     "PZ_C",
     "PZ_C2",
     "PZ_CREEP",
@@ -94,6 +100,14 @@ PZ_K2 = PIEZO_PARAMS.index("k2")
 PZ_NCREEP = PIEZO_PARAMS.index("n_creep")
 #: first slot of the creep modes in the plant array
 PZ_CREEP = PIEZO_PARAMS.size
+#: The continuous state's mechanical part (the creep lags ``z_k`` follow it).
+PIEZO_STATE = Layout("piezo_state", ["x1", "v1", "x2", "v2"])
+PS_X1 = PIEZO_STATE.index("x1")
+PS_V1 = PIEZO_STATE.index("v1")
+PS_X2 = PIEZO_STATE.index("x2")
+PS_V2 = PIEZO_STATE.index("v2")
+#: first creep lag in the continuous state
+PS_CREEP = PIEZO_STATE.size
 _CM = CREEP_MODE.size
 _CM_INV_TAU = CREEP_MODE.index("inv_tau")
 _CM_C = CREEP_MODE.index("c")
@@ -304,8 +318,8 @@ class PiezoActuator:
             )
         x_h = self._x_h_rest(v0, h0)
         s = np.zeros(self.n_state)
-        s[4:] = x_h
-        s[0] = s[2] = self.static_position(x_h, s)
+        s[PS_CREEP:] = x_h
+        s[PS_X1] = s[PS_X2] = self.static_position(x_h, s)
         return s, float(h0)
 
     def static_position(self, x_h: float, s: np.ndarray) -> float:
@@ -336,7 +350,7 @@ def static_position_at(x_h: float, s: np.ndarray, pp: np.ndarray) -> float:
     n = int(pp[PZ_NCREEP])
     for i in range(n):
         j = PZ_CREEP + _CM * i
-        x += pp[j + _CM_C] * (s[4 + i] - pp[j + _CM_W] * x_h)
+        x += pp[j + _CM_C] * (s[PS_CREEP + i] - pp[j + _CM_W] * x_h)
     return x
 
 
@@ -375,7 +389,7 @@ def static_positions(
         j = PZ_CREEP + _CM * i
         ci = pp[j + _CM_C]
         wx = pp[j + _CM_W] * x_h
-        dz = s[4 + i] - x_h
+        dz = s[PS_CREEP + i] - x_h
         for q in range(nq):
             out[q] += ci * (x_h + dz * e[i, q] - wx)
 
@@ -386,7 +400,7 @@ def creep_advance(x_h: float, s: np.ndarray, e: np.ndarray) -> None:
     n = e.shape[0]
     qe = e.shape[1] - 1
     for i in range(n):
-        s[4 + i] = x_h + (s[4 + i] - x_h) * e[i, qe]
+        s[PS_CREEP + i] = x_h + (s[PS_CREEP + i] - x_h) * e[i, qe]
 
 
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
@@ -437,8 +451,8 @@ def piezo_rhs(
         the creep lags are solved exactly, not integrated).
     """
     d0, d1, d2, d3, f_ext = piezo_mech(
-        t, s[0], s[1], s[2], s[3], x_s, pp[PZ_M], pp[PZ_C], pp[PZ_K], pp[PZ_HAS2] > 0.0,
-        pp[PZ_M2], pp[PZ_C2], pp[PZ_K2], ftab,
+        t, s[PS_X1], s[PS_V1], s[PS_X2], s[PS_V2], x_s, pp[PZ_M], pp[PZ_C], pp[PZ_K],
+        pp[PZ_HAS2] > 0.0, pp[PZ_M2], pp[PZ_C2], pp[PZ_K2], ftab,
     )
     out[0] = d0
     out[1] = d1
@@ -459,10 +473,10 @@ def rk4_period(t, dt, n_sub, s, xs, pp, ftab):
     m2 = pp[PZ_M2]
     c2 = pp[PZ_C2]
     k2 = pp[PZ_K2]
-    x1 = s[0]
-    v1 = s[1]
-    x2 = s[2]
-    v2 = s[3]
+    x1 = s[PS_X1]
+    v1 = s[PS_V1]
+    x2 = s[PS_X2]
+    v2 = s[PS_V2]
     hh = 0.5 * dt
     h6 = dt / 6.0
     for j in range(n_sub):  # without a second mode x2, v2 have zero derivative
@@ -483,7 +497,7 @@ def rk4_period(t, dt, n_sub, s, xs, pp, ftab):
         if has2:
             x2 = x2 + h6 * (c1 + 2.0 * c2_ + 2.0 * c3 + c4)
             v2 = v2 + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
-    s[0] = x1
-    s[1] = v1
-    s[2] = x2
-    s[3] = v2
+    s[PS_X1] = x1
+    s[PS_V1] = v1
+    s[PS_X2] = x2
+    s[PS_V2] = v2

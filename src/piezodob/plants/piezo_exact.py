@@ -143,6 +143,11 @@ from piezodob.discrete import zoh_poly
 from piezodob.errors import ParameterError
 from piezodob.plants.piezo import (
     CREEP_MODE,
+    PS_CREEP,
+    PS_V1,
+    PS_V2,
+    PS_X1,
+    PS_X2,
     PZ_C,
     PZ_C2,
     PZ_CREEP,
@@ -274,16 +279,16 @@ def advance_exact(
     n = e.shape[0]
     b = M.shape[0] + n
     if M.shape[0] == 4:
-        x1 = s[0]
-        v1 = s[1]
-        x2 = s[2]
-        v2 = s[3]
+        x1 = s[PS_X1]
+        v1 = s[PS_V1]
+        x2 = s[PS_X2]
+        v2 = s[PS_V2]
         r0 = M[0, 0] * x1 + M[0, 1] * v1 + M[0, 2] * x2 + M[0, 3] * v2
         r1 = M[1, 0] * x1 + M[1, 1] * v1 + M[1, 2] * x2 + M[1, 3] * v2
         r2 = M[2, 0] * x1 + M[2, 1] * v1 + M[2, 2] * x2 + M[2, 3] * v2
         r3 = M[3, 0] * x1 + M[3, 1] * v1 + M[3, 2] * x2 + M[3, 3] * v2
         for i in range(n):
-            zi = s[4 + i]
+            zi = s[PS_CREEP + i]
             r0 += M[0, 4 + i] * zi
             r1 += M[1, 4 + i] * zi
             r2 += M[2, 4 + i] * zi
@@ -292,25 +297,25 @@ def advance_exact(
         r1 += M[1, b] * x_h + M[1, b + 1] * f0 + M[1, b + 2] * f1 + M[1, b + 3] * f2
         r2 += M[2, b] * x_h + M[2, b + 1] * f0 + M[2, b + 2] * f1 + M[2, b + 3] * f2
         r3 += M[3, b] * x_h + M[3, b + 1] * f0 + M[3, b + 2] * f1 + M[3, b + 3] * f2
-        s[0] = r0
-        s[1] = r1
-        s[2] = r2
-        s[3] = r3
+        s[PS_X1] = r0
+        s[PS_V1] = r1
+        s[PS_X2] = r2
+        s[PS_V2] = r3
     else:
-        x1 = s[0]
-        v1 = s[1]
+        x1 = s[PS_X1]
+        v1 = s[PS_V1]
         r0 = M[0, 0] * x1 + M[0, 1] * v1
         r1 = M[1, 0] * x1 + M[1, 1] * v1
         for i in range(n):
-            zi = s[4 + i]
+            zi = s[PS_CREEP + i]
             r0 += M[0, 2 + i] * zi
             r1 += M[1, 2 + i] * zi
         r0 += M[0, b] * x_h + M[0, b + 1] * f0 + M[0, b + 2] * f1 + M[0, b + 3] * f2
         r1 += M[1, b] * x_h + M[1, b + 1] * f0 + M[1, b + 2] * f1 + M[1, b + 3] * f2
-        s[0] = r0
-        s[1] = r1
+        s[PS_X1] = r0
+        s[PS_V1] = r1
     for i in range(n):
-        s[4 + i] = x_h + (s[4 + i] - x_h) * e[i]
+        s[PS_CREEP + i] = x_h + (s[PS_CREEP + i] - x_h) * e[i]
 
 
 @numba.njit(cache=True, _nrt=False)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezodob._validation import check_int, check_positive
-from piezodob.control.base import Controller, is_controller
+from piezodob.control.base import PIEZO_ORACLE, Controller, is_controller
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.plants.forces import Force, NoForce
 from piezodob.plants.piezo import PiezoActuator
@@ -249,7 +249,8 @@ def simulate_batch(
         _apart(_stack("hysteresis memory", [p.truth_state(v0, h) for p, (_, h) in
                                             zip(plist, rest, strict=True)])),
         _apart(np.tile(_piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0), (K, 1))),
-        _apart(np.zeros((K, 2))), _apart(np.full((K, 3), np.nan)), _apart(np.zeros((K, 1))),
+        _apart(np.zeros((K, 2))), _apart(np.full((K, PIEZO_ORACLE.size), np.nan)),
+        _apart(np.zeros((K, 1))),
         _apart(np.zeros((K, n_sig))), _apart(np.zeros((K, 2 * n_sub + 1))), np.zeros((0, 0)),
         np.full(len(_piezo.CHANNELS.names()) + n_sig, -1, dtype=np.int64), win,
         _apart(np.zeros((K, win.shape[0], _piezo.WINDOW_METRICS.size))))

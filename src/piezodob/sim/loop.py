@@ -83,7 +83,7 @@ import numpy as np
 
 import piezodob
 from piezodob._validation import check_finite, check_int, check_positive
-from piezodob.control.base import KIND_PYTHON, Controller, is_controller
+from piezodob.control.base import KIND_PYTHON, PIEZO_ORACLE, Controller, is_controller
 from piezodob.control.compiled import COMPILED_KINDS
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.plants.forces import Force, NoForce
@@ -413,7 +413,7 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     n_sig = len(controller.signal_names)
     r = _piezo.PiezoRun(
         s, plant.truth_state(v0, h), _piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0),
-        np.zeros(2), np.full(3, np.nan), np.empty(1), np.zeros(n_sig),
+        np.zeros(2), np.full(PIEZO_ORACLE.size, np.nan), np.empty(1), np.zeros(n_sig),
         np.empty(2 * n_sub + 1), np.zeros((n_rows, len(kept))), chan, win,
         np.zeros((win.shape[0], _piezo.WINDOW_METRICS.size)))
     cstate = controller.initial_state()

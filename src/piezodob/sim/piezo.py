@@ -37,10 +37,15 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from piezodob.control.base import PIEZO_ORACLE
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.layout import Layout
 from piezodob.plants.forces import FORCE_CONTACT, force_eval
 from piezodob.plants.piezo import (
+    PS_V1,
+    PS_V2,
+    PS_X1,
+    PS_X2,
     PZ_C2,
     PZ_HAS2,
     PZ_K,
@@ -115,6 +120,9 @@ _M_N = WINDOW_METRICS.index("count")
 _M_DV2 = WINDOW_METRICS.index("sum_dv2")
 _M_SAT = WINDOW_METRICS.index("n_sat")
 _STUCK_CODE = FAULT_CODES["stuck"]
+_O_X = PIEZO_ORACLE.index("x")
+_O_XD = PIEZO_ORACLE.index("xdot")
+_O_F = PIEZO_ORACLE.index("f_ext")
 
 
 class PiezoBench(NamedTuple):
@@ -226,23 +234,23 @@ def tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle
     loop, like every hot kernel, is compiled without reference counting
     (``_nrt=False``), so the inlined arguments cost nothing.
     """
-    x1 = s[0]
-    if not (math.isfinite(x1) and math.isfinite(s[1])):
+    x1 = s[PS_X1]
+    if not (math.isfinite(x1) and math.isfinite(s[PS_V1])):
         return False
     t = k * lp[_TS]
     code = fcode[k]
     if code == _STUCK_CODE and (k == 0 or fcode[k - 1] != _STUCK_CODE):
         ls[_STUCK] = y[0]
     apply_fault(code, fvalue[k], x1 + noise[k], y, ls[_STUCK], sensor_p)
-    f = force_eval(ftab, t, x1, s[1])
+    f = force_eval(ftab, t, x1, s[PS_V1])
     ls[_FTICK] = f
     if pp[PZ_HAS2] > 0.0:
-        f += mode2_force(pp[PZ_K2], pp[PZ_C2], x1, s[1], s[2], s[3])
+        f += mode2_force(pp[PZ_K2], pp[PZ_C2], x1, s[PS_V1], s[PS_X2], s[PS_V2])
     ls[_FEXT] = f
     if lp[_ORACLE] > 0.0:
-        oracle[0] = x1
-        oracle[1] = s[1]
-        oracle[2] = f
+        oracle[_O_X] = x1
+        oracle[_O_XD] = s[PS_V1]
+        oracle[_O_F] = f
     return True
 
 
@@ -264,8 +272,8 @@ def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_o
     else:
         v_app = v_cmd
     v_prev = ls[_VPREV]
-    x1 = s[0]
-    xd1 = s[1]
+    x1 = s[PS_X1]
+    xd1 = s[PS_V1]
     # --- t_k^+: the held voltage jumps; the hysteresis follows it exactly
     x_h = truth_advance(hv, v_prev, v_app, bwp, tq)
     # --- (t_k, t_{k+1}): the plant over the period with the voltage held
