@@ -41,7 +41,8 @@ import numpy as np
 
 from piezodob.layout import Layout
 
-__all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "Controller", "is_controller"]
+__all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_VALID", "Y_VALUE", "Controller",
+           "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1
@@ -49,6 +50,11 @@ KIND_PYTHON = -1
 #: The oracle of the piezo loop: true position, velocity and external force at ``t_k``
 #: (general plants: ``[state, d(t_k)]``, see the module docstring).
 PIEZO_ORACLE = Layout("piezo_oracle", ["x", "xdot", "f_ext"])
+#: What the piezo sensor delivers each tick: the sample and its data-valid flag (0 on a
+#: dropout).  A controller also accepts a bare ``[value]`` (valid).
+PIEZO_SAMPLE = Layout("piezo_sample", ["value", "valid"])
+Y_VALUE = PIEZO_SAMPLE.index("value")
+Y_VALID = PIEZO_SAMPLE.index("valid")
 
 
 @runtime_checkable

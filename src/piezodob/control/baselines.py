@@ -38,7 +38,7 @@ voltage, which gives ``x_app = H(v)``.  So the hysteresis memory only ever sees 
 the amplifier can produce, and the integrator / observer can be told what was really
 applied.  ``u_out[0]`` is the clamped voltage.
 
-Measurement faults: a NaN sample or a dropout (``y[1] == 0``) is not used: the PID
+Measurement faults: a NaN sample or a dropout (``y[Y_VALID] == 0``) is not used: the PID
 holds its last error and freezes its integrator and derivative; the ESO runs on its
 prediction.  (The sliding-mode controllers have the full supervision of
 :mod:`piezodob.control.guard`.)
@@ -56,6 +56,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
+from piezodob.control.base import Y_VALID, Y_VALUE
 from piezodob.control.compensator import COMPENSATOR, compensate, compensator_block
 from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -166,7 +167,7 @@ def pid_ff_step(
     tau = p[PID_TAU]
     Ts = p[PID_TS]
     xd = ref[0, 0]
-    bad = not math.isfinite(y[0]) or (y.shape[0] > 1 and y[1] == 0.0)
+    bad = not math.isfinite(y[Y_VALUE]) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
     if bad and s[PID_S_STARTED] != 0.0:
         # a NaN sample or a dropout: hold the last error, freeze I and D (no NaN out)
         x_cmd = xd + kp * s[PID_S_EPREV] + ki * s[PID_S_I] + s[PID_S_D]
@@ -178,7 +179,7 @@ def pid_ff_step(
         sig[_PS_I] = s[PID_S_I]
         sig[_PS_D] = s[PID_S_D]
         return
-    e = xd - y[0] if not bad else 0.0
+    e = xd - y[Y_VALUE] if not bad else 0.0
     if s[PID_S_STARTED] == 0.0:  # no derivative kick on the first sample
         s[PID_S_EPREV] = e
         s[PID_S_STARTED] = 1.0
@@ -480,8 +481,8 @@ def adrc_ff_step(
     m = p[ADRC_M]
     c = p[ADRC_C]
     kk = p[ADRC_K]
-    yk = y[0]
-    bad = not math.isfinite(yk) or (y.shape[0] > 1 and y[1] == 0.0)
+    yk = y[Y_VALUE]
+    bad = not math.isfinite(yk) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
     if bad and s[ADRC_S_STARTED] == 0.0:
         yk = 0.0  # no valid first sample: start from rest at 0
     if s[ADRC_S_STARTED] == 0.0:

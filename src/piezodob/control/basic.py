@@ -15,6 +15,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
+from piezodob.control.base import Y_VALID, Y_VALUE
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
@@ -189,10 +190,10 @@ def inverse_feedforward_step(
 ) -> None:
     """``v = H^-1(r + kp e + ki Ts sum e)``; ``s = [sum Ts e, inverse play states]``.
 
-    A NaN sample or a dropout (``y[1] == 0``) counts as zero error (the integral holds).
+    A NaN sample or a dropout (``y[Y_VALID] == 0``) counts as zero error (the integral holds).
     """
-    bad = not math.isfinite(y[0]) or (y.shape[0] > 1 and y[1] == 0.0)
-    e = 0.0 if bad else ref[0, 0] - y[0]
+    bad = not math.isfinite(y[Y_VALUE]) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
+    e = 0.0 if bad else ref[0, 0] - y[Y_VALUE]
     s[_IF_I] += p[_IF_TS] * e
     x_cmd = ref[0, 0] + p[_IF_KP] * e + p[_IF_KI] * s[_IF_I]
     u_out[0] = packed_chain_step_at(x_cmd, s, _IF_S_HEAD, p, _IF_P_HEAD)

@@ -62,7 +62,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
-from piezodob.control.base import PIEZO_ORACLE
+from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
@@ -169,13 +169,13 @@ def piezo_smc_step(
     L = p[P_L]
     Ts = p[P_TS]
     vel_kind = int(p[P_VEL_KIND])
-    valid = y[1] if y.shape[0] > 1 else 1.0
+    valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
     bad_before = s[S_GUARD + GS_BAD]
-    code = guard_sample(p, P_GUARD, s, S_GUARD, y[0], valid, ref[1, 0], Ts)
+    code = guard_sample(p, P_GUARD, s, S_GUARD, y[Y_VALUE], valid, ref[1, 0], Ts)
     ok = code == 0
     u_prev = s[S_UEFF] - s[S_DHAT]
     if ok:
-        yk = y[0]
+        yk = y[Y_VALUE]
         if bad_before >= p[P_GUARD + G_TIMEOUT_TICKS]:
             s[S_VEL + VS_STARTED] = 0.0  # after a timeout: re-acquire the velocity
         if vel_kind == VEL_ORACLE:

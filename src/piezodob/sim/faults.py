@@ -30,6 +30,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_nonnegative
+from piezodob.control.base import Y_VALID, Y_VALUE
 from piezodob.control.guard import FAULT_NAMES
 from piezodob.errors import ParameterError
 from piezodob.sim.components import quantize
@@ -109,13 +110,13 @@ def apply_fault(code: int, value: float, x_noisy: float, y: np.ndarray, stuck_va
     """
     x = quantize(x_noisy + value if code == _SPIKE else x_noisy, sensor_p)
     if code == _NAN:
-        y[0] = math.nan
-        y[1] = 1.0
+        y[Y_VALUE] = math.nan
+        y[Y_VALID] = 1.0
     elif code == _DROPOUT:
-        y[1] = 0.0  # y[0] keeps the previous value
+        y[Y_VALID] = 0.0  # y[Y_VALUE] keeps the previous value
     elif code == _STUCK:
-        y[0] = stuck_value
-        y[1] = 1.0
+        y[Y_VALUE] = stuck_value
+        y[Y_VALID] = 1.0
     else:
-        y[0] = x
-        y[1] = 1.0
+        y[Y_VALUE] = x
+        y[Y_VALID] = 1.0

@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from piezodob.control.base import PIEZO_ORACLE
+from piezodob.control.base import PIEZO_ORACLE, Y_VALUE
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.layout import Layout
 from piezodob.plants.forces import FORCE_CONTACT, force_eval
@@ -240,7 +240,7 @@ def tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle
     t = k * lp[_TS]
     code = fcode[k]
     if code == _STUCK_CODE and (k == 0 or fcode[k - 1] != _STUCK_CODE):
-        ls[_STUCK] = y[0]
+        ls[_STUCK] = y[Y_VALUE]
     apply_fault(code, fvalue[k], x1 + noise[k], y, ls[_STUCK], sensor_p)
     f = force_eval(ftab, t, x1, s[PS_V1])
     ls[_FTICK] = f
@@ -300,7 +300,7 @@ def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_o
         if ch[_CH_XD] >= 0:
             rec[row, ch[_CH_XD]] = xd1
         if ch[_CH_Y] >= 0:
-            rec[row, ch[_CH_Y]] = y[0]
+            rec[row, ch[_CH_Y]] = y[Y_VALUE]
         if ch[_CH_U] >= 0:
             rec[row, ch[_CH_U]] = u
         if ch[_CH_V] >= 0:
