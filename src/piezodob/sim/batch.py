@@ -107,7 +107,7 @@ _WHAT = {"lp": "loop settings", "pp": "plant parameter", "bwp": "Bouc–Wen para
 
 
 def _per_run(name: str, value: object, K: int) -> list:
-    if isinstance(value, list | tuple):
+    if isinstance(value, Sequence) and not isinstance(value, str):
         if len(value) != K:
             raise ParameterError(f"{name} has {len(value)} entries; there are {K} runs")
         return list(value)
