@@ -16,9 +16,7 @@ rk4_period_ns, rk4_period_sine_ns
     One period of the previous integrator, ``n_sub = 10`` RK4 sub-steps
     (``static_positions``, the RK4 kernel, ``creep_advance``, as in the compiled loop),
     without a force (empty table) and with the same sine; loop of ``n_rk4`` periods.
-    The kernel is ``piezodob.sim.fast._period_piezo`` or, where it has moved,
-    ``piezodob.plants.piezo.rk4_period`` (named in ``rk4_kernel``); the keys are left
-    out if neither exists.
+    The kernel is ``piezodob.plants.piezo.rk4_period`` (named in ``rk4_kernel``).
 speedup, speedup_sine
     ``rk4_period_ns / advance_exact_ns`` and the same with the sine force.
 compile_seconds
@@ -66,43 +64,16 @@ def _loop_exact_force(M, e, s, ftab, n):
     return s[0]
 
 
-def _rk4_loop() -> tuple[Callable | None, str | None]:
-    """The previous integrator's per-period work as a compiled loop, and the kernel it
-    uses: ``piezodob.sim.fast._period_piezo`` or, where it has moved,
-    ``piezodob.plants.piezo.rk4_period``; ``(None, None)`` if neither exists."""
-    try:
-        from piezodob.plants.piezo import (
-            creep_advance,
-            creep_decay_table,
-            static_positions,
-        )
-    except ImportError:
-        return None, None
-    try:
-        from piezodob.sim.fast import _period_piezo  # type: ignore[import-not-found]
-    except ImportError:
-        _period_piezo = None
-    if _period_piezo is not None:
-        from piezodob.plants.piezo import PZ_C, PZ_C2, PZ_HAS2, PZ_K, PZ_K2, PZ_M, PZ_M2
-
-        @numba.njit(error_model="numpy")
-        def loop_old(pp, s, ftab, n):
-            dt = TS / N_SUB
-            e = creep_decay_table(pp, dt, N_SUB)
-            xs = np.empty(2 * N_SUB + 1)
-            has2 = pp[PZ_HAS2] > 0.0
-            for i in range(n):
-                static_positions(100e-6, s, pp, e, xs)
-                _period_piezo(i * TS, dt, N_SUB, s, xs, pp[PZ_M], pp[PZ_C], pp[PZ_K], has2,
-                              pp[PZ_M2], pp[PZ_C2], pp[PZ_K2], ftab)
-                creep_advance(100e-6, s, e)
-            return s[0]
-
-        return loop_old, "piezodob.sim.fast._period_piezo"
-    try:
-        from piezodob.plants.piezo import rk4_period
-    except ImportError:
-        return None, None
+def _rk4_loop() -> tuple[Callable, str]:
+    """The RK4 integrator's per-period work (``piezodob.plants.piezo.rk4_period``, the
+    engine's path for state-dependent forces and its only scheme before the exact
+    one) as a compiled loop, and the kernel's name."""
+    from piezodob.plants.piezo import (
+        creep_advance,
+        creep_decay_table,
+        rk4_period,
+        static_positions,
+    )
 
     @numba.njit(error_model="numpy")
     def loop(pp, s, ftab, n):
@@ -155,8 +126,6 @@ def main() -> None:
         s = np.zeros(plant.n_state)
         t = median_time(lambda: _loop_exact_force(M, e, s, sine, n_exact), repeats)  # noqa: B023
         res["exact_period_sine_ns"][name] = t / n_exact * 1e9
-        if rk4 is None:
-            continue
         for key, tab in (("rk4_period_ns", zero), ("rk4_period_sine_ns", sine)):
             s = np.zeros(plant.n_state)
             t = median_time(lambda: rk4(pp, s, tab, n_rk4), repeats)  # noqa: B023
@@ -164,10 +133,9 @@ def main() -> None:
         res["speedup"][name] = res["rk4_period_ns"][name] / res["advance_exact_ns"][name]
         res["speedup_sine"][name] = (res["rk4_period_sine_ns"][name]
                                      / res["exact_period_sine_ns"][name])
-    if rk4 is not None:
-        out["n_rk4"] = n_rk4
-        out["n_sub"] = N_SUB
-        out["rk4_kernel"] = rk4_kernel
+    out["n_rk4"] = n_rk4
+    out["n_sub"] = N_SUB
+    out["rk4_kernel"] = rk4_kernel
     out.update({k: v for k, v in res.items() if v})
     print(json.dumps(out, indent=2))
 

@@ -35,7 +35,7 @@ Python ``f``/``b`` call, so a compiled loop gets the same numbers.
 Compiled loop
 -------------
 :attr:`ControlAffinePlant.kind` is the code under which the compiled simulation loop
-(:mod:`piezodob.sim.fast_affine`) calls a built-in kernel: ``AFFINE_KIND_TWO_LINK``
+(:mod:`piezodob.sim.affine`) calls a built-in kernel: ``AFFINE_KIND_TWO_LINK``
 (:func:`two_link_fb`), ``AFFINE_KIND_XY_STAGE`` (:func:`xy_stage_fb`), and
 ``AFFINE_KIND_PYTHON`` (``-1``) for every other plant (a Python ``f``/``b`` or a
 kernel of one's own), which then runs on the Python path.
