@@ -1,5 +1,7 @@
-"""Simulation layer: the sampled-data loop (ZOH, sub-stepped plant, sensor and
-DAC models), its compiled fast path, and :class:`SimulationResult`."""
+"""Simulation layer: the sampled-data loop (:func:`simulate`: ZOH, the plant advanced
+exactly or sub-stepped, sensor and DAC models, faults), each tick written once for the
+compiled loops and the Python path (:mod:`piezodob.sim.piezo`, :mod:`piezodob.sim.affine`),
+batch runs with in-kernel metrics (:func:`simulate_batch`), and :class:`SimulationResult`."""
 
 from piezodob.sim.batch import BatchResult, simulate_batch
 from piezodob.sim.components import DAC, Sensor

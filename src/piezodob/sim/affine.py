@@ -1,6 +1,6 @@
 """The control-affine family of the sampled-data loop (general plants, eq. 3).
 
-Semantics in :mod:`piezodob.sim.simulate`.  A tick is two compiled functions around the
+Semantics in :mod:`piezodob.sim.loop`.  A tick is two compiled functions around the
 controller: :func:`tick_sense` (divergence check, sampling of every coordinate, the
 oracle) and :func:`tick_apply` (DAC and delay, recording, ``n_sub`` RK4 steps of a
 built-in plant kernel).  The compiled loop (one per controller kind) and

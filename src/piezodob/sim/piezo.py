@@ -1,6 +1,7 @@
 """The piezo family of the sampled-data loop: each tick written once.
 
-One tick (semantics in :mod:`piezodob.sim.simulate`) is three compiled functions:
+One tick (semantics in :mod:`piezodob.sim.loop`) is two compiled functions around the
+controller:
 
 :func:`tick_sense`
     divergence check, sampling (noise, faults, ADC) and the external force at ``t_k``;
