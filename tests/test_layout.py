@@ -66,3 +66,9 @@ def test_controller_blocks_are_declared_once() -> None:
     assert PID_PARAMS.field("cb")[1].sub is COMPENSATOR
     assert ADRC_PARAMS.slice("Phi").stop - ADRC_PARAMS.slice("Phi").start == 9
     assert SMC_SIGNALS.names() == ("S", "d_hat", "u_force", "v_hat", "fault")
+
+
+def test_indices_are_index_of_each_path() -> None:
+    lay = Layout("l", ["a", ("v", 2), ("sub", Layout("s", ["x", "y"]))])
+    assert lay.indices("a", "v", "sub.y") == (0, 1, 4)
+    assert lay.indices() == ()

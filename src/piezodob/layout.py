@@ -138,6 +138,10 @@ class Layout:
         """Slot of a one-slot field (or the first slot of a block)."""
         return self.field(path)[0]
 
+    def indices(self, *paths: str) -> tuple[int, ...]:
+        """:meth:`index` of each path, for ``A, B = LAYOUT.indices("a", "b")``."""
+        return tuple(self.index(p) for p in paths)
+
     def slice(self, path: str) -> slice:
         """Slots of a field or sub-block."""
         off, f = self.field(path)

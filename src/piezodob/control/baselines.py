@@ -137,19 +137,14 @@ PID_PARAMS = Layout("pid_ff_params", ["kp", "ki", "kd", "tau_d", "Ts", "anti_win
 PID_STATE = Layout("pid_ff_state", ["integral", "derivative", "e_prev", "started"])
 PID_SIGNALS = Layout("pid_ff_signals", ["error", "x_cmd", "x_applied", "integral",
                                         "derivative"])
-PID_KP = PID_PARAMS.index("kp")
-PID_KI = PID_PARAMS.index("ki")
-PID_KD = PID_PARAMS.index("kd")
-PID_TAU = PID_PARAMS.index("tau_d")
-PID_TS = PID_PARAMS.index("Ts")
-PID_AW = PID_PARAMS.index("anti_windup")
-_PID_CB = PID_PARAMS.index("cb")
+(PID_KP, PID_KI, PID_KD, PID_TAU, PID_TS, PID_AW, _PID_CB) = PID_PARAMS.indices(
+    "kp", "ki", "kd", "tau_d", "Ts", "anti_windup", "cb"
+)
 #: length of the PID parameter head (the packed chains follow)
 PID_PARAMS_HEAD = PID_PARAMS.size
-PID_S_I = PID_STATE.index("integral")
-PID_S_D = PID_STATE.index("derivative")
-PID_S_EPREV = PID_STATE.index("e_prev")
-PID_S_STARTED = PID_STATE.index("started")
+(PID_S_I, PID_S_D, PID_S_EPREV, PID_S_STARTED) = PID_STATE.indices(
+    "integral", "derivative", "e_prev", "started"
+)
 #: index of the first forward play state in the PID state vector
 PID_STATE_HEAD = PID_STATE.size
 _PS_E, _PS_XCMD, _PS_XAPP, _PS_I, _PS_D = (PID_SIGNALS.index(n) for n in PID_SIGNALS.names())
@@ -449,23 +444,15 @@ ADRC_PARAMS = Layout("adrc_ff_params", [
 ADRC_STATE = Layout("adrc_ff_state", ["x_hat", "v_hat", "f_hat", "u_prev", "started"])
 ADRC_SIGNALS = Layout("adrc_ff_signals", ["error", "x_cmd", "x_applied", "x_hat", "v_hat",
                                           "f_hat", "d_hat"])
-ADRC_AW = ADRC_PARAMS.index("anti_windup")
-ADRC_M = ADRC_PARAMS.index("m")
-ADRC_C = ADRC_PARAMS.index("c")
-ADRC_K = ADRC_PARAMS.index("k")
-ADRC_KX = ADRC_PARAMS.index("K_x")
-ADRC_KV = ADRC_PARAMS.index("K_v")
-_ADRC_CB = ADRC_PARAMS.index("cb")
-ADRC_PHI = ADRC_PARAMS.index("Phi")
-ADRC_GAMMA = ADRC_PARAMS.index("Gamma")
-ADRC_L = ADRC_PARAMS.index("L")
+(ADRC_AW, ADRC_M, ADRC_C, ADRC_K, ADRC_KX, ADRC_KV, _ADRC_CB, ADRC_PHI, ADRC_GAMMA,
+ ADRC_L) = ADRC_PARAMS.indices(
+    "anti_windup", "m", "c", "k", "K_x", "K_v", "cb", "Phi", "Gamma", "L"
+)
 #: length of the ADRC parameter head (the packed chains follow)
 ADRC_PARAMS_HEAD = ADRC_PARAMS.size
-ADRC_S_X = ADRC_STATE.index("x_hat")
-ADRC_S_V = ADRC_STATE.index("v_hat")
-ADRC_S_F = ADRC_STATE.index("f_hat")
-ADRC_S_U = ADRC_STATE.index("u_prev")
-ADRC_S_STARTED = ADRC_STATE.index("started")
+(ADRC_S_X, ADRC_S_V, ADRC_S_F, ADRC_S_U, ADRC_S_STARTED) = ADRC_STATE.indices(
+    "x_hat", "v_hat", "f_hat", "u_prev", "started"
+)
 #: index of the first forward play state in the ADRC state vector
 ADRC_STATE_HEAD = ADRC_STATE.size
 _AS_E, _AS_XCMD, _AS_XAPP, _AS_XH, _AS_VH, _AS_FH, _AS_DH = (

@@ -173,9 +173,9 @@ IFF_PARAMS = Layout("inverse_feedforward_params", ["kp", "ki", "Ts"])
 #: Its state head (the inverse play states follow it).
 IFF_STATE = Layout("inverse_feedforward_state", ["integral"])
 IFF_SIGNALS = Layout("inverse_feedforward_signals", ["error", "x_cmd"])
-_IF_KP = IFF_PARAMS.index("kp")
-_IF_KI = IFF_PARAMS.index("ki")
-_IF_TS = IFF_PARAMS.index("Ts")
+(_IF_KP, _IF_KI, _IF_TS) = IFF_PARAMS.indices(
+    "kp", "ki", "Ts"
+)
 _IF_I = IFF_STATE.index("integral")
 _IF_SE = IFF_SIGNALS.index("error")
 _IF_SX = IFF_SIGNALS.index("x_cmd")

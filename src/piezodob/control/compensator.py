@@ -36,13 +36,9 @@ __all__ = [
 #: is ``[forward play states (n_ops), scratch for the inverse play states (n_ops)]``.
 COMPENSATOR = Layout("compensator", ["v_min", "v_max", "n_ops", "shift", "i_fwd", "i_inv",
                                      "i_w"])
-CB_VMIN = COMPENSATOR.index("v_min")
-CB_VMAX = COMPENSATOR.index("v_max")
-_N = COMPENSATOR.index("n_ops")
-_SHIFT = COMPENSATOR.index("shift")
-_FWD = COMPENSATOR.index("i_fwd")
-_INV = COMPENSATOR.index("i_inv")
-_W = COMPENSATOR.index("i_w")
+(CB_VMIN, CB_VMAX, _N, _SHIFT, _FWD, _INV, _W) = COMPENSATOR.indices(
+    "v_min", "v_max", "n_ops", "shift", "i_fwd", "i_inv", "i_w"
+)
 
 
 @numba.njit(cache=True, _nrt=False, inline="always")

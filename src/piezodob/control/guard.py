@@ -60,25 +60,15 @@ GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_t
 #: voltage and whether there is one, the valid sample before the last (re-spaced).
 GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel", "bad",
                                      "v_prev", "have_v", "last2"])
-G_ON = GUARD_PARAMS.index("on")
-G_LO = GUARD_PARAMS.index("y_min")
-G_HI = GUARD_PARAMS.index("y_max")
-G_SPIKE = GUARD_PARAMS.index("spike")
-G_STUCK_TICKS = GUARD_PARAMS.index("stuck_ticks")
-G_STUCK_TRAVEL = GUARD_PARAMS.index("stuck_travel")
-G_TIMEOUT_TICKS = GUARD_PARAMS.index("timeout_ticks")
-G_V_SAFE = GUARD_PARAMS.index("v_safe")
-G_RAMP = GUARD_PARAMS.index("ramp")
-G_SLEW = GUARD_PARAMS.index("slew")
-GS_LAST = GUARD_STATE.index("last")
-GS_HAVE = GUARD_STATE.index("have")
-GS_SEEN = GUARD_STATE.index("seen")
-GS_REPEAT = GUARD_STATE.index("repeat")
-GS_TRAVEL = GUARD_STATE.index("travel")
-GS_BAD = GUARD_STATE.index("bad")
-GS_VPREV = GUARD_STATE.index("v_prev")
-GS_HAVE_V = GUARD_STATE.index("have_v")
-GS_LAST2 = GUARD_STATE.index("last2")
+(G_ON, G_LO, G_HI, G_SPIKE, G_STUCK_TICKS, G_STUCK_TRAVEL, G_TIMEOUT_TICKS, G_V_SAFE, G_RAMP,
+ G_SLEW) = GUARD_PARAMS.indices(
+    "on", "y_min", "y_max", "spike", "stuck_ticks", "stuck_travel", "timeout_ticks", "v_safe",
+    "ramp", "slew"
+)
+(GS_LAST, GS_HAVE, GS_SEEN, GS_REPEAT, GS_TRAVEL, GS_BAD, GS_VPREV, GS_HAVE_V,
+ GS_LAST2) = GUARD_STATE.indices(
+    "last", "have", "seen", "repeat", "travel", "bad", "v_prev", "have_v", "last2"
+)
 _REACQUIRE = 5
 
 

@@ -120,38 +120,18 @@ SMC_STATE = Layout("piezo_smc_state", ["z", "u_eff", "d_hat", "active",
 #: Recorded signals.
 SMC_SIGNALS = Layout("piezo_smc_signals", ["S", "d_hat", "u_force", "v_hat", "fault"])
 
-P_MODE = SMC_PARAMS.index("mode")
-P_M = SMC_PARAMS.index("m")
-P_C = SMC_PARAMS.index("c")
-P_K = SMC_PARAMS.index("k")
-P_LAM = SMC_PARAMS.index("lam")
-P_ETA1 = SMC_PARAMS.index("eta1")
-P_ETA2 = SMC_PARAMS.index("eta2")
-P_PHI = SMC_PARAMS.index("phi")
-P_L = SMC_PARAMS.index("L")
-P_GAMMA = SMC_PARAMS.index("gamma")
-P_TS = SMC_PARAMS.index("Ts")
-P_K_ON = SMC_PARAMS.index("k_on")
-P_VEL_KIND = SMC_PARAMS.index("vel_kind")
-P_AW = SMC_PARAMS.index("anti_windup")
-P_PREVIEW = SMC_PARAMS.index("preview")
-P_VEL = SMC_PARAMS.index("velocity")
-P_GUARD = SMC_PARAMS.index("guard")
-P_CB = SMC_PARAMS.index("cb")
-P_VMIN = SMC_PARAMS.index("cb.v_min")
-P_VMAX = SMC_PARAMS.index("cb.v_max")
-S_Z = SMC_STATE.index("z")
-S_UEFF = SMC_STATE.index("u_eff")
-S_DHAT = SMC_STATE.index("d_hat")
-S_ACTIVE = SMC_STATE.index("active")
-S_VEL = SMC_STATE.index("velocity")
-S_GUARD = SMC_STATE.index("guard")
+(P_MODE, P_M, P_C, P_K, P_LAM, P_ETA1, P_ETA2, P_PHI, P_L, P_GAMMA, P_TS, P_K_ON, P_VEL_KIND,
+ P_AW, P_PREVIEW, P_VEL, P_GUARD, P_CB, P_VMIN, P_VMAX) = SMC_PARAMS.indices(
+    "mode", "m", "c", "k", "lam", "eta1", "eta2", "phi", "L", "gamma", "Ts", "k_on", "vel_kind",
+    "anti_windup", "preview", "velocity", "guard", "cb", "cb.v_min", "cb.v_max"
+)
+(S_Z, S_UEFF, S_DHAT, S_ACTIVE, S_VEL, S_GUARD) = SMC_STATE.indices(
+    "z", "u_eff", "d_hat", "active", "velocity", "guard"
+)
 S_ZF = SMC_STATE.size  # the compensator's forward plays, then its scratch
-SIG_S = SMC_SIGNALS.index("S")
-SIG_DHAT = SMC_SIGNALS.index("d_hat")
-SIG_UF = SMC_SIGNALS.index("u_force")
-SIG_VHAT = SMC_SIGNALS.index("v_hat")
-SIG_FAULT = SMC_SIGNALS.index("fault")
+(SIG_S, SIG_DHAT, SIG_UF, SIG_VHAT, SIG_FAULT) = SMC_SIGNALS.indices(
+    "S", "d_hat", "u_force", "v_hat", "fault"
+)
 _ORACLE_XDOT = PIEZO_ORACLE.index("xdot")
 
 

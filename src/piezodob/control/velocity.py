@@ -61,19 +61,17 @@ N_VEL_PARAMS = max(FILTERED_PARAMS.size, LEVANT_PARAMS.size, MODEL_PARAMS.size)
 #: initialisation flag.
 VEL_STATE = Layout("velocity_state", ["x", "v", "spare", "started"])
 N_VEL_STATE = VEL_STATE.size
-VS_X = VEL_STATE.index("x")
-VS_V = VEL_STATE.index("v")
-VS_SPARE = VEL_STATE.index("spare")
-VS_STARTED = VEL_STATE.index("started")
+(VS_X, VS_V, VS_SPARE, VS_STARTED) = VEL_STATE.indices(
+    "x", "v", "spare", "started"
+)
 _FA = FILTERED_PARAMS.index("a")
 _FTS = FILTERED_PARAMS.index("Ts")
-_LL = LEVANT_PARAMS.index("L")
-_L1 = LEVANT_PARAMS.index("lambda1")
-_L0 = LEVANT_PARAMS.index("lambda0")
-_LTS = LEVANT_PARAMS.index("Ts")
-_AD = MODEL_PARAMS.index("Ad")
-_BD = MODEL_PARAMS.index("Bd")
-_KO = MODEL_PARAMS.index("K")
+(_LL, _L1, _L0, _LTS) = LEVANT_PARAMS.indices(
+    "L", "lambda1", "lambda0", "Ts"
+)
+(_AD, _BD, _KO) = MODEL_PARAMS.indices(
+    "Ad", "Bd", "K"
+)
 
 
 @dataclass(frozen=True)

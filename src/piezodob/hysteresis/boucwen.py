@@ -138,20 +138,11 @@ __all__ = [
 BW_PARAMS = Layout("bouc_wen_params", ["d_p", "A", "beta", "gamma", "asymmetry",
                                        "saturation", "y_c", "R", "xi_lo", "xi_hi",
                                        "g_offset", "v_min", "v_max", "h_max"])
-BW_D_P = BW_PARAMS.index("d_p")
-BW_A = BW_PARAMS.index("A")
-BW_BETA = BW_PARAMS.index("beta")
-BW_GAMMA = BW_PARAMS.index("gamma")
-BW_ASYMMETRY = BW_PARAMS.index("asymmetry")
-BW_SATURATION = BW_PARAMS.index("saturation")
-BW_Y_C = BW_PARAMS.index("y_c")
-BW_R = BW_PARAMS.index("R")
-BW_XI_LO = BW_PARAMS.index("xi_lo")
-BW_XI_HI = BW_PARAMS.index("xi_hi")
-BW_G_OFFSET = BW_PARAMS.index("g_offset")
-BW_V_MIN = BW_PARAMS.index("v_min")
-BW_V_MAX = BW_PARAMS.index("v_max")
-BW_H_MAX = BW_PARAMS.index("h_max")
+(BW_D_P, BW_A, BW_BETA, BW_GAMMA, BW_ASYMMETRY, BW_SATURATION, BW_Y_C, BW_R, BW_XI_LO, BW_XI_HI,
+ BW_G_OFFSET, BW_V_MIN, BW_V_MAX, BW_H_MAX) = BW_PARAMS.indices(
+    "d_p", "A", "beta", "gamma", "asymmetry", "saturation", "y_c", "R", "xi_lo", "xi_hi",
+    "g_offset", "v_min", "v_max", "h_max"
+)
 BW_N_PARAMS = BW_PARAMS.size  #: length of the parameter array
 
 

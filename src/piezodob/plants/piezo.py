@@ -90,28 +90,22 @@ PIEZO_PARAMS = Layout("piezo_params", ["m", "c", "k", "has2", "m2", "c2", "k2", 
 #: One creep mode in the plant array (the same quantities as
 #: :class:`~piezodob.hysteresis.creep.CreepParams`, rearranged per mode for the kernels).
 CREEP_MODE = Layout("creep_mode", ["inv_tau", "c", "w"])
-PZ_M = PIEZO_PARAMS.index("m")
-PZ_C = PIEZO_PARAMS.index("c")
-PZ_K = PIEZO_PARAMS.index("k")
-PZ_HAS2 = PIEZO_PARAMS.index("has2")
-PZ_M2 = PIEZO_PARAMS.index("m2")
-PZ_C2 = PIEZO_PARAMS.index("c2")
-PZ_K2 = PIEZO_PARAMS.index("k2")
-PZ_NCREEP = PIEZO_PARAMS.index("n_creep")
+(PZ_M, PZ_C, PZ_K, PZ_HAS2, PZ_M2, PZ_C2, PZ_K2, PZ_NCREEP) = PIEZO_PARAMS.indices(
+    "m", "c", "k", "has2", "m2", "c2", "k2", "n_creep"
+)
 #: first slot of the creep modes in the plant array
 PZ_CREEP = PIEZO_PARAMS.size
 #: The continuous state's mechanical part (the creep lags ``z_k`` follow it).
 PIEZO_STATE = Layout("piezo_state", ["x1", "v1", "x2", "v2"])
-PS_X1 = PIEZO_STATE.index("x1")
-PS_V1 = PIEZO_STATE.index("v1")
-PS_X2 = PIEZO_STATE.index("x2")
-PS_V2 = PIEZO_STATE.index("v2")
+(PS_X1, PS_V1, PS_X2, PS_V2) = PIEZO_STATE.indices(
+    "x1", "v1", "x2", "v2"
+)
 #: first creep lag in the continuous state
 PS_CREEP = PIEZO_STATE.size
 _CM = CREEP_MODE.size
-_CM_INV_TAU = CREEP_MODE.index("inv_tau")
-_CM_C = CREEP_MODE.index("c")
-_CM_W = CREEP_MODE.index("w")
+(_CM_INV_TAU, _CM_C, _CM_W) = CREEP_MODE.indices(
+    "inv_tau", "c", "w"
+)
 
 
 @dataclass(frozen=True)

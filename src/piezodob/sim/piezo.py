@@ -96,34 +96,23 @@ CHANNELS = Layout("piezo_channels", ["x", "xdot", "y", "u", "v", "actuator_force
 WINDOW_METRICS = Layout("window_metrics", ["sum_e2", "max_abs_e", "count", "sum_dv2",
                                            "n_sat"])
 
-_TS = LOOP_PARAMS.index("Ts")
-_NSUB = LOOP_PARAMS.index("n_sub")
-_DELAY = LOOP_PARAMS.index("delay")
-_ORACLE = LOOP_PARAMS.index("oracle_on")
-_EXACT = LOOP_PARAMS.index("exact")
-_DEC = LOOP_PARAMS.index("decimate")
-_VPREV = LOOP_STATE.index("v_prev")
-_VPEND = LOOP_STATE.index("v_pending")
-_STUCK = LOOP_STATE.index("stuck")
-_FTICK = LOOP_STATE.index("f_tick")
-_FEXT = LOOP_STATE.index("f_ext")
-_CH_X = CHANNELS.index("x")
-_CH_XD = CHANNELS.index("xdot")
-_CH_Y = CHANNELS.index("y")
-_CH_U = CHANNELS.index("u")
-_CH_V = CHANNELS.index("v")
-_CH_FA = CHANNELS.index("actuator_force")
-_CH_FE = CHANNELS.index("external_force")
+(_TS, _NSUB, _DELAY, _ORACLE, _EXACT, _DEC) = LOOP_PARAMS.indices(
+    "Ts", "n_sub", "delay", "oracle_on", "exact", "decimate"
+)
+(_VPREV, _VPEND, _STUCK, _FTICK, _FEXT) = LOOP_STATE.indices(
+    "v_prev", "v_pending", "stuck", "f_tick", "f_ext"
+)
+(_CH_X, _CH_XD, _CH_Y, _CH_U, _CH_V, _CH_FA, _CH_FE) = CHANNELS.indices(
+    "x", "xdot", "y", "u", "v", "actuator_force", "external_force"
+)
 _N_CHANNELS = CHANNELS.size
-_M_E2 = WINDOW_METRICS.index("sum_e2")
-_M_MAX = WINDOW_METRICS.index("max_abs_e")
-_M_N = WINDOW_METRICS.index("count")
-_M_DV2 = WINDOW_METRICS.index("sum_dv2")
-_M_SAT = WINDOW_METRICS.index("n_sat")
+(_M_E2, _M_MAX, _M_N, _M_DV2, _M_SAT) = WINDOW_METRICS.indices(
+    "sum_e2", "max_abs_e", "count", "sum_dv2", "n_sat"
+)
 _STUCK_CODE = FAULT_CODES["stuck"]
-_O_X = PIEZO_ORACLE.index("x")
-_O_XD = PIEZO_ORACLE.index("xdot")
-_O_F = PIEZO_ORACLE.index("f_ext")
+(_O_X, _O_XD, _O_F) = PIEZO_ORACLE.indices(
+    "x", "xdot", "f_ext"
+)
 
 
 class PiezoBench(NamedTuple):
