@@ -24,6 +24,9 @@ control_steps_per_s
     draw, building the bench (the period matrices are cached on the plant after the
     first call), the compiled loop and building the ``SimulationResult`` (full record)
     are all inside the timing.  Target: >= 4e6 (aim 7e6).
+control_steps_per_s_rk4
+    The same loop with ``integrator="rk4"`` (``n_sub`` RK4 sub-steps per period, what a
+    contact force needs).
 real_time_factor
     Simulated seconds per wall-clock second (``control_steps_per_s * Ts``).
 n_ticks, median_seconds, repeats
@@ -616,6 +619,8 @@ def main() -> None:
     res = _run(case, duration)
     t_ours = median_time(lambda: _run(case, duration), repeats)
     rate = n_ticks / t_ours
+    _run(case, ts, integrator="rk4")
+    rate_rk4 = n_ticks / median_time(lambda: _run(case, duration, integrator="rk4"), repeats)
 
     _run(case, ts)
     fixed = median_time(lambda: _run(case, ts), 51 if args.quick else 201)
@@ -633,6 +638,7 @@ def main() -> None:
         json.dumps(
             {
                 "control_steps_per_s": rate,
+                "control_steps_per_s_rk4": rate_rk4,
                 "real_time_factor": rate * ts,
                 "n_ticks": n_ticks,
                 "median_seconds": t_ours,
