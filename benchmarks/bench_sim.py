@@ -97,6 +97,9 @@ batch_thread_speedup
     ``batch_steps_per_s_2 / batch_steps_per_s_1``.  Target: >= 1.7 (on 2 idle cores).
 batch_runs, batch_n_ticks, batch_repeats
     ``K``, ``N`` and the repeats of the batch timing.
+thread_speedup_pure_compute
+    The same ratio for pure compiled arithmetic without the GIL (a scalar ``sin`` loop
+    in four chunks on 1 and 2 threads): what the machine's two cores allow.
 python_control_steps_per_s
     Ticks per second of the same loop written as a python-control user would
     (``python_control_version`` below), on 2 s of simulated time (1 s with
@@ -211,6 +214,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
 import numba
@@ -564,7 +568,32 @@ def _batch(case: dict, K: int, repeats: int) -> dict:
     r2 = K * n_ticks / statistics.median(times[2])
     return {"batch_steps_per_s_1": r1, "batch_steps_per_s_2": r2,
             "batch_thread_speedup": r2 / r1, "batch_runs": K, "batch_n_ticks": n_ticks,
-            "batch_repeats": repeats}
+            "batch_repeats": repeats, "thread_speedup_pure_compute": _pure_speedup(repeats)}
+
+
+@numba.njit(nogil=True)  # no cache=True: nothing is written next to this file
+def _spin(n: int, x: float) -> float:
+    acc = 0.0
+    for _ in range(n):
+        acc = acc * 0.9999999 + math.sin(acc + x)
+    return acc
+
+
+def _pure_speedup(repeats: int) -> float:
+    """What two threads gain on this machine for pure compiled arithmetic without the
+    GIL: four chunks of a scalar loop on 1 and on 2 threads (median of repeats)."""
+    n = 5_000_000
+    _spin(10, 0.0)
+
+    def chunks(threads: int) -> float:
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(lambda i: _spin(n, 0.1 * i), range(4)))
+        return time.perf_counter() - t0
+
+    t1 = statistics.median(chunks(1) for _ in range(repeats))
+    t2 = statistics.median(chunks(2) for _ in range(repeats))
+    return t1 / t2
 
 
 # --- record sizes -----------------------------------------------------------------------
