@@ -20,6 +20,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
+from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import Scenario, ScenarioError
 from piezodob.experiments.identification import IdentificationOutcome, run_identification
@@ -181,10 +182,10 @@ def iter_jobs(jobs: Iterable[Job[T] | Callable[[], T]], workers: int | None = No
     jobs = list(jobs)
     n_workers = default_workers() if workers is None else int(workers)
     if n_workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+        raise ParameterError(f"workers must be >= 1, got {workers}")
     order = list(range(len(jobs))) if start_order is None else [int(i) for i in start_order]
     if sorted(order) != list(range(len(jobs))):
-        raise ValueError(f"start_order must be a permutation of range({len(jobs)})")
+        raise ParameterError(f"start_order must be a permutation of range({len(jobs)})")
     report = _reporter(progress)
     if n_workers == 1 or len(jobs) <= 1:
         return JobResults(jobs, report, None, None)

@@ -21,6 +21,7 @@ import numba
 import numpy as np
 
 from piezodob._io import atomic_write
+from piezodob.errors import DataError
 
 __all__ = ["format_csv", "write_csv"]
 
@@ -170,12 +171,12 @@ def format_csv(data: np.ndarray, header: Sequence[str] | None = None) -> bytes:
 
     Raises
     ------
-    ValueError
+    DataError
         ``data`` is not 2-D.
     """
     arr = np.ascontiguousarray(data, dtype=np.float64)
     if arr.ndim != 2:
-        raise ValueError(f"format_csv: expected a 2-D array, got shape {arr.shape}")
+        raise DataError(f"format_csv: expected a 2-D array, got shape {arr.shape}")
     head = [(",".join(header) + "\n").encode("utf-8")] if header is not None else []
     return b"".join([*head, *_chunks(arr)])
 
@@ -195,12 +196,12 @@ def write_csv(path: str | os.PathLike[str], data: np.ndarray,
 
     Raises
     ------
-    ValueError
+    DataError
         ``data`` is not 2-D.
     """
     arr = np.ascontiguousarray(data, dtype=np.float64)
     if arr.ndim != 2:
-        raise ValueError(f"write_csv: expected a 2-D array, got shape {arr.shape}")
+        raise DataError(f"write_csv: expected a 2-D array, got shape {arr.shape}")
     head = (",".join(header) + "\n").encode("utf-8") if header is not None else b""
     pieces = _chunks(arr)
 

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
+from piezodob.errors import ParameterError
 from piezodob.plants.general import (
     AFFINE_KIND_PYTHON,
     AFFINE_KIND_TWO_LINK,
@@ -219,7 +220,7 @@ def _scratch(v_init: np.ndarray) -> tuple[np.ndarray, ...]:
 
 def _check_kind(plant_kind: int) -> None:
     if plant_kind not in (AFFINE_KIND_TWO_LINK, AFFINE_KIND_XY_STAGE):
-        raise ValueError(f"affine loop: unknown plant kind code {plant_kind}")
+        raise ParameterError(f"affine loop: unknown plant kind code {plant_kind}")
 
 
 def affine_loop(kind: int, n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
