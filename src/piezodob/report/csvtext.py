@@ -174,11 +174,18 @@ def format_csv(data: np.ndarray, header: Sequence[str] | None = None) -> bytes:
     DataError
         ``data`` is not 2-D.
     """
+    head, pieces = _csv_pieces("format_csv", data, header)
+    return b"".join([head, *pieces])
+
+
+def _csv_pieces(who: str, data: np.ndarray, header: Sequence[str] | None
+                ) -> tuple[bytes, list[bytes | memoryview]]:
+    """The header line and the body pieces of the CSV text of ``data``."""
     arr = np.ascontiguousarray(data, dtype=np.float64)
     if arr.ndim != 2:
-        raise DataError(f"format_csv: expected a 2-D array, got shape {arr.shape}")
-    head = [(",".join(header) + "\n").encode("utf-8")] if header is not None else []
-    return b"".join([*head, *_chunks(arr)])
+        raise DataError(f"{who}: expected a 2-D array, got shape {arr.shape}")
+    head = (",".join(header) + "\n").encode("utf-8") if header is not None else b""
+    return head, _chunks(arr)
 
 
 def write_csv(path: str | os.PathLike[str], data: np.ndarray,
@@ -199,11 +206,7 @@ def write_csv(path: str | os.PathLike[str], data: np.ndarray,
     DataError
         ``data`` is not 2-D.
     """
-    arr = np.ascontiguousarray(data, dtype=np.float64)
-    if arr.ndim != 2:
-        raise DataError(f"write_csv: expected a 2-D array, got shape {arr.shape}")
-    head = (",".join(header) + "\n").encode("utf-8") if header is not None else b""
-    pieces = _chunks(arr)
+    head, pieces = _csv_pieces("write_csv", data, header)
 
     def write(tmp: str) -> None:
         with open(tmp, "wb") as fh:
