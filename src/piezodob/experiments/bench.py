@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim.components import DAC, Sensor
 
-__all__ = ["Bench", "bench_from"]
+__all__ = ["Bench", "bench_from", "scaled_plant"]
 
 
 @dataclass(frozen=True)
@@ -29,10 +30,42 @@ class Bench:
                 "delay": self.delay, "seed": self.seed}
 
 
-def bench_from(section: dict[str, Any]) -> Bench:
-    """The default P-615-class bench with the scenario's ``[bench]`` overrides."""
+def scaled_plant(plant: PiezoActuator, *, m: float = 1.0, c: float = 1.0, k: float = 1.0,
+                 hysteresis: float = 1.0, creep: float = 1.0) -> PiezoActuator:
+    """``plant`` with its mass, damping and stiffness scaled, the true Bouc–Wen gains
+    ``d_p`` and ``A`` scaled by ``hysteresis`` (the travel scales by about as much) and
+    the creep weights ``c_k`` by ``creep``; ``plant`` itself when every scale is 1.
+
+    Raises
+    ------
+    ParameterError
+        If a scaled value is not admissible (e.g. creep weights that leave no
+        instantaneous gain), with the plant's own message.
+    """
+    if (m, c, k, hysteresis, creep) == (1.0, 1.0, 1.0, 1.0, 1.0):
+        return plant
+    hyst = plant.hysteresis
+    if hysteresis != 1.0:
+        hyst = dataclasses.replace(hyst, d_p=hyst.d_p * hysteresis, A=hyst.A * hysteresis)
+    cr = plant.creep
+    if cr is not None and creep != 1.0:
+        cr = dataclasses.replace(cr, c=tuple(ci * creep for ci in cr.c))
+    return dataclasses.replace(plant, m=plant.m * m, c=plant.c * c, k=plant.k * k,
+                               hysteresis=hyst, creep=cr)
+
+
+def bench_from(section: dict[str, Any], plant: dict[str, Any] | None = None) -> Bench:
+    """The default P-615-class bench with the scenario's ``[bench]`` overrides and its
+    ``[plant]`` (true ``m, c, k`` [kg, N s/m, N/m], ``hysteresis_scale``,
+    ``creep_scale``, ``creep = false`` for none)."""
+    pl = plant or {}
+    base = PiezoActuator(m=pl.get("m", 2.0), c=pl.get("c", 3000.0), k=pl.get("k", 70000.0))
+    if pl.get("creep", True) is False:
+        base = dataclasses.replace(base, creep=None)
+    true_plant = scaled_plant(base, hysteresis=pl.get("hysteresis_scale", 1.0),
+                              creep=pl.get("creep_scale", 1.0))
     return Bench(
-        plant=PiezoActuator(),
+        plant=true_plant,
         sensor=Sensor(noise_rms=section.get("noise_nm", 1.0) * 1e-9,
                       bits=section.get("adc_bits", 16)),
         dac=DAC(bits=section.get("dac_bits", 16)),

@@ -33,6 +33,7 @@ from typing import Any
 
 from piezodob.control.velocity import OracleVelocity
 from piezodob.experiments.bench import Bench
+from piezodob.experiments.gains import gains_for
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import build_controller
 from piezodob.experiments.runner import Job, force_of, reference_of, run_jobs
@@ -79,7 +80,7 @@ def _budget_run(data: dict[str, Any], bench: Bench, model: PlayHysteresis, contr
                 extra: dict[str, Any]) -> dict[str, Any]:
     ctrl = build_controller(controller, model, Ts=bench.Ts,
                             observer_on=data.get("observer", {}).get("on", 0.0),
-                            gains=data.get("gains"), extra=extra)
+                            gains=gains_for(data, controller), extra=extra)
     res = simulate(bench.plant, ctrl, reference_of(data), data["duration"],
                    force=force_of(data), **bench.kwargs())
     return budget_metrics(data, res)

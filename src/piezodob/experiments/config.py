@@ -15,8 +15,13 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
     [fault]      kind ("nan" | "dropout" | "stuck" | "spike"), t_start, t_end,
                  magnitude_um (spike), every (spike period in ticks)
     [windows]    name = [from, to] switch times (each skips 0.5 s after its start)
-    [gains]      lam, eta1, eta2, phi, L, gamma (piezo sliding-mode controllers)
+    [gains]      lam, eta1, eta2, phi, L, gamma (smc, dob-smc, mdob-smc), and
+    [gains.<controller>] any declared gain of that controller
+                 (piezodob.experiments.gains; overrides the flat keys)
     [model]      operators, kind ("classical" | "asymmetric"), file (model JSON)
+    [plant]      the true actuator: m, c, k (Table 1 by default), hysteresis_scale
+                 (Bouc-Wen gains d_p, A), creep_scale (creep weights), creep (false:
+                 none)
     [bench]      noise_nm, adc_bits, dac_bits, delay, seed, n_sub, Ts
     [input]      v_min, v_max, cycles, period            (identification)
     [validation] reversals, rate, seed                   (identification)
@@ -75,6 +80,8 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "gains": {"lam": _POS, "eta1": _POS, "eta2": _NONNEG, "phi": _NONNEG, "L": _POS,
               "gamma": _POS},
     "model": {"operators": _INT, "kind": _STR, "file": _STR},
+    "plant": {"m": _POS, "c": _POS, "k": _POS, "hysteresis_scale": _POS,
+              "creep_scale": _NONNEG, "creep": _BOOL},
     "bench": {"noise_nm": _NONNEG, "adc_bits": _BITS, "dac_bits": _BITS, "delay": _BOOL,
               "seed": _INT0, "n_sub": _INT, "Ts": _POS},
     "input": {"v_min": _NUM, "v_max": _NUM, "cycles": _INT, "period": _POS},
@@ -173,6 +180,17 @@ class Scenario:
         return d
 
 
+def _check_gain_table(source: str, controller: str, table: dict[str, Any]) -> None:
+    """A ``[gains.<controller>]`` table: a known controller and its declared gains."""
+    from piezodob.experiments.gains import check_gains
+    from piezodob.experiments.registry import CONTROLLERS
+
+    if controller not in CONTROLLERS:
+        raise ScenarioError(f"{source}: table [gains.{controller}]: unknown controller "
+                            f"{_show(controller)}; known: {', '.join(CONTROLLERS)}")
+    check_gains(controller, table, f"{source}: [gains.{controller}]")
+
+
 def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     """Validate parsed TOML ``data`` (``source`` names the file in messages)."""
     from piezodob.experiments.registry import CONTROLLERS
@@ -184,6 +202,9 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
             if not isinstance(value, dict):
                 raise ScenarioError(f"{source}: key {key!r}: expected a table [{key}]")
             for sub, v in value.items():
+                if key == "gains" and isinstance(v, dict):
+                    _check_gain_table(source, sub, v)
+                    continue
                 rule = _PAIR if key == "windows" else _SECTIONS[key].get(sub)
                 if rule is None:
                     raise ScenarioError(
@@ -300,9 +321,18 @@ def apply_overrides(scenario: Scenario, settings: list[str]) -> Scenario:
             raise ScenarioError(f"--set {item!r}: expected key=value (e.g. force.magnitude_n=5)")
         value = _parse_value(text.strip())
         parts = key.strip().split(".")
-        if len(parts) > 2:
-            raise ScenarioError(f"--set {item!r}: key must be 'name' or 'section.name'")
-        if len(parts) == 2:
+        if len(parts) > 3 or (len(parts) == 3 and parts[0] != "gains"):
+            raise ScenarioError(f"--set {item!r}: key must be 'name', 'section.name' or "
+                                "'gains.<controller>.name'")
+        if len(parts) == 3:
+            sec = data.setdefault("gains", {})
+            if not isinstance(sec, dict):
+                raise ScenarioError(f"--set {item!r}: 'gains' is not a table")
+            table = sec.setdefault(parts[1], {})
+            if not isinstance(table, dict):
+                raise ScenarioError(f"--set {item!r}: 'gains.{parts[1]}' is not a table")
+            table[parts[2]] = value
+        elif len(parts) == 2:
             sec = data.setdefault(parts[0], {})
             if not isinstance(sec, dict):
                 raise ScenarioError(f"--set {item!r}: '{parts[0]}' is not a table")

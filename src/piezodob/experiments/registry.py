@@ -12,46 +12,105 @@ mdob-smc    SMC with the modified observer, no switching term (Thm 3)
 adrc-ff     linear ADRC (ESO, bandwidth parameterization) with inverse-PI
             feedforward
 ==========  =============================================================
+
+Every controller's tunable gains are declared in :mod:`piezodob.experiments.gains`;
+:func:`build_controller` takes any of them (the others keep their defaults, which
+:func:`piezodob.experiments.gains.default_gains` lists).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from piezodob.control.base import Controller
+from piezodob.errors import ParameterError
 
 __all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller"]
 
 CONTROLLERS = ("ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff")
 #: controllers whose disturbance observer can start switched off
 OBSERVER_BASED = ("dob-smc", "mdob-smc")
-_SMC_GAINS = ("lam", "eta1", "eta2", "phi", "L", "gamma")
+
+
+def _ff(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
+        extra: dict[str, Any]) -> Controller:
+    from piezodob.control.basic import InverseFeedforward
+
+    return InverseFeedforward(model, Ts=Ts)
+
+
+def _pid(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
+         extra: dict[str, Any]) -> Controller:
+    from piezodob.control.baselines import PIDFeedforward
+
+    base = PIDFeedforward.for_bandwidth(model, Ts=Ts)
+    if not gains:
+        return base
+    kw = {"kp": base.kp, "ki": base.ki, "kd": base.kd, "tau_d": base.tau_d, **gains}
+    return PIDFeedforward(model, Ts=Ts, **kw)
+
+
+def _adrc(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
+          extra: dict[str, Any]) -> Controller:
+    from piezodob.control.baselines import ADRCFeedforward
+
+    return ADRCFeedforward(model, Ts=Ts, **gains)
+
+
+def _smc(mode: str) -> Callable[..., Controller]:
+    def build(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
+              extra: dict[str, Any]) -> Controller:
+        from piezodob.control.piezo_smc import PiezoSMC
+        from piezodob.control.velocity import FilteredDifference
+
+        kw: dict[str, Any] = dict(gains)
+        if "vel_hz" in kw:
+            kw["velocity"] = FilteredDifference(kw.pop("vel_hz"))
+        kw.update(extra)
+        if mode in OBSERVER_BASED:
+            kw["observer_on"] = observer_on
+        return PiezoSMC(model, mode=mode, Ts=Ts, **kw)  # type: ignore[arg-type]
+    return build
+
+
+_BUILDERS: dict[str, Callable[..., Controller]] = {
+    "ff": _ff, "pid-ff": _pid, "adrc-ff": _adrc,
+    "smc": _smc("smc"), "dob-smc": _smc("dob-smc"), "mdob-smc": _smc("mdob-smc"),
+}
 
 
 def build_controller(name: str, model: Any, *, Ts: float = 1e-3, observer_on: float = 0.0,
-                     gains: dict[str, float] | None = None,
+                     gains: Mapping[str, float] | None = None,
                      extra: dict[str, Any] | None = None) -> Controller:
     """Build the controller ``name`` around the identified ``model``.
 
-    ``gains`` (the scenario's ``[gains]``) apply to the sliding-mode controllers;
-    ``observer_on`` to the observer-based ones; ``extra`` are further keyword
-    arguments of the sliding-mode controllers (velocity estimator, preview, ...).
-    """
-    from piezodob.control.baselines import ADRCFeedforward, PIDFeedforward
-    from piezodob.control.basic import InverseFeedforward
-    from piezodob.control.piezo_smc import PiezoSMC
+    Parameters
+    ----------
+    name : str
+        One of :data:`CONTROLLERS`.
+    model : PlayHysteresis
+        The identified hysteresis model.
+    Ts : float
+        Sampling period [s].
+    observer_on : float
+        Switch-on time of the observer-based controllers' observer [s].
+    gains : mapping, optional
+        Any of the controller's declared gains (:func:`~piezodob.experiments.gains.
+        gain_specs`); the others keep their defaults.
+    extra : dict, optional
+        Further keyword arguments of the sliding-mode controllers (velocity estimator,
+        guard, ...).
 
-    gains = dict(gains or {})
-    if name == "ff":
-        return InverseFeedforward(model, Ts=Ts)
-    if name == "pid-ff":
-        return PIDFeedforward.for_bandwidth(model, Ts=Ts)
-    if name == "adrc-ff":
-        return ADRCFeedforward(model, Ts=Ts)
-    if name in ("smc", "dob-smc", "mdob-smc"):
-        kw = {k: v for k, v in gains.items() if k in _SMC_GAINS}
-        kw.update(extra or {})
-        if name in OBSERVER_BASED:
-            kw["observer_on"] = observer_on
-        return PiezoSMC(model, mode=name, Ts=Ts, **kw)
-    raise ValueError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
+    Raises
+    ------
+    ParameterError
+        For an unknown name or gain (and whatever the controller's constructor rejects).
+    """
+    from piezodob.experiments.gains import check_gains
+
+    builder = _BUILDERS.get(name)
+    if builder is None:
+        raise ParameterError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
+    g = check_gains(name, gains or {}, f"gains of {name}")
+    return builder(model, Ts, g, observer_on, dict(extra or {}))

@@ -23,6 +23,7 @@ import numpy as np
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import Scenario, ScenarioError
+from piezodob.experiments.gains import gains_for
 from piezodob.experiments.identification import IdentificationOutcome, run_identification
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.modelio import load_model
@@ -274,7 +275,7 @@ def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
     ref = reference_of(data)
     ctrl = build_controller(name, model, Ts=bench.Ts,
                             observer_on=data.get("observer", {}).get("on", 0.0),
-                            gains=data.get("gains"))
+                            gains=gains_for(data, name))
     res = simulate(bench.plant, ctrl, ref, data["duration"], force=force_of(data),
                    faults=faults_of(data), **bench.kwargs())
     return res, tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak)
@@ -357,7 +358,7 @@ def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[s
     """Run one scenario (``quick`` shortens it; ``workers`` threads run its independent
     simulations, with the same outcome for any number)."""
     data = scenario.timed(quick)
-    bench = bench_from(data.get("bench", {}))
+    bench = bench_from(data.get("bench", {}), data.get("plant"))
     if scenario.kind == "identification":
         if progress:
             progress(f"{scenario.name}: fit and validation")

@@ -133,7 +133,7 @@ def _scenario(name: str, quick: bool, model: Any) -> tuple[dict[str, Any], Any, 
     """A built-in scenario's timed data, bench and model (as ``run_scenario`` has them)."""
     sc = load_scenario(name)
     data = sc.timed(quick)
-    bench = bench_from(data.get("bench", {}))
+    bench = bench_from(data.get("bench", {}), data.get("plant"))
     return data, bench, model_for(data, model, bench, sc.source)
 
 

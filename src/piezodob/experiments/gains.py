@@ -1,0 +1,197 @@
+"""The tunable gains of every built-in controller, declared once.
+
+Each controller name of :mod:`piezodob.experiments.registry` declares its gains as
+:class:`GainSpec` rows: the keyword the builder takes, the search bounds a tuner uses,
+whether the search is logarithmic, the unit and a one-line meaning.  Scenario files
+give gains per controller in ``[gains.<controller>]`` tables; the flat ``[gains]`` keys
+of earlier versions (``lam, eta1, eta2, phi, L, gamma``) still apply to the three
+sliding-mode controllers ``smc``, ``dob-smc`` and ``mdob-smc``.
+
+The bounds are *search* bounds, not validity limits: a gain outside them is accepted
+from a scenario (the controller's own constructor validates it), a tuner never leaves
+them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from piezodob._validation import describe as _show
+from piezodob.errors import ParameterError
+
+__all__ = [
+    "FLAT_GAIN_CONTROLLERS",
+    "GainSpec",
+    "check_gains",
+    "default_gains",
+    "gain_specs",
+    "gains_for",
+    "register_gains",
+]
+
+
+@dataclass(frozen=True)
+class GainSpec:
+    """One tunable gain of a controller.
+
+    Parameters
+    ----------
+    name : str
+        Keyword of the controller builder (and key in ``[gains.<controller>]``).
+    lo, hi : float
+        Search bounds, ``lo < hi`` (``lo > 0`` when ``log``).
+    log : bool
+        Search ``log(gain)`` uniformly (gains that matter by their order of magnitude).
+    unit : str
+        SI unit, for tables.
+    doc : str
+        One-line meaning.
+    """
+
+    name: str
+    lo: float
+    hi: float
+    log: bool
+    unit: str
+    doc: str
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo < self.hi):
+            raise ParameterError(f"gain {self.name!r}: bounds must be finite with lo < hi, "
+                                 f"got [{self.lo!r}, {self.hi!r}]")
+        if self.log and not self.lo > 0.0:
+            raise ParameterError(f"gain {self.name!r}: a log-scaled gain needs lo > 0, "
+                                 f"got {self.lo!r}")
+
+
+def _g(name: str, lo: float, hi: float, log: bool, unit: str, doc: str) -> GainSpec:
+    return GainSpec(name, lo, hi, log, unit, doc)
+
+
+_SMC_COMMON = (
+    _g("lam", 10.0, 1500.0, True, "1/s", "sliding-surface slope lambda (error decay)"),
+    _g("eta1", 50.0, 2.0e5, True, "N s/m", "proportional reaching gain"),
+    _g("L", 1.0, 900.0, True, "1/s", "disturbance-observer gain"),
+    _g("vel_hz", 5.0, 450.0, True, "Hz", "cut-off of the filtered-difference velocity"),
+    _g("preview", 0.0, 2.0e-3, False, "s", "reference preview tau"),
+)
+_SWITCHING = (
+    _g("eta2", 0.0, 20.0, False, "N", "switching gain"),
+    _g("phi", 1.0e-5, 1.0e-1, True, "m/s", "boundary layer of sat(S/phi)"),
+)
+
+#: name -> declared gains (the registry's controllers; further ones are added with
+#: :func:`register_gains` by the modules that define them)
+_SPECS: dict[str, tuple[GainSpec, ...]] = {
+    "ff": (),
+    "pid-ff": (
+        _g("kp", 0.05, 200.0, True, "m/m", "proportional gain"),
+        _g("ki", 1.0, 1.0e5, True, "1/s", "integral gain"),
+        _g("kd", 0.0, 0.05, False, "s", "derivative gain"),
+        _g("tau_d", 0.0, 0.01, False, "s", "derivative filter time constant"),
+    ),
+    "adrc-ff": (
+        _g("omega_c", 10.0, 1500.0, True, "rad/s", "controller bandwidth"),
+        _g("omega_o", 20.0, 3000.0, True, "rad/s", "observer bandwidth"),
+    ),
+    "smc": (*_SMC_COMMON[:2], *_SMC_COMMON[3:], *_SWITCHING),
+    "dob-smc": (*_SMC_COMMON, *_SWITCHING),
+    "mdob-smc": (*_SMC_COMMON,
+                 _g("gamma", 1.0e-3, 1.0e7, True, "N/m", "sliding-surface feedback of the "
+                    "modified observer")),
+}
+
+#: controllers the flat ``[gains]`` keys of a scenario apply to
+FLAT_GAIN_CONTROLLERS = ("smc", "dob-smc", "mdob-smc")
+
+
+def register_gains(controller: str, specs: tuple[GainSpec, ...]) -> None:
+    """Declare the gains of a controller name (idempotent for equal declarations).
+
+    Raises
+    ------
+    ParameterError
+        If ``controller`` is declared already with other gains.
+    """
+    old = _SPECS.get(controller)
+    if old is not None and old != specs:
+        raise ParameterError(f"controller {controller!r} declares its gains already")
+    _SPECS[controller] = tuple(specs)
+
+
+def gain_specs(controller: str) -> tuple[GainSpec, ...]:
+    """The declared gains of ``controller``.
+
+    Raises
+    ------
+    ParameterError
+        For a controller name with no declaration.
+    """
+    try:
+        return _SPECS[controller]
+    except KeyError:
+        raise ParameterError(f"unknown controller {controller!r}; known: "
+                             f"{', '.join(_SPECS)}") from None
+
+
+def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[str, float]:
+    """Validate ``gains`` for ``controller``: known names, finite real numbers.
+
+    ``where`` names the source in messages (a file and table, a command-line flag).
+
+    Raises
+    ------
+    ParameterError
+        Naming the key and what is allowed.
+    """
+    from piezodob.experiments.config import ScenarioError
+
+    specs = {s.name: s for s in gain_specs(controller)}
+    if not isinstance(gains, Mapping):
+        raise ScenarioError(f"{where}: expected a table of gains, got {_show(gains)}")
+    out: dict[str, float] = {}
+    for key, value in gains.items():
+        if key not in specs:
+            allowed = ", ".join(specs) or "none"
+            raise ScenarioError(f"{where}: unknown gain {_show(key)} for {controller}; "
+                                f"allowed: {allowed}")
+        if isinstance(value, bool) or not isinstance(value, int | float) or not (
+                math.isfinite(float(value))):
+            raise ScenarioError(f"{where}: gain {key!r}: expected a finite number, got "
+                                f"{_show(value)}")
+        out[key] = float(value)
+    return out
+
+
+def gains_for(data: Mapping[str, Any], controller: str) -> dict[str, float]:
+    """The gains a (validated) scenario gives ``controller``: the flat ``[gains]`` keys
+    that it declares (sliding-mode controllers only), overridden by its
+    ``[gains.<controller>]`` table."""
+    section = data.get("gains", {}) or {}
+    names = {s.name for s in gain_specs(controller)}
+    out: dict[str, float] = {}
+    if controller in FLAT_GAIN_CONTROLLERS:
+        out.update({k: float(v) for k, v in section.items()
+                    if not isinstance(v, Mapping) and k in names})
+    table = section.get(controller)
+    if isinstance(table, Mapping):
+        out.update({k: float(v) for k, v in table.items()})
+    return out
+
+
+def default_gains(controller: str, model: Any, Ts: float = 1e-3) -> dict[str, float]:
+    """The value of each declared gain of ``controller`` when none is given (read off
+    the controller :func:`~piezodob.experiments.registry.build_controller` builds)."""
+    from piezodob.experiments.registry import build_controller
+
+    ctrl = build_controller(controller, model, Ts=Ts)
+    out = {}
+    for s in gain_specs(controller):
+        if s.name == "vel_hz":
+            out[s.name] = float(ctrl.velocity.cutoff_hz)  # type: ignore[attr-defined]
+        else:
+            out[s.name] = float(getattr(ctrl, s.name))
+    return out
