@@ -117,3 +117,36 @@ def test_evaluate_checks_lengths(model) -> None:
     setup = TrackingSetup.from_scenario(_scenario(), model=model)
     with pytest.raises(ParameterError, match="seeds has 2 entries; there are 3 runs"):
         evaluate(setup, "ff", [{}, {}, {}], seeds=[0, 1])
+
+
+def test_scenarios_express_references_and_forces() -> None:
+    from piezodob.experiments.runner import force_of, reference_of
+    from piezodob.plants.forces import SineForce
+    from piezodob.sim.reference import MultiSine, StepSequence, TriangleScan
+
+    tri = _scenario(reference={"kind": "triangle", "low_um": 30.0, "high_um": 270.0,
+                               "period": 2.0, "smoothing": 0.2},
+                    force={"kind": "sine", "amplitude_n": 1.0, "frequency_hz": 5.0})
+    r = reference_of(tri.data)
+    assert isinstance(r, TriangleScan) and r.peak_to_peak == pytest.approx(240e-6)
+    f = force_of(tri.data)
+    assert isinstance(f, SineForce) and (f.amplitude, f.frequency_hz) == (1.0, 5.0)
+    st = _scenario(reference={"kind": "steps", "levels_um": [50.0, 200.0], "dwell": 0.5,
+                              "rise_time": 0.1})
+    assert isinstance(reference_of(st.data), StepSequence)
+    ms = _scenario(reference={"offset_um": 100.0, "amplitudes_um": [10.0, 5.0],
+                              "omegas": [3.0, 30.0], "phases": [0.0, 1.0]})
+    m = reference_of(ms.data)
+    assert isinstance(m, MultiSine) and m.phases.tolist() == [0.0, 1.0]
+    for bad, match in [
+        ({"kind": "triangle", "low_um": 3.0, "high_um": 2.0, "period": 1.0},
+         r"reference\.low_um' must be < reference\.high_um"),
+        ({"kind": "steps", "levels_um": [1.0]}, r"missing key 'reference\.dwell'"),
+        ({"kind": "triangle", "low_um": 0.0, "high_um": 2.0, "period": 1.0, "omegas": [1.0]},
+         r"'reference\.omegas' does not apply to reference kind 'triangle'"),
+        ({"kind": "spiral"}, r"reference\.kind': expected one of multisine, triangle, steps"),
+    ]:
+        with pytest.raises(ScenarioError, match=match):
+            _scenario(reference=bad)
+    with pytest.raises(ScenarioError, match=r"missing key 'force\.frequency_hz'"):
+        _scenario(force={"kind": "sine", "amplitude_n": 1.0})

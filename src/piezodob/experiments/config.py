@@ -9,8 +9,15 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
     name, kind ("tracking" | "identification"), title, description   strings
     duration                      s, > 0                 (tracking)
     controllers                   names, see registry.CONTROLLERS
-    [reference]  offset_um, amplitudes_um (list), omegas (list, rad/s)
-    [force]      magnitude_n, t_on, t_off (default inf), rise_time
+    [reference]  kind "multisine" (default): offset_um, amplitudes_um (list),
+                     omegas (list, rad/s), phases (list, rad)
+                 kind "triangle": low_um, high_um, period (s), smoothing (s, the
+                     turnaround time)
+                 kind "steps": levels_um (list), dwell (s), rise_time (s)
+    [force]      kind "switched" (default): magnitude_n, t_on, t_off (default inf),
+                     rise_time
+                 kind "sine": amplitude_n, frequency_hz, phase (rad), offset_n,
+                     t_on, t_off
     [observer]   on                s: observer-based controllers start with it off
     [fault]      kind ("nan" | "dropout" | "stuck" | "spike"), t_start, t_end,
                  magnitude_um (spike), every (spike period in ticks)
@@ -72,8 +79,13 @@ _PAIR = "[from, to] pair of numbers with from < to"
 _TOP = {"name": _STR, "kind": _STR, "title": _STR, "description": _STR, "duration": _POS,
         "controllers": _STRLIST}
 _SECTIONS: dict[str, dict[str, str]] = {
-    "reference": {"offset_um": _NUM, "amplitudes_um": _NUMLIST, "omegas": _NUMLIST},
-    "force": {"magnitude_n": _NUM, "t_on": _NONNEG, "t_off": _POS, "rise_time": _NONNEG},
+    "reference": {"kind": _STR, "offset_um": _NUM, "amplitudes_um": _NUMLIST,
+                  "omegas": _NUMLIST, "phases": _NUMLIST, "low_um": _NUM, "high_um": _NUM,
+                  "period": _POS, "smoothing": _NONNEG, "levels_um": _NUMLIST,
+                  "dwell": _POS, "rise_time": _NONNEG},
+    "force": {"kind": _STR, "magnitude_n": _NUM, "t_on": _NONNEG, "t_off": _POS,
+              "rise_time": _NONNEG, "amplitude_n": _NUM, "frequency_hz": _NONNEG,
+              "phase": _NUM, "offset_n": _NUM},
     "observer": {"on": _NONNEG},
     "fault": {"kind": _STR, "t_start": _NONNEG, "t_end": _POS, "magnitude_um": _NUM,
               "every": _INT},
@@ -180,6 +192,38 @@ class Scenario:
         return d
 
 
+#: kind -> (required keys, optional keys) of [reference] and [force]
+_REFERENCE_KINDS = {
+    "multisine": (("offset_um", "amplitudes_um", "omegas"), ("phases",)),
+    "triangle": (("low_um", "high_um", "period"), ("smoothing",)),
+    "steps": (("levels_um", "dwell"), ("rise_time",)),
+}
+_FORCE_KINDS = {
+    "switched": (("magnitude_n", "t_on"), ("t_off", "rise_time")),
+    "sine": (("amplitude_n", "frequency_hz"), ("phase", "offset_n", "t_on", "t_off")),
+}
+
+
+def _check_kind_keys(source: str, section: str, table: dict[str, Any],
+                     kinds: dict[str, tuple[tuple[str, ...], tuple[str, ...]]]) -> None:
+    """A table with a ``kind`` (the first of ``kinds`` by default): the kind is known,
+    its required keys are present and no other kind's keys are given."""
+    kind = table.get("kind", next(iter(kinds)))
+    if kind not in kinds:
+        raise ScenarioError(f"{source}: key '{section}.kind': expected one of "
+                            f"{', '.join(kinds)}; got {_show(kind)}")
+    required, optional = kinds[kind]
+    for key in required:
+        if key not in table:
+            raise ScenarioError(f"{source}: missing key '{section}.{key}' ({section} kind "
+                                f"{kind!r})")
+    for key in table:
+        if key != "kind" and key not in required and key not in optional:
+            raise ScenarioError(f"{source}: key '{section}.{key}' does not apply to "
+                                f"{section} kind {kind!r}; its keys: "
+                                f"{', '.join((*required, *optional))}")
+
+
 def _check_gain_table(source: str, controller: str, table: dict[str, Any]) -> None:
     """A ``[gains.<controller>]`` table: a known controller and its declared gains."""
     from piezodob.experiments.gains import check_gains
@@ -231,23 +275,31 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         for key in ("duration", "controllers", "reference"):
             if key not in data:
                 raise ScenarioError(f"{source}: missing key '{key}' (tracking scenario)")
+        _check_kind_keys(source, "reference", data["reference"], _REFERENCE_KINDS)
         ref = data["reference"]
-        for key in ("offset_um", "amplitudes_um", "omegas"):
-            if key not in ref:
-                raise ScenarioError(f"{source}: missing key 'reference.{key}'")
-        if len(ref["amplitudes_um"]) != len(ref["omegas"]):
-            raise ScenarioError(f"{source}: keys 'reference.amplitudes_um' and "
-                                "'reference.omegas' must have the same length")
+        if ref.get("kind", "multisine") == "multisine":
+            for key in ("amplitudes_um", "phases"):
+                if key in ref and len(ref[key]) != len(ref["omegas"]):
+                    raise ScenarioError(f"{source}: keys 'reference.{key}' and "
+                                        "'reference.omegas' must have the same length")
+        elif ref["kind"] == "triangle":
+            if not ref["low_um"] < ref["high_um"]:
+                raise ScenarioError(f"{source}: key 'reference.low_um' must be < "
+                                    "reference.high_um")
+            if ref.get("smoothing", 0.0) > ref["period"] / 2:
+                raise ScenarioError(f"{source}: key 'reference.smoothing' must be <= "
+                                    "reference.period / 2")
+        elif ref.get("rise_time", 0.0) > ref["dwell"]:
+            raise ScenarioError(f"{source}: key 'reference.rise_time' must be <= "
+                                "reference.dwell")
         for i, name in enumerate(data["controllers"]):
             if name not in CONTROLLERS:
                 raise ScenarioError(f"{source}: key 'controllers[{i}]': unknown controller "
                                     f"{_show(name)}; known: {', '.join(CONTROLLERS)}")
         f = data.get("force")
         if f is not None:
-            for key in ("magnitude_n", "t_on"):
-                if key not in f:
-                    raise ScenarioError(f"{source}: missing key 'force.{key}'")
-            if f.get("t_off", math.inf) <= f["t_on"]:
+            _check_kind_keys(source, "force", f, _FORCE_KINDS)
+            if f.get("t_off", math.inf) <= f.get("t_on", 0.0):
                 raise ScenarioError(f"{source}: key 'force.t_off' must be > force.t_on")
         fl = data.get("fault")
         if fl is not None:

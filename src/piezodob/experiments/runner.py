@@ -30,9 +30,10 @@ from piezodob.experiments.modelio import load_model
 from piezodob.experiments.registry import build_controller
 from piezodob.hysteresis import ModifiedPI
 from piezodob.hysteresis.base import PlayHysteresis
-from piezodob.plants.forces import NoForce, SwitchedForce
+from piezodob.plants.forces import NoForce, SineForce, SwitchedForce
 from piezodob.sim import MultiSine, SimulationResult, simulate
 from piezodob.sim.faults import SensorFault
+from piezodob.sim.reference import StepSequence, TriangleScan
 
 __all__ = ["Job", "JobResults", "TrackingOutcome", "default_workers", "iter_jobs", "run_jobs",
            "run_scenario", "run_tracking", "tracking_jobs", "tracking_outcome"]
@@ -244,18 +245,30 @@ class TrackingOutcome:
     metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
-def reference_of(data: dict[str, Any]) -> MultiSine:
+def reference_of(data: dict[str, Any]) -> MultiSine | TriangleScan | StepSequence:
     """The scenario's reference (µm in the file, metres inside)."""
     r = data["reference"]
+    kind = r.get("kind", "multisine")
+    if kind == "triangle":
+        return TriangleScan(r["low_um"] * 1e-6, r["high_um"] * 1e-6, r["period"],
+                            r.get("smoothing", 0.0))
+    if kind == "steps":
+        return StepSequence(np.array(r["levels_um"]) * 1e-6, r["dwell"],
+                            r.get("rise_time", 0.0))
     return MultiSine(r["offset_um"] * 1e-6, np.array(r["amplitudes_um"]) * 1e-6,
-                     np.array(r["omegas"], dtype=float))
+                     np.array(r["omegas"], dtype=float),
+                     np.array(r["phases"], dtype=float) if "phases" in r else None)
 
 
-def force_of(data: dict[str, Any]) -> SwitchedForce | NoForce:
+def force_of(data: dict[str, Any]) -> SwitchedForce | SineForce | NoForce:
     """The scenario's external force (none if absent)."""
     f = data.get("force")
     if not f:
         return NoForce()
+    if f.get("kind", "switched") == "sine":
+        return SineForce(f["amplitude_n"], f["frequency_hz"], phase=f.get("phase", 0.0),
+                         offset=f.get("offset_n", 0.0), t_on=f.get("t_on", 0.0),
+                         t_off=f.get("t_off", math.inf))
     return SwitchedForce(f["magnitude_n"], f["t_on"], f.get("t_off", math.inf),
                          rise_time=f.get("rise_time", 0.0))
 

@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piezodob._validation import as_finite_1d, check_finite, check_int
+from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.errors import DataError, ParameterError
 
-__all__ = ["Constant", "MultiSine", "Reference", "Sampled"]
+__all__ = ["Constant", "MultiSine", "Reference", "Sampled", "StepSequence", "TriangleScan"]
 
 
 class Reference:
@@ -159,4 +159,146 @@ class Sampled(Reference):
         out[:, 0, 0] = self.values[idx]
         out[:, 1, 0] = v1[idx]
         out[:, 2, 0] = v2[idx]
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class TriangleScan(Reference):
+    r"""A periodic triangle scan between ``low`` and ``high`` with smoothed turnarounds.
+
+    The scan starts at ``low`` at rest, at ``t = 0``, the centre of a turnaround.  Each
+    turnaround lasts ``smoothing`` (``T_r``) and is centred on a vertex of the
+    triangle; in it the velocity turns as a sine, ``x' = \pm v \sin(\pi s / T_r)``
+    (``s`` the time from the vertex), so the acceleration is continuous (peak
+    ``\pi v / T_r`` at the vertex, zero where the straight segments start) and the scan
+    reaches exactly ``low`` and ``high``.  The straight segments run at
+
+    .. math:: v = \frac{\mathrm{high} - \mathrm{low}}{P/2 - T_r + 2 T_r / \pi},
+
+    ``P`` the period (``T_r = 0``: the plain triangle, ``v = 2 (high - low) / P``).
+
+    Parameters
+    ----------
+    low, high : float
+        Turning points [m], ``low < high``.
+    period : float
+        Period [s], > 0 (one rise and one fall).
+    smoothing : float, default 0
+        Turnaround duration [s], ``0 <= smoothing <= period / 2``.
+    """
+
+    low: float
+    high: float
+    period: float
+    smoothing: float = 0.0
+
+    def __post_init__(self) -> None:
+        lo = check_finite("low", self.low)
+        hi = check_finite("high", self.high)
+        if not lo < hi:
+            raise ParameterError(f"low must be < high, got {lo!r} and {hi!r}")
+        P = check_finite("period", self.period)
+        if not P > 0:
+            raise ParameterError(f"period must be > 0, got {P!r}")
+        tr = check_nonnegative("smoothing", self.smoothing)
+        if tr > P / 2:
+            raise ParameterError(f"smoothing must be <= period / 2 = {P / 2!r}, got {tr!r}")
+        for name, value in (("low", lo), ("high", hi), ("period", P), ("smoothing", tr)):
+            object.__setattr__(self, name, value)
+
+    @property
+    def peak_to_peak(self) -> float:
+        """``high - low`` [m]."""
+        return self.high - self.low
+
+    @property
+    def speed(self) -> float:
+        """Speed ``v`` of the straight segments [m/s]."""
+        P, tr = self.period, self.smoothing
+        return (self.high - self.low) / (P / 2 - tr + 2 * tr / np.pi)
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """``(N, 3, 1)``: value, velocity, acceleration."""
+        t = np.asarray(t, dtype=np.float64)
+        P, tr, v = self.period, self.smoothing, self.speed
+        tau = np.mod(t, P)
+        rising = tau < P / 2
+        u = np.where(rising, tau, P - tau)  # the fall mirrors the rise
+        x = self.low + v * tr / np.pi + v * (u - tr / 2)
+        xd = np.full_like(u, v)
+        xdd = np.zeros_like(u)
+        if tr > 0:
+            for vertex, base, sign in ((0.0, self.low, 1.0), (P / 2, self.high, -1.0)):
+                s = u - vertex
+                near = np.abs(s) <= tr / 2
+                arg = np.pi * s[near] / tr
+                x[near] = base + sign * v * tr / np.pi * (1.0 - np.cos(arg))
+                xd[near] = sign * v * np.sin(arg)
+                xdd[near] = sign * v * np.pi / tr * np.cos(arg)
+        out = np.empty((t.size, 3, 1))
+        out[:, 0, 0] = x
+        out[:, 1, 0] = np.where(rising, xd, -xd)
+        out[:, 2, 0] = xdd
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class StepSequence(Reference):
+    r"""Set points held for ``dwell`` each, joined by minimum-jerk transitions.
+
+    ``x_d = l_0`` from ``t = 0``; at ``t_i = i \cdot dwell`` (``i >= 1``) the reference
+    moves from ``l_{i-1}`` to ``l_i`` in ``rise_time`` ``T`` along
+    ``l_{i-1} + (l_i - l_{i-1}) (10 \sigma^3 - 15 \sigma^4 + 6 \sigma^5)``,
+    ``\sigma = (t - t_i) / T`` (zero velocity and acceleration at both ends; peak
+    velocity ``1.875 |\Delta l| / T``, peak acceleration ``5.77 |\Delta l| / T^2``);
+    after the last transition the last level is held.  ``rise_time = 0``: steps.
+
+    Parameters
+    ----------
+    levels : array_like
+        Set points [m], at least one.
+    dwell : float
+        Time between the starts of two transitions [s], > 0.
+    rise_time : float, default 0
+        Transition time [s], ``0 <= rise_time <= dwell``.
+    """
+
+    levels: np.ndarray
+    dwell: float
+    rise_time: float = 0.0
+
+    def __post_init__(self) -> None:
+        lv = as_finite_1d("levels", self.levels, min_length=1, error=ParameterError)
+        d = check_finite("dwell", self.dwell)
+        if not d > 0:
+            raise ParameterError(f"dwell must be > 0, got {d!r}")
+        tr = check_nonnegative("rise_time", self.rise_time)
+        if tr > d:
+            raise ParameterError(f"rise_time must be <= dwell = {d!r}, got {tr!r}")
+        object.__setattr__(self, "levels", lv)
+        object.__setattr__(self, "dwell", d)
+        object.__setattr__(self, "rise_time", tr)
+
+    @property
+    def peak_to_peak(self) -> float:
+        """``max(levels) - min(levels)`` [m]."""
+        return float(np.ptp(self.levels))
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """``(N, 3, 1)``: value, velocity, acceleration."""
+        t = np.asarray(t, dtype=np.float64)
+        lv, d, T = self.levels, self.dwell, self.rise_time
+        with np.errstate(over="ignore", invalid="ignore"):
+            i = np.clip(np.floor(t / d), 0, lv.size - 1).astype(np.int64)
+        out = np.zeros((t.size, 3, 1))
+        out[:, 0, 0] = lv[i]
+        if T > 0 and lv.size > 1:
+            moving = (i >= 1) & (t - i * d < T)
+            j = i[moving]
+            a, b = lv[j - 1], lv[j]
+            sg = (t[moving] - j * d) / T
+            dl = b - a
+            out[moving, 0, 0] = a + dl * sg**3 * (10 - 15 * sg + 6 * sg**2)
+            out[moving, 1, 0] = dl / T * 30 * sg**2 * (1 - sg) ** 2
+            out[moving, 2, 0] = dl / T**2 * 60 * sg * (1 - sg) * (1 - 2 * sg)
         return out

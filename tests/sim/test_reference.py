@@ -1,0 +1,78 @@
+"""Reference trajectories: values against closed forms, derivatives against the
+integral of the next row (exact trapezoid checks on a fine grid)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import cumulative_trapezoid
+
+from piezodob.errors import ParameterError
+from piezodob.sim.reference import StepSequence, TriangleScan
+
+
+def _integrates(ref, t: np.ndarray) -> None:
+    """Each row is the integral of the next: x(t) - x(0) = int x' and likewise x',
+    to within the trapezoid rule's error bound ``(t_end) h^2 / 12 max|f''|`` (``f``
+    the integrand; its second derivative by finite differences, with a factor 2)."""
+    o = ref.evaluate(t)
+    h = t[1] - t[0]
+    for row in (0, 1):
+        f = o[:, row + 1, 0]
+        lhs = o[:, row, 0] - o[0, row, 0]
+        rhs = cumulative_trapezoid(f, t, initial=0.0)
+        f2 = np.max(np.abs(np.diff(f, 2))) / h**2
+        bound = 2.0 * t[-1] * h**2 / 12.0 * f2 + 1e-12 * np.max(np.abs(lhs))
+        np.testing.assert_allclose(lhs, rhs, rtol=0, atol=bound)
+
+
+@pytest.mark.parametrize("smoothing", [0.0, 0.1, 0.5, 1.0])
+def test_triangle_reaches_its_turning_points_with_its_speed(smoothing: float) -> None:
+    r = TriangleScan(30e-6, 270e-6, 2.0, smoothing)
+    t = np.linspace(0.0, 6.0, 600_001)
+    o = r.evaluate(t)
+    assert o[:, 0, 0].min() == pytest.approx(30e-6, abs=1e-15)
+    assert o[:, 0, 0].max() == pytest.approx(270e-6, abs=1e-12)
+    # the straight segments run at v = (high - low) / (P/2 - Tr + 2 Tr / pi)
+    v = 240e-6 / (1.0 - smoothing + 2 * smoothing / np.pi)
+    assert r.speed == pytest.approx(v, rel=1e-14)
+    assert np.max(np.abs(o[:, 1, 0])) == pytest.approx(v, rel=1e-9)
+    # periodic, starts at low at rest (smoothed) and is symmetric about the half period
+    np.testing.assert_allclose(r.evaluate(t[:1000] + 2.0), o[:1000], rtol=1e-9, atol=1e-18)
+    if smoothing > 0:
+        assert o[0, 1, 0] == 0.0
+        # the acceleration peaks at pi v / Tr at the vertices and is continuous
+        assert np.max(np.abs(o[:, 2, 0])) == pytest.approx(np.pi * v / smoothing, rel=1e-9)
+        assert np.max(np.abs(np.diff(o[:, 2, 0]))) < 1e-3 * np.pi * v / smoothing
+        _integrates(r, t)
+
+
+def test_steps_are_minimum_jerk_transitions() -> None:
+    levels = np.array([50e-6, 200e-6, 120e-6])
+    r = StepSequence(levels, dwell=1.0, rise_time=0.2)
+    t = np.linspace(0.0, 3.5, 350_001)
+    o = r.evaluate(t)
+    np.testing.assert_array_equal(o[t < 1.0, 0, 0], 50e-6)
+    np.testing.assert_allclose(o[(t > 1.2) & (t < 2.0), 0, 0], 200e-6, rtol=1e-15)
+    np.testing.assert_allclose(o[t > 2.2, 0, 0], 120e-6, rtol=1e-15)
+    # midpoint of a transition, and the peak velocity 1.875 dl / T
+    assert r.evaluate(np.array([1.1]))[0, 0, 0] == pytest.approx(125e-6, rel=1e-14)
+    assert np.max(o[:, 1, 0]) == pytest.approx(1.875 * 150e-6 / 0.2, rel=1e-8)
+    _integrates(r, t)
+    # rise_time 0: pure steps, no derivatives
+    s = StepSequence(levels, 1.0).evaluate(t)
+    assert not s[:, 1:, 0].any() and s[-1, 0, 0] == 120e-6
+
+
+@pytest.mark.parametrize(("cls", "kwargs", "match"), [
+    (TriangleScan, {"low": 1.0, "high": 1.0, "period": 1.0}, "low must be < high"),
+    (TriangleScan, {"low": 0.0, "high": 1.0, "period": 1.0, "smoothing": 0.6},
+     "smoothing must be <= period / 2"),
+    (TriangleScan, {"low": 0.0, "high": 1.0, "period": 0.0}, "period must be > 0"),
+    (StepSequence, {"levels": [], "dwell": 1.0}, "levels"),
+    (StepSequence, {"levels": [1.0], "dwell": 1.0, "rise_time": 2.0},
+     "rise_time must be <= dwell"),
+])
+def test_bad_parameters(cls, kwargs, match: str) -> None:
+    with pytest.raises(ParameterError, match=match):
+        cls(**kwargs)
