@@ -112,3 +112,16 @@ def test_metrics_json_is_plain_json() -> None:
 
     text = dumps({"a": float("nan"), "b": [np.float64(1.5), float("inf")]})
     assert json.loads(text) == {"a": None, "b": [1.5, None]}
+
+
+def test_identification_ignores_the_computation_delay() -> None:
+    """Open-loop identification plays a voltage table: ``[bench] delay = true`` (which
+    applies to closed loops) identifies the same model and loop widths."""
+    from piezodob.experiments.bench import bench_from
+    from piezodob.experiments.identification import run_identification
+
+    data = load_scenario("identification").timed(True)
+    a = run_identification(data, bench_from({"delay": False}))
+    b = run_identification(data, bench_from({"delay": True}))
+    np.testing.assert_array_equal(a.model.weights, b.model.weights)
+    assert a.metrics == b.metrics

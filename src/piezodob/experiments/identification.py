@@ -12,7 +12,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -73,6 +73,10 @@ def run_identification(data: dict[str, Any], bench: Bench, *,
     IdentificationOutcome
     """
     from piezodob.experiments.runner import Job, run_jobs  # runner imports this module
+
+    # open-loop experiments play a voltage table (a wave generator): no computation
+    # sits between sample and command, so the bench's computation delay does not apply
+    bench = replace(bench, delay=False)
 
     inp, val, mod = data.get("input", {}), data.get("validation", {}), data.get("model", {})
     v_min = inp.get("v_min", DEFAULTS["v_min"])
