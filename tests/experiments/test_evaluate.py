@@ -150,3 +150,10 @@ def test_scenarios_express_references_and_forces() -> None:
             _scenario(reference=bad)
     with pytest.raises(ScenarioError, match=r"missing key 'force\.frequency_hz'"):
         _scenario(force={"kind": "sine", "amplitude_n": 1.0})
+
+
+@pytest.mark.parametrize("name", ["../../x", "/tmp/x", "a/b", ".hidden", "", "x" * 65,
+                                  "a\\b", "ok name", "é"])
+def test_scenario_names_cannot_escape_the_output_directory(name: str) -> None:
+    with pytest.raises(ScenarioError, match="key 'name': expected"):
+        _scenario(name=name)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -102,6 +103,9 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "windows": {},  # free names, each a pair
 }
 _KINDS = ("tracking", "identification")
+#: a scenario name: it becomes a file name under --out, so no separators, no "..", no
+#: leading dot
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 _MODEL_KINDS = ("classical", "asymmetric")
 
 
@@ -264,6 +268,10 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     for key in ("name", "kind"):
         if key not in data:
             raise ScenarioError(f"{source}: missing key '{key}'")
+    if not isinstance(data["name"], str) or not _NAME.fullmatch(data["name"]):
+        raise ScenarioError(f"{source}: key 'name': expected 1 to 64 characters of letters, "
+                            f"digits, '_', '-' and '.' starting with a letter or digit (it "
+                            f"names the output files), got {_show(data['name'])}")
     if data["kind"] not in _KINDS:
         raise ScenarioError(f"{source}: key 'kind': expected one of {_KINDS}, "
                             f"got {_show(data['kind'])}")
