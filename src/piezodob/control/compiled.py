@@ -23,13 +23,30 @@ from piezodob.control.basic import (
 )
 from piezodob.control.piezo_smc import KIND_PIEZO_SMC, piezo_smc_step
 
-__all__ = ["COMPILED_KINDS", "controller_step"]
+__all__ = ["COMPILED_KINDS", "builtin_class", "controller_step"]
 
 #: kind codes the compiled loop knows
 COMPILED_KINDS = frozenset(
     {KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD, KIND_PIEZO_SMC,
      KIND_PID_FF, KIND_ADRC_FF}
 )
+
+
+def builtin_class(kind: int) -> type | None:
+    """The built-in controller class that implements compiled ``kind`` (None if none).
+
+    The compiled loop reads a controller's parameter and state vectors at the offsets
+    its kernel declares, so only a genuine instance of that class may run there: a
+    Python class that merely claims a compiled ``kind`` would make it read out of
+    bounds.
+    """
+    from piezodob.control.baselines import ADRCFeedforward, PIDFeedforward
+    from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
+    from piezodob.control.piezo_smc import PiezoSMC
+
+    return {KIND_OPEN_LOOP: OpenLoop, KIND_LINEAR_FEEDBACK: LinearFeedback,
+            KIND_INVERSE_FEEDFORWARD: InverseFeedforward, KIND_PIEZO_SMC: PiezoSMC,
+            KIND_PID_FF: PIDFeedforward, KIND_ADRC_FF: ADRCFeedforward}.get(kind)
 
 
 @numba.njit(cache=True, inline="always")

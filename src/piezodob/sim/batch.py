@@ -42,6 +42,7 @@ from piezodob.sim.loop import (
     _compiled_ok,
     noise_of,
     piezo_bench,
+    reference_array,
     tick_windows,
 )
 from piezodob.sim.reference import Reference
@@ -230,10 +231,7 @@ def simulate_batch(
     dac = DAC() if dac is None else dac
     force = NoForce() if force is None else force
     t = np.arange(N) * Ts
-    ref = np.ascontiguousarray(reference.evaluate(t), dtype=np.float64)
-    if ref.shape[1:] != (3, 1):
-        raise ParameterError(f"the piezo needs a 1-coordinate, order-2 reference; got rows "
-                             f"{ref.shape[1:]}")
+    ref = reference_array(reference, t, (3, 1))
     uses_oracle = bool(ctrls[0].uses_oracle)
     benches = [piezo_bench(p, sn, dac, force, Ts, n_sub, d, uses_oracle, integrator, 0)[0]
                for p, sn, d in zip(plist, sensor_list, delay_list, strict=True)]

@@ -84,8 +84,8 @@ import numpy as np
 import piezodob
 from piezodob._validation import check_finite, check_int, check_positive
 from piezodob.control.base import KIND_PYTHON, PIEZO_ORACLE, Controller, is_controller
-from piezodob.control.compiled import COMPILED_KINDS
-from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob.control.compiled import COMPILED_KINDS, builtin_class
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.plants.forces import Force, NoForce
 from piezodob.plants.general import ControlAffinePlant
 from piezodob.plants.piezo import PiezoActuator
@@ -278,7 +278,7 @@ def simulate(
     if n_ticks < 1:
         raise ParameterError(f"duration must be at least one period Ts={Ts}, got {duration}")
     t = np.arange(n_ticks) * Ts
-    ref = np.ascontiguousarray(reference.evaluate(t), dtype=np.float64)
+    ref = reference_array(reference, t)
     if isinstance(plant, PiezoActuator):
         return _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
                                delay, seed, float(check_finite("v0", v0)), engine,
@@ -318,7 +318,66 @@ def noise_of(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarra
 
 
 def _compiled_ok(controller: Controller) -> bool:
-    return controller.kind in COMPILED_KINDS and controller.kind != KIND_PYTHON
+    """Whether ``controller`` runs in a compiled loop: a genuine built-in controller.
+
+    Raises
+    ------
+    PiezodobTypeError
+        If ``kind`` is not an int, or a class that is not the built-in one claims a
+        compiled kind (its vectors would be read at the built-in kernel's offsets).
+    """
+    kind = controller.kind
+    if isinstance(kind, bool) or not isinstance(kind, int | np.integer):
+        raise PiezodobTypeError(f"{type(controller).__name__}.kind must be an int, got "
+                                f"{kind!r}")
+    if kind == KIND_PYTHON or kind not in COMPILED_KINDS:
+        return False
+    cls = builtin_class(int(kind))
+    if cls is None or not isinstance(controller, cls):
+        owner = cls.__name__ if cls is not None else "a built-in controller"
+        raise PiezodobTypeError(
+            f"{type(controller).__name__} declares kind {kind}, the compiled kernel of "
+            f"{owner}, but is not one; a controller written in Python declares kind = "
+            "KIND_PYTHON (piezodob.control.base)")
+    return True
+
+
+def reference_array(reference: Reference, t: np.ndarray,
+                    rows: tuple[int, int] | None = None) -> np.ndarray:
+    """``reference.evaluate(t)`` as a C-contiguous float64 ``(N, order + 1, n_coords)``
+    array, checked: ``N = len(t)`` rows, ``rows`` (if given) the expected trailing
+    shape, every value finite.
+
+    Raises
+    ------
+    PiezodobTypeError
+        If ``reference`` has no ``evaluate`` or it returns something that is not an
+        array of numbers.
+    DataError
+        For a wrong shape or a non-finite value (naming the first bad tick).
+    """
+    if not callable(getattr(reference, "evaluate", None)):
+        raise PiezodobTypeError(f"reference must be a Reference (with evaluate(t)), got "
+                                f"{type(reference).__name__}")
+    raw = reference.evaluate(t)
+    try:
+        ref = np.ascontiguousarray(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PiezodobTypeError(f"{type(reference).__name__}.evaluate returned "
+                                f"{type(raw).__name__}, not an array of numbers") from None
+    name = type(reference).__name__
+    if ref.ndim != 3 or ref.shape[0] != t.size:
+        raise DataError(f"{name}.evaluate(t) must return shape (len(t), order + 1, "
+                        f"n_coords) = ({t.size}, ...), got {ref.shape}")
+    if rows is not None and ref.shape[1:] != rows:
+        raise DataError(f"{name}.evaluate(t) rows must be (order + 1, n_coords) = {rows}, "
+                        f"got {ref.shape[1:]}")
+    bad = ~np.isfinite(ref)
+    if bad.any():
+        k = int(np.argwhere(bad)[0, 0])
+        raise DataError(f"{name}.evaluate(t) is not finite at tick {k} (t = {t[k]:g} s): "
+                        f"{ref[k].ravel().tolist()}")
+    return ref
 
 
 def tick_windows(windows: Sequence[tuple[float, float]] | None, n_ticks: int,
