@@ -17,12 +17,15 @@ from typing import Any
 
 import numpy as np
 
+from piezodob._resources import check_memory
 from piezodob.control.basic import InverseFeedforward, OpenLoop
 from piezodob.experiments.bench import Bench
 from piezodob.experiments.metrics import loop_width_pct
 from piezodob.hysteresis import decreasing_triangle, fit_pi, fit_report, random_quasistatic
 from piezodob.hysteresis.base import PlayHysteresis
+from piezodob.hysteresis.identify import fit_bytes
 from piezodob.sim import Constant, Sampled, simulate
+from piezodob.sim.loop import run_bytes
 
 __all__ = ["IdentificationOutcome", "run_identification"]
 
@@ -82,11 +85,20 @@ def run_identification(data: dict[str, Any], bench: Bench, *,
     v_min = inp.get("v_min", DEFAULTS["v_min"])
     v_max = inp.get("v_max", DEFAULTS["v_max"])
     period = inp.get("period", DEFAULTS["period"])
-    _, v_id = decreasing_triangle(v_min, v_max, inp.get("cycles", DEFAULTS["cycles"]),
-                                  period, bench.Ts)
+    cycles = inp.get("cycles", DEFAULTS["cycles"])
+    reversals = val.get("reversals", DEFAULTS["reversals"])
+    rate = val.get("rate", DEFAULTS["rate"])
+    # the identification record, the validation record (each reversal sweeps at most
+    # the range at ``rate``) and the two-cycle major loop, before anything is allocated
+    n_all = (cycles * period + reversals * (v_max - v_min) / rate + 2 * period) / bench.Ts
+    check_memory(run_bytes(round(n_all), 8) + fit_bytes(
+        round(cycles * period / bench.Ts), mod.get("operators", DEFAULTS["operators"])),
+        f"identification: {n_all:.3g} samples (input.cycles {cycles}, input.period "
+        f"{period:g} s, validation.reversals {reversals}, validation.rate {rate:g} V/s)",
+        "fewer cycles or reversals, a shorter period or a faster rate, or a larger Ts")
+    _, v_id = decreasing_triangle(v_min, v_max, cycles, period, bench.Ts)
     rng = np.random.default_rng(val.get("seed", DEFAULTS["val_seed"]))
-    _, v_val = random_quasistatic(v_min, v_max, val.get("reversals", DEFAULTS["reversals"]),
-                                  val.get("rate", DEFAULTS["rate"]), bench.Ts, rng)
+    _, v_val = random_quasistatic(v_min, v_max, reversals, rate, bench.Ts, rng)
     n_half = round(period / (2 * bench.Ts))
     runs = [Job(_open_loop, (bench, v), label=label, cost=v.size) for v, label in (
         (v_id, "identification: open loop"), (v_val, "identification: validation"),

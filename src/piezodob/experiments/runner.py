@@ -20,6 +20,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
+from piezodob._resources import check_memory
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import Scenario, ScenarioError
@@ -33,6 +34,7 @@ from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.plants.forces import NoForce, SineForce, SwitchedForce
 from piezodob.sim import MultiSine, SimulationResult, simulate
 from piezodob.sim.faults import SensorFault
+from piezodob.sim.loop import run_bytes
 from piezodob.sim.reference import StepSequence, TriangleScan
 
 __all__ = ["Job", "JobResults", "TrackingOutcome", "default_workers", "iter_jobs", "run_jobs",
@@ -282,6 +284,25 @@ def faults_of(data: dict[str, Any]) -> tuple[SensorFault, ...]:
                         magnitude=f.get("magnitude_um", 0.0) * 1e-6, every=f.get("every", 1)),)
 
 
+#: channels a tracking run records (the plant's and up to this many signals)
+_RECORDED = 16
+
+
+def check_tracking_memory(data: dict[str, Any], bench: Bench, names: Sequence[str]) -> None:
+    """Refuse a (timed) tracking scenario whose runs would not fit in memory (every
+    controller's trace is kept until the scenario's outputs are written).
+
+    Raises
+    ------
+    ResourceError
+        With the estimate.
+    """
+    n_ticks = round(data["duration"] / bench.Ts)
+    check_memory(len(names) * run_bytes(n_ticks, _RECORDED),
+                 f"scenario {data['name']!r}: {len(names)} controllers x {n_ticks} ticks "
+                 f"(duration {data['duration']:g} s, Ts {bench.Ts:g} s)")
+
+
 def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                     name: str) -> tuple[SimulationResult, dict[str, Any]]:
     """One controller on a (timed) tracking scenario: its run and metrics."""
@@ -316,9 +337,10 @@ def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
         Each returns ``(SimulationResult, tracking metrics)``; feed the results to
         :func:`tracking_outcome`.
     """
+    names = list(controllers or data["controllers"])
+    check_tracking_memory(data, bench, names)
     return [Job(_run_controller, (data, bench, model, name), label=f"{data['name']}: {name}",
-                cost=data["duration"] / bench.Ts * bench.n_sub)
-            for name in (controllers or data["controllers"])]
+                cost=data["duration"] / bench.Ts * bench.n_sub) for name in names]
 
 
 def tracking_outcome(data: dict[str, Any], controllers: Sequence[str],
@@ -382,6 +404,7 @@ def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[s
         for c in controllers:
             if c not in CONTROLLERS:
                 raise ScenarioError(f"unknown controller {c!r}; known: {', '.join(CONTROLLERS)}")
+    check_tracking_memory(data, bench, controllers or data["controllers"])
     model = model_for(data, identified, bench, scenario.source)
     return run_tracking(data, bench, model, controllers, progress, workers=workers)
 

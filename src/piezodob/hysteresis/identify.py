@@ -24,6 +24,7 @@ from typing import Literal
 
 import numpy as np
 
+from piezodob._resources import check_memory
 from piezodob._validation import as_finite_1d, check_int, describe
 from piezodob.errors import DataError, ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
@@ -32,7 +33,7 @@ from piezodob.hysteresis.modified import ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
 from piezodob.hysteresis.play import operator_outputs
 
-__all__ = ["FitReport", "PIFit", "fit_pi", "fit_report", "uniform_thresholds"]
+__all__ = ["FitReport", "PIFit", "fit_bytes", "fit_pi", "fit_report", "uniform_thresholds"]
 
 _MODELS = ("classical", "asymmetric")
 #: lower bound of w_0 and of the dead-zone slopes, in scaled units; keeps the
@@ -195,6 +196,8 @@ def fit_pi(
         r = uniform_thresholds(va, n)
     else:
         r = PrandtlIshlinskii(thresholds, np.ones(np.size(thresholds))).thresholds
+    check_memory(fit_bytes(va.size, r.size), f"fit_pi: {va.size} samples x {r.size} "
+                 "operators", "fewer operators, or decimate the record")
     # scaled problem: v/vs, x/xs
     F = operator_outputs(va / vs, r / vs, np.zeros(r.size))
     w_s, c_s = _fit_classical_scaled(F, xa / xs)
@@ -212,6 +215,13 @@ def fit_pi(
             f"and v ({vs!r}) are too far apart for float64; rescale the data"
         ) from None
     return PIFit(fitted, fit_report(fitted, va, xa))
+
+
+def fit_bytes(n_samples: int, n_operators: int) -> float:
+    """Estimated memory of :func:`fit_pi` [bytes]: the operator outputs and the bounded
+    least-squares problem's copies of them (about four ``n_samples x (n_operators +
+    1)`` float64 matrices)."""
+    return 4.0 * 8.0 * n_samples * (n_operators + 1)
 
 
 def _fit_classical_scaled(F: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from piezodob._resources import check_memory
 from piezodob._validation import check_int, check_positive
 from piezodob.control.base import PIEZO_ORACLE, Controller, is_controller
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -219,6 +220,11 @@ def simulate_batch(
     N = round(duration / Ts)
     if N < 1:
         raise ParameterError(f"duration must be at least one period Ts={Ts}, got {duration}")
+    n_threads = (os.cpu_count() or 1) if threads is None else check_int(
+        "threads", threads, minimum=1, maximum=1024)
+    # shared: time, reference, fault schedule; per thread in flight: the run's noise
+    check_memory(N * 8.0 * (1 + 3 + 2 + 2 * min(n_threads, K)),
+                 f"simulate_batch: {K} runs of {N} ticks on {n_threads} threads")
     plist = _per_run("plants", plants if isinstance(plants, PiezoActuator) else list(plants), K)
     for i, p in enumerate(plist):
         if not isinstance(p, PiezoActuator):
@@ -254,8 +260,6 @@ def simulate_batch(
         _apart(np.zeros((K, win.shape[0], _piezo.WINDOW_METRICS.size))))
     CP = _stack("controller parameters", [c.params() for c in ctrls])
     CS = _apart(_stack("controller state", [c.initial_state() for c in ctrls]))
-    n_threads = (os.cpu_count() or 1) if threads is None else check_int(
-        "threads", threads, minimum=1, maximum=1024)
     loop = _piezo.piezo_loops[kind]
 
     def run(i: int) -> int:

@@ -82,6 +82,7 @@ from typing import Any, Literal
 import numpy as np
 
 import piezodob
+from piezodob._resources import check_memory
 from piezodob._validation import check_finite, check_int, check_positive
 from piezodob.control.base import KIND_PYTHON, PIEZO_ORACLE, Controller, is_controller
 from piezodob.control.compiled import COMPILED_KINDS, builtin_class
@@ -102,6 +103,9 @@ __all__ = ["MAX_SUBSTEPS", "MAX_TICKS", "SimulationDivergedError", "simulate"]
 MAX_TICKS = 50_000_000
 #: largest number of RK4 sub-steps per period
 MAX_SUBSTEPS = 10_000
+#: bytes a tick needs besides its recorded channels: time, reference (3 rows), noise,
+#: fault schedule (code and value), with a factor 2 for temporaries
+_BYTES_PER_TICK = 2 * 8.0 * (1 + 3 + 1 + 2)
 
 Integrator = Literal["auto", "exact", "rk4"]
 # the piezo bench's defaults (immutable)
@@ -277,6 +281,11 @@ def simulate(
     n_ticks = round(duration / Ts)
     if n_ticks < 1:
         raise ParameterError(f"duration must be at least one period Ts={Ts}, got {duration}")
+    n_rec = len(record) if record is not None else (
+        len(_piezo.CHANNELS.names()) + len(getattr(controller, "signal_names", ())))
+    check_memory(run_bytes(n_ticks, n_rec, decimate),
+                 f"simulate: {n_ticks} ticks with {n_rec} recorded channels",
+                 "shorten the run, raise Ts, record fewer channels or decimate")
     t = np.arange(n_ticks) * Ts
     ref = reference_array(reference, t)
     if isinstance(plant, PiezoActuator):
@@ -295,6 +304,12 @@ def simulate(
     raise PiezodobTypeError(
         f"plant must be a PiezoActuator or a ControlAffinePlant, got {type(plant).__name__}"
     )
+
+
+def run_bytes(n_ticks: int, n_recorded: int, decimate: int = 1) -> float:
+    """Estimated memory of one :func:`simulate` run [bytes]: ``n_ticks`` ticks with
+    ``n_recorded`` channels kept at every ``decimate``-th tick."""
+    return n_ticks * (_BYTES_PER_TICK + 8.0 * n_recorded / decimate)
 
 
 def _finish(result: SimulationResult, done: int, n_ticks: int,

@@ -1,0 +1,73 @@
+"""Memory estimates checked before large allocations.
+
+A run whose arrays would not fit is refused up front with the estimate, instead of
+swapping the machine to a halt or being killed half-way.  The limit is a fraction
+(:data:`USABLE_FRACTION`) of the memory the operating system reports as available
+when the check runs (``MemAvailable`` of ``/proc/meminfo``; elsewhere the physical
+memory).
+"""
+
+from __future__ import annotations
+
+import os
+
+from piezodob.errors import ParameterError
+
+__all__ = ["USABLE_FRACTION", "ResourceError", "available_bytes", "check_memory",
+           "format_bytes"]
+
+#: share of the available memory one request may use
+USABLE_FRACTION = 0.8
+
+
+class ResourceError(ParameterError):
+    """A request would need more memory than this machine can give it."""
+
+
+def available_bytes() -> int:
+    """Memory available to a new allocation [bytes] (best effort; never 0)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return max(1, int(line.split()[1]) * 1024)
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return max(1, os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # no sysconf: do not refuse
+        return 1 << 62
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes as a short human-readable size (``1.5 GiB``)."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.3g} PiB"  # pragma: no cover
+
+
+def check_memory(nbytes: float, what: str,
+                 hint: str = "shorten the run or raise Ts") -> None:
+    """Refuse a request of about ``nbytes`` bytes that will not fit.
+
+    Parameters
+    ----------
+    nbytes : float
+        The estimate.
+    what : str
+        What needs it, for the message (e.g. ``"simulate: 2e9 ticks with 15 recorded
+        channels"``).
+    hint : str
+        What the user can do, for the message.
+
+    Raises
+    ------
+    ResourceError
+        If ``nbytes`` exceeds :data:`USABLE_FRACTION` of the available memory.
+    """
+    avail = available_bytes()
+    if nbytes > USABLE_FRACTION * avail:
+        raise ResourceError(f"{what} needs about {format_bytes(nbytes)} of memory; "
+                            f"{format_bytes(avail)} is available: {hint}")
