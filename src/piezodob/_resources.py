@@ -9,6 +9,7 @@ memory).
 
 from __future__ import annotations
 
+import math
 import os
 
 from piezodob.errors import ParameterError
@@ -41,11 +42,13 @@ def available_bytes() -> int:
 
 def format_bytes(n: float) -> str:
     """``n`` bytes as a short human-readable size (``1.5 GiB``)."""
+    if not math.isfinite(n) or n >= 1024.0**6:
+        return "more than 1024 PiB"
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
         if abs(n) < 1024 or unit == "PiB":
             return f"{n:.3g} {unit}" if unit != "B" else f"{int(n)} B"
         n /= 1024
-    return f"{n:.3g} PiB"  # pragma: no cover
+    return f"{n:.3g} PiB"  # pragma: no cover - excluded above
 
 
 def check_memory(nbytes: float, what: str,

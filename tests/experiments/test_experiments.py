@@ -125,3 +125,26 @@ def test_identification_ignores_the_computation_delay() -> None:
     b = run_identification(data, bench_from({"delay": True}))
     np.testing.assert_array_equal(a.model.weights, b.model.weights)
     assert a.metrics == b.metrics
+
+
+def test_messages_name_the_users_key(tmp_path: Path) -> None:
+    """Issue 11, item 9 and 11: each message names the key the user gave."""
+    from piezodob.experiments.bench import bench_from
+    from piezodob.experiments.identification import run_identification
+
+    data = load_scenario("identification").timed(True)
+    for key, value, match in [
+        ("input", {"v_min": -1e6}, r"key 'input\.v_min' = -1e\+06 V is outside the "
+         r"amplifier range \[-20, 120\] V"),
+        ("validation", {"rate": 1e-300}, r"validation\.rate 1e-300 V/s\) needs about more "
+         "than 1024 PiB"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            run_identification({**data, key: {**data.get(key, {}), **value}}, bench_from({}))
+    with pytest.raises(ScenarioError, match=r"too few for model\.operators = 10"):
+        run_identification(data, bench_from({"Ts": 10.0}))
+    sc = apply_overrides(load_scenario("faults-nan"), ["fault.kind=nan"])
+    assert sc.data["fault"]["kind"] == "nan"  # the word, not the float
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b'\xef\xbb\xbfname = "bom"\nkind = "identification"\n')
+    assert load_scenario(str(bom)).name == "bom"

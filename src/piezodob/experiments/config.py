@@ -349,6 +349,7 @@ def load_scenario(name_or_file: str) -> Scenario:
     else:
         raise ScenarioError(f"unknown scenario {name_or_file!r}; built-in: "
                             f"{', '.join(builtin_names())} (or give a .toml file)")
+    text = text.removeprefix("\ufeff")  # a UTF-8 byte-order mark, as CSV and JSON allow
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -369,6 +370,15 @@ def _parse_value(text: str) -> object:
         return text  # a bare string
 
 
+def _rule_of(parts: list[str]) -> str | None:
+    """The validation rule of a key path (None if unknown)."""
+    if len(parts) == 1:
+        return _TOP.get(parts[0])
+    if len(parts) == 2:
+        return _SECTIONS.get(parts[0], {}).get(parts[1])
+    return None
+
+
 def apply_overrides(scenario: Scenario, settings: list[str]) -> Scenario:
     """Apply ``--set key=value`` overrides (``key`` may be ``section.key``); the result
     is validated like a file."""
@@ -381,6 +391,8 @@ def apply_overrides(scenario: Scenario, settings: list[str]) -> Scenario:
             raise ScenarioError(f"--set {item!r}: expected key=value (e.g. force.magnitude_n=5)")
         value = _parse_value(text.strip())
         parts = key.strip().split(".")
+        if _rule_of(parts) == _STR and not isinstance(value, str):
+            value = text.strip()  # e.g. fault.kind=nan: the word, not the float
         if len(parts) > 3 or (len(parts) == 3 and parts[0] != "gains"):
             raise ScenarioError(f"--set {item!r}: key must be 'name', 'section.name' or "
                                 "'gains.<controller>.name'")

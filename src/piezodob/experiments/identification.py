@@ -20,6 +20,7 @@ import numpy as np
 from piezodob._resources import check_memory
 from piezodob.control.basic import InverseFeedforward, OpenLoop
 from piezodob.experiments.bench import Bench
+from piezodob.experiments.config import ScenarioError
 from piezodob.experiments.metrics import loop_width_pct
 from piezodob.hysteresis import decreasing_triangle, fit_pi, fit_report, random_quasistatic
 from piezodob.hysteresis.base import PlayHysteresis
@@ -85,6 +86,10 @@ def run_identification(data: dict[str, Any], bench: Bench, *,
     v_min = inp.get("v_min", DEFAULTS["v_min"])
     v_max = inp.get("v_max", DEFAULTS["v_max"])
     period = inp.get("period", DEFAULTS["period"])
+    for key, v in (("v_min", v_min), ("v_max", v_max)):
+        if not bench.plant.v_min <= v <= bench.plant.v_max:
+            raise ScenarioError(f"key 'input.{key}' = {v:g} V is outside the amplifier range "
+                                f"[{bench.plant.v_min:g}, {bench.plant.v_max:g}] V")
     cycles = inp.get("cycles", DEFAULTS["cycles"])
     reversals = val.get("reversals", DEFAULTS["reversals"])
     rate = val.get("rate", DEFAULTS["rate"])
@@ -96,6 +101,12 @@ def run_identification(data: dict[str, Any], bench: Bench, *,
         f"identification: {n_all:.3g} samples (input.cycles {cycles}, input.period "
         f"{period:g} s, validation.reversals {reversals}, validation.rate {rate:g} V/s)",
         "fewer cycles or reversals, a shorter period or a faster rate, or a larger Ts")
+    n_ops = mod.get("operators", DEFAULTS["operators"])
+    if cycles * period / bench.Ts < 4 * n_ops:
+        raise ScenarioError(
+            f"the identification record has {cycles * period / bench.Ts:.3g} samples "
+            f"(input.cycles {cycles} x input.period {period:g} s / bench.Ts {bench.Ts:g} s), "
+            f"too few for model.operators = {n_ops} (at least 4 per operator)")
     _, v_id = decreasing_triangle(v_min, v_max, cycles, period, bench.Ts)
     rng = np.random.default_rng(val.get("seed", DEFAULTS["val_seed"]))
     _, v_val = random_quasistatic(v_min, v_max, reversals, rate, bench.Ts, rng)
