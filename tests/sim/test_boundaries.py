@@ -76,3 +76,19 @@ def test_references_are_checked_before_the_loop() -> None:
         simulate_batch(PiezoActuator(), [ctrl], _NaNAt(), 0.01)
     with pytest.raises(PiezodobTypeError, match="reference must be a Reference"):
         simulate(PiezoActuator(), ctrl, [150e-6] * 10, 0.01)  # type: ignore[arg-type]
+
+
+def test_the_dac_cannot_exceed_the_amplifier_range() -> None:
+    """Issue 11 item 7: a DAC range wider than the amplifier is refused (the plant's
+    hysteresis is modelled over the amplifier range only); infinite limits are the
+    amplifier's, so the applied voltage stays within it."""
+    from piezodob.control import OpenLoop
+    from piezodob.errors import ParameterError
+    from piezodob.sim import DAC
+
+    v = np.array([500.0, -300.0, 60.0])
+    with pytest.raises(ParameterError, match=r"the DAC range \[-500, 500\] V exceeds the "
+                       r"amplifier range \[-20, 120\] V"):
+        simulate(PiezoActuator(), OpenLoop(v), SINE, 0.003, dac=DAC(lo=-500.0, hi=500.0))
+    res = simulate(PiezoActuator(), OpenLoop(v), SINE, 0.003, dac=DAC.ideal())
+    np.testing.assert_array_equal(res.v, [120.0, -20.0, 60.0])

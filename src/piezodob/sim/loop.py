@@ -436,8 +436,28 @@ def piezo_bench(plant: PiezoActuator, sensor: Sensor, dac: DAC, force: Force, Ts
                                  oracle_on=1.0 if oracle else 0.0,
                                  exact=1.0 if exact else 0.0, decimate=decimate)
     b = _piezo.PiezoBench(lp, pp, plant.bw_array(), plant.truth_packed(), ftab,
-                          sensor.array(), dac.array(plant.v_min, plant.v_max), M, e, ce)
+                          sensor.array(), _piezo_dac(dac, plant), M, e, ce)
     return b, exact
+
+
+def _piezo_dac(dac: DAC, plant: PiezoActuator) -> np.ndarray:
+    """The DAC array of a piezo run: its limits within the amplifier's (the plant's
+    hysteresis is modelled over that range only); an unset or infinite limit is the
+    amplifier's.
+
+    Raises
+    ------
+    ParameterError
+        For a finite DAC limit outside the amplifier range.
+    """
+    lo = plant.v_min if dac.lo is None or math.isinf(dac.lo) else dac.lo
+    hi = plant.v_max if dac.hi is None or math.isinf(dac.hi) else dac.hi
+    if lo < plant.v_min or hi > plant.v_max:
+        raise ParameterError(
+            f"the DAC range [{lo:g}, {hi:g}] V exceeds the amplifier range "
+            f"[{plant.v_min:g}, {plant.v_max:g}] V that the plant is modelled over (its "
+            "hysteresis v_min, v_max); narrow the DAC or widen the plant's range")
+    return DAC(dac.bits, lo, hi).array(lo, hi)
 
 
 def _channels(controller: Controller, record: Sequence[str] | None) -> tuple[tuple[str, ...],
