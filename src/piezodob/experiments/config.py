@@ -47,6 +47,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from piezodob._io import read_text_file
 from piezodob._validation import describe as _show  # one-line, bounded repr
 
 __all__ = [
@@ -341,10 +342,7 @@ def load_scenario(name_or_file: str) -> Scenario:
     elif path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise ScenarioError(f"{name_or_file}: no such scenario file")
-        try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ScenarioError(f"{name_or_file}: cannot read: {exc}") from None
+        text = read_text_file(path, ScenarioError, max_bytes=16 * 1024 * 1024)
         source = str(path)
     else:
         raise ScenarioError(f"unknown scenario {name_or_file!r}; built-in: "

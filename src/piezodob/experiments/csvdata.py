@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from piezodob._io import read_text_file
+
 __all__ = ["DataFileError", "read_vx_csv"]
 
 
@@ -36,10 +38,7 @@ def read_vx_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | 
         than 3 rows.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")  # a leading BOM (spreadsheets) is dropped
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataFileError(f"{p}: cannot read: {exc}") from None
+    text = read_text_file(p, DataFileError)  # a leading BOM (spreadsheets) is dropped
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
              if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
@@ -50,6 +49,10 @@ def read_vx_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | 
         if col not in header:
             raise DataFileError(f"{p}: line {header_no}: missing column '{col}' in header "
                                 f"{header!r} (need v and x, optionally t)")
+    for c in ("v", "x", "t"):
+        if header.count(c) > 1:
+            raise DataFileError(f"{p}: line {header_no}: column '{c}' appears "
+                                f"{header.count(c)} times in header {header!r}")
     idx = {c: header.index(c) for c in ("v", "x", "t") if c in header}
     cols: dict[str, list[float]] = {c: [] for c in idx}
     for line_no, line in lines[1:]:

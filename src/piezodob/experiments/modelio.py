@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from piezodob._io import atomic_write
+from piezodob._io import atomic_write, read_text_file
 from piezodob._validation import describe as _show  # one-line, bounded repr
 from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
 from piezodob.hysteresis.base import PlayHysteresis
@@ -70,10 +70,7 @@ def _floats(path: Path, data: dict, key: str) -> list[float]:
 def load_model(path: str | Path) -> PlayHysteresis:
     """Read a model file written by :func:`save_model` (validated; one-line errors)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")  # a leading BOM is dropped
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{p}: cannot read model file: {exc}") from None
+    text = read_text_file(p, ModelFileError, max_bytes=64 * 1024 * 1024)
     if not text.strip():
         raise ModelFileError(f"{p}: empty model file")
     try:
