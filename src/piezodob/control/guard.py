@@ -70,6 +70,8 @@ GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel",
     "last", "have", "seen", "repeat", "travel", "bad", "v_prev", "have_v", "last2"
 )
 _REACQUIRE = 5
+#: ramp rate to the safe voltage without a slew limit [V/s]
+_DEFAULT_RAMP = 100.0
 
 
 @dataclass(frozen=True)
@@ -98,10 +100,13 @@ class Guard:
         default 0.1.
     v_safe : float
         Safe voltage [V]; default 0.
-    ramp_rate : float
-        Ramp rate to the safe voltage [V/s], > 0; default 100.
+    ramp_rate : float, optional
+        Ramp rate to the safe voltage [V/s], > 0 and, with a slew limit, at most
+        ``max_slew``; default 100 V/s, or ``max_slew`` if that is smaller.
     max_slew : float
         Slew-rate limit of the command [V/s], from 0 V at start; 0 (default) for none.
+        It holds on every path to the DAC: the law's command, the ramp to safety and
+        the amplifier clamp.
     """
 
     enabled: bool = True
@@ -112,7 +117,7 @@ class Guard:
     stuck_travel: float = 0.5e-6
     timeout: float = 0.1
     v_safe: float = 0.0
-    ramp_rate: float = 100.0
+    ramp_rate: float | None = None
     max_slew: float = 0.0
 
     def __post_init__(self) -> None:
@@ -121,10 +126,19 @@ class Guard:
         lo, hi = check_finite("y_min", self.y_min), check_finite("y_max", self.y_max)
         if lo >= hi:
             raise ParameterError(f"y_min must be < y_max, got {lo} and {hi}")
-        for name in ("spike_threshold", "stuck_time", "timeout", "ramp_rate"):
+        for name in ("spike_threshold", "stuck_time", "timeout"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         for name in ("stuck_travel", "max_slew"):
             object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
+        if self.ramp_rate is None:
+            ramp = min(_DEFAULT_RAMP, self.max_slew) if self.max_slew > 0 else _DEFAULT_RAMP
+        else:
+            ramp = check_positive("ramp_rate", self.ramp_rate)
+            if self.max_slew > 0 and ramp > self.max_slew:
+                raise ParameterError(
+                    f"ramp_rate must be <= max_slew = {self.max_slew!r} V/s (the ramp to "
+                    f"safety obeys the slew limit too), got {ramp!r}")
+        object.__setattr__(self, "ramp_rate", ramp)
         object.__setattr__(self, "v_safe", check_finite("v_safe", self.v_safe))
 
     def array(self, Ts: float) -> np.ndarray:
@@ -133,7 +147,7 @@ class Guard:
             on=1.0 if self.enabled else 0.0, y_min=self.y_min, y_max=self.y_max,
             spike=self.spike_threshold, stuck_ticks=max(1, round(self.stuck_time / Ts)),
             stuck_travel=self.stuck_travel, timeout_ticks=max(1, round(self.timeout / Ts)),
-            v_safe=self.v_safe, ramp=self.ramp_rate * Ts, slew=self.max_slew * Ts)
+            v_safe=self.v_safe, ramp=float(self.ramp_rate) * Ts, slew=self.max_slew * Ts)
 
 
 @numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
@@ -195,6 +209,7 @@ def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> flo
         if q[qo + G_SLEW] > 0.0:  # slew-rate limit
             v = min(v_prev + q[qo + G_SLEW], max(v_prev - q[qo + G_SLEW], v))
         if g[go + GS_BAD] >= q[qo + G_TIMEOUT_TICKS]:  # blind too long: ramp to safety
+            # (Guard keeps ramp <= slew, so the ramp obeys the slew limit as well)
             v = v_prev + min(q[qo + G_RAMP], max(-q[qo + G_RAMP], q[qo + G_V_SAFE] - v_prev))
     return v
 
