@@ -1,0 +1,984 @@
+r"""Gain tuning: differential evolution over batches of closed-loop runs.
+
+:func:`tune` searches the gains of one controller on one tracking scenario
+(:class:`~piezodob.experiments.evaluate.TrackingSetup`) for the smallest *cost*;
+every population of candidates is simulated as one batch
+(:func:`~piezodob.experiments.evaluate.evaluate`, in-kernel metrics, no traces).
+
+Search space
+    The gains to tune (``params``, default every gain the controller declares in
+    :func:`~piezodob.experiments.gains.gain_specs`) each map to ``u`` in ``[0, 1]``:
+    ``g = lo (hi / lo)^u`` for a gain declared logarithmic, ``g = lo + u (hi - lo)``
+    otherwise.  The optimiser works on ``u`` only, so every candidate respects the
+    bounds.  Gains not tuned keep the scenario's values (or the defaults).
+
+Cost of one run [m] (:class:`CostModel`)
+    .. math::
+
+        J = e + e_\mathrm{pen}\left[\max\!\left(0, \frac{r}{r_\mathrm{max}} - 1\right)^2
+            + w_\mathrm{sat}\,\frac{n_\mathrm{sat}}{N}\right],
+        \qquad J = J_\mathrm{div} \text{ if the run diverged,}
+
+    with ``e`` the RMS tracking error over the scenario's windows (each skips
+    0.5 s after its start; the windows are pooled, weighted by their length), or over
+    the whole run after the first 0.5 s when the scenario has none; ``r`` the RMS
+    voltage rate ``(v_k - v_{k-1}) / Ts`` [V/s] and ``r_max`` its budget,
+    :data:`RATE_FACTOR` times the rate the inverse-hysteresis feedforward alone needs
+    for this reference (a chattering loop pays quadratically beyond it);
+    ``n_sat / N`` the fraction of ticks the amplifier clipped.  ``e_pen`` =
+    :data:`PENALTY_SCALE` (1 µm), ``w_sat`` = :data:`SATURATION_WEIGHT`,
+    ``J_div`` = :data:`DIVERGED_COST` (1 mm: large, finite, so the optimiser can
+    still rank the population).  Gains the controller rejects (e.g. an observer too
+    fast for ``Ts``) cost ``J_div`` too, without a run.
+
+Robust mode
+    With ``robust`` (a list of :class:`~piezodob.experiments.evaluate.Variant`, or
+    ``"default"`` for :func:`default_variants`) every candidate is run on each variant
+    and its cost is the 95th percentile (linear interpolation) of the variants' costs.
+
+Optimiser (:func:`optimise`)
+    :func:`scipy.optimize.differential_evolution` with ``vectorized=True`` and
+    ``updating="deferred"`` (one batch per generation), Latin-hypercube start with the
+    defaults (clipped into the bounds) as one member, ``popsize`` =
+    :data:`POPSIZE` x the number of gains, ``maxiter = budget // population - 1``,
+    ``tol = 0`` (the budget is spent), no polish, seeded: the same seed gives the same
+    result, bit for bit, for any number of threads.
+
+Outputs (:func:`write_outputs`): the tuned gains as a scenario TOML fragment
+(``[gains.<controller>]``), ``tune.json``, a before/after table, the convergence and
+sensitivity figures and ``report.html``.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import json
+import math
+import time
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from piezodob._io import atomic_write
+from piezodob.errors import ParameterError
+from piezodob.experiments.config import WINDOW_SKIP, ScenarioError
+from piezodob.experiments.evaluate import Evaluation, TrackingSetup, Variant, evaluate
+from piezodob.experiments.gains import GainSpec, check_gains, default_gains, gain_specs
+
+__all__ = [
+    "DIVERGED_COST",
+    "PENALTY_SCALE",
+    "POPSIZE",
+    "RATE_FACTOR",
+    "SATURATION_WEIGHT",
+    "SENSITIVITY_FACTORS",
+    "CostModel",
+    "ParamSpace",
+    "TuneResult",
+    "default_variants",
+    "gains_toml",
+    "load_variants",
+    "optimise",
+    "population_size",
+    "read_gains_file",
+    "resolve_params",
+    "shipped_gains",
+    "tune",
+    "write_outputs",
+]
+
+#: voltage-rate budget, as a multiple of the rate the feedforward alone needs
+RATE_FACTOR = 2.0
+#: scale of the penalties [m]
+PENALTY_SCALE = 1e-6
+#: weight of the saturated fraction of ticks (x PENALTY_SCALE)
+SATURATION_WEIGHT = 10.0
+#: cost of a diverged run or of gains the controller rejects [m]
+DIVERGED_COST = 1e-3
+#: differential-evolution population per tuned gain
+POPSIZE = 10
+#: multipliers of the one-at-a-time sensitivity sweep around the optimum
+SENSITIVITY_FACTORS = (0.5, 0.71, 0.84, 1.0, 1.19, 1.41, 2.0)
+#: the shipped tuned gains (package data), made by ``python benchmarks/tune_shipped.py``
+SHIPPED_FILE = "tuned.toml"
+
+Progress = Callable[[str], None]
+
+
+# =========================================================================================
+# search space
+# =========================================================================================
+@dataclass(frozen=True)
+class ParamSpace:
+    """The tuned gains and their map to the unit cube.
+
+    Parameters
+    ----------
+    specs : tuple of GainSpec
+        One per tuned gain (bounds, log-scaling), in search order.
+    """
+
+    specs: tuple[GainSpec, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The tuned gains' names."""
+        return tuple(s.name for s in self.specs)
+
+    def to_gains(self, u: np.ndarray) -> dict[str, float]:
+        """Gains of one point ``u`` of ``[0, 1]^n`` (clipped into the cube)."""
+        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        out = {}
+        for s, ui in zip(self.specs, u, strict=True):
+            g = s.lo * (s.hi / s.lo) ** ui if s.log else s.lo + ui * (s.hi - s.lo)
+            out[s.name] = float(min(max(g, s.lo), s.hi))
+        return out
+
+    def to_unit(self, gains: Mapping[str, float]) -> np.ndarray:
+        """The point of ``[0, 1]^n`` of ``gains`` (clipped into the bounds)."""
+        u = []
+        for s in self.specs:
+            g = min(max(float(gains[s.name]), s.lo), s.hi)
+            u.append(math.log(g / s.lo) / math.log(s.hi / s.lo) if s.log
+                     else (g - s.lo) / (s.hi - s.lo))
+        return np.clip(np.array(u, dtype=float), 0.0, 1.0)
+
+
+def _parse_bound(name: str, text: object) -> tuple[float, float]:
+    if isinstance(text, tuple | list) and len(text) == 2:
+        lo, hi = text
+    elif isinstance(text, str) and text.count(":") == 1:
+        a, b = text.split(":")
+        try:
+            lo, hi = float(a), float(b)
+        except ValueError:
+            raise ParameterError(f"bounds of {name!r}: expected lo:hi numbers, got "
+                                 f"{text!r}") from None
+    else:
+        raise ParameterError(f"bounds of {name!r}: expected lo:hi, got {text!r}")
+    try:
+        lo, hi = float(lo), float(hi)
+    except (TypeError, ValueError):
+        raise ParameterError(f"bounds of {name!r}: expected numbers, got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ParameterError(f"bounds of {name!r}: expected finite numbers, got {lo}:{hi}")
+    if not lo < hi:
+        raise ParameterError(f"bounds of {name!r} are {'empty' if lo == hi else 'inverted'}"
+                             f" ({lo:g}:{hi:g}); expected lo < hi")
+    return lo, hi
+
+
+def resolve_params(controller: str, params: Sequence[str] | None = None,
+                   bounds: Mapping[str, object] | None = None) -> ParamSpace:
+    """The search space of ``controller``: the chosen gains with their bounds.
+
+    Parameters
+    ----------
+    controller : str
+        A controller name with declared gains.
+    params : sequence of str, optional
+        Gains to tune (default: all declared ones), without repetitions.
+    bounds : mapping, optional
+        Bounds replacing the declared ones, ``name -> "lo:hi"`` or ``(lo, hi)``; a
+        log-scaled gain needs ``lo > 0``.
+
+    Returns
+    -------
+    ParamSpace
+
+    Raises
+    ------
+    ParameterError
+        Unknown gain names (the message lists the allowed ones), a controller without
+        gains, bounds that are empty, inverted, not numbers or outside what a
+        log-scaled gain allows.
+    """
+    specs = {s.name: s for s in gain_specs(controller)}
+    if not specs:
+        raise ParameterError(f"controller {controller!r} has no tunable gains")
+    names = list(specs) if params is None else [str(p).strip() for p in params]
+    if not names or any(not n for n in names):
+        raise ParameterError(f"empty parameter name in {params!r}; allowed for {controller}: "
+                             f"{', '.join(specs)}")
+    unknown = [n for n in names if n not in specs]
+    if unknown:
+        raise ParameterError(f"unknown parameter{'s' if len(unknown) > 1 else ''} "
+                             f"{', '.join(map(repr, unknown))} of {controller}; allowed: "
+                             f"{', '.join(specs)}")
+    if len(set(names)) != len(names):
+        raise ParameterError(f"parameters repeated in {', '.join(names)}")
+    chosen = {n: specs[n] for n in names}
+    for n, text in (bounds or {}).items():
+        if n not in specs:
+            raise ParameterError(f"--bounds: unknown parameter {n!r} of {controller}; "
+                                 f"allowed: {', '.join(specs)}")
+        if n not in chosen:
+            raise ParameterError(f"--bounds: {n!r} is not among the tuned parameters "
+                                 f"({', '.join(names)})")
+        lo, hi = _parse_bound(n, text)
+        s = specs[n]
+        if s.log and lo <= 0:
+            raise ParameterError(f"bounds of {n!r}: {n} is searched on a log scale, so lo "
+                                 f"must be > 0, got {lo:g}")
+        chosen[n] = GainSpec(s.name, lo, hi, s.log, s.unit, s.doc)
+    return ParamSpace(tuple(chosen.values()))
+
+
+# =========================================================================================
+# cost
+# =========================================================================================
+@dataclass(frozen=True)
+class CostModel:
+    """The cost of a run [m] (see the module docstring).
+
+    Parameters
+    ----------
+    rate_max : float
+        Voltage-rate budget ``r_max`` [V/s], > 0.
+    n_ticks : int
+        Ticks of a run (for the saturated fraction).
+    weights : tuple of float
+        Weight of each of the setup's windows in the pooled error (their lengths after
+        the skip); empty: the whole run.
+    penalty_scale, saturation_weight, diverged_cost : float
+        See :data:`PENALTY_SCALE`, :data:`SATURATION_WEIGHT`, :data:`DIVERGED_COST`.
+    """
+
+    rate_max: float
+    n_ticks: int
+    weights: tuple[float, ...] = ()
+    penalty_scale: float = PENALTY_SCALE
+    saturation_weight: float = SATURATION_WEIGHT
+    diverged_cost: float = DIVERGED_COST
+
+    @classmethod
+    def for_setup(cls, setup: TrackingSetup, *, rate_max: float | None = None,
+                  threads: int | None = None) -> CostModel:
+        """The cost model of a setup; ``rate_max`` default: :data:`RATE_FACTOR` times the
+        feedforward's RMS voltage rate on the nominal bench (one run)."""
+        if rate_max is None:
+            ff = evaluate(setup, "ff", threads=threads)
+            rate_max = RATE_FACTOR * float(ff.rms_voltage_rate[0])
+        if not (math.isfinite(rate_max) and rate_max > 0):
+            raise ParameterError(f"rate_max must be a number > 0, got {rate_max!r}")
+        weights = tuple(max(0.0, min(b, setup.duration) - a - WINDOW_SKIP)
+                        for a, b in setup.windows.values())
+        if weights and sum(weights) <= 0:
+            weights = ()
+        return cls(float(rate_max), round(setup.duration / setup.bench.Ts), weights)
+
+    def error(self, ev: Evaluation) -> np.ndarray:
+        """Pooled RMS error over the windows (or the whole run) per run [m]."""
+        if not self.weights:
+            return np.asarray(ev.rms_error, dtype=float)
+        w = np.array(self.weights)
+        cols = [np.asarray(v, dtype=float) for v in ev.windows.values()]
+        e2 = sum(wi * np.nan_to_num(c, nan=0.0) ** 2 for wi, c in zip(w, cols, strict=True))
+        return np.sqrt(e2 / w.sum())
+
+    def __call__(self, ev: Evaluation) -> np.ndarray:
+        """Cost of each run of an evaluation [m]."""
+        e = self.error(ev)
+        r = np.asarray(ev.rms_voltage_rate, dtype=float)
+        sat = np.asarray(ev.saturated_ticks, dtype=float) / max(self.n_ticks, 1)
+        over = np.maximum(0.0, r / self.rate_max - 1.0)
+        J = e + self.penalty_scale * (over**2 + self.saturation_weight * sat)
+        bad = np.asarray(ev.diverged, dtype=bool) | ~np.isfinite(J)
+        return np.where(bad, self.diverged_cost, np.minimum(J, self.diverged_cost))
+
+
+# =========================================================================================
+# robust variants
+# =========================================================================================
+def default_variants() -> tuple[Variant, ...]:
+    """The built-in robustness set (``--robust default``), deterministic, 10 variants.
+
+    The nominal bench without and with the one-sample computation delay, then the 8
+    corners of ±20 % in ``m``, ``c``, ``k``, each with the delay, hysteresis scale
+    alternately 0.95 / 1.05 and sensor noise alternately x0.5 / x2.
+    """
+    out = [Variant(delay=False), Variant(delay=True)]
+    i = 0
+    for m in (0.8, 1.2):
+        for c in (0.8, 1.2):
+            for k in (0.8, 1.2):
+                out.append(Variant(m=m, c=c, k=k, hysteresis=(0.95, 1.05)[i % 2],
+                                   noise=(0.5, 2.0)[(i // 2) % 2], delay=True))
+                i += 1
+    return tuple(out)
+
+
+_VARIANT_KEYS = {"m": "number > 0", "c": "number > 0", "k": "number > 0",
+                 "hysteresis": "number > 0", "creep": "number >= 0", "noise": "number >= 0",
+                 "delay": "boolean"}
+
+
+def load_variants(path: str | Path) -> tuple[Variant, ...]:
+    """Variants from a TOML file: ``[[variant]]`` tables with keys ``m, c, k,
+    hysteresis, creep, noise`` (multipliers of the scenario's values) and ``delay``
+    (boolean; absent: the scenario's).
+
+    Raises
+    ------
+    ScenarioError
+        Unreadable file, no ``[[variant]]``, unknown keys or bad values (one line,
+        naming the file and key).
+    """
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+    extra = set(data) - {"variant"}
+    if extra:
+        raise ScenarioError(f"{path}: unknown key {sorted(extra)[0]!r}; expected [[variant]] "
+                            "tables")
+    rows = data.get("variant")
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
+        raise ScenarioError(f"{path}: expected at least one [[variant]] table")
+    out = []
+    for i, row in enumerate(rows):
+        kw: dict[str, Any] = {}
+        for key, value in row.items():
+            where = f"{path}: key 'variant[{i}].{key}'"
+            if key not in _VARIANT_KEYS:
+                raise ScenarioError(f"{where}: unknown; allowed: {', '.join(_VARIANT_KEYS)}")
+            rule = _VARIANT_KEYS[key]
+            if rule == "boolean":
+                if not isinstance(value, bool):
+                    raise ScenarioError(f"{where}: expected a boolean, got {value!r}")
+            else:
+                ok = (isinstance(value, int | float) and not isinstance(value, bool)
+                      and math.isfinite(value)
+                      and (value > 0 if rule == "number > 0" else value >= 0))
+                if not ok:
+                    raise ScenarioError(f"{where}: expected a {rule}, got {value!r}")
+                value = float(value)
+            kw[key] = value
+        out.append(Variant(**kw))
+    return tuple(out)
+
+
+# =========================================================================================
+# optimiser core
+# =========================================================================================
+def population_size(n_params: int, popsize: int = POPSIZE) -> int:
+    """Candidates per generation of :func:`optimise` for ``n_params`` gains (>= 5)."""
+    return max(5, popsize * n_params)
+
+
+@dataclass(frozen=True)
+class _Optimum:
+    u: np.ndarray
+    cost: float
+    history: tuple[float, ...]
+    evaluations: int
+
+
+def optimise(cost: Callable[[np.ndarray], np.ndarray], n_params: int, budget: int, *,
+             seed: int = 0, x0: np.ndarray | None = None, popsize: int = POPSIZE,
+             progress: Progress | None = None) -> _Optimum:
+    """Minimise ``cost`` over ``[0, 1]^n_params`` by vectorised differential evolution.
+
+    Parameters
+    ----------
+    cost : callable
+        ``cost(U)`` with ``U`` of shape ``(S, n_params)`` returns ``S`` finite costs
+        (one generation, evaluated in one call).
+    n_params : int
+        Dimension, >= 1.
+    budget : int
+        Cost evaluations allowed, at least one population
+        (:func:`population_size`); ``budget // population`` generations are run.
+    seed : int, default 0
+        Seed of the optimiser.
+    x0 : ndarray, optional
+        A point of the cube placed in the initial population (e.g. the defaults).
+    popsize : int, default POPSIZE
+        Population per dimension.
+    progress : callable, optional
+        Called with a message after each generation.
+
+    Returns
+    -------
+    _Optimum
+        ``u`` (best point), ``cost``, ``history`` (best cost after each generation,
+        the initial population first) and ``evaluations``.
+
+    Raises
+    ------
+    ParameterError
+        ``budget`` smaller than one population, ``n_params < 1``.
+    """
+    from scipy.optimize import differential_evolution
+
+    if isinstance(n_params, bool) or not isinstance(n_params, int) or n_params < 1:
+        raise ParameterError(f"n_params must be an integer >= 1, got {n_params!r}")
+    pop = population_size(n_params, popsize)
+    if isinstance(budget, bool) or not isinstance(budget, int | np.integer):
+        raise ParameterError(f"budget must be an integer, got {budget!r}")
+    if budget < pop:
+        raise ParameterError(f"budget {budget} is smaller than one population of {pop} "
+                             f"candidates ({n_params} parameter{'s' * (n_params > 1)}); "
+                             f"give at least {pop}")
+    generations = int(budget) // pop
+    history: list[float] = []
+    count = [0]
+    best = [math.inf]
+
+    def batch(x: np.ndarray) -> np.ndarray:
+        U = np.atleast_2d(np.asarray(x, dtype=float).T)  # scipy gives (n, S)
+        f = np.asarray(cost(U), dtype=float).reshape(-1)
+        if f.shape != (U.shape[0],):
+            raise ParameterError(f"cost returned {f.shape} values for {U.shape[0]} points")
+        count[0] += U.shape[0]
+        best[0] = min(best[0], float(np.min(f)))
+        history.append(best[0])
+        if progress is not None:
+            progress(f"generation {len(history)}/{generations}: best cost "
+                     f"{best[0] * 1e6:.4g} µm")
+        return f
+
+    res = differential_evolution(
+        batch, [(0.0, 1.0)] * n_params, popsize=popsize, maxiter=generations - 1, tol=0.0,
+        atol=0.0, seed=seed, polish=False, init="latinhypercube", vectorized=True,
+        updating="deferred",
+        x0=None if x0 is None else np.clip(np.asarray(x0, dtype=float), 0.0, 1.0))
+    return _Optimum(np.asarray(res.x, dtype=float), float(res.fun), tuple(history), count[0])
+
+
+# =========================================================================================
+# tune
+# =========================================================================================
+@dataclass(frozen=True)
+class TuneResult:
+    """What :func:`tune` found.
+
+    Attributes
+    ----------
+    scenario, controller : str
+        What was tuned.
+    params : tuple of str
+        The tuned gains.
+    bounds : dict
+        ``name -> (lo, hi)`` searched.
+    gains : dict
+        The best gains found (the tuned ones).
+    cost : float
+        Their cost [m] (P95 over the variants in robust mode).
+    metrics : dict
+        Their metrics (:meth:`metrics_of` layout): nominal bench, and the variants.
+    default_gains : dict
+        The gains the controller uses when not told (the "before").
+    default_cost : float
+        Their cost [m].
+    default_metrics : dict
+        Their metrics.
+    history : tuple of float
+        Best cost [m] after each generation (the initial population first).
+    sensitivity : dict
+        ``name -> {"values": [...], "costs": [...]}``: the cost with one gain moved by
+        :data:`SENSITIVITY_FACTORS` (clipped into its bounds), the others at the optimum.
+    evaluations : int
+        Candidates evaluated by the optimiser (each on every variant).
+    variants : tuple of Variant
+        The robustness set (empty: nominal only).
+    settings : dict
+        ``budget``, ``seed``, ``population``, ``rate_max``, ``quick``, ``duration``,
+        wall ``time_s``.
+    """
+
+    scenario: str
+    controller: str
+    params: tuple[str, ...]
+    bounds: dict[str, tuple[float, float]]
+    gains: dict[str, float]
+    cost: float
+    metrics: dict[str, Any]
+    default_gains: dict[str, float]
+    default_cost: float
+    default_metrics: dict[str, Any]
+    history: tuple[float, ...]
+    sensitivity: dict[str, dict[str, list[float]]]
+    evaluations: int
+    variants: tuple[Variant, ...] = ()
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (µm for errors)."""
+        return {
+            "scenario": self.scenario, "controller": self.controller,
+            "params": list(self.params),
+            "bounds": {k: list(v) for k, v in self.bounds.items()},
+            "gains": self.gains, "cost_um": self.cost * 1e6, "metrics": self.metrics,
+            "default_gains": self.default_gains, "default_cost_um": self.default_cost * 1e6,
+            "default_metrics": self.default_metrics,
+            "history_um": [h * 1e6 for h in self.history],
+            "sensitivity": {k: {"values": v["values"],
+                                "costs_um": [c * 1e6 for c in v["costs"]]}
+                            for k, v in self.sensitivity.items()},
+            "evaluations": self.evaluations,
+            "variants": [_variant_dict(v) for v in self.variants],
+            "settings": self.settings,
+        }
+
+
+def _variant_dict(v: Variant) -> dict[str, Any]:
+    return {k: getattr(v, k) for k in ("m", "c", "k", "hysteresis", "creep", "noise",
+                                        "delay")}
+
+
+def _grid(gains: Sequence[Mapping[str, float]],
+          variants: Sequence[Variant]) -> tuple[list[Mapping[str, float]], list[Variant]]:
+    """Every candidate on every variant, candidate-major."""
+    return ([g for g in gains for _ in variants], [v for _ in gains for v in variants])
+
+
+def _costs(setup: TrackingSetup, controller: str, candidates: Sequence[Mapping[str, float]],
+           variants: Sequence[Variant], model: CostModel,
+           threads: int | None) -> tuple[np.ndarray, Evaluation | None, np.ndarray]:
+    """Cost per candidate (P95 over variants), the evaluation and the feasible mask."""
+    V = len(variants)
+    out = np.full(len(candidates), model.diverged_cost)
+    ok = np.ones(len(candidates), dtype=bool)
+    try:  # the common case: every candidate is acceptable, built once
+        ev = evaluate(setup, controller, *_grid(candidates, variants), threads=threads)
+        feas = list(candidates)
+    except (ValueError, TypeError):  # some gains the controller rejects: find them
+        for i, g in enumerate(candidates):
+            try:
+                setup.controller(controller, g)
+            except (ValueError, TypeError):
+                ok[i] = False
+        if not ok.any():
+            return out, None, ok
+        feas = [g for g, k in zip(candidates, ok, strict=True) if k]
+        ev = evaluate(setup, controller, *_grid(feas, variants), threads=threads)
+    J = model(ev).reshape(len(feas), V)
+    out[ok] = np.percentile(J, 95, axis=1) if V > 1 else J[:, 0]
+    return out, ev, ok
+
+
+def metrics_of(setup: TrackingSetup, controller: str, gains: Mapping[str, float],
+               variants: Sequence[Variant], model: CostModel,
+               threads: int | None = None) -> tuple[float, dict[str, Any]]:
+    """Cost [m] and metrics of one set of gains: the nominal bench and the variants.
+
+    Returns
+    -------
+    cost : float
+        As the optimiser sees it (P95 over ``variants`` if given, else nominal).
+    metrics : dict
+        ``nominal``: ``rms_error_um``, ``max_error_um``, ``cost_um``, ``windows``
+        (``name -> rms_error_um``), ``rms_voltage_rate_v_s``, ``saturated_ticks``,
+        ``diverged``; with variants also ``variants``: per-variant ``rms_error_um``,
+        ``cost_um``, ``diverged`` lists, ``p95_rms_error_um``, ``max_rms_error_um``,
+        ``p95_cost_um``, ``n_diverged``, ``p95_over_nominal``.
+    """
+    try:
+        setup.controller(controller, gains)
+    except (ValueError, TypeError) as exc:
+        return model.diverged_cost, {"nominal": {"rejected": str(exc)}}
+    vl = [Variant(), *variants]
+    ev = evaluate(setup, controller, [dict(gains)] * len(vl), vl, threads=threads)
+    J = model(ev)
+    e = model.error(ev)
+
+    def f(a: Any, i: int) -> float | None:
+        x = float(np.asarray(a)[i])
+        return x if math.isfinite(x) else None
+
+    um = 1e6
+    nominal = {
+        "rms_error_um": f(ev.rms_error, 0) and f(ev.rms_error, 0) * um,
+        "max_error_um": f(ev.max_error, 0) and f(ev.max_error, 0) * um,
+        "window_error_um": f(e, 0) and f(e, 0) * um,
+        "cost_um": float(J[0]) * um,
+        "windows": {n: (f(w, 0) or math.nan) * um for n, w in ev.windows.items()},
+        "rms_voltage_rate_v_s": f(ev.rms_voltage_rate, 0),
+        "saturated_ticks": int(np.asarray(ev.saturated_ticks)[0]),
+        "diverged": bool(np.asarray(ev.diverged)[0]),
+    }
+    out: dict[str, Any] = {"nominal": nominal}
+    cost = float(J[0])
+    if variants:
+        rms = np.where(np.asarray(ev.diverged, dtype=bool)[1:], np.inf,
+                       np.nan_to_num(np.asarray(ev.rms_error, dtype=float)[1:], nan=np.inf))
+        cost = float(np.percentile(J[1:], 95))
+        p95 = float(np.percentile(rms, 95)) * um
+        out["variants"] = {
+            "rms_error_um": [float(x) * um if math.isfinite(x) else None for x in rms],
+            "cost_um": [float(x) * um for x in J[1:]],
+            "diverged": [bool(x) for x in np.asarray(ev.diverged)[1:]],
+            "p95_rms_error_um": p95 if math.isfinite(p95) else None,
+            "max_rms_error_um": float(np.max(rms)) * um if np.all(np.isfinite(rms)) else None,
+            "p95_cost_um": cost * um,
+            "n_diverged": int(np.sum(np.asarray(ev.diverged)[1:])),
+            "p95_over_nominal": (p95 / nominal["rms_error_um"]
+                                 if math.isfinite(p95) and nominal["rms_error_um"] else None),
+        }
+    return cost, out
+
+
+def _sensitivity(setup: TrackingSetup, controller: str, space: ParamSpace,
+                 best: Mapping[str, float], variants: Sequence[Variant], model: CostModel,
+                 threads: int | None) -> dict[str, dict[str, list[float]]]:
+    """One-at-a-time sweeps of each tuned gain around ``best``, in one batch."""
+    cands: list[dict[str, float]] = []
+    owner: list[str] = []
+    for s in space.specs:
+        b = best[s.name]
+        if b > 0:
+            values = [b * f for f in SENSITIVITY_FACTORS]
+        else:  # a linear gain at 0: steps of its range
+            values = [s.lo + (s.hi - s.lo) * f for f in (0.0, 0.025, 0.05, 0.1, 0.2)]
+        for v in values:
+            g = dict(best)
+            g[s.name] = float(min(max(v, s.lo), s.hi))
+            cands.append(g)
+            owner.append(s.name)
+    costs, _, _ = _costs(setup, controller, cands, variants or [Variant()], model, threads)
+    out: dict[str, dict[str, list[float]]] = {}
+    for g, name, c in zip(cands, owner, costs, strict=True):
+        d = out.setdefault(name, {"values": [], "costs": []})
+        d["values"].append(g[name])
+        d["costs"].append(float(c))
+    return out
+
+
+def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = None, *,
+         budget: int = 2000, robust: Sequence[Variant] | str | None = None, seed: int = 0,
+         threads: int | None = None, progress: Progress | None = None,
+         bounds: Mapping[str, object] | None = None, rate_max: float | None = None,
+         popsize: int = POPSIZE, sensitivity: bool = True) -> TuneResult:
+    """Tune the gains of ``controller`` on a tracking setup (module docstring).
+
+    Parameters
+    ----------
+    setup : TrackingSetup
+        The scenario, built once.
+    controller : str
+        A controller with declared gains (:func:`~piezodob.experiments.gains.gain_specs`).
+    params : sequence of str, optional
+        Gains to tune; default all declared ones.
+    budget : int, default 2000
+        Candidate evaluations (each on every variant in robust mode), at least one
+        population (:func:`population_size`).
+    robust : sequence of Variant or "default", optional
+        Variants every candidate is run on; the cost is their P95.  ``"default"``:
+        :func:`default_variants`.
+    seed : int, default 0
+        Optimiser seed (the noise seeds are the scenario's).
+    threads : int, optional
+        Threads of the batch runs (no effect on the result).
+    progress : callable, optional
+        Called with a message per generation.
+    bounds : mapping, optional
+        ``name -> "lo:hi"`` replacing declared bounds (see :func:`resolve_params`).
+    rate_max : float, optional
+        Voltage-rate budget [V/s] (default from the feedforward, :class:`CostModel`).
+    popsize : int, default POPSIZE
+        Population per tuned gain.
+    sensitivity : bool, default True
+        Compute the one-at-a-time sensitivity.
+
+    Returns
+    -------
+    TuneResult
+
+    Raises
+    ------
+    ParameterError
+        Unknown parameter names, bad bounds, budget too small, bad ``robust``.
+    """
+    t0 = time.monotonic()
+    space = resolve_params(controller, params, bounds)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    if isinstance(robust, str):
+        if robust != "default":
+            raise ParameterError(f"robust must be 'default' or a list of Variants, got "
+                                 f"{robust!r}")
+        variants: tuple[Variant, ...] = default_variants()
+    elif robust is None:
+        variants = ()
+    else:
+        variants = tuple(robust)
+        if not variants or not all(isinstance(v, Variant) for v in variants):
+            raise ParameterError("robust must be a non-empty list of Variant")
+    population_check = population_size(len(space.specs), popsize)
+    if isinstance(budget, bool) or not isinstance(budget, int | np.integer):
+        raise ParameterError(f"budget must be an integer, got {budget!r}")
+    if budget < population_check:
+        raise ParameterError(f"budget {budget} is smaller than one population of "
+                             f"{population_check} candidates for {len(space.specs)} "
+                             f"parameters; give at least {population_check}")
+    model = CostModel.for_setup(setup, rate_max=rate_max, threads=threads)
+    base = default_gains(controller, setup.model, setup.bench.Ts)
+    base.update(setup.gains(controller))  # the scenario's own gains, if it gives any
+    defaults = {n: float(base[n]) for n in space.names if n in base}
+    x0 = space.to_unit(defaults) if len(defaults) == len(space.names) else None
+    vl = list(variants) or [Variant()]
+
+    def cost(U: np.ndarray) -> np.ndarray:
+        return _costs(setup, controller, [space.to_gains(u) for u in U], vl, model,
+                      threads)[0]
+
+    opt = optimise(cost, len(space.specs), int(budget), seed=int(seed), x0=x0,
+                   popsize=popsize, progress=progress)
+    best = space.to_gains(opt.u)
+    if progress is not None:
+        progress("before/after metrics and sensitivity")
+    cost_best, m_best = metrics_of(setup, controller, best, variants, model, threads)
+    cost_def, m_def = metrics_of(setup, controller, defaults, variants, model, threads)
+    sens = (_sensitivity(setup, controller, space, best, variants, model, threads)
+            if sensitivity else {})
+    return TuneResult(
+        scenario=setup.name, controller=controller, params=space.names,
+        bounds={s.name: (s.lo, s.hi) for s in space.specs}, gains=best, cost=cost_best,
+        metrics=m_best, default_gains=defaults, default_cost=cost_def,
+        default_metrics=m_def, history=opt.history, sensitivity=sens,
+        evaluations=opt.evaluations, variants=variants,
+        settings={"budget": int(budget), "seed": int(seed),
+                  "population": population_size(len(space.specs), popsize),
+                  "rate_max_v_s": model.rate_max, "duration_s": setup.duration,
+                  "time_s": time.monotonic() - t0})
+
+
+# =========================================================================================
+# gains files
+# =========================================================================================
+def _toml_key(name: str) -> str:
+    ok = name and all(ch.isalnum() or ch in "-_" for ch in name)
+    return name if ok else json.dumps(name)
+
+
+def gains_toml(tables: Mapping[str, Mapping[str, float]], header: Sequence[str] = ()) -> str:
+    """TOML text of ``[gains.<controller>]`` tables (floats written exactly, ``repr``).
+
+    Parameters
+    ----------
+    tables : mapping
+        ``controller -> {gain: value}``.
+    header : sequence of str
+        Comment lines put first (without the ``#``).
+    """
+    lines = [f"# {h}".rstrip() for h in header]
+    for ctrl, gains in tables.items():
+        if lines:
+            lines.append("")
+        lines.append(f"[gains.{_toml_key(ctrl)}]")
+        for k, v in gains.items():
+            lines.append(f"{_toml_key(k)} = {float(v)!r}")
+    return "\n".join(lines) + "\n"
+
+
+def _parse_gains(data: Mapping[str, Any], source: str) -> dict[str, dict[str, float]]:
+    from piezodob.experiments.registry import CONTROLLERS
+
+    extra = set(data) - {"gains"}
+    if extra:
+        raise ScenarioError(f"{source}: unknown key {sorted(extra)[0]!r}; a gains file holds "
+                            "[gains.<controller>] tables")
+    tables = data.get("gains")
+    if not isinstance(tables, dict) or not tables:
+        raise ScenarioError(f"{source}: expected [gains.<controller>] tables")
+    out = {}
+    for ctrl, g in tables.items():
+        if ctrl not in CONTROLLERS:
+            raise ScenarioError(f"{source}: key 'gains.{ctrl}': unknown controller; known: "
+                                f"{', '.join(CONTROLLERS)}")
+        if not isinstance(g, dict):
+            raise ScenarioError(f"{source}: key 'gains.{ctrl}': expected a table of gains")
+        out[ctrl] = check_gains(ctrl, g, f"{source}: [gains.{ctrl}]")
+    return out
+
+
+def read_gains_file(path: str | Path) -> dict[str, dict[str, float]]:
+    """The ``[gains.<controller>]`` tables of a TOML file (a tuner's output).
+
+    Raises
+    ------
+    ScenarioError
+        Unreadable or invalid file, unknown controllers or gains (one line).
+    """
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+    return _parse_gains(data, str(path))
+
+
+def shipped_gains() -> dict[str, dict[str, float]]:
+    """The tuned gains shipped with the package (``experiments/tuned.toml``), per
+    controller; made by ``python benchmarks/tune_shipped.py`` (header of the file)."""
+    res = resources.files("piezodob.experiments") / SHIPPED_FILE
+    data = tomllib.loads(res.read_text(encoding="utf-8"))
+    return _parse_gains(data, f"<built-in {SHIPPED_FILE}>")
+
+
+# =========================================================================================
+# outputs
+# =========================================================================================
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "–"
+        return f"{v:.4g}"
+    return str(v)
+
+
+def before_after_table(result: TuneResult) -> str:
+    """Markdown before/after table of a tuning result."""
+    d, b = result.default_metrics, result.metrics
+    rows = [("cost [µm]", result.default_cost * 1e6, result.cost * 1e6)]
+    for p in result.params:
+        rows.append((f"{p}", result.default_gains.get(p), result.gains[p]))
+    dn, bn = d.get("nominal", {}), b.get("nominal", {})
+    rows += [("RMS error, whole run [µm]", dn.get("rms_error_um"), bn.get("rms_error_um")),
+             ("max error [µm]", dn.get("max_error_um"), bn.get("max_error_um"))]
+    for w in bn.get("windows", {}):
+        rows.append((f"RMS error, {w} [µm]", dn.get("windows", {}).get(w),
+                     bn["windows"][w]))
+    rows += [("RMS voltage rate [V/s]", dn.get("rms_voltage_rate_v_s"),
+              bn.get("rms_voltage_rate_v_s")),
+             ("saturated ticks", dn.get("saturated_ticks"), bn.get("saturated_ticks")),
+             ("diverged", dn.get("diverged"), bn.get("diverged"))]
+    if "variants" in b:
+        dv, bv = d.get("variants", {}), b["variants"]
+        rows += [("P95 RMS error over variants [µm]", dv.get("p95_rms_error_um"),
+                  bv.get("p95_rms_error_um")),
+                 ("worst RMS error over variants [µm]", dv.get("max_rms_error_um"),
+                  bv.get("max_rms_error_um")),
+                 ("P95 / nominal", dv.get("p95_over_nominal"), bv.get("p95_over_nominal")),
+                 ("variants diverged", dv.get("n_diverged"), bv.get("n_diverged"))]
+    lines = [f"| {result.controller} on {result.scenario} | default | tuned |",
+             "|---|---|---|"]
+    lines += [f"| {name} | {_fmt(x)} | {_fmt(y)} |" for name, x, y in rows]
+    return "\n".join(lines)
+
+
+def convergence_figure(result: TuneResult) -> Any:
+    """Best cost per generation (log scale) with the defaults' cost."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 3.6))
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.12, 0.15, 0.84, 0.75))
+    h = np.array(result.history) * 1e6
+    ax.semilogy(np.arange(h.size), h, "o-", ms=3, label="best so far")
+    ax.axhline(result.default_cost * 1e6, color="0.5", ls="--", label="default gains")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("cost [µm]")
+    ax.set_title(f"Convergence: {result.controller} on {result.scenario}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    return fig
+
+
+def sensitivity_figure(result: TuneResult) -> Any:
+    """Cost versus each gain relative to its optimum (one line per gain)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 3.6))
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.12, 0.15, 0.6, 0.75))
+    for name, d in result.sensitivity.items():
+        best = result.gains[name]
+        x = (np.array(d["values"]) / best if best > 0 else np.array(d["values"]))
+        ax.plot(x, np.array(d["costs"]) * 1e6, "o-", ms=3, label=name)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("gain / optimum")
+    ax.set_ylabel("cost [µm]")
+    ax.set_title("One-at-a-time sensitivity")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    return fig
+
+
+def _png(fig: Any) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    return buf.getvalue()
+
+
+def write_outputs(result: TuneResult, out_dir: str | Path, command: str) -> dict[str, Path]:
+    """Write a tuning's outputs (each atomically) into ``out_dir``.
+
+    ``<controller>.toml`` (``[gains.<controller>]``, headed by ``command``),
+    ``tune.json``, ``table.md``, ``convergence.png``, ``sensitivity.png`` and
+    ``report.html``.  Returns ``name -> path``.
+    """
+    import base64
+
+    from piezodob.report.html import _table_html
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+
+    def put(name: str, data: bytes | str) -> None:
+        raw = data.encode("utf-8") if isinstance(data, str) else data
+        paths[name] = atomic_write(out / name, lambda tmp: Path(tmp).write_bytes(raw))
+
+    header = [f"made by: {command}",
+              f"cost {result.cost * 1e6:.4g} µm (default gains {result.default_cost * 1e6:.4g}"
+              f" µm) on {result.scenario}"]
+    put(f"{result.controller}.toml", gains_toml({result.controller: result.gains}, header))
+    from piezodob.experiments.runner import dumps
+
+    put("tune.json", dumps(result.to_dict()) + "\n")
+    table = before_after_table(result)
+    put("table.md", table + "\n")
+    figs = {"convergence.png": _png(convergence_figure(result))}
+    if result.sensitivity:
+        figs["sensitivity.png"] = _png(sensitivity_figure(result))
+    for name, data in figs.items():
+        put(name, data)
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        f"<title>piezodob tune: {html.escape(result.controller)} on "
+        f"{html.escape(result.scenario)}</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
+        "padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}</style>",
+        "</head><body>",
+        f"<h1>Gain tuning: {html.escape(result.controller)} on "
+        f"{html.escape(result.scenario)}</h1>",
+        f"<p><code>{html.escape(command)}</code></p>",
+        f"<p>{result.evaluations} candidates, population {result.settings.get('population')},"
+        f" {len(result.variants) or 1} variant(s) each; voltage-rate budget "
+        f"{result.settings.get('rate_max_v_s', 0):.4g} V/s; "
+        f"{result.settings.get('time_s', 0):.1f} s. Cost = RMS error over the windows + "
+        "penalties (voltage rate, saturation, divergence); robust mode: P95 over the "
+        "variants.</p>",
+        "<h2>Before / after</h2>", _table_html(table),
+        "<h2>Gains (TOML fragment)</h2>",
+        f"<pre>{html.escape(gains_toml({result.controller: result.gains}))}</pre>",
+        "<h2>Figures</h2>",
+    ]
+    for name, png in figs.items():
+        b64 = base64.b64encode(png).decode("ascii")
+        parts.append(f"<h3>{html.escape(name[:-4])}</h3><img alt='{html.escape(name)}' "
+                     f"src='data:image/png;base64,{b64}'>")
+    parts.append("</body></html>")
+    put("report.html", "\n".join(parts))
+    return paths
