@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 __all__ = ["main"]
 
@@ -66,6 +68,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="write metrics.json and traces CSV here")
     s.add_argument("--quick", action="store_true", help="shortened run")
     s.add_argument("--json", action="store_true", help="print metrics as JSON")
+    _add_gains_argument(s)
+    _add_tune_parser(sub)
     i = sub.add_parser("identify", help="identify a PI model from a CSV with columns v, x")
     i.add_argument("data", metavar="DATA.csv")
     i.add_argument("--operators", type=int, default=10, help="play operators (default 10)")
@@ -120,6 +124,8 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
     sc = load_scenario(args.scenario)
     if args.set:
         sc = apply_overrides(sc, args.set)
+    if args.gains:
+        sc = _with_gains(sc, args.gains, args.controller)
     outcome = run_scenario(sc, quick=args.quick, controllers=args.controller,
                            progress=progress)
     progress.done()
@@ -154,6 +160,128 @@ def _cmd_reproduce(args: argparse.Namespace, progress: _Progress) -> int:
     return 0
 
 
+# ---- gains: piezodob tune, simulate --gains ---------------------------------------------
+def _add_gains_argument(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--gains", metavar="tuned|FILE.toml",
+                   help="run with the shipped tuned gains ('tuned') or the [gains.<controller>]"
+                   " tables of a file (e.g. written by piezodob tune)")
+
+
+def _add_tune_parser(sub: Any) -> None:
+    t = sub.add_parser("tune", help="tune a controller's gains on a tracking scenario "
+                       "(differential evolution over batch runs)")
+    t.add_argument("scenario", metavar="NAME_OR_FILE")
+    t.add_argument("--controller", required=True, metavar="NAME", help="controller to tune")
+    t.add_argument("--params", metavar="P1,P2,...",
+                   help="gains to tune (default: every declared gain of the controller)")
+    t.add_argument("--bounds", action="append", default=[], metavar="NAME=LO:HI",
+                   help="search bounds replacing the declared ones (repeatable)")
+    t.add_argument("--budget", type=int, default=2000, metavar="N",
+                   help="candidate evaluations (default 2000)")
+    t.add_argument("--robust", metavar="default|delay-mck|VARIANTS.toml",
+                   help="cost = P95 over plant variants: 'default' (delay, ±20 %% m, c, k, "
+                   "hysteresis ±5 %%, noise x0.5-2), 'delay-mck' (delay, ±20 %% m, c, k) or "
+                   "a file of [[variant]] tables")
+    t.add_argument("--seed", type=int, default=0, help="optimiser seed (default 0)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. duration=10")
+    t.add_argument("--quick", action="store_true", help="the scenario's shortened run")
+    t.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="threads of the batch runs (default: one per CPU; no effect on "
+                   "the result)")
+    t.add_argument("--out", default="piezodob-tune", help="output directory (default "
+                   "./piezodob-tune): <controller>.toml, tune.json, table.md, figures, "
+                   "report.html")
+    t.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def _gain_tables(spec: str) -> dict[str, dict[str, float]]:
+    from piezodob.experiments.tuning import read_gains_file, shipped_gains
+
+    return shipped_gains() if spec == "tuned" else read_gains_file(spec)
+
+
+def _with_gains(sc: Any, spec: str, controllers: list[str] | None) -> Any:
+    """The scenario with the ``[gains.<controller>]`` tables of ``spec`` over its own."""
+    import copy
+
+    from piezodob.experiments.config import parse_scenario
+
+    tables = _gain_tables(spec)
+    for c in controllers or []:
+        if c not in tables and c != "ff":
+            raise UsageError(f"--gains {spec}: no [gains.{c}] table (it has: "
+                             f"{', '.join(tables)})")
+    data = copy.deepcopy(sc.data)
+    sec = data.setdefault("gains", {})
+    for c, g in tables.items():
+        old = sec.get(c)
+        sec[c] = {**(old if isinstance(old, dict) else {}), **g}
+    return parse_scenario(data, f"{sc.source} (with --gains {spec})")
+
+
+def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
+    from piezodob.experiments.config import apply_overrides, load_scenario
+    from piezodob.experiments.evaluate import TrackingSetup
+    from piezodob.experiments.runner import dumps
+    from piezodob.experiments.tuning import (
+        ROBUST_SETS,
+        before_after_table,
+        load_variants,
+        population_size,
+        resolve_params,
+        tune,
+        write_outputs,
+    )
+
+    bounds = {}
+    for item in args.bounds:
+        name, sep, rng = item.partition("=")
+        if not sep or not name.strip():
+            raise UsageError(f"--bounds {item!r}: expected NAME=LO:HI (e.g. lam=50:800)")
+        bounds[name.strip()] = rng
+    params = None if args.params is None else args.params.split(",")
+    space = resolve_params(args.controller, params, bounds)  # before any simulation
+    pop = population_size(len(space.specs))
+    if args.budget < pop:
+        raise UsageError(f"--budget {args.budget} is smaller than one population of {pop} "
+                         f"candidates for {len(space.specs)} parameters; give at least {pop}")
+    if args.threads is not None and args.threads < 1:
+        raise UsageError(f"--threads must be >= 1, got {args.threads}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    robust: Any = None
+    if args.robust is not None:
+        robust = (args.robust if args.robust in ROBUST_SETS
+                  else load_variants(args.robust))
+    sc = load_scenario(args.scenario)
+    if args.set:
+        sc = apply_overrides(sc, args.set)
+    if sc.kind != "tracking":
+        raise UsageError(f"{args.scenario}: tuning needs a tracking scenario, got kind "
+                         f"{sc.kind!r}")
+    progress(f"{sc.name}: building the setup (identification)")
+    setup = TrackingSetup.from_scenario(sc, quick=args.quick)
+    result = tune(setup, args.controller, list(space.names), budget=args.budget,
+                  robust=robust, seed=args.seed, threads=args.threads, progress=progress,
+                  bounds={n: (s.lo, s.hi) for n, s in zip(space.names, space.specs,
+                                                           strict=True)})
+    progress.done()
+    command = " ".join(shlex.quote(a) for a in [
+        "piezodob", "tune", args.scenario, "--controller", args.controller,
+        "--params", ",".join(space.names), *(f"--bounds={b}" for b in args.bounds),
+        "--budget", str(args.budget), *(["--robust", args.robust] if args.robust else []),
+        "--seed", str(args.seed), *(f"--set={x}" for x in args.set),
+        *(["--quick"] if args.quick else [])])
+    paths = write_outputs(result, args.out, command)
+    if args.json:
+        print(dumps(result.to_dict() | {"written": {k: str(v) for k, v in paths.items()}}))
+    else:
+        print(before_after_table(result))
+        print(f"\nwritten: {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``piezodob`` console script; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -167,6 +295,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_identify(args)
         if args.command == "simulate":
             return _cmd_simulate(args, progress)
+        if args.command == "tune":
+            return _cmd_tune(args, progress)
         return _cmd_reproduce(args, progress)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

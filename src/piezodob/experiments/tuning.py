@@ -33,7 +33,7 @@ Cost of one run [m] (:class:`CostModel`)
 
 Robust mode
     With ``robust`` (a list of :class:`~piezodob.experiments.evaluate.Variant`, or
-    ``"default"`` for :func:`default_variants`) every candidate is run on each variant
+    the name of a built-in set, :func:`default_variants`) every candidate is run on each variant
     and its cost is the 95th percentile (linear interpolation) of the variants' costs.
 
 Optimiser (:func:`optimise`)
@@ -76,18 +76,23 @@ __all__ = [
     "PENALTY_SCALE",
     "POPSIZE",
     "RATE_FACTOR",
+    "ROBUST_SETS",
     "SATURATION_WEIGHT",
     "SENSITIVITY_FACTORS",
     "CostModel",
     "ParamSpace",
     "TuneResult",
+    "before_after_table",
+    "convergence_figure",
     "default_variants",
     "gains_toml",
     "load_variants",
+    "metrics_of",
     "optimise",
     "population_size",
     "read_gains_file",
     "resolve_params",
+    "sensitivity_figure",
     "shipped_gains",
     "tune",
     "write_outputs",
@@ -296,20 +301,38 @@ class CostModel:
 # =========================================================================================
 # robust variants
 # =========================================================================================
-def default_variants() -> tuple[Variant, ...]:
-    """The built-in robustness set (``--robust default``), deterministic, 10 variants.
+#: names of the built-in robustness sets (:func:`default_variants`)
+ROBUST_SETS = ("default", "delay-mck")
 
-    The nominal bench without and with the one-sample computation delay, then the 8
-    corners of ±20 % in ``m``, ``c``, ``k``, each with the delay, hysteresis scale
-    alternately 0.95 / 1.05 and sensor noise alternately x0.5 / x2.
+
+def default_variants(name: str = "default") -> tuple[Variant, ...]:
+    """A built-in robustness set (``--robust default`` / ``--robust delay-mck``).
+
+    Both are deterministic, 10 variants: the nominal bench without and with the
+    one-sample computation delay, then the 8 corners of ±20 % in ``m``, ``c``, ``k``,
+    each with the delay.  In ``"default"`` the corners also have the true hysteresis
+    scaled alternately by 0.95 / 1.05 and the sensor noise alternately by 0.5 / 2 (the
+    ranges of the Monte Carlo default spread); ``"delay-mck"`` varies only the delay
+    and ``m, c, k`` (the set the shipped tuned gains are made robust to).
+
+    Raises
+    ------
+    ParameterError
+        Unknown ``name``.
     """
+    if name not in ROBUST_SETS:
+        raise ParameterError(f"unknown robustness set {name!r}; built-in: "
+                             f"{', '.join(ROBUST_SETS)} (or give a file of [[variant]] tables)")
+    full = name == "default"
     out = [Variant(delay=False), Variant(delay=True)]
     i = 0
     for m in (0.8, 1.2):
         for c in (0.8, 1.2):
             for k in (0.8, 1.2):
-                out.append(Variant(m=m, c=c, k=k, hysteresis=(0.95, 1.05)[i % 2],
-                                   noise=(0.5, 2.0)[(i // 2) % 2], delay=True))
+                out.append(Variant(m=m, c=c, k=k,
+                                   hysteresis=(0.95, 1.05)[i % 2] if full else 1.0,
+                                   noise=(0.5, 2.0)[(i // 2) % 2] if full else 1.0,
+                                   delay=True))
                 i += 1
     return tuple(out)
 
@@ -672,9 +695,9 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
     budget : int, default 2000
         Candidate evaluations (each on every variant in robust mode), at least one
         population (:func:`population_size`).
-    robust : sequence of Variant or "default", optional
-        Variants every candidate is run on; the cost is their P95.  ``"default"``:
-        :func:`default_variants`.
+    robust : sequence of Variant or str, optional
+        Variants every candidate is run on; the cost is their P95.  A name of
+        :data:`ROBUST_SETS`: :func:`default_variants`.
     seed : int, default 0
         Optimiser seed (the noise seeds are the scenario's).
     threads : int, optional
@@ -704,10 +727,7 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
     if isinstance(robust, str):
-        if robust != "default":
-            raise ParameterError(f"robust must be 'default' or a list of Variants, got "
-                                 f"{robust!r}")
-        variants: tuple[Variant, ...] = default_variants()
+        variants: tuple[Variant, ...] = default_variants(robust)
     elif robust is None:
         variants = ()
     else:
