@@ -6,7 +6,7 @@ import base64
 import html
 from typing import Any
 
-__all__ = ["budget_table", "faults_table", "markdown_table", "render_report"]
+__all__ = ["budget_table", "faults_table", "markdown_table", "render_report", "tuned_table"]
 
 
 def _fmt(v: Any) -> str:
@@ -73,6 +73,36 @@ def faults_table(faults: dict[str, Any]) -> str:
             ok = "yes" if m["v_finite"] and m["v_within_limits"] else "NO"
             lines.append(f"| {scen} | {c} | {inj} | {det} | {ok} | {_fmt(m['recovery_s'])} |"
                          f" {_fmt(m['max_error_um_after'])} |")
+    return "\n".join(lines)
+
+
+def tuned_table(metrics: dict[str, Any]) -> str:
+    """Markdown table of the default and the tuned gains' RMS errors [µm] side by side
+    (``metrics["tuned"]``, written by ``piezodob reproduce``): ``default → tuned`` per
+    scenario (and window) and controller."""
+    tuned = metrics.get("tuned", {}).get("scenarios", {})
+    ctrls: list[str] = []
+    for s in tuned.values():
+        for c in s["controllers"]:
+            if c not in ctrls:
+                ctrls.append(c)
+    lines = ["| default → tuned [µm] | " + " | ".join(ctrls) + " |",
+             "|---|" + "---|" * len(ctrls)]
+    for name, s in tuned.items():
+        d_row = metrics["scenarios"].get(name, {}).get("controllers", {})
+        t_row = s["controllers"]
+
+        def cell(c: str, w: str | None, d_row: Any = d_row, t_row: Any = t_row) -> str:
+            if c not in t_row:
+                return "–"
+            d, t = d_row.get(c, {}), t_row[c]
+            if w is not None:
+                d, t = d.get("windows", {}).get(w, {}), t.get("windows", {}).get(w, {})
+            return f"{_fmt(d.get('rms_error_um'))} → {_fmt(t.get('rms_error_um'))}"
+
+        lines.append(f"| {name} | " + " | ".join(cell(c, None) for c in ctrls) + " |")
+        for w in next(iter(t_row.values()), {}).get("windows", {}):
+            lines.append(f"| {name} / {w} | " + " | ".join(cell(c, w) for c in ctrls) + " |")
     return "\n".join(lines)
 
 

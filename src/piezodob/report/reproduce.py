@@ -2,8 +2,9 @@
 
 Outputs (all written atomically: temporary file, then rename)::
 
-    DIR/metrics.json           schema in docs/metrics.md (with the error budget and the
-                               fault-injection results)
+    DIR/metrics.json           schema in docs/metrics.md (with the error budget, the
+                               fault-injection results and, under "tuned", the tracking
+                               scenarios run with the shipped tuned gains)
     DIR/traces/<scenario>.csv  t, reference and, per controller, x, v (and d_hat)
     DIR/figures/*.png          fig08 ... fig13 and the controller comparison
     DIR/report.html            self-contained (figures embedded)
@@ -19,6 +20,8 @@ workers.  The error budget's baseline is the scenario's own ``mdob-smc`` run.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import io
 import json
 from collections.abc import Callable
@@ -44,9 +47,16 @@ from piezodob.experiments.runner import (
     tracking_jobs,
     tracking_outcome,
 )
+from piezodob.experiments.tuning import SHIPPED_FILE, shipped_gains
 from piezodob.report.csvtext import write_csv
 from piezodob.report.figures import comparison_figure, identification_figure, tracking_figure
-from piezodob.report.html import budget_table, faults_table, markdown_table, render_report
+from piezodob.report.html import (
+    budget_table,
+    faults_table,
+    markdown_table,
+    render_report,
+    tuned_table,
+)
 
 __all__ = ["METRICS_VERSION", "TRACKING_SCENARIOS", "reproduce"]
 
@@ -204,6 +214,7 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
         data, bench, model = _scenario(name, quick, ident.model)
         names = list(data["controllers"])
         faults.append((name, data, names, plan.add(tracking_jobs(data, bench, model, names))))
+    tuned = _tuned_plan(plan, tracking)
 
     pngs: dict[str, bytes] = {}
     outcomes: dict[str, TrackingOutcome] = {}
@@ -250,6 +261,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
                 c: fault_metrics(r, span["t_start"], span["t_end"], -20.0, 120.0)
                 | {"windows": oc.metrics[c]["windows"]} for c, r in oc.results.items()}
 
+        metrics["tuned"] = _tuned_metrics(tuned, take)
+
     figures = {label: pngs[label] for label in ("fig08 identification",
                                                 *(f[0] for f in FIGURES),
                                                 "controller comparison")}
@@ -257,9 +270,45 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
     sections = [(f"Error budget, {BUDGET_CONTROLLER}, {name}", budget_table(rows))
                 for name, rows in budget.items()]
     sections.append(("Fault injection", faults_table(metrics["faults"])))
+    sections.append(("Default and tuned gains (RMS error [µm], default → tuned)",
+                     tuned_table(metrics)))
     _write_text(out / "report.html", render_report(metrics, figures, sections))
     metrics["markdown"] = markdown_table(metrics) + "\n\n" + "\n\n".join(
         f"Error budget, {BUDGET_CONTROLLER}, {name}:\n\n{budget_table(rows)}"
         for name, rows in budget.items()) + "\n\nFault injection:\n\n" + faults_table(
-        metrics["faults"])
+        metrics["faults"]) + "\n\nDefault and tuned gains (RMS error [µm], default → tuned):" \
+        "\n\n" + tuned_table(metrics)
     return metrics
+
+
+def _tuned_plan(plan: _Plan, tracking: list[Any]) -> list[tuple[str, list[str], slice]]:
+    """Jobs running each tracking scenario's controllers with the shipped tuned gains
+    (:func:`piezodob.experiments.tuning.shipped_gains`), after every other job."""
+    tables = shipped_gains()
+    out = []
+    for name, data, bench, model, names, _ in tracking:
+        tnames = [c for c in names if c in tables]
+        if not tnames:
+            continue
+        tdata = copy.deepcopy(data)
+        sec = tdata.setdefault("gains", {})
+        for c in tnames:
+            old = sec.get(c)
+            sec[c] = {**(old if isinstance(old, dict) else {}), **tables[c]}
+        jobs = [dataclasses.replace(j, label=f"{j.label} (tuned)")
+                for j in tracking_jobs(tdata, bench, model, tnames)]
+        out.append((name, tnames, plan.add(jobs)))
+    return out
+
+
+def _tuned_metrics(tuned: list[tuple[str, list[str], slice]],
+                   take: Callable[[slice], list[Any]]) -> dict[str, Any]:
+    """metrics.json's ``tuned`` entry: the gains used and each run's metrics."""
+    tables = shipped_gains()
+    used = sorted({c for _, names, _ in tuned for c in names})
+    scen = {}
+    for name, names, sl in tuned:
+        scen[name] = {"controllers": {c: m for c, (_, m) in zip(names, take(sl),
+                                                                strict=True)}}
+    return {"gains_file": f"piezodob/experiments/{SHIPPED_FILE}",
+            "gains": {c: tables[c] for c in used}, "scenarios": scen}
