@@ -186,7 +186,8 @@ def test_shipped_gains_cover_the_controllers_with_gains() -> None:
         for name, value in tables[c].items():
             spec = next(s for s in gain_specs(c) if s.name == name)
             assert spec.lo <= value <= spec.hi
-    assert {c for c in CONTROLLERS if gain_specs(c)} <= set(tables)
+    missing = {c for c in CONTROLLERS if gain_specs(c)} - set(tables)
+    assert not missing, f"no shipped gains for {missing}: rerun benchmarks/tune_shipped.py"
 
 
 # ---- tune on a short real scenario --------------------------------------------------------
