@@ -180,8 +180,9 @@ def _add_tune_parser(sub: Any) -> None:
                    help="candidate evaluations (default 2000)")
     t.add_argument("--robust", metavar="default|delay-mck|VARIANTS.toml",
                    help="cost = P95 over plant variants: 'default' (delay, ±20 %% m, c, k, "
-                   "hysteresis ±5 %%, noise x0.5-2), 'delay-mck' (delay, ±20 %% m, c, k) or "
-                   "a file of [[variant]] tables")
+                   "hysteresis ±5 %%, noise x0.5-2), 'delay-mck' (delay, ±20 %% m, c, k), "
+                   "a file of [[variant]] tables, or a Monte Carlo spread file (16 "
+                   "variants drawn with --seed)")
     t.add_argument("--seed", type=int, default=0, help="optimiser seed (default 0)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key, e.g. duration=10")
@@ -253,7 +254,7 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     robust: Any = None
     if args.robust is not None:
         robust = (args.robust if args.robust in ROBUST_SETS
-                  else load_variants(args.robust))
+                  else load_variants(args.robust, seed=args.seed))
     sc = load_scenario(args.scenario)
     if args.set:
         sc = apply_overrides(sc, args.set)

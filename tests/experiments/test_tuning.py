@@ -28,6 +28,7 @@ from piezodob.experiments.tuning import (
     resolve_params,
     shipped_gains,
     tune,
+    variants_from_spread,
 )
 
 
@@ -166,6 +167,20 @@ def test_variants_file(tmp_path: pytest.TempPathFactory) -> None:
     assert len(default_variants("delay-mck")) == 10
     with pytest.raises(ParameterError, match="built-in: default, delay-mck"):
         default_variants("wild")
+
+
+def test_variants_from_a_spread_like_object() -> None:
+    from types import SimpleNamespace
+
+    class FakeSpread:
+        def samples(self, seed: int, indices: range) -> list[SimpleNamespace]:
+            return [SimpleNamespace(variant=Variant(m=1.0 + 0.01 * i + seed), seed=None)
+                    for i in indices]
+
+    vs = variants_from_spread(FakeSpread(), 4, seed=1)
+    assert [v.m for v in vs] == pytest.approx([2.0, 2.01, 2.02, 2.03])
+    with pytest.raises(ParameterError, match="n must be"):
+        variants_from_spread(FakeSpread(), 0)
 
 
 def test_gains_toml_round_trip(tmp_path: pytest.TempPathFactory) -> None:

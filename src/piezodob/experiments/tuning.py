@@ -76,10 +76,12 @@ __all__ = [
     "PENALTY_SCALE",
     "POPSIZE",
     "RATE_FACTOR",
+    "ROBUST_SAMPLES",
     "ROBUST_SETS",
     "SATURATION_WEIGHT",
     "SENSITIVITY_FACTORS",
     "CostModel",
+    "OptimiseResult",
     "ParamSpace",
     "TuneResult",
     "before_after_table",
@@ -95,6 +97,7 @@ __all__ = [
     "sensitivity_figure",
     "shipped_gains",
     "tune",
+    "variants_from_spread",
     "write_outputs",
 ]
 
@@ -342,16 +345,42 @@ _VARIANT_KEYS = {"m": "number > 0", "c": "number > 0", "k": "number > 0",
                  "delay": "boolean"}
 
 
-def load_variants(path: str | Path) -> tuple[Variant, ...]:
-    """Variants from a TOML file: ``[[variant]]`` tables with keys ``m, c, k,
-    hysteresis, creep, noise`` (multipliers of the scenario's values) and ``delay``
-    (boolean; absent: the scenario's).
+#: variants drawn from a Monte Carlo spread file given to ``--robust``
+ROBUST_SAMPLES = 16
+
+
+def variants_from_spread(spread: Any, n: int = ROBUST_SAMPLES,
+                         seed: int = 0) -> tuple[Variant, ...]:
+    """``n`` variants drawn from a Monte Carlo spread.
+
+    ``spread`` is anything with ``samples(seed, indices)`` returning objects with a
+    ``variant`` attribute (:class:`piezodob.experiments.spread.Spread`); the samples'
+    noise seeds are not used: a tuning keeps the scenario's noise (common random
+    numbers, so candidates are compared on the same realisations).
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ParameterError(f"n must be an integer >= 1, got {n!r}")
+    out = tuple(s.variant for s in spread.samples(seed, range(n)))
+    if not all(isinstance(v, Variant) for v in out):
+        raise ParameterError("the spread's samples must carry Variant objects")
+    return out
+
+
+def load_variants(path: str | Path, *, seed: int = 0,
+                  n: int = ROBUST_SAMPLES) -> tuple[Variant, ...]:
+    """Variants from a TOML file.
+
+    Either ``[[variant]]`` tables with keys ``m, c, k, hysteresis, creep, noise``
+    (multipliers of the scenario's values) and ``delay`` (boolean; absent: the
+    scenario's), or a Monte Carlo spread file (:mod:`piezodob.experiments.spread`,
+    when that module is installed), from which ``n`` variants are drawn with ``seed``
+    (:func:`variants_from_spread`).
 
     Raises
     ------
     ScenarioError
-        Unreadable file, no ``[[variant]]``, unknown keys or bad values (one line,
-        naming the file and key).
+        Unreadable file, neither form, unknown keys or bad values (one line, naming
+        the file and key).
     """
     p = Path(path)
     try:
@@ -360,6 +389,13 @@ def load_variants(path: str | Path) -> tuple[Variant, ...]:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: {exc}") from None
+    if "variant" not in data:
+        try:
+            from piezodob.experiments import spread as _spread  # type: ignore[attr-defined]
+        except ImportError:
+            _spread = None
+        if _spread is not None:
+            return variants_from_spread(_spread.parse_spread(data, str(path)), n, seed)
     extra = set(data) - {"variant"}
     if extra:
         raise ScenarioError(f"{path}: unknown key {sorted(extra)[0]!r}; expected [[variant]] "
@@ -399,7 +435,11 @@ def population_size(n_params: int, popsize: int = POPSIZE) -> int:
 
 
 @dataclass(frozen=True)
-class _Optimum:
+class OptimiseResult:
+    """What :func:`optimise` found: the best point ``u`` of the unit cube, its
+    ``cost``, the best cost after each generation (``history``, the initial population
+    first) and the number of cost ``evaluations``."""
+
     u: np.ndarray
     cost: float
     history: tuple[float, ...]
@@ -408,7 +448,7 @@ class _Optimum:
 
 def optimise(cost: Callable[[np.ndarray], np.ndarray], n_params: int, budget: int, *,
              seed: int = 0, x0: np.ndarray | None = None, popsize: int = POPSIZE,
-             progress: Progress | None = None) -> _Optimum:
+             progress: Progress | None = None) -> OptimiseResult:
     """Minimise ``cost`` over ``[0, 1]^n_params`` by vectorised differential evolution.
 
     Parameters
@@ -432,9 +472,7 @@ def optimise(cost: Callable[[np.ndarray], np.ndarray], n_params: int, budget: in
 
     Returns
     -------
-    _Optimum
-        ``u`` (best point), ``cost``, ``history`` (best cost after each generation,
-        the initial population first) and ``evaluations``.
+    OptimiseResult
 
     Raises
     ------
@@ -475,7 +513,7 @@ def optimise(cost: Callable[[np.ndarray], np.ndarray], n_params: int, budget: in
         atol=0.0, seed=seed, polish=False, init="latinhypercube", vectorized=True,
         updating="deferred",
         x0=None if x0 is None else np.clip(np.asarray(x0, dtype=float), 0.0, 1.0))
-    return _Optimum(np.asarray(res.x, dtype=float), float(res.fun), tuple(history), count[0])
+    return OptimiseResult(np.asarray(res.x, dtype=float), float(res.fun), tuple(history), count[0])
 
 
 # =========================================================================================
