@@ -59,17 +59,17 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=int, default=None, metavar="N",
                    help="threads for the simulations (default: the number of CPUs; "
                    "1: serial); the outputs are the same for any number")
+    _add_tune_parser(sub)
     s = sub.add_parser("simulate", help="run one scenario (built-in name or TOML file)")
     s.add_argument("scenario", metavar="NAME_OR_FILE")
     s.add_argument("--controller", action="append", help="controller to run "
                    "(repeatable; default: the scenario's list)")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key, e.g. force.magnitude_n=5")
+    _add_gains_argument(s)
     s.add_argument("--out", help="write metrics.json and traces CSV here")
     s.add_argument("--quick", action="store_true", help="shortened run")
     s.add_argument("--json", action="store_true", help="print metrics as JSON")
-    _add_gains_argument(s)
-    _add_tune_parser(sub)
     i = sub.add_parser("identify", help="identify a PI model from a CSV with columns v, x")
     i.add_argument("data", metavar="DATA.csv")
     i.add_argument("--operators", type=int, default=10, help="play operators (default 10)")
@@ -290,14 +290,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
         progress = _Progress(enabled=not getattr(args, "json", False))
+        if args.command == "tune":
+            return _cmd_tune(args, progress)
         if args.command == "scenarios":
             return _cmd_scenarios(args)
         if args.command == "identify":
             return _cmd_identify(args)
         if args.command == "simulate":
             return _cmd_simulate(args, progress)
-        if args.command == "tune":
-            return _cmd_tune(args, progress)
         return _cmd_reproduce(args, progress)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
