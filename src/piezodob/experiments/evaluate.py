@@ -277,7 +277,13 @@ def evaluate(setup: TrackingSetup, controller: str,
         if not isinstance(v, Variant):
             raise PiezodobTypeError(f"variants[{i}] must be a Variant, got {type(v).__name__}")
     s_list = [setup.bench.seed if s is None else s for s in _broadcast("seeds", seeds, K)]
-    ctrls = [setup.controller(controller, g) for g in g_list]
+    built: dict[tuple[tuple[str, float], ...], Controller] = {}
+    ctrls = []
+    for g in g_list:  # one build per distinct set of gains (robust runs repeat them)
+        key = tuple(sorted((g or {}).items()))
+        if key not in built:
+            built[key] = setup.controller(controller, g)
+        ctrls.append(built[key])
     b = setup.bench
     res = simulate_batch([setup.plant(v) for v in v_list], ctrls, setup.reference,
                          setup.duration, seeds=s_list, Ts=b.Ts, n_sub=b.n_sub,

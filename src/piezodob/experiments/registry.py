@@ -44,11 +44,12 @@ def _pid(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
          extra: dict[str, Any]) -> Controller:
     from piezodob.control.baselines import PIDFeedforward
 
-    base = PIDFeedforward.for_bandwidth(model, Ts=Ts)
-    if not gains:
-        return base
-    kw = {"kp": base.kp, "ki": base.ki, "kd": base.kd, "tau_d": base.tau_d, **gains}
-    return PIDFeedforward(model, Ts=Ts, **kw)
+    if not {"kp", "ki"} <= set(gains):  # the bandwidth rule gives the missing ones
+        base = PIDFeedforward.for_bandwidth(model, Ts=Ts)
+        if not gains:
+            return base
+        gains = {"kp": base.kp, "ki": base.ki, "kd": base.kd, "tau_d": base.tau_d, **gains}
+    return PIDFeedforward(model, Ts=Ts, **gains)
 
 
 def _adrc(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
