@@ -13,9 +13,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -524,22 +526,6 @@ def _check_complete(path: Path) -> None:
         raise AssertionError(f"unexpected output file {path}")
 
 
-def _check_dir(out: Path) -> dict[str, bytes]:
-    """Every visible file in ``out`` is complete; temporaries are hidden ``.name.*.tmp``
-    (a SIGKILL leaves them behind: nothing can remove them). Returns the contents."""
-    contents = {}
-    for p in sorted(out.rglob("*")):
-        if p.is_dir():
-            continue
-        if p.name.endswith(".tmp"):
-            assert p.name.startswith("."), f"visible temporary file {p}"
-            continue
-        assert not p.name.startswith("."), f"unexpected hidden file {p}"
-        _check_complete(p)
-        contents[str(p.relative_to(out))] = p.read_bytes()
-    return contents
-
-
 def test_check_complete_detects_truncated_files(tmp_path: Path) -> None:
     """The checks of the interrupted-run test do catch partial files."""
     bad = {"a.json": b'{"x": [1, 2', "b.csv": b"t,x\n0,1\n1,", "c.png": b"\x89PNG\r\n\x1a\nxx",
@@ -550,43 +536,95 @@ def test_check_complete_detects_truncated_files(tmp_path: Path) -> None:
             _check_complete(tmp_path / name)
 
 
-@pytest.mark.parametrize("extra_delay", [0.0, 1.0, 2.0, "tmp"])
-def test_killed_reproduce_leaves_only_complete_files(tmp_path: Path, extra_delay: Any) -> None:
+def _staging(out: Path) -> list[Path]:
+    return [p for p in out.glob(".staging-*") if p.is_dir()]
+
+
+def _staged_trace(out: Path) -> bool:
+    return any(any((d / "traces").glob("*.csv")) for d in _staging(out))
+
+
+def _visible(out: Path) -> dict[str, bytes]:
+    """The visible files of ``out`` (each checked complete) and their contents."""
+    contents = {}
+    for p in sorted(out.rglob("*")):
+        rel = p.relative_to(out)
+        if p.is_dir() or any(part.startswith(".") for part in rel.parts):
+            continue
+        _check_complete(p)
+        contents[str(rel)] = p.read_bytes()
+    return contents
+
+
+def _check_manifest(out: Path) -> dict[str, bytes]:
+    """``out`` holds exactly the set its manifest lists, byte for byte."""
+    files = _visible(out)
+    manifest = json.loads(files.pop("manifest.json"))
+    assert set(manifest["files"]) == set(files), "files and manifest differ"
+    for name, entry in manifest["files"].items():
+        assert hashlib.sha256(files[name]).hexdigest() == entry["sha256"], name
+    return files
+
+
+@pytest.mark.parametrize("extra_delay", [0.0, 0.3])
+def test_killed_reproduce_leaves_no_partial_set(tmp_path: Path, extra_delay: float) -> None:
+    """SIGKILL while the outputs are staged: nothing of the run is visible in --out;
+    the next run removes the dead run's staging directory and writes a complete set."""
     out = tmp_path / "out"
     proc = _start_reproduce(out)
     try:
-        assert _wait_for(lambda: bool(_traces(out)), proc), "no trace within 60 s"
-        if extra_delay == "tmp":  # the moment a later output is being written
-            _wait_for(lambda: bool(_tmp_files(out)), proc, timeout=30.0)
-        else:
-            time.sleep(extra_delay)
+        assert _wait_for(lambda: _staged_trace(out), proc), "no staged trace within 60 s"
+        time.sleep(extra_delay)
     finally:
         _kill(proc)
-    files = _check_dir(out)
-    assert any(name.startswith("traces") for name in files)
+    if _visible(out):  # the run had finished just before the kill: a complete set
+        _check_manifest(out)
+    else:
+        assert not (out / "manifest.json").exists()
+    proc = _start_reproduce(out)
+    assert proc.wait(timeout=300) == 0
+    assert not _staging(out) and not _tmp_files(out)
+    assert "metrics.json" in _check_manifest(out)
 
 
-def test_killed_rerun_keeps_earlier_outputs_complete(tmp_path: Path) -> None:
+def test_interrupted_rerun_keeps_the_previous_set(tmp_path: Path) -> None:
+    """SIGKILL, SIGTERM or SIGINT during a rerun: --out keeps the previous complete set
+    byte for byte, never a mix; SIGTERM and SIGINT also remove the staging directory."""
     out = tmp_path / "out"
     proc = _start_reproduce(out)
-    try:
-        assert proc.wait(timeout=180) == 0
-    finally:
-        _kill(proc)
-    before = _check_dir(out)
-    assert "metrics.json" in before and "report.html" in before
-    assert not _tmp_files(out)
-    first = out / "traces" / "sine.csv"
-    mtime = first.stat().st_mtime_ns
-    for wait_for_rewrite in (True, False):
+    assert proc.wait(timeout=300) == 0
+    before = _check_manifest(out)
+    assert "report.html" in before
+    for sig, code in ((signal.SIGKILL, -signal.SIGKILL), (signal.SIGTERM, 143),
+                      (signal.SIGINT, 130)):
+        stale = set(_staging(out))  # left by the SIGKILL: removed by the next run
         proc = _start_reproduce(out)
         try:
-            if wait_for_rewrite:  # kill while later files are being replaced
-                assert _wait_for(lambda: first.stat().st_mtime_ns != mtime, proc)
-                _wait_for(lambda: bool(_tmp_files(out)), proc, timeout=30.0)
-            else:  # about when the traces are being rewritten
-                time.sleep(3.0)
+            assert _wait_for(lambda s=stale: bool(set(_staging(out)) - s), proc), \
+                "no staging directory"
+            time.sleep(0.5)  # inside the identification or the simulations
+            proc.send_signal(sig)
+            assert proc.wait(timeout=120) == code
         finally:
             _kill(proc)
-        after = _check_dir(out)
-        assert set(after) >= set(before), f"lost outputs: {set(before) - set(after)}"
+        assert _check_manifest(out) == before
+        if sig != signal.SIGKILL:
+            assert not _staging(out)
+
+
+def test_a_second_run_into_one_directory_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    first = _start_reproduce(out)
+    try:
+        assert _wait_for(lambda: bool(_staging(out)), first), "first run did not start"
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(SRC), env.get("PYTHONPATH", "")])
+        second = subprocess.run([sys.executable, "-m", "piezodob.cli", "reproduce",
+                                 "--out", str(out)], capture_output=True, text=True,
+                                env=env, timeout=120)
+        assert second.returncode == 2
+        assert f"another piezodob run (pid {first.pid}) is writing here" in second.stderr
+        assert first.wait(timeout=300) == 0
+    finally:
+        _kill(first)
+    _check_manifest(out)

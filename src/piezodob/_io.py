@@ -10,17 +10,40 @@ permission bits.
 Input files are read with :func:`read_text_file`: regular files only (a FIFO, device or
 directory is refused at once instead of blocking or reading forever) and at most a
 stated size.
+
+A run that writes a *set* of files into a directory uses :func:`output_set`: it locks
+the directory (a second run into it is refused while the first lives; the lock dies
+with its process), writes everything into a private staging directory inside it, and
+only when the run has finished moves the files into place, with SIGINT and SIGTERM
+held off for those few renames, then writes ``manifest.json`` (every file of the set
+with its size and SHA-256) last.  An interrupted run leaves the previous complete set;
+staging directories and temporary files of dead runs are removed by the next run that
+holds the lock, never those of a live one.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
+import hashlib
+import json
 import os
+import shutil
+import signal
 import stat
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["MAX_INPUT_BYTES", "OutputPathError", "atomic_write", "read_text_file"]
+__all__ = ["LOCK_NAME", "MANIFEST_NAME", "MAX_INPUT_BYTES", "OutputBusyError",
+           "OutputPathError", "atomic_write", "output_set", "read_text_file"]
+
+#: the lock file of an output directory, and the manifest written last
+LOCK_NAME = ".piezodob.lock"
+MANIFEST_NAME = "manifest.json"
+_STAGING_PREFIX = ".staging-"
 
 #: largest input file read by default [bytes]
 MAX_INPUT_BYTES = 512 * 1024 * 1024
@@ -28,6 +51,10 @@ MAX_INPUT_BYTES = 512 * 1024 * 1024
 
 class OutputPathError(ValueError):
     """An output destination that is not a regular file or a new path."""
+
+
+class OutputBusyError(ValueError):
+    """Another live run is writing into the same output directory."""
 
 
 def _kind(mode: int) -> str:
@@ -121,3 +148,92 @@ def read_text_file(path: str | os.PathLike[str], error: type[Exception],
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise error(f"{p}: not UTF-8 text (byte {exc.start})") from None
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM wait until the block ends (main thread only; elsewhere a
+    no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
+def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None = None
+               ) -> Iterator[Path]:
+    """Write a consistent set of outputs into ``out_dir`` (module docstring).
+
+    Yields the staging directory: write every output there, with the layout it should
+    have in ``out_dir``.  On a normal exit the staged files replace their namesakes in
+    ``out_dir`` and ``manifest.json`` (with ``info``) is written last; on an exception
+    (including KeyboardInterrupt) the staging directory is removed and ``out_dir`` keeps
+    its previous set.
+
+    Raises
+    ------
+    OutputPathError
+        If ``out_dir`` exists and is not a directory.
+    OutputBusyError
+        If another live process holds the directory's lock.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputPathError(f"{out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            owner = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "?"
+            raise OutputBusyError(f"{out}: another piezodob run (pid {owner}) is writing "
+                                  "here; wait for it to finish or choose another "
+                                  "output directory") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+        # we hold the lock: staging directories and temporary files are of dead runs
+        for stale in out.glob(f"{_STAGING_PREFIX}*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        for stale in [*out.glob(".*.tmp"), *out.glob("*/.*.tmp")]:
+            stale.unlink(missing_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out))
+        try:
+            yield stage
+            files = sorted(p for p in stage.rglob("*") if p.is_file())
+            entries = {str(p.relative_to(stage)): {"bytes": p.stat().st_size,
+                                                    "sha256": _sha256(p)} for p in files}
+            with _signals_held():
+                # no manifest while the set is being replaced: a run killed in these
+                # few renames leaves a directory without one, never a wrong one
+                (out / MANIFEST_NAME).unlink(missing_ok=True)
+                for p in files:
+                    rel = p.relative_to(stage)
+                    dest = out / rel
+                    if dest.is_symlink() or (dest.exists() and not dest.is_file()):
+                        raise OutputPathError(f"{dest}: exists and is not a regular file")
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(p, dest)
+                text = json.dumps({"files": entries, **(info or {})}, indent=2) + "\n"
+                atomic_write(out / MANIFEST_NAME,
+                             lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+    finally:
+        os.close(fd)  # releases the lock

@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Sequence
@@ -116,7 +118,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
-    from piezodob._io import atomic_write
+    from piezodob._io import atomic_write, output_set
     from piezodob.experiments.config import apply_overrides, load_scenario
     from piezodob.experiments.runner import TrackingOutcome, dumps, run_scenario
     from piezodob.report.html import markdown_table
@@ -136,14 +138,14 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
         metrics = {"version": 1, "quick": args.quick,
                    "scenarios": {sc.name: outcome.metrics}}
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         text = dumps(metrics) + "\n"
-        atomic_write(out / "metrics.json", lambda tmp: Path(tmp).write_text(text))
-        if isinstance(outcome, TrackingOutcome):
-            from piezodob.report.reproduce import _write_traces
+        with output_set(args.out, {"command": "simulate", "scenario": sc.name,
+                                   "quick": args.quick}) as stage:
+            if isinstance(outcome, TrackingOutcome):
+                from piezodob.report.reproduce import _write_traces
 
-            _write_traces(out / f"{sc.name}.csv", outcome)
+                _write_traces(stage / f"{sc.name}.csv", outcome)
+            atomic_write(stage / "metrics.json", lambda tmp: Path(tmp).write_text(text))
     print(dumps(metrics) if args.json else markdown_table(metrics))
     return 0
 
@@ -283,8 +285,30 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     return 0
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like SIGINT (exit code 143)."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise _Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``piezodob`` console script; returns the exit code."""
+    """Entry point of the ``piezodob`` console script; returns the exit code.
+
+    SIGTERM is handled like SIGINT: the run stops, its staged outputs are discarded and
+    the output directory keeps its previous complete set (exit 143; 130 for SIGINT).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return _main(argv)
+    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _main(argv)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     try:
@@ -301,9 +325,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_reproduce(args, progress)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
-    except KeyboardInterrupt:
-        print("piezodob: interrupted; completed outputs are intact", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        print("piezodob: interrupted; the output directory keeps its previous complete "
+              "outputs", file=sys.stderr)
+        return 143 if isinstance(exc, _Terminated) else 130
     except (ValueError, TypeError, OSError) as exc:
         if debug:
             traceback.print_exc()

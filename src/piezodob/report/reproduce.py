@@ -1,6 +1,8 @@
 """``piezodob reproduce``: every scenario, then metrics.json, traces, figures, report.
 
-Outputs (all written atomically: temporary file, then rename)::
+Outputs (one consistent set: written into a staging directory inside ``DIR`` and moved
+into place when the run has finished, ``DIR/manifest.json`` last; a second run into
+``DIR`` is refused while one is running; see :func:`piezodob._io.output_set`)::
 
     DIR/metrics.json           schema in docs/metrics.md (with the error budget, the
                                fault-injection results and, under "tuned", the tracking
@@ -31,7 +33,7 @@ from typing import Any
 import numpy as np
 
 import piezodob
-from piezodob._io import atomic_write
+from piezodob._io import atomic_write, output_set
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.budget import budget_jobs, budget_metrics, budget_rows
 from piezodob.experiments.config import load_scenario
@@ -177,11 +179,16 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
     n_workers = default_workers() if workers is None else int(workers)
     if n_workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    out = Path(out_dir)
+    info = {"command": "reproduce", "quick": quick, "piezodob_version": piezodob.__version__}
+    with output_set(out_dir, info) as stage:
+        return _reproduce_into(stage, quick, progress, n_workers)
+
+
+def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
+                    n_workers: int) -> dict[str, Any]:
+    """The body of :func:`reproduce`, writing into the staging directory ``out``."""
     (out / "figures").mkdir(parents=True, exist_ok=True)
     (out / "traces").mkdir(parents=True, exist_ok=True)
-    for stale in [*out.glob(".*.tmp"), *out.glob("*/.*.tmp")]:  # left by a killed run
-        stale.unlink(missing_ok=True)
     metrics: dict[str, Any] = {"version": METRICS_VERSION,
                                "piezodob_version": piezodob.__version__,
                                "quick": quick, "scenarios": {}}
