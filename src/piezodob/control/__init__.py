@@ -5,19 +5,23 @@ reference, one tick at a time (:mod:`piezodob.control.base`).
 
 Piezo actuator: :class:`PiezoSMC` (``smc``, ``dob-smc``, ``mdob-smc``),
 :class:`InverseFeedforward` (``ff``), :class:`PIDFeedforward` (``pid-ff``),
-:class:`ADRCFeedforward` (``adrc-ff``).  General control-affine plants:
+:class:`ADRCFeedforward` (``adrc-ff``); reduced-order (first-order model)
+designs: :class:`ADRC1Feedforward` (``adrc1-ff``), :class:`PiezoSMC1` (``smc1``,
+``dob-smc1``, ``mdob-smc1``).  Loop margins of any of them:
+:mod:`piezodob.control.margins`.  General control-affine plants:
 :class:`GeneralSMC` and :func:`smc`, :func:`dob_smc`, :func:`modified_dob_smc`.
 """
 
 from piezodob.control.base import KIND_PYTHON, Controller
-from piezodob.control.baselines import ADRCFeedforward, PIDFeedforward
+from piezodob.control.baselines import ADRC1Feedforward, ADRCFeedforward, PIDFeedforward
 from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
 from piezodob.control.general import GeneralSMC, dob_smc, modified_dob_smc, smc
-from piezodob.control.piezo_smc import PiezoSMC
+from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
 from piezodob.control.velocity import FilteredDifference, LevantDifferentiator, ModelObserver
 
 __all__ = [
     "KIND_PYTHON",
+    "ADRC1Feedforward",
     "ADRCFeedforward",
     "Controller",
     "FilteredDifference",
@@ -29,6 +33,7 @@ __all__ = [
     "OpenLoop",
     "PIDFeedforward",
     "PiezoSMC",
+    "PiezoSMC1",
     "dob_smc",
     "modified_dob_smc",
     "smc",

@@ -49,21 +49,36 @@ Derivations and tuning rules: ``docs/theory.md`` (section "Baselines").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numba
 import numpy as np
 
-from piezodob._validation import check_finite, check_nonnegative, check_positive
+from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
 from piezodob.control.base import Y_VALID, Y_VALUE
-from piezodob.control.compensator import COMPENSATOR, compensate, compensator_block
+from piezodob.control.compensator import (
+    COMPENSATOR,
+    apply_voltage,
+    compensate,
+    compensator_block,
+    inverse_voltage,
+)
+from piezodob.control.guard import (
+    GUARD_PARAMS,
+    GUARD_STATE,
+    Guard,
+    guard_limit,
+    guard_sample,
+    guard_store,
+)
 from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
 __all__ = [
+    "ADRC1_DEFAULTS",
     "ADRC_PARAMS_HEAD",
     "ADRC_STATE_HEAD",
     "DEFAULT_BANDWIDTH",
@@ -71,10 +86,12 @@ __all__ = [
     "KIND_PID_FF",
     "PID_PARAMS_HEAD",
     "PID_STATE_HEAD",
+    "ADRC1Feedforward",
     "ADRCFeedforward",
     "PIDFeedforward",
     "adrc_ff_step",
     "compensate",
+    "eso1_design",
     "eso_design",
     "pid_ff_step",
 ]
@@ -110,6 +127,11 @@ def _check_bool(name: str, value: object) -> bool:
     return bool(value)
 
 
+def _check_delay(delay: object) -> int:
+    """Samples of computation delay: 0 or 1."""
+    return check_int("delay", delay, 0, 1)
+
+
 def _check_ts(Ts: object) -> float:
     return check_positive("Ts", Ts)
 
@@ -132,13 +154,13 @@ def _zoh_plant(m: float, c: float, k: float, Ts: float) -> tuple[np.ndarray, np.
 # =========================================================================================
 #: PID parameter head (the compensator's packed chains follow it).
 PID_PARAMS = Layout("pid_ff_params", ["kp", "ki", "kd", "tau_d", "Ts", "anti_windup",
-                                      ("cb", COMPENSATOR)])
+                                      "delay", ("cb", COMPENSATOR)])
 #: PID state head (the compensator's play states follow it).
 PID_STATE = Layout("pid_ff_state", ["integral", "derivative", "e_prev", "started"])
 PID_SIGNALS = Layout("pid_ff_signals", ["error", "x_cmd", "x_applied", "integral",
                                         "derivative"])
-(PID_KP, PID_KI, PID_KD, PID_TAU, PID_TS, PID_AW, _PID_CB) = PID_PARAMS.indices(
-    "kp", "ki", "kd", "tau_d", "Ts", "anti_windup", "cb"
+(PID_KP, PID_KI, PID_KD, PID_TAU, PID_TS, PID_AW, PID_DELAY, _PID_CB) = PID_PARAMS.indices(
+    "kp", "ki", "kd", "tau_d", "Ts", "anti_windup", "delay", "cb"
 )
 #: length of the PID parameter head (the packed chains follow)
 PID_PARAMS_HEAD = PID_PARAMS.size
@@ -162,6 +184,8 @@ def pid_ff_step(
     tau = p[PID_TAU]
     Ts = p[PID_TS]
     xd = ref[0, 0]
+    if p[PID_DELAY] > 0.0:  # the command acts from t_{k+1}: feed the reference there forward
+        xd += Ts * (ref[1, 0] + 0.5 * Ts * ref[2, 0])
     bad = not math.isfinite(y[Y_VALUE]) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
     if bad and s[PID_S_STARTED] != 0.0:
         # a NaN sample or a dropout: hold the last error, freeze I and D (no NaN out)
@@ -174,7 +198,7 @@ def pid_ff_step(
         sig[_PS_I] = s[PID_S_I]
         sig[_PS_D] = s[PID_S_D]
         return
-    e = xd - y[Y_VALUE] if not bad else 0.0
+    e = ref[0, 0] - y[Y_VALUE] if not bad else 0.0
     if s[PID_S_STARTED] == 0.0:  # no derivative kick on the first sample
         s[PID_S_EPREV] = e
         s[PID_S_STARTED] = 1.0
@@ -215,29 +239,32 @@ def _pid_polys(kp: float, ki: float, kd: float, tau: float,
 
 
 def _pid_char(nG: np.ndarray, dG: np.ndarray, kp: float, ki: float, kd: float, tau: float,
-              Ts: float) -> np.ndarray:
-    """Closed-loop characteristic polynomial ``dG den_C + nG num_C`` (increasing powers)."""
+              Ts: float, delay: int = 0) -> np.ndarray:
+    """Closed-loop characteristic polynomial ``z^delay dG den_C + nG num_C`` (increasing
+    powers; ``delay`` samples of computation delay multiply the loop by ``z^-delay``)."""
     P = np.polynomial.polynomial
     num, den = _pid_polys(kp, ki, kd, tau, Ts)
-    return P.polyadd(P.polymul(dG, den), P.polymul(nG, num))
+    dz = np.zeros(delay + 1)
+    dz[delay] = 1.0
+    return P.polyadd(P.polymul(P.polymul(dz, dG), den), P.polymul(nG, num))
 
 
 def _pid_place(m: float, c: float, k: float, Ts: float, omega_c: float, kd: float,
-               tau_d: float) -> tuple[float, float, np.ndarray]:
+               tau_d: float, delay: int = 0) -> tuple[float, float, np.ndarray]:
     """``kp, ki`` giving the discrete loop a double pole at ``exp(-omega_c Ts)``, and the
     closed-loop poles (z-plane) of the result."""
     P = np.polynomial.polynomial
     nG, dG = _zoh_plant(m, c, k, Ts)
     # the characteristic polynomial is affine in (kp, ki): p0 + kp pp + ki pi
-    p0 = _pid_char(nG, dG, 0.0, 0.0, kd, tau_d, Ts)
-    pp = P.polysub(_pid_char(nG, dG, 1.0, 0.0, kd, tau_d, Ts), p0)
-    pi = P.polysub(_pid_char(nG, dG, 0.0, 1.0, kd, tau_d, Ts), p0)
+    p0 = _pid_char(nG, dG, 0.0, 0.0, kd, tau_d, Ts, delay)
+    pp = P.polysub(_pid_char(nG, dG, 1.0, 0.0, kd, tau_d, Ts, delay), p0)
+    pi = P.polysub(_pid_char(nG, dG, 0.0, 1.0, kd, tau_d, Ts, delay), p0)
     q = math.exp(-omega_c * Ts)
     A = np.array([[P.polyval(q, pp), P.polyval(q, pi)],
                   [P.polyval(q, P.polyder(pp)), P.polyval(q, P.polyder(pi))]])
     b = -np.array([P.polyval(q, p0), P.polyval(q, P.polyder(p0))])
     kp, ki = np.linalg.solve(A, b)
-    poles = P.polyroots(_pid_char(nG, dG, float(kp), float(ki), kd, tau_d, Ts))
+    poles = P.polyroots(_pid_char(nG, dG, float(kp), float(ki), kd, tau_d, Ts, delay))
     return float(kp), float(ki), poles
 
 
@@ -279,6 +306,9 @@ class PIDFeedforward:
         Amplifier range [V], ``v_min < v_max``.
     anti_windup : bool, default True
         Conditional integration on/off.
+    delay : {0, 1}, default 0
+        Samples of computation delay the controller runs with; with 1 the feedforward
+        takes the reference at ``t_{k+1}`` (second-order Taylor), when the command acts.
 
     See Also
     --------
@@ -306,6 +336,7 @@ class PIDFeedforward:
     v_min: float = -20.0
     v_max: float = 120.0
     anti_windup: bool = True
+    delay: int = 0
 
     kind: ClassVar[int] = KIND_PID_FF
     signal_names: ClassVar[tuple[str, ...]] = PID_SIGNALS.names()
@@ -320,9 +351,11 @@ class PIDFeedforward:
         object.__setattr__(self, "v_min", lo)
         object.__setattr__(self, "v_max", hi)
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
+        object.__setattr__(self, "delay", _check_delay(self.delay))
         block, tail = compensator_block(self.model, lo, hi, PID_PARAMS_HEAD)
         head = PID_PARAMS.pack(kp=self.kp, ki=self.ki, kd=self.kd, tau_d=self.tau_d,
                                Ts=self.Ts, anti_windup=1.0 if self.anti_windup else 0.0,
+                               delay=float(self.delay),
                                cb=block)
         p = np.concatenate([head, tail])
         p.setflags(write=False)
@@ -332,7 +365,7 @@ class PIDFeedforward:
     def for_bandwidth(
         cls, model: Any, omega_c: float = DEFAULT_BANDWIDTH, Ts: float = 1e-3, *,
         m: float = _M, c: float = _C, k: float = _K, kd: float = 0.0,
-        tau_d: float | None = None, **kwargs: Any,
+        tau_d: float | None = None, delay: int = 0, **kwargs: Any,
     ) -> PIDFeedforward:
         r"""PID gains that give the sampled loop a double closed-loop pole at ``-omega_c``.
 
@@ -371,6 +404,10 @@ class PIDFeedforward:
             Derivative gain [s] to keep; ``kp, ki`` are placed around it.
         tau_d : float, optional
             Derivative-filter time constant [s]; default ``Ts``.
+        delay : {0, 1}, default 0
+            Samples of computation delay: the poles are placed on the loop with the
+            delay (characteristic polynomial ``z^delay dG dC + nG nC``), and the
+            controller is built with it.
         **kwargs
             Further constructor arguments (``v_min``, ``v_max``, ``anti_windup``).
 
@@ -388,7 +425,9 @@ class PIDFeedforward:
             check_positive(name, val)
         kd = check_nonnegative("kd", kd)
         tau_d = Ts if tau_d is None else check_nonnegative("tau_d", tau_d)
-        kp, ki, poles = _pid_place(float(m), float(c), float(k), Ts, omega_c, kd, tau_d)
+        delay = _check_delay(delay)
+        kp, ki, poles = _pid_place(float(m), float(c), float(k), Ts, omega_c, kd, tau_d,
+                                   delay)
         q = math.exp(-omega_c * Ts)
         others = np.delete(poles, np.argsort(np.abs(poles - q))[:2])
         slowest = float(np.max(np.abs(others))) if others.size else 0.0
@@ -401,14 +440,14 @@ class PIDFeedforward:
                 f"omega_c = {omega_c!r} rad/s cannot be placed with this PID at Ts = {Ts!r}: "
                 f"{why}; for Table 1 and Ts = 1 ms, use omega_c in about [12, 385] rad/s"
             )
-        return cls(model, kp=kp, ki=ki, kd=kd, tau_d=tau_d, Ts=Ts, **kwargs)
+        return cls(model, kp=kp, ki=ki, kd=kd, tau_d=tau_d, Ts=Ts, delay=delay, **kwargs)
 
     def closed_loop_poles(self, m: float = _M, c: float = _C, k: float = _K) -> np.ndarray:
         """Closed-loop poles (z-plane) of this PID on the ZOH-discretized linear actuator
         ``k / (m s^2 + c s + k)`` (no saturation), sorted by decreasing magnitude."""
         nG, dG = _zoh_plant(m, c, k, self.Ts)
         poles = np.polynomial.polynomial.polyroots(
-            _pid_char(nG, dG, self.kp, self.ki, self.kd, self.tau_d, self.Ts))
+            _pid_char(nG, dG, self.kp, self.ki, self.kd, self.tau_d, self.Ts, self.delay))
         return poles[np.argsort(-np.abs(poles))]
 
     def params(self) -> np.ndarray:
@@ -432,66 +471,80 @@ class PIDFeedforward:
 
 
 # =========================================================================================
-# Linear ADRC with inverse feedforward
+# Linear ADRC with inverse feedforward (second order: adrc-ff; first order: adrc1-ff)
 # =========================================================================================
 #: ADRC parameter head (the compensator's packed chains follow it): bandwidths, ``Ts``,
-#: anti-windup (0/1), the nominal model, the law's gains, the compensator block, and the
-#: ESO's ``Phi`` (3x3, row-major), ``Gamma`` (3) and ``L`` (3).
+#: anti-windup (0/1), the computation delay (samples), the nominal model, the law's
+#: coefficients ``x_cmd = x_d + F1 x_d' + F2 x_d'' + K_x (x_d - x_hat) + K_v (x_d' - v_hat)
+#: - K_f f_hat``, the scale of ``d_hat = -d_scale f_hat``, the compensator and guard
+#: blocks, and the ESO's ``Phi`` (3x3, row-major), ``Gamma`` (3) and ``L`` (3).  The
+#: first-order ESO (``adrc1-ff``) is embedded in the same 3-state layout with its
+#: velocity row and column zero, so both designs share one kernel (one compiled loop).
 ADRC_PARAMS = Layout("adrc_ff_params", [
-    "omega_c", "omega_o", "Ts", "anti_windup", "m", "c", "k", "K_x", "K_v",
-    ("cb", COMPENSATOR), ("Phi", 9), ("Gamma", 3), ("L", 3)])
-#: ADRC state head (the compensator's play states follow it).
-ADRC_STATE = Layout("adrc_ff_state", ["x_hat", "v_hat", "f_hat", "u_prev", "started"])
-ADRC_SIGNALS = Layout("adrc_ff_signals", ["error", "x_cmd", "x_applied", "x_hat", "v_hat",
-                                          "f_hat", "d_hat"])
-(ADRC_AW, ADRC_M, ADRC_C, ADRC_K, ADRC_KX, ADRC_KV, _ADRC_CB, ADRC_PHI, ADRC_GAMMA,
- ADRC_L) = ADRC_PARAMS.indices(
-    "anti_windup", "m", "c", "k", "K_x", "K_v", "cb", "Phi", "Gamma", "L"
+    "omega_c", "omega_o", "Ts", "anti_windup", "delay", "m", "c", "k", "F1", "F2", "K_x",
+    "K_v", "K_f", "d_scale", ("cb", COMPENSATOR), ("guard", GUARD_PARAMS), ("Phi", 9),
+    ("Gamma", 3), ("L", 3)])
+#: ADRC state head (the compensator's play states follow it): the estimate, the command
+#: applied over the last period, the command waiting out the computation delay, whether
+#: the observer has started, and the guard's block.
+ADRC_STATE = Layout("adrc_ff_state", ["x_hat", "v_hat", "f_hat", "u_prev", "u_pend",
+                                      "started", ("guard", GUARD_STATE)])
+#: Recorded signals (``adrc1-ff`` records all but the last, ``v_hat``).
+ADRC_SIGNALS = Layout("adrc_ff_signals", ["error", "x_cmd", "x_applied", "x_hat", "f_hat",
+                                          "d_hat", "fault", "v_hat"])
+(ADRC_TS, ADRC_AW, ADRC_DELAY, ADRC_M, ADRC_C, ADRC_K, ADRC_F1, ADRC_F2, ADRC_KX, ADRC_KV,
+ ADRC_KF, ADRC_DS, _ADRC_CB, _ADRC_G, ADRC_PHI, ADRC_GAMMA, ADRC_L) = ADRC_PARAMS.indices(
+    "Ts", "anti_windup", "delay", "m", "c", "k", "F1", "F2", "K_x", "K_v", "K_f", "d_scale",
+    "cb", "guard", "Phi", "Gamma", "L"
 )
+_ADRC_VMIN, _ADRC_VMAX = ADRC_PARAMS.indices("cb.v_min", "cb.v_max")
 #: length of the ADRC parameter head (the packed chains follow)
 ADRC_PARAMS_HEAD = ADRC_PARAMS.size
-(ADRC_S_X, ADRC_S_V, ADRC_S_F, ADRC_S_U, ADRC_S_STARTED) = ADRC_STATE.indices(
-    "x_hat", "v_hat", "f_hat", "u_prev", "started"
+(ADRC_S_X, ADRC_S_V, ADRC_S_F, ADRC_S_U, ADRC_S_UPEND, ADRC_S_STARTED,
+ _ADRC_S_G) = ADRC_STATE.indices(
+    "x_hat", "v_hat", "f_hat", "u_prev", "u_pend", "started", "guard"
 )
 #: index of the first forward play state in the ADRC state vector
 ADRC_STATE_HEAD = ADRC_STATE.size
-_AS_E, _AS_XCMD, _AS_XAPP, _AS_XH, _AS_VH, _AS_FH, _AS_DH = (
-    ADRC_SIGNALS.index(n) for n in ADRC_SIGNALS.names())
+(_AS_E, _AS_XCMD, _AS_XAPP, _AS_XH, _AS_FH, _AS_DH, _AS_FAULT, _AS_VH) = ADRC_SIGNALS.indices(
+    "error", "x_cmd", "x_applied", "x_hat", "f_hat", "d_hat", "fault", "v_hat")
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def adrc_ff_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
 ) -> None:
-    """One tick of :class:`ADRCFeedforward` (see its docstring for the steps)."""
-    m = p[ADRC_M]
-    c = p[ADRC_C]
-    kk = p[ADRC_K]
+    """One tick of :class:`ADRCFeedforward` / :class:`ADRC1Feedforward` (steps in the
+    class docstrings)."""
+    Ts = p[ADRC_TS]
     yk = y[Y_VALUE]
-    bad = not math.isfinite(yk) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
-    if bad and s[ADRC_S_STARTED] == 0.0:
-        yk = 0.0  # no valid first sample: start from rest at 0
+    valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
+    code = guard_sample(p, _ADRC_G, s, _ADRC_S_G, yk, valid, ref[1, 0], Ts)
+    bad = code != 0 or not math.isfinite(yk) or valid == 0.0
+    ph = ADRC_PHI
+    g = ADRC_GAMMA
     if s[ADRC_S_STARTED] == 0.0:
-        # at rest at the first sample: x = y, x' = 0, f = 0, previous command y
+        if bad:
+            yk = 0.0  # no valid first sample: start from rest at 0
+        # at rest at the first sample: x = y, x' = 0, f = 0, previous commands y
         s[ADRC_S_X] = yk
         s[ADRC_S_V] = 0.0
         s[ADRC_S_F] = 0.0
         s[ADRC_S_U] = yk
+        s[ADRC_S_UPEND] = yk
         s[ADRC_S_STARTED] = 1.0
     else:
         u = s[ADRC_S_U]
         zx = s[ADRC_S_X]
         zv = s[ADRC_S_V]
         zf = s[ADRC_S_F]
-        ph = ADRC_PHI
-        g = ADRC_GAMMA
         # prediction with the command really applied over the last period
         bx = p[ph] * zx + p[ph + 1] * zv + p[ph + 2] * zf + p[g] * u
         bv = p[ph + 3] * zx + p[ph + 4] * zv + p[ph + 5] * zf + p[g + 1] * u
         bf = p[ph + 6] * zx + p[ph + 7] * zv + p[ph + 8] * zf + p[g + 2] * u
-        # correction with the current sample (none for a NaN sample or a dropout:
-        # the observer then runs on its prediction)
+        # correction with the current sample (none for a bad sample: the observer then
+        # runs on its prediction, f_hat frozen)
         r = 0.0 if bad else yk - bx
         s[ADRC_S_X] = bx + p[ADRC_L] * r
         s[ADRC_S_V] = bv + p[ADRC_L + 1] * r
@@ -499,19 +552,58 @@ def adrc_ff_step(
     xh = s[ADRC_S_X]
     vh = s[ADRC_S_V]
     fh = s[ADRC_S_F]
-    x_ff = ref[0, 0] + (c / kk) * ref[1, 0] + (m / kk) * ref[2, 0]
-    x_cmd = (x_ff + p[ADRC_KX] * (ref[0, 0] - xh) + p[ADRC_KV] * (ref[1, 0] - vh)
-             - (m / kk) * fh)
-    v, x_app, _ = compensate(x_cmd, p, _ADRC_CB, s, ADRC_STATE_HEAD)
-    s[ADRC_S_U] = x_app if p[ADRC_AW] > 0.0 else x_cmd
+    r0 = ref[0, 0]
+    r1 = ref[1, 0]
+    r2 = ref[2, 0]
+    if p[ADRC_DELAY] > 0.0:
+        # one sample of computation delay: this command acts from t_{k+1}; predict the
+        # state there with the command applied meanwhile, and take the reference there
+        u = s[ADRC_S_UPEND]
+        px = p[ph] * xh + p[ph + 1] * vh + p[ph + 2] * fh + p[g] * u
+        pv = p[ph + 3] * xh + p[ph + 4] * vh + p[ph + 5] * fh + p[g + 1] * u
+        xh, vh = px, pv
+        r0 = r0 + Ts * (r1 + 0.5 * Ts * r2)
+        r1 = r1 + Ts * r2
+    x_cmd = (r0 + p[ADRC_F1] * r1 + p[ADRC_F2] * r2 + p[ADRC_KX] * (r0 - xh)
+             + p[ADRC_KV] * (r1 - vh) - p[ADRC_KF] * fh)
+    v = inverse_voltage(x_cmd, p, _ADRC_CB, s, ADRC_STATE_HEAD)
+    v = guard_limit(p, _ADRC_G, s, _ADRC_S_G, v)
+    v = min(p[_ADRC_VMAX], max(p[_ADRC_VMIN], v))
+    guard_store(s, _ADRC_S_G, v)
+    x_app = apply_voltage(v, p, _ADRC_CB, s, ADRC_STATE_HEAD)
+    u_new = x_app if p[ADRC_AW] > 0.0 else x_cmd
+    if p[ADRC_DELAY] > 0.0:
+        s[ADRC_S_U] = s[ADRC_S_UPEND]
+        s[ADRC_S_UPEND] = u_new
+    else:
+        s[ADRC_S_U] = u_new
     u_out[0] = v
-    sig[_AS_E] = ref[0, 0] - (xh if bad else yk)
+    sig[_AS_E] = ref[0, 0] - (s[ADRC_S_X] if bad else yk)
     sig[_AS_XCMD] = x_cmd
     sig[_AS_XAPP] = x_app
-    sig[_AS_XH] = xh
-    sig[_AS_VH] = vh
+    sig[_AS_XH] = s[ADRC_S_X]
     sig[_AS_FH] = fh
-    sig[_AS_DH] = -m * fh
+    sig[_AS_DH] = -p[ADRC_DS] * fh
+    sig[_AS_FAULT] = code
+    if sig.shape[0] > _AS_VH:
+        sig[_AS_VH] = s[ADRC_S_V]
+
+
+def _current_estimator_gain(Phi: np.ndarray, H: np.ndarray, q: float,
+                            scale: np.ndarray) -> np.ndarray:
+    """Ackermann's current-estimator gain: every eigenvalue of ``(I - L H) Phi`` at ``q``,
+    ``L = alpha(Phi) [H Phi; ...; H Phi^n]^{-1} e_n``, ``alpha(z) = (z - q)^n``, evaluated
+    in states scaled by ``diag(scale)`` for conditioning."""
+    n = Phi.shape[0]
+    S = np.diag(scale)
+    Si = np.diag(1.0 / scale)
+    Ps = S @ Phi @ Si
+    Hs = H @ Si
+    obsv = np.vstack([Hs @ np.linalg.matrix_power(Ps, j) for j in range(1, n + 1)])
+    alpha = np.linalg.matrix_power(Ps - q * np.eye(n), n)
+    e_n = np.zeros(n)
+    e_n[-1] = 1.0
+    return Si @ (alpha @ np.linalg.solve(obsv, e_n))
 
 
 def eso_design(m: float, c: float, k: float, omega_o: float,
@@ -528,15 +620,27 @@ def eso_design(m: float, c: float, k: float, omega_o: float,
     A = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, 1.0], [0.0, 0.0, 0.0]])
     B = np.array([0.0, k / m, 0.0])
     Phi, Gamma = zoh(A, B, Ts)
-    S = np.diag([1.0, Ts, Ts * Ts])
-    Si = np.diag([1.0, 1.0 / Ts, 1.0 / (Ts * Ts)])
-    Ps = S @ Phi @ Si
-    H = np.array([1.0, 0.0, 0.0])
-    obsv = np.vstack([H @ np.linalg.matrix_power(Ps, j) for j in (1, 2, 3)])
-    q = math.exp(-omega_o * Ts)
-    alpha = np.linalg.matrix_power(Ps - q * np.eye(3), 3)
-    Ls = alpha @ np.linalg.solve(obsv, np.array([0.0, 0.0, 1.0]))
-    return Phi, Gamma, Si @ Ls
+    L = _current_estimator_gain(Phi, np.array([1.0, 0.0, 0.0]), math.exp(-omega_o * Ts),
+                                np.array([1.0, Ts, Ts * Ts]))
+    return Phi, Gamma, L
+
+
+def eso1_design(c: float, k: float, omega_o: float,
+                Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Discrete ESO of the first-order model ``x' = -(k/c) x + (k/c) u + f``.
+
+    Returns ``(Phi, Gamma, L)`` embedded in the 3-state layout of :func:`eso_design`
+    (states ``[x, -, f]``, the middle row and column zero): the exact ZOH model
+    ``x_{k+1} = a x_k + (1 - a) u_k + (c/k)(1 - a) f_k``, ``a = exp(-k Ts / c)``, and the
+    current-estimator gain placing both eigenvalues of ``(I - L H) Phi`` at
+    ``exp(-omega_o Ts)`` (Ackermann, states scaled by ``diag(1, Ts)``).
+    """
+    P2, G2 = zoh(np.array([[-k / c, 1.0], [0.0, 0.0]]), np.array([k / c, 0.0]), Ts)
+    L2 = _current_estimator_gain(P2, np.array([1.0, 0.0]), math.exp(-omega_o * Ts),
+                                 np.array([1.0, Ts]))
+    Phi = np.zeros((3, 3))
+    Phi[np.ix_([0, 2], [0, 2])] = P2
+    return Phi, np.array([G2[0], 0.0, G2[1]]), np.array([L2[0], 0.0, L2[1]])
 
 
 def _law_gains(Phi: np.ndarray, Gamma: np.ndarray, omega_c: float, Ts: float) -> np.ndarray:
@@ -549,8 +653,80 @@ def _law_gains(Phi: np.ndarray, Gamma: np.ndarray, omega_c: float, Ts: float) ->
     return np.linalg.solve(ctrb.T, np.array([0.0, 1.0])) @ alpha
 
 
+class _ESOController:
+    """What :class:`ADRCFeedforward` and :class:`ADRC1Feedforward` share: the kernel,
+    the state and the views of the design."""
+
+    kind: ClassVar[int] = KIND_ADRC_FF
+    uses_oracle: ClassVar[bool] = False
+    _p: np.ndarray
+    model: Any
+    Ts: float
+    guard: Guard
+
+    @property
+    def eso(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Phi, Gamma, L)`` of the observer (3-state layout)."""
+        p = self._p
+        return (p[ADRC_PARAMS.slice("Phi")].reshape(3, 3).copy(),
+                p[ADRC_PARAMS.slice("Gamma")].copy(), p[ADRC_PARAMS.slice("L")].copy())
+
+    @property
+    def law(self) -> dict[str, float]:
+        """The law's coefficients ``F1, F2, K_x, K_v, K_f`` (class docstring)."""
+        return {n: float(self._p[ADRC_PARAMS.index(n)])
+                for n in ("F1", "F2", "K_x", "K_v", "K_f")}
+
+    def params(self) -> np.ndarray:
+        """Parameter vector of :func:`adrc_ff_step` (:data:`ADRC_PARAMS`, then the
+        compensator's packed chains)."""
+        return self._p.copy()
+
+    def initial_state(self) -> np.ndarray:
+        """:data:`ADRC_STATE` (zeros, ``started = 0``: the observer starts from the first
+        sample; the amplifier at 0 V for the slew limit), then the forward plays (at the
+        model's initial state) and scratch."""
+        n = self.model.n_operators
+        s = np.zeros(ADRC_STATE_HEAD + 2 * n)
+        s[ADRC_STATE_HEAD : ADRC_STATE_HEAD + n] = self.model.initial_state()
+        s[ADRC_STATE.index("guard.have_v")] = 1.0
+        return s
+
+    def step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """See :mod:`piezodob.control.base`."""
+        adrc_ff_step(self._p, state, k, y, ref, oracle, u_out, sig)
+
+    def _pack(self, Phi: np.ndarray, Gamma: np.ndarray, L: np.ndarray, law: dict[str, float],
+              d_scale: float, m: float, c: float, k: float, omega_c: float,
+              omega_o: float, v_min: float, v_max: float, anti_windup: bool,
+              delay: int) -> None:
+        if not isinstance(self.guard, Guard):
+            raise PiezodobTypeError(f"guard must be a Guard, got {type(self.guard).__name__}")
+        block, tail = compensator_block(self.model, v_min, v_max, ADRC_PARAMS_HEAD)
+        head = ADRC_PARAMS.pack(
+            omega_c=omega_c, omega_o=omega_o, Ts=self.Ts,
+            anti_windup=1.0 if anti_windup else 0.0, delay=float(delay), m=m, c=c, k=k,
+            d_scale=d_scale, cb=block, guard=self.guard.array(self.Ts), Phi=Phi, Gamma=Gamma,
+            L=L, **law)
+        p = np.concatenate([head, tail])
+        p.setflags(write=False)
+        object.__setattr__(self, "_p", p)
+
+
+def _check_bandwidths(obj: object, Ts: float) -> None:
+    for name in ("omega_c", "omega_o"):
+        val = check_positive(name, getattr(obj, name))
+        if val * Ts >= math.pi:
+            raise ParameterError(
+                f"{name} must be < pi / Ts = {math.pi / Ts:.6g} rad/s (Nyquist), got {val!r}")
+        object.__setattr__(obj, name, val)
+
+
 @dataclass(frozen=True, eq=False)
-class ADRCFeedforward:
+class ADRCFeedforward(_ESOController):
     r"""Linear ADRC (extended state observer) on the linearised actuator, behind the
     exact inverse of the identified PI model.
 
@@ -560,16 +736,24 @@ class ADRCFeedforward:
 
     Tick ``k``:
 
-    1. ESO (current estimator): ``z_bar = Phi z_hat + Gamma u_{k-1}``;
+    1. guard (:mod:`piezodob.control.guard`): the sample is classified; a bad one is not
+       used (the observer runs on its prediction, ``f_hat`` frozen; after the timeout the
+       voltage ramps to ``v_safe``);
+    2. ESO (current estimator): ``z_bar = Phi z_hat + Gamma u_a``, ``u_a`` the command
+       applied over the last period (``u_{k-1}``; with ``delay = 1``, ``u_{k-2}``);
        ``z_hat = z_bar + L (y_k - x_bar)``, ``z_hat = [x_hat, v_hat, f_hat]``
-       (at ``k = 0``: ``[y_0, 0, 0]`` and ``u_{-1} = y_0``, the actuator at rest);
-    2. law: ``x_cmd = x_d + (c/k) x_d' + (m/k) x_d'' + K_x (x_d - x_hat)
+       (at ``k = 0``: ``[y_0, 0, 0]`` and the earlier commands ``y_0``, the actuator at
+       rest);
+    3. with ``delay = 1`` the command acts from ``t_{k+1}``: the law uses the predicted
+       ``Phi z_hat + Gamma u_{k-1}`` and the reference at ``t_{k+1}`` (second-order
+       Taylor), which restores the delay-free design on the nominal model;
+    4. law: ``x_cmd = x_d + (c/k) x_d' + (m/k) x_d'' + K_x (x_d - x_hat)
        + K_v (x_d' - v_hat) - (m/k) f_hat``: the inverse of the nominal model applied
        to the reference, error feedback, and cancellation of ``f_hat`` (exact in
        discrete time too, because ``f`` enters the ZOH model through ``(m/k) Gamma``);
-    3. ``v_k = clamp(H^{-1}(x_cmd), v_min, v_max)``, ``x_app = H(v_k)``;
-       **anti-windup:** ``u_k = x_app`` (the observer learns what was really applied);
-       with ``anti_windup=False``, ``u_k = x_cmd`` (for comparisons).
+    5. ``v_k = clamp(H^{-1}(x_cmd), v_min, v_max)``, ``x_app = H(v_k)``;
+       **anti-windup:** the observer learns ``x_app`` (what was really applied);
+       with ``anti_windup=False``, ``x_cmd`` (for comparisons).
 
     ``Phi, Gamma`` are the exact ZOH discretization of the extended model; ``L`` places
     the three eigenvalues of the estimation-error matrix ``(I - L H) Phi`` at
@@ -580,8 +764,7 @@ class ADRCFeedforward:
     + omega_c^2 (x_d - x_hat) - f_hat)``, i.e. ``K_x = m omega_c^2 / k - 1``,
     ``K_v = (2 m omega_c - c) / k``; at 1 kHz that continuous law would cancel the
     plant's fast pole (``c/m = 1500`` rad/s) badly and put the loop poles at about
-    ``-88 +/- 70j`` rad/s, hence the discrete design.  Forward Euler is not offered
-    for the observer either: the model part alone has ``(c/m) Ts = 1.5`` at 1 kHz.
+    ``-88 +/- 70j`` rad/s, hence the discrete design.
 
     Parameters
     ----------
@@ -590,12 +773,8 @@ class ADRCFeedforward:
     omega_c : float, default 150
         Controller bandwidth [rad/s] (the sliding surface's lambda), ``omega_c Ts < pi``.
     omega_o : float, default 750
-        Observer bandwidth [rad/s], ``omega_o Ts < pi``; default 5 ``omega_c`` (Gao: 3–5x,
-        so that the observer is faster than the loop it serves).  At 1 kHz,
-        ``omega_o Ts = 0.75`` (pole 0.47) is still far below Nyquist; on the simulated
-        bench 750 rad/s rejects a force step with a 40 % smaller peak than 600 rad/s
-        at the same tracking error and with less quantization wander, while beyond
-        about 1000 rad/s the voltage noise rises again (``docs/theory.md``).
+        Observer bandwidth [rad/s], ``omega_o Ts < pi``; default 5 ``omega_c``
+        (``docs/theory.md`` §10.3).
     m, c, k : float
         Nominal actuator [kg, N s/m, N/m], > 0; default Table 1.
     Ts : float, default 1e-3
@@ -604,19 +783,22 @@ class ADRCFeedforward:
         Amplifier range [V].
     anti_windup : bool, default True
         Feed the observer the applied (clamped) command.
+    delay : {0, 1}, default 0
+        Samples of computation delay the controller runs with (the bench's
+        ``simulate(..., delay=True)`` is 1).
+    guard : Guard
+        Measurement supervision (:mod:`piezodob.control.guard`); on by default.
 
     Notes
     -----
-    ``params()`` layout: ``[omega_c, omega_o, Ts, anti_windup (0/1), m, c, k, K_x, K_v,
-    v_min, v_max, n_ops, shift, i_fwd, i_inv, i_w, Phi (9, row-major), Gamma (3),
-    L (3)]`` (:data:`ADRC_PARAMS_HEAD` = 31 values), then the packed forward chain, the
-    packed inverse chain and the forward weights.  ``initial_state()`` layout:
-    ``[x_hat, v_hat, f_hat, u_prev, started, forward play states (n_ops),
-    scratch (n_ops)]``.
+    Loop margins of the defaults on the nominal linear plant (broken at the plant
+    input, :func:`piezodob.control.margins.loop_margins`): delay 0: PM 48.5 deg,
+    GM 2.93, delay margin 5.2 samples; delay 1 (with the prediction): PM 48.7 deg,
+    GM 2.50, delay margin 4.8 samples (``docs/theory.md`` §10.6).
 
     Signals: ``error`` ``x_d - y`` [m], ``x_cmd`` [m], ``x_applied`` [m],
-    ``x_hat`` [m], ``v_hat`` [m/s], ``f_hat`` [m/s^2], ``d_hat = -m f_hat`` [N] (the
-    estimate of the paper's lumped disturbance ``d``, comparable with the SMC's).
+    ``x_hat`` [m], ``f_hat`` [m/s^2], ``d_hat = -m f_hat`` [N] (the estimate of the
+    paper's lumped ``d``), ``fault`` (guard code), ``v_hat`` [m/s].
     """
 
     model: Any
@@ -629,49 +811,34 @@ class ADRCFeedforward:
     v_min: float = -20.0
     v_max: float = 120.0
     anti_windup: bool = True
+    delay: int = 0
+    guard: Guard = field(default_factory=Guard)
 
-    kind: ClassVar[int] = KIND_ADRC_FF
     signal_names: ClassVar[tuple[str, ...]] = ADRC_SIGNALS.names()
-    uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         _check_model(self.model)
-        for name in ("omega_c", "omega_o", "m", "c", "k"):
+        for name in ("m", "c", "k"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         Ts = _check_ts(self.Ts)
         object.__setattr__(self, "Ts", Ts)
-        for name in ("omega_c", "omega_o"):
-            if getattr(self, name) * Ts >= math.pi:
-                raise ParameterError(
-                    f"{name} must be < pi / Ts = {math.pi / Ts:.6g} rad/s (Nyquist), "
-                    f"got {getattr(self, name)!r}"
-                )
+        _check_bandwidths(self, Ts)
         lo, hi = _check_limits(self.v_min, self.v_max)
         object.__setattr__(self, "v_min", lo)
         object.__setattr__(self, "v_max", hi)
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
+        object.__setattr__(self, "delay", _check_delay(self.delay))
         Phi, Gamma, L = eso_design(self.m, self.c, self.k, self.omega_o, Ts)
         K = _law_gains(Phi, Gamma, self.omega_c, Ts)
-        block, tail = compensator_block(self.model, lo, hi, ADRC_PARAMS_HEAD)
-        head = ADRC_PARAMS.pack(
-            omega_c=self.omega_c, omega_o=self.omega_o, Ts=Ts,
-            anti_windup=1.0 if self.anti_windup else 0.0, m=self.m, c=self.c, k=self.k,
-            K_x=K[0], K_v=K[1], cb=block, Phi=Phi, Gamma=Gamma, L=L)
-        p = np.concatenate([head, tail])
-        p.setflags(write=False)
-        object.__setattr__(self, "_p", p)
+        law = {"F1": self.c / self.k, "F2": self.m / self.k, "K_x": float(K[0]),
+               "K_v": float(K[1]), "K_f": self.m / self.k}
+        self._pack(Phi, Gamma, L, law, self.m, self.m, self.c, self.k, self.omega_c,
+                   self.omega_o, lo, hi, self.anti_windup, self.delay)
 
     @property
     def gains(self) -> tuple[float, float]:
         """``(K_x, K_v)`` of the control law [m/m, s]."""
         return float(self._p[ADRC_KX]), float(self._p[ADRC_KV])
-
-    @property
-    def eso(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Phi, Gamma, L)`` of the observer (see :func:`eso_design`)."""
-        p = self._p
-        return (p[ADRC_PARAMS.slice("Phi")].reshape(3, 3).copy(),
-                p[ADRC_PARAMS.slice("Gamma")].copy(), p[ADRC_PARAMS.slice("L")].copy())
 
     def closed_loop_poles(self) -> np.ndarray:
         """Poles (z-plane) of the sampled loop on the nominal linear actuator, by the
@@ -685,21 +852,131 @@ class ADRCFeedforward:
         poles = np.concatenate([law, obs])
         return poles[np.argsort(-np.abs(poles))]
 
-    def params(self) -> np.ndarray:
-        """Parameter vector of :func:`adrc_ff_step` (layout in the class Notes)."""
-        return self._p.copy()
 
-    def initial_state(self) -> np.ndarray:
-        """``[0, 0, 0, 0, started = 0, forward plays, scratch]``: the observer starts from
-        the first sample; the forward plays at the model's initial state."""
-        n = self.model.n_operators
-        s = np.zeros(ADRC_STATE_HEAD + 2 * n)
-        s[ADRC_STATE_HEAD : ADRC_STATE_HEAD + n] = self.model.initial_state()
-        return s
+#: Default bandwidths [rad/s] of :class:`ADRC1Feedforward` by computation delay:
+#: ``(omega_c, omega_o)`` (derivation and measurements in ``docs/theory.md`` §10.7).
+ADRC1_DEFAULTS = {0: (400.0, 800.0), 1: (250.0, 500.0)}
 
-    def step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """See :mod:`piezodob.control.base`."""
-        adrc_ff_step(self._p, state, k, y, ref, oracle, u_out, sig)
+
+@dataclass(frozen=True, eq=False)
+class ADRC1Feedforward(_ESOController):
+    r"""First-order linear ADRC on the linearised actuator (``adrc1-ff``), behind the exact
+    inverse of the identified PI model.
+
+    The Table 1 actuator is over-damped (poles -23.8 and -1476 rad/s); neglecting the fast
+    (mass) pole leaves the first-order model, with ``u = x_app`` [m] the applied position
+    command and ``b0 = k / c``::
+
+        x' = -(k/c) x + (k/c) u + f,        f = -(d + m x'') / c,
+
+    so the mass force ``m x''`` is part of the total disturbance the observer estimates
+    (``d_hat = -c f_hat`` is the lumped force of this model).  No velocity is estimated:
+    nothing differentiates the quantised position.
+
+    Exact ZOH model (``a = exp(-k Ts / c)``)::
+
+        x_{k+1} = a x_k + (1 - a) u_k + (c/k)(1 - a) f_k .
+
+    Tick ``k`` (as :class:`ADRCFeedforward`, with the 2-state observer ``[x_hat, f_hat]``):
+    guard; ESO prediction with the command applied over the last period, current
+    correction with ``y_k`` (both eigenvalues of ``(I - L H) Phi`` at ``exp(-omega_o Ts)``);
+    with ``delay = 1`` the prediction to ``t_{k+1}`` and the reference there; then the
+    law that makes the sampled error ``e = x - x_d`` of the nominal model decay with the
+    pole ``q = exp(-omega_c Ts)``, ``e_{k+1} = q e_k``::
+
+        x_cmd = [x_d,k+1 - a x_d,k]/(1 - a) + ((a - q)/(1 - a)) (x_d - x_hat) - (c/k) f_hat
+              = x_d + F1 x_d' + F2 x_d'' + K_x (x_d - x_hat) - (c/k) f_hat,
+
+    ``F1 = Ts/(1 - a)``, ``F2 = Ts^2/(2 (1 - a))`` (``x_d,k+1`` by second-order Taylor),
+    ``K_x = (a - q)/(1 - a)``.  ``F1 -> c/k + Ts/2`` as ``Ts -> 0``: the first-order
+    inverse of the nominal model on the reference plus the half-sample of the hold.  The
+    reference feedforward is the *first-order* inverse: the mass term ``(m/k) x_d''`` of
+    the full-model inverse is deliberately left out, because ``f_hat`` already estimates
+    the whole mass force ``-m x''/c`` and cancels it; adding it would count it twice (and
+    leave an error ``m x_d'' / eta`` at steady state).  Then the compensator
+    ``v = clamp(H^{-1}(x_cmd))``, ``x_app = H(v)``, the observer fed ``x_app``
+    (anti-windup).
+
+    Parameters
+    ----------
+    model : PrandtlIshlinskii or ModifiedPI
+        The identified hysteresis model ``x = H(v)``.
+    omega_c : float, optional
+        Closed-loop error pole [rad/s], ``omega_c Ts < pi``.  Default by ``delay``:
+        400 (delay 0), 250 (delay 1) (:data:`ADRC1_DEFAULTS`).
+    omega_o : float, optional
+        Observer bandwidth [rad/s] (double pole), ``omega_o Ts < pi``.  Default by
+        ``delay``: 800 (delay 0), 500 (delay 1).
+    c, k : float
+        Nominal damping and stiffness [N s/m, N/m], > 0; default Table 1.
+    Ts : float, default 1e-3
+        Sampling period [s].
+    v_min, v_max : float, default -20, 120
+        Amplifier range [V].
+    anti_windup : bool, default True
+        Feed the observer the applied (clamped) command.
+    delay : {0, 1}, default 0
+        Samples of computation delay the controller runs with.
+    guard : Guard
+        Measurement supervision (:mod:`piezodob.control.guard`); on by default.
+
+    Notes
+    -----
+    Loop margins of the defaults on the nominal *second-order* linear plant (broken at
+    the plant input, :func:`piezodob.control.margins.loop_margins`; ``docs/theory.md``
+    §10.7): delay 0 (400/800): PM 40 deg, delay margin 1.4 samples; delay 1 (250/500):
+    PM 44 deg, delay margin 2.0 samples.
+
+    Signals: ``error`` ``x_d - y`` [m], ``x_cmd`` [m], ``x_applied`` [m],
+    ``x_hat`` [m], ``f_hat`` [m/s], ``d_hat = -c f_hat`` [N], ``fault`` (guard code).
+    """
+
+    model: Any
+    omega_c: float | None = None
+    omega_o: float | None = None
+    c: float = _C
+    k: float = _K
+    Ts: float = 1e-3
+    v_min: float = -20.0
+    v_max: float = 120.0
+    anti_windup: bool = True
+    delay: int = 0
+    guard: Guard = field(default_factory=Guard)
+
+    signal_names: ClassVar[tuple[str, ...]] = ADRC_SIGNALS.names()[:-1]
+
+    def __post_init__(self) -> None:
+        _check_model(self.model)
+        for name in ("c", "k"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+        Ts = _check_ts(self.Ts)
+        object.__setattr__(self, "Ts", Ts)
+        delay = _check_delay(self.delay)
+        object.__setattr__(self, "delay", delay)
+        wc, wo = ADRC1_DEFAULTS[delay]
+        if self.omega_c is None:
+            object.__setattr__(self, "omega_c", wc)
+        if self.omega_o is None:
+            object.__setattr__(self, "omega_o", wo)
+        _check_bandwidths(self, Ts)
+        lo, hi = _check_limits(self.v_min, self.v_max)
+        object.__setattr__(self, "v_min", lo)
+        object.__setattr__(self, "v_max", hi)
+        object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
+        Phi, Gamma, L = eso1_design(self.c, self.k, self.omega_o, Ts)
+        a, b = Phi[0, 0], Gamma[0]
+        q = math.exp(-self.omega_c * Ts)
+        law = {"F1": Ts / b, "F2": Ts * Ts / (2.0 * b), "K_x": (a - q) / b, "K_v": 0.0,
+               "K_f": Phi[0, 2] / b}
+        self._pack(Phi, Gamma, L, law, self.c, 0.0, self.c, self.k, self.omega_c,
+                   self.omega_o, lo, hi, self.anti_windup, delay)
+
+    def closed_loop_poles(self) -> np.ndarray:
+        """Poles (z-plane) of the sampled loop on the nominal *first-order* model: the law's
+        ``q = exp(-omega_c Ts)`` and the observer's double ``exp(-omega_o Ts)``."""
+        Phi, _, L = self.eso
+        i = [0, 2]
+        P2 = Phi[np.ix_(i, i)]
+        obs = np.linalg.eigvals((np.eye(2) - np.outer(L[i], [1.0, 0.0])) @ P2)
+        poles = np.concatenate([[math.exp(-self.omega_c * self.Ts)], obs])
+        return poles[np.argsort(-np.abs(poles))]

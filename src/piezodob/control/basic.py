@@ -169,12 +169,12 @@ class LinearFeedback:
 
 KIND_INVERSE_FEEDFORWARD = 2
 #: :class:`InverseFeedforward` parameter head (the packed inverse chain follows it).
-IFF_PARAMS = Layout("inverse_feedforward_params", ["kp", "ki", "Ts"])
+IFF_PARAMS = Layout("inverse_feedforward_params", ["kp", "ki", "Ts", "delay"])
 #: Its state head (the inverse play states follow it).
 IFF_STATE = Layout("inverse_feedforward_state", ["integral"])
 IFF_SIGNALS = Layout("inverse_feedforward_signals", ["error", "x_cmd"])
-(_IF_KP, _IF_KI, _IF_TS) = IFF_PARAMS.indices(
-    "kp", "ki", "Ts"
+(_IF_KP, _IF_KI, _IF_TS, _IF_DELAY) = IFF_PARAMS.indices(
+    "kp", "ki", "Ts", "delay"
 )
 _IF_I = IFF_STATE.index("integral")
 _IF_SE = IFF_SIGNALS.index("error")
@@ -194,8 +194,12 @@ def inverse_feedforward_step(
     """
     bad = not math.isfinite(y[Y_VALUE]) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
     e = 0.0 if bad else ref[0, 0] - y[Y_VALUE]
-    s[_IF_I] += p[_IF_TS] * e
-    x_cmd = ref[0, 0] + p[_IF_KP] * e + p[_IF_KI] * s[_IF_I]
+    Ts = p[_IF_TS]
+    s[_IF_I] += Ts * e
+    xd = ref[0, 0]
+    if p[_IF_DELAY] > 0.0:  # the command acts from t_{k+1}: the reference there (Taylor)
+        xd += Ts * (ref[1, 0] + 0.5 * Ts * ref[2, 0])
+    x_cmd = xd + p[_IF_KP] * e + p[_IF_KI] * s[_IF_I]
     u_out[0] = packed_chain_step_at(x_cmd, s, _IF_S_HEAD, p, _IF_P_HEAD)
     sig[_IF_SE] = e
     sig[_IF_SX] = x_cmd
@@ -221,12 +225,16 @@ class InverseFeedforward:
         Integral gain [1/s], >= 0.
     Ts : float, default 1e-3
         Sampling period [s].
+    delay : {0, 1}, default 0
+        Samples of computation delay: with 1 the command computed at ``t_k`` acts from
+        ``t_{k+1}``, so the reference is taken there (``x_d + Ts x_d' + Ts^2 x_d'' / 2``).
     """
 
     model: object
     kp: float = 0.0
     ki: float = 0.0
     Ts: float = 1e-3
+    delay: int = 0
 
     kind: ClassVar[int] = KIND_INVERSE_FEEDFORWARD
     signal_names: ClassVar[tuple[str, ...]] = IFF_SIGNALS.names()
@@ -239,11 +247,13 @@ class InverseFeedforward:
             )
         object.__setattr__(self, "kp", check_nonnegative("kp", self.kp))
         object.__setattr__(self, "ki", check_nonnegative("ki", self.ki))
+        object.__setattr__(self, "delay", check_int("delay", self.delay, 0, 1))
+        object.__setattr__(self, "delay", check_int("delay", self.delay, 0, 1))
         if check_finite("Ts", self.Ts) <= 0:
             raise ParameterError(f"Ts must be > 0, got {self.Ts!r}")
         inv = self.model.inverse()  # raises if the model is not invertible
         object.__setattr__(self, "_packed", np.concatenate(
-            [IFF_PARAMS.pack(kp=self.kp, ki=self.ki, Ts=self.Ts),
+            [IFF_PARAMS.pack(kp=self.kp, ki=self.ki, Ts=self.Ts, delay=float(self.delay)),
              pack_chain(inv.chain_arrays())]))
         object.__setattr__(self, "_z0", self.model.inverse_state(self.model.initial_state()))
 

@@ -55,13 +55,14 @@ law uses ``d_hat = 0``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 import numba
 import numpy as np
 
-from piezodob._validation import check_finite, check_nonnegative, check_positive
+from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
 from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE
 from piezodob.control.compensator import (
     COMPENSATOR,
@@ -97,36 +98,50 @@ from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
-__all__ = ["KIND_PIEZO_SMC", "SMC_PARAMS", "SMC_SIGNALS", "SMC_STATE", "PiezoSMC",
+__all__ = ["KIND_PIEZO_SMC", "SMC1_DEFAULTS", "SMC_PARAMS", "SMC_SIGNALS", "SMC_STATE", "PiezoSMC",
+           "PiezoSMC1",
            "piezo_smc_step"]
 
 KIND_PIEZO_SMC = 3
 MODES = {"smc": 0, "dob-smc": 1, "mdob-smc": 2}
+#: the first-order modes (:class:`PiezoSMC1`), run by the same kernel
+MODES1 = {"smc1": 3, "dob-smc1": 4, "mdob-smc1": 5}
 _SMC, _DOB, _MDOB = 0, 1, 2
+_SMC1, _DOB1, _MDOB1 = 3, 4, 5
 
 #: Parameter vector head of :func:`piezo_smc_step` (the compensator's packed chains
 #: follow it): the mode, the nominal model, the gains, ``Ts``, the observer's switch-on
-#: tick, the velocity estimator's kind, anti-windup (0/1), the preview ``tau``, then the
-#: velocity estimator's, the guard's and the compensator's blocks.
+#: tick, the velocity estimator's kind, anti-windup (0/1), the preview ``tau``, the
+#: computation delay (samples), the first-order modes' sampled poles (model
+#: ``a = exp(-k Ts/c)``, surface ``q = exp(-eta1 Ts/c)``, observer step
+#: ``ell = 1 - exp(-L Ts)``), then the velocity estimator's, the guard's and the
+#: compensator's blocks.
 SMC_PARAMS = Layout("piezo_smc_params", [
     "mode", "m", "c", "k", "lam", "eta1", "eta2", "phi", "L", "gamma", "Ts", "k_on",
-    "vel_kind", "anti_windup", "preview", ("velocity", N_VEL_PARAMS),
-    ("guard", GUARD_PARAMS), ("cb", COMPENSATOR)])
+    "vel_kind", "anti_windup", "preview", "delay", "a1", "q1", "ell",
+    ("velocity", N_VEL_PARAMS), ("guard", GUARD_PARAMS), ("cb", COMPENSATOR)])
 #: State head (the compensator's play states follow it): the observer's ``z``, the
-#: force fed to it last tick, the last ``d_hat``, whether the observer is on, then the
-#: velocity estimator's and the guard's blocks.
-SMC_STATE = Layout("piezo_smc_state", ["z", "u_eff", "d_hat", "active",
+#: force applied over the last period, the last ``d_hat``, whether the observer is on,
+#: the force waiting out the computation delay, the last position used and whether it
+#: was a valid sample, the last ``S`` (first-order modes), then the velocity
+#: estimator's and the guard's blocks.
+SMC_STATE = Layout("piezo_smc_state", ["z", "u_eff", "d_hat", "active", "u_pend", "y_prev",
+                                       "prev_ok", "S_prev",
                                        ("velocity", VEL_STATE), ("guard", GUARD_STATE)])
 #: Recorded signals.
 SMC_SIGNALS = Layout("piezo_smc_signals", ["S", "d_hat", "u_force", "v_hat", "fault"])
 
 (P_MODE, P_M, P_C, P_K, P_LAM, P_ETA1, P_ETA2, P_PHI, P_L, P_GAMMA, P_TS, P_K_ON, P_VEL_KIND,
- P_AW, P_PREVIEW, P_VEL, P_GUARD, P_CB, P_VMIN, P_VMAX) = SMC_PARAMS.indices(
+ P_AW, P_PREVIEW, P_DELAY, P_A1, P_Q1, P_ELL, P_VEL, P_GUARD, P_CB, P_VMIN,
+ P_VMAX) = SMC_PARAMS.indices(
     "mode", "m", "c", "k", "lam", "eta1", "eta2", "phi", "L", "gamma", "Ts", "k_on", "vel_kind",
-    "anti_windup", "preview", "velocity", "guard", "cb", "cb.v_min", "cb.v_max"
+    "anti_windup", "preview", "delay", "a1", "q1", "ell", "velocity", "guard", "cb",
+    "cb.v_min", "cb.v_max"
 )
-(S_Z, S_UEFF, S_DHAT, S_ACTIVE, S_VEL, S_GUARD) = SMC_STATE.indices(
-    "z", "u_eff", "d_hat", "active", "velocity", "guard"
+(S_Z, S_UEFF, S_DHAT, S_ACTIVE, S_UPEND, S_YPREV, S_PREVOK, S_SPREV, S_VEL,
+ S_GUARD) = SMC_STATE.indices(
+    "z", "u_eff", "d_hat", "active", "u_pend", "y_prev", "prev_ok", "S_prev", "velocity",
+    "guard"
 )
 S_ZF = SMC_STATE.size  # the compensator's forward plays, then its scratch
 (SIG_S, SIG_DHAT, SIG_UF, SIG_VHAT, SIG_FAULT) = SMC_SIGNALS.indices(
@@ -135,13 +150,100 @@ S_ZF = SMC_STATE.size  # the compensator's forward plays, then its scratch
 _ORACLE_XDOT = PIEZO_ORACLE.index("xdot")
 
 
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _applied_force(p: np.ndarray, s: np.ndarray, u_new: float) -> float:
+    """The force applied over the period starting now: ``u_new`` without delay; with one
+    sample of delay the one computed last tick (``u_new`` waits in ``u_pend``)."""
+    if p[P_DELAY] > 0.0:
+        u_app = s[S_UPEND]
+        s[S_UPEND] = u_new
+        return u_app
+    return u_new
+
+
+@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _first_order_tick(mode: int, p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray,
+                      ref: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
+    """One tick of the first-order modes (:class:`PiezoSMC1`; steps in its docstring)."""
+    c = p[P_C]
+    kk = p[P_K]
+    Ts = p[P_TS]
+    a = p[P_A1]
+    b = 1.0 - a
+    valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
+    code = guard_sample(p, P_GUARD, s, S_GUARD, y[Y_VALUE], valid, ref[1, 0], Ts)
+    ok = code == 0
+    u_last = s[S_UEFF]  # the force applied over the period that just ended
+    if ok:
+        yk = y[Y_VALUE]
+    else:  # a bad sample: the model's prediction instead (first tick: rest at 0)
+        yk = a * s[S_YPREV] + b * (u_last - s[S_DHAT]) / kk if k > 0 else 0.0
+    observe = mode != _SMC1 and k >= int(p[P_K_ON])
+    dhat = 0.0
+    if observe:
+        if s[S_ACTIVE] == 0.0:  # bumpless switch-on: start from d_hat = 0
+            s[S_DHAT] = 0.0
+            s[S_ACTIVE] = 1.0
+        elif ok and s[S_PREVOK] > 0.0:  # frozen unless this and the last sample are valid
+            # the force the exact ZOH model needs to explain the last period
+            d_meas = u_last - (kk / b) * (yk - a * s[S_YPREV])
+            ell = p[P_ELL]
+            dh = (1.0 - ell) * s[S_DHAT] + ell * d_meas
+            if mode == _MDOB1:
+                dh -= p[P_GAMMA] * Ts * s[S_SPREV]
+            s[S_DHAT] = dh
+        dhat = s[S_DHAT]
+    r0 = ref[0, 0]
+    r1 = ref[1, 0]
+    r2 = ref[2, 0]
+    x0 = yk
+    if p[P_DELAY] > 0.0:
+        # the command acts from t_{k+1}: the position there, predicted with the force
+        # applied meanwhile, and the reference there
+        x0 = a * yk + b * (s[S_UPEND] - dhat) / kk
+        r0 = r0 + Ts * (r1 + 0.5 * Ts * r2)
+        r1 = r1 + Ts * r2
+    S = x0 - r0
+    x_next = r0 + Ts * (r1 + 0.5 * Ts * r2)  # the reference one period later
+    u = dhat + (kk / b) * (x_next + p[P_Q1] * S - a * x0)
+    eta2 = p[P_ETA2]
+    if mode != _MDOB1 and eta2 > 0.0:
+        phi = p[P_PHI]
+        if phi > 0.0:
+            sw = min(1.0, max(-1.0, S / phi))
+        else:
+            sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
+        u -= eta2 * sw
+    v = inverse_voltage(u / kk, p, P_CB, s, S_ZF)
+    v = guard_limit(p, P_GUARD, s, S_GUARD, v)
+    v = min(p[P_VMAX], max(p[P_VMIN], v))
+    guard_store(s, S_GUARD, v)
+    u_eff = kk * apply_voltage(v, p, P_CB, s, S_ZF)
+    u_obs = u_eff if p[P_AW] > 0.0 else u
+    u_app = _applied_force(p, s, u_obs)
+    s[S_UEFF] = u_app
+    s[S_YPREV] = yk
+    s[S_PREVOK] = 1.0 if ok else 0.0
+    s[S_SPREV] = S
+    u_out[0] = v
+    sig[SIG_S] = S
+    sig[SIG_DHAT] = dhat
+    sig[SIG_UF] = u_eff
+    sig[SIG_VHAT] = (u_app - dhat - kk * yk) / c  # the first-order model's velocity
+    sig[SIG_FAULT] = code
+
+
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
 def piezo_smc_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
 ) -> None:
-    """One tick of :class:`PiezoSMC` (the module docstring gives the steps)."""
+    """One tick of :class:`PiezoSMC` or :class:`PiezoSMC1` (the module docstring gives
+    the steps)."""
     mode = int(p[P_MODE])
+    if mode >= _SMC1:
+        _first_order_tick(mode, p, s, k, y, ref, u_out, sig)
+        return
     m = p[P_M]
     c = p[P_C]
     kk = p[P_K]
@@ -167,7 +269,7 @@ def piezo_smc_step(
         v_hat = oracle[_ORACLE_XDOT] if vel_kind == VEL_ORACLE else velocity_hold(
             vel_kind, p, P_VEL, s, S_VEL, yk, u_prev)
     # reference previewed by tau (Taylor): compensates the hold's half-period delay
-    tau = p[P_PREVIEW]
+    tau = p[P_PREVIEW] + p[P_DELAY] * Ts  # with delay the command acts from t_{k+1}
     xd = ref[0, 0] + tau * (ref[1, 0] + 0.5 * tau * ref[2, 0])
     vd = ref[1, 0] + tau * ref[2, 0]
     e = yk - xd
@@ -197,12 +299,13 @@ def piezo_smc_step(
     guard_store(s, S_GUARD, v)
     u_eff = kk * apply_voltage(v, p, P_CB, s, S_ZF)
     u_obs = u_eff if p[P_AW] > 0.0 else u  # without anti-windup: the unreachable force
+    u_app = _applied_force(p, s, u_obs)
     if observe and ok:  # frozen on bad samples
-        upd = L * (u_obs - c * v_hat - kk * yk - dhat)
+        upd = L * (u_app - c * v_hat - kk * yk - dhat)
         if mode == _MDOB:
             upd -= p[P_GAMMA] * S
         s[S_Z] += Ts * upd
-    s[S_UEFF] = u_obs
+    s[S_UEFF] = u_app
     s[S_DHAT] = dhat
     u_out[0] = v
     sig[SIG_S] = S
@@ -264,6 +367,17 @@ class PiezoSMC:
         Reference preview ``tau`` [s], >= 0: the law tracks ``x_d(t_k + tau)``
         (second-order Taylor from the reference's derivatives).  ``Ts / 2`` offsets
         the zero-order hold's average delay; default 0 (the paper's law).
+    delay : {0, 1}, default 0
+        Samples of computation delay the controller runs with (the bench's
+        ``simulate(..., delay=True)`` is 1): the observer and the model-based velocity
+        estimator integrate the force really applied over each period (the one computed
+        a tick earlier), and the reference is previewed by ``delay * Ts`` more.
+
+    Notes
+    -----
+    Loop margins of the Table 1 defaults: see ``docs/theory.md`` §7.5 (table of
+    :func:`piezodob.control.margins.loop_margins` on the nominal linear plant, delay 0
+    and 1).
     """
 
     model: PlayHysteresis
@@ -286,6 +400,7 @@ class PiezoSMC:
         field(default_factory=lambda: FilteredDifference(50.0)))
     preview: float = 0.0
     guard: Guard = field(default_factory=Guard)
+    delay: int = 0
 
     kind: ClassVar[int] = KIND_PIEZO_SMC
     signal_names: ClassVar[tuple[str, ...]] = SMC_SIGNALS.names()
@@ -318,6 +433,7 @@ class PiezoSMC:
                 f"or OracleVelocity, got {type(self.velocity).__name__}"
             )
         object.__setattr__(self, "preview", check_nonnegative("preview", self.preview))
+        object.__setattr__(self, "delay", check_int("delay", self.delay, 0, 1))
         if not isinstance(self.guard, Guard):
             raise PiezodobTypeError(f"guard must be a Guard, got {type(self.guard).__name__}")
         # the true velocity comes through the oracle input: declare it
@@ -333,7 +449,8 @@ class PiezoSMC:
             eta1=self.eta1, eta2=self.eta2, phi=self.phi, L=self.L, gamma=self.gamma,
             Ts=self.Ts, k_on=round(self.observer_on / self.Ts), vel_kind=vel_kind,
             anti_windup=1.0 if self.anti_windup else 0.0, preview=self.preview,
-            velocity=vel_q, guard=self.guard.array(self.Ts), cb=block)
+            delay=float(self.delay), velocity=vel_q, guard=self.guard.array(self.Ts),
+            cb=block)
         return np.concatenate([head, tail])
 
     def params(self) -> np.ndarray:
@@ -348,6 +465,203 @@ class PiezoSMC:
         s = np.zeros(S_ZF + 2 * n)
         s[S_ZF : S_ZF + n] = self.model.initial_state()
         # the amplifier starts at 0 V (the slew limit counts from there)
+        s[SMC_STATE.index("guard.have_v")] = 1.0
+        return s
+
+    def step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """See :mod:`piezodob.control.base`."""
+        piezo_smc_step(self._p, state, k, y, ref, oracle, u_out, sig)
+
+
+#: Default gains of :class:`PiezoSMC1` by computation delay: ``eta1`` [N/m], ``L`` [1/s],
+#: ``gamma`` [N/(m s)] (derivation and measurements in ``docs/theory.md`` §7.6).
+SMC1_DEFAULTS = {0: {"eta1": 1.2e6, "L": 800.0, "gamma": 1.0e8},
+                 1: {"eta1": 7.5e5, "L": 500.0, "gamma": 4.0e7}}
+
+
+@dataclass(frozen=True, eq=False)
+class PiezoSMC1:
+    r"""First-order sliding-mode control of the piezo actuator (``smc1``, ``dob-smc1``,
+    ``mdob-smc1``): the paper's method for relative degree one.
+
+    The Table 1 actuator is over-damped (poles -23.8 and -1476 rad/s).  Neglecting the
+    fast (mass) pole, the compensated actuator is, in the force convention of
+    :class:`PiezoSMC` (``v = H^{-1}(u / k)``)::
+
+        c x' + k x = u - d,         d = d_31 + m x''  (the mass force is part of d)
+
+    With ``S = e = x - x_d``, ``c S' = u - d - k x - c x_d'``, and the law
+    ``u = k x + c x_d' + d_hat - eta1 S - eta2 sat(S / phi)`` gives
+    ``c S' = -eta1 S - eta2 sat(S/phi) - d_tilde``: the surface decays at ``eta1 / c``.
+    No velocity is needed (the law and the observers are velocity-free).
+
+    Sampled implementation, tick ``k`` (exact ZOH of the first-order model,
+    ``a = exp(-k Ts / c)``: ``x_{k+1} = a x_k + (1 - a)(u_k - d) / k``):
+
+    1. guard (:mod:`piezodob.control.guard`); a bad sample is replaced by the model's
+       prediction ``a x_{k-1} + (1 - a)(u_{k-1} - d_hat) / k`` and the observer frozen;
+       after the timeout the voltage ramps to ``v_safe``;
+    2. observer (``dob-smc1``, ``mdob-smc1``; current form, valid ``y_{k-1}, y_k``):
+       ``d_meas = u_a - (k / (1 - a)) (y_k - a y_{k-1})`` is the constant force that
+       explains the last period exactly (``u_a`` the force applied over it);
+       ``d_hat_k = (1 - ell) d_hat_{k-1} + ell d_meas - gamma Ts S_{k-1}``,
+       ``ell = 1 - exp(-L Ts)`` (the exact image of ``d_hat' = L (d - d_hat)``), the
+       last term only in ``mdob-smc1`` (Theorem 3: ``d_hat' = L (d - d_hat) - gamma S``);
+    3. with ``delay = 1`` the position at ``t_{k+1}`` is predicted with the force
+       applied meanwhile and the reference taken there;
+    4. law (the ZOH-exact image of the continuous law: on the nominal model with
+       ``d_hat = d`` and ``eta2 = 0``, ``S_{k+1} = q S_k``, ``q = exp(-eta1 Ts / c)``)::
+
+           u_k = d_hat_k + (k / (1 - a)) (x_d,k+1 + q S_k - a x_k) - eta2 sat(S_k / phi)
+
+       (``x_d,k+1`` by second-order Taylor); ``eta2`` only in ``smc1``/``dob-smc1``;
+    5. ``v = clamp(H^{-1}(u / k))``; the observer is fed the force of the clamped
+       voltage (anti-windup).
+
+    The derivation, the Lyapunov arguments, the effect of the neglected mass pole and
+    the delay are in ``docs/theory.md`` §7.6.  It shares :func:`piezo_smc_step` (kind
+    :data:`KIND_PIEZO_SMC`, modes 3–5) and the layouts of :class:`PiezoSMC`, so it adds
+    no compiled loop; it is its own class because its gains have other units (``eta1``
+    [N/m], ``phi`` [m]), there is no ``lambda`` and no velocity estimator.
+
+    Parameters
+    ----------
+    model : PlayHysteresis
+        The identified hysteresis model ``x = H(v)`` (classical or modified PI).
+    mode : {"smc1", "dob-smc1", "mdob-smc1"}
+        No observer; the observer with the switching term (Theorem 2 analogue); the
+        modified observer, no switching term (Theorem 3 analogue).
+    c, k : float
+        Nominal damping and stiffness [N s/m, N/m]; default Table 1.
+    m : float
+        Nominal mass [kg] (default Table 1); not used by the law, only by
+        :meth:`mass_pole_condition`.
+    eta1 : float, optional
+        Reaching gain [N/m], > 0: the surface pole ``eta1 / c``.  Default by ``delay``
+        (:data:`SMC1_DEFAULTS`): 1.2e6 (400 rad/s) and 7.5e5 (250 rad/s).
+    eta2 : float
+        Switching gain [N], >= 0 (``smc1``, ``dob-smc1``); default 0.01.
+    phi : float
+        Boundary layer [m] of ``sat(S / phi)``, >= 0 (0: ``sgn``); default 5e-8, so that
+        inside the layer the switching adds ``eta2 / phi = 2e5`` N/m to ``eta1``.
+    L : float, optional
+        Observer bandwidth [1/s], ``0 < L Ts < pi``; default by ``delay``: 800 and 500.
+    gamma : float, optional
+        Surface feedback of the modified observer [N/(m s)], > 0; default by ``delay``:
+        1e8 and 4e7.
+    Ts : float, default 1e-3
+        Sampling period [s].
+    observer_on : float, default 0
+        Time [s] at which the observer is switched on (bumplessly).
+    v_min, v_max : float, default -20, 120
+        Amplifier range [V].
+    anti_windup : bool, default True
+        Feed the observer the force of the clamped voltage.
+    guard : Guard
+        Measurement supervision; on by default.
+    delay : {0, 1}, default 0
+        Samples of computation delay the controller runs with.
+
+    Notes
+    -----
+    Loop margins of the defaults on the nominal second-order linear plant: see
+    ``docs/theory.md`` §7.6 (:func:`piezodob.control.margins.loop_margins`).
+
+    Signals (the layout of :class:`PiezoSMC`): ``S`` [m], ``d_hat`` [N], ``u_force`` [N],
+    ``v_hat`` (the first-order model's velocity ``(u_a - d_hat - k y) / c`` [m/s]),
+    ``fault``.
+    """
+
+    model: PlayHysteresis
+    mode: Literal["smc1", "dob-smc1", "mdob-smc1"] = "mdob-smc1"
+    c: float = 3000.0
+    k: float = 70000.0
+    m: float = 2.0
+    eta1: float | None = None
+    eta2: float = 0.01
+    phi: float = 5e-8
+    L: float | None = None
+    gamma: float | None = None
+    Ts: float = 1e-3
+    observer_on: float = 0.0
+    v_min: float = -20.0
+    v_max: float = 120.0
+    anti_windup: bool = True
+    guard: Guard = field(default_factory=Guard)
+    delay: int = 0
+
+    kind: ClassVar[int] = KIND_PIEZO_SMC
+    signal_names: ClassVar[tuple[str, ...]] = SMC_SIGNALS.names()
+    uses_oracle: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, PlayHysteresis):
+            raise PiezodobTypeError(
+                f"model must be a PI hysteresis model, got {type(self.model).__name__}"
+            )
+        if self.mode not in MODES1:
+            raise ParameterError(f"mode must be one of {tuple(MODES1)}, got {self.mode!r}")
+        delay = check_int("delay", self.delay, 0, 1)
+        object.__setattr__(self, "delay", delay)
+        for name, val in SMC1_DEFAULTS[delay].items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, val)
+        for name in ("c", "k", "m", "eta1", "L", "gamma", "Ts"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+        for name in ("eta2", "phi", "observer_on"):
+            object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
+        for name in ("v_min", "v_max"):
+            object.__setattr__(self, name, check_finite(name, getattr(self, name)))
+        if self.v_min >= self.v_max:
+            raise ParameterError(f"v_min must be < v_max, got {self.v_min} and {self.v_max}")
+        if not self.L * self.Ts < math.pi:
+            raise ParameterError(
+                f"L = {self.L} is too large for Ts = {self.Ts}: the sampled observer needs "
+                f"L*Ts < pi (Nyquist), i.e. L < {math.pi / self.Ts:g}")
+        if not isinstance(self.anti_windup, bool):
+            raise PiezodobTypeError(f"anti_windup must be True or False, got "
+                                    f"{self.anti_windup!r}")
+        if not isinstance(self.guard, Guard):
+            raise PiezodobTypeError(f"guard must be a Guard, got {type(self.guard).__name__}")
+        block, tail = compensator_block(self.model, self.v_min, self.v_max, SMC_PARAMS.size)
+        Ts = self.Ts
+        head = SMC_PARAMS.pack(
+            mode=MODES1[self.mode], m=self.m, c=self.c, k=self.k, eta1=self.eta1,
+            eta2=self.eta2, phi=self.phi, L=self.L, gamma=self.gamma, Ts=Ts,
+            k_on=round(self.observer_on / Ts),
+            anti_windup=1.0 if self.anti_windup else 0.0, delay=float(delay),
+            a1=math.exp(-self.k * Ts / self.c), q1=math.exp(-self.eta1 * Ts / self.c),
+            ell=-math.expm1(-self.L * Ts), guard=self.guard.array(Ts), cb=block)
+        object.__setattr__(self, "_p", np.concatenate([head, tail]))
+
+    def mass_pole_condition(self) -> float:
+        """The continuous-time stability margin with the mass back in (``docs/theory.md``
+        §7.6): the Routh quantity ``c (c L + eta) - m (eta L + gamma)``, with
+        ``eta = eta1 + eta2 / phi`` (the gain inside the boundary layer; ``eta1`` for
+        ``mdob-smc1``, whose ``gamma`` counts); the observer-free ``smc1`` is always
+        stable (returns ``inf``).  The continuous loop on ``m x'' + c x' + k x = u - d``
+        is stable iff it is positive (sampling and delay: :mod:`..margins`)."""
+        if self.mode == "smc1":
+            return math.inf
+        mdob = self.mode == "mdob-smc1"
+        eta = self.eta1 + (self.eta2 / self.phi if not mdob and self.phi > 0.0 else 0.0)
+        g = self.gamma if mdob else 0.0
+        return self.c * (self.c * self.L + eta) - self.m * (eta * self.L + g)
+
+    def params(self) -> np.ndarray:
+        """Parameter vector of :func:`piezo_smc_step` (:data:`SMC_PARAMS`, then the
+        compensator's packed chains)."""
+        return self._p.copy()
+
+    def initial_state(self) -> np.ndarray:
+        """:data:`SMC_STATE`, then the forward plays (at the model's initial state) and
+        scratch."""
+        n = self.model.n_operators
+        s = np.zeros(S_ZF + 2 * n)
+        s[S_ZF : S_ZF + n] = self.model.initial_state()
         s[SMC_STATE.index("guard.have_v")] = 1.0
         return s
 
