@@ -20,6 +20,7 @@ from piezodob.control.baselines import (
     PIDFeedforward,
 )
 from piezodob.control.compiled import controller_step
+from piezodob.control.guard import Guard
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis import (
     BoucWenHysteresis,
@@ -271,7 +272,8 @@ def test_eso_converges_to_a_constant_disturbance() -> None:
     n = 200
     for k in range(n):
         ctrl.step(s, k, x[:1].copy(), ref, np.full(3, np.nan), u, sig)
-        errs.append(np.array([x[0], x[1], f0]) - sig[3:6])
+        est = dict(zip(ctrl.signal_names, sig, strict=True))
+        errs.append(np.array([x[0], x[1], f0]) - [est["x_hat"], est["v_hat"], est["f_hat"]])
         x = Ad @ x + Bd * (W_LIN * u[0]) + bf * f0
     errs = np.array(errs)
     pred = np.array([np.linalg.matrix_power(Merr, k) @ errs[0] for k in range(n)])
@@ -364,7 +366,8 @@ def test_adrc_law_tends_to_gaos_continuous_law() -> None:
 
 
 def test_adrc_law_by_hand() -> None:
-    ctrl = ADRCFeedforward(_linear(), **WIDE)
+    # random samples (10 um scale) would be spikes to the guard: the law alone here
+    ctrl = ADRCFeedforward(_linear(), guard=Guard(enabled=False), **WIDE)
     Phi, Gamma, L = ctrl.eso
     Kx, Kv = ctrl.gains
     rng = np.random.default_rng(3)
@@ -381,11 +384,13 @@ def test_adrc_law_by_hand() -> None:
             z = zb + L * (y[j] - zb[0])
         x_cmd = (R[j, 0] + C / K * R[j, 1] + M / K * R[j, 2] + Kx * (R[j, 0] - z[0])
                  + Kv * (R[j, 1] - z[1]) - M / K * z[2])
-        np.testing.assert_allclose(sig[j, 3:6], z, rtol=1e-10, atol=1e-18)
-        assert sig[j, 1] == pytest.approx(x_cmd, rel=1e-10)
+        est = dict(zip(ctrl.signal_names, sig[j], strict=True))
+        np.testing.assert_allclose([est["x_hat"], est["v_hat"], est["f_hat"]], z, rtol=1e-10,
+                                   atol=1e-18)
+        assert est["x_cmd"] == pytest.approx(x_cmd, rel=1e-10)
         assert u[j] == pytest.approx(x_cmd / W_LIN, rel=1e-10)
-        assert sig[j, 6] == pytest.approx(-M * z[2], rel=1e-12, abs=1e-18)
-        u_prev = sig[j, 2]
+        assert est["d_hat"] == pytest.approx(-M * z[2], rel=1e-12, abs=1e-18)
+        u_prev = est["x_applied"]
 
 
 # ---- closed loop on the simulated bench -------------------------------------------------
