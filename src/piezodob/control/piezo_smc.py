@@ -476,10 +476,19 @@ class PiezoSMC:
         piezo_smc_step(self._p, state, k, y, ref, oracle, u_out, sig)
 
 
-#: Default gains of :class:`PiezoSMC1` by computation delay: ``eta1`` [N/m], ``L`` [1/s],
-#: ``gamma`` [N/(m s)] (derivation and measurements in ``docs/theory.md`` §7.6).
-SMC1_DEFAULTS = {0: {"eta1": 1.2e6, "L": 800.0, "gamma": 1.0e8},
-                 1: {"eta1": 7.5e5, "L": 500.0, "gamma": 4.0e7}}
+#: Default gains of :class:`PiezoSMC1` by mode and computation delay: ``eta1`` [N/m],
+#: ``L`` [1/s], ``gamma`` [N/(m s)].  The rule (``docs/theory.md`` §7.6): on the nominal
+#: second-order linear plant with the delay the controller is told, phase margin >= 30 deg
+#: and delay margin >= 1.25 samples, and every +-20 % corner of (m, c, k) stable; within
+#: it, the smallest RMS error on ``sine``.
+SMC1_DEFAULTS = {
+    ("smc1", 0): {"eta1": 2.0e6, "L": 375.0, "gamma": 1.0},
+    ("smc1", 1): {"eta1": 2.0e6, "L": 375.0, "gamma": 1.0},
+    ("dob-smc1", 0): {"eta1": 7.5e5, "L": 375.0, "gamma": 1.0},
+    ("dob-smc1", 1): {"eta1": 7.5e5, "L": 375.0, "gamma": 1.0},
+    ("mdob-smc1", 0): {"eta1": 7.5e5, "L": 375.0, "gamma": 1.0e8},
+    ("mdob-smc1", 1): {"eta1": 7.5e5, "L": 375.0, "gamma": 5.0e7},
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -540,18 +549,20 @@ class PiezoSMC1:
         Nominal mass [kg] (default Table 1); not used by the law, only by
         :meth:`mass_pole_condition`.
     eta1 : float, optional
-        Reaching gain [N/m], > 0: the surface pole ``eta1 / c``.  Default by ``delay``
-        (:data:`SMC1_DEFAULTS`): 1.2e6 (400 rad/s) and 7.5e5 (250 rad/s).
+        Reaching gain [N/m], > 0: the surface pole ``eta1 / c``.  Default
+        (:data:`SMC1_DEFAULTS`, by mode and delay): 7.5e5 (250 rad/s) with an observer,
+        2e6 (667 rad/s) for ``smc1``.
     eta2 : float
         Switching gain [N], >= 0 (``smc1``, ``dob-smc1``); default 0.01.
     phi : float
         Boundary layer [m] of ``sat(S / phi)``, >= 0 (0: ``sgn``); default 5e-8, so that
         inside the layer the switching adds ``eta2 / phi = 2e5`` N/m to ``eta1``.
     L : float, optional
-        Observer bandwidth [1/s], ``0 < L Ts < pi``; default by ``delay``: 800 and 500.
+        Observer bandwidth [1/s], ``0 < L Ts < pi``; default 375.
     gamma : float, optional
-        Surface feedback of the modified observer [N/(m s)], > 0; default by ``delay``:
-        1e8 and 4e7.
+        Surface feedback of the modified observer [N/(m s)], > 0; default 1e8 (delay 0)
+        and 5e7 (delay 1) for ``mdob-smc1`` (it adds ``gamma`` to the low-frequency
+        disturbance rejection ``eta1 L``), 1 otherwise (unused).
     Ts : float, default 1e-3
         Sampling period [s].
     observer_on : float, default 0
@@ -567,8 +578,17 @@ class PiezoSMC1:
 
     Notes
     -----
-    Loop margins of the defaults on the nominal second-order linear plant: see
-    ``docs/theory.md`` §7.6 (:func:`piezodob.control.margins.loop_margins`).
+    Loop margins of the defaults on the nominal second-order linear plant with the
+    delay the controller is told (:func:`piezodob.control.margins.loop_margins`;
+    ``docs/theory.md`` §7.6), phase margin / delay margin [samples]:
+
+    ==========  ==============  ==============
+    mode        delay 0         delay 1
+    ==========  ==============  ==============
+    smc1        59.1 / 2.03     58.4 / 2.99
+    dob-smc1    40.4 / 1.32     31.6 / 1.34
+    mdob-smc1   36.6 / 1.31     30.6 / 1.40
+    ==========  ==============  ==============
 
     Signals (the layout of :class:`PiezoSMC`): ``S`` [m], ``d_hat`` [N], ``u_force`` [N],
     ``v_hat`` (the first-order model's velocity ``(u_a - d_hat - k y) / c`` [m/s]),
@@ -606,7 +626,7 @@ class PiezoSMC1:
             raise ParameterError(f"mode must be one of {tuple(MODES1)}, got {self.mode!r}")
         delay = check_int("delay", self.delay, 0, 1)
         object.__setattr__(self, "delay", delay)
-        for name, val in SMC1_DEFAULTS[delay].items():
+        for name, val in SMC1_DEFAULTS[self.mode, delay].items():
             if getattr(self, name) is None:
                 object.__setattr__(self, name, val)
         for name in ("c", "k", "m", "eta1", "L", "gamma", "Ts"):
