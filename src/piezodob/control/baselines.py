@@ -854,11 +854,11 @@ class ADRCFeedforward(_ESOController):
 
 
 #: Default bandwidths [rad/s] of :class:`ADRC1Feedforward` by computation delay:
-#: ``(omega_c, omega_o)``.  The rule (``docs/theory.md`` §10.7): on the nominal
-#: second-order linear plant with the delay the controller is told, phase margin >= 30 deg
-#: and delay margin >= 1.25 samples, and every +-20 % corner of (m, c, k) stable; within
-#: it, the smallest RMS error on ``sine``.
-ADRC1_DEFAULTS = {0: (400.0, 600.0), 1: (300.0, 600.0)}
+#: ``(omega_c, omega_o)``.  The rule (``docs/theory.md`` §10.7), on the second-order
+#: linear plant with the delay the controller is told: nominal phase margin >= 30 deg and
+#: delay margin >= 1.25 samples; on every +-20 % corner of (m, c, k) gain margin >= 1.5
+#: and phase margin >= 15 deg; within it, the smallest RMS error on ``sine``.
+ADRC1_DEFAULTS = {0: (400.0, 600.0), 1: (200.0, 400.0)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -906,9 +906,10 @@ class ADRC1Feedforward(_ESOController):
         The identified hysteresis model ``x = H(v)``.
     omega_c : float, optional
         Closed-loop error pole [rad/s], ``omega_c Ts < pi``.  Default by ``delay``:
-        400 (delay 0), 300 (delay 1) (:data:`ADRC1_DEFAULTS`).
+        400 (delay 0), 200 (delay 1) (:data:`ADRC1_DEFAULTS`).
     omega_o : float, optional
-        Observer bandwidth [rad/s] (double pole), ``omega_o Ts < pi``; default 600.
+        Observer bandwidth [rad/s] (double pole), ``omega_o Ts < pi``; default 600
+        (delay 0), 400 (delay 1).
     c, k : float
         Nominal damping and stiffness [N s/m, N/m], > 0; default Table 1.
     Ts : float, default 1e-3
@@ -926,9 +927,10 @@ class ADRC1Feedforward(_ESOController):
     -----
     Loop margins of the defaults on the nominal *second-order* linear plant (broken at
     the plant input, :func:`piezodob.control.margins.loop_margins`; ``docs/theory.md``
-    §10.7): delay 0 (400/600): PM 34.8 deg, delay margin 1.27 samples, GM 3.86;
-    delay 1 (300/600, with the prediction): PM 30.9 deg, delay margin 1.50 samples,
-    GM 2.20.  The often-quoted 400/800 tuning has a delay margin of 0.98 samples: an
+    §10.7): delay 0 (400/600): PM 34.8 deg, delay margin 1.27 samples, GM 3.86
+    (worst +-20 % corner: GM 2.05, PM 19.6 deg); delay 1 (200/400, with the
+    prediction): PM 38.9 deg, delay margin 2.61 samples, GM 2.84 (corner: 1.73,
+    24.4 deg).  The often-quoted 400/800 tuning has a delay margin of 0.98 samples: an
     unannounced sample of delay destabilises it.
 
     Signals: ``error`` ``x_d - y`` [m], ``x_cmd`` [m], ``x_applied`` [m],

@@ -477,17 +477,17 @@ class PiezoSMC:
 
 
 #: Default gains of :class:`PiezoSMC1` by mode and computation delay: ``eta1`` [N/m],
-#: ``L`` [1/s], ``gamma`` [N/(m s)].  The rule (``docs/theory.md`` §7.6): on the nominal
-#: second-order linear plant with the delay the controller is told, phase margin >= 30 deg
-#: and delay margin >= 1.25 samples, and every +-20 % corner of (m, c, k) stable; within
-#: it, the smallest RMS error on ``sine``.
+#: ``L`` [1/s], ``gamma`` [N/(m s)].  The rule (``docs/theory.md`` §7.6), on the
+#: second-order linear plant with the delay the controller is told: nominal phase margin
+#: >= 30 deg and delay margin >= 1.25 samples; on every +-20 % corner of (m, c, k) gain
+#: margin >= 1.5 and phase margin >= 15 deg; within it, the smallest RMS error on ``sine``.
 SMC1_DEFAULTS = {
     ("smc1", 0): {"eta1": 2.0e6, "L": 375.0, "gamma": 1.0},
     ("smc1", 1): {"eta1": 2.0e6, "L": 375.0, "gamma": 1.0},
     ("dob-smc1", 0): {"eta1": 7.5e5, "L": 375.0, "gamma": 1.0},
-    ("dob-smc1", 1): {"eta1": 7.5e5, "L": 375.0, "gamma": 1.0},
+    ("dob-smc1", 1): {"eta1": 6.0e5, "L": 300.0, "gamma": 1.0},
     ("mdob-smc1", 0): {"eta1": 7.5e5, "L": 375.0, "gamma": 1.0e8},
-    ("mdob-smc1", 1): {"eta1": 7.5e5, "L": 375.0, "gamma": 5.0e7},
+    ("mdob-smc1", 1): {"eta1": 6.0e5, "L": 300.0, "gamma": 5.0e7},
 }
 
 
@@ -550,15 +550,16 @@ class PiezoSMC1:
         :meth:`mass_pole_condition`.
     eta1 : float, optional
         Reaching gain [N/m], > 0: the surface pole ``eta1 / c``.  Default
-        (:data:`SMC1_DEFAULTS`, by mode and delay): 7.5e5 (250 rad/s) with an observer,
-        2e6 (667 rad/s) for ``smc1``.
+        (:data:`SMC1_DEFAULTS`, by mode and delay): with an observer 7.5e5 (250 rad/s)
+        for delay 0 and 6e5 (200 rad/s) for delay 1; 2e6 (667 rad/s) for ``smc1``.
     eta2 : float
         Switching gain [N], >= 0 (``smc1``, ``dob-smc1``); default 0.01.
     phi : float
         Boundary layer [m] of ``sat(S / phi)``, >= 0 (0: ``sgn``); default 5e-8, so that
         inside the layer the switching adds ``eta2 / phi = 2e5`` N/m to ``eta1``.
     L : float, optional
-        Observer bandwidth [1/s], ``0 < L Ts < pi``; default 375.
+        Observer bandwidth [1/s], ``0 < L Ts < pi``; default 375 (delay 0), 300
+        (delay 1).
     gamma : float, optional
         Surface feedback of the modified observer [N/(m s)], > 0; default 1e8 (delay 0)
         and 5e7 (delay 1) for ``mdob-smc1`` (it adds ``gamma`` to the low-frequency
@@ -586,8 +587,8 @@ class PiezoSMC1:
     mode        delay 0         delay 1
     ==========  ==============  ==============
     smc1        59.1 / 2.03     58.4 / 2.99
-    dob-smc1    40.4 / 1.32     31.6 / 1.34
-    mdob-smc1   36.6 / 1.31     30.6 / 1.40
+    dob-smc1    40.4 / 1.32     36.5 / 1.76
+    mdob-smc1   36.6 / 1.31     34.3 / 1.80
     ==========  ==============  ==============
 
     Signals (the layout of :class:`PiezoSMC`): ``S`` [m], ``d_hat`` [N], ``u_force`` [N],
