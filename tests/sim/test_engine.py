@@ -93,6 +93,49 @@ def test_compiled_and_python_engines_identical_for_every_builtin(model, name: st
     _same(fast, wrapped)
 
 
+def _reduced_order(name: str, model, delay: int):
+    from piezodob.control import ADRC1Feedforward, PiezoSMC1
+
+    if name == "adrc1-ff":
+        return ADRC1Feedforward(model, delay=delay)
+    return PiezoSMC1(model, mode=name, observer_on=0.3, delay=delay)
+
+
+@pytest.mark.parametrize("name", ["adrc1-ff", "smc1", "dob-smc1", "mdob-smc1"])
+@pytest.mark.parametrize("delay", [0, 1])
+def test_engines_identical_for_the_reduced_order_designs(model, name: str, delay: int) -> None:
+    # the first-order designs share the kernels of adrc-ff and the SMC (no new loop);
+    # compiled == Python, with a force, faults and the delay (told and on the bench)
+    ctrl = _reduced_order(name, model, delay)
+    kw = {"force": SwitchedForce(2.0, 0.4, 0.9, rise_time=0.05), "delay": bool(delay),
+          "faults": (SensorFault("nan", 0.6, 0.65), SensorFault("spike", 0.7, 0.8, 20e-6, 7))}
+    fast = simulate(PiezoActuator(), ctrl, SINE, 1.2, engine="compiled", **kw)
+    slow = simulate(PiezoActuator(), ctrl, SINE, 1.2, engine="python", **kw)
+    assert fast.params["engine"] == "compiled" and slow.params["engine"] == "python"
+    _same(fast, slow)
+    assert np.all(np.isfinite(fast.v))
+    assert {1, 4} <= set(np.unique(fast.signals["fault"]).astype(int))  # the guard saw them
+
+
+@pytest.mark.parametrize("name", ["ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff"])
+def test_engines_identical_for_every_builtin_told_the_delay(model, name: str) -> None:
+    from piezodob.control import (
+        ADRCFeedforward,
+        InverseFeedforward,
+        PIDFeedforward,
+        PiezoSMC,
+    )
+
+    ctrl = {"ff": lambda: InverseFeedforward(model, delay=1),
+            "pid-ff": lambda: PIDFeedforward.for_bandwidth(model, delay=1),
+            "adrc-ff": lambda: ADRCFeedforward(model, delay=1)}.get(
+        name, lambda: PiezoSMC(model, mode=name, delay=1))()
+    kw = {"force": SwitchedForce(2.0, 0.4, 0.9, rise_time=0.05), "delay": True}
+    fast = simulate(PiezoActuator(), ctrl, SINE, 0.8, engine="compiled", **kw)
+    slow = simulate(PiezoActuator(), ctrl, SINE, 0.8, engine="python", **kw)
+    _same(fast, slow)
+
+
 @pytest.mark.parametrize("velocity", [LevantDifferentiator(20.0), ModelObserver(600.0)])
 def test_engines_identical_with_other_estimators_and_a_second_mode(model, velocity) -> None:
     ctrl = build_controller("mdob-smc", model, extra={"velocity": velocity})
