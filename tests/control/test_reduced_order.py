@@ -153,6 +153,30 @@ def test_mdob_smc1_lyapunov_difference_is_the_closed_form() -> None:
     assert np.all(dV[V[:-1] > 1e-20 * V[0]] < 0.0)
 
 
+def test_one_sample_delay_recursion_of_the_predicted_law() -> None:
+    """docs/theory.md §7.6: with the delay told, S_{k+2} = q S_{k+1} - beta ((1 + a - q)
+    d_tilde_k + (d_{k+1} - d_k)) on the nominal plant (d_k the force over period k)."""
+    ctrl = PiezoSMC1(LINEAR, mode="dob-smc1", eta2=0.0, guard=NO_GUARD, delay=1)
+    q = math.exp(-ctrl.eta1 * TS / C)
+    beta = B1 / K
+    n, ref = 80, 30e-6
+    dist = 0.5 + 0.02 * np.arange(n)  # a ramp: d_k over period k
+    s = ctrl.initial_state()
+    x, pending = 0.0, 0.0
+    xs, dh = [], []
+    for k in range(n):
+        volts, sig = _tick(ctrl, s, k, x, (ref, 0.0, 0.0))
+        xs.append(x)
+        dh.append(sig["d_hat"])
+        force, pending = pending, K * W * volts
+        x = A1 * x + B1 * (force - dist[k]) / K
+    S = np.array(xs) - ref
+    dt = dist - np.array(dh)
+    k = np.arange(3, n - 2)
+    rhs = q * S[k + 1] - beta * ((1 + A1 - q) * dt[k] + (dist[k + 1] - dist[k]))
+    np.testing.assert_allclose(S[k + 2], rhs, rtol=0, atol=1e-12 * np.max(np.abs(S)))
+
+
 def test_dob_smc1_surface_bound_with_switching() -> None:
     # Theorem 2 analogue: eq S_{k+1} = q S_k - (b/k)(d_tilde_k + eta2 sat(S_k/phi)); with
     # the observer converged (d_tilde -> 0 geometrically) S -> 0
