@@ -54,7 +54,7 @@ class _NaNAt(Reference):
 def test_a_class_claiming_a_compiled_kind_is_refused() -> None:
     for engine in ("auto", "compiled", "python"):
         with pytest.raises(PiezodobTypeError, match="declares kind 3, the compiled kernel of "
-                           "PiezoSMC, but is not one"):
+                           "PiezoSMC or PiezoSMC1, but is not one"):
             simulate(PiezoActuator(), _Impostor(), SINE, 0.01, engine=engine)
     with pytest.raises(PiezodobTypeError, match="declares kind 3"):
         simulate_batch(PiezoActuator(), [_Impostor()], SINE, 0.01)

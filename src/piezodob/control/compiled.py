@@ -23,7 +23,7 @@ from piezodob.control.basic import (
 )
 from piezodob.control.piezo_smc import KIND_PIEZO_SMC, piezo_smc_step
 
-__all__ = ["COMPILED_KINDS", "builtin_class", "controller_step"]
+__all__ = ["COMPILED_KINDS", "builtin_class", "builtin_classes", "controller_step"]
 
 #: kind codes the compiled loop knows
 COMPILED_KINDS = frozenset(
@@ -32,21 +32,31 @@ COMPILED_KINDS = frozenset(
 )
 
 
-def builtin_class(kind: int) -> type | None:
-    """The built-in controller class that implements compiled ``kind`` (None if none).
+def builtin_classes(kind: int) -> tuple[type, ...]:
+    """The built-in controller classes that implement compiled ``kind`` (empty if none).
 
     The compiled loop reads a controller's parameter and state vectors at the offsets
-    its kernel declares, so only a genuine instance of that class may run there: a
-    Python class that merely claims a compiled ``kind`` would make it read out of
-    bounds.
+    its kernel declares, so only a genuine instance of one of these classes may run
+    there: a Python class that merely claims a compiled ``kind`` would make it read out
+    of bounds.  Two classes share a kernel where the reduced-order design is a mode of
+    it: :class:`~piezodob.control.piezo_smc.PiezoSMC1` (kind 3) and
+    :class:`~piezodob.control.baselines.ADRC1Feedforward` (kind 5).
     """
-    from piezodob.control.baselines import ADRCFeedforward, PIDFeedforward
+    from piezodob.control.baselines import ADRC1Feedforward, ADRCFeedforward, PIDFeedforward
     from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
-    from piezodob.control.piezo_smc import PiezoSMC
+    from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
 
-    return {KIND_OPEN_LOOP: OpenLoop, KIND_LINEAR_FEEDBACK: LinearFeedback,
-            KIND_INVERSE_FEEDFORWARD: InverseFeedforward, KIND_PIEZO_SMC: PiezoSMC,
-            KIND_PID_FF: PIDFeedforward, KIND_ADRC_FF: ADRCFeedforward}.get(kind)
+    return {KIND_OPEN_LOOP: (OpenLoop,), KIND_LINEAR_FEEDBACK: (LinearFeedback,),
+            KIND_INVERSE_FEEDFORWARD: (InverseFeedforward,),
+            KIND_PIEZO_SMC: (PiezoSMC, PiezoSMC1), KIND_PID_FF: (PIDFeedforward,),
+            KIND_ADRC_FF: (ADRCFeedforward, ADRC1Feedforward)}.get(kind, ())
+
+
+def builtin_class(kind: int) -> type | None:
+    """The primary built-in controller class of compiled ``kind`` (None if none); every
+    class that may run that kernel: :func:`builtin_classes`."""
+    classes = builtin_classes(kind)
+    return classes[0] if classes else None
 
 
 @numba.njit(cache=True, inline="always")

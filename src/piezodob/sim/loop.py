@@ -85,7 +85,7 @@ import piezodob
 from piezodob._resources import check_memory
 from piezodob._validation import check_finite, check_int, check_positive
 from piezodob.control.base import KIND_PYTHON, PIEZO_ORACLE, Controller, is_controller
-from piezodob.control.compiled import COMPILED_KINDS, builtin_class
+from piezodob.control.compiled import COMPILED_KINDS, builtin_classes
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.plants.forces import Force, NoForce
 from piezodob.plants.general import ControlAffinePlant
@@ -347,9 +347,9 @@ def _compiled_ok(controller: Controller) -> bool:
                                 f"{kind!r}")
     if kind == KIND_PYTHON or kind not in COMPILED_KINDS:
         return False
-    cls = builtin_class(int(kind))
-    if cls is None or not isinstance(controller, cls):
-        owner = cls.__name__ if cls is not None else "a built-in controller"
+    classes = builtin_classes(int(kind))
+    if not classes or not isinstance(controller, classes):
+        owner = " or ".join(c.__name__ for c in classes) or "a built-in controller"
         raise PiezodobTypeError(
             f"{type(controller).__name__} declares kind {kind}, the compiled kernel of "
             f"{owner}, but is not one; a controller written in Python declares kind = "
