@@ -9,7 +9,6 @@ discrete Lyapunov difference of ``docs/theory.md`` §7.6.
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -27,7 +26,7 @@ from piezodob.control import (
 )
 from piezodob.control.baselines import _pid_polys
 from piezodob.control.guard import Guard
-from piezodob.control.margins import closed_loop_matrix, loop_margins
+from piezodob.control.margins import closed_loop_matrix, corner_margins, loop_margins
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis import BoucWenHysteresis, PrandtlIshlinskii, decreasing_triangle, fit_pi
 from piezodob.plants import SwitchedForce
@@ -332,8 +331,9 @@ def _smc1_controller(ctrl: PiezoSMC1) -> ct.StateSpace:
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
-@pytest.mark.parametrize("name", ["pid-ff", "adrc-ff", "adrc1-ff", "dob-smc1", "mdob-smc1"])
-@pytest.mark.parametrize("delay", [0, 1])
+@pytest.mark.parametrize(("name", "delay"), [
+    ("pid-ff", 0), ("pid-ff", 1), ("adrc-ff", 0), ("adrc-ff", 1), ("adrc1-ff", 0),
+    ("adrc1-ff", 1), ("dob-smc1", 0), ("mdob-smc1", 0)])  # the smc1 model here: delay 0
 def test_stated_margins_match_python_control(name: str, delay: int) -> None:
     if name == "pid-ff":
         ctrl = PIDFeedforward.for_bandwidth(LINEAR, delay=delay)
@@ -344,8 +344,6 @@ def test_stated_margins_match_python_control(name: str, delay: int) -> None:
         ctrl = cls(LINEAR, delay=delay)
         Lz = -_eso_controller(ctrl) * _plant(delay)
     else:
-        if delay:
-            pytest.skip("the analytic smc1 model here is the delay-free one")
         ctrl = PiezoSMC1(LINEAR, mode=name)
         Lz = -_smc1_controller(ctrl) * _plant(0) * (1.0 / K)  # force -> x_cmd = u / k
     gm, pm, _, wgc = ct.margin(Lz)
@@ -395,8 +393,9 @@ def test_default_margins_are_the_stated_ones_and_robust(name: str, delay: int) -
     # defaults adds GM >= 1.5 and PM >= 15 deg on every corner
     assert lm.phase_margin_deg >= 30.0 and lm.delay_margin_samples >= 1.25
     new = name in ("adrc1-ff", "smc1", "dob-smc1", "mdob-smc1")
-    for fm, fc, fk in itertools.product((0.8, 1.2), repeat=3):
-        corner = loop_margins(ctrl, m=M * fm, c=C * fc, k=K * fk, n_freq=1500)
+    corners = corner_margins(ctrl, 0.2)
+    assert len(corners) == 8
+    for _, corner in corners:
         assert corner.stable
         if new:
             assert corner.gain_margin >= 1.5 and corner.phase_margin_deg >= 15.0

@@ -325,6 +325,11 @@ class PIDFeedforward:
 
     Signals: ``error`` ``e`` [m], ``x_cmd`` [m], ``x_applied`` ``H(v)`` [m],
     ``integral`` ``I`` [m s], ``derivative`` ``D`` [m].
+
+    Loop margins of :meth:`for_bandwidth`'s default (150 rad/s) on the nominal linear
+    plant (:func:`piezodob.control.margins.loop_margins`; ``docs/theory.md`` §7.5):
+    delay 0: PM 62.7 deg, delay margin 5.01 samples, GM 12.0; placed for delay 1
+    (``kp = 6.824``, ``ki = 486.5``): PM 54.4 deg, delay margin 5.37 samples, GM 4.79.
     """
 
     model: Any
@@ -792,9 +797,9 @@ class ADRCFeedforward(_ESOController):
     Notes
     -----
     Loop margins of the defaults on the nominal linear plant (broken at the plant
-    input, :func:`piezodob.control.margins.loop_margins`): delay 0: PM 48.5 deg,
-    GM 2.93, delay margin 5.2 samples; delay 1 (with the prediction): PM 48.7 deg,
-    GM 2.50, delay margin 4.8 samples (``docs/theory.md`` §10.6).
+    input, :func:`piezodob.control.margins.loop_margins`; ``docs/theory.md`` §7.5):
+    delay 0: PM 48.0 deg, delay margin 5.66 samples, GM 2.93; delay 1 (with the
+    prediction): PM 49.9 deg, delay margin 5.69 samples, GM 3.49.
 
     Signals: ``error`` ``x_d - y`` [m], ``x_cmd`` [m], ``x_applied`` [m],
     ``x_hat`` [m], ``f_hat`` [m/s^2], ``d_hat = -m f_hat`` [N] (the estimate of the

@@ -26,6 +26,7 @@ mean something only if the loop is stable, which the eigenvalues decide).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -33,10 +34,11 @@ import numpy as np
 
 from piezodob._validation import check_int, check_positive
 from piezodob.discrete import zoh
-from piezodob.errors import PiezodobTypeError
+from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.pi import PrandtlIshlinskii
 
-__all__ = ["LoopMargins", "closed_loop_matrix", "linearize", "loop_margins", "plant_zoh"]
+__all__ = ["LoopMargins", "closed_loop_matrix", "corner_margins", "linearize", "loop_margins",
+           "plant_zoh"]
 
 #: gain of the linear model used for the analysis [m/V] (any value: it cancels)
 _W = 3.0e-6
@@ -80,7 +82,10 @@ def _linear_copy(controller: object) -> object:
         raise PiezodobTypeError(
             "loop margins need a built-in piezo controller (a dataclass with a model), got "
             f"{type(controller).__name__}")
-    return dataclasses.replace(controller, model=PrandtlIshlinskii([0.0], [_W]))  # type: ignore[type-var]
+    kw: dict[str, object] = {"model": PrandtlIshlinskii([0.0], [_W])}
+    if hasattr(controller, "observer_on"):
+        kw["observer_on"] = 0.0  # the observer on from the start of the warm-up
+    return dataclasses.replace(controller, **kw)  # type: ignore[type-var]
 
 
 def linearize(controller: object, warmup: int = 5) -> tuple[np.ndarray, np.ndarray,
@@ -93,8 +98,8 @@ def linearize(controller: object, warmup: int = 5) -> tuple[np.ndarray, np.ndarr
         Rebuilt with the linear model ``H(v) = 3e-6 v`` (its other settings kept).
     warmup : int, default 5
         Ticks at rest (``y = 0``, reference 0) before the operating point, so that the
-        estimators have started and the observer is on (``observer_on`` must be
-        earlier).
+        estimators have started (the observer is analysed switched on:
+        ``observer_on`` is set to 0 in the copy).
 
     Returns
     -------
@@ -166,8 +171,15 @@ def closed_loop_matrix(controller: object, delay: int | None = None, *, m: float
     bench's delay (if any), the controller state.  ``delay`` defaults to the
     controller's own ``delay``."""
     d = _delay_of(controller, delay)
-    Ac, Bc, Cc, Dc = linearize(controller)
-    Ts = float(controller.Ts)  # type: ignore[attr-defined]
+    return _closed_loop(linearize(controller), float(controller.Ts),  # type: ignore[attr-defined]
+                        d, m, c, k)
+
+
+Linear = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _closed_loop(lin: Linear, Ts: float, d: int, m: float, c: float, k: float) -> np.ndarray:
+    Ac, Bc, Cc, Dc = lin
     Ad, Bd = plant_zoh(m, c, k, Ts)
     n = Ac.shape[0]
     H = np.array([1.0, 0.0])
@@ -219,8 +231,31 @@ def loop_margins(controller: object, delay: int | None = None, *, m: float = 2.0
     for name, val in (("m", m), ("c", c), ("k", k)):
         check_positive(name, val)
     n_freq = check_int("n_freq", n_freq, minimum=100)
-    Ac, Bc, Cc, Dc = linearize(controller)
+    return _margins(linearize(controller), float(controller.Ts),  # type: ignore[attr-defined]
+                    d, m, c, k, n_freq)
+
+
+def corner_margins(controller: object, spread: float = 0.2, delay: int | None = None, *,
+                   m: float = 2.0, c: float = 3000.0, k: float = 70000.0,
+                   n_freq: int = 1500) -> list[tuple[tuple[float, float, float], LoopMargins]]:
+    """:func:`loop_margins` on the ``2^3`` corners ``(m, c, k) (1 +/- spread)`` (the
+    controller linearised once): ``[((m_i, c_i, k_i), LoopMargins), ...]``."""
+    d = _delay_of(controller, delay)
+    spread = check_positive("spread", spread)
+    if not spread < 1.0:
+        raise ParameterError(f"spread must be < 1 (a relative change), got {spread!r}")
+    lin = linearize(controller)
     Ts = float(controller.Ts)  # type: ignore[attr-defined]
+    out = []
+    for fm, fc, fk in itertools.product((1 - spread, 1 + spread), repeat=3):
+        p = (m * fm, c * fc, k * fk)
+        out.append((p, _margins(lin, Ts, d, *p, n_freq)))
+    return out
+
+
+def _margins(lin: Linear, Ts: float, d: int, m: float, c: float, k: float,
+             n_freq: int) -> LoopMargins:
+    Ac, Bc, Cc, Dc = lin
     Ad, Bd = plant_zoh(m, c, k, Ts)
     n = Ac.shape[0]
     eye_c, eye_p = np.eye(n), np.eye(2)
@@ -271,6 +306,5 @@ def loop_margins(controller: object, delay: int | None = None, *, m: float = 2.0
         Lp = loop(wp)
         if Lp.real < 0.0:
             gm = min(gm, 1.0 / abs(Lp))
-    rho = float(np.max(np.abs(np.linalg.eigvals(
-        closed_loop_matrix(controller, d, m=m, c=c, k=k)))))
+    rho = float(np.max(np.abs(np.linalg.eigvals(_closed_loop(lin, Ts, d, m, c, k)))))
     return LoopMargins(float(pm), float(wpm), float(dm), float(gm), rho)

@@ -375,9 +375,17 @@ class PiezoSMC:
 
     Notes
     -----
-    Loop margins of the Table 1 defaults: see ``docs/theory.md`` §7.5 (table of
-    :func:`piezodob.control.margins.loop_margins` on the nominal linear plant, delay 0
-    and 1).
+    Loop margins of the Table 1 defaults on the nominal linear plant
+    (:func:`piezodob.control.margins.loop_margins`; ``docs/theory.md`` §7.5), phase
+    margin [deg] / delay margin [samples] / gain margin:
+
+    ==========  ===================  ===================
+    mode        delay 0              delay 1
+    ==========  ===================  ===================
+    smc         95.5 / 6.74 / 8.99   81.3 / 5.74 / 3.05
+    dob-smc     87.1 / 5.89 / 8.80   73.3 / 5.08 / 3.04
+    mdob-smc    53.6 / 16.4 / 2.09   51.4 / 16.1 / 1.97
+    ==========  ===================  ===================
     """
 
     model: PlayHysteresis
