@@ -38,10 +38,22 @@ voltage, which gives ``x_app = H(v)``.  So the hysteresis memory only ever sees 
 the amplifier can produce, and the integrator / observer can be told what was really
 applied.  ``u_out[0]`` is the clamped voltage.
 
+``adrc1-ff`` — :class:`ADRC1Feedforward` (kind :data:`KIND_ADRC_FF`, the same kernel)
+    First-order ADRC: the ESO of ``x' = -(k/c) x + (k/c) x_app + f`` (states ``[x, f]``,
+    ``b0 = k/c``; the fast mass pole neglected, its force estimated in ``f``), exact ZOH,
+    current estimator with both error poles at ``exp(-omega_o Ts)``; the law makes the
+    sampled error decay with ``exp(-omega_c Ts)``.
+
+Computation delay (``delay = 1``: the command computed at ``t_k`` acts from ``t_{k+1}``):
+the ESOs predict with the command applied over each period and the laws act on the state
+predicted to ``t_{k+1}``; the PID's feedforward takes the reference there and
+:meth:`PIDFeedforward.for_bandwidth` places its poles on the delayed loop.
+
 Measurement faults: a NaN sample or a dropout (``y[Y_VALID] == 0``) is not used: the PID
-holds its last error and freezes its integrator and derivative; the ESO runs on its
-prediction.  (The sliding-mode controllers have the full supervision of
-:mod:`piezodob.control.guard`.)
+holds its last error and freezes its integrator and derivative.  Both ADRCs have the
+supervision of :mod:`piezodob.control.guard` (as the sliding-mode controllers): a bad
+sample is not used (the ESO runs on its prediction, ``f_hat`` frozen), after the timeout
+the voltage ramps to ``v_safe``.
 
 Derivations and tuning rules: ``docs/theory.md`` (section "Baselines").
 """

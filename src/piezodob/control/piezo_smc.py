@@ -47,6 +47,14 @@ out of range, spike, stuck) is replaced by its prediction, the velocity estimate
 held and the observer frozen; after a timeout the voltage ramps to a safe value.
 The command is never NaN.
 
+Computation delay (``delay = 1``, the command computed at ``t_k`` acts from
+``t_{k+1}``): the observer integrates the force applied over each period (the one
+computed a tick earlier, kept in ``u_pend``) and the reference is previewed by ``Ts``.
+
+First-order modes (``smc1``, ``dob-smc1``, ``mdob-smc1``; :class:`PiezoSMC1`, modes
+3–5 of the same kernel): ``S = e`` on ``c x' + k x = u - d``, a velocity-free observer
+discretised exactly, and the ZOH-exact law; steps in :class:`PiezoSMC1`.
+
 Anti-windup: the observer and the hysteresis memory see ``u_eff`` (the clamped
 force), never the unreachable one.  The observer can be switched on at a tick
 ``k_on`` without a bump: ``z`` is set so that ``d_hat = 0`` there, before it the
