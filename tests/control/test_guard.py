@@ -166,3 +166,41 @@ def test_baselines_never_output_nan(model, name: str, kind: str) -> None:
     m = fault_metrics(res, f.t_start, f.t_end, -20.0, 120.0)
     assert m["v_finite"] and m["v_within_limits"]
     assert m["recovery_s"] is not None and m["recovery_s"] <= RECOVERY_BOUND
+
+
+def _reduced(name: str, model, guard: Guard):
+    from piezodob.control import ADRC1Feedforward, ADRCFeedforward, PiezoSMC1
+
+    if name == "adrc1-ff":
+        return ADRC1Feedforward(model, guard=guard)
+    if name == "adrc-ff":
+        return ADRCFeedforward(model, guard=guard)
+    return PiezoSMC1(model, mode=name, guard=guard)
+
+
+@pytest.mark.parametrize("name", ["adrc-ff", "adrc1-ff", "smc1", "dob-smc1", "mdob-smc1"])
+@pytest.mark.parametrize(("fault", "expected"), [
+    (SensorFault("nan", T0, T0 + 0.05), {"nan": 50}),
+    (SensorFault("dropout", T0, T0 + 0.05), {"dropout": 50}),
+    (SensorFault("stuck", T0, T0 + 0.2), {"stuck": 181}),
+    (SensorFault("spike", T0, T0 + 0.1, magnitude=30e-6, every=10), {"spike": 10}),
+])
+def test_guarded_designs_handle_every_fault(model, name: str, fault, expected) -> None:
+    # the ESO controllers and the first-order SMCs have the same supervision as PiezoSMC
+    res = simulate(PiezoActuator(), _reduced(name, model, Guard()), REF, 3.0, faults=[fault])
+    _check(res, fault, expected)
+    if fault.kind in ("nan", "dropout") and name != "smc1":
+        dh = res.signals["d_hat"]
+        assert np.all(dh[1501:1550] == dh[1500])  # the disturbance estimate is frozen
+
+
+@pytest.mark.parametrize("name", ["adrc1-ff", "mdob-smc1"])
+def test_guarded_designs_ramp_to_the_safe_voltage_then_recover(model, name: str) -> None:
+    g = Guard(timeout=0.05, v_safe=60.0, ramp_rate=400.0)
+    f = SensorFault("nan", T0, T0 + 0.3)
+    res = simulate(PiezoActuator(), _reduced(name, model, g), REF, 3.0, faults=[f])
+    dac_lsb = 140.0 / (2**16 - 1)
+    assert np.all(np.abs(np.diff(res.v[1550:1800])) <= 400.0 * 1e-3 + dac_lsb)
+    assert res.v[1799] == pytest.approx(60.0, abs=dac_lsb)
+    m = _check(res, f, {"nan": 300})
+    assert m["max_error_um_after"] > 10.0
