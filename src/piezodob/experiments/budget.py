@@ -78,7 +78,7 @@ def budget_metrics(data: dict[str, Any], result: SimulationResult) -> dict[str, 
 
 def _budget_run(data: dict[str, Any], bench: Bench, model: PlayHysteresis, controller: str,
                 extra: dict[str, Any]) -> dict[str, Any]:
-    ctrl = build_controller(controller, model, Ts=bench.Ts,
+    ctrl = build_controller(controller, model, Ts=bench.Ts, delay=int(bench.delay),
                             observer_on=data.get("observer", {}).get("on", 0.0),
                             gains=gains_for(data, controller), extra=extra)
     res = simulate(bench.plant, ctrl, reference_of(data), data["duration"],

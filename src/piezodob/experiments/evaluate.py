@@ -202,10 +202,13 @@ class TrackingSetup:
         return out
 
     def controller(self, name: str, gains: Mapping[str, float] | None = None) -> Controller:
-        """Controller ``name`` with :meth:`gains` (built for the nominal bench)."""
+        """Controller ``name`` with :meth:`gains`, built for the nominal bench: told the
+        scenario's ``[bench] delay``, whatever delay a :class:`Variant` gives the run
+        (so a variant with ``delay=True`` tests an unannounced delay)."""
         from piezodob.experiments.registry import build_controller
 
         return build_controller(name, self.model, Ts=self.bench.Ts,
+                                delay=int(self.bench.delay),
                                 observer_on=self.data.get("observer", {}).get("on", 0.0),
                                 gains=self.gains(name, gains))
 

@@ -83,6 +83,13 @@ _SWITCHING = (
     _g("phi", 1.0e-5, 1.0e-1, True, "m/s", "boundary layer of sat(S/phi)"),
 )
 
+_SMC1_ETA1 = _g("eta1", 3.0e4, 1.0e7, True, "N/m", "reaching gain of the first-order surface")
+_SMC1_L = _g("L", 10.0, 2500.0, True, "1/s", "disturbance-observer gain")
+_SWITCHING1 = (
+    _g("eta2", 0.0, 0.2, False, "N", "switching gain"),
+    _g("phi", 1.0e-9, 1.0e-5, True, "m", "boundary layer of sat(S/phi)"),
+)
+
 #: name -> declared gains (the registry's controllers; further ones are added with
 #: :func:`register_gains` by the modules that define them)
 _SPECS: dict[str, tuple[GainSpec, ...]] = {
@@ -102,6 +109,15 @@ _SPECS: dict[str, tuple[GainSpec, ...]] = {
     "mdob-smc": (*_SMC_COMMON,
                  _g("gamma", 1.0e-3, 1.0e7, True, "N/m", "sliding-surface feedback of the "
                     "modified observer")),
+    "adrc1-ff": (
+        _g("omega_c", 50.0, 1200.0, True, "rad/s", "controller bandwidth (error pole)"),
+        _g("omega_o", 50.0, 2500.0, True, "rad/s", "observer bandwidth"),
+    ),
+    "smc1": (_SMC1_ETA1, *_SWITCHING1),
+    "dob-smc1": (_SMC1_ETA1, _SMC1_L, *_SWITCHING1),
+    "mdob-smc1": (_SMC1_ETA1, _SMC1_L,
+                  _g("gamma", 1.0e3, 1.0e9, True, "N/(m s)", "sliding-surface feedback of the "
+                     "modified observer")),
 }
 
 #: controllers the flat ``[gains]`` keys of a scenario apply to
@@ -182,12 +198,13 @@ def gains_for(data: Mapping[str, Any], controller: str) -> dict[str, float]:
     return out
 
 
-def default_gains(controller: str, model: Any, Ts: float = 1e-3) -> dict[str, float]:
+def default_gains(controller: str, model: Any, Ts: float = 1e-3,
+                  delay: int = 0) -> dict[str, float]:
     """The value of each declared gain of ``controller`` when none is given (read off
     the controller :func:`~piezodob.experiments.registry.build_controller` builds)."""
     from piezodob.experiments.registry import build_controller
 
-    ctrl = build_controller(controller, model, Ts=Ts)
+    ctrl = build_controller(controller, model, Ts=Ts, delay=delay)
     out = {}
     for s in gain_specs(controller):
         if s.name == "vel_hz":

@@ -11,7 +11,16 @@ dob-smc     SMC with the observer of eq. 9 and the switching term (Thm 2)
 mdob-smc    SMC with the modified observer, no switching term (Thm 3)
 adrc-ff     linear ADRC (ESO, bandwidth parameterization) with inverse-PI
             feedforward
+adrc1-ff    first-order ADRC (ESO on c x' + k x = k u - d, b0 = k/c) with
+            inverse-PI feedforward: the reduced-order design
+smc1        first-order sliding-mode control (S = e), no observer
+dob-smc1    first-order SMC with the observer and the switching term
+mdob-smc1   first-order SMC with the modified observer (Thm 3 analogue)
 ==========  =============================================================
+
+Every controller is built for the computation delay of the bench it is designed for
+(``delay``, 0 or 1 sample; a scenario's ``[bench] delay``): its observers and
+predictors account for it (``docs/theory.md`` 7.5).
 
 Every controller's tunable gains are declared in :mod:`piezodob.experiments.gains`;
 :func:`build_controller` takes any of them (the others keep their defaults, which
@@ -28,40 +37,60 @@ from piezodob.errors import ParameterError
 
 __all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller"]
 
-CONTROLLERS = ("ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff")
+CONTROLLERS = ("ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
+               "dob-smc1", "mdob-smc1")
 #: controllers whose disturbance observer can start switched off
-OBSERVER_BASED = ("dob-smc", "mdob-smc")
+OBSERVER_BASED = ("dob-smc", "mdob-smc", "dob-smc1", "mdob-smc1")
 
 
-def _ff(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
+def _ff(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,
         extra: dict[str, Any]) -> Controller:
     from piezodob.control.basic import InverseFeedforward
 
-    return InverseFeedforward(model, Ts=Ts)
+    return InverseFeedforward(model, Ts=Ts, delay=delay)
 
 
-def _pid(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
+def _pid(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,
          extra: dict[str, Any]) -> Controller:
     from piezodob.control.baselines import PIDFeedforward
 
     if not {"kp", "ki"} <= set(gains):  # the bandwidth rule gives the missing ones
-        base = PIDFeedforward.for_bandwidth(model, Ts=Ts)
+        base = PIDFeedforward.for_bandwidth(model, Ts=Ts, delay=delay)
         if not gains:
             return base
         gains = {"kp": base.kp, "ki": base.ki, "kd": base.kd, "tau_d": base.tau_d, **gains}
-    return PIDFeedforward(model, Ts=Ts, **gains)
+    return PIDFeedforward(model, Ts=Ts, delay=delay, **gains)
 
 
-def _adrc(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
+def _adrc(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,
           extra: dict[str, Any]) -> Controller:
     from piezodob.control.baselines import ADRCFeedforward
 
-    return ADRCFeedforward(model, Ts=Ts, **gains)
+    return ADRCFeedforward(model, Ts=Ts, delay=delay, **gains)
+
+
+def _adrc1(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,
+           extra: dict[str, Any]) -> Controller:
+    from piezodob.control.baselines import ADRC1Feedforward
+
+    return ADRC1Feedforward(model, Ts=Ts, delay=delay, **gains)
+
+
+def _smc1(mode: str) -> Callable[..., Controller]:
+    def build(model: Any, Ts: float, delay: int, gains: dict[str, float],
+              observer_on: float, extra: dict[str, Any]) -> Controller:
+        from piezodob.control.piezo_smc import PiezoSMC1
+
+        kw: dict[str, Any] = {**gains, **extra}
+        if mode in OBSERVER_BASED:
+            kw["observer_on"] = observer_on
+        return PiezoSMC1(model, mode=mode, Ts=Ts, delay=delay, **kw)  # type: ignore[arg-type]
+    return build
 
 
 def _smc(mode: str) -> Callable[..., Controller]:
-    def build(model: Any, Ts: float, gains: dict[str, float], observer_on: float,
-              extra: dict[str, Any]) -> Controller:
+    def build(model: Any, Ts: float, delay: int, gains: dict[str, float],
+              observer_on: float, extra: dict[str, Any]) -> Controller:
         from piezodob.control.piezo_smc import PiezoSMC
         from piezodob.control.velocity import FilteredDifference
 
@@ -71,18 +100,20 @@ def _smc(mode: str) -> Callable[..., Controller]:
         kw.update(extra)
         if mode in OBSERVER_BASED:
             kw["observer_on"] = observer_on
-        return PiezoSMC(model, mode=mode, Ts=Ts, **kw)  # type: ignore[arg-type]
+        return PiezoSMC(model, mode=mode, Ts=Ts, delay=delay, **kw)  # type: ignore[arg-type]
     return build
 
 
 _BUILDERS: dict[str, Callable[..., Controller]] = {
     "ff": _ff, "pid-ff": _pid, "adrc-ff": _adrc,
     "smc": _smc("smc"), "dob-smc": _smc("dob-smc"), "mdob-smc": _smc("mdob-smc"),
+    "adrc1-ff": _adrc1, "smc1": _smc1("smc1"), "dob-smc1": _smc1("dob-smc1"),
+    "mdob-smc1": _smc1("mdob-smc1"),
 }
 
 
-def build_controller(name: str, model: Any, *, Ts: float = 1e-3, observer_on: float = 0.0,
-                     gains: Mapping[str, float] | None = None,
+def build_controller(name: str, model: Any, *, Ts: float = 1e-3, delay: int = 0,
+                     observer_on: float = 0.0, gains: Mapping[str, float] | None = None,
                      extra: dict[str, Any] | None = None) -> Controller:
     """Build the controller ``name`` around the identified ``model``.
 
@@ -94,6 +125,8 @@ def build_controller(name: str, model: Any, *, Ts: float = 1e-3, observer_on: fl
         The identified hysteresis model.
     Ts : float
         Sampling period [s].
+    delay : {0, 1}
+        Samples of computation delay the controller runs with (bool accepted).
     observer_on : float
         Switch-on time of the observer-based controllers' observer [s].
     gains : mapping, optional
@@ -114,4 +147,4 @@ def build_controller(name: str, model: Any, *, Ts: float = 1e-3, observer_on: fl
     if builder is None:
         raise ParameterError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
     g = check_gains(name, gains or {}, f"gains of {name}")
-    return builder(model, Ts, g, observer_on, dict(extra or {}))
+    return builder(model, Ts, int(delay), g, observer_on, dict(extra or {}))

@@ -307,7 +307,7 @@ def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                     name: str) -> tuple[SimulationResult, dict[str, Any]]:
     """One controller on a (timed) tracking scenario: its run and metrics."""
     ref = reference_of(data)
-    ctrl = build_controller(name, model, Ts=bench.Ts,
+    ctrl = build_controller(name, model, Ts=bench.Ts, delay=int(bench.delay),
                             observer_on=data.get("observer", {}).get("on", 0.0),
                             gains=gains_for(data, name))
     res = simulate(bench.plant, ctrl, ref, data["duration"], force=force_of(data),
