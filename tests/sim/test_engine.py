@@ -281,7 +281,7 @@ def test_parameter_and_state_vectors_follow_their_layouts(model, name: str) -> N
 
     ctrl = build_controller(name, model)
     heads = {"ff": (IFF_PARAMS, IFF_STATE), "pid-ff": (PID_PARAMS, PID_STATE),
-             "adrc-ff": (ADRC_PARAMS, ADRC_STATE)}
+             "adrc-ff": (ADRC_PARAMS, ADRC_STATE), "adrc1-ff": (ADRC_PARAMS, ADRC_STATE)}
     p_lay, s_lay = heads.get(name, (SMC_PARAMS, SMC_STATE))
     n = model.n_operators
     # the head, then the variable tail (packed chains / play states) the head points to

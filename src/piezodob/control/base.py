@@ -35,14 +35,15 @@ Custom controllers set ``kind = KIND_PYTHON`` and run through the Python path.
 
 from __future__ import annotations
 
-from typing import ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from piezodob.errors import DataError, PiezodobTypeError
 from piezodob.layout import Layout
 
 __all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_VALID", "Y_VALUE", "Controller",
-           "is_controller"]
+           "check_step_args", "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1
@@ -95,3 +96,57 @@ def is_controller(obj: object) -> bool:
     ``isinstance(obj, Controller)``, without the typing machinery's cost, which is tens
     of microseconds a call)."""
     return all(hasattr(obj, name) for name in _MEMBERS)
+
+
+def _array(name: str, a: object, ndim: int, writable: bool) -> np.ndarray:
+    if type(a) is not np.ndarray:
+        raise PiezodobTypeError(f"step(): {name} must be a numpy array, got "
+                                f"{type(a).__name__}")
+    if a.dtype != np.float64 or a.ndim != ndim:
+        raise DataError(f"step(): {name} must be a float64 array with {ndim} dimension(s), "
+                        f"got dtype {a.dtype}, shape {a.shape}")
+    if writable and not a.flags.writeable:
+        raise DataError(f"step(): {name} must be writable")
+    return a
+
+
+def check_step_args(controller: Any, state: object, k: object, y: object, ref: object,
+                    oracle: object, u_out: object, sig: object, *, n_coords: int = 1,
+                    ref_rows: int = 3, n_oracle: int = PIEZO_ORACLE.size) -> None:
+    """Check the arguments of a built-in controller's ``step`` before they reach its
+    compiled kernel, which trusts them (module docstring for their meaning).
+
+    ``state`` must have exactly ``controller.initial_state()``'s size, ``sig`` at least
+    ``len(signal_names)`` entries, ``y`` and ``u_out`` at least ``n_coords``, ``ref`` at
+    least ``ref_rows`` rows of ``n_coords`` columns, ``oracle`` at least ``n_oracle``;
+    all float64 (any strides: the kernels index them), the written ones writable; ``k``
+    an int >= 0.
+
+    Raises
+    ------
+    PiezodobTypeError
+        A non-array argument, a non-integer ``k``.
+    DataError
+        A wrong dtype, shape or size, or a read-only output.
+    """
+    sizes = controller.__dict__.get("_step_sizes")
+    if sizes is None:  # the sizes of a frozen controller never change: computed once
+        sizes = (int(np.size(controller.initial_state())), len(controller.signal_names))
+        object.__setattr__(controller, "_step_sizes", sizes)
+    n_state, n_sig = sizes
+    if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
+        raise PiezodobTypeError(f"step(): k must be an int >= 0, got {k!r}")
+    st = _array("state", state, 1, True)
+    if st.shape[0] != n_state:
+        raise DataError(f"step(): state has {st.shape[0]} entries; "
+                        f"{type(controller).__name__}.initial_state() has {n_state}")
+    for name, a, n, w in (("y", y, n_coords, False), ("u_out", u_out, n_coords, True),
+                          ("sig", sig, n_sig, True), ("oracle", oracle, n_oracle, False)):
+        arr = _array(name, a, 1, w)
+        if arr.shape[0] < n:
+            raise DataError(f"step(): {name} has {arr.shape[0]} entries, at least {n} "
+                            "are needed")
+    r = _array("ref", ref, 2, False)
+    if r.shape[0] < ref_rows or r.shape[1] < n_coords:
+        raise DataError(f"step(): ref must have at least {ref_rows} rows (reference and "
+                        f"derivatives) of {n_coords} column(s), got shape {r.shape}")

@@ -68,7 +68,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
-from piezodob.control.base import Y_VALID, Y_VALUE
+from piezodob.control.base import Y_VALID, Y_VALUE, check_step_args
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
@@ -484,6 +484,14 @@ class PIDFeedforward:
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
         """See :mod:`piezodob.control.base`."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+
+    def _kernel_step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
         pid_ff_step(self._p, state, k, y, ref, oracle, u_out, sig)
 
 
@@ -714,6 +722,14 @@ class _ESOController:
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
         """See :mod:`piezodob.control.base`."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+
+    def _kernel_step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
         adrc_ff_step(self._p, state, k, y, ref, oracle, u_out, sig)
 
     def _pack(self, Phi: np.ndarray, Gamma: np.ndarray, L: np.ndarray, law: dict[str, float],

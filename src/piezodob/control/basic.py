@@ -15,7 +15,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
-from piezodob.control.base import Y_VALID, Y_VALUE
+from piezodob.control.base import Y_VALID, Y_VALUE, check_step_args
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
@@ -80,6 +80,14 @@ class OpenLoop:
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
         """See :mod:`piezodob.control.base`."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+
+    def _kernel_step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
         open_loop_step(self.commands, state, k, y, ref, oracle, u_out, sig)
 
 
@@ -164,6 +172,15 @@ class LinearFeedback:
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
         """See :mod:`piezodob.control.base`."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig, n_coords=self.n_coords,
+                        ref_rows=1, n_oracle=0)
+        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+
+    def _kernel_step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
         linear_feedback_step(self.params(), state, k, y, ref, oracle, u_out, sig)
 
 
@@ -270,4 +287,12 @@ class InverseFeedforward:
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
         """See :mod:`piezodob.control.base`."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+
+    def _kernel_step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
         inverse_feedforward_step(self._packed, state, k, y, ref, oracle, u_out, sig)

@@ -71,7 +71,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
-from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE
+from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE, check_step_args
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
@@ -489,6 +489,14 @@ class PiezoSMC:
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
         """See :mod:`piezodob.control.base`."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+
+    def _kernel_step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
         piezo_smc_step(self._p, state, k, y, ref, oracle, u_out, sig)
 
 
@@ -707,4 +715,12 @@ class PiezoSMC1:
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
         """See :mod:`piezodob.control.base`."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+
+    def _kernel_step(
+        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
+    ) -> None:
+        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
         piezo_smc_step(self._p, state, k, y, ref, oracle, u_out, sig)

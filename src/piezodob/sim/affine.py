@@ -250,7 +250,7 @@ def run_controller_python(n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
     _check_kind(plant_kind)
     y, u, oracle, v_app, v_pending, f, b, kbuf, st = _scratch(v_init)
     oracle_on = bool(controller.uses_oracle)  # type: ignore[attr-defined]
-    step = controller.step  # type: ignore[attr-defined]
+    step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
         if not tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
             return k
@@ -288,7 +288,7 @@ def run_python(plant: ControlAffinePlant, controller: object, cstate: np.ndarray
     v_pending = v_init
     dt = Ts / n_sub
     uses_oracle = bool(controller.uses_oracle)  # type: ignore[attr-defined]
-    step = controller.step  # type: ignore[attr-defined]
+    step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
         tk = k * Ts
         if not np.all(np.isfinite(s)):

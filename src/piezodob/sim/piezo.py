@@ -362,7 +362,8 @@ def run_python(n_ticks: int, b: PiezoBench, sc: PiezoSchedule, r: PiezoRun,
     lp, pp, bwp, tq, ftab, sensor_p, dac_p, M, e, ce = b
     noise, fcode, fvalue, ref = sc
     s, hv, ls, y, oracle, u, sig, xs, rec, chan, win, met = r
-    step = controller.step  # type: ignore[attr-defined]
+    # a built-in's arrays are the loop's own: its unchecked kernel call if it has one
+    step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
         if not tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle):
             return k
