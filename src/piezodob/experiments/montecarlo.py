@@ -1,0 +1,578 @@
+"""Monte Carlo studies: N closed-loop runs on plants and benches drawn from a spread.
+
+A study (:class:`MonteCarloStudy`) is a tracking scenario, a controller with its gains,
+a :class:`~piezodob.experiments.spread.Spread`, a seed and ``N``.  Sample ``i`` (its
+:class:`~piezodob.experiments.evaluate.Variant` and noise seed) is computed from the
+seed and ``i`` alone (:meth:`Spread.sample`), so the results never depend on the batch
+size, the pool or the workers.
+
+The samples run in batches of ``batch_size`` consecutive indices, each one
+:func:`~piezodob.experiments.evaluate.evaluate` call (0.1–1 s of work), on
+
+* a local process pool (default; ``pool="processes"``, ``workers`` processes, each
+  running its batches on one thread with single-threaded BLAS);
+* in-process threads (``pool="threads"``; ``workers=1`` runs serially in the calling
+  thread);
+* Dask distributed (``dask="local"`` starts a ``LocalCluster`` of ``workers`` processes
+  with one thread each, bound to 127.0.0.1; ``dask="tcp://host:8786"`` uses a running
+  scheduler), with ``client.map`` over the batches and ``as_completed``.
+
+Each worker builds the scenario's :class:`~piezodob.experiments.evaluate.TrackingSetup`
+(identification included) once and keeps it in a small per-process cache keyed by the
+scenario's content (:func:`worker_setup`); the tasks carry only the study description.
+Finished batches are written by the calling process, one Parquet file each, to the
+store (:mod:`piezodob.experiments.mcstore`) as they complete; ``resume=True`` skips the
+finished ones, so an interrupted study loses at most the batches in flight.
+
+Row ``i`` of the store is exactly what ``piezodob simulate SCENARIO --controller NAME
+--spread SPREAD --seed S --sample i`` prints (:func:`sample_metrics`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import functools
+import hashlib
+import json
+import logging
+import math
+import multiprocessing
+import os
+import re
+import time
+from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import as_completed as _futures_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from piezodob._validation import describe as _show
+from piezodob.errors import ParameterError
+from piezodob.experiments.config import Scenario, parse_scenario
+from piezodob.experiments.evaluate import TrackingSetup, evaluate
+from piezodob.experiments.mcstore import ResultStore
+from piezodob.experiments.spread import Sample, Spread
+
+__all__ = [
+    "METRICS",
+    "MonteCarloError",
+    "MonteCarloResult",
+    "MonteCarloStudy",
+    "default_batch_size",
+    "rerun_command",
+    "run_batch",
+    "run_montecarlo",
+    "sample_metrics",
+    "scenario_fingerprint",
+    "summarize",
+    "worker_setup",
+]
+
+#: per-run metric columns of the store (SI units) and their summary names
+METRICS = {"rms_error_m": ("rms_error_um", 1e6), "max_error_m": ("max_error_um", 1e6),
+           "rms_voltage_rate_v_per_s": ("rms_voltage_rate_v_per_s", 1.0),
+           "saturated_ticks": ("saturated_ticks", 1.0)}
+_PARAM_COLUMNS = ("m", "c", "k", "hysteresis", "creep", "noise")
+#: seconds of work a default batch aims at, and the steps/s assumed for it (one core)
+_BATCH_SECONDS = 0.3
+_STEPS_PER_S = 3.0e6
+_RUN_OVERHEAD_S = 1.0e-3  # building a run's plant matrices, controller, noise
+CONNECT_TIMEOUT_S = 3.0
+_WORST = 10
+
+Progress = Callable[[str], None]
+
+
+class MonteCarloError(ParameterError):
+    """A Monte Carlo study cannot be set up or run as asked (one-line message)."""
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloStudy:
+    """What a Monte Carlo study computes (the store's identity).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A tracking scenario.
+    controller : str
+        Controller name (:data:`piezodob.experiments.registry.CONTROLLERS`).
+    n : int
+        Number of samples, >= 1.
+    spread : Spread
+        How the plant and bench vary.
+    seed : int, default 0
+        The study's seed, >= 0.
+    batch_size : int, optional
+        Samples per batch (default :func:`default_batch_size`).
+    quick : bool, default False
+        The scenario's shortened form.
+    gains : mapping, optional
+        Gains over the scenario's (passed to ``TrackingSetup.controller``).
+    """
+
+    scenario: Scenario
+    controller: str
+    n: int
+    spread: Spread
+    seed: int = 0
+    batch_size: int | None = None
+    quick: bool = False
+    gains: Mapping[str, float] | None = None
+    _timed: dict[str, Any] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        from piezodob.experiments.registry import CONTROLLERS
+
+        if not isinstance(self.scenario, Scenario):
+            raise MonteCarloError(f"scenario must be a Scenario, got {_show(self.scenario)}")
+        if self.scenario.kind != "tracking":
+            raise MonteCarloError(f"{self.scenario.source}: Monte Carlo needs a tracking "
+                                  f"scenario, got kind {self.scenario.kind!r}")
+        if self.controller not in CONTROLLERS:
+            raise MonteCarloError(f"unknown controller {_show(self.controller)}; known: "
+                                  f"{', '.join(CONTROLLERS)}")
+        for name, lo in (("n", 1), ("seed", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
+                raise MonteCarloError(f"{name} must be an integer >= {lo}, got {_show(v)}")
+        if not isinstance(self.spread, Spread):
+            raise MonteCarloError(f"spread must be a Spread, got {_show(self.spread)}")
+        object.__setattr__(self, "_timed", self.scenario.timed(self.quick))
+        if self.batch_size is None:
+            object.__setattr__(self, "batch_size", default_batch_size(
+                self._timed["duration"], self._timed.get("bench", {}).get("Ts", 1e-3), self.n))
+        b = self.batch_size
+        if isinstance(b, bool) or not isinstance(b, int | np.integer) or b < 1:
+            raise MonteCarloError(f"batch size must be an integer >= 1, got {_show(b)}")
+        object.__setattr__(self, "gains", None if self.gains is None else dict(self.gains))
+
+    @property
+    def n_batches(self) -> int:
+        """Number of batches."""
+        return math.ceil(self.n / self.batch_size)
+
+    def batch_range(self, b: int) -> range:
+        """Sample indices of batch ``b``."""
+        return range(b * self.batch_size, min(self.n, (b + 1) * self.batch_size))
+
+    def window_names(self) -> list[str]:
+        """The scenario's metric windows (store columns ``window_<name>_rms_error_m``)."""
+        return list(self._timed.get("windows", {}))
+
+    def identity(self) -> dict[str, Any]:
+        """JSON-able description of everything the rows depend on."""
+        return {"scenario": self.scenario.name,
+                "scenario_fingerprint": scenario_fingerprint(self.scenario, self.quick),
+                "quick": bool(self.quick), "controller": self.controller,
+                "gains": self.gains, "spread": self.spread.to_dict(),
+                "spread_fingerprint": self.spread.fingerprint(), "seed": int(self.seed),
+                "n": int(self.n), "batch_size": int(self.batch_size)}
+
+
+def default_batch_size(duration: float, Ts: float, n: int) -> int:
+    """Samples per batch: about ``0.3 s`` of work on one core, and at least 8 batches
+    when ``n`` allows (so that a few workers share the study)."""
+    per_run = duration / Ts / _STEPS_PER_S + _RUN_OVERHEAD_S
+    size = max(1, int(_BATCH_SECONDS / per_run))
+    return max(1, min(size, math.ceil(n / 8)))
+
+
+def scenario_fingerprint(scenario: Scenario, quick: bool) -> str:
+    """SHA-256 of the timed scenario (and of its model file, if it names one)."""
+    data = scenario.timed(quick)
+    h = hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode())
+    mfile = data.get("model", {}).get("file")
+    if mfile:
+        path = Path(mfile)
+        if not path.is_absolute() and not scenario.source.startswith("<"):
+            path = Path(scenario.source).parent / path
+        with contextlib.suppress(OSError):
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+# ---- the worker side -------------------------------------------------------------------
+@functools.lru_cache(maxsize=4)
+def _setup_from_text(text: str, source: str, quick: bool) -> TrackingSetup:
+    return TrackingSetup.from_scenario(parse_scenario(json.loads(text), source), quick=quick)
+
+
+def worker_setup(scenario: Scenario, quick: bool) -> TrackingSetup:
+    """The scenario's :class:`TrackingSetup`, built once per process.
+
+    The cache (at most 4 setups, least recently used dropped) is keyed by the
+    scenario's content, its source and ``quick``; it is the only state a worker keeps
+    between tasks, and it never changes a result (a setup is immutable).
+    """
+    return _setup_from_text(json.dumps(scenario.data, sort_keys=True), scenario.source,
+                            bool(quick))
+
+
+def _columns(study: MonteCarloStudy, samples: list[Sample], setup: TrackingSetup,
+             threads: int | None) -> dict[str, np.ndarray]:
+    ev = evaluate(setup, study.controller, study.gains, [s.variant for s in samples],
+                  [setup.bench.seed if s.seed is None else s.seed for s in samples],
+                  threads=threads)
+    cols: dict[str, np.ndarray] = {
+        "sample": np.array([s.index for s in samples], dtype=np.int64)}
+    for name in _PARAM_COLUMNS:
+        cols[name] = np.array([getattr(s.variant, name) for s in samples], dtype=np.float64)
+    cols["delay"] = np.array([setup.delay(s.variant) for s in samples], dtype=bool)
+    cols["seed"] = np.array([setup.bench.seed if s.seed is None else s.seed for s in samples],
+                            dtype=np.int64)
+    cols["rms_error_m"] = np.asarray(ev.rms_error, dtype=np.float64)
+    cols["max_error_m"] = np.asarray(ev.max_error, dtype=np.float64)
+    cols["rms_voltage_rate_v_per_s"] = np.asarray(ev.rms_voltage_rate, dtype=np.float64)
+    cols["saturated_ticks"] = np.asarray(ev.saturated_ticks, dtype=np.int64)
+    cols["diverged"] = np.asarray(ev.diverged, dtype=bool)
+    for name, v in ev.windows.items():
+        cols[f"window_{name}_rms_error_m"] = np.asarray(v, dtype=np.float64)
+    return cols
+
+
+def run_batch(study: MonteCarloStudy, b: int, threads: int | None = 1
+              ) -> tuple[int, dict[str, np.ndarray]]:
+    """Run batch ``b`` of ``study`` (the task of every pool); return ``(b, columns)``."""
+    setup = worker_setup(study.scenario, study.quick)
+    samples = study.spread.samples(study.seed, study.batch_range(b))
+    return b, _columns(study, samples, setup, threads)
+
+
+def _limit_blas_threads() -> None:
+    """Make OpenBLAS single-threaded in this (worker) process.
+
+    The runs' small matrix functions (the exact period of each plant) are 30-50x
+    slower with OpenBLAS's thread pool than on one thread on this kind of machine;
+    a worker is one core anyway.  Linux only, best effort: the loaded OpenBLAS
+    libraries are found in ``/proc/self/maps`` and told to use one thread.
+    """
+    import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS)
+
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as fh:
+            libs = {line.split()[-1] for line in fh if "openblas" in line.lower()}
+    except OSError:
+        return
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for sym in ("openblas_set_num_threads", "scipy_openblas_set_num_threads",
+                    "scipy_openblas_set_num_threads64_", "openblas_set_num_threads64_"):
+            fn = getattr(lib, sym, None)
+            if fn is not None:
+                fn(1)
+                break
+
+
+# ---- the driver side -------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class MonteCarloResult:
+    """A finished (or partly finished) study: its store, rows and summary."""
+
+    study: MonteCarloStudy
+    store: ResultStore
+    columns: dict[str, np.ndarray]
+    summary: dict[str, Any]
+
+
+_ADDRESS = re.compile(r"^(tcp|tls|inproc|ws|wss)://[^\s/]+(:\d+)?$|^[^\s/:]+:\d+$")
+
+
+def _dask_client(dask: str, workers: int, timeout: float) -> tuple[Any, Any]:
+    """``(client, cluster or None)`` for ``dask="local"`` or a scheduler address."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:  # pragma: no cover - a dependency
+        raise MonteCarloError(f"--dask needs dask[distributed] ({exc})") from None
+    if dask == "local":
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               silence_logs=logging.ERROR)
+        try:
+            return Client(cluster, set_as_default=False), cluster
+        except BaseException:
+            cluster.close()
+            raise
+    if not _ADDRESS.match(dask):
+        raise MonteCarloError(f"--dask {dask!r}: expected 'local' or a scheduler address "
+                              "such as tcp://127.0.0.1:8786")
+    logger = logging.getLogger("distributed")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)  # the failed attempts would log tracebacks
+    try:
+        client = Client(dask, timeout=f"{timeout}s", set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise MonteCarloError(f"cannot reach the Dask scheduler at {dask}: no answer within "
+                              f"{timeout:g} s ({type(exc).__name__})") from None
+    finally:
+        logger.setLevel(level)
+    return client, None
+
+
+def _progress_line(done: int, n: int, t0: float) -> str:
+    width = 24
+    filled = int(width * done / n) if n else width
+    dt = time.monotonic() - t0
+    rate = done / dt if dt > 0 else 0.0
+    eta = (n - done) / rate if rate > 0 else float("nan")
+    return (f"montecarlo [{'#' * filled}{'.' * (width - filled)}] {done}/{n} runs, "
+            f"{rate:.0f}/s" + (f", {eta:.0f} s left" if math.isfinite(eta) else ""))
+
+
+@contextlib.contextmanager
+def _local_pool(pool: str, workers: int) -> Iterator[Executor]:
+    if pool == "threads":
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="piezodob-mc") as ex:
+            yield ex
+        return
+    ctx = multiprocessing.get_context("spawn")
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                             initializer=_limit_blas_threads)
+    try:
+        yield ex
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
+                   resume: bool = False, workers: int | None = None,
+                   pool: Literal["processes", "threads"] = "processes",
+                   dask: str | None = None, connect_timeout: float = CONNECT_TIMEOUT_S,
+                   progress: Progress | None = None,
+                   on_batch: Callable[[int, int], None] | None = None,
+                   extra: Mapping[str, Any] | None = None) -> MonteCarloResult:
+    """Run (or resume) a study into the store at ``out``; return its rows and summary.
+
+    Parameters
+    ----------
+    study : MonteCarloStudy
+    out : path-like
+        The store directory (see :mod:`piezodob.experiments.mcstore`).
+    resume : bool, default False
+        Continue the study already in ``out`` (skipping its finished batches).
+    workers : int, optional
+        Processes (or threads, or Dask workers for ``dask="local"``); default the
+        number of CPUs.  Ignored for a Dask scheduler address.
+    pool : {"processes", "threads"}
+        The local pool when ``dask`` is not given.
+    dask : str, optional
+        ``"local"`` or a scheduler address (``tcp://host:port``).
+    connect_timeout : float, default 3
+        Seconds to wait for a scheduler address to answer.
+    progress : callable, optional
+        Called with a one-line progress message after each batch.
+    on_batch : callable, optional
+        Called as ``on_batch(batch, finished_batches)`` after each batch is stored.
+    extra : mapping, optional
+        Informative manifest entries (e.g. the command line).
+
+    Returns
+    -------
+    MonteCarloResult
+
+    Raises
+    ------
+    MonteCarloError
+        Bad settings, an unreachable scheduler.
+    StoreError
+        ``out`` holds another study's store (or this study's without ``resume``).
+    """
+    n_workers = (os.cpu_count() or 1) if workers is None else workers
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise MonteCarloError(f"workers must be an integer >= 1, got {_show(workers)}")
+    if pool not in ("processes", "threads"):
+        raise MonteCarloError(f"pool must be 'processes' or 'threads', got {_show(pool)}")
+    if dask is not None and not isinstance(dask, str):
+        raise MonteCarloError(f"dask must be 'local' or an address, got {_show(dask)}")
+    client = cluster = None
+    if dask is not None:  # connect first: a bad address fails before anything is written
+        client, cluster = _dask_client(dask, n_workers, connect_timeout)
+    try:
+        store = ResultStore.open(out, study.identity(), n_batches=study.n_batches,
+                                 resume=resume, extra=extra)
+        todo = [b for b in range(study.n_batches) if b not in store.finished()]
+        t0 = time.monotonic()
+        n_todo = sum(len(study.batch_range(b)) for b in todo)
+        state = {"done": 0}
+
+        def store_batch(b: int, cols: dict[str, np.ndarray]) -> None:
+            store.write_batch(b, cols)
+            state["done"] += len(cols["sample"])
+            if progress is not None:
+                progress(_progress_line(state["done"], n_todo, t0))
+            if on_batch is not None:
+                on_batch(b, len(store.finished()))
+
+        if todo:
+            if client is not None:
+                _run_dask(client, study, todo, store_batch)
+            elif pool == "threads" and n_workers == 1:
+                for b in todo:
+                    store_batch(*run_batch(study, b, threads=1))
+            else:
+                with _local_pool(pool, n_workers) as ex:
+                    futures: list[Future[Any]] = [ex.submit(run_batch, study, b, 1)
+                                                  for b in todo]
+                    try:
+                        for fut in _futures_completed(futures):
+                            store_batch(*fut.result())
+                    except BaseException:
+                        for f in futures:
+                            f.cancel()
+                        raise
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    columns = store.read()
+    summary = summarize(study, columns, spread_arg=(extra or {}).get("spread_arg"))
+    return MonteCarloResult(study, store, columns, summary)
+
+
+def _run_dask(client: Any, study: MonteCarloStudy, todo: list[int],
+              store_batch: Callable[[int, dict[str, np.ndarray]], None]) -> None:
+    from distributed import as_completed
+
+    fp = study.identity()
+    tag = hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()[:16]
+    futures = client.map(run_batch, [study] * len(todo), todo, [1] * len(todo),
+                         key=[f"piezodob-mc-{tag}-{b}" for b in todo], pure=False)
+    try:
+        for fut in as_completed(futures, loop=client.loop):
+            b, cols = fut.result()
+            store_batch(b, cols)
+            fut.release()
+    except BaseException:
+        client.cancel(futures)
+        raise
+
+
+# ---- results ---------------------------------------------------------------------------
+def _stats(x: np.ndarray, scale: float) -> dict[str, float | None]:
+    x = np.asarray(x, dtype=np.float64)[np.isfinite(x)] * scale
+    if x.size == 0:
+        return {"p50": None, "p95": None, "p99": None, "max": None, "mean": None}
+    p50, p95, p99 = np.percentile(x, [50.0, 95.0, 99.0])
+    return {"p50": float(p50), "p95": float(p95), "p99": float(p99),
+            "max": float(np.max(x)), "mean": float(np.mean(x))}
+
+
+def rerun_command(study: MonteCarloStudy, index: int, spread_arg: str | None = None,
+                  gains_arg: str | None = None) -> str:
+    """The ``piezodob simulate`` command that re-runs sample ``index`` of ``study``."""
+    scen = study.scenario.name if study.scenario.source.startswith("<") else \
+        study.scenario.source
+    src = study.spread.source
+    spread = spread_arg or (src if src and not src.startswith("<") else study.spread.name)
+    parts = ["piezodob", "simulate", scen, "--controller", study.controller, "--spread",
+             spread, "--seed", str(study.seed), "--sample", str(index)]
+    if study.quick:
+        parts.append("--quick")
+    if gains_arg:
+        parts += ["--gains", gains_arg]
+    parts.append("--json")
+    return " ".join(_quote(p) for p in parts)
+
+
+def _quote(s: str) -> str:
+    import shlex
+
+    return shlex.quote(s)
+
+
+def summarize(study: MonteCarloStudy, columns: Mapping[str, np.ndarray], *,
+              spread_arg: str | None = None, gains_arg: str | None = None,
+              worst: int = _WORST) -> dict[str, Any]:
+    """The summary of a study's rows (the ``--json`` output).
+
+    Percentiles (P50/P95/P99), maximum and mean of each metric are over the runs that
+    did not diverge (a diverged run's metrics stop at its divergence); the divergence
+    and saturation counts are over all runs.  ``worst`` lists the diverged runs first,
+    then the largest RMS errors, each with the command that re-runs it.
+    """
+    n_done = len(columns.get("sample", ()))
+    out: dict[str, Any] = {
+        "scenario": study.scenario.name, "controller": study.controller,
+        "n": int(study.n), "completed": n_done, "seed": int(study.seed),
+        "spread": study.spread.name, "quick": bool(study.quick),
+        "batch_size": int(study.batch_size), "gains": study.gains,
+    }
+    if n_done == 0:
+        out.update(metrics={}, windows={}, diverged=0, saturated=0, p_diverged=None,
+                   p_saturated=None, worst=[])
+        return out
+    div = np.asarray(columns["diverged"], dtype=bool)
+    ok = ~div
+    out["metrics"] = {name: _stats(np.asarray(columns[col])[ok], scale)
+                      for col, (name, scale) in METRICS.items()}
+    out["windows"] = {col[len("window_"):-len("_rms_error_m")]: {
+        "rms_error_um": _stats(np.asarray(v)[ok], 1e6)}
+        for col, v in columns.items() if col.startswith("window_")}
+    sat = np.asarray(columns["saturated_ticks"]) > 0
+    out["diverged"] = int(div.sum())
+    out["saturated"] = int(sat.sum())
+    out["p_diverged"] = float(div.mean())
+    out["p_saturated"] = float(sat.mean())
+    rms = np.where(div, np.inf, np.nan_to_num(np.asarray(columns["rms_error_m"]), nan=np.inf))
+    order = np.lexsort((np.asarray(columns["sample"]), -rms))[:worst]
+    rows = []
+    for j in order:
+        i = int(columns["sample"][j])
+        rows.append({
+            "sample": i, "diverged": bool(div[j]),
+            "rms_error_um": _finite(columns["rms_error_m"][j] * 1e6),
+            "max_error_um": _finite(columns["max_error_m"][j] * 1e6),
+            "saturated_ticks": int(columns["saturated_ticks"][j]),
+            "variant": {p: float(columns[p][j]) for p in _PARAM_COLUMNS}
+            | {"delay": bool(columns["delay"][j])},
+            "noise_seed": int(columns["seed"][j]),
+            "command": rerun_command(study, i, spread_arg, gains_arg)})
+    out["worst"] = rows
+    return out
+
+
+def _finite(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def sample_metrics(study: MonteCarloStudy, index: int) -> dict[str, Any]:
+    """Re-run sample ``index`` of ``study`` alone: its store row, bit for bit.
+
+    Parameters
+    ----------
+    study : MonteCarloStudy
+        ``n`` and ``batch_size`` do not matter (a sample depends on the seed and its
+        index alone).
+    index : int
+        The sample, >= 0.
+
+    Returns
+    -------
+    dict
+        ``{"sample", "variant", "noise_seed", "row"}``: ``row`` holds the store's
+        columns for this sample (SI units, the same floats).
+
+    Raises
+    ------
+    MonteCarloError
+        A negative index.
+    """
+    if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+        raise MonteCarloError(f"--sample must be an integer >= 0, got {_show(index)}")
+    setup = worker_setup(study.scenario, study.quick)
+    sample = study.spread.sample(study.seed, index)
+    cols = _columns(study, [sample], setup, 1)
+    row = {k: v[0].item() for k, v in cols.items()}
+    return {"sample": index, "variant": sample.variant.as_dict(),
+            "noise_seed": row["seed"], "row": row}
+
+
