@@ -72,6 +72,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="write metrics.json and traces CSV here")
     s.add_argument("--quick", action="store_true", help="shortened run")
     s.add_argument("--json", action="store_true", help="print metrics as JSON")
+    _add_sample_options(s)
     i = sub.add_parser("identify", help="identify a PI model from a CSV with columns v, x")
     i.add_argument("data", metavar="DATA.csv")
     i.add_argument("--operators", type=int, default=10, help="play operators (default 10)")
@@ -79,7 +80,159 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--out", help="write the model as JSON here")
     i.add_argument("--json", action="store_true", help="print the report as JSON")
     sub.add_parser("scenarios", help="list the built-in scenarios")
+    _add_montecarlo_parser(sub)
     return p
+
+
+# ---- Monte Carlo (piezodob montecarlo; piezodob simulate --sample) ---------------------
+def _add_montecarlo_parser(sub: argparse._SubParsersAction) -> None:
+    m = sub.add_parser("montecarlo", help="N closed-loop runs on plants and benches drawn "
+                       "from a spread; Parquet store, summary and report")
+    m.add_argument("scenario", metavar="NAME_OR_FILE")
+    m.add_argument("--controller", required=True, help="controller to run")
+    m.add_argument("--n", type=int, required=True, metavar="N", help="number of runs")
+    m.add_argument("--spread", required=True, metavar="SPREAD.toml|default",
+                   help="spread file, or 'default' (+-20%% m, c, k; hysteresis +-5%%; "
+                   "noise x0.5-2; delay 0 or 1 sample)")
+    m.add_argument("--seed", type=int, default=0, help="the study's seed (default 0)")
+    m.add_argument("--batch", type=int, default=None, metavar="B",
+                   help="runs per batch (default: about 0.3 s of work each)")
+    m.add_argument("--gains", metavar="FILE.toml|tuned", help="gains over the scenario's "
+                   "(a tuner's [gains.<controller>] output)")
+    m.add_argument("--resume", action="store_true", help="continue the study in --out, "
+                   "skipping its finished batches")
+    m.add_argument("--dask", metavar="local|ADDRESS", help="run on Dask distributed: "
+                   "'local' starts a LocalCluster, or a scheduler address tcp://host:port")
+    m.add_argument("--workers", type=int, default=None, metavar="W",
+                   help="worker processes (default: the number of CPUs)")
+    m.add_argument("--quick", action="store_true", help="the scenario's shortened run")
+    m.add_argument("--out", default="piezodob-montecarlo", metavar="DIR",
+                   help="store and report directory (default ./piezodob-montecarlo)")
+    m.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def _add_sample_options(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--sample", type=int, default=None, metavar="I",
+                   help="re-run sample I of a Monte Carlo study (with --spread, --seed)")
+    s.add_argument("--spread", default=None, metavar="SPREAD.toml|default",
+                   help="the study's spread (with --sample)")
+    s.add_argument("--seed", type=int, default=0, help="the study's seed (with --sample)")
+
+
+def _mc_gains(arg: str | None, controller: str) -> dict[str, float] | None:
+    if arg is None:
+        return None
+    try:
+        from piezodob.experiments.tuning import read_gains_file, shipped_gains
+    except ImportError:
+        raise UsageError("--gains needs piezodob.experiments.tuning (the tuner)") from None
+    tables = shipped_gains() if arg == "tuned" else read_gains_file(arg)
+    if controller not in tables:
+        raise UsageError(f"--gains {arg}: no [gains.{controller}] table; it has "
+                         f"{', '.join(sorted(tables)) or 'none'}")
+    return dict(tables[controller])
+
+
+def _mc_study(args: argparse.Namespace, n: int, batch: int | None = None) -> object:
+    from piezodob.experiments.config import load_scenario
+    from piezodob.experiments.montecarlo import MonteCarloStudy
+    from piezodob.experiments.spread import load_spread
+
+    sc = load_scenario(args.scenario)
+    spread = load_spread(args.spread)
+    gains = _mc_gains(getattr(args, "gains", None), args.controller)
+    return MonteCarloStudy(sc, args.controller, n, spread, seed=args.seed, batch_size=batch,
+                           quick=args.quick, gains=gains)
+
+
+def _cmd_montecarlo(args: argparse.Namespace, progress: _Progress) -> int:
+    from piezodob._io import atomic_write
+    from piezodob.experiments.mcstore import MANIFEST
+    from piezodob.experiments.montecarlo import run_montecarlo
+    from piezodob.experiments.runner import dumps
+    from piezodob.report.montecarlo import write_montecarlo_report
+
+    if args.n < 1:
+        raise UsageError(f"--n must be >= 1, got {args.n}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if args.batch is not None and args.batch < 1:
+        raise UsageError(f"--batch must be >= 1, got {args.batch}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    batch = args.batch
+    out = Path(args.out)
+    if batch is None and args.resume and (out / MANIFEST).is_file():
+        try:  # resume with the batch size the store was written with
+            batch = json.loads((out / MANIFEST).read_text())["identity"]["batch_size"]
+        except (ValueError, KeyError, TypeError, OSError):
+            batch = None
+    study = _mc_study(args, args.n, batch)
+    res = run_montecarlo(study, out, resume=args.resume, workers=args.workers,
+                         dask=args.dask, progress=progress,
+                         extra={"spread_arg": args.spread, "gains_arg": args.gains,
+                                "command": " ".join(["piezodob", *sys.argv[1:]])})
+    progress.done()
+    summary = res.summary
+    text = dumps(summary) + "\n"
+    atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(text))
+    report = write_montecarlo_report(out, summary, res.columns)
+    if args.json:
+        print(json.dumps(json.loads(dumps(summary))))
+    else:
+        m = summary["metrics"]["rms_error_um"]
+        print(f"{summary['completed']} runs of {study.controller} on {summary['scenario']} "
+              f"(spread {summary['spread']}): RMS error P50 {m['p50']:.4g} / P95 "
+              f"{m['p95']:.4g} / P99 {m['p99']:.4g} / max {m['max']:.4g} um; "
+              f"diverged {summary['diverged']}, saturated {summary['saturated']}")
+        print(f"written: {out / 'samples'}, {out / 'summary.json'}, {report}")
+    return 0
+
+
+def _cmd_simulate_sample(args: argparse.Namespace, progress: _Progress) -> int:
+    from piezodob.experiments.metrics import tracking_metrics
+    from piezodob.experiments.montecarlo import sample_metrics, worker_setup
+    from piezodob.experiments.runner import dumps
+
+    if args.sample is None or args.spread is None:
+        raise UsageError("--sample and --spread go together (re-run one Monte Carlo sample)")
+    if args.sample < 0:
+        raise UsageError(f"--sample must be >= 0, got {args.sample}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if not args.controller or len(args.controller) != 1:
+        raise UsageError("--sample needs exactly one --controller")
+    if args.set:
+        raise UsageError("--sample re-runs a study's sample; --set would change it")
+    args.controller = args.controller[0]
+    study = _mc_study(args, args.sample + 1)
+    info = sample_metrics(study, args.sample)
+    setup = worker_setup(study.scenario, study.quick)
+    from piezodob.experiments.evaluate import Variant
+
+    res = setup.run(study.controller, study.gains, Variant(**info["variant"]),
+                    info["noise_seed"])
+    progress.done()
+    metrics = {"version": 1, "quick": args.quick, "scenarios": {setup.name: {"controllers": {
+        study.controller: tracking_metrics(res, setup.data.get("windows", {}),
+                                           setup.reference.peak_to_peak)}}},
+        "montecarlo": {"spread": study.spread.name, "seed": study.seed, **info}}
+    if args.out:
+        from piezodob._io import atomic_write
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        text = dumps(metrics) + "\n"
+        atomic_write(out / "metrics.json", lambda tmp: Path(tmp).write_text(text))
+        res.to_csv(out / f"{setup.name}-sample{args.sample}.csv")
+    if args.json:
+        print(dumps(metrics))
+    else:
+        row = info["row"]
+        print(f"sample {args.sample}: RMS error {row['rms_error_m'] * 1e6:.6g} um, max "
+              f"{row['max_error_m'] * 1e6:.6g} um, diverged {row['diverged']}; variant "
+              + ", ".join(f"{k}={v}" for k, v in info["variant"].items()))
+    return 0
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
@@ -123,6 +276,8 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.runner import TrackingOutcome, dumps, run_scenario
     from piezodob.report.html import markdown_table
 
+    if args.sample is not None or args.spread is not None:
+        return _cmd_simulate_sample(args, progress)
     sc = load_scenario(args.scenario)
     if args.set:
         sc = apply_overrides(sc, args.set)
@@ -322,6 +477,8 @@ def _main(argv: Sequence[str] | None) -> int:
             return _cmd_identify(args)
         if args.command == "simulate":
             return _cmd_simulate(args, progress)
+        if args.command == "montecarlo":
+            return _cmd_montecarlo(args, progress)
         return _cmd_reproduce(args, progress)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

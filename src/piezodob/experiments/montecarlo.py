@@ -433,7 +433,8 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
         if cluster is not None:
             cluster.close()
     columns = store.read()
-    summary = summarize(study, columns, spread_arg=(extra or {}).get("spread_arg"))
+    summary = summarize(study, columns, spread_arg=(extra or {}).get("spread_arg"),
+                        gains_arg=(extra or {}).get("gains_arg"))
     return MonteCarloResult(study, store, columns, summary)
 
 
