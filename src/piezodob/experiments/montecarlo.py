@@ -199,6 +199,8 @@ def scenario_fingerprint(scenario: Scenario, quick: bool) -> str:
 # ---- the worker side -------------------------------------------------------------------
 @functools.lru_cache(maxsize=4)
 def _setup_from_text(text: str, source: str, quick: bool) -> TrackingSetup:
+    if _in_worker():
+        _limit_blas_threads()
     return TrackingSetup.from_scenario(parse_scenario(json.loads(text), source), quick=quick)
 
 
@@ -241,6 +243,19 @@ def run_batch(study: MonteCarloStudy, b: int, threads: int | None = 1
     setup = worker_setup(study.scenario, study.quick)
     samples = study.spread.samples(study.seed, study.batch_range(b))
     return b, _columns(study, samples, setup, threads)
+
+
+def _in_worker() -> bool:
+    """Whether this process is a pool or Dask worker (not the caller's process)."""
+    if multiprocessing.parent_process() is not None:
+        return True
+    try:
+        from distributed import get_worker
+
+        get_worker()
+    except (ImportError, ValueError):
+        return False
+    return True
 
 
 def _limit_blas_threads() -> None:
