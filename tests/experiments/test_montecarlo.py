@@ -339,6 +339,15 @@ def test_unreachable_scheduler_fails_fast_with_one_line(tmp_path) -> None:
     assert not (tmp_path / "o").exists()  # nothing written
 
 
+def test_spread_reaching_an_invalid_plant_fails_before_any_run(files, tmp_path) -> None:
+    f = tmp_path / "creep.toml"
+    f.write_text('creep = { dist = "uniform", lo = 1, hi = 100 }\n')
+    st = MonteCarloStudy(load_scenario(str(files[0])), "dob-smc", 4, load_spread(str(f)))
+    with pytest.raises(MonteCarloError, match="creep = 100"):
+        run_montecarlo(st, tmp_path / "o", pool="threads", workers=1)
+    assert not (tmp_path / "o").exists()
+
+
 def test_study_validation(files) -> None:
     sc = load_scenario(str(files[0]))
     sp = load_spread("default")

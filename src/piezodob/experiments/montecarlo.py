@@ -40,6 +40,7 @@ import math
 import multiprocessing
 import os
 import re
+import signal
 import time
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
@@ -62,6 +63,7 @@ __all__ = [
     "MonteCarloError",
     "MonteCarloResult",
     "MonteCarloStudy",
+    "check_spread",
     "default_batch_size",
     "rerun_command",
     "run_batch",
@@ -258,6 +260,13 @@ def _in_worker() -> bool:
     return True
 
 
+def _init_pool_worker() -> None:
+    """Initializer of the local pool's processes: single-threaded BLAS, and Ctrl-C left
+    to the calling process (which stops the pool after the batches in flight)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _limit_blas_threads()
+
+
 def _limit_blas_threads() -> None:
     """Make OpenBLAS single-threaded in this (worker) process.
 
@@ -349,7 +358,7 @@ def _local_pool(pool: str, workers: int) -> Iterator[Executor]:
         return
     ctx = multiprocessing.get_context("spawn")
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                             initializer=_limit_blas_threads)
+                             initializer=_init_pool_worker)
     try:
         yield ex
     finally:
@@ -406,6 +415,7 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
         raise MonteCarloError(f"pool must be 'processes' or 'threads', got {_show(pool)}")
     if dask is not None and not isinstance(dask, str):
         raise MonteCarloError(f"dask must be 'local' or an address, got {_show(dask)}")
+    check_spread(study)
     client = cluster = None
     if dask is not None:  # connect first: a bad address fails before anything is written
         client, cluster = _dask_client(dask, n_workers, connect_timeout)
@@ -469,6 +479,31 @@ def _run_dask(client: Any, study: MonteCarloStudy, todo: list[int],
     except BaseException:
         client.cancel(futures)
         raise
+
+
+def check_spread(study: MonteCarloStudy) -> None:
+    """Build the scenario's true plant at each end of every parameter's support (cheap:
+    no identification) so that a spread reaching an inadmissible plant (e.g. creep
+    weights that leave no instantaneous gain) fails before any run.
+
+    Raises
+    ------
+    MonteCarloError
+        Naming the spread, the parameter, the value and the plant's objection.
+    """
+    from piezodob.experiments.bench import bench_from, scaled_plant
+
+    data = study._timed
+    plant = bench_from(data.get("bench", {}), data.get("plant", {})).plant
+    for name in ("m", "c", "k", "hysteresis", "creep"):
+        for x in study.spread.distribution(name).support():
+            try:
+                scaled_plant(plant, **{name: float(x)})
+            except ValueError as exc:
+                raise MonteCarloError(
+                    f"{study.spread.source or study.spread.name}: {name} = {float(x):g} (an "
+                    f"end of its distribution) gives an invalid plant: "
+                    f"{str(exc).splitlines()[0]}") from None
 
 
 # ---- results ---------------------------------------------------------------------------
