@@ -228,8 +228,11 @@ def test_resume_after_sigkill_completes_identically(serial, files, tmp_path) -> 
         os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its worker process
     finally:
         proc.wait()
-    done_at_kill = json.loads((out / MANIFEST).read_text())["finished"]
+    # finished batches: the files (the manifest may lag one batch behind the last rename;
+    # the resume recognises such a file)
+    done_at_kill = list((out / "samples").glob("batch-*.parquet"))
     assert 1 <= len(done_at_kill) < 24
+    assert len(json.loads((out / MANIFEST).read_text())["finished"]) <= len(done_at_kill)
     rc = main([*cmd[3:], "--resume", "--json"])
     assert rc == 0
     table = pq.read_table(out / "samples")
