@@ -43,11 +43,12 @@ Sampling
 Sample ``i`` of a study with seed ``S`` is computed from
 ``numpy.random.SeedSequence(S, spawn_key=(i,))`` (equal to
 ``SeedSequence(S).spawn(N)[i]``) alone, so it does not depend on ``N``, on the
-batches or on the workers.  Its children ``spawn_key=(i, j)`` give one uniform draw
-``u`` per parameter (``j`` = 0 … 6 in the order of :data:`PARAMETERS`, whether the
-parameter varies or not, so changing one parameter's distribution leaves the others'
-draws unchanged) and, for ``j = 7``, the noise seed (63 bits).  Each distribution
-maps ``u`` to a value by its inverse CDF.
+batches or on the workers.  The first eight 64-bit words ``w_j`` of its state
+(``generate_state(8, numpy.uint64)``) give one uniform draw ``u = (w_j >> 11) / 2**53``
+per parameter (``j`` = 0 … 6 in the order of :data:`PARAMETERS`, whether the parameter
+varies or not, so changing one parameter's distribution leaves the others' draws
+unchanged) and, for ``j = 7``, the noise seed ``w_7 >> 1`` (63 bits).  Each
+distribution maps ``u`` to a value by its inverse CDF.
 
 The built-in spread ``default`` (:data:`DEFAULT_SPREAD_TOML`): ``m``, ``c``, ``k``
 uniform in ±20 %, ``hysteresis`` uniform in ±5 %, ``noise`` log-uniform in
@@ -103,6 +104,7 @@ _DOMAIN = {"m": (0.0, False), "c": (0.0, False), "k": (0.0, False),
            "hysteresis": (0.0, False), "creep": (0.0, True), "noise": (0.0, True)}
 _NOISE_SEED_STREAM = len(PARAMETERS)
 _NOISE_SEED_MODES = ("per-sample", "scenario")
+_TWO_M53 = 2.0**-53  # a 53-bit integer to a double in [0, 1)
 _TRUNC_SD = 4.0  # default truncation of normal / lognormal, in standard deviations
 
 
@@ -318,17 +320,16 @@ class Spread:
         -------
         Sample
         """
-        ss = np.random.SeedSequence(seed, spawn_key=(index,))
-        children = ss.spawn(len(PARAMETERS) + 1)
+        words = np.random.SeedSequence(seed, spawn_key=(index,)).generate_state(
+            len(PARAMETERS) + 1, np.uint64)
         values: dict[str, Any] = {}
         for j, (name, dist) in enumerate(self.distributions):
-            u = float(np.random.default_rng(children[j]).random())
+            u = float(words[j] >> np.uint64(11)) * _TWO_M53
             values[name] = dist.ppf(u)
         if isinstance(values["delay"], str):  # "scenario" (the nominal value)
             values["delay"] = None
         if self.noise_seed == "per-sample":
-            noise_seed: int | None = int(
-                children[_NOISE_SEED_STREAM].generate_state(1, np.uint64)[0] >> np.uint64(1))
+            noise_seed: int | None = int(words[_NOISE_SEED_STREAM] >> np.uint64(1))
         elif self.noise_seed == "scenario":
             noise_seed = None
         else:
