@@ -20,6 +20,9 @@ dask_runs, dask_1_worker_s, dask_2_workers_s, dask_speedup
     worker) of 1 and of 2 workers, timed after a warm-up study on the same cluster (so
     each worker has built its setup: the cluster's start and the setup are not inside
     the timing; they are in ``dask_startup_s``).  Target: speedup >= 1.7.
+local_1_worker_s, local_2_workers_s, local_speedup
+    The ``dask_runs`` study on the local process pool with 1 and 2 processes, the
+    pool's start and each process's setup included.
 threads_runs, threads_2_s, threads_1_s, threads_speedup
     The same on in-process threads (``pool="threads"``) for comparison: these share the
     interpreter (the runs' Python set-up holds the GIL) and the calling process's
@@ -100,6 +103,10 @@ def main() -> None:
             out.update(dask_runs=a.dask_runs, dask_1_worker_s=round(t1, 2),
                        dask_2_workers_s=round(t2, 2), dask_speedup=round(t1 / t2, 2),
                        dask_startup_s=[round(s1, 2), round(s2, 2)])
+            l1 = _timed(st, tmp, "local-1", workers=1)
+            l2 = _timed(st, tmp, "local-2", workers=2)
+            out.update(local_1_worker_s=round(l1, 2), local_2_workers_s=round(l2, 2),
+                       local_speedup=round(l1 / l2, 2))
         if a.threads_runs:
             st = _study(a.threads_runs, a.controller, a.duration)
             t1 = _timed(st, tmp, "threads-1", pool="threads", workers=1)

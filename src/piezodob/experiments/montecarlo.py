@@ -318,7 +318,7 @@ def _dask_client(dask: str, workers: int, timeout: float) -> tuple[Any, Any]:
     if dask == "local":
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None,
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.CRITICAL)
         try:
             return Client(cluster, set_as_default=False), cluster
         except BaseException:
