@@ -360,4 +360,18 @@ def test_study_validation(files) -> None:
         MonteCarloStudy(sc, "nope", 3, sp)
     with pytest.raises(MonteCarloError, match="batch size"):
         MonteCarloStudy(sc, "dob-smc", 3, sp, batch_size=0)
+    with pytest.raises(ValueError, match="unknown gain 'nope'"):
+        MonteCarloStudy(sc, "dob-smc", 3, sp, gains={"nope": 1.0})
+    st = MonteCarloStudy(sc, "dob-smc", 3, sp, gains={"L": 100})
+    assert st.gains == {"L": 100.0} and st.identity()["gains"] == {"L": 100.0}
     assert MonteCarloStudy(sc, "dob-smc", 10_000, sp).batch_size >= 1
+
+
+def test_gains_reach_the_runs(serial, files, tmp_path) -> None:
+    st = MonteCarloStudy(load_scenario(str(files[0])), "dob-smc", 2,
+                         load_spread(str(files[1])), seed=7, batch_size=2, gains={"L": 100.0})
+    res = run_montecarlo(st, tmp_path / "g", pool="threads", workers=1)
+    assert res.columns["m"].tolist() == serial["m"][:2].tolist()  # same samples
+    assert not np.array_equal(res.columns["rms_error_m"], serial["rms_error_m"][:2])
+    assert sample_metrics(st, 1)["row"]["rms_error_m"] == res.columns["rms_error_m"][1]
+    assert "L" in json.loads((tmp_path / "g" / MANIFEST).read_text())["identity"]["gains"]

@@ -151,7 +151,11 @@ class MonteCarloStudy:
         b = self.batch_size
         if isinstance(b, bool) or not isinstance(b, int | np.integer) or b < 1:
             raise MonteCarloError(f"batch size must be an integer >= 1, got {_show(b)}")
-        object.__setattr__(self, "gains", None if self.gains is None else dict(self.gains))
+        if self.gains is not None:
+            from piezodob.experiments.gains import check_gains
+
+            object.__setattr__(self, "gains", check_gains(self.controller, self.gains,
+                                                          "Monte Carlo gains"))
 
     @property
     def n_batches(self) -> int:
