@@ -70,6 +70,7 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtr, ndtri
 
+from piezodob._io import read_text_file
 from piezodob._validation import describe as _show
 from piezodob.experiments.config import ScenarioError
 from piezodob.experiments.evaluate import Variant
@@ -597,13 +598,10 @@ def load_spread(name_or_file: str) -> Spread:
     if name_or_file == "default":
         return parse_spread(tomllib.loads(DEFAULT_SPREAD_TOML), "<built-in default spread>")
     path = Path(name_or_file)
-    if not path.is_file():
+    if not path.exists():
         raise SpreadError(f"{name_or_file}: no such spread file (give a TOML file or "
                           "'default')")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpreadError(f"{name_or_file}: cannot read: {exc}") from None
+    text = read_text_file(path, SpreadError, max_bytes=1024 * 1024)  # regular files only
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
