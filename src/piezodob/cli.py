@@ -180,11 +180,16 @@ def _cmd_montecarlo(args: argparse.Namespace, progress: _Progress) -> int:
     if args.json:
         print(json.dumps(json.loads(dumps(summary))))
     else:
-        m = summary["metrics"]["rms_error_um"]
+        m = summary["metrics"].get("rms_error_um", {})
+
+        def fmt(key: str) -> str:
+            v = m.get(key)
+            return "-" if v is None else f"{v:.4g}"
+
         print(f"{summary['completed']} runs of {study.controller} on {summary['scenario']} "
-              f"(spread {summary['spread']}): RMS error P50 {m['p50']:.4g} / P95 "
-              f"{m['p95']:.4g} / P99 {m['p99']:.4g} / max {m['max']:.4g} um; "
-              f"diverged {summary['diverged']}, saturated {summary['saturated']}")
+              f"(spread {summary['spread']}): RMS error P50 {fmt('p50')} / P95 "
+              f"{fmt('p95')} / P99 {fmt('p99')} / max {fmt('max')} um (runs that did not "
+              f"diverge); diverged {summary['diverged']}, saturated {summary['saturated']}")
         print(f"written: {out / 'samples'}, {out / 'summary.json'}, {report}")
     return 0
 

@@ -375,3 +375,30 @@ def test_gains_reach_the_runs(serial, files, tmp_path) -> None:
     assert not np.array_equal(res.columns["rms_error_m"], serial["rms_error_m"][:2])
     assert sample_metrics(st, 1)["row"]["rms_error_m"] == res.columns["rms_error_m"][1]
     assert "L" in json.loads((tmp_path / "g" / MANIFEST).read_text())["identity"]["gains"]
+
+
+def test_summary_counts_divergence_and_saturation_and_orders_the_worst(files, tmp_path
+                                                                        ) -> None:
+    from piezodob.experiments.montecarlo import summarize
+    from piezodob.report.montecarlo import write_montecarlo_report
+
+    st = _study(files, n=5)
+    n = 5
+    cols = {"sample": np.arange(n), "m": np.ones(n), "c": np.ones(n), "k": np.ones(n),
+            "hysteresis": np.ones(n), "creep": np.ones(n), "noise": np.ones(n),
+            "delay": np.zeros(n, bool), "seed": np.arange(n),
+            "rms_error_m": np.array([1e-8, 2e-8, np.nan, 4e-8, 3e-8]),
+            "max_error_m": np.array([2e-8, 3e-8, np.inf, 5e-8, 4e-8]),
+            "rms_voltage_rate_v_per_s": np.full(n, 10.0),
+            "saturated_ticks": np.array([0, 3, 9, 0, 0]),
+            "diverged": np.array([False, False, True, False, False]),
+            "window_late_rms_error_m": np.full(n, 1e-8)}
+    s = summarize(st, cols)
+    assert (s["diverged"], s["saturated"]) == (1, 2)
+    assert s["p_diverged"] == pytest.approx(0.2) and s["p_saturated"] == pytest.approx(0.4)
+    assert s["metrics"]["rms_error_um"]["max"] == pytest.approx(0.04)  # diverged left out
+    assert [w["sample"] for w in s["worst"][:3]] == [2, 3, 4]
+    assert s["worst"][0]["rms_error_um"] is None and s["worst"][0]["diverged"]
+    json.dumps(s, allow_nan=False)
+    html = write_montecarlo_report(tmp_path, s, cols).read_text()
+    assert "--sample 2" in html and "0.2" in html
