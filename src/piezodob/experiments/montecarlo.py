@@ -215,7 +215,9 @@ def worker_setup(scenario: Scenario, quick: bool) -> TrackingSetup:
 
     The cache (at most 4 setups, least recently used dropped) is keyed by the
     scenario's content, its source and ``quick``; it is the only state a worker keeps
-    between tasks, and it never changes a result (a setup is immutable).
+    between tasks, and it never changes a result (a setup is immutable).  In a worker
+    process (a pool's or Dask's), building the first setup also makes OpenBLAS
+    single-threaded for that process (:func:`_limit_blas_threads`).
     """
     return _setup_from_text(json.dumps(scenario.data, sort_keys=True), scenario.source,
                             bool(quick))
