@@ -423,12 +423,15 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
         raise MonteCarloError(f"dask must be 'local' or an address, got {_show(dask)}")
     check_spread(study)
     client = cluster = None
-    if dask is not None:  # connect first: a bad address fails before anything is written
+    if dask is not None and dask != "local":
+        # connect first: an address that does not answer fails before anything is written
         client, cluster = _dask_client(dask, n_workers, connect_timeout)
     try:
         store = ResultStore.open(out, study.identity(), n_batches=study.n_batches,
                                  resume=resume, extra=extra)
         todo = [b for b in range(study.n_batches) if b not in store.finished()]
+        if dask == "local" and todo:
+            client, cluster = _dask_client(dask, n_workers, connect_timeout)
         t0 = time.monotonic()
         n_todo = sum(len(study.batch_range(b)) for b in todo)
         state = {"done": 0}
@@ -448,7 +451,7 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
                 for b in todo:
                     store_batch(*run_batch(study, b, threads=1))
             else:
-                with _local_pool(pool, n_workers) as ex:
+                with _local_pool(pool, min(n_workers, len(todo))) as ex:
                     futures: list[Future[Any]] = [ex.submit(run_batch, study, b, 1)
                                                   for b in todo]
                     try:
