@@ -122,11 +122,7 @@ def _add_sample_options(s: argparse.ArgumentParser) -> None:
 def _mc_gains(arg: str | None, controller: str) -> dict[str, float] | None:
     if arg is None:
         return None
-    try:
-        from piezodob.experiments.tuning import read_gains_file, shipped_gains
-    except ImportError:
-        raise UsageError("--gains needs piezodob.experiments.tuning (the tuner)") from None
-    tables = shipped_gains() if arg == "tuned" else read_gains_file(arg)
+    tables = _gain_tables(arg)
     if controller not in tables:
         raise UsageError(f"--gains {arg}: no [gains.{controller}] table; it has "
                          f"{', '.join(sorted(tables)) or 'none'}")
