@@ -27,6 +27,12 @@ threads_runs, threads_2_s, threads_1_s, threads_speedup
     The same on in-process threads (``pool="threads"``) for comparison: these share the
     interpreter (the runs' Python set-up holds the GIL) and the calling process's
     multi-threaded BLAS.
+calibration_2_processes_speedup
+    Measured before and after the studies: what two processes gain over one on this
+    machine right now, for a pure-Python arithmetic loop (no piezodob, no I/O): the
+    ceiling of any 2-worker speedup
+    measured in the same minutes (about 2 on an idle 2-core machine; about 1 when
+    other work holds one core).
 cpu_count, load_average_before, load_average_after
     ``os.cpu_count()`` and ``os.getloadavg()`` (1, 5, 15 min) before and after: the
     timings mean little when other work shares the CPUs (a load above ``cpu_count``).
@@ -40,14 +46,38 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
 import os
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from piezodob.experiments.config import apply_overrides, load_scenario
 from piezodob.experiments.montecarlo import MonteCarloStudy, run_montecarlo
 from piezodob.experiments.spread import load_spread
+
+
+def _spin(n: int) -> float:
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(n):
+        s += i % 7
+    return time.perf_counter() - t0
+
+
+def _calibration(n: int = 6_000_000) -> float:
+    """Throughput of 2 processes over 1 for a pure-Python loop (see the keys)."""
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as ex:
+        list(ex.map(_spin, [1000, 1000]))  # start both
+        t0 = time.perf_counter()
+        ex.submit(_spin, n).result()
+        one = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        list(ex.map(_spin, [n, n]))
+        two = time.perf_counter() - t0
+    return 2.0 * one / two
 
 
 def _study(n: int, controller: str, duration: float) -> MonteCarloStudy:
@@ -89,6 +119,7 @@ def main() -> None:
                               "load_average_before": [round(x, 2) for x in os.getloadavg()]}
     with tempfile.TemporaryDirectory(prefix="piezodob-bench-mc-") as d:
         tmp = Path(d)
+        calib = [_calibration()]
         # the numba kernels are compiled (or loaded from the cache) once, here
         _timed(_study(4, a.controller, a.duration), tmp, "compile", pool="threads", workers=1)
         if a.n:
@@ -113,6 +144,8 @@ def main() -> None:
             t2 = _timed(st, tmp, "threads-2", pool="threads", workers=2)
             out.update(threads_runs=a.threads_runs, threads_1_s=round(t1, 2),
                        threads_2_s=round(t2, 2), threads_speedup=round(t1 / t2, 2))
+    calib.append(_calibration())
+    out["calibration_2_processes_speedup"] = [round(x, 2) for x in calib]
     out["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(out, indent=2))
 
