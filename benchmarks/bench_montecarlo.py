@@ -30,9 +30,8 @@ threads_runs, threads_2_s, threads_1_s, threads_speedup
 calibration_2_processes_speedup
     Measured before and after the studies: what two processes gain over one on this
     machine right now, for a pure-Python arithmetic loop (no piezodob, no I/O): the
-    ceiling of any 2-worker speedup
-    measured in the same minutes (about 2 on an idle 2-core machine; about 1 when
-    other work holds one core).
+    ceiling of any 2-worker speedup measured in the same minutes (about 2 on an idle
+    2-core machine; about 1 when other work holds one core).
 cpu_count, load_average_before, load_average_after
     ``os.cpu_count()`` and ``os.getloadavg()`` (1, 5, 15 min) before and after: the
     timings mean little when other work shares the CPUs (a load above ``cpu_count``).
