@@ -16,7 +16,10 @@ import time
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from piezodob.experiments.montecarlo import MonteCarloStudy
 
 __all__ = ["main"]
 
@@ -129,7 +132,8 @@ def _mc_gains(arg: str | None, controller: str) -> dict[str, float] | None:
     return dict(tables[controller])
 
 
-def _mc_study(args: argparse.Namespace, n: int, batch: int | None = None) -> object:
+def _mc_study(args: argparse.Namespace, n: int, batch: int | None = None
+              ) -> MonteCarloStudy:
     from piezodob.experiments.config import load_scenario
     from piezodob.experiments.montecarlo import MonteCarloStudy
     from piezodob.experiments.spread import load_spread
