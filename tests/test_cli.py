@@ -13,7 +13,7 @@ import pytest
 from piezodob.cli import main
 from piezodob.hysteresis import BoucWenHysteresis, decreasing_triangle
 
-CONTROLLERS = {"ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff"}
+CONTROLLERS = {"ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "mdob-smc1"}
 WINDOWS = {"force-dob-late": {"before_force", "force_no_dob", "force_dob"},
            "force-dob-on": {"before_force", "during_force", "after_force"}}
 
