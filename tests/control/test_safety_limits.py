@@ -55,3 +55,21 @@ def test_slew_and_range_hold_under_faults(slew: float, ramp_frac: float | None,
     assert step <= slew * TS * (1 + 1e-12) + 1e-12
     assert np.all(np.isfinite(res.v))
     assert np.all((res.v >= -20.0) & (res.v <= 120.0))
+
+
+@pytest.mark.parametrize("cls_mode", [("PiezoSMC", "mdob-smc"), ("PiezoSMC1", "mdob-smc1")])
+def test_an_observer_switched_on_beyond_any_run_stays_off(cls_mode) -> None:
+    """Issue 11 item 7: a huge observer_on meant 'never', not an int64 overflow that
+    switched the observer on at t = 0."""
+    import piezodob.control.piezo_smc as smc
+    from piezodob.plants import SwitchedForce
+
+    cls = getattr(smc, cls_mode[0])
+    for t_on in (1e300, 1e15):
+        ctrl = cls(MODEL, mode=cls_mode[1], observer_on=t_on)
+        res = simulate(PiezoActuator(), ctrl, REF, 0.2, force=SwitchedForce(3.0, 0.05))
+        assert not res.signals["d_hat"].any()
+    ctrl = cls(MODEL, mode=cls_mode[1], observer_on=0.1)
+    res = simulate(PiezoActuator(), ctrl, REF, 0.2, force=SwitchedForce(3.0, 0.05))
+    d = res.signals["d_hat"]
+    assert not d[:100].any() and d[150:].all()

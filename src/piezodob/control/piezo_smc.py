@@ -241,6 +241,17 @@ def _first_order_tick(mode: int, p: np.ndarray, s: np.ndarray, k: int, y: np.nda
     sig[SIG_FAULT] = code
 
 
+#: switch-on tick meaning "never" (exact in float64 and in int64)
+NEVER_TICK = 2**53
+
+
+def switch_on_tick(t_on: float, Ts: float) -> int:
+    """The first tick of the observer, ``round(t_on / Ts)``; :data:`NEVER_TICK` for a
+    time beyond any run (``inf`` or huge: no int64 overflow in the kernel)."""
+    ticks = t_on / Ts
+    return NEVER_TICK if not ticks < NEVER_TICK else round(ticks)
+
+
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
 def piezo_smc_step(
     p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
@@ -463,7 +474,7 @@ class PiezoSMC:
         head = SMC_PARAMS.pack(
             mode=MODES[self.mode], m=self.m, c=self.c, k=self.k, lam=self.lam,
             eta1=self.eta1, eta2=self.eta2, phi=self.phi, L=self.L, gamma=self.gamma,
-            Ts=self.Ts, k_on=round(self.observer_on / self.Ts), vel_kind=vel_kind,
+            Ts=self.Ts, k_on=switch_on_tick(self.observer_on, self.Ts), vel_kind=vel_kind,
             anti_windup=1.0 if self.anti_windup else 0.0, preview=self.preview,
             delay=float(self.delay), velocity=vel_q, guard=self.guard.array(self.Ts),
             cb=block)
@@ -676,7 +687,7 @@ class PiezoSMC1:
         head = SMC_PARAMS.pack(
             mode=MODES1[self.mode], m=self.m, c=self.c, k=self.k, eta1=self.eta1,
             eta2=self.eta2, phi=self.phi, L=self.L, gamma=self.gamma, Ts=Ts,
-            k_on=round(self.observer_on / Ts),
+            k_on=switch_on_tick(self.observer_on, Ts),
             anti_windup=1.0 if self.anti_windup else 0.0, delay=float(delay),
             a1=math.exp(-self.k * Ts / self.c), q1=math.exp(-self.eta1 * Ts / self.c),
             ell=-math.expm1(-self.L * Ts), guard=self.guard.array(Ts), cb=block)
