@@ -220,3 +220,22 @@ def test_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert "invalid choice" in _err(capsys)
     assert main(["identify", "x.csv", "--operators", "0"]) == 2
     assert "--operators must be >= 1" in _err(capsys)
+
+
+def test_unusable_out_is_refused_before_any_work(tmp_path: Path, capsys) -> None:
+    """Issue 11 items 7 and 11: --out is checked first (no simulation runs)."""
+    import time
+
+    a_file = tmp_path / "f.txt"
+    a_file.write_text("x")
+    for argv, msg in [
+        (["simulate", "sine", "--out", ""], "--out must not be empty"),
+        (["reproduce", "--out", str(a_file)], "exists and is not a directory"),
+        (["simulate", "sine", "--out", str(a_file / "sub")], "is not a writable directory"),
+        (["identify", "missing.csv", "--out", "/dev/null"], "exists and is not a regular "
+         "file"),
+    ]:
+        t0 = time.monotonic()
+        assert main(argv) == 2
+        assert msg in capsys.readouterr().err
+        assert time.monotonic() - t0 < 1.0

@@ -468,11 +468,38 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, old)
 
 
+def _check_out(command: str, out: str) -> None:
+    """Refuse an unusable ``--out`` before any work: empty, or not a writable
+    directory (a file for ``identify``) or a path that can become one."""
+    import os
+
+    if not out:
+        raise UsageError(f"piezodob {command}: --out must not be empty")
+    p = Path(out)
+    if command == "identify":  # a file
+        if p.exists() and not p.is_file():
+            raise UsageError(f"--out {out}: exists and is not a regular file")
+        parent = p.parent
+        if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+            raise UsageError(f"--out {out}: directory {parent} does not exist or is not "
+                             "writable")
+        return
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    probe = p
+    while not probe.exists():  # the nearest existing ancestor must be writable
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: {probe} is not a writable directory")
+
+
 def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     try:
         args = _parser().parse_args(argv)
+        if getattr(args, "out", None) is not None:
+            _check_out(args.command, args.out)
         progress = _Progress(enabled=not getattr(args, "json", False))
         if args.command == "tune":
             return _cmd_tune(args, progress)
