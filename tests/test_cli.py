@@ -239,3 +239,8 @@ def test_unusable_out_is_refused_before_any_work(tmp_path: Path, capsys) -> None
         assert main(argv) == 2
         assert msg in capsys.readouterr().err
         assert time.monotonic() - t0 < 1.0
+
+
+def test_controller_options_on_an_identification_scenario_are_refused(capsys) -> None:
+    assert main(["simulate", "identification", "--controller", "ff"]) == 2
+    assert "is an identification scenario: it runs no controller" in capsys.readouterr().err

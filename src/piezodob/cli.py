@@ -284,6 +284,9 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
     if args.sample is not None or args.spread is not None:
         return _cmd_simulate_sample(args, progress)
     sc = load_scenario(args.scenario)
+    if sc.kind == "identification" and (args.controller or args.gains):
+        raise UsageError(f"{args.scenario} is an identification scenario: it runs no "
+                         "controller (--controller and --gains apply to tracking scenarios)")
     if args.set:
         sc = apply_overrides(sc, args.set)
     if args.gains:
