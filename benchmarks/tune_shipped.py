@@ -7,7 +7,8 @@ Usage::
 Every registered controller with declared gains is tuned on ``sine`` (10 s) with the
 robust cost over the ``delay-mck`` set (nominal bench with and without the one-sample
 computation delay, the 8 corners of ±20 % m, c, k with the delay; cost = P95 over
-them), seed 0.  The result is checked on every tracking scenario of ``piezodob
+them, plus ten times its excess over twice the nominal cost: the issue's target
+P95 <= 2x nominal), seed 0.  The result is checked on every tracking scenario of ``piezodob
 reproduce`` (nominal bench, and the same variants): the nominal RMS error, the P95 and
 worst RMS error over the variants, their ratio and any divergence.  The gains file is
 written atomically, headed by this command and the check on ``sine``; the whole check
@@ -42,6 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "src" / "piezodob" / "experiments" / "tuned.toml"
 CHECK_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
 ROBUST = "delay-mck"
+#: the issue's robustness target: P95 over the variants <= 2x the nominal error
+RATIO = 2.0
 
 
 def _log(msg: str) -> None:
@@ -69,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         t1 = time.monotonic()
         res = tune(sine, name, budget=args.budget, robust=variants, seed=args.seed,
-                   sensitivity=False,
+                   sensitivity=False, ratio_limit=RATIO,
                    progress=lambda m, n=name: _log(f"[{time.monotonic() - t0:7.1f} s] "
                                                    f"{n}: {m}"))
         tables[name] = res.gains
@@ -107,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
         "reproduce shows them beside the defaults).",
         f"made by: {command}",
         f"tuned on sine (10 s), robust set {ROBUST!r} (cost = P95 over 10 variants: "
-        "nominal with/without one-sample delay, ±20 % m, c, k corners with delay), "
+        "nominal with/without one-sample delay, ±20 % m, c, k corners with delay, "
+        f"plus a penalty on a P95 above {RATIO:g}x the nominal cost), "
         f"budget {args.budget}, seed {args.seed}.",
         "check on sine (20 s): nominal RMS / P95 RMS over the variants [µm], ratio, diverged:",
     ]

@@ -261,3 +261,29 @@ def test_cli_tune_then_simulate_with_the_file(tmp_path: pytest.TempPathFactory,
     assert main(["simulate", "sine", "--quick", "--controller", "pid-ff", "--gains",
                  str(out / "adrc-ff.toml")]) == 2
     assert "no [gains.pid-ff] table" in capsys.readouterr().err
+
+
+def test_ratio_limit_penalises_a_p95_above_the_nominal_multiple(monkeypatch) -> None:
+    """The robust objective with ``ratio_limit``: P95 + RATIO_WEIGHT * max(0, P95 - r J_0),
+    J_0 the first (nominal) variant's cost; the plain P95 otherwise."""
+    import piezodob.experiments.tuning as tuning_mod
+    from piezodob.experiments.evaluate import Variant
+
+    J = np.array([[1.0, 1.5, 3.0], [1.0, 1.5, 1.9]])
+
+    class _Model:
+        diverged_cost = 100.0
+
+        def __call__(self, ev: object) -> np.ndarray:
+            return J
+
+    monkeypatch.setattr(tuning_mod, "evaluate", lambda *a, **k: None)
+    args = (None, "x", [{}, {}], [Variant()] * 3, _Model(), None)
+    plain = tuning_mod._costs(*args)[0]
+    np.testing.assert_allclose(plain, np.percentile(J, 95, axis=1), rtol=1e-15)
+    limited = tuning_mod._costs(*args, 2.0)[0]
+    p95 = np.percentile(J, 95, axis=1)
+    np.testing.assert_allclose(limited, [p95[0] + tuning_mod.RATIO_WEIGHT * (p95[0] - 2.0), p95[1]],
+                               rtol=1e-15)
+    with pytest.raises(ParameterError, match="ratio_limit must be a number >= 1"):
+        tune(TrackingSetup.__new__(TrackingSetup), "adrc-ff", ratio_limit=0.5)

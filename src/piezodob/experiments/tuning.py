@@ -105,6 +105,8 @@ __all__ = [
 RATE_FACTOR = 2.0
 #: scale of the penalties [m]
 PENALTY_SCALE = 1e-6
+#: weight of the excess of the P95 over ``ratio_limit`` times the nominal cost
+RATIO_WEIGHT = 10.0
 #: weight of the saturated fraction of ticks (x PENALTY_SCALE)
 SATURATION_WEIGHT = 10.0
 #: cost of a diverged run or of gains the controller rejects [m]
@@ -605,8 +607,10 @@ def _grid(gains: Sequence[Mapping[str, float]],
 
 def _costs(setup: TrackingSetup, controller: str, candidates: Sequence[Mapping[str, float]],
            variants: Sequence[Variant], model: CostModel,
-           threads: int | None) -> tuple[np.ndarray, Evaluation | None, np.ndarray]:
-    """Cost per candidate (P95 over variants), the evaluation and the feasible mask."""
+           threads: int | None, ratio_limit: float | None = None,
+           ) -> tuple[np.ndarray, Evaluation | None, np.ndarray]:
+    """Cost per candidate (P95 over variants, plus the ratio penalty when
+    ``ratio_limit`` is given), the evaluation and the feasible mask."""
     V = len(variants)
     out = np.full(len(candidates), model.diverged_cost)
     ok = np.ones(len(candidates), dtype=bool)
@@ -624,7 +628,13 @@ def _costs(setup: TrackingSetup, controller: str, candidates: Sequence[Mapping[s
         feas = [g for g, k in zip(candidates, ok, strict=True) if k]
         ev = evaluate(setup, controller, *_grid(feas, variants), threads=threads)
     J = model(ev).reshape(len(feas), V)
-    out[ok] = np.percentile(J, 95, axis=1) if V > 1 else J[:, 0]
+    if V > 1:
+        p95 = np.percentile(J, 95, axis=1)
+        if ratio_limit is not None:  # the first variant is the nominal reference
+            p95 = p95 + RATIO_WEIGHT * np.maximum(0.0, p95 - ratio_limit * J[:, 0])
+        out[ok] = np.minimum(p95, model.diverged_cost)
+    else:
+        out[ok] = J[:, 0]
     return out, ev, ok
 
 
@@ -719,7 +729,8 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
          budget: int = 2000, robust: Sequence[Variant] | str | None = None, seed: int = 0,
          threads: int | None = None, progress: Progress | None = None,
          bounds: Mapping[str, object] | None = None, rate_max: float | None = None,
-         popsize: int = POPSIZE, sensitivity: bool = True) -> TuneResult:
+         popsize: int = POPSIZE, sensitivity: bool = True,
+         ratio_limit: float | None = None) -> TuneResult:
     """Tune the gains of ``controller`` on a tracking setup (module docstring).
 
     Parameters
@@ -750,6 +761,10 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
         Population per tuned gain.
     sensitivity : bool, default True
         Compute the one-at-a-time sensitivity.
+    ratio_limit : float, optional
+        Robust mode: also keep the P95 within ``ratio_limit`` times the cost on the
+        *first* variant (the nominal bench), by adding :data:`RATIO_WEIGHT` times the
+        excess to the optimised cost (the reported metrics are unchanged).
 
     Returns
     -------
@@ -764,6 +779,9 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
     space = resolve_params(controller, params, bounds)
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    if ratio_limit is not None and not (isinstance(ratio_limit, int | float)
+                                        and math.isfinite(ratio_limit) and ratio_limit >= 1):
+        raise ParameterError(f"ratio_limit must be a number >= 1, got {ratio_limit!r}")
     if isinstance(robust, str):
         variants: tuple[Variant, ...] = default_variants(robust)
     elif robust is None:
@@ -788,7 +806,7 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
 
     def cost(U: np.ndarray) -> np.ndarray:
         return _costs(setup, controller, [space.to_gains(u) for u in U], vl, model,
-                      threads)[0]
+                      threads, ratio_limit)[0]
 
     opt = optimise(cost, len(space.specs), int(budget), seed=int(seed), x0=x0,
                    popsize=popsize, progress=progress)
@@ -808,7 +826,7 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
         settings={"budget": int(budget), "seed": int(seed),
                   "population": population_size(len(space.specs), popsize),
                   "rate_max_v_s": model.rate_max, "duration_s": setup.duration,
-                  "time_s": time.monotonic() - t0})
+                  "ratio_limit": ratio_limit, "time_s": time.monotonic() - t0})
 
 
 # =========================================================================================
