@@ -75,3 +75,62 @@ def test_duplicate_csv_columns_are_refused(tmp_path: Path) -> None:
     p.write_text("v,x,x\n1,2,3\n2,3,4\n1,2,3\n")
     with pytest.raises(DataFileError, match=r"line 1: column 'x' appears 2 times"):
         read_vx_csv(p)
+
+
+def test_signals_during_the_commit_wait_for_its_end() -> None:
+    """A SIGTERM delivered inside the held block (even with other threads alive) is
+    raised again only when the block ends."""
+    import signal
+    import time
+
+    from piezodob._io import _signals_held
+
+    class _StopError(Exception):
+        pass
+
+    def stop(signum: int, frame: object) -> None:
+        raise _StopError
+
+    old = signal.signal(signal.SIGTERM, stop)
+    done = []
+    try:
+        with pytest.raises(_StopError):
+            with _signals_held():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)
+                done.append("renames")
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert done == ["renames"]
+
+
+def test_a_bad_destination_replaces_nothing(tmp_path: Path) -> None:
+    from piezodob._io import output_set
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a.txt").write_text("old")
+    (out / "sub").write_text("a file where a directory is needed")
+    with pytest.raises(OutputPathError, match="is not a directory; nothing was replaced"):
+        with output_set(out) as stage:
+            (stage / "a.txt").write_text("new")
+            (stage / "sub").mkdir()
+            (stage / "sub" / "b.txt").write_text("new")
+    assert (out / "a.txt").read_text() == "old"
+    assert not list(out.glob(".staging-*"))
+
+
+def test_a_foreign_manifest_is_not_replaced(tmp_path: Path) -> None:
+    from piezodob._io import output_set
+
+    out = tmp_path / "mc"
+    out.mkdir()
+    (out / "manifest.json").write_text('{"kind": "montecarlo"}')
+    with pytest.raises(OutputPathError, match="not a piezodob output set's"):
+        with output_set(out):
+            pass
+    with output_set(tmp_path / "ok") as stage:
+        (stage / "x.txt").write_text("1")
+    with output_set(tmp_path / "ok") as stage:  # our own manifest: replaced
+        (stage / "x.txt").write_text("2")
+    assert (tmp_path / "ok" / "x.txt").read_text() == "2"

@@ -43,6 +43,8 @@ __all__ = ["LOCK_NAME", "MANIFEST_NAME", "MAX_INPUT_BYTES", "OutputBusyError",
 #: the lock file of an output directory, and the manifest written last
 LOCK_NAME = ".piezodob.lock"
 MANIFEST_NAME = "manifest.json"
+#: the ``format`` tag of an output set's manifest
+MANIFEST_FORMAT = "piezodob-outputs/1"
 _STAGING_PREFIX = ".staging-"
 
 #: largest input file read by default [bytes]
@@ -160,17 +162,44 @@ def _sha256(path: Path) -> str:
 
 @contextlib.contextmanager
 def _signals_held() -> Iterator[None]:
-    """SIGINT and SIGTERM wait until the block ends (main thread only; elsewhere a
-    no-op)."""
+    """SIGINT and SIGTERM wait until the block ends: their Python handlers are replaced
+    by ones that only record the signal, and a recorded signal is raised again, with
+    the original handlers back, when the block ends.  (Masking the signals would not
+    do: the kernel delivers a process signal to any thread that leaves it unblocked,
+    and BLAS and worker threads do.)  Main thread only; elsewhere a no-op."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    held = {signal.SIGINT, signal.SIGTERM}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    caught: list[int] = []
+
+    def record(signum: int, frame: object) -> None:
+        caught.append(signum)
+
+    held = (signal.SIGINT, signal.SIGTERM)
+    old = {sig: signal.signal(sig, record) for sig in held}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(caught):
+            signal.raise_signal(sig)
+
+
+def _check_foreign_manifest(out: Path) -> None:
+    """Refuse a directory whose ``manifest.json`` is not an output set's (e.g. a Monte
+    Carlo store): replacing it would destroy that."""
+    m = out / MANIFEST_NAME
+    if not m.is_file():
+        return
+    try:
+        fmt = json.loads(m.read_text(encoding="utf-8")).get("format")
+    except (OSError, ValueError, AttributeError):
+        fmt = None
+    if fmt != MANIFEST_FORMAT:
+        raise OutputPathError(f"{out}: holds a {MANIFEST_NAME} that is not a piezodob "
+                              "output set's (a Monte Carlo store?); choose another "
+                              "output directory")
 
 
 @contextlib.contextmanager
@@ -194,6 +223,7 @@ def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None =
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputPathError(f"{out}: exists and is not a directory")
+    _check_foreign_manifest(out)
     out.mkdir(parents=True, exist_ok=True)
     fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
     try:
@@ -219,18 +249,26 @@ def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None =
             files = sorted(p for p in stage.rglob("*") if p.is_file())
             entries = {str(p.relative_to(stage)): {"bytes": p.stat().st_size,
                                                     "sha256": _sha256(p)} for p in files}
+            for p in files:  # every destination first: nothing is replaced unless all can be
+                dest = out / p.relative_to(stage)
+                if dest.is_symlink() or (dest.exists() and not dest.is_file()):
+                    raise OutputPathError(f"{dest}: exists and is not a regular file; "
+                                          "nothing was replaced")
+                for parent in dest.relative_to(out).parents:
+                    d = out / parent
+                    if d.exists() and not d.is_dir():
+                        raise OutputPathError(f"{d}: exists and is not a directory; "
+                                              "nothing was replaced")
             with _signals_held():
                 # no manifest while the set is being replaced: a run killed in these
                 # few renames leaves a directory without one, never a wrong one
                 (out / MANIFEST_NAME).unlink(missing_ok=True)
                 for p in files:
-                    rel = p.relative_to(stage)
-                    dest = out / rel
-                    if dest.is_symlink() or (dest.exists() and not dest.is_file()):
-                        raise OutputPathError(f"{dest}: exists and is not a regular file")
+                    dest = out / p.relative_to(stage)
                     dest.parent.mkdir(parents=True, exist_ok=True)
                     os.replace(p, dest)
-                text = json.dumps({"files": entries, **(info or {})}, indent=2) + "\n"
+                text = json.dumps({"format": MANIFEST_FORMAT, "files": entries,
+                                   **(info or {})}, indent=2) + "\n"
                 atomic_write(out / MANIFEST_NAME,
                              lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
         finally:

@@ -518,7 +518,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except KeyboardInterrupt as exc:
-        print("piezodob: interrupted; the output directory keeps its previous complete "
+        print("piezodob: interrupted; the output directory holds its last complete set of "
               "outputs", file=sys.stderr)
         return 143 if isinstance(exc, _Terminated) else 130
     except (ValueError, TypeError, OSError) as exc:

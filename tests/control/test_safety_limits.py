@@ -24,8 +24,12 @@ TS = 1e-3
 
 
 def test_the_ramp_obeys_the_slew_limit() -> None:
-    assert Guard(max_slew=50.0).ramp_rate == 50.0  # default ramp capped by the limit
-    assert Guard().ramp_rate == 100.0
+    assert Guard(max_slew=50.0).effective_ramp_rate == 50.0  # default capped by the limit
+    assert Guard().effective_ramp_rate == 100.0
+    # the default stays a default: replace() with a slew limit does not trip the check
+    import dataclasses
+
+    assert dataclasses.replace(Guard(), max_slew=20.0).effective_ramp_rate == 20.0
     with pytest.raises(ParameterError, match=r"ramp_rate must be <= max_slew = 50.0 V/s"):
         Guard(max_slew=50.0, ramp_rate=80.0)
 

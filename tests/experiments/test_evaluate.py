@@ -157,3 +157,17 @@ def test_scenarios_express_references_and_forces() -> None:
 def test_scenario_names_cannot_escape_the_output_directory(name: str) -> None:
     with pytest.raises(ScenarioError, match="key 'name': expected"):
         _scenario(name=name)
+
+
+def test_per_run_arguments_accept_arrays_and_reject_junk(model) -> None:
+    from piezodob.errors import PiezodobTypeError
+
+    setup = TrackingSetup.from_scenario(_scenario(duration=0.6), model=model)
+    ev = evaluate(setup, "ff", seeds=np.arange(3))
+    assert ev.rms_error.shape == (3,)
+    with pytest.raises(PiezodobTypeError, match=r"gains\[0\] must be a mapping"):
+        evaluate(setup, "pid-ff", gains=["kp"])
+    with pytest.raises(ScenarioError, match="gain 'lam': expected a finite number"):
+        check_gains("smc", {"lam": 10**400}, "here")
+    with pytest.raises(ParameterError, match="variant noise"):
+        Variant(noise=10**400)

@@ -98,6 +98,9 @@ def is_controller(obj: object) -> bool:
     return all(hasattr(obj, name) for name in _MEMBERS)
 
 
+_K_MAX = 2**63 - 1
+
+
 def _array(name: str, a: object, ndim: int, writable: bool) -> np.ndarray:
     if type(a) is not np.ndarray:
         raise PiezodobTypeError(f"step(): {name} must be a numpy array, got "
@@ -134,8 +137,8 @@ def check_step_args(controller: Any, state: object, k: object, y: object, ref: o
         sizes = (int(np.size(controller.initial_state())), len(controller.signal_names))
         object.__setattr__(controller, "_step_sizes", sizes)
     n_state, n_sig = sizes
-    if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0:
-        raise PiezodobTypeError(f"step(): k must be an int >= 0, got {k!r}")
+    if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 0 <= k <= _K_MAX:
+        raise PiezodobTypeError(f"step(): k must be an int in [0, 2**63 - 1], got {k!r}")
     st = _array("state", state, 1, True)
     if st.shape[0] != n_state:
         raise DataError(f"step(): state has {st.shape[0]} entries; "

@@ -485,7 +485,7 @@ class PIDFeedforward:
     ) -> None:
         """See :mod:`piezodob.control.base`."""
         check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
@@ -723,7 +723,7 @@ class _ESOController:
     ) -> None:
         """See :mod:`piezodob.control.base`."""
         check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,

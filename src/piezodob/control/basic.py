@@ -81,7 +81,7 @@ class OpenLoop:
     ) -> None:
         """See :mod:`piezodob.control.base`."""
         check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
@@ -174,7 +174,7 @@ class LinearFeedback:
         """See :mod:`piezodob.control.base`."""
         check_step_args(self, state, k, y, ref, oracle, u_out, sig, n_coords=self.n_coords,
                         ref_rows=1, n_oracle=0)
-        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
@@ -288,7 +288,7 @@ class InverseFeedforward:
     ) -> None:
         """See :mod:`piezodob.control.base`."""
         check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,

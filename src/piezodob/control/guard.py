@@ -130,15 +130,21 @@ class Guard:
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         for name in ("stuck_travel", "max_slew"):
             object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
-        if self.ramp_rate is None:
-            ramp = min(_DEFAULT_RAMP, self.max_slew) if self.max_slew > 0 else _DEFAULT_RAMP
-        else:
+        if self.ramp_rate is not None:
             ramp = check_positive("ramp_rate", self.ramp_rate)
             if self.max_slew > 0 and ramp > self.max_slew:
                 raise ParameterError(
                     f"ramp_rate must be <= max_slew = {self.max_slew!r} V/s (the ramp to "
                     f"safety obeys the slew limit too), got {ramp!r}")
-        object.__setattr__(self, "ramp_rate", ramp)
+            object.__setattr__(self, "ramp_rate", ramp)
+
+    @property
+    def effective_ramp_rate(self) -> float:
+        """The ramp rate used [V/s]: ``ramp_rate``, or by default 100 V/s capped at
+        ``max_slew``."""
+        if self.ramp_rate is not None:
+            return float(self.ramp_rate)
+        return min(_DEFAULT_RAMP, self.max_slew) if self.max_slew > 0 else _DEFAULT_RAMP
         object.__setattr__(self, "v_safe", check_finite("v_safe", self.v_safe))
 
     def array(self, Ts: float) -> np.ndarray:
@@ -147,7 +153,7 @@ class Guard:
             on=1.0 if self.enabled else 0.0, y_min=self.y_min, y_max=self.y_max,
             spike=self.spike_threshold, stuck_ticks=max(1, round(self.stuck_time / Ts)),
             stuck_travel=self.stuck_travel, timeout_ticks=max(1, round(self.timeout / Ts)),
-            v_safe=self.v_safe, ramp=float(self.ramp_rate) * Ts, slew=self.max_slew * Ts)
+            v_safe=self.v_safe, ramp=self.effective_ramp_rate * Ts, slew=self.max_slew * Ts)
 
 
 @numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")

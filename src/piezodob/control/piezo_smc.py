@@ -501,7 +501,7 @@ class PiezoSMC:
     ) -> None:
         """See :mod:`piezodob.control.base`."""
         check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
@@ -727,7 +727,7 @@ class PiezoSMC1:
     ) -> None:
         """See :mod:`piezodob.control.base`."""
         check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,

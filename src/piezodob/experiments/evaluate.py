@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from piezodob._validation import check_positive
+from piezodob._validation import check_nonnegative, check_positive
 from piezodob.control.base import Controller
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.experiments.bench import Bench, bench_from, scaled_plant
@@ -79,11 +79,8 @@ class Variant:
             object.__setattr__(self, name, check_positive(f"variant {name}",
                                                           getattr(self, name)))
         for name in ("creep", "noise"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not (
-                    math.isfinite(v) and v >= 0):
-                raise ParameterError(f"variant {name} must be a finite number >= 0, got {v!r}")
-            object.__setattr__(self, name, float(v))
+            object.__setattr__(self, name, check_nonnegative(f"variant {name}",
+                                                             getattr(self, name)))
         if self.delay is not None and not isinstance(self.delay, bool | np.bool_):
             raise PiezodobTypeError(f"variant delay must be a bool or None, got "
                                     f"{self.delay!r}")
@@ -230,8 +227,15 @@ class TrackingSetup:
                         faults=self.faults, **kwargs)
 
 
+def _is_per_run(value: Any) -> bool:
+    """A sequence of per-run values (a list, tuple or 1-D array; not a str or mapping)."""
+    if isinstance(value, np.ndarray):
+        return value.ndim == 1
+    return isinstance(value, Sequence) and not isinstance(value, str | Mapping)
+
+
 def _broadcast(name: str, value: Any, K: int) -> list[Any]:
-    if isinstance(value, Sequence) and not isinstance(value, str):
+    if _is_per_run(value):
         if len(value) != K:
             raise ParameterError(f"{name} has {len(value)} entries; there are {K} runs")
         return list(value)
@@ -269,17 +273,21 @@ def evaluate(setup: TrackingSetup, controller: str,
     ParameterError
         Mismatched lengths, unknown gains, or what the controllers reject.
     """
-    lengths = [len(x) for x in (gains, variants, seeds)
-               if isinstance(x, Sequence) and not isinstance(x, str | Mapping)]
+    lengths = [len(x) for x in (gains, variants, seeds) if _is_per_run(x)]
     K = max(lengths, default=1)
     if K == 0:
         raise ParameterError("evaluate needs at least one run")
     g_list = [gains] * K if isinstance(gains, Mapping) else _broadcast("gains", gains, K)
+    for i, g in enumerate(g_list):
+        if g is not None and not isinstance(g, Mapping):
+            raise PiezodobTypeError(f"gains[{i}] must be a mapping of gain names to values "
+                                    f"or None, got {type(g).__name__}")
     v_list = [Variant() if v is None else v for v in _broadcast("variants", variants, K)]
     for i, v in enumerate(v_list):
         if not isinstance(v, Variant):
             raise PiezodobTypeError(f"variants[{i}] must be a Variant, got {type(v).__name__}")
-    s_list = [setup.bench.seed if s is None else s for s in _broadcast("seeds", seeds, K)]
+    s_list = [setup.bench.seed if s is None else int(s) if isinstance(s, np.integer) else s
+              for s in _broadcast("seeds", seeds, K)]
     built: dict[tuple[tuple[str, float], ...], Controller] = {}
     ctrls = []
     for g in g_list:  # one build per distinct set of gains (robust runs repeat them)

@@ -153,6 +153,13 @@ def gain_specs(controller: str) -> tuple[GainSpec, ...]:
                              f"{', '.join(_SPECS)}") from None
 
 
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer beyond the float range
+        return False
+
+
 def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[str, float]:
     """Validate ``gains`` for ``controller``: known names, finite real numbers.
 
@@ -175,7 +182,7 @@ def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[s
             raise ScenarioError(f"{where}: unknown gain {_show(key)} for {controller}; "
                                 f"allowed: {allowed}")
         if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                math.isfinite(float(value))):
+                _finite(value)):
             raise ScenarioError(f"{where}: gain {key!r}: expected a finite number, got "
                                 f"{_show(value)}")
         out[key] = float(value)

@@ -54,12 +54,13 @@ def _pid(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on
          extra: dict[str, Any]) -> Controller:
     from piezodob.control.baselines import PIDFeedforward
 
-    if not {"kp", "ki"} <= set(gains):  # the bandwidth rule gives the missing ones
-        base = PIDFeedforward.for_bandwidth(model, Ts=Ts, delay=delay)
+    if not {"kp", "ki"} <= set(gains):  # the bandwidth rule places the missing ones
+        base = PIDFeedforward.for_bandwidth(model, Ts=Ts, delay=delay,
+                                            kd=gains.get("kd", 0.0), tau_d=gains.get("tau_d"))
         if not gains:
             return base
         gains = {"kp": base.kp, "ki": base.ki, "kd": base.kd, "tau_d": base.tau_d, **gains}
-    return PIDFeedforward(model, Ts=Ts, delay=delay, **gains)
+    return PIDFeedforward(model, Ts=Ts, delay=delay, **{"tau_d": Ts, **gains})
 
 
 def _adrc(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,

@@ -798,7 +798,7 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
                              f"{population_check} candidates for {len(space.specs)} "
                              f"parameters; give at least {population_check}")
     model = CostModel.for_setup(setup, rate_max=rate_max, threads=threads)
-    base = default_gains(controller, setup.model, setup.bench.Ts)
+    base = default_gains(controller, setup.model, setup.bench.Ts, int(setup.bench.delay))
     base.update(setup.gains(controller))  # the scenario's own gains, if it gives any
     defaults = {n: float(base[n]) for n in space.names if n in base}
     x0 = space.to_unit(defaults) if len(defaults) == len(space.names) else None
