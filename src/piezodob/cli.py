@@ -223,13 +223,13 @@ def _cmd_simulate_sample(args: argparse.Namespace, progress: _Progress) -> int:
                                            setup.reference.peak_to_peak)}}},
         "montecarlo": {"spread": study.spread.name, "seed": study.seed, **info}}
     if args.out:
-        from piezodob._io import atomic_write
+        from piezodob._io import atomic_write, output_set
 
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         text = dumps(metrics) + "\n"
-        atomic_write(out / "metrics.json", lambda tmp: Path(tmp).write_text(text))
-        res.to_csv(out / f"{setup.name}-sample{args.sample}.csv")
+        with output_set(args.out, {"command": "simulate --sample", "scenario": setup.name,
+                                   "sample": args.sample}) as stage:
+            res.to_csv(stage / f"{setup.name}-sample{args.sample}.csv")
+            atomic_write(stage / "metrics.json", lambda tmp: Path(tmp).write_text(text))
     if args.json:
         print(dumps(metrics))
     else:

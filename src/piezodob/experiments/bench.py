@@ -6,6 +6,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from piezodob.errors import ParameterError
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim.components import DAC, Sensor
 
@@ -45,6 +46,9 @@ def scaled_plant(plant: PiezoActuator, *, m: float = 1.0, c: float = 1.0, k: flo
     if (m, c, k, hysteresis, creep) == (1.0, 1.0, 1.0, 1.0, 1.0):
         return plant
     hyst = plant.hysteresis
+    if hysteresis != 1.0 and plant.pi_truth is not None:
+        raise ParameterError("a hysteresis scale needs the Bouc-Wen truth; this plant's "
+                             "truth is a PI model (pi_truth)")
     if hysteresis != 1.0:
         hyst = dataclasses.replace(hyst, d_p=hyst.d_p * hysteresis, A=hyst.A * hysteresis)
     cr = plant.creep
@@ -59,7 +63,7 @@ def bench_from(section: dict[str, Any], plant: dict[str, Any] | None = None) -> 
     ``[plant]`` (true ``m, c, k`` [kg, N s/m, N/m], ``hysteresis_scale``,
     ``creep_scale``, ``creep = false`` for none)."""
     pl = plant or {}
-    base = PiezoActuator(m=pl.get("m", 2.0), c=pl.get("c", 3000.0), k=pl.get("k", 70000.0))
+    base = dataclasses.replace(PiezoActuator(), **{k: pl[k] for k in ("m", "c", "k") if k in pl})
     if pl.get("creep", True) is False:
         base = dataclasses.replace(base, creep=None)
     true_plant = scaled_plant(base, hysteresis=pl.get("hysteresis_scale", 1.0),

@@ -32,8 +32,10 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
     [bench]      noise_nm, adc_bits, dac_bits, delay, seed, n_sub, Ts
     [input]      v_min, v_max, cycles, period            (identification)
     [validation] reversals, rate, seed                   (identification)
-    [quick]      time_scale (tracking: every time above is scaled by it),
-                 cycles, reversals (identification)
+    [quick]      time_scale (tracking: the duration and every switch time -- force,
+                 observer, fault, windows -- are scaled by it; the reference is not:
+                 a quick run is the first part of the full one), cycles, reversals
+                 (identification)
 """
 
 from __future__ import annotations
