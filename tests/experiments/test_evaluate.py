@@ -171,3 +171,12 @@ def test_per_run_arguments_accept_arrays_and_reject_junk(model) -> None:
         check_gains("smc", {"lam": 10**400}, "here")
     with pytest.raises(ParameterError, match="variant noise"):
         Variant(noise=10**400)
+
+
+def test_gain_signs_are_checked_when_the_scenario_is_parsed() -> None:
+    with pytest.raises(ScenarioError, match=r"\[gains.smc\]: gain 'lam' must be > 0"):
+        _scenario(gains={"smc": {"lam": -5.0}})
+    with pytest.raises(ScenarioError, match=r"gain 'eta2' must be >= 0"):
+        _scenario(gains={"dob-smc": {"eta2": -1.0}})
+    assert gains_for(_scenario(gains={"dob-smc": {"eta2": 0.0}}).data, "dob-smc") == {
+        "eta2": 0.0}

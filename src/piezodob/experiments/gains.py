@@ -161,7 +161,8 @@ def _finite(value: float) -> bool:
 
 
 def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[str, float]:
-    """Validate ``gains`` for ``controller``: known names, finite real numbers.
+    """Validate ``gains`` for ``controller``: known names, finite real numbers, positive
+    for the log-scaled gains and non-negative where the search bounds are.
 
     ``where`` names the source in messages (a file and table, a command-line flag).
 
@@ -185,7 +186,14 @@ def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[s
                 _finite(value)):
             raise ScenarioError(f"{where}: gain {key!r}: expected a finite number, got "
                                 f"{_show(value)}")
-        out[key] = float(value)
+        v, spec = float(value), specs[key]
+        if spec.log and not v > 0.0:  # a gain searched in log scale is a positive one
+            raise ScenarioError(f"{where}: gain {key!r} must be > 0 ({spec.doc}), got "
+                                f"{_show(value)}")
+        if spec.lo >= 0.0 and v < 0.0:
+            raise ScenarioError(f"{where}: gain {key!r} must be >= 0 ({spec.doc}), got "
+                                f"{_show(value)}")
+        out[key] = v
     return out
 
 
