@@ -134,3 +134,15 @@ def test_a_foreign_manifest_is_not_replaced(tmp_path: Path) -> None:
     with output_set(tmp_path / "ok") as stage:  # our own manifest: replaced
         (stage / "x.txt").write_text("2")
     assert (tmp_path / "ok" / "x.txt").read_text() == "2"
+
+
+def test_write_errors_name_the_output_not_the_temporary(tmp_path: Path) -> None:
+    import errno
+
+    def full(tmp: str) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device", tmp)
+
+    with pytest.raises(OSError, match=r"out\.json: cannot write: No space left") as info:
+        atomic_write(tmp_path / "out.json", full)
+    assert ".tmp" not in str(info.value)
+    assert not list(tmp_path.iterdir())

@@ -106,6 +106,9 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> 
         os.chmod(tmp, mode)
         write(tmp)
         os.replace(tmp, target)
+    except OSError as exc:  # name the output, not the hidden temporary file
+        Path(tmp).unlink(missing_ok=True)
+        raise OSError(exc.errno, f"{path}: cannot write: {exc.strerror or exc}") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -997,18 +997,27 @@ def _png(fig: Any) -> bytes:
 
 
 def write_outputs(result: TuneResult, out_dir: str | Path, command: str) -> dict[str, Path]:
-    """Write a tuning's outputs (each atomically) into ``out_dir``.
+    """Write a tuning's outputs into ``out_dir`` as one output set
+    (:func:`piezodob._io.output_set`: locked, staged, ``manifest.json`` last).
 
     ``<controller>.toml`` (``[gains.<controller>]``, headed by ``command``),
     ``tune.json``, ``table.md``, ``convergence.png``, ``sensitivity.png`` and
     ``report.html``.  Returns ``name -> path``.
     """
+    from piezodob._io import output_set
+
+    with output_set(out_dir, {"command": command, "controller": result.controller,
+                              "scenario": result.scenario}) as stage:
+        names = _write_outputs_into(result, stage, command)
+    return {name: Path(out_dir) / name for name in names}
+
+
+def _write_outputs_into(result: TuneResult, out: Path, command: str) -> list[str]:
+    """The body of :func:`write_outputs`, writing into the staging directory ``out``."""
     import base64
 
     from piezodob.report.html import _table_html
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
 
     def put(name: str, data: bytes | str) -> None:
@@ -1057,4 +1066,4 @@ def write_outputs(result: TuneResult, out_dir: str | Path, command: str) -> dict
                      f"src='data:image/png;base64,{b64}'>")
     parts.append("</body></html>")
     put("report.html", "\n".join(parts))
-    return paths
+    return list(paths)
