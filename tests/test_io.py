@@ -146,3 +146,16 @@ def test_write_errors_name_the_output_not_the_temporary(tmp_path: Path) -> None:
         atomic_write(tmp_path / "out.json", full)
     assert ".tmp" not in str(info.value)
     assert not list(tmp_path.iterdir())
+
+
+def test_directory_lock_refuses_a_second_holder(tmp_path: Path) -> None:
+    """The lock tune, reproduce, simulate --out and montecarlo take on their output
+    directory: a second holder is refused with the first one's pid."""
+    from piezodob._io import OutputBusyError, directory_lock
+
+    with directory_lock(tmp_path / "d"):
+        with pytest.raises(OutputBusyError, match=f"another piezodob run \\(pid {os.getpid()}\\)"):
+            with directory_lock(tmp_path / "d"):
+                pass
+    with directory_lock(tmp_path / "d"):  # released
+        pass

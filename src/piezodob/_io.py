@@ -38,7 +38,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 __all__ = ["LOCK_NAME", "MANIFEST_NAME", "MAX_INPUT_BYTES", "OutputBusyError",
-           "OutputPathError", "atomic_write", "output_set", "read_text_file"]
+           "OutputPathError", "atomic_write", "directory_lock", "output_set",
+           "read_text_file"]
 
 #: the lock file of an output directory, and the manifest written last
 LOCK_NAME = ".piezodob.lock"
@@ -189,6 +190,36 @@ def _signals_held() -> Iterator[None]:
             signal.raise_signal(sig)
 
 
+@contextlib.contextmanager
+def directory_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
+    """Hold the exclusive lock of a run's output directory (created if needed) for the
+    block; the lock dies with the process (``flock``), so no stale lock remains.
+
+    Raises
+    ------
+    OutputBusyError
+        If another live process holds it (the message names its pid).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            owner = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "?"
+            raise OutputBusyError(f"{out}: another piezodob run (pid {owner}) is writing "
+                                  "here; wait for it to finish or choose another "
+                                  "output directory") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+        yield out
+    finally:
+        os.close(fd)  # releases the lock
+
+
 def _check_foreign_manifest(out: Path) -> None:
     """Refuse a directory whose ``manifest.json`` is not an output set's (e.g. a Monte
     Carlo store): replacing it would destroy that."""
@@ -227,20 +258,7 @@ def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None =
     if out.exists() and not out.is_dir():
         raise OutputPathError(f"{out}: exists and is not a directory")
     _check_foreign_manifest(out)
-    out.mkdir(parents=True, exist_ok=True)
-    fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise
-            owner = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "?"
-            raise OutputBusyError(f"{out}: another piezodob run (pid {owner}) is writing "
-                                  "here; wait for it to finish or choose another "
-                                  "output directory") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+    with directory_lock(out):
         # we hold the lock: staging directories and temporary files are of dead runs
         for stale in out.glob(f"{_STAGING_PREFIX}*"):
             shutil.rmtree(stale, ignore_errors=True)
@@ -276,5 +294,3 @@ def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None =
                              lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
         finally:
             shutil.rmtree(stage, ignore_errors=True)
-    finally:
-        os.close(fd)  # releases the lock

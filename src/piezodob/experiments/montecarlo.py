@@ -51,6 +51,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from piezodob._io import directory_lock
 from piezodob._validation import describe as _show
 from piezodob.errors import ParameterError
 from piezodob.experiments.config import Scenario, parse_scenario
@@ -427,40 +428,41 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
         # connect first: an address that does not answer fails before anything is written
         client, cluster = _dask_client(dask, n_workers, connect_timeout)
     try:
-        store = ResultStore.open(out, study.identity(), n_batches=study.n_batches,
-                                 resume=resume, extra=extra)
-        todo = [b for b in range(study.n_batches) if b not in store.finished()]
-        if dask == "local" and todo:
-            client, cluster = _dask_client(dask, n_workers, connect_timeout)
-        t0 = time.monotonic()
-        n_todo = sum(len(study.batch_range(b)) for b in todo)
-        state = {"done": 0}
+        with directory_lock(out):  # one study at a time writes a store
+            store = ResultStore.open(out, study.identity(), n_batches=study.n_batches,
+                                     resume=resume, extra=extra)
+            todo = [b for b in range(study.n_batches) if b not in store.finished()]
+            if dask == "local" and todo:
+                client, cluster = _dask_client(dask, n_workers, connect_timeout)
+            t0 = time.monotonic()
+            n_todo = sum(len(study.batch_range(b)) for b in todo)
+            state = {"done": 0}
 
-        def store_batch(b: int, cols: dict[str, np.ndarray]) -> None:
-            store.write_batch(b, cols)
-            state["done"] += len(cols["sample"])
-            if progress is not None:
-                progress(_progress_line(state["done"], n_todo, t0))
-            if on_batch is not None:
-                on_batch(b, len(store.finished()))
+            def store_batch(b: int, cols: dict[str, np.ndarray]) -> None:
+                store.write_batch(b, cols)
+                state["done"] += len(cols["sample"])
+                if progress is not None:
+                    progress(_progress_line(state["done"], n_todo, t0))
+                if on_batch is not None:
+                    on_batch(b, len(store.finished()))
 
-        if todo:
-            if client is not None:
-                _run_dask(client, study, todo, store_batch)
-            elif pool == "threads" and n_workers == 1:
-                for b in todo:
-                    store_batch(*run_batch(study, b, threads=1))
-            else:
-                with _local_pool(pool, min(n_workers, len(todo))) as ex:
-                    futures: list[Future[Any]] = [ex.submit(run_batch, study, b, 1)
-                                                  for b in todo]
-                    try:
-                        for fut in _futures_completed(futures):
-                            store_batch(*fut.result())
-                    except BaseException:
-                        for f in futures:
-                            f.cancel()
-                        raise
+            if todo:
+                if client is not None:
+                    _run_dask(client, study, todo, store_batch)
+                elif pool == "threads" and n_workers == 1:
+                    for b in todo:
+                        store_batch(*run_batch(study, b, threads=1))
+                else:
+                    with _local_pool(pool, min(n_workers, len(todo))) as ex:
+                        futures: list[Future[Any]] = [ex.submit(run_batch, study, b, 1)
+                                                      for b in todo]
+                        try:
+                            for fut in _futures_completed(futures):
+                                store_batch(*fut.result())
+                        except BaseException:
+                            for f in futures:
+                                f.cancel()
+                            raise
     finally:
         if client is not None:
             client.close()
