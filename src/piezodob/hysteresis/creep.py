@@ -206,7 +206,8 @@ class CreepParams:
         return len(self.tau)
 
     def _w(self) -> np.ndarray:
-        return -np.expm1(-self.t_ref / np.asarray(self.tau))
+        with np.errstate(over="ignore"):  # t_ref / tau beyond float: the mode has settled
+            return -np.expm1(-self.t_ref / np.asarray(self.tau))
 
     @property
     def instantaneous_gain(self) -> float:

@@ -173,7 +173,8 @@ def fit_pi(
     if model not in _MODELS:
         raise ParameterError(f"model must be one of {_MODELS}, got {describe(model)}")
     va, xa = _check_data(v, x, min_length=3)
-    dv = np.diff(va)
+    with np.errstate(over="ignore"):  # the sign of a difference survives an overflow
+        dv = np.diff(va)
     if not ((dv > 0).any() and (dv < 0).any()):
         raise DataError(
             "v has no reversal of direction; a monotone input cannot identify hysteresis"

@@ -153,8 +153,9 @@ class Sampled(Reference):
             k = np.rint(tt / self.Ts)
         # before t = 0 the first sample, past the end the last one is held
         idx = np.clip(k, 0, self.values.size - 1).astype(int)
-        v1 = np.gradient(self.values, self.Ts)
-        v2 = np.gradient(v1, self.Ts)
+        with np.errstate(over="ignore", invalid="ignore"):  # a tiny Ts: non-finite rows,
+            v1 = np.gradient(self.values, self.Ts)           # refused by the simulator
+            v2 = np.gradient(v1, self.Ts)
         out = np.empty((idx.size, 3, 1))
         out[:, 0, 0] = self.values[idx]
         out[:, 1, 0] = v1[idx]
