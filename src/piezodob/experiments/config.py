@@ -59,6 +59,8 @@ __all__ = [
     "builtin_names",
     "load_scenario",
     "parse_scenario",
+    "parse_toml",
+    "read_toml",
 ]
 
 WINDOW_SKIP = 0.5  # s skipped after every switch (window start, run start)
@@ -335,6 +337,30 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
 
 
+#: largest TOML file read (scenarios, gains, variants, spreads) [bytes]
+MAX_TOML_BYTES = 16 * 1024 * 1024
+
+
+def parse_toml(text: str, source: str, error: type[Exception]) -> dict[str, Any]:
+    """Parse TOML ``text``; every problem is an ``error`` with a one-line message that
+    names ``source`` (a UTF-8 byte-order mark is allowed, as in CSV and JSON)."""
+    try:
+        return tomllib.loads(text.removeprefix("\ufeff"))
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{source}: {exc}") from None
+    except ValueError as exc:  # e.g. an integer with more than 4300 digits
+        raise error(f"{source}: invalid value: {str(exc).split(':')[0]}") from None
+    except RecursionError:
+        raise error(f"{source}: arrays or inline tables nested too deeply") from None
+
+
+def read_toml(path: str | Path, error: type[Exception]) -> dict[str, Any]:
+    """A TOML file (a regular file of at most :data:`MAX_TOML_BYTES`), parsed by
+    :func:`parse_toml`."""
+    return parse_toml(read_text_file(path, error, max_bytes=MAX_TOML_BYTES), str(path),
+                      error)
+
+
 def load_scenario(name_or_file: str) -> Scenario:
     """Load a built-in scenario by name, or a TOML file by path."""
     path = Path(name_or_file)
@@ -344,20 +370,12 @@ def load_scenario(name_or_file: str) -> Scenario:
     elif path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise ScenarioError(f"{name_or_file}: no such scenario file")
-        text = read_text_file(path, ScenarioError, max_bytes=16 * 1024 * 1024)
+        text = read_text_file(path, ScenarioError, max_bytes=MAX_TOML_BYTES)
         source = str(path)
     else:
         raise ScenarioError(f"unknown scenario {name_or_file!r}; built-in: "
                             f"{', '.join(builtin_names())} (or give a .toml file)")
-    text = text.removeprefix("\ufeff")  # a UTF-8 byte-order mark, as CSV and JSON allow
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
-    except ValueError as exc:  # e.g. an integer with more than 4300 digits
-        raise ScenarioError(f"{source}: invalid value: {str(exc).split(':')[0]}") from None
-    except RecursionError:
-        raise ScenarioError(f"{source}: arrays or inline tables nested too deeply") from None
+    data = parse_toml(text, source, ScenarioError)
     if not data:
         raise ScenarioError(f"{source}: empty scenario file")
     return parse_scenario(data, source)

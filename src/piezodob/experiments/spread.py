@@ -70,9 +70,8 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from piezodob._io import read_text_file
 from piezodob._validation import describe as _show
-from piezodob.experiments.config import ScenarioError
+from piezodob.experiments.config import ScenarioError, read_toml
 from piezodob.experiments.evaluate import Variant
 
 __all__ = [
@@ -601,11 +600,4 @@ def load_spread(name_or_file: str) -> Spread:
     if not path.exists():
         raise SpreadError(f"{name_or_file}: no such spread file (give a TOML file or "
                           "'default')")
-    text = read_text_file(path, SpreadError, max_bytes=1024 * 1024)  # regular files only
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpreadError(f"{path}: {exc}") from None
-    except (ValueError, RecursionError) as exc:
-        raise SpreadError(f"{path}: invalid TOML value: {str(exc).split(':')[0]}") from None
-    return parse_spread(data, str(path))
+    return parse_spread(read_toml(path, SpreadError), str(path))

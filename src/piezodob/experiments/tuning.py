@@ -67,7 +67,7 @@ import numpy as np
 
 from piezodob._io import atomic_write
 from piezodob.errors import ParameterError
-from piezodob.experiments.config import WINDOW_SKIP, ScenarioError
+from piezodob.experiments.config import WINDOW_SKIP, ScenarioError, read_toml
 from piezodob.experiments.evaluate import Evaluation, TrackingSetup, Variant, evaluate
 from piezodob.experiments.gains import GainSpec, check_gains, default_gains, gain_specs
 
@@ -384,13 +384,7 @@ def load_variants(path: str | Path, *, seed: int = 0,
         Unreadable file, neither form, unknown keys or bad values (one line, naming
         the file and key).
     """
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: {exc}") from None
+    data = read_toml(path, ScenarioError)
     if "variant" not in data:
         try:
             from piezodob.experiments import spread as _spread  # type: ignore[attr-defined]
@@ -886,13 +880,7 @@ def read_gains_file(path: str | Path) -> dict[str, dict[str, float]]:
     ScenarioError
         Unreadable or invalid file, unknown controllers or gains (one line).
     """
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: {exc}") from None
+    data = read_toml(path, ScenarioError)
     return _parse_gains(data, str(path))
 
 
