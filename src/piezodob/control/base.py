@@ -43,7 +43,7 @@ from piezodob.errors import DataError, PiezodobTypeError
 from piezodob.layout import Layout
 
 __all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_VALID", "Y_VALUE", "Controller",
-           "check_step_args", "is_controller"]
+           "KernelStep", "check_step_args", "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1
@@ -132,10 +132,10 @@ def check_step_args(controller: Any, state: object, k: object, y: object, ref: o
     DataError
         A wrong dtype, shape or size, or a read-only output.
     """
-    sizes = controller.__dict__.get("_step_sizes")
+    sizes = controller.__dict__.get("_checked_sizes")
     if sizes is None:  # the sizes of a frozen controller never change: computed once
         sizes = (int(np.size(controller.initial_state())), len(controller.signal_names))
-        object.__setattr__(controller, "_step_sizes", sizes)
+        object.__setattr__(controller, "_checked_sizes", sizes)
     n_state, n_sig = sizes
     if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 0 <= k <= _K_MAX:
         raise PiezodobTypeError(f"step(): k must be an int in [0, 2**63 - 1], got {k!r}")
@@ -153,3 +153,26 @@ def check_step_args(controller: Any, state: object, k: object, y: object, ref: o
     if r.shape[0] < ref_rows or r.shape[1] < n_coords:
         raise DataError(f"step(): ref must have at least {ref_rows} rows (reference and "
                         f"derivatives) of {n_coords} column(s), got shape {r.shape}")
+
+
+class KernelStep:
+    """The ``step`` of every built-in controller: :func:`check_step_args`, then the
+    class's ``_kernel_step`` (its compiled kernel, which the simulator's Python engine
+    calls directly with its own arrays).  A class whose arrays are not the piezo's
+    overrides :meth:`_step_sizes`."""
+
+    def _step_sizes(self) -> dict[str, int]:
+        """Keyword arguments of :func:`check_step_args` besides the state and signal
+        sizes (default: the piezo's one coordinate, three reference rows, the oracle)."""
+        return {}
+
+    def step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+             oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
+        """See :mod:`piezodob.control.base`."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig, **self._step_sizes())
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
+
+    def _kernel_step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+                     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
+        """The compiled kernel call, unchecked (each built-in class defines it)."""
+        raise NotImplementedError

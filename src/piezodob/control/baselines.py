@@ -68,7 +68,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
-from piezodob.control.base import Y_VALID, Y_VALUE, check_step_args
+from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
@@ -281,7 +281,7 @@ def _pid_place(m: float, c: float, k: float, Ts: float, omega_c: float, kd: floa
 
 
 @dataclass(frozen=True, eq=False)
-class PIDFeedforward:
+class PIDFeedforward(KernelStep):
     r"""PID feedback on the linearised actuator, plus inverse-hysteresis feedforward.
 
     Tick ``k`` (``e_k = x_d,k - y_k``)::
@@ -479,14 +479,6 @@ class PIDFeedforward:
         s[PID_STATE_HEAD : PID_STATE_HEAD + n] = self.model.initial_state()
         return s
 
-    def step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """See :mod:`piezodob.control.base`."""
-        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
-
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
@@ -678,7 +670,7 @@ def _law_gains(Phi: np.ndarray, Gamma: np.ndarray, omega_c: float, Ts: float) ->
     return np.linalg.solve(ctrb.T, np.array([0.0, 1.0])) @ alpha
 
 
-class _ESOController:
+class _ESOController(KernelStep):
     """What :class:`ADRCFeedforward` and :class:`ADRC1Feedforward` share: the kernel,
     the state and the views of the design."""
 
@@ -716,14 +708,6 @@ class _ESOController:
         s[ADRC_STATE_HEAD : ADRC_STATE_HEAD + n] = self.model.initial_state()
         s[ADRC_STATE.index("guard.have_v")] = 1.0
         return s
-
-    def step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """See :mod:`piezodob.control.base`."""
-        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
-from piezodob.control.base import Y_VALID, Y_VALUE, check_step_args
+from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
@@ -47,7 +47,7 @@ def open_loop_step(
 
 
 @dataclass(frozen=True, eq=False)
-class OpenLoop:
+class OpenLoop(KernelStep):
     """Apply a given command sequence, one value per tick (the last one is held).
 
     Parameters
@@ -74,14 +74,6 @@ class OpenLoop:
     def initial_state(self) -> np.ndarray:
         """No state."""
         return np.zeros(0)
-
-    def step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """See :mod:`piezodob.control.base`."""
-        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
@@ -112,7 +104,7 @@ def linear_feedback_step(
 
 
 @dataclass(frozen=True)
-class LinearFeedback:
+class LinearFeedback(KernelStep):
     """Linear PI feedback with a static feedforward, for tests of the loop.
 
     ``u_k = u0 + g_ff r_k + kp e_k + ki Ts sum_{j<=k} e_j``, ``e = r - y``, applied to
@@ -167,14 +159,9 @@ class LinearFeedback:
         """``[sum of Ts * e]`` per coordinate, zero."""
         return np.zeros(self.n_coords)
 
-    def step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """See :mod:`piezodob.control.base`."""
-        check_step_args(self, state, k, y, ref, oracle, u_out, sig, n_coords=self.n_coords,
-                        ref_rows=1, n_oracle=0)
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
+    def _step_sizes(self) -> dict[str, int]:
+        """Its coordinates; one reference row; no oracle."""
+        return {"n_coords": self.n_coords, "ref_rows": 1, "n_oracle": 0}
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
@@ -223,7 +210,7 @@ def inverse_feedforward_step(
 
 
 @dataclass(frozen=True, eq=False)
-class InverseFeedforward:
+class InverseFeedforward(KernelStep):
     """Inverse-hysteresis compensation of the reference, with optional PI feedback.
 
     ``v_k = H^{-1}(x_d,k + kp e_k + ki Ts sum_{j<=k} e_j)``, ``e = x_d - y``: the
@@ -281,14 +268,6 @@ class InverseFeedforward:
     def initial_state(self) -> np.ndarray:
         """``[0, inverse play states]``."""
         return np.concatenate([IFF_STATE.pack(integral=0.0), self._z0])
-
-    def step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """See :mod:`piezodob.control.base`."""
-        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,

@@ -71,7 +71,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
-from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE, check_step_args
+from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE, KernelStep
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
@@ -335,7 +335,7 @@ def piezo_smc_step(
 
 
 @dataclass(frozen=True, eq=False)
-class PiezoSMC:
+class PiezoSMC(KernelStep):
     """Sliding-mode control of the piezo actuator, with or without the observer.
 
     Parameters
@@ -495,14 +495,6 @@ class PiezoSMC:
         s[SMC_STATE.index("guard.have_v")] = 1.0
         return s
 
-    def step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """See :mod:`piezodob.control.base`."""
-        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
-
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
@@ -527,7 +519,7 @@ SMC1_DEFAULTS = {
 
 
 @dataclass(frozen=True, eq=False)
-class PiezoSMC1:
+class PiezoSMC1(KernelStep):
     r"""First-order sliding-mode control of the piezo actuator (``smc1``, ``dob-smc1``,
     ``mdob-smc1``): the paper's method for relative degree one.
 
@@ -720,14 +712,6 @@ class PiezoSMC1:
         s[S_ZF : S_ZF + n] = self.model.initial_state()
         s[SMC_STATE.index("guard.have_v")] = 1.0
         return s
-
-    def step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """See :mod:`piezodob.control.base`."""
-        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
