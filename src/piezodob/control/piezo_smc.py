@@ -334,6 +334,34 @@ def piezo_smc_step(
     sig[SIG_FAULT] = code
 
 
+def _check_model_mode_delay(ctrl: PiezoSMC | PiezoSMC1, modes: dict[str, int]) -> int:
+    """The checks both sliding-mode classes share first: the model, the mode (one of
+    ``modes``) and the delay (stored; returned)."""
+    if not isinstance(ctrl.model, PlayHysteresis):
+        raise PiezodobTypeError(
+            f"model must be a PI hysteresis model, got {type(ctrl.model).__name__}")
+    if ctrl.mode not in modes:
+        raise ParameterError(f"mode must be one of {tuple(modes)}, got {ctrl.mode!r}")
+    delay = check_int("delay", ctrl.delay, 0, 1)
+    object.__setattr__(ctrl, "delay", delay)
+    return delay
+
+
+def _check_gains_and_limits(ctrl: PiezoSMC | PiezoSMC1, positive: tuple[str, ...]) -> None:
+    """The gains named in ``positive`` > 0; ``eta2``, ``phi``, ``observer_on`` >= 0; the
+    amplifier range; the guard (stored as floats)."""
+    for name in positive:
+        object.__setattr__(ctrl, name, check_positive(name, getattr(ctrl, name)))
+    for name in ("eta2", "phi", "observer_on"):
+        object.__setattr__(ctrl, name, check_nonnegative(name, getattr(ctrl, name)))
+    for name in ("v_min", "v_max"):
+        object.__setattr__(ctrl, name, check_finite(name, getattr(ctrl, name)))
+    if ctrl.v_min >= ctrl.v_max:
+        raise ParameterError(f"v_min must be < v_max, got {ctrl.v_min} and {ctrl.v_max}")
+    if not isinstance(ctrl.guard, Guard):
+        raise PiezodobTypeError(f"guard must be a Guard, got {type(ctrl.guard).__name__}")
+
+
 @dataclass(frozen=True, eq=False)
 class PiezoSMC(KernelStep):
     """Sliding-mode control of the piezo actuator, with or without the observer.
@@ -434,20 +462,8 @@ class PiezoSMC(KernelStep):
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.model, PlayHysteresis):
-            raise PiezodobTypeError(
-                f"model must be a PI hysteresis model, got {type(self.model).__name__}"
-            )
-        if self.mode not in MODES:
-            raise ParameterError(f"mode must be one of {tuple(MODES)}, got {self.mode!r}")
-        for name in ("m", "c", "k", "lam", "eta1", "L", "gamma", "Ts"):
-            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
-        for name in ("eta2", "phi", "observer_on"):
-            object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
-        for name in ("v_min", "v_max"):
-            object.__setattr__(self, name, check_finite(name, getattr(self, name)))
-        if self.v_min >= self.v_max:
-            raise ParameterError(f"v_min must be < v_max, got {self.v_min} and {self.v_max}")
+        _check_model_mode_delay(self, MODES)
+        _check_gains_and_limits(self, ("m", "c", "k", "lam", "eta1", "L", "gamma", "Ts"))
         if not self.L * self.Ts < 1.0:
             raise ParameterError(
                 f"L = {self.L} is too large for Ts = {self.Ts}: the forward-Euler observer "
@@ -460,9 +476,6 @@ class PiezoSMC(KernelStep):
                 f"or OracleVelocity, got {type(self.velocity).__name__}"
             )
         object.__setattr__(self, "preview", check_nonnegative("preview", self.preview))
-        object.__setattr__(self, "delay", check_int("delay", self.delay, 0, 1))
-        if not isinstance(self.guard, Guard):
-            raise PiezodobTypeError(f"guard must be a Guard, got {type(self.guard).__name__}")
         # the true velocity comes through the oracle input: declare it
         object.__setattr__(self, "uses_oracle", isinstance(self.velocity, OracleVelocity))
         object.__setattr__(self, "_p", self._build_params())
@@ -646,25 +659,11 @@ class PiezoSMC1(KernelStep):
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.model, PlayHysteresis):
-            raise PiezodobTypeError(
-                f"model must be a PI hysteresis model, got {type(self.model).__name__}"
-            )
-        if self.mode not in MODES1:
-            raise ParameterError(f"mode must be one of {tuple(MODES1)}, got {self.mode!r}")
-        delay = check_int("delay", self.delay, 0, 1)
-        object.__setattr__(self, "delay", delay)
+        delay = _check_model_mode_delay(self, MODES1)
         for name, val in SMC1_DEFAULTS[self.mode, delay].items():
             if getattr(self, name) is None:
                 object.__setattr__(self, name, val)
-        for name in ("c", "k", "m", "eta1", "L", "gamma", "Ts"):
-            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
-        for name in ("eta2", "phi", "observer_on"):
-            object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
-        for name in ("v_min", "v_max"):
-            object.__setattr__(self, name, check_finite(name, getattr(self, name)))
-        if self.v_min >= self.v_max:
-            raise ParameterError(f"v_min must be < v_max, got {self.v_min} and {self.v_max}")
+        _check_gains_and_limits(self, ("c", "k", "m", "eta1", "L", "gamma", "Ts"))
         if not self.L * self.Ts < math.pi:
             raise ParameterError(
                 f"L = {self.L} is too large for Ts = {self.Ts}: the sampled observer needs "
@@ -672,8 +671,6 @@ class PiezoSMC1(KernelStep):
         if not isinstance(self.anti_windup, bool):
             raise PiezodobTypeError(f"anti_windup must be True or False, got "
                                     f"{self.anti_windup!r}")
-        if not isinstance(self.guard, Guard):
-            raise PiezodobTypeError(f"guard must be a Guard, got {type(self.guard).__name__}")
         block, tail = compensator_block(self.model, self.v_min, self.v_max, SMC_PARAMS.size)
         Ts = self.Ts
         head = SMC_PARAMS.pack(
