@@ -74,6 +74,7 @@ from piezodob.control.compensator import (
     apply_voltage,
     compensate,
     compensator_block,
+    compensator_state,
     inverse_voltage,
 )
 from piezodob.control.guard import (
@@ -474,10 +475,7 @@ class PIDFeedforward(KernelStep):
     def initial_state(self) -> np.ndarray:
         """``[I = 0, D = 0, e_prev = 0, started = 0, forward plays, scratch]``; the forward
         plays start at the model's initial state."""
-        n = self.model.n_operators
-        s = np.zeros(PID_STATE_HEAD + 2 * n)
-        s[PID_STATE_HEAD : PID_STATE_HEAD + n] = self.model.initial_state()
-        return s
+        return compensator_state(self.model, PID_STATE_HEAD)
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
@@ -703,9 +701,7 @@ class _ESOController(KernelStep):
         """:data:`ADRC_STATE` (zeros, ``started = 0``: the observer starts from the first
         sample; the amplifier at 0 V for the slew limit), then the forward plays (at the
         model's initial state) and scratch."""
-        n = self.model.n_operators
-        s = np.zeros(ADRC_STATE_HEAD + 2 * n)
-        s[ADRC_STATE_HEAD : ADRC_STATE_HEAD + n] = self.model.initial_state()
+        s = compensator_state(self.model, ADRC_STATE_HEAD)
         s[ADRC_STATE.index("guard.have_v")] = 1.0
         return s
 

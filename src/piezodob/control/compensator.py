@@ -26,6 +26,7 @@ __all__ = [
     "apply_voltage",
     "compensate",
     "compensator_block",
+    "compensator_state",
     "inverse_voltage",
 ]
 
@@ -124,3 +125,13 @@ def compensator_block(model: Any, v_min: float, v_max: float,
     block = COMPENSATOR.pack(v_min=v_min, v_max=v_max, n_ops=n, shift=shift, i_fwd=head,
                              i_inv=head + fwd.size, i_w=head + fwd.size + inv.size)
     return block, np.concatenate([fwd, inv, w])
+
+
+def compensator_state(model: Any, head: int) -> np.ndarray:
+    """A controller's initial state: ``head`` zeros (its own block), then the
+    compensator's ``[forward play states (n_ops), scratch (n_ops)]``, the plays at the
+    model's initial state."""
+    n = model.n_operators
+    s = np.zeros(head + 2 * n)
+    s[head : head + n] = model.initial_state()
+    return s

@@ -76,6 +76,7 @@ from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
     compensator_block,
+    compensator_state,
     inverse_voltage,
 )
 from piezodob.control.guard import (
@@ -501,9 +502,7 @@ class PiezoSMC(KernelStep):
     def initial_state(self) -> np.ndarray:
         """:data:`SMC_STATE`, then the forward plays (n) and scratch (n); the forward
         plays start at the model's initial state."""
-        n = self.model.n_operators
-        s = np.zeros(S_ZF + 2 * n)
-        s[S_ZF : S_ZF + n] = self.model.initial_state()
+        s = compensator_state(self.model, S_ZF)
         # the amplifier starts at 0 V (the slew limit counts from there)
         s[SMC_STATE.index("guard.have_v")] = 1.0
         return s
@@ -704,9 +703,7 @@ class PiezoSMC1(KernelStep):
     def initial_state(self) -> np.ndarray:
         """:data:`SMC_STATE`, then the forward plays (at the model's initial state) and
         scratch."""
-        n = self.model.n_operators
-        s = np.zeros(S_ZF + 2 * n)
-        s[S_ZF : S_ZF + n] = self.model.initial_state()
+        s = compensator_state(self.model, S_ZF)
         s[SMC_STATE.index("guard.have_v")] = 1.0
         return s
 
