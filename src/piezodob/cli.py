@@ -369,21 +369,16 @@ def _gain_tables(spec: str) -> dict[str, dict[str, float]]:
 
 def _with_gains(sc: Any, spec: str, controllers: list[str] | None) -> Any:
     """The scenario with the ``[gains.<controller>]`` tables of ``spec`` over its own."""
-    import copy
-
     from piezodob.experiments.config import parse_scenario
+    from piezodob.experiments.gains import with_gain_tables
 
     tables = _gain_tables(spec)
     for c in controllers or []:
         if c not in tables and c != "ff":
             raise UsageError(f"--gains {spec}: no [gains.{c}] table (it has: "
                              f"{', '.join(tables)})")
-    data = copy.deepcopy(sc.data)
-    sec = data.setdefault("gains", {})
-    for c, g in tables.items():
-        old = sec.get(c)
-        sec[c] = {**(old if isinstance(old, dict) else {}), **g}
-    return parse_scenario(data, f"{sc.source} (with --gains {spec})")
+    return parse_scenario(with_gain_tables(sc.data, tables),
+                          f"{sc.source} (with --gains {spec})")
 
 
 def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:

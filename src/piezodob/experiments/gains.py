@@ -30,6 +30,7 @@ __all__ = [
     "gain_specs",
     "gains_for",
     "register_gains",
+    "with_gain_tables",
 ]
 
 
@@ -226,4 +227,18 @@ def default_gains(controller: str, model: Any, Ts: float = 1e-3,
             out[s.name] = float(ctrl.velocity.cutoff_hz)  # type: ignore[attr-defined]
         else:
             out[s.name] = float(getattr(ctrl, s.name))
+    return out
+
+
+def with_gain_tables(data: Mapping[str, Any],
+                     tables: Mapping[str, Mapping[str, float]]) -> dict[str, Any]:
+    """A deep copy of scenario ``data`` whose ``[gains.<controller>]`` tables have
+    ``tables`` over them (each gain given replaces the scenario's, the others stay)."""
+    import copy
+
+    out = copy.deepcopy(dict(data))
+    sec = out.setdefault("gains", {})
+    for c, g in tables.items():
+        old = sec.get(c)
+        sec[c] = {**(old if isinstance(old, Mapping) else {}), **g}
     return out

@@ -22,7 +22,6 @@ workers.  The error budget's baseline is the scenario's own ``mdob-smc`` run.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import io
 import json
@@ -37,6 +36,7 @@ from piezodob._io import atomic_write, output_set
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.budget import budget_jobs, budget_metrics, budget_rows
 from piezodob.experiments.config import load_scenario
+from piezodob.experiments.gains import with_gain_tables
 from piezodob.experiments.metrics import fault_metrics
 from piezodob.experiments.runner import (
     Job,
@@ -297,11 +297,7 @@ def _tuned_plan(plan: _Plan, tracking: list[Any]) -> list[tuple[str, list[str], 
         tnames = [c for c in names if c in tables]
         if not tnames:
             continue
-        tdata = copy.deepcopy(data)
-        sec = tdata.setdefault("gains", {})
-        for c in tnames:
-            old = sec.get(c)
-            sec[c] = {**(old if isinstance(old, dict) else {}), **tables[c]}
+        tdata = with_gain_tables(data, {c: tables[c] for c in tnames})
         jobs = [dataclasses.replace(j, label=f"{j.label} (tuned)")
                 for j in tracking_jobs(tdata, bench, model, tnames)]
         out.append((name, tnames, plan.add(jobs)))
