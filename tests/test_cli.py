@@ -244,3 +244,24 @@ def test_unusable_out_is_refused_before_any_work(tmp_path: Path, capsys) -> None
 def test_controller_options_on_an_identification_scenario_are_refused(capsys) -> None:
     assert main(["simulate", "identification", "--controller", "ff"]) == 2
     assert "is an identification scenario: it runs no controller" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("reference.amplitudes_um=[1e300]", "'reference.amplitudes_um': 1e+300 is not physical "
+     "for a piezo bench; allowed |value| <= 1e+06 um (1 m)"),
+    ("force.magnitude_n=-1e200", "'force.magnitude_n': -1e+200 is not physical"),
+    ("bench.Ts=30", "'bench.Ts': 30 is not physical for a piezo bench; allowed |value| <= 1 s"),
+    ("duration=0.3", "key 'duration': must be > 0.5 s (the metrics skip the first 0.5 s), "
+     "got 0.3"),
+])
+def test_absurd_values_are_refused_without_numpy_warnings(override: str, message: str,
+                                                          capsys) -> None:
+    """Issue 11 item 9 / issue 12 item 10: values that cannot be physical get a one-line
+    error naming the key, not numpy overflow warnings."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(["simulate", "sine", "--quick", "--set", override]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err

@@ -45,3 +45,39 @@ def test_scenarios_refuse_before_any_work(monkeypatch: pytest.MonkeyPatch, capsy
     assert "needs about" in err and "duration 4e+07 s" in err
     assert main(["simulate", "identification", "--set", "input.cycles=1000000"]) == 2
     assert "identification: 2e+10 samples" in capsys.readouterr().err
+
+
+def test_time_estimate_and_format() -> None:
+    from piezodob._resources import check_time, format_seconds
+    from piezodob.hysteresis.identify import FIT_SECONDS_PER_UNIT, fit_seconds
+
+    assert format_seconds(30.0) == "30 s"
+    assert format_seconds(450.0) == "7.5 min"
+    assert fit_seconds(1000, 9) == FIT_SECONDS_PER_UNIT * 1000 * 100
+    check_time(10.0, 10.0, "x", "y")  # exactly the limit is allowed
+    check_time(1e9, None, "x", "y")  # no limit
+    with pytest.raises(ResourceError, match=r"x would take about 11 s \(estimate; the limit "
+                       r"is 10 s\): do less"):
+        check_time(11.0, 10.0, "x", "do less")
+
+
+def test_too_many_operators_are_refused_within_a_second(tmp_path, capsys) -> None:
+    """``identify --operators 6001`` ran for minutes; now it is refused at once with the
+    estimate (any record long enough to hold 6001 operators exceeds the 60 s limit)."""
+    import time
+
+    from piezodob.cli import main
+
+    t = np.linspace(0.0, 3.0, 6001)
+    v = 50.0 + 40.0 * np.sin(2 * np.pi * t)
+    csv = tmp_path / "rec.csv"
+    csv.write_text("v,x\n" + "\n".join(f"{a:.17g},{0.1 * a:.17g}" for a in v) + "\n")
+    t0 = time.perf_counter()
+    assert main(["identify", str(csv), "--operators", "6001", "--out",
+                 str(tmp_path / "m.json")]) == 2
+    assert time.perf_counter() - t0 < 1.0
+    err = capsys.readouterr().err
+    assert "fit_pi: 6001 samples x 6001 operators would take about 1.44 min" in err
+    assert not (tmp_path / "m.json").exists()
+    with pytest.raises(ResourceError, match="6001 operators"):
+        fit_pi(v, 0.1 * v, 6001)

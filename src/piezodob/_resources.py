@@ -1,4 +1,4 @@
-"""Memory estimates checked before large allocations.
+"""Memory and time estimates checked before large allocations and long computations.
 
 A run whose arrays would not fit is refused up front with the estimate, instead of
 swapping the machine to a halt or being killed half-way.  The limit is a fraction
@@ -15,14 +15,14 @@ import os
 from piezodob.errors import ParameterError
 
 __all__ = ["USABLE_FRACTION", "ResourceError", "available_bytes", "check_memory",
-           "format_bytes"]
+           "check_time", "format_bytes", "format_seconds"]
 
 #: share of the available memory one request may use
 USABLE_FRACTION = 0.8
 
 
 class ResourceError(ParameterError):
-    """A request would need more memory than this machine can give it."""
+    """A request would need more memory (or time) than this machine can give it."""
 
 
 def available_bytes() -> int:
@@ -74,3 +74,35 @@ def check_memory(nbytes: float, what: str,
     if nbytes > USABLE_FRACTION * avail:
         raise ResourceError(f"{what} needs about {format_bytes(nbytes)} of memory; "
                             f"{format_bytes(avail)} is available: {hint}")
+
+
+def format_seconds(t: float) -> str:
+    """``t`` seconds as a short human-readable duration (``7.5 min``)."""
+    if not math.isfinite(t) or t >= 86400.0 * 365:
+        return "more than a year"
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if t >= size:
+            return f"{t / size:.3g} {unit}"
+    return f"{t:.3g} s"
+
+
+def check_time(seconds: float, limit: float | None, what: str, hint: str) -> None:
+    """Refuse a computation estimated to take more than ``limit`` seconds.
+
+    Parameters
+    ----------
+    seconds : float
+        The estimate (for a machine like the 2-core reference machine).
+    limit : float or None
+        The most the caller accepts; ``None`` accepts anything.
+    what, hint : str
+        What it is and what the user can do, for the message.
+
+    Raises
+    ------
+    ResourceError
+        If ``seconds > limit``.
+    """
+    if limit is not None and seconds > limit:
+        raise ResourceError(f"{what} would take about {format_seconds(seconds)} (estimate; "
+                            f"the limit is {format_seconds(limit)}): {hint}")

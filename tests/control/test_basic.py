@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from piezodob.control import InverseFeedforward, LinearFeedback, OpenLoop
-from piezodob.errors import ParameterError
+from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
 
 
@@ -69,7 +69,7 @@ def test_bad_controller_parameters() -> None:
         LinearFeedback(kp=1.0, Ts=0.0)
     with pytest.raises(ParameterError, match=r"weights\[0\]"):
         InverseFeedforward(PrandtlIshlinskii([0.0, 1.0], [0.0, 1.0]))
-    with pytest.raises(ParameterError, match="PI hysteresis model"):
+    with pytest.raises(PiezodobTypeError, match="PI hysteresis model"):
         InverseFeedforward("model")
     with pytest.raises(ParameterError, match=r"commands\[1\]"):
         OpenLoop([0.0, np.nan])

@@ -180,3 +180,17 @@ def test_gain_signs_are_checked_when_the_scenario_is_parsed() -> None:
         _scenario(gains={"dob-smc": {"eta2": -1.0}})
     assert gains_for(_scenario(gains={"dob-smc": {"eta2": 0.0}}).data, "dob-smc") == {
         "eta2": 0.0}
+
+
+def test_gains_the_constructor_rejects_are_refused_when_the_scenario_is_parsed() -> None:
+    """Issue 11: a gain valid alone but not with the bench (``L * Ts < 1`` for the
+    forward-Euler observer) is refused when the scenario is read, naming the controller
+    and the period, not after the identification."""
+    with pytest.raises(ScenarioError, match=r"<test>: controller 'mdob-smc' with its gains "
+                       r"\(Ts = 0.001 s\): L = 2000.0 is too large for Ts = 0.001"):
+        _scenario(controllers=["mdob-smc"], gains={"mdob-smc": {"L": 2000.0}})
+    # the same gain is valid with a shorter period
+    _scenario(controllers=["mdob-smc"], gains={"mdob-smc": {"L": 2000.0}},
+              bench={"Ts": 2e-4})
+    with pytest.raises(ScenarioError, match=r"controller 'mdob-smc1' with its gains"):
+        _scenario(controllers=["mdob-smc1"], gains={"mdob-smc1": {"L": 4000.0}})

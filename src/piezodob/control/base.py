@@ -35,15 +35,19 @@ Custom controllers set ``kind = KIND_PYTHON`` and run through the Python path.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from piezodob.errors import DataError, PiezodobTypeError
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError
+from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
 __all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_VALID", "Y_VALUE", "Controller",
-           "KernelStep", "check_step_args", "is_controller"]
+           "KernelStep", "check_controller", "check_pi_model", "check_step_args",
+           "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1
@@ -91,6 +95,58 @@ class Controller(Protocol):
 _MEMBERS = ("kind", "signal_names", "uses_oracle", "params", "initial_state", "step")
 
 
+#: The default amplifier range [V] the model check sweeps when a controller has none.
+DEFAULT_AMPLIFIER_RANGE = (-20.0, 120.0)
+#: Largest ``|offset| / span`` accepted: beyond it float64 keeps fewer than about six
+#: significant digits of the hysteresis under the offset.
+MAX_OFFSET_TO_SPAN = 1e9
+
+
+def check_pi_model(model: object, v_min: float = DEFAULT_AMPLIFIER_RANGE[0],
+                   v_max: float = DEFAULT_AMPLIFIER_RANGE[1]) -> PlayHysteresis:
+    """Check a controller's hysteresis model; the one check every built-in controller
+    that compensates hysteresis runs.
+
+    The model must be a PI model (classical or modified) that is invertible, whose
+    output over a sweep of the amplifier range ``[v_min, v_max]`` (up and down, from
+    the relaxed state) is finite and not constant, and whose offset is at most
+    :data:`MAX_OFFSET_TO_SPAN` times that output's span (a larger offset leaves the
+    hysteresis below float64's resolution).
+
+    Returns
+    -------
+    PlayHysteresis
+        ``model``.
+
+    Raises
+    ------
+    PiezodobTypeError
+        ``model`` is not a PI model.
+    ParameterError
+        Not invertible, a non-finite or constant output, an offset too large.
+    """
+    if not isinstance(model, PlayHysteresis) or not hasattr(model, "weights"):
+        raise PiezodobTypeError(
+            "model must be an identified PI hysteresis model (PrandtlIshlinskii or "
+            f"ModifiedPI), got {type(model).__name__}")
+    model.inverse()  # raises ParameterError when it is not invertible
+    sweep = np.concatenate([np.linspace(v_min, v_max, 65), np.linspace(v_max, v_min, 65)])
+    offset = float(model.offset)  # type: ignore[attr-defined]
+    with np.errstate(all="ignore"):  # the span of the hysteresis itself, offset apart
+        y = dataclasses.replace(model, offset=0.0).apply(sweep)  # type: ignore[type-var]
+        span = float(np.ptp(y))
+    if not (np.isfinite(y).all() and math.isfinite(span)) or span <= 0.0:
+        raise ParameterError(
+            f"the model's output over the amplifier range [{v_min:g}, {v_max:g}] V is "
+            f"{'constant' if span == 0.0 else 'not finite'}; check its weights")
+    if abs(offset) > MAX_OFFSET_TO_SPAN * span:
+        raise ParameterError(
+            f"model offset {offset:.6g} is more than {MAX_OFFSET_TO_SPAN:g} times the "
+            f"model's output span over [{v_min:g}, {v_max:g}] V ({span:.6g}): float64 "
+            "cannot resolve the hysteresis under it; check the offset's units")
+    return model
+
+
 def is_controller(obj: object) -> bool:
     """Whether ``obj`` has the members of :class:`Controller` (the same test as
     ``isinstance(obj, Controller)``, without the typing machinery's cost, which is tens
@@ -99,6 +155,54 @@ def is_controller(obj: object) -> bool:
 
 
 _K_MAX = 2**63 - 1
+
+
+def check_controller(controller: object) -> np.ndarray:
+    """Check that ``controller`` keeps the :class:`Controller` protocol, before a run.
+
+    ``signal_names`` must be a tuple (or list) of distinct strings, ``uses_oracle`` a
+    bool, ``kind`` an int, and ``initial_state()`` (called once per run) must return a
+    1-D float64 numpy array.
+
+    Returns
+    -------
+    numpy.ndarray
+        A fresh, writable, C-contiguous copy of ``initial_state()``: the run's state.
+
+    Raises
+    ------
+    PiezodobTypeError
+        A missing member or one of the wrong type.
+    DataError
+        Duplicate signal names, a state of the wrong dtype or shape.
+    """
+    name = type(controller).__name__
+    if not is_controller(controller):
+        missing = [m for m in _MEMBERS if not hasattr(controller, m)]
+        raise PiezodobTypeError(f"controller must implement the Controller interface; "
+                                f"{name} has no {', '.join(missing)}")
+    c: Any = controller
+    names = c.signal_names
+    if (isinstance(names, str) or not isinstance(names, tuple | list)
+            or not all(isinstance(n, str) for n in names)):
+        raise PiezodobTypeError(f"{name}.signal_names must be a tuple of strings, got "
+                                f"{names!r:.80}")
+    if len(set(names)) != len(names):
+        raise DataError(f"{name}.signal_names has duplicates: {tuple(names)!r:.120}")
+    if not isinstance(c.uses_oracle, bool | np.bool_):
+        raise PiezodobTypeError(f"{name}.uses_oracle must be True or False, got "
+                                f"{c.uses_oracle!r:.40}")
+    kind = c.kind
+    if isinstance(kind, bool) or not isinstance(kind, int | np.integer):
+        raise PiezodobTypeError(f"{name}.kind must be an int, got {kind!r:.40}")
+    state = c.initial_state()
+    if type(state) is not np.ndarray:
+        raise PiezodobTypeError(f"{name}.initial_state() must return a numpy array, got "
+                                f"{type(state).__name__}")
+    if state.dtype != np.float64 or state.ndim != 1:
+        raise DataError(f"{name}.initial_state() must return a 1-D float64 array, got dtype "
+                        f"{state.dtype}, shape {state.shape}")
+    return np.array(state, dtype=np.float64, order="C", copy=True)
 
 
 def _array(name: str, a: object, ndim: int, writable: bool) -> np.ndarray:

@@ -68,7 +68,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
-from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep
+from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
@@ -87,7 +87,6 @@ from piezodob.control.guard import (
 )
 from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
-from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
 __all__ = [
@@ -116,15 +115,6 @@ KIND_ADRC_FF = 5
 _M, _C, _K = 2.0, 3000.0, 70000.0
 #: The sliding-mode design's surface pole lambda [rad/s]: the common bandwidth
 DEFAULT_BANDWIDTH = 150.0
-
-def _check_model(model: object) -> PlayHysteresis:
-    if not isinstance(model, PlayHysteresis) or not hasattr(model, "weights"):
-        raise PiezodobTypeError(
-            "model must be an identified PI hysteresis model (PrandtlIshlinskii or "
-            f"ModifiedPI), got {type(model).__name__}"
-        )
-    return model
-
 
 def _check_limits(v_min: object, v_max: object) -> tuple[float, float]:
     lo = check_finite("v_min", v_min)
@@ -361,11 +351,11 @@ class PIDFeedforward(KernelStep):
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
-        _check_model(self.model)
         for name in ("kp", "ki", "kd", "tau_d"):
             object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
         object.__setattr__(self, "Ts", _check_ts(self.Ts))
         lo, hi = _check_limits(self.v_min, self.v_max)
+        check_pi_model(self.model, lo, hi)
         object.__setattr__(self, "v_min", lo)
         object.__setattr__(self, "v_max", hi)
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
@@ -830,13 +820,13 @@ class ADRCFeedforward(_ESOController):
     signal_names: ClassVar[tuple[str, ...]] = ADRC_SIGNALS.names()
 
     def __post_init__(self) -> None:
-        _check_model(self.model)
         for name in ("m", "c", "k"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         Ts = _check_ts(self.Ts)
         object.__setattr__(self, "Ts", Ts)
         _check_bandwidths(self, Ts)
         lo, hi = _check_limits(self.v_min, self.v_max)
+        check_pi_model(self.model, lo, hi)
         object.__setattr__(self, "v_min", lo)
         object.__setattr__(self, "v_max", hi)
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
@@ -965,7 +955,6 @@ class ADRC1Feedforward(_ESOController):
     signal_names: ClassVar[tuple[str, ...]] = ADRC_SIGNALS.names()[:-1]
 
     def __post_init__(self) -> None:
-        _check_model(self.model)
         for name in ("c", "k"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         Ts = _check_ts(self.Ts)
@@ -979,6 +968,7 @@ class ADRC1Feedforward(_ESOController):
             object.__setattr__(self, "omega_o", wo)
         _check_bandwidths(self, Ts)
         lo, hi = _check_limits(self.v_min, self.v_max)
+        check_pi_model(self.model, lo, hi)
         object.__setattr__(self, "v_min", lo)
         object.__setattr__(self, "v_max", hi)
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))

@@ -15,9 +15,8 @@ import numba
 import numpy as np
 
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
-from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep
+from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
 from piezodob.errors import ParameterError
-from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
 from piezodob.layout import Layout
 
@@ -245,13 +244,9 @@ class InverseFeedforward(KernelStep):
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.model, PlayHysteresis):
-            raise ParameterError(
-                f"model must be a PI hysteresis model, got {type(self.model).__name__}"
-            )
+        check_pi_model(self.model)
         object.__setattr__(self, "kp", check_nonnegative("kp", self.kp))
         object.__setattr__(self, "ki", check_nonnegative("ki", self.ki))
-        object.__setattr__(self, "delay", check_int("delay", self.delay, 0, 1))
         object.__setattr__(self, "delay", check_int("delay", self.delay, 0, 1))
         if check_finite("Ts", self.Ts) <= 0:
             raise ParameterError(f"Ts must be > 0, got {self.Ts!r}")

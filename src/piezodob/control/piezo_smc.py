@@ -71,7 +71,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
-from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE, KernelStep
+from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE, KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
@@ -338,9 +338,6 @@ def piezo_smc_step(
 def _check_model_mode_delay(ctrl: PiezoSMC | PiezoSMC1, modes: dict[str, int]) -> int:
     """The checks both sliding-mode classes share first: the model, the mode (one of
     ``modes``) and the delay (stored; returned)."""
-    if not isinstance(ctrl.model, PlayHysteresis):
-        raise PiezodobTypeError(
-            f"model must be a PI hysteresis model, got {type(ctrl.model).__name__}")
     if ctrl.mode not in modes:
         raise ParameterError(f"mode must be one of {tuple(modes)}, got {ctrl.mode!r}")
     delay = check_int("delay", ctrl.delay, 0, 1)
@@ -359,6 +356,7 @@ def _check_gains_and_limits(ctrl: PiezoSMC | PiezoSMC1, positive: tuple[str, ...
         object.__setattr__(ctrl, name, check_finite(name, getattr(ctrl, name)))
     if ctrl.v_min >= ctrl.v_max:
         raise ParameterError(f"v_min must be < v_max, got {ctrl.v_min} and {ctrl.v_max}")
+    check_pi_model(ctrl.model, ctrl.v_min, ctrl.v_max)
     if not isinstance(ctrl.guard, Guard):
         raise PiezodobTypeError(f"guard must be a Guard, got {type(ctrl.guard).__name__}")
 

@@ -58,6 +58,10 @@ def scaled_plant(plant: PiezoActuator, *, m: float = 1.0, c: float = 1.0, k: flo
                                hysteresis=hyst, creep=cr)
 
 
+#: The bench's default sampling period [s] (1 kHz, the paper's).
+DEFAULT_TS = 1e-3
+
+
 def bench_from(section: dict[str, Any], plant: dict[str, Any] | None = None) -> Bench:
     """The default P-615-class bench with the scenario's ``[bench]`` overrides and its
     ``[plant]`` (true ``m, c, k`` [kg, N s/m, N/m], ``hysteresis_scale``,
@@ -73,7 +77,7 @@ def bench_from(section: dict[str, Any], plant: dict[str, Any] | None = None) -> 
         sensor=Sensor(noise_rms=section.get("noise_nm", 1.0) * 1e-9,
                       bits=section.get("adc_bits", 16)),
         dac=DAC(bits=section.get("dac_bits", 16)),
-        Ts=section.get("Ts", 1e-3),
+        Ts=section.get("Ts", DEFAULT_TS),
         n_sub=section.get("n_sub", 10),
         delay=section.get("delay", False),
         seed=section.get("seed", 0),

@@ -114,6 +114,28 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 _MODEL_KINDS = ("classical", "asymmetric")
 
 
+#: Physical magnitude limits of numeric keys: ``|value| <= limit`` (lists element-wise).
+#: Far beyond any piezo bench (1 m of travel, 1 MN, 10 kV, a year), they keep absurd
+#: values from overflowing float64 inside the run.
+_PHYSICAL: dict[str, tuple[float, str]] = {
+    **{f"reference.{k}": (1e6, "um (1 m)") for k in ("offset_um", "amplitudes_um",
+                                                      "low_um", "high_um", "levels_um")},
+    "reference.omegas": (1e6, "rad/s"), "reference.phases": (1e6, "rad"),
+    **{f"force.{k}": (1e6, "N") for k in ("magnitude_n", "amplitude_n", "offset_n")},
+    "force.frequency_hz": (1e6, "Hz"), "force.phase": (1e6, "rad"),
+    "fault.magnitude_um": (1e6, "um (1 m)"),
+    "plant.m": (1e6, "kg"), "plant.c": (1e12, "N s/m"), "plant.k": (1e12, "N/m"),
+    "plant.hysteresis_scale": (1e3, ""), "plant.creep_scale": (1e3, ""),
+    "bench.noise_nm": (1e9, "nm (1 m)"), "bench.Ts": (1.0, "s"),
+    "input.v_min": (1e4, "V"), "input.v_max": (1e4, "V"),
+    "validation.rate": (1e6, "V/s"),
+    **{k: (3.2e7, "s (a year)") for k in ("duration", "reference.period", "reference.dwell",
+                                           "reference.smoothing", "reference.rise_time",
+                                           "force.t_on", "force.rise_time", "fault.t_start",
+                                           "fault.t_end", "observer.on", "input.period")},
+}
+
+
 def _is_num(v: object) -> bool:
     """A real number that is not NaN and fits a float (TOML integers are unbounded)."""
     if not isinstance(v, int | float) or isinstance(v, bool):
@@ -151,6 +173,13 @@ def _check(where: str, key: str, value: object, rule: str) -> Any:
         article = "an" if rule[0] in "aeiou" else "a"
         raise ScenarioError(f"{where}: key {key!r}: expected {article} {rule}, "
                             f"got {_show(value)}")
+    limit = _PHYSICAL.get(key)
+    if limit is not None:
+        for x in value if isinstance(value, list) else [value]:
+            if abs(float(x)) > limit[0]:
+                raise ScenarioError(f"{where}: key {key!r}: {_show(x)} is not physical for a "
+                                    f"piezo bench; allowed |value| <= {limit[0]:g} "
+                                    f"{limit[1]}".rstrip())
     return value
 
 
@@ -244,6 +273,27 @@ def _check_gain_table(source: str, controller: str, table: dict[str, Any]) -> No
     check_gains(controller, table, f"{source}: [gains.{controller}]")
 
 
+def _check_controllers_build(source: str, data: dict[str, Any]) -> None:
+    """Build every controller of a tracking scenario with its gains on a probe model, so
+    that a gain the constructor rejects (``L * Ts >= 1``, an infeasible bandwidth) is
+    refused when the scenario is read, before any identification or simulation."""
+    from piezodob.errors import ParameterError, PiezodobTypeError
+    from piezodob.experiments.bench import DEFAULT_TS
+    from piezodob.experiments.gains import gains_for
+    from piezodob.experiments.registry import build_controller, probe_model
+
+    bench = data.get("bench", {})
+    Ts = bench.get("Ts", DEFAULT_TS)
+    for name in data["controllers"]:
+        try:
+            build_controller(name, probe_model(), Ts=Ts, delay=int(bench.get("delay", False)),
+                             observer_on=data.get("observer", {}).get("on", 0.0),
+                             gains=gains_for(data, name))
+        except (ParameterError, PiezodobTypeError) as exc:
+            raise ScenarioError(f"{source}: controller {name!r} with its gains (Ts = {Ts:g} "
+                                f"s): {exc}") from None
+
+
 def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     """Validate parsed TOML ``data`` (``source`` names the file in messages)."""
     from piezodob.experiments.registry import CONTROLLERS
@@ -288,6 +338,10 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         for key in ("duration", "controllers", "reference"):
             if key not in data:
                 raise ScenarioError(f"{source}: missing key '{key}' (tracking scenario)")
+        if not data["duration"] > WINDOW_SKIP:
+            raise ScenarioError(f"{source}: key 'duration': must be > {WINDOW_SKIP} s (the "
+                                f"metrics skip the first {WINDOW_SKIP} s), got "
+                                f"{_show(data['duration'])}")
         _check_kind_keys(source, "reference", data["reference"], _REFERENCE_KINDS)
         ref = data["reference"]
         if ref.get("kind", "multisine") == "multisine":
@@ -314,6 +368,7 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
             _check_kind_keys(source, "force", f, _FORCE_KINDS)
             if f.get("t_off", math.inf) <= f.get("t_on", 0.0):
                 raise ScenarioError(f"{source}: key 'force.t_off' must be > force.t_on")
+        _check_controllers_build(source, data)
         fl = data.get("fault")
         if fl is not None:
             for key in ("kind", "t_start", "t_end"):

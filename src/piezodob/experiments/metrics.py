@@ -41,7 +41,8 @@ def tracking_metrics(res: SimulationResult, windows: dict[str, list[float]],
         "rms_error_pct": (100.0 * whole["rms_error_um"] * 1e-6 / ref_ptp if ref_ptp > 0
                           else float("nan")),
         "rms_voltage_v": _rms(res.v[sl]),
-        "chattering_v": float(np.mean(np.abs(np.diff(res.v[sl])))),
+        "chattering_v": (float(np.mean(np.abs(np.diff(res.v[sl])))) if np.count_nonzero(sl)
+                         > 1 else float("nan")),
         "windows": {name: window_metrics(res, a, b) for name, (a, b) in windows.items()},
     }
 

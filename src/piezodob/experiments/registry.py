@@ -35,12 +35,23 @@ from typing import Any
 from piezodob.control.base import Controller
 from piezodob.errors import ParameterError
 
-__all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller"]
+__all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller", "probe_model"]
 
 CONTROLLERS = ("ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
                "dob-smc1", "mdob-smc1")
 #: controllers whose disturbance observer can start switched off
 OBSERVER_BASED = ("dob-smc", "mdob-smc", "dob-smc1", "mdob-smc1")
+
+
+def probe_model() -> Any:
+    """A typical identified model of the default bench (10 classical operators over
+    0..60 V, about 1.4 um/V): what a scenario's controllers are test-built with when
+    the scenario is read, before the real model is identified."""
+    import numpy as np
+
+    from piezodob.hysteresis import PrandtlIshlinskii
+
+    return PrandtlIshlinskii(np.linspace(0.0, 60.0, 10), np.geomspace(1.0, 0.05, 10) * 1e-6)
 
 
 def _ff(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,

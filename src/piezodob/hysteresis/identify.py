@@ -24,7 +24,7 @@ from typing import Literal
 
 import numpy as np
 
-from piezodob._resources import check_memory
+from piezodob._resources import check_memory, check_time
 from piezodob._validation import as_finite_1d, check_int, describe
 from piezodob.errors import DataError, ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
@@ -131,6 +131,7 @@ def fit_pi(
     thresholds: np.ndarray | None = None,
     n_deadzone: int = 4,
     dz_thresholds: np.ndarray | None = None,
+    time_limit: float | None = 60.0,
 ) -> PIFit:
     """Identify a PI model from measured input ``v`` and output ``x``.
 
@@ -152,6 +153,9 @@ def fit_pi(
         spread uniformly over the range of the play sum.
     dz_thresholds : array_like, optional
         Asymmetric model only: explicit dead-zone thresholds (one must be 0).
+    time_limit : float or None, default 60
+        Refuse a fit estimated (:func:`fit_seconds`) to take longer [s]; ``None``
+        accepts any.
 
     Returns
     -------
@@ -169,6 +173,9 @@ def fit_pi(
     ParameterError
         ``n_operators`` (or ``n_deadzone``) below 1 (0) or above the number of
         samples, bad thresholds, unknown ``model``.
+    ResourceError
+        The fit would need more memory than is available, or more time than
+        ``time_limit``.
     """
     if model not in _MODELS:
         raise ParameterError(f"model must be one of {_MODELS}, got {describe(model)}")
@@ -197,8 +204,10 @@ def fit_pi(
         r = uniform_thresholds(va, n)
     else:
         r = PrandtlIshlinskii(thresholds, np.ones(np.size(thresholds))).thresholds
-    check_memory(fit_bytes(va.size, r.size), f"fit_pi: {va.size} samples x {r.size} "
-                 "operators", "fewer operators, or decimate the record")
+    what = f"fit_pi: {va.size} samples x {r.size} operators"
+    hint = "use fewer operators (10 to 50 are typical), or decimate the record"
+    check_memory(fit_bytes(va.size, r.size), what, hint)
+    check_time(fit_seconds(va.size, r.size), time_limit, what, hint)
     # scaled problem: v/vs, x/xs
     F = operator_outputs(va / vs, r / vs, np.zeros(r.size))
     w_s, c_s = _fit_classical_scaled(F, xa / xs)
@@ -223,6 +232,18 @@ def fit_bytes(n_samples: int, n_operators: int) -> float:
     least-squares problem's copies of them (about four ``n_samples x (n_operators +
     1)`` float64 matrices)."""
     return 4.0 * 8.0 * n_samples * (n_operators + 1)
+
+
+#: Measured cost of the bounded least squares per ``n_samples * (n_operators + 1)**2``
+#: [s] on the 2-core reference machine with one BLAS thread (4e-10 s; 800 to 3200
+#: operators on 6000 samples gave 2e-10 to 4.2e-10 s).
+FIT_SECONDS_PER_UNIT = 4e-10
+
+
+def fit_seconds(n_samples: int, n_operators: int) -> float:
+    """Estimated time of :func:`fit_pi` [s]: the bounded least squares (BVLS), whose
+    cost grows as ``n_samples * (n_operators + 1)**2`` (:data:`FIT_SECONDS_PER_UNIT`)."""
+    return FIT_SECONDS_PER_UNIT * n_samples * (n_operators + 1) ** 2
 
 
 def _fit_classical_scaled(F: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:

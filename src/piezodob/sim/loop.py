@@ -84,7 +84,7 @@ import numpy as np
 import piezodob
 from piezodob._resources import check_memory
 from piezodob._validation import check_finite, check_int, check_positive
-from piezodob.control.base import KIND_PYTHON, PIEZO_ORACLE, Controller, is_controller
+from piezodob.control.base import KIND_PYTHON, PIEZO_ORACLE, Controller, check_controller
 from piezodob.control.compiled import COMPILED_KINDS, builtin_classes
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.plants.forces import Force, NoForce
@@ -268,10 +268,7 @@ def simulate(
     if integrator not in ("auto", "exact", "rk4"):
         raise ParameterError(
             f"integrator must be 'auto', 'exact' or 'rk4', got {integrator!r}")
-    if not is_controller(controller):
-        raise PiezodobTypeError(
-            f"controller must implement the Controller interface, got {type(controller).__name__}"
-        )
+    check_controller(controller)
     if n_sub > MAX_SUBSTEPS:
         raise ParameterError(f"n_sub must be <= {MAX_SUBSTEPS}, got {n_sub}")
     if not duration / Ts <= MAX_TICKS:
@@ -282,7 +279,7 @@ def simulate(
     if n_ticks < 1:
         raise ParameterError(f"duration must be at least one period Ts={Ts}, got {duration}")
     n_rec = len(record) if record is not None else (
-        len(_piezo.CHANNELS.names()) + len(getattr(controller, "signal_names", ())))
+        len(_piezo.CHANNELS.names()) + len(controller.signal_names))
     check_memory(run_bytes(n_ticks, n_rec, decimate),
                  f"simulate: {n_ticks} ticks with {n_rec} recorded channels",
                  "shorten the run, raise Ts, record fewer channels or decimate")
@@ -510,7 +507,7 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
         np.zeros(2), np.full(PIEZO_ORACLE.size, np.nan), np.empty(1), np.zeros(n_sig),
         np.empty(2 * n_sub + 1), np.zeros((n_rows, len(kept))), chan, win,
         np.zeros((win.shape[0], _piezo.WINDOW_METRICS.size)))
-    cstate = controller.initial_state()
+    cstate = check_controller(controller)
     if use_compiled:
         done = _piezo.piezo_loop(controller.kind, N, b, sc, r, controller.params(), cstate)
     else:
@@ -567,7 +564,7 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
     shape = (N,) if m == 1 else (N, m)
     o = {n: np.zeros((N, m)) for n in ("x", "xdot", "y", "u", "v", "f")}
     sig = np.zeros((N, len(controller.signal_names)))
-    cstate = controller.initial_state()
+    cstate = check_controller(controller)
     if use_compiled:
         done = _affine.affine_loop(controller.kind, N, Ts, n_sub, plant_kind, plant.params,
                                    sp, dp, noise, dist, ref, controller.params(), cstate,
