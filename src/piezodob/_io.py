@@ -37,6 +37,8 @@ import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from piezodob.errors import OutputBusyError, OutputPathError
+
 __all__ = ["LOCK_NAME", "MANIFEST_NAME", "MAX_INPUT_BYTES", "OutputBusyError",
            "OutputPathError", "atomic_write", "directory_lock", "output_set",
            "read_text_file"]
@@ -50,14 +52,6 @@ _STAGING_PREFIX = ".staging-"
 
 #: largest input file read by default [bytes]
 MAX_INPUT_BYTES = 512 * 1024 * 1024
-
-
-class OutputPathError(ValueError):
-    """An output destination that is not a regular file or a new path."""
-
-
-class OutputBusyError(ValueError):
-    """Another live run is writing into the same output directory."""
 
 
 def _kind(mode: int) -> str:

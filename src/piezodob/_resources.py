@@ -12,17 +12,13 @@ from __future__ import annotations
 import math
 import os
 
-from piezodob.errors import ParameterError
+from piezodob.errors import ResourceError
 
 __all__ = ["USABLE_FRACTION", "ResourceError", "available_bytes", "check_memory",
            "check_time", "format_bytes", "format_seconds"]
 
 #: share of the available memory one request may use
 USABLE_FRACTION = 0.8
-
-
-class ResourceError(ParameterError):
-    """A request would need more memory (or time) than this machine can give it."""
 
 
 def available_bytes() -> int:

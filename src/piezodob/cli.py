@@ -18,14 +18,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from piezodob.errors import DataError, ParameterError, PiezodobError, UsageError
+
 if TYPE_CHECKING:
     from piezodob.experiments.montecarlo import MonteCarloStudy
 
 __all__ = ["main"]
-
-
-class UsageError(ValueError):
-    """Bad command-line usage."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -259,7 +257,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     v, x, _ = read_vx_csv(args.data)
     try:
         fit = fit_pi(v, x, args.operators, model=args.model)
-    except ValueError as exc:
+    except (DataError, ParameterError) as exc:
         raise UsageError(f"{args.data}: {exc}") from None
     rep = fit.report
     info = {"model": args.model, "operators": fit.model.n_operators,
@@ -305,9 +303,9 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
         with output_set(args.out, {"command": "simulate", "scenario": sc.name,
                                    "quick": args.quick}) as stage:
             if isinstance(outcome, TrackingOutcome):
-                from piezodob.report.reproduce import _write_traces
+                from piezodob.report.reproduce import write_traces
 
-                _write_traces(stage / f"{sc.name}.csv", outcome)
+                write_traces(stage / f"{sc.name}.csv", outcome)
             atomic_write(stage / "metrics.json", lambda tmp: Path(tmp).write_text(text))
     print(dumps(metrics) if args.json else markdown_table(metrics))
     return 0
@@ -387,13 +385,12 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.runner import dumps
     from piezodob.experiments.tuning import (
         ROBUST_SETS,
-        before_after_table,
         load_variants,
         population_size,
         resolve_params,
         tune,
-        write_outputs,
     )
+    from piezodob.report.tuning import before_after_table, write_outputs
 
     bounds = {}
     for item in args.bounds:
@@ -516,17 +513,18 @@ def _main(argv: Sequence[str] | None) -> int:
         print("piezodob: interrupted; the output directory holds its last complete set of "
               "outputs", file=sys.stderr)
         return 143 if isinstance(exc, _Terminated) else 130
-    except (ValueError, TypeError, OSError) as exc:
+    except (PiezodobError, OSError) as exc:  # the user's input or the file system
         if debug:
             traceback.print_exc()
         print(f"piezodob: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
               file=sys.stderr)
         return 2
-    except Exception as exc:
+    except Exception as exc:  # anything else is a bug of piezodob's
         if debug:
             traceback.print_exc()
-        print(f"piezodob: internal error: {type(exc).__name__}: {exc} (rerun with --debug)",
-              file=sys.stderr)
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        print(f"piezodob: internal error ({type(exc).__name__}: {first}) - please report; "
+              "rerun with --debug for the traceback", file=sys.stderr)
         return 1
 
 

@@ -43,5 +43,5 @@ def test_the_limit_is_relative_to_the_span_over_the_amplifier_range() -> None:
 
 
 def test_an_overflowing_output_is_refused() -> None:
-    with pytest.raises(ParameterError, match="not representable in float64|not finite"):
+    with pytest.raises(ParameterError, match=r"not representable in float64|not finite"):
         check_pi_model(PrandtlIshlinskii(R, np.full(R.size, 1e307)))

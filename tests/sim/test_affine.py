@@ -12,13 +12,14 @@ import pytest
 
 from piezodob.control import KIND_PYTHON, LinearFeedback
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
-from piezodob.plants import ControlAffinePlant, XYStageParams, xy_stage_fb
+from piezodob.plants import ControlAffinePlant, XYStageParams
 from piezodob.plants.general import (
     AFFINE_KIND_PYTHON,
     AFFINE_KIND_TWO_LINK,
     AFFINE_KIND_XY_STAGE,
     two_link_manipulator,
     xy_stage,
+    xy_stage_fb,
 )
 from piezodob.sim import (
     DAC,
@@ -216,6 +217,7 @@ class _OracleProbe:
     kind: ClassVar[int] = KIND_PYTHON
     signal_names: ClassVar[tuple[str, ...]] = ()
     uses_oracle: ClassVar[bool] = True
+    Ts: ClassVar[None] = None
 
     def params(self) -> np.ndarray:
         return np.zeros(0)

@@ -28,6 +28,7 @@ class _Impostor:
     kind: int = KIND_PIEZO_SMC
     signal_names: tuple[str, ...] = ("S",)
     uses_oracle: bool = False
+    Ts: float = 1e-3
 
     def params(self) -> np.ndarray:
         return np.zeros(2)

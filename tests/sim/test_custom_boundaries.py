@@ -49,6 +49,7 @@ SCRIPT = textwrap.dedent('''
             self._write = write
             self.signal_names = sig_names
             self.uses_oracle = oracle
+            self.Ts = None
 
         def params(self):
             return np.zeros(0)

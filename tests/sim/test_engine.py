@@ -57,6 +57,10 @@ class _AsPython:
     def uses_oracle(self) -> bool:
         return self.inner.uses_oracle
 
+    @property
+    def Ts(self) -> float:  # noqa: N802 - the protocol's name
+        return self.inner.Ts
+
     def params(self) -> np.ndarray:
         return self.inner.params()
 

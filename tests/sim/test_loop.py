@@ -84,6 +84,7 @@ class _Recorder:
     kind: ClassVar[int] = KIND_PYTHON
     signal_names: ClassVar[tuple[str, ...]] = ("k",)
     uses_oracle: ClassVar[bool] = False
+    Ts: ClassVar[None] = None
 
     def params(self) -> np.ndarray:
         return np.zeros(0)

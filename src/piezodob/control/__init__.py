@@ -8,16 +8,27 @@ Piezo actuator: :class:`PiezoSMC` (``smc``, ``dob-smc``, ``mdob-smc``),
 :class:`ADRCFeedforward` (``adrc-ff``); reduced-order (first-order model)
 designs: :class:`ADRC1Feedforward` (``adrc1-ff``), :class:`PiezoSMC1` (``smc1``,
 ``dob-smc1``, ``mdob-smc1``).  Loop margins of any of them:
-:mod:`piezodob.control.margins`.  General control-affine plants:
+:func:`loop_margins`.  Their parts, for controllers of your own:
+:class:`HysteresisCompensator` (the exact inverse with anti-windup memory),
+:class:`Guard` (the fault guard's settings), the velocity estimators.
+General control-affine plants:
 :class:`GeneralSMC` and :func:`smc`, :func:`dob_smc`, :func:`modified_dob_smc`.
 """
 
 from piezodob.control.base import KIND_PYTHON, Controller
 from piezodob.control.baselines import ADRC1Feedforward, ADRCFeedforward, PIDFeedforward
 from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
+from piezodob.control.compensator import HysteresisCompensator
 from piezodob.control.general import GeneralSMC, dob_smc, modified_dob_smc, smc
+from piezodob.control.guard import Guard
+from piezodob.control.margins import LoopMargins, loop_margins
 from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
-from piezodob.control.velocity import FilteredDifference, LevantDifferentiator, ModelObserver
+from piezodob.control.velocity import (
+    FilteredDifference,
+    LevantDifferentiator,
+    ModelObserver,
+    OracleVelocity,
+)
 
 __all__ = [
     "KIND_PYTHON",
@@ -26,15 +37,20 @@ __all__ = [
     "Controller",
     "FilteredDifference",
     "GeneralSMC",
+    "Guard",
+    "HysteresisCompensator",
     "InverseFeedforward",
     "LevantDifferentiator",
     "LinearFeedback",
+    "LoopMargins",
     "ModelObserver",
     "OpenLoop",
+    "OracleVelocity",
     "PIDFeedforward",
     "PiezoSMC",
     "PiezoSMC1",
     "dob_smc",
+    "loop_margins",
     "modified_dob_smc",
     "smc",
 ]

@@ -41,11 +41,12 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from piezodob.errors import DataError, ParameterError, PiezodobTypeError
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError, TimebaseError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
-__all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_VALID", "Y_VALUE", "Controller",
+__all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_APPLIED", "Y_VALID", "Y_VALUE",
+           "Controller",
            "KernelStep", "check_controller", "check_pi_model", "check_step_args",
            "is_controller"]
 
@@ -55,11 +56,15 @@ KIND_PYTHON = -1
 #: The oracle of the piezo loop: true position, velocity and external force at ``t_k``
 #: (general plants: ``[state, d(t_k)]``, see the module docstring).
 PIEZO_ORACLE = Layout("piezo_oracle", ["x", "xdot", "f_ext"])
-#: What the piezo sensor delivers each tick: the sample and its data-valid flag (0 on a
-#: dropout).  A controller also accepts a bare ``[value]`` (valid).
-PIEZO_SAMPLE = Layout("piezo_sample", ["value", "valid"])
+#: What the piezo loop delivers to the controller each tick: the sensor's sample, its
+#: data-valid flag (0 on a dropout), and the voltage the DAC actually output for the
+#: previous command (after quantisation and the DAC's and amplifier's limits; ``v0`` at
+#: the first tick; with a computation delay it reaches the actuator one tick later).
+#: A built-in controller also accepts a bare ``[value]`` (valid).
+PIEZO_SAMPLE = Layout("piezo_sample", ["value", "valid", "applied"])
 Y_VALUE = PIEZO_SAMPLE.index("value")
 Y_VALID = PIEZO_SAMPLE.index("valid")
+Y_APPLIED = PIEZO_SAMPLE.index("applied")
 
 
 @runtime_checkable
@@ -69,6 +74,11 @@ class Controller(Protocol):
     kind: ClassVar[int]
     signal_names: ClassVar[tuple[str, ...]]
     uses_oracle: ClassVar[bool]
+    @property
+    def Ts(self) -> float | None:  # noqa: N802 - the sampling period's usual name
+        """The sampling period the controller was designed for [s]; ``None`` for one
+        that does not depend on it (a command table played one value per tick)."""
+        ...
 
     def params(self) -> np.ndarray:
         """Float parameter array of the compiled kernel (may be empty)."""
@@ -92,7 +102,7 @@ class Controller(Protocol):
         ...
 
 
-_MEMBERS = ("kind", "signal_names", "uses_oracle", "params", "initial_state", "step")
+_MEMBERS = ("kind", "signal_names", "uses_oracle", "Ts", "params", "initial_state", "step")
 
 
 #: The default amplifier range [V] the model check sweeps when a controller has none.
@@ -157,12 +167,13 @@ def is_controller(obj: object) -> bool:
 _K_MAX = 2**63 - 1
 
 
-def check_controller(controller: object) -> np.ndarray:
+def check_controller(controller: object, Ts: float | None = None) -> np.ndarray:
     """Check that ``controller`` keeps the :class:`Controller` protocol, before a run.
 
     ``signal_names`` must be a tuple (or list) of distinct strings, ``uses_oracle`` a
-    bool, ``kind`` an int, and ``initial_state()`` (called once per run) must return a
-    1-D float64 numpy array.
+    bool, ``kind`` an int, ``Ts`` ``None`` or the loop's period ``Ts`` (when given; to
+    a relative 1e-9), and ``initial_state()`` (called once per run) must return a 1-D
+    float64 numpy array.
 
     Returns
     -------
@@ -175,6 +186,8 @@ def check_controller(controller: object) -> np.ndarray:
         A missing member or one of the wrong type.
     DataError
         Duplicate signal names, a state of the wrong dtype or shape.
+    TimebaseError
+        The controller was designed for another sampling period than the loop's.
     """
     name = type(controller).__name__
     if not is_controller(controller):
@@ -195,6 +208,16 @@ def check_controller(controller: object) -> np.ndarray:
     kind = c.kind
     if isinstance(kind, bool) or not isinstance(kind, int | np.integer):
         raise PiezodobTypeError(f"{name}.kind must be an int, got {kind!r:.40}")
+    cts = c.Ts
+    if cts is not None:
+        if isinstance(cts, bool) or not isinstance(cts, int | float | np.floating) or not (
+                math.isfinite(cts) and cts > 0):
+            raise PiezodobTypeError(f"{name}.Ts must be a period > 0 [s] or None, got "
+                                    f"{cts!r:.40}")
+        if Ts is not None and abs(cts - Ts) > 1e-9 * Ts:
+            raise TimebaseError(
+                f"{name} was designed for Ts = {cts:g} s but the loop runs at Ts = {Ts:g} "
+                f"s; build the controller with Ts={Ts:g} or run the loop with Ts={cts:g}")
     state = c.initial_state()
     if type(state) is not np.ndarray:
         raise PiezodobTypeError(f"{name}.initial_state() must return a numpy array, got "

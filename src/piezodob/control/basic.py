@@ -60,6 +60,8 @@ class OpenLoop(KernelStep):
     kind: ClassVar[int] = KIND_OPEN_LOOP
     signal_names: ClassVar[tuple[str, ...]] = ()
     uses_oracle: ClassVar[bool] = False
+    #: one command per tick, whatever the period
+    Ts: ClassVar[None] = None
 
     def __post_init__(self) -> None:
         a = as_finite_1d("commands", self.commands, error=ParameterError)

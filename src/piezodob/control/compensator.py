@@ -15,7 +15,8 @@ from typing import Any
 import numba
 import numpy as np
 
-from piezodob.errors import PiezodobTypeError
+from piezodob.control.base import check_pi_model
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.hysteresis.modified import ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at, state_map_at
@@ -23,6 +24,7 @@ from piezodob.layout import Layout
 
 __all__ = [
     "COMPENSATOR",
+    "HysteresisCompensator",
     "apply_voltage",
     "compensate",
     "compensator_block",
@@ -135,3 +137,85 @@ def compensator_state(model: Any, head: int) -> np.ndarray:
     s = np.zeros(head + 2 * n)
     s[head : head + n] = model.initial_state()
     return s
+
+
+class HysteresisCompensator:
+    """The exact inverse-PI compensator of the built-in controllers, for your own.
+
+    It keeps the *forward* model's memory in a state array that the caller owns (one
+    per run, from :meth:`initial_state`), inverts the model for a commanded position,
+    and advances the memory with the voltage really applied, so that the memory only
+    ever sees voltages the amplifier produced (anti-windup).  The arithmetic is the
+    compiled kernels' (:func:`compensate`), so a controller built on it gives the same
+    voltages as the built-in ones.
+
+    Parameters
+    ----------
+    model : PrandtlIshlinskii or ModifiedPI
+        The identified model ``x = H(v)`` (e.g. :func:`piezodob.experiments.identify_bench`
+        or :func:`piezodob.experiments.load_model`).
+    v_min, v_max : float
+        The amplifier range [V] the voltage is clamped to.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from piezodob.hysteresis import PrandtlIshlinskii
+    >>> model = PrandtlIshlinskii(np.array([0.0, 20.0]), np.array([1e-6, 0.5e-6]))
+    >>> comp = HysteresisCompensator(model)
+    >>> s = comp.initial_state()
+    >>> v, x_app, sat = comp.compensate(s, 50e-6)   # the voltage for 50 um
+    >>> round(v, 9), sat
+    (40.0, 0)
+    >>> bool(abs(model.apply(np.array([v]))[0] - x_app) < 1e-18)
+    True
+    """
+
+    def __init__(self, model: Any, v_min: float = -20.0, v_max: float = 120.0) -> None:
+        if not v_min < v_max:
+            raise ParameterError(f"v_min must be < v_max, got {v_min!r} and {v_max!r}")
+        self.model = check_pi_model(model, v_min, v_max)
+        block, tail = compensator_block(model, float(v_min), float(v_max), COMPENSATOR.size)
+        self._p = np.concatenate([block, tail])
+        self._p.setflags(write=False)
+        self.v_min, self.v_max = float(v_min), float(v_max)
+
+    @property
+    def n_state(self) -> int:
+        """Length of the state array: the forward plays, then as many scratch slots."""
+        return 2 * int(self.model.n_operators)
+
+    def initial_state(self) -> np.ndarray:
+        """The memory at the model's initial (relaxed) state."""
+        return compensator_state(self.model, 0)
+
+    def _state(self, state: np.ndarray) -> np.ndarray:
+        if type(state) is not np.ndarray or state.dtype != np.float64 or state.shape != (
+                self.n_state,) or not state.flags.writeable:
+            raise DataError(f"state must be a writable float64 array of shape "
+                            f"({self.n_state},) from initial_state(), got "
+                            f"{getattr(state, 'shape', type(state).__name__)}")
+        return state
+
+    def inverse(self, state: np.ndarray, x_cmd: float) -> float:
+        """``H^{-1}(x_cmd)`` [V], unclamped; the memory is not changed."""
+        return float(inverse_voltage(float(x_cmd), self._p, 0, self._state(state), 0))
+
+    def apply(self, state: np.ndarray, v: float) -> float:
+        """Advance the memory with the applied voltage ``v`` [V]; return ``H(v)`` [m]."""
+        return float(apply_voltage(float(v), self._p, 0, self._state(state), 0))
+
+    def compensate(self, state: np.ndarray, x_cmd: float) -> tuple[float, float, int]:
+        """:meth:`inverse`, clamped to the amplifier range, then :meth:`apply`.
+
+        Returns
+        -------
+        v : float
+            The voltage [V].
+        x_app : float
+            ``H(v)`` [m], the position that voltage stands for.
+        sat : int
+            ``+1`` / ``-1`` when the upper / lower limit clamped it, else 0.
+        """
+        v, x, sat = compensate(float(x_cmd), self._p, 0, self._state(state), 0)
+        return float(v), float(x), int(sat)

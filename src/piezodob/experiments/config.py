@@ -51,6 +51,7 @@ from typing import Any
 
 from piezodob._io import read_text_file
 from piezodob._validation import describe as _show  # one-line, bounded repr
+from piezodob.errors import ScenarioError
 
 __all__ = [
     "Scenario",
@@ -64,10 +65,6 @@ __all__ = [
 ]
 
 WINDOW_SKIP = 0.5  # s skipped after every switch (window start, run start)
-
-
-class ScenarioError(ValueError):
-    """A scenario file or override is invalid (one-line message, names file and key)."""
 
 
 _NUM = "number"
@@ -265,8 +262,14 @@ def _check_kind_keys(source: str, section: str, table: dict[str, Any],
 def _check_gain_table(source: str, controller: str, table: dict[str, Any]) -> None:
     """A ``[gains.<controller>]`` table: a known controller and its declared gains."""
     from piezodob.experiments.gains import check_gains
-    from piezodob.experiments.registry import CONTROLLERS
+    from piezodob.experiments.registry import CONTROLLERS, is_entry_point
 
+    if is_entry_point(controller):  # its factory's own keyword arguments: numbers
+        for key, v in table.items():
+            if not (_is_num(v) and math.isfinite(float(v))):
+                raise ScenarioError(f"{source}: [gains.\"{controller}\"]: gain {key!r}: "
+                                    f"expected a finite number, got {_show(v)}")
+        return
     if controller not in CONTROLLERS:
         raise ScenarioError(f"{source}: table [gains.{controller}]: unknown controller "
                             f"{_show(controller)}; known: {', '.join(CONTROLLERS)}")
@@ -294,9 +297,17 @@ def _check_controllers_build(source: str, data: dict[str, Any]) -> None:
                                 f"s): {exc}") from None
 
 
+def _folder(source: str) -> Path | None:
+    """The folder of a scenario file (``None`` for a built-in or in-memory one)."""
+    if source.startswith("<"):
+        return None
+    return Path(source.split(" (")[0]).resolve().parent
+
+
 def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     """Validate parsed TOML ``data`` (``source`` names the file in messages)."""
-    from piezodob.experiments.registry import CONTROLLERS
+    from piezodob.errors import ParameterError
+    from piezodob.experiments.registry import CONTROLLERS, is_entry_point, resolve_entry_point
 
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: expected a table of keys, got {type(data).__name__}")
@@ -360,9 +371,15 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
             raise ScenarioError(f"{source}: key 'reference.rise_time' must be <= "
                                 "reference.dwell")
         for i, name in enumerate(data["controllers"]):
-            if name not in CONTROLLERS:
+            if is_entry_point(name):  # imported now, with the scenario's folder searched
+                try:
+                    resolve_entry_point(name, _folder(source))
+                except ParameterError as exc:
+                    raise ScenarioError(f"{source}: key 'controllers[{i}]': {exc}") from None
+            elif name not in CONTROLLERS:
                 raise ScenarioError(f"{source}: key 'controllers[{i}]': unknown controller "
-                                    f"{_show(name)}; known: {', '.join(CONTROLLERS)}")
+                                    f"{_show(name)}; known: {', '.join(CONTROLLERS)} (or an "
+                                    "entry point 'package.module:factory')")
         f = data.get("force")
         if f is not None:
             _check_kind_keys(source, "force", f, _FORCE_KINDS)

@@ -9,12 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from piezodob._io import read_text_file
+from piezodob.errors import DataFileError
 
 __all__ = ["DataFileError", "read_vx_csv"]
-
-
-class DataFileError(ValueError):
-    """A data file is unusable (the message names the file, line and column)."""
 
 
 def _cells(p: Path, line_no: int, line: str) -> list[str]:

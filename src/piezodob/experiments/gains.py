@@ -202,7 +202,12 @@ def gains_for(data: Mapping[str, Any], controller: str) -> dict[str, float]:
     """The gains a (validated) scenario gives ``controller``: the flat ``[gains]`` keys
     that it declares (sliding-mode controllers only), overridden by its
     ``[gains.<controller>]`` table."""
+    from piezodob.experiments.registry import is_entry_point
+
     section = data.get("gains", {}) or {}
+    if is_entry_point(controller):  # its own gains: whatever its factory takes
+        table = section.get(controller)
+        return {k: float(v) for k, v in table.items()} if isinstance(table, Mapping) else {}
     names = {s.name for s in gain_specs(controller)}
     out: dict[str, float] = {}
     if controller in FLAT_GAIN_CONTROLLERS:

@@ -28,7 +28,7 @@ from piezodob.hysteresis.identify import fit_bytes
 from piezodob.sim import Constant, Sampled, simulate
 from piezodob.sim.loop import run_bytes
 
-__all__ = ["IdentificationOutcome", "run_identification"]
+__all__ = ["IdentificationOutcome", "identify_bench", "run_identification"]
 
 DEFAULTS = {"v_min": -20.0, "v_max": 120.0, "cycles": 10, "period": 20.0,
             "reversals": 20, "rate": 10.0, "val_seed": 1, "operators": 10,
@@ -144,3 +144,47 @@ def run_identification(data: dict[str, Any], bench: Bench, *,
         "loop_compensated": {"x_d": x_d, "y": res.y[1:]},
     }
     return IdentificationOutcome(fit.model, metrics, traces)
+
+
+def identify_bench(*, quick: bool = False, operators: int | None = None,
+                   kind: str | None = None, bench: Bench | None = None) -> PlayHysteresis:
+    """The model ``piezodob reproduce`` identifies: the built-in ``identification``
+    scenario (the paper's Fig. 8 experiment) run on the default simulated bench.
+
+    Parameters
+    ----------
+    quick : bool, default False
+        The scenario's ``--quick`` version (fewer cycles; about a second).
+    operators : int, optional
+        Play operators of the fit (default the scenario's, 10).
+    kind : {"classical", "asymmetric"}, optional
+        The model kind (default the scenario's, classical).
+    bench : Bench, optional
+        Another bench (:func:`~piezodob.experiments.bench.bench_from`); default the
+        scenario's.
+
+    Returns
+    -------
+    PrandtlIshlinskii or ModifiedPI
+        The identified model, in SI units (volts to metres).
+
+    Examples
+    --------
+    >>> from piezodob.experiments import identify_bench
+    >>> model = identify_bench(quick=True)
+    >>> model.n_operators
+    10
+    """
+    from piezodob.experiments.bench import bench_from
+    from piezodob.experiments.config import load_scenario, parse_scenario
+
+    sc = load_scenario("identification")
+    data = sc.data
+    if operators is not None or kind is not None:
+        data = {**data, "model": {**data.get("model", {}),
+                                  **({} if operators is None else {"operators": operators}),
+                                  **({} if kind is None else {"kind": kind})}}
+        sc = parse_scenario(data, f"{sc.source} (identify_bench)")
+    timed = sc.timed(quick)
+    b = bench if bench is not None else bench_from(timed.get("bench", {}), timed.get("plant"))
+    return run_identification(timed, b).model

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from piezodob.errors import DataError
 from piezodob.experiments.config import WINDOW_SKIP
 from piezodob.sim.result import SimulationResult
 
@@ -59,7 +60,7 @@ def loop_width_pct(u: np.ndarray, y: np.ndarray, n_half: int) -> float:
     up = last_y[: n_half + 1]
     down = last_y[n_half:][::-1]
     if not np.allclose(last_u[: n_half + 1], last_u[n_half:][::-1]):
-        raise ValueError("loop_width_pct: the input's last cycle is not a symmetric triangle")
+        raise DataError("loop_width_pct: the input's last cycle is not a symmetric triangle")
     return float(100.0 * np.max(np.abs(down - up)) / np.ptp(last_y))
 
 

@@ -9,6 +9,7 @@ from typing import Any
 
 from piezodob._io import atomic_write, read_text_file
 from piezodob._validation import describe as _show  # one-line, bounded repr
+from piezodob.errors import ModelFileError, PiezodobError, PiezodobTypeError
 from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
 from piezodob.hysteresis.base import PlayHysteresis
 
@@ -16,10 +17,6 @@ __all__ = ["MODEL_SCHEMA", "ModelFileError", "load_model", "model_to_dict", "sav
 
 #: schema identifier and version of model files
 MODEL_SCHEMA = "piezodob.model/1"
-
-
-class ModelFileError(ValueError):
-    """A model file is unreadable or invalid (the message names the file and key)."""
 
 
 def model_to_dict(model: PlayHysteresis) -> dict[str, Any]:
@@ -33,7 +30,8 @@ def model_to_dict(model: PlayHysteresis) -> dict[str, Any]:
     elif isinstance(model, PrandtlIshlinskii):
         d["type"] = "classical"
     else:
-        raise TypeError(f"cannot save a {type(model).__name__}; classical or modified PI only")
+        raise PiezodobTypeError(f"cannot save a {type(model).__name__}; classical or "
+                                "modified PI only")
     return d
 
 
@@ -107,7 +105,7 @@ def load_model(path: str | Path) -> PlayHysteresis:
             raise ModelFileError(f"{p}: key 'type': expected 'classical' or 'modified', "
                                  f"got {_show(kind)}")
         model.inverse()
-    except ValueError as exc:
+    except PiezodobError as exc:
         if isinstance(exc, ModelFileError):
             raise
         raise ModelFileError(f"{p}: {exc}") from None

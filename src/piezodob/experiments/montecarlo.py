@@ -53,7 +53,7 @@ import numpy as np
 
 from piezodob._io import directory_lock
 from piezodob._validation import describe as _show
-from piezodob.errors import ParameterError
+from piezodob.errors import ParameterError, PiezodobError
 from piezodob.experiments.config import Scenario, parse_scenario
 from piezodob.experiments.evaluate import TrackingSetup, evaluate
 from piezodob.experiments.mcstore import ResultStore
@@ -510,7 +510,7 @@ def check_spread(study: MonteCarloStudy) -> None:
         for x in study.spread.distribution(name).support():
             try:
                 scaled_plant(plant, **{name: float(x)})
-            except ValueError as exc:
+            except PiezodobError as exc:
                 raise MonteCarloError(
                     f"{study.spread.source or study.spread.name}: {name} = {float(x):g} (an "
                     f"end of its distribution) gives an invalid plant: "

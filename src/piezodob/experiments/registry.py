@@ -29,18 +29,99 @@ Every controller's tunable gains are declared in :mod:`piezodob.experiments.gain
 
 from __future__ import annotations
 
+import importlib
+import re
+import sys
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 from piezodob.control.base import Controller
 from piezodob.errors import ParameterError
 
-__all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller", "probe_model"]
+__all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller", "is_entry_point",
+           "known_controller", "probe_model", "resolve_entry_point"]
+
+#: A controller named by a Python entry point, ``"package.module:factory"``.
+_IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
+_ENTRY_POINT = re.compile(rf"{_IDENT}(\.{_IDENT})*:{_IDENT}")
 
 CONTROLLERS = ("ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
                "dob-smc1", "mdob-smc1")
 #: controllers whose disturbance observer can start switched off
 OBSERVER_BASED = ("dob-smc", "mdob-smc", "dob-smc1", "mdob-smc1")
+
+
+def is_entry_point(name: object) -> bool:
+    """Whether ``name`` names a controller factory by its Python entry point,
+    ``"package.module:factory"``."""
+    return isinstance(name, str) and _ENTRY_POINT.fullmatch(name) is not None
+
+
+def known_controller(name: object) -> bool:
+    """A built-in controller's name (:data:`CONTROLLERS`) or an entry point."""
+    return name in CONTROLLERS or is_entry_point(name)
+
+
+def resolve_entry_point(name: str, search: str | Path | None = None) -> Callable[..., Any]:
+    """Import the factory an entry point ``"package.module:factory"`` names.
+
+    The module is imported from ``sys.path`` or, failing that, from the directory
+    ``search`` (a scenario file's); importing it runs its code, as running a script
+    would.
+
+    Raises
+    ------
+    ParameterError
+        A malformed name, a module that cannot be imported, a missing or non-callable
+        attribute.
+    """
+    if not is_entry_point(name):
+        known = ", ".join(CONTROLLERS)
+        raise ParameterError(f"controller {name!r} is neither a built-in one ({known}) nor "
+                             "an entry point 'package.module:factory'")
+    mod_name, attr = name.split(":")
+    try:
+        try:
+            mod = importlib.import_module(mod_name)
+        except ModuleNotFoundError as exc:
+            if search is None or exc.name != mod_name.split(".")[0]:
+                raise
+            sys.path.insert(0, str(search))
+            try:
+                mod = importlib.import_module(mod_name)
+            finally:
+                sys.path.remove(str(search))
+    except Exception as exc:  # the user's module: any error it raises is theirs
+        why = str(exc).splitlines()[0] if str(exc) else ""
+        raise ParameterError(f"controller {name!r}: cannot import {mod_name!r}: "
+                             f"{type(exc).__name__}: {why}") from None
+    factory = getattr(mod, attr, None)
+    if not callable(factory):
+        raise ParameterError(f"controller {name!r}: module {mod_name!r} has no callable "
+                             f"{attr!r}")
+    return factory
+
+
+def _build_entry_point(name: str, model: Any, Ts: float, delay: int,
+                       gains: Mapping[str, Any]) -> Controller:
+    from piezodob.control.base import check_controller
+    from piezodob.errors import PiezodobError
+
+    factory = resolve_entry_point(name)
+    for key, value in gains.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ParameterError(f"gains of {name}: {key!r} must be a number, got {value!r}")
+    try:
+        ctrl = factory(model, Ts=Ts, delay=delay, **{k: float(v) for k, v in gains.items()})
+    except PiezodobError:
+        raise
+    except Exception as exc:  # the user's factory: report its error as theirs
+        raise ParameterError(f"controller {name!r}: {name}(model, Ts={Ts:g}, delay={delay}"
+                             f"{''.join(f', {k}=...' for k in gains)}) raised "
+                             f"{type(exc).__name__}: {exc}") from None
+    check_controller(ctrl, Ts)
+    return ctrl
 
 
 def probe_model() -> Any:
@@ -132,7 +213,9 @@ def build_controller(name: str, model: Any, *, Ts: float = 1e-3, delay: int = 0,
     Parameters
     ----------
     name : str
-        One of :data:`CONTROLLERS`.
+        One of :data:`CONTROLLERS`, or a Python entry point ``"package.module:factory"``
+        (:func:`resolve_entry_point`): ``factory(model, Ts=..., delay=..., **gains)``
+        must return a :class:`~piezodob.control.base.Controller`.
     model : PlayHysteresis
         The identified hysteresis model.
     Ts : float
@@ -155,6 +238,8 @@ def build_controller(name: str, model: Any, *, Ts: float = 1e-3, delay: int = 0,
     """
     from piezodob.experiments.gains import check_gains
 
+    if is_entry_point(name):
+        return _build_entry_point(name, model, Ts, int(delay), gains or {})
     builder = _BUILDERS.get(name)
     if builder is None:
         raise ParameterError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")

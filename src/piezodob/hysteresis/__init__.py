@@ -4,20 +4,19 @@ identification, and the "true" actuator hysteresis used in simulation.
 This layer knows nothing of plants, controllers or the simulator.
 """
 
-from piezodob.hysteresis.base import ChainArrays, PlayHysteresis
+from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.boucwen import BoucWenHysteresis, BoucWenParams, measure_loop
 from piezodob.hysteresis.creep import CreepParams, LinearCreep
 from piezodob.hysteresis.deadzone import DeadZone
 from piezodob.hysteresis.identify import FitReport, PIFit, fit_pi, fit_report, uniform_thresholds
 from piezodob.hysteresis.modified import InverseModifiedPI, ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
-from piezodob.hysteresis.play import chain_apply, chain_step, play
+from piezodob.hysteresis.play import play
 from piezodob.hysteresis.signals import decreasing_triangle, random_quasistatic
 
 __all__ = [
     "BoucWenHysteresis",
     "BoucWenParams",
-    "ChainArrays",
     "CreepParams",
     "DeadZone",
     "FitReport",
@@ -27,8 +26,6 @@ __all__ = [
     "PIFit",
     "PlayHysteresis",
     "PrandtlIshlinskii",
-    "chain_apply",
-    "chain_step",
     "decreasing_triangle",
     "fit_pi",
     "fit_report",

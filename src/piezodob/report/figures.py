@@ -20,6 +20,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from piezodob.errors import DataError, ParameterError
+
 __all__ = ["DECIMATE_BUCKETS", "comparison_figure", "decimate", "identification_figure",
            "tracking_figure"]
 
@@ -60,9 +62,9 @@ def decimate(*columns: np.ndarray,
     cols = [np.asarray(c) for c in columns]
     n = cols[0].size
     if any(c.ndim != 1 or c.size != n for c in cols):
-        raise ValueError("decimate: columns must be 1-D arrays of one length")
+        raise DataError("decimate: columns must be 1-D arrays of one length")
     if buckets < 1:
-        raise ValueError(f"decimate: buckets must be >= 1, got {buckets}")
+        raise ParameterError(f"decimate: buckets must be >= 1, got {buckets}")
     if n <= 2 * len(cols) * buckets:
         return tuple(cols)
     size = -(-n // buckets)  # ceil: the last run is padded with the last sample

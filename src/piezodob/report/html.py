@@ -6,7 +6,8 @@ import base64
 import html
 from typing import Any
 
-__all__ = ["budget_table", "faults_table", "markdown_table", "render_report", "tuned_table"]
+__all__ = ["budget_table", "faults_table", "markdown_table", "render_report", "table_html",
+           "tuned_table"]
 
 
 def _fmt(v: Any) -> str:
@@ -106,7 +107,7 @@ def tuned_table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _table_html(md: str) -> str:
+def table_html(md: str) -> str:
     out = []
     for block in md.split("\n\n"):
         rows = [r for r in block.splitlines() if r.strip() and not set(r) <= set("|-")]
@@ -137,10 +138,10 @@ def render_report(metrics: dict[str, Any], figures: dict[str, bytes],
         f"{' (quick mode: shortened runs)' if metrics.get('quick') else ''}. "
         "Errors are of the true position; whole-run figures skip the first 0.5 s, "
         "windows skip 0.5 s after each switch.</p>",
-        "<h2>Results</h2>", _table_html(markdown_table(metrics)),
+        "<h2>Results</h2>", table_html(markdown_table(metrics)),
     ]
     for heading, md in sections:
-        parts += [f"<h2>{html.escape(heading)}</h2>", _table_html(md)]
+        parts += [f"<h2>{html.escape(heading)}</h2>", table_html(md)]
     parts.append("<h2>Figures</h2>")
     for name, png in figures.items():
         b64 = base64.b64encode(png).decode("ascii")

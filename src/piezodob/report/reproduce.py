@@ -33,6 +33,7 @@ import numpy as np
 
 import piezodob
 from piezodob._io import atomic_write, output_set
+from piezodob.errors import ParameterError
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.budget import budget_jobs, budget_metrics, budget_rows
 from piezodob.experiments.config import load_scenario
@@ -60,7 +61,7 @@ from piezodob.report.html import (
     tuned_table,
 )
 
-__all__ = ["METRICS_VERSION", "TRACKING_SCENARIOS", "reproduce"]
+__all__ = ["METRICS_VERSION", "TRACKING_SCENARIOS", "reproduce", "write_traces"]
 
 METRICS_VERSION = 1
 TRACKING_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
@@ -97,7 +98,7 @@ def _write_png(path: Path, fig: Any) -> bytes:
     return data
 
 
-def _write_traces(path: Path, outcome: TrackingOutcome) -> None:
+def write_traces(path: Path, outcome: TrackingOutcome) -> None:
     """t, reference and, per controller, x, v (and d_hat), as CSV (``"%.10g"``)."""
     first = next(iter(outcome.results.values()))
     cols = {"t": first.t, "reference_um": first.reference * 1e6}
@@ -178,7 +179,7 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
     """
     n_workers = default_workers() if workers is None else int(workers)
     if n_workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+        raise ParameterError(f"workers must be >= 1, got {workers}")
     info = {"command": "reproduce", "quick": quick, "piezodob_version": piezodob.__version__}
     with output_set(out_dir, info) as stage:
         return _reproduce_into(stage, quick, progress, n_workers)
@@ -243,7 +244,7 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
             outcomes[name] = oc
             metrics["scenarios"][name] = {"title": data.get("title", name),
                                           "controllers": oc.metrics}
-            _write_traces(out / "traces" / f"{name}.csv", oc)
+            write_traces(out / "traces" / f"{name}.csv", oc)
             for label, fname, scen, title, volt in FIGURES:
                 if scen == name:
                     pngs[label] = _write_png(out / "figures" / fname, tracking_figure(

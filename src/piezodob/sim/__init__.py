@@ -7,7 +7,14 @@ from piezodob.sim.batch import BatchResult, simulate_batch
 from piezodob.sim.components import DAC, Sensor
 from piezodob.sim.faults import SensorFault
 from piezodob.sim.loop import SimulationDivergedError, simulate
-from piezodob.sim.reference import Constant, MultiSine, Reference, Sampled
+from piezodob.sim.reference import (
+    Constant,
+    MultiSine,
+    Reference,
+    Sampled,
+    StepSequence,
+    TriangleScan,
+)
 from piezodob.sim.result import SimulationResult
 
 __all__ = [
@@ -21,6 +28,8 @@ __all__ = [
     "SensorFault",
     "SimulationDivergedError",
     "SimulationResult",
+    "StepSequence",
+    "TriangleScan",
     "simulate",
     "simulate_batch",
 ]

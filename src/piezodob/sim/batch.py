@@ -30,8 +30,8 @@ import numpy as np
 
 from piezodob._resources import check_memory
 from piezodob._validation import check_int, check_positive
-from piezodob.control.base import PIEZO_ORACLE, Controller, is_controller
-from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob.control.base import PIEZO_ORACLE, Controller, check_controller, is_controller
+from piezodob.errors import ParameterError, PiezodobTypeError, TimebaseError
 from piezodob.plants.forces import Force, NoForce
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim import piezo as _piezo
@@ -212,6 +212,11 @@ def simulate_batch(
         raise ParameterError("every controller of a batch must be of one kind, got kinds "
                              f"{sorted({c.kind for c in ctrls})}")
     Ts = check_positive("Ts", Ts)
+    for i, c in enumerate(ctrls):
+        try:
+            check_controller(c, Ts)
+        except TimebaseError as exc:
+            raise TimebaseError(f"controllers[{i}]: {exc}") from None
     n_sub = check_int("n_sub", n_sub, minimum=1)
     duration = check_positive("duration", duration)
     if not duration / Ts <= MAX_TICKS:
@@ -253,7 +258,8 @@ def simulate_batch(
         _apart(_stack("hysteresis memory", [p.truth_state(v0, h) for p, (_, h) in
                                             zip(plist, rest, strict=True)])),
         _apart(np.tile(_piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0), (K, 1))),
-        _apart(np.zeros((K, 2))), _apart(np.full((K, PIEZO_ORACLE.size), np.nan)),
+        _apart(np.tile(_piezo.initial_sample(v0), (K, 1))),
+        _apart(np.full((K, PIEZO_ORACLE.size), np.nan)),
         _apart(np.zeros((K, 1))),
         _apart(np.zeros((K, n_sig))), _apart(np.zeros((K, 2 * n_sub + 1))), np.zeros((0, 0)),
         np.full(len(_piezo.CHANNELS.names()) + n_sig, -1, dtype=np.int64), win,

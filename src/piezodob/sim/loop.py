@@ -86,7 +86,7 @@ from piezodob._resources import check_memory
 from piezodob._validation import check_finite, check_int, check_positive
 from piezodob.control.base import KIND_PYTHON, PIEZO_ORACLE, Controller, check_controller
 from piezodob.control.compiled import COMPILED_KINDS, builtin_classes
-from piezodob.errors import DataError, ParameterError, PiezodobTypeError
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError, SimulationDivergedError
 from piezodob.plants.forces import Force, NoForce
 from piezodob.plants.general import ControlAffinePlant
 from piezodob.plants.piezo import PiezoActuator
@@ -112,29 +112,6 @@ Integrator = Literal["auto", "exact", "rk4"]
 _SENSOR = Sensor()
 _DAC = DAC()
 _NO_FORCE = NoForce()
-
-
-class SimulationDivergedError(ValueError):
-    """The state or the command became non-finite.
-
-    Attributes
-    ----------
-    t : float
-        Time of the tick at which it was detected [s].
-    state : numpy.ndarray
-        The plant state then.
-    result : SimulationResult
-        The partial result up to the last good tick (``status == "diverged"``).
-    """
-
-    def __init__(self, t: float, state: np.ndarray, result: SimulationResult) -> None:
-        self.t = t
-        self.state = state
-        self.result = result
-        super().__init__(
-            f"simulation diverged at t = {t:.6g} s (tick {result.t.size}): non-finite "
-            f"state or command; state = {np.array2string(state, precision=4)}"
-        )
 
 
 _MEMO = "_piezodob_description"
@@ -268,7 +245,7 @@ def simulate(
     if integrator not in ("auto", "exact", "rk4"):
         raise ParameterError(
             f"integrator must be 'auto', 'exact' or 'rk4', got {integrator!r}")
-    check_controller(controller)
+    check_controller(controller, Ts)
     if n_sub > MAX_SUBSTEPS:
         raise ParameterError(f"n_sub must be <= {MAX_SUBSTEPS}, got {n_sub}")
     if not duration / Ts <= MAX_TICKS:
@@ -504,10 +481,11 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     n_sig = len(controller.signal_names)
     r = _piezo.PiezoRun(
         s, plant.truth_state(v0, h), _piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0),
-        np.zeros(2), np.full(PIEZO_ORACLE.size, np.nan), np.empty(1), np.zeros(n_sig),
+        _piezo.initial_sample(v0), np.full(PIEZO_ORACLE.size, np.nan), np.empty(1),
+        np.zeros(n_sig),
         np.empty(2 * n_sub + 1), np.zeros((n_rows, len(kept))), chan, win,
         np.zeros((win.shape[0], _piezo.WINDOW_METRICS.size)))
-    cstate = check_controller(controller)
+    cstate = check_controller(controller, Ts)
     if use_compiled:
         done = _piezo.piezo_loop(controller.kind, N, b, sc, r, controller.params(), cstate)
     else:
@@ -564,7 +542,7 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
     shape = (N,) if m == 1 else (N, m)
     o = {n: np.zeros((N, m)) for n in ("x", "xdot", "y", "u", "v", "f")}
     sig = np.zeros((N, len(controller.signal_names)))
-    cstate = check_controller(controller)
+    cstate = check_controller(controller, Ts)
     if use_compiled:
         done = _affine.affine_loop(controller.kind, N, Ts, n_sub, plant_kind, plant.params,
                                    sp, dp, noise, dist, ref, controller.params(), cstate,

@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from piezodob.control.base import PIEZO_ORACLE, Y_VALUE
+from piezodob.control.base import PIEZO_ORACLE, PIEZO_SAMPLE, Y_APPLIED, Y_VALUE
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.layout import Layout
 from piezodob.plants.forces import FORCE_CONTACT, force_eval
@@ -170,8 +170,9 @@ class PiezoRun(NamedTuple):
         True hysteresis memory (``PiezoActuator.truth_state``).
     ls : (LOOP_STATE.size,)
         Loop state.
-    y : (2,)
-        The sample delivered to the controller, ``[value, valid]``.
+    y : (PIEZO_SAMPLE.size,)
+        The sample delivered to the controller, ``[value, valid, applied]``
+        (:data:`~piezodob.control.base.PIEZO_SAMPLE`).
     oracle : (3,)
         ``[x, x', f_ext]`` at ``t_k`` for controllers that declare ``uses_oracle``
         (NaN otherwise).
@@ -203,6 +204,12 @@ class PiezoRun(NamedTuple):
     chan: np.ndarray
     win: np.ndarray
     met: np.ndarray
+
+
+def initial_sample(v0: float) -> np.ndarray:
+    """The sample array of a run before its first tick (:data:`PIEZO_SAMPLE`): no value
+    yet, and the DAC at ``v0``."""
+    return PIEZO_SAMPLE.pack(value=0.0, valid=0.0, applied=v0)
 
 
 def force_is_time_only(ftab: np.ndarray) -> bool:
@@ -256,6 +263,7 @@ def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_o
     Ts = lp[_TS]
     t = k * Ts
     v_cmd = quantize(u, dac_p)
+    y[Y_APPLIED] = v_cmd  # told to the controller with the next sample
     if lp[_DELAY] > 0.0:
         v_app = ls[_VPEND]
         ls[_VPEND] = v_cmd
