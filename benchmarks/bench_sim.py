@@ -231,8 +231,8 @@ from piezodob.hysteresis import fit_pi
 from piezodob.hysteresis.boucwen import BoucWenHysteresis, bw_advance, bw_position
 from piezodob.hysteresis.creep import CREEP_HEADER
 from piezodob.hysteresis.signals import decreasing_triangle
+from piezodob.plants.examples import xy_stage
 from piezodob.plants.forces import force_eval
-from piezodob.plants.general import xy_stage
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim import DAC, Constant, Sensor, simulate, simulate_batch
 from piezodob.sim.components import quantize

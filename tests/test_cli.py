@@ -265,3 +265,27 @@ def test_absurd_values_are_refused_without_numpy_warnings(override: str, message
         assert main(["simulate", "sine", "--quick", "--set", override]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1, err
+
+
+def test_version_quiet_and_module_entry(capsys) -> None:
+    """Issue 12, item 10: ``--version``, ``--quiet`` and ``python -m piezodob``."""
+    import piezodob
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"piezodob {piezodob.__version__}"
+    assert main(["--quiet", "scenarios"]) == 0
+    assert "sine" in capsys.readouterr().out
+    p = subprocess.run([sys.executable, "-m", "piezodob", "--version"], capture_output=True,
+                       text=True, check=False)
+    assert p.returncode == 0 and p.stdout.strip() == f"piezodob {piezodob.__version__}"
+
+
+def test_a_closed_pipe_is_not_an_error() -> None:
+    p = subprocess.Popen([sys.executable, "-m", "piezodob", "scenarios"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert p.stdout is not None and p.stderr is not None
+    p.stdout.read(5)
+    p.stdout.close()  # the reader goes away, as `| head -c 5` does
+    rc = p.wait(timeout=60)
+    err = p.stderr.read().decode()
+    assert rc in (0, 141) and "error" not in err, (rc, err)

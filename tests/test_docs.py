@@ -132,7 +132,7 @@ def _layer(module: str) -> int | None:
     parts = module.split(".")
     if parts[0] != "piezodob" or len(parts) < 2:
         return None
-    name = parts[1]
+    name = "cli" if parts[1] == "__main__" else parts[1]  # `python -m piezodob` is the CLI
     return LAYERS.index(name) if name in LAYERS else -1  # infrastructure below all
 
 

@@ -19,6 +19,8 @@ from piezodob.errors import PiezodobError, TimebaseError
 def _package_exceptions() -> list[type[BaseException]]:
     found: dict[str, type[BaseException]] = {}
     for info in pkgutil.walk_packages(piezodob.__path__, "piezodob."):
+        if info.name.endswith(".__main__"):  # importing it runs the command line
+            continue
         mod = importlib.import_module(info.name)
         for _, obj in inspect.getmembers(mod, inspect.isclass):
             if issubclass(obj, BaseException) and obj.__module__.startswith("piezodob"):
@@ -82,7 +84,7 @@ def test_cli_exit_codes(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
     monkeypatch.setattr(cli, "_cmd_simulate", disk)
     assert cli.main(["simulate", "sine"]) == 2
     monkeypatch.setattr(cli, "_cmd_simulate", bug)
-    assert cli.main(["simulate", "sine", "--debug"]) == 1
+    assert cli.main(["--debug", "simulate", "sine"]) == 1
     assert "Traceback" in capsys.readouterr().err
 
 

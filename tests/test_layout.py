@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from piezodob.control.baselines import ADRC_PARAMS, PID_PARAMS
+from piezodob.control.adrc import ADRC_PARAMS
 from piezodob.control.compensator import COMPENSATOR
 from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE
+from piezodob.control.pid import PID_PARAMS
 from piezodob.control.piezo_smc import SMC_PARAMS, SMC_SIGNALS, SMC_STATE
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.layout import Layout

@@ -40,9 +40,9 @@ def test_simulate_and_fit_refuse_before_allocating(monkeypatch: pytest.MonkeyPat
 def test_scenarios_refuse_before_any_work(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
     from piezodob.cli import main
 
-    assert main(["simulate", "sine", "--set", "duration=40000000"]) == 2
+    assert main(["simulate", "sine", "--set", "duration=30000000"]) == 2
     err = capsys.readouterr().err
-    assert "needs about" in err and "duration 4e+07 s" in err
+    assert "needs about" in err and "duration 3e+07 s" in err
     assert main(["simulate", "identification", "--set", "input.cycles=1000000"]) == 2
     assert "identification: 2e+10 samples" in capsys.readouterr().err
 

@@ -45,8 +45,8 @@ from piezodob.hysteresis import (
     fit_pi,
 )
 from piezodob.hysteresis.creep import CREEP_T_REF, CreepParams
+from piezodob.plants.examples import TwoLinkParams, XYStageParams
 from piezodob.plants.forces import ContactForce, SineForce, SwitchedForce
-from piezodob.plants.general import TwoLinkParams, XYStageParams
 from piezodob.plants.piezo import PiezoActuator, SecondMode
 from piezodob.sim.components import DAC, Sensor
 from piezodob.sim.reference import Constant, MultiSine, Sampled

@@ -63,7 +63,7 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[str], None]) -> Path:
+def atomic_write(path: str | os.PathLike[str], write: Callable[[str], object]) -> Path:
     """Call ``write(tmp_path)`` then atomically rename ``tmp_path`` to ``path``.
 
     Parameters
@@ -171,7 +171,7 @@ def _signals_held() -> Iterator[None]:
     caught: list[int] = []
 
     def record(signum: int, frame: object) -> None:
-        caught.append(signum)
+        caught.append(int(signum))
 
     held = (signal.SIGINT, signal.SIGTERM)
     old = {sig: signal.signal(sig, record) for sig in held}
@@ -180,8 +180,8 @@ def _signals_held() -> Iterator[None]:
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
-        for sig in dict.fromkeys(caught):
-            signal.raise_signal(sig)
+        for signum in dict.fromkeys(caught):
+            signal.raise_signal(signum)
 
 
 @contextlib.contextmanager

@@ -148,8 +148,8 @@ def _numba_attr(module: ModuleType, *names: str) -> Any:
     )
 
 
-_SourceFileBackedLocatorMixin = _numba_attr(_caching, "_SourceFileBackedLocatorMixin")
-_CacheLocator = _numba_attr(_caching, "_CacheLocator")
+_SourceFileBackedLocatorMixin: Any = _numba_attr(_caching, "_SourceFileBackedLocatorMixin")
+_CacheLocator: Any = _numba_attr(_caching, "_CacheLocator")
 _CacheImpl = _numba_attr(_caching, "CacheImpl", "_CacheImpl")
 
 

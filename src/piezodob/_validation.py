@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from numbers import Real
+from typing import Any
 
 import numpy as np
 
@@ -98,7 +99,7 @@ def check_int(
 
 def as_finite_1d(
     name: str,
-    values: object,
+    values: Any,
     *,
     min_length: int = 1,
     error: type[ValueError] = DataError,

@@ -16,7 +16,7 @@ import time
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from piezodob.errors import DataError, ParameterError, PiezodobError, UsageError
 
@@ -27,7 +27,7 @@ __all__ = ["main"]
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse exits 2 itself; keep one line
+    def error(self, message: str) -> NoReturn:  # argparse exits 2 itself; keep one line
         raise UsageError(f"{self.prog}: {message}")
 
 
@@ -49,10 +49,19 @@ class _Progress:
             sys.stderr.flush()
 
 
+def _version() -> str:
+    import piezodob
+
+    return piezodob.__version__
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="piezodob", description="Precision motion control of piezo "
                 "micropositioners: reproduce the reference paper's experiments.")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress display (it only shows on a terminal anyway)")
+    p.add_argument("--version", action="version", version=f"piezodob {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("reproduce", help="run every scenario; write metrics, traces, "
                        "figures and an HTML report")
@@ -495,7 +504,7 @@ def _main(argv: Sequence[str] | None) -> int:
         args = _parser().parse_args(argv)
         if getattr(args, "out", None) is not None:
             _check_out(args.command, args.out)
-        progress = _Progress(enabled=not getattr(args, "json", False))
+        progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
         if args.command == "tune":
             return _cmd_tune(args, progress)
         if args.command == "scenarios":
@@ -513,6 +522,11 @@ def _main(argv: Sequence[str] | None) -> int:
         print("piezodob: interrupted; the output directory holds its last complete set of "
               "outputs", file=sys.stderr)
         return 143 if isinstance(exc, _Terminated) else 130
+    except BrokenPipeError:  # the reader went away (`piezodob scenarios | head`): quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports it
     except (PiezodobError, OSError) as exc:  # the user's input or the file system
         if debug:
             traceback.print_exc()

@@ -11,16 +11,10 @@ from scipy.signal import cont2discrete
 
 import control as ct
 from piezodob.control import InverseFeedforward
-from piezodob.control.baselines import (
-    ADRC_STATE_HEAD,
-    KIND_ADRC_FF,
-    KIND_PID_FF,
-    PID_STATE_HEAD,
-    ADRCFeedforward,
-    PIDFeedforward,
-)
+from piezodob.control.adrc import ADRC_STATE_HEAD, KIND_ADRC_FF, ADRCFeedforward
 from piezodob.control.compiled import controller_step
 from piezodob.control.guard import Guard
+from piezodob.control.pid import KIND_PID_FF, PID_STATE_HEAD, PIDFeedforward
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis import (
     BoucWenHysteresis,
@@ -37,6 +31,9 @@ M, C, K = 2.0, 3000.0, 70000.0  # Table 1
 TS = 1e-3
 W_LIN = 3e-6  # linear "hysteresis" x = W_LIN v: H^-1 is exact and trivial
 WIDE = {"v_min": -1e9, "v_max": 1e9}
+#: the law tests feed synthetic samples (jumps, ramps beyond the sensor range): without
+#: the measurement supervision, which has its own tests (test_guard.py)
+RAW = {"guard": Guard(enabled=False)}
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +71,7 @@ def _plant_zoh(Ts: float = TS) -> tuple[np.ndarray, np.ndarray]:
 # ---- PID: the law, one tick at a time ---------------------------------------------------
 def test_pid_law_by_hand() -> None:
     kp, ki, kd, tau = 2.0, 50.0, 4e-3, 2e-3
-    ctrl = PIDFeedforward(_linear(), kp, ki, kd, tau, **WIDE)
+    ctrl = PIDFeedforward(_linear(), kp, ki, kd, tau, **WIDE, **RAW)
     rng = np.random.default_rng(1)
     r = 100e-6 + 20e-6 * rng.standard_normal(12)
     y = 100e-6 + 20e-6 * rng.standard_normal(12)
@@ -101,7 +98,7 @@ def test_derivative_filter_ramp_closed_form() -> None:
     a = 2e-3  # [m/s]
     k = np.arange(40)
     for tau in (0.0, 0.5e-3, 5e-3):
-        ctrl = PIDFeedforward(_linear(), 0.0, 0.0, kd=3e-3, tau_d=tau, **WIDE)
+        ctrl = PIDFeedforward(_linear(), 0.0, 0.0, kd=3e-3, tau_d=tau, **WIDE, **RAW)
         _, sig, _ = _run(ctrl, -a * k * TS, np.zeros((k.size, 3)))
         beta = tau / (tau + TS)
         np.testing.assert_allclose(sig[:, 4], 3e-3 * a * (1.0 - beta**k), rtol=1e-12, atol=1e-22)
@@ -112,7 +109,7 @@ def test_pid_equals_its_transfer_function() -> None:
     kp, ki, kd, tau = 1.5, 80.0, 2e-3, 1.5e-3
     e = np.sin(np.arange(200) * 0.07) * 1e-5
     e[0] = 0.0  # the law starts with e_{-1} = e_0; the transfer function with zeros
-    ctrl = PIDFeedforward(_linear(), kp, ki, kd, tau, **WIDE)
+    ctrl = PIDFeedforward(_linear(), kp, ki, kd, tau, **WIDE, **RAW)
     _, sig, _ = _run(ctrl, -e, np.zeros((e.size, 3)))
     z = ct.tf([1.0, 0.0], [1.0], TS)
     Cz = kp + ki * TS * z / (z - 1) + kd * (z - 1) / ((tau + TS) * z - tau)
@@ -155,7 +152,7 @@ def test_conditional_integration_one_tick() -> None:
     r = np.array([5e-6, 5e-6, 100e-6, 100e-6])  # the last two ticks saturate upwards
     ref = np.column_stack([r, np.zeros((4, 2))])
     for aw in (True, False):
-        ctrl = PIDFeedforward(_linear(), kp=0.1, ki=10.0, anti_windup=aw, **base)
+        ctrl = PIDFeedforward(_linear(), kp=0.1, ki=10.0, anti_windup=aw, **base, **RAW)
         u, sig, _ = _run(ctrl, y, ref)
         np.testing.assert_allclose(u, [r[0] * 1.1 / W_LIN + 10.0 * TS * 5e-6 / W_LIN,
                                        u[1], 10.0, 10.0])
@@ -163,7 +160,7 @@ def test_conditional_integration_one_tick() -> None:
         expected = 2 * TS * 5e-6 if aw else 2 * TS * 5e-6 + 2 * TS * 100e-6
         assert sig[3, 3] == pytest.approx(expected, rel=1e-12)
     # saturated high but the error negative: the integral runs (it unwinds)
-    ctrl = PIDFeedforward(_linear(), kp=0.0, ki=100.0, **base)
+    ctrl = PIDFeedforward(_linear(), kp=0.0, ki=100.0, **base, **RAW)
     y2 = np.array([0.0, 0.0, 70e-6])
     r2 = np.full(3, 60e-6)  # beyond the 30 um the range allows
     _, sig2, _ = _run(ctrl, y2, np.column_stack([r2, np.zeros((3, 2))]))

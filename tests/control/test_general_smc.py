@@ -40,7 +40,8 @@ from piezodob.control.general import (
     surface_gains_from_pole,
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
-from piezodob.plants.general import ControlAffinePlant, two_link_manipulator, xy_stage
+from piezodob.plants.examples import two_link_manipulator, xy_stage
+from piezodob.plants.general import ControlAffinePlant
 from piezodob.sim import Constant, Sensor, simulate
 from piezodob.sim.reference import Reference
 

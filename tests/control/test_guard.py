@@ -169,8 +169,10 @@ def test_baselines_never_output_nan(model, name: str, kind: str) -> None:
 
 
 def _reduced(name: str, model, guard: Guard):
-    from piezodob.control import ADRC1Feedforward, ADRCFeedforward, PiezoSMC1
+    from piezodob.control import ADRC1Feedforward, ADRCFeedforward, PIDFeedforward, PiezoSMC1
 
+    if name == "pid-ff":
+        return PIDFeedforward.for_bandwidth(model, guard=guard)
     if name == "adrc1-ff":
         return ADRC1Feedforward(model, guard=guard)
     if name == "adrc-ff":
@@ -178,7 +180,8 @@ def _reduced(name: str, model, guard: Guard):
     return PiezoSMC1(model, mode=name, guard=guard)
 
 
-@pytest.mark.parametrize("name", ["adrc-ff", "adrc1-ff", "smc1", "dob-smc1", "mdob-smc1"])
+@pytest.mark.parametrize("name", ["pid-ff", "adrc-ff", "adrc1-ff", "smc1", "dob-smc1",
+                                  "mdob-smc1"])
 @pytest.mark.parametrize(("fault", "expected"), [
     (SensorFault("nan", T0, T0 + 0.05), {"nan": 50}),
     (SensorFault("dropout", T0, T0 + 0.05), {"dropout": 50}),
@@ -189,12 +192,15 @@ def test_guarded_designs_handle_every_fault(model, name: str, fault, expected) -
     # the ESO controllers and the first-order SMCs have the same supervision as PiezoSMC
     res = simulate(PiezoActuator(), _reduced(name, model, Guard()), REF, 3.0, faults=[fault])
     _check(res, fault, expected)
-    if fault.kind in ("nan", "dropout") and name != "smc1":
+    if fault.kind in ("nan", "dropout") and name == "pid-ff":
+        i = res.signals["integral"]
+        assert np.all(i[1500:1550] == i[1499])  # the integral is frozen
+    elif fault.kind in ("nan", "dropout") and name != "smc1":
         dh = res.signals["d_hat"]
         assert np.all(dh[1501:1550] == dh[1500])  # the disturbance estimate is frozen
 
 
-@pytest.mark.parametrize("name", ["adrc1-ff", "mdob-smc1"])
+@pytest.mark.parametrize("name", ["pid-ff", "adrc1-ff", "mdob-smc1"])
 def test_guarded_designs_ramp_to_the_safe_voltage_then_recover(model, name: str) -> None:
     g = Guard(timeout=0.05, v_safe=60.0, ramp_rate=400.0)
     f = SensorFault("nan", T0, T0 + 0.3)

@@ -24,9 +24,9 @@ from piezodob.control import (
     PiezoSMC,
     PiezoSMC1,
 )
-from piezodob.control.baselines import _pid_polys
 from piezodob.control.guard import Guard
 from piezodob.control.margins import closed_loop_matrix, corner_margins, loop_margins
+from piezodob.control.pid import _pid_polys
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis import BoucWenHysteresis, PrandtlIshlinskii, decreasing_triangle, fit_pi
 from piezodob.plants import SwitchedForce

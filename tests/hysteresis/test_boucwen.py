@@ -27,8 +27,8 @@ from piezodob.hysteresis.boucwen import (
     bw_advance,
     bw_apply,
     bw_position,
-    measure_loop,
 )
+from piezodob.hysteresis.loops import measure_loop
 
 DEFAULT = BoucWenParams()
 P = DEFAULT.as_array()

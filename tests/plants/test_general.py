@@ -12,10 +12,9 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
-from piezodob.plants.general import (
+from piezodob.plants.examples import (
     TL_N_PARAMS,
     XY_N_PARAMS,
-    ControlAffinePlant,
     TwoLinkParams,
     XYStageParams,
     two_link_energy,
@@ -25,6 +24,7 @@ from piezodob.plants.general import (
     xy_stage,
     xy_stage_fb,
 )
+from piezodob.plants.general import ControlAffinePlant
 
 # --- the general form ------------------------------------------------------------------
 B3 = np.array([[2.0, 0.5], [-1.0, 3.0]])

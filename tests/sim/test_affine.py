@@ -13,13 +13,11 @@ import pytest
 from piezodob.control import KIND_PYTHON, LinearFeedback
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.plants import ControlAffinePlant, XYStageParams
+from piezodob.plants.examples import two_link_manipulator, xy_stage, xy_stage_fb
 from piezodob.plants.general import (
     AFFINE_KIND_PYTHON,
     AFFINE_KIND_TWO_LINK,
     AFFINE_KIND_XY_STAGE,
-    two_link_manipulator,
-    xy_stage,
-    xy_stage_fb,
 )
 from piezodob.sim import (
     DAC,
@@ -303,7 +301,7 @@ def test_linear_feedback_acts_on_each_coordinate() -> None:
     multi = LinearFeedback(kp=2.0, ki=10.0, Ts=0.1, u0=0.5, g_ff=3.0, n_coords=2)
     single = LinearFeedback(kp=2.0, ki=10.0, Ts=0.1, u0=0.5, g_ff=3.0)
     assert multi.signal_names == ("error_0", "error_1")
-    assert single.signal_names == ("error",) == LinearFeedback.signal_names
+    assert single.signal_names == ("error",)
     assert multi.initial_state().shape == (2,)
     s2 = multi.initial_state()
     s1 = [single.initial_state(), single.initial_state()]

@@ -279,8 +279,9 @@ def test_batch_bad_input(model) -> None:
 
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_parameter_and_state_vectors_follow_their_layouts(model, name: str) -> None:
-    from piezodob.control.baselines import ADRC_PARAMS, ADRC_STATE, PID_PARAMS, PID_STATE
+    from piezodob.control.adrc import ADRC_PARAMS, ADRC_STATE
     from piezodob.control.basic import IFF_PARAMS, IFF_STATE
+    from piezodob.control.pid import PID_PARAMS, PID_STATE
     from piezodob.control.piezo_smc import SMC_PARAMS, SMC_STATE
 
     ctrl = build_controller(name, model)

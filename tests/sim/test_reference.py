@@ -76,3 +76,59 @@ def test_steps_are_minimum_jerk_transitions() -> None:
 def test_bad_parameters(cls, kwargs, match: str) -> None:
     with pytest.raises(ParameterError, match=match):
         cls(**kwargs)
+
+
+# ---- Sampled references: how their derivatives are estimated (issue 12, item 4) -------
+def _step(n: int = 400, at: int = 200, height: float = 20e-6) -> np.ndarray:
+    x = np.zeros(n)
+    x[at:] = height
+    return x
+
+
+def test_sampled_central_differences_spike_on_a_step() -> None:
+    """The default: second-order central differences; a 20 um step becomes a
+    ``height / (2 Ts)`` = 10 mm/s velocity for the two ticks around it."""
+    from piezodob.sim import Sampled
+
+    out = Sampled(_step(), 1e-3).evaluate(np.arange(400) * 1e-3)
+    np.testing.assert_allclose(out[199:201, 1, 0], [10e-3, 10e-3], rtol=1e-12)
+    assert np.count_nonzero(out[:, 1, 0]) == 2
+
+
+def test_sampled_without_derivatives() -> None:
+    from piezodob.sim import Sampled
+
+    out = Sampled(_step(), 1e-3, derivatives="none").evaluate(np.arange(400) * 1e-3)
+    np.testing.assert_array_equal(out[:, 0, 0], _step())
+    assert not out[:, 1:, 0].any()
+
+
+def test_sampled_filtered_derivatives_are_bounded_and_integrate_to_the_step() -> None:
+    """``derivatives="filtered"``: the derivatives of the samples low-passed forward and
+    backward (zero phase) at ``bandwidth``; the values stay the samples.  The velocity
+    integrates to the step (the filter has unit DC gain) and stays far below the central
+    difference's spike."""
+    from piezodob.sim import Sampled
+
+    Ts, h = 1e-3, 20e-6
+    ref = Sampled(_step(height=h), Ts, derivatives="filtered", bandwidth=100.0)
+    out = ref.evaluate(np.arange(400) * Ts)
+    np.testing.assert_array_equal(out[:, 0, 0], _step(height=h))
+    vel = out[:, 1, 0]
+    assert abs(np.sum(vel) * Ts - h) < 1e-3 * h
+    assert np.max(np.abs(vel)) < h * 100.0  # the bandwidth bounds the slope: h * omega
+    assert np.max(np.abs(vel)) < 0.2 * h / (2 * Ts)
+    # symmetric about the step (zero phase)
+    np.testing.assert_allclose(vel[200 - 50:200], vel[200:200 + 50][::-1], rtol=0.2, atol=h)
+
+
+def test_sampled_rejects_bad_derivative_settings() -> None:
+    from piezodob.errors import ParameterError
+    from piezodob.sim import Sampled
+
+    with pytest.raises(ParameterError, match="derivatives must be one of"):
+        Sampled(_step(), 1e-3, derivatives="spline")
+    with pytest.raises(ParameterError, match=r"bandwidth must be in \(0, pi / Ts\)"):
+        Sampled(_step(), 1e-3, derivatives="filtered", bandwidth=1e4)
+    with pytest.raises(ParameterError, match="bandwidth is needed"):
+        Sampled(_step(), 1e-3, derivatives="filtered")

@@ -15,13 +15,14 @@ General control-affine plants:
 :class:`GeneralSMC` and :func:`smc`, :func:`dob_smc`, :func:`modified_dob_smc`.
 """
 
+from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
 from piezodob.control.base import KIND_PYTHON, Controller
-from piezodob.control.baselines import ADRC1Feedforward, ADRCFeedforward, PIDFeedforward
 from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
 from piezodob.control.compensator import HysteresisCompensator
 from piezodob.control.general import GeneralSMC, dob_smc, modified_dob_smc, smc
 from piezodob.control.guard import Guard
 from piezodob.control.margins import LoopMargins, loop_margins
+from piezodob.control.pid import PIDFeedforward
 from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
 from piezodob.control.velocity import (
     FilteredDifference,

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -71,9 +71,21 @@ Y_APPLIED = PIEZO_SAMPLE.index("applied")
 class Controller(Protocol):
     """Protocol of a discrete-time controller (see the module docstring)."""
 
-    kind: ClassVar[int]
-    signal_names: ClassVar[tuple[str, ...]]
-    uses_oracle: ClassVar[bool]
+    @property
+    def kind(self) -> int:
+        """``KIND_PYTHON`` for a controller written in Python; a built-in code otherwise."""
+        ...
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """The internal signals ``step`` writes into ``sig`` (distinct names)."""
+        ...
+
+    @property
+    def uses_oracle(self) -> bool:
+        """Whether ``step`` receives the true plant state in ``oracle`` (verification)."""
+        ...
+
     @property
     def Ts(self) -> float | None:  # noqa: N802 - the sampling period's usual name
         """The sampling period the controller was designed for [s]; ``None`` for one
@@ -141,7 +153,7 @@ def check_pi_model(model: object, v_min: float = DEFAULT_AMPLIFIER_RANGE[0],
             f"ModifiedPI), got {type(model).__name__}")
     model.inverse()  # raises ParameterError when it is not invertible
     sweep = np.concatenate([np.linspace(v_min, v_max, 65), np.linspace(v_max, v_min, 65)])
-    offset = float(model.offset)  # type: ignore[attr-defined]
+    offset = float(model.offset)
     with np.errstate(all="ignore"):  # the span of the hysteresis itself, offset apart
         y = dataclasses.replace(model, offset=0.0).apply(sweep)  # type: ignore[type-var]
         span = float(np.ptp(y))
@@ -208,13 +220,13 @@ def check_controller(controller: object, Ts: float | None = None) -> np.ndarray:
     kind = c.kind
     if isinstance(kind, bool) or not isinstance(kind, int | np.integer):
         raise PiezodobTypeError(f"{name}.kind must be an int, got {kind!r:.40}")
-    cts = c.Ts
-    if cts is not None:
+    cts: Any = c.Ts
+    if cts is not None:  # a positive finite period, compared with the loop's
         if isinstance(cts, bool) or not isinstance(cts, int | float | np.floating) or not (
                 math.isfinite(cts) and cts > 0):
             raise PiezodobTypeError(f"{name}.Ts must be a period > 0 [s] or None, got "
                                     f"{cts!r:.40}")
-        if Ts is not None and abs(cts - Ts) > 1e-9 * Ts:
+        if Ts is not None and abs(float(cts) - Ts) > 1e-9 * Ts:
             raise TimebaseError(
                 f"{name} was designed for Ts = {cts:g} s but the loop runs at Ts = {Ts:g} "
                 f"s; build the controller with Ts={Ts:g} or run the loop with Ts={cts:g}")

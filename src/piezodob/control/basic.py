@@ -8,8 +8,8 @@ same interface (:mod:`piezodob.control.base`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import ClassVar
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar
 
 import numba
 import numpy as np
@@ -135,7 +135,6 @@ class LinearFeedback(KernelStep):
     n_coords: int = 1
 
     kind: ClassVar[int] = KIND_LINEAR_FEEDBACK
-    signal_names: ClassVar[tuple[str, ...]] = ("error",)
     uses_oracle: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
@@ -148,9 +147,13 @@ class LinearFeedback(KernelStep):
         object.__setattr__(self, "g_ff", check_finite("g_ff", self.g_ff))
         object.__setattr__(self, "n_coords",
                            check_int("n_coords", self.n_coords, minimum=1, maximum=1000))
-        if self.n_coords > 1:  # per-instance names shadow the one-coordinate class default
-            object.__setattr__(self, "signal_names",
-                               tuple(f"error_{i}" for i in range(self.n_coords)))
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """``("error",)`` for one coordinate, else ``("error_0", "error_1", ...)``."""
+        if self.n_coords == 1:
+            return ("error",)
+        return tuple(f"error_{i}" for i in range(self.n_coords))
 
     def params(self) -> np.ndarray:
         """``[u0, g_ff, kp, ki, Ts]``."""
@@ -245,18 +248,22 @@ class InverseFeedforward(KernelStep):
     signal_names: ClassVar[tuple[str, ...]] = IFF_SIGNALS.names()
     uses_oracle: ClassVar[bool] = False
 
+    if TYPE_CHECKING:  # derived in __post_init__ (for the type checker only)
+        _packed: np.ndarray = field(init=False)
+        _z0: np.ndarray = field(init=False)
+
     def __post_init__(self) -> None:
-        check_pi_model(self.model)
+        model = check_pi_model(self.model)
         object.__setattr__(self, "kp", check_nonnegative("kp", self.kp))
         object.__setattr__(self, "ki", check_nonnegative("ki", self.ki))
         object.__setattr__(self, "delay", check_int("delay", self.delay, 0, 1))
         if check_finite("Ts", self.Ts) <= 0:
             raise ParameterError(f"Ts must be > 0, got {self.Ts!r}")
-        inv = self.model.inverse()  # raises if the model is not invertible
+        inv = model.inverse()  # raises if the model is not invertible
         object.__setattr__(self, "_packed", np.concatenate(
             [IFF_PARAMS.pack(kp=self.kp, ki=self.ki, Ts=self.Ts, delay=float(self.delay)),
              pack_chain(inv.chain_arrays())]))
-        object.__setattr__(self, "_z0", self.model.inverse_state(self.model.initial_state()))
+        object.__setattr__(self, "_z0", model.inverse_state(model.initial_state()))
 
     def params(self) -> np.ndarray:
         """``[kp, ki, Ts, packed inverse chain...]``."""

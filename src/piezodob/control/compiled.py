@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from piezodob.control.baselines import KIND_ADRC_FF, KIND_PID_FF, adrc_ff_step, pid_ff_step
+from piezodob.control.adrc import KIND_ADRC_FF, adrc_ff_step
 from piezodob.control.basic import (
     KIND_INVERSE_FEEDFORWARD,
     KIND_LINEAR_FEEDBACK,
@@ -21,6 +21,7 @@ from piezodob.control.basic import (
     linear_feedback_step,
     open_loop_step,
 )
+from piezodob.control.pid import KIND_PID_FF, pid_ff_step
 from piezodob.control.piezo_smc import KIND_PIEZO_SMC, piezo_smc_step
 
 __all__ = ["COMPILED_KINDS", "builtin_class", "builtin_classes", "controller_step"]
@@ -40,10 +41,11 @@ def builtin_classes(kind: int) -> tuple[type, ...]:
     there: a Python class that merely claims a compiled ``kind`` would make it read out
     of bounds.  Two classes share a kernel where the reduced-order design is a mode of
     it: :class:`~piezodob.control.piezo_smc.PiezoSMC1` (kind 3) and
-    :class:`~piezodob.control.baselines.ADRC1Feedforward` (kind 5).
+    :class:`~piezodob.control.adrc.ADRC1Feedforward` (kind 5).
     """
-    from piezodob.control.baselines import ADRC1Feedforward, ADRCFeedforward, PIDFeedforward
+    from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
     from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
+    from piezodob.control.pid import PIDFeedforward
     from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
 
     return {KIND_OPEN_LOOP: (OpenLoop,), KIND_LINEAR_FEEDBACK: (LinearFeedback,),

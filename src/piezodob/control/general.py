@@ -75,9 +75,11 @@ State estimation (``estimator``)
 
 from __future__ import annotations
 
+import inspect
 import math
+import re
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -284,7 +286,7 @@ def _per_coord(name: str, value: object, m: int, *, strict: bool) -> np.ndarray:
     return a
 
 
-def _surface_gains(c: object, n: int, m: int) -> np.ndarray:
+def _surface_gains(c: Any, n: int, m: int) -> np.ndarray:
     """``c`` as a read-only (n-1, m) array, positive and Hurwitz per coordinate."""
     if n == 1:
         if c is not None and np.size(c) != 0:
@@ -386,27 +388,31 @@ class GeneralSMC:
     Notes
     -----
     ``signal_names`` (``"S[i]"`` then ``"d_hat[i]"``, ``i < m``) and ``uses_oracle`` (true
-    when ``estimator`` or ``disturbance`` is ``"oracle"``) are instance attributes.
+    when ``estimator`` or ``disturbance`` is ``"oracle"``) are properties of the instance.
     The observer uses the *commanded* ``u_k``; with DAC quantization or saturation the
     difference becomes part of the estimated disturbance.
     """
 
     model: ControlAffinePlant = field(repr=False)
-    c: ArrayLike | None
-    eta1: ArrayLike
-    eta2: ArrayLike = 0.0
-    phi: ArrayLike | None = None
+    # array_like on input; read-only float arrays once constructed
+    c: Any
+    eta1: Any
+    eta2: Any = 0.0
+    phi: Any = None
     disturbance: str = "none"
-    L: ArrayLike = 20.0
-    gamma: ArrayLike = 1.0
+    L: Any = 20.0
+    gamma: Any = 1.0
     estimator: str = "difference"
     tau: float = 0.0
     observer_on: float = 0.0
     Ts: float = 1e-3
 
     kind: ClassVar[int] = KIND_PYTHON
-    signal_names: ClassVar[tuple[str, ...]] = ()
-    uses_oracle: ClassVar[bool] = False
+    if TYPE_CHECKING:  # derived in __post_init__ (for the type checker only)
+        _observes: bool = field(init=False)
+        _gamma_eff: np.ndarray = field(init=False)
+        _k_on: int = field(init=False)
+        _alpha: float = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, ControlAffinePlant):
@@ -425,15 +431,17 @@ class GeneralSMC:
         set_ = object.__setattr__
         set_(self, "Ts", Ts)
         set_(self, "c", _surface_gains(self.c, n, m))
-        set_(self, "eta1", _per_coord("eta1", self.eta1, m, strict=True))
-        set_(self, "eta2", _per_coord("eta2", self.eta2, m, strict=False))
-        if self.phi is not None:
-            set_(self, "phi", _per_coord("phi", self.phi, m, strict=True))
+        eta1 = _per_coord("eta1", self.eta1, m, strict=True)
+        eta2 = _per_coord("eta2", self.eta2, m, strict=False)
+        phi = None if self.phi is None else _per_coord("phi", self.phi, m, strict=True)
+        set_(self, "eta1", eta1)
+        set_(self, "eta2", eta2)
+        set_(self, "phi", phi)
         set_(self, "L", _per_coord("L", self.L, m, strict=True))
         set_(self, "gamma", _per_coord("gamma", self.gamma, m, strict=True))
         set_(self, "tau", check_nonnegative("tau", self.tau))
         set_(self, "observer_on", check_nonnegative("observer_on", self.observer_on))
-        eta_eff = self.eta1 + (self.eta2 / self.phi if self.phi is not None else 0.0)
+        eta_eff = eta1 + (eta2 / phi if phi is not None else 0.0)
         for i, v in enumerate(eta_eff):
             if v * Ts >= 2.0:
                 what = "eta1 + eta2/phi" if self.phi is not None else "eta1"
@@ -454,9 +462,17 @@ class GeneralSMC:
         set_(self, "_gamma_eff", g)
         set_(self, "_k_on", max(0, math.ceil(self.observer_on / Ts - 1e-9)))
         set_(self, "_alpha", Ts / (self.tau + Ts))
-        set_(self, "signal_names",
-             tuple(f"S[{i}]" for i in range(m)) + tuple(f"d_hat[{i}]" for i in range(m)))
-        set_(self, "uses_oracle", "oracle" in (self.estimator, self.disturbance))
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """``"S[i]"`` then ``"d_hat[i]"``, ``i < m``."""
+        m = self.model.n_coords
+        return tuple(f"S[{i}]" for i in range(m)) + tuple(f"d_hat[{i}]" for i in range(m))
+
+    @property
+    def uses_oracle(self) -> bool:
+        """Whether the estimator or the disturbance source is the oracle."""
+        return "oracle" in (self.estimator, self.disturbance)
 
     # state layout: [z (m), observer active (1), estimator started (1), D_0..D_{n-1} (n*m)]
     def params(self) -> np.ndarray:
@@ -554,3 +570,24 @@ def modified_dob_smc(model: ControlAffinePlant, c: ArrayLike | None, eta1: Array
     Parameters as in :class:`GeneralSMC`."""
     return GeneralSMC(model, c, eta1, 0.0, None, disturbance="modified", L=L, gamma=gamma,
                       estimator=estimator, tau=tau, observer_on=observer_on, Ts=Ts)
+
+
+def _parameters_of(func: Any, extra: str = "") -> None:
+    """Append to ``func``'s docstring a numpydoc ``Parameters`` section with the entries of
+    :class:`GeneralSMC`'s for its arguments (one text for both), then ``extra``."""
+    doc = GeneralSMC.__doc__ or ""
+    if "Parameters\n    ----------\n" not in doc:  # python -OO: no docstrings
+        return
+    body = doc.split("Parameters\n    ----------\n", 1)[1].split("\n\n", 1)[0]
+    entries: dict[str, str] = {}
+    for block in re.split(r"\n(?=    \w)", body):
+        entries[block.strip().split(" :")[0]] = block
+    names = [n for n in inspect.signature(func).parameters if n in entries]
+    func.__doc__ = (func.__doc__ or "") + "\n\n    Parameters\n    ----------\n" + "\n".join(
+        entries[n] for n in names) + extra
+
+
+_parameters_of(smc, "\n    oracle_disturbance : bool, default False\n        ``d_hat`` from "
+               "the oracle (verification only) instead of 0.")
+_parameters_of(dob_smc)
+_parameters_of(modified_dob_smc)

@@ -82,7 +82,7 @@ def _linear_copy(controller: object) -> object:
         raise PiezodobTypeError(
             "loop margins need a built-in piezo controller (a dataclass with a model), got "
             f"{type(controller).__name__}")
-    kw: dict[str, object] = {"model": PrandtlIshlinskii([0.0], [_W])}
+    kw: dict[str, object] = {"model": PrandtlIshlinskii(np.array([0.0]), np.array([_W]))}
     if hasattr(controller, "observer_on"):
         kw["observer_on"] = 0.0  # the observer on from the start of the warm-up
     return dataclasses.replace(controller, **kw)  # type: ignore[type-var]

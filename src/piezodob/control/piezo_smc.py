@@ -65,7 +65,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import TYPE_CHECKING, ClassVar, Literal, cast
 
 import numba
 import numpy as np
@@ -404,7 +404,7 @@ class PiezoSMC(KernelStep):
         True); False feeds it the unclamped law output (for comparison only).
     velocity : FilteredDifference, LevantDifferentiator, ModelObserver or OracleVelocity
         Velocity estimator; default ``FilteredDifference(50)`` (chosen by
-        measurement: ``python benchmarks/tune_piezo_smc.py``, see ``docs/theory.md``).
+        measurement: ``python benchmarks/smc_velocity_estimators.py``, see ``docs/theory.md``).
         ``OracleVelocity`` (true velocity) is for error budgets only.
     guard : Guard
         Measurement supervision, fault handling, slew limit and the safe ramp
@@ -459,6 +459,9 @@ class PiezoSMC(KernelStep):
     kind: ClassVar[int] = KIND_PIEZO_SMC
     signal_names: ClassVar[tuple[str, ...]] = SMC_SIGNALS.names()
     uses_oracle: ClassVar[bool] = False
+
+    if TYPE_CHECKING:  # derived in __post_init__ (for the type checker only)
+        _p: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         _check_model_mode_delay(self, MODES)
@@ -655,15 +658,19 @@ class PiezoSMC1(KernelStep):
     signal_names: ClassVar[tuple[str, ...]] = SMC_SIGNALS.names()
     uses_oracle: ClassVar[bool] = False
 
+    if TYPE_CHECKING:  # derived in __post_init__ (for the type checker only)
+        _p: np.ndarray = field(init=False)
+
     def __post_init__(self) -> None:
         delay = _check_model_mode_delay(self, MODES1)
         for name, val in SMC1_DEFAULTS[self.mode, delay].items():
             if getattr(self, name) is None:
                 object.__setattr__(self, name, val)
         _check_gains_and_limits(self, ("c", "k", "m", "eta1", "L", "gamma", "Ts"))
-        if not self.L * self.Ts < math.pi:
+        eta1, L, gamma = self._filled()
+        if not L * self.Ts < math.pi:
             raise ParameterError(
-                f"L = {self.L} is too large for Ts = {self.Ts}: the sampled observer needs "
+                f"L = {L} is too large for Ts = {self.Ts}: the sampled observer needs "
                 f"L*Ts < pi (Nyquist), i.e. L < {math.pi / self.Ts:g}")
         if not isinstance(self.anti_windup, bool):
             raise PiezodobTypeError(f"anti_windup must be True or False, got "
@@ -671,13 +678,17 @@ class PiezoSMC1(KernelStep):
         block, tail = compensator_block(self.model, self.v_min, self.v_max, SMC_PARAMS.size)
         Ts = self.Ts
         head = SMC_PARAMS.pack(
-            mode=MODES1[self.mode], m=self.m, c=self.c, k=self.k, eta1=self.eta1,
-            eta2=self.eta2, phi=self.phi, L=self.L, gamma=self.gamma, Ts=Ts,
+            mode=MODES1[self.mode], m=self.m, c=self.c, k=self.k, eta1=eta1,
+            eta2=self.eta2, phi=self.phi, L=L, gamma=gamma, Ts=Ts,
             k_on=switch_on_tick(self.observer_on, Ts),
             anti_windup=1.0 if self.anti_windup else 0.0, delay=float(delay),
-            a1=math.exp(-self.k * Ts / self.c), q1=math.exp(-self.eta1 * Ts / self.c),
-            ell=-math.expm1(-self.L * Ts), guard=self.guard.array(Ts), cb=block)
+            a1=math.exp(-self.k * Ts / self.c), q1=math.exp(-eta1 * Ts / self.c),
+            ell=-math.expm1(-L * Ts), guard=self.guard.array(Ts), cb=block)
         object.__setattr__(self, "_p", np.concatenate([head, tail]))
+
+    def _filled(self) -> tuple[float, float, float]:
+        """``eta1, L, gamma``: given, or filled in by ``__post_init__`` (never None)."""
+        return cast(float, self.eta1), cast(float, self.L), cast(float, self.gamma)
 
     def mass_pole_condition(self) -> float:
         """The continuous-time stability margin with the mass back in (``docs/theory.md``
@@ -689,9 +700,10 @@ class PiezoSMC1(KernelStep):
         if self.mode == "smc1":
             return math.inf
         mdob = self.mode == "mdob-smc1"
-        eta = self.eta1 + (self.eta2 / self.phi if not mdob and self.phi > 0.0 else 0.0)
-        g = self.gamma if mdob else 0.0
-        return self.c * (self.c * self.L + eta) - self.m * (eta * self.L + g)
+        eta1, L, gamma = self._filled()
+        eta = eta1 + (self.eta2 / self.phi if not mdob and self.phi > 0.0 else 0.0)
+        g = gamma if mdob else 0.0
+        return self.c * (self.c * L + eta) - self.m * (eta * L + g)
 
     def params(self) -> np.ndarray:
         """Parameter vector of :func:`piezo_smc_step` (:data:`SMC_PARAMS`, then the

@@ -34,6 +34,7 @@ import numba
 import numpy as np
 
 from piezodob._validation import check_positive
+from piezodob.control.design import current_estimator_gain
 from piezodob.discrete import zoh
 from piezodob.layout import Layout
 
@@ -76,7 +77,13 @@ _FTS = FILTERED_PARAMS.index("Ts")
 
 @dataclass(frozen=True)
 class FilteredDifference:
-    """Backward difference through a first-order low-pass of cut-off ``cutoff_hz`` [Hz]."""
+    """Backward difference through a first-order low-pass of cut-off ``cutoff_hz`` [Hz].
+
+    Parameters
+    ----------
+    cutoff_hz : float, default 150
+        The low-pass cut-off [Hz], > 0.
+    """
 
     cutoff_hz: float = 150.0
 
@@ -93,7 +100,15 @@ class FilteredDifference:
 
 @dataclass(frozen=True)
 class LevantDifferentiator:
-    """Levant's robust exact differentiator for ``|x''| <= accel_bound`` [m/s^2]."""
+    """Levant's robust exact differentiator for ``|x''| <= accel_bound`` [m/s^2].
+
+    Parameters
+    ----------
+    accel_bound : float, default 1
+        The Lipschitz constant ``L`` of the velocity: ``|x''| <= accel_bound`` [m/s^2].
+    lambda1, lambda0 : float, default 1.5 and 1.1
+        The differentiator's gains (Levant's first-order values).
+    """
 
     accel_bound: float = 1.0
     lambda1: float = 1.5
@@ -113,7 +128,13 @@ class LevantDifferentiator:
 
 @dataclass(frozen=True)
 class ModelObserver:
-    """Luenberger observer on the nominal linear model, poles at ``-bandwidth`` [rad/s]."""
+    """Luenberger observer on the nominal linear model, poles at ``-bandwidth`` [rad/s].
+
+    Parameters
+    ----------
+    bandwidth : float, default 600
+        The observer's (double) pole [rad/s], > 0.
+    """
 
     bandwidth: float = 600.0
 
@@ -129,12 +150,8 @@ class ModelObserver:
         A = np.array([[0.0, 1.0], [-k / m, -c / m]])
         B = np.array([0.0, 1.0 / m])
         Ad, Bd = zoh(A, B, Ts)
-        zp = math.exp(-self.bandwidth * Ts)
-        # Ackermann for the pair (Ad, C Ad): char. poly (z - zp)^2
-        C = np.array([1.0, 0.0])
-        obs = np.vstack([C @ Ad, C @ Ad @ Ad])
-        p_Ad = Ad @ Ad - 2.0 * zp * Ad + zp**2 * np.eye(2)
-        K = p_Ad @ np.linalg.solve(obs, np.array([0.0, 1.0]))
+        K = current_estimator_gain(Ad, np.array([1.0, 0.0]), math.exp(-self.bandwidth * Ts),
+                                   np.array([1.0, Ts]))
         q = np.zeros(N_VEL_PARAMS)
         q[: MODEL_PARAMS.size] = MODEL_PARAMS.pack(Ad=Ad, Bd=Bd, K=K)
         return VEL_MODEL, q

@@ -15,7 +15,24 @@ __all__ = ["Bench", "bench_from", "scaled_plant"]
 
 @dataclass(frozen=True)
 class Bench:
-    """Everything ``simulate`` needs besides the controller, reference and force."""
+    """Everything ``simulate`` needs besides the controller, reference and force.
+
+    Attributes
+    ----------
+    plant : PiezoActuator
+        The simulated truth.
+    sensor : Sensor
+        Noise and ADC.
+    dac : DAC
+        DAC and amplifier.
+    Ts : float
+        Sampling period [s].
+    n_sub : int
+        RK4 sub-steps per period (position-dependent forces only).
+    delay : bool
+        One sample of computation delay.
+    seed : int
+        Seed of the sensor noise."""
 
     plant: PiezoActuator
     sensor: Sensor
@@ -65,7 +82,16 @@ DEFAULT_TS = 1e-3
 def bench_from(section: dict[str, Any], plant: dict[str, Any] | None = None) -> Bench:
     """The default P-615-class bench with the scenario's ``[bench]`` overrides and its
     ``[plant]`` (true ``m, c, k`` [kg, N s/m, N/m], ``hysteresis_scale``,
-    ``creep_scale``, ``creep = false`` for none)."""
+    ``creep_scale``, ``creep = false`` for none).
+
+    Parameters
+    ----------
+    section : dict
+        The scenario's ``[bench]`` table (``noise_nm``, ``adc_bits``, ``dac_bits``,
+        ``Ts``, ``n_sub``, ``delay``, ``seed``; the missing ones keep the defaults).
+    plant : dict, optional
+        The scenario's ``[plant]`` table.
+    """
     pl = plant or {}
     base = dataclasses.replace(PiezoActuator(), **{k: pl[k] for k in ("m", "c", "k") if k in pl})
     if pl.get("creep", True) is False:

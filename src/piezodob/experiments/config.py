@@ -143,7 +143,7 @@ def _is_num(v: object) -> bool:
         return False
 
 
-def _check(where: str, key: str, value: object, rule: str) -> Any:
+def _check(where: str, key: str, value: Any, rule: str) -> Any:
     bad = False
     if rule in (_NUM, _POS, _NONNEG):
         bad = not _is_num(value) or (rule == _POS and not value > 0) or (
@@ -182,7 +182,14 @@ def _check(where: str, key: str, value: object, rule: str) -> Any:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario: its raw tables and where it came from."""
+    """A validated scenario: its raw tables and where it came from.
+
+    Attributes
+    ----------
+    data : dict
+        The scenario's tables as parsed from TOML (validated).
+    source : str
+        Where it came from, for messages (a path, or ``<built-in NAME>.toml``)."""
 
     data: dict[str, Any]
     source: str
@@ -228,19 +235,20 @@ class Scenario:
 
 
 #: kind -> (required keys, optional keys) of [reference] and [force]
-_REFERENCE_KINDS = {
+_KindKeys = dict[str, tuple[tuple[str, ...], tuple[str, ...]]]
+_REFERENCE_KINDS: _KindKeys = {
     "multisine": (("offset_um", "amplitudes_um", "omegas"), ("phases",)),
     "triangle": (("low_um", "high_um", "period"), ("smoothing",)),
     "steps": (("levels_um", "dwell"), ("rise_time",)),
 }
-_FORCE_KINDS = {
+_FORCE_KINDS: _KindKeys = {
     "switched": (("magnitude_n", "t_on"), ("t_off", "rise_time")),
     "sine": (("amplitude_n", "frequency_hz"), ("phase", "offset_n", "t_on", "t_off")),
 }
 
 
 def _check_kind_keys(source: str, section: str, table: dict[str, Any],
-                     kinds: dict[str, tuple[tuple[str, ...], tuple[str, ...]]]) -> None:
+                     kinds: _KindKeys) -> None:
     """A table with a ``kind`` (the first of ``kinds`` by default): the kind is known,
     its required keys are present and no other kind's keys are given."""
     kind = table.get("kind", next(iter(kinds)))
@@ -305,7 +313,14 @@ def _folder(source: str) -> Path | None:
 
 
 def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
-    """Validate parsed TOML ``data`` (``source`` names the file in messages)."""
+    """Validate parsed TOML ``data`` (``source`` names the file in messages).
+
+    Parameters
+    ----------
+    data : dict
+        The parsed tables.
+    source : str
+        Where they came from (a path; ``<...>`` for an in-memory or built-in one)."""
     from piezodob.errors import ParameterError
     from piezodob.experiments.registry import CONTROLLERS, is_entry_point, resolve_entry_point
 
@@ -434,7 +449,12 @@ def read_toml(path: str | Path, error: type[Exception]) -> dict[str, Any]:
 
 
 def load_scenario(name_or_file: str) -> Scenario:
-    """Load a built-in scenario by name, or a TOML file by path."""
+    """Load a built-in scenario by name, or a TOML file by path.
+
+    Parameters
+    ----------
+    name_or_file : str
+        A built-in scenario's name (``piezodob scenarios`` lists them) or a path."""
     path = Path(name_or_file)
     if name_or_file in builtin_names():
         res = resources.files("piezodob.experiments") / "scenarios" / f"{name_or_file}.toml"

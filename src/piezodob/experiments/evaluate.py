@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping, Sequence, Sized
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -39,7 +39,7 @@ from piezodob.sim.batch import BatchResult, simulate_batch
 from piezodob.sim.components import Sensor
 from piezodob.sim.faults import SensorFault
 from piezodob.sim.loop import simulate
-from piezodob.sim.reference import Reference
+from piezodob.sim.reference import MultiSine, StepSequence, TriangleScan
 from piezodob.sim.result import SimulationResult
 
 __all__ = ["Evaluation", "TrackingSetup", "Variant", "evaluate"]
@@ -139,7 +139,7 @@ class TrackingSetup:
         The identified model the controllers are built around.
     duration : float
         Run length [s].
-    reference : Reference
+    reference : MultiSine, TriangleScan or StepSequence
     force : Force
     faults : tuple of SensorFault
     windows : dict of str to (float, float)
@@ -151,7 +151,7 @@ class TrackingSetup:
     bench: Bench
     model: PlayHysteresis
     duration: float
-    reference: Reference
+    reference: MultiSine | TriangleScan | StepSequence
     force: Force
     faults: tuple[SensorFault, ...]
     windows: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -273,7 +273,7 @@ def evaluate(setup: TrackingSetup, controller: str,
     ParameterError
         Mismatched lengths, unknown gains, or what the controllers reject.
     """
-    lengths = [len(x) for x in (gains, variants, seeds) if _is_per_run(x)]
+    lengths = [len(cast(Sized, x)) for x in (gains, variants, seeds) if _is_per_run(x)]
     K = max(lengths, default=1)
     if K == 0:
         raise ParameterError("evaluate needs at least one run")

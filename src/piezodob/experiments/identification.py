@@ -53,7 +53,7 @@ def _triangle(lo: float, hi: float, n_half: int, cycles: int) -> np.ndarray:
 def _open_loop(bench: Bench, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Applied voltage and the sample that answers it (``v_k`` -> ``y_{k+1}``); the
     actuator starts at rest at the first voltage."""
-    res = simulate(bench.plant, OpenLoop(v), Constant([0.0]), (v.size + 1) * bench.Ts,
+    res = simulate(bench.plant, OpenLoop(v), Constant(np.zeros(1)), (v.size + 1) * bench.Ts,
                    v0=float(v[0]), **bench.kwargs())
     return res.v[:-1], res.y[1:]
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from piezodob.errors import DataError
 from piezodob.experiments.config import WINDOW_SKIP
+from piezodob.hysteresis.loops import last_cycle
 from piezodob.sim.result import SimulationResult
 
 __all__ = ["fault_metrics", "loop_width_pct", "tracking_metrics", "window_metrics"]
@@ -49,19 +49,10 @@ def tracking_metrics(res: SimulationResult, windows: dict[str, list[float]],
 
 
 def loop_width_pct(u: np.ndarray, y: np.ndarray, n_half: int) -> float:
-    """Hysteresis width of the last cycle of a periodic triangle input.
-
-    ``u`` rises over ``n_half`` samples and falls over the next ``n_half``; the last
-    ``2 n_half + 1`` samples form the cycle.  Width = max over the input grid of
-    ``|y_down - y_up|``, in % of the cycle's output range.
-    """
-    last_u = u[-(2 * n_half + 1):]
-    last_y = y[-(2 * n_half + 1):]
-    up = last_y[: n_half + 1]
-    down = last_y[n_half:][::-1]
-    if not np.allclose(last_u[: n_half + 1], last_u[n_half:][::-1]):
-        raise DataError("loop_width_pct: the input's last cycle is not a symmetric triangle")
-    return float(100.0 * np.max(np.abs(down - up)) / np.ptp(last_y))
+    """Hysteresis width of the last cycle of a periodic triangle input, in % of the
+    cycle's output range (:func:`piezodob.hysteresis.last_cycle`: ``u`` rises over
+    ``n_half`` samples and falls over the next ``n_half``)."""
+    return last_cycle(u, y, n_half).width_percent
 
 
 def fault_metrics(res: SimulationResult, fault_start: float, fault_end: float,

@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from piezodob._io import atomic_write, read_text_file
 from piezodob._validation import describe as _show  # one-line, bounded repr
 from piezodob.errors import ModelFileError, PiezodobError, PiezodobTypeError
@@ -36,7 +38,16 @@ def model_to_dict(model: PlayHysteresis) -> dict[str, Any]:
 
 
 def save_model(model: PlayHysteresis, path: str | Path, extra: dict | None = None) -> Path:
-    """Write ``model`` (and ``extra`` metadata under ``"fit"``) to ``path`` atomically."""
+    """Write ``model`` (and ``extra`` metadata under ``"fit"``) to ``path`` atomically.
+
+    Parameters
+    ----------
+    model : PrandtlIshlinskii or ModifiedPI
+        The model.
+    path : str or path-like
+        The file (replaced atomically; a regular file or a new path).
+    extra : dict, optional
+        JSON-able metadata stored under ``"fit"``."""
     d = model_to_dict(model)
     if extra:
         d["fit"] = extra
@@ -66,7 +77,12 @@ def _floats(path: Path, data: dict, key: str) -> list[float]:
 
 
 def load_model(path: str | Path) -> PlayHysteresis:
-    """Read a model file written by :func:`save_model` (validated; one-line errors)."""
+    """Read a model file written by :func:`save_model` (validated; one-line errors).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The model file (JSON, at most 64 MiB)."""
     p = Path(path)
     text = read_text_file(p, ModelFileError, max_bytes=64 * 1024 * 1024)
     if not text.strip():
@@ -97,10 +113,11 @@ def load_model(path: str | Path) -> PlayHysteresis:
         raise ModelFileError(f"{p}: key 'offset': expected a finite number, got {_show(off)}")
     try:
         if kind == "classical":
-            model: PlayHysteresis = PrandtlIshlinskii(r, w, offset=off)
+            model: PlayHysteresis = PrandtlIshlinskii(np.array(r), np.array(w), offset=off)
         elif kind == "modified":
-            model = ModifiedPI(r, w, _floats(p, data, "dz_thresholds"),
-                               _floats(p, data, "dz_weights"), offset=off)
+            model = ModifiedPI(np.array(r), np.array(w),
+                               np.array(_floats(p, data, "dz_thresholds")),
+                               np.array(_floats(p, data, "dz_weights")), offset=off)
         else:
             raise ModelFileError(f"{p}: key 'type': expected 'classical' or 'modified', "
                                  f"got {_show(kind)}")

@@ -47,7 +47,7 @@ from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPool
 from concurrent.futures import as_completed as _futures_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -159,13 +159,18 @@ class MonteCarloStudy:
                                                           "Monte Carlo gains"))
 
     @property
+    def batch(self) -> int:
+        """``batch_size`` as set (or defaulted) by the constructor."""
+        return int(cast(int, self.batch_size))
+
+    @property
     def n_batches(self) -> int:
         """Number of batches."""
-        return math.ceil(self.n / self.batch_size)
+        return math.ceil(self.n / self.batch)
 
     def batch_range(self, b: int) -> range:
         """Sample indices of batch ``b``."""
-        return range(b * self.batch_size, min(self.n, (b + 1) * self.batch_size))
+        return range(b * self.batch, min(self.n, (b + 1) * self.batch))
 
     def window_names(self) -> list[str]:
         """The scenario's metric windows (store columns ``window_<name>_rms_error_m``)."""
@@ -178,7 +183,7 @@ class MonteCarloStudy:
                 "quick": bool(self.quick), "controller": self.controller,
                 "gains": self.gains, "spread": self.spread.to_dict(),
                 "spread_fingerprint": self.spread.fingerprint(), "seed": int(self.seed),
-                "n": int(self.n), "batch_size": int(self.batch_size)}
+                "n": int(self.n), "batch_size": self.batch}
 
 
 def default_batch_size(duration: float, Ts: float, n: int) -> int:
@@ -360,12 +365,11 @@ def _progress_line(done: int, n: int, t0: float) -> str:
 @contextlib.contextmanager
 def _local_pool(pool: str, workers: int) -> Iterator[Executor]:
     if pool == "threads":
-        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="piezodob-mc") as ex:
-            yield ex
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="piezodob-mc") as tex:
+            yield tex
         return
     ctx = multiprocessing.get_context("spawn")
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                             initializer=_init_pool_worker)
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker)
     try:
         yield ex
     finally:
@@ -565,7 +569,7 @@ def summarize(study: MonteCarloStudy, columns: Mapping[str, np.ndarray], *,
         "scenario": study.scenario.name, "controller": study.controller,
         "n": int(study.n), "completed": n_done, "seed": int(study.seed),
         "spread": study.spread.name, "quick": bool(study.quick),
-        "batch_size": int(study.batch_size), "gains": study.gains,
+        "batch_size": study.batch, "gains": study.gains,
     }
     if n_done == 0:
         out.update(metrics={}, windows={}, diverged=0, saturated=0, p_diverged=None,

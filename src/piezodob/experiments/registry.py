@@ -135,16 +135,16 @@ def probe_model() -> Any:
     return PrandtlIshlinskii(np.linspace(0.0, 60.0, 10), np.geomspace(1.0, 0.05, 10) * 1e-6)
 
 
-def _ff(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,
+def _ff(model: Any, Ts: float, delay: int, gains: dict[str, Any], observer_on: float,
         extra: dict[str, Any]) -> Controller:
     from piezodob.control.basic import InverseFeedforward
 
     return InverseFeedforward(model, Ts=Ts, delay=delay)
 
 
-def _pid(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,
+def _pid(model: Any, Ts: float, delay: int, gains: dict[str, Any], observer_on: float,
          extra: dict[str, Any]) -> Controller:
-    from piezodob.control.baselines import PIDFeedforward
+    from piezodob.control.pid import PIDFeedforward
 
     if not {"kp", "ki"} <= set(gains):  # the bandwidth rule places the missing ones
         base = PIDFeedforward.for_bandwidth(model, Ts=Ts, delay=delay,
@@ -155,16 +155,16 @@ def _pid(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on
     return PIDFeedforward(model, Ts=Ts, delay=delay, **{"tau_d": Ts, **gains})
 
 
-def _adrc(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,
+def _adrc(model: Any, Ts: float, delay: int, gains: dict[str, Any], observer_on: float,
           extra: dict[str, Any]) -> Controller:
-    from piezodob.control.baselines import ADRCFeedforward
+    from piezodob.control.adrc import ADRCFeedforward
 
     return ADRCFeedforward(model, Ts=Ts, delay=delay, **gains)
 
 
-def _adrc1(model: Any, Ts: float, delay: int, gains: dict[str, float], observer_on: float,
+def _adrc1(model: Any, Ts: float, delay: int, gains: dict[str, Any], observer_on: float,
            extra: dict[str, Any]) -> Controller:
-    from piezodob.control.baselines import ADRC1Feedforward
+    from piezodob.control.adrc import ADRC1Feedforward
 
     return ADRC1Feedforward(model, Ts=Ts, delay=delay, **gains)
 

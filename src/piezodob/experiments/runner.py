@@ -391,7 +391,23 @@ def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[s
                  progress: Progress | None = None,
                  workers: int = 1) -> IdentificationOutcome | TrackingOutcome:
     """Run one scenario (``quick`` shortens it; ``workers`` threads run its independent
-    simulations, with the same outcome for any number)."""
+    simulations, with the same outcome for any number).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (:func:`~piezodob.experiments.config.load_scenario`).
+    quick : bool, default False
+        Its shortened version.
+    controllers : list of str, optional
+        A subset of its controllers (tracking scenarios).
+    identified : PlayHysteresis, optional
+        A model already identified on this bench, used when the scenario's ``[model]``
+        settings match it (else the scenario identifies its own).
+    progress : callable, optional
+        Called with a short message as the work advances.
+    workers : int, default 1
+        Threads for the independent simulations."""
     data = scenario.timed(quick)
     bench = bench_from(data.get("bench", {}), data.get("plant"))
     if scenario.kind == "identification":

@@ -124,9 +124,9 @@ def _domain_text(param: str) -> str:
 class Fixed:
     """Always ``value``."""
 
-    value: float | bool
+    value: float | bool | str  # str: "scenario" (the delay only)
 
-    def ppf(self, u: float) -> float | bool:
+    def ppf(self, u: float) -> float | bool | str:
         """The value (``u`` is ignored)."""
         return self.value
 
@@ -334,7 +334,8 @@ class Spread:
             noise_seed = None
         else:
             noise_seed = int(self.noise_seed)
-        variant = Variant(**{k: (v if k == "delay" else float(v)) for k, v in values.items()})
+        variant = Variant(**{k: (v if k == "delay" else float(v))  # type: ignore[arg-type]
+                             for k, v in values.items()})
         return Sample(index, variant, noise_seed)
 
     def samples(self, seed: int, indices: Sequence[int] | range) -> list[Sample]:
@@ -421,7 +422,7 @@ def _check_support(where: str, param: str, dist: Distribution) -> None:
                               f"narrow it (or set {param}.lo)")
 
 
-def _parse_param(source: str, param: str, value: object) -> Distribution:
+def _parse_param(source: str, param: str, value: Any) -> Distribution:
     where = source
     if param == "delay":
         if isinstance(value, bool) or value == "scenario":

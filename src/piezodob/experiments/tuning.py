@@ -379,12 +379,9 @@ def load_variants(path: str | Path, *, seed: int = 0,
     """
     data = read_toml(path, ScenarioError)
     if "variant" not in data:
-        try:
-            from piezodob.experiments import spread as _spread  # type: ignore[attr-defined]
-        except ImportError:
-            _spread = None
-        if _spread is not None:
-            return variants_from_spread(_spread.parse_spread(data, str(path)), n, seed)
+        from piezodob.experiments.spread import parse_spread
+
+        return variants_from_spread(parse_spread(data, str(path)), n, seed)
     extra = set(data) - {"variant"}
     if extra:
         raise ScenarioError(f"{path}: unknown key {sorted(extra)[0]!r}; expected [[variant]] "
@@ -655,10 +652,15 @@ def metrics_of(setup: TrackingSetup, controller: str, gains: Mapping[str, float]
         return x if math.isfinite(x) else None
 
     um = 1e6
-    nominal = {
-        "rms_error_um": f(ev.rms_error, 0) and f(ev.rms_error, 0) * um,
-        "max_error_um": f(ev.max_error, 0) and f(ev.max_error, 0) * um,
-        "window_error_um": f(e, 0) and f(e, 0) * um,
+
+    def f_um(a: Any, i: int) -> float | None:
+        x = f(a, i)
+        return None if x is None else x * um
+
+    nominal: dict[str, Any] = {
+        "rms_error_um": f_um(ev.rms_error, 0),
+        "max_error_um": f_um(ev.max_error, 0),
+        "window_error_um": f_um(e, 0),
         "cost_um": float(J[0]) * um,
         "windows": {n: (f(w, 0) or math.nan) * um for n, w in ev.windows.items()},
         "rms_voltage_rate_v_s": f(ev.rms_voltage_rate, 0),

@@ -5,10 +5,11 @@ This layer knows nothing of plants, controllers or the simulator.
 """
 
 from piezodob.hysteresis.base import PlayHysteresis
-from piezodob.hysteresis.boucwen import BoucWenHysteresis, BoucWenParams, measure_loop
+from piezodob.hysteresis.boucwen import BoucWenHysteresis, BoucWenParams
 from piezodob.hysteresis.creep import CreepParams, LinearCreep
 from piezodob.hysteresis.deadzone import DeadZone
 from piezodob.hysteresis.identify import FitReport, PIFit, fit_pi, fit_report, uniform_thresholds
+from piezodob.hysteresis.loops import LoopMetrics, last_cycle, measure_loop
 from piezodob.hysteresis.modified import InverseModifiedPI, ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
 from piezodob.hysteresis.play import play
@@ -22,6 +23,7 @@ __all__ = [
     "FitReport",
     "InverseModifiedPI",
     "LinearCreep",
+    "LoopMetrics",
     "ModifiedPI",
     "PIFit",
     "PlayHysteresis",
@@ -29,6 +31,7 @@ __all__ = [
     "decreasing_triangle",
     "fit_pi",
     "fit_report",
+    "last_cycle",
     "measure_loop",
     "play",
     "random_quasistatic",

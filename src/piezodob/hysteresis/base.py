@@ -66,9 +66,19 @@ class PlayHysteresis:
     """
 
     thresholds: np.ndarray
+    weights: np.ndarray
+    offset: float
 
     def chain_arrays(self) -> ChainArrays:  # pragma: no cover - abstract
         """Arrays of the compiled chain; see :class:`ChainArrays`."""
+        raise NotImplementedError
+
+    def inverse(self) -> PlayHysteresis:  # pragma: no cover - abstract
+        """The exact inverse model, from output to input (itself a play-chain model)."""
+        raise NotImplementedError
+
+    def inverse_state(self, state: np.ndarray | None = None) -> np.ndarray:  # pragma: no cover
+        """The state of :meth:`inverse` that matches ``state`` of this model."""
         raise NotImplementedError
 
     @property

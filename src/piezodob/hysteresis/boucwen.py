@@ -87,7 +87,6 @@ quasi-static validation data to about 0.8 % RMS (3 % max).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -97,11 +96,11 @@ import numpy.typing as npt
 from piezodob._validation import (
     as_finite_1d,
     check_finite,
-    check_int,
     check_nonnegative,
     check_positive,
 )
 from piezodob.errors import ParameterError
+from piezodob.hysteresis.loops import LoopMetrics, measure_loop
 from piezodob.layout import Layout
 
 __all__ = [
@@ -122,11 +121,9 @@ __all__ = [
     "BW_Y_C",
     "BoucWenHysteresis",
     "BoucWenParams",
-    "LoopMetrics",
     "bw_advance",
     "bw_apply",
     "bw_position",
-    "measure_loop",
 ]
 
 # --- layout of the float64 parameter array returned by BoucWenParams.as_array() -------
@@ -424,106 +421,6 @@ def _bw_position_many(v: np.ndarray, h: np.ndarray, p: np.ndarray) -> np.ndarray
     for i in range(v.shape[0]):
         out[i] = bw_position(v[i], h[i], p)
     return out
-
-
-# --- loop measurement -----------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class LoopMetrics:
-    """Steady major loop of a hysteretic system and its hysteresis width.
-
-    Attributes
-    ----------
-    u : numpy.ndarray
-        Input grid, ascending from ``u_min`` to ``u_max``.
-    y_up, y_down : numpy.ndarray
-        Output on the ascending and descending branch of the last cycle, at ``u``.
-    output_range : float
-        ``max - min`` of the output over the last cycle.
-    width : float
-        ``max over u of |y_down - y_up|`` (same unit as the output).
-    closure : float
-        ``|y`` at the end of the last cycle ``-`` ``y`` at its start ``|``: how far the
-        loop is from closed (should be negligible against ``width``).
-    """
-
-    u: np.ndarray
-    y_up: np.ndarray
-    y_down: np.ndarray
-    output_range: float
-    width: float
-    closure: float
-
-    @property
-    def width_ratio(self) -> float:
-        """Hysteresis width as a fraction of the output range."""
-        return self.width / self.output_range
-
-    @property
-    def width_percent(self) -> float:
-        """Hysteresis width in percent of the output range."""
-        return 100.0 * self.width / self.output_range
-
-
-def measure_loop(
-    system: Callable[[np.ndarray], np.ndarray],
-    u_min: float,
-    u_max: float,
-    *,
-    n_points: int = 2001,
-    n_cycles: int = 3,
-) -> LoopMetrics:
-    """Measure the major loop ``u_min -> u_max -> u_min`` of a hysteretic system.
-
-    The system is driven with ``n_cycles`` triangular cycles sampled on a uniform grid
-    of ``n_points`` per half cycle, and the last cycle is kept (the first ascending
-    branch from the virgin state is not part of the loop).
-
-    Parameters
-    ----------
-    system : callable
-        Maps a whole 1-D input signal to the output signal (same length), starting
-        from the system's initial state, e.g. ``BoucWenHysteresis(...).apply``. For a
-        rate-independent system the sampling does not matter; otherwise the grid is a
-        quasi-static path.
-    u_min, u_max : float
-        Input range, ``u_min < u_max``.
-    n_points : int, optional
-        Grid points per half cycle (``>= 3``).
-    n_cycles : int, optional
-        Number of cycles (``>= 2``).
-
-    Returns
-    -------
-    LoopMetrics
-        Branches, output range and width of the last cycle.
-    """
-    lo = check_finite("u_min", u_min)
-    hi = check_finite("u_max", u_max)
-    if lo >= hi:
-        raise ParameterError(f"u_min must be < u_max, got u_min={lo!r}, u_max={hi!r}")
-    n = check_int("n_points", n_points, minimum=3)
-    nc = check_int("n_cycles", n_cycles, minimum=2)
-    grid = np.linspace(lo, hi, n)
-    cycle = np.concatenate([grid[:-1], grid[::-1][:-1]])  # 2(n-1) samples, starts at lo
-    u = np.concatenate([np.tile(cycle, nc), grid[:1]])
-    y = as_finite_1d("system output", system(u))
-    if y.shape != u.shape:
-        raise ParameterError(
-            f"system must return one output per input sample: got shape {y.shape} "
-            f"for input shape {u.shape}"
-        )
-    start = (nc - 1) * cycle.size
-    last = y[start:]  # up: last[0 .. n-1]; down: last[n-1 .. 2n-2]
-    y_up = last[:n].copy()
-    y_down = last[n - 1 :][::-1].copy()
-    return LoopMetrics(
-        u=grid,
-        y_up=y_up,
-        y_down=y_down,
-        output_range=float(last.max() - last.min()),
-        width=float(np.max(np.abs(y_down - y_up))),
-        closure=float(abs(last[-1] - last[0])),
-    )
 
 
 # --- Python-level model ---------------------------------------------------------------

@@ -92,7 +92,16 @@ class PIFit:
 def fit_report(
     model: PlayHysteresis, v: np.ndarray, x: np.ndarray, state: np.ndarray | None = None
 ) -> FitReport:
-    """Compare ``model`` evaluated along ``v`` (from ``state``) with measured ``x``."""
+    """Compare ``model`` evaluated along ``v`` (from ``state``) with measured ``x``.
+
+    Parameters
+    ----------
+    model : PlayHysteresis
+        The model ``x = H(v)``.
+    v, x : array_like, shape (N,)
+        The measured input and output.
+    state : array_like, optional
+        The model's state at the first sample (default its relaxed state)."""
     va, xa = _check_data(v, x, min_length=1)
     err = np.asarray(model.apply(va, state)) - xa
     rng = float(np.ptp(xa))
@@ -109,6 +118,13 @@ def uniform_thresholds(v: np.ndarray, n_operators: int) -> np.ndarray:
 
     The largest threshold stays below half the input span, so every play
     operator moves on the major loop of the data.
+
+    Parameters
+    ----------
+    v : array_like
+        The input record (only its range matters).
+    n_operators : int
+        The number of thresholds ``n``, ``r_0 = 0`` included.
     """
     n = check_int("n_operators", n_operators, minimum=1)
     return np.arange(n) * float(np.ptp(v)) / (2.0 * n)

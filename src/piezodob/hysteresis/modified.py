@@ -119,6 +119,15 @@ class InverseModifiedPI(_PlayDeadZoneParams):
     Same fields as :class:`ModifiedPI`; here ``offset`` is subtracted from the
     input, the dead zone acts first and the play sum last.  Usually obtained
     from :meth:`ModifiedPI.inverse`.
+
+    Parameters
+    ----------
+    thresholds, weights : array_like, shape (n,)
+        The play operators' thresholds and weights (output of the dead zone to ``v``).
+    dz_thresholds, dz_weights : array_like
+        The dead-zone operator's thresholds and weights (one threshold is 0).
+    offset : float, default 0.0
+        Subtracted from the input ``y`` first.
     """
 
     def chain_arrays(self) -> ChainArrays:

@@ -113,6 +113,18 @@ class PrandtlIshlinskii(PlayHysteresis):
     :meth:`inverse` is again a :class:`PrandtlIshlinskii`, exact to rounding;
     :meth:`inverse_state` maps a state of this model to the state of the
     inverse that sits at the same point of the same history.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> model = PrandtlIshlinskii(np.array([0.0, 20.0]), np.array([1.0, 0.5]))
+    >>> v = np.array([0.0, 40.0, 30.0])
+    >>> y = model.apply(v)          # up to 40: 40 + 0.5 * 20; back 10 on the linear part
+    >>> y.tolist()
+    [0.0, 50.0, 40.0]
+    >>> inv = model.inverse()
+    >>> np.allclose(inv.apply(y, state=model.inverse_state()), v)
+    True
     """
 
     thresholds: np.ndarray

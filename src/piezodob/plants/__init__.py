@@ -5,6 +5,14 @@ This layer may use :mod:`piezodob.hysteresis`; it knows nothing of controllers o
 the simulator.
 """
 
+from piezodob.plants.examples import (
+    TwoLinkParams,
+    XYStageParams,
+    two_link_energy,
+    two_link_manipulator,
+    two_link_mass_matrix,
+    xy_stage,
+)
 from piezodob.plants.forces import (
     ContactForce,
     Force,
@@ -13,15 +21,7 @@ from piezodob.plants.forces import (
     SineForce,
     SwitchedForce,
 )
-from piezodob.plants.general import (
-    ControlAffinePlant,
-    TwoLinkParams,
-    XYStageParams,
-    two_link_energy,
-    two_link_manipulator,
-    two_link_mass_matrix,
-    xy_stage,
-)
+from piezodob.plants.general import ControlAffinePlant
 from piezodob.plants.piezo import PiezoActuator
 
 __all__ = [

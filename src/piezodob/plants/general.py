@@ -1,4 +1,5 @@
-r"""The paper's general control-affine plant (eqs. 1–3) and two examples.
+r"""The paper's general control-affine plant (eqs. 1–3); two worked examples are in
+:mod:`piezodob.plants.examples`.
 
 Model
 -----
@@ -43,21 +44,17 @@ kernel of one's own), which then runs on the Python path.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
 from piezodob._validation import (
     as_finite_1d,
-    check_finite,
     check_int,
-    check_nonnegative,
-    check_positive,
     describe,
 )
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
@@ -66,31 +63,7 @@ __all__ = [
     "AFFINE_KIND_PYTHON",
     "AFFINE_KIND_TWO_LINK",
     "AFFINE_KIND_XY_STAGE",
-    "TL_FV1",
-    "TL_FV2",
-    "TL_G",
-    "TL_L1",
-    "TL_L2",
-    "TL_M1",
-    "TL_M2",
-    "TL_N_PARAMS",
-    "XY_CX",
-    "XY_CY",
-    "XY_KAPPA",
-    "XY_KX",
-    "XY_KY",
-    "XY_MX",
-    "XY_MY",
-    "XY_N_PARAMS",
     "ControlAffinePlant",
-    "TwoLinkParams",
-    "XYStageParams",
-    "two_link_energy",
-    "two_link_fb",
-    "two_link_manipulator",
-    "two_link_mass_matrix",
-    "xy_stage",
-    "xy_stage_fb",
 ]
 
 
@@ -180,7 +153,9 @@ class ControlAffinePlant:
         """
         if type(self) is not ControlAffinePlant or self.n_coords != 2 or self.params is None:
             return AFFINE_KIND_PYTHON
-        for kernel, code, n_params in _BUILTIN_KERNELS:
+        from piezodob.plants.examples import BUILTIN_KERNELS  # the examples import this
+
+        for kernel, code, n_params in BUILTIN_KERNELS:
             if self.fb_kernel is kernel and self.params.size == n_params:
                 return code
         return AFFINE_KIND_PYTHON
@@ -366,11 +341,11 @@ def _kernel_plant(kernel: Callable[..., None], params: np.ndarray, m: int
     )
 
 
-def _pair(name: str, value: object, check: Callable[[str, object], float]
+def _pair(name: str, value: Any, check: Callable[[str, object], float]
           ) -> tuple[float, float]:
     try:  # a sequence; not a dict or set (no order), a string or a 0-d array
-        items = None if isinstance(value, str | bytes | dict | set | frozenset) else tuple(
-            value)  # type: ignore[call-overload]
+        items: tuple[Any, ...] | None = None if isinstance(
+            value, str | bytes | dict | set | frozenset) else tuple(value)
     except TypeError:
         items = None
     if items is None or len(items) != 2:
@@ -378,308 +353,7 @@ def _pair(name: str, value: object, check: Callable[[str, object], float]
     return check(f"{name}[0]", items[0]), check(f"{name}[1]", items[1])
 
 
-# --- example a: two-link planar manipulator --------------------------------------------
-TL_M1 = 0  #: point mass at the end of link 1 [kg]
-TL_M2 = 1  #: point mass at the end of link 2 [kg]
-TL_L1 = 2  #: length of link 1 [m]
-TL_L2 = 3  #: length of link 2 [m]
-TL_G = 4  #: gravitational acceleration [m/s²] (acts along -y)
-TL_FV1 = 5  #: viscous friction of joint 1 [N m s/rad]
-TL_FV2 = 6  #: viscous friction of joint 2 [N m s/rad]
-TL_N_PARAMS = 7  #: length of the two-link parameter array
-
-
-@dataclass(frozen=True)
-class TwoLinkParams:
-    r"""Parameters of the planar two-link arm (point masses at the link ends).
-
-    Model (standard textbook form, e.g. Spong, Hutchinson & Vidyasagar; Craig):
-    ``q1`` is the angle of link 1 from the ``+x`` axis, ``q2`` the angle of link 2
-    relative to link 1, gravity acts along ``-y``; mass ``m1`` sits at the end of link 1
-    and ``m2`` at the end of link 2 (massless links). With ``c2 = cos q2``,
-    ``s2 = sin q2``, ``h = m2 l1 l2 s2``:
-
-    .. math::
-
-        M(q) = \begin{bmatrix}
-            (m_1 + m_2) l_1^2 + m_2 l_2^2 + 2 m_2 l_1 l_2 c_2 & m_2 l_2^2 + m_2 l_1 l_2 c_2\\
-            m_2 l_2^2 + m_2 l_1 l_2 c_2 & m_2 l_2^2
-        \end{bmatrix},\quad
-        C(q,\dot q)\dot q = \begin{bmatrix}
-            -h (2\dot q_1 \dot q_2 + \dot q_2^2)\\ h \dot q_1^2 \end{bmatrix},
-
-    .. math::
-
-        G(q) = \begin{bmatrix}
-            (m_1 + m_2) g l_1 \cos q_1 + m_2 g l_2 \cos(q_1 + q_2)\\
-            m_2 g l_2 \cos(q_1 + q_2)\end{bmatrix},
-
-    ``M q'' + C q' + G + F_v q' = tau``, so ``f = -M^{-1}(C q' + G + F_v q')`` and
-    ``b = M^{-1}``. ``det M = m2 l1² l2² (m1 + m2 s2²) > 0``. The energy
-    ``E = q'^T M q' / 2 + (m1 + m2) g l1 sin q1 + m2 g l2 sin(q1 + q2)`` is conserved
-    when ``tau = 0``, ``d = 0`` and ``F_v = 0``.
-
-    Parameters
-    ----------
-    m1, m2 : float
-        Point masses [kg], ``> 0``.
-    l1, l2 : float
-        Link lengths [m], ``> 0``.
-    g : float
-        Gravitational acceleration [m/s²], ``>= 0``.
-    friction : tuple of float
-        Viscous joint friction ``(fv1, fv2)`` [N m s/rad], each ``>= 0``.
-
-    Raises
-    ------
-    ParameterError
-        If a value is out of its allowed range (the message names it).
-    """
-
-    m1: float = 1.0
-    m2: float = 1.0
-    l1: float = 1.0
-    l2: float = 1.0
-    g: float = 9.81
-    friction: tuple[float, float] = (0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        for name in ("m1", "m2", "l1", "l2"):
-            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
-        object.__setattr__(self, "g", check_nonnegative("g", self.g))
-        object.__setattr__(self, "friction", _pair("friction", self.friction, check_nonnegative))
-
-    def as_array(self) -> np.ndarray:
-        """Return ``[m1, m2, l1, l2, g, fv1, fv2]`` (indices ``TL_*``) as float64."""
-        return np.array([self.m1, self.m2, self.l1, self.l2, self.g, *self.friction],
-                        dtype=np.float64)
-
-
-@numba.njit(cache=True)
-def two_link_mass_matrix(q: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
-    """Fill ``out`` (2, 2) with the mass matrix ``M(q)`` of :class:`TwoLinkParams`."""
-    m1, m2, l1, l2 = p[TL_M1], p[TL_M2], p[TL_L1], p[TL_L2]
-    c2 = math.cos(q[1])
-    m22 = m2 * l2 * l2
-    m12 = m22 + m2 * l1 * l2 * c2
-    out[0, 0] = (m1 + m2) * l1 * l1 + m22 + 2.0 * m2 * l1 * l2 * c2
-    out[0, 1] = m12
-    out[1, 0] = m12
-    out[1, 1] = m22
-
-
-@numba.njit(cache=True)
-def two_link_energy(q: np.ndarray, qd: np.ndarray, p: np.ndarray) -> float:
-    """Total mechanical energy ``q'^T M q'/2 + V(q)`` [J] of the two-link arm."""
-    M = np.empty((2, 2))
-    two_link_mass_matrix(q, p, M)
-    kinetic = 0.5 * (M[0, 0] * qd[0] * qd[0] + 2.0 * M[0, 1] * qd[0] * qd[1]
-                     + M[1, 1] * qd[1] * qd[1])
-    m1, m2, l1, l2, g = p[TL_M1], p[TL_M2], p[TL_L1], p[TL_L2], p[TL_G]
-    potential = (m1 + m2) * g * l1 * math.sin(q[0]) + m2 * g * l2 * math.sin(q[0] + q[1])
-    return kinetic + potential
-
-
-@numba.njit(cache=True)
-def two_link_fb(
-    q: np.ndarray, qd: np.ndarray, p: np.ndarray, f_out: np.ndarray, b_out: np.ndarray
-) -> None:
-    """Fill ``f_out = -M^{-1}(C q' + G + F_v q')`` and ``b_out = M^{-1}`` (two-link arm).
-
-    Parameters
-    ----------
-    q, qd : numpy.ndarray, shape (2,)
-        Joint angles [rad] and rates [rad/s].
-    p : numpy.ndarray, shape (TL_N_PARAMS,)
-        :meth:`TwoLinkParams.as_array`.
-    f_out : numpy.ndarray, shape (2,)
-        Output: drift ``f`` [rad/s²].
-    b_out : numpy.ndarray, shape (2, 2)
-        Output: input matrix ``b = M^{-1}`` [1/(kg m²)].
-    """
-    m1, m2, l1, l2, g = p[TL_M1], p[TL_M2], p[TL_L1], p[TL_L2], p[TL_G]
-    c2 = math.cos(q[1])
-    s2 = math.sin(q[1])
-    m22 = m2 * l2 * l2
-    m12 = m22 + m2 * l1 * l2 * c2
-    m11 = (m1 + m2) * l1 * l1 + m22 + 2.0 * m2 * l1 * l2 * c2
-    det = m11 * m22 - m12 * m12
-    i11 = m22 / det
-    i12 = -m12 / det
-    i22 = m11 / det
-    h = m2 * l1 * l2 * s2
-    c12 = math.cos(q[0] + q[1])
-    n1 = (-h * (2.0 * qd[0] * qd[1] + qd[1] * qd[1])
-          + (m1 + m2) * g * l1 * math.cos(q[0]) + m2 * g * l2 * c12 + p[TL_FV1] * qd[0])
-    n2 = h * qd[0] * qd[0] + m2 * g * l2 * c12 + p[TL_FV2] * qd[1]
-    f_out[0] = -(i11 * n1 + i12 * n2)
-    f_out[1] = -(i12 * n1 + i22 * n2)
-    b_out[0, 0] = i11
-    b_out[0, 1] = i12
-    b_out[1, 0] = i12
-    b_out[1, 1] = i22
-
-
-def two_link_manipulator(
-    m1: float = 1.0,
-    m2: float = 1.0,
-    l1: float = 1.0,
-    l2: float = 1.0,
-    g: float = 9.81,
-    friction: tuple[float, float] = (0.0, 0.0),
-) -> ControlAffinePlant:
-    """Planar two-link revolute arm as a :class:`ControlAffinePlant`.
-
-    ``q'' = f(q, q') + b(q) tau + d`` with ``f = -M^{-1}(C q' + G + F_v q')`` and
-    ``b = M^{-1}``; the model is documented in :class:`TwoLinkParams`. State
-    ``[q1, q2, q1', q2']`` [rad, rad/s], input ``tau`` [N m].
-
-    Parameters
-    ----------
-    m1, m2, l1, l2, g, friction
-        See :class:`TwoLinkParams`.
-
-    Returns
-    -------
-    ControlAffinePlant
-        ``n_coords = 2``, ``order = 2``, ``fb_kernel =`` :func:`two_link_fb`,
-        ``params`` = :meth:`TwoLinkParams.as_array` (indices ``TL_*``).
-
-    Raises
-    ------
-    ParameterError
-        If a parameter is out of range (the message names it).
-    """
-    params = TwoLinkParams(m1=m1, m2=m2, l1=l1, l2=l2, g=g, friction=friction)
-    return _kernel_plant(two_link_fb, params.as_array(), 2)
-
-
-# --- example b: cross-coupled XY stage -------------------------------------------------
-XY_MX = 0  #: moving mass of the x axis [kg]
-XY_MY = 1  #: moving mass of the y axis [kg]
-XY_CX = 2  #: damping of the x axis [N s/m]
-XY_CY = 3  #: damping of the y axis [N s/m]
-XY_KX = 4  #: stiffness of the x axis [N/m]
-XY_KY = 5  #: stiffness of the y axis [N/m]
-XY_KAPPA = 6  #: input cross-coupling kappa [-]
-XY_N_PARAMS = 7  #: length of the XY-stage parameter array
-
-
-@dataclass(frozen=True)
-class XYStageParams:
-    r"""Parameters of a two-axis (NanoCube-like) stage with input cross-coupling.
-
-    .. math:: M \ddot X + C \dot X + K X = \Gamma u,\qquad
-              \Gamma = \begin{bmatrix} 1 & \kappa\\ \kappa & 1 \end{bmatrix},
-
-    with ``M = diag(m)``, ``C = diag(c)``, ``K = diag(k)``, so
-    ``f = -M^{-1}(C X' + K X)`` and ``b = M^{-1} Gamma`` (invertible for
-    ``|kappa| < 1``). ``u`` is the actuation force of each axis [N] (for a piezo axis,
-    ``k_i H_i(v_i)`` after hysteresis compensation, as in the paper's eq. 31).
-    Defaults are the paper's Table 1 values for each axis, with 5 % coupling.
-
-    Parameters
-    ----------
-    m : tuple of float
-        Moving masses ``(m_x, m_y)`` [kg], ``> 0``.
-    c : tuple of float
-        Damping ``(c_x, c_y)`` [N s/m], ``>= 0``.
-    k : tuple of float
-        Stiffness ``(k_x, k_y)`` [N/m], ``> 0``.
-    coupling : float
-        ``kappa``, ``|kappa| < 1``.
-
-    Raises
-    ------
-    ParameterError
-        If a value is out of its allowed range (the message names it).
-    """
-
-    m: tuple[float, float] = (2.0, 2.0)
-    c: tuple[float, float] = (3000.0, 3000.0)
-    k: tuple[float, float] = (70000.0, 70000.0)
-    coupling: float = 0.05
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "m", _pair("m", self.m, check_positive))
-        object.__setattr__(self, "c", _pair("c", self.c, check_nonnegative))
-        object.__setattr__(self, "k", _pair("k", self.k, check_positive))
-        kappa = check_finite("coupling", self.coupling)
-        if not abs(kappa) < 1.0:
-            raise ParameterError(
-                f"coupling must satisfy |coupling| < 1 (Gamma invertible), got {kappa!r}"
-            )
-        object.__setattr__(self, "coupling", kappa)
-
-    def as_array(self) -> np.ndarray:
-        """Return ``[m_x, m_y, c_x, c_y, k_x, k_y, kappa]`` (indices ``XY_*``) as float64."""
-        return np.array([*self.m, *self.c, *self.k, self.coupling], dtype=np.float64)
-
-
-@numba.njit(cache=True)
-def xy_stage_fb(
-    X: np.ndarray, Xd: np.ndarray, p: np.ndarray, f_out: np.ndarray, b_out: np.ndarray
-) -> None:
-    """Fill ``f_out = -M^{-1}(C X' + K X)`` and ``b_out = M^{-1} Gamma`` (XY stage).
-
-    Parameters
-    ----------
-    X, Xd : numpy.ndarray, shape (2,)
-        Positions [m] and velocities [m/s].
-    p : numpy.ndarray, shape (XY_N_PARAMS,)
-        :meth:`XYStageParams.as_array`.
-    f_out : numpy.ndarray, shape (2,)
-        Output: drift ``f`` [m/s²].
-    b_out : numpy.ndarray, shape (2, 2)
-        Output: input matrix ``b`` [1/kg].
-    """
-    mx, my, kappa = p[XY_MX], p[XY_MY], p[XY_KAPPA]
-    f_out[0] = -(p[XY_CX] * Xd[0] + p[XY_KX] * X[0]) / mx
-    f_out[1] = -(p[XY_CY] * Xd[1] + p[XY_KY] * X[1]) / my
-    b_out[0, 0] = 1.0 / mx
-    b_out[0, 1] = kappa / mx
-    b_out[1, 0] = kappa / my
-    b_out[1, 1] = 1.0 / my
-
-
-def xy_stage(
-    m: tuple[float, float] = (2.0, 2.0),
-    c: tuple[float, float] = (3000.0, 3000.0),
-    k: tuple[float, float] = (70000.0, 70000.0),
-    coupling: float = 0.05,
-) -> ControlAffinePlant:
-    """Cross-coupled two-axis stage as a :class:`ControlAffinePlant`.
-
-    ``X'' = -M^{-1}(C X' + K X) + M^{-1} Gamma u + d``; the model is documented in
-    :class:`XYStageParams`. State ``[x, y, x', y']`` [m, m/s], input ``u`` [N].
-
-    Parameters
-    ----------
-    m, c, k, coupling
-        See :class:`XYStageParams`.
-
-    Returns
-    -------
-    ControlAffinePlant
-        ``n_coords = 2``, ``order = 2``, ``fb_kernel =`` :func:`xy_stage_fb`,
-        ``params`` = :meth:`XYStageParams.as_array` (indices ``XY_*``).
-
-    Raises
-    ------
-    ParameterError
-        If a parameter is out of range (the message names it).
-    """
-    params = XYStageParams(m=m, c=c, k=k, coupling=coupling)
-    return _kernel_plant(xy_stage_fb, params.as_array(), 2)
-
-
 # --- kind codes of the built-in kernels (compiled loop) --------------------------------
 AFFINE_KIND_PYTHON = -1  #: no built-in kernel: the plant runs on the Python path
 AFFINE_KIND_TWO_LINK = 0  #: ``fb_kernel`` is :func:`two_link_fb`
 AFFINE_KIND_XY_STAGE = 1  #: ``fb_kernel`` is :func:`xy_stage_fb`
-
-#: (kernel, kind code, length of its parameter array) of the built-in kernels
-_BUILTIN_KERNELS = (
-    (two_link_fb, AFFINE_KIND_TWO_LINK, TL_N_PARAMS),
-    (xy_stage_fb, AFFINE_KIND_XY_STAGE, XY_N_PARAMS),
-)

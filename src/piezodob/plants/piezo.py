@@ -290,13 +290,13 @@ class PiezoActuator:
         (``h`` is the Bouc–Wen state, the plays are those of ``pi_truth`` if any)."""
         if self.pi_truth is None:
             return np.array([float(h0)])
-        _, z = self.pi_truth.apply([float(v0)], return_state=True)
+        _, z = self.pi_truth.apply(np.array([float(v0)]), return_state=True)
         return np.concatenate([[float(h0)], z])
 
     def _x_h_rest(self, v0: float, h0: float) -> float:
         if self.pi_truth is None:
             return float(bw_position(float(v0), float(h0), self.bw_array()))
-        return float(self.pi_truth.apply([float(v0)])[0])
+        return float(self.pi_truth.apply(np.array([float(v0)]))[0])
 
     # ---- initial conditions -------------------------------------------------------------
     def rest_state(self, v0: float = 0.0, h0: float = 0.0) -> tuple[np.ndarray, float]:

@@ -143,7 +143,7 @@ def _chunks(data: np.ndarray) -> list[bytes | memoryview]:
     fail_at = np.empty(n * k, dtype=np.int64)
     w, nfail = _format_rows(data, _P10, _PAIRS, out, fail_cell, fail_at)
     flat = data.ravel()
-    view = memoryview(out)
+    view = memoryview(out)  # type: ignore[arg-type]  # a uint8 buffer
     pieces: list[bytes | memoryview] = []
     start = 0
     for cell, at in zip(fail_cell[:nfail].tolist(), fail_at[:nfail].tolist(), strict=True):

@@ -103,7 +103,12 @@ def _figure(size: tuple[float, float], rows: int = 1, cols: int = 1, *, bottom: 
 
 
 def identification_figure(traces: dict[str, dict[str, np.ndarray]]) -> Figure:
-    """Fig. 8: identification voltage, measured vs model loops, and compensation."""
+    """Fig. 8: identification voltage, measured vs model loops, and compensation.
+
+    Parameters
+    ----------
+    traces : dict
+        The identification outcome's traces (``IdentificationOutcome.traces``)."""
     fig, ax = _figure((11, 7.5), 2, 2, hgap=0.75, wgap=0.7)
     idt = traces["identification"]
     t = np.arange(idt["v"].size) * 1e-3
@@ -136,7 +141,20 @@ def tracking_figure(outcome: Any, title: str, controllers: list[str] | None = No
                     show_voltage: bool = False,
                     switches: list[float] | None = None) -> Figure:
     """Tracking and error of selected controllers (Figs. 9, 10, 12, 13); with
-    ``show_voltage`` also the applied voltage (Fig. 11)."""
+    ``show_voltage`` also the applied voltage (Fig. 11).
+
+    Parameters
+    ----------
+    outcome : TrackingOutcome
+        A tracking scenario's runs.
+    title : str
+        The figure's title.
+    controllers : list of str, optional
+        Which runs (default all).
+    show_voltage : bool, default False
+        Add the applied voltage.
+    switches : list of float, optional
+        Times [s] marked with vertical lines (force switches)."""
     names = controllers or list(outcome.results)
     rows = 3 if show_voltage else 2
     fig, axes = _figure((11, 2.8 * rows + 0.5), rows, sharex=True)
@@ -164,7 +182,12 @@ def tracking_figure(outcome: Any, title: str, controllers: list[str] | None = No
 
 
 def comparison_figure(metrics: dict[str, dict[str, Any]]) -> Figure:
-    """RMS tracking error [µm] of every controller in every tracking scenario (log)."""
+    """RMS tracking error [µm] of every controller in every tracking scenario (log).
+
+    Parameters
+    ----------
+    metrics : dict
+        ``metrics.json``'s ``scenarios`` table."""
     scen = [s for s, m in metrics.items() if "controllers" in m]
     ctrls: list[str] = []
     for s in scen:

@@ -29,10 +29,11 @@ def markdown_table(metrics: dict[str, Any]) -> str:
     lines = ["| RMS error [µm] | " + " | ".join(ctrls) + " |",
              "|---|" + "---|" * len(ctrls)]
     for s in scen:
-        row = metrics["scenarios"][s]["controllers"]
+        row: dict[str, Any] = metrics["scenarios"][s]["controllers"]
         lines.append(f"| {s} | " + " | ".join(
             _fmt(row.get(c, {}).get("rms_error_um")) for c in ctrls) + " |")
-        for w in next(iter(row.values()), {}).get("windows", {}):
+        first: dict[str, Any] = next(iter(row.values()), {})
+        for w in first.get("windows", {}):
             lines.append(f"| {s} / {w} | " + " | ".join(
                 _fmt(row.get(c, {}).get("windows", {}).get(w, {}).get("rms_error_um"))
                 for c in ctrls) + " |")
@@ -91,7 +92,7 @@ def tuned_table(metrics: dict[str, Any]) -> str:
              "|---|" + "---|" * len(ctrls)]
     for name, s in tuned.items():
         d_row = metrics["scenarios"].get(name, {}).get("controllers", {})
-        t_row = s["controllers"]
+        t_row: dict[str, Any] = s["controllers"]
 
         def cell(c: str, w: str | None, d_row: Any = d_row, t_row: Any = t_row) -> str:
             if c not in t_row:
@@ -102,7 +103,8 @@ def tuned_table(metrics: dict[str, Any]) -> str:
             return f"{_fmt(d.get('rms_error_um'))} → {_fmt(t.get('rms_error_um'))}"
 
         lines.append(f"| {name} | " + " | ".join(cell(c, None) for c in ctrls) + " |")
-        for w in next(iter(t_row.values()), {}).get("windows", {}):
+        first: dict[str, Any] = next(iter(t_row.values()), {})
+        for w in first.get("windows", {}):
             lines.append(f"| {name} / {w} | " + " | ".join(cell(c, w) for c in ctrls) + " |")
     return "\n".join(lines)
 
@@ -125,7 +127,16 @@ def table_html(md: str) -> str:
 def render_report(metrics: dict[str, Any], figures: dict[str, bytes],
                   sections: list[tuple[str, str]]) -> str:
     """HTML text: title, the results tables, extra ``(heading, markdown-table)``
-    sections, then every figure (PNG bytes) embedded."""
+    sections, then every figure (PNG bytes) embedded.
+
+    Parameters
+    ----------
+    metrics : dict
+        The contents of ``metrics.json``.
+    figures : dict
+        Title -> PNG bytes.
+    sections : list of (str, str)
+        Extra ``(heading, markdown table)`` sections."""
     parts = [
         "<!DOCTYPE html><html><head><meta charset='utf-8'>",
         "<title>piezodob reproduction report</title>",

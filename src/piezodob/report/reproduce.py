@@ -27,7 +27,7 @@ import io
 import json
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from piezodob.experiments.bench import bench_from
 from piezodob.experiments.budget import budget_jobs, budget_metrics, budget_rows
 from piezodob.experiments.config import load_scenario
 from piezodob.experiments.gains import with_gain_tables
+from piezodob.experiments.identification import IdentificationOutcome
 from piezodob.experiments.metrics import fault_metrics
 from piezodob.experiments.runner import (
     Job,
@@ -193,8 +194,8 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
     metrics: dict[str, Any] = {"version": METRICS_VERSION,
                                "piezodob_version": piezodob.__version__,
                                "quick": quick, "scenarios": {}}
-    ident = run_scenario(load_scenario("identification"), quick=quick, progress=progress,
-                         workers=n_workers)
+    ident = cast(IdentificationOutcome, run_scenario(
+        load_scenario("identification"), quick=quick, progress=progress, workers=n_workers))
     metrics["scenarios"]["identification"] = ident.metrics
 
     # every simulation left is independent of the others: plan them all, run them on

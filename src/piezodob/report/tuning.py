@@ -35,7 +35,8 @@ def _fmt(v: Any) -> str:
 def before_after_table(result: TuneResult) -> str:
     """Markdown before/after table of a tuning result."""
     d, b = result.default_metrics, result.metrics
-    rows = [("cost [µm]", result.default_cost * 1e6, result.cost * 1e6)]
+    rows: list[tuple[str, Any, Any]] = [("cost [µm]", result.default_cost * 1e6,
+                                         result.cost * 1e6)]
     for p in result.params:
         rows.append((f"{p}", result.default_gains.get(p), result.gains[p]))
     dn, bn = d.get("nominal", {}), b.get("nominal", {})

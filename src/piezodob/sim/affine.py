@@ -23,13 +23,12 @@ import numpy as np
 
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.errors import ParameterError
+from piezodob.plants.examples import two_link_fb, xy_stage_fb
 from piezodob.plants.general import (
     AFFINE_KIND_PYTHON,
     AFFINE_KIND_TWO_LINK,
     AFFINE_KIND_XY_STAGE,
     ControlAffinePlant,
-    two_link_fb,
-    xy_stage_fb,
 )
 from piezodob.sim.components import quantize
 

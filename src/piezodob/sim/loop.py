@@ -77,7 +77,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import fields, is_dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -129,8 +129,8 @@ def _describe(obj: object, depth: int = 0) -> Any:
         if depth < 4:
             for f in fields(obj):
                 d[f.name] = _jsonable(getattr(obj, f.name), depth + 1)
-        if getattr(type(obj), "__dataclass_params__", None) is not None and \
-                type(obj).__dataclass_params__.frozen and hasattr(obj, "__dict__"):
+        params = getattr(type(obj), "__dataclass_params__", None)
+        if params is not None and params.frozen and hasattr(obj, "__dict__"):
             object.__setattr__(obj, _MEMO, d)
         return d
     return {"type": type(obj).__name__}
@@ -494,7 +494,7 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     empty = np.empty(0)
     base = {n: cols.pop(n, empty) for n in _piezo.CHANNELS.names()}
     result = SimulationResult(
-        t=t[::decimate], reference=ref[::decimate, 0, 0].copy(), **base,
+        t=t[::decimate], reference=ref[::decimate, 0, 0].copy(), **cast(dict[str, Any], base),
         signals=cols,
         params={"plant": _describe(plant), "controller": _describe(controller),
                 "sensor": _describe(sensor), "dac": _describe(dac), "force": _describe(force),
@@ -556,7 +556,7 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
                                      dist, ref, delay, v_init, s, o, sig)
     result = SimulationResult(
         t=t, reference=ref[:, 0, :].reshape(shape).copy(),
-        **{n: o[n].reshape(shape) for n in ("x", "xdot", "y", "u", "v")},
+        **cast(dict[str, Any], {n: o[n].reshape(shape) for n in ("x", "xdot", "y", "u", "v")}),
         actuator_force=np.full(shape, np.nan), external_force=o["f"].reshape(shape),
         signals={n: sig[:, i] for i, n in enumerate(controller.signal_names)},
         params={"plant": _describe(plant), "controller": _describe(controller),

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.errors import DataError, ParameterError
 
-__all__ = ["Constant", "MultiSine", "Reference", "Sampled", "StepSequence", "TriangleScan"]
+__all__ = ["SAMPLED_DERIVATIVES", "Constant", "MultiSine", "Reference", "Sampled",
+           "StepSequence", "TriangleScan"]
+
+#: How :class:`Sampled` estimates the derivatives of its samples.
+SAMPLED_DERIVATIVES = ("central", "filtered", "none")
 
 
 class Reference:
@@ -122,8 +128,21 @@ class Constant(Reference):
 class Sampled(Reference):
     """A reference given by its samples at the tick times ``k Ts`` (one coordinate).
 
-    Derivatives are second-order central differences (``numpy.gradient``); past the
-    last sample the last value is held (and before ``t = 0`` the first).
+    Past the last sample the last value is held (and before ``t = 0`` the first).  The
+    derivatives the controllers get (their laws use ``x_d'`` and ``x_d''``) are
+    estimated as ``derivatives`` says:
+
+    ``"central"`` (default)
+        Second-order central differences of the samples (``numpy.gradient``): exact to
+        ``O(Ts^2)`` for smooth samples, but a step of height ``h`` becomes a velocity
+        of ``h / (2 Ts)`` on the two ticks around it.
+    ``"filtered"``
+        The central differences of the samples low-passed forward and backward (zero
+        phase; a second-order Butterworth at ``bandwidth`` rad/s, applied twice): a
+        step's velocity is spread over about ``1 / bandwidth`` and still integrates to
+        the step.  The value row stays the samples.
+    ``"none"``
+        Zero derivatives.
 
     Parameters
     ----------
@@ -131,10 +150,23 @@ class Sampled(Reference):
         ``x_d(k Ts)`` [m].
     Ts : float
         Sampling period [s].
+    derivatives : {"central", "filtered", "none"}, default "central"
+        How the derivatives are estimated.
+    bandwidth : float, optional
+        Cut-off of ``"filtered"`` [rad/s], in ``(0, pi / Ts)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> step = np.r_[np.zeros(5), np.full(5, 20e-6)]
+    >>> Sampled(step, 1e-3).evaluate(np.arange(10) * 1e-3)[3:7, 1, 0]  # m/s
+    array([0.  , 0.01, 0.01, 0.  ])
     """
 
     values: np.ndarray
     Ts: float = 1e-3
+    derivatives: str = "central"
+    bandwidth: float | None = None
 
     def __post_init__(self) -> None:
         v = as_finite_1d("values", self.values, min_length=2, error=ParameterError)
@@ -143,6 +175,32 @@ class Sampled(Reference):
         if ts <= 0:
             raise ParameterError(f"Ts must be > 0, got {ts!r}")
         object.__setattr__(self, "Ts", ts)
+        if self.derivatives not in SAMPLED_DERIVATIVES:
+            raise ParameterError(f"derivatives must be one of {SAMPLED_DERIVATIVES}, got "
+                                 f"{self.derivatives!r}")
+        if self.derivatives == "filtered":
+            if self.bandwidth is None:
+                raise ParameterError("derivatives='filtered': a bandwidth is needed [rad/s]")
+            bw = check_finite("bandwidth", self.bandwidth)
+            if not 0.0 < bw < math.pi / ts:
+                raise ParameterError(f"bandwidth must be in (0, pi / Ts) = (0, "
+                                     f"{math.pi / ts:g}) rad/s, got {bw!r}")
+            object.__setattr__(self, "bandwidth", bw)
+
+    def _derivatives(self) -> tuple[np.ndarray, np.ndarray]:
+        x = self.values
+        if self.derivatives == "none":
+            return np.zeros(x.size), np.zeros(x.size)
+        if self.derivatives == "filtered":
+            from scipy.signal import butter, sosfiltfilt
+
+            sos = butter(2, float(cast(float, self.bandwidth)) * self.Ts / math.pi,
+                         output="sos")
+            x = sosfiltfilt(sos, x, padlen=min(x.size - 1, 3 * (2 * len(sos) + 1)))
+        with np.errstate(over="ignore", invalid="ignore"):  # a tiny Ts: non-finite rows,
+            v1 = np.gradient(x, self.Ts)                     # refused by the simulator
+            v2 = np.gradient(v1, self.Ts)
+        return v1, v2
 
     def evaluate(self, t: np.ndarray) -> np.ndarray:
         """``(N, 3, 1)``: value, velocity, acceleration at the ticks nearest ``t``."""
@@ -153,9 +211,7 @@ class Sampled(Reference):
             k = np.rint(tt / self.Ts)
         # before t = 0 the first sample, past the end the last one is held
         idx = np.clip(k, 0, self.values.size - 1).astype(int)
-        with np.errstate(over="ignore", invalid="ignore"):  # a tiny Ts: non-finite rows,
-            v1 = np.gradient(self.values, self.Ts)           # refused by the simulator
-            v2 = np.gradient(v1, self.Ts)
+        v1, v2 = self._derivatives()
         out = np.empty((idx.size, 3, 1))
         out[:, 0, 0] = self.values[idx]
         out[:, 1, 0] = v1[idx]

@@ -161,7 +161,7 @@ class SimulationResult:
 
         def write(tmp: str) -> None:
             with open(tmp, "wb") as fh:
-                np.savez(fh, __meta__=meta, **cols)
+                np.savez(fh, __meta__=meta, **cols)  # type: ignore[arg-type]
 
         return atomic_write(path, write)
 

@@ -1,81 +1,54 @@
-r"""Baseline controllers for the piezo actuator: PID and linear ADRC, both behind the
-exact inverse of the identified PI model.
+r"""``adrc-ff`` and ``adrc1-ff``: linear ADRC on the linearised actuator behind the exact
+inverse of the identified PI model (kind :data:`KIND_ADRC_FF`, one kernel).
 
-Both act on the *linearised* actuator.  With the command position ``x_cmd`` [m]
-turned into a voltage by the exact inverse of the identified model,
-``v = H^{-1}(x_cmd)``, the actuator ``m x'' + c x' + k x = k X_s - f_ext`` becomes
-
-.. math:: m\ddot x + c\dot x + k x = k\,x_\mathrm{app} - d,
-          \qquad G(s) = \frac{X(s)}{X_\mathrm{app}(s)} = \frac{k}{m s^2 + c s + k},
-
-where ``x_app = H(v_applied)`` is the position the applied (clamped) voltage stands for
-(equal to ``x_cmd`` unless the amplifier saturates) and ``d = k x_app - k X_s + f_ext``
-is the paper's lumped disturbance (hysteresis-model residual, creep, external force;
-:meth:`piezodob.sim.result.SimulationResult.lumped_disturbance`).  Table 1
-(``m = 2, c = 3000, k = 70 000``) gives an over-damped plant, poles at -23.8 and
--1476 rad/s (damping ratio 4.0).
-
-``pid-ff`` — :class:`PIDFeedforward` (kind :data:`KIND_PID_FF`)
-    ``x_cmd = x_d + kp e + ki I + D``, ``e = x_d - y``; ``I_k = I_{k-1} + Ts e_k``;
-    ``D`` is ``kd s / (tau_d s + 1)`` applied to ``e``, discretized by **backward
-    Euler** (``D_k = (tau_d D_{k-1} + kd (e_k - e_{k-1})) / (tau_d + Ts)``, pole
-    ``tau_d / (tau_d + Ts)`` in ``[0, 1)`` for every ``tau_d >= 0``: never ringing, and
-    ``tau_d = 0`` is the plain backward difference).  Anti-windup by conditional
-    integration.  :meth:`PIDFeedforward.for_bandwidth` places the closed-loop poles.
-``adrc-ff`` — :class:`ADRCFeedforward` (kind :data:`KIND_ADRC_FF`)
+``adrc-ff`` — :class:`ADRCFeedforward`
     Linear ADRC (Gao 2003) with a model-assisted extended state observer of the states
     ``[x, x', f]`` of ``x'' = -(c/m) x' - (k/m) x + (k/m) x_app + f``, discretized
     exactly for the held input and run as a current estimator with all three error
     poles at ``exp(-omega_o Ts)``; the control law cancels ``f_hat`` and gives the
     sampled error dynamics a double pole at ``exp(-omega_c Ts)`` (Gao's
     ``e'' + 2 omega_c e' + omega_c^2 e = 0``, designed on the sampled model).
-
-Common to both (the hysteresis compensator, as in :mod:`piezodob.control.piezo_smc`):
-the controller keeps the *forward* model's play states; each tick it maps them to the
-inverse model's (Kuhnen's state map), evaluates ``v_raw = H^{-1}(x_cmd)``, clamps it to
-the amplifier range ``[v_min, v_max]`` and advances the forward model with the clamped
-voltage, which gives ``x_app = H(v)``.  So the hysteresis memory only ever sees voltages
-the amplifier can produce, and the integrator / observer can be told what was really
-applied.  ``u_out[0]`` is the clamped voltage.
-
-``adrc1-ff`` — :class:`ADRC1Feedforward` (kind :data:`KIND_ADRC_FF`, the same kernel)
+``adrc1-ff`` — :class:`ADRC1Feedforward`
     First-order ADRC: the ESO of ``x' = -(k/c) x + (k/c) x_app + f`` (states ``[x, f]``,
     ``b0 = k/c``; the fast mass pole neglected, its force estimated in ``f``), exact ZOH,
     current estimator with both error poles at ``exp(-omega_o Ts)``; the law makes the
     sampled error decay with ``exp(-omega_c Ts)``.
 
-Computation delay (``delay = 1``: the command computed at ``t_k`` acts from ``t_{k+1}``):
-the ESOs predict with the command applied over each period and the laws act on the state
-predicted to ``t_{k+1}``; the PID's feedforward takes the reference there and
-:meth:`PIDFeedforward.for_bandwidth` places its poles on the delayed loop.
-
-Measurement faults: a NaN sample or a dropout (``y[Y_VALID] == 0``) is not used: the PID
-holds its last error and freezes its integrator and derivative.  Both ADRCs have the
-supervision of :mod:`piezodob.control.guard` (as the sliding-mode controllers): a bad
-sample is not used (the ESO runs on its prediction, ``f_hat`` frozen), after the timeout
-the voltage ramps to ``v_safe``.
-
-Derivations and tuning rules: ``docs/theory.md`` (section "Baselines").
+Computation delay (``delay = 1``): the ESOs predict with the command applied over each
+period and the laws act on the state predicted to ``t_{k+1}``.  Measurement faults: the
+supervision of :mod:`piezodob.control.guard`; a bad sample is not used (the ESO runs on
+its prediction, ``f_hat`` frozen), after the timeout the voltage ramps to ``v_safe``.
+The linearised actuator and the compensator: :mod:`.design`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numba
 import numpy as np
 
-from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
+from piezodob._validation import check_positive
 from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
     apply_voltage,
-    compensate,
     compensator_block,
     compensator_state,
     inverse_voltage,
+)
+from piezodob.control.design import (
+    _C,
+    _K,
+    _M,
+    DEFAULT_BANDWIDTH,
+    _check_bool,
+    _check_delay,
+    _check_limits,
+    _check_ts,
+    current_estimator_gain,
 )
 from piezodob.control.guard import (
     GUARD_PARAMS,
@@ -89,391 +62,11 @@ from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.layout import Layout
 
-__all__ = [
-    "ADRC1_DEFAULTS",
-    "ADRC_PARAMS_HEAD",
-    "ADRC_STATE_HEAD",
-    "DEFAULT_BANDWIDTH",
-    "KIND_ADRC_FF",
-    "KIND_PID_FF",
-    "PID_PARAMS_HEAD",
-    "PID_STATE_HEAD",
-    "ADRC1Feedforward",
-    "ADRCFeedforward",
-    "PIDFeedforward",
-    "adrc_ff_step",
-    "compensate",
-    "eso1_design",
-    "eso_design",
-    "pid_ff_step",
-]
+__all__ = ["ADRC1_DEFAULTS", "ADRC_PARAMS", "ADRC_PARAMS_HEAD", "ADRC_STATE",
+           "ADRC_STATE_HEAD", "KIND_ADRC_FF", "ADRC1Feedforward", "ADRCFeedforward",
+           "adrc_ff_step", "eso1_design", "eso_design"]
 
-KIND_PID_FF = 4
 KIND_ADRC_FF = 5
-
-#: Table 1 of the paper: nominal mass [kg], damping [N s/m], stiffness [N/m]
-_M, _C, _K = 2.0, 3000.0, 70000.0
-#: The sliding-mode design's surface pole lambda [rad/s]: the common bandwidth
-DEFAULT_BANDWIDTH = 150.0
-
-def _check_limits(v_min: object, v_max: object) -> tuple[float, float]:
-    lo = check_finite("v_min", v_min)
-    hi = check_finite("v_max", v_max)
-    if lo >= hi:
-        raise ParameterError(f"v_min must be < v_max, got v_min = {lo!r}, v_max = {hi!r}")
-    return lo, hi
-
-
-def _check_bool(name: str, value: object) -> bool:
-    if not isinstance(value, bool | np.bool_):
-        raise PiezodobTypeError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
-
-
-def _check_delay(delay: object) -> int:
-    """Samples of computation delay: 0 or 1."""
-    return check_int("delay", delay, 0, 1)
-
-
-def _check_ts(Ts: object) -> float:
-    return check_positive("Ts", Ts)
-
-
-def _zoh_plant(m: float, c: float, k: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """``G(z)`` of ``k / (m s^2 + c s + k)`` behind a zero-order hold: ``(num, den)``,
-    coefficients in *increasing* powers of ``z``."""
-    A = np.array([[0.0, 1.0], [-k / m, -c / m]])
-    Ad, Bd = zoh(A, np.array([0.0, k / m]), Ts)
-    # SISO transfer function of (Ad, Bd, C = [1, 0]): den = det(zI - Ad) and
-    # num = det(zI - Ad + Bd C) - det(zI - Ad) (the identity scipy.signal.ss2tf uses)
-    C = np.array([1.0, 0.0])
-    den = np.poly(Ad)
-    num = np.trim_zeros(np.poly(Ad - np.outer(Bd, C)) - den, "f")
-    return num[::-1].astype(np.float64), np.asarray(den, dtype=np.float64)[::-1]
-
-
-# =========================================================================================
-# PID with inverse feedforward
-# =========================================================================================
-#: PID parameter head (the compensator's packed chains follow it).
-PID_PARAMS = Layout("pid_ff_params", ["kp", "ki", "kd", "tau_d", "Ts", "anti_windup",
-                                      "delay", ("cb", COMPENSATOR)])
-#: PID state head (the compensator's play states follow it).
-PID_STATE = Layout("pid_ff_state", ["integral", "derivative", "e_prev", "started"])
-PID_SIGNALS = Layout("pid_ff_signals", ["error", "x_cmd", "x_applied", "integral",
-                                        "derivative"])
-(PID_KP, PID_KI, PID_KD, PID_TAU, PID_TS, PID_AW, PID_DELAY, _PID_CB) = PID_PARAMS.indices(
-    "kp", "ki", "kd", "tau_d", "Ts", "anti_windup", "delay", "cb"
-)
-#: length of the PID parameter head (the packed chains follow)
-PID_PARAMS_HEAD = PID_PARAMS.size
-(PID_S_I, PID_S_D, PID_S_EPREV, PID_S_STARTED) = PID_STATE.indices(
-    "integral", "derivative", "e_prev", "started"
-)
-#: index of the first forward play state in the PID state vector
-PID_STATE_HEAD = PID_STATE.size
-_PS_E, _PS_XCMD, _PS_XAPP, _PS_I, _PS_D = (PID_SIGNALS.index(n) for n in PID_SIGNALS.names())
-
-
-@numba.njit(cache=True, _nrt=False)
-def pid_ff_step(
-    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-) -> None:
-    """One tick of :class:`PIDFeedforward` (see its docstring for the law)."""
-    kp = p[PID_KP]
-    ki = p[PID_KI]
-    kd = p[PID_KD]
-    tau = p[PID_TAU]
-    Ts = p[PID_TS]
-    xd = ref[0, 0]
-    if p[PID_DELAY] > 0.0:  # the command acts from t_{k+1}: feed the reference there forward
-        xd += Ts * (ref[1, 0] + 0.5 * Ts * ref[2, 0])
-    bad = not math.isfinite(y[Y_VALUE]) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
-    if bad and s[PID_S_STARTED] != 0.0:
-        # a NaN sample or a dropout: hold the last error, freeze I and D (no NaN out)
-        x_cmd = xd + kp * s[PID_S_EPREV] + ki * s[PID_S_I] + s[PID_S_D]
-        v, x_app, _ = compensate(x_cmd, p, _PID_CB, s, PID_STATE_HEAD)
-        u_out[0] = v
-        sig[_PS_E] = s[PID_S_EPREV]
-        sig[_PS_XCMD] = x_cmd
-        sig[_PS_XAPP] = x_app
-        sig[_PS_I] = s[PID_S_I]
-        sig[_PS_D] = s[PID_S_D]
-        return
-    e = ref[0, 0] - y[Y_VALUE] if not bad else 0.0
-    if s[PID_S_STARTED] == 0.0:  # no derivative kick on the first sample
-        s[PID_S_EPREV] = e
-        s[PID_S_STARTED] = 1.0
-    d = (tau * s[PID_S_D] + kd * (e - s[PID_S_EPREV])) / (tau + Ts)
-    integral = s[PID_S_I] + Ts * e
-    x_cmd = xd + kp * e + ki * integral + d
-    v, x_app, sat = compensate(x_cmd, p, _PID_CB, s, PID_STATE_HEAD)
-    if p[PID_AW] > 0.0 and sat * e > 0.0:
-        # conditional integration: the clamped side would be pushed further; freeze
-        integral = s[PID_S_I]
-    s[PID_S_I] = integral
-    s[PID_S_D] = d
-    s[PID_S_EPREV] = e
-    u_out[0] = v
-    sig[_PS_E] = e
-    sig[_PS_XCMD] = x_cmd
-    sig[_PS_XAPP] = x_app
-    sig[_PS_I] = integral
-    sig[_PS_D] = d
-
-
-def _pid_polys(kp: float, ki: float, kd: float, tau: float,
-               Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """``C(z) = num / den`` of the implemented PID, increasing powers of ``z``.
-
-    ``den = (z - 1)((tau + Ts) z - tau)``; with ``kd = 0`` the filter factor is
-    dropped (its mode is then never excited: ``D`` stays 0), ``den = z - 1``.
-    """
-    P = np.polynomial.polynomial
-    if kd == 0.0:
-        return P.polyadd(kp * np.array([-1.0, 1.0]), ki * Ts * np.array([0.0, 1.0])), \
-            np.array([-1.0, 1.0])
-    filt = np.array([-tau, tau + Ts])
-    den = P.polymul([-1.0, 1.0], filt)
-    num = P.polyadd(P.polyadd(kp * den, ki * Ts * P.polymul([0.0, 1.0], filt)),
-                    kd * P.polymul([-1.0, 1.0], [-1.0, 1.0]))
-    return num, den
-
-
-def _pid_char(nG: np.ndarray, dG: np.ndarray, kp: float, ki: float, kd: float, tau: float,
-              Ts: float, delay: int = 0) -> np.ndarray:
-    """Closed-loop characteristic polynomial ``z^delay dG den_C + nG num_C`` (increasing
-    powers; ``delay`` samples of computation delay multiply the loop by ``z^-delay``)."""
-    P = np.polynomial.polynomial
-    num, den = _pid_polys(kp, ki, kd, tau, Ts)
-    dz = np.zeros(delay + 1)
-    dz[delay] = 1.0
-    return P.polyadd(P.polymul(P.polymul(dz, dG), den), P.polymul(nG, num))
-
-
-def _pid_place(m: float, c: float, k: float, Ts: float, omega_c: float, kd: float,
-               tau_d: float, delay: int = 0) -> tuple[float, float, np.ndarray]:
-    """``kp, ki`` giving the discrete loop a double pole at ``exp(-omega_c Ts)``, and the
-    closed-loop poles (z-plane) of the result."""
-    P = np.polynomial.polynomial
-    nG, dG = _zoh_plant(m, c, k, Ts)
-    # the characteristic polynomial is affine in (kp, ki): p0 + kp pp + ki pi
-    p0 = _pid_char(nG, dG, 0.0, 0.0, kd, tau_d, Ts, delay)
-    pp = P.polysub(_pid_char(nG, dG, 1.0, 0.0, kd, tau_d, Ts, delay), p0)
-    pi = P.polysub(_pid_char(nG, dG, 0.0, 1.0, kd, tau_d, Ts, delay), p0)
-    q = math.exp(-omega_c * Ts)
-    A = np.array([[P.polyval(q, pp), P.polyval(q, pi)],
-                  [P.polyval(q, P.polyder(pp)), P.polyval(q, P.polyder(pi))]])
-    b = -np.array([P.polyval(q, p0), P.polyval(q, P.polyder(p0))])
-    kp, ki = np.linalg.solve(A, b)
-    poles = P.polyroots(_pid_char(nG, dG, float(kp), float(ki), kd, tau_d, Ts, delay))
-    return float(kp), float(ki), poles
-
-
-@dataclass(frozen=True, eq=False)
-class PIDFeedforward(KernelStep):
-    r"""PID feedback on the linearised actuator, plus inverse-hysteresis feedforward.
-
-    Tick ``k`` (``e_k = x_d,k - y_k``)::
-
-        D_k   = (tau_d D_{k-1} + kd (e_k - e_{k-1})) / (tau_d + Ts)   (backward Euler of
-                kd s / (tau_d s + 1); e_{-1} = e_0, so no derivative kick at k = 0)
-        I_k   = I_{k-1} + Ts e_k
-        x_cmd = x_d,k + kp e_k + ki I_k + D_k
-        v_k   = clamp(H^{-1}(x_cmd), v_min, v_max),   x_app = H(v_k)
-
-    i.e. ``C(z) = kp + ki Ts z / (z - 1) + kd (z - 1) / ((tau_d + Ts) z - tau_d)``
-    acting on ``e`` (with ``kd = 0`` ``D`` stays 0 and ``tau_d`` plays no role).
-    **Anti-windup (conditional integration):** when the inverse asks for a voltage
-    beyond a limit and the error would drive the integral further that way
-    (``v_raw > v_max`` and ``e > 0``, or ``v_raw < v_min`` and ``e < 0``), ``I_k`` keeps
-    ``I_{k-1}`` (the tick's output is computed with the tentative ``I_k``).  With
-    ``anti_windup=False`` the integral always runs (for comparisons).
-
-    Parameters
-    ----------
-    model : PrandtlIshlinskii or ModifiedPI
-        The identified hysteresis model ``x = H(v)`` (its exact inverse compensates).
-    kp : float
-        Proportional gain [m/m], >= 0.
-    ki : float
-        Integral gain [1/s], >= 0.
-    kd : float, default 0
-        Derivative gain [s], >= 0.
-    tau_d : float, default 1e-3
-        Derivative-filter time constant [s], >= 0 (0: plain backward difference).
-    Ts : float, default 1e-3
-        Sampling period [s], > 0.
-    v_min, v_max : float, default -20, 120
-        Amplifier range [V], ``v_min < v_max``.
-    anti_windup : bool, default True
-        Conditional integration on/off.
-    delay : {0, 1}, default 0
-        Samples of computation delay the controller runs with; with 1 the feedforward
-        takes the reference at ``t_{k+1}`` (second-order Taylor), when the command acts.
-
-    See Also
-    --------
-    for_bandwidth : gains from a target closed-loop bandwidth (pole placement).
-
-    Notes
-    -----
-    ``params()`` layout: ``[kp, ki, kd, tau_d, Ts, anti_windup (0/1), v_min, v_max,
-    n_ops, shift, i_fwd, i_inv, i_w]`` (:data:`PID_PARAMS_HEAD` = 13 values), then the
-    packed forward chain, the packed inverse chain and the forward play weights
-    (``i_fwd``, ``i_inv``, ``i_w`` are their start indices; ``shift`` the offset of the
-    Kuhnen state map).  ``initial_state()`` layout: ``[I, D, e_prev, started,
-    forward play states (n_ops), scratch (n_ops)]``.
-
-    Signals: ``error`` ``e`` [m], ``x_cmd`` [m], ``x_applied`` ``H(v)`` [m],
-    ``integral`` ``I`` [m s], ``derivative`` ``D`` [m].
-
-    Loop margins of :meth:`for_bandwidth`'s default (150 rad/s) on the nominal linear
-    plant (:func:`piezodob.control.margins.loop_margins`; ``docs/theory.md`` §7.5):
-    delay 0: PM 62.7 deg, delay margin 5.01 samples, GM 12.0; placed for delay 1
-    (``kp = 6.824``, ``ki = 486.5``): PM 54.4 deg, delay margin 5.37 samples, GM 4.79.
-    """
-
-    model: Any
-    kp: float
-    ki: float
-    kd: float = 0.0
-    tau_d: float = 1e-3
-    Ts: float = 1e-3
-    v_min: float = -20.0
-    v_max: float = 120.0
-    anti_windup: bool = True
-    delay: int = 0
-
-    kind: ClassVar[int] = KIND_PID_FF
-    signal_names: ClassVar[tuple[str, ...]] = PID_SIGNALS.names()
-    uses_oracle: ClassVar[bool] = False
-
-    def __post_init__(self) -> None:
-        for name in ("kp", "ki", "kd", "tau_d"):
-            object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
-        object.__setattr__(self, "Ts", _check_ts(self.Ts))
-        lo, hi = _check_limits(self.v_min, self.v_max)
-        check_pi_model(self.model, lo, hi)
-        object.__setattr__(self, "v_min", lo)
-        object.__setattr__(self, "v_max", hi)
-        object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
-        object.__setattr__(self, "delay", _check_delay(self.delay))
-        block, tail = compensator_block(self.model, lo, hi, PID_PARAMS_HEAD)
-        head = PID_PARAMS.pack(kp=self.kp, ki=self.ki, kd=self.kd, tau_d=self.tau_d,
-                               Ts=self.Ts, anti_windup=1.0 if self.anti_windup else 0.0,
-                               delay=float(self.delay),
-                               cb=block)
-        p = np.concatenate([head, tail])
-        p.setflags(write=False)
-        object.__setattr__(self, "_p", p)
-
-    @classmethod
-    def for_bandwidth(
-        cls, model: Any, omega_c: float = DEFAULT_BANDWIDTH, Ts: float = 1e-3, *,
-        m: float = _M, c: float = _C, k: float = _K, kd: float = 0.0,
-        tau_d: float | None = None, delay: int = 0, **kwargs: Any,
-    ) -> PIDFeedforward:
-        r"""PID gains that give the sampled loop a double closed-loop pole at ``-omega_c``.
-
-        Rule (discrete pole placement on the linearised actuator): with ``G(z)`` the
-        zero-order-hold discretization of ``k / (m s^2 + c s + k)`` at ``Ts`` and
-        ``C(z)`` the controller as implemented (class docstring), ``kp`` and ``ki``
-        are the unique solution of ``P(q) = P'(q) = 0``, ``q = exp(-omega_c Ts)``, for the
-        characteristic polynomial ``P(z) = den_G (z - 1)((tau_d + Ts) z - tau_d)
-        + num_G * numerator of C``, which is linear in ``(kp, ki)`` for given ``kd``,
-        ``tau_d``.  The remaining closed-loop poles must be faster than ``omega_c``
-        (``|z| <= q``) and the gains non-negative, otherwise a :class:`ParameterError`
-        says so.  ``omega_c`` is the bandwidth in the same sense as the sliding
-        surface's ``lambda`` (error-dynamics pole) and ADRC's ``omega_c``; its default,
-        150 rad/s, is the paper's ``lambda``.
-
-        ``kd`` defaults to 0: the Table-1 actuator is over-damped (damping ratio 4),
-        and placing the third pole at ``-omega_c`` as well would need ``kd < 0``
-        (continuous-time: ``kd = (3 m omega_c - c) / k``).  With ``kd = 0`` the third
-        pole is the plant's fast pole moved by the feedback (-967 rad/s for the
-        defaults: ``kp = 8.546``, ``ki = 665.2``).  Table 1, ``Ts = 1 ms``, ``kd = 0``:
-        the rule is feasible for ``omega_c`` in about [12, 385] rad/s (below, ``kp < 0``:
-        the open-loop actuator is already faster; above, the third pole becomes the
-        slowest).
-
-        Parameters
-        ----------
-        model : PrandtlIshlinskii or ModifiedPI
-            The identified hysteresis model.
-        omega_c : float, default 150
-            Target bandwidth [rad/s], ``0 < omega_c Ts < pi``.
-        Ts : float, default 1e-3
-            Sampling period [s].
-        m, c, k : float
-            Nominal actuator [kg, N s/m, N/m]; default Table 1.
-        kd : float, default 0
-            Derivative gain [s] to keep; ``kp, ki`` are placed around it.
-        tau_d : float, optional
-            Derivative-filter time constant [s]; default ``Ts``.
-        delay : {0, 1}, default 0
-            Samples of computation delay: the poles are placed on the loop with the
-            delay (characteristic polynomial ``z^delay dG dC + nG nC``), and the
-            controller is built with it.
-        **kwargs
-            Further constructor arguments (``v_min``, ``v_max``, ``anti_windup``).
-
-        Returns
-        -------
-        PIDFeedforward
-        """
-        Ts = _check_ts(Ts)
-        omega_c = check_positive("omega_c", omega_c)
-        if omega_c * Ts >= math.pi:
-            raise ParameterError(
-                f"omega_c must be < pi / Ts = {math.pi / Ts:.6g} rad/s (Nyquist), got {omega_c!r}"
-            )
-        for name, val in (("m", m), ("c", c), ("k", k)):
-            check_positive(name, val)
-        kd = check_nonnegative("kd", kd)
-        tau_d = Ts if tau_d is None else check_nonnegative("tau_d", tau_d)
-        delay = _check_delay(delay)
-        kp, ki, poles = _pid_place(float(m), float(c), float(k), Ts, omega_c, kd, tau_d,
-                                   delay)
-        q = math.exp(-omega_c * Ts)
-        others = np.delete(poles, np.argsort(np.abs(poles - q))[:2])
-        slowest = float(np.max(np.abs(others))) if others.size else 0.0
-        if kp < 0.0 or ki < 0.0 or slowest > q * (1.0 + 1e-9):
-            why = (f"the gains would be negative (kp = {kp:.4g}, ki = {ki:.4g})"
-                   if kp < 0.0 or ki < 0.0 else
-                   f"the remaining closed-loop pole at |z| = {slowest:.4g} would be slower "
-                   f"than the target (|z| = {q:.4g})")
-            raise ParameterError(
-                f"omega_c = {omega_c!r} rad/s cannot be placed with this PID at Ts = {Ts!r}: "
-                f"{why}; for Table 1 and Ts = 1 ms, use omega_c in about [12, 385] rad/s"
-            )
-        return cls(model, kp=kp, ki=ki, kd=kd, tau_d=tau_d, Ts=Ts, delay=delay, **kwargs)
-
-    def closed_loop_poles(self, m: float = _M, c: float = _C, k: float = _K) -> np.ndarray:
-        """Closed-loop poles (z-plane) of this PID on the ZOH-discretized linear actuator
-        ``k / (m s^2 + c s + k)`` (no saturation), sorted by decreasing magnitude."""
-        nG, dG = _zoh_plant(m, c, k, self.Ts)
-        poles = np.polynomial.polynomial.polyroots(
-            _pid_char(nG, dG, self.kp, self.ki, self.kd, self.tau_d, self.Ts, self.delay))
-        return poles[np.argsort(-np.abs(poles))]
-
-    def params(self) -> np.ndarray:
-        """Parameter vector of :func:`pid_ff_step` (layout in the class Notes)."""
-        return self._p.copy()
-
-    def initial_state(self) -> np.ndarray:
-        """``[I = 0, D = 0, e_prev = 0, started = 0, forward plays, scratch]``; the forward
-        plays start at the model's initial state."""
-        return compensator_state(self.model, PID_STATE_HEAD)
-
-    def _kernel_step(
-        self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-        oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-    ) -> None:
-        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
-        pid_ff_step(self._p, state, k, y, ref, oracle, u_out, sig)
-
 
 # =========================================================================================
 # Linear ADRC with inverse feedforward (second order: adrc-ff; first order: adrc1-ff)
@@ -594,23 +187,6 @@ def adrc_ff_step(
         sig[_AS_VH] = s[ADRC_S_V]
 
 
-def _current_estimator_gain(Phi: np.ndarray, H: np.ndarray, q: float,
-                            scale: np.ndarray) -> np.ndarray:
-    """Ackermann's current-estimator gain: every eigenvalue of ``(I - L H) Phi`` at ``q``,
-    ``L = alpha(Phi) [H Phi; ...; H Phi^n]^{-1} e_n``, ``alpha(z) = (z - q)^n``, evaluated
-    in states scaled by ``diag(scale)`` for conditioning."""
-    n = Phi.shape[0]
-    S = np.diag(scale)
-    Si = np.diag(1.0 / scale)
-    Ps = S @ Phi @ Si
-    Hs = H @ Si
-    obsv = np.vstack([Hs @ np.linalg.matrix_power(Ps, j) for j in range(1, n + 1)])
-    alpha = np.linalg.matrix_power(Ps - q * np.eye(n), n)
-    e_n = np.zeros(n)
-    e_n[-1] = 1.0
-    return Si @ (alpha @ np.linalg.solve(obsv, e_n))
-
-
 def eso_design(m: float, c: float, k: float, omega_o: float,
                Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Discrete extended state observer of ``x'' = -(c/m) x' - (k/m) x + (k/m) u + f``.
@@ -625,7 +201,7 @@ def eso_design(m: float, c: float, k: float, omega_o: float,
     A = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, 1.0], [0.0, 0.0, 0.0]])
     B = np.array([0.0, k / m, 0.0])
     Phi, Gamma = zoh(A, B, Ts)
-    L = _current_estimator_gain(Phi, np.array([1.0, 0.0, 0.0]), math.exp(-omega_o * Ts),
+    L = current_estimator_gain(Phi, np.array([1.0, 0.0, 0.0]), math.exp(-omega_o * Ts),
                                 np.array([1.0, Ts, Ts * Ts]))
     return Phi, Gamma, L
 
@@ -641,7 +217,7 @@ def eso1_design(c: float, k: float, omega_o: float,
     ``exp(-omega_o Ts)`` (Ackermann, states scaled by ``diag(1, Ts)``).
     """
     P2, G2 = zoh(np.array([[-k / c, 1.0], [0.0, 0.0]]), np.array([k / c, 0.0]), Ts)
-    L2 = _current_estimator_gain(P2, np.array([1.0, 0.0]), math.exp(-omega_o * Ts),
+    L2 = current_estimator_gain(P2, np.array([1.0, 0.0]), math.exp(-omega_o * Ts),
                                  np.array([1.0, Ts]))
     Phi = np.zeros((3, 3))
     Phi[np.ix_([0, 2], [0, 2])] = P2
@@ -713,7 +289,7 @@ class _ESOController(KernelStep):
             omega_c=omega_c, omega_o=omega_o, Ts=self.Ts,
             anti_windup=1.0 if anti_windup else 0.0, delay=float(delay), m=m, c=c, k=k,
             d_scale=d_scale, cb=block, guard=self.guard.array(self.Ts), Phi=Phi, Gamma=Gamma,
-            L=L, **law)
+            L=L, values=law)
         p = np.concatenate([head, tail])
         p.setflags(write=False)
         object.__setattr__(self, "_p", p)
@@ -972,13 +548,14 @@ class ADRC1Feedforward(_ESOController):
         object.__setattr__(self, "v_min", lo)
         object.__setattr__(self, "v_max", hi)
         object.__setattr__(self, "anti_windup", _check_bool("anti_windup", self.anti_windup))
-        Phi, Gamma, L = eso1_design(self.c, self.k, self.omega_o, Ts)
+        omega_c, omega_o = cast(float, self.omega_c), cast(float, self.omega_o)  # set above
+        Phi, Gamma, L = eso1_design(self.c, self.k, omega_o, Ts)
         a, b = Phi[0, 0], Gamma[0]
-        q = math.exp(-self.omega_c * Ts)
+        q = math.exp(-omega_c * Ts)
         law = {"F1": Ts / b, "F2": Ts * Ts / (2.0 * b), "K_x": (a - q) / b, "K_v": 0.0,
                "K_f": Phi[0, 2] / b}
-        self._pack(Phi, Gamma, L, law, self.c, 0.0, self.c, self.k, self.omega_c,
-                   self.omega_o, lo, hi, self.anti_windup, delay)
+        self._pack(Phi, Gamma, L, law, self.c, 0.0, self.c, self.k, omega_c, omega_o, lo, hi,
+                   self.anti_windup, delay)
 
     def closed_loop_poles(self) -> np.ndarray:
         """Poles (z-plane) of the sampled loop on the nominal *first-order* model: the law's
@@ -987,5 +564,5 @@ class ADRC1Feedforward(_ESOController):
         i = [0, 2]
         P2 = Phi[np.ix_(i, i)]
         obs = np.linalg.eigvals((np.eye(2) - np.outer(L[i], [1.0, 0.0])) @ P2)
-        poles = np.concatenate([[math.exp(-self.omega_c * self.Ts)], obs])
+        poles = np.concatenate([[math.exp(-cast(float, self.omega_c) * self.Ts)], obs])
         return poles[np.argsort(-np.abs(poles))]

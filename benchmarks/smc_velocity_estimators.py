@@ -1,10 +1,11 @@
-"""Measurements behind the defaults of ``PiezoSMC``; prints one JSON object.
+"""Measurements behind the velocity-estimator default of ``PiezoSMC`` (gains are tuned by
+``piezodob tune``); prints one JSON object.
 
 For each controller mode and velocity estimator (and a few switching-gain /
 boundary-layer pairs), a 10 s run of ``x_d = 150 + 120 sin 3t`` µm on the default
 simulated bench with a 3 N force between 4 s and 7 s: RMS tracking error before,
 during and after the force [µm] and the mean absolute voltage change per sample
-[V] (chattering).  Run: ``python benchmarks/tune_piezo_smc.py``.
+[V] (chattering).  Run: ``python benchmarks/smc_velocity_estimators.py``.
 """
 
 from __future__ import annotations
