@@ -195,7 +195,9 @@ def test_identify_writes_model_and_simulate_uses_it(
     report = json.loads(capsys.readouterr().out)
     assert report["operators"] == 8 and report["rms_error_pct"] < 1.0
     saved = json.loads(model.read_text())
-    assert saved["schema"] == "piezodob.model/1" and saved["type"] == "classical"
+    assert saved["schema"] == "piezodob.model/2" and saved["type"] == "classical"
+    assert saved["units"] == {"input": "V", "output": "m"} and saved["lag"]["samples"] == 0
+    assert saved["input_range"] == [float(v.min()), float(v.max())]
     scen = tmp_path / "mine.toml"
     scen.write_text('name = "mine"\nkind = "tracking"\nduration = 1.0\n'
                     'controllers = ["ff"]\n[reference]\noffset_um = 150.0\n'

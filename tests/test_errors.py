@@ -32,8 +32,8 @@ def test_every_package_exception_has_the_one_root() -> None:
     excs = _package_exceptions()
     assert len(excs) >= 15
     for exc in excs:
-        if exc.__name__ == "_Terminated" or exc is PiezodobError:  # SIGTERM; the root
-            continue
+        if exc.__name__ == "_Terminated" or exc is PiezodobError or issubclass(exc, Warning):
+            continue  # SIGTERM, the root itself, warnings
         assert issubclass(exc, PiezodobError), exc
         assert issubclass(exc, ValueError | TypeError), exc
 

@@ -14,11 +14,18 @@ import sys
 import threading
 import time
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
-from piezodob.errors import DataError, ParameterError, PiezodobError, UsageError
+from piezodob.errors import (
+    DataError,
+    ModelRangeWarning,
+    ParameterError,
+    PiezodobError,
+    UsageError,
+)
 
 if TYPE_CHECKING:
     from piezodob.experiments.montecarlo import MonteCarloStudy
@@ -59,6 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="piezodob", description="Precision motion control of piezo "
                 "micropositioners: reproduce the reference paper's experiments.")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    p.add_argument("--strict", action="store_true",
+                   help="a model used beyond its identified range is an error, not a warning")
     p.add_argument("--quiet", action="store_true",
                    help="no progress display (it only shows on a terminal anyway)")
     p.add_argument("--version", action="version", version=f"piezodob {_version()}")
@@ -83,12 +92,31 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="shortened run")
     s.add_argument("--json", action="store_true", help="print metrics as JSON")
     _add_sample_options(s)
-    i = sub.add_parser("identify", help="identify a PI model from a CSV with columns v, x")
+    i = sub.add_parser("identify", help="identify a PI model from a measured record (CSV: "
+                       "columns v, x, optionally t)")
     i.add_argument("data", metavar="DATA.csv")
     i.add_argument("--operators", type=int, default=10, help="play operators (default 10)")
     i.add_argument("--model", choices=("classical", "asymmetric"), default="classical")
     i.add_argument("--out", help="write the model as JSON here")
     i.add_argument("--json", action="store_true", help="print the report as JSON")
+    i.add_argument("--columns", metavar="v=COL,x=COL[,t=COL]",
+                   help="the columns to read: header names or 1-based indices")
+    i.add_argument("--x-unit", choices=("m", "mm", "um", "nm"),
+                   help="the displacement's unit (default: the header's, else m)")
+    i.add_argument("--invert-x", action="store_true",
+                   help="flip the sign of x (a sensor that reads the other way)")
+    i.add_argument("--lag", default="0", metavar="auto|SAMPLES|SECONDSs",
+                   help="samples (or seconds, '0.015s') by which x lags v; auto: the lag "
+                   "that minimises the fit residual (default 0)")
+    i.add_argument("--initial-state", choices=("relaxed", "estimate", "warmup"),
+                   default="estimate", help="the memory at the first sample (default "
+                   "estimate; see the user guide)")
+    i.add_argument("--validate", metavar="OTHER.csv",
+                   help="predict another record of the stage with the fitted model")
+    i.add_argument("--reoffset", action="store_true",
+                   help="with --validate: re-estimate the output offset on the other record")
+    i.add_argument("--accept-poor-fit", action="store_true",
+                   help="write the model even when the fit is poor (RMS > 5 %% of range)")
     sub.add_parser("scenarios", help="list the built-in scenarios")
     _add_montecarlo_parser(sub)
     return p
@@ -256,29 +284,71 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_columns(text: str | None) -> dict[str, str] | None:
+    if not text:
+        return None
+    out = {}
+    for part in text.split(","):
+        key, sep, col = part.partition("=")
+        if not sep or not col.strip():
+            raise UsageError(f"--columns: expected v=COL,x=COL[,t=COL], got {text!r}")
+        out[key.strip().lower()] = col.strip()
+    return out
+
+
 def _cmd_identify(args: argparse.Namespace) -> int:
-    from piezodob.experiments.csvdata import read_vx_csv
+    from piezodob.experiments.csvdata import read_record
+    from piezodob.experiments.fitrecord import fit_record, validate_record
     from piezodob.experiments.modelio import save_model
-    from piezodob.hysteresis import fit_pi
 
     if args.operators < 1:
         raise UsageError(f"--operators must be >= 1, got {args.operators}")
-    v, x, _ = read_vx_csv(args.data)
+    if args.reoffset and not args.validate:
+        raise UsageError("--reoffset applies to --validate")
+    columns = _parse_columns(args.columns)
+    rec = read_record(args.data, columns=columns, x_unit=args.x_unit)
+    other = (read_record(args.validate, columns=columns, x_unit=args.x_unit)
+             if args.validate else None)
     try:
-        fit = fit_pi(v, x, args.operators, model=args.model)
+        res = fit_record(rec, operators=args.operators, model=args.model,
+                         initial_state=args.initial_state, lag=args.lag,
+                         invert_x=args.invert_x)
     except (DataError, ParameterError) as exc:
         raise UsageError(f"{args.data}: {exc}") from None
-    rep = fit.report
-    info = {"model": args.model, "operators": fit.model.n_operators,
-            "rms_error": rep.rms_error, "max_error": rep.max_error,
-            "rms_error_pct": rep.rms_error_pct, "max_error_pct": rep.max_error_pct,
-            "output_range": rep.output_range, "n_samples": rep.n_samples}
+    info: dict[str, Any] = {"model": args.model, "initial_state": args.initial_state,
+                            **res.report(), "x_unit": rec.x_unit,
+                            "delimiter": rec.delimiter, "columns": rec.columns}
+    if other is not None:
+        try:
+            info["validation"] = {"file": str(args.validate), **validate_record(
+                res, other, invert_x=args.invert_x, reoffset=args.reoffset)}
+        except (DataError, ParameterError) as exc:
+            raise UsageError(f"{args.validate}: {exc}") from None
+    if res.poor and not args.accept_poor_fit:
+        raise UsageError(
+            f"{args.data}: poor fit: RMS error {res.fit.report.rms_error_pct:.2f} % of range "
+            f"(above 5 %); likely: {'; or '.join(res.poor)}; nothing written (pass "
+            "--accept-poor-fit to write the model anyway)")
     if args.out:
-        save_model(fit.model, args.out, extra=info)
+        save_model(res.fit.model, args.out, extra=info, meta=res.meta)
         info["written"] = str(args.out)
-    print(json.dumps(info, indent=2) if args.json else f"{args.model} PI, "
-          f"{fit.model.n_operators} operators: {rep}"
-          + (f"\nmodel written to {args.out}" if args.out else ""))
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        lag = (f"lag {res.fit.lag} samples" + (f" ({res.lag_seconds:.4g} s)"
+                                                if res.lag_seconds is not None else ""))
+        print(f"{args.model} PI, {res.fit.model.n_operators} operators, {lag}, initial state "
+              f"{args.initial_state}: {res.fit.report}")
+        if "validation" in info:
+            val = info["validation"]
+            print(f"validation on {args.validate}: RMS {val['rms_error_pct']:.3f} % / max "
+                  f"{val['max_error_pct']:.3f} % of range"
+                  + (f", offset change {val['offset_change'] * 1e6:.4g} um"
+                     if args.reoffset else ""))
+        if res.poor:
+            print(f"poor fit; likely: {'; or '.join(res.poor)}")
+        if args.out:
+            print(f"model written to {args.out}")
     return 0
 
 
@@ -497,6 +567,26 @@ def _check_out(command: str, out: str) -> None:
         raise UsageError(f"--out {out}: {probe} is not a writable directory")
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], filename: str,
+                      lineno: int, file: Any = None, line: str | None = None) -> None:
+    print(f"piezodob: warning: {str(message).splitlines()[0]}", file=sys.stderr)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
+    if args.command == "tune":
+        return _cmd_tune(args, progress)
+    if args.command == "scenarios":
+        return _cmd_scenarios(args)
+    if args.command == "identify":
+        return _cmd_identify(args)
+    if args.command == "simulate":
+        return _cmd_simulate(args, progress)
+    if args.command == "montecarlo":
+        return _cmd_montecarlo(args, progress)
+    return _cmd_reproduce(args, progress)
+
+
 def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
@@ -504,18 +594,12 @@ def _main(argv: Sequence[str] | None) -> int:
         args = _parser().parse_args(argv)
         if getattr(args, "out", None) is not None:
             _check_out(args.command, args.out)
-        progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
-        if args.command == "tune":
-            return _cmd_tune(args, progress)
-        if args.command == "scenarios":
-            return _cmd_scenarios(args)
-        if args.command == "identify":
-            return _cmd_identify(args)
-        if args.command == "simulate":
-            return _cmd_simulate(args, progress)
-        if args.command == "montecarlo":
-            return _cmd_montecarlo(args, progress)
-        return _cmd_reproduce(args, progress)
+        with warnings.catch_warnings():
+            if args.strict:
+                warnings.simplefilter("error", ModelRangeWarning)
+            else:
+                warnings.showwarning = _one_line_warning
+            return _dispatch(args)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except KeyboardInterrupt as exc:
@@ -527,7 +611,7 @@ def _main(argv: Sequence[str] | None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141  # 128 + SIGPIPE, as a shell reports it
-    except (PiezodobError, OSError) as exc:  # the user's input or the file system
+    except (PiezodobError, OSError, ModelRangeWarning) as exc:  # the user's input, the disk
         if debug:
             traceback.print_exc()
         print(f"piezodob: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",

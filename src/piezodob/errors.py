@@ -28,16 +28,32 @@ the Monte Carlo modules that raise them, the others here)::
     │   └── OutputBusyError                  another run holds the directory
     ├── SimulationDivergedError (ValueError) the state or command became non-finite
     └── PiezodobTypeError (TypeError)        an argument of the wrong type
+
+and one warning, ``ModelRangeWarning`` (a ``UserWarning``): a model used beyond the
+range it was identified over (an error under ``piezodob --strict``).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["DataError", "DataFileError", "ModelFileError", "OutputBusyError", "OutputError",
-           "OutputPathError", "ParameterError", "PiezodobError", "PiezodobTypeError",
-           "ResourceError", "ScenarioError", "SimulationDivergedError", "TimebaseError",
-           "UsageError"]
+__all__ = [
+    "DataError",
+    "DataFileError",
+    "ModelFileError",
+    "ModelRangeWarning",
+    "OutputBusyError",
+    "OutputError",
+    "OutputPathError",
+    "ParameterError",
+    "PiezodobError",
+    "PiezodobTypeError",
+    "ResourceError",
+    "ScenarioError",
+    "SimulationDivergedError",
+    "TimebaseError",
+    "UsageError",
+]
 
 
 class PiezodobError(Exception):
@@ -116,3 +132,8 @@ class SimulationDivergedError(PiezodobError, ValueError):
             f"simulation diverged at t = {t:.6g} s (tick {result.t.size}): non-finite "
             f"state or command; state = {np.array2string(state, precision=4)}"
         )
+
+
+class ModelRangeWarning(UserWarning):
+    """A model is used beyond the input or output range it was identified over (a
+    warning; ``piezodob --strict`` makes it an error)."""

@@ -15,10 +15,15 @@ from piezodob.errors import ModelFileError, PiezodobError, PiezodobTypeError
 from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
 from piezodob.hysteresis.base import PlayHysteresis
 
-__all__ = ["MODEL_SCHEMA", "ModelFileError", "load_model", "model_to_dict", "save_model"]
+__all__ = ["META_KEYS", "MODEL_SCHEMA", "ModelFileError", "load_model", "load_model_meta",
+           "model_to_dict", "save_model"]
 
-#: schema identifier and version of model files
-MODEL_SCHEMA = "piezodob.model/1"
+#: schema identifier and version of model files (``/2`` adds the identification's units,
+#: ranges, lag and sampling; ``/1`` files are still read)
+MODEL_SCHEMA = "piezodob.model/2"
+_READABLE = ("piezodob.model/1", MODEL_SCHEMA)
+#: the identification metadata of a ``/2`` file (:func:`save_model`'s ``meta``)
+META_KEYS = ("units", "input_range", "output_range", "lag", "sampling")
 
 
 def model_to_dict(model: PlayHysteresis) -> dict[str, Any]:
@@ -37,7 +42,8 @@ def model_to_dict(model: PlayHysteresis) -> dict[str, Any]:
     return d
 
 
-def save_model(model: PlayHysteresis, path: str | Path, extra: dict | None = None) -> Path:
+def save_model(model: PlayHysteresis, path: str | Path, extra: dict | None = None,
+               meta: dict[str, Any] | None = None) -> Path:
     """Write ``model`` (and ``extra`` metadata under ``"fit"``) to ``path`` atomically.
 
     Parameters
@@ -47,10 +53,20 @@ def save_model(model: PlayHysteresis, path: str | Path, extra: dict | None = Non
     path : str or path-like
         The file (replaced atomically; a regular file or a new path).
     extra : dict, optional
-        JSON-able metadata stored under ``"fit"``."""
+        JSON-able metadata stored under ``"fit"`` (the fit report).
+    meta : dict, optional
+        The identification's ``units`` (``{"input": "V", "output": "m"}``),
+        ``input_range`` and ``output_range`` (``[lo, hi]``), ``lag`` (``{"samples": ...,
+        "seconds": ...}``) and ``sampling`` (``{"n_samples": ..., "dt": ...}``).
+    """
     d = model_to_dict(model)
     if extra:
         d["fit"] = extra
+    for key, value in (meta or {}).items():
+        if key not in META_KEYS:
+            raise ModelFileError(f"save_model: unknown metadata key {key!r}; allowed: "
+                                 f"{', '.join(META_KEYS)}")
+        d[key] = value
 
     def write(tmp: str) -> None:
         Path(tmp).write_text(json.dumps(d, indent=2) + "\n", encoding="utf-8")
@@ -83,6 +99,22 @@ def load_model(path: str | Path) -> PlayHysteresis:
     ----------
     path : str or path-like
         The model file (JSON, at most 64 MiB)."""
+    return _read(path)[0]
+
+
+def load_model_meta(path: str | Path) -> dict[str, Any]:
+    """The identification metadata of a model file (:data:`META_KEYS`; empty for a
+    ``/1`` file), the ranges validated as ``[lo, hi]`` pairs.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The model file.
+    """
+    return _read(path)[1]
+
+
+def _read(path: str | Path) -> tuple[PlayHysteresis, dict[str, Any]]:
     p = Path(path)
     text = read_text_file(p, ModelFileError, max_bytes=64 * 1024 * 1024)
     if not text.strip():
@@ -97,11 +129,11 @@ def load_model(path: str | Path) -> PlayHysteresis:
         raise ModelFileError(f"{p}: invalid JSON: arrays or objects nested too deeply") from None
     if not isinstance(data, dict):
         raise ModelFileError(f"{p}: expected a JSON object, got a {type(data).__name__}")
-    if data.get("schema") != MODEL_SCHEMA:
+    if data.get("schema") not in _READABLE:
         raise ModelFileError(f"{p}: key 'schema': expected {MODEL_SCHEMA!r}, "
                              f"got {_show(data.get('schema'))}")
     allowed = {"schema", "type", "thresholds", "weights", "offset", "dz_thresholds",
-               "dz_weights", "fit"}
+               "dz_weights", "fit", *META_KEYS}
     for key in data:
         if key not in allowed:
             raise ModelFileError(f"{p}: unknown key {_show(key)}; allowed: "
@@ -126,4 +158,12 @@ def load_model(path: str | Path) -> PlayHysteresis:
         if isinstance(exc, ModelFileError):
             raise
         raise ModelFileError(f"{p}: {exc}") from None
-    return model
+    meta = {k: data[k] for k in META_KEYS if k in data}
+    for key in ("input_range", "output_range"):
+        if key in meta:
+            pair = meta[key]
+            if not (isinstance(pair, list) and len(pair) == 2 and all(map(_is_finite, pair))
+                    and pair[0] < pair[1]):
+                raise ModelFileError(f"{p}: key {key!r}: expected [lo, hi] with lo < hi, got "
+                                     f"{_show(pair)}")
+    return model, meta

@@ -27,7 +27,7 @@ from piezodob.experiments.config import Scenario, ScenarioError
 from piezodob.experiments.gains import gains_for
 from piezodob.experiments.identification import IdentificationOutcome, run_identification
 from piezodob.experiments.metrics import tracking_metrics
-from piezodob.experiments.modelio import load_model
+from piezodob.experiments.modelio import load_model, load_model_meta
 from piezodob.experiments.registry import build_controller
 from piezodob.hysteresis import ModifiedPI
 from piezodob.hysteresis.base import PlayHysteresis
@@ -377,13 +377,41 @@ def model_for(data: dict[str, Any], identified: PlayHysteresis | None, bench: Be
         path = Path(mod["file"])
         if not path.is_absolute() and not source.startswith("<"):
             path = Path(source).parent / path
-        return load_model(path)
+        model = load_model(path)
+        check_model_ranges(data, bench, load_model_meta(path), str(path))
+        return model
     if identified is not None:
         kind = "asymmetric" if isinstance(identified, ModifiedPI) else "classical"
         if (mod.get("operators", identified.n_operators) == identified.n_operators
                 and mod.get("kind", kind) == kind):
             return identified
     return run_identification({"model": mod}, bench).model
+
+
+def check_model_ranges(data: dict[str, Any], bench: Bench, meta: dict[str, Any],
+                       where: str) -> None:
+    """Warn (:class:`~piezodob.errors.ModelRangeWarning`) when a tracking scenario uses a
+    model beyond what it was identified over: the bench's amplifier range beyond the
+    identified input range, or the reference beyond the identified output range."""
+    import warnings
+
+    from piezodob.errors import ModelRangeWarning
+
+    vin, xout = meta.get("input_range"), meta.get("output_range")
+    amp = (bench.plant.v_min, bench.plant.v_max)
+    if vin is not None and (amp[0] < vin[0] or amp[1] > vin[1]):
+        warnings.warn(ModelRangeWarning(
+            f"{where}: the amplifier range [{amp[0]:g}, {amp[1]:g}] V reaches beyond the "
+            f"model's identified input range [{vin[0]:.4g}, {vin[1]:.4g}] V"), stacklevel=2)
+    if xout is not None and "reference" in data:
+        t = np.linspace(0.0, float(data["duration"]), 4001)
+        x = reference_of(data).evaluate(t)[:, 0, 0]
+        lo, hi = float(x.min()), float(x.max())
+        if lo < xout[0] or hi > xout[1]:
+            warnings.warn(ModelRangeWarning(
+                f"{where}: the reference spans [{lo * 1e6:.4g}, {hi * 1e6:.4g}] um, beyond "
+                f"the model's identified output range [{xout[0] * 1e6:.4g}, "
+                f"{xout[1] * 1e6:.4g}] um"), stacklevel=2)
 
 
 def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[str] | None

@@ -19,6 +19,7 @@ problem is well conditioned whatever the units of the data.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -29,13 +30,16 @@ from piezodob._validation import as_finite_1d, check_int, describe
 from piezodob.errors import DataError, ParameterError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.deadzone import DeadZone
+from piezodob.hysteresis.diagnose import check_identifiable
 from piezodob.hysteresis.modified import ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
 from piezodob.hysteresis.play import operator_outputs
 
-__all__ = ["FitReport", "PIFit", "fit_bytes", "fit_pi", "fit_report", "uniform_thresholds"]
+__all__ = ["FitReport", "PIFit", "first_reversal", "fit_bytes", "fit_pi", "fit_report",
+           "history_state", "predict_record", "reversals", "uniform_thresholds"]
 
 _MODELS = ("classical", "asymmetric")
+_INITIAL_STATES = ("relaxed", "estimate", "warmup")
 #: lower bound of w_0 and of the dead-zone slopes, in scaled units; keeps the
 #: inverse's gains bounded (w'_0 = 1/w_0).
 _MIN_SCALED_GAIN = 1e-6
@@ -56,6 +60,10 @@ class FitReport:
         ``max(x) - min(x)``.
     n_samples : int
         Number of samples compared.
+    rms_error_pct_settled, max_error_pct_settled : float
+        The errors in % of range without the first branch (from the first reversal of
+        the input on), where an unknown initial memory matters most (NaN without a
+        reversal).
     """
 
     rms_error: float
@@ -64,12 +72,15 @@ class FitReport:
     max_error_pct: float
     output_range: float
     n_samples: int
+    rms_error_pct_settled: float = math.nan
+    max_error_pct_settled: float = math.nan
 
     def __str__(self) -> str:
         return (
             f"RMS error {self.rms_error:.4g} ({self.rms_error_pct:.3f} % of range), "
             f"max error {self.max_error:.4g} ({self.max_error_pct:.3f} % of range), "
-            f"range {self.output_range:.4g}, {self.n_samples} samples"
+            f"range {self.output_range:.4g}, {self.n_samples} samples; after the first "
+            f"reversal {self.rms_error_pct_settled:.3f} % / {self.max_error_pct_settled:.3f} %"
         )
 
 
@@ -82,11 +93,22 @@ class PIFit:
     model : PrandtlIshlinskii or ModifiedPI
         The fitted, invertible model.
     report : FitReport
-        Fit quality on the identification data.
+        Fit quality on the identification data (after the lag; from the state at the
+        first sample).
+    initial_state : numpy.ndarray or None
+        The model's state at the first sample the fit used (``None``: relaxed).
+    lag : int
+        The lag [samples] the fit used.
+    first_sample : int
+        Index of the first sample of the record the report compares (``warmup``: after
+        the first cycle; else 0).
     """
 
     model: PrandtlIshlinskii | ModifiedPI
     report: FitReport
+    initial_state: np.ndarray | None = None
+    lag: int = 0
+    first_sample: int = 0
 
 
 def fit_report(
@@ -107,10 +129,35 @@ def fit_report(
     rng = float(np.ptp(xa))
     if rng <= 0.0:
         raise DataError("x is constant; the output range must be > 0 to report errors in %")
+    rms, mx = _rms_max(err)
+    k1 = first_reversal(va)
+    rms1, mx1 = _rms_max(err[k1:]) if k1 < va.size else (math.nan, math.nan)
+    return FitReport(rms, mx, 100.0 * rms / rng, 100.0 * mx / rng, rng, int(xa.size),
+                     100.0 * rms1 / rng, 100.0 * mx1 / rng)
+
+
+def _rms_max(err: np.ndarray) -> tuple[float, float]:
     mx = float(np.max(np.abs(err)))
     # scaled by the largest error so that err**2 cannot overflow
     rms = mx * float(np.sqrt(np.mean((err / mx) ** 2))) if mx > 0.0 else 0.0
-    return FitReport(rms, mx, 100.0 * rms / rng, 100.0 * mx / rng, rng, int(xa.size))
+    return rms, mx
+
+
+def reversals(v: np.ndarray) -> np.ndarray:
+    """Indices where the input changes direction (the sample at the extremum)."""
+    d = np.sign(np.diff(v))
+    nz = np.flatnonzero(d)
+    if nz.size < 2:
+        return np.zeros(0, dtype=np.int64)
+    ds = d[nz]
+    flips = np.flatnonzero(ds[1:] != ds[:-1])
+    return nz[flips + 1].astype(np.int64)
+
+
+def first_reversal(v: np.ndarray) -> int:
+    """Index of the first reversal of the input's direction (``len(v)`` if none)."""
+    r = reversals(np.asarray(v, dtype=np.float64))
+    return int(r[0]) if r.size else int(np.size(v))
 
 
 def uniform_thresholds(v: np.ndarray, n_operators: int) -> np.ndarray:
@@ -148,6 +195,8 @@ def fit_pi(
     n_deadzone: int = 4,
     dz_thresholds: np.ndarray | None = None,
     time_limit: float | None = 60.0,
+    initial_state: Literal["relaxed", "estimate", "warmup"] = "relaxed",
+    lag: int = 0,
 ) -> PIFit:
     """Identify a PI model from measured input ``v`` and output ``x``.
 
@@ -172,6 +221,20 @@ def fit_pi(
     time_limit : float or None, default 60
         Refuse a fit estimated (:func:`fit_seconds`) to take longer [s]; ``None``
         accepts any.
+    initial_state : {"relaxed", "estimate", "warmup"}, default "relaxed"
+        The model's memory at the first sample.  ``"relaxed"``: every play at zero (a
+        record started from a demagnetised, never-driven actuator).  ``"estimate"``:
+        the memory left by a history that rose from the relaxed state to a turning
+        point ``v_t`` and came back to the first sample (or fell to it), ``v_t`` found
+        with the weights (a record started on a branch of a loop; exact for a record
+        cut from a longer one that started relaxed and had one turning point before
+        the cut).  ``"warmup"``: the record's first cycle (up to its second reversal)
+        only settles the memory and is left out of the fit (robust whatever the
+        history, at the cost of those samples).
+    lag : int, default 0
+        Samples by which ``x`` lags ``v`` (amplifier, sensor, dynamics): ``v[k]`` is
+        paired with ``x[k + lag]`` (:func:`~piezodob.hysteresis.lag.estimate_lag`
+        finds it).
 
     Returns
     -------
@@ -193,6 +256,19 @@ def fit_pi(
         The fit would need more memory than is available, or more time than
         ``time_limit``.
     """
+    from threadpoolctl import threadpool_limits
+
+    # tall, skinny least squares (N x at most a few tens): BLAS threads only contend, and
+    # on a busy machine they slow the fit tens of times; one thread whatever the setting
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fit_pi(v, x, n_operators, model, thresholds, n_deadzone, dz_thresholds,
+                       time_limit, initial_state, lag)
+
+
+def _fit_pi(v: np.ndarray, x: np.ndarray, n_operators: int, model: str,
+            thresholds: np.ndarray | None, n_deadzone: int, dz_thresholds: np.ndarray | None,
+            time_limit: float | None, initial_state: str, lag: int) -> PIFit:
+    """The body of :func:`fit_pi` (arguments checked there and here)."""
     if model not in _MODELS:
         raise ParameterError(f"model must be one of {_MODELS}, got {describe(model)}")
     va, xa = _check_data(v, x, min_length=3)
@@ -211,6 +287,7 @@ def fit_pi(
         if not math.isfinite(span):
             raise DataError(f"the range max({name}) - min({name}) overflows float64; "
                             "rescale the data")
+    check_identifiable(va / vs, xa / xs)
     if thresholds is None:
         n = check_int("n_operators", n_operators, minimum=1)
         if n > va.size:
@@ -224,15 +301,37 @@ def fit_pi(
     hint = "use fewer operators (10 to 50 are typical), or decimate the record"
     check_memory(fit_bytes(va.size, r.size), what, hint)
     check_time(fit_seconds(va.size, r.size), time_limit, what, hint)
+    if initial_state not in _INITIAL_STATES:
+        raise ParameterError(f"initial_state must be one of {_INITIAL_STATES}, got "
+                             f"{describe(initial_state)}")
+    L = check_int("lag", lag, minimum=0)
+    if L > va.size - 3:
+        raise ParameterError(f"lag must leave at least 3 samples (<= {va.size - 3}), got {L}")
+    if L:  # v[k] with x[k + lag]
+        va, xa = va[: va.size - L], xa[L:]
     # scaled problem: v/vs, x/xs
-    F = operator_outputs(va / vs, r / vs, np.zeros(r.size))
-    w_s, c_s = _fit_classical_scaled(F, xa / xs)
+    vsc, ysc = va / vs, xa / xs
+    z0 = np.zeros(r.size)
+    rows = slice(None)
+    first = 0
+    if initial_state == "estimate":
+        z0 = _estimate_history(vsc, ysc, r / vs)
+    elif initial_state == "warmup":
+        rv = reversals(vsc)
+        if rv.size < 2:
+            raise DataError("initial_state='warmup' needs at least two reversals of v (a "
+                            "first cycle to settle the memory)")
+        first = int(rv[1])
+        rows = slice(first, None)
+    F = operator_outputs(vsc, r / vs, z0)
+    w_s, c_s = _fit_classical_scaled(F[rows], ysc[rows])
     if model == "classical":
         fitted: PrandtlIshlinskii | ModifiedPI = PrandtlIshlinskii(
             r, w_s * xs / vs, offset=c_s * xs
         )
     else:
-        fitted = _fit_asymmetric_scaled(F, xa / xs, w_s, c_s, r, vs, xs, n_deadzone, dz_thresholds)
+        fitted = _fit_asymmetric_scaled(F[rows], ysc[rows], w_s, c_s, r, vs, xs, n_deadzone,
+                                        dz_thresholds)
     try:  # invertible by construction, unless rescaling to the data's units under/overflows
         fitted.inverse()
     except ParameterError:
@@ -240,7 +339,107 @@ def fit_pi(
             f"the identified model is not numerically invertible: the ranges of x ({xs!r}) "
             f"and v ({vs!r}) are too far apart for float64; rescale the data"
         ) from None
-    return PIFit(fitted, fit_report(fitted, va, xa))
+    z_first = z0 * vs if initial_state == "estimate" else None
+    if first:  # warmup: the state the first cycle left, the report from there on
+        _, z_first = fitted.apply(va[: first + 1], return_state=True)
+        return PIFit(fitted, fit_report(fitted, va[first + 1:], xa[first + 1:], z_first),
+                     z_first, L, first + 1)
+    return PIFit(fitted, fit_report(fitted, va, xa, z_first), z_first, L, 0)
+
+
+def history_state(r: np.ndarray, v_turn: float, v_first: float) -> np.ndarray:
+    """The play states after the input rose (or fell) from the relaxed state to the
+    turning point ``v_turn`` and then went monotonically to ``v_first``: the memory of
+    a record that starts on a branch of a loop (thresholds ``r``, input units)."""
+    z = np.zeros(r.size)
+    for u in (v_turn, v_first):
+        z = np.maximum(u - r, np.minimum(u + r, z))
+    return z
+
+
+def _best_turning_point(v0: float, span: float, cost: Callable[[float], float]) -> float:
+    """The turning point ``v_t`` that minimises ``cost``: a coarse grid over twice the
+    input span either side of ``v0``, then a bounded scalar minimisation around the
+    best point, to ``1e-12`` of the span."""
+    from scipy.optimize import minimize_scalar
+
+    grid = v0 + span * np.linspace(-2.0, 2.0, 81)
+    costs = np.array([cost(float(g)) for g in grid])
+    i = int(np.argmin(costs))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    best = minimize_scalar(cost, bounds=(lo, hi), method="bounded",
+                           options={"xatol": 1e-12 * span, "maxiter": 200})
+    return float(best.x) if best.fun <= costs[i] else float(grid[i])
+
+
+def _estimate_history(v: np.ndarray, y: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The ``history_state`` whose turning point minimises the classical fit's residual
+    (scaled units)."""
+    v0 = float(v[0])
+
+    def cost(vt: float) -> float:
+        F = operator_outputs(v, r, history_state(r, vt, v0))
+        w, c = _fit_classical_scaled(F, y)
+        e = F @ w + c - y
+        return float(e @ e)
+
+    return history_state(r, _best_turning_point(v0, float(np.ptp(v)), cost), v0)
+
+
+def predict_record(model: PrandtlIshlinskii | ModifiedPI, v: np.ndarray, x: np.ndarray, *,
+                   lag: int = 0, reoffset: bool = False) -> tuple[FitReport, np.ndarray, float]:
+    """How well a fitted model predicts another record of the same stage.
+
+    The model's memory at the record's first sample is estimated as in
+    ``fit_pi(initial_state="estimate")`` (the weights stay those of the model); with
+    ``reoffset`` the output offset is re-estimated too (a drift of the sensor's zero
+    between recordings).
+
+    Parameters
+    ----------
+    model : PrandtlIshlinskii or ModifiedPI
+        The fitted model.
+    v, x : array_like, shape (N,)
+        The other record.
+    lag : int, default 0
+        Samples by which ``x`` lags ``v`` (as in :func:`fit_pi`).
+    reoffset : bool, default False
+        Re-estimate the output offset (least squares).
+
+    Returns
+    -------
+    report : FitReport
+        The prediction's errors.
+    state : numpy.ndarray
+        The estimated memory at the first sample.
+    offset_change : float
+        The offset re-estimated minus the model's (0 without ``reoffset``).
+    """
+    import dataclasses
+
+    va, xa = _check_data(v, x, min_length=3)
+    L = check_int("lag", lag, minimum=0)
+    if L > va.size - 3:
+        raise ParameterError(f"lag must leave at least 3 samples (<= {va.size - 3}), got {L}")
+    if L:
+        va, xa = va[: va.size - L], xa[L:]
+    bare = dataclasses.replace(model, offset=0.0)
+    r = model.thresholds
+
+    def fit_offset(z: np.ndarray) -> tuple[np.ndarray, float]:
+        y = np.asarray(bare.apply(va, z))
+        c = float(np.mean(xa - y)) if reoffset else float(model.offset)
+        return y + c - xa, c
+
+    def cost(vt: float) -> float:
+        e, _ = fit_offset(history_state(r, vt, float(va[0])))
+        return float(e @ e)
+
+    z = history_state(r, _best_turning_point(float(va[0]), float(np.ptp(va)), cost),
+                      float(va[0]))
+    _, c = fit_offset(z)
+    shifted = dataclasses.replace(model, offset=c)
+    return fit_report(shifted, va, xa, z), z, c - float(model.offset)
 
 
 def fit_bytes(n_samples: int, n_operators: int) -> float:
