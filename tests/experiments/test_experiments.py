@@ -75,7 +75,7 @@ def test_model_file_round_trip(tmp_path: Path, model) -> None:
         ("", "empty model file"),
         ("{", "line 1: invalid JSON"),
         ("[1, 2]", "expected a JSON object"),
-        ('{"schema": "piezodob.model/2"}', "key 'schema'"),
+        ('{"schema": "piezodob.model/99"}', "key 'schema'"),
         ('{"schema": "piezodob.model/1", "type": "classical", "thresholds": [0, 1], '
          '"weights": [1, "a"]}', "key 'weights'"),
         ('{"schema": "piezodob.model/1", "type": "classical", "thresholds": [0, 1], '

@@ -145,3 +145,21 @@ def test_modified_model_is_asymmetric() -> None:
 
     assert asymmetry(classical.apply(v)) < 1e-12
     assert asymmetry(modified.apply(v)) > 0.1
+
+
+def test_the_inverse_starts_relaxed_like_the_model_whatever_the_offset() -> None:
+    """Issue 13, item 8: ``model.inverse().apply(y)`` with no state argument inverts
+    ``model.apply(v)`` for a classical model with an offset as for a modified one (it was
+    wrong by up to 38 % of range over the first cycle before)."""
+    from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
+
+    r = np.array([0.0, 10.0, 25.0])
+    w = np.array([1.0, 0.4, 0.2])
+    v = np.concatenate([np.linspace(0, 60, 50), np.linspace(60, 5, 50), np.linspace(5, 40, 30)])
+    for model in (PrandtlIshlinskii(r, w, offset=-17.0),
+                  ModifiedPI(r, w, np.array([0.0, 30.0]), np.array([1.0, 0.3]), offset=-17.0)):
+        y = model.apply(v)
+        np.testing.assert_allclose(model.inverse().apply(y), v, rtol=0, atol=1e-12)
+        assert np.array_equal(model.inverse_state(), np.zeros(3))
+        # and the inverse of the inverse is the model
+        np.testing.assert_allclose(model.inverse().inverse().apply(v), y, rtol=0, atol=1e-12)

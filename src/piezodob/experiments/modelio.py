@@ -36,6 +36,8 @@ def model_to_dict(model: PlayHysteresis) -> dict[str, Any]:
         d["dz_weights"] = model.dz_weights.tolist()
     elif isinstance(model, PrandtlIshlinskii):
         d["type"] = "classical"
+        if model.input_offset:
+            d["input_offset"] = float(model.input_offset)
     else:
         raise PiezodobTypeError(f"cannot save a {type(model).__name__}; classical or "
                                 "modified PI only")
@@ -133,7 +135,7 @@ def _read(path: str | Path) -> tuple[PlayHysteresis, dict[str, Any]]:
         raise ModelFileError(f"{p}: key 'schema': expected {MODEL_SCHEMA!r}, "
                              f"got {_show(data.get('schema'))}")
     allowed = {"schema", "type", "thresholds", "weights", "offset", "dz_thresholds",
-               "dz_weights", "fit", *META_KEYS}
+               "dz_weights", "fit", "input_offset", *META_KEYS}
     for key in data:
         if key not in allowed:
             raise ModelFileError(f"{p}: unknown key {_show(key)}; allowed: "
@@ -145,7 +147,12 @@ def _read(path: str | Path) -> tuple[PlayHysteresis, dict[str, Any]]:
         raise ModelFileError(f"{p}: key 'offset': expected a finite number, got {_show(off)}")
     try:
         if kind == "classical":
-            model: PlayHysteresis = PrandtlIshlinskii(np.array(r), np.array(w), offset=off)
+            c_in = data.get("input_offset", 0.0)
+            if not _is_finite(c_in):
+                raise ModelFileError(f"{p}: key 'input_offset': expected a finite number, "
+                                     f"got {_show(c_in)}")
+            model: PlayHysteresis = PrandtlIshlinskii(np.array(r), np.array(w), offset=off,
+                                                      input_offset=c_in)
         elif kind == "modified":
             model = ModifiedPI(np.array(r), np.array(w),
                                np.array(_floats(p, data, "dz_thresholds")),

@@ -106,6 +106,10 @@ class PrandtlIshlinskii(PlayHysteresis):
         inverse exists only when ``w_0 > 0`` and all partial sums are > 0).
     offset : float, default 0.0
         Output offset ``c``.
+    input_offset : float, default 0.0
+        Subtracted from the input first: ``y = offset + sum w_i F_{r_i}[v - input_offset]``
+        (the inverse of a model with an output offset has it, so that its relaxed state
+        matches the model's relaxed state).
 
     Notes
     -----
@@ -130,6 +134,7 @@ class PrandtlIshlinskii(PlayHysteresis):
     thresholds: np.ndarray
     weights: np.ndarray
     offset: float = 0.0
+    input_offset: float = 0.0
 
     def __post_init__(self) -> None:
         r = as_finite_1d("thresholds", self.thresholds, error=ParameterError)
@@ -146,11 +151,14 @@ class PrandtlIshlinskii(PlayHysteresis):
         object.__setattr__(self, "thresholds", frozen_array(r))
         object.__setattr__(self, "weights", frozen_array(w))
         object.__setattr__(self, "offset", check_finite("offset", self.offset))
+        object.__setattr__(self, "input_offset", check_finite("input_offset",
+                                                              self.input_offset))
 
     def chain_arrays(self) -> ChainArrays:
         """Arrays of the compiled chain (no dead-zone parts)."""
         e = empty()
-        return ChainArrays(0.0, e, e, self.thresholds, self.weights, e, e, self.offset)
+        return ChainArrays(self.input_offset, e, e, self.thresholds, self.weights, e, e,
+                           self.offset)
 
     @property
     def slope(self) -> float:
@@ -167,9 +175,11 @@ class PrandtlIshlinskii(PlayHysteresis):
             (the message names the index).
         """
         r_inv, w_inv = kuhnen_inverse(self.thresholds, self.weights)
-        # the inverse acts on y - c; F_r[y - c] = F_r[y] - c with states shifted by c,
-        # so the offset becomes -c * sum(w') and the states are shifted (inverse_state).
-        return PrandtlIshlinskii(r_inv, w_inv, offset=-self.offset * float(np.sum(w_inv)))
+        # v - c_in = P^{-1}[y - c]: the inverse takes the output offset off its input and
+        # gives the input offset back, so its plays see the same signal as the model's
+        # (Kuhnen's state map relates them, with no shift: the relaxed states match)
+        return PrandtlIshlinskii(r_inv, w_inv, offset=self.input_offset,
+                                 input_offset=self.offset)
 
     def inverse_state(self, state: np.ndarray | None = None) -> np.ndarray:
         """State of :meth:`inverse` matching ``state`` of this model.
@@ -180,13 +190,14 @@ class PrandtlIshlinskii(PlayHysteresis):
         """
         z = self._check_state(state)
         check_invertible(self.weights)
-        return kuhnen_state_map(self.weights, z) + self.offset
+        return kuhnen_state_map(self.weights, z)
 
     def __repr__(self) -> str:
         return (
             f"PrandtlIshlinskii(n_operators={self.n_operators}, "
             f"thresholds=[{self.thresholds[0]:.4g} .. {self.thresholds[-1]:.4g}], "
-            f"slope={self.slope:.4g}, offset={self.offset:.4g})"
+            f"slope={self.slope:.4g}, offset={self.offset:.4g}"
+            + (f", input_offset={self.input_offset:.4g})" if self.input_offset else ")")
         )
 
 
