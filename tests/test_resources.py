@@ -77,7 +77,8 @@ def test_too_many_operators_are_refused_within_a_second(tmp_path, capsys) -> Non
                  str(tmp_path / "m.json")]) == 2
     assert time.perf_counter() - t0 < 1.0
     err = capsys.readouterr().err
-    assert "fit_pi: 6001 samples x 6001 operators would take about 1.44 min" in err
+    # the command line estimates the initial memory (about 85 more fits): hours
+    assert "fit_pi: 6001 samples x 6001 operators would take about 2.07 h" in err
     assert not (tmp_path / "m.json").exists()
-    with pytest.raises(ResourceError, match="6001 operators"):
+    with pytest.raises(ResourceError, match="6001 operators would take about 1.44 min"):
         fit_pi(v, 0.1 * v, 6001)

@@ -46,9 +46,8 @@ from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
 __all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_APPLIED", "Y_VALID", "Y_VALUE",
-           "Controller",
-           "KernelStep", "check_controller", "check_pi_model", "check_step_args",
-           "is_controller"]
+           "Controller", "KernelStep", "check_controller", "check_pi_model",
+           "check_step_args", "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1

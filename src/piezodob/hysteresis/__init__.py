@@ -8,7 +8,16 @@ from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.boucwen import BoucWenHysteresis, BoucWenParams
 from piezodob.hysteresis.creep import CreepParams, LinearCreep
 from piezodob.hysteresis.deadzone import DeadZone
-from piezodob.hysteresis.identify import FitReport, PIFit, fit_pi, fit_report, uniform_thresholds
+from piezodob.hysteresis.diagnose import check_identifiable
+from piezodob.hysteresis.identify import (
+    FitReport,
+    PIFit,
+    fit_pi,
+    fit_report,
+    predict_record,
+    uniform_thresholds,
+)
+from piezodob.hysteresis.lag import LagEstimate, estimate_lag
 from piezodob.hysteresis.loops import LoopMetrics, last_cycle, measure_loop
 from piezodob.hysteresis.modified import InverseModifiedPI, ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
@@ -22,18 +31,22 @@ __all__ = [
     "DeadZone",
     "FitReport",
     "InverseModifiedPI",
+    "LagEstimate",
     "LinearCreep",
     "LoopMetrics",
     "ModifiedPI",
     "PIFit",
     "PlayHysteresis",
     "PrandtlIshlinskii",
+    "check_identifiable",
     "decreasing_triangle",
+    "estimate_lag",
     "fit_pi",
     "fit_report",
     "last_cycle",
     "measure_loop",
     "play",
+    "predict_record",
     "random_quasistatic",
     "uniform_thresholds",
 ]

@@ -300,10 +300,13 @@ def _fit_pi(v: np.ndarray, x: np.ndarray, n_operators: int, model: str,
     what = f"fit_pi: {va.size} samples x {r.size} operators"
     hint = "use fewer operators (10 to 50 are typical), or decimate the record"
     check_memory(fit_bytes(va.size, r.size), what, hint)
-    check_time(fit_seconds(va.size, r.size), time_limit, what, hint)
     if initial_state not in _INITIAL_STATES:
         raise ParameterError(f"initial_state must be one of {_INITIAL_STATES}, got "
                              f"{describe(initial_state)}")
+    seconds = fit_seconds(va.size, r.size)
+    if initial_state == "estimate":  # about 85 fits of the record's beginning
+        seconds += 85 * fit_seconds(min(va.size, ESTIMATE_SAMPLES), r.size)
+    check_time(seconds, time_limit, what, hint)
     L = check_int("lag", lag, minimum=0)
     if L > va.size - 3:
         raise ParameterError(f"lag must leave at least 3 samples (<= {va.size - 3}), got {L}")
@@ -372,10 +375,19 @@ def _best_turning_point(v0: float, span: float, cost: Callable[[float], float]) 
     return float(best.x) if best.fun <= costs[i] else float(grid[i])
 
 
+#: the turning-point search of ``initial_state="estimate"`` fits the first this many
+#: samples (or up to the third reversal, if later): the initial memory shows there
+ESTIMATE_SAMPLES = 20_000
+
+
 def _estimate_history(v: np.ndarray, y: np.ndarray, r: np.ndarray) -> np.ndarray:
     """The ``history_state`` whose turning point minimises the classical fit's residual
-    (scaled units)."""
+    (scaled units), searched on the record's beginning (:data:`ESTIMATE_SAMPLES`)."""
     v0 = float(v[0])
+    if v.size > ESTIMATE_SAMPLES:
+        rv = reversals(v)
+        n = max(ESTIMATE_SAMPLES, int(rv[2]) + 1 if rv.size > 2 else v.size)
+        v, y = v[:n], y[:n]
 
     def cost(vt: float) -> float:
         F = operator_outputs(v, r, history_state(r, vt, v0))
