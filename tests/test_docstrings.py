@@ -14,7 +14,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "piezodob"
 PACKAGES = ["piezodob.hysteresis", "piezodob.plants", "piezodob.control", "piezodob.sim",
-            "piezodob.experiments", "piezodob.report", "piezodob.errors"]
+            "piezodob.experiments", "piezodob.export", "piezodob.report", "piezodob.errors"]
 
 
 def _public() -> list[tuple[str, object]]:

@@ -80,5 +80,5 @@ def test_too_many_operators_are_refused_within_a_second(tmp_path, capsys) -> Non
     # the command line estimates the initial memory (about 85 more fits): hours
     assert "fit_pi: 6001 samples x 6001 operators would take about 2.07 h" in err
     assert not (tmp_path / "m.json").exists()
-    with pytest.raises(ResourceError, match="6001 operators would take about 1.44 min"):
+    with pytest.raises(ResourceError, match=r"6001 operators would take about 1\.44 min"):
         fit_pi(v, 0.1 * v, 6001)

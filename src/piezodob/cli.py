@@ -118,6 +118,20 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--accept-poor-fit", action="store_true",
                    help="write the model even when the fit is poor (RMS > 5 %% of range)")
     sub.add_parser("scenarios", help="list the built-in scenarios")
+    e = sub.add_parser("export-c", help="write a controller as a C99 library (with a Linux "
+                       "real-time harness), verified back to back against its kernel")
+    e.add_argument("--controller", required=True, metavar="NAME")
+    e.add_argument("--model", metavar="model.json",
+                   help="the hysteresis model (default: the one reproduce identifies)")
+    _add_gains_argument(e)
+    e.add_argument("--set", action="append", default=[], metavar="GAIN=VALUE",
+                   help="one gain (repeatable), over --gains")
+    e.add_argument("--Ts", type=float, default=1e-3, help="sampling period [s] (1e-3)")
+    e.add_argument("--delay", type=int, default=0, choices=(0, 1),
+                   help="samples of computation delay on the target (0)")
+    e.add_argument("--out", required=True, help="the output folder")
+    e.add_argument("--force", action="store_true",
+                   help="write into a folder that holds other files")
     _add_montecarlo_parser(sub)
     return p
 
@@ -281,6 +295,31 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     for name in builtin_names():
         sc = load_scenario(name)
         print(f"{name:16s} {sc.data.get('title', '')}")
+    return 0
+
+
+def _cmd_export_c(args: argparse.Namespace) -> int:
+    from piezodob.experiments.gains import check_gains
+    from piezodob.experiments.modelio import load_model
+    from piezodob.export import export_c
+
+    gains: dict[str, float] = {}
+    if args.gains:
+        gains.update(_gain_tables(args.gains).get(args.controller, {}))
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        try:
+            gains[key.strip()] = float(value)
+        except ValueError:
+            raise UsageError(f"--set {item!r}: expected GAIN=NUMBER") from None
+        if not sep:
+            raise UsageError(f"--set {item!r}: expected GAIN=NUMBER")
+    if gains:
+        gains = check_gains(args.controller, gains, "--set/--gains")
+    model = load_model(args.model) if args.model else None
+    paths = export_c(args.controller, args.out, model=model, gains=gains or None, Ts=args.Ts,
+                     delay=args.delay, force=args.force)
+    print(f"{args.controller} exported: {', '.join(str(p) for p in paths.values())}")
     return 0
 
 
@@ -584,6 +623,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _cmd_simulate(args, progress)
     if args.command == "montecarlo":
         return _cmd_montecarlo(args, progress)
+    if args.command == "export-c":
+        return _cmd_export_c(args)
     return _cmd_reproduce(args, progress)
 
 

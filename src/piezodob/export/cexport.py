@@ -1,0 +1,316 @@
+"""``piezodob export-c``: a built-in controller as a dependency-free C99 library.
+
+Exported so far: ``ff`` (:class:`~piezodob.control.InverseFeedforward`) and ``pid-ff``
+(:class:`~piezodob.control.PIDFeedforward`, with its compensator and fault guard).  The
+output folder holds ``piezodob_ctrl.h`` and ``piezodob_ctrl.c`` (the parameters baked
+in as ``PZD_PARAMS``), a Linux real-time harness (``pzd_linux.c``: a
+``clock_nanosleep`` loop) and a ``README.md``.  The step is the compiled kernel's
+arithmetic in the same order, so the double build gives the same voltages, bit for bit
+(the tests check it back to back).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from piezodob._io import output_set
+from piezodob.control.basic import IFF_PARAMS, IFF_SIGNALS, IFF_STATE
+from piezodob.control.compensator import COMPENSATOR
+from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE
+from piezodob.control.pid import PID_PARAMS, PID_SIGNALS, PID_STATE
+from piezodob.errors import OutputPathError, ParameterError
+from piezodob.export.csource import CHAIN_C, COMPENSATOR_C, GUARD_C, header, macros, real_array
+
+__all__ = ["EXPORTED", "c_sources", "export_c"]
+
+#: the controllers :func:`export_c` writes
+EXPORTED = ("ff", "pid-ff")
+
+_FF_STEP = r"""
+PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
+                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+{
+    const PZD_REAL *q = p->v;
+    PZD_REAL *x = s->x;
+    PZD_REAL Ts = q[PZD_P_TS], e, xd, x_cmd, u;
+    int bad = !isfinite(y) || y_valid == 0;
+    e = bad ? 0 : ref - y;
+    x[PZD_S_INTEGRAL] += Ts * e;
+    xd = ref;
+    if (q[PZD_P_DELAY] > 0) { /* the command acts from t_{k+1}: the reference there */
+        xd += Ts * (ref_d + 0.5 * Ts * ref_dd);
+    }
+    x_cmd = xd + q[PZD_P_KP] * e + q[PZD_P_KI] * x[PZD_S_INTEGRAL];
+    u = pzd_chain_step(x_cmd, x + PZD_S_HEAD, q + PZD_P_HEAD);
+    s->sig[PZD_SIG_ERROR] = e;
+    s->sig[PZD_SIG_X_CMD] = x_cmd;
+    return u;
+}
+"""
+
+_PID_STEP = r"""
+/* the compensator with the guard's limits (pid._pid_voltage) */
+static PZD_REAL pzd_pid_voltage(PZD_REAL x_cmd, const PZD_REAL *q, PZD_REAL *x,
+                                PZD_REAL *x_app, int *sat)
+{
+    PZD_REAL v = pzd_inverse_voltage(x_cmd, q, PZD_P_CB, x, PZD_S_HEAD);
+    *sat = v > q[PZD_P_CB_V_MAX] ? 1 : (v < q[PZD_P_CB_V_MIN] ? -1 : 0);
+    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v);
+    v = pzd_min(q[PZD_P_CB_V_MAX], pzd_max(q[PZD_P_CB_V_MIN], v));
+    pzd_guard_store(x, PZD_S_GUARD, v);
+    *x_app = pzd_apply_voltage(v, q, PZD_P_CB, x, PZD_S_HEAD);
+    return v;
+}
+
+PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
+                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+{
+    const PZD_REAL *q = p->v;
+    PZD_REAL *x = s->x;
+    PZD_REAL kp = q[PZD_P_KP], ki = q[PZD_P_KI], kd = q[PZD_P_KD], tau = q[PZD_P_TAU_D];
+    PZD_REAL Ts = q[PZD_P_TS], xd = ref, valid = y_valid ? 1 : 0;
+    PZD_REAL e, d, integral, x_cmd, x_app, v;
+    int code, bad, sat;
+    if (q[PZD_P_DELAY] > 0) { /* the command acts from t_{k+1}: the reference there */
+        xd += Ts * (ref_d + 0.5 * Ts * ref_dd);
+    }
+    code = pzd_guard_sample(q, PZD_P_GUARD, x, PZD_S_GUARD, y, valid, ref_d, Ts);
+    bad = code != 0 || !isfinite(y) || valid == 0;
+    s->sig[PZD_SIG_FAULT] = code;
+    if (bad && x[PZD_S_STARTED] != 0) {
+        /* a sample the guard rejects: hold the last error, freeze I and D */
+        x_cmd = xd + kp * x[PZD_S_E_PREV] + ki * x[PZD_S_INTEGRAL] + x[PZD_S_DERIVATIVE];
+        v = pzd_pid_voltage(x_cmd, q, x, &x_app, &sat);
+        s->sig[PZD_SIG_ERROR] = x[PZD_S_E_PREV];
+        s->sig[PZD_SIG_X_CMD] = x_cmd;
+        s->sig[PZD_SIG_X_APPLIED] = x_app;
+        s->sig[PZD_SIG_INTEGRAL] = x[PZD_S_INTEGRAL];
+        s->sig[PZD_SIG_DERIVATIVE] = x[PZD_S_DERIVATIVE];
+        return v;
+    }
+    e = !bad ? ref - y : 0;
+    if (x[PZD_S_STARTED] == 0) { /* no derivative kick on the first sample */
+        x[PZD_S_E_PREV] = e;
+        x[PZD_S_STARTED] = 1;
+    }
+    d = (tau * x[PZD_S_DERIVATIVE] + kd * (e - x[PZD_S_E_PREV])) / (tau + Ts);
+    integral = x[PZD_S_INTEGRAL] + Ts * e;
+    x_cmd = xd + kp * e + ki * integral + d;
+    v = pzd_pid_voltage(x_cmd, q, x, &x_app, &sat);
+    if (q[PZD_P_ANTI_WINDUP] > 0 && sat * e > 0) { /* conditional integration */
+        integral = x[PZD_S_INTEGRAL];
+    }
+    x[PZD_S_INTEGRAL] = integral;
+    x[PZD_S_DERIVATIVE] = d;
+    x[PZD_S_E_PREV] = e;
+    s->sig[PZD_SIG_ERROR] = e;
+    s->sig[PZD_SIG_X_CMD] = x_cmd;
+    s->sig[PZD_SIG_X_APPLIED] = x_app;
+    s->sig[PZD_SIG_INTEGRAL] = integral;
+    s->sig[PZD_SIG_DERIVATIVE] = d;
+    return v;
+}
+"""
+
+_LINUX = r"""/* pzd_linux.c: a fixed-rate loop around pzd_step on a PREEMPT_RT Linux.
+ * Build: cc -std=c99 -O2 -o pzd_loop pzd_linux.c piezodob_ctrl.c -lm
+ * Supply the two I/O functions (your ADC and DAC drivers) by defining PZD_USER_IO and
+ * linking your own pzd_read / pzd_write; the stubs below only echo the command. */
+#define _POSIX_C_SOURCE 200809L
+#include <stdio.h>
+#include <time.h>
+#include "piezodob_ctrl.h"
+
+#ifndef PZD_USER_IO
+static PZD_REAL last_v = 0;
+static int pzd_read(PZD_REAL *y, int *valid) { *y = last_v * 1e-6; *valid = 1; return 0; }
+static int pzd_write(PZD_REAL v) { last_v = v; return 0; }
+#else
+int pzd_read(PZD_REAL *y, int *valid);
+int pzd_write(PZD_REAL v);
+#endif
+
+int main(void)
+{
+    const long period_ns = (long)(1e9 * PZD_PARAMS.v[PZD_P_TS] + 0.5);
+    struct timespec next, now;
+    pzd_state_t s;
+    long k, overruns = 0, max_jitter_ns = 0;
+    pzd_init(&s, &PZD_PARAMS);
+    clock_gettime(CLOCK_MONOTONIC, &next);
+    for (k = 0; k < 1000; ++k) {
+        PZD_REAL y, ref = 100e-6;
+        int valid;
+        long late;
+        next.tv_nsec += period_ns;
+        while (next.tv_nsec >= 1000000000L) { next.tv_nsec -= 1000000000L; next.tv_sec++; }
+        clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL);
+        clock_gettime(CLOCK_MONOTONIC, &now);
+        late = (now.tv_sec - next.tv_sec) * 1000000000L + (now.tv_nsec - next.tv_nsec);
+        if (late > max_jitter_ns) { max_jitter_ns = late; }
+        if (late > period_ns) { overruns++; }
+        pzd_read(&y, &valid);
+        pzd_write(pzd_step(&s, &PZD_PARAMS, y, valid, ref, 0, 0));
+    }
+    printf("{\"ticks\": %ld, \"overruns\": %ld, \"max_jitter_ns\": %ld}\n", k, overruns,
+           max_jitter_ns);
+    return 0;
+}
+"""
+
+
+def c_sources(controller: Any, name: str) -> dict[str, str]:
+    """The C files of a built-in controller object (``ff`` or ``pid-ff``).
+
+    Parameters
+    ----------
+    controller : InverseFeedforward or PIDFeedforward
+        The controller, built (gains, model, limits).
+    name : str
+        Its registry name, for the files' comments.
+
+    Returns
+    -------
+    dict
+        File name -> text.
+
+    Raises
+    ------
+    ParameterError
+        A controller that is not exported yet.
+    """
+    from piezodob.control.basic import InverseFeedforward
+    from piezodob.control.pid import PIDFeedforward
+
+    common_macros = (macros("PZD_CB", COMPENSATOR) + macros("PZD_G", GUARD_PARAMS)
+                     + macros("PZD_GS", GUARD_STATE))
+    if isinstance(controller, PIDFeedforward):
+        p_lay, s_lay, signals = PID_PARAMS, PID_STATE, PID_SIGNALS.names()
+        blocks = CHAIN_C + COMPENSATOR_C + GUARD_C + _PID_STEP
+    elif isinstance(controller, InverseFeedforward):
+        p_lay, s_lay, signals = IFF_PARAMS, IFF_STATE, IFF_SIGNALS.names()
+        blocks = CHAIN_C + _FF_STEP
+    else:
+        raise ParameterError(f"export-c: {name} is not exported yet; exported: "
+                             f"{', '.join(EXPORTED)}")
+    params = np.asarray(controller.params(), dtype=np.float64)
+    state = np.asarray(controller.initial_state(), dtype=np.float64)
+    pm = [*macros("PZD_P", p_lay), f"#define PZD_P_HEAD {p_lay.size}"]
+    sm = [*macros("PZD_S", s_lay), f"#define PZD_S_HEAD {s_lay.size}"]
+    h = header(name, params.size, state.size, signals, pm + common_macros, sm)
+    names = ", ".join(f'"{s}"' for s in signals) or '""'
+    c = (f"/* piezodob_ctrl.c: the {name} controller, exported by piezodob.  Generated. */\n"
+         "#include <math.h>\n#include \"piezodob_ctrl.h\"\n\n"
+         f"const pzd_params_t PZD_PARAMS = {{{{\n    "
+         + real_array("", params).split("= {\n    ", 1)[1].rsplit("\n};", 1)[0]
+         + "\n}};\n\n"
+         f"const char *const PZD_SIGNAL_NAMES[PZD_N_SIGNALS] = {{{names}}};\n\n"
+         + "static const PZD_REAL " + real_array("PZD_INITIAL_STATE", state) + "\n"
+         + blocks.split("\nPZD_REAL pzd_step(", 1)[0]
+         + "\nvoid pzd_init(pzd_state_t *s, const pzd_params_t *p)\n{\n    int i;\n"
+         "    (void)p;\n    for (i = 0; i < PZD_N_STATE; ++i) {\n"
+         "        s->x[i] = PZD_INITIAL_STATE[i];\n    }\n"
+         "    for (i = 0; i < PZD_N_SIGNALS; ++i) {\n        s->sig[i] = 0;\n    }\n}\n\n"
+         "void pzd_reset(pzd_state_t *s, const pzd_params_t *p)\n{\n    pzd_init(s, p);\n}\n"
+         + "\nPZD_REAL pzd_step(" + blocks.split("\nPZD_REAL pzd_step(", 1)[1])
+    return {"piezodob_ctrl.h": h, "piezodob_ctrl.c": c, "pzd_linux.c": _LINUX,
+            "README.md": _readme(name, controller, params.size, state.size, signals)}
+
+
+def _readme(name: str, controller: Any, n_params: int, n_state: int,
+            signals: tuple[str, ...]) -> str:
+    return f"""# {name}: exported by piezodob
+
+Build the library and the Linux loop:
+
+    cc -std=c99 -O2 -c piezodob_ctrl.c            # the controller (double)
+    cc -std=c99 -O2 -DPZD_REAL=float -c piezodob_ctrl.c   # or single precision
+    cc -std=c99 -O2 -o pzd_loop pzd_linux.c piezodob_ctrl.c -lm
+
+The I/O contract, every tick `k` at the period `Ts = {controller.Ts:g} s`:
+
+    pzd_state_t s; pzd_init(&s, &PZD_PARAMS);        /* once, before the first tick */
+    v = pzd_step(&s, &PZD_PARAMS, y, y_valid, ref, ref_d, ref_dd);
+
+`y` is the sampled position [m] (`y_valid = 0` on a dropout), `ref`, `ref_d`, `ref_dd`
+the reference and its first two derivatives at the tick [m, m/s, m/s^2]; `v` is the
+voltage to write to the DAC [V], already within the amplifier range. Call it once per
+tick, with the same period; write `v` as soon as it returns (the controller was built
+with `delay = {getattr(controller, "delay", 0)}` sample of computation delay).
+
+Parameters: {n_params} values (`PZD_PARAMS`, the kernel's layout: `PZD_P_*`); state:
+{n_state} values; signals in `s.sig`: {", ".join(signals) or "none"}. No malloc, no
+global mutable state; `libm` for `isfinite` and `fabs` only.
+"""
+
+
+def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: Any = None,
+             gains: dict[str, float] | None = None, Ts: float = 1e-3, delay: int = 0,
+             force: bool = False) -> dict[str, Path]:
+    """Write a built-in controller as a C99 library into ``out_dir``.
+
+    Parameters
+    ----------
+    controller_name : str
+        One of :data:`EXPORTED`.
+    out_dir : str or path-like
+        The output folder: new, empty, or written by a previous export (else refused
+        unless ``force``).
+    model : PrandtlIshlinskii or ModifiedPI, optional
+        The hysteresis model; default the one ``piezodob reproduce`` identifies.
+    gains : dict, optional
+        The controller's gains (its declared ones); the others keep their defaults.
+    Ts : float, default 1e-3
+        Sampling period [s].
+    delay : {0, 1}, default 0
+        Samples of computation delay.
+    force : bool, default False
+        Write into a folder that holds other files.
+
+    Returns
+    -------
+    dict
+        File name -> path.
+
+    Raises
+    ------
+    ParameterError
+        An unknown or not yet exported controller, bad gains, a folder with other files.
+    """
+    from piezodob.experiments.registry import CONTROLLERS, build_controller
+
+    if controller_name not in CONTROLLERS:
+        raise ParameterError(f"export-c: unknown controller {controller_name!r}; known: "
+                             f"{', '.join(CONTROLLERS)}")
+    if controller_name not in EXPORTED:
+        raise ParameterError(f"export-c: {controller_name} is not exported yet; exported: "
+                             f"{', '.join(EXPORTED)}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputPathError(f"export-c: {out} exists and is not a directory")
+    if out.is_dir() and not force:
+        mine = {"piezodob_ctrl.h", "piezodob_ctrl.c", "pzd_linux.c", "README.md",
+                "export.json", "manifest.json", ".piezodob.lock"}
+        others = sorted(p.name for p in out.iterdir() if p.name not in mine
+                        and not p.name.startswith(".staging-"))
+        if others:
+            raise ParameterError(f"export-c: {out} holds other files ({', '.join(others[:3])}"
+                                 f"{', ...' if len(others) > 3 else ''}); choose an empty "
+                                 "folder or pass --force")
+    if model is None:
+        from piezodob.experiments.identification import identify_bench
+
+        model = identify_bench()
+    ctrl = build_controller(controller_name, model, Ts=Ts, delay=delay, gains=gains)
+    files = c_sources(ctrl, controller_name)
+    files["export.json"] = json.dumps({"controller": controller_name, "Ts": Ts,
+                                       "delay": delay, "gains": gains or {}}, indent=2) + "\n"
+    with output_set(out, {"command": f"export-c {controller_name}"}) as stage:
+        for fname, text in files.items():
+            (stage / fname).write_text(text, encoding="utf-8")
+    return {fname: out / fname for fname in files}

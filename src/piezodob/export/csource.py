@@ -1,0 +1,256 @@
+"""The C99 source of an exported controller: the same arithmetic as its compiled kernel,
+in the same order, on the same flat parameter and state vectors.
+
+The vectors' layouts are the kernels' declared ones (:class:`piezodob.layout.Layout`):
+every field becomes an index macro (``PZD_P_KP``, ``PZD_P_CB_V_MAX``, ``PZD_S_GUARD_BAD``),
+so the C reads like the Python kernel it mirrors.  One C function per block: the play
+chain and Kuhnen's state map (the hysteresis compensator), the measurement guard, the
+law.  ``PZD_REAL`` selects ``double`` (default, bit-identical to the kernels) or
+``float``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+
+import numpy as np
+
+from piezodob.layout import Layout
+
+__all__ = ["CHAIN_C", "COMPENSATOR_C", "GUARD_C", "header", "macros", "real_array"]
+
+
+def _macro(prefix: str, name: str) -> str:
+    return f"{prefix}_{re.sub(r'[^A-Za-z0-9]+', '_', name).upper()}"
+
+
+def macros(prefix: str, layout: Layout, offset: int = 0) -> list[str]:
+    """``#define`` lines for every field of ``layout`` (the first slot of an array or a
+    sub-block; a sub-block's fields too, their names joined by ``_``), at ``offset``
+    plus the field's slot."""
+    out = []
+    for f in layout.fields:
+        name = _macro(prefix, f.name)
+        out.append(f"#define {name} {offset + f.offset}")
+        if f.sub is not None:
+            out.extend(macros(name, f.sub, offset + f.offset))
+    return out
+
+
+def real_array(name: str, values: np.ndarray) -> str:
+    """A ``static const PZD_REAL`` array literal, every value exact (``%.17g``)."""
+    body = ",\n    ".join(", ".join(f"{float(v):.17g}" for v in values[i:i + 4])
+                          for i in range(0, values.size, 4))
+    return f"{name}[{max(values.size, 1)}] = {{\n    {body or '0'}\n}};"
+
+
+def header(name: str, n_params: int, n_state: int, signals: Sequence[str],
+           param_macros: Sequence[str], state_macros: Sequence[str]) -> str:
+    """``piezodob_ctrl.h`` (the C API of the issue: ``pzd_init``, ``pzd_reset``,
+    ``pzd_step``, the parameter and state structs, the signals)."""
+    sig = "\n".join(f"#define PZD_SIG_{re.sub(r'[^A-Za-z0-9]+', '_', s).upper()} {i}"
+                    for i, s in enumerate(signals))
+    return f"""/* piezodob_ctrl.h: the {name} controller, exported by piezodob (C99).
+ * Generated; do not edit.  Units: SI (m, s, V).  No malloc, no global mutable state. */
+#ifndef PIEZODOB_CTRL_H
+#define PIEZODOB_CTRL_H
+
+#ifndef PZD_REAL
+#define PZD_REAL double
+#endif
+
+#define PZD_CONTROLLER "{name}"
+#define PZD_N_PARAMS {n_params}
+#define PZD_N_STATE {max(n_state, 1)}
+#define PZD_N_SIGNALS {max(len(signals), 1)}
+
+/* parameter vector: the kernel's declared layout */
+{chr(10).join(param_macros)}
+/* state vector */
+{chr(10).join(state_macros)}
+/* signals (pzd_state_t.sig) */
+{sig}
+
+typedef struct {{ PZD_REAL v[PZD_N_PARAMS]; }} pzd_params_t;
+typedef struct {{ PZD_REAL x[PZD_N_STATE]; PZD_REAL sig[PZD_N_SIGNALS]; }} pzd_state_t;
+
+/* the exported parameters (model, gains, limits, guard) */
+extern const pzd_params_t PZD_PARAMS;
+extern const char *const PZD_SIGNAL_NAMES[PZD_N_SIGNALS];
+
+/* the state before the first tick (and after a reset) */
+void pzd_init(pzd_state_t *s, const pzd_params_t *p);
+void pzd_reset(pzd_state_t *s, const pzd_params_t *p);
+/* one tick: the sample y [m] (y_valid 0 on a dropout), the reference and its first two
+ * derivatives at this tick; returns the voltage to send to the DAC [V] */
+PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
+                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd);
+
+#endif
+"""
+
+
+#: min/max with Python's semantics and the packed play chain
+#: (:func:`piezodob.hysteresis.play.packed_chain_step_at`)
+CHAIN_C = r"""
+static PZD_REAL pzd_max(PZD_REAL a, PZD_REAL b) { return b > a ? b : a; }
+static PZD_REAL pzd_min(PZD_REAL a, PZD_REAL b) { return b < a ? b : a; }
+
+/* dead zones d = q[i .. i+n), gains g = q[i+n .. i+2n) */
+static PZD_REAL pzd_deadzone(PZD_REAL x, const PZD_REAL *q, int i, int n)
+{
+    PZD_REAL y = 0;
+    int j;
+    if (n == 0) {
+        return x;
+    }
+    for (j = 0; j < n; ++j) {
+        PZD_REAL dj = q[i + j];
+        if (dj > 0) {
+            if (x > dj) {
+                y += q[i + n + j] * (x - dj);
+            }
+        } else if (dj < 0) {
+            if (x < dj) {
+                y += q[i + n + j] * (x - dj);
+            }
+        } else {
+            y += q[i + n + j] * x;
+        }
+    }
+    return y;
+}
+
+/* the packed play chain at q: [c_in, c_out, n_pre, n_play, n_post, pre_d, pre_g, r, w,
+ * post_d, post_g]; play states z updated in place */
+static PZD_REAL pzd_chain_step(PZD_REAL x, PZD_REAL *z, const PZD_REAL *q)
+{
+    int n_pre = (int)q[2], n_play = (int)q[3], n_post = (int)q[4];
+    int i = 5, j;
+    PZD_REAL u = pzd_deadzone(x - q[0], q, i, n_pre);
+    PZD_REAL p = 0;
+    i += 2 * n_pre;
+    for (j = 0; j < n_play; ++j) {
+        PZD_REAL r = q[i + j];
+        PZD_REAL zi = pzd_max(u - r, pzd_min(u + r, z[j]));
+        z[j] = zi;
+        p += q[i + n_play + j] * zi;
+    }
+    i += 2 * n_play;
+    return q[1] + pzd_deadzone(p, q, i, n_post);
+}
+"""
+
+#: Kuhnen's state map (:func:`~piezodob.hysteresis.play.state_map_at`) and the
+#: compensator's two halves (:func:`piezodob.control.compensator.inverse_voltage`,
+#: ``apply_voltage``)
+COMPENSATOR_C = r"""
+/* Kuhnen's state map: forward play states z to the inverse model's, out */
+static void pzd_state_map(const PZD_REAL *w, int n, const PZD_REAL *z, PZD_REAL shift,
+                          PZD_REAL *out)
+{
+    PZD_REAL tail = 0, partial = 0;
+    int i;
+    for (i = n - 1; i >= 0; --i) {
+        out[i] = tail + shift;
+        tail += w[i] * z[i];
+    }
+    for (i = 0; i < n; ++i) {
+        partial += w[i];
+        out[i] += partial * z[i];
+    }
+}
+
+/* compensator block at p[h]: v = H^-1(x_cmd) from the forward memory s[s0 .. s0+n)
+ * (memory unchanged; s[s0+n .. s0+2n) scratch) */
+static PZD_REAL pzd_inverse_voltage(PZD_REAL x_cmd, const PZD_REAL *p, int h, PZD_REAL *s,
+                                    int s0)
+{
+    int n = (int)p[h + PZD_CB_N_OPS];
+    pzd_state_map(p + (int)p[h + PZD_CB_I_W], n, s + s0, p[h + PZD_CB_SHIFT], s + s0 + n);
+    return pzd_chain_step(x_cmd, s + s0 + n, p + (int)p[h + PZD_CB_I_INV]);
+}
+
+/* advance the forward memory with the voltage applied; returns H(v) */
+static PZD_REAL pzd_apply_voltage(PZD_REAL v, const PZD_REAL *p, int h, PZD_REAL *s, int s0)
+{
+    return pzd_chain_step(v, s + s0, p + (int)p[h + PZD_CB_I_FWD]);
+}
+"""
+
+#: the measurement guard (:mod:`piezodob.control.guard`)
+GUARD_C = r"""
+/* guard: classify the sample (0 ok, 1 nan, 2 dropout, 3 stuck, 4 spike, 5 range) */
+static int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int go, PZD_REAL y,
+                            PZD_REAL valid, PZD_REAL ref_speed, PZD_REAL Ts)
+{
+    PZD_REAL bad, last, last2, pred;
+    int have, code;
+    if (q[qo + PZD_G_ON] == 0) {
+        return 0;
+    }
+    bad = g[go + PZD_GS_BAD];
+    last = g[go + PZD_GS_LAST];
+    last2 = g[go + PZD_GS_LAST2];
+    have = g[go + PZD_GS_HAVE] > 0;
+    pred = last + (last - last2) * (bad + 1);
+    if (valid == 0) {
+        code = 2;
+    } else if (!isfinite(y)) {
+        code = 1;
+    } else if (y <= q[qo + PZD_G_Y_MIN] || y >= q[qo + PZD_G_Y_MAX]) {
+        code = 5;
+    } else if (have && bad < 5
+               && fabs(y - pred) > q[qo + PZD_G_SPIKE] + fabs(last - last2)) {
+        code = 4;
+    } else {
+        if (have && y == g[go + PZD_GS_SEEN]) {
+            g[go + PZD_GS_REPEAT] += 1;
+            g[go + PZD_GS_TRAVEL] += fabs(ref_speed) * Ts;
+        } else {
+            g[go + PZD_GS_REPEAT] = 0;
+            g[go + PZD_GS_TRAVEL] = 0;
+        }
+        g[go + PZD_GS_SEEN] = y;
+        if (g[go + PZD_GS_REPEAT] >= q[qo + PZD_G_STUCK_TICKS]
+            && g[go + PZD_GS_TRAVEL] >= q[qo + PZD_G_STUCK_TRAVEL]) {
+            code = 3;
+        } else {
+            code = 0;
+        }
+    }
+    if (code == 0) {
+        g[go + PZD_GS_LAST2] = have ? y - (y - last) / (bad + 1) : y;
+        g[go + PZD_GS_LAST] = y;
+        g[go + PZD_GS_HAVE] = 1;
+        g[go + PZD_GS_BAD] = 0;
+    } else {
+        g[go + PZD_GS_BAD] = bad + 1;
+    }
+    return code;
+}
+
+/* guard: the slew limit, and after the timeout the ramp to the safe voltage */
+static PZD_REAL pzd_guard_limit(const PZD_REAL *q, int qo, const PZD_REAL *g, int go,
+                                PZD_REAL v)
+{
+    if (g[go + PZD_GS_HAVE_V] > 0) {
+        PZD_REAL v_prev = g[go + PZD_GS_V_PREV];
+        if (q[qo + PZD_G_SLEW] > 0) {
+            v = pzd_min(v_prev + q[qo + PZD_G_SLEW], pzd_max(v_prev - q[qo + PZD_G_SLEW], v));
+        }
+        if (g[go + PZD_GS_BAD] >= q[qo + PZD_G_TIMEOUT_TICKS]) {
+            v = v_prev + pzd_min(q[qo + PZD_G_RAMP],
+                                 pzd_max(-q[qo + PZD_G_RAMP], q[qo + PZD_G_V_SAFE] - v_prev));
+        }
+    }
+    return v;
+}
+
+static void pzd_guard_store(PZD_REAL *g, int go, PZD_REAL v)
+{
+    g[go + PZD_GS_V_PREV] = v;
+    g[go + PZD_GS_HAVE_V] = 1;
+}
+"""

@@ -1,0 +1,128 @@
+"""Software in the loop: an exported C controller, compiled with the system C compiler
+and loaded with ``ctypes``, as a piezodob controller (the simulator calls the C step
+each tick), and the compiler flags the exports are held to."""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from piezodob.control.base import KIND_PYTHON, Y_VALID, Y_VALUE
+from piezodob.errors import ParameterError
+
+__all__ = ["STRICT_FLAGS", "CController", "c_compiler", "compile_shared"]
+
+#: every exported file compiles without a warning under these
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+
+
+def c_compiler() -> str | None:
+    """The system C compiler (``cc``, ``gcc`` or ``clang`` on the PATH), or ``None``."""
+    for name in ("cc", "gcc", "clang"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+def compile_shared(src_dir: str | Path, out: str | Path, *, real: str = "double",
+                   extra: Sequence[str] = ()) -> Path:
+    """Compile ``piezodob_ctrl.c`` of an export folder into a shared library.
+
+    Parameters
+    ----------
+    src_dir : str or path-like
+        The export folder.
+    out : str or path-like
+        The library to write.
+    real : {"double", "float"}, default "double"
+        ``PZD_REAL``.
+    extra : sequence of str
+        Further compiler flags (``-fsanitize=...``).
+
+    Returns
+    -------
+    pathlib.Path
+        ``out``.
+
+    Raises
+    ------
+    ParameterError
+        No C compiler, or the code does not compile (with the compiler's first line).
+    """
+    cc = c_compiler()
+    if cc is None:
+        raise ParameterError("no C compiler on the PATH (cc, gcc or clang)")
+    if real not in ("double", "float"):
+        raise ParameterError(f"real must be 'double' or 'float', got {real!r}")
+    cmd = [cc, *STRICT_FLAGS, "-O2", "-fPIC", "-shared", f"-DPZD_REAL={real}",
+           *extra, str(Path(src_dir) / "piezodob_ctrl.c"), "-o", str(out), "-lm"]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        first = (res.stderr.strip().splitlines() or ["(no message)"])[0]
+        raise ParameterError(f"the exported C does not compile: {first}")
+    return Path(out)
+
+
+class CController:
+    """A compiled export as a piezodob controller (Python engine; software in the loop).
+
+    Parameters
+    ----------
+    library : str or path-like
+        The shared library (:func:`compile_shared`, double build).
+    n_params, n_state, signal_names : int, int, sequence of str
+        The export's sizes and signals (from the controller it was exported from).
+    Ts : float
+        Its sampling period [s].
+    """
+
+    kind: ClassVar[int] = KIND_PYTHON
+    uses_oracle: ClassVar[bool] = False
+
+    def __init__(self, library: str | Path, n_params: int, n_state: int,
+                 signal_names: Sequence[str], Ts: float) -> None:
+        self._lib = ctypes.CDLL(str(library))
+        n_sig = max(len(signal_names), 1)
+
+        class State(ctypes.Structure):
+            _fields_: ClassVar[list[tuple[str, Any]]] = [
+                ("x", ctypes.c_double * max(n_state, 1)), ("sig", ctypes.c_double * n_sig)]
+
+        self._State = State
+        self._params = (ctypes.c_double * n_params).in_dll(self._lib, "PZD_PARAMS")
+        self._lib.pzd_init.argtypes = [ctypes.POINTER(State), ctypes.c_void_p]
+        self._lib.pzd_init.restype = None
+        self._lib.pzd_step.argtypes = [ctypes.POINTER(State), ctypes.c_void_p,
+                                       ctypes.c_double, ctypes.c_int, ctypes.c_double,
+                                       ctypes.c_double, ctypes.c_double]
+        self._lib.pzd_step.restype = ctypes.c_double
+        self.signal_names = tuple(signal_names)
+        self.Ts = float(Ts)
+        self._n_sig = len(signal_names)
+        self._s = State()
+
+    def params(self) -> np.ndarray:
+        """Nothing for the compiled kernels (this controller runs in Python)."""
+        return np.zeros(0)
+
+    def initial_state(self) -> np.ndarray:
+        """The C state is inside the wrapper: ``pzd_init`` runs here, once per run."""
+        self._lib.pzd_init(ctypes.byref(self._s), ctypes.addressof(self._params))
+        return np.zeros(0)
+
+    def step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+             oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
+        """``pzd_step`` with the sample, its valid flag and the reference rows."""
+        valid = 1 if y.shape[0] <= Y_VALID or y[Y_VALID] != 0.0 else 0
+        u_out[0] = self._lib.pzd_step(ctypes.byref(self._s), ctypes.addressof(self._params),
+                                      float(y[Y_VALUE]), valid, float(ref[0, 0]),
+                                      float(ref[1, 0]), float(ref[2, 0]))
+        for i in range(self._n_sig):
+            sig[i] = self._s.sig[i]

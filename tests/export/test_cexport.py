@@ -1,0 +1,156 @@
+"""The C99 export, verified back to back against the compiled kernels (issue 14, first
+part: ``ff`` and ``pid-ff``).  Compiled with the system C compiler under
+``-std=c99 -Wall -Wextra -Werror -pedantic``; skipped, with the reason, without one."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from piezodob.cli import main
+from piezodob.experiments.registry import build_controller, probe_model
+from piezodob.export import EXPORTED, c_sources, export_c
+from piezodob.export.sil import STRICT_FLAGS, CController, c_compiler, compile_shared
+from piezodob.plants import PiezoActuator
+from piezodob.sim import MultiSine, SensorFault, simulate
+
+CC = c_compiler()
+pytestmark = pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc, clang) on PATH")
+N = 3000
+REF = MultiSine(60e-6, [40e-6], [3.0])
+
+
+def _stimuli() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-loop samples of the numba controller on the bench, then faults on top: a
+    NaN burst, a dropout, spikes, a stuck stretch (the references' three rows)."""
+    res = simulate(PiezoActuator(), build_controller("pid-ff", probe_model()), REF, N * 1e-3)
+    y = res.y.copy()
+    valid = np.ones(N)
+    y[1000:1050] = np.nan
+    valid[1500:1530] = 0.0
+    y[2000:2300:50] += 30e-6
+    y[2500:2600] = y[2500]
+    ref = REF.evaluate(np.arange(N) * 1e-3)[:, :, 0]
+    return y, valid, ref
+
+
+def _python_run(ctrl, y, valid, ref) -> tuple[np.ndarray, np.ndarray]:
+    s = ctrl.initial_state()
+    u, sig = np.zeros(1), np.zeros(len(ctrl.signal_names))
+    us, sigs = np.zeros(N), np.zeros((N, sig.size))
+    for k in range(N):
+        ctrl.step(s, k, np.array([y[k], valid[k], 0.0]), ref[k].reshape(3, 1).copy(),
+                  np.full(3, np.nan), u, sig)
+        us[k], sigs[k] = u[0], sig
+    return us, sigs
+
+
+def _c_run(lib: CController, y, valid, ref) -> tuple[np.ndarray, np.ndarray]:
+    lib.initial_state()
+    u, sig = np.zeros(1), np.zeros(len(lib.signal_names))
+    us, sigs = np.zeros(N), np.zeros((N, sig.size))
+    for k in range(N):
+        lib.step(np.zeros(0), k, np.array([y[k], valid[k]]), ref[k].reshape(3, 1), np.zeros(3),
+                 u, sig)
+        us[k], sigs[k] = u[0], sig
+    return us, sigs
+
+
+def _build(tmp_path: Path, name: str, real: str = "double"):
+    ctrl = build_controller(name, probe_model())
+    d = tmp_path / name
+    d.mkdir()
+    for fname, text in c_sources(ctrl, name).items():
+        (d / fname).write_text(text)
+    lib = compile_shared(d, d / f"lib_{real}.so", real=real)
+    return ctrl, d, lib
+
+
+@pytest.mark.parametrize("name", EXPORTED)
+def test_back_to_back_bit_identical(tmp_path: Path, name: str) -> None:
+    ctrl, _, lib = _build(tmp_path, name)
+    c = CController(lib, ctrl.params().size, ctrl.initial_state().size, ctrl.signal_names,
+                    ctrl.Ts)
+    y, valid, ref = _stimuli()
+    u_py, s_py = _python_run(ctrl, y, valid, ref)
+    u_c, s_c = _c_run(c, y, valid, ref)
+    assert np.isfinite(u_c).all()
+    np.testing.assert_array_equal(u_c, u_py)
+    np.testing.assert_array_equal(s_c, s_py)
+    if name == "pid-ff":  # the guard saw every fault
+        assert {1, 2, 3, 4} <= set(s_c[:, list(ctrl.signal_names).index("fault")].astype(int))
+
+
+@pytest.mark.parametrize("name", EXPORTED)
+def test_software_in_the_loop_reproduces_the_metrics(tmp_path: Path, name: str) -> None:
+    ctrl, _, lib = _build(tmp_path, name)
+    c = CController(lib, ctrl.params().size, ctrl.initial_state().size, ctrl.signal_names,
+                    ctrl.Ts)
+    faults = [SensorFault("nan", 1.0, 1.05)]
+    a = simulate(PiezoActuator(), ctrl, REF, 2.0, faults=faults)
+    b = simulate(PiezoActuator(), c, REF, 2.0, faults=faults)
+    assert b.params["engine"] == "python"
+    np.testing.assert_array_equal(a.v, b.v)
+    np.testing.assert_array_equal(a.x, b.x)
+
+
+@pytest.mark.parametrize("name", EXPORTED)
+def test_every_file_compiles_strictly_in_both_precisions(tmp_path: Path, name: str) -> None:
+    _, d, _ = _build(tmp_path, name)
+    for real in ("double", "float"):
+        r = subprocess.run([CC, *STRICT_FLAGS, "-O2", f"-DPZD_REAL={real}", "-c",
+                            "piezodob_ctrl.c", "-o", "/dev/null"], cwd=d, capture_output=True,
+                           text=True, check=False)
+        assert r.returncode == 0, r.stderr
+    r = subprocess.run([CC, *STRICT_FLAGS, "-O2", "-o", "loop", "pzd_linux.c",
+                        "piezodob_ctrl.c", "-lm"], cwd=d, capture_output=True, text=True,
+                       check=False)
+    assert r.returncode == 0, r.stderr
+
+
+def test_sanitizers_on_the_double_build(tmp_path: Path) -> None:
+    """The step under -fsanitize=address,undefined in a standalone driver (a Python
+    process cannot load an ASan library without preloading the runtime)."""
+    _, d, _ = _build(tmp_path, "pid-ff")
+    (d / "drive.c").write_text(
+        '#include <math.h>\n#include <stdio.h>\n#include "piezodob_ctrl.h"\n'
+        "int main(void) { pzd_state_t s; int k; double v = 0;\n"
+        "  pzd_init(&s, &PZD_PARAMS);\n"
+        "  for (k = 0; k < 5000; ++k) { double y = 60e-6 + 40e-6 * sin(3e-3 * k);\n"
+        "    if (k > 1000 && k < 1100) { y = NAN; }\n"
+        "    v = pzd_step(&s, &PZD_PARAMS, y, k % 97 != 0, 60e-6, 0, 0); }\n"
+        '  printf("%.17g\\n", v); return 0; }\n')
+    r = subprocess.run([CC, *STRICT_FLAGS, "-O1", "-g", "-fsanitize=address,undefined",
+                        "-fno-sanitize-recover=all", "-o", "drive", "drive.c",
+                        "piezodob_ctrl.c", "-lm"], cwd=d, capture_output=True, text=True,
+                       check=False)
+    if r.returncode != 0 and any(s in r.stderr for s in ("sanitize", "asan", "ubsan")):
+        pytest.skip(f"the compiler has no sanitizers: {r.stderr.splitlines()[0]}")
+    assert r.returncode == 0, r.stderr
+    run = subprocess.run([str(d / "drive")], capture_output=True, text=True, check=False)
+    assert run.returncode == 0 and np.isfinite(float(run.stdout)), run.stderr
+
+
+def test_export_command_and_bad_input(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    assert main(["export-c", "--controller", "pid-ff", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} >= {"piezodob_ctrl.h", "piezodob_ctrl.c",
+                                               "pzd_linux.c", "README.md", "manifest.json"}
+    capsys.readouterr()
+    assert main(["export-c", "--controller", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown controller 'nope'" in capsys.readouterr().err
+    assert main(["export-c", "--controller", "mdob-smc", "--out", str(tmp_path / "y")]) == 2
+    assert "not exported yet; exported: ff, pid-ff" in capsys.readouterr().err
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "notes.txt").write_text("mine")
+    assert main(["export-c", "--controller", "ff", "--out", str(tmp_path / "busy")]) == 2
+    assert "holds other files (notes.txt)" in capsys.readouterr().err
+    assert not (tmp_path / "busy" / "piezodob_ctrl.c").exists()
+    assert main(["export-c", "--controller", "pid-ff", "--set", "kp=-1", "--out",
+                 str(tmp_path / "z")]) == 2
+    assert "kp" in capsys.readouterr().err
+    with pytest.raises(Exception, match="unknown controller"):
+        export_c("nope", tmp_path / "w")
