@@ -143,7 +143,7 @@ def test_export_command_and_bad_input(tmp_path: Path, capsys) -> None:
     assert main(["export-c", "--controller", "nope", "--out", str(tmp_path / "x")]) == 2
     assert "unknown controller 'nope'" in capsys.readouterr().err
     assert main(["export-c", "--controller", "mdob-smc", "--out", str(tmp_path / "y")]) == 2
-    assert "not exported yet; exported: ff, pid-ff" in capsys.readouterr().err
+    assert "not exported yet; exported: ff, pid-ff, adrc-ff, adrc1-ff" in capsys.readouterr().err
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "notes.txt").write_text("mine")
     assert main(["export-c", "--controller", "ff", "--out", str(tmp_path / "busy")]) == 2

@@ -1,7 +1,9 @@
 """``piezodob export-c``: a built-in controller as a dependency-free C99 library.
 
-Exported so far: ``ff`` (:class:`~piezodob.control.InverseFeedforward`) and ``pid-ff``
-(:class:`~piezodob.control.PIDFeedforward`, with its compensator and fault guard).  The
+Exported so far: ``ff`` (:class:`~piezodob.control.InverseFeedforward`), ``pid-ff``
+(:class:`~piezodob.control.PIDFeedforward`), ``adrc-ff`` and ``adrc1-ff``
+(:class:`~piezodob.control.ADRCFeedforward`, :class:`~piezodob.control.ADRC1Feedforward`:
+one kernel), each with its compensator, anti-windup and fault guard.  The
 output folder holds ``piezodob_ctrl.h`` and ``piezodob_ctrl.c`` (the parameters baked
 in as ``PZD_PARAMS``), a Linux real-time harness (``pzd_linux.c``: a
 ``clock_nanosleep`` loop) and a ``README.md``.  The step is the compiled kernel's
@@ -19,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from piezodob._io import output_set
+from piezodob.control.adrc import ADRC_PARAMS, ADRC_STATE
 from piezodob.control.basic import IFF_PARAMS, IFF_SIGNALS, IFF_STATE
 from piezodob.control.compensator import COMPENSATOR
 from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE
@@ -29,7 +32,7 @@ from piezodob.export.csource import CHAIN_C, COMPENSATOR_C, GUARD_C, header, mac
 __all__ = ["EXPORTED", "c_sources", "export_c"]
 
 #: the controllers :func:`export_c` writes
-EXPORTED = ("ff", "pid-ff")
+EXPORTED = ("ff", "pid-ff", "adrc-ff", "adrc1-ff")
 
 _FF_STEP = r"""
 PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
@@ -117,6 +120,84 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
 }
 """
 
+_ADRC_STEP = r"""
+PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
+                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+{
+    const PZD_REAL *q = p->v;
+    const PZD_REAL *ph = q + PZD_P_PHI, *g = q + PZD_P_GAMMA, *L = q + PZD_P_L;
+    PZD_REAL *x = s->x;
+    PZD_REAL Ts = q[PZD_P_TS], yk = y, valid = y_valid ? 1 : 0;
+    PZD_REAL xh, vh, fh, r0, r1, r2, x_cmd, v, x_app, u_new;
+    int code = pzd_guard_sample(q, PZD_P_GUARD, x, PZD_S_GUARD, yk, valid, ref_d, Ts);
+    int bad = code != 0 || !isfinite(yk) || valid == 0;
+    if (x[PZD_S_STARTED] == 0) {
+        if (bad) { /* no valid first sample: start from rest at 0 */
+            yk = 0;
+        }
+        x[PZD_S_X_HAT] = yk;
+        x[PZD_S_V_HAT] = 0;
+        x[PZD_S_F_HAT] = 0;
+        x[PZD_S_U_PREV] = yk;
+        x[PZD_S_U_PEND] = yk;
+        x[PZD_S_STARTED] = 1;
+    } else {
+        /* ESO: prediction with the command applied over the last period, then the
+         * correction with the sample (none for a bad one: f_hat frozen) */
+        PZD_REAL u = x[PZD_S_U_PREV];
+        PZD_REAL zx = x[PZD_S_X_HAT], zv = x[PZD_S_V_HAT], zf = x[PZD_S_F_HAT];
+        PZD_REAL bx = ph[0] * zx + ph[1] * zv + ph[2] * zf + g[0] * u;
+        PZD_REAL bv = ph[3] * zx + ph[4] * zv + ph[5] * zf + g[1] * u;
+        PZD_REAL bf = ph[6] * zx + ph[7] * zv + ph[8] * zf + g[2] * u;
+        PZD_REAL r = bad ? 0 : yk - bx;
+        x[PZD_S_X_HAT] = bx + L[0] * r;
+        x[PZD_S_V_HAT] = bv + L[1] * r;
+        x[PZD_S_F_HAT] = bf + L[2] * r;
+    }
+    xh = x[PZD_S_X_HAT];
+    vh = x[PZD_S_V_HAT];
+    fh = x[PZD_S_F_HAT];
+    r0 = ref;
+    r1 = ref_d;
+    r2 = ref_dd;
+    if (q[PZD_P_DELAY] > 0) { /* the state and the reference at t_{k+1} */
+        PZD_REAL u = x[PZD_S_U_PEND];
+        PZD_REAL px = ph[0] * xh + ph[1] * vh + ph[2] * fh + g[0] * u;
+        PZD_REAL pv = ph[3] * xh + ph[4] * vh + ph[5] * fh + g[1] * u;
+        xh = px;
+        vh = pv;
+        r0 = r0 + Ts * (r1 + 0.5 * Ts * r2);
+        r1 = r1 + Ts * r2;
+    }
+    /* the law: feedforward, error feedback, f_hat cancelled */
+    x_cmd = (r0 + q[PZD_P_F1] * r1 + q[PZD_P_F2] * r2 + q[PZD_P_K_X] * (r0 - xh)
+             + q[PZD_P_K_V] * (r1 - vh) - q[PZD_P_K_F] * fh);
+    v = pzd_inverse_voltage(x_cmd, q, PZD_P_CB, x, PZD_S_HEAD);
+    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v);
+    v = pzd_min(q[PZD_P_CB_V_MAX], pzd_max(q[PZD_P_CB_V_MIN], v));
+    pzd_guard_store(x, PZD_S_GUARD, v);
+    x_app = pzd_apply_voltage(v, q, PZD_P_CB, x, PZD_S_HEAD);
+    u_new = q[PZD_P_ANTI_WINDUP] > 0 ? x_app : x_cmd;
+    if (q[PZD_P_DELAY] > 0) {
+        x[PZD_S_U_PREV] = x[PZD_S_U_PEND];
+        x[PZD_S_U_PEND] = u_new;
+    } else {
+        x[PZD_S_U_PREV] = u_new;
+    }
+    s->sig[PZD_SIG_ERROR] = ref - (bad ? x[PZD_S_X_HAT] : yk);
+    s->sig[PZD_SIG_X_CMD] = x_cmd;
+    s->sig[PZD_SIG_X_APPLIED] = x_app;
+    s->sig[PZD_SIG_X_HAT] = x[PZD_S_X_HAT];
+    s->sig[PZD_SIG_F_HAT] = fh;
+    s->sig[PZD_SIG_D_HAT] = -q[PZD_P_D_SCALE] * fh;
+    s->sig[PZD_SIG_FAULT] = code;
+#ifdef PZD_SIG_V_HAT
+    s->sig[PZD_SIG_V_HAT] = x[PZD_S_V_HAT];
+#endif
+    return v;
+}
+"""
+
 _LINUX = r"""/* pzd_linux.c: a fixed-rate loop around pzd_step on a PREEMPT_RT Linux.
  * Build: cc -std=c99 -O2 -o pzd_loop pzd_linux.c piezodob_ctrl.c -lm
  * Supply the two I/O functions (your ADC and DAC drivers) by defining PZD_USER_IO and
@@ -184,6 +265,7 @@ def c_sources(controller: Any, name: str) -> dict[str, str]:
     ParameterError
         A controller that is not exported yet.
     """
+    from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
     from piezodob.control.basic import InverseFeedforward
     from piezodob.control.pid import PIDFeedforward
 
@@ -192,6 +274,9 @@ def c_sources(controller: Any, name: str) -> dict[str, str]:
     if isinstance(controller, PIDFeedforward):
         p_lay, s_lay, signals = PID_PARAMS, PID_STATE, PID_SIGNALS.names()
         blocks = CHAIN_C + COMPENSATOR_C + GUARD_C + _PID_STEP
+    elif isinstance(controller, ADRCFeedforward | ADRC1Feedforward):
+        p_lay, s_lay, signals = ADRC_PARAMS, ADRC_STATE, tuple(controller.signal_names)
+        blocks = CHAIN_C + COMPENSATOR_C + GUARD_C + _ADRC_STEP
     elif isinstance(controller, InverseFeedforward):
         p_lay, s_lay, signals = IFF_PARAMS, IFF_STATE, IFF_SIGNALS.names()
         blocks = CHAIN_C + _FF_STEP
