@@ -1,5 +1,5 @@
-"""The C99 export, verified back to back against the compiled kernels (issue 14, first
-part: ``ff`` and ``pid-ff``).  Compiled with the system C compiler under
+"""The C99 export of every built-in controller, verified back to back against the
+compiled kernels (issue 14).  Compiled with the system C compiler under
 ``-std=c99 -Wall -Wextra -Werror -pedantic``; skipped, with the reason, without one."""
 
 from __future__ import annotations
@@ -142,8 +142,11 @@ def test_export_command_and_bad_input(tmp_path: Path, capsys) -> None:
     capsys.readouterr()
     assert main(["export-c", "--controller", "nope", "--out", str(tmp_path / "x")]) == 2
     assert "unknown controller 'nope'" in capsys.readouterr().err
-    assert main(["export-c", "--controller", "mdob-smc", "--out", str(tmp_path / "y")]) == 2
-    assert "not exported yet; exported: ff, pid-ff, adrc-ff, adrc1-ff" in capsys.readouterr().err
+    from piezodob.control import OracleVelocity, PiezoSMC
+    from piezodob.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="OracleVelocity cannot be exported"):
+        c_sources(PiezoSMC(probe_model(), velocity=OracleVelocity()), "smc")
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "notes.txt").write_text("mine")
     assert main(["export-c", "--controller", "ff", "--out", str(tmp_path / "busy")]) == 2
@@ -154,3 +157,32 @@ def test_export_command_and_bad_input(tmp_path: Path, capsys) -> None:
     assert "kp" in capsys.readouterr().err
     with pytest.raises(Exception, match="unknown controller"):
         export_c("nope", tmp_path / "w")
+
+
+def _ctrl_case(case: str):
+    from piezodob.control import LevantDifferentiator, ModelObserver, PiezoSMC
+
+    model = probe_model()
+    if case == "smc-levant":
+        return PiezoSMC(model, mode="dob-smc", velocity=LevantDifferentiator(1.0))
+    if case == "smc-model-observer":
+        return PiezoSMC(model, mode="mdob-smc", velocity=ModelObserver(600.0))
+    name = case.removesuffix("-delay1")
+    return build_controller(name, model, delay=1)
+
+
+@pytest.mark.parametrize("case", ["smc-levant", "smc-model-observer", "pid-ff-delay1",
+                                  "mdob-smc-delay1", "adrc-ff-delay1", "mdob-smc1-delay1"])
+def test_back_to_back_other_estimators_and_delay(tmp_path: Path, case: str) -> None:
+    ctrl = _ctrl_case(case)
+    d = tmp_path / case
+    d.mkdir()
+    for fname, text in c_sources(ctrl, case).items():
+        (d / fname).write_text(text)
+    c = CController(compile_shared(d, d / "lib.so"), ctrl.params().size,
+                    ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts)
+    y, valid, ref = _stimuli()
+    u_py, s_py = _python_run(ctrl, y, valid, ref)
+    u_c, s_c = _c_run(c, y, valid, ref)
+    np.testing.assert_array_equal(u_c, u_py)
+    np.testing.assert_array_equal(s_c, s_py)

@@ -1,9 +1,9 @@
 """``piezodob export-c``: a built-in controller as a dependency-free C99 library.
 
-Exported so far: ``ff`` (:class:`~piezodob.control.InverseFeedforward`), ``pid-ff``
-(:class:`~piezodob.control.PIDFeedforward`), ``adrc-ff`` and ``adrc1-ff``
-(:class:`~piezodob.control.ADRCFeedforward`, :class:`~piezodob.control.ADRC1Feedforward`:
-one kernel), each with its compensator, anti-windup and fault guard.  The
+Every built-in controller is exported: ``ff``, ``pid-ff``, the sliding-mode family
+(``smc``, ``dob-smc``, ``mdob-smc``, ``smc1``, ``dob-smc1``, ``mdob-smc1``: one kernel,
+with its velocity estimator) and the ADRCs (``adrc-ff``, ``adrc1-ff``: one kernel), each
+with its compensator (the exact inverse PI), anti-windup, fault guard and safe ramp.  The
 output folder holds ``piezodob_ctrl.h`` and ``piezodob_ctrl.c`` (the parameters baked
 in as ``PZD_PARAMS``), a Linux real-time harness (``pzd_linux.c``: a
 ``clock_nanosleep`` loop) and a ``README.md``.  The step is the compiled kernel's
@@ -26,13 +26,17 @@ from piezodob.control.basic import IFF_PARAMS, IFF_SIGNALS, IFF_STATE
 from piezodob.control.compensator import COMPENSATOR
 from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE
 from piezodob.control.pid import PID_PARAMS, PID_SIGNALS, PID_STATE
+from piezodob.control.piezo_smc import SMC_PARAMS, SMC_SIGNALS, SMC_STATE
+from piezodob.control.velocity import FILTERED_PARAMS, LEVANT_PARAMS, MODEL_PARAMS, VEL_STATE
 from piezodob.errors import OutputPathError, ParameterError
+from piezodob.export.csmc import SMC_C
 from piezodob.export.csource import CHAIN_C, COMPENSATOR_C, GUARD_C, header, macros, real_array
 
 __all__ = ["EXPORTED", "c_sources", "export_c"]
 
-#: the controllers :func:`export_c` writes
-EXPORTED = ("ff", "pid-ff", "adrc-ff", "adrc1-ff")
+#: the controllers :func:`export_c` writes (every built-in one)
+EXPORTED = ("ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
+            "dob-smc1", "mdob-smc1")
 
 _FF_STEP = r"""
 PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
@@ -268,6 +272,8 @@ def c_sources(controller: Any, name: str) -> dict[str, str]:
     from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
     from piezodob.control.basic import InverseFeedforward
     from piezodob.control.pid import PIDFeedforward
+    from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
+    from piezodob.control.velocity import OracleVelocity
 
     common_macros = (macros("PZD_CB", COMPENSATOR) + macros("PZD_G", GUARD_PARAMS)
                      + macros("PZD_GS", GUARD_STATE))
@@ -277,6 +283,15 @@ def c_sources(controller: Any, name: str) -> dict[str, str]:
     elif isinstance(controller, ADRCFeedforward | ADRC1Feedforward):
         p_lay, s_lay, signals = ADRC_PARAMS, ADRC_STATE, tuple(controller.signal_names)
         blocks = CHAIN_C + COMPENSATOR_C + GUARD_C + _ADRC_STEP
+    elif isinstance(controller, PiezoSMC | PiezoSMC1):
+        if isinstance(getattr(controller, "velocity", None), OracleVelocity):
+            raise ParameterError(f"export-c: {name} with OracleVelocity cannot be exported: a "
+                                 "real controller has no true velocity")
+        p_lay, s_lay, signals = SMC_PARAMS, SMC_STATE, SMC_SIGNALS.names()
+        blocks = CHAIN_C + COMPENSATOR_C + GUARD_C + SMC_C
+        common_macros = common_macros + (
+            macros("PZD_VF", FILTERED_PARAMS) + macros("PZD_VL", LEVANT_PARAMS)
+            + macros("PZD_VM", MODEL_PARAMS) + macros("PZD_VS", VEL_STATE))
     elif isinstance(controller, InverseFeedforward):
         p_lay, s_lay, signals = IFF_PARAMS, IFF_STATE, IFF_SIGNALS.names()
         blocks = CHAIN_C + _FF_STEP
@@ -300,7 +315,8 @@ def c_sources(controller: Any, name: str) -> dict[str, str]:
          + "\nvoid pzd_init(pzd_state_t *s, const pzd_params_t *p)\n{\n    int i;\n"
          "    (void)p;\n    for (i = 0; i < PZD_N_STATE; ++i) {\n"
          "        s->x[i] = PZD_INITIAL_STATE[i];\n    }\n"
-         "    for (i = 0; i < PZD_N_SIGNALS; ++i) {\n        s->sig[i] = 0;\n    }\n}\n\n"
+         "    for (i = 0; i < PZD_N_SIGNALS; ++i) {\n        s->sig[i] = 0;\n    }\n"
+         "    s->k = 0;\n}\n\n"
          "void pzd_reset(pzd_state_t *s, const pzd_params_t *p)\n{\n    pzd_init(s, p);\n}\n"
          + "\nPZD_REAL pzd_step(" + blocks.split("\nPZD_REAL pzd_step(", 1)[1])
     return {"piezodob_ctrl.h": h, "piezodob_ctrl.c": c, "pzd_linux.c": _LINUX,

@@ -73,7 +73,8 @@ def header(name: str, n_params: int, n_state: int, signals: Sequence[str],
 {sig}
 
 typedef struct {{ PZD_REAL v[PZD_N_PARAMS]; }} pzd_params_t;
-typedef struct {{ PZD_REAL x[PZD_N_STATE]; PZD_REAL sig[PZD_N_SIGNALS]; }} pzd_state_t;
+/* the kernel's state, the signals, and the tick count (the observers' switch-on) */
+typedef struct {{ PZD_REAL x[PZD_N_STATE]; PZD_REAL sig[PZD_N_SIGNALS]; long k; }} pzd_state_t;
 
 /* the exported parameters (model, gains, limits, guard) */
 extern const pzd_params_t PZD_PARAMS;

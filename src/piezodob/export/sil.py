@@ -93,7 +93,8 @@ class CController:
 
         class State(ctypes.Structure):
             _fields_: ClassVar[list[tuple[str, Any]]] = [
-                ("x", ctypes.c_double * max(n_state, 1)), ("sig", ctypes.c_double * n_sig)]
+                ("x", ctypes.c_double * max(n_state, 1)), ("sig", ctypes.c_double * n_sig),
+                ("k", ctypes.c_long)]
 
         self._State = State
         self._params = (ctypes.c_double * n_params).in_dll(self._lib, "PZD_PARAMS")
