@@ -4,6 +4,7 @@ compiled kernels (issue 14).  Compiled with the system C compiler under
 
 from __future__ import annotations
 
+import json
 import subprocess
 from pathlib import Path
 
@@ -59,12 +60,17 @@ def _c_run(lib: CController, y, valid, ref) -> tuple[np.ndarray, np.ndarray]:
     return us, sigs
 
 
+def _write(d: Path, files: dict[str, str]) -> None:
+    for fname, text in files.items():
+        (d / fname).parent.mkdir(parents=True, exist_ok=True)
+        (d / fname).write_text(text)
+
+
 def _build(tmp_path: Path, name: str, real: str = "double"):
     ctrl = build_controller(name, probe_model())
     d = tmp_path / name
     d.mkdir()
-    for fname, text in c_sources(ctrl, name).items():
-        (d / fname).write_text(text)
+    _write(d, c_sources(ctrl, name))
     lib = compile_shared(d, d / f"lib_{real}.so", real=real)
     return ctrl, d, lib
 
@@ -177,8 +183,7 @@ def test_back_to_back_other_estimators_and_delay(tmp_path: Path, case: str) -> N
     ctrl = _ctrl_case(case)
     d = tmp_path / case
     d.mkdir()
-    for fname, text in c_sources(ctrl, case).items():
-        (d / fname).write_text(text)
+    _write(d, c_sources(ctrl, case))
     c = CController(compile_shared(d, d / "lib.so"), ctrl.params().size,
                     ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts)
     y, valid, ref = _stimuli()
@@ -186,3 +191,92 @@ def test_back_to_back_other_estimators_and_delay(tmp_path: Path, case: str) -> N
     u_c, s_c = _c_run(c, y, valid, ref)
     np.testing.assert_array_equal(u_c, u_py)
     np.testing.assert_array_equal(s_c, s_py)
+
+
+# ---- golden sequences: committed inputs and outputs the C code must reproduce exactly --
+GOLDEN = Path(__file__).with_name("golden")
+G_N = 200
+
+
+def _golden_inputs() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Deterministic stimuli (no simulator): a sine with a small deterministic ripple,
+    a NaN, a dropout and a spike."""
+    k = np.arange(G_N)
+    ref = np.column_stack([60e-6 + 40e-6 * np.sin(3e-3 * k), 40e-6 * 3.0 * np.cos(3e-3 * k),
+                           -40e-6 * 9.0 * np.sin(3e-3 * k)])
+    y = ref[:, 0] - 2e-6 * np.exp(-k / 50.0) + 3e-9 * np.sin(0.7 * k)
+    valid = np.ones(G_N)
+    y[80] = np.nan
+    valid[120:124] = 0.0
+    y[150] += 30e-6
+    return y, valid, ref
+
+
+def _golden_outputs(ctrl) -> np.ndarray:
+    y, valid, ref = _golden_inputs()
+    s = ctrl.initial_state()
+    u, sig = np.zeros(1), np.zeros(len(ctrl.signal_names))
+    out = np.zeros(G_N)
+    for k in range(G_N):
+        ctrl.step(s, k, np.array([y[k], valid[k], 0.0]), ref[k].reshape(3, 1).copy(),
+                  np.full(3, np.nan), u, sig)
+        out[k] = u[0]
+    return out
+
+
+def write_golden() -> None:
+    """Regenerate the golden files (``PIEZODOB_WRITE_GOLDEN=1 python -m pytest -k golden``):
+    a reviewed change of a controller's arithmetic or defaults."""
+    GOLDEN.mkdir(exist_ok=True)
+    for name in EXPORTED:
+        u = _golden_outputs(build_controller(name, probe_model()))
+        (GOLDEN / f"{name}.json").write_text(json.dumps(
+            {"controller": name, "model": "experiments.registry.probe_model()",
+             "inputs": "tests/export/test_cexport.py:_golden_inputs", "u": u.tolist()},
+            indent=1) + "\n")
+
+
+@pytest.mark.parametrize("name", EXPORTED)
+def test_golden_sequences(tmp_path: Path, name: str) -> None:
+    import os
+
+    if os.environ.get("PIEZODOB_WRITE_GOLDEN") == "1":
+        write_golden()
+    golden = np.array(json.loads((GOLDEN / f"{name}.json").read_text())["u"])
+    ctrl = build_controller(name, probe_model())
+    np.testing.assert_array_equal(_golden_outputs(ctrl), golden)  # the kernel
+    d = tmp_path / name
+    d.mkdir()
+    _write(d, c_sources(ctrl, name))
+    c = CController(compile_shared(d, d / "lib.so"), ctrl.params().size,
+                    ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts)
+    y, valid, ref = _golden_inputs()
+    c.initial_state()
+    u, sig = np.zeros(1), np.zeros(len(ctrl.signal_names))
+    out = np.zeros(G_N)
+    for k in range(G_N):
+        c.step(np.zeros(0), k, np.array([y[k], valid[k]]), ref[k].reshape(3, 1), np.zeros(3),
+               u, sig)
+        out[k] = u[0]
+    np.testing.assert_array_equal(out, golden)  # the C
+
+
+def test_the_arduino_sketch_compiles_against_an_arduino_stub(tmp_path: Path) -> None:
+    """The Teensy sketch as the Arduino IDE builds it (C++), against a stub of the few
+    Arduino names it uses; the S-function needs MATLAB's simstruc.h (not here)."""
+    import shutil
+
+    cxx = shutil.which("g++") or shutil.which("c++") or shutil.which("clang++")
+    if cxx is None:
+        pytest.skip("no C++ compiler for the Arduino sketch")
+    _, d, _ = _build(tmp_path, "mdob-smc1")
+    (d / "arduino_stub.h").write_text(
+        "#define A0 14\n#define A14 40\nint analogRead(int pin);\n"
+        "void analogWrite(int pin, int value);\n"
+        "class IntervalTimer { public: bool begin(void (*f)(), unsigned long us); };\n")
+    r = subprocess.run([cxx, "-std=c++11", "-Wall", "-Wextra", "-Werror", "-x", "c++",
+                        "-include", str(d / "arduino_stub.h"), "-I", str(d), "-c",
+                        str(d / "pzd_teensy" / "pzd_teensy.ino"), "-o", "/dev/null"],
+                       capture_output=True, text=True, check=False)
+    assert r.returncode == 0, r.stderr
+    assert "mex sfun_pzd.c piezodob_ctrl.c" in (d / "sfun_pzd.c").read_text()

@@ -249,6 +249,95 @@ int main(void)
 """
 
 
+_ARDUINO = r"""// pzd_teensy.ino: the controller on a Teensy 4 (Arduino), paced by an IntervalTimer.
+// Copy piezodob_ctrl.h and piezodob_ctrl.c next to this sketch (rename the .c to .cpp
+// or keep it: the Arduino IDE compiles both).  Replace read_sensor() / write_dac()
+// with your ADC and DAC code; both must be fast (the whole tick has Ts).
+extern "C" {
+#include "piezodob_ctrl.h"
+}
+
+static pzd_state_t state;
+static volatile unsigned long overruns = 0;
+static volatile int busy = 0;
+IntervalTimer tick_timer;
+
+static PZD_REAL read_sensor(int *valid) { *valid = 1; return analogRead(A0) * 1e-6; }
+static void write_dac(PZD_REAL v) { analogWrite(A14, (int)(v * 10.0)); }
+static PZD_REAL reference(PZD_REAL *d, PZD_REAL *dd) { *d = 0; *dd = 0; return 100e-6; }
+
+static void on_tick() {
+  if (busy) { overruns++; return; }
+  busy = 1;
+  int valid;
+  PZD_REAL y = read_sensor(&valid), d, dd;
+  PZD_REAL r = reference(&d, &dd);
+  write_dac(pzd_step(&state, &PZD_PARAMS, y, valid, r, d, dd));
+  busy = 0;
+}
+
+void setup() {
+  pzd_init(&state, &PZD_PARAMS);
+  tick_timer.begin(on_tick, (unsigned long)(PZD_PARAMS.v[PZD_P_TS] * 1e6 + 0.5));
+}
+
+void loop() {}
+"""
+
+_SFUNCTION = r"""/* sfun_pzd.c: the controller as a Level-2 C S-function (Simulink, dSPACE).
+ * Build in MATLAB:  mex sfun_pzd.c piezodob_ctrl.c
+ * Inputs (one port, width 5): y [m], y_valid (0/1), ref, ref_d, ref_dd; output: v [V].
+ * Sample time: the controller's Ts; the state lives in the block's pointer work. */
+#define S_FUNCTION_NAME sfun_pzd
+#define S_FUNCTION_LEVEL 2
+#include "simstruc.h"
+#include "piezodob_ctrl.h"
+
+static void mdlInitializeSizes(SimStruct *S)
+{
+    ssSetNumSFcnParams(S, 0);
+    if (!ssSetNumInputPorts(S, 1)) return;
+    ssSetInputPortWidth(S, 0, 5);
+    ssSetInputPortDirectFeedThrough(S, 0, 1);
+    if (!ssSetNumOutputPorts(S, 1)) return;
+    ssSetOutputPortWidth(S, 0, 1);
+    ssSetNumSampleTimes(S, 1);
+    ssSetNumPWork(S, 1);
+}
+
+static void mdlInitializeSampleTimes(SimStruct *S)
+{
+    ssSetSampleTime(S, 0, PZD_PARAMS.v[PZD_P_TS]);
+    ssSetOffsetTime(S, 0, 0.0);
+}
+
+#define MDL_START
+static void mdlStart(SimStruct *S)
+{
+    static pzd_state_t state; /* one block instance per model */
+    pzd_init(&state, &PZD_PARAMS);
+    ssGetPWork(S)[0] = &state;
+}
+
+static void mdlOutputs(SimStruct *S, int_T tid)
+{
+    InputRealPtrsType u = ssGetInputPortRealSignalPtrs(S, 0);
+    real_T *v = ssGetOutputPortRealSignal(S, 0);
+    pzd_state_t *st = (pzd_state_t *)ssGetPWork(S)[0];
+    (void)tid;
+    v[0] = pzd_step(st, &PZD_PARAMS, *u[0], *u[1] != 0.0, *u[2], *u[3], *u[4]);
+}
+
+static void mdlTerminate(SimStruct *S) { (void)S; }
+
+#ifdef MATLAB_MEX_FILE
+#include "simulink.c"
+#else
+#include "cg_sfun.h"
+#endif
+"""
+
+
 def c_sources(controller: Any, name: str) -> dict[str, str]:
     """The C files of a built-in controller object (``ff`` or ``pid-ff``).
 
@@ -320,6 +409,7 @@ def c_sources(controller: Any, name: str) -> dict[str, str]:
          "void pzd_reset(pzd_state_t *s, const pzd_params_t *p)\n{\n    pzd_init(s, p);\n}\n"
          + "\nPZD_REAL pzd_step(" + blocks.split("\nPZD_REAL pzd_step(", 1)[1])
     return {"piezodob_ctrl.h": h, "piezodob_ctrl.c": c, "pzd_linux.c": _LINUX,
+            "pzd_teensy/pzd_teensy.ino": _ARDUINO, "sfun_pzd.c": _SFUNCTION,
             "README.md": _readme(name, controller, params.size, state.size, signals)}
 
 
@@ -327,11 +417,14 @@ def _readme(name: str, controller: Any, n_params: int, n_state: int,
             signals: tuple[str, ...]) -> str:
     return f"""# {name}: exported by piezodob
 
-Build the library and the Linux loop:
+Build the library and the harnesses:
 
     cc -std=c99 -O2 -c piezodob_ctrl.c            # the controller (double)
     cc -std=c99 -O2 -DPZD_REAL=float -c piezodob_ctrl.c   # or single precision
-    cc -std=c99 -O2 -o pzd_loop pzd_linux.c piezodob_ctrl.c -lm
+    cc -std=c99 -O2 -o pzd_loop pzd_linux.c piezodob_ctrl.c -lm   # Linux, clock_nanosleep
+    # pzd_teensy/pzd_teensy.ino: Arduino / Teensy 4 with an IntervalTimer (copy the two
+    #   controller files next to it); sfun_pzd.c: Simulink S-function, `mex sfun_pzd.c
+    #   piezodob_ctrl.c` (dSPACE)
 
 The I/O contract, every tick `k` at the period `Ts = {controller.Ts:g} s`:
 
@@ -395,8 +488,8 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
     if out.exists() and not out.is_dir():
         raise OutputPathError(f"export-c: {out} exists and is not a directory")
     if out.is_dir() and not force:
-        mine = {"piezodob_ctrl.h", "piezodob_ctrl.c", "pzd_linux.c", "README.md",
-                "export.json", "manifest.json", ".piezodob.lock"}
+        mine = {"piezodob_ctrl.h", "piezodob_ctrl.c", "pzd_linux.c", "pzd_teensy",
+                "sfun_pzd.c", "README.md", "export.json", "manifest.json", ".piezodob.lock"}
         others = sorted(p.name for p in out.iterdir() if p.name not in mine
                         and not p.name.startswith(".staging-"))
         if others:
@@ -413,5 +506,6 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
                                        "delay": delay, "gains": gains or {}}, indent=2) + "\n"
     with output_set(out, {"command": f"export-c {controller_name}"}) as stage:
         for fname, text in files.items():
+            (stage / fname).parent.mkdir(parents=True, exist_ok=True)
             (stage / fname).write_text(text, encoding="utf-8")
     return {fname: out / fname for fname in files}
