@@ -129,6 +129,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--Ts", type=float, default=1e-3, help="sampling period [s] (1e-3)")
     e.add_argument("--delay", type=int, default=0, choices=(0, 1),
                    help="samples of computation delay on the target (0)")
+    e.add_argument("--real", choices=("double", "float"), default="double",
+                   help="the default PZD_REAL of the library (double)")
     e.add_argument("--out", required=True, help="the output folder")
     e.add_argument("--force", action="store_true",
                    help="write into a folder that holds other files")
@@ -318,7 +320,7 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
         gains = check_gains(args.controller, gains, "--set/--gains")
     model = load_model(args.model) if args.model else None
     paths = export_c(args.controller, args.out, model=model, gains=gains or None, Ts=args.Ts,
-                     delay=args.delay, force=args.force)
+                     delay=args.delay, real=args.real, force=args.force)
     print(f"{args.controller} exported: {', '.join(str(p) for p in paths.values())}")
     return 0
 

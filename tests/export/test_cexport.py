@@ -280,3 +280,46 @@ def test_the_arduino_sketch_compiles_against_an_arduino_stub(tmp_path: Path) -> 
                        capture_output=True, text=True, check=False)
     assert r.returncode == 0, r.stderr
     assert "mex sfun_pzd.c piezodob_ctrl.c" in (d / "sfun_pzd.c").read_text()
+
+
+@pytest.mark.parametrize(("scenario", "name"), [("sine", "mdob-smc1"),
+                                                ("force-dob-on", "mdob-smc")])
+def test_sil_reproduces_the_scenario_metrics(tmp_path: Path, scenario: str, name: str) -> None:
+    """The C controller in piezodob's loop on the built-in scenarios (quick), metrics
+    against the numba controller's: the same to 9 significant digits (bit-identical
+    runs give the same to the last digit)."""
+    from piezodob.experiments.bench import bench_from
+    from piezodob.experiments.config import load_scenario
+    from piezodob.experiments.metrics import tracking_metrics
+    from piezodob.experiments.runner import force_of, reference_of
+
+    data = load_scenario(scenario).timed(True)
+    bench = bench_from(data.get("bench", {}), data.get("plant"))
+    model = probe_model()
+    ctrl = build_controller(name, model, Ts=bench.Ts,
+                            observer_on=data.get("observer", {}).get("on", 0.0))
+    d = tmp_path / name
+    d.mkdir()
+    _write(d, c_sources(ctrl, name))
+    c = CController(compile_shared(d, d / "lib.so"), ctrl.params().size,
+                    ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts)
+    ref = reference_of(data)
+    runs = [simulate(bench.plant, x, ref, data["duration"], force=force_of(data),
+                     **bench.kwargs()) for x in (ctrl, c)]
+    m = [tracking_metrics(r, data.get("windows", {}), ref.peak_to_peak) for r in runs]
+    for key in ("rms_error_um", "max_error_um", "rms_voltage_v"):
+        assert m[1][key] == pytest.approx(m[0][key], rel=1e-9)
+    for w in m[0]["windows"]:
+        assert m[1]["windows"][w]["rms_error_um"] == pytest.approx(
+            m[0]["windows"][w]["rms_error_um"], rel=1e-9)
+
+
+def test_a_model_file_that_is_not_invertible_is_refused(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"schema": "piezodob.model/2", "type": "classical",
+                               "thresholds": [0.0, 10.0], "weights": [-1e-6, 2e-6]}))
+    assert main(["export-c", "--controller", "ff", "--model", str(bad), "--out",
+                 str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.json" in err and "weights" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()

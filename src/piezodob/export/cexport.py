@@ -338,7 +338,7 @@ static void mdlTerminate(SimStruct *S) { (void)S; }
 """
 
 
-def c_sources(controller: Any, name: str) -> dict[str, str]:
+def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str]:
     """The C files of a built-in controller object (``ff`` or ``pid-ff``).
 
     Parameters
@@ -347,6 +347,8 @@ def c_sources(controller: Any, name: str) -> dict[str, str]:
         The controller, built (gains, model, limits).
     name : str
         Its registry name, for the files' comments.
+    real : {"double", "float"}, default "double"
+        The default ``PZD_REAL`` (``-DPZD_REAL=...`` overrides it when compiling).
 
     Returns
     -------
@@ -391,7 +393,9 @@ def c_sources(controller: Any, name: str) -> dict[str, str]:
     state = np.asarray(controller.initial_state(), dtype=np.float64)
     pm = [*macros("PZD_P", p_lay), f"#define PZD_P_HEAD {p_lay.size}"]
     sm = [*macros("PZD_S", s_lay), f"#define PZD_S_HEAD {s_lay.size}"]
-    h = header(name, params.size, state.size, signals, pm + common_macros, sm)
+    if real not in ("double", "float"):
+        raise ParameterError(f"export-c: real must be 'double' or 'float', got {real!r}")
+    h = header(name, params.size, state.size, signals, pm + common_macros, sm, real)
     names = ", ".join(f'"{s}"' for s in signals) or '""'
     c = (f"/* piezodob_ctrl.c: the {name} controller, exported by piezodob.  Generated. */\n"
          "#include <math.h>\n#include \"piezodob_ctrl.h\"\n\n"
@@ -445,7 +449,7 @@ global mutable state; `libm` for `isfinite` and `fabs` only.
 
 def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: Any = None,
              gains: dict[str, float] | None = None, Ts: float = 1e-3, delay: int = 0,
-             force: bool = False) -> dict[str, Path]:
+             real: str = "double", force: bool = False) -> dict[str, Path]:
     """Write a built-in controller as a C99 library into ``out_dir``.
 
     Parameters
@@ -463,6 +467,8 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
         Sampling period [s].
     delay : {0, 1}, default 0
         Samples of computation delay.
+    real : {"double", "float"}, default "double"
+        The default ``PZD_REAL`` of the header.
     force : bool, default False
         Write into a folder that holds other files.
 
@@ -501,9 +507,10 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
 
         model = identify_bench()
     ctrl = build_controller(controller_name, model, Ts=Ts, delay=delay, gains=gains)
-    files = c_sources(ctrl, controller_name)
+    files = c_sources(ctrl, controller_name, real)
     files["export.json"] = json.dumps({"controller": controller_name, "Ts": Ts,
-                                       "delay": delay, "gains": gains or {}}, indent=2) + "\n"
+                                       "delay": delay, "real": real, "gains": gains or {}},
+                                      indent=2) + "\n"
     with output_set(out, {"command": f"export-c {controller_name}"}) as stage:
         for fname, text in files.items():
             (stage / fname).parent.mkdir(parents=True, exist_ok=True)

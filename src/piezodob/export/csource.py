@@ -46,7 +46,8 @@ def real_array(name: str, values: np.ndarray) -> str:
 
 
 def header(name: str, n_params: int, n_state: int, signals: Sequence[str],
-           param_macros: Sequence[str], state_macros: Sequence[str]) -> str:
+           param_macros: Sequence[str], state_macros: Sequence[str],
+           real: str = "double") -> str:
     """``piezodob_ctrl.h`` (the C API of the issue: ``pzd_init``, ``pzd_reset``,
     ``pzd_step``, the parameter and state structs, the signals)."""
     sig = "\n".join(f"#define PZD_SIG_{re.sub(r'[^A-Za-z0-9]+', '_', s).upper()} {i}"
@@ -57,7 +58,7 @@ def header(name: str, n_params: int, n_state: int, signals: Sequence[str],
 #define PIEZODOB_CTRL_H
 
 #ifndef PZD_REAL
-#define PZD_REAL double
+#define PZD_REAL {real}
 #endif
 
 #define PZD_CONTROLLER "{name}"
