@@ -105,12 +105,16 @@ def test_software_in_the_loop_reproduces_the_metrics(tmp_path: Path, name: str) 
 
 @pytest.mark.parametrize("name", EXPORTED)
 def test_every_file_compiles_strictly_in_both_precisions(tmp_path: Path, name: str) -> None:
+    import shutil
+
     _, d, _ = _build(tmp_path, name)
-    for real in ("double", "float"):
-        r = subprocess.run([CC, *STRICT_FLAGS, "-O2", f"-DPZD_REAL={real}", "-c",
-                            "piezodob_ctrl.c", "-o", "/dev/null"], cwd=d, capture_output=True,
-                           text=True, check=False)
-        assert r.returncode == 0, r.stderr
+    compilers = [CC, *(c for c in (shutil.which("gcc"), shutil.which("clang")) if c)]
+    for cc in dict.fromkeys(compilers):  # gcc, and clang when present
+        for real in ("double", "float"):
+            r = subprocess.run([cc, *STRICT_FLAGS, "-O2", f"-DPZD_REAL={real}", "-c",
+                                "piezodob_ctrl.c", "-o", "/dev/null"], cwd=d,
+                               capture_output=True, text=True, check=False)
+            assert r.returncode == 0, (cc, r.stderr)
     r = subprocess.run([CC, *STRICT_FLAGS, "-O2", "-o", "loop", "pzd_linux.c",
                         "piezodob_ctrl.c", "-lm"], cwd=d, capture_output=True, text=True,
                        check=False)
@@ -323,3 +327,60 @@ def test_a_model_file_that_is_not_invertible_is_refused(tmp_path: Path, capsys) 
     err = capsys.readouterr().err
     assert "bad.json" in err and "weights" in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def _f32(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, dtype=np.float32).astype(np.float64)
+
+
+@pytest.mark.parametrize("name", EXPORTED)
+def test_float_build_within_the_effect_of_float_storage(tmp_path: Path, name: str) -> None:
+    """The float build's deviation from the double kernel, bounded by a reference
+    computation: 10 times the deviation of the double kernel run on parameters, state
+    and inputs rounded to float (what storing them in float alone does), plus 10 float
+    ulps of the amplifier range."""
+    from piezodob.control.compiled import controller_step
+
+    ctrl, d, _ = _build(tmp_path, name)
+    cf = CController(compile_shared(d, d / "lib_float.so", real="float"), ctrl.params().size,
+                     ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts, real="float")
+    y, valid, ref = _stimuli()
+    u_d, _ = _python_run(ctrl, y, valid, ref)
+    u_f, _ = _c_run(cf, y, valid, ref)
+    p, s = _f32(ctrl.params()), _f32(ctrl.initial_state())
+    u, sig, u_p = np.zeros(1), np.zeros(len(ctrl.signal_names)), np.zeros(N)
+    for k in range(N):
+        controller_step(int(ctrl.kind), p, s, k, np.array([_f32(y[k : k + 1])[0], valid[k]]),
+                        _f32(ref[k]).reshape(3, 1), np.full(3, np.nan), u, sig)
+        u_p[k] = u[0]
+    storage = float(np.max(np.abs(u_p - u_d)))
+    bound = 10.0 * storage + 10.0 * float(np.finfo(np.float32).eps) * 140.0
+    assert float(np.max(np.abs(u_f - u_d))) <= bound
+
+
+@pytest.mark.parametrize("name", EXPORTED)
+def test_back_to_back_under_sanitizers(tmp_path: Path, name: str) -> None:
+    """The back-to-back stimuli through the double build compiled with
+    -fsanitize=address,undefined (a standalone driver: a Python process cannot load an
+    ASan library without preloading its runtime); the outputs are the kernel's."""
+    ctrl, d, _ = _build(tmp_path, name)
+    y, valid, ref = _stimuli()
+    np.column_stack([y, valid, ref]).astype("<f8").tofile(d / "in.bin")
+    (d / "b2b.c").write_text(
+        '#include <stdio.h>\n#include "piezodob_ctrl.h"\n'
+        "int main(void) { double row[5]; pzd_state_t s; FILE *fi = fopen(\"in.bin\", \"rb\");\n"
+        '  FILE *fo = fopen("out.bin", "wb");\n'
+        "  if (!fi || !fo) { return 2; }\n  pzd_init(&s, &PZD_PARAMS);\n"
+        "  while (fread(row, sizeof row, 1, fi) == 1) {\n"
+        "    double v = pzd_step(&s, &PZD_PARAMS, row[0], row[1] != 0, row[2], row[3], row[4]);\n"
+        "    fwrite(&v, sizeof v, 1, fo); }\n  fclose(fi); fclose(fo); return 0; }\n")
+    r = subprocess.run([CC, *STRICT_FLAGS, "-O1", "-g", "-fsanitize=address,undefined",
+                        "-fno-sanitize-recover=all", "-o", "b2b", "b2b.c", "piezodob_ctrl.c",
+                        "-lm"], cwd=d, capture_output=True, text=True, check=False)
+    if r.returncode != 0 and any(s in r.stderr for s in ("sanitize", "asan", "ubsan")):
+        pytest.skip(f"the compiler has no sanitizers: {r.stderr.splitlines()[0]}")
+    assert r.returncode == 0, r.stderr
+    run = subprocess.run([str(d / "b2b")], cwd=d, capture_output=True, text=True, check=False)
+    assert run.returncode == 0, run.stderr
+    u_py, _ = _python_run(ctrl, y, valid, ref)
+    np.testing.assert_array_equal(np.fromfile(d / "out.bin", dtype="<f8"), u_py)

@@ -441,6 +441,11 @@ voltage to write to the DAC [V], already within the amplifier range. Call it onc
 tick, with the same period; write `v` as soon as it returns (the controller was built
 with `delay = {getattr(controller, "delay", 0)}` sample of computation delay).
 
+Timing: the step is a few hundred floating-point operations, no loops beyond the
+model's play operators; about 0.1 to 0.2 us on a desktop x86 core
+(`python benchmarks/bench_export.py` in piezodob measures it), far inside a 1 kHz tick
+on a 600 MHz Cortex-M7.
+
 Parameters: {n_params} values (`PZD_PARAMS`, the kernel's layout: `PZD_P_*`); state:
 {n_state} values; signals in `s.sig`: {", ".join(signals) or "none"}. No malloc, no
 global mutable state; `libm` for `isfinite` and `fabs` only.

@@ -81,29 +81,30 @@ class CController:
         The export's sizes and signals (from the controller it was exported from).
     Ts : float
         Its sampling period [s].
+    real : {"double", "float"}, default "double"
+        The library's ``PZD_REAL``.
     """
 
     kind: ClassVar[int] = KIND_PYTHON
     uses_oracle: ClassVar[bool] = False
 
     def __init__(self, library: str | Path, n_params: int, n_state: int,
-                 signal_names: Sequence[str], Ts: float) -> None:
+                 signal_names: Sequence[str], Ts: float, real: str = "double") -> None:
         self._lib = ctypes.CDLL(str(library))
         n_sig = max(len(signal_names), 1)
+        r: Any = ctypes.c_double if real == "double" else ctypes.c_float
 
         class State(ctypes.Structure):
             _fields_: ClassVar[list[tuple[str, Any]]] = [
-                ("x", ctypes.c_double * max(n_state, 1)), ("sig", ctypes.c_double * n_sig),
-                ("k", ctypes.c_long)]
+                ("x", r * max(n_state, 1)), ("sig", r * n_sig), ("k", ctypes.c_long)]
 
         self._State = State
-        self._params = (ctypes.c_double * n_params).in_dll(self._lib, "PZD_PARAMS")
+        self._params = (r * n_params).in_dll(self._lib, "PZD_PARAMS")
         self._lib.pzd_init.argtypes = [ctypes.POINTER(State), ctypes.c_void_p]
         self._lib.pzd_init.restype = None
-        self._lib.pzd_step.argtypes = [ctypes.POINTER(State), ctypes.c_void_p,
-                                       ctypes.c_double, ctypes.c_int, ctypes.c_double,
-                                       ctypes.c_double, ctypes.c_double]
-        self._lib.pzd_step.restype = ctypes.c_double
+        self._lib.pzd_step.argtypes = [ctypes.POINTER(State), ctypes.c_void_p, r, ctypes.c_int,
+                                       r, r, r]
+        self._lib.pzd_step.restype = r
         self.signal_names = tuple(signal_names)
         self.Ts = float(Ts)
         self._n_sig = len(signal_names)
