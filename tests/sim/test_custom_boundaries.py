@@ -132,3 +132,33 @@ def test_simulate_never_crashes_on_bad_custom_parts() -> None:
                          env=env, timeout=600)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), (
         f"exit {out.returncode}\n{out.stdout[-3000:]}\n{out.stderr[-6000:]}")
+
+
+def test_initial_state_is_called_once_per_run() -> None:
+    from typing import ClassVar
+
+    import numpy as np
+
+    from piezodob.control.base import KIND_PYTHON
+    from piezodob.plants.piezo import PiezoActuator
+    from piezodob.sim import MultiSine, simulate
+
+    class Counting:
+        kind: ClassVar[int] = KIND_PYTHON
+        signal_names: ClassVar[tuple[str, ...]] = ()
+        uses_oracle: ClassVar[bool] = False
+        Ts: ClassVar[None] = None
+        calls = 0
+
+        def params(self) -> np.ndarray:
+            return np.zeros(0)
+
+        def initial_state(self) -> np.ndarray:
+            Counting.calls += 1
+            return np.zeros(1)
+
+        def step(self, state, k, y, ref, oracle, u_out, sig) -> None:
+            u_out[0] = 0.0
+
+    simulate(PiezoActuator(), Counting(), MultiSine(0.0, [0.0], [0.0]), 0.01)
+    assert Counting.calls == 1

@@ -178,13 +178,24 @@ def is_controller(obj: object) -> bool:
 _K_MAX = 2**63 - 1
 
 
-def check_controller(controller: object, Ts: float | None = None) -> np.ndarray:
+def check_controller(controller: object, Ts: float | None = None, *,
+                     with_state: bool = True) -> np.ndarray:
     """Check that ``controller`` keeps the :class:`Controller` protocol, before a run.
 
     ``signal_names`` must be a tuple (or list) of distinct strings, ``uses_oracle`` a
     bool, ``kind`` an int, ``Ts`` ``None`` or the loop's period ``Ts`` (when given; to
     a relative 1e-9), and ``initial_state()`` (called once per run) must return a 1-D
     float64 numpy array.
+
+    Parameters
+    ----------
+    controller : object
+        The controller.
+    Ts : float, optional
+        The loop's period [s].
+    with_state : bool, default True
+        Call ``initial_state()`` (once) and check it; without, the members only (the
+        result is then an empty array).
 
     Returns
     -------
@@ -229,6 +240,8 @@ def check_controller(controller: object, Ts: float | None = None) -> np.ndarray:
             raise TimebaseError(
                 f"{name} was designed for Ts = {cts:g} s but the loop runs at Ts = {Ts:g} "
                 f"s; build the controller with Ts={Ts:g} or run the loop with Ts={cts:g}")
+    if not with_state:
+        return np.zeros(0)
     state = c.initial_state()
     if type(state) is not np.ndarray:
         raise PiezodobTypeError(f"{name}.initial_state() must return a numpy array, got "

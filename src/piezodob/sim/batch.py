@@ -214,7 +214,7 @@ def simulate_batch(
     Ts = check_positive("Ts", Ts)
     for i, c in enumerate(ctrls):
         try:
-            check_controller(c, Ts)
+            check_controller(c, Ts, with_state=False)
         except TimebaseError as exc:
             raise TimebaseError(f"controllers[{i}]: {exc}") from None
     n_sub = check_int("n_sub", n_sub, minimum=1)

@@ -245,7 +245,7 @@ def simulate(
     if integrator not in ("auto", "exact", "rk4"):
         raise ParameterError(
             f"integrator must be 'auto', 'exact' or 'rk4', got {integrator!r}")
-    check_controller(controller, Ts)
+    check_controller(controller, Ts, with_state=False)  # initial_state(): once, below
     if n_sub > MAX_SUBSTEPS:
         raise ParameterError(f"n_sub must be <= {MAX_SUBSTEPS}, got {n_sub}")
     if not duration / Ts <= MAX_TICKS:
