@@ -126,8 +126,9 @@ def _build_entry_point(name: str, model: Any, Ts: float, delay: int,
 
 def probe_model() -> Any:
     """A typical identified model of the default bench (10 classical operators over
-    0..60 V, about 1.4 um/V): what a scenario's controllers are test-built with when
-    the scenario is read, before the real model is identified."""
+    0..60 V; slope 1 um/V just after a reversal, 3.4 um/V on a long branch): what a
+    scenario's controllers are test-built with when the scenario is read, before the
+    real model is identified."""
     import numpy as np
 
     from piezodob.hysteresis import PrandtlIshlinskii
