@@ -56,6 +56,7 @@ from piezodob.control.guard import (
     Guard,
     guard_limit,
     guard_sample,
+    guard_start,
     guard_store,
 )
 from piezodob.discrete import zoh
@@ -268,7 +269,7 @@ class _ESOController(KernelStep):
         sample; the amplifier at 0 V for the slew limit), then the forward plays (at the
         model's initial state) and scratch."""
         s = compensator_state(self.model, ADRC_STATE_HEAD)
-        s[ADRC_STATE.index("guard.have_v")] = 1.0
+        guard_start(s, ADRC_STATE.index("guard"))
         return s
 
     def _kernel_step(

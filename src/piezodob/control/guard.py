@@ -44,6 +44,7 @@ __all__ = [
     "Guard",
     "guard_limit",
     "guard_sample",
+    "guard_start",
     "guard_store",
 ]
 
@@ -224,4 +225,10 @@ def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> flo
 def guard_store(g: np.ndarray, go: int, v: float) -> None:
     """Remember the command ``v`` really sent (for the next tick's limits)."""
     g[go + GS_VPREV] = v
+    g[go + GS_HAVE_V] = 1.0
+
+
+def guard_start(g: np.ndarray, go: int) -> None:
+    """The guard's state before the first tick, in place at ``g[go:]``: the amplifier at
+    0 V, so that the slew limit counts from there."""
     g[go + GS_HAVE_V] = 1.0

@@ -50,6 +50,7 @@ from piezodob.control.guard import (
     Guard,
     guard_limit,
     guard_sample,
+    guard_start,
     guard_store,
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -409,7 +410,7 @@ class PIDFeedforward(KernelStep):
         scratch]``; the forward plays start at the model's initial state, the guard with
         the amplifier at 0 V (for the slew limit)."""
         s = compensator_state(self.model, PID_STATE_HEAD)
-        s[PID_STATE.index("guard.have_v")] = 1.0
+        guard_start(s, PID_STATE.index("guard"))
         return s
 
     def _kernel_step(

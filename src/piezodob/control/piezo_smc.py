@@ -88,6 +88,7 @@ from piezodob.control.guard import (
     Guard,
     guard_limit,
     guard_sample,
+    guard_start,
     guard_store,
 )
 from piezodob.control.velocity import (
@@ -504,8 +505,7 @@ class PiezoSMC(KernelStep):
         """:data:`SMC_STATE`, then the forward plays (n) and scratch (n); the forward
         plays start at the model's initial state."""
         s = compensator_state(self.model, S_ZF)
-        # the amplifier starts at 0 V (the slew limit counts from there)
-        s[SMC_STATE.index("guard.have_v")] = 1.0
+        guard_start(s, SMC_STATE.index("guard"))
         return s
 
     def _kernel_step(
@@ -714,7 +714,7 @@ class PiezoSMC1(KernelStep):
         """:data:`SMC_STATE`, then the forward plays (at the model's initial state) and
         scratch."""
         s = compensator_state(self.model, S_ZF)
-        s[SMC_STATE.index("guard.have_v")] = 1.0
+        guard_start(s, SMC_STATE.index("guard"))
         return s
 
     def _kernel_step(

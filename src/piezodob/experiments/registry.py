@@ -40,7 +40,7 @@ from piezodob.control.base import Controller
 from piezodob.errors import ParameterError
 
 __all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller", "is_entry_point",
-           "known_controller", "probe_model", "resolve_entry_point"]
+           "probe_model", "resolve_entry_point"]
 
 #: A controller named by a Python entry point, ``"package.module:factory"``.
 _IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
@@ -56,11 +56,6 @@ def is_entry_point(name: object) -> bool:
     """Whether ``name`` names a controller factory by its Python entry point,
     ``"package.module:factory"``."""
     return isinstance(name, str) and _ENTRY_POINT.fullmatch(name) is not None
-
-
-def known_controller(name: object) -> bool:
-    """A built-in controller's name (:data:`CONTROLLERS`) or an entry point."""
-    return name in CONTROLLERS or is_entry_point(name)
 
 
 def resolve_entry_point(name: str, search: str | Path | None = None) -> Callable[..., Any]:
