@@ -135,7 +135,183 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--force", action="store_true",
                    help="write into a folder that holds other files")
     _add_montecarlo_parser(sub)
+    _add_hw_parsers(sub)
     return p
+
+
+# ---- real stages (piezodob hw ...; piezodob sim-controller) -----------------------------
+def _add_hw_parsers(sub: argparse._SubParsersAction) -> None:
+    sc = sub.add_parser("sim-controller", help="a simulated PI E-727 on TCP: the GCS subset "
+                        "of the hw workflows, backed by the simulated bench in real time")
+    sc.add_argument("--host", default="127.0.0.1", help="address to bind (default "
+                    "127.0.0.1; others need --allow-remote)")
+    sc.add_argument("--port", type=int, default=50000, help="TCP port (default 50000; 0: "
+                    "any free one, printed)")
+    sc.add_argument("--scenario", metavar="NAME_OR_FILE",
+                    help="the bench, plant and force of a scenario (default: the default "
+                    "bench, no force)")
+    sc.add_argument("--servo-time", type=float, default=50e-6,
+                    help="servo update time [s] (default 5e-5: 20 kHz)")
+    sc.add_argument("--speed", type=float, default=1.0,
+                    help="simulated seconds per wall-clock second (default 1: real time)")
+    sc.add_argument("--safe-voltage", type=float, default=0.0,
+                    help="voltage of the safe state [V] (default 0)")
+    sc.add_argument("--seed", type=int, default=None, help="sensor-noise seed (default: "
+                    "the bench's)")
+    sc.add_argument("--allow-remote", action="store_true",
+                    help="allow binding to a non-loopback address")
+    sc.add_argument("--no-watchdog", action="store_true",
+                    help="keep the stage's state when the client disconnects")
+    hw = sub.add_parser("hw", help="a real stage through its PI controller (GCS over TCP): "
+                        "identify, feedforward, monitor")
+    hs = hw.add_subparsers(dest="hw_command", required=True, parser_class=_Parser)
+    common = _Parser(add_help=False)
+    common.add_argument("--host", required=True, help="the controller's address")
+    common.add_argument("--port", type=int, default=50000, help="TCP port (default 50000)")
+    common.add_argument("--axis", default="1", help="axis identifier (default 1)")
+    common.add_argument("--timeout", type=float, default=10.0,
+                        help="seconds to wait for an answer (default 10)")
+    common.add_argument("--client", choices=("auto", "builtin", "pipython"), default="auto",
+                        help="GCS client: PIPython if installed (auto), or the built-in one")
+    drive = _Parser(add_help=False)
+    drive.add_argument("--allow-closed-loop", action="store_true",
+                       help="switch a closed-loop axis to open loop for the run, and back")
+    drive.add_argument("--allow-running", action="store_true",
+                       help="stop a running wave generator first")
+    drive.add_argument("--json", action="store_true", help="print the report as JSON")
+    i = hs.add_parser("identify", parents=[common, drive],
+                      help="play the Fig. 8 triangle in open loop, record, fit a PI model")
+    i.add_argument("--out", default="hw-identify", help="output directory "
+                   "(model.json, record.csv, report; default ./hw-identify)")
+    i.add_argument("--range", metavar="LO:HI", help="voltage range [V] (default: the "
+                   "controller's limits)")
+    i.add_argument("--cycles", type=int, default=10, help="triangle cycles (default 10)")
+    i.add_argument("--period", type=float, default=20.0,
+                   help="period of each cycle [s] (default 20: quasi-static)")
+    i.add_argument("--operators", type=int, default=10, help="play operators (default 10)")
+    i.add_argument("--model", choices=("classical", "asymmetric"), default="classical")
+    i.add_argument("--accept-poor-fit", action="store_true",
+                   help="write model.json even for a poor fit")
+    f = hs.add_parser("feedforward", parents=[common, drive],
+                      help="play a model's exact inverse of a reference (and the linear "
+                      "drive) in open loop; report the tracking errors")
+    f.add_argument("--model", required=True, metavar="model.json")
+    f.add_argument("--reference", required=True, metavar="SPEC",
+                   help="e.g. sine:offset=150um,amplitude=120um,frequency=0.5 (see the "
+                   "user guide: sine, multisine, triangle, steps)")
+    f.add_argument("--cycles", type=int, default=3, help="periods played (default 3)")
+    f.add_argument("--out", default="hw-feedforward", help="output directory (default "
+                   "./hw-feedforward)")
+    m = hs.add_parser("monitor", parents=[common],
+                      help="poll position and voltage (read-only; run it first)")
+    m.add_argument("--rate", type=float, default=20.0, help="polls per second (default 20)")
+    m.add_argument("--duration", type=float, default=10.0,
+                   help="seconds (default 10; 0: until Ctrl-C)")
+    m.add_argument("--plot", metavar="FILE.png", help="plot the polled values here")
+
+
+def _cmd_sim_controller(args: argparse.Namespace) -> int:
+
+
+    from piezodob.experiments.bench import bench_from
+    from piezodob.hw.server import SimController
+    from piezodob.hw.stage import SimulatedStage
+    from piezodob.plants.forces import Force, NoForce
+
+    force: Force = NoForce()
+    if args.scenario:
+        from piezodob.experiments.config import load_scenario
+        from piezodob.experiments.runner import force_of
+
+        sc = load_scenario(args.scenario)
+        bench = bench_from(sc.section("bench"), sc.section("plant"))
+        force = force_of(sc.data)
+    else:
+        bench = bench_from({})
+    stage = SimulatedStage(bench, force, servo_time=args.servo_time,
+                           safe_voltage=args.safe_voltage,
+                           seed=bench.seed if args.seed is None else args.seed)
+    srv = SimController(stage, args.host, args.port, speed=args.speed,
+                        allow_remote=args.allow_remote, watchdog=not args.no_watchdog)
+    host, port = srv.address
+    print(f"piezodob sim-controller: listening on {host}:{port} (E-727-class, axis 1, "
+          f"servo {args.servo_time * 1e6:g} us, speed {args.speed:g}x"
+          f"{', scenario ' + args.scenario if args.scenario else ''}); Ctrl-C stops",
+          file=sys.stderr, flush=True)
+    srv.start()
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print("piezodob sim-controller: stopped", file=sys.stderr)
+        return 0
+    finally:
+        srv.stop()
+
+
+def _parse_range(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    lo, sep, hi = text.partition(":")
+    try:
+        out = (float(lo), float(hi))
+    except ValueError:
+        raise UsageError(f"--range: expected LO:HI in volts, got {text!r}") from None
+    if not sep or not out[0] < out[1]:
+        raise UsageError(f"--range: expected LO:HI with LO < HI, got {text!r}")
+    return out
+
+
+def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
+    from piezodob.hw.axis import Axis
+    from piezodob.hw.client import connect
+    from piezodob.hw.workflows import feedforward, identify, monitor
+
+    link = connect(args.host, args.port, timeout=args.timeout, client=args.client)
+    try:
+        axis = Axis(link, args.axis)
+        if args.hw_command == "monitor":
+            t, x, v = monitor(axis, rate=args.rate, duration=args.duration)
+            if args.plot and t.size:
+                from piezodob._io import atomic_write
+                from piezodob.report.figures import monitor_figure
+
+                fig = monitor_figure(t, x, v)
+                atomic_write(args.plot, lambda tmp: fig.savefig(tmp, format="png", dpi=90))
+            return 0
+        if args.hw_command == "identify":
+            res = identify(axis, args.out, v_range=_parse_range(args.range),
+                           cycles=args.cycles, period=args.period, operators=args.operators,
+                           model=args.model, allow_closed_loop=args.allow_closed_loop,
+                           allow_running=args.allow_running,
+                           accept_poor_fit=args.accept_poor_fit, progress=progress)
+            rep = res.report
+            if args.json:
+                print(json.dumps(rep, indent=2))
+            else:
+                print(f"{rep['model']} PI, {rep['operators']} operators: RMS error "
+                      f"{rep['rms_error_pct']:.3f} % / max {rep['max_error_pct']:.3f} % of "
+                      f"range, lag {rep['lag_samples']} samples; written to {args.out}")
+            if res.poor and not args.accept_poor_fit:
+                raise UsageError(
+                    f"poor fit: RMS error {rep['rms_error_pct']:.2f} % of range; likely: "
+                    f"{'; or '.join(rep['poor_fit'])}; the record and report are in "
+                    f"{args.out}, model.json was not written (--accept-poor-fit)")
+            return 0
+        ff = feedforward(axis, args.model, args.reference, args.out, cycles=args.cycles,
+                         allow_closed_loop=args.allow_closed_loop,
+                         allow_running=args.allow_running, progress=progress)
+        rep = ff.report
+        if args.json:
+            print(json.dumps(rep, indent=2))
+        else:
+            print(f"tracking error, inverse feedforward: RMS {rep['inverse']['rms_error_um']:.4g}"
+                  f" um, max {rep['inverse']['max_error_um']:.4g} um; linear drive: RMS "
+                  f"{rep['linear']['rms_error_um']:.4g} um, max "
+                  f"{rep['linear']['max_error_um']:.4g} um; written to {args.out}")
+        return 0
+    finally:
+        link.close()
 
 
 # ---- Monte Carlo (piezodob montecarlo; piezodob simulate --sample) ---------------------
@@ -627,6 +803,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _cmd_montecarlo(args, progress)
     if args.command == "export-c":
         return _cmd_export_c(args)
+    if args.command == "sim-controller":
+        return _cmd_sim_controller(args)
+    if args.command == "hw":
+        return _cmd_hw(args, progress)
     return _cmd_reproduce(args, progress)
 
 

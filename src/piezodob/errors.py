@@ -27,6 +27,11 @@ the Monte Carlo modules that raise them, the others here)::
     │   ├── OutputPathError                  not a regular file or directory
     │   └── OutputBusyError                  another run holds the directory
     ├── SimulationDivergedError (ValueError) the state or command became non-finite
+    ├── DeviceError (ValueError)             a motion controller refused or failed
+    │   ├── GCSError                         an error code the controller reported
+    │   ├── DeviceConnectionError            no connection, refused, or lost
+    │   ├── DeviceTimeoutError               no answer in time
+    │   └── UnsafeStateError                 an axis not in a state it is safe to drive
     └── PiezodobTypeError (TypeError)        an argument of the wrong type
 
 and one warning, ``ModelRangeWarning`` (a ``UserWarning``): a model used beyond the
@@ -40,6 +45,10 @@ from typing import Any
 __all__ = [
     "DataError",
     "DataFileError",
+    "DeviceConnectionError",
+    "DeviceError",
+    "DeviceTimeoutError",
+    "GCSError",
     "ModelFileError",
     "ModelRangeWarning",
     "OutputBusyError",
@@ -52,6 +61,7 @@ __all__ = [
     "ScenarioError",
     "SimulationDivergedError",
     "TimebaseError",
+    "UnsafeStateError",
     "UsageError",
 ]
 
@@ -132,6 +142,43 @@ class SimulationDivergedError(PiezodobError, ValueError):
             f"simulation diverged at t = {t:.6g} s (tick {result.t.size}): non-finite "
             f"state or command; state = {np.array2string(state, precision=4)}"
         )
+
+
+class DeviceError(PiezodobError, ValueError):
+    """A motion controller (a real one or ``piezodob sim-controller``) refused a
+    request or failed."""
+
+
+class GCSError(DeviceError):
+    """An error code the controller reported (``ERR?``).
+
+    Attributes
+    ----------
+    code : int
+        The GCS error code.
+    command : str
+        The command after which it was reported (``""`` if unknown).
+    """
+
+    def __init__(self, code: int, command: str = "", message: str = "") -> None:
+        self.code = int(code)
+        self.command = command
+        after = f" after {command!r}" if command else ""
+        super().__init__(f"the controller reported GCS error {self.code}"
+                         f"{' (' + message + ')' if message else ''}{after}")
+
+
+class DeviceConnectionError(DeviceError):
+    """The connection to the controller failed, was refused or was lost."""
+
+
+class DeviceTimeoutError(DeviceError):
+    """The controller did not answer in time."""
+
+
+class UnsafeStateError(DeviceError):
+    """The axis is not in a state it is safe to drive from (moving, in closed loop, a
+    wave generator running) or a table would leave the voltage limits."""
 
 
 class ModelRangeWarning(UserWarning):

@@ -72,6 +72,7 @@ __all__ = [
     "SineForce",
     "SwitchedForce",
     "force_eval",
+    "shift_force_table",
 ]
 
 FORCE_ZERO = 0  #: kind code of a zero (padding) row
@@ -151,6 +152,39 @@ def force_eval(table: np.ndarray, t: float, x: float, xdot: float) -> float:
         else:
             return math.nan
     return total
+
+
+def shift_force_table(table: np.ndarray, t0: float) -> np.ndarray:
+    """The force table whose time starts at ``t0``: ``force_eval(shifted, t, ...)``
+    equals ``force_eval(table, t0 + t, ...)`` (to rounding), for a loop that runs in
+    chunks with its tick counter restarting at 0 in each.
+
+    Parameters
+    ----------
+    table : numpy.ndarray, shape (n_terms, 8)
+        A force table (module docstring).
+    t0 : float
+        The time of the new origin [s], finite.
+
+    Returns
+    -------
+    numpy.ndarray
+        A new table: switching times and sine windows moved by ``-t0``, sine phases
+        advanced by ``2 pi f t0`` (reduced modulo ``2 pi``); contact rows unchanged.
+    """
+    t0 = check_finite("t0", t0)
+    out = np.array(table, dtype=np.float64, copy=True)
+    for row in out:
+        kind = int(row[0])
+        if kind == FORCE_SWITCHED:
+            row[2] -= t0
+            row[3] -= t0
+        elif kind == FORCE_SINE:
+            row[3] = math.fmod(row[3] + math.fmod(2.0 * math.pi * row[2] * t0,
+                                                  2.0 * math.pi), 2.0 * math.pi)
+            row[5] -= t0
+            row[6] -= t0
+    return out
 
 
 def _row(kind: int, *params: float) -> np.ndarray:

@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from piezodob.errors import DataError, ParameterError
 
 __all__ = ["DECIMATE_BUCKETS", "comparison_figure", "decimate", "identification_figure",
-           "tracking_figure"]
+           "monitor_figure", "tracking_figure"]
 
 UM = 1e6
 #: buckets per line of :func:`decimate` (the figures are about 900 px wide at 90 dpi)
@@ -206,4 +206,16 @@ def comparison_figure(metrics: dict[str, dict[str, Any]]) -> Figure:
     ax.set(ylabel="RMS error [µm]", title="controller comparison (whole run after 0.5 s)")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(ncol=6, fontsize=8)
+    return fig
+
+
+def monitor_figure(t: np.ndarray, x_um: np.ndarray, v: np.ndarray) -> Figure:
+    """``piezodob hw monitor --plot``: position [µm] and voltage [V] against time [s]."""
+    fig, ax = _figure((9, 5), 2, 1, hgap=0.2, sharex=True)
+    ax[0].plot(t, x_um, lw=0.8)
+    ax[0].set(ylabel="position [µm]", title="hw monitor")
+    ax[1].plot(t, v, lw=0.8, color="#d62728")
+    ax[1].set(xlabel="time [s]", ylabel="voltage [V]")
+    for a in ax:
+        a.grid(True, alpha=0.3)
     return fig

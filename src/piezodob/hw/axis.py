@@ -1,0 +1,293 @@
+"""One axis of a PI controller, in GCS commands: the only place the workflows' command
+strings are written (:class:`Axis`), and the safe session around a run
+(:func:`driven`).
+
+Safety, as :func:`driven` enforces it:
+
+- before: the voltage limits are read (``VMI?``/``VMA?``); an axis whose wave
+  generator runs, or in closed loop (``SVO? = 1``), is refused unless told
+  (``allow_running``, ``allow_closed_loop``: the servo is then switched off for the run
+  and back on after);
+- during: every table is checked against the limits before upload
+  (:meth:`Axis.upload_wave`), and every command's error state is checked (the link);
+- after, on success, error, Ctrl-C or a lost connection: the wave generator is stopped,
+  the open-loop voltage set back to the value before the run (a safe value by the
+  definition of "before") and the servo state restored, each step tried even if an
+  earlier one fails.  With the connection lost this cannot be done from here; the
+  controller's own watchdog must (``sim-controller``'s does).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from piezodob.errors import DeviceError, UnsafeStateError
+from piezodob.hw import gcs
+from piezodob.hw.client import Link
+
+__all__ = ["SERVO_TIME_PARAM", "Axis", "Session", "driven"]
+
+#: ``SPA?`` parameter of the servo update time [s].
+SERVO_TIME_PARAM = 0x0E000200
+#: Wave points per ``WAV … PNT`` command.
+BUNCH = 256
+#: Points per ``DRR?`` request.
+READ_BLOCK = 20_000
+#: Data-recorder option of the sensor position and of the output voltage.
+REC_POSITION, REC_VOLTAGE = 2, 7
+
+
+class Axis:
+    """GCS operations on one axis (its piezo channel, sensor, wave generator and two
+    record tables share its number, as on an E-727).
+
+    Parameters
+    ----------
+    link : Link
+        The connection.
+    axis : str, default "1"
+        Axis identifier.
+    wave_table : int, default 1
+        The wave table the workflows use.
+    """
+
+    def __init__(self, link: Link, axis: str = "1", wave_table: int = 1) -> None:
+        self.link = link
+        self.axis = axis
+        self.wave_table = wave_table
+        self.wave_generator = axis
+        self.limits: tuple[float, float] | None = None
+
+    def _value(self, query: str) -> str:
+        text = f"{query} {self.axis}"
+        items = gcs.parse_items(self.link.query(text), text)
+        if self.axis not in items or not items[self.axis]:
+            raise DeviceError(f"the answer to {text!r} has no value for axis {self.axis}")
+        return items[self.axis][0]
+
+    def _float(self, query: str) -> float:
+        v = self._value(query)
+        try:
+            return float(v)
+        except ValueError:
+            raise DeviceError(f"the answer to '{query} {self.axis}' is not a number: "
+                              f"{v!r}") from None
+
+    # ---- state -------------------------------------------------------------------------
+    def identity(self) -> str:
+        """``*IDN?``."""
+        return self.link.query("*IDN?").strip()
+
+    def servo_time(self) -> float:
+        """The servo update time [s] (``SPA? axis 0x0E000200``)."""
+        text = f"SPA? {self.axis} 0x{SERVO_TIME_PARAM:08X}"
+        items = gcs.parse_items(self.link.query(text), text)
+        for key, val in items.items():
+            if key.split()[0] == self.axis and val:
+                return float(val[0])
+        raise DeviceError(f"the answer to {text!r} has no servo update time")
+
+    def servo(self) -> bool:
+        """``SVO?``."""
+        return self._value("SVO?") == "1"
+
+    def set_servo(self, on: bool) -> None:
+        """``SVO``."""
+        self.link.command(f"SVO {self.axis} {1 if on else 0}")
+
+    def voltage(self) -> float:
+        """The output voltage [V] (``VOL?``)."""
+        return self._float("VOL?")
+
+    def open_loop_value(self) -> float:
+        """``SVA?`` [V]."""
+        return self._float("SVA?")
+
+    def position_um(self) -> float:
+        """``POS?`` [µm]."""
+        return self._float("POS?")
+
+    def voltage_limits(self) -> tuple[float, float]:
+        """``(VMI?, VMA?)`` [V], kept for the table checks."""
+        lo, hi = self._float("VMI?"), self._float("VMA?")
+        if not lo < hi:
+            raise DeviceError(f"the controller reports voltage limits [{lo:g}, {hi:g}] V")
+        self.limits = (lo, hi)
+        return self.limits
+
+    def wave_running(self) -> bool:
+        """``WGO?`` non-zero."""
+        text = f"WGO? {self.wave_generator}"
+        items = gcs.parse_items(self.link.query(text), text)
+        return any(v and v[0] != "0" for v in items.values())
+
+    def max_wave_points(self) -> int:
+        """``WMS?`` of the wave table."""
+        text = f"WMS? {self.wave_table}"
+        items = gcs.parse_items(self.link.query(text), text)
+        return int(items[str(self.wave_table)][0])
+
+    # ---- open loop, wave generator, recorder ------------------------------------------
+    def check_voltages(self, values: np.ndarray, what: str) -> None:
+        """Refuse a voltage table outside the limits read (or not finite).
+
+        Raises
+        ------
+        UnsafeStateError
+            Naming the first bad index and value.
+        """
+        if self.limits is None:
+            raise UnsafeStateError("the voltage limits have not been read (VMI?/VMA?)")
+        lo, hi = self.limits
+        bad = np.nonzero(~np.isfinite(values) | (values < lo) | (values > hi))[0]
+        if bad.size:
+            i = int(bad[0])
+            raise UnsafeStateError(f"{what}: point {i} is {values[i]:g} V, outside the "
+                                   f"controller's limits [{lo:g}, {hi:g}] V; nothing sent")
+
+    def set_open_loop(self, v: float) -> None:
+        """``SVA`` [V], within the limits read."""
+        self.check_voltages(np.array([v]), "SVA")
+        self.link.command(f"SVA {self.axis} {v:.6f}")
+
+    def upload_wave(self, values: np.ndarray) -> None:
+        """The wave table: ``WAV table X|& PNT first n values`` in bunches, after
+        checking every point against the limits and the table size."""
+        values = np.asarray(values, dtype=np.float64)
+        self.check_voltages(values, "wave table")
+        cap = self.max_wave_points()
+        if values.size > cap:
+            raise UnsafeStateError(f"wave table of {values.size} points; the controller "
+                                   f"holds {cap}")
+        for i in range(0, values.size, BUNCH):
+            seg = values[i:i + BUNCH]
+            pts = " ".join(f"{x:.6f}" for x in seg)
+            self.link.command(f"WAV {self.wave_table} {'&' if i else 'X'} PNT {i + 1} "
+                              f"{seg.size} {pts}")
+
+    def configure_record(self, rate: int) -> None:
+        """Record tables 1, 2: the sensor position and the output voltage, every
+        ``rate`` servo cycles, from the wave generator's start."""
+        self.link.command(f"DRC 1 {self.axis} {REC_POSITION} 2 {self.axis} {REC_VOLTAGE}")
+        self.link.command("DRT 0 0 0")
+        self.link.command(f"RTR {rate}")
+
+    def play(self, rate: int, cycles: int = 1, interpolation: int = 1) -> None:
+        """Connect the table (``WSL``), set cycles (``WGC``) and table rate (``WTR``),
+        start (``WGO … 1``)."""
+        g = self.wave_generator
+        self.link.command(f"WSL {g} {self.wave_table}")
+        self.link.command(f"WGC {g} {cycles}")
+        self.link.command(f"WTR {g} {rate} {interpolation}")
+        self.link.command(f"WGO {g} 1")
+
+    def stop_wave(self) -> None:
+        """``WGO … 0``."""
+        self.link.command(f"WGO {self.wave_generator} 0")
+
+    def recorded(self) -> int:
+        """Points recorded (``DRL? 1``)."""
+        items = gcs.parse_items(self.link.query("DRL? 1"), "DRL? 1")
+        return int(items["1"][0])
+
+    def read_record(self, n: int) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(sample time [s], position [µm], voltage [V])`` of the first ``n`` points."""
+        pos, vol, dt = [], [], float("nan")
+        for start in range(1, n + 1, READ_BLOCK):
+            header, data = self.link.read_record([1, 2], start, min(READ_BLOCK,
+                                                                    n - start + 1))
+            dt = float(header.get("SAMPLE_TIME", "nan"))
+            pos.append(data[:, 0])
+            vol.append(data[:, 1])
+        if not pos:
+            return dt, np.zeros(0), np.zeros(0)
+        return dt, np.concatenate(pos), np.concatenate(vol)
+
+
+@dataclass(frozen=True)
+class Session:
+    """What :func:`driven` found: the limits and the state it restores."""
+
+    v_lo: float
+    v_hi: float
+    servo_was_on: bool
+    rest_voltage: float
+    servo_time: float
+    identity: str
+
+
+@contextlib.contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold Ctrl-C (and SIGTERM) while the restore runs; deliver it after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    old = {s: signal.signal(s, lambda n, f: got.append(n))
+           for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if got:
+            raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def driven(axis: Axis, *, allow_closed_loop: bool = False,
+           allow_running: bool = False) -> Iterator[Session]:
+    """The safe session of a workflow (module docstring).
+
+    Raises
+    ------
+    UnsafeStateError
+        If the wave generator runs or the servo is on, without the matching
+        ``allow_*``.
+    """
+    ident = axis.identity()
+    servo_time = axis.servo_time()
+    lo, hi = axis.voltage_limits()
+    running = axis.wave_running()
+    if running and not allow_running:
+        raise UnsafeStateError(f"axis {axis.axis}: the wave generator is running; stop it "
+                               "first (or pass --allow-running to stop it for the run)")
+    servo_on = axis.servo()
+    if servo_on and not allow_closed_loop:
+        raise UnsafeStateError(
+            f"axis {axis.axis} is in closed loop (servo on); this workflow drives it in "
+            "open loop: pass --allow-closed-loop to switch the servo off for the run and "
+            "back on after")
+    if running:
+        axis.stop_wave()
+    if servo_on:
+        axis.set_servo(False)
+    rest = min(hi, max(lo, axis.open_loop_value()))
+    session = Session(lo, hi, servo_on, rest, servo_time, ident)
+    try:
+        yield session
+    finally:
+        with _sigint_deferred():
+            _restore(axis, session)
+
+
+def _restore(axis: Axis, s: Session) -> None:
+    """Stop the wave, hold the rest voltage, restore the servo: each step tried."""
+    errors: list[str] = []
+    for step in (axis.stop_wave, lambda: axis.set_open_loop(s.rest_voltage),
+                 lambda: axis.set_servo(True) if s.servo_was_on else None):
+        try:
+            step()
+        except DeviceError as exc:
+            errors.append(str(exc))
+    if errors:
+        import sys
+
+        print(f"piezodob: warning: could not restore the controller's state: "
+              f"{errors[0]}", file=sys.stderr)

@@ -1,0 +1,330 @@
+"""The hardware workflows: identification (paper Fig. 8) and inverse-hysteresis
+feedforward (Figs. 5/7) on a real stage through its controller's wave generator and
+data recorder, and a monitor.
+
+No host loop runs at the servo rate: a voltage table is uploaded, played in open loop
+by the controller at its servo rate and recorded by its data recorder, then read
+back (:class:`~piezodob.hw.axis.Axis`).  Each run is a :func:`~piezodob.hw.axis.driven`
+session (limits read and enforced, state restored on any exit), and writes its
+outputs as one atomic set (nothing is left half-written on an error).
+
+Table points are about 1 ms apart (``WTR`` rate ``round(1 ms / servo time)``, more
+if the table would not fit), linearly interpolated by the controller; the recorder
+samples once per table point, in step with it, so recorded voltage ``k`` is table
+point ``k`` and recorded position ``k`` the sensor reading in the same servo cycle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from piezodob.errors import DeviceError, ModelRangeWarning, UsageError
+from piezodob.hw.axis import Axis, Session, driven
+from piezodob.hw.tables import feedforward_tables, parse_reference, ramp, table_rate
+
+__all__ = ["FeedforwardOutcome", "IdentifyOutcome", "feedforward", "identify",
+           "monitor", "play_table"]
+
+#: Seconds of the ramp from the present voltage to a table's first point.
+RAMP_S = 0.5
+#: Seconds between progress lines.
+PROGRESS_EVERY = 2.0
+
+Progress = Callable[[str], None]
+
+
+def _quiet(msg: str) -> None:
+    pass
+
+
+def play_table(axis: Axis, session: Session, table: np.ndarray, rate: int, *, what: str,
+               progress: Progress = _quiet, poll: float = 0.05
+               ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Play ``table`` [V], one point every ``rate`` servo cycles, once in open loop
+    after a ramp from the present voltage, and record it; return ``(sample time [s],
+    position [µm], voltage [V])`` of the table's points (the ramp's are dropped).
+
+    Raises
+    ------
+    DeviceError
+        If the controller reports an error or the record is short.
+    """
+    dt = rate * session.servo_time
+    n_ramp = max(1, round(RAMP_S / dt))
+    start = axis.voltage()
+    full = np.concatenate([ramp(start, float(table[0]), n_ramp), table])
+    axis.check_voltages(full, what)
+    axis.upload_wave(full)
+    axis.configure_record(rate)
+    axis.play(rate, cycles=1, interpolation=1)
+    total = full.size * dt
+    t0 = last = time.monotonic()
+    while axis.wave_running():
+        now = time.monotonic()
+        if now - last >= PROGRESS_EVERY:
+            n = axis.recorded()
+            progress(f"{what}: {min(100.0, 100.0 * n / full.size):.0f} % of {total:.1f} s "
+                     f"played ({now - t0:.0f} s)")
+            last = now
+        time.sleep(poll)
+    n = axis.recorded()
+    if n < full.size:
+        raise DeviceError(f"{what}: the recorder holds {n} points, {full.size} expected")
+    dt_rec, pos, vol = axis.read_record(full.size)
+    if not math.isclose(dt_rec, dt, rel_tol=1e-6):
+        raise DeviceError(f"{what}: the record's sample time is {dt_rec:g} s, "
+                          f"{dt:g} s expected")
+    return dt, pos[n_ramp:], vol[n_ramp:]
+
+
+def _csv(path: Path, header: list[str], cols: list[np.ndarray]) -> None:
+    data = np.column_stack(cols)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(",".join(header) + "\n")
+        np.savetxt(f, data, delimiter=",", fmt="%.10g")
+
+
+def _markdown(title: str, rows: list[tuple[str, str]]) -> str:
+    return (f"# {title}\n\n| quantity | value |\n|---|---|\n"
+            + "".join(f"| {k} | {v} |\n" for k, v in rows))
+
+
+@dataclass(frozen=True, eq=False)
+class IdentifyOutcome:
+    """What :func:`identify` measured and fitted (``report`` is ``report.json``)."""
+
+    report: dict[str, Any]
+    t: np.ndarray
+    v: np.ndarray
+    x: np.ndarray
+    poor: bool
+
+
+def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None = None,
+             cycles: int = 10, period: float = 20.0, operators: int = 10,
+             model: Literal["classical", "asymmetric"] = "classical",
+             allow_closed_loop: bool = False, allow_running: bool = False,
+             accept_poor_fit: bool = False, progress: Progress = _quiet) -> IdentifyOutcome:
+    """Identify the stage: play the decreasing triangle, record, fit, write
+    ``model.json``, ``record.csv`` (``t [s], v [V], x [um]``, readable by
+    ``piezodob identify``) and ``report.json``/``report.md`` into ``out``.
+
+    Parameters
+    ----------
+    axis : Axis
+        The axis.
+    out : path
+        Output directory.
+    v_range : (float, float), optional
+        Voltage range [V]; by default the controller's limits.
+    cycles, period : int, float
+        Triangle cycles and their period [s] (20 s: quasi-static for stages whose
+        mechanics settle in well under a second).
+    operators, model
+        The fit (:func:`~piezodob.experiments.fitrecord.fit_record`).
+    allow_closed_loop, allow_running : bool
+        See :func:`~piezodob.hw.axis.driven`.
+    accept_poor_fit : bool
+        Write ``model.json`` even for a poor fit (the record and report are always
+        written).
+    progress : callable
+        Progress lines (stderr in the command line).
+
+    Returns
+    -------
+    IdentifyOutcome
+    """
+    from piezodob._io import output_set
+    from piezodob.experiments.csvdata import VXRecord
+    from piezodob.experiments.fitrecord import fit_record
+    from piezodob.experiments.modelio import save_model
+    from piezodob.hysteresis import decreasing_triangle
+
+    if cycles < 1 or not (math.isfinite(period) and period > 0):
+        raise UsageError(f"cycles must be >= 1 and period > 0, got {cycles}, {period!r}")
+    with driven(axis, allow_closed_loop=allow_closed_loop,
+                allow_running=allow_running) as session:
+        lo, hi = v_range if v_range is not None else (session.v_lo, session.v_hi)
+        if not session.v_lo <= lo < hi <= session.v_hi:
+            raise UsageError(f"--range {lo:g}:{hi:g} V must lie within the controller's "
+                             f"limits [{session.v_lo:g}, {session.v_hi:g}] V")
+        rate = table_rate(cycles * period + 2 * RAMP_S, session.servo_time,
+                          axis.max_wave_points())
+        dt = rate * session.servo_time
+        _, table = decreasing_triangle(lo, hi, cycles, period, dt)
+        progress(f"identify: {session.identity}; servo {session.servo_time * 1e6:g} us; "
+                 f"triangle {lo:g}..{hi:g} V, {cycles} x {period:g} s, points "
+                 f"{dt * 1e3:g} ms apart")
+        dt, pos, vol = play_table(axis, session, table, rate, what="identification",
+                                  progress=progress)
+    t = np.arange(pos.size) * dt
+    rec = VXRecord(vol, pos * 1e-6, t, "um", ",", {"t": "t", "v": "v", "x": "x"})
+    res = fit_record(rec, operators=operators, model=model, initial_state="estimate",
+                     lag="auto")
+    poor = bool(res.poor)
+    report: dict[str, Any] = {
+        "controller": session.identity, "servo_time_s": session.servo_time,
+        "voltage_limits_V": [session.v_lo, session.v_hi], "range_V": [lo, hi],
+        "cycles": cycles, "period_s": period, "sample_time_s": dt, "samples": pos.size,
+        "model": model, **res.report(), "lag_seconds": res.lag_seconds,
+        "poor_fit": res.poor, "model_written": not poor or accept_poor_fit}
+    with output_set(out, {"command": "hw identify"}) as stage:
+        _csv(stage / "record.csv", ["t [s]", "v [V]", "x [um]"], [t, vol, pos])
+        if not poor or accept_poor_fit:
+            save_model(res.fit.model, stage / "model.json",
+                       extra={"source": "piezodob hw identify",
+                              "controller": session.identity}, meta=res.meta)
+        (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        rows = [("controller", session.identity), ("range", f"{lo:g} .. {hi:g} V"),
+                ("samples", f"{pos.size} at {dt * 1e3:g} ms"),
+                ("fit RMS error", f"{res.fit.report.rms_error_pct:.3f} % of range"),
+                ("fit max error", f"{res.fit.report.max_error_pct:.3f} % of range"),
+                ("lag", f"{res.fit.lag} samples"),
+                ("poor fit", "; ".join(res.poor) or "no")]
+        (stage / "report.md").write_text(_markdown("Identification on the stage", rows))
+    return IdentifyOutcome(report, t, vol, pos * 1e-6, poor)
+
+
+@dataclass(frozen=True, eq=False)
+class FeedforwardOutcome:
+    """What :func:`feedforward` measured (``report`` is ``report.json``); positions
+    [m], voltages [V], per table point."""
+
+    report: dict[str, Any]
+    t: np.ndarray
+    x_d: np.ndarray
+    x_inverse: np.ndarray
+    v_inverse: np.ndarray
+    x_linear: np.ndarray
+    v_linear: np.ndarray
+
+
+def _errors(x: np.ndarray, xd: np.ndarray, k0: int) -> dict[str, float]:
+    e = (x - xd)[k0:]
+    return {"rms_error_um": float(np.sqrt(np.mean(e * e)) * 1e6),
+            "max_error_um": float(np.max(np.abs(e)) * 1e6)}
+
+
+def feedforward(axis: Axis, model_path: str | Path, reference: str, out: str | Path, *,
+                cycles: int = 3, allow_closed_loop: bool = False,
+                allow_running: bool = False, progress: Progress = _quiet
+                ) -> FeedforwardOutcome:
+    """Play the model's exact inverse of a reference, and the straight-line drive for
+    comparison, in open loop; write ``record.csv``, ``report.json``, ``report.md``.
+
+    The errors are measured after the first period (the first one carries the
+    start-up from rest).  The identified lag (in the model file) is led.
+
+    Parameters
+    ----------
+    axis : Axis
+        The axis.
+    model_path : path
+        A model file of ``piezodob identify`` or ``hw identify``.
+    reference : str
+        The reference (:mod:`piezodob.hw.tables` language).
+    out : path
+        Output directory.
+    cycles : int, default 3
+        Periods played (>= 2).
+    allow_closed_loop, allow_running, progress
+        As :func:`identify`.
+
+    Returns
+    -------
+    FeedforwardOutcome
+    """
+    from piezodob._io import output_set
+    from piezodob.experiments.modelio import load_model, load_model_meta
+
+    if cycles < 2:
+        raise UsageError(f"--cycles must be >= 2 (the first is the start-up), got {cycles}")
+    spec = parse_reference(reference)
+    model = load_model(model_path)
+    meta = load_model_meta(model_path)
+    lag = float((meta.get("lag") or {}).get("seconds") or 0.0)
+    v_range = tuple(meta.get("input_range") or ())
+    with driven(axis, allow_closed_loop=allow_closed_loop,
+                allow_running=allow_running) as session:
+        if len(v_range) != 2:
+            v_range = (session.v_lo, session.v_hi)
+        rate = table_rate(cycles * spec.period + 2 * RAMP_S, session.servo_time,
+                          axis.max_wave_points())
+        dt = rate * session.servo_time
+        xd, v_inv, v_lin = feedforward_tables(model, spec, dt, cycles,
+                                              (float(v_range[0]), float(v_range[1])), lag)
+        for name, v in (("inverse", v_inv), ("linear", v_lin)):
+            axis.check_voltages(v, f"the {name} table of {reference!r}")
+            if v.min() < v_range[0] - 1e-9 or v.max() > v_range[1] + 1e-9:
+                warnings.warn(f"the {name} table spans {v.min():.4g}..{v.max():.4g} V, "
+                              f"beyond the model's identified range {v_range[0]:.4g}.."
+                              f"{v_range[1]:.4g} V", ModelRangeWarning, stacklevel=2)
+        progress(f"feedforward: {reference}, {cycles} periods of {spec.period:g} s, lag "
+                 f"{lag * 1e3:.3g} ms led")
+        _, x_inv, vr_inv = play_table(axis, session, v_inv, rate, what="inverse feedforward",
+                                      progress=progress)
+        _, x_lin, vr_lin = play_table(axis, session, v_lin, rate, what="linear drive",
+                                      progress=progress)
+    k0 = round(spec.period / dt)
+    xi, xl = x_inv * 1e-6, x_lin * 1e-6
+    inv, lin = _errors(xi, xd, k0), _errors(xl, xd, k0)
+    report: dict[str, Any] = {
+        "controller": session.identity, "reference": reference, "cycles": cycles,
+        "period_s": spec.period, "sample_time_s": dt, "lag_led_s": lag,
+        "model": str(model_path), "inverse": inv, "linear": lin,
+        "rms_improvement": lin["rms_error_um"] / max(inv["rms_error_um"], 1e-300),
+        "reference_peak_to_peak_um": float(np.ptp(xd) * 1e6)}
+    t = np.arange(xd.size) * dt
+    with output_set(out, {"command": "hw feedforward"}) as stage:
+        _csv(stage / "record.csv", ["t [s]", "x_d [um]", "x_inverse [um]", "v_inverse [V]",
+                                    "x_linear [um]", "v_linear [V]"],
+             [t, xd * 1e6, x_inv, vr_inv, x_lin, vr_lin])
+        (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        rows = [("controller", session.identity), ("reference", reference),
+                ("RMS error, inverse", f"{inv['rms_error_um']:.4g} um"),
+                ("max error, inverse", f"{inv['max_error_um']:.4g} um"),
+                ("RMS error, linear", f"{lin['rms_error_um']:.4g} um"),
+                ("max error, linear", f"{lin['max_error_um']:.4g} um"),
+                ("improvement (RMS)", f"{report['rms_improvement']:.3g} x")]
+        (stage / "report.md").write_text(_markdown("Inverse feedforward on the stage", rows))
+    return FeedforwardOutcome(report, t, xd, xi, vr_inv, xl, vr_lin)
+
+
+def monitor(axis: Axis, *, rate: float = 20.0, duration: float = 10.0,
+            echo: Callable[[str], None] = print) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poll position and voltage ``rate`` times a second for ``duration`` seconds (0:
+    until Ctrl-C), echoing ``t [s]  position [um]  voltage [V]`` lines; returns the
+    three columns.  Read-only: nothing is sent but queries."""
+    if not (math.isfinite(rate) and 0 < rate <= 200):
+        raise UsageError(f"--rate must be within (0, 200] Hz, got {rate!r}")
+    if not (math.isfinite(duration) and duration >= 0):
+        raise UsageError(f"--duration must be >= 0, got {duration!r}")
+    ts: list[float] = []
+    xs: list[float] = []
+    vs: list[float] = []
+    echo(f"# {axis.identity()}; servo {'on' if axis.servo() else 'off'}")
+    echo("# t [s]  position [um]  voltage [V]")
+    t0 = time.monotonic()
+    try:
+        k = 0
+        while duration == 0 or time.monotonic() - t0 < duration:
+            x, v = axis.position_um(), axis.voltage()
+            t = time.monotonic() - t0
+            ts.append(t)
+            xs.append(x)
+            vs.append(v)
+            echo(f"{t:8.3f}  {x:12.5f}  {v:9.4f}")
+            k += 1
+            time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
+    except KeyboardInterrupt:
+        pass
+    return np.array(ts), np.array(xs), np.array(vs)
