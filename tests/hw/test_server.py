@@ -192,8 +192,11 @@ def test_a_second_client_is_refused_and_the_record_survives(server: SimControlle
     _play(raw, list(np.linspace(0.0, 50.0, 40)))
     before = raw.ask("DRR? 1 40 1 2")
     other = socket.create_connection(server.address, timeout=2)
-    other.sendall(b"WAV 1 X PNT 1 1 0\nDRC 1 1 0\nERR?\n")
-    assert other.recv(100) == b""  # closed at once, nothing executed
+    try:
+        other.sendall(b"WAV 1 X PNT 1 1 0\nDRC 1 1 0\nERR?\n")
+        assert other.recv(100) == b""  # closed at once, nothing executed
+    except (ConnectionResetError, BrokenPipeError):
+        pass  # or reset, if the close met the data
     other.close()
     assert raw.ask("DRR? 1 40 1 2") == before
     assert server.refused == 1

@@ -101,6 +101,14 @@ class Axis:
         """``SVO``."""
         self.link.command(f"SVO {self.axis} {1 if on else 0}")
 
+    def target_um(self) -> float:
+        """The closed-loop target [µm] (``MOV?``)."""
+        return self._float("MOV?")
+
+    def move(self, x_um: float) -> None:
+        """``MOV`` [µm]."""
+        self.link.command(f"MOV {self.axis} {x_um:.6f}")
+
     def voltage(self) -> float:
         """The output voltage [V] (``VOL?``)."""
         return self._float("VOL?")
@@ -217,6 +225,7 @@ class Session:
     v_lo: float
     v_hi: float
     servo_was_on: bool
+    target_um: float | None
     rest_voltage: float
     servo_time: float
     identity: str
@@ -266,10 +275,11 @@ def driven(axis: Axis, *, allow_closed_loop: bool = False,
             "back on after")
     if running:
         axis.stop_wave()
+    target = axis.target_um() if servo_on else None
     if servo_on:
         axis.set_servo(False)
     rest = min(hi, max(lo, axis.open_loop_value()))
-    session = Session(lo, hi, servo_on, rest, servo_time, ident)
+    session = Session(lo, hi, servo_on, target, rest, servo_time, ident)
     try:
         yield session
     finally:
@@ -278,10 +288,17 @@ def driven(axis: Axis, *, allow_closed_loop: bool = False,
 
 
 def _restore(axis: Axis, s: Session) -> None:
-    """Stop the wave, hold the rest voltage, restore the servo: each step tried."""
+    """Stop the wave, hold the rest voltage, restore the servo and its target: each
+    step tried."""
     errors: list[str] = []
-    for step in (axis.stop_wave, lambda: axis.set_open_loop(s.rest_voltage),
-                 lambda: axis.set_servo(True) if s.servo_was_on else None):
+
+    def servo() -> None:
+        if s.servo_was_on:
+            axis.set_servo(True)
+            if s.target_um is not None:
+                axis.move(s.target_um)
+
+    for step in (axis.stop_wave, lambda: axis.set_open_loop(s.rest_voltage), servo):
         try:
             step()
         except DeviceError as exc:

@@ -6,7 +6,8 @@ Threads: one advances the stage to the wall-clock time every half millisecond (t
 compiled loop releases the GIL); one accepts connections; one serves the connected
 client.  A lock makes every command atomic with respect to the stage, so a query sees
 the stage as of the moment it arrives.  One client at a time: a second connection is
-closed at once (it never touches the first one's state or record).  When the client
+closed (after a grace of half a second, in which a client that has just disconnected is
+cleared up); it never touches the first one's state or record.  When the client
 disconnects, the watchdog (on by default) stops the wave generator, switches the servo
 off and sets the safe voltage, as a controller with a connection watchdog does.
 
@@ -28,7 +29,13 @@ import numpy as np
 import piezodob
 from piezodob.errors import GCSError, ParameterError
 from piezodob.hw import gcs
-from piezodob.hw.stage import MAX_WAVE_POINTS, N_RECORD_TABLES, N_WAVE_TABLES, SimulatedStage
+from piezodob.hw.stage import (
+    MAX_CHUNK,
+    MAX_WAVE_POINTS,
+    N_RECORD_TABLES,
+    N_WAVE_TABLES,
+    SimulatedStage,
+)
 
 __all__ = ["AXIS", "PARAMETERS", "GCSInterpreter", "ServerFault", "SimController",
            "is_loopback"]
@@ -40,6 +47,11 @@ PARAMETERS = {0x0E000200: "Servo update time [s]",
               0x07000000: "Range limit min [um]",
               0x07000001: "Range limit max [um]"}
 _WG = "1"  # the one wave generator
+#: Seconds a new connection waits for the previous client's to be cleared up before
+#: it is refused.
+CLIENT_GRACE_S = 0.5
+#: Wall-clock seconds the stage may fall behind before the clock is re-based.
+MAX_BEHIND_S = 0.05
 
 
 def is_loopback(host: str) -> bool:
@@ -430,6 +442,8 @@ class SimController:
         self._sock = socket.create_server((host, port))
         self._sock.settimeout(0.1)
         self._client: socket.socket | None = None
+        self._idle = threading.Event()
+        self._idle.set()
         self._threads: list[threading.Thread] = []
         self._t0 = 0.0
         self._sim0 = 0.0
@@ -437,6 +451,8 @@ class SimController:
         self.refused = 0
         #: the longest the stage was behind the wall clock [simulated s]
         self.max_lag = 0.0
+        #: times the clock was re-based because the stage fell too far behind
+        self.overruns = 0
 
     @property
     def address(self) -> tuple[str, int]:
@@ -484,12 +500,27 @@ class SimController:
 
     # ---- threads ----------------------------------------------------------------------
     def _clock(self) -> None:
+        """Keep the stage at the wall-clock time, a chunk per hold of the lock (commands
+        interleave).  Behind by more than :data:`MAX_BEHIND_S` of wall time (the
+        machine was busy: the process's GIL, another program), the clock is re-based
+        rather than caught up, and the overrun counted: a controller does not replay
+        missed cycles."""
+        stage = self.stage
         while not self._stop.is_set():
             with self._lock:
                 due = self.sim_time_now()
-                self.max_lag = max(self.max_lag, due - self.stage.time)
-                self.stage.advance_to(due)
-            time.sleep(0.0005)
+                behind = due - stage.time
+                self.max_lag = max(self.max_lag, behind)
+                if behind > MAX_BEHIND_S * self.speed:
+                    self.overruns += 1
+                    self._t0, self._sim0 = time.monotonic(), stage.time
+                    n = 0
+                else:
+                    n = min(MAX_CHUNK, math.floor(due / stage.servo_time + 1e-9) - stage.tick)
+                if n > 0:
+                    stage.advance(n)
+            if n < MAX_CHUNK:
+                time.sleep(0.0005)
 
     def _accept(self) -> None:
         while not self._stop.is_set():
@@ -499,10 +530,12 @@ class SimController:
                 continue
             except OSError:
                 return
-            if self._client is not None:  # one client at a time
+            # one client at a time; one that just closed gets a moment to be cleared
+            if not self._idle.wait(timeout=CLIENT_GRACE_S):
                 self.refused += 1
                 conn.close()
                 continue
+            self._idle.clear()
             self._client = conn
             th = threading.Thread(target=self._serve, args=(conn,), daemon=True,
                                   name="sim-controller-client")
@@ -545,6 +578,7 @@ class SimController:
                 if self.watchdog:
                     self.stage.go_safe()
             self._client = None
+            self._idle.set()
             try:
                 conn.close()
             except OSError:
@@ -561,6 +595,5 @@ class SimController:
                     return None, "error"
                 return None, f.action
         with self._lock:
-            self.stage.advance_to(self.sim_time_now())
             out = self.interp.execute(line)
         return (out() if callable(out) else out), ""

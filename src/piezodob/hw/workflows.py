@@ -36,6 +36,9 @@ __all__ = ["FeedforwardOutcome", "IdentifyOutcome", "feedforward", "identify",
 
 #: Seconds of the ramp from the present voltage to a table's first point.
 RAMP_S = 0.5
+#: Seconds the identification holds its first voltage before the triangle, so that
+#: the creep of the stage's earlier history has mostly settled (dropped from the record).
+SETTLE_S = 10.0
 #: Seconds between progress lines.
 PROGRESS_EVERY = 2.0
 
@@ -47,11 +50,12 @@ def _quiet(msg: str) -> None:
 
 
 def play_table(axis: Axis, session: Session, table: np.ndarray, rate: int, *, what: str,
-               progress: Progress = _quiet, poll: float = 0.05
+               dwell: float = 0.0, progress: Progress = _quiet, poll: float = 0.05
                ) -> tuple[float, np.ndarray, np.ndarray]:
     """Play ``table`` [V], one point every ``rate`` servo cycles, once in open loop
-    after a ramp from the present voltage, and record it; return ``(sample time [s],
-    position [µm], voltage [V])`` of the table's points (the ramp's are dropped).
+    after a ramp from the present voltage and ``dwell`` seconds at its first point, and
+    record it; return ``(sample time [s], position [µm], voltage [V])`` of the table's
+    points (the ramp's and the dwell's are dropped).
 
     Raises
     ------
@@ -59,9 +63,10 @@ def play_table(axis: Axis, session: Session, table: np.ndarray, rate: int, *, wh
         If the controller reports an error or the record is short.
     """
     dt = rate * session.servo_time
-    n_ramp = max(1, round(RAMP_S / dt))
+    n_ramp = max(1, round(RAMP_S / dt)) + round(dwell / dt)
     start = axis.voltage()
-    full = np.concatenate([ramp(start, float(table[0]), n_ramp), table])
+    lead = ramp(start, float(table[0]), max(1, round(RAMP_S / dt)))
+    full = np.concatenate([lead, np.full(n_ramp - lead.size, table[0]), table])
     axis.check_voltages(full, what)
     axis.upload_wave(full)
     axis.configure_record(rate)
@@ -157,7 +162,7 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
         if not session.v_lo <= lo < hi <= session.v_hi:
             raise UsageError(f"--range {lo:g}:{hi:g} V must lie within the controller's "
                              f"limits [{session.v_lo:g}, {session.v_hi:g}] V")
-        rate = table_rate(cycles * period + 2 * RAMP_S, session.servo_time,
+        rate = table_rate(cycles * period + 2 * RAMP_S + SETTLE_S, session.servo_time,
                           axis.max_wave_points())
         dt = rate * session.servo_time
         _, table = decreasing_triangle(lo, hi, cycles, period, dt)
@@ -165,7 +170,7 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
                  f"triangle {lo:g}..{hi:g} V, {cycles} x {period:g} s, points "
                  f"{dt * 1e3:g} ms apart")
         dt, pos, vol = play_table(axis, session, table, rate, what="identification",
-                                  progress=progress)
+                                  dwell=SETTLE_S, progress=progress)
     t = np.arange(pos.size) * dt
     rec = VXRecord(vol, pos * 1e-6, t, "um", ",", {"t": "t", "v": "v", "x": "x"})
     res = fit_record(rec, operators=operators, model=model, initial_state="estimate",
