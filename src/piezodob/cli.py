@@ -190,6 +190,8 @@ def _add_hw_parsers(sub: argparse._SubParsersAction) -> None:
                    help="period of each cycle [s] (default 20: quasi-static)")
     i.add_argument("--operators", type=int, default=10, help="play operators (default 10)")
     i.add_argument("--model", choices=("classical", "asymmetric"), default="classical")
+    i.add_argument("--invert-x", action="store_true",
+                   help="flip the sign of the position (a sensor that reads the other way)")
     i.add_argument("--accept-poor-fit", action="store_true",
                    help="write model.json even for a poor fit")
     f = hs.add_parser("feedforward", parents=[common, drive],
@@ -282,7 +284,8 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
         if args.hw_command == "identify":
             res = identify(axis, args.out, v_range=_parse_range(args.range),
                            cycles=args.cycles, period=args.period, operators=args.operators,
-                           model=args.model, allow_closed_loop=args.allow_closed_loop,
+                           model=args.model, invert_x=args.invert_x,
+                           allow_closed_loop=args.allow_closed_loop,
                            allow_running=args.allow_running,
                            accept_poor_fit=args.accept_poor_fit, progress=progress)
             rep = res.report

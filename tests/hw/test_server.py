@@ -13,7 +13,7 @@ import pytest
 from piezodob.errors import ParameterError
 from piezodob.hw import gcs
 from piezodob.hw.server import SimController, _segment
-from piezodob.hw.stage import MAX_WAVE_POINTS, SimulatedStage
+from piezodob.hw.stage import MAX_WAVE_POINTS, RECORDER_POINTS, SimulatedStage
 from piezodob.sim.components import DAC
 
 from .conftest import Raw, make_server
@@ -132,8 +132,8 @@ def _play(raw: Raw, points: list[float], rate: int = 20) -> None:
 def test_data_recorder_array(raw: Raw) -> None:
     points = list(np.linspace(0.0, 100.0, 50)) + [100.0] * 50
     _play(raw, points)
-    assert raw.ask("DRL? 1") == f"1={len(points) + 0}\n" or int(
-        raw.ask("DRL? 1").split("=")[1]) >= len(points)
+    # the recorder goes on after the wave's end, until it is full
+    assert int(raw.ask("DRL? 1").split("=")[1]) >= len(points)
     reply = raw.ask("DRR? 1 100 1 2")
     assert pipython_eol_ok(reply)
     header, data = gcs.parse_array(reply)
@@ -152,7 +152,7 @@ def test_data_recorder_array(raw: Raw) -> None:
     # a part, and past the end
     _, part = gcs.parse_array(raw.ask("DRR? 11 5 2"))
     assert np.array_equal(part[:, 0], data[10:15, 1])
-    h2, none = gcs.parse_array(raw.ask("DRR? 5000 10 1"))
+    h2, none = gcs.parse_array(raw.ask(f"DRR? {RECORDER_POINTS + 1} 10 1"))
     assert h2["NDATA"] == "0" and none.shape == (0, 1)
 
 

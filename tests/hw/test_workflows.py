@@ -5,6 +5,7 @@ PIPython path when PIPython is importable."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -191,7 +192,10 @@ def test_faults_leave_the_stage_safe_and_no_output(tmp_path: Path, offline_fit,
     srv = make_server(speed=5.0, faults=[fault])
     try:
         link = SocketLink(*srv.address, timeout=0.5)
-        with pytest.raises(error):
+        # with the connection gone the restore cannot be sent: it says so
+        lost = fault.action == "drop"
+        with (pytest.warns(UserWarning, match="could not restore") if lost
+              else contextlib.nullcontext()), pytest.raises(error):
             feedforward(Axis(link), model_path, SINE, tmp_path / "ff")
         link.close()
         assert not (tmp_path / "ff").exists()
@@ -262,3 +266,59 @@ def test_the_workflow_through_pipython(tmp_path: Path, offline_fit) -> None:
         link.close()
     finally:
         srv.stop()
+
+
+def test_a_lost_connection_exits_2_and_writes_nothing(tmp_path: Path, offline_fit,
+                                                      capsys) -> None:
+    model_path, _ = offline_fit
+    srv = make_server(speed=5.0, faults=[ServerFault("WGO?", nth=2, action="drop")])
+    try:
+        host, port = srv.address
+        rc = cli.main(["hw", "feedforward", "--host", host, "--port", str(port), "--model",
+                       str(model_path), "--reference", SINE, "--out", str(tmp_path / "ff"),
+                       "--client", "builtin", "--timeout", "1"])
+    finally:
+        srv.stop()
+    err = capsys.readouterr().err
+    assert rc == 2 and "connection" in err and "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("piezodob: error:")
+    assert not (tmp_path / "ff").exists()
+
+
+def test_sim_controller_command_serves_and_stops_on_ctrl_c() -> None:
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "piezodob", "sim-controller", "--port", "0",
+                             "--scenario", "force-dob-on", "--speed", "10"],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline() if proc.stderr is not None else ""
+        assert "listening on 127.0.0.1:" in line and "scenario force-dob-on" in line
+        port = int(line.split("127.0.0.1:")[1].split()[0])
+        link = connect("127.0.0.1", port, client="builtin")
+        assert "E-727" in Axis(link).identity()
+        link.close()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_the_scenario_force_acts_on_the_stage() -> None:
+    from piezodob.experiments.config import load_scenario
+    from piezodob.experiments.runner import force_of
+    from piezodob.hw.stage import SimulatedStage
+
+    sc = load_scenario("force-dob-on")
+    force = force_of(sc.data)
+    bench = bench_from(sc.section("bench"), sc.section("plant"))
+    free, pushed = SimulatedStage(bench), SimulatedStage(bench, force)
+    for st in (free, pushed):
+        st.set_open_loop(50.0)
+        st.advance_to(force.t_on + 2 * force.rise_time + 1.0)
+    # a positive force pushes towards negative x by about F / k (the static deflection)
+    dx = (free.position_um - pushed.position_um) * 1e-6
+    assert dx == pytest.approx(force.magnitude / bench.plant.k, rel=0.02)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -220,13 +221,15 @@ class Axis:
 
 @dataclass(frozen=True)
 class Session:
-    """What :func:`driven` found: the limits and the state it restores."""
+    """What :func:`driven` found: the voltage limits [V], the state it restores
+    (servo, its target [µm], the open-loop voltage [V]; ``None``: not read yet), the
+    servo update time [s] and ``*IDN?``."""
 
     v_lo: float
     v_hi: float
     servo_was_on: bool
     target_um: float | None
-    rest_voltage: float
+    rest_voltage: float | None
     servo_time: float
     identity: str
 
@@ -273,14 +276,16 @@ def driven(axis: Axis, *, allow_closed_loop: bool = False,
             f"axis {axis.axis} is in closed loop (servo on); this workflow drives it in "
             "open loop: pass --allow-closed-loop to switch the servo off for the run and "
             "back on after")
-    if running:
-        axis.stop_wave()
     target = axis.target_um() if servo_on else None
-    if servo_on:
-        axis.set_servo(False)
-    rest = min(hi, max(lo, axis.open_loop_value()))
-    session = Session(lo, hi, servo_on, target, rest, servo_time, ident)
+    # from the first command that changes the controller's state on, it is restored
+    session = Session(lo, hi, servo_on, target, None, servo_time, ident)
     try:
+        if running:
+            axis.stop_wave()
+        if servo_on:
+            axis.set_servo(False)
+        rest = min(hi, max(lo, axis.open_loop_value()))
+        session = Session(lo, hi, servo_on, target, rest, servo_time, ident)
         yield session
     finally:
         with _sigint_deferred():
@@ -298,13 +303,15 @@ def _restore(axis: Axis, s: Session) -> None:
             if s.target_um is not None:
                 axis.move(s.target_um)
 
-    for step in (axis.stop_wave, lambda: axis.set_open_loop(s.rest_voltage), servo):
+    def voltage() -> None:
+        if s.rest_voltage is not None:
+            axis.set_open_loop(s.rest_voltage)
+
+    for step in (axis.stop_wave, voltage, servo):
         try:
             step()
         except DeviceError as exc:
             errors.append(str(exc))
     if errors:
-        import sys
-
-        print(f"piezodob: warning: could not restore the controller's state: "
-              f"{errors[0]}", file=sys.stderr)
+        warnings.warn(f"could not restore the controller's state: {errors[0]}",
+                      stacklevel=3)

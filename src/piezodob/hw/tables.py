@@ -7,7 +7,9 @@ A reference is ``KIND:key=value,...``, positions with a unit (``um`` by default;
     sine:offset=150um,amplitude=120um,frequency=0.5
     multisine:offset=150um,amplitudes=60um/40um,frequencies=0.5/1.5
     triangle:low=30um,high=270um,period=4
-    steps:levels=50um/150um/250um,dwell=1
+    steps:levels=50um/150um/250um,dwell=1,rise=0.05
+
+(``rise``: optional minimum-jerk transitions between the levels [s].)
 
 Every kind is periodic: the table holds ``cycles`` periods (for ``steps``, one period
 is the whole sequence of levels).
@@ -30,7 +32,8 @@ _LENGTH = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "nm": 1e-9}
 _KEYS = {"sine": {"offset", "amplitude", "frequency"},
          "multisine": {"offset", "amplitudes", "frequencies"},
          "triangle": {"low", "high", "period"},
-         "steps": {"levels", "dwell"}}
+         "steps": {"levels", "dwell", "rise"}}
+_OPTIONAL = {"steps": {"rise"}}
 
 
 @dataclass(frozen=True)
@@ -93,7 +96,7 @@ def parse_reference(spec: str) -> ReferenceSpec:
             raise UsageError(f"--reference {spec!r}: {part.strip()!r}: {kind} takes "
                              f"{', '.join(sorted(_KEYS[kind]))}")
         kv[key] = val
-    missing = _KEYS[kind] - kv.keys()
+    missing = _KEYS[kind] - _OPTIONAL.get(kind, set()) - kv.keys()
     if missing:
         raise UsageError(f"--reference {spec!r}: {kind} needs {', '.join(sorted(missing))}")
     ref: Reference
@@ -126,7 +129,10 @@ def parse_reference(spec: str) -> ReferenceSpec:
     else:
         levels = [_length(spec, "levels", x) for x in kv["levels"].split("/")]
         dwell = _positive(spec, "dwell", kv["dwell"], "s")
-        ref = StepSequence(np.array(levels), dwell)
+        rise = _positive(spec, "rise", kv["rise"], "s") if "rise" in kv else 0.0
+        if rise >= dwell:
+            raise UsageError(f"--reference {spec!r}: rise must be shorter than dwell")
+        ref = StepSequence(np.array(levels), dwell, rise_time=rise)
         period = dwell * len(levels)
     return ReferenceSpec(spec, ref, period)
 

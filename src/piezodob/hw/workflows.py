@@ -27,9 +27,10 @@ from typing import Any, Literal
 
 import numpy as np
 
-from piezodob.errors import DeviceError, ModelRangeWarning, UsageError
+from piezodob.errors import DataError, DeviceError, ModelRangeWarning, ParameterError, UsageError
 from piezodob.hw.axis import Axis, Session, driven
 from piezodob.hw.tables import feedforward_tables, parse_reference, ramp, table_rate
+from piezodob.report.figures import stage_feedforward_figure, stage_identification_figure
 
 __all__ = ["FeedforwardOutcome", "IdentifyOutcome", "feedforward", "identify",
            "monitor", "play_table"]
@@ -39,6 +40,9 @@ RAMP_S = 0.5
 #: Seconds the identification holds its first voltage before the triangle, so that
 #: the creep of the stage's earlier history has mostly settled (dropped from the record).
 SETTLE_S = 10.0
+#: The largest lag of the stage behind the identification triangle, as a phase of its
+#: fundamental [rad], for the run to count as quasi-static (else a warning).
+MAX_LAG_PHASE = 0.05
 #: Seconds between progress lines.
 PROGRESS_EVERY = 2.0
 
@@ -98,6 +102,17 @@ def _csv(path: Path, header: list[str], cols: list[np.ndarray]) -> None:
         np.savetxt(f, data, delimiter=",", fmt="%.10g")
 
 
+def _model_trace(res: Any, rec: Any) -> np.ndarray:
+    """The fitted model's prediction along the record (NaN where it has none: the
+    lag's last samples and those before the first one fitted)."""
+    fit = res.fit
+    x = np.full(rec.v.size, np.nan)
+    k0, L = fit.first_sample, fit.lag
+    va = rec.v[: rec.v.size - L]
+    x[k0 + L:] = np.asarray(fit.model.apply(va[k0:], fit.initial_state))
+    return x
+
+
 def _markdown(title: str, rows: list[tuple[str, str]]) -> str:
     return (f"# {title}\n\n| quantity | value |\n|---|---|\n"
             + "".join(f"| {k} | {v} |\n" for k, v in rows))
@@ -117,8 +132,9 @@ class IdentifyOutcome:
 def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None = None,
              cycles: int = 10, period: float = 20.0, operators: int = 10,
              model: Literal["classical", "asymmetric"] = "classical",
-             allow_closed_loop: bool = False, allow_running: bool = False,
-             accept_poor_fit: bool = False, progress: Progress = _quiet) -> IdentifyOutcome:
+             invert_x: bool = False, allow_closed_loop: bool = False,
+             allow_running: bool = False, accept_poor_fit: bool = False,
+             progress: Progress = _quiet) -> IdentifyOutcome:
     """Identify the stage: play the decreasing triangle, record, fit, write
     ``model.json``, ``record.csv`` (``t [s], v [V], x [um]``, readable by
     ``piezodob identify``) and ``report.json``/``report.md`` into ``out``.
@@ -134,8 +150,9 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
     cycles, period : int, float
         Triangle cycles and their period [s] (20 s: quasi-static for stages whose
         mechanics settle in well under a second).
-    operators, model
-        The fit (:func:`~piezodob.experiments.fitrecord.fit_record`).
+    operators, model, invert_x
+        The fit (:func:`~piezodob.experiments.fitrecord.fit_record`; ``invert_x`` for
+        a sensor that reads the other way).
     allow_closed_loop, allow_running : bool
         See :func:`~piezodob.hw.axis.driven`.
     accept_poor_fit : bool
@@ -147,6 +164,12 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
     Returns
     -------
     IdentifyOutcome
+
+    Raises
+    ------
+    DataError
+        If the record cannot be fitted (``record.csv`` and ``report.json`` are written
+        first).
     """
     from piezodob._io import output_set
     from piezodob.experiments.csvdata import VXRecord
@@ -173,15 +196,34 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
                                   dwell=SETTLE_S, progress=progress)
     t = np.arange(pos.size) * dt
     rec = VXRecord(vol, pos * 1e-6, t, "um", ",", {"t": "t", "v": "v", "x": "x"})
-    res = fit_record(rec, operators=operators, model=model, initial_state="estimate",
-                     lag="auto")
-    poor = bool(res.poor)
     report: dict[str, Any] = {
         "controller": session.identity, "servo_time_s": session.servo_time,
         "voltage_limits_V": [session.v_lo, session.v_hi], "range_V": [lo, hi],
         "cycles": cycles, "period_s": period, "sample_time_s": dt, "samples": pos.size,
-        "model": model, **res.report(), "lag_seconds": res.lag_seconds,
-        "poor_fit": res.poor, "model_written": not poor or accept_poor_fit}
+        "model": model, "invert_x": invert_x}
+    try:
+        res = fit_record(rec, operators=operators, model=model, initial_state="estimate",
+                         lag="auto", invert_x=invert_x)
+    except (DataError, ParameterError) as exc:  # keep the record: it cost a run
+        report["fit_error"] = str(exc)
+        with output_set(out, {"command": "hw identify"}) as stage:
+            _csv(stage / "record.csv", ["t [s]", "v [V]", "x [um]"], [t, vol, pos])
+            (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        raise DataError(f"the record cannot be fitted: {exc}; the record and the report "
+                        f"are in {out}") from None
+    poor = bool(res.poor)
+    lag_s = res.lag_seconds or 0.0
+    # quasi-static: the stage's lag, as a phase of the triangle's fundamental
+    phase = 2.0 * math.pi * lag_s / period
+    report.update({**res.report(), "poor_fit": res.poor,
+                   "model_written": not poor or accept_poor_fit,
+                   "lag_phase_rad": phase, "quasi_static": phase <= MAX_LAG_PHASE})
+    if phase > MAX_LAG_PHASE:
+        warnings.warn(f"the stage lags the triangle by {phase:.3g} rad (lag {lag_s:.3g} s "
+                      f"over a {period:g} s period): not quasi-static; a longer --period "
+                      "would identify the hysteresis without the dynamics", stacklevel=2)
+    x_model = _model_trace(res, rec)
+    fig = stage_identification_figure(t, vol, rec.x * (-1 if invert_x else 1), x_model)
     with output_set(out, {"command": "hw identify"}) as stage:
         _csv(stage / "record.csv", ["t [s]", "v [V]", "x [um]"], [t, vol, pos])
         if not poor or accept_poor_fit:
@@ -189,13 +231,15 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
                        extra={"source": "piezodob hw identify",
                               "controller": session.identity}, meta=res.meta)
         (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        fig.savefig(stage / "identification.png", format="png", dpi=90)
         rows = [("controller", session.identity), ("range", f"{lo:g} .. {hi:g} V"),
                 ("samples", f"{pos.size} at {dt * 1e3:g} ms"),
                 ("fit RMS error", f"{res.fit.report.rms_error_pct:.3f} % of range"),
                 ("fit max error", f"{res.fit.report.max_error_pct:.3f} % of range"),
-                ("lag", f"{res.fit.lag} samples"),
+                ("lag", f"{res.fit.lag} samples ({phase:.3g} rad of the triangle)"),
                 ("poor fit", "; ".join(res.poor) or "no")]
-        (stage / "report.md").write_text(_markdown("Identification on the stage", rows))
+        (stage / "report.md").write_text(_markdown("Identification on the stage", rows)
+                                         + "\n![identification](identification.png)\n")
     return IdentifyOutcome(report, t, vol, pos * 1e-6, poor)
 
 
@@ -300,7 +344,10 @@ def feedforward(axis: Axis, model_path: str | Path, reference: str, out: str | P
                 ("RMS error, linear", f"{lin['rms_error_um']:.4g} um"),
                 ("max error, linear", f"{lin['max_error_um']:.4g} um"),
                 ("improvement (RMS)", f"{report['rms_improvement']:.3g} x")]
-        (stage / "report.md").write_text(_markdown("Inverse feedforward on the stage", rows))
+        fig = stage_feedforward_figure(t, xd, xi, xl)
+        fig.savefig(stage / "feedforward.png", format="png", dpi=90)
+        (stage / "report.md").write_text(_markdown("Inverse feedforward on the stage", rows)
+                                         + "\n![feedforward](feedforward.png)\n")
     return FeedforwardOutcome(report, t, xd, xi, vr_inv, xl, vr_lin)
 
 

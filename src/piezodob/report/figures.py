@@ -23,7 +23,8 @@ from matplotlib.figure import Figure
 from piezodob.errors import DataError, ParameterError
 
 __all__ = ["DECIMATE_BUCKETS", "comparison_figure", "decimate", "identification_figure",
-           "monitor_figure", "tracking_figure"]
+           "monitor_figure", "stage_feedforward_figure", "stage_identification_figure",
+           "tracking_figure"]
 
 UM = 1e6
 #: buckets per line of :func:`decimate` (the figures are about 900 px wide at 90 dpi)
@@ -216,6 +217,47 @@ def monitor_figure(t: np.ndarray, x_um: np.ndarray, v: np.ndarray) -> Figure:
     ax[0].set(ylabel="position [µm]", title="hw monitor")
     ax[1].plot(t, v, lw=0.8, color="#d62728")
     ax[1].set(xlabel="time [s]", ylabel="voltage [V]")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    return fig
+
+
+def stage_identification_figure(t: np.ndarray, v: np.ndarray, x: np.ndarray,
+                                x_model: np.ndarray) -> Figure:
+    """``piezodob hw identify``: the voltage played and the measured loops with the
+    fitted model's (positions [m], NaN where the model has no prediction)."""
+    fig, ax = _figure((11, 4.2), 1, 2, wgap=0.8)
+    ax[0].plot(*decimate(t, v), lw=0.8)
+    ax[0].set(xlabel="time [s]", ylabel="voltage [V]", title="played on the stage")
+    ax[1].plot(*decimate(v, x * UM), lw=0.8, label="measured")
+    ok = np.isfinite(x_model)
+    ax[1].plot(*decimate(v[ok], x_model[ok] * UM), "--", lw=0.8, label="PI model")
+    ax[1].set(xlabel="voltage [V]", ylabel="position [µm]", title="identification fit")
+    ax[1].legend()
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    return fig
+
+
+def stage_feedforward_figure(t: np.ndarray, x_d: np.ndarray, x_inverse: np.ndarray,
+                             x_linear: np.ndarray) -> Figure:
+    """``piezodob hw feedforward``: the positions [m] against time and against the
+    desired position (the paper's Figs. 5/7 on the stage)."""
+    fig, ax = _figure((11, 4.2), 1, 2, wgap=0.8)
+    ax[0].plot(*decimate(t, x_d * UM), "k:", lw=0.8, label="desired")
+    ax[0].plot(*decimate(t, x_linear * UM), lw=0.8, color="#7f7f7f", label="linear drive")
+    ax[0].plot(*decimate(t, x_inverse * UM), lw=0.8, color="#d62728",
+               label="inverse feedforward")
+    ax[0].set(xlabel="time [s]", ylabel="position [µm]", title="tracking on the stage")
+    ax[0].legend()
+    ax[1].plot(*decimate(x_d * UM, x_linear * UM), lw=0.8, color="#7f7f7f",
+               label="linear drive")
+    ax[1].plot(*decimate(x_d * UM, x_inverse * UM), lw=0.8, color="#d62728",
+               label="inverse feedforward")
+    ax[1].plot(*decimate(x_d * UM, x_d * UM), "k:", lw=0.8, label="identity")
+    ax[1].set(xlabel="desired position [µm]", ylabel="position [µm]",
+              title="hysteresis loops")
+    ax[1].legend()
     for a in ax:
         a.grid(True, alpha=0.3)
     return fig
