@@ -238,7 +238,7 @@ def test_stage_keeps_up_with_the_wall_clock() -> None:
     try:
         time.sleep(1.0)
         lag = srv.sim_time_now() - srv.stage.time
-        assert lag < 0.02  # the clock thread runs every 0.5 ms
+        assert lag < 0.02  # the clock thread runs every 2 ms
         assert srv.stage.time > 0.9
     finally:
         srv.stop()

@@ -2,7 +2,7 @@
 :mod:`piezodob.hw.gcs` in front of a :class:`~piezodob.hw.stage.SimulatedStage` that
 runs in step with the wall clock.
 
-Threads: one advances the stage to the wall-clock time every half millisecond (the
+Threads: one advances the stage to the wall-clock time every 2 ms (the
 compiled loop releases the GIL); one accepts connections; one serves the connected
 client.  A lock makes every command atomic with respect to the stage, so a query sees
 the stage as of the moment it arrives.  One client at a time: a second connection is
@@ -50,6 +50,9 @@ _WG = "1"  # the one wave generator
 #: Seconds a new connection waits for the previous client's to be cleared up before
 #: it is refused.
 CLIENT_GRACE_S = 0.5
+#: Wall-clock seconds between the clock thread's advances of the stage (each command
+#: also brings the stage to the present first, so a query never sees an older state).
+CLOCK_S = 0.002
 #: Wall-clock seconds the stage may fall behind before the clock is re-based.
 MAX_BEHIND_S = 0.05
 
@@ -498,6 +501,14 @@ class SimController:
         """The simulated time the stage should be at now [s]."""
         return self._sim0 + (time.monotonic() - self._t0) * self.speed
 
+    def _catch_up(self) -> None:
+        """Advance the stage to now, at most a chunk (the caller holds the lock; the
+        clock thread does the rest)."""
+        st = self.stage
+        n = math.floor(self.sim_time_now() / st.servo_time + 1e-9) - st.tick
+        if 0 < n <= MAX_CHUNK:
+            st.advance(n)
+
     # ---- threads ----------------------------------------------------------------------
     def _clock(self) -> None:
         """Keep the stage at the wall-clock time, a chunk per hold of the lock (commands
@@ -520,7 +531,7 @@ class SimController:
                 if n > 0:
                     stage.advance(n)
             if n < MAX_CHUNK:
-                time.sleep(0.0005)
+                time.sleep(CLOCK_S)
 
     def _accept(self) -> None:
         while not self._stop.is_set():
@@ -536,6 +547,8 @@ class SimController:
                 conn.close()
                 continue
             self._idle.clear()
+            # replies are small and answer requests: no Nagle wait for an ACK
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._client = conn
             th = threading.Thread(target=self._serve, args=(conn,), daemon=True,
                                   name="sim-controller-client")
@@ -595,5 +608,6 @@ class SimController:
                     return None, "error"
                 return None, f.action
         with self._lock:
+            self._catch_up()
             out = self.interp.execute(line)
         return (out() if callable(out) else out), ""

@@ -43,7 +43,7 @@ from piezodob.sim.piezo import CHANNELS
 
 __all__ = ["MAX_CHUNK", "MAX_WAVE_POINTS", "N_RECORD_TABLES", "N_WAVE_TABLES",
            "RECORDER_POINTS", "RECORD_OPTIONS", "SERVO_TIME", "SimulatedStage",
-           "servo_gains", "wave_output"]
+           "servo_gains", "travel", "wave_output"]
 
 #: The servo update time of the simulated controller by default [s] (20 kHz, an E-727's)
 SERVO_TIME = 50e-6
@@ -71,6 +71,12 @@ ON_TARGET_SETTLE_S = 0.01
 _CH_Y, _CH_V = CHANNELS.index("y"), CHANNELS.index("v")
 
 
+def travel(bench: Bench) -> tuple[float, float]:
+    """The stage's positions at rest at its two voltage limits [m]."""
+    p = bench.plant
+    return (float(p.rest_state(p.v_min)[0][PS_X1]), float(p.rest_state(p.v_max)[0][PS_X1]))
+
+
 def servo_gains(bench: Bench) -> tuple[float, float]:
     """The position servo's ``(kp, ki)`` [V/m, V/(m s)] for a bench's plant.
 
@@ -83,8 +89,7 @@ def servo_gains(bench: Bench) -> tuple[float, float]:
     The hysteresis slope varies around ``g`` by tens of percent; both margins hold.
     """
     p = bench.plant
-    x_lo = p.rest_state(p.v_min)[0][PS_X1]
-    x_hi = p.rest_state(p.v_max)[0][PS_X1]
+    x_lo, x_hi = travel(bench)
     g = (x_hi - x_lo) / (p.v_max - p.v_min)
     if not g > 0:
         raise ParameterError(f"the stage's position must rise with the voltage; slope "
@@ -159,8 +164,7 @@ class SimulatedStage:
         self.servo_time = float(servo_time)
         self.safe_voltage = float(safe_voltage)
         self.v_min, self.v_max = float(plant.v_min), float(plant.v_max)
-        self.tmin_um = float(plant.rest_state(plant.v_min)[0][PS_X1]) * 1e6
-        self.tmax_um = float(plant.rest_state(plant.v_max)[0][PS_X1]) * 1e6
+        self.tmin_um, self.tmax_um = (x * 1e6 for x in travel(bench))
         self._bench, _ = piezo_bench(plant, bench.sensor, bench.dac, force or NoForce(),
                                      self.servo_time, bench.n_sub, False, False, "auto", 1)
         self._ftab = self._bench.ftab
