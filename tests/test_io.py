@@ -83,7 +83,7 @@ def test_signals_during_the_commit_wait_for_its_end() -> None:
     import signal
     import time
 
-    from piezodob._io import _signals_held
+    from piezodob._io import signals_held
 
     class _StopError(Exception):
         pass
@@ -95,7 +95,7 @@ def test_signals_during_the_commit_wait_for_its_end() -> None:
     done = []
     try:
         with pytest.raises(_StopError):
-            with _signals_held():
+            with signals_held():
                 os.kill(os.getpid(), signal.SIGTERM)
                 time.sleep(0.05)
                 done.append("renames")
@@ -159,3 +159,25 @@ def test_directory_lock_refuses_a_second_holder(tmp_path: Path) -> None:
                 pass
     with directory_lock(tmp_path / "d"):  # released
         pass
+
+
+def test_prune_removes_what_the_previous_set_had_and_this_one_does_not(
+        tmp_path: Path) -> None:
+    from piezodob._io import output_set
+
+    out = tmp_path / "out"
+    with output_set(out) as stage:
+        (stage / "model.json").write_text("old")
+        (stage / "report.json").write_text("old")
+    (out / "mine.txt").write_text("the user's")  # not in any manifest
+    with output_set(out) as stage:  # without prune: the old model stays
+        (stage / "report.json").write_text("new")
+    assert (out / "model.json").read_text() == "old"
+    with output_set(out) as stage:
+        (stage / "model.json").write_text("old")
+        (stage / "report.json").write_text("old")
+    with output_set(out, prune=True) as stage:
+        (stage / "report.json").write_text("new")
+    assert not (out / "model.json").exists()
+    assert (out / "report.json").read_text() == "new"
+    assert (out / "mine.txt").read_text() == "the user's"

@@ -159,7 +159,7 @@ def _sha256(path: Path) -> str:
 
 
 @contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
+def signals_held() -> Iterator[None]:
     """SIGINT and SIGTERM wait until the block ends: their Python handlers are replaced
     by ones that only record the signal, and a recorded signal is raised again, with
     the original handlers back, when the block ends.  (Masking the signals would not
@@ -230,16 +230,29 @@ def _check_foreign_manifest(out: Path) -> None:
                               "output directory")
 
 
+def _manifest_files(out: Path) -> list[str]:
+    """The files the manifest in ``out`` lists (none without a readable one); only
+    plain relative paths inside ``out``."""
+    try:
+        files = json.loads((out / MANIFEST_NAME).read_text(encoding="utf-8"))["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    return [f for f in files if isinstance(f, str) and not Path(f).is_absolute()
+            and ".." not in Path(f).parts]
+
+
 @contextlib.contextmanager
-def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None = None
-               ) -> Iterator[Path]:
+def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None = None,
+               *, prune: bool = False) -> Iterator[Path]:
     """Write a consistent set of outputs into ``out_dir`` (module docstring).
 
     Yields the staging directory: write every output there, with the layout it should
     have in ``out_dir``.  On a normal exit the staged files replace their namesakes in
     ``out_dir`` and ``manifest.json`` (with ``info``) is written last; on an exception
     (including KeyboardInterrupt) the staging directory is removed and ``out_dir`` keeps
-    its previous set.
+    its previous set.  With ``prune``, the files of the previous set (its manifest's)
+    that the new one does not write are removed, so that nothing of an earlier run
+    passes for part of this one (a model a rerun did not write, say).
 
     Raises
     ------
@@ -274,10 +287,15 @@ def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None =
                     if d.exists() and not d.is_dir():
                         raise OutputPathError(f"{d}: exists and is not a directory; "
                                               "nothing was replaced")
-            with _signals_held():
+            previous = _manifest_files(out) if prune else []
+            with signals_held():
                 # no manifest while the set is being replaced: a run killed in these
                 # few renames leaves a directory without one, never a wrong one
                 (out / MANIFEST_NAME).unlink(missing_ok=True)
+                for name in previous:
+                    old = out / name
+                    if name not in entries and old.is_file() and not old.is_symlink():
+                        old.unlink()
                 for p in files:
                     dest = out / p.relative_to(stage)
                     dest.parent.mkdir(parents=True, exist_ok=True)

@@ -34,7 +34,7 @@ class Raw:
                     break
                 if j == 0 or self.buf[j - 1] != 0x20:
                     out, self.buf = self.buf[: j + 1], self.buf[j + 1:]
-                    return out.decode("ascii")
+                    return out.decode("latin-1")
                 i = j + 1
             left = deadline - time.monotonic()
             if left <= 0:

@@ -38,9 +38,10 @@ def test_identification_queries(raw: Raw) -> None:
     assert raw.ask("ERR?") == "0\n"
     assert raw.ask("SAI?") == "1\n"
     hlp = raw.ask("HLP?")
-    assert pipython_eol_ok(hlp) and hlp.count("\n") > 20
-    for cmd in ("DRR?", "WAV", "WGO", "SVA", "MOV", "SPA?"):
-        assert f" \n{cmd} \n" in hlp or f"\n{cmd}\n" in hlp or hlp.endswith(f"{cmd}\n")
+    assert pipython_eol_ok(hlp)
+    # PIPython drops the first and the last line, and reads each other's first word
+    listed = {line.split()[0] for line in hlp.splitlines()[1:-1]}
+    assert {"DRR?", "WAV", "WGO", "SVA", "MOV", "SPA?", "STP", "HPA?", "#24"} <= listed
 
 
 def test_item_replies(raw: Raw) -> None:
@@ -50,13 +51,46 @@ def test_item_replies(raw: Raw) -> None:
     assert raw.ask("VMI? 1") == "1=-20.0\n"
     spa = raw.ask("SPA? 1 0x0E000200")
     assert spa == "1 0x0E000200=5e-05\n"
-    # PIPython's conversion: the parameter key with int(x, 0), the value a number
+    # qSPA's conversion: the key with int(x, 0), the value by the type HPA? gives
     key, val = spa.strip().split("=")
     assert int(key.split()[1], 0) == 0x0E000200 and float(val) == 5e-5
+    hpa = raw.ask("HPA?")
+    assert pipython_eol_ok(hpa)
+    rows = [line for line in hpa.splitlines() if "=" in line]
+    assert {int(r.split("=")[0], 16) for r in rows} == {0x0E000200, 0x07000000, 0x07000001}
+    assert all(r.split()[3] == "FLOAT" for r in rows)  # PIPython's 4th field
     multi = raw.ask("SPA?")
     assert pipython_eol_ok(multi) and multi.count("=") == 3
     pos = gcs.parse_items(raw.ask("POS? 1"))
     assert abs(float(pos["1"][0])) < 0.1  # at rest at the safe 0 V: near 0 um
+
+
+def test_single_character_commands(raw: Raw) -> None:
+    raw.send("\x07")
+    assert raw.reply() == chr(177) + "\n"  # ready
+    raw.send("\x05")
+    assert raw.reply() == "0\n"  # nothing moving
+    raw.send("WAV 1 X LIN 1000 10 0 1000 0 0\nWSL 1 1\nWGC 1 0\nWGO 1 1\n\x09")
+    assert raw.reply() == "1\n"  # generator 1 runs
+    raw.send("\x05")
+    assert raw.reply() == "1\n"
+    raw.send("SVO? 1\n\x18")  # #24 after a line in the same packet: stop all
+    assert raw.reply() == "1=0\n"
+    assert raw.err() == 10  # PI_CNTR_STOP
+    assert raw.ask("WGO? 1") == "1=0\n"
+
+
+def test_all_or_nothing_and_long_lines(raw: Raw) -> None:
+    assert raw.silent("SVA 1 50 2 10", wait=0.1) and raw.err() == gcs.E_INVALID_AXIS
+    assert raw.ask("SVA? 1") == "1=0.0\n"  # the valid pair was not applied either
+    assert raw.silent("DRC 1 1 2 9 1 7", wait=0.1)
+    assert raw.err() == gcs.E_INVALID_RECORDER_CHAN
+    assert raw.ask("DRC? 1") == "1=1 2\n"
+    raw.send("DRT 1 0 0 2 0 0\n")  # one trigger for several tables
+    assert raw.err() == 0
+    raw.send("SVA 1 " + "1" * (gcs.MAX_LINE + 10) + " 2\n")  # over-long, then an LF
+    assert raw.err() == gcs.E_RECEIVING_BUFFER_OVERFLOW  # and nothing else ran
+    assert raw.ask("SVA? 1") == "1=0.0\n"
 
 
 def test_two_queries_in_one_packet_answer_in_order(raw: Raw) -> None:
@@ -107,6 +141,11 @@ def test_servo_rules(raw: Raw) -> None:
     assert raw.err() == 0
     assert raw.silent("SVA 1 10", wait=0.1) and raw.err() == gcs.E_OPENLOOP_VALUE_SET_WHEN_SERVO_ON
     assert raw.silent("MOV 1 1000", wait=0.1) and raw.err() == gcs.E_POS_OUT_OF_LIMITS
+    raw.send("WAV 1 X LIN 100 10 100 100 0 0\nWSL 1 1\nWGC 1 0\nWGO 1 1\n")
+    assert raw.err() == 0
+    assert raw.silent("SVO 1 0", wait=0.1)  # its table is in um: not as volts
+    assert raw.err() == gcs.E_WAVE_GENERATOR_ACTIVE
+    raw.send("WGO 1 0\n")
     raw.send("MOV 1 100\n")
     assert raw.err() == 0
     assert raw.ask("MOV? 1") == "1=100.0\n"
@@ -240,6 +279,7 @@ def test_stage_keeps_up_with_the_wall_clock() -> None:
         lag = srv.sim_time_now() - srv.stage.time
         assert lag < 0.02  # the clock thread runs every 2 ms
         assert srv.stage.time > 0.9
+        assert srv.overruns == 0  # it never had to skip time
     finally:
         srv.stop()
 

@@ -103,3 +103,16 @@ def test_refusals_carry_gcs_codes() -> None:
         SimulatedStage(BENCH, safe_voltage=500.0)
     with pytest.raises(ParameterError, match="servo_time"):
         SimulatedStage(BENCH, servo_time=1.0)
+
+
+def test_go_safe_ramps_to_the_safe_voltage() -> None:
+    from piezodob.hw.stage import SAFE_SLEW
+
+    st = SimulatedStage(BENCH)
+    st.set_open_loop(100.0)
+    st.advance(1000)
+    st.go_safe()
+    st.advance(round(0.1 / TS))
+    assert st.voltage == pytest.approx(100.0 - SAFE_SLEW * 0.1, abs=0.01)  # no jump
+    st.advance(round(0.5 / TS))
+    assert st.voltage == pytest.approx(0.0, abs=0.01) and st.sva == 0.0

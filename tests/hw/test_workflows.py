@@ -33,6 +33,8 @@ from piezodob.sim import Constant, simulate
 from .conftest import make_server
 
 BENCH = bench_from({})
+#: the DAC's step over the amplifier range (16 bits over 140 V)
+DAC_STEP = 140.0 / 2**16
 SERVO = 50e-6
 RATE = 20  # 1 ms table points at 20 kHz
 SINE = "sine:offset=150um,amplitude=100um,frequency=1"
@@ -189,25 +191,60 @@ def test_faults_leave_the_stage_safe_and_no_output(tmp_path: Path, offline_fit,
                                                    fault: ServerFault,
                                                    error: type[Exception]) -> None:
     model_path, _ = offline_fit
-    srv = make_server(speed=5.0, faults=[fault])
+    lost = fault.action == "drop"
+    # with the link alive the client restores the stage (the watchdog is off to show
+    # it); with the link cut only the controller's watchdog can
+    srv = make_server(speed=5.0, faults=[fault], watchdog=lost)
     try:
         link = SocketLink(*srv.address, timeout=0.5)
-        # with the connection gone the restore cannot be sent: it says so
-        lost = fault.action == "drop"
         with (pytest.warns(UserWarning, match="could not restore") if lost
               else contextlib.nullcontext()), pytest.raises(error):
             feedforward(Axis(link), model_path, SINE, tmp_path / "ff")
-        link.close()
         assert not (tmp_path / "ff").exists()
-        deadline = 50
-        while srv._client is not None and deadline:  # the server notices the close
+        st = srv.stage
+        if not lost:  # restored by the client, before it reports
+            assert st.wg.mode == 0 and not st.servo and st.sva == 0.0
+            assert link.query("ERR?") == "0\n"  # and the link is in step
+        link.close()
+        for _ in range(100):  # the watchdog's ramp to the safe voltage (200 V/s)
+            if st.wg.mode == 0 and abs(st.voltage) <= DAC_STEP:
+                break
             time.sleep(0.02)
-            deadline -= 1
-        assert srv.stage.wg.mode == 0 and not srv.stage.servo and srv.stage.sva == 0.0
-        time.sleep(0.05)  # a few servo cycles
-        assert abs(srv.stage.voltage) <= 140.0 / 2**16  # the safe 0 V (one DAC step)
+        assert st.wg.mode == 0 and not st.servo
+        assert abs(st.voltage) <= DAC_STEP  # the safe 0 V
     finally:
         srv.stop()
+
+
+def test_a_link_that_lost_step_drains_the_late_reply() -> None:
+    import socket
+    import threading
+
+    listener = socket.create_server(("127.0.0.1", 0))
+    answers: list[bytes] = []
+
+    def controller() -> None:
+        conn, _ = listener.accept()
+        conn.recv(100)  # "POS? 1": answered too late
+        time.sleep(0.3)
+        conn.sendall(b"1=5.0\n")
+        answers.append(conn.recv(100))  # then "SVA 1 1\n" (maybe with ERR?)
+        if b"ERR?" not in answers[-1]:
+            answers.append(conn.recv(100))
+        conn.sendall(b"0\n")
+        conn.close()
+
+    th = threading.Thread(target=controller)
+    th.start()
+    link = SocketLink(*listener.getsockname()[:2], timeout=0.1)
+    with pytest.raises(DeviceTimeoutError):
+        link._send("POS? 1\n")
+        link._reply("POS? 1")
+    time.sleep(0.4)  # the late reply arrives meanwhile
+    link.command("SVA 1 1")  # its ERR? gets "0", not the late "1=5.0"
+    th.join()
+    link.close()
+    listener.close()
 
 
 def test_command_line_workflow(tmp_path: Path, offline_fit, capsys) -> None:

@@ -11,23 +11,25 @@ Safety, as :func:`driven` enforces it:
 - during: every table is checked against the limits before upload
   (:meth:`Axis.upload_wave`), and every command's error state is checked (the link);
 - after, on success, error, Ctrl-C or a lost connection: the wave generator is stopped,
-  the open-loop voltage set back to the value before the run (a safe value by the
-  definition of "before") and the servo state restored, each step tried even if an
-  earlier one fails.  With the connection lost this cannot be done from here; the
-  controller's own watchdog must (``sim-controller``'s does).
+  the open-loop voltage ramped back (1 V steps, 280 V/s) to the value before the run
+  (a safe value by the definition of "before") and the servo state restored, each
+  step tried even if an earlier one fails; Ctrl-C and SIGTERM wait for it.  With the
+  connection lost this cannot be done from here; the controller's own watchdog must
+  (``sim-controller``'s does).
 """
 
 from __future__ import annotations
 
 import contextlib
-import signal
-import threading
+import math
+import time
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
+from piezodob._io import signals_held
 from piezodob.errors import DeviceError, UnsafeStateError
 from piezodob.hw import gcs
 from piezodob.hw.client import Link
@@ -40,6 +42,8 @@ SERVO_TIME_PARAM = 0x0E000200
 BUNCH = 256
 #: Points per ``DRR?`` request.
 READ_BLOCK = 20_000
+#: The restore's voltage ramp: its largest ``SVA`` step [V] and its rate [V/s].
+RAMP_STEP, RAMP_RATE = 1.0, 280.0
 #: Data-recorder option of the sensor position and of the output voltage.
 REC_POSITION, REC_VOLTAGE = 2, 7
 
@@ -165,6 +169,17 @@ class Axis:
         self.check_voltages(np.array([v]), "SVA")
         self.link.command(f"SVA {self.axis} {v:.6f}")
 
+    def ramp_open_loop(self, v: float, rate: float = RAMP_RATE) -> None:
+        """Bring the open-loop voltage to ``v`` [V] in ``SVA`` steps of at most
+        :data:`RAMP_STEP`, at about ``rate`` [V/s], rather than in one jump."""
+        self.check_voltages(np.array([v]), "SVA")
+        v0 = self.voltage()
+        n = max(1, math.ceil(abs(v - v0) / RAMP_STEP))
+        for x in np.linspace(v0, v, n + 1)[1:]:
+            self.link.command(f"SVA {self.axis} {x:.6f}")
+            if n > 1:
+                time.sleep(abs(v - v0) / rate / n)
+
     def upload_wave(self, values: np.ndarray) -> None:
         """The wave table: ``WAV table X|& PNT first n values`` in bunches, after
         checking every point against the limits and the table size."""
@@ -235,24 +250,6 @@ class Session:
 
 
 @contextlib.contextmanager
-def _sigint_deferred() -> Iterator[None]:
-    """Hold Ctrl-C (and SIGTERM) while the restore runs; deliver it after."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    got: list[int] = []
-    old = {s: signal.signal(s, lambda n, f: got.append(n))
-           for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        if got:
-            raise KeyboardInterrupt
-
-
-@contextlib.contextmanager
 def driven(axis: Axis, *, allow_closed_loop: bool = False,
            allow_running: bool = False) -> Iterator[Session]:
     """The safe session of a workflow (module docstring).
@@ -288,7 +285,7 @@ def driven(axis: Axis, *, allow_closed_loop: bool = False,
         session = Session(lo, hi, servo_on, target, rest, servo_time, ident)
         yield session
     finally:
-        with _sigint_deferred():
+        with signals_held():  # Ctrl-C waits for the restore, then takes effect
             _restore(axis, session)
 
 
@@ -305,7 +302,7 @@ def _restore(axis: Axis, s: Session) -> None:
 
     def voltage() -> None:
         if s.rest_voltage is not None:
-            axis.set_open_loop(s.rest_voltage)
+            axis.ramp_open_loop(s.rest_voltage)
 
     for step in (axis.stop_wave, voltage, servo):
         try:

@@ -37,6 +37,9 @@ from piezodob.hw import gcs
 
 __all__ = ["Link", "PIPythonLink", "SocketLink", "connect", "pipython_available"]
 
+#: Seconds of quiet that end the draining of a link that lost step.
+DRAIN_S = 0.2
+
 
 class Link(Protocol):
     """A GCS connection (module docstring)."""
@@ -94,11 +97,14 @@ class SocketLink:
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._buf = b""
         self._closed = False
+        self._stale = False  # a reply may still be on its way (after a timeout)
 
     def _send(self, text: str) -> None:
         if self._closed:
             raise DeviceConnectionError(f"the connection to {self.host}:{self.port} is "
                                         "closed")
+        if self._stale:
+            self._drain()
         try:
             self._sock.sendall(text.encode("ascii"))
         except OSError as exc:
@@ -106,8 +112,30 @@ class SocketLink:
             raise DeviceConnectionError(f"connection to {self.host}:{self.port} lost while "
                                         f"sending {text.split()[0]!r}: {exc}") from None
 
+    def _drain(self) -> None:
+        """After a timeout or an interrupted read, drop what still arrives, until the
+        line is quiet for a moment, so that the next reply is the next command's."""
+        self._buf = b""
+        self._sock.settimeout(DRAIN_S)
+        try:
+            while self._sock.recv(1 << 16):
+                pass
+            self._closed = True  # the peer closed it
+        except TimeoutError:
+            pass
+        except OSError:
+            self._closed = True
+        self._stale = False
+
     def _reply(self, what: str) -> str:
         """Read one reply (up to LF not preceded by a space)."""
+        try:
+            return self._read_reply(what)
+        except BaseException:  # a timeout, Ctrl-C: the rest may come later
+            self._stale = True
+            raise
+
+    def _read_reply(self, what: str) -> str:
         deadline = time.monotonic() + self.timeout
         while True:
             end = self._complete_at()
@@ -168,6 +196,7 @@ class SocketLink:
             reply = self._reply(text)
         except DeviceTimeoutError:
             # a failing query is not answered: the error code says why
+            self._stale = False  # nothing is on its way; ERR? is answered next
             self._check(text)
             raise
         self._check(text)
@@ -214,6 +243,7 @@ class PIPythonLink:
         try:
             gateway = PISocket(host=host, port=port)
             gateway.settimeout(int(timeout * 1000))
+            self._gateway: Any = gateway
             self._dev: Any = GCSDevice(gateway=gateway)
         except Exception as exc:  # PIPython raises its own types
             raise DeviceConnectionError(f"PIPython cannot connect to {host}:{port}: "
@@ -233,8 +263,18 @@ class PIPythonLink:
             if isinstance(code, int) and code > 0:
                 raise GCSError(code, text, gcs.ERROR_TEXT.get(code, "")) from None
             if isinstance(code, int) and code == -7:  # PIPython's COM timeout
+                # a failing query is not answered: its code is pending; fetch it
+                pending = self._pending_error()
+                if pending:
+                    raise GCSError(pending, text, gcs.ERROR_TEXT.get(pending, "")) from None
                 raise DeviceTimeoutError(f"no answer to {text!r} (PIPython)") from None
             raise DeviceConnectionError(f"PIPython: {text!r} failed: {exc}") from None
+
+    def _pending_error(self) -> int:
+        try:
+            return int(self._dev.qERR())
+        except Exception:  # the link is gone too: the caller reports the timeout
+            return 0
 
     def command(self, text: str) -> None:
         """:class:`Link`."""
@@ -249,17 +289,23 @@ class PIPythonLink:
         """:class:`Link`, through ``qDRR`` and its background reader."""
         text = f"DRR? {start} {n} " + " ".join(str(t) for t in tables)
         header = self._call(text, self._dev.qDRR, tables, start, n)
-        while self._dev.bufstate is not True:
-            time.sleep(0.01)
-        data = np.array(self._dev.bufdata, dtype=np.float64).T
+
+        def wait() -> Any:
+            while self._dev.bufstate is not True:
+                time.sleep(0.01)
+            return self._dev.bufdata
+
+        data = np.array(self._call(text, wait), dtype=np.float64).T
         return {str(k): str(v) for k, v in dict(header).items()}, data.reshape(-1, len(tables))
 
     def close(self) -> None:
-        """:class:`Link`."""
-        try:
-            self._dev.CloseConnection()
-        except Exception:  # closing a dead link is not an error
-            pass
+        """:class:`Link`: closes the socket (``GCSDevice.CloseConnection`` would not:
+        it is the DLL's)."""
+        for close in (self._dev.close, self._gateway.close):
+            try:
+                close()
+            except Exception:  # closing a dead link is not an error
+                pass
 
 
 def connect(host: str, port: int = 50000, *, timeout: float = 5.0,

@@ -47,11 +47,14 @@ PARAMETERS = {0x0E000200: "Servo update time [s]",
               0x07000000: "Range limit min [um]",
               0x07000001: "Range limit max [um]"}
 _WG = "1"  # the one wave generator
+#: The single-character commands (no LF): motion status, ready, wave generator status,
+#: stop all.
+SINGLE_CHAR = (5, 7, 9, 24)
 #: Seconds a new connection waits for the previous client's to be cleared up before
 #: it is refused.
 CLIENT_GRACE_S = 0.5
 #: Wall-clock seconds between the clock thread's advances of the stage (each command
-#: also brings the stage to the present first, so a query never sees an older state).
+#: also brings the stage to the present first, when it is at most a chunk behind).
 CLOCK_S = 0.002
 #: Wall-clock seconds the stage may fall behind before the clock is re-based.
 MAX_BEHIND_S = 0.05
@@ -166,7 +169,9 @@ class GCSInterpreter:
             "WGO": self._wgo, "WGO?": self._q_wg(lambda: str(stage.wg.mode)),
             "DRC": self._drc, "DRC?": self._q_drc, "DRT": self._drt, "DRT?": self._q_drt,
             "RTR": self._rtr, "RTR?": lambda a: str(stage.rec_rate),
-            "DRL?": self._q_drl, "DRR?": self._drr, "SPA?": self._spa, "STP": self._stp,
+            "DRL?": self._q_drl, "DRR?": self._drr, "SPA?": self._spa, "HPA?": self._hpa,
+            "STP": self._stp, "#5": self._moving, "#7": lambda a: chr(177),
+            "#9": lambda a: "1" if stage.wg.mode else "0", "#24": self._stp,
         }
 
     @property
@@ -186,7 +191,11 @@ class GCSInterpreter:
         if len(line) > gcs.MAX_LINE:
             self.error = gcs.E_RECEIVING_BUFFER_OVERFLOW
             return None
-        name, args = gcs.split_command(line)
+        args: list[str]
+        if len(line) == 1 and ord(line) in SINGLE_CHAR:
+            name, args = f"#{ord(line)}", []
+        else:
+            name, args = gcs.split_command(line)
         if not name:
             return None
         fn = self._table.get(name)
@@ -215,9 +224,21 @@ class GCSInterpreter:
         return str(code)
 
     def _hlp(self, args: list[str]) -> str:
+        # a first and a last line that are not commands, as PIPython's parser expects
         return gcs.join_lines(["The following commands are available (piezodob "
                                "sim-controller, a GCS 2 subset):"]
-                              + [f"{c}" for c in self._table])
+                              + [f"{c}" for c in self._table] + ["end of help"])
+
+    def _hpa(self, args: list[str]) -> str:
+        # "id=<TAB>level<TAB>items<TAB>type<TAB>...": PIPython takes the type of SPA?
+        # values from the 4th field
+        return gcs.join_lines(["The following parameters are valid:"]
+                              + [f"0x{p:08X}=\t0\t1\tFLOAT\taxis\t{name}"
+                                 for p, name in PARAMETERS.items()] + ["end of help"])
+
+    def _moving(self, args: list[str]) -> str:
+        st = self.stage
+        return "1" if st.wg.mode or (st.servo and not st.on_target) else "0"
 
     def _svo(self, args: list[str]) -> None:
         pairs = [(_ids([a], [AXIS])[0], _int(v)) for a, v in _pairs(args)]
@@ -228,14 +249,14 @@ class GCSInterpreter:
             self.stage.set_servo(bool(v))
 
     def _sva(self, args: list[str]) -> None:
-        for a, v in _pairs(args):
-            _ids([a], [AXIS])
-            self.stage.set_open_loop(_float(v))
+        values = [(_ids([a], [AXIS]), _float(v)) for a, v in _pairs(args)]  # all first
+        for _, v in values:
+            self.stage.set_open_loop(v)
 
     def _mov(self, args: list[str]) -> None:
-        for a, v in _pairs(args):
-            _ids([a], [AXIS])
-            self.stage.move(_float(v))
+        values = [(_ids([a], [AXIS]), _float(v)) for a, v in _pairs(args)]
+        for _, v in values:
+            self.stage.move(v)
 
     def _wav(self, args: list[str]) -> None:
         if len(args) < 3:
@@ -296,8 +317,15 @@ class GCSInterpreter:
     def _drc(self, args: list[str]) -> None:
         if not args or len(args) % 3:
             raise GCSError(gcs.E_PARAM_SYNTAX)
-        for i in range(0, len(args), 3):
-            self.stage.configure_record(_int(args[i]), args[i + 1], _int(args[i + 2]))
+        triples = [(_int(args[i]), args[i + 1], _int(args[i + 2]))
+                   for i in range(0, len(args), 3)]
+        saved = dict(self.stage.rec_config)
+        try:
+            for t, src, opt in triples:
+                self.stage.configure_record(t, src, opt)
+        except GCSError:
+            self.stage.rec_config = saved  # all or nothing
+            raise
 
     def _tables(self, args: list[str]) -> list[int]:
         ids = args or [str(t) for t in range(1, N_RECORD_TABLES + 1)]
@@ -312,12 +340,17 @@ class GCSInterpreter:
                                for t in self._tables(args)])
 
     def _drt(self, args: list[str]) -> None:
-        if len(args) != 3:
+        # DRT table source value [table source value ...]; one trigger for all tables
+        if not args or len(args) % 3:
             raise GCSError(gcs.E_PARAM_NR)
-        t = _int(args[0])
-        if t != 0:
-            self._tables([args[0]])
-        self.stage.set_trigger(_int(args[1]))
+        sources = set()
+        for i in range(0, len(args), 3):
+            if _int(args[i]) != 0:
+                self._tables([args[i]])
+            sources.add(_int(args[i + 1]))
+        if len(sources) != 1:
+            raise GCSError(gcs.E_PARAM_OUT_OF_RANGE)
+        self.stage.set_trigger(sources.pop())
 
     def _q_drt(self, args: list[str]) -> str:
         return gcs.join_lines([f"{t}={self.stage.rec_trigger} 0" for t in self._tables(args)])
@@ -502,8 +535,9 @@ class SimController:
         return self._sim0 + (time.monotonic() - self._t0) * self.speed
 
     def _catch_up(self) -> None:
-        """Advance the stage to now, at most a chunk (the caller holds the lock; the
-        clock thread does the rest)."""
+        """Advance the stage to now if that is at most a chunk away (the caller holds
+        the lock); further behind, the clock thread is catching up or re-basing and the
+        query sees the stage as the clock has it."""
         st = self.stage
         n = math.floor(self.sim_time_now() / st.servo_time + 1e-9) - st.tick
         if 0 < n <= MAX_CHUNK:
@@ -557,6 +591,7 @@ class SimController:
     def _serve(self, conn: socket.socket) -> None:
         counts: dict[str, int] = {}
         buf = b""
+        skipping = False  # discarding an over-long line up to its LF
         conn.settimeout(0.2)
         try:
             while not self._stop.is_set():
@@ -567,23 +602,28 @@ class SimController:
                 if not data:
                     break
                 buf += data
-                if len(buf) > gcs.MAX_LINE and b"\n" not in buf:
-                    with self._lock:
-                        self.interp.error = gcs.E_RECEIVING_BUFFER_OVERFLOW
-                    buf = b""
-                    continue
-                while buf and buf[0] == 24:  # "#24": stop all motion
-                    buf = buf[1:]
-                    with self._lock:
-                        self.interp.handle("STP")
-                *lines, buf = buf.split(b"\n")
-                for raw in lines:
-                    line = raw.decode("ascii", "replace").strip()
+                while buf:
+                    if skipping:
+                        i = buf.find(b"\n")
+                        buf, skipping = (b"", True) if i < 0 else (buf[i + 1:], False)
+                        continue
+                    if buf[0] in SINGLE_CHAR:  # "#5", "#7", "#9", "#24": no LF
+                        line, buf = chr(buf[0]), buf[1:]
+                    else:
+                        i = buf.find(b"\n")
+                        if i < 0:
+                            if len(buf) > gcs.MAX_LINE:
+                                with self._lock:
+                                    self.interp.error = gcs.E_RECEIVING_BUFFER_OVERFLOW
+                                buf, skipping = b"", True
+                            break
+                        line = buf[:i].decode("ascii", "replace").strip(" \r\t")
+                        buf = buf[i + 1:]
                     reply, action = self._execute(line, counts)
                     if action == "drop":
                         return
                     if reply:
-                        conn.sendall(reply.encode("ascii"))
+                        conn.sendall(reply.encode("latin-1"))
         except OSError:
             pass
         finally:

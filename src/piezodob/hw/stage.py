@@ -42,7 +42,7 @@ from piezodob.sim.loop import piezo_bench
 from piezodob.sim.piezo import CHANNELS
 
 __all__ = ["MAX_CHUNK", "MAX_WAVE_POINTS", "N_RECORD_TABLES", "N_WAVE_TABLES",
-           "RECORDER_POINTS", "RECORD_OPTIONS", "SERVO_TIME", "SimulatedStage",
+           "RECORDER_POINTS", "RECORD_OPTIONS", "SAFE_SLEW", "SERVO_TIME", "SimulatedStage",
            "servo_gains", "travel", "wave_output"]
 
 #: The servo update time of the simulated controller by default [s] (20 kHz, an E-727's)
@@ -60,6 +60,8 @@ N_RECORD_TABLES = 8
 RECORD_OPTIONS = {0: "Nothing", 1: "Commanded Position of axis",
                   2: "Actual Position of axis", 3: "Position Error of axis",
                   7: "Voltage of output channel"}
+#: The slew rate of the ramp to the safe voltage [V/s] (the span in 0.7 s).
+SAFE_SLEW = 200.0
 #: Servo cycles run by one call of the compiled loop at most (bounds the time a
 #: command waits for the stage).
 MAX_CHUNK = 2048
@@ -193,6 +195,7 @@ class SimulatedStage:
         self._last_off_target = 0
         self.voltage = v0  # the output of the last servo cycle [V]
         self._last_wave_value = 0.0  # the wave generator's last point output
+        self._slew_to: float | None = None  # go_safe's ramp target [V]
         self.waves: dict[int, np.ndarray] = {}
         self.wg = _WaveGenerator()
         # data recorder
@@ -247,7 +250,10 @@ class SimulatedStage:
         open-loop value becomes the present voltage)."""
         if on == self.servo:
             return
+        if self.wg.mode:  # its table is in the other mode's units
+            raise GCSError(gcs.E_WAVE_GENERATOR_ACTIVE, "SVO")
         if on:
+            self._slew_to = None
             self.target_um = self.position_um
             self._servo_s[0] = self.voltage / self._ki
             self._last_off_target = self.tick
@@ -264,6 +270,7 @@ class SimulatedStage:
         if not self.v_min <= v <= self.v_max:
             raise GCSError(gcs.E_VOLTAGE_OUT_OF_LIMITS, "SVA")
         self.sva = v
+        self._slew_to = None
         self._trigger(1)
 
     def move(self, x_um: float) -> None:
@@ -307,6 +314,7 @@ class SimulatedStage:
         wg.points = pts.copy()
         wg.start = self.tick
         wg.mode = 1
+        self._slew_to = None
         self._trigger(0)
 
     def select_wave(self, table: int) -> None:
@@ -386,10 +394,13 @@ class SimulatedStage:
         return self._rec[tables, start - 1:stop].T.copy()
 
     def go_safe(self) -> None:
-        """Stop the wave generator, switch the servo off and hold the safe voltage."""
+        """Stop the wave generator, switch the servo off and ramp the voltage to the safe
+        one at :data:`SAFE_SLEW` (an ``SVA`` ends the ramp)."""
         self._stop_wave()
+        if self.servo:
+            self.sva = self.voltage
         self.servo = False
-        self.sva = self.safe_voltage
+        self._slew_to = self.safe_voltage
 
     # ---- internals ---------------------------------------------------------------------
     def _check_table(self, table: int) -> None:
@@ -433,6 +444,14 @@ class SimulatedStage:
         if pts is not None:
             vals, running = self._wave_values(pts, j0, n)
             self._last_wave_value = float(vals[-1])
+        elif self._slew_to is not None and not self.servo:
+            step = SAFE_SLEW * self.servo_time
+            k = np.arange(1, n + 1)
+            d = self._slew_to - self.sva
+            vals, running = self.sva + np.sign(d) * np.minimum(k * step, abs(d)), n
+            self.sva = float(vals[-1])
+            if self.sva == self._slew_to:
+                self._slew_to = None
         else:
             vals, running = np.full(n, self.target_um if self.servo else self.sva), n
         if self.servo:

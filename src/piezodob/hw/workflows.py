@@ -27,7 +27,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from piezodob.errors import DataError, DeviceError, ModelRangeWarning, ParameterError, UsageError
+from piezodob.errors import (
+    DataError,
+    DeviceError,
+    DeviceTimeoutError,
+    ModelRangeWarning,
+    ParameterError,
+    UsageError,
+)
 from piezodob.hw.axis import Axis, Session, driven
 from piezodob.hw.tables import feedforward_tables, parse_reference, ramp, table_rate
 from piezodob.report.figures import stage_feedforward_figure, stage_identification_figure
@@ -77,8 +84,13 @@ def play_table(axis: Axis, session: Session, table: np.ndarray, rate: int, *, wh
     axis.play(rate, cycles=1, interpolation=1)
     total = full.size * dt
     t0 = last = time.monotonic()
+    deadline = t0 + 3.0 * total + 30.0  # a controller plays in real time
     while axis.wave_running():
         now = time.monotonic()
+        if now > deadline:
+            raise DeviceTimeoutError(f"{what}: the wave generator still runs "
+                                     f"{now - t0:.0f} s after the start of a "
+                                     f"{total:.1f} s table")
         if now - last >= PROGRESS_EVERY:
             n = axis.recorded()
             progress(f"{what}: {min(100.0, 100.0 * n / full.size):.0f} % of {total:.1f} s "
@@ -206,7 +218,7 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
                          lag="auto", invert_x=invert_x)
     except (DataError, ParameterError) as exc:  # keep the record: it cost a run
         report["fit_error"] = str(exc)
-        with output_set(out, {"command": "hw identify"}) as stage:
+        with output_set(out, {"command": "hw identify"}, prune=True) as stage:
             _csv(stage / "record.csv", ["t [s]", "v [V]", "x [um]"], [t, vol, pos])
             (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n")
         raise DataError(f"the record cannot be fitted: {exc}; the record and the report "
@@ -224,7 +236,7 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
                       "would identify the hysteresis without the dynamics", stacklevel=2)
     x_model = _model_trace(res, rec)
     fig = stage_identification_figure(t, vol, rec.x * (-1 if invert_x else 1), x_model)
-    with output_set(out, {"command": "hw identify"}) as stage:
+    with output_set(out, {"command": "hw identify"}, prune=True) as stage:
         _csv(stage / "record.csv", ["t [s]", "v [V]", "x [um]"], [t, vol, pos])
         if not poor or accept_poor_fit:
             save_model(res.fit.model, stage / "model.json",
@@ -333,7 +345,7 @@ def feedforward(axis: Axis, model_path: str | Path, reference: str, out: str | P
         "rms_improvement": lin["rms_error_um"] / max(inv["rms_error_um"], 1e-300),
         "reference_peak_to_peak_um": float(np.ptp(xd) * 1e6)}
     t = np.arange(xd.size) * dt
-    with output_set(out, {"command": "hw feedforward"}) as stage:
+    with output_set(out, {"command": "hw feedforward"}, prune=True) as stage:
         _csv(stage / "record.csv", ["t [s]", "x_d [um]", "x_inverse [um]", "v_inverse [V]",
                                     "x_linear [um]", "v_linear [V]"],
              [t, xd * 1e6, x_inv, vr_inv, x_lin, vr_lin])
