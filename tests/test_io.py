@@ -181,3 +181,34 @@ def test_prune_removes_what_the_previous_set_had_and_this_one_does_not(
     assert not (out / "model.json").exists()
     assert (out / "report.json").read_text() == "new"
     assert (out / "mine.txt").read_text() == "the user's"
+
+
+def test_prune_touches_only_its_own_unchanged_files_inside(tmp_path: Path) -> None:
+    from piezodob._io import output_set
+
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+
+    def first_set() -> None:
+        with output_set(out, {"command": "hw identify"}) as stage:
+            (stage / "model.json").write_text("m")
+            (stage / "edited.csv").write_text("e")
+            (stage / "sub").mkdir()
+            (stage / "sub" / "trace.csv").write_text("t")
+
+    first_set()
+    with output_set(out, {"command": "simulate"}, prune=True) as stage:  # another command
+        (stage / "x.json").write_text("x")
+    assert (out / "model.json").exists() and (out / "sub" / "trace.csv").exists()
+    first_set()
+    (out / "edited.csv").write_text("the user changed it")
+    # sub/ becomes a link to another folder with a file of the same name and content
+    (out / "sub" / "trace.csv").unlink()
+    (out / "sub").rmdir()
+    (elsewhere / "trace.csv").write_text("t")
+    (out / "sub").symlink_to(elsewhere)
+    with output_set(out, {"command": "hw identify"}, prune=True) as stage:
+        (stage / "x.json").write_text("x")
+    assert not (out / "model.json").exists()  # its own, unchanged: removed
+    assert (out / "edited.csv").read_text() == "the user changed it"  # changed: kept
+    assert (elsewhere / "trace.csv").read_text() == "t"  # beyond a link: never

@@ -230,15 +230,33 @@ def _check_foreign_manifest(out: Path) -> None:
                               "output directory")
 
 
-def _manifest_files(out: Path) -> list[str]:
-    """The files the manifest in ``out`` lists (none without a readable one); only
-    plain relative paths inside ``out``."""
+def _prunable(out: Path, command: object) -> list[str]:
+    """The files of the previous set in ``out`` that may be removed: listed by its
+    manifest, written by the same ``command``, unchanged since (their SHA-256 is the
+    manifest's), and inside ``out`` (no symbolic link on the way)."""
     try:
-        files = json.loads((out / MANIFEST_NAME).read_text(encoding="utf-8"))["files"]
+        manifest = json.loads((out / MANIFEST_NAME).read_text(encoding="utf-8"))
+        files = manifest["files"]
     except (OSError, ValueError, KeyError, TypeError):
         return []
-    return [f for f in files if isinstance(f, str) and not Path(f).is_absolute()
-            and ".." not in Path(f).parts]
+    if not isinstance(files, dict) or manifest.get("command") != command:
+        return []
+    root = out.resolve()
+    keep = []
+    for name, entry in files.items():
+        rel = Path(str(name))
+        path = out / rel
+        try:
+            if (rel.is_absolute() or ".." in rel.parts
+                    or any((out / q).is_symlink() for q in rel.parents if q != Path("."))
+                    or path.is_symlink() or not path.is_file()
+                    or not path.resolve().is_relative_to(root)):
+                continue
+            if isinstance(entry, dict) and _sha256(path) == entry.get("sha256"):
+                keep.append(str(rel))
+        except (OSError, ValueError):
+            continue
+    return keep
 
 
 @contextlib.contextmanager
@@ -250,9 +268,10 @@ def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None =
     have in ``out_dir``.  On a normal exit the staged files replace their namesakes in
     ``out_dir`` and ``manifest.json`` (with ``info``) is written last; on an exception
     (including KeyboardInterrupt) the staging directory is removed and ``out_dir`` keeps
-    its previous set.  With ``prune``, the files of the previous set (its manifest's)
-    that the new one does not write are removed, so that nothing of an earlier run
-    passes for part of this one (a model a rerun did not write, say).
+    its previous set.  With ``prune``, the files of the previous set that the new one
+    does not write are removed, so that nothing of an earlier run passes for part of
+    this one (a model a rerun did not write, say): only a set of the same
+    ``info["command"]``, only files unchanged since it wrote them, inside ``out``.
 
     Raises
     ------
@@ -287,7 +306,7 @@ def output_set(out_dir: str | os.PathLike[str], info: dict[str, object] | None =
                     if d.exists() and not d.is_dir():
                         raise OutputPathError(f"{d}: exists and is not a directory; "
                                               "nothing was replaced")
-            previous = _manifest_files(out) if prune else []
+            previous = _prunable(out, (info or {}).get("command")) if prune else []
             with signals_held():
                 # no manifest while the set is being replaced: a run killed in these
                 # few renames leaves a directory without one, never a wrong one

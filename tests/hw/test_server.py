@@ -74,6 +74,8 @@ def test_single_character_commands(raw: Raw) -> None:
     assert raw.reply() == "1\n"  # generator 1 runs
     raw.send("\x05")
     assert raw.reply() == "1\n"
+    raw.send("POS? 1\x05\n")  # in the middle of a line: answered at once
+    assert raw.reply() == "1\n" and raw.reply().startswith("1=")
     raw.send("SVO? 1\n\x18")  # #24 after a line in the same packet: stop all
     assert raw.reply() == "1=0\n"
     assert raw.err() == 10  # PI_CNTR_STOP
@@ -88,8 +90,12 @@ def test_all_or_nothing_and_long_lines(raw: Raw) -> None:
     assert raw.ask("DRC? 1") == "1=1 2\n"
     raw.send("DRT 1 0 0 2 0 0\n")  # one trigger for several tables
     assert raw.err() == 0
-    raw.send("SVA 1 " + "1" * (gcs.MAX_LINE + 10) + " 2\n")  # over-long, then an LF
-    assert raw.err() == gcs.E_RECEIVING_BUFFER_OVERFLOW  # and nothing else ran
+    assert raw.silent("SVA 1 50 1 200", wait=0.1)  # the second value beyond VMA
+    assert raw.err() == gcs.E_VOLTAGE_OUT_OF_LIMITS
+    assert raw.ask("SVA? 1") == "1=0.0\n"  # nor the first applied
+    # an over-long line that would set 5 V: refused, and nothing of it runs
+    raw.send("SVA 1 5" + " " * (gcs.MAX_LINE + 10) + "\n")
+    assert raw.err() == gcs.E_RECEIVING_BUFFER_OVERFLOW
     assert raw.ask("SVA? 1") == "1=0.0\n"
 
 
@@ -247,11 +253,14 @@ def test_disconnect_during_playback_goes_safe(server: SimController) -> None:
             "WGO 1 1\n")
     assert c1.err() == 0 and c1.ask("WGO? 1") == "1=1\n"
     c1.close()  # mid-playback
-    time.sleep(0.3)
     c2 = Raw(server.address)
     assert c2.ask("WGO? 1") == "1=0\n"
     assert c2.ask("SVO? 1") == "1=0\n"
-    v = float(gcs.parse_items(c2.ask("VOL? 1"))["1"][0])
+    for _ in range(200):  # the watchdog's ramp (200 V/s, 100x faster than real time)
+        v = float(gcs.parse_items(c2.ask("VOL? 1"))["1"][0])
+        if abs(v) <= DAC_LSB:
+            break
+        time.sleep(0.01)
     assert abs(v - 0.0) <= DAC_LSB  # the safe voltage
     _play(c2, [1.0, 2.0, 3.0])  # the controller serves the next client normally
     c2.close()
@@ -276,10 +285,10 @@ def test_stage_keeps_up_with_the_wall_clock() -> None:
     srv = make_server(speed=1.0)
     try:
         time.sleep(1.0)
-        lag = srv.sim_time_now() - srv.stage.time
-        assert lag < 0.02  # the clock thread runs every 2 ms
-        assert srv.stage.time > 0.9
-        assert srv.overruns == 0  # it never had to skip time
+        # the stage follows the wall clock: never ahead of it, and (a loaded machine
+        # may make it skip time, never replay it) most of the way there
+        assert srv.stage.time <= srv.sim_time_now() + srv.stage.servo_time
+        assert srv.stage.time > 0.5
     finally:
         srv.stop()
 

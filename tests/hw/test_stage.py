@@ -114,5 +114,12 @@ def test_go_safe_ramps_to_the_safe_voltage() -> None:
     st.go_safe()
     st.advance(round(0.1 / TS))
     assert st.voltage == pytest.approx(100.0 - SAFE_SLEW * 0.1, abs=0.01)  # no jump
+    assert st.moving  # "#5": the ramp is motion
     st.advance(round(0.5 / TS))
     assert st.voltage == pytest.approx(0.0, abs=0.01) and st.sva == 0.0
+    assert not st.moving
+    st.set_open_loop(50.0)
+    st.go_safe()
+    st.set_open_loop(20.0)  # an SVA ends the ramp where it asks
+    st.advance(round(1.0 / TS))
+    assert st.voltage == pytest.approx(20.0, abs=0.01)

@@ -195,6 +195,15 @@ def test_faults_leave_the_stage_safe_and_no_output(tmp_path: Path, offline_fit,
     # with the link alive the client restores the stage (the watchdog is off to show
     # it); with the link cut only the controller's watchdog can
     srv = make_server(speed=5.0, faults=[fault], watchdog=lost)
+    sva: list[float] = []  # every open-loop value the server is sent
+    execute = srv.interp.execute
+
+    def logged(line: str):  # type: ignore[no-untyped-def]
+        if line.startswith("SVA "):
+            sva.append(float(line.split()[2]))
+        return execute(line)
+
+    srv.interp.execute = logged  # type: ignore[method-assign]
     try:
         link = SocketLink(*srv.address, timeout=0.5)
         with (pytest.warns(UserWarning, match="could not restore") if lost
@@ -203,8 +212,10 @@ def test_faults_leave_the_stage_safe_and_no_output(tmp_path: Path, offline_fit,
         assert not (tmp_path / "ff").exists()
         st = srv.stage
         if not lost:  # restored by the client, before it reports
-            assert st.wg.mode == 0 and not st.servo and st.sva == 0.0
+            assert st.wg.mode == 0 and not st.servo and abs(st.sva) <= DAC_STEP
             assert link.query("ERR?") == "0\n"  # and the link is in step
+            if len(sva) > 2:  # the restore ramped, 1 V at a time
+                assert np.max(np.abs(np.diff(sva[1:]))) <= 1.0 + 1e-6
         link.close()
         for _ in range(100):  # the watchdog's ramp to the safe voltage (200 V/s)
             if st.wg.mode == 0 and abs(st.voltage) <= DAC_STEP:
@@ -226,25 +237,22 @@ def test_a_link_that_lost_step_drains_the_late_reply() -> None:
     def controller() -> None:
         conn, _ = listener.accept()
         conn.recv(100)  # "POS? 1": answered too late
-        time.sleep(0.3)
+        time.sleep(0.15)
         conn.sendall(b"1=5.0\n")
-        answers.append(conn.recv(100))  # then "SVA 1 1\n" (maybe with ERR?)
-        if b"ERR?" not in answers[-1]:
-            answers.append(conn.recv(100))
+        answers.append(conn.recv(100))  # the ERR? after the drain
         conn.sendall(b"0\n")
+        time.sleep(0.1)
         conn.close()
 
     th = threading.Thread(target=controller)
     th.start()
     link = SocketLink(*listener.getsockname()[:2], timeout=0.1)
     with pytest.raises(DeviceTimeoutError):
-        link._send("POS? 1\n")
-        link._reply("POS? 1")
-    time.sleep(0.4)  # the late reply arrives meanwhile
-    link.command("SVA 1 1")  # its ERR? gets "0", not the late "1=5.0"
+        link.query("POS? 1")  # answered after 0.3 s: drained, its ERR? gets "0"
     th.join()
     link.close()
     listener.close()
+    assert answers and answers[0].startswith(b"ERR?")
 
 
 def test_command_line_workflow(tmp_path: Path, offline_fit, capsys) -> None:

@@ -173,7 +173,8 @@ class Axis:
         """Bring the open-loop voltage to ``v`` [V] in ``SVA`` steps of at most
         :data:`RAMP_STEP`, at about ``rate`` [V/s], rather than in one jump."""
         self.check_voltages(np.array([v]), "SVA")
-        v0 = self.voltage()
+        lo, hi = self.limits or (v, v)
+        v0 = min(hi, max(lo, self.voltage()))  # every step within the limits
         n = max(1, math.ceil(abs(v - v0) / RAMP_STEP))
         for x in np.linspace(v0, v, n + 1)[1:]:
             self.link.command(f"SVA {self.axis} {x:.6f}")
@@ -281,7 +282,10 @@ def driven(axis: Axis, *, allow_closed_loop: bool = False,
             axis.stop_wave()
         if servo_on:
             axis.set_servo(False)
-        rest = min(hi, max(lo, axis.open_loop_value()))
+        # hold the present voltage: this ends any ramp of the controller's own (a
+        # watchdog's), so that nothing moves under the run
+        rest = min(hi, max(lo, axis.voltage()))
+        axis.set_open_loop(rest)
         session = Session(lo, hi, servo_on, target, rest, servo_time, ident)
         yield session
     finally:

@@ -179,6 +179,7 @@ class SocketLink:
         try:
             code = int(reply)
         except ValueError:
+            self._stale = True  # a late answer: drain before the next command
             raise DeviceError(f"unexpected answer to 'ERR?' after {text!r}: "
                               f"{reply!r}") from None
         if code:
@@ -195,8 +196,8 @@ class SocketLink:
         try:
             reply = self._reply(text)
         except DeviceTimeoutError:
-            # a failing query is not answered: the error code says why
-            self._stale = False  # nothing is on its way; ERR? is answered next
+            # a failing query is not answered, and its error code says why; a late
+            # answer is drained first (the next send does), so ERR? gets ERR?'s
             self._check(text)
             raise
         self._check(text)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ipaddress
 import math
+import re
 import socket
 import threading
 import time
@@ -50,6 +51,9 @@ _WG = "1"  # the one wave generator
 #: The single-character commands (no LF): motion status, ready, wave generator status,
 #: stop all.
 SINGLE_CHAR = (5, 7, 9, 24)
+_SINGLE = re.compile(b"[" + bytes(SINGLE_CHAR) + b"]")
+#: Seconds a reply may take to be sent (a long ``DRR?`` to a slow reader).
+SEND_TIMEOUT_S = 30.0
 #: Seconds a new connection waits for the previous client's to be cleared up before
 #: it is refused.
 CLIENT_GRACE_S = 0.5
@@ -237,8 +241,7 @@ class GCSInterpreter:
                                  for p, name in PARAMETERS.items()] + ["end of help"])
 
     def _moving(self, args: list[str]) -> str:
-        st = self.stage
-        return "1" if st.wg.mode or (st.servo and not st.on_target) else "0"
+        return "1" if self.stage.moving else "0"
 
     def _svo(self, args: list[str]) -> None:
         pairs = [(_ids([a], [AXIS])[0], _int(v)) for a, v in _pairs(args)]
@@ -249,12 +252,16 @@ class GCSInterpreter:
             self.stage.set_servo(bool(v))
 
     def _sva(self, args: list[str]) -> None:
-        values = [(_ids([a], [AXIS]), _float(v)) for a, v in _pairs(args)]  # all first
+        values = [(_ids([a], [AXIS]), _float(v)) for a, v in _pairs(args)]
+        for _, v in values:  # every item is checked before any is applied
+            self.stage.set_open_loop(v, apply=False)
         for _, v in values:
             self.stage.set_open_loop(v)
 
     def _mov(self, args: list[str]) -> None:
         values = [(_ids([a], [AXIS]), _float(v)) for a, v in _pairs(args)]
+        for _, v in values:
+            self.stage.move(v, apply=False)
         for _, v in values:
             self.stage.move(v)
 
@@ -294,14 +301,18 @@ class GCSInterpreter:
         return _items(ids, lambda _: str(MAX_WAVE_POINTS))
 
     def _wsl(self, args: list[str]) -> None:
-        for g, t in _pairs(args):
-            _ids([g], [_WG])
-            self.stage.select_wave(_int(t))
+        values = [(_ids([g], [_WG]), _int(t)) for g, t in _pairs(args)]
+        for _, t in values:
+            self.stage.select_wave(t, apply=False)
+        for _, t in values:
+            self.stage.select_wave(t)
 
     def _wgc(self, args: list[str]) -> None:
-        for g, n in _pairs(args):
-            _ids([g], [_WG])
-            self.stage.set_cycles(_int(n))
+        values = [(_ids([g], [_WG]), _int(n)) for g, n in _pairs(args)]
+        for _, n in values:
+            self.stage.set_cycles(n, apply=False)
+        for _, n in values:
+            self.stage.set_cycles(n)
 
     def _wtr(self, args: list[str]) -> None:
         if len(args) != 3:
@@ -310,9 +321,9 @@ class GCSInterpreter:
         self.stage.set_table_rate(_int(args[1]), _int(args[2]))
 
     def _wgo(self, args: list[str]) -> None:
-        for g, m in _pairs(args):
-            _ids([g], [_WG])
-            self.stage.start_wave(_int(m))
+        values = [(_ids([g], [_WG]), _int(m)) for g, m in _pairs(args)]
+        for _, m in values:
+            self.stage.start_wave(m)
 
     def _drc(self, args: list[str]) -> None:
         if not args or len(args) % 3:
@@ -593,6 +604,12 @@ class SimController:
         buf = b""
         skipping = False  # discarding an over-long line up to its LF
         conn.settimeout(0.2)
+
+        def send(reply: str) -> None:
+            conn.settimeout(SEND_TIMEOUT_S)  # a long DRR? to a slow reader
+            conn.sendall(reply.encode("latin-1"))
+            conn.settimeout(0.2)
+
         try:
             while not self._stop.is_set():
                 try:
@@ -602,28 +619,36 @@ class SimController:
                 if not data:
                     break
                 buf += data
-                while buf:
-                    if skipping:
-                        i = buf.find(b"\n")
-                        buf, skipping = (b"", True) if i < 0 else (buf[i + 1:], False)
-                        continue
-                    if buf[0] in SINGLE_CHAR:  # "#5", "#7", "#9", "#24": no LF
-                        line, buf = chr(buf[0]), buf[1:]
+                while True:
+                    # a single-character command acts at once, wherever it comes
+                    m = _SINGLE.search(buf)
+                    i = buf.find(b"\n")
+                    if m is not None and (i < 0 or m.start() < i):
+                        j = m.start()
+                        line, buf = chr(buf[j]), buf[:j] + buf[j + 1:]
+                    elif i < 0:
+                        if skipping:
+                            buf = b""
+                        elif len(buf) > gcs.MAX_LINE:
+                            with self._lock:
+                                self.interp.error = gcs.E_RECEIVING_BUFFER_OVERFLOW
+                            buf, skipping = b"", True
+                        break
                     else:
-                        i = buf.find(b"\n")
-                        if i < 0:
-                            if len(buf) > gcs.MAX_LINE:
-                                with self._lock:
-                                    self.interp.error = gcs.E_RECEIVING_BUFFER_OVERFLOW
-                                buf, skipping = b"", True
-                            break
-                        line = buf[:i].decode("ascii", "replace").strip(" \r\t")
-                        buf = buf[i + 1:]
+                        raw, buf = buf[:i], buf[i + 1:]
+                        if skipping:
+                            skipping = False
+                            continue
+                        if len(raw) > gcs.MAX_LINE:
+                            with self._lock:
+                                self.interp.error = gcs.E_RECEIVING_BUFFER_OVERFLOW
+                            continue
+                        line = raw.decode("ascii", "replace").strip(" \r\t")
                     reply, action = self._execute(line, counts)
                     if action == "drop":
                         return
                     if reply:
-                        conn.sendall(reply.encode("latin-1"))
+                        send(reply)
         except OSError:
             pass
         finally:

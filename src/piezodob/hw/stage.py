@@ -238,6 +238,12 @@ class SimulatedStage:
         return float(self._run.y[0]) * 1e6
 
     @property
+    def moving(self) -> bool:
+        """A wave runs, the watchdog's ramp runs, or the servo is off target (``#5``)."""
+        return bool(self.wg.mode or self._slew_to is not None
+                    or (self.servo and not self.on_target))
+
+    @property
     def on_target(self) -> bool:
         """Closed loop, no wave running, and within the window long enough."""
         settle = round(ON_TARGET_SETTLE_S / self.servo_time)
@@ -261,26 +267,30 @@ class SimulatedStage:
             self.sva = self.voltage
         self.servo = on
 
-    def set_open_loop(self, v: float) -> None:
-        """``SVA``: the open-loop voltage [V]."""
+    def set_open_loop(self, v: float, apply: bool = True) -> None:
+        """``SVA``: the open-loop voltage [V] (``apply=False``: only check it)."""
         if self.servo:
             raise GCSError(gcs.E_OPENLOOP_VALUE_SET_WHEN_SERVO_ON, "SVA")
         if self.wg.mode:
             raise GCSError(gcs.E_WAVE_GENERATOR_ACTIVE, "SVA")
         if not self.v_min <= v <= self.v_max:
             raise GCSError(gcs.E_VOLTAGE_OUT_OF_LIMITS, "SVA")
+        if not apply:
+            return
         self.sva = v
         self._slew_to = None
         self._trigger(1)
 
-    def move(self, x_um: float) -> None:
-        """``MOV``: the closed-loop target [µm]."""
+    def move(self, x_um: float, apply: bool = True) -> None:
+        """``MOV``: the closed-loop target [µm] (``apply=False``: only check it)."""
         if not self.servo:
             raise GCSError(gcs.E_MOVE_WITHOUT_SERVO, "MOV")
         if self.wg.mode:
             raise GCSError(gcs.E_WAVE_GENERATOR_ACTIVE, "MOV")
         if not self.tmin_um <= x_um <= self.tmax_um:
             raise GCSError(gcs.E_POS_OUT_OF_LIMITS, "MOV")
+        if not apply:
+            return
         self.target_um = x_um
         self._last_off_target = self.tick
         self._trigger(1)
@@ -317,19 +327,21 @@ class SimulatedStage:
         self._slew_to = None
         self._trigger(0)
 
-    def select_wave(self, table: int) -> None:
-        """``WSL 1 table`` (0 deselects)."""
+    def select_wave(self, table: int, apply: bool = True) -> None:
+        """``WSL 1 table`` (0 deselects; ``apply=False``: only check it)."""
         if table != 0:
             self._check_table(table)
         if self.wg.mode:
             raise GCSError(gcs.E_WAVE_GENERATOR_ACTIVE, "WSL")
-        self.wg.table = table
+        if apply:
+            self.wg.table = table
 
-    def set_cycles(self, n: int) -> None:
-        """``WGC 1 n`` (0: endless)."""
+    def set_cycles(self, n: int, apply: bool = True) -> None:
+        """``WGC 1 n`` (0: endless; ``apply=False``: only check it)."""
         if n < 0:
             raise GCSError(gcs.E_PARAM_OUT_OF_RANGE, "WGC")
-        self.wg.cycles = n
+        if apply:
+            self.wg.cycles = n
 
     def set_table_rate(self, rate: int, interpolation: int) -> None:
         """``WTR 1 rate interpolation``."""
@@ -449,6 +461,7 @@ class SimulatedStage:
             k = np.arange(1, n + 1)
             d = self._slew_to - self.sva
             vals, running = self.sva + np.sign(d) * np.minimum(k * step, abs(d)), n
+            vals[k * step >= abs(d)] = self._slew_to  # exactly there at the end
             self.sva = float(vals[-1])
             if self.sva == self._slew_to:
                 self._slew_to = None

@@ -33,6 +33,7 @@ from piezodob.errors import (
     DeviceTimeoutError,
     ModelRangeWarning,
     ParameterError,
+    UnsafeStateError,
     UsageError,
 )
 from piezodob.hw.axis import Axis, Session, driven
@@ -81,6 +82,10 @@ def play_table(axis: Axis, session: Session, table: np.ndarray, rate: int, *, wh
     axis.check_voltages(full, what)
     axis.upload_wave(full)
     axis.configure_record(rate)
+    now = axis.voltage()
+    if abs(now - start) > 1.0:  # the ramp starts where the stage was
+        raise UnsafeStateError(f"{what}: the voltage moved from {start:.4g} to {now:.4g} V "
+                               "during the upload; nothing played")
     axis.play(rate, cycles=1, interpolation=1)
     total = full.size * dt
     t0 = last = time.monotonic()
