@@ -480,7 +480,7 @@ class SimulatedStage:
             b = b._replace(ftab=shift_force_table(self._ftab, j0 * self.servo_time))
         done = _piezo.piezo_loop(kind, n, b, sc, self._run, cp, cs)
         rec = self._run.rec
-        if done < n:  # cannot happen with a finite bench; never pass a NaN on
+        if done < n:  # a non-finite state (not with a finite bench): the record says so
             self.diverged = True
             rec[done:n] = np.nan
         y_um = rec[:n, 0] * 1e6
