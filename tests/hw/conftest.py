@@ -9,8 +9,14 @@ from collections.abc import Iterator
 import pytest
 
 from piezodob.experiments.bench import bench_from
+from piezodob.hw import gcs
 from piezodob.hw.server import SimController
 from piezodob.hw.stage import SimulatedStage
+from piezodob.sim.components import DAC
+
+#: the DAC's step over the default bench's amplifier range (16 bits over -20 ... 120 V):
+#: a voltage the stage outputs is within half of it of the value asked for
+DAC_LSB = float(DAC(bits=16).array(-20.0, 120.0)[2])
 
 
 class Raw:
@@ -27,15 +33,10 @@ class Raw:
         """One complete reply (LF not preceded by a space)."""
         deadline = time.monotonic() + timeout
         while True:
-            i = 0
-            while True:
-                j = self.buf.find(b"\n", i)
-                if j < 0:
-                    break
-                if j == 0 or self.buf[j - 1] != 0x20:
-                    out, self.buf = self.buf[: j + 1], self.buf[j + 1:]
-                    return out.decode("latin-1")
-                i = j + 1
+            j = gcs.reply_end(self.buf)
+            if j >= 0:
+                out, self.buf = self.buf[: j + 1], self.buf[j + 1:]
+                return out.decode("latin-1")
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(f"no reply; have {self.buf[:200]!r}")

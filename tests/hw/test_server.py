@@ -14,13 +14,8 @@ from piezodob.errors import ParameterError
 from piezodob.hw import gcs
 from piezodob.hw.server import SimController, _segment
 from piezodob.hw.stage import MAX_WAVE_POINTS, RECORDER_POINTS, SimulatedStage
-from piezodob.sim.components import DAC
 
-from .conftest import Raw, make_server
-
-#: the DAC's step over the amplifier range (16 bits over -20 ... 120 V): a recorded
-#: voltage equals its table point to half of it
-DAC_LSB = DAC(bits=16).array(-20.0, 120.0)[2]
+from .conftest import DAC_LSB, Raw, make_server
 
 
 def pipython_eol_ok(reply: str) -> bool:

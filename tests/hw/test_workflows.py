@@ -30,11 +30,9 @@ from piezodob.hw.workflows import RAMP_S, SETTLE_S, feedforward, identify
 from piezodob.hysteresis import decreasing_triangle, random_quasistatic
 from piezodob.sim import Constant, simulate
 
-from .conftest import make_server
+from .conftest import DAC_LSB, make_server
 
 BENCH = bench_from({})
-#: the DAC's step over the amplifier range (16 bits over 140 V)
-DAC_STEP = 140.0 / 2**16
 SERVO = 50e-6
 RATE = 20  # 1 ms table points at 20 kHz
 SINE = "sine:offset=150um,amplitude=100um,frequency=1"
@@ -130,7 +128,7 @@ def test_feedforward_matches_the_offline_simulation_of_its_table(tmp_path: Path,
     off_rms = float(np.sqrt(np.mean(e * e)) * 1e6)
     # the runs differ only in the sensor noise's draw (1 nm RMS, 6.4 nm ADC steps)
     assert rep["inverse"]["rms_error_um"] == pytest.approx(off_rms, rel=0.02, abs=0.005)
-    np.testing.assert_allclose(ff.v_inverse, v_inv, atol=140.0 / 2**16)  # DAC steps
+    np.testing.assert_allclose(ff.v_inverse, v_inv, atol=DAC_LSB)  # DAC steps
     report = json.loads((tmp_path / "ff" / "report.json").read_text())
     assert report["inverse"] == rep["inverse"]
 
@@ -212,17 +210,17 @@ def test_faults_leave_the_stage_safe_and_no_output(tmp_path: Path, offline_fit,
         assert not (tmp_path / "ff").exists()
         st = srv.stage
         if not lost:  # restored by the client, before it reports
-            assert st.wg.mode == 0 and not st.servo and abs(st.sva) <= DAC_STEP
+            assert st.wg.mode == 0 and not st.servo and abs(st.sva) <= DAC_LSB
             assert link.query("ERR?") == "0\n"  # and the link is in step
             if len(sva) > 2:  # the restore ramped, 1 V at a time
                 assert np.max(np.abs(np.diff(sva[1:]))) <= 1.0 + 1e-6
         link.close()
         for _ in range(100):  # the watchdog's ramp to the safe voltage (200 V/s)
-            if st.wg.mode == 0 and abs(st.voltage) <= DAC_STEP:
+            if st.wg.mode == 0 and abs(st.voltage) <= DAC_LSB:
                 break
             time.sleep(0.02)
         assert st.wg.mode == 0 and not st.servo
-        assert abs(st.voltage) <= DAC_STEP  # the safe 0 V
+        assert abs(st.voltage) <= DAC_LSB  # the safe 0 V
     finally:
         srv.stop()
 

@@ -16,8 +16,8 @@ from piezodob.hysteresis.diagnose import POOR_FIT_PCT, poor_fit_reasons
 from piezodob.hysteresis.identify import PIFit, predict_record
 from piezodob.hysteresis.lag import estimate_lag
 
-__all__ = ["MAX_AUTO_LAG_S", "RecordFit", "fit_record", "parse_lag", "sample_period",
-           "validate_record"]
+__all__ = ["MAX_AUTO_LAG_S", "RecordFit", "fit_prediction", "fit_record", "parse_lag",
+           "sample_period", "validate_record"]
 
 #: the longest lag ``--lag auto`` looks for [s] (with a time column; else N/4 samples)
 MAX_AUTO_LAG_S = 0.2
@@ -140,8 +140,7 @@ def fit_record(rec: VXRecord, *, operators: int = 10,
     if fit.report.rms_error_pct > POOR_FIT_PCT:
         k0 = fit.first_sample
         va, xa = rec.v[: rec.v.size - L], x[L:]
-        state = fit.initial_state
-        res = np.asarray(fit.model.apply(va[k0:], state)) - xa[k0:]
+        res = fit_prediction(fit, rec.v)[k0 + L:] - xa[k0:]
         hint = None
         if not searched:  # would a lag explain it?
             est = estimate_lag(rec.v, x, max(0, rec.v.size // 8 - 1),
@@ -154,6 +153,16 @@ def fit_record(rec: VXRecord, *, operators: int = 10,
             "lag": {"samples": int(L), "seconds": None if dt is None else L * dt},
             "sampling": {"n_samples": int(rec.v.size), "dt": dt}}
     return RecordFit(fit, dt, poor, meta)
+
+
+def fit_prediction(fit: PIFit, v: np.ndarray) -> np.ndarray:
+    """The fitted model's prediction of ``x`` along the record's voltage ``v``: from its
+    estimated memory at the first fitted sample, ``fit.lag`` samples later; NaN where it
+    has none (before the first fitted sample plus the lag)."""
+    k0, L = fit.first_sample, fit.lag
+    out = np.full(v.size, np.nan)
+    out[k0 + L:] = np.asarray(fit.model.apply(v[k0:v.size - L], fit.initial_state))
+    return out
 
 
 def validate_record(fitted: RecordFit, rec: VXRecord, *, invert_x: bool = False,

@@ -138,7 +138,7 @@ class SocketLink:
     def _read_reply(self, what: str) -> str:
         deadline = time.monotonic() + self.timeout
         while True:
-            end = self._complete_at()
+            end = gcs.reply_end(self._buf)
             if end >= 0:
                 out, self._buf = self._buf[:end + 1], self._buf[end + 1:]
                 return out.decode("ascii", "replace")
@@ -161,17 +161,6 @@ class SocketLink:
                                             f"closed the connection (waiting for {what!r})")
             deadline = time.monotonic() + self.timeout  # data came: the clock restarts
             self._buf += data
-
-    def _complete_at(self) -> int:
-        """Index of the LF that ends the first complete reply in the buffer, or -1."""
-        start = 0
-        while True:
-            i = self._buf.find(b"\n", start)
-            if i < 0:
-                return -1
-            if i == 0 or self._buf[i - 1] != 0x20:
-                return i
-            start = i + 1
 
     def _check(self, text: str) -> None:
         self._send("ERR?\n")

@@ -25,8 +25,8 @@ import numpy as np
 
 from piezodob.errors import DeviceError
 
-__all__ = ["ERROR_TEXT", "GCSArrayHeader", "array_lines", "complete", "fmt", "join_lines",
-           "parse_array", "parse_items", "split_command"]
+__all__ = ["ERROR_TEXT", "array_lines", "fmt", "join_lines", "parse_array", "parse_items",
+           "reply_end", "split_command"]
 
 E_NO_ERROR = 0
 E_PARAM_SYNTAX = 1
@@ -108,9 +108,15 @@ def join_lines(lines: Sequence[str]) -> str:
     return " \n".join(lines) + "\n"
 
 
-def complete(buf: str) -> bool:
-    """Whether ``buf`` holds a whole reply: it ends with LF not preceded by a space."""
-    return buf.endswith("\n") and not buf.endswith(" \n")
+def reply_end(buf: bytes) -> int:
+    """Index of the LF that ends the first whole reply in ``buf`` (the first LF not
+    preceded by a space), or -1 if the reply is not complete yet."""
+    start = 0
+    while True:
+        i = buf.find(b"\n", start)
+        if i < 0 or i == 0 or buf[i - 1] != 0x20:
+            return i
+        start = i + 1
 
 
 def split_command(line: str) -> tuple[str, list[str]]:
@@ -141,10 +147,6 @@ def parse_items(reply: str, command: str = "") -> dict[str, list[str]]:
     return out
 
 
-class GCSArrayHeader(dict[str, str]):
-    """The ``# KEY = value`` header of a GCS array (values as text)."""
-
-
 def array_lines(header: dict[str, object], data: np.ndarray) -> str:
     """The ``DRR?`` reply: ``header`` (``VERSION``, ``TYPE``, ``SEPARATOR``, ``DIM``,
     ``SAMPLE_TIME``, ``NDATA``, ``NAMEi``) then one line per row of ``data``."""
@@ -153,8 +155,9 @@ def array_lines(header: dict[str, object], data: np.ndarray) -> str:
     return join_lines(lines)
 
 
-def parse_array(reply: str, command: str = "") -> tuple[GCSArrayHeader, np.ndarray]:
-    """Header and ``(points, tables)`` data of a GCS array reply.
+def parse_array(reply: str, command: str = "") -> tuple[dict[str, str], np.ndarray]:
+    """Header (``# KEY = value`` lines, values as text) and ``(points, tables)`` data
+    of a GCS array reply.
 
     Raises
     ------
@@ -164,7 +167,7 @@ def parse_array(reply: str, command: str = "") -> tuple[GCSArrayHeader, np.ndarr
     head, sep, body = reply.partition("# END_HEADER")
     if not sep:
         raise DeviceError(f"unexpected reply to {command!r}: no '# END_HEADER'")
-    header = GCSArrayHeader()
+    header: dict[str, str] = {}
     for line in head.splitlines():
         key, eq, val = line.lstrip("#").partition("=")
         if eq:

@@ -207,8 +207,6 @@ class SimulatedStage:
         self._rec_start: int | None = None
         self._rec_count = 0
         self._rec_rate_used = 1
-        self.diverged = False
-        self.late_ticks = 0  # servo cycles run later than their wall-clock time
         self.advance(1)  # a first sample
 
     # ---- time ------------------------------------------------------------------------
@@ -481,7 +479,6 @@ class SimulatedStage:
         done = _piezo.piezo_loop(kind, n, b, sc, self._run, cp, cs)
         rec = self._run.rec
         if done < n:  # a non-finite state (not with a finite bench): the record says so
-            self.diverged = True
             rec[done:n] = np.nan
         y_um = rec[:n, 0] * 1e6
         v = rec[:n, 1]

@@ -38,6 +38,7 @@ from piezodob.errors import (
 )
 from piezodob.hw.axis import Axis, Session, driven
 from piezodob.hw.tables import feedforward_tables, parse_reference, ramp, table_rate
+from piezodob.report.csvtext import write_csv
 from piezodob.report.figures import stage_feedforward_figure, stage_identification_figure
 
 __all__ = ["FeedforwardOutcome", "IdentifyOutcome", "feedforward", "identify",
@@ -113,21 +114,7 @@ def play_table(axis: Axis, session: Session, table: np.ndarray, rate: int, *, wh
 
 
 def _csv(path: Path, header: list[str], cols: list[np.ndarray]) -> None:
-    data = np.column_stack(cols)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(",".join(header) + "\n")
-        np.savetxt(f, data, delimiter=",", fmt="%.10g")
-
-
-def _model_trace(res: Any, rec: Any) -> np.ndarray:
-    """The fitted model's prediction along the record (NaN where it has none: the
-    lag's last samples and those before the first one fitted)."""
-    fit = res.fit
-    x = np.full(rec.v.size, np.nan)
-    k0, L = fit.first_sample, fit.lag
-    va = rec.v[: rec.v.size - L]
-    x[k0 + L:] = np.asarray(fit.model.apply(va[k0:], fit.initial_state))
-    return x
+    write_csv(path, np.column_stack(cols), header)
 
 
 def _markdown(title: str, rows: list[tuple[str, str]]) -> str:
@@ -190,7 +177,7 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
     """
     from piezodob._io import output_set
     from piezodob.experiments.csvdata import VXRecord
-    from piezodob.experiments.fitrecord import fit_record
+    from piezodob.experiments.fitrecord import fit_prediction, fit_record
     from piezodob.experiments.modelio import save_model
     from piezodob.hysteresis import decreasing_triangle
 
@@ -239,7 +226,7 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
         warnings.warn(f"the stage lags the triangle by {phase:.3g} rad (lag {lag_s:.3g} s "
                       f"over a {period:g} s period): not quasi-static; a longer --period "
                       "would identify the hysteresis without the dynamics", stacklevel=2)
-    x_model = _model_trace(res, rec)
+    x_model = fit_prediction(res.fit, rec.v)
     fig = stage_identification_figure(t, vol, rec.x * (-1 if invert_x else 1), x_model)
     with output_set(out, {"command": "hw identify"}, prune=True) as stage:
         _csv(stage / "record.csv", ["t [s]", "v [V]", "x [um]"], [t, vol, pos])
