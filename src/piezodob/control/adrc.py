@@ -30,14 +30,14 @@ from typing import Any, ClassVar, cast
 import numba
 import numpy as np
 
+from piezodob._jit import offset
 from piezodob._validation import check_positive
 from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
-    apply_voltage,
     compensator_block,
     compensator_state,
-    inverse_voltage,
+    guarded_voltage,
 )
 from piezodob.control.design import (
     _C,
@@ -54,10 +54,8 @@ from piezodob.control.guard import (
     GUARD_PARAMS,
     GUARD_STATE,
     Guard,
-    guard_limit,
     guard_sample,
     guard_start,
-    guard_store,
 )
 from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -105,6 +103,9 @@ ADRC_PARAMS_HEAD = ADRC_PARAMS.size
 )
 #: index of the first forward play state in the ADRC state vector
 ADRC_STATE_HEAD = ADRC_STATE.size
+# the blocks' offsets as the shared parts take them (piezodob._jit.offset)
+_O_CB, _O_G, _O_S0, _O_SG = (offset(i) for i in (_ADRC_CB, _ADRC_G, ADRC_STATE_HEAD,
+                                                  _ADRC_S_G))
 (_AS_E, _AS_XCMD, _AS_XAPP, _AS_XH, _AS_FH, _AS_DH, _AS_FAULT, _AS_VH) = ADRC_SIGNALS.indices(
     "error", "x_cmd", "x_applied", "x_hat", "f_hat", "d_hat", "fault", "v_hat")
 
@@ -119,7 +120,7 @@ def adrc_ff_step(
     Ts = p[ADRC_TS]
     yk = y[Y_VALUE]
     valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
-    code = guard_sample(p, _ADRC_G, s, _ADRC_S_G, yk, valid, ref[1, 0], Ts)
+    code = guard_sample(p, _O_G, s, _O_SG, yk, valid, ref[1, 0], Ts)
     bad = code != 0 or not math.isfinite(yk) or valid == 0.0
     ph = ADRC_PHI
     g = ADRC_GAMMA
@@ -165,11 +166,7 @@ def adrc_ff_step(
         r1 = r1 + Ts * r2
     x_cmd = (r0 + p[ADRC_F1] * r1 + p[ADRC_F2] * r2 + p[ADRC_KX] * (r0 - xh)
              + p[ADRC_KV] * (r1 - vh) - p[ADRC_KF] * fh)
-    v = inverse_voltage(x_cmd, p, _ADRC_CB, s, ADRC_STATE_HEAD)
-    v = guard_limit(p, _ADRC_G, s, _ADRC_S_G, v)
-    v = min(p[_ADRC_VMAX], max(p[_ADRC_VMIN], v))
-    guard_store(s, _ADRC_S_G, v)
-    x_app = apply_voltage(v, p, _ADRC_CB, s, ADRC_STATE_HEAD)
+    v, x_app, _ = guarded_voltage(x_cmd, p, _O_CB, _O_G, s, _O_S0, _O_SG)
     u_new = x_app if p[ADRC_AW] > 0.0 else x_cmd
     if p[ADRC_DELAY] > 0.0:
         s[ADRC_S_U] = s[ADRC_S_UPEND]

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numba
 import numpy as np
 
+from piezodob._jit import offset
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
 from piezodob.errors import ParameterError
@@ -189,6 +190,7 @@ _IF_SE = IFF_SIGNALS.index("error")
 _IF_SX = IFF_SIGNALS.index("x_cmd")
 _IF_P_HEAD = IFF_PARAMS.size  # the packed inverse chain starts here
 _IF_S_HEAD = IFF_STATE.size  # the inverse play states start here
+_O_P, _O_S = offset(_IF_P_HEAD), offset(_IF_S_HEAD)  # as the shared part takes them
 
 
 @numba.njit(cache=True, _nrt=False)
@@ -208,7 +210,7 @@ def inverse_feedforward_step(
     if p[_IF_DELAY] > 0.0:  # the command acts from t_{k+1}: the reference there (Taylor)
         xd += Ts * (ref[1, 0] + 0.5 * Ts * ref[2, 0])
     x_cmd = xd + p[_IF_KP] * e + p[_IF_KI] * s[_IF_I]
-    u_out[0] = packed_chain_step_at(x_cmd, s, _IF_S_HEAD, p, _IF_P_HEAD)
+    u_out[0] = packed_chain_step_at(x_cmd, s, _O_S, p, _O_P)
     sig[_IF_SE] = e
     sig[_IF_SX] = x_cmd
 

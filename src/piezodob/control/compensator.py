@@ -12,10 +12,11 @@ from __future__ import annotations
 
 from typing import Any
 
-import numba
 import numpy as np
 
+from piezodob._jit import entry, part
 from piezodob.control.base import check_pi_model
+from piezodob.control.guard import guard_limit, guard_store
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.hysteresis.modified import ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
@@ -29,6 +30,7 @@ __all__ = [
     "compensate",
     "compensator_block",
     "compensator_state",
+    "guarded_voltage",
     "inverse_voltage",
 ]
 
@@ -44,7 +46,7 @@ COMPENSATOR = Layout("compensator", ["v_min", "v_max", "n_ops", "shift", "i_fwd"
 )
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@part(_nrt=False)
 def inverse_voltage(x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int) -> float:
     """``H^{-1}(x_cmd)`` from the forward memory ``s[s0:s0+n]`` (not clamped, memory
     unchanged; ``s[s0+n:s0+2n]`` is scratch)."""
@@ -53,13 +55,13 @@ def inverse_voltage(x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int)
     return packed_chain_step_at(x_cmd, s, s0 + n, p, int(p[h + _INV]))
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@part(_nrt=False)
 def apply_voltage(v: float, p: np.ndarray, h: int, s: np.ndarray, s0: int) -> float:
     """Advance the forward memory with the applied voltage ``v``; return ``H(v)``."""
     return packed_chain_step_at(v, s, s0, p, int(p[h + _FWD]))
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@part(_nrt=False)
 def compensate(
     x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int,
 ) -> tuple[float, float, int]:
@@ -98,6 +100,49 @@ def compensate(
         v = p[h + CB_VMIN]
         sat = -1
     return v, apply_voltage(v, p, h, s, s0), sat
+
+
+@part(error_model="numpy", _nrt=False)
+def guarded_voltage(x_cmd: float, p: np.ndarray, h: int, g: int, s: np.ndarray, s0: int,
+                    gs: int) -> tuple[float, float, int]:
+    """The compensator behind the guard (the one drive of every feedback controller):
+    ``v = H^{-1}(x_cmd)``, ``sat`` if that is beyond the amplifier range, then the
+    guard's slew limit and timeout ramp (:func:`~piezodob.control.guard.guard_limit`),
+    the clamp to the amplifier range, the guard told the voltage sent, and the forward
+    memory advanced with it.
+
+    Parameters
+    ----------
+    x_cmd : float
+        Commanded position [m].
+    p, s : numpy.ndarray
+        Controller parameters and state.
+    h, s0 : int
+        Offsets of the compensator block in ``p`` and of its state in ``s``.
+    g, gs : int
+        Offsets of the guard's parameters in ``p`` and of its state in ``s``.
+
+    Returns
+    -------
+    v : float
+        The voltage to send [V].
+    x_app : float
+        ``H(v)`` [m].
+    sat : int
+        ``+1`` / ``-1`` if the inverse asked beyond the upper / lower limit, else 0.
+    """
+    v = inverse_voltage(x_cmd, p, h, s, s0)
+    sat = 1 if v > p[h + CB_VMAX] else (-1 if v < p[h + CB_VMIN] else 0)
+    v = guard_limit(p, g, s, gs, v)
+    v = min(p[h + CB_VMAX], max(p[h + CB_VMIN], v))
+    guard_store(s, gs, v)
+    return v, apply_voltage(v, p, h, s, s0), sat
+
+
+# cached entry points for HysteresisCompensator's Python methods
+_inverse_voltage_py = entry(inverse_voltage)
+_apply_voltage_py = entry(apply_voltage)
+_compensate_py = entry(compensate)
 
 
 def compensator_block(model: Any, v_min: float, v_max: float,
@@ -199,11 +244,11 @@ class HysteresisCompensator:
 
     def inverse(self, state: np.ndarray, x_cmd: float) -> float:
         """``H^{-1}(x_cmd)`` [V], unclamped; the memory is not changed."""
-        return float(inverse_voltage(float(x_cmd), self._p, 0, self._state(state), 0))
+        return float(_inverse_voltage_py(float(x_cmd), self._p, 0, self._state(state), 0))
 
     def apply(self, state: np.ndarray, v: float) -> float:
         """Advance the memory with the applied voltage ``v`` [V]; return ``H(v)`` [m]."""
-        return float(apply_voltage(float(v), self._p, 0, self._state(state), 0))
+        return float(_apply_voltage_py(float(v), self._p, 0, self._state(state), 0))
 
     def compensate(self, state: np.ndarray, x_cmd: float) -> tuple[float, float, int]:
         """:meth:`inverse`, clamped to the amplifier range, then :meth:`apply`.
@@ -217,5 +262,5 @@ class HysteresisCompensator:
         sat : int
             ``+1`` / ``-1`` when the upper / lower limit clamped it, else 0.
         """
-        v, x, sat = compensate(float(x_cmd), self._p, 0, self._state(state), 0)
+        v, x, sat = _compensate_py(float(x_cmd), self._p, 0, self._state(state), 0)
         return float(v), float(x), int(sat)

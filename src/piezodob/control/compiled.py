@@ -1,17 +1,20 @@
 """Dispatch of built-in controllers inside the compiled simulation loop.
 
-``controller_step(kind, ...)`` calls the numba kernel of the controller whose
-``kind`` code is given; the Python ``step`` methods call the same kernels.  It is
-inlined into its caller; the simulation's loops are compiled once per controller kind
-with ``kind`` a compile-time constant, so numba prunes the other branches and each loop
-contains (and compiles) only its own controller.
+:data:`STEP_PARTS` holds the step kernel of each compiled ``kind`` as a part
+(:mod:`piezodob._jit`); the simulation's loops are made once per kind around its entry,
+so each loop contains (and compiles) only its own controller.  The Python ``step``
+methods call the same kernels through their cached entry points.
+``controller_step(kind, ...)`` dispatches on ``kind`` at run time, for kernels (tests,
+benchmarks) that run several kinds.
 """
 
 from __future__ import annotations
 
-import numba
 import numpy as np
+from numba.core import types
+from numba.extending import overload
 
+from piezodob._jit import part_of
 from piezodob.control.adrc import KIND_ADRC_FF, adrc_ff_step
 from piezodob.control.basic import (
     KIND_INVERSE_FEEDFORWARD,
@@ -24,13 +27,32 @@ from piezodob.control.basic import (
 from piezodob.control.pid import KIND_PID_FF, pid_ff_step
 from piezodob.control.piezo_smc import KIND_PIEZO_SMC, piezo_smc_step
 
-__all__ = ["COMPILED_KINDS", "builtin_class", "builtin_classes", "controller_step"]
+# the controllers' step kernels as parts of the loops (their cached entry points serve
+# the Python ``step`` methods)
+_open_loop = part_of(open_loop_step)
+_linear_feedback = part_of(linear_feedback_step)
+_inverse_feedforward = part_of(inverse_feedforward_step)
+_piezo_smc = part_of(piezo_smc_step)
+_pid_ff = part_of(pid_ff_step)
+_adrc_ff = part_of(adrc_ff_step)
+
+__all__ = ["COMPILED_KINDS", "STEP_PARTS", "builtin_class", "builtin_classes",
+           "controller_step"]
 
 #: kind codes the compiled loop knows
 COMPILED_KINDS = frozenset(
     {KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD, KIND_PIEZO_SMC,
      KIND_PID_FF, KIND_ADRC_FF}
 )
+#: The step kernel of each compiled kind as a part (:mod:`piezodob._jit`): the
+#: simulation's loops are made once per kind around its entry here.
+STEP_PARTS = {KIND_OPEN_LOOP: _open_loop, KIND_LINEAR_FEEDBACK: _linear_feedback,
+              KIND_INVERSE_FEEDFORWARD: _inverse_feedforward, KIND_PIEZO_SMC: _piezo_smc,
+              KIND_PID_FF: _pid_ff, KIND_ADRC_FF: _adrc_ff}
+_STEP_ENTRIES = {KIND_OPEN_LOOP: open_loop_step, KIND_LINEAR_FEEDBACK: linear_feedback_step,
+                 KIND_INVERSE_FEEDFORWARD: inverse_feedforward_step,
+                 KIND_PIEZO_SMC: piezo_smc_step, KIND_PID_FF: pid_ff_step,
+                 KIND_ADRC_FF: adrc_ff_step}
 
 
 def builtin_classes(kind: int) -> tuple[type, ...]:
@@ -61,21 +83,43 @@ def builtin_class(kind: int) -> type | None:
     return classes[0] if classes else None
 
 
-@numba.njit(cache=True, inline="always")
 def controller_step(
     kind: int, p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
 ) -> None:
-    """Run one tick of the built-in controller ``kind`` (see :mod:`..base`)."""
-    if kind == KIND_OPEN_LOOP:
-        open_loop_step(p, s, k, y, ref, oracle, u_out, sig)
-    elif kind == KIND_LINEAR_FEEDBACK:
-        linear_feedback_step(p, s, k, y, ref, oracle, u_out, sig)
-    elif kind == KIND_INVERSE_FEEDFORWARD:
-        inverse_feedforward_step(p, s, k, y, ref, oracle, u_out, sig)
-    elif kind == KIND_PIEZO_SMC:
-        piezo_smc_step(p, s, k, y, ref, oracle, u_out, sig)
-    elif kind == KIND_PID_FF:
-        pid_ff_step(p, s, k, y, ref, oracle, u_out, sig)
-    elif kind == KIND_ADRC_FF:
-        adrc_ff_step(p, s, k, y, ref, oracle, u_out, sig)
+    """Run one tick of the built-in controller ``kind`` (see :mod:`..base`).
+
+    In a kernel, a literal ``kind`` (a module constant, or the loop factory's closure
+    variable) compiles to that controller's step alone (:data:`STEP_PARTS`); any other
+    ``kind`` dispatches at run time.  Called from Python it runs the step's cached
+    entry point.
+    """
+    _STEP_ENTRIES[int(kind)](p, s, k, y, ref, oracle, u_out, sig)
+
+
+@overload(controller_step, prefer_literal=True, inline="always")
+def _controller_step_kernel(kind, p, s, k, y, ref, oracle, u_out, sig):
+    """``controller_step`` in kernels (numba typing: called with argument types)."""
+    if isinstance(kind, types.IntegerLiteral):
+        step = STEP_PARTS[kind.literal_value]
+
+        def one(kind, p, s, k, y, ref, oracle, u_out, sig):
+            step(p, s, k, y, ref, oracle, u_out, sig)
+
+        return one
+
+    def any_kind(kind, p, s, k, y, ref, oracle, u_out, sig):
+        if kind == KIND_OPEN_LOOP:
+            _open_loop(p, s, k, y, ref, oracle, u_out, sig)
+        elif kind == KIND_LINEAR_FEEDBACK:
+            _linear_feedback(p, s, k, y, ref, oracle, u_out, sig)
+        elif kind == KIND_INVERSE_FEEDFORWARD:
+            _inverse_feedforward(p, s, k, y, ref, oracle, u_out, sig)
+        elif kind == KIND_PIEZO_SMC:
+            _piezo_smc(p, s, k, y, ref, oracle, u_out, sig)
+        elif kind == KIND_PID_FF:
+            _pid_ff(p, s, k, y, ref, oracle, u_out, sig)
+        elif kind == KIND_ADRC_FF:
+            _adrc_ff(p, s, k, y, ref, oracle, u_out, sig)
+
+    return any_kind

@@ -30,9 +30,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from piezodob._jit import part
 from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.errors import ParameterError
 from piezodob.layout import Layout
@@ -157,7 +157,7 @@ class Guard:
             v_safe=self.v_safe, ramp=self.effective_ramp_rate * Ts, slew=self.max_slew * Ts)
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid: float,
                  ref_speed: float, Ts: float) -> int:
     """Classify sample ``y`` (module docstring) and update the guard state.
@@ -205,7 +205,7 @@ def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid
     return code
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> float:
     """The guard's limits on a voltage command ``v``: the slew-rate limit from the
     previous command, and, after ``timeout`` consecutive bad samples, the ramp towards
@@ -221,7 +221,7 @@ def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> flo
     return v
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def guard_store(g: np.ndarray, go: int, v: float) -> None:
     """Remember the command ``v`` really sent (for the next tick's limits)."""
     g[go + GS_VPREV] = v

@@ -24,14 +24,14 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numba
 import numpy as np
 
+from piezodob._jit import offset
 from piezodob._validation import check_nonnegative, check_positive
 from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
-    apply_voltage,
     compensator_block,
     compensator_state,
-    inverse_voltage,
+    guarded_voltage,
 )
 from piezodob.control.design import (
     _C,
@@ -48,10 +48,8 @@ from piezodob.control.guard import (
     GUARD_PARAMS,
     GUARD_STATE,
     Guard,
-    guard_limit,
     guard_sample,
     guard_start,
-    guard_store,
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.layout import Layout
@@ -86,21 +84,8 @@ _PS_E, _PS_XCMD, _PS_XAPP, _PS_I, _PS_D, _PS_FAULT = (PID_SIGNALS.index(n)
                                                      for n in PID_SIGNALS.names())
 _PID_G = PID_PARAMS.index("guard")
 _PID_S_G = PID_STATE.index("guard")
-_PID_VMIN = _PID_CB + COMPENSATOR.index("v_min")
-_PID_VMAX = _PID_CB + COMPENSATOR.index("v_max")
-
-
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
-def _pid_voltage(x_cmd: float, p: np.ndarray, s: np.ndarray) -> tuple[float, float, int]:
-    """The compensator with the guard's limits: ``v = H^{-1}(x_cmd)``, ``sat`` if that
-    is beyond the amplifier range, then the slew limit and timeout ramp, the clamp, and
-    the forward memory advanced with the voltage sent (``x_app = H(v)``)."""
-    v = inverse_voltage(x_cmd, p, _PID_CB, s, PID_STATE_HEAD)
-    sat = 1 if v > p[_PID_VMAX] else (-1 if v < p[_PID_VMIN] else 0)
-    v = guard_limit(p, _PID_G, s, _PID_S_G, v)
-    v = min(p[_PID_VMAX], max(p[_PID_VMIN], v))
-    guard_store(s, _PID_S_G, v)
-    return v, apply_voltage(v, p, _PID_CB, s, PID_STATE_HEAD), sat
+# the blocks' offsets as the shared parts take them (piezodob._jit.offset)
+_O_CB, _O_G, _O_S0, _O_SG = (offset(i) for i in (_PID_CB, _PID_G, PID_STATE_HEAD, _PID_S_G))
 
 
 @numba.njit(cache=True, _nrt=False)
@@ -119,14 +104,14 @@ def pid_ff_step(
         xd += Ts * (ref[1, 0] + 0.5 * Ts * ref[2, 0])
     yk = y[Y_VALUE]
     valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
-    code = guard_sample(p, _PID_G, s, _PID_S_G, yk, valid, ref[1, 0], Ts)
+    code = guard_sample(p, _O_G, s, _O_SG, yk, valid, ref[1, 0], Ts)
     bad = code != 0 or not math.isfinite(yk) or valid == 0.0
     if sig.shape[0] > _PS_FAULT:
         sig[_PS_FAULT] = code
     if bad and s[PID_S_STARTED] != 0.0:
         # a sample the guard rejects: hold the last error, freeze I and D (no NaN out)
         x_cmd = xd + kp * s[PID_S_EPREV] + ki * s[PID_S_I] + s[PID_S_D]
-        v, x_app, _ = _pid_voltage(x_cmd, p, s)
+        v, x_app, _ = guarded_voltage(x_cmd, p, _O_CB, _O_G, s, _O_S0, _O_SG)
         u_out[0] = v
         sig[_PS_E] = s[PID_S_EPREV]
         sig[_PS_XCMD] = x_cmd
@@ -141,7 +126,7 @@ def pid_ff_step(
     d = (tau * s[PID_S_D] + kd * (e - s[PID_S_EPREV])) / (tau + Ts)
     integral = s[PID_S_I] + Ts * e
     x_cmd = xd + kp * e + ki * integral + d
-    v, x_app, sat = _pid_voltage(x_cmd, p, s)
+    v, x_app, sat = guarded_voltage(x_cmd, p, _O_CB, _O_G, s, _O_S0, _O_SG)
     if p[PID_AW] > 0.0 and sat * e > 0.0:
         # conditional integration: the clamped side would be pushed further; freeze
         integral = s[PID_S_I]

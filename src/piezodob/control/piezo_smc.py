@@ -70,14 +70,14 @@ from typing import TYPE_CHECKING, ClassVar, Literal, cast
 import numba
 import numpy as np
 
+from piezodob._jit import offset, part
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
 from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE, KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
-    apply_voltage,
     compensator_block,
     compensator_state,
-    inverse_voltage,
+    guarded_voltage,
 )
 from piezodob.control.guard import (
     G_TIMEOUT_TICKS,
@@ -86,10 +86,8 @@ from piezodob.control.guard import (
     GUARD_PARAMS,
     GUARD_STATE,
     Guard,
-    guard_limit,
     guard_sample,
     guard_start,
-    guard_store,
 )
 from piezodob.control.velocity import (
     N_VEL_PARAMS,
@@ -154,13 +152,16 @@ SMC_SIGNALS = Layout("piezo_smc_signals", ["S", "d_hat", "u_force", "v_hat", "fa
     "guard"
 )
 S_ZF = SMC_STATE.size  # the compensator's forward plays, then its scratch
+# the blocks' offsets as the shared parts take them (piezodob._jit.offset)
+_O_CB, _O_G, _O_S0, _O_SG, _O_VEL, _O_SVEL = (offset(i) for i in (P_CB, P_GUARD, S_ZF,
+                                                                   S_GUARD, P_VEL, S_VEL))
 (SIG_S, SIG_DHAT, SIG_UF, SIG_VHAT, SIG_FAULT) = SMC_SIGNALS.indices(
     "S", "d_hat", "u_force", "v_hat", "fault"
 )
 _ORACLE_XDOT = PIEZO_ORACLE.index("xdot")
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def _applied_force(p: np.ndarray, s: np.ndarray, u_new: float) -> float:
     """The force applied over the period starting now: ``u_new`` without delay; with one
     sample of delay the one computed last tick (``u_new`` waits in ``u_pend``)."""
@@ -171,7 +172,7 @@ def _applied_force(p: np.ndarray, s: np.ndarray, u_new: float) -> float:
     return u_new
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def _first_order_tick(mode: int, p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray,
                       ref: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
     """One tick of the first-order modes (:class:`PiezoSMC1`; steps in its docstring)."""
@@ -181,7 +182,7 @@ def _first_order_tick(mode: int, p: np.ndarray, s: np.ndarray, k: int, y: np.nda
     a = p[P_A1]
     b = 1.0 - a
     valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
-    code = guard_sample(p, P_GUARD, s, S_GUARD, y[Y_VALUE], valid, ref[1, 0], Ts)
+    code = guard_sample(p, _O_G, s, _O_SG, y[Y_VALUE], valid, ref[1, 0], Ts)
     ok = code == 0
     u_last = s[S_UEFF]  # the force applied over the period that just ended
     if ok:
@@ -224,11 +225,8 @@ def _first_order_tick(mode: int, p: np.ndarray, s: np.ndarray, k: int, y: np.nda
         else:
             sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
         u -= eta2 * sw
-    v = inverse_voltage(u / kk, p, P_CB, s, S_ZF)
-    v = guard_limit(p, P_GUARD, s, S_GUARD, v)
-    v = min(p[P_VMAX], max(p[P_VMIN], v))
-    guard_store(s, S_GUARD, v)
-    u_eff = kk * apply_voltage(v, p, P_CB, s, S_ZF)
+    v, x_app, _ = guarded_voltage(u / kk, p, _O_CB, _O_G, s, _O_S0, _O_SG)
+    u_eff = kk * x_app
     u_obs = u_eff if p[P_AW] > 0.0 else u
     u_app = _applied_force(p, s, u_obs)
     s[S_UEFF] = u_app
@@ -274,7 +272,7 @@ def piezo_smc_step(
     vel_kind = int(p[P_VEL_KIND])
     valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
     bad_before = s[S_GUARD + GS_BAD]
-    code = guard_sample(p, P_GUARD, s, S_GUARD, y[Y_VALUE], valid, ref[1, 0], Ts)
+    code = guard_sample(p, _O_G, s, _O_SG, y[Y_VALUE], valid, ref[1, 0], Ts)
     ok = code == 0
     u_prev = s[S_UEFF] - s[S_DHAT]
     if ok:
@@ -284,11 +282,11 @@ def piezo_smc_step(
         if vel_kind == VEL_ORACLE:
             v_hat = oracle[_ORACLE_XDOT]
         else:
-            v_hat = velocity_step(vel_kind, p, P_VEL, s, S_VEL, yk, u_prev)
+            v_hat = velocity_step(vel_kind, p, _O_VEL, s, _O_SVEL, yk, u_prev)
     else:  # a bad sample: predict it, hold the velocity (module docstring)
         yk = s[S_GUARD + GS_LAST] + s[S_VEL + VS_V] * Ts * s[S_GUARD + GS_BAD]
         v_hat = oracle[_ORACLE_XDOT] if vel_kind == VEL_ORACLE else velocity_hold(
-            vel_kind, p, P_VEL, s, S_VEL, yk, u_prev)
+            vel_kind, p, _O_VEL, s, _O_SVEL, yk, u_prev)
     # reference previewed by tau (Taylor): compensates the hold's half-period delay
     tau = p[P_PREVIEW] + p[P_DELAY] * Ts  # with delay the command acts from t_{k+1}
     xd = ref[0, 0] + tau * (ref[1, 0] + 0.5 * tau * ref[2, 0])
@@ -314,11 +312,8 @@ def piezo_smc_step(
             sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
         u -= eta2 * sw
     # exact inverse from the forward memory; limit; the force really commanded
-    v = inverse_voltage(u / kk, p, P_CB, s, S_ZF)
-    v = guard_limit(p, P_GUARD, s, S_GUARD, v)
-    v = min(p[P_VMAX], max(p[P_VMIN], v))
-    guard_store(s, S_GUARD, v)
-    u_eff = kk * apply_voltage(v, p, P_CB, s, S_ZF)
+    v, x_app, _ = guarded_voltage(u / kk, p, _O_CB, _O_G, s, _O_S0, _O_SG)
+    u_eff = kk * x_app
     u_obs = u_eff if p[P_AW] > 0.0 else u  # without anti-windup: the unreachable force
     u_app = _applied_force(p, s, u_obs)
     if observe and ok:  # frozen on bad samples

@@ -30,9 +30,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from piezodob._jit import part
 from piezodob._validation import check_positive
 from piezodob.control.design import current_estimator_gain
 from piezodob.discrete import zoh
@@ -170,7 +170,7 @@ class OracleVelocity:
 VelocityEstimator = FilteredDifference | LevantDifferentiator | ModelObserver | OracleVelocity
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def velocity_step(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y: float,
                   u_prev: float) -> float:
     """Advance the estimator with sample ``y`` and return the velocity estimate.
@@ -210,7 +210,7 @@ def velocity_step(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y: 
     return s[so + VS_V]
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def _model_predict(q: np.ndarray, qo: int, s: np.ndarray, so: int,
                    u_prev: float) -> tuple[float, float]:
     """The model observer's one-period prediction ``Ad [x, v] + Bd u_prev``."""
@@ -221,7 +221,7 @@ def _model_predict(q: np.ndarray, qo: int, s: np.ndarray, so: int,
     return xp, vp
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def velocity_hold(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y_pred: float,
                   u_prev: float) -> float:
     """Advance the estimator over a tick without a valid sample; return the held estimate.

@@ -93,6 +93,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from piezodob._jit import entry, part
 from piezodob._validation import (
     as_finite_1d,
     check_finite,
@@ -143,17 +144,17 @@ BW_PARAMS = Layout("bouc_wen_params", ["d_p", "A", "beta", "gamma", "asymmetry",
 BW_N_PARAMS = BW_PARAMS.size  #: length of the parameter array
 
 
-@numba.njit(cache=True, inline="always")
+@part()
 def _f_poly(xi: float, a: float, s: float) -> float:
     return xi + a * xi * xi - (s / 3.0) * xi * xi * xi
 
 
-@numba.njit(cache=True, inline="always")
+@part()
 def _f_slope(xi: float, a: float, s: float) -> float:
     return 1.0 + 2.0 * a * xi - s * xi * xi
 
 
-@numba.njit(cache=True, _nrt=False)
+@part(_nrt=False)
 def _f_ext(xi: float, a: float, s: float, lo: float, hi: float) -> float:
     """Polynomial ``f`` on ``[lo, hi]``, continued by its tangent lines outside (the one
     implementation: the Python code calls this compiled one)."""
@@ -251,7 +252,7 @@ class BoucWenParams:
             )
         xi_lo, xi_hi = self._xi_range()
         for where, xi in (("bottom", xi_lo), ("top", xi_hi)):
-            slope = _f_slope(xi, a, s)
+            slope = _f_slope_py(xi, a, s)
             if not slope > 0.0:  # also rejects NaN
                 raise ParameterError(
                     f"asymmetry={a!r} and saturation={s!r} make the output map g "
@@ -286,7 +287,7 @@ class BoucWenParams:
         y_c = 0.5 * self.d_p * (self.v_min + self.v_max)
         R = 0.5 * self.d_p * (self.v_max - self.v_min)
         xi_lo, xi_hi = self._xi_range()
-        g_off = _f_ext(-y_c / R, self.asymmetry, self.saturation, xi_lo, xi_hi)
+        g_off = _f_ext_py(-y_c / R, self.asymmetry, self.saturation, xi_lo, xi_hi)
         p = np.empty(BW_N_PARAMS, dtype=np.float64)
         p[BW_D_P] = self.d_p
         p[BW_A] = self.A
@@ -306,7 +307,7 @@ class BoucWenParams:
 
 
 # --- numba kernels --------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False)
+@part(_nrt=False)
 def _relax(h: float, sA: float, lam: float, u: float) -> float:
     """Exact solution of ``dh/du = sA - lam*h`` after a distance ``u >= 0``."""
     if lam == 0.0:
@@ -315,7 +316,7 @@ def _relax(h: float, sA: float, lam: float, u: float) -> float:
     return h * e + sA * (-math.expm1(-lam * u) / lam)
 
 
-@numba.njit(cache=True, _nrt=False)
+@part(_nrt=False)
 def bw_advance(h: float, v_prev: float, v_new: float, p: np.ndarray) -> float:
     """Advance the Bouc–Wen state exactly along a monotone input from ``v_prev`` to ``v_new``.
 
@@ -358,7 +359,7 @@ def bw_advance(h: float, v_prev: float, v_new: float, p: np.ndarray) -> float:
     return _relax(h, s * A, beta + gamma, u)
 
 
-@numba.njit(cache=True, _nrt=False)
+@part(_nrt=False)
 def bw_position(v: float, h: float, p: np.ndarray) -> float:
     """Static position ``x = g(d_p v - h)`` [m] for input ``v`` [V] and state ``h`` [m].
 
@@ -522,3 +523,11 @@ class BoucWenHysteresis:
             n_points=n_points,
             n_cycles=n_cycles,
         )
+
+
+# cached entry points of the parts that Python calls (parameter checks, the plant's
+# rest state and hysteresis step)
+_f_slope_py = entry(_f_slope)
+_f_ext_py = entry(_f_ext)
+bw_advance_py = entry(bw_advance)
+bw_position_py = entry(bw_position)

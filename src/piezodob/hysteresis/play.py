@@ -26,6 +26,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from piezodob._jit import offset, part
 from piezodob._validation import as_finite_1d, check_nonnegative
 
 __all__ = [
@@ -42,6 +43,9 @@ __all__ = [
     "state_map",
     "state_map_at",
 ]
+
+
+_ZERO = offset(0)  # a zero offset as the shared parts take it (piezodob._jit)
 
 
 @numba.njit(cache=True)
@@ -180,7 +184,7 @@ def pack_chain(arrays: tuple) -> np.ndarray:
     return np.concatenate([head, pre_d, pre_g, r, w, post_d, post_g])
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@part(_nrt=False)
 def _deadzone_at(x: float, q: np.ndarray, i: int, n: int) -> float:
     """:func:`deadzone_eval` of the ``n`` dead zones ``d = q[i:i+n]``, ``g = q[i+n:i+2n]``
     (the same arithmetic, without slicing)."""
@@ -200,7 +204,7 @@ def _deadzone_at(x: float, q: np.ndarray, i: int, n: int) -> float:
     return y
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@part(_nrt=False)
 def packed_chain_step_at(x: float, z: np.ndarray, zo: int, q: np.ndarray, qo: int) -> float:
     """:func:`chain_step` of the packed chain starting at ``q[qo]`` (:func:`pack_chain`),
     play states ``z[zo : zo + n_play]`` updated in place.
@@ -227,7 +231,7 @@ def packed_chain_step_at(x: float, z: np.ndarray, zo: int, q: np.ndarray, qo: in
 @numba.njit(cache=True, _nrt=False)
 def packed_chain_step(x: float, z: np.ndarray, q: np.ndarray) -> float:
     """:func:`chain_step` on a packed array (see :func:`pack_chain`); ``z`` in place."""
-    return packed_chain_step_at(x, z, 0, q, 0)
+    return packed_chain_step_at(x, z, _ZERO, q, _ZERO)
 
 
 def packed_length(q: np.ndarray) -> int:
@@ -235,7 +239,7 @@ def packed_length(q: np.ndarray) -> int:
     return 5 + 2 * int(q[2]) + 2 * int(q[3]) + 2 * int(q[4])
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@part(_nrt=False)
 def state_map_at(w: np.ndarray, wo: int, n: int, z: np.ndarray, zo: int, shift: float,
                  out: np.ndarray, oo: int) -> None:
     """Kuhnen state map of :func:`state_map` on offsets: weights ``w[wo : wo + n]``,
@@ -255,4 +259,4 @@ def state_map(w: np.ndarray, z: np.ndarray, shift: float, out: np.ndarray) -> No
     """Compiled Kuhnen state map ``out_i = W_i z_i + sum_{j>i} w_j z_j + shift``
     (forward play states to the inverse model's; ``W_i = sum_{j<=i} w_j``).  The one
     implementation: ``pi.kuhnen_state_map`` calls it."""
-    state_map_at(w, 0, w.shape[0], z, 0, shift, out, 0)
+    state_map_at(w, _ZERO, w.shape[0], z, _ZERO, shift, out, _ZERO)

@@ -53,9 +53,9 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from piezodob._jit import entry, part
 from piezodob._validation import check_finite, check_nonnegative, check_positive, describe
 from piezodob.errors import ParameterError, PiezodobTypeError
 
@@ -83,7 +83,7 @@ FORCE_TABLE_WIDTH = 8  #: number of columns of a force table: kind and p0 … p6
 
 
 # --- compiled evaluation ---------------------------------------------------------------
-@numba.njit(cache=True, inline="always")
+@part()
 def _switched(t: float, mag: float, t_on: float, t_off: float, rise: float) -> float:
     if t < t_on:
         return 0.0
@@ -100,7 +100,7 @@ def _switched(t: float, mag: float, t_on: float, t_off: float, rise: float) -> f
     return mag
 
 
-@numba.njit(cache=True, inline="always")
+@part()
 def _sine(
     t: float, amp: float, freq: float, phase: float, offset: float, t_on: float, t_off: float
 ) -> float:
@@ -109,7 +109,7 @@ def _sine(
     return offset + amp * math.sin(2.0 * math.pi * freq * t + phase)
 
 
-@numba.njit(cache=True, inline="always")
+@part()
 def _contact(x: float, xdot: float, wall: float, stiffness: float, damping: float) -> float:
     if x <= wall:
         return 0.0
@@ -117,7 +117,7 @@ def _contact(x: float, xdot: float, wall: float, stiffness: float, damping: floa
     return f if f > 0.0 else 0.0
 
 
-@numba.njit(cache=True, _nrt=False)
+@part(_nrt=False)
 def force_eval(table: np.ndarray, t: float, x: float, xdot: float) -> float:
     """Compiled external force: the sum of the rows of a force table.
 
@@ -246,7 +246,7 @@ class Force(ABC):
         float
             ``f_ext`` [N], bit-identical to ``force_eval(self.table(), t, x, xdot)``.
         """
-        return float(force_eval(self.table(), float(t), float(x), float(xdot)))
+        return float(_force_eval_py(self.table(), float(t), float(x), float(xdot)))
 
     def __add__(self, other: object) -> ForceSum:
         if not isinstance(other, Force):
@@ -482,3 +482,7 @@ class ForceSum(Force):
         if not self.terms:
             return NoForce().table()
         return np.ascontiguousarray(np.vstack([term.table() for term in self.terms]))
+
+
+# a cached entry point of force_eval for Force.__call__
+_force_eval_py = entry(force_eval)

@@ -44,10 +44,17 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from piezodob._jit import entry, offset, part
 from piezodob._validation import check_positive
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
-from piezodob.hysteresis.boucwen import BoucWenParams, bw_advance, bw_position
+from piezodob.hysteresis.boucwen import (
+    BoucWenParams,
+    bw_advance,
+    bw_advance_py,
+    bw_position,
+    bw_position_py,
+)
 from piezodob.hysteresis.creep import CREEP_HEADER, CreepParams
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
 from piezodob.layout import Layout
@@ -295,7 +302,7 @@ class PiezoActuator:
 
     def _x_h_rest(self, v0: float, h0: float) -> float:
         if self.pi_truth is None:
-            return float(bw_position(float(v0), float(h0), self.bw_array()))
+            return float(bw_position_py(float(v0), float(h0), self.bw_array()))
         return float(self.pi_truth.apply(np.array([float(v0)]))[0])
 
     # ---- initial conditions -------------------------------------------------------------
@@ -318,26 +325,29 @@ class PiezoActuator:
 
     def static_position(self, x_h: float, s: np.ndarray) -> float:
         """Static position ``X_s`` (hysteresis then creep) for state ``s``."""
-        return float(static_position_at(x_h, s, self.params_array()))
+        return float(_static_position_at_py(x_h, s, self.params_array()))
 
     def advance_hysteresis(self, h: float, v_prev: float, v_new: float) -> float:
         """Bouc–Wen state after the voltage jumps from ``v_prev`` to ``v_new``."""
-        return float(bw_advance(h, v_prev, v_new, self.bw_array()))
+        return float(bw_advance_py(h, v_prev, v_new, self.bw_array()))
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+_ZERO, _ONE = offset(0), offset(1)  # offsets as the shared parts take them
+
+
+@part(error_model="numpy", _nrt=False)
 def truth_advance(hv: np.ndarray, v_prev: float, v_new: float, bwp: np.ndarray,
                   tq: np.ndarray) -> float:
     """Advance the true hysteresis along the jump ``v_prev -> v_new`` (in place on
     ``hv``, see :meth:`PiezoActuator.truth_state`) and return ``x_h(v_new)``."""
     if tq.shape[0] > 0:
-        return packed_chain_step_at(v_new, hv, 1, tq, 0)
+        return packed_chain_step_at(v_new, hv, _ONE, tq, _ZERO)
     h = bw_advance(hv[0], v_prev, v_new, bwp)
     hv[0] = h
     return bw_position(v_new, h, bwp)
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def static_position_at(x_h: float, s: np.ndarray, pp: np.ndarray) -> float:
     """``X_s = x_h + sum_k c_k (z_k - w_k x_h)`` (creep of :mod:`..creep`)."""
     x = x_h
@@ -366,7 +376,7 @@ def creep_decay_table(pp: np.ndarray, dt: float, n_sub: int) -> np.ndarray:
     return e
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def static_positions(
     x_h: float, s: np.ndarray, pp: np.ndarray, e: np.ndarray, out: np.ndarray
 ) -> None:
@@ -388,7 +398,7 @@ def static_positions(
             out[q] += ci * (x_h + dz * e[i, q] - wx)
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def creep_advance(x_h: float, s: np.ndarray, e: np.ndarray) -> None:
     """Advance the creep lags of ``s`` exactly to the period's end (``q = 2 n_sub``)."""
     n = e.shape[0]
@@ -397,14 +407,14 @@ def creep_advance(x_h: float, s: np.ndarray, e: np.ndarray) -> None:
         s[PS_CREEP + i] = x_h + (s[PS_CREEP + i] - x_h) * e[i, qe]
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def mode2_force(k2: float, c2: float, x1: float, v1: float, x2: float, v2: float) -> float:
     """Force of the second mode's spring and damper, ``f_2 = k2 (x1 - x2) + c2 (x1' - x2')``
     (on the payload; its reaction acts on the actuator mass)."""
     return k2 * (x1 - x2) + c2 * (v1 - v2)
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def piezo_mech(t, x1, v1, x2, v2, x_s, m, c, k, has2, m2, c2, k2, ftab):
     """Scalar mechanical derivatives ``(x1', v1', x2', v2', f_ext)`` for static
     position ``x_s`` (``has2``: second mode present)."""
@@ -455,7 +465,7 @@ def piezo_rhs(
     return f_ext
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def rk4_period(t, dt, n_sub, s, xs, pp, ftab):
     """``n_sub`` classical RK4 steps of the mechanical state ``s[0:4]`` over one period
     (for forces that depend on the state, e.g. contact); ``xs`` holds the static
@@ -495,3 +505,7 @@ def rk4_period(t, dt, n_sub, s, xs, pp, ftab):
     s[PS_V1] = v1
     s[PS_X2] = x2
     s[PS_V2] = v2
+
+
+# a cached entry point of the part that PiezoActuator.static_position calls
+_static_position_at_py = entry(static_position_at)

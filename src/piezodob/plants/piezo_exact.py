@@ -134,10 +134,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
+from piezodob._jit import part
 from piezodob._validation import as_finite_1d, check_nonnegative, check_positive
 from piezodob.discrete import zoh_poly
 from piezodob.errors import ParameterError
@@ -256,7 +256,7 @@ def period_matrices(pp: npt.ArrayLike, Ts: float) -> tuple[np.ndarray, np.ndarra
     return np.ascontiguousarray(mat), np.ascontiguousarray(e)
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def advance_exact(
     M: np.ndarray, e: np.ndarray, s: np.ndarray, x_h: float, f0: float, f1: float, f2: float
 ) -> None:
@@ -318,7 +318,7 @@ def advance_exact(
         s[PS_CREEP + i] = x_h + (s[PS_CREEP + i] - x_h) * e[i]
 
 
-@numba.njit(cache=True, _nrt=False)
+@part(_nrt=False)
 def force_quadratic(fa: float, fb: float, fc: float, Ts: float) -> tuple[float, float, float]:
     """Coefficients of the quadratic through ``(0, fa)``, ``(Ts/2, fb)``, ``(Ts, fc)``.
 

@@ -21,6 +21,7 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
+from piezodob._jit import entry, part, part_of
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.errors import ParameterError
 from piezodob.plants.examples import two_link_fb, xy_stage_fb
@@ -74,15 +75,14 @@ def disturbance(plant: ControlAffinePlant, force: Callable[[float], np.ndarray] 
     return out.reshape(*times.shape, m)
 
 
-# The plant kernels, inlined at numba-IR level from their Python source (the same code,
-# so the same operations as the dispatchers).  Calling the cached dispatchers directly
-# works too, but they are then linked as object code, LLVM cannot inline them into the
-# RK4 loop, and the loop runs about 4x slower.
-_two_link_fb = numba.njit(inline="always")(two_link_fb.py_func)
-_xy_stage_fb = numba.njit(inline="always")(xy_stage_fb.py_func)
+# The plant kernels as parts of the RK4 period (their cached entry points serve Python;
+# a cached kernel could only be linked as machine code, not inlined, and the loop ran
+# about 4x slower that way: piezodob._jit).
+_two_link_fb = part_of(two_link_fb)
+_xy_stage_fb = part_of(xy_stage_fb)
 
 
-@numba.njit(cache=True, error_model="numpy", inline="always")
+@part(error_model="numpy")
 def _affine_rhs(kind, p, X, Xd, u, d, f, b, out):
     """``out = [X', f + b u + d]`` for the order-2 state ``[X, X']``; ``f``, ``b``
     scratch; ``X``, ``Xd`` views of the state made once by the caller."""
@@ -99,7 +99,7 @@ def _affine_rhs(kind, p, X, Xd, u, d, f, b, out):
         out[m + i] = f[i] + acc + d[i]
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def _period(kind, p, dist_k, n_sub, dt, s, v, st, f, b, k):
     """``n_sub`` classical RK4 steps of ``s`` with the input ``v`` held; ``dist_k``
     ``(n_sub, 3, m)`` the disturbance at the stage times; ``st``, ``f``, ``b``, ``k``
@@ -132,7 +132,7 @@ def _period(kind, p, dist_k, n_sub, dt, s, v, st, f, b, k):
             s[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
     """``t_k``: ``False`` if the state is not finite; else sample every coordinate
     (noise, then ADC) into ``y`` and set the oracle ``[state, d(t_k)]``."""
@@ -152,7 +152,7 @@ def tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
     return True
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@part(error_model="numpy", _nrt=False)
 def tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
                v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, st, f, b, kbuf):
     """After the controller: ``False`` if the command is not finite; else DAC and
@@ -206,6 +206,11 @@ def _make_loop(kind: int):
 #: The compiled loop of each built-in controller kind (compiled on first use, cached).
 _LOOPS = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
 
+# cached entry points of the parts the Python drivers call tick by tick
+_tick_sense_py = entry(tick_sense)
+_tick_apply_py = entry(tick_apply)
+_quantize_py = entry(quantize)
+
 
 def _scratch(v_init: np.ndarray) -> tuple[np.ndarray, ...]:
     """The loop's work arrays for ``m = len(v_init)`` coordinates: the sample ``y``, the
@@ -251,12 +256,12 @@ def run_controller_python(n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
     oracle_on = bool(controller.uses_oracle)  # type: ignore[attr-defined]
     step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
-        if not tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
+        if not _tick_sense_py(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
             return k
         step(cstate, k, y, ref[k], oracle, u, sig[k])
-        if not tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
-                          v_pending, o["x"], o["xdot"], o["y"], o["u"], o["v"], o["f"], st,
-                          f, b, kbuf):
+        if not _tick_apply_py(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s,
+                              v_app, v_pending, o["x"], o["xdot"], o["y"], o["u"], o["v"],
+                              o["f"], st, f, b, kbuf):
             return k
     return n_ticks
 
@@ -293,7 +298,7 @@ def run_python(plant: ControlAffinePlant, controller: object, cstate: np.ndarray
         if not np.all(np.isfinite(s)):
             return k, s
         for i in range(m):
-            y[i] = quantize(s[i] + noise[k, i], sp)
+            y[i] = _quantize_py(s[i] + noise[k, i], sp)
         d_row = dist[min(k, dist.shape[0] - 1)]
         d_k = d_row[0, 0]
         if uses_oracle:
@@ -302,7 +307,7 @@ def run_python(plant: ControlAffinePlant, controller: object, cstate: np.ndarray
         step(cstate, k, y, ref[k], oracle, u, sig[k])
         if not np.all(np.isfinite(u)):
             return k, s
-        v_cmd = np.array([quantize(ui, dp) for ui in u])
+        v_cmd = np.array([_quantize_py(ui, dp) for ui in u])
         if delay:
             v_app, v_pending = v_pending, v_cmd
         else:

@@ -11,9 +11,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from piezodob._jit import part
 from piezodob._validation import check_finite, check_int, check_nonnegative
 from piezodob.errors import ParameterError
 
@@ -23,7 +23,7 @@ __all__ = ["DAC", "MAX_BITS", "Sensor", "quantize"]
 MAX_BITS = 64
 
 
-@numba.njit(cache=True, _nrt=False)
+@part(_nrt=False)
 def quantize(x: float, p: np.ndarray) -> float:
     """Clip ``x`` to ``[p[0], p[1]]`` and round it to the grid of step ``p[2]``
     (no rounding when ``p[2] == 0``)."""

@@ -26,9 +26,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from piezodob._jit import part
 from piezodob._validation import check_finite, check_int, check_nonnegative
 from piezodob.control.base import Y_VALID, Y_VALUE
 from piezodob.control.guard import FAULT_NAMES
@@ -100,7 +100,7 @@ def fault_schedule(faults: tuple[SensorFault, ...] | list[SensorFault], n: int,
     return code, value
 
 
-@numba.njit(cache=True, _nrt=False)
+@part(_nrt=False)
 def apply_fault(code: int, value: float, x_noisy: float, y: np.ndarray, stuck_value: float,
                 sensor_p: np.ndarray) -> None:
     """Write the delivered ``y = [value, valid]`` for fault ``code`` (in place).

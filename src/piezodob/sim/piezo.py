@@ -38,6 +38,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from piezodob._jit import entry, part
 from piezodob.control.base import PIEZO_ORACLE, PIEZO_SAMPLE, Y_APPLIED, Y_VALUE
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.layout import Layout
@@ -218,7 +219,7 @@ def force_is_time_only(ftab: np.ndarray) -> bool:
     return not bool(np.any(ftab[:, 0] == FORCE_CONTACT)) if ftab.shape[0] else True
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle):
     """``t_k``: check the state, deliver the sample ``y`` and set the oracle;
     ``False`` if the state is not finite (the run stops).
@@ -251,7 +252,7 @@ def tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle
     return True
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@part(error_model="numpy", _nrt=False)
 def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_out, sig,
                xs, rec, chan, win, met):
     """After the controller: DAC, amplifier and delay, the truth's jump at ``t_k^+``,
@@ -356,6 +357,11 @@ def _make_loop(kind: int):
 piezo_loops = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
 
 
+# cached entry points of the tick functions, for the Python driver
+_tick_sense_py = entry(tick_sense)
+_tick_apply_py = entry(tick_apply)
+
+
 def piezo_loop(kind: int, n_ticks: int, b: PiezoBench, sc: PiezoSchedule, r: PiezoRun,
                cp: np.ndarray, cs: np.ndarray) -> int:
     """Run ``n_ticks`` ticks with the built-in controller ``kind``; return the ticks
@@ -373,10 +379,10 @@ def run_python(n_ticks: int, b: PiezoBench, sc: PiezoSchedule, r: PiezoRun,
     # a built-in's arrays are the loop's own: its unchecked kernel call if it has one
     step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
-        if not tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle):
+        if not _tick_sense_py(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle):
             return k
         step(cs, k, y, ref[k], oracle, u, sig)
-        if not tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u,
-                         sig, xs, rec, chan, win, met):
+        if not _tick_apply_py(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y,
+                              u, sig, xs, rec, chan, win, met):
             return k
     return n_ticks
