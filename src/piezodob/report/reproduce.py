@@ -34,6 +34,7 @@ import numpy as np
 import piezodob
 from piezodob._io import atomic_write, output_set
 from piezodob.errors import ParameterError
+from piezodob.experiments import precompile
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.budget import budget_jobs, budget_metrics, budget_rows
 from piezodob.experiments.config import load_scenario
@@ -68,6 +69,9 @@ METRICS_VERSION = 1
 TRACKING_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
 BUDGET_SCENARIOS = ("sine", "force-dob-on")
 BUDGET_CONTROLLER = "mdob-smc"
+#: compiled ahead in a second process on a cold cache (:mod:`~piezodob.experiments.precompile`):
+#: the sliding-mode and ADRC loops, the two that take longest to compile
+PRECOMPILE_AHEAD = ("mdob-smc", "adrc-ff")
 FAULT_SCENARIOS = ("faults-nan", "faults-dropout", "faults-stuck", "faults-spike",
                    "faults-saturation")
 #: (label, file, scenario, title, with the voltage) of the tracking figures
@@ -151,6 +155,14 @@ def _scenario(name: str, quick: bool, model: Any) -> tuple[dict[str, Any], Any, 
     return data, bench, model_for(data, model, bench, sc.source)
 
 
+def _controllers_used() -> list[str]:
+    """The controllers of the scenarios :func:`reproduce` runs (first seen first)."""
+    names = [BUDGET_CONTROLLER]
+    for scen in (*TRACKING_SCENARIOS, *FAULT_SCENARIOS):
+        names += [n for n in load_scenario(scen).data.get("controllers", ()) if n not in names]
+    return names
+
+
 def reproduce(out_dir: str | Path, *, quick: bool = False,
               progress: Progress | None = None, workers: int | None = None) -> dict[str, Any]:
     """Run every scenario and write the outputs; return the metrics dictionary.
@@ -194,8 +206,22 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
     metrics: dict[str, Any] = {"version": METRICS_VERSION,
                                "piezodob_version": piezodob.__version__,
                                "quick": quick, "scenarios": {}}
-    ident = cast(IdentificationOutcome, run_scenario(
-        load_scenario("identification"), quick=quick, progress=progress, workers=n_workers))
+    # On a cold numba cache the two largest closed loops compile in a second process
+    # while this one identifies, then compiles the other loops itself.
+    names = _controllers_used()
+    pre = precompile.start(PRECOMPILE_AHEAD, names) if n_workers > 1 else None
+    try:
+        if pre is not None and progress is not None:
+            progress("compiling the closed loops, two in a second process (cold cache)")
+        ident = cast(IdentificationOutcome, run_scenario(
+            load_scenario("identification"), quick=quick, progress=progress,
+            workers=n_workers))
+        if pre is not None:
+            precompile.compile_loops([n for n in names if n not in PRECOMPILE_AHEAD])
+            pre.wait()
+    finally:
+        if pre is not None:
+            pre.stop()
     metrics["scenarios"]["identification"] = ident.metrics
 
     # every simulation left is independent of the others: plan them all, run them on

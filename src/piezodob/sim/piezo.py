@@ -227,10 +227,11 @@ def tick_sense(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle
     The arguments are the fields of the bundles (:class:`PiezoBench`,
     :class:`PiezoSchedule`, :class:`PiezoRun`) of the same names, unpacked once per
     run by the caller: reading a field of a numba tuple in the hot loop costs a
-    reference count each time.  Both tick functions are inlined into the compiled loop
-    at numba-IR level (a call would pass some 240 words of array structs per tick); the
-    loop, like every hot kernel, is compiled without reference counting
-    (``_nrt=False``), so the inlined arguments cost nothing.
+    reference count each time.  Both tick functions are parts
+    (:mod:`piezodob._jit`), inlined into the compiled loop by LLVM (a call would pass
+    some 240 words of array structs per tick); the loop, like every hot kernel, is
+    compiled without reference counting (``_nrt=False``), so the inlined arguments cost
+    nothing.  The Python driver :func:`run_python` calls their cached entry points.
     """
     x1 = s[PS_X1]
     if not (math.isfinite(x1) and math.isfinite(s[PS_V1])):
@@ -329,9 +330,9 @@ def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_o
 
 
 def _make_loop(kind: int):
-    """The compiled loop of controller ``kind`` (a compile-time constant: the dispatch in
-    ``controller_step`` keeps only that controller's branch, so each loop compiles only
-    its own controller)."""
+    """The compiled loop of controller ``kind`` (a literal in the loop, so
+    ``controller_step`` resolves to that controller's step alone: each loop compiles
+    only its own controller)."""
 
     @numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
     def loop(n_ticks, b, sc, r, cp, cs):
