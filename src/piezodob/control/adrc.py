@@ -94,7 +94,6 @@ ADRC_SIGNALS = Layout("adrc_ff_signals", ["error", "x_cmd", "x_applied", "x_hat"
     "Ts", "anti_windup", "delay", "m", "c", "k", "F1", "F2", "K_x", "K_v", "K_f", "d_scale",
     "cb", "guard", "Phi", "Gamma", "L"
 )
-_ADRC_VMIN, _ADRC_VMAX = ADRC_PARAMS.indices("cb.v_min", "cb.v_max")
 #: length of the ADRC parameter head (the packed chains follow)
 ADRC_PARAMS_HEAD = ADRC_PARAMS.size
 (ADRC_S_X, ADRC_S_V, ADRC_S_F, ADRC_S_U, ADRC_S_UPEND, ADRC_S_STARTED,

@@ -140,11 +140,9 @@ SMC_STATE = Layout("piezo_smc_state", ["z", "u_eff", "d_hat", "active", "u_pend"
 SMC_SIGNALS = Layout("piezo_smc_signals", ["S", "d_hat", "u_force", "v_hat", "fault"])
 
 (P_MODE, P_M, P_C, P_K, P_LAM, P_ETA1, P_ETA2, P_PHI, P_L, P_GAMMA, P_TS, P_K_ON, P_VEL_KIND,
- P_AW, P_PREVIEW, P_DELAY, P_A1, P_Q1, P_ELL, P_VEL, P_GUARD, P_CB, P_VMIN,
- P_VMAX) = SMC_PARAMS.indices(
+ P_AW, P_PREVIEW, P_DELAY, P_A1, P_Q1, P_ELL, P_VEL, P_GUARD, P_CB) = SMC_PARAMS.indices(
     "mode", "m", "c", "k", "lam", "eta1", "eta2", "phi", "L", "gamma", "Ts", "k_on", "vel_kind",
-    "anti_windup", "preview", "delay", "a1", "q1", "ell", "velocity", "guard", "cb",
-    "cb.v_min", "cb.v_max"
+    "anti_windup", "preview", "delay", "a1", "q1", "ell", "velocity", "guard", "cb"
 )
 (S_Z, S_UEFF, S_DHAT, S_ACTIVE, S_UPEND, S_YPREV, S_PREVOK, S_SPREV, S_VEL,
  S_GUARD) = SMC_STATE.indices(
