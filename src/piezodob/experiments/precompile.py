@@ -97,13 +97,12 @@ class Precompiler:
             self._proc.wait()
 
 
-def start(names: Sequence[str], needed: Sequence[str] | None = None) -> Precompiler | None:
+def start(names: Sequence[str]) -> Precompiler | None:
     """Start compiling the loops of the controllers ``names`` in a child process, if the
-    cache lacks the loop of any controller in ``needed`` (default ``names``) and a
-    second core is there; None otherwise."""
+    cache lacks any of them and a second core is there; None otherwise."""
     if os.environ.get(DISABLE_ENV) == "1" or (os.cpu_count() or 1) < 2:
         return None
-    if loops_cached(names if needed is None else needed):
+    if loops_cached(names):
         return None
     proc = subprocess.Popen([sys.executable, "-m", "piezodob.experiments.precompile",
                              *names], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,

@@ -208,8 +208,7 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
                                "quick": quick, "scenarios": {}}
     # On a cold numba cache the two largest closed loops compile in a second process
     # while this one identifies, then compiles the other loops itself.
-    names = _controllers_used()
-    pre = precompile.start(PRECOMPILE_AHEAD, names) if n_workers > 1 else None
+    pre = precompile.start(PRECOMPILE_AHEAD) if n_workers > 1 else None
     try:
         if pre is not None and progress is not None:
             progress("compiling the closed loops, two in a second process (cold cache)")
@@ -217,7 +216,8 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
             load_scenario("identification"), quick=quick, progress=progress,
             workers=n_workers))
         if pre is not None:
-            precompile.compile_loops([n for n in names if n not in PRECOMPILE_AHEAD])
+            precompile.compile_loops([n for n in _controllers_used()
+                                      if n not in PRECOMPILE_AHEAD])
             pre.wait()
     finally:
         if pre is not None:
