@@ -7,8 +7,10 @@ numba cache happens to hold:
     The functions Python calls: the simulation loops, the controllers' ``step``
     kernels, the fitting kernels.  Cached on disk (:mod:`piezodob._numba_cache`).
 *Parts* (:func:`part`)
-    Every function a kernel calls (the tick functions, the compensator, the guard, the
-    plant's period, the forces, ...).  Compiled into each caller and inlined there by
+    Every function the simulation's loops and the controllers' kernels call (the tick
+    functions, the compensator, the guard, the plant's period, the forces, ...).  (The
+    fitting kernels of :mod:`piezodob.hysteresis` still call cached entry points; they
+    are not on a loop's path.)  Compiled into each caller and inlined there by
     LLVM (``forceinline``: the ``alwaysinline`` attribute), and **never cached on their
     own**.  A cached function reaches a new caller only as machine code, which LLVM
     cannot inline: the caller would pass every array as a struct on each call (measured
@@ -42,7 +44,7 @@ from typing import Any
 import numba
 import numpy as np
 
-__all__ = ["entry", "offset", "part", "part_of"]
+__all__ = ["entry", "offset", "own_index", "part", "part_of"]
 
 _NOT_COPIED = ("forceinline", "inline")
 
@@ -53,10 +55,12 @@ def part(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     Parameters
     ----------
     **options
-        numba ``njit`` options (``error_model``, ``_nrt``, ...); ``forceinline`` and
-        ``cache`` are set here.
+        numba ``njit`` options (``_nrt``, ...); ``forceinline`` and ``cache`` are set
+        here.  ``error_model`` defaults to ``"numpy"`` (IEEE results, a division by
+        zero gives inf or NaN, as in the loops, whose finiteness checks catch it): an
+        option a part leaves unset numba takes from whichever caller compiles it first.
     """
-    return numba.njit(forceinline=True, cache=False, **options)
+    return numba.njit(forceinline=True, cache=False, **{"error_model": "numpy", **options})
 
 
 def _options(dispatcher: Any) -> dict[str, Any]:
@@ -74,6 +78,16 @@ def part_of(dispatcher: Any) -> Any:
     """An inlined part over the Python function of the entry point ``dispatcher`` (same
     options), for calls from other kernels."""
     return part(**_options(dispatcher))(dispatcher.py_func)
+
+
+def own_index(fn: Callable[..., Any], tag: object) -> Callable[..., Any]:
+    """``fn`` (a closure made once per ``tag``, before ``njit``) renamed so that numba
+    keeps its cache entries in an index file of its own.  Numba names the index after
+    the function's ``__qualname__`` and does not lock it: two processes compiling two
+    closures of one function at once (:mod:`piezodob.experiments.precompile`) could
+    otherwise lose an entry, or point one at the other's machine code."""
+    fn.__qualname__ = f"{fn.__qualname__}_{tag}"
+    return fn
 
 
 def offset(i: int) -> np.int64:

@@ -28,8 +28,9 @@ with
     estimate, sliding variable, ...), recorded by the simulator.
 
 Built-in controllers also have a ``kind`` code: the compiled loop dispatches
-on it (:func:`piezodob.control.compiled.controller_step`) and calls the same
-numba kernel the Python ``step`` calls, so both paths give the same numbers.
+on it (:func:`piezodob.control.compiled.controller_step`) and runs the kernel the
+Python ``step`` calls, compiled from the same Python function (inlined into the loop,
+:mod:`piezodob._jit`), so both paths give the same numbers.
 Custom controllers set ``kind = KIND_PYTHON`` and run through the Python path.
 """
 

@@ -105,7 +105,8 @@ def compensate(
 @part(error_model="numpy", _nrt=False)
 def guarded_voltage(x_cmd: float, p: np.ndarray, h: int, g: int, s: np.ndarray, s0: int,
                     gs: int) -> tuple[float, float, int]:
-    """The compensator behind the guard (the one drive of every feedback controller):
+    """The compensator behind the guard (the drive of the PID, ADRC and sliding-mode
+    kernels):
     ``v = H^{-1}(x_cmd)``, ``sat`` if that is beyond the amplifier range, then the
     guard's slew limit and timeout ramp (:func:`~piezodob.control.guard.guard_limit`),
     the clamp to the amplifier range, the guard told the voltage sent, and the forward

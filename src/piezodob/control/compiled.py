@@ -1,11 +1,12 @@
 """Dispatch of built-in controllers inside the compiled simulation loop.
 
 :data:`STEP_PARTS` holds the step kernel of each compiled ``kind`` as a part
-(:mod:`piezodob._jit`); the simulation's loops are made once per kind around its entry,
-so each loop contains (and compiles) only its own controller.  The Python ``step``
-methods call the same kernels through their cached entry points.
-``controller_step(kind, ...)`` dispatches on ``kind`` at run time, for kernels (tests,
-benchmarks) that run several kinds.
+(:mod:`piezodob._jit`, a twin of the cached entry point the Python ``step`` methods
+call: the same Python function).  The simulation's loops are made once per kind and
+call ``controller_step(kind, ...)`` with ``kind`` a literal, which compiles to that
+kind's part alone, so each loop contains (and compiles) only its own controller.  With
+a ``kind`` known only at run time (a kernel of a test or benchmark that runs several
+kinds) it dispatches among all of them.
 """
 
 from __future__ import annotations
@@ -44,8 +45,8 @@ COMPILED_KINDS = frozenset(
     {KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD, KIND_PIEZO_SMC,
      KIND_PID_FF, KIND_ADRC_FF}
 )
-#: The step kernel of each compiled kind as a part (:mod:`piezodob._jit`): the
-#: simulation's loops are made once per kind around its entry here.
+#: The step kernel of each compiled kind as a part (:mod:`piezodob._jit`), what
+#: ``controller_step`` compiles to in a loop made for that kind.
 STEP_PARTS = {KIND_OPEN_LOOP: _open_loop, KIND_LINEAR_FEEDBACK: _linear_feedback,
               KIND_INVERSE_FEEDFORWARD: _inverse_feedforward, KIND_PIEZO_SMC: _piezo_smc,
               KIND_PID_FF: _pid_ff, KIND_ADRC_FF: _adrc_ff}

@@ -1,18 +1,21 @@
-"""Compile the closed loops ahead, on the second core, when the numba cache is cold.
+"""Compile closed loops ahead, on the second core, when the numba cache is cold.
 
 A first ``piezodob reproduce`` on a fresh cache spends most of its time compiling: the
 identification's kernels, then one closed loop per controller kind.  Numba compiles
 under one lock per process, so those compilations run one after the other.  When the
-loops are not cached yet, :func:`start` launches a child process that compiles them
-(running each built-in controller for one tick on the default bench, so the loops get
-exactly the argument types of every run) and writes them to the cache, while this
-process goes on (``reproduce``: the identification, then the other loops with
-:func:`compile_loops`).  :meth:`Precompiler.wait` then waits for the child; its loops
-are loaded from the cache when first called.
+loops of some kinds are not cached, :func:`start` launches a child process that
+compiles them (running a controller of each kind for one tick on the default bench,
+so that the loops get exactly the argument types of every run) and writes them to the
+cache, while this process goes on (``reproduce``: the identification, then the loops
+of the other kinds, :func:`compile_loops`).  :meth:`Precompiler.wait` then waits for
+the child; its loops are loaded from the cache when first called.  Each kind's loop
+has a cache index of its own (:func:`piezodob._jit.own_index`), so the two processes
+never write the same index.
 
-Nothing depends on the child: if it fails, is killed or is not started (a warm cache,
-one core, ``PIEZODOB_NO_PRECOMPILE=1``), each loop is compiled where it is first
-called, as without it, and the results are the same.
+Nothing depends on the child: if it fails, is stopped or is not started (a warm cache,
+one core, a cache directory private to each process, ``PIEZODOB_NO_PRECOMPILE=1``),
+each loop is compiled where it is first called, as without it, and the results are
+the same.
 
 Run: ``python -m piezodob.experiments.precompile NAME [NAME ...]`` (the child).
 """
@@ -22,41 +25,70 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Sequence
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from typing import IO
 
-__all__ = ["DISABLE_ENV", "Precompiler", "compile_loops", "loops_cached", "start"]
+__all__ = ["DISABLE_ENV", "Precompiler", "compile_loops", "loops_cached", "one_per_kind",
+           "start"]
 
-#: set to ``1`` to never start the child
+#: set to a true value (``1``, ``true``, ``yes``, ``on``) to never start the child
 DISABLE_ENV = "PIEZODOB_NO_PRECOMPILE"
+_TRUE_VALUES = frozenset({"1", "true", "yes", "on"})
 #: how long :meth:`Precompiler.wait` waits for the child at most [s]
 WAIT_S = 600.0
 
 
-def _kinds(names: Sequence[str]) -> list[int]:
+def one_per_kind(names: Iterable[str], skip: Iterable[int] = ()) -> list[str]:
+    """The first controller of each compiled kind among ``names``, leaving out the kinds
+    in ``skip`` (builds each controller once, on the registry's probe model)."""
     from piezodob.experiments.registry import build_controller, probe_model
 
     model = probe_model()
-    return sorted({int(build_controller(n, model).kind) for n in names})
+    seen = set(skip)
+    out = []
+    for name in names:
+        kind = int(build_controller(name, model).kind)
+        if kind not in seen:
+            seen.add(kind)
+            out.append(name)
+    return out
 
 
-def loops_cached(names: Sequence[str]) -> bool:
-    """Whether the numba cache holds a compiled loop of the kind of every controller in
-    ``names`` (True when that cannot be told, so that nothing is started)."""
+def _shared_cache(path: str) -> bool:
+    """Whether another process would use the cache directory ``path`` too (not the
+    per-process fallback of :mod:`piezodob._numba_cache`)."""
+    from piezodob import _numba_cache
+
+    private = _numba_cache._private_tmp_dir
+    return private is None or not os.path.abspath(path).startswith(os.path.abspath(private))
+
+
+def loops_cached(kinds: Iterable[int]) -> bool:
+    """Whether the numba cache holds a compiled loop of every controller kind in
+    ``kinds`` (True when that cannot be told, so that nothing is started)."""
     from piezodob.sim.piezo import piezo_loops
 
     try:
-        for kind in _kinds(names):
+        for kind in kinds:
             loop = piezo_loops[kind]
             cache = loop._cache
-            # the loops of all kinds share one index (one Python function); an entry is
-            # this kind's if its key has this closure's hashes (the key without the
-            # signature: numba's _index_key)
+            # an entry of this closure: its key without the signature (numba's _index_key)
             _, magic, hashes = cache._index_key(None, loop.targetctx.codegen())
             if not any(key[1:] == (magic, hashes) for key in cache._cache_file._load_index()):
                 return False
     except Exception:  # numba's private cache API changed: assume cached
         return True
     return True
+
+
+def _cache_is_shared(kinds: Iterable[int]) -> bool:
+    from piezodob.sim.piezo import piezo_loops
+
+    try:
+        return all(_shared_cache(piezo_loops[k]._cache._cache_path) for k in kinds)
+    except Exception:  # numba's private cache API changed
+        return False
 
 
 def compile_loops(names: Sequence[str]) -> None:
@@ -78,36 +110,53 @@ def compile_loops(names: Sequence[str]) -> None:
 class Precompiler:
     """A running child process compiling loops (see :func:`start`)."""
 
-    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+    def __init__(self, proc: subprocess.Popen[bytes], log: IO[bytes]) -> None:
         self._proc = proc
+        self._log = log
+        #: the last line the child wrote to stderr, when it failed
+        self.error = ""
 
     def wait(self, timeout: float = WAIT_S) -> bool:
-        """Wait for the child; True if it finished and succeeded.  A child still running
-        after ``timeout`` is stopped (the loops it did not write are compiled here)."""
+        """Wait for the child; True if it finished and succeeded (else :attr:`error`
+        says why).  A child still running after ``timeout`` is stopped (the loops it did
+        not write are compiled where they are used)."""
         try:
-            return self._proc.wait(timeout=timeout) == 0
+            rc = self._proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             self.stop()
+            self.error = f"still compiling after {timeout:g} s: stopped"
             return False
+        if rc != 0:
+            self._log.seek(0)
+            lines = self._log.read().decode("utf-8", "replace").strip().splitlines()
+            self.error = f"exit {rc}" + (f": {lines[-1]}" if lines else "")
+        return rc == 0
 
     def stop(self) -> None:
-        """Stop the child if it still runs."""
+        """Stop the child if it still runs, and release its log."""
         if self._proc.poll() is None:
             self._proc.kill()
             self._proc.wait()
+        self._log.close()
 
 
-def start(names: Sequence[str]) -> Precompiler | None:
-    """Start compiling the loops of the controllers ``names`` in a child process, if the
-    cache lacks any of them and a second core is there; None otherwise."""
-    if os.environ.get(DISABLE_ENV) == "1" or (os.cpu_count() or 1) < 2:
+def start(ahead: Mapping[int, str]) -> Precompiler | None:
+    """Start compiling, in a child process, the loop of each ``kind: controller name``
+    of ``ahead`` if the cache lacks any of them, the cache is shared between processes
+    and a second core is there; None otherwise (also when the child cannot start)."""
+    if os.environ.get(DISABLE_ENV, "").strip().lower() in _TRUE_VALUES:
         return None
-    if loops_cached(names):
+    if (os.cpu_count() or 1) < 2 or loops_cached(ahead) or not _cache_is_shared(ahead):
         return None
-    proc = subprocess.Popen([sys.executable, "-m", "piezodob.experiments.precompile",
-                             *names], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    return Precompiler(proc)
+    log = tempfile.TemporaryFile()
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "piezodob.experiments.precompile",
+                                 *ahead.values()], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=log)
+    except (OSError, ValueError):
+        log.close()
+        return None
+    return Precompiler(proc, log)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -61,7 +61,7 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
 """
 
 _PID_STEP = r"""
-/* the compensator with the guard's limits (pid._pid_voltage) */
+/* the compensator with the guard's limits (compensator.guarded_voltage) */
 static PZD_REAL pzd_pid_voltage(PZD_REAL x_cmd, const PZD_REAL *q, PZD_REAL *x,
                                 PZD_REAL *x_app, int *sat)
 {

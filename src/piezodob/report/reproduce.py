@@ -33,6 +33,8 @@ import numpy as np
 
 import piezodob
 from piezodob._io import atomic_write, output_set
+from piezodob.control.adrc import KIND_ADRC_FF
+from piezodob.control.piezo_smc import KIND_PIEZO_SMC
 from piezodob.errors import ParameterError
 from piezodob.experiments import precompile
 from piezodob.experiments.bench import bench_from
@@ -69,9 +71,10 @@ METRICS_VERSION = 1
 TRACKING_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
 BUDGET_SCENARIOS = ("sine", "force-dob-on")
 BUDGET_CONTROLLER = "mdob-smc"
-#: compiled ahead in a second process on a cold cache (:mod:`~piezodob.experiments.precompile`):
-#: the sliding-mode and ADRC loops, the two that take longest to compile
-PRECOMPILE_AHEAD = ("mdob-smc", "adrc-ff")
+#: compiled ahead in a second process on a cold cache (:mod:`~piezodob.experiments.precompile`),
+#: ``kind: a controller of it``: the sliding-mode and ADRC loops, the two that take
+#: longest to compile
+PRECOMPILE_AHEAD = {KIND_PIEZO_SMC: "mdob-smc", KIND_ADRC_FF: "adrc-ff"}
 FAULT_SCENARIOS = ("faults-nan", "faults-dropout", "faults-stuck", "faults-spike",
                    "faults-saturation")
 #: (label, file, scenario, title, with the voltage) of the tracking figures
@@ -208,17 +211,20 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
                                "quick": quick, "scenarios": {}}
     # On a cold numba cache the two largest closed loops compile in a second process
     # while this one identifies, then compiles the other loops itself.
-    pre = precompile.start(PRECOMPILE_AHEAD) if n_workers > 1 else None
+    pre = None
     try:
+        pre = precompile.start(PRECOMPILE_AHEAD) if n_workers > 1 else None
         if pre is not None and progress is not None:
             progress("compiling the closed loops, two in a second process (cold cache)")
         ident = cast(IdentificationOutcome, run_scenario(
             load_scenario("identification"), quick=quick, progress=progress,
             workers=n_workers))
         if pre is not None:
-            precompile.compile_loops([n for n in _controllers_used()
-                                      if n not in PRECOMPILE_AHEAD])
-            pre.wait()
+            precompile.compile_loops(precompile.one_per_kind(_controllers_used(),
+                                                             skip=PRECOMPILE_AHEAD))
+            if not pre.wait() and progress is not None:
+                progress(f"the second process did not compile its loops ({pre.error}); "
+                         "compiling them here")
     finally:
         if pre is not None:
             pre.stop()

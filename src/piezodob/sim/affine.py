@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
-from piezodob._jit import entry, part, part_of
+from piezodob._jit import entry, own_index, part, part_of
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.errors import ParameterError
 from piezodob.plants.examples import two_link_fb, xy_stage_fb
@@ -186,7 +186,6 @@ def tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
 
 
 def _make_loop(kind: int):
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
     def loop(n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist, ref,
              cpar, cstate, delay, s, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig,
              y, u, oracle, v_app, v_pending, f, b, kbuf, st):
@@ -200,7 +199,7 @@ def _make_loop(kind: int):
                 return k
         return n_ticks
 
-    return loop
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(own_index(loop, f"kind{kind}"))
 
 
 #: The compiled loop of each built-in controller kind (compiled on first use, cached).

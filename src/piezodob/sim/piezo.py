@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from piezodob._jit import entry, part
+from piezodob._jit import entry, own_index, part
 from piezodob.control.base import PIEZO_ORACLE, PIEZO_SAMPLE, Y_APPLIED, Y_VALUE
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.layout import Layout
@@ -334,7 +334,6 @@ def _make_loop(kind: int):
     ``controller_step`` resolves to that controller's step alone: each loop compiles
     only its own controller)."""
 
-    @numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
     def loop(n_ticks, b, sc, r, cp, cs):
         lp, pp, bwp, tq, ftab, sensor_p, dac_p, M, e, ce = b
         noise, fcode, fvalue, ref = sc
@@ -349,7 +348,8 @@ def _make_loop(kind: int):
                 return k
         return n_ticks
 
-    return loop
+    compile_ = numba.njit(cache=True, nogil=True, error_model="numpy", _nrt=False)
+    return compile_(own_index(loop, f"kind{kind}"))
 
 
 #: The compiled loop of each built-in controller kind (compiled on first use, cached;
