@@ -148,7 +148,10 @@ def start(ahead: Mapping[int, str]) -> Precompiler | None:
         return None
     if (os.cpu_count() or 1) < 2 or loops_cached(ahead) or not _cache_is_shared(ahead):
         return None
-    log = tempfile.TemporaryFile()
+    try:
+        log = tempfile.TemporaryFile()
+    except OSError:
+        return None
     try:
         proc = subprocess.Popen([sys.executable, "-m", "piezodob.experiments.precompile",
                                  *ahead.values()], stdin=subprocess.DEVNULL,
