@@ -28,32 +28,24 @@ from piezodob.control.basic import (
 from piezodob.control.pid import KIND_PID_FF, pid_ff_step
 from piezodob.control.piezo_smc import KIND_PIEZO_SMC, piezo_smc_step
 
-# the controllers' step kernels as parts of the loops (their cached entry points serve
-# the Python ``step`` methods)
-_open_loop = part_of(open_loop_step)
-_linear_feedback = part_of(linear_feedback_step)
-_inverse_feedforward = part_of(inverse_feedforward_step)
-_piezo_smc = part_of(piezo_smc_step)
-_pid_ff = part_of(pid_ff_step)
-_adrc_ff = part_of(adrc_ff_step)
-
 __all__ = ["COMPILED_KINDS", "STEP_PARTS", "builtin_class", "builtin_classes",
            "controller_step"]
 
-#: kind codes the compiled loop knows
-COMPILED_KINDS = frozenset(
-    {KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD, KIND_PIEZO_SMC,
-     KIND_PID_FF, KIND_ADRC_FF}
-)
-#: The step kernel of each compiled kind as a part (:mod:`piezodob._jit`), what
-#: ``controller_step`` compiles to in a loop made for that kind.
-STEP_PARTS = {KIND_OPEN_LOOP: _open_loop, KIND_LINEAR_FEEDBACK: _linear_feedback,
-              KIND_INVERSE_FEEDFORWARD: _inverse_feedforward, KIND_PIEZO_SMC: _piezo_smc,
-              KIND_PID_FF: _pid_ff, KIND_ADRC_FF: _adrc_ff}
+# the step kernel of each kind: its cached entry point (what the Python ``step`` methods
+# call), the one place kinds are matched to kernels
 _STEP_ENTRIES = {KIND_OPEN_LOOP: open_loop_step, KIND_LINEAR_FEEDBACK: linear_feedback_step,
                  KIND_INVERSE_FEEDFORWARD: inverse_feedforward_step,
                  KIND_PIEZO_SMC: piezo_smc_step, KIND_PID_FF: pid_ff_step,
                  KIND_ADRC_FF: adrc_ff_step}
+#: kind codes the compiled loop knows
+COMPILED_KINDS = frozenset(_STEP_ENTRIES)
+#: The step kernel of each compiled kind as a part (:mod:`piezodob._jit`), what
+#: ``controller_step`` compiles to in a loop made for that kind.
+STEP_PARTS = {kind: part_of(step) for kind, step in _STEP_ENTRIES.items()}
+# the parts by name, for the run-time dispatch below (numba does not index a dict)
+(_open_loop, _linear_feedback, _inverse_feedforward, _piezo_smc, _pid_ff, _adrc_ff) = (
+    STEP_PARTS[k] for k in (KIND_OPEN_LOOP, KIND_LINEAR_FEEDBACK, KIND_INVERSE_FEEDFORWARD,
+                            KIND_PIEZO_SMC, KIND_PID_FF, KIND_ADRC_FF))
 
 
 def builtin_classes(kind: int) -> tuple[type, ...]:

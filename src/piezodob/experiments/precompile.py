@@ -55,15 +55,6 @@ def one_per_kind(names: Iterable[str], skip: Iterable[int] = ()) -> list[str]:
     return out
 
 
-def _shared_cache(path: str) -> bool:
-    """Whether another process would use the cache directory ``path`` too (not the
-    per-process fallback of :mod:`piezodob._numba_cache`)."""
-    from piezodob import _numba_cache
-
-    private = _numba_cache._private_tmp_dir
-    return private is None or not os.path.abspath(path).startswith(os.path.abspath(private))
-
-
 def loops_cached(kinds: Iterable[int]) -> bool:
     """Whether the numba cache holds a compiled loop of every controller kind in
     ``kinds`` (True when that cannot be told, so that nothing is started)."""
@@ -83,12 +74,19 @@ def loops_cached(kinds: Iterable[int]) -> bool:
 
 
 def _cache_is_shared(kinds: Iterable[int]) -> bool:
+    """Whether another process would use the cache directory of these kinds' loops too
+    (not the per-process fallback of :mod:`piezodob._numba_cache`)."""
+    from piezodob import _numba_cache
     from piezodob.sim.piezo import piezo_loops
 
+    private = _numba_cache._private_tmp_dir
+    if private is None:
+        return True
     try:
-        return all(_shared_cache(piezo_loops[k]._cache._cache_path) for k in kinds)
+        paths = [os.path.abspath(piezo_loops[k]._cache._cache_path) for k in kinds]
     except Exception:  # numba's private cache API changed
         return False
+    return not any(path.startswith(os.path.abspath(private)) for path in paths)
 
 
 def compile_loops(names: Sequence[str]) -> None:
