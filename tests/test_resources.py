@@ -17,11 +17,23 @@ from piezodob.sim import MultiSine, simulate
 def test_format_and_threshold(monkeypatch: pytest.MonkeyPatch) -> None:
     assert format_bytes(512) == "512 B"
     assert format_bytes(1.5 * 2**30) == "1.5 GiB"
-    monkeypatch.setattr(_resources, "available_bytes", lambda: 1000)
-    check_memory(800, "x")  # exactly the usable fraction is allowed
-    with pytest.raises(ResourceError, match="x needs about 801 B of memory; 1000 B is "
+    monkeypatch.setattr(_resources, "available_bytes", lambda: 10 * 2**20)
+    check_memory(8 * 2**20, "x")  # exactly the usable fraction is allowed
+    with pytest.raises(ResourceError, match="x needs about 8 MiB of memory; 10 MiB is "
                        "available: do less"):
-        check_memory(801, "x", "do less")
+        check_memory(8 * 2**20 + 1, "x", "do less")
+
+
+def test_small_requests_do_not_ask_the_system(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Below ``UNCHECKED_BYTES`` the check costs nothing (a 1-tick ``simulate`` would
+    otherwise spend most of its time reading ``/proc/meminfo``)."""
+    def refuse() -> int:
+        raise AssertionError("available_bytes was read")
+
+    monkeypatch.setattr(_resources, "available_bytes", refuse)
+    check_memory(_resources.UNCHECKED_BYTES - 1, "x")
+    with pytest.raises(AssertionError):
+        check_memory(_resources.UNCHECKED_BYTES, "x")
 
 
 def test_simulate_and_fit_refuse_before_allocating(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -14,11 +14,14 @@ import os
 
 from piezodob.errors import ResourceError
 
-__all__ = ["USABLE_FRACTION", "ResourceError", "available_bytes", "check_memory",
-           "check_time", "format_bytes", "format_seconds"]
+__all__ = ["UNCHECKED_BYTES", "USABLE_FRACTION", "ResourceError", "available_bytes",
+           "check_memory", "check_time", "format_bytes", "format_seconds"]
 
 #: share of the available memory one request may use
 USABLE_FRACTION = 0.8
+#: requests below this size are not checked: they fit wherever Python runs, and reading
+#: the system's figure costs tens of microseconds, more than a short simulation
+UNCHECKED_BYTES = 1 << 20
 
 
 def available_bytes() -> int:
@@ -64,8 +67,11 @@ def check_memory(nbytes: float, what: str,
     Raises
     ------
     ResourceError
-        If ``nbytes`` exceeds :data:`USABLE_FRACTION` of the available memory.
+        If ``nbytes`` exceeds :data:`USABLE_FRACTION` of the available memory (requests
+        under :data:`UNCHECKED_BYTES` are let through without asking the system).
     """
+    if nbytes < UNCHECKED_BYTES:
+        return
     avail = available_bytes()
     if nbytes > USABLE_FRACTION * avail:
         raise ResourceError(f"{what} needs about {format_bytes(nbytes)} of memory; "

@@ -11,32 +11,47 @@ kinds) it dispatches among all of them.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any
+
 import numpy as np
 from numba.core import types
 from numba.extending import overload
 
 from piezodob._jit import part_of
-from piezodob.control.adrc import KIND_ADRC_FF, adrc_ff_step
+from piezodob.control.adrc import KIND_ADRC_FF, ADRC1Feedforward, ADRCFeedforward, adrc_ff_step
 from piezodob.control.basic import (
     KIND_INVERSE_FEEDFORWARD,
     KIND_LINEAR_FEEDBACK,
     KIND_OPEN_LOOP,
+    InverseFeedforward,
+    LinearFeedback,
+    OpenLoop,
     inverse_feedforward_step,
     linear_feedback_step,
     open_loop_step,
 )
-from piezodob.control.pid import KIND_PID_FF, pid_ff_step
-from piezodob.control.piezo_smc import KIND_PIEZO_SMC, piezo_smc_step
+from piezodob.control.pid import KIND_PID_FF, PIDFeedforward, pid_ff_step
+from piezodob.control.piezo_smc import KIND_PIEZO_SMC, PiezoSMC, PiezoSMC1, piezo_smc_step
 
 __all__ = ["COMPILED_KINDS", "STEP_PARTS", "builtin_class", "builtin_classes",
            "controller_step"]
 
-# the step kernel of each kind: its cached entry point (what the Python ``step`` methods
-# call), the one place kinds are matched to kernels
-_STEP_ENTRIES = {KIND_OPEN_LOOP: open_loop_step, KIND_LINEAR_FEEDBACK: linear_feedback_step,
-                 KIND_INVERSE_FEEDFORWARD: inverse_feedforward_step,
-                 KIND_PIEZO_SMC: piezo_smc_step, KIND_PID_FF: pid_ff_step,
-                 KIND_ADRC_FF: adrc_ff_step}
+# each kind: the cached entry point of its step kernel (what the Python ``step`` methods
+# call) and the classes whose instances may run it (see builtin_classes); the one place
+# kinds are matched to kernels
+_KINDS: dict[int, tuple[object, tuple[type, ...]]] = {
+    KIND_OPEN_LOOP: (open_loop_step, (OpenLoop,)),
+    KIND_LINEAR_FEEDBACK: (linear_feedback_step, (LinearFeedback,)),
+    KIND_INVERSE_FEEDFORWARD: (inverse_feedforward_step, (InverseFeedforward,)),
+    KIND_PIEZO_SMC: (piezo_smc_step, (PiezoSMC, PiezoSMC1)),
+    KIND_PID_FF: (pid_ff_step, (PIDFeedforward,)),
+    KIND_ADRC_FF: (adrc_ff_step, (ADRCFeedforward, ADRC1Feedforward)),
+}
+_STEP_ENTRIES: Mapping[int, Any] = MappingProxyType({k: v[0] for k, v in _KINDS.items()})
+_CLASSES: Mapping[int, tuple[type, ...]] = MappingProxyType(
+    {k: v[1] for k, v in _KINDS.items()})
 #: kind codes the compiled loop knows
 COMPILED_KINDS = frozenset(_STEP_ENTRIES)
 #: The step kernel of each compiled kind as a part (:mod:`piezodob._jit`), what
@@ -58,15 +73,7 @@ def builtin_classes(kind: int) -> tuple[type, ...]:
     it: :class:`~piezodob.control.piezo_smc.PiezoSMC1` (kind 3) and
     :class:`~piezodob.control.adrc.ADRC1Feedforward` (kind 5).
     """
-    from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
-    from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
-    from piezodob.control.pid import PIDFeedforward
-    from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
-
-    return {KIND_OPEN_LOOP: (OpenLoop,), KIND_LINEAR_FEEDBACK: (LinearFeedback,),
-            KIND_INVERSE_FEEDFORWARD: (InverseFeedforward,),
-            KIND_PIEZO_SMC: (PiezoSMC, PiezoSMC1), KIND_PID_FF: (PIDFeedforward,),
-            KIND_ADRC_FF: (ADRCFeedforward, ADRC1Feedforward)}.get(kind, ())
+    return _CLASSES.get(kind, ())
 
 
 def builtin_class(kind: int) -> type | None:

@@ -139,7 +139,14 @@ class DAC:
 
     def array(self, lo: float, hi: float) -> np.ndarray:
         """``[lo, hi, lsb]`` with the plant limits filling unset ends."""
-        return _grid(
-            "DAC", lo if self.lo is None else self.lo, hi if self.hi is None else self.hi,
-            self.bits,
-        )
+        return self.grid(lo if self.lo is None else self.lo, hi if self.hi is None else self.hi)
+
+    def grid(self, lo: float, hi: float) -> np.ndarray:
+        """``[lo, hi, lsb]`` of this DAC's resolution over exactly ``[lo, hi]``.
+
+        Raises
+        ------
+        ParameterError
+            For ``lo >= hi``, or an infinite end with a resolution.
+        """
+        return _grid("DAC", lo, hi, self.bits)

@@ -245,7 +245,7 @@ def simulate(
     if integrator not in ("auto", "exact", "rk4"):
         raise ParameterError(
             f"integrator must be 'auto', 'exact' or 'rk4', got {integrator!r}")
-    check_controller(controller, Ts, with_state=False)  # initial_state(): once, below
+    cstate = check_controller(controller, Ts)  # calls initial_state(), once per run
     if n_sub > MAX_SUBSTEPS:
         raise ParameterError(f"n_sub must be <= {MAX_SUBSTEPS}, got {n_sub}")
     if not duration / Ts <= MAX_TICKS:
@@ -263,8 +263,8 @@ def simulate(
     t = np.arange(n_ticks) * Ts
     ref = reference_array(reference, t)
     if isinstance(plant, PiezoActuator):
-        return _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
-                               delay, seed, float(check_finite("v0", v0)), engine,
+        return _simulate_piezo(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac,
+                               force, delay, seed, float(check_finite("v0", v0)), engine,
                                tuple(faults), integrator, record, decimate, metric_windows)
     if faults:
         raise ParameterError("sensor fault injection is implemented for the piezo actuator "
@@ -273,8 +273,8 @@ def simulate(
         raise ParameterError("record, decimate and metric_windows are implemented for the "
                              "piezo actuator only")
     if isinstance(plant, ControlAffinePlant):
-        return _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
-                                delay, seed, v0, engine)
+        return _simulate_affine(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac,
+                                force, delay, seed, v0, engine)
     raise PiezodobTypeError(
         f"plant must be a PiezoActuator or a ControlAffinePlant, got {type(plant).__name__}"
     )
@@ -431,7 +431,7 @@ def _piezo_dac(dac: DAC, plant: PiezoActuator) -> np.ndarray:
             f"the DAC range [{lo:g}, {hi:g}] V exceeds the amplifier range "
             f"[{plant.v_min:g}, {plant.v_max:g}] V that the plant is modelled over (its "
             "hysteresis v_min, v_max); narrow the DAC or widen the plant's range")
-    return DAC(dac.bits, lo, hi).array(lo, hi)
+    return dac.grid(lo, hi)
 
 
 def _channels(controller: Controller, record: Sequence[str] | None) -> tuple[tuple[str, ...],
@@ -454,8 +454,9 @@ def _channels(controller: Controller, record: Sequence[str] | None) -> tuple[tup
     return tuple(n for n in names if n in kept), chan
 
 
-def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed, v0,
-                    engine, faults, integrator, record, decimate, windows) -> SimulationResult:
+def _simulate_piezo(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac, force, delay,
+                    seed, v0, engine, faults, integrator, record, decimate,
+                    windows) -> SimulationResult:
     sensor = _SENSOR if sensor is None else sensor
     dac = _DAC if dac is None else dac
     force = _NO_FORCE if force is None else force
@@ -485,7 +486,6 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
         np.zeros(n_sig),
         np.empty(2 * n_sub + 1), np.zeros((n_rows, len(kept))), chan, win,
         np.zeros((win.shape[0], _piezo.WINDOW_METRICS.size)))
-    cstate = check_controller(controller, Ts)
     if use_compiled:
         done = _piezo.piezo_loop(controller.kind, N, b, sc, r, controller.params(), cstate)
     else:
@@ -509,8 +509,8 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     return _finish(result, done, N, s)
 
 
-def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed,
-                     v0, engine) -> SimulationResult:
+def _simulate_affine(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac, force, delay,
+                     seed, v0, engine) -> SimulationResult:
     m, order = plant.n_coords, plant.order
     sensor = Sensor.ideal() if sensor is None else sensor
     dac = DAC.ideal() if dac is None else dac
@@ -542,7 +542,6 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
     shape = (N,) if m == 1 else (N, m)
     o = {n: np.zeros((N, m)) for n in ("x", "xdot", "y", "u", "v", "f")}
     sig = np.zeros((N, len(controller.signal_names)))
-    cstate = check_controller(controller, Ts)
     if use_compiled:
         done = _affine.affine_loop(controller.kind, N, Ts, n_sub, plant_kind, plant.params,
                                    sp, dp, noise, dist, ref, controller.params(), cstate,

@@ -216,7 +216,7 @@ def initial_sample(v0: float) -> np.ndarray:
 def force_is_time_only(ftab: np.ndarray) -> bool:
     """Whether the force table depends on time only (no contact row), so that the
     exact discretisation applies."""
-    return not bool(np.any(ftab[:, 0] == FORCE_CONTACT)) if ftab.shape[0] else True
+    return FORCE_CONTACT not in ftab[:, 0].tolist()
 
 
 @part(error_model="numpy", _nrt=False)
