@@ -5,7 +5,8 @@ the compilation it inspects really happens in that process:
 
 1. the first process compiles the PID step's cached *entry point* from Python (what
    ``PIDFeedforward.step`` runs), so it lands in the cache;
-2. the second loads that entry from the cache, then compiles the PID and ADRC loops.
+2. the second loads that entry from the cache, then compiles the PID and ADRC loops
+   (and the affine family's loop of the XY stage with ``LinearFeedback``).
 
 A loop built on the cached entry could only link its machine code (no inlining); built
 on the part twin it inlines everything.  The second process checks, in the loops'
@@ -77,6 +78,16 @@ SECOND = textwrap.dedent(
     out["n_guarded_voltage"] = len(guarded_voltage.signatures)
     out["n_inverse_voltage"] = len(inverse_voltage.signatures)
     out["n_guard_sample"] = len(guard_sample.signatures)
+    # the affine family's loop likewise (the XY stage with per-axis PI feedback)
+    from piezodob.control import LinearFeedback
+    from piezodob.control.basic import KIND_LINEAR_FEEDBACK
+    from piezodob.plants.examples import xy_stage
+    from piezodob.sim.affine import affine_loops
+    simulate(xy_stage(), LinearFeedback(kp=2e5, ki=2e7, Ts=1e-3, n_coords=2),
+             Constant([100e-6, 150e-6]), 0.01, engine="compiled")
+    ir = "\\n".join(affine_loops[KIND_LINEAR_FEEDBACK].inspect_llvm().values())
+    called = set(re.findall(r"call [^@]*@(_ZN8piezodob[0-9A-Za-z_]*)", ir))
+    out["calls"]["affine linear-feedback"] = sorted(c for c in called if "_make_loop" not in c)
     print(json.dumps(out))
     """
 )

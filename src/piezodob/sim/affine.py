@@ -33,8 +33,9 @@ from piezodob.plants.general import (
 )
 from piezodob.sim.components import quantize
 
-__all__ = ["AFFINE_KIND_PYTHON", "affine_loop", "disturbance", "disturbance_times",
-           "run_controller_python", "run_python", "tick_apply", "tick_sense"]
+__all__ = ["AFFINE_KIND_PYTHON", "affine_loop", "affine_loops", "disturbance",
+           "disturbance_times", "run_controller_python", "run_python", "tick_apply",
+           "tick_sense"]
 
 
 def disturbance_times(n_ticks: int, Ts: float, n_sub: int) -> np.ndarray:
@@ -203,7 +204,7 @@ def _make_loop(kind: int):
 
 
 #: The compiled loop of each built-in controller kind (compiled on first use, cached).
-_LOOPS = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
+affine_loops = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
 
 # cached entry points of the parts the Python drivers call tick by tick
 _tick_sense_py = entry(tick_sense)
@@ -237,9 +238,10 @@ def affine_loop(kind: int, n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
     xdot, y, u, v, f``; ``noise`` is ``(N, m)``, ``dist`` from :func:`disturbance`,
     ``ref`` ``(N, 3, m)``, ``v_init`` ``(m,)``."""
     _check_kind(plant_kind)
-    return int(_LOOPS[kind](n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist,
-                            ref, cpar, cstate, delay, s, oracle_on, o["x"], o["xdot"], o["y"],
-                            o["u"], o["v"], o["f"], sig, *_scratch(v_init)))
+    loop = affine_loops[kind]
+    return int(loop(n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist, ref,
+                    cpar, cstate, delay, s, oracle_on, o["x"], o["xdot"], o["y"], o["u"],
+                    o["v"], o["f"], sig, *_scratch(v_init)))
 
 
 def run_controller_python(n_ticks: int, Ts: float, n_sub: int, plant_kind: int,

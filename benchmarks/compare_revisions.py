@@ -1,0 +1,190 @@
+"""The engine's speed at two or more git revisions, measured side by side.  Prints JSON.
+
+These machines' speed drifts by 2x within minutes, so figures from separate runs say
+little about a change, and even runs one after the other can mislead.  This script
+checks each revision out into a temporary git worktree and starts one long-lived child
+process per revision (its own code, its own warm numba cache).  It then asks the
+children in turn for one timing at a time (revision A, B, A, B, ..., each sample
+well under a second), so that a slow spell hits every revision alike.  It reports,
+per figure, each revision's median and the median over the rounds of the paired ratio
+to the first revision's sample of the same round.
+
+Figures (the cases of ``benchmarks/bench_sim.py``, on the revision's own code; one
+sample each):
+
+fixed_cost_s
+    Median of 21 one-tick ``simulate()`` calls of the Fig. 13 case.
+control_steps_per_s
+    Ticks per second of 5 s of the Fig. 13 loop (``mdob-smc``, every channel recorded).
+batch_steps_per_s_1, batch_steps_per_s_2
+    ``simulate_batch`` on 1 and 2 threads: ``K = 16`` runs of 10 s (``bench_sim``'s
+    plant variants).
+compile_seconds_cold (with ``--cold``; not interleaved: one process per sample, the
+revisions alternating)
+    ``bench_sim.py --compile-probe`` on an empty ``NUMBA_CACHE_DIR``: everything a
+    first ``piezodob reproduce`` compiles (with the revision's own controller list).
+
+Revisions from 8a7bccf on (the first with engine v2's ``bench_sim``) have what the
+children call.
+
+Run: ``python benchmarks/compare_revisions.py [REV ...] [--rounds N] [--cold]``
+(default revisions: ``8a7bccf HEAD``; ``.`` is the current checkout, uncommitted
+changes included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+FIGURES = ("fixed_cost_s", "control_steps_per_s", "batch_steps_per_s_1",
+           "batch_steps_per_s_2")
+
+# one child per revision: reads a figure's name per line, answers its sample as JSON
+CHILD = r"""
+import json, os, statistics, sys, time
+root = sys.argv[1]
+sys.path[:0] = [os.path.join(root, "src"), os.path.join(root, "benchmarks")]
+import bench_sim as B
+import piezodob
+if not piezodob.__file__.startswith(root):
+    raise SystemExit(f"imported {piezodob.__file__}, not the revision under {root}")
+case = B._build_case()
+ts = case["Ts"]
+def timed(f):
+    t0 = time.perf_counter()
+    f()
+    return time.perf_counter() - t0
+def fixed():
+    return statistics.median(timed(lambda: B._run(case, ts)) for _ in range(21))
+def fig13():
+    return round(5.0 / ts) / timed(lambda: B._run(case, 5.0))
+def batch(threads):
+    return B._batch(case, 16, 1)[f"batch_steps_per_s_{threads}"]
+jobs = {"fixed_cost_s": fixed, "control_steps_per_s": fig13,
+        "batch_steps_per_s_1": lambda: batch(1), "batch_steps_per_s_2": lambda: batch(2)}
+for f in jobs.values():  # warm-up: compile or load every loop, period matrices
+    f()
+print("ready", flush=True)
+for line in sys.stdin:
+    print(json.dumps(jobs[line.strip()]()), flush=True)
+"""
+
+
+def _env(root: Path, cache: str) -> dict[str, str]:
+    return {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(root / "src")}
+
+
+class _Child:
+    """A revision's long-lived measuring process."""
+
+    def __init__(self, root: Path, cache: str) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-c", CHILD, str(root)],
+                                     env=_env(root, cache), stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+
+    def _line(self) -> str:
+        line = self.proc.stdout.readline() if self.proc.stdout is not None else ""
+        if not line:
+            raise RuntimeError(f"child {self.proc.args[-1]} ended ({self.proc.wait()})")
+        return line.strip()
+
+    def wait_ready(self) -> None:
+        if self._line() != "ready":
+            raise RuntimeError("child did not start")
+
+    def sample(self, figure: str) -> float:
+        stdin = self.proc.stdin
+        if stdin is None:
+            raise RuntimeError("child has no stdin")
+        stdin.write(figure + "\n")
+        stdin.flush()
+        return float(json.loads(self._line()))
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+
+
+def _cold(root: Path, tmp: Path) -> float:
+    with tempfile.TemporaryDirectory(dir=tmp) as cache:
+        out = subprocess.run([sys.executable, str(root / "benchmarks" / "bench_sim.py"),
+                              "--compile-probe"], env=_env(root, cache), capture_output=True,
+                             text=True, check=False)
+    if out.returncode != 0:
+        raise RuntimeError(f"compile probe of {root} failed:\n{out.stderr[-3000:]}")
+    return float(json.loads(out.stdout.strip().splitlines()[-1])["total"])
+
+
+def _checkout(rev: str, tmp: Path) -> tuple[str, Path]:
+    """The revision's short commit (or ``.``) and a directory holding its tree."""
+    if rev == ".":
+        return ".", REPO
+    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", rev],
+                         capture_output=True, text=True, check=True).stdout.strip()
+    path = tmp / f"rev-{sha}"
+    subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-f", str(path),
+                    sha], capture_output=True, text=True, check=True)
+    return sha, path
+
+
+def _summary(samples: dict[str, dict[str, list[float]]], first: str) -> dict[str, Any]:
+    med = {sha: {k: statistics.median(v) for k, v in figs.items()}
+           for sha, figs in samples.items()}
+    paired = {sha: {k: statistics.median(a / b for a, b in zip(v, samples[first][k],
+                                                              strict=True))
+                    for k, v in figs.items()} for sha, figs in samples.items()}
+    return {"median": med, "paired_ratio_to_first": paired}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("revs", nargs="*", default=["8a7bccf", "HEAD"])
+    parser.add_argument("--rounds", type=int, default=15)
+    parser.add_argument("--cold", type=int, default=0, metavar="N",
+                        help="also N cold compile probes per revision")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="piezodob_revs_") as tmp_s:
+        tmp = Path(tmp_s)
+        trees = [_checkout(r, tmp) for r in args.revs]
+        children: list[_Child] = []
+        try:
+            for sha, path in trees:
+                print(f"starting {sha}", file=sys.stderr)
+                children.append(_Child(path, str(tmp / f"cache-{sha}")))
+                children[-1].wait_ready()
+            samples = {sha: {f: [] for f in FIGURES} for sha, _ in trees}
+            for i in range(args.rounds):
+                print(f"round {i + 1}/{args.rounds}", file=sys.stderr)
+                for fig in FIGURES:
+                    for (sha, _), child in zip(trees, children, strict=True):
+                        samples[sha][fig].append(child.sample(fig))
+            for c in children:
+                c.close()
+            for i in range(args.cold):
+                for sha, path in trees:
+                    print(f"cold compile {i + 1}/{args.cold}: {sha}", file=sys.stderr)
+                    samples[sha].setdefault("compile_seconds_cold", []).append(
+                        _cold(path, tmp))
+        finally:
+            for c in children:
+                c.proc.kill()
+            for _, path in trees:
+                if path != REPO:
+                    subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force",
+                                    str(path)], capture_output=True, check=False)
+    print(json.dumps({"revisions": [sha for sha, _ in trees], "rounds": args.rounds,
+                      **_summary(samples, trees[0][0]), "samples": samples}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
