@@ -8,6 +8,11 @@ built-in plant kernel).  The compiled loop (one per controller kind) and
 two; a plant whose ``f``, ``b`` are Python code runs in :func:`run_python`, the
 reference implementation of the same steps in Python.
 
+The arrays a built-in plant's run needs travel in three bundles, as in the piezo
+family (:mod:`piezodob.sim.piezo`): :class:`AffineBench` (what does not change during
+the run; its scalar settings declared by :data:`LOOP_PARAMS`), :class:`AffineSchedule`
+(per-tick inputs) and :class:`AffineRun` (everything the run updates).
+
 The disturbance ``d(t)`` is a Python callable: :func:`disturbance` evaluates it before
 the run at every time the loop needs (:func:`disturbance_times`) and every path uses
 those values.
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -24,6 +30,7 @@ import numpy as np
 from piezodob._jit import entry, own_index, part, part_of
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.errors import ParameterError
+from piezodob.layout import Layout
 from piezodob.plants.examples import two_link_fb, xy_stage_fb
 from piezodob.plants.general import (
     AFFINE_KIND_PYTHON,
@@ -33,9 +40,63 @@ from piezodob.plants.general import (
 )
 from piezodob.sim.components import quantize
 
-__all__ = ["AFFINE_KIND_PYTHON", "affine_loop", "affine_loops", "disturbance",
-           "disturbance_times", "run_controller_python", "run_python", "tick_apply",
-           "tick_sense"]
+__all__ = ["AFFINE_KIND_PYTHON", "LOOP_PARAMS", "AffineBench", "AffineRun", "AffineSchedule",
+           "affine_loop", "affine_loops", "affine_run", "disturbance", "disturbance_times",
+           "run_controller_python", "run_python", "tick_apply", "tick_sense"]
+
+#: Scalar settings of a built-in plant's run: the period, the RK4 sub-steps, the
+#: computation delay and the oracle (1 or 0), and the plant's kernel
+#: (``AFFINE_KIND_TWO_LINK`` or ``AFFINE_KIND_XY_STAGE``).
+LOOP_PARAMS = Layout("affine_loop_params", ["Ts", "n_sub", "delay", "oracle_on",
+                                            "plant_kind"])
+(_TS, _NSUB, _DELAY, _ORACLE, _PLANT) = LOOP_PARAMS.indices(
+    "Ts", "n_sub", "delay", "oracle_on", "plant_kind")
+
+
+class AffineBench(NamedTuple):
+    """What does not change during a run: :data:`LOOP_PARAMS`, the plant's parameters
+    (``plant.params``), ``[lo, hi, lsb]`` of the sensor and of the DAC."""
+
+    lp: np.ndarray
+    pp: np.ndarray
+    sensor_p: np.ndarray
+    dac_p: np.ndarray
+
+
+class AffineSchedule(NamedTuple):
+    """Per-tick inputs: noise ``(N, m)``, the disturbance (:func:`disturbance`) and the
+    reference ``(N, 3, m)``."""
+
+    noise: np.ndarray
+    dist: np.ndarray
+    ref: np.ndarray
+
+
+class AffineRun(NamedTuple):
+    """Everything a run updates: the state ``s = [X, X']`` (ends as the state at the
+    last completed tick's end), the sample ``y``, the command ``u``, the oracle, the
+    applied and the pending (delayed) input, the ``(N, m)`` records ``x, xdot, y, u,
+    v`` and ``f`` (the disturbance ``d(t_k)``), the controller's signals ``(N,
+    n_signals)``, and scratch: ``f``, ``b`` of the plant, the four RK4 stages and the
+    stage state."""
+
+    s: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    oracle: np.ndarray
+    v_app: np.ndarray
+    v_pending: np.ndarray
+    rec_x: np.ndarray
+    rec_xdot: np.ndarray
+    rec_y: np.ndarray
+    rec_u: np.ndarray
+    rec_v: np.ndarray
+    rec_f: np.ndarray
+    rec_sig: np.ndarray
+    f_scratch: np.ndarray
+    b_scratch: np.ndarray
+    stages: np.ndarray
+    stage_state: np.ndarray
 
 
 def disturbance_times(n_ticks: int, Ts: float, n_sub: int) -> np.ndarray:
@@ -134,9 +195,10 @@ def _period(kind, p, dist_k, n_sub, dt, s, v, st, f, b, k):
 
 
 @part(error_model="numpy", _nrt=False)
-def tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
+def tick_sense(k, lp, sensor_p, noise, dist, s, y, oracle):
     """``t_k``: ``False`` if the state is not finite; else sample every coordinate
-    (noise, then ADC) into ``y`` and set the oracle ``[state, d(t_k)]``."""
+    (noise, then ADC) into ``y`` and set the oracle ``[state, d(t_k)]``.  The
+    arguments are the fields of the bundles of the same names."""
     n = s.shape[0]
     m = y.shape[0]
     for i in range(n):
@@ -144,7 +206,7 @@ def tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
             return False
     for i in range(m):
         y[i] = quantize(s[i] + noise[k, i], sensor_p)
-    if oracle_on:
+    if lp[_ORACLE] > 0.0:
         d_k = dist[min(k, dist.shape[0] - 1), 0, 0]
         for i in range(n):
             oracle[i] = s[i]
@@ -154,11 +216,14 @@ def tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
 
 
 @part(error_model="numpy", _nrt=False)
-def tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
-               v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, st, f, b, kbuf):
+def tick_apply(k, lp, pp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u,
+               o_v, o_f, f, b, kbuf, st):
     """After the controller: ``False`` if the command is not finite; else DAC and
-    delay, recording, and the period's RK4 steps of the built-in plant."""
+    delay, recording, and the period's RK4 steps of the built-in plant.  Arguments as
+    in :func:`tick_sense` (``o_*`` the ``rec_*`` fields, ``f``, ``b``, ``kbuf``, ``st``
+    the scratch)."""
     m = y.shape[0]
+    delay = lp[_DELAY] > 0.0
     for i in range(m):
         if not math.isfinite(u[i]):
             return False
@@ -178,8 +243,9 @@ def tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
         o_u[k, i] = u[i]
         o_v[k, i] = v_app[i]
         o_f[k, i] = d_k[i]
-    dt = Ts / n_sub
-    if plant_kind == AFFINE_KIND_TWO_LINK:
+    n_sub = int(lp[_NSUB])
+    dt = lp[_TS] / n_sub
+    if int(lp[_PLANT]) == AFFINE_KIND_TWO_LINK:
         _period(AFFINE_KIND_TWO_LINK, pp, dist[kd], n_sub, dt, s, v_app, st, f, b, kbuf)
     else:
         _period(AFFINE_KIND_XY_STAGE, pp, dist[kd], n_sub, dt, s, v_app, st, f, b, kbuf)
@@ -187,16 +253,17 @@ def tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s, v_app,
 
 
 def _make_loop(kind: int):
-    def loop(n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist, ref,
-             cpar, cstate, delay, s, oracle_on, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig,
-             y, u, oracle, v_app, v_pending, f, b, kbuf, st):
+    def loop(n_ticks, bench, sc, r, cp, cs):
+        lp, pp, sensor_p, dac_p = bench
+        noise, dist, ref = sc
+        (s, y, u, oracle, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig, f, b,
+         kbuf, st) = r
         for k in range(n_ticks):
-            if not tick_sense(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
+            if not tick_sense(k, lp, sensor_p, noise, dist, s, y, oracle):
                 return k
-            controller_step(kind, cpar, cstate, k, y, ref[k], oracle, u, o_sig[k])
-            if not tick_apply(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s,
-                              v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, st, f, b,
-                              kbuf):
+            controller_step(kind, cp, cs, k, y, ref[k], oracle, u, o_sig[k])
+            if not tick_apply(k, lp, pp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd,
+                              o_y, o_u, o_v, o_f, f, b, kbuf, st):
                 return k
         return n_ticks
 
@@ -212,14 +279,19 @@ _tick_apply_py = entry(tick_apply)
 _quantize_py = entry(quantize)
 
 
-def _scratch(v_init: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The loop's work arrays for ``m = len(v_init)`` coordinates: the sample ``y``, the
-    command ``u``, the oracle, the applied and the pending (delayed) input, ``f``, ``b``,
-    the four RK4 stages and the stage state."""
+def affine_run(s: np.ndarray, v_init: np.ndarray, n_ticks: int,
+               n_signals: int) -> AffineRun:
+    """The :class:`AffineRun` of a run from the state ``s`` (``[X, X']``, updated in
+    place) with the input ``v_init`` ``(m,)`` applied before ``t = 0``."""
     m = v_init.shape[0]
     n = 2 * m
-    return (np.empty(m), np.zeros(m), np.full(n + m, np.nan), np.empty(m), v_init.copy(),
-            np.empty(m), np.empty((m, m)), np.empty((4, n)), np.empty(n))
+    def rec() -> np.ndarray:
+        return np.zeros((n_ticks, m))
+
+    return AffineRun(s, np.empty(m), np.zeros(m), np.full(n + m, np.nan), np.empty(m),
+                     v_init.copy(), rec(), rec(), rec(), rec(), rec(), rec(),
+                     np.zeros((n_ticks, n_signals)), np.empty(m), np.empty((m, m)),
+                     np.empty((4, n)), np.empty(n))
 
 
 def _check_kind(plant_kind: int) -> None:
@@ -227,42 +299,31 @@ def _check_kind(plant_kind: int) -> None:
         raise ParameterError(f"affine loop: unknown plant kind code {plant_kind}")
 
 
-def affine_loop(kind: int, n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
-                pp: np.ndarray, sensor_p: np.ndarray, dac_p: np.ndarray, noise: np.ndarray,
-                dist: np.ndarray, ref: np.ndarray, cpar: np.ndarray, cstate: np.ndarray,
-                delay: bool, v_init: np.ndarray, s: np.ndarray, oracle_on: bool,
-                o: dict[str, np.ndarray], sig: np.ndarray) -> int:
-    """Run ``n_ticks`` ticks of a built-in plant (``plant_kind``) with the built-in
-    controller ``kind``; return the ticks completed.  ``s`` (``[X, X']``) ends as the
-    state at the last completed tick's end; ``o`` holds the ``(N, m)`` outputs ``x,
-    xdot, y, u, v, f``; ``noise`` is ``(N, m)``, ``dist`` from :func:`disturbance`,
-    ``ref`` ``(N, 3, m)``, ``v_init`` ``(m,)``."""
-    _check_kind(plant_kind)
-    loop = affine_loops[kind]
-    return int(loop(n_ticks, Ts, n_sub, plant_kind, pp, sensor_p, dac_p, noise, dist, ref,
-                    cpar, cstate, delay, s, oracle_on, o["x"], o["xdot"], o["y"], o["u"],
-                    o["v"], o["f"], sig, *_scratch(v_init)))
+def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: AffineRun,
+                cp: np.ndarray, cs: np.ndarray) -> int:
+    """Run ``n_ticks`` ticks of a built-in plant with the built-in controller ``kind``;
+    return the ticks completed (fewer if the state or the command became
+    non-finite)."""
+    _check_kind(int(b.lp[_PLANT]))
+    return int(affine_loops[kind](n_ticks, b, sc, r, cp, cs))
 
 
-def run_controller_python(n_ticks: int, Ts: float, n_sub: int, plant_kind: int,
-                          pp: np.ndarray, sensor_p: np.ndarray, dac_p: np.ndarray,
-                          noise: np.ndarray, dist: np.ndarray, ref: np.ndarray,
-                          controller: object, cstate: np.ndarray, delay: bool,
-                          v_init: np.ndarray, s: np.ndarray, o: dict[str, np.ndarray],
-                          sig: np.ndarray) -> int:
+def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: AffineRun,
+                          controller: object, cs: np.ndarray) -> int:
     """:func:`affine_loop` for a controller with a Python ``step`` (the compiled tick
     functions around it)."""
-    _check_kind(plant_kind)
-    y, u, oracle, v_app, v_pending, f, b, kbuf, st = _scratch(v_init)
-    oracle_on = bool(controller.uses_oracle)  # type: ignore[attr-defined]
+    _check_kind(int(b.lp[_PLANT]))
+    lp, pp, sensor_p, dac_p = b
+    noise, dist, ref = sc
+    (s, y, u, oracle, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig, f, bm, kbuf,
+     st) = r
     step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
-        if not _tick_sense_py(k, s, y, noise, sensor_p, dist, oracle, oracle_on):
+        if not _tick_sense_py(k, lp, sensor_p, noise, dist, s, y, oracle):
             return k
-        step(cstate, k, y, ref[k], oracle, u, sig[k])
-        if not _tick_apply_py(k, Ts, n_sub, plant_kind, pp, dac_p, dist, delay, u, y, s,
-                              v_app, v_pending, o["x"], o["xdot"], o["y"], o["u"], o["v"],
-                              o["f"], st, f, b, kbuf):
+        step(cs, k, y, ref[k], oracle, u, o_sig[k])
+        if not _tick_apply_py(k, lp, pp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd,
+                              o_y, o_u, o_v, o_f, f, bm, kbuf, st):
             return k
     return n_ticks
 

@@ -540,17 +540,25 @@ def _simulate_affine(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac, 
     s = np.zeros(order * m)
     v_init = np.broadcast_to(np.asarray(v0, dtype=np.float64), (m,)).copy()
     shape = (N,) if m == 1 else (N, m)
-    o = {n: np.zeros((N, m)) for n in ("x", "xdot", "y", "u", "v", "f")}
-    sig = np.zeros((N, len(controller.signal_names)))
-    if use_compiled:
-        done = _affine.affine_loop(controller.kind, N, Ts, n_sub, plant_kind, plant.params,
-                                   sp, dp, noise, dist, ref, controller.params(), cstate,
-                                   delay, v_init, s, controller.uses_oracle, o, sig)
-    elif builtin_plant:
-        done = _affine.run_controller_python(N, Ts, n_sub, plant_kind, plant.params, sp, dp,
-                                             noise, dist, ref, controller, cstate, delay,
-                                             v_init, s, o, sig)
+    n_sig = len(controller.signal_names)
+    if builtin_plant:
+        lp = _affine.LOOP_PARAMS.pack(Ts=Ts, n_sub=n_sub, delay=1.0 if delay else 0.0,
+                                      oracle_on=1.0 if controller.uses_oracle else 0.0,
+                                      plant_kind=plant_kind)
+        b = _affine.AffineBench(lp, plant.params, sp, dp)
+        sc = _affine.AffineSchedule(noise, dist, ref)
+        r = _affine.affine_run(s, v_init, N, n_sig)
+        o = {"x": r.rec_x, "xdot": r.rec_xdot, "y": r.rec_y, "u": r.rec_u, "v": r.rec_v,
+             "f": r.rec_f}
+        sig = r.rec_sig
+        if use_compiled:
+            done = _affine.affine_loop(controller.kind, N, b, sc, r, controller.params(),
+                                       cstate)
+        else:
+            done = _affine.run_controller_python(N, b, sc, r, controller, cstate)
     else:
+        o = {n: np.zeros((N, m)) for n in ("x", "xdot", "y", "u", "v", "f")}
+        sig = np.zeros((N, n_sig))
         done, s = _affine.run_python(plant, controller, cstate, N, Ts, n_sub, sp, dp, noise,
                                      dist, ref, delay, v_init, s, o, sig)
     result = SimulationResult(
