@@ -146,6 +146,16 @@ def test_quantization_and_saturation_are_exactly_as_configured() -> None:
     np.testing.assert_allclose(ycodes, np.round(ycodes), rtol=0, atol=1e-6)
 
 
+def test_quantizer_arrays_follow_their_declared_layout() -> None:
+    from piezodob.sim.components import QUANTIZER
+
+    sensor = Sensor(noise_rms=0.0, bits=12, lo=-10e-6, hi=340e-6)
+    got = QUANTIZER.unpack(sensor.array())
+    assert got == {"lo": -10e-6, "hi": 340e-6, "lsb": (340e-6 - -10e-6) / (2**12 - 1)}
+    assert QUANTIZER.unpack(DAC(bits=None).array(-20.0, 120.0)) == {
+        "lo": -20.0, "hi": 120.0, "lsb": 0.0}
+
+
 def test_delay_shifts_the_applied_input_by_one_sample() -> None:
     plant = PiezoActuator()
     cmd = np.linspace(0.0, 50.0, 30)

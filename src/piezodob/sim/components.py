@@ -16,20 +16,25 @@ import numpy as np
 from piezodob._jit import part
 from piezodob._validation import check_finite, check_int, check_nonnegative
 from piezodob.errors import ParameterError
+from piezodob.layout import Layout
 
-__all__ = ["DAC", "MAX_BITS", "Sensor", "quantize"]
+__all__ = ["DAC", "MAX_BITS", "QUANTIZER", "Q_HI", "Q_LO", "Q_LSB", "Sensor", "quantize"]
 
 #: largest ADC/DAC resolution accepted (``2**bits`` must stay a sane float grid)
 MAX_BITS = 64
+#: The array a quantizer (ADC or DAC) is given to the kernels as: its range and its
+#: step (0: no rounding); :meth:`Sensor.array`, :meth:`DAC.array`.
+QUANTIZER = Layout("quantizer", ["lo", "hi", "lsb"])
+Q_LO, Q_HI, Q_LSB = QUANTIZER.indices("lo", "hi", "lsb")
 
 
 @part(_nrt=False)
 def quantize(x: float, p: np.ndarray) -> float:
-    """Clip ``x`` to ``[p[0], p[1]]`` and round it to the grid of step ``p[2]``
-    (no rounding when ``p[2] == 0``)."""
-    lo = p[0]
-    hi = p[1]
-    lsb = p[2]
+    """Clip ``x`` to ``[lo, hi]`` and round it to the grid of step ``lsb`` (no rounding
+    when ``lsb == 0``); ``p`` is a :data:`QUANTIZER` block."""
+    lo = p[Q_LO]
+    hi = p[Q_HI]
+    lsb = p[Q_LSB]
     if x < lo:
         x = lo
     elif x > hi:
@@ -54,7 +59,11 @@ def _grid(name: str, lo: float, hi: float, bits: int | None) -> np.ndarray:
                 f"{name} range [{lo!r}, {hi!r}] with bits={bits} gives a quantization step "
                 f"of {lsb!r}; it must be finite and > 0"
             )
-    return np.array([lo, hi, lsb])
+    out = np.empty(QUANTIZER.size)
+    out[Q_LO] = lo
+    out[Q_HI] = hi
+    out[Q_LSB] = lsb
+    return out
 
 
 @dataclass(frozen=True)
@@ -98,7 +107,7 @@ class Sensor:
     @property
     def lsb(self) -> float:
         """Quantization step [m] (0 without quantization)."""
-        return float(self.array()[2])
+        return float(self.array()[Q_LSB])
 
     def array(self) -> np.ndarray:
         """``[lo, hi, lsb]`` for :func:`quantize`."""

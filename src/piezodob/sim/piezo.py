@@ -60,7 +60,7 @@ from piezodob.plants.piezo import (
     truth_advance,
 )
 from piezodob.plants.piezo_exact import advance_exact, force_quadratic
-from piezodob.sim.components import quantize
+from piezodob.sim.components import Q_HI, Q_LO, quantize
 from piezodob.sim.faults import FAULT_CODES, apply_fault
 
 __all__ = [
@@ -316,7 +316,7 @@ def tick_apply(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y, u_o
                 rec[row, c] = sig[j]
     err = x1 - ref[k, 0, 0]
     dv = (v_app - v_prev) / Ts
-    sat = 1.0 if (u < dac_p[0] or u > dac_p[1]) else 0.0
+    sat = 1.0 if (u < dac_p[Q_LO] or u > dac_p[Q_HI]) else 0.0
     for w in range(win.shape[0]):
         if win[w, 0] <= k < win[w, 1]:
             met[w, _M_E2] += err * err
