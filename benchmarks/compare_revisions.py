@@ -7,7 +7,8 @@ process per revision (its own code, its own warm numba cache).  It then asks the
 children in turn for one timing at a time (revision A, B, A, B, ..., each sample
 well under a second), so that a slow spell hits every revision alike.  It reports,
 per figure, each revision's median and the median over the rounds of the paired ratio
-to the first revision's sample of the same round.
+to the first revision's sample of the same round (a ratio above 1 is better for the
+rates, worse for ``fixed_cost_s`` and ``compile_seconds_cold``, which are times).
 
 Figures (the cases of ``benchmarks/bench_sim.py``, on the revision's own code; one
 sample each):
@@ -17,8 +18,8 @@ fixed_cost_s
 control_steps_per_s
     Ticks per second of 5 s of the Fig. 13 loop (``mdob-smc``, every channel recorded).
 batch_steps_per_s_1, batch_steps_per_s_2
-    ``simulate_batch`` on 1 and 2 threads: ``K = 16`` runs of 10 s (``bench_sim``'s
-    plant variants).
+    ``simulate_batch`` on 1 and 2 threads, one call: ``K = 16`` runs of 10 s
+    (``bench_sim``'s plant variants and batch settings).
 compile_seconds_cold (with ``--cold``; not interleaved: one process per sample, the
 revisions alternating)
     ``bench_sim.py --compile-probe`` on an empty ``NUMBA_CACHE_DIR``: everything a
@@ -27,7 +28,7 @@ revisions alternating)
 Revisions from 8a7bccf on (the first with engine v2's ``bench_sim``) have what the
 children call.
 
-Run: ``python benchmarks/compare_revisions.py [REV ...] [--rounds N] [--cold]``
+Run: ``python benchmarks/compare_revisions.py [REV ...] [--rounds N] [--cold N]``
 (default revisions: ``8a7bccf HEAD``; ``.`` is the current checkout, uncommitted
 changes included).
 """
@@ -50,15 +51,20 @@ FIGURES = ("fixed_cost_s", "control_steps_per_s", "batch_steps_per_s_1",
 
 # one child per revision: reads a figure's name per line, answers its sample as JSON
 CHILD = r"""
-import json, os, statistics, sys, time
+import dataclasses, json, os, statistics, sys, time
+import numpy as np
 root = sys.argv[1]
 sys.path[:0] = [os.path.join(root, "src"), os.path.join(root, "benchmarks")]
 import bench_sim as B
 import piezodob
+from piezodob.sim import simulate_batch
 if not piezodob.__file__.startswith(root):
     raise SystemExit(f"imported {piezodob.__file__}, not the revision under {root}")
 case = B._build_case()
-ts = case["Ts"]
+ts, bench = case["Ts"], case["bench"]
+rng = np.random.default_rng(B.BATCH_SEED)  # bench_sim's plant variants, K = 16
+plants = [dataclasses.replace(case["plant"], m=case["plant"].m * a, c=case["plant"].c * b,
+                              k=case["plant"].k * c) for a, b, c in rng.uniform(0.8, 1.2, (16, 3))]
 def timed(f):
     t0 = time.perf_counter()
     f()
@@ -68,7 +74,11 @@ def fixed():
 def fig13():
     return round(5.0 / ts) / timed(lambda: B._run(case, 5.0))
 def batch(threads):
-    return B._batch(case, 16, 1)[f"batch_steps_per_s_{threads}"]
+    run = lambda: simulate_batch(plants, [case["controller"]] * len(plants), case["reference"],
+                                 B.BATCH_DURATION, seeds=list(range(len(plants))), Ts=ts,
+                                 n_sub=bench.n_sub, sensors=bench.sensor, dac=bench.dac,
+                                 force=case["force"], threads=threads)
+    return len(plants) * round(B.BATCH_DURATION / ts) / timed(run)
 jobs = {"fixed_cost_s": fixed, "control_steps_per_s": fig13,
         "batch_steps_per_s_1": lambda: batch(1), "batch_steps_per_s_2": lambda: batch(2)}
 for f in jobs.values():  # warm-up: compile or load every loop, period matrices
@@ -98,8 +108,8 @@ class _Child:
         return line.strip()
 
     def wait_ready(self) -> None:
-        if self._line() != "ready":
-            raise RuntimeError("child did not start")
+        while self._line() != "ready":  # (anything the imports print comes first)
+            pass
 
     def sample(self, figure: str) -> float:
         stdin = self.proc.stdin
@@ -110,9 +120,14 @@ class _Child:
         return float(json.loads(self._line()))
 
     def close(self) -> None:
+        """End the child (it stops at the end of its input); kill it if it does not."""
         if self.proc.stdin is not None:
             self.proc.stdin.close()
-        self.proc.wait(timeout=60)
+        try:
+            self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
 
 
 def _cold(root: Path, tmp: Path) -> float:
@@ -125,16 +140,22 @@ def _cold(root: Path, tmp: Path) -> float:
     return float(json.loads(out.stdout.strip().splitlines()[-1])["total"])
 
 
-def _checkout(rev: str, tmp: Path) -> tuple[str, Path]:
-    """The revision's short commit (or ``.``) and a directory holding its tree."""
+def _resolve(rev: str) -> str:
+    """The revision's short commit (``.`` stays ``.``)."""
     if rev == ".":
-        return ".", REPO
-    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", rev],
-                         capture_output=True, text=True, check=True).stdout.strip()
+        return "."
+    return subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", rev],
+                          capture_output=True, text=True, check=True).stdout.strip()
+
+
+def _checkout(sha: str, tmp: Path) -> Path:
+    """A directory holding the tree of ``sha`` (the checkout itself for ``.``)."""
+    if sha == ".":
+        return REPO
     path = tmp / f"rev-{sha}"
     subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-f", str(path),
                     sha], capture_output=True, text=True, check=True)
-    return sha, path
+    return path
 
 
 def _summary(samples: dict[str, dict[str, list[float]]], first: str) -> dict[str, Any]:
@@ -153,35 +174,47 @@ def main() -> None:
     parser.add_argument("--cold", type=int, default=0, metavar="N",
                         help="also N cold compile probes per revision")
     args = parser.parse_args()
+    if args.rounds < 1 or args.cold < 0:
+        parser.error("--rounds must be >= 1 and --cold >= 0")
     with tempfile.TemporaryDirectory(prefix="piezodob_revs_") as tmp_s:
         tmp = Path(tmp_s)
-        trees = [_checkout(r, tmp) for r in args.revs]
+        trees: list[tuple[str, Path]] = []
         children: list[_Child] = []
         try:
+            for rev in args.revs:
+                sha = _resolve(rev)
+                if sha in [t[0] for t in trees]:
+                    raise SystemExit(f"revision {rev} ({sha}) is given twice")
+                trees.append((sha, _checkout(sha, tmp)))
             for sha, path in trees:
                 print(f"starting {sha}", file=sys.stderr)
                 children.append(_Child(path, str(tmp / f"cache-{sha}")))
                 children[-1].wait_ready()
             samples = {sha: {f: [] for f in FIGURES} for sha, _ in trees}
+            pairs = list(zip(trees, children, strict=True))
             for i in range(args.rounds):
                 print(f"round {i + 1}/{args.rounds}", file=sys.stderr)
-                for fig in FIGURES:
-                    for (sha, _), child in zip(trees, children, strict=True):
+                for fig in FIGURES:  # every other round in reverse order: no position bias
+                    for (sha, _), child in (pairs if i % 2 == 0 else pairs[::-1]):
                         samples[sha][fig].append(child.sample(fig))
             for c in children:
                 c.close()
+            children = []
             for i in range(args.cold):
-                for sha, path in trees:
+                for sha, path in (trees if i % 2 == 0 else trees[::-1]):
                     print(f"cold compile {i + 1}/{args.cold}: {sha}", file=sys.stderr)
                     samples[sha].setdefault("compile_seconds_cold", []).append(
                         _cold(path, tmp))
         finally:
             for c in children:
                 c.proc.kill()
+                c.proc.wait()
             for _, path in trees:
                 if path != REPO:
                     subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force",
                                     str(path)], capture_output=True, check=False)
+            subprocess.run(["git", "-C", str(REPO), "worktree", "prune"], capture_output=True,
+                           check=False)
     print(json.dumps({"revisions": [sha for sha, _ in trees], "rounds": args.rounds,
                       **_summary(samples, trees[0][0]), "samples": samples}, indent=2))
 

@@ -12,11 +12,11 @@ from piezodob.experiments.bench import bench_from
 from piezodob.hw import gcs
 from piezodob.hw.server import SimController
 from piezodob.hw.stage import SimulatedStage
-from piezodob.sim.components import DAC
+from piezodob.sim.components import DAC, Q_LSB
 
 #: the DAC's step over the default bench's amplifier range (16 bits over -20 ... 120 V):
 #: a voltage the stage outputs is within half of it of the value asked for
-DAC_LSB = float(DAC(bits=16).array(-20.0, 120.0)[2])
+DAC_LSB = float(DAC(bits=16).array(-20.0, 120.0)[Q_LSB])
 
 
 class Raw:

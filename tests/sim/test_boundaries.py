@@ -93,3 +93,59 @@ def test_the_dac_cannot_exceed_the_amplifier_range() -> None:
         simulate(PiezoActuator(), OpenLoop(v), SINE, 0.003, dac=DAC(lo=-500.0, hi=500.0))
     res = simulate(PiezoActuator(), OpenLoop(v), SINE, 0.003, dac=DAC.ideal())
     np.testing.assert_array_equal(res.v, [120.0, -20.0, 60.0])
+
+
+class _CountingStates:
+    """A Python controller that counts its ``initial_state()`` calls."""
+
+    kind = KIND_PYTHON
+    signal_names = ()
+    uses_oracle = False
+    Ts = None
+
+    def __init__(self) -> None:
+        self.states = 0
+
+    def params(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def initial_state(self) -> np.ndarray:
+        self.states += 1
+        return np.zeros(0)
+
+    def step(self, state, k, y, ref, oracle, u_out, sig) -> None:
+        u_out[:] = 0.0
+
+
+def test_a_refused_run_never_asks_for_the_controllers_state(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every refusal of ``simulate`` comes before ``initial_state()`` (a controller's
+    state is made once per run that runs), so a bad setting gets its own error even
+    when the controller's state would be refused too."""
+    from piezodob import _resources
+    from piezodob.errors import ParameterError, ResourceError
+    from piezodob.plants.examples import xy_stage
+    from piezodob.sim import DAC, Constant
+    from piezodob.sim.loop import MAX_SUBSTEPS
+
+    plant = PiezoActuator()
+    refused = [
+        (ParameterError, lambda c: simulate(plant, c, SINE, 0.01, n_sub=MAX_SUBSTEPS + 1)),
+        (ParameterError, lambda c: simulate(plant, c, SINE, 1e-5)),
+        (ResourceError, lambda c: simulate(plant, c, SINE, 100.0)),  # 10 MiB, below
+        (PiezodobTypeError, lambda c: simulate(object(), c, SINE, 0.01)),  # type: ignore[arg-type]
+        (PiezodobTypeError, lambda c: simulate(plant, c, SINE, 0.01, force=3.0)),  # type: ignore[arg-type]
+        (ParameterError, lambda c: simulate(plant, c, SINE, 0.01, dac=DAC(lo=-500.0))),
+        (ParameterError, lambda c: simulate(plant, c, SINE, 0.01, record=["nope"])),
+        (ParameterError, lambda c: simulate(xy_stage(), c, Constant([0.0, 0.0]), 0.01,
+                                            engine="compiled")),
+    ]
+    monkeypatch.setattr(_resources, "available_bytes", lambda: 10 * 2**20)
+    for i, (error, run) in enumerate(refused):
+        ctrl = _CountingStates()
+        with pytest.raises(error):
+            run(ctrl)
+        assert ctrl.states == 0, i
+    ctrl = _CountingStates()
+    simulate(plant, ctrl, SINE, 0.003)
+    assert ctrl.states == 1

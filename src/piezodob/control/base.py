@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -47,8 +47,8 @@ from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
 __all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_APPLIED", "Y_VALID", "Y_VALUE",
-           "Controller", "KernelStep", "check_controller", "check_pi_model",
-           "check_step_args", "is_controller"]
+           "Controller", "KernelStep", "check_controller", "check_pi_model", "check_step_args",
+           "controller_state", "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1
@@ -243,7 +243,22 @@ def check_controller(controller: object, Ts: float | None = None, *,
                 f"s; build the controller with Ts={Ts:g} or run the loop with Ts={cts:g}")
     if not with_state:
         return np.zeros(0)
-    state = c.initial_state()
+    return controller_state(controller)
+
+
+def controller_state(controller: object) -> np.ndarray:
+    """The run's state of a controller that passed :func:`check_controller`: a fresh,
+    writable, C-contiguous float64 copy of ``initial_state()`` (called once).
+
+    Raises
+    ------
+    PiezodobTypeError
+        If ``initial_state()`` does not return a numpy array.
+    DataError
+        For a state that is not a 1-D float64 array.
+    """
+    name = type(controller).__name__
+    state = cast(Any, controller).initial_state()
     if type(state) is not np.ndarray:
         raise PiezodobTypeError(f"{name}.initial_state() must return a numpy array, got "
                                 f"{type(state).__name__}")

@@ -54,8 +54,17 @@ LOOP_PARAMS = Layout("affine_loop_params", ["Ts", "n_sub", "delay", "oracle_on",
 
 
 class AffineBench(NamedTuple):
-    """What does not change during a run: :data:`LOOP_PARAMS`, the plant's parameters
-    (``plant.params``), ``[lo, hi, lsb]`` of the sensor and of the DAC."""
+    """What does not change during a run (all float64 arrays).
+
+    Attributes
+    ----------
+    lp : (LOOP_PARAMS.size,)
+        Loop settings.
+    pp : array
+        The plant's parameters (``plant.params``).
+    sensor_p, dac_p : (3,)
+        :data:`~piezodob.sim.components.QUANTIZER` blocks of the ADC and of the DAC.
+    """
 
     lp: np.ndarray
     pp: np.ndarray
@@ -64,8 +73,17 @@ class AffineBench(NamedTuple):
 
 
 class AffineSchedule(NamedTuple):
-    """Per-tick inputs: noise ``(N, m)``, the disturbance (:func:`disturbance`) and the
-    reference ``(N, 3, m)``."""
+    """Per-tick inputs.
+
+    Attributes
+    ----------
+    noise : (N, m)
+        Sensor noise.
+    dist : (N or 1, n_sub, 3, m)
+        The disturbance at the stage times (:func:`disturbance`).
+    ref : (N, 3, m)
+        Reference and its derivatives.
+    """
 
     noise: np.ndarray
     dist: np.ndarray
@@ -73,12 +91,28 @@ class AffineSchedule(NamedTuple):
 
 
 class AffineRun(NamedTuple):
-    """Everything a run updates: the state ``s = [X, X']`` (ends as the state at the
-    last completed tick's end), the sample ``y``, the command ``u``, the oracle, the
-    applied and the pending (delayed) input, the ``(N, m)`` records ``x, xdot, y, u,
-    v`` and ``f`` (the disturbance ``d(t_k)``), the controller's signals ``(N,
-    n_signals)``, and scratch: ``f``, ``b`` of the plant, the four RK4 stages and the
-    stage state."""
+    """Everything a run updates (:func:`affine_run` makes one).
+
+    Attributes
+    ----------
+    s : (2 m,)
+        State ``[X, X']``; ends as the state at the last completed tick's end.
+    y, u : (m,)
+        The sample and the controller's command.
+    oracle : (3 m,)
+        ``[state, d(t_k)]`` for controllers that declare ``uses_oracle`` (NaN otherwise).
+    v_app, v_pending : (m,)
+        The applied input and the one waiting out the computation delay.
+    rec_x, rec_xdot, rec_y, rec_u, rec_v, rec_f : (N, m)
+        Records per tick: ``X``, ``X'``, ``y``, ``u``, the applied input and the
+        disturbance ``d(t_k)``.
+    rec_sig : (N, n_signals)
+        The controller's signals.
+    f_scratch, b_scratch : (m,), (m, m)
+        Scratch for the plant's ``f`` and ``b``.
+    stages, stage_state : (4, 2 m), (2 m,)
+        Scratch for the RK4 stages and the stage state.
+    """
 
     s: np.ndarray
     y: np.ndarray
@@ -281,8 +315,21 @@ _quantize_py = entry(quantize)
 
 def affine_run(s: np.ndarray, v_init: np.ndarray, n_ticks: int,
                n_signals: int) -> AffineRun:
-    """The :class:`AffineRun` of a run from the state ``s`` (``[X, X']``, updated in
-    place) with the input ``v_init`` ``(m,)`` applied before ``t = 0``."""
+    """A new :class:`AffineRun`.
+
+    Parameters
+    ----------
+    s : numpy.ndarray
+        Initial state ``[X, X']`` (``(2 m,)``), updated in place by the run.
+    v_init : numpy.ndarray
+        Input ``(m,)`` applied before ``t = 0``.
+    n_ticks, n_signals : int
+        Rows of the records, columns of the signal record.
+
+    Returns
+    -------
+    AffineRun
+    """
     m = v_init.shape[0]
     n = 2 * m
     def rec() -> np.ndarray:
@@ -301,9 +348,29 @@ def _check_kind(plant_kind: int) -> None:
 
 def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: AffineRun,
                 cp: np.ndarray, cs: np.ndarray) -> int:
-    """Run ``n_ticks`` ticks of a built-in plant with the built-in controller ``kind``;
-    return the ticks completed (fewer if the state or the command became
-    non-finite)."""
+    """Run ``n_ticks`` ticks of a built-in plant with the built-in controller ``kind``.
+
+    Parameters
+    ----------
+    kind : int
+        The controller's compiled kind.
+    n_ticks : int
+        Ticks to run.
+    b, sc, r : AffineBench, AffineSchedule, AffineRun
+        The run's bundles (``r`` is updated).
+    cp, cs : numpy.ndarray
+        The controller's parameters and state (``cs`` is updated).
+
+    Returns
+    -------
+    int
+        The ticks completed (fewer if the state or the command became non-finite).
+
+    Raises
+    ------
+    ParameterError
+        For an unknown plant kind in ``b.lp``.
+    """
     _check_kind(int(b.lp[_PLANT]))
     return int(affine_loops[kind](n_ticks, b, sc, r, cp, cs))
 
@@ -311,7 +378,24 @@ def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: 
 def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: AffineRun,
                           controller: object, cs: np.ndarray) -> int:
     """:func:`affine_loop` for a controller with a Python ``step`` (the compiled tick
-    functions around it)."""
+    functions around it).
+
+    Parameters
+    ----------
+    n_ticks : int
+        Ticks to run.
+    b, sc, r : AffineBench, AffineSchedule, AffineRun
+        The run's bundles (``r`` is updated).
+    controller : Controller
+        Its ``step`` is called once per tick.
+    cs : numpy.ndarray
+        The controller's state (updated).
+
+    Returns
+    -------
+    int
+        The ticks completed.
+    """
     _check_kind(int(b.lp[_PLANT]))
     lp, pp, sensor_p, dac_p = b
     noise, dist, ref = sc

@@ -151,11 +151,22 @@ class DAC:
         return self.grid(lo if self.lo is None else self.lo, hi if self.hi is None else self.hi)
 
     def grid(self, lo: float, hi: float) -> np.ndarray:
-        """``[lo, hi, lsb]`` of this DAC's resolution over exactly ``[lo, hi]``.
+        """The :data:`QUANTIZER` block of this DAC's resolution over exactly ``[lo, hi]``.
+
+        Parameters
+        ----------
+        lo, hi : float
+            The range [V].
+
+        Returns
+        -------
+        numpy.ndarray
+            ``[lo, hi, lsb]`` (``lsb = 0`` without a resolution).
 
         Raises
         ------
         ParameterError
-            For ``lo >= hi``, or an infinite end with a resolution.
+            For ``lo >= hi``, an infinite end with a resolution, or a step
+            ``(hi - lo) / (2**bits - 1)`` that is not finite and > 0.
         """
         return _grid("DAC", lo, hi, self.bits)

@@ -84,7 +84,13 @@ import numpy as np
 import piezodob
 from piezodob._resources import check_memory
 from piezodob._validation import check_finite, check_int, check_positive
-from piezodob.control.base import KIND_PYTHON, PIEZO_ORACLE, Controller, check_controller
+from piezodob.control.base import (
+    KIND_PYTHON,
+    PIEZO_ORACLE,
+    Controller,
+    check_controller,
+    controller_state,
+)
 from piezodob.control.compiled import COMPILED_KINDS, builtin_classes
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError, SimulationDivergedError
 from piezodob.plants.forces import Force, NoForce
@@ -245,7 +251,7 @@ def simulate(
     if integrator not in ("auto", "exact", "rk4"):
         raise ParameterError(
             f"integrator must be 'auto', 'exact' or 'rk4', got {integrator!r}")
-    cstate = check_controller(controller, Ts)  # calls initial_state(), once per run
+    check_controller(controller, Ts, with_state=False)  # initial_state(): once, below
     if n_sub > MAX_SUBSTEPS:
         raise ParameterError(f"n_sub must be <= {MAX_SUBSTEPS}, got {n_sub}")
     if not duration / Ts <= MAX_TICKS:
@@ -263,8 +269,8 @@ def simulate(
     t = np.arange(n_ticks) * Ts
     ref = reference_array(reference, t)
     if isinstance(plant, PiezoActuator):
-        return _simulate_piezo(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac,
-                               force, delay, seed, float(check_finite("v0", v0)), engine,
+        return _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
+                               delay, seed, float(check_finite("v0", v0)), engine,
                                tuple(faults), integrator, record, decimate, metric_windows)
     if faults:
         raise ParameterError("sensor fault injection is implemented for the piezo actuator "
@@ -273,8 +279,8 @@ def simulate(
         raise ParameterError("record, decimate and metric_windows are implemented for the "
                              "piezo actuator only")
     if isinstance(plant, ControlAffinePlant):
-        return _simulate_affine(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac,
-                                force, delay, seed, v0, engine)
+        return _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
+                                delay, seed, v0, engine)
     raise PiezodobTypeError(
         f"plant must be a PiezoActuator or a ControlAffinePlant, got {type(plant).__name__}"
     )
@@ -454,9 +460,8 @@ def _channels(controller: Controller, record: Sequence[str] | None) -> tuple[tup
     return tuple(n for n in names if n in kept), chan
 
 
-def _simulate_piezo(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac, force, delay,
-                    seed, v0, engine, faults, integrator, record, decimate,
-                    windows) -> SimulationResult:
+def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed, v0,
+                    engine, faults, integrator, record, decimate, windows) -> SimulationResult:
     sensor = _SENSOR if sensor is None else sensor
     dac = _DAC if dac is None else dac
     force = _NO_FORCE if force is None else force
@@ -486,6 +491,7 @@ def _simulate_piezo(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac, f
         np.zeros(n_sig),
         np.empty(2 * n_sub + 1), np.zeros((n_rows, len(kept))), chan, win,
         np.zeros((win.shape[0], _piezo.WINDOW_METRICS.size)))
+    cstate = controller_state(controller)  # the last check: nothing is refused after it
     if use_compiled:
         done = _piezo.piezo_loop(controller.kind, N, b, sc, r, controller.params(), cstate)
     else:
@@ -509,8 +515,8 @@ def _simulate_piezo(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac, f
     return _finish(result, done, N, s)
 
 
-def _simulate_affine(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac, force, delay,
-                     seed, v0, engine) -> SimulationResult:
+def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed,
+                     v0, engine) -> SimulationResult:
     m, order = plant.n_coords, plant.order
     sensor = Sensor.ideal() if sensor is None else sensor
     dac = DAC.ideal() if dac is None else dac
@@ -541,6 +547,7 @@ def _simulate_affine(plant, controller, cstate, ref, t, Ts, n_sub, sensor, dac, 
     v_init = np.broadcast_to(np.asarray(v0, dtype=np.float64), (m,)).copy()
     shape = (N,) if m == 1 else (N, m)
     n_sig = len(controller.signal_names)
+    cstate = controller_state(controller)  # the last check: nothing is refused after it
     if builtin_plant:
         lp = _affine.LOOP_PARAMS.pack(Ts=Ts, n_sub=n_sub, delay=1.0 if delay else 0.0,
                                       oracle_on=1.0 if controller.uses_oracle else 0.0,
