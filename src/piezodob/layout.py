@@ -31,6 +31,10 @@ from piezodob.errors import ParameterError, PiezodobTypeError
 
 __all__ = ["Field", "Layout"]
 
+# what pack stores into a one-slot field as it is (a tuple: isinstance checks a tuple
+# about twice as fast as a union type)
+_NUMBER = (int, float)
+
 
 @dataclass(frozen=True)
 class Field:
@@ -107,6 +111,8 @@ class Layout:
         self.fields: tuple[Field, ...] = tuple(out)
         self.size: int = offset
         self._by_name = {f.name: f for f in out}
+        # the offset of each one-slot top-level field: pack's common case
+        self._scalar = {f.name: f.offset for f in out if f.size == 1 and f.sub is None}
         self._paths: dict[str, tuple[int, Field]] = {}
 
     def __repr__(self) -> str:
@@ -166,11 +172,16 @@ class Layout:
         Names are field names or dotted sub-block paths; arrays fill their field and
         sub-blocks may be given as a whole array of their size.
         """
-        items = dict(values or {}, **kw)
+        items = kw if values is None else {**values, **kw}
         out = np.zeros(self.size)
+        scalar = self._scalar
         for path, value in items.items():
+            off = scalar.get(path)
+            if off is not None and isinstance(value, _NUMBER):  # the common case, fast
+                out[off] = value
+                continue
             off, f = self.field(path)
-            if f.size == 1 and isinstance(value, int | float):  # the common case, fast
+            if f.size == 1 and isinstance(value, _NUMBER):
                 out[off] = value
                 continue
             a = np.asarray(value, dtype=np.float64)

@@ -367,9 +367,8 @@ def reference_array(reference: Reference, t: np.ndarray,
     if rows is not None and ref.shape[1:] != rows:
         raise DataError(f"{name}.evaluate(t) rows must be (order + 1, n_coords) = {rows}, "
                         f"got {ref.shape[1:]}")
-    bad = ~np.isfinite(ref)
-    if bad.any():
-        k = int(np.argwhere(bad)[0, 0])
+    if not np.isfinite(ref).all():
+        k = int(np.argwhere(~np.isfinite(ref))[0, 0])
         raise DataError(f"{name}.evaluate(t) is not finite at tick {k} (t = {t[k]:g} s): "
                         f"{ref[k].ravel().tolist()}")
     return ref
