@@ -291,3 +291,41 @@ def test_a_closed_pipe_is_not_an_error() -> None:
     rc = p.wait(timeout=60)
     err = p.stderr.read().decode()
     assert rc in (0, 141) and "error" not in err, (rc, err)
+
+
+@pytest.mark.parametrize(("signal_error", "error", "code"), [
+    ("term", ImportError("initialization failed"), 143),
+    ("int", ImportError("initialization failed"), 130),
+    ("term", OSError("interrupted write"), 143),
+])
+def test_a_signal_surfacing_as_another_error_is_an_interruption(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        signal_error: str, error: Exception, code: int) -> None:
+    """A SIGTERM/SIGINT that lands inside the import of a compiled module surfaces as
+    that module's ``ImportError: initialization failed`` (seen with a lazy ``import
+    scipy.optimize`` during ``reproduce``); with the interrupt as its context it exits
+    as interrupted (143/130), not as an internal error (1)."""
+    from piezodob import cli
+
+    def dispatch(args: object) -> int:
+        try:
+            raise cli._Terminated if signal_error == "term" else KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise error  # noqa: B904 - the interrupt is its context, as in an import
+
+    monkeypatch.setattr(cli, "_dispatch", dispatch)
+    assert main(["scenarios"]) == code
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "internal error" not in err
+
+
+def test_an_error_without_a_signal_behind_it_stays_an_internal_error(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from piezodob import cli
+
+    def dispatch(args: object) -> int:
+        raise ImportError("initialization failed")
+
+    monkeypatch.setattr(cli, "_dispatch", dispatch)
+    assert main(["scenarios"]) == 1
+    assert "internal error (ImportError: initialization failed)" in capsys.readouterr().err

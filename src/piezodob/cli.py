@@ -240,8 +240,8 @@ def _cmd_sim_controller(args: argparse.Namespace) -> int:
           f"servo {args.servo_time * 1e6:g} us, speed {args.speed:g}x"
           f"{', scenario ' + args.scenario if args.scenario else ''}); Ctrl-C stops",
           file=sys.stderr, flush=True)
-    srv.start()
     try:
+        srv.start()
         while True:
             time.sleep(0.5)
     except KeyboardInterrupt:
@@ -747,6 +747,29 @@ def _on_sigterm(signum: int, frame: object) -> None:
     raise _Terminated
 
 
+def _interrupt_behind(exc: BaseException) -> KeyboardInterrupt | None:
+    """The SIGINT or SIGTERM that ``exc`` was raised while handling, if any.
+
+    A signal that lands while Python imports a compiled module (a lazy ``import
+    scipy.optimize``, say) surfaces as that module's ``ImportError: initialization
+    failed``, with the interrupt as its context: it is still an interruption, not a bug.
+    """
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
+def _interrupted(exc: KeyboardInterrupt) -> int:
+    print("piezodob: interrupted; the output directory holds its last complete set of "
+          "outputs", file=sys.stderr)
+    return 143 if isinstance(exc, _Terminated) else 130
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``piezodob`` console script; returns the exit code.
 
@@ -829,21 +852,23 @@ def _main(argv: Sequence[str] | None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except KeyboardInterrupt as exc:
-        print("piezodob: interrupted; the output directory holds its last complete set of "
-              "outputs", file=sys.stderr)
-        return 143 if isinstance(exc, _Terminated) else 130
+        return _interrupted(exc)
     except BrokenPipeError:  # the reader went away (`piezodob scenarios | head`): quietly
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141  # 128 + SIGPIPE, as a shell reports it
     except (PiezodobError, OSError, ModelRangeWarning) as exc:  # the user's input, the disk
+        if (interrupt := _interrupt_behind(exc)) is not None:
+            return _interrupted(interrupt)
         if debug:
             traceback.print_exc()
         print(f"piezodob: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
               file=sys.stderr)
         return 2
     except Exception as exc:  # anything else is a bug of piezodob's
+        if (interrupt := _interrupt_behind(exc)) is not None:
+            return _interrupted(interrupt)
         if debug:
             traceback.print_exc()
         first = str(exc).splitlines()[0] if str(exc) else ""
