@@ -197,9 +197,17 @@ def test_back_to_back_other_estimators_and_delay(tmp_path: Path, case: str) -> N
     np.testing.assert_array_equal(s_c, s_py)
 
 
-# ---- golden sequences: committed inputs and outputs the C code must reproduce exactly --
+# ---- golden sequences: committed inputs, parameters and outputs ------------------------
+# Bit-identity is a property of our code only where both sides run in one process on the
+# same inputs and parameters (C against kernel, below and in the back-to-back tests).  The
+# committed outputs are compared with a tolerance: the inputs are recomputed with numpy's
+# sin/cos/exp and the probe model with np.geomspace, whose last bits vary with the numpy
+# version and the CPU (SIMD libm), and the controllers amplify such ulps.
 GOLDEN = Path(__file__).with_name("golden")
 G_N = 200
+G_SAFETY = 10.0  # the tolerance: this times the deviation of the reference computation
+G_ULPS = 4  # perturbation of the reference computation, and the floor, in ulps
+G_RUNS = 3  # perturbed runs of the reference computation
 
 
 def _golden_inputs() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -216,53 +224,168 @@ def _golden_inputs() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return y, valid, ref
 
 
-def _golden_outputs(ctrl) -> np.ndarray:
-    y, valid, ref = _golden_inputs()
-    s = ctrl.initial_state()
-    u, sig = np.zeros(1), np.zeros(len(ctrl.signal_names))
-    out = np.zeros(G_N)
-    for k in range(G_N):
-        ctrl.step(s, k, np.array([y[k], valid[k], 0.0]), ref[k].reshape(3, 1).copy(),
-                  np.full(3, np.nan), u, sig)
+def _kernel_outputs(kind: int, p: np.ndarray, s0: np.ndarray, y: np.ndarray,
+                    valid: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The compiled kernel ``kind`` on parameters ``p`` from state ``s0`` (copied)."""
+    from piezodob.control.compiled import controller_step
+
+    s = np.array(s0, dtype=np.float64)
+    u, sig, out = np.zeros(1), np.zeros(16), np.zeros(y.size)
+    for k in range(y.size):
+        controller_step(kind, p, s, k, np.array([y[k], valid[k], 0.0]),
+                        ref[k].reshape(3, 1).copy(), np.full(3, np.nan), u, sig)
         out[k] = u[0]
     return out
 
 
+def _ulp_perturbed(a: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``a`` with every finite non-integer entry moved by up to ``G_ULPS`` ulps (integer
+    entries are counts, offsets and switches of the layouts: left alone)."""
+    a = np.array(a, dtype=np.float64)
+    move = np.isfinite(a) & (a != np.round(a))
+    a[move] += rng.integers(-G_ULPS, G_ULPS + 1, int(move.sum())) * np.spacing(a[move])
+    return a
+
+
+def golden_tolerance(kind: int, p: np.ndarray, s0: np.ndarray, y: np.ndarray,
+                     valid: np.ndarray, ref: np.ndarray, u: np.ndarray) -> float:
+    """The tolerance of a golden comparison, from a reference computation: ``G_SAFETY``
+    times the largest output deviation of ``G_RUNS`` kernel runs whose inputs, parameters
+    and initial state are perturbed by up to ``G_ULPS`` ulps (what another libm or numpy
+    does to them), plus a floor of ``G_ULPS`` ulps of the output range."""
+    rng = np.random.default_rng(23)
+    dev = 0.0
+    for _ in range(G_RUNS):
+        u_p = _kernel_outputs(kind, _ulp_perturbed(p, rng), _ulp_perturbed(s0, rng),
+                              _ulp_perturbed(y, rng), valid, _ulp_perturbed(ref, rng))
+        dev = max(dev, float(np.max(np.abs(u_p - u))))
+    floor = G_ULPS * float(np.finfo(np.float64).eps) * float(np.max(np.abs(u)))
+    return G_SAFETY * dev + floor
+
+
+def _nan_free(a: np.ndarray) -> list:
+    return [None if not np.isfinite(v) else float(v) for v in np.asarray(a).ravel()]
+
+
+def _nan_back(a: list) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in a], dtype=np.float64)
+
+
 def write_golden() -> None:
-    """Regenerate the golden files (``PIEZODOB_WRITE_GOLDEN=1 python -m pytest -k golden``):
-    a reviewed change of a controller's arithmetic or defaults."""
+    """Regenerate the golden files (``PIEZODOB_WRITE_GOLDEN=1 python -m pytest -k
+    golden``): a reviewed change of a controller's arithmetic or defaults.  Each records
+    the versions that produced it, the exact inputs (NaN as null), the parameter vector
+    and initial state, the outputs and the tolerance measured when it was written."""
+    import platform
+    import sys
+
+    import numba
+    import scipy
+
     GOLDEN.mkdir(exist_ok=True)
+    y, valid, ref = _golden_inputs()
     for name in EXPORTED:
-        u = _golden_outputs(build_controller(name, probe_model()))
+        ctrl = build_controller(name, probe_model())
+        p, s0 = ctrl.params(), ctrl.initial_state()
+        u = _kernel_outputs(int(ctrl.kind), p, s0, y, valid, ref)
+        tol = golden_tolerance(int(ctrl.kind), p, s0, y, valid, ref, u)
         (GOLDEN / f"{name}.json").write_text(json.dumps(
             {"controller": name, "model": "experiments.registry.probe_model()",
-             "inputs": "tests/export/test_cexport.py:_golden_inputs", "u": u.tolist()},
+             "inputs": "tests/export/test_cexport.py:_golden_inputs",
+             "versions": {"python": platform.python_version(), "numpy": np.__version__,
+                          "scipy": scipy.__version__, "numba": numba.__version__,
+                          "machine": platform.machine(), "platform": sys.platform},
+             "kind": int(ctrl.kind), "tolerance_when_written": tol,
+             "y": _nan_free(y), "valid": valid.tolist(), "ref": [_nan_free(r) for r in ref.T],
+             "params": _nan_free(p), "initial_state": _nan_free(s0), "u": u.tolist()},
             indent=1) + "\n")
+
+
+def _read_golden(name: str) -> dict:
+    g = json.loads((GOLDEN / f"{name}.json").read_text())
+    g["y"], g["params"], g["initial_state"], g["u"] = (
+        _nan_back(g[key]) for key in ("y", "params", "initial_state", "u"))
+    g["valid"] = np.array(g["valid"], dtype=np.float64)
+    g["ref"] = np.column_stack([_nan_back(r) for r in g["ref"]])
+    return g
+
+
+def _c_outputs(c: CController, y, valid, ref) -> np.ndarray:
+    c.initial_state()
+    u, sig = np.zeros(1), np.zeros(len(c.signal_names))
+    out = np.zeros(y.size)
+    for k in range(y.size):
+        c.step(np.zeros(0), k, np.array([y[k], valid[k]]), ref[k].reshape(3, 1), np.zeros(3),
+               u, sig)
+        out[k] = u[0]
+    return out
 
 
 @pytest.mark.parametrize("name", EXPORTED)
 def test_golden_sequences(tmp_path: Path, name: str) -> None:
+    """(a) the C build equals the kernel bit for bit on this run's inputs and parameters;
+    (b) the kernel on the golden's recorded inputs and parameters, and on this run's
+    freshly computed ones (numpy's sin/exp/geomspace), reproduces the recorded outputs
+    within :func:`golden_tolerance` (10 x the deviation of a 4-ulp perturbation, plus 4
+    ulps of the output range)."""
     import os
 
     if os.environ.get("PIEZODOB_WRITE_GOLDEN") == "1":
         write_golden()
-    golden = np.array(json.loads((GOLDEN / f"{name}.json").read_text())["u"])
+    g = _read_golden(name)
     ctrl = build_controller(name, probe_model())
-    np.testing.assert_array_equal(_golden_outputs(ctrl), golden)  # the kernel
+    kind, p, s0 = int(ctrl.kind), ctrl.params(), ctrl.initial_state()
+    assert kind == g["kind"] and p.size == g["params"].size
+    y, valid, ref = _golden_inputs()
+    np.testing.assert_array_equal(valid, g["valid"])
+    u = _kernel_outputs(kind, p, s0, y, valid, ref)
+    # (a) the C against the kernel, same process, same inputs: bit for bit
     d = tmp_path / name
     d.mkdir()
     _write(d, c_sources(ctrl, name))
-    c = CController(compile_shared(d, d / "lib.so"), ctrl.params().size,
-                    ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts)
-    y, valid, ref = _golden_inputs()
-    c.initial_state()
-    u, sig = np.zeros(1), np.zeros(len(ctrl.signal_names))
-    out = np.zeros(G_N)
-    for k in range(G_N):
-        c.step(np.zeros(0), k, np.array([y[k], valid[k]]), ref[k].reshape(3, 1), np.zeros(3),
-               u, sig)
-        out[k] = u[0]
-    np.testing.assert_array_equal(out, golden)  # the C
+    c = CController(compile_shared(d, d / "lib.so"), p.size, s0.size, ctrl.signal_names,
+                    ctrl.Ts)
+    np.testing.assert_array_equal(_c_outputs(c, y, valid, ref), u)
+    # (b) against the committed outputs, within the computation's own sensitivity
+    tol = golden_tolerance(kind, g["params"], g["initial_state"], g["y"], g["valid"],
+                           g["ref"], g["u"])
+    u_rec = _kernel_outputs(kind, g["params"], g["initial_state"], g["y"], g["valid"],
+                            g["ref"])
+    assert float(np.max(np.abs(u_rec - g["u"]))) <= tol, (name, tol, g["versions"])
+    assert float(np.max(np.abs(u - g["u"]))) <= tol, (name, tol, g["versions"])
+
+
+def _one_gain(name: str, p: np.ndarray) -> int:
+    """The slot of one gain of each law (``ff`` has none of its own: the first play
+    weight of its inverse model)."""
+    from piezodob.control.adrc import ADRC_PARAMS
+    from piezodob.control.basic import IFF_PARAMS
+    from piezodob.control.pid import PID_PARAMS
+    from piezodob.control.piezo_smc import SMC_PARAMS
+
+    if name == "ff":
+        h = IFF_PARAMS.size
+        return h + 5 + 2 * int(p[h + 2]) + int(p[h + 3])
+    if name == "pid-ff":
+        return PID_PARAMS.index("kp")
+    if name.startswith("adrc"):
+        return ADRC_PARAMS.index("K_x")
+    return SMC_PARAMS.index("q1" if name.endswith("1") else "lam")
+
+
+@pytest.mark.parametrize("name", EXPORTED)
+def test_golden_tolerance_detects_a_change_of_one_gain(name: str) -> None:
+    """The tolerance is not vacuous: the law with one gain changed by 1e-9 relative
+    misses the committed outputs."""
+    g = _read_golden(name)
+    p = g["params"].copy()
+    i = _one_gain(name, p)
+    assert p[i] != 0
+    tol = golden_tolerance(g["kind"], p, g["initial_state"], g["y"], g["valid"], g["ref"],
+                           g["u"])
+    p[i] *= 1 + 1e-9
+    u = _kernel_outputs(g["kind"], p, g["initial_state"], g["y"], g["valid"], g["ref"])
+    assert float(np.max(np.abs(u - g["u"]))) > tol, (name, tol)
 
 
 def test_the_arduino_sketch_compiles_against_an_arduino_stub(tmp_path: Path) -> None:
