@@ -39,6 +39,10 @@ def test_reproduce_writes_every_output(quick_run) -> None:
     assert html.count("data:image/png;base64,") == 7 and "<img" in html
     assert "src='http" not in html  # self-contained
     assert not [p for p in out.rglob("*.tmp")]
+    import piezodob
+
+    # the header names the package's version, and the metrics schema's as such
+    assert f"<p>piezodob {piezodob.__version__} (metrics schema " in html
 
 
 def test_metrics_schema(quick_run) -> None:

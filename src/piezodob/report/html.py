@@ -145,8 +145,9 @@ def render_report(metrics: dict[str, Any], figures: dict[str, bytes],
         "padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}</style>",
         "</head><body>",
         "<h1>piezodob: reproduction of the paper's experiments</h1>",
-        f"<p>piezodob {html.escape(str(metrics.get('version')))}"
-        f"{' (quick mode: shortened runs)' if metrics.get('quick') else ''}. "
+        f"<p>piezodob {html.escape(str(metrics.get('piezodob_version', 'unknown')))}"
+        f" (metrics schema {html.escape(str(metrics.get('version')))})"
+        f"{', quick mode: shortened runs' if metrics.get('quick') else ''}. "
         "Errors are of the true position; whole-run figures skip the first 0.5 s, "
         "windows skip 0.5 s after each switch.</p>",
         "<h2>Results</h2>", table_html(markdown_table(metrics)),
