@@ -212,3 +212,53 @@ def test_prune_touches_only_its_own_unchanged_files_inside(tmp_path: Path) -> No
     assert not (out / "model.json").exists()  # its own, unchanged: removed
     assert (out / "edited.csv").read_text() == "the user changed it"  # changed: kept
     assert (elsewhere / "trace.csv").read_text() == "t"  # beyond a link: never
+
+
+def test_a_linked_lock_file_is_refused_and_its_target_kept(tmp_path: Path) -> None:
+    """Issue 23: a ``.piezodob.lock`` that is a symbolic link (dangling or not) or a hard
+    link is refused; the file it points to is not written (the pid used to land there)."""
+    from piezodob._io import LOCK_NAME, directory_lock, output_set
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / LOCK_NAME).symlink_to(victim)
+    for take in (directory_lock, output_set):
+        with pytest.raises(OutputPathError, match=r"\.piezodob\.lock: is a symbolic link"):
+            with take(out):
+                pass
+    assert victim.read_text() == "precious"
+    (out / LOCK_NAME).unlink()
+    (out / LOCK_NAME).symlink_to(tmp_path / "missing")  # dangling: nothing is created
+    with pytest.raises(OutputPathError, match="symbolic link"):
+        with directory_lock(out):
+            pass
+    assert not (tmp_path / "missing").exists()
+    (out / LOCK_NAME).unlink()
+    os.link(victim, out / LOCK_NAME)
+    with pytest.raises(OutputPathError, match="a file with 2 hard links"):
+        with directory_lock(out):
+            pass
+    assert victim.read_text() == "precious"
+
+
+def test_the_lock_file_is_removed_when_the_run_ends(tmp_path: Path) -> None:
+    """Issue 23: no stray ``.piezodob.lock`` in an output folder after the command (also
+    after an exception), and a stale one of a killed run is taken over."""
+    from piezodob._io import LOCK_NAME, directory_lock, output_set
+
+    out = tmp_path / "out"
+    with directory_lock(out):
+        assert (out / LOCK_NAME).read_text() == f"{os.getpid()}\n"
+    assert not (out / LOCK_NAME).exists()
+    with output_set(out) as stage:
+        (stage / "a.txt").write_text("a")
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "manifest.json"]
+    with pytest.raises(RuntimeError), directory_lock(out):
+        raise RuntimeError
+    assert not (out / LOCK_NAME).exists()
+    (out / LOCK_NAME).write_text("12345\n")  # left by a killed run: not locked
+    with directory_lock(out):
+        pass
+    assert not (out / LOCK_NAME).exists()

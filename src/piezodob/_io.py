@@ -13,7 +13,8 @@ stated size.
 
 A run that writes a *set* of files into a directory uses :func:`output_set`: it locks
 the directory (a second run into it is refused while the first lives; the lock dies
-with its process), writes everything into a private staging directory inside it, and
+with its process, its file is opened without following links and removed when the run
+ends), writes everything into a private staging directory inside it, and
 only when the run has finished moves the files into place, with SIGINT and SIGTERM
 held off for those few renames, then writes ``manifest.json`` (every file of the set
 with its size and SHA-256) last.  An interrupted run leaves the previous complete set;
@@ -184,33 +185,90 @@ def signals_held() -> Iterator[None]:
             signal.raise_signal(signum)
 
 
+def _open_lock(path: Path) -> int:
+    """Open (creating it if needed) the lock file ``path`` without following a link:
+    a symbolic link, a hard link (a second name of another file) or anything but a
+    regular file there is refused, so the pid written into it can never land in a
+    file the lock does not own."""
+    flags = (os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+             | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NONBLOCK", 0))
+    try:
+        fd = os.open(path, flags, 0o644)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP or path.is_symlink():
+            raise OutputPathError(f"{path}: is a symbolic link; the lock file of an output "
+                                  "directory is never followed: remove the link") from None
+        raise
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+        os.close(fd)
+        what = (_kind(st.st_mode) if not stat.S_ISREG(st.st_mode)
+                else f"a file with {st.st_nlink} hard links")
+        raise OutputPathError(f"{path}: is {what}; the lock file of an output directory "
+                              "must be a plain file of its own: remove it")
+    return fd
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` (not followed) is still the file open as ``fd``."""
+    try:
+        st = os.stat(path, follow_symlinks=False)
+    except FileNotFoundError:
+        return False
+    own = os.fstat(fd)
+    return (st.st_dev, st.st_ino) == (own.st_dev, own.st_ino)
+
+
 @contextlib.contextmanager
 def directory_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     """Hold the exclusive lock of a run's output directory (created if needed) for the
-    block; the lock dies with the process (``flock``), so no stale lock remains.
+    block.
+
+    The lock is ``flock`` on :data:`LOCK_NAME` in the directory, opened without
+    following links (a symbolic or hard link there is refused).  It dies with the
+    process, so no stale lock remains, and the file is removed when the block ends
+    (while still locked; a run that finds the file replaced after it locked it starts
+    over), so the directory keeps no stray file.
 
     Raises
     ------
     OutputBusyError
         If another live process holds it (the message names its pid).
+    OutputPathError
+        If the lock file is a link or not a regular file.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
+    path = out / LOCK_NAME
+    for _ in range(100):  # another run removing its lock between our open and flock
+        fd = _open_lock(path)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
             if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                os.close(fd)
                 raise
             owner = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "?"
+            os.close(fd)
             raise OutputBusyError(f"{out}: another piezodob run (pid {owner}) is writing "
                                   "here; wait for it to finish or choose another "
                                   "output directory") from None
+        if _same_file(fd, path):
+            break
+        os.close(fd)  # we locked a file its holder has just removed: take the new one
+    else:  # pragma: no cover - 100 lost races in a row
+        raise OutputBusyError(f"{out}: the lock file keeps being replaced; another "
+                              "program is working in this directory")
+    try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
         yield out
     finally:
+        try:
+            if _same_file(fd, path):
+                path.unlink()  # still locked: nobody can hold this file now
+        except OSError:
+            pass
         os.close(fd)  # releases the lock
 
 
