@@ -94,3 +94,63 @@ def test_too_many_operators_are_refused_within_a_second(tmp_path, capsys) -> Non
     assert not (tmp_path / "m.json").exists()
     with pytest.raises(ResourceError, match=r"6001 operators would take about 1\.44 min"):
         fit_pi(v, 0.1 * v, 6001)
+
+
+def _fake_files(monkeypatch: pytest.MonkeyPatch, files: dict[str, bytes]) -> None:
+    monkeypatch.setattr(_resources, "_read", lambda path: files.get(path, b""))
+
+
+def test_the_memory_estimate_respects_the_control_group(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 23: a container's limit counts, not only the machine's free memory: the
+    room is ``memory.max - memory.current`` (v2) or ``memory.limit_in_bytes -
+    memory.usage_in_bytes`` (v1), at the process's group or, in a cgroup namespace,
+    at the mount."""
+    gib = 1 << 30
+    _fake_files(monkeypatch, {
+        "/proc/self/cgroup": b"0::/user.slice/run-1.scope\n",
+        "/sys/fs/cgroup/user.slice/run-1.scope/memory.max": b"%d\n" % (2 * gib),
+        "/sys/fs/cgroup/user.slice/run-1.scope/memory.current": b"%d\n" % (gib // 2),
+        "/proc/meminfo": b"MemTotal: 100 kB\nMemAvailable:   33554432 kB\n",  # 32 GiB
+    })
+    assert _resources._cgroup_bytes() == 3 * gib // 2
+    assert _resources._machine_bytes() == 32 * gib
+    assert _resources.available_bytes() == min(3 * gib // 2, _resources._rlimit_bytes())
+    _fake_files(monkeypatch, {  # v1, the group's own path not mounted: the mount's
+        "/proc/self/cgroup": b"5:devices:/x\n4:memory:/process/abc\n",
+        "/sys/fs/cgroup/memory/memory.limit_in_bytes": b"%d\n" % gib,
+        "/sys/fs/cgroup/memory/memory.usage_in_bytes": b"%d\n" % (gib // 4)})
+    assert _resources._cgroup_bytes() == 3 * gib // 4
+    _fake_files(monkeypatch, {  # no limit
+        "/proc/self/cgroup": b"0::/\n4:memory:/\n", "/sys/fs/cgroup/memory.max": b"max\n",
+        "/sys/fs/cgroup/memory/memory.limit_in_bytes": b"9223372036854771712\n"})
+    assert _resources._cgroup_bytes() >= 1 << 62
+
+
+_UNDER_RLIMIT = """
+import resource, sys
+from piezodob import _resources
+status = open("/proc/self/status").read()
+vm = int(status.split("VmSize:")[1].split()[0]) * 1024
+resource.setrlimit(resource.RLIMIT_AS, (vm + (300 << 20), resource.RLIM_INFINITY))
+room = _resources.available_bytes()
+assert (200 << 20) < room <= (300 << 20), room
+try:
+    _resources.check_memory(1 << 30, "a 1 GiB run")
+except _resources.ResourceError as exc:
+    print(exc)
+"""
+
+
+def test_the_memory_estimate_respects_the_process_limit() -> None:
+    """Issue 23: under ``ulimit -v`` a request beyond the room left in the address space
+    is refused from the estimate (it failed with a MemoryError after tens of seconds),
+    however much memory the machine has free."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _UNDER_RLIMIT], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "a 1 GiB run needs about 1 GiB of memory; " in out.stdout
+    assert "MiB is available" in out.stdout

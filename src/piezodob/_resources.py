@@ -1,10 +1,14 @@
 """Memory and time estimates checked before large allocations and long computations.
 
 A run whose arrays would not fit is refused up front with the estimate, instead of
-swapping the machine to a halt or being killed half-way.  The limit is a fraction
-(:data:`USABLE_FRACTION`) of the memory the operating system reports as available
-when the check runs (``MemAvailable`` of ``/proc/meminfo``; elsewhere the physical
-memory).
+swapping the machine to a halt or being killed half-way (or failing with a
+``MemoryError`` after minutes).  The limit is a fraction (:data:`USABLE_FRACTION`) of
+the memory available to this process when the check runs: the least of the machine's
+(``MemAvailable`` of ``/proc/meminfo``; elsewhere the physical memory), the room left
+under the process's own limits (``RLIMIT_AS`` minus its address space, ``RLIMIT_DATA``
+minus its data segment: ``ulimit -v``, ``ulimit -d``) and the room left in its control
+group (``memory.max`` minus ``memory.current``, cgroup v2; ``memory.limit_in_bytes``
+minus ``memory.usage_in_bytes``, v1: a container's or a systemd unit's limit).
 """
 
 from __future__ import annotations
@@ -24,19 +28,112 @@ USABLE_FRACTION = 0.8
 UNCHECKED_BYTES = 1 << 20
 
 
-def available_bytes() -> int:
-    """Memory available to a new allocation [bytes] (best effort; never 0)."""
+_UNBOUNDED = 1 << 62
+
+
+def _read(path: str) -> bytes:
+    """The first 8 KiB of a small system file (empty if unreadable): ``os.read``, a
+    few times cheaper than a Python file object."""
     try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return max(1, int(line.split()[1]) * 1024)
-    except (OSError, ValueError, IndexError):
-        pass
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return b""
     try:
-        return max(1, os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+        return os.read(fd, 8192)
+    except OSError:
+        return b""
+    finally:
+        os.close(fd)
+
+
+def _field_kib(text: bytes, key: bytes) -> int | None:
+    """``key  N kB`` of a ``/proc`` file, in bytes (None if absent)."""
+    for line in text.split(b"\n"):
+        if line.startswith(key):
+            try:
+                return int(line.split()[1]) * 1024
+            except (ValueError, IndexError):
+                return None
+    return None
+
+
+def _machine_bytes() -> int:
+    """The machine's available memory [bytes] (``MemAvailable``; else the physical
+    memory; else unbounded)."""
+    avail = _field_kib(_read("/proc/meminfo"), b"MemAvailable:")
+    if avail is not None:
+        return avail
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):  # no sysconf: do not refuse
-        return 1 << 62
+        return _UNBOUNDED
+
+
+#: what ``/proc/self/status`` reports for each limit: RLIMIT_AS bounds the address
+#: space (VmSize), RLIMIT_DATA the private writable memory (VmData, Linux >= 4.7)
+_RLIMITS = (("RLIMIT_AS", b"VmSize:"), ("RLIMIT_DATA", b"VmData:"))
+
+
+def _rlimit_bytes() -> int:
+    """Room left under the process's own memory limits [bytes] (unbounded if none)."""
+    try:
+        import resource
+    except ImportError:  # not POSIX
+        return _UNBOUNDED
+    room = _UNBOUNDED
+    status = b""
+    for name, key in _RLIMITS:
+        try:
+            soft = resource.getrlimit(getattr(resource, name))[0]
+        except (AttributeError, OSError, ValueError):
+            continue
+        if soft == resource.RLIM_INFINITY or soft < 0:
+            continue
+        status = status or _read("/proc/self/status")
+        room = min(room, soft - (_field_kib(status, key) or 0))
+    return room
+
+
+def _read_int(path: str) -> int | None:
+    try:
+        return int(_read(path))
+    except ValueError:  # "max" (no limit), or unreadable
+        return None
+
+
+def _cgroup_bytes(root: str = "/sys/fs/cgroup") -> int:
+    """Room left in the process's memory control group [bytes] (unbounded if none).
+
+    The group's directory is the path ``/proc/self/cgroup`` gives under the
+    hierarchy's mount (``root`` for v2, ``root/memory`` for v1), or the mount itself
+    when that path is not there (inside a cgroup namespace the mount is the group)."""
+    room = _UNBOUNDED
+    for line in _read("/proc/self/cgroup").decode("ascii", "replace").splitlines():
+        hid, _, rest = line.partition(":")
+        ctrl, _, path = rest.partition(":")
+        if hid == "0" and ctrl == "":
+            mount, limit, usage = root, "memory.max", "memory.current"
+        elif "memory" in ctrl.split(","):
+            mount = os.path.join(root, "memory")
+            limit, usage = "memory.limit_in_bytes", "memory.usage_in_bytes"
+        else:
+            continue
+        base = os.path.join(mount, path.lstrip("/")).rstrip("/")
+        lim = _read_int(f"{base}/{limit}")
+        if lim is None and base != mount:
+            base = mount
+            lim = _read_int(f"{base}/{limit}")
+        if lim is None or lim >= _UNBOUNDED:  # none, or v1's "unlimited" (2**63 - page)
+            continue
+        room = min(room, lim - (_read_int(f"{base}/{usage}") or 0))
+    return room
+
+
+def available_bytes() -> int:
+    """Memory available to a new allocation of this process [bytes] (best effort;
+    never 0): the least of the machine's available memory and the room left under the
+    process's limits (module docstring)."""
+    return max(1, min(_machine_bytes(), _rlimit_bytes(), _cgroup_bytes()))
 
 
 def format_bytes(n: float) -> str:
