@@ -27,6 +27,7 @@ the Monte Carlo modules that raise them, the others here)::
     │   ├── OutputPathError                  not a regular file or directory
     │   └── OutputBusyError                  another run holds the directory
     ├── SimulationDivergedError (ValueError) the state or command became non-finite
+    ├── ControllerError (ValueError)         a user's controller raised (its own bug)
     ├── DeviceError (ValueError)             a motion controller refused or failed
     │   ├── GCSError                         an error code the controller reported
     │   ├── DeviceConnectionError            no connection, refused, or lost
@@ -43,6 +44,7 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
+    "ControllerError",
     "DataError",
     "DataFileError",
     "DeviceConnectionError",
@@ -142,6 +144,25 @@ class SimulationDivergedError(PiezodobError, ValueError):
             f"simulation diverged at t = {t:.6g} s (tick {result.t.size}): non-finite "
             f"state or command; state = {np.array2string(state, precision=4)}"
         )
+
+
+class ControllerError(PiezodobError, ValueError):
+    """A controller that is not piezodob's own raised from its ``step`` (or its
+    ``initial_state``, ``params``) during a run: a bug of the user's code, reported
+    as theirs; the original exception is ``__cause__``.
+
+    Attributes
+    ----------
+    controller : str
+        The controller's class name.
+    tick : int or None
+        The tick whose ``step`` raised (None outside the loop).
+    """
+
+    def __init__(self, message: str, controller: str = "", tick: int | None = None) -> None:
+        super().__init__(message)
+        self.controller = controller
+        self.tick = tick
 
 
 class DeviceError(PiezodobError, ValueError):
