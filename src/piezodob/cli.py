@@ -675,7 +675,7 @@ def _with_gains(sc: Any, spec: str, controllers: list[str] | None) -> Any:
             raise UsageError(f"--gains {spec}: no [gains.{c}] table (it has: "
                              f"{', '.join(tables)})")
     return parse_scenario(with_gain_tables(sc.data, tables),
-                          f"{sc.source} (with --gains {spec})")
+                          f"{sc.source} (with --gains {spec})", sc.folder)
 
 
 def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:

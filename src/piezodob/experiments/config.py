@@ -2,13 +2,18 @@
 
 Every problem is reported as a :class:`ScenarioError` (a ``ValueError``) whose
 one-line message names the file, the key (or line) and what is allowed.  Files
-are parsed with :mod:`tomllib` only: nothing in a scenario is ever executed.
+are parsed with :mod:`tomllib` only, and reading a scenario never imports or runs
+code.  A controller named by an entry point ``"module:factory"`` is the exception when
+it runs: a command that runs it imports the module (which runs the module's code, as
+running a script would) and calls the factory
+(:func:`piezodob.experiments.runner.resolve_controllers` gives the order).
 
 Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
 
     name, kind ("tracking" | "identification"), title, description   strings
     duration                      s, > 0                 (tracking)
-    controllers                   names, see registry.CONTROLLERS
+    controllers                   names, see registry.CONTROLLERS, or entry points
+                                  "module:factory" (imported only when run)
     [reference]  kind "multisine" (default): offset_um, amplitudes_um (list),
                      omegas (list, rad/s), phases (list, rad)
                  kind "triangle": low_um, high_um, period (s), smoothing (s, the
@@ -189,10 +194,15 @@ class Scenario:
     data : dict
         The scenario's tables as parsed from TOML (validated).
     source : str
-        Where it came from, for messages (a path, or ``<built-in NAME>.toml``)."""
+        Where it came from, for messages (a path, or ``<built-in NAME>.toml``).
+    folder : pathlib.Path or None
+        The folder of its file (searched for its entry-point controllers' modules, see
+        :func:`piezodob.experiments.runner.resolve_controllers`); ``None`` for a
+        built-in or in-memory scenario."""
 
     data: dict[str, Any]
     source: str
+    folder: Path | None = None
 
     @property
     def name(self) -> str:
@@ -291,11 +301,13 @@ def _check_controllers_build(source: str, data: dict[str, Any]) -> None:
     from piezodob.errors import ParameterError, PiezodobTypeError
     from piezodob.experiments.bench import DEFAULT_TS
     from piezodob.experiments.gains import gains_for
-    from piezodob.experiments.registry import build_controller, probe_model
+    from piezodob.experiments.registry import build_controller, is_entry_point, probe_model
 
     bench = data.get("bench", {})
     Ts = bench.get("Ts", DEFAULT_TS)
     for name in data["controllers"]:
+        if is_entry_point(name):  # the user's code: run only by a command that uses it
+            continue
         try:
             build_controller(name, probe_model(), Ts=Ts, delay=int(bench.get("delay", False)),
                              observer_on=data.get("observer", {}).get("on", 0.0),
@@ -305,24 +317,24 @@ def _check_controllers_build(source: str, data: dict[str, Any]) -> None:
                                 f"s): {exc}") from None
 
 
-def _folder(source: str) -> Path | None:
-    """The folder of a scenario file (``None`` for a built-in or in-memory one)."""
-    if source.startswith("<"):
-        return None
-    return Path(source.split(" (")[0]).resolve().parent
-
-
-def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
+def parse_scenario(data: dict[str, Any], source: str,
+                   folder: str | Path | None = None) -> Scenario:
     """Validate parsed TOML ``data`` (``source`` names the file in messages).
+
+    Nothing is imported or run: an entry-point controller (``"module:factory"``) is
+    only checked for its form here; it is imported when a command runs it
+    (:func:`piezodob.experiments.runner.resolve_controllers`).
 
     Parameters
     ----------
     data : dict
         The parsed tables.
     source : str
-        Where they came from (a path; ``<...>`` for an in-memory or built-in one)."""
-    from piezodob.errors import ParameterError
-    from piezodob.experiments.registry import CONTROLLERS, is_entry_point, resolve_entry_point
+        Where they came from (a path; ``<...>`` for an in-memory or built-in one).
+    folder : path-like, optional
+        The folder of the scenario's file (:attr:`Scenario.folder`); default the
+        parent of ``source`` when it is a path, ``None`` for ``<...>``."""
+    from piezodob.experiments.registry import CONTROLLERS, is_entry_point
 
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: expected a table of keys, got {type(data).__name__}")
@@ -386,12 +398,7 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
             raise ScenarioError(f"{source}: key 'reference.rise_time' must be <= "
                                 "reference.dwell")
         for i, name in enumerate(data["controllers"]):
-            if is_entry_point(name):  # imported now, with the scenario's folder searched
-                try:
-                    resolve_entry_point(name, _folder(source))
-                except ParameterError as exc:
-                    raise ScenarioError(f"{source}: key 'controllers[{i}]': {exc}") from None
-            elif name not in CONTROLLERS:
+            if not is_entry_point(name) and name not in CONTROLLERS:
                 raise ScenarioError(f"{source}: key 'controllers[{i}]': unknown controller "
                                     f"{_show(name)}; known: {', '.join(CONTROLLERS)} (or an "
                                     "entry point 'package.module:factory')")
@@ -415,7 +422,9 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         inp = data.get("input", {})
         if inp.get("v_min", -20.0) >= inp.get("v_max", 120.0):
             raise ScenarioError(f"{source}: key 'input.v_min' must be < input.v_max")
-    return Scenario(data, source)
+    if folder is None and not source.startswith("<"):
+        folder = Path(source).resolve().parent
+    return Scenario(data, source, None if folder is None else Path(folder))
 
 
 def builtin_names() -> list[str]:
@@ -521,4 +530,4 @@ def apply_overrides(scenario: Scenario, settings: list[str]) -> Scenario:
             sec[parts[1]] = value
         else:
             data[parts[0]] = value
-    return parse_scenario(data, f"{scenario.source} (with --set)")
+    return parse_scenario(data, f"{scenario.source} (with --set)", scenario.folder)

@@ -169,7 +169,8 @@ class TrackingSetup:
                                 f"{scenario.kind!r}")
         data = scenario.timed(quick)
         bench = bench_from(data.get("bench", {}), data.get("plant", {}))
-        mdl = model if model is not None else model_for(data, None, bench, scenario.source)
+        mdl = model if model is not None else model_for(data, None, bench, scenario.source,
+                                                        scenario.folder)
         windows = {k: (float(a), float(b)) for k, (a, b) in data.get("windows", {}).items()}
         return cls(scenario.name, data, bench, mdl, float(data["duration"]),
                    reference_of(data), force_of(data), faults_of(data), windows)

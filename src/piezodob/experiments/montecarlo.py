@@ -201,8 +201,8 @@ def scenario_fingerprint(scenario: Scenario, quick: bool) -> str:
     mfile = data.get("model", {}).get("file")
     if mfile:
         path = Path(mfile)
-        if not path.is_absolute() and not scenario.source.startswith("<"):
-            path = Path(scenario.source).parent / path
+        if not path.is_absolute() and scenario.folder is not None:
+            path = scenario.folder / path
         with contextlib.suppress(OSError):
             h.update(path.read_bytes())
     return h.hexdigest()
@@ -210,10 +210,12 @@ def scenario_fingerprint(scenario: Scenario, quick: bool) -> str:
 
 # ---- the worker side -------------------------------------------------------------------
 @functools.lru_cache(maxsize=4)
-def _setup_from_text(text: str, source: str, quick: bool) -> TrackingSetup:
+def _setup_from_text(text: str, source: str, folder: str | None, quick: bool
+                     ) -> TrackingSetup:
     if _in_worker():
         _limit_blas_threads()
-    return TrackingSetup.from_scenario(parse_scenario(json.loads(text), source), quick=quick)
+    return TrackingSetup.from_scenario(parse_scenario(json.loads(text), source, folder),
+                                       quick=quick)
 
 
 def worker_setup(scenario: Scenario, quick: bool) -> TrackingSetup:
@@ -225,8 +227,9 @@ def worker_setup(scenario: Scenario, quick: bool) -> TrackingSetup:
     process (a pool's or Dask's), building the first setup also makes OpenBLAS
     single-threaded for that process (:func:`_limit_blas_threads`).
     """
+    folder = None if scenario.folder is None else str(scenario.folder)
     return _setup_from_text(json.dumps(scenario.data, sort_keys=True), scenario.source,
-                            bool(quick))
+                            folder, bool(quick))
 
 
 def _columns(study: MonteCarloStudy, samples: list[Sample], setup: TrackingSetup,

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from piezodob.control.base import Controller
-from piezodob.errors import ParameterError
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError, TimebaseError
 
 __all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller", "is_entry_point",
            "probe_model", "resolve_entry_point"]
@@ -61,15 +61,17 @@ def is_entry_point(name: object) -> bool:
 def resolve_entry_point(name: str, search: str | Path | None = None) -> Callable[..., Any]:
     """Import the factory an entry point ``"package.module:factory"`` names.
 
-    The module is imported from ``sys.path`` or, failing that, from the directory
-    ``search`` (a scenario file's); importing it runs its code, as running a script
-    would.
+    The module is imported from ``sys.path`` or, failing that (its top-level package is
+    not found there), from the directory ``search`` (a scenario file's); importing it
+    runs its code, as running a script would.  A module imported once stays imported
+    (``sys.modules``).
 
     Raises
     ------
     ParameterError
-        A malformed name, a module that cannot be imported, a missing or non-callable
-        attribute.
+        A malformed name, a module that cannot be imported (whatever its code raises,
+        ``SystemExit`` included, is reported as the module's, chained for
+        ``--debug``), a missing or non-callable attribute.
     """
     if not is_entry_point(name):
         known = ", ".join(CONTROLLERS)
@@ -87,10 +89,9 @@ def resolve_entry_point(name: str, search: str | Path | None = None) -> Callable
                 mod = importlib.import_module(mod_name)
             finally:
                 sys.path.remove(str(search))
-    except Exception as exc:  # the user's module: any error it raises is theirs
-        why = str(exc).splitlines()[0] if str(exc) else ""
+    except (Exception, SystemExit) as exc:  # the user's module: what it raises is theirs
         raise ParameterError(f"controller {name!r}: cannot import {mod_name!r}: "
-                             f"{type(exc).__name__}: {why}") from None
+                             f"{_why(exc)}") from exc
     factory = getattr(mod, attr, None)
     if not callable(factory):
         raise ParameterError(f"controller {name!r}: module {mod_name!r} has no callable "
@@ -98,12 +99,23 @@ def resolve_entry_point(name: str, search: str | Path | None = None) -> Callable
     return factory
 
 
+#: errors made of one message, which :func:`_build_entry_point` prefixes with the name
+_PLAIN_ERRORS = (ParameterError, DataError, PiezodobTypeError, TimebaseError)
+
+
+def _why(exc: BaseException) -> str:
+    """``Type: first line`` of an exception (one line, bounded)."""
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    text = text if len(text) <= 200 else text[:197] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def _build_entry_point(name: str, model: Any, Ts: float, delay: int,
-                       gains: Mapping[str, Any]) -> Controller:
+                       gains: Mapping[str, Any], search: str | Path | None) -> Controller:
     from piezodob.control.base import check_controller
     from piezodob.errors import PiezodobError
 
-    factory = resolve_entry_point(name)
+    factory = resolve_entry_point(name, search)
     for key, value in gains.items():
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ParameterError(f"gains of {name}: {key!r} must be a number, got {value!r}")
@@ -111,11 +123,16 @@ def _build_entry_point(name: str, model: Any, Ts: float, delay: int,
         ctrl = factory(model, Ts=Ts, delay=delay, **{k: float(v) for k, v in gains.items()})
     except PiezodobError:
         raise
-    except Exception as exc:  # the user's factory: report its error as theirs
+    except (Exception, SystemExit) as exc:  # the user's factory: its error is theirs
         raise ParameterError(f"controller {name!r}: {name}(model, Ts={Ts:g}, delay={delay}"
                              f"{''.join(f', {k}=...' for k in gains)}) raised "
-                             f"{type(exc).__name__}: {exc}") from None
-    check_controller(ctrl, Ts)
+                             f"{_why(exc)}") from exc
+    try:  # what it returns is checked like any controller (protocol, timebase)
+        check_controller(ctrl, Ts)
+    except PiezodobError as exc:
+        if type(exc) in _PLAIN_ERRORS:  # one-message classes: the name put in front
+            raise type(exc)(f"controller {name!r}: {exc}") from None
+        raise
     return ctrl
 
 
@@ -203,7 +220,8 @@ _BUILDERS: dict[str, Callable[..., Controller]] = {
 
 def build_controller(name: str, model: Any, *, Ts: float = 1e-3, delay: int = 0,
                      observer_on: float = 0.0, gains: Mapping[str, float] | None = None,
-                     extra: dict[str, Any] | None = None) -> Controller:
+                     extra: dict[str, Any] | None = None,
+                     search: str | Path | None = None) -> Controller:
     """Build the controller ``name`` around the identified ``model``.
 
     Parameters
@@ -226,16 +244,23 @@ def build_controller(name: str, model: Any, *, Ts: float = 1e-3, delay: int = 0,
     extra : dict, optional
         Further keyword arguments of the sliding-mode controllers (velocity estimator,
         guard, ...).
+    search : path-like, optional
+        Where an entry point's module is looked for after ``sys.path`` (a scenario
+        file's folder, :func:`resolve_entry_point`).
 
     Raises
     ------
     ParameterError
-        For an unknown name or gain (and whatever the controller's constructor rejects).
+        For an unknown name or gain (and whatever the controller's constructor rejects;
+        an entry point's factory that raises anything).
+    TimebaseError, PiezodobTypeError, DataError
+        An entry point's factory returned a controller designed for another ``Ts``, or
+        one that does not keep the controller protocol (the name is in the message).
     """
     from piezodob.experiments.gains import check_gains
 
     if is_entry_point(name):
-        return _build_entry_point(name, model, Ts, int(delay), gains or {})
+        return _build_entry_point(name, model, Ts, int(delay), gains or {}, search)
     builder = _BUILDERS.get(name)
     if builder is None:
         raise ParameterError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")

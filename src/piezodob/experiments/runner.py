@@ -37,8 +37,9 @@ from piezodob.sim.faults import SensorFault
 from piezodob.sim.loop import run_bytes
 from piezodob.sim.reference import StepSequence, TriangleScan
 
-__all__ = ["Job", "JobResults", "TrackingOutcome", "default_workers", "iter_jobs", "run_jobs",
-           "run_scenario", "run_tracking", "tracking_jobs", "tracking_outcome"]
+__all__ = ["Job", "JobResults", "TrackingOutcome", "default_workers", "iter_jobs",
+           "resolve_controllers", "run_jobs", "run_scenario", "run_tracking", "tracking_jobs",
+           "tracking_outcome"]
 
 Progress = Callable[[str], None]
 T = TypeVar("T")
@@ -368,14 +369,17 @@ def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
 
 
 def model_for(data: dict[str, Any], identified: PlayHysteresis | None, bench: Bench,
-              source: str) -> PlayHysteresis:
-    """The model a tracking scenario uses: its ``[model].file``; else ``identified``
+              source: str, folder: str | Path | None = None) -> PlayHysteresis:
+    """The model a tracking scenario uses: its ``[model].file`` (relative to ``folder``,
+    the scenario file's, default the parent of ``source``); else ``identified``
     when it matches the scenario's ``[model]`` settings (operators, kind); else a
     fresh identification with those settings."""
     mod = data.get("model", {})
     if "file" in mod:
         path = Path(mod["file"])
-        if not path.is_absolute() and not source.startswith("<"):
+        if not path.is_absolute() and folder is not None:
+            path = Path(folder) / path
+        elif not path.is_absolute() and not source.startswith("<"):
             path = Path(source).parent / path
         model = load_model(path)
         check_model_ranges(data, bench, load_model_meta(path), str(path))
@@ -414,6 +418,36 @@ def check_model_ranges(data: dict[str, Any], bench: Bench, meta: dict[str, Any],
                 f"{xout[1] * 1e6:.4g}] um"), stacklevel=2)
 
 
+def resolve_controllers(scenario: Scenario, names: Sequence[str] | None = None) -> None:
+    """Import the entry-point controllers a command is about to run, in a fixed order.
+
+    Reading a scenario imports nothing; a command that runs controllers calls this
+    first, before any identification or simulation, for exactly the controllers it runs
+    (``names``, default the scenario's ``controllers``), in their order.  Each entry
+    point ``"module:factory"``'s module is looked for on ``sys.path`` first, then in
+    the scenario file's folder (:attr:`Scenario.folder`); importing it runs its code.
+    Its factory is called later, when the controller is built for its run (with the
+    identified model), and what it returns is checked like any controller.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the scenario and the controller: a module that cannot be imported (what
+        its code raised, ``SystemExit`` included), a missing factory.
+    """
+    from piezodob.experiments.registry import CONTROLLERS, is_entry_point, resolve_entry_point
+
+    for name in list(scenario.data.get("controllers", [])) if names is None else names:
+        if is_entry_point(name):
+            try:
+                resolve_entry_point(name, scenario.folder)
+            except ParameterError as exc:
+                raise ScenarioError(f"{scenario.source}: {exc}") from exc.__cause__
+        elif name not in CONTROLLERS:
+            raise ScenarioError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}"
+                                " (or an entry point 'package.module:factory')")
+
+
 def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[str] | None
                  = None, identified: PlayHysteresis | None = None,
                  progress: Progress | None = None,
@@ -442,14 +476,9 @@ def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[s
         if progress:
             progress(f"{scenario.name}: fit and validation")
         return run_identification(data, bench, workers=workers)
-    if controllers:
-        from piezodob.experiments.registry import CONTROLLERS
-
-        for c in controllers:
-            if c not in CONTROLLERS:
-                raise ScenarioError(f"unknown controller {c!r}; known: {', '.join(CONTROLLERS)}")
+    resolve_controllers(scenario, controllers or None)
     check_tracking_memory(data, bench, controllers or data["controllers"])
-    model = model_for(data, identified, bench, scenario.source)
+    model = model_for(data, identified, bench, scenario.source, scenario.folder)
     return run_tracking(data, bench, model, controllers, progress, workers=workers)
 
 
