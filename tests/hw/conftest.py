@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import socket
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
@@ -87,3 +88,89 @@ def raw(server: SimController) -> Iterator[Raw]:
     r = Raw(server.address)
     yield r
     r.close()
+
+
+#: What a fake E-727 answers by default (commands, without "?", get no answer).
+FAKE_ANSWERS = {"*IDN?": "fake E-727\n", "ERR?": "0\n", "CSV?": "2.0\n",
+                "SPA? 1 0x0E000200": "1 0x0E000200=5e-05\n", "VMI? 1": "1=-20\n",
+                "VMA? 1": "1=120\n", "WGO? 1": "1=0\n", "SVO? 1": "1=0\n", "VOL? 1": "1=0\n",
+                "WMS? 1": "1=262144\n", "DRL? 1": "1=0\n", "HLP?": "help:\nend\n"}
+
+
+class FakeController:
+    """A listener on a loopback port that serves one connection: each line is answered
+    with ``answers[line]`` (else :data:`FAKE_ANSWERS`, else nothing), each reply
+    ``drip`` seconds per byte; it gives up after ``max_s`` seconds (bounded in time,
+    whatever the client does)."""
+
+    def __init__(self, answers: dict[str, str] | None = None, *, drip: float = 0.0,
+                 max_s: float = 5.0) -> None:
+        self.answers = {**FAKE_ANSWERS, **(answers or {})}
+        self.drip, self.max_s = drip, max_s
+        self.lines: list[str] = []
+        self._listener = socket.create_server(("127.0.0.1", 0))
+        self._listener.settimeout(max_s)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        host, port = self._listener.getsockname()[:2]
+        return str(host), int(port)
+
+    def _serve(self) -> None:
+        end = time.monotonic() + self.max_s
+        try:
+            conn, _ = self._listener.accept()
+        except OSError:
+            return
+        conn.settimeout(0.05)
+        buf = b""
+        try:
+            while not self._stop.is_set() and time.monotonic() < end:
+                try:
+                    data = conn.recv(4096)
+                except TimeoutError:
+                    continue
+                if not data:
+                    return
+                buf += data
+                while b"\n" in buf:
+                    raw, buf = buf.split(b"\n", 1)
+                    line = raw.decode("ascii", "replace").strip()
+                    self.lines.append(line)
+                    reply = self.answers.get(line)
+                    if reply is None:
+                        continue
+                    if not self.drip:
+                        conn.sendall(reply.encode("ascii"))
+                        continue
+                    for b in reply.encode("ascii"):
+                        if self._stop.is_set() or time.monotonic() > end:
+                            return
+                        conn.sendall(bytes([b]))
+                        time.sleep(self.drip)
+        except OSError:
+            pass
+        finally:
+            conn.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._listener.close()
+        self._thread.join(timeout=self.max_s + 1)
+
+
+@pytest.fixture
+def fake_factory() -> Iterator[Callable[..., FakeController]]:
+    """Make fake controllers (each closed at the end of the test)."""
+    made: list[FakeController] = []
+
+    def make(answers: dict[str, str] | None = None, **kw: float) -> FakeController:
+        made.append(FakeController(answers, **kw))
+        return made[-1]
+
+    yield make
+    for f in made:
+        f.close()

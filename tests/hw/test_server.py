@@ -12,7 +12,7 @@ import pytest
 
 from piezodob.errors import ParameterError
 from piezodob.hw import gcs
-from piezodob.hw.server import SimController, _segment
+from piezodob.hw.server import PARAMETERS, SimController, _segment
 from piezodob.hw.stage import MAX_WAVE_POINTS, RECORDER_POINTS, SimulatedStage
 
 from .conftest import DAC_LSB, Raw, make_server
@@ -52,10 +52,11 @@ def test_item_replies(raw: Raw) -> None:
     hpa = raw.ask("HPA?")
     assert pipython_eol_ok(hpa)
     rows = [line for line in hpa.splitlines() if "=" in line]
-    assert {int(r.split("=")[0], 16) for r in rows} == {0x0E000200, 0x07000000, 0x07000001}
-    assert all(r.split()[3] == "FLOAT" for r in rows)  # PIPython's 4th field
+    assert {int(r.split("=")[0], 16) for r in rows} == set(PARAMETERS)
+    assert all(r.split()[3] == PARAMETERS[int(r.split("=")[0], 16)][0]  # PIPython's
+               for r in rows)  # 4th field: the type
     multi = raw.ask("SPA?")
-    assert pipython_eol_ok(multi) and multi.count("=") == 3
+    assert pipython_eol_ok(multi) and multi.count("=") == len(PARAMETERS)
     pos = gcs.parse_items(raw.ask("POS? 1"))
     assert abs(float(pos["1"][0])) < 0.1  # at rest at the safe 0 V: near 0 um
 

@@ -46,6 +46,34 @@ READ_BLOCK = 20_000
 RAMP_STEP, RAMP_RATE = 1.0, 280.0
 #: Data-recorder option of the sensor position and of the output voltage.
 REC_POSITION, REC_VOLTAGE = 2, 7
+#: The servo update times a controller may report [s] (PI's span 10 us ... 5 ms).
+SERVO_TIME_RANGE = (1e-6, 0.1)
+#: The largest count (wave points, recorded points) a controller may report.
+MAX_COUNT = 1 << 31
+
+
+def _finite(text: str, what: str) -> float:
+    """``text`` as a finite number, else :class:`DeviceError` naming ``what``."""
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not math.isfinite(x):
+        raise DeviceError(f"the answer to {what!r} is not a finite number: "
+                          f"{text[:40]!r}")
+    return x
+
+
+def _count(text: str, what: str, low: int = 0) -> int:
+    """``text`` as an integer in ``[low, MAX_COUNT]``, else :class:`DeviceError`."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if not low <= n <= MAX_COUNT:
+        raise DeviceError(f"the answer to {what!r} is not a count in [{low}, {MAX_COUNT}]:"
+                          f" {text[:40]!r}")
+    return n
 
 
 class Axis:
@@ -77,12 +105,7 @@ class Axis:
         return items[self.axis][0]
 
     def _float(self, query: str) -> float:
-        v = self._value(query)
-        try:
-            return float(v)
-        except ValueError:
-            raise DeviceError(f"the answer to '{query} {self.axis}' is not a number: "
-                              f"{v!r}") from None
+        return _finite(self._value(query), f"{query} {self.axis}")
 
     # ---- state -------------------------------------------------------------------------
     def identity(self) -> str:
@@ -95,7 +118,12 @@ class Axis:
         items = gcs.parse_items(self.link.query(text), text)
         for key, val in items.items():
             if key.split()[0] == self.axis and val:
-                return float(val[0])
+                t = _finite(val[0], text)
+                lo, hi = SERVO_TIME_RANGE
+                if not lo <= t <= hi:
+                    raise DeviceError(f"the answer to {text!r} is a servo update time of "
+                                      f"{t:g} s, not within [{lo:g}, {hi:g}] s")
+                return t
         raise DeviceError(f"the answer to {text!r} has no servo update time")
 
     def servo(self) -> bool:
@@ -144,7 +172,11 @@ class Axis:
         """``WMS?`` of the wave table."""
         text = f"WMS? {self.wave_table}"
         items = gcs.parse_items(self.link.query(text), text)
-        return int(items[str(self.wave_table)][0])
+        val = items.get(str(self.wave_table))
+        if not val:
+            raise DeviceError(f"the answer to {text!r} has no value for table "
+                              f"{self.wave_table}")
+        return _count(val[0], text, low=2)
 
     # ---- open loop, wave generator, recorder ------------------------------------------
     def check_voltages(self, values: np.ndarray, what: str) -> None:
@@ -219,15 +251,27 @@ class Axis:
     def recorded(self) -> int:
         """Points recorded (``DRL? 1``)."""
         items = gcs.parse_items(self.link.query("DRL? 1"), "DRL? 1")
-        return int(items["1"][0])
+        val = items.get("1")
+        if not val:
+            raise DeviceError("the answer to 'DRL? 1' has no value for table 1")
+        return _count(val[0], "DRL? 1")
 
     def read_record(self, n: int) -> tuple[float, np.ndarray, np.ndarray]:
         """``(sample time [s], position [µm], voltage [V])`` of the first ``n`` points."""
         pos, vol, dt = [], [], float("nan")
         for start in range(1, n + 1, READ_BLOCK):
-            header, data = self.link.read_record([1, 2], start, min(READ_BLOCK,
-                                                                    n - start + 1))
-            dt = float(header.get("SAMPLE_TIME", "nan"))
+            count = min(READ_BLOCK, n - start + 1)
+            text = f"DRR? {start} {count} 1 2"
+            header, data = self.link.read_record([1, 2], start, count)
+            dt = _finite(header.get("SAMPLE_TIME", "nan"), f"{text} (SAMPLE_TIME)")
+            if data.shape != (count, 2):
+                raise DeviceError(f"the answer to {text!r} has {data.shape[0]} points of "
+                                  f"{data.shape[1] if data.ndim == 2 else 0} tables, "
+                                  f"{count} of 2 asked for")
+            bad = np.nonzero(~np.isfinite(data))[0]
+            if bad.size:
+                raise DeviceError(f"the answer to {text!r}: point {start + int(bad[0])} "
+                                  "is not a finite number")
             pos.append(data[:, 0])
             vol.append(data[:, 1])
         if not pos:

@@ -15,11 +15,19 @@ The built-in client speaks exactly the subset of :mod:`piezodob.hw.gcs` over
 ``socket``; it is no replacement for PIPython (no serial or USB, no DLL, no GCS 3).
 PIPython is proprietary and optional (``pip install piezodob[pi]``); it is imported
 only when asked for or found.
+
+Every reply has a deadline for the whole of it, on both links: it must be complete
+within ``timeout`` seconds of the request, plus one second per :data:`MIN_REPLY_RATE`
+bytes received (a long ``DRR?`` at a sane rate always makes it; a controller that
+sends a byte now and then never holds the link for more than about ``timeout``), and
+at most :data:`MAX_REPLY` bytes long.  A timeout (a per-read one would be reset by each
+byte) is not enough on its own.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import math
 import socket
 import time
 from typing import Any, Literal, Protocol
@@ -35,10 +43,49 @@ from piezodob.errors import (
 )
 from piezodob.hw import gcs
 
-__all__ = ["Link", "PIPythonLink", "SocketLink", "connect", "pipython_available"]
+__all__ = ["Link", "PIPythonLink", "SocketLink", "check_address", "connect",
+           "pipython_available", "reply_deadline"]
 
-#: Seconds of quiet that end the draining of a link that lost step.
+#: Seconds of quiet that end the draining of a link that lost step ...
 DRAIN_S = 0.2
+#: ... and the longest the draining may take: a link that never goes quiet is closed.
+DRAIN_MAX_S = 1.0
+#: The least average rate of a reply beyond its first ``timeout`` seconds [bytes/s].
+MIN_REPLY_RATE = 100_000
+#: The longest reply accepted [bytes] (a ``DRR?`` of 20 000 points is about 0.5 MB).
+MAX_REPLY = 64 << 20
+#: The longest ``timeout`` accepted [s].
+MAX_TIMEOUT_S = 3600.0
+
+
+def reply_deadline(start: float, timeout: float, received: int) -> float:
+    """The time (``time.monotonic``) by which a reply requested at ``start`` must be
+    complete, ``received`` bytes of it having come (module docstring)."""
+    return start + timeout + received / MIN_REPLY_RATE
+
+
+def check_address(host: object, port: object, timeout: object) -> tuple[str, int, float]:
+    """``(host, port, timeout)`` checked: a non-empty host name, a port in
+    ``[1, 65535]``, a finite timeout in ``(0, MAX_TIMEOUT_S]`` seconds.
+
+    Raises
+    ------
+    UsageError
+        Naming the bad value and what is allowed.
+    """
+    if not isinstance(host, str) or not host.strip() or len(host) > 253:
+        raise UsageError(f"host must be a host name or address, got {str(host)[:80]!r}")
+    if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+        raise UsageError(f"port must be an integer in [1, 65535], got {str(port)[:40]}")
+    try:
+        t = float(timeout)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise UsageError(f"timeout must be a number of seconds, got {str(timeout)[:40]!r}"
+                         ) from None
+    if not (math.isfinite(t) and 0 < t <= MAX_TIMEOUT_S):
+        raise UsageError(f"timeout must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], "
+                         f"got {timeout!r}")
+    return host, port, t
 
 
 class Link(Protocol):
@@ -77,10 +124,13 @@ class SocketLink:
     port : int, default 50000
         TCP port.
     timeout : float, default 5
-        Seconds to wait for a connection or for each part of a reply.
+        Seconds to wait for a connection, and for a reply (its deadline: module
+        docstring).
 
     Raises
     ------
+    UsageError
+        For a bad host, port or timeout (:func:`check_address`).
     DeviceConnectionError
         If no connection can be made.
     """
@@ -88,7 +138,8 @@ class SocketLink:
     name = "built-in GCS client"
 
     def __init__(self, host: str, port: int = 50000, timeout: float = 5.0) -> None:
-        self.host, self.port, self.timeout = host, port, float(timeout)
+        host, port, timeout = check_address(host, port, timeout)
+        self.host, self.port, self.timeout = host, port, timeout
         try:
             self._sock = socket.create_connection((host, port), timeout=timeout)
         except OSError as exc:
@@ -97,14 +148,15 @@ class SocketLink:
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._buf = b""
         self._closed = False
+        self._why = ""  # why the link closed itself
         self._stale = False  # a reply may still be on its way (after a timeout)
 
     def _send(self, text: str) -> None:
-        if self._closed:
-            raise DeviceConnectionError(f"the connection to {self.host}:{self.port} is "
-                                        "closed")
         if self._stale:
             self._drain()
+        if self._closed:
+            raise DeviceConnectionError(f"the connection to {self.host}:{self.port} is "
+                                        f"closed{self._why}")
         try:
             self._sock.sendall(text.encode("ascii"))
         except OSError as exc:
@@ -116,16 +168,21 @@ class SocketLink:
         """After a timeout or an interrupted read, drop what still arrives, until the
         line is quiet for a moment, so that the next reply is the next command's."""
         self._buf = b""
+        self._stale = False
+        end = time.monotonic() + DRAIN_MAX_S
         self._sock.settimeout(DRAIN_S)
         try:
             while self._sock.recv(1 << 16):
-                pass
+                if time.monotonic() > end:  # it never goes quiet: give the link up
+                    self._why = (f" (the controller kept sending for {DRAIN_MAX_S:g} s "
+                                 "after a reply timed out)")
+                    self.close()
+                    return
             self._closed = True  # the peer closed it
         except TimeoutError:
             pass
         except OSError:
             self._closed = True
-        self._stale = False
 
     def _reply(self, what: str) -> str:
         """Read one reply (up to LF not preceded by a space)."""
@@ -136,16 +193,22 @@ class SocketLink:
             raise
 
     def _read_reply(self, what: str) -> str:
-        deadline = time.monotonic() + self.timeout
+        start = time.monotonic()
         while True:
             end = gcs.reply_end(self._buf)
             if end >= 0:
                 out, self._buf = self._buf[:end + 1], self._buf[end + 1:]
                 return out.decode("ascii", "replace")
-            left = deadline - time.monotonic()
+            if len(self._buf) > MAX_REPLY:
+                raise DeviceError(f"the answer to {what!r} from {self.host}:{self.port} "
+                                  f"exceeds {MAX_REPLY} bytes without its end")
+            now = time.monotonic()
+            left = reply_deadline(start, self.timeout, len(self._buf)) - now
             if left <= 0:
-                raise DeviceTimeoutError(f"no answer to {what!r} from {self.host}:"
-                                         f"{self.port} within {self.timeout:g} s")
+                got = f" ({len(self._buf)} bytes of it came)" if self._buf else ""
+                raise DeviceTimeoutError(f"no complete answer to {what!r} from {self.host}:"
+                                         f"{self.port} within {now - start:.3g} s (timeout "
+                                         f"{self.timeout:g} s){got}")
             self._sock.settimeout(left)
             try:
                 data = self._sock.recv(1 << 16)
@@ -159,7 +222,6 @@ class SocketLink:
                 self._closed = True
                 raise DeviceConnectionError(f"the controller at {self.host}:{self.port} "
                                             f"closed the connection (waiting for {what!r})")
-            deadline = time.monotonic() + self.timeout  # data came: the clock restarts
             self._buf += data
 
     def _check(self, text: str) -> None:
@@ -187,7 +249,10 @@ class SocketLink:
         except DeviceTimeoutError:
             # a failing query is not answered, and its error code says why; a late
             # answer is drained first (the next send does), so ERR? gets ERR?'s
-            self._check(text)
+            try:
+                self._check(text)
+            except DeviceConnectionError:  # the drain gave the link up: the timeout
+                pass  # says why
             raise
         self._check(text)
         return reply
@@ -212,8 +277,69 @@ def pipython_available() -> bool:
     return importlib.util.find_spec("pipython") is not None
 
 
+def _deadline_socket(base: Any, host: str, port: int, timeout: float) -> Any:
+    """PIPython's ``PISocket`` (``base``) connected to ``host:port``, with the reply
+    deadline of the module docstring on every read and a close that may be called
+    twice (``GCSDevice``'s destructor closes its gateway again)."""
+
+    class DeadlineSocket(base):
+        """``PISocket`` with a deadline for each whole reply (module docstring)."""
+
+        def __init__(self) -> None:
+            self.deadline_timeout = timeout
+            self.expired = ""  # why the last reply ran out of time, if it did
+            self._start = time.monotonic()
+            self._got = 0
+            super().__init__(host=host, port=port)
+            self.settimeout(math.ceil(timeout * 1000))
+
+        def send(self, msg: str) -> None:
+            self._start, self._got, self.expired = time.monotonic(), 0, ""
+            super().send(msg)
+
+        def read(self) -> str:
+            data = str(super().read())
+            self._got += len(data)
+            if self._got > MAX_REPLY:
+                self.expired = f"an answer of more than {MAX_REPLY} bytes without its end"
+                raise DeviceError(f"PIPython: {self.expired} from {host}:{port}")
+            now = time.monotonic()
+            # without any byte, PIPython's own timeout ends the wait (its callers, such
+            # as getparam, expect that one); a trickle resets it, the deadline not
+            if (not data and self._got
+                    and now > reply_deadline(self._start, timeout, self._got)):
+                self.expired = (f"no complete answer from {host}:{port} within "
+                                f"{now - self._start:.3g} s (timeout {timeout:g} s)")
+                raise DeviceTimeoutError(f"PIPython: {self.expired}")
+            return data
+
+        def drain(self) -> bool:
+            """Drop what still arrives until the line is quiet for :data:`DRAIN_S`
+            (at most :data:`DRAIN_MAX_S`); whether it went quiet."""
+            end = quiet = time.monotonic()
+            end += DRAIN_MAX_S
+            while (now := time.monotonic()) < end:
+                if super().read():
+                    quiet = now
+                elif now - quiet >= DRAIN_S:
+                    return True
+                else:
+                    time.sleep(0.005)
+            return False
+
+        def close(self) -> None:
+            if self.connected:
+                super().close()
+
+        def unload(self) -> None:
+            self.close()
+
+    return DeadlineSocket()
+
+
 class PIPythonLink:
-    """:class:`Link` through PIPython's ``GCSDevice`` on a ``PISocket`` gateway.
+    """:class:`Link` through PIPython's ``GCSDevice`` on its ``PISocket`` gateway (with
+    the reply deadline of the module docstring).
 
     Parameters
     ----------
@@ -222,6 +348,7 @@ class PIPythonLink:
     """
 
     def __init__(self, host: str, port: int = 50000, timeout: float = 5.0) -> None:
+        host, port, timeout = check_address(host, port, timeout)
         try:
             import pipython
             from pipython import GCSDevice
@@ -230,12 +357,18 @@ class PIPythonLink:
             raise UsageError(f"PIPython is not importable ({exc}); install it with "
                              "pip install 'piezodob[pi]' or use the built-in client") from None
         self.host, self.port = host, port
+        self._closed = False
         try:
-            gateway = PISocket(host=host, port=port)
-            gateway.settimeout(int(timeout * 1000))
-            self._gateway: Any = gateway
-            self._dev: Any = GCSDevice(gateway=gateway)
+            self._gateway: Any = _deadline_socket(PISocket, host, port, timeout)
         except Exception as exc:  # PIPython raises its own types
+            raise DeviceConnectionError(f"PIPython cannot connect to {host}:{port}: "
+                                        f"{exc}") from None
+        try:
+            self._dev: Any = GCSDevice(gateway=self._gateway)
+        except Exception as exc:
+            self._gateway.close()
+            if isinstance(exc, DeviceError):  # the deadline ran out
+                raise
             raise DeviceConnectionError(f"PIPython cannot connect to {host}:{port}: "
                                         f"{exc}") from None
         self._version = getattr(pipython, "__version__", "")
@@ -245,20 +378,41 @@ class PIPythonLink:
         """``"PIPython <version>"``."""
         return f"PIPython {self._version}".strip()
 
+    @property
+    def device(self) -> Any:
+        """PIPython's ``GCSDevice`` of the link, for PIPython's own helpers
+        (``pitools``, ``datarectools``); :meth:`close` closes it."""
+        return self._dev
+
     def _call(self, text: str, fn: Any, *args: Any) -> Any:
+        if self._closed:
+            raise DeviceConnectionError(f"the connection to {self.host}:{self.port} is "
+                                        "closed")
         try:
             return fn(*args)
         except Exception as exc:  # translate PIPython's GCSError
             code = getattr(exc, "val", None)
-            if isinstance(code, int) and code > 0:
-                raise GCSError(code, text, gcs.ERROR_TEXT.get(code, "")) from None
-            if isinstance(code, int) and code == -7:  # PIPython's COM timeout
+            expired = self._gateway.expired
+            if expired or (isinstance(code, int) and code == -7):  # -7: its COM timeout
+                self._gateway.expired = ""
+                if not self._gateway.drain():  # a late answer that never ends
+                    self.close()
+                    raise DeviceTimeoutError(f"{expired or 'no answer'} to {text!r}; the "
+                                             "controller kept sending, the connection "
+                                             "is closed") from None
                 # a failing query is not answered: its code is pending; fetch it
                 pending = self._pending_error()
                 if pending:
                     raise GCSError(pending, text, gcs.ERROR_TEXT.get(pending, "")) from None
-                raise DeviceTimeoutError(f"no answer to {text!r} (PIPython)") from None
-            raise DeviceConnectionError(f"PIPython: {text!r} failed: {exc}") from None
+                raise DeviceTimeoutError(f"{expired or 'no answer'} to {text!r} "
+                                         "(PIPython)") from None
+            if isinstance(exc, DeviceError):
+                raise
+            if isinstance(code, int) and code > 0:
+                raise GCSError(code, text, gcs.ERROR_TEXT.get(code, "")) from None
+            raise DeviceConnectionError(f"PIPython: {text!r} failed: "
+                                        f"{str(exc).splitlines()[0] if str(exc) else exc!r}"
+                                        ) from None
 
     def _pending_error(self) -> int:
         try:
@@ -276,7 +430,8 @@ class PIPythonLink:
 
     def read_record(self, tables: list[int], start: int, n: int
                     ) -> tuple[dict[str, str], np.ndarray]:
-        """:class:`Link`, through ``qDRR`` and its background reader."""
+        """:class:`Link`, through ``qDRR`` and its background reader (its reads have
+        the deadline of the request)."""
         text = f"DRR? {start} {n} " + " ".join(str(t) for t in tables)
         header = self._call(text, self._dev.qDRR, tables, start, n)
 
@@ -285,17 +440,29 @@ class PIPythonLink:
                 time.sleep(0.01)
             return self._dev.bufdata
 
-        data = np.array(self._call(text, wait), dtype=np.float64).T
+        raw = self._call(text, wait)
+        try:
+            data = np.array(raw, dtype=np.float64).T
+        except (TypeError, ValueError):
+            raise DeviceError(f"unexpected reply to {text!r}: the data columns are not "
+                              "numbers of one length") from None
+        if data.size and (data.ndim != 2 or data.shape[1] != len(tables)):
+            raise DeviceError(f"unexpected reply to {text!r}: {len(tables)} columns "
+                              "expected")
         return {str(k): str(v) for k, v in dict(header).items()}, data.reshape(-1, len(tables))
 
     def close(self) -> None:
-        """:class:`Link`: closes the socket (``GCSDevice.CloseConnection`` would not:
-        it is the DLL's)."""
-        for close in (self._dev.close, self._gateway.close):
-            try:
-                close()
-            except Exception:  # closing a dead link is not an error
-                pass
+        """:class:`Link`: PIPython's own close (``GCSDevice`` as a context manager:
+        its callback unregistered, the device and its socket closed); the device's
+        destructor, which closes them again, then finds nothing to fail on."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._dev.__exit__(None, None, None)
+        except Exception:  # closing a dead link is not an error
+            pass
+        self._gateway.close()
 
 
 def connect(host: str, port: int = 50000, *, timeout: float = 5.0,
@@ -316,13 +483,15 @@ def connect(host: str, port: int = 50000, *, timeout: float = 5.0,
     Raises
     ------
     UsageError
-        For an unknown ``client``, or ``"pipython"`` without PIPython.
+        For an unknown ``client``, or ``"pipython"`` without PIPython; a bad host, port
+        or timeout (:func:`check_address`).
     DeviceConnectionError
         If the controller is unreachable or closes the connection at once (another
         client is connected).
     """
     if client not in ("auto", "builtin", "pipython"):
         raise UsageError(f"client must be 'auto', 'builtin' or 'pipython', got {client!r}")
+    host, port, timeout = check_address(host, port, timeout)
     use_pi = client == "pipython" or (client == "auto" and pipython_available())
     link: Link = PIPythonLink(host, port, timeout) if use_pi else SocketLink(host, port,
                                                                             timeout)

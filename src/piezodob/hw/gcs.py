@@ -42,6 +42,7 @@ E_UNKNOWN_PARAMETER = 54
 E_INVALID_RECORDER_CHAN = 57
 E_INVALID_RECORDER_SRC_OPT = 58
 E_INVALID_RECORDER_SRC_CHAN = 59
+E_READ_ONLY_PARAMETER = 64
 E_WAVE_GENERATOR_ACTIVE = 73
 E_NO_WAVE_SELECTED = 75
 E_OPENLOOP_VALUE_SET_WHEN_SERVO_ON = 79
@@ -72,6 +73,7 @@ ERROR_TEXT = {
     E_INVALID_RECORDER_CHAN: "Data Record Table does not exist",
     E_INVALID_RECORDER_SRC_OPT: "Source does not exist; number too low or too high",
     E_INVALID_RECORDER_SRC_CHAN: "Source Record Table number too low or too high",
+    E_READ_ONLY_PARAMETER: "Parameter is read-only",
     E_WAVE_GENERATOR_ACTIVE: "Motion commands are not allowed when wave generator is "
                              "active",
     E_NO_WAVE_SELECTED: "Generator started (WGO) without having selected a wave table "
@@ -91,6 +93,8 @@ ERROR_TEXT = {
 
 #: The longest command line accepted [characters] (longer: error 304).
 MAX_LINE = 1 << 20
+#: The most tables (columns) a GCS array may have.
+MAX_ARRAY_DIM = 1024
 
 
 def fmt(x: float) -> str:
@@ -173,13 +177,20 @@ def parse_array(reply: str, command: str = "") -> tuple[dict[str, str], np.ndarr
         if eq:
             header[key.strip()] = val.strip()
     rows = [r.split() for r in body.splitlines() if r.strip()]
-    dim = int(header.get("DIM", len(rows[0]) if rows else 0))
+    dim_text = header.get("DIM", str(len(rows[0]) if rows else 0))
+    try:
+        dim = int(dim_text)
+    except ValueError:
+        dim = -1
+    if not 0 <= dim <= MAX_ARRAY_DIM:
+        raise DeviceError(f"unexpected reply to {command!r}: DIM = {dim_text[:40]!r} is not "
+                          f"a number of tables in [0, {MAX_ARRAY_DIM}]")
+    if any(len(r) != dim for r in rows):
+        raise DeviceError(f"unexpected reply to {command!r}: rows of {dim} values "
+                          "expected")
     try:
         data = np.array([[float(x) for x in r] for r in rows], dtype=np.float64)
     except ValueError:
         raise DeviceError(f"unexpected reply to {command!r}: a data line is not "
                           "numbers") from None
-    if rows and (data.ndim != 2 or data.shape[1] != dim):
-        raise DeviceError(f"unexpected reply to {command!r}: rows of {dim} values "
-                          "expected")
     return header, data.reshape(len(rows), dim)

@@ -35,6 +35,9 @@ from piezodob.hw.stage import (
     MAX_WAVE_POINTS,
     N_RECORD_TABLES,
     N_WAVE_TABLES,
+    RECORD_OPTIONS,
+    RECORDER_POINTS,
+    TRIGGER_OPTIONS,
     SimulatedStage,
 )
 
@@ -43,10 +46,15 @@ __all__ = ["AXIS", "PARAMETERS", "GCSInterpreter", "ServerFault", "SimController
 
 #: The one axis (and piezo and sensor channel) of the simulated controller.
 AXIS = "1"
-#: ``SPA?`` parameters: id -> name (the values come from the stage).
-PARAMETERS = {0x0E000200: "Servo update time [s]",
-              0x07000000: "Range limit min [um]",
-              0x07000001: "Range limit max [um]"}
+#: ``SPA?`` parameters: id -> (type as ``HPA?`` gives it, name); the values come from
+#: the stage, and are read-only (``SPA`` refuses them with error 64).  The data
+#: recorder's two are the ones PIPython's ``getmaxnumvalues`` reads on an E-727 (the
+#: points of all tables together, and the number of tables).
+PARAMETERS = {0x0E000200: ("FLOAT", "Servo update time [s]"),
+              0x07000000: ("FLOAT", "Range limit min [um]"),
+              0x07000001: ("FLOAT", "Range limit max [um]"),
+              0x16000200: ("INT", "Data recorder max points"),
+              0x16000300: ("INT", "Data recorder channel number")}
 _WG = "1"  # the one wave generator
 #: The single-character commands (no LF): motion status, ready, wave generator status,
 #: stop all.
@@ -174,6 +182,8 @@ class GCSInterpreter:
             "DRC": self._drc, "DRC?": self._q_drc, "DRT": self._drt, "DRT?": self._q_drt,
             "RTR": self._rtr, "RTR?": lambda a: str(stage.rec_rate),
             "DRL?": self._q_drl, "DRR?": self._drr, "SPA?": self._spa, "HPA?": self._hpa,
+            "SPA": self._spa_set, "HDR?": self._hdr, "TNR?": lambda a: str(N_RECORD_TABLES),
+            "TWG?": lambda a: "1", "WAV?": self._q_wav, "GWD?": self._gwd,
             "STP": self._stp, "#5": self._moving, "#7": lambda a: chr(177),
             "#9": lambda a: "1" if stage.wg.mode else "0", "#24": self._stp,
         }
@@ -206,6 +216,8 @@ class GCSInterpreter:
         if fn is None:
             self.error = gcs.E_UNKNOWN_COMMAND
             return None
+        if name != "DRT":
+            self.stage.next_command()  # trigger source 2
         try:
             out = fn(args)
         except GCSError as exc:
@@ -237,8 +249,17 @@ class GCSInterpreter:
         # "id=<TAB>level<TAB>items<TAB>type<TAB>...": PIPython takes the type of SPA?
         # values from the 4th field
         return gcs.join_lines(["The following parameters are valid:"]
-                              + [f"0x{p:08X}=\t0\t1\tFLOAT\taxis\t{name}"
-                                 for p, name in PARAMETERS.items()] + ["end of help"])
+                              + [f"0x{p:08X}=\t0\t1\t{kind}\taxis\t{name}"
+                                 for p, (kind, name) in PARAMETERS.items()]
+                              + ["end of help"])
+
+    def _hdr(self, args: list[str]) -> str:
+        # sections as PIPython's get_hdr_options reads them; "N datapoints per table"
+        return gcs.join_lines(
+            ["#RecordOptions"] + [f"{k}={v}" for k, v in RECORD_OPTIONS.items()]
+            + ["#TriggerOptions"] + [f"{k}={v}" for k, v in TRIGGER_OPTIONS.items()]
+            + ["#Additional information", f"{N_RECORD_TABLES} datarecorder",
+               f"{RECORDER_POINTS} datapoints per table", "end of help"])
 
     def _moving(self, args: list[str]) -> str:
         return "1" if self.stage.moving else "0"
@@ -286,15 +307,56 @@ class GCSInterpreter:
         elif kind in ("LIN", "SIN_P"):
             if len(rest) != 6:
                 raise GCSError(gcs.E_WAV_PARAMETER_NR)
-            seg = _segment(kind, _int(rest[0]), _float(rest[1]), _float(rest[2]),
-                           _int(rest[3]), _int(rest[4]), _int(rest[5]))
+            with np.errstate(over="ignore", invalid="ignore"):
+                seg = _segment(kind, _int(rest[0]), _float(rest[1]), _float(rest[2]),
+                               _int(rest[3]), _int(rest[4]), _int(rest[5]))
         else:
             raise GCSError(gcs.E_WAV_TYPE_NOT_SUPPORTED)
-        if mode == "+":
-            old = self.stage.waves.get(table, np.zeros(0))
+        if mode == "+":  # added point by point to the table (a sum may overflow: the
+            old = self.stage.waves.get(table, np.zeros(0))  # stage refuses non-finite)
             n = max(old.size, seg.size)
-            seg = np.pad(old, (0, n - old.size)) + np.pad(seg, (0, n - seg.size))
+            with np.errstate(over="ignore", invalid="ignore"):
+                seg = np.pad(old, (0, n - old.size)) + np.pad(seg, (0, n - seg.size))
         self.stage.define_wave(table, mode == "&", seg)
+
+    def _q_wav(self, args: list[str]) -> str:
+        # WAV? [table param ...]: parameter 1, the table's length in points
+        pairs = ([(t, _int(p)) for t, p in _pairs(args)] if args
+                 else [(str(t), 1) for t in range(1, N_WAVE_TABLES + 1)])
+        lines = []
+        for t, p in pairs:
+            table = _int(t)
+            if not 1 <= table <= N_WAVE_TABLES:
+                raise GCSError(gcs.E_WAV_INDEX_ERROR)
+            if p != 1:
+                raise GCSError(gcs.E_WAV_PARAMETER_NR)
+            lines.append(f"{table} {p}={self.stage.waves.get(table, np.zeros(0)).size}")
+        return gcs.join_lines(lines)
+
+    def _gwd(self, args: list[str]) -> Callable[[], str]:
+        # GWD? [start n [table ...]]: the tables' points, a GCS array as DRR?'s
+        if len(args) == 1:
+            raise GCSError(gcs.E_PARAM_NR)
+        tables = ([_int(t) for t in args[2:]] if len(args) > 2
+                  else sorted(self.stage.waves) or [1])
+        for t in tables:
+            if not 1 <= t <= N_WAVE_TABLES:
+                raise GCSError(gcs.E_WAV_INDEX_ERROR)
+        waves = [self.stage.waves.get(t, np.zeros(0)) for t in tables]
+        start = _int(args[0]) if args else 1
+        n = _int(args[1]) if args else min(w.size for w in waves)
+        if start < 1 or n < 0:
+            raise GCSError(gcs.E_PARAM_OUT_OF_RANGE)
+        stop = min(min(w.size for w in waves), start - 1 + n)  # as far as all reach
+        data = (np.column_stack([w[start - 1:stop] for w in waves]) if stop > start - 1
+                else np.zeros((0, len(tables))))
+        header: dict[str, object] = {
+            "VERSION": 1, "TYPE": 1, "SEPARATOR": 32, "DIM": len(tables),
+            "SAMPLE_TIME": f"{self.stage.wg.rate * self.stage.servo_time:.9g}",
+            "NDATA": data.shape[0]}
+        for i, t in enumerate(tables):
+            header[f"NAME{i}"] = f"Wave table {t}"
+        return lambda: gcs.array_lines(header, data)
 
     def _wms(self, args: list[str]) -> str:
         ids = _ids(args, [str(i) for i in range(1, N_WAVE_TABLES + 1)])
@@ -394,7 +456,9 @@ class GCSInterpreter:
         pairs = ([(a, _int(p)) for a, p in _pairs(args)] if args
                  else [(AXIS, p) for p in PARAMETERS])
         values = {0x0E000200: self.stage.servo_time, 0x07000000: self.stage.tmin_um,
-                  0x07000001: self.stage.tmax_um}
+                  0x07000001: self.stage.tmax_um,
+                  0x16000200: RECORDER_POINTS * N_RECORD_TABLES,
+                  0x16000300: N_RECORD_TABLES}
         lines = []
         for a, p in pairs:
             _ids([a], [AXIS])
@@ -402,6 +466,16 @@ class GCSInterpreter:
                 raise GCSError(gcs.E_UNKNOWN_PARAMETER)
             lines.append(f"{a} 0x{p:08X}={gcs.fmt(values[p])}")
         return gcs.join_lines(lines)
+
+    def _spa_set(self, args: list[str]) -> None:
+        # SPA item param value [...]: every parameter here is read-only
+        if not args or len(args) % 3:
+            raise GCSError(gcs.E_PARAM_SYNTAX)
+        for i in range(0, len(args), 3):
+            _ids([args[i]], [AXIS])
+            if _int(args[i + 1]) not in PARAMETERS:
+                raise GCSError(gcs.E_UNKNOWN_PARAMETER)
+        raise GCSError(gcs.E_READ_ONLY_PARAMETER)
 
     def _stp(self, args: list[str]) -> None:
         self.stage.start_wave(0)

@@ -41,14 +41,16 @@ from piezodob.sim import piezo as _piezo
 from piezodob.sim.loop import piezo_bench
 from piezodob.sim.piezo import CHANNELS
 
-__all__ = ["MAX_CHUNK", "MAX_WAVE_POINTS", "N_RECORD_TABLES", "N_WAVE_TABLES",
-           "RECORDER_POINTS", "RECORD_OPTIONS", "SAFE_SLEW", "SERVO_TIME", "SimulatedStage",
-           "servo_gains", "travel", "wave_output"]
+__all__ = ["MAX_CHUNK", "MAX_WAVE_CYCLES", "MAX_WAVE_POINTS", "N_RECORD_TABLES",
+           "N_WAVE_TABLES", "RECORDER_POINTS", "RECORD_OPTIONS", "SAFE_SLEW", "SERVO_TIME",
+           "TRIGGER_OPTIONS", "SimulatedStage", "servo_gains", "travel", "wave_output"]
 
 #: The servo update time of the simulated controller by default [s] (20 kHz, an E-727's)
 SERVO_TIME = 50e-6
 #: Points a wave table holds.
 MAX_WAVE_POINTS = 262_144
+#: The largest cycle count of ``WGC`` (a 32-bit count, as a controller keeps it).
+MAX_WAVE_CYCLES = 2**31 - 1
 #: Points each data-recorder table holds.
 RECORDER_POINTS = 262_144
 #: Wave tables ``1 … N_WAVE_TABLES``.
@@ -60,6 +62,13 @@ N_RECORD_TABLES = 8
 RECORD_OPTIONS = {0: "Nothing", 1: "Commanded Position of axis",
                   2: "Actual Position of axis", 3: "Position Error of axis",
                   7: "Voltage of output channel"}
+#: The data-recorder trigger sources (``DRT``) the simulated controller knows, with the
+#: names ``HDR?`` lists: 0 the wave generator's start; 1 any command that changes the
+#: target or the open-loop value (``MOV``, ``SVA``, ``WGO``); 2 the next command of any
+#: kind, after which the trigger is 0 again; 4 at once.
+TRIGGER_OPTIONS = {0: "default (wave generator start)",
+                   1: "any command changing position (MOV, SVA, WGO)",
+                   2: "next command, then the default again", 4: "trigger immediately"}
 #: The slew rate of the ramp to the safe voltage [V/s] (the span in 0.7 s).
 SAFE_SLEW = 200.0
 #: Servo cycles run by one call of the compiled loop at most (bounds the time a
@@ -301,6 +310,8 @@ class SimulatedStage:
     def define_wave(self, table: int, append: bool, points: np.ndarray) -> None:
         """``WAV``: a segment, the table's new content or appended to it."""
         self._check_table(table)
+        if not np.isfinite(points).all():  # a sum or a segment that overflowed
+            raise GCSError(gcs.E_WAV_PARAMETER_OUT_OF_LIMIT, "WAV")
         old = self.waves.get(table) if append else None
         new = points if old is None else np.concatenate([old, points])
         if new.size > MAX_WAVE_POINTS:
@@ -340,8 +351,9 @@ class SimulatedStage:
             self.wg.table = table
 
     def set_cycles(self, n: int, apply: bool = True) -> None:
-        """``WGC 1 n`` (0: endless; ``apply=False``: only check it)."""
-        if n < 0:
+        """``WGC 1 n`` (0: endless; at most :data:`MAX_WAVE_CYCLES`; ``apply=False``:
+        only check it)."""
+        if not 0 <= n <= MAX_WAVE_CYCLES:
             raise GCSError(gcs.E_PARAM_OUT_OF_RANGE, "WGC")
         if apply:
             self.wg.cycles = n
@@ -365,11 +377,20 @@ class SimulatedStage:
         self.rec_config[table] = (source, option)
 
     def set_trigger(self, source: int) -> None:
-        """``DRT 0 source 0``: 0 (the wave generator's start) or 1 (any command that
-        changes the target or the open-loop value: ``MOV``, ``SVA``, ``WGO``)."""
-        if source not in (0, 1):
+        """``DRT 0 source 0``: a source of :data:`TRIGGER_OPTIONS` (4 starts a record
+        now; 2 waits for :meth:`next_command`)."""
+        if source not in TRIGGER_OPTIONS:
             raise GCSError(gcs.E_PARAM_OUT_OF_RANGE, "DRT")
         self.rec_trigger = source
+        if source == 4:
+            self._start_record()
+
+    def next_command(self) -> None:
+        """A command arrived: with trigger source 2 a record starts, and the trigger is
+        the default (0) again."""
+        if self.rec_trigger == 2:
+            self.rec_trigger = 0
+            self._start_record()
 
     def set_record_rate(self, rate: int) -> None:
         """``RTR rate`` [servo cycles per recorded point]."""
@@ -434,22 +455,29 @@ class SimulatedStage:
     def _trigger(self, source: int) -> None:
         """Start a record if the trigger is ``source`` (1 also fires on a WGO)."""
         if self.rec_trigger == source or (self.rec_trigger == 1 and source == 0):
-            self._rec_tables = dict(self.rec_config)
-            self._rec_start = self.tick
-            self._rec_count = 0
-            self._rec_rate_used = self.rec_rate
+            self._start_record()
+
+    def _start_record(self) -> None:
+        self._rec_tables = dict(self.rec_config)
+        self._rec_start = self.tick
+        self._rec_count = 0
+        self._rec_rate_used = self.rec_rate
 
     def _wave_values(self, pts: np.ndarray, j0: int, n: int) -> tuple[np.ndarray, int]:
         """The generator's output for cycles ``j0 … j0+n-1`` and how many of them it
         still ran (with a finite cycle count, the last point of the last cycle is held,
         not interpolated towards the first, and held after the end)."""
         wg = self.wg
-        rel = np.arange(j0 - wg.start, j0 - wg.start + n)
-        running = n if wg.cycles == 0 else int(np.clip(
-            wg.cycles * pts.size * wg.rate - rel[0], 0, n))
+        r0 = j0 - wg.start
+        rel = np.arange(r0, r0 + n)
         vals = wave_output(pts, rel, wg.rate, wg.interpolation)
-        if wg.cycles:  # from the last point of the last cycle on, the last point holds
-            vals[rel >= (wg.cycles * pts.size - 1) * wg.rate] = pts[-1]
+        if wg.cycles == 0:
+            return vals, n
+        # in Python integers: cycles x points x rate can exceed 64 bits
+        running = max(0, min(n, wg.cycles * pts.size * wg.rate - r0))
+        hold = (wg.cycles * pts.size - 1) * wg.rate - r0  # the last point holds from here
+        if hold < n:
+            vals[max(0, hold):] = pts[-1]
         return vals, running
 
     def _chunk(self, n: int) -> None:

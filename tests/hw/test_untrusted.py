@@ -1,0 +1,191 @@
+"""Nothing a device says is trusted: garbage, zero, NaN in its replies, a reply
+dripped a byte at a time (fake controllers on loopback sockets); the simulated
+controller bounds every count and refuses non-finite tables however they arrive; the
+command line refuses bad timeouts."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from piezodob import cli
+from piezodob.errors import DeviceConnectionError, DeviceError, DeviceTimeoutError
+from piezodob.experiments.bench import bench_from
+from piezodob.hw import gcs
+from piezodob.hw.axis import Axis
+from piezodob.hw.client import SocketLink, pipython_available
+from piezodob.hw.stage import MAX_WAVE_CYCLES, MAX_WAVE_POINTS, SimulatedStage
+
+from .conftest import FakeController, Raw
+
+Fake = Callable[..., FakeController]
+SPA = "SPA? 1 0x0E000200"
+
+
+def _array(rows: list[str], header: str = "# DIM = 2\n# SAMPLE_TIME = 0.001\n") -> str:
+    return gcs.join_lines((header + "# END_HEADER").splitlines() + rows)
+
+
+GOOD_DRR = _array(["1.0 2.0", "3.0 4.0"])
+
+
+@pytest.mark.parametrize(("query", "reply", "call"), [
+    (SPA, "1 0x0E000200=abc\n", "servo_time"),
+    (SPA, "1 0x0E000200=0\n", "servo_time"),  # was a ZeroDivisionError further on
+    (SPA, "1 0x0E000200=nan\n", "servo_time"),
+    (SPA, "1 0x0E000200=-5e-05\n", "servo_time"),
+    (SPA, "1 0x0E000200=1e999\n", "servo_time"),
+    (SPA, "2 0x0E000200=5e-05\n", "servo_time"),
+    (SPA, "garbage\n", "servo_time"),
+    ("WMS? 1", "1=0\n", "max_wave_points"),
+    ("WMS? 1", "1=abc\n", "max_wave_points"),
+    ("WMS? 1", "2=262144\n", "max_wave_points"),  # was a KeyError
+    ("WMS? 1", "1=\n", "max_wave_points"),  # was an IndexError
+    ("WMS? 1", "1=-1\n", "max_wave_points"),
+    ("WMS? 1", "1=1e400\n", "max_wave_points"),
+    ("DRL? 1", "1=abc\n", "recorded"),
+    ("DRL? 1", "2=5\n", "recorded"),
+    ("DRL? 1", "1=-1\n", "recorded"),
+    ("DRL? 1", "1=nan\n", "recorded"),
+    ("VMA? 1", "1=nan\n", "voltage_limits"),
+    ("VMA? 1", "1=inf\n", "voltage_limits"),
+    ("DRR? 1 2 1 2", _array(["1.0 2.0", "3.0 4.0"], "# DIM = x\n"), "read_record"),
+    ("DRR? 1 2 1 2", _array(["1.0 2.0", "3.0"]), "read_record"),
+    ("DRR? 1 2 1 2", _array(["1.0 2.0", "nan 4.0"]), "read_record"),
+    ("DRR? 1 2 1 2", _array(["1.0 2.0", "3.0 4.0"], "# DIM = 2\n# SAMPLE_TIME = x\n"),
+     "read_record"),
+    ("DRR? 1 2 1 2", _array(["1.0 2.0"]), "read_record"),  # fewer points than asked
+    ("DRR? 1 2 1 2", _array([], "# DIM = 0\n# SAMPLE_TIME = 0.001\n"), "read_record"),
+    ("DRR? 1 2 1 2", "1.0 2.0\n", "read_record"),  # no header
+])
+def test_a_bad_reply_is_a_device_error(fake_factory: Fake, query: str, reply: str,
+                                       call: str) -> None:
+    fake = fake_factory({query: reply})
+    link = SocketLink(*fake.address, timeout=0.5)
+    axis = Axis(link)
+    try:
+        with pytest.raises(DeviceError):
+            if call == "read_record":
+                axis.read_record(2)
+            else:
+                getattr(axis, call)()
+    finally:
+        link.close()
+
+
+def test_the_good_replies_of_the_fake_are_read(fake_factory: Fake) -> None:
+    fake = fake_factory({"DRR? 1 2 1 2": GOOD_DRR, "DRL? 1": "1=2\n"})
+    link = SocketLink(*fake.address, timeout=0.5)
+    axis = Axis(link)
+    assert axis.servo_time() == 5e-5 and axis.max_wave_points() == 262144
+    assert axis.voltage_limits() == (-20.0, 120.0) and axis.recorded() == 2
+    dt, pos, vol = axis.read_record(2)
+    assert dt == 1e-3 and pos.tolist() == [1.0, 3.0] and vol.tolist() == [2.0, 4.0]
+    link.close()
+
+
+def test_a_dripped_reply_has_a_deadline_for_the_whole(fake_factory: Fake) -> None:
+    # a reply that would take 20 s, a byte every 10 ms: each byte would reset a
+    # per-read timeout; the deadline for the whole reply ends it
+    fake = fake_factory({"POS? 1": "1=" + "0" * 2000 + "\n"}, drip=0.01, max_s=4.0)
+    link = SocketLink(*fake.address, timeout=0.3)
+    with pytest.raises(DeviceTimeoutError, match="no complete answer"):
+        link.query("POS? 1")
+    # the rest keeps dripping: the drain before the next command gives the link up
+    with pytest.raises(DeviceConnectionError, match="kept sending"):
+        link.query("*IDN?")
+    link.close()
+
+
+def test_hw_identify_with_a_dripping_controller_exits_2(fake_factory: Fake, tmp_path,
+                                                        capsys) -> None:
+    fake = fake_factory({"*IDN?": "E-727 " + "x" * 1000 + "\n"}, drip=0.01, max_s=3.0)
+    host, port = fake.address
+    rc = cli.main(["hw", "identify", "--host", host, "--port", str(port), "--client",
+                   "builtin", "--timeout", "0.3", "--out", str(tmp_path / "id")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "no complete answer to '*IDN?'" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "id").exists()
+
+
+@pytest.mark.skipif(not pipython_available(), reason="PIPython is not installed (the "
+                    "optional [pi] extra; CI installs it for these conformance tests)")
+def test_a_dripped_reply_through_pipython_has_the_deadline_too(fake_factory: Fake) -> None:
+    from piezodob.hw.client import PIPythonLink
+
+    slow = "1=" + "0" * 2000 + "\n"
+    fake = fake_factory({"POS? 1": slow}, drip=0.01, max_s=4.0)
+    link = PIPythonLink(*fake.address, timeout=0.3)
+    with pytest.raises(DeviceTimeoutError, match="no complete answer"):
+        link.query("POS? 1")
+    link.close()
+
+
+def test_a_bad_device_reply_on_the_command_line_is_exit_2(fake_factory: Fake, tmp_path,
+                                                         capsys) -> None:
+    fake = fake_factory({SPA: "1 0x0E000200=0\n"})
+    host, port = fake.address
+    rc = cli.main(["hw", "identify", "--host", host, "--port", str(port), "--client",
+                   "builtin", "--timeout", "0.5", "--out", str(tmp_path / "id")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "servo update time of 0 s" in err, err
+    assert err.startswith("piezodob: error:") and "Traceback" not in err
+
+
+@pytest.mark.parametrize("timeout", ["-1", "0", "nan", "inf", "1e9"])
+def test_a_bad_timeout_is_refused(timeout: str, capsys) -> None:
+    rc = cli.main(["hw", "monitor", "--host", "127.0.0.1", "--port", "1", "--client",
+                   "builtin", "--timeout", timeout])
+    err = capsys.readouterr().err
+    assert rc == 2 and "timeout must be a number of seconds in (0, 3600]" in err
+
+
+def test_a_bad_port_is_refused(capsys) -> None:
+    rc = cli.main(["hw", "monitor", "--host", "127.0.0.1", "--port", "70000", "--client",
+                   "builtin"])
+    assert rc == 2 and "port must be an integer in [1, 65535]" in capsys.readouterr().err
+
+
+# ---- the simulated controller bounds what a client sends ------------------------------
+def test_a_cycle_count_beyond_the_bound_is_refused(raw: Raw, server) -> None:
+    tick = server.stage.tick
+    for n in (2**64 + 1, MAX_WAVE_CYCLES + 1, -1):
+        assert raw.silent(f"WGC 1 {n}") and raw.err() == gcs.E_PARAM_OUT_OF_RANGE
+    raw.send(f"WGC 1 {MAX_WAVE_CYCLES}\n")
+    raw.send("WAV 1 X LIN 100 10 0 100 0 0\n")
+    raw.send("WSL 1 1\n")
+    raw.send("WGO 1 1\n")
+    assert raw.err() == 0 and raw.ask("WGC? 1") == f"1={MAX_WAVE_CYCLES}\n"
+    assert raw.ask(chr(9)) == "1\n"  # #9: the generator runs
+    raw.send("WGO 1 0\n")
+    assert raw.err() == 0 and server.stage.tick > tick  # the clock still runs
+
+
+def test_the_largest_cycle_count_of_the_longest_table_runs() -> None:
+    # cycles x points x rate is about 2**65: beyond 64 bits
+    st = SimulatedStage(bench_from({}))
+    st.define_wave(1, False, np.full(MAX_WAVE_POINTS, 1.0))
+    st.select_wave(1)
+    st.set_cycles(MAX_WAVE_CYCLES)
+    st.set_table_rate(65535, 0)
+    st.start_wave(1)
+    st.advance(100)
+    assert st.wg.mode == 1 and abs(st.voltage - 1.0) < 0.01
+
+
+@pytest.mark.parametrize("lines", [
+    ["WAV 1 X PNT 1 2 1e308 1e308", "WAV 1 + PNT 1 2 1e308 1e308"],  # a sum: inf
+    ["WAV 1 X LIN 10 1e308 1e308 10 0 0"],  # a segment: offset + amplitude
+    ["WAV 1 X SIN_P 10 -1e308 -1e308 10 0 5"],
+])
+def test_no_non_finite_point_reaches_a_table(raw: Raw, server, lines: list[str]) -> None:
+    for line in lines[:-1]:
+        raw.send(line + "\n")
+        assert raw.err() == 0
+    before = server.stage.waves.get(1, np.zeros(0)).copy()
+    assert raw.silent(lines[-1]) and raw.err() == gcs.E_WAV_PARAMETER_OUT_OF_LIMIT
+    np.testing.assert_array_equal(server.stage.waves.get(1, np.zeros(0)), before)
+    for w in server.stage.waves.values():
+        assert np.isfinite(w).all()
