@@ -189,3 +189,53 @@ def test_no_non_finite_point_reaches_a_table(raw: Raw, server, lines: list[str])
     np.testing.assert_array_equal(server.stage.waves.get(1, np.zeros(0)), before)
     for w in server.stage.waves.values():
         assert np.isfinite(w).all()
+
+
+# ---- the model file of hw feedforward -------------------------------------------------
+def _model_file(tmp_path, **meta: object):
+    import json
+
+    from piezodob.experiments.modelio import save_model
+    from piezodob.hysteresis import PrandtlIshlinskii
+
+    model = PrandtlIshlinskii(np.array([0.0, 30.0]), np.array([2e-6, 1e-6]))
+    path = save_model(model, tmp_path / "model.json", meta={
+        "units": {"input": "V", "output": "m"}, "input_range": [-20.0, 120.0],
+        "lag": {"samples": 1, "seconds": 0.001}})
+    data = json.loads(path.read_text())
+    data.update(meta)
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize(("meta", "named"), [
+    ({"lag": {"samples": 1, "seconds": "1ms"}}, "lag.seconds"),
+    ({"lag": {"samples": 1, "seconds": [0.001]}}, "lag.seconds"),
+    ({"lag": {"samples": 1, "seconds": -0.5}}, "lag.seconds"),
+    ({"lag": {"samples": 1, "seconds": 1e300}}, "lag.seconds"),
+    ({"units": {"input": "mV", "output": "m"}}, "units.input"),
+])
+def test_hw_feedforward_refuses_a_bad_model_file(fake_factory: Fake, tmp_path, capsys,
+                                                 meta: dict, named: str) -> None:
+    path = _model_file(tmp_path, **meta)
+    fake = fake_factory()
+    host, port = fake.address
+    rc = cli.main(["hw", "feedforward", "--host", host, "--port", str(port), "--client",
+                   "builtin", "--timeout", "0.5", "--model", str(path), "--reference",
+                   "sine:offset=150um,amplitude=100um,frequency=1",
+                   "--out", str(tmp_path / "ff")])
+    err = capsys.readouterr().err
+    assert rc == 2 and str(path) in err and named in err, err
+    assert not any(line.startswith(("SVA", "WAV")) for line in fake.lines)  # nothing sent
+
+
+def test_hw_feedforward_refuses_a_model_of_a_wider_range(server, tmp_path, capsys) -> None:
+    path = _model_file(tmp_path, input_range=[-50.0, 150.0])
+    host, port = server.address
+    rc = cli.main(["hw", "feedforward", "--host", host, "--port", str(port), "--client",
+                   "builtin", "--model", str(path), "--reference",
+                   "sine:offset=150um,amplitude=100um,frequency=1",
+                   "--out", str(tmp_path / "ff")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "'input_range'" in err and "beyond the controller's limits" in err
+    assert server.stage.waves == {} and not (tmp_path / "ff").exists()

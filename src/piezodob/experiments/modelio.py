@@ -15,8 +15,8 @@ from piezodob.errors import ModelFileError, PiezodobError, PiezodobTypeError
 from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
 from piezodob.hysteresis.base import PlayHysteresis
 
-__all__ = ["META_KEYS", "MODEL_SCHEMA", "ModelFileError", "load_model", "load_model_meta",
-           "model_to_dict", "save_model"]
+__all__ = ["MAX_LAG_S", "META_KEYS", "MODEL_SCHEMA", "ModelFileError", "load_model",
+           "load_model_meta", "model_to_dict", "save_model"]
 
 #: schema identifier and version of model files (``/2`` adds the identification's units,
 #: ranges, lag and sampling; ``/1`` files are still read)
@@ -24,6 +24,11 @@ MODEL_SCHEMA = "piezodob.model/2"
 _READABLE = ("piezodob.model/1", MODEL_SCHEMA)
 #: the identification metadata of a ``/2`` file (:func:`save_model`'s ``meta``)
 META_KEYS = ("units", "input_range", "output_range", "lag", "sampling")
+#: The longest lag (and sampling step) a model file may give [s]: a stage's lag behind
+#: its drive is milliseconds; ten seconds is no stage's.
+MAX_LAG_S = 10.0
+#: The most samples a model file's ``sampling`` and ``lag`` may count.
+MAX_SAMPLES = 1 << 40
 
 
 def model_to_dict(model: PlayHysteresis) -> dict[str, Any]:
@@ -173,4 +178,58 @@ def _read(path: str | Path) -> tuple[PlayHysteresis, dict[str, Any]]:
                     and pair[0] < pair[1]):
                 raise ModelFileError(f"{p}: key {key!r}: expected [lo, hi] with lo < hi, got "
                                      f"{_show(pair)}")
+    _check_meta(p, meta)
     return model, meta
+
+
+def _section(path: Path, meta: dict[str, Any], key: str, fields: tuple[str, ...]
+             ) -> dict[str, Any] | None:
+    """``meta[key]`` as an object with only ``fields`` (``None`` if absent)."""
+    sec = meta.get(key)
+    if sec is None:
+        return None
+    if not isinstance(sec, dict):
+        raise ModelFileError(f"{path}: key {key!r}: expected an object with "
+                             f"{', '.join(fields)}, got {_show(sec)}")
+    for k in sec:
+        if k not in fields:
+            raise ModelFileError(f"{path}: unknown key {key}.{_show(k)}; allowed: "
+                                 f"{', '.join(fields)}")
+    return sec
+
+
+def _check_meta(path: Path, meta: dict[str, Any]) -> None:
+    """The identification metadata field by field: the units the package writes (a
+    model from volts to metres), a lag of whole samples within :data:`MAX_LAG_S`, a
+    sampling of at least one sample at a positive step."""
+    units = _section(path, meta, "units", ("input", "output"))
+    if units is not None:
+        for k, unit in (("input", "V"), ("output", "m")):
+            if k in units and units[k] != unit:
+                raise ModelFileError(f"{path}: key 'units.{k}': expected {unit!r} (a model "
+                                     f"from volts to metres), got {_show(units[k])}")
+    sampling = _section(path, meta, "sampling", ("n_samples", "dt"))
+    dt = None
+    if sampling is not None:
+        n = sampling.get("n_samples")
+        if n is not None and not (_is_int(n) and 1 <= n <= MAX_SAMPLES):
+            raise ModelFileError(f"{path}: key 'sampling.n_samples': expected an integer in "
+                                 f"[1, {MAX_SAMPLES}], got {_show(n)}")
+        dt = sampling.get("dt")
+        if dt is not None and not (_is_finite(dt) and 0 < dt <= MAX_LAG_S):
+            raise ModelFileError(f"{path}: key 'sampling.dt': expected a number of seconds "
+                                 f"in (0, {MAX_LAG_S:g}] or null, got {_show(dt)}")
+    lag = _section(path, meta, "lag", ("samples", "seconds"))
+    if lag is not None:
+        n = lag.get("samples")
+        if n is not None and not (_is_int(n) and 0 <= n <= MAX_SAMPLES):
+            raise ModelFileError(f"{path}: key 'lag.samples': expected an integer in "
+                                 f"[0, {MAX_SAMPLES}], got {_show(n)}")
+        sec = lag.get("seconds")
+        if sec is not None and not (_is_finite(sec) and 0 <= sec <= MAX_LAG_S):
+            raise ModelFileError(f"{path}: key 'lag.seconds': expected a number of seconds "
+                                 f"in [0, {MAX_LAG_S:g}] or null, got {_show(sec)}")
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)

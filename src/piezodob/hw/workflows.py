@@ -31,6 +31,7 @@ from piezodob.errors import (
     DataError,
     DeviceError,
     DeviceTimeoutError,
+    ModelFileError,
     ModelRangeWarning,
     ParameterError,
     UnsafeStateError,
@@ -303,13 +304,19 @@ def feedforward(axis: Axis, model_path: str | Path, reference: str, out: str | P
         raise UsageError(f"--cycles must be >= 2 (the first is the start-up), got {cycles}")
     spec = parse_reference(reference)
     model = load_model(model_path)
-    meta = load_model_meta(model_path)
+    meta = load_model_meta(model_path)  # validated field by field
     lag = float((meta.get("lag") or {}).get("seconds") or 0.0)
     v_range = tuple(meta.get("input_range") or ())
     with driven(axis, allow_closed_loop=allow_closed_loop,
                 allow_running=allow_running) as session:
         if len(v_range) != 2:
             v_range = (session.v_lo, session.v_hi)
+        tol = 1e-6 * (session.v_hi - session.v_lo)
+        if v_range[0] < session.v_lo - tol or v_range[1] > session.v_hi + tol:
+            raise ModelFileError(f"{model_path}: key 'input_range': [{v_range[0]:.6g}, "
+                                 f"{v_range[1]:.6g}] V reaches beyond the controller's "
+                                 f"limits [{session.v_lo:g}, {session.v_hi:g}] V: a model "
+                                 "of another stage or amplifier")
         rate = table_rate(cycles * spec.period + 2 * RAMP_S, session.servo_time,
                           axis.max_wave_points())
         dt = rate * session.servo_time
