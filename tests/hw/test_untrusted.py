@@ -239,3 +239,47 @@ def test_hw_feedforward_refuses_a_model_of_a_wider_range(server, tmp_path, capsy
     err = capsys.readouterr().err
     assert rc == 2 and "'input_range'" in err and "beyond the controller's limits" in err
     assert server.stage.waves == {} and not (tmp_path / "ff").exists()
+
+
+# ---- Ctrl-C during a wave ------------------------------------------------------------
+@pytest.mark.parametrize("client", ["builtin", "pipython"])
+def test_ctrl_c_during_a_wave_exits_130_with_the_stage_restored(tmp_path, capsys,
+                                                                client: str) -> None:
+    import os
+    import signal
+    import threading
+    import time
+
+    from .conftest import DAC_LSB, make_server
+
+    if client == "pipython" and not pipython_available():
+        pytest.skip("PIPython is not installed (the optional [pi] extra)")
+    path = _model_file(tmp_path)
+    srv = make_server(speed=2.0, watchdog=False)  # only the client restores
+    seen: list[int] = []
+
+    def interrupt() -> None:  # Ctrl-C while the first table plays
+        for _ in range(3000):
+            if srv.stage.wg.mode:
+                seen.append(srv.stage.tick)
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+            time.sleep(0.005)
+
+    th = threading.Thread(target=interrupt, daemon=True)
+    th.start()
+    try:
+        host, port = srv.address
+        rc = cli.main(["hw", "feedforward", "--host", host, "--port", str(port), "--client",
+                       client, "--model", str(path), "--reference",
+                       "sine:offset=150um,amplitude=100um,frequency=1",
+                       "--out", str(tmp_path / "ff"), "--timeout", "2"])
+        th.join(timeout=20)
+        st = srv.stage
+        assert seen and rc == 130, capsys.readouterr().err
+        # restored before the exit: no wave, servo off, the voltage of before (0 V)
+        assert st.wg.mode == 0 and not st.servo and abs(st.sva) <= DAC_LSB
+        assert "could not restore" not in capsys.readouterr().err
+        assert not (tmp_path / "ff").exists()
+    finally:
+        srv.stop()

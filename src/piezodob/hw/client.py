@@ -358,6 +358,7 @@ class PIPythonLink:
                              "pip install 'piezodob[pi]' or use the built-in client") from None
         self.host, self.port = host, port
         self._closed = False
+        self._stale = False
         try:
             self._gateway: Any = _deadline_socket(PISocket, host, port, timeout)
         except Exception as exc:  # PIPython raises its own types
@@ -385,12 +386,19 @@ class PIPythonLink:
         return self._dev
 
     def _call(self, text: str, fn: Any, *args: Any) -> Any:
+        if self._stale:  # an interrupted call's answer may still come: drop it first
+            self._stale = False
+            if not self._gateway.drain():
+                self.close()
         if self._closed:
             raise DeviceConnectionError(f"the connection to {self.host}:{self.port} is "
                                         "closed")
         try:
             return fn(*args)
-        except Exception as exc:  # translate PIPython's GCSError
+        except BaseException as exc:  # translate PIPython's GCSError
+            if not isinstance(exc, Exception):  # Ctrl-C in the middle of a reply
+                self._stale = True
+                raise
             code = getattr(exc, "val", None)
             expired = self._gateway.expired
             if expired or (isinstance(code, int) and code == -7):  # -7: its COM timeout
