@@ -283,3 +283,9 @@ def test_ctrl_c_during_a_wave_exits_130_with_the_stage_restored(tmp_path, capsys
         assert not (tmp_path / "ff").exists()
     finally:
         srv.stop()
+
+
+@pytest.mark.parametrize("seed", ["-1", str(2**130)])
+def test_sim_controller_refuses_a_bad_seed(seed: str, capsys) -> None:
+    rc = cli.main(["sim-controller", "--port", "0", "--seed", seed])
+    assert rc == 2 and "seed must be an integer" in capsys.readouterr().err

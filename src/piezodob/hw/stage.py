@@ -172,6 +172,10 @@ class SimulatedStage:
         if not (math.isfinite(safe_voltage) and plant.v_min <= safe_voltage <= plant.v_max):
             raise ParameterError(f"safe_voltage must be within the amplifier range "
                                  f"[{plant.v_min:g}, {plant.v_max:g}] V, got {safe_voltage!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not (
+                0 <= seed < 2**128):
+            raise ParameterError(f"seed must be an integer in [0, 2**128), got "
+                                 f"{str(seed)[:40]}")
         self.servo_time = float(servo_time)
         self.safe_voltage = float(safe_voltage)
         self.v_min, self.v_max = float(plant.v_min), float(plant.v_max)
