@@ -6,9 +6,11 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from piezodob.errors import ParameterError
+from piezodob._validation import check_int
+from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim.components import DAC, Sensor
+from piezodob.sim.loop import MAX_SUBSTEPS, check_delay, check_period
 
 __all__ = ["Bench", "bench_from", "scaled_plant"]
 
@@ -32,7 +34,16 @@ class Bench:
     delay : bool
         One sample of computation delay.
     seed : int
-        Seed of the sensor noise."""
+        Seed of the sensor noise.
+
+    Raises
+    ------
+    ParameterError
+        ``Ts`` outside :data:`piezodob.sim.loop.TS_RANGE`, ``n_sub`` outside ``[1,
+        MAX_SUBSTEPS]``, a ``delay`` other than 0/1, a negative ``seed`` (checked when
+        the bench is built, before any controller is designed for it).
+    PiezodobTypeError
+        A component of the wrong type."""
 
     plant: PiezoActuator
     sensor: Sensor
@@ -41,6 +52,18 @@ class Bench:
     n_sub: int
     delay: bool
     seed: int
+
+    def __post_init__(self) -> None:
+        for name, value, kind in (("plant", self.plant, PiezoActuator),
+                                  ("sensor", self.sensor, Sensor), ("dac", self.dac, DAC)):
+            if not isinstance(value, kind):
+                raise PiezodobTypeError(f"bench.{name} must be a {kind.__name__}, got "
+                                        f"{type(value).__name__}")
+        set_ = object.__setattr__
+        set_(self, "Ts", check_period("bench.Ts", self.Ts))
+        set_(self, "n_sub", check_int("bench.n_sub", self.n_sub, 1, MAX_SUBSTEPS))
+        set_(self, "delay", check_delay("bench.delay", self.delay))
+        set_(self, "seed", check_int("bench.seed", self.seed, 0))
 
     def kwargs(self) -> dict[str, Any]:
         """Keyword arguments for :func:`piezodob.sim.simulate`."""

@@ -376,7 +376,7 @@ def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: 
 
 
 def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: AffineRun,
-                          controller: object, cs: np.ndarray) -> int:
+                          step: Callable[..., None], cs: np.ndarray) -> int:
     """:func:`affine_loop` for a controller with a Python ``step`` (the compiled tick
     functions around it).
 
@@ -386,8 +386,9 @@ def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: A
         Ticks to run.
     b, sc, r : AffineBench, AffineSchedule, AffineRun
         The run's bundles (``r`` is updated).
-    controller : Controller
-        Its ``step`` is called once per tick.
+    step : callable
+        The controller's step, called once per tick (what
+        :func:`piezodob.sim.controllers.run_arrays` gives).
     cs : numpy.ndarray
         The controller's state (updated).
 
@@ -401,7 +402,6 @@ def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: A
     noise, dist, ref = sc
     (s, y, u, oracle, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig, f, bm, kbuf,
      st) = r
-    step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
         if not _tick_sense_py(k, lp, sensor_p, noise, dist, s, y, oracle):
             return k
@@ -423,13 +423,15 @@ def _rk4(plant: ControlAffinePlant, t: float, s: np.ndarray, h: float, u: np.nda
     return s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def run_python(plant: ControlAffinePlant, controller: object, cstate: np.ndarray,
+def run_python(plant: ControlAffinePlant, controller: object, step: Callable[..., None],
+               cstate: np.ndarray,
                n_ticks: int, Ts: float, n_sub: int, sp: np.ndarray, dp: np.ndarray,
                noise: np.ndarray, dist: np.ndarray, ref: np.ndarray, delay: bool,
                v_init: np.ndarray, s: np.ndarray, o: dict[str, np.ndarray],
                sig: np.ndarray) -> tuple[int, np.ndarray]:
     """The loop for a plant of any order whose ``f``, ``b`` are Python code; returns the
-    ticks completed and the final state."""
+    ticks completed and the final state (``step``: the controller's, as
+    :func:`piezodob.sim.controllers.run_arrays` gives it)."""
     m, order = plant.n_coords, plant.order
     zero = np.zeros(m)
     y = np.empty(m)
@@ -438,7 +440,6 @@ def run_python(plant: ControlAffinePlant, controller: object, cstate: np.ndarray
     v_pending = v_init
     dt = Ts / n_sub
     uses_oracle = bool(controller.uses_oracle)  # type: ignore[attr-defined]
-    step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
         tk = k * Ts
         if not np.all(np.isfinite(s)):

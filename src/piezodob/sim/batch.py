@@ -30,17 +30,20 @@ import numpy as np
 
 from piezodob._resources import check_memory
 from piezodob._validation import check_int, check_positive
-from piezodob.control.base import PIEZO_ORACLE, Controller, check_controller, is_controller
-from piezodob.errors import ParameterError, PiezodobTypeError, TimebaseError
+from piezodob.control.base import PIEZO_ORACLE, Controller, check_controller
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError, TimebaseError
 from piezodob.plants.forces import Force, NoForce
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim import piezo as _piezo
 from piezodob.sim.components import DAC, Sensor
+from piezodob.sim.controllers import plan_controller, run_arrays
 from piezodob.sim.faults import SensorFault, fault_schedule
 from piezodob.sim.loop import (
     MAX_TICKS,
+    PIEZO_REFERENCE_LIMITS,
     Integrator,
-    _compiled_ok,
+    check_delay,
+    check_period,
     noise_of,
     piezo_bench,
     reference_array,
@@ -182,7 +185,8 @@ def simulate_batch(
     sensors : Sensor or sequence of Sensor, optional
         Per run or shared; default ``Sensor()``.
     delays : bool or sequence of bool
-        One-sample computation delay, per run or shared.
+        One-sample computation delay (``True``/``False`` or ``1``/``0``), per run or
+        shared.
     metric_windows : sequence of (t0, t1), optional
         Windows of the metrics [s]; default the whole run.
     threads : int, optional
@@ -202,21 +206,23 @@ def simulate_batch(
     K = len(ctrls)
     if K == 0:
         raise ParameterError("simulate_batch needs at least one controller")
+    Ts = check_period("Ts", Ts)
+    plans = []
     for i, c in enumerate(ctrls):
-        if not is_controller(c) or not _compiled_ok(c):
+        try:
+            check_controller(c, Ts, with_state=False)
+            plan = plan_controller(c)
+        except (TimebaseError, DataError, PiezodobTypeError) as exc:
+            raise type(exc)(f"controllers[{i}]: {exc}") from None
+        if not plan.compiled:
             raise PiezodobTypeError(
                 f"controllers[{i}] ({type(c).__name__}) has no compiled kernel; batch runs "
                 "need built-in controllers")
+        plans.append(plan)
     kind = ctrls[0].kind
     if any(c.kind != kind for c in ctrls):
         raise ParameterError("every controller of a batch must be of one kind, got kinds "
                              f"{sorted({c.kind for c in ctrls})}")
-    Ts = check_positive("Ts", Ts)
-    for i, c in enumerate(ctrls):
-        try:
-            check_controller(c, Ts, with_state=False)
-        except TimebaseError as exc:
-            raise TimebaseError(f"controllers[{i}]: {exc}") from None
     n_sub = check_int("n_sub", n_sub, minimum=1)
     duration = check_positive("duration", duration)
     if not duration / Ts <= MAX_TICKS:
@@ -238,11 +244,12 @@ def simulate_batch(
     seed_list = [check_int(f"seeds[{i}]", s, minimum=0)
                  for i, s in enumerate(_per_run("seeds", seeds, K))]
     sensor_list = [Sensor() if s is None else s for s in _per_run("sensors", sensors, K)]
-    delay_list = [bool(d) for d in _per_run("delays", delays, K)]
+    delay_list = [check_delay(f"delays[{i}]", d)
+                  for i, d in enumerate(_per_run("delays", delays, K))]
     dac = DAC() if dac is None else dac
     force = NoForce() if force is None else force
     t = np.arange(N) * Ts
-    ref = reference_array(reference, t, (3, 1))
+    ref = reference_array(reference, t, (3, 1), PIEZO_REFERENCE_LIMITS)
     uses_oracle = bool(ctrls[0].uses_oracle)
     benches = [piezo_bench(p, sn, dac, force, Ts, n_sub, d, uses_oracle, integrator, 0)[0]
                for p, sn, d in zip(plist, sensor_list, delay_list, strict=True)]
@@ -264,8 +271,14 @@ def simulate_batch(
         _apart(np.zeros((K, n_sig))), _apart(np.zeros((K, 2 * n_sub + 1))), np.zeros((0, 0)),
         np.full(len(_piezo.CHANNELS.names()) + n_sig, -1, dtype=np.int64), win,
         _apart(np.zeros((K, win.shape[0], _piezo.WINDOW_METRICS.size))))
-    CP = _stack("controller parameters", [c.params() for c in ctrls])
-    CS = _apart(_stack("controller state", [c.initial_state() for c in ctrls]))
+    arrays = []
+    for i, (c, plan) in enumerate(zip(ctrls, plans, strict=True)):
+        try:
+            arrays.append(run_arrays(c, plan, True, Ts))
+        except DataError as exc:
+            raise DataError(f"controllers[{i}]: {exc}") from None
+    CP = _stack("controller parameters", [a[1] for a in arrays])
+    CS = _apart(_stack("controller state", [a[0] for a in arrays]))
     loop = _piezo.piezo_loops[kind]
 
     def run(i: int) -> int:

@@ -83,15 +83,8 @@ import numpy as np
 
 import piezodob
 from piezodob._resources import check_memory
-from piezodob._validation import check_finite, check_int, check_positive
-from piezodob.control.base import (
-    KIND_PYTHON,
-    PIEZO_ORACLE,
-    Controller,
-    check_controller,
-    controller_state,
-)
-from piezodob.control.compiled import COMPILED_KINDS, builtin_classes
+from piezodob._validation import check_finite, check_int, check_positive, describe
+from piezodob.control.base import PIEZO_ORACLE, Controller, check_controller
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError, SimulationDivergedError
 from piezodob.plants.forces import Force, NoForce
 from piezodob.plants.general import ControlAffinePlant
@@ -99,16 +92,26 @@ from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim import affine as _affine
 from piezodob.sim import piezo as _piezo
 from piezodob.sim.components import DAC, Sensor
+from piezodob.sim.controllers import plan_controller, run_arrays
 from piezodob.sim.faults import SensorFault, fault_schedule
 from piezodob.sim.reference import Reference
 from piezodob.sim.result import SimulationResult
 
-__all__ = ["MAX_SUBSTEPS", "MAX_TICKS", "SimulationDivergedError", "simulate"]
+__all__ = ["MAX_SUBSTEPS", "MAX_TICKS", "PIEZO_REFERENCE_LIMITS", "TS_RANGE",
+           "SimulationDivergedError", "check_delay", "check_period", "simulate"]
 
 #: largest number of ticks of one run (the records need ~100 bytes per tick)
 MAX_TICKS = 50_000_000
 #: largest number of RK4 sub-steps per period
 MAX_SUBSTEPS = 10_000
+#: the sampling periods a loop may run at [s]: 1 us (1 MHz, beyond any piezo
+#: controller's servo rate; below it the controllers' discrete designs lose their
+#: precision and fail) to 1 s
+TS_RANGE = (1e-6, 1.0)
+#: largest ``|x_d|`` [m], ``|x_d'|`` [m/s], ``|x_d''|`` [m/s^2] of a piezo run's
+#: reference: 1 m of travel, and what 1 m at 1e6 rad/s gives (the scenarios' limits);
+#: far beyond any piezo stage, they keep absurd values from overflowing inside the run
+PIEZO_REFERENCE_LIMITS = (1.0, 1e6, 1e12)
 #: bytes a tick needs besides its recorded channels: time, reference (3 rows), noise,
 #: fault schedule (code and value), with a factor 2 for temporaries
 _BYTES_PER_TICK = 2 * 8.0 * (1 + 3 + 1 + 2)
@@ -121,6 +124,8 @@ _NO_FORCE = NoForce()
 
 
 _MEMO = "_piezodob_description"
+# the reductions themselves: a few microseconds less a call than ndarray.max / .min
+_MAX, _MIN = np.maximum.reduce, np.minimum.reduce
 
 
 def _describe(obj: object, depth: int = 0) -> Any:
@@ -192,7 +197,7 @@ def simulate(
     duration : float
         Simulated time [s]; ``N = round(duration / Ts)`` ticks.
     Ts : float, default 1e-3
-        Sampling period [s] (1 kHz).
+        Sampling period [s] (1 kHz), within :data:`TS_RANGE`.
     n_sub : int, default 10
         RK4 sub-steps per period (general plants; the piezo when it needs RK4).
     sensor : Sensor, optional
@@ -206,7 +211,7 @@ def simulate(
         plant: ``d(t) -> (m,)`` array (or scalar), the disturbance of eq. 3, called
         before the run at every tick and RK4 stage time (module docstring).
     delay : bool, default False
-        One sample of computation delay.
+        One sample of computation delay (``True``/``False`` or ``1``/``0``).
     seed : int, default 0
         Seed of the noise generator (same seed, same result, bit for bit).
     v0 : float or array, default 0
@@ -225,8 +230,8 @@ def simulate(
     decimate : int, default 1
         Keep every ``decimate``-th tick of the recorded channels (piezo only).
     metric_windows : sequence of (t0, t1), optional
-        Windows ``[t0, t1)`` [s] of the in-kernel metrics (piezo only); default the
-        whole run.
+        Windows ``[t0, t1)`` [s] of the in-kernel metrics (piezo only), within the run
+        (``t1`` may be ``inf``: to the end); default the whole run.
 
     Returns
     -------
@@ -235,23 +240,33 @@ def simulate(
     Raises
     ------
     ParameterError
-        Bad sampling settings (``Ts <= 0``, ``n_sub < 1``, NaN, ...), a compiled
+        Bad sampling settings (``Ts`` outside :data:`TS_RANGE`, ``n_sub < 1``, NaN,
+        a ``delay`` other than 0 or 1, metric windows outside the run, ...), a compiled
         engine requested for components it does not know, mismatched sizes, unknown
         channel names.
+    DataError
+        A reference beyond :data:`PIEZO_REFERENCE_LIMITS` (piezo), or a controller whose
+        declared kind, state, parameters or signals are not its kernel's
+        (:mod:`piezodob.sim.controllers`).
+    ControllerError
+        A controller that is not piezodob's own raised in its ``step`` or
+        ``initial_state`` (the original exception is ``__cause__``).
     SimulationDivergedError
         Non-finite state or command (carries the partial result).
     """
-    Ts = check_positive("Ts", Ts)
+    Ts = check_period("Ts", Ts)
     n_sub = check_int("n_sub", n_sub, minimum=1)
     duration = check_positive("duration", duration)
     seed = check_int("seed", seed, minimum=0)
     decimate = check_int("decimate", decimate, minimum=1)
+    delay = check_delay("delay", delay)
     if engine not in ("auto", "compiled", "python"):
         raise ParameterError(f"engine must be 'auto', 'compiled' or 'python', got {engine!r}")
     if integrator not in ("auto", "exact", "rk4"):
         raise ParameterError(
             f"integrator must be 'auto', 'exact' or 'rk4', got {integrator!r}")
     check_controller(controller, Ts, with_state=False)  # initial_state(): once, below
+    plan = plan_controller(controller)
     if n_sub > MAX_SUBSTEPS:
         raise ParameterError(f"n_sub must be <= {MAX_SUBSTEPS}, got {n_sub}")
     if not duration / Ts <= MAX_TICKS:
@@ -267,10 +282,11 @@ def simulate(
                  f"simulate: {n_ticks} ticks with {n_rec} recorded channels",
                  "shorten the run, raise Ts, record fewer channels or decimate")
     t = np.arange(n_ticks) * Ts
-    ref = reference_array(reference, t)
-    if isinstance(plant, PiezoActuator):
-        return _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
-                               delay, seed, float(check_finite("v0", v0)), engine,
+    piezo = isinstance(plant, PiezoActuator)
+    ref = reference_array(reference, t, limits=PIEZO_REFERENCE_LIMITS if piezo else None)
+    if piezo:
+        return _simulate_piezo(plant, controller, plan, ref, t, Ts, n_sub, sensor, dac,
+                               force, delay, seed, float(check_finite("v0", v0)), engine,
                                tuple(faults), integrator, record, decimate, metric_windows)
     if faults:
         raise ParameterError("sensor fault injection is implemented for the piezo actuator "
@@ -279,8 +295,8 @@ def simulate(
         raise ParameterError("record, decimate and metric_windows are implemented for the "
                              "piezo actuator only")
     if isinstance(plant, ControlAffinePlant):
-        return _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force,
-                                delay, seed, v0, engine)
+        return _simulate_affine(plant, controller, plan, ref, t, Ts, n_sub, sensor, dac,
+                                force, delay, seed, v0, engine)
     raise PiezodobTypeError(
         f"plant must be a PiezoActuator or a ControlAffinePlant, got {type(plant).__name__}"
     )
@@ -312,36 +328,47 @@ def noise_of(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarra
     return rng.standard_normal((n, *shape)) * rms if rms > 0 else np.zeros((n, *shape))
 
 
-def _compiled_ok(controller: Controller) -> bool:
-    """Whether ``controller`` runs in a compiled loop: a genuine built-in controller.
+def check_period(name: str, value: object) -> float:
+    """``value`` as a sampling period [s] within :data:`TS_RANGE`.
 
     Raises
     ------
-    PiezodobTypeError
-        If ``kind`` is not an int, or a class that is not the built-in one claims a
-        compiled kind (its vectors would be read at the built-in kernel's offsets).
+    ParameterError
+        Outside the range (or not a finite number), naming what is allowed.
     """
-    kind = controller.kind
-    if isinstance(kind, bool) or not isinstance(kind, int | np.integer):
-        raise PiezodobTypeError(f"{type(controller).__name__}.kind must be an int, got "
-                                f"{kind!r}")
-    if kind == KIND_PYTHON or kind not in COMPILED_KINDS:
-        return False
-    classes = builtin_classes(int(kind))
-    if not classes or not isinstance(controller, classes):
-        owner = " or ".join(c.__name__ for c in classes) or "a built-in controller"
-        raise PiezodobTypeError(
-            f"{type(controller).__name__} declares kind {kind}, the compiled kernel of "
-            f"{owner}, but is not one; a controller written in Python declares kind = "
-            "KIND_PYTHON (piezodob.control.base)")
-    return True
+    Ts = check_positive(name, value)
+    lo, hi = TS_RANGE
+    if not lo <= Ts <= hi:
+        raise ParameterError(f"{name} = {Ts:g} s is outside the sampling periods a loop "
+                             f"runs at: [{lo:g}, {hi:g}] s (1 MHz to 1 Hz)")
+    return Ts
+
+
+def check_delay(name: str, value: object) -> bool:
+    """A computation delay: ``False``/``True`` or ``0``/``1`` (one sample, the only
+    delay the loop has).
+
+    Raises
+    ------
+    ParameterError
+        For any other value.
+    """
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer) and value in (0, 1):
+        return bool(value)
+    raise ParameterError(f"{name} must be False/True or 0/1 (one sample of computation "
+                         f"delay, or none), got {describe(value)}")
 
 
 def reference_array(reference: Reference, t: np.ndarray,
-                    rows: tuple[int, int] | None = None) -> np.ndarray:
+                    rows: tuple[int, int] | None = None,
+                    limits: tuple[float, ...] | None = None) -> np.ndarray:
     """``reference.evaluate(t)`` as a C-contiguous float64 ``(N, order + 1, n_coords)``
     array, checked: ``N = len(t)`` rows, ``rows`` (if given) the expected trailing
-    shape, every value finite.
+    shape, every value finite and, with ``limits``, row ``i`` (the value, then the
+    derivatives) within ``|ref[:, i]| <= limits[i]`` (:data:`PIEZO_REFERENCE_LIMITS`
+    for a piezo run).
 
     Raises
     ------
@@ -349,7 +376,8 @@ def reference_array(reference: Reference, t: np.ndarray,
         If ``reference`` has no ``evaluate`` or it returns something that is not an
         array of numbers.
     DataError
-        For a wrong shape or a non-finite value (naming the first bad tick).
+        For a wrong shape, a non-finite value or one beyond ``limits`` (naming the
+        first bad tick).
     """
     if not callable(getattr(reference, "evaluate", None)):
         raise PiezodobTypeError(f"reference must be a Reference (with evaluate(t)), got "
@@ -367,27 +395,67 @@ def reference_array(reference: Reference, t: np.ndarray,
     if rows is not None and ref.shape[1:] != rows:
         raise DataError(f"{name}.evaluate(t) rows must be (order + 1, n_coords) = {rows}, "
                         f"got {ref.shape[1:]}")
-    if not np.isfinite(ref).all():
+    if ref.size == 0:
+        return ref
+    # one pass each, no temporary: NaN propagates through max/min, inf shows as such
+    peak = max(float(_MAX(ref, axis=None)), -float(_MIN(ref, axis=None)))
+    if not math.isfinite(peak):
         k = int(np.argwhere(~np.isfinite(ref))[0, 0])
         raise DataError(f"{name}.evaluate(t) is not finite at tick {k} (t = {t[k]:g} s): "
                         f"{ref[k].ravel().tolist()}")
+    if limits is not None and peak > min(limits):
+        _check_limits(name, ref, t, limits)
     return ref
+
+
+def _check_limits(name: str, ref: np.ndarray, t: np.ndarray,
+                  limits: tuple[float, ...]) -> None:
+    """Refuse a reference array whose row ``i`` exceeds ``limits[i]`` (naming the row,
+    the first tick beyond it and the limit)."""
+    rows = (("value", "m"), ("first derivative", "m/s"), ("second derivative", "m/s^2"))
+    for i in range(min(len(limits), len(rows), ref.shape[1])):
+        if np.abs(ref[:, i]).max() > limits[i]:
+            k = int(np.argmax(np.abs(ref[:, i]).max(axis=1) > limits[i]))
+            what, unit = rows[i]
+            raise DataError(
+                f"{name}: the reference's {what} is {float(np.abs(ref[k, i]).max()):.6g} "
+                f"{unit} at tick {k} (t = {t[k]:g} s); a piezo run allows at most "
+                f"{limits[i]:g} {unit} (far beyond any stage: check the units, metres and "
+                "seconds)")
 
 
 def tick_windows(windows: Sequence[tuple[float, float]] | None, n_ticks: int,
                  Ts: float) -> np.ndarray:
     """Metric windows ``[t0, t1)`` [s] as ticks ``[k0, k1)`` (int64, ``(W, 2)``); the
-    whole run when ``None``.  A tick belongs to a window when ``t0 <= t_k < t1``."""
+    whole run when ``None``.  A tick belongs to a window when ``t0 <= t_k < t1``.
+
+    Raises
+    ------
+    ParameterError
+        A window that is not ``(t0, t1)`` with ``t1 > t0``, or that lies beyond the run
+        ``[0, n_ticks Ts]``: ``t0 < 0``, ``t0`` at or after the run's last tick, a
+        finite ``t1`` more than one period after its end (``t1 = inf`` is the end).
+    """
     if windows is None:
         return np.array([[0, n_ticks]], dtype=np.int64)
+    if isinstance(windows, str) or not isinstance(windows, Sequence | np.ndarray):
+        raise PiezodobTypeError(f"metric_windows must be a sequence of (t0, t1), got "
+                                f"{describe(windows)}")
     out = np.empty((len(windows), 2), dtype=np.int64)
+    end = n_ticks * Ts
     for i, w in enumerate(windows):
-        if len(w) != 2:
-            raise ParameterError(f"metric_windows[{i}] must be (t0, t1), got {w!r}")
+        if isinstance(w, str) or not isinstance(w, Sequence | np.ndarray) or len(w) != 2:
+            raise ParameterError(f"metric_windows[{i}] must be (t0, t1), got {describe(w)}")
         t0 = check_finite(f"metric_windows[{i}] t0", w[0])
         t1 = float(w[1])
         if not t1 > t0:
-            raise ParameterError(f"metric_windows[{i}] must have t1 > t0, got {w!r}")
+            raise ParameterError(f"metric_windows[{i}] must have t1 > t0, got {describe(w)}")
+        if t0 < 0.0 or t0 > end - Ts * (1 - 1e-9) or (
+                math.isfinite(t1) and t1 > end + Ts):
+            raise ParameterError(
+                f"metric_windows[{i}] = {describe(w)} lies beyond the run: windows must be "
+                f"within [0, {end:g}] s (t0 before the last tick at {end - Ts:g} s; t1 = "
+                "inf for the end)")
         out[i, 0] = min(n_ticks, max(0, math.ceil(t0 / Ts - 1e-9)))
         out[i, 1] = n_ticks if math.isinf(t1) else min(n_ticks, max(0, math.ceil(
             t1 / Ts - 1e-9)))
@@ -459,8 +527,9 @@ def _channels(controller: Controller, record: Sequence[str] | None) -> tuple[tup
     return tuple(n for n in names if n in kept), chan
 
 
-def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed, v0,
-                    engine, faults, integrator, record, decimate, windows) -> SimulationResult:
+def _simulate_piezo(plant, controller, plan, ref, t, Ts, n_sub, sensor, dac, force, delay,
+                    seed, v0, engine, faults, integrator, record, decimate,
+                    windows) -> SimulationResult:
     sensor = _SENSOR if sensor is None else sensor
     dac = _DAC if dac is None else dac
     force = _NO_FORCE if force is None else force
@@ -469,7 +538,7 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     if ref.shape[1:] != (3, 1):
         raise ParameterError(f"the piezo needs a 1-coordinate, order-2 reference; got rows "
                              f"{ref.shape[1:]}")
-    compiled_ok = _compiled_ok(controller)
+    compiled_ok = plan.compiled
     if engine == "compiled" and not compiled_ok:
         raise ParameterError(f"engine='compiled' needs a built-in controller; "
                              f"{type(controller).__name__} has kind {controller.kind}")
@@ -490,11 +559,12 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
         np.zeros(n_sig),
         np.empty(2 * n_sub + 1), np.zeros((n_rows, len(kept))), chan, win,
         np.zeros((win.shape[0], _piezo.WINDOW_METRICS.size)))
-    cstate = controller_state(controller)  # the last check: nothing is refused after it
+    # the last check (initial_state() is called here): nothing is refused after it
+    cstate, cparams, step = run_arrays(controller, plan, use_compiled, Ts)
     if use_compiled:
-        done = _piezo.piezo_loop(controller.kind, N, b, sc, r, controller.params(), cstate)
+        done = _piezo.piezo_loop(controller.kind, N, b, sc, r, cparams, cstate)
     else:
-        done = _piezo.run_python(N, b, sc, r, controller, cstate)
+        done = _piezo.run_python(N, b, sc, r, step, cstate)
     cols = {n: r.rec[:, i] for i, n in enumerate(kept)}
     empty = np.empty(0)
     base = {n: cols.pop(n, empty) for n in _piezo.CHANNELS.names()}
@@ -514,8 +584,8 @@ def _simulate_piezo(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, de
     return _finish(result, done, N, s)
 
 
-def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, delay, seed,
-                     v0, engine) -> SimulationResult:
+def _simulate_affine(plant, controller, plan, ref, t, Ts, n_sub, sensor, dac, force, delay,
+                     seed, v0, engine) -> SimulationResult:
     m, order = plant.n_coords, plant.order
     sensor = Sensor.ideal() if sensor is None else sensor
     dac = DAC.ideal() if dac is None else dac
@@ -525,7 +595,7 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
     if force is not None and not callable(force):
         raise PiezodobTypeError("force of a general plant must be a callable d(t) -> (m,) array")
     plant_kind = plant.kind
-    ctrl_ok = _compiled_ok(controller)
+    ctrl_ok = plan.compiled
     builtin_plant = plant_kind != _affine.AFFINE_KIND_PYTHON
     if engine == "compiled" and not builtin_plant:
         raise ParameterError(
@@ -546,7 +616,8 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
     v_init = np.broadcast_to(np.asarray(v0, dtype=np.float64), (m,)).copy()
     shape = (N,) if m == 1 else (N, m)
     n_sig = len(controller.signal_names)
-    cstate = controller_state(controller)  # the last check: nothing is refused after it
+    # the last check (initial_state() is called here): nothing is refused after it
+    cstate, cparams, step = run_arrays(controller, plan, use_compiled, Ts)
     if builtin_plant:
         lp = _affine.LOOP_PARAMS.pack(Ts=Ts, n_sub=n_sub, delay=1.0 if delay else 0.0,
                                       oracle_on=1.0 if controller.uses_oracle else 0.0,
@@ -558,15 +629,14 @@ def _simulate_affine(plant, controller, ref, t, Ts, n_sub, sensor, dac, force, d
              "f": r.rec_f}
         sig = r.rec_sig
         if use_compiled:
-            done = _affine.affine_loop(controller.kind, N, b, sc, r, controller.params(),
-                                       cstate)
+            done = _affine.affine_loop(controller.kind, N, b, sc, r, cparams, cstate)
         else:
-            done = _affine.run_controller_python(N, b, sc, r, controller, cstate)
+            done = _affine.run_controller_python(N, b, sc, r, step, cstate)
     else:
         o = {n: np.zeros((N, m)) for n in ("x", "xdot", "y", "u", "v", "f")}
         sig = np.zeros((N, n_sig))
-        done, s = _affine.run_python(plant, controller, cstate, N, Ts, n_sub, sp, dp, noise,
-                                     dist, ref, delay, v_init, s, o, sig)
+        done, s = _affine.run_python(plant, controller, step, cstate, N, Ts, n_sub, sp, dp,
+                                     noise, dist, ref, delay, v_init, s, o, sig)
     result = SimulationResult(
         t=t, reference=ref[:, 0, :].reshape(shape).copy(),
         **cast(dict[str, Any], {n: o[n].reshape(shape) for n in ("x", "xdot", "y", "u", "v")}),

@@ -33,6 +33,7 @@ and :data:`WINDOW_METRICS`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numba
@@ -371,14 +372,14 @@ def piezo_loop(kind: int, n_ticks: int, b: PiezoBench, sc: PiezoSchedule, r: Pie
 
 
 def run_python(n_ticks: int, b: PiezoBench, sc: PiezoSchedule, r: PiezoRun,
-               controller: object, cs: np.ndarray) -> int:
+               step: Callable[..., None], cs: np.ndarray) -> int:
     """The same loop for any controller with a Python ``step`` (``Controller``
-    protocol): the tick functions are the compiled ones of :func:`piezo_loop`."""
+    protocol): the tick functions are the compiled ones of :func:`piezo_loop`.
+    ``step`` is what :func:`piezodob.sim.controllers.run_arrays` gives (a built-in's
+    unchecked kernel call: the arrays are the loop's own)."""
     lp, pp, bwp, tq, ftab, sensor_p, dac_p, M, e, ce = b
     noise, fcode, fvalue, ref = sc
     s, hv, ls, y, oracle, u, sig, xs, rec, chan, win, met = r
-    # a built-in's arrays are the loop's own: its unchecked kernel call if it has one
-    step = getattr(controller, "_kernel_step", None) or controller.step  # type: ignore[attr-defined]
     for k in range(n_ticks):
         if not _tick_sense_py(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle):
             return k
