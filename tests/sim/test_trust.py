@@ -301,3 +301,19 @@ def test_the_command_line_reports_a_users_step_as_the_users(
         assert 'raise RuntimeError("boom in step")' in capsys.readouterr().err
     finally:
         sys.modules.pop("ep_flaky", None)
+
+
+def test_a_batch_counts_its_runs_in_the_memory_estimate(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The estimate counted the ticks only: many short runs were allocated whatever
+    they needed (each run has its bench, states and window sums)."""
+    from piezodob import _resources
+    from piezodob._resources import ResourceError
+
+    monkeypatch.setattr(_resources, "available_bytes", lambda: 10_000_000)  # 10 MB
+    with pytest.raises(ResourceError, match=r"simulate_batch: 4000 runs of 10 ticks on 1 "
+                       r"threads needs about .* MiB of memory; 9.54 MiB is available: "
+                       "fewer runs per batch"):
+        simulate_batch(PLANT, [LF] * 4000, REF, 0.01, threads=1)
+    assert simulate_batch(PLANT, [LF] * 40, REF, 0.01, threads=1).completed.tolist() == \
+        [10] * 40

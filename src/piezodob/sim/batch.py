@@ -233,9 +233,6 @@ def simulate_batch(
         raise ParameterError(f"duration must be at least one period Ts={Ts}, got {duration}")
     n_threads = (os.cpu_count() or 1) if threads is None else check_int(
         "threads", threads, minimum=1, maximum=1024)
-    # shared: time, reference, fault schedule; per thread in flight: the run's noise
-    check_memory(N * 8.0 * (1 + 3 + 2 + 2 * min(n_threads, K)),
-                 f"simulate_batch: {K} runs of {N} ticks on {n_threads} threads")
     plist = _per_run("plants", plants if isinstance(plants, PiezoActuator) else list(plants), K)
     for i, p in enumerate(plist):
         if not isinstance(p, PiezoActuator):
@@ -248,11 +245,24 @@ def simulate_batch(
                   for i, d in enumerate(_per_run("delays", delays, K))]
     dac = DAC() if dac is None else dac
     force = NoForce() if force is None else force
+    uses_oracle = bool(ctrls[0].uses_oracle)
+    first = piezo_bench(plist[0], sensor_list[0], dac, force, Ts, n_sub, delay_list[0],
+                        uses_oracle, integrator, 0)[0]
+    # before any large allocation: shared the time, reference and fault schedule; per
+    # thread in flight the run's noise; per run its bench (listed, stacked, sliced), its
+    # state rows apart (_apart: two cache lines of padding each) and its window sums
+    n_win = 1 if metric_windows is None else len(metric_windows)
+    per_run = (3.0 * sum(a.nbytes for a in first[:4] + first[5:]) + 16 * 3 * _LINE
+               + 16.0 * n_win * _piezo.WINDOW_METRICS.size)
+    check_memory(K * per_run + N * 8.0 * (1 + 3 + 2 + 2 * min(n_threads, K)),
+                 f"simulate_batch: {K} runs of {N} ticks on {n_threads} threads",
+                 "fewer runs per batch, a shorter run or a larger Ts")
     t = np.arange(N) * Ts
     ref = reference_array(reference, t, (3, 1), PIEZO_REFERENCE_LIMITS)
-    uses_oracle = bool(ctrls[0].uses_oracle)
-    benches = [piezo_bench(p, sn, dac, force, Ts, n_sub, d, uses_oracle, integrator, 0)[0]
-               for p, sn, d in zip(plist, sensor_list, delay_list, strict=True)]
+    benches = [first] + [piezo_bench(p, sn, dac, force, Ts, n_sub, d, uses_oracle,
+                                     integrator, 0)[0]
+                         for p, sn, d in zip(plist[1:], sensor_list[1:], delay_list[1:],
+                                             strict=True)]
     B = _piezo.PiezoBench(*(benches[0].ftab if name == "ftab" else
                             _stack(_WHAT.get(name, name), [getattr(b, name) for b in benches])
                             for name in _piezo.PiezoBench._fields))
