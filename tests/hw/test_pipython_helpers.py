@@ -6,7 +6,6 @@ without an error in ``GCSDevice``'s destructor."""
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import time
 
@@ -161,15 +160,22 @@ def test_an_unknown_query_through_pipython_leaves_the_next_command_clean() -> No
 
 
 @needs_pipython
-def test_a_pipython_session_ends_without_a_destructor_error() -> None:
+def test_a_pipython_session_ends_without_a_destructor_error(monkeypatch) -> None:
+    import gc
+
+    unraisable: list[object] = []  # what "Exception ignored in ..." would print
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
     srv = make_server()
     try:
-        host, port = srv.address
-        proc = subprocess.run(
-            [sys.executable, "-m", "piezodob", "hw", "monitor", "--host", host, "--port",
-             str(port), "--client", "pipython", "--duration", "0.1"],
-            capture_output=True, text=True, timeout=120)
+        link = PIPythonLink(*srv.address, timeout=1.0)
+        assert "E-727" in link.query("*IDN?")
+        link.close()
+        dev = link.device
+        # what GCSDevice's destructor does: close the device and its gateway again
+        # (a bare PISocket's second close raises OSError: Bad file descriptor)
+        dev.__exit__(None, None, None)
+        del dev, link
+        gc.collect()
     finally:
         srv.stop()
-    assert proc.returncode == 0, proc.stderr
-    assert "Exception ignored" not in proc.stderr and "Bad file descriptor" not in proc.stderr
+    assert not unraisable, [getattr(u, "exc_value", u) for u in unraisable]

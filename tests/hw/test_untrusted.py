@@ -289,3 +289,38 @@ def test_ctrl_c_during_a_wave_exits_130_with_the_stage_restored(tmp_path, capsys
 def test_sim_controller_refuses_a_bad_seed(seed: str, capsys) -> None:
     rc = cli.main(["sim-controller", "--port", "0", "--seed", seed])
     assert rc == 2 and "seed must be an integer" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not pipython_available(), reason="PIPython is not installed (the "
+                    "optional [pi] extra; CI installs it for these conformance tests)")
+def test_pipython_to_a_controller_that_hangs_up_at_once_is_an_error() -> None:
+    # PISocket's flush spins for good on a peer that closed (its reads never fail)
+    import socket
+    import threading
+
+    from piezodob.hw.client import PIPythonLink
+
+    listener = socket.create_server(("127.0.0.1", 0))
+    listener.settimeout(5)
+
+    def hang_up() -> None:
+        try:
+            conn, _ = listener.accept()
+            conn.close()
+        except OSError:
+            pass
+
+    threading.Thread(target=hang_up, daemon=True).start()
+    outcome: list[BaseException] = []
+
+    def attempt() -> None:
+        try:
+            PIPythonLink(*listener.getsockname()[:2], timeout=0.3).close()
+        except BaseException as exc:  # the outcome is what is checked
+            outcome.append(exc)
+
+    th = threading.Thread(target=attempt, daemon=True)
+    th.start()
+    th.join(timeout=20)  # a guard against the hang, not a timing
+    listener.close()
+    assert outcome and isinstance(outcome[0], DeviceConnectionError), outcome

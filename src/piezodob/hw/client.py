@@ -313,6 +313,15 @@ def _deadline_socket(base: Any, host: str, port: int, timeout: float) -> Any:
                 raise DeviceTimeoutError(f"PIPython: {self.expired}")
             return data
 
+        def flush(self) -> None:
+            # PISocket's own loops until a read fails, and a closed peer's never does:
+            # it would spin for good on a controller that closes the connection at once
+            end = time.monotonic() + DRAIN_MAX_S
+            while super().read():  # "": nothing now, or the peer closed
+                if time.monotonic() > end:
+                    raise DeviceConnectionError(f"PIPython: {host}:{port} keeps sending "
+                                                "without being asked")
+
         def drain(self) -> bool:
             """Drop what still arrives until the line is quiet for :data:`DRAIN_S`
             (at most :data:`DRAIN_MAX_S`); whether it went quiet."""
@@ -329,7 +338,10 @@ def _deadline_socket(base: Any, host: str, port: int, timeout: float) -> Any:
 
         def close(self) -> None:
             if self.connected:
-                super().close()
+                try:
+                    super().close()
+                except OSError:  # its shutdown, of a link the peer has cut already
+                    pass
 
         def unload(self) -> None:
             self.close()
