@@ -317,3 +317,13 @@ def test_a_batch_counts_its_runs_in_the_memory_estimate(
         simulate_batch(PLANT, [LF] * 4000, REF, 0.01, threads=1)
     assert simulate_batch(PLANT, [LF] * 40, REF, 0.01, threads=1).completed.tolist() == \
         [10] * 40
+
+
+def test_the_error_budget_refuses_a_bench_too_fast_for_its_sampling_rows() -> None:
+    from piezodob.experiments.budget import budget_variants
+    from piezodob.experiments.registry import probe_model
+
+    with pytest.raises(ParameterError, match=r"error budget: its sampling rows run 10x "
+                       r"faster, at Ts = 5e-07 s, below the smallest period 1e-06 s"):
+        budget_variants(bench_from({"Ts": 5e-6}), probe_model())
+    assert len(budget_variants(bench_from({"Ts": 1e-5}), probe_model())) == 10

@@ -32,6 +32,7 @@ from dataclasses import replace
 from typing import Any
 
 from piezodob.control.velocity import OracleVelocity
+from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench
 from piezodob.experiments.gains import gains_for
 from piezodob.experiments.metrics import tracking_metrics
@@ -39,6 +40,7 @@ from piezodob.experiments.registry import build_controller
 from piezodob.experiments.runner import Job, force_of, reference_of, run_jobs
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.sim import DAC, Sensor, SimulationResult, simulate
+from piezodob.sim.loop import TS_RANGE
 
 __all__ = ["budget_jobs", "budget_metrics", "budget_rows", "budget_variants", "error_budget"]
 
@@ -46,7 +48,19 @@ __all__ = ["budget_jobs", "budget_metrics", "budget_rows", "budget_variants", "e
 def budget_variants(bench: Bench, model: PlayHysteresis
                     ) -> list[tuple[str, str, Bench, dict[str, Any]]]:
     """The budget's runs: ``(cause, how, bench, extra controller arguments)``; the
-    first is the baseline (the default bench and law)."""
+    first is the baseline (the default bench and law).
+
+    Raises
+    ------
+    ParameterError
+        If the 10x faster loop of the sampling rows would run below the smallest
+        period (:data:`piezodob.sim.loop.TS_RANGE`).
+    """
+    if bench.Ts / 10 < TS_RANGE[0]:
+        raise ParameterError(
+            f"error budget: its sampling rows run 10x faster, at Ts = {bench.Ts / 10:g} s, "
+            f"below the smallest period {TS_RANGE[0]:g} s; the budget needs a bench with "
+            f"Ts >= {10 * TS_RANGE[0]:g} s")
     filt_lag = 1.0 / (2 * math.pi * 50.0)  # the default velocity filter (50 Hz)
     return [
         ("baseline", "default bench and law", bench, {}),
