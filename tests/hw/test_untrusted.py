@@ -324,3 +324,14 @@ def test_pipython_to_a_controller_that_hangs_up_at_once_is_an_error() -> None:
     th.join(timeout=20)  # a guard against the hang, not a timing
     listener.close()
     assert outcome and isinstance(outcome[0], DeviceConnectionError), outcome
+
+
+@pytest.mark.parametrize("axis", ["1\nSVA 1 200", "1 2", "", "x" * 17])
+def test_an_axis_that_is_no_identifier_is_refused(fake_factory: Fake, capsys,
+                                                  axis: str) -> None:
+    fake = fake_factory()
+    host, port = fake.address
+    rc = cli.main(["hw", "monitor", "--host", host, "--port", str(port), "--client",
+                   "builtin", "--timeout", "0.5", "--axis", axis, "--duration", "0.1"])
+    assert rc == 2 and "axis must be a GCS axis identifier" in capsys.readouterr().err
+    assert not any(line.startswith("SVA") for line in fake.lines)

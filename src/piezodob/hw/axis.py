@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import re
 import time
 import warnings
 from collections.abc import Iterator
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezodob._io import signals_held
-from piezodob.errors import DeviceError, UnsafeStateError
+from piezodob.errors import DeviceError, UnsafeStateError, UsageError
 from piezodob.hw import gcs
 from piezodob.hw.client import Link
 
@@ -46,6 +47,8 @@ READ_BLOCK = 20_000
 RAMP_STEP, RAMP_RATE = 1.0, 280.0
 #: Data-recorder option of the sensor position and of the output voltage.
 REC_POSITION, REC_VOLTAGE = 2, 7
+#: A GCS axis identifier (nothing a command line could be split at).
+_AXIS_ID = re.compile(r"[A-Za-z0-9_]{1,16}")
 #: The servo update times a controller may report [s] (PI's span 10 us ... 5 ms).
 SERVO_TIME_RANGE = (1e-6, 0.1)
 #: The largest count (wave points, recorded points) a controller may report.
@@ -88,9 +91,22 @@ class Axis:
         Axis identifier.
     wave_table : int, default 1
         The wave table the workflows use.
+
+    Raises
+    ------
+    UsageError
+        For an axis that is not a GCS identifier (it is written into every command:
+        ``"1\\nSVA 1 200"`` would be two), or a wave table outside ``[1, 1024]``.
     """
 
     def __init__(self, link: Link, axis: str = "1", wave_table: int = 1) -> None:
+        if not (isinstance(axis, str) and _AXIS_ID.fullmatch(axis)):
+            raise UsageError(f"axis must be a GCS axis identifier (1 to 16 letters, digits "
+                             f"or _), got {str(axis)[:40]!r}")
+        if isinstance(wave_table, bool) or not isinstance(wave_table, int) or not (
+                1 <= wave_table <= 1024):
+            raise UsageError(f"wave_table must be an integer in [1, 1024], got "
+                             f"{str(wave_table)[:40]}")
         self.link = link
         self.axis = axis
         self.wave_table = wave_table
