@@ -378,14 +378,16 @@ def _mc_study(args: argparse.Namespace, n: int, batch: int | None = None
 def _cmd_montecarlo(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob._io import atomic_write
     from piezodob.experiments.mcstore import MANIFEST
-    from piezodob.experiments.montecarlo import run_montecarlo
+    from piezodob.experiments.montecarlo import MAX_SEED, parse_dask_address, run_montecarlo
     from piezodob.experiments.runner import dumps
     from piezodob.report.montecarlo import write_montecarlo_report
 
     if args.n < 1:
-        raise UsageError(f"--n must be >= 1, got {args.n}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+        raise UsageError(f"--n must be >= 1, got {_short_int(args.n)}")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(f"--seed must be in [0, 2**63 - 1], got {_short_int(args.seed)}")
+    if args.dask is not None and args.dask != "local":
+        parse_dask_address(args.dask)  # its form, before any work
     if args.batch is not None and args.batch < 1:
         raise UsageError(f"--batch must be >= 1, got {args.batch}")
     if args.workers is not None and args.workers < 1:
@@ -431,10 +433,12 @@ def _cmd_simulate_sample(args: argparse.Namespace, progress: _Progress) -> int:
 
     if args.sample is None or args.spread is None:
         raise UsageError("--sample and --spread go together (re-run one Monte Carlo sample)")
+    from piezodob.experiments.montecarlo import MAX_SEED
+
     if args.sample < 0:
-        raise UsageError(f"--sample must be >= 0, got {args.sample}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+        raise UsageError(f"--sample must be >= 0, got {_short_int(args.sample)}")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(f"--seed must be in [0, 2**63 - 1], got {_short_int(args.seed)}")
     if not args.controller or len(args.controller) != 1:
         raise UsageError("--sample needs exactly one --controller")
     if args.set:
@@ -678,11 +682,18 @@ def _with_gains(sc: Any, spec: str, controllers: list[str] | None) -> Any:
                           f"{sc.source} (with --gains {spec})", sc.folder)
 
 
+def _short_int(n: int) -> str:
+    """An integer for a one-line message (a huge one shortened)."""
+    text = str(n)
+    return text if len(text) <= 24 else f"{text[:10]}...({len(text)} digits)"
+
+
 def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.config import apply_overrides, load_scenario
     from piezodob.experiments.evaluate import TrackingSetup
     from piezodob.experiments.runner import dumps
     from piezodob.experiments.tuning import (
+        MAX_SEED,
         ROBUST_SETS,
         load_variants,
         population_size,
@@ -705,8 +716,9 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
                          f"candidates for {len(space.specs)} parameters; give at least {pop}")
     if args.threads is not None and args.threads < 1:
         raise UsageError(f"--threads must be >= 1, got {args.threads}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(f"--seed must be in [0, 2**32 - 1] (the optimiser's seeds), got "
+                         f"{_short_int(args.seed)}")
     robust: Any = None
     if args.robust is not None:
         robust = (args.robust if args.robust in ROBUST_SETS

@@ -148,7 +148,10 @@ def test_sample_depends_on_seed_and_index_only(files) -> None:
     ("noise = { dist = 'loguniform', lo = 0, hi = 2 }", "loguniform needs lo > 0"),
     ("delay = { dist = 'uniform', lo = 0, hi = 1 }", "unknown distribution 'uniform'"),
     ("delay = { dist = 'choice', values = [0, 1] }", "true/false"),
-    ("m = 0", "expected a number > 0"),
+    ("m = 0", r"expected a number in \[0.001, 1000\]"),
+    ("m = 1e300", r"expected a number in \[0.001, 1000\]"),
+    ("m = { dist = 'uniform', lo = 0.8, hi = 1e9 }", "outside its allowed range"),
+    ("name = 'empty'", "the spread sets no parameter"),
     ("noise_seed = 'sometimes'", "noise_seed"),
     ("m = 'big'", "a number or a table"),
 ])

@@ -159,11 +159,49 @@ def test_variants_file(tmp_path: pytest.TempPathFactory) -> None:
     p.write_text("[[variant]]\nm = 1.2\ndelay = true\n[[variant]]\nnoise = 2\n")
     assert load_variants(p) == (Variant(m=1.2, delay=True), Variant(noise=2.0))
     p.write_text("[[variant]]\nm = -1\n")
-    with pytest.raises(ScenarioError, match=r"variant\[0\]\.m.*number > 0"):
+    with pytest.raises(ScenarioError, match=r"variant\[0\]\.m.*number in \[0.001, 1000\]"):
         load_variants(p)
     p.write_text("[[variant]]\nmass = 1\n")
     with pytest.raises(ScenarioError, match="unknown"):
         load_variants(p)
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("[[variant]]\nm = 1e300\n", r"'variant\[0\]\.m': expected a number in \[0.001, 1000\]"),
+    ("[[variant]]\nnoise = 1e9\n", r"'variant\[0\]\.noise': expected a number in \[0, 1000\]"),
+    ("[[variant]]\n" * 257, r"key 'variant': 257 \[\[variant\]\] tables; at most 256"),
+    ("", "the spread sets no parameter"),  # neither form: an empty spread
+    ("m = { dist = 'uniform', lo = 1.0, hi = 1e12 }", "outside its allowed range"),
+])
+def test_absurd_or_empty_robust_sets_are_refused(tmp_path, text, match) -> None:
+    """Before: run with overflow warnings (a huge m) or on 16 copies of the nominal
+    bench (an empty file)."""
+    p = tmp_path / "v.toml"
+    p.write_text(text)
+    with pytest.raises(ScenarioError, match=match) as err:
+        load_variants(p)
+    assert str(p) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_variant_multipliers_are_bounded() -> None:
+    with pytest.raises(ParameterError, match=r"variant m = 1e\+300: .* \[0.001, 1000\]"):
+        Variant(m=1e300)
+    with pytest.raises(ParameterError, match="at most 256"):
+        tune(None, "smc1", robust=[Variant()] * 257)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", ["4294967296", str(10**40)])
+def test_tune_refuses_a_seed_beyond_numpys_range(tmp_path, capsys, seed) -> None:
+    """Before: an internal error from numpy ('Seed must be between 0 and 2**32 - 1')."""
+    from piezodob.cli import main
+
+    assert main(["tune", "sine", "--controller", "smc1", "--quick", "--budget", "30",
+                 "--seed", seed, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("piezodob: error: --seed must be in [0, 2**32 - 1]"), err
+    assert len(err) < 200
+    with pytest.raises(ParameterError, match=r"seed must be an integer in \[0, 2\*\*32 - 1\]"):
+        tune(None, "smc1", seed=int(seed))  # type: ignore[arg-type]
     assert len(default_variants("delay-mck")) == 10
     with pytest.raises(ParameterError, match="built-in: default, delay-mck"):
         default_variants("wild")

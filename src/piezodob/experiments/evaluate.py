@@ -42,9 +42,15 @@ from piezodob.sim.loop import simulate
 from piezodob.sim.reference import MultiSine, StepSequence, TriangleScan
 from piezodob.sim.result import SimulationResult
 
-__all__ = ["Evaluation", "TrackingSetup", "Variant", "evaluate"]
+__all__ = ["VARIANT_RANGE", "Evaluation", "TrackingSetup", "Variant", "evaluate"]
 
 _SCALES = ("m", "c", "k", "hysteresis", "creep", "noise")
+#: allowed ``[lo, hi]`` of each multiplier of a :class:`Variant` (robust sets, Monte
+#: Carlo spreads): a variation of the scenario's bench; beyond it, another bench (its
+#: ``[plant]`` and ``[bench]`` tables)
+VARIANT_RANGE: dict[str, tuple[float, float]] = {
+    "m": (1e-3, 1e3), "c": (1e-3, 1e3), "k": (1e-3, 1e3), "hysteresis": (1e-3, 1e3),
+    "creep": (0.0, 1e3), "noise": (0.0, 1e3)}
 
 
 @dataclass(frozen=True)
@@ -54,14 +60,20 @@ class Variant:
     Parameters
     ----------
     m, c, k : float, default 1
-        Scale of the true mass, damping and stiffness, > 0.
+        Scale of the true mass, damping and stiffness, in ``[1e-3, 1e3]``.
     hysteresis : float, default 1
         Scale of the true Bouc–Wen gains ``d_p`` and ``A`` (the travel scales by about
-        as much; the identified model, built on the nominal plant, then mismatches).
+        as much; the identified model, built on the nominal plant, then mismatches), in
+        ``[1e-3, 1e3]``.
     creep : float, default 1
-        Scale of the creep weights ``c_k``, >= 0.
+        Scale of the creep weights ``c_k``, in ``[0, 1e3]``.
     noise : float, default 1
-        Scale of the sensor noise RMS, >= 0.
+        Scale of the sensor noise RMS, in ``[0, 1e3]`` (:data:`VARIANT_RANGE`).
+
+    Raises
+    ------
+    ParameterError
+        A multiplier that is not a number in its range (one line naming it).
     delay : bool or None, default None
         One-sample computation delay; ``None`` keeps the scenario's ``[bench] delay``.
     """
@@ -81,6 +93,12 @@ class Variant:
         for name in ("creep", "noise"):
             object.__setattr__(self, name, check_nonnegative(f"variant {name}",
                                                              getattr(self, name)))
+        for name, (lo, hi) in VARIANT_RANGE.items():
+            x = getattr(self, name)
+            if not lo <= x <= hi:
+                raise ParameterError(f"variant {name} = {x:g}: a multiplier of the scenario's "
+                                     f"value must be in [{lo:g}, {hi:g}] (for another bench, "
+                                     "change the scenario's [plant] or [bench])")
         if self.delay is not None and not isinstance(self.delay, bool | np.bool_):
             raise PiezodobTypeError(f"variant delay must be a bool or None, got "
                                     f"{self.delay!r}")

@@ -16,6 +16,13 @@ but is not yet listed, is recognised on resume (its file is read back and checke
 Re-running a batch writes the same rows to the same file name, so a store never holds
 duplicate rows.
 
+On resume the store is checked against its manifest before anything runs, and refused
+(:class:`StoreError` naming the file and what is wrong) rather than merged when they
+disagree: a manifest whose fields are not of their form (``n_batches`` a positive
+integer equal to the study's, ``finished`` a list of distinct batch indices), a
+listed batch whose file is missing, or a batch file (listed or not) that is not a
+Parquet file of that batch's samples with the store's columns.
+
 The manifest's ``identity`` (scenario fingerprint, controller, gains, spread, seed,
 ``n``, batch size, quick) must match the study that opens the store; a store of
 another study is refused (:class:`StoreError`).
@@ -25,6 +32,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -123,13 +131,15 @@ class ResultStore:
             if not isinstance(old, dict) or old.get("format") != FORMAT:
                 raise StoreError(f"{path}: not a piezodob Monte Carlo manifest")
             if old.get("identity") != ident:
-                theirs = old.get("identity") or {}
+                theirs = old.get("identity")
+                theirs = theirs if isinstance(theirs, dict) else {}
                 diff = [k for k in sorted(set(theirs) | set(ident))
                         if theirs.get(k) != ident.get(k)]
                 shown = ", ".join(f"{k}: {_short(theirs.get(k))} there, {_short(ident.get(k))} "
                                   "here" for k in diff[:3])
                 raise StoreError(f"{root}: the store was written by another study ({shown}); "
                                  "choose another --out or remove it")
+            _check_manifest(path, old, int(n_batches))
             if not resume:
                 raise StoreError(f"{root}: already holds this study's store "
                                  f"({len(old.get('finished', []))} of {old.get('n_batches')} "
@@ -154,25 +164,66 @@ class ResultStore:
         return set(self.manifest["finished"])
 
     def _reconcile(self) -> None:
-        """Batches listed whose file is gone are unlisted; complete files not yet
-        listed (an interruption between the rename and the manifest) are listed."""
-        self.samples_dir.mkdir(exist_ok=True)
+        """Check every batch file against the manifest; list the complete files not yet
+        listed (an interruption between the rename and the manifest).
+
+        Raises
+        ------
+        StoreError
+            A listed batch without its file, a file name that is no batch of this
+            study, a file that is not this batch's rows (see the module docstring).
+        """
+        if not self.samples_dir.is_dir():
+            raise StoreError(f"{self.samples_dir}: missing; the store is damaged (remove "
+                             "the directory or choose another --out)")
+        n_batches = int(self.manifest["n_batches"])
         on_disk = set()
-        for p in self.samples_dir.glob("batch-*.parquet"):
-            try:
-                on_disk.add(int(p.stem.split("-")[1]))
-            except (IndexError, ValueError):
-                continue
+        for p in self.samples_dir.iterdir():
+            if p.name.startswith("."):
+                continue  # a temporary of an interrupted write
+            m = _BATCH_FILE.fullmatch(p.name)
+            if m is None or not int(m[1]) < n_batches:
+                raise StoreError(f"{p}: not a batch file of this study (batches "
+                                 f"{_batch_name(0)} to {_batch_name(n_batches - 1)}); remove "
+                                 "it or choose another --out")
+            on_disk.add(int(m[1]))
         listed = self.finished()
-        for b in sorted(on_disk - listed):
-            try:
-                pq.read_metadata(self.samples_dir / _batch_name(b))
-            except (OSError, pa.ArrowException):
-                continue  # not a complete file: the batch runs again
-            listed.add(b)
-        listed &= on_disk
-        self.manifest["finished"] = sorted(listed)
+        missing = sorted(listed - on_disk)
+        if missing:
+            raise StoreError(f"{self.samples_dir / _batch_name(missing[0])}: listed as "
+                             f"finished in {self.root / MANIFEST} but missing; the store is "
+                             "damaged (remove the directory or choose another --out)")
+        schema: tuple[str, ...] | None = None
+        for b in sorted(on_disk):
+            schema = self._check_batch_file(b, schema)
+        self.manifest["finished"] = sorted(listed | on_disk)
         self._write_manifest()
+
+    def _check_batch_file(self, b: int, schema: tuple[str, ...] | None) -> tuple[str, ...]:
+        """Check that batch ``b``'s file holds its samples, with the columns ``schema``
+        (those of the other files; ``None`` for the first); return its columns."""
+        path = self.samples_dir / _batch_name(b)
+        try:
+            meta = pq.read_metadata(path)
+            names = tuple(meta.schema.names)
+            sample = pq.read_table(path, columns=["sample"]).column("sample").to_numpy()
+        except (OSError, pa.ArrowException, KeyError, ValueError) as exc:
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise StoreError(f"{path}: not a readable batch file with a 'sample' column "
+                             f"({why[:120]}); remove it or choose another --out") from None
+        if schema is not None and names != schema:
+            raise StoreError(f"{path}: its columns ({', '.join(names)[:120]}) are not those of "
+                             "the store's other batch files; remove it or choose another --out")
+        ident = self.identity
+        size, n = ident.get("batch_size"), ident.get("n")
+        if isinstance(size, int) and isinstance(n, int):
+            want = np.arange(b * size, min(n, (b + 1) * size))
+            if sample.shape != want.shape or not np.array_equal(sample, want):
+                raise StoreError(f"{path}: holds samples other than batch {b}'s "
+                                 f"({want[0] if want.size else '-'} to "
+                                 f"{want[-1] if want.size else '-'}); remove it or choose "
+                                 "another --out")
+        return names
 
     def write_batch(self, b: int, columns: Mapping[str, np.ndarray]) -> Path:
         """Write batch ``b``'s rows (atomically), then record it in the manifest.
@@ -232,6 +283,34 @@ class ResultStore:
         if np.any(np.diff(cols["sample"]) == 0):
             raise StoreError(f"{self.root}: a sample appears in two batch files")
         return cols
+
+
+_BATCH_FILE = re.compile(r"batch-([0-9]{6,})\.parquet")
+
+
+def _check_manifest(path: Path, manifest: dict[str, Any], n_batches: int) -> None:
+    """The manifest's fields a resume relies on, each of its form.
+
+    Raises
+    ------
+    StoreError
+        Naming the manifest, the key and what is allowed.
+    """
+    version = manifest.get("format_version")
+    if version != FORMAT_VERSION or isinstance(version, bool):
+        raise StoreError(f"{path}: key 'format_version': expected {FORMAT_VERSION}, got "
+                         f"{_short(version)}")
+    nb = manifest.get("n_batches")
+    if isinstance(nb, bool) or not isinstance(nb, int) or nb != n_batches:
+        raise StoreError(f"{path}: key 'n_batches': expected this study's {n_batches}, got "
+                         f"{_short(nb)}")
+    done = manifest.get("finished")
+    if not isinstance(done, list) or not all(
+            isinstance(b, int) and not isinstance(b, bool) and 0 <= b < nb for b in done):
+        raise StoreError(f"{path}: key 'finished': expected a list of batch indices in "
+                         f"[0, {nb - 1}], got {_short(done)}")
+    if len(set(done)) != len(done):
+        raise StoreError(f"{path}: key 'finished': a batch is listed twice")
 
 
 def _short(v: Any) -> str:

@@ -34,6 +34,7 @@ import contextlib
 import ctypes
 import functools
 import hashlib
+import itertools
 import json
 import logging
 import math
@@ -43,8 +44,14 @@ import re
 import signal
 import time
 from collections.abc import Callable, Iterator, Mapping
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
-from concurrent.futures import as_completed as _futures_completed
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    Executor,
+    Future,
+    ProcessPoolExecutor,
+    ThreadPoolExecutor,
+)
+from concurrent.futures import wait as _futures_wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast
@@ -64,8 +71,11 @@ __all__ = [
     "MonteCarloError",
     "MonteCarloResult",
     "MonteCarloStudy",
+    "check_rows_memory",
     "check_spread",
     "default_batch_size",
+    "parse_dask_address",
+    "probe_scheduler",
     "rerun_command",
     "run_batch",
     "run_montecarlo",
@@ -86,6 +96,11 @@ _STEPS_PER_S = 3.0e6
 _RUN_OVERHEAD_S = 1.0e-3  # building a run's plant matrices, controller, noise
 CONNECT_TIMEOUT_S = 3.0
 _WORST = 10
+#: largest study seed (the manifest, the summary and the re-run commands keep it as a
+#: 64-bit integer)
+MAX_SEED = 2**63 - 1
+#: batches queued per worker at a time (the others are submitted as these finish)
+IN_FLIGHT_PER_WORKER = 2
 
 Progress = Callable[[str], None]
 
@@ -143,6 +158,9 @@ class MonteCarloStudy:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
                 raise MonteCarloError(f"{name} must be an integer >= {lo}, got {_show(v)}")
+        if self.seed > MAX_SEED:
+            raise MonteCarloError(f"seed must be an integer in [0, 2**63 - 1], got "
+                                  f"{_show(self.seed)}")
         if not isinstance(self.spread, Spread):
             raise MonteCarloError(f"spread must be a Spread, got {_show(self.spread)}")
         object.__setattr__(self, "_timed", self.scenario.timed(self.quick))
@@ -321,7 +339,100 @@ class MonteCarloResult:
     summary: dict[str, Any]
 
 
-_ADDRESS = re.compile(r"^(tcp|tls|inproc|ws|wss)://[^\s/]+(:\d+)?$|^[^\s/:]+:\d+$")
+#: a scheduler address: ``tcp://HOST:PORT`` or ``HOST:PORT`` (HOST a name, an IPv4
+#: address or a bracketed IPv6 address)
+_ADDRESS = re.compile(r"^(?:tcp://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9](?:[A-Za-z0-9.-]"
+                      r"{0,251}[A-Za-z0-9])?):(?P<port>[0-9]{1,5})$")
+#: largest handshake a scheduler sends when a client connects [bytes]
+_MAX_HANDSHAKE = 64 * 1024
+
+
+def parse_dask_address(dask: str) -> tuple[str, int]:
+    """``(host, port)`` of a scheduler address ``tcp://HOST:PORT`` (or ``HOST:PORT``).
+
+    Raises
+    ------
+    MonteCarloError
+        Any other form, or a port outside 1..65535 (one line naming the value).
+    """
+    m = _ADDRESS.match(dask) if isinstance(dask, str) and len(dask) <= 300 else None
+    if m is None or not 1 <= int(m["port"]) <= 65535:
+        raise MonteCarloError(f"--dask {_show(dask)}: expected 'local' or a scheduler address "
+                              "tcp://HOST:PORT (PORT in 1..65535), such as "
+                              "tcp://127.0.0.1:8786")
+    return m["host"].strip("[]"), int(m["port"])
+
+
+def _recv_exactly(sock: Any, n: int, deadline: float) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError
+        sock.settimeout(left)
+        chunk = sock.recv(n - len(buf))
+        if not chunk:
+            raise ConnectionError("the peer closed the connection")
+        buf += chunk
+    return bytes(buf)
+
+
+def probe_scheduler(dask: str, timeout: float) -> None:
+    """Check that a Dask scheduler listens at ``dask`` before a client connects to it.
+
+    A scheduler sends a small handshake as soon as a client connects (a length-prefixed
+    msgpack map with its Python version and pickle protocol); the peer's first bytes are
+    read within ``timeout`` seconds overall and checked, so that a listener that is not
+    a scheduler (one that sends nothing, or anything else) is refused at once instead of
+    stalling the client or making it allocate what a garbage length says.
+
+    Raises
+    ------
+    MonteCarloError
+        Nothing listens, no answer within ``timeout``, or the answer is not a Dask
+        scheduler's handshake.
+    """
+    import socket
+    import struct
+
+    host, port = parse_dask_address(dask)
+    deadline = time.monotonic() + timeout
+    try:
+        sock = socket.create_connection((host, port), timeout=timeout)
+    except OSError as exc:
+        raise MonteCarloError(f"cannot reach the Dask scheduler at {dask}: "
+                              f"{exc.strerror or type(exc).__name__}") from None
+    what = "a Dask scheduler's handshake"
+    try:
+        with sock:
+            (size,) = struct.unpack("<Q", _recv_exactly(sock, 8, deadline))
+            if not 16 <= size <= _MAX_HANDSHAKE:
+                raise ValueError(f"a first frame of {size} bytes")
+            body = _recv_exactly(sock, size, deadline)
+            (n_frames,) = struct.unpack_from("<Q", body)
+            if not 1 <= n_frames <= 8 or 8 * (1 + n_frames) > size:
+                raise ValueError(f"{n_frames} frames")
+            lengths = struct.unpack_from(f"<{n_frames}Q", body, 8)
+            if 8 * (1 + n_frames) + sum(lengths) != size:
+                raise ValueError("frame lengths that do not add up")
+            from distributed.protocol import loads
+
+            start, frames = 8 * (1 + n_frames), []
+            for n in lengths:
+                frames.append(body[start:start + n])
+                start += n
+            info = loads(frames, deserialize=False)
+            if not (isinstance(info, dict) and "pickle-protocol" in info):
+                raise ValueError("a message without the handshake's keys")
+    except TimeoutError:
+        raise MonteCarloError(f"{dask} is not a Dask scheduler: no handshake within "
+                              f"{timeout:g} s") from None
+    except MonteCarloError:
+        raise
+    except Exception as exc:  # whatever the peer sent, it is not a scheduler
+        raise MonteCarloError(f"{dask} is not a Dask scheduler: expected {what}, got "
+                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+                              ) from None
 
 
 def _dask_client(dask: str, workers: int, timeout: float) -> tuple[Any, Any]:
@@ -339,14 +450,14 @@ def _dask_client(dask: str, workers: int, timeout: float) -> tuple[Any, Any]:
         except BaseException:
             cluster.close()
             raise
-    if not _ADDRESS.match(dask):
-        raise MonteCarloError(f"--dask {dask!r}: expected 'local' or a scheduler address "
-                              "such as tcp://127.0.0.1:8786")
+    probe_scheduler(dask, timeout)
+    host, port = parse_dask_address(dask)
     logger = logging.getLogger("distributed")
     level = logger.level
     logger.setLevel(logging.CRITICAL)  # the failed attempts would log tracebacks
     try:
-        client = Client(dask, timeout=f"{timeout}s", set_as_default=False)
+        client = Client(f"tcp://{host}:{port}" if ":" not in host else f"tcp://[{host}]:{port}",
+                        timeout=f"{timeout}s", set_as_default=False)
     except (OSError, TimeoutError) as exc:
         raise MonteCarloError(f"cannot reach the Dask scheduler at {dask}: no answer within "
                               f"{timeout:g} s ({type(exc).__name__})") from None
@@ -375,8 +486,40 @@ def _local_pool(pool: str, workers: int) -> Iterator[Executor]:
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker)
     try:
         yield ex
+    except BaseException:  # Ctrl-C, SIGTERM or an error: the batches in flight are dropped
+        _stop_workers(ex)
+        raise
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _stop_workers(ex: ProcessPoolExecutor) -> None:
+    """Terminate the pool's processes now (a batch still computing, or a worker still
+    building its setup, would otherwise hold the caller for as long as it takes); the
+    store keeps every batch already written."""
+    procs = getattr(ex, "_processes", None) or {}
+    for proc in list(procs.values()):
+        with contextlib.suppress(Exception):
+            proc.terminate()
+
+
+def _bounded(submit: Callable[[int], Any], wait_first: Callable[[set[Any]], set[Any]],
+             todo: list[int], limit: int, store: Callable[[Any], None],
+             cancel: Callable[[set[Any]], None]) -> None:
+    """Run the batches ``todo`` with at most ``limit`` submitted and not yet stored; each
+    finished one is stored (``store(future)``) before the next is submitted."""
+    pending = iter(todo)
+    inflight = {submit(b) for b in itertools.islice(pending, limit)}
+    try:
+        while inflight:
+            done = wait_first(inflight)
+            inflight -= done
+            for fut in done:
+                store(fut)
+            inflight |= {submit(b) for b in itertools.islice(pending, len(done))}
+    except BaseException:
+        cancel(inflight)
+        raise
 
 
 def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
@@ -429,6 +572,7 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
         raise MonteCarloError(f"pool must be 'processes' or 'threads', got {_show(pool)}")
     if dask is not None and not isinstance(dask, str):
         raise MonteCarloError(f"dask must be 'local' or an address, got {_show(dask)}")
+    check_rows_memory(study)
     check_spread(study)
     client = cluster = None
     if dask is not None and dask != "local":
@@ -460,16 +604,13 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
                     for b in todo:
                         store_batch(*run_batch(study, b, threads=1))
                 else:
-                    with _local_pool(pool, min(n_workers, len(todo))) as ex:
-                        futures: list[Future[Any]] = [ex.submit(run_batch, study, b, 1)
-                                                      for b in todo]
-                        try:
-                            for fut in _futures_completed(futures):
-                                store_batch(*fut.result())
-                        except BaseException:
-                            for f in futures:
-                                f.cancel()
-                            raise
+                    n_pool = min(n_workers, len(todo))
+                    with _local_pool(pool, n_pool) as ex:
+                        def submit(b: int, ex: Executor = ex) -> Future[Any]:
+                            return ex.submit(run_batch, study, b, 1)
+
+                        _bounded(submit, _first_done, todo, IN_FLIGHT_PER_WORKER * n_pool,
+                                 lambda fut: store_batch(*fut.result()), _cancel_all)
     finally:
         if client is not None:
             client.close()
@@ -481,22 +622,67 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
     return MonteCarloResult(study, store, columns, summary)
 
 
+def _first_done(fs: set[Any]) -> set[Any]:
+    return set(_futures_wait(fs, return_when=FIRST_COMPLETED).done)
+
+
+def _cancel_all(fs: set[Any]) -> None:
+    for f in fs:
+        f.cancel()
+
+
 def _run_dask(client: Any, study: MonteCarloStudy, todo: list[int],
               store_batch: Callable[[int, dict[str, np.ndarray]], None]) -> None:
     from distributed import as_completed
 
     fp = study.identity()
     tag = hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()[:16]
-    futures = client.map(run_batch, [study] * len(todo), todo, [1] * len(todo),
-                         key=[f"piezodob-mc-{tag}-{b}" for b in todo], pure=False)
     try:
-        for fut in as_completed(futures, loop=client.loop):
-            b, cols = fut.result()
-            store_batch(b, cols)
+        threads = sum(int(w.get("nthreads", 1))
+                      for w in client.scheduler_info().get("workers", {}).values())
+    except Exception:  # the count only sizes the queue
+        threads = 1
+    limit = IN_FLIGHT_PER_WORKER * max(1, threads)
+
+    pending = iter(todo)
+    inflight: set[Any] = set()
+    done = as_completed(loop=client.loop)
+
+    def submit(n: int) -> None:
+        for b in itertools.islice(pending, n):
+            fut = client.submit(run_batch, study, b, 1, key=f"piezodob-mc-{tag}-{b}",
+                                pure=False)
+            inflight.add(fut)
+            done.add(fut)
+
+    submit(limit)  # at most `limit` batches queued; one more as each is stored
+    try:
+        for fut in done:
+            inflight.discard(fut)
+            store_batch(*fut.result())
             fut.release()
+            submit(1)
     except BaseException:
-        client.cancel(futures)
+        client.cancel(list(inflight))
         raise
+
+
+def check_rows_memory(study: MonteCarloStudy) -> None:
+    """Refuse a study whose rows would not fit in memory when the summary reads them
+    (the store's columns, their concatenation and the sorted copy: 3 x 8 bytes per
+    value), before anything is run or written.
+
+    Raises
+    ------
+    ResourceError
+        With the estimate (``--n`` too large for this machine).
+    """
+    from piezodob._resources import check_memory
+
+    cols = 4 + len(_PARAM_COLUMNS) + len(METRICS) + len(study.window_names())
+    check_memory(3.0 * 8.0 * cols * float(study.n),
+                 f"montecarlo: the rows of {study.n} runs ({cols} columns)",
+                 hint="run fewer samples (--n), or split the study")
 
 
 def check_spread(study: MonteCarloStudy) -> None:

@@ -8,11 +8,16 @@ whose one-line message names the file, the key and what is allowed.
 
 Parameters (all multipliers of the scenario's nominal value, except ``delay``)::
 
-    m, c, k       mass, damping, stiffness of the true plant        > 0
-    hysteresis    the true Bouc–Wen gains d_p and A (travel ~ x s)   > 0
-    creep         the creep weights c_k                              >= 0
-    noise         the sensor noise RMS                               >= 0
+    m, c, k       mass, damping, stiffness of the true plant        in [1e-3, 1e3]
+    hysteresis    the true Bouc–Wen gains d_p and A (travel ~ x s)   in [1e-3, 1e3]
+    creep         the creep weights c_k                              in [0, 1e3]
+    noise         the sensor noise RMS                               in [0, 1e3]
     delay         one-sample computation delay       true / false / "scenario"
+
+(the ranges of :data:`~piezodob.experiments.evaluate.VARIANT_RANGE`: a spread varies
+the scenario's bench; another bench is the scenario's ``[plant]`` and ``[bench]``).
+A spread file must set at least one parameter or ``noise_seed`` (an empty one is
+refused).
 
 A parameter that is absent is fixed at its nominal value (``1``; for ``delay`` the
 scenario's ``[bench].delay``).  A parameter is either a bare value (``m = 1.1``,
@@ -72,7 +77,7 @@ from scipy.special import ndtr, ndtri
 
 from piezodob._validation import describe as _show
 from piezodob.experiments.config import ScenarioError, read_toml
-from piezodob.experiments.evaluate import Variant
+from piezodob.experiments.evaluate import VARIANT_RANGE, Variant
 
 __all__ = [
     "DEFAULT_SPREAD_TOML",
@@ -99,9 +104,6 @@ class SpreadError(ScenarioError):
 
 #: The parameters a spread can vary, in the order of their random streams.
 PARAMETERS = ("m", "c", "k", "hysteresis", "creep", "noise", "delay")
-#: allowed range of each float parameter: (lower bound, whether it is inclusive)
-_DOMAIN = {"m": (0.0, False), "c": (0.0, False), "k": (0.0, False),
-           "hysteresis": (0.0, False), "creep": (0.0, True), "noise": (0.0, True)}
 _NOISE_SEED_STREAM = len(PARAMETERS)
 _NOISE_SEED_MODES = ("per-sample", "scenario")
 _TWO_M53 = 2.0**-53  # a 53-bit integer to a double in [0, 1)
@@ -109,15 +111,15 @@ _TRUNC_SD = 4.0  # default truncation of normal / lognormal, in standard deviati
 
 
 def _in_domain(param: str, x: float) -> bool:
-    lo, inclusive = _DOMAIN[param]
-    return math.isfinite(x) and (x >= lo if inclusive else x > lo)
+    low, high = VARIANT_RANGE[param]  # a Variant's range: one place
+    return math.isfinite(x) and low <= x <= high
 
 
 def _domain_text(param: str) -> str:
     if param == "delay":
         return 'true, false or "scenario"'
-    lo, inclusive = _DOMAIN[param]
-    return f"{'>=' if inclusive else '>'} {lo:g}"
+    low, high = VARIANT_RANGE[param]
+    return f"in [{low:g}, {high:g}]"
 
 
 @dataclass(frozen=True)
@@ -563,6 +565,9 @@ def parse_spread(data: dict[str, Any], source: str) -> Spread:
         if key in data and not isinstance(data[key], str):
             raise SpreadError(f"{source}: key {key!r}: expected a string, got "
                               f"{_show(data[key])}")
+    if not any(key in data for key in (*PARAMETERS, "noise_seed")):
+        raise SpreadError(f"{source}: the spread sets no parameter; give at least one of "
+                          f"{', '.join(PARAMETERS)} (or noise_seed)")
     ns = data.get("noise_seed", "per-sample")
     if not ((isinstance(ns, str) and ns in _NOISE_SEED_MODES) or (
             isinstance(ns, int) and not isinstance(ns, bool) and 0 <= ns < 2**63)):

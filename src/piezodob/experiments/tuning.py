@@ -63,13 +63,22 @@ from typing import Any
 
 import numpy as np
 
+from piezodob._validation import describe as _show
 from piezodob.errors import ParameterError, PiezodobError
 from piezodob.experiments.config import WINDOW_SKIP, ScenarioError, read_toml
-from piezodob.experiments.evaluate import Evaluation, TrackingSetup, Variant, evaluate
+from piezodob.experiments.evaluate import (
+    VARIANT_RANGE,
+    Evaluation,
+    TrackingSetup,
+    Variant,
+    evaluate,
+)
 from piezodob.experiments.gains import GainSpec, check_gains, default_gains, gain_specs
 
 __all__ = [
     "DIVERGED_COST",
+    "MAX_SEED",
+    "MAX_VARIANTS",
     "PENALTY_SCALE",
     "POPSIZE",
     "RATE_FACTOR",
@@ -335,9 +344,13 @@ def default_variants(name: str = "default") -> tuple[Variant, ...]:
     return tuple(out)
 
 
-_VARIANT_KEYS = {"m": "number > 0", "c": "number > 0", "k": "number > 0",
-                 "hysteresis": "number > 0", "creep": "number >= 0", "noise": "number >= 0",
+_VARIANT_KEYS = {**{k: f"number in [{lo:g}, {hi:g}]" for k, (lo, hi) in VARIANT_RANGE.items()},
                  "delay": "boolean"}
+#: most variants a robust set may hold (every candidate runs on each of them)
+MAX_VARIANTS = 256
+#: largest optimiser seed: scipy's differential evolution seeds numpy's legacy
+#: ``RandomState``, whose seeds are 32-bit
+MAX_SEED = 2**32 - 1
 
 
 #: variants drawn from a Monte Carlo spread file given to ``--robust``
@@ -389,6 +402,9 @@ def load_variants(path: str | Path, *, seed: int = 0,
     rows = data.get("variant")
     if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
         raise ScenarioError(f"{path}: expected at least one [[variant]] table")
+    if len(rows) > MAX_VARIANTS:
+        raise ScenarioError(f"{path}: key 'variant': {len(rows)} [[variant]] tables; at most "
+                            f"{MAX_VARIANTS} (every candidate runs on each)")
     out = []
     for i, row in enumerate(rows):
         kw: dict[str, Any] = {}
@@ -401,9 +417,9 @@ def load_variants(path: str | Path, *, seed: int = 0,
                 if not isinstance(value, bool):
                     raise ScenarioError(f"{where}: expected a boolean, got {value!r}")
             else:
+                lo, hi = VARIANT_RANGE[key]
                 ok = (isinstance(value, int | float) and not isinstance(value, bool)
-                      and math.isfinite(value)
-                      and (value > 0 if rule == "number > 0" else value >= 0))
+                      and lo <= value <= hi)
                 if not ok:
                     raise ScenarioError(f"{where}: expected a {rule}, got {value!r}")
                 value = float(value)
@@ -766,8 +782,9 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
     """
     t0 = time.monotonic()
     space = resolve_params(controller, params, bounds)
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    if (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+            or not 0 <= seed <= MAX_SEED):
+        raise ParameterError(f"seed must be an integer in [0, 2**32 - 1], got {_show(seed)}")
     if ratio_limit is not None and not (isinstance(ratio_limit, int | float)
                                         and math.isfinite(ratio_limit) and ratio_limit >= 1):
         raise ParameterError(f"ratio_limit must be a number >= 1, got {ratio_limit!r}")
@@ -779,6 +796,8 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
         variants = tuple(robust)
         if not variants or not all(isinstance(v, Variant) for v in variants):
             raise ParameterError("robust must be a non-empty list of Variant")
+        if len(variants) > MAX_VARIANTS:
+            raise ParameterError(f"robust: {len(variants)} variants; at most {MAX_VARIANTS}")
     population_check = population_size(len(space.specs), popsize)
     if isinstance(budget, bool) or not isinstance(budget, int | np.integer):
         raise ParameterError(f"budget must be an integer, got {budget!r}")
