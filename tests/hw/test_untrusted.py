@@ -335,3 +335,15 @@ def test_an_axis_that_is_no_identifier_is_refused(fake_factory: Fake, capsys,
                    "builtin", "--timeout", "0.5", "--axis", axis, "--duration", "0.1"])
     assert rc == 2 and "axis must be a GCS axis identifier" in capsys.readouterr().err
     assert not any(line.startswith("SVA") for line in fake.lines)
+
+
+@pytest.mark.parametrize("operators", ["0", "100000"])
+def test_hw_identify_refuses_a_bad_fit_before_the_run(fake_factory: Fake, tmp_path,
+                                                      capsys, operators: str) -> None:
+    fake = fake_factory()
+    host, port = fake.address
+    rc = cli.main(["hw", "identify", "--host", host, "--port", str(port), "--client",
+                   "builtin", "--timeout", "0.5", "--operators", operators,
+                   "--out", str(tmp_path / "id")])
+    assert rc == 2 and "--operators must be within" in capsys.readouterr().err
+    assert not any(line.startswith(("SVA", "WAV", "WGO")) for line in fake.lines)

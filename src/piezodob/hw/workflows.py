@@ -53,6 +53,8 @@ SETTLE_S = 10.0
 #: The largest lag of the stage behind the identification triangle, as a phase of its
 #: fundamental [rad], for the run to count as quasi-static (else a warning).
 MAX_LAG_PHASE = 0.05
+#: The most play operators a fit may have (refused before the run).
+MAX_OPERATORS = 500
 #: Seconds between progress lines.
 PROGRESS_EVERY = 2.0
 
@@ -184,6 +186,9 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
 
     if cycles < 1 or not (math.isfinite(period) and period > 0):
         raise UsageError(f"cycles must be >= 1 and period > 0, got {cycles}, {period!r}")
+    if not 1 <= operators <= MAX_OPERATORS:  # before the run, not after it
+        raise UsageError(f"--operators must be within [1, {MAX_OPERATORS}] (10 to 50 are "
+                         f"typical), got {operators}")
     with driven(axis, allow_closed_loop=allow_closed_loop,
                 allow_running=allow_running) as session:
         lo, hi = v_range if v_range is not None else (session.v_lo, session.v_hi)
