@@ -123,6 +123,23 @@ def test_a_dripped_reply_through_pipython_has_the_deadline_too(fake_factory: Fak
     link.close()
 
 
+@pytest.mark.skipif(not pipython_available(), reason="PIPython is not installed (the "
+                    "optional [pi] extra; CI installs it for these conformance tests)")
+def test_a_failed_pipython_connection_leaves_nothing_for_the_next(fake_factory: Fake
+                                                                  ) -> None:
+    from piezodob.hw.client import PIPythonLink
+
+    # PIPython's first query (CSV?) dripped: the connection fails on the deadline ...
+    bad = fake_factory({"CSV?": "2" + "0" * 1000 + "\n"}, drip=0.01, max_s=4.0)
+    with pytest.raises(DeviceTimeoutError):
+        PIPythonLink(*bad.address, timeout=0.3)
+    # ... and leaves no callback behind that would act on the next connection
+    good = fake_factory()
+    link = PIPythonLink(*good.address, timeout=0.3)
+    assert link.query("*IDN?") == "fake E-727\n"
+    link.close()
+
+
 def test_a_bad_device_reply_on_the_command_line_is_exit_2(fake_factory: Fake, tmp_path,
                                                          capsys) -> None:
     fake = fake_factory({SPA: "1 0x0E000200=0\n"})

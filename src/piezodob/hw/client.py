@@ -278,9 +278,9 @@ def pipython_available() -> bool:
 
 
 def _deadline_socket(base: Any, host: str, port: int, timeout: float) -> Any:
-    """PIPython's ``PISocket`` (``base``) connected to ``host:port``, with the reply
-    deadline of the module docstring on every read and a close that may be called
-    twice (``GCSDevice``'s destructor closes its gateway again)."""
+    """PIPython's ``PISocket`` (``base``) for ``host:port``, not connected yet, with the
+    reply deadline of the module docstring on every read and a close that may be
+    called twice (``GCSDevice``'s destructor closes its gateway again)."""
 
     class DeadlineSocket(base):
         """``PISocket`` with a deadline for each whole reply (module docstring)."""
@@ -290,7 +290,7 @@ def _deadline_socket(base: Any, host: str, port: int, timeout: float) -> Any:
             self.expired = ""  # why the last reply ran out of time, if it did
             self._start = time.monotonic()
             self._got = 0
-            super().__init__(host=host, port=port)
+            super().__init__(host=host, port=port, autoconnect=False)
             self.settimeout(math.ceil(timeout * 1000))
 
         def send(self, msg: str) -> None:
@@ -371,15 +371,21 @@ class PIPythonLink:
         self.host, self.port = host, port
         self._closed = False
         self._stale = False
+        # the device first, on the gateway not yet connected: GCSDevice registers a
+        # callback with every PIPython gateway of the process, which its exit
+        # unregisters; were the connection (and the device's first queries, which
+        # the callback sends) to fail inside its constructor, the callback would stay
+        # and act on the next connection made
+        self._gateway: Any = _deadline_socket(PISocket, host, port, timeout)
+        self._dev: Any = GCSDevice(gateway=self._gateway)
         try:
-            self._gateway: Any = _deadline_socket(PISocket, host, port, timeout)
+            self._gateway.ConnectTCPIP(host, port)
         except Exception as exc:  # PIPython raises its own types
-            raise DeviceConnectionError(f"PIPython cannot connect to {host}:{port}: "
-                                        f"{exc}") from None
-        try:
-            self._dev: Any = GCSDevice(gateway=self._gateway)
-        except Exception as exc:
-            self._gateway.close()
+            self._closed = True
+            try:
+                self._dev.__exit__(None, None, None)
+            except Exception:
+                pass
             if isinstance(exc, DeviceError):  # the deadline ran out
                 raise
             raise DeviceConnectionError(f"PIPython cannot connect to {host}:{port}: "
