@@ -179,3 +179,28 @@ def test_a_pipython_session_ends_without_a_destructor_error(monkeypatch) -> None
     finally:
         srv.stop()
     assert not unraisable, [getattr(u, "exc_value", u) for u in unraisable]
+
+
+@needs_pipython
+def test_pitools_motion_helpers_work_against_the_simulated_controller() -> None:
+    from pipython import pitools
+
+    srv = make_server(speed=20.0)
+    try:
+        link = PIPythonLink(*srv.address, timeout=0.5)
+        try:
+            dev = link.device
+            pitools.startup(dev)  # servo on, as it leaves an E-727's piezo axes
+            assert pitools.getservo(dev, None) == {"1": True}
+            pitools.moveandwait(dev, ["1"], [50.0], timeout=10)
+            assert abs(dev.qPOS("1")["1"] - 50.0) < 0.1  # the on-target window
+            pitools.setservo(dev, "1", False)
+            pitools.writewavepoints(dev, 1, [1.0, 2.0, 3.0], 2)
+            assert dev.qWAV(1, 1)[1][1] == 3.0
+            pitools.waitonwavegen(dev, timeout=5)
+            pitools.stopall(dev)  # #24, and its error 10 taken by PIPython
+            assert dev.qERR() == 0
+        finally:
+            link.close()
+    finally:
+        srv.stop()
