@@ -244,6 +244,13 @@ def test_an_exception_in_a_users_step_is_the_users() -> None:
                        "ZeroDivisionError: division by zero"):
         simulate(PLANT, BadState(), REF, 0.01)
 
+    class Exits(_Custom):
+        def step(self, state, k, y, ref, oracle, u_out, sig) -> None:
+            sys.exit("bye")
+
+    with pytest.raises(ControllerError, match=r"Exits.step raised SystemExit: bye \(tick 0"):
+        simulate(PLANT, Exits(), REF, 0.01)
+
 
 MODULE = '''
 import numpy as np

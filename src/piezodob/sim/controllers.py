@@ -22,7 +22,7 @@ it would run:
   cannot be checked is refused).
 
 Everything else runs its own ``step`` from Python; an exception raised there (or in
-its ``initial_state``) is the user's: it is re-raised as a
+its ``initial_state``), ``SystemExit`` included, is the user's: it is re-raised as a
 :class:`~piezodob.errors.ControllerError` naming the class, the tick and the
 exception, with the original as ``__cause__``.
 """
@@ -195,7 +195,7 @@ def _call(controller: Any, plan: ControllerPlan, what: str, fn: Callable[[], Any
         return fn()
     except PiezodobError:
         raise
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:  # SystemExit too: never a silent exit 0
         if _ours(type(controller)):
             raise
         raise ControllerError(f"{type(controller).__name__}.{what} raised "
@@ -277,7 +277,7 @@ def _users_step(step: Step, name: str, Ts: float) -> Step:
                    oracle: np.ndarray, u: np.ndarray, sig: np.ndarray) -> None:
         try:
             step(state, k, y, ref, oracle, u, sig)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # not KeyboardInterrupt: Ctrl-C stops
             raise ControllerError(f"{name}.step raised {_what(exc)} (tick {k}, t = "
                                   f"{k * Ts:.6g} s)", name, k) from exc
 
