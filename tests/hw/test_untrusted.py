@@ -364,3 +364,34 @@ def test_hw_identify_refuses_a_bad_fit_before_the_run(fake_factory: Fake, tmp_pa
                    "--out", str(tmp_path / "id")])
     assert rc == 2 and "--operators must be within" in capsys.readouterr().err
     assert not any(line.startswith(("SVA", "WAV", "WGO")) for line in fake.lines)
+
+
+def test_a_failing_servo_cycle_makes_the_stage_safe_and_the_clock_goes_on(raw: Raw,
+                                                                          server) -> None:
+    st = server.stage
+    real = st._wave_values
+    calls: list[int] = []
+
+    def broken(*args: object):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("a bug in the wave generator")
+        return real(*args)  # type: ignore[arg-type]
+
+    st._wave_values = broken  # type: ignore[method-assign]
+    raw.send("WAV 1 X LIN 100 10 0 100 0 0\n")
+    raw.send("WSL 1 1\n")
+    raw.send("WGO 1 1\n")
+    assert raw.err() == 0
+    for _ in range(200):  # the clock's next cycles
+        if server.faults_seen:
+            break
+        raw.ask("ERR?")
+    assert server.faults_seen and "a bug in the wave generator" in server.faults_seen[0]
+    assert st.wg.mode == 0 and not st.servo  # made safe
+    tick = st.tick
+    for _ in range(200):
+        if st.tick > tick:
+            break
+        raw.ask("ERR?")
+    assert st.tick > tick and raw.ask("*IDN?").startswith("(c)")  # still serving

@@ -574,6 +574,8 @@ class SimController:
         self.max_lag = 0.0
         #: times the clock was re-based because the stage fell too far behind
         self.overruns = 0
+        #: the last (at most ten) failures of the stage's advance, each made safe
+        self.faults_seen: list[str] = []
 
     @property
     def address(self) -> tuple[str, int]:
@@ -626,7 +628,7 @@ class SimController:
         st = self.stage
         n = math.floor(self.sim_time_now() / st.servo_time + 1e-9) - st.tick
         if 0 < n <= MAX_CHUNK:
-            st.advance(n)
+            self._advance(n)
 
     # ---- threads ----------------------------------------------------------------------
     def _clock(self) -> None:
@@ -647,10 +649,23 @@ class SimController:
                     n = 0
                 else:
                     n = min(MAX_CHUNK, math.floor(due / stage.servo_time + 1e-9) - stage.tick)
-                if n > 0:
-                    stage.advance(n)
+                if n > 0 and not self._advance(n):
+                    n = 0
             if n < MAX_CHUNK:
                 time.sleep(CLOCK_S)
+
+    def _advance(self, n: int) -> bool:
+        """``stage.advance(n)`` (the caller holds the lock); should it fail (a bug, never
+        a client's input), the stage goes safe, the fault is kept (:attr:`faults_seen`) and
+        the clock goes on: no client can stop the controller."""
+        try:
+            self.stage.advance(n)
+            return True
+        except Exception as exc:
+            self.faults_seen.append(f"{type(exc).__name__}: {exc}"[:200])
+            del self.faults_seen[:-10]
+            self.stage.go_safe()
+            return False
 
     def _accept(self) -> None:
         while not self._stop.is_set():
