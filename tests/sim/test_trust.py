@@ -334,3 +334,26 @@ def test_the_error_budget_refuses_a_bench_too_fast_for_its_sampling_rows() -> No
                        r"faster, at Ts = 5e-07 s, below the smallest period 1e-06 s"):
         budget_variants(bench_from({"Ts": 5e-6}), probe_model())
     assert len(budget_variants(bench_from({"Ts": 1e-5}), probe_model())) == 10
+
+
+def test_fault_and_sensor_settings_within_their_physical_range() -> None:
+    """A spike period of 10**30 ticks was an internal OverflowError; a fault that starts
+    after the run never happened, silently; a noise of 1e300 m was run."""
+    from piezodob.sim import Sensor, SensorFault
+
+    with pytest.raises(ParameterError, match=r"every must be <= 4611686018427387904"):
+        SensorFault("spike", 0.0, 0.005, magnitude=1e-6, every=10**30)
+    with pytest.raises(ParameterError, match=r"magnitude must be in \[-1.0, 1.0\]"):
+        SensorFault("spike", 0.0, 0.005, magnitude=1e300)
+    with pytest.raises(ParameterError, match=r"t_start must be in \[0.0, 32000000.0\]"):
+        SensorFault("stuck", 1e10, 2e10)
+    late = SensorFault("stuck", 100.0, math.inf)
+    with pytest.raises(ParameterError, match=r"faults\[1\] \(stuck from t = 100 s\) starts "
+                       r"after the run's last tick at 0.009 s: it would never happen"):
+        simulate(PLANT, LF, REF, 0.01, faults=[SensorFault("nan", 0.0, 0.001), late])
+    with pytest.raises(ParameterError, match="would never happen"):
+        simulate_batch(PLANT, [LF], REF, 0.01, faults=[late])
+    with pytest.raises(ParameterError, match=r"noise_rms must be in \[0.0, 1.0\]"):
+        Sensor(noise_rms=1e300)
+    r = simulate(PLANT, LF, REF, 0.01, faults=[SensorFault("dropout", 0.005, math.inf)])
+    assert r.injected_faults.tolist() == [0] * 5 + [2] * 5

@@ -14,14 +14,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezodob._jit import part
-from piezodob._validation import check_finite, check_int, check_nonnegative
+from piezodob._validation import check_finite, check_in_range, check_int
 from piezodob.errors import ParameterError
 from piezodob.layout import Layout
 
-__all__ = ["DAC", "MAX_BITS", "QUANTIZER", "Q_HI", "Q_LO", "Q_LSB", "Sensor", "quantize"]
+__all__ = ["DAC", "MAX_BITS", "MAX_NOISE_RMS", "QUANTIZER", "Q_HI", "Q_LO", "Q_LSB", "Sensor",
+           "quantize"]
 
 #: largest ADC/DAC resolution accepted (``2**bits`` must stay a sane float grid)
 MAX_BITS = 64
+#: largest sensor noise RMS [m] (1 m: far beyond any piezo bench, the scenarios' limit)
+MAX_NOISE_RMS = 1.0
 #: The array a quantizer (ADC or DAC) is given to the kernels as: its range and its
 #: step (0: no rounding); :meth:`Sensor.array`, :meth:`DAC.array`.
 QUANTIZER = Layout("quantizer", ["lo", "hi", "lsb"])
@@ -74,7 +77,7 @@ class Sensor:
     ----------
     noise_rms : float, default 1e-9
         Standard deviation of the white measurement noise [m] (1 nm RMS at 1 kHz,
-        a capacitive sensor).
+        a capacitive sensor), at most :data:`MAX_NOISE_RMS` (1 m).
     bits : int or None, default 16
         ADC resolution; ``None`` for no quantization.
     lo, hi : float
@@ -88,7 +91,8 @@ class Sensor:
     hi: float = 400e-6
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "noise_rms", check_nonnegative("noise_rms", self.noise_rms))
+        object.__setattr__(self, "noise_rms", check_in_range("noise_rms", self.noise_rms,
+                                                             0.0, MAX_NOISE_RMS))
         if self.bits is not None:
             object.__setattr__(self, "bits", check_int("sensor bits", self.bits, minimum=1,
                                                        maximum=MAX_BITS))

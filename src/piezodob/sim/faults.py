@@ -29,19 +29,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezodob._jit import part
-from piezodob._validation import check_finite, check_int, check_nonnegative
+from piezodob._validation import check_finite, check_in_range, check_int
 from piezodob.control.base import Y_VALID, Y_VALUE
 from piezodob.control.guard import FAULT_NAMES
 from piezodob.errors import ParameterError
 from piezodob.sim.components import quantize
 
-__all__ = ["FAULT_CODES", "SensorFault", "apply_fault", "fault_schedule"]
+__all__ = ["FAULT_CODES", "MAX_FAULT_TIME", "MAX_SPIKE", "SensorFault", "apply_fault",
+           "fault_schedule"]
 
 #: Injected fault codes: the same codes the controllers' guard reports for the faults it
 #: detects (:data:`piezodob.control.guard.FAULT_NAMES`), declared there once.
 FAULT_CODES = {name: FAULT_NAMES.index(name) for name in ("none", "nan", "dropout", "stuck",
                                                            "spike")}
 _NAN, _DROPOUT, _STUCK, _SPIKE = (FAULT_CODES[n] for n in ("nan", "dropout", "stuck", "spike"))
+#: latest start of a fault [s] (a year, the scenarios' limit of times)
+MAX_FAULT_TIME = 3.2e7
+#: largest spike [m] (1 m: far beyond any piezo stage's travel)
+MAX_SPIKE = 1.0
 
 
 @dataclass(frozen=True)
@@ -52,11 +57,12 @@ class SensorFault:
     ----------
     kind : {"nan", "dropout", "stuck", "spike"}
     t_start, t_end : float
-        Window [s], ``0 <= t_start < t_end``.
+        Window [s], ``0 <= t_start < t_end``, ``t_start`` within a year
+        (:data:`MAX_FAULT_TIME`; ``t_end`` may be ``inf``).
     magnitude : float
-        Spike size [m] (spike only).
+        Spike size [m] (spike only), ``|magnitude| <=`` :data:`MAX_SPIKE` (1 m).
     every : int
-        Spike period in ticks (spike only), >= 1.
+        Spike period in ticks (spike only), in ``[1, 2**62]``.
     """
 
     kind: str
@@ -69,14 +75,16 @@ class SensorFault:
         if self.kind not in FAULT_CODES or self.kind == "none":
             raise ParameterError(f"fault kind must be one of nan, dropout, stuck, spike; "
                                  f"got {self.kind!r}")
-        a = check_nonnegative("t_start", self.t_start)
-        b = check_finite("t_end", self.t_end)
+        a = check_in_range("t_start", self.t_start, 0.0, MAX_FAULT_TIME)
+        b = math.inf if self.t_end == math.inf else check_finite("t_end", self.t_end)
         if not b > a:
             raise ParameterError(f"t_end must be > t_start, got {a} and {b}")
         object.__setattr__(self, "t_start", a)
         object.__setattr__(self, "t_end", b)
-        object.__setattr__(self, "magnitude", check_finite("magnitude", self.magnitude))
-        object.__setattr__(self, "every", check_int("every", self.every, minimum=1))
+        object.__setattr__(self, "magnitude", check_in_range(
+            "magnitude", self.magnitude, -MAX_SPIKE, MAX_SPIKE))
+        object.__setattr__(self, "every", check_int("every", self.every, minimum=1,
+                                                    maximum=2**62))
 
 
 def fault_schedule(faults: tuple[SensorFault, ...] | list[SensorFault], n: int,
@@ -84,14 +92,24 @@ def fault_schedule(faults: tuple[SensorFault, ...] | list[SensorFault], n: int,
     """Per-tick fault codes (``int64``) and values (spike magnitude) for ``n`` ticks.
 
     Later faults override earlier ones where windows overlap.
+
+    Raises
+    ------
+    ParameterError
+        For a fault that is not a :class:`SensorFault`, or that starts after the run's
+        last tick (it would never happen).
     """
     code = np.zeros(n, dtype=np.int64)
     value = np.zeros(n)
-    for f in faults:
+    for i, f in enumerate(faults):
         if not isinstance(f, SensorFault):
             raise ParameterError(f"faults must be SensorFault objects, got {type(f).__name__}")
         k0 = math.ceil(f.t_start / Ts - 1e-9)
-        k1 = min(n, math.ceil(f.t_end / Ts - 1e-9))
+        if k0 >= n:
+            raise ParameterError(
+                f"faults[{i}] ({f.kind} from t = {f.t_start:g} s) starts after the run's "
+                f"last tick at {(n - 1) * Ts:g} s: it would never happen")
+        k1 = n if math.isinf(f.t_end) else min(n, math.ceil(f.t_end / Ts - 1e-9))
         ks = np.arange(k0, k1)
         if f.kind == "spike":
             ks = ks[(ks - k0) % f.every == 0]
