@@ -82,7 +82,9 @@ def test_quick_metrics_show_what_the_paper_claims(quick_run) -> None:
 
 def test_fault_scenarios_in_metrics(quick_run) -> None:
     # every fault run completes with a finite, in-limits voltage, detects exactly the
-    # injected faults (stuck: after its 20 ms detection time) and recovers within 0.3 s
+    # injected faults (stuck: after its 20 ms detection time at the latest, sooner when
+    # the model's implausibility test catches it: 200 injected, 181 to 197 detected) and
+    # recovers within 0.3 s
     _, m, _ = quick_run
     expected = {"faults-nan": {"nan": 50}, "faults-dropout": {"dropout": 50},
                 "faults-stuck": {"stuck": 181}, "faults-spike": {"spike": 10},
@@ -92,7 +94,11 @@ def test_fault_scenarios_in_metrics(quick_run) -> None:
         assert set(ctrls) == {"smc", "dob-smc", "mdob-smc"}
         for r in ctrls.values():
             assert r["v_finite"] and r["v_within_limits"]
-            assert {k: v for k, v in r["counts"].items() if v} == expected[scen]
+            counts = {k: v for k, v in r["counts"].items() if v}
+            if scen == "faults-stuck":
+                assert set(counts) == {"stuck"} and 181 <= counts["stuck"] <= 197
+            else:
+                assert counts == expected[scen]
             assert r["recovery_s"] is not None and r["recovery_s"] <= 0.3
 
 

@@ -123,7 +123,8 @@ def test_pid_without_gains_is_the_inverse_feedforward(model, which: str) -> None
         model = ModifiedPI([0.0, 5.0, 12.0], [1e-6, 0.5e-6, 0.2e-6], [0.0, 2e-4], [1.0, -0.3])
     r = 150e-6 + 120e-6 * np.sin(np.linspace(0.0, 12.0, 600))
     ref = np.column_stack([r, np.zeros((r.size, 2))])
-    u, sig, _ = _run(PIDFeedforward(model, 0.0, 0.0, **WIDE), np.zeros(r.size), ref)
+    # (y = 0 throughout while the command moves the stage: a stuck sensor to the guard)
+    u, sig, _ = _run(PIDFeedforward(model, 0.0, 0.0, **WIDE, **RAW), np.zeros(r.size), ref)
     u_ff, _, _ = _run(InverseFeedforward(model), np.zeros(r.size), ref)
     np.testing.assert_allclose(u, u_ff, rtol=0, atol=1e-9)
     np.testing.assert_allclose(sig[:, 2], r, rtol=0, atol=1e-15)  # H(H^-1(x)) = x
@@ -134,7 +135,7 @@ def test_clamping_keeps_the_hysteresis_memory_on_applied_voltages(model) -> None
     # the forward memory equals the model run along the voltages really applied
     r = np.concatenate([np.linspace(0.0, 900e-6, 50), np.linspace(900e-6, 100e-6, 50)])
     ref = np.column_stack([r, np.zeros((r.size, 2))])
-    ctrl = PIDFeedforward(model, 0.0, 0.0)
+    ctrl = PIDFeedforward(model, 0.0, 0.0, **RAW)  # y = 0 throughout: no stuck sensor
     u, sig, s = _run(ctrl, np.zeros(r.size), ref)
     assert u.max() == 120.0 and np.any(sig[:, 1] > sig[:, 2] + 1e-6)
     x_model, z = model.apply(u, return_state=True)

@@ -17,6 +17,13 @@ from piezodob.sim.faults import SensorFault
 
 REF = MultiSine(150e-6, [120e-6], [3.0])
 T0, RECOVERY_BOUND = 1.5, 0.3  # fault start [s]; stated recovery time after it ends [s]
+#: after a ramp to a far safe voltage, the way back at the post-fault slew limit (1 V per
+#: tick) and its 50 ms settle add up to 0.1 s more
+RAMP_RECOVERY_BOUND = 0.4
+#: a stuck sensor: the 20 ms detector needs 20 repeats (200 injected ticks give 181
+#: detected ones); the model's implausibility test catches it sooner where the command
+#: moves the stage by 20 um over four equal samples
+STUCK_200 = (181, 197)
 
 
 @pytest.fixture(scope="module")
@@ -31,13 +38,18 @@ def _run(model, fault: SensorFault, guard: Guard | None = None, duration: float 
     return simulate(PiezoActuator(), ctrl, REF, duration, faults=[fault], engine=engine)
 
 
-def _check(res, fault: SensorFault, expected: dict[str, int]) -> dict:
+def _check(res, fault: SensorFault, expected: dict, bound: float = RECOVERY_BOUND) -> dict:
+    """Fault metrics; ``expected`` counts, a ``(lo, hi)`` pair for a range."""
     m = fault_metrics(res, fault.t_start, fault.t_end, -20.0, 120.0)
     assert m["v_finite"] and m["v_within_limits"]
     assert np.all(np.isfinite(res.u))
     want = dict.fromkeys(FAULT_NAMES[1:], 0) | expected
-    assert m["counts"] == want
-    assert m["recovery_s"] is not None and m["recovery_s"] <= RECOVERY_BOUND
+    for key, value in want.items():
+        if isinstance(value, tuple):
+            assert value[0] <= m["counts"][key] <= value[1], (key, m["counts"][key])
+        else:
+            assert m["counts"][key] == value, (key, m["counts"][key])
+    assert m["recovery_s"] is not None and m["recovery_s"] <= bound
     return m
 
 
@@ -185,7 +197,7 @@ def _reduced(name: str, model, guard: Guard):
 @pytest.mark.parametrize(("fault", "expected"), [
     (SensorFault("nan", T0, T0 + 0.05), {"nan": 50}),
     (SensorFault("dropout", T0, T0 + 0.05), {"dropout": 50}),
-    (SensorFault("stuck", T0, T0 + 0.2), {"stuck": 181}),
+    (SensorFault("stuck", T0, T0 + 0.2), {"stuck": STUCK_200}),
     (SensorFault("spike", T0, T0 + 0.1, magnitude=30e-6, every=10), {"spike": 10}),
 ])
 def test_guarded_designs_handle_every_fault(model, name: str, fault, expected) -> None:
@@ -208,5 +220,5 @@ def test_guarded_designs_ramp_to_the_safe_voltage_then_recover(model, name: str)
     dac_lsb = 140.0 / (2**16 - 1)
     assert np.all(np.abs(np.diff(res.v[1550:1800])) <= 400.0 * 1e-3 + dac_lsb)
     assert res.v[1799] == pytest.approx(60.0, abs=dac_lsb)
-    m = _check(res, f, {"nan": 300})
+    m = _check(res, f, {"nan": 300}, RAMP_RECOVERY_BOUND)
     assert m["max_error_um_after"] > 10.0

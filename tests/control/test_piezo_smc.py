@@ -108,8 +108,15 @@ def _linear_closed_loop_matrix(ctrl: PiezoSMC) -> np.ndarray:
 
     x0 = np.concatenate([[0.0, 0.0], s0])
     f0 = step(x0)
-    J = np.empty((2 + n_c, 2 + n_c))
+    J = np.zeros((2 + n_c, 2 + n_c))
+    # the guard's tick counters (post-fault recovery, non-finite commands) are discrete:
+    # a 1e-9 of them is no state the loop can reach (their columns stay 0)
+    from piezodob.control.piezo_smc import SMC_STATE
+
+    discrete = {2 + SMC_STATE.index(f"guard.{f}") for f in ("recover", "cmd_bad")}
     for i in range(2 + n_c):
+        if i in discrete:
+            continue
         dx = np.zeros(2 + n_c)
         dx[i] = 1e-9
         J[:, i] = (step(x0 + dx) - f0) / 1e-9

@@ -26,7 +26,8 @@ REF = MultiSine(60e-6, [40e-6], [3.0])
 
 def _stimuli() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed-loop samples of the numba controller on the bench, then faults on top: a
-    NaN burst, a dropout, spikes, a stuck stretch (the references' three rows)."""
+    NaN burst, a dropout, spikes, a stuck stretch, a NaN and an infinite reference (the
+    references' three rows)."""
     res = simulate(PiezoActuator(), build_controller("pid-ff", probe_model()), REF, N * 1e-3)
     y = res.y.copy()
     valid = np.ones(N)
@@ -35,6 +36,8 @@ def _stimuli() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     y[2000:2300:50] += 30e-6
     y[2500:2600] = y[2500]
     ref = REF.evaluate(np.arange(N) * 1e-3)[:, :, 0]
+    ref[2700:2705, 0] = np.nan  # reference faults: held, the state untouched
+    ref[2710, 1] = np.inf
     return y, valid, ref
 
 
@@ -212,7 +215,7 @@ G_RUNS = 3  # perturbed runs of the reference computation
 
 def _golden_inputs() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Deterministic stimuli (no simulator): a sine with a small deterministic ripple,
-    a NaN, a dropout and a spike."""
+    a NaN, a dropout, a spike and a NaN reference."""
     k = np.arange(G_N)
     ref = np.column_stack([60e-6 + 40e-6 * np.sin(3e-3 * k), 40e-6 * 3.0 * np.cos(3e-3 * k),
                            -40e-6 * 9.0 * np.sin(3e-3 * k)])
@@ -221,6 +224,7 @@ def _golden_inputs() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     y[80] = np.nan
     valid[120:124] = 0.0
     y[150] += 30e-6
+    ref[170, 0] = np.nan
     return y, valid, ref
 
 
@@ -495,7 +499,7 @@ def test_back_to_back_under_sanitizers(tmp_path: Path, name: str) -> None:
         '  FILE *fo = fopen("out.bin", "wb");\n'
         "  if (!fi || !fo) { return 2; }\n  pzd_init(&s, &PZD_PARAMS);\n"
         "  while (fread(row, sizeof row, 1, fi) == 1) {\n"
-        "    double v = pzd_step(&s, &PZD_PARAMS, row[0], row[1] != 0, row[2], row[3], row[4]);\n"
+        "    double v = pzd_step(&s, &PZD_PARAMS, row[0], row[1] > 0.5, row[2], row[3], row[4]);\n"
         "    fwrite(&v, sizeof v, 1, fo); }\n  fclose(fi); fclose(fo); return 0; }\n")
     r = subprocess.run([CC, *STRICT_FLAGS, "-O1", "-g", "-fsanitize=address,undefined",
                         "-fno-sanitize-recover=all", "-o", "b2b", "b2b.c", "piezodob_ctrl.c",

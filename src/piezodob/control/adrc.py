@@ -51,9 +51,13 @@ from piezodob.control.design import (
     current_estimator_gain,
 )
 from piezodob.control.guard import (
+    COMMAND,
     GUARD_PARAMS,
     GUARD_STATE,
+    REFERENCE,
     Guard,
+    guard_code,
+    guard_hold,
     guard_sample,
     guard_start,
 )
@@ -116,6 +120,11 @@ def adrc_ff_step(
 ) -> None:
     """One tick of :class:`ADRCFeedforward` / :class:`ADRC1Feedforward` (steps in the
     class docstrings)."""
+    if not (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
+            and math.isfinite(ref[2, 0])):  # a reference fault: hold, state untouched
+        u_out[0] = guard_hold(p, _O_G, s, _O_SG)
+        sig[_AS_FAULT] = REFERENCE
+        return
     Ts = p[ADRC_TS]
     yk = y[Y_VALUE]
     valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
@@ -166,7 +175,10 @@ def adrc_ff_step(
     x_cmd = (r0 + p[ADRC_F1] * r1 + p[ADRC_F2] * r2 + p[ADRC_KX] * (r0 - xh)
              + p[ADRC_KV] * (r1 - vh) - p[ADRC_KF] * fh)
     v, x_app, _ = guarded_voltage(x_cmd, p, _O_CB, _O_G, s, _O_S0, _O_SG)
-    u_new = x_app if p[ADRC_AW] > 0.0 else x_cmd
+    code = guard_code(s, _O_SG, code)
+    # the command applied (anti-windup), or the law's; the applied one after a
+    # non-finite command, which the observer must not see
+    u_new = x_app if p[ADRC_AW] > 0.0 or code == COMMAND else x_cmd
     if p[ADRC_DELAY] > 0.0:
         s[ADRC_S_U] = s[ADRC_S_UPEND]
         s[ADRC_S_UPEND] = u_new

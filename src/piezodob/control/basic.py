@@ -17,6 +17,7 @@ import numpy as np
 from piezodob._jit import offset
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
+from piezodob.control.guard import COMMAND, REFERENCE
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
 from piezodob.layout import Layout
@@ -179,15 +180,17 @@ class LinearFeedback(KernelStep):
 KIND_INVERSE_FEEDFORWARD = 2
 #: :class:`InverseFeedforward` parameter head (the packed inverse chain follows it).
 IFF_PARAMS = Layout("inverse_feedforward_params", ["kp", "ki", "Ts", "delay"])
-#: Its state head (the inverse play states follow it).
-IFF_STATE = Layout("inverse_feedforward_state", ["integral"])
-IFF_SIGNALS = Layout("inverse_feedforward_signals", ["error", "x_cmd"])
+#: Its state head (the inverse play states follow it): the integral and the last
+#: voltage (held on a fault).
+IFF_STATE = Layout("inverse_feedforward_state", ["integral", "v_last"])
+#: Recorded signals (``fault``: 7 for a non-finite reference, 6 for a non-finite
+#: command, the codes of :mod:`piezodob.control.guard`).
+IFF_SIGNALS = Layout("inverse_feedforward_signals", ["error", "x_cmd", "fault"])
 (_IF_KP, _IF_KI, _IF_TS, _IF_DELAY) = IFF_PARAMS.indices(
     "kp", "ki", "Ts", "delay"
 )
-_IF_I = IFF_STATE.index("integral")
-_IF_SE = IFF_SIGNALS.index("error")
-_IF_SX = IFF_SIGNALS.index("x_cmd")
+_IF_I, _IF_VLAST = IFF_STATE.indices("integral", "v_last")
+_IF_SE, _IF_SX, _IF_SF = IFF_SIGNALS.indices("error", "x_cmd", "fault")
 _IF_P_HEAD = IFF_PARAMS.size  # the packed inverse chain starts here
 _IF_S_HEAD = IFF_STATE.size  # the inverse play states start here
 _O_P, _O_S = offset(_IF_P_HEAD), offset(_IF_S_HEAD)  # as the shared part takes them
@@ -200,19 +203,35 @@ def inverse_feedforward_step(
 ) -> None:
     """``v = H^-1(r + kp e + ki Ts sum e)``; ``s = [sum Ts e, inverse play states]``.
 
-    A NaN sample or a dropout (``y[Y_VALID] == 0``) counts as zero error (the integral holds).
+    A NaN sample or a dropout (``y[Y_VALID] == 0``) counts as zero error (the integral
+    holds).  A non-finite reference or command is a fault (signal ``fault``): the last
+    voltage is held and the state is not updated (no NaN stays in the integral or the
+    play states).
     """
+    if not (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
+            and math.isfinite(ref[2, 0])):
+        u_out[0] = s[_IF_VLAST]
+        sig[_IF_SF] = REFERENCE
+        return
     bad = not math.isfinite(y[Y_VALUE]) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
     e = 0.0 if bad else ref[0, 0] - y[Y_VALUE]
     Ts = p[_IF_TS]
-    s[_IF_I] += Ts * e
+    integral = s[_IF_I] + Ts * e
     xd = ref[0, 0]
     if p[_IF_DELAY] > 0.0:  # the command acts from t_{k+1}: the reference there (Taylor)
         xd += Ts * (ref[1, 0] + 0.5 * Ts * ref[2, 0])
-    x_cmd = xd + p[_IF_KP] * e + p[_IF_KI] * s[_IF_I]
-    u_out[0] = packed_chain_step_at(x_cmd, s, _O_S, p, _O_P)
+    x_cmd = xd + p[_IF_KP] * e + p[_IF_KI] * integral
     sig[_IF_SE] = e
     sig[_IF_SX] = x_cmd
+    if not math.isfinite(x_cmd):
+        u_out[0] = s[_IF_VLAST]
+        sig[_IF_SF] = COMMAND
+        return
+    s[_IF_I] = integral
+    v = packed_chain_step_at(x_cmd, s, _O_S, p, _O_P)
+    s[_IF_VLAST] = v
+    u_out[0] = v
+    sig[_IF_SF] = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,8 +291,8 @@ class InverseFeedforward(KernelStep):
         return self._packed.copy()
 
     def initial_state(self) -> np.ndarray:
-        """``[0, inverse play states]``."""
-        return np.concatenate([IFF_STATE.pack(integral=0.0), self._z0])
+        """``[0, 0, inverse play states]``."""
+        return np.concatenate([IFF_STATE.pack(integral=0.0, v_last=0.0), self._z0])
 
     def _kernel_step(
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,

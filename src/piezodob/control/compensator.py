@@ -16,7 +16,7 @@ import numpy as np
 
 from piezodob._jit import entry, part
 from piezodob.control.base import check_pi_model
-from piezodob.control.guard import guard_limit, guard_store
+from piezodob.control.guard import guard_limit, guard_model, guard_store
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.hysteresis.modified import ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
@@ -108,9 +108,10 @@ def guarded_voltage(x_cmd: float, p: np.ndarray, h: int, g: int, s: np.ndarray, 
     """The compensator behind the guard (the drive of the PID, ADRC and sliding-mode
     kernels):
     ``v = H^{-1}(x_cmd)``, ``sat`` if that is beyond the amplifier range, then the
-    guard's slew limit and timeout ramp (:func:`~piezodob.control.guard.guard_limit`),
-    the clamp to the amplifier range, the guard told the voltage sent, and the forward
-    memory advanced with it.
+    guard's hold of a non-finite command, slew limit and timeout ramp
+    (:func:`~piezodob.control.guard.guard_limit`), the clamp to the amplifier range,
+    the guard told the voltage sent, the forward memory advanced with it, and the guard
+    told the model's position of it (:func:`~piezodob.control.guard.guard_model`).
 
     Parameters
     ----------
@@ -130,14 +131,19 @@ def guarded_voltage(x_cmd: float, p: np.ndarray, h: int, g: int, s: np.ndarray, 
     x_app : float
         ``H(v)`` [m].
     sat : int
-        ``+1`` / ``-1`` if the inverse asked beyond the upper / lower limit, else 0.
+        ``+1`` / ``-1`` if the inverse asked beyond the upper / lower limit, or the
+        guard held it below / above the command (its slew limit, its ramp), else 0.
     """
-    v = inverse_voltage(x_cmd, p, h, s, s0)
-    sat = 1 if v > p[h + CB_VMAX] else (-1 if v < p[h + CB_VMIN] else 0)
-    v = guard_limit(p, g, s, gs, v)
+    v_law = inverse_voltage(x_cmd, p, h, s, s0)
+    sat = 1 if v_law > p[h + CB_VMAX] else (-1 if v_law < p[h + CB_VMIN] else 0)
+    v = guard_limit(p, g, s, gs, v_law)  # finite from here (a non-finite command is held)
     v = min(p[h + CB_VMAX], max(p[h + CB_VMIN], v))
+    if sat == 0:  # the guard held the command back (slew limit, ramp): a saturation too
+        sat = 1 if v < v_law else (-1 if v > v_law else 0)
     guard_store(s, gs, v)
-    return v, apply_voltage(v, p, h, s, s0), sat
+    x_app = apply_voltage(v, p, h, s, s0)
+    guard_model(s, gs, x_app)
+    return v, x_app, sat
 
 
 # cached entry points for HysteresisCompensator's Python methods

@@ -15,13 +15,25 @@ code   fault       test
                    one step admits fast legitimate motion; not tested after 5 or more
                    bad ticks in a row: the sample is then taken to re-acquire)
 3      stuck       the same value for at least ``stuck_time`` while the reference
-                   moved by at least ``stuck_travel``
+                   moved by at least ``stuck_travel``, or the same value for four
+                   samples while the model of the applied voltages moved the stage by
+                   at least ``plausible_travel`` (the implausibility test: a stuck
+                   sensor is caught before the feedback drives the stage to a rail)
+6      command     the controller's own command is not finite (a NaN or infinite gain,
+                   an overflow): the last voltage is held (ramped to ``v_safe`` after
+                   ``timeout``), never clamped to a rail
+7      reference   the reference or one of its derivatives is not finite: the last
+                   voltage is held and the law's state is not updated
 =====  ==========  ==================================================================
 
 On a bad sample the controller (see :mod:`piezodob.control.piezo_smc`) uses
 ``y_pred`` instead, holds its velocity estimate, and freezes its observer; after
 ``timeout`` of consecutive bad samples it ramps the voltage to ``v_safe`` and holds it
-until valid samples return.  The per-tick code is exposed as the controller's
+until valid samples return.  After any fault the command's slew is limited to
+``recovery_slew`` until the law's command has stayed within one tick's step of the
+voltage sent for ``recovery_settle`` (bumpless recovery; nominal runs, without faults, are
+not limited).  The per-tick
+code is exposed as the controller's
 ``"fault"`` signal, so the counts are ``numpy.bincount`` of it.
 """
 
@@ -42,35 +54,47 @@ __all__ = [
     "GUARD_PARAMS",
     "GUARD_STATE",
     "Guard",
+    "guard_code",
+    "guard_hold",
     "guard_limit",
+    "guard_model",
     "guard_sample",
     "guard_start",
     "guard_store",
 ]
 
-OK, NAN, DROPOUT, STUCK, SPIKE, RANGE = 0, 1, 2, 3, 4, 5
-FAULT_NAMES = ("none", "nan", "dropout", "stuck", "spike", "range")
+OK, NAN, DROPOUT, STUCK, SPIKE, RANGE, COMMAND, REFERENCE = 0, 1, 2, 3, 4, 5, 6, 7
+FAULT_NAMES = ("none", "nan", "dropout", "stuck", "spike", "range", "command", "reference")
 
 #: Guard parameters (:meth:`Guard.array`); the stuck and timeout durations in ticks,
-#: the ramp and slew limits in volts per tick.
+#: the ramp and slew limits in volts per tick, the implausible model travel [m], the
+#: calm ticks that end a recovery.
 GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_ticks",
                                        "stuck_travel", "timeout_ticks", "v_safe", "ramp",
-                                       "slew"])
+                                       "slew", "plausible", "recovery_slew",
+                                       "recovery_ticks"])
 #: Guard state: last valid sample, whether there is one, the last value seen, its
 #: repeat count and the reference travel meanwhile, consecutive bad samples, the last
-#: voltage and whether there is one, the valid sample before the last (re-spaced).
+#: voltage and whether there is one, the valid sample before the last (re-spaced), the
+#: model's position of the last voltage and its travel while the sample repeats, the calm
+#: ticks still needed before the post-fault slew limit ends (0: not acting), consecutive
+#: non-finite commands.
 GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel", "bad",
-                                     "v_prev", "have_v", "last2"])
+                                     "v_prev", "have_v", "last2", "x_model", "model_travel",
+                                     "recover", "cmd_bad"])
 (G_ON, G_LO, G_HI, G_SPIKE, G_STUCK_TICKS, G_STUCK_TRAVEL, G_TIMEOUT_TICKS, G_V_SAFE, G_RAMP,
- G_SLEW) = GUARD_PARAMS.indices(
+ G_SLEW, G_PLAUSIBLE, G_RECOVERY_SLEW, G_RECOVERY_TICKS) = GUARD_PARAMS.indices(
     "on", "y_min", "y_max", "spike", "stuck_ticks", "stuck_travel", "timeout_ticks", "v_safe",
-    "ramp", "slew"
+    "ramp", "slew", "plausible", "recovery_slew", "recovery_ticks"
 )
 (GS_LAST, GS_HAVE, GS_SEEN, GS_REPEAT, GS_TRAVEL, GS_BAD, GS_VPREV, GS_HAVE_V,
- GS_LAST2) = GUARD_STATE.indices(
-    "last", "have", "seen", "repeat", "travel", "bad", "v_prev", "have_v", "last2"
+ GS_LAST2, GS_XMODEL, GS_MTRAVEL, GS_RECOVER, GS_CMD_BAD) = GUARD_STATE.indices(
+    "last", "have", "seen", "repeat", "travel", "bad", "v_prev", "have_v", "last2",
+    "x_model", "model_travel", "recover", "cmd_bad"
 )
 _REACQUIRE = 5
+#: repeats of one value after which the model's travel meanwhile is judged
+_PLAUSIBLE_REPEATS = 3.0
 #: ramp rate to the safe voltage without a slew limit [V/s]
 _DEFAULT_RAMP = 100.0
 
@@ -108,6 +132,27 @@ class Guard:
         Slew-rate limit of the command [V/s], from 0 V at start; 0 (default) for none.
         It holds on every path to the DAC: the law's command, the ramp to safety and
         the amplifier clamp.
+    plausible_travel : float
+        Travel [m] of the model's position of the applied voltages (``H(v)``) during
+        four equal samples that makes the sensor stuck at once; default 20 µm (2900
+        LSB of a 16-bit ADC over the default range).  A disturbance force ``F`` the
+        controller rejects moves ``H(v)`` by ``F / k`` while the stage holds still
+        (43 µm for the 3 N step of the force scenarios on Table 1's ``k``, but spread
+        over the observer's settling, a few µm per tick at most: 3 equal samples
+        happen at a turnaround), while a feedback running away on a stuck sample moves
+        it by 5-15 µm per tick towards a rail 100 µm or more away; 0 turns the test
+        off.
+    recovery_slew : float
+        Slew-rate limit after any fault [V/s], until the law's command has stayed within
+        one tick's step of the voltage sent for ``recovery_settle``; default 1000 V/s
+        (1 V per tick at 1 kHz): ten times the ramp to safety, so the whole 140 V
+        range is crossed in 0.14 s, far slower than the stage's mechanical time
+        constants, while a recovery of 60 V takes 60 ms.  0 turns it off.  With
+        ``max_slew`` the smaller one acts.
+    recovery_settle : float
+        Time [s] the law's command must stay within the recovery step before the limit
+        ends; default 0.05 (the law's own transient after a fault is over by then, so
+        no jump follows the release).
     """
 
     enabled: bool = True
@@ -120,6 +165,9 @@ class Guard:
     v_safe: float = 0.0
     ramp_rate: float | None = None
     max_slew: float = 0.0
+    plausible_travel: float = 20e-6
+    recovery_slew: float = 1000.0
+    recovery_settle: float = 0.05
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -129,7 +177,8 @@ class Guard:
             raise ParameterError(f"y_min must be < y_max, got {lo} and {hi}")
         for name in ("spike_threshold", "stuck_time", "timeout"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
-        for name in ("stuck_travel", "max_slew"):
+        for name in ("stuck_travel", "max_slew", "plausible_travel", "recovery_slew",
+                     "recovery_settle"):
             object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
         if self.ramp_rate is not None:
             ramp = check_positive("ramp_rate", self.ramp_rate)
@@ -154,7 +203,9 @@ class Guard:
             on=1.0 if self.enabled else 0.0, y_min=self.y_min, y_max=self.y_max,
             spike=self.spike_threshold, stuck_ticks=max(1, round(self.stuck_time / Ts)),
             stuck_travel=self.stuck_travel, timeout_ticks=max(1, round(self.timeout / Ts)),
-            v_safe=self.v_safe, ramp=self.effective_ramp_rate * Ts, slew=self.max_slew * Ts)
+            v_safe=self.v_safe, ramp=self.effective_ramp_rate * Ts, slew=self.max_slew * Ts,
+            plausible=self.plausible_travel, recovery_slew=self.recovery_slew * Ts,
+            recovery_ticks=max(1, round(self.recovery_settle / Ts)))
 
 
 @part(error_model="numpy", _nrt=False)
@@ -188,10 +239,14 @@ def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid
         else:
             g[go + GS_REPEAT] = 0.0
             g[go + GS_TRAVEL] = 0.0
+            g[go + GS_MTRAVEL] = 0.0
         g[go + GS_SEEN] = y
         if (g[go + GS_REPEAT] >= q[qo + G_STUCK_TICKS]
                 and g[go + GS_TRAVEL] >= q[qo + G_STUCK_TRAVEL]):
             code = STUCK
+        elif (q[qo + G_PLAUSIBLE] > 0.0 and g[go + GS_REPEAT] >= _PLAUSIBLE_REPEATS
+              and g[go + GS_MTRAVEL] >= q[qo + G_PLAUSIBLE]):
+            code = STUCK  # the model moved the stage, the sensor did not: implausible
         else:
             code = OK
     if code == OK:
@@ -202,20 +257,42 @@ def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid
         g[go + GS_BAD] = 0.0
     else:
         g[go + GS_BAD] = bad + 1.0
+        g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
     return code
 
 
 @part(error_model="numpy", _nrt=False)
 def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> float:
-    """The guard's limits on a voltage command ``v``: the slew-rate limit from the
-    previous command, and, after ``timeout`` consecutive bad samples, the ramp towards
-    ``v_safe`` in place of the law's command (the caller then clamps to the amplifier
-    range and stores the result with :func:`guard_store`)."""
+    """The guard's limits on a voltage command ``v``: a non-finite ``v`` held at the
+    previous command (a ``command`` fault, counted in the state), the slew-rate limit
+    from the previous command (after a fault the smaller of it and ``recovery_slew``,
+    until the command is within that step again), and, after ``timeout`` consecutive
+    bad samples or non-finite commands, the ramp towards ``v_safe`` in place of the
+    law's command (the caller then clamps to the amplifier range and stores the result
+    with :func:`guard_store`)."""
+    if math.isfinite(v):
+        g[go + GS_CMD_BAD] = 0.0
+    else:
+        g[go + GS_CMD_BAD] += 1.0
+        g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
     if g[go + GS_HAVE_V] > 0.0:
         v_prev = g[go + GS_VPREV]
-        if q[qo + G_SLEW] > 0.0:  # slew-rate limit
-            v = min(v_prev + q[qo + G_SLEW], max(v_prev - q[qo + G_SLEW], v))
-        if g[go + GS_BAD] >= q[qo + G_TIMEOUT_TICKS]:  # blind too long: ramp to safety
+        if not math.isfinite(v):
+            v = v_prev
+        slew = q[qo + G_SLEW]
+        rs = q[qo + G_RECOVERY_SLEW]
+        if g[go + GS_RECOVER] > 0.0 and rs > 0.0:
+            if not slew > 0.0 or rs < slew:
+                slew = rs
+            if (g[go + GS_BAD] == 0.0 and g[go + GS_CMD_BAD] == 0.0
+                    and abs(v - v_prev) <= rs):  # a calm tick: the recovery ends after enough
+                g[go + GS_RECOVER] -= 1.0
+            else:
+                g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
+        if slew > 0.0:  # slew-rate limit
+            v = min(v_prev + slew, max(v_prev - slew, v))
+        if (g[go + GS_BAD] >= q[qo + G_TIMEOUT_TICKS]
+                or g[go + GS_CMD_BAD] >= q[qo + G_TIMEOUT_TICKS]):  # blind: ramp to safety
             # (Guard keeps ramp <= slew, so the ramp obeys the slew limit as well)
             v = v_prev + min(q[qo + G_RAMP], max(-q[qo + G_RAMP], q[qo + G_V_SAFE] - v_prev))
     return v
@@ -223,9 +300,36 @@ def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> flo
 
 @part(error_model="numpy", _nrt=False)
 def guard_store(g: np.ndarray, go: int, v: float) -> None:
-    """Remember the command ``v`` really sent (for the next tick's limits)."""
-    g[go + GS_VPREV] = v
-    g[go + GS_HAVE_V] = 1.0
+    """Remember the command ``v`` really sent (for the next tick's limits); a
+    non-finite one (only with the guard's state never given a voltage) is not kept."""
+    if math.isfinite(v):
+        g[go + GS_VPREV] = v
+        g[go + GS_HAVE_V] = 1.0
+
+
+@part(error_model="numpy", _nrt=False)
+def guard_model(g: np.ndarray, go: int, x_model: float) -> None:
+    """Remember the model's position ``H(v)`` of the voltage sent, and add its motion
+    to the travel of the current run of equal samples (the implausibility test)."""
+    if math.isfinite(x_model):
+        g[go + GS_MTRAVEL] += abs(x_model - g[go + GS_XMODEL])
+        g[go + GS_XMODEL] = x_model
+
+
+@part(error_model="numpy", _nrt=False)
+def guard_code(g: np.ndarray, go: int, code: int) -> int:
+    """The tick's fault code: ``code`` of the sample, or ``command`` if the law's
+    command was not finite."""
+    return COMMAND if g[go + GS_CMD_BAD] > 0.0 else code
+
+
+@part(error_model="numpy", _nrt=False)
+def guard_hold(q: np.ndarray, qo: int, g: np.ndarray, go: int) -> float:
+    """The voltage of a tick whose reference is not finite (a ``reference`` fault):
+    the previous command (0 V before any), the post-fault limit armed; the law's state
+    is left alone by the caller."""
+    g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
+    return g[go + GS_VPREV] if g[go + GS_HAVE_V] > 0.0 else q[qo + G_V_SAFE]
 
 
 def guard_start(g: np.ndarray, go: int) -> None:

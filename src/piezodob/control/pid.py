@@ -47,7 +47,10 @@ from piezodob.control.design import (
 from piezodob.control.guard import (
     GUARD_PARAMS,
     GUARD_STATE,
+    REFERENCE,
     Guard,
+    guard_code,
+    guard_hold,
     guard_sample,
     guard_start,
 )
@@ -94,6 +97,12 @@ def pid_ff_step(
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
 ) -> None:
     """One tick of :class:`PIDFeedforward` (see its docstring for the law)."""
+    if not (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
+            and math.isfinite(ref[2, 0])):  # a reference fault: hold, state untouched
+        u_out[0] = guard_hold(p, _O_G, s, _O_SG)
+        if sig.shape[0] > _PS_FAULT:
+            sig[_PS_FAULT] = REFERENCE
+        return
     kp = p[PID_KP]
     ki = p[PID_KI]
     kd = p[PID_KD]
@@ -113,6 +122,8 @@ def pid_ff_step(
         x_cmd = xd + kp * s[PID_S_EPREV] + ki * s[PID_S_I] + s[PID_S_D]
         v, x_app, _ = guarded_voltage(x_cmd, p, _O_CB, _O_G, s, _O_S0, _O_SG)
         u_out[0] = v
+        if sig.shape[0] > _PS_FAULT:
+            sig[_PS_FAULT] = guard_code(s, _O_SG, code)
         sig[_PS_E] = s[PID_S_EPREV]
         sig[_PS_XCMD] = x_cmd
         sig[_PS_XAPP] = x_app
@@ -134,6 +145,8 @@ def pid_ff_step(
     s[PID_S_D] = d
     s[PID_S_EPREV] = e
     u_out[0] = v
+    if sig.shape[0] > _PS_FAULT:
+        sig[_PS_FAULT] = guard_code(s, _O_SG, code)
     sig[_PS_E] = e
     sig[_PS_XCMD] = x_cmd
     sig[_PS_XAPP] = x_app

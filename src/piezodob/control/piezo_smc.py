@@ -80,12 +80,16 @@ from piezodob.control.compensator import (
     guarded_voltage,
 )
 from piezodob.control.guard import (
+    COMMAND,
     G_TIMEOUT_TICKS,
     GS_BAD,
     GS_LAST,
     GUARD_PARAMS,
     GUARD_STATE,
+    REFERENCE,
     Guard,
+    guard_code,
+    guard_hold,
     guard_sample,
     guard_start,
 )
@@ -224,8 +228,9 @@ def _first_order_tick(mode: int, p: np.ndarray, s: np.ndarray, k: int, y: np.nda
             sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
         u -= eta2 * sw
     v, x_app, _ = guarded_voltage(u / kk, p, _O_CB, _O_G, s, _O_S0, _O_SG)
+    code = guard_code(s, _O_SG, code)
     u_eff = kk * x_app
-    u_obs = u_eff if p[P_AW] > 0.0 else u
+    u_obs = u_eff if p[P_AW] > 0.0 or code == COMMAND else u
     u_app = _applied_force(p, s, u_obs)
     s[S_UEFF] = u_app
     s[S_YPREV] = yk
@@ -257,6 +262,11 @@ def piezo_smc_step(
 ) -> None:
     """One tick of :class:`PiezoSMC` or :class:`PiezoSMC1` (the module docstring gives
     the steps)."""
+    if not (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
+            and math.isfinite(ref[2, 0])):  # a reference fault: hold, state untouched
+        u_out[0] = guard_hold(p, _O_G, s, _O_SG)
+        sig[SIG_FAULT] = REFERENCE
+        return
     mode = int(p[P_MODE])
     if mode >= _SMC1:
         _first_order_tick(mode, p, s, k, y, ref, u_out, sig)
@@ -311,8 +321,11 @@ def piezo_smc_step(
         u -= eta2 * sw
     # exact inverse from the forward memory; limit; the force really commanded
     v, x_app, _ = guarded_voltage(u / kk, p, _O_CB, _O_G, s, _O_S0, _O_SG)
+    code = guard_code(s, _O_SG, code)
     u_eff = kk * x_app
-    u_obs = u_eff if p[P_AW] > 0.0 else u  # without anti-windup: the unreachable force
+    # without anti-windup the unreachable force; the applied one after a non-finite
+    # command (the observer must not see it)
+    u_obs = u_eff if p[P_AW] > 0.0 or code == COMMAND else u
     u_app = _applied_force(p, s, u_obs)
     if observe and ok:  # frozen on bad samples
         upd = L * (u_app - c * v_hat - kk * yk - dhat)

@@ -14,7 +14,9 @@ arithmetic in the same order, so the double build gives the same voltages, bit f
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -32,30 +34,49 @@ from piezodob.errors import OutputPathError, ParameterError
 from piezodob.export.csmc import SMC_C
 from piezodob.export.csource import CHAIN_C, COMPENSATOR_C, GUARD_C, header, macros, real_array
 
-__all__ = ["EXPORTED", "c_sources", "export_c"]
+__all__ = ["EXPORTED", "GAIN_MARGIN", "c_sources", "check_export_gains", "export_c"]
+
+#: how far an exported gain may lie beyond the tuner's search range (GainSpec lo, hi),
+#: either way: a factor of 1000 covers every stage the method is for, and what lies
+#: beyond it (1e308, 5e-324) is a typo or an overflow in the target's arithmetic
+GAIN_MARGIN = 1e3
+#: the largest and smallest magnitudes of a parameter (a normal float: the float build
+#: stores every parameter in single precision)
+_FLOAT_MAX, _FLOAT_TINY = 3.4028234663852886e38, 1.1754943508222875e-38
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")
 
 #: the controllers :func:`export_c` writes (every built-in one)
 EXPORTED = ("ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
             "dob-smc1", "mdob-smc1")
 
 _FF_STEP = r"""
-PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
-                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+static PZD_REAL pzd_law(pzd_state_t *s, const PZD_REAL *q, PZD_REAL y, int y_valid,
+                        PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
 {
-    const PZD_REAL *q = p->v;
     PZD_REAL *x = s->x;
-    PZD_REAL Ts = q[PZD_P_TS], e, xd, x_cmd, u;
+    PZD_REAL Ts = q[PZD_P_TS], e, xd, x_cmd, integral, u;
     int bad = !isfinite(y) || y_valid == 0;
+    if (!pzd_ref_finite(ref, ref_d, ref_dd)) { /* a reference fault: hold, state kept */
+        s->sig[PZD_SIG_FAULT] = 7;
+        return x[PZD_S_V_LAST];
+    }
     e = bad ? 0 : ref - y;
-    x[PZD_S_INTEGRAL] += Ts * e;
+    integral = x[PZD_S_INTEGRAL] + Ts * e;
     xd = ref;
     if (q[PZD_P_DELAY] > 0) { /* the command acts from t_{k+1}: the reference there */
-        xd += Ts * (ref_d + 0.5 * Ts * ref_dd);
+        xd += Ts * (ref_d + PZD_K(0.5) * Ts * ref_dd);
     }
-    x_cmd = xd + q[PZD_P_KP] * e + q[PZD_P_KI] * x[PZD_S_INTEGRAL];
-    u = pzd_chain_step(x_cmd, x + PZD_S_HEAD, q + PZD_P_HEAD);
+    x_cmd = xd + q[PZD_P_KP] * e + q[PZD_P_KI] * integral;
     s->sig[PZD_SIG_ERROR] = e;
     s->sig[PZD_SIG_X_CMD] = x_cmd;
+    if (!isfinite(x_cmd)) { /* a command fault (a non-finite gain): hold, state kept */
+        s->sig[PZD_SIG_FAULT] = 6;
+        return x[PZD_S_V_LAST];
+    }
+    x[PZD_S_INTEGRAL] = integral;
+    u = pzd_chain_step(x_cmd, x + PZD_S_HEAD, q + PZD_P_HEAD);
+    x[PZD_S_V_LAST] = u;
+    s->sig[PZD_SIG_FAULT] = 0;
     return u;
 }
 """
@@ -65,34 +86,42 @@ _PID_STEP = r"""
 static PZD_REAL pzd_pid_voltage(PZD_REAL x_cmd, const PZD_REAL *q, PZD_REAL *x,
                                 PZD_REAL *x_app, int *sat)
 {
-    PZD_REAL v = pzd_inverse_voltage(x_cmd, q, PZD_P_CB, x, PZD_S_HEAD);
-    *sat = v > q[PZD_P_CB_V_MAX] ? 1 : (v < q[PZD_P_CB_V_MIN] ? -1 : 0);
-    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v);
+    PZD_REAL v_law = pzd_inverse_voltage(x_cmd, q, PZD_P_CB, x, PZD_S_HEAD), v;
+    *sat = v_law > q[PZD_P_CB_V_MAX] ? 1 : (v_law < q[PZD_P_CB_V_MIN] ? -1 : 0);
+    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v_law); /* finite from here */
     v = pzd_min(q[PZD_P_CB_V_MAX], pzd_max(q[PZD_P_CB_V_MIN], v));
+    if (*sat == 0) { /* the guard held the command back (slew, ramp): a saturation too */
+        *sat = v < v_law ? 1 : (v > v_law ? -1 : 0);
+    }
     pzd_guard_store(x, PZD_S_GUARD, v);
     *x_app = pzd_apply_voltage(v, q, PZD_P_CB, x, PZD_S_HEAD);
+    pzd_guard_model(x, PZD_S_GUARD, *x_app);
     return v;
 }
 
-PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
-                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+static PZD_REAL pzd_law(pzd_state_t *s, const PZD_REAL *q, PZD_REAL y, int y_valid,
+                        PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
 {
-    const PZD_REAL *q = p->v;
     PZD_REAL *x = s->x;
     PZD_REAL kp = q[PZD_P_KP], ki = q[PZD_P_KI], kd = q[PZD_P_KD], tau = q[PZD_P_TAU_D];
     PZD_REAL Ts = q[PZD_P_TS], xd = ref, valid = y_valid ? 1 : 0;
     PZD_REAL e, d, integral, x_cmd, x_app, v;
     int code, bad, sat;
+    if (!pzd_ref_finite(ref, ref_d, ref_dd)) { /* a reference fault: hold, state kept */
+        s->sig[PZD_SIG_FAULT] = 7;
+        return pzd_guard_hold(q, PZD_P_GUARD, x, PZD_S_GUARD);
+    }
     if (q[PZD_P_DELAY] > 0) { /* the command acts from t_{k+1}: the reference there */
-        xd += Ts * (ref_d + 0.5 * Ts * ref_dd);
+        xd += Ts * (ref_d + PZD_K(0.5) * Ts * ref_dd);
     }
     code = pzd_guard_sample(q, PZD_P_GUARD, x, PZD_S_GUARD, y, valid, ref_d, Ts);
-    bad = code != 0 || !isfinite(y) || valid == 0;
-    s->sig[PZD_SIG_FAULT] = code;
-    if (bad && x[PZD_S_STARTED] != 0) {
+    bad = code != 0 || !isfinite(y) || pzd_eq(valid, 0);
+    s->sig[PZD_SIG_FAULT] = (PZD_REAL)code;
+    if (bad && !pzd_eq(x[PZD_S_STARTED], 0)) {
         /* a sample the guard rejects: hold the last error, freeze I and D */
         x_cmd = xd + kp * x[PZD_S_E_PREV] + ki * x[PZD_S_INTEGRAL] + x[PZD_S_DERIVATIVE];
         v = pzd_pid_voltage(x_cmd, q, x, &x_app, &sat);
+        s->sig[PZD_SIG_FAULT] = (PZD_REAL)pzd_guard_code(x, PZD_S_GUARD, code);
         s->sig[PZD_SIG_ERROR] = x[PZD_S_E_PREV];
         s->sig[PZD_SIG_X_CMD] = x_cmd;
         s->sig[PZD_SIG_X_APPLIED] = x_app;
@@ -101,7 +130,7 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
         return v;
     }
     e = !bad ? ref - y : 0;
-    if (x[PZD_S_STARTED] == 0) { /* no derivative kick on the first sample */
+    if (pzd_eq(x[PZD_S_STARTED], 0)) { /* no derivative kick on the first sample */
         x[PZD_S_E_PREV] = e;
         x[PZD_S_STARTED] = 1;
     }
@@ -109,12 +138,13 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
     integral = x[PZD_S_INTEGRAL] + Ts * e;
     x_cmd = xd + kp * e + ki * integral + d;
     v = pzd_pid_voltage(x_cmd, q, x, &x_app, &sat);
-    if (q[PZD_P_ANTI_WINDUP] > 0 && sat * e > 0) { /* conditional integration */
+    if (q[PZD_P_ANTI_WINDUP] > 0 && (PZD_REAL)sat * e > 0) { /* conditional integration */
         integral = x[PZD_S_INTEGRAL];
     }
     x[PZD_S_INTEGRAL] = integral;
     x[PZD_S_DERIVATIVE] = d;
     x[PZD_S_E_PREV] = e;
+    s->sig[PZD_SIG_FAULT] = (PZD_REAL)pzd_guard_code(x, PZD_S_GUARD, code);
     s->sig[PZD_SIG_ERROR] = e;
     s->sig[PZD_SIG_X_CMD] = x_cmd;
     s->sig[PZD_SIG_X_APPLIED] = x_app;
@@ -125,17 +155,21 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
 """
 
 _ADRC_STEP = r"""
-PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
-                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+static PZD_REAL pzd_law(pzd_state_t *s, const PZD_REAL *q, PZD_REAL y, int y_valid,
+                        PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
 {
-    const PZD_REAL *q = p->v;
     const PZD_REAL *ph = q + PZD_P_PHI, *g = q + PZD_P_GAMMA, *L = q + PZD_P_L;
     PZD_REAL *x = s->x;
     PZD_REAL Ts = q[PZD_P_TS], yk = y, valid = y_valid ? 1 : 0;
     PZD_REAL xh, vh, fh, r0, r1, r2, x_cmd, v, x_app, u_new;
-    int code = pzd_guard_sample(q, PZD_P_GUARD, x, PZD_S_GUARD, yk, valid, ref_d, Ts);
-    int bad = code != 0 || !isfinite(yk) || valid == 0;
-    if (x[PZD_S_STARTED] == 0) {
+    int code, bad;
+    if (!pzd_ref_finite(ref, ref_d, ref_dd)) { /* a reference fault: hold, state kept */
+        s->sig[PZD_SIG_FAULT] = 7;
+        return pzd_guard_hold(q, PZD_P_GUARD, x, PZD_S_GUARD);
+    }
+    code = pzd_guard_sample(q, PZD_P_GUARD, x, PZD_S_GUARD, yk, valid, ref_d, Ts);
+    bad = code != 0 || !isfinite(yk) || pzd_eq(valid, 0);
+    if (pzd_eq(x[PZD_S_STARTED], 0)) {
         if (bad) { /* no valid first sample: start from rest at 0 */
             yk = 0;
         }
@@ -170,18 +204,21 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
         PZD_REAL pv = ph[3] * xh + ph[4] * vh + ph[5] * fh + g[1] * u;
         xh = px;
         vh = pv;
-        r0 = r0 + Ts * (r1 + 0.5 * Ts * r2);
+        r0 = r0 + Ts * (r1 + PZD_K(0.5) * Ts * r2);
         r1 = r1 + Ts * r2;
     }
     /* the law: feedforward, error feedback, f_hat cancelled */
     x_cmd = (r0 + q[PZD_P_F1] * r1 + q[PZD_P_F2] * r2 + q[PZD_P_K_X] * (r0 - xh)
              + q[PZD_P_K_V] * (r1 - vh) - q[PZD_P_K_F] * fh);
     v = pzd_inverse_voltage(x_cmd, q, PZD_P_CB, x, PZD_S_HEAD);
-    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v);
+    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v); /* finite from here */
     v = pzd_min(q[PZD_P_CB_V_MAX], pzd_max(q[PZD_P_CB_V_MIN], v));
     pzd_guard_store(x, PZD_S_GUARD, v);
     x_app = pzd_apply_voltage(v, q, PZD_P_CB, x, PZD_S_HEAD);
-    u_new = q[PZD_P_ANTI_WINDUP] > 0 ? x_app : x_cmd;
+    pzd_guard_model(x, PZD_S_GUARD, x_app);
+    code = pzd_guard_code(x, PZD_S_GUARD, code);
+    /* the applied command after a non-finite one: the observer must not see it */
+    u_new = q[PZD_P_ANTI_WINDUP] > 0 || code == 6 ? x_app : x_cmd;
     if (q[PZD_P_DELAY] > 0) {
         x[PZD_S_U_PREV] = x[PZD_S_U_PEND];
         x[PZD_S_U_PEND] = u_new;
@@ -194,7 +231,7 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
     s->sig[PZD_SIG_X_HAT] = x[PZD_S_X_HAT];
     s->sig[PZD_SIG_F_HAT] = fh;
     s->sig[PZD_SIG_D_HAT] = -q[PZD_P_D_SCALE] * fh;
-    s->sig[PZD_SIG_FAULT] = code;
+    s->sig[PZD_SIG_FAULT] = (PZD_REAL)code;
 #ifdef PZD_SIG_V_HAT
     s->sig[PZD_SIG_V_HAT] = x[PZD_S_V_HAT];
 #endif
@@ -202,48 +239,95 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
 }
 """
 
-_LINUX = r"""/* pzd_linux.c: a fixed-rate loop around pzd_step on a PREEMPT_RT Linux.
+_LINUX = r"""/* pzd_linux.c: a fixed-rate loop around pzd_step on a PREEMPT_RT Linux: the process's
+ * memory locked (mlockall: no page fault in the loop), the SCHED_FIFO policy at priority
+ * PZD_RT_PRIO (default 80), then a clock_nanosleep loop on absolute deadlines that counts
+ * overruns and the worst lateness.  Where that is not permitted (no CAP_SYS_NICE /
+ * CAP_IPC_LOCK, no rtprio / memlock limit: `ulimit -r`, `ulimit -l`) it says so on stderr,
+ * once each, and runs as an ordinary process: a test, not a real-time loop.
  * Build: cc -std=c99 -O2 -o pzd_loop pzd_linux.c piezodob_ctrl.c -lm
+ * Run:   ./pzd_loop [ticks]        (default 1000; prints a JSON line of the timing)
  * Supply the two I/O functions (your ADC and DAC drivers) by defining PZD_USER_IO and
  * linking your own pzd_read / pzd_write; the stubs below only echo the command. */
 #define _POSIX_C_SOURCE 200809L
+#include <errno.h>
+#include <sched.h>
 #include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
 #include <time.h>
 #include "piezodob_ctrl.h"
 
+#ifndef PZD_RT_PRIO
+#define PZD_RT_PRIO 80
+#endif
+
 #ifndef PZD_USER_IO
 static PZD_REAL last_v = 0;
-static int pzd_read(PZD_REAL *y, int *valid) { *y = last_v * 1e-6; *valid = 1; return 0; }
+static int pzd_read(PZD_REAL *y, int *valid) { *y = last_v * PZD_K(1e-6); *valid = 1; return 0; }
 static int pzd_write(PZD_REAL v) { last_v = v; return 0; }
 #else
 int pzd_read(PZD_REAL *y, int *valid);
 int pzd_write(PZD_REAL v);
 #endif
 
-int main(void)
+/* real-time setup: 1 if both took effect, else 0 (and a message per refusal) */
+static int pzd_realtime(void)
 {
-    const long period_ns = (long)(1e9 * PZD_PARAMS.v[PZD_P_TS] + 0.5);
+    struct sched_param sp;
+    int ok = 1;
+    if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0) {
+        fprintf(stderr, "pzd_linux: mlockall not permitted (%s): memory not locked; run "
+                "with CAP_IPC_LOCK or a larger `ulimit -l`\n", strerror(errno));
+        ok = 0;
+    }
+    memset(&sp, 0, sizeof sp);
+    sp.sched_priority = PZD_RT_PRIO;
+    if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0) {
+        fprintf(stderr, "pzd_linux: SCHED_FIFO not permitted (%s): running without "
+                "real-time priority; run with CAP_SYS_NICE or an rtprio limit "
+                "(`ulimit -r %d`)\n", strerror(errno), PZD_RT_PRIO);
+        ok = 0;
+    }
+    return ok;
+}
+
+int main(int argc, char **argv)
+{
+    const long period_ns = (long)(PZD_K(1e9) * PZD_PARAMS.v[PZD_P_TS] + PZD_K(0.5));
     struct timespec next, now;
     pzd_state_t s;
-    long k, overruns = 0, max_jitter_ns = 0;
+    long k, ticks = 1000, overruns = 0, max_late_ns = 0;
+    int rt;
+    if (argc > 1) {
+        char *end = NULL;
+        ticks = strtol(argv[1], &end, 10);
+        if (end == argv[1] || *end != '\0' || ticks < 0) {
+            fprintf(stderr, "pzd_linux: ticks must be a non-negative integer, got %.40s\n",
+                    argv[1]);
+            return 2;
+        }
+    }
+    rt = pzd_realtime();
     pzd_init(&s, &PZD_PARAMS);
     clock_gettime(CLOCK_MONOTONIC, &next);
-    for (k = 0; k < 1000; ++k) {
-        PZD_REAL y, ref = 100e-6;
+    for (k = 0; k < ticks; ++k) {
+        PZD_REAL y, ref = PZD_K(100e-6);
         int valid;
         long late;
         next.tv_nsec += period_ns;
         while (next.tv_nsec >= 1000000000L) { next.tv_nsec -= 1000000000L; next.tv_sec++; }
         clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL);
         clock_gettime(CLOCK_MONOTONIC, &now);
-        late = (now.tv_sec - next.tv_sec) * 1000000000L + (now.tv_nsec - next.tv_nsec);
-        if (late > max_jitter_ns) { max_jitter_ns = late; }
+        late = (long)(now.tv_sec - next.tv_sec) * 1000000000L + (now.tv_nsec - next.tv_nsec);
+        if (late > max_late_ns) { max_late_ns = late; }
         if (late > period_ns) { overruns++; }
         pzd_read(&y, &valid);
         pzd_write(pzd_step(&s, &PZD_PARAMS, y, valid, ref, 0, 0));
     }
-    printf("{\"ticks\": %ld, \"overruns\": %ld, \"max_jitter_ns\": %ld}\n", k, overruns,
-           max_jitter_ns);
+    printf("{\"ticks\": %ld, \"overruns\": %ld, \"max_jitter_ns\": %ld, \"realtime\": %s}\n",
+           k, overruns, max_late_ns, rt ? "true" : "false");
     return 0;
 }
 """
@@ -262,9 +346,12 @@ static volatile unsigned long overruns = 0;
 static volatile int busy = 0;
 IntervalTimer tick_timer;
 
-static PZD_REAL read_sensor(int *valid) { *valid = 1; return analogRead(A0) * 1e-6; }
-static void write_dac(PZD_REAL v) { analogWrite(A14, (int)(v * 10.0)); }
-static PZD_REAL reference(PZD_REAL *d, PZD_REAL *dd) { *d = 0; *dd = 0; return 100e-6; }
+static PZD_REAL read_sensor(int *valid) {
+  *valid = 1;
+  return (PZD_REAL)analogRead(A0) * PZD_K(1e-6);
+}
+static void write_dac(PZD_REAL v) { analogWrite(A14, (int)(v * PZD_K(10.0))); }
+static PZD_REAL reference(PZD_REAL *d, PZD_REAL *dd) { *d = 0; *dd = 0; return PZD_K(100e-6); }
 
 static void on_tick() {
   if (busy) { overruns++; return; }
@@ -278,7 +365,7 @@ static void on_tick() {
 
 void setup() {
   pzd_init(&state, &PZD_PARAMS);
-  tick_timer.begin(on_tick, (unsigned long)(PZD_PARAMS.v[PZD_P_TS] * 1e6 + 0.5));
+  tick_timer.begin(on_tick, (unsigned long)(PZD_PARAMS.v[PZD_P_TS] * PZD_K(1e6) + PZD_K(0.5)));
 }
 
 void loop() {}
@@ -338,6 +425,49 @@ static void mdlTerminate(SimStruct *S) { (void)S; }
 """
 
 
+def _show(text: str, limit: int = 60) -> str:
+    """``repr`` of a user's string, cut at ``limit`` characters (an error line stays one
+    short line)."""
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + f"... ({len(text)} chars)"
+
+
+def check_export_gains(controller_name: str, gains: dict[str, float]) -> None:
+    """Refuse gains outside their physical range: the declared search range
+    (:func:`piezodob.experiments.gains.gain_specs`) widened by :data:`GAIN_MARGIN` each
+    way (a gain whose range starts at 0 may be 0).
+
+    Raises
+    ------
+    ParameterError
+        Naming the gain, its value and the range allowed.
+    """
+    from piezodob.experiments.gains import check_gains, gain_specs
+
+    gains = check_gains(controller_name, gains, f"export-c {controller_name} gains")
+    specs = {s.name: s for s in gain_specs(controller_name)}
+    for key, value in gains.items():
+        spec = specs[key]
+        lo = spec.lo / GAIN_MARGIN if spec.lo > 0.0 else 0.0
+        hi = spec.hi * GAIN_MARGIN
+        if not lo <= value <= hi:
+            raise ParameterError(
+                f"export-c: gain {key!r} of {controller_name} = {value!r} is outside its "
+                f"physical range [{lo:g}, {hi:g}] {spec.unit} ({spec.doc}; the search range "
+                f"[{spec.lo:g}, {spec.hi:g}] widened {GAIN_MARGIN:g}x each way)")
+
+
+def _check_params(name: str, params: np.ndarray, layout: Any) -> None:
+    """Every parameter finite and, if not zero, a normal single-precision number."""
+    names = layout.names()
+    for i, v in enumerate(params.tolist()):
+        if not (math.isfinite(v) and (v == 0.0 or _FLOAT_TINY <= abs(v) <= _FLOAT_MAX)):
+            where = names[i] if i < len(names) else f"tail[{i - len(names)}]"
+            raise ParameterError(
+                f"export-c: {name}: parameter {where} (index {i}) = {v!r} is not finite or "
+                f"not representable in single precision (allowed: 0 or magnitudes "
+                f"{_FLOAT_TINY:.3g} to {_FLOAT_MAX:.3g})")
+
+
 def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str]:
     """The C files of a built-in controller object (``ff`` or ``pid-ff``).
 
@@ -346,7 +476,8 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
     controller : InverseFeedforward or PIDFeedforward
         The controller, built (gains, model, limits).
     name : str
-        Its registry name, for the files' comments.
+        Its registry name, for the files' comments (letters, digits, ``_.+-``; at most
+        64 characters).
     real : {"double", "float"}, default "double"
         The default ``PZD_REAL`` (``-DPZD_REAL=...`` overrides it when compiling).
 
@@ -358,8 +489,13 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
     Raises
     ------
     ParameterError
-        A controller that is not exported yet.
+        A controller that is not exported yet, a bad name, a parameter that is not
+        finite or not representable in single precision.
     """
+    if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
+        raise ParameterError(f"export-c: controller name must be 1 to 64 letters, digits or "
+                             f"'_.+-' (it is written into C), got "
+                             f"{_show(name) if isinstance(name, str) else type(name).__name__}")
     from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
     from piezodob.control.basic import InverseFeedforward
     from piezodob.control.pid import PIDFeedforward
@@ -391,6 +527,7 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
                              f"{', '.join(EXPORTED)}")
     params = np.asarray(controller.params(), dtype=np.float64)
     state = np.asarray(controller.initial_state(), dtype=np.float64)
+    _check_params(name, params, p_lay)
     pm = [*macros("PZD_P", p_lay), f"#define PZD_P_HEAD {p_lay.size}"]
     sm = [*macros("PZD_S", s_lay), f"#define PZD_S_HEAD {s_lay.size}"]
     if real not in ("double", "float"):
@@ -404,14 +541,17 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
          + "\n}};\n\n"
          f"const char *const PZD_SIGNAL_NAMES[PZD_N_SIGNALS] = {{{names}}};\n\n"
          + "static const PZD_REAL " + real_array("PZD_INITIAL_STATE", state) + "\n"
-         + blocks.split("\nPZD_REAL pzd_step(", 1)[0]
+         + blocks
          + "\nvoid pzd_init(pzd_state_t *s, const pzd_params_t *p)\n{\n    int i;\n"
          "    (void)p;\n    for (i = 0; i < PZD_N_STATE; ++i) {\n"
          "        s->x[i] = PZD_INITIAL_STATE[i];\n    }\n"
          "    for (i = 0; i < PZD_N_SIGNALS; ++i) {\n        s->sig[i] = 0;\n    }\n"
-         "    s->k = 0;\n}\n\n"
+         "    s->k = PZD_K0;\n    s->k0 = PZD_K0;\n}\n\n"
          "void pzd_reset(pzd_state_t *s, const pzd_params_t *p)\n{\n    pzd_init(s, p);\n}\n"
-         + "\nPZD_REAL pzd_step(" + blocks.split("\nPZD_REAL pzd_step(", 1)[1])
+         "\nPZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,\n"
+         "                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)\n{\n"
+         "    PZD_REAL v = pzd_law(s, p->v, y, y_valid, ref, ref_d, ref_dd);\n"
+         "    pzd_tick(s);\n    return v;\n}\n")
     return {"piezodob_ctrl.h": h, "piezodob_ctrl.c": c, "pzd_linux.c": _LINUX,
             "pzd_teensy/pzd_teensy.ino": _ARDUINO, "sfun_pzd.c": _SFUNCTION,
             "README.md": _readme(name, controller, params.size, state.size, signals)}
@@ -448,7 +588,28 @@ on a 600 MHz Cortex-M7.
 
 Parameters: {n_params} values (`PZD_PARAMS`, the kernel's layout: `PZD_P_*`); state:
 {n_state} values; signals in `s.sig`: {", ".join(signals) or "none"}. No malloc, no
-global mutable state; `libm` for `isfinite` and `fabs` only.
+global mutable state; `libm` for `fabs`, `sqrt` (Levant's differentiator) and the
+`isfinite` macro only, their `float` versions (`fabsf`, `sqrtf`) in the single-precision
+build, whose literals are all `float` too (`PZD_K`): it compiles clean under
+`-Wdouble-promotion -Wconversion -Wfloat-equal -Wshadow`.
+
+Faults (signal `fault`, where the controller has one): 1 NaN sample, 2 dropout, 3 stuck
+sensor (also when the model of the applied voltages moved the stage by 20 um over four
+equal samples: caught before the feedback reaches a rail), 4 spike, 5 out of range,
+6 a non-finite command (a NaN gain, an overflow: the last voltage is held, never
+clamped to a rail), 7 a non-finite reference (the last voltage held, the law's state
+untouched). After any fault the voltage moves at most 1 V per tick at 1 kHz
+(`recovery_slew` = 1000 V/s) until the law's command has stayed within one step of it
+for 50 ms; after
+0.1 s of bad samples or commands it ramps to the safe voltage at 100 V/s.
+
+Tick counter: `s.k` is an unsigned 32-bit count that wraps after 2^32 ticks (49.7 days
+at 1 kHz); every time comparison uses `s.k - s.k0`, wrap-safe (`-DPZD_K0=...` starts it
+elsewhere, to test the wrap).
+
+`pzd_linux.c` locks its memory (`mlockall`) and runs at `SCHED_FIFO` priority 80
+(`-DPZD_RT_PRIO=...`) where permitted (root, `CAP_SYS_NICE` and `CAP_IPC_LOCK`, or
+`ulimit -r` / `ulimit -l`); where not, it prints why on stderr and runs unprivileged.
 """
 
 
@@ -485,12 +646,16 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
     Raises
     ------
     ParameterError
-        An unknown or not yet exported controller, bad gains, a folder with other files.
+        An unknown or not yet exported controller (its name echoed cut short), bad gains
+        or gains outside their physical range (:func:`check_export_gains`), a folder
+        with other files.
     """
     from piezodob.experiments.registry import CONTROLLERS, build_controller
 
-    if controller_name not in CONTROLLERS:
-        raise ParameterError(f"export-c: unknown controller {controller_name!r}; known: "
+    if not isinstance(controller_name, str) or controller_name not in CONTROLLERS:
+        shown = (_show(controller_name) if isinstance(controller_name, str)
+                 else type(controller_name).__name__)
+        raise ParameterError(f"export-c: unknown controller {shown}; known: "
                              f"{', '.join(CONTROLLERS)}")
     if controller_name not in EXPORTED:
         raise ParameterError(f"export-c: {controller_name} is not exported yet; exported: "
@@ -507,15 +672,23 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
             raise ParameterError(f"export-c: {out} holds other files ({', '.join(others[:3])}"
                                  f"{', ...' if len(others) > 3 else ''}); choose an empty "
                                  "folder or pass --force")
+    if gains:
+        check_export_gains(controller_name, dict(gains))
+    source = "given"
     if model is None:
         from piezodob.experiments.identification import identify_bench
 
-        model = identify_bench()
+        model, source = identify_bench(), "experiments.identify_bench()"
+    from piezodob.experiments.modelio import model_to_dict
+
     ctrl = build_controller(controller_name, model, Ts=Ts, delay=delay, gains=gains)
     files = c_sources(ctrl, controller_name, real)
-    files["export.json"] = json.dumps({"controller": controller_name, "Ts": Ts,
-                                       "delay": delay, "real": real, "gains": gains or {}},
-                                      indent=2) + "\n"
+    files["export.json"] = json.dumps(
+        {"controller": controller_name, "Ts": Ts, "delay": delay, "real": real,
+         "gains": gains or {},
+         "model": {"class": type(model).__name__, "source": source,
+                   "n_operators": int(model.n_operators), **model_to_dict(model)}},
+        indent=2) + "\n"
     with output_set(out, {"command": f"export-c {controller_name}"}) as stage:
         for fname, text in files.items():
             (stage / fname).parent.mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,12 @@ from __future__ import annotations
 __all__ = ["SMC_C"]
 
 SMC_C = r"""
+/* the observers' switch-on: at least k_on ticks since pzd_init */
+static int pzd_reached(const pzd_state_t *s, PZD_REAL k_on)
+{
+    return (PZD_REAL)pzd_elapsed(s) >= k_on;
+}
+
 /* the force applied over the period starting now (one sample of delay: last tick's) */
 static PZD_REAL pzd_applied_force(const PZD_REAL *q, PZD_REAL *x, PZD_REAL u_new)
 {
@@ -42,7 +48,7 @@ static PZD_REAL pzd_velocity_step(int kind, const PZD_REAL *q, int qo, PZD_REAL 
                                   PZD_REAL y, PZD_REAL u_prev)
 {
     PZD_REAL xp, vp, innov;
-    if (s[so + PZD_VS_STARTED] == 0) {
+    if (pzd_eq(s[so + PZD_VS_STARTED], 0)) {
         s[so + PZD_VS_X] = y;
         s[so + PZD_VS_V] = 0;
         s[so + PZD_VS_SPARE] = 0;
@@ -61,7 +67,8 @@ static PZD_REAL pzd_velocity_step(int kind, const PZD_REAL *q, int qo, PZD_REAL 
         PZD_REAL d = s[so + PZD_VS_X] - y;
         PZD_REAL sg = pzd_sign(d);
         PZD_REAL z0 = s[so + PZD_VS_X]
-                      + Ts * (-q[qo + PZD_VL_LAMBDA1] * sqrt(L * fabs(d)) * sg + s[so + PZD_VS_V]);
+                      + Ts * (-q[qo + PZD_VL_LAMBDA1] * PZD_SQRT(L * PZD_FABS(d)) * sg
+                            + s[so + PZD_VS_V]);
         PZD_REAL z1 = s[so + PZD_VS_V] + Ts * (-q[qo + PZD_VL_LAMBDA0] * L * sg);
         s[so + PZD_VS_X] = z0;
         s[so + PZD_VS_V] = z1;
@@ -78,12 +85,12 @@ static PZD_REAL pzd_velocity_step(int kind, const PZD_REAL *q, int qo, PZD_REAL 
 static PZD_REAL pzd_velocity_hold(int kind, const PZD_REAL *q, int qo, PZD_REAL *s, int so,
                                   PZD_REAL y_pred, PZD_REAL u_prev)
 {
-    if (kind == 2 && s[so + PZD_VS_STARTED] != 0) {
+    if (kind == 2 && !pzd_eq(s[so + PZD_VS_STARTED], 0)) {
         PZD_REAL xp, vp;
         pzd_model_predict(q, qo, s, so, u_prev, &xp, &vp);
         s[so + PZD_VS_X] = xp;
         s[so + PZD_VS_V] = vp;
-    } else if (s[so + PZD_VS_STARTED] != 0) {
+    } else if (!pzd_eq(s[so + PZD_VS_STARTED], 0)) {
         s[so + PZD_VS_X] = y_pred;
     }
     return s[so + PZD_VS_V];
@@ -94,10 +101,13 @@ static PZD_REAL pzd_smc_voltage(PZD_REAL u, const PZD_REAL *q, PZD_REAL *x, PZD_
 {
     PZD_REAL kk = q[PZD_P_K];
     PZD_REAL v = pzd_inverse_voltage(u / kk, q, PZD_P_CB, x, PZD_S_HEAD);
-    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v);
+    PZD_REAL x_app;
+    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v); /* finite from here */
     v = pzd_min(q[PZD_P_CB_V_MAX], pzd_max(q[PZD_P_CB_V_MIN], v));
     pzd_guard_store(x, PZD_S_GUARD, v);
-    *u_eff = kk * pzd_apply_voltage(v, q, PZD_P_CB, x, PZD_S_HEAD);
+    x_app = pzd_apply_voltage(v, q, PZD_P_CB, x, PZD_S_HEAD);
+    pzd_guard_model(x, PZD_S_GUARD, x_app);
+    *u_eff = kk * x_app;
     return v;
 }
 
@@ -115,11 +125,12 @@ static PZD_REAL pzd_first_order(int mode, pzd_state_t *st, const PZD_REAL *q, PZ
     if (ok) {
         yk = y;
     } else { /* a bad sample: the model's prediction (first tick: rest at 0) */
-        yk = st->k > 0 ? a * x[PZD_S_Y_PREV] + b * (u_last - x[PZD_S_D_HAT]) / kk : 0;
+        yk = pzd_elapsed(st) > 0u ? a * x[PZD_S_Y_PREV] + b * (u_last - x[PZD_S_D_HAT]) / kk
+                                  : 0;
     }
-    observe = mode != 3 && (double)st->k >= (double)q[PZD_P_K_ON];
+    observe = mode != 3 && pzd_reached(st, q[PZD_P_K_ON]);
     if (observe) {
-        if (x[PZD_S_ACTIVE] == 0) { /* bumpless switch-on */
+        if (pzd_eq(x[PZD_S_ACTIVE], 0)) { /* bumpless switch-on */
             x[PZD_S_D_HAT] = 0;
             x[PZD_S_ACTIVE] = 1;
         } else if (ok && x[PZD_S_PREV_OK] > 0) {
@@ -137,17 +148,18 @@ static PZD_REAL pzd_first_order(int mode, pzd_state_t *st, const PZD_REAL *q, PZ
     x0 = yk;
     if (q[PZD_P_DELAY] > 0) { /* the position and the reference at t_{k+1} */
         x0 = a * yk + b * (x[PZD_S_U_PEND] - dhat) / kk;
-        r0 = r0 + Ts * (r1 + 0.5 * Ts * r2);
+        r0 = r0 + Ts * (r1 + PZD_K(0.5) * Ts * r2);
         r1 = r1 + Ts * r2;
     }
     S = x0 - r0;
-    x_next = r0 + Ts * (r1 + 0.5 * Ts * r2);
+    x_next = r0 + Ts * (r1 + PZD_K(0.5) * Ts * r2);
     u = dhat + (kk / b) * (x_next + q[PZD_P_Q1] * S - a * x0);
     if (mode != 5 && q[PZD_P_ETA2] > 0) {
         u -= q[PZD_P_ETA2] * pzd_switch(S, q[PZD_P_PHI]);
     }
     v = pzd_smc_voltage(u, q, x, &u_eff);
-    u_obs = q[PZD_P_ANTI_WINDUP] > 0 ? u_eff : u;
+    code = pzd_guard_code(x, PZD_S_GUARD, code);
+    u_obs = q[PZD_P_ANTI_WINDUP] > 0 || code == 6 ? u_eff : u;
     u_app = pzd_applied_force(q, x, u_obs);
     x[PZD_S_U_EFF] = u_app;
     x[PZD_S_Y_PREV] = yk;
@@ -157,22 +169,23 @@ static PZD_REAL pzd_first_order(int mode, pzd_state_t *st, const PZD_REAL *q, PZ
     st->sig[PZD_SIG_D_HAT] = dhat;
     st->sig[PZD_SIG_U_FORCE] = u_eff;
     st->sig[PZD_SIG_V_HAT] = (u_app - dhat - kk * yk) / c;
-    st->sig[PZD_SIG_FAULT] = code;
+    st->sig[PZD_SIG_FAULT] = (PZD_REAL)code;
     return v;
 }
 
-PZD_REAL pzd_step(pzd_state_t *st, const pzd_params_t *p, PZD_REAL y, int y_valid,
-                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+static PZD_REAL pzd_law(pzd_state_t *st, const PZD_REAL *q, PZD_REAL y, int y_valid,
+                        PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
 {
-    const PZD_REAL *q = p->v;
     PZD_REAL *x = st->x;
     int mode = (int)q[PZD_P_MODE], vel_kind = (int)q[PZD_P_VEL_KIND], code, ok, observe;
     PZD_REAL valid = y_valid ? 1 : 0, m, c, kk, lam, L, Ts, bad_before, u_prev, yk, v_hat;
     PZD_REAL tau, xd, vd, e, ed, S, pv, dhat = 0, u, v, u_eff, u_obs, u_app;
+    if (!pzd_ref_finite(ref, ref_d, ref_dd)) { /* a reference fault: hold, state kept */
+        st->sig[PZD_SIG_FAULT] = 7;
+        return pzd_guard_hold(q, PZD_P_GUARD, x, PZD_S_GUARD);
+    }
     if (mode >= 3) {
-        v = pzd_first_order(mode, st, q, y, valid, ref, ref_d, ref_dd);
-        st->k += 1;
-        return v;
+        return pzd_first_order(mode, st, q, y, valid, ref, ref_d, ref_dd);
     }
     m = q[PZD_P_M];
     c = q[PZD_P_C];
@@ -196,15 +209,15 @@ PZD_REAL pzd_step(pzd_state_t *st, const pzd_params_t *p, PZD_REAL y, int y_vali
     }
     /* the reference previewed by tau (with delay the command acts from t_{k+1}) */
     tau = q[PZD_P_PREVIEW] + q[PZD_P_DELAY] * Ts;
-    xd = ref + tau * (ref_d + 0.5 * tau * ref_dd);
+    xd = ref + tau * (ref_d + PZD_K(0.5) * tau * ref_dd);
     vd = ref_d + tau * ref_dd;
     e = yk - xd;
     ed = v_hat - vd;
     S = ed + lam * e;
-    observe = mode != 0 && (double)st->k >= (double)q[PZD_P_K_ON];
+    observe = mode != 0 && pzd_reached(st, q[PZD_P_K_ON]);
     pv = -L * m * v_hat;
     if (observe) {
-        if (x[PZD_S_ACTIVE] == 0) { /* bumpless switch-on: d_hat = 0 */
+        if (pzd_eq(x[PZD_S_ACTIVE], 0)) { /* bumpless switch-on: d_hat = 0 */
             x[PZD_S_Z] = -pv;
             x[PZD_S_ACTIVE] = 1;
         }
@@ -215,7 +228,8 @@ PZD_REAL pzd_step(pzd_state_t *st, const pzd_params_t *p, PZD_REAL y, int y_vali
         u -= q[PZD_P_ETA2] * pzd_switch(S, q[PZD_P_PHI]);
     }
     v = pzd_smc_voltage(u, q, x, &u_eff);
-    u_obs = q[PZD_P_ANTI_WINDUP] > 0 ? u_eff : u;
+    code = pzd_guard_code(x, PZD_S_GUARD, code);
+    u_obs = q[PZD_P_ANTI_WINDUP] > 0 || code == 6 ? u_eff : u;
     u_app = pzd_applied_force(q, x, u_obs);
     if (observe && ok) { /* the observer, frozen on bad samples */
         PZD_REAL upd = L * (u_app - c * v_hat - kk * yk - dhat);
@@ -230,8 +244,7 @@ PZD_REAL pzd_step(pzd_state_t *st, const pzd_params_t *p, PZD_REAL y, int y_vali
     st->sig[PZD_SIG_D_HAT] = dhat;
     st->sig[PZD_SIG_U_FORCE] = u_eff;
     st->sig[PZD_SIG_V_HAT] = v_hat;
-    st->sig[PZD_SIG_FAULT] = code;
-    st->k += 1;
+    st->sig[PZD_SIG_FAULT] = (PZD_REAL)code;
     return v;
 }
 """

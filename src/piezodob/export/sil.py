@@ -18,8 +18,11 @@ from piezodob.errors import ParameterError
 
 __all__ = ["STRICT_FLAGS", "CController", "c_compiler", "compile_shared"]
 
-#: every exported file compiles without a warning under these
-STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+#: every exported file compiles without a warning under these, in both precisions, with
+#: gcc and clang (PX4's float flags: no double arithmetic in the float build, no implicit
+#: narrowing, no ``==`` on reals, no shadowed names)
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion",
+                "-Wconversion", "-Wfloat-equal", "-Wshadow")
 
 
 def c_compiler() -> str | None:
@@ -83,23 +86,40 @@ class CController:
         Its sampling period [s].
     real : {"double", "float"}, default "double"
         The library's ``PZD_REAL``.
+    start_tick : int, default 0
+        The tick counter's value at ``pzd_init`` (0 <= start_tick < 2**32): a counter
+        near its wrap behaves as one started at 0.
+
+    Notes
+    -----
+    The step reads a copy of ``PZD_PARAMS`` (:meth:`set_param` changes it at run time,
+    as a target that keeps its parameters in RAM could).
     """
 
     kind: ClassVar[int] = KIND_PYTHON
     uses_oracle: ClassVar[bool] = False
 
     def __init__(self, library: str | Path, n_params: int, n_state: int,
-                 signal_names: Sequence[str], Ts: float, real: str = "double") -> None:
+                 signal_names: Sequence[str], Ts: float, real: str = "double",
+                 start_tick: int = 0) -> None:
+        if (isinstance(start_tick, bool) or not isinstance(start_tick, int)
+                or not 0 <= start_tick < 2**32):
+            raise ParameterError(f"start_tick must be an integer in [0, 2**32), got "
+                                 f"{start_tick!r}")
+        self._start = start_tick
         self._lib = ctypes.CDLL(str(library))
         n_sig = max(len(signal_names), 1)
         r: Any = ctypes.c_double if real == "double" else ctypes.c_float
 
         class State(ctypes.Structure):
             _fields_: ClassVar[list[tuple[str, Any]]] = [
-                ("x", r * max(n_state, 1)), ("sig", r * n_sig), ("k", ctypes.c_long)]
+                ("x", r * max(n_state, 1)), ("sig", r * n_sig), ("k", ctypes.c_uint32),
+                ("k0", ctypes.c_uint32)]
 
         self._State = State
-        self._params = (r * n_params).in_dll(self._lib, "PZD_PARAMS")
+        self._params = (r * n_params)()
+        ctypes.memmove(self._params, (r * n_params).in_dll(self._lib, "PZD_PARAMS"),
+                       ctypes.sizeof(self._params))
         self._lib.pzd_init.argtypes = [ctypes.POINTER(State), ctypes.c_void_p]
         self._lib.pzd_init.restype = None
         self._lib.pzd_step.argtypes = [ctypes.POINTER(State), ctypes.c_void_p, r, ctypes.c_int,
@@ -117,7 +137,20 @@ class CController:
     def initial_state(self) -> np.ndarray:
         """The C state is inside the wrapper: ``pzd_init`` runs here, once per run."""
         self._lib.pzd_init(ctypes.byref(self._s), ctypes.addressof(self._params))
+        self._s.k = self._s.k0 = self._start
         return np.zeros(0)
+
+    def set_param(self, index: int, value: float) -> None:
+        """Set slot ``index`` of the parameter copy the step reads (a gain changed at run
+        time; any value, a NaN included)."""
+        if not 0 <= index < len(self._params):
+            raise ParameterError(f"index must be in [0, {len(self._params)}), got {index!r}")
+        self._params[index] = float(value)
+
+    @property
+    def tick(self) -> int:
+        """The C state's tick counter ``k`` (it wraps modulo 2**32)."""
+        return int(self._s.k)
 
     def step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
              oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
