@@ -365,3 +365,13 @@ def test_the_export_folder_says_what_it_holds(tmp_path: Path) -> None:
     assert "PZD_SQRT(" in code and "`sqrt`" in readme and "SCHED_FIFO" in readme
     linux = (out / "pzd_linux.c").read_text()
     assert "sched_setscheduler(0, SCHED_FIFO" in linux and "mlockall(MCL_CURRENT" in linux
+
+
+def test_a_switch_on_beyond_the_c_horizon_is_refused() -> None:
+    from piezodob.errors import ParameterError
+
+    late = build_controller("mdob-smc", probe_model(), observer_on=30 * 86400.0)
+    with pytest.raises(ParameterError, match="2\\*\\*31-tick horizon"):
+        c_sources(late, "mdob-smc")
+    assert "piezodob_ctrl.c" in c_sources(
+        build_controller("mdob-smc", probe_model(), observer_on=20 * 86400.0), "mdob-smc")

@@ -528,6 +528,14 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
     params = np.asarray(controller.params(), dtype=np.float64)
     state = np.asarray(controller.initial_state(), dtype=np.float64)
     _check_params(name, params, p_lay)
+    if p_lay is SMC_PARAMS:  # the C's tick difference saturates at 2^31 (wrap-safe)
+        from piezodob.control.piezo_smc import NEVER_TICK
+
+        k_on = float(params[SMC_PARAMS.index("k_on")])
+        if 2.0**31 <= k_on < NEVER_TICK:
+            raise ParameterError(f"export-c: {name}: the observer's switch-on tick {k_on:.0f} "
+                                 "is beyond the C's 2**31-tick horizon (24.8 days at 1 kHz); "
+                                 "switch it on sooner")
     pm = [*macros("PZD_P", p_lay), f"#define PZD_P_HEAD {p_lay.size}"]
     sm = [*macros("PZD_S", s_lay), f"#define PZD_S_HEAD {s_lay.size}"]
     if real not in ("double", "float"):
