@@ -15,7 +15,7 @@ import pytest
 from piezodob.errors import GCSError
 from piezodob.hw import gcs
 from piezodob.hw.client import PIPythonLink, pipython_available
-from piezodob.hw.server import PARAMETERS, SimController
+from piezodob.hw.server import PARAMETERS
 from piezodob.hw.stage import N_RECORD_TABLES, RECORDER_POINTS
 
 from .conftest import Raw, make_server
@@ -75,16 +75,23 @@ def test_parameters_are_read_only(raw: Raw) -> None:
     assert gcs.parse_items(raw.ask("SPA? 1 0x0E000200"))["1 0x0E000200"] == ["5e-05"]
 
 
-def test_trigger_on_the_next_command_and_at_once(server: SimController, raw: Raw) -> None:
-    raw.send("DRT 0 2 0\n")  # Datarecorder.arm's default: the next command, any
-    time.sleep(0.05)
-    assert gcs.parse_items(raw.ask("DRL? 1"))["1"] == ["0"]  # this query starts it
-    assert gcs.parse_items(raw.ask("DRT? 1"))["1"] == ["0", "0"]  # and the default is back
-    time.sleep(0.05)
-    assert int(gcs.parse_items(raw.ask("DRL? 1"))["1"][0]) > 0
-    raw.send("DRT 0 4 0\n")  # at once
-    assert raw.err() == 0 and server.stage.recorded >= 0
-    assert raw.silent("DRT 0 3 0") and raw.err() == gcs.E_PARAM_OUT_OF_RANGE
+def test_trigger_on_the_next_command_and_at_once() -> None:
+    srv = make_server(speed=5.0)  # light on a loaded machine: the clock keeps up
+    raw = Raw(srv.address)
+    try:
+        raw.send("DRT 0 2 0\n")  # Datarecorder.arm's default: the next command, any
+        time.sleep(0.05)
+        assert gcs.parse_items(raw.ask("DRL? 1"))["1"] == ["0"]  # this query starts it
+        assert gcs.parse_items(raw.ask("DRT? 1"))["1"] == ["0", "0"]  # the default again
+        time.sleep(0.05)
+        assert int(gcs.parse_items(raw.ask("DRL? 1"))["1"][0]) > 0
+        raw.send("DRT 0 4 0\n")  # at once: the record starts again
+        assert raw.err() == 0
+        assert gcs.parse_items(raw.ask("DRT? 1"))["1"] == ["4", "0"]
+        assert raw.silent("DRT 0 3 0") and raw.err() == gcs.E_PARAM_OUT_OF_RANGE
+    finally:
+        raw.close()
+        srv.stop()
 
 
 def test_an_unknown_query_sets_error_2_and_leaves_nothing_stale(raw: Raw) -> None:
