@@ -62,7 +62,7 @@ class MultiSine(Reference):
                 f"amplitudes, omegas and phases must have the same length, got "
                 f"{a.size}, {w.size}, {ph.size}"
             )
-        with np.errstate(over="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"):  # 0 * inf: NaN, refused below
             bounds = (abs(self.offset) + float(np.sum(np.abs(a))),
                       float(np.sum(np.abs(a * w))), float(np.sum(np.abs(a * w**2))))
         if not np.isfinite(bounds).all():
