@@ -21,8 +21,8 @@ from piezodob.hw.stage import N_RECORD_TABLES, RECORDER_POINTS
 from .conftest import Raw, make_server
 
 needs_pipython = pytest.mark.skipif(not pipython_available(), reason=(
-    "PIPython is not installed (the optional [pi] extra; CI installs it for these "
-    "conformance tests)"))
+    "PIPython is not installed (the optional [pi] extra; PI's licence grants its use "
+    "with PI hardware, so CI does not install it: these run where a user did)"))
 
 
 def hlp_commands(reply: str) -> set[str]:

@@ -111,7 +111,8 @@ def test_hw_identify_with_a_dripping_controller_exits_2(fake_factory: Fake, tmp_
 
 
 @pytest.mark.skipif(not pipython_available(), reason="PIPython is not installed (the "
-                    "optional [pi] extra; CI installs it for these conformance tests)")
+                    "optional [pi] extra; PI's licence grants its use with PI hardware, "
+                    "so CI does not install it)")
 def test_a_dripped_reply_through_pipython_has_the_deadline_too(fake_factory: Fake) -> None:
     from piezodob.hw.client import PIPythonLink
 
@@ -124,7 +125,8 @@ def test_a_dripped_reply_through_pipython_has_the_deadline_too(fake_factory: Fak
 
 
 @pytest.mark.skipif(not pipython_available(), reason="PIPython is not installed (the "
-                    "optional [pi] extra; CI installs it for these conformance tests)")
+                    "optional [pi] extra; PI's licence grants its use with PI hardware, "
+                    "so CI does not install it)")
 def test_a_failed_pipython_connection_leaves_nothing_for_the_next(fake_factory: Fake
                                                                   ) -> None:
     from piezodob.hw.client import PIPythonLink
@@ -309,7 +311,8 @@ def test_sim_controller_refuses_a_bad_seed(seed: str, capsys) -> None:
 
 
 @pytest.mark.skipif(not pipython_available(), reason="PIPython is not installed (the "
-                    "optional [pi] extra; CI installs it for these conformance tests)")
+                    "optional [pi] extra; PI's licence grants its use with PI hardware, "
+                    "so CI does not install it)")
 def test_pipython_to_a_controller_that_hangs_up_at_once_is_an_error() -> None:
     # PISocket's flush spins for good on a peer that closed (its reads never fail)
     import socket

@@ -296,8 +296,9 @@ def test_a_second_client_gets_a_clear_error() -> None:
 
 
 @pytest.mark.skipif(not pipython_available(), reason=(
-    "PIPython is not installed (the optional [pi] extra; CI installs it for the "
-    "conformance tests); with it this test runs the workflow through it"))
+    "PIPython is not installed (the optional [pi] extra; PI's licence grants its use "
+    "with PI hardware, so CI does not install it); with it this test runs the workflow "
+    "through it"))
 def test_the_workflow_through_pipython(tmp_path: Path, offline_fit) -> None:
     model_path, _ = offline_fit
     srv: SimController = make_server(speed=200.0)
