@@ -45,15 +45,17 @@ int main(int argc, char **argv)
     for (rep = 0; rep < 3; ++rep) {
         pzd_init(&s, &PZD_PARAMS);
         clock_gettime(CLOCK_MONOTONIC, &a);
-        for (k = 0; k < n; ++k) {
-            PZD_REAL t = (PZD_REAL)(1e-3 * k);
-            PZD_REAL r = 60e-6 + 40e-6 * sin(3 * t);
-            PZD_REAL y = r + 1e-9 * sin(0.7 * k);
-            acc += pzd_step(&s, &PZD_PARAMS, y, 1, r, 120e-6 * cos(3 * t), -360e-6 * sin(3 * t));
+        for (k = 0; k < n; ++k) { /* the stimuli in double, cast once (-Wconversion) */
+            double t = 1e-3 * (double)k;
+            PZD_REAL r = (PZD_REAL)(60e-6 + 40e-6 * sin(3 * t));
+            PZD_REAL y = (PZD_REAL)((double)r + 1e-9 * sin(0.7 * (double)k));
+            acc += pzd_step(&s, &PZD_PARAMS, y, 1, r, (PZD_REAL)(120e-6 * cos(3 * t)),
+                            (PZD_REAL)(-360e-6 * sin(3 * t)));
         }
         clock_gettime(CLOCK_MONOTONIC, &b);
         {
-            double ns = ((b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec)) / n;
+            double ns = ((double)(b.tv_sec - a.tv_sec) * 1e9
+                         + (double)(b.tv_nsec - a.tv_nsec)) / (double)n;
             if (ns < best) { best = ns; }
         }
     }
