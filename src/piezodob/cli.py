@@ -15,9 +15,10 @@ import threading
 import time
 import traceback
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import wraps
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
 
 from piezodob.errors import (
     DataError,
@@ -54,6 +55,29 @@ class _Progress:
         if self.enabled:
             sys.stderr.write("\r" + " " * 72 + "\r")
             sys.stderr.flush()
+
+
+_Handler = TypeVar("_Handler", bound=Callable[..., int])
+
+
+def _interruptible(handler: _Handler) -> _Handler:
+    """A long command (tune, montecarlo, reproduce, identify, simulate) takes Ctrl-C
+    (SIGINT) even when it was started with SIGINT ignored, as a non-interactive shell
+    starts its background jobs (``piezodob tune ... &`` in a script, then ``kill -INT``):
+    Python keeps an inherited SIG_IGN, and the command would run to its end.  SIGINT
+    then stops it like SIGTERM does (exit 130; its outputs keep their last complete
+    set).  Main thread only (the signal module's rule)."""
+    @wraps(handler)
+    def run(*args: Any, **kwargs: Any) -> int:
+        if (threading.current_thread() is not threading.main_thread()
+                or signal.getsignal(signal.SIGINT) is not signal.SIG_IGN):
+            return handler(*args, **kwargs)
+        old = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            return handler(*args, **kwargs)
+        finally:
+            signal.signal(signal.SIGINT, old)
+    return run  # type: ignore[return-value]
 
 
 def _version() -> str:
@@ -375,6 +399,7 @@ def _mc_study(args: argparse.Namespace, n: int, batch: int | None = None
                            quick=args.quick, gains=gains)
 
 
+@_interruptible
 def _cmd_montecarlo(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob._io import atomic_write
     from piezodob.experiments.mcstore import MANIFEST
@@ -520,6 +545,7 @@ def _parse_columns(text: str | None) -> dict[str, str] | None:
     return out
 
 
+@_interruptible
 def _cmd_identify(args: argparse.Namespace) -> int:
     from piezodob.experiments.csvdata import read_record
     from piezodob.experiments.fitrecord import fit_record, validate_record
@@ -576,6 +602,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
+@_interruptible
 def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob._io import atomic_write, output_set
     from piezodob.experiments.config import apply_overrides, load_scenario
@@ -614,6 +641,7 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
     return 0
 
 
+@_interruptible
 def _cmd_reproduce(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.report.reproduce import reproduce
 
@@ -688,6 +716,7 @@ def _short_int(n: int) -> str:
     return text if len(text) <= 24 else f"{text[:10]}...({len(text)} digits)"
 
 
+@_interruptible
 def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.config import apply_overrides, load_scenario
     from piezodob.experiments.evaluate import TrackingSetup
