@@ -14,7 +14,8 @@ import pytest
 
 from piezodob.errors import GCSError
 from piezodob.hw import gcs
-from piezodob.hw.client import PIPythonLink, pipython_available
+from piezodob.hw.client import pipython_available
+from piezodob.hw.pipython_link import PIPythonLink
 from piezodob.hw.server import PARAMETERS
 from piezodob.hw.stage import N_RECORD_TABLES, RECORDER_POINTS
 

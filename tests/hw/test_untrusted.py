@@ -114,7 +114,7 @@ def test_hw_identify_with_a_dripping_controller_exits_2(fake_factory: Fake, tmp_
                     "optional [pi] extra; PI's licence grants its use with PI hardware, "
                     "so CI does not install it)")
 def test_a_dripped_reply_through_pipython_has_the_deadline_too(fake_factory: Fake) -> None:
-    from piezodob.hw.client import PIPythonLink
+    from piezodob.hw.pipython_link import PIPythonLink
 
     slow = "1=" + "0" * 2000 + "\n"
     fake = fake_factory({"POS? 1": slow}, drip=0.01, max_s=4.0)
@@ -129,7 +129,7 @@ def test_a_dripped_reply_through_pipython_has_the_deadline_too(fake_factory: Fak
                     "so CI does not install it)")
 def test_a_failed_pipython_connection_leaves_nothing_for_the_next(fake_factory: Fake
                                                                   ) -> None:
-    from piezodob.hw.client import PIPythonLink
+    from piezodob.hw.pipython_link import PIPythonLink
 
     # PIPython's first query (CSV?) dripped: the connection fails on the deadline ...
     bad = fake_factory({"CSV?": "2" + "0" * 1000 + "\n"}, drip=0.01, max_s=4.0)
@@ -318,7 +318,7 @@ def test_pipython_to_a_controller_that_hangs_up_at_once_is_an_error() -> None:
     import socket
     import threading
 
-    from piezodob.hw.client import PIPythonLink
+    from piezodob.hw.pipython_link import PIPythonLink
 
     listener = socket.create_server(("127.0.0.1", 0))
     listener.settimeout(5)

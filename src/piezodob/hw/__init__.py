@@ -3,7 +3,7 @@ controller.
 
 :mod:`~piezodob.hw.gcs`
     the GCS 2 text: error codes, reply formats, the ``DRR?`` array;
-:mod:`~piezodob.hw.client`
+:mod:`~piezodob.hw.client`, :mod:`~piezodob.hw.pipython_link`
     the link to a controller: PIPython when installed, else a built-in client;
 :mod:`~piezodob.hw.axis`
     an axis in GCS commands, and the safe session around a run;
