@@ -162,7 +162,8 @@ def test_scenario_names_cannot_escape_the_output_directory(name: str) -> None:
 def test_per_run_arguments_accept_arrays_and_reject_junk(model) -> None:
     from piezodob.errors import PiezodobTypeError
 
-    setup = TrackingSetup.from_scenario(_scenario(duration=0.6), model=model)
+    setup = TrackingSetup.from_scenario(  # a window within the run (the loop checks it)
+        _scenario(duration=0.6, windows={"late": [0.0, 0.6]}), model=model)
     ev = evaluate(setup, "ff", seeds=np.arange(3))
     assert ev.rms_error.shape == (3,)
     with pytest.raises(PiezodobTypeError, match=r"gains\[0\] must be a mapping"):

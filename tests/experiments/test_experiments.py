@@ -142,7 +142,8 @@ def test_messages_name_the_users_key(tmp_path: Path) -> None:
         with pytest.raises(ValueError, match=match):
             run_identification({**data, key: {**data.get(key, {}), **value}}, bench_from({}))
     with pytest.raises(ScenarioError, match=r"too few for model\.operators = 10"):
-        run_identification(data, bench_from({"Ts": 10.0}))
+        run_identification({**data, "input": {**data.get("input", {}), "period": 4.0,
+                                              "cycles": 1}}, bench_from({"Ts": 1.0}))
     sc = apply_overrides(load_scenario("faults-nan"), ["fault.kind=nan"])
     assert sc.data["fault"]["kind"] == "nan"  # the word, not the float
     bom = tmp_path / "bom.toml"
