@@ -69,13 +69,13 @@ class Variant:
         Scale of the creep weights ``c_k``, in ``[0, 1e3]``.
     noise : float, default 1
         Scale of the sensor noise RMS, in ``[0, 1e3]`` (:data:`VARIANT_RANGE`).
+    delay : bool or None, default None
+        One-sample computation delay; ``None`` keeps the scenario's ``[bench] delay``.
 
     Raises
     ------
     ParameterError
         A multiplier that is not a number in its range (one line naming it).
-    delay : bool or None, default None
-        One-sample computation delay; ``None`` keeps the scenario's ``[bench] delay``.
     """
 
     m: float = 1.0
