@@ -221,7 +221,7 @@ def test_a_real_scheduler_passes_the_probe() -> None:
     runner.start()
     try:
         async def start() -> Scheduler:
-            return await Scheduler(host="127.0.0.1", port=0, dashboard_address=None)
+            return await Scheduler(host="127.0.0.1", port=0, dashboard=False)
 
         sched = runner.run_sync(start)
         try:
