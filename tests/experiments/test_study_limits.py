@@ -116,6 +116,17 @@ def test_n_is_refused_by_a_memory_estimate(tmp_path: Path, capsys) -> None:
     assert not (tmp_path / "o" / MANIFEST).exists()
 
 
+def test_workers_are_bounded(tmp_path: Path, capsys) -> None:
+    """Before: as many processes as asked (each a few hundred MB) were started."""
+    from piezodob.experiments.montecarlo import max_workers
+
+    n = max_workers() + 1
+    assert main(["montecarlo", "sine", "--controller", "ff", "--n", "2", "--spread",
+                 "default", "--workers", str(n), "--out", str(tmp_path / "o")]) == 2
+    assert f"workers = {n}: at most {n - 1} (4 per CPU" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("args", [["--seed", str(2**63)], ["--seed", str(10**50)]])
 def test_montecarlo_seed_range(tmp_path: Path, capsys, args: list[str]) -> None:
     assert main(["montecarlo", "sine", "--controller", "ff", "--n", "2", "--spread",

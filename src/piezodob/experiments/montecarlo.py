@@ -74,6 +74,7 @@ __all__ = [
     "check_rows_memory",
     "check_spread",
     "default_batch_size",
+    "max_workers",
     "parse_dask_address",
     "probe_scheduler",
     "rerun_command",
@@ -202,6 +203,12 @@ class MonteCarloStudy:
                 "gains": self.gains, "spread": self.spread.to_dict(),
                 "spread_fingerprint": self.spread.fingerprint(), "seed": int(self.seed),
                 "n": int(self.n), "batch_size": self.batch}
+
+
+def max_workers() -> int:
+    """Most workers a study starts: 4 per CPU (a worker process imports the package and
+    builds the scenario's setup, some hundred MB each)."""
+    return 4 * (os.cpu_count() or 1)
 
 
 def default_batch_size(duration: float, Ts: float, n: int) -> int:
@@ -568,6 +575,9 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
     n_workers = (os.cpu_count() or 1) if workers is None else workers
     if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
         raise MonteCarloError(f"workers must be an integer >= 1, got {_show(workers)}")
+    if n_workers > max_workers():
+        raise MonteCarloError(f"workers = {_show(n_workers)}: at most {max_workers()} (4 per "
+                              "CPU; each worker process holds its own setup)")
     if pool not in ("processes", "threads"):
         raise MonteCarloError(f"pool must be 'processes' or 'threads', got {_show(pool)}")
     if dask is not None and not isinstance(dask, str):
