@@ -359,3 +359,45 @@ def test_batches_in_flight_are_bounded(tmp_path: Path, monkeypatch) -> None:
     res = mc.run_montecarlo(study, tmp_path / "o", workers=2, pool="threads")
     assert list(res.columns["sample"]) == list(range(40))
     assert len(seen) == 40 and max(seen) <= mc.IN_FLIGHT_PER_WORKER * 2
+
+
+# ---- one physical range for gains, the sampling period when a scenario is read --------
+@pytest.mark.parametrize("controller", ["pid-ff", "adrc-ff", "smc", "mdob-smc", "adrc1-ff",
+                                        "mdob-smc1"])
+def test_every_gain_has_one_physical_range_for_every_command(controller: str) -> None:
+    """``check_gains`` (scenarios, ``--set``, ``build_controller``) and ``export-c`` refuse
+    the same values: beyond the search range widened PHYSICAL_MARGIN times each way."""
+    from piezodob.errors import ParameterError
+    from piezodob.experiments.gains import PHYSICAL_MARGIN, check_gains, gain_specs
+    from piezodob.export.cexport import check_export_gains
+
+    for spec in gain_specs(controller):
+        lo, hi = spec.physical_range()
+        assert hi == spec.hi * PHYSICAL_MARGIN
+        assert lo == (spec.lo / PHYSICAL_MARGIN if spec.lo > 0 else spec.lo * PHYSICAL_MARGIN)
+        assert check_gains(controller, {spec.name: hi}, "t") == {spec.name: hi}
+        for bad in (hi * 1.01, 1e308):
+            for check in (lambda g: check_gains(controller, g, "t"),
+                          lambda g: check_export_gains(controller, g)):
+                with pytest.raises(ParameterError, match=f"gain '{spec.name}'.*physical range"):
+                    check({spec.name: bad})
+        if spec.lo > 0:
+            with pytest.raises(ParameterError, match="physical range"):
+                check_gains(controller, {spec.name: lo / 1.01}, "t")
+
+
+def test_absurd_gains_and_periods_are_refused_when_the_scenario_is_read(capsys) -> None:
+    for arg in ("bench.Ts=1e-9", "bench.Ts=1e-12", "gains.pid-ff.kp=1e308"):
+        assert main(["simulate", "sine", "--quick", "--controller", "pid-ff", "--set",
+                     arg]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and ("outside" in err), err
+
+
+def test_a_long_unknown_controller_name_is_echoed_cut_short(tmp_path: Path, capsys) -> None:
+    name = "x" * 100_000
+    for argv in (["simulate", "sine", "--quick", "--controller", name],
+                 ["export-c", "--controller", name, "--set", "kp=1", "--out", str(tmp_path / "o")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "unknown controller" in err and len(err) < 400, len(err)

@@ -302,9 +302,14 @@ def _check_controllers_build(source: str, data: dict[str, Any]) -> None:
     from piezodob.experiments.bench import DEFAULT_TS
     from piezodob.experiments.gains import gains_for
     from piezodob.experiments.registry import build_controller, is_entry_point, probe_model
+    from piezodob.sim.loop import check_period
 
     bench = data.get("bench", {})
     Ts = bench.get("Ts", DEFAULT_TS)
+    try:  # the loop's range first: a controller designed at 1e-9 s fails obscurely
+        check_period("bench.Ts", Ts)
+    except (ParameterError, PiezodobTypeError) as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
     for name in data["controllers"]:
         if is_entry_point(name):  # the user's code: run only by a command that uses it
             continue

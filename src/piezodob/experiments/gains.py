@@ -7,9 +7,11 @@ give gains per controller in ``[gains.<controller>]`` tables; the flat ``[gains]
 of earlier versions (``lam, eta1, eta2, phi, L, gamma``) still apply to the three
 sliding-mode controllers ``smc``, ``dob-smc`` and ``mdob-smc``.
 
-The bounds are *search* bounds, not validity limits: a gain outside them is accepted
-from a scenario (the controller's own constructor validates it), a tuner never leaves
-them.
+The bounds are *search* bounds: a tuner never leaves them.  What a scenario, ``--set``
+or ``export-c`` accepts is the *physical range*, the search range widened
+:data:`PHYSICAL_MARGIN` times each way (:meth:`GainSpec.physical_range`), checked in
+one place, :func:`check_gains`; inside it the controller's own constructor validates
+the combination (``L * Ts < 1``, a feasible bandwidth).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from piezodob.errors import ParameterError
 
 __all__ = [
     "FLAT_GAIN_CONTROLLERS",
+    "PHYSICAL_MARGIN",
     "GainSpec",
     "check_gains",
     "default_gains",
@@ -32,6 +35,12 @@ __all__ = [
     "register_gains",
     "with_gain_tables",
 ]
+
+
+#: how far a gain may lie beyond the tuner's search range, either way: a factor of 1000
+#: covers every stage the method is for; what lies beyond it (1e308, 5e-324) is a typo,
+#: or an overflow in a single-precision target's arithmetic
+PHYSICAL_MARGIN = 1e3
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,13 @@ class GainSpec:
         if self.log and not self.lo > 0.0:
             raise ParameterError(f"gain {self.name!r}: a log-scaled gain needs lo > 0, "
                                  f"got {self.lo!r}")
+
+    def physical_range(self) -> tuple[float, float]:
+        """The values accepted from a user: the search range widened
+        :data:`PHYSICAL_MARGIN` times each way (a range that starts at or below 0 keeps
+        its lower bound: such a gain may be 0, or negative where ``lo`` is)."""
+        lo = self.lo / PHYSICAL_MARGIN if self.lo > 0.0 else self.lo * PHYSICAL_MARGIN
+        return lo, self.hi * PHYSICAL_MARGIN
 
 
 def _g(name: str, lo: float, hi: float, log: bool, unit: str, doc: str) -> GainSpec:
@@ -150,7 +166,7 @@ def gain_specs(controller: str) -> tuple[GainSpec, ...]:
     try:
         return _SPECS[controller]
     except KeyError:
-        raise ParameterError(f"unknown controller {controller!r}; known: "
+        raise ParameterError(f"unknown controller {_show(controller)}; known: "
                              f"{', '.join(_SPECS)}") from None
 
 
@@ -163,7 +179,8 @@ def _finite(value: float) -> bool:
 
 def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[str, float]:
     """Validate ``gains`` for ``controller``: known names, finite real numbers, positive
-    for the log-scaled gains and non-negative where the search bounds are.
+    for the log-scaled gains, non-negative where the search bounds are, and within the
+    physical range (:meth:`GainSpec.physical_range`).
 
     ``where`` names the source in messages (a file and table, a command-line flag).
 
@@ -194,6 +211,12 @@ def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[s
         if spec.lo >= 0.0 and v < 0.0:
             raise ScenarioError(f"{where}: gain {key!r} must be >= 0 ({spec.doc}), got "
                                 f"{_show(value)}")
+        lo, hi = spec.physical_range()
+        if not lo <= v <= hi:
+            raise ScenarioError(
+                f"{where}: gain {key!r} = {v:g} {spec.unit} is outside its physical range "
+                f"[{lo:g}, {hi:g}] ({spec.doc}; the search range [{spec.lo:g}, {spec.hi:g}] "
+                f"widened {PHYSICAL_MARGIN:g}x each way)")
         out[key] = v
     return out
 

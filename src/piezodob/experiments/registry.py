@@ -36,6 +36,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from piezodob._validation import describe
 from piezodob.control.base import Controller
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError, TimebaseError
 
@@ -263,6 +264,7 @@ def build_controller(name: str, model: Any, *, Ts: float = 1e-3, delay: int = 0,
         return _build_entry_point(name, model, Ts, int(delay), gains or {}, search)
     builder = _BUILDERS.get(name)
     if builder is None:
-        raise ParameterError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
+        raise ParameterError(f"unknown controller {describe(name, 60)}; known: "
+                             f"{', '.join(CONTROLLERS)}")
     g = check_gains(name, gains or {}, f"gains of {name}")
     return builder(model, Ts, int(delay), g, observer_on, dict(extra or {}))

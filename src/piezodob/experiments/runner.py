@@ -21,6 +21,7 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from piezodob._resources import check_memory
+from piezodob._validation import describe
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import Scenario, ScenarioError
@@ -444,8 +445,9 @@ def resolve_controllers(scenario: Scenario, names: Sequence[str] | None = None) 
             except ParameterError as exc:
                 raise ScenarioError(f"{scenario.source}: {exc}") from exc.__cause__
         elif name not in CONTROLLERS:
-            raise ScenarioError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}"
-                                " (or an entry point 'package.module:factory')")
+            raise ScenarioError(f"unknown controller {describe(name, 60)}; known: "
+                                f"{', '.join(CONTROLLERS)} (or an entry point "
+                                "'package.module:factory')")
 
 
 def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[str] | None

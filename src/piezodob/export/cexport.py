@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from piezodob._io import output_set
+from piezodob._validation import describe as _show
 from piezodob.control.adrc import ADRC_PARAMS, ADRC_STATE
 from piezodob.control.basic import IFF_PARAMS, IFF_SIGNALS, IFF_STATE
 from piezodob.control.compensator import COMPENSATOR
@@ -31,15 +32,15 @@ from piezodob.control.pid import PID_PARAMS, PID_SIGNALS, PID_STATE
 from piezodob.control.piezo_smc import SMC_PARAMS, SMC_SIGNALS, SMC_STATE
 from piezodob.control.velocity import FILTERED_PARAMS, LEVANT_PARAMS, MODEL_PARAMS, VEL_STATE
 from piezodob.errors import OutputPathError, ParameterError
+from piezodob.experiments.gains import PHYSICAL_MARGIN
 from piezodob.export.csmc import SMC_C
 from piezodob.export.csource import CHAIN_C, COMPENSATOR_C, GUARD_C, header, macros, real_array
 
 __all__ = ["EXPORTED", "GAIN_MARGIN", "c_sources", "check_export_gains", "export_c"]
 
-#: how far an exported gain may lie beyond the tuner's search range (GainSpec lo, hi),
-#: either way: a factor of 1000 covers every stage the method is for, and what lies
-#: beyond it (1e308, 5e-324) is a typo or an overflow in the target's arithmetic
-GAIN_MARGIN = 1e3
+#: how far an exported gain may lie beyond the tuner's search range: the physical
+#: range every command accepts (one bound: ``GainSpec.physical_range``)
+GAIN_MARGIN = PHYSICAL_MARGIN
 #: the largest and smallest magnitudes of a parameter (a normal float: the float build
 #: stores every parameter in single precision)
 _FLOAT_MAX, _FLOAT_TINY = 3.4028234663852886e38, 1.1754943508222875e-38
@@ -425,35 +426,19 @@ static void mdlTerminate(SimStruct *S) { (void)S; }
 """
 
 
-def _show(text: str, limit: int = 60) -> str:
-    """``repr`` of a user's string, cut at ``limit`` characters (an error line stays one
-    short line)."""
-    return repr(text) if len(text) <= limit else repr(text[:limit]) + f"... ({len(text)} chars)"
-
-
 def check_export_gains(controller_name: str, gains: dict[str, float]) -> None:
-    """Refuse gains outside their physical range: the declared search range
-    (:func:`piezodob.experiments.gains.gain_specs`) widened by :data:`GAIN_MARGIN` each
-    way (a gain whose range starts at 0 may be 0).
+    """Refuse gains outside their physical range, the one every command applies
+    (:func:`piezodob.experiments.gains.check_gains`: the declared search range widened
+    :data:`GAIN_MARGIN` times each way; a gain whose range starts at 0 may be 0).
 
     Raises
     ------
     ParameterError
         Naming the gain, its value and the range allowed.
     """
-    from piezodob.experiments.gains import check_gains, gain_specs
+    from piezodob.experiments.gains import check_gains
 
-    gains = check_gains(controller_name, gains, f"export-c {controller_name} gains")
-    specs = {s.name: s for s in gain_specs(controller_name)}
-    for key, value in gains.items():
-        spec = specs[key]
-        lo = spec.lo / GAIN_MARGIN if spec.lo > 0.0 else 0.0
-        hi = spec.hi * GAIN_MARGIN
-        if not lo <= value <= hi:
-            raise ParameterError(
-                f"export-c: gain {key!r} of {controller_name} = {value!r} is outside its "
-                f"physical range [{lo:g}, {hi:g}] {spec.unit} ({spec.doc}; the search range "
-                f"[{spec.lo:g}, {spec.hi:g}] widened {GAIN_MARGIN:g}x each way)")
+    check_gains(controller_name, gains, f"export-c {controller_name} gains")
 
 
 def _check_params(name: str, params: np.ndarray, layout: Any) -> None:
@@ -495,7 +480,7 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
     if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
         raise ParameterError(f"export-c: controller name must be 1 to 64 letters, digits or "
                              f"'_.+-' (it is written into C), got "
-                             f"{_show(name) if isinstance(name, str) else type(name).__name__}")
+                             f"{_show(name, 60) if isinstance(name, str) else type(name).__name__}")
     from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
     from piezodob.control.basic import InverseFeedforward
     from piezodob.control.pid import PIDFeedforward
@@ -661,7 +646,7 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
     from piezodob.experiments.registry import CONTROLLERS, build_controller
 
     if not isinstance(controller_name, str) or controller_name not in CONTROLLERS:
-        shown = (_show(controller_name) if isinstance(controller_name, str)
+        shown = (_show(controller_name, 60) if isinstance(controller_name, str)
                  else type(controller_name).__name__)
         raise ParameterError(f"export-c: unknown controller {shown}; known: "
                              f"{', '.join(CONTROLLERS)}")
