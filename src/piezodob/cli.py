@@ -805,9 +805,14 @@ def _interrupt_behind(exc: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
-def _interrupted(exc: KeyboardInterrupt) -> int:
-    print("piezodob: interrupted; the output directory holds its last complete set of "
-          "outputs", file=sys.stderr)
+def _interrupted(exc: KeyboardInterrupt, argv: Sequence[str]) -> int:
+    command = next((a for a in argv if not a.startswith("-")), "")
+    if command == "montecarlo":  # a store, not an output set: nothing is discarded
+        what = ("the study's store keeps every finished batch; rerun the same command "
+                "with --resume to run only the missing ones")
+    else:
+        what = "the output directory holds its last complete set of outputs"
+    print(f"piezodob: interrupted; {what}", file=sys.stderr)
     return 143 if isinstance(exc, _Terminated) else 130
 
 
@@ -893,7 +898,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except KeyboardInterrupt as exc:
-        return _interrupted(exc)
+        return _interrupted(exc, argv)
     except BrokenPipeError:  # the reader went away (`piezodob scenarios | head`): quietly
         import os
 
@@ -901,7 +906,7 @@ def _main(argv: Sequence[str] | None) -> int:
         return 141  # 128 + SIGPIPE, as a shell reports it
     except (PiezodobError, OSError, ModelRangeWarning) as exc:  # the user's input, the disk
         if (interrupt := _interrupt_behind(exc)) is not None:
-            return _interrupted(interrupt)
+            return _interrupted(interrupt, argv)
         if debug:
             traceback.print_exc()
         print(f"piezodob: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
@@ -909,7 +914,7 @@ def _main(argv: Sequence[str] | None) -> int:
         return 2
     except Exception as exc:  # anything else is a bug of piezodob's
         if (interrupt := _interrupt_behind(exc)) is not None:
-            return _interrupted(interrupt)
+            return _interrupted(interrupt, argv)
         if debug:
             traceback.print_exc()
         first = str(exc).splitlines()[0] if str(exc) else ""

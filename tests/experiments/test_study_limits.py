@@ -98,7 +98,9 @@ def test_montecarlo_stops_within_its_batch_on_sigint(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=10.0)  # the batch alone is longer than that
         assert rc == 130
-        assert proc.stderr is not None and "interrupted" in proc.stderr.read()
+        assert proc.stderr is not None
+        err = proc.stderr.read()
+        assert "interrupted" in err and "--resume" in err, err
     finally:
         _stop(proc)
     manifest = json.loads((out / MANIFEST).read_text())
