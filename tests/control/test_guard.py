@@ -148,11 +148,25 @@ def test_without_guard_a_nan_poisons_the_observer(model) -> None:
     [({"y_min": 1.0, "y_max": 0.0}, "y_min must be < y_max"),
      ({"spike_threshold": 0.0}, "spike_threshold must be > 0"),
      ({"max_slew": -1.0}, "max_slew must be >= 0"),
-     ({"enabled": "yes"}, "enabled must be True or False")],
+     ({"enabled": "yes"}, "enabled must be True or False"),
+     ({"v_safe": float("nan")}, "v_safe must be finite"),
+     ({"v_safe": float("inf")}, "v_safe must be finite")],
 )
 def test_bad_guard_settings(kwargs: dict, match: str) -> None:
     with pytest.raises(ParameterError, match=match):
         Guard(**kwargs)
+
+
+@pytest.mark.parametrize("name", ["mdob-smc", "smc1", "pid-ff", "adrc-ff"])
+@pytest.mark.parametrize("v_safe", [1e308, -21.0, 120.5])
+def test_a_safe_voltage_beyond_the_amplifier_is_refused(model, name: str,
+                                                         v_safe: float) -> None:
+    # the default amplifier range is -20..120 V
+    with pytest.raises(ParameterError, match="v_safe must lie within the amplifier range"):
+        if name == "mdob-smc":
+            PiezoSMC(model, mode=name, guard=Guard(v_safe=v_safe))
+        else:
+            _reduced(name, model, Guard(v_safe=v_safe))
 
 
 @pytest.mark.parametrize(

@@ -297,7 +297,8 @@ class _ESOController(KernelStep):
         head = ADRC_PARAMS.pack(
             omega_c=omega_c, omega_o=omega_o, Ts=self.Ts,
             anti_windup=1.0 if anti_windup else 0.0, delay=float(delay), m=m, c=c, k=k,
-            d_scale=d_scale, cb=block, guard=self.guard.array(self.Ts), Phi=Phi, Gamma=Gamma,
+            d_scale=d_scale, cb=block, guard=self.guard.array(self.Ts, v_min, v_max),
+            Phi=Phi, Gamma=Gamma,
             L=L, values=law)
         p = np.concatenate([head, tail])
         p.setflags(write=False)

@@ -173,6 +173,7 @@ class Guard:
         if not isinstance(self.enabled, bool):
             raise ParameterError(f"enabled must be True or False, got {self.enabled!r}")
         lo, hi = check_finite("y_min", self.y_min), check_finite("y_max", self.y_max)
+        object.__setattr__(self, "v_safe", check_finite("v_safe", self.v_safe))
         if lo >= hi:
             raise ParameterError(f"y_min must be < y_max, got {lo} and {hi}")
         for name in ("spike_threshold", "stuck_time", "timeout"):
@@ -195,10 +196,30 @@ class Guard:
         if self.ramp_rate is not None:
             return float(self.ramp_rate)
         return min(_DEFAULT_RAMP, self.max_slew) if self.max_slew > 0 else _DEFAULT_RAMP
-        object.__setattr__(self, "v_safe", check_finite("v_safe", self.v_safe))
 
-    def array(self, Ts: float) -> np.ndarray:
-        """Parameter vector (``G_*`` layout) for a controller sampled at ``Ts``."""
+    def array(self, Ts: float, v_min: float | None = None,
+              v_max: float | None = None) -> np.ndarray:
+        """Parameter vector (``G_*`` layout) for a controller sampled at ``Ts``.
+
+        Parameters
+        ----------
+        Ts : float
+            Sampling period [s].
+        v_min, v_max : float, optional
+            The amplifier range [V] of the controller the guard is part of: ``v_safe``
+            must lie within it (the ramp to safety must end at a voltage the amplifier
+            can hold).
+
+        Raises
+        ------
+        ParameterError
+            ``v_safe`` outside ``[v_min, v_max]``.
+        """
+        if ((v_min is not None and self.v_safe < v_min)
+                or (v_max is not None and self.v_safe > v_max)):
+            raise ParameterError(
+                f"guard v_safe must lie within the amplifier range [{v_min!r}, {v_max!r}] V, "
+                f"got {self.v_safe!r}")
         return GUARD_PARAMS.pack(
             on=1.0 if self.enabled else 0.0, y_min=self.y_min, y_max=self.y_max,
             spike=self.spike_threshold, stuck_ticks=max(1, round(self.stuck_time / Ts)),

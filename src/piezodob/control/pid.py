@@ -305,7 +305,7 @@ class PIDFeedforward(KernelStep):
         head = PID_PARAMS.pack(kp=self.kp, ki=self.ki, kd=self.kd, tau_d=self.tau_d,
                                Ts=self.Ts, anti_windup=1.0 if self.anti_windup else 0.0,
                                delay=float(self.delay), cb=block,
-                               guard=self.guard.array(self.Ts))
+                               guard=self.guard.array(self.Ts, lo, hi))
         p = np.concatenate([head, tail])
         p.setflags(write=False)
         object.__setattr__(self, "_p", p)

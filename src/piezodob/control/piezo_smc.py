@@ -498,7 +498,8 @@ class PiezoSMC(KernelStep):
             eta1=self.eta1, eta2=self.eta2, phi=self.phi, L=self.L, gamma=self.gamma,
             Ts=self.Ts, k_on=switch_on_tick(self.observer_on, self.Ts), vel_kind=vel_kind,
             anti_windup=1.0 if self.anti_windup else 0.0, preview=self.preview,
-            delay=float(self.delay), velocity=vel_q, guard=self.guard.array(self.Ts),
+            delay=float(self.delay), velocity=vel_q,
+            guard=self.guard.array(self.Ts, self.v_min, self.v_max),
             cb=block)
         return np.concatenate([head, tail])
 
@@ -689,7 +690,8 @@ class PiezoSMC1(KernelStep):
             k_on=switch_on_tick(self.observer_on, Ts),
             anti_windup=1.0 if self.anti_windup else 0.0, delay=float(delay),
             a1=math.exp(-self.k * Ts / self.c), q1=math.exp(-eta1 * Ts / self.c),
-            ell=-math.expm1(-L * Ts), guard=self.guard.array(Ts), cb=block)
+            ell=-math.expm1(-L * Ts), guard=self.guard.array(Ts, self.v_min, self.v_max),
+            cb=block)
         object.__setattr__(self, "_p", np.concatenate([head, tail]))
 
     def _filled(self) -> tuple[float, float, float]:
