@@ -23,8 +23,10 @@ import pytest
 
 from piezodob.control.base import KIND_PYTHON
 from piezodob.control.basic import LinearFeedback, OpenLoop
+from piezodob.control.piezo_smc import PiezoSMC
 from piezodob.errors import ControllerError, DataError, ParameterError, PiezodobTypeError
 from piezodob.experiments.bench import Bench, bench_from
+from piezodob.hysteresis import PrandtlIshlinskii
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim import MultiSine, simulate, simulate_batch
 from piezodob.sim.loop import TS_RANGE
@@ -206,6 +208,59 @@ def test_the_compiled_loop_reads_only_the_parameters_the_class_builds() -> None:
         simulate_batch(PLANT, [_ShortParams(**args)], REF, 0.01)
     res = simulate_batch(PLANT, [_Same(**args), LF], REF, 0.01)
     assert res.rms_error[0, 0] == res.rms_error[1, 0]
+
+
+_PI = PrandtlIshlinskii(np.linspace(0.0, 60.0, 6),
+                        np.array([0.6, 0.1, 0.08, 0.06, 0.04, 0.02]) * 1e-6)
+
+
+def _subclasses(base: type, kind: int | None) -> dict[str, type]:
+    """Subclasses of ``base`` that keep its ``step`` (kind ``base``'s if None, else
+    ``kind``): with a 1-entry ``params()``, with the class's own vector changing on a
+    later call, and with nothing overridden."""
+    ns: dict[str, object] = {} if kind is None else {"kind": kind}
+
+    def one(name: str, **members: object) -> type:
+        return dataclasses.dataclass(frozen=True, eq=False)(
+            type(name, (base,), {**ns, **members}))
+
+    def later(self):  # the class's vector the first time, a short one after
+        calls = self.__dict__.setdefault("_calls", [])
+        calls.append(1)
+        return base.params(self) if len(calls) == 1 else np.zeros(1)
+
+    return {"short": one("Short", params=lambda self: np.zeros(1)),
+            "later": one("Later", params=later), "same": one("Same")}
+
+
+_BUILT = {"LinearFeedback": (LinearFeedback, {"kp": 1e5, "ki": 1e7}),
+          "PiezoSMC": (PiezoSMC, {"model": _PI, "mode": "dob-smc"})}
+
+
+@pytest.mark.parametrize("base", sorted(_BUILT))
+@pytest.mark.parametrize("how", ["KIND_PYTHON", "compiled kind, engine='python'"])
+def test_the_inherited_kernel_reads_only_checked_parameters_in_the_python_engine(
+        base: str, how: str) -> None:
+    """A subclass that keeps the kernel's ``step`` but overrides ``params()`` made the
+    Python engine run the kernel on that vector unchecked (``np.zeros(1)``: read past
+    it), whether it declared KIND_PYTHON or ran its compiled kind with
+    engine='python'.  Refused like the compiled loop refuses it; the kernel then runs on
+    the vector checked once (a later ``params()`` is not read)."""
+    cls, args = _BUILT[base]
+    sub = _subclasses(cls, KIND_PYTHON if how == "KIND_PYTHON" else None)
+    with pytest.raises(DataError, match=r"^Short.params\(\) has 1 entries; the kernel of "
+                       f"{base} it inherits needs"):
+        simulate(PLANT, sub["short"](**args), REF, 0.01, engine="python")
+    ref = simulate(PLANT, cls(**args), REF, 0.01, engine="python")
+    for c in (sub["later"](**args), sub["same"](**args)):
+        r = simulate(PLANT, c, REF, 0.01, engine="python")
+        assert r.params["engine"] == "python" and np.array_equal(r.v, ref.v)
+    if how == "KIND_PYTHON":  # no compiled kernel: refused by the batch
+        with pytest.raises(PiezodobTypeError, match="has no compiled kernel"):
+            simulate_batch(PLANT, [sub["short"](**args)], REF, 0.01)
+    else:  # the batch runs compiled and checks it as the compiled loop does
+        with pytest.raises(DataError, match=r"controllers\[0\]: Short.params\(\) has 1"):
+            simulate_batch(PLANT, [sub["short"](**args)], REF, 0.01)
 
 
 def test_a_subclass_of_the_two_kinds_of_kernel_is_checked_alike() -> None:

@@ -16,10 +16,12 @@ it would run:
 * an instance of a *subclass* of a built-in class (whose methods may have been
   overridden) keeps the layout of the kernel it inherits: its ``kind`` is the
   class's or ``KIND_PYTHON``, ``initial_state()`` has the size the class's own
-  ``initial_state`` gives, ``signal_names`` the class's count, and to run compiled it
-  overrides neither ``step`` nor ``_kernel_step`` and its ``params()`` is the vector
-  the class builds (other values could point the kernel's offsets anywhere: what
-  cannot be checked is refused).
+  ``initial_state`` gives, ``signal_names`` the class's count; to run compiled it
+  overrides neither ``step`` nor ``_kernel_step``; and whenever the kernel it inherits
+  runs (compiled, or called by the Python engine: ``kind`` the class's or
+  ``KIND_PYTHON``, ``step`` not overridden) its ``params()`` is the vector the class
+  builds, and the kernel runs on that checked vector (other values could point the
+  kernel's offsets anywhere: what cannot be checked is refused).
 
 Everything else runs its own ``step`` from Python; an exception raised there (or in
 its ``initial_state``), ``SystemExit`` included, is the user's: it is re-raised as a
@@ -39,7 +41,7 @@ import numpy as np
 
 from piezodob._validation import describe
 from piezodob.control.base import KIND_PYTHON, controller_state
-from piezodob.control.compiled import COMPILED_KINDS, builtin_classes
+from piezodob.control.compiled import COMPILED_KINDS, builtin_classes, controller_step
 from piezodob.errors import (
     ControllerError,
     DataError,
@@ -235,8 +237,9 @@ def run_arrays(controller: Any, plan: ControllerPlan, compiled: bool, Ts: float
     params : numpy.ndarray
         ``params()`` for a compiled run, else empty.
     step : callable
-        What the Python driver calls each tick: the kernel's own for a built-in,
-        else the controller's ``step``, whose exceptions become ControllerError.
+        What the Python driver calls each tick: the kernel's own for a built-in (for
+        a subclass, its inherited kernel on the checked ``params()``), else the
+        controller's ``step``, whose exceptions become ControllerError.
 
     Raises
     ------
@@ -251,23 +254,42 @@ def run_arrays(controller: Any, plan: ControllerPlan, compiled: bool, Ts: float
     name = type(controller).__name__
     if base is not None and base is not type(controller):
         _sized(name, "initial_state()", state, base.initial_state(controller).size, base)
-        if compiled:
-            own = base.params(controller)
-            p = _sized(name, "params()", _call(controller, plan, "params()",
-                                               controller.params), own.size, base)
-            if not np.array_equal(p, own):
-                raise DataError(
-                    f"{name}.params() differs from the vector {base.__name__} builds from "
-                    "its fields, which its kernel reads (offsets included); change the "
-                    "fields (dataclasses.replace) or declare kind = KIND_PYTHON to run a "
-                    "step of its own")
-            return state, p, controller._kernel_step
+        if compiled or plan.kernel_step:  # the kernel reads params(), in either engine
+            p = _base_params(controller, plan, base, name)
+            return state, (p if compiled else np.zeros(0)), _kernel_of(_BUILTIN[base], p)
     params = controller.params() if compiled else np.zeros(0)
     if plan.kernel_step:
         return state, params, controller._kernel_step
     if _ours(type(controller)):
         return state, params, controller.step
     return state, params, _users_step(controller.step, name, Ts)
+
+
+def _base_params(controller: Any, plan: ControllerPlan, base: Any, name: str
+                 ) -> np.ndarray:
+    """``params()`` of a subclass of ``base`` that runs ``base``'s kernel, checked to be
+    the vector ``base``'s own code builds from its fields (size and values)."""
+    own = base.params(controller)
+    p = _sized(name, "params()", _call(controller, plan, "params()", controller.params),
+               own.size, base)
+    if not np.array_equal(p, own):
+        raise DataError(
+            f"{name}.params() differs from the vector {base.__name__} builds from "
+            "its fields, which its kernel reads (offsets included); change the "
+            "fields (dataclasses.replace) or override step (kind = KIND_PYTHON) to run "
+            "a step of its own")
+    return p.copy()
+
+
+def _kernel_of(kind: int, p: np.ndarray) -> Step:
+    """The Python driver's step for a subclass that inherits the kernel of ``kind``: that
+    kernel with the checked vector ``p`` (never what a later ``params()`` returns)."""
+
+    def kernel_step(state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+                    oracle: np.ndarray, u: np.ndarray, sig: np.ndarray) -> None:
+        controller_step(kind, p, state, k, y, ref, oracle, u, sig)
+
+    return kernel_step
 
 
 def _users_step(step: Step, name: str, Ts: float) -> Step:
