@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from piezodob.control.guard import FAULT_NAMES, Guard
+from piezodob.control.guard import FAULT_NAMES, STUCK, Guard
 from piezodob.control.piezo_smc import PiezoSMC
 from piezodob.errors import ParameterError
 from piezodob.experiments.metrics import fault_metrics
@@ -236,3 +236,46 @@ def test_guarded_designs_ramp_to_the_safe_voltage_then_recover(model, name: str)
     assert res.v[1799] == pytest.approx(60.0, abs=dac_lsb)
     m = _check(res, f, {"nan": 300}, RAMP_RECOVERY_BOUND)
     assert m["max_error_um_after"] > 10.0
+
+
+def _model_test(x_model: np.ndarray, guard: Guard | None = None) -> np.ndarray:
+    """The guard's codes for a constant valid sample while the model of the applied
+    voltages is at ``x_model[k]`` after tick ``k`` (the guard's parts alone)."""
+    from piezodob.control.guard import (
+        GS_XMODEL,
+        GUARD_PARAMS,
+        GUARD_STATE,
+        guard_model,
+        guard_sample,
+        guard_start,
+    )
+
+    q = (guard or Guard()).array(1e-3)
+    assert q.size == GUARD_PARAMS.size
+    g = np.zeros(GUARD_STATE.size)
+    guard_start(g, 0)
+    g[GS_XMODEL] = 100e-6  # the stage at rest at the sample's value
+    codes = np.empty(x_model.size, dtype=np.int64)
+    for k, x in enumerate(x_model):
+        codes[k] = guard_sample(q, 0, g, 0, 100e-6, 1.0, 0.0, 1e-3)
+        guard_model(g, 0, float(x))
+    return codes
+
+
+def test_a_command_chattering_at_rest_is_not_a_stuck_sensor() -> None:
+    # a law chattering by +-3 um of H(v) around rest while the quantized sample repeats
+    # (2 s: 12 mm of path, no net motion): the implausibility test judges the net
+    # displacement, so no stuck fault (the path summed gave one after 4 ticks)
+    x = 100e-6 + 3e-6 * (-1.0) ** np.arange(2000)
+    codes = _model_test(x, Guard(stuck_time=10.0))
+    assert not (codes == STUCK).any()
+
+
+def test_a_feedback_running_away_on_a_stuck_sample_is_caught() -> None:
+    # the model moving 6 um per tick one way: at tick 4 (repeat 4) it has moved 24 um
+    # net since the run began (18 um at tick 3), and stays caught
+    codes = _model_test(100e-6 + 6e-6 * np.arange(1, 41), Guard(stuck_time=10.0))
+    assert (codes[:4] == 0).all() and (codes[4:] == STUCK).all()
+    # with the test off only the 20 ms stuck-time test would catch it, and not at rest
+    assert not (_model_test(100e-6 + 6e-6 * np.arange(1, 41),
+                            Guard(stuck_time=10.0, plausible_travel=0.0)) == STUCK).any()

@@ -17,8 +17,11 @@ code   fault       test
 3      stuck       the same value for at least ``stuck_time`` while the reference
                    moved by at least ``stuck_travel``, or the same value for four
                    samples while the model of the applied voltages moved the stage by
-                   at least ``plausible_travel`` (the implausibility test: a stuck
-                   sensor is caught before the feedback drives the stage to a rail)
+                   at least ``plausible_travel`` net since the run of equal samples
+                   began (the implausibility test: a stuck sensor is caught before the
+                   feedback drives the stage to a rail; the net displacement, so that a
+                   command chattering at rest never adds up; a dropout or NaN sample
+                   restarts it)
 6      command     the controller's own command is not finite (a NaN or infinite gain,
                    an overflow): the last voltage is held (ramped to ``v_safe`` after
                    ``timeout``), never clamped to a rail
@@ -76,11 +79,12 @@ GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_t
 #: Guard state: last valid sample, whether there is one, the last value seen, its
 #: repeat count and the reference travel meanwhile, consecutive bad samples, the last
 #: voltage and whether there is one, the valid sample before the last (re-spaced), the
-#: model's position of the last voltage and its travel while the sample repeats, the calm
+#: model's position of the last voltage and that position when the current run of equal
+#: samples began (or at the last dropout or NaN sample), the calm
 #: ticks still needed before the post-fault slew limit ends (0: not acting), consecutive
 #: non-finite commands.
 GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel", "bad",
-                                     "v_prev", "have_v", "last2", "x_model", "model_travel",
+                                     "v_prev", "have_v", "last2", "x_model", "model_start",
                                      "recover", "cmd_bad"])
 (G_ON, G_LO, G_HI, G_SPIKE, G_STUCK_TICKS, G_STUCK_TRAVEL, G_TIMEOUT_TICKS, G_V_SAFE, G_RAMP,
  G_SLEW, G_PLAUSIBLE, G_RECOVERY_SLEW, G_RECOVERY_TICKS) = GUARD_PARAMS.indices(
@@ -88,9 +92,9 @@ GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel",
     "ramp", "slew", "plausible", "recovery_slew", "recovery_ticks"
 )
 (GS_LAST, GS_HAVE, GS_SEEN, GS_REPEAT, GS_TRAVEL, GS_BAD, GS_VPREV, GS_HAVE_V,
- GS_LAST2, GS_XMODEL, GS_MTRAVEL, GS_RECOVER, GS_CMD_BAD) = GUARD_STATE.indices(
+ GS_LAST2, GS_XMODEL, GS_MSTART, GS_RECOVER, GS_CMD_BAD) = GUARD_STATE.indices(
     "last", "have", "seen", "repeat", "travel", "bad", "v_prev", "have_v", "last2",
-    "x_model", "model_travel", "recover", "cmd_bad"
+    "x_model", "model_start", "recover", "cmd_bad"
 )
 _REACQUIRE = 5
 #: repeats of one value after which the model's travel meanwhile is judged
@@ -133,8 +137,10 @@ class Guard:
         It holds on every path to the DAC: the law's command, the ramp to safety and
         the amplifier clamp.
     plausible_travel : float
-        Travel [m] of the model's position of the applied voltages (``H(v)``) during
-        four equal samples that makes the sensor stuck at once; default 20 µm (2900
+        Net displacement [m] of the model's position of the applied voltages (``H(v)``)
+        since a run of equal samples began (at least four of them) that makes the sensor
+        stuck at once; the net one, not the path, so that a law chattering on a quiet
+        quantized sensor at rest never adds up to it; default 20 µm (2900
         LSB of a 16-bit ADC over the default range).  A disturbance force ``F`` the
         controller rejects moves ``H(v)`` by ``F / k`` while the stage holds still
         (43 µm for the 3 N step of the force scenarios on Table 1's ``k``, but spread
@@ -244,10 +250,9 @@ def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid
     last2 = g[go + GS_LAST2]
     have = g[go + GS_HAVE] > 0.0
     pred = last + (last - last2) * (bad + 1.0)
-    if valid == 0.0:
-        code = DROPOUT
-    elif not math.isfinite(y):
-        code = NAN
+    if valid == 0.0 or not math.isfinite(y):
+        code = DROPOUT if valid == 0.0 else NAN
+        g[go + GS_MSTART] = g[go + GS_XMODEL]  # the model's motion counts from here on
     elif y <= q[qo + G_LO] or y >= q[qo + G_HI]:
         code = RANGE
     elif (have and bad < _REACQUIRE
@@ -260,13 +265,13 @@ def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid
         else:
             g[go + GS_REPEAT] = 0.0
             g[go + GS_TRAVEL] = 0.0
-            g[go + GS_MTRAVEL] = 0.0
+            g[go + GS_MSTART] = g[go + GS_XMODEL]
         g[go + GS_SEEN] = y
         if (g[go + GS_REPEAT] >= q[qo + G_STUCK_TICKS]
                 and g[go + GS_TRAVEL] >= q[qo + G_STUCK_TRAVEL]):
             code = STUCK
         elif (q[qo + G_PLAUSIBLE] > 0.0 and g[go + GS_REPEAT] >= _PLAUSIBLE_REPEATS
-              and g[go + GS_MTRAVEL] >= q[qo + G_PLAUSIBLE]):
+              and abs(g[go + GS_XMODEL] - g[go + GS_MSTART]) >= q[qo + G_PLAUSIBLE]):
             code = STUCK  # the model moved the stage, the sensor did not: implausible
         else:
             code = OK
@@ -330,10 +335,9 @@ def guard_store(g: np.ndarray, go: int, v: float) -> None:
 
 @part(error_model="numpy", _nrt=False)
 def guard_model(g: np.ndarray, go: int, x_model: float) -> None:
-    """Remember the model's position ``H(v)`` of the voltage sent, and add its motion
-    to the travel of the current run of equal samples (the implausibility test)."""
+    """Remember the model's position ``H(v)`` of the voltage sent (the implausibility
+    test compares it with its value when the current run of equal samples began)."""
     if math.isfinite(x_model):
-        g[go + GS_MTRAVEL] += abs(x_model - g[go + GS_XMODEL])
         g[go + GS_XMODEL] = x_model
 
 

@@ -274,10 +274,9 @@ static int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int go, PZD_
     last2 = g[go + PZD_GS_LAST2];
     have = g[go + PZD_GS_HAVE] > 0;
     pred = last + (last - last2) * (bad + 1);
-    if (pzd_eq(valid, 0)) {
-        code = 2;
-    } else if (!isfinite(y)) {
-        code = 1;
+    if (pzd_eq(valid, 0) || !isfinite(y)) {
+        code = pzd_eq(valid, 0) ? 2 : 1;
+        g[go + PZD_GS_MODEL_START] = g[go + PZD_GS_X_MODEL];
     } else if (y <= q[qo + PZD_G_Y_MIN] || y >= q[qo + PZD_G_Y_MAX]) {
         code = 5;
     } else if (have && bad < 5
@@ -290,14 +289,15 @@ static int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int go, PZD_
         } else {
             g[go + PZD_GS_REPEAT] = 0;
             g[go + PZD_GS_TRAVEL] = 0;
-            g[go + PZD_GS_MODEL_TRAVEL] = 0;
+            g[go + PZD_GS_MODEL_START] = g[go + PZD_GS_X_MODEL];
         }
         g[go + PZD_GS_SEEN] = y;
         if (g[go + PZD_GS_REPEAT] >= q[qo + PZD_G_STUCK_TICKS]
             && g[go + PZD_GS_TRAVEL] >= q[qo + PZD_G_STUCK_TRAVEL]) {
             code = 3;
         } else if (q[qo + PZD_G_PLAUSIBLE] > 0 && g[go + PZD_GS_REPEAT] >= 3
-                   && g[go + PZD_GS_MODEL_TRAVEL] >= q[qo + PZD_G_PLAUSIBLE]) {
+                   && PZD_FABS(g[go + PZD_GS_X_MODEL] - g[go + PZD_GS_MODEL_START])
+                          >= q[qo + PZD_G_PLAUSIBLE]) {
             code = 3; /* the model moved the stage, the sensor did not: implausible */
         } else {
             code = 0;
@@ -363,11 +363,11 @@ static void pzd_guard_store(PZD_REAL *g, int go, PZD_REAL v)
     }
 }
 
-/* the model's position of the voltage sent, and its travel while the sample repeats */
+/* the model's position of the voltage sent (the implausibility test: its net
+ * displacement since the run of equal samples began) */
 static void pzd_guard_model(PZD_REAL *g, int go, PZD_REAL x_model)
 {
     if (isfinite(x_model)) {
-        g[go + PZD_GS_MODEL_TRAVEL] += PZD_FABS(x_model - g[go + PZD_GS_X_MODEL]);
         g[go + PZD_GS_X_MODEL] = x_model;
     }
 }
