@@ -93,8 +93,39 @@ def test_a_stuck_sensor_or_a_dropout_never_reaches_a_rail(built, name, real, kin
     _check_safe(res, 0.3)
     codes = res.signals["fault"].astype(int)
     assert (codes[300:600] != 0).sum() >= 270  # the guard saw it within 30 ms
-    if kind == "stuck":  # caught within 25 ticks (the model's test, or the 20 ms one)
-        assert STUCK in codes[300:325]
+    if kind == "stuck":
+        first = int(np.argmax(codes[300:] == STUCK))
+        if ref is FAST and name != "mdob-smc":
+            # the model's implausibility test, long before the 20 ms one: it is what keeps
+            # these off the rail (next test); mdob-smc's law (its observer still off)
+            # moves H(v) by less than 20 um before the 20 ms test
+            assert first <= 8
+        else:  # the 20 ms test at the latest: the 20th equal sample (repeat 19)
+            assert first <= 19
+
+
+def _guard_slot(name: str, field: str) -> int:
+    from piezodob.control.adrc import ADRC_PARAMS
+    from piezodob.control.guard import GUARD_PARAMS
+    from piezodob.control.pid import PID_PARAMS
+    from piezodob.control.piezo_smc import SMC_PARAMS
+
+    layout = PID_PARAMS if name == "pid-ff" else ADRC_PARAMS if name.startswith(
+        "adrc") else SMC_PARAMS
+    return layout.index("guard") + GUARD_PARAMS.index(field)
+
+
+@pytest.mark.parametrize("name", ["pid-ff", "adrc-ff"])
+def test_without_the_model_test_a_stuck_sensor_drives_the_stage_to_a_rail(built,
+                                                                          name) -> None:
+    # the same fast stuck run as above with plausible_travel = 0: the 20 ms test alone
+    # is too late, the voltage reaches the lower rail (what the model's test prevents)
+    c = _c(built, name, "double")
+    c.set_param(_guard_slot(name, "plausible"), 0.0)
+    res = simulate(PiezoActuator(), c, FAST, 1.2, faults=[SensorFault("stuck", 0.3, 0.6)])
+    assert res.v[res.t >= 0.1].min() < V_MIN + RAIL_MARGIN
+    codes = res.signals["fault"].astype(int)
+    assert int(np.argmax(codes[300:] == STUCK)) == 19
 
 
 class _GainToNaN:
