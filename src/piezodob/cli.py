@@ -60,6 +60,14 @@ class _Progress:
 _Handler = TypeVar("_Handler", bound=Callable[..., int])
 
 
+def _interrupt_once(signum: int, frame: Any) -> None:
+    """SIGINT's handler for a command started with SIGINT ignored: the first one stops
+    the command (KeyboardInterrupt), later ones are ignored again while it cleans up (a
+    second Ctrl-C inside the cleanup would otherwise escape as a raw interrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def _interruptible(handler: _Handler) -> _Handler:
     """A long command (tune, montecarlo, reproduce, identify, simulate) takes Ctrl-C
     (SIGINT) even when it was started with SIGINT ignored, as a non-interactive shell
@@ -72,7 +80,7 @@ def _interruptible(handler: _Handler) -> _Handler:
         if (threading.current_thread() is not threading.main_thread()
                 or signal.getsignal(signal.SIGINT) is not signal.SIG_IGN):
             return handler(*args, **kwargs)
-        old = signal.signal(signal.SIGINT, signal.default_int_handler)
+        old = signal.signal(signal.SIGINT, _interrupt_once)
         try:
             return handler(*args, **kwargs)
         finally:

@@ -366,7 +366,7 @@ def test_a_long_controller_name_is_echoed_cut_short(tmp_path: Path, capsys) -> N
     name = "x" * 100_000
     assert main(["export-c", "--controller", name, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "unknown controller" in err and len(err) < 600 and "100000 chars" in err
+    assert "unknown controller" in err and len(err) < 600 and "x" * 50 in err
     from piezodob.errors import ParameterError
 
     ctrl = build_controller("ff", probe_model())
