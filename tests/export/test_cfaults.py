@@ -13,6 +13,7 @@ the law's own steps in the first ticks of a fault, before the guard rejects the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import shutil
@@ -406,3 +407,24 @@ def test_a_switch_on_beyond_the_c_horizon_is_refused() -> None:
         c_sources(late, "mdob-smc")
     assert "piezodob_ctrl.c" in c_sources(
         build_controller("mdob-smc", probe_model(), observer_on=20 * 86400.0), "mdob-smc")
+
+
+def test_the_readme_states_the_exported_guard(tmp_path: Path) -> None:
+    """The Faults paragraph states the exported controller's own guard figures; ``ff``
+    (no guard) says what it does instead."""
+    from piezodob.control.guard import Guard
+    from piezodob.export.cexport import _readme
+
+    ctrl = build_controller("dob-smc1", probe_model())
+    text = _readme("dob-smc1", ctrl, 1, 1, ())
+    assert "20 um net" in text and "1000 V/s" in text and "50 ms" in text
+    assert "after 0.1 s of bad" in text and "at 100 V/s" in text
+    other = dataclasses.replace(ctrl, guard=Guard(plausible_travel=5e-6, timeout=0.2,
+                                                  recovery_slew=500.0, ramp_rate=50.0))
+    text = _readme("dob-smc1", other, 1, 1, ())
+    assert "5 um net" in text and "500 V/s" in text and "0.5 V per tick" in text
+    assert "after 0.2 s of bad" in text and "at 50 V/s" in text and "20 um" not in text
+    ff = _readme("ff", build_controller("ff", probe_model()), 1, 1, ())
+    assert "no measurement guard and no clamp" in ff and "not clamped" in ff
+    for figure in ("20 um", "1000 V/s", "50 ms", "0.1 s", "100 V/s"):
+        assert figure not in ff

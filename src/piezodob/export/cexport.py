@@ -27,7 +27,7 @@ from piezodob._validation import describe as _show
 from piezodob.control.adrc import ADRC_PARAMS, ADRC_STATE
 from piezodob.control.basic import IFF_PARAMS, IFF_SIGNALS, IFF_STATE
 from piezodob.control.compensator import COMPENSATOR
-from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE
+from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE, Guard
 from piezodob.control.pid import PID_PARAMS, PID_SIGNALS, PID_STATE
 from piezodob.control.piezo_smc import SMC_PARAMS, SMC_SIGNALS, SMC_STATE
 from piezodob.control.velocity import FILTERED_PARAMS, LEVANT_PARAMS, MODEL_PARAMS, VEL_STATE
@@ -550,6 +550,50 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
             "README.md": _readme(name, controller, params.size, state.size, signals)}
 
 
+def _range_note(controller: Any) -> str:
+    if isinstance(getattr(controller, "guard", None), Guard):
+        return "already within the amplifier range"
+    return "not clamped to the amplifier range (see Faults)"
+
+
+def _faults_readme(controller: Any) -> str:
+    """The README's Faults paragraph, from the exported controller's own guard (``ff``,
+    which has none, only its faults 6 and 7)."""
+    guard = getattr(controller, "guard", None)
+    if not isinstance(guard, Guard):
+        return ("Faults (signal `fault`): this controller has no measurement guard and no "
+                "clamp: its voltage is the inverse model's, not limited to the amplifier "
+                "range (clamp it before the DAC). A NaN sample or a dropout counts as zero "
+                "error (the integral holds); 6 a non-finite command (a NaN gain, an "
+                "overflow) and 7 a non-finite reference hold the last voltage, the state "
+                "untouched. Codes 1-5 never occur.")
+    if not guard.enabled:
+        return ("Faults (signal `fault`): the measurement guard is off (`enabled = "
+                "False`): every sample is used; 6 a non-finite command and 7 a non-finite "
+                "reference hold the last voltage.")
+    Ts = float(controller.Ts)
+    stuck = (f" (also when the model of the applied voltages moved the stage by "
+             f"{guard.plausible_travel * 1e6:g} um net over four equal samples: caught "
+             f"before the feedback reaches a rail)" if guard.plausible_travel > 0 else "")
+    if guard.recovery_slew > 0:
+        recovery = (f"After any fault the voltage moves at most "
+                    f"{guard.recovery_slew * Ts:g} V per tick (`recovery_slew` = "
+                    f"{guard.recovery_slew:g} V/s) until the law's command has stayed "
+                    f"within one step of it for {guard.recovery_settle * 1e3:g} ms; after ")
+    else:
+        recovery = "No slew limit after a fault (`recovery_slew` = 0); after "
+    slew = (f" Every command is slew-limited to {guard.max_slew:g} V/s."
+            if guard.max_slew > 0 else "")
+    return (f"Faults (signal `fault`): 1 NaN sample, 2 dropout, 3 stuck sensor (the same "
+            f"value for {guard.stuck_time * 1e3:g} ms while the reference moved "
+            f"{guard.stuck_travel * 1e6:g} um){stuck}, 4 spike, 5 out of range, 6 a "
+            f"non-finite command (a NaN gain, an overflow: the last voltage is held, never "
+            f"clamped to a rail), 7 a non-finite reference (the last voltage held, the "
+            f"law's state untouched). {recovery}{guard.timeout:g} s of bad samples or "
+            f"commands it ramps to the safe voltage {guard.v_safe:g} V at "
+            f"{guard.effective_ramp_rate:g} V/s.{slew}")
+
+
 def _readme(name: str, controller: Any, n_params: int, n_state: int,
             signals: tuple[str, ...]) -> str:
     return f"""# {name}: exported by piezodob
@@ -570,7 +614,7 @@ The I/O contract, every tick `k` at the period `Ts = {controller.Ts:g} s`:
 
 `y` is the sampled position [m] (`y_valid = 0` on a dropout), `ref`, `ref_d`, `ref_dd`
 the reference and its first two derivatives at the tick [m, m/s, m/s^2]; `v` is the
-voltage to write to the DAC [V], already within the amplifier range. Call it once per
+voltage to write to the DAC [V], {_range_note(controller)}. Call it once per
 tick, with the same period; write `v` as soon as it returns (the controller was built
 with `delay = {getattr(controller, "delay", 0)}` sample of computation delay).
 
@@ -586,15 +630,7 @@ global mutable state; `libm` for `fabs`, `sqrt` (Levant's differentiator) and th
 build, whose literals are all `float` too (`PZD_K`): it compiles clean under
 `-Wdouble-promotion -Wconversion -Wfloat-equal -Wshadow`.
 
-Faults (signal `fault`, where the controller has one): 1 NaN sample, 2 dropout, 3 stuck
-sensor (also when the model of the applied voltages moved the stage by 20 um over four
-equal samples: caught before the feedback reaches a rail), 4 spike, 5 out of range,
-6 a non-finite command (a NaN gain, an overflow: the last voltage is held, never
-clamped to a rail), 7 a non-finite reference (the last voltage held, the law's state
-untouched). After any fault the voltage moves at most 1 V per tick at 1 kHz
-(`recovery_slew` = 1000 V/s) until the law's command has stayed within one step of it
-for 50 ms; after
-0.1 s of bad samples or commands it ramps to the safe voltage at 100 V/s.
+{_faults_readme(controller)}
 
 Tick counter: `s.k` is an unsigned 32-bit count that wraps after 2^32 ticks (49.7 days
 at 1 kHz); every time comparison uses `s.k - s.k0`, wrap-safe (`-DPZD_K0=...` starts it
