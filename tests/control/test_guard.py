@@ -288,3 +288,25 @@ def test_a_feedback_running_away_on_a_stuck_sample_is_caught() -> None:
     # with the test off only the 20 ms stuck-time test would catch it, and not at rest
     assert not (_model_test(100e-6 + 6e-6 * np.arange(1, 41),
                             Guard(stuck_time=10.0, plausible_travel=0.0)) == STUCK).any()
+
+
+def test_one_reference_rule_for_every_kernel() -> None:
+    # the rule of fault 7 is one part (guard.ref_finite), used by every kernel
+    import inspect
+
+    from piezodob.control import adrc, basic, pid, piezo_smc
+    from piezodob.control.guard import ref_finite
+
+    ref = np.zeros((3, 2))
+    assert ref_finite(ref)
+    for i in range(3):
+        for bad in (np.nan, np.inf, -np.inf):
+            r = ref.copy()
+            r[i, 0] = bad
+            assert not ref_finite(r)
+    r = ref.copy()
+    r[0, 1] = np.nan  # only the tick's column counts
+    assert ref_finite(r)
+    for module in (adrc, basic, pid, piezo_smc):
+        source = inspect.getsource(module)
+        assert "math.isfinite(ref[" not in source and "ref_finite(ref)" in source

@@ -60,6 +60,7 @@ from piezodob.control.guard import (
     guard_hold,
     guard_sample,
     guard_start,
+    ref_finite,
 )
 from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -120,8 +121,7 @@ def adrc_ff_step(
 ) -> None:
     """One tick of :class:`ADRCFeedforward` / :class:`ADRC1Feedforward` (steps in the
     class docstrings)."""
-    if not (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
-            and math.isfinite(ref[2, 0])):  # a reference fault: hold, state untouched
+    if not ref_finite(ref):  # a reference fault: hold, state untouched
         u_out[0] = guard_hold(p, _O_G, s, _O_SG)
         sig[_AS_FAULT] = REFERENCE
         return

@@ -17,7 +17,7 @@ import numpy as np
 from piezodob._jit import offset
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
-from piezodob.control.guard import COMMAND, REFERENCE
+from piezodob.control.guard import COMMAND, REFERENCE, ref_finite
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
 from piezodob.layout import Layout
@@ -208,8 +208,7 @@ def inverse_feedforward_step(
     voltage is held and the state is not updated (no NaN stays in the integral or the
     play states).
     """
-    if not (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
-            and math.isfinite(ref[2, 0])):
+    if not ref_finite(ref):
         u_out[0] = s[_IF_VLAST]
         sig[_IF_SF] = REFERENCE
         return

@@ -64,6 +64,7 @@ __all__ = [
     "guard_sample",
     "guard_start",
     "guard_store",
+    "ref_finite",
 ]
 
 OK, NAN, DROPOUT, STUCK, SPIKE, RANGE, COMMAND, REFERENCE = 0, 1, 2, 3, 4, 5, 6, 7
@@ -362,6 +363,15 @@ def guard_hold(q: np.ndarray, qo: int, g: np.ndarray, go: int) -> float:
     is left alone by the caller."""
     g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
     return g[go + GS_VPREV] if g[go + GS_HAVE_V] > 0.0 else q[qo + G_V_SAFE]
+
+
+@part(error_model="numpy", _nrt=False)
+def ref_finite(ref: np.ndarray) -> bool:
+    """Whether the tick's reference and its first two derivatives (``ref[0:3, 0]``) are
+    all finite; else a ``reference`` fault (the one rule of every kernel, and of the
+    exported C's ``pzd_ref_finite``)."""
+    return (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
+            and math.isfinite(ref[2, 0]))
 
 
 def guard_start(g: np.ndarray, go: int) -> None:

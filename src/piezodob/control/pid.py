@@ -53,6 +53,7 @@ from piezodob.control.guard import (
     guard_hold,
     guard_sample,
     guard_start,
+    ref_finite,
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.layout import Layout
@@ -97,8 +98,7 @@ def pid_ff_step(
     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
 ) -> None:
     """One tick of :class:`PIDFeedforward` (see its docstring for the law)."""
-    if not (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
-            and math.isfinite(ref[2, 0])):  # a reference fault: hold, state untouched
+    if not ref_finite(ref):  # a reference fault: hold, state untouched
         u_out[0] = guard_hold(p, _O_G, s, _O_SG)
         if sig.shape[0] > _PS_FAULT:
             sig[_PS_FAULT] = REFERENCE

@@ -92,6 +92,7 @@ from piezodob.control.guard import (
     guard_hold,
     guard_sample,
     guard_start,
+    ref_finite,
 )
 from piezodob.control.velocity import (
     N_VEL_PARAMS,
@@ -262,8 +263,7 @@ def piezo_smc_step(
 ) -> None:
     """One tick of :class:`PiezoSMC` or :class:`PiezoSMC1` (the module docstring gives
     the steps)."""
-    if not (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
-            and math.isfinite(ref[2, 0])):  # a reference fault: hold, state untouched
+    if not ref_finite(ref):  # a reference fault: hold, state untouched
         u_out[0] = guard_hold(p, _O_G, s, _O_SG)
         sig[SIG_FAULT] = REFERENCE
         return

@@ -157,7 +157,7 @@ static PZD_REAL pzd_min(PZD_REAL a, PZD_REAL b) { return b < a ? b : a; }
 /* ticks since pzd_init: an unsigned difference, right across the counter's wrap */
 static uint32_t pzd_elapsed(const pzd_state_t *s) { return (uint32_t)(s->k - s->k0); }
 
-/* a reference and its derivatives all finite (else a reference fault: 7) */
+/* a reference and its derivatives all finite (else a reference fault: 7): guard.ref_finite */
 static int pzd_ref_finite(PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
 {
     return isfinite(ref) && isfinite(ref_d) && isfinite(ref_dd);
