@@ -428,3 +428,21 @@ def test_the_readme_states_the_exported_guard(tmp_path: Path) -> None:
     assert "no measurement guard and no clamp" in ff and "not clamped" in ff
     for figure in ("20 um", "1000 V/s", "50 ms", "0.1 s", "100 V/s"):
         assert figure not in ff
+
+
+def test_the_linux_harness_refuses_a_tick_count_out_of_range(built) -> None:
+    # beyond long long (strtoll's ERANGE), not a number, trailing junk, negative: exit 2
+    # with one line (before, a count beyond LONG_MAX ran as LONG_MAX ticks: for ever)
+    d = built["pid-ff"][1]
+    exe = d / "loop_args"
+    subprocess.run([CC, *STRICT_FLAGS, "-O2", "-o", str(exe), "pzd_linux.c",
+                    "piezodob_ctrl.c", "-lm"], cwd=d, check=True)
+    prefix, limits = _unprivileged()
+    for arg in ("99999999999999999999", "-99999999999999999999", "12x", "", "-1"):
+        r = subprocess.run([*prefix, str(exe), arg], capture_output=True, text=True,
+                           check=False, preexec_fn=limits, timeout=10)
+        assert r.returncode == 2, (arg, r.stdout)
+        assert r.stderr.count("\n") == 1 and "ticks must be an integer in 0.." in r.stderr
+    r = subprocess.run([*prefix, str(exe), "3"], capture_output=True, text=True,
+                       check=False, preexec_fn=limits, timeout=10)
+    assert r.returncode == 0 and json.loads(r.stdout)["ticks"] == 3

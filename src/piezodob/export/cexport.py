@@ -252,6 +252,7 @@ _LINUX = r"""/* pzd_linux.c: a fixed-rate loop around pzd_step on a PREEMPT_RT L
  * linking your own pzd_read / pzd_write; the stubs below only echo the command. */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
+#include <limits.h>
 #include <sched.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -299,14 +300,17 @@ int main(int argc, char **argv)
     const long period_ns = (long)(PZD_K(1e9) * PZD_PARAMS.v[PZD_P_TS] + PZD_K(0.5));
     struct timespec next, now;
     pzd_state_t s;
-    long k, ticks = 1000, overruns = 0, max_late_ns = 0;
+    /* the tick counts in long long: 64 bits on 32-bit ARM too (a long is 32 there) */
+    long long k, ticks = 1000, overruns = 0;
+    long max_late_ns = 0;
     int rt;
     if (argc > 1) {
         char *end = NULL;
-        ticks = strtol(argv[1], &end, 10);
-        if (end == argv[1] || *end != '\0' || ticks < 0) {
-            fprintf(stderr, "pzd_linux: ticks must be a non-negative integer, got %.40s\n",
-                    argv[1]);
+        errno = 0;
+        ticks = strtoll(argv[1], &end, 10);
+        if (end == argv[1] || *end != '\0' || errno == ERANGE || ticks < 0) {
+            fprintf(stderr, "pzd_linux: ticks must be an integer in 0..%lld, got %.40s\n",
+                    (long long)LLONG_MAX, argv[1]);
             return 2;
         }
     }
@@ -327,7 +331,7 @@ int main(int argc, char **argv)
         pzd_read(&y, &valid);
         pzd_write(pzd_step(&s, &PZD_PARAMS, y, valid, ref, 0, 0));
     }
-    printf("{\"ticks\": %ld, \"overruns\": %ld, \"max_jitter_ns\": %ld, \"realtime\": %s}\n",
+    printf("{\"ticks\": %lld, \"overruns\": %lld, \"max_jitter_ns\": %ld, \"realtime\": %s}\n",
            k, overruns, max_late_ns, rt ? "true" : "false");
     return 0;
 }
