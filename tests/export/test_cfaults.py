@@ -64,10 +64,12 @@ def built(tmp_path_factory):
     return out
 
 
-def _c(built, name: str, real: str, start_tick: int = 0) -> CController:
+def _c(built, name: str, real: str, start_tick: int = 0,
+       start_k0: int | None = None) -> CController:
     ctrl, _, libs = built[name]
     return CController(libs[real], ctrl.params().size, ctrl.initial_state().size,
-                       ctrl.signal_names, ctrl.Ts, real=real, start_tick=start_tick)
+                       ctrl.signal_names, ctrl.Ts, real=real, start_tick=start_tick,
+                       start_k0=start_k0)
 
 
 def _check_safe(res, t_fault: float) -> tuple[float, float]:
@@ -195,6 +197,16 @@ def test_the_tick_counter_near_its_wrap_changes_nothing(built, name, real) -> No
     d_hat = runs[1].signals["d_hat"]
     assert (d_hat[:500] == 0).all() and np.abs(d_hat[500:]).max() > 0
     assert near.tick == (2**32 - 250 + 800) % 2**32  # it did wrap
+    # elapsed 2**31 - 5 at the start (k0 = k - 2**31 + 5): after 5 ticks pzd_tick's
+    # saturation (k0 follows k) holds it at 2**31, and the switch-on, reached from the
+    # first tick, stays reached (d_hat active before tick 500 and to the end)
+    k = 2**32 - 250
+    late = _c(built, name, real, start_tick=k, start_k0=(k - 2**31 + 5) % 2**32)
+    res = simulate(PiezoActuator(), late, REF, 0.8)
+    assert late.elapsed == 2**31
+    d_hat = res.signals["d_hat"]
+    assert np.abs(d_hat[1:500]).max() > 0 and (d_hat[-100:] != 0).all()
+    assert np.isfinite(res.v).all() and V_MIN <= res.v.min() and res.v.max() <= V_MAX
 
 
 def _kernel_and_c(built, name: str, y, valid, ref, gain_nan_at: int | None = None):

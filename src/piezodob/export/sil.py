@@ -89,6 +89,10 @@ class CController:
     start_tick : int, default 0
         The tick counter's value at ``pzd_init`` (0 <= start_tick < 2**32): a counter
         near its wrap behaves as one started at 0.
+    start_k0 : int, optional
+        The counter's reference ``k0`` at ``pzd_init`` (0 <= start_k0 < 2**32; default
+        ``start_tick``): ``start_tick - start_k0`` (modulo 2**32) ticks already elapsed,
+        to test the elapsed count near its saturation at 2**31.
 
     Notes
     -----
@@ -101,12 +105,14 @@ class CController:
 
     def __init__(self, library: str | Path, n_params: int, n_state: int,
                  signal_names: Sequence[str], Ts: float, real: str = "double",
-                 start_tick: int = 0) -> None:
-        if (isinstance(start_tick, bool) or not isinstance(start_tick, int)
-                or not 0 <= start_tick < 2**32):
-            raise ParameterError(f"start_tick must be an integer in [0, 2**32), got "
-                                 f"{start_tick!r}")
-        self._start = start_tick
+                 start_tick: int = 0, start_k0: int | None = None) -> None:
+        k0 = start_tick if start_k0 is None else start_k0
+        for key, value in (("start_tick", start_tick), ("start_k0", k0)):
+            if (isinstance(value, bool) or not isinstance(value, int)
+                    or not 0 <= value < 2**32):
+                raise ParameterError(f"{key} must be an integer in [0, 2**32), got "
+                                     f"{value!r}")
+        self._start, self._start_k0 = start_tick, k0
         self._lib = ctypes.CDLL(str(library))
         n_sig = max(len(signal_names), 1)
         r: Any = ctypes.c_double if real == "double" else ctypes.c_float
@@ -137,7 +143,7 @@ class CController:
     def initial_state(self) -> np.ndarray:
         """The C state is inside the wrapper: ``pzd_init`` runs here, once per run."""
         self._lib.pzd_init(ctypes.byref(self._s), ctypes.addressof(self._params))
-        self._s.k = self._s.k0 = self._start
+        self._s.k, self._s.k0 = self._start, self._start_k0
         return np.zeros(0)
 
     def set_param(self, index: int, value: float) -> None:
@@ -151,6 +157,11 @@ class CController:
     def tick(self) -> int:
         """The C state's tick counter ``k`` (it wraps modulo 2**32)."""
         return int(self._s.k)
+
+    @property
+    def elapsed(self) -> int:
+        """The C state's elapsed ticks ``k - k0`` (modulo 2**32; saturated at 2**31)."""
+        return (int(self._s.k) - int(self._s.k0)) % 2**32
 
     def step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
              oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
