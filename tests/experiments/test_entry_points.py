@@ -54,6 +54,16 @@ def make_exit(model, Ts, delay):
 
 def make_raise(model, Ts, delay):
     raise RuntimeError("boom in the factory")
+
+
+class BadMember(Hold):
+    @property
+    def signal_names(self):
+        raise RuntimeError("boom in signal_names")
+
+
+def make_bad_member(model, Ts, delay):
+    return BadMember(Ts)
 '''
 
 
@@ -182,3 +192,32 @@ def test_debug_shows_the_users_traceback(tmp_path: Path, clean_modules, capsys,
     assert main(["--debug", "simulate", str(path), "--quick"]) == 2
     err = capsys.readouterr().err
     assert 'raise RuntimeError("boom in the factory")' in err  # the user's frame
+
+
+@pytest.mark.parametrize(("factory", "message", "frame"), [
+    ("make_other_ts", "Hold was designed for Ts = 0.002 s but the loop runs at Ts = 0.001 s",
+     "raise TimebaseError("),  # where check_controller found it (the chain was dropped)
+    ("make_bad_member", "the BadMember that ep_dbg_make_bad_member:make_bad_member returned "
+     "raised RuntimeError: boom in signal_names when checked",
+     'raise RuntimeError("boom in signal_names")'),  # was an internal error (exit 1)
+])
+def test_the_check_of_what_a_factory_returns_keeps_its_chain(
+        tmp_path: Path, clean_modules, capsys, model_file: Path, factory: str,
+        message: str, frame: str) -> None:
+    """A controller a factory returned that fails its check: one line (exit 2), and with
+    --debug the traceback of where it failed (the user's frame for the user's error)."""
+    from piezodob.cli import main
+    from piezodob.experiments.registry import build_controller, probe_model
+
+    mod = f"ep_dbg_{factory}"
+    path = _scenario(tmp_path, mod, factory, model_file)
+    with pytest.raises((ParameterError, TimebaseError), match=message) as info:
+        build_controller(f"{mod}:{factory}", probe_model(), Ts=1e-3, search=tmp_path)
+    assert info.value.__cause__ is not None
+    assert main(["simulate", str(path), "--quick"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert main(["--debug", "simulate", str(path), "--quick"]) == 2
+    err_text = capsys.readouterr().err
+    assert frame in err_text and "direct cause" in err_text
+    assert err_text.strip().splitlines()[-1] == err[0]

@@ -132,8 +132,11 @@ def _build_entry_point(name: str, model: Any, Ts: float, delay: int,
         check_controller(ctrl, Ts)
     except PiezodobError as exc:
         if type(exc) in _PLAIN_ERRORS:  # one-message classes: the name put in front
-            raise type(exc)(f"controller {name!r}: {exc}") from None
+            raise type(exc)(f"controller {name!r}: {exc}") from exc  # --debug: the chain
         raise
+    except (Exception, SystemExit) as exc:  # a member of the user's controller raised
+        raise ParameterError(f"controller {name!r}: the {type(ctrl).__name__} that {name} "
+                             f"returned raised {_why(exc)} when checked") from exc
     return ctrl
 
 
