@@ -6,6 +6,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 
@@ -100,13 +101,16 @@ FAKE_ANSWERS = {"*IDN?": "fake E-727\n", "ERR?": "0\n", "CSV?": "2.0\n",
 class FakeController:
     """A listener on a loopback port that serves one connection: each line is answered
     with ``answers[line]`` (else :data:`FAKE_ANSWERS`, else nothing), each reply
-    ``drip`` seconds per byte; it gives up after ``max_s`` seconds (bounded in time,
-    whatever the client does)."""
+    ``drip`` seconds per byte; the line ``stream[0]`` is answered with ``stream[1]``
+    sent again and again, ``stream[2]`` seconds apart (a reply that never ends); it
+    gives up after ``max_s`` seconds (bounded in time, whatever the client does)."""
 
     def __init__(self, answers: dict[str, str] | None = None, *, drip: float = 0.0,
-                 max_s: float = 5.0) -> None:
+                 max_s: float = 5.0, stream: tuple[str, bytes, float] | None = None
+                 ) -> None:
         self.answers = {**FAKE_ANSWERS, **(answers or {})}
-        self.drip, self.max_s = drip, max_s
+        self.drip, self.max_s, self.stream = drip, max_s, stream
+        self.streamed = 0  # bytes of the endless reply sent
         self.lines: list[str] = []
         self._listener = socket.create_server(("127.0.0.1", 0))
         self._listener.settimeout(max_s)
@@ -140,6 +144,9 @@ class FakeController:
                     raw, buf = buf.split(b"\n", 1)
                     line = raw.decode("ascii", "replace").strip()
                     self.lines.append(line)
+                    if self.stream is not None and line == self.stream[0]:
+                        self._endless(conn, end)
+                        return
                     reply = self.answers.get(line)
                     if reply is None:
                         continue
@@ -156,6 +163,19 @@ class FakeController:
         finally:
             conn.close()
 
+    def _endless(self, conn: socket.socket, end: float) -> None:
+        assert self.stream is not None
+        _, chunk, pause = self.stream
+        conn.settimeout(1.0)
+        while not self._stop.is_set() and time.monotonic() < end:
+            try:
+                conn.sendall(chunk)
+            except TimeoutError:  # the client stopped reading
+                continue
+            self.streamed += len(chunk)
+            if pause:
+                time.sleep(pause)
+
     def close(self) -> None:
         self._stop.set()
         self._listener.close()
@@ -167,7 +187,7 @@ def fake_factory() -> Iterator[Callable[..., FakeController]]:
     """Make fake controllers (each closed at the end of the test)."""
     made: list[FakeController] = []
 
-    def make(answers: dict[str, str] | None = None, **kw: float) -> FakeController:
+    def make(answers: dict[str, str] | None = None, **kw: Any) -> FakeController:
         made.append(FakeController(answers, **kw))
         return made[-1]
 

@@ -5,7 +5,9 @@ command line refuses bad timeouts."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,9 +15,17 @@ import pytest
 from piezodob import cli
 from piezodob.errors import DeviceConnectionError, DeviceError, DeviceTimeoutError
 from piezodob.experiments.bench import bench_from
+from piezodob.hw import client as client_module
 from piezodob.hw import gcs
 from piezodob.hw.axis import Axis
-from piezodob.hw.client import SocketLink, pipython_available
+from piezodob.hw.client import (
+    MAX_EXTENSION_S,
+    MAX_REPLY,
+    MIN_REPLY_RATE,
+    SocketLink,
+    pipython_available,
+    reply_deadline,
+)
 from piezodob.hw.stage import MAX_WAVE_CYCLES, MAX_WAVE_POINTS, SimulatedStage
 
 from .conftest import FakeController, Raw
@@ -96,6 +106,56 @@ def test_a_dripped_reply_has_a_deadline_for_the_whole(fake_factory: Fake) -> Non
     # the rest keeps dripping: the drain before the next command gives the link up
     with pytest.raises(DeviceConnectionError, match="kept sending"):
         link.query("*IDN?")
+    link.close()
+
+
+#: a reply that never ends: continuation lines (each ends with " \n"), 64 KiB a chunk
+_ENDLESS = b"0 \n" * 21845
+
+
+def test_the_deadline_extension_is_capped() -> None:
+    """The extension grew with every byte: 64 MiB at 100 kB/s kept the link ~670 s."""
+    assert reply_deadline(10.0, 0.5, 1000) == pytest.approx(10.5 + 1000 / MIN_REPLY_RATE)
+    assert reply_deadline(10.0, 0.5, 1 << 40) == 10.5 + MAX_EXTENSION_S == 40.5
+    assert MAX_REPLY == 8 << 20
+
+
+def test_an_endless_fast_reply_is_cut_at_the_size_bound(fake_factory: Fake) -> None:
+    """Continuation lines as fast as loopback takes them (the scan from byte 0 on each
+    read was quadratic, up to 64 MiB): refused at MAX_REPLY, within the stated bound."""
+    fake = fake_factory(stream=("POS? 1", _ENDLESS, 0.0), max_s=8.0)
+    link = SocketLink(*fake.address, timeout=0.5)
+    t0 = time.monotonic()
+    with pytest.raises(DeviceError, match=f"exceeds {MAX_REPLY} bytes without its end"):
+        link.query("POS? 1")
+    assert time.monotonic() - t0 < 0.5 + MAX_EXTENSION_S
+    link.close()
+
+
+@pytest.mark.parametrize(("client", "pause"), [("builtin", 0.01), ("pipython", 0.01),
+                                               ("pipython", 0.0)])
+def test_an_endless_reply_above_the_least_rate_meets_the_deadline(
+        fake_factory: Fake, monkeypatch: pytest.MonkeyPatch, client: str,
+        pause: float) -> None:
+    """At 4x MIN_REPLY_RATE the extension outgrew the time spent (it never expired
+    before MAX_REPLY); capped (here at 0.4 s), it expires after timeout + cap.  Through
+    PIPython the deadline was checked only on a read that got nothing: a stream without
+    a pause (``pause`` 0) was never cut by it."""
+    if client == "pipython" and not pipython_available():
+        pytest.skip("PIPython is not installed (the optional [pi] extra)")
+    monkeypatch.setattr(client_module, "MAX_EXTENSION_S", 0.4)
+    chunk = b"0 \n" * 1333  # 4 kB, every 10 ms: 400 kB/s
+    fake = fake_factory(stream=("POS? 1", chunk, pause), max_s=6.0)
+    if client == "builtin":
+        link: Any = SocketLink(*fake.address, timeout=0.3)
+    else:
+        from piezodob.hw.pipython_link import PIPythonLink
+
+        link = PIPythonLink(*fake.address, timeout=0.3)
+    with pytest.raises(DeviceError, match="no complete answer"):
+        link.query("POS? 1")
+    if pause:  # cut once the deadline passed: at most what came by then (and a drain)
+        assert fake.streamed < 400_000 * (0.3 + 0.4 + 1.0)
     link.close()
 
 

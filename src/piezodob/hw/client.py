@@ -19,10 +19,12 @@ only when asked for or found.
 
 Every reply has a deadline for the whole of it, on both links: it must be complete
 within ``timeout`` seconds of the request, plus one second per :data:`MIN_REPLY_RATE`
-bytes received (a long ``DRR?`` at a sane rate always makes it; a controller that
-sends a byte now and then never holds the link for more than about ``timeout``), and
-at most :data:`MAX_REPLY` bytes long.  A timeout (a per-read one would be reset by each
-byte) is not enough on its own.
+bytes received, that extension at most :data:`MAX_EXTENSION_S` (a ``DRR?`` block of
+the workflows, under 1 MB, at a sane rate always makes it; a controller that sends a
+byte now and then never holds the link for more than about ``timeout``, and none, at
+any rate, for more than ``timeout + MAX_EXTENSION_S``), and at most :data:`MAX_REPLY`
+bytes long.  A timeout (a per-read one would be reset by each byte) is not enough on
+its own.  The built-in client scans each byte for the reply's end once.
 """
 
 from __future__ import annotations
@@ -53,16 +55,22 @@ DRAIN_S = 0.2
 DRAIN_MAX_S = 1.0
 #: The least average rate of a reply beyond its first ``timeout`` seconds [bytes/s].
 MIN_REPLY_RATE = 100_000
-#: The longest reply accepted [bytes] (a ``DRR?`` of 20 000 points is about 0.5 MB).
-MAX_REPLY = 64 << 20
+#: The longest extension of a reply's deadline beyond its ``timeout`` [s].
+MAX_EXTENSION_S = 30.0
+#: The longest reply accepted [bytes]: a ``DRR?`` block of the workflows
+#: (``axis.READ_BLOCK`` = 20 000 points of 2 tables, at most ~20 bytes a value) is
+#: under 1 MB; a whole E-727 recorder (262 144 values) read by PIPython's helpers
+#: about 5 MB.
+MAX_REPLY = 8 << 20
 #: The longest ``timeout`` accepted [s].
 MAX_TIMEOUT_S = 3600.0
 
 
 def reply_deadline(start: float, timeout: float, received: int) -> float:
     """The time (``time.monotonic``) by which a reply requested at ``start`` must be
-    complete, ``received`` bytes of it having come (module docstring)."""
-    return start + timeout + received / MIN_REPLY_RATE
+    complete, ``received`` bytes of it having come (module docstring): at most
+    ``start + timeout + MAX_EXTENSION_S``."""
+    return start + timeout + min(received / MIN_REPLY_RATE, MAX_EXTENSION_S)
 
 
 def check_address(host: object, port: object, timeout: object) -> tuple[str, int, float]:
@@ -147,7 +155,8 @@ class SocketLink:
             raise DeviceConnectionError(f"cannot connect to {host}:{port}: "
                                         f"{exc.strerror or exc}") from None
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._buf = b""
+        self._buf = bytearray()
+        self._scanned = 0  # bytes of _buf scanned for a reply's end (none there)
         self._closed = False
         self._why = ""  # why the link closed itself
         self._stale = False  # a reply may still be on its way (after a timeout)
@@ -168,7 +177,8 @@ class SocketLink:
     def _drain(self) -> None:
         """After a timeout or an interrupted read, drop what still arrives, until the
         line is quiet for a moment, so that the next reply is the next command's."""
-        self._buf = b""
+        self._buf = bytearray()
+        self._scanned = 0
         self._stale = False
         end = time.monotonic() + DRAIN_MAX_S
         self._sock.settimeout(DRAIN_S)
@@ -196,10 +206,13 @@ class SocketLink:
     def _read_reply(self, what: str) -> str:
         start = time.monotonic()
         while True:
-            end = gcs.reply_end(self._buf)
+            end = gcs.reply_end(self._buf, self._scanned)
             if end >= 0:
-                out, self._buf = self._buf[:end + 1], self._buf[end + 1:]
+                out = bytes(self._buf[:end + 1])
+                del self._buf[:end + 1]
+                self._scanned = 0
                 return out.decode("ascii", "replace")
+            self._scanned = len(self._buf)
             if len(self._buf) > MAX_REPLY:
                 raise DeviceError(f"the answer to {what!r} from {self.host}:{self.port} "
                                   f"exceeds {MAX_REPLY} bytes without its end")

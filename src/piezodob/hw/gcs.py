@@ -19,6 +19,7 @@ Written once here and used by both ends, the simulated controller
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 
 import numpy as np
@@ -112,15 +113,21 @@ def join_lines(lines: Sequence[str]) -> str:
     return " \n".join(lines) + "\n"
 
 
-def reply_end(buf: bytes) -> int:
+#: An LF that ends a reply: not preceded by a space (a look-behind, so that a scan from
+#: an offset still sees the byte before it).
+_REPLY_END = re.compile(rb"(?<! )\n")
+
+
+def reply_end(buf: bytes | bytearray, start: int = 0) -> int:
     """Index of the LF that ends the first whole reply in ``buf`` (the first LF not
-    preceded by a space), or -1 if the reply is not complete yet."""
-    start = 0
-    while True:
-        i = buf.find(b"\n", start)
-        if i < 0 or i == 0 or buf[i - 1] != 0x20:
-            return i
-        start = i + 1
+    preceded by a space), or -1 if the reply is not complete yet.
+
+    ``start`` resumes a scan: a reader that found no end in ``buf[:start]`` passes the
+    length it scanned, so each byte is scanned once however the reply arrives (the
+    byte before ``start`` is still read, for a space that came just before the LF).
+    """
+    m = _REPLY_END.search(buf, start)
+    return m.start() if m else -1
 
 
 def split_command(line: str) -> tuple[str, list[str]]:

@@ -59,9 +59,9 @@ def _deadline_socket(base: Any, host: str, port: int, timeout: float) -> Any:
                 raise DeviceError(f"PIPython: {self.expired} from {host}:{port}")
             now = time.monotonic()
             # without any byte, PIPython's own timeout ends the wait (its callers, such
-            # as getparam, expect that one); a trickle resets it, the deadline not
-            if (not data and self._got
-                    and now > reply_deadline(self._start, timeout, self._got)):
+            # as getparam, expect that one); a trickle resets it, the deadline not, and
+            # a stream that never pauses is cut by it too (checked on every read)
+            if self._got and now > reply_deadline(self._start, timeout, self._got):
                 self.expired = (f"no complete answer from {host}:{port} within "
                                 f"{now - self._start:.3g} s (timeout {timeout:g} s)")
                 raise DeviceTimeoutError(f"PIPython: {self.expired}")
