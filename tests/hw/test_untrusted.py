@@ -113,6 +113,15 @@ def test_a_dripped_reply_has_a_deadline_for_the_whole(fake_factory: Fake) -> Non
 _ENDLESS = b"0 \n" * 21845
 
 
+def test_a_scan_for_the_reply_end_resumes_where_it_stopped() -> None:
+    """The client scans each byte once: from where the last scan stopped, still seeing
+    the byte before (a space that came in the read before the LF)."""
+    assert gcs.reply_end(b"\n") == 0 and gcs.reply_end(b"1 \n2 \n") == -1
+    assert gcs.reply_end(bytearray(b"1 \n2 \n3\n4\n"), 6) == 7
+    assert gcs.reply_end(b"1 \n", 2) == -1  # the space before the offset continues it
+    assert gcs.reply_end(b"1x\n", 2) == 2
+
+
 def test_the_deadline_extension_is_capped() -> None:
     """The extension grew with every byte: 64 MiB at 100 kB/s kept the link ~670 s."""
     assert reply_deadline(10.0, 0.5, 1000) == pytest.approx(10.5 + 1000 / MIN_REPLY_RATE)
