@@ -151,9 +151,9 @@ def test_without_guard_a_nan_poisons_the_observer(model) -> None:
      ({"enabled": "yes"}, "enabled must be True or False"),
      ({"v_safe": float("nan")}, "v_safe must be finite"),
      ({"v_safe": float("inf")}, "v_safe must be finite"),
-     ({"ramp_rate": 2000.0}, r"recovery_slew must be 0 \(off\) or >= the ramp rate to "
-                             r"safety 2000.0 V/s.*got 1000.0"),
-     ({"recovery_slew": 50.0}, r"recovery_slew .* >= the ramp rate to safety 100.0 V/s")],
+     ({"ramp_rate": 2000.0}, r"recovery_slew must be 0 \(off\) or >= ramp_rate = "
+                             r"2000.0 V/s.*got 1000.0"),
+     ({"ramp_rate": 100.0, "recovery_slew": 50.0}, r"recovery_slew .* >= ramp_rate = 100.0")],
 )
 def test_bad_guard_settings(kwargs: dict, match: str) -> None:
     with pytest.raises(ParameterError, match=match):
@@ -164,6 +164,9 @@ def test_a_ramp_within_the_recovery_slew_is_accepted() -> None:
     assert Guard(ramp_rate=1000.0).effective_ramp_rate == 1000.0
     assert Guard(ramp_rate=5000.0, recovery_slew=0.0).effective_ramp_rate == 5000.0
     assert Guard(recovery_slew=10.0, max_slew=10.0).effective_ramp_rate == 10.0
+    # the default ramp is capped by the recovery limit as by max_slew
+    assert Guard(recovery_slew=50.0).effective_ramp_rate == 50.0
+    assert Guard(recovery_slew=50.0, max_slew=20.0).effective_ramp_rate == 20.0
 
 
 @pytest.mark.parametrize("name", ["mdob-smc", "smc1", "pid-ff", "adrc-ff"])

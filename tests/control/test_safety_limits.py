@@ -49,8 +49,9 @@ _fault = st.builds(
 def test_slew_and_range_hold_under_faults(slew: float, ramp_frac: float | None,
                                           timeout: float, v_safe: float, mode: str,
                                           faults: list[SensorFault]) -> None:
-    guard = Guard(max_slew=slew, timeout=timeout, v_safe=v_safe,
-                  ramp_rate=None if ramp_frac is None else ramp_frac * slew)
+    ramp = None if ramp_frac is None else ramp_frac * slew
+    guard = Guard(max_slew=slew, timeout=timeout, v_safe=v_safe, ramp_rate=ramp,
+                  recovery_slew=max(1000.0, ramp or 0.0))  # an explicit ramp obeys it
     ctrl = PiezoSMC(MODEL, mode=mode, guard=guard)  # type: ignore[arg-type]
     res = simulate(PiezoActuator(), ctrl, REF, 1.2, faults=faults, dac=DAC(bits=None),
                    seed=3)

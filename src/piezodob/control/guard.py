@@ -132,8 +132,9 @@ class Guard:
         Safe voltage [V]; default 0.
     ramp_rate : float, optional
         Ramp rate to the safe voltage [V/s], > 0 and, with a slew limit, at most
-        ``max_slew``, and, with a recovery slew limit, at most ``recovery_slew``;
-        default 100 V/s, or ``max_slew`` if that is smaller.
+        ``max_slew``, and, with a recovery slew limit, at most ``recovery_slew`` (the
+        ramp follows a fault); default 100 V/s, or ``max_slew`` or ``recovery_slew`` if
+        one is smaller.
     max_slew : float
         Slew-rate limit of the command [V/s], from 0 V at start; 0 (default) for none.
         It holds on every path to the DAC: the law's command, the ramp to safety and
@@ -153,8 +154,8 @@ class Guard:
     recovery_slew : float
         Slew-rate limit after any fault [V/s], until the law's command has stayed within
         one tick's step of the voltage sent for ``recovery_settle``; default 1000 V/s
-        (1 V per tick at 1 kHz): ten times the ramp to safety (it must be at least the
-        effective ramp rate, which follows a fault and so obeys it), so the whole 140 V
+        (1 V per tick at 1 kHz): ten times the ramp to safety (at least an explicit
+        ``ramp_rate``; a smaller one caps the default ramp), so the whole 140 V
         range is crossed in 0.14 s, far slower than the stage's mechanical time
         constants, while a recovery of 60 V takes 60 ms.  0 turns it off.  With
         ``max_slew`` the smaller one acts.
@@ -196,20 +197,21 @@ class Guard:
                 raise ParameterError(
                     f"ramp_rate must be <= max_slew = {self.max_slew!r} V/s (the ramp to "
                     f"safety obeys the slew limit too), got {ramp!r}")
+            if 0.0 < self.recovery_slew < ramp:
+                raise ParameterError(
+                    f"recovery_slew must be 0 (off) or >= ramp_rate = {ramp!r} V/s (the "
+                    f"ramp to safety follows a fault, so it obeys the recovery slew limit "
+                    f"too), got {self.recovery_slew!r}")
             object.__setattr__(self, "ramp_rate", ramp)
-        if 0.0 < self.recovery_slew < self.effective_ramp_rate:
-            raise ParameterError(
-                f"recovery_slew must be 0 (off) or >= the ramp rate to safety "
-                f"{self.effective_ramp_rate!r} V/s (a ramp that follows a fault obeys the "
-                f"recovery slew limit too), got {self.recovery_slew!r}")
 
     @property
     def effective_ramp_rate(self) -> float:
         """The ramp rate used [V/s]: ``ramp_rate``, or by default 100 V/s capped at
-        ``max_slew``."""
+        ``max_slew`` and ``recovery_slew`` (those that are on)."""
         if self.ramp_rate is not None:
             return float(self.ramp_rate)
-        return min(_DEFAULT_RAMP, self.max_slew) if self.max_slew > 0 else _DEFAULT_RAMP
+        return min([_DEFAULT_RAMP] + [r for r in (self.max_slew, self.recovery_slew)
+                                      if r > 0])
 
     def array(self, Ts: float, v_min: float | None = None,
               v_max: float | None = None) -> np.ndarray:
