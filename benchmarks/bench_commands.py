@@ -73,12 +73,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cold", type=int, default=1, help="cold-cache runs per command")
     p.add_argument("--full", action="store_true", help="also the full reproduce, warm")
     p.add_argument("--suite", action="store_true", help="also the test suite, once")
+    p.add_argument("--only", default=None,
+                   help="comma-separated labels to run (e.g. 'simulate sine --quick')")
     args = p.parse_args(argv)
     exe = [sys.executable, "-m", "piezodob"]
     commands = {"reproduce --quick": ["reproduce", "--quick"],
                 "simulate sine --quick": ["simulate", "sine", "--quick"]}
     if args.full:
         commands["reproduce"] = ["reproduce"]
+    if args.only:
+        keep = [s.strip() for s in args.only.split(",")]
+        commands = {k: v for k, v in commands.items() if k in keep}
     result: dict[str, Any] = {
         "cpus": os.cpu_count(), "python": platform.python_version(),
         "machine": platform.machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC",
@@ -92,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
             if label != "reproduce":  # the full run's cold cost is the quick one's
                 cold = []
                 for i in range(args.cold):
-                    env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / f"cache{i}")}
+                    fresh = Path(tmp) / f"cache-{sub[0]}-{sub[1]}-{i}"  # new for every run
+                    env = {**os.environ, "NUMBA_CACHE_DIR": str(fresh)}
                     cold.append(run_timed([*exe, *sub, *extra], env=env))
                     print(f"{label} cold {i + 1}: {cold[-1]}", file=sys.stderr)
                 if cold:
