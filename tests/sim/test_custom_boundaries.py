@@ -18,7 +18,8 @@ SCRIPT = textwrap.dedent('''
     import numpy as np
     from hypothesis import HealthCheck, given, settings, strategies as st
     from piezodob.control.base import KIND_PYTHON
-    from piezodob.errors import DataError, ParameterError, PiezodobTypeError
+    from piezodob.errors import (ControllerError, DataError, ParameterError,
+                                 PiezodobTypeError)
     from piezodob.plants.piezo import PiezoActuator
     from piezodob.sim import MultiSine, simulate
     from piezodob.sim.loop import SimulationDivergedError
@@ -114,8 +115,10 @@ SCRIPT = textwrap.dedent('''
             msg = str(exc)
             assert msg and "\\n" not in msg, repr(msg)
             return
-        except RuntimeError as exc:
-            assert str(exc) == "the user's own bug"  # the user's exception, unchanged
+        except ControllerError as exc:  # the user's exception, as its cause
+            assert isinstance(exc.__cause__, RuntimeError), repr(exc.__cause__)
+            assert str(exc.__cause__) == "the user's own bug"
+            assert "\\n" not in str(exc), repr(str(exc))
             return
         v = res.v
         assert np.isfinite(v).all() and (v >= -20.0).all() and (v <= 120.0).all(), v
