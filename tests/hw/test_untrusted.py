@@ -161,7 +161,10 @@ def test_an_endless_reply_above_the_least_rate_meets_the_deadline(
         from piezodob.hw.pipython_link import PIPythonLink
 
         link = PIPythonLink(*fake.address, timeout=0.3)
-    with pytest.raises(DeviceError, match="no complete answer"):
+    # paced, the deadline cuts it; unpaced, loopback may deliver MAX_REPLY before the
+    # deadline, and the size bound cuts it first: either is the refusal
+    match = "no complete answer" if pause else r"no complete answer|more than \d+ bytes"
+    with pytest.raises(DeviceError, match=match):
         link.query("POS? 1")
     if pause:  # cut once the deadline passed: at most what came by then (and a drain)
         assert fake.streamed < 400_000 * (0.3 + 0.4 + 1.0)
