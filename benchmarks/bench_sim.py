@@ -621,6 +621,8 @@ def _record_sizes(case: dict) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
+    parser.add_argument("--fixed-cost-only", action="store_true",
+                        help="only the fixed cost of a 1-tick simulate() (wall and CPU)")
     parser.add_argument("--compile-probe", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--reproduce-probe", metavar="DIR", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -633,6 +635,15 @@ def main() -> None:
 
     case = _build_case()
     ts = case["Ts"]
+    if args.fixed_cost_only:
+        _run(case, ts)  # the kernels loaded
+        load = os.getloadavg()[0]
+        cpu0 = time.process_time()
+        wall = median_time(lambda: _run(case, ts), 401)
+        cpu = (time.process_time() - cpu0) / 401
+        print(json.dumps({"simulate_fixed_cost_s": wall, "mean_cpu_per_call_s": cpu,
+                          "load1_before": load}))
+        return
     duration = 10.0 if args.quick else case["duration"]
     repeats = 3 if args.quick else 7
     pc_duration = 1.0 if args.quick else 2.0
