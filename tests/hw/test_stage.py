@@ -11,7 +11,14 @@ from piezodob.control.basic import OpenLoop
 from piezodob.errors import GCSError, ParameterError
 from piezodob.experiments.bench import bench_from
 from piezodob.hw import gcs
-from piezodob.hw.stage import MAX_CHUNK, SimulatedStage, servo_gains, wave_output
+from piezodob.hw.stage import (
+    MAX_CHUNK,
+    ON_TARGET_SETTLE_S,
+    ON_TARGET_WINDOW_UM,
+    SimulatedStage,
+    servo_gains,
+    wave_output,
+)
 from piezodob.plants.forces import SwitchedForce
 from piezodob.sim import Constant, simulate
 
@@ -89,6 +96,37 @@ def test_servo_gains_and_bumpless_switch() -> None:
     st.move(x0 + 50.0)
     st.advance(20000)
     assert st.on_target and st.position_um == pytest.approx(x0 + 50.0, abs=0.05)
+
+
+def test_on_target_is_the_window_held_for_the_settle_time() -> None:
+    """``ONT``: servo on, no wave, and every reading of the last ``settle`` cycles
+    within the window; checked cycle by cycle against the rule applied to the readings,
+    through a step whose creep tail passes through the window and leaves it again."""
+    st = SimulatedStage(BENCH)
+    st.set_servo(True)
+    st.define_wave(1, False, np.linspace(100.0, 110.0, 100))
+    st.select_wave(1)
+    st.set_cycles(0)
+    st.start_wave(1)
+    st.advance(5000)
+    assert not st.on_target  # a wave runs
+    st.start_wave(0)
+    st.move(100.0)
+    settle = round(ON_TARGET_SETTLE_S / st.servo_time)
+    inside, ont = [], []
+    for _ in range(20000):
+        st.advance(1)
+        inside.append(abs(st.position_um - 100.0) <= ON_TARGET_WINDOW_UM)
+        ont.append(st.on_target)
+    run = 0
+    expected = []
+    for ok in inside:
+        run = run + 1 if ok else 0
+        expected.append(run >= settle)
+    assert ont == expected
+    left = [k for k in range(1, len(expected)) if expected[k - 1] and not expected[k]]
+    assert left, "the case is not exercised: on target and then off it again"
+    assert expected[-1]  # settled in the end
 
 
 def test_refusals_carry_gcs_codes() -> None:
