@@ -1,0 +1,28 @@
+"""The C engine: built at install, its generated header current."""
+
+from __future__ import annotations
+
+from piezodob._c import _core, gen, include_dir
+
+
+def test_built_in_double_precision() -> None:
+    info = _core.build_info()
+    assert info["real_bytes"] == 8
+    assert info["compiler"]
+
+
+def test_generated_layout_header_is_current() -> None:
+    # a layout changed in Python without `python -m piezodob._c.gen` fails here
+    assert (include_dir() / gen.HEADER).read_text(encoding="utf-8") == gen.render()
+
+
+def test_layout_macros_follow_the_declaration() -> None:
+    from piezodob.control.pid import PID_PARAMS
+
+    text = gen.render()
+    for name in PID_PARAMS.names():
+        if "[" in name:
+            continue
+        macro = "PZD_PID_FF_PARAMS_" + name.replace(".", "_").upper()
+        assert f"#define {macro} {PID_PARAMS.index(name)}\n" in text
+    assert f"#define PZD_PID_FF_PARAMS_SIZE {PID_PARAMS.size}\n" in text
