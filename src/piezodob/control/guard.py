@@ -69,6 +69,9 @@ __all__ = [
 
 OK, NAN, DROPOUT, STUCK, SPIKE, RANGE, COMMAND, REFERENCE = 0, 1, 2, 3, 4, 5, 6, 7
 FAULT_NAMES = ("none", "nan", "dropout", "stuck", "spike", "range", "command", "reference")
+# the codes under the names the C engine's generated header gives them (PZD_GUARD_FAULT_*)
+(GUARD_FAULT_NONE, GUARD_FAULT_NAN, GUARD_FAULT_DROPOUT, GUARD_FAULT_STUCK, GUARD_FAULT_SPIKE,
+ GUARD_FAULT_RANGE, GUARD_FAULT_COMMAND, GUARD_FAULT_REFERENCE) = range(8)
 
 #: Guard parameters (:meth:`Guard.array`); the stuck and timeout durations in ticks,
 #: the ramp and slew limits in volts per tick, the implausible model travel [m], the
@@ -98,6 +101,9 @@ GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel",
     "x_model", "model_start", "recover", "cmd_bad"
 )
 _REACQUIRE = 5
+#: the same, for the C engine (PZD_GUARD_REACQUIRE, PZD_GUARD_PLAUSIBLE_REPEATS)
+GUARD_REACQUIRE = _REACQUIRE
+GUARD_PLAUSIBLE_REPEATS = 3
 #: repeats of one value after which the model's travel meanwhile is judged
 _PLAUSIBLE_REPEATS = 3.0
 #: ramp rate to the safe voltage without a slew limit [V/s]

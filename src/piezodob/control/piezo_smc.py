@@ -121,6 +121,9 @@ MODES = {"smc": 0, "dob-smc": 1, "mdob-smc": 2}
 MODES1 = {"smc1": 3, "dob-smc1": 4, "mdob-smc1": 5}
 _SMC, _DOB, _MDOB = 0, 1, 2
 _SMC1, _DOB1, _MDOB1 = 3, 4, 5
+# the modes under the names the C engine's generated header gives them (PZD_SMC_MODE_*)
+(SMC_MODE_SMC, SMC_MODE_DOB, SMC_MODE_MDOB, SMC_MODE_SMC1, SMC_MODE_DOB1,
+ SMC_MODE_MDOB1) = range(6)
 
 #: Parameter vector head of :func:`piezo_smc_step` (the compensator's packed chains
 #: follow it): the mode, the nominal model, the gains, ``Ts``, the observer's switch-on
