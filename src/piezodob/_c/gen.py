@@ -28,7 +28,8 @@ from piezodob.layout import Layout
 __all__ = ["CONSTANT_PREFIXES", "HEADER", "layout_macros", "render"]
 
 #: module-level integer constants exported to C: names starting with these
-CONSTANT_PREFIXES = ("KIND_", "FORCE_", "CREEP_", "VEL_", "GUARD_", "SMC_MODE_")
+CONSTANT_PREFIXES = ("KIND_", "FORCE_", "CREEP_", "VEL_", "GUARD_", "SMC_MODE_",
+                     "AFFINE_KIND_")
 #: the generated header's name in :func:`piezodob._c.include_dir`
 HEADER = "pzd_layouts.h"
 # modules not walked: the generator itself and the command line (imports nothing new)

@@ -14,6 +14,7 @@ import numpy as np
 
 from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.errors import ParameterError
+from piezodob.layout import Layout
 from piezodob.plants.general import (
     AFFINE_KIND_TWO_LINK,
     AFFINE_KIND_XY_STAGE,
@@ -24,21 +25,25 @@ from piezodob.plants.general import (
 
 __all__ = [
     "BUILTIN_KERNELS", "TL_FV1", "TL_FV2", "TL_G", "TL_L1", "TL_L2", "TL_M1", "TL_M2",
-    "TL_N_PARAMS", "XY_CX", "XY_CY", "XY_KAPPA", "XY_KX", "XY_KY", "XY_MX", "XY_MY",
-    "XY_N_PARAMS", "TwoLinkParams", "XYStageParams", "two_link_energy", "two_link_fb",
-    "two_link_manipulator", "two_link_mass_matrix", "xy_stage", "xy_stage_fb",
+    "TL_N_PARAMS", "TWO_LINK_PARAMS", "XY_CX", "XY_CY", "XY_KAPPA", "XY_KX", "XY_KY",
+    "XY_MX", "XY_MY", "XY_N_PARAMS", "XY_STAGE_PARAMS", "TwoLinkParams", "XYStageParams",
+    "two_link_energy", "two_link_fb", "two_link_manipulator", "two_link_mass_matrix",
+    "xy_stage", "xy_stage_fb",
 ]
 
 
 # --- example a: two-link planar manipulator --------------------------------------------
-TL_M1 = 0  #: point mass at the end of link 1 [kg]
-TL_M2 = 1  #: point mass at the end of link 2 [kg]
-TL_L1 = 2  #: length of link 1 [m]
-TL_L2 = 3  #: length of link 2 [m]
-TL_G = 4  #: gravitational acceleration [m/s²] (acts along -y)
-TL_FV1 = 5  #: viscous friction of joint 1 [N m s/rad]
-TL_FV2 = 6  #: viscous friction of joint 2 [N m s/rad]
-TL_N_PARAMS = 7  #: length of the two-link parameter array
+#: The two-link arm's parameter array (:meth:`TwoLinkParams.as_array`), the layout the
+#: kernels read (``PZD_TWO_LINK_PARAMS_*`` in C).
+TWO_LINK_PARAMS = Layout("two_link_params", ["m1", "m2", "l1", "l2", "g", "fv1", "fv2"])
+TL_M1 = TWO_LINK_PARAMS.index("m1")  #: point mass at the end of link 1 [kg]
+TL_M2 = TWO_LINK_PARAMS.index("m2")  #: point mass at the end of link 2 [kg]
+TL_L1 = TWO_LINK_PARAMS.index("l1")  #: length of link 1 [m]
+TL_L2 = TWO_LINK_PARAMS.index("l2")  #: length of link 2 [m]
+TL_G = TWO_LINK_PARAMS.index("g")  #: gravitational acceleration [m/s²] (acts along -y)
+TL_FV1 = TWO_LINK_PARAMS.index("fv1")  #: viscous friction of joint 1 [N m s/rad]
+TL_FV2 = TWO_LINK_PARAMS.index("fv2")  #: viscous friction of joint 2 [N m s/rad]
+TL_N_PARAMS = TWO_LINK_PARAMS.size  #: length of the two-link parameter array
 
 
 @dataclass(frozen=True)
@@ -207,14 +212,17 @@ def two_link_manipulator(
 
 
 # --- example b: cross-coupled XY stage -------------------------------------------------
-XY_MX = 0  #: moving mass of the x axis [kg]
-XY_MY = 1  #: moving mass of the y axis [kg]
-XY_CX = 2  #: damping of the x axis [N s/m]
-XY_CY = 3  #: damping of the y axis [N s/m]
-XY_KX = 4  #: stiffness of the x axis [N/m]
-XY_KY = 5  #: stiffness of the y axis [N/m]
-XY_KAPPA = 6  #: input cross-coupling kappa [-]
-XY_N_PARAMS = 7  #: length of the XY-stage parameter array
+#: The XY stage's parameter array (:meth:`XYStageParams.as_array`), the layout the
+#: kernels read (``PZD_XY_STAGE_PARAMS_*`` in C).
+XY_STAGE_PARAMS = Layout("xy_stage_params", ["mx", "my", "cx", "cy", "kx", "ky", "kappa"])
+XY_MX = XY_STAGE_PARAMS.index("mx")  #: moving mass of the x axis [kg]
+XY_MY = XY_STAGE_PARAMS.index("my")  #: moving mass of the y axis [kg]
+XY_CX = XY_STAGE_PARAMS.index("cx")  #: damping of the x axis [N s/m]
+XY_CY = XY_STAGE_PARAMS.index("cy")  #: damping of the y axis [N s/m]
+XY_KX = XY_STAGE_PARAMS.index("kx")  #: stiffness of the x axis [N/m]
+XY_KY = XY_STAGE_PARAMS.index("ky")  #: stiffness of the y axis [N/m]
+XY_KAPPA = XY_STAGE_PARAMS.index("kappa")  #: input cross-coupling kappa [-]
+XY_N_PARAMS = XY_STAGE_PARAMS.size  #: length of the XY-stage parameter array
 
 
 @dataclass(frozen=True)

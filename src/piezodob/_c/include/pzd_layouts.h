@@ -405,6 +405,16 @@
 #define PZD_QUANTIZER_LSB 2
 #define PZD_QUANTIZER_SIZE 3
 
+/* two_link_params (piezodob.plants.examples.TWO_LINK_PARAMS) */
+#define PZD_TWO_LINK_PARAMS_M1 0
+#define PZD_TWO_LINK_PARAMS_M2 1
+#define PZD_TWO_LINK_PARAMS_L1 2
+#define PZD_TWO_LINK_PARAMS_L2 3
+#define PZD_TWO_LINK_PARAMS_G 4
+#define PZD_TWO_LINK_PARAMS_FV1 5
+#define PZD_TWO_LINK_PARAMS_FV2 6
+#define PZD_TWO_LINK_PARAMS_SIZE 7
+
 /* velocity_state (piezodob.control.piezo_smc.VEL_STATE) */
 #define PZD_VELOCITY_STATE_X 0
 #define PZD_VELOCITY_STATE_V 1
@@ -420,7 +430,20 @@
 #define PZD_WINDOW_METRICS_N_SAT 4
 #define PZD_WINDOW_METRICS_SIZE 5
 
+/* xy_stage_params (piezodob.plants.examples.XY_STAGE_PARAMS) */
+#define PZD_XY_STAGE_PARAMS_MX 0
+#define PZD_XY_STAGE_PARAMS_MY 1
+#define PZD_XY_STAGE_PARAMS_CX 2
+#define PZD_XY_STAGE_PARAMS_CY 3
+#define PZD_XY_STAGE_PARAMS_KX 4
+#define PZD_XY_STAGE_PARAMS_KY 5
+#define PZD_XY_STAGE_PARAMS_KAPPA 6
+#define PZD_XY_STAGE_PARAMS_SIZE 7
+
 /* code constants */
+#define PZD_AFFINE_KIND_PYTHON (-1)
+#define PZD_AFFINE_KIND_TWO_LINK 0
+#define PZD_AFFINE_KIND_XY_STAGE 1
 #define PZD_CREEP_HEADER 2
 #define PZD_CREEP_N 0
 #define PZD_CREEP_T_REF 1
