@@ -27,7 +27,7 @@ typedef struct {
 /* fmt 'd' (float64) or 'q' (int64); ndim the exact number of dimensions (0: any, up
  * to PZD_MAX_DIM); writable 1 if the kernel writes it.  Returns 0, or -1 with an
  * exception set. */
-static int pzd_get(PyObject *obj, const char *name, char fmt, int ndim, int writable,
+static inline int pzd_get(PyObject *obj, const char *name, char fmt, int ndim, int writable,
                    pzd_arr *a)
 {
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
@@ -71,7 +71,7 @@ static int pzd_get(PyObject *obj, const char *name, char fmt, int ndim, int writ
 }
 
 /* the array's element count must be n (a scalar block of a declared layout) */
-static int pzd_need_size(const pzd_arr *a, const char *name, Py_ssize_t n)
+static inline int pzd_need_size(const pzd_arr *a, const char *name, Py_ssize_t n)
 {
     if (a->size < n) {
         PyErr_Format(PyExc_ValueError, "%s must have at least %zd elements, got %zd", name,
@@ -81,7 +81,7 @@ static int pzd_need_size(const pzd_arr *a, const char *name, Py_ssize_t n)
     return 0;
 }
 
-static void pzd_release(pzd_arr *arrs, int n)
+static inline void pzd_release(pzd_arr *arrs, int n)
 {
     int i;
     for (i = 0; i < n; ++i) {

@@ -1,0 +1,3 @@
+import numpy as np
+
+def format_rows(x: np.ndarray, /) -> bytes: ...
