@@ -24,9 +24,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from piezodob._c._play import chain_apply, chain_step
 from piezodob._validation import as_finite_1d, check_finite
 from piezodob.errors import DataError
-from piezodob.hysteresis.play import chain_apply, chain_step
 
 __all__ = ["ChainArrays", "PlayHysteresis"]
 

@@ -25,6 +25,7 @@ from typing import Literal
 
 import numpy as np
 
+from piezodob._c._play import operator_outputs
 from piezodob._resources import check_memory, check_time
 from piezodob._validation import as_finite_1d, check_int, describe
 from piezodob.errors import DataError, ParameterError
@@ -33,7 +34,6 @@ from piezodob.hysteresis.deadzone import DeadZone
 from piezodob.hysteresis.diagnose import check_identifiable
 from piezodob.hysteresis.modified import ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
-from piezodob.hysteresis.play import operator_outputs
 
 __all__ = ["FitReport", "PIFit", "first_reversal", "fit_bytes", "fit_pi", "fit_report",
            "history_state", "predict_record", "reversals", "uniform_thresholds"]

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from piezodob._c._play import operator_outputs
 from piezodob._validation import as_finite_1d, check_int
 from piezodob.errors import DataError, ParameterError
 from piezodob.hysteresis.identify import (
@@ -20,7 +21,6 @@ from piezodob.hysteresis.identify import (
     first_reversal,
     uniform_thresholds,
 )
-from piezodob.hysteresis.play import operator_outputs
 
 __all__ = ["LagEstimate", "estimate_lag"]
 

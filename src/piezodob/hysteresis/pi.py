@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from piezodob._c._play import state_map
 from piezodob._validation import as_finite_1d, check_finite, check_strictly_increasing
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.base import ChainArrays, PlayHysteresis, empty, frozen_array
-from piezodob.hysteresis.play import state_map
 
 __all__ = [
     "PrandtlIshlinskii",

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from piezodob._c import _play
 from piezodob._jit import offset, part
 from piezodob._validation import as_finite_1d, check_nonnegative
 
@@ -83,7 +84,7 @@ def play(v: np.ndarray, r: float, z0: float = 0.0) -> np.ndarray:
     v = as_finite_1d("v", v)
     r = check_nonnegative("r", r)
     out = np.empty_like(v)
-    play_kernel(v, r, float(z0), out)
+    _play.play_kernel(v, r, float(z0), out)  # the C kernel (pzd_play.h)
     return out
 
 
