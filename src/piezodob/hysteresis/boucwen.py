@@ -93,7 +93,8 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from piezodob._jit import entry, part
+from piezodob._c import _truth
+from piezodob._jit import part
 from piezodob._validation import (
     as_finite_1d,
     check_finite,
@@ -485,7 +486,7 @@ class BoucWenHysteresis:
             ``h0`` to continue the signal.
         """
         va = as_finite_1d("v", v)
-        return bw_apply(va, self._check_h0(h0), self._p)
+        return _truth.bw_apply(va, self._check_h0(h0), self._p)
 
     def apply(self, v: npt.ArrayLike, h0: float = 0.0) -> np.ndarray:
         """Position [m] along the input ``v`` [V] starting from state ``h0`` [m] at ``v[0]``.
@@ -502,7 +503,7 @@ class BoucWenHysteresis:
         vb, hb = np.broadcast_arrays(
             np.asarray(v, dtype=np.float64), np.asarray(h, dtype=np.float64)
         )
-        flat = _bw_position_many(
+        flat = _truth.bw_position_many(
             np.ascontiguousarray(vb).ravel(), np.ascontiguousarray(hb).ravel(), self._p
         )
         return flat.reshape(vb.shape)
@@ -525,9 +526,10 @@ class BoucWenHysteresis:
         )
 
 
-# cached entry points of the parts that Python calls (parameter checks, the plant's
-# rest state and hysteresis step)
-_f_slope_py = entry(_f_slope)
-_f_ext_py = entry(_f_ext)
-bw_advance_py = entry(bw_advance)
-bw_position_py = entry(bw_position)
+# what Python calls (parameter checks, the plant's rest state and hysteresis step): the
+# C kernels of piezodob._c._truth (pzd_boucwen.h), bit-identical to the numba parts above
+# (tests/_c/test_truth.py), which stay for the numba kernels that inline them
+_f_slope_py = _truth.f_slope
+_f_ext_py = _truth.f_ext
+bw_advance_py = _truth.bw_advance
+bw_position_py = _truth.bw_position

@@ -59,6 +59,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from piezodob._c import _truth
 from piezodob._validation import (
     as_finite_1d,
     check_finite,
@@ -383,7 +384,7 @@ class LinearCreep:
                 raise DataError(
                     f"z0 must have {self.params.n_modes} entries (one per mode), got {z.size}"
                 )
-        x = creep_apply(u, step, z, self._p)
+        x = _truth.creep_apply(u, step, z, self._p)  # the C kernel (pzd_creep.h)
         return x, z
 
     def apply(self, x_h: npt.ArrayLike, dt: float, z0: npt.ArrayLike | None = None) -> np.ndarray:
