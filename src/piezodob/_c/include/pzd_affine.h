@@ -1,0 +1,270 @@
+/* pzd_affine.h: the control-affine family of the sampled-data loop (C99, double).
+ *
+ * The built-in plants X'' = f(X, X') + b(X) u + d (piezodob.plants.examples):
+ *   pzd_two_link_mass_matrix <- two_link_mass_matrix
+ *   pzd_two_link_energy      <- two_link_energy
+ *   pzd_two_link_fb          <- two_link_fb
+ *   pzd_xy_stage_fb          <- xy_stage_fb
+ * and the tick of a built-in plant's run (piezodob.sim.affine):
+ *   pzd_affine_rhs           <- _affine_rhs
+ *   pzd_affine_period        <- _period (n_sub classical RK4 steps)
+ *   pzd_affine_tick_sense    <- tick_sense
+ *   pzd_affine_tick_apply    <- tick_apply
+ * Same arithmetic in the same order as the numba kernels (bit-identical results).
+ *
+ * Arrays are flat, C order.  A matrix b of shape (m, m) is b[i * m + j]; the
+ * run's arrays are described with pzd_affine_run below.  Nothing here checks a size:
+ * the caller (mod_affine.c) checks every shape before a loop runs. */
+#ifndef PZD_AFFINE_H
+#define PZD_AFFINE_H
+
+#include <math.h>
+#include <stdint.h>
+
+#include "pzd_layouts.h"
+#include "pzd_sample.h"
+
+#if defined(__GNUC__)
+#define PZD_AFFINE_INLINE static inline __attribute__((always_inline))
+#else
+#define PZD_AFFINE_INLINE static inline
+#endif
+
+/* the number of coordinates of both built-in plants */
+#define PZD_AFFINE_M 2
+
+/* --- the two-link arm (TwoLinkParams; p a TWO_LINK_PARAMS block) ------------------- */
+
+/* out (2 x 2, row stride ld) = the mass matrix M(q) */
+PZD_AFFINE_INLINE void pzd_two_link_mass_matrix(const double *q, const double *p,
+                                                double *out, int64_t ld)
+{
+    const double m1 = p[PZD_TWO_LINK_PARAMS_M1], m2 = p[PZD_TWO_LINK_PARAMS_M2];
+    const double l1 = p[PZD_TWO_LINK_PARAMS_L1], l2 = p[PZD_TWO_LINK_PARAMS_L2];
+    const double c2 = cos(q[1]);
+    const double m22 = m2 * l2 * l2;
+    const double m12 = m22 + m2 * l1 * l2 * c2;
+    out[0] = (m1 + m2) * l1 * l1 + m22 + 2.0 * m2 * l1 * l2 * c2;
+    out[1] = m12;
+    out[ld] = m12;
+    out[ld + 1] = m22;
+}
+
+/* total mechanical energy q'^T M q' / 2 + V(q) [J] */
+PZD_AFFINE_INLINE double pzd_two_link_energy(const double *q, const double *qd,
+                                             const double *p)
+{
+    double M[4];
+    double kinetic, potential;
+    const double m1 = p[PZD_TWO_LINK_PARAMS_M1], m2 = p[PZD_TWO_LINK_PARAMS_M2];
+    const double l1 = p[PZD_TWO_LINK_PARAMS_L1], l2 = p[PZD_TWO_LINK_PARAMS_L2];
+    const double g = p[PZD_TWO_LINK_PARAMS_G];
+    pzd_two_link_mass_matrix(q, p, M, 2);
+    kinetic = 0.5 * (M[0] * qd[0] * qd[0] + 2.0 * M[1] * qd[0] * qd[1]
+                     + M[3] * qd[1] * qd[1]);
+    potential = (m1 + m2) * g * l1 * sin(q[0]) + m2 * g * l2 * sin(q[0] + q[1]);
+    return kinetic + potential;
+}
+
+/* f = -M^{-1}(C q' + G + F_v q'), b = M^{-1} (b: 2 x 2, row stride ld) */
+PZD_AFFINE_INLINE void pzd_two_link_fb(const double *q, const double *qd, const double *p,
+                                       double *f, double *b, int64_t ld)
+{
+    const double m1 = p[PZD_TWO_LINK_PARAMS_M1], m2 = p[PZD_TWO_LINK_PARAMS_M2];
+    const double l1 = p[PZD_TWO_LINK_PARAMS_L1], l2 = p[PZD_TWO_LINK_PARAMS_L2];
+    const double g = p[PZD_TWO_LINK_PARAMS_G];
+    const double c2 = cos(q[1]);
+    const double s2 = sin(q[1]);
+    const double m22 = m2 * l2 * l2;
+    const double m12 = m22 + m2 * l1 * l2 * c2;
+    const double m11 = (m1 + m2) * l1 * l1 + m22 + 2.0 * m2 * l1 * l2 * c2;
+    const double det = m11 * m22 - m12 * m12;
+    const double i11 = m22 / det;
+    const double i12 = -m12 / det;
+    const double i22 = m11 / det;
+    const double h = m2 * l1 * l2 * s2;
+    const double c12 = cos(q[0] + q[1]);
+    const double n1 = (-h * (2.0 * qd[0] * qd[1] + qd[1] * qd[1])
+                       + (m1 + m2) * g * l1 * cos(q[0]) + m2 * g * l2 * c12
+                       + p[PZD_TWO_LINK_PARAMS_FV1] * qd[0]);
+    const double n2 = h * qd[0] * qd[0] + m2 * g * l2 * c12
+                      + p[PZD_TWO_LINK_PARAMS_FV2] * qd[1];
+    f[0] = -(i11 * n1 + i12 * n2);
+    f[1] = -(i12 * n1 + i22 * n2);
+    b[0] = i11;
+    b[1] = i12;
+    b[ld] = i12;
+    b[ld + 1] = i22;
+}
+
+/* --- the XY stage (XYStageParams; p an XY_STAGE_PARAMS block) ---------------------- */
+
+/* f = -M^{-1}(C X' + K X), b = M^{-1} Gamma (b: 2 x 2, row stride ld) */
+PZD_AFFINE_INLINE void pzd_xy_stage_fb(const double *X, const double *Xd, const double *p,
+                                       double *f, double *b, int64_t ld)
+{
+    const double mx = p[PZD_XY_STAGE_PARAMS_MX], my = p[PZD_XY_STAGE_PARAMS_MY];
+    const double kappa = p[PZD_XY_STAGE_PARAMS_KAPPA];
+    f[0] = -(p[PZD_XY_STAGE_PARAMS_CX] * Xd[0] + p[PZD_XY_STAGE_PARAMS_KX] * X[0]) / mx;
+    f[1] = -(p[PZD_XY_STAGE_PARAMS_CY] * Xd[1] + p[PZD_XY_STAGE_PARAMS_KY] * X[1]) / my;
+    b[0] = 1.0 / mx;
+    b[1] = kappa / mx;
+    b[ld] = kappa / my;
+    b[ld + 1] = 1.0 / my;
+}
+
+/* --- the RK4 period of a built-in plant --------------------------------------------- */
+
+/* out = [X', f + b u + d] for the order-2 state [X, X'] of m coordinates; f (m), b
+ * (m x m) scratch.  kind: PZD_AFFINE_KIND_TWO_LINK or PZD_AFFINE_KIND_XY_STAGE (any
+ * other: f and b are used as they are, as the numba kernel does). */
+PZD_AFFINE_INLINE void pzd_affine_rhs(int64_t kind, const double *p, int64_t m,
+                                      const double *X, const double *Xd, const double *u,
+                                      const double *d, double *f, double *b, double *out)
+{
+    int64_t i, j;
+    if (kind == PZD_AFFINE_KIND_TWO_LINK) {
+        pzd_two_link_fb(X, Xd, p, f, b, m);
+    } else if (kind == PZD_AFFINE_KIND_XY_STAGE) {
+        pzd_xy_stage_fb(X, Xd, p, f, b, m);
+    }
+    for (i = 0; i < m; ++i) {
+        double acc = 0.0;
+        out[i] = Xd[i];
+        for (j = 0; j < m; ++j) {
+            acc += b[i * m + j] * u[j];
+        }
+        out[m + i] = f[i] + acc + d[i];
+    }
+}
+
+/* n_sub classical RK4 steps of s (2 m) with the input v held; dist_k (n_sub, 3, m) the
+ * disturbance at the stage times; st (2 m), f (m), b (m x m), kb (4 x 2 m) scratch. */
+PZD_AFFINE_INLINE void pzd_affine_period(int64_t kind, const double *p, int64_t m,
+                                         const double *dist_k, int64_t n_sub, double dt,
+                                         double *s, const double *v, double *st, double *f,
+                                         double *b, double *kb)
+{
+    const int64_t n = 2 * m;
+    const double hh = 0.5 * dt;
+    const double h6 = dt / 6.0;
+    double *k1 = kb, *k2 = kb + n, *k3 = kb + 2 * n, *k4 = kb + 3 * n;
+    int64_t i, j;
+    for (j = 0; j < n_sub; ++j) {
+        const double *dj = dist_k + j * 3 * m;
+        pzd_affine_rhs(kind, p, m, s, s + m, v, dj, f, b, k1);
+        for (i = 0; i < n; ++i) {
+            st[i] = s[i] + hh * k1[i];
+        }
+        pzd_affine_rhs(kind, p, m, st, st + m, v, dj + m, f, b, k2);
+        for (i = 0; i < n; ++i) {
+            st[i] = s[i] + hh * k2[i];
+        }
+        pzd_affine_rhs(kind, p, m, st, st + m, v, dj + m, f, b, k3);
+        for (i = 0; i < n; ++i) {
+            st[i] = s[i] + dt * k3[i];
+        }
+        pzd_affine_rhs(kind, p, m, st, st + m, v, dj + 2 * m, f, b, k4);
+        for (i = 0; i < n; ++i) {
+            s[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+    }
+}
+
+/* --- the tick ------------------------------------------------------------------------ */
+
+/* The arrays of a built-in plant's run (the fields of AffineBench, AffineSchedule and
+ * AffineRun of the same names); m coordinates, state [X, X'] of n = 2 m (n: the state's
+ * length, which tick_sense alone also takes for a plant of any order, n = order m).
+ *   noise (N, m), dist (n_dist, dist_sub, 3, m), ref (N, ref_rows, m);
+ *   records rec_* (N, m), rec_sig (N, n_sig); kb (4, n), st (n), f (m), b (m, m).
+ * The caller guarantees n_dist >= 1, dist_sub >= n_sub (lp), every row index k < N. */
+typedef struct {
+    int64_t m, n, n_dist, dist_sub;
+    const double *lp, *pp, *sensor_p, *dac_p;
+    const double *noise, *dist;
+    double *s, *y, *u, *oracle, *v_app, *v_pending;
+    double *rec_x, *rec_xdot, *rec_y, *rec_u, *rec_v, *rec_f;
+    double *f, *b, *kb, *st;
+} pzd_affine_run;
+
+/* the disturbance row of period k (a single row: the same every period) */
+PZD_AFFINE_INLINE const double *pzd_affine_dist_row(const pzd_affine_run *r, int64_t k)
+{
+    const int64_t kd = k < r->n_dist - 1 ? k : r->n_dist - 1;
+    return r->dist + kd * (r->dist_sub * 3 * r->m);
+}
+
+/* t_k: 0 if the state is not finite; else sample every coordinate (noise, then ADC)
+ * into y, set the oracle [state, d(t_k)] when lp's oracle_on > 0, and return 1. */
+PZD_AFFINE_INLINE int pzd_affine_tick_sense(const pzd_affine_run *r, int64_t k)
+{
+    const int64_t m = r->m;
+    const int64_t n = r->n;
+    int64_t i;
+    for (i = 0; i < n; ++i) {
+        if (!isfinite(r->s[i])) {
+            return 0;
+        }
+    }
+    for (i = 0; i < m; ++i) {
+        r->y[i] = pzd_quantize(r->s[i] + r->noise[k * m + i], r->sensor_p);
+    }
+    if (r->lp[PZD_AFFINE_LOOP_PARAMS_ORACLE_ON] > 0.0) {
+        const double *d_k = pzd_affine_dist_row(r, k);
+        for (i = 0; i < n; ++i) {
+            r->oracle[i] = r->s[i];
+        }
+        for (i = 0; i < m; ++i) {
+            r->oracle[n + i] = d_k[i];
+        }
+    }
+    return 1;
+}
+
+/* After the controller: 0 if the command u is not finite; else DAC and delay,
+ * recording of row k, the period's n_sub RK4 steps of the plant (lp's plant_kind:
+ * PZD_AFFINE_KIND_TWO_LINK, anything else the XY stage, as the numba kernel), 1. */
+PZD_AFFINE_INLINE int pzd_affine_tick_apply(const pzd_affine_run *r, int64_t k)
+{
+    const int64_t m = r->m;
+    const int delay = r->lp[PZD_AFFINE_LOOP_PARAMS_DELAY] > 0.0;
+    const double *d_row = pzd_affine_dist_row(r, k);
+    int64_t i, n_sub;
+    double dt;
+    for (i = 0; i < m; ++i) {
+        if (!isfinite(r->u[i])) {
+            return 0;
+        }
+    }
+    for (i = 0; i < m; ++i) {
+        const double v_cmd = pzd_quantize(r->u[i], r->dac_p);
+        if (delay) {
+            r->v_app[i] = r->v_pending[i];
+            r->v_pending[i] = v_cmd;
+        } else {
+            r->v_app[i] = v_cmd;
+        }
+    }
+    for (i = 0; i < m; ++i) {
+        const int64_t o = k * m + i;
+        r->rec_x[o] = r->s[i];
+        r->rec_xdot[o] = r->s[m + i];
+        r->rec_y[o] = r->y[i];
+        r->rec_u[o] = r->u[i];
+        r->rec_v[o] = r->v_app[i];
+        r->rec_f[o] = d_row[i];
+    }
+    n_sub = (int64_t)r->lp[PZD_AFFINE_LOOP_PARAMS_N_SUB];
+    dt = r->lp[PZD_AFFINE_LOOP_PARAMS_TS] / (double)n_sub;
+    if ((int64_t)r->lp[PZD_AFFINE_LOOP_PARAMS_PLANT_KIND] == PZD_AFFINE_KIND_TWO_LINK) {
+        pzd_affine_period(PZD_AFFINE_KIND_TWO_LINK, r->pp, m, d_row, n_sub, dt, r->s,
+                          r->v_app, r->st, r->f, r->b, r->kb);
+    } else {
+        pzd_affine_period(PZD_AFFINE_KIND_XY_STAGE, r->pp, m, d_row, n_sub, dt, r->s,
+                          r->v_app, r->st, r->f, r->b, r->kb);
+    }
+    return 1;
+}
+
+#endif

@@ -1,0 +1,282 @@
+"""The control-affine family in C (piezodob._c._affine, pzd_affine.h) against the numba
+kernels it replaces, bit for bit: the built-in plants, the tick functions around a
+Python controller, the compiled loop of every controller kind on both plants (RK4
+sub-steps, delay, oracle, quantization, disturbance), and the bindings' argument
+errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from piezodob._c import _affine as c_affine
+from piezodob._jit import entry
+from piezodob.plants import examples
+from piezodob.plants.examples import two_link_manipulator, xy_stage
+from piezodob.sim import affine
+from piezodob.sim.components import quantize
+
+NB_SENSE = entry(affine.tick_sense)
+NB_APPLY = entry(affine.tick_apply)
+NB_QUANTIZE = entry(quantize)
+C_TICKS = (c_affine.tick_sense, c_affine.tick_apply)
+NB_TICKS = (NB_SENSE, NB_APPLY)
+PLANTS = {"two_link": two_link_manipulator(friction=(0.1, 0.05)),
+          "xy_stage": xy_stage()}
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return np.array_equal(a, b, equal_nan=True) and np.array_equal(
+        np.signbit(a), np.signbit(b))
+
+
+# --- plants --------------------------------------------------------------------------
+def _plant_inputs(rng: np.random.Generator) -> list[tuple[np.ndarray, ...]]:
+    out = []
+    for _ in range(300):
+        out.append((rng.normal(size=2) * 4.0, rng.normal(size=2) * 10.0,
+                    np.abs(rng.normal(size=7)) + 1e-3))
+    specials = [0.0, -0.0, math.inf, -math.inf, math.nan, 1e300, -1e-300]
+    for v in specials:
+        out.append((np.array([v, 0.3]), np.array([0.2, v]), np.full(7, 0.5)))
+        out.append((np.array([0.1, 0.2]), np.array([0.3, 0.4]), np.array([v, *[1.0] * 6])))
+    out.append((np.zeros(2), np.zeros(2), np.zeros(7)))  # det = 0: inf/NaN as numba
+    return out
+
+
+def test_plants_bit_identical() -> None:
+    rng = np.random.default_rng(24)
+    for q, qd, p in _plant_inputs(rng):
+        for nb, c in ((examples.two_link_fb, c_affine.two_link_fb),
+                      (examples.xy_stage_fb, c_affine.xy_stage_fb)):
+            f1, b1, f2, b2 = np.empty(2), np.empty((2, 2)), np.empty(2), np.empty((2, 2))
+            with np.errstate(all="ignore"):
+                try:
+                    nb(q, qd, p, f1, b1)
+                except ZeroDivisionError:  # the entry point's Python error model
+                    continue
+            c(q, qd, p, f2, b2)
+            assert _same(f1, f2) and _same(b1, b2), (nb, q, qd, p)
+        m1, m2 = np.empty((2, 2)), np.empty((2, 2))
+        examples.two_link_mass_matrix(q, p, m1)
+        c_affine.two_link_mass_matrix(q, p, m2)
+        assert _same(m1, m2)
+        e1, e2 = examples.two_link_energy(q, qd, p), c_affine.two_link_energy(q, qd, p)
+        assert _same(np.array(e1), np.array(e2))
+
+
+def test_plant_kernel_fills_a_wider_b_at_its_row_stride() -> None:
+    q, qd, p = np.array([0.3, -0.7]), np.array([1.0, 2.0]), np.arange(1.0, 8.0)
+    b1, b2 = np.full((3, 3), 7.0), np.full((3, 3), 7.0)
+    f1, f2 = np.full(3, 7.0), np.full(3, 7.0)
+    examples.two_link_fb(q, qd, p, f1, b1)
+    c_affine.two_link_fb(q, qd, p, f2, b2)
+    assert _same(f1, f2) and _same(b1, b2)
+
+
+# --- the tick functions around a Python controller ----------------------------------
+def _bench(plant_name: str, *, N: int, n_sub: int, delay: bool, oracle: bool, quant: bool,
+           full_dist: bool, seed: int) -> tuple:
+    plant = PLANTS[plant_name]
+    rng = np.random.default_rng(seed)
+    Ts = 1e-3
+    lp = affine.LOOP_PARAMS.pack(Ts=Ts, n_sub=n_sub, delay=1.0 if delay else 0.0,
+                            oracle_on=1.0 if oracle else 0.0, plant_kind=plant.kind)
+    if quant:
+        sp = np.array([-0.5, 0.5, 1.0 / 4095])
+        dp = np.array([-20.0, 20.0, 40.0 / 1023])
+    else:
+        sp = np.array([-math.inf, math.inf, 0.0])
+        dp = np.array([-math.inf, math.inf, 0.0])
+    noise = rng.normal(size=(N, 2)) * 1e-3
+    if full_dist:
+        dist = rng.normal(size=(N, n_sub, 3, 2)) * 0.3
+    else:
+        dist = rng.normal(size=(1, n_sub, 3, 2)) * 0.3
+    ref = rng.normal(size=(N, 3, 2)) * 0.1
+    bench = affine.AffineBench(lp, plant.params.copy(), sp, dp)
+    sched = affine.AffineSchedule(noise, dist, ref)
+    s0 = rng.normal(size=4) * 0.05
+    v0 = rng.normal(size=2)
+    return bench, sched, s0, v0
+
+
+def _run_ticks(sense, apply, bench, sched, s0, v0, N, gain, nan_at=-1):
+    r = affine.affine_run(s0.copy(), v0, N, 2)
+    lp, pp, sp, dp = bench
+    noise, dist, ref = sched
+    (s, y, u, oracle, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig, f, b, kb,
+     st) = r
+    for scratch in (y, f, b, kb, st, v_app):  # np.empty: the same start for both
+        scratch.fill(0.0)
+    done = N
+    for k in range(N):
+        if not sense(k, lp, sp, noise, dist, s, y, oracle):
+            done = k
+            break
+        e = ref[k, 0] - y
+        u[:] = gain * e + 0.01 * ref[k, 2] + (0.0 if math.isnan(oracle[0]) else oracle[4])
+        if k == nan_at:
+            u[1] = math.nan
+        o_sig[k] = e
+        if not apply(k, lp, pp, dp, dist, s, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u,
+                     o_v, o_f, f, b, kb, st):
+            done = k
+            break
+    return done, r
+
+
+CASES = [
+    # plant, n_sub, delay, oracle, quant, full_dist
+    ("xy_stage", 1, False, False, False, False),
+    ("xy_stage", 3, True, True, True, True),
+    ("xy_stage", 2, False, True, True, False),
+    ("two_link", 1, True, False, False, True),
+    ("two_link", 4, False, True, True, True),
+    ("two_link", 2, True, True, False, False),
+]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_ticks_bit_identical(case) -> None:
+    plant, n_sub, delay, oracle, quant, full = case
+    N = 400
+    bench, sched, s0, v0 = _bench(plant, N=N, n_sub=n_sub, delay=delay, oracle=oracle,
+                                  quant=quant, full_dist=full, seed=hash(case) % 1000)
+    gain = 50.0 if plant == "xy_stage" else 20.0
+    d1, r1 = _run_ticks(NB_SENSE, NB_APPLY, bench, sched, s0, v0, N, gain)
+    d2, r2 = _run_ticks(c_affine.tick_sense, c_affine.tick_apply, bench, sched, s0, v0, N, gain)
+    assert d1 == d2
+    for name, a1, a2 in zip(affine.AffineRun._fields, r1, r2, strict=True):
+        assert _same(a1, a2), name
+
+
+def test_ticks_stop_on_a_non_finite_command_and_state() -> None:
+    bench, sched, s0, v0 = _bench("xy_stage", N=50, n_sub=2, delay=True, oracle=True,
+                                  quant=False, full_dist=True, seed=3)
+    for nan_at in (0, 17):
+        d1, r1 = _run_ticks(*NB_TICKS, bench, sched, s0, v0, 50, 10.0, nan_at)
+        d2, r2 = _run_ticks(*C_TICKS, bench, sched, s0, v0, 50, 10.0, nan_at)
+        assert d1 == d2 == nan_at
+        for a1, a2 in zip(r1, r2, strict=True):
+            assert _same(a1, a2)
+    # a state that blows up: huge gain -> inf -> both stop at the same tick
+    with np.errstate(all="ignore"):
+        d1, r1 = _run_ticks(*NB_TICKS, bench, sched, s0, v0, 50, 1e200)
+        d2, r2 = _run_ticks(*C_TICKS, bench, sched, s0, v0, 50, 1e200)
+    assert d1 == d2 < 50
+    for a1, a2 in zip(r1, r2, strict=True):
+        assert _same(a1, a2)
+
+
+def test_tick_sense_takes_a_state_of_any_order() -> None:
+    # the Python path of a plant of order 3 (n = 3 m) may call it
+    lp = affine.LOOP_PARAMS.pack(Ts=1e-3, n_sub=1, delay=0.0, oracle_on=1.0, plant_kind=0)
+    sp = np.array([-1.0, 1.0, 2.0 / 255])
+    noise = np.random.default_rng(0).normal(size=(5, 2)) * 0.01
+    dist = np.random.default_rng(1).normal(size=(5, 1, 3, 2))
+    for s in (np.linspace(-0.5, 0.5, 6), np.array([0.1, 0.2, math.inf, 0, 0, 0])):
+        out = []
+        for fn in (NB_SENSE, c_affine.tick_sense):
+            y, orc = np.zeros(2), np.full(8, math.nan)
+            ok = fn(3, lp, sp, noise, dist, s, y, orc)
+            out.append((ok, y, orc))
+        assert out[0][0] == out[1][0]
+        assert _same(out[0][1], out[1][1]) and _same(out[0][2], out[1][2])
+
+
+def test_quantize_binding() -> None:
+    rng = np.random.default_rng(5)
+    for p in (np.array([-1.0, 1.0, 2.0 / 1023]), np.array([-math.inf, math.inf, 0.0])):
+        for x in [*rng.normal(size=200) * 2, math.nan, math.inf, -math.inf, -0.0]:
+            assert _same(np.array(NB_QUANTIZE(x, p)), np.array(c_affine.quantize(x, p)))
+
+
+# --- argument errors -----------------------------------------------------------------
+def _apply_args(k: int = 0) -> list:
+    bench, sched, s0, v0 = _bench("xy_stage", N=10, n_sub=2, delay=False, oracle=False,
+                                  quant=False, full_dist=False, seed=0)
+    r = affine.affine_run(s0, v0, 10, 0)
+    lp, pp, _sp, dp = bench
+    return [k, lp, pp, dp, sched.dist, r.s, r.y, r.u, r.v_app, r.v_pending, r.rec_x,
+            r.rec_xdot, r.rec_y, r.rec_u, r.rec_v, r.rec_f, r.f_scratch, r.b_scratch,
+            r.stages, r.stage_state]
+
+
+def test_tick_apply_refuses_bad_arguments() -> None:
+    args = _apply_args()
+    assert c_affine.tick_apply(*args) is True
+
+    def bad(i, value, exc=ValueError, match=None):
+        a = list(args)
+        a[i] = value
+        with pytest.raises(exc, match=match):
+            c_affine.tick_apply(*a)
+
+    bad(0, 10, match="k = 10")
+    bad(0, -1, match="k = -1")
+    lp = args[1].copy()
+    lp[affine.LOOP_PARAMS.index("plant_kind")] = 2.0
+    bad(1, lp, match="plant_kind")
+    lp = args[1].copy()
+    lp[affine.LOOP_PARAMS.index("n_sub")] = 3.0  # dist has 2 sub-steps
+    bad(1, lp, match="n_sub")
+    lp[affine.LOOP_PARAMS.index("n_sub")] = math.nan
+    bad(1, lp, match="n_sub")
+    bad(1, args[1][:3], match="lp")
+    bad(2, args[2][:5], match="pp")
+    bad(3, args[3][:2], match="dac_p")
+    bad(4, np.zeros((1, 2, 3)), match="dist")
+    bad(4, np.zeros((1, 2, 3, 3)), match="dist")
+    bad(4, np.zeros((1, 2, 2, 2)), match="dist")
+    bad(4, np.zeros((1, 2, 3, 2), dtype=np.float32), TypeError, "dist")
+    bad(5, np.zeros(6), match="state")
+    bad(5, np.zeros(4)[::-1].copy().astype(np.int64), TypeError, "s")
+    ro = np.zeros(4)
+    ro.setflags(write=False)
+    bad(5, ro, TypeError, "writable")
+    bad(6, np.zeros(3), match="y")
+    bad(7, np.zeros(3), match="u")
+    bad(10, np.zeros((10, 3)), match="o_x")
+    bad(15, np.zeros((10,)), match="o_f")
+    bad(17, np.zeros((2, 3)), match="b")
+    bad(18, np.zeros((3, 4)), match="kbuf")
+    bad(19, np.zeros(3), match="st")
+    bad(16, [0.0, 0.0], TypeError, "f")
+    with pytest.raises(TypeError):
+        c_affine.tick_apply(*args[:-1])
+
+
+def test_tick_sense_refuses_bad_arguments() -> None:
+    lp = affine.LOOP_PARAMS.pack(Ts=1e-3, n_sub=1, delay=0.0, oracle_on=1.0, plant_kind=0)
+    sp = np.array([-1.0, 1.0, 0.0])
+    good = [0, lp, sp, np.zeros((4, 2)), np.zeros((1, 1, 3, 2)), np.zeros(4), np.zeros(2),
+            np.zeros(6)]
+    assert c_affine.tick_sense(*good) is True
+    for i, value, match in ((0, 4, "k = 4"), (2, sp[:2], "sensor_p"),
+                            (3, np.zeros((4, 3)), "noise"), (4, np.zeros((1, 1, 3, 3)), "dist"),
+                            (4, np.zeros((0, 1, 3, 2)), "dist"), (5, np.zeros(1), "s"),
+                            (6, np.zeros(0), "y"), (7, np.zeros(5), "oracle")):
+        a = list(good)
+        a[i] = value
+        with pytest.raises(ValueError, match=match):
+            c_affine.tick_sense(*a)
+
+
+def test_plant_bindings_refuse_bad_arguments() -> None:
+    q, p = np.zeros(2), np.ones(7)
+    with pytest.raises(ValueError, match="p"):
+        c_affine.two_link_fb(q, q, p[:6], np.empty(2), np.empty((2, 2)))
+    with pytest.raises(ValueError, match="b_out"):
+        c_affine.xy_stage_fb(q, q, p, np.empty(2), np.empty((1, 2)))
+    with pytest.raises(ValueError, match="q"):
+        c_affine.two_link_energy(q[:1], q, p)
+    with pytest.raises(TypeError, match="writable"):
+        ro = np.empty(2)
+        ro.setflags(write=False)
+        c_affine.xy_stage_fb(q, q, p, ro, np.empty((2, 2)))
+    with pytest.raises(ValueError, match="out"):
+        c_affine.two_link_mass_matrix(q, p, np.empty((2, 1)))
+
