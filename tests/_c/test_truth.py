@@ -1,5 +1,5 @@
 """The C truth (pzd_boucwen.h, pzd_creep.h via piezodob._c._truth) against the numba
-kernels of hysteresis/boucwen.py, hysteresis/creep.py and plants/piezo.py, bit for bit."""
+kernels of hysteresis/boucwen.py and hysteresis/creep.py, bit for bit."""
 
 from __future__ import annotations
 
@@ -39,14 +39,6 @@ def _nb_bw(h, v0, v1, p):  # type: ignore[no-untyped-def]
         out[0, i] = bw.bw_advance(h[i], v0[i], v1[i], p)
         out[1, i] = bw.bw_position(v1[i], h[i], p)
     return out
-
-
-@numba.njit(cache=True)
-def _nb_plant(x_h, s, pp, e, out):  # type: ignore[no-untyped-def]
-    r = pz.static_position_at(x_h, s, pp)
-    pz.static_positions(x_h, s, pp, e, out)
-    pz.creep_advance(x_h, s, e)
-    return r
 
 
 def _bits(a: object) -> np.ndarray:
@@ -243,35 +235,6 @@ def test_linear_creep_runs_the_c_kernel() -> None:
     assert _same(x, cr.creep_apply(u, 1e-4, z_ref, model.p)) and _same(z, z_ref)
 
 
-# --- creep in the plant's arrays ----------------------------------------------------------
-
-
-@pytest.mark.parametrize("plant", [
-    pz.PiezoActuator(), pz.PiezoActuator(creep=None), pz.PiezoActuator(second_mode=pz.SecondMode()),
-    pz.PiezoActuator(creep=cr.CreepParams.log_spaced(0.03, 1e-2, 1e3, 3, t_ref=0.0)),
-])
-def test_plant_creep_bit_identical(plant: pz.PiezoActuator) -> None:
-    pp = plant.params_array()
-    rng = np.random.default_rng(RNG_SEED + 100)
-    for Ts, n_sub in ((1e-4, 4), (5e-5, 1), (1e-3, 0), (2.0, 7)):
-        e_ref = pz.creep_decay_table(pp, Ts / n_sub if n_sub else Ts, n_sub)
-        e = truth.creep_decay_table(pp, Ts / n_sub if n_sub else Ts, n_sub)
-        assert e.shape == e_ref.shape and _same(e, e_ref)
-        assert _same(plant.creep_decay_table(Ts, max(n_sub, 1)),
-                     truth.creep_decay_table(pp, Ts / max(n_sub, 1), max(n_sub, 1)))
-        for _ in range(20):
-            s = rng.uniform(-1e-4, 4e-4, plant.n_state)
-            x_h = float(rng.uniform(-1e-4, 4e-4))
-            s_ref, out_ref = s.copy(), np.zeros(e.shape[1] + 2)
-            r_ref = _nb_plant(x_h, s_ref, pp, e_ref, out_ref)
-            out = np.zeros(e.shape[1] + 2)
-            assert _same(truth.static_position_at(x_h, s, pp), r_ref)
-            assert _same(truth.static_position_at(x_h, s, pp), plant.static_position(x_h, s))
-            truth.static_positions(x_h, s, pp, e, out)
-            truth.creep_advance(x_h, s, e)
-            assert _same(out, out_ref) and _same(s, s_ref)
-
-
 # --- argument checks ----------------------------------------------------------------------
 
 
@@ -326,33 +289,6 @@ def test_creep_argument_errors() -> None:
         truth.creep_apply(u, 1e-4, np.zeros(n), np.concatenate([p, [0.0]]))
     with pytest.raises(ValueError, match="at least 2"):
         truth.creep_apply(u, 1e-4, np.zeros(0), np.zeros(1))
-
-
-def test_plant_argument_errors() -> None:
-    plant = pz.PiezoActuator()
-    pp = plant.params_array()
-    e = truth.creep_decay_table(pp, 2.5e-5, 4)
-    s = np.zeros(plant.n_state)
-    with pytest.raises(ValueError, match="plant state"):
-        truth.static_position_at(0.0, s[:-1], pp)
-    with pytest.raises(ValueError, match="plant state"):
-        truth.creep_advance(0.0, s[:-1], e)
-    with pytest.raises(ValueError, match="decay table"):
-        truth.static_positions(0.0, s, pp, np.zeros((8, 9)), np.zeros(9))
-    with pytest.raises(ValueError, match="at least nq"):
-        truth.static_positions(0.0, s, pp, e, np.zeros(8))
-    with pytest.raises(ValueError, match="dimension"):
-        truth.creep_advance(0.0, s, e.ravel())
-    with pytest.raises(ValueError, match="n_sub"):
-        truth.creep_decay_table(pp, 1e-4, -1)
-    with pytest.raises(TypeError, match="n_sub must be an int"):
-        truth.creep_decay_table(pp, 1e-4, 2.0)  # type: ignore[arg-type]
-    q = pp.copy()
-    q[pz.PZ_NCREEP] = 8.0
-    with pytest.raises(ValueError, match="mode count"):
-        truth.creep_decay_table(q, 1e-4, 2)
-    with pytest.raises(ValueError, match="at least 8"):
-        truth.static_position_at(0.0, s, pp[:5])
 
 
 def test_loops_release_the_gil() -> None:

@@ -1,8 +1,7 @@
 /* mod_truth.c: piezodob._c._truth, the Bouc–Wen truth and the creep model from Python.
  *
  * Thin bindings over pzd_boucwen.h and pzd_creep.h (the kernels, bit-identical to the
- * numba ones of hysteresis/boucwen.py, hysteresis/creep.py and the creep parts of
- * plants/piezo.py).  Every argument is checked before a kernel runs (dtype, shape,
+ * numba ones of hysteresis/boucwen.py and hysteresis/creep.py).  Every argument is checked before a kernel runs (dtype, shape,
  * contiguity, writability, the layout sizes and the mode counts stored in the blocks),
  * so bad input raises TypeError/ValueError, never reads out of bounds; the loops run
  * with the GIL released.  Output arrays are new float64 numpy arrays (numpy.empty). */
@@ -114,37 +113,6 @@ static int creep_block(PyObject *obj, const char *name, pzd_arr *a, int64_t *n)
         PyErr_Format(PyExc_ValueError,
                      "%s must have 2 + 3n = %zd elements for its n = %zd modes, got %zd", name,
                      (Py_ssize_t)(PZD_CREEP_HEADER + 3 * *n), (Py_ssize_t)*n, a->size);
-        return -1;
-    }
-    return 0;
-}
-
-/* the plant's array: PIEZO_PARAMS then n_creep modes of CREEP_MODE */
-static int plant_block(PyObject *obj, const char *name, pzd_arr *a, int64_t *n)
-{
-    if (pzd_get(obj, name, 'd', 1, 0, a) != 0) {
-        return -1;
-    }
-    if (a->size < PZD_PIEZO_PARAMS_SIZE) {
-        PyErr_Format(PyExc_ValueError,
-                     "%s must be a plant array (PiezoActuator.params_array()) of at least "
-                     "%d elements, got %zd", name, PZD_PIEZO_PARAMS_SIZE, a->size);
-        return -1;
-    }
-    return mode_count(PZD_D(*a)[PZD_PIEZO_PARAMS_N_CREEP], "the creep mode count pp[N_CREEP]",
-                      (a->size - PZD_PIEZO_PARAMS_SIZE) / PZD_CREEP_MODE_SIZE, n);
-}
-
-static int plant_state(PyObject *obj, const char *name, int writable, int64_t n, pzd_arr *a)
-{
-    if (pzd_get(obj, name, 'd', 1, writable, a) != 0) {
-        return -1;
-    }
-    if (a->size < PZD_PIEZO_STATE_SIZE + n) {
-        PyErr_Format(PyExc_ValueError,
-                     "%s must be a plant state of at least %zd elements (4 + %zd creep lags), "
-                     "got %zd", name, (Py_ssize_t)(PZD_PIEZO_STATE_SIZE + n), (Py_ssize_t)n,
-                     a->size);
         return -1;
     }
     return 0;
@@ -375,149 +343,6 @@ fail:
     return NULL;
 }
 
-/* ---- creep in the plant's arrays (plants/piezo.py) -------------------------------- */
-
-static PyObject *py_static_position_at(PyObject *self, PyObject *const *args,
-                                       Py_ssize_t nargs)
-{
-    static const char *const names[] = {"x_h", NULL, NULL};
-    double d[3], r;
-    pzd_arr a[2]; /* pp, s */
-    int64_t n;
-    memset(a, 0, sizeof(a));
-    if (get_doubles(args, nargs, 3, "static_position_at", names, d) != 0) {
-        return NULL;
-    }
-    if (plant_block(args[2], "pp", &a[0], &n) != 0 || plant_state(args[1], "s", 0, n, &a[1]) != 0) {
-        pzd_release(a, 2);
-        return NULL;
-    }
-    r = pzd_creep_plant_static_position(d[0], PZD_D(a[1]), PZD_D(a[0]));
-    pzd_release(a, 2);
-    return PyFloat_FromDouble(r);
-}
-
-static PyObject *py_creep_decay_table(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    static const char *const names[] = {NULL, "dt", NULL};
-    double d[3];
-    pzd_arr a[2]; /* pp, e */
-    int64_t n;
-    long long n_sub;
-    int overflow;
-    PyObject *e = NULL;
-    memset(a, 0, sizeof(a));
-    if (get_doubles(args, nargs, 3, "creep_decay_table", names, d) != 0) {
-        return NULL;
-    }
-    if (!PyLong_Check(args[2]) && !PyIndex_Check(args[2])) {
-        PyErr_Format(PyExc_TypeError, "creep_decay_table() argument n_sub must be an int, "
-                     "got %.80s", Py_TYPE(args[2])->tp_name);
-        return NULL;
-    }
-    {
-        PyObject *idx = PyNumber_Index(args[2]);
-        if (idx == NULL) {
-            return NULL;
-        }
-        n_sub = PyLong_AsLongLongAndOverflow(idx, &overflow);
-        Py_DECREF(idx);
-    }
-    if (overflow != 0 || n_sub < 0 || n_sub > (1LL << 30)) {
-        PyErr_SetString(PyExc_ValueError, "n_sub must be an int in [0, 2**30]");
-        return NULL;
-    }
-    if (plant_block(args[0], "pp", &a[0], &n) != 0) {
-        goto fail;
-    }
-    if ((e = new_array((Py_ssize_t)n, (Py_ssize_t)(2 * n_sub + 1), "e", &a[1])) == NULL) {
-        goto fail;
-    }
-    Py_BEGIN_ALLOW_THREADS
-    pzd_creep_plant_decay_table(PZD_D(a[0]), d[1], (int64_t)n_sub, PZD_D(a[1]));
-    Py_END_ALLOW_THREADS
-    pzd_release(a, 2);
-    return e;
-fail:
-    pzd_release(a, 2);
-    Py_XDECREF(e);
-    return NULL;
-}
-
-/* the decay table e (n_e x nq, nq >= 1) against the plant array (n_e <= its modes) */
-static int decay_table(PyObject *obj, int64_t n_modes, pzd_arr *a)
-{
-    if (pzd_get(obj, "e", 'd', 2, 0, a) != 0) {
-        return -1;
-    }
-    if (a->shape[1] < 1 || a->shape[0] > n_modes) {
-        PyErr_Format(PyExc_ValueError,
-                     "e must be a decay table of shape (n, nq) with n <= %zd creep modes and "
-                     "nq >= 1, got (%zd, %zd)", (Py_ssize_t)n_modes, a->shape[0], a->shape[1]);
-        return -1;
-    }
-    return 0;
-}
-
-static PyObject *py_static_positions(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    static const char *const names[] = {"x_h", NULL, NULL, NULL, NULL};
-    double d[5];
-    pzd_arr a[4]; /* pp, s, e, out */
-    int64_t n;
-    memset(a, 0, sizeof(a));
-    if (get_doubles(args, nargs, 5, "static_positions", names, d) != 0) {
-        return NULL;
-    }
-    if (plant_block(args[2], "pp", &a[0], &n) != 0 || decay_table(args[3], n, &a[2]) != 0
-        || plant_state(args[1], "s", 0, (int64_t)a[2].shape[0], &a[1]) != 0
-        || pzd_get(args[4], "out", 'd', 1, 1, &a[3]) != 0) {
-        goto fail;
-    }
-    if (a[3].size < a[2].shape[1]) {
-        PyErr_Format(PyExc_ValueError, "out must have at least nq = %zd elements, got %zd",
-                     a[2].shape[1], a[3].size);
-        goto fail;
-    }
-    pzd_creep_plant_static_positions(d[0], PZD_D(a[1]), PZD_D(a[0]), PZD_D(a[2]),
-                                     (int64_t)a[2].shape[0], (int64_t)a[2].shape[1],
-                                     PZD_D(a[3]));
-    pzd_release(a, 4);
-    Py_RETURN_NONE;
-fail:
-    pzd_release(a, 4);
-    return NULL;
-}
-
-static PyObject *py_creep_advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    static const char *const names[] = {"x_h", NULL, NULL};
-    double d[3];
-    pzd_arr a[2]; /* e, s */
-    memset(a, 0, sizeof(a));
-    if (get_doubles(args, nargs, 3, "creep_advance", names, d) != 0) {
-        return NULL;
-    }
-    if (pzd_get(args[2], "e", 'd', 2, 0, &a[0]) != 0) {
-        goto fail;
-    }
-    if (a[0].shape[1] < 1) {
-        PyErr_Format(PyExc_ValueError, "e must have at least one column, got shape (%zd, %zd)",
-                     a[0].shape[0], a[0].shape[1]);
-        goto fail;
-    }
-    if (plant_state(args[1], "s", 1, (int64_t)a[0].shape[0], &a[1]) != 0) {
-        goto fail;
-    }
-    pzd_creep_plant_advance(d[0], PZD_D(a[1]), PZD_D(a[0]), (int64_t)a[0].shape[0],
-                            (int64_t)a[0].shape[1]);
-    pzd_release(a, 2);
-    Py_RETURN_NONE;
-fail:
-    pzd_release(a, 2);
-    return NULL;
-}
-
 /* ---- module ----------------------------------------------------------------------- */
 
 #define FAST(name, fn, doc) {name, (PyCFunction)(void (*)(void))fn, METH_FASTCALL, doc}
@@ -547,18 +372,6 @@ static PyMethodDef methods[] = {
     FAST("creep_apply", py_creep_apply,
          "creep_apply(u, dt, z, p)\n--\n\nPositions along the held input u; z is "
          "overwritten with the final lags."),
-    FAST("static_position_at", py_static_position_at,
-         "static_position_at(x_h, s, pp)\n--\n\nX_s = x_h + sum_k c_k (z_k - w_k x_h) "
-         "(the plant's arrays)."),
-    FAST("creep_decay_table", py_creep_decay_table,
-         "creep_decay_table(pp, dt, n_sub)\n--\n\nE[k, q] = exp(-(q dt/2)/tau_k), "
-         "q = 0..2 n_sub."),
-    FAST("static_positions", py_static_positions,
-         "static_positions(x_h, s, pp, e, out)\n--\n\nX_s at the stage offsets of e "
-         "into out[:nq]."),
-    FAST("creep_advance", py_creep_advance,
-         "creep_advance(x_h, s, e)\n--\n\nThe plant's creep lags of s to the period's "
-         "end (in place)."),
     {NULL, NULL, 0, NULL},
 };
 
