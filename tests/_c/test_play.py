@@ -145,6 +145,18 @@ def test_operator_outputs(seed: int) -> None:
     assert same(z0, keep)  # not modified
 
 
+def test_operator_outputs_blocks_and_specials() -> None:
+    # every remainder of the four-row, two-operator blocks; NaN, inf and signed zeros in
+    # the input, the thresholds and the states
+    rng = np.random.default_rng(55)
+    for n in (1, 2, 3, 4, 5, 7, 8, 9):
+        for m in (1, 2, 3, 5, 6):
+            v = rng.choice(SPECIAL, size=n)
+            r = rng.choice(SPECIAL, size=m)
+            z0 = rng.choice(SPECIAL, size=m)
+            assert same(C.operator_outputs(v, r, z0), P.operator_outputs(v, r, z0))
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_state_map(seed: int) -> None:
     rng = np.random.default_rng(60 + seed)

@@ -36,6 +36,17 @@
 
 #include "pzd_common.h"
 
+/* pzd_operator_outputs runs two operators at a time in SSE2 where it is there (the
+ * engine's double build on x86-64; -DPZD_NO_SIMD for the plain loop): maxpd/minpd are
+ * exactly pzd_max/pzd_min with the operands swapped (x > y ? x : y and x < y ? x : y,
+ * NaNs and signed zeros included), so the results are the same bits. */
+#if defined(__SSE2__) && !PZD_SINGLE && !defined(PZD_NO_SIMD)
+#include <emmintrin.h>
+#define PZD_PLAY_SSE2 1
+#else
+#define PZD_PLAY_SSE2 0
+#endif
+
 /* The play operator over v[0 .. n): out[k] = z = max(v[k] - r, min(v[k] + r, z)),
  * z starting at z0; returns the final state (z0 when n == 0). */
 static inline PZD_REAL pzd_play(const PZD_REAL *v, int64_t n, PZD_REAL r, PZD_REAL z0,
@@ -154,12 +165,44 @@ static inline void pzd_chain_apply(const pzd_chain *c, const PZD_REAL *x, int64_
 
 /* Unit-weight play outputs of m operators over v[0 .. n), row-major:
  * out[k*m + i] = F_{r[i]}[v](k); z[0 .. m) the initial states, updated in place (they
- * end as the final ones). */
+ * end as the final ones).  out must not overlap v, r or z. */
 static inline void pzd_operator_outputs(const PZD_REAL *v, int64_t n, const PZD_REAL *r,
                                         int64_t m, PZD_REAL *z, PZD_REAL *out)
 {
-    int64_t k, i;
-    for (k = 0; k < n; ++k) {
+    int64_t k = 0, i;
+#if PZD_PLAY_SSE2
+    /* four rows at a time, each pair of operators' states held in a register across
+     * them (pzd_max(vk - r, pzd_min(vk + r, z)) = maxpd(minpd(z, vk + r), vk - r)) */
+    for (; k + 4 <= n; k += 4) {
+        __m128d v0 = _mm_set1_pd(v[k]), v1 = _mm_set1_pd(v[k + 1]);
+        __m128d v2 = _mm_set1_pd(v[k + 2]), v3 = _mm_set1_pd(v[k + 3]);
+        PZD_REAL *row = out + k * m;
+        for (i = 0; i + 2 <= m; i += 2) {
+            __m128d ri = _mm_loadu_pd(r + i);
+            __m128d zi = _mm_loadu_pd(z + i);
+            zi = _mm_max_pd(_mm_min_pd(zi, _mm_add_pd(v0, ri)), _mm_sub_pd(v0, ri));
+            _mm_storeu_pd(row + i, zi);
+            zi = _mm_max_pd(_mm_min_pd(zi, _mm_add_pd(v1, ri)), _mm_sub_pd(v1, ri));
+            _mm_storeu_pd(row + m + i, zi);
+            zi = _mm_max_pd(_mm_min_pd(zi, _mm_add_pd(v2, ri)), _mm_sub_pd(v2, ri));
+            _mm_storeu_pd(row + 2 * m + i, zi);
+            zi = _mm_max_pd(_mm_min_pd(zi, _mm_add_pd(v3, ri)), _mm_sub_pd(v3, ri));
+            _mm_storeu_pd(row + 3 * m + i, zi);
+            _mm_storeu_pd(z + i, zi);
+        }
+        for (; i < m; ++i) {
+            PZD_REAL zi = z[i];
+            int64_t j;
+            for (j = 0; j < 4; ++j) {
+                PZD_REAL vk = v[k + j];
+                zi = pzd_max(vk - r[i], pzd_min(vk + r[i], zi));
+                row[j * m + i] = zi;
+            }
+            z[i] = zi;
+        }
+    }
+#endif
+    for (; k < n; ++k) {
         PZD_REAL vk = v[k];
         PZD_REAL *row = out + k * m;
         for (i = 0; i < m; ++i) {
