@@ -280,3 +280,84 @@ def test_plant_bindings_refuse_bad_arguments() -> None:
     with pytest.raises(ValueError, match="out"):
         c_affine.two_link_mass_matrix(q, p, np.empty((2, 1)))
 
+
+
+# --- the Python path of a Python plant (run_python) ----------------------------------
+def _reference_run_python(plant, controller, step, cstate, n_ticks, Ts, n_sub, sp, dp,
+                          noise, dist, ref, delay, v_init, s, o, sig):
+    """run_python as it was with numba (its quantize entry point), the reference."""
+    m, order = plant.n_coords, plant.order
+    zero = np.zeros(m)
+    y = np.empty(m)
+    u = np.zeros(m)
+    oracle = np.full(order * m + m, np.nan)
+    v_pending = v_init
+    dt = Ts / n_sub
+    uses_oracle = bool(controller.uses_oracle)
+    for k in range(n_ticks):
+        tk = k * Ts
+        if not np.all(np.isfinite(s)):
+            return k, s
+        for i in range(m):
+            y[i] = NB_QUANTIZE(s[i] + noise[k, i], sp)
+        d_row = dist[min(k, dist.shape[0] - 1)]
+        d_k = d_row[0, 0]
+        if uses_oracle:
+            oracle[: order * m] = s
+            oracle[order * m :] = d_k
+        step(cstate, k, y, ref[k], oracle, u, sig[k])
+        if not np.all(np.isfinite(u)):
+            return k, s
+        v_cmd = np.array([NB_QUANTIZE(ui, dp) for ui in u])
+        if delay:
+            v_app, v_pending = v_pending, v_cmd
+        else:
+            v_app = v_cmd
+        o["x"][k], o["xdot"][k], o["y"][k], o["u"][k], o["v"][k], o["f"][k] = (
+            s[:m], s[m : 2 * m] if order > 1 else zero, y, u, v_app, d_k)
+        for j in range(n_sub):
+            s = affine._rk4(plant, tk + j * dt, s, dt, v_app, d_row[j])
+    return n_ticks, s
+
+
+def _py_plant(order: int, m: int):
+    from piezodob.plants import ControlAffinePlant
+
+    gains = np.array([400.0, 40.0, 4.0])[:order]
+
+    def f(t: float, Xs: np.ndarray) -> np.ndarray:
+        acc = -np.sin(3.0 * t) * 0.1 * np.ones(m)
+        for i in range(order):
+            acc = acc - gains[i] * Xs[i]
+        return acc
+
+    def b(t: float, Xs: np.ndarray) -> np.ndarray:
+        return np.eye(m) * 2.0 + 0.1 * np.cos(Xs[0])[:, None] * np.ones((m, m))
+
+    return ControlAffinePlant(m, order, f, b)
+
+
+@pytest.mark.parametrize(("order", "m", "delay", "oracle"),
+                         [(1, 1, False, False), (2, 2, True, True), (3, 2, False, True)])
+def test_python_plant_path_bit_identical(monkeypatch, order, m, delay, oracle) -> None:
+    from piezodob.control.general import smc
+    from piezodob.sim import DAC, Constant, Sensor, simulate
+
+    plant = _py_plant(order, m)
+    ctrl = smc(plant, None if order == 1 else 20.0, 30.0, 0.5, phi=0.05,
+               oracle_disturbance=oracle, estimator="oracle" if oracle else "difference")
+
+    def run():
+        return simulate(plant, ctrl, Constant([0.2] * m, order=order), 0.15, Ts=1e-3,
+                        n_sub=2, sensor=Sensor(noise_rms=1e-4, bits=12, lo=-1.0, hi=1.0),
+                        dac=DAC(bits=10, lo=-50.0, hi=50.0), delay=delay, seed=7,
+                        force=lambda t: [0.3 * math.sin(9.0 * t)] * m, v0=[0.1] * m)
+
+    new = run()
+    monkeypatch.setattr(affine, "run_python", _reference_run_python)
+    old = run()
+    assert new.params["engine"] == old.params["engine"] == "python"
+    for name in ("x", "xdot", "y", "u", "v", "external_force"):
+        assert _same(getattr(new, name), getattr(old, name)), name
+    for name, sig in new.signals.items():
+        assert _same(sig, old.signals[name]), name

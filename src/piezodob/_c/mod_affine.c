@@ -167,28 +167,24 @@ static int check_sense(pzd_affine_run *r, const pzd_arr *lp, const pzd_arr *sp,
     return 0;
 }
 
-/* the rest of what tick_apply reads and writes (after check_sense's fields m, n, dist
- * and lp are set from the same arrays): a built-in plant of m = 2 coordinates */
+/* the rest of what tick_command and tick_apply read and write, after check_sense's
+ * fields m, n, dist and lp are set from the same arrays */
 enum { X_PP, X_DP, X_U, X_VAPP, X_VPEND, X_OX, X_OXD, X_OY, X_OU, X_OV, X_OF, X_F, X_B,
        X_KB, X_ST, X_N };
 static const char *const X_NAMES[X_N] = {"pp", "dac_p", "u", "v_app", "v_pending", "o_x",
                                          "o_xd", "o_y", "o_u", "o_v", "o_f", "f", "b",
                                          "kbuf", "st"};
 
-static int check_apply(pzd_affine_run *r, pzd_arr *x, Py_ssize_t rows)
+/* tick_command: the DAC, delay and records of a plant of any order (n = order m) */
+static int check_command(pzd_affine_run *r, pzd_arr *x, Py_ssize_t rows)
 {
     const Py_ssize_t m = r->m, n = r->n;
-    int64_t kind, n_sub;
     int i;
-    if (m != PZD_AFFINE_M || n != 2 * m) {
-        return bad("a built-in plant has m = %d coordinates and a state of %d, got y of "
-                   "%zd and s of %zd", PZD_AFFINE_M, 2 * PZD_AFFINE_M, m, n);
+    if (n < m || n % m != 0) {
+        return bad("s (the state, %zd elements) must hold order * m values, m = y.size = "
+                   "%zd", n, m);
     }
-    if (setting(r->lp, PZD_AFFINE_LOOP_PARAMS_PLANT_KIND, "plant_kind",
-                PZD_AFFINE_KIND_TWO_LINK, PZD_AFFINE_KIND_XY_STAGE, &kind)
-        || setting(r->lp, PZD_AFFINE_LOOP_PARAMS_N_SUB, "n_sub", 0, r->dist_sub, &n_sub)
-        || plant_params(kind, &x[X_PP]) || pzd_need_size(&x[X_DP], "dac_p",
-                                                         PZD_QUANTIZER_SIZE)) {
+    if (pzd_need_size(&x[X_DP], "dac_p", PZD_QUANTIZER_SIZE)) {
         return -1;
     }
     for (i = X_U; i <= X_VPEND; ++i) {
@@ -201,15 +197,6 @@ static int check_apply(pzd_affine_run *r, pzd_arr *x, Py_ssize_t rows)
             return -1;
         }
     }
-    if (need_1d(&x[X_F], "f", m) || need_rows(&x[X_B], "b", m, m)
-        || x[X_B].shape[0] != m || need_rows(&x[X_KB], "kbuf", 4, n)
-        || x[X_KB].shape[0] != 4 || need_1d(&x[X_ST], "st", n)) {
-        if (!PyErr_Occurred()) {
-            bad("b must have shape (%zd, %zd) and kbuf (4, %zd)", m, m, n);
-        }
-        return -1;
-    }
-    r->pp = PZD_D(x[X_PP]);
     r->dac_p = PZD_D(x[X_DP]);
     r->u = PZD_D(x[X_U]);
     r->v_app = PZD_D(x[X_VAPP]);
@@ -220,6 +207,34 @@ static int check_apply(pzd_affine_run *r, pzd_arr *x, Py_ssize_t rows)
     r->rec_u = PZD_D(x[X_OU]);
     r->rec_v = PZD_D(x[X_OV]);
     r->rec_f = PZD_D(x[X_OF]);
+    return 0;
+}
+
+/* tick_apply: tick_command's arrays and a built-in plant of m = 2 coordinates */
+static int check_apply(pzd_affine_run *r, pzd_arr *x, Py_ssize_t rows)
+{
+    const Py_ssize_t m = r->m, n = r->n;
+    int64_t kind, n_sub;
+    if (m != PZD_AFFINE_M || n != 2 * m) {
+        return bad("a built-in plant has m = %d coordinates and a state of %d, got y of "
+                   "%zd and s of %zd", PZD_AFFINE_M, 2 * PZD_AFFINE_M, m, n);
+    }
+    if (check_command(r, x, rows)
+        || setting(r->lp, PZD_AFFINE_LOOP_PARAMS_PLANT_KIND, "plant_kind",
+                   PZD_AFFINE_KIND_TWO_LINK, PZD_AFFINE_KIND_XY_STAGE, &kind)
+        || setting(r->lp, PZD_AFFINE_LOOP_PARAMS_N_SUB, "n_sub", 0, r->dist_sub, &n_sub)
+        || plant_params(kind, &x[X_PP])) {
+        return -1;
+    }
+    if (need_1d(&x[X_F], "f", m) || need_rows(&x[X_B], "b", m, m)
+        || x[X_B].shape[0] != m || need_rows(&x[X_KB], "kbuf", 4, n)
+        || x[X_KB].shape[0] != 4 || need_1d(&x[X_ST], "st", n)) {
+        if (!PyErr_Occurred()) {
+            bad("b must have shape (%zd, %zd) and kbuf (4, %zd)", m, m, n);
+        }
+        return -1;
+    }
+    r->pp = PZD_D(x[X_PP]);
     r->f = PZD_D(x[X_F]);
     r->b = PZD_D(x[X_B]);
     r->kb = PZD_D(x[X_KB]);
@@ -274,7 +289,9 @@ done:
     return PyBool_FromLong(res);
 }
 
-static PyObject *tick_apply(PyObject *self, PyObject *args)
+/* tick_apply (plant = 1) and tick_command (plant = 0): the same arrays but for the
+ * plant's (pp, f, b, kbuf, st) */
+static PyObject *tick_after(PyObject *args, int plant)
 {
     long long k;
     PyObject *lp_o, *dist_o, *s_o, *y_o, *x_o[X_N];
@@ -282,24 +299,33 @@ static PyObject *tick_apply(PyObject *self, PyObject *args)
     dist_arr dist;
     pzd_affine_run r;
     int ok = 0, res = 0, i;
+    const int last = plant ? X_N : X_OF + 1;
     memset(x, 0, sizeof x);
+    memset(x_o, 0, sizeof x_o);
     memset(&lp, 0, sizeof lp);
     memset(&s, 0, sizeof s);
     memset(&y, 0, sizeof y);
     memset(&dist, 0, sizeof dist);
     memset(&r, 0, sizeof r);
-    if (!PyArg_ParseTuple(args, "LOOOOOOOOOOOOOOOOOOO:tick_apply", &k, &lp_o, &x_o[X_PP],
-                          &x_o[X_DP], &dist_o, &s_o, &y_o, &x_o[X_U], &x_o[X_VAPP],
-                          &x_o[X_VPEND], &x_o[X_OX], &x_o[X_OXD], &x_o[X_OY], &x_o[X_OU],
-                          &x_o[X_OV], &x_o[X_OF], &x_o[X_F], &x_o[X_B], &x_o[X_KB],
-                          &x_o[X_ST])) {
+    if (plant) {
+        if (!PyArg_ParseTuple(args, "LOOOOOOOOOOOOOOOOOOO:tick_apply", &k, &lp_o,
+                              &x_o[X_PP], &x_o[X_DP], &dist_o, &s_o, &y_o, &x_o[X_U],
+                              &x_o[X_VAPP], &x_o[X_VPEND], &x_o[X_OX], &x_o[X_OXD],
+                              &x_o[X_OY], &x_o[X_OU], &x_o[X_OV], &x_o[X_OF], &x_o[X_F],
+                              &x_o[X_B], &x_o[X_KB], &x_o[X_ST])) {
+            return NULL;
+        }
+    } else if (!PyArg_ParseTuple(args, "LOOOOOOOOOOOOOO:tick_command", &k, &lp_o,
+                                 &x_o[X_DP], &dist_o, &s_o, &y_o, &x_o[X_U], &x_o[X_VAPP],
+                                 &x_o[X_VPEND], &x_o[X_OX], &x_o[X_OXD], &x_o[X_OY],
+                                 &x_o[X_OU], &x_o[X_OV], &x_o[X_OF])) {
         return NULL;
     }
     if (pzd_get(lp_o, "lp", 'd', 1, 0, &lp) || get_dist(dist_o, &dist)
-        || pzd_get(s_o, "s", 'd', 1, 1, &s) || pzd_get(y_o, "y", 'd', 1, 0, &y)) {
+        || pzd_get(s_o, "s", 'd', 1, plant, &s) || pzd_get(y_o, "y", 'd', 1, 0, &y)) {
         goto done;
     }
-    for (i = 0; i < X_N; ++i) {
+    for (i = plant ? 0 : X_DP; i < last; ++i) {
         const int w = !(i == X_PP || i == X_DP || i == X_U);
         const int nd = (i >= X_OX && i <= X_OF) || i == X_B || i == X_KB ? 2 : 1;
         if (pzd_get(x_o[i], X_NAMES[i], 'd', nd, w, &x[i])) {
@@ -325,12 +351,18 @@ static PyObject *tick_apply(PyObject *self, PyObject *args)
     r.dist = dist.data;
     r.s = PZD_D(s);
     r.y = PZD_D(y);
-    if (tick_index(k, x[X_OX].shape[0]) || check_apply(&r, x, (Py_ssize_t)k + 1)) {
+    if (tick_index(k, x[X_OX].shape[0])
+        || (plant ? check_apply(&r, x, (Py_ssize_t)k + 1)
+                  : check_command(&r, x, (Py_ssize_t)k + 1))) {
         goto done;
     }
-    Py_BEGIN_ALLOW_THREADS
-    res = pzd_affine_tick_apply(&r, (int64_t)k);
-    Py_END_ALLOW_THREADS
+    if (plant) {
+        Py_BEGIN_ALLOW_THREADS
+        res = pzd_affine_tick_apply(&r, (int64_t)k);
+        Py_END_ALLOW_THREADS
+    } else {
+        res = pzd_affine_tick_command(&r, (int64_t)k);
+    }
     ok = 1;
 done:
     pzd_release(&lp, 1);
@@ -342,6 +374,13 @@ done:
         return NULL;
     }
     return PyBool_FromLong(res);
+}
+
+static PyObject *tick_apply(PyObject *self, PyObject *args) { return tick_after(args, 1); }
+
+static PyObject *tick_command(PyObject *self, PyObject *args)
+{
+    return tick_after(args, 0);
 }
 
 /* --- the plants ---------------------------------------------------------------------- */
@@ -482,6 +521,12 @@ static PyMethodDef methods[] = {
      "o_v, o_f, f, b, kbuf, st)\n--\n\n"
      "After the controller (piezodob.sim.affine.tick_apply): False if u is not finite; "
      "else DAC and delay, records, the period's RK4 steps, True."},
+    {"tick_command", tick_command, METH_VARARGS,
+     "tick_command(k, lp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, "
+     "o_f)\n--\n\n"
+     "The command half of tick_apply for a plant of any order (s: order * m values): False "
+     "if u is not finite; else DAC and delay, the records of row k (o_xd: X', or 0 for "
+     "order 1), True."},
     {"two_link_fb", two_link_fb, METH_VARARGS,
      "two_link_fb(q, qd, p, f_out, b_out)\n--\n\nf and b of the two-link arm, in place."},
     {"xy_stage_fb", xy_stage_fb, METH_VARARGS,

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from piezodob._c import _affine as _c_affine
 from piezodob._jit import entry, own_index, part, part_of
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.errors import ParameterError
@@ -307,7 +308,9 @@ def _make_loop(kind: int):
 #: The compiled loop of each built-in controller kind (compiled on first use, cached).
 affine_loops = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
 
-# cached entry points of the parts the Python drivers call tick by tick
+# cached entry points of the numba tick functions: the reference of the C engine's
+# tests (tests/_c/test_affine.py); the Python drivers below call the C tick functions
+# (piezodob._c._affine, include/pzd_affine.h), bit-identical to these
 _tick_sense_py = entry(tick_sense)
 _tick_apply_py = entry(tick_apply)
 _quantize_py = entry(quantize)
@@ -377,8 +380,9 @@ def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: 
 
 def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: AffineRun,
                           step: Callable[..., None], cs: np.ndarray) -> int:
-    """:func:`affine_loop` for a controller with a Python ``step`` (the compiled tick
-    functions around it).
+    """:func:`affine_loop` for a controller with a Python ``step`` (the C tick
+    functions ``tick_sense`` and ``tick_apply`` of :mod:`piezodob._c._affine`, which
+    check their arrays on every call, around it).
 
     Parameters
     ----------
@@ -402,12 +406,13 @@ def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: A
     noise, dist, ref = sc
     (s, y, u, oracle, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig, f, bm, kbuf,
      st) = r
+    sense, apply = _c_affine.tick_sense, _c_affine.tick_apply
     for k in range(n_ticks):
-        if not _tick_sense_py(k, lp, sensor_p, noise, dist, s, y, oracle):
+        if not sense(k, lp, sensor_p, noise, dist, s, y, oracle):
             return k
         step(cs, k, y, ref[k], oracle, u, o_sig[k])
-        if not _tick_apply_py(k, lp, pp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd,
-                              o_y, o_u, o_v, o_f, f, bm, kbuf, st):
+        if not apply(k, lp, pp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u,
+                     o_v, o_f, f, bm, kbuf, st):
             return k
     return n_ticks
 
@@ -431,36 +436,38 @@ def run_python(plant: ControlAffinePlant, controller: object, step: Callable[...
                sig: np.ndarray) -> tuple[int, np.ndarray]:
     """The loop for a plant of any order whose ``f``, ``b`` are Python code; returns the
     ticks completed and the final state (``step``: the controller's, as
-    :func:`piezodob.sim.controllers.run_arrays` gives it)."""
+    :func:`piezodob.sim.controllers.run_arrays` gives it).
+
+    Each tick calls the C tick functions of the built-in plants' loop around the
+    Python parts: ``tick_sense`` (divergence check, sampling, oracle), the controller's
+    ``step``, ``tick_command`` (divergence check of the command, DAC and delay,
+    records: ``tick_apply`` without the plant), then ``n_sub`` RK4 steps of
+    ``plant.rhs`` in Python (:func:`_rk4`)."""
     m, order = plant.n_coords, plant.order
-    zero = np.zeros(m)
+    n = order * m
+    lp = LOOP_PARAMS.pack(Ts=Ts, n_sub=n_sub, delay=1.0 if delay else 0.0,
+                          oracle_on=1.0 if controller.uses_oracle else 0.0,  # type: ignore[attr-defined]
+                          plant_kind=AFFINE_KIND_PYTHON)
     y = np.empty(m)
     u = np.zeros(m)
-    oracle = np.full(order * m + m, np.nan)
-    v_pending = v_init
+    oracle = np.full(n + m, np.nan)
+    v_app = np.empty(m)
+    v_pending = np.array(v_init, dtype=np.float64)
+    state = np.array(s, dtype=np.float64)  # the state the C tick functions read
     dt = Ts / n_sub
-    uses_oracle = bool(controller.uses_oracle)  # type: ignore[attr-defined]
+    o_x, o_xd, o_y, o_u, o_v, o_f = (o[c] for c in ("x", "xdot", "y", "u", "v", "f"))
+    sense, command = _c_affine.tick_sense, _c_affine.tick_command
     for k in range(n_ticks):
         tk = k * Ts
-        if not np.all(np.isfinite(s)):
-            return k, s
-        for i in range(m):
-            y[i] = _quantize_py(s[i] + noise[k, i], sp)
-        d_row = dist[min(k, dist.shape[0] - 1)]
-        d_k = d_row[0, 0]
-        if uses_oracle:
-            oracle[: order * m] = s
-            oracle[order * m :] = d_k
+        if not sense(k, lp, sp, noise, dist, state, y, oracle):
+            return k, state
         step(cstate, k, y, ref[k], oracle, u, sig[k])
-        if not np.all(np.isfinite(u)):
-            return k, s
-        v_cmd = np.array([_quantize_py(ui, dp) for ui in u])
-        if delay:
-            v_app, v_pending = v_pending, v_cmd
-        else:
-            v_app = v_cmd
-        o["x"][k], o["xdot"][k], o["y"][k], o["u"][k], o["v"][k], o["f"][k] = (
-            s[:m], s[m : 2 * m] if order > 1 else zero, y, u, v_app, d_k)
+        if not command(k, lp, dp, dist, state, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u,
+                       o_v, o_f):
+            return k, state
+        d_row = dist[min(k, dist.shape[0] - 1)]
+        x = state
         for j in range(n_sub):
-            s = _rk4(plant, tk + j * dt, s, dt, v_app, d_row[j])
-    return n_ticks, s
+            x = _rk4(plant, tk + j * dt, x, dt, v_app, d_row[j])
+        state[:] = x
+    return n_ticks, state

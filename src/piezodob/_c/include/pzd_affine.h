@@ -9,6 +9,8 @@
  *   pzd_affine_rhs           <- _affine_rhs
  *   pzd_affine_period        <- _period (n_sub classical RK4 steps)
  *   pzd_affine_tick_sense    <- tick_sense
+ *   pzd_affine_tick_command  <- the DAC, delay and records of tick_apply (and of
+ *                               run_python, the loop of a Python plant)
  *   pzd_affine_tick_apply    <- tick_apply
  * Same arithmetic in the same order as the numba kernels (bit-identical results).
  *
@@ -222,16 +224,16 @@ PZD_AFFINE_INLINE int pzd_affine_tick_sense(const pzd_affine_run *r, int64_t k)
     return 1;
 }
 
-/* After the controller: 0 if the command u is not finite; else DAC and delay,
- * recording of row k, the period's n_sub RK4 steps of the plant (lp's plant_kind:
- * PZD_AFFINE_KIND_TWO_LINK, anything else the XY stage, as the numba kernel), 1. */
-PZD_AFFINE_INLINE int pzd_affine_tick_apply(const pzd_affine_run *r, int64_t k)
+/* After the controller, the command half of tick_apply (for a plant of any order,
+ * n = order m, which the Python path of a Python plant also calls): 0 if the command u
+ * is not finite; else DAC and delay into v_app and v_pending, the records of row k
+ * (rec_xdot: X' = s[m .. 2m), or 0 for a plant of order 1), and 1. */
+PZD_AFFINE_INLINE int pzd_affine_tick_command(const pzd_affine_run *r, int64_t k)
 {
     const int64_t m = r->m;
     const int delay = r->lp[PZD_AFFINE_LOOP_PARAMS_DELAY] > 0.0;
-    const double *d_row = pzd_affine_dist_row(r, k);
-    int64_t i, n_sub;
-    double dt;
+    const double *d_k = pzd_affine_dist_row(r, k);
+    int64_t i;
     for (i = 0; i < m; ++i) {
         if (!isfinite(r->u[i])) {
             return 0;
@@ -249,19 +251,35 @@ PZD_AFFINE_INLINE int pzd_affine_tick_apply(const pzd_affine_run *r, int64_t k)
     for (i = 0; i < m; ++i) {
         const int64_t o = k * m + i;
         r->rec_x[o] = r->s[i];
-        r->rec_xdot[o] = r->s[m + i];
+        r->rec_xdot[o] = r->n > m ? r->s[m + i] : 0.0;
         r->rec_y[o] = r->y[i];
         r->rec_u[o] = r->u[i];
         r->rec_v[o] = r->v_app[i];
-        r->rec_f[o] = d_row[i];
+        r->rec_f[o] = d_k[i];
     }
+    return 1;
+}
+
+/* After the controller: 0 if the command u is not finite; else DAC and delay,
+ * recording of row k (pzd_affine_tick_command), the period's n_sub RK4 steps of the
+ * built-in plant (lp's plant_kind: PZD_AFFINE_KIND_TWO_LINK, anything else the XY
+ * stage, as the numba kernel), and 1.  Needs n = 2 m. */
+PZD_AFFINE_INLINE int pzd_affine_tick_apply(const pzd_affine_run *r, int64_t k)
+{
+    const double *d_row;
+    int64_t n_sub;
+    double dt;
+    if (!pzd_affine_tick_command(r, k)) {
+        return 0;
+    }
+    d_row = pzd_affine_dist_row(r, k);
     n_sub = (int64_t)r->lp[PZD_AFFINE_LOOP_PARAMS_N_SUB];
     dt = r->lp[PZD_AFFINE_LOOP_PARAMS_TS] / (double)n_sub;
     if ((int64_t)r->lp[PZD_AFFINE_LOOP_PARAMS_PLANT_KIND] == PZD_AFFINE_KIND_TWO_LINK) {
-        pzd_affine_period(PZD_AFFINE_KIND_TWO_LINK, r->pp, m, d_row, n_sub, dt, r->s,
+        pzd_affine_period(PZD_AFFINE_KIND_TWO_LINK, r->pp, r->m, d_row, n_sub, dt, r->s,
                           r->v_app, r->st, r->f, r->b, r->kb);
     } else {
-        pzd_affine_period(PZD_AFFINE_KIND_XY_STAGE, r->pp, m, d_row, n_sub, dt, r->s,
+        pzd_affine_period(PZD_AFFINE_KIND_XY_STAGE, r->pp, r->m, d_row, n_sub, dt, r->s,
                           r->v_app, r->st, r->f, r->b, r->kb);
     }
     return 1;
