@@ -188,7 +188,8 @@ def test_model_methods_run_the_c_kernels() -> None:
 def _creep_sets() -> list[np.ndarray]:
     rng = np.random.default_rng(RNG_SEED + 70)
     sets = [cr.CreepParams(), cr.CreepParams(t_ref=math.inf), cr.CreepParams(t_ref=0.0),
-            cr.CreepParams.log_spaced(0.02, 1e-3, 1e4, 2), cr.CreepParams(tau=(0.5,), c=(0.1,))]
+            cr.CreepParams.log_spaced(0.02, 1e-3, 1e4, 2), cr.CreepParams(tau=(0.5,), c=(0.1,)),
+            cr.CreepParams.log_spaced(0.01, 0.1, 1e3, 12)]  # 73 modes: beyond the hoisted gains
     for _ in range(4):
         n = int(rng.integers(1, 12))
         tau = np.sort(rng.uniform(1e-4, 1e5, n))

@@ -28,9 +28,10 @@
  *   void   pzd_bw_position_many(v, h, n, p, out)
  *                                        out[i] = position(v[i], h[i])
  *
- * Variant (not the default): compiled with -DPZD_BW_ONE_EXP, pzd_bw_relax computes
- * 1 - e from the one exp instead of calling expm1 (the issue's lead; see
- * tests/_c/test_truth.py and the engine/truth report for its deviation and speed).
+ * Variants (not the default, for measurement only: benchmarks/bench_c_truth.py builds
+ * them): -DPZD_BW_ONE_EXP makes pzd_bw_relax compute 1 - e from its one exp instead of
+ * calling expm1 as well (the issue's lead); -DPZD_BW_ONE_EXPM1 calls expm1 alone,
+ * h + (e^{-lam u} - 1)(h - sA/lam).  Both change the last bits of the results.
  */
 #ifndef PZD_BOUCWEN_H
 #define PZD_BOUCWEN_H
@@ -75,11 +76,16 @@ static inline double pzd_bw_relax(double h, double sA, double lam, double u)
     if (lam == 0.0) {
         return h + sA * u;
     }
+#if defined(PZD_BW_ONE_EXPM1)
+    e = expm1(-lam * u); /* e^{-lam u} - 1 */
+    return h + e * (h - sA / lam);
+#else
     e = exp(-lam * u);
 #ifdef PZD_BW_ONE_EXP
     return h * e + sA * ((1.0 - e) / lam);
 #else
     return h * e + sA * (-expm1(-lam * u) / lam);
+#endif
 #endif
 }
 

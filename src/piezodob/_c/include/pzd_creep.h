@@ -18,6 +18,7 @@
  *   void    pzd_creep_apply(u, N, dt, z, p, x)
  *                                          x[k] = output(z, u[k]) then step(z, u[k], dt);
  *                                          z holds the states at N dt at the end
+ *                                          (the gains 1 - e^{-dt/tau_k} computed once)
  *
  * The same lags in the plant's arrays (plants/piezo.py: static_position_at,
  * creep_decay_table, static_positions, creep_advance) are in pzd_piezo.h.
@@ -56,10 +57,35 @@ static inline double pzd_creep_output(const double *z, double u, const double *p
     return x;
 }
 
+/* the lags' gains 1 - e^{-dt/tau_k} are the same at every sample: computed once (the
+ * same values as creep_step's, so the results are too) when n <= PZD_CREEP_HOIST */
+#define PZD_CREEP_HOIST 64
+
 static inline void pzd_creep_apply(const double *u, int64_t N, double dt, double *z,
                                    const double *p, double *x)
 {
-    int64_t k;
+    int64_t n = pzd_creep_n(p);
+    int64_t k, i;
+    if (n <= PZD_CREEP_HOIST) {
+        double g[PZD_CREEP_HOIST];
+        const double *c = p + PZD_CREEP_HEADER + n;
+        const double *w = p + PZD_CREEP_HEADER + 2 * n;
+        for (i = 0; i < n; ++i) {
+            g[i] = -expm1(-dt / p[PZD_CREEP_HEADER + i]);
+        }
+        for (k = 0; k < N; ++k) {
+            double uk = u[k];
+            double xk = uk;
+            for (i = 0; i < n; ++i) {
+                xk += c[i] * (z[i] - w[i] * uk);
+            }
+            x[k] = xk;
+            for (i = 0; i < n; ++i) {
+                z[i] += g[i] * (uk - z[i]);
+            }
+        }
+        return;
+    }
     for (k = 0; k < N; ++k) {
         x[k] = pzd_creep_output(z, u[k], p);
         pzd_creep_step(z, u[k], dt, p);
