@@ -49,8 +49,8 @@ def _plant_inputs(rng: np.random.Generator) -> list[tuple[np.ndarray, ...]]:
 def test_plants_bit_identical() -> None:
     rng = np.random.default_rng(24)
     for q, qd, p in _plant_inputs(rng):
-        for nb, c in ((examples.two_link_fb, c_affine.two_link_fb),
-                      (examples.xy_stage_fb, c_affine.xy_stage_fb)):
+        for nb, c in ((examples._two_link_fb_numba, examples.two_link_fb),
+                      (examples._xy_stage_fb_numba, examples.xy_stage_fb)):
             f1, b1, f2, b2 = np.empty(2), np.empty((2, 2)), np.empty(2), np.empty((2, 2))
             with np.errstate(all="ignore"):
                 try:
@@ -60,10 +60,11 @@ def test_plants_bit_identical() -> None:
             c(q, qd, p, f2, b2)
             assert _same(f1, f2) and _same(b1, b2), (nb, q, qd, p)
         m1, m2 = np.empty((2, 2)), np.empty((2, 2))
-        examples.two_link_mass_matrix(q, p, m1)
-        c_affine.two_link_mass_matrix(q, p, m2)
+        examples._two_link_mass_matrix_numba(q, p, m1)
+        examples.two_link_mass_matrix(q, p, m2)
         assert _same(m1, m2)
-        e1, e2 = examples.two_link_energy(q, qd, p), c_affine.two_link_energy(q, qd, p)
+        e1 = examples._two_link_energy_numba(q, qd, p)
+        e2 = examples.two_link_energy(q, qd, p)
         assert _same(np.array(e1), np.array(e2))
 
 
@@ -71,7 +72,7 @@ def test_plant_kernel_fills_a_wider_b_at_its_row_stride() -> None:
     q, qd, p = np.array([0.3, -0.7]), np.array([1.0, 2.0]), np.arange(1.0, 8.0)
     b1, b2 = np.full((3, 3), 7.0), np.full((3, 3), 7.0)
     f1, f2 = np.full(3, 7.0), np.full(3, 7.0)
-    examples.two_link_fb(q, qd, p, f1, b1)
+    examples._two_link_fb_numba(q, qd, p, f1, b1)
     c_affine.two_link_fb(q, qd, p, f2, b2)
     assert _same(f1, f2) and _same(b1, b2)
 

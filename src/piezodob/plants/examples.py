@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from piezodob._c import _affine as _c_affine
 from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.errors import ParameterError
 from piezodob.layout import Layout
@@ -30,6 +31,12 @@ __all__ = [
     "two_link_energy", "two_link_fb", "two_link_manipulator", "two_link_mass_matrix",
     "xy_stage", "xy_stage_fb",
 ]
+
+
+def _arg(a: np.ndarray) -> np.ndarray:
+    """An input array of a kernel as the C-contiguous float64 array the C takes (the
+    same array when it is one already)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 # --- example a: two-link planar manipulator --------------------------------------------
@@ -113,8 +120,8 @@ class TwoLinkParams:
 
 
 @numba.njit(cache=True)
-def two_link_mass_matrix(q: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
-    """Fill ``out`` (2, 2) with the mass matrix ``M(q)`` of :class:`TwoLinkParams`."""
+def _two_link_mass_matrix_numba(q: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """:func:`two_link_mass_matrix` in numba (the reference of the C kernel's tests)."""
     m1, m2, l1, l2 = p[TL_M1], p[TL_M2], p[TL_L1], p[TL_L2]
     c2 = math.cos(q[1])
     m22 = m2 * l2 * l2
@@ -126,10 +133,10 @@ def two_link_mass_matrix(q: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def two_link_energy(q: np.ndarray, qd: np.ndarray, p: np.ndarray) -> float:
-    """Total mechanical energy ``q'^T M q'/2 + V(q)`` [J] of the two-link arm."""
+def _two_link_energy_numba(q: np.ndarray, qd: np.ndarray, p: np.ndarray) -> float:
+    """:func:`two_link_energy` in numba (the reference of the C kernel's tests)."""
     M = np.empty((2, 2))
-    two_link_mass_matrix(q, p, M)
+    _two_link_mass_matrix_numba(q, p, M)
     kinetic = 0.5 * (M[0, 0] * qd[0] * qd[0] + 2.0 * M[0, 1] * qd[0] * qd[1]
                      + M[1, 1] * qd[1] * qd[1])
     m1, m2, l1, l2, g = p[TL_M1], p[TL_M2], p[TL_L1], p[TL_L2], p[TL_G]
@@ -138,22 +145,11 @@ def two_link_energy(q: np.ndarray, qd: np.ndarray, p: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def two_link_fb(
+def _two_link_fb_numba(
     q: np.ndarray, qd: np.ndarray, p: np.ndarray, f_out: np.ndarray, b_out: np.ndarray
 ) -> None:
-    """Fill ``f_out = -M^{-1}(C q' + G + F_v q')`` and ``b_out = M^{-1}`` (two-link arm).
-
-    Parameters
-    ----------
-    q, qd : numpy.ndarray, shape (2,)
-        Joint angles [rad] and rates [rad/s].
-    p : numpy.ndarray, shape (TL_N_PARAMS,)
-        :meth:`TwoLinkParams.as_array`.
-    f_out : numpy.ndarray, shape (2,)
-        Output: drift ``f`` [rad/s²].
-    b_out : numpy.ndarray, shape (2, 2)
-        Output: input matrix ``b = M^{-1}`` [1/(kg m²)].
-    """
+    """:func:`two_link_fb` in numba (what the numba loop inlines, and the reference of
+    the C kernel's tests)."""
     m1, m2, l1, l2, g = p[TL_M1], p[TL_M2], p[TL_L1], p[TL_L2], p[TL_G]
     c2 = math.cos(q[1])
     s2 = math.sin(q[1])
@@ -175,6 +171,53 @@ def two_link_fb(
     b_out[0, 1] = i12
     b_out[1, 0] = i12
     b_out[1, 1] = i22
+
+
+def two_link_mass_matrix(q: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """Fill ``out`` (2, 2) with the mass matrix ``M(q)`` of :class:`TwoLinkParams`.
+
+    Parameters
+    ----------
+    q : numpy.ndarray, shape (2,)
+        Joint angles [rad].
+    p : numpy.ndarray, shape (TL_N_PARAMS,)
+        :meth:`TwoLinkParams.as_array`.
+    out : numpy.ndarray, shape (2, 2)
+        Output (C-contiguous float64, written in place).
+    """
+    _c_affine.two_link_mass_matrix(_arg(q), _arg(p), out)
+
+
+def two_link_energy(q: np.ndarray, qd: np.ndarray, p: np.ndarray) -> float:
+    """Total mechanical energy ``q'^T M q'/2 + V(q)`` [J] of the two-link arm.
+
+    Parameters
+    ----------
+    q, qd : numpy.ndarray, shape (2,)
+        Joint angles [rad] and rates [rad/s].
+    p : numpy.ndarray, shape (TL_N_PARAMS,)
+        :meth:`TwoLinkParams.as_array`.
+    """
+    return _c_affine.two_link_energy(_arg(q), _arg(qd), _arg(p))
+
+
+def two_link_fb(
+    q: np.ndarray, qd: np.ndarray, p: np.ndarray, f_out: np.ndarray, b_out: np.ndarray
+) -> None:
+    """Fill ``f_out = -M^{-1}(C q' + G + F_v q')`` and ``b_out = M^{-1}`` (two-link arm).
+
+    Parameters
+    ----------
+    q, qd : numpy.ndarray, shape (2,)
+        Joint angles [rad] and rates [rad/s].
+    p : numpy.ndarray, shape (TL_N_PARAMS,)
+        :meth:`TwoLinkParams.as_array`.
+    f_out : numpy.ndarray, shape (2,)
+        Output: drift ``f`` [rad/s²].
+    b_out : numpy.ndarray, shape (2, 2)
+        Output: input matrix ``b = M^{-1}`` [1/(kg m²)].
+    """
+    _c_affine.two_link_fb(_arg(q), _arg(qd), _arg(p), f_out, b_out)
 
 
 def two_link_manipulator(
@@ -277,6 +320,20 @@ class XYStageParams:
 
 
 @numba.njit(cache=True)
+def _xy_stage_fb_numba(
+    X: np.ndarray, Xd: np.ndarray, p: np.ndarray, f_out: np.ndarray, b_out: np.ndarray
+) -> None:
+    """:func:`xy_stage_fb` in numba (what the numba loop inlines, and the reference of
+    the C kernel's tests)."""
+    mx, my, kappa = p[XY_MX], p[XY_MY], p[XY_KAPPA]
+    f_out[0] = -(p[XY_CX] * Xd[0] + p[XY_KX] * X[0]) / mx
+    f_out[1] = -(p[XY_CY] * Xd[1] + p[XY_KY] * X[1]) / my
+    b_out[0, 0] = 1.0 / mx
+    b_out[0, 1] = kappa / mx
+    b_out[1, 0] = kappa / my
+    b_out[1, 1] = 1.0 / my
+
+
 def xy_stage_fb(
     X: np.ndarray, Xd: np.ndarray, p: np.ndarray, f_out: np.ndarray, b_out: np.ndarray
 ) -> None:
@@ -293,13 +350,7 @@ def xy_stage_fb(
     b_out : numpy.ndarray, shape (2, 2)
         Output: input matrix ``b`` [1/kg].
     """
-    mx, my, kappa = p[XY_MX], p[XY_MY], p[XY_KAPPA]
-    f_out[0] = -(p[XY_CX] * Xd[0] + p[XY_KX] * X[0]) / mx
-    f_out[1] = -(p[XY_CY] * Xd[1] + p[XY_KY] * X[1]) / my
-    b_out[0, 0] = 1.0 / mx
-    b_out[0, 1] = kappa / mx
-    b_out[1, 0] = kappa / my
-    b_out[1, 1] = 1.0 / my
+    _c_affine.xy_stage_fb(_arg(X), _arg(Xd), _arg(p), f_out, b_out)
 
 
 def xy_stage(

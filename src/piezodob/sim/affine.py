@@ -32,7 +32,7 @@ from piezodob._jit import entry, own_index, part, part_of
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
 from piezodob.errors import ParameterError
 from piezodob.layout import Layout
-from piezodob.plants.examples import two_link_fb, xy_stage_fb
+from piezodob.plants.examples import _two_link_fb_numba, _xy_stage_fb_numba
 from piezodob.plants.general import (
     AFFINE_KIND_PYTHON,
     AFFINE_KIND_TWO_LINK,
@@ -175,8 +175,8 @@ def disturbance(plant: ControlAffinePlant, force: Callable[[float], np.ndarray] 
 # The plant kernels as parts of the RK4 period (their cached entry points serve Python;
 # a cached kernel could only be linked as machine code, not inlined, and the loop ran
 # about 4x slower that way: piezodob._jit).
-_two_link_fb = part_of(two_link_fb)
-_xy_stage_fb = part_of(xy_stage_fb)
+_two_link_fb = part_of(_two_link_fb_numba)
+_xy_stage_fb = part_of(_xy_stage_fb_numba)
 
 
 @part(error_model="numpy")
