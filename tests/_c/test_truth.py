@@ -140,6 +140,26 @@ def test_advance_and_position_bit_identical(k: int) -> None:
     assert _same(truth.bw_position_many(v1, h, p), bw._bw_position_many(v1, h, p))
 
 
+@pytest.mark.parametrize("k", [0, 1, 4, 9])
+def test_advance_at_the_zero_crossing(k: int) -> None:
+    # moves towards h = 0 that end just before, at and just after the crossing u0 (where
+    # the C skips log1p only when u < u0 for sure), and around the skip's margin
+    p = BW_SETS[k]
+    rng = np.random.default_rng(RNG_SEED + 30 + k)
+    n = 4000
+    lam = p[bw.BW_BETA] - p[bw.BW_GAMMA]
+    h = rng.choice([-1.0, 1.0], n) * rng.uniform(0.0, 1.0, n) ** 4 * p[bw.BW_H_MAX]
+    u0 = np.log1p(lam * np.abs(h) / p[bw.BW_A]) / lam
+    rel = rng.choice([-4, -2, -1, 0, 1, 2, 4], n) * 2.0**-52
+    rel[: n // 4] = rng.uniform(-3e-7, 3e-7, n // 4)
+    v0 = rng.uniform(-20.0, 120.0, n)
+    v1 = v0 - np.sign(h) * u0 * (1.0 + rel)
+    ref = _nb_bw(h, v0, v1, p)
+    assert _same([truth.bw_advance(*q, p) for q in zip(h, v0, v1, strict=True)], ref[0])
+    _, hs = truth.bw_apply(np.array([v0[0], v1[0]]), h[0], p)
+    assert _same(hs[1], ref[0, 0])
+
+
 @pytest.mark.parametrize("k", [0, 3, 4, 7, 12, 19])
 def test_bw_apply_bit_identical(k: int) -> None:
     p = BW_SETS[k]
