@@ -157,8 +157,8 @@ def _f_slope(xi: float, a: float, s: float) -> float:
 
 @part(_nrt=False)
 def _f_ext(xi: float, a: float, s: float, lo: float, hi: float) -> float:
-    """Polynomial ``f`` on ``[lo, hi]``, continued by its tangent lines outside (the one
-    implementation: the Python code calls this compiled one)."""
+    """Polynomial ``f`` on ``[lo, hi]``, continued by its tangent lines outside (the
+    Python code calls its bit-identical C twin, ``pzd_bw_f_ext``, as ``_f_ext_py``)."""
     if xi < lo:
         return _f_poly(lo, a, s) + _f_slope(lo, a, s) * (xi - lo)
     if xi > hi:
@@ -274,7 +274,7 @@ class BoucWenParams:
         return -1.0 - margin, 1.0 + margin
 
     def as_array(self) -> np.ndarray:
-        """Return the parameters as a float64 array for the numba kernels.
+        """Return the parameters as a float64 array for the compiled kernels.
 
         Returns
         -------
@@ -307,7 +307,7 @@ class BoucWenParams:
         return p
 
 
-# --- numba kernels --------------------------------------------------------------------
+# --- numba kernels (the reference of tests/_c/test_truth.py; C: pzd_boucwen.h) --------
 @part(_nrt=False)
 def _relax(h: float, sA: float, lam: float, u: float) -> float:
     """Exact solution of ``dh/du = sA - lam*h`` after a distance ``u >= 0``."""
@@ -451,7 +451,7 @@ class BoucWenHysteresis:
 
     @property
     def p(self) -> np.ndarray:
-        """A copy of the float64 parameter array for the numba kernels."""
+        """A copy of the float64 parameter array for the compiled kernels."""
         return self._p.copy()
 
     @property

@@ -229,7 +229,7 @@ class CreepParams:
         return 1.0 + np.sum(c * (e_ref - np.exp(-ta[..., None] / tau)), axis=-1)
 
     def as_array(self) -> np.ndarray:
-        """Return the parameters as a float64 array for the numba kernels.
+        """Return the parameters as a float64 array for the compiled kernels.
 
         Returns
         -------
@@ -248,7 +248,7 @@ class CreepParams:
         return p
 
 
-# --- numba kernels --------------------------------------------------------------------
+# --- numba kernels (the reference of tests/_c/test_truth.py; C: pzd_creep.h) ----------
 @numba.njit(cache=True)
 def creep_step(z: np.ndarray, u: float, dt: float, p: np.ndarray) -> None:
     """Advance the creep states in place over ``dt`` with the input ``u`` held.
@@ -345,7 +345,7 @@ class LinearCreep:
 
     @property
     def p(self) -> np.ndarray:
-        """A copy of the float64 parameter array for the numba kernels."""
+        """A copy of the float64 parameter array for the compiled kernels."""
         return self._p.copy()
 
     def settled_state(self, u0: float) -> np.ndarray:
