@@ -1,0 +1,300 @@
+"""The piezo family in C (piezodob._c._piezo) against the numba loop, bit for bit.
+
+Every run goes through ``simulate()`` (or ``simulate_batch``): the bundles it builds are
+captured, and the numba loop (``piezo_loops[kind]``, the reference) runs on a copy of
+them beside the C loop; every array of the run (state, hysteresis memory, loop state,
+sample, oracle, command, signals, records, metric sums), the controller's state and the
+ticks completed must be equal bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+import piezodob.sim.piezo as numba_piezo
+from piezodob._c import _piezo as cpiezo
+from piezodob.control.basic import KIND_LINEAR_FEEDBACK, LinearFeedback, OpenLoop
+from piezodob.control.velocity import LevantDifferentiator, ModelObserver, OracleVelocity
+from piezodob.experiments.registry import CONTROLLERS, build_controller
+from piezodob.hysteresis.boucwen import BoucWenHysteresis
+from piezodob.hysteresis.identify import fit_pi
+from piezodob.hysteresis.signals import decreasing_triangle
+from piezodob.plants.forces import (
+    ContactForce,
+    NoForce,
+    SineForce,
+    SwitchedForce,
+    force_eval,
+)
+from piezodob.plants.piezo import PiezoActuator, SecondMode, creep_decay_table
+from piezodob.sim import simulate, simulate_batch
+from piezodob.sim.components import DAC, Sensor, quantize
+from piezodob.sim.faults import SensorFault, apply_fault
+from piezodob.sim.reference import MultiSine, StepSequence
+
+N = 2500  # ticks per run
+TS = 1e-3
+FAULTS = (SensorFault("nan", 0.30, 0.32), SensorFault("dropout", 0.5, 0.56),
+          SensorFault("stuck", 0.9, 1.1), SensorFault("spike", 1.4, 1.8, 2e-6, 9),
+          SensorFault("stuck", 2.0, 2.05))
+WINDOWS = [(0.0, 1.0), (0.4, math.inf), (1.2, 2.2)]
+REF = MultiSine(150e-6, np.array([100e-6, 10e-6]), np.array([6.0, 40.0]))
+
+
+@pytest.fixture(scope="module")
+def model() -> Any:
+    _, v = decreasing_triangle(-20, 120, 10, 2.0, 1e-3)
+    return fit_pi(v, BoucWenHysteresis().apply(v), 8).model
+
+
+def _copy(bundle: tuple) -> tuple:
+    return type(bundle)(*[np.array(a, copy=True) for a in bundle])
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Bit for bit (NaNs included)."""
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+class Twin:
+    """Runs the numba loop on a copy of every loop's bundles beside the C loop."""
+
+    def __init__(self) -> None:
+        self.runs = 0
+        self.ticks = 0
+
+    def __call__(self, kind: int, n: int, b: Any, sc: Any, r: Any, cp: np.ndarray,
+                 cs: np.ndarray) -> int:
+        r2, cs2 = _copy(r), cs.copy()
+        want = int(numba_piezo.piezo_loops[kind](n, b, sc, r2, cp, cs2))
+        got = cpiezo.piezo_loop(kind, n, b, sc, r, cp, cs)
+        assert got == want
+        for name in r._fields:
+            assert _same(getattr(r, name), getattr(r2, name)), name
+        assert _same(cs, cs2), "controller state"
+        self.runs += 1
+        self.ticks += got
+        return got
+
+
+@pytest.fixture
+def twin(monkeypatch: pytest.MonkeyPatch) -> Iterator[Twin]:
+    t = Twin()
+    monkeypatch.setattr(numba_piezo, "piezo_loop", t)
+    yield t
+    assert t.runs > 0
+
+
+CASES = {
+    # integrator, force, second mode, delay, faults, decimate, windows
+    "exact": ("exact", SwitchedForce(2.0, 0.6, 1.9, 0.1) + SineForce(0.3, 35.0, 0.2, 0.1),
+              False, False, FAULTS, 1, WINDOWS),
+    "exact-mode2-delay": ("exact", SineForce(0.5, 20.0), True, True, (), 3, None),
+    "rk4-contact": ("rk4", ContactForce(180e-6, 2e5, 30.0) + SwitchedForce(1.0, 0.2),
+                    False, True, FAULTS, 4, WINDOWS),
+    "rk4-mode2": ("rk4", SineForce(0.4, 25.0), True, False, FAULTS[:2], 1, None),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_loop_bit_identical(twin: Twin, model: Any, name: str, case: str) -> None:
+    integ, force, mode2, delay, faults, dec, windows = CASES[case]
+    plant = PiezoActuator(second_mode=SecondMode() if mode2 else None)
+    ctrl = build_controller(name, model, Ts=TS, delay=int(delay), observer_on=0.3)
+    res = simulate(plant, ctrl, REF, N * TS, Ts=TS, n_sub=3, force=force, delay=delay,
+                   faults=faults, integrator=integ, decimate=dec, metric_windows=windows,
+                   seed=7)
+    assert twin.ticks == N and res.t.size == -(-N // dec)
+
+
+@pytest.mark.parametrize("velocity", [OracleVelocity(), LevantDifferentiator(),
+                                      ModelObserver()])
+def test_velocity_estimators_and_oracle(twin: Twin, model: Any, velocity: Any) -> None:
+    ctrl = build_controller("mdob-smc", model, Ts=TS, extra={"velocity": velocity})
+    simulate(PiezoActuator(), ctrl, REF, N * TS, force=SwitchedForce(2.0, 0.5, 2.0, 0.1),
+             faults=FAULTS, metric_windows=WINDOWS)
+    assert twin.ticks == N
+
+
+def test_pi_truth_record_subset_and_no_creep(twin: Twin, model: Any) -> None:
+    ctrl = build_controller("pid-ff", model, Ts=TS)
+    for plant in (PiezoActuator(pi_truth=model), PiezoActuator(creep=None)):
+        for integ in ("exact", "rk4"):
+            simulate(plant, ctrl, StepSequence(np.array([20e-6, 200e-6, 90e-6]), 0.7, 0.05),
+                     N * TS, integrator=integ, record=["x", "u", "error"], decimate=7,
+                     sensor=Sensor(noise_rms=3e-9, bits=12), dac=DAC(bits=10))
+    assert twin.runs == 4
+
+
+def test_open_loop_and_linear_feedback(twin: Twin) -> None:
+    cmds = 50.0 + 60.0 * np.sin(np.arange(N) * 0.01)
+    simulate(PiezoActuator(), OpenLoop(cmds), REF, N * TS, faults=FAULTS, integrator="rk4")
+    simulate(PiezoActuator(), LinearFeedback(kp=2e5, ki=5e7), REF, N * TS, delay=True)
+    assert twin.runs == 2
+
+
+def test_divergence_stops_both_alike(twin: Twin) -> None:
+    # a command that overflows to inf: both loops stop at the same tick
+    from piezodob.sim.loop import SimulationDivergedError
+
+    big = LinearFeedback(kp=1e308, u0=1.5e308)
+    with pytest.raises(SimulationDivergedError):
+        simulate(PiezoActuator(), big, StepSequence(np.array([0.5]), 1.0), 300 * TS)
+    assert twin.runs == 1 and twin.ticks == 0
+
+
+def test_python_controller_path_equals_compiled(model: Any) -> None:
+    for name in ("mdob-smc", "pid-ff", "adrc-ff", "ff"):
+        ctrl = build_controller(name, model, Ts=TS)
+        kw: dict[str, Any] = dict(force=SwitchedForce(2.0, 0.1, 0.3, 0.05), faults=FAULTS[:1],
+                                  metric_windows=[(0.0, 0.3), (0.2, math.inf)], delay=True)
+        a = simulate(PiezoActuator(), ctrl, REF, 600 * TS, engine="compiled", **kw)
+        b = simulate(PiezoActuator(), ctrl, REF, 600 * TS, engine="python", **kw)
+        assert b.params["engine"] == "python"
+        for ch in ("x", "xdot", "y", "u", "v", "actuator_force", "external_force"):
+            assert _same(getattr(a, ch), getattr(b, ch)), (name, ch)
+        for s in a.signals:
+            assert _same(a.signals[s], b.signals[s]), (name, s)
+
+
+def test_batch_two_threads_equal_one(model: Any) -> None:
+    ctrl = build_controller("mdob-smc", model, Ts=TS)
+    plants = [PiezoActuator(m=2.0 * (1 + 0.05 * i)) for i in range(4)]
+    kw: dict[str, Any] = dict(seeds=[1, 2, 3, 4], force=SwitchedForce(2.0, 0.3, 0.8, 0.05),
+                              metric_windows=[(0.0, 0.5), (0.3, math.inf)])
+    one = simulate_batch(plants, [ctrl] * 4, REF, 1.0, threads=1, **kw)
+    two = simulate_batch(plants, [ctrl] * 4, REF, 1.0, threads=2, **kw)
+    assert _same(one.raw, two.raw) and _same(one.completed, two.completed)
+    assert np.all(one.completed == 1000)
+
+
+# --- the plant's kernels for Python -------------------------------------------------------
+def test_plant_kernels_bit_identical() -> None:
+    rng = np.random.default_rng(3)
+    tab = np.vstack([SwitchedForce(2.0, 0.1, 0.5, 0.05).table(),
+                     SineForce(0.7, 13.0, 0.4, 0.1, 0.05, 0.9).table(),
+                     ContactForce(1e-4, 1e5, 20.0).table(), NoForce().table()])
+    for t, x, v in rng.uniform([-0.1, 0.0, -0.02], [1.2, 2e-4, 0.02], (2000, 3)):
+        got, want = cpiezo.force_eval(tab, t, x, v), force_eval(tab, t, x, v)
+        assert _same(np.float64(got), np.float64(want))
+    bad = np.array([[7.0] + [0.0] * 7])
+    assert math.isnan(cpiezo.force_eval(bad, 0.0, 0.0, 0.0))
+    nan_kind = np.array([[math.nan] + [0.0] * 7])
+    assert math.isnan(cpiezo.force_eval(nan_kind, 0.0, 0.0, 0.0))
+    pp = PiezoActuator().params_array()
+    out = np.empty((int(pp[7]), 2 * 5 + 1))
+    cpiezo.creep_decay_table(pp, 1e-4, 5, out)
+    assert _same(out, creep_decay_table(pp, 1e-4, 5))
+    p = DAC(bits=8).grid(-20.0, 120.0)
+    for x in [*rng.uniform(-40, 140, 500), math.nan, math.inf, -math.inf]:
+        assert _same(np.float64(cpiezo.quantize(x, p)), np.float64(quantize(x, p)))
+    sp = Sensor().array()
+    for code in range(5):
+        y1, y2 = np.array([1e-5, 1.0, 3.0]), np.array([1e-5, 1.0, 3.0])
+        apply_fault(code, 1e-6, 2e-5, y1, 7e-6, sp)
+        cpiezo.apply_fault(code, 1e-6, 2e-5, y2, 7e-6, sp)
+        assert _same(y1, y2)
+
+
+# --- argument errors: wrong sizes raise, never crash --------------------------------------
+def _bundles() -> tuple[Any, ...]:
+    got: dict[str, Any] = {}
+
+    def grab(kind: int, n: int, b: Any, sc: Any, r: Any, cp: np.ndarray,
+             cs: np.ndarray) -> int:
+        got["a"] = (kind, n, b, sc, _copy(r), cp.copy(), cs.copy())
+        return int(numba_piezo.piezo_loops[kind](n, b, sc, r, cp, cs))
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(numba_piezo, "piezo_loop", grab)
+    try:
+        simulate(PiezoActuator(), LinearFeedback(kp=1e5), REF, 20 * TS, integrator="rk4",
+                 n_sub=2)
+    finally:
+        mp.undo()
+    return got["a"]
+
+
+def test_argument_errors() -> None:
+    kind, n, b, sc, r, cp, cs = _bundles()
+    run = lambda **kw: cpiezo.piezo_loop(kw.pop("kind", kind), kw.pop("n", n),  # noqa: E731
+                                    b._replace(**{k[2:]: v for k, v in kw.items()
+                                                  if k.startswith("b_")}),
+                                    sc._replace(**{k[2:]: v for k, v in kw.items()
+                                                   if k.startswith("s_")}),
+                                    _copy(r)._replace(**{k[2:]: v for k, v in kw.items()
+                                                         if k.startswith("r_")}),
+                                    kw.get("cp", cp), kw.get("cs", cs.copy()))
+    assert run() == n
+    bad_cases: list[dict[str, Any]] = [
+        {"n": n + 1}, {"n": -1}, {"kind": 99},
+        {"b_lp": b.lp[:3]}, {"b_pp": b.pp[:5]}, {"b_pp": np.r_[b.pp[:7], 9.0, b.pp[8:]]},
+        {"b_pp": np.r_[b.pp[:7], 1.5, b.pp[8:]]}, {"b_bwp": b.bwp[:4]},
+        {"b_ftab": np.zeros((1, 5))}, {"b_ftab": np.zeros(8)},
+        {"b_ce": b.ce[:, :3]}, {"b_sensor_p": b.sensor_p[:2]}, {"b_dac_p": np.zeros(0)},
+        {"b_tq": np.array([0.0, 0.0, 0.0, 50.0, 0.0, 1.0])},
+        {"b_lp": np.r_[b.lp[:1], 0.0, b.lp[2:]]},
+        {"b_lp": np.r_[b.lp[:4], 1.0, b.lp[5:]]},  # exact with no period matrices
+        {"s_noise": sc.noise[:-1]}, {"s_fcode": sc.fcode.astype(np.int32)},
+        {"s_ref": sc.ref[:, :2]}, {"s_ref": sc.ref[:, :, 0]},
+        {"r_s": r.s[:5]}, {"r_xs": r.xs[:2]}, {"r_y": r.y[:2]}, {"r_u": np.zeros(0)},
+        {"r_rec": r.rec[:-1]}, {"r_chan": np.r_[r.chan[:3], 99, r.chan[4:]]},
+        {"r_chan": r.chan[:7]}, {"r_met": np.zeros((1, 4))}, {"r_win": np.zeros((1, 3),
+                                                                              dtype=np.int64)},
+        {"r_s": np.asarray(r.s)[::-1][::-1].copy().reshape(1, -1)},
+        {"cp": cp[:2]}, {"cs": np.zeros((2, 2))},
+    ]
+    for kw in bad_cases:
+        with pytest.raises((ValueError, TypeError)):
+            run(**kw)
+    ro = _copy(r)
+    ro.s.setflags(write=False)
+    with pytest.raises((ValueError, TypeError)):
+        cpiezo.piezo_loop(kind, n, b, sc, ro, cp, cs.copy())
+    with pytest.raises(TypeError):
+        cpiezo.piezo_loop(kind, n, tuple(b)[:-1], sc, _copy(r), cp, cs.copy())
+    with pytest.raises(TypeError):
+        cpiezo.piezo_loop(kind, n, list(b), sc, _copy(r), cp, cs.copy())
+    t = cpiezo.Ticker(b, sc, _copy(r), n)
+    with pytest.raises(IndexError):
+        t.sense(n)
+    with pytest.raises(IndexError):
+        t.apply(-1)
+    t.close()
+    with pytest.raises(RuntimeError):
+        t.sense(0)
+    with pytest.raises(ValueError):
+        cpiezo.Ticker(b, sc._replace(noise=sc.noise[:3]), _copy(r), n)
+    assert kind == KIND_LINEAR_FEEDBACK
+
+
+def test_loop_releases_the_gil() -> None:
+    kind, _, b, sc, r, cp, cs = _bundles()
+    ticks = 200_000
+    sc2 = type(sc)(np.zeros(ticks), np.zeros(ticks, dtype=np.int64), np.zeros(ticks),
+                   np.repeat(sc.ref[:1], ticks, axis=0))
+    r2 = _copy(r)._replace(rec=np.zeros((0, 0)), chan=np.full(r.chan.size, -1, dtype=np.int64))
+    counter = [0]
+    done = threading.Event()
+
+    def spin() -> None:
+        while not done.is_set():
+            counter[0] += 1
+
+    th = threading.Thread(target=spin)
+    th.start()
+    try:
+        before = counter[0]
+        cpiezo.piezo_loop(kind, ticks, b, sc2, r2, cp, cs.copy())
+        during = counter[0] - before
+    finally:
+        done.set()
+        th.join()
+    assert during > 0
