@@ -83,7 +83,7 @@ def kuhnen_state_map(weights: np.ndarray, state: np.ndarray) -> np.ndarray:
     ``z'_i = W_i z_i + sum_{j>i} w_j z_j``: the state of inverse operator
     ``i`` is the value the forward output would have if every operator with a
     larger threshold stayed where it is and the smaller ones moved with ``z_i``.
-    (Evaluated by the compiled :func:`~piezodob.hysteresis.play.state_map`, the one
+    (Evaluated by ``pzd_state_map`` of the C engine, ``include/pzd_play.h``, the one
     implementation, which the controllers' compensators use too.)
     """
     w = np.ascontiguousarray(weights, dtype=np.float64)
