@@ -289,7 +289,7 @@ def simulate_batch(
             raise DataError(f"controllers[{i}]: {exc}") from None
     CP = _stack("controller parameters", [a[1] for a in arrays])
     CS = _apart(_stack("controller state", [a[0] for a in arrays]))
-    loop = _piezo.piezo_loops[kind]
+    loop = _piezo.piezo_loop  # the C loop: it releases the GIL
 
     def run(i: int) -> int:
         b = _piezo.PiezoBench(*(B.ftab if name == "ftab" else getattr(B, name)[i]
@@ -299,7 +299,7 @@ def simulate_batch(
                                   fcode, fvalue, ref)
         r = _piezo.PiezoRun(*(getattr(R, name) if name in ("rec", "chan", "win")
                               else getattr(R, name)[i] for name in _piezo.PiezoRun._fields))
-        return int(loop(N, b, sc, r, CP[i], CS[i]))
+        return loop(kind, N, b, sc, r, CP[i], CS[i])
 
     if n_threads == 1 or K == 1:
         done = np.array([run(i) for i in range(K)], dtype=np.int64)

@@ -11,10 +11,12 @@ the controller
     DAC, amplifier and delay, the true hysteresis's jump, one period of the mechanics
     and creep, then recording and the in-kernel metrics.
 
-The compiled loop (:func:`piezo_loop`, one compiled per controller kind) and the Python
-driver (:func:`run_python`, for controllers without a kernel) call the same
-``tick_sense``/``tick_apply`` (inlined in the compiled loop), so they cannot drift
-apart.  Between ticks the mechanics and the creep are advanced exactly
+The compiled loop (:func:`piezo_loop`) and the Python driver (:func:`run_python`, for
+controllers without a kernel) call the same two tick functions, written once in C
+(``src/piezodob/_c/include/pzd_piezo_tick.h``, module :mod:`piezodob._c._piezo`), so
+they cannot drift apart.  The numba kernels below (``tick_sense``, ``tick_apply``,
+``piezo_loops``) are the reference the C is tested against bit for bit, until numba
+leaves.  Between ticks the mechanics and the creep are advanced exactly
 (:mod:`piezodob.plants.piezo_exact`: the held voltage makes them linear with known
 input; the external force is held as the quadratic through its values at ``t_k``,
 ``t_k + Ts/2`` and ``t_{k+1}``) when the force depends on time only, and by ``n_sub``
@@ -39,6 +41,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from piezodob._c import _piezo as _cpiezo
 from piezodob._jit import entry, own_index, part
 from piezodob.control.base import PIEZO_ORACLE, PIEZO_SAMPLE, Y_APPLIED, Y_VALUE
 from piezodob.control.compiled import COMPILED_KINDS, controller_step
@@ -353,13 +356,14 @@ def _make_loop(kind: int):
     return compile_(own_index(loop, f"kind{kind}"))
 
 
-#: The compiled loop of each built-in controller kind (compiled on first use, cached;
-#: it releases the GIL, so :func:`piezodob.sim.batch.simulate_batch` runs several at
-#: once on threads).
+#: The numba loop of each built-in controller kind (compiled on first use, cached): the
+#: reference the C loop (:func:`piezo_loop`) is tested against bit for bit
+#: (tests/_c/test_piezo.py), until numba leaves.
 piezo_loops = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
 
 
-# cached entry points of the tick functions, for the Python driver
+# cached entry points of the tick functions (the numba reference of the C tick in
+# tests/_c/test_piezo.py, until numba leaves)
 _tick_sense_py = entry(tick_sense)
 _tick_apply_py = entry(tick_apply)
 
@@ -367,24 +371,30 @@ _tick_apply_py = entry(tick_apply)
 def piezo_loop(kind: int, n_ticks: int, b: PiezoBench, sc: PiezoSchedule, r: PiezoRun,
                cp: np.ndarray, cs: np.ndarray) -> int:
     """Run ``n_ticks`` ticks with the built-in controller ``kind``; return the ticks
-    completed (fewer if the state or the command became non-finite)."""
-    return int(piezo_loops[kind](n_ticks, b, sc, r, cp, cs))
+    completed (fewer if the state or the command became non-finite).
+
+    The loop is the C one (:mod:`piezodob._c._piezo`, ``pzd_piezo_tick.h``): every
+    array's size is checked first (a mismatch raises ``ValueError`` or ``TypeError``),
+    then the ticks run with the GIL released."""
+    return _cpiezo.piezo_loop(kind, n_ticks, b, sc, r, cp, cs)
 
 
 def run_python(n_ticks: int, b: PiezoBench, sc: PiezoSchedule, r: PiezoRun,
                step: Callable[..., None], cs: np.ndarray) -> int:
     """The same loop for any controller with a Python ``step`` (``Controller``
-    protocol): the tick functions are the compiled ones of :func:`piezo_loop`.
+    protocol): the tick functions are the C ones of :func:`piezo_loop`.
     ``step`` is what :func:`piezodob.sim.controllers.run_arrays` gives (a built-in's
     unchecked kernel call: the arrays are the loop's own)."""
-    lp, pp, bwp, tq, ftab, sensor_p, dac_p, M, e, ce = b
-    noise, fcode, fvalue, ref = sc
-    s, hv, ls, y, oracle, u, sig, xs, rec, chan, win, met = r
-    for k in range(n_ticks):
-        if not _tick_sense_py(k, lp, pp, ftab, sensor_p, noise, fcode, fvalue, s, ls, y, oracle):
-            return k
-        step(cs, k, y, ref[k], oracle, u, sig)
-        if not _tick_apply_py(k, lp, pp, bwp, tq, ftab, dac_p, M, e, ce, ref, s, hv, ls, y,
-                              u, sig, xs, rec, chan, win, met):
-            return k
+    ticker = _cpiezo.Ticker(b, sc, r, n_ticks)
+    sense, apply = ticker.sense, ticker.apply
+    ref, y, oracle, u, sig = sc.ref, r.y, r.oracle, r.u, r.sig
+    try:
+        for k in range(n_ticks):
+            if not sense(k):
+                return k
+            step(cs, k, y, ref[k], oracle, u, sig)
+            if not apply(k):
+                return k
+    finally:
+        ticker.close()
     return n_ticks
