@@ -26,3 +26,13 @@ def test_layout_macros_follow_the_declaration() -> None:
         macro = "PZD_PID_FF_PARAMS_" + name.replace(".", "_").upper()
         assert f"#define {macro} {PID_PARAMS.index(name)}\n" in text
     assert f"#define PZD_PID_FF_PARAMS_SIZE {PID_PARAMS.size}\n" in text
+
+
+def test_spin_is_the_recurrence_it_documents() -> None:
+    import math
+
+    acc = 0.0
+    for _ in range(500):
+        acc = acc * 0.9999999 + math.sin(acc + 0.25)
+    assert _core.spin(500, 0.25) == acc  # the same libm sin, the same order
+    assert _core.spin(0, 1.0) == 0.0

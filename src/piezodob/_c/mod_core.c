@@ -2,6 +2,7 @@
 #include "pzd_py.h"
 #include "pzd_common.h"
 #include "pzd_layouts.h"
+#include <math.h>
 
 static PyObject *build_info(PyObject *self, PyObject *unused)
 {
@@ -16,7 +17,27 @@ static PyObject *build_info(PyObject *self, PyObject *unused)
                          "real_bytes", (int)sizeof(PZD_REAL));
 }
 
+/* spin(n, x): n steps of a scalar recurrence with the GIL released, for calibrating
+ * what two threads gain on a machine (benchmarks: pure compute, no memory traffic) */
+static PyObject *spin(PyObject *self, PyObject *args)
+{
+    long long n, i;
+    double x, acc = 0.0;
+    if (!PyArg_ParseTuple(args, "Ld", &n, &x)) {
+        return NULL;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (i = 0; i < n; ++i) {
+        acc = acc * 0.9999999 + sin(acc + x);
+    }
+    Py_END_ALLOW_THREADS
+    return PyFloat_FromDouble(acc);
+}
+
 static PyMethodDef methods[] = {
+    {"spin", spin, METH_VARARGS,
+     "spin(n, x, /)\n--\n\nn steps of acc = 0.9999999 acc + sin(acc + x) with the GIL "
+     "released (a pure-compute load for thread calibration); returns acc."},
     {"build_info", build_info, METH_NOARGS,
      "build_info()\n--\n\nThe compiler the engine was built with, as a dict."},
     {NULL, NULL, 0, NULL},
