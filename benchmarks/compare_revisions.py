@@ -2,8 +2,10 @@
 
 These machines' speed drifts by 2x within minutes, so figures from separate runs say
 little about a change, and even runs one after the other can mislead.  This script
-checks each revision out into a temporary git worktree and starts one long-lived child
-process per revision (its own code, its own warm numba cache).  It then asks the
+checks each revision out into a temporary git worktree (building its C engine there
+when it has one: ``setup.py`` with ``src/piezodob/_c/mod_*.c``) and starts one
+long-lived child process per revision (its own code, its own warm numba cache for a
+numba revision: the running environment must then have numba installed).  It then asks the
 children in turn for one timing at a time (revision A, B, A, B, ..., each sample
 well under a second), so that a slow spell hits every revision alike.  It reports,
 per figure, each revision's median and the median over the rounds of the paired ratio
@@ -17,6 +19,9 @@ fixed_cost_s
     Median of 21 one-tick ``simulate()`` calls of the Fig. 13 case.
 control_steps_per_s
     Ticks per second of 5 s of the Fig. 13 loop (``mdob-smc``, every channel recorded).
+loop_steps_per_s:<name>
+    Ticks per second of 2 s of the same loop with each built-in controller of
+    ``bench_sim.CONTROLLERS`` (gains from the registry, the identified model).
 batch_steps_per_s_1, batch_steps_per_s_2
     ``simulate_batch`` on 1 and 2 threads, one call: ``K = 16`` runs of 10 s
     (``bench_sim``'s plant variants and batch settings).
@@ -46,8 +51,8 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
-FIGURES = ("fixed_cost_s", "control_steps_per_s", "batch_steps_per_s_1",
-           "batch_steps_per_s_2")
+BASE_FIGURES = ("fixed_cost_s", "control_steps_per_s", "batch_steps_per_s_1",
+                "batch_steps_per_s_2")
 
 # one child per revision: reads a figure's name per line, answers its sample as JSON
 CHILD = r"""
@@ -81,11 +86,16 @@ def batch(threads):
     return len(plants) * round(B.BATCH_DURATION / ts) / timed(run)
 jobs = {"fixed_cost_s": fixed, "control_steps_per_s": fig13,
         "batch_steps_per_s_1": lambda: batch(1), "batch_steps_per_s_2": lambda: batch(2)}
+for name in B.CONTROLLERS:
+    ctrl = B.build_controller(name, case["model"], Ts=ts)
+    jobs["loop_steps_per_s:" + name] = (
+        lambda ctrl=ctrl: round(2.0 / ts) / timed(lambda: B._run(case, 2.0, ctrl)))
 for f in jobs.values():  # warm-up: compile or load every loop, period matrices
     f()
 print("ready", flush=True)
 for line in sys.stdin:
-    print(json.dumps(jobs[line.strip()]()), flush=True)
+    name = line.strip()
+    print(json.dumps(jobs[name]() if name in jobs else None), flush=True)
 """
 
 
@@ -111,13 +121,15 @@ class _Child:
         while self._line() != "ready":  # (anything the imports print comes first)
             pass
 
-    def sample(self, figure: str) -> float:
+    def sample(self, figure: str) -> float | None:
+        """One sample of ``figure`` (None: the revision does not measure it)."""
         stdin = self.proc.stdin
         if stdin is None:
             raise RuntimeError("child has no stdin")
         stdin.write(figure + "\n")
         stdin.flush()
-        return float(json.loads(self._line()))
+        value = json.loads(self._line())
+        return None if value is None else float(value)
 
     def close(self) -> None:
         """End the child (it stops at the end of its input); kill it if it does not."""
@@ -149,21 +161,36 @@ def _resolve(rev: str) -> str:
 
 
 def _checkout(sha: str, tmp: Path) -> Path:
-    """A directory holding the tree of ``sha`` (the checkout itself for ``.``)."""
+    """A directory holding the tree of ``sha`` (the checkout itself for ``.``), its C
+    engine built in place if it has one."""
     if sha == ".":
         return REPO
     path = tmp / f"rev-{sha}"
     subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-f", str(path),
                     sha], capture_output=True, text=True, check=True)
+    if (path / "setup.py").exists() and list((path / "src/piezodob/_c").glob("mod_*.c")):
+        print(f"building the C engine of {sha}", file=sys.stderr)
+        subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"], cwd=path,
+                       capture_output=True, text=True, check=True)
     return path
 
 
+def _figures() -> list[str]:
+    """Every figure: the base ones and one loop per controller of this checkout's
+    ``bench_sim.CONTROLLERS``."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import bench_sim
+
+    return [*BASE_FIGURES, *(f"loop_steps_per_s:{n}" for n in bench_sim.CONTROLLERS)]
+
+
 def _summary(samples: dict[str, dict[str, list[float]]], first: str) -> dict[str, Any]:
-    med = {sha: {k: statistics.median(v) for k, v in figs.items()}
+    med = {sha: {k: statistics.median(v) for k, v in figs.items() if v}
            for sha, figs in samples.items()}
     paired = {sha: {k: statistics.median(a / b for a, b in zip(v, samples[first][k],
                                                               strict=True))
-                    for k, v in figs.items()} for sha, figs in samples.items()}
+                    for k, v in figs.items() if v and samples[first].get(k)}
+              for sha, figs in samples.items()}
     return {"median": med, "paired_ratio_to_first": paired}
 
 
@@ -190,13 +217,17 @@ def main() -> None:
                 print(f"starting {sha}", file=sys.stderr)
                 children.append(_Child(path, str(tmp / f"cache-{sha}")))
                 children[-1].wait_ready()
-            samples = {sha: {f: [] for f in FIGURES} for sha, _ in trees}
+            figures = _figures()
+            samples: dict[str, dict[str, list[float]]] = {
+                sha: {f: [] for f in figures} for sha, _ in trees}
             pairs = list(zip(trees, children, strict=True))
             for i in range(args.rounds):
                 print(f"round {i + 1}/{args.rounds}", file=sys.stderr)
-                for fig in FIGURES:  # every other round in reverse order: no position bias
+                for fig in figures:  # every other round in reverse order: no position bias
                     for (sha, _), child in (pairs if i % 2 == 0 else pairs[::-1]):
-                        samples[sha][fig].append(child.sample(fig))
+                        value = child.sample(fig)
+                        if value is not None:
+                            samples[sha][fig].append(value)
             for c in children:
                 c.close()
             children = []
