@@ -362,3 +362,149 @@ def test_python_plant_path_bit_identical(monkeypatch, order, m, delay, oracle) -
         assert _same(getattr(new, name), getattr(old, name)), name
     for name, sig in new.signals.items():
         assert _same(sig, old.signals[name]), name
+
+
+# --- the compiled loop of every controller kind ---------------------------------------
+def _controllers() -> dict[str, object]:
+    from piezodob.control import LinearFeedback, OpenLoop
+    from piezodob.experiments.registry import CONTROLLERS, build_controller, probe_model
+
+    model = probe_model()
+    out: dict[str, object] = {name: build_controller(name, model) for name in CONTROLLERS}
+    out["smc-delay1"] = build_controller("smc", model, delay=1)
+    out["dob-smc-late"] = build_controller("dob-smc", model, observer_on=0.05)
+    out["open-loop"] = OpenLoop(np.linspace(0.0, 3.0, 50))
+    out["linear-feedback"] = LinearFeedback(kp=2e4, ki=2e6, n_coords=2)
+    out["linear-feedback-1"] = LinearFeedback(kp=2e4, ki=2e6, n_coords=1)
+    return out
+
+
+CONTROLLERS = _controllers()
+
+
+def _loop_case(name: str, plant_name: str, seed: int, N: int = 250):
+    from piezodob.sim.controllers import plan_controller, run_arrays
+
+    ctrl = CONTROLLERS[name]
+    plan = plan_controller(ctrl)
+    assert plan.compiled
+    bench, sched, s0, v0 = _bench(plant_name, N=N, n_sub=2 + seed % 2, delay=seed % 3 == 0,
+                                  oracle=bool(ctrl.uses_oracle), quant=seed % 2 == 1,
+                                  full_dist=seed % 4 < 2, seed=seed)
+    rng = np.random.default_rng(seed + 100)
+    t = np.arange(N) * 1e-3
+    ref = np.zeros((N, 3, 2))  # a piezo-sized reference [m] on each coordinate
+    ref[:, 0] = 2e-5 + 1e-5 * np.sin(2 * np.pi * 5 * t)[:, None] * [1.0, 0.5]
+    ref[:, 1] = 1e-5 * 2 * np.pi * 5 * np.cos(2 * np.pi * 5 * t)[:, None] * [1.0, 0.5]
+    ref[:, 2] = rng.normal(size=(N, 2)) * 1e-3
+    sched = affine.AffineSchedule(sched.noise * 1e-3, sched.dist, ref)
+    cstate, cparams, _ = run_arrays(ctrl, plan, True, 1e-3)
+    n_sig = len(ctrl.signal_names)
+    return ctrl.kind, bench, sched, s0 * 1e-3, v0, cparams, cstate, n_sig
+
+
+def _loop_run(fn, kind, N, bench, sched, s0, v0, cparams, cstate, n_sig):
+    r = affine.affine_run(s0.copy(), v0, N, n_sig)
+    for scratch in (r.y, r.f_scratch, r.b_scratch, r.stages, r.stage_state, r.v_app):
+        scratch.fill(0.0)
+    cs = cstate.copy()
+    done = fn(kind, N, bench, sched, r, cparams, cs)
+    return done, r, cs
+
+
+def _nb_loop(kind, N, bench, sched, r, cp, cs):
+    """The numba reference: the numba tick functions around the numba step kernel of the
+    kind (controller_step's cached entry points), tick by tick from Python -- the same
+    arithmetic as the numba loop affine_loops[kind] (tests/sim/test_affine.py checks
+    that loop against this path), without compiling a loop per kind here."""
+    from piezodob.control.compiled import controller_step
+
+    lp, pp, sp, dp = bench
+    noise, dist, ref = sched
+    (s, y, u, oracle, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig, f, b, kb,
+     st) = r
+    for k in range(N):
+        if not NB_SENSE(k, lp, sp, noise, dist, s, y, oracle):
+            return k
+        controller_step(kind, cp, cs, k, y, ref[k], oracle, u, o_sig[k])
+        if not NB_APPLY(k, lp, pp, dp, dist, s, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u,
+                        o_v, o_f, f, b, kb, st):
+            return k
+    return N
+
+
+@pytest.mark.parametrize("plant_name", ["xy_stage", "two_link"])
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_loop_bit_identical(name: str, plant_name: str) -> None:
+    seed = sorted(CONTROLLERS).index(name) + (7 if plant_name == "two_link" else 0)
+    kind, bench, sched, s0, v0, cp, cs, n_sig = _loop_case(name, plant_name, seed)
+    N = sched.noise.shape[0]
+    with np.errstate(all="ignore"):
+        d1, r1, cs1 = _loop_run(_nb_loop, kind, N, bench, sched, s0, v0, cp, cs, n_sig)
+    d2, r2, cs2 = _loop_run(c_affine.loop, kind, N, bench, sched, s0, v0, cp, cs, n_sig)
+    assert d1 == d2
+    assert _same(cs1, cs2)
+    for field, a1, a2 in zip(affine.AffineRun._fields, r1, r2, strict=True):
+        assert _same(a1, a2), field
+
+
+def _python_loop(kind, N, bench, sched, r, cp, cs):
+    """The loop in Python around the C tick functions and the C controller step
+    (piezodob._c._control.step): what a custom controller's path runs, without numba."""
+    from piezodob._c import _control
+
+    def step(cs, k, y, ref, oracle, u, sig):
+        _control.step(kind, cp, cs, k, y, ref, oracle, u, sig)
+
+    return affine.run_controller_python(N, bench, sched, r, step, cs)
+
+
+@pytest.mark.parametrize("plant_name", ["xy_stage", "two_link"])
+@pytest.mark.parametrize("name", ["smc", "dob-smc1", "pid-ff", "adrc-ff", "ff", "open-loop",
+                                  "linear-feedback"])
+def test_loop_equals_the_python_loop_around_the_c_ticks(name: str, plant_name: str) -> None:
+    seed = 3 + sorted(CONTROLLERS).index(name)
+    kind, bench, sched, s0, v0, cp, cs, n_sig = _loop_case(name, plant_name, seed, N=120)
+    d1, r1, cs1 = _loop_run(_python_loop, kind, 120, bench, sched, s0, v0, cp, cs, n_sig)
+    d2, r2, cs2 = _loop_run(c_affine.loop, kind, 120, bench, sched, s0, v0, cp, cs, n_sig)
+    assert d1 == d2
+    assert _same(cs1, cs2)
+    for field, a1, a2 in zip(affine.AffineRun._fields, r1, r2, strict=True):
+        assert _same(a1, a2), field
+
+
+def test_loop_refuses_bad_arguments() -> None:
+    kind, bench, sched, s0, v0, cp, cs, n_sig = _loop_case("smc", "xy_stage", 1, N=20)
+    r = affine.affine_run(s0.copy(), v0, 20, n_sig)
+    assert c_affine.loop(kind, 20, bench, sched, r, cp, cs.copy()) == 20
+    with pytest.raises(ValueError, match="noise"):
+        c_affine.loop(kind, 21, bench, sched, r, cp, cs.copy())
+    with pytest.raises(ValueError, match="n_ticks"):
+        c_affine.loop(kind, -1, bench, sched, r, cp, cs.copy())
+    with pytest.raises(ValueError, match="controller kind 99"):
+        c_affine.loop(99, 20, bench, sched, r, cp, cs.copy())
+    with pytest.raises(ValueError, match="controller kind"):
+        c_affine.loop(kind, 20, bench, sched, r, cp[:5], cs.copy())
+    with pytest.raises(ValueError, match="controller kind"):
+        c_affine.loop(kind, 20, bench, sched, r, cp, cs[:2].copy())
+    with pytest.raises(ValueError, match="rec_sig"):
+        c_affine.loop(kind, 20, bench, sched, r._replace(rec_sig=np.zeros((10, n_sig))), cp,
+                      cs.copy())
+    with pytest.raises(ValueError, match="controller kind"):
+        c_affine.loop(kind, 20, bench, sched, r._replace(rec_sig=np.zeros((20, 1))), cp,
+                      cs.copy())
+    with pytest.raises(ValueError, match="ref"):
+        c_affine.loop(kind, 20, bench, sched._replace(ref=np.zeros((20, 2, 2))), r, cp,
+                      cs.copy())
+    with pytest.raises(TypeError, match="run"):
+        c_affine.loop(kind, 20, bench, sched, tuple(r)[:16], cp, cs.copy())
+    with pytest.raises(TypeError, match="bench"):
+        c_affine.loop(kind, 20, 5, sched, r, cp, cs.copy())
+    with pytest.raises(ValueError, match="plant_kind"):
+        lp = bench.lp.copy()
+        lp[affine.LOOP_PARAMS.index("plant_kind")] = -1.0
+        c_affine.loop(kind, 20, bench._replace(lp=lp), sched, r, cp, cs.copy())
+    lf = CONTROLLERS["linear-feedback"]
+    with pytest.raises(ValueError, match="signals"):
+        c_affine.loop(lf.kind, 20, bench, sched, r._replace(rec_sig=np.zeros((20, 1))),
+                      lf.params(), np.zeros(2))

@@ -19,3 +19,6 @@ def tick_command(k: int, lp: np.ndarray, dac_p: np.ndarray, dist: np.ndarray,
                  s: np.ndarray, y: np.ndarray, u: np.ndarray, v_app: np.ndarray,
                  v_pending: np.ndarray, o_x: np.ndarray, o_xd: np.ndarray, o_y: np.ndarray,
                  o_u: np.ndarray, o_v: np.ndarray, o_f: np.ndarray, /) -> bool: ...
+def loop(kind: int, n_ticks: int, bench: tuple[np.ndarray, ...],
+         schedule: tuple[np.ndarray, ...], run: tuple[np.ndarray, ...], cp: np.ndarray,
+         cs: np.ndarray, /) -> int: ...

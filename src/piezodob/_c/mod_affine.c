@@ -510,8 +510,142 @@ static PyObject *quantize(PyObject *self, PyObject *args)
     return PyFloat_FromDouble(q);
 }
 
+/* --- the loop ------------------------------------------------------------------------ */
+/* the fields of a bundle (a NamedTuple, or any sequence of n arrays): *seq holds them
+ * (a new reference the caller releases) */
+static int fields(PyObject *bundle, const char *name, Py_ssize_t n, PyObject **seq,
+                  PyObject **out)
+{
+    Py_ssize_t i;
+    *seq = PySequence_Fast(bundle, "");
+    if (*seq == NULL || PySequence_Fast_GET_SIZE(*seq) != n) {
+        PyErr_Clear();
+        Py_CLEAR(*seq);
+        PyErr_Format(PyExc_TypeError, "%s must be a sequence of %zd arrays", name, n);
+        return -1;
+    }
+    for (i = 0; i < n; ++i) {
+        out[i] = PySequence_Fast_GET_ITEM(*seq, i);
+    }
+    return 0;
+}
+
+static PyObject *loop(PyObject *self, PyObject *args)
+{
+    long long kind, n_ticks;
+    PyObject *bo, *so, *ro, *cpo, *cso, *b_o[4], *s_o[3], *r_o[17];
+    PyObject *seqs[3] = {NULL, NULL, NULL};
+    /* bench: lp pp sensor_p dac_p; schedule: noise dist ref; run: s y u oracle v_app
+     * v_pending rec_x rec_xdot rec_y rec_u rec_v rec_f rec_sig f b kbuf st */
+    pzd_arr lp, sp, noise, ref, s, y, oracle, rec_sig, cp, cs, x[X_N];
+    pzd_arr *all[10] = {&lp, &sp, &noise, &ref, &s, &y, &oracle, &rec_sig, &cp, &cs};
+    dist_arr dist;
+    pzd_affine_run r;
+    pzd_affine_ctrl c;
+    const char *why = "";
+    int64_t done = 0;
+    int ok = 0, i;
+    Py_ssize_t rows;
+    memset(x, 0, sizeof x);
+    for (i = 0; i < 10; ++i) {
+        memset(all[i], 0, sizeof(pzd_arr));
+    }
+    memset(&dist, 0, sizeof dist);
+    memset(&r, 0, sizeof r);
+    memset(&c, 0, sizeof c);
+    if (!PyArg_ParseTuple(args, "LLOOOOO:loop", &kind, &n_ticks, &bo, &so, &ro, &cpo, &cso)) {
+        return NULL;
+    }
+    if (n_ticks < 0) {
+        bad("n_ticks must be >= 0, got %lld", n_ticks);
+        return NULL;
+    }
+    rows = (Py_ssize_t)n_ticks;
+    if (fields(bo, "bench", 4, &seqs[0], b_o) || fields(so, "schedule", 3, &seqs[1], s_o)
+        || fields(ro, "run", 17, &seqs[2], r_o)) {
+        goto done;
+    }
+    if (pzd_get(b_o[0], "lp", 'd', 1, 0, &lp) || pzd_get(b_o[1], "pp", 'd', 1, 0, &x[X_PP])
+        || pzd_get(b_o[2], "sensor_p", 'd', 1, 0, &sp)
+        || pzd_get(b_o[3], "dac_p", 'd', 1, 0, &x[X_DP])
+        || pzd_get(s_o[0], "noise", 'd', 2, 0, &noise) || get_dist(s_o[1], &dist)
+        || pzd_get(s_o[2], "ref", 'd', 3, 0, &ref) || pzd_get(r_o[0], "s", 'd', 1, 1, &s)
+        || pzd_get(r_o[1], "y", 'd', 1, 1, &y) || pzd_get(r_o[2], "u", 'd', 1, 1, &x[X_U])
+        || pzd_get(r_o[3], "oracle", 'd', 1, 1, &oracle)
+        || pzd_get(r_o[4], "v_app", 'd', 1, 1, &x[X_VAPP])
+        || pzd_get(r_o[5], "v_pending", 'd', 1, 1, &x[X_VPEND])) {
+        goto done;
+    }
+    for (i = 0; i < 6; ++i) {
+        if (pzd_get(r_o[6 + i], X_NAMES[X_OX + i], 'd', 2, 1, &x[X_OX + i])) {
+            goto done;
+        }
+    }
+    if (pzd_get(r_o[12], "rec_sig", 'd', 2, 1, &rec_sig)
+        || pzd_get(r_o[13], "f", 'd', 1, 1, &x[X_F]) || pzd_get(r_o[14], "b", 'd', 2, 1, &x[X_B])
+        || pzd_get(r_o[15], "kbuf", 'd', 2, 1, &x[X_KB])
+        || pzd_get(r_o[16], "st", 'd', 1, 1, &x[X_ST]) || pzd_get(cpo, "cp", 'd', 1, 0, &cp)
+        || pzd_get(cso, "cs", 'd', 1, 1, &cs)) {
+        goto done;
+    }
+    if (check_sense(&r, &lp, &sp, &noise, &dist, &s, &y, &oracle, rows)
+        || check_apply(&r, x, rows)) {
+        goto done;
+    }
+    if (ref.shape[0] < rows || ref.shape[1] < 3 || ref.shape[2] != r.m) {
+        bad("ref must have shape (N, 3, %lld) with N >= %lld, got (%zd, %zd, %zd)",
+            (long long)r.m, n_ticks, ref.shape[0], ref.shape[1], ref.shape[2]);
+        goto done;
+    }
+    if (rec_sig.shape[0] < rows) {
+        bad("rec_sig must have at least %lld rows, got %zd", n_ticks, rec_sig.shape[0]);
+        goto done;
+    }
+    c.kind = kind;
+    c.n_p = cp.size;
+    c.n_s = cs.size;
+    c.ref_rows = ref.shape[1];
+    c.n_sig = rec_sig.shape[1];
+    c.n_lf = c.n_s < r.m ? c.n_s : r.m;
+    c.p = PZD_D(cp);
+    c.ref = PZD_D(ref);
+    c.s = PZD_D(cs);
+    c.sig = PZD_D(rec_sig);
+    if (!pzd_ctrl_check(c.kind, c.p, c.n_p, c.n_s, c.n_sig, &why)) {
+        bad("controller kind %lld: %s", kind, why);
+        goto done;
+    }
+    if (kind == PZD_KIND_LINEAR_FEEDBACK && c.n_sig < c.n_lf) {
+        bad("the linear feedback of %lld coordinates needs as many signals, got %lld",
+            (long long)c.n_lf, (long long)c.n_sig);
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    done = pzd_affine_loop((int64_t)n_ticks, &r, &c);
+    Py_END_ALLOW_THREADS
+    ok = 1;
+done:
+    for (i = 0; i < 10; ++i) {
+        pzd_release(all[i], 1);
+    }
+    pzd_release(x, X_N);
+    release_dist(&dist);
+    for (i = 0; i < 3; ++i) {
+        Py_XDECREF(seqs[i]);
+    }
+    if (!ok) {
+        return NULL;
+    }
+    return PyLong_FromLongLong((long long)done);
+}
+
 /* ---------------------------------------------------------------------------------- */
 static PyMethodDef methods[] = {
+    {"loop", loop, METH_VARARGS,
+     "loop(kind, n_ticks, bench, schedule, run, cp, cs)\n--\n\n"
+     "n_ticks ticks of a built-in plant with the built-in controller kind "
+     "(piezodob.sim.affine.affine_loop; the bundles AffineBench, AffineSchedule, "
+     "AffineRun), the GIL released; returns the ticks completed."},
     {"tick_sense", tick_sense, METH_VARARGS,
      "tick_sense(k, lp, sensor_p, noise, dist, s, y, oracle)\n--\n\n"
      "t_k of piezodob.sim.affine.tick_sense: False if the state is not finite; else "

@@ -305,7 +305,8 @@ def _make_loop(kind: int):
     return numba.njit(cache=True, nogil=True, error_model="numpy")(own_index(loop, f"kind{kind}"))
 
 
-#: The compiled loop of each built-in controller kind (compiled on first use, cached).
+#: The numba loop of each built-in controller kind (compiled on first use, cached): the
+#: reference of the C engine's tests; :func:`affine_loop` runs the C loop.
 affine_loops = {kind: _make_loop(kind) for kind in sorted(COMPILED_KINDS)}
 
 # cached entry points of the numba tick functions: the reference of the C engine's
@@ -353,6 +354,10 @@ def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: 
                 cp: np.ndarray, cs: np.ndarray) -> int:
     """Run ``n_ticks`` ticks of a built-in plant with the built-in controller ``kind``.
 
+    The loop is the C engine's (:mod:`piezodob._c._affine`, ``pzd_affine_loop``; it
+    checks every array and the controller's vectors first and runs with the GIL
+    released), bit-identical to the numba loop ``affine_loops[kind]``.
+
     Parameters
     ----------
     kind : int
@@ -375,7 +380,7 @@ def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: 
         For an unknown plant kind in ``b.lp``.
     """
     _check_kind(int(b.lp[_PLANT]))
-    return int(affine_loops[kind](n_ticks, b, sc, r, cp, cs))
+    return _c_affine.loop(kind, n_ticks, b, sc, r, cp, cs)
 
 
 def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: AffineRun,

@@ -12,6 +12,9 @@
  *   pzd_affine_tick_command  <- the DAC, delay and records of tick_apply (and of
  *                               run_python, the loop of a Python plant)
  *   pzd_affine_tick_apply    <- tick_apply
+ *   pzd_affine_loop          <- the compiled loop of each controller kind
+ *                               (affine_loops[kind]), the controller's step from
+ *                               pzd_control.h
  * Same arithmetic in the same order as the numba kernels (bit-identical results).
  *
  * Arrays are flat, C order.  A matrix b of shape (m, m) is b[i * m + j]; the
@@ -25,6 +28,7 @@
 
 #include "pzd_layouts.h"
 #include "pzd_sample.h"
+#include "pzd_control.h"
 
 #if defined(__GNUC__)
 #define PZD_AFFINE_INLINE static inline __attribute__((always_inline))
@@ -283,6 +287,82 @@ PZD_AFFINE_INLINE int pzd_affine_tick_apply(const pzd_affine_run *r, int64_t k)
                           r->v_app, r->st, r->f, r->b, r->kb);
     }
     return 1;
+}
+
+/* --- the loop ------------------------------------------------------------------------ */
+
+/* The controller of the loop: its kind (PZD_KIND_*), parameters p (n_p), state s (n_s),
+ * the reference ref (N, ref_rows, m) and the signal records sig (N, n_sig). */
+typedef struct {
+    int64_t kind, n_p, n_s, ref_rows, n_sig, n_lf;
+    const double *p, *ref;
+    double *s, *sig;
+} pzd_affine_ctrl;
+
+/* controller_step(kind, p, s, k, y, ref[k], oracle, u, sig[k]) of the numba loop: the
+ * linear feedback on each of its n_lf = min(n_s, m) coordinates (ref row 0), the other
+ * kinds through pzd_ctrl_step with the sample [y0, y1, NaN] (they read value and valid,
+ * y[0] and y[1], as the numba kernels do), the reference column 0 and the oracle. */
+PZD_AFFINE_INLINE void pzd_affine_controller(const int64_t kind, const pzd_affine_ctrl *c,
+                                             const pzd_affine_run *r, int64_t k)
+{
+    const double *ref_k = c->ref + k * c->ref_rows * r->m;
+    double *sig_k = c->sig + k * c->n_sig;
+    if (kind == PZD_KIND_LINEAR_FEEDBACK) {
+        pzd_law_linear_feedback(c->p, c->s, c->n_lf, r->y, ref_k, r->u, sig_k);
+    } else {
+        double y3[PZD_PIEZO_SAMPLE_SIZE], r3[3];
+        y3[PZD_PIEZO_SAMPLE_VALUE] = r->y[0];
+        y3[PZD_PIEZO_SAMPLE_VALID] = r->y[1];
+        y3[PZD_PIEZO_SAMPLE_APPLIED] = NAN;
+        r3[0] = ref_k[0];
+        r3[1] = ref_k[r->m];
+        r3[2] = ref_k[2 * r->m];
+        pzd_ctrl_step(kind, c->p, c->n_p, c->s, c->n_s, k, y3, r3, r->oracle, r->u, sig_k,
+                      c->n_sig);
+    }
+}
+
+PZD_AFFINE_INLINE int64_t pzd_affine_loop_kind(const int64_t kind, int64_t n_ticks,
+                                               const pzd_affine_run *r,
+                                               const pzd_affine_ctrl *c)
+{
+    int64_t k;
+    for (k = 0; k < n_ticks; ++k) {
+        if (!pzd_affine_tick_sense(r, k)) {
+            return k;
+        }
+        pzd_affine_controller(kind, c, r, k);
+        if (!pzd_affine_tick_apply(r, k)) {
+            return k;
+        }
+    }
+    return n_ticks;
+}
+
+/* n_ticks ticks of a built-in plant (m = 2, n = 4) with the built-in controller c->kind
+ * (one loop specialised per kind, as numba compiles one per kind); returns the ticks
+ * completed (fewer if the state or the command became non-finite).  The caller checks
+ * every size (and pzd_ctrl_check) first, m >= 2 and ref_rows >= 3. */
+static inline int64_t pzd_affine_loop(int64_t n_ticks, const pzd_affine_run *r,
+                                      const pzd_affine_ctrl *c)
+{
+    switch (c->kind) {
+    case PZD_KIND_OPEN_LOOP:
+        return pzd_affine_loop_kind(PZD_KIND_OPEN_LOOP, n_ticks, r, c);
+    case PZD_KIND_LINEAR_FEEDBACK:
+        return pzd_affine_loop_kind(PZD_KIND_LINEAR_FEEDBACK, n_ticks, r, c);
+    case PZD_KIND_INVERSE_FEEDFORWARD:
+        return pzd_affine_loop_kind(PZD_KIND_INVERSE_FEEDFORWARD, n_ticks, r, c);
+    case PZD_KIND_PIEZO_SMC:
+        return pzd_affine_loop_kind(PZD_KIND_PIEZO_SMC, n_ticks, r, c);
+    case PZD_KIND_PID_FF:
+        return pzd_affine_loop_kind(PZD_KIND_PID_FF, n_ticks, r, c);
+    case PZD_KIND_ADRC_FF:
+        return pzd_affine_loop_kind(PZD_KIND_ADRC_FF, n_ticks, r, c);
+    default:
+        return 0;
+    }
 }
 
 #endif
