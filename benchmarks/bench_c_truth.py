@@ -1,8 +1,9 @@
 """The Bouc–Wen truth and the creep model in C (piezodob._c._truth) against numba; JSON.
 
 Both run in this process on the same inputs, in interleaved rounds (C, numba, C, ...);
-each figure is the median over the rounds, after one warm-up call of each (numba's
-compile or cache load is not timed).
+each figure is the median over the rounds of the calling thread's CPU time
+(``time.thread_time``: on a shared machine, wall time also counts the waits for a
+core), after one warm-up call of each (numba's compile or cache load is not timed).
 
 The voltage sequence is a closed loop's: ``simulate()`` of the default bench
 (``PiezoActuator()``, an ``InverseFeedforward`` on a PI model fitted to the Bouc–Wen
@@ -63,14 +64,16 @@ N = 1_000_000
 
 
 def _interleaved(fns: dict[str, Callable[[], object]], rounds: int) -> dict[str, float]:
+    """Median CPU time of this thread per call (the machine may be shared: CPU time is
+    not inflated by waiting for a core as wall time is), after one warm-up call each."""
     times: dict[str, list[float]] = {k: [] for k in fns}
     for fn in fns.values():
         fn()
     for _ in range(rounds):
         for k, fn in fns.items():
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             fn()
-            times[k].append(time.perf_counter() - t0)
+            times[k].append(time.thread_time() - t0)
     return {k: statistics.median(v) for k, v in times.items()}
 
 
