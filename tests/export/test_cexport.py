@@ -1,10 +1,12 @@
-"""The C99 export of every built-in controller, verified back to back against the
-compiled kernels (issue 14).  Compiled with the system C compiler under
-``-std=c99 -Wall -Wextra -Werror -pedantic``; skipped, with the reason, without one."""
+"""The C99 export of every built-in controller: the engine's own C sources (issue 24),
+checked byte for byte against them, and against the golden sequences (issue 14).
+Compiled with the system C compiler under ``-std=c99 -Wall -Wextra -Werror -pedantic``;
+skipped, with the reason, without one."""
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -78,19 +80,40 @@ def _build(tmp_path: Path, name: str, real: str = "double"):
     return ctrl, d, lib
 
 
-@pytest.mark.parametrize("name", EXPORTED)
-def test_back_to_back_bit_identical(tmp_path: Path, name: str) -> None:
-    ctrl, _, lib = _build(tmp_path, name)
-    c = CController(lib, ctrl.params().size, ctrl.initial_state().size, ctrl.signal_names,
-                    ctrl.Ts)
-    y, valid, ref = _stimuli()
-    u_py, s_py = _python_run(ctrl, y, valid, ref)
-    u_c, s_c = _c_run(c, y, valid, ref)
-    assert np.isfinite(u_c).all()
-    np.testing.assert_array_equal(u_c, u_py)
-    np.testing.assert_array_equal(s_c, s_py)
-    if name == "pid-ff":  # the guard saw every fault
-        assert {1, 2, 3, 4} <= set(s_c[:, list(ctrl.signal_names).index("fault")].astype(int))
+ENGINE_INCLUDE = Path(__file__).resolve().parents[2] / "src" / "piezodob" / "_c" / "include"
+_MARK = re.compile(r"/\* ==== (pzd_[a-z0-9_]+\.h): piezodob's engine source, verbatim ==== \*/\n"
+                   r"(.*?)/\* ==== end of \1 ==== \*/\n", re.DOTALL)
+_LAW = {"ff": "pzd_law_ff.h", "pid-ff": "pzd_law_pid.h", "adrc-ff": "pzd_law_adrc.h",
+        "adrc1-ff": "pzd_law_adrc.h"}
+
+
+@pytest.mark.parametrize("name", [*EXPORTED, "smc-levant", "smc-model-observer",
+                                  "pid-ff-delay1", "mdob-smc1-delay1"])
+def test_the_export_is_the_engines_source_byte_for_byte(name: str) -> None:
+    """The law, guard, compensator, velocity estimators, play chain, layouts and common
+    definitions in ``piezodob_ctrl.h`` / ``.c`` are the engine's headers (the files the
+    simulator is built from, ``src/piezodob/_c/include``), byte for byte but for their
+    ``#include "pzd_....h"`` lines (commented out: the header is embedded above), every
+    header they include is embedded, and no other C function of the export is ``static
+    inline`` (what the export adds is the thin API: the tick counter, pzd_init,
+    pzd_reset, pzd_step)."""
+    files = c_sources(_ctrl_case(name), name)
+    text = files["piezodob_ctrl.h"] + files["piezodob_ctrl.c"]
+    found = _MARK.findall(text)
+    names = [n for n, _ in found]
+    law = _LAW.get(name.removesuffix("-delay1"), "pzd_law_smc.h")
+    assert names[0] == "pzd_common.h" and names[-1] == law and len(set(names)) == len(names)
+    assert {"pzd_layouts.h", "pzd_play.h", "pzd_guard.h"} <= set(names)
+    for hname, body in found:
+        engine = (ENGINE_INCLUDE / hname).read_bytes().decode("utf-8")
+        restored = re.sub(r'^/\* #include "(pzd_[a-z0-9_]+\.h)": embedded above \*/$',
+                          r'#include "\1"', body, flags=re.MULTILINE)
+        assert restored == engine, hname
+        for dep in re.findall(r'^#include "(pzd_[a-z0-9_]+\.h)"$', engine, re.MULTILINE):
+            assert names.index(dep) < names.index(hname), (hname, dep)
+    outside = _MARK.sub("", text)
+    assert "static inline" not in outside
+    assert f"PZD_REAL v = {law.removesuffix('.h')}(" in outside
 
 
 @pytest.mark.parametrize("name", EXPORTED)
@@ -180,24 +203,9 @@ def _ctrl_case(case: str):
         return PiezoSMC(model, mode="dob-smc", velocity=LevantDifferentiator(1.0))
     if case == "smc-model-observer":
         return PiezoSMC(model, mode="mdob-smc", velocity=ModelObserver(600.0))
-    name = case.removesuffix("-delay1")
-    return build_controller(name, model, delay=1)
-
-
-@pytest.mark.parametrize("case", ["smc-levant", "smc-model-observer", "pid-ff-delay1",
-                                  "mdob-smc-delay1", "adrc-ff-delay1", "mdob-smc1-delay1"])
-def test_back_to_back_other_estimators_and_delay(tmp_path: Path, case: str) -> None:
-    ctrl = _ctrl_case(case)
-    d = tmp_path / case
-    d.mkdir()
-    _write(d, c_sources(ctrl, case))
-    c = CController(compile_shared(d, d / "lib.so"), ctrl.params().size,
-                    ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts)
-    y, valid, ref = _stimuli()
-    u_py, s_py = _python_run(ctrl, y, valid, ref)
-    u_c, s_c = _c_run(c, y, valid, ref)
-    np.testing.assert_array_equal(u_c, u_py)
-    np.testing.assert_array_equal(s_c, s_py)
+    if not case.endswith("-delay1"):
+        return build_controller(case, model)
+    return build_controller(case.removesuffix("-delay1"), model, delay=1)
 
 
 # ---- golden sequences: committed inputs, parameters and outputs ------------------------

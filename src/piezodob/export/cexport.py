@@ -6,9 +6,11 @@ with its velocity estimator) and the ADRCs (``adrc-ff``, ``adrc1-ff``: one kerne
 with its compensator (the exact inverse PI), anti-windup, fault guard and safe ramp.  The
 output folder holds ``piezodob_ctrl.h`` and ``piezodob_ctrl.c`` (the parameters baked
 in as ``PZD_PARAMS``), a Linux real-time harness (``pzd_linux.c``: a
-``clock_nanosleep`` loop) and a ``README.md``.  The step is the compiled kernel's
-arithmetic in the same order, so the double build gives the same voltages, bit for bit
-(the tests check it back to back).
+``clock_nanosleep`` loop) and a ``README.md``.  The law, guard, compensator, velocity
+estimator and play chain in them are the engine's own C headers, embedded verbatim
+(:mod:`piezodob.export.csource`): the code the simulator runs, so the double build gives
+its voltages bit for bit; the export adds the parameters and the thin API (the tick
+counter, ``pzd_init``, ``pzd_reset``, ``pzd_step``).
 """
 
 from __future__ import annotations
@@ -26,15 +28,12 @@ from piezodob._io import output_set
 from piezodob._validation import describe as _show
 from piezodob.control.adrc import ADRC_PARAMS, ADRC_STATE
 from piezodob.control.basic import IFF_PARAMS, IFF_SIGNALS, IFF_STATE
-from piezodob.control.compensator import COMPENSATOR
-from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE, Guard
+from piezodob.control.guard import Guard
 from piezodob.control.pid import PID_PARAMS, PID_SIGNALS, PID_STATE
 from piezodob.control.piezo_smc import SMC_PARAMS, SMC_SIGNALS, SMC_STATE
-from piezodob.control.velocity import FILTERED_PARAMS, LEVANT_PARAMS, MODEL_PARAMS, VEL_STATE
 from piezodob.errors import OutputPathError, ParameterError
 from piezodob.experiments.gains import PHYSICAL_MARGIN
-from piezodob.export.csmc import SMC_C
-from piezodob.export.csource import CHAIN_C, COMPENSATOR_C, GUARD_C, header, macros, real_array
+from piezodob.export.csource import amalgamate, header, macros, real_array
 
 __all__ = ["EXPORTED", "GAIN_MARGIN", "c_sources", "check_export_gains", "export_c"]
 
@@ -50,192 +49,59 @@ _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")
 EXPORTED = ("ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
             "dob-smc1", "mdob-smc1")
 
-_FF_STEP = r"""
-static PZD_REAL pzd_law(pzd_state_t *s, const PZD_REAL *q, PZD_REAL y, int y_valid,
-                        PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
-{
-    PZD_REAL *x = s->x;
-    PZD_REAL Ts = q[PZD_P_TS], e, xd, x_cmd, integral, u;
-    int bad = !isfinite(y) || y_valid == 0;
-    if (!pzd_ref_finite(ref, ref_d, ref_dd)) { /* a reference fault: hold, state kept */
-        s->sig[PZD_SIG_FAULT] = 7;
-        return x[PZD_S_V_LAST];
-    }
-    e = bad ? 0 : ref - y;
-    integral = x[PZD_S_INTEGRAL] + Ts * e;
-    xd = ref;
-    if (q[PZD_P_DELAY] > 0) { /* the command acts from t_{k+1}: the reference there */
-        xd += Ts * (ref_d + PZD_K(0.5) * Ts * ref_dd);
-    }
-    x_cmd = xd + q[PZD_P_KP] * e + q[PZD_P_KI] * integral;
-    s->sig[PZD_SIG_ERROR] = e;
-    s->sig[PZD_SIG_X_CMD] = x_cmd;
-    if (!isfinite(x_cmd)) { /* a command fault (a non-finite gain): hold, state kept */
-        s->sig[PZD_SIG_FAULT] = 6;
-        return x[PZD_S_V_LAST];
-    }
-    x[PZD_S_INTEGRAL] = integral;
-    u = pzd_chain_step(x_cmd, x + PZD_S_HEAD, q + PZD_P_HEAD);
-    x[PZD_S_V_LAST] = u;
-    s->sig[PZD_SIG_FAULT] = 0;
-    return u;
-}
-"""
-
-_PID_STEP = r"""
-/* the compensator with the guard's limits (compensator.guarded_voltage) */
-static PZD_REAL pzd_pid_voltage(PZD_REAL x_cmd, const PZD_REAL *q, PZD_REAL *x,
-                                PZD_REAL *x_app, int *sat)
-{
-    PZD_REAL v_law = pzd_inverse_voltage(x_cmd, q, PZD_P_CB, x, PZD_S_HEAD), v;
-    *sat = v_law > q[PZD_P_CB_V_MAX] ? 1 : (v_law < q[PZD_P_CB_V_MIN] ? -1 : 0);
-    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v_law); /* finite from here */
-    v = pzd_min(q[PZD_P_CB_V_MAX], pzd_max(q[PZD_P_CB_V_MIN], v));
-    if (*sat == 0) { /* the guard held the command back (slew, ramp): a saturation too */
-        *sat = v < v_law ? 1 : (v > v_law ? -1 : 0);
-    }
-    pzd_guard_store(x, PZD_S_GUARD, v);
-    *x_app = pzd_apply_voltage(v, q, PZD_P_CB, x, PZD_S_HEAD);
-    pzd_guard_model(x, PZD_S_GUARD, *x_app);
-    return v;
+#: what the exported step calls, per law header: the engine's law with the exported
+#: arguments (``q`` the parameters, ``x`` the state, ``k`` the ticks since pzd_init)
+_LAWS = {
+    "pzd_law_ff.h": "pzd_law_ff(q, s->x, y, valid, ref, ref_d, ref_dd, s->sig)",
+    "pzd_law_pid.h": "pzd_law_pid(q, s->x, y, valid, ref, ref_d, ref_dd, s->sig)",
+    "pzd_law_adrc.h": ("pzd_law_adrc(q, s->x, y, valid, ref, ref_d, ref_dd, s->sig, "
+                       "PZD_N_SIGNALS)"),
+    "pzd_law_smc.h": ("pzd_law_smc(q, s->x, (int64_t)pzd_elapsed(s), y, valid, ref, ref_d, "
+                      "ref_dd, PZD_K(0.0), s->sig)"),
 }
 
-static PZD_REAL pzd_law(pzd_state_t *s, const PZD_REAL *q, PZD_REAL y, int y_valid,
-                        PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
-{
-    PZD_REAL *x = s->x;
-    PZD_REAL kp = q[PZD_P_KP], ki = q[PZD_P_KI], kd = q[PZD_P_KD], tau = q[PZD_P_TAU_D];
-    PZD_REAL Ts = q[PZD_P_TS], xd = ref, valid = y_valid ? 1 : 0;
-    PZD_REAL e, d, integral, x_cmd, x_app, v;
-    int code, bad, sat;
-    if (!pzd_ref_finite(ref, ref_d, ref_dd)) { /* a reference fault: hold, state kept */
-        s->sig[PZD_SIG_FAULT] = 7;
-        return pzd_guard_hold(q, PZD_P_GUARD, x, PZD_S_GUARD);
-    }
-    if (q[PZD_P_DELAY] > 0) { /* the command acts from t_{k+1}: the reference there */
-        xd += Ts * (ref_d + PZD_K(0.5) * Ts * ref_dd);
-    }
-    code = pzd_guard_sample(q, PZD_P_GUARD, x, PZD_S_GUARD, y, valid, ref_d, Ts);
-    bad = code != 0 || !isfinite(y) || pzd_eq(valid, 0);
-    s->sig[PZD_SIG_FAULT] = (PZD_REAL)code;
-    if (bad && !pzd_eq(x[PZD_S_STARTED], 0)) {
-        /* a sample the guard rejects: hold the last error, freeze I and D */
-        x_cmd = xd + kp * x[PZD_S_E_PREV] + ki * x[PZD_S_INTEGRAL] + x[PZD_S_DERIVATIVE];
-        v = pzd_pid_voltage(x_cmd, q, x, &x_app, &sat);
-        s->sig[PZD_SIG_FAULT] = (PZD_REAL)pzd_guard_code(x, PZD_S_GUARD, code);
-        s->sig[PZD_SIG_ERROR] = x[PZD_S_E_PREV];
-        s->sig[PZD_SIG_X_CMD] = x_cmd;
-        s->sig[PZD_SIG_X_APPLIED] = x_app;
-        s->sig[PZD_SIG_INTEGRAL] = x[PZD_S_INTEGRAL];
-        s->sig[PZD_SIG_DERIVATIVE] = x[PZD_S_DERIVATIVE];
-        return v;
-    }
-    e = !bad ? ref - y : 0;
-    if (pzd_eq(x[PZD_S_STARTED], 0)) { /* no derivative kick on the first sample */
-        x[PZD_S_E_PREV] = e;
-        x[PZD_S_STARTED] = 1;
-    }
-    d = (tau * x[PZD_S_DERIVATIVE] + kd * (e - x[PZD_S_E_PREV])) / (tau + Ts);
-    integral = x[PZD_S_INTEGRAL] + Ts * e;
-    x_cmd = xd + kp * e + ki * integral + d;
-    v = pzd_pid_voltage(x_cmd, q, x, &x_app, &sat);
-    if (q[PZD_P_ANTI_WINDUP] > 0 && (PZD_REAL)sat * e > 0) { /* conditional integration */
-        integral = x[PZD_S_INTEGRAL];
-    }
-    x[PZD_S_INTEGRAL] = integral;
-    x[PZD_S_DERIVATIVE] = d;
-    x[PZD_S_E_PREV] = e;
-    s->sig[PZD_SIG_FAULT] = (PZD_REAL)pzd_guard_code(x, PZD_S_GUARD, code);
-    s->sig[PZD_SIG_ERROR] = e;
-    s->sig[PZD_SIG_X_CMD] = x_cmd;
-    s->sig[PZD_SIG_X_APPLIED] = x_app;
-    s->sig[PZD_SIG_INTEGRAL] = integral;
-    s->sig[PZD_SIG_DERIVATIVE] = d;
-    return v;
-}
-"""
+#: the thin wrappers of the exported API around the engine's law: the wrap-safe tick
+#: counter, pzd_init / pzd_reset / pzd_step
+_WRAPPERS = r"""
+/* ticks since pzd_init: an unsigned difference, right across the counter's wrap */
+static uint32_t pzd_elapsed(const pzd_state_t *s) { return (uint32_t)(s->k - s->k0); }
 
-_ADRC_STEP = r"""
-static PZD_REAL pzd_law(pzd_state_t *s, const PZD_REAL *q, PZD_REAL y, int y_valid,
-                        PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+/* the end of a tick: the counter wraps modulo 2^32; the difference saturates at 2^31
+ * (k0 follows k), so a switch-on, once reached, stays reached */
+static void pzd_tick(pzd_state_t *s)
 {
-    const PZD_REAL *ph = q + PZD_P_PHI, *g = q + PZD_P_GAMMA, *L = q + PZD_P_L;
-    PZD_REAL *x = s->x;
-    PZD_REAL Ts = q[PZD_P_TS], yk = y, valid = y_valid ? 1 : 0;
-    PZD_REAL xh, vh, fh, r0, r1, r2, x_cmd, v, x_app, u_new;
-    int code, bad;
-    if (!pzd_ref_finite(ref, ref_d, ref_dd)) { /* a reference fault: hold, state kept */
-        s->sig[PZD_SIG_FAULT] = 7;
-        return pzd_guard_hold(q, PZD_P_GUARD, x, PZD_S_GUARD);
+    s->k += 1u;
+    if (pzd_elapsed(s) > 0x80000000u) {
+        s->k0 += 1u;
     }
-    code = pzd_guard_sample(q, PZD_P_GUARD, x, PZD_S_GUARD, yk, valid, ref_d, Ts);
-    bad = code != 0 || !isfinite(yk) || pzd_eq(valid, 0);
-    if (pzd_eq(x[PZD_S_STARTED], 0)) {
-        if (bad) { /* no valid first sample: start from rest at 0 */
-            yk = 0;
-        }
-        x[PZD_S_X_HAT] = yk;
-        x[PZD_S_V_HAT] = 0;
-        x[PZD_S_F_HAT] = 0;
-        x[PZD_S_U_PREV] = yk;
-        x[PZD_S_U_PEND] = yk;
-        x[PZD_S_STARTED] = 1;
-    } else {
-        /* ESO: prediction with the command applied over the last period, then the
-         * correction with the sample (none for a bad one: f_hat frozen) */
-        PZD_REAL u = x[PZD_S_U_PREV];
-        PZD_REAL zx = x[PZD_S_X_HAT], zv = x[PZD_S_V_HAT], zf = x[PZD_S_F_HAT];
-        PZD_REAL bx = ph[0] * zx + ph[1] * zv + ph[2] * zf + g[0] * u;
-        PZD_REAL bv = ph[3] * zx + ph[4] * zv + ph[5] * zf + g[1] * u;
-        PZD_REAL bf = ph[6] * zx + ph[7] * zv + ph[8] * zf + g[2] * u;
-        PZD_REAL r = bad ? 0 : yk - bx;
-        x[PZD_S_X_HAT] = bx + L[0] * r;
-        x[PZD_S_V_HAT] = bv + L[1] * r;
-        x[PZD_S_F_HAT] = bf + L[2] * r;
+}
+
+void pzd_init(pzd_state_t *s, const pzd_params_t *p)
+{
+    int i;
+    (void)p;
+    for (i = 0; i < PZD_N_STATE; ++i) {
+        s->x[i] = PZD_INITIAL_STATE[i];
     }
-    xh = x[PZD_S_X_HAT];
-    vh = x[PZD_S_V_HAT];
-    fh = x[PZD_S_F_HAT];
-    r0 = ref;
-    r1 = ref_d;
-    r2 = ref_dd;
-    if (q[PZD_P_DELAY] > 0) { /* the state and the reference at t_{k+1} */
-        PZD_REAL u = x[PZD_S_U_PEND];
-        PZD_REAL px = ph[0] * xh + ph[1] * vh + ph[2] * fh + g[0] * u;
-        PZD_REAL pv = ph[3] * xh + ph[4] * vh + ph[5] * fh + g[1] * u;
-        xh = px;
-        vh = pv;
-        r0 = r0 + Ts * (r1 + PZD_K(0.5) * Ts * r2);
-        r1 = r1 + Ts * r2;
+    for (i = 0; i < PZD_N_SIGNALS; ++i) {
+        s->sig[i] = 0;
     }
-    /* the law: feedforward, error feedback, f_hat cancelled */
-    x_cmd = (r0 + q[PZD_P_F1] * r1 + q[PZD_P_F2] * r2 + q[PZD_P_K_X] * (r0 - xh)
-             + q[PZD_P_K_V] * (r1 - vh) - q[PZD_P_K_F] * fh);
-    v = pzd_inverse_voltage(x_cmd, q, PZD_P_CB, x, PZD_S_HEAD);
-    v = pzd_guard_limit(q, PZD_P_GUARD, x, PZD_S_GUARD, v); /* finite from here */
-    v = pzd_min(q[PZD_P_CB_V_MAX], pzd_max(q[PZD_P_CB_V_MIN], v));
-    pzd_guard_store(x, PZD_S_GUARD, v);
-    x_app = pzd_apply_voltage(v, q, PZD_P_CB, x, PZD_S_HEAD);
-    pzd_guard_model(x, PZD_S_GUARD, x_app);
-    code = pzd_guard_code(x, PZD_S_GUARD, code);
-    /* the applied command after a non-finite one: the observer must not see it */
-    u_new = q[PZD_P_ANTI_WINDUP] > 0 || code == 6 ? x_app : x_cmd;
-    if (q[PZD_P_DELAY] > 0) {
-        x[PZD_S_U_PREV] = x[PZD_S_U_PEND];
-        x[PZD_S_U_PEND] = u_new;
-    } else {
-        x[PZD_S_U_PREV] = u_new;
-    }
-    s->sig[PZD_SIG_ERROR] = ref - (bad ? x[PZD_S_X_HAT] : yk);
-    s->sig[PZD_SIG_X_CMD] = x_cmd;
-    s->sig[PZD_SIG_X_APPLIED] = x_app;
-    s->sig[PZD_SIG_X_HAT] = x[PZD_S_X_HAT];
-    s->sig[PZD_SIG_F_HAT] = fh;
-    s->sig[PZD_SIG_D_HAT] = -q[PZD_P_D_SCALE] * fh;
-    s->sig[PZD_SIG_FAULT] = (PZD_REAL)code;
-#ifdef PZD_SIG_V_HAT
-    s->sig[PZD_SIG_V_HAT] = x[PZD_S_V_HAT];
-#endif
+    s->k = PZD_K0;
+    s->k0 = PZD_K0;
+}
+
+void pzd_reset(pzd_state_t *s, const pzd_params_t *p)
+{
+    pzd_init(s, p);
+}
+
+PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,
+                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)
+{
+    const PZD_REAL *q = p->v;
+    PZD_REAL valid = y_valid ? PZD_K(1.0) : PZD_K(0.0);
+    PZD_REAL v = @LAW@;
+    pzd_tick(s);
     return v;
 }
 """
@@ -458,11 +324,11 @@ def _check_params(name: str, params: np.ndarray, layout: Any) -> None:
 
 
 def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str]:
-    """The C files of a built-in controller object (``ff`` or ``pid-ff``).
+    """The C files of a built-in controller object (every one of :data:`EXPORTED`).
 
     Parameters
     ----------
-    controller : InverseFeedforward or PIDFeedforward
+    controller : InverseFeedforward, PIDFeedforward, PiezoSMC(1) or ADRC(1)Feedforward
         The controller, built (gains, model, limits).
     name : str
         Its registry name, for the files' comments (letters, digits, ``_.+-``; at most
@@ -491,26 +357,18 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
     from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
     from piezodob.control.velocity import OracleVelocity
 
-    common_macros = (macros("PZD_CB", COMPENSATOR) + macros("PZD_G", GUARD_PARAMS)
-                     + macros("PZD_GS", GUARD_STATE))
     if isinstance(controller, PIDFeedforward):
-        p_lay, s_lay, signals = PID_PARAMS, PID_STATE, PID_SIGNALS.names()
-        blocks = CHAIN_C + COMPENSATOR_C + GUARD_C + _PID_STEP
+        p_lay, s_lay, signals, law = PID_PARAMS, PID_STATE, PID_SIGNALS.names(), "pzd_law_pid.h"
     elif isinstance(controller, ADRCFeedforward | ADRC1Feedforward):
         p_lay, s_lay, signals = ADRC_PARAMS, ADRC_STATE, tuple(controller.signal_names)
-        blocks = CHAIN_C + COMPENSATOR_C + GUARD_C + _ADRC_STEP
+        law = "pzd_law_adrc.h"
     elif isinstance(controller, PiezoSMC | PiezoSMC1):
         if isinstance(getattr(controller, "velocity", None), OracleVelocity):
             raise ParameterError(f"export-c: {name} with OracleVelocity cannot be exported: a "
                                  "real controller has no true velocity")
-        p_lay, s_lay, signals = SMC_PARAMS, SMC_STATE, SMC_SIGNALS.names()
-        blocks = CHAIN_C + COMPENSATOR_C + GUARD_C + SMC_C
-        common_macros = common_macros + (
-            macros("PZD_VF", FILTERED_PARAMS) + macros("PZD_VL", LEVANT_PARAMS)
-            + macros("PZD_VM", MODEL_PARAMS) + macros("PZD_VS", VEL_STATE))
+        p_lay, s_lay, signals, law = SMC_PARAMS, SMC_STATE, SMC_SIGNALS.names(), "pzd_law_smc.h"
     elif isinstance(controller, InverseFeedforward):
-        p_lay, s_lay, signals = IFF_PARAMS, IFF_STATE, IFF_SIGNALS.names()
-        blocks = CHAIN_C + _FF_STEP
+        p_lay, s_lay, signals, law = IFF_PARAMS, IFF_STATE, IFF_SIGNALS.names(), "pzd_law_ff.h"
     else:
         raise ParameterError(f"export-c: {name} is not exported yet; exported: "
                              f"{', '.join(EXPORTED)}")
@@ -529,26 +387,23 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
     sm = [*macros("PZD_S", s_lay), f"#define PZD_S_HEAD {s_lay.size}"]
     if real not in ("double", "float"):
         raise ParameterError(f"export-c: real must be 'double' or 'float', got {real!r}")
-    h = header(name, params.size, state.size, signals, pm + common_macros, sm, real)
+    h = header(name, params.size, state.size, signals, pm, sm, real)
+    engine, _ = amalgamate([law], {"pzd_common.h"})
     names = ", ".join(f'"{s}"' for s in signals) or '""'
-    c = (f"/* piezodob_ctrl.c: the {name} controller, exported by piezodob.  Generated. */\n"
+    c = (f"/* piezodob_ctrl.c: the {name} controller, exported by piezodob.  Generated.\n"
+         " * The law, guard, compensator and play chain below are piezodob's engine\n"
+         " * sources, verbatim: the code its simulator runs. */\n"
          "#include <math.h>\n#include \"piezodob_ctrl.h\"\n\n"
-         f"const pzd_params_t PZD_PARAMS = {{{{\n    "
+         "/* the engine's headers define more functions than one law uses */\n"
+         "#if defined(__clang__)\n#pragma clang diagnostic ignored \"-Wunused-function\"\n"
+         "#endif\n\n"
+         + engine
+         + "\nconst pzd_params_t PZD_PARAMS = {{\n    "
          + real_array("", params).split("= {\n    ", 1)[1].rsplit("\n};", 1)[0]
          + "\n}};\n\n"
          f"const char *const PZD_SIGNAL_NAMES[PZD_N_SIGNALS] = {{{names}}};\n\n"
          + "static const PZD_REAL " + real_array("PZD_INITIAL_STATE", state) + "\n"
-         + blocks
-         + "\nvoid pzd_init(pzd_state_t *s, const pzd_params_t *p)\n{\n    int i;\n"
-         "    (void)p;\n    for (i = 0; i < PZD_N_STATE; ++i) {\n"
-         "        s->x[i] = PZD_INITIAL_STATE[i];\n    }\n"
-         "    for (i = 0; i < PZD_N_SIGNALS; ++i) {\n        s->sig[i] = 0;\n    }\n"
-         "    s->k = PZD_K0;\n    s->k0 = PZD_K0;\n}\n\n"
-         "void pzd_reset(pzd_state_t *s, const pzd_params_t *p)\n{\n    pzd_init(s, p);\n}\n"
-         "\nPZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid,\n"
-         "                  PZD_REAL ref, PZD_REAL ref_d, PZD_REAL ref_dd)\n{\n"
-         "    PZD_REAL v = pzd_law(s, p->v, y, y_valid, ref, ref_d, ref_dd);\n"
-         "    pzd_tick(s);\n    return v;\n}\n")
+         + _WRAPPERS.replace("@LAW@", _LAWS[law]))
     return {"piezodob_ctrl.h": h, "piezodob_ctrl.c": c, "pzd_linux.c": _LINUX,
             "pzd_teensy/pzd_teensy.ino": _ARDUINO, "sfun_pzd.c": _SFUNCTION,
             "README.md": _readme(name, controller, params.size, state.size, signals)}
