@@ -27,10 +27,17 @@ variants
     of ``|x_var - x| / |x|`` (samples with ``|x| >= 1e-3`` of the travel),
     ``max_abs_x_over_travel``, ``max_abs_h_over_hmax`` and ``n_differ`` (samples whose x
     differs at all).
+fig13_variants (with ``--fig13 TICKS``)
+    The C piezo loop (``piezodob._c._piezo``, built here three times from mod_piezo.c:
+    default, ``-DPZD_BW_ONE_EXP``, ``-DPZD_BW_ONE_EXPM1``) on the Fig. 13 bench
+    (mdob-smc, ``bench_c_loop``'s capture of what ``simulate()`` passes it), TICKS
+    ticks: ``ns_per_tick`` (CPU, median), ``speedup`` over the default, and the
+    deviation of the metric sums (``met_max_rel``) and of the recorded channels
+    (``rec_max_over_range``) from the default build's.
 bit_identical
     Every C output above equal bit for bit to numba's.
 
-Run: ``python benchmarks/bench_c_truth.py [--synthetic] [--rounds N]``.
+Run: ``python benchmarks/bench_c_truth.py [--synthetic] [--rounds N] [--fig13 TICKS]``.
 """
 
 from __future__ import annotations
@@ -101,16 +108,19 @@ def _synthetic_voltage() -> np.ndarray:
     return np.clip(50.0 + np.cumsum(rng.normal(0.0, 0.1, N)), -20.0, 120.0)
 
 
-def _build_variant(define: str, out_dir: Path) -> ModuleType:
-    """mod_truth.c compiled with -D<define> (the setup.py flags), loaded under its own name."""
-    so = out_dir / define / ("_truth" + sysconfig.get_config_var("EXT_SUFFIX"))
+def _build_variant(define: str, out_dir: Path, module: str = "truth") -> ModuleType:
+    """mod_<module>.c compiled with -D<define> (the setup.py flags; "" for none), loaded
+    under a name of its own."""
+    tag = define or "default"
+    so = out_dir / f"{module}_{tag}" / (f"_{module}" + sysconfig.get_config_var("EXT_SUFFIX"))
     so.parent.mkdir()
     cc = os.environ.get("CC", "cc")
     subprocess.run([cc, "-shared", "-fPIC", "-std=c99", "-O2", "-ffp-contract=off",
-                    "-fno-math-errno", f"-D{define}", f"-I{include_dir()}",
+                    "-fno-math-errno", *([f"-D{define}"] if define else []),
+                    f"-I{include_dir()}", f"-I{source_dir()}",
                     f"-I{sysconfig.get_paths()['include']}",
-                    str(source_dir() / "mod_truth.c"), "-o", str(so), "-lm"], check=True)
-    name = f"_truth_{define.lower()}._truth"
+                    str(source_dir() / f"mod_{module}.c"), "-o", str(so), "-lm"], check=True)
+    name = f"_{module}_{tag.lower()}._{module}"
     loader = importlib.machinery.ExtensionFileLoader(name, str(so))
     spec = importlib.util.spec_from_file_location(name, str(so), loader=loader)
     assert spec is not None
@@ -130,10 +140,55 @@ def _deviation(x: np.ndarray, h: np.ndarray, xv: np.ndarray, hv: np.ndarray,
     }
 
 
+def _fig13_variants(ticks: int, rounds: int) -> dict[str, Any]:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_c_loop
+    import bench_sim
+    from piezodob.experiments.registry import build_controller
+
+    case = bench_sim._build_case()
+    ctrl = build_controller("mdob-smc", case["model"], Ts=case["Ts"], observer_on=0.0)
+    cap = bench_c_loop._capture(case, ctrl, ticks * case["Ts"])
+    out: dict[str, Any] = {"ticks": ticks}
+    with tempfile.TemporaryDirectory() as tmp:
+        mods = {d or "default": _build_variant(d, Path(tmp), "piezo")
+                for d in ("", "PZD_BW_ONE_EXP", "PZD_BW_ONE_EXPM1")}
+        runs = {}
+        for k, mod in mods.items():
+            a = bench_c_loop._fresh(cap)
+            mod.piezo_loop(*a)
+            runs[k] = a[4]
+        fields = type(runs["default"])._fields
+        met0 = np.asarray(runs["default"][fields.index("met")])
+        rec0 = np.asarray(runs["default"][fields.index("rec")])
+        times: dict[str, list[float]] = {k: [] for k in mods}
+        for _ in range(rounds):
+            for k, mod in mods.items():
+                a = bench_c_loop._fresh(cap)
+                t0 = time.thread_time()
+                mod.piezo_loop(*a)
+                times[k].append(time.thread_time() - t0)
+    ns = {k: statistics.median(v) / ticks * 1e9 for k, v in times.items()}
+    for k in mods:
+        met = np.asarray(runs[k][fields.index("met")])
+        rec = np.asarray(runs[k][fields.index("rec")])
+        nz = met0 != 0.0
+        span = np.nanmax(rec0, axis=0) - np.nanmin(rec0, axis=0)
+        span[~(span > 0.0)] = 1.0
+        out[k] = {"ns_per_tick": ns[k], "speedup": ns["default"] / ns[k],
+                  "met_max_rel": float(np.max(np.abs(met[nz] - met0[nz]) / np.abs(met0[nz]),
+                                              initial=0.0)),
+                  "rec_max_over_range": float(np.nanmax(np.abs(rec - rec0) / span,
+                                                        initial=0.0))}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--synthetic", action="store_true", help="a random walk, no simulation")
     ap.add_argument("--rounds", type=int, default=9)
+    ap.add_argument("--fig13", type=int, default=0, metavar="TICKS",
+                    help="also the piezo loop built with the variants, TICKS ticks")
     args = ap.parse_args(argv)
     v = _synthetic_voltage() if args.synthetic else _closed_loop_voltage()
     model = BoucWenHysteresis()
@@ -187,6 +242,8 @@ def main(argv: list[str] | None = None) -> int:
         times = _interleaved(fns, rounds)
     variants["bw_apply_s"] = times
     out["variants"] = variants
+    if args.fig13 > 0:
+        out["fig13_variants"] = _fig13_variants(args.fig13, rounds)
     out["bit_identical"] = bool(same)
     json.dump(out, sys.stdout, indent=2)
     print()
