@@ -312,6 +312,16 @@ def test_creep_argument_errors() -> None:
         truth.creep_apply(u, 1e-4, np.zeros(0), np.zeros(1))
 
 
+def test_read_only_inputs_are_taken() -> None:
+    p, cp = BW_SETS[0].copy(), CREEP_SETS[0].copy()
+    v, z = np.linspace(0.0, 50.0, 11), np.full(int(cp[0]), 1e-5)
+    for a in (p, cp, v, z):
+        a.setflags(write=False)
+    assert _same(truth.bw_apply(v, 0.0, p)[0], bw.bw_apply(v, 0.0, p)[0])
+    assert _same(truth.bw_position_many(v, v * 1e-7, p), bw._bw_position_many(v, v * 1e-7, p))
+    assert _same(truth.creep_output(z, 2e-5, cp), cr.creep_output(z, 2e-5, cp))
+
+
 def test_loops_release_the_gil() -> None:
     # two threads on one long bw_apply each: same results as serially (smoke test of the
     # GIL release around the loops; speed is the benchmark's business)
