@@ -275,3 +275,31 @@ def test_compensator_arguments_are_checked() -> None:
         _control.compensate("a", comp._p, 0, s, 0)
     with pytest.raises(ValueError, match="s0 must be >= 0"):
         _control.compensate(1e-6, comp._p, 0, s, -1)
+
+
+@pytest.mark.parametrize("name", ["pid-ff", "dob-smc", "adrc1-ff", "ff", "open-loop",
+                                  "linear-feedback"])
+def test_the_python_step_runs_the_c_step_with_any_strides(name: str) -> None:
+    """``controller.step`` (the C step now) equals the numba kernel, on C-contiguous
+    arrays and on strided views (copied through)."""
+    ctrl = CASES[name]
+    kind, p = int(ctrl.kind), ctrl.params()
+    n_sig = len(ctrl.signal_names)
+    y, valid, ref, oracle = _stimuli(3)
+    s_n, s_c = ctrl.initial_state(), ctrl.initial_state()
+    wide = np.zeros((s_c.size, 2))
+    wide[:, 0] = s_c
+    s_strided = wide[:, 0]
+    u_n, g_n = np.zeros(1), np.zeros(n_sig)
+    u_c, g_c = np.zeros((1, 2))[:, 0], np.zeros((max(n_sig, 1), 2))[:n_sig, 0]
+    for k in range(600):
+        yk = np.array([y[k], valid[k], 0.0])
+        rk = np.repeat(ref[k].reshape(3, 1), 2, axis=1)[:, :1]  # a strided column
+        controller_step(kind, p, s_n, k, yk, rk.copy(), oracle[k], u_n, g_n)
+        target = s_strided if k % 2 else s_c
+        if k % 2:
+            s_strided[:] = s_c
+        ctrl.step(target, k, yk, rk, oracle[k], u_c, g_c)
+        if k % 2:
+            s_c[:] = s_strided
+        assert _same(u_n, u_c) and _same(g_n, g_c) and _same(s_n, s_c), (name, k)

@@ -337,9 +337,19 @@ class KernelStep:
              oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
         """See :mod:`piezodob.control.base`."""
         check_step_args(self, state, k, y, ref, oracle, u_out, sig, **self._step_sizes())
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
+        arrays = (state, y, ref, oracle, u_out, sig)
+        if all(a.flags.c_contiguous for a in arrays):
+            self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
+            return
+        # any strides: the C step takes C-contiguous arrays, so through copies, the
+        # written ones copied back
+        st, uo, sg = (np.ascontiguousarray(a) for a in (state, u_out, sig))
+        self._kernel_step(st, int(k), np.ascontiguousarray(y), np.ascontiguousarray(ref),
+                          np.ascontiguousarray(oracle), uo, sg)
+        state[...], u_out[...], sig[...] = st, uo, sg
 
     def _kernel_step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
                      oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
-        """The compiled kernel call, unchecked (each built-in class defines it)."""
+        """The C step (:mod:`piezodob._c._control`), on C-contiguous arrays (each
+        built-in class defines it)."""
         raise NotImplementedError

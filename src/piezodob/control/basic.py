@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numba
 import numpy as np
 
+from piezodob._c._control import step as _c_step
 from piezodob._jit import offset
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
@@ -82,8 +83,9 @@ class OpenLoop(KernelStep):
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
-        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
-        open_loop_step(self.commands, state, k, y, ref, oracle, u_out, sig)
+        """The C step of :meth:`step` (:mod:`piezodob._c._control`; C-contiguous arrays:
+        the simulator's own)."""
+        _c_step(KIND_OPEN_LOOP, self.commands, state, k, y, ref, oracle, u_out, sig)
 
 
 #: :class:`LinearFeedback` parameters.
@@ -173,8 +175,9 @@ class LinearFeedback(KernelStep):
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
-        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
-        linear_feedback_step(self.params(), state, k, y, ref, oracle, u_out, sig)
+        """The C step of :meth:`step` (:mod:`piezodob._c._control`; C-contiguous arrays:
+        the simulator's own)."""
+        _c_step(KIND_LINEAR_FEEDBACK, self.params(), state, k, y, ref, oracle, u_out, sig)
 
 
 KIND_INVERSE_FEEDFORWARD = 2
@@ -297,5 +300,7 @@ class InverseFeedforward(KernelStep):
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
-        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
-        inverse_feedforward_step(self._packed, state, k, y, ref, oracle, u_out, sig)
+        """The C step of :meth:`step` (:mod:`piezodob._c._control`; C-contiguous arrays:
+        the simulator's own)."""
+        _c_step(KIND_INVERSE_FEEDFORWARD, self._packed, state, k, y, ref, oracle, u_out,
+                sig)

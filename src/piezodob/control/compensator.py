@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from piezodob._c import _control as _c_control
 from piezodob._jit import entry, part
 from piezodob.control.base import check_pi_model
 from piezodob.control.guard import guard_limit, guard_model, guard_store
@@ -243,19 +244,20 @@ class HysteresisCompensator:
 
     def _state(self, state: np.ndarray) -> np.ndarray:
         if type(state) is not np.ndarray or state.dtype != np.float64 or state.shape != (
-                self.n_state,) or not state.flags.writeable:
-            raise DataError(f"state must be a writable float64 array of shape "
+                self.n_state,) or not state.flags.writeable or not state.flags.c_contiguous:
+            raise DataError(f"state must be a writable, C-contiguous float64 array of shape "
                             f"({self.n_state},) from initial_state(), got "
                             f"{getattr(state, 'shape', type(state).__name__)}")
         return state
 
     def inverse(self, state: np.ndarray, x_cmd: float) -> float:
         """``H^{-1}(x_cmd)`` [V], unclamped; the memory is not changed."""
-        return float(_inverse_voltage_py(float(x_cmd), self._p, 0, self._state(state), 0))
+        return float(_c_control.inverse_voltage(float(x_cmd), self._p, 0,
+                                                  self._state(state), 0))
 
     def apply(self, state: np.ndarray, v: float) -> float:
         """Advance the memory with the applied voltage ``v`` [V]; return ``H(v)`` [m]."""
-        return float(_apply_voltage_py(float(v), self._p, 0, self._state(state), 0))
+        return float(_c_control.apply_voltage(float(v), self._p, 0, self._state(state), 0))
 
     def compensate(self, state: np.ndarray, x_cmd: float) -> tuple[float, float, int]:
         """:meth:`inverse`, clamped to the amplifier range, then :meth:`apply`.
@@ -269,5 +271,5 @@ class HysteresisCompensator:
         sat : int
             ``+1`` / ``-1`` when the upper / lower limit clamped it, else 0.
         """
-        v, x, sat = _compensate_py(float(x_cmd), self._p, 0, self._state(state), 0)
+        v, x, sat = _c_control.compensate(float(x_cmd), self._p, 0, self._state(state), 0)
         return float(v), float(x), int(sat)

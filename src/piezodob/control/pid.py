@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numba
 import numpy as np
 
+from piezodob._c._control import step as _c_step
 from piezodob._jit import offset
 from piezodob._validation import check_nonnegative, check_positive
 from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
@@ -415,5 +416,6 @@ class PIDFeedforward(KernelStep):
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
-        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
-        pid_ff_step(self._p, state, k, y, ref, oracle, u_out, sig)
+        """The C step of :meth:`step` (:mod:`piezodob._c._control`; C-contiguous arrays:
+        the simulator's own)."""
+        _c_step(KIND_PID_FF, self._p, state, k, y, ref, oracle, u_out, sig)

@@ -70,6 +70,7 @@ from typing import TYPE_CHECKING, ClassVar, Literal, cast
 import numba
 import numpy as np
 
+from piezodob._c._control import step as _c_step
 from piezodob._jit import offset, part
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
 from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE, KernelStep, check_pi_model
@@ -522,8 +523,9 @@ class PiezoSMC(KernelStep):
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
-        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
-        piezo_smc_step(self._p, state, k, y, ref, oracle, u_out, sig)
+        """The C step of :meth:`step` (:mod:`piezodob._c._control`; C-contiguous arrays:
+        the simulator's own)."""
+        _c_step(KIND_PIEZO_SMC, self._p, state, k, y, ref, oracle, u_out, sig)
 
 
 #: Default gains of :class:`PiezoSMC1` by mode and computation delay: ``eta1`` [N/m],
@@ -732,5 +734,6 @@ class PiezoSMC1(KernelStep):
         self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
         oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
     ) -> None:
-        """The kernel call of :meth:`step`, unchecked (the simulator's own arrays)."""
-        piezo_smc_step(self._p, state, k, y, ref, oracle, u_out, sig)
+        """The C step of :meth:`step` (:mod:`piezodob._c._control`; C-contiguous arrays:
+        the simulator's own)."""
+        _c_step(KIND_PIEZO_SMC, self._p, state, k, y, ref, oracle, u_out, sig)
