@@ -104,8 +104,8 @@ def _bench(plant_name: str, *, N: int, n_sub: int, delay: bool, oracle: bool, qu
     return bench, sched, s0, v0
 
 
-def _run_ticks(sense, apply, bench, sched, s0, v0, N, gain, nan_at=-1):
-    r = affine.affine_run(s0.copy(), v0, N, 2)
+def _run_ticks(sense, apply, bench, sched, s0, v0, N, gain, nan_at=-1, r=None):
+    r = affine.affine_run(s0.copy(), v0, N, 2) if r is None else r
     lp, pp, sp, dp = bench
     noise, dist, ref = sched
     (s, y, u, oracle, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig, f, b, kb,
@@ -152,6 +152,64 @@ def test_ticks_bit_identical(case) -> None:
     assert d1 == d2
     for name, a1, a2 in zip(affine.AffineRun._fields, r1, r2, strict=True):
         assert _same(a1, a2), name
+
+
+def _ticks_object(bench, sched, r):
+    """sense/apply of a Ticks object, with the tick functions' signatures."""
+    t = c_affine.Ticks(bench, sched, r)
+
+    def sense(k, *_):
+        return t.sense(k)
+
+    def apply(k, *_):
+        return t.apply(k)
+
+    return sense, apply
+
+
+@pytest.mark.parametrize("case", CASES[:3])
+def test_ticks_object_equals_the_tick_functions(case) -> None:
+    plant, n_sub, delay, oracle, quant, full = case
+    N = 200
+    bench, sched, s0, v0 = _bench(plant, N=N, n_sub=n_sub, delay=delay, oracle=oracle,
+                                  quant=quant, full_dist=full, seed=11)
+    d1, r1 = _run_ticks(*C_TICKS, bench, sched, s0, v0, N, 30.0, nan_at=150)
+    r2 = affine.affine_run(s0.copy(), v0, N, 2)
+    sense, apply = _ticks_object(bench, sched, r2)
+    d2, r2b = _run_ticks(sense, apply, bench, sched, s0, v0, N, 30.0, nan_at=150, r=r2)
+    assert d1 == d2 == 150 and r2b is r2
+    for name, a1, a2 in zip(affine.AffineRun._fields, r1, r2, strict=True):
+        assert _same(a1, a2), name
+
+
+def test_ticks_object_refuses_bad_arguments() -> None:
+    bench, sched, s0, v0 = _bench("xy_stage", N=10, n_sub=2, delay=False, oracle=False,
+                                  quant=False, full_dist=False, seed=0)
+    r = affine.affine_run(s0, v0, 10, 0)
+    t = c_affine.Ticks(bench, sched, r)
+    assert t.sense(9) and t.apply(9) and t.command(9)
+    for k in (10, -1):
+        with pytest.raises(ValueError, match=f"k = {k}"):
+            t.sense(k)
+    with pytest.raises(TypeError):
+        t.apply(1.5)
+    with pytest.raises(ValueError, match="apply needs a built-in plant"):
+        c_affine.Ticks(bench, sched, r, plant=False).apply(0)
+    with pytest.raises(ValueError, match="o_x"):
+        c_affine.Ticks(bench, sched, r._replace(rec_x=np.zeros((10, 3))))
+    with pytest.raises(ValueError, match="noise"):
+        c_affine.Ticks(bench, sched._replace(noise=np.zeros((10, 1))), r)
+    with pytest.raises(ValueError, match="pp"):
+        c_affine.Ticks(bench._replace(pp=np.zeros(3)), sched, r)
+    with pytest.raises(TypeError, match="run"):
+        c_affine.Ticks(bench, sched, tuple(r)[:3])
+    bad = c_affine.Ticks.__new__(c_affine.Ticks)  # never initialised: refuses every k
+    with pytest.raises(ValueError, match="k = 0"):
+        bad.sense(0)
+    # the arrays stay referenced: numpy refuses to resize them while the object lives
+    with pytest.raises(ValueError):
+        r.rec_x.resize((20, 2))
+    del t
 
 
 def test_ticks_stop_on_a_non_finite_command_and_state() -> None:

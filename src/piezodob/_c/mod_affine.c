@@ -639,6 +639,180 @@ done:
     return PyLong_FromLongLong((long long)done);
 }
 
+/* --- Ticks: the tick functions of one run, its arrays checked once ------------------ */
+/* Ticks(bench, schedule, run, plant=True): the arrays of AffineBench, AffineSchedule and
+ * AffineRun checked once and held (their buffers stay exported, so numpy cannot resize
+ * or free them) for the per-tick calls sense(k), command(k) and, for a built-in plant,
+ * apply(k), which then only check k: the Python loop of a Python controller, or of a
+ * Python plant (plant=False: a state of order * m values; pp and the plant's scratch
+ * are not used), calls the C ticks at the cost of a method call. */
+enum { T_LP, T_SP, T_NOISE, T_S, T_Y, T_OR, T_N };
+
+typedef struct {
+    PyObject_HEAD
+    pzd_arr a[T_N];
+    pzd_arr x[X_N];
+    dist_arr dist;
+    pzd_affine_run r;
+    Py_ssize_t rows;
+    int plant;
+} TicksObject;
+
+static void ticks_dealloc(TicksObject *self)
+{
+    pzd_release(self->a, T_N);
+    pzd_release(self->x, X_N);
+    release_dist(&self->dist);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int ticks_init(TicksObject *self, PyObject *args, PyObject *kw)
+{
+    static char *kwlist[] = {"bench", "schedule", "run", "plant", NULL};
+    PyObject *bo, *so, *ro, *b_o[4], *s_o[3], *r_o[17];
+    PyObject *seqs[3] = {NULL, NULL, NULL};
+    int plant = 1, i, res = -1;
+    Py_ssize_t rows;
+    pzd_release(self->a, T_N); /* __init__ called again */
+    pzd_release(self->x, X_N);
+    release_dist(&self->dist);
+    memset(self->a, 0, sizeof self->a);
+    memset(self->x, 0, sizeof self->x);
+    memset(&self->dist, 0, sizeof self->dist);
+    memset(&self->r, 0, sizeof self->r);
+    self->rows = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOO|p:Ticks", kwlist, &bo, &so, &ro,
+                                     &plant)) {
+        return -1;
+    }
+    self->plant = plant;
+    if (fields(bo, "bench", 4, &seqs[0], b_o) || fields(so, "schedule", 3, &seqs[1], s_o)
+        || fields(ro, "run", 17, &seqs[2], r_o)) {
+        goto done;
+    }
+    if (pzd_get(b_o[0], "lp", 'd', 1, 0, &self->a[T_LP])
+        || (plant && pzd_get(b_o[1], "pp", 'd', 1, 0, &self->x[X_PP]))
+        || pzd_get(b_o[2], "sensor_p", 'd', 1, 0, &self->a[T_SP])
+        || pzd_get(b_o[3], "dac_p", 'd', 1, 0, &self->x[X_DP])
+        || pzd_get(s_o[0], "noise", 'd', 2, 0, &self->a[T_NOISE])
+        || get_dist(s_o[1], &self->dist)
+        || pzd_get(r_o[0], "s", 'd', 1, 1, &self->a[T_S])
+        || pzd_get(r_o[1], "y", 'd', 1, 1, &self->a[T_Y])
+        || pzd_get(r_o[2], "u", 'd', 1, 0, &self->x[X_U])
+        || pzd_get(r_o[3], "oracle", 'd', 1, 1, &self->a[T_OR])
+        || pzd_get(r_o[4], "v_app", 'd', 1, 1, &self->x[X_VAPP])
+        || pzd_get(r_o[5], "v_pending", 'd', 1, 1, &self->x[X_VPEND])) {
+        goto done;
+    }
+    for (i = 0; i < 6; ++i) {
+        if (pzd_get(r_o[6 + i], X_NAMES[X_OX + i], 'd', 2, 1, &self->x[X_OX + i])) {
+            goto done;
+        }
+    }
+    if (plant && (pzd_get(r_o[13], "f", 'd', 1, 1, &self->x[X_F])
+                  || pzd_get(r_o[14], "b", 'd', 2, 1, &self->x[X_B])
+                  || pzd_get(r_o[15], "kbuf", 'd', 2, 1, &self->x[X_KB])
+                  || pzd_get(r_o[16], "st", 'd', 1, 1, &self->x[X_ST]))) {
+        goto done;
+    }
+    rows = self->a[T_NOISE].shape[0];
+    for (i = X_OX; i <= X_OF; ++i) {
+        if (self->x[i].shape[0] < rows) {
+            rows = self->x[i].shape[0];
+        }
+    }
+    if (check_sense(&self->r, &self->a[T_LP], &self->a[T_SP], &self->a[T_NOISE], &self->dist,
+                    &self->a[T_S], &self->a[T_Y], &self->a[T_OR], rows)
+        || (plant ? check_apply(&self->r, self->x, rows)
+                  : check_command(&self->r, self->x, rows))) {
+        goto done;
+    }
+    self->rows = rows;
+    res = 0;
+done:
+    for (i = 0; i < 3; ++i) {
+        Py_XDECREF(seqs[i]);
+    }
+    if (res) {
+        pzd_release(self->a, T_N);
+        pzd_release(self->x, X_N);
+        release_dist(&self->dist);
+        self->rows = 0; /* every call refuses its k */
+    }
+    return res;
+}
+
+static int ticks_k(TicksObject *self, PyObject *arg, int64_t *k)
+{
+    long long v = PyLong_AsLongLong(arg);
+    if (v == -1 && PyErr_Occurred()) {
+        return -1;
+    }
+    if (v < 0 || v >= self->rows) {
+        return bad("k = %lld is outside the run's %zd ticks", v, self->rows);
+    }
+    *k = (int64_t)v;
+    return 0;
+}
+
+static PyObject *ticks_sense(TicksObject *self, PyObject *arg)
+{
+    int64_t k;
+    if (ticks_k(self, arg, &k)) {
+        return NULL;
+    }
+    return PyBool_FromLong(pzd_affine_tick_sense(&self->r, k));
+}
+
+static PyObject *ticks_command(TicksObject *self, PyObject *arg)
+{
+    int64_t k;
+    if (ticks_k(self, arg, &k)) {
+        return NULL;
+    }
+    return PyBool_FromLong(pzd_affine_tick_command(&self->r, k));
+}
+
+static PyObject *ticks_apply(TicksObject *self, PyObject *arg)
+{
+    int64_t k;
+    if (!self->plant) {
+        PyErr_SetString(PyExc_ValueError, "apply needs a built-in plant (Ticks(..., plant="
+                                          "True)); a Python plant calls command");
+        return NULL;
+    }
+    if (ticks_k(self, arg, &k)) {
+        return NULL;
+    }
+    return PyBool_FromLong(pzd_affine_tick_apply(&self->r, k));
+}
+
+static PyMethodDef ticks_methods[] = {
+    {"sense", (PyCFunction)ticks_sense, METH_O,
+     "sense(k)\n--\n\ntick_sense at tick k: False if the state is not finite."},
+    {"apply", (PyCFunction)ticks_apply, METH_O,
+     "apply(k)\n--\n\ntick_apply at tick k (a built-in plant): False if u is not "
+     "finite."},
+    {"command", (PyCFunction)ticks_command, METH_O,
+     "command(k)\n--\n\ntick_command at tick k (DAC, delay, records): False if u is not "
+     "finite."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject TicksType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "piezodob._c._affine.Ticks",
+    .tp_basicsize = sizeof(TicksObject),
+    .tp_dealloc = (destructor)ticks_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Ticks(bench, schedule, run, plant=True)\n--\n\n"
+              "The tick functions of one run (sense, apply, command), its arrays checked "
+              "once and held.",
+    .tp_methods = ticks_methods,
+    .tp_init = (initproc)ticks_init,
+    .tp_new = PyType_GenericNew,
+};
+
 /* ---------------------------------------------------------------------------------- */
 static PyMethodDef methods[] = {
     {"loop", loop, METH_VARARGS,
@@ -680,4 +854,21 @@ static struct PyModuleDef module = {
     NULL, NULL,
 };
 
-PyMODINIT_FUNC PyInit__affine(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__affine(void)
+{
+    PyObject *mod;
+    if (PyType_Ready(&TicksType) < 0) {
+        return NULL;
+    }
+    mod = PyModule_Create(&module);
+    if (mod == NULL) {
+        return NULL;
+    }
+    Py_INCREF(&TicksType);
+    if (PyModule_AddObject(mod, "Ticks", (PyObject *)&TicksType) < 0) {
+        Py_DECREF(&TicksType);
+        Py_DECREF(mod);
+        return NULL;
+    }
+    return mod;
+}

@@ -386,8 +386,9 @@ def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: 
 def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: AffineRun,
                           step: Callable[..., None], cs: np.ndarray) -> int:
     """:func:`affine_loop` for a controller with a Python ``step`` (the C tick
-    functions ``tick_sense`` and ``tick_apply`` of :mod:`piezodob._c._affine`, which
-    check their arrays on every call, around it).
+    functions of :mod:`piezodob._c._affine` around it, as ``Ticks(b, sc, r)``: the
+    arrays checked once, then ``sense(k)`` and ``apply(k)``, ``tick_sense`` and
+    ``tick_apply``, each tick).
 
     Parameters
     ----------
@@ -407,17 +408,15 @@ def run_controller_python(n_ticks: int, b: AffineBench, sc: AffineSchedule, r: A
         The ticks completed.
     """
     _check_kind(int(b.lp[_PLANT]))
-    lp, pp, sensor_p, dac_p = b
-    noise, dist, ref = sc
-    (s, y, u, oracle, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, o_f, o_sig, f, bm, kbuf,
-     st) = r
-    sense, apply = _c_affine.tick_sense, _c_affine.tick_apply
+    ref = sc.ref
+    y, u, oracle, o_sig = r.y, r.u, r.oracle, r.rec_sig
+    ticks = _c_affine.Ticks(b, sc, r)  # the arrays checked once, held for the run
+    sense, apply = ticks.sense, ticks.apply
     for k in range(n_ticks):
-        if not sense(k, lp, sensor_p, noise, dist, s, y, oracle):
+        if not sense(k):
             return k
         step(cs, k, y, ref[k], oracle, u, o_sig[k])
-        if not apply(k, lp, pp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u,
-                     o_v, o_f, f, bm, kbuf, st):
+        if not apply(k):
             return k
     return n_ticks
 
@@ -453,22 +452,22 @@ def run_python(plant: ControlAffinePlant, controller: object, step: Callable[...
     lp = LOOP_PARAMS.pack(Ts=Ts, n_sub=n_sub, delay=1.0 if delay else 0.0,
                           oracle_on=1.0 if controller.uses_oracle else 0.0,  # type: ignore[attr-defined]
                           plant_kind=AFFINE_KIND_PYTHON)
-    y = np.empty(m)
-    u = np.zeros(m)
-    oracle = np.full(n + m, np.nan)
-    v_app = np.empty(m)
-    v_pending = np.array(v_init, dtype=np.float64)
     state = np.array(s, dtype=np.float64)  # the state the C tick functions read
+    r = AffineRun(state, np.empty(m), np.zeros(m), np.full(n + m, np.nan), np.empty(m),
+                  np.array(v_init, dtype=np.float64), o["x"], o["xdot"], o["y"], o["u"],
+                  o["v"], o["f"], sig, np.empty(m), np.empty((m, m)), np.empty((4, n)),
+                  np.empty(n))
+    ticks = _c_affine.Ticks(AffineBench(lp, np.zeros(0), sp, dp),
+                            AffineSchedule(noise, dist, ref), r, plant=False)
+    sense, command = ticks.sense, ticks.command
+    y, u, oracle, v_app = r.y, r.u, r.oracle, r.v_app
     dt = Ts / n_sub
-    o_x, o_xd, o_y, o_u, o_v, o_f = (o[c] for c in ("x", "xdot", "y", "u", "v", "f"))
-    sense, command = _c_affine.tick_sense, _c_affine.tick_command
     for k in range(n_ticks):
         tk = k * Ts
-        if not sense(k, lp, sp, noise, dist, state, y, oracle):
+        if not sense(k):
             return k, state
         step(cstate, k, y, ref[k], oracle, u, sig[k])
-        if not command(k, lp, dp, dist, state, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u,
-                       o_v, o_f):
+        if not command(k):
             return k, state
         d_row = dist[min(k, dist.shape[0] - 1)]
         x = state
