@@ -105,25 +105,42 @@ PZD_AFFINE_INLINE void pzd_two_link_fb(const double *q, const double *qd, const 
 
 /* --- the XY stage (XYStageParams; p an XY_STAGE_PARAMS block) ---------------------- */
 
-/* f = -M^{-1}(C X' + K X), b = M^{-1} Gamma (b: 2 x 2, row stride ld) */
-PZD_AFFINE_INLINE void pzd_xy_stage_fb(const double *X, const double *Xd, const double *p,
-                                       double *f, double *b, int64_t ld)
+/* f = -M^{-1}(C X' + K X) */
+PZD_AFFINE_INLINE void pzd_xy_stage_f(const double *X, const double *Xd, const double *p,
+                                      double *f)
+{
+    f[0] = -(p[PZD_XY_STAGE_PARAMS_CX] * Xd[0] + p[PZD_XY_STAGE_PARAMS_KX] * X[0])
+           / p[PZD_XY_STAGE_PARAMS_MX];
+    f[1] = -(p[PZD_XY_STAGE_PARAMS_CY] * Xd[1] + p[PZD_XY_STAGE_PARAMS_KY] * X[1])
+           / p[PZD_XY_STAGE_PARAMS_MY];
+}
+
+/* b = M^{-1} Gamma (2 x 2, row stride ld): constant, so the RK4 period computes it once
+ * (the same values as at every stage) */
+PZD_AFFINE_INLINE void pzd_xy_stage_b(const double *p, double *b, int64_t ld)
 {
     const double mx = p[PZD_XY_STAGE_PARAMS_MX], my = p[PZD_XY_STAGE_PARAMS_MY];
     const double kappa = p[PZD_XY_STAGE_PARAMS_KAPPA];
-    f[0] = -(p[PZD_XY_STAGE_PARAMS_CX] * Xd[0] + p[PZD_XY_STAGE_PARAMS_KX] * X[0]) / mx;
-    f[1] = -(p[PZD_XY_STAGE_PARAMS_CY] * Xd[1] + p[PZD_XY_STAGE_PARAMS_KY] * X[1]) / my;
     b[0] = 1.0 / mx;
     b[1] = kappa / mx;
     b[ld] = kappa / my;
     b[ld + 1] = 1.0 / my;
 }
 
+/* f = -M^{-1}(C X' + K X), b = M^{-1} Gamma (b: 2 x 2, row stride ld) */
+PZD_AFFINE_INLINE void pzd_xy_stage_fb(const double *X, const double *Xd, const double *p,
+                                       double *f, double *b, int64_t ld)
+{
+    pzd_xy_stage_f(X, Xd, p, f);
+    pzd_xy_stage_b(p, b, ld);
+}
+
 /* --- the RK4 period of a built-in plant --------------------------------------------- */
 
 /* out = [X', f + b u + d] for the order-2 state [X, X'] of m coordinates; f (m), b
- * (m x m) scratch.  kind: PZD_AFFINE_KIND_TWO_LINK or PZD_AFFINE_KIND_XY_STAGE (any
- * other: f and b are used as they are, as the numba kernel does). */
+ * (m x m) scratch.  kind: PZD_AFFINE_KIND_TWO_LINK (f and b computed here) or
+ * PZD_AFFINE_KIND_XY_STAGE (f here; b, constant, set by the caller: pzd_xy_stage_b);
+ * any other: f and b are used as they are, as the numba kernel does. */
 PZD_AFFINE_INLINE void pzd_affine_rhs(int64_t kind, const double *p, int64_t m,
                                       const double *X, const double *Xd, const double *u,
                                       const double *d, double *f, double *b, double *out)
@@ -132,7 +149,7 @@ PZD_AFFINE_INLINE void pzd_affine_rhs(int64_t kind, const double *p, int64_t m,
     if (kind == PZD_AFFINE_KIND_TWO_LINK) {
         pzd_two_link_fb(X, Xd, p, f, b, m);
     } else if (kind == PZD_AFFINE_KIND_XY_STAGE) {
-        pzd_xy_stage_fb(X, Xd, p, f, b, m);
+        pzd_xy_stage_f(X, Xd, p, f);
     }
     for (i = 0; i < m; ++i) {
         double acc = 0.0;
@@ -156,6 +173,9 @@ PZD_AFFINE_INLINE void pzd_affine_period(int64_t kind, const double *p, int64_t 
     const double h6 = dt / 6.0;
     double *k1 = kb, *k2 = kb + n, *k3 = kb + 2 * n, *k4 = kb + 3 * n;
     int64_t i, j;
+    if (kind == PZD_AFFINE_KIND_XY_STAGE && n_sub > 0) {
+        pzd_xy_stage_b(p, b, m);
+    }
     for (j = 0; j < n_sub; ++j) {
         const double *dj = dist_k + j * 3 * m;
         pzd_affine_rhs(kind, p, m, s, s + m, v, dj, f, b, k1);
@@ -267,7 +287,7 @@ PZD_AFFINE_INLINE int pzd_affine_tick_command(const pzd_affine_run *r, int64_t k
 /* After the controller: 0 if the command u is not finite; else DAC and delay,
  * recording of row k (pzd_affine_tick_command), the period's n_sub RK4 steps of the
  * built-in plant (lp's plant_kind: PZD_AFFINE_KIND_TWO_LINK, anything else the XY
- * stage, as the numba kernel), and 1.  Needs n = 2 m. */
+ * stage, as the numba kernel), and 1.  Needs m = PZD_AFFINE_M (2) and n = 2 m. */
 PZD_AFFINE_INLINE int pzd_affine_tick_apply(const pzd_affine_run *r, int64_t k)
 {
     const double *d_row;
@@ -280,11 +300,11 @@ PZD_AFFINE_INLINE int pzd_affine_tick_apply(const pzd_affine_run *r, int64_t k)
     n_sub = (int64_t)r->lp[PZD_AFFINE_LOOP_PARAMS_N_SUB];
     dt = r->lp[PZD_AFFINE_LOOP_PARAMS_TS] / (double)n_sub;
     if ((int64_t)r->lp[PZD_AFFINE_LOOP_PARAMS_PLANT_KIND] == PZD_AFFINE_KIND_TWO_LINK) {
-        pzd_affine_period(PZD_AFFINE_KIND_TWO_LINK, r->pp, r->m, d_row, n_sub, dt, r->s,
-                          r->v_app, r->st, r->f, r->b, r->kb);
+        pzd_affine_period(PZD_AFFINE_KIND_TWO_LINK, r->pp, PZD_AFFINE_M, d_row, n_sub, dt,
+                          r->s, r->v_app, r->st, r->f, r->b, r->kb);
     } else {
-        pzd_affine_period(PZD_AFFINE_KIND_XY_STAGE, r->pp, r->m, d_row, n_sub, dt, r->s,
-                          r->v_app, r->st, r->f, r->b, r->kb);
+        pzd_affine_period(PZD_AFFINE_KIND_XY_STAGE, r->pp, PZD_AFFINE_M, d_row, n_sub, dt,
+                          r->s, r->v_app, r->st, r->f, r->b, r->kb);
     }
     return 1;
 }
