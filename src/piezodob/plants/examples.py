@@ -1,7 +1,10 @@
 """Two worked examples of the general control-affine plant (:mod:`.general`): a planar
-two-link manipulator and a cross-coupled XY stage, each with a compiled kernel
-``kernel(X, Xd, p, f_out, b_out)`` that the compiled simulation loop calls directly
-(kind codes ``AFFINE_KIND_TWO_LINK``, ``AFFINE_KIND_XY_STAGE``).
+two-link manipulator and a cross-coupled XY stage, each with a kernel
+``kernel(X, Xd, p, f_out, b_out)`` written once in C (``include/pzd_affine.h``, called
+here through :mod:`piezodob._c._affine`) that the C simulation loop runs directly (kind
+codes ``AFFINE_KIND_TWO_LINK``, ``AFFINE_KIND_XY_STAGE``).  The ``_*_numba`` functions
+are the numba versions, kept until numba leaves as the reference of the C's tests and
+for the numba loop of :mod:`piezodob.sim.affine`.
 """
 
 from __future__ import annotations

@@ -31,15 +31,18 @@ Examples
 Both kernels have the signature ``kernel(X, Xd, p, f_out, b_out)`` (position and
 velocity ``(m,)``, float64 parameter array ``p``, outputs ``f_out`` ``(m,)`` and
 ``b_out`` ``(m, m)`` filled in place), are time invariant, and are the code the plant's
-Python ``f``/``b`` call, so a compiled loop gets the same numbers.
+Python ``f``/``b`` call: C functions of the engine (``include/pzd_affine.h``), so the C
+loop and the Python calls get the same numbers.
 
 Compiled loop
 -------------
-:attr:`ControlAffinePlant.kind` is the code under which the compiled simulation loop
-(:mod:`piezodob.sim.affine`) calls a built-in kernel: ``AFFINE_KIND_TWO_LINK``
+:attr:`ControlAffinePlant.kind` is the code under which the C simulation loop
+(:mod:`piezodob.sim.affine`) runs a built-in kernel: ``AFFINE_KIND_TWO_LINK``
 (:func:`two_link_fb`), ``AFFINE_KIND_XY_STAGE`` (:func:`xy_stage_fb`), and
 ``AFFINE_KIND_PYTHON`` (``-1``) for every other plant (a Python ``f``/``b`` or a
-kernel of one's own), which then runs on the Python path.
+kernel of one's own), which then runs on the Python path: a Python loop that calls
+the C tick functions (sampling, DAC, delay, records) around the controller's ``step``
+and the plant's RK4 in Python.
 """
 
 from __future__ import annotations
@@ -84,9 +87,11 @@ class ControlAffinePlant:
     b : callable
         ``b(t, Xs) -> array_like, shape (m, m)``.
     fb_kernel : callable or None, default None
-        Optional numba kernel ``fb_kernel(X, Xd, params, f_out, b_out)`` computing the
-        same ``f`` and ``b`` in place (time invariant, ``order == 2`` only), for
-        compiled loops.
+        Optional kernel ``fb_kernel(X, Xd, params, f_out, b_out)`` computing the same
+        ``f`` and ``b`` in place (time invariant, ``order == 2`` only): one call fills
+        both.  The built-in kernels (:func:`two_link_fb`, :func:`xy_stage_fb`, in C) make
+        the plant run in the C loop (:attr:`kind`); any other callable (Python, or a
+        numba function of one's own) is called from the Python loop.
     params : array_like or None, default None
         The float64 parameter array of ``fb_kernel`` (required with it). Stored as a
         read-only copy.

@@ -1,12 +1,16 @@
 """The control-affine family of the sampled-data loop (general plants, eq. 3).
 
-Semantics in :mod:`piezodob.sim.loop`.  A tick is two compiled functions around the
-controller: :func:`tick_sense` (divergence check, sampling of every coordinate, the
-oracle) and :func:`tick_apply` (DAC and delay, recording, ``n_sub`` RK4 steps of a
-built-in plant kernel).  The compiled loop (one per controller kind) and
+Semantics in :mod:`piezodob.sim.loop`.  A tick is two C functions around the
+controller (``include/pzd_affine.h``, :mod:`piezodob._c._affine`): ``tick_sense``
+(divergence check, sampling of every coordinate, the oracle) and ``tick_apply`` (DAC
+and delay, recording, ``n_sub`` RK4 steps of a built-in plant kernel).  The C loop
+(:func:`affine_loop`, specialised per controller kind) and
 :func:`run_controller_python` (a Python controller on a built-in plant) call the same
-two; a plant whose ``f``, ``b`` are Python code runs in :func:`run_python`, the
-reference implementation of the same steps in Python.
+two; a plant whose ``f``, ``b`` are Python code runs in :func:`run_python`, a Python
+loop around ``tick_sense`` and ``tick_command`` (``tick_apply`` without the plant) and
+the plant's RK4 in Python.  The numba functions below (:func:`tick_sense`,
+:func:`tick_apply`, ``_period``, ``_affine_rhs``, :data:`affine_loops`) are the
+reference of the C's tests until numba leaves; no simulation runs them.
 
 The arrays a built-in plant's run needs travel in three bundles, as in the piezo
 family (:mod:`piezodob.sim.piezo`): :class:`AffineBench` (what does not change during
