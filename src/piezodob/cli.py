@@ -151,7 +151,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="write the model even when the fit is poor (RMS > 5 %% of range)")
     sub.add_parser("scenarios", help="list the built-in scenarios")
     e = sub.add_parser("export-c", help="write a controller as a C99 library (with a Linux "
-                       "real-time harness), verified back to back against its kernel")
+                       "real-time harness): the engine's own C sources")
     e.add_argument("--controller", required=True, metavar="NAME")
     e.add_argument("--model", metavar="model.json",
                    help="the hysteresis model (default: the one reproduce identifies)")

@@ -1,5 +1,5 @@
-"""Export layer: controllers that leave Python (C99 libraries verified back to back
-against the compiled kernels).  Above ``experiments`` (it builds controllers by name
+"""Export layer: controllers that leave Python (C99 libraries made of the engine's own C
+sources, :mod:`piezodob.export.csource`).  Above ``experiments`` (it builds controllers by name
 with their models and gains)."""
 
 from piezodob.export.cexport import EXPORTED, c_sources, export_c
