@@ -291,6 +291,27 @@ static PZD_ALWAYS_INLINE int64_t run_ticks(const int64_t kind, const pzd_piezo_c
     return n_ticks;
 }
 
+/* one function per kind (the tick and that controller inlined in it, the kind a
+ * constant: as numba's loop per kind) */
+#if defined(__GNUC__)
+#define PZD_NOINLINE __attribute__((noinline))
+#else
+#define PZD_NOINLINE
+#endif
+#define PZD_KIND_LOOP(F, K)                                                                  \
+    static PZD_NOINLINE int64_t F(const pzd_piezo_ctx *c, int64_t n_ticks, const double *cp, \
+                                  int64_t n_cp, double *cs, int64_t n_cs)                    \
+    {                                                                                        \
+        return run_ticks(K, c, n_ticks, cp, n_cp, cs, n_cs);                                 \
+    }
+PZD_KIND_LOOP(loop_open_loop, PZD_KIND_OPEN_LOOP)
+PZD_KIND_LOOP(loop_linear_feedback, PZD_KIND_LINEAR_FEEDBACK)
+PZD_KIND_LOOP(loop_inverse_feedforward, PZD_KIND_INVERSE_FEEDFORWARD)
+PZD_KIND_LOOP(loop_piezo_smc, PZD_KIND_PIEZO_SMC)
+PZD_KIND_LOOP(loop_pid_ff, PZD_KIND_PID_FF)
+PZD_KIND_LOOP(loop_adrc_ff, PZD_KIND_ADRC_FF)
+#undef PZD_KIND_LOOP
+
 static PyObject *piezo_loop(PyObject *self, PyObject *args)
 {
     long long kind, n_ticks;
@@ -318,16 +339,16 @@ static PyObject *piezo_loop(PyObject *self, PyObject *args)
     }
     Py_BEGIN_ALLOW_THREADS
     switch (kind) {
-#define PZD_KIND_CASE(K)                                                                     \
+#define PZD_KIND_CASE(K, F)                                                                  \
     case K:                                                                                  \
-        done = run_ticks(K, &c, (int64_t)n_ticks, PZD_D(*cp), cp->size, PZD_D(*cs), cs->size); \
+        done = F(&c, (int64_t)n_ticks, PZD_D(*cp), cp->size, PZD_D(*cs), cs->size);          \
         break;
-        PZD_KIND_CASE(PZD_KIND_OPEN_LOOP)
-        PZD_KIND_CASE(PZD_KIND_LINEAR_FEEDBACK)
-        PZD_KIND_CASE(PZD_KIND_INVERSE_FEEDFORWARD)
-        PZD_KIND_CASE(PZD_KIND_PIEZO_SMC)
-        PZD_KIND_CASE(PZD_KIND_PID_FF)
-        PZD_KIND_CASE(PZD_KIND_ADRC_FF)
+        PZD_KIND_CASE(PZD_KIND_OPEN_LOOP, loop_open_loop)
+        PZD_KIND_CASE(PZD_KIND_LINEAR_FEEDBACK, loop_linear_feedback)
+        PZD_KIND_CASE(PZD_KIND_INVERSE_FEEDFORWARD, loop_inverse_feedforward)
+        PZD_KIND_CASE(PZD_KIND_PIEZO_SMC, loop_piezo_smc)
+        PZD_KIND_CASE(PZD_KIND_PID_FF, loop_pid_ff)
+        PZD_KIND_CASE(PZD_KIND_ADRC_FF, loop_adrc_ff)
 #undef PZD_KIND_CASE
     default:
         known = 0;

@@ -14,14 +14,18 @@
 
 /* floor(t) as the int64 numba's math.floor returns, back to double: exact for every
  * value in int64's range; NaN and values outside it give INT64_MIN (x86's cvttsd2si,
- * what the numba kernel computes), so even those edge cases stay bit-identical. */
+ * what the numba kernel computes), so even those edge cases stay bit-identical.
+ * Computed from the truncation (one cvttsd2si, not a call of floor: without SSE4.1's
+ * roundsd, -O2 has no floor instruction on x86-64), then one down where it rounded up:
+ * (double)(int64_t)t is exact for |t| < 2^63, and t itself is an integer from 2^52 on. */
 static inline double pzd_floor_i64(double t)
 {
-    double f = floor(t);
-    if (!(f >= -9223372036854775808.0 && f < 9223372036854775808.0)) {
-        f = -9223372036854775808.0;
+    double f;
+    if (!(t >= -9223372036854775808.0 && t < 9223372036854775808.0)) {
+        return -9223372036854775808.0;
     }
-    return f;
+    f = (double)(int64_t)t;
+    return f > t ? f - 1.0 : f;
 }
 
 /* Clip x to [lo, hi] and round it to the grid of step lsb (none when lsb == 0); p a
