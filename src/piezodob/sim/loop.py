@@ -75,6 +75,7 @@ results are identical (tested for every built-in controller).
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import fields, is_dataclass
 from typing import Any, Literal, cast
@@ -321,11 +322,30 @@ def _finish(result: SimulationResult, done: int, n_ticks: int,
     raise err
 
 
+# the PCG64 state right after seeding, per seed (seeding costs ~10 us, as much as the rest
+# of a short run's noise), and one generator per thread that is set to it
+_SEEDED: dict[int, dict[str, Any]] = {}
+_MAX_SEEDED = 4096
+_LOCAL = threading.local()
+
+
 def noise_of(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarray:
     """The sensor noise of a run: ``default_rng(seed).standard_normal((n, *shape)) * rms``
-    (zeros for ``rms == 0``)."""
-    rng = np.random.default_rng(seed)
-    return rng.standard_normal((n, *shape)) * rms if rms > 0 else np.zeros((n, *shape))
+    (zeros for ``rms == 0``), the same numbers: a generator of this thread set to the
+    state ``default_rng(seed)`` starts from (kept per seed)."""
+    if not rms > 0:
+        return np.zeros((n, *shape))
+    key = int(seed)
+    state = _SEEDED.get(key)
+    if state is None:
+        state = np.random.PCG64(key).state
+        if len(_SEEDED) < _MAX_SEEDED:
+            _SEEDED[key] = state
+    rng = getattr(_LOCAL, "rng", None)
+    if rng is None:
+        rng = _LOCAL.rng = np.random.Generator(np.random.PCG64(0))
+    rng.bit_generator.state = state
+    return rng.standard_normal((n, *shape)) * rms
 
 
 def check_period(name: str, value: object) -> float:
