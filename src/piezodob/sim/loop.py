@@ -324,7 +324,7 @@ def _finish(result: SimulationResult, done: int, n_ticks: int,
 
 # the PCG64 state right after seeding, per seed (seeding costs ~10 us, as much as the rest
 # of a short run's noise), and one generator per thread that is set to it
-_SEEDED: dict[int, dict[str, Any]] = {}
+_SEEDED: dict[int, Any] = {}
 _MAX_SEEDED = 4096
 _LOCAL = threading.local()
 
@@ -336,7 +336,7 @@ def noise_of(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarra
     if not rms > 0:
         return np.zeros((n, *shape))
     key = int(seed)
-    state = _SEEDED.get(key)
+    state: Any = _SEEDED.get(key)
     if state is None:
         state = np.random.PCG64(key).state
         if len(_SEEDED) < _MAX_SEEDED:
