@@ -188,6 +188,10 @@ def test_ticks_object_refuses_bad_arguments() -> None:
     r = affine.affine_run(s0, v0, 10, 0)
     t = c_affine.Ticks(bench, sched, r)
     assert t.sense(9) and t.apply(9) and t.command(9)
+    # the settings as checked are copied: a later write cannot send a tick out of bounds
+    bench.lp[affine.LOOP_PARAMS.index("n_sub")] = 1e9
+    assert t.apply(3)
+    bench.lp[affine.LOOP_PARAMS.index("n_sub")] = 2.0
     for k in (10, -1):
         with pytest.raises(ValueError, match=f"k = {k}"):
             t.sense(k)

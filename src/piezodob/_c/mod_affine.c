@@ -641,12 +641,15 @@ done:
 
 /* --- Ticks: the tick functions of one run, its arrays checked once ------------------ */
 /* Ticks(bench, schedule, run, plant=True): the arrays of AffineBench, AffineSchedule and
- * AffineRun checked once and held (their buffers stay exported, so numpy cannot resize
- * or free them) for the per-tick calls sense(k), command(k) and, for a built-in plant,
- * apply(k), which then only check k: the Python loop of a Python controller, or of a
+ * AffineRun checked once and held (referenced, so numpy refuses to resize them; the
+ * small blocks lp, pp, sensor_p and dac_p are copied as checked) for the per-tick calls
+ * sense(k), command(k) and, for a built-in plant, apply(k), which then only check k: the Python loop of a Python controller, or of a
  * Python plant (plant=False: a state of order * m values; pp and the plant's scratch
  * are not used), calls the C ticks at the cost of a method call. */
 enum { T_LP, T_SP, T_NOISE, T_S, T_Y, T_OR, T_N };
+
+#define PP_MAX (PZD_TWO_LINK_PARAMS_SIZE > PZD_XY_STAGE_PARAMS_SIZE \
+                ? PZD_TWO_LINK_PARAMS_SIZE : PZD_XY_STAGE_PARAMS_SIZE)
 
 typedef struct {
     PyObject_HEAD
@@ -656,6 +659,10 @@ typedef struct {
     pzd_affine_run r;
     Py_ssize_t rows;
     int plant;
+    /* copies of the settings and parameters, as checked at __init__ (a controller's
+     * step that wrote lp could not make a later tick read out of bounds) */
+    double lp[PZD_AFFINE_LOOP_PARAMS_SIZE], pp[PP_MAX], sp[PZD_QUANTIZER_SIZE],
+        dp[PZD_QUANTIZER_SIZE];
 } TicksObject;
 
 static void ticks_dealloc(TicksObject *self)
@@ -726,6 +733,19 @@ static int ticks_init(TicksObject *self, PyObject *args, PyObject *kw)
         || (plant ? check_apply(&self->r, self->x, rows)
                   : check_command(&self->r, self->x, rows))) {
         goto done;
+    }
+    memcpy(self->lp, self->r.lp, sizeof self->lp);
+    memcpy(self->sp, self->r.sensor_p, sizeof self->sp);
+    memcpy(self->dp, self->r.dac_p, sizeof self->dp);
+    self->r.lp = self->lp;
+    self->r.sensor_p = self->sp;
+    self->r.dac_p = self->dp;
+    if (plant) {
+        const int64_t kind = (int64_t)self->lp[PZD_AFFINE_LOOP_PARAMS_PLANT_KIND];
+        memcpy(self->pp, self->r.pp, sizeof(double)
+               * (kind == PZD_AFFINE_KIND_TWO_LINK ? PZD_TWO_LINK_PARAMS_SIZE
+                                                   : PZD_XY_STAGE_PARAMS_SIZE));
+        self->r.pp = self->pp;
     }
     self->rows = rows;
     res = 0;
