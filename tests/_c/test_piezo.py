@@ -32,7 +32,12 @@ from piezodob.plants.forces import (
     SwitchedForce,
     force_eval,
 )
-from piezodob.plants.piezo import PiezoActuator, SecondMode, creep_decay_table
+from piezodob.plants.piezo import (
+    PiezoActuator,
+    SecondMode,
+    _static_position_at_py,
+    creep_decay_table,
+)
 from piezodob.sim import simulate, simulate_batch
 from piezodob.sim.components import DAC, Sensor, quantize
 from piezodob.sim.faults import SensorFault, apply_fault
@@ -184,6 +189,9 @@ def test_plant_kernels_bit_identical() -> None:
     for t, x, v in rng.uniform([-0.1, 0.0, -0.02], [1.2, 2e-4, 0.02], (2000, 3)):
         got, want = cpiezo.force_eval(tab, t, x, v), force_eval(tab, t, x, v)
         assert _same(np.float64(got), np.float64(want))
+    f = SineForce(0.7, 13.0, 0.4, 0.1, 0.05, 0.9) + ContactForce(1e-4, 1e5, 20.0)
+    for t, x, v in rng.uniform([-0.1, 0.0, -0.02], [1.2, 2e-4, 0.02], (200, 3)):
+        assert f(t, x, v) == force_eval(f.table(), t, x, v)  # Force.__call__ runs the C
     bad = np.array([[7.0] + [0.0] * 7])
     assert math.isnan(cpiezo.force_eval(bad, 0.0, 0.0, 0.0))
     nan_kind = np.array([[math.nan] + [0.0] * 7])
@@ -192,6 +200,10 @@ def test_plant_kernels_bit_identical() -> None:
     out = np.empty((int(pp[7]), 2 * 5 + 1))
     cpiezo.creep_decay_table(pp, 1e-4, 5, out)
     assert _same(out, creep_decay_table(pp, 1e-4, 5))
+    plant = PiezoActuator()
+    assert _same(plant.creep_decay_table(1e-3, 4), creep_decay_table(pp, 1e-3 / 4, 4))
+    s = np.r_[1e-5, 2e-3, 0.0, 0.0, rng.uniform(0, 2e-4, int(pp[7]))]
+    assert plant.static_position(9e-5, s) == _static_position_at_py(9e-5, s, pp)
     p = DAC(bits=8).grid(-20.0, 120.0)
     for x in [*rng.uniform(-40, 140, 500), math.nan, math.inf, -math.inf]:
         assert _same(np.float64(cpiezo.quantize(x, p)), np.float64(quantize(x, p)))

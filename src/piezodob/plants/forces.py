@@ -55,6 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from piezodob._c import _piezo as _cpiezo
 from piezodob._jit import entry, part
 from piezodob._validation import check_finite, check_nonnegative, check_positive, describe
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -244,9 +245,10 @@ class Force(ABC):
         Returns
         -------
         float
-            ``f_ext`` [N], bit-identical to ``force_eval(self.table(), t, x, xdot)``.
+            ``f_ext`` [N], bit-identical to ``force_eval(self.table(), t, x, xdot)`` (the C
+            ``pzd_force_eval`` of ``pzd_piezo.h``, which the simulation loop runs).
         """
-        return float(_force_eval_py(self.table(), float(t), float(x), float(xdot)))
+        return _cpiezo.force_eval(self.table(), float(t), float(x), float(xdot))
 
     def __add__(self, other: object) -> ForceSum:
         if not isinstance(other, Force):
@@ -484,5 +486,6 @@ class ForceSum(Force):
         return np.ascontiguousarray(np.vstack([term.table() for term in self.terms]))
 
 
-# a cached entry point of force_eval for Force.__call__
+# a cached entry point of force_eval (the numba reference of the C pzd_force_eval that
+# Force.__call__ and the loops run, in tests/_c/test_piezo.py, until numba leaves)
 _force_eval_py = entry(force_eval)

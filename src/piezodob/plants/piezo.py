@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from piezodob._c import _piezo as _cpiezo
 from piezodob._jit import entry, offset, part
 from piezodob._validation import check_positive
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -270,8 +271,12 @@ class PiezoActuator:
         return cache[key]
 
     def creep_decay_table(self, Ts: float, n_sub: int) -> np.ndarray:
-        """Creep decay factors at the RK4 stage offsets (:func:`creep_decay_table`)."""
-        return creep_decay_table(self.params_array(), Ts / n_sub, n_sub)
+        """Creep decay factors at the RK4 stage offsets (:func:`creep_decay_table`, the C
+        ``pzd_creep_decay_table``)."""
+        out = np.empty((self.n_creep, 2 * int(n_sub) + 1))
+        _cpiezo.creep_decay_table(self._cached("pp", self._params_array), Ts / n_sub,
+                                  int(n_sub), out)
+        return out
 
     def bw_array(self) -> np.ndarray:
         """Parameter array of the Bouc–Wen truth (a new array)."""
@@ -325,7 +330,8 @@ class PiezoActuator:
 
     def static_position(self, x_h: float, s: np.ndarray) -> float:
         """Static position ``X_s`` (hysteresis then creep) for state ``s``."""
-        return float(_static_position_at_py(x_h, s, self.params_array()))
+        return _cpiezo.static_position_at(float(x_h), np.ascontiguousarray(s, dtype=np.float64),
+                                          self._cached("pp", self._params_array))
 
     def advance_hysteresis(self, h: float, v_prev: float, v_new: float) -> float:
         """Bouc–Wen state after the voltage jumps from ``v_prev`` to ``v_new``."""
@@ -507,5 +513,6 @@ def rk4_period(t, dt, n_sub, s, xs, pp, ftab):
     s[PS_V2] = v2
 
 
-# a cached entry point of the part that PiezoActuator.static_position calls
+# a cached entry point of static_position_at (the numba reference of the C
+# pzd_static_position_at that PiezoActuator.static_position runs, until numba leaves)
 _static_position_at_py = entry(static_position_at)
