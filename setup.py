@@ -58,7 +58,8 @@ class BuildExt(build_ext):
         except Exception as err:  # setuptools' compiler errors have no common base
             if "PZD_DEBUG_BUILD" in os.environ:
                 raise
-            sys.exit(_NO_COMPILER.format(err=str(err).strip().splitlines()[-1:] or err))
+            lines = str(err).strip().splitlines()
+            sys.exit(_NO_COMPILER.format(err=lines[-1] if lines else repr(err)))
 
     def build_extension(self, ext: Extension) -> None:
         try:

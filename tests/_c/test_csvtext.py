@@ -46,3 +46,33 @@ def test_shapes_and_bad_arguments() -> None:
         format_rows(np.zeros((2, 2), dtype=np.float32))
     with pytest.raises(TypeError, match="C-contiguous"):
         format_rows(np.zeros((4, 4))[:, ::2])
+    odd = np.frombuffer(bytearray(8 * 4 + 1), dtype=np.float64, offset=1, count=4)
+    with pytest.raises(TypeError, match="x must be an aligned array"):
+        format_rows(odd.reshape(2, 2))
+
+
+def test_independent_of_the_locale(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # a process whose LC_NUMERIC has a decimal comma (as any GUI application sets it)
+    import shutil
+    import subprocess
+    import sys
+
+    if shutil.which("localedef") is None:
+        pytest.skip("no localedef to build a decimal-comma locale")
+    made = subprocess.run(["localedef", "-i", "de_DE", "-f", "UTF-8", str(tmp_path / "de")],
+                          capture_output=True, check=False)
+    if not (tmp_path / "de").is_dir():
+        pytest.skip(f"localedef could not build de_DE: {made.stderr[-200:]!r}")
+    code = (
+        "import locale, sys, numpy as np\n"
+        "locale.setlocale(locale.LC_ALL, 'de')\n"
+        "assert locale.localeconv()['decimal_point'] == ','\n"
+        "from piezodob._c._csvtext import format_rows\n"
+        "x = np.array([[0.1, 1e-20, 4.940656458e-324, 1.5e40, 123456.5]])\n"
+        "sys.stdout.write(format_rows(x).decode())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={"LOCPATH": str(tmp_path), "PATH": "/usr/bin:/bin",
+                              **{k: v for k, v in __import__("os").environ.items()
+                                 if k.startswith(("PYTHON", "VIRTUAL"))}},
+                         check=True)
+    assert out.stdout == "0.1,1e-20,4.940656458e-324,1.5e+40,123456.5\n"

@@ -140,6 +140,24 @@ def test_advance_and_position_bit_identical(k: int) -> None:
     assert _same(truth.bw_position_many(v1, h, p), bw._bw_position_many(v1, h, p))
 
 
+def test_advance_with_negative_rates_takes_no_shortcut() -> None:
+    # raw blocks the model's validation would refuse (A < 0, beta - gamma < 0): q > 0
+    # there while numba's u0 < 0, so only the full path agrees with it
+    rng = np.random.default_rng(RNG_SEED + 99)
+    base = BW_SETS[0].copy()
+    n = 2000
+    for A, beta, gamma in ((-1.0, 0.0, 1.0), (-2e-6, 0.01, 0.05), (-0.5, -0.2, 0.3)):
+        p = base.copy()
+        p[bw.BW_PARAMS.index("A")], p[bw.BW_PARAMS.index("beta")] = A, beta
+        p[bw.BW_PARAMS.index("gamma")] = gamma
+        h = rng.uniform(-2.0, 2.0, n)
+        v0 = rng.uniform(-5.0, 5.0, n)
+        v1 = v0 + rng.normal(0.0, 1.0, n)
+        ref = _nb_bw(h, v0, v1, p)
+        adv = [truth.bw_advance(*q, p) for q in zip(h, v0, v1, strict=True)]
+        assert _same(adv, ref[0])
+
+
 @pytest.mark.parametrize("k", [0, 1, 4, 9])
 def test_advance_at_the_zero_crossing(k: int) -> None:
     # moves towards h = 0 that end just before, at and just after the crossing u0 (where

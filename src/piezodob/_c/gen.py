@@ -68,12 +68,13 @@ def render() -> str:
     """The header's text."""
     layouts: dict[str, tuple[Layout, str]] = {}
     consts: dict[str, tuple[int, str]] = {}
-    from piezodob.sim.faults import FAULT_CODES
-
+    fault_codes: dict[str, int] = {}
     for mod in _modules():
         mname = getattr(mod, "__name__", "?")
         for attr, val in vars(mod).items():
-            if isinstance(val, Layout):
+            if attr == "FAULT_CODES" and isinstance(val, dict):  # piezodob.sim.faults
+                fault_codes.update(val)
+            elif isinstance(val, Layout):
                 seen = layouts.get(val.name)
                 if seen is not None and seen[0] is not val:
                     raise ParameterError(f"two layouts named {val.name!r}: {seen[1]} and "
@@ -102,7 +103,7 @@ def render() -> str:
         lines.append(f"#define PZD_{attr} {val if val >= 0 else f'({val})'}")
     lines.append("")
     lines.append("/* fault codes (piezodob.sim.faults.FAULT_CODES) */")
-    for fname, code in sorted(FAULT_CODES.items(), key=lambda kv: kv[1]):
+    for fname, code in sorted(fault_codes.items(), key=lambda kv: kv[1]):
         lines.append(f"#define PZD_FAULT_CODE_{_c_name(fname)} {code}")
     lines += ["", "#endif", ""]
     return "\n".join(lines)

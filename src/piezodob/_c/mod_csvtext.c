@@ -7,12 +7,13 @@
  * does (trailing zeros dropped, exponent form below 1e-4 and from 1e10, at least two
  * exponent digits).  The rare numbers for which that rounding could differ from the
  * exactly rounded one (the scaled value within 1e-5 of a half-integer), or whose power
- * of ten is not exact (magnitudes below about 1e-13 or from 1e32), go through the C
- * library's snprintf("%.10g"), which rounds exactly as Python's "%.10g" does.  NaN is
- * "nan" whatever its sign bit (as Python prints it), infinities "inf"/"-inf". */
+ * of ten is not exact (magnitudes below about 1e-13 or from 1e32), are formatted
+ * afterwards, with the GIL held, by Python's own PyOS_double_to_string (what "%.10g"
+ * of a float is; never the C library's printf, whose decimal point follows the
+ * locale).  NaN is "nan" whatever its sign bit (as Python prints it), infinities
+ * "inf"/"-inf". */
 #include "pzd_py.h"
 #include <math.h>
-#include <stdio.h>
 #include <stdlib.h>
 
 /* the longest cell: "-1.234567891e-100" and its separator */
@@ -23,7 +24,10 @@ static const double P10[23] = {
     1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
 };
 
-/* one number at out; returns the bytes written */
+/* a cell format_one leaves to Python */
+#define LEFT ((size_t)-1)
+
+/* one number at out; returns the bytes written, or LEFT */
 static size_t format_one(double v, char *out)
 {
     char dig[10];
@@ -63,13 +67,7 @@ static size_t format_one(double v, char *out)
         ok = ok && 1e9 <= r && r < 1e10;
     }
     if (!ok) {
-        char buf[40];
-        int n = snprintf(buf, sizeof buf, "%.10g", v);
-        if (n < 0 || n > CELL_MAX - 1) {  /* cannot happen for a finite double */
-            n = 0;
-        }
-        memcpy(out, buf, (size_t)n);
-        return (size_t)n;
+        return LEFT;
     }
     mi = (uint64_t)r;
     for (d = 9; d >= 0; --d) {
@@ -123,10 +121,12 @@ static size_t format_one(double v, char *out)
 static PyObject *format_rows(PyObject *self, PyObject *arg)
 {
     pzd_arr x;
-    Py_ssize_t n, k, i, j;
-    size_t w = 0;
-    char *out;
-    PyObject *res;
+    Py_ssize_t n, k, i, j, n_left = 0, m, extra = 0;
+    size_t w = 0, start, at, len;
+    char *out, *dst, **texts = NULL;
+    Py_ssize_t *left_cell = NULL;
+    size_t *left_at = NULL;
+    PyObject *res = NULL;
     const double *v;
     if (pzd_get(arg, "x", 'd', 2, 0, &x) != 0) {
         return NULL;
@@ -146,22 +146,67 @@ static PyObject *format_rows(PyObject *self, PyObject *arg)
         return PyErr_NoMemory();
     }
     out = malloc((size_t)(n * k) * CELL_MAX + 1);
-    if (out == NULL) {
-        pzd_release(&x, 1);
-        return PyErr_NoMemory();
+    left_cell = malloc((size_t)(n * k) * sizeof(*left_cell) + 1);
+    left_at = malloc((size_t)(n * k) * sizeof(*left_at) + 1);
+    if (out == NULL || left_cell == NULL || left_at == NULL) {
+        PyErr_NoMemory();
+        goto done;
     }
     v = PZD_D(x);
     Py_BEGIN_ALLOW_THREADS
     for (i = 0; i < n; ++i) {
         for (j = 0; j < k; ++j) {
-            w += format_one(v[i * k + j], out + w);
+            size_t c = format_one(v[i * k + j], out + w);
+            if (c == LEFT) {  /* its text goes in at w */
+                left_cell[n_left] = i * k + j;
+                left_at[n_left] = w;
+                ++n_left;
+            } else {
+                w += c;
+            }
             out[w++] = j < k - 1 ? ',' : '\n';
         }
     }
     Py_END_ALLOW_THREADS
-    pzd_release(&x, 1);
-    res = PyBytes_FromStringAndSize(out, (Py_ssize_t)w);
+    texts = calloc((size_t)n_left + 1, sizeof(*texts));
+    if (texts == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (m = 0; m < n_left; ++m) {
+        texts[m] = PyOS_double_to_string(v[left_cell[m]], 'g', 10, 0, NULL);
+        if (texts[m] == NULL) {
+            goto done;
+        }
+        extra += (Py_ssize_t)strlen(texts[m]);
+    }
+    res = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)w + extra);
+    if (res == NULL) {
+        goto done;
+    }
+    dst = PyBytes_AS_STRING(res);
+    start = 0;
+    for (m = 0; m < n_left; ++m) {
+        at = left_at[m];
+        memcpy(dst, out + start, at - start);
+        dst += at - start;
+        len = strlen(texts[m]);
+        memcpy(dst, texts[m], len);
+        dst += len;
+        start = at;
+    }
+    memcpy(dst, out + start, w - start);
+done:
+    if (texts != NULL) {
+        for (m = 0; m < n_left; ++m) {
+            PyMem_Free(texts[m]);  /* NULL past a failure: a no-op */
+        }
+        free(texts);
+    }
+    free(left_at);
+    free(left_cell);
     free(out);
+    pzd_release(&x, 1);
     return res;
 }
 

@@ -117,8 +117,9 @@ static inline double pzd_bw_advance(double h, double v_prev, double v_new, const
             /* u <= u0 for sure without log1p: log1p(q) >= 2q/(2 + q) for q >= 0, and the
              * factor 1 - 1e-7 covers every rounding (log1p's 1 ulp, the division, this
              * test's products) with q kept normal, so the test implies u < u0 as numba
-             * computes it and the result is the same; NaN, inf, q <= 0 fall through */
-            if (q > 1e-290 && u * lam * (2.0 + q) < 2.0 * q * 0.9999999) {
+             * computes it and the result is the same; NaN, inf, q <= 0 fall through, and
+             * so does lam < 0 (with A < 0, q > 0 while numba's u0 < 0: no shortcut) */
+            if (lam > 0.0 && q > 1e-290 && u * lam * (2.0 + q) < 2.0 * q * 0.9999999) {
                 return pzd_bw_relax(h, s * A, lam, u);
             }
             u0 = log1p(q) / lam;

@@ -44,13 +44,26 @@ static inline int pzd_get(PyObject *obj, const char *name, char fmt, int ndim, i
     }
     a->held = 1;
     f = a->view.format ? a->view.format : "B";
+    /* the byte-order prefixes that mean this machine's order */
+#if PY_LITTLE_ENDIAN
     if (f[0] == '<' || f[0] == '=' || f[0] == '@') {
+#else
+    if (f[0] == '>' || f[0] == '!' || f[0] == '=' || f[0] == '@') {
+#endif
         ++f;
     }
     if (!(a->view.itemsize == 8 && f[0] != '\0' && f[1] == '\0'
           && (f[0] == fmt || (fmt == 'q' && (f[0] == 'l' || f[0] == 'q'))))) {
         PyErr_Format(PyExc_TypeError, "%s must be an array of %s, got format '%s'", name,
                      fmt == 'd' ? "float64" : "int64", a->view.format ? a->view.format : "B");
+        PyBuffer_Release(&a->view);
+        a->held = 0;
+        return -1;
+    }
+    if ((uintptr_t)a->view.buf % 8u != 0) {  /* a load of it would be undefined */
+        PyErr_Format(PyExc_TypeError, "%s must be an aligned array (its data starts at a "
+                     "multiple of 8 bytes; numpy.require(a, requirements='A') copies it)",
+                     name);
         PyBuffer_Release(&a->view);
         a->held = 0;
         return -1;
