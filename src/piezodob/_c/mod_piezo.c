@@ -147,6 +147,10 @@ static int ctx_from(PyObject *bench, PyObject *sched, PyObject *run, int64_t n_t
     c->win = PZD_Q(r[R_WIN]);
     c->n_win = r[R_WIN].shape[0];
     c->met = PZD_D(r[R_MET]);
+    if (b[B_FTAB].shape[1] != PZD_FORCE_TABLE_WIDTH) { /* before settle reads it */
+        return bad("bench.ftab must have %d columns, got %zd", PZD_FORCE_TABLE_WIDTH,
+                   b[B_FTAB].shape[1]);
+    }
     pzd_piezo_ctx_settle(c);
     /* the plant array and the state */
     n_pp = b[B_PP].size;
@@ -184,10 +188,6 @@ static int ctx_from(PyObject *bench, PyObject *sched, PyObject *run, int64_t n_t
     } else if (pzd_need_size(&b[B_BWP], "bench.bwp", PZD_BOUC_WEN_PARAMS_SIZE)
                || pzd_need_size(&r[R_HV], "run.hv", 1)) {
         return -1;
-    }
-    if (b[B_FTAB].shape[1] != PZD_FORCE_TABLE_WIDTH) {
-        return bad("bench.ftab must have %d columns, got %zd", PZD_FORCE_TABLE_WIDTH,
-                   b[B_FTAB].shape[1]);
     }
     /* the period */
     if (c->exact) {
@@ -255,6 +255,7 @@ static int ctx_from(PyObject *bench, PyObject *sched, PyObject *run, int64_t n_t
         }
     }
     n_rows = (c->dec >= 1 && n_ticks > 0) ? (Py_ssize_t)((n_ticks - 1) / c->dec + 1) : 0;
+    c->keep_fa = c->chan[PZD_PIEZO_CHANNELS_ACTUATOR_FORCE] >= 0;
     if (!any_kept || n_rows == 0) {
         c->dec = 0; /* nothing is recorded */
     } else if (r[R_REC].shape[0] < n_rows) {
@@ -273,7 +274,7 @@ static int ctx_from(PyObject *bench, PyObject *sched, PyObject *run, int64_t n_t
 }
 
 /* --- the compiled loop ------------------------------------------------------------------ */
-static PZD_ALWAYS_INLINE int64_t run_ticks(const int64_t kind, const pzd_piezo_ctx *c,
+static PZD_ALWAYS_INLINE int64_t run_ticks(const int64_t kind, pzd_piezo_ctx *c,
                                            int64_t n_ticks, const double *cp, int64_t n_cp,
                                            double *cs, int64_t n_cs)
 {
@@ -299,7 +300,7 @@ static PZD_ALWAYS_INLINE int64_t run_ticks(const int64_t kind, const pzd_piezo_c
 #define PZD_NOINLINE
 #endif
 #define PZD_KIND_LOOP(F, K)                                                                  \
-    static PZD_NOINLINE int64_t F(const pzd_piezo_ctx *c, int64_t n_ticks, const double *cp, \
+    static PZD_NOINLINE int64_t F(pzd_piezo_ctx *c, int64_t n_ticks, const double *cp,       \
                                   int64_t n_cp, double *cs, int64_t n_cs)                    \
     {                                                                                        \
         return run_ticks(K, c, n_ticks, cp, n_cp, cs, n_cs);                                 \

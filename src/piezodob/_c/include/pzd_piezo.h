@@ -8,6 +8,7 @@
  *                                             _contact): the sum of a force table's rows
  *   pzd_mode2_force(k2, c2, x1, v1, x2, v2)   piezo.mode2_force
  *   pzd_static_position_at(x_h, s, pp)        piezo.static_position_at
+ *   pzd_static_position_n(x_h, s, pp, n)      the same, n creep modes given
  *   pzd_creep_decay_table(pp, dt, n_sub, out) piezo.creep_decay_table
  *   pzd_static_positions(x_h, s, pp, e, n, nq, out)  piezo.static_positions
  *   pzd_creep_advance(x_h, s, e, n, nq)       piezo.creep_advance
@@ -133,17 +134,23 @@ PZD_SIM_INLINE double pzd_mode2_force(double k2, double c2, double x1, double v1
     return k2 * (x1 - x2) + c2 * (v1 - v2);
 }
 
-/* X_s = x_h + sum_k c_k (z_k - w_k x_h) over the pp[n_creep] modes */
-PZD_SIM_INLINE double pzd_static_position_at(double x_h, const double *s, const double *pp)
+/* X_s = x_h + sum_k c_k (z_k - w_k x_h) over n creep modes */
+PZD_SIM_INLINE double pzd_static_position_n(double x_h, const double *s, const double *pp,
+                                            int64_t n)
 {
     double x = x_h;
-    int64_t n = pzd_trunc_i64(pp[PZD_PIEZO_PARAMS_N_CREEP]);
     int64_t i;
     for (i = 0; i < n; ++i) {
         const double *mode = pp + PZD_PZ_CREEP + PZD_CREEP_MODE_SIZE * i;
         x += mode[PZD_CREEP_MODE_C] * (s[PZD_PS_CREEP + i] - mode[PZD_CREEP_MODE_W] * x_h);
     }
     return x;
+}
+
+/* the same over the pp[n_creep] modes (static_position_at) */
+PZD_SIM_INLINE double pzd_static_position_at(double x_h, const double *s, const double *pp)
+{
+    return pzd_static_position_n(x_h, s, pp, pzd_trunc_i64(pp[PZD_PIEZO_PARAMS_N_CREEP]));
 }
 
 /* E[i, q] = exp(-(q dt / 2) / tau_i), q = 0 .. 2 n_sub, into out (n_creep, 2 n_sub + 1) */

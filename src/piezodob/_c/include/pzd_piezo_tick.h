@@ -39,12 +39,20 @@ typedef struct {
     double Ts, K, K2, C2, dac_lo, dac_hi;
     int delay, oracle_on, exact, has2;
     int64_t n_sub, dec;
-    double dt; /* Ts / n_sub (RK4 path) */
+    double dt;       /* Ts / n_sub (RK4 path) */
+    int64_t n_creep; /* pp[n_creep] (checked by the binding) */
+    int keep_fa;     /* the actuator force is recorded */
+    /* the exact period's force at t_{k+1}, kept for tick k+1's sense (the same call:
+     * a force table without a contact row does not read x, x'); f_next_k = -1: none */
+    int time_only;
+    int64_t f_next_k;
+    double f_next;
 } pzd_piezo_ctx;
 
 /* Read the run's constant scalars from the bench (once, before the ticks). */
 PZD_SIM_INLINE void pzd_piezo_ctx_settle(pzd_piezo_ctx *c)
 {
+    int64_t i;
     c->Ts = c->lp[PZD_PIEZO_LOOP_PARAMS_TS];
     c->delay = c->lp[PZD_PIEZO_LOOP_PARAMS_DELAY] > 0.0;
     c->oracle_on = c->lp[PZD_PIEZO_LOOP_PARAMS_ORACLE_ON] > 0.0;
@@ -58,10 +66,19 @@ PZD_SIM_INLINE void pzd_piezo_ctx_settle(pzd_piezo_ctx *c)
     c->has2 = c->pp[PZD_PIEZO_PARAMS_HAS2] > 0.0;
     c->dac_lo = c->dac_p[PZD_QUANTIZER_LO];
     c->dac_hi = c->dac_p[PZD_QUANTIZER_HI];
+    c->n_creep = pzd_trunc_i64(c->pp[PZD_PIEZO_PARAMS_N_CREEP]);
+    c->keep_fa = 1; /* the binding clears it when the channel is not kept */
+    c->time_only = 1;
+    for (i = 0; i < c->n_ftab; ++i) {
+        if (pzd_trunc_i64(c->ftab[i * PZD_FORCE_TABLE_WIDTH]) == PZD_FORCE_CONTACT) {
+            c->time_only = 0;
+        }
+    }
+    c->f_next_k = -1;
 }
 
 /* t_k: check the state, deliver the sample y, the external force, the oracle. */
-PZD_SIM_INLINE int pzd_tick_sense(const pzd_piezo_ctx *c, int64_t k)
+PZD_SIM_INLINE int pzd_tick_sense(pzd_piezo_ctx *c, int64_t k)
 {
     double *s = c->s, *ls = c->ls;
     const double x1 = s[PZD_PIEZO_STATE_X1];
@@ -76,7 +93,8 @@ PZD_SIM_INLINE int pzd_tick_sense(const pzd_piezo_ctx *c, int64_t k)
     }
     pzd_apply_fault(code, c->fvalue[k], x1 + c->noise[k], c->y, ls[PZD_PIEZO_LOOP_STATE_STUCK],
                     c->sensor_p);
-    f = pzd_force_eval(c->ftab, c->n_ftab, (double)k * c->Ts, x1, v1);
+    f = c->f_next_k == k ? c->f_next
+                         : pzd_force_eval(c->ftab, c->n_ftab, (double)k * c->Ts, x1, v1);
     ls[PZD_PIEZO_LOOP_STATE_F_TICK] = f;
     if (c->has2) {
         f += pzd_mode2_force(c->K2, c->C2, x1, v1, s[PZD_PIEZO_STATE_X2], s[PZD_PIEZO_STATE_V2]);
@@ -91,13 +109,15 @@ PZD_SIM_INLINE int pzd_tick_sense(const pzd_piezo_ctx *c, int64_t k)
 }
 
 /* After the controller: DAC, delay, the truth's jump, one period, record, metrics. */
-PZD_SIM_INLINE int pzd_tick_apply(const pzd_piezo_ctx *c, int64_t k)
+PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
 {
     double *s = c->s, *ls = c->ls;
     const double u = c->u[0];
     const double Ts = c->Ts;
     const double t = (double)k * Ts;
-    double v_cmd, v_app, v_prev, x1, xd1, x_h, f_act, err, dv, sat;
+    const int64_t dec = c->dec;
+    const int rec_now = dec == 1 || (dec > 1 && k % dec == 0);
+    double v_cmd, v_app, v_prev, x1, xd1, x_h, f_act = 0.0, err, dv, sat;
     int64_t w;
     if (!isfinite(u)) {
         return 0;
@@ -118,9 +138,15 @@ PZD_SIM_INLINE int pzd_tick_apply(const pzd_piezo_ctx *c, int64_t k)
     /* (t_k, t_{k+1}): the plant over the period with the voltage held */
     if (c->exact) {
         double fb, fc, f0, f1, f2;
-        f_act = c->K * pzd_static_position_at(x_h, s, c->pp);
+        if (rec_now && c->keep_fa) { /* only recorded: computed for the record alone */
+            f_act = c->K * pzd_static_position_n(x_h, s, c->pp, c->n_creep);
+        }
         fb = pzd_force_eval(c->ftab, c->n_ftab, t + 0.5 * Ts, x1, xd1);
         fc = pzd_force_eval(c->ftab, c->n_ftab, (double)(k + 1) * Ts, x1, xd1);
+        if (c->time_only) {
+            c->f_next = fc;
+            c->f_next_k = k + 1;
+        }
         pzd_force_quadratic(ls[PZD_PIEZO_LOOP_STATE_F_TICK], fb, fc, Ts, &f0, &f1, &f2);
         pzd_advance_exact(c->M, c->nm, c->e, c->n_e, s, x_h, f0, f1, f2);
     } else {
@@ -131,9 +157,9 @@ PZD_SIM_INLINE int pzd_tick_apply(const pzd_piezo_ctx *c, int64_t k)
     }
     ls[PZD_PIEZO_LOOP_STATE_V_PREV] = v_app;
     /* record (every `decimate` ticks) */
-    if (c->dec == 1 || (c->dec > 1 && k % c->dec == 0)) {
+    if (rec_now) {
         const int64_t *ch = c->chan;
-        double *row = c->rec + (c->dec == 1 ? k : k / c->dec) * c->rec_cols;
+        double *row = c->rec + (dec == 1 ? k : k / dec) * c->rec_cols;
         int64_t j;
         if (ch[PZD_PIEZO_CHANNELS_X] >= 0) {
             row[ch[PZD_PIEZO_CHANNELS_X]] = x1;
