@@ -6,6 +6,7 @@
 #include "pzd_common.h"
 #include "pzd_layouts.h"
 #include "pzd_control.h"
+#include <limits.h>
 
 static int get_i64(PyObject *obj, const char *name, int64_t lo, int64_t *out)
 {
@@ -168,6 +169,11 @@ static int comp_args(const char *fn, PyObject *const *args, Py_ssize_t nargs, do
         || get_i64(args[4], "s0", 0, s0)) {
         return -1;
     }
+    if (*h > INT_MAX || *s0 > INT_MAX) {  /* the kernels take int offsets */
+        PyErr_Format(PyExc_ValueError, "%s(): the offsets h and s0 must be at most %d, got "
+                     "%lld and %lld", fn, INT_MAX, (long long)*h, (long long)*s0);
+        return -1;
+    }
     if (pzd_get(args[1], "p", 'd', 1, 0, &a[0]) || pzd_get(args[3], "s", 'd', 1, 1, &a[1])) {
         pzd_release(a, 2);
         return -1;
@@ -238,9 +244,69 @@ static PyObject *compensate(PyObject *self, PyObject *const *args, Py_ssize_t na
     return Py_BuildValue("(ddi)", v, x_app, sat);
 }
 
+PyDoc_STRVAR(step_loop_doc,
+"step_loop(kind, p, s, n, ref, y_amp, u_out, sig)\n--\n\n"
+"``n`` ticks of the controller ``kind`` alone on a synthetic measurement ``y_k = ref[0] +\n"
+"y_amp sin(1e-3 k)`` (valid, nothing applied yet), the reference ``ref`` (3 values) held,\n"
+"with the GIL released; returns the sum of the commands.  What a controller's own step\n"
+"costs, for the benchmarks (benchmarks/bench_sim.py).");
+
+static PyObject *step_loop(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    pzd_arr a[5];
+    int64_t kind, n, k;
+    double amp, acc = 0.0, y[PZD_PIEZO_SAMPLE_SIZE], r3[3], o3[PZD_PIEZO_ORACLE_SIZE];
+    const char *why = "";
+    int i;
+    (void)self;
+    memset(a, 0, sizeof a);
+    if (nargs_ok("step_loop", nargs, 8) || get_i64(args[0], "kind", INT64_MIN, &kind)
+        || get_i64(args[3], "n", 0, &n) || get_f64(args[5], "y_amp", &amp)) {
+        return NULL;
+    }
+    if (pzd_get(args[1], "p", 'd', 1, 0, &a[0]) || pzd_get(args[2], "s", 'd', 1, 1, &a[1])
+        || pzd_get(args[4], "ref", 'd', 0, 0, &a[2])
+        || pzd_get(args[6], "u_out", 'd', 1, 1, &a[3])
+        || pzd_get(args[7], "sig", 'd', 1, 1, &a[4])) {
+        goto fail;
+    }
+    if (a[2].size < 3 || a[3].size < 1) {
+        PyErr_SetString(PyExc_ValueError, "ref must have 3 values and u_out at least 1");
+        goto fail;
+    }
+    if (kind == PZD_KIND_LINEAR_FEEDBACK
+        || !pzd_ctrl_check(kind, PZD_D(a[0]), a[0].size, a[1].size, a[4].size, &why)) {
+        PyErr_Format(PyExc_ValueError, "controller kind %lld: %s", (long long)kind,
+                     kind == PZD_KIND_LINEAR_FEEDBACK ? "not a piezo controller" : why);
+        goto fail;
+    }
+    for (i = 0; i < 3; ++i) {
+        r3[i] = PZD_D(a[2])[i];
+    }
+    for (i = 0; i < PZD_PIEZO_ORACLE_SIZE; ++i) {
+        o3[i] = NAN;
+    }
+    y[PZD_PIEZO_SAMPLE_VALID] = 1.0;
+    y[PZD_PIEZO_SAMPLE_APPLIED] = NAN;
+    Py_BEGIN_ALLOW_THREADS
+    for (k = 0; k < n; ++k) {
+        y[PZD_PIEZO_SAMPLE_VALUE] = r3[0] + amp * sin(1e-3 * (double)k);
+        pzd_ctrl_step(kind, PZD_D(a[0]), a[0].size, PZD_D(a[1]), a[1].size, k, y, r3, o3,
+                      PZD_D(a[3]), PZD_D(a[4]), a[4].size);
+        acc += PZD_D(a[3])[0];
+    }
+    Py_END_ALLOW_THREADS
+    pzd_release(a, 5);
+    return PyFloat_FromDouble(acc);
+fail:
+    pzd_release(a, 5);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, step_doc},
     {"check", (PyCFunction)(void (*)(void))check, METH_FASTCALL, check_doc},
+    {"step_loop", (PyCFunction)(void (*)(void))step_loop, METH_FASTCALL, step_loop_doc},
     {"inverse_voltage", (PyCFunction)(void (*)(void))inverse_voltage, METH_FASTCALL,
      inverse_voltage_doc},
     {"apply_voltage", (PyCFunction)(void (*)(void))apply_voltage, METH_FASTCALL,

@@ -101,7 +101,8 @@ static inline int pzd_compensator_check(const PZD_REAL *p, int64_t n_p, int64_t 
                                         int64_t n_s, int64_t s0, const char **why)
 {
     int64_t n;
-    if (h < 0 || h + PZD_COMPENSATOR_SIZE > n_p) {
+    /* every comparison in a form that cannot overflow (h, s0 come from the caller) */
+    if (h < 0 || n_p < PZD_COMPENSATOR_SIZE || h > n_p - PZD_COMPENSATOR_SIZE) {
         *why = "the compensator block lies beyond the parameter vector";
         return 0;
     }
@@ -110,7 +111,7 @@ static inline int pzd_compensator_check(const PZD_REAL *p, int64_t n_p, int64_t 
         return 0;
     }
     n = (int64_t)p[h + PZD_COMPENSATOR_N_OPS];
-    if (s0 < 0 || s0 + 2 * n > n_s) {
+    if (s0 < 0 || s0 > n_s || n > (n_s - s0) / 2) {
         *why = "the state is too short for the compensator's play states";
         return 0;
     }
