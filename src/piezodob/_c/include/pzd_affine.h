@@ -162,38 +162,71 @@ PZD_AFFINE_INLINE void pzd_affine_rhs(int64_t kind, const double *p, int64_t m,
 }
 
 /* n_sub classical RK4 steps of s (2 m) with the input v held; dist_k (n_sub, 3, m) the
- * disturbance at the stage times; st (2 m), f (m), b (m x m), kb (4 x 2 m) scratch. */
+ * disturbance at the stage times; st (2 m), f (m), b (m x m), kb (4 x 2 m) scratch,
+ * which end holding what the numba kernel leaves there (the last stage's values).  For
+ * m = PZD_AFFINE_M (the built-in plants; the only m it takes) the stages run in local
+ * arrays, which the compiler keeps in registers (the scratch arrays could alias the
+ * state for all it knows), and are copied to the scratch at the end: the same
+ * operations in the same order, so the same bits. */
 PZD_AFFINE_INLINE void pzd_affine_period(int64_t kind, const double *p, int64_t m,
                                          const double *dist_k, int64_t n_sub, double dt,
                                          double *s, const double *v, double *st, double *f,
                                          double *b, double *kb)
 {
-    const int64_t n = 2 * m;
+    enum { M = PZD_AFFINE_M, N = 2 * PZD_AFFINE_M };
     const double hh = 0.5 * dt;
     const double h6 = dt / 6.0;
-    double *k1 = kb, *k2 = kb + n, *k3 = kb + 2 * n, *k4 = kb + 3 * n;
+    double sl[N], stl[N], fl[M], bl[M * M], vl[M], k1[N], k2[N], k3[N], k4[N];
     int64_t i, j;
-    if (kind == PZD_AFFINE_KIND_XY_STAGE && n_sub > 0) {
-        pzd_xy_stage_b(p, b, m);
+    (void)m;
+    if (n_sub <= 0) {
+        return;
+    }
+    for (i = 0; i < N; ++i) {
+        sl[i] = s[i];
+    }
+    for (i = 0; i < M; ++i) {
+        vl[i] = v[i];
+        fl[i] = f[i];
+    }
+    for (i = 0; i < M * M; ++i) {
+        bl[i] = b[i];
+    }
+    if (kind == PZD_AFFINE_KIND_XY_STAGE) {
+        pzd_xy_stage_b(p, bl, M);
     }
     for (j = 0; j < n_sub; ++j) {
-        const double *dj = dist_k + j * 3 * m;
-        pzd_affine_rhs(kind, p, m, s, s + m, v, dj, f, b, k1);
-        for (i = 0; i < n; ++i) {
-            st[i] = s[i] + hh * k1[i];
+        const double *dj = dist_k + j * 3 * M;
+        pzd_affine_rhs(kind, p, M, sl, sl + M, vl, dj, fl, bl, k1);
+        for (i = 0; i < N; ++i) {
+            stl[i] = sl[i] + hh * k1[i];
         }
-        pzd_affine_rhs(kind, p, m, st, st + m, v, dj + m, f, b, k2);
-        for (i = 0; i < n; ++i) {
-            st[i] = s[i] + hh * k2[i];
+        pzd_affine_rhs(kind, p, M, stl, stl + M, vl, dj + M, fl, bl, k2);
+        for (i = 0; i < N; ++i) {
+            stl[i] = sl[i] + hh * k2[i];
         }
-        pzd_affine_rhs(kind, p, m, st, st + m, v, dj + m, f, b, k3);
-        for (i = 0; i < n; ++i) {
-            st[i] = s[i] + dt * k3[i];
+        pzd_affine_rhs(kind, p, M, stl, stl + M, vl, dj + M, fl, bl, k3);
+        for (i = 0; i < N; ++i) {
+            stl[i] = sl[i] + dt * k3[i];
         }
-        pzd_affine_rhs(kind, p, m, st, st + m, v, dj + 2 * m, f, b, k4);
-        for (i = 0; i < n; ++i) {
-            s[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        pzd_affine_rhs(kind, p, M, stl, stl + M, vl, dj + 2 * M, fl, bl, k4);
+        for (i = 0; i < N; ++i) {
+            sl[i] = sl[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         }
+    }
+    for (i = 0; i < N; ++i) {
+        s[i] = sl[i];
+        st[i] = stl[i];
+        kb[i] = k1[i];
+        kb[N + i] = k2[i];
+        kb[2 * N + i] = k3[i];
+        kb[3 * N + i] = k4[i];
+    }
+    for (i = 0; i < M; ++i) {
+        f[i] = fl[i];
+    }
+    for (i = 0; i < M * M; ++i) {
+        b[i] = bl[i];
     }
 }
 
