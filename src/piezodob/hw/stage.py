@@ -220,8 +220,8 @@ class SimulatedStage:
         self._rec_start: int | None = None
         self._rec_count = 0
         self._rec_rate_used = 1
-        self.advance(1)  # a first sample (and the open loop compiled, or loaded)
-        # the servo's loop too, now (zero cycles), not at the first SVO in the clock thread
+        self.advance(1)  # a first sample (the open loop's arrays checked by the C loop)
+        # the servo's arrays too, now (zero cycles), not at the first SVO in the clock thread
         none = _piezo.PiezoSchedule(self._zeros_f[:0], self._zeros_i[:0], self._zeros_f[:0],
                                     np.zeros((0, 3, 1)))
         _piezo.piezo_loop(KIND_LINEAR_FEEDBACK, 0, self._bench, none, self._run,
