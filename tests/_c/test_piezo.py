@@ -159,7 +159,8 @@ def test_python_controller_path_equals_compiled(model: Any) -> None:
     for name in ("mdob-smc", "pid-ff", "adrc-ff", "ff"):
         ctrl = build_controller(name, model, Ts=TS)
         kw: dict[str, Any] = dict(force=SwitchedForce(2.0, 0.1, 0.3, 0.05), faults=FAULTS[:1],
-                                  metric_windows=[(0.0, 0.3), (0.2, math.inf)], delay=True)
+                                  metric_windows=[(0.0, 0.3), (0.2, math.inf)], delay=True,
+                                  decimate=2 if name == "pid-ff" else 1)
         a = simulate(PiezoActuator(), ctrl, REF, 600 * TS, engine="compiled", **kw)
         b = simulate(PiezoActuator(), ctrl, REF, 600 * TS, engine="python", **kw)
         assert b.params["engine"] == "python"
@@ -167,6 +168,8 @@ def test_python_controller_path_equals_compiled(model: Any) -> None:
             assert _same(getattr(a, ch), getattr(b, ch)), (name, ch)
         for s in a.signals:
             assert _same(a.signals[s], b.signals[s]), (name, s)
+        assert a.window_metrics is not None and b.window_metrics is not None
+        assert _same(a.window_metrics, b.window_metrics), name
 
 
 def test_batch_two_threads_equal_one(model: Any) -> None:
