@@ -1,8 +1,15 @@
-"""The C controllers (piezodob._c._control, pzd_control.h) against the numba kernels,
-bit for bit: every registry controller, the open loop, the linear feedback and the
-estimator / delay / oracle variants, over a few thousand ticks of noisy samples with
-dropouts, NaNs, spikes, a stuck stretch, out-of-range samples, saturation, reference
-faults (7) and a NaN gain (command faults, 6); then the binding's argument errors."""
+"""The C controllers (piezodob._c._control, pzd_control.h).
+
+The control laws themselves are checked by the recorded golden sequences (here without
+a compiler, and in tests/export with the exported C) and by the behaviour tests of
+tests/control.  Here: the binding ``_control.step`` equals each controller's Python
+``step`` bit for bit (the same C through two paths: every registry controller, the open
+loop, the linear feedback and the estimator / delay / oracle variants, over a few
+thousand ticks of noisy samples with dropouts, NaNs, spikes, a stuck stretch,
+out-of-range samples, saturation, reference faults (7) and a NaN gain (command faults,
+6), the guard's fault codes observed); the compensator functions against the
+compensator's formula in plain Python (tests/_c/_refs.py); then the binding's argument
+errors."""
 
 from __future__ import annotations
 
@@ -20,15 +27,11 @@ from piezodob.control import (
     OracleVelocity,
     PiezoSMC,
 )
-from piezodob.control.compensator import (
-    HysteresisCompensator,
-    _apply_voltage_py,
-    _compensate_py,
-    _inverse_voltage_py,
-)
-from piezodob.control.compiled import controller_step
+from piezodob.control.compensator import HysteresisCompensator
 from piezodob.control.guard import Guard
 from piezodob.experiments.registry import CONTROLLERS, build_controller, probe_model
+
+from . import _refs
 
 N = 2500
 
@@ -126,19 +129,27 @@ def _cases() -> dict[str, object]:
 CASES = _cases()
 
 
-def _numba_step(kind, p, s, k, y, ref, oracle, u, sig):
-    controller_step(kind, p, s, k, y, ref, oracle, u, sig)
+def _method_step(ctrl):
+    """The controller's Python ``step`` in ``_control.step``'s signature: the parameters
+    passed are checked to be the controller's own (the NaN gain is then a copy of it)."""
+    def step(kind, p, s, k, y, ref, oracle, u, sig):
+        assert kind == int(ctrl.kind)
+        if not _same(p, ctrl.params()):
+            return _control.step(kind, p, s, k, y, ref, oracle, u, sig)
+        ctrl.step(s, k, y, ref, oracle, u, sig)
+        return None
+    return step
 
 
 @pytest.mark.parametrize("name", list(CASES))
-def test_c_step_equals_the_numba_kernel_bit_for_bit(name: str) -> None:
+def test_c_step_equals_the_python_step_bit_for_bit(name: str) -> None:
     ctrl = CASES[name]
     kind, p, s0 = int(ctrl.kind), ctrl.params(), ctrl.initial_state()
     n_sig = len(ctrl.signal_names)
     y, valid, ref, oracle = _stimuli()
     slot = _gain_slot(ctrl)
     nan_gain = (2400, 2430, slot) if slot is not None else None
-    a = _run(_numba_step, kind, p, s0, n_sig, y, valid, ref, oracle, nan_gain)
+    a = _run(_method_step(ctrl), kind, p, s0, n_sig, y, valid, ref, oracle, nan_gain)
     b = _run(_control.step, kind, p, s0, n_sig, y, valid, ref, oracle, nan_gain)
     for what, x_n, x_c in zip(("u", "sig", "state"), a, b, strict=True):
         differ = ~((x_n == x_c) | (np.isnan(x_n) & np.isnan(x_c)))
@@ -156,37 +167,68 @@ def test_linear_feedback_of_several_coordinates() -> None:
     ref = np.nan_to_num(ref, posinf=0.0, neginf=0.0)
     args = (int(ctrl.kind), ctrl.params(), ctrl.initial_state(), 3, y, np.ones(N), ref,
             oracle)
-    a = _run(_numba_step, *args, n_coords=3)
+    a = _run(_method_step(ctrl), *args, n_coords=3)
     b = _run(_control.step, *args, n_coords=3)
     for x_n, x_c in zip(a, b, strict=True):
         assert _same(x_n, x_c)
 
 
-def test_a_bare_sample_and_a_short_oracle_are_the_kernels_too() -> None:
+def test_a_bare_sample_and_a_short_oracle_are_valid_and_unknown() -> None:
+    # a bare [value] is a valid sample with no applied value, a short oracle NaN
     ctrl = CASES["pid-ff"]
     p, s_n, s_c = ctrl.params(), ctrl.initial_state(), ctrl.initial_state()
     u_n, u_c, g_n, g_c = np.zeros(1), np.zeros(1), np.zeros(6), np.zeros(6)
     ref = np.array([[50e-6], [0.0], [0.0]])
     for k in range(50):
         y = np.array([49e-6 + 1e-8 * k])
-        controller_step(4, p, s_n, k, y, ref, np.zeros(0), u_n, g_n)
+        _control.step(4, p, s_n, k, np.array([y[0], 1.0, np.nan]), ref, np.full(3, np.nan),
+                      u_n, g_n)
         _control.step(4, p, s_c, k, y, ref, np.zeros(0), u_c, g_c)
         assert _same(u_n, u_c) and _same(g_n, g_c) and _same(s_n, s_c)
 
 
-def test_the_compensator_functions_equal_the_kernels() -> None:
+def test_the_compensator_functions_equal_the_formula() -> None:
+    # v = H^-1(x) through Kuhnen's state map of the forward memory, the clamp, then the
+    # forward memory advanced with v: the plain-Python formula, bit for bit
     comp = HysteresisCompensator(probe_model())
     rng = np.random.default_rng(5)
     s_n, s_c = comp.initial_state(), comp.initial_state()
     p = comp._p
-    for x in rng.uniform(-30e-6, 200e-6, 400):
-        assert _same(_inverse_voltage_py(x, p, 0, s_n, 0), _control.inverse_voltage(x, p, 0,
-                                                                                    s_c, 0))
-        assert _same(np.array(_compensate_py(x, p, 0, s_n, 0), dtype=float),
+    sats = set()
+    for x in rng.uniform(-30e-6, 500e-6, 150):
+        x = float(x)
+        assert _same(_refs.inverse_voltage(x, p, 0, s_n, 0), _control.inverse_voltage(x, p, 0,
+                                                                                   s_c, 0))
+        ref = _refs.compensate(x, p, 0, s_n, 0)
+        assert _same(np.array(ref, dtype=float),
                      np.array(_control.compensate(x, p, 0, s_c, 0), dtype=float))
+        sats.add(ref[2])
         v = float(rng.uniform(-20.0, 120.0))
-        assert _same(_apply_voltage_py(v, p, 0, s_n, 0), _control.apply_voltage(v, p, 0, s_c, 0))
+        assert _same(_refs.apply_voltage(v, p, 0, s_n, 0), _control.apply_voltage(v, p, 0, s_c, 0))
         assert _same(s_n, s_c)
+    assert sats == {-1, 0, 1}
+
+
+def _golden():
+    from tests.export import test_cexport as cx
+
+    return cx
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_the_c_step_reproduces_the_golden_sequences(name: str) -> None:
+    """Each registry controller on its recorded golden (tests/export/golden: inputs,
+    parameters, initial state, outputs) within that file's tolerance logic
+    (tests/export/test_cexport.py: golden_tolerance), no compiler needed."""
+    cx = _golden()
+    g = cx._read_golden(name)
+    ctrl = build_controller(name, probe_model())
+    assert int(ctrl.kind) == g["kind"]
+    u = cx._kernel_outputs(g["kind"], g["params"], g["initial_state"], g["y"], g["valid"],
+                           g["ref"])
+    tol = cx.golden_tolerance(g["kind"], g["params"], g["initial_state"], g["y"], g["valid"],
+                              g["ref"], g["u"])
+    assert float(np.max(np.abs(u - g["u"]))) <= tol, (name, tol)
 
 
 def _args(name: str = "pid-ff"):
@@ -280,8 +322,8 @@ def test_compensator_arguments_are_checked() -> None:
 @pytest.mark.parametrize("name", ["pid-ff", "dob-smc", "adrc1-ff", "ff", "open-loop",
                                   "linear-feedback"])
 def test_the_python_step_runs_the_c_step_with_any_strides(name: str) -> None:
-    """``controller.step`` (the C step now) equals the numba kernel, on C-contiguous
-    arrays and on strided views (copied through)."""
+    """``controller.step`` equals ``_control.step``, on C-contiguous arrays and on
+    strided views (copied through)."""
     ctrl = CASES[name]
     kind, p = int(ctrl.kind), ctrl.params()
     n_sig = len(ctrl.signal_names)
@@ -295,7 +337,7 @@ def test_the_python_step_runs_the_c_step_with_any_strides(name: str) -> None:
     for k in range(600):
         yk = np.array([y[k], valid[k], 0.0])
         rk = np.repeat(ref[k].reshape(3, 1), 2, axis=1)[:, :1]  # a strided column
-        controller_step(kind, p, s_n, k, yk, rk.copy(), oracle[k], u_n, g_n)
+        _control.step(kind, p, s_n, k, yk, rk.copy(), oracle[k], u_n, g_n)
         target = s_strided if k % 2 else s_c
         if k % 2:
             s_strided[:] = s_c

@@ -1,12 +1,14 @@
-"""piezodob._c._play (pzd_play.h) against the numba kernels of hysteresis.play, bit for bit.
+"""piezodob._c._play (pzd_play.h) against the defining formulas, bit for bit.
 
-Bit for bit means the float64 bit patterns (``view(np.uint64)``): NaN payloads and the
-sign of a zero included.
+The references (tests/_c/_refs.py) are the formulas in plain Python floats, in the
+order of operations pzd_play.h documents: the play operator ``z = max(v - r, min(v + r,
+z))``, the dead-zone superpositions, the chain ``c_out + S_post[sum w_i F_ri[S_pre[x -
+c_in]]]`` (packed or not) and Kuhnen's state map.  Bit for bit means the float64 bit
+patterns (``view(np.uint64)``): NaN payloads and the sign of a zero included.
 """
 
 from __future__ import annotations
 
-import importlib
 import shutil
 import subprocess
 from pathlib import Path
@@ -16,9 +18,9 @@ import pytest
 
 from piezodob._c import _play as C  # noqa: N812
 from piezodob._c import include_dir
-from piezodob.hysteresis.play import pack_chain
+from piezodob.hysteresis.play import pack_chain, play
 
-P = importlib.import_module("piezodob.hysteresis.play")  # the package exports play()
+from . import _refs
 
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wdouble-promotion", "-Wconversion",
           "-Wfloat-equal", "-Wshadow", "-Werror"]
@@ -68,15 +70,15 @@ def test_play_kernel(seed: int) -> None:
     for r in (0.0, -0.0, 0.75, float(abs(rng.normal()))):
         z0 = float(rng.choice(SPECIAL)) if seed > 3 else float(rng.normal())
         o_c, o_n = np.full(n, 7.0), np.full(n, 7.0)
-        assert same(C.play_kernel(v, r, z0, o_c), P.play_kernel(v, r, z0, o_n))
+        assert same(C.play_kernel(v, r, z0, o_c), _refs.play(v, r, z0, o_n))
         assert same(o_c, o_n)
 
 
 def test_play_uses_the_c_kernel() -> None:
     v = signal(np.random.default_rng(1), 300)
     out = np.empty_like(v)
-    P.play_kernel(v, 0.5, 0.25, out)
-    assert same(P.play(v, 0.5, 0.25), out)
+    _refs.play(v, 0.5, 0.25, out)
+    assert same(play(v, 0.5, 0.25), out)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -85,7 +87,7 @@ def test_deadzone_eval(seed: int) -> None:
     for n in (0, 1, 3, 8):
         d, g = dead_zones(rng, n)
         for x in [*signal(rng, 20), *SPECIAL]:
-            assert same(C.deadzone_eval(float(x), d, g), P.deadzone_eval(float(x), d, g))
+            assert same(C.deadzone_eval(float(x), d, g), _refs.deadzone(float(x), d, g))
 
 
 @pytest.mark.parametrize("seed", range(8))
@@ -98,11 +100,13 @@ def test_chain_step_and_apply(seed: int) -> None:
     z_c, z_n = z0.copy(), z0.copy()
     o_c, o_n = np.empty_like(x), np.empty_like(x)
     C.chain_apply(x, z_c, *arrays, o_c)
-    P.chain_apply(x, z_n, *arrays, o_n)
+    for k, xk in enumerate(x):
+        o_n[k] = _refs.chain_step(float(xk), z_n, *arrays)
     assert same(o_c, o_n) and same(z_c, z_n)
     z_c, z_n = z0.copy(), z0.copy()
     for xk in x[:50]:
-        assert same(C.chain_step(float(xk), z_c, *arrays), P.chain_step(float(xk), z_n, *arrays))
+        assert same(C.chain_step(float(xk), z_c, *arrays),
+                    _refs.chain_step(float(xk), z_n, *arrays))
         assert same(z_c, z_n)
     # the packed form of the same chain
     q = pack_chain(arrays)
@@ -113,7 +117,7 @@ def test_chain_step_and_apply(seed: int) -> None:
     z_c = z0.copy()
     for xk in x[:50]:
         assert same(C.packed_chain_step(float(xk), z_c, q),
-                    P.packed_chain_step(float(xk), z_n, q))
+                    _refs.packed_step_at(float(xk), z_n, 0, q, 0))
         assert same(z_c, z_n)
 
 
@@ -127,7 +131,7 @@ def test_packed_chain_step_at_offsets() -> None:
     z_c, z_n = z0.copy(), z0.copy()
     for xk in signal(rng, 60, special=True):
         y_c = C.packed_chain_step_at(float(xk), z_c, 2, q, 3)
-        y_n = P.packed_chain_step_at(float(xk), z_n, np.int64(2), q, np.int64(3))
+        y_n = _refs.packed_step_at(float(xk), z_n, 2, q, 3)
         assert same(y_c, y_n) and same(z_c, z_n)
     assert same(z_c[:2], z0[:2]) and same(z_c[2 + n_play:], z0[2 + n_play:])
 
@@ -141,7 +145,10 @@ def test_operator_outputs(seed: int) -> None:
     keep = z0.copy()
     F_c = C.operator_outputs(v, r, z0)
     assert F_c.shape == (v.size, r.size) and F_c.dtype == np.float64
-    assert same(F_c, P.operator_outputs(v, r, z0))
+    F_r = np.empty((v.size, r.size))
+    for i in range(r.size):  # every column its own play from its own state
+        _refs.play(v, float(r[i]), float(z0[i]), F_r[:, i])
+    assert same(F_c, F_r)
     assert same(z0, keep)  # not modified
 
 
@@ -154,7 +161,10 @@ def test_operator_outputs_blocks_and_specials() -> None:
             v = rng.choice(SPECIAL, size=n)
             r = rng.choice(SPECIAL, size=m)
             z0 = rng.choice(SPECIAL, size=m)
-            assert same(C.operator_outputs(v, r, z0), P.operator_outputs(v, r, z0))
+            F_r = np.empty((n, m))
+            for i in range(m):
+                _refs.play(v, float(r[i]), float(z0[i]), F_r[:, i])
+            assert same(C.operator_outputs(v, r, z0), F_r)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -167,14 +177,14 @@ def test_state_map(seed: int) -> None:
     shift = float(rng.normal())
     o_c, o_n = np.full(n, 3.0), np.full(n, 3.0)
     C.state_map(w, z, shift, o_c)
-    P.state_map(w, z, shift, o_n)
+    _refs.state_map_at(w, 0, n, z, 0, shift, o_n, 0)
     assert same(o_c, o_n)
     # on offsets, in one vector as the compensators do (state and scratch)
     s = np.concatenate([rng.normal(size=2), z, np.zeros(n + 1)])
     p = np.concatenate([rng.normal(size=3), w])
     s_c, s_n = s.copy(), s.copy()
     C.state_map_at(p, 3, n, s_c, 2, shift, s_c, 2 + n)
-    P.state_map_at(p, np.int64(3), np.int64(n), s_n, np.int64(2), shift, s_n, np.int64(2 + n))
+    _refs.state_map_at(p, 3, n, s_n, 2, shift, s_n, 2 + n)
     assert same(s_c, s_n)
     assert same(s_c[2 + n:2 + 2 * n], o_c)
 

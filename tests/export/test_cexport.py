@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from piezodob._c import _control
 from piezodob.cli import main
 from piezodob.experiments.registry import build_controller, probe_model
 from piezodob.export import EXPORTED, c_sources, export_c
@@ -27,7 +28,7 @@ REF = MultiSine(60e-6, [40e-6], [3.0])
 
 
 def _stimuli() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closed-loop samples of the numba controller on the bench, then faults on top: a
+    """Closed-loop samples of the engine's controller on the bench, then faults on top: a
     NaN burst, a dropout, spikes, a stuck stretch, a NaN and an infinite reference (the
     references' three rows)."""
     res = simulate(PiezoActuator(), build_controller("pid-ff", probe_model()), REF, N * 1e-3)
@@ -239,12 +240,10 @@ def _golden_inputs() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _kernel_outputs(kind: int, p: np.ndarray, s0: np.ndarray, y: np.ndarray,
                     valid: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """The compiled kernel ``kind`` on parameters ``p`` from state ``s0`` (copied)."""
-    from piezodob.control.compiled import controller_step
-
     s = np.array(s0, dtype=np.float64)
     u, sig, out = np.zeros(1), np.zeros(16), np.zeros(y.size)
     for k in range(y.size):
-        controller_step(kind, p, s, k, np.array([y[k], valid[k], 0.0]),
+        _control.step(kind, p, s, k, np.array([y[k], valid[k], 0.0]),
                         ref[k].reshape(3, 1).copy(), np.full(3, np.nan), u, sig)
         out[k] = u[0]
     return out
@@ -291,7 +290,6 @@ def write_golden() -> None:
     import platform
     import sys
 
-    import numba
     import scipy
 
     GOLDEN.mkdir(exist_ok=True)
@@ -305,7 +303,7 @@ def write_golden() -> None:
             {"controller": name, "model": "experiments.registry.probe_model()",
              "inputs": "tests/export/test_cexport.py:_golden_inputs",
              "versions": {"python": platform.python_version(), "numpy": np.__version__,
-                          "scipy": scipy.__version__, "numba": numba.__version__,
+                          "scipy": scipy.__version__, "engine": "piezodob._c._control",
                           "machine": platform.machine(), "platform": sys.platform},
              "kind": int(ctrl.kind), "tolerance_when_written": tol,
              "y": _nan_free(y), "valid": valid.tolist(), "ref": [_nan_free(r) for r in ref.T],
@@ -425,7 +423,7 @@ def test_the_arduino_sketch_compiles_against_an_arduino_stub(tmp_path: Path) -> 
                                                 ("force-dob-on", "mdob-smc")])
 def test_sil_reproduces_the_scenario_metrics(tmp_path: Path, scenario: str, name: str) -> None:
     """The C controller in piezodob's loop on the built-in scenarios (quick), metrics
-    against the numba controller's: the same to 9 significant digits (bit-identical
+    against those of the engine's controller: the same to 9 significant digits (bit-identical
     runs give the same to the last digit)."""
     from piezodob.experiments.bench import bench_from
     from piezodob.experiments.config import load_scenario
@@ -474,8 +472,6 @@ def test_float_build_within_the_effect_of_float_storage(tmp_path: Path, name: st
     computation: 10 times the deviation of the double kernel run on parameters, state
     and inputs rounded to float (what storing them in float alone does), plus 10 float
     ulps of the amplifier range."""
-    from piezodob.control.compiled import controller_step
-
     ctrl, d, _ = _build(tmp_path, name)
     cf = CController(compile_shared(d, d / "lib_float.so", real="float"), ctrl.params().size,
                      ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts, real="float")
@@ -485,7 +481,7 @@ def test_float_build_within_the_effect_of_float_storage(tmp_path: Path, name: st
     p, s = _f32(ctrl.params()), _f32(ctrl.initial_state())
     u, sig, u_p = np.zeros(1), np.zeros(len(ctrl.signal_names)), np.zeros(N)
     for k in range(N):
-        controller_step(int(ctrl.kind), p, s, k, np.array([_f32(y[k : k + 1])[0], valid[k]]),
+        _control.step(int(ctrl.kind), p, s, k, np.array([_f32(y[k : k + 1])[0], valid[k]]),
                         _f32(ref[k]).reshape(3, 1), np.full(3, np.nan), u, sig)
         u_p[k] = u[0]
     storage = float(np.max(np.abs(u_p - u_d)))

@@ -24,6 +24,7 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
+from piezodob._c import _control
 from piezodob.cli import main
 from piezodob.control.base import KIND_PYTHON
 from piezodob.control.guard import COMMAND, REFERENCE, STUCK
@@ -210,8 +211,6 @@ def test_the_tick_counter_near_its_wrap_changes_nothing(built, name, real) -> No
 
 
 def _kernel_and_c(built, name: str, y, valid, ref, gain_nan_at: int | None = None):
-    from piezodob.control.compiled import controller_step
-
     ctrl = built[name][0] if name in built else build_controller(name, probe_model())
     p, s = ctrl.params(), ctrl.initial_state()
     n = y.size
@@ -220,7 +219,7 @@ def _kernel_and_c(built, name: str, y, valid, ref, gain_nan_at: int | None = Non
     for k in range(n):
         if k == gain_nan_at:
             p[_gain_slot(name)] = np.nan
-        controller_step(int(ctrl.kind), p, s, k, np.array([y[k], valid[k], 0.0]),
+        _control.step(int(ctrl.kind), p, s, k, np.array([y[k], valid[k], 0.0]),
                         ref[k].reshape(3, 1).copy(), np.full(3, np.nan), u, sig)
         out_k[k], sig_k[k] = u[0], sig
     return ctrl, out_k, sig_k
@@ -273,12 +272,10 @@ def test_a_non_finite_reference_or_gain_is_a_fault_in_kernel_and_c_alike(
 
 def test_the_ff_gain_nan_is_a_command_fault(tmp_path: Path) -> None:
     ctrl = build_controller("ff", probe_model())
-    from piezodob.control.compiled import controller_step
-
     p, s = ctrl.params(), ctrl.initial_state()
     p[_gain_slot("ff")] = np.nan
     u, sig = np.zeros(1), np.zeros(len(ctrl.signal_names))
-    controller_step(int(ctrl.kind), p, s, 0, np.array([1e-6, 1.0, 0.0]),
+    _control.step(int(ctrl.kind), p, s, 0, np.array([1e-6, 1.0, 0.0]),
                     np.array([[1e-6], [0.0], [0.0]]), np.full(3, np.nan), u, sig)
     assert u[0] == 0.0 and sig[list(ctrl.signal_names).index("fault")] == COMMAND
     assert np.isfinite(s).all()
