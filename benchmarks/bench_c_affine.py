@@ -33,6 +33,7 @@ from piezodob._jit import entry
 from piezodob.control import LinearFeedback
 from piezodob.experiments.registry import build_controller, probe_model
 from piezodob.plants.examples import two_link_manipulator, xy_stage
+from piezodob.sim import _affine_numba as nb_affine
 from piezodob.sim import affine
 from piezodob.sim.controllers import plan_controller, run_arrays
 
@@ -74,7 +75,7 @@ def bench_loop(plant_name: str, plant, ctrl_name: str, ctrl, n_ticks: int, n_sub
                rounds: int) -> dict[str, object]:
     bench, sched, cp, cs0, n_sig = _case(plant, ctrl, n_ticks, n_sub)
     kind = ctrl.kind
-    nb = affine.affine_loops[kind]
+    nb = nb_affine.affine_loops[kind]
     same = True
     times: dict[str, list[float]] = {"c": [], "numba": []}
     for i in range(rounds + 1):
@@ -106,7 +107,7 @@ def bench_python_ticks(n_ticks: int, rounds: int) -> dict[str, object]:
     def step(cs, k, y, ref, oracle, u, sig):
         c_control.step(kind, cp, cs, k, y, ref, oracle, u, sig)
 
-    nb_sense, nb_apply = entry(affine.tick_sense), entry(affine.tick_apply)
+    nb_sense, nb_apply = entry(nb_affine.tick_sense), entry(nb_affine.tick_apply)
 
     def run(sense, apply):
         r, cs = _fresh(n_ticks, n_sig, cs0)

@@ -1,8 +1,13 @@
 """The control-affine family in C (piezodob._c._affine, pzd_affine.h) against the numba
 kernels it replaces, bit for bit: the built-in plants, the tick functions around a
 Python controller, the compiled loop of every controller kind on both plants (RK4
-sub-steps, delay, oracle, quantization, disturbance), and the bindings' argument
-errors."""
+sub-steps, delay, oracle, quantization, disturbance), the Python plant's path, and the
+bindings' argument errors.
+
+The numba reference is piezodob.sim._affine_numba and piezodob.plants._examples_numba
+(the NB_* names and nb_* modules here): the tests that use it go with numba; the
+comparisons of the C loop with the Python loop around the C ticks and the C step, and
+the argument errors, stay."""
 
 from __future__ import annotations
 
@@ -13,13 +18,15 @@ import pytest
 
 from piezodob._c import _affine as c_affine
 from piezodob._jit import entry
+from piezodob.plants import _examples_numba as nb_examples
 from piezodob.plants import examples
 from piezodob.plants.examples import two_link_manipulator, xy_stage
+from piezodob.sim import _affine_numba as nb_affine
 from piezodob.sim import affine
 from piezodob.sim.components import quantize
 
-NB_SENSE = entry(affine.tick_sense)
-NB_APPLY = entry(affine.tick_apply)
+NB_SENSE = entry(nb_affine.tick_sense)
+NB_APPLY = entry(nb_affine.tick_apply)
 NB_QUANTIZE = entry(quantize)
 C_TICKS = (c_affine.tick_sense, c_affine.tick_apply)
 NB_TICKS = (NB_SENSE, NB_APPLY)
@@ -49,8 +56,8 @@ def _plant_inputs(rng: np.random.Generator) -> list[tuple[np.ndarray, ...]]:
 def test_plants_bit_identical() -> None:
     rng = np.random.default_rng(24)
     for q, qd, p in _plant_inputs(rng):
-        for nb, c in ((examples._two_link_fb_numba, examples.two_link_fb),
-                      (examples._xy_stage_fb_numba, examples.xy_stage_fb)):
+        for nb, c in ((nb_examples._two_link_fb_numba, examples.two_link_fb),
+                      (nb_examples._xy_stage_fb_numba, examples.xy_stage_fb)):
             f1, b1, f2, b2 = np.empty(2), np.empty((2, 2)), np.empty(2), np.empty((2, 2))
             with np.errstate(all="ignore"):
                 try:
@@ -60,10 +67,10 @@ def test_plants_bit_identical() -> None:
             c(q, qd, p, f2, b2)
             assert _same(f1, f2) and _same(b1, b2), (nb, q, qd, p)
         m1, m2 = np.empty((2, 2)), np.empty((2, 2))
-        examples._two_link_mass_matrix_numba(q, p, m1)
+        nb_examples._two_link_mass_matrix_numba(q, p, m1)
         examples.two_link_mass_matrix(q, p, m2)
         assert _same(m1, m2)
-        e1 = examples._two_link_energy_numba(q, qd, p)
+        e1 = nb_examples._two_link_energy_numba(q, qd, p)
         e2 = examples.two_link_energy(q, qd, p)
         assert _same(np.array(e1), np.array(e2))
 
@@ -72,7 +79,7 @@ def test_plant_kernel_fills_a_wider_b_at_its_row_stride() -> None:
     q, qd, p = np.array([0.3, -0.7]), np.array([1.0, 2.0]), np.arange(1.0, 8.0)
     b1, b2 = np.full((3, 3), 7.0), np.full((3, 3), 7.0)
     f1, f2 = np.full(3, 7.0), np.full(3, 7.0)
-    examples._two_link_fb_numba(q, qd, p, f1, b1)
+    nb_examples._two_link_fb_numba(q, qd, p, f1, b1)
     c_affine.two_link_fb(q, qd, p, f2, b2)
     assert _same(f1, f2) and _same(b1, b2)
 
