@@ -13,6 +13,8 @@ import math
 import numpy as np
 
 from piezodob.control.compensator import COMPENSATOR
+from piezodob.hysteresis import boucwen as bw
+from piezodob.hysteresis.creep import CREEP_HEADER, CREEP_N
 
 CB_VMIN, CB_VMAX, CB_N, CB_SHIFT, CB_FWD, CB_INV, CB_W = COMPENSATOR.indices(
     "v_min", "v_max", "n_ops", "shift", "i_fwd", "i_inv", "i_w")
@@ -140,6 +142,104 @@ def log1p(x: float) -> float:
         return math.log1p(x)
     except ValueError:
         return -math.inf if x == -1.0 else math.nan
+
+
+# --- Bouc-Wen truth (hysteresis/boucwen.py's docstring: the exact update) ------------
+
+def f_poly(xi: float, a: float, s: float) -> float:
+    """``f(xi) = xi + a xi^2 - (s/3) xi^3``."""
+    return xi + a * xi * xi - (s / 3.0) * xi * xi * xi
+
+
+def f_slope(xi: float, a: float, s: float) -> float:
+    """``f'(xi) = 1 + 2 a xi - s xi^2``."""
+    return 1.0 + 2.0 * a * xi - s * xi * xi
+
+
+def f_ext(xi: float, a: float, s: float, lo: float, hi: float) -> float:
+    """``f`` on ``[lo, hi]``, its tangent lines outside."""
+    if xi < lo:
+        return f_poly(lo, a, s) + f_slope(lo, a, s) * (xi - lo)
+    if xi > hi:
+        return f_poly(hi, a, s) + f_slope(hi, a, s) * (xi - hi)
+    return f_poly(xi, a, s)
+
+
+def relax(h: float, sA: float, lam: float, u: float) -> float:
+    """``h(u)`` of ``dh/du = sA - lam h``: ``h e^{-lam u} + sA (1 - e^{-lam u}) / lam``
+    (``h + sA u`` for ``lam = 0``)."""
+    if lam == 0.0:
+        return h + sA * u
+    return h * exp(-lam * u) + sA * (-expm1(-lam * u) / lam)
+
+
+def bw_advance(h: float, v0: float, v1: float, p) -> float:
+    """The exact update along a monotone move ``v0 -> v1``: towards ``h = 0`` at rate
+    ``beta - gamma`` up to the crossing ``u0 = log1p(lam |h| / A) / lam`` (``|h| / A``
+    for ``lam = 0``), then away from it at rate ``beta + gamma``."""
+    dv = v1 - v0
+    if dv == 0.0:
+        return h
+    s = 1.0 if dv > 0.0 else -1.0
+    u = abs(dv)
+    A, beta, gamma = float(p[bw.BW_A]), float(p[bw.BW_BETA]), float(p[bw.BW_GAMMA])
+    if h * s < 0.0:
+        lam = beta - gamma
+        ah = abs(h)
+        u0 = ah / A if lam == 0.0 else log1p(lam * ah / A) / lam
+        if u <= u0:
+            return relax(h, s * A, lam, u)
+        u -= u0
+        h = 0.0
+    return relax(h, s * A, beta + gamma, u)
+
+
+def bw_position(v: float, h: float, p) -> float:
+    """``x = R (F(xi) - F(xi_0))``, ``xi = (d_p v - h - y_c) / R``."""
+    R = float(p[bw.BW_R])
+    xi = (float(p[bw.BW_D_P]) * v - h - float(p[bw.BW_Y_C])) / R
+    f = f_ext(xi, float(p[bw.BW_ASYMMETRY]), float(p[bw.BW_SATURATION]),
+              float(p[bw.BW_XI_LO]), float(p[bw.BW_XI_HI]))
+    return R * (f - float(p[bw.BW_G_OFFSET]))
+
+
+def bw_apply(v, h0: float, p) -> tuple[np.ndarray, np.ndarray]:
+    n = len(v)
+    x, hs = np.empty(n), np.empty(n)
+    h = h0
+    for k in range(n):
+        if k > 0:
+            h = bw_advance(h, float(v[k - 1]), float(v[k]), p)
+        hs[k] = h
+        x[k] = bw_position(float(v[k]), h, p)
+    return x, hs
+
+
+# --- creep: first-order lags, exact discretisation of a held input ----------------------
+
+def creep_step(z, u: float, dt: float, p) -> None:
+    """``z_k += (1 - e^{-dt/tau_k}) (u - z_k)`` (the exact lag over ``dt``)."""
+    n = int(p[CREEP_N])
+    for k in range(n):
+        z[k] = float(z[k]) + -expm1(-dt / float(p[CREEP_HEADER + k])) * (u - float(z[k]))
+
+
+def creep_output(z, u: float, p) -> float:
+    """``x = u + sum_k c_k (z_k - w_k u)``, summed in mode order."""
+    n = int(p[CREEP_N])
+    x = u
+    for k in range(n):
+        c, w = float(p[CREEP_HEADER + n + k]), float(p[CREEP_HEADER + 2 * n + k])
+        x += c * (float(z[k]) - w * u)
+    return x
+
+
+def creep_apply(u, dt: float, z, p) -> np.ndarray:
+    x = np.empty(len(u))
+    for k in range(len(u)):
+        x[k] = creep_output(z, float(u[k]), p)
+        creep_step(z, float(u[k]), dt, p)
+    return x
 
 
 def bits_equal(a, b) -> bool:

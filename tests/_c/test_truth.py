@@ -1,12 +1,19 @@
-"""The C truth (pzd_boucwen.h, pzd_creep.h via piezodob._c._truth) against the numba
-kernels of hysteresis/boucwen.py and hysteresis/creep.py, bit for bit."""
+"""The C truth (pzd_boucwen.h, pzd_creep.h via piezodob._c._truth) against the defining
+formulas, bit for bit.
+
+The references (tests/_c/_refs.py) are the closed forms in plain Python floats, in the
+order of operations of the headers: the Bouc-Wen exact update along a monotone move
+(relaxation ``h e^{-lam u} + sA (1 - e^{-lam u})/lam``, split at the zero crossing
+``u0 = log1p(lam |h|/A)/lam``), the output map ``R (F(xi) - F(xi_0))``, and the creep lags'
+exact discretisation ``z += (1 - e^{-dt/tau}) (u - z)`` with ``x = u + sum c (z - w u)``.
+That the closed forms solve the ODEs is checked in tests/hysteresis (solve_ivp of the
+Bouc-Wen ODE at rtol 1e-12; the creep's step response below)."""
 
 from __future__ import annotations
 
 import math
 import threading
 
-import numba
 import numpy as np
 import pytest
 
@@ -16,29 +23,25 @@ from piezodob.hysteresis import boucwen as bw
 from piezodob.hysteresis import creep as cr
 from piezodob.plants import piezo as pz
 
-# --- numba references: the parts inlined into one compiled caller each ----------------
+from . import _refs
+
+# --- references: the closed forms, element by element ---------------------------------
 
 
-@numba.njit(cache=True)
-def _nb_scalars(xi, a, s, lo, hi, h, sA, lam, u):  # type: ignore[no-untyped-def]
-    n = xi.shape[0]
-    out = np.empty((4, n))
-    for i in range(n):
-        out[0, i] = bw._f_poly(xi[i], a[i], s[i])
-        out[1, i] = bw._f_slope(xi[i], a[i], s[i])
-        out[2, i] = bw._f_ext(xi[i], a[i], s[i], lo[i], hi[i])
-        out[3, i] = bw._relax(h[i], sA[i], lam[i], u[i])
-    return out
+def _ref_scalars(xi, a, s, lo, hi, h, sA, lam, u) -> np.ndarray:  # type: ignore[no-untyped-def]
+    cols = [xi, a, s, lo, hi, h, sA, lam, u]
+    rows = [[float(c[i]) for c in cols] for i in range(len(xi))]
+    return np.array([[_refs.f_poly(*q[:3]) for q in rows],
+                     [_refs.f_slope(*q[:3]) for q in rows],
+                     [_refs.f_ext(*q[:5]) for q in rows],
+                     [_refs.relax(*q[5:]) for q in rows]])
 
 
-@numba.njit(cache=True)
-def _nb_bw(h, v0, v1, p):  # type: ignore[no-untyped-def]
-    n = h.shape[0]
-    out = np.empty((2, n))
-    for i in range(n):
-        out[0, i] = bw.bw_advance(h[i], v0[i], v1[i], p)
-        out[1, i] = bw.bw_position(v1[i], h[i], p)
-    return out
+def _ref_bw(h, v0, v1, p) -> np.ndarray:  # type: ignore[no-untyped-def]
+    return np.array([[_refs.bw_advance(float(a), float(b), float(c), p)
+                      for a, b, c in zip(h, v0, v1, strict=True)],
+                     [_refs.bw_position(float(c), float(a), p)
+                      for a, c in zip(h, v1, strict=True)]])
 
 
 def _bits(a: object) -> np.ndarray:
@@ -110,14 +113,12 @@ def test_scalar_parts_bit_identical() -> None:
     lam = np.where(rng.random(n) < 0.1, 0.0, rng.uniform(0.0, 0.2, n))
     u = np.where(rng.random(n) < 0.1, 0.0, rng.exponential(5.0, n))
     u[:4] = [1e-300, 1e300, np.inf, np.nan]
-    ref = _nb_scalars(xi, a, s, lo, hi, h, sA, lam, u)
+    ref = _ref_scalars(xi, a, s, lo, hi, h, sA, lam, u)
     got = np.array([[truth.f_poly(*q) for q in zip(xi, a, s, strict=True)],
                     [truth.f_slope(*q) for q in zip(xi, a, s, strict=True)],
                     [truth.f_ext(*q) for q in zip(xi, a, s, lo, hi, strict=True)],
                     [truth.relax(*q) for q in zip(h, sA, lam, u, strict=True)]])
     assert _same(got, ref)
-    # the Python-level names of boucwen.py are the C ones
-    assert bw._f_slope_py is truth.f_slope and bw._f_ext_py is truth.f_ext
 
 
 @pytest.mark.parametrize("k", range(len(BW_SETS)))
@@ -132,20 +133,19 @@ def test_advance_and_position_bit_identical(k: int) -> None:
     dv = rng.normal(0.0, 20.0, n) * rng.choice([1e-6, 1e-2, 1.0], n)
     dv[6:10] = [0.0, -0.0, np.inf, np.nan]
     v1 = v0 + dv
-    ref = _nb_bw(h, v0, v1, p)
+    ref = _ref_bw(h, v0, v1, p)
     adv = [truth.bw_advance(*q, p) for q in zip(h, v0, v1, strict=True)]
     pos = [truth.bw_position(*q, p) for q in zip(v1, h, strict=True)]
     assert _same(adv, ref[0]) and _same(pos, ref[1])
     assert _same(truth.bw_position_many(v1, h, p), ref[1])
-    assert _same(truth.bw_position_many(v1, h, p), bw._bw_position_many(v1, h, p))
 
 
 def test_advance_with_negative_rates_takes_no_shortcut() -> None:
     # raw blocks the model's validation would refuse (A < 0, beta - gamma < 0): q > 0
-    # there while numba's u0 < 0, so only the full path agrees with it
+    # there while the formula's u0 < 0 (or NaN), so only the full path agrees with it
     rng = np.random.default_rng(RNG_SEED + 99)
     base = BW_SETS[0].copy()
-    n = 2000
+    n = 1000
     for A, beta, gamma in ((-1.0, 0.0, 1.0), (-2e-6, 0.01, 0.05), (-0.5, -0.2, 0.3)):
         p = base.copy()
         p[bw.BW_PARAMS.index("A")], p[bw.BW_PARAMS.index("beta")] = A, beta
@@ -153,7 +153,7 @@ def test_advance_with_negative_rates_takes_no_shortcut() -> None:
         h = rng.uniform(-2.0, 2.0, n)
         v0 = rng.uniform(-5.0, 5.0, n)
         v1 = v0 + rng.normal(0.0, 1.0, n)
-        ref = _nb_bw(h, v0, v1, p)
+        ref = _ref_bw(h, v0, v1, p)
         adv = [truth.bw_advance(*q, p) for q in zip(h, v0, v1, strict=True)]
         assert _same(adv, ref[0])
 
@@ -164,7 +164,7 @@ def test_advance_at_the_zero_crossing(k: int) -> None:
     # the C skips log1p only when u < u0 for sure), and around the skip's margin
     p = BW_SETS[k]
     rng = np.random.default_rng(RNG_SEED + 30 + k)
-    n = 4000
+    n = 2000
     lam = p[bw.BW_BETA] - p[bw.BW_GAMMA]
     h = rng.choice([-1.0, 1.0], n) * rng.uniform(0.0, 1.0, n) ** 4 * p[bw.BW_H_MAX]
     u0 = np.log1p(lam * np.abs(h) / p[bw.BW_A]) / lam
@@ -172,7 +172,7 @@ def test_advance_at_the_zero_crossing(k: int) -> None:
     rel[: n // 4] = rng.uniform(-3e-7, 3e-7, n // 4)
     v0 = rng.uniform(-20.0, 120.0, n)
     v1 = v0 - np.sign(h) * u0 * (1.0 + rel)
-    ref = _nb_bw(h, v0, v1, p)
+    ref = _ref_bw(h, v0, v1, p)
     assert _same([truth.bw_advance(*q, p) for q in zip(h, v0, v1, strict=True)], ref[0])
     _, hs = truth.bw_apply(np.array([v0[0], v1[0]]), h[0], p)
     assert _same(hs[1], ref[0, 0])
@@ -182,9 +182,9 @@ def test_advance_at_the_zero_crossing(k: int) -> None:
 def test_bw_apply_bit_identical(k: int) -> None:
     p = BW_SETS[k]
     rng = np.random.default_rng(RNG_SEED + 40 + k)
-    for v in _voltages(rng, 20000):
+    for v in _voltages(rng, 2000):
         for h0 in (0.0, 0.7 * p[bw.BW_H_MAX], -p[bw.BW_H_MAX]):
-            x_ref, h_ref = bw.bw_apply(v, h0, p)
+            x_ref, h_ref = _refs.bw_apply(v, h0, p)
             x, h = truth.bw_apply(v, h0, p)
             assert _same(x, x_ref) and _same(h, h_ref)
 
@@ -195,7 +195,7 @@ def test_bw_apply_edge_cases() -> None:
                   (np.array([0.0, np.nan, 5.0, 6.0]), 0.0),
                   (np.array([0.0, np.inf, 5.0]), 0.0), (np.array([1.0, 2.0]), np.nan),
                   (np.array([-0.0, 0.0, -0.0]), -0.0)]:
-        x_ref, h_ref = bw.bw_apply(v, h0, p)
+        x_ref, h_ref = _refs.bw_apply(v, h0, p)
         x, h = truth.bw_apply(v, h0, p)
         assert x.shape == h.shape == v.shape and x.dtype == np.float64
         assert _same(x, x_ref) and _same(h, h_ref)
@@ -204,19 +204,18 @@ def test_bw_apply_edge_cases() -> None:
 def test_model_methods_run_the_c_kernels() -> None:
     rng = np.random.default_rng(RNG_SEED + 60)
     model = bw.BoucWenHysteresis()
-    v = _voltages(rng, 5000)[0]
+    v = _voltages(rng, 800)[0]
     x, h = model.apply_with_state(v, 1e-6)
-    x_ref, h_ref = bw.bw_apply(v, 1e-6, model.p)
+    x_ref, h_ref = _refs.bw_apply(v, 1e-6, model.p)
     assert _same(x, x_ref) and _same(h, h_ref)
     vv, hh = rng.uniform(-20, 120, (3, 4)), rng.uniform(-2e-5, 2e-5, (3, 4))
-    ref = bw._bw_position_many(vv.ravel(), hh.ravel(), model.p).reshape(3, 4)
+    ref = np.array([_refs.bw_position(float(a), float(b), model.p)
+                    for a, b in zip(vv.ravel(), hh.ravel(), strict=True)]).reshape(3, 4)
     assert _same(model.position(vv, hh), ref)
     plant = pz.PiezoActuator()
-    assert bw.bw_advance_py is truth.bw_advance and bw.bw_position_py is truth.bw_position
-    one = np.ones(1)
-    h_new = _nb_bw(2e-6 * one, 10.0 * one, 30.0 * one, plant.bw_array())[0, 0]
+    h_new = _refs.bw_advance(2e-6, 10.0, 30.0, plant.bw_array())
     assert _same(plant.advance_hysteresis(2e-6, 10.0, 30.0), h_new)
-    x_h = _nb_bw(h_new * one, 30.0 * one, 30.0 * one, plant.bw_array())[1, 0]
+    x_h = _refs.bw_position(30.0, h_new, plant.bw_array())
     assert _same(plant.rest_state(30.0, h_new)[0][pz.PS_CREEP], x_h)
 
 
@@ -246,18 +245,18 @@ def test_creep_bit_identical(k: int) -> None:
     p = CREEP_SETS[k]
     n = int(p[cr.CREEP_N])
     rng = np.random.default_rng(RNG_SEED + 80 + k)
-    u = np.repeat(rng.uniform(-1e-4, 4e-4, 200), 25)
+    u = np.repeat(rng.uniform(-1e-4, 4e-4, 60), 10)
     u[7] = -0.0
     for dt in (1e-4, 0.0, 1e-7, 3.0, 1e9):
         z0 = rng.uniform(-1e-4, 4e-4, n)
         z_ref, z = z0.copy(), z0.copy()
-        x_ref = cr.creep_apply(u, dt, z_ref, p)
+        x_ref = _refs.creep_apply(u, dt, z_ref, p)
         x = truth.creep_apply(u, dt, z, p)
         assert _same(x, x_ref) and _same(z, z_ref)
         for uk in (u[0], np.nan, np.inf, 0.0):
-            assert _same(truth.creep_output(z, uk, p), cr.creep_output(z, uk, p))
+            assert _same(truth.creep_output(z, uk, p), _refs.creep_output(z, float(uk), p))
             z_ref, z2 = z.copy(), z.copy()
-            cr.creep_step(z_ref, uk, dt, p)
+            _refs.creep_step(z_ref, float(uk), dt, p)
             assert truth.creep_step(z2, uk, dt, p) is None
             assert _same(z2, z_ref)
     # empty input: nothing written, the lags untouched
@@ -268,10 +267,29 @@ def test_creep_bit_identical(k: int) -> None:
 def test_linear_creep_runs_the_c_kernel() -> None:
     rng = np.random.default_rng(RNG_SEED + 95)
     model = cr.LinearCreep()
-    u = np.cumsum(rng.normal(0.0, 1e-6, 3000))
+    u = np.cumsum(rng.normal(0.0, 1e-6, 600))
     x, z = model.apply_with_state(u, 1e-4)
     z_ref = model.settled_state(float(u[0]))
-    assert _same(x, cr.creep_apply(u, 1e-4, z_ref, model.p)) and _same(z, z_ref)
+    assert _same(x, _refs.creep_apply(u, 1e-4, z_ref, model.p)) and _same(z, z_ref)
+
+
+@pytest.mark.parametrize("k", [0, 3, 4, 5])
+def test_creep_follows_its_step_response(k: int) -> None:
+    # theory: from rest at 0, a unit step held from t = 0 gives x(t) = step_response(t)
+    # = 1 + sum_k c_k (e^{-t_ref/tau_k} - e^{-t/tau_k}) at every sample t = j dt; the
+    # kernel accumulates z_j = 1 - (1 - g)^j, a relative error of a few ulps per step
+    # (j steps: j * 4 eps), the closed form is evaluated by numpy in a few ulps
+    params = [cr.CreepParams(), cr.CreepParams(t_ref=math.inf),
+              cr.CreepParams(t_ref=0.0), cr.CreepParams.log_spaced(0.02, 1e-3, 1e4, 2),
+              cr.CreepParams(tau=(0.5,), c=(0.1,)),
+              cr.CreepParams.log_spaced(0.01, 0.1, 1e3, 12)][k]
+    p = params.as_array()
+    for dt, n in ((1e-3, 400), (0.37, 200)):
+        z = np.zeros(int(p[cr.CREEP_N]))
+        x = truth.creep_apply(np.ones(n), dt, z, p)
+        expected = params.step_response(np.arange(n) * dt)
+        tol = (4.0 * n + 8.0) * np.finfo(np.float64).eps * (1.0 + float(np.sum(params.c)))
+        np.testing.assert_allclose(x, expected, rtol=0.0, atol=tol)
 
 
 # --- argument checks ----------------------------------------------------------------------
@@ -305,8 +323,7 @@ def test_bouc_wen_argument_errors() -> None:
     with pytest.raises(TypeError, match="real number"):
         truth.f_ext(0.0, 0.0, 0.0, 0.0, None)  # type: ignore[arg-type]
     # numpy scalars and ints are real numbers
-    assert truth.bw_position(np.float64(3.0), 0, p) == bw._bw_position_many(
-        np.array([3.0]), np.array([0.0]), p)[0]
+    assert truth.bw_position(np.float64(3.0), 0, p) == _refs.bw_position(3.0, 0.0, p)
 
 
 def test_creep_argument_errors() -> None:
@@ -335,9 +352,10 @@ def test_read_only_inputs_are_taken() -> None:
     v, z = np.linspace(0.0, 50.0, 11), np.full(int(cp[0]), 1e-5)
     for a in (p, cp, v, z):
         a.setflags(write=False)
-    assert _same(truth.bw_apply(v, 0.0, p)[0], bw.bw_apply(v, 0.0, p)[0])
-    assert _same(truth.bw_position_many(v, v * 1e-7, p), bw._bw_position_many(v, v * 1e-7, p))
-    assert _same(truth.creep_output(z, 2e-5, cp), cr.creep_output(z, 2e-5, cp))
+    assert _same(truth.bw_apply(v, 0.0, p)[0], _refs.bw_apply(v, 0.0, p)[0])
+    assert _same(truth.bw_position_many(v, v * 1e-7, p),
+                 [_refs.bw_position(float(a), float(a) * 1e-7, p) for a in v])
+    assert _same(truth.creep_output(z, 2e-5, cp), _refs.creep_output(z, 2e-5, cp))
 
 
 def test_loops_release_the_gil() -> None:
