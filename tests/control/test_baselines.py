@@ -10,9 +10,9 @@ import pytest
 from scipy.signal import cont2discrete
 
 import control as ct
+from piezodob._c import _control
 from piezodob.control import InverseFeedforward
 from piezodob.control.adrc import ADRC_STATE_HEAD, KIND_ADRC_FF, ADRCFeedforward
-from piezodob.control.compiled import controller_step
 from piezodob.control.guard import Guard
 from piezodob.control.pid import KIND_PID_FF, PID_STATE_HEAD, PIDFeedforward
 from piezodob.errors import ParameterError, PiezodobTypeError
@@ -551,8 +551,8 @@ def test_interface(model) -> None:
 
 
 def test_kernels_run_compiled_with_params_as_the_python_step(model) -> None:
-    # the compiled loops call the kernel through controller_step(kind, params(), ...):
-    # the real dispatcher gives the same numbers as step()
+    # the compiled loops call the C step through _control.step(kind, params(), ...):
+    # the same numbers as step()
     rng = np.random.default_rng(7)
     y = 150e-6 + 1e-6 * rng.standard_normal(300)
     ref = np.column_stack([150e-6 + 120e-6 * np.sin(3.0 * TS * np.arange(300)),
@@ -563,7 +563,7 @@ def test_kernels_run_compiled_with_params_as_the_python_step(model) -> None:
         u, sig = np.empty(1), np.empty(len(ctrl.signal_names))
         nan = np.full(3, np.nan)
         for k in range(y.size):
-            controller_step(ctrl.kind, p, s, k, y[k : k + 1],
+            _control.step(ctrl.kind, p, s, k, y[k : k + 1],
                             np.ascontiguousarray(ref[k].reshape(3, 1)), nan, u, sig)
             assert u[0] == u_py[k]
         np.testing.assert_array_equal(sig, sig_py[-1])

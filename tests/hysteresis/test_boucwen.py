@@ -5,11 +5,11 @@ from __future__ import annotations
 import itertools
 import math
 
-import numba
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from piezodob._c._truth import bw_advance, bw_apply, bw_position  # the engine's kernels
 from piezodob.errors import DataError, ParameterError
 from piezodob.hysteresis.boucwen import (
     BW_A,
@@ -24,9 +24,6 @@ from piezodob.hysteresis.boucwen import (
     BW_V_MIN,
     BoucWenHysteresis,
     BoucWenParams,
-    bw_advance,
-    bw_apply,
-    bw_position,
 )
 from piezodob.hysteresis.loops import measure_loop
 
@@ -191,9 +188,8 @@ def test_as_array_layout() -> None:
     assert p[BW_H_MAX] == pytest.approx(1.2e-6 / 0.04, rel=1e-15)
 
 
-@numba.njit(cache=True)
 def _user_loop(v: np.ndarray, p: np.ndarray) -> np.ndarray:
-    # a compiled caller, as the simulation loop will be
+    # a caller stepping sample by sample, as a Python loop does
     h = 0.0
     out = np.empty(v.shape[0])
     out[0] = bw_position(v[0], h, p)
@@ -203,7 +199,7 @@ def _user_loop(v: np.ndarray, p: np.ndarray) -> np.ndarray:
     return out
 
 
-def test_kernels_callable_from_numba_and_continuation() -> None:
+def test_stepwise_loop_and_continuation() -> None:
     v = np.random.default_rng(8).uniform(-20.0, 120.0, 500)
     model = BoucWenHysteresis()
     x, _h = model.apply_with_state(v)

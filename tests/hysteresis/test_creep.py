@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import pytest
 
+from piezodob._c._truth import creep_output, creep_step  # the engine's kernels
 from piezodob.errors import DataError, ParameterError
 from piezodob.hysteresis.creep import (
     CREEP_HEADER,
@@ -15,8 +15,6 @@ from piezodob.hysteresis.creep import (
     CREEP_T_REF,
     CreepParams,
     LinearCreep,
-    creep_output,
-    creep_step,
 )
 
 STEP = 100e-6  # a 100 µm step of the hysteretic position
@@ -106,7 +104,6 @@ def test_linearity_and_continuation() -> None:
     np.testing.assert_array_equal(zb, z_end)
 
 
-@numba.njit(cache=True)
 def _user_loop(u: np.ndarray, dt: float, z: np.ndarray, p: np.ndarray) -> np.ndarray:
     out = np.empty(u.shape[0])
     for k in range(u.shape[0]):
