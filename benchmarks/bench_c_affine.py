@@ -11,8 +11,9 @@ Keys: one per case ``<plant>/<controller>/n_sub=<n>``, each with ``c_s`` and
 and ``bit_identical``; then ``python_ticks``: the per-tick cost [us] of the Python path (a
 Python loop around the tick functions, with the C step of the controller): the C tick
 functions (every array checked on each call), the ``Ticks`` object (checked once; what
-the simulator's Python paths use) and numba's entry points; and ``load`` (the 1-minute
-load average before and after).
+the simulator's Python paths use) and numba's entry points; ``threads``: two C loops one
+after the other against two threads (the loop releases the GIL; ``ratio`` about 2 with
+two free cores); and ``load`` (the 1-minute load average before and after).
 
 Run: ``python benchmarks/bench_c_affine.py [--quick]``.
 """
@@ -145,6 +146,39 @@ def bench_python_ticks(n_ticks: int, rounds: int) -> dict[str, object]:
             "ticks": n_ticks}
 
 
+def bench_threads(n_ticks: int, rounds: int) -> dict[str, object]:
+    """Two C loops one after the other against two threads running one each (the loop
+    releases the GIL): the ratio is about 2 when two cores are free."""
+    import threading
+
+    ctrl = LinearFeedback(kp=2e4, ki=2e6, n_coords=2)
+    bench, sched, cp, cs0, n_sig = _case(xy_stage(), ctrl, n_ticks, 4)
+    runs = [_fresh(n_ticks, n_sig, cs0) for _ in range(2)]
+
+    def one(i: int) -> None:
+        r, cs = runs[i]
+        c_affine.loop(ctrl.kind, n_ticks, bench, sched, r, cp, cs.copy())
+
+    def serial() -> None:
+        one(0)
+        one(1)
+
+    def threaded() -> None:
+        th = [threading.Thread(target=one, args=(i,)) for i in range(2)]
+        for x in th:
+            x.start()
+        for x in th:
+            x.join()
+
+    serial()
+    s, p = [], []
+    for _ in range(rounds):
+        s.append(_timed(serial))
+        p.append(_timed(threaded))
+    return {"serial_s": statistics.median(s), "two_threads_s": statistics.median(p),
+            "ratio": statistics.median(s) / statistics.median(p), "ticks": n_ticks}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer ticks and rounds")
@@ -165,6 +199,7 @@ def main() -> None:
                 key = f"{pname}/{cname}/n_sub={n_sub}"
                 out[key] = bench_loop(pname, plant, cname, ctrl, n_ticks, n_sub, rounds)
     out["python_ticks"] = bench_python_ticks(n_ticks // 10, rounds)
+    out["threads"] = bench_threads(4 * n_ticks, rounds)
     out["load"] = {"before": load0, "after": os.getloadavg()[0]}
     print(json.dumps(out, indent=1))
 
