@@ -250,66 +250,112 @@ def test_guarded_designs_ramp_to_the_safe_voltage_then_recover(model, name: str)
     assert m["max_error_um_after"] > 10.0
 
 
-def _model_test(x_model: np.ndarray, guard: Guard | None = None) -> np.ndarray:
+@pytest.fixture(scope="module")
+def guard_parts(tmp_path_factory):
+    """The C guard's parts (pzd_guard.h: guard_sample, guard_model) as the engine
+    inlines them, compiled with the engine's flags into a small library (ctypes)."""
+    import ctypes
+    import shutil
+    import subprocess
+
+    from piezodob._c import include_dir
+
+    cc = shutil.which("gcc") or shutil.which("cc") or shutil.which("clang")
+    if cc is None:
+        pytest.skip("no C compiler on PATH")
+    d = tmp_path_factory.mktemp("guard_parts")
+    (d / "parts.c").write_text(
+        '#include "pzd_guard.h"\n'
+        "int sample(const double *q, double *g, double y, double valid, double ref_speed,\n"
+        "           double Ts);\n"
+        "void model(double *g, double x);\n"
+        "int sample(const double *q, double *g, double y, double valid, double ref_speed,\n"
+        "           double Ts) { return pzd_guard_sample(q, 0, g, 0, y, valid, ref_speed, Ts); }\n"
+        "void model(double *g, double x) { pzd_guard_model(g, 0, x); }\n", encoding="utf-8")
+    subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC",
+                    "-shared", f"-I{include_dir()}", str(d / "parts.c"), "-o",
+                    str(d / "parts.so"), "-lm"], check=True, capture_output=True)
+    lib = ctypes.CDLL(str(d / "parts.so"))
+    ptr = ctypes.POINTER(ctypes.c_double)
+    lib.sample.argtypes = [ptr, ptr] + [ctypes.c_double] * 4
+    lib.sample.restype = ctypes.c_int
+    lib.model.argtypes = [ptr, ctypes.c_double]
+    lib.model.restype = None
+    return lib, ptr
+
+
+def _model_test(parts, x_model: np.ndarray, guard: Guard | None = None) -> np.ndarray:
     """The guard's codes for a constant valid sample while the model of the applied
     voltages is at ``x_model[k]`` after tick ``k`` (the guard's parts alone)."""
-    from piezodob.control.guard import (
-        GS_XMODEL,
-        GUARD_PARAMS,
-        GUARD_STATE,
-        guard_model,
-        guard_sample,
-        guard_start,
-    )
+    from piezodob.control.guard import GS_XMODEL, GUARD_PARAMS, GUARD_STATE, guard_start
 
-    q = (guard or Guard()).array(1e-3)
+    lib, ptr = parts
+    q = np.ascontiguousarray((guard or Guard()).array(1e-3), dtype=np.float64)
     assert q.size == GUARD_PARAMS.size
     g = np.zeros(GUARD_STATE.size)
     guard_start(g, 0)
     g[GS_XMODEL] = 100e-6  # the stage at rest at the sample's value
+    qp, gp = q.ctypes.data_as(ptr), g.ctypes.data_as(ptr)
     codes = np.empty(x_model.size, dtype=np.int64)
     for k, x in enumerate(x_model):
-        codes[k] = guard_sample(q, 0, g, 0, 100e-6, 1.0, 0.0, 1e-3)
-        guard_model(g, 0, float(x))
+        codes[k] = lib.sample(qp, gp, 100e-6, 1.0, 0.0, 1e-3)
+        lib.model(gp, float(x))
     return codes
 
 
-def test_a_command_chattering_at_rest_is_not_a_stuck_sensor() -> None:
+def test_a_command_chattering_at_rest_is_not_a_stuck_sensor(guard_parts) -> None:
     # a law chattering by +-3 um of H(v) around rest while the quantized sample repeats
     # (2 s: 12 mm of path, no net motion): the implausibility test judges the net
     # displacement, so no stuck fault (the path summed gave one after 4 ticks)
     x = 100e-6 + 3e-6 * (-1.0) ** np.arange(2000)
-    codes = _model_test(x, Guard(stuck_time=10.0))
+    codes = _model_test(guard_parts, x, Guard(stuck_time=10.0))
     assert not (codes == STUCK).any()
 
 
-def test_a_feedback_running_away_on_a_stuck_sample_is_caught() -> None:
+def test_a_feedback_running_away_on_a_stuck_sample_is_caught(guard_parts) -> None:
     # the model moving 6 um per tick one way: at tick 4 (repeat 4) it has moved 24 um
     # net since the run began (18 um at tick 3), and stays caught
-    codes = _model_test(100e-6 + 6e-6 * np.arange(1, 41), Guard(stuck_time=10.0))
+    codes = _model_test(guard_parts, 100e-6 + 6e-6 * np.arange(1, 41),
+                        Guard(stuck_time=10.0))
     assert (codes[:4] == 0).all() and (codes[4:] == STUCK).all()
     # with the test off only the 20 ms stuck-time test would catch it, and not at rest
-    assert not (_model_test(100e-6 + 6e-6 * np.arange(1, 41),
+    assert not (_model_test(guard_parts, 100e-6 + 6e-6 * np.arange(1, 41),
                             Guard(stuck_time=10.0, plausible_travel=0.0)) == STUCK).any()
 
 
 def test_one_reference_rule_for_every_kernel() -> None:
-    # the rule of fault 7 is one part (guard.ref_finite), used by every kernel
-    import inspect
+    # the rule of fault 7 is one function (pzd_ref_finite: the tick's column of the
+    # reference and its two derivatives), used by every law of the C engine
+    import re
+    from pathlib import Path
 
-    from piezodob.control import adrc, basic, pid, piezo_smc
-    from piezodob.control.guard import ref_finite
+    from piezodob._c import _control, include_dir
+    from piezodob.control.guard import REFERENCE
+    from piezodob.experiments.registry import CONTROLLERS, build_controller, probe_model
 
-    ref = np.zeros((3, 2))
-    assert ref_finite(ref)
-    for i in range(3):
-        for bad in (np.nan, np.inf, -np.inf):
-            r = ref.copy()
-            r[i, 0] = bad
-            assert not ref_finite(r)
-    r = ref.copy()
-    r[0, 1] = np.nan  # only the tick's column counts
-    assert ref_finite(r)
-    for module in (adrc, basic, pid, piezo_smc):
-        source = inspect.getsource(module)
-        assert "math.isfinite(ref[" not in source and "ref_finite(ref)" in source
+    model = probe_model()
+    for name in CONTROLLERS:
+        ctrl = build_controller(name, model)
+        fault = list(ctrl.signal_names).index("fault")
+
+        def code(ref: np.ndarray, ctrl=ctrl, fault=fault) -> int:
+            s, u, sig = ctrl.initial_state(), np.zeros(1), np.zeros(len(ctrl.signal_names))
+            _control.step(int(ctrl.kind), ctrl.params(), s, 0, np.array([60e-6, 1.0, 0.0]),
+                          ref, np.full(3, np.nan), u, sig)
+            return int(sig[fault])
+
+        ref = np.zeros((3, 2))
+        ref[0] = 60e-6
+        assert code(ref) != REFERENCE, name
+        for i in range(3):
+            for bad in (np.nan, np.inf, -np.inf):
+                r = ref.copy()
+                r[i, 0] = bad
+                assert code(r) == REFERENCE, (name, i, bad)
+        r = ref.copy()
+        r[:, 1] = np.nan  # only the tick's column counts
+        assert code(r) != REFERENCE, name
+    for law in ("ff", "pid", "adrc", "smc"):  # the laws of the registry's controllers
+        src = (Path(include_dir()) / f"pzd_law_{law}.h").read_text(encoding="utf-8")
+        assert "pzd_ref_finite(r0, r1, r2)" in src, law
+        assert not re.search(r"isfinite\(r[0-2]\)", src), law
