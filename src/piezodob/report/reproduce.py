@@ -33,10 +33,7 @@ import numpy as np
 
 import piezodob
 from piezodob._io import atomic_write, output_set
-from piezodob.control.adrc import KIND_ADRC_FF
-from piezodob.control.piezo_smc import KIND_PIEZO_SMC
 from piezodob.errors import ParameterError
-from piezodob.experiments import precompile
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.budget import budget_jobs, budget_metrics, budget_rows
 from piezodob.experiments.config import load_scenario
@@ -71,10 +68,6 @@ METRICS_VERSION = 1
 TRACKING_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
 BUDGET_SCENARIOS = ("sine", "force-dob-on")
 BUDGET_CONTROLLER = "mdob-smc"
-#: compiled ahead in a second process on a cold cache (:mod:`~piezodob.experiments.precompile`),
-#: ``kind: a controller of it``: the sliding-mode and ADRC loops, the two that take
-#: longest to compile
-PRECOMPILE_AHEAD = {KIND_PIEZO_SMC: "mdob-smc", KIND_ADRC_FF: "adrc-ff"}
 FAULT_SCENARIOS = ("faults-nan", "faults-dropout", "faults-stuck", "faults-spike",
                    "faults-saturation")
 #: (label, file, scenario, title, with the voltage) of the tracking figures
@@ -158,14 +151,6 @@ def _scenario(name: str, quick: bool, model: Any) -> tuple[dict[str, Any], Any, 
     return data, bench, model_for(data, model, bench, sc.source)
 
 
-def _controllers_used() -> list[str]:
-    """The controllers of the scenarios :func:`reproduce` runs (first seen first)."""
-    names = [BUDGET_CONTROLLER]
-    for scen in (*TRACKING_SCENARIOS, *FAULT_SCENARIOS):
-        names += [n for n in load_scenario(scen).data.get("controllers", ()) if n not in names]
-    return names
-
-
 def reproduce(out_dir: str | Path, *, quick: bool = False,
               progress: Progress | None = None, workers: int | None = None) -> dict[str, Any]:
     """Run every scenario and write the outputs; return the metrics dictionary.
@@ -209,25 +194,9 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
     metrics: dict[str, Any] = {"version": METRICS_VERSION,
                                "piezodob_version": piezodob.__version__,
                                "quick": quick, "scenarios": {}}
-    # On a cold numba cache the two largest closed loops compile in a second process
-    # while this one identifies, then compiles the other loops itself.
-    pre = None
-    try:
-        pre = precompile.start(PRECOMPILE_AHEAD) if n_workers > 1 else None
-        if pre is not None and progress is not None:
-            progress("compiling the closed loops, two in a second process (cold cache)")
-        ident = cast(IdentificationOutcome, run_scenario(
-            load_scenario("identification"), quick=quick, progress=progress,
-            workers=n_workers))
-        if pre is not None:
-            precompile.compile_loops(precompile.one_per_kind(_controllers_used(),
-                                                             skip=PRECOMPILE_AHEAD))
-            if not pre.wait() and progress is not None:
-                progress(f"the second process did not compile its loops ({pre.error}); "
-                         "compiling them here")
-    finally:
-        if pre is not None:
-            pre.stop()
+    ident = cast(IdentificationOutcome, run_scenario(
+        load_scenario("identification"), quick=quick, progress=progress,
+        workers=n_workers))
     metrics["scenarios"]["identification"] = ident.metrics
 
     # every simulation left is independent of the others: plan them all, run them on
