@@ -1,4 +1,4 @@
-"""Benchmark of the sampled-data simulator (engine v2) against python-control; prints one
+"""Benchmark of the sampled-data simulator (the C engine) against python-control; prints one
 JSON object.
 
 Case (the paper's Fig. 13, scenario ``force-dob-on`` as ``piezodob reproduce`` runs it):
@@ -37,47 +37,31 @@ engine, integrator
 compile_seconds
     Wall time of the first short call (10 ticks) of ``simulate`` with the Fig. 13 case
     in this process, nothing subtracted, reported separately from the timings above.
-    The kernels use numba's on-disk cache (``cache=True``), so when a valid cache exists
-    this is the *cache-load* time, not a compilation (the package's cache is keyed on
-    a hash of all its sources: any edit under ``src/`` makes it a compilation).
-    Kernels already run while building the case (Bouc–Wen, PI fit) are not included.
-compile_cache_hit
-    Whether that first call loaded ``piezodob.sim.piezo.piezo_loops[kind]`` (``kind``
-    of ``mdob-smc``) from the numba cache (from the dispatcher's ``stats``; ``null``
-    if numba does not expose them).
+    The engine is C built at install: nothing compiles at run time, so this is the
+    first call's own setup (the exact period matrices of the plant, the first
+    allocations), not a compilation.
 compile_seconds_cold
-    A compile-only probe in a child process whose ``NUMBA_CACHE_DIR`` is an empty
-    temporary directory (a real JIT compilation of everything, independent of the
-    cache state; the project's own cache is neither read nor written).  Timed in the
-    child, after its imports: (1) ``run_identification`` of the built-in
-    ``identification`` scenario (quick timing, as ``piezodob reproduce --quick`` runs it,
-    on its bench from ``bench_from``: three open-loop runs with ``OpenLoop``, the PI
-    fit, the validation report, the loop widths), then (2) each built-in controller
-    (``CONTROLLERS``) built around the identified model and run for 10 ticks of the Fig.
-    13 loop.  Together that compiles every kernel ``piezodob reproduce`` uses (the open
-    loop, the four closed-loop kinds, the PI and Bouc–Wen kernels, the exact-period
-    matrices).  Besides the compilations it contains the identification's own
-    computation (~0.1 s warm).  Target: <= 5 s.
+    A first-run probe in a fresh child process, timed in the child after its imports:
+    (1) ``run_identification`` of the built-in ``identification`` scenario (quick
+    timing, as ``piezodob reproduce --quick`` runs it, on its bench from ``bench_from``:
+    three open-loop runs with ``OpenLoop``, the PI fit, the validation report, the loop
+    widths), then (2) each built-in controller (``CONTROLLERS``) built around the
+    identified model and run for 10 ticks of the Fig. 13 loop: everything a first
+    ``piezodob reproduce`` needs before its simulations.  (With the numba engine this
+    was the cold compilation, 26–32 s.)  Target: <= 5 s.
 compile_cold_identification_seconds, compile_cold_controllers_seconds
     The two parts (1) and (2) of ``compile_seconds_cold``.
 compile_cold_process_seconds
     Wall time of that whole child process, seen from the parent: interpreter start,
-    imports (numpy, numba, piezodob; not python-control) and the probe.
+    imports (numpy, scipy, matplotlib's pieces piezodob imports, piezodob; not
+    python-control) and the probe.
 reproduce_quick_seconds_cold
     Wall time of ``piezodob.report.reproduce.reproduce(tmpdir, quick=True)`` (every
-    scenario, metrics, traces, figures, report; default workers) in another child
-    process with another empty ``NUMBA_CACHE_DIR``, timed in the child around the call
-    (its imports excluded).
+    scenario, metrics, traces, figures, report; default workers) in a fresh child
+    process, timed in the child around the call (its imports excluded).
 reproduce_quick_seconds_warm
-    The same call in a third child process that reuses the cache directory the cold
-    run filled: the difference to the cold figure is roughly what compilation costs a
-    first ``piezodob reproduce --quick``.
-reproduce_quick_warm_cache_reused
-    Whether the warm run's numba cache stamp (``piezodob._numba_cache``'s hash of the
-    package sources) was the cold run's, i.e. whether it could load what the cold run
-    compiled.  An edit under ``src/`` between the two invalidates the whole cache; the
-    warm run is then repeated once (against the first warm run's stamp), and if the
-    sources changed again this is ``false`` and the warm figure includes compilations.
+    The same call again in a second fresh child process (the operating system's file
+    cache warm; nothing else is cached between processes).
 simulate_fixed_cost_s
     The fixed cost of one ``simulate()`` call: median wall time of a 1-tick run of the
     Fig. 13 case (mdob-smc, default bench, the Fig. 13 force), after warm-up, over many
@@ -150,8 +134,8 @@ controllers
     as the scenarios build them): ``closed_loop_steps_per_s`` of the same Fig. 13
     closed loop (20 s, 2 s with --quick; end to end through ``simulate``, median of
     repeats; target >= 3e6 each), and ``step_us``, the controller's own step cost in
-    microseconds, measured by a compiled loop calling ``controller_step`` 2e5 times on
-    a synthetic measurement ``y = [value, valid = 1]`` (target < 5 us).
+    microseconds, measured by ``piezodob._c._control.step_loop``, the C step called 2e5
+    times in C on a synthetic measurement ``y = [value, valid = 1]`` (target < 5 us).
 targets
     The targets above.
 
@@ -161,25 +145,23 @@ A discrete-time ``control.nlsys(updfcn, outfcn, dt=Ts, ...)`` whose state is
 ``[plant state (11), Bouc–Wen h, previous voltage, controller state]`` and whose input
 is the reference and its two derivatives.  ``updfcn(t, x, u)`` does, in Python, what
 one tick of the loop does: read the position (no noise, no quantization; ``y = [x,
-1]``), call the controller's ``step`` (the same numba kernel), clip and quantize with
+1]``), call the controller's ``step`` (the same C kernel), clip and quantize with
 the DAC, advance the Bouc–Wen state across the voltage jump
 (``bw_advance``/``bw_position``), then integrate the whole continuous state (mechanics
 *and* the 7 creep lags, as ODEs) over the period with 10 classical RK4 steps, numpy
-arithmetic between the stages.  The right-hand side :func:`plant_rhs` is model code
-compiled with numba (it calls piezodob's ``force_eval``), as a python-control user
-reusing the project's model code would have it; it is compiled (no disk cache) in a
-warm-up run before timing.  It is written here rather than taken from
+arithmetic between the stages.  The right-hand side :func:`plant_rhs` is plain Python
+(it calls piezodob's ``force_eval``, the C kernel), as a python-control user reusing
+the project's model code would write it.  It is written here rather than taken from
 ``piezodob.plants.piezo.piezo_rhs`` because that kernel covers the mechanics only: the
 loop solves the creep lags exactly, and ``piezo_rhs`` leaves their derivatives
 unwritten.  ``outfcn`` returns position and velocity.  It is run by
 ``control.input_output_response(sys, T, U, X0)``.  ``updfcn`` works on a copy of the
 state: ``input_output_response`` keeps a reference to every state it is given.
 
-The comparison is conservative: a compiled right-hand side makes the python-control
-side much faster than one written in numpy (a call from Python costs well under a
-microsecond, a numpy version of the same right-hand side several), so the ratio
-measures the per-tick Python loop and the kernel dispatch, not interpreted
-arithmetic.  The timing is end to end, as for ``simulate`` (building the ``nlsys``,
+(Until the engine was C, the right-hand side was compiled with numba, which made the
+python-control side somewhat faster; the ratio measures the per-tick Python loop, the
+kernel dispatch and the interpreted right-hand side a python-control user has.)
+The timing is end to end, as for ``simulate`` (building the ``nlsys``,
 evaluating the reference, ``input_output_response``).
 
 Semantics and the difference
@@ -207,7 +189,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import statistics
 import subprocess
@@ -217,26 +198,23 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
-import numba
 import numpy as np
 
 from _timing import median_time
+from piezodob._c import _control, _core, _piezo, _truth
 from piezodob.control.basic import LinearFeedback
-from piezodob.control.compiled import controller_step
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.config import load_scenario
 from piezodob.experiments.registry import CONTROLLERS, build_controller
 from piezodob.experiments.runner import force_of, reference_of
 from piezodob.hysteresis import fit_pi
-from piezodob.hysteresis.boucwen import BoucWenHysteresis, bw_advance, bw_position
+from piezodob.hysteresis.boucwen import BoucWenHysteresis
 from piezodob.hysteresis.creep import CREEP_HEADER
 from piezodob.hysteresis.signals import decreasing_triangle
 from piezodob.plants.examples import xy_stage
-from piezodob.plants.forces import force_eval
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim import DAC, Constant, Sensor, simulate, simulate_batch
-from piezodob.sim.components import quantize
-from piezodob.sim.piezo import CHANNELS, piezo_loops
+from piezodob.sim.piezo import CHANNELS
 
 if TYPE_CHECKING:
     import control
@@ -299,12 +277,11 @@ def _first_call_seconds(case: dict) -> float:
 
 
 # --- cold-cache child processes ---------------------------------------------------------
-def _child(args: list[str], cache_dir: str) -> tuple[dict, float]:
-    """Run this file with ``args`` in a child process with ``NUMBA_CACHE_DIR=cache_dir``;
-    its last stdout line (JSON) and the child's wall time seen from here."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
+def _child(args: list[str]) -> tuple[dict, float]:
+    """Run this file with ``args`` in a fresh child process; its last stdout line (JSON)
+    and the child's wall time seen from here."""
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, __file__, *args], env=env, capture_output=True,
+    out = subprocess.run([sys.executable, __file__, *args], capture_output=True,
                          text=True, check=False)
     wall = time.perf_counter() - t0
     if out.returncode != 0:
@@ -331,51 +308,32 @@ def _compile_probe() -> dict:
     return {"identification": t1 - t0, "controllers": t2 - t1, "total": t2 - t0}
 
 
-def _source_hash() -> str | None:
-    """The package-source hash the numba cache of this process is stamped with."""
-    try:
-        from piezodob._numba_cache import package_source_hash
-    except ImportError:
-        return None
-    return package_source_hash()
-
-
 def _reproduce_probe(out_dir: str) -> dict:
-    """Child: ``reproduce(out_dir, quick=True)`` [s] (imports excluded) and the source
-    hash its numba cache entries were stamped with."""
+    """Child: ``reproduce(out_dir, quick=True)`` [s] (imports excluded)."""
     from piezodob.report.reproduce import reproduce
 
     t0 = time.perf_counter()
     reproduce(out_dir, quick=True)
-    return {"total": time.perf_counter() - t0, "source_hash": _source_hash()}
+    return {"total": time.perf_counter() - t0}
 
 
 def _cold_runs() -> dict[str, float]:
-    """The compile-only probe and ``reproduce --quick`` on empty numba caches."""
+    """The first-run probe and ``reproduce --quick`` in fresh processes."""
     out: dict[str, float] = {}
-    with tempfile.TemporaryDirectory(prefix="bench_sim_numba_") as cache_dir:
-        probe, wall = _child(["--compile-probe"], cache_dir)
+    probe, wall = _child(["--compile-probe"])
     out["compile_seconds_cold"] = probe["total"]
     out["compile_cold_identification_seconds"] = probe["identification"]
     out["compile_cold_controllers_seconds"] = probe["controllers"]
     out["compile_cold_process_seconds"] = wall
-    with tempfile.TemporaryDirectory(prefix="bench_sim_numba_") as cache_dir, \
-            tempfile.TemporaryDirectory(prefix="bench_sim_reproduce_") as rep_dir:
-        cold, _ = _child(["--reproduce-probe", os.path.join(rep_dir, "cold")], cache_dir)
-        warm, _ = _child(["--reproduce-probe", os.path.join(rep_dir, "warm")], cache_dir)
-        reused = warm["source_hash"] == cold["source_hash"]
-        if not reused:  # src/ changed in between: the cache was stale; once more
-            prev = warm["source_hash"]
-            warm, _ = _child(["--reproduce-probe", os.path.join(rep_dir, "warm2")], cache_dir)
-            reused = warm["source_hash"] == prev
+    with tempfile.TemporaryDirectory(prefix="bench_sim_reproduce_") as rep_dir:
+        cold, _ = _child(["--reproduce-probe", os.path.join(rep_dir, "cold")])
+        warm, _ = _child(["--reproduce-probe", os.path.join(rep_dir, "warm")])
     out["reproduce_quick_seconds_cold"] = cold["total"]
     out["reproduce_quick_seconds_warm"] = warm["total"]
-    out["reproduce_quick_warm_cache_reused"] = reused
     return out
 
 
 # --- the python-control version ---------------------------------------------------------
-@numba.njit(error_model="numpy")  # no cache=True: nothing is written next to this file
 def plant_rhs(t, s, x_h, m, c, k, inv_tau, cw, w, ftab, out):
     """Full right-hand side of the piezo (second mode absent): mechanics and creep lags.
 
@@ -388,7 +346,7 @@ def plant_rhs(t, s, x_h, m, c, k, inv_tau, cw, w, ftab, out):
         z = s[4 + i]
         x_s += cw[i] * (z - w[i] * x_h)
         out[4 + i] = (x_h - z) * inv_tau[i]
-    f = k * x_s - force_eval(ftab, t, s[0], s[1]) - c * s[1] - k * s[0]
+    f = k * x_s - _piezo.force_eval(ftab, t, s[0], s[1]) - c * s[1] - k * s[0]
     out[0] = s[1]
     out[1] = f / m
     out[2] = 0.0
@@ -436,9 +394,9 @@ def python_control_version(case: dict) -> tuple[control.NonlinearIOSystem, np.nd
         y[0] = s[0]  # ideal sensor, always valid
         ref[:, 0] = u
         ctrl.step(cstate, round(t / ts), y, ref, oracle, u_out, sig)  # cstate in place
-        v = quantize(u_out[0], dac_p)
-        h = bw_advance(xn[ns], v_prev, v, bwp)
-        x_h = bw_position(v, h, bwp)
+        v = _piezo.quantize(u_out[0], dac_p)
+        h = _truth.bw_advance(xn[ns], v_prev, v, bwp)
+        x_h = _truth.bw_position(v, h, bwp)
         for j in range(n_sub):
             tj = t + j * dt
             k1 = rhs(tj, s, x_h)
@@ -502,20 +460,6 @@ def _python_control_comparison(case: dict, duration: float, repeats: int) -> dic
 
 
 # --- controllers ------------------------------------------------------------------------
-@numba.njit(cache=True)
-def _step_loop(kind: int, p: np.ndarray, s: np.ndarray, n: int, ref: np.ndarray,
-               y_amp: float, u: np.ndarray, sig: np.ndarray) -> float:
-    """``n`` controller ticks on a synthetic measurement; the controller's own cost."""
-    y = np.array([0.0, 1.0])  # [value, valid]
-    oracle = np.full(3, np.nan)
-    acc = 0.0
-    for k in range(n):
-        y[0] = ref[0, 0] + y_amp * math.sin(1e-3 * k)
-        controller_step(kind, p, s, k, y, ref, oracle, u, sig)
-        acc += u[0]
-    return acc
-
-
 def _controller_costs(case: dict, duration: float, repeats: int) -> dict[str, dict]:
     """Per built-in piezo controller: closed-loop control steps/s and the step cost [us]."""
     out = {}
@@ -527,10 +471,10 @@ def _controller_costs(case: dict, duration: float, repeats: int) -> dict[str, di
         run = lambda ctrl=ctrl: _run(case, duration, ctrl)  # noqa: E731
         run()
         t_loop = median_time(run, repeats)
-        args = (ctrl.kind, ctrl.params(), ctrl.initial_state(), n_steps, ref, 1e-6,
+        args = (ctrl.kind, np.asarray(ctrl.params(), dtype=np.float64),
+                np.array(ctrl.initial_state(), dtype=np.float64), n_steps, ref.ravel(), 1e-6,
                 np.empty(1), np.empty(len(ctrl.signal_names)))
-        _step_loop(*args)
-        t_step = median_time(lambda args=args: _step_loop(*args), repeats)
+        t_step = median_time(lambda args=args: _control.step_loop(*args), repeats)
         out[name] = {"closed_loop_steps_per_s": n_ticks / t_loop,
                      "step_us": 1e6 * t_step / n_steps}
     return out
@@ -571,24 +515,15 @@ def _batch(case: dict, K: int, repeats: int) -> dict:
             "batch_repeats": repeats, "thread_speedup_pure_compute": _pure_speedup(repeats)}
 
 
-@numba.njit(nogil=True)  # no cache=True: nothing is written next to this file
-def _spin(n: int, x: float) -> float:
-    acc = 0.0
-    for _ in range(n):
-        acc = acc * 0.9999999 + math.sin(acc + x)
-    return acc
-
-
 def _pure_speedup(repeats: int) -> float:
     """What two threads gain on this machine for pure compiled arithmetic without the
     GIL: four chunks of a scalar loop on 1 and on 2 threads (median of repeats)."""
     n = 5_000_000
-    _spin(10, 0.0)
 
     def chunks(threads: int) -> float:
         t0 = time.perf_counter()
         with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(lambda i: _spin(n, 0.1 * i), range(4)))
+            list(pool.map(lambda i: _core.spin(n, 0.1 * i), range(4)))
         return time.perf_counter() - t0
 
     t1 = statistics.median(chunks(1) for _ in range(repeats))
@@ -626,7 +561,8 @@ def main() -> None:
     parser.add_argument("--compile-probe", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--reproduce-probe", metavar="DIR", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.compile_probe:  # child processes of _cold_runs
+    if args.compile_probe:  # child processes of _cold_runs (the name kept for
+        # compare_revisions, which runs it on older numba revisions too)
         print(json.dumps(_compile_probe()))
         return
     if args.reproduce_probe:
@@ -651,8 +587,6 @@ def main() -> None:
 
     # first call in this process (cache load or compilation), reported separately
     compile_s = _first_call_seconds(case)
-    stats = getattr(piezo_loops[case["controller"].kind], "stats", None)
-    cache_hit = None if stats is None else sum(stats.cache_hits.values()) > 0
     cold = _cold_runs()
 
     n_ticks = round(duration / ts)
@@ -671,7 +605,7 @@ def main() -> None:
     xy_ctrl = LinearFeedback(kp=2e5, ki=2e7, Ts=ts, n_coords=2)
     xy_run = lambda: simulate(xy_stage(), xy_ctrl, Constant([100e-6, 150e-6]), 10.0,  # noqa: E731
                               Ts=ts, n_sub=case["n_sub"], engine="compiled")
-    xy_run()  # first call: cache load or compilation
+    xy_run()  # first call: the plant's setup
     affine_rate = round(10.0 / ts) / median_time(xy_run, repeats)
 
     print(
@@ -686,7 +620,6 @@ def main() -> None:
                 "engine": res.params["engine"],
                 "integrator": res.params["integrator"],
                 "compile_seconds": compile_s,
-                "compile_cache_hit": cache_hit,
                 **cold,
                 "simulate_fixed_cost_s": fixed,
                 **batch,
