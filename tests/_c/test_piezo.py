@@ -313,3 +313,19 @@ def test_loop_releases_the_gil() -> None:
         done.set()
         th.join()
     assert during > 0
+
+
+def test_bench_cache_keeps_runs_apart(model: Any) -> None:
+    # a plant keeps its last benches (sim.loop.piezo_bench): each setting gets its own
+    ctrl = build_controller("pid-ff", model, Ts=TS)
+    plant = PiezoActuator()
+    settings: list[dict[str, Any]] = [
+        {"force": SwitchedForce(2.0, 0.1)}, {"force": SineForce(0.5, 20.0)},
+        {"force": SwitchedForce(2.0, 0.1), "Ts": 5e-4}, {"integrator": "rk4"},
+        {"sensor": Sensor(bits=12)}, {"dac": DAC(bits=8)}, {"force": SwitchedForce(2.0, 0.1)}]
+    for kw in settings:
+        ts = kw.get("Ts", TS)
+        c = ctrl if ts == TS else build_controller("pid-ff", model, Ts=ts)
+        a = simulate(plant, c, REF, 0.3, **kw)
+        b = simulate(PiezoActuator(), c, REF, 0.3, **kw)
+        assert _same(a.x, b.x) and _same(a.u, b.u), kw

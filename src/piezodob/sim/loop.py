@@ -87,7 +87,14 @@ from piezodob._resources import check_memory
 from piezodob._validation import check_finite, check_int, check_positive, describe
 from piezodob.control.base import PIEZO_ORACLE, Controller, check_controller
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError, SimulationDivergedError
-from piezodob.plants.forces import Force, NoForce
+from piezodob.plants.forces import (
+    ContactForce,
+    Force,
+    ForceSum,
+    NoForce,
+    SineForce,
+    SwitchedForce,
+)
 from piezodob.plants.general import ControlAffinePlant
 from piezodob.plants.piezo import PiezoActuator
 from piezodob.sim import affine as _affine
@@ -482,10 +489,49 @@ def tick_windows(windows: Sequence[tuple[float, float]] | None, n_ticks: int,
     return out
 
 
+_FORCE_TYPES = (NoForce, SwitchedForce, SineForce, ContactForce)
+_MAX_BENCHES = 32  # benches kept per plant
+
+
+def _bench_key(plant: PiezoActuator, sensor: Sensor, dac: DAC, force: Force,
+               *settings: object) -> tuple | None:
+    """The key of a bench in its plant's cache, or None when it cannot be kept: only the
+    package's own immutable types (a user's subclass could change its table)."""
+    if not (type(plant) is PiezoActuator and type(sensor) is Sensor and type(dac) is DAC):
+        return None
+    terms = force.terms if type(force) is ForceSum else (force,)
+    if not all(type(f) in _FORCE_TYPES for f in terms):
+        return None
+    return (sensor, dac, force, *settings)
+
+
 def piezo_bench(plant: PiezoActuator, sensor: Sensor, dac: DAC, force: Force, Ts: float,
                 n_sub: int, delay: bool, oracle: bool, integrator: Integrator,
                 decimate: int) -> tuple[_piezo.PiezoBench, bool]:
-    """The :class:`~piezodob.sim.piezo.PiezoBench` of a run and whether it is exact."""
+    """The :class:`~piezodob.sim.piezo.PiezoBench` of a run and whether it is exact.
+
+    The loop only reads a bench, so the last few benches of a plant are kept on it
+    (a bench of the package's immutable components; ~25 us of a short run), as its
+    period matrices already are."""
+    key = _bench_key(plant, sensor, dac, force, float(Ts), int(n_sub), bool(delay),
+                     bool(oracle), integrator, int(decimate))
+    cache = plant._derived.setdefault("benches", {}) if key is not None else None  # type: ignore[attr-defined]
+    if cache is not None:
+        hit = cache.get(key)
+        if hit is not None:
+            return hit
+    out = _make_bench(plant, sensor, dac, force, Ts, n_sub, delay, oracle, integrator,
+                      decimate)
+    if cache is not None:
+        if len(cache) >= _MAX_BENCHES:
+            cache.clear()
+        cache[key] = out
+    return out
+
+
+def _make_bench(plant: PiezoActuator, sensor: Sensor, dac: DAC, force: Force, Ts: float,
+                n_sub: int, delay: bool, oracle: bool, integrator: Integrator,
+                decimate: int) -> tuple[_piezo.PiezoBench, bool]:
     ftab = force.table()
     time_only = _piezo.force_is_time_only(ftab)
     if integrator == "exact" and not time_only:
