@@ -329,3 +329,65 @@ def test_bench_cache_keeps_runs_apart(model: Any) -> None:
         a = simulate(plant, c, REF, 0.3, **kw)
         b = simulate(PiezoActuator(), c, REF, 0.3, **kw)
         assert _same(a.x, b.x) and _same(a.u, b.u), kw
+
+
+def test_mechanics_kernels_bit_identical(model: Any) -> None:
+    from piezodob.plants.piezo import (
+        creep_advance,
+        mode2_force,
+        piezo_rhs,
+        rk4_period,
+        static_positions,
+        truth_advance,
+    )
+    from piezodob.plants.piezo_exact import advance_exact, force_quadratic
+
+    rng = np.random.default_rng(11)
+    tab = np.vstack([SwitchedForce(2.0, 0.01, 0.05, 0.01).table(),
+                     ContactForce(1e-4, 1e5, 20.0).table()])
+    for plant in (PiezoActuator(), PiezoActuator(second_mode=SecondMode()),
+                  PiezoActuator(pi_truth=model)):
+        pp = plant.params_array()
+        n = int(pp[7])
+        M, e = plant.period_matrices(TS)
+        ce = plant.creep_decay_table(TS, 4)
+        for _ in range(50):
+            s = np.r_[rng.uniform(0, 2e-4), rng.normal(0, 1e-3), rng.uniform(0, 2e-4),
+                      rng.normal(0, 1e-3), rng.uniform(0, 2e-4, n)]
+            t, x_h = rng.uniform(0, 0.06), rng.uniform(0, 2e-4)
+            o1, o2 = np.zeros(4), np.zeros(4)
+            assert _same(np.float64(cpiezo.piezo_rhs(t, s, x_h, pp, tab, o1)),
+                         np.float64(piezo_rhs(t, s, x_h, pp, tab, o2))) and _same(o1, o2)
+            xs1, xs2 = np.zeros(9), np.zeros(9)
+            cpiezo.static_positions(x_h, s, pp, ce, xs1)
+            static_positions(x_h, s, pp, ce, xs2)
+            assert _same(xs1, xs2)
+            s1, s2 = s.copy(), s.copy()
+            cpiezo.rk4_period(t, TS / 4, 4, s1, xs1, pp, tab)
+            rk4_period(t, TS / 4, 4, s2, xs2, pp, tab)
+            cpiezo.creep_advance(x_h, s1, ce)
+            creep_advance(x_h, s2, ce)
+            assert _same(s1, s2)
+            fq = rng.normal(0, 2, 3)
+            assert cpiezo.force_quadratic(*fq, TS) == force_quadratic(*fq, TS)
+            s1, s2 = s.copy(), s.copy()
+            cpiezo.advance_exact(M, e, s1, x_h, *fq)
+            advance_exact(M, e, s2, x_h, *fq)
+            assert _same(s1, s2)
+            k = rng.normal(0, 1, 6)
+            assert cpiezo.mode2_force(*k) == mode2_force(*k)
+        hv1, hv2 = plant.truth_state(0.0), plant.truth_state(0.0)
+        v = 0.0
+        for v_new in rng.uniform(-20, 120, 200):
+            a = cpiezo.truth_advance(hv1, v, v_new, plant.bw_array(), plant.truth_packed())
+            b = truth_advance(hv2, v, v_new, plant.bw_array(), plant.truth_packed())
+            assert a == b and _same(hv1, hv2)
+            v = v_new
+    with pytest.raises(ValueError):
+        cpiezo.advance_exact(M[:, :-1].copy(), e, np.zeros(8), 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        cpiezo.rk4_period(0.0, 1e-4, 5, np.zeros(8), np.zeros(3), pp, tab)
+    with pytest.raises(ValueError):
+        cpiezo.piezo_rhs(0.0, np.zeros(2), 0.0, pp, tab, np.zeros(4))
+    with pytest.raises(ValueError):
+        cpiezo.truth_advance(np.zeros(1), 0.0, 1.0, plant.bw_array(), plant.truth_packed())

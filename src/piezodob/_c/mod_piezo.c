@@ -592,6 +592,211 @@ static PyObject *py_apply_fault(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* the mechanical kernels for Python (tests, benchmarks; numba's entry points until it
+ * leaves): every size checked first */
+static int need(const pzd_arr *a, const char *name, Py_ssize_t n)
+{
+    return pzd_need_size(a, name, n);
+}
+
+static int force_table(const pzd_arr *tab)
+{
+    if (tab->shape[1] != PZD_FORCE_TABLE_WIDTH) {
+        PyErr_Format(PyExc_ValueError, "ftab must have %d columns, got %zd",
+                     PZD_FORCE_TABLE_WIDTH, tab->shape[1]);
+        return -1;
+    }
+    return 0;
+}
+
+static PyObject *py_piezo_rhs(PyObject *self, PyObject *args)
+{
+    PyObject *s_o, *pp_o, *tab_o, *out_o;
+    double t, x_s, f;
+    pzd_arr a[4];
+    Py_ssize_t n;
+    memset(a, 0, sizeof(a));
+    if (!PyArg_ParseTuple(args, "dOdOOO:piezo_rhs", &t, &s_o, &x_s, &pp_o, &tab_o, &out_o)) {
+        return NULL;
+    }
+    if (pzd_get(s_o, "s", 'd', 1, 0, &a[0]) || pzd_get(pp_o, "pp", 'd', 1, 0, &a[1])
+        || pzd_get(tab_o, "ftab", 'd', 2, 0, &a[2]) || pzd_get(out_o, "out", 'd', 1, 1, &a[3])
+        || plant_array(&a[1], &n) || need(&a[0], "s", PZD_PIEZO_STATE_SIZE)
+        || need(&a[3], "out", PZD_PIEZO_STATE_SIZE) || force_table(&a[2])) {
+        pzd_release(a, 4);
+        return NULL;
+    }
+    f = pzd_piezo_rhs(t, PZD_D(a[0]), x_s, PZD_D(a[1]), PZD_D(a[2]), a[2].shape[0],
+                      PZD_D(a[3]));
+    pzd_release(a, 4);
+    return PyFloat_FromDouble(f);
+}
+
+static PyObject *py_rk4_period(PyObject *self, PyObject *args)
+{
+    PyObject *s_o, *xs_o, *pp_o, *tab_o;
+    double t, dt;
+    long long n_sub;
+    pzd_arr a[4];
+    Py_ssize_t n;
+    memset(a, 0, sizeof(a));
+    if (!PyArg_ParseTuple(args, "ddLOOOO:rk4_period", &t, &dt, &n_sub, &s_o, &xs_o, &pp_o,
+                          &tab_o)) {
+        return NULL;
+    }
+    if (pzd_get(s_o, "s", 'd', 1, 1, &a[0]) || pzd_get(xs_o, "xs", 'd', 1, 0, &a[1])
+        || pzd_get(pp_o, "pp", 'd', 1, 0, &a[2]) || pzd_get(tab_o, "ftab", 'd', 2, 0, &a[3])
+        || plant_array(&a[2], &n) || need(&a[0], "s", PZD_PIEZO_STATE_SIZE)
+        || force_table(&a[3])) {
+        pzd_release(a, 4);
+        return NULL;
+    }
+    if (n_sub < 0 || a[1].size < 2 * n_sub + 1) {
+        pzd_release(a, 4);
+        PyErr_Format(PyExc_ValueError, "xs must have 2 n_sub + 1 = %lld entries (n_sub >= 0)",
+                     2 * n_sub + 1);
+        return NULL;
+    }
+    pzd_rk4_period(t, dt, (int64_t)n_sub, PZD_D(a[0]), PZD_D(a[1]), PZD_D(a[2]),
+                   PZD_D(a[3]), a[3].shape[0]);
+    pzd_release(a, 4);
+    Py_RETURN_NONE;
+}
+
+static PyObject *py_static_positions(PyObject *self, PyObject *args)
+{
+    PyObject *s_o, *pp_o, *e_o, *out_o;
+    double x_h;
+    pzd_arr a[4];
+    Py_ssize_t n;
+    memset(a, 0, sizeof(a));
+    if (!PyArg_ParseTuple(args, "dOOOO:static_positions", &x_h, &s_o, &pp_o, &e_o, &out_o)) {
+        return NULL;
+    }
+    if (pzd_get(s_o, "s", 'd', 1, 0, &a[0]) || pzd_get(pp_o, "pp", 'd', 1, 0, &a[1])
+        || pzd_get(e_o, "e", 'd', 2, 0, &a[2]) || pzd_get(out_o, "out", 'd', 1, 1, &a[3])
+        || plant_array(&a[1], &n)) {
+        pzd_release(a, 4);
+        return NULL;
+    }
+    if (a[2].shape[0] > n || a[0].size < PZD_PS_CREEP + a[2].shape[0]
+        || a[3].size < a[2].shape[1]) {
+        pzd_release(a, 4);
+        PyErr_SetString(PyExc_ValueError, "static_positions: e's rows must be creep modes of "
+                        "pp and s, out must hold e's columns");
+        return NULL;
+    }
+    pzd_static_positions(x_h, PZD_D(a[0]), PZD_D(a[1]), PZD_D(a[2]), a[2].shape[0],
+                         a[2].shape[1], PZD_D(a[3]));
+    pzd_release(a, 4);
+    Py_RETURN_NONE;
+}
+
+static PyObject *py_creep_advance(PyObject *self, PyObject *args)
+{
+    PyObject *s_o, *e_o;
+    double x_h;
+    pzd_arr a[2];
+    memset(a, 0, sizeof(a));
+    if (!PyArg_ParseTuple(args, "dOO:creep_advance", &x_h, &s_o, &e_o)) {
+        return NULL;
+    }
+    if (pzd_get(s_o, "s", 'd', 1, 1, &a[0]) || pzd_get(e_o, "e", 'd', 2, 0, &a[1])) {
+        pzd_release(a, 2);
+        return NULL;
+    }
+    if (a[0].size < PZD_PS_CREEP + a[1].shape[0] || (a[1].shape[0] > 0 && a[1].shape[1] < 1)) {
+        pzd_release(a, 2);
+        PyErr_SetString(PyExc_ValueError, "creep_advance: s must hold e's creep lags and e "
+                        "at least one column");
+        return NULL;
+    }
+    pzd_creep_advance(x_h, PZD_D(a[0]), PZD_D(a[1]), a[1].shape[0], a[1].shape[1]);
+    pzd_release(a, 2);
+    Py_RETURN_NONE;
+}
+
+static PyObject *py_advance_exact(PyObject *self, PyObject *args)
+{
+    PyObject *M_o, *e_o, *s_o;
+    double x_h, f0, f1, f2;
+    pzd_arr a[3];
+    Py_ssize_t nm;
+    memset(a, 0, sizeof(a));
+    if (!PyArg_ParseTuple(args, "OOOdddd:advance_exact", &M_o, &e_o, &s_o, &x_h, &f0, &f1,
+                          &f2)) {
+        return NULL;
+    }
+    if (pzd_get(M_o, "M", 'd', 2, 0, &a[0]) || pzd_get(e_o, "e", 'd', 1, 0, &a[1])
+        || pzd_get(s_o, "s", 'd', 1, 1, &a[2])) {
+        pzd_release(a, 3);
+        return NULL;
+    }
+    nm = a[0].shape[0];
+    if ((nm != 2 && nm != 4) || a[0].shape[1] != nm + a[1].size + 4
+        || a[2].size < PZD_PS_CREEP + a[1].size) {
+        pzd_release(a, 3);
+        PyErr_SetString(PyExc_ValueError, "advance_exact: M must be (2 or 4, nm + n + 4) with n "
+                        "= len(e) creep lags, s must hold 4 + n entries");
+        return NULL;
+    }
+    pzd_advance_exact(PZD_D(a[0]), nm, PZD_D(a[1]), a[1].size, PZD_D(a[2]), x_h, f0, f1, f2);
+    pzd_release(a, 3);
+    Py_RETURN_NONE;
+}
+
+static PyObject *py_force_quadratic(PyObject *self, PyObject *args)
+{
+    double fa, fb, fc, Ts, f0, f1, f2;
+    if (!PyArg_ParseTuple(args, "dddd:force_quadratic", &fa, &fb, &fc, &Ts)) {
+        return NULL;
+    }
+    pzd_force_quadratic(fa, fb, fc, Ts, &f0, &f1, &f2);
+    return Py_BuildValue("(ddd)", f0, f1, f2);
+}
+
+static PyObject *py_mode2_force(PyObject *self, PyObject *args)
+{
+    double k2, c2, x1, v1, x2, v2;
+    if (!PyArg_ParseTuple(args, "dddddd:mode2_force", &k2, &c2, &x1, &v1, &x2, &v2)) {
+        return NULL;
+    }
+    return PyFloat_FromDouble(pzd_mode2_force(k2, c2, x1, v1, x2, v2));
+}
+
+static PyObject *py_truth_advance(PyObject *self, PyObject *args)
+{
+    PyObject *hv_o, *bwp_o, *tq_o;
+    double v_prev, v_new, x;
+    pzd_arr a[3];
+    memset(a, 0, sizeof(a));
+    if (!PyArg_ParseTuple(args, "OddOO:truth_advance", &hv_o, &v_prev, &v_new, &bwp_o, &tq_o)) {
+        return NULL;
+    }
+    if (pzd_get(hv_o, "hv", 'd', 1, 1, &a[0]) || pzd_get(bwp_o, "bwp", 'd', 1, 0, &a[1])
+        || pzd_get(tq_o, "tq", 'd', 1, 0, &a[2])) {
+        pzd_release(a, 3);
+        return NULL;
+    }
+    if (a[2].size > 0) {
+        const double *q = PZD_D(a[2]);
+        double hi = (double)a[2].size;
+        if (a[2].size < 5 || !whole_in(q[2], hi) || !whole_in(q[3], hi) || !whole_in(q[4], hi)
+            || pzd_packed_length(q) > a[2].size || a[0].size < 1 + (Py_ssize_t)q[3]) {
+            pzd_release(a, 3);
+            PyErr_SetString(PyExc_ValueError, "truth_advance: tq is not a packed chain, or hv "
+                            "does not hold 1 + its plays");
+            return NULL;
+        }
+    } else if (need(&a[1], "bwp", PZD_BOUC_WEN_PARAMS_SIZE) || need(&a[0], "hv", 1)) {
+        pzd_release(a, 3);
+        return NULL;
+    }
+    x = pzd_truth_advance(PZD_D(a[0]), v_prev, v_new, PZD_D(a[1]), PZD_D(a[2]), a[2].size);
+    pzd_release(a, 3);
+    return PyFloat_FromDouble(x);
+}
+
 static PyMethodDef methods[] = {
     {"piezo_loop", piezo_loop, METH_VARARGS,
      "piezo_loop(kind, n_ticks, bench, sched, run, cp, cs)\n--\n\n"
@@ -604,6 +809,26 @@ static PyMethodDef methods[] = {
     {"creep_decay_table", py_creep_decay_table, METH_VARARGS,
      "creep_decay_table(pp, dt, n_sub, out)\n--\n\n"
      "out[i, q] = exp(-(q dt / 2) / tau_i), q = 0 .. 2 n_sub."},
+    {"piezo_rhs", py_piezo_rhs, METH_VARARGS,
+     "piezo_rhs(t, s, x_s, pp, ftab, out)\n--\n\n"
+     "d s[0:4] / dt into out[0:4]; returns the external force."},
+    {"rk4_period", py_rk4_period, METH_VARARGS,
+     "rk4_period(t, dt, n_sub, s, xs, pp, ftab)\n--\n\n"
+     "n_sub RK4 steps of s[0:4] over one period (in place)."},
+    {"static_positions", py_static_positions, METH_VARARGS,
+     "static_positions(x_h, s, pp, e, out)\n--\n\n"
+     "The static position at the creep table's stage offsets."},
+    {"creep_advance", py_creep_advance, METH_VARARGS,
+     "creep_advance(x_h, s, e)\n--\n\nThe creep lags of s to the period's end (in place)."},
+    {"advance_exact", py_advance_exact, METH_VARARGS,
+     "advance_exact(M, e, s, x_h, f0, f1, f2)\n--\n\nOne exact period of s (in place)."},
+    {"force_quadratic", py_force_quadratic, METH_VARARGS,
+     "force_quadratic(fa, fb, fc, Ts)\n--\n\n(f0, f1, f2) of the quadratic hold."},
+    {"mode2_force", py_mode2_force, METH_VARARGS,
+     "mode2_force(k2, c2, x1, v1, x2, v2)\n--\n\nk2 (x1 - x2) + c2 (v1 - v2)."},
+    {"truth_advance", py_truth_advance, METH_VARARGS,
+     "truth_advance(hv, v_prev, v_new, bwp, tq)\n--\n\n"
+     "The true hysteresis along the jump (hv in place); returns x_h(v_new)."},
     {"quantize", py_quantize, METH_VARARGS,
      "quantize(x, p)\n--\n\nClip to [lo, hi] and round to the grid of step lsb."},
     {"apply_fault", py_apply_fault, METH_VARARGS,
