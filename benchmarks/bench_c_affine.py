@@ -1,19 +1,21 @@
-"""The control-affine loop in C (piezodob._c._affine.loop) against numba's
-(piezodob.sim.affine.affine_loops); prints JSON.
+"""The control-affine loop in C (piezodob._c._affine.loop) against the Python loop
+around the same C tick functions and the C controller step (what a custom controller's
+path runs: piezodob.sim.affine.run_controller_python); prints JSON.
 
-Both loops run in this process on the same bundles, in interleaved rounds (C, numba,
-C, ...); each figure is the median over the rounds, after one warm-up call of each
-(numba's compile or cache load is not timed).  Every round's outputs are checked equal
-bit for bit.
+Both paths run in this process on the same bundles, in interleaved rounds (C loop,
+Python loop, C loop, ...); each figure is the median over the rounds, after one warm-up
+call of each.  Every round's outputs are checked equal bit for bit.
 
 Keys: one per case ``<plant>/<controller>/n_sub=<n>``, each with ``c_s`` and
-``numba_s`` (s per run of ``ticks`` ticks), ``c_ns_per_tick``, ``speedup`` (numba / c)
-and ``bit_identical``; then ``python_ticks``: the per-tick cost [us] of the Python path (a
-Python loop around the tick functions, with the C step of the controller): the C tick
-functions (every array checked on each call), the ``Ticks`` object (checked once; what
-the simulator's Python paths use) and numba's entry points; ``threads``: two C loops one
-after the other against two threads (the loop releases the GIL; ``ratio`` about 2 with
-two free cores); and ``load`` (the 1-minute load average before and after).
+``python_s`` (s per run of ``ticks`` ticks; the Python loop runs ``python_ticks``
+ticks, scaled to ``ticks``), ``c_ns_per_tick``, ``speedup`` (python / c) and
+``bit_identical`` (the C loop's first ``python_ticks`` ticks against the Python loop's);
+then ``python_ticks``: the per-tick cost [us] of the Python path (a Python loop around
+the tick functions, with the C step of the controller): the C tick functions (every
+array checked on each call) and the ``Ticks`` object (checked once; what the
+simulator's Python paths use); ``threads``: two C loops one after the other against two
+threads (the loop releases the GIL; ``ratio`` about 2 with two free cores); and
+``load`` (the 1-minute load average before and after).
 
 Run: ``python benchmarks/bench_c_affine.py [--quick]``.
 """
@@ -30,11 +32,9 @@ import numpy as np
 
 from piezodob._c import _affine as c_affine
 from piezodob._c import _control as c_control
-from piezodob._jit import entry
 from piezodob.control import LinearFeedback
 from piezodob.experiments.registry import build_controller, probe_model
 from piezodob.plants.examples import two_link_manipulator, xy_stage
-from piezodob.sim import _affine_numba as nb_affine
 from piezodob.sim import affine
 from piezodob.sim.controllers import plan_controller, run_arrays
 
@@ -72,32 +72,45 @@ def _timed(fn) -> float:
     return time.perf_counter() - t0
 
 
+def _python_loop(kind: int, n_ticks: int, bench, sched, r, cp, cs) -> int:
+    """The Python loop around the C tick functions (a Ticks object) and the C step."""
+    def step(cs, k, y, ref, oracle, u, sig):
+        c_control.step(kind, cp, cs, k, y, ref, oracle, u, sig)
+
+    return affine.run_controller_python(n_ticks, bench, sched, r, step, cs)
+
+
 def bench_loop(plant_name: str, plant, ctrl_name: str, ctrl, n_ticks: int, n_sub: int,
                rounds: int) -> dict[str, object]:
     bench, sched, cp, cs0, n_sig = _case(plant, ctrl, n_ticks, n_sub)
     kind = ctrl.kind
-    nb = nb_affine.affine_loops[kind]
+    n_py = max(1, n_ticks // 10)  # the Python loop is slower: fewer ticks, scaled
     same = True
-    times: dict[str, list[float]] = {"c": [], "numba": []}
+    times: dict[str, list[float]] = {"c": [], "python": []}
     for i in range(rounds + 1):
         r1, cs1 = _fresh(n_ticks, n_sig, cs0)
         r2, cs2 = _fresh(n_ticks, n_sig, cs0)
         t0 = time.perf_counter()
-        c_affine.loop(kind, n_ticks, bench, sched, r1, cp, cs1)
+        d1 = c_affine.loop(kind, n_ticks, bench, sched, r1, cp, cs1)
         tc = time.perf_counter() - t0
         t0 = time.perf_counter()
-        nb(n_ticks, bench, sched, r2, cp, cs2)
-        tn = time.perf_counter() - t0
-        if i:  # the first round warms up (numba's compile or cache load)
+        d2 = _python_loop(kind, n_py, bench, sched, r2, cp, cs2)
+        tp = (time.perf_counter() - t0) * n_ticks / n_py
+        if i:  # the first round warms up
             times["c"].append(tc)
-            times["numba"].append(tn)
-        same = same and all(np.array_equal(a, b, equal_nan=True)
-                            for a, b in zip(r1, r2, strict=True))
-        same = same and np.array_equal(cs1, cs2, equal_nan=True)
+            times["python"].append(tp)
+        if i == 0:  # the first n_py ticks of the C loop against the Python loop
+            r3, cs3 = _fresh(n_ticks, n_sig, cs0)
+            d3 = c_affine.loop(kind, n_py, bench, sched, r3, cp, cs3)
+            same = d1 == n_ticks and d2 == d3 == n_py
+            same = same and all(np.array_equal(a, b, equal_nan=True)
+                                for a, b in zip(r2, r3, strict=True))
+            same = same and np.array_equal(cs2, cs3, equal_nan=True)
     c_s = statistics.median(times["c"])
-    n_s = statistics.median(times["numba"])
-    return {"c_s": c_s, "numba_s": n_s, "c_ns_per_tick": 1e9 * c_s / n_ticks,
-            "speedup": n_s / c_s, "bit_identical": bool(same), "ticks": n_ticks}
+    p_s = statistics.median(times["python"])
+    return {"c_s": c_s, "python_s": p_s, "c_ns_per_tick": 1e9 * c_s / n_ticks,
+            "speedup": p_s / c_s, "bit_identical": bool(same), "ticks": n_ticks,
+            "python_ticks": n_py}
 
 
 def bench_python_ticks(n_ticks: int, rounds: int) -> dict[str, object]:
@@ -107,8 +120,6 @@ def bench_python_ticks(n_ticks: int, rounds: int) -> dict[str, object]:
 
     def step(cs, k, y, ref, oracle, u, sig):
         c_control.step(kind, cp, cs, k, y, ref, oracle, u, sig)
-
-    nb_sense, nb_apply = entry(nb_affine.tick_sense), entry(nb_affine.tick_apply)
 
     def run(sense, apply):
         r, cs = _fresh(n_ticks, n_sig, cs0)
@@ -132,17 +143,16 @@ def bench_python_ticks(n_ticks: int, rounds: int) -> dict[str, object]:
             step(cs, k, y, ref[k], oracle, u, o_sig[k])
             apply(k)
 
-    times: dict[str, list[float]] = {"c_functions": [], "c_ticks_object": [], "numba": []}
+    times: dict[str, list[float]] = {"c_functions": [], "c_ticks_object": []}
     for i in range(rounds + 1):
         tc = _timed(lambda: run(c_affine.tick_sense, c_affine.tick_apply))
         to = _timed(run_object)
-        tn = _timed(lambda: run(nb_sense, nb_apply))
         if i:
             times["c_functions"].append(tc)
             times["c_ticks_object"].append(to)
-            times["numba"].append(tn)
     us = {k: 1e6 * statistics.median(v) / n_ticks for k, v in times.items()}
-    return {"us_per_tick": us, "speedup_ticks_object": us["numba"] / us["c_ticks_object"],
+    return {"us_per_tick": us,
+            "speedup_ticks_object": us["c_functions"] / us["c_ticks_object"],
             "ticks": n_ticks}
 
 

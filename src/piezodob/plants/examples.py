@@ -2,9 +2,8 @@
 two-link manipulator and a cross-coupled XY stage, each with a kernel
 ``kernel(X, Xd, p, f_out, b_out)`` written once in C (``include/pzd_affine.h``, called
 here through :mod:`piezodob._c._affine`) that the C simulation loop runs directly (kind
-codes ``AFFINE_KIND_TWO_LINK``, ``AFFINE_KIND_XY_STAGE``).  Their numba versions
-(:mod:`piezodob.plants._examples_numba`) are kept until numba leaves, as the reference
-of the C's tests.
+codes ``AFFINE_KIND_TWO_LINK``, ``AFFINE_KIND_XY_STAGE``).  The C is the only
+implementation: these functions and the simulation run the same code.
 """
 
 from __future__ import annotations

@@ -8,10 +8,7 @@ and delay, recording, ``n_sub`` RK4 steps of a built-in plant kernel).  The C lo
 :func:`run_controller_python` (a Python controller on a built-in plant) call the same
 two; a plant whose ``f``, ``b`` are Python code runs in :func:`run_python`, a Python
 loop around ``tick_sense`` and ``tick_command`` (``tick_apply`` without the plant) and
-the plant's RK4 in Python.  The numba version of the same functions
-(:mod:`piezodob.sim._affine_numba`: ``tick_sense``, ``tick_apply``, ``affine_loops``,
-still importable from here) is the reference of the C's tests until numba leaves; no
-simulation runs it.
+the plant's RK4 in Python.
 
 The arrays a built-in plant's run needs travel in three bundles, as in the piezo
 family (:mod:`piezodob.sim.piezo`): :class:`AffineBench` (what does not change during
@@ -43,21 +40,6 @@ from piezodob.plants.general import (
 __all__ = ["AFFINE_KIND_PYTHON", "LOOP_PARAMS", "AffineBench", "AffineRun", "AffineSchedule",
            "affine_loop", "affine_run", "disturbance", "disturbance_times",
            "run_controller_python", "run_python"]
-
-# the numba reference (piezodob.sim._affine_numba), imported on first use only: no
-# simulation runs it, and this module does not import numba
-_NUMBA_REFERENCE = ("affine_loops", "tick_apply", "tick_sense", "_tick_sense_py",
-                    "_tick_apply_py", "_quantize_py")
-
-
-def __getattr__(name: str) -> object:
-    """``affine_loops``, ``tick_sense``, ``tick_apply``: the numba reference, from
-    :mod:`piezodob.sim._affine_numba` (the tests' and benchmarks' reference)."""
-    if name in _NUMBA_REFERENCE:
-        from piezodob.sim import _affine_numba
-
-        return getattr(_affine_numba, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 #: Scalar settings of a built-in plant's run: the period, the RK4 sub-steps, the
 #: computation delay and the oracle (1 or 0), and the plant's kernel
@@ -224,8 +206,8 @@ def affine_loop(kind: int, n_ticks: int, b: AffineBench, sc: AffineSchedule, r: 
 
     The loop is the C engine's (:mod:`piezodob._c._affine`, ``pzd_affine_loop``; it
     checks every array and the controller's vectors first and runs with the GIL
-    released), bit-identical to the numba loop ``affine_loops[kind]``
-    (:mod:`piezodob.sim._affine_numba`).
+    released): the same C tick functions as :func:`run_controller_python` around the
+    C step of the controller, so both paths give the same results bit for bit.
 
     Parameters
     ----------
