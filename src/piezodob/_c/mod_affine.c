@@ -4,8 +4,8 @@
  * Python side: every array is taken through the buffer protocol and every size, shape
  * and index a kernel will use is checked before it runs (a bad argument raises
  * TypeError/ValueError naming it, never a crash).  The plant functions take the arrays
- * the numba kernels of piezodob.plants.examples take; tick_sense and tick_apply those of
- * piezodob.sim.affine's. */
+ * piezodob.plants.examples passes; tick_sense and tick_apply the fields of
+ * piezodob.sim.affine's bundles. */
 #include "pzd_py.h"
 #include "pzd_common.h"
 #include "pzd_layouts.h"
@@ -384,9 +384,9 @@ static PyObject *tick_command(PyObject *self, PyObject *args)
 }
 
 /* --- the plants ---------------------------------------------------------------------- */
-/* q, qd, p, f_out, b_out as the numba kernels take them: q, qd at least 2 elements, p
- * the plant's parameter block, f_out at least 2, b_out 2-D of at least 2 x 2 (filled
- * at row stride b_out.shape[1], as numba indexes b_out[i, j]) */
+/* q, qd, p, f_out, b_out as piezodob.plants.examples passes them: q, qd at least 2
+ * elements, p the plant's parameter block, f_out at least 2, b_out 2-D of at least 2 x 2
+ * (filled at row stride b_out.shape[1]: b_out[i, j] in numpy) */
 static int get_fb_args(PyObject *args, const char *fname, int64_t need_p, pzd_arr *a)
 {
     PyObject *o[5];
@@ -842,12 +842,13 @@ static PyMethodDef methods[] = {
      "AffineRun), the GIL released; returns the ticks completed."},
     {"tick_sense", tick_sense, METH_VARARGS,
      "tick_sense(k, lp, sensor_p, noise, dist, s, y, oracle)\n--\n\n"
-     "t_k of piezodob.sim.affine.tick_sense: False if the state is not finite; else "
+     "t_k of a built-in plant's run (piezodob.sim.affine): False if the state is not "
+     "finite; else "
      "sample y and set the oracle, True."},
     {"tick_apply", tick_apply, METH_VARARGS,
      "tick_apply(k, lp, pp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u, "
      "o_v, o_f, f, b, kbuf, st)\n--\n\n"
-     "After the controller (piezodob.sim.affine.tick_apply): False if u is not finite; "
+     "After the controller (piezodob.sim.affine's tick): False if u is not finite; "
      "else DAC and delay, records, the period's RK4 steps, True."},
     {"tick_command", tick_command, METH_VARARGS,
      "tick_command(k, lp, dac_p, dist, s, y, u, v_app, v_pending, o_x, o_xd, o_y, o_u, o_v, "

@@ -1,21 +1,22 @@
 /* pzd_affine.h: the control-affine family of the sampled-data loop (C99, double).
  *
- * The built-in plants X'' = f(X, X') + b(X) u + d (piezodob.plants.examples):
- *   pzd_two_link_mass_matrix <- two_link_mass_matrix
- *   pzd_two_link_energy      <- two_link_energy
- *   pzd_two_link_fb          <- two_link_fb
- *   pzd_xy_stage_fb          <- xy_stage_fb
+ * The built-in plants X'' = f(X, X') + b(X) u + d (piezodob.plants.examples calls
+ * them through mod_affine.c):
+ *   pzd_two_link_mass_matrix  (two_link_mass_matrix)
+ *   pzd_two_link_energy       (two_link_energy)
+ *   pzd_two_link_fb           (two_link_fb)
+ *   pzd_xy_stage_fb           (xy_stage_fb)
  * and the tick of a built-in plant's run (piezodob.sim.affine):
- *   pzd_affine_rhs           <- _affine_rhs
- *   pzd_affine_period        <- _period (n_sub classical RK4 steps)
- *   pzd_affine_tick_sense    <- tick_sense
- *   pzd_affine_tick_command  <- the DAC, delay and records of tick_apply (and of
- *                               run_python, the loop of a Python plant)
- *   pzd_affine_tick_apply    <- tick_apply
- *   pzd_affine_loop          <- the compiled loop of each controller kind
- *                               (affine_loops[kind]), the controller's step from
- *                               pzd_control.h
- * Same arithmetic in the same order as the numba kernels (bit-identical results).
+ *   pzd_affine_rhs            [X', f + b u + d]
+ *   pzd_affine_period         n_sub classical RK4 steps
+ *   pzd_affine_tick_sense     _affine.tick_sense
+ *   pzd_affine_tick_command   the DAC, delay and records of tick_apply (and of
+ *                             run_python, the loop of a Python plant)
+ *   pzd_affine_tick_apply     _affine.tick_apply
+ *   pzd_affine_loop           the compiled loop of each controller kind
+ *                             (affine_loop), the controller's step from pzd_control.h
+ * Pure IEEE double arithmetic in a fixed order (no fast-math, no contraction): the C
+ * loop and the Python loop around the same tick functions give the same bits.
  *
  * Arrays are flat, C order.  A matrix b of shape (m, m) is b[i * m + j]; the
  * run's arrays are described with pzd_affine_run below.  Nothing here checks a size:
@@ -140,7 +141,7 @@ PZD_AFFINE_INLINE void pzd_xy_stage_fb(const double *X, const double *Xd, const 
 /* out = [X', f + b u + d] for the order-2 state [X, X'] of m coordinates; f (m), b
  * (m x m) scratch.  kind: PZD_AFFINE_KIND_TWO_LINK (f and b computed here) or
  * PZD_AFFINE_KIND_XY_STAGE (f here; b, constant, set by the caller: pzd_xy_stage_b);
- * any other: f and b are used as they are, as the numba kernel does. */
+ * any other: f and b are used as they are. */
 PZD_AFFINE_INLINE void pzd_affine_rhs(int64_t kind, const double *p, int64_t m,
                                       const double *X, const double *Xd, const double *u,
                                       const double *d, double *f, double *b, double *out)
@@ -163,7 +164,7 @@ PZD_AFFINE_INLINE void pzd_affine_rhs(int64_t kind, const double *p, int64_t m,
 
 /* n_sub classical RK4 steps of s (2 m) with the input v held; dist_k (n_sub, 3, m) the
  * disturbance at the stage times; st (2 m), f (m), b (m x m), kb (4 x 2 m) scratch,
- * which end holding what the numba kernel leaves there (the last stage's values).  For
+ * which end holding the last stage's values (f, b, st and the four stages).  For
  * m = PZD_AFFINE_M (the built-in plants; the only m it takes) the stages run in local
  * arrays, which the compiler keeps in registers (the scratch arrays could alias the
  * state for all it knows), and are copied to the scratch at the end: the same
@@ -320,7 +321,7 @@ PZD_AFFINE_INLINE int pzd_affine_tick_command(const pzd_affine_run *r, int64_t k
 /* After the controller: 0 if the command u is not finite; else DAC and delay,
  * recording of row k (pzd_affine_tick_command), the period's n_sub RK4 steps of the
  * built-in plant (lp's plant_kind: PZD_AFFINE_KIND_TWO_LINK, anything else the XY
- * stage, as the numba kernel), and 1.  Needs m = PZD_AFFINE_M (2) and n = 2 m. */
+ * stage), and 1.  Needs m = PZD_AFFINE_M (2) and n = 2 m. */
 PZD_AFFINE_INLINE int pzd_affine_tick_apply(const pzd_affine_run *r, int64_t k)
 {
     const double *d_row;
@@ -352,10 +353,10 @@ typedef struct {
     double *s, *sig;
 } pzd_affine_ctrl;
 
-/* controller_step(kind, p, s, k, y, ref[k], oracle, u, sig[k]) of the numba loop: the
+/* The controller's step at tick k (what _control.step computes for the kind): the
  * linear feedback on each of its n_lf = min(n_s, m) coordinates (ref row 0), the other
  * kinds through pzd_ctrl_step with the sample [y0, y1, NaN] (they read value and valid,
- * y[0] and y[1], as the numba kernels do), the reference column 0 and the oracle. */
+ * y[0] and y[1]), the reference column 0 and the oracle. */
 PZD_AFFINE_INLINE void pzd_affine_controller(const int64_t kind, const pzd_affine_ctrl *c,
                                              const pzd_affine_run *r, int64_t k)
 {
@@ -394,7 +395,7 @@ PZD_AFFINE_INLINE int64_t pzd_affine_loop_kind(const int64_t kind, int64_t n_tic
 }
 
 /* n_ticks ticks of a built-in plant (m = 2, n = 4) with the built-in controller c->kind
- * (one loop specialised per kind, as numba compiles one per kind); returns the ticks
+ * (one loop specialised per kind); returns the ticks
  * completed (fewer if the state or the command became non-finite).  The caller checks
  * every size (and pzd_ctrl_check) first, m >= 2 and ref_rows >= 3. */
 static inline int64_t pzd_affine_loop(int64_t n_ticks, const pzd_affine_run *r,
