@@ -8,9 +8,12 @@ Each command runs as a child process, the way a user starts it.  For every run i
 records the wall time, the CPU time of the child and of every process it waited for
 (user + system, from ``os.wait4``/``RUSAGE_CHILDREN``), and the machine's one-minute
 load average just before the run, so that a figure quoted from it says how busy the
-machine was.  ``cold`` runs point ``NUMBA_CACHE_DIR`` at a new empty folder: what a
-first run on a fresh install pays for compilation; ``warm`` runs reuse the cache the
-first warm run filled.
+machine was.  ``cold`` runs point ``PYTHONPYCACHEPREFIX`` at a new empty folder, so
+that every module of piezodob and of its dependencies is compiled to bytecode again:
+what the first run after a fresh install pays (the C engine is built at install, so
+nothing else is compiled at run time; with the numba engine of older revisions the
+cold runs also emptied ``NUMBA_CACHE_DIR``); ``warm`` runs reuse the caches the first
+warm run filled.
 
 - ``reproduce --quick``: cold (``--cold`` runs) and warm (``--repeats`` runs);
 - ``simulate sine --quick``: cold and warm;
@@ -98,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                 cold = []
                 for i in range(args.cold):
                     fresh = Path(tmp) / f"cache-{sub[0]}-{sub[1]}-{i}"  # new for every run
-                    env = {**os.environ, "NUMBA_CACHE_DIR": str(fresh)}
+                    env = {**os.environ, "PYTHONPYCACHEPREFIX": str(fresh / "pyc"),
+                           "NUMBA_CACHE_DIR": str(fresh / "numba")}
                     cold.append(run_timed([*exe, *sub, *extra], env=env))
                     print(f"{label} cold {i + 1}: {cold[-1]}", file=sys.stderr)
                 if cold:
