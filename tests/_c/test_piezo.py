@@ -43,6 +43,8 @@ from piezodob.sim.components import DAC, Sensor, quantize
 from piezodob.sim.faults import SensorFault, apply_fault
 from piezodob.sim.reference import MultiSine, StepSequence
 
+from . import _piezo_ref
+
 N = 2500  # ticks per run
 TS = 1e-3
 FAULTS = (SensorFault("nan", 0.30, 0.32), SensorFault("dropout", 0.5, 0.56),
@@ -67,17 +69,26 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
-class Twin:
-    """Runs the numba loop on a copy of every loop's bundles beside the C loop."""
+def _reference_loop() -> Any:
+    """The numba loop while numba is there, else the plain-Python one (_piezo_ref)."""
+    loops = getattr(numba_piezo, "piezo_loops", None)
+    if loops is None:
+        return _piezo_ref.loop
+    return lambda kind, n, b, sc, r, cp, cs: int(loops[kind](n, b, sc, r, cp, cs))
 
-    def __init__(self) -> None:
+
+class Twin:
+    """Runs the reference loop on a copy of every loop's bundles beside the C loop."""
+
+    def __init__(self, reference: Any = None) -> None:
         self.runs = 0
         self.ticks = 0
+        self.reference = _reference_loop() if reference is None else reference
 
     def __call__(self, kind: int, n: int, b: Any, sc: Any, r: Any, cp: np.ndarray,
                  cs: np.ndarray) -> int:
         r2, cs2 = _copy(r), cs.copy()
-        want = int(numba_piezo.piezo_loops[kind](n, b, sc, r2, cp, cs2))
+        want = int(self.reference(kind, n, b, sc, r2, cp, cs2))
         got = cpiezo.piezo_loop(kind, n, b, sc, r, cp, cs)
         assert got == want
         for name in r._fields:
@@ -225,7 +236,7 @@ def _bundles() -> tuple[Any, ...]:
     def grab(kind: int, n: int, b: Any, sc: Any, r: Any, cp: np.ndarray,
              cs: np.ndarray) -> int:
         got["a"] = (kind, n, b, sc, _copy(r), cp.copy(), cs.copy())
-        return int(numba_piezo.piezo_loops[kind](n, b, sc, r, cp, cs))
+        return cpiezo.piezo_loop(kind, n, b, sc, r, cp, cs)
 
     mp = pytest.MonkeyPatch()
     mp.setattr(numba_piezo, "piezo_loop", grab)
@@ -391,3 +402,78 @@ def test_mechanics_kernels_bit_identical(model: Any) -> None:
         cpiezo.piezo_rhs(0.0, np.zeros(2), 0.0, pp, tab, np.zeros(4))
     with pytest.raises(ValueError):
         cpiezo.truth_advance(np.zeros(1), 0.0, 1.0, plant.bw_array(), plant.truth_packed())
+
+
+SHORT_FAULTS = (SensorFault("nan", 0.10, 0.11), SensorFault("dropout", 0.2, 0.23),
+                SensorFault("stuck", 0.3, 0.4), SensorFault("spike", 0.45, 0.6, 2e-6, 7))
+
+
+@pytest.mark.parametrize("case", ["exact", "rk4-contact", "exact-mode2-delay", "rk4-mode2"])
+@pytest.mark.parametrize("name", ["mdob-smc", "pid-ff", "adrc1-ff", "ff", "smc1"])
+def test_loop_equals_plain_python(monkeypatch: pytest.MonkeyPatch, model: Any, name: str,
+                                  case: str) -> None:
+    """The C loop against the loop written out in plain Python (no numba)."""
+    integ, force, mode2, delay, faults, dec, _ = CASES[case]
+    twin = Twin(_piezo_ref.loop)
+    monkeypatch.setattr(numba_piezo, "piezo_loop", twin)
+    plant = PiezoActuator(second_mode=SecondMode() if mode2 else None)
+    ctrl = build_controller(name, model, Ts=TS, delay=int(delay), observer_on=0.1)
+    simulate(plant, ctrl, REF, 0.7, Ts=TS, n_sub=2, force=force, delay=delay,
+             faults=SHORT_FAULTS if faults else (), integrator=integ, decimate=dec,
+             metric_windows=[(0.0, 0.4), (0.25, math.inf)], seed=3)
+    assert twin.ticks == 700
+
+
+def test_plant_kernels_equal_plain_python(model: Any) -> None:
+    """The C kernels against their formulas in plain Python (_piezo_ref; no numba)."""
+    rng = np.random.default_rng(5)
+    tab = np.vstack([SwitchedForce(2.0, 0.1, 0.5, 0.05).table(),
+                     SineForce(0.7, 13.0, 0.4, 0.1, 0.05, 0.9).table(),
+                     ContactForce(1e-4, 1e5, 20.0).table(), NoForce().table()])
+    for t, x, v in rng.uniform([-0.1, 0.0, -0.02], [1.2, 2e-4, 0.02], (1000, 3)):
+        assert _same(np.float64(cpiezo.force_eval(tab, t, x, v)),
+                     np.float64(_piezo_ref.force_eval(tab, t, x, v)))
+    for bits in (None, 4, 16, 64):
+        p = DAC(bits=bits).grid(-20.0, 120.0)
+        for x in [*rng.uniform(-40, 140, 300), math.nan, math.inf, -math.inf, -0.0]:
+            assert _same(np.float64(cpiezo.quantize(x, p)), np.float64(_piezo_ref.quantize(x, p)))
+    sp = Sensor().array()
+    for code in range(5):
+        y1, y2 = np.array([1e-5, 1.0, 3.0]), np.array([1e-5, 1.0, 3.0])
+        _piezo_ref.apply_fault(code, 1e-6, 2e-5, y1, 7e-6, sp)
+        cpiezo.apply_fault(code, 1e-6, 2e-5, y2, 7e-6, sp)
+        assert _same(y1, y2)
+    for plant in (PiezoActuator(), PiezoActuator(second_mode=SecondMode()),
+                  PiezoActuator(pi_truth=model)):
+        pp = plant.params_array()
+        n = int(pp[7])
+        out = np.empty((n, 9))
+        cpiezo.creep_decay_table(pp, 1e-4, 4, out)
+        inv_tau = pp[8::3]
+        want = np.array([[math.exp(-(q * (0.5 * 1e-4)) * float(it)) for q in range(9)]
+                         for it in inv_tau])
+        assert _same(out, want.reshape(n, 9))
+        M, e = plant.period_matrices(TS)
+        for _ in range(30):
+            s = np.r_[rng.uniform(0, 2e-4), rng.normal(0, 1e-3), rng.uniform(0, 2e-4),
+                      rng.normal(0, 1e-3), rng.uniform(0, 2e-4, n)]
+            x_h, t = rng.uniform(0, 2e-4), rng.uniform(0, 0.6)
+            assert (cpiezo.static_position_at(x_h, s, pp)
+                    == _piezo_ref.static_position_at(x_h, s, pp))
+            fq = rng.normal(0, 2, 3)
+            s1, s2 = s.copy(), s.copy()
+            cpiezo.advance_exact(M, e, s1, x_h, *fq)
+            _piezo_ref.advance_exact(M, e, s2, x_h, *fq)
+            assert _same(s1, s2)
+            xs = list(rng.uniform(0, 2e-4, 7))
+            s1, s2 = s.copy(), s.copy()
+            cpiezo.rk4_period(t, TS / 3, 3, s1, np.array(xs), pp, tab)
+            _piezo_ref.rk4_period(t, TS / 3, 3, s2, xs, pp, tab)
+            assert _same(s1, s2)
+        hv1, hv2 = plant.truth_state(0.0), plant.truth_state(0.0)
+        v = 0.0
+        for v_new in rng.uniform(-20, 120, 100):
+            a = cpiezo.truth_advance(hv1, v, v_new, plant.bw_array(), plant.truth_packed())
+            b = _piezo_ref.truth_advance(hv2, v, v_new, plant.bw_array(), plant.truth_packed())
+            assert a == b and _same(hv1, hv2)
+            v = v_new
