@@ -5,16 +5,20 @@ Layers (a lower layer never imports a higher one):
 ``hysteresis``
     Play operator, Prandtl–Ishlinskii models and their exact inverses,
     identification, the "true" actuator hysteresis used in simulation, creep.
+
+The hot kernels of every layer are one C99 engine (:mod:`piezodob._c`), built when the
+package is installed.
 """
 
 from importlib.metadata import PackageNotFoundError, version
 
-from piezodob._numba_cache import install as _install_numba_cache
-
-# Before any kernel module is imported (importing any submodule runs this file
-# first): stamp the numba cache of every package kernel with a hash of all the
-# package's sources, so no kernel compiled against old constants is ever loaded.
-_install_numba_cache()
+try:  # the C engine: built by `python -m pip install -e .` (or any install)
+    from piezodob._c import _core as _engine  # noqa: F401
+except ImportError as _err:  # pragma: no cover - a source tree without its build
+    raise ImportError(
+        f"piezodob's C engine is not built in {__path__[0]} ({_err}): install the package "
+        "with `python -m pip install -e .` (needs a C compiler), or rebuild it in place "
+        "with `python setup.py build_ext --inplace`") from None
 
 try:
     __version__ = version("piezodob")

@@ -5,7 +5,7 @@ numba cache happens to hold:
 
 *Entry points* (``@numba.njit(cache=True, ...)``)
     The functions Python calls: the simulation loops, the controllers' ``step``
-    kernels, the fitting kernels.  Cached on disk (:mod:`piezodob._numba_cache`).
+    kernels, the fitting kernels.  Cached on disk (numba's own cache).
 *Parts* (:func:`part`)
     Every function the simulation's loops and the controllers' kernels call (the tick
     functions, the compensator, the guard, the plant's period, the forces, ...).  (The

@@ -36,3 +36,21 @@ def test_spin_is_the_recurrence_it_documents() -> None:
         acc = acc * 0.9999999 + math.sin(acc + 0.25)
     assert _core.spin(500, 0.25) == acc  # the same libm sin, the same order
     assert _core.spin(0, 1.0) == 0.0
+
+
+def test_an_unbuilt_source_tree_says_how_to_build(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import shutil
+    import subprocess
+    import sys
+
+    import piezodob
+
+    src = tmp_path / "src"
+    shutil.copytree(piezodob.__path__[0], src / "piezodob",
+                    ignore=shutil.ignore_patterns("*.so", "*.pyd", "__pycache__"))
+    out = subprocess.run([sys.executable, "-c", "import piezodob"], capture_output=True,
+                         text=True, env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"},
+                         check=False)
+    assert out.returncode != 0
+    assert "piezodob's C engine is not built" in out.stderr
+    assert "pip install -e ." in out.stderr
