@@ -1,8 +1,9 @@
-"""The piezo family in C (piezodob._c._piezo) against the numba loop, bit for bit.
+"""The piezo family in C (piezodob._c._piezo) against plain Python, bit for bit.
 
 Every run goes through ``simulate()`` (or ``simulate_batch``): the bundles it builds are
-captured, and the numba loop (``piezo_loops[kind]``, the reference) runs on a copy of
-them beside the C loop; every array of the run (state, hysteresis memory, loop state,
+captured, and the loop written out in plain Python (``_piezo_ref.loop``, the reference:
+the tick and the plant in Python, the controllers' C step) runs on a copy of them beside
+the C loop; every array of the run (state, hysteresis memory, loop state,
 sample, oracle, command, signals, records, metric sums), the controller's state and the
 ticks completed must be equal bit for bit.
 """
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-import piezodob.sim.piezo as numba_piezo
+import piezodob.sim.piezo as sim_piezo
 from piezodob._c import _piezo as cpiezo
 from piezodob.control.basic import KIND_LINEAR_FEEDBACK, LinearFeedback, OpenLoop
 from piezodob.control.velocity import LevantDifferentiator, ModelObserver, OracleVelocity
@@ -33,11 +34,22 @@ from piezodob.plants.forces import (
     force_eval,
 )
 from piezodob.plants.piezo import (
+    CREEP_MODE,
+    PS_CREEP,
+    PZ_CREEP,
     PiezoActuator,
     SecondMode,
-    _static_position_at_py,
+    creep_advance,
     creep_decay_table,
+    mode2_force,
+    piezo_mech,
+    piezo_rhs,
+    rk4_period,
+    static_position_at,
+    static_positions,
+    truth_advance,
 )
+from piezodob.plants.piezo_exact import advance_exact, force_quadratic
 from piezodob.sim import simulate, simulate_batch
 from piezodob.sim.components import DAC, Sensor, quantize
 from piezodob.sim.faults import SensorFault, apply_fault
@@ -69,21 +81,13 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
-def _reference_loop() -> Any:
-    """The numba loop while numba is there, else the plain-Python one (_piezo_ref)."""
-    loops = getattr(numba_piezo, "piezo_loops", None)
-    if loops is None:
-        return _piezo_ref.loop
-    return lambda kind, n, b, sc, r, cp, cs: int(loops[kind](n, b, sc, r, cp, cs))
-
-
 class Twin:
     """Runs the reference loop on a copy of every loop's bundles beside the C loop."""
 
-    def __init__(self, reference: Any = None) -> None:
+    def __init__(self) -> None:
         self.runs = 0
         self.ticks = 0
-        self.reference = _reference_loop() if reference is None else reference
+        self.reference = _piezo_ref.loop
 
     def __call__(self, kind: int, n: int, b: Any, sc: Any, r: Any, cp: np.ndarray,
                  cs: np.ndarray) -> int:
@@ -102,7 +106,7 @@ class Twin:
 @pytest.fixture
 def twin(monkeypatch: pytest.MonkeyPatch) -> Iterator[Twin]:
     t = Twin()
-    monkeypatch.setattr(numba_piezo, "piezo_loop", t)
+    monkeypatch.setattr(sim_piezo, "piezo_loop", t)
     yield t
     assert t.runs > 0
 
@@ -194,41 +198,6 @@ def test_batch_two_threads_equal_one(model: Any) -> None:
     assert np.all(one.completed == 1000)
 
 
-# --- the plant's kernels for Python -------------------------------------------------------
-def test_plant_kernels_bit_identical() -> None:
-    rng = np.random.default_rng(3)
-    tab = np.vstack([SwitchedForce(2.0, 0.1, 0.5, 0.05).table(),
-                     SineForce(0.7, 13.0, 0.4, 0.1, 0.05, 0.9).table(),
-                     ContactForce(1e-4, 1e5, 20.0).table(), NoForce().table()])
-    for t, x, v in rng.uniform([-0.1, 0.0, -0.02], [1.2, 2e-4, 0.02], (2000, 3)):
-        got, want = cpiezo.force_eval(tab, t, x, v), force_eval(tab, t, x, v)
-        assert _same(np.float64(got), np.float64(want))
-    f = SineForce(0.7, 13.0, 0.4, 0.1, 0.05, 0.9) + ContactForce(1e-4, 1e5, 20.0)
-    for t, x, v in rng.uniform([-0.1, 0.0, -0.02], [1.2, 2e-4, 0.02], (200, 3)):
-        assert f(t, x, v) == force_eval(f.table(), t, x, v)  # Force.__call__ runs the C
-    bad = np.array([[7.0] + [0.0] * 7])
-    assert math.isnan(cpiezo.force_eval(bad, 0.0, 0.0, 0.0))
-    nan_kind = np.array([[math.nan] + [0.0] * 7])
-    assert math.isnan(cpiezo.force_eval(nan_kind, 0.0, 0.0, 0.0))
-    pp = PiezoActuator().params_array()
-    out = np.empty((int(pp[7]), 2 * 5 + 1))
-    cpiezo.creep_decay_table(pp, 1e-4, 5, out)
-    assert _same(out, creep_decay_table(pp, 1e-4, 5))
-    plant = PiezoActuator()
-    assert _same(plant.creep_decay_table(1e-3, 4), creep_decay_table(pp, 1e-3 / 4, 4))
-    s = np.r_[1e-5, 2e-3, 0.0, 0.0, rng.uniform(0, 2e-4, int(pp[7]))]
-    assert plant.static_position(9e-5, s) == _static_position_at_py(9e-5, s, pp)
-    p = DAC(bits=8).grid(-20.0, 120.0)
-    for x in [*rng.uniform(-40, 140, 500), math.nan, math.inf, -math.inf]:
-        assert _same(np.float64(cpiezo.quantize(x, p)), np.float64(quantize(x, p)))
-    sp = Sensor().array()
-    for code in range(5):
-        y1, y2 = np.array([1e-5, 1.0, 3.0]), np.array([1e-5, 1.0, 3.0])
-        apply_fault(code, 1e-6, 2e-5, y1, 7e-6, sp)
-        cpiezo.apply_fault(code, 1e-6, 2e-5, y2, 7e-6, sp)
-        assert _same(y1, y2)
-
-
 # --- argument errors: wrong sizes raise, never crash --------------------------------------
 def _bundles() -> tuple[Any, ...]:
     got: dict[str, Any] = {}
@@ -239,7 +208,7 @@ def _bundles() -> tuple[Any, ...]:
         return cpiezo.piezo_loop(kind, n, b, sc, r, cp, cs)
 
     mp = pytest.MonkeyPatch()
-    mp.setattr(numba_piezo, "piezo_loop", grab)
+    mp.setattr(sim_piezo, "piezo_loop", grab)
     try:
         simulate(PiezoActuator(), LinearFeedback(kp=1e5), REF, 20 * TS, integrator="rk4",
                  n_sub=2)
@@ -342,68 +311,6 @@ def test_bench_cache_keeps_runs_apart(model: Any) -> None:
         assert _same(a.x, b.x) and _same(a.u, b.u), kw
 
 
-def test_mechanics_kernels_bit_identical(model: Any) -> None:
-    from piezodob.plants.piezo import (
-        creep_advance,
-        mode2_force,
-        piezo_rhs,
-        rk4_period,
-        static_positions,
-        truth_advance,
-    )
-    from piezodob.plants.piezo_exact import advance_exact, force_quadratic
-
-    rng = np.random.default_rng(11)
-    tab = np.vstack([SwitchedForce(2.0, 0.01, 0.05, 0.01).table(),
-                     ContactForce(1e-4, 1e5, 20.0).table()])
-    for plant in (PiezoActuator(), PiezoActuator(second_mode=SecondMode()),
-                  PiezoActuator(pi_truth=model)):
-        pp = plant.params_array()
-        n = int(pp[7])
-        M, e = plant.period_matrices(TS)
-        ce = plant.creep_decay_table(TS, 4)
-        for _ in range(50):
-            s = np.r_[rng.uniform(0, 2e-4), rng.normal(0, 1e-3), rng.uniform(0, 2e-4),
-                      rng.normal(0, 1e-3), rng.uniform(0, 2e-4, n)]
-            t, x_h = rng.uniform(0, 0.06), rng.uniform(0, 2e-4)
-            o1, o2 = np.zeros(4), np.zeros(4)
-            assert _same(np.float64(cpiezo.piezo_rhs(t, s, x_h, pp, tab, o1)),
-                         np.float64(piezo_rhs(t, s, x_h, pp, tab, o2))) and _same(o1, o2)
-            xs1, xs2 = np.zeros(9), np.zeros(9)
-            cpiezo.static_positions(x_h, s, pp, ce, xs1)
-            static_positions(x_h, s, pp, ce, xs2)
-            assert _same(xs1, xs2)
-            s1, s2 = s.copy(), s.copy()
-            cpiezo.rk4_period(t, TS / 4, 4, s1, xs1, pp, tab)
-            rk4_period(t, TS / 4, 4, s2, xs2, pp, tab)
-            cpiezo.creep_advance(x_h, s1, ce)
-            creep_advance(x_h, s2, ce)
-            assert _same(s1, s2)
-            fq = rng.normal(0, 2, 3)
-            assert cpiezo.force_quadratic(*fq, TS) == force_quadratic(*fq, TS)
-            s1, s2 = s.copy(), s.copy()
-            cpiezo.advance_exact(M, e, s1, x_h, *fq)
-            advance_exact(M, e, s2, x_h, *fq)
-            assert _same(s1, s2)
-            k = rng.normal(0, 1, 6)
-            assert cpiezo.mode2_force(*k) == mode2_force(*k)
-        hv1, hv2 = plant.truth_state(0.0), plant.truth_state(0.0)
-        v = 0.0
-        for v_new in rng.uniform(-20, 120, 200):
-            a = cpiezo.truth_advance(hv1, v, v_new, plant.bw_array(), plant.truth_packed())
-            b = truth_advance(hv2, v, v_new, plant.bw_array(), plant.truth_packed())
-            assert a == b and _same(hv1, hv2)
-            v = v_new
-    with pytest.raises(ValueError):
-        cpiezo.advance_exact(M[:, :-1].copy(), e, np.zeros(8), 0.0, 0.0, 0.0, 0.0)
-    with pytest.raises(ValueError):
-        cpiezo.rk4_period(0.0, 1e-4, 5, np.zeros(8), np.zeros(3), pp, tab)
-    with pytest.raises(ValueError):
-        cpiezo.piezo_rhs(0.0, np.zeros(2), 0.0, pp, tab, np.zeros(4))
-    with pytest.raises(ValueError):
-        cpiezo.truth_advance(np.zeros(1), 0.0, 1.0, plant.bw_array(), plant.truth_packed())
-
-
 SHORT_FAULTS = (SensorFault("nan", 0.10, 0.11), SensorFault("dropout", 0.2, 0.23),
                 SensorFault("stuck", 0.3, 0.4), SensorFault("spike", 0.45, 0.6, 2e-6, 7))
 
@@ -414,8 +321,8 @@ def test_loop_equals_plain_python(monkeypatch: pytest.MonkeyPatch, model: Any, n
                                   case: str) -> None:
     """The C loop against the loop written out in plain Python (no numba)."""
     integ, force, mode2, delay, faults, dec, _ = CASES[case]
-    twin = Twin(_piezo_ref.loop)
-    monkeypatch.setattr(numba_piezo, "piezo_loop", twin)
+    twin = Twin()
+    monkeypatch.setattr(sim_piezo, "piezo_loop", twin)
     plant = PiezoActuator(second_mode=SecondMode() if mode2 else None)
     ctrl = build_controller(name, model, Ts=TS, delay=int(delay), observer_on=0.1)
     simulate(plant, ctrl, REF, 0.7, Ts=TS, n_sub=2, force=force, delay=delay,
@@ -477,3 +384,98 @@ def test_plant_kernels_equal_plain_python(model: Any) -> None:
             b = _piezo_ref.truth_advance(hv2, v, v_new, plant.bw_array(), plant.truth_packed())
             assert a == b and _same(hv1, hv2)
             v = v_new
+
+
+def test_plant_api_runs_the_c_as_plain_python(model: Any) -> None:
+    """The plant's Python functions (plants.piezo, piezo_exact, forces, sim.components,
+    sim.faults) run the C; the kernels the test above does not cover against their
+    formulas written out in plain Python (no numba)."""
+    rng = np.random.default_rng(13)
+    tab = np.vstack([SwitchedForce(2.0, 0.01, 0.05, 0.01).table(),
+                     ContactForce(1e-4, 1e5, 20.0).table()])
+    f = SineForce(0.7, 13.0, 0.4, 0.1, 0.05, 0.9) + ContactForce(1e-4, 1e5, 20.0)
+    for t, x, v in rng.uniform([-0.1, 0.0, -0.02], [1.2, 2e-4, 0.02], (200, 3)):
+        want = _piezo_ref.force_eval(f.table(), t, x, v)
+        assert _same(np.float64(f(t, x, v)), np.float64(want))  # Force.__call__
+        assert _same(np.float64(force_eval(f.table(), t, x, v)), np.float64(want))
+    for kind in (7.0, -1.0, math.nan):
+        assert math.isnan(force_eval(np.array([[kind] + [0.0] * 7]), 0.0, 0.0, 0.0))
+    p = DAC(bits=8).grid(-20.0, 120.0)
+    for x in [*rng.uniform(-40, 140, 100), math.nan, math.inf, -math.inf]:
+        assert _same(np.float64(quantize(x, p)), np.float64(_piezo_ref.quantize(x, p)))
+    sp = Sensor().array()
+    for code in range(5):
+        y1, y2 = np.array([1e-5, 1.0, 3.0]), np.array([1e-5, 1.0, 3.0])
+        apply_fault(code, 1e-6, 2e-5, y1, 7e-6, sp)
+        _piezo_ref.apply_fault(code, 1e-6, 2e-5, y2, 7e-6, sp)
+        assert _same(y1, y2)
+    for plant in (PiezoActuator(), PiezoActuator(second_mode=SecondMode()),
+                  PiezoActuator(pi_truth=model), PiezoActuator(creep=None)):
+        pp = plant.params_array()
+        n = plant.n_creep
+        modes = pp[PZ_CREEP:].reshape(n, CREEP_MODE.size)
+        c_k, w_k = modes[:, CREEP_MODE.index("c")], modes[:, CREEP_MODE.index("w")]
+        ce = plant.creep_decay_table(TS, 4)
+        assert _same(ce, creep_decay_table(pp, TS / 4, 4)) and ce.shape == (n, 9)
+        M, e = plant.period_matrices(TS)
+        for _ in range(30):
+            s = np.r_[rng.uniform(0, 2e-4), rng.normal(0, 1e-3), rng.uniform(0, 2e-4),
+                      rng.normal(0, 1e-3), rng.uniform(0, 2e-4, n)]
+            t, x_h = rng.uniform(0, 0.06), rng.uniform(0, 2e-4)
+            assert (static_position_at(x_h, s, pp) == plant.static_position(x_h, s)
+                    == _piezo_ref.static_position_at(x_h, s, pp))
+            d = np.full(5, 9.0)
+            fx = piezo_rhs(t, s, x_h, pp, tab, d)
+            want = _piezo_ref.mech(t, *s[:4], x_h, pp, tab)
+            assert _same(d[:4], np.array(want)) and d[4] == 9.0  # only out[0:4] written
+            assert _same(np.float64(fx), np.float64(_piezo_ref.force_eval(tab, t, s[0], s[1])))
+            mech = piezo_mech(t, *s[:4], x_h, *pp[:PZ_CREEP - 1], tab)
+            assert _same(np.array(mech), np.r_[d[:4], fx])
+            xs = np.zeros(9)
+            static_positions(x_h, s, pp, ce, xs)
+            want_xs = [x_h] * 9
+            for i in range(n):
+                for q in range(9):
+                    want_xs[q] += c_k[i] * (x_h + (s[PS_CREEP + i] - x_h) * ce[i, q]
+                                            - w_k[i] * x_h)
+            assert _same(xs, np.array(want_xs))
+            s1, s2 = s.copy(), s.copy()
+            rk4_period(t, TS / 4, 4, s1, xs, pp, tab)
+            _piezo_ref.rk4_period(t, TS / 4, 4, s2, list(xs), pp, tab)
+            assert _same(s1, s2)
+            creep_advance(x_h, s1, ce)
+            assert _same(s1[PS_CREEP:], x_h + (s2[PS_CREEP:] - x_h) * ce[:, -1])
+            assert _same(s1[:PS_CREEP], s2[:PS_CREEP])
+            fa, fb, fc = rng.normal(0, 2, 3)
+            fq = force_quadratic(fa, fb, fc, TS)
+            assert fq == (fa, (-3.0 * fa + 4.0 * fb - fc) / TS,
+                          2.0 * (fa - 2.0 * fb + fc) / (TS * TS))
+            s1, s2 = s.copy(), s.copy()
+            advance_exact(M, e, s1, x_h, *fq)
+            _piezo_ref.advance_exact(M, e, s2, x_h, *fq)
+            assert _same(s1, s2)
+            k2, c2, x1, v1, x2, v2 = rng.normal(0, 1, 6)
+            assert mode2_force(k2, c2, x1, v1, x2, v2) == k2 * (x1 - x2) + c2 * (v1 - v2)
+        hv1, hv2 = plant.truth_state(0.0), plant.truth_state(0.0)
+        v = 0.0
+        for v_new in rng.uniform(-20, 120, 50):
+            a = truth_advance(hv1, v, v_new, plant.bw_array(), plant.truth_packed())
+            b = _piezo_ref.truth_advance(hv2, v, v_new, plant.bw_array(), plant.truth_packed())
+            assert a == b and _same(hv1, hv2)
+            v = v_new
+    # wrong sizes raise, never crash
+    pp = PiezoActuator().params_array()
+    M, e = PiezoActuator().period_matrices(TS)
+    with pytest.raises(ValueError):
+        advance_exact(M[:, :-1].copy(), e, np.zeros(11), 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        rk4_period(0.0, 1e-4, 5, np.zeros(11), np.zeros(3), pp, tab)
+    with pytest.raises(ValueError):
+        piezo_rhs(0.0, np.zeros(2), 0.0, pp, tab, np.zeros(4))
+    with pytest.raises(ValueError):
+        truth_advance(np.zeros(1), 0.0, 1.0, PiezoActuator(pi_truth=model).bw_array(),
+                      PiezoActuator(pi_truth=model).truth_packed())
+    with pytest.raises((TypeError, ValueError)):
+        force_eval(np.zeros(8), 0.0, 0.0, 0.0)
+    with pytest.raises((TypeError, ValueError)):
+        static_positions(0.0, np.zeros(11), pp, np.zeros((7, 9)), np.zeros(3))

@@ -279,22 +279,32 @@ def test_period_matrices_validation(pp: np.ndarray, ts: float) -> None:
 def test_force_quadratic_reproduces_a_quadratic() -> None:
     f0, f1, f2 = 1.25, -700.0, 4e6
     q = lambda t: f0 + f1 * t + f2 * t * t  # noqa: E731
-    got = force_quadratic(q(0.0), q(0.5 * TS), q(TS), TS)
+    fa, fb, fc = q(0.0), q(0.5 * TS), q(TS)
+    got = force_quadratic(fa, fb, fc, TS)
     np.testing.assert_allclose(got, (f0, f1, f2), rtol=1e-12, atol=1e-12 * abs(f1))
-    assert force_quadratic.py_func(q(0.0), q(0.5 * TS), q(TS), TS) == got
+    # the C (pzd_force_quadratic) computes the docstring's formulas, in this order
+    assert got == (fa, (-3.0 * fa + 4.0 * fb - fc) / TS, 2.0 * (fa - 2.0 * fb + fc) / (TS * TS))
 
 
 @pytest.mark.parametrize("plant", PLANTS[:2])
-def test_compiled_matches_py_func(plant: PiezoActuator) -> None:
+def test_advance_exact_is_the_period_matrix_product(plant: PiezoActuator) -> None:
+    # the C (pzd_advance_exact) against ``mech(Ts) = M @ [mech, z, x_h, f0, f1, f2]`` and
+    # ``z(Ts) = x_h + (z - x_h) e`` (period_matrices' docstring), written with numpy: the
+    # sums' order differs, so to the rounding of the terms' magnitudes
     M, e = period_matrices(plant.params_array(), TS)
+    nm, n = M.shape[0], e.size
     rng = np.random.default_rng(7)
     for _ in range(200):
         s0 = _start_state(plant) * rng.uniform(0.5, 1.5, plant.n_state)
         x_h, f0, f1, f2 = rng.uniform(0, 1e-4), *rng.normal(size=3) * [2.0, 2e3, 2e6]
-        a, b = s0.copy(), s0.copy()
+        a = s0.copy()
         advance_exact(M, e, a, x_h, f0, f1, f2)
-        advance_exact.py_func(M, e, b, x_h, f0, f1, f2)
-        np.testing.assert_array_max_ulp(a, b, maxulp=1)
+        v = np.r_[s0[:nm], s0[4:], x_h, f0, f1, f2]
+        want = M @ v
+        scale = np.abs(M) @ np.abs(v)
+        assert np.all(np.abs(a[:nm] - want) <= 4e-16 * (nm + n + 4) * scale)
+        assert np.array_equal(a[nm:4], s0[nm:4])  # no second mode: x2, v2 untouched
+        assert np.array_equal(a[4:], x_h + (s0[4:] - x_h) * e)
 
 
 # --- long runs against the true force: the quadratic hold's error --------------------

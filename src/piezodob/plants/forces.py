@@ -26,10 +26,10 @@ Forces
 Force table
 -----------
 Every force compiles to a float64 table of shape ``(n_terms, 8)``, one row
-``[kind, p0, p1, p2, p3, p4, p5, p6]`` per term, and the compiled kernel
-:func:`force_eval` returns the sum of the rows (an empty ``(0, 8)`` table is zero
-force). The Python ``force(t, x, xdot)`` calls :func:`force_eval` on ``force.table()``,
-so both give bit-identical results. Unused columns are 0.
+``[kind, p0, p1, p2, p3, p4, p5, p6]`` per term, and :func:`force_eval` (the C kernel
+``pzd_force_eval`` that the simulation loop runs) returns the sum of the rows (an empty
+``(0, 8)`` table is zero force). ``force(t, x, xdot)`` runs the same C on
+``force.table()``, so both give bit-identical results. Unused columns are 0.
 
 ============================  ====  ==============================================
 kind                          code  columns p0 … p6
@@ -56,7 +56,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from piezodob._c import _piezo as _cpiezo
-from piezodob._jit import entry, part
 from piezodob._validation import check_finite, check_nonnegative, check_positive, describe
 from piezodob.errors import ParameterError, PiezodobTypeError
 
@@ -83,48 +82,16 @@ FORCE_CONTACT = 3  #: kind code of a :class:`ContactForce` row
 FORCE_TABLE_WIDTH = 8  #: number of columns of a force table: kind and p0 … p6
 
 
-# --- compiled evaluation ---------------------------------------------------------------
-@part()
-def _switched(t: float, mag: float, t_on: float, t_off: float, rise: float) -> float:
-    if t < t_on:
-        return 0.0
-    if rise > 0.0:
-        s = 1.0
-        if t < t_on + rise:
-            s = 0.5 * (1.0 - math.cos(math.pi * (t - t_on) / rise))
-        if t >= t_off:
-            tau = t - t_off
-            s = 0.5 * (1.0 + math.cos(math.pi * tau / rise)) if tau < rise else 0.0
-        return mag * s
-    if t >= t_off:
-        return 0.0
-    return mag
-
-
-@part()
-def _sine(
-    t: float, amp: float, freq: float, phase: float, offset: float, t_on: float, t_off: float
-) -> float:
-    if t < t_on or t >= t_off:
-        return 0.0
-    return offset + amp * math.sin(2.0 * math.pi * freq * t + phase)
-
-
-@part()
-def _contact(x: float, xdot: float, wall: float, stiffness: float, damping: float) -> float:
-    if x <= wall:
-        return 0.0
-    f = stiffness * (x - wall) + damping * xdot
-    return f if f > 0.0 else 0.0
-
-
-@part(_nrt=False)
+# --- evaluation (the C) -----------------------------------------------------------------
 def force_eval(table: np.ndarray, t: float, x: float, xdot: float) -> float:
-    """Compiled external force: the sum of the rows of a force table.
+    """External force: the sum of the rows of a force table.
+
+    Runs the C ``pzd_force_eval`` (``pzd_piezo.h``), the kernel the simulation loop
+    evaluates the force with.
 
     Parameters
     ----------
-    table : numpy.ndarray, shape (n_terms, 8), float64
+    table : numpy.ndarray, shape (n_terms, 8), float64, C-contiguous
         Force table (module docstring); ``(0, 8)`` is zero force.
     t : float
         Time [s].
@@ -136,23 +103,13 @@ def force_eval(table: np.ndarray, t: float, x: float, xdot: float) -> float:
     float
         ``f_ext`` [N]; positive pushes towards negative ``x``. The rows are added
         in order, starting from 0.0. NaN if a row has an unknown kind code.
+
+    Raises
+    ------
+    TypeError, ValueError
+        If ``table`` is not a C-contiguous float64 array of 2 dimensions.
     """
-    total = 0.0
-    for i in range(table.shape[0]):
-        kind = int(table[i, 0])
-        if kind == FORCE_ZERO:
-            continue
-        if kind == FORCE_SWITCHED:
-            total += _switched(t, table[i, 1], table[i, 2], table[i, 3], table[i, 4])
-        elif kind == FORCE_SINE:
-            total += _sine(
-                t, table[i, 1], table[i, 2], table[i, 3], table[i, 4], table[i, 5], table[i, 6]
-            )
-        elif kind == FORCE_CONTACT:
-            total += _contact(x, xdot, table[i, 1], table[i, 2], table[i, 3])
-        else:
-            return math.nan
-    return total
+    return _cpiezo.force_eval(table, t, x, xdot)
 
 
 def shift_force_table(table: np.ndarray, t0: float) -> np.ndarray:
@@ -484,8 +441,3 @@ class ForceSum(Force):
         if not self.terms:
             return NoForce().table()
         return np.ascontiguousarray(np.vstack([term.table() for term in self.terms]))
-
-
-# a cached entry point of force_eval (the numba reference of the C pzd_force_eval that
-# Force.__call__ and the loops run, in tests/_c/test_piezo.py, until numba leaves)
-_force_eval_py = entry(force_eval)

@@ -89,9 +89,15 @@ class ControlAffinePlant:
     fb_kernel : callable or None, default None
         Optional kernel ``fb_kernel(X, Xd, params, f_out, b_out)`` computing the same
         ``f`` and ``b`` in place (time invariant, ``order == 2`` only): one call fills
-        both.  The built-in kernels (:func:`two_link_fb`, :func:`xy_stage_fb`, in C) make
-        the plant run in the C loop (:attr:`kind`); any other callable (Python, or a
-        numba function of one's own) is called from the Python loop.
+        both, and then :meth:`fb`, :meth:`highest_derivative` and :meth:`rhs` use it
+        instead of ``f`` and ``b``.  It is called with ``X`` and ``Xd`` (position and
+        velocity, float64 ``(m,)``, C-contiguous), ``params`` (the read-only float64
+        array below) and two new float64 arrays ``f_out`` ``(m,)`` and ``b_out``
+        ``(m, m)``, uninitialized, that it must fill completely; its return value is
+        ignored.  The built-in kernels (:func:`two_link_fb`, :func:`xy_stage_fb`, in C)
+        make the plant run in the C loop (:attr:`kind`); any other callable (a plain
+        Python function, or any other object with ``__call__``) is called from Python,
+        once per evaluation, on the Python path.
     params : array_like or None, default None
         The float64 parameter array of ``fb_kernel`` (required with it). Stored as a
         read-only copy.

@@ -41,25 +41,17 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 
 from piezodob._c import _piezo as _cpiezo
-from piezodob._jit import entry, offset, part
+from piezodob._c import _truth as _ctruth
 from piezodob._validation import check_positive
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
-from piezodob.hysteresis.boucwen import (
-    BoucWenParams,
-    bw_advance,
-    bw_advance_py,
-    bw_position,
-    bw_position_py,
-)
+from piezodob.hysteresis.boucwen import BoucWenParams
 from piezodob.hysteresis.creep import CREEP_HEADER, CreepParams
-from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
+from piezodob.hysteresis.play import pack_chain
 from piezodob.layout import Layout
-from piezodob.plants.forces import force_eval
 
 __all__ = [
     "CREEP_MODE",
@@ -235,7 +227,7 @@ class PiezoActuator:
         """Length of the continuous state vector (see module docstring)."""
         return 4 + self.n_creep
 
-    # ---- arrays for the compiled kernels ------------------------------------------------
+    # ---- arrays for the C kernels --------------------------------------------------------
     def params_array(self) -> np.ndarray:
         """:data:`PIEZO_PARAMS` (indices ``PZ_*``), then :data:`CREEP_MODE`
         ``[1/tau_k, c_k, w_k]`` for each creep mode ``k`` (a new array)."""
@@ -307,7 +299,8 @@ class PiezoActuator:
 
     def _x_h_rest(self, v0: float, h0: float) -> float:
         if self.pi_truth is None:
-            return float(bw_position_py(float(v0), float(h0), self.bw_array()))
+            return float(_ctruth.bw_position(float(v0), float(h0),
+                                             self._cached("bw", self.hysteresis.as_array)))
         return float(self.pi_truth.apply(np.array([float(v0)]))[0])
 
     # ---- initial conditions -------------------------------------------------------------
@@ -335,105 +328,89 @@ class PiezoActuator:
 
     def advance_hysteresis(self, h: float, v_prev: float, v_new: float) -> float:
         """Bouc–Wen state after the voltage jumps from ``v_prev`` to ``v_new``."""
-        return float(bw_advance_py(h, v_prev, v_new, self.bw_array()))
+        return float(_ctruth.bw_advance(float(h), float(v_prev), float(v_new),
+                                       self._cached("bw", self.hysteresis.as_array)))
 
 
-_ZERO, _ONE = offset(0), offset(1)  # offsets as the shared parts take them
+# ---- the plant's kernels, for Python ---------------------------------------------------
+# Each is the C kernel of ``pzd_piezo.h`` (the one the simulation loop runs, module
+# piezodob._c._piezo), called through its binding: the binding checks the arrays (float64,
+# C-contiguous, sizes against the plant array's layout) and raises TypeError/ValueError.
 
 
-@part(error_model="numpy", _nrt=False)
 def truth_advance(hv: np.ndarray, v_prev: float, v_new: float, bwp: np.ndarray,
                   tq: np.ndarray) -> float:
     """Advance the true hysteresis along the jump ``v_prev -> v_new`` (in place on
-    ``hv``, see :meth:`PiezoActuator.truth_state`) and return ``x_h(v_new)``."""
-    if tq.shape[0] > 0:
-        return packed_chain_step_at(v_new, hv, _ONE, tq, _ZERO)
-    h = bw_advance(hv[0], v_prev, v_new, bwp)
-    hv[0] = h
-    return bw_position(v_new, h, bwp)
+    ``hv``, see :meth:`PiezoActuator.truth_state`) and return ``x_h(v_new)``.
+
+    Runs the C ``pzd_truth_advance``: the packed PI chain ``tq`` if it is not empty,
+    else the Bouc–Wen truth of ``bwp`` (``hv[0]`` its state).
+    """
+    return _cpiezo.truth_advance(hv, v_prev, v_new, bwp, tq)
 
 
-@part(error_model="numpy", _nrt=False)
 def static_position_at(x_h: float, s: np.ndarray, pp: np.ndarray) -> float:
-    """``X_s = x_h + sum_k c_k (z_k - w_k x_h)`` (creep of :mod:`..creep`)."""
-    x = x_h
-    n = int(pp[PZ_NCREEP])
-    for i in range(n):
-        j = PZ_CREEP + _CM * i
-        x += pp[j + _CM_C] * (s[PS_CREEP + i] - pp[j + _CM_W] * x_h)
-    return x
+    """``X_s = x_h + sum_k c_k (z_k - w_k x_h)`` (creep of :mod:`..creep`); the C
+    ``pzd_static_position_at``."""
+    return _cpiezo.static_position_at(x_h, s, pp)
 
 
-@numba.njit(cache=True, error_model="numpy")
 def creep_decay_table(pp: np.ndarray, dt: float, n_sub: int) -> np.ndarray:
-    """Creep decay factors ``E[k, q] = exp(-(q dt / 2) / tau_k)``, ``q = 0..2 n_sub``.
+    """Creep decay factors ``E[k, q] = exp(-(q dt / 2) / tau_k)``, ``q = 0..2 n_sub``
+    (a new array of shape ``(n_creep, 2 n_sub + 1)``; the C ``pzd_creep_decay_table``).
 
     ``q dt / 2`` runs over the RK4 stage offsets of one period (sub-step ``j``:
     ``q = 2j, 2j + 1, 2j + 2``).
     """
-    n = int(pp[PZ_NCREEP])
-    nq = 2 * n_sub + 1
-    e = np.empty((n, nq))
-    half = 0.5 * dt
-    for i in range(n):
-        inv_tau = pp[PZ_CREEP + _CM * i + _CM_INV_TAU]
-        for q in range(nq):
-            e[i, q] = math.exp(-(q * half) * inv_tau)
-    return e
+    n_sub = int(n_sub)
+    out = np.empty((int(pp[PZ_NCREEP]), 2 * n_sub + 1))
+    _cpiezo.creep_decay_table(pp, dt, n_sub, out)
+    return out
 
 
-@part(error_model="numpy", _nrt=False)
 def static_positions(
     x_h: float, s: np.ndarray, pp: np.ndarray, e: np.ndarray, out: np.ndarray
 ) -> None:
     """Static position ``X_s`` at the stage offsets of :func:`creep_decay_table`.
 
     ``out[q] = x_h + sum_k c_k (x_h + (z_k - x_h) E[k, q] - w_k x_h)`` with ``z_k``
-    the creep lags of ``s`` at the period's start (exact solution of the lags).
+    the creep lags of ``s`` at the period's start (exact solution of the lags); the C
+    ``pzd_static_positions``.
     """
-    n = e.shape[0]
-    nq = e.shape[1]
-    for q in range(nq):
-        out[q] = x_h
-    for i in range(n):
-        j = PZ_CREEP + _CM * i
-        ci = pp[j + _CM_C]
-        wx = pp[j + _CM_W] * x_h
-        dz = s[PS_CREEP + i] - x_h
-        for q in range(nq):
-            out[q] += ci * (x_h + dz * e[i, q] - wx)
+    _cpiezo.static_positions(x_h, s, pp, e, out)
 
 
-@part(error_model="numpy", _nrt=False)
 def creep_advance(x_h: float, s: np.ndarray, e: np.ndarray) -> None:
-    """Advance the creep lags of ``s`` exactly to the period's end (``q = 2 n_sub``)."""
-    n = e.shape[0]
-    qe = e.shape[1] - 1
-    for i in range(n):
-        s[PS_CREEP + i] = x_h + (s[PS_CREEP + i] - x_h) * e[i, qe]
+    """Advance the creep lags of ``s`` exactly to the period's end (``q = 2 n_sub``);
+    the C ``pzd_creep_advance``."""
+    _cpiezo.creep_advance(x_h, s, e)
 
 
-@part(error_model="numpy", _nrt=False)
 def mode2_force(k2: float, c2: float, x1: float, v1: float, x2: float, v2: float) -> float:
     """Force of the second mode's spring and damper, ``f_2 = k2 (x1 - x2) + c2 (x1' - x2')``
-    (on the payload; its reaction acts on the actuator mass)."""
-    return k2 * (x1 - x2) + c2 * (v1 - v2)
+    (on the payload; its reaction acts on the actuator mass); the C ``pzd_mode2_force``."""
+    return _cpiezo.mode2_force(k2, c2, x1, v1, x2, v2)
 
 
-@part(error_model="numpy", _nrt=False)
-def piezo_mech(t, x1, v1, x2, v2, x_s, m, c, k, has2, m2, c2, k2, ftab):
+def piezo_mech(t: float, x1: float, v1: float, x2: float, v2: float, x_s: float, m: float,
+               c: float, k: float, has2: bool, m2: float, c2: float, k2: float,
+               ftab: np.ndarray) -> tuple[float, float, float, float, float]:
     """Scalar mechanical derivatives ``(x1', v1', x2', v2', f_ext)`` for static
-    position ``x_s`` (``has2``: second mode present)."""
-    f_ext = force_eval(ftab, t, x1, v1)
-    f = k * x_s - f_ext - c * v1 - k * x1
-    if has2:
-        f2 = mode2_force(k2, c2, x1, v1, x2, v2)
-        f -= f2
-        return v1, f / m, v2, f2 / m2, f_ext
-    return v1, f / m, 0.0, 0.0, f_ext
+    position ``x_s`` (``has2``: second mode present).
+
+    The C ``pzd_piezo_mech``, through :func:`piezo_rhs` on a plant array without creep
+    built from the arguments.
+    """
+    pp = np.zeros(PZ_CREEP)
+    pp[PZ_M], pp[PZ_C], pp[PZ_K] = m, c, k
+    pp[PZ_HAS2] = 1.0 if has2 else 0.0
+    pp[PZ_M2], pp[PZ_C2], pp[PZ_K2] = m2, c2, k2
+    out = np.empty(PS_CREEP)
+    f_ext = _cpiezo.piezo_rhs(t, np.array([x1, v1, x2, v2], dtype=np.float64), x_s, pp,
+                              ftab, out)
+    return float(out[0]), float(out[1]), float(out[2]), float(out[3]), f_ext
 
 
-@numba.njit(cache=True, error_model="numpy")
 def piezo_rhs(
     t: float,
     s: np.ndarray,
@@ -442,7 +419,8 @@ def piezo_rhs(
     ftab: np.ndarray,
     out: np.ndarray,
 ) -> float:
-    """Time derivative of the mechanical state ``s[0:4]``; returns the external force.
+    """Time derivative of the mechanical state ``s[0:4]``; returns the external force
+    (the C ``pzd_piezo_rhs``).
 
     Parameters
     ----------
@@ -460,59 +438,13 @@ def piezo_rhs(
         Receives ``d s[0:4] / dt`` in ``out[0:4]`` (further entries untouched;
         the creep lags are solved exactly, not integrated).
     """
-    d0, d1, d2, d3, f_ext = piezo_mech(
-        t, s[PS_X1], s[PS_V1], s[PS_X2], s[PS_V2], x_s, pp[PZ_M], pp[PZ_C], pp[PZ_K],
-        pp[PZ_HAS2] > 0.0, pp[PZ_M2], pp[PZ_C2], pp[PZ_K2], ftab,
-    )
-    out[0] = d0
-    out[1] = d1
-    out[2] = d2
-    out[3] = d3
-    return f_ext
+    return _cpiezo.piezo_rhs(t, s, x_s, pp, ftab, out)
 
 
-@part(error_model="numpy", _nrt=False)
-def rk4_period(t, dt, n_sub, s, xs, pp, ftab):
+def rk4_period(t: float, dt: float, n_sub: int, s: np.ndarray, xs: np.ndarray,
+               pp: np.ndarray, ftab: np.ndarray) -> None:
     """``n_sub`` classical RK4 steps of the mechanical state ``s[0:4]`` over one period
     (for forces that depend on the state, e.g. contact); ``xs`` holds the static
-    position at the stage offsets ``q = 0..2 n_sub`` (:func:`static_positions`)."""
-    m = pp[PZ_M]
-    c = pp[PZ_C]
-    k = pp[PZ_K]
-    has2 = pp[PZ_HAS2] > 0.0
-    m2 = pp[PZ_M2]
-    c2 = pp[PZ_C2]
-    k2 = pp[PZ_K2]
-    x1 = s[PS_X1]
-    v1 = s[PS_V1]
-    x2 = s[PS_X2]
-    v2 = s[PS_V2]
-    hh = 0.5 * dt
-    h6 = dt / 6.0
-    for j in range(n_sub):  # without a second mode x2, v2 have zero derivative
-        tj = t + j * dt
-        a1, b1, c1, d1, _ = piezo_mech(tj, x1, v1, x2, v2, xs[2 * j],
-                                       m, c, k, has2, m2, c2, k2, ftab)
-        a2, b2, c2_, d2, _ = piezo_mech(tj + hh, x1 + hh * a1, v1 + hh * b1,
-                                        x2 + hh * c1, v2 + hh * d1, xs[2 * j + 1],
-                                        m, c, k, has2, m2, c2, k2, ftab)
-        a3, b3, c3, d3, _ = piezo_mech(tj + hh, x1 + hh * a2, v1 + hh * b2,
-                                       x2 + hh * c2_, v2 + hh * d2, xs[2 * j + 1],
-                                       m, c, k, has2, m2, c2, k2, ftab)
-        a4, b4, c4, d4, _ = piezo_mech(tj + dt, x1 + dt * a3, v1 + dt * b3,
-                                       x2 + dt * c3, v2 + dt * d3, xs[2 * j + 2],
-                                       m, c, k, has2, m2, c2, k2, ftab)
-        x1 = x1 + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        v1 = v1 + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        if has2:
-            x2 = x2 + h6 * (c1 + 2.0 * c2_ + 2.0 * c3 + c4)
-            v2 = v2 + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
-    s[PS_X1] = x1
-    s[PS_V1] = v1
-    s[PS_X2] = x2
-    s[PS_V2] = v2
-
-
-# a cached entry point of static_position_at (the numba reference of the C
-# pzd_static_position_at that PiezoActuator.static_position runs, until numba leaves)
-_static_position_at_py = entry(static_position_at)
+    position at the stage offsets ``q = 0..2 n_sub`` (:func:`static_positions`).  The C
+    ``pzd_rk4_period``, in place on ``s``."""
+    _cpiezo.rk4_period(t, dt, n_sub, s, xs, pp, ftab)

@@ -137,17 +137,12 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from piezodob._jit import part
+from piezodob._c import _piezo as _cpiezo
 from piezodob._validation import as_finite_1d, check_nonnegative, check_positive
 from piezodob.discrete import zoh_poly
 from piezodob.errors import ParameterError
 from piezodob.plants.piezo import (
     CREEP_MODE,
-    PS_CREEP,
-    PS_V1,
-    PS_V2,
-    PS_X1,
-    PS_X2,
     PZ_C,
     PZ_C2,
     PZ_CREEP,
@@ -256,11 +251,13 @@ def period_matrices(pp: npt.ArrayLike, Ts: float) -> tuple[np.ndarray, np.ndarra
     return np.ascontiguousarray(mat), np.ascontiguousarray(e)
 
 
-@part(error_model="numpy", _nrt=False)
 def advance_exact(
     M: np.ndarray, e: np.ndarray, s: np.ndarray, x_h: float, f0: float, f1: float, f2: float
 ) -> None:
     """Advance the plant state ``s`` in place over one period, exactly.
+
+    Runs the C ``pzd_advance_exact`` (``pzd_piezo.h``, the kernel of the simulation
+    loop's exact integrator), whose binding checks the arrays' sizes.
 
     Parameters
     ----------
@@ -268,59 +265,21 @@ def advance_exact(
         From :func:`period_matrices` for this plant and period.
     s : numpy.ndarray
         Plant state ``[x1, x1', x2, x2', z_0, ..., z_{n-1}]`` (layout of
-        :mod:`piezodob.plants.piezo`); overwritten with the state at the period's end.
-        Without a second mode (``M.shape[0] == 2``) ``s[2]``, ``s[3]`` are untouched.
+        :mod:`piezodob.plants.piezo`), float64, C-contiguous; overwritten with the state
+        at the period's end. Without a second mode (``M.shape[0] == 2``) ``s[2]``,
+        ``s[3]`` are untouched.
     x_h : float
         Hysteresis output held over the period [m].
     f0, f1, f2 : float
         External force ``f0 + f1 tau + f2 tau^2`` over the period [N, N/s, N/s^2]
         (:func:`force_quadratic`).
     """
-    n = e.shape[0]
-    b = M.shape[0] + n
-    if M.shape[0] == 4:
-        x1 = s[PS_X1]
-        v1 = s[PS_V1]
-        x2 = s[PS_X2]
-        v2 = s[PS_V2]
-        r0 = M[0, 0] * x1 + M[0, 1] * v1 + M[0, 2] * x2 + M[0, 3] * v2
-        r1 = M[1, 0] * x1 + M[1, 1] * v1 + M[1, 2] * x2 + M[1, 3] * v2
-        r2 = M[2, 0] * x1 + M[2, 1] * v1 + M[2, 2] * x2 + M[2, 3] * v2
-        r3 = M[3, 0] * x1 + M[3, 1] * v1 + M[3, 2] * x2 + M[3, 3] * v2
-        for i in range(n):
-            zi = s[PS_CREEP + i]
-            r0 += M[0, 4 + i] * zi
-            r1 += M[1, 4 + i] * zi
-            r2 += M[2, 4 + i] * zi
-            r3 += M[3, 4 + i] * zi
-        r0 += M[0, b] * x_h + M[0, b + 1] * f0 + M[0, b + 2] * f1 + M[0, b + 3] * f2
-        r1 += M[1, b] * x_h + M[1, b + 1] * f0 + M[1, b + 2] * f1 + M[1, b + 3] * f2
-        r2 += M[2, b] * x_h + M[2, b + 1] * f0 + M[2, b + 2] * f1 + M[2, b + 3] * f2
-        r3 += M[3, b] * x_h + M[3, b + 1] * f0 + M[3, b + 2] * f1 + M[3, b + 3] * f2
-        s[PS_X1] = r0
-        s[PS_V1] = r1
-        s[PS_X2] = r2
-        s[PS_V2] = r3
-    else:
-        x1 = s[PS_X1]
-        v1 = s[PS_V1]
-        r0 = M[0, 0] * x1 + M[0, 1] * v1
-        r1 = M[1, 0] * x1 + M[1, 1] * v1
-        for i in range(n):
-            zi = s[PS_CREEP + i]
-            r0 += M[0, 2 + i] * zi
-            r1 += M[1, 2 + i] * zi
-        r0 += M[0, b] * x_h + M[0, b + 1] * f0 + M[0, b + 2] * f1 + M[0, b + 3] * f2
-        r1 += M[1, b] * x_h + M[1, b + 1] * f0 + M[1, b + 2] * f1 + M[1, b + 3] * f2
-        s[PS_X1] = r0
-        s[PS_V1] = r1
-    for i in range(n):
-        s[PS_CREEP + i] = x_h + (s[PS_CREEP + i] - x_h) * e[i]
+    _cpiezo.advance_exact(M, e, s, x_h, f0, f1, f2)
 
 
-@part(_nrt=False)
 def force_quadratic(fa: float, fb: float, fc: float, Ts: float) -> tuple[float, float, float]:
-    """Coefficients of the quadratic through ``(0, fa)``, ``(Ts/2, fb)``, ``(Ts, fc)``.
+    """Coefficients of the quadratic through ``(0, fa)``, ``(Ts/2, fb)``, ``(Ts, fc)``
+    (the C ``pzd_force_quadratic``).
 
     Parameters
     ----------
@@ -335,9 +294,7 @@ def force_quadratic(fa: float, fb: float, fc: float, Ts: float) -> tuple[float, 
         ``f(tau) = f0 + f1 tau + f2 tau^2``: ``f0 = fa``,
         ``f1 = (-3 fa + 4 fb - fc) / Ts``, ``f2 = 2 (fa - 2 fb + fc) / Ts^2``.
     """
-    f1 = (-3.0 * fa + 4.0 * fb - fc) / Ts
-    f2 = 2.0 * (fa - 2.0 * fb + fc) / (Ts * Ts)
-    return fa, f1, f2
+    return _cpiezo.force_quadratic(fa, fb, fc, Ts)
 
 
 def _impulse_l1(p: np.ndarray) -> float:

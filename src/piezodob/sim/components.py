@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piezodob._jit import part
+from piezodob._c import _piezo as _cpiezo
 from piezodob._validation import check_finite, check_in_range, check_int
 from piezodob.errors import ParameterError
 from piezodob.layout import Layout
@@ -31,22 +31,14 @@ QUANTIZER = Layout("quantizer", ["lo", "hi", "lsb"])
 Q_LO, Q_HI, Q_LSB = QUANTIZER.indices("lo", "hi", "lsb")
 
 
-@part(_nrt=False)
 def quantize(x: float, p: np.ndarray) -> float:
     """Clip ``x`` to ``[lo, hi]`` and round it to the grid of step ``lsb`` (no rounding
-    when ``lsb == 0``); ``p`` is a :data:`QUANTIZER` block."""
-    lo = p[Q_LO]
-    hi = p[Q_HI]
-    lsb = p[Q_LSB]
-    if x < lo:
-        x = lo
-    elif x > hi:
-        x = hi
-    if lsb > 0.0:
-        x = lo + math.floor((x - lo) / lsb + 0.5) * lsb
-        if x > hi:
-            x = hi
-    return x
+    when ``lsb == 0``); ``p`` is a :data:`QUANTIZER` block (float64, C-contiguous).
+
+    Runs the C ``pzd_quantize`` (``pzd_sample.h``), the ADC and DAC of the simulation
+    loop: ``x = lo + floor((x - lo) / lsb + 0.5) * lsb``, clipped to ``hi`` again.
+    """
+    return _cpiezo.quantize(x, p)
 
 
 def _grid(name: str, lo: float, hi: float, bits: int | None) -> np.ndarray:

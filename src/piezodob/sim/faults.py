@@ -28,12 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piezodob._jit import part
+from piezodob._c import _piezo as _cpiezo
 from piezodob._validation import check_finite, check_in_range, check_int
-from piezodob.control.base import Y_VALID, Y_VALUE
 from piezodob.control.guard import FAULT_NAMES
 from piezodob.errors import ParameterError
-from piezodob.sim.components import quantize
 
 __all__ = ["FAULT_CODES", "MAX_FAULT_TIME", "MAX_SPIKE", "SensorFault", "apply_fault",
            "fault_schedule"]
@@ -42,7 +40,6 @@ __all__ = ["FAULT_CODES", "MAX_FAULT_TIME", "MAX_SPIKE", "SensorFault", "apply_f
 #: detects (:data:`piezodob.control.guard.FAULT_NAMES`), declared there once.
 FAULT_CODES = {name: FAULT_NAMES.index(name) for name in ("none", "nan", "dropout", "stuck",
                                                            "spike")}
-_NAN, _DROPOUT, _STUCK, _SPIKE = (FAULT_CODES[n] for n in ("nan", "dropout", "stuck", "spike"))
 #: latest start of a fault [s] (a year, the scenarios' limit of times)
 MAX_FAULT_TIME = 3.2e7
 #: largest spike [m] (1 m: far beyond any piezo stage's travel)
@@ -118,23 +115,14 @@ def fault_schedule(faults: tuple[SensorFault, ...] | list[SensorFault], n: int,
     return code, value
 
 
-@part(_nrt=False)
 def apply_fault(code: int, value: float, x_noisy: float, y: np.ndarray, stuck_value: float,
                 sensor_p: np.ndarray) -> None:
     """Write the delivered ``y = [value, valid]`` for fault ``code`` (in place).
 
     ``y`` holds the previous delivery on entry; ``x_noisy`` is the true position plus
-    noise; ``stuck_value`` is the last sample delivered before a stuck episode.
+    noise; ``stuck_value`` is the last sample delivered before a stuck episode.  Runs
+    the C ``pzd_apply_fault`` (``pzd_sample.h``) of the simulation loop: the ADC
+    (:func:`~piezodob.sim.components.quantize` of ``sensor_p``, the spike added first),
+    then the fault's delivery (module table; code 0 delivers the sample).
     """
-    x = quantize(x_noisy + value if code == _SPIKE else x_noisy, sensor_p)
-    if code == _NAN:
-        y[Y_VALUE] = math.nan
-        y[Y_VALID] = 1.0
-    elif code == _DROPOUT:
-        y[Y_VALID] = 0.0  # y[Y_VALUE] keeps the previous value
-    elif code == _STUCK:
-        y[Y_VALUE] = stuck_value
-        y[Y_VALID] = 1.0
-    else:
-        y[Y_VALUE] = x
-        y[Y_VALID] = 1.0
+    _cpiezo.apply_fault(code, value, x_noisy, y, stuck_value, sensor_p)
