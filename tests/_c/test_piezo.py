@@ -319,7 +319,7 @@ SHORT_FAULTS = (SensorFault("nan", 0.10, 0.11), SensorFault("dropout", 0.2, 0.23
 @pytest.mark.parametrize("name", ["mdob-smc", "pid-ff", "adrc1-ff", "ff", "smc1"])
 def test_loop_equals_plain_python(monkeypatch: pytest.MonkeyPatch, model: Any, name: str,
                                   case: str) -> None:
-    """The C loop against the loop written out in plain Python (no numba)."""
+    """The C loop against the loop written out in plain Python."""
     integ, force, mode2, delay, faults, dec, _ = CASES[case]
     twin = Twin()
     monkeypatch.setattr(sim_piezo, "piezo_loop", twin)
@@ -332,7 +332,7 @@ def test_loop_equals_plain_python(monkeypatch: pytest.MonkeyPatch, model: Any, n
 
 
 def test_plant_kernels_equal_plain_python(model: Any) -> None:
-    """The C kernels against their formulas in plain Python (_piezo_ref; no numba)."""
+    """The C kernels against their formulas in plain Python (_piezo_ref)."""
     rng = np.random.default_rng(5)
     tab = np.vstack([SwitchedForce(2.0, 0.1, 0.5, 0.05).table(),
                      SineForce(0.7, 13.0, 0.4, 0.1, 0.05, 0.9).table(),
@@ -389,7 +389,7 @@ def test_plant_kernels_equal_plain_python(model: Any) -> None:
 def test_plant_api_runs_the_c_as_plain_python(model: Any) -> None:
     """The plant's Python functions (plants.piezo, piezo_exact, forces, sim.components,
     sim.faults) run the C; the kernels the test above does not cover against their
-    formulas written out in plain Python (no numba)."""
+    formulas written out in plain Python."""
     rng = np.random.default_rng(13)
     tab = np.vstack([SwitchedForce(2.0, 0.01, 0.05, 0.01).table(),
                      ContactForce(1e-4, 1e5, 20.0).table()])
