@@ -1,10 +1,9 @@
-"""The C piezo loop (piezodob._c._piezo) against the numba loop, side by side.  Prints JSON.
+"""The C piezo loop (piezodob._c._piezo): its absolute speed.  Prints JSON.
 
-Both engines run in this one process, in interleaved rounds (numba, C, numba, C, ...),
-so that a slow spell of the shared machine hits both alike; every figure is a median
-over the rounds, and each ratio the median of the rounds' paired ratios (above 1: C
-faster).  Wall time and the thread's CPU time are both reported (the CPU time is what
-a busy machine does not inflate).
+Every figure is a median over ``--rounds`` rounds, given as ``{"c": value}`` under
+``"wall"`` (wall time) and ``"cpu"`` (the thread's CPU time, what a busy machine does
+not inflate).  To compare with the engine of an older revision, side by side, run
+``benchmarks/compare_revisions.py``.
 
 Figures
 -------
@@ -13,8 +12,8 @@ loop_ns_per_tick
     case: ``force-dob-on``, the identified model), the loop alone on the bundles
     ``simulate()`` builds (``--ticks`` ticks, every channel recorded).
 fig13_steps_per_s
-    ``simulate()`` end to end, 5 s of the Fig. 13 loop (mdob-smc), with the C loop and
-    with the numba loop in its place (``control_steps_per_s`` of ``bench_sim``).
+    ``simulate()`` end to end, 5 s of the Fig. 13 loop (mdob-smc)
+    (``control_steps_per_s`` of ``bench_sim``).
 fixed_cost_us
     A 1-tick ``simulate()`` of the Fig. 13 case (median of 21 calls per round).
 batch
@@ -45,14 +44,7 @@ import piezodob.sim.piezo as sim_piezo
 from piezodob.experiments.registry import CONTROLLERS, build_controller
 from piezodob.sim import simulate_batch
 
-
-def _numba_loop(kind: int, n: int, b: Any, sc: Any, r: Any, cp: np.ndarray,
-                cs: np.ndarray) -> int:
-    return int(sim_piezo.piezo_loops[kind](n, b, sc, r, cp, cs))
-
-
 _C_LOOP = sim_piezo.piezo_loop
-ENGINES: dict[str, Callable[..., int]] = {"numba": _numba_loop, "c": _C_LOOP}
 
 
 def _timed(f: Callable[[], Any]) -> tuple[float, float]:
@@ -82,21 +74,9 @@ def _fresh(a: tuple) -> tuple:
     return kind, n, b, sc, type(r)(*[x.copy() for x in r]), cp, cs.copy()
 
 
-def _median_pair(rows: list[tuple[float, float]]) -> dict[str, float]:
-    """rows of (numba, c) samples: medians and the median paired ratio numba / c."""
-    return {"numba": statistics.median(r[0] for r in rows),
-            "c": statistics.median(r[1] for r in rows),
-            "ratio": statistics.median(r[0] / r[1] for r in rows)}
-
-
-def _with_engine(name: str, f: Callable[[], Any]) -> Callable[[], Any]:
-    def run() -> Any:
-        sim_piezo.piezo_loop = ENGINES[name]
-        try:
-            return f()
-        finally:
-            sim_piezo.piezo_loop = _C_LOOP
-    return run
+def _median(rows: list[float]) -> dict[str, float]:
+    """The median of the rounds' samples, under the engine's key."""
+    return {"c": statistics.median(rows)}
 
 
 def _hash_load(n: int) -> None:
@@ -128,46 +108,30 @@ def main() -> None:
     for name in CONTROLLERS:
         ctrl = build_controller(name, case["model"], Ts=ts, observer_on=0.0)
         caps[name] = _capture(case, ctrl, ticks * ts)
-        for eng in ENGINES.values():  # warm: numba's cache, first touches
-            eng(*_fresh(caps[name]))
-    wall: dict[str, list[tuple[float, float]]] = {n: [] for n in CONTROLLERS}
-    cpu: dict[str, list[tuple[float, float]]] = {n: [] for n in CONTROLLERS}
+        _C_LOOP(*_fresh(caps[name]))  # warm: first touches
+    wall: dict[str, list[float]] = {n: [] for n in CONTROLLERS}
+    cpu: dict[str, list[float]] = {n: [] for n in CONTROLLERS}
     for _ in range(rounds):
         for name in CONTROLLERS:
-            samples = []
-            for eng in ("numba", "c"):
-                a = _fresh(caps[name])
-                samples.append(_timed(lambda e=eng, a=a: ENGINES[e](*a)))
-            wall[name].append((samples[0][0] / ticks * 1e9, samples[1][0] / ticks * 1e9))
-            cpu[name].append((samples[0][1] / ticks * 1e9, samples[1][1] / ticks * 1e9))
-    out["loop_ns_per_tick"] = {n: {"wall": _median_pair(wall[n]), "cpu": _median_pair(cpu[n])}
+            a = _fresh(caps[name])
+            w, c = _timed(lambda a=a: _C_LOOP(*a))
+            wall[name].append(w / ticks * 1e9)
+            cpu[name].append(c / ticks * 1e9)
+    out["loop_ns_per_tick"] = {n: {"wall": _median(wall[n]), "cpu": _median(cpu[n])}
                                for n in CONTROLLERS}
-    out["loop_ratio_min_cpu"] = min(v["cpu"]["ratio"] for v in out["loop_ns_per_tick"].values())
     # --- Fig. 13 end to end, and the fixed cost
     fig_w, fig_c, fix_w, fix_c = [], [], [], []
     n5 = round(5.0 / ts)
-    for eng in ENGINES:
-        _with_engine(eng, lambda: bench_sim._run(case, 5.0))()
+    bench_sim._run(case, 5.0)
     for _ in range(rounds):
-        row_w, row_c, rf_w, rf_c = [], [], [], []
-        for eng in ("numba", "c"):
-            w, c = _timed(_with_engine(eng, lambda: bench_sim._run(case, 5.0)))
-            row_w.append(n5 / w)
-            row_c.append(n5 / c)
-            one = [_timed(_with_engine(eng, lambda: bench_sim._run(case, ts))) for _ in range(21)]
-            rf_w.append(statistics.median(x[0] for x in one) * 1e6)
-            rf_c.append(statistics.median(x[1] for x in one) * 1e6)
-        fig_w.append((row_w[1], row_w[0]))  # ratio = c rate / numba rate
-        fig_c.append((row_c[1], row_c[0]))
-        fix_w.append((rf_w[0], rf_w[1]))
-        fix_c.append((rf_c[0], rf_c[1]))
-
-    def rates(rows: list[tuple[float, float]]) -> dict[str, float]:
-        m = _median_pair(rows)
-        return {"numba": m["c"], "c": m["numba"], "ratio": m["ratio"]}
-
-    out["fig13_steps_per_s"] = {"wall": rates(fig_w), "cpu": rates(fig_c)}
-    out["fixed_cost_us"] = {"wall": _median_pair(fix_w), "cpu": _median_pair(fix_c)}
+        w, c = _timed(lambda: bench_sim._run(case, 5.0))
+        fig_w.append(n5 / w)
+        fig_c.append(n5 / c)
+        one = [_timed(lambda: bench_sim._run(case, ts)) for _ in range(21)]
+        fix_w.append(statistics.median(x[0] for x in one) * 1e6)
+        fix_c.append(statistics.median(x[1] for x in one) * 1e6)
+    out["fig13_steps_per_s"] = {"wall": _median(fig_w), "cpu": _median(fig_c)}
+    out["fixed_cost_us"] = {"wall": _median(fix_w), "cpu": _median(fix_c)}
     # --- simulate_batch on 1 and 2 threads, with the calibration
     rng = np.random.default_rng(bench_sim.BATCH_SEED)
     plants = [dataclasses.replace(case["plant"], m=case["plant"].m * a, c=case["plant"].c * b,

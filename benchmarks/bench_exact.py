@@ -1,26 +1,28 @@
 """Benchmark of the exact one-period piezo update; prints one JSON object.
 
 Plants: ``PiezoActuator()`` (7 creep lags) without and with ``SecondMode()``,
-``Ts = 1 ms``. Every figure is wall time per simulated period, in a compiled loop,
-median of repeats.
+``Ts = 1 ms``. Every figure is wall time per simulated period, median of repeats, of a
+Python loop calling the C kernels through their bindings (``piezodob._c._piezo``, the
+kernels the simulation loop runs): each figure includes the bindings' call overhead
+(about a microsecond per call here), so the speedups understate the kernels' own ratio.
 
 Keys
 ----
 advance_exact_ns
     One :func:`piezodob.plants.piezo_exact.advance_exact` call (fixed force
-    coefficients), loop of ``n_exact`` calls (1e6; 1e5 with ``--quick``).
+    coefficients), loop of ``n_exact`` calls (2e5; 2e4 with ``--quick``).
 exact_period_sine_ns
     One period of the exact scheme with a force: three ``force_eval`` of a
     ``SineForce`` table, ``force_quadratic`` and ``advance_exact``.
 rk4_period_ns, rk4_period_sine_ns
     One period of the previous integrator, ``n_sub = 10`` RK4 sub-steps
-    (``static_positions``, the RK4 kernel, ``creep_advance``, as in the compiled loop),
+    (``static_positions``, the RK4 kernel, ``creep_advance``, as in the C loop),
     without a force (empty table) and with the same sine; loop of ``n_rk4`` periods.
     The kernel is ``piezodob.plants.piezo.rk4_period`` (named in ``rk4_kernel``).
 speedup, speedup_sine
     ``rk4_period_ns / advance_exact_ns`` and the same with the sine force.
 compile_seconds
-    First calls of the timing loops (JIT or cache load), reported separately.
+    First calls of the timing loops (warm-up), reported separately.
 
 Run: ``python benchmarks/bench_exact.py [--quick]``.
 """
@@ -32,27 +34,30 @@ import json
 import time
 from collections.abc import Callable
 
-import numba
 import numpy as np
 
 from _timing import median_time
-from piezodob.plants.forces import NoForce, SineForce, force_eval
-from piezodob.plants.piezo import PiezoActuator, SecondMode
-from piezodob.plants.piezo_exact import advance_exact, force_quadratic, period_matrices
+from piezodob._c import _piezo as _cpiezo
+from piezodob.plants.forces import NoForce, SineForce
+from piezodob.plants.piezo import PZ_NCREEP, PiezoActuator, SecondMode
+from piezodob.plants.piezo_exact import period_matrices
+
+advance_exact = _cpiezo.advance_exact
+force_eval = _cpiezo.force_eval
+force_quadratic = _cpiezo.force_quadratic
 
 TS = 1e-3
 N_SUB = 10
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _loop_exact(M, e, s, n):
+def _loop_exact(M: np.ndarray, e: np.ndarray, s: np.ndarray, n: int) -> float:
     for i in range(n):
         advance_exact(M, e, s, 100e-6, 1e-3 * (i & 7), 0.5, -200.0)
-    return s[0]
+    return float(s[0])
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _loop_exact_force(M, e, s, ftab, n):
+def _loop_exact_force(M: np.ndarray, e: np.ndarray, s: np.ndarray, ftab: np.ndarray,
+                      n: int) -> float:
     half = 0.5 * TS
     for i in range(n):
         t = i * TS
@@ -61,40 +66,34 @@ def _loop_exact_force(M, e, s, ftab, n):
         fc = force_eval(ftab, t + TS, s[0], s[1])
         f0, f1, f2 = force_quadratic(fa, fb, fc, TS)
         advance_exact(M, e, s, 100e-6, f0, f1, f2)
-    return s[0]
+    return float(s[0])
 
 
-def _rk4_loop() -> tuple[Callable, str]:
-    """The RK4 integrator's per-period work (``piezodob.plants.piezo.rk4_period``, the
-    engine's path for state-dependent forces and its only scheme before the exact
-    one) as a compiled loop, and the kernel's name."""
-    from piezodob.plants.piezo import (
-        creep_advance,
-        creep_decay_table,
-        rk4_period,
-        static_positions,
-    )
+def _rk4_loop() -> tuple[Callable[..., float], str]:
+    """The RK4 integrator's per-period work (``pzd_rk4_period``, the C loop's path for
+    state-dependent forces and its only scheme before the exact one), and the kernel's
+    name."""
 
-    @numba.njit(error_model="numpy")
-    def loop(pp, s, ftab, n):
+    def loop(pp: np.ndarray, s: np.ndarray, ftab: np.ndarray, n: int) -> float:
         dt = TS / N_SUB
-        e = creep_decay_table(pp, dt, N_SUB)
+        e = np.empty((int(pp[PZ_NCREEP]), 2 * N_SUB + 1))
+        _cpiezo.creep_decay_table(pp, dt, N_SUB, e)
         xs = np.empty(2 * N_SUB + 1)
         for i in range(n):
-            static_positions(100e-6, s, pp, e, xs)
-            rk4_period(i * TS, dt, N_SUB, s, xs, pp, ftab)
-            creep_advance(100e-6, s, e)
-        return s[0]
+            _cpiezo.static_positions(100e-6, s, pp, e, xs)
+            _cpiezo.rk4_period(i * TS, dt, N_SUB, s, xs, pp, ftab)
+            _cpiezo.creep_advance(100e-6, s, e)
+        return float(s[0])
 
-    return loop, "piezodob.plants.piezo.rk4_period"
+    return loop, "piezodob._c._piezo.rk4_period"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
     args = parser.parse_args()
-    n_exact = 100_000 if args.quick else 1_000_000
-    n_rk4 = 20_000 if args.quick else 200_000
+    n_exact = 20_000 if args.quick else 200_000
+    n_rk4 = 10_000 if args.quick else 100_000
     repeats = 3 if args.quick else 5
     plants = {"creep": PiezoActuator(), "creep_mode2": PiezoActuator(second_mode=SecondMode())}
     sine = SineForce(2.0, 50.0).table()
