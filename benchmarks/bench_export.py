@@ -1,10 +1,11 @@
-"""Step cost of every exported C controller next to its numba kernel's, and the code
-size of the float object (issue 14).  Prints one JSON object.
+"""Step cost of every exported C controller next to the engine's (the same C law inside
+:func:`piezodob._c._control.step_loop`), and the code size of the float object
+(issue 14).  Prints one JSON object.
 
 For each built-in controller: the C step (``-O2``, double and float) timed by a native
 driver over ``N`` ticks of stimuli (a sine with noise), in ns per step (median of 3);
-the numba kernel's step timed the same way in a compiled loop; ``size`` of the float
-object file (text + data).  Target: under 1 us per step here.
+the engine's step timed in ``step_loop`` (its synthetic measurement, the reference
+held); ``size`` of the float object file (text + data).  Target: under 1 us per step here.
 
 Run: ``python benchmarks/bench_export.py [--quick]``.
 """
@@ -19,10 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import numba
 import numpy as np
 
-from piezodob.control.compiled import controller_step
+from piezodob._c._control import step_loop
 from piezodob.experiments.registry import build_controller, probe_model
 from piezodob.export import EXPORTED, c_sources
 from piezodob.export.sil import STRICT_FLAGS, c_compiler
@@ -65,26 +65,6 @@ int main(int argc, char **argv)
 """
 
 
-@numba.njit(cache=True)
-def _numba_loop(kind, p, s, n):
-    y = np.zeros(2)
-    y[1] = 1.0
-    ref = np.zeros((3, 1))
-    oracle = np.full(3, np.nan)
-    u = np.zeros(1)
-    sig = np.zeros(8)
-    acc = 0.0
-    for k in range(n):
-        t = 1e-3 * k
-        ref[0, 0] = 60e-6 + 40e-6 * np.sin(3 * t)
-        ref[1, 0] = 120e-6 * np.cos(3 * t)
-        ref[2, 0] = -360e-6 * np.sin(3 * t)
-        y[0] = ref[0, 0] + 1e-9 * np.sin(0.7 * k)
-        controller_step(kind, p, s, k, y, ref, oracle, u, sig)
-        acc += u[0]
-    return acc
-
-
 def main() -> None:
     n = 20_000 if "--quick" in sys.argv else 1_000_000
     cc = c_compiler()
@@ -119,14 +99,14 @@ def main() -> None:
                 row["float_object_text_bytes"] = int(text[0])
                 row["float_object_data_bytes"] = int(text[1])
             p, kind = ctrl.params(), int(ctrl.kind)
-            _numba_loop(kind, p, ctrl.initial_state(), 10)  # compile
+            ref, u, sig = np.array([60e-6, 0.0, 0.0]), np.zeros(1), np.zeros(8)
             best = 1e30
             for _ in range(3):
                 s = ctrl.initial_state()
                 t0 = time.perf_counter()
-                _numba_loop(kind, p, s, n)
+                step_loop(kind, p, s, n, ref, 40e-6, u, sig)
                 best = min(best, (time.perf_counter() - t0) / n * 1e9)
-            row["numba_ns_per_step"] = best
+            row["engine_ns_per_step"] = best
             out[name] = row
     print(json.dumps({"n_steps": n, "controllers": out}, indent=2))
 

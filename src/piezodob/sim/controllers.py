@@ -39,9 +39,10 @@ from typing import Any
 
 import numpy as np
 
+from piezodob._c._control import step as _c_step
 from piezodob._validation import describe
 from piezodob.control.base import KIND_PYTHON, controller_state
-from piezodob.control.compiled import COMPILED_KINDS, builtin_classes, controller_step
+from piezodob.control.compiled import COMPILED_KINDS, builtin_classes
 from piezodob.errors import (
     ControllerError,
     DataError,
@@ -282,12 +283,13 @@ def _base_params(controller: Any, plan: ControllerPlan, base: Any, name: str
 
 
 def _kernel_of(kind: int, p: np.ndarray) -> Step:
-    """The Python driver's step for a subclass that inherits the kernel of ``kind``: that
-    kernel with the checked vector ``p`` (never what a later ``params()`` returns)."""
+    """The Python driver's step for a subclass that inherits the C law of ``kind``: that
+    law (:func:`piezodob._c._control.step`) with the checked vector ``p`` (never what a
+    later ``params()`` returns)."""
 
     def kernel_step(state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
                     oracle: np.ndarray, u: np.ndarray, sig: np.ndarray) -> None:
-        controller_step(kind, p, state, k, y, ref, oracle, u, sig)
+        _c_step(kind, p, state, k, y, ref, oracle, u, sig)
 
     return kernel_step
 
