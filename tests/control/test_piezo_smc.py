@@ -7,7 +7,7 @@ import pytest
 from scipy.linalg import expm
 
 from piezodob.control.guard import Guard
-from piezodob.control.piezo_smc import S_Z, PiezoSMC
+from piezodob.control.piezo_smc import SMC_STATE, PiezoSMC
 from piezodob.control.velocity import FilteredDifference, LevantDifferentiator, ModelObserver
 from piezodob.errors import ParameterError
 from piezodob.hysteresis import (
@@ -22,6 +22,7 @@ from piezodob.sim import Constant, MultiSine, Sensor, simulate
 
 M, C, K, TS = 2.0, 3000.0, 70000.0, 1e-3
 LINEAR = PrandtlIshlinskii([0.0], [3.0e-6])  # x = 3 um/V, exactly invertible
+S_Z = SMC_STATE.index("z")  # the observer state z in the state vector
 
 
 @pytest.fixture(scope="module")

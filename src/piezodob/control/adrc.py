@@ -1,5 +1,5 @@
 r"""``adrc-ff`` and ``adrc1-ff``: linear ADRC on the linearised actuator behind the exact
-inverse of the identified PI model (kind :data:`KIND_ADRC_FF`, one kernel).
+inverse of the identified PI model (kind :data:`KIND_ADRC_FF`, one C law).
 
 ``adrc-ff`` — :class:`ADRCFeedforward`
     Linear ADRC (Gao 2003) with a model-assisted extended state observer of the states
@@ -19,6 +19,13 @@ period and the laws act on the state predicted to ``t_{k+1}``.  Measurement faul
 supervision of :mod:`piezodob.control.guard`; a bad sample is not used (the ESO runs on
 its prediction, ``f_hat`` frozen), after the timeout the voltage ramps to ``v_safe``.
 The linearised actuator and the compensator: :mod:`.design`.
+
+The law of both is C, written once: ``pzd_law_adrc`` in
+``src/piezodob/_c/include/pzd_law_adrc.h`` (behind ``pzd_guarded_voltage`` of
+``pzd_compensator.h``), what the simulator runs and ``export-c`` ships.  The classes
+here design the ESO and the law (:func:`eso_design`, :func:`eso1_design`), validate the
+settings, pack the parameter and state vectors (:data:`ADRC_PARAMS`,
+:data:`ADRC_STATE`) and call that C from their ``step``.
 """
 
 from __future__ import annotations
@@ -27,18 +34,15 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, cast
 
-import numba
 import numpy as np
 
 from piezodob._c._control import step as _c_step
-from piezodob._jit import offset
 from piezodob._validation import check_positive
-from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
+from piezodob.control.base import KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
     compensator_block,
     compensator_state,
-    guarded_voltage,
 )
 from piezodob.control.design import (
     _C,
@@ -51,25 +55,14 @@ from piezodob.control.design import (
     _check_ts,
     current_estimator_gain,
 )
-from piezodob.control.guard import (
-    COMMAND,
-    GUARD_PARAMS,
-    GUARD_STATE,
-    REFERENCE,
-    Guard,
-    guard_code,
-    guard_hold,
-    guard_sample,
-    guard_start,
-    ref_finite,
-)
+from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE, Guard, guard_start
 from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.layout import Layout
 
 __all__ = ["ADRC1_DEFAULTS", "ADRC_PARAMS", "ADRC_PARAMS_HEAD", "ADRC_STATE",
            "ADRC_STATE_HEAD", "KIND_ADRC_FF", "ADRC1Feedforward", "ADRCFeedforward",
-           "adrc_ff_step", "eso1_design", "eso_design"]
+           "eso1_design", "eso_design"]
 
 KIND_ADRC_FF = 5
 
@@ -82,7 +75,7 @@ KIND_ADRC_FF = 5
 #: - K_f f_hat``, the scale of ``d_hat = -d_scale f_hat``, the compensator and guard
 #: blocks, and the ESO's ``Phi`` (3x3, row-major), ``Gamma`` (3) and ``L`` (3).  The
 #: first-order ESO (``adrc1-ff``) is embedded in the same 3-state layout with its
-#: velocity row and column zero, so both designs share one kernel (one compiled loop).
+#: velocity row and column zero, so both designs share one C law (one loop).
 ADRC_PARAMS = Layout("adrc_ff_params", [
     "omega_c", "omega_o", "Ts", "anti_windup", "delay", "m", "c", "k", "F1", "F2", "K_x",
     "K_v", "K_f", "d_scale", ("cb", COMPENSATOR), ("guard", GUARD_PARAMS), ("Phi", 9),
@@ -95,107 +88,10 @@ ADRC_STATE = Layout("adrc_ff_state", ["x_hat", "v_hat", "f_hat", "u_prev", "u_pe
 #: Recorded signals (``adrc1-ff`` records all but the last, ``v_hat``).
 ADRC_SIGNALS = Layout("adrc_ff_signals", ["error", "x_cmd", "x_applied", "x_hat", "f_hat",
                                           "d_hat", "fault", "v_hat"])
-(ADRC_TS, ADRC_AW, ADRC_DELAY, ADRC_M, ADRC_C, ADRC_K, ADRC_F1, ADRC_F2, ADRC_KX, ADRC_KV,
- ADRC_KF, ADRC_DS, _ADRC_CB, _ADRC_G, ADRC_PHI, ADRC_GAMMA, ADRC_L) = ADRC_PARAMS.indices(
-    "Ts", "anti_windup", "delay", "m", "c", "k", "F1", "F2", "K_x", "K_v", "K_f", "d_scale",
-    "cb", "guard", "Phi", "Gamma", "L"
-)
 #: length of the ADRC parameter head (the packed chains follow)
 ADRC_PARAMS_HEAD = ADRC_PARAMS.size
-(ADRC_S_X, ADRC_S_V, ADRC_S_F, ADRC_S_U, ADRC_S_UPEND, ADRC_S_STARTED,
- _ADRC_S_G) = ADRC_STATE.indices(
-    "x_hat", "v_hat", "f_hat", "u_prev", "u_pend", "started", "guard"
-)
 #: index of the first forward play state in the ADRC state vector
 ADRC_STATE_HEAD = ADRC_STATE.size
-# the blocks' offsets as the shared parts take them (piezodob._jit.offset)
-_O_CB, _O_G, _O_S0, _O_SG = (offset(i) for i in (_ADRC_CB, _ADRC_G, ADRC_STATE_HEAD,
-                                                  _ADRC_S_G))
-(_AS_E, _AS_XCMD, _AS_XAPP, _AS_XH, _AS_FH, _AS_DH, _AS_FAULT, _AS_VH) = ADRC_SIGNALS.indices(
-    "error", "x_cmd", "x_applied", "x_hat", "f_hat", "d_hat", "fault", "v_hat")
-
-
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
-def adrc_ff_step(
-    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-) -> None:
-    """One tick of :class:`ADRCFeedforward` / :class:`ADRC1Feedforward` (steps in the
-    class docstrings)."""
-    if not ref_finite(ref):  # a reference fault: hold, state untouched
-        u_out[0] = guard_hold(p, _O_G, s, _O_SG)
-        sig[_AS_FAULT] = REFERENCE
-        return
-    Ts = p[ADRC_TS]
-    yk = y[Y_VALUE]
-    valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
-    code = guard_sample(p, _O_G, s, _O_SG, yk, valid, ref[1, 0], Ts)
-    bad = code != 0 or not math.isfinite(yk) or valid == 0.0
-    ph = ADRC_PHI
-    g = ADRC_GAMMA
-    if s[ADRC_S_STARTED] == 0.0:
-        if bad:
-            yk = 0.0  # no valid first sample: start from rest at 0
-        # at rest at the first sample: x = y, x' = 0, f = 0, previous commands y
-        s[ADRC_S_X] = yk
-        s[ADRC_S_V] = 0.0
-        s[ADRC_S_F] = 0.0
-        s[ADRC_S_U] = yk
-        s[ADRC_S_UPEND] = yk
-        s[ADRC_S_STARTED] = 1.0
-    else:
-        u = s[ADRC_S_U]
-        zx = s[ADRC_S_X]
-        zv = s[ADRC_S_V]
-        zf = s[ADRC_S_F]
-        # prediction with the command really applied over the last period
-        bx = p[ph] * zx + p[ph + 1] * zv + p[ph + 2] * zf + p[g] * u
-        bv = p[ph + 3] * zx + p[ph + 4] * zv + p[ph + 5] * zf + p[g + 1] * u
-        bf = p[ph + 6] * zx + p[ph + 7] * zv + p[ph + 8] * zf + p[g + 2] * u
-        # correction with the current sample (none for a bad sample: the observer then
-        # runs on its prediction, f_hat frozen)
-        r = 0.0 if bad else yk - bx
-        s[ADRC_S_X] = bx + p[ADRC_L] * r
-        s[ADRC_S_V] = bv + p[ADRC_L + 1] * r
-        s[ADRC_S_F] = bf + p[ADRC_L + 2] * r
-    xh = s[ADRC_S_X]
-    vh = s[ADRC_S_V]
-    fh = s[ADRC_S_F]
-    r0 = ref[0, 0]
-    r1 = ref[1, 0]
-    r2 = ref[2, 0]
-    if p[ADRC_DELAY] > 0.0:
-        # one sample of computation delay: this command acts from t_{k+1}; predict the
-        # state there with the command applied meanwhile, and take the reference there
-        u = s[ADRC_S_UPEND]
-        px = p[ph] * xh + p[ph + 1] * vh + p[ph + 2] * fh + p[g] * u
-        pv = p[ph + 3] * xh + p[ph + 4] * vh + p[ph + 5] * fh + p[g + 1] * u
-        xh, vh = px, pv
-        r0 = r0 + Ts * (r1 + 0.5 * Ts * r2)
-        r1 = r1 + Ts * r2
-    x_cmd = (r0 + p[ADRC_F1] * r1 + p[ADRC_F2] * r2 + p[ADRC_KX] * (r0 - xh)
-             + p[ADRC_KV] * (r1 - vh) - p[ADRC_KF] * fh)
-    v, x_app, _ = guarded_voltage(x_cmd, p, _O_CB, _O_G, s, _O_S0, _O_SG)
-    code = guard_code(s, _O_SG, code)
-    # the command applied (anti-windup), or the law's; the applied one after a
-    # non-finite command, which the observer must not see
-    u_new = x_app if p[ADRC_AW] > 0.0 or code == COMMAND else x_cmd
-    if p[ADRC_DELAY] > 0.0:
-        s[ADRC_S_U] = s[ADRC_S_UPEND]
-        s[ADRC_S_UPEND] = u_new
-    else:
-        s[ADRC_S_U] = u_new
-    u_out[0] = v
-    sig[_AS_E] = ref[0, 0] - (s[ADRC_S_X] if bad else yk)
-    sig[_AS_XCMD] = x_cmd
-    sig[_AS_XAPP] = x_app
-    sig[_AS_XH] = s[ADRC_S_X]
-    sig[_AS_FH] = fh
-    sig[_AS_DH] = -p[ADRC_DS] * fh
-    sig[_AS_FAULT] = code
-    if sig.shape[0] > _AS_VH:
-        sig[_AS_VH] = s[ADRC_S_V]
-
 
 def eso_design(m: float, c: float, k: float, omega_o: float,
                Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -245,8 +141,9 @@ def _law_gains(Phi: np.ndarray, Gamma: np.ndarray, omega_c: float, Ts: float) ->
 
 
 class _ESOController(KernelStep):
-    """What :class:`ADRCFeedforward` and :class:`ADRC1Feedforward` share: the kernel,
-    the state and the views of the design."""
+    """What :class:`ADRCFeedforward` and :class:`ADRC1Feedforward` share: the C law
+    (``pzd_law_adrc.h``, which :meth:`step` calls), the state and the views of the
+    design."""
 
     kind: ClassVar[int] = KIND_ADRC_FF
     uses_oracle: ClassVar[bool] = False
@@ -269,7 +166,7 @@ class _ESOController(KernelStep):
                 for n in ("F1", "F2", "K_x", "K_v", "K_f")}
 
     def params(self) -> np.ndarray:
-        """Parameter vector of :func:`adrc_ff_step` (:data:`ADRC_PARAMS`, then the
+        """Parameter vector of the C law (:data:`ADRC_PARAMS`, then the
         compensator's packed chains)."""
         return self._p.copy()
 
@@ -429,7 +326,8 @@ class ADRCFeedforward(_ESOController):
     @property
     def gains(self) -> tuple[float, float]:
         """``(K_x, K_v)`` of the control law [m/m, s]."""
-        return float(self._p[ADRC_KX]), float(self._p[ADRC_KV])
+        return (float(self._p[ADRC_PARAMS.index("K_x")]),
+                float(self._p[ADRC_PARAMS.index("K_v")]))
 
     def closed_loop_poles(self) -> np.ndarray:
         """Poles (z-plane) of the sampled loop on the nominal linear actuator, by the

@@ -2,25 +2,25 @@
 inverse-hysteresis feedforward with optional PI feedback.
 
 They exist to exercise the simulator; the paper's controllers build on the
-same interface (:mod:`piezodob.control.base`).
+same interface (:mod:`piezodob.control.base`).  Each law is C, written once
+(``src/piezodob/_c/include/pzd_law_basic.h``: ``pzd_law_open_loop``,
+``pzd_law_linear_feedback``; ``pzd_law_ff.h``: ``pzd_law_ff``), the code the simulator
+runs and ``export-c`` ships; the classes here validate the settings, pack the parameter
+and state vectors, and call that C from :meth:`step` (:mod:`piezodob._c._control`).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar
 
-import numba
 import numpy as np
 
 from piezodob._c._control import step as _c_step
-from piezodob._jit import offset
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
-from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
-from piezodob.control.guard import COMMAND, REFERENCE, ref_finite
+from piezodob.control.base import KernelStep, check_pi_model
 from piezodob.errors import ParameterError
-from piezodob.hysteresis.play import pack_chain, packed_chain_step_at
+from piezodob.hysteresis.play import pack_chain
 from piezodob.layout import Layout
 
 __all__ = [
@@ -30,22 +30,10 @@ __all__ = [
     "InverseFeedforward",
     "LinearFeedback",
     "OpenLoop",
-    "inverse_feedforward_step",
-    "linear_feedback_step",
-    "open_loop_step",
 ]
 
 KIND_OPEN_LOOP = 0
 KIND_LINEAR_FEEDBACK = 1
-
-
-@numba.njit(cache=True, _nrt=False)
-def open_loop_step(
-    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-) -> None:
-    """Open loop: ``u_k = p[min(k, len(p) - 1)]`` (the last value is held)."""
-    u_out[0] = p[min(k, p.shape[0] - 1)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,6 +44,11 @@ class OpenLoop(KernelStep):
     ----------
     commands : array_like, shape (N,)
         Commands (volts for the piezo actuator), finite.
+
+    Notes
+    -----
+    The law, ``u_k = commands[min(k, N - 1)]``, is C: ``pzd_law_open_loop`` in
+    ``pzd_law_basic.h``; :meth:`step` calls it.
     """
 
     commands: np.ndarray
@@ -90,22 +83,6 @@ class OpenLoop(KernelStep):
 
 #: :class:`LinearFeedback` parameters.
 LF_PARAMS = Layout("linear_feedback_params", ["u0", "g_ff", "kp", "ki", "Ts"])
-_LF_U0, _LF_G, _LF_KP, _LF_KI, _LF_TS = (LF_PARAMS.index(n) for n in LF_PARAMS.names())
-
-
-@numba.njit(cache=True, _nrt=False)
-def linear_feedback_step(
-    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-) -> None:
-    """``u = u0 + g r + kp e + ki Ts sum(e)``, ``e = r - y`` (forward-Euler integral),
-    for each coordinate ``i < len(s)`` (within the sizes of ``y``, ``ref`` and ``u_out``)."""
-    n = min(s.shape[0], y.shape[0], ref.shape[1], u_out.shape[0])
-    for i in range(n):
-        e = ref[0, i] - y[i]
-        s[i] += p[_LF_TS] * e
-        u_out[i] = p[_LF_U0] + p[_LF_G] * ref[0, i] + p[_LF_KP] * e + p[_LF_KI] * s[i]
-        sig[i] = e
 
 
 @dataclass(frozen=True)
@@ -129,6 +106,12 @@ class LinearFeedback(KernelStep):
     n_coords : int, default 1
         Number of coordinates controlled.  Signals: ``"error"`` for one coordinate,
         ``"error_0"``, ``"error_1"``, ... for several.
+
+    Notes
+    -----
+    The law is C: ``pzd_law_linear_feedback`` in ``pzd_law_basic.h`` (the state is the
+    integral ``sum Ts e`` per coordinate, updated before the command); :meth:`step`
+    calls it.
     """
 
     kp: float
@@ -189,51 +172,6 @@ IFF_STATE = Layout("inverse_feedforward_state", ["integral", "v_last"])
 #: Recorded signals (``fault``: 7 for a non-finite reference, 6 for a non-finite
 #: command, the codes of :mod:`piezodob.control.guard`).
 IFF_SIGNALS = Layout("inverse_feedforward_signals", ["error", "x_cmd", "fault"])
-(_IF_KP, _IF_KI, _IF_TS, _IF_DELAY) = IFF_PARAMS.indices(
-    "kp", "ki", "Ts", "delay"
-)
-_IF_I, _IF_VLAST = IFF_STATE.indices("integral", "v_last")
-_IF_SE, _IF_SX, _IF_SF = IFF_SIGNALS.indices("error", "x_cmd", "fault")
-_IF_P_HEAD = IFF_PARAMS.size  # the packed inverse chain starts here
-_IF_S_HEAD = IFF_STATE.size  # the inverse play states start here
-_O_P, _O_S = offset(_IF_P_HEAD), offset(_IF_S_HEAD)  # as the shared part takes them
-
-
-@numba.njit(cache=True, _nrt=False)
-def inverse_feedforward_step(
-    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-) -> None:
-    """``v = H^-1(r + kp e + ki Ts sum e)``; ``s = [sum Ts e, inverse play states]``.
-
-    A NaN sample or a dropout (``y[Y_VALID] == 0``) counts as zero error (the integral
-    holds).  A non-finite reference or command is a fault (signal ``fault``): the last
-    voltage is held and the state is not updated (no NaN stays in the integral or the
-    play states).
-    """
-    if not ref_finite(ref):
-        u_out[0] = s[_IF_VLAST]
-        sig[_IF_SF] = REFERENCE
-        return
-    bad = not math.isfinite(y[Y_VALUE]) or (y.shape[0] > Y_VALID and y[Y_VALID] == 0.0)
-    e = 0.0 if bad else ref[0, 0] - y[Y_VALUE]
-    Ts = p[_IF_TS]
-    integral = s[_IF_I] + Ts * e
-    xd = ref[0, 0]
-    if p[_IF_DELAY] > 0.0:  # the command acts from t_{k+1}: the reference there (Taylor)
-        xd += Ts * (ref[1, 0] + 0.5 * Ts * ref[2, 0])
-    x_cmd = xd + p[_IF_KP] * e + p[_IF_KI] * integral
-    sig[_IF_SE] = e
-    sig[_IF_SX] = x_cmd
-    if not math.isfinite(x_cmd):
-        u_out[0] = s[_IF_VLAST]
-        sig[_IF_SF] = COMMAND
-        return
-    s[_IF_I] = integral
-    v = packed_chain_step_at(x_cmd, s, _O_S, p, _O_P)
-    s[_IF_VLAST] = v
-    u_out[0] = v
-    sig[_IF_SF] = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -259,6 +197,14 @@ class InverseFeedforward(KernelStep):
     delay : {0, 1}, default 0
         Samples of computation delay: with 1 the command computed at ``t_k`` acts from
         ``t_{k+1}``, so the reference is taken there (``x_d + Ts x_d' + Ts^2 x_d'' / 2``).
+
+    Notes
+    -----
+    The law is C: ``pzd_law_ff`` in ``pzd_law_ff.h``; :meth:`step` calls it.  A NaN
+    sample or a dropout (``valid == 0``) counts as zero error (the integral holds).  A
+    non-finite reference or command is a fault (signal ``fault``: 7 or 6): the last
+    voltage is held and the state is not updated (no NaN stays in the integral or the
+    play states).
     """
 
     model: object

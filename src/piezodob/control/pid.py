@@ -13,6 +13,12 @@ delayed loop for ``delay = 1``, when the feedforward takes the reference at
 Measurement faults: the supervision of :mod:`piezodob.control.guard` (as every feedback
 controller); a bad sample holds the last error and freezes the integrator and
 derivative, after the timeout the voltage ramps to ``v_safe``.
+
+The law is C, written once: ``pzd_law_pid`` in ``src/piezodob/_c/include/pzd_law_pid.h``
+(behind ``pzd_guarded_voltage`` of ``pzd_compensator.h``), what the simulator runs and
+``export-c`` ships.  :class:`PIDFeedforward` validates the gains, places them
+(:meth:`PIDFeedforward.for_bandwidth`), packs the parameter and state vectors
+(:data:`PID_PARAMS`, :data:`PID_STATE`) and calls that C from its ``step``.
 """
 
 from __future__ import annotations
@@ -21,18 +27,15 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
-import numba
 import numpy as np
 
 from piezodob._c._control import step as _c_step
-from piezodob._jit import offset
 from piezodob._validation import check_nonnegative, check_positive
-from piezodob.control.base import Y_VALID, Y_VALUE, KernelStep, check_pi_model
+from piezodob.control.base import KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
     compensator_block,
     compensator_state,
-    guarded_voltage,
 )
 from piezodob.control.design import (
     _C,
@@ -48,19 +51,14 @@ from piezodob.control.design import (
 from piezodob.control.guard import (
     GUARD_PARAMS,
     GUARD_STATE,
-    REFERENCE,
     Guard,
-    guard_code,
-    guard_hold,
-    guard_sample,
     guard_start,
-    ref_finite,
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.layout import Layout
 
 __all__ = ["KIND_PID_FF", "PID_PARAMS", "PID_PARAMS_HEAD", "PID_SIGNALS", "PID_STATE",
-           "PID_STATE_HEAD", "PIDFeedforward", "pid_ff_step"]
+           "PID_STATE_HEAD", "PIDFeedforward"]
 
 KIND_PID_FF = 4
 
@@ -75,84 +73,10 @@ PID_STATE = Layout("pid_ff_state", ["integral", "derivative", "e_prev", "started
                                     ("guard", GUARD_STATE)])
 PID_SIGNALS = Layout("pid_ff_signals", ["error", "x_cmd", "x_applied", "integral",
                                         "derivative", "fault"])
-(PID_KP, PID_KI, PID_KD, PID_TAU, PID_TS, PID_AW, PID_DELAY, _PID_CB) = PID_PARAMS.indices(
-    "kp", "ki", "kd", "tau_d", "Ts", "anti_windup", "delay", "cb"
-)
 #: length of the PID parameter head (the packed chains follow)
 PID_PARAMS_HEAD = PID_PARAMS.size
-(PID_S_I, PID_S_D, PID_S_EPREV, PID_S_STARTED) = PID_STATE.indices(
-    "integral", "derivative", "e_prev", "started"
-)
 #: index of the first forward play state in the PID state vector
 PID_STATE_HEAD = PID_STATE.size
-_PS_E, _PS_XCMD, _PS_XAPP, _PS_I, _PS_D, _PS_FAULT = (PID_SIGNALS.index(n)
-                                                     for n in PID_SIGNALS.names())
-_PID_G = PID_PARAMS.index("guard")
-_PID_S_G = PID_STATE.index("guard")
-# the blocks' offsets as the shared parts take them (piezodob._jit.offset)
-_O_CB, _O_G, _O_S0, _O_SG = (offset(i) for i in (_PID_CB, _PID_G, PID_STATE_HEAD, _PID_S_G))
-
-
-@numba.njit(cache=True, _nrt=False)
-def pid_ff_step(
-    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-) -> None:
-    """One tick of :class:`PIDFeedforward` (see its docstring for the law)."""
-    if not ref_finite(ref):  # a reference fault: hold, state untouched
-        u_out[0] = guard_hold(p, _O_G, s, _O_SG)
-        if sig.shape[0] > _PS_FAULT:
-            sig[_PS_FAULT] = REFERENCE
-        return
-    kp = p[PID_KP]
-    ki = p[PID_KI]
-    kd = p[PID_KD]
-    tau = p[PID_TAU]
-    Ts = p[PID_TS]
-    xd = ref[0, 0]
-    if p[PID_DELAY] > 0.0:  # the command acts from t_{k+1}: feed the reference there forward
-        xd += Ts * (ref[1, 0] + 0.5 * Ts * ref[2, 0])
-    yk = y[Y_VALUE]
-    valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
-    code = guard_sample(p, _O_G, s, _O_SG, yk, valid, ref[1, 0], Ts)
-    bad = code != 0 or not math.isfinite(yk) or valid == 0.0
-    if sig.shape[0] > _PS_FAULT:
-        sig[_PS_FAULT] = code
-    if bad and s[PID_S_STARTED] != 0.0:
-        # a sample the guard rejects: hold the last error, freeze I and D (no NaN out)
-        x_cmd = xd + kp * s[PID_S_EPREV] + ki * s[PID_S_I] + s[PID_S_D]
-        v, x_app, _ = guarded_voltage(x_cmd, p, _O_CB, _O_G, s, _O_S0, _O_SG)
-        u_out[0] = v
-        if sig.shape[0] > _PS_FAULT:
-            sig[_PS_FAULT] = guard_code(s, _O_SG, code)
-        sig[_PS_E] = s[PID_S_EPREV]
-        sig[_PS_XCMD] = x_cmd
-        sig[_PS_XAPP] = x_app
-        sig[_PS_I] = s[PID_S_I]
-        sig[_PS_D] = s[PID_S_D]
-        return
-    e = ref[0, 0] - yk if not bad else 0.0
-    if s[PID_S_STARTED] == 0.0:  # no derivative kick on the first sample
-        s[PID_S_EPREV] = e
-        s[PID_S_STARTED] = 1.0
-    d = (tau * s[PID_S_D] + kd * (e - s[PID_S_EPREV])) / (tau + Ts)
-    integral = s[PID_S_I] + Ts * e
-    x_cmd = xd + kp * e + ki * integral + d
-    v, x_app, sat = guarded_voltage(x_cmd, p, _O_CB, _O_G, s, _O_S0, _O_SG)
-    if p[PID_AW] > 0.0 and sat * e > 0.0:
-        # conditional integration: the clamped side would be pushed further; freeze
-        integral = s[PID_S_I]
-    s[PID_S_I] = integral
-    s[PID_S_D] = d
-    s[PID_S_EPREV] = e
-    u_out[0] = v
-    if sig.shape[0] > _PS_FAULT:
-        sig[_PS_FAULT] = guard_code(s, _O_SG, code)
-    sig[_PS_E] = e
-    sig[_PS_XCMD] = x_cmd
-    sig[_PS_XAPP] = x_app
-    sig[_PS_I] = integral
-    sig[_PS_D] = d
 
 
 def _pid_polys(kp: float, ki: float, kd: float, tau: float,
@@ -257,6 +181,7 @@ class PIDFeedforward(KernelStep):
 
     Notes
     -----
+    The law is C: ``pzd_law_pid`` in ``pzd_law_pid.h``; :meth:`step` calls it.
     ``params()`` layout: :data:`PID_PARAMS` (gains, the compensator block, the guard
     block), then the packed forward chain, the packed inverse chain and the forward play
     weights.  ``initial_state()`` layout: :data:`PID_STATE` (``I, D, e_prev, started``,

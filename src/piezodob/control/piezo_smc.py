@@ -52,13 +52,20 @@ Computation delay (``delay = 1``, the command computed at ``t_k`` acts from
 computed a tick earlier, kept in ``u_pend``) and the reference is previewed by ``Ts``.
 
 First-order modes (``smc1``, ``dob-smc1``, ``mdob-smc1``; :class:`PiezoSMC1`, modes
-3–5 of the same kernel): ``S = e`` on ``c x' + k x = u - d``, a velocity-free observer
+3–5 of the same C law): ``S = e`` on ``c x' + k x = u - d``, a velocity-free observer
 discretised exactly, and the ZOH-exact law; steps in :class:`PiezoSMC1`.
 
 Anti-windup: the observer and the hysteresis memory see ``u_eff`` (the clamped
 force), never the unreachable one.  The observer can be switched on at a tick
 ``k_on`` without a bump: ``z`` is set so that ``d_hat = 0`` there, before it the
 law uses ``d_hat = 0``.
+
+The law is C, written once: ``src/piezodob/_c/include/pzd_law_smc.h`` (``pzd_law_smc``
+for modes 0–2, ``pzd_law_smc1`` for modes 3–5, behind the guard of ``pzd_guard.h``, the
+velocity estimators of ``pzd_velocity.h`` and ``pzd_guarded_voltage`` of
+``pzd_compensator.h``), what the simulator runs and ``export-c`` ships.  The classes
+here validate the gains, pack the parameter and state vectors (:data:`SMC_PARAMS`,
+:data:`SMC_STATE`) and call that C from their ``step``.
 """
 
 from __future__ import annotations
@@ -67,66 +74,41 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar, Literal, cast
 
-import numba
 import numpy as np
 
 from piezodob._c._control import step as _c_step
-from piezodob._jit import offset, part
 from piezodob._validation import check_finite, check_int, check_nonnegative, check_positive
-from piezodob.control.base import PIEZO_ORACLE, Y_VALID, Y_VALUE, KernelStep, check_pi_model
+from piezodob.control.base import KernelStep, check_pi_model
 from piezodob.control.compensator import (
     COMPENSATOR,
     compensator_block,
     compensator_state,
-    guarded_voltage,
 )
-from piezodob.control.guard import (
-    COMMAND,
-    G_TIMEOUT_TICKS,
-    GS_BAD,
-    GS_LAST,
-    GUARD_PARAMS,
-    GUARD_STATE,
-    REFERENCE,
-    Guard,
-    guard_code,
-    guard_hold,
-    guard_sample,
-    guard_start,
-    ref_finite,
-)
+from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE, Guard, guard_start
 from piezodob.control.velocity import (
     N_VEL_PARAMS,
-    VEL_ORACLE,
     VEL_STATE,
-    VS_STARTED,
-    VS_V,
     FilteredDifference,
     LevantDifferentiator,
     ModelObserver,
     OracleVelocity,
-    velocity_hold,
-    velocity_step,
 )
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
 __all__ = ["KIND_PIEZO_SMC", "SMC1_DEFAULTS", "SMC_PARAMS", "SMC_SIGNALS", "SMC_STATE", "PiezoSMC",
-           "PiezoSMC1",
-           "piezo_smc_step"]
+           "PiezoSMC1"]
 
 KIND_PIEZO_SMC = 3
 MODES = {"smc": 0, "dob-smc": 1, "mdob-smc": 2}
-#: the first-order modes (:class:`PiezoSMC1`), run by the same kernel
+#: the first-order modes (:class:`PiezoSMC1`), run by the same C law
 MODES1 = {"smc1": 3, "dob-smc1": 4, "mdob-smc1": 5}
-_SMC, _DOB, _MDOB = 0, 1, 2
-_SMC1, _DOB1, _MDOB1 = 3, 4, 5
 # the modes under the names the C engine's generated header gives them (PZD_SMC_MODE_*)
 (SMC_MODE_SMC, SMC_MODE_DOB, SMC_MODE_MDOB, SMC_MODE_SMC1, SMC_MODE_DOB1,
  SMC_MODE_MDOB1) = range(6)
 
-#: Parameter vector head of :func:`piezo_smc_step` (the compensator's packed chains
+#: Parameter vector head of the C law (the compensator's packed chains
 #: follow it): the mode, the nominal model, the gains, ``Ts``, the observer's switch-on
 #: tick, the velocity estimator's kind, anti-windup (0/1), the preview ``tau``, the
 #: computation delay (samples), the first-order modes' sampled poles (model
@@ -148,105 +130,9 @@ SMC_STATE = Layout("piezo_smc_state", ["z", "u_eff", "d_hat", "active", "u_pend"
 #: Recorded signals.
 SMC_SIGNALS = Layout("piezo_smc_signals", ["S", "d_hat", "u_force", "v_hat", "fault"])
 
-(P_MODE, P_M, P_C, P_K, P_LAM, P_ETA1, P_ETA2, P_PHI, P_L, P_GAMMA, P_TS, P_K_ON, P_VEL_KIND,
- P_AW, P_PREVIEW, P_DELAY, P_A1, P_Q1, P_ELL, P_VEL, P_GUARD, P_CB) = SMC_PARAMS.indices(
-    "mode", "m", "c", "k", "lam", "eta1", "eta2", "phi", "L", "gamma", "Ts", "k_on", "vel_kind",
-    "anti_windup", "preview", "delay", "a1", "q1", "ell", "velocity", "guard", "cb"
-)
-(S_Z, S_UEFF, S_DHAT, S_ACTIVE, S_UPEND, S_YPREV, S_PREVOK, S_SPREV, S_VEL,
- S_GUARD) = SMC_STATE.indices(
-    "z", "u_eff", "d_hat", "active", "u_pend", "y_prev", "prev_ok", "S_prev", "velocity",
-    "guard"
-)
-S_ZF = SMC_STATE.size  # the compensator's forward plays, then its scratch
-# the blocks' offsets as the shared parts take them (piezodob._jit.offset)
-_O_CB, _O_G, _O_S0, _O_SG, _O_VEL, _O_SVEL = (offset(i) for i in (P_CB, P_GUARD, S_ZF,
-                                                                   S_GUARD, P_VEL, S_VEL))
-(SIG_S, SIG_DHAT, SIG_UF, SIG_VHAT, SIG_FAULT) = SMC_SIGNALS.indices(
-    "S", "d_hat", "u_force", "v_hat", "fault"
-)
-_ORACLE_XDOT = PIEZO_ORACLE.index("xdot")
-
-
-@part(error_model="numpy", _nrt=False)
-def _applied_force(p: np.ndarray, s: np.ndarray, u_new: float) -> float:
-    """The force applied over the period starting now: ``u_new`` without delay; with one
-    sample of delay the one computed last tick (``u_new`` waits in ``u_pend``)."""
-    if p[P_DELAY] > 0.0:
-        u_app = s[S_UPEND]
-        s[S_UPEND] = u_new
-        return u_app
-    return u_new
-
-
-@part(error_model="numpy", _nrt=False)
-def _first_order_tick(mode: int, p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray,
-                      ref: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
-    """One tick of the first-order modes (:class:`PiezoSMC1`; steps in its docstring)."""
-    c = p[P_C]
-    kk = p[P_K]
-    Ts = p[P_TS]
-    a = p[P_A1]
-    b = 1.0 - a
-    valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
-    code = guard_sample(p, _O_G, s, _O_SG, y[Y_VALUE], valid, ref[1, 0], Ts)
-    ok = code == 0
-    u_last = s[S_UEFF]  # the force applied over the period that just ended
-    if ok:
-        yk = y[Y_VALUE]
-    else:  # a bad sample: the model's prediction instead (first tick: rest at 0)
-        yk = a * s[S_YPREV] + b * (u_last - s[S_DHAT]) / kk if k > 0 else 0.0
-    observe = mode != _SMC1 and k >= int(p[P_K_ON])
-    dhat = 0.0
-    if observe:
-        if s[S_ACTIVE] == 0.0:  # bumpless switch-on: start from d_hat = 0
-            s[S_DHAT] = 0.0
-            s[S_ACTIVE] = 1.0
-        elif ok and s[S_PREVOK] > 0.0:  # frozen unless this and the last sample are valid
-            # the force the exact ZOH model needs to explain the last period
-            d_meas = u_last - (kk / b) * (yk - a * s[S_YPREV])
-            ell = p[P_ELL]
-            dh = (1.0 - ell) * s[S_DHAT] + ell * d_meas
-            if mode == _MDOB1:
-                dh -= p[P_GAMMA] * Ts * s[S_SPREV]
-            s[S_DHAT] = dh
-        dhat = s[S_DHAT]
-    r0 = ref[0, 0]
-    r1 = ref[1, 0]
-    r2 = ref[2, 0]
-    x0 = yk
-    if p[P_DELAY] > 0.0:
-        # the command acts from t_{k+1}: the position there, predicted with the force
-        # applied meanwhile, and the reference there
-        x0 = a * yk + b * (s[S_UPEND] - dhat) / kk
-        r0 = r0 + Ts * (r1 + 0.5 * Ts * r2)
-        r1 = r1 + Ts * r2
-    S = x0 - r0
-    x_next = r0 + Ts * (r1 + 0.5 * Ts * r2)  # the reference one period later
-    u = dhat + (kk / b) * (x_next + p[P_Q1] * S - a * x0)
-    eta2 = p[P_ETA2]
-    if mode != _MDOB1 and eta2 > 0.0:
-        phi = p[P_PHI]
-        if phi > 0.0:
-            sw = min(1.0, max(-1.0, S / phi))
-        else:
-            sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
-        u -= eta2 * sw
-    v, x_app, _ = guarded_voltage(u / kk, p, _O_CB, _O_G, s, _O_S0, _O_SG)
-    code = guard_code(s, _O_SG, code)
-    u_eff = kk * x_app
-    u_obs = u_eff if p[P_AW] > 0.0 or code == COMMAND else u
-    u_app = _applied_force(p, s, u_obs)
-    s[S_UEFF] = u_app
-    s[S_YPREV] = yk
-    s[S_PREVOK] = 1.0 if ok else 0.0
-    s[S_SPREV] = S
-    u_out[0] = v
-    sig[SIG_S] = S
-    sig[SIG_DHAT] = dhat
-    sig[SIG_UF] = u_eff
-    sig[SIG_VHAT] = (u_app - dhat - kk * yk) / c  # the first-order model's velocity
-    sig[SIG_FAULT] = code
+#: index of the first forward play state in the state vector (the compensator's
+#: forward plays, then its scratch)
+S_ZF = SMC_STATE.size
 
 
 #: switch-on tick meaning "never" (exact in float64 and in int64)
@@ -258,92 +144,6 @@ def switch_on_tick(t_on: float, Ts: float) -> int:
     time beyond any run (``inf`` or huge: no int64 overflow in the kernel)."""
     ticks = t_on / Ts
     return NEVER_TICK if not ticks < NEVER_TICK else round(ticks)
-
-
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
-def piezo_smc_step(
-    p: np.ndarray, s: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-    oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray,
-) -> None:
-    """One tick of :class:`PiezoSMC` or :class:`PiezoSMC1` (the module docstring gives
-    the steps)."""
-    if not ref_finite(ref):  # a reference fault: hold, state untouched
-        u_out[0] = guard_hold(p, _O_G, s, _O_SG)
-        sig[SIG_FAULT] = REFERENCE
-        return
-    mode = int(p[P_MODE])
-    if mode >= _SMC1:
-        _first_order_tick(mode, p, s, k, y, ref, u_out, sig)
-        return
-    m = p[P_M]
-    c = p[P_C]
-    kk = p[P_K]
-    lam = p[P_LAM]
-    L = p[P_L]
-    Ts = p[P_TS]
-    vel_kind = int(p[P_VEL_KIND])
-    valid = y[Y_VALID] if y.shape[0] > Y_VALID else 1.0
-    bad_before = s[S_GUARD + GS_BAD]
-    code = guard_sample(p, _O_G, s, _O_SG, y[Y_VALUE], valid, ref[1, 0], Ts)
-    ok = code == 0
-    u_prev = s[S_UEFF] - s[S_DHAT]
-    if ok:
-        yk = y[Y_VALUE]
-        if bad_before >= p[P_GUARD + G_TIMEOUT_TICKS]:
-            s[S_VEL + VS_STARTED] = 0.0  # after a timeout: re-acquire the velocity
-        if vel_kind == VEL_ORACLE:
-            v_hat = oracle[_ORACLE_XDOT]
-        else:
-            v_hat = velocity_step(vel_kind, p, _O_VEL, s, _O_SVEL, yk, u_prev)
-    else:  # a bad sample: predict it, hold the velocity (module docstring)
-        yk = s[S_GUARD + GS_LAST] + s[S_VEL + VS_V] * Ts * s[S_GUARD + GS_BAD]
-        v_hat = oracle[_ORACLE_XDOT] if vel_kind == VEL_ORACLE else velocity_hold(
-            vel_kind, p, _O_VEL, s, _O_SVEL, yk, u_prev)
-    # reference previewed by tau (Taylor): compensates the hold's half-period delay
-    tau = p[P_PREVIEW] + p[P_DELAY] * Ts  # with delay the command acts from t_{k+1}
-    xd = ref[0, 0] + tau * (ref[1, 0] + 0.5 * tau * ref[2, 0])
-    vd = ref[1, 0] + tau * ref[2, 0]
-    e = yk - xd
-    ed = v_hat - vd
-    S = ed + lam * e
-    observe = mode != _SMC and k >= int(p[P_K_ON])
-    pv = -L * m * v_hat
-    dhat = 0.0
-    if observe:
-        if s[S_ACTIVE] == 0.0:  # bumpless switch-on: start from d_hat = 0
-            s[S_Z] = -pv
-            s[S_ACTIVE] = 1.0
-        dhat = s[S_Z] + pv
-    u = c * v_hat + kk * yk + m * (ref[2, 0] - lam * ed) + dhat - p[P_ETA1] * S
-    eta2 = p[P_ETA2]
-    if mode != _MDOB and eta2 > 0.0:
-        phi = p[P_PHI]
-        if phi > 0.0:
-            sw = min(1.0, max(-1.0, S / phi))
-        else:
-            sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
-        u -= eta2 * sw
-    # exact inverse from the forward memory; limit; the force really commanded
-    v, x_app, _ = guarded_voltage(u / kk, p, _O_CB, _O_G, s, _O_S0, _O_SG)
-    code = guard_code(s, _O_SG, code)
-    u_eff = kk * x_app
-    # without anti-windup the unreachable force; the applied one after a non-finite
-    # command (the observer must not see it)
-    u_obs = u_eff if p[P_AW] > 0.0 or code == COMMAND else u
-    u_app = _applied_force(p, s, u_obs)
-    if observe and ok:  # frozen on bad samples
-        upd = L * (u_app - c * v_hat - kk * yk - dhat)
-        if mode == _MDOB:
-            upd -= p[P_GAMMA] * S
-        s[S_Z] += Ts * upd
-    s[S_UEFF] = u_app
-    s[S_DHAT] = dhat
-    u_out[0] = v
-    sig[SIG_S] = S
-    sig[SIG_DHAT] = dhat
-    sig[SIG_UF] = u_eff
-    sig[SIG_VHAT] = v_hat
-    sig[SIG_FAULT] = code
 
 
 def _check_model_mode_delay(ctrl: PiezoSMC | PiezoSMC1, modes: dict[str, int]) -> int:
@@ -583,10 +383,11 @@ class PiezoSMC1(KernelStep):
        voltage (anti-windup).
 
     The derivation, the Lyapunov arguments, the effect of the neglected mass pole and
-    the delay are in ``docs/theory.md`` §7.6.  It shares :func:`piezo_smc_step` (kind
-    :data:`KIND_PIEZO_SMC`, modes 3–5) and the layouts of :class:`PiezoSMC`, so it adds
-    no compiled loop; it is its own class because its gains have other units (``eta1``
-    [N/m], ``phi`` [m]), there is no ``lambda`` and no velocity estimator.
+    the delay are in ``docs/theory.md`` §7.6.  It shares the C law of :class:`PiezoSMC`
+    (``pzd_law_smc1`` of ``pzd_law_smc.h``, kind :data:`KIND_PIEZO_SMC`, modes 3–5) and
+    its layouts, so it adds no loop; it is its own class because its gains have other
+    units (``eta1`` [N/m], ``phi`` [m]), there is no ``lambda`` and no velocity
+    estimator.
 
     Parameters
     ----------
