@@ -287,14 +287,14 @@ def guard_parts(tmp_path_factory):
 def _model_test(parts, x_model: np.ndarray, guard: Guard | None = None) -> np.ndarray:
     """The guard's codes for a constant valid sample while the model of the applied
     voltages is at ``x_model[k]`` after tick ``k`` (the guard's parts alone)."""
-    from piezodob.control.guard import GS_XMODEL, GUARD_PARAMS, GUARD_STATE, guard_start
+    from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE, guard_start
 
     lib, ptr = parts
     q = np.ascontiguousarray((guard or Guard()).array(1e-3), dtype=np.float64)
     assert q.size == GUARD_PARAMS.size
     g = np.zeros(GUARD_STATE.size)
     guard_start(g, 0)
-    g[GS_XMODEL] = 100e-6  # the stage at rest at the sample's value
+    g[GUARD_STATE.index("x_model")] = 100e-6  # the stage at rest at the sample's value
     qp, gp = q.ctypes.data_as(ptr), g.ctypes.data_as(ptr)
     codes = np.empty(x_model.size, dtype=np.int64)
     for k, x in enumerate(x_model):

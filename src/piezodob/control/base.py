@@ -27,10 +27,11 @@ with
     Receives the internal signals the controller exposes (disturbance
     estimate, sliding variable, ...), recorded by the simulator.
 
-Built-in controllers also have a ``kind`` code: the compiled loop dispatches
-on it (:func:`piezodob.control.compiled.controller_step`) and runs the kernel the
-Python ``step`` calls, compiled from the same Python function (inlined into the loop,
-:mod:`piezodob._jit`), so both paths give the same numbers.
+Built-in controllers also have a ``kind`` code: each kind is one C law
+(``src/piezodob/_c/include/pzd_law_*.h``, dispatched by ``pzd_ctrl_step`` in
+``pzd_control.h``; the classes of each kind: :mod:`piezodob.control.compiled`), which
+the simulator's C loop inlines and which the Python ``step`` calls
+(:func:`piezodob._c._control.step`), so both paths give the same numbers.
 Custom controllers set ``kind = KIND_PYTHON`` and run through the Python path.
 """
 
@@ -324,8 +325,8 @@ def check_step_args(controller: Any, state: object, k: object, y: object, ref: o
 
 class KernelStep:
     """The ``step`` of every built-in controller: :func:`check_step_args`, then the
-    class's ``_kernel_step`` (its compiled kernel, which the simulator's Python engine
-    calls directly with its own arrays).  A class whose arrays are not the piezo's
+    class's ``_kernel_step`` (its C law through :func:`piezodob._c._control.step`,
+    which the simulator's Python engine calls directly with its own arrays).  A class whose arrays are not the piezo's
     overrides :meth:`_step_sizes`."""
 
     def _step_sizes(self) -> dict[str, int]:

@@ -6,6 +6,14 @@ voltage (amplifier range, and whatever else the controller imposes), and advance
 forward model with the voltage really applied, which gives ``x_app = H(v)``.  So the
 hysteresis memory only ever sees voltages the amplifier produced, and the controller
 knows what was applied (anti-windup).
+
+The compensator is C, written once: ``src/piezodob/_c/include/pzd_compensator.h``
+(``pzd_inverse_voltage``, ``pzd_apply_voltage``, ``pzd_compensate``, and
+``pzd_guarded_voltage``, the compensator behind the guard that drives the PID, ADRC and
+sliding-mode laws), inlined into every controller that uses it.  This module packs its
+block (:data:`COMPENSATOR`, :func:`compensator_block`, :func:`compensator_state`) and
+offers it to your own controllers (:class:`HysteresisCompensator`, which calls that C
+through :mod:`piezodob._c._control`).
 """
 
 from __future__ import annotations
@@ -15,24 +23,18 @@ from typing import Any
 import numpy as np
 
 from piezodob._c import _control as _c_control
-from piezodob._jit import entry, part
 from piezodob.control.base import check_pi_model
-from piezodob.control.guard import guard_limit, guard_model, guard_store
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.hysteresis.modified import ModifiedPI
 from piezodob.hysteresis.pi import PrandtlIshlinskii
-from piezodob.hysteresis.play import pack_chain, packed_chain_step_at, state_map_at
+from piezodob.hysteresis.play import pack_chain
 from piezodob.layout import Layout
 
 __all__ = [
     "COMPENSATOR",
     "HysteresisCompensator",
-    "apply_voltage",
-    "compensate",
     "compensator_block",
     "compensator_state",
-    "guarded_voltage",
-    "inverse_voltage",
 ]
 
 #: The compensator block inside a controller's parameter vector (at offset ``h``):
@@ -42,117 +44,6 @@ __all__ = [
 #: is ``[forward play states (n_ops), scratch for the inverse play states (n_ops)]``.
 COMPENSATOR = Layout("compensator", ["v_min", "v_max", "n_ops", "shift", "i_fwd", "i_inv",
                                      "i_w"])
-(CB_VMIN, CB_VMAX, _N, _SHIFT, _FWD, _INV, _W) = COMPENSATOR.indices(
-    "v_min", "v_max", "n_ops", "shift", "i_fwd", "i_inv", "i_w"
-)
-
-
-@part(_nrt=False)
-def inverse_voltage(x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int) -> float:
-    """``H^{-1}(x_cmd)`` from the forward memory ``s[s0:s0+n]`` (not clamped, memory
-    unchanged; ``s[s0+n:s0+2n]`` is scratch)."""
-    n = int(p[h + _N])
-    state_map_at(p, int(p[h + _W]), n, s, s0, p[h + _SHIFT], s, s0 + n)
-    return packed_chain_step_at(x_cmd, s, s0 + n, p, int(p[h + _INV]))
-
-
-@part(_nrt=False)
-def apply_voltage(v: float, p: np.ndarray, h: int, s: np.ndarray, s0: int) -> float:
-    """Advance the forward memory with the applied voltage ``v``; return ``H(v)``."""
-    return packed_chain_step_at(v, s, s0, p, int(p[h + _FWD]))
-
-
-@part(_nrt=False)
-def compensate(
-    x_cmd: float, p: np.ndarray, h: int, s: np.ndarray, s0: int,
-) -> tuple[float, float, int]:
-    """Exact inverse with amplifier clamping; advances the forward model's memory.
-
-    Parameters
-    ----------
-    x_cmd : float
-        Commanded position [m].
-    p : numpy.ndarray
-        Controller parameters; the compensator block (:data:`COMPENSATOR`) starts at
-        ``p[h]``.
-    h : int
-        Offset of the block in ``p``.
-    s : numpy.ndarray
-        Controller state; ``s[s0 : s0 + n]`` are the forward play states (updated),
-        ``s[s0 + n : s0 + 2 n]`` scratch for the inverse ones.
-    s0 : int
-        Offset of the compensator state in ``s``.
-
-    Returns
-    -------
-    v : float
-        ``H^{-1}(x_cmd)`` clamped to ``[v_min, v_max]`` [V].
-    x_app : float
-        ``H(v)`` [m], the position the applied voltage stands for.
-    sat : int
-        ``+1`` / ``-1`` if the upper / lower limit clamped the voltage, else 0.
-    """
-    v = inverse_voltage(x_cmd, p, h, s, s0)
-    sat = 0
-    if v > p[h + CB_VMAX]:
-        v = p[h + CB_VMAX]
-        sat = 1
-    elif v < p[h + CB_VMIN]:
-        v = p[h + CB_VMIN]
-        sat = -1
-    return v, apply_voltage(v, p, h, s, s0), sat
-
-
-@part(error_model="numpy", _nrt=False)
-def guarded_voltage(x_cmd: float, p: np.ndarray, h: int, g: int, s: np.ndarray, s0: int,
-                    gs: int) -> tuple[float, float, int]:
-    """The compensator behind the guard (the drive of the PID, ADRC and sliding-mode
-    kernels):
-    ``v = H^{-1}(x_cmd)``, ``sat`` if that is beyond the amplifier range, then the
-    guard's hold of a non-finite command, slew limit and timeout ramp
-    (:func:`~piezodob.control.guard.guard_limit`), the clamp to the amplifier range,
-    the guard told the voltage sent, the forward memory advanced with it, and the guard
-    told the model's position of it (:func:`~piezodob.control.guard.guard_model`).
-
-    Parameters
-    ----------
-    x_cmd : float
-        Commanded position [m].
-    p, s : numpy.ndarray
-        Controller parameters and state.
-    h, s0 : int
-        Offsets of the compensator block in ``p`` and of its state in ``s``.
-    g, gs : int
-        Offsets of the guard's parameters in ``p`` and of its state in ``s``.
-
-    Returns
-    -------
-    v : float
-        The voltage to send [V].
-    x_app : float
-        ``H(v)`` [m].
-    sat : int
-        ``+1`` / ``-1`` if the inverse asked beyond the upper / lower limit, or the
-        guard held it below / above the command (its slew limit, its ramp), else 0.
-    """
-    v_law = inverse_voltage(x_cmd, p, h, s, s0)
-    sat = 1 if v_law > p[h + CB_VMAX] else (-1 if v_law < p[h + CB_VMIN] else 0)
-    v = guard_limit(p, g, s, gs, v_law)  # finite from here (a non-finite command is held)
-    v = min(p[h + CB_VMAX], max(p[h + CB_VMIN], v))
-    if sat == 0:  # the guard held the command back (slew limit, ramp): a saturation too
-        sat = 1 if v < v_law else (-1 if v > v_law else 0)
-    guard_store(s, gs, v)
-    x_app = apply_voltage(v, p, h, s, s0)
-    guard_model(s, gs, x_app)
-    return v, x_app, sat
-
-
-# cached entry points for HysteresisCompensator's Python methods
-_inverse_voltage_py = entry(inverse_voltage)
-_apply_voltage_py = entry(apply_voltage)
-_compensate_py = entry(compensate)
-
-
 def compensator_block(model: Any, v_min: float, v_max: float,
                       head: int) -> tuple[np.ndarray, np.ndarray]:
     """The compensator block (:data:`COMPENSATOR`) and the tail ``[fwd, inv, weights]``
@@ -198,9 +89,9 @@ class HysteresisCompensator:
     It keeps the *forward* model's memory in a state array that the caller owns (one
     per run, from :meth:`initial_state`), inverts the model for a commanded position,
     and advances the memory with the voltage really applied, so that the memory only
-    ever sees voltages the amplifier produced (anti-windup).  The arithmetic is the
-    compiled kernels' (:func:`compensate`), so a controller built on it gives the same
-    voltages as the built-in ones.
+    ever sees voltages the amplifier produced (anti-windup).  Its methods call the C the
+    built-in controllers inline (``pzd_compensator.h``), so a controller built on it gives
+    the same voltages as the built-in ones.
 
     Parameters
     ----------

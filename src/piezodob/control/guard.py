@@ -38,16 +38,23 @@ voltage sent for ``recovery_settle`` (bumpless recovery; nominal runs, without f
 not limited).  The per-tick
 code is exposed as the controller's
 ``"fault"`` signal, so the counts are ``numpy.bincount`` of it.
+
+The supervision is C, written once: ``src/piezodob/_c/include/pzd_guard.h``
+(``pzd_guard_sample`` classifies a sample, ``pzd_guard_limit`` / ``pzd_guard_store`` /
+``pzd_guard_model`` limit and remember the command, ``pzd_guard_code`` and
+``pzd_guard_hold`` give the tick's code and the voltage of a ``reference`` fault,
+``pzd_ref_finite`` the one rule of fault 7), inlined into every controller that has a
+guard.  This module declares the settings (:class:`Guard`, packed by
+:meth:`Guard.array` into :data:`GUARD_PARAMS`), the state layout :data:`GUARD_STATE`,
+the fault codes and names, and :func:`guard_start`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from piezodob._jit import part
 from piezodob._validation import check_finite, check_nonnegative, check_positive
 from piezodob.errors import ParameterError
 from piezodob.layout import Layout
@@ -57,14 +64,7 @@ __all__ = [
     "GUARD_PARAMS",
     "GUARD_STATE",
     "Guard",
-    "guard_code",
-    "guard_hold",
-    "guard_limit",
-    "guard_model",
-    "guard_sample",
     "guard_start",
-    "guard_store",
-    "ref_finite",
 ]
 
 OK, NAN, DROPOUT, STUCK, SPIKE, RANGE, COMMAND, REFERENCE = 0, 1, 2, 3, 4, 5, 6, 7
@@ -90,22 +90,13 @@ GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_t
 GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel", "bad",
                                      "v_prev", "have_v", "last2", "x_model", "model_start",
                                      "recover", "cmd_bad"])
-(G_ON, G_LO, G_HI, G_SPIKE, G_STUCK_TICKS, G_STUCK_TRAVEL, G_TIMEOUT_TICKS, G_V_SAFE, G_RAMP,
- G_SLEW, G_PLAUSIBLE, G_RECOVERY_SLEW, G_RECOVERY_TICKS) = GUARD_PARAMS.indices(
-    "on", "y_min", "y_max", "spike", "stuck_ticks", "stuck_travel", "timeout_ticks", "v_safe",
-    "ramp", "slew", "plausible", "recovery_slew", "recovery_ticks"
-)
-(GS_LAST, GS_HAVE, GS_SEEN, GS_REPEAT, GS_TRAVEL, GS_BAD, GS_VPREV, GS_HAVE_V,
- GS_LAST2, GS_XMODEL, GS_MSTART, GS_RECOVER, GS_CMD_BAD) = GUARD_STATE.indices(
-    "last", "have", "seen", "repeat", "travel", "bad", "v_prev", "have_v", "last2",
-    "x_model", "model_start", "recover", "cmd_bad"
-)
-_REACQUIRE = 5
-#: the same, for the C engine (PZD_GUARD_REACQUIRE, PZD_GUARD_PLAUSIBLE_REPEATS)
-GUARD_REACQUIRE = _REACQUIRE
+#: the guard state slot ``guard_start`` sets
+_GS_HAVE_V = GUARD_STATE.index("have_v")
+#: bad ticks in a row after which a sample is no longer tested for a spike (taken to
+#: re-acquire), and the repeats of one value after which the model's travel meanwhile is
+#: judged: the C guard's PZD_GUARD_REACQUIRE and PZD_GUARD_PLAUSIBLE_REPEATS
+GUARD_REACQUIRE = 5
 GUARD_PLAUSIBLE_REPEATS = 3
-#: repeats of one value after which the model's travel meanwhile is judged
-_PLAUSIBLE_REPEATS = 3.0
 #: ramp rate to the safe voltage without a slew limit [V/s]
 _DEFAULT_RAMP = 100.0
 
@@ -221,7 +212,7 @@ class Guard:
 
     def array(self, Ts: float, v_min: float | None = None,
               v_max: float | None = None) -> np.ndarray:
-        """Parameter vector (``G_*`` layout) for a controller sampled at ``Ts``.
+        """Parameter vector (:data:`GUARD_PARAMS`) for a controller sampled at ``Ts``.
 
         Parameters
         ----------
@@ -251,138 +242,7 @@ class Guard:
             recovery_ticks=max(1, round(self.recovery_settle / Ts)))
 
 
-@part(error_model="numpy", _nrt=False)
-def guard_sample(q: np.ndarray, qo: int, g: np.ndarray, go: int, y: float, valid: float,
-                 ref_speed: float, Ts: float) -> int:
-    """Classify sample ``y`` (module docstring) and update the guard state.
-
-    ``q[qo:]`` holds the parameters (:data:`GUARD_PARAMS`) and ``g[go:]`` the state
-    (:data:`GUARD_STATE`), both inside a controller's vectors (offsets, no slices).
-    """
-    if q[qo + G_ON] == 0.0:
-        return OK
-    bad = g[go + GS_BAD]
-    last = g[go + GS_LAST]
-    last2 = g[go + GS_LAST2]
-    have = g[go + GS_HAVE] > 0.0
-    pred = last + (last - last2) * (bad + 1.0)
-    if valid == 0.0 or not math.isfinite(y):
-        code = DROPOUT if valid == 0.0 else NAN
-        g[go + GS_MSTART] = g[go + GS_XMODEL]  # the model's motion counts from here on
-    elif y <= q[qo + G_LO] or y >= q[qo + G_HI]:
-        code = RANGE
-    elif (have and bad < _REACQUIRE
-          and abs(y - pred) > q[qo + G_SPIKE] + abs(last - last2)):
-        code = SPIKE
-    else:
-        if have and y == g[go + GS_SEEN]:
-            g[go + GS_REPEAT] += 1.0
-            g[go + GS_TRAVEL] += abs(ref_speed) * Ts
-        else:
-            g[go + GS_REPEAT] = 0.0
-            g[go + GS_TRAVEL] = 0.0
-            g[go + GS_MSTART] = g[go + GS_XMODEL]
-        g[go + GS_SEEN] = y
-        if (g[go + GS_REPEAT] >= q[qo + G_STUCK_TICKS]
-                and g[go + GS_TRAVEL] >= q[qo + G_STUCK_TRAVEL]):
-            code = STUCK
-        elif (q[qo + G_PLAUSIBLE] > 0.0 and g[go + GS_REPEAT] >= _PLAUSIBLE_REPEATS
-              and abs(g[go + GS_XMODEL] - g[go + GS_MSTART]) >= q[qo + G_PLAUSIBLE]):
-            code = STUCK  # the model moved the stage, the sensor did not: implausible
-        else:
-            code = OK
-    if code == OK:
-        # the previous valid sample, re-spaced to one tick before this one
-        g[go + GS_LAST2] = y - (y - last) / (bad + 1.0) if have else y
-        g[go + GS_LAST] = y
-        g[go + GS_HAVE] = 1.0
-        g[go + GS_BAD] = 0.0
-    else:
-        g[go + GS_BAD] = bad + 1.0
-        g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
-    return code
-
-
-@part(error_model="numpy", _nrt=False)
-def guard_limit(q: np.ndarray, qo: int, g: np.ndarray, go: int, v: float) -> float:
-    """The guard's limits on a voltage command ``v``: a non-finite ``v`` held at the
-    previous command (a ``command`` fault, counted in the state), the slew-rate limit
-    from the previous command (after a fault the smaller of it and ``recovery_slew``,
-    until the command is within that step again), and, after ``timeout`` consecutive
-    bad samples or non-finite commands, the ramp towards ``v_safe`` in place of the
-    law's command (the caller then clamps to the amplifier range and stores the result
-    with :func:`guard_store`)."""
-    if math.isfinite(v):
-        g[go + GS_CMD_BAD] = 0.0
-    else:
-        g[go + GS_CMD_BAD] += 1.0
-        g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
-    if g[go + GS_HAVE_V] > 0.0:
-        v_prev = g[go + GS_VPREV]
-        if not math.isfinite(v):
-            v = v_prev
-        slew = q[qo + G_SLEW]
-        rs = q[qo + G_RECOVERY_SLEW]
-        if g[go + GS_RECOVER] > 0.0 and rs > 0.0:
-            if not slew > 0.0 or rs < slew:
-                slew = rs
-            if (g[go + GS_BAD] == 0.0 and g[go + GS_CMD_BAD] == 0.0
-                    and abs(v - v_prev) <= rs):  # a calm tick: the recovery ends after enough
-                g[go + GS_RECOVER] -= 1.0
-            else:
-                g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
-        if slew > 0.0:  # slew-rate limit
-            v = min(v_prev + slew, max(v_prev - slew, v))
-        if (g[go + GS_BAD] >= q[qo + G_TIMEOUT_TICKS]
-                or g[go + GS_CMD_BAD] >= q[qo + G_TIMEOUT_TICKS]):  # blind: ramp to safety
-            # (Guard keeps ramp <= slew, so the ramp obeys the slew limit as well)
-            v = v_prev + min(q[qo + G_RAMP], max(-q[qo + G_RAMP], q[qo + G_V_SAFE] - v_prev))
-    return v
-
-
-@part(error_model="numpy", _nrt=False)
-def guard_store(g: np.ndarray, go: int, v: float) -> None:
-    """Remember the command ``v`` really sent (for the next tick's limits); a
-    non-finite one (only with the guard's state never given a voltage) is not kept."""
-    if math.isfinite(v):
-        g[go + GS_VPREV] = v
-        g[go + GS_HAVE_V] = 1.0
-
-
-@part(error_model="numpy", _nrt=False)
-def guard_model(g: np.ndarray, go: int, x_model: float) -> None:
-    """Remember the model's position ``H(v)`` of the voltage sent (the implausibility
-    test compares it with its value when the current run of equal samples began)."""
-    if math.isfinite(x_model):
-        g[go + GS_XMODEL] = x_model
-
-
-@part(error_model="numpy", _nrt=False)
-def guard_code(g: np.ndarray, go: int, code: int) -> int:
-    """The tick's fault code: ``code`` of the sample, or ``command`` if the law's
-    command was not finite."""
-    return COMMAND if g[go + GS_CMD_BAD] > 0.0 else code
-
-
-@part(error_model="numpy", _nrt=False)
-def guard_hold(q: np.ndarray, qo: int, g: np.ndarray, go: int) -> float:
-    """The voltage of a tick whose reference is not finite (a ``reference`` fault):
-    the previous command (0 V before any), the post-fault limit armed; the law's state
-    is left alone by the caller."""
-    g[go + GS_RECOVER] = q[qo + G_RECOVERY_TICKS]
-    return g[go + GS_VPREV] if g[go + GS_HAVE_V] > 0.0 else q[qo + G_V_SAFE]
-
-
-@part(error_model="numpy", _nrt=False)
-def ref_finite(ref: np.ndarray) -> bool:
-    """Whether the tick's reference and its first two derivatives (``ref[0:3, 0]``) are
-    all finite; else a ``reference`` fault (the one rule of every kernel, and of the
-    exported C's ``pzd_ref_finite``)."""
-    return (math.isfinite(ref[0, 0]) and math.isfinite(ref[1, 0])
-            and math.isfinite(ref[2, 0]))
-
-
 def guard_start(g: np.ndarray, go: int) -> None:
     """The guard's state before the first tick, in place at ``g[go:]``: the amplifier at
     0 V, so that the slew limit counts from there."""
-    g[go + GS_HAVE_V] = 1.0
+    g[go + _GS_HAVE_V] = 1.0

@@ -1,7 +1,10 @@
 """Velocity estimation from sampled, quantized position (for the piezo controllers).
 
-Three estimators share one compiled entry point, :func:`velocity_step`, and a
-fixed-size parameter vector (8 slots) and state vector (4 slots):
+The estimators are C, written once: ``src/piezodob/_c/include/pzd_velocity.h``
+(``pzd_velocity_step`` advances one with a sample, ``pzd_velocity_hold`` over a tick
+without one), inlined into the sliding-mode controllers.  The classes here hold the
+settings and pack, for the estimator's kind, a fixed-size parameter vector (8 slots;
+their ``arrays``) and declare its state vector (4 slots, :data:`VEL_STATE`):
 
 ``FilteredDifference(cutoff_hz)``  (kind 0)
     ``v_k = a v_{k-1} + (1 - a) (y_k - y_{k-1}) / Ts``, ``a = exp(-2 pi f_c Ts)``:
@@ -32,7 +35,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piezodob._jit import part
 from piezodob._validation import check_positive
 from piezodob.control.design import current_estimator_gain
 from piezodob.discrete import zoh
@@ -44,8 +46,6 @@ __all__ = [
     "ModelObserver",
     "OracleVelocity",
     "VelocityEstimator",
-    "velocity_hold",
-    "velocity_step",
 ]
 
 VEL_FILTERED, VEL_LEVANT, VEL_MODEL, VEL_ORACLE = 0, 1, 2, 3
@@ -62,17 +62,6 @@ N_VEL_PARAMS = max(FILTERED_PARAMS.size, LEVANT_PARAMS.size, MODEL_PARAMS.size)
 #: initialisation flag.
 VEL_STATE = Layout("velocity_state", ["x", "v", "spare", "started"])
 N_VEL_STATE = VEL_STATE.size
-(VS_X, VS_V, VS_SPARE, VS_STARTED) = VEL_STATE.indices(
-    "x", "v", "spare", "started"
-)
-_FA = FILTERED_PARAMS.index("a")
-_FTS = FILTERED_PARAMS.index("Ts")
-(_LL, _L1, _L0, _LTS) = LEVANT_PARAMS.indices(
-    "L", "lambda1", "lambda0", "Ts"
-)
-(_AD, _BD, _KO) = MODEL_PARAMS.indices(
-    "Ad", "Bd", "K"
-)
 
 
 @dataclass(frozen=True)
@@ -91,7 +80,7 @@ class FilteredDifference:
         object.__setattr__(self, "cutoff_hz", check_positive("cutoff_hz", self.cutoff_hz))
 
     def arrays(self, m: float, c: float, k: float, Ts: float) -> tuple[int, np.ndarray]:
-        """Kind code and parameter vector for :func:`velocity_step`."""
+        """Kind code and parameter vector for ``pzd_velocity_step``."""
         q = np.zeros(N_VEL_PARAMS)
         q[: FILTERED_PARAMS.size] = FILTERED_PARAMS.pack(
             a=math.exp(-2.0 * math.pi * self.cutoff_hz * Ts), Ts=Ts)
@@ -119,7 +108,7 @@ class LevantDifferentiator:
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
 
     def arrays(self, m: float, c: float, k: float, Ts: float) -> tuple[int, np.ndarray]:
-        """Kind code and parameter vector for :func:`velocity_step`."""
+        """Kind code and parameter vector for ``pzd_velocity_step``."""
         q = np.zeros(N_VEL_PARAMS)
         q[: LEVANT_PARAMS.size] = LEVANT_PARAMS.pack(
             L=self.accel_bound, lambda1=self.lambda1, lambda0=self.lambda0, Ts=Ts)
@@ -168,72 +157,3 @@ class OracleVelocity:
 
 
 VelocityEstimator = FilteredDifference | LevantDifferentiator | ModelObserver | OracleVelocity
-
-
-@part(error_model="numpy", _nrt=False)
-def velocity_step(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y: float,
-                  u_prev: float) -> float:
-    """Advance the estimator with sample ``y`` and return the velocity estimate.
-
-    ``q[qo:]`` are its parameters (the layout of its kind) and ``s[so:]`` its state
-    (:data:`VEL_STATE`), inside the controller's vectors.  ``u_prev`` is the net force
-    of the previous period (applied force minus the disturbance estimate), used by the
-    model observer only.
-    """
-    if s[so + VS_STARTED] == 0.0:
-        s[so + VS_X] = y
-        s[so + VS_V] = 0.0
-        s[so + VS_SPARE] = 0.0
-        s[so + VS_STARTED] = 1.0
-        return 0.0
-    if kind == VEL_FILTERED:
-        a = q[qo + _FA]
-        v = a * s[so + VS_V] + (1.0 - a) * (y - s[so + VS_X]) / q[qo + _FTS]
-        s[so + VS_X] = y
-        s[so + VS_V] = v
-        return v
-    if kind == VEL_LEVANT:
-        L = q[qo + _LL]
-        Ts = q[qo + _LTS]
-        d = s[so + VS_X] - y
-        sg = 1.0 if d > 0.0 else (-1.0 if d < 0.0 else 0.0)
-        z0 = s[so + VS_X] + Ts * (-q[qo + _L1] * math.sqrt(L * abs(d)) * sg + s[so + VS_V])
-        z1 = s[so + VS_V] + Ts * (-q[qo + _L0] * L * sg)
-        s[so + VS_X] = z0
-        s[so + VS_V] = z1
-        return z1
-    # model observer: predict with the held net force, correct with the sample
-    xp, vp = _model_predict(q, qo, s, so, u_prev)
-    innov = y - xp
-    s[so + VS_X] = xp + q[qo + _KO] * innov
-    s[so + VS_V] = vp + q[qo + _KO + 1] * innov
-    return s[so + VS_V]
-
-
-@part(error_model="numpy", _nrt=False)
-def _model_predict(q: np.ndarray, qo: int, s: np.ndarray, so: int,
-                   u_prev: float) -> tuple[float, float]:
-    """The model observer's one-period prediction ``Ad [x, v] + Bd u_prev``."""
-    x = s[so + VS_X]
-    v = s[so + VS_V]
-    xp = q[qo + _AD] * x + q[qo + _AD + 1] * v + q[qo + _BD] * u_prev
-    vp = q[qo + _AD + 2] * x + q[qo + _AD + 3] * v + q[qo + _BD + 1] * u_prev
-    return xp, vp
-
-
-@part(error_model="numpy", _nrt=False)
-def velocity_hold(kind: int, q: np.ndarray, qo: int, s: np.ndarray, so: int, y_pred: float,
-                  u_prev: float) -> float:
-    """Advance the estimator over a tick without a valid sample; return the held estimate.
-
-    The difference-based estimators take ``y_pred`` as their last position (so the next
-    valid sample is differenced against the prediction); the model observer predicts
-    without a correction.
-    """
-    if kind == VEL_MODEL and s[so + VS_STARTED] != 0.0:
-        xp, vp = _model_predict(q, qo, s, so, u_prev)
-        s[so + VS_X] = xp
-        s[so + VS_V] = vp
-    elif s[so + VS_STARTED] != 0.0:
-        s[so + VS_X] = y_pred
-    return s[so + VS_V]
