@@ -326,8 +326,8 @@ def check_step_args(controller: Any, state: object, k: object, y: object, ref: o
 class KernelStep:
     """The ``step`` of every built-in controller: :func:`check_step_args`, then the
     class's ``_kernel_step`` (its C law through :func:`piezodob._c._control.step`,
-    which the simulator's Python engine calls directly with its own arrays).  A class whose arrays are not the piezo's
-    overrides :meth:`_step_sizes`."""
+    which the simulator's Python engine calls directly with its own arrays).  A class
+    whose arrays are not the piezo's overrides :meth:`_step_sizes`."""
 
     def _step_sizes(self) -> dict[str, int]:
         """Keyword arguments of :func:`check_step_args` besides the state and signal

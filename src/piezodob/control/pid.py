@@ -326,7 +326,7 @@ class PIDFeedforward(KernelStep):
         return poles[np.argsort(-np.abs(poles))]
 
     def params(self) -> np.ndarray:
-        """Parameter vector of :func:`pid_ff_step` (layout in the class Notes)."""
+        """Parameter vector of the C law (layout in the class Notes)."""
         return self._p.copy()
 
     def initial_state(self) -> np.ndarray:

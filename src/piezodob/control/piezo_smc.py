@@ -308,7 +308,7 @@ class PiezoSMC(KernelStep):
         return np.concatenate([head, tail])
 
     def params(self) -> np.ndarray:
-        """Parameter vector of :func:`piezo_smc_step` (:data:`SMC_PARAMS`, then the
+        """Parameter vector of the C law (:data:`SMC_PARAMS`, then the
         compensator's packed chains)."""
         return self._p.copy()
 
@@ -520,7 +520,7 @@ class PiezoSMC1(KernelStep):
         return self.c * (self.c * L + eta) - self.m * (eta * L + g)
 
     def params(self) -> np.ndarray:
-        """Parameter vector of :func:`piezo_smc_step` (:data:`SMC_PARAMS`, then the
+        """Parameter vector of the C law (:data:`SMC_PARAMS`, then the
         compensator's packed chains)."""
         return self._p.copy()
 
