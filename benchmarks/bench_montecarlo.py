@@ -119,7 +119,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="piezodob-bench-mc-") as d:
         tmp = Path(d)
         calib = [_calibration()]
-        # the numba kernels are compiled (or loaded from the cache) once, here
+        # the first run (the plants' period matrices), here
         _timed(_study(4, a.controller, a.duration), tmp, "compile", pool="threads", workers=1)
         if a.n:
             t = _timed(_study(a.n, a.controller, a.duration), tmp, "local", workers=2)

@@ -7,11 +7,11 @@ with names::
     SMC_PARAMS = Layout("smc_params", ["mode", "m", ..., ("guard", GUARD_PARAMS),
                                        ("cb", COMPENSATOR_PARAMS)])
 
-and everything else is derived from the declaration: the slot constants the kernel
-reads (``P_M = SMC_PARAMS.index("m")``, module-level integers, which numba folds into
-the machine code), the block sizes, the recorded signal names
+and everything else is derived from the declaration: the C kernels' index macros
+(``PZD_PIEZO_SMC_PARAMS_M``, generated into ``src/piezodob/_c/include/pzd_layouts.h``
+by :mod:`piezodob._c.gen`), the block sizes, the recorded signal names
 (``SMC_SIGNALS.names()``), the packing of a parameter vector from named values
-(:meth:`Layout.pack`), and later the C structs and batch tables.  A field is a name
+(:meth:`Layout.pack`), the exported C's macros and the batch tables.  A field is a name
 (one slot), ``(name, size)`` (an array of ``size`` slots) or ``(name, Layout)`` (a
 sub-block, addressed as ``"name.field"``).
 

@@ -89,12 +89,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
 from piezodob._c import _truth
-from piezodob._jit import part
 from piezodob._validation import (
     as_finite_1d,
     check_finite,
@@ -145,25 +143,24 @@ BW_PARAMS = Layout("bouc_wen_params", ["d_p", "A", "beta", "gamma", "asymmetry",
 BW_N_PARAMS = BW_PARAMS.size  #: length of the parameter array
 
 
-@part()
-def _f_poly(xi: float, a: float, s: float) -> float:
-    return xi + a * xi * xi - (s / 3.0) * xi * xi * xi
-
-
-@part()
-def _f_slope(xi: float, a: float, s: float) -> float:
-    return 1.0 + 2.0 * a * xi - s * xi * xi
-
-
-@part(_nrt=False)
-def _f_ext(xi: float, a: float, s: float, lo: float, hi: float) -> float:
-    """Polynomial ``f`` on ``[lo, hi]``, continued by its tangent lines outside (the
-    Python code calls its bit-identical C twin, ``pzd_bw_f_ext``, as ``_f_ext_py``)."""
-    if xi < lo:
-        return _f_poly(lo, a, s) + _f_slope(lo, a, s) * (xi - lo)
-    if xi > hi:
-        return _f_poly(hi, a, s) + _f_slope(hi, a, s) * (xi - hi)
-    return _f_poly(xi, a, s)
+# --- the kernels: C (pzd_boucwen.h, piezodob._c._truth), arguments checked there ----
+#: ``f_slope(xi, a, s)``: the slope ``f'(xi) = 1 + 2 a xi - s xi^2`` of the shape
+#: polynomial ``f(xi) = xi + a xi^2 - (s/3) xi^3``.
+f_slope = _truth.f_slope
+#: ``f_ext(xi, a, s, lo, hi)``: ``f`` on ``[lo, hi]``, continued by its tangent lines
+#: outside.
+f_ext = _truth.f_ext
+#: ``bw_advance(h, v_prev, v_new, p)``: the state ``h`` [m] advanced exactly (closed form,
+#: to rounding) along a monotone input from ``v_prev`` to ``v_new`` [V], whatever its
+#: speed: the relaxation ``dh/du = sA - lam h`` towards ``h = 0`` at the rate
+#: ``beta - gamma`` and away from it at ``beta + gamma`` (``p`` from
+#: :meth:`BoucWenParams.as_array`).
+bw_advance = _truth.bw_advance
+#: ``bw_position(v, h, p)``: the static position ``x = g(d_p v - h)`` [m].
+bw_position = _truth.bw_position
+#: ``bw_apply(v, h0, p)``: positions and states ``(x, h)`` along the samples ``v`` [V]
+#: (monotone between samples; ``h[0] = h0``).
+bw_apply = _truth.bw_apply
 
 
 @dataclass(frozen=True)
@@ -253,7 +250,7 @@ class BoucWenParams:
             )
         xi_lo, xi_hi = self._xi_range()
         for where, xi in (("bottom", xi_lo), ("top", xi_hi)):
-            slope = _f_slope_py(xi, a, s)
+            slope = f_slope(xi, a, s)
             if not slope > 0.0:  # also rejects NaN
                 raise ParameterError(
                     f"asymmetry={a!r} and saturation={s!r} make the output map g "
@@ -288,7 +285,7 @@ class BoucWenParams:
         y_c = 0.5 * self.d_p * (self.v_min + self.v_max)
         R = 0.5 * self.d_p * (self.v_max - self.v_min)
         xi_lo, xi_hi = self._xi_range()
-        g_off = _f_ext_py(-y_c / R, self.asymmetry, self.saturation, xi_lo, xi_hi)
+        g_off = f_ext(-y_c / R, self.asymmetry, self.saturation, xi_lo, xi_hi)
         p = np.empty(BW_N_PARAMS, dtype=np.float64)
         p[BW_D_P] = self.d_p
         p[BW_A] = self.A
@@ -305,124 +302,6 @@ class BoucWenParams:
         p[BW_V_MAX] = self.v_max
         p[BW_H_MAX] = self.h_max
         return p
-
-
-# --- numba kernels (the reference of tests/_c/test_truth.py; C: pzd_boucwen.h) --------
-@part(_nrt=False)
-def _relax(h: float, sA: float, lam: float, u: float) -> float:
-    """Exact solution of ``dh/du = sA - lam*h`` after a distance ``u >= 0``."""
-    if lam == 0.0:
-        return h + sA * u
-    e = math.exp(-lam * u)
-    return h * e + sA * (-math.expm1(-lam * u) / lam)
-
-
-@part(_nrt=False)
-def bw_advance(h: float, v_prev: float, v_new: float, p: np.ndarray) -> float:
-    """Advance the Bouc–Wen state exactly along a monotone input from ``v_prev`` to ``v_new``.
-
-    Parameters
-    ----------
-    h : float
-        State ``h`` [m] at ``v_prev``.
-    v_prev, v_new : float
-        Input voltage [V] before and after the move.
-    p : numpy.ndarray
-        Parameter array from :meth:`BoucWenParams.as_array`.
-
-    Returns
-    -------
-    float
-        State ``h`` at ``v_new``. Exact (closed form, to rounding) for any monotone path
-        from ``v_prev`` to ``v_new``, whatever its speed.
-    """
-    dv = v_new - v_prev
-    if dv == 0.0:
-        return h
-    s = 1.0 if dv > 0.0 else -1.0
-    u = abs(dv)
-    A = p[BW_A]
-    beta = p[BW_BETA]
-    gamma = p[BW_GAMMA]
-    if h * s < 0.0:
-        # moving towards h = 0: rate lam = beta - gamma >= 0
-        lam = beta - gamma
-        ah = abs(h)
-        if lam == 0.0:
-            u0 = ah / A
-        else:
-            u0 = math.log1p(lam * ah / A) / lam
-        if u <= u0:
-            return _relax(h, s * A, lam, u)
-        u -= u0
-        h = 0.0
-    # moving away from (or starting at) h = 0: rate beta + gamma > 0
-    return _relax(h, s * A, beta + gamma, u)
-
-
-@part(_nrt=False)
-def bw_position(v: float, h: float, p: np.ndarray) -> float:
-    """Static position ``x = g(d_p v - h)`` [m] for input ``v`` [V] and state ``h`` [m].
-
-    Parameters
-    ----------
-    v : float
-        Input voltage [V].
-    h : float
-        Bouc–Wen state [m] at ``v``.
-    p : numpy.ndarray
-        Parameter array from :meth:`BoucWenParams.as_array`.
-
-    Returns
-    -------
-    float
-        Position [m].
-    """
-    y = p[BW_D_P] * v - h
-    R = p[BW_R]
-    xi = (y - p[BW_Y_C]) / R
-    f = _f_ext(xi, p[BW_ASYMMETRY], p[BW_SATURATION], p[BW_XI_LO], p[BW_XI_HI])
-    return R * (f - p[BW_G_OFFSET])
-
-
-@numba.njit(cache=True)
-def bw_apply(v: np.ndarray, h0: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Evaluate the Bouc–Wen model along a sampled input signal.
-
-    Parameters
-    ----------
-    v : numpy.ndarray
-        Input voltage samples [V]; the input is taken monotone between samples.
-    h0 : float
-        State [m] at ``v[0]``.
-    p : numpy.ndarray
-        Parameter array from :meth:`BoucWenParams.as_array`.
-
-    Returns
-    -------
-    x : numpy.ndarray
-        Position [m] at each sample.
-    h : numpy.ndarray
-        State [m] at each sample (``h[0] = h0``; the final state is ``h[-1]``).
-    """
-    n = v.shape[0]
-    x = np.empty(n)
-    hs = np.empty(n)
-    h = h0
-    for k in range(n):
-        if k > 0:
-            h = bw_advance(h, v[k - 1], v[k], p)
-        hs[k] = h
-        x[k] = bw_position(v[k], h, p)
-    return x, hs
-
-
-@numba.njit(cache=True)
-def _bw_position_many(v: np.ndarray, h: np.ndarray, p: np.ndarray) -> np.ndarray:
-    out = np.empty(v.shape[0])
-    for i in range(v.shape[0]):
-        out[i] = bw_position(v[i], h[i], p)
-    return out
 
 
 # --- Python-level model ---------------------------------------------------------------
@@ -486,7 +365,7 @@ class BoucWenHysteresis:
             ``h0`` to continue the signal.
         """
         va = as_finite_1d("v", v)
-        return _truth.bw_apply(va, self._check_h0(h0), self._p)
+        return bw_apply(va, self._check_h0(h0), self._p)
 
     def apply(self, v: npt.ArrayLike, h0: float = 0.0) -> np.ndarray:
         """Position [m] along the input ``v`` [V] starting from state ``h0`` [m] at ``v[0]``.
@@ -524,12 +403,3 @@ class BoucWenHysteresis:
             n_points=n_points,
             n_cycles=n_cycles,
         )
-
-
-# what Python calls (parameter checks, the plant's rest state and hysteresis step): the
-# C kernels of piezodob._c._truth (pzd_boucwen.h), bit-identical to the numba parts above
-# (tests/_c/test_truth.py), which stay for the numba kernels that inline them
-_f_slope_py = _truth.f_slope
-_f_ext_py = _truth.f_ext
-bw_advance_py = _truth.bw_advance
-bw_position_py = _truth.bw_position

@@ -55,7 +55,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -248,83 +247,17 @@ class CreepParams:
         return p
 
 
-# --- numba kernels (the reference of tests/_c/test_truth.py; C: pzd_creep.h) ----------
-@numba.njit(cache=True)
-def creep_step(z: np.ndarray, u: float, dt: float, p: np.ndarray) -> None:
-    """Advance the creep states in place over ``dt`` with the input ``u`` held.
-
-    Parameters
-    ----------
-    z : numpy.ndarray
-        Lag states ``z_k`` [m], shape ``(n,)``; **overwritten** with the states at
-        ``t + dt``.
-    u : float
-        Hysteretic position [m], constant over the interval.
-    dt : float
-        Interval [s], ``>= 0``.
-    p : numpy.ndarray
-        Parameter array from :meth:`CreepParams.as_array`.
-    """
-    n = int(p[CREEP_N])
-    for k in range(n):
-        tau = p[CREEP_HEADER + k]
-        z[k] += -math.expm1(-dt / tau) * (u - z[k])
-
-
-@numba.njit(cache=True)
-def creep_output(z: np.ndarray, u: float, p: np.ndarray) -> float:
-    """Position ``x = u + sum_k c_k (z_k - w_k u)`` [m] for states ``z`` and input ``u``.
-
-    Parameters
-    ----------
-    z : numpy.ndarray
-        Lag states [m], shape ``(n,)``.
-    u : float
-        Hysteretic position [m] at the same instant.
-    p : numpy.ndarray
-        Parameter array from :meth:`CreepParams.as_array`.
-
-    Returns
-    -------
-    float
-        Position including creep [m].
-    """
-    n = int(p[CREEP_N])
-    x = u
-    for k in range(n):
-        x += p[CREEP_HEADER + n + k] * (z[k] - p[CREEP_HEADER + 2 * n + k] * u)
-    return x
-
-
-@numba.njit(cache=True)
-def creep_apply(u: np.ndarray, dt: float, z: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Run the creep model along a zero-order-held input.
-
-    Sample ``u[k]`` is held over ``[k dt, (k+1) dt)``; ``x[k]`` is the output at
-    ``t_k^+ = k dt`` (after ``u`` has switched to ``u[k]``, before the lags move).
-
-    Parameters
-    ----------
-    u : numpy.ndarray
-        Hysteretic position samples [m].
-    dt : float
-        Sample interval [s].
-    z : numpy.ndarray
-        Lag states at ``t_0``; **overwritten** with the states at ``t_N = N dt``.
-    p : numpy.ndarray
-        Parameter array from :meth:`CreepParams.as_array`.
-
-    Returns
-    -------
-    numpy.ndarray
-        Position [m] at each sample.
-    """
-    N = u.shape[0]
-    x = np.empty(N)
-    for k in range(N):
-        x[k] = creep_output(z, u[k], p)
-        creep_step(z, u[k], dt, p)
-    return x
+# --- the kernels: C (pzd_creep.h, piezodob._c._truth), arguments checked there -------
+#: ``creep_step(z, u, dt, p)``: advance the lag states ``z`` [m] in place over ``dt``
+#: [s] with the hysteretic position ``u`` [m] held: ``z_k += -expm1(-dt / tau_k) (u -
+#: z_k)`` (``p`` from :meth:`CreepParams.as_array`).
+creep_step = _truth.creep_step
+#: ``creep_output(z, u, p)``: the position ``x = u + sum_k c_k (z_k - w_k u)`` [m].
+creep_output = _truth.creep_output
+#: ``creep_apply(u, dt, z, p)``: the model along a zero-order-held input (sample ``u[k]``
+#: held over ``[k dt, (k+1) dt)``; ``x[k]`` the output at ``t_k^+``, after ``u`` switched,
+#: before the lags move); ``z`` is overwritten with the states at ``N dt``.
+creep_apply = _truth.creep_apply
 
 
 # --- Python-level model ---------------------------------------------------------------
@@ -384,7 +317,7 @@ class LinearCreep:
                 raise DataError(
                     f"z0 must have {self.params.n_modes} entries (one per mode), got {z.size}"
                 )
-        x = _truth.creep_apply(u, step, z, self._p)  # the C kernel (pzd_creep.h)
+        x = creep_apply(u, step, z, self._p)
         return x, z
 
     def apply(self, x_h: npt.ArrayLike, dt: float, z0: npt.ArrayLike | None = None) -> np.ndarray:
