@@ -42,6 +42,7 @@ typedef struct {
     double dt;       /* Ts / n_sub (RK4 path) */
     int64_t n_creep; /* pp[n_creep] (checked by the binding) */
     int keep_fa;     /* the actuator force is recorded */
+    int rec_all;     /* dec == 1: every tick recorded, row k (no division per tick) */
     /* the exact period's force at t_{k+1}, kept for tick k+1's sense (the same call:
      * a force table without a contact row does not read x, x'); f_next_k = -1: none */
     int time_only;
@@ -59,6 +60,7 @@ PZD_SIM_INLINE void pzd_piezo_ctx_settle(pzd_piezo_ctx *c)
     c->exact = c->lp[PZD_PIEZO_LOOP_PARAMS_EXACT] > 0.0;
     c->n_sub = pzd_trunc_i64(c->lp[PZD_PIEZO_LOOP_PARAMS_N_SUB]);
     c->dec = pzd_trunc_i64(c->lp[PZD_PIEZO_LOOP_PARAMS_DECIMATE]);
+    c->rec_all = c->dec == 1;
     c->dt = c->Ts / (double)c->n_sub;
     c->K = c->pp[PZD_PIEZO_PARAMS_K];
     c->K2 = c->pp[PZD_PIEZO_PARAMS_K2];
@@ -116,7 +118,10 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
     const double Ts = c->Ts;
     const double t = (double)k * Ts;
     const int64_t dec = c->dec;
-    const int rec_now = dec == 1 || (dec > 1 && k % dec == 0);
+    /* rec_all, not dec == 1: gcc folds `dec == 1 ? k : k / dec` into an idiv at every
+     * tick (k / 1 == k), some 3-10 % of a tick; the flag keeps the division for the
+     * decimated case */
+    const int rec_now = c->rec_all || (dec > 1 && k % dec == 0);
     double v_cmd, v_app, v_prev, x1, xd1, x_h, f_act = 0.0, err, dv, sat;
     int64_t w;
     if (!isfinite(u)) {
@@ -159,7 +164,7 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
     /* record (every `decimate` ticks) */
     if (rec_now) {
         const int64_t *ch = c->chan;
-        double *row = c->rec + (dec == 1 ? k : k / dec) * c->rec_cols;
+        double *row = c->rec + (c->rec_all ? k : k / dec) * c->rec_cols;
         int64_t j;
         if (ch[PZD_PIEZO_CHANNELS_X] >= 0) {
             row[ch[PZD_PIEZO_CHANNELS_X]] = x1;
