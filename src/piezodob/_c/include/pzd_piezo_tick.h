@@ -110,7 +110,13 @@ PZD_SIM_INLINE int pzd_tick_sense(pzd_piezo_ctx *c, int64_t k)
     return 1;
 }
 
-/* After the controller: DAC, delay, the truth's jump, one period, record, metrics. */
+/* After the controller: DAC, delay, the record and the metric sums of tick k, the truth's
+ * jump, one period.  (The record and the metric sums come before the truth and the
+ * period: they read only values known by then, x, x' at t_k, y, u, v, f_ext, the
+ * signals, and nothing of the plant's reads them, so the results are the same; this
+ * way those values are not held across the calls of the Bouc-Wen step and the period,
+ * which spill every live register.  The actuator force, known after the jump, is
+ * stored then.) */
 PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
 {
     double *s = c->s, *ls = c->ls;
@@ -123,6 +129,7 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
      * decimated case */
     const int rec_now = c->rec_all || (dec > 1 && k % dec == 0);
     double v_cmd, v_app, v_prev, x1, xd1, x_h, f_act = 0.0, err, dv, sat;
+    double *row = NULL;
     int64_t w;
     if (!isfinite(u)) {
         return 0;
@@ -138,34 +145,11 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
     v_prev = ls[PZD_PIEZO_LOOP_STATE_V_PREV];
     x1 = s[PZD_PIEZO_STATE_X1];
     xd1 = s[PZD_PIEZO_STATE_V1];
-    /* t_k^+: the held voltage jumps; the hysteresis follows it exactly */
-    x_h = pzd_truth_advance(c->hv, v_prev, v_app, c->bwp, c->tq, c->n_tq);
-    /* (t_k, t_{k+1}): the plant over the period with the voltage held */
-    if (c->exact) {
-        double fb, fc, f0, f1, f2;
-        if (rec_now && c->keep_fa) { /* only recorded: computed for the record alone */
-            f_act = c->K * pzd_static_position_n(x_h, s, c->pp, c->n_creep);
-        }
-        fb = pzd_force_eval(c->ftab, c->n_ftab, t + 0.5 * Ts, x1, xd1);
-        fc = pzd_force_eval(c->ftab, c->n_ftab, (double)(k + 1) * Ts, x1, xd1);
-        if (c->time_only) {
-            c->f_next = fc;
-            c->f_next_k = k + 1;
-        }
-        pzd_force_quadratic(ls[PZD_PIEZO_LOOP_STATE_F_TICK], fb, fc, Ts, &f0, &f1, &f2);
-        pzd_advance_exact(c->M, c->nm, c->e, c->n_e, s, x_h, f0, f1, f2);
-    } else {
-        pzd_static_positions(x_h, s, c->pp, c->ce, c->n_ce, c->nq_ce, c->xs);
-        f_act = c->K * c->xs[0];
-        pzd_rk4_period(t, c->dt, c->n_sub, s, c->xs, c->pp, c->ftab, c->n_ftab);
-        pzd_creep_advance(x_h, s, c->ce, c->n_ce, c->nq_ce);
-    }
-    ls[PZD_PIEZO_LOOP_STATE_V_PREV] = v_app;
     /* record (every `decimate` ticks) */
     if (rec_now) {
         const int64_t *ch = c->chan;
-        double *row = c->rec + (c->rec_all ? k : k / dec) * c->rec_cols;
         int64_t j;
+        row = c->rec + (c->rec_all ? k : k / dec) * c->rec_cols;
         if (ch[PZD_PIEZO_CHANNELS_X] >= 0) {
             row[ch[PZD_PIEZO_CHANNELS_X]] = x1;
         }
@@ -180,9 +164,6 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
         }
         if (ch[PZD_PIEZO_CHANNELS_V] >= 0) {
             row[ch[PZD_PIEZO_CHANNELS_V]] = v_app;
-        }
-        if (ch[PZD_PIEZO_CHANNELS_ACTUATOR_FORCE] >= 0) {
-            row[ch[PZD_PIEZO_CHANNELS_ACTUATOR_FORCE]] = f_act;
         }
         if (ch[PZD_PIEZO_CHANNELS_EXTERNAL_FORCE] >= 0) {
             row[ch[PZD_PIEZO_CHANNELS_EXTERNAL_FORCE]] = ls[PZD_PIEZO_LOOP_STATE_F_EXT];
@@ -211,6 +192,35 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
             mw[PZD_WINDOW_METRICS_N_SAT] += sat;
         }
     }
+    /* t_k^+: the held voltage jumps; the hysteresis follows it exactly */
+    x_h = pzd_truth_advance(c->hv, v_prev, v_app, c->bwp, c->tq, c->n_tq);
+    /* (t_k, t_{k+1}): the plant over the period with the voltage held */
+    if (c->exact) {
+        double fb, fc, f0, f1, f2;
+        if (rec_now && c->keep_fa) { /* only recorded: computed for the record alone */
+            f_act = c->K * pzd_static_position_n(x_h, s, c->pp, c->n_creep);
+        }
+        if (rec_now && c->chan[PZD_PIEZO_CHANNELS_ACTUATOR_FORCE] >= 0) {
+            row[c->chan[PZD_PIEZO_CHANNELS_ACTUATOR_FORCE]] = f_act;
+        }
+        fb = pzd_force_eval(c->ftab, c->n_ftab, t + 0.5 * Ts, x1, xd1);
+        fc = pzd_force_eval(c->ftab, c->n_ftab, (double)(k + 1) * Ts, x1, xd1);
+        if (c->time_only) {
+            c->f_next = fc;
+            c->f_next_k = k + 1;
+        }
+        pzd_force_quadratic(ls[PZD_PIEZO_LOOP_STATE_F_TICK], fb, fc, Ts, &f0, &f1, &f2);
+        pzd_advance_exact(c->M, c->nm, c->e, c->n_e, s, x_h, f0, f1, f2);
+    } else {
+        pzd_static_positions(x_h, s, c->pp, c->ce, c->n_ce, c->nq_ce, c->xs);
+        f_act = c->K * c->xs[0];
+        if (rec_now && c->chan[PZD_PIEZO_CHANNELS_ACTUATOR_FORCE] >= 0) {
+            row[c->chan[PZD_PIEZO_CHANNELS_ACTUATOR_FORCE]] = f_act;
+        }
+        pzd_rk4_period(t, c->dt, c->n_sub, s, c->xs, c->pp, c->ftab, c->n_ftab);
+        pzd_creep_advance(x_h, s, c->ce, c->n_ce, c->nq_ce);
+    }
+    ls[PZD_PIEZO_LOOP_STATE_V_PREV] = v_app;
     return 1;
 }
 
