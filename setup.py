@@ -11,6 +11,7 @@ traceback from deep inside setuptools.
 from __future__ import annotations
 
 import os
+import runpy
 import sys
 from glob import glob
 from pathlib import Path
@@ -35,6 +36,14 @@ _NO_COMPILER = (
 
 def _extensions() -> list[Extension]:
     only = {n for n in os.environ.get("PZD_ONLY", "").split(",") if n}
+    # the sources' hash, compiled into _core (checked against the installed sources at
+    # import: src/piezodob/_c/_sources.py)
+    # the sources' hash, compiled into every module (_core reports it; the import
+    # checks it against the installed sources: src/piezodob/_c/_sources.py); every
+    # module depends on every source, so that an edit rebuilds them all with the new hash
+    sources_mod = runpy.run_path(str(C_DIR / "_sources.py"))
+    digest = sources_mod["source_hash"](C_DIR)
+    all_sources = [str(p) for p in sources_mod["c_sources"](C_DIR)]
     exts = []
     for mod in sorted(C_DIR.glob("mod_*.c")):
         name = mod.stem[len("mod_"):]
@@ -43,9 +52,9 @@ def _extensions() -> list[Extension]:
         sources = [str(mod), *sorted(glob(str(C_DIR / name / "*.c")))]
         exts.append(Extension(f"piezodob._c._{name}", sources=sources,
                               include_dirs=[str(C_DIR / "include"), str(C_DIR)],
+                              define_macros=[("PZD_SOURCE_HASH", f'"{digest}"')],
                               extra_compile_args=CFLAGS if os.name != "nt" else ["/O2"],
-                              depends=sorted(glob(str(C_DIR / "**" / "*.h"),
-                                                  recursive=True))))
+                              depends=all_sources))
     return exts
 
 

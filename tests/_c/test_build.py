@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from piezodob._c import _core, gen, include_dir
 
 
@@ -39,6 +41,7 @@ def test_spin_is_the_recurrence_it_documents() -> None:
 
 
 def test_an_unbuilt_source_tree_says_how_to_build(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import os
     import shutil
     import subprocess
     import sys
@@ -49,8 +52,36 @@ def test_an_unbuilt_source_tree_says_how_to_build(tmp_path) -> None:  # type: ig
     shutil.copytree(piezodob.__path__[0], src / "piezodob",
                     ignore=shutil.ignore_patterns("*.so", "*.pyd", "__pycache__"))
     out = subprocess.run([sys.executable, "-c", "import piezodob"], capture_output=True,
-                         text=True, env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"},
+                         text=True, env={**os.environ, "PYTHONPATH": str(src)},
                          check=False)
     assert out.returncode != 0
     assert "piezodob's C engine is not built" in out.stderr
     assert "pip install -e ." in out.stderr
+
+
+def test_a_build_from_other_sources_is_refused(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # the engine compiled from one set of C sources must not run beside another (a
+    # header edited without a rebuild would read the blocks at old offsets)
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    import piezodob
+    from piezodob._c import _sources
+
+    here = Path(piezodob.__path__[0])
+    assert _core.source_hash() == _sources.source_hash(here / "_c")
+    pkg = tmp_path / "src" / "piezodob"
+    shutil.copytree(here, pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    code = "import piezodob; print('imported')"
+    env = {**os.environ, "PYTHONPATH": str(tmp_path / "src")}
+    ok = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                        check=False)
+    assert ok.stdout.strip() == "imported", ok.stderr[-500:]
+    header = pkg / "_c" / "include" / "pzd_layouts.h"
+    header.write_text(header.read_text(encoding="utf-8") + "\n/* edited */\n", encoding="utf-8")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         check=False)
+    assert out.returncode != 0
+    assert "was built from other C sources" in out.stderr

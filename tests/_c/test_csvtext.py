@@ -71,8 +71,6 @@ def test_independent_of_the_locale(tmp_path) -> None:  # type: ignore[no-untyped
         "x = np.array([[0.1, 1e-20, 4.940656458e-324, 1.5e40, 123456.5]])\n"
         "sys.stdout.write(format_rows(x).decode())\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env={"LOCPATH": str(tmp_path), "PATH": "/usr/bin:/bin",
-                              **{k: v for k, v in __import__("os").environ.items()
-                                 if k.startswith(("PYTHON", "VIRTUAL"))}},
+                         env={**__import__("os").environ, "LOCPATH": str(tmp_path)},
                          check=True)
     assert out.stdout == "0.1,1e-20,4.940656458e-324,1.5e+40,123456.5\n"

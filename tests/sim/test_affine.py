@@ -262,9 +262,10 @@ def test_plant_kind_codes() -> None:
     own = ControlAffinePlant(2, 2, good_f, good_b, fb_kernel=xy_stage_fb,
                              params=XYStageParams().as_array())
     assert own.kind == AFFINE_KIND_XY_STAGE
-    # a parameter array of the wrong length, or a subclass: the Python path
-    short = ControlAffinePlant(2, 2, good_f, good_b, fb_kernel=xy_stage_fb, params=[1.0])
-    assert short.kind == AFFINE_KIND_PYTHON
+    # a parameter array of the wrong length: refused (the kernel would refuse it in the
+    # run); a subclass: the Python path
+    with pytest.raises(ParameterError, match="7 parameters"):
+        ControlAffinePlant(2, 2, good_f, good_b, fb_kernel=xy_stage_fb, params=[1.0])
 
     class Sub(ControlAffinePlant):
         pass

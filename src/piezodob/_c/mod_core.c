@@ -34,7 +34,20 @@ static PyObject *spin(PyObject *self, PyObject *args)
     return PyFloat_FromDouble(acc);
 }
 
+#ifndef PZD_SOURCE_HASH
+#define PZD_SOURCE_HASH "unknown"
+#endif
+
+/* source_hash(): the hash of the C sources this build was compiled from (setup.py) */
+static PyObject *source_hash(PyObject *self, PyObject *unused)
+{
+    return PyUnicode_FromString(PZD_SOURCE_HASH);
+}
+
 static PyMethodDef methods[] = {
+    {"source_hash", source_hash, METH_NOARGS,
+     "source_hash()\n--\n\nThe hash of the C sources the engine was built from "
+     "(piezodob._c._sources.source_hash)."},
     {"spin", spin, METH_VARARGS,
      "spin(n, x, /)\n--\n\nn steps of acc = 0.9999999 acc + sin(acc + x) with the GIL "
      "released (a pure-compute load for thread calibration); returns acc."},

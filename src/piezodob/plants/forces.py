@@ -57,7 +57,7 @@ import numpy as np
 
 from piezodob._c import _piezo as _cpiezo
 from piezodob._validation import check_finite, check_nonnegative, check_positive, describe
-from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 
 __all__ = [
     "FORCE_CONTACT",
@@ -189,6 +189,32 @@ class Force(ABC):
             One row ``[kind, p0, …, p6]`` per term (layout: module docstring).
         """
 
+    def checked_table(self) -> np.ndarray:
+        """:meth:`table`, checked: a C-contiguous float64 array of shape
+        ``(n_terms, 8)`` (what the C kernels read; a subclass's table of another layout
+        or dtype is converted).
+
+        Returns
+        -------
+        numpy.ndarray
+            The table.
+
+        Raises
+        ------
+        PiezodobTypeError
+            :meth:`table` did not return a numpy array.
+        DataError
+            Its shape is not ``(n_terms, 8)``.
+        """
+        tab = self.table()
+        if not isinstance(tab, np.ndarray):
+            raise PiezodobTypeError(f"{type(self).__name__}.table() must return a numpy "
+                                    f"array, got {type(tab).__name__}")
+        if tab.ndim != 2 or tab.shape[1] != FORCE_TABLE_WIDTH:
+            raise DataError(f"{type(self).__name__}.table() must have shape (n_terms, "
+                            f"{FORCE_TABLE_WIDTH}), got {tab.shape}")
+        return np.ascontiguousarray(tab, dtype=np.float64)
+
     def __call__(self, t: float, x: float, xdot: float) -> float:
         """Evaluate the force.
 
@@ -205,7 +231,7 @@ class Force(ABC):
             ``f_ext`` [N], bit-identical to ``force_eval(self.table(), t, x, xdot)`` (the C
             ``pzd_force_eval`` of ``pzd_piezo.h``, which the simulation loop runs).
         """
-        return _cpiezo.force_eval(self.table(), float(t), float(x), float(xdot))
+        return _cpiezo.force_eval(self.checked_table(), float(t), float(x), float(xdot))
 
     def __add__(self, other: object) -> ForceSum:
         if not isinstance(other, Force):

@@ -152,14 +152,24 @@ class ControlAffinePlant:
                 p = p.copy()
                 p.setflags(write=False)
             object.__setattr__(self, "params", p)
+        if self.fb_kernel is not None and self.params is not None:
+            from piezodob.plants.examples import BUILTIN_KERNELS  # the examples import this
+
+            for kernel, _, n_params in BUILTIN_KERNELS:
+                if self.fb_kernel is kernel and (self.n_coords != 2
+                                                 or self.params.size != n_params):
+                    raise ParameterError(
+                        f"fb_kernel {kernel.__name__} is a two-coordinate plant with "
+                        f"{n_params} parameters, got n_coords = {self.n_coords} and "
+                        f"{self.params.size} parameters")
 
     @property
     def kind(self) -> int:
         """Kind code of :attr:`fb_kernel` for the compiled loop (module docstring).
 
         ``AFFINE_KIND_TWO_LINK`` or ``AFFINE_KIND_XY_STAGE`` when ``fb_kernel`` is that
-        built-in kernel, ``n_coords == 2`` and ``params`` has the kernel's length;
-        otherwise ``AFFINE_KIND_PYTHON``. Always ``AFFINE_KIND_PYTHON`` for a subclass
+        built-in kernel (whose ``n_coords == 2`` and parameter length the constructor
+        enforces); otherwise ``AFFINE_KIND_PYTHON``. Always ``AFFINE_KIND_PYTHON`` for a subclass
         (it may override :meth:`rhs`, which the compiled loop would bypass).
         """
         if type(self) is not ControlAffinePlant or self.n_coords != 2 or self.params is None:

@@ -45,8 +45,8 @@ import numpy as np
 
 from piezodob._c import _piezo as _cpiezo
 from piezodob._c import _truth as _ctruth
-from piezodob._validation import check_positive
-from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob._validation import check_int, check_positive
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.hysteresis.boucwen import BoucWenParams
 from piezodob.hysteresis.creep import CREEP_HEADER, CreepParams
@@ -265,9 +265,9 @@ class PiezoActuator:
     def creep_decay_table(self, Ts: float, n_sub: int) -> np.ndarray:
         """Creep decay factors at the RK4 stage offsets (:func:`creep_decay_table`, the C
         ``pzd_creep_decay_table``)."""
-        out = np.empty((self.n_creep, 2 * int(n_sub) + 1))
-        _cpiezo.creep_decay_table(self._cached("pp", self._params_array), Ts / n_sub,
-                                  int(n_sub), out)
+        n = check_int("n_sub", n_sub, 1, 10**6)
+        out = np.empty((self.n_creep, 2 * n + 1))
+        _cpiezo.creep_decay_table(self._cached("pp", self._params_array), Ts / n, n, out)
         return out
 
     def bw_array(self) -> np.ndarray:
@@ -323,8 +323,11 @@ class PiezoActuator:
 
     def static_position(self, x_h: float, s: np.ndarray) -> float:
         """Static position ``X_s`` (hysteresis then creep) for state ``s``."""
-        return _cpiezo.static_position_at(float(x_h), np.ascontiguousarray(s, dtype=np.float64),
-                                          self._cached("pp", self._params_array))
+        sa = np.ascontiguousarray(s, dtype=np.float64)
+        if sa.ndim != 1 or sa.size != PS_CREEP + self.n_creep:
+            raise DataError(f"s must be the plant state of {PS_CREEP + self.n_creep} values "
+                            f"(4 mechanical, {self.n_creep} creep), got shape {sa.shape}")
+        return _cpiezo.static_position_at(float(x_h), sa, self._cached("pp", self._params_array))
 
     def advance_hysteresis(self, h: float, v_prev: float, v_new: float) -> float:
         """Bouc–Wen state after the voltage jumps from ``v_prev`` to ``v_new``."""

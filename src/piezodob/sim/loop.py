@@ -532,7 +532,7 @@ def piezo_bench(plant: PiezoActuator, sensor: Sensor, dac: DAC, force: Force, Ts
 def _make_bench(plant: PiezoActuator, sensor: Sensor, dac: DAC, force: Force, Ts: float,
                 n_sub: int, delay: bool, oracle: bool, integrator: Integrator,
                 decimate: int) -> tuple[_piezo.PiezoBench, bool]:
-    ftab = force.table()
+    ftab = force.checked_table()
     time_only = _piezo.force_is_time_only(ftab)
     if integrator == "exact" and not time_only:
         raise ParameterError("integrator='exact' needs a force that depends on time only; "
