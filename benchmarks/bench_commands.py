@@ -17,7 +17,7 @@ warm run filled.
 
 - ``reproduce --quick``: cold (``--cold`` runs) and warm (``--repeats`` runs);
 - ``simulate sine --quick``: cold and warm;
-- with ``--full``: the full ``reproduce``, warm;
+- with ``--full``: the full ``reproduce``, cold and warm;
 - with ``--suite``: the whole test suite (``python -m pytest -q``), once, warm.
 
 The JSON holds each run and, per command, the median wall and CPU time.
@@ -97,16 +97,16 @@ def main(argv: list[str] | None = None) -> int:
             entry: dict[str, Any] = {}
             out = Path(tmp) / "out"
             extra = ["--out", str(out)] if sub[0] == "reproduce" else []
-            if label != "reproduce":  # the full run's cold cost is the quick one's
-                cold = []
-                for i in range(args.cold):
-                    fresh = Path(tmp) / f"cache-{sub[0]}-{sub[1]}-{i}"  # new for every run
-                    env = {**os.environ, "PYTHONPYCACHEPREFIX": str(fresh / "pyc"),
-                           "NUMBA_CACHE_DIR": str(fresh / "numba")}
-                    cold.append(run_timed([*exe, *sub, *extra], env=env))
-                    print(f"{label} cold {i + 1}: {cold[-1]}", file=sys.stderr)
-                if cold:
-                    entry["cold"] = _summary(cold)
+            # every command's first run after an install (no JIT: the full run's too)
+            cold = []
+            for i in range(args.cold):
+                fresh = Path(tmp) / f"cache-{'-'.join(sub)}-{i}"  # new for every run
+                env = {**os.environ, "PYTHONPYCACHEPREFIX": str(fresh / "pyc"),
+                       "NUMBA_CACHE_DIR": str(fresh / "numba")}
+                cold.append(run_timed([*exe, *sub, *extra], env=env))
+                print(f"{label} cold {i + 1}: {cold[-1]}", file=sys.stderr)
+            if cold:
+                entry["cold"] = _summary(cold)
             run_timed([*exe, *sub, *extra])  # fills the warm cache
             warm = []
             for i in range(args.repeats):
