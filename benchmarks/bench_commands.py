@@ -8,12 +8,13 @@ Each command runs as a child process, the way a user starts it.  For every run i
 records the wall time, the CPU time of the child and of every process it waited for
 (user + system, from ``os.wait4``/``RUSAGE_CHILDREN``), and the machine's one-minute
 load average just before the run, so that a figure quoted from it says how busy the
-machine was.  ``cold`` runs point ``PYTHONPYCACHEPREFIX`` at a new empty folder, so
-that every module of piezodob and of its dependencies is compiled to bytecode again:
-what the first run after a fresh install pays (the C engine is built at install, so
-nothing else is compiled at run time; with the numba engine of older revisions the
-cold runs also emptied ``NUMBA_CACHE_DIR``); ``warm`` runs reuse the caches the first
-warm run filled.
+machine was.  A ``cold`` run first deletes the bytecode caches (``__pycache__``) of
+the piezodob package it runs, so that its modules are compiled to bytecode again: what
+the first run after ``git clone`` and ``pip install -e`` pays (pip compiles the
+dependencies' bytecode at install, not an editable project's; the C engine is built at
+install, so nothing else is compiled at run time; a numba revision's cold run also gets
+an empty ``NUMBA_CACHE_DIR``); ``warm`` runs reuse the caches the first warm run
+filled.
 
 - ``reproduce --quick``: cold (``--cold`` runs) and warm (``--repeats`` runs);
 - ``simulate sine --quick``: cold and warm;
@@ -26,10 +27,12 @@ The JSON holds each run and, per command, the median wall and CPU time.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import platform
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -61,6 +64,15 @@ def run_timed(cmd: list[str], env: dict[str, str] | None = None,
     if p.returncode != 0:
         out["stderr_tail"] = p.stderr[-500:]
     return out
+
+
+def _package_dir() -> Path:
+    """The directory of the piezodob package the commands run (found without importing
+    it)."""
+    spec = importlib.util.find_spec("piezodob")
+    if spec is None or not spec.submodule_search_locations:
+        raise SystemExit("piezodob is not importable here")
+    return Path(next(iter(spec.submodule_search_locations)))
 
 
 def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -101,8 +113,9 @@ def main(argv: list[str] | None = None) -> int:
             cold = []
             for i in range(args.cold):
                 fresh = Path(tmp) / f"cache-{'-'.join(sub)}-{i}"  # new for every run
-                env = {**os.environ, "PYTHONPYCACHEPREFIX": str(fresh / "pyc"),
-                       "NUMBA_CACHE_DIR": str(fresh / "numba")}
+                for cache in _package_dir().rglob("__pycache__"):
+                    shutil.rmtree(cache, ignore_errors=True)
+                env = {**os.environ, "NUMBA_CACHE_DIR": str(fresh / "numba")}
                 cold.append(run_timed([*exe, *sub, *extra], env=env))
                 print(f"{label} cold {i + 1}: {cold[-1]}", file=sys.stderr)
             if cold:
