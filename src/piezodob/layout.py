@@ -114,6 +114,7 @@ class Layout:
         # the offset of each one-slot top-level field: pack's common case
         self._scalar = {f.name: f.offset for f in out if f.size == 1 and f.sub is None}
         self._paths: dict[str, tuple[int, Field]] = {}
+        self._names: tuple[str, ...] | None = None  # names(), once asked
 
     def __repr__(self) -> str:
         return f"Layout({self.name!r}, size={self.size})"
@@ -156,6 +157,8 @@ class Layout:
     def names(self) -> tuple[str, ...]:
         """One name per slot: ``field``, ``field[i]`` for arrays, ``sub.field`` inside
         sub-blocks."""
+        if self._names is not None:  # a layout never changes: computed once
+            return self._names
         out: list[str] = []
         for f in self.fields:
             if f.sub is not None:
@@ -164,7 +167,8 @@ class Layout:
                 out.append(f.name)
             else:
                 out.extend(f"{f.name}[{i}]" for i in range(f.size))
-        return tuple(out)
+        self._names = tuple(out)
+        return self._names
 
     def pack(self, values: Mapping[str, object] | None = None, **kw: object) -> np.ndarray:
         """A new block with the named values filled in (the rest 0).
