@@ -11,6 +11,8 @@
  *     .sense(k) and .apply(k) return whether the tick may go on.
  * force_eval, static_position_at, creep_decay_table, quantize, apply_fault
  *     The plant's kernels for their Python callers. */
+/* the controllers' kernels and the Bouc-Wen step inlined into the loops (pzd_common.h) */
+#define PZD_ENGINE_INLINE 1
 #include "pzd_py.h"
 #include "pzd_common.h"
 #include "pzd_layouts.h"

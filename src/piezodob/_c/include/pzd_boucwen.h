@@ -70,7 +70,7 @@ static inline double pzd_bw_f_ext(double xi, double a, double s, double lo, doub
 
 /* Exact solution of dh/du = sA - lam h after a distance u >= 0:
  * h e^{-lam u} + sA (1 - e^{-lam u}) / lam  (h + sA u when lam == 0). */
-static inline double pzd_bw_relax(double h, double sA, double lam, double u)
+PZD_HOT double pzd_bw_relax(double h, double sA, double lam, double u)
 {
     double e;
     if (lam == 0.0) {
@@ -93,7 +93,7 @@ static inline double pzd_bw_relax(double h, double sA, double lam, double u)
  * any monotone path): h moving towards 0 relaxes at beta - gamma until it reaches 0 (the
  * segment is split there), then away from 0 at beta + gamma.  dv == 0 returns h
  * unchanged; a NaN input gives NaN. */
-static inline double pzd_bw_advance(double h, double v_prev, double v_new, const double *p)
+PZD_HOT double pzd_bw_advance(double h, double v_prev, double v_new, const double *p)
 {
     double dv = v_new - v_prev;
     double s, u, A, beta, gamma;
@@ -135,7 +135,7 @@ static inline double pzd_bw_advance(double h, double v_prev, double v_new, const
 }
 
 /* Static position x = g(d_p v - h) = R (F(xi) - F(xi_0)) [m], xi = (d_p v - h - y_c)/R */
-static inline double pzd_bw_position(double v, double h, const double *p)
+PZD_HOT double pzd_bw_position(double v, double h, const double *p)
 {
     double y = p[PZD_BOUC_WEN_PARAMS_D_P] * v - h;
     double R = p[PZD_BOUC_WEN_PARAMS_R];

@@ -32,6 +32,17 @@
 #define PZD_FLOOR floor
 #endif
 
+/* PZD_HOT: static inline, and always inlined where PZD_ENGINE_INLINE is defined, with gcc
+ * or clang: the simulator's compiled loops (mod_piezo.c), where the controllers' kernels
+ * and the Bouc-Wen step are inlined into the tick as numba did (an out-of-line call
+ * spills every live floating-point register).  Elsewhere, the exported code included,
+ * the compiler decides. */
+#if defined(PZD_ENGINE_INLINE) && defined(__GNUC__)
+#define PZD_HOT static inline __attribute__((always_inline))
+#else
+#define PZD_HOT static inline
+#endif
+
 /* min and max with Python's semantics (the first argument when they compare equal or
  * the second is NaN) */
 static inline PZD_REAL pzd_max(PZD_REAL a, PZD_REAL b) { return b > a ? b : a; }

@@ -18,8 +18,8 @@
 
 /* v = H^-1(x_cmd) from the forward memory s[s0 .. s0+n) (not clamped, memory unchanged;
  * s[s0+n .. s0+2n) scratch): compensator.inverse_voltage */
-static inline PZD_REAL pzd_inverse_voltage(PZD_REAL x_cmd, const PZD_REAL *p, int h,
-                                           PZD_REAL *s, int s0)
+PZD_HOT PZD_REAL pzd_inverse_voltage(PZD_REAL x_cmd, const PZD_REAL *p, int h,
+                                     PZD_REAL *s, int s0)
 {
     int n = (int)p[h + PZD_COMPENSATOR_N_OPS];
     pzd_state_map(p + (int)p[h + PZD_COMPENSATOR_I_W], n, s + s0,
@@ -29,16 +29,16 @@ static inline PZD_REAL pzd_inverse_voltage(PZD_REAL x_cmd, const PZD_REAL *p, in
 
 /* advance the forward memory with the applied voltage v; returns H(v):
  * compensator.apply_voltage */
-static inline PZD_REAL pzd_apply_voltage(PZD_REAL v, const PZD_REAL *p, int h, PZD_REAL *s,
-                                         int s0)
+PZD_HOT PZD_REAL pzd_apply_voltage(PZD_REAL v, const PZD_REAL *p, int h, PZD_REAL *s,
+                                   int s0)
 {
     return pzd_chain_step(v, s + s0, p + (int)p[h + PZD_COMPENSATOR_I_FWD]);
 }
 
 /* the exact inverse clamped to the amplifier range, the memory advanced; returns v,
  * *x_app = H(v), *sat = +1 / -1 if the upper / lower limit clamped: compensator.compensate */
-static inline PZD_REAL pzd_compensate(PZD_REAL x_cmd, const PZD_REAL *p, int h, PZD_REAL *s,
-                                      int s0, PZD_REAL *x_app, int *sat)
+PZD_HOT PZD_REAL pzd_compensate(PZD_REAL x_cmd, const PZD_REAL *p, int h, PZD_REAL *s,
+                                int s0, PZD_REAL *x_app, int *sat)
 {
     PZD_REAL v = pzd_inverse_voltage(x_cmd, p, h, s, s0);
     *sat = 0;
@@ -57,9 +57,9 @@ static inline PZD_REAL pzd_compensate(PZD_REAL x_cmd, const PZD_REAL *p, int h, 
  * inverse, sat if beyond the range, the guard's limits, the clamp, the guard told the
  * voltage sent, the memory advanced, the guard told H(v); returns v, *x_app = H(v),
  * *sat also when the guard held the command back: compensator.guarded_voltage */
-static inline PZD_REAL pzd_guarded_voltage(PZD_REAL x_cmd, const PZD_REAL *p, int h, int g,
-                                           PZD_REAL *s, int s0, int gs, PZD_REAL *x_app,
-                                           int *sat)
+PZD_HOT PZD_REAL pzd_guarded_voltage(PZD_REAL x_cmd, const PZD_REAL *p, int h, int g,
+                                     PZD_REAL *s, int s0, int gs, PZD_REAL *x_app,
+                                     int *sat)
 {
     PZD_REAL v_law = pzd_inverse_voltage(x_cmd, p, h, s, s0), v;
     *sat = v_law > p[h + PZD_COMPENSATOR_V_MAX] ? 1

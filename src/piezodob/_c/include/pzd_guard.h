@@ -25,9 +25,9 @@ static inline int pzd_ref_finite(PZD_REAL r0, PZD_REAL r1, PZD_REAL r2)
 
 /* classify the sample y (PZD_GUARD_FAULT_*: none, nan, dropout, stuck, spike, range)
  * and update the guard's state: guard.guard_sample */
-static inline int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int go,
-                                   PZD_REAL y, PZD_REAL valid, PZD_REAL ref_speed,
-                                   PZD_REAL Ts)
+PZD_HOT int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int go,
+                             PZD_REAL y, PZD_REAL valid, PZD_REAL ref_speed,
+                             PZD_REAL Ts)
 {
     PZD_REAL bad, last, last2, pred;
     int have, code;
@@ -88,8 +88,8 @@ static inline int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int g
  * the slew limit (after a fault the smaller of it and the recovery slew, until the
  * command is within that step), after the timeout the ramp to the safe voltage:
  * guard.guard_limit */
-static inline PZD_REAL pzd_guard_limit(const PZD_REAL *q, int qo, PZD_REAL *g, int go,
-                                       PZD_REAL v)
+PZD_HOT PZD_REAL pzd_guard_limit(const PZD_REAL *q, int qo, PZD_REAL *g, int go,
+                                 PZD_REAL v)
 {
     if (isfinite(v)) {
         g[go + PZD_GUARD_STATE_CMD_BAD] = PZD_K(0.0);

@@ -64,8 +64,8 @@ static inline PZD_REAL pzd_play(const PZD_REAL *v, int64_t n, PZD_REAL r, PZD_RE
 
 /* Dead-zone superposition sum_j g[j] D_{d[j]}(x) of n dead zones, D_0(x) = x,
  * D_d(x) = max(x - d, 0) for d > 0, min(x - d, 0) for d < 0; n == 0 is the identity. */
-static inline PZD_REAL pzd_deadzone_dg(PZD_REAL x, const PZD_REAL *d, const PZD_REAL *g,
-                                       int n)
+PZD_HOT PZD_REAL pzd_deadzone_dg(PZD_REAL x, const PZD_REAL *d, const PZD_REAL *g,
+                                 int n)
 {
     PZD_REAL y = PZD_K(0.0);
     int j;
@@ -131,7 +131,7 @@ static inline int64_t pzd_packed_length(const PZD_REAL *q)
 /* One sample x of the chain c; play states z[0 .. n_play) updated in place; returns y.
  * (numba chain_step, same order: u = S_pre[x - c_in], p = sum w_i z_i from i = 0 up,
  * y = c_out + S_post[p].) */
-static inline PZD_REAL pzd_chain_eval(const pzd_chain *c, PZD_REAL x, PZD_REAL *z)
+PZD_HOT PZD_REAL pzd_chain_eval(const pzd_chain *c, PZD_REAL x, PZD_REAL *z)
 {
     PZD_REAL u = pzd_deadzone_dg(x - c->c_in, c->pre_d, c->pre_g, c->n_pre);
     PZD_REAL p = PZD_K(0.0);
@@ -147,7 +147,7 @@ static inline PZD_REAL pzd_chain_eval(const pzd_chain *c, PZD_REAL x, PZD_REAL *
 
 /* One sample of the packed chain at q (layout above); play states z[0 .. n_play) in
  * place (called by the exported code; signature fixed). */
-static inline PZD_REAL pzd_chain_step(PZD_REAL x, PZD_REAL *z, const PZD_REAL *q)
+PZD_HOT PZD_REAL pzd_chain_step(PZD_REAL x, PZD_REAL *z, const PZD_REAL *q)
 {
     pzd_chain c = pzd_chain_unpack(q);
     return pzd_chain_eval(&c, x, z);
@@ -217,8 +217,8 @@ static inline void pzd_operator_outputs(const PZD_REAL *v, int64_t n, const PZD_
  * model's, out_i = W_i z_i + sum_{j>i} w_j z_j + shift, W_i = sum_{j<=i} w_j (tail sum
  * from the top first, then the partial sums from the bottom, as numba's state_map_at);
  * the same loads and stores as numba's (called by the exported code; signature fixed). */
-static inline void pzd_state_map(const PZD_REAL *w, int n, const PZD_REAL *z,
-                                 PZD_REAL shift, PZD_REAL *out)
+PZD_HOT void pzd_state_map(const PZD_REAL *w, int n, const PZD_REAL *z,
+                           PZD_REAL shift, PZD_REAL *out)
 {
     PZD_REAL tail = PZD_K(0.0), partial = PZD_K(0.0);
     int i;
