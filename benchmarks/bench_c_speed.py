@@ -23,8 +23,10 @@ import importlib.machinery
 import importlib.util
 import json
 import os
+import shutil
 import statistics
 import sys
+import tempfile
 import time
 from typing import Any
 
@@ -37,7 +39,10 @@ from piezodob.experiments.registry import CONTROLLERS, build_controller
 _C_LOOP = sim_piezo.piezo_loop
 
 
-def _load(path: str) -> Any:
+def _load(path: str, j: int, tmp: str) -> Any:
+    """Build ``path`` loaded from a private copy (the file the package imported, loaded
+    again under its own path, does not give a module of its own)."""
+    path = shutil.copy(path, os.path.join(tmp, f"b{j}_{os.path.basename(path)}"))
     loader = importlib.machinery.ExtensionFileLoader("piezodob._c._piezo", path)
     spec = importlib.util.spec_from_file_location("piezodob._c._piezo", path, loader=loader)
     assert spec is not None
@@ -89,7 +94,8 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=20_000)
     ap.add_argument("--only", default="", help="controllers, comma-separated (default: all)")
     args = ap.parse_args()
-    mods = [_load(p) for p in args.so] if args.so else [sim_piezo._cpiezo]
+    tmp = tempfile.mkdtemp(prefix="bench_c_speed_")
+    mods = [_load(p, j, tmp) for j, p in enumerate(args.so)] or [sim_piezo._cpiezo]
     names = [f"{j}:{os.path.basename(p)}" for j, p in enumerate(args.so)] or ["installed"]
     ctrls = [n for n in args.only.split(",") if n] or list(CONTROLLERS)
     case = bench_sim._build_case()
@@ -129,6 +135,7 @@ def main() -> None:
             if j > 0:
                 ent[b]["ratio_cpu"] = statistics.median(r[0] / r[j] for r in cpu[name])
         res[name] = ent
+    shutil.rmtree(tmp, ignore_errors=True)  # the builds stay mapped
     out["loop_ns_per_tick"] = res
     out["load_avg_end"] = os.getloadavg()[0]
     print(json.dumps(out, indent=1))
