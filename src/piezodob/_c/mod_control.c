@@ -56,7 +56,7 @@ static int nargs_ok(const char *fn, Py_ssize_t nargs, Py_ssize_t n)
 
 PyDoc_STRVAR(step_doc,
 "step(kind, p, s, k, y, ref, oracle, u_out, sig)\n--\n\n"
-"One tick of the built-in controller ``kind`` (numba's controller_step): ``p`` its\n"
+"One tick of the built-in controller ``kind`` (pzd_ctrl_step): ``p`` its\n"
 "parameters, ``s`` its state (updated), ``k`` the tick, ``y`` the sample ``[value,\n"
 "valid, applied]`` (a bare ``[value]`` is valid), ``ref`` (rows: reference and its two\n"
 "derivatives; columns: coordinates), ``oracle`` ``[x, x', f_ext]``, ``u_out`` receives\n"

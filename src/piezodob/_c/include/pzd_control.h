@@ -1,6 +1,6 @@
 /* pzd_control.h: the built-in controllers as the engine runs them (C99, double): one
- * step per kind with one signature, the semantics of numba's
- * piezodob.control.compiled.controller_step(kind, p, s, k, y, ref, oracle, u_out, sig):
+ * step per kind with one signature, what the compiled loops and
+ * piezodob._c._control.step(kind, p, s, k, y, ref, oracle, u_out, sig) run:
  *
  *   p[0 .. n_p)      the controller's parameters (controller.params())
  *   s[0 .. n_s)      its state, updated in place

@@ -1,5 +1,6 @@
 /* pzd_law_adrc.h: linear ADRC with inverse feedforward, adrc-ff and adrc1-ff (C99,
- * PZD_REAL-generic): the one source of piezodob.control.adrc.adrc_ff_step.  Parameters
+ * PZD_REAL-generic): the law of piezodob.control.adrc's ADRCFeedforward and
+ * ADRC1Feedforward, written once (the engine and export-c).  Parameters
  * PZD_ADRC_FF_PARAMS_* (the ESO's Phi, Gamma, L; the compensator's and the guard's
  * blocks), then the packed chains; state PZD_ADRC_FF_STATE_*, then the compensator's
  * plays; signals PZD_ADRC_FF_SIGNALS_* (adrc1-ff records all but the last, v_hat). */

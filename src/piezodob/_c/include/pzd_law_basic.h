@@ -1,6 +1,6 @@
 /* pzd_law_basic.h: the open loop and the linear PI feedback (C99, PZD_REAL-generic):
- * the one source of piezodob.control.basic's open_loop_step and linear_feedback_step
- * (the engine runs them; export-c does not ship them). */
+ * the laws of piezodob.control.basic's OpenLoop and LinearFeedback, written once (the
+ * engine runs them; export-c does not ship them). */
 #ifndef PZD_LAW_BASIC_H
 #define PZD_LAW_BASIC_H
 

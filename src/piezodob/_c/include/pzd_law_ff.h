@@ -1,5 +1,5 @@
 /* pzd_law_ff.h: inverse-hysteresis feedforward with PI feedback, the ff baseline (C99,
- * PZD_REAL-generic): the one source of piezodob.control.basic.inverse_feedforward_step.
+ * PZD_REAL-generic): the law of piezodob.control.basic.InverseFeedforward, written once.
  * Parameters: PZD_INVERSE_FEEDFORWARD_PARAMS_*, then the packed inverse chain; state:
  * PZD_INVERSE_FEEDFORWARD_STATE_*, then the inverse play states; signals
  * PZD_INVERSE_FEEDFORWARD_SIGNALS_*. */

@@ -1,5 +1,5 @@
-/* pzd_law_pid.h: PID with inverse feedforward, pid-ff (C99, PZD_REAL-generic): the one
- * source of piezodob.control.pid.pid_ff_step.  Parameters PZD_PID_FF_PARAMS_* (the
+/* pzd_law_pid.h: PID with inverse feedforward, pid-ff (C99, PZD_REAL-generic): the law
+ * of piezodob.control.pid.PIDFeedforward, written once.  Parameters PZD_PID_FF_PARAMS_* (the
  * compensator's and the guard's blocks inside), then the packed chains; state
  * PZD_PID_FF_STATE_* (the guard's block inside), then the compensator's plays; signals
  * PZD_PID_FF_SIGNALS_*. */

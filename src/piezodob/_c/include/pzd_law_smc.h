@@ -1,6 +1,6 @@
 /* pzd_law_smc.h: the sliding-mode family, smc, dob-smc, mdob-smc and the first-order
- * smc1, dob-smc1, mdob-smc1 (C99, PZD_REAL-generic): the one source of
- * piezodob.control.piezo_smc.piezo_smc_step (and _first_order_tick, _applied_force).
+ * smc1, dob-smc1, mdob-smc1 (C99, PZD_REAL-generic): the laws of
+ * piezodob.control.piezo_smc's PiezoSMC and PiezoSMC1, written once.
  * Parameters PZD_PIEZO_SMC_PARAMS_* (the velocity estimator's, the guard's and the
  * compensator's blocks), then the packed chains; state PZD_PIEZO_SMC_STATE_*, then the
  * compensator's plays; signals PZD_PIEZO_SMC_SIGNALS_*; modes PZD_SMC_MODE_*. */
