@@ -1,5 +1,10 @@
 """Build of piezodob's C engine (everything else is in pyproject.toml).
 
+Plain setuptools extensions over the CPython C API, arrays through the buffer protocol
+(``src/piezodob/_c/include/pzd_py.h``): setuptools is already the build backend, so
+the engine adds no dependency (cffi would be one at run time, meson-python a second
+build backend with ninja), and a call costs what a C function call from Python costs.
+
 Each ``src/piezodob/_c/mod_<name>.c`` is one extension module ``piezodob._c._<name>``;
 the C files of ``src/piezodob/_c/<name>/`` (if the directory exists) are linked into it.
 ``PZD_ONLY=name1,name2`` builds only those modules (for working on one of them).
@@ -36,8 +41,6 @@ _NO_COMPILER = (
 
 def _extensions() -> list[Extension]:
     only = {n for n in os.environ.get("PZD_ONLY", "").split(",") if n}
-    # the sources' hash, compiled into _core (checked against the installed sources at
-    # import: src/piezodob/_c/_sources.py)
     # the sources' hash, compiled into every module (_core reports it; the import
     # checks it against the installed sources: src/piezodob/_c/_sources.py); every
     # module depends on every source, so that an edit rebuilds them all with the new hash
