@@ -34,9 +34,9 @@ import numpy as np
 
 import bench_sim
 import piezodob.sim.piezo as sim_piezo
+from bench_c_loop import _capture, _fresh
 from piezodob.experiments.registry import CONTROLLERS, build_controller
 
-_C_LOOP = sim_piezo.piezo_loop
 
 
 def _load(path: str, j: int, tmp: str) -> Any:
@@ -49,27 +49,6 @@ def _load(path: str, j: int, tmp: str) -> Any:
     mod = importlib.util.module_from_spec(spec)
     loader.exec_module(mod)
     return mod
-
-
-def _capture(case: dict, ctrl: Any, duration: float) -> tuple:
-    got: dict[str, tuple] = {}
-
-    def grab(kind: int, n: int, b: Any, sc: Any, r: Any, cp: np.ndarray,
-             cs: np.ndarray) -> int:
-        got["a"] = (kind, n, b, sc, type(r)(*[a.copy() for a in r]), cp, cs.copy())
-        return _C_LOOP(kind, n, b, sc, r, cp, cs)
-
-    sim_piezo.piezo_loop = grab
-    try:
-        bench_sim._run(case, duration, ctrl)
-    finally:
-        sim_piezo.piezo_loop = _C_LOOP
-    return got["a"]
-
-
-def _fresh(a: tuple) -> tuple:
-    kind, n, b, sc, r, cp, cs = a
-    return kind, n, b, sc, type(r)(*[x.copy() for x in r]), cp, cs.copy()
 
 
 def _run(mod: Any, a: tuple) -> tuple[float, float, tuple]:
