@@ -38,7 +38,6 @@ from bench_c_loop import _capture, _fresh
 from piezodob.experiments.registry import CONTROLLERS, build_controller
 
 
-
 def _load(path: str, j: int, tmp: str) -> Any:
     """Build ``path`` loaded from a private copy (the file the package imported, loaded
     again under its own path, does not give a module of its own)."""
