@@ -37,6 +37,32 @@ static inline int pzd_smc_reached(const PZD_REAL *p, int64_t k)
     return k >= (int64_t)p[PZD_PIEZO_SMC_PARAMS_K_ON];
 }
 
+/* the last steps of both laws, written once: the switching term (not in the MDOB
+ * modes: switching = 0), the exact inverse with the limits and the guard; *code becomes
+ * the guard's code, *u_eff the force the voltage applies and *u_app the force the
+ * observer is told, through the computation delay (without anti-windup the unreachable
+ * force; the applied one after a non-finite command, which the observer must not see);
+ * returns the voltage */
+static inline PZD_REAL pzd_smc_command(const PZD_REAL *p, PZD_REAL *s, PZD_REAL u,
+                                       PZD_REAL S, int switching, int *code,
+                                       PZD_REAL *u_eff, PZD_REAL *u_app)
+{
+    PZD_REAL kk = p[PZD_PIEZO_SMC_PARAMS_K], x_app, v;
+    int sat;
+    if (switching && p[PZD_PIEZO_SMC_PARAMS_ETA2] > PZD_K(0.0)) {
+        u -= p[PZD_PIEZO_SMC_PARAMS_ETA2] * pzd_smc_switch(S, p[PZD_PIEZO_SMC_PARAMS_PHI]);
+    }
+    v = pzd_guarded_voltage(u / kk, p, PZD_PIEZO_SMC_PARAMS_CB, PZD_PIEZO_SMC_PARAMS_GUARD,
+                            s, PZD_PIEZO_SMC_STATE_SIZE, PZD_PIEZO_SMC_STATE_GUARD, &x_app,
+                            &sat);
+    *code = pzd_guard_code(s, PZD_PIEZO_SMC_STATE_GUARD, *code);
+    *u_eff = kk * x_app;
+    *u_app = pzd_smc_applied_force(
+        p, s, p[PZD_PIEZO_SMC_PARAMS_ANTI_WINDUP] > PZD_K(0.0) || *code == PZD_GUARD_FAULT_COMMAND
+                  ? *u_eff : u);
+    return v;
+}
+
 /* one tick of the first-order modes (PiezoSMC1): piezo_smc._first_order_tick */
 static inline PZD_REAL pzd_law_smc1(int mode, const PZD_REAL *p, PZD_REAL *s, int64_t k,
                                     PZD_REAL y, PZD_REAL valid, PZD_REAL r0, PZD_REAL r1,
@@ -47,9 +73,9 @@ static inline PZD_REAL pzd_law_smc1(int mode, const PZD_REAL *p, PZD_REAL *s, in
     PZD_REAL b = PZD_K(1.0) - a;
     int code = pzd_guard_sample(p, PZD_PIEZO_SMC_PARAMS_GUARD, s, PZD_PIEZO_SMC_STATE_GUARD,
                                 y, valid, r1, Ts);
-    int ok = code == 0, observe, sat;
+    int ok = code == 0, observe;
     PZD_REAL u_last = s[PZD_PIEZO_SMC_STATE_U_EFF]; /* applied over the period just ended */
-    PZD_REAL yk, dhat = PZD_K(0.0), x0, S, x_next, u, v, x_app, u_eff, u_obs, u_app;
+    PZD_REAL yk, dhat = PZD_K(0.0), x0, S, x_next, u, v, u_eff, u_app;
     if (ok) {
         yk = y;
     } else { /* a bad sample: the model's prediction instead (first tick: rest at 0) */
@@ -85,17 +111,7 @@ static inline PZD_REAL pzd_law_smc1(int mode, const PZD_REAL *p, PZD_REAL *s, in
     S = x0 - r0;
     x_next = r0 + Ts * (r1 + PZD_K(0.5) * Ts * r2); /* the reference one period later */
     u = dhat + (kk / b) * (x_next + p[PZD_PIEZO_SMC_PARAMS_Q1] * S - a * x0);
-    if (mode != PZD_SMC_MODE_MDOB1 && p[PZD_PIEZO_SMC_PARAMS_ETA2] > PZD_K(0.0)) {
-        u -= p[PZD_PIEZO_SMC_PARAMS_ETA2] * pzd_smc_switch(S, p[PZD_PIEZO_SMC_PARAMS_PHI]);
-    }
-    v = pzd_guarded_voltage(u / kk, p, PZD_PIEZO_SMC_PARAMS_CB, PZD_PIEZO_SMC_PARAMS_GUARD,
-                            s, PZD_PIEZO_SMC_STATE_SIZE, PZD_PIEZO_SMC_STATE_GUARD, &x_app,
-                            &sat);
-    code = pzd_guard_code(s, PZD_PIEZO_SMC_STATE_GUARD, code);
-    u_eff = kk * x_app;
-    u_obs = p[PZD_PIEZO_SMC_PARAMS_ANTI_WINDUP] > PZD_K(0.0) || code == PZD_GUARD_FAULT_COMMAND
-            ? u_eff : u;
-    u_app = pzd_smc_applied_force(p, s, u_obs);
+    v = pzd_smc_command(p, s, u, S, mode != PZD_SMC_MODE_MDOB1, &code, &u_eff, &u_app);
     s[PZD_PIEZO_SMC_STATE_U_EFF] = u_app;
     s[PZD_PIEZO_SMC_STATE_Y_PREV] = yk;
     s[PZD_PIEZO_SMC_STATE_PREV_OK] = ok ? PZD_K(1.0) : PZD_K(0.0);
@@ -114,9 +130,9 @@ static inline PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZ
                                    PZD_REAL valid, PZD_REAL r0, PZD_REAL r1, PZD_REAL r2,
                                    PZD_REAL xdot, PZD_REAL *sig)
 {
-    int mode, vel_kind, code, ok, observe, sat;
+    int mode, vel_kind, code, ok, observe;
     PZD_REAL m, c, kk, lam, L, Ts, bad_before, u_prev, yk, v_hat, tau, xd, vd, e, ed, S, pv;
-    PZD_REAL dhat = PZD_K(0.0), u, v, x_app, u_eff, u_obs, u_app;
+    PZD_REAL dhat = PZD_K(0.0), u, v, u_eff, u_app;
     if (!pzd_ref_finite(r0, r1, r2)) { /* a reference fault: hold, state untouched */
         sig[PZD_PIEZO_SMC_SIGNALS_FAULT] = (PZD_REAL)PZD_GUARD_FAULT_REFERENCE;
         return pzd_guard_hold(p, PZD_PIEZO_SMC_PARAMS_GUARD, s, PZD_PIEZO_SMC_STATE_GUARD);
@@ -171,20 +187,8 @@ static inline PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZ
         dhat = s[PZD_PIEZO_SMC_STATE_Z] + pv;
     }
     u = c * v_hat + kk * yk + m * (r2 - lam * ed) + dhat - p[PZD_PIEZO_SMC_PARAMS_ETA1] * S;
-    if (mode != PZD_SMC_MODE_MDOB && p[PZD_PIEZO_SMC_PARAMS_ETA2] > PZD_K(0.0)) {
-        u -= p[PZD_PIEZO_SMC_PARAMS_ETA2] * pzd_smc_switch(S, p[PZD_PIEZO_SMC_PARAMS_PHI]);
-    }
     /* the exact inverse from the forward memory; the limits; the force really commanded */
-    v = pzd_guarded_voltage(u / kk, p, PZD_PIEZO_SMC_PARAMS_CB, PZD_PIEZO_SMC_PARAMS_GUARD,
-                            s, PZD_PIEZO_SMC_STATE_SIZE, PZD_PIEZO_SMC_STATE_GUARD, &x_app,
-                            &sat);
-    code = pzd_guard_code(s, PZD_PIEZO_SMC_STATE_GUARD, code);
-    u_eff = kk * x_app;
-    /* without anti-windup the unreachable force; the applied one after a non-finite
-     * command (the observer must not see it) */
-    u_obs = p[PZD_PIEZO_SMC_PARAMS_ANTI_WINDUP] > PZD_K(0.0) || code == PZD_GUARD_FAULT_COMMAND
-            ? u_eff : u;
-    u_app = pzd_smc_applied_force(p, s, u_obs);
+    v = pzd_smc_command(p, s, u, S, mode != PZD_SMC_MODE_MDOB, &code, &u_eff, &u_app);
     if (observe && ok) { /* the observer, frozen on bad samples */
         PZD_REAL upd = L * (u_app - c * v_hat - kk * yk - dhat);
         if (mode == PZD_SMC_MODE_MDOB) {
