@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import cumulative_trapezoid
 
 from piezodob.errors import ParameterError
-from piezodob.sim.reference import StepSequence, TriangleScan
+from piezodob.sim.reference import MultiSine, StepSequence, TriangleScan
 
 
 def _integrates(ref, t: np.ndarray) -> None:
@@ -132,3 +132,46 @@ def test_sampled_rejects_bad_derivative_settings() -> None:
         Sampled(_step(), 1e-3, derivatives="filtered", bandwidth=1e4)
     with pytest.raises(ParameterError, match="bandwidth is needed"):
         Sampled(_step(), 1e-3, derivatives="filtered")
+
+
+def _multisine_numpy(offset: float, a: np.ndarray, w: np.ndarray, ph: np.ndarray,
+                     t: np.ndarray) -> np.ndarray:
+    """The closed form in numpy (what ``MultiSine.evaluate`` computed before the C
+    kernel)."""
+    arg = np.outer(t, w) + ph
+    s, c = np.sin(arg), np.cos(arg)
+    return np.stack([offset + s @ a, c @ (a * w), -(s @ (a * w**2))], axis=1)
+
+
+@pytest.mark.parametrize("n_sines", [0, 1, 3, 7])
+def test_multisine_is_its_closed_form(n_sines: int) -> None:
+    """The C kernel against numpy's closed form: equal to the rounding of an
+    ``n``-term sum (``n`` ulp of the sum of the terms' magnitudes; exact with one
+    term, where both round the same single product), and its rows integrate to
+    each other."""
+    rng = np.random.default_rng(n_sines)
+    a = rng.uniform(-50e-6, 50e-6, n_sines)
+    w = rng.uniform(0.0, 40.0, n_sines)
+    ph = rng.uniform(-np.pi, np.pi, n_sines)
+    t = np.arange(20001) * 1e-3
+    ref = MultiSine(150e-6, a, w, ph)
+    got = ref.evaluate(t)[:, :, 0]
+    want = _multisine_numpy(150e-6, a, w, ph, t)
+    if n_sines <= 1:
+        np.testing.assert_array_equal(got, want)
+    scale = np.array([150e-6 + np.abs(a).sum(), np.abs(a * w).sum(),
+                      np.abs(a * w**2).sum()])
+    np.testing.assert_allclose(got, want, rtol=0,
+                               atol=max(n_sines, 1) * 4 * np.finfo(float).eps * scale.max())
+    if n_sines:
+        _integrates(ref, np.arange(200001) * 1e-5)
+
+
+def test_multisine_takes_any_time_array() -> None:
+    """Times as a list or a strided view evaluate like the same times contiguous."""
+    ref = MultiSine(0.0, [1e-6], [3.0], [0.5])
+    t = np.arange(20) * 1e-3
+    want = ref.evaluate(t)
+    np.testing.assert_array_equal(ref.evaluate(list(t)), want)
+    np.testing.assert_array_equal(ref.evaluate(np.repeat(t, 2)[::2]), want)
+    assert ref.evaluate(np.empty(0)).shape == (0, 3, 1)

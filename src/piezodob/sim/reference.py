@@ -8,6 +8,7 @@ from typing import cast
 
 import numpy as np
 
+from piezodob._c import _reference
 from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
 from piezodob.errors import DataError, ParameterError
 
@@ -82,13 +83,10 @@ class MultiSine(Reference):
 
     def evaluate(self, t: np.ndarray) -> np.ndarray:
         """``(N, 3, 1)``: value, velocity, acceleration."""
-        t = np.asarray(t, dtype=np.float64)
-        arg = np.outer(t, self.omegas) + self.phases
-        s, c = np.sin(arg), np.cos(arg)
+        t = np.ascontiguousarray(t, dtype=np.float64).ravel()
         out = np.empty((t.size, 3, 1))
-        out[:, 0, 0] = self.offset + s @ self.amplitudes
-        out[:, 1, 0] = c @ (self.amplitudes * self.omegas)
-        out[:, 2, 0] = -(s @ (self.amplitudes * self.omegas**2))
+        _reference.multisine(t, self.offset, self.amplitudes, self.omegas,
+                             cast(np.ndarray, self.phases), out)
         return out
 
 
