@@ -208,6 +208,17 @@ def test_divergence_keeps_the_partial_result() -> None:
     assert err.result.status == "diverged" and err.result.t.size == 37
     assert "t = 0.037" in str(err)
     assert isinstance(err, ValueError)
+    # every kept row is one its tick wrote (the record is not pre-filled)
+    for name in ("x", "xdot", "y", "u", "v", "actuator_force", "external_force"):
+        assert np.isfinite(getattr(err.result, name)).all(), name
+
+
+def test_a_decimated_divergence_keeps_the_rows_of_its_ticks() -> None:
+    with pytest.raises(SimulationDivergedError) as info:
+        simulate(PiezoActuator(), _Recorder([], nan_at=37), Constant([0.0]), 0.1, decimate=4)
+    res = info.value.result
+    np.testing.assert_allclose(res.t, np.arange(0, 37, 4) * 1e-3, rtol=0, atol=1e-15)
+    assert np.isfinite(res.x).all() and np.isfinite(res.v).all()
 
 
 def test_unstable_plant_diverges_with_time_and_state() -> None:

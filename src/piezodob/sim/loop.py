@@ -352,7 +352,9 @@ def noise_of(seed: int, n: int, shape: tuple[int, ...], rms: float) -> np.ndarra
     if rng is None:
         rng = _LOCAL.rng = np.random.Generator(np.random.PCG64(0))
     rng.bit_generator.state = state
-    return rng.standard_normal((n, *shape)) * rms
+    out = rng.standard_normal((n, *shape))
+    out *= rms  # in place: the same products, one array fewer
+    return out
 
 
 def check_period(name: str, value: object) -> float:
@@ -623,7 +625,9 @@ def _simulate_piezo(plant, controller, plan, ref, t, Ts, n_sub, sensor, dac, for
         s, plant.truth_state(v0, h), _piezo.LOOP_STATE.pack(v_prev=v0, v_pending=v0),
         _piezo.initial_sample(v0), np.full(PIEZO_ORACLE.size, np.nan), np.empty(1),
         np.zeros(n_sig),
-        np.empty(2 * n_sub + 1), np.zeros((n_rows, len(kept))), chan, win,
+        # every kept channel of every recorded row is written by the tick that records
+        # it (pzd_tick_apply), and a run cut short keeps only the rows of its ticks
+        np.empty(2 * n_sub + 1), np.empty((n_rows, len(kept))), chan, win,
         np.zeros((win.shape[0], _piezo.WINDOW_METRICS.size)))
     # the last check (initial_state() is called here): nothing is refused after it
     cstate, cparams, step = run_arrays(controller, plan, use_compiled, Ts)
