@@ -35,6 +35,8 @@ def describe(value: object, limit: int = 80) -> str:
 
 
 def _as_float(name: str, value: object) -> float:
+    if type(value) is float:  # the common case, without the ABC check's microsecond
+        return value
     if isinstance(value, bool) or not isinstance(value, Real | np.floating | np.integer):
         raise PiezodobTypeError(f"{name} must be a real number, got {describe(value)}")
     try:
@@ -87,9 +89,12 @@ def check_int(
 ) -> int:
     """Return ``value`` as an int; raise unless it is an integer in
     ``[minimum, maximum]`` (either bound may be ``None``)."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+    if type(value) is int:  # the common case first (bool is a subclass, not int itself)
+        n = value
+    elif isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise PiezodobTypeError(f"{name} must be an integer, got {describe(value)}")
-    n = int(value)
+    else:
+        n = int(value)
     if minimum is not None and n < minimum:
         raise ParameterError(f"{name} must be >= {minimum}, got {describe(n)}")
     if maximum is not None and n > maximum:
