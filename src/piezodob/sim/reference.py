@@ -9,11 +9,18 @@ from typing import cast
 import numpy as np
 
 from piezodob._c import _reference
-from piezodob._validation import as_finite_1d, check_finite, check_int, check_nonnegative
+from piezodob._validation import (
+    as_finite_1d,
+    check_finite,
+    check_int,
+    check_nonnegative,
+    check_positive,
+    describe,
+)
 from piezodob.errors import DataError, ParameterError
 
-__all__ = ["SAMPLED_DERIVATIVES", "Constant", "MultiSine", "Reference", "Sampled",
-           "StepSequence", "TriangleScan"]
+__all__ = ["RASTER_SLOW_MODES", "SAMPLED_DERIVATIVES", "Constant", "Lissajous", "MultiSine",
+           "Raster", "Reference", "Sampled", "Spiral", "StepSequence", "TriangleScan"]
 
 #: How :class:`Sampled` estimates the derivatives of its samples.
 SAMPLED_DERIVATIVES = ("central", "filtered", "none")
@@ -356,4 +363,323 @@ class StepSequence(Reference):
             out[moving, 0, 0] = a + dl * sg**3 * (10 - 15 * sg + 6 * sg**2)
             out[moving, 1, 0] = dl / T * 30 * sg**2 * (1 - sg) ** 2
             out[moving, 2, 0] = dl / T**2 * 60 * sg * (1 - sg) * (1 - 2 * sg)
+        return out
+
+
+# ---- scanning references (issue 25, item 4) ------------------------------------------
+#: How :class:`Raster` moves its slow axis between lines.
+RASTER_SLOW_MODES = ("stepped", "ramped")
+
+
+@dataclass(frozen=True, eq=False)
+class Raster(Reference):
+    r"""A serpentine raster scan of two coordinates: a triangle on ``x``, lines on ``y``.
+
+    A *line* is one sweep of the fast axis, from one turning point to the other (the
+    trace and the retrace are two lines).  The fast axis ``x`` is the
+    :class:`TriangleScan` from ``x_low`` to ``x_high`` with period
+    ``P = 2 / line_rate`` and turnarounds of ``smoothing`` ``T_r``: it starts at
+    ``x_low`` at ``t = 0`` and line ``i`` runs from the vertex at ``i P / 2`` to the one
+    at ``(i + 1) P / 2``.  A *frame* is ``lines`` lines; the slow axis ``y`` goes up
+    one frame from ``y_low`` to ``y_high``, then down the next frame, and so on (the
+    raster is periodic with period ``lines * P``):
+
+    ``slow="stepped"`` (default)
+        Line ``i`` is held at ``y_{j(i)} = y_low + j(i) (y_high - y_low) / (lines - 1)``,
+        ``j(i) = i mod 2 lines`` on the way up and ``2 lines - 1 - (i mod 2 lines)`` on
+        the way down (the first and last line of a frame are traced twice, once in each
+        direction).  Between two lines ``y`` moves by the
+        :class:`StepSequence` minimum-jerk transition that fills the fast axis's
+        turnaround, ``[i P / 2 - T_r / 2, i P / 2 + T_r / 2]``; so ``y`` is constant
+        wherever ``x`` runs straight.  ``smoothing = 0``: ``y`` jumps at the vertices
+        (no derivatives).
+    ``slow="ramped"``
+        ``y`` is the :class:`TriangleScan` from ``y_low`` to ``y_high`` with period
+        ``lines * P`` and the same turnarounds ``T_r``: a constant slow speed
+        ``(y_high - y_low) / (lines P / 2 - T_r + 2 T_r / pi)`` except in the
+        turnarounds at the frame's ends, which coincide with turnarounds of ``x``.
+
+    The derivation is in ``docs/theory.md`` ("Scanning references").  The straight
+    part of each line is its central fraction :attr:`linear_fraction`; pass a
+    ``usable`` at most that to :func:`piezodob.experiments.scan_metrics.line_metrics`
+    (with ``period=`` :attr:`period`).
+
+    Parameters
+    ----------
+    x_low, x_high : float
+        Turning points of the fast axis [m], ``x_low < x_high``.
+    y_low, y_high : float
+        First and last line of the slow axis [m], ``y_low < y_high``.
+    lines : int
+        Lines per frame, ``>= 2``.
+    line_rate : float
+        Lines per second [Hz], ``> 0`` (an AFM "scan rate" of ``f`` Hz, trace plus
+        retrace, is ``line_rate = 2 f``).
+    smoothing : float, default 0
+        Turnaround duration ``T_r`` of the fast axis [s], ``0 <= smoothing <=
+        1 / line_rate`` (the duration of a line).
+    slow : {"stepped", "ramped"}, default "stepped"
+        How the slow axis moves (above).
+
+    Examples
+    --------
+    >>> r = Raster(0.0, 100e-6, 0.0, 50e-6, lines=6, line_rate=20.0, smoothing=5e-3)
+    >>> r.period, r.linear_fraction, r.line_pitch
+    (0.1, 0.9, 1e-05)
+    >>> r.evaluate([0.025, 0.075, 0.125])[:, 0, :] * 1e6  # mid-line positions [um]
+    array([[50.,  0.],
+           [50., 10.],
+           [50., 20.]])
+    """
+
+    x_low: float
+    x_high: float
+    y_low: float
+    y_high: float
+    lines: int
+    line_rate: float
+    smoothing: float = 0.0
+    slow: str = "stepped"
+
+    @property
+    def n_coords(self) -> int:  # type: ignore[override]
+        """Number of coordinates: 2 (``x``, ``y``)."""
+        return 2
+
+    def __post_init__(self) -> None:
+        for lo_name, hi_name in (("x_low", "x_high"), ("y_low", "y_high")):
+            lo = check_finite(lo_name, getattr(self, lo_name))
+            hi = check_finite(hi_name, getattr(self, hi_name))
+            if not lo < hi:
+                raise ParameterError(f"{lo_name} must be < {hi_name}, got {lo!r} and {hi!r}")
+            object.__setattr__(self, lo_name, lo)
+            object.__setattr__(self, hi_name, hi)
+        object.__setattr__(self, "lines", check_int("lines", self.lines, minimum=2))
+        rate = check_positive("line_rate", self.line_rate)
+        tr = check_nonnegative("smoothing", self.smoothing)
+        if tr > 1.0 / rate:
+            raise ParameterError(f"smoothing must be <= 1 / line_rate = {1.0 / rate!r} s "
+                                 f"(the duration of a line), got {tr!r}")
+        if not np.isfinite(2.0 / rate * self.lines):
+            raise ParameterError(f"line_rate {rate!r} makes the period non-finite")
+        if self.slow not in RASTER_SLOW_MODES:
+            raise ParameterError(f"slow must be one of {RASTER_SLOW_MODES}, got "
+                                 f"{describe(self.slow)}")
+        object.__setattr__(self, "line_rate", rate)
+        object.__setattr__(self, "smoothing", tr)
+
+    @property
+    def period(self) -> float:
+        """Period ``P = 2 / line_rate`` of the fast axis [s] (two lines)."""
+        return 2.0 / self.line_rate
+
+    @property
+    def frame_time(self) -> float:
+        """Duration of one frame, ``lines / line_rate`` [s]."""
+        return self.lines / self.line_rate
+
+    @property
+    def linear_fraction(self) -> float:
+        """Central fraction of each line where ``x`` runs straight and ``y`` is still
+        (stepped) or ramps at its constant speed: ``1 - smoothing * line_rate``."""
+        return 1.0 - self.smoothing * self.line_rate
+
+    @property
+    def line_pitch(self) -> float:
+        """Distance between two lines [m]: ``(y_high - y_low) / (lines - 1)`` for the
+        stepped slow axis, the slow speed times the line duration for the ramped one."""
+        if self.slow == "stepped":
+            return (self.y_high - self.y_low) / (self.lines - 1)
+        return self._slow_ramp().speed / self.line_rate
+
+    def fast_axis(self) -> TriangleScan:
+        """The fast axis as a one-coordinate :class:`TriangleScan`."""
+        return TriangleScan(self.x_low, self.x_high, self.period, self.smoothing)
+
+    def _slow_ramp(self) -> TriangleScan:
+        return TriangleScan(self.y_low, self.y_high, self.lines * self.period,
+                            self.smoothing)
+
+    def _slow_steps(self) -> StepSequence:
+        """The stepped slow axis over one period (``2 lines`` lines) as a
+        :class:`StepSequence` whose transitions start ``T_r / 2`` before the vertices:
+        evaluate it at ``(t + T_r / 2) mod (lines P)``."""
+        n = self.lines
+        j = np.r_[np.arange(n), np.arange(n)[::-1]]
+        levels = self.y_low + j * ((self.y_high - self.y_low) / (n - 1))
+        levels[j == n - 1] = self.y_high  # the last line exactly (no rounding of the sum)
+        return StepSequence(levels, self.period / 2, self.smoothing)
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """``(N, 3, 2)``: value, velocity, acceleration of ``x`` and ``y``."""
+        t = np.asarray(t, dtype=np.float64).ravel()
+        out = np.empty((t.size, 3, 2))
+        out[:, :, 0] = self.fast_axis().evaluate(t)[:, :, 0]
+        if self.slow == "ramped":
+            out[:, :, 1] = self._slow_ramp().evaluate(t)[:, :, 0]
+        else:
+            s = np.mod(t + self.smoothing / 2, self.lines * self.period)
+            out[:, :, 1] = self._slow_steps().evaluate(s)[:, :, 0]
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Spiral(Reference):
+    r"""An Archimedean spiral at constant angular velocity (two coordinates).
+
+    .. math:: x = c_x + r(t) \cos\theta,\quad y = c_y + r(t) \sin\theta,\quad
+              \theta = \omega t + \varphi,\quad
+              r(t) = r_0 + (r_1 - r_0)\, t / T \ (0 \le t \le T),
+
+    ``omega = 2 pi frequency``: the radius grows (or shrinks) linearly with the angle
+    (Archimedean), by the *pitch* ``(r_1 - r_0) / (frequency T)`` per turn.  The
+    angular velocity is constant, so each coordinate is a sine of slowly varying
+    amplitude at one frequency (a narrow band for the loop to track); the linear speed
+    ``sqrt(r'^2 + r^2 omega^2)`` grows with the radius.  Before ``t = 0`` the radius
+    is ``r_0``, past ``T`` it is ``r_1`` (the circle goes on): the velocity has a kink
+    of ``|r_1 - r_0| / T`` at both ends.  The derivatives (``r'' = 0`` inside) are in
+    ``docs/theory.md`` ("Scanning references").
+
+    Parameters
+    ----------
+    cx, cy : float
+        Centre [m].
+    r0, r1 : float
+        Radius at ``t = 0`` and at ``t = duration`` [m], ``>= 0``.
+    duration : float
+        ``T`` [s], ``> 0``.
+    frequency : float
+        Revolutions per second [Hz], finite and nonzero (negative: clockwise).
+    phase : float, default 0
+        ``varphi`` [rad].
+
+    Examples
+    --------
+    >>> s = Spiral(0.0, 0.0, 0.0, 40e-6, duration=1.0, frequency=10.0)
+    >>> s.turns, round(s.pitch * 1e6, 12)  # pitch in um
+    (10.0, 4.0)
+    """
+
+    cx: float
+    cy: float
+    r0: float
+    r1: float
+    duration: float
+    frequency: float
+    phase: float = 0.0
+
+    @property
+    def n_coords(self) -> int:  # type: ignore[override]
+        """Number of coordinates: 2 (``x``, ``y``)."""
+        return 2
+
+    def __post_init__(self) -> None:
+        for name in ("cx", "cy", "phase"):
+            object.__setattr__(self, name, check_finite(name, getattr(self, name)))
+        for name in ("r0", "r1"):
+            object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
+        object.__setattr__(self, "duration", check_positive("duration", self.duration))
+        f = check_finite("frequency", self.frequency)
+        if f == 0.0 or not np.isfinite(2 * np.pi * f * max(self.r0, self.r1) * 2 * np.pi * f):
+            raise ParameterError(f"frequency must be nonzero and keep the acceleration "
+                                 f"r omega^2 within float64, got {f!r}")
+        object.__setattr__(self, "frequency", f)
+
+    @property
+    def omega(self) -> float:
+        """Angular velocity ``2 pi frequency`` [rad/s]."""
+        return 2.0 * np.pi * self.frequency
+
+    @property
+    def turns(self) -> float:
+        """Revolutions over ``duration``: ``|frequency| T``."""
+        return abs(self.frequency) * self.duration
+
+    @property
+    def pitch(self) -> float:
+        """Radial distance between two turns [m], ``|r_1 - r_0| / turns``."""
+        return abs(self.r1 - self.r0) / self.turns
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """``(N, 3, 2)``: value, velocity, acceleration of ``x`` and ``y``."""
+        t = np.asarray(t, dtype=np.float64).ravel()
+        T, w = self.duration, self.omega
+        rate = (self.r1 - self.r0) / T
+        inside = (t >= 0.0) & (t <= T)
+        r = self.r0 + rate * np.clip(t, 0.0, T)
+        rd = np.where(inside, rate, 0.0)
+        th = w * t + self.phase
+        c, s = np.cos(th), np.sin(th)
+        out = np.empty((t.size, 3, 2))
+        out[:, 0, 0] = self.cx + r * c
+        out[:, 0, 1] = self.cy + r * s
+        out[:, 1, 0] = rd * c - r * w * s
+        out[:, 1, 1] = rd * s + r * w * c
+        out[:, 2, 0] = -2.0 * rd * w * s - r * w**2 * c
+        out[:, 2, 1] = 2.0 * rd * w * c - r * w**2 * s
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Lissajous(Reference):
+    r"""A Lissajous scan: one sine per coordinate (two coordinates).
+
+    .. math:: x = c_x + a_x \sin(\omega_x t + p_x),\qquad
+              y = c_y + a_y \sin(\omega_y t + p_y),\qquad \omega = 2 \pi f.
+
+    Each coordinate is a one-term :class:`MultiSine` (the same closed form and C
+    kernel).  With ``f_x / f_y = p / q`` in lowest terms the figure repeats every
+    ``p / f_x`` seconds.
+
+    Parameters
+    ----------
+    cx, cy : float
+        Centre [m].
+    ax, ay : float
+        Amplitudes [m].
+    fx, fy : float
+        Frequencies [Hz], ``> 0``.
+    px, py : float, default 0
+        Phases [rad].
+
+    Examples
+    --------
+    >>> r = Lissajous(0.0, 0.0, 10e-6, 10e-6, fx=3.0, fy=2.0, px=np.pi / 2)
+    >>> r.evaluate([0.0])[0, 0] * 1e6  # x = 10 um, y = 0 at t = 0
+    array([10.,  0.])
+    """
+
+    cx: float
+    cy: float
+    ax: float
+    ay: float
+    fx: float
+    fy: float
+    px: float = 0.0
+    py: float = 0.0
+
+    @property
+    def n_coords(self) -> int:  # type: ignore[override]
+        """Number of coordinates: 2 (``x``, ``y``)."""
+        return 2
+
+    def __post_init__(self) -> None:
+        for name in ("cx", "cy", "ax", "ay", "px", "py"):
+            object.__setattr__(self, name, check_finite(name, getattr(self, name)))
+        for name in ("fx", "fy"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+        self._axes()  # MultiSine refuses amplitudes and frequencies beyond float64
+
+    def _axes(self) -> tuple[MultiSine, MultiSine]:
+        return (MultiSine(self.cx, np.array([self.ax]), np.array([2.0 * np.pi * self.fx]),
+                          np.array([self.px])),
+                MultiSine(self.cy, np.array([self.ay]), np.array([2.0 * np.pi * self.fy]),
+                          np.array([self.py])))
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """``(N, 3, 2)``: value, velocity, acceleration of ``x`` and ``y``."""
+        t = np.asarray(t, dtype=np.float64).ravel()
+        out = np.empty((t.size, 3, 2))
+        for i, axis in enumerate(self._axes()):
+            out[:, :, i] = axis.evaluate(t)[:, :, 0]
         return out
