@@ -14,7 +14,9 @@ the first run after ``git clone`` and ``pip install -e`` pays (pip compiles the
 dependencies' bytecode at install, not an editable project's; the C engine is built at
 install, so nothing else is compiled at run time; a numba revision's cold run also gets
 an empty ``NUMBA_CACHE_DIR``); ``warm`` runs reuse the caches the first warm run
-filled.
+filled.  The children run without ``PYTHONDONTWRITEBYTECODE`` (a user's default: a
+sandbox that sets it would otherwise make every "warm" run recompile the package; the
+JSON's ``parent_dont_write_bytecode`` says whether this shell had it).
 
 - ``reproduce --quick``: cold (``--cold`` runs) and warm (``--repeats`` runs);
 - ``simulate sine --quick``: cold and warm;
@@ -92,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma-separated labels to run (e.g. 'simulate sine --quick')")
     args = p.parse_args(argv)
     exe = [sys.executable, "-m", "piezodob"]
+    # bytecode caches written as on a user's machine (see the module docstring)
+    base_env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     commands = {"reproduce --quick": ["reproduce", "--quick"],
                 "simulate sine --quick": ["simulate", "sine", "--quick"]}
     if args.full:
@@ -103,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpus": os.cpu_count(), "python": platform.python_version(),
         "machine": platform.machine(), "date": time.strftime("%Y-%m-%d %H:%M UTC",
                                                              time.gmtime()),
+        "parent_dont_write_bytecode": bool(os.environ.get("PYTHONDONTWRITEBYTECODE")),
         "commands": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for label, sub in commands.items():
@@ -115,21 +120,21 @@ def main(argv: list[str] | None = None) -> int:
                 fresh = Path(tmp) / f"cache-{'-'.join(sub)}-{i}"  # new for every run
                 for cache in _package_dir().rglob("__pycache__"):
                     shutil.rmtree(cache, ignore_errors=True)
-                env = {**os.environ, "NUMBA_CACHE_DIR": str(fresh / "numba")}
+                env = {**base_env, "NUMBA_CACHE_DIR": str(fresh / "numba")}
                 cold.append(run_timed([*exe, *sub, *extra], env=env))
                 print(f"{label} cold {i + 1}: {cold[-1]}", file=sys.stderr)
             if cold:
                 entry["cold"] = _summary(cold)
-            run_timed([*exe, *sub, *extra])  # fills the warm cache
+            run_timed([*exe, *sub, *extra], env=base_env)  # fills the warm cache
             warm = []
             for i in range(args.repeats):
-                warm.append(run_timed([*exe, *sub, *extra]))
+                warm.append(run_timed([*exe, *sub, *extra], env=base_env))
                 print(f"{label} warm {i + 1}: {warm[-1]}", file=sys.stderr)
             entry["warm"] = _summary(warm)
             result["commands"][label] = entry
         if args.suite:
             suite = run_timed([sys.executable, "-m", "pytest", "-q", "-p",
-                               "no:cacheprovider"], cwd=ROOT)
+                               "no:cacheprovider"], env=base_env, cwd=ROOT)
             print(f"suite: {suite}", file=sys.stderr)
             result["suite"] = suite
     print(json.dumps(result, indent=1))
