@@ -5,8 +5,8 @@ Pure numpy on sampled signals ``t, x, x_ref`` (one coordinate, SI units in, the
 results in the units of their keys: ``_um`` micrometres, ``_s`` seconds, ``_pct``
 percent), as plain dicts of floats, ints, lists and bools that ``json.dumps`` writes
 (a quantity that does not exist is ``NaN``, as in :mod:`piezodob.experiments.metrics`).
-The definitions and their derivation are in ``docs/theory.md`` ("Scanning
-references") and ``docs/user-guide.md`` ("Scanning references and their metrics").
+The definitions and their derivation are in ``docs/theory.md`` §12 and
+``docs/user-guide.md`` §9 ("Scanning references and their metrics").
 
 Line scans (:func:`line_metrics`)
     A periodic line scan of period ``P`` (a triangle: one rise and one fall) is cut

@@ -399,7 +399,7 @@ class Raster(Reference):
         ``(y_high - y_low) / (lines P / 2 - T_r + 2 T_r / pi)`` except in the
         turnarounds at the frame's ends, which coincide with turnarounds of ``x``.
 
-    The derivation is in ``docs/theory.md`` ("Scanning references").  The straight
+    The derivation is in ``docs/theory.md`` §12.  The straight
     part of each line is its central fraction :attr:`linear_fraction`; pass a
     ``usable`` at most that to :func:`piezodob.experiments.scan_metrics.line_metrics`
     (with ``period=`` :attr:`period`).
@@ -538,7 +538,7 @@ class Spiral(Reference):
     ``sqrt(r'^2 + r^2 omega^2)`` grows with the radius.  Before ``t = 0`` the radius
     is ``r_0``, past ``T`` it is ``r_1`` (the circle goes on): the velocity has a kink
     of ``|r_1 - r_0| / T`` at both ends.  The derivatives (``r'' = 0`` inside) are in
-    ``docs/theory.md`` ("Scanning references").
+    ``docs/theory.md`` §12.
 
     Parameters
     ----------
