@@ -240,15 +240,21 @@ LISSAJOUS = {"cx": 0.0, "cy": 0.0, "ax": 1e-5, "ay": 1e-5, "fx": 3.0, "fy": 2.0}
     (Raster, RASTER, {"smoothing": -1.0}, "smoothing must be >= 0"),
     (Raster, RASTER, {"slow": "zigzag"}, r"slow must be one of \('stepped', 'ramped'\)"),
     (Raster, RASTER, {"x_low": math.nan}, "x_low must be finite"),
+    (Raster, RASTER, {"lines": 2_000_000}, "lines must be <= 1000000"),
+    (Raster, RASTER, {"line_rate": 1e-310}, "frame's period"),
+    (Raster, RASTER, {"smoothing": 1e-320}, "must keep the raster, its velocity and its"),
+    (Raster, RASTER, {"x_low": -1e308, "x_high": 1e308}, "must keep the raster"),
     (Spiral, SPIRAL, {"r0": -1e-6}, "r0 must be >= 0"),
     (Spiral, SPIRAL, {"duration": 0.0}, "duration must be > 0"),
     (Spiral, SPIRAL, {"frequency": 0.0}, "frequency must be nonzero"),
-    (Spiral, SPIRAL, {"frequency": 1e200}, "frequency must be nonzero and keep"),
+    (Spiral, SPIRAL, {"frequency": 1e200}, "must keep the spiral, its velocity and its"),
+    (Spiral, SPIRAL, {"duration": 1e-320}, "must keep the spiral"),
     (Spiral, SPIRAL, {"cx": math.inf}, "cx must be finite"),
     (Lissajous, LISSAJOUS, {"fx": 0.0}, "fx must be > 0"),
     (Lissajous, LISSAJOUS, {"fy": -1.0}, "fy must be > 0"),
     (Lissajous, LISSAJOUS, {"ax": math.nan}, "ax must be finite"),
-    (Lissajous, LISSAJOUS, {"ay": 1e300, "fy": 1e200}, "within float64"),
+    (Lissajous, LISSAJOUS, {"ay": 1e300, "fy": 1e200},
+     "cy, ay and fy must keep the coordinate, its velocity and its acceleration within"),
 ])
 def test_bad_parameters(cls, base, change, match: str) -> None:
     with pytest.raises(ParameterError, match=match):

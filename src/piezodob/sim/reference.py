@@ -19,8 +19,9 @@ from piezodob._validation import (
 )
 from piezodob.errors import DataError, ParameterError
 
-__all__ = ["RASTER_SLOW_MODES", "SAMPLED_DERIVATIVES", "Constant", "Lissajous", "MultiSine",
-           "Raster", "Reference", "Sampled", "Spiral", "StepSequence", "TriangleScan"]
+__all__ = ["RASTER_MAX_LINES", "RASTER_SLOW_MODES", "SAMPLED_DERIVATIVES", "Constant",
+           "Lissajous", "MultiSine", "Raster", "Reference", "Sampled", "Spiral", "StepSequence",
+           "TriangleScan"]
 
 #: How :class:`Sampled` estimates the derivatives of its samples.
 SAMPLED_DERIVATIVES = ("central", "filtered", "none")
@@ -369,6 +370,8 @@ class StepSequence(Reference):
 # ---- scanning references (issue 25, item 4) ------------------------------------------
 #: How :class:`Raster` moves its slow axis between lines.
 RASTER_SLOW_MODES = ("stepped", "ramped")
+#: Most lines of a :class:`Raster` frame (its slow axis holds ``2 lines`` levels).
+RASTER_MAX_LINES = 1_000_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -411,7 +414,7 @@ class Raster(Reference):
     y_low, y_high : float
         First and last line of the slow axis [m], ``y_low < y_high``.
     lines : int
-        Lines per frame, ``>= 2``.
+        Lines per frame, ``2 <= lines <=`` :data:`RASTER_MAX_LINES`.
     line_rate : float
         Lines per second [Hz], ``> 0`` (an AFM "scan rate" of ``f`` Hz, trace plus
         retrace, is ``line_rate = 2 f``).
@@ -454,19 +457,35 @@ class Raster(Reference):
                 raise ParameterError(f"{lo_name} must be < {hi_name}, got {lo!r} and {hi!r}")
             object.__setattr__(self, lo_name, lo)
             object.__setattr__(self, hi_name, hi)
-        object.__setattr__(self, "lines", check_int("lines", self.lines, minimum=2))
+        object.__setattr__(self, "lines", check_int("lines", self.lines, minimum=2,
+                                                    maximum=RASTER_MAX_LINES))
         rate = check_positive("line_rate", self.line_rate)
         tr = check_nonnegative("smoothing", self.smoothing)
+        if not np.isfinite(2.0 / rate * self.lines):
+            raise ParameterError(f"line_rate must keep the frame's period lines * 2 / "
+                                 f"line_rate finite, got {rate!r}")
         if tr > 1.0 / rate:
             raise ParameterError(f"smoothing must be <= 1 / line_rate = {1.0 / rate!r} s "
                                  f"(the duration of a line), got {tr!r}")
-        if not np.isfinite(2.0 / rate * self.lines):
-            raise ParameterError(f"line_rate {rate!r} makes the period non-finite")
         if self.slow not in RASTER_SLOW_MODES:
             raise ParameterError(f"slow must be one of {RASTER_SLOW_MODES}, got "
                                  f"{describe(self.slow)}")
         object.__setattr__(self, "line_rate", rate)
         object.__setattr__(self, "smoothing", tr)
+        with np.errstate(over="ignore", invalid="ignore"):
+            vx = self.fast_axis().speed
+            # the slow axis's peak speed: its ramp, or 1.875 pitch / Tr in a step (whose
+            # peak acceleration, 5.77 pitch / Tr^2, is below pi times that over Tr)
+            vy = (self._slow_ramp().speed if self.slow == "ramped"
+                  else 1.875 * self.line_pitch / tr if tr > 0 else 0.0)
+            bounds = (max(abs(self.x_low), abs(self.x_high), abs(self.y_low), abs(self.y_high),
+                          self.x_high - self.x_low, self.y_high - self.y_low),
+                      vx + vy, np.pi * (vx + vy) / tr if tr > 0 else 0.0)
+        if not np.isfinite(bounds).all():
+            raise ParameterError(
+                "x_low, x_high, y_low, y_high, line_rate and smoothing must keep the raster, "
+                f"its velocity and its acceleration within float64; bounds {bounds[0]!r}, "
+                f"{bounds[1]!r}, {bounds[2]!r}")
 
     @property
     def period(self) -> float:
@@ -580,10 +599,19 @@ class Spiral(Reference):
             object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
         object.__setattr__(self, "duration", check_positive("duration", self.duration))
         f = check_finite("frequency", self.frequency)
-        if f == 0.0 or not np.isfinite(2 * np.pi * f * max(self.r0, self.r1) * 2 * np.pi * f):
-            raise ParameterError(f"frequency must be nonzero and keep the acceleration "
-                                 f"r omega^2 within float64, got {f!r}")
+        if f == 0.0:
+            raise ParameterError("frequency must be nonzero (negative: clockwise), got 0.0")
         object.__setattr__(self, "frequency", f)
+        with np.errstate(over="ignore", invalid="ignore"):
+            w, rmax = abs(self.omega), max(self.r0, self.r1)
+            rate = abs(self.r1 - self.r0) / self.duration
+            bounds = (max(abs(self.cx), abs(self.cy)) + rmax, rate + rmax * w,
+                      2 * rate * w + rmax * w * w, w * w)
+        if not np.isfinite(bounds).all():
+            raise ParameterError(
+                "cx, cy, r0, r1, duration and frequency must keep the spiral, its velocity "
+                f"and its acceleration within float64; bounds {bounds[0]!r}, {bounds[1]!r}, "
+                f"{bounds[2]!r} (omega^2 {bounds[3]!r})")
 
     @property
     def omega(self) -> float:
@@ -668,7 +696,15 @@ class Lissajous(Reference):
             object.__setattr__(self, name, check_finite(name, getattr(self, name)))
         for name in ("fx", "fy"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
-        self._axes()  # MultiSine refuses amplitudes and frequencies beyond float64
+        for c, a, f in (("cx", "ax", "fx"), ("cy", "ay", "fy")):
+            amp, w = abs(getattr(self, a)), 2.0 * np.pi * getattr(self, f)
+            with np.errstate(over="ignore", invalid="ignore"):
+                bounds = (abs(getattr(self, c)) + amp, amp * w, amp * w * w, w * w)
+            if not np.isfinite(bounds).all():
+                raise ParameterError(
+                    f"{c}, {a} and {f} must keep the coordinate, its velocity and its "
+                    f"acceleration within float64; bounds {bounds[0]!r}, {bounds[1]!r}, "
+                    f"{bounds[2]!r} (omega^2 {bounds[3]!r})")
 
     def _axes(self) -> tuple[MultiSine, MultiSine]:
         return (MultiSine(self.cx, np.array([self.ax]), np.array([2.0 * np.pi * self.fx]),
