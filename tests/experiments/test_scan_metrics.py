@@ -16,7 +16,7 @@ from piezodob.errors import DataError, ParameterError
 from piezodob.experiments.scan_metrics import line_metrics, step_metrics
 from piezodob.plants.examples import xy_stage
 from piezodob.sim import simulate
-from piezodob.sim.reference import Raster, TriangleScan
+from piezodob.sim.reference import Raster, StepSequence, TriangleScan
 
 # ---- line metrics --------------------------------------------------------------------
 # period 0.1 s (lines of 0.05 s), samples at (k + 1/2) Ts, Ts = 0.1 ms: 500 samples per
@@ -105,10 +105,9 @@ def test_line_metrics_without_lines_and_bad_input() -> None:
     z = np.zeros(100)
     with pytest.raises(ParameterError, match="period must be > 0"):
         line_metrics(t, z, z, 0.0)
-    with pytest.raises(ParameterError, match=r"usable must be in \(0, 1\]"):
-        line_metrics(t, z, z, P, usable=0.0)
-    with pytest.raises(ParameterError, match=r"usable must be in \[0.0, 1.0\]"):
-        line_metrics(t, z, z, P, usable=1.5)
+    for bad in (0.0, 1.5, -0.2):
+        with pytest.raises(ParameterError, match=r"usable must be in \(0, 1\]"):
+            line_metrics(t, z, z, P, usable=bad)
     with pytest.raises(DataError, match="same length"):
         line_metrics(t, z[:-1], z, P)
     with pytest.raises(DataError, match=r"t must be strictly increasing; t\[5\]"):
@@ -280,3 +279,40 @@ def test_raster_on_the_xy_stage_has_the_pi_loops_ramp_error() -> None:
     # whole lines take in the turnarounds, where the loop is off its ramp steady state
     whole = line_metrics(res.t, res.x[:, 0], res.reference[:, 0], r.period, 1.0, start=1.0)
     assert whole["max_error_um"] > 1.2 * mx["max_error_um"]
+
+
+# ---- the step-and-settle reference: StepSequence ---------------------------------------
+def test_step_metrics_of_the_minimum_jerk_reference_itself() -> None:
+    """``x = x_ref`` = a StepSequence: each transition ``l + dl s(sigma)``,
+    ``s = 10 sigma^3 - 15 sigma^4 + 6 sigma^5``, approaches its level monotonically, so it
+    enters the band for good at the root ``sigma*`` of ``s = 1 - b / |dl|``: the settling
+    time is the first sample at or after ``sigma* T``; no overshoot, no settled error."""
+    seq = StepSequence(np.array([50e-6, 70e-6, 70.5e-6, 40e-6]), dwell=0.5, rise_time=0.02)
+    h = 1e-5
+    t = np.arange(200_000) * h
+    x = seq.evaluate(t)[:, 0, 0]
+    m = step_metrics(t, x, x, seq.dwell * np.arange(1, 4), seq.levels)
+    for step, dl in zip(m["steps"], np.diff(seq.levels), strict=True):
+        b = max(10e-9, 0.01 * abs(dl))
+        roots = np.roots([6.0, -15.0, 10.0, 0.0, 0.0, -(1.0 - b / abs(dl))])
+        sigma = min(r.real for r in roots if abs(r.imag) < 1e-12 and 0 < r.real < 1)
+        assert sigma * 0.02 - 1e-12 <= step["settling_time_s"] < sigma * 0.02 + h + 1e-12
+        assert step["overshoot_um"] == 0.0 and step["settled_rms_error_um"] == 0.0
+    # 0.5 um step: its 1 % (5 nm) is below 10 nm, so the band is 10 nm (2 %)
+    assert m["steps"][1]["band_um"] == pytest.approx(0.01, rel=1e-12)
+
+
+def test_step_metrics_on_the_piezo() -> None:
+    """A tracking controller on the default bench (sensor noise, ADC, DAC) settles every
+    20 um step of the staircase into its band within the dwell."""
+    from piezodob.experiments import build_controller
+    from piezodob.hysteresis import BoucWenHysteresis, decreasing_triangle, fit_pi
+    from piezodob.plants import PiezoActuator
+
+    _, v = decreasing_triangle(-20.0, 120.0, n_cycles=10, period=2.0, Ts=1e-3)
+    model = fit_pi(v, BoucWenHysteresis().apply(v), n_operators=10).model
+    seq = StepSequence(np.array([50e-6, 70e-6, 90e-6, 70e-6]), dwell=0.5, rise_time=0.02)
+    res = simulate(PiezoActuator(), build_controller("mdob-smc1", model), seq, 2.0)
+    m = step_metrics(res.t, res.x, res.reference, seq.dwell * np.arange(1, 4), seq.levels)
+    assert m["n_settled"] == 3 and m["settling_time_s"] < seq.dwell
+    assert all(s["band_um"] == pytest.approx(0.2) for s in m["steps"])

@@ -27,13 +27,7 @@ import math
 
 import numpy as np
 
-from piezodob._validation import (
-    as_finite_1d,
-    check_finite,
-    check_in_range,
-    check_nonnegative,
-    check_positive,
-)
+from piezodob._validation import as_finite_1d, check_finite, check_nonnegative, check_positive
 from piezodob.errors import DataError, ParameterError
 
 __all__ = ["MAX_LINES", "line_metrics", "step_metrics"]
@@ -46,9 +40,10 @@ MAX_LINES = 10_000_000
 _LINE_TOL = 1e-9
 
 
-def _signals(t: object, x: object, x_ref: object) -> tuple[np.ndarray, np.ndarray]:
-    """``t`` and the error ``x - x_ref``, checked (1-D, finite, same length, ``t``
-    strictly increasing)."""
+def _signals(t: object, x: object, x_ref: object) -> tuple[np.ndarray, np.ndarray,
+                                                             np.ndarray]:
+    """``t``, ``x`` and the error ``x - x_ref``, checked (1-D, finite, same length,
+    ``t`` strictly increasing)."""
     tt = as_finite_1d("t", t)
     xx = as_finite_1d("x", x)
     rr = as_finite_1d("x_ref", x_ref)
@@ -60,7 +55,7 @@ def _signals(t: object, x: object, x_ref: object) -> tuple[np.ndarray, np.ndarra
         i = int(np.argmax(bad)) + 1
         raise DataError(f"t must be strictly increasing; t[{i}] = {tt[i]!r} <= "
                         f"t[{i - 1}] = {tt[i - 1]!r}")
-    return tt, xx - rr
+    return tt, xx, xx - rr
 
 
 def _rms(e: np.ndarray) -> float:
@@ -120,11 +115,11 @@ def line_metrics(t: object, x: object, x_ref: object, period: float, usable: flo
     >>> m["n_lines"], round(m["rms_error_um"], 9), round(m["max_error_um"], 9)
     (4, 0.02, 0.02)
     """
-    tt, e = _signals(t, x, x_ref)
+    tt, _, e = _signals(t, x, x_ref)
     P = check_positive("period", period)
-    u = check_in_range("usable", usable, 0.0, 1.0)
-    if u == 0.0:
-        raise ParameterError("usable must be in (0, 1], got 0.0")
+    u = check_finite("usable", usable)
+    if not 0.0 < u <= 1.0:
+        raise ParameterError(f"usable must be in (0, 1] (a fraction of the line), got {u!r}")
     t0 = check_finite("t0", t0)
     start = check_finite("start", start)
     half = P / 2
@@ -229,8 +224,7 @@ def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels
     >>> round(m["settling_time_s"], 9), m["overshoot_um"]  # 1 %: e^(-tau/10 ms) <= 0.01
     (0.047, 0.0)
     """
-    tt, e = _signals(t, x, x_ref)
-    xx = np.asarray(x, dtype=np.float64).ravel()
+    tt, xx, e = _signals(t, x, x_ref)
     ts = as_finite_1d("step_times", step_times, error=ParameterError)
     bad = np.diff(ts) <= 0
     if bad.any():
