@@ -389,8 +389,8 @@ class Raster(Reference):
 
     ``slow="stepped"`` (default)
         Line ``i`` is held at ``y_{j(i)} = y_low + j(i) (y_high - y_low) / (lines - 1)``,
-        ``j(i) = i mod 2 lines`` on the way up and ``2 lines - 1 - (i mod 2 lines)`` on
-        the way down (the first and last line of a frame are traced twice, once in each
+        ``j(i) = i mod (2 lines)`` on the way up and ``2 lines - 1 - (i mod (2 lines))``
+        on the way down (the first and last line of a frame are traced twice, once in each
         direction).  Between two lines ``y`` moves by the
         :class:`StepSequence` minimum-jerk transition that fills the fast axis's
         turnaround, ``[i P / 2 - T_r / 2, i P / 2 + T_r / 2]``; so ``y`` is constant
@@ -551,12 +551,12 @@ class Spiral(Reference):
               r(t) = r_0 + (r_1 - r_0)\, t / T \ (0 \le t \le T),
 
     ``omega = 2 pi frequency``: the radius grows (or shrinks) linearly with the angle
-    (Archimedean), by the *pitch* ``(r_1 - r_0) / (frequency T)`` per turn.  The
+    (Archimedean), by the *pitch* ``|r_1 - r_0| / (|frequency| T)`` per turn.  The
     angular velocity is constant, so each coordinate is a sine of slowly varying
     amplitude at one frequency (a narrow band for the loop to track); the linear speed
     ``sqrt(r'^2 + r^2 omega^2)`` grows with the radius.  Before ``t = 0`` the radius
-    is ``r_0``, past ``T`` it is ``r_1`` (the circle goes on): the velocity has a kink
-    of ``|r_1 - r_0| / T`` at both ends.  The derivatives (``r'' = 0`` inside) are in
+    is ``r_0``, past ``T`` it is ``r_1`` (the circle goes on): the velocity jumps by
+    ``|r_1 - r_0| / T`` at both ends.  The derivatives (``r'' = 0`` inside) are in
     ``docs/theory.md`` §12.
 
     Parameters
