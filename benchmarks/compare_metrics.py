@@ -1,6 +1,7 @@
 """Compare two ``metrics.json`` files (e.g. ``piezodob reproduce --quick`` before and
 after a change): every number that differs, with its relative difference; prints JSON
-(``n_different``, ``max_relative``, the largest differences).
+(``n_floats``, the floating-point values compared; ``n_different``, ``max_relative``,
+the largest differences).
 
 Run: ``python benchmarks/compare_metrics.py A/metrics.json B/metrics.json``.
 """
@@ -31,6 +32,15 @@ def _walk(a: Any, b: Any, path: str, out: list[dict[str, Any]]) -> None:
         out.append({"path": path, "a": a, "b": b})
 
 
+def _n_floats(a: Any) -> int:
+    """The floating-point values in a parsed JSON document."""
+    if isinstance(a, dict):
+        return sum(_n_floats(v) for v in a.values())
+    if isinstance(a, list):
+        return sum(_n_floats(v) for v in a)
+    return int(isinstance(a, float))
+
+
 def main() -> None:
     with open(sys.argv[1], encoding="utf-8") as fa, open(sys.argv[2], encoding="utf-8") as fb:
         a, b = json.load(fa), json.load(fb)
@@ -38,8 +48,8 @@ def main() -> None:
     _walk(a, b, "", diffs)
     rel = [d["relative"] for d in diffs if "relative" in d]
     worst = sorted(diffs, key=lambda d: -d.get("relative", math.inf))[:10]
-    print(json.dumps({"n_different": len(diffs), "max_relative": max(rel, default=0.0),
-                      "largest": worst}, indent=2))
+    print(json.dumps({"n_floats": _n_floats(a), "n_different": len(diffs),
+                      "max_relative": max(rel, default=0.0), "largest": worst}, indent=2))
 
 
 if __name__ == "__main__":
