@@ -134,10 +134,12 @@ def _unit_step(tau: np.ndarray) -> np.ndarray:
     return np.where(tau >= 0, s, 0.0)
 
 
+
 def _second_order_record() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                     np.ndarray]:
-    """Levels 30 -> 50 um at 0.1 s (band 1 % = 0.2 um) -> 49.5 um at 0.3 s (band 10 nm):
-    the linear system's response, the sum of the two step responses."""
+    """Levels 30 -> 50 um at 0.1 s (bands 10 nm and 1 % = 0.2 um) -> 49.5 um at 0.3 s
+    (bands 10 nm and 5 nm): the linear system's response, the sum of the two step
+    responses."""
     k = np.arange(50_000)
     t = k * H
     ks = np.array([10_000, 30_000])
@@ -148,12 +150,16 @@ def _second_order_record() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     return t, x, ref, t[ks], levels
 
 
+def _envelope_time(delta: float, band: float) -> float:
+    """``|x - l| <= |delta| exp(-zeta wn tau) / sqrt(1 - zeta^2) <= band`` from then on."""
+    return math.log(abs(delta) / (band * math.sqrt(1 - ZETA**2))) / (ZETA * WN)
+
+
 def _true_settling(delta: float, band: float) -> tuple[float, float]:
     """The last time ``|x - level|`` leaves ``band`` for good, by a direct search of the
     closed form on a 10 ns grid up to the envelope's bound, and how long that last
     excursion stays outside (the sampled metric sees it when it lasts more than H)."""
-    env = math.log(abs(delta) / (band * math.sqrt(1 - ZETA**2))) / (ZETA * WN)
-    tau = np.arange(0.0, env + 1e-3, 1e-8)
+    tau = np.arange(0.0, _envelope_time(delta, band) + 1e-3, 1e-8)
     out = np.abs(delta * (_unit_step(tau) - 1.0)) > band
     last = int(np.flatnonzero(out)[-1])
     first = last
@@ -163,42 +169,91 @@ def _true_settling(delta: float, band: float) -> tuple[float, float]:
 
 
 def test_step_metrics_of_an_exact_second_order_response() -> None:
+    """Each band on its own: the 20 um step into 10 nm and into 0.2 um, the -0.5 um step
+    into 10 nm and into 5 nm (1 %), each against the closed form's own settling time."""
     t, x, ref, times, levels = _second_order_record()
     m = step_metrics(t, x, ref, times, levels)
     # what is left of the first step's response 0.2 s later, at most (the envelope)
     left = 20e-6 * math.exp(-ZETA * WN * 0.2) / math.sqrt(1 - ZETA**2)
-    assert m["n_steps"] == m["n_settled"] == 2
+    assert m["n_steps"] == m["n_nonzero_steps"] == 2
+    assert m["n_settled_abs"] == m["n_settled_rel"] == 2
+    assert m["band_abs_um"] == pytest.approx(0.01) and m["band_rel"] == 0.01
+    assert m["hold_s"] == 0.01
     os_frac = math.exp(-math.pi * ZETA / math.sqrt(1 - ZETA**2))  # 37.2 %
-    for step, delta, band in zip(m["steps"], np.diff(levels), (0.2e-6, 10e-9), strict=True):
-        assert step["settled"] is True
+    for step, delta in zip(m["steps"], np.diff(levels), strict=True):
         assert step["step_um"] == pytest.approx(delta * 1e6, rel=1e-12)
-        assert step["band_um"] == pytest.approx(band * 1e6, rel=1e-12)
+        assert step["band_rel_um"] == pytest.approx(0.01 * abs(delta) * 1e6, rel=1e-12)
         # the first peak is a sample (tau = 1000 H): the overshoot to rounding
         # (plus the first step's remainder on the second)
         assert step["overshoot_um"] == pytest.approx(abs(delta) * os_frac * 1e6, rel=1e-9,
                                                      abs=left * 1e6)
         assert step["overshoot_pct"] == pytest.approx(100 * os_frac, rel=1e-9,
                                                       abs=100 * left / abs(delta))
-        # settling: the first sample at or after the true last exit (sample spacing H),
-        # and within the envelope bound |delta| e^{-zeta wn tau} / sqrt(1 - zeta^2)
-        true, width = _true_settling(delta, band)
-        assert width > H  # the last excursion is longer than a sample: the sampled
-        assert true - 1e-8 <= step["settling_time_s"] < true + H + 1e-8  # metric sees it
-        env = math.log(abs(delta) / (band * math.sqrt(1 - ZETA**2))) / (ZETA * WN)
-        assert step["settling_time_s"] <= env + H
-    assert m["settling_time_s"] == max(s["settling_time_s"] for s in m["steps"])
+        for name, band in (("abs", 10e-9), ("rel", 0.01 * abs(delta))):
+            # settling: the first sample at or after the true last exit (spacing H),
+            # and within the envelope bound
+            assert step[f"settled_{name}"] is True
+            true, width = _true_settling(delta, band)
+            assert width > H  # the last excursion is longer than a sample: the sampled
+            got = step[f"settling_time_{name}_s"]  # metric sees it
+            assert true - 1e-8 <= got < true + H + 1e-8
+            assert got <= _envelope_time(delta, band) + H
+    # the 20 um step: 10 nm is the narrower band, so it settles later
+    assert m["steps"][0]["settling_time_abs_s"] > m["steps"][0]["settling_time_rel_s"]
+    for name in ("abs", "rel"):
+        assert m[f"settling_time_{name}_s"] == max(s[f"settling_time_{name}_s"]
+                                                   for s in m["steps"])
     assert m["overshoot_pct"] == pytest.approx(100 * os_frac, rel=1e-9)
     json.dumps(m)
 
 
+def test_step_metrics_a_record_cut_while_passing_through_the_band_is_not_settled() -> None:
+    """The underdamped 20 um step cut at the first sample inside its 0.2 um band (on the
+    way up, 37 % overshoot ahead): without a hold that last sample alone made it
+    "settled"; with ``hold`` it must stay in the band for ``hold`` at the end: NaN."""
+    t, x, ref, times, levels = _second_order_record()
+    after = np.flatnonzero((t >= times[0]) & (np.abs(x - levels[1]) <= 0.2e-6))
+    cut = int(after[0]) + 1  # the record ends at the first sample in the band
+    first_entry = float(t[cut - 1] - times[0])
+    assert first_entry < math.pi / WD  # before the first peak: passing through
+    args = (t[:cut], x[:cut], ref[:cut], times[:1], levels[:2])
+    bare = step_metrics(*args, hold=0.0)["steps"][0]
+    assert bare["settled_rel"] is True and bare["settling_time_rel_s"] == first_entry
+    m = step_metrics(*args)  # hold = 10 ms
+    s = m["steps"][0]
+    assert s["settled_rel"] is False and math.isnan(s["settling_time_rel_s"])
+    assert math.isnan(s["settled_rms_error_rel_um"])
+    assert m["n_settled_rel"] == 0 and math.isnan(m["settling_time_rel_s"])
+    assert math.isnan(m["settled_rms_error_rel_um"])
+    # the whole record: the true settling time, after the first peak (pi / wd), where
+    # the 37 % overshoot has taken x out of its 1 % band again
+    whole = step_metrics(t, x, ref, times, levels)["steps"][0]["settling_time_rel_s"]
+    true = _true_settling(20e-6, 0.2e-6)[0]
+    assert true > math.pi / WD and true - 1e-8 <= whole < true + H + 1e-8
+
+
+def test_step_metrics_hold_is_measured_to_the_last_sample_of_the_window() -> None:
+    """``x`` enters the band at sample 600 and stays to the end (sample 999, 1 ms
+    spacing): the stay is 399 ms, settled for a hold up to that and not beyond."""
+    t = np.arange(1000) * 1e-3
+    x = np.where(t < 0.6 - 5e-4, 0.0, 1e-6)
+    stay = float(t[-1] - t[600])
+    for hold, settled in ((0.0, True), (stay - 5e-4, True), (stay + 5e-4, False)):
+        s = step_metrics(t, x, x, [0.1], [0.0, 1e-6], hold=hold)["steps"][0]
+        assert s["settled_abs"] is settled and s["settled_rel"] is settled
+        if settled:
+            assert s["settling_time_abs_s"] == pytest.approx(0.5, abs=1e-12)
+
+
 def test_step_metrics_settled_error_and_a_step_that_never_settles() -> None:
-    """After the settling sample ``x`` sits at ``level + -c`` (alternating): the settled
-    RMS is ``c``; a second step whose ``x`` stays 1.5 to 2.5 bands below its level to
-    the end never settles (NaN, and NaN for the worst settling time)."""
+    """After 0.6 s ``x`` sits at ``20 um +- c`` (alternating), ``c = 50 nm``: inside the
+    first step's 0.2 um band (settled, settled RMS ``c``) but outside its 10 nm band
+    (never settles there); a second step whose ``x`` stays 1.5 to 2.5 relative bands
+    below its level to the end never settles in either band."""
     t = np.arange(2000) * 1e-3
     x = np.full(t.size, 0.0)
     ref = np.where(t < 0.5, 0.0, np.where(t < 1.2, 20e-6, 10e-6))
-    c = 50e-9  # within the 0.2 um band of the first step
+    c = 50e-9
     k = np.arange(t.size)
     x[(t >= 0.5) & (t < 0.6)] = 15e-6  # outside its band until 0.6 s
     first = (t >= 0.6) & (t < 1.2)
@@ -207,29 +262,42 @@ def test_step_metrics_settled_error_and_a_step_that_never_settles() -> None:
     x[second] = 10e-6 - 0.2e-6 - 0.05e-6 * np.cos(2 * np.pi * 5 * (t[second] - 1.2))
     m = step_metrics(t, x, ref, [0.5, 1.2], [0.0, 20e-6, 10e-6])
     s0, s1 = m["steps"]
-    assert s0["settled"] and s0["settling_time_s"] == pytest.approx(0.1, abs=1e-12)
-    assert s0["settled_rms_error_um"] == pytest.approx(c * 1e6, rel=1e-9)
+    assert s0["settled_rel"] and s0["settling_time_rel_s"] == pytest.approx(0.1, abs=1e-12)
+    assert s0["settled_rms_error_rel_um"] == pytest.approx(c * 1e6, rel=1e-9)
+    assert s0["settled_abs"] is False and math.isnan(s0["settling_time_abs_s"])
     assert s0["overshoot_um"] == pytest.approx(c * 1e6, rel=1e-9)  # the +c samples
-    assert not s1["settled"] and math.isnan(s1["settling_time_s"])
-    assert math.isnan(s1["settled_rms_error_um"])
+    for name in ("abs", "rel"):
+        assert s1[f"settled_{name}"] is False and math.isnan(s1[f"settling_time_{name}_s"])
+        assert math.isnan(s1[f"settled_rms_error_{name}_um"])
+        assert math.isnan(m[f"settling_time_{name}_s"])
     # a downward step: its overshoot is below the new level (x dips to 9.75 um)
     assert s1["overshoot_um"] == pytest.approx(0.25, rel=1e-9)
-    assert m["n_settled"] == 1 and math.isnan(m["settling_time_s"])
-    assert m["settled_rms_error_um"] == pytest.approx(c * 1e6, rel=1e-9)
+    assert m["n_settled_rel"] == 1 and m["n_settled_abs"] == 0
+    assert m["settled_rms_error_rel_um"] == pytest.approx(c * 1e6, rel=1e-9)
+    assert math.isnan(m["settled_rms_error_abs_um"])
 
 
-def test_step_metrics_zero_step_and_band() -> None:
-    """A zero step has no direction (overshoot NaN) and the absolute band; a step whose
-    1 % is below 10 nm gets the 10 nm band; a record inside the band settles at once."""
+def test_step_metrics_zero_step_has_no_relative_band() -> None:
+    """A zero step has no direction (overshoot NaN) and no relative band (``None``, left
+    out of the relative totals); it settles in the absolute band; a record inside the
+    band from the start settles at once."""
     t = np.arange(100) * 1e-3
     x = np.full(100, 5e-6 + 5e-9)
     m = step_metrics(t, x, np.full(100, 5e-6), [0.0, 0.05], [5e-6, 5e-6, 5e-6])
-    assert all(math.isnan(s["overshoot_um"]) for s in m["steps"])
+    assert m["n_nonzero_steps"] == 0
+    for s in m["steps"]:
+        assert math.isnan(s["overshoot_um"]) and math.isnan(s["band_rel_um"])
+        assert s["settled_rel"] is None and math.isnan(s["settling_time_rel_s"])
+        assert s["settled_abs"] is True
+    assert [s["settling_time_abs_s"] for s in m["steps"]] == [0.0, 0.0]
     assert math.isnan(m["overshoot_um"]) and math.isnan(m["overshoot_pct"])
-    assert [s["band_um"] for s in m["steps"]] == [pytest.approx(0.01)] * 2
-    assert [s["settling_time_s"] for s in m["steps"]] == [0.0, 0.0]
-    m = step_metrics(t, x, x, [0.05], [4.5e-6, 5e-6], band_abs=0.0, band_rel=0.02)
-    assert m["steps"][0]["band_um"] == pytest.approx(0.01, rel=1e-12)
+    assert m["n_settled_rel"] == 0 and math.isnan(m["settling_time_rel_s"])
+    assert m["n_settled_abs"] == 2 and m["settling_time_abs_s"] == 0.0
+    json.dumps(m)
+    # a zero step between nonzero ones leaves the relative totals to those
+    m = step_metrics(t, x, x, [0.02, 0.05], [4.5e-6, 5e-6 + 5e-9, 5e-6 + 5e-9])
+    assert m["n_nonzero_steps"] == m["n_settled_rel"] == 1
+    assert m["settling_time_rel_s"] == m["steps"][0]["settling_time_rel_s"]
 
 
 def test_step_metrics_bad_input() -> None:
@@ -239,15 +307,19 @@ def test_step_metrics_bad_input() -> None:
         step_metrics(t, z, z, [0.05], [0.0, 1e-6, 2e-6])
     with pytest.raises(ParameterError, match="step_times must be strictly increasing"):
         step_metrics(t, z, z, [0.05, 0.05], [0.0, 1e-6, 2e-6])
-    with pytest.raises(ParameterError, match="band_abs must be >= 0"):
-        step_metrics(t, z, z, [0.05], [0.0, 1e-6], band_abs=-1.0)
-    with pytest.raises(ParameterError, match="must not both be 0"):
-        step_metrics(t, z, z, [0.05], [0.0, 1e-6], band_abs=0.0, band_rel=0.0)
+    for bad in (0.0, -1.0):
+        with pytest.raises(ParameterError, match=r"band_abs must be > 0 \(a band of zero"):
+            step_metrics(t, z, z, [0.05], [0.0, 1e-6], band_abs=bad)
+        with pytest.raises(ParameterError, match="band_rel must be > 0"):
+            step_metrics(t, z, z, [0.05], [0.0, 1e-6], band_rel=bad)
+    with pytest.raises(ParameterError, match="hold must be >= 0"):
+        step_metrics(t, z, z, [0.05], [0.0, 1e-6], hold=-1e-3)
+    with pytest.raises(ParameterError, match="band_abs must be finite"):
+        step_metrics(t, z, z, [0.05], [0.0, 1e-6], band_abs=math.inf)
     with pytest.raises(DataError, match="step_times must lie in the record"):
         step_metrics(t, z, z, [0.5], [0.0, 1e-6])
     with pytest.raises(DataError, match="holds no sample"):
         step_metrics(t, z, z, [0.0101, 0.0102], [0.0, 1e-6, 2e-6])
-
 
 # ---- end to end: a raster on the XY stage --------------------------------------------
 def test_raster_on_the_xy_stage_has_the_pi_loops_ramp_error() -> None:
@@ -281,30 +353,47 @@ def test_raster_on_the_xy_stage_has_the_pi_loops_ramp_error() -> None:
     assert whole["max_error_um"] > 1.2 * mx["max_error_um"]
 
 
+
 # ---- the step-and-settle reference: StepSequence ---------------------------------------
+def _min_jerk_settling(dl: float, band: float, rise: float) -> float:
+    """Time after which the minimum-jerk transition ``l + dl s(sigma)``,
+    ``s = 10 sigma^3 - 15 sigma^4 + 6 sigma^5`` (monotone), stays within ``band`` of its
+    end: ``sigma* rise``, ``sigma*`` the root of ``s = 1 - band / |dl|`` in (0, 1);
+    0 if the band holds the whole step."""
+    if band >= abs(dl):
+        return 0.0
+    roots = np.roots([6.0, -15.0, 10.0, 0.0, 0.0, -(1.0 - band / abs(dl))])
+    return rise * min(r.real for r in roots if abs(r.imag) < 1e-12 and 0 < r.real < 1)
+
+
 def test_step_metrics_of_the_minimum_jerk_reference_itself() -> None:
-    """``x = x_ref`` = a StepSequence: each transition ``l + dl s(sigma)``,
-    ``s = 10 sigma^3 - 15 sigma^4 + 6 sigma^5``, approaches its level monotonically, so it
-    enters the band for good at the root ``sigma*`` of ``s = 1 - b / |dl|``: the settling
-    time is the first sample at or after ``sigma* T``; no overshoot, no settled error."""
+    """``x = x_ref`` = a StepSequence: each transition approaches its level monotonically,
+    so it enters each band for good at ``_min_jerk_settling``: the settling time is the
+    first sample at or after it; no overshoot, no settled error."""
     seq = StepSequence(np.array([50e-6, 70e-6, 70.5e-6, 40e-6]), dwell=0.5, rise_time=0.02)
     h = 1e-5
     t = np.arange(200_000) * h
     x = seq.evaluate(t)[:, 0, 0]
     m = step_metrics(t, x, x, seq.dwell * np.arange(1, 4), seq.levels)
     for step, dl in zip(m["steps"], np.diff(seq.levels), strict=True):
-        b = max(10e-9, 0.01 * abs(dl))
-        roots = np.roots([6.0, -15.0, 10.0, 0.0, 0.0, -(1.0 - b / abs(dl))])
-        sigma = min(r.real for r in roots if abs(r.imag) < 1e-12 and 0 < r.real < 1)
-        assert sigma * 0.02 - 1e-12 <= step["settling_time_s"] < sigma * 0.02 + h + 1e-12
-        assert step["overshoot_um"] == 0.0 and step["settled_rms_error_um"] == 0.0
-    # 0.5 um step: its 1 % (5 nm) is below 10 nm, so the band is 10 nm (2 %)
-    assert m["steps"][1]["band_um"] == pytest.approx(0.01, rel=1e-12)
+        for name, b in (("abs", 10e-9), ("rel", 0.01 * abs(dl))):
+            want = _min_jerk_settling(dl, b, 0.02)
+            assert want - 1e-12 <= step[f"settling_time_{name}_s"] < want + h + 1e-12
+            assert step[f"settled_rms_error_{name}_um"] == 0.0
+        assert step["overshoot_um"] == 0.0
+    # 0.5 um step: its 1 % (5 nm) is the narrower band there, so it settles later
+    s = m["steps"][1]
+    assert s["settling_time_rel_s"] > s["settling_time_abs_s"]
 
 
-def test_step_metrics_on_the_piezo() -> None:
-    """A tracking controller on the default bench (sensor noise, ADC, DAC) settles every
-    20 um step of the staircase into its band within the dwell."""
+def test_step_metrics_on_the_piezo_within_the_reference_bound() -> None:
+    """A tracking controller on the default bench (sensor noise, ADC, DAC) on a 20 um
+    staircase.  With ``E = max |x - x_ref|`` over a step's window, ``|x - l| <= b``
+    wherever ``|x_ref - l| <= b - E``, and ``|x - l| > b`` wherever ``|x_ref - l| > b +
+    E``; the reference approaches ``l`` monotonically, so x's sampled settling time
+    into ``b`` lies in ``[T_ref(b + E), T_ref(b - E) + h]``, ``T_ref`` the minimum-jerk
+    settling time (valid for ``b > E``: the relative band of 5 % = 1 um here, E being
+    about 0.5 um)."""
     from piezodob.experiments import build_controller
     from piezodob.hysteresis import BoucWenHysteresis, decreasing_triangle, fit_pi
     from piezodob.plants import PiezoActuator
@@ -313,6 +402,15 @@ def test_step_metrics_on_the_piezo() -> None:
     model = fit_pi(v, BoucWenHysteresis().apply(v), n_operators=10).model
     seq = StepSequence(np.array([50e-6, 70e-6, 90e-6, 70e-6]), dwell=0.5, rise_time=0.02)
     res = simulate(PiezoActuator(), build_controller("mdob-smc1", model), seq, 2.0)
-    m = step_metrics(res.t, res.x, res.reference, seq.dwell * np.arange(1, 4), seq.levels)
-    assert m["n_settled"] == 3 and m["settling_time_s"] < seq.dwell
-    assert all(s["band_um"] == pytest.approx(0.2) for s in m["steps"])
+    times = seq.dwell * np.arange(1, 4)
+    m = step_metrics(res.t, res.x, res.reference, times, seq.levels, band_rel=0.05)
+    h = float(res.t[1] - res.t[0])
+    assert m["n_settled_rel"] == 3
+    for i, (step, dl) in enumerate(zip(m["steps"], np.diff(seq.levels), strict=True)):
+        window = (res.t >= times[i]) & (res.t < times[i] + seq.dwell)
+        big_e = float(np.max(np.abs(res.x - res.reference)[window]))
+        b = 0.05 * abs(dl)
+        assert b > big_e  # the bound holds
+        lo, hi = _min_jerk_settling(dl, b + big_e, 0.02), _min_jerk_settling(dl, b - big_e,
+                                                                              0.02)
+        assert lo - 1e-12 <= step["settling_time_rel_s"] <= hi + h + 1e-12

@@ -16,9 +16,11 @@ Line scans (:func:`line_metrics`)
     leaves out the turnarounds at both ends.
 Steps (:func:`step_metrics`)
     Step ``i`` starts at ``step_times[i]`` and moves from ``levels[i]`` to
-    ``levels[i + 1]``; its settling band is ``max(band_abs, band_rel |step|)``
-    about the new level; it settles at the first sample after which ``|x - level|``
-    stays within the band until the next step (or the end of the record).
+    ``levels[i + 1]``; it has two settling bands about the new level, reported
+    separately: ``band_abs`` (±10 nm) and ``band_rel |step|`` (±1 %).  In each it
+    settles at the first sample after which ``|x - level|`` stays within the band
+    until the next step (or the end of the record), provided that stay lasts at least
+    ``hold``.
 """
 
 from __future__ import annotations
@@ -169,9 +171,26 @@ def line_metrics(t: object, x: object, x_ref: object, period: float, usable: flo
     }
 
 
+def _settling(tt: np.ndarray, lo: int, hi: int, dev: np.ndarray, band: float, t_step: float,
+              hold: float) -> tuple[bool, float, int]:
+    """Settling into ``|dev| <= band`` over samples ``lo:hi``: ``(settled, settling time
+    from t_step or NaN, index of the settling sample counted from lo)``; settled when
+    the samples from the settling one to the last of the window are all in the band
+    and span at least ``hold``."""
+    outside = np.flatnonzero(np.abs(dev) > band)
+    k = int(outside[-1]) + 1 if outside.size else 0
+    settled = k < dev.size and float(tt[hi - 1] - tt[lo + k]) >= hold
+    return settled, float(tt[lo + k] - t_step) if settled else math.nan, k
+
+
 def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels: object,
-                 band_abs: float = 10e-9, band_rel: float = 0.01) -> dict[str, object]:
-    """Settling time, overshoot and settled error of each step of a step sequence.
+                 band_abs: float = 10e-9, band_rel: float = 0.01,
+                 hold: float = 0.01) -> dict[str, object]:
+    """Settling times, overshoot and settled error of each step of a step sequence.
+
+    Two settling bands are measured, each on its own: the absolute band
+    ``|x - level| <= band_abs`` and the relative band ``|x - level| <= band_rel
+    |step|`` (suffixes ``_abs`` and ``_rel`` in the keys).
 
     Parameters
     ----------
@@ -187,25 +206,38 @@ def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels
     levels : array_like, shape (n + 1,)
         Set points [m]: ``levels[0]`` before the first step, ``levels[i + 1]`` after
         step ``i`` (a ``StepSequence``'s ``levels`` as they are).
-    band_abs, band_rel : float, default 10e-9 and 0.01
-        Settling band ``max(band_abs, band_rel |levels[i + 1] - levels[i]|)`` [m]
-        (±10 nm and ±1 % of the step); both ``>= 0``, not both zero.
+    band_abs : float, default 10e-9
+        Half-width of the absolute band [m], ``> 0`` (±10 nm).
+    band_rel : float, default 0.01
+        Half-width of the relative band as a fraction of ``|step|``, ``> 0`` (±1 %).
+        A zero step has no relative band (its ``_rel`` values are ``None``/``NaN``).
+    hold : float, default 0.01
+        How long [s] ``x`` must have stayed in a band at the end of the step's window
+        (from the settling sample to the last sample before the next step, or of the
+        record) for the step to count as settled, ``>= 0``.  A record or dwell that
+        ends while the response passes through the band is thus not settled.
 
     Returns
     -------
     dict
-        ``steps``: per step, ``time_s``, ``step_um`` (signed size), ``band_um``,
-        ``settled`` (bool), ``settling_time_s`` (from ``time_s`` to the first sample
-        after which ``|x - level| <= band`` holds up to the next step or the end of
-        the record; ``NaN`` when the last sample before then is outside the band:
-        it never settles), ``overshoot_um`` and ``overshoot_pct`` (the largest
-        excursion beyond the new level in the direction of the step over the step's
-        samples, ``>= 0``, and in % of ``|step|``; ``NaN`` for a zero step) and
-        ``settled_rms_error_um`` (RMS of ``x - x_ref`` from the settling sample to
-        the next step; ``NaN`` if it never settles).  Totals: ``n_steps``,
-        ``n_settled``, ``settling_time_s`` (the largest; ``NaN`` if any step never
-        settles), ``overshoot_um`` and ``overshoot_pct`` (the largest over nonzero
-        steps), ``settled_rms_error_um`` (RMS over every settled sample).
+        ``steps``: per step, ``time_s``, ``step_um`` (signed size), ``band_rel_um``
+        (``band_rel |step|``; ``NaN`` for a zero step), and for each band ``B`` in
+        ``abs``, ``rel``: ``settled_B`` (bool; ``None`` for the relative band of a zero
+        step), ``settling_time_B_s`` (from ``time_s`` to the first sample after which
+        ``|x - level|`` stays in the band up to the next step or the end of the
+        record; ``NaN`` when it is not settled: the last sample is outside, or the
+        stay in the band is shorter than ``hold``) and ``settled_rms_error_B_um`` (RMS
+        of ``x - x_ref`` from that settling sample to the next step; ``NaN`` if not
+        settled); ``overshoot_um`` and ``overshoot_pct`` (the largest excursion beyond
+        the new level in the direction of the step over the step's samples, ``>= 0``,
+        and in % of ``|step|``; ``NaN`` for a zero step).  Totals: ``n_steps``,
+        ``n_nonzero_steps``, ``band_abs_um``, ``band_rel``, ``hold_s`` (the
+        parameters), ``n_settled_abs`` (of all steps), ``n_settled_rel`` (of the
+        nonzero steps), ``settling_time_abs_s`` and ``settling_time_rel_s`` (the
+        largest over the steps that have the band; ``NaN`` if any of them is not
+        settled, or there is none), ``settled_rms_error_abs_um`` and
+        ``settled_rms_error_rel_um`` (RMS over every settled sample), ``overshoot_um``
+        and ``overshoot_pct`` (the largest over nonzero steps).
 
     Raises
     ------
@@ -213,16 +245,19 @@ def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels
         For signals that are not 1-D, finite and of one length, times that do not
         increase, a step outside the record or a step that holds no sample.
     ParameterError
-        For ``levels`` of the wrong length, step times that do not increase, or a bad
-        band.
+        For ``levels`` of the wrong length, step times that do not increase, a band
+        that is not ``> 0`` or a negative ``hold``.
 
     Examples
     --------
     >>> t = np.arange(1000) * 1e-3
     >>> x = np.where(t < 0.5, 0.0, 20e-6 * (1 - np.exp(-(t - 0.5) / 0.01)))
     >>> m = step_metrics(t, x, np.where(t < 0.5, 0.0, 20e-6), [0.5], [0.0, 20e-6])
-    >>> round(m["settling_time_s"], 9), m["overshoot_um"]  # 1 %: e^(-tau/10 ms) <= 0.01
-    (0.047, 0.0)
+    >>> # 1 % of 20 um: e^(-tau / 10 ms) <= 0.01; 10 nm: e^(-tau / 10 ms) <= 5e-4
+    >>> round(m["settling_time_rel_s"], 9), round(m["settling_time_abs_s"], 9)
+    (0.047, 0.077)
+    >>> m["overshoot_um"]
+    0.0
     """
     tt, xx, e = _signals(t, x, x_ref)
     ts = as_finite_1d("step_times", step_times, error=ParameterError)
@@ -236,49 +271,60 @@ def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels
         raise ParameterError(f"levels must have one more value than step_times (the level "
                              f"before the first step, then one per step): got {lv.size} "
                              f"levels for {ts.size} step times")
-    b_abs = check_nonnegative("band_abs", band_abs)
-    b_rel = check_nonnegative("band_rel", band_rel)
-    if b_abs == 0.0 and b_rel == 0.0:
-        raise ParameterError("band_abs and band_rel must not both be 0 (no settling band)")
+    b_abs = check_finite("band_abs", band_abs)
+    if not b_abs > 0:
+        raise ParameterError(f"band_abs must be > 0 (a band of zero width is never entered "
+                             f"by a measured signal, and a zero step has only this band), "
+                             f"got {b_abs!r}")
+    b_rel = check_finite("band_rel", band_rel)
+    if not b_rel > 0:
+        raise ParameterError(f"band_rel must be > 0 (a fraction of the step), got {b_rel!r}")
+    hold = check_nonnegative("hold", hold)
     if ts[0] < tt[0] or ts[-1] > tt[-1]:
         raise DataError(f"step_times must lie in the record [{tt[0]!r}, {tt[-1]!r}] s, got "
                         f"{ts[0]!r} to {ts[-1]!r}")
     bounds = np.searchsorted(tt, ts, side="left")
     ends = np.r_[bounds[1:], tt.size]
     steps: list[dict[str, object]] = []
-    settled_parts: list[np.ndarray] = []
-    times: list[float] = []
+    parts: dict[str, list[np.ndarray]] = {"abs": [], "rel": []}
+    times: dict[str, list[float]] = {"abs": [], "rel": []}
     overs: list[tuple[float, float]] = []  # (um, pct) of the nonzero steps
     for i, (lo, hi) in enumerate(zip(bounds, ends, strict=True)):
         if hi <= lo:
             raise DataError(f"step {i} at {ts[i]!r} s holds no sample before the next step")
         level, size = float(lv[i + 1]), float(lv[i + 1] - lv[i])
-        band = max(b_abs, b_rel * abs(size))
         dev = xx[lo:hi] - level
-        outside = np.flatnonzero(np.abs(dev) > band)
-        settled = not (outside.size and outside[-1] == dev.size - 1)
-        k = (int(outside[-1]) + 1 if outside.size else 0) if settled else hi - lo
-        settle = float(tt[lo + k] - ts[i]) if settled else math.nan
+        step: dict[str, object] = {"time_s": float(ts[i]), "step_um": size * _UM,
+                                   "band_rel_um": b_rel * abs(size) * _UM if size else math.nan}
+        for name, band in (("abs", b_abs), ("rel", b_rel * abs(size))):
+            if name == "rel" and size == 0.0:
+                step.update({"settled_rel": None, "settling_time_rel_s": math.nan,
+                             "settled_rms_error_rel_um": math.nan})
+                continue
+            settled, settle, k = _settling(tt, int(lo), int(hi), dev, band, float(ts[i]),
+                                           hold)
+            tail = e[lo + k:hi] if settled else e[:0]
+            parts[name].append(tail)
+            times[name].append(settle)
+            step.update({f"settled_{name}": settled, f"settling_time_{name}_s": settle,
+                         f"settled_rms_error_{name}_um": _rms(tail) * _UM})
         over_um = over_pct = math.nan
         if size != 0.0:
             over = max(0.0, float(np.max(math.copysign(1.0, size) * dev)))
             over_um, over_pct = over * _UM, 100.0 * over / abs(size)
             overs.append((over_um, over_pct))
-        tail = e[lo + k:hi]
-        settled_parts.append(tail)
-        times.append(settle)
-        steps.append({"time_s": float(ts[i]), "step_um": size * _UM, "band_um": band * _UM,
-                      "settled": settled, "settling_time_s": settle,
-                      "overshoot_um": over_um, "overshoot_pct": over_pct,
-                      "settled_rms_error_um": _rms(tail) * _UM})
-    every = np.concatenate(settled_parts)
-    n_settled = sum(1 for v in times if not math.isnan(v))
-    return {
-        "n_steps": len(steps),
-        "n_settled": n_settled,
-        "settling_time_s": max(times) if n_settled == len(times) else math.nan,
-        "overshoot_um": max((o[0] for o in overs), default=math.nan),
-        "overshoot_pct": max((o[1] for o in overs), default=math.nan),
-        "settled_rms_error_um": _rms(every) * _UM,
-        "steps": steps,
-    }
+        step.update({"overshoot_um": over_um, "overshoot_pct": over_pct})
+        steps.append(step)
+    out: dict[str, object] = {"n_steps": len(steps), "n_nonzero_steps": len(overs),
+                              "band_abs_um": b_abs * _UM, "band_rel": b_rel, "hold_s": hold}
+    for name in ("abs", "rel"):
+        ok = [v for v in times[name] if not math.isnan(v)]
+        out[f"n_settled_{name}"] = len(ok)
+        out[f"settling_time_{name}_s"] = (max(ok) if ok and len(ok) == len(times[name])
+                                          else math.nan)
+        every = np.concatenate(parts[name]) if parts[name] else np.zeros(0)
+        out[f"settled_rms_error_{name}_um"] = _rms(every) * _UM
+    out["overshoot_um"] = max((o[0] for o in overs), default=math.nan)
+    out["overshoot_pct"] = max((o[1] for o in overs), default=math.nan)
+    out["steps"] = steps
+    return out
