@@ -139,6 +139,18 @@ def test_raster_ramped_slow_axis_runs_at_constant_speed() -> None:
         atol=1e-12 * np.abs(o[:, 2, 1]).max())
 
 
+def test_raster_shortest_stepped_smoothing_is_finite() -> None:
+    """At ``smoothing = sqrt(tiny)`` (the bound) ``smoothing**2`` is the smallest normal
+    float64 and StepSequence's ``dl / T**2`` stays finite: at the vertices (the ends
+    ``sigma = 0`` of the slow axis's transitions, where it multiplies 0) the
+    acceleration is 0, not ``inf * 0 = NaN`` as it was below the bound."""
+    tr = math.sqrt(np.finfo(np.float64).tiny)
+    assert tr * tr == np.finfo(np.float64).tiny
+    r = Raster(0.0, 1e-300, 0.0, 1e-200, lines=4, line_rate=10.0, smoothing=tr)
+    o = r.evaluate(0.05 * np.arange(16))  # every vertex of a period
+    assert np.isfinite(o).all() and not o[:, 2, 1].any()
+
+
 def test_raster_without_smoothing_steps_at_the_vertices() -> None:
     r = _raster(smoothing=0.0)
     t = np.array([0.0499, 0.0501, 0.0999, 0.1001])
@@ -242,7 +254,11 @@ LISSAJOUS = {"cx": 0.0, "cy": 0.0, "ax": 1e-5, "ay": 1e-5, "fx": 3.0, "fy": 2.0}
     (Raster, RASTER, {"x_low": math.nan}, "x_low must be finite"),
     (Raster, RASTER, {"lines": 2_000_000}, "lines must be <= 1000000"),
     (Raster, RASTER, {"line_rate": 1e-310}, "frame's period"),
-    (Raster, RASTER, {"smoothing": 1e-320}, "must keep the raster, its velocity and its"),
+    (Raster, RASTER, {"smoothing": 1e-320, "slow": "ramped"},
+     "must keep the raster, its velocity and its"),
+    (Raster, RASTER, {"smoothing": 1e-163, "y_high": 1e-200},
+     r"smoothing must be 0 or >= 1.49\d+e-154 s with slow='stepped'"),
+    (Raster, RASTER, {"smoothing": 1e-320}, "smoothing must be 0 or >= "),
     (Raster, RASTER, {"x_low": -1e308, "x_high": 1e308}, "must keep the raster"),
     (Spiral, SPIRAL, {"r0": -1e-6}, "r0 must be >= 0"),
     (Spiral, SPIRAL, {"duration": 0.0}, "duration must be > 0"),

@@ -372,6 +372,10 @@ class StepSequence(Reference):
 RASTER_SLOW_MODES = ("stepped", "ramped")
 #: Most lines of a :class:`Raster` frame (its slow axis holds ``2 lines`` levels).
 RASTER_MAX_LINES = 1_000_000
+#: Shortest nonzero ``smoothing`` of a stepped :class:`Raster` [s]: StepSequence's
+#: acceleration divides by ``smoothing**2``, which below this underflows (to a
+#: subnormal or 0, and ``inf * 0 = NaN`` at a transition's ends).
+_MIN_STEPPED_SMOOTHING = float(np.sqrt(np.finfo(np.float64).tiny))
 
 
 @dataclass(frozen=True, eq=False)
@@ -420,7 +424,9 @@ class Raster(Reference):
         retrace, is ``line_rate = 2 f``).
     smoothing : float, default 0
         Turnaround duration ``T_r`` of the fast axis [s], ``0 <= smoothing <=
-        1 / line_rate`` (the duration of a line).
+        1 / line_rate`` (the duration of a line); for ``slow="stepped"`` either 0 or at
+        least ``sqrt`` of the smallest normal float64, 1.49e-154 s (the slow axis's
+        acceleration divides by ``smoothing**2``).
     slow : {"stepped", "ramped"}, default "stepped"
         How the slow axis moves (above).
 
@@ -470,6 +476,11 @@ class Raster(Reference):
         if self.slow not in RASTER_SLOW_MODES:
             raise ParameterError(f"slow must be one of {RASTER_SLOW_MODES}, got "
                                  f"{describe(self.slow)}")
+        if self.slow == "stepped" and 0.0 < tr < _MIN_STEPPED_SMOOTHING:
+            raise ParameterError(
+                f"smoothing must be 0 or >= {_MIN_STEPPED_SMOOTHING!r} s with slow='stepped' "
+                "(the slow axis's acceleration divides by smoothing**2, which must not "
+                f"underflow float64), got {tr!r}")
         object.__setattr__(self, "line_rate", rate)
         object.__setattr__(self, "smoothing", tr)
         with np.errstate(over="ignore", invalid="ignore"):
