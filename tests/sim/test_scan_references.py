@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from piezodob.control import LinearFeedback
 from piezodob.errors import ParameterError
@@ -39,6 +40,15 @@ class _Coordinate(Reference):
 def _integrates_2d(ref: Reference, t: np.ndarray) -> None:
     for i in range(2):
         _integrates(_Coordinate(ref, i), t)
+
+
+def _time_rounding_tol(t_max: float, slope: float, value: float) -> float:
+    """What rounding the time argument can do to a row: evaluating at a time off by
+    ``dt`` moves a row by at most ``dt`` times the largest slope of that row (the row is
+    continuous), and ``dt`` is a few roundings of numbers of magnitude ``t_max`` (the
+    argument's sum, then the reference's own ``mod``, shift and division): 4 ulp of
+    ``t_max``; plus 4 ulp of the row's value for its own arithmetic."""
+    return 4.0 * (float(np.spacing(t_max)) * slope + float(np.spacing(value)))
 
 
 # ---- Raster --------------------------------------------------------------------------
@@ -83,12 +93,17 @@ def test_raster_stepped_slow_axis_holds_each_line_and_goes_up_then_down() -> Non
         # and the fast axis at its constant speed, alternating in sign
         v = 100e-6 / (half - tr + 2 * tr / math.pi)
         np.testing.assert_allclose(o[:, 1, 0], v * (-1) ** i, rtol=1e-12)
-    # the periodicity of a whole up-and-down frame
+    # the periodicity of a whole up-and-down frame, to the rounding of times up to
+    # 1.2 s; the rows' slopes: the velocity, the acceleration, and the jerk, which is
+    # largest at the slow step's ends (60 dy / Tr^3; the fast turnaround's v (pi/Tr)^2
+    # is below it)
     t = np.linspace(0.0, 0.6, 6001)
     later, now = r.evaluate(t + 0.6), r.evaluate(t)
-    for row in range(3):  # to the rounding of t + 0.6 (relative 1e-16 of the row's scale
-        np.testing.assert_allclose(later[:, row], now[:, row], rtol=0,  # times its slope)
-                                   atol=1e-9 * np.abs(now[:, row]).max())
+    jerk = max(60 * 10e-6 / tr**3, 100e-6 / (half - tr + 2 * tr / math.pi) * (math.pi / tr)**2)
+    slopes = (np.abs(now[:, 1]).max(), np.abs(now[:, 2]).max(), jerk)
+    for row in range(3):
+        np.testing.assert_allclose(later[:, row], now[:, row], rtol=0, atol=_time_rounding_tol(
+            1.2, slopes[row], np.abs(now[:, row]).max()))
 
 
 def test_raster_stepped_transition_is_the_minimum_jerk_step() -> None:
@@ -101,9 +116,13 @@ def test_raster_stepped_transition_is_the_minimum_jerk_step() -> None:
     s = np.linspace(0.0, tr, 5001)
     o = r.evaluate(0.1 - tr / 2 + s)
     want = StepSequence(np.array([30e-6, 40e-6]), 1.0, tr).evaluate(1.0 + s)
-    for row in range(3):  # to rounding (the times are shifted by different amounts)
-        np.testing.assert_allclose(o[:, row, 1], want[:, row, 0], rtol=0,
-                                   atol=1e-9 * np.abs(want[:, row, 0]).max())
+    # to the rounding of times up to 1.0 s (the two are shifted by different amounts);
+    # the rows' slopes 1.875 dy / Tr, (10 / sqrt 3) dy / Tr^2, 60 dy / Tr^3 (the jerk
+    # 60 (1 - 6 sigma + 6 sigma^2) dy / Tr^3 is largest at the ends)
+    slopes = (1.875 * dy / tr, 10 / math.sqrt(3) * dy / tr**2, 60 * dy / tr**3)
+    for row in range(3):
+        np.testing.assert_allclose(o[:, row, 1], want[:, row, 0], rtol=0, atol=_time_rounding_tol(
+            1.0, slopes[row], np.abs(want[:, row, 0]).max()))
     assert r.evaluate(np.array([0.1]))[0, 0, 1] == pytest.approx(35e-6, rel=1e-12)
     assert o[:, 1, 1].max() == pytest.approx(1.875 * dy / tr, rel=1e-6)
     assert np.abs(o[:, 2, 1]).max() == pytest.approx(10 / math.sqrt(3) * dy / tr**2, rel=1e-6)
@@ -203,6 +222,24 @@ def test_spiral_rows_integrate_and_the_circle_goes_on() -> None:
         np.testing.assert_allclose(np.hypot(o[:, 1, 0], o[:, 1, 1]), radius * w, rtol=1e-13)
 
 
+def test_spiral_velocity_jumps_by_the_radial_rate_at_both_ends() -> None:
+    """Outside ``[0, T]`` the radius is held, so at ``t = 0`` and ``t = T`` only the
+    radial part ``rdot (cos theta, sin theta)``, ``rdot = (r1 - r0) / T``, of the
+    velocity switches: ``v(0) - v(0^-)`` and ``v(T) - v(T^+)`` are that vector (length
+    ``|r1 - r0| / T``, pointing outwards).  One-sided values at ``-+ dt``: the circular
+    part moves by at most its acceleration ``r omega^2`` times ``dt``."""
+    s = _spiral()
+    T, w, rate, dt = 2.0, 2 * math.pi * 10.0, 40e-6 / 2.0, 1e-12
+    for t_end, side, radius in ((0.0, -dt, 10e-6), (T, dt, 50e-6)):
+        o = s.evaluate(np.array([t_end, t_end + side]))
+        jump = o[0, 1] - o[1, 1]
+        th = w * t_end + 0.3
+        tol = radius * w**2 * dt + 8 * float(np.spacing(radius * w))
+        np.testing.assert_allclose(jump, rate * np.array([math.cos(th), math.sin(th)]),
+                                   rtol=0, atol=tol)
+        assert np.hypot(*jump) == pytest.approx(abs(50e-6 - 10e-6) / T, abs=2 * tol)
+
+
 def test_spiral_direction_and_inward() -> None:
     """A negative frequency turns clockwise (``x y' - y x' < 0`` about the centre);
     ``r1 < r0`` spirals inwards."""
@@ -283,17 +320,50 @@ def _slow_raster(slow: str) -> Raster:
                   slow=slow)
 
 
+def _xy_pi_loop(ref: Reference, kp: float, ki: float, n: int,
+                Ts: float = 1e-3) -> np.ndarray:
+    """The same loop as a linear recursion: the XY stage ``M X'' + C X' + K X = Gamma
+    u`` (``xy_stage()``'s defaults) held over each period and discretised exactly
+    (``expm``), ``e_k = r_k - X_k``, ``u_k = kp e_k + ki Ts sum_{j<=k} e_j``; the
+    positions ``X_k`` at the ticks."""
+    m, c, k, kappa = 2.0, 3000.0, 7e4, 0.05
+    a = np.zeros((6, 6))
+    a[:2, 2:4] = np.eye(2)
+    a[2:4, :2], a[2:4, 2:4] = -k / m * np.eye(2), -c / m * np.eye(2)
+    a[2:4, 4:] = np.array([[1.0, kappa], [kappa, 1.0]]) / m
+    e = expm(a * Ts)
+    ad, bd = e[:4, :4], e[:4, 4:]
+    r = ref.evaluate(np.arange(n) * Ts)[:, 0, :]
+    s, integral, x = np.zeros(4), np.zeros(2), np.empty((n, 2))
+    for i in range(n):
+        x[i] = s[:2]
+        err = r[i] - s[:2]
+        integral = integral + Ts * err
+        s = ad @ s + bd @ (kp * err + ki * integral)
+    return x
+
+
 @pytest.mark.parametrize("ref", [
     _slow_raster("stepped"), _slow_raster("ramped"), _spiral(1.0),
     Lissajous(50e-6, 50e-6, 20e-6, 20e-6, fx=1.0, fy=1.5),
 ], ids=["raster-stepped", "raster-ramped", "spiral", "lissajous"])
 def test_two_coordinate_references_run_on_the_xy_stage(ref: Reference) -> None:
-    """Each runs through ``simulate`` on the XY stage (the compiled loop) and the PI loop
-    follows it: after the start-up the RMS error of each coordinate is below 5 % of its
-    range (the PI loop's ramp error ``k v / ki`` is 1.4 um of the 100 um fast axis)."""
+    """Each runs through ``simulate`` on the XY stage (the compiled loop), and the run is
+    the linear loop's exact recursion (:func:`_xy_pi_loop`) to RK4's error: per step
+    ``(h lambda)^5 / 120`` of the fastest mode (``lambda = -1476 1/s``, the faster root
+    of ``s^2 + (c/m) s + k/m``; ``h = Ts / 10``), remembered over about
+    ``1 / (1 - e^{h lambda})`` steps: 4.3e-6, here of the position scale.  Behaviour:
+    the loop follows, its late RMS error below a fifth of the reference's RMS about its
+    mean (what standing still at the centre would give)."""
     res = simulate(xy_stage(), LinearFeedback(kp=2e5, ki=2e7, n_coords=2), ref, 2.0)
     assert res.params["engine"] == "compiled" and res.reference.shape == (2000, 2)
     np.testing.assert_array_equal(res.reference, ref.evaluate(res.t)[:, 0, :])
+    lam = -750.0 - math.sqrt(750.0**2 - 3.5e4)
+    hl = 1e-4 * abs(lam)
+    rk4 = hl**5 / 120 / (1 - math.exp(-hl))
+    assert 4e-6 < rk4 < 4.5e-6
+    np.testing.assert_allclose(res.x, _xy_pi_loop(ref, 2e5, 2e7, 2000), rtol=0,
+                               atol=rk4 * np.abs(res.x).max())
     late = res.t >= 0.2
-    span = np.ptp(res.reference[late], axis=0)
-    assert np.all(np.sqrt(np.mean(res.error[late] ** 2, axis=0)) < 0.05 * span)
+    still = np.std(res.reference[late], axis=0)
+    assert np.all(np.sqrt(np.mean(res.error[late] ** 2, axis=0)) < 0.2 * still)
