@@ -167,6 +167,18 @@ def test_simulate_with_set_and_json(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert (tmp_path / "force-dob-on.csv").exists()
 
 
+def test_simulate_a_staircase_reports_its_steps(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["simulate", "staircase", "--quick", "--controller", "mdob-smc1", "--json"])
+    assert rc == 0
+    m = json.loads(capsys.readouterr().out)["scenarios"]["staircase"]["controllers"]
+    steps = m["mdob-smc1"]["steps"]
+    assert steps["n_steps"] == len(steps["steps"]) == 6
+    assert {"settling_time_abs_s", "settling_time_rel_s", "overshoot_um"} <= set(steps)
+    assert main(["simulate", "triangle", "--quick", "--controller", "mdob-smc1"]) == 0
+    table = capsys.readouterr().out
+    assert "| usable part of the lines: RMS [µm] |" in table
+
+
 def _write_csv(path: Path, rows: str) -> Path:
     path.write_text(rows)
     return path

@@ -487,7 +487,8 @@ def _cmd_simulate_sample(args: argparse.Namespace, progress: _Progress) -> int:
     progress.done()
     metrics = {"version": 1, "quick": args.quick, "scenarios": {setup.name: {"controllers": {
         study.controller: tracking_metrics(res, setup.data.get("windows", {}),
-                                           setup.reference.peak_to_peak)}}},
+                                           setup.reference.peak_to_peak,
+                                           setup.reference)}}},
         "montecarlo": {"spread": study.spread.name, "seed": study.seed, **info}}
     if args.out:
         from piezodob._io import atomic_write, output_set

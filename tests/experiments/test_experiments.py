@@ -23,7 +23,8 @@ from piezodob.hysteresis import ModifiedPI, PrandtlIshlinskii
 def test_builtins_parse_and_quick_scales_times() -> None:
     assert builtin_names() == ["faults-dropout", "faults-nan", "faults-saturation",
                                "faults-spike", "faults-stuck", "force-dob-late",
-                               "force-dob-on", "identification", "multisine", "sine"]
+                               "force-dob-on", "identification", "multisine", "sine",
+                               "staircase", "triangle"]
     sc = load_scenario("force-dob-late")
     full, quick = sc.timed(False), sc.timed(True)
     assert full["force"]["t_on"] == 23.0 and full["observer"]["on"] == 47.0

@@ -13,7 +13,12 @@ import pytest
 
 from piezodob.control import LinearFeedback
 from piezodob.errors import DataError, ParameterError
-from piezodob.experiments.scan_metrics import line_metrics, step_metrics
+from piezodob.experiments.scan_metrics import (
+    SCAN_USABLE,
+    line_metrics,
+    reference_metrics,
+    step_metrics,
+)
 from piezodob.plants.examples import xy_stage
 from piezodob.sim import simulate
 from piezodob.sim.reference import Raster, StepSequence, TriangleScan
@@ -414,3 +419,75 @@ def test_step_metrics_on_the_piezo_within_the_reference_bound() -> None:
         lo, hi = _min_jerk_settling(dl, b + big_e, 0.02), _min_jerk_settling(dl, b - big_e,
                                                                               0.02)
         assert lo - 1e-12 <= step["settling_time_rel_s"] <= hi + h + 1e-12
+
+
+# --- reference_metrics: what a scenario's run adds to its metrics ---------------------
+def _run_like(ref, duration: float, err: float = 3e-9):
+    """``t``, ``x`` and ``x_ref`` of a run tracking ``ref`` with a known error: ``x``
+    the reference plus a constant ``err`` (every line's RMS and max is ``err``)."""
+    t = np.arange(round(duration / 1e-3)) * 1e-3
+    xr = ref.evaluate(t)[:, 0, :]
+    xr = xr[:, 0] if xr.shape[1] == 1 else xr
+    return t, xr + err, xr
+
+
+def test_reference_metrics_of_a_triangle_are_its_lines() -> None:
+    tri = TriangleScan(30e-6, 270e-6, 1.0, smoothing=0.3)
+    t, x, xr = _run_like(tri, 4.0)
+    m = reference_metrics(t, x, xr, tri, start=0.5)
+    # the straight part (1 - 2 * 0.3 / 1 = 0.4) is less than SCAN_USABLE: it is used
+    assert tri.linear_fraction == pytest.approx(0.4, rel=1e-15)
+    assert m == {"lines": line_metrics(t, x, xr, 1.0, 0.4, start=0.5)}
+    assert m["lines"]["usable"] == pytest.approx(0.4, rel=1e-15)
+    # lines of 0.5 s whose usable part is their central 0.2 s, [0.5 i + 0.15, 0.5 i +
+    # 0.35): line 0 starts before 0.5 s, lines 1-7 count, line 8 is past the 4 s record
+    assert m["lines"]["n_lines"] == 7
+    assert m["lines"]["rms_error_um"] == pytest.approx(3e-3, rel=1e-9)
+    sharp = TriangleScan(30e-6, 270e-6, 1.0)
+    assert reference_metrics(t, x, xr, sharp)["lines"]["usable"] == SCAN_USABLE
+    assert reference_metrics(t, x, xr, TriangleScan(0.0, 1e-6, 1.0, smoothing=0.5)) == {}
+
+
+def test_reference_metrics_of_a_staircase_are_its_steps_in_the_record() -> None:
+    seq = StepSequence(np.array([0.0, 20e-6, 40e-6, 20e-6]), dwell=0.5, rise_time=0.02)
+    t, x, xr = _run_like(seq, 1.2)  # transitions at 0.5 and 1.0 s are in, 1.5 s is not
+    m = reference_metrics(t, x, xr, seq)
+    assert m == {"steps": step_metrics(t, x, xr, [0.5, 1.0], [0.0, 20e-6, 40e-6])}
+    assert m["steps"]["n_steps"] == 2
+    # the error is 3 nm < 10 nm: each step settles as the reference enters the band
+    assert m["steps"]["n_settled_abs"] == 2
+    assert reference_metrics(t[:400], x[:400], xr[:400], seq) == {}  # no step yet
+
+
+def test_reference_metrics_of_a_raster_are_its_fast_axis_lines() -> None:
+    r = Raster(0.0, 100e-6, 0.0, 20e-6, lines=3, line_rate=20.0, smoothing=0.005)
+    t, x, xr = _run_like(r, 0.6)
+    m = reference_metrics(t, x, xr, r)
+    assert m == reference_metrics(t, x[:, 0], xr[:, 0], r.fast_axis())
+    assert m["lines"]["usable"] == pytest.approx(min(SCAN_USABLE, r.linear_fraction))
+    with pytest.raises(DataError, match="two columns"):
+        reference_metrics(t, x[:, 0], xr[:, 0], r)
+
+
+def test_reference_metrics_of_other_references_are_none() -> None:
+    from piezodob.sim.reference import Constant, MultiSine
+
+    t = np.arange(100) * 1e-3
+    for ref in (MultiSine(1e-6, [1e-6], [3.0]), Constant([0.0])):
+        assert reference_metrics(t, np.zeros(100), np.zeros(100), ref) == {}
+
+
+def test_scenario_metrics_carry_the_motion_metrics() -> None:
+    """A tracking scenario with a step reference gets ``steps`` for every controller, as
+    ``reference_metrics`` computes them on the run; a sine scenario gets nothing new."""
+    from piezodob.experiments.config import load_scenario
+    from piezodob.experiments.runner import run_scenario
+
+    out = run_scenario(load_scenario("staircase"), quick=True, controllers=["mdob-smc1"])
+    m = out.metrics["mdob-smc1"]
+    res = out.results["mdob-smc1"]
+    seq = StepSequence(np.arange(30.0, 271.0, 20.0) * 1e-6, 0.5, 0.02)
+    assert m["steps"] == reference_metrics(res.t, res.x, res.reference, seq)["steps"]
+    assert m["steps"]["n_steps"] == 6  # the quick run's 3.1 s: transitions 0.5 ... 3.0 s
+    sine = run_scenario(load_scenario("sine"), quick=True, controllers=["ff"])
+    assert "steps" not in sine.metrics["ff"] and "lines" not in sine.metrics["ff"]

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from piezodob.experiments.config import WINDOW_SKIP
+from piezodob.experiments.scan_metrics import reference_metrics
 from piezodob.hysteresis.loops import last_cycle
+from piezodob.sim.reference import Reference
 from piezodob.sim.result import SimulationResult
 
 __all__ = ["fault_metrics", "loop_width_pct", "tracking_metrics", "window_metrics"]
@@ -27,12 +29,16 @@ def window_metrics(res: SimulationResult, start: float, end: float) -> dict[str,
 
 
 def tracking_metrics(res: SimulationResult, windows: dict[str, list[float]],
-                     ref_ptp: float) -> dict[str, object]:
+                     ref_ptp: float, reference: Reference | None = None
+                     ) -> dict[str, object]:
     """Metrics of one controller's run (the metrics.json schema, docs/metrics.md).
 
     Whole-run figures skip the first 0.5 s (the start from rest at 0 V).
     ``rms_error_pct`` is of the reference's peak-to-peak range ``ref_ptp`` [m];
     ``chattering_v`` is the mean absolute change of the applied voltage per sample.
+    With the run's ``reference``, the motion metrics it calls for are added
+    (:func:`piezodob.experiments.scan_metrics.reference_metrics`: ``lines`` for a
+    triangle scan, from 0.5 s on; ``steps`` for a step sequence).
     """
     whole = window_metrics(res, 0.0, float(res.t[-1]) + 1.0)
     sl = res.t >= WINDOW_SKIP
@@ -45,6 +51,8 @@ def tracking_metrics(res: SimulationResult, windows: dict[str, list[float]],
         "chattering_v": (float(np.mean(np.abs(np.diff(res.v[sl])))) if np.count_nonzero(sl)
                          > 1 else float("nan")),
         "windows": {name: window_metrics(res, a, b) for name, (a, b) in windows.items()},
+        **(reference_metrics(res.t, res.x, res.reference, reference, start=WINDOW_SKIP)
+           if reference is not None else {}),
     }
 
 

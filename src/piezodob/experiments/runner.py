@@ -314,7 +314,7 @@ def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                             gains=gains_for(data, name))
     res = simulate(bench.plant, ctrl, ref, data["duration"], force=force_of(data),
                    faults=faults_of(data), **bench.kwargs())
-    return res, tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak)
+    return res, tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak, ref)
 
 
 def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,

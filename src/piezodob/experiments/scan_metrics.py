@@ -31,12 +31,17 @@ import numpy as np
 
 from piezodob._validation import as_finite_1d, check_finite, check_nonnegative, check_positive
 from piezodob.errors import DataError, ParameterError
+from piezodob.sim.reference import Raster, StepSequence, TriangleScan
 
-__all__ = ["MAX_LINES", "line_metrics", "step_metrics"]
+__all__ = ["MAX_LINES", "SCAN_USABLE", "line_metrics", "reference_metrics", "step_metrics"]
 
 _UM = 1e6
 #: most lines :func:`line_metrics` cuts one record into
 MAX_LINES = 10_000_000
+#: the central fraction of each line :func:`reference_metrics` measures (at most the
+#: scan's straight part): the turnarounds and the error they leave at the line's ends
+#: are what a scan's user crops
+SCAN_USABLE = 0.8
 #: lines whose usable part starts this fraction of a line before ``start`` (or ends
 #: after the record) still count: rounding of ``t0 + i P / 2``
 _LINE_TOL = 1e-9
@@ -328,3 +333,59 @@ def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels
     out["overshoot_pct"] = max((o[1] for o in overs), default=math.nan)
     out["steps"] = steps
     return out
+
+
+def reference_metrics(t: object, x: object, x_ref: object, reference: object,
+                      start: float = 0.0) -> dict[str, object]:
+    """The motion metrics a run's reference calls for, keyed as ``metrics.json`` has
+    them: ``{"lines": line_metrics(...)}`` for a line scan, ``{"steps":
+    step_metrics(...)}`` for a step sequence, ``{}`` for any other reference.
+
+    - :class:`~piezodob.sim.reference.TriangleScan`: its lines, ``usable`` the smaller
+      of :data:`SCAN_USABLE` and the scan's :attr:`linear_fraction
+      <piezodob.sim.reference.TriangleScan.linear_fraction>` (the turnarounds left
+      out), lines from ``start`` on; none for a scan without a straight part
+      (``smoothing = period / 2``).
+    - :class:`~piezodob.sim.reference.Raster`: the same on its fast axis (column 0 of
+      ``x`` and ``x_ref``).
+    - :class:`~piezodob.sim.reference.StepSequence`: every transition that starts
+      before the record's last sample (at ``i dwell``, ``i >= 1``), with the default
+      bands and hold.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times [s].
+    x, x_ref : array_like, shape (N,) or (N, m)
+        Position and reference [m] (a run's ``x`` and ``reference``).
+    reference : Reference
+        The run's reference.
+    start : float, default 0
+        Line scans: only lines whose usable part starts at or after ``start`` [s].
+
+    Returns
+    -------
+    dict
+        As above.
+    """
+    if isinstance(reference, Raster):  # its fast axis: column 0
+        x, x_ref = np.asarray(x, dtype=np.float64), np.asarray(x_ref, dtype=np.float64)
+        if x.ndim != 2 or x_ref.ndim != 2:
+            raise DataError(f"a Raster run's x and reference have two columns, got shapes "
+                            f"{x.shape} and {x_ref.shape}")
+        return reference_metrics(t, x[:, 0], x_ref[:, 0], reference.fast_axis(), start)
+    if isinstance(reference, TriangleScan):
+        if not reference.linear_fraction > 0.0:  # all turnaround: no straight part
+            return {}
+        return {"lines": line_metrics(t, x, x_ref, reference.period,
+                                      min(SCAN_USABLE, reference.linear_fraction),
+                                      start=start)}
+    if isinstance(reference, StepSequence):
+        tt = as_finite_1d("t", t)
+        levels = reference.levels
+        times = reference.dwell * np.arange(1, levels.size)
+        n = int(np.count_nonzero(times < tt[-1])) if tt.size else 0
+        if n == 0:
+            return {}
+        return {"steps": step_metrics(tt, x, x_ref, times[:n], levels[:n + 1])}
+    return {}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import html
+import math
 from typing import Any
 
 __all__ = ["budget_table", "faults_table", "markdown_table", "render_report", "table_html",
@@ -37,6 +38,9 @@ def markdown_table(metrics: dict[str, Any]) -> str:
             lines.append(f"| {s} / {w} | " + " | ".join(
                 _fmt(row.get(c, {}).get("windows", {}).get(w, {}).get("rms_error_um"))
                 for c in ctrls) + " |")
+    motion = _motion_table(metrics, scen)
+    if motion:
+        lines += ["", *motion]
     ident = metrics["scenarios"].get("identification")
     if ident:
         lines.append("")
@@ -48,6 +52,40 @@ def markdown_table(metrics: dict[str, Any]) -> str:
                      f"{_fmt(ident['hysteresis_pct_open_loop'])} | "
                      f"{_fmt(ident['hysteresis_pct_compensated'])} |")
     return "\n".join(lines)
+
+
+#: the rows of the motion table: (group in the metrics, key, row label, scale)
+_MOTION_ROWS = (
+    ("lines", "rms_error_um", "usable part of the lines: RMS [µm]", 1.0),
+    ("lines", "max_error_um", "usable part of the lines: worst max [µm]", 1.0),
+    ("steps", "settling_time_abs_s", "slowest settling into ±10 nm [ms]", 1e3),
+    ("steps", "settling_time_rel_s", "slowest settling into ±1 % [ms]", 1e3),
+    ("steps", "overshoot_um", "largest overshoot [µm]", 1.0),
+    ("steps", "settled_rms_error_abs_um", "RMS once within ±10 nm [µm]", 1.0),
+)
+
+
+def _motion_table(metrics: dict[str, Any], scen: list[str]) -> list[str]:
+    """Markdown lines of the line-scan and step metrics of the scenarios that have them
+    (``–``: not settled, or nothing to measure)."""
+    out: list[str] = []
+    for s in scen:
+        row: dict[str, Any] = metrics["scenarios"][s]["controllers"]
+        groups = {g for m in row.values() for g in ("lines", "steps") if g in m}
+        if not groups:
+            continue
+        ctrls = list(row)
+        out += [f"| {s} | " + " | ".join(ctrls) + " |", "|---|" + "---|" * len(ctrls)]
+        for group, key, label, scale in _MOTION_ROWS:
+            if group not in groups:
+                continue
+            cells = []
+            for c in ctrls:
+                v = row[c].get(group, {}).get(key)
+                ok = isinstance(v, int | float) and math.isfinite(v)
+                cells.append(_fmt(float(v) * scale) if ok else "–")
+            out.append(f"| {label} | " + " | ".join(cells) + " |")
+    return out
 
 
 def budget_table(rows: list[dict[str, Any]]) -> str:

@@ -280,6 +280,13 @@ class TriangleScan(Reference):
         P, tr = self.period, self.smoothing
         return (self.high - self.low) / (P / 2 - tr + 2 * tr / np.pi)
 
+    @property
+    def linear_fraction(self) -> float:
+        """Central fraction of each line (half period) where the scan runs straight at
+        :attr:`speed`: ``1 - 2 smoothing / period`` (a turnaround takes ``smoothing / 2``
+        of each line it ends or starts)."""
+        return 1.0 - 2.0 * self.smoothing / self.period
+
     def evaluate(self, t: np.ndarray) -> np.ndarray:
         """``(N, 3, 1)``: value, velocity, acceleration."""
         t = np.asarray(t, dtype=np.float64)
@@ -511,8 +518,9 @@ class Raster(Reference):
     @property
     def linear_fraction(self) -> float:
         """Central fraction of each line where ``x`` runs straight and ``y`` is still
-        (stepped) or ramps at its constant speed: ``1 - smoothing * line_rate``."""
-        return 1.0 - self.smoothing * self.line_rate
+        (stepped) or ramps at its constant speed: ``1 - smoothing * line_rate``, the
+        fast axis's :attr:`TriangleScan.linear_fraction`."""
+        return self.fast_axis().linear_fraction
 
     @property
     def line_pitch(self) -> float:
