@@ -102,6 +102,8 @@ PIEZO_STATE = Layout("piezo_state", ["x1", "v1", "x2", "v2"])
 )
 #: first creep lag in the continuous state
 PS_CREEP = PIEZO_STATE.size
+#: most rest states kept on a plant (one per initial voltage a run starts from)
+_MAX_DERIVED = 256
 _CM = CREEP_MODE.size
 (_CM_INV_TAU, _CM_C, _CM_W) = CREEP_MODE.indices(
     "inv_tau", "c", "w"
@@ -315,11 +317,18 @@ class PiezoActuator:
                 f"v0 must be within the amplifier range [{self.v_min}, {self.v_max}] V, "
                 f"got {v0!r}"
             )
-        x_h = self._x_h_rest(v0, h0)
-        s = np.zeros(self.n_state)
-        s[PS_CREEP:] = x_h
-        s[PS_X1] = s[PS_X2] = self.static_position(x_h, s)
-        return s, float(h0)
+        key = ("rest", float(v0), float(h0))
+        cache = self._derived  # type: ignore[attr-defined]
+        rest = cache.get(key)
+        if rest is None:  # the plant is immutable: each rest state is computed once
+            x_h = self._x_h_rest(v0, h0)
+            rest = np.zeros(self.n_state)
+            rest[PS_CREEP:] = x_h
+            rest[PS_X1] = rest[PS_X2] = self.static_position(x_h, rest)
+            rest.setflags(write=False)
+            if len(cache) < _MAX_DERIVED:
+                cache[key] = rest
+        return rest.copy(), float(h0)
 
     def static_position(self, x_h: float, s: np.ndarray) -> float:
         """Static position ``X_s`` (hysteresis then creep) for state ``s``."""
