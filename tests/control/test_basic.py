@@ -73,3 +73,29 @@ def test_bad_controller_parameters() -> None:
         InverseFeedforward("model")
     with pytest.raises(ParameterError, match=r"commands\[1\]"):
         OpenLoop([0.0, np.nan])
+
+
+def test_a_checked_controller_is_checked_again_for_another_period() -> None:
+    """check_controller notes that an immutable built-in passed it for one Ts; another
+    Ts is checked again (and refused), and a copy made by dataclasses.replace is new."""
+    import dataclasses
+
+    from piezodob.control.base import check_controller
+    from piezodob.errors import TimebaseError
+    from piezodob.plants import PiezoActuator
+    from piezodob.sim import Constant, simulate
+
+    c = LinearFeedback(kp=0.0, ki=0.0, Ts=1e-3)
+    check_controller(c, 1e-3, with_state=False)
+    check_controller(c, 1e-3, with_state=False)  # the noted pass
+    with pytest.raises(TimebaseError, match=r"designed for Ts = 0\.001 s but the loop "
+                                            r"runs at Ts = 0\.002 s"):
+        check_controller(c, 2e-3, with_state=False)
+    with pytest.raises(TimebaseError):
+        simulate(PiezoActuator(), c, Constant([0.0]), 0.01, Ts=2e-3)
+    res = simulate(PiezoActuator(), c, Constant([0.0]), 0.01)
+    assert res.status == "ok"
+    other = dataclasses.replace(c, Ts=2e-3)  # a new object: checked on its own
+    check_controller(other, 2e-3, with_state=False)
+    with pytest.raises(TimebaseError):
+        check_controller(other, 1e-3, with_state=False)

@@ -213,6 +213,9 @@ def check_controller(controller: object, Ts: float | None = None, *,
     TimebaseError
         The controller was designed for another sampling period than the loop's.
     """
+    memo = getattr(controller, "__dict__", {}).get(_CHECKED)
+    if memo is not None and memo == (Ts,) and not with_state:
+        return np.zeros(0)  # an immutable controller of ours, checked with this Ts
     name = type(controller).__name__
     if not is_controller(controller):
         missing = [m for m in _MEMBERS if not hasattr(controller, m)]
@@ -243,8 +246,23 @@ def check_controller(controller: object, Ts: float | None = None, *,
                 f"{name} was designed for Ts = {cts:g} s but the loop runs at Ts = {Ts:g} "
                 f"s; build the controller with Ts={Ts:g} or run the loop with Ts={cts:g}")
     if not with_state:
+        if _immutable_ours(controller):
+            object.__setattr__(controller, _CHECKED, (Ts,))
         return np.zeros(0)
     return controller_state(controller)
+
+
+#: where :func:`check_controller` notes that an immutable controller passed it
+_CHECKED = "_piezodob_checked"
+
+
+def _immutable_ours(controller: object) -> bool:
+    """A frozen dataclass of the package's own (its members cannot change, so a check
+    holds for its lifetime)."""
+    cls = type(controller)
+    params = getattr(cls, "__dataclass_params__", None)
+    return (cls.__module__.startswith("piezodob.") and params is not None
+            and params.frozen and hasattr(controller, "__dict__"))
 
 
 def controller_state(controller: object) -> np.ndarray:

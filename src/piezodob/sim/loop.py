@@ -635,7 +635,7 @@ def _simulate_piezo(plant, controller, plan, ref, t, Ts, n_sub, sensor, dac, for
         done = _piezo.piezo_loop(controller.kind, N, b, sc, r, cparams, cstate)
     else:
         done = _piezo.run_python(N, b, sc, r, step, cstate)
-    cols = {n: r.rec[:, i] for i, n in enumerate(kept)}
+    cols = dict(zip(kept, r.rec.T, strict=True))  # column views
     empty = np.empty(0)
     base = {n: cols.pop(n, empty) for n in _piezo.CHANNELS.names()}
     result = SimulationResult(
