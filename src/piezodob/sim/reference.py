@@ -27,6 +27,16 @@ __all__ = ["RASTER_MAX_LINES", "RASTER_SLOW_MODES", "SAMPLED_DERIVATIVES", "Cons
 SAMPLED_DERIVATIVES = ("central", "filtered", "none")
 
 
+def _require_finite(bounds: tuple[float, ...], names: str, what: str) -> None:
+    """Refuse parameters (``names``) whose bounds on ``what``, its velocity and its
+    acceleration (and, as a fourth, the squared angular rate) are not finite."""
+    if not np.isfinite(bounds).all():
+        extra = f" (omega^2 {bounds[3]!r})" if len(bounds) > 3 else ""
+        raise ParameterError(
+            f"{names} must keep {what}, its velocity and its acceleration within float64; "
+            f"bounds {bounds[0]!r}, {bounds[1]!r}, {bounds[2]!r}{extra}")
+
+
 class Reference:
     """Base of references: ``evaluate(t)`` returns ``(len(t), order + 1, n_coords)``
     (rows: value, first derivative, ... ; SI units)."""
@@ -74,12 +84,7 @@ class MultiSine(Reference):
         with np.errstate(over="ignore", invalid="ignore"):  # 0 * inf: NaN, refused below
             bounds = (abs(self.offset) + float(np.sum(np.abs(a))),
                       float(np.sum(np.abs(a * w))), float(np.sum(np.abs(a * w**2))))
-        if not np.isfinite(bounds).all():
-            raise ParameterError(
-                "amplitudes and omegas must keep the reference, its velocity and its "
-                f"acceleration within float64; bounds {bounds[0]!r}, {bounds[1]!r}, "
-                f"{bounds[2]!r}"
-            )
+        _require_finite(bounds, "amplitudes and omegas", "the reference")
         object.__setattr__(self, "amplitudes", a)
         object.__setattr__(self, "omegas", w)
         object.__setattr__(self, "phases", ph)
@@ -499,11 +504,8 @@ class Raster(Reference):
             bounds = (max(abs(self.x_low), abs(self.x_high), abs(self.y_low), abs(self.y_high),
                           self.x_high - self.x_low, self.y_high - self.y_low),
                       vx + vy, np.pi * (vx + vy) / tr if tr > 0 else 0.0)
-        if not np.isfinite(bounds).all():
-            raise ParameterError(
-                "x_low, x_high, y_low, y_high, line_rate and smoothing must keep the raster, "
-                f"its velocity and its acceleration within float64; bounds {bounds[0]!r}, "
-                f"{bounds[1]!r}, {bounds[2]!r}")
+        _require_finite(bounds, "x_low, x_high, y_low, y_high, line_rate and smoothing",
+                        "the raster")
 
     @property
     def period(self) -> float:
@@ -626,11 +628,7 @@ class Spiral(Reference):
             rate = abs(self.r1 - self.r0) / self.duration
             bounds = (max(abs(self.cx), abs(self.cy)) + rmax, rate + rmax * w,
                       2 * rate * w + rmax * w * w, w * w)
-        if not np.isfinite(bounds).all():
-            raise ParameterError(
-                "cx, cy, r0, r1, duration and frequency must keep the spiral, its velocity "
-                f"and its acceleration within float64; bounds {bounds[0]!r}, {bounds[1]!r}, "
-                f"{bounds[2]!r} (omega^2 {bounds[3]!r})")
+        _require_finite(bounds, "cx, cy, r0, r1, duration and frequency", "the spiral")
 
     @property
     def omega(self) -> float:
@@ -719,11 +717,7 @@ class Lissajous(Reference):
             amp, w = abs(getattr(self, a)), 2.0 * np.pi * getattr(self, f)
             with np.errstate(over="ignore", invalid="ignore"):
                 bounds = (abs(getattr(self, c)) + amp, amp * w, amp * w * w, w * w)
-            if not np.isfinite(bounds).all():
-                raise ParameterError(
-                    f"{c}, {a} and {f} must keep the coordinate, its velocity and its "
-                    f"acceleration within float64; bounds {bounds[0]!r}, {bounds[1]!r}, "
-                    f"{bounds[2]!r} (omega^2 {bounds[3]!r})")
+            _require_finite(bounds, f"{c}, {a} and {f}", "the coordinate")
 
     def _axes(self) -> tuple[MultiSine, MultiSine]:
         return (MultiSine(self.cx, np.array([self.ax]), np.array([2.0 * np.pi * self.fx]),
