@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -19,10 +21,11 @@ def test_writes_value_velocity_and_acceleration() -> None:
     args[2][:] = 2.0
     args[3][:] = 5.0
     multisine(*args)
-    t = args[0]
-    np.testing.assert_array_equal(args[5][:, 0, 0], 1e-6 + 2.0 * np.sin(5.0 * t))
-    np.testing.assert_array_equal(args[5][:, 1, 0], 10.0 * np.cos(5.0 * t))
-    np.testing.assert_array_equal(args[5][:, 2, 0], -(50.0 * np.sin(5.0 * t)))
+    # libm's sin and cos (Python's math module), the operations in the kernel's order
+    want = [[1e-6 + (0.0 + 2.0 * math.sin(5.0 * tk + 0.0)),
+             0.0 + (2.0 * 5.0) * math.cos(5.0 * tk + 0.0),
+             -(0.0 + (2.0 * (5.0 * 5.0)) * math.sin(5.0 * tk + 0.0))] for tk in args[0]]
+    assert args[5][:, :, 0].tobytes() == np.array(want).tobytes()
 
 
 @pytest.mark.parametrize(("i", "bad", "err", "words"), [

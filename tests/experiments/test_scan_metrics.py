@@ -469,6 +469,24 @@ def test_reference_metrics_of_a_raster_are_its_fast_axis_lines() -> None:
         reference_metrics(t, x[:, 0], xr[:, 0], r)
 
 
+@pytest.mark.parametrize("period", [1.0013, 0.7771, 1.2345])
+def test_reference_metrics_without_a_sampled_straight_part_are_none(period: float) -> None:
+    """A triangle whose usable part of a line is shorter than a sampling interval, or
+    steps closer than one, has nothing a sample can measure: no lines, no steps (not an
+    error from a line or step without samples)."""
+    tri = TriangleScan(30e-6, 270e-6, period, smoothing=period / 2 * 0.9998)
+    t, x, xr = _run_like(tri, 4.0)
+    assert tri.linear_fraction * period / 2 < 1e-3
+    assert reference_metrics(t, x, xr, tri) == {}
+    seq = StepSequence(np.array([0.0, 1e-6, 2e-6]), dwell=period * 1e-4)
+    t, x, xr = _run_like(seq, 0.1)
+    assert reference_metrics(t, x, xr, seq) == {}
+    # just over one interval: measured
+    tri = TriangleScan(30e-6, 270e-6, 1.0, smoothing=0.5 - 1.5e-3)
+    t, x, xr = _run_like(tri, 3.0)
+    assert reference_metrics(t, x, xr, tri)["lines"]["n_lines"] > 0
+
+
 def test_reference_metrics_of_other_references_are_none() -> None:
     from piezodob.sim.reference import Constant, MultiSine
 

@@ -3,6 +3,8 @@ integral of the next row (exact trapezoid checks on a fine grid)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.integrate import cumulative_trapezoid
@@ -146,9 +148,10 @@ def _multisine_numpy(offset: float, a: np.ndarray, w: np.ndarray, ph: np.ndarray
 @pytest.mark.parametrize("n_sines", [0, 1, 3, 7])
 def test_multisine_is_its_closed_form(n_sines: int) -> None:
     """The C kernel against numpy's closed form: equal to the rounding of an
-    ``n``-term sum (``n`` ulp of the sum of the terms' magnitudes; exact with one
-    term, where both round the same single product), and its rows integrate to
-    each other."""
+    ``n``-term sum plus an ulp of numpy's own sin/cos (which may be SIMD code, not
+    libm's), per row: ``4 n`` ulp of the row's sum of the terms' magnitudes; against
+    libm's sin/cos (``math``) in the kernel's order, the same bytes with one term; and
+    its rows integrate to each other."""
     rng = np.random.default_rng(n_sines)
     a = rng.uniform(-50e-6, 50e-6, n_sines)
     w = rng.uniform(0.0, 40.0, n_sines)
@@ -157,12 +160,19 @@ def test_multisine_is_its_closed_form(n_sines: int) -> None:
     ref = MultiSine(150e-6, a, w, ph)
     got = ref.evaluate(t)[:, :, 0]
     want = _multisine_numpy(150e-6, a, w, ph, t)
-    if n_sines <= 1:
-        np.testing.assert_array_equal(got, want)
+    if n_sines <= 1:  # libm's sin/cos in the kernel's order: the same bytes
+        libm = [[150e-6 + sum((0.0, *(a[i] * math.sin(tk * w[i] + ph[i])
+                                      for i in range(n_sines)))),
+                 sum((0.0, *((a[i] * w[i]) * math.cos(tk * w[i] + ph[i])
+                             for i in range(n_sines)))),
+                 -sum((0.0, *((a[i] * (w[i] * w[i])) * math.sin(tk * w[i] + ph[i])
+                              for i in range(n_sines))))] for tk in t[:2000]]
+        assert got[:2000].tobytes() == np.array(libm).tobytes()
     scale = np.array([150e-6 + np.abs(a).sum(), np.abs(a * w).sum(),
                       np.abs(a * w**2).sum()])
-    np.testing.assert_allclose(got, want, rtol=0,
-                               atol=max(n_sines, 1) * 4 * np.finfo(float).eps * scale.max())
+    for row in range(3):
+        np.testing.assert_allclose(got[:, row], want[:, row], rtol=0, atol=max(
+            n_sines, 1) * 4 * np.finfo(float).eps * scale[row])
     if n_sines:
         _integrates(ref, np.arange(200001) * 1e-5)
 
@@ -175,3 +185,14 @@ def test_multisine_takes_any_time_array() -> None:
     np.testing.assert_array_equal(ref.evaluate(list(t)), want)
     np.testing.assert_array_equal(ref.evaluate(np.repeat(t, 2)[::2]), want)
     assert ref.evaluate(np.empty(0)).shape == (0, 3, 1)
+    unaligned = np.frombuffer(np.zeros(20 * 8 + 1, np.uint8).tobytes(), np.float64, 20, 1)
+    unaligned = unaligned.copy() if unaligned.flags.aligned else unaligned
+    np.testing.assert_array_equal(ref.evaluate(unaligned), ref.evaluate(np.zeros(20)))
+
+
+def test_multisine_sums_a_zero_product_to_plus_zero() -> None:
+    """A term that is -0.0 (a negative amplitude at a zero sine) sums to +0.0, as the
+    matrix product of the closed form does: the same bytes as numpy's."""
+    ref = MultiSine(0.0, [-1e-6], [3.0], [0.0])
+    got = ref.evaluate(np.array([0.0]))[0, :, 0]
+    assert got.tobytes() == np.array([0.0, -3e-6, -0.0]).tobytes()

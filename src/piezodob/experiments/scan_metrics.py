@@ -344,13 +344,15 @@ def reference_metrics(t: object, x: object, x_ref: object, reference: object,
     - :class:`~piezodob.sim.reference.TriangleScan`: its lines, ``usable`` the smaller
       of :data:`SCAN_USABLE` and the scan's :attr:`linear_fraction
       <piezodob.sim.reference.TriangleScan.linear_fraction>` (the turnarounds left
-      out), lines from ``start`` on; none for a scan without a straight part
-      (``smoothing = period / 2``).
+      out), lines from ``start`` on; none when that part of a line is no longer
+      than the widest sampling interval (``smoothing`` near ``period / 2``: a sample
+      might not see it).
     - :class:`~piezodob.sim.reference.Raster`: the same on its fast axis (column 0 of
       ``x`` and ``x_ref``).
     - :class:`~piezodob.sim.reference.StepSequence`: every transition that starts
       before the record's last sample (at ``i dwell``, ``i >= 1``), with the default
-      bands and hold.
+      bands and hold; none when ``dwell`` is no longer than the widest sampling
+      interval.
 
     Parameters
     ----------
@@ -374,18 +376,22 @@ def reference_metrics(t: object, x: object, x_ref: object, reference: object,
             raise DataError(f"a Raster run's x and reference have two columns, got shapes "
                             f"{x.shape} and {x_ref.shape}")
         return reference_metrics(t, x[:, 0], x_ref[:, 0], reference.fast_axis(), start)
+    if not isinstance(reference, TriangleScan | StepSequence):
+        return {}
+    tt = as_finite_1d("t", t)
+    # a stretch longer than the widest sampling interval holds a sample
+    gap = float(np.max(np.diff(tt))) if tt.size > 1 else math.inf
     if isinstance(reference, TriangleScan):
-        if not reference.linear_fraction > 0.0:  # all turnaround: no straight part
+        usable = min(SCAN_USABLE, reference.linear_fraction)
+        if not usable * reference.period / 2 > gap:  # no straight part a sample sees
             return {}
-        return {"lines": line_metrics(t, x, x_ref, reference.period,
-                                      min(SCAN_USABLE, reference.linear_fraction),
+        return {"lines": line_metrics(tt, x, x_ref, reference.period, usable,
                                       start=start)}
-    if isinstance(reference, StepSequence):
-        tt = as_finite_1d("t", t)
-        levels = reference.levels
-        times = reference.dwell * np.arange(1, levels.size)
-        n = int(np.count_nonzero(times < tt[-1])) if tt.size else 0
-        if n == 0:
-            return {}
-        return {"steps": step_metrics(tt, x, x_ref, times[:n], levels[:n + 1])}
-    return {}
+    if not reference.dwell > gap:  # steps closer than the samples
+        return {}
+    levels = reference.levels
+    times = reference.dwell * np.arange(1, levels.size)
+    n = int(np.count_nonzero(times < tt[-1]))
+    if n == 0:
+        return {}
+    return {"steps": step_metrics(tt, x, x_ref, times[:n], levels[:n + 1])}

@@ -96,7 +96,7 @@ class MultiSine(Reference):
 
     def evaluate(self, t: np.ndarray) -> np.ndarray:
         """``(N, 3, 1)``: value, velocity, acceleration."""
-        t = np.ascontiguousarray(t, dtype=np.float64).ravel()
+        t = np.require(t, np.float64, ["C", "A"]).ravel()  # the kernel's layout
         out = np.empty((t.size, 3, 1))
         _reference.multisine(t, self.offset, self.amplitudes, self.omegas,
                              cast(np.ndarray, self.phases), out)
