@@ -877,19 +877,5 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__affine(void)
 {
-    PyObject *mod;
-    if (PyType_Ready(&TicksType) < 0) {
-        return NULL;
-    }
-    mod = PyModule_Create(&module);
-    if (mod == NULL) {
-        return NULL;
-    }
-    Py_INCREF(&TicksType);
-    if (PyModule_AddObject(mod, "Ticks", (PyObject *)&TicksType) < 0) {
-        Py_DECREF(&TicksType);
-        Py_DECREF(mod);
-        return NULL;
-    }
-    return mod;
+    return pzd_module_with_type(&module, &TicksType, "Ticks");
 }

@@ -847,19 +847,5 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__piezo(void)
 {
-    PyObject *m;
-    if (PyType_Ready(&TickerType) < 0) {
-        return NULL;
-    }
-    m = PyModule_Create(&module);
-    if (m == NULL) {
-        return NULL;
-    }
-    Py_INCREF(&TickerType);
-    if (PyModule_AddObject(m, "Ticker", (PyObject *)&TickerType) < 0) {
-        Py_DECREF(&TickerType);
-        Py_DECREF(m);
-        return NULL;
-    }
-    return m;
+    return pzd_module_with_type(&module, &TickerType, "Ticker");
 }

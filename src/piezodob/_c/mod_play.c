@@ -432,13 +432,8 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__play(void)
 {
-    PyObject *m, *np;
-    np = PyImport_ImportModule("numpy");
-    if (np == NULL) {
-        return NULL;
-    }
-    np_empty = PyObject_GetAttrString(np, "empty");
-    Py_DECREF(np);
+    PyObject *m;
+    np_empty = pzd_numpy_attr("empty");
     if (np_empty == NULL) {
         return NULL;
     }

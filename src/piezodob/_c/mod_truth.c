@@ -1,8 +1,8 @@
 /* mod_truth.c: piezodob._c._truth, the Bouc–Wen truth and the creep model from Python.
  *
- * Thin bindings over pzd_boucwen.h and pzd_creep.h (the kernels, bit-identical to the
- * numba ones of hysteresis/boucwen.py and hysteresis/creep.py).  Every argument is checked before a kernel runs (dtype, shape,
- * contiguity, writability, the layout sizes and the mode counts stored in the blocks),
+ * Thin bindings over pzd_boucwen.h and pzd_creep.h (the kernels behind
+ * hysteresis/boucwen.py and hysteresis/creep.py).  Every argument is checked before a
+ * kernel runs (dtype, shape, contiguity, writability, the layout sizes and the mode counts stored in the blocks),
  * so bad input raises TypeError/ValueError, never reads out of bounds; the loops run
  * with the GIL released.  Output arrays are new float64 numpy arrays (numpy.empty). */
 #include "pzd_py.h"
@@ -377,24 +377,17 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "piezodob._c._truth",
-    "The Bouc-Wen truth hysteresis and the creep model (C; bit-identical to the numba "
-    "kernels).", -1, methods, NULL, NULL, NULL, NULL,
+    "The Bouc-Wen truth hysteresis and the creep model (pzd_boucwen.h, pzd_creep.h).", -1,
+    methods, NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__truth(void)
 {
-    PyObject *np, *m;
     if (np_empty == NULL) {
-        np = PyImport_ImportModule("numpy");
-        if (np == NULL) {
-            return NULL;
-        }
-        np_empty = PyObject_GetAttrString(np, "empty");
-        Py_DECREF(np);
+        np_empty = pzd_numpy_attr("empty");
         if (np_empty == NULL) {
             return NULL;
         }
     }
-    m = PyModule_Create(&module);
-    return m;
+    return PyModule_Create(&module);
 }

@@ -1,14 +1,14 @@
 /* pzd_boucwen.h: the Bouc–Wen "truth" hysteresis of the simulated bench (C99).
  *
- * The port of the numba kernels of piezodob/hysteresis/boucwen.py, the same arithmetic
- * in the same order (IEEE double, no contraction: the build's -ffp-contract=off), so the
- * results are bit-identical to numba's.  The model and its exact update are described
- * in that module's docstring.  Engine only (double; not part of the exported code).
+ * The kernels behind piezodob/hysteresis/boucwen.py, whose docstring describes the
+ * model and its exact update; IEEE double, no contraction (the build's
+ * -ffp-contract=off), written to give the bits of the numba engine they replaced
+ * (02428a8).  Engine only (double; not part of the exported code).
  *
  * The parameter block p is BoucWenParams.as_array(): PZD_BOUC_WEN_PARAMS_SIZE doubles,
  * read through the PZD_BOUC_WEN_PARAMS_* offsets of pzd_layouts.h.  No function checks
  * its arguments (the bindings do, before the loops); every division is IEEE (a zero
- * divisor gives inf or NaN, as numba's error_model="numpy" parts).
+ * divisor gives inf or NaN).
  *
  *   double pzd_bw_f_poly(xi, a, s)       f(xi) = xi + a xi^2 - (s/3) xi^3
  *   double pzd_bw_f_slope(xi, a, s)      f'(xi) = 1 + 2 a xi - s xi^2

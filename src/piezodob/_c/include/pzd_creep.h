@@ -1,13 +1,12 @@
 /* pzd_creep.h: linear creep, a bank of first-order lags (C99).
  *
- * The port of the numba kernels of piezodob/hysteresis/creep.py (the creep model on
- * its own, parameter block CreepParams.as_array()).  Same arithmetic in the same order
- * as numba: bit-identical.
- * The model is described in creep.py's docstring.  Engine only (double).
+ * The creep model on its own (parameter block CreepParams.as_array()), the kernels
+ * behind piezodob/hysteresis/creep.py, whose docstring describes the model (written
+ * to give the bits of the numba engine they replaced, 02428a8).  Engine only (double).
  *
  * No function checks its arguments (the bindings do: n from the block must be a whole
- * number >= 0 with the block and the states long enough).  IEEE divisions (numba's
- * creep kernels raise ZeroDivisionError for a tau of 0, which CreepParams refuses).
+ * number >= 0 with the block and the states long enough).  IEEE divisions (a tau of 0,
+ * which CreepParams refuses, would give inf or NaN).
  *
  * --- CreepParams.as_array() block p: [n, t_ref, tau_0..tau_{n-1}, c_0.., w_0..]
  *     (offsets PZD_CREEP_N, PZD_CREEP_T_REF, PZD_CREEP_HEADER)

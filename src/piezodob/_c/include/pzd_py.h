@@ -105,6 +105,41 @@ static inline void pzd_release(pzd_arr *arrs, int n)
     }
 }
 
+/* numpy's attribute `name` (a new reference), or NULL with an exception set: what a
+ * module keeps to build its results (numpy.empty) */
+static inline PyObject *pzd_numpy_attr(const char *name)
+{
+    PyObject *np = PyImport_ImportModule("numpy"), *attr;
+    if (np == NULL) {
+        return NULL;
+    }
+    attr = PyObject_GetAttrString(np, name);
+    Py_DECREF(np);
+    return attr;
+}
+
+/* the module of `def` with its one type `type` added as `name`, or NULL with an
+ * exception set */
+static inline PyObject *pzd_module_with_type(PyModuleDef *def, PyTypeObject *type,
+                                             const char *name)
+{
+    PyObject *mod;
+    if (PyType_Ready(type) < 0) {
+        return NULL;
+    }
+    mod = PyModule_Create(def);
+    if (mod == NULL) {
+        return NULL;
+    }
+    Py_INCREF(type);
+    if (PyModule_AddObject(mod, name, (PyObject *)type) < 0) {
+        Py_DECREF(type);
+        Py_DECREF(mod);
+        return NULL;
+    }
+    return mod;
+}
+
 #define PZD_D(a) ((double *)(a).data)
 #define PZD_Q(a) ((int64_t *)(a).data)
 
