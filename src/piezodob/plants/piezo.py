@@ -102,7 +102,8 @@ PIEZO_STATE = Layout("piezo_state", ["x1", "v1", "x2", "v2"])
 )
 #: first creep lag in the continuous state
 PS_CREEP = PIEZO_STATE.size
-#: most rest states kept on a plant (one per initial voltage a run starts from)
+#: size of a plant's derived cache (matrices, benches, rest states) beyond which no
+#: more rest states are kept in it (one per initial voltage a run starts from)
 _MAX_DERIVED = 256
 _CM = CREEP_MODE.size
 (_CM_INV_TAU, _CM_C, _CM_W) = CREEP_MODE.indices(
