@@ -11,6 +11,7 @@ designs: :class:`ADRC1Feedforward` (``adrc1-ff``), :class:`PiezoSMC1` (``smc1``,
 :func:`loop_margins`.  Their parts, for controllers of your own:
 :class:`HysteresisCompensator` (the exact inverse with anti-windup memory),
 :class:`Guard` (the fault guard's settings), the velocity estimators.
+A loop's identified linear dynamics: :class:`DynamicsModel`.
 General control-affine plants:
 :class:`GeneralSMC` and :func:`smc`, :func:`dob_smc`, :func:`modified_dob_smc`.
 """
@@ -19,6 +20,7 @@ from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
 from piezodob.control.base import KIND_PYTHON, Controller
 from piezodob.control.basic import InverseFeedforward, LinearFeedback, OpenLoop
 from piezodob.control.compensator import HysteresisCompensator
+from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.general import GeneralSMC, dob_smc, modified_dob_smc, smc
 from piezodob.control.guard import Guard
 from piezodob.control.margins import LoopMargins, loop_margins
@@ -36,6 +38,7 @@ __all__ = [
     "ADRC1Feedforward",
     "ADRCFeedforward",
     "Controller",
+    "DynamicsModel",
     "FilteredDifference",
     "GeneralSMC",
     "Guard",
