@@ -1,0 +1,451 @@
+"""Reference shaping: feedforward tables and the wrappers that give a built-in controller
+a shaped reference.
+
+Feedforward and learning in piezodob act on the loop's *input*: every built-in controller
+takes the reference and its two derivatives ``(r, r', r'')`` each tick, and a wrapper
+gives the controller it wraps (the *inner* controller) the shaped reference
+
+.. math::
+
+    \\tilde r_k = r_k + \\delta_k, \\quad \\tilde r'_k = r'_k + \\delta'_k, \\quad
+    \\tilde r''_k = r''_k + \\delta''_k
+
+while the loop keeps the target ``r`` for its error and metrics (the loop itself is
+unchanged: it passes the target, the wrapper shapes it).  Two wrappers:
+
+:class:`Shaped`
+    ``delta`` from a :class:`FeedforwardTable` (data: learned by ILC, computed by a
+    stable inversion, ...), row ``k`` at tick ``k`` (:meth:`FeedforwardTable.row`).
+:class:`Repetitive`
+    plug-in repetitive control: ``delta = u``, an internal model of the period ``N``
+    with a zero-phase FIR ``Q`` and a phase lead (``docs/theory.md``, "Repetitive
+    control"), learned from the error while it runs.
+
+Both are compiled kinds of the C engine (``pzd_law_shaping.h``: a pre-step that computes
+the shaped reference, then the inner controller's own law), which ``export-c`` ships; the
+Python engine calls the same C (:mod:`piezodob._c._control`).  Their vectors:
+
+parameters
+    the wrapper's head (:data:`SHAPED_PARAMS` / :data:`REPETITIVE_PARAMS`, which say
+    where the rest lies), then (Repetitive) the ``Q`` coefficients, then the inner
+    controller's own parameters (its stored offsets stay relative to their start), then
+    (Shaped) the table, row-major ``(n, 3)``;
+state
+    the wrapper's (:data:`SHAPED_STATE`: the row of the tick; :data:`REPETITIVE_STATE`
+    and its two ring buffers), then the inner controller's state;
+signals
+    the inner controller's, then ``r_shaped`` (the shaped reference ``r~_k``).
+
+The wrappers count their own ticks (the table's row, the ring buffers' positions are in
+the state, reset with it), so the row of tick ``k`` is the row of the ``k``-th step after
+``initial_state()`` -- the simulator's tick -- whatever counter the caller keeps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from piezodob._io import atomic_write, read_text_file
+from piezodob._validation import check_int, check_positive, describe
+from piezodob.control.base import KIND_PYTHON, KernelStep, check_step_args
+from piezodob.errors import DataError, ParameterError, PiezodobTypeError
+from piezodob.layout import Layout
+
+__all__ = ["FEEDFORWARD_FORMAT", "FEEDFORWARD_VERSION", "MAX_ROWS", "SHAPED_PARAMS",
+           "SHAPED_STATE", "FeedforwardTable", "Shaped", "load_table", "save_table"]
+
+#: the ``format`` key of a feedforward table file
+FEEDFORWARD_FORMAT = "piezodob-feedforward"
+#: the file version :func:`save_table` writes and :func:`load_table` reads
+FEEDFORWARD_VERSION = 1
+#: largest number of rows of a table (and of a repetitive controller's period): every
+#: index stays an exact integer in the single-precision export's state (2**24)
+MAX_ROWS = 2**24
+#: largest table file :func:`load_table` reads [bytes]
+MAX_TABLE_BYTES = 1024 * 1024 * 1024
+#: the columns of a table: the shaping offset and its first two derivatives
+COLUMNS = ("delta", "delta_d", "delta_dd")
+
+#: where a wrapper's inner controller lies in the wrapper's vectors (the first block of
+#: every wrapper's parameter head): its kind, the offset and size of its parameters, the
+#: offset and size of its state, its number of signals
+SHAPING_INNER = Layout("shaping_inner", ["kind", "p0", "n_p", "s0", "n_s", "n_sig"])
+#: :class:`Shaped` parameter head: the inner block, the table's offset and rows, periodic
+SHAPED_PARAMS = Layout("shaped_params", [("inner", SHAPING_INNER), "table0", "n_rows",
+                                         "periodic"])
+#: :class:`Shaped` state head: the table row of the next tick (``n_rows`` once a
+#: non-periodic table is done)
+SHAPED_STATE = Layout("shaped_state", ["row"])
+#: the signal every wrapper adds after its inner controller's
+R_SHAPED = "r_shaped"
+
+
+def _ts_ok(Ts: object, where: str) -> float:
+    x = check_positive(where, Ts)
+    if x > 1.0:
+        raise ParameterError(f"{where} must be a sampling period in (0, 1] s, got {x!r}")
+    return x
+
+
+@dataclass(frozen=True, eq=False)
+class FeedforwardTable:
+    """A reference-shaping table: one row ``(delta, delta', delta'')`` per tick.
+
+    Parameters
+    ----------
+    delta : array_like, shape (n, 3)
+        The shaping offset and its first two derivatives at each tick [m, m/s,
+        m/s^2], finite, ``1 <= n <=`` :data:`MAX_ROWS`.
+    Ts : float
+        The sampling period of the rows [s], in (0, 1].
+    periodic : bool
+        Whether the table repeats: the row of tick ``k`` is ``delta[k % n]``; else
+        ``delta[k]`` for ``k < n`` and zeros after (:meth:`row`).
+    meta : mapping, optional
+        What the table was made from (scenario, controller, method, ...): JSON-able
+        (strings as keys), stored in the file as it is.
+
+    Raises
+    ------
+    DataError
+        A ``delta`` of another shape, empty, too long or not finite.
+    ParameterError
+        A bad ``Ts``.
+    PiezodobTypeError
+        ``periodic`` not a bool, ``meta`` not a mapping.
+    """
+
+    delta: np.ndarray
+    Ts: float
+    periodic: bool
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        try:
+            a = np.array(self.delta, dtype=np.float64, order="C", copy=True)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise PiezodobTypeError(f"FeedforwardTable.delta must be an (n, 3) array of "
+                                    f"real numbers ({exc})") from None
+        if a.ndim != 2 or a.shape[1] != 3 or not 1 <= a.shape[0] <= MAX_ROWS:
+            raise DataError(f"FeedforwardTable.delta must have shape (n, 3) with 1 <= n <= "
+                            f"{MAX_ROWS} (rows: delta, delta', delta''), got shape {a.shape}")
+        bad = ~np.isfinite(a)
+        if bad.any():
+            i, j = (int(v) for v in np.argwhere(bad)[0])
+            raise DataError(f"FeedforwardTable.delta[{i}, {j}] ({COLUMNS[j]}) is "
+                            f"{float(a[i, j])!r}; every value must be finite")
+        a.setflags(write=False)
+        object.__setattr__(self, "delta", a)
+        object.__setattr__(self, "Ts", _ts_ok(self.Ts, "FeedforwardTable.Ts"))
+        if not isinstance(self.periodic, bool | np.bool_):
+            raise PiezodobTypeError(f"FeedforwardTable.periodic must be True or False, got "
+                                    f"{describe(self.periodic, 40)}")
+        object.__setattr__(self, "periodic", bool(self.periodic))
+        if not isinstance(self.meta, Mapping) or not all(isinstance(k, str)
+                                                         for k in self.meta):
+            raise PiezodobTypeError(f"FeedforwardTable.meta must be a mapping with string "
+                                    f"keys, got {describe(self.meta, 60)}")
+        object.__setattr__(self, "meta", MappingProxyType(dict(self.meta)))
+
+    @property
+    def n_rows(self) -> int:
+        """The number of rows ``n``."""
+        return int(self.delta.shape[0])
+
+    def row(self, k: int) -> np.ndarray:
+        """The row ``(delta, delta', delta'')`` of tick ``k`` (a copy).
+
+        ``delta[k % n]`` for a periodic table; ``delta[k]`` for ``k < n`` and zeros
+        after, otherwise.
+
+        Raises
+        ------
+        PiezodobTypeError, ParameterError
+            ``k`` not an integer >= 0.
+        """
+        k = check_int("k", k, minimum=0)
+        n = self.n_rows
+        if self.periodic:
+            return self.delta[k % n].copy()
+        return self.delta[k].copy() if k < n else np.zeros(3)
+
+    @classmethod
+    def zeros(cls, n: int, Ts: float, periodic: bool = True,
+              meta: Mapping[str, Any] | None = None) -> FeedforwardTable:
+        """A table of ``n`` zero rows (shaping that changes nothing)."""
+        n = check_int("n", n, minimum=1, maximum=MAX_ROWS)
+        return cls(np.zeros((n, 3)), Ts, periodic, meta or {})
+
+
+def save_table(table: FeedforwardTable, path: str | os.PathLike[str]) -> None:
+    """Write ``table`` as JSON (format :data:`FEEDFORWARD_FORMAT`, version
+    :data:`FEEDFORWARD_VERSION`), atomically.
+
+    Every float is written with ``repr`` precision, so :func:`load_table` gives the
+    same table bit for bit.  The object's keys: ``format``, ``version``, ``Ts``,
+    ``periodic``, ``columns`` (``["delta", "delta_d", "delta_dd"]``), ``n_rows``,
+    ``meta`` and ``delta`` (a list of ``[delta, delta', delta'']`` rows).
+
+    Raises
+    ------
+    PiezodobTypeError
+        ``table`` is not a FeedforwardTable.
+    ParameterError
+        ``meta`` that is not JSON-able (or holds a NaN or an infinity).
+    OutputPathError
+        The destination exists and is not a regular file.
+    """
+    if not isinstance(table, FeedforwardTable):
+        raise PiezodobTypeError(f"save_table: table must be a FeedforwardTable, got "
+                                f"{type(table).__name__}")
+    try:
+        meta = json.dumps(dict(table.meta), allow_nan=False, sort_keys=True)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"save_table: the table's meta is not JSON-able ({exc})") from None
+    head = json.dumps({"format": FEEDFORWARD_FORMAT, "version": FEEDFORWARD_VERSION,
+                       "Ts": table.Ts, "periodic": table.periodic, "columns": list(COLUMNS),
+                       "n_rows": table.n_rows}, allow_nan=False)
+    rows = ",\n".join(f"[{r[0]!r}, {r[1]!r}, {r[2]!r}]" for r in table.delta.tolist())
+    text = f"{head[:-1]}, \"meta\": {meta},\n\"delta\": [\n{rows}\n]}}\n"
+
+    def write(tmp: str) -> None:
+        Path(tmp).write_text(text, encoding="utf-8")
+
+    atomic_write(path, write)
+
+
+def _reject_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def _is_real(x: object) -> bool:
+    return type(x) in (int, float) and math.isfinite(x)  # type: ignore[arg-type]
+
+
+def load_table(path: str | os.PathLike[str]) -> FeedforwardTable:
+    """Read a table written by :func:`save_table` (validated; one-line errors).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file (JSON, at most :data:`MAX_TABLE_BYTES`).
+
+    Returns
+    -------
+    FeedforwardTable
+
+    Raises
+    ------
+    DataError
+        Naming the file and the key (and the row and column index) of anything wrong:
+        unreadable, not JSON, another format or version, a missing key, a row that is
+        not three finite numbers, a bad ``Ts``.
+    """
+    p = Path(path)
+    text = read_text_file(p, DataError, max_bytes=MAX_TABLE_BYTES)
+    if not text.strip():
+        raise DataError(f"{p}: empty feedforward table file")
+    try:
+        data = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{p}: line {exc.lineno}: invalid JSON: {exc.msg}") from None
+    except ValueError as exc:  # NaN/Infinity, an integer with too many digits
+        raise DataError(f"{p}: invalid JSON value: {exc}") from None
+    except RecursionError:
+        raise DataError(f"{p}: invalid JSON: arrays or objects nested too deeply") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{p}: expected a JSON object, got a {type(data).__name__}")
+    if data.get("format") != FEEDFORWARD_FORMAT:
+        raise DataError(f"{p}: key 'format': expected {FEEDFORWARD_FORMAT!r}, got "
+                        f"{describe(data.get('format'), 60)}")
+    version = data.get("version")
+    if type(version) is not int or version != FEEDFORWARD_VERSION:
+        raise DataError(f"{p}: key 'version': this piezodob reads version "
+                        f"{FEEDFORWARD_VERSION}, got {describe(version, 40)}")
+    for key in ("Ts", "periodic", "delta"):
+        if key not in data:
+            raise DataError(f"{p}: key {key!r} is missing")
+    Ts = data["Ts"]
+    if not _is_real(Ts) or not 0.0 < float(Ts) <= 1.0:
+        raise DataError(f"{p}: key 'Ts': expected a sampling period in (0, 1] s, got "
+                        f"{describe(Ts, 40)}")
+    periodic = data["periodic"]
+    if not isinstance(periodic, bool):
+        raise DataError(f"{p}: key 'periodic': expected true or false, got "
+                        f"{describe(periodic, 40)}")
+    if "columns" in data and data["columns"] != list(COLUMNS):
+        raise DataError(f"{p}: key 'columns': expected {list(COLUMNS)}, got "
+                        f"{describe(data['columns'], 80)}")
+    meta = data.get("meta", {})
+    if not isinstance(meta, dict):
+        raise DataError(f"{p}: key 'meta': expected an object, got a {type(meta).__name__}")
+    rows = data["delta"]
+    if not isinstance(rows, list) or not 1 <= len(rows) <= MAX_ROWS:
+        raise DataError(f"{p}: key 'delta': expected a list of 1 to {MAX_ROWS} rows, got "
+                        f"{describe(rows, 60) if not isinstance(rows, list) else len(rows)}")
+    for i, r in enumerate(rows):
+        if not isinstance(r, list) or len(r) != 3:
+            raise DataError(f"{p}: key 'delta', row {i}: expected [delta, delta_d, "
+                            f"delta_dd], got {describe(r, 60)}")
+        for j, x in enumerate(r):
+            if not _is_real(x):
+                raise DataError(f"{p}: key 'delta', row {i}, column {j} ({COLUMNS[j]}): "
+                                f"expected a finite number, got {describe(x, 40)}")
+    n = data.get("n_rows", len(rows))
+    if type(n) is not int or n != len(rows):
+        raise DataError(f"{p}: key 'n_rows': {describe(n, 40)} but key 'delta' has "
+                        f"{len(rows)} rows")
+    try:
+        return FeedforwardTable(np.array(rows, dtype=np.float64), float(Ts), periodic, meta)
+    except (ParameterError, DataError) as exc:  # e.g. a value beyond the float range
+        raise DataError(f"{p}: {exc}") from None
+
+
+def _check_inner(inner: object, who: str) -> Any:
+    """The inner controller of a wrapper: a built-in compiled controller of the piezo
+    loop (one coordinate, three reference rows), not itself a wrapper."""
+    from piezodob.control.basic import LinearFeedback
+    from piezodob.control.compiled import COMPILED_KINDS, builtin_classes
+
+    kind = getattr(inner, "kind", None)
+    if isinstance(inner, _Wrapper):
+        raise ParameterError(f"{who}: the inner controller is itself a reference-shaping "
+                             f"wrapper ({type(inner).__name__}); wrap a built-in controller "
+                             "once (a table and repetitive control: add their shaping into "
+                             "one table)")
+    if (isinstance(kind, bool) or not isinstance(kind, int) or kind not in COMPILED_KINDS
+            or type(inner) not in builtin_classes(kind)):
+        raise PiezodobTypeError(
+            f"{who}: the inner controller must be a built-in controller (InverseFeedforward, "
+            f"PIDFeedforward, PiezoSMC, PiezoSMC1, ADRCFeedforward, ADRC1Feedforward, "
+            f"LinearFeedback, OpenLoop), got {type(inner).__name__}")
+    if isinstance(inner, LinearFeedback) and inner.n_coords != 1:
+        raise ParameterError(f"{who}: a LinearFeedback inner controller must have one "
+                             f"coordinate (the piezo loop's), got n_coords={inner.n_coords}")
+    return inner
+
+
+class _Wrapper(KernelStep):
+    """What the two wrappers share: the inner controller's members, the signals."""
+
+    inner: Any
+
+    @property
+    def uses_oracle(self) -> bool:
+        """The inner controller's."""
+        return bool(self.inner.uses_oracle)
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """The inner controller's signals, then ``r_shaped``."""
+        return (*tuple(self.inner.signal_names), R_SHAPED)
+
+    def _inner_block(self, p0: int, s0: int) -> dict[str, float]:
+        inner = self.inner
+        return {"kind": float(inner.kind), "p0": float(p0), "n_p": float(inner.params().size),
+                "s0": float(s0), "n_s": float(inner.initial_state().size),
+                "n_sig": float(len(inner.signal_names))}
+
+
+@dataclass(frozen=True, eq=False)
+class Shaped(_Wrapper):
+    """A built-in controller given the reference shaped by a feedforward table.
+
+    At tick ``k`` the inner controller receives ``(r + delta, r' + delta', r'' +
+    delta'')`` with ``(delta, delta', delta'') = table.row(k)``; the loop's error and
+    metrics stay against ``r``.  With a table of zeros it is the inner controller,
+    bit for bit.
+
+    Parameters
+    ----------
+    inner : Controller
+        A built-in controller (its class exactly: ``InverseFeedforward``,
+        ``PIDFeedforward``, ``PiezoSMC``, ``PiezoSMC1``, ``ADRCFeedforward``,
+        ``ADRC1Feedforward``, a one-coordinate ``LinearFeedback`` or ``OpenLoop``).
+    table : FeedforwardTable
+        The shaping, at the inner controller's period.
+
+    Raises
+    ------
+    PiezodobTypeError
+        An inner controller that is not a built-in one, a table that is not a
+        FeedforwardTable.
+    ParameterError
+        A wrapper as the inner controller, a table of another period.
+    TimebaseError
+        (from the loop) a table whose period is not the loop's.
+
+    Notes
+    -----
+    Signals: the inner controller's, then ``r_shaped`` (``r + delta``).  State: the
+    table row of the next tick (:data:`SHAPED_STATE`), then the inner controller's.
+    """
+
+    inner: Any
+    table: FeedforwardTable
+
+    kind: ClassVar[int] = KIND_PYTHON
+
+    if TYPE_CHECKING:
+        _inner_state: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        inner = _check_inner(self.inner, "Shaped")
+        if not isinstance(self.table, FeedforwardTable):
+            raise PiezodobTypeError(f"Shaped: table must be a FeedforwardTable, got "
+                                    f"{type(self.table).__name__}")
+        its = inner.Ts
+        if its is not None and abs(float(its) - self.table.Ts) > 1e-9 * float(its):
+            raise ParameterError(f"Shaped: the table's period Ts = {self.table.Ts:g} s is not "
+                                 f"the inner controller's ({float(its):g} s)")
+        object.__setattr__(self, "_inner_state", inner.initial_state())
+
+    @property
+    def Ts(self) -> float:  # noqa: N802 - the sampling period's usual name
+        """The inner controller's period (the table's for an open loop)."""
+        its = self.inner.Ts
+        return float(its) if its is not None else self.table.Ts
+
+    def params(self) -> np.ndarray:
+        """The head (:data:`SHAPED_PARAMS`), the inner controller's parameters, the
+        table (row-major)."""
+        ip = np.asarray(self.inner.params(), dtype=np.float64)
+        p0 = SHAPED_PARAMS.size
+        head = SHAPED_PARAMS.pack(inner=self._inner_block(p0, SHAPED_STATE.size),
+                                  table0=float(p0 + ip.size), n_rows=float(self.table.n_rows),
+                                  periodic=1.0 if self.table.periodic else 0.0)
+        return np.concatenate([head, ip, self.table.delta.ravel()])
+
+    def initial_state(self) -> np.ndarray:
+        """Row 0, then the inner controller's initial state."""
+        return np.concatenate([SHAPED_STATE.pack(row=0.0), self._inner_state])
+
+    def step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+             oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
+        """See :mod:`piezodob.control.base` (the shaped reference, then the inner step)."""
+        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
+        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
+
+    def _kernel_step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+                     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
+        n = self.table.n_rows
+        i = int(state[0])
+        d = self.table.delta[i] if i < n else np.zeros(3)
+        rs = np.empty((3, 1))
+        rs[:, 0] = ref[:3, 0] + d
+        n_sig = len(self.inner.signal_names)
+        self.inner.step(state[SHAPED_STATE.size:], k, y, rs, oracle, u_out, sig[:n_sig])
+        sig[n_sig] = rs[0, 0]
+        i += 1
+        if i >= n:
+            i = 0 if self.table.periodic else n
+        state[0] = float(i)
