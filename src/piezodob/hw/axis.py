@@ -9,13 +9,21 @@ Safety, as :func:`driven` enforces it:
   (``allow_running``, ``allow_closed_loop``: the servo is then switched off for the run
   and back on after);
 - during: every table is checked against the limits before upload
-  (:meth:`Axis.upload_wave`), and every command's error state is checked (the link);
+  (:meth:`Axis.upload_wave`: the voltage limits, or for a closed-loop session's
+  position tables the travel ``TMN?``/``TMX?``), and every command's error state is
+  checked (the link);
 - after, on success, error, Ctrl-C or a lost connection: the wave generator is stopped,
   the open-loop voltage ramped back (1 V steps, 280 V/s) to the value before the run
   (a safe value by the definition of "before") and the servo state restored, each
   step tried even if an earlier one fails; Ctrl-C and SIGTERM wait for it.  With the
   connection lost this cannot be done from here; the controller's own watchdog must
   (``sim-controller``'s does).
+
+A closed-loop session (``driven(..., closed_loop=True)``, ``hw learn --servo on``) holds the
+present voltage as any other, then switches the servo on (bumpless on the controller:
+the target becomes the present position) and reads the travel; its wave tables are
+position targets.  Its restore switches the servo off first (the open-loop value
+becomes the present voltage), then ramps and restores as above.
 """
 
 from __future__ import annotations
@@ -112,6 +120,7 @@ class Axis:
         self.wave_table = wave_table
         self.wave_generator = axis
         self.limits: tuple[float, float] | None = None
+        self.travel: tuple[float, float] | None = None
 
     def _value(self, query: str) -> str:
         text = f"{query} {self.axis}"
@@ -178,6 +187,15 @@ class Axis:
         self.limits = (lo, hi)
         return self.limits
 
+    def travel_limits(self) -> tuple[float, float]:
+        """``(TMN?, TMX?)`` [µm], the closed-loop travel, kept for the checks of
+        position tables (:meth:`check_positions`)."""
+        lo, hi = self._float("TMN?"), self._float("TMX?")
+        if not lo < hi:
+            raise DeviceError(f"the controller reports a travel [{lo:g}, {hi:g}] um")
+        self.travel = (lo, hi)
+        return self.travel
+
     def wave_running(self) -> bool:
         """``WGO?`` non-zero."""
         text = f"WGO? {self.wave_generator}"
@@ -212,6 +230,23 @@ class Axis:
             raise UnsafeStateError(f"{what}: point {i} is {values[i]:g} V, outside the "
                                    f"controller's limits [{lo:g}, {hi:g}] V; nothing sent")
 
+    def check_positions(self, values: np.ndarray, what: str) -> None:
+        """Refuse a position table [µm] outside the travel read (or not finite).
+
+        Raises
+        ------
+        UnsafeStateError
+            Naming the first bad index and value.
+        """
+        if self.travel is None:
+            raise UnsafeStateError("the travel has not been read (TMN?/TMX?)")
+        lo, hi = self.travel
+        bad = np.nonzero(~np.isfinite(values) | (values < lo) | (values > hi))[0]
+        if bad.size:
+            i = int(bad[0])
+            raise UnsafeStateError(f"{what}: point {i} is {values[i]:g} um, outside the "
+                                   f"controller's travel [{lo:g}, {hi:g}] um; nothing sent")
+
     def set_open_loop(self, v: float) -> None:
         """``SVA`` [V], within the limits read."""
         self.check_voltages(np.array([v]), "SVA")
@@ -229,11 +264,16 @@ class Axis:
             if n > 1:
                 time.sleep(abs(v - v0) / rate / n)
 
-    def upload_wave(self, values: np.ndarray) -> None:
+    def upload_wave(self, values: np.ndarray, *, positions: bool = False) -> None:
         """The wave table: ``WAV table X|& PNT first n values`` in bunches, after
-        checking every point against the limits and the table size."""
+        checking every point against the limits and the table size: voltages [V]
+        against the voltage limits, or (``positions``: a closed-loop table) positions
+        [µm] against the travel."""
         values = np.asarray(values, dtype=np.float64)
-        self.check_voltages(values, "wave table")
+        if positions:
+            self.check_positions(values, "wave table")
+        else:
+            self.check_voltages(values, "wave table")
         cap = self.max_wave_points()
         if values.size > cap:
             raise UnsafeStateError(f"wave table of {values.size} points; the controller "
@@ -308,12 +348,15 @@ class Session:
     rest_voltage: float | None
     servo_time: float
     identity: str
+    closed_loop: bool = False
 
 
 @contextlib.contextmanager
 def driven(axis: Axis, *, allow_closed_loop: bool = False,
-           allow_running: bool = False) -> Iterator[Session]:
-    """The safe session of a workflow (module docstring).
+           allow_running: bool = False, closed_loop: bool = False) -> Iterator[Session]:
+    """The safe session of a workflow (module docstring); with ``closed_loop`` a
+    closed-loop one (the servo switched on after the present voltage is held, the
+    travel read; ``Session.closed_loop``).
 
     Raises
     ------
@@ -347,6 +390,10 @@ def driven(axis: Axis, *, allow_closed_loop: bool = False,
         rest = min(hi, max(lo, axis.voltage()))
         axis.set_open_loop(rest)
         session = Session(lo, hi, servo_on, target, rest, servo_time, ident)
+        if closed_loop:
+            axis.travel_limits()
+            session = Session(lo, hi, servo_on, target, rest, servo_time, ident, True)
+            axis.set_servo(True)
         yield session
     finally:
         with signals_held():  # Ctrl-C waits for the restore, then takes effect
@@ -354,9 +401,13 @@ def driven(axis: Axis, *, allow_closed_loop: bool = False,
 
 
 def _restore(axis: Axis, s: Session) -> None:
-    """Stop the wave, hold the rest voltage, restore the servo and its target: each
-    step tried."""
+    """Stop the wave, switch a closed-loop session's servo off, ramp to the rest
+    voltage, restore the servo and its target: each step tried."""
     errors: list[str] = []
+
+    def servo_off() -> None:
+        if s.closed_loop:  # the open-loop value becomes the present voltage
+            axis.set_servo(False)
 
     def servo() -> None:
         if s.servo_was_on:
@@ -368,7 +419,7 @@ def _restore(axis: Axis, s: Session) -> None:
         if s.rest_voltage is not None:
             axis.ramp_open_loop(s.rest_voltage)
 
-    for step in (axis.stop_wave, voltage, servo):
+    for step in (axis.stop_wave, servo_off, voltage, servo):
         try:
             step()
         except DeviceError as exc:

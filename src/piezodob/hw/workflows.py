@@ -71,7 +71,9 @@ def play_table(axis: Axis, session: Session, table: np.ndarray, rate: int, *, wh
     """Play ``table`` [V], one point every ``rate`` servo cycles, once in open loop
     after a ramp from the present voltage and ``dwell`` seconds at its first point, and
     record it; return ``(sample time [s], position [µm], voltage [V])`` of the table's
-    points (the ramp's and the dwell's are dropped).
+    points (the ramp's and the dwell's are dropped).  In a closed-loop session
+    (``session.closed_loop``) the table is of position targets [µm], the ramp from the
+    present target, and the checks against the travel.
 
     Raises
     ------
@@ -80,16 +82,20 @@ def play_table(axis: Axis, session: Session, table: np.ndarray, rate: int, *, wh
     """
     dt = rate * session.servo_time
     n_ramp = max(1, round(RAMP_S / dt)) + round(dwell / dt)
-    start = axis.voltage()
+    closed = session.closed_loop
+    here = axis.target_um if closed else axis.voltage
+    start = here()
     lead = ramp(start, float(table[0]), max(1, round(RAMP_S / dt)))
     full = np.concatenate([lead, np.full(n_ramp - lead.size, table[0]), table])
-    axis.check_voltages(full, what)
-    axis.upload_wave(full)
+    (axis.check_positions if closed else axis.check_voltages)(full, what)
+    axis.upload_wave(full, positions=closed)
     axis.configure_record(rate)
-    now = axis.voltage()
+    now = here()
     if abs(now - start) > 1.0:  # the ramp starts where the stage was
-        raise UnsafeStateError(f"{what}: the voltage moved from {start:.4g} to {now:.4g} V "
-                               "during the upload; nothing played")
+        unit = "um" if closed else "V"
+        raise UnsafeStateError(f"{what}: the {'target' if closed else 'voltage'} moved "
+                               f"from {start:.4g} to {now:.4g} {unit} during the upload; "
+                               "nothing played")
     axis.play(rate, cycles=1, interpolation=1)
     total = full.size * dt
     t0 = last = time.monotonic()
