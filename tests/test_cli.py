@@ -34,8 +34,13 @@ def test_reproduce_writes_every_output(quick_run) -> None:
                 "fig13_force_dob_on.png", "comparison.png"):
         assert fig in names
     traces = {p.name for p in (out / "traces").iterdir()}
-    assert traces == {"sine.csv", "multisine.csv", "force-dob-late.csv", "force-dob-on.csv"}
+    assert traces == {"sine.csv", "multisine.csv", "force-dob-late.csv", "force-dob-on.csv",
+                      "triangle.csv", "staircase.csv"}
     html = (out / "report.html").read_text()
+    # the scanning scenarios' line and step metrics are in the report
+    for row in ("usable part of the lines: RMS", "slowest settling into ±10 nm",
+                "largest overshoot"):
+        assert row in html
     assert html.count("data:image/png;base64,") == 7 and "<img" in html
     assert "src='http" not in html  # self-contained
     assert not [p for p in out.rglob("*.tmp")]
@@ -52,7 +57,8 @@ def test_metrics_schema(quick_run) -> None:
     for key in ("fit_rms_pct", "fit_max_pct", "validation_rms_pct",
                 "hysteresis_pct_open_loop", "hysteresis_pct_compensated"):
         assert isinstance(ident[key], float)
-    for name in ("sine", "multisine", "force-dob-late", "force-dob-on"):
+    for name in ("sine", "multisine", "force-dob-late", "force-dob-on", "triangle",
+                 "staircase"):
         ctrls = m["scenarios"][name]["controllers"]
         assert set(ctrls) == CONTROLLERS
         for c in ctrls.values():
@@ -62,6 +68,8 @@ def test_metrics_schema(quick_run) -> None:
             assert set(c["windows"]) == WINDOWS.get(name, set())
             for w in c["windows"].values():
                 assert set(w) == {"rms_error_um", "max_error_um"}
+            assert ("lines" in c) == (name == "triangle")
+            assert ("steps" in c) == (name == "staircase")
     assert set(m["error_budget"]["scenarios"]) == {"sine", "force-dob-on"}
 
 

@@ -65,7 +65,8 @@ from piezodob.report.html import (
 __all__ = ["METRICS_VERSION", "TRACKING_SCENARIOS", "reproduce", "write_traces"]
 
 METRICS_VERSION = 1
-TRACKING_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
+TRACKING_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on", "triangle",
+                      "staircase")
 BUDGET_SCENARIOS = ("sine", "force-dob-on")
 BUDGET_CONTROLLER = "mdob-smc"
 FAULT_SCENARIOS = ("faults-nan", "faults-dropout", "faults-stuck", "faults-spike",
