@@ -7,7 +7,8 @@ Model (SI units)::
     f_2    = k2 (x1 - x2) + c2 (x1' - x2')     (optional second mode)
     m2 x2'' = f_2
 
-``x1`` is the measured position.  ``k X_s`` is the hysteretic actuation force of
+``x1`` is the measured position (or, with a second mode sensed at the payload,
+``x2``: :class:`SecondMode`).  ``k X_s`` is the hysteretic actuation force of
 eq. 26 (``H_F = k H_x``): the Bouc–Wen hysteresis ``x_h`` of the held voltage
 followed by linear creep.  ``f_ext`` is the external force of
 :mod:`piezodob.plants.forces` (positive pushes towards negative ``x``).  The
@@ -85,7 +86,8 @@ __all__ = [
 ]
 
 #: Head of the plant array (:meth:`PiezoActuator.params_array`); the creep modes
-#: follow it, ``[1/tau_k, c_k, w_k]`` per mode (:data:`CREEP_MODE`).
+#: follow it, ``[1/tau_k, c_k, w_k]`` per mode (:data:`CREEP_MODE`).  ``has2``: 0 no
+#: second mode, 1 a second mode with the actuator sensed, 2 with the payload sensed.
 PIEZO_PARAMS = Layout("piezo_params", ["m", "c", "k", "has2", "m2", "c2", "k2", "n_creep"])
 #: One creep mode in the plant array (the same quantities as
 #: :class:`~piezodob.hysteresis.creep.CreepParams`, rearranged per mode for the kernels).
@@ -123,15 +125,37 @@ class SecondMode:
         Natural frequency of the payload on its spring (first mass held) [Hz], > 0.
     damping_ratio : float
         Damping ratio of that spring, > 0.
+    sensed : {"actuator", "payload"}, default "actuator"
+        The point the sensor measures: the actuator mass ``x1`` (the mode is then a
+        resonance/anti-resonance pair, weak for a light payload), or the payload ``x2``
+        (a flexure stage whose platform carries the sensor target: the mode limits the
+        loop).  The sample, the recorded ``x`` and the metrics' error follow it (C
+        ``pzd_piezo_tick.h``); in the plant array it is ``has2 = 2``.
+
+    Notes
+    -----
+    With the actuator's ``m x1'' + c x1' + k x1 = k X_s - f_2`` and
+    ``f_2 = k2 (x1 - x2) + c2 (x1' - x2')``, ``m2 x2'' = f_2``, the transfer functions
+    from the static position ``X_s`` are, with ``P2(s) = m2 s^2 + c2 s + k2`` and
+    ``D(s) = (m s^2 + c s + k) P2(s) + m2 s^2 (c2 s + k2)``::
+
+        x1 / X_s = k P2(s) / D(s)
+        x2 / X_s = k (c2 s + k2) / D(s)
+
+    (``docs/theory.md``, "the resonant stage").
     """
 
     mass: float = 0.1
     frequency_hz: float = 300.0
     damping_ratio: float = 0.02
+    sensed: str = "actuator"
 
     def __post_init__(self) -> None:
         for name in ("mass", "frequency_hz", "damping_ratio"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+        if self.sensed not in ("actuator", "payload"):
+            raise ParameterError(f"second mode sensed must be 'actuator' or 'payload', got "
+                                 f"{self.sensed!r}")
         for name in ("stiffness", "damping"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -240,7 +264,7 @@ class PiezoActuator:
         p = np.zeros(PZ_CREEP + _CM * self.n_creep)
         p[PZ_M], p[PZ_C], p[PZ_K] = self.m, self.c, self.k
         if self.second_mode is not None:
-            p[PZ_HAS2] = 1.0
+            p[PZ_HAS2] = 2.0 if self.second_mode.sensed == "payload" else 1.0
             p[PZ_M2] = self.second_mode.mass
             p[PZ_C2] = self.second_mode.damping
             p[PZ_K2] = self.second_mode.stiffness

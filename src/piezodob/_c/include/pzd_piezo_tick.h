@@ -13,7 +13,13 @@
  * pzd_piezo_ctx holds the run's arrays (the fields of the bundles PiezoBench,
  * PiezoSchedule and PiezoRun, taken apart once per call) and the scalars that do not
  * change during the run (read once by pzd_piezo_ctx_settle: the same values the numba
- * kernel reads each tick).  The binding checks every size before a tick runs. */
+ * kernel reads each tick).  The binding checks every size before a tick runs.
+ *
+ * The sensed point: the actuator's x1, or with a second mode whose plant array has
+ * has2 == 2 (SecondMode(sensed="payload")) the payload's x2, as on a flexure stage whose
+ * platform carries the sensor target.  The sample, the oracle's x and x', the recorded
+ * x and xdot and the metrics' error x - x_d all follow the sensed point; the forces
+ * (a contact acts on the actuator) and the divergence check keep x1, x1'. */
 #ifndef PZD_PIEZO_TICK_H
 #define PZD_PIEZO_TICK_H
 
@@ -38,6 +44,7 @@ typedef struct {
     /* settled scalars (pzd_piezo_ctx_settle) */
     double Ts, K, K2, C2, dac_lo, dac_hi;
     int delay, oracle_on, exact, has2;
+    int sense2;      /* the sensor measures the payload x2 (pp[has2] == 2), not x1 */
     int64_t n_sub, dec;
     double dt;       /* Ts / n_sub (RK4 path) */
     int64_t n_creep; /* pp[n_creep] (checked by the binding) */
@@ -66,6 +73,7 @@ PZD_SIM_INLINE void pzd_piezo_ctx_settle(pzd_piezo_ctx *c)
     c->K2 = c->pp[PZD_PIEZO_PARAMS_K2];
     c->C2 = c->pp[PZD_PIEZO_PARAMS_C2];
     c->has2 = c->pp[PZD_PIEZO_PARAMS_HAS2] > 0.0;
+    c->sense2 = c->pp[PZD_PIEZO_PARAMS_HAS2] > 1.5;
     c->dac_lo = c->dac_p[PZD_QUANTIZER_LO];
     c->dac_hi = c->dac_p[PZD_QUANTIZER_HI];
     c->n_creep = pzd_trunc_i64(c->pp[PZD_PIEZO_PARAMS_N_CREEP]);
@@ -85,15 +93,18 @@ PZD_SIM_INLINE int pzd_tick_sense(pzd_piezo_ctx *c, int64_t k)
     double *s = c->s, *ls = c->ls;
     const double x1 = s[PZD_PIEZO_STATE_X1];
     const double v1 = s[PZD_PIEZO_STATE_V1];
+    /* the sensed point: the actuator, or the payload of the second mode */
+    const double xm = c->sense2 ? s[PZD_PIEZO_STATE_X2] : x1;
+    const double vm = c->sense2 ? s[PZD_PIEZO_STATE_V2] : v1;
     const int64_t code = c->fcode[k];
     double f;
-    if (!(isfinite(x1) && isfinite(v1))) {
+    if (!(isfinite(x1) && isfinite(v1) && isfinite(xm) && isfinite(vm))) {
         return 0;
     }
     if (code == PZD_FAULT_CODE_STUCK && (k == 0 || c->fcode[k - 1] != PZD_FAULT_CODE_STUCK)) {
         ls[PZD_PIEZO_LOOP_STATE_STUCK] = c->y[PZD_PIEZO_SAMPLE_VALUE];
     }
-    pzd_apply_fault(code, c->fvalue[k], x1 + c->noise[k], c->y, ls[PZD_PIEZO_LOOP_STATE_STUCK],
+    pzd_apply_fault(code, c->fvalue[k], xm + c->noise[k], c->y, ls[PZD_PIEZO_LOOP_STATE_STUCK],
                     c->sensor_p);
     f = c->f_next_k == k ? c->f_next
                          : pzd_force_eval(c->ftab, c->n_ftab, (double)k * c->Ts, x1, v1);
@@ -103,8 +114,8 @@ PZD_SIM_INLINE int pzd_tick_sense(pzd_piezo_ctx *c, int64_t k)
     }
     ls[PZD_PIEZO_LOOP_STATE_F_EXT] = f;
     if (c->oracle_on) {
-        c->oracle[PZD_PIEZO_ORACLE_X] = x1;
-        c->oracle[PZD_PIEZO_ORACLE_XDOT] = v1;
+        c->oracle[PZD_PIEZO_ORACLE_X] = xm;
+        c->oracle[PZD_PIEZO_ORACLE_XDOT] = vm;
         c->oracle[PZD_PIEZO_ORACLE_F_EXT] = f;
     }
     return 1;
@@ -128,7 +139,7 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
      * tick (k / 1 == k), some 3-10 % of a tick; the flag keeps the division for the
      * decimated case */
     const int rec_now = c->rec_all || (dec > 1 && k % dec == 0);
-    double v_cmd, v_app, v_prev, x1, xd1, x_h, f_act = 0.0, err, dv, sat;
+    double v_cmd, v_app, v_prev, x1, xd1, xm, vm, x_h, f_act = 0.0, err, dv, sat;
     double *row = NULL;
     int64_t w;
     if (!isfinite(u)) {
@@ -145,16 +156,18 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
     v_prev = ls[PZD_PIEZO_LOOP_STATE_V_PREV];
     x1 = s[PZD_PIEZO_STATE_X1];
     xd1 = s[PZD_PIEZO_STATE_V1];
+    xm = c->sense2 ? s[PZD_PIEZO_STATE_X2] : x1; /* the sensed point (recorded, the error) */
+    vm = c->sense2 ? s[PZD_PIEZO_STATE_V2] : xd1;
     /* record (every `decimate` ticks) */
     if (rec_now) {
         const int64_t *ch = c->chan;
         int64_t j;
         row = c->rec + (c->rec_all ? k : k / dec) * c->rec_cols;
         if (ch[PZD_PIEZO_CHANNELS_X] >= 0) {
-            row[ch[PZD_PIEZO_CHANNELS_X]] = x1;
+            row[ch[PZD_PIEZO_CHANNELS_X]] = xm;
         }
         if (ch[PZD_PIEZO_CHANNELS_XDOT] >= 0) {
-            row[ch[PZD_PIEZO_CHANNELS_XDOT]] = xd1;
+            row[ch[PZD_PIEZO_CHANNELS_XDOT]] = vm;
         }
         if (ch[PZD_PIEZO_CHANNELS_Y] >= 0) {
             row[ch[PZD_PIEZO_CHANNELS_Y]] = c->y[PZD_PIEZO_SAMPLE_VALUE];
@@ -176,7 +189,7 @@ PZD_SIM_INLINE int pzd_tick_apply(pzd_piezo_ctx *c, int64_t k)
         }
     }
     /* the metric sums */
-    err = x1 - c->ref[3 * k];
+    err = xm - c->ref[3 * k];
     dv = (v_app - v_prev) / Ts;
     sat = (u < c->dac_lo || u > c->dac_hi) ? 1.0 : 0.0;
     for (w = 0; w < c->n_win; ++w) {
