@@ -1,0 +1,731 @@
+r"""Learning the reference a loop is given, on the simulated bench (``piezodob learn``).
+
+Iterative learning control (``method="ilc"``)
+    A *trial* is one run of the scenario's bench from rest, the scenario's duration
+    long.  Trial 0 runs the controller alone (exactly the run ``piezodob simulate``
+    makes: the bench's noise seed, the same metrics); trial ``j >= 1`` runs
+    ``Shaped(controller, table_j)`` (:mod:`piezodob.control.shaping`): the controller is
+    given ``r + delta_j`` (with its two derivatives) while the error is measured against
+    the target ``r``.  Trial ``j`` draws the noise seed ``bench.seed + j``, so the
+    learning cannot learn the noise of one realisation.  After each trial the correction
+    is updated by the learning law of :mod:`piezodob.control.ilc`,
+
+    .. math:: \delta_{j+1} = Q\,(\delta_j + g\,L\,w\,e_j),
+              \qquad e_j = r - y_j ,
+
+    ``y_j`` the *measured* position (what a real stage's learning sees) and ``w`` the
+    learning window: 0 before :data:`LEARN_FROM`, a raised-cosine ramp over
+    :data:`LEARN_RAMP`, then 1 (the start from rest at 0 V is not learned; the metrics
+    skip the first 0.5 s anyway).
+
+    Before the first trial the loop's dynamics ``G`` (from the reference the controller
+    is given to the measured position) are identified for that controller on the
+    scenario's nominal bench (:func:`piezodob.experiments.dynamics_id.identify_loop`),
+    or taken from a given model, the learning filter is designed
+    (:func:`piezodob.control.ilc.design_filter`) and its monotone-convergence condition
+    is checked *with the uncertainty bound* ``W`` (the model's identified bound and the
+    robustness envelope of ±20 % gain and one sample of unmodelled delay,
+    :class:`piezodob.control.ilc.Robustness`):
+
+    .. math:: \max_f |Q| \left(|1 - g L G| + g |L G| W\right) < 1 .
+
+    When it fails, :func:`learn` refuses (``on_nonmonotone="refuse"``, the default:
+    :class:`~piezodob.errors.ParameterError` with the peak and where it is) or warns
+    (``"warn"``: :class:`ConvergenceWarning`) and learns anyway, under the guard.
+
+    The divergence guard watches the RMS of the measured error after the first 0.5 s:
+    it stops the learning when that error grew for two trials in a row (each time by
+    more than ``guard_tolerance`` of the previous one: the noise's own scatter is not
+    growth), or as soon as a trial's error exceeds trial 0's.  The kept table is the
+    best trial's (lowest measured error; trial 0's is the zero table).
+
+Repetitive control (``method="rc"``)
+    One long run of ``iterations + 1`` periods of a periodic reference with
+    ``Repetitive(controller, period, gain, lead, q)`` (:mod:`piezodob.control.shaping`,
+    the internal model of the period in the loop's input); the metrics of each period
+    are the iterations (period 0 is the first, still unlearned).  The learned table is
+    the correction of the last period, as a periodic table.
+
+P/PD-type ILC
+    ``law="p"`` or ``"pd"`` (``piezodob learn --law``): ``L = kp z^lead`` or ``(kp + kd
+    (1 - z^-1)) z^lead`` instead of the model's inverse; the model is still identified,
+    for the convergence check and the default lead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from piezodob._validation import check_finite, check_int, check_positive
+from piezodob.errors import ParameterError, PiezodobTypeError
+from piezodob.experiments.config import WINDOW_SKIP, Scenario, ScenarioError
+from piezodob.experiments.evaluate import TrackingSetup, Variant
+from piezodob.experiments.metrics import tracking_metrics
+from piezodob.sim.loop import simulate
+from piezodob.sim.result import SimulationResult
+
+if TYPE_CHECKING:
+    from piezodob.control.base import Controller
+    from piezodob.control.dynamics import DynamicsModel
+    from piezodob.control.ilc import ConvergenceCheck, LearningFilter
+    from piezodob.control.shaping import FeedforwardTable
+
+__all__ = ["GUARD_TOLERANCE", "LEARN_FROM", "LEARN_RAMP", "METHODS", "ConvergenceWarning",
+           "ILCRun", "LearningResult", "LearningSettings", "Trial", "guard_stop",
+           "iterate_ilc", "learn", "learning_window", "load_loop_model"]
+
+Progress = Callable[[str], None]
+
+#: the learning methods: iterative learning across trials, repetitive control
+METHODS = ("ilc", "rc")
+#: what :func:`learn` does when the convergence check fails
+ON_NONMONOTONE = ("refuse", "warn")
+#: the error is learned from this time on [s] (the start from rest is not)
+LEARN_FROM = 0.1
+#: the raised-cosine ramp of the learning window after :data:`LEARN_FROM` [s]
+LEARN_RAMP = 0.1
+#: relative growth of the measured error from one trial to the next that the guard
+#: counts as growth (the trial-to-trial scatter of the noise is below it)
+GUARD_TOLERANCE = 0.05
+#: most trials (or periods) one learning runs
+MAX_ITERATIONS = 1000
+
+
+class ConvergenceWarning(UserWarning):
+    """The learning law's monotone-convergence condition fails on the loop model (with
+    its uncertainty bound) and the learning runs anyway (``on_nonmonotone="warn"``)."""
+
+
+@dataclass(frozen=True)
+class LearningSettings:
+    """How :func:`learn` learns (validated here, in one place).
+
+    Parameters
+    ----------
+    method : {"ilc", "rc"}, default "ilc"
+        Iterative learning across trials, or repetitive control over one long run.
+    law : {"inverse", "p", "pd"}, default "inverse"
+        The ILC learning law (:data:`piezodob.control.ilc.LAWS`).
+    iterations : int, default 10
+        Learning updates (ILC: trials after trial 0; RC: periods after period 0), in
+        ``[1, 1000]``.
+    gain : float, default 0.5
+        The learning gain ``g`` (ILC, in ``(0, 2)``; RC: the repetitive gain).
+    q_cutoff_hz : float, optional
+        ``Q``'s cutoff [Hz]; default: the highest for which the robust condition holds
+        with a margin (:func:`piezodob.control.ilc.design_filter`).
+    lead : int, optional
+        Samples of lead of the P/PD laws and of RC (default: from the model).
+    kp, kd : float, default 1 and 0
+        The P/PD gains.
+    on_nonmonotone : {"refuse", "warn"}, default "refuse"
+        What a failed convergence check does (module docstring).
+    guard : bool, default True
+        The divergence guard (module docstring).
+    guard_tolerance : float, default GUARD_TOLERANCE
+        Relative growth the guard counts, in ``[0, 1]``.
+
+    Raises
+    ------
+    ParameterError
+        A setting out of its range (one line naming it).
+    """
+
+    method: str = "ilc"
+    law: str = "inverse"
+    iterations: int = 10
+    gain: float = 0.5
+    q_cutoff_hz: float | None = None
+    lead: int | None = None
+    kp: float = 1.0
+    kd: float = 0.0
+    on_nonmonotone: str = "refuse"
+    guard: bool = True
+    guard_tolerance: float = GUARD_TOLERANCE
+
+    def __post_init__(self) -> None:
+        from piezodob.control.ilc import LAWS
+
+        set_ = object.__setattr__
+        if self.method not in METHODS:
+            raise ParameterError(f"method must be one of {', '.join(METHODS)}, got "
+                                 f"{self.method!r}")
+        if self.law not in LAWS:
+            raise ParameterError(f"law must be one of {', '.join(LAWS)}, got {self.law!r}")
+        set_(self, "iterations", check_int("iterations", self.iterations, 1, MAX_ITERATIONS))
+        g = check_finite("gain", self.gain)
+        if not 0.0 < g < 2.0:
+            raise ParameterError(f"gain must be in (0, 2), got {g!r}")
+        set_(self, "gain", g)
+        if self.q_cutoff_hz is not None:
+            set_(self, "q_cutoff_hz", check_positive("q_cutoff_hz", self.q_cutoff_hz))
+        if self.lead is not None:
+            set_(self, "lead", check_int("lead", self.lead, 0, 10**6))
+        set_(self, "kp", check_finite("kp", self.kp))
+        set_(self, "kd", check_finite("kd", self.kd))
+        if self.on_nonmonotone not in ON_NONMONOTONE:
+            raise ParameterError(f"on_nonmonotone must be one of {', '.join(ON_NONMONOTONE)},"
+                                 f" got {self.on_nonmonotone!r}")
+        if not isinstance(self.guard, bool | np.bool_):
+            raise PiezodobTypeError(f"guard must be a bool, got {self.guard!r}")
+        set_(self, "guard", bool(self.guard))
+        tol = check_finite("guard_tolerance", self.guard_tolerance)
+        if not 0.0 <= tol <= 1.0:
+            raise ParameterError(f"guard_tolerance must be in [0, 1], got {tol!r}")
+        set_(self, "guard_tolerance", tol)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The settings as a plain dict."""
+        return dataclasses.asdict(self)
+
+
+@dataclass(eq=False)
+class LearningResult:
+    """What :func:`learn` did and measured.
+
+    Attributes
+    ----------
+    scenario, controller : str
+        The scenario's and the controller's names.
+    settings : LearningSettings
+    quick : bool
+        Whether the scenario's shortened run was used.
+    variant : Variant
+        The true plant's variation in the trials (the model is of the nominal bench).
+    model : DynamicsModel or None
+        The loop model learned over.
+    model_source : str
+        ``"identified"`` or where the model came from.
+    filter : LearningFilter or None
+        The ILC law (``None`` for RC).
+    check : ConvergenceCheck or None
+        The convergence check made before learning.
+    iterations : list of dict
+        Per trial (or period): ``iteration``, ``seed``, the metrics of
+        :func:`piezodob.experiments.metrics.tracking_metrics` (``rms_error_um``,
+        ``max_error_um``, ...; for RC the period's) and ``measured_rms_error_um`` (what
+        the guard watches), ``delta_rms_um`` and ``delta_max_um`` (the correction).
+    best : int
+        The iteration whose table is kept.
+    stopped : str
+        ``"completed"``, or why the guard stopped.
+    table : FeedforwardTable
+        The kept (learned) table.
+    baseline, final : SimulationResult
+        The run without learning and the best run (ILC) or the long run (RC).
+    wall_s, cpu_s : float
+        Wall-clock and CPU time of the learning (identification included) [s].
+    """
+
+    scenario: str
+    controller: str
+    settings: LearningSettings
+    quick: bool
+    variant: Variant
+    model: DynamicsModel | None
+    model_source: str
+    filter: LearningFilter | None
+    check: ConvergenceCheck | None
+    iterations: list[dict[str, Any]]
+    best: int
+    stopped: str
+    table: FeedforwardTable
+    baseline: SimulationResult
+    final: SimulationResult
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def rms_per_iteration_um(self) -> list[float]:
+        """``rms_error_um`` of each iteration."""
+        return [float(it["rms_error_um"]) for it in self.iterations]
+
+    @property
+    def improvement(self) -> float:
+        """Iteration 0's RMS error over the best iteration's."""
+        rms = self.rms_per_iteration_um
+        return rms[0] / rms[self.best] if rms[self.best] > 0 else math.inf
+
+    def convergence_summary(self) -> dict[str, Any] | None:
+        """The check as JSON-able numbers (with the law's gain and ``Q`` cutoff)."""
+        if self.check is None or self.filter is None:
+            return None
+        return {**self.check.summary(), "law": self.filter.law, "gain": self.filter.gain,
+                "q_cutoff_hz": self.filter.q_cutoff_hz, "lead": self.filter.lead,
+                "refused_or_warned": not self.check.robust}
+
+    def to_dict(self) -> dict[str, Any]:
+        """Everything but the traces and the table, JSON-able (``metrics.json``)."""
+        return {
+            "scenario": self.scenario, "controller": self.controller,
+            "method": self.settings.method, "law": self.settings.law,
+            "quick": self.quick, "settings": self.settings.as_dict(),
+            "variant": self.variant.as_dict(),
+            "model": None if self.model is None else self.model.to_dict(),
+            "model_source": self.model_source,
+            "convergence": self.convergence_summary(),
+            "iterations": self.iterations,
+            "best_iteration": self.best, "stopped": self.stopped,
+            "rms_error_um": self.iterations[self.best]["rms_error_um"],
+            "baseline_rms_error_um": self.iterations[0]["rms_error_um"],
+            "improvement": self.improvement,
+            "wall_s": self.wall_s, "cpu_s": self.cpu_s, **self.extra,
+        }
+
+
+def learning_window(t: np.ndarray) -> np.ndarray:
+    """The weight ``w(t)`` of the error the learning uses (module docstring): 0 before
+    :data:`LEARN_FROM`, ``(1 - cos(pi s / LEARN_RAMP)) / 2`` over the ramp, then 1."""
+    s = np.clip((np.asarray(t, dtype=float) - LEARN_FROM) / LEARN_RAMP, 0.0, 1.0)
+    return 0.5 * (1.0 - np.cos(math.pi * s))
+
+
+def _measured_error(res: SimulationResult) -> np.ndarray:
+    """``r - y`` (target minus measured) [m]; samples without a valid measurement
+    (a dropout, a NaN) give 0: nothing is learned from them."""
+    e = np.asarray(res.reference, dtype=float) - np.asarray(res.y, dtype=float)
+    if e.ndim > 1:
+        e = e[:, 0]
+    return np.where(np.isfinite(e), e, 0.0)
+
+
+def _measured_rms_um(res: SimulationResult, start: float = WINDOW_SKIP) -> float:
+    e = _measured_error(res)[res.t >= start]
+    return float(np.sqrt(np.mean(e**2))) * 1e6 if e.size else math.nan
+
+
+@dataclass(frozen=True, eq=False)
+class _Bench:
+    """One learning's fixed parts: the setup, the variant, the controller."""
+
+    setup: TrackingSetup
+    variant: Variant
+    controller: Controller
+
+    def run(self, controller: Controller, seed: int,
+            duration: float | None = None) -> SimulationResult:
+        s, b, v = self.setup, self.setup.bench, self.variant
+        return simulate(s.plant(v), controller, s.reference,
+                        s.duration if duration is None else duration,
+                        sensor=s.sensor(v), dac=b.dac, Ts=b.Ts, n_sub=b.n_sub,
+                        delay=s.delay(v), seed=seed, force=s.force, faults=s.faults)
+
+    def metrics(self, res: SimulationResult) -> dict[str, Any]:
+        """The metrics ``piezodob simulate`` computes for this run."""
+        s = self.setup
+        return tracking_metrics(res, s.data.get("windows", {}), s.reference.peak_to_peak,
+                                s.reference)
+
+
+def _loop_model(setup: TrackingSetup, controller: str, gains: Mapping[str, float] | None
+                ) -> DynamicsModel:
+    """The loop's dynamics for ``controller``, identified on the nominal bench."""
+    from piezodob.experiments.dynamics_id import identify_loop
+
+    return identify_loop(setup, controller, gains=gains)
+
+
+def _check_model(model: DynamicsModel, setup: TrackingSetup) -> None:
+    from piezodob.control.dynamics import DynamicsModel
+
+    if not isinstance(model, DynamicsModel):
+        raise PiezodobTypeError(f"model must be a DynamicsModel, got {type(model).__name__}")
+    if not math.isclose(model.Ts, setup.bench.Ts, rel_tol=1e-12):
+        raise ParameterError(f"the loop model's Ts = {model.Ts:g} s differs from the "
+                             f"scenario's bench Ts = {setup.bench.Ts:g} s")
+
+
+def _design(settings: LearningSettings, model: DynamicsModel
+            ) -> tuple[LearningFilter, ConvergenceCheck]:
+    """The learning filter and its convergence check; refuse or warn on failure."""
+    from piezodob.control.ilc import convergence, design_filter
+
+    filt = design_filter(model, law=settings.law,  # type: ignore[arg-type]
+                         gain=settings.gain, q_cutoff_hz=settings.q_cutoff_hz,
+                         kp=settings.kp, kd=settings.kd, lead=settings.lead)
+    check = convergence(filt, model)
+    if not check.robust:
+        msg = (f"the {filt.law} learning law (gain {filt.gain:g}, Q cutoff "
+               f"{filt.q_cutoff_hz:.4g} Hz) does not converge monotonically on the loop "
+               f"model with its uncertainty bound: max |Q| (|1 - g L G| + g |L G| W) = "
+               f"{check.peak_robust:.3g} >= 1 at {check.f_peak_hz:.4g} Hz (nominal max "
+               f"|Q (1 - g L G)| = {check.peak:.3g})")
+        if settings.on_nonmonotone == "refuse":
+            raise ParameterError(f"{msg}; lower the gain or the Q cutoff, or allow it "
+                                 "(on_nonmonotone='warn', --allow-nonmonotone)")
+        warnings.warn(ConvergenceWarning(f"{msg}; learning anyway, under the guard"),
+                      stacklevel=3)
+    return filt, check
+
+
+def _iteration(j: int, seed: int, metrics: dict[str, Any], res: SimulationResult,
+               delta: np.ndarray) -> dict[str, Any]:
+    return {"iteration": j, "seed": seed, **metrics,
+            "measured_rms_error_um": _measured_rms_um(res),
+            "delta_rms_um": float(np.sqrt(np.mean(delta**2))) * 1e6,
+            "delta_max_um": float(np.max(np.abs(delta))) * 1e6}
+
+
+def guard_stop(history: list[float], tol: float = GUARD_TOLERANCE) -> str | None:
+    """Why the divergence guard stops after the last trial (``None``: go on).
+
+    Parameters
+    ----------
+    history : list of float
+        The watched error of each trial so far, trial 0 first.
+    tol : float
+        Relative growth that counts.
+
+    Returns
+    -------
+    str or None
+        The reason: the last error exceeds trial 0's, or it grew (each time by more
+        than ``tol`` of the one before) over the last two trials.
+    """
+    if len(history) >= 2 and history[-1] > history[0]:
+        return (f"guard: the measured error {history[-1]:.4g} um exceeds the first "
+                f"trial's {history[0]:.4g} um")
+    if len(history) >= 3 and all(history[-i] > (1.0 + tol) * history[-i - 1]
+                                 for i in (1, 2)):
+        return (f"guard: the measured error grew for two trials in a row "
+                f"({history[-3]:.4g} -> {history[-2]:.4g} -> {history[-1]:.4g} um)")
+    return None
+
+
+def _table(delta: np.ndarray, Ts: float, periodic: bool,
+           meta: dict[str, Any]) -> FeedforwardTable:
+    from piezodob.control.ilc import derivatives
+    from piezodob.control.shaping import FeedforwardTable
+
+    return FeedforwardTable(derivatives(delta, Ts, periodic=periodic), Ts, periodic, meta)
+
+
+def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc",
+          iterations: int = 10, law: str = "inverse", gain: float = 0.5,
+          q_cutoff_hz: float | None = None, lead: int | None = None, kp: float = 1.0,
+          kd: float = 0.0, model: DynamicsModel | None = None,
+          on_nonmonotone: str = "refuse", guard: bool = True,
+          guard_tolerance: float = GUARD_TOLERANCE, quick: bool = False,
+          variant: Variant | None = None, gains: Mapping[str, float] | None = None,
+          setup: TrackingSetup | None = None,
+          progress: Progress | None = None) -> LearningResult:
+    """Learn the loop's input correction for one controller on a scenario's bench.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        A tracking scenario (or a built-in name / TOML path).
+    controller_name : str
+        A built-in controller (:data:`piezodob.experiments.registry.CONTROLLERS`).
+    method : {"ilc", "rc"}, default "ilc"
+        Module docstring.
+    iterations : int, default 10
+        Learning updates (trials after the first, or periods after the first).
+    law, gain, q_cutoff_hz, lead, kp, kd, on_nonmonotone, guard, guard_tolerance
+        :class:`LearningSettings`.
+    model : DynamicsModel, optional
+        The loop model (e.g. from a ``model.json``); default identified for the
+        controller on the scenario's nominal bench.
+    quick : bool, default False
+        The scenario's shortened run.
+    variant : Variant, optional
+        The true plant of the trials as a variation of the scenario's (robustness:
+        ``Variant(m=1.2, delay=True)``); the model stays the nominal bench's.
+    gains : mapping, optional
+        The controller's gains over the scenario's.
+    setup : TrackingSetup, optional
+        The scenario's setup, if already built (it identifies the hysteresis model).
+    progress : callable, optional
+        Called with a short message per trial.
+
+    Returns
+    -------
+    LearningResult
+
+    Raises
+    ------
+    ParameterError
+        A bad setting, a non-tracking scenario, a failed convergence check with
+        ``on_nonmonotone="refuse"``, or (RC) a reference without a period of a whole
+        number of ticks.
+    """
+    from piezodob.experiments.config import load_scenario
+    from piezodob.experiments.runner import resolve_controllers
+
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    settings = LearningSettings(method, law, iterations, gain, q_cutoff_hz, lead, kp, kd,
+                                on_nonmonotone, guard, guard_tolerance)
+    sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    if not isinstance(sc, Scenario):
+        raise PiezodobTypeError(f"scenario must be a Scenario or a name, got "
+                                f"{type(sc).__name__}")
+    if sc.kind != "tracking":
+        raise ScenarioError(f"{sc.source}: learning needs a tracking scenario, got kind "
+                            f"{sc.kind!r}")
+    resolve_controllers(sc, [controller_name])
+    v = Variant() if variant is None else variant
+    if not isinstance(v, Variant):
+        raise PiezodobTypeError(f"variant must be a Variant, got {type(v).__name__}")
+    if progress:
+        progress(f"{sc.name}: setup (hysteresis identification)")
+    st = setup if setup is not None else TrackingSetup.from_scenario(sc, quick=quick)
+    bench = _Bench(st, v, st.controller(controller_name, gains))
+    if model is None:
+        if progress:
+            progress(f"{sc.name}: identifying the loop's dynamics for {controller_name}")
+        model, source = _loop_model(st, controller_name, gains), "identified"
+    else:
+        source = "given"
+    _check_model(model, st)
+    meta = {"scenario": sc.name, "controller": controller_name, "method": method,
+            "law": law if method == "ilc" else "rc", "quick": quick, "Ts": st.bench.Ts}
+    runner = _learn_ilc if method == "ilc" else _learn_rc
+    result = runner(sc, controller_name, settings, bench, model, source, meta, quick,
+                    progress)
+    result.wall_s = time.perf_counter() - wall0
+    result.cpu_s = time.process_time() - cpu0
+    return result
+
+
+@dataclass(frozen=True, eq=False)
+class Trial:
+    """What one trial returned to :func:`iterate_ilc`.
+
+    Attributes
+    ----------
+    error : ndarray
+        The measured error ``r - y`` of the trial, ``(n,)`` [m] (before the learning
+        window).
+    watched : float
+        The figure the guard watches and the best trial is chosen by (the measured
+        RMS error after the start skip).
+    info : dict
+        Anything else to keep (the trial's metrics, its run).
+    """
+
+    error: np.ndarray
+    watched: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class ILCRun:
+    """The trials of :func:`iterate_ilc`: ``trials[j]`` ran with ``deltas[j]``
+    (``deltas[0]`` is zeros), ``best`` has the lowest watched error, ``stopped`` says
+    why the iterations ended."""
+
+    trials: list[Trial]
+    deltas: list[np.ndarray]
+    best: int
+    stopped: str
+
+
+def iterate_ilc(trial: Callable[[int, np.ndarray], Trial], filt: LearningFilter, n: int,
+                iterations: int, *, weight: np.ndarray | None = None, guard: bool = True,
+                guard_tolerance: float = GUARD_TOLERANCE,
+                progress: Progress | None = None) -> ILCRun:
+    """Iterate trials and learning updates (the ILC loop, whatever runs a trial).
+
+    Trial ``j`` is ``trial(j, delta_j)`` with ``delta_0 = 0`` and ``delta_{j+1} =
+    update(filt, delta_j, weight * e_j, periodic=False)``
+    (:func:`piezodob.control.ilc.update`); after each trial the guard
+    (:func:`guard_stop`) may stop the iterations.
+
+    Parameters
+    ----------
+    trial : callable
+        ``trial(j, delta) -> Trial``.
+    filt : LearningFilter
+        The learning law.
+    n : int
+        Ticks of a trial.
+    iterations : int
+        Learning updates (``iterations + 1`` trials unless the guard stops).
+    weight : ndarray, optional
+        The learning window ``(n,)`` (default all ones).
+    guard : bool, default True
+        Whether the guard may stop the iterations.
+    guard_tolerance : float
+        Relative growth the guard counts.
+    progress : callable, optional
+        Called after each trial with a short message.
+
+    Returns
+    -------
+    ILCRun
+    """
+    from piezodob.control.ilc import update
+
+    w = np.ones(n) if weight is None else np.asarray(weight, dtype=float)
+    delta = np.zeros(n)
+    trials, deltas = [trial(0, delta)], [delta]
+    best, stopped = 0, "completed"
+    for j in range(1, iterations + 1):
+        delta = update(filt, delta, w * trials[-1].error, periodic=False)
+        trials.append(trial(j, delta))
+        deltas.append(delta)
+        if progress:
+            progress(f"trial {j}/{iterations}: measured RMS {trials[-1].watched:.4g} um")
+        if trials[-1].watched < trials[best].watched:
+            best = j
+        if guard and (why := guard_stop([t.watched for t in trials], guard_tolerance)):
+            stopped = why
+            break
+    return ILCRun(trials, deltas, best, stopped)
+
+
+def _learn_ilc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench,
+               model: DynamicsModel, source: str, meta: dict[str, Any], quick: bool,
+               progress: Progress | None) -> LearningResult:
+    from piezodob.control.shaping import Shaped
+
+    filt, check = _design(settings, model)
+    Ts, seed0 = bench.setup.bench.Ts, bench.setup.bench.seed
+    n = round(bench.setup.duration / Ts)
+
+    def trial(j: int, delta: np.ndarray) -> Trial:
+        ctrl = (bench.controller if j == 0
+                else Shaped(bench.controller, _table(delta, Ts, False, meta)))
+        res = bench.run(ctrl, seed0 + j)
+        it = _iteration(j, seed0 + j, bench.metrics(res), res, delta)
+        return Trial(_measured_error(res), it["measured_rms_error_um"],
+                     {"iteration": it, "run": res})
+
+    sub = None if progress is None else (lambda m: progress(f"{sc.name}: {m}"))
+    run = iterate_ilc(trial, filt, n, settings.iterations,
+                      weight=learning_window(np.arange(n) * Ts), guard=settings.guard,
+                      guard_tolerance=settings.guard_tolerance, progress=sub)
+    iters = [t.info["iteration"] for t in run.trials]
+    table = _table(run.deltas[run.best], Ts, False, {**meta, "iteration": run.best})
+    return LearningResult(sc.name, name, settings, quick, bench.variant, model, source,
+                          filt, check, iters, run.best, run.stopped, table,
+                          run.trials[0].info["run"], run.trials[run.best].info["run"])
+
+
+def _period_ticks(reference: Any, Ts: float) -> int:
+    """The reference's period in ticks (a whole number of them), for RC."""
+    from piezodob.sim.reference import MultiSine, TriangleScan
+
+    if isinstance(reference, TriangleScan):
+        period = reference.period
+    elif isinstance(reference, MultiSine) and len(reference.omegas) == 1:
+        period = 2.0 * math.pi / float(reference.omegas[0])
+    else:
+        raise ParameterError(f"repetitive control needs a periodic reference (a triangle "
+                             f"or a single sine), got {type(reference).__name__}")
+    n = round(period / Ts)
+    if n < 2 or abs(n * Ts - period) > 1e-9 * max(period, 1.0):
+        raise ParameterError(f"repetitive control needs a period of a whole number of "
+                             f"ticks; the reference's {period:g} s is {period / Ts:.6g} "
+                             f"ticks of {Ts:g} s")
+    return n
+
+
+def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench,
+              model: DynamicsModel, source: str, meta: dict[str, Any], quick: bool,
+              progress: Progress | None) -> LearningResult:
+    from piezodob.control.shaping import Repetitive
+    from piezodob.experiments.scan_metrics import reference_metrics
+
+    st = bench.setup
+    Ts, seed0 = st.bench.Ts, st.bench.seed
+    N = _period_ticks(st.reference, Ts)
+    periods = settings.iterations + 1
+    lead = settings.lead if settings.lead is not None else _rc_lead(model)
+    q = settings.q_cutoff_hz
+    rc = Repetitive(bench.controller, N, settings.gain, lead,
+                    *(() if q is None else (q,)))
+    if progress:
+        progress(f"{sc.name}: one run of {periods} periods with repetitive control")
+    duration = periods * N * Ts
+    res = bench.run(rc, seed0, duration=duration)
+    baseline = bench.run(bench.controller, seed0, duration=duration)
+    iters: list[dict[str, Any]] = []
+    e_true = res.x - res.reference
+    e_meas = _measured_error(res)
+    for p in range(periods):
+        sl = slice(p * N, (p + 1) * N)
+        t = res.t[sl]
+        e = e_true[sl] if e_true.ndim == 1 else e_true[sl, 0]
+        em = e_meas[sl]
+        rm = reference_metrics(t, res.x[sl], res.reference[sl], st.reference, start=t[0])
+        iters.append({"iteration": p, "seed": seed0, "start_s": float(t[0]),
+                      "rms_error_um": float(np.sqrt(np.mean(e**2))) * 1e6,
+                      "max_error_um": float(np.max(np.abs(e))) * 1e6, **rm,
+                      "measured_rms_error_um": float(np.sqrt(np.mean(em**2))) * 1e6})
+    rms = [it["measured_rms_error_um"] for it in iters]
+    best = int(np.argmin(rms))
+    corr = _rc_correction(res, N)
+    table = _table(corr, Ts, True, {**meta, "period_ticks": N})
+    return LearningResult(sc.name, name, settings, quick, bench.variant, model, source,
+                          None, None, iters, best, "completed", table, baseline, res,
+                          extra={"period_ticks": N, "rc_lead": lead})
+
+
+def _rc_lead(model: DynamicsModel) -> int:
+    """RC's default phase lead: the loop model's delay plus the sample at which its
+    step response reaches half its final value."""
+    from piezodob.control.ilc import design_filter
+
+    return int(design_filter(model, law="p", q_cutoff_hz=0.25 / model.Ts).lead)
+
+
+def _rc_correction(res: SimulationResult, N: int) -> np.ndarray:
+    """The repetitive correction of the last period (the signal the RC plug-in
+    records), or zeros if it records none."""
+    for key in ("rc_delta", "delta", "correction"):
+        if key in res.signals:
+            return np.asarray(res.signals[key][-N:], dtype=float)
+    return np.zeros(N)
+
+
+def load_loop_model(path: str | Path, controller: str) -> DynamicsModel:
+    """The loop model of ``controller`` stored in a model file.
+
+    The file's ``"dynamics"`` is either one model (the loop it was identified for
+    need not be named) or a table ``{controller: model}``; each model is
+    :meth:`DynamicsModel.to_dict <piezodob.control.dynamics.DynamicsModel.to_dict>`'s.
+
+    Raises
+    ------
+    ModelFileError
+        Naming the file and the key: no such file, not JSON, no dynamics, none for
+        ``controller``, or a model that :class:`DynamicsModel` refuses.
+    """
+    import json
+
+    from piezodob._io import read_text_file
+    from piezodob.control.dynamics import DynamicsModel
+    from piezodob.errors import ModelFileError
+
+    text = read_text_file(path, ModelFileError, max_bytes=64 * 1024 * 1024)
+    try:
+        data = json.loads(text.removeprefix("\ufeff"))
+    except (ValueError, RecursionError) as exc:
+        raise ModelFileError(f"{path}: not JSON: {str(exc).splitlines()[0]}") from None
+    dyn = data.get("dynamics") if isinstance(data, dict) else None
+    if not isinstance(dyn, dict):
+        raise ModelFileError(f"{path}: no loop dynamics (key 'dynamics'); identify them "
+                             "with piezodob identify --dynamics")
+    where = f"{path}: dynamics"
+    if "num" not in dyn:
+        if controller not in dyn:
+            raise ModelFileError(f"{path}: no dynamics for controller {controller!r} (key "
+                                 f"'dynamics'; it has: {', '.join(map(str, dyn)) or '-'})")
+        dyn, where = dyn[controller], f"{where}.{controller}"
+        if not isinstance(dyn, dict):
+            raise ModelFileError(f"{where}: expected a table, got {type(dyn).__name__}")
+    try:
+        return DynamicsModel.from_dict(dyn, where)
+    except ParameterError as exc:
+        raise ModelFileError(f"{where}: {exc}") from None
