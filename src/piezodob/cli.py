@@ -113,6 +113,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="threads for the simulations (default: the number of CPUs; "
                    "1: serial); the outputs are the same for any number")
     _add_tune_parser(sub)
+    _add_learn_parser(sub)
     s = sub.add_parser("simulate", help="run one scenario (built-in name or TOML file)")
     s.add_argument("scenario", metavar="NAME_OR_FILE")
     s.add_argument("--controller", action="append", help="controller to run "
@@ -789,6 +790,100 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     return 0
 
 
+# ---- learning: piezodob learn ----------------------------------------------------------
+def _add_learn_parser(sub: Any) -> None:
+    lp = sub.add_parser("learn", help="learn a controller's input correction on a tracking "
+                        "scenario (iterative learning across trials, or repetitive "
+                        "control); write the table, metrics.json and report.html")
+    lp.add_argument("scenario", metavar="NAME_OR_FILE")
+    lp.add_argument("--controller", required=True, metavar="NAME",
+                    help="the feedback controller the learning shapes the reference of")
+    lp.add_argument("--method", choices=("ilc", "rc"), default="ilc",
+                    help="ilc: learning across trials from rest (default); rc: repetitive "
+                    "control over one long run of a periodic reference")
+    lp.add_argument("--law", choices=("inverse", "p", "pd"), default="inverse",
+                    help="ILC learning law: the loop model's inverse (default), P-type or "
+                    "PD-type")
+    lp.add_argument("--iterations", type=int, default=10, metavar="N",
+                    help="learning updates: trials after the first (ilc) or periods after "
+                    "the first (rc); default 10")
+    lp.add_argument("--gain", type=float, default=0.5, help="learning gain (default 0.5)")
+    lp.add_argument("--q-cutoff", type=float, default=None, metavar="HZ",
+                    help="Q filter cutoff [Hz] (default: the highest that converges "
+                    "robustly)")
+    lp.add_argument("--lead", type=int, default=None, metavar="SAMPLES",
+                    help="lead of the P/PD laws and of rc (default: from the loop model)")
+    lp.add_argument("--kp", type=float, default=1.0, help="P gain of --law p/pd (1)")
+    lp.add_argument("--kd", type=float, default=0.0, help="D gain of --law pd (0)")
+    lp.add_argument("--model", metavar="model.json",
+                    help="take the loop's dynamics from this model file (default: identify "
+                    "them for the controller on the scenario's bench)")
+    lp.add_argument("--allow-nonmonotone", action="store_true",
+                    help="learn (under the guard, with a warning) even when the convergence "
+                    "check fails; default: refuse")
+    lp.add_argument("--no-guard", action="store_true",
+                    help="run every iteration even when the error grows")
+    _add_gains_argument(lp)
+    lp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a scenario key, e.g. reference.period=0.1")
+    lp.add_argument("--quick", action="store_true", help="the scenario's shortened run")
+    lp.add_argument("--out", default="piezodob-learn", help="output directory (default "
+                    "./piezodob-learn): feedforward.json, metrics.json, table.md, "
+                    "report.html")
+    lp.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+@_interruptible
+def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
+    from piezodob.experiments.config import apply_overrides, load_scenario
+    from piezodob.experiments.learning import LearningSettings, learn, load_loop_model
+    from piezodob.experiments.runner import dumps
+    from piezodob.report.learning import iteration_table, write_outputs
+
+    settings = LearningSettings(  # refuse bad settings before any simulation
+        args.method, args.law, args.iterations, args.gain, args.q_cutoff, args.lead,
+        args.kp, args.kd, "warn" if args.allow_nonmonotone else "refuse",
+        not args.no_guard)
+    sc = load_scenario(args.scenario)
+    if args.set:
+        sc = apply_overrides(sc, args.set)
+    if sc.kind != "tracking":
+        raise UsageError(f"{args.scenario}: learning needs a tracking scenario, got kind "
+                         f"{sc.kind!r}")
+    if args.gains:
+        sc = _with_gains(sc, args.gains, [args.controller])
+    model = None if args.model is None else load_loop_model(args.model, args.controller)
+    result = learn(sc, args.controller, model=model, quick=args.quick, progress=progress,
+                   **{k: v for k, v in settings.as_dict().items()})
+    progress.done()
+    opts = [("--method", args.method), ("--law", args.law),
+            ("--iterations", args.iterations), ("--gain", args.gain),
+            ("--q-cutoff", args.q_cutoff), ("--lead", args.lead), ("--kp", args.kp),
+            ("--kd", args.kd), ("--model", args.model), ("--gains", args.gains)]
+    command = " ".join(shlex.quote(str(a)) for a in [
+        "piezodob", "learn", args.scenario, "--controller", args.controller,
+        *(x for o, v in opts if v is not None for x in (o, v)),
+        *(f"--set={x}" for x in args.set),
+        *(["--allow-nonmonotone"] if args.allow_nonmonotone else []),
+        *(["--no-guard"] if args.no_guard else []), *(["--quick"] if args.quick else [])])
+    paths = write_outputs(result, args.out, command)
+    if args.json:
+        print(dumps(result.to_dict() | {"written": {k: str(v) for k, v in paths.items()}}))
+    else:
+        print(iteration_table(result))
+        conv = result.convergence_summary()
+        if conv is not None:
+            print(f"\nconvergence check ({conv['law']}, gain {conv['gain']:g}, Q cutoff "
+                  f"{conv['q_cutoff_hz']:.4g} Hz): max |Q(1 - gLG)| = {conv['peak_rho']:.3g},"
+                  f" with the bound {conv['peak_rho_robust']:.3g}: "
+                  f"{'monotone' if conv['robust'] else 'NOT monotone'}")
+        print(f"{result.stopped}; kept iteration {result.best}: RMS "
+              f"{result.iterations[result.best]['rms_error_um']:.4g} um "
+              f"({result.improvement:.3g}x lower than without learning)")
+        print(f"\nwritten: {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
 class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled like SIGINT (exit code 143)."""
 
@@ -874,6 +969,8 @@ def _dispatch(args: argparse.Namespace) -> int:
     progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
     if args.command == "tune":
         return _cmd_tune(args, progress)
+    if args.command == "learn":
+        return _cmd_learn(args, progress)
     if args.command == "scenarios":
         return _cmd_scenarios(args)
     if args.command == "identify":
