@@ -1,0 +1,206 @@
+"""piezodob.experiments.learning: the ILC loop on a linear loop with a closed-form inverse,
+the divergence guard, the convergence check's refusal, the trials on the simulated bench
+(trial 0 is `simulate`'s run, the learned table is data and replays)."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from piezodob.control.dynamics import DynamicsModel
+from piezodob.control.ilc import LearningFilter
+from piezodob.errors import ParameterError
+from piezodob.experiments.config import load_scenario
+from piezodob.experiments.evaluate import TrackingSetup, Variant
+from piezodob.experiments.learning import (
+    LEARN_FROM,
+    LEARN_RAMP,
+    ConvergenceWarning,
+    LearningSettings,
+    Trial,
+    guard_stop,
+    iterate_ilc,
+    learn,
+    learning_window,
+)
+from piezodob.experiments.runner import dumps
+
+Ts = 1e-3
+
+
+def _linear_loop(a: float = 0.6, d: int = 2) -> DynamicsModel:
+    """``G(z) = z^-d (1 - a) / (1 - a z^-1)``: unit DC gain, minimum phase."""
+    return DynamicsModel(num=(1.0 - a,), den=(1.0, -a), delay=d, Ts=Ts)
+
+
+def _bump(n: int) -> np.ndarray:
+    """A smooth 10 um bump at the trial's middle (no content near Nyquist, zero at the
+    ends)."""
+    t = np.arange(n) * Ts
+    return 10e-6 * np.exp(-0.5 * ((t - n * Ts / 2) / 0.05) ** 2)
+
+
+@pytest.mark.parametrize(("gain", "N"), [(0.5, 1), (0.5, 6), (0.8, 4), (1.0, 2)])
+def test_ilc_on_a_linear_loop_converges_to_the_exact_inverse(gain: float, N: int) -> None:
+    """On y = G (r + delta) with the inverse law (Q's cutoff at Nyquist), each trial
+    contracts the input's distance to the exact inverse u* = G^-1 r by |1 - g L G| at
+    every frequency: L G = |G|^2 / (|G|^2 + (reg G(0))^2), so within
+    [1 - g, 1 - g + g eps], eps = (reg G(0) / min|G|)^2 (min |G| at Nyquist)."""
+    a, d, n = 0.6, 2, 2000
+    G = _linear_loop(a, d)
+    r = _bump(n)
+    u_star = np.zeros(n)  # y_k = a y_{k-1} + (1 - a) u_{k-d}  =>  u_k from r_{k+d}
+    u_star[: n - d] = (r[d:] - a * r[d - 1:-1]) / (1 - a)
+    filt = LearningFilter(Ts, "inverse", gain, 0.5 / Ts, model=G)
+
+    def trial(j: int, delta: np.ndarray) -> Trial:
+        e = r - G.response(r + delta)
+        return Trial(e, float(np.sqrt(np.mean(e**2))))
+
+    run = iterate_ilc(trial, filt, n, N, guard=False)
+    assert len(run.trials) == N + 1 and run.stopped == "completed"
+    dist0 = np.linalg.norm((r - u_star)[: n - d])
+    dist = np.linalg.norm((r + run.deltas[-1] - u_star)[: n - d])
+    eps = (filt.regularization / ((1 - a) / (1 + a))) ** 2
+    lo, hi = (1 - gain) ** N, (1 - gain + gain * eps) ** N
+    # the zero-padded trial adds a truncation at the ends, negligible for the bump
+    assert lo * (1 - 1e-6) - 1e-12 <= dist / dist0 <= hi * (1 + 1e-6) + 1e-12
+    assert run.best == N  # strictly decreasing errors
+
+
+def test_guard_stops_on_two_increases_or_above_the_first_trial() -> None:
+    assert guard_stop([1.0]) is None
+    assert guard_stop([1.0, 0.5, 0.52, 0.54]) is None  # within the 5 % tolerance
+    assert guard_stop([1.0, 0.5, 0.6, 0.5, 0.6]) is None  # not twice in a row
+    why = guard_stop([1.0, 0.5, 0.6, 0.7])
+    assert why is not None and "two trials in a row" in why
+    why = guard_stop([1.0, 1.01])
+    assert why is not None and "exceeds the first" in why
+
+
+def test_guard_stops_a_diverging_learning_and_keeps_the_best() -> None:
+    """A model of the wrong sign: e_{j+1} = (1 + g) e_j in Q's band, so trial 1 is
+    already worse than trial 0: the guard stops there and keeps trial 0 (no correction);
+    without the guard every trial runs and the error grows as (1 + g)^j."""
+    G = _linear_loop(0.5, 1)
+    wrong = DynamicsModel(num=tuple(-b for b in G.num), den=G.den, delay=1, Ts=Ts)
+    n, g = 1000, 0.5
+    r = _bump(n)
+    filt = LearningFilter(Ts, "inverse", g, 0.5 / Ts, model=wrong)
+
+    def trial(j: int, delta: np.ndarray) -> Trial:
+        e = r - G.response(r + delta)
+        return Trial(e, float(np.linalg.norm(e)))
+
+    run = iterate_ilc(trial, filt, n, 10)
+    assert len(run.trials) == 2 and run.best == 0 and "exceeds the first" in run.stopped
+    assert not np.any(run.deltas[run.best])
+    free = iterate_ilc(trial, filt, n, 4, guard=False)
+    grow = [t.watched / free.trials[0].watched for t in free.trials]
+    np.testing.assert_allclose(grow, (1 + g) ** np.arange(5), rtol=1e-3)
+
+
+def test_learning_window() -> None:
+    t = np.array([0.0, LEARN_FROM, LEARN_FROM + LEARN_RAMP / 2, LEARN_FROM + LEARN_RAMP, 5.0])
+    np.testing.assert_allclose(learning_window(t), [0.0, 0.0, 0.5, 1.0, 1.0], atol=1e-15)
+
+
+@pytest.mark.parametrize(("kwargs", "word"), [
+    ({"method": "x"}, "method"), ({"law": "q"}, "law"), ({"iterations": 0}, "iterations"),
+    ({"gain": 2.0}, "gain"), ({"on_nonmonotone": "ignore"}, "on_nonmonotone"),
+    ({"guard_tolerance": -1.0}, "guard_tolerance"), ({"q_cutoff_hz": 0.0}, "q_cutoff_hz")])
+def test_settings_are_validated(kwargs: dict[str, object], word: str) -> None:
+    with pytest.raises(ParameterError, match=word):
+        LearningSettings(**kwargs)  # type: ignore[arg-type]
+
+
+# ---- on the simulated bench ---------------------------------------------------------------
+@pytest.fixture(scope="module")
+def setup() -> TrackingSetup:
+    return TrackingSetup.from_scenario(load_scenario("triangle"), quick=True)
+
+
+#: a rough model of a fast tracking loop (unit DC gain, a 0.3 pole): the learning
+#: needs no more than this to converge (the robust condition allows 20 % and a sample)
+ROUGH = DynamicsModel(num=(0.7,), den=(1.0, -0.3), delay=0, Ts=Ts)
+
+
+def test_learn_on_the_triangle(setup: TrackingSetup) -> None:
+    from piezodob.control.shaping import FeedforwardTable, Shaped
+    from piezodob.experiments.runner import _run_controller
+
+    res = learn(load_scenario("triangle"), "dob-smc", model=ROUGH, setup=setup, quick=True,
+                iterations=4)
+    assert res.check is not None and res.check.robust
+    assert [it["iteration"] for it in res.iterations] == list(range(5))
+    assert [it["seed"] for it in res.iterations] == [setup.bench.seed + j for j in range(5)]
+    # trial 0 is exactly `piezodob simulate`'s run and metrics
+    _, m0 = _run_controller(setup.data, setup.bench, setup.model, "dob-smc")
+    first = {k: v for k, v in res.iterations[0].items() if k in m0}
+    assert dumps(first) == dumps(m0)
+    # the inverse law with g = 0.5 halves the repeating error per trial until the noise:
+    # at least a factor 4 over 4 trials (1/16 in theory), monotone within the noise
+    rms = res.rms_per_iteration_um
+    assert rms[res.best] < rms[0] / 4
+    assert all(b <= a * 1.05 for a, b in zip(rms, rms[1:], strict=False))
+    assert res.stopped == "completed" and res.best == int(np.argmin(
+        [it["measured_rms_error_um"] for it in res.iterations]))
+    # the kept table replays its trial bit for bit (data, not code)
+    assert isinstance(res.table, FeedforwardTable) and not res.table.periodic
+    b = setup.bench
+    again = setup.run("dob-smc")  # the plain run equals trial 0
+    np.testing.assert_array_equal(again.x, res.baseline.x)
+    from piezodob.sim.loop import simulate
+
+    replay = simulate(b.plant, Shaped(setup.controller("dob-smc"), res.table), setup.reference,
+                      setup.duration, sensor=b.sensor, dac=b.dac, Ts=b.Ts, n_sub=b.n_sub,
+                      delay=b.delay, seed=b.seed + res.best, force=setup.force)
+    np.testing.assert_array_equal(replay.x, res.final.x)
+    json.dumps(res.to_dict(), allow_nan=True)
+
+
+def test_learn_refuses_or_warns_when_the_check_fails(setup: TrackingSetup) -> None:
+    """A gain of 1.9 with Q wide open: |1 - g L G| reaches 0.9 + 1.9 x 20 % > 1 under the
+    robustness envelope, so the check fails."""
+    kw = dict(model=ROUGH, setup=setup, quick=True, gain=1.9, q_cutoff_hz=500.0)
+    with pytest.raises(ParameterError, match="does not converge monotonically"):
+        learn("triangle", "dob-smc", iterations=1, **kw)  # type: ignore[arg-type]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = learn("triangle", "dob-smc", iterations=1, on_nonmonotone="warn",
+                    **kw)  # type: ignore[arg-type]
+    assert any(issubclass(w.category, ConvergenceWarning) for w in caught)
+    assert res.check is not None and not res.check.robust
+    assert res.convergence_summary()["refused_or_warned"] is True  # type: ignore[index]
+
+
+def test_learn_p_type_and_robustness(setup: TrackingSetup) -> None:
+    """The PD law converges too; with the true plant 20 % stiffer and heavier and an
+    unannounced sample of delay (the model stays the nominal one) the inverse law still
+    decreases the error (the robust condition covers exactly this)."""
+    p = learn("triangle", "dob-smc", model=ROUGH, setup=setup, quick=True, iterations=3,
+              law="pd", kd=0.5)
+    assert p.filter is not None and p.filter.law == "pd"
+    assert p.rms_per_iteration_um[-1] < p.rms_per_iteration_um[0] / 2
+    v = learn("triangle", "dob-smc", model=ROUGH, setup=setup, quick=True, iterations=3,
+              variant=Variant(m=1.2, k=1.2, c=0.8, delay=True))
+    rms = v.rms_per_iteration_um
+    assert all(b <= a * 1.05 for a, b in zip(rms, rms[1:], strict=False))
+    assert rms[-1] < rms[0] / 2 and v.variant.delay is True
+
+
+def test_learn_refuses_bad_input(setup: TrackingSetup) -> None:
+    with pytest.raises(ParameterError, match="tracking scenario"):
+        learn("identification", "dob-smc", model=ROUGH)
+    with pytest.raises(ParameterError, match="unknown controller"):
+        learn("triangle", "nope", model=ROUGH, setup=setup)
+    slow = DynamicsModel(num=(0.7,), den=(1.0, -0.3), delay=0, Ts=2e-3)
+    with pytest.raises(ParameterError, match="Ts"):
+        learn("triangle", "dob-smc", model=slow, setup=setup)
+    with pytest.raises(ParameterError, match="whole number of ticks"):
+        learn("sine", "dob-smc", model=ROUGH, method="rc", quick=True)
+    assert math.isfinite(ROUGH.dc_gain)
