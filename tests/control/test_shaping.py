@@ -151,3 +151,18 @@ def test_shaped_gives_the_inner_r_plus_delta(periodic: bool) -> None:
     ref = REF.evaluate(t)[:, :, 0]
     y = ref[:, 0] + RNG.normal(size=t.size) * 1e-8
     _manual_run(Shaped(inner, table), inner, table, ref, y)
+
+
+@pytest.mark.parametrize("name", ["pid-ff", "mdob-smc1", "adrc1-ff"])
+def test_shaped_python_and_compiled_engines_agree_bit_for_bit(name: str) -> None:
+    inner = build_controller(name, probe_model())
+    sh = Shaped(inner, _table(333, periodic=False))
+    a = simulate(PiezoActuator(), sh, REF, 1.0, engine="python")
+    b = simulate(PiezoActuator(), sh, REF, 1.0, engine="compiled")
+    assert a.params["engine"] == "python" and b.params["engine"] == "compiled"
+    assert a.v.tobytes() == b.v.tobytes() and a.y.tobytes() == b.y.tobytes()
+    for s in sh.signal_names:
+        assert a.signals[s].tobytes() == b.signals[s].tobytes(), s
+    c = simulate(PiezoActuator(), inner, REF, 1.0)
+    assert not np.array_equal(a.v, c.v)  # the table shapes it
+    assert np.array_equal(a.reference, c.reference)

@@ -119,7 +119,7 @@ def test_a_kind_no_kernel_has_is_refused(kind: int) -> None:
     c.kind = kind  # type: ignore[assignment]
     with pytest.raises(ParameterError, match=f"_Custom.kind is {kind}: a controller "
                        r"declares KIND_PYTHON \(-1, its step runs from Python\) or the kind "
-                       r"of a built-in controller \(0, 1, 2, 3, 4, 5\)"):
+                       r"of a built-in controller \(0, 1, 2, 3, 4, 5, 6, 7\)"):
         simulate(PLANT, c, REF, 0.01)
 
 

@@ -313,6 +313,8 @@ PZD_KIND_LOOP(loop_inverse_feedforward, PZD_KIND_INVERSE_FEEDFORWARD)
 PZD_KIND_LOOP(loop_piezo_smc, PZD_KIND_PIEZO_SMC)
 PZD_KIND_LOOP(loop_pid_ff, PZD_KIND_PID_FF)
 PZD_KIND_LOOP(loop_adrc_ff, PZD_KIND_ADRC_FF)
+PZD_KIND_LOOP(loop_shaped, PZD_KIND_SHAPED)
+PZD_KIND_LOOP(loop_repetitive, PZD_KIND_REPETITIVE)
 #undef PZD_KIND_LOOP
 
 static PyObject *piezo_loop(PyObject *self, PyObject *args)
@@ -352,6 +354,8 @@ static PyObject *piezo_loop(PyObject *self, PyObject *args)
         PZD_KIND_CASE(PZD_KIND_PIEZO_SMC, loop_piezo_smc)
         PZD_KIND_CASE(PZD_KIND_PID_FF, loop_pid_ff)
         PZD_KIND_CASE(PZD_KIND_ADRC_FF, loop_adrc_ff)
+        PZD_KIND_CASE(PZD_KIND_SHAPED, loop_shaped)
+        PZD_KIND_CASE(PZD_KIND_REPETITIVE, loop_repetitive)
 #undef PZD_KIND_CASE
     default:
         known = 0;

@@ -47,12 +47,19 @@ from piezodob.errors import DataError, ParameterError, PiezodobTypeError, Timeba
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
-__all__ = ["KIND_PYTHON", "PIEZO_ORACLE", "PIEZO_SAMPLE", "Y_APPLIED", "Y_VALID", "Y_VALUE",
+__all__ = ["KIND_PYTHON", "KIND_REPETITIVE", "KIND_SHAPED", "PIEZO_ORACLE", "PIEZO_SAMPLE",
+           "Y_APPLIED", "Y_VALID", "Y_VALUE",
            "Controller", "KernelStep", "check_controller", "check_pi_model", "check_step_args",
            "controller_state", "is_controller"]
 
 #: ``kind`` of a controller that only has a Python ``step`` (no compiled kernel).
 KIND_PYTHON = -1
+#: ``kind`` of :class:`~piezodob.control.shaping.Shaped` (a built-in controller given the
+#: reference shaped by a feedforward table; ``pzd_law_shaping.h``)
+KIND_SHAPED = 6
+#: ``kind`` of :class:`~piezodob.control.shaping.Repetitive` (plug-in repetitive control
+#: around a built-in controller; ``pzd_law_shaping.h``)
+KIND_REPETITIVE = 7
 
 #: The oracle of the piezo loop: true position, velocity and external force at ``t_k``
 #: (general plants: ``[state, d(t_k)]``, see the module docstring).

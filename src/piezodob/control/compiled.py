@@ -24,6 +24,7 @@ from piezodob.control.basic import (
 )
 from piezodob.control.pid import KIND_PID_FF, PIDFeedforward
 from piezodob.control.piezo_smc import KIND_PIEZO_SMC, PiezoSMC, PiezoSMC1
+from piezodob.control.shaping import KIND_REPETITIVE, KIND_SHAPED, Repetitive, Shaped
 
 __all__ = ["COMPILED_KINDS", "builtin_class", "builtin_classes"]
 
@@ -35,6 +36,8 @@ _CLASSES: Mapping[int, tuple[type, ...]] = MappingProxyType({
     KIND_PIEZO_SMC: (PiezoSMC, PiezoSMC1),
     KIND_PID_FF: (PIDFeedforward,),
     KIND_ADRC_FF: (ADRCFeedforward, ADRC1Feedforward),
+    KIND_SHAPED: (Shaped,),
+    KIND_REPETITIVE: (Repetitive,),
 })
 #: kind codes the compiled loop knows
 COMPILED_KINDS = frozenset(_CLASSES)

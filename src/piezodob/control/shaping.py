@@ -54,14 +54,17 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from piezodob._c._control import step as _c_step
 from piezodob._io import atomic_write, read_text_file
-from piezodob._validation import check_int, check_positive, describe
-from piezodob.control.base import KIND_PYTHON, KernelStep, check_step_args
+from piezodob._validation import check_finite, check_int, check_positive, describe
+from piezodob.control.base import KIND_REPETITIVE, KIND_SHAPED, KernelStep
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.layout import Layout
 
-__all__ = ["FEEDFORWARD_FORMAT", "FEEDFORWARD_VERSION", "MAX_ROWS", "SHAPED_PARAMS",
-           "SHAPED_STATE", "FeedforwardTable", "Shaped", "load_table", "save_table"]
+__all__ = ["FEEDFORWARD_FORMAT", "FEEDFORWARD_VERSION", "MAX_PERIOD", "MAX_ROWS",
+           "REPETITIVE_PARAMS", "REPETITIVE_STATE", "SHAPED_PARAMS", "SHAPED_STATE",
+           "SHAPING_INNER", "FeedforwardTable", "Repetitive", "Shaped", "load_table",
+           "save_table"]
 
 #: the ``format`` key of a feedforward table file
 FEEDFORWARD_FORMAT = "piezodob-feedforward"
@@ -335,9 +338,14 @@ def _check_inner(inner: object, who: str) -> Any:
 
 
 class _Wrapper(KernelStep):
-    """What the two wrappers share: the inner controller's members, the signals."""
+    """What the two wrappers share: the inner controller's members, the signals, the C
+    step on the packed vectors (``_packed``, built once: the wrappers are immutable)."""
 
     inner: Any
+    kind: ClassVar[int]
+    if TYPE_CHECKING:
+        _packed: np.ndarray
+        _state0: np.ndarray
 
     @property
     def uses_oracle(self) -> bool:
@@ -349,11 +357,26 @@ class _Wrapper(KernelStep):
         """The inner controller's signals, then ``r_shaped``."""
         return (*tuple(self.inner.signal_names), R_SHAPED)
 
-    def _inner_block(self, p0: int, s0: int) -> dict[str, float]:
+    def _inner_block(self, p0: int, s0: int) -> np.ndarray:
         inner = self.inner
-        return {"kind": float(inner.kind), "p0": float(p0), "n_p": float(inner.params().size),
-                "s0": float(s0), "n_s": float(inner.initial_state().size),
-                "n_sig": float(len(inner.signal_names))}
+        return SHAPING_INNER.pack(kind=float(inner.kind), p0=float(p0),
+                                  n_p=float(inner.params().size), s0=float(s0),
+                                  n_s=float(inner.initial_state().size),
+                                  n_sig=float(len(inner.signal_names)))
+
+    def params(self) -> np.ndarray:
+        """The packed parameter vector (module docstring)."""
+        return self._packed.copy()
+
+    def initial_state(self) -> np.ndarray:
+        """The wrapper's reset state, then the inner controller's initial state."""
+        return self._state0.copy()
+
+    def _kernel_step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
+                     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
+        """The C step of :meth:`step` (:mod:`piezodob._c._control`; C-contiguous arrays:
+        the simulator's own)."""
+        _c_step(self.kind, self._packed, state, k, y, ref, oracle, u_out, sig)
 
 
 @dataclass(frozen=True, eq=False)
@@ -381,11 +404,11 @@ class Shaped(_Wrapper):
         FeedforwardTable.
     ParameterError
         A wrapper as the inner controller, a table of another period.
-    TimebaseError
-        (from the loop) a table whose period is not the loop's.
 
     Notes
     -----
+    The pre-step is C: ``pzd_shape_table`` in ``pzd_law_shaping.h`` (kind
+    :data:`~piezodob.control.base.KIND_SHAPED`), then the inner controller's law.
     Signals: the inner controller's, then ``r_shaped`` (``r + delta``).  State: the
     table row of the next tick (:data:`SHAPED_STATE`), then the inner controller's.
     """
@@ -393,10 +416,7 @@ class Shaped(_Wrapper):
     inner: Any
     table: FeedforwardTable
 
-    kind: ClassVar[int] = KIND_PYTHON
-
-    if TYPE_CHECKING:
-        _inner_state: np.ndarray = field(init=False)
+    kind: ClassVar[int] = KIND_SHAPED
 
     def __post_init__(self) -> None:
         inner = _check_inner(self.inner, "Shaped")
@@ -407,7 +427,16 @@ class Shaped(_Wrapper):
         if its is not None and abs(float(its) - self.table.Ts) > 1e-9 * float(its):
             raise ParameterError(f"Shaped: the table's period Ts = {self.table.Ts:g} s is not "
                                  f"the inner controller's ({float(its):g} s)")
-        object.__setattr__(self, "_inner_state", inner.initial_state())
+        ip = np.asarray(inner.params(), dtype=np.float64)
+        p0 = SHAPED_PARAMS.size
+        head = SHAPED_PARAMS.pack(inner=self._inner_block(p0, SHAPED_STATE.size),
+                                  table0=float(p0 + ip.size), n_rows=float(self.table.n_rows),
+                                  periodic=1.0 if self.table.periodic else 0.0)
+        packed = np.concatenate([head, ip, self.table.delta.ravel()])
+        packed.setflags(write=False)
+        state0 = np.concatenate([SHAPED_STATE.pack(row=0.0), inner.initial_state()])
+        object.__setattr__(self, "_packed", packed)
+        object.__setattr__(self, "_state0", state0)
 
     @property
     def Ts(self) -> float:  # noqa: N802 - the sampling period's usual name
@@ -415,37 +444,169 @@ class Shaped(_Wrapper):
         its = self.inner.Ts
         return float(its) if its is not None else self.table.Ts
 
-    def params(self) -> np.ndarray:
-        """The head (:data:`SHAPED_PARAMS`), the inner controller's parameters, the
-        table (row-major)."""
-        ip = np.asarray(self.inner.params(), dtype=np.float64)
-        p0 = SHAPED_PARAMS.size
-        head = SHAPED_PARAMS.pack(inner=self._inner_block(p0, SHAPED_STATE.size),
-                                  table0=float(p0 + ip.size), n_rows=float(self.table.n_rows),
-                                  periodic=1.0 if self.table.periodic else 0.0)
-        return np.concatenate([head, ip, self.table.delta.ravel()])
 
-    def initial_state(self) -> np.ndarray:
-        """Row 0, then the inner controller's initial state."""
-        return np.concatenate([SHAPED_STATE.pack(row=0.0), self._inner_state])
+#: :class:`Repetitive` parameter head: the inner block; the period ``N`` [ticks], the
+#: learning gain, the lead [ticks], ``Q``'s half-length ``m`` and its coefficients'
+#: offset ``q0``, the limit of ``|u|`` [m], ``Ts``; the rings of ``u`` and ``e``: their
+#: lengths ``lu``, ``le`` and offsets ``u0``, ``e0`` in the state
+REPETITIVE_PARAMS = Layout("repetitive_params", [
+    ("inner", SHAPING_INNER), "period", "gain", "lead", "m", "q0", "limit", "Ts", "lu", "u0",
+    "le", "e0"])
+#: :class:`Repetitive` state head: the ring slots of ``u_k`` and of ``e_k`` (the rings
+#: follow, then the inner controller's state)
+REPETITIVE_STATE = Layout("repetitive_state", ["iu", "ie"])
+#: the longest period of a repetitive controller [ticks] (its rings: 16 bytes a tick)
+MAX_PERIOD = 1_000_000
+#: the longest ``Q`` filter (``2 m + 1`` coefficients)
+MAX_Q = 129
 
-    def step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-             oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
-        """See :mod:`piezodob.control.base` (the shaped reference, then the inner step)."""
-        check_step_args(self, state, k, y, ref, oracle, u_out, sig)
-        self._kernel_step(state, int(k), y, ref, oracle, u_out, sig)
 
-    def _kernel_step(self, state: np.ndarray, k: int, y: np.ndarray, ref: np.ndarray,
-                     oracle: np.ndarray, u_out: np.ndarray, sig: np.ndarray) -> None:
-        n = self.table.n_rows
-        i = int(state[0])
-        d = self.table.delta[i] if i < n else np.zeros(3)
-        rs = np.empty((3, 1))
-        rs[:, 0] = ref[:3, 0] + d
-        n_sig = len(self.inner.signal_names)
-        self.inner.step(state[SHAPED_STATE.size:], k, y, rs, oracle, u_out, sig[:n_sig])
-        sig[n_sig] = rs[0, 0]
-        i += 1
-        if i >= n:
-            i = 0 if self.table.periodic else n
-        state[0] = float(i)
+def _check_q(q: object) -> np.ndarray:
+    try:
+        a = np.array(q, dtype=np.float64).ravel() if not isinstance(q, str) else None
+    except (TypeError, ValueError, OverflowError):
+        a = None
+    if a is None or np.ndim(q) != 1:
+        raise PiezodobTypeError(f"Repetitive: q must be a sequence of real numbers, got "
+                                f"{describe(q, 60)}")
+    if a.size % 2 != 1 or a.size > MAX_Q or not np.isfinite(a).all():
+        raise ParameterError(f"Repetitive: q must be an odd number (1 to {MAX_Q}) of finite "
+                             f"coefficients q_-m..q_m, got {describe(q, 60)}")
+    if not np.array_equal(a, a[::-1]):
+        raise ParameterError(f"Repetitive: q must be symmetric (q_-j == q_j: a zero-phase "
+                             f"filter), got {describe(q, 60)}")
+    if not float(np.abs(a).sum()) <= 1.0 + 1e-12:
+        raise ParameterError(f"Repetitive: the |coefficients| of q must sum to at most 1 "
+                             f"(|Q| <= 1 at every frequency), got {float(np.abs(a).sum())!r}")
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Repetitive(_Wrapper):
+    """Plug-in repetitive control around a built-in controller: the reference shaped
+    by an internal model of the period ``N``, learned from the error as it runs.
+
+    With ``e_k = r_k - y_k`` (0 for a NaN or invalid sample),
+
+    .. math::
+
+        u_k = \\sum_{j=-m}^{m} q_j \\left(u_{k-N+j} + g\\, e_{k-N+j+\\ell}\\right),
+        \\quad |u_k| \\le u_{max},
+
+    and the inner controller is given ``r~ = r + u_k``, ``r~' = r' + (u_{k+1} -
+    u_{k-1}) / (2 Ts)``, ``r~'' = r'' + (u_{k+1} - 2 u_k + u_{k-1}) / Ts^2`` (``u_{k+1}``
+    needs errors up to ``k`` only: ``N >= m + lead + 1``); ``u`` and ``e`` are zero
+    before tick 0.  Derivation and the stability condition ``|Q (1 - g z^lead T)| < 1``
+    (``T`` the loop's dynamics from the reference it is given to the measurement):
+    ``docs/theory.md``, "Repetitive control".
+
+    Parameters
+    ----------
+    inner : Controller
+        A built-in controller (as for :class:`Shaped`) with a period ``Ts``.
+    period_ticks : int
+        The reference's period ``N`` [ticks], ``m + lead + 1 <= N <=``
+        :data:`MAX_PERIOD`.
+    gain : float, default 0.5
+        The learning gain ``g``, in [0, 2].
+    lead : int, default 1
+        The phase lead ``l`` [ticks] >= 0 (the loop's lag to compensate: about its delay
+        plus its group delay).
+    q : sequence of float, default (0.25, 0.5, 0.25)
+        The zero-phase FIR ``Q``: ``q_-m..q_m``, symmetric, ``sum |q_j| <= 1``
+        (``(1,)``: the pure internal model).
+    limit : float, default 10e-6
+        The largest ``|u|`` [m], > 0.
+
+    Raises
+    ------
+    PiezodobTypeError, ParameterError
+        Naming the bad argument and what is allowed.
+
+    Notes
+    -----
+    The pre-step is C: ``pzd_shape_repetitive`` in ``pzd_law_shaping.h`` (kind
+    :data:`~piezodob.control.base.KIND_REPETITIVE`), then the inner controller's law.
+    Signals: the inner controller's, then ``r_shaped`` (``r + u_k``).  State:
+    :data:`REPETITIVE_STATE`, the ring of ``u`` (``N + m + 2`` slots) and of ``e``
+    (``N + m + 1``), then the inner controller's state.
+    """
+
+    inner: Any
+    period_ticks: int
+    gain: float = 0.5
+    lead: int = 1
+    q: tuple[float, ...] = (0.25, 0.5, 0.25)
+    limit: float = 10e-6
+
+    kind: ClassVar[int] = KIND_REPETITIVE
+
+    def __post_init__(self) -> None:
+        inner = _check_inner(self.inner, "Repetitive")
+        if inner.Ts is None:
+            raise ParameterError(f"Repetitive: the inner controller must have a period Ts "
+                                 f"({type(inner).__name__} has none)")
+        qa = _check_q(self.q)
+        m = (qa.size - 1) // 2
+        object.__setattr__(self, "q", tuple(qa.tolist()))
+        lead = check_int("Repetitive: lead", self.lead, minimum=0, maximum=MAX_PERIOD)
+        N = check_int("Repetitive: period_ticks", self.period_ticks, minimum=1,
+                      maximum=MAX_PERIOD)
+        if N < m + lead + 1:
+            raise ParameterError(
+                f"Repetitive: period_ticks = {N} is shorter than m + lead + 1 = "
+                f"{m + lead + 1} (m = {m} the half-length of q): u_(k+1) must need past "
+                "errors only")
+        gain = check_finite("Repetitive: gain", self.gain)
+        if not 0.0 <= gain <= 2.0:
+            raise ParameterError(f"Repetitive: gain must be in [0, 2], got {gain!r}")
+        limit = check_positive("Repetitive: limit", self.limit)
+        if limit > 1.0:
+            raise ParameterError(f"Repetitive: limit must be at most 1 m, got {limit!r}")
+        object.__setattr__(self, "period_ticks", N)
+        object.__setattr__(self, "lead", lead)
+        object.__setattr__(self, "gain", gain)
+        object.__setattr__(self, "limit", limit)
+        lu, le = N + m + 2, N + m + 1
+        u0 = REPETITIVE_STATE.size
+        e0 = u0 + lu
+        s0 = e0 + le
+        q0 = REPETITIVE_PARAMS.size
+        p0 = q0 + qa.size
+        head = REPETITIVE_PARAMS.pack(
+            inner=self._inner_block(p0, s0), period=float(N), gain=gain, lead=float(lead),
+            m=float(m), q0=float(q0), limit=limit, Ts=float(inner.Ts), lu=float(lu),
+            u0=float(u0), le=float(le), e0=float(e0))
+        packed = np.concatenate([head, qa, np.asarray(inner.params(), dtype=np.float64)])
+        packed.setflags(write=False)
+        state0 = np.concatenate([np.zeros(s0), inner.initial_state()])
+        object.__setattr__(self, "_packed", packed)
+        object.__setattr__(self, "_state0", state0)
+
+    @property
+    def Ts(self) -> float:  # noqa: N802 - the sampling period's usual name
+        """The inner controller's period."""
+        return float(self.inner.Ts)
+
+    def learned(self, state: np.ndarray) -> np.ndarray:
+        """The last ``N`` values ``u_{k-N+1}..u_k`` (oldest first) of a run's state after
+        tick ``k - 1`` (``u_k`` computed): one period of the learned shaping, as the
+        ``delta`` column of a periodic :class:`FeedforwardTable` starting at tick
+        ``k - N + 1``.
+
+        Raises
+        ------
+        DataError
+            A state of another size.
+        """
+        st = np.asarray(state, dtype=np.float64)
+        if st.shape != self._state0.shape:
+            raise DataError(f"Repetitive.learned: state has shape {st.shape}, this "
+                            f"controller's is {self._state0.shape}")
+        h = REPETITIVE_PARAMS
+        lu, u0 = int(self._packed[h.index("lu")]), int(self._packed[h.index("u0")])
+        iu = int(st[REPETITIVE_STATE.index("iu")])
+        ring = st[u0:u0 + lu]
+        N = self.period_ticks
+        return np.array([ring[(iu - N + 1 + i) % lu] for i in range(N)])

@@ -14,7 +14,13 @@
  *
  * pzd_ctrl_check validates the sizes and every offset stored in p before a run (the
  * steps trust them: call it once, before the loop).  The laws are the PZD_REAL-generic
- * pzd_law_*.h that export-c ships. */
+ * pzd_law_*.h that export-c ships.
+ *
+ * Two kinds wrap another (PZD_KIND_SHAPED, PZD_KIND_REPETITIVE: pzd_law_shaping.h): a
+ * pre-step computes the shaped reference of the tick, then the inner built-in kind's step
+ * runs with it on its own block of the vectors (its parameters at p + p0, its state at
+ * s + s0, its signals first; the wrapper's head, PZD_SHAPING_INNER_*, says where), and
+ * the wrapper writes the shaped reference as the signal after the inner's. */
 #ifndef PZD_CONTROL_H
 #define PZD_CONTROL_H
 
@@ -28,6 +34,7 @@
 #include "pzd_law_pid.h"
 #include "pzd_law_smc.h"
 #include "pzd_law_adrc.h"
+#include "pzd_law_shaping.h"
 
 static inline void pzd_ctrl_step_open_loop(const double *p, int64_t n_p, double *s,
                                            int64_t n_s, int64_t k, double *y,
@@ -89,12 +96,12 @@ static inline void pzd_ctrl_step_adrc_ff(const double *p, int64_t n_p, double *s
                             ref[0], ref[1], ref[2], sig, n_sig);
 }
 
-/* one tick of the built-in controller kind (PZD_KIND_*); an unknown kind does nothing
- * (pzd_ctrl_check refuses it) */
-static inline void pzd_ctrl_step(int64_t kind, const double *p, int64_t n_p, double *s,
-                                 int64_t n_s, int64_t k, double *y, const double *ref,
-                                 const double *oracle, double *u_out, double *sig,
-                                 int64_t n_sig)
+/* one tick of a built-in controller kind that wraps none (PZD_KIND_OPEN_LOOP ..
+ * PZD_KIND_ADRC_FF); another kind does nothing (pzd_ctrl_check refuses it) */
+static inline void pzd_ctrl_step_builtin(int64_t kind, const double *p, int64_t n_p,
+                                         double *s, int64_t n_s, int64_t k, double *y,
+                                         const double *ref, const double *oracle,
+                                         double *u_out, double *sig, int64_t n_sig)
 {
     switch (kind) {
     case PZD_KIND_OPEN_LOOP:
@@ -121,6 +128,65 @@ static inline void pzd_ctrl_step(int64_t kind, const double *p, int64_t n_p, dou
     }
 }
 
+/* the inner controller's step of a wrapper whose head's inner block is at p[h], given
+ * the shaped reference r3; the shaped value is the signal after the inner's */
+static inline void pzd_ctrl_step_inner(const double *p, int64_t h, double *s, int64_t k,
+                                       double *y, const double *r3, const double *oracle,
+                                       double *u_out, double *sig)
+{
+    const int64_t n_sig = (int64_t)p[h + PZD_SHAPING_INNER_N_SIG];
+    pzd_ctrl_step_builtin((int64_t)p[h + PZD_SHAPING_INNER_KIND],
+                          p + (int64_t)p[h + PZD_SHAPING_INNER_P0],
+                          (int64_t)p[h + PZD_SHAPING_INNER_N_P],
+                          s + (int64_t)p[h + PZD_SHAPING_INNER_S0],
+                          (int64_t)p[h + PZD_SHAPING_INNER_N_S], k, y, r3, oracle, u_out, sig,
+                          n_sig);
+    sig[n_sig] = r3[0];
+}
+
+static inline void pzd_ctrl_step_shaped(const double *p, int64_t n_p, double *s, int64_t n_s,
+                                        int64_t k, double *y, const double *ref,
+                                        const double *oracle, double *u_out, double *sig,
+                                        int64_t n_sig)
+{
+    double r3[3];
+    (void)n_p; (void)n_s; (void)n_sig;
+    pzd_shape_table(p, s, ref[0], ref[1], ref[2], r3);
+    pzd_ctrl_step_inner(p, PZD_SHAPED_PARAMS_INNER, s, k, y, r3, oracle, u_out, sig);
+}
+
+static inline void pzd_ctrl_step_repetitive(const double *p, int64_t n_p, double *s,
+                                            int64_t n_s, int64_t k, double *y,
+                                            const double *ref, const double *oracle,
+                                            double *u_out, double *sig, int64_t n_sig)
+{
+    double r3[3];
+    (void)n_p; (void)n_s; (void)n_sig;
+    pzd_shape_repetitive(p, s, y[PZD_PIEZO_SAMPLE_VALUE], y[PZD_PIEZO_SAMPLE_VALID], ref[0],
+                         ref[1], ref[2], r3);
+    pzd_ctrl_step_inner(p, PZD_REPETITIVE_PARAMS_INNER, s, k, y, r3, oracle, u_out, sig);
+}
+
+/* one tick of the built-in controller kind (PZD_KIND_*); an unknown kind does nothing
+ * (pzd_ctrl_check refuses it) */
+static inline void pzd_ctrl_step(int64_t kind, const double *p, int64_t n_p, double *s,
+                                 int64_t n_s, int64_t k, double *y, const double *ref,
+                                 const double *oracle, double *u_out, double *sig,
+                                 int64_t n_sig)
+{
+    switch (kind) {
+    case PZD_KIND_SHAPED:
+        pzd_ctrl_step_shaped(p, n_p, s, n_s, k, y, ref, oracle, u_out, sig, n_sig);
+        break;
+    case PZD_KIND_REPETITIVE:
+        pzd_ctrl_step_repetitive(p, n_p, s, n_s, k, y, ref, oracle, u_out, sig, n_sig);
+        break;
+    default:
+        pzd_ctrl_step_builtin(kind, p, n_p, s, n_s, k, y, ref, oracle, u_out, sig, n_sig);
+        break;
+    }
+}
+
 /* the vectors' sizes of a kernel with a parameter head, a state head and signals */
 static inline int pzd_ctrl_sizes(int64_t n_p, int64_t p_head, int64_t n_s, int64_t s_head,
                                  int64_t n_sig, int64_t sig_min, const char **why)
@@ -140,11 +206,9 @@ static inline int pzd_ctrl_sizes(int64_t n_p, int64_t p_head, int64_t n_s, int64
     return 1;
 }
 
-/* whether pzd_ctrl_step(kind, p, n_p, s, n_s, ..., n_sig) stays within the vectors
- * (every size, every offset and count stored in p, the codes it switches on): 1, else
- * 0 and *why says what is wrong.  Call it once before a run. */
-static inline int pzd_ctrl_check(int64_t kind, const double *p, int64_t n_p, int64_t n_s,
-                          int64_t n_sig, const char **why)
+/* pzd_ctrl_check of a kind that wraps none */
+static inline int pzd_ctrl_check_builtin(int64_t kind, const double *p, int64_t n_p,
+                                         int64_t n_s, int64_t n_sig, const char **why)
 {
     *why = "";
     if (n_p < 0 || n_s < 0 || n_sig < 0) {
@@ -207,6 +271,165 @@ static inline int pzd_ctrl_check(int64_t kind, const double *p, int64_t n_p, int
     default:
         *why = "not a built-in controller kind";
         return 0;
+    }
+}
+
+/* a wrapper's inner block at p[h] (its head of p_head values, its state head of s_head):
+ * the inner kind one that wraps none, its parameters within p after the head, its state
+ * within s after the wrapper's, its signals before the wrapper's last, and the inner
+ * kind's own check on its block */
+static inline int pzd_shaping_inner_check(const double *p, int64_t n_p, int64_t h,
+                                          int64_t p_head, int64_t n_s, int64_t s_head,
+                                          int64_t n_sig, const char **why)
+{
+    const double *b = p + h;
+    int64_t kind, p0, np, s0, ns, nsig;
+    if (n_sig < 1) {
+        *why = "too few signals for the wrapper (its inner controller's and r_shaped)";
+        return 0;
+    }
+    if (!pzd_count_ok(b[PZD_SHAPING_INNER_KIND], PZD_KIND_OPEN_LOOP, PZD_KIND_ADRC_FF)) {
+        *why = "the inner controller's kind is not a built-in kind that wraps none";
+        return 0;
+    }
+    if (!pzd_count_ok(b[PZD_SHAPING_INNER_P0], p_head, n_p)
+        || !pzd_count_ok(b[PZD_SHAPING_INNER_N_P], 0, n_p - (int64_t)b[PZD_SHAPING_INNER_P0])) {
+        *why = "the inner controller's parameters lie beyond the wrapper's parameter vector";
+        return 0;
+    }
+    if (!pzd_count_ok(b[PZD_SHAPING_INNER_S0], s_head, n_s)
+        || !pzd_count_ok(b[PZD_SHAPING_INNER_N_S], 0, n_s - (int64_t)b[PZD_SHAPING_INNER_S0])) {
+        *why = "the inner controller's state lies beyond the wrapper's state";
+        return 0;
+    }
+    if (!pzd_count_ok(b[PZD_SHAPING_INNER_N_SIG], 0, n_sig - 1)) {
+        *why = "the inner controller's signals and r_shaped exceed the wrapper's signals";
+        return 0;
+    }
+    kind = (int64_t)b[PZD_SHAPING_INNER_KIND];
+    p0 = (int64_t)b[PZD_SHAPING_INNER_P0];
+    np = (int64_t)b[PZD_SHAPING_INNER_N_P];
+    s0 = (int64_t)b[PZD_SHAPING_INNER_S0];
+    ns = (int64_t)b[PZD_SHAPING_INNER_N_S];
+    nsig = (int64_t)b[PZD_SHAPING_INNER_N_SIG];
+    (void)s0;
+    return pzd_ctrl_check_builtin(kind, p + p0, np, ns, nsig, why);
+}
+
+static inline int pzd_shaped_check(const double *p, int64_t n_p, int64_t n_s, int64_t n_sig,
+                                   const char **why)
+{
+    int64_t t0, p0;
+    if (!pzd_ctrl_sizes(n_p, PZD_SHAPED_PARAMS_SIZE, n_s, PZD_SHAPED_STATE_SIZE, n_sig, 1,
+                        why)
+        || !pzd_shaping_inner_check(p, n_p, PZD_SHAPED_PARAMS_INNER, PZD_SHAPED_PARAMS_SIZE,
+                                    n_s, PZD_SHAPED_STATE_SIZE, n_sig, why)) {
+        return 0;
+    }
+    p0 = (int64_t)p[PZD_SHAPED_PARAMS_INNER + PZD_SHAPING_INNER_P0]
+         + (int64_t)p[PZD_SHAPED_PARAMS_INNER + PZD_SHAPING_INNER_N_P];
+    if (!pzd_count_ok(p[PZD_SHAPED_PARAMS_TABLE0], p0, n_p)) {
+        *why = "the table lies before the inner controller's parameters' end or beyond the "
+               "parameter vector";
+        return 0;
+    }
+    t0 = (int64_t)p[PZD_SHAPED_PARAMS_TABLE0];
+    if (!pzd_count_ok(p[PZD_SHAPED_PARAMS_N_ROWS], 1, (n_p - t0) / 3)) {
+        *why = "the table's rows are not an integer >= 1 within the parameter vector";
+        return 0;
+    }
+    if (!pzd_count_ok(p[PZD_SHAPED_PARAMS_PERIODIC], 0, 1)) {
+        *why = "the table's periodic flag is not 0 or 1";
+        return 0;
+    }
+    return 1;
+}
+
+static inline int pzd_repetitive_check(const double *p, int64_t n_p, int64_t n_s,
+                                       int64_t n_sig, const char **why)
+{
+    int64_t N, m, lead, q0, lu, le, u0, e0, p0, s0;
+    const double *b = p + PZD_REPETITIVE_PARAMS_INNER;
+    if (!pzd_ctrl_sizes(n_p, PZD_REPETITIVE_PARAMS_SIZE, n_s, PZD_REPETITIVE_STATE_SIZE,
+                        n_sig, 1, why)) {
+        return 0;
+    }
+    if (!pzd_count_ok(p[PZD_REPETITIVE_PARAMS_PERIOD], 1, (int64_t)1 << 30)
+        || !pzd_count_ok(p[PZD_REPETITIVE_PARAMS_M], 0, (int64_t)1 << 30)
+        || !pzd_count_ok(p[PZD_REPETITIVE_PARAMS_LEAD], 0, (int64_t)1 << 30)) {
+        *why = "the period, the filter's half-length m or the lead is not an integer in "
+               "range";
+        return 0;
+    }
+    N = (int64_t)p[PZD_REPETITIVE_PARAMS_PERIOD];
+    m = (int64_t)p[PZD_REPETITIVE_PARAMS_M];
+    lead = (int64_t)p[PZD_REPETITIVE_PARAMS_LEAD];
+    if (N < m + lead + 1) {
+        *why = "the period is shorter than m + lead + 1 (u_{k+1} needs only past errors)";
+        return 0;
+    }
+    if (!pzd_count_ok(p[PZD_REPETITIVE_PARAMS_Q0], PZD_REPETITIVE_PARAMS_SIZE,
+                      n_p - (2 * m + 1))) {
+        *why = "the filter's coefficients lie beyond the parameter vector";
+        return 0;
+    }
+    q0 = (int64_t)p[PZD_REPETITIVE_PARAMS_Q0];
+    if (!pzd_count_ok(p[PZD_REPETITIVE_PARAMS_LU], N + m + 1, n_s)
+        || !pzd_count_ok(p[PZD_REPETITIVE_PARAMS_LE], N + m + 1, n_s)) {
+        *why = "a ring buffer is shorter than period + m + 1 or longer than the state";
+        return 0;
+    }
+    lu = (int64_t)p[PZD_REPETITIVE_PARAMS_LU];
+    le = (int64_t)p[PZD_REPETITIVE_PARAMS_LE];
+    if (!pzd_count_ok(p[PZD_REPETITIVE_PARAMS_U0], PZD_REPETITIVE_STATE_SIZE, n_s - lu)
+        || !pzd_count_ok(p[PZD_REPETITIVE_PARAMS_E0], PZD_REPETITIVE_STATE_SIZE, n_s - le)) {
+        *why = "a ring buffer lies beyond the state";
+        return 0;
+    }
+    u0 = (int64_t)p[PZD_REPETITIVE_PARAMS_U0];
+    e0 = (int64_t)p[PZD_REPETITIVE_PARAMS_E0];
+    if (u0 < e0 + le && e0 < u0 + lu) {
+        *why = "the two ring buffers overlap";
+        return 0;
+    }
+    if (!(isfinite(p[PZD_REPETITIVE_PARAMS_GAIN]) && isfinite(p[PZD_REPETITIVE_PARAMS_LIMIT])
+          && p[PZD_REPETITIVE_PARAMS_LIMIT] >= 0.0 && isfinite(p[PZD_REPETITIVE_PARAMS_TS])
+          && p[PZD_REPETITIVE_PARAMS_TS] > 0.0)) {
+        *why = "the gain, the limit (>= 0) or Ts (> 0) is not finite";
+        return 0;
+    }
+    if (!pzd_shaping_inner_check(p, n_p, PZD_REPETITIVE_PARAMS_INNER, q0 + 2 * m + 1, n_s,
+                                 PZD_REPETITIVE_STATE_SIZE, n_sig, why)) {
+        return 0;
+    }
+    p0 = (int64_t)b[PZD_SHAPING_INNER_P0];
+    s0 = (int64_t)b[PZD_SHAPING_INNER_S0];
+    if (s0 < (u0 > e0 ? u0 + lu : e0 + le)) {
+        *why = "the inner controller's state overlaps the ring buffers";
+        return 0;
+    }
+    (void)p0;
+    return 1;
+}
+
+/* whether pzd_ctrl_step(kind, p, n_p, s, n_s, ..., n_sig) stays within the vectors
+ * (every size, every offset and count stored in p, the codes it switches on): 1, else
+ * 0 and *why says what is wrong.  Call it once before a run. */
+static inline int pzd_ctrl_check(int64_t kind, const double *p, int64_t n_p, int64_t n_s,
+                                 int64_t n_sig, const char **why)
+{
+    *why = "";
+    if (n_p < 0 || n_s < 0 || n_sig < 0) {
+        *why = "a negative size";
+        return 0;
+    }
+    switch (kind) {
+    case PZD_KIND_SHAPED:
+        return pzd_shaped_check(p, n_p, n_s, n_sig, why);
+    case PZD_KIND_REPETITIVE:
+        return pzd_repetitive_check(p, n_p, n_s, n_sig, why);
+    default:
+        return pzd_ctrl_check_builtin(kind, p, n_p, n_s, n_sig, why);
     }
 }
 
