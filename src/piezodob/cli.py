@@ -837,7 +837,7 @@ def _add_learn_parser(sub: Any) -> None:
 def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.config import apply_overrides, load_scenario
     from piezodob.experiments.learning import LearningSettings, learn, load_loop_model
-    from piezodob.experiments.runner import dumps
+    from piezodob.experiments.runner import dumps, resolve_controllers
     from piezodob.report.learning import iteration_table, write_outputs
 
     settings = LearningSettings(  # refuse bad settings before any simulation
@@ -852,6 +852,7 @@ def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
                          f"{sc.kind!r}")
     if args.gains:
         sc = _with_gains(sc, args.gains, [args.controller])
+    resolve_controllers(sc, [args.controller])  # an unknown name before the model file
     model = None if args.model is None else load_loop_model(args.model, args.controller)
     result = learn(sc, args.controller, model=model, quick=args.quick, progress=progress,
                    **{k: v for k, v in settings.as_dict().items()})

@@ -634,12 +634,13 @@ def _period_ticks(reference: Any, Ts: float) -> int:
 def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench,
               model: DynamicsModel, source: str, meta: dict[str, Any], quick: bool,
               progress: Progress | None) -> LearningResult:
-    from piezodob.control.shaping import Repetitive
-    from piezodob.experiments.scan_metrics import reference_metrics
-
     st = bench.setup
     Ts, seed0 = st.bench.Ts, st.bench.seed
     N = _period_ticks(st.reference, Ts)
+
+    from piezodob.control.shaping import Repetitive
+    from piezodob.experiments.scan_metrics import reference_metrics
+
     periods = settings.iterations + 1
     lead = settings.lead if settings.lead is not None else _rc_lead(model)
     q = settings.q_cutoff_hz
