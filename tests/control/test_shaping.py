@@ -10,7 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from piezodob.control import FeedforwardTable, LinearFeedback, Shaped, load_table, save_table
+from piezodob.control import (
+    FeedforwardTable,
+    LinearFeedback,
+    OpenLoop,
+    Repetitive,
+    Shaped,
+    load_table,
+    save_table,
+)
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 from piezodob.experiments.registry import build_controller, probe_model
 from piezodob.plants import PiezoActuator
@@ -166,3 +174,259 @@ def test_shaped_python_and_compiled_engines_agree_bit_for_bit(name: str) -> None
     c = simulate(PiezoActuator(), inner, REF, 1.0)
     assert not np.array_equal(a.v, c.v)  # the table shapes it
     assert np.array_equal(a.reference, c.reference)
+
+
+# --- repetitive control -------------------------------------------------------------------
+# The theory (docs/theory.md, "Repetitive control"): with T(z) the loop's dynamics from the
+# reference it is given to the measurement and S = 1 - T, the error at a harmonic
+# z = exp(j w), w = 2 pi h / N (z^N = 1), settles to
+#     E = S R (1 - Q) / (1 - Q (1 - g z^lead T))
+# (zero where Q = 1: the internal model), and the learning converges when
+#     rho = max_w |Q (1 - g z^lead T)| < 1.
+# The loop below has a closed form: a first-order discrete plant y_{k+1} = a y_k + b x_k
+# (b = 1 - a) under LinearFeedback x = g_ff r~ + kp e~ + ki Ts sum e~ (e~ = r~ - y).
+A_POLE, KP, KI, TS = 0.9, 0.5, 20.0, 1e-3
+
+
+def _loop_t(w: np.ndarray) -> np.ndarray:
+    z = np.exp(1j * w)
+    P = (1 - A_POLE) / z / (1 - A_POLE / z)
+    C = KP + KI * TS / (1 - 1 / z)
+    return P * (1.0 + C) / (1 + P * C)
+
+
+def _q_of(q: tuple[float, ...], w: np.ndarray) -> np.ndarray:
+    m = (len(q) - 1) // 2
+    return np.real(sum(qj * np.exp(1j * j * w) for j, qj in zip(range(-m, m + 1), q,
+                                                                strict=True)))
+
+
+def _poly_t() -> tuple[np.ndarray, np.ndarray]:
+    """T = Tn / Td, coefficients of z^-i."""
+    Pn, Pd = np.array([0.0, 1 - A_POLE]), np.array([1.0, -A_POLE])
+    Cn, Cd = np.array([KP + KI * TS, -KP]), np.array([1.0, -1.0])
+    Tn = np.convolve(Pn, np.polyadd(Cd[::-1], Cn[::-1])[::-1])
+    Td = np.polyadd(np.convolve(Pd, Cd)[::-1], np.convolve(Pn, Cn)[::-1])[::-1]
+    return Tn, Td
+
+
+def _pole_radius(N: int, q: tuple[float, ...], g: float, lead: int) -> float:
+    """The largest |pole| of the whole loop (the RC and the feedback): the roots of
+    Td - z^-N Q Td + g z^-N Q z^lead Tn, a polynomial in w = z^-1 (poles z = 1/w)."""
+    Tn, Td = _poly_t()
+    m = (len(q) - 1) // 2
+    deg = N + m + Td.size + Tn.size
+    c = np.zeros(deg)
+    c[:Td.size] += Td
+    for j, qj in zip(range(-m, m + 1), q, strict=True):
+        c[N - j:N - j + Td.size] -= qj * Td
+        c[N - j - lead:N - j - lead + Tn.size] += g * qj * Tn
+    w = np.roots(c[::-1][np.argmax(c[::-1] != 0):])
+    return float(1.0 / np.abs(w).min())
+
+
+def _hand_loop(rc, r: np.ndarray, plant=None) -> np.ndarray:
+    """Drive rc (around LinearFeedback) on the first-order plant (or ``plant(x_hist, k)``
+    giving y_k); returns the errors r_k - y_k."""
+    s = rc.initial_state()
+    u, sig = np.zeros(1), np.zeros(len(rc.signal_names))
+    nan3 = np.full(3, np.nan)
+    y, xs, e = 0.0, [], np.empty(r.shape[0])
+    for k in range(r.shape[0]):
+        if plant is not None:
+            y = plant(xs, k)
+        rc.step(s, k, np.array([y, 1.0, 0.0]), r[k].reshape(3, 1).copy(), nan3, u, sig)
+        e[k] = r[k, 0] - y
+        xs.append(u[0])
+        if plant is None:
+            y = A_POLE * y + (1 - A_POLE) * u[0]
+    return e
+
+
+def _periodic_ref(N: int, n_ticks: int, harmonics=((1, 1e-6, 0.3), (3, 0.4e-6, -1.0))):
+    """Rows r, r', r'' of a sum of harmonics of the period N, exactly periodic (one period
+    computed, then repeated: sin(w k Ts) itself drifts by the rounding of its argument)."""
+    k = np.arange(N)
+    r = np.zeros((N, 3))
+    for h, amp, ph in harmonics:
+        w = 2 * np.pi * h / (N * TS)
+        r[:, 0] += amp * np.sin(w * k * TS + ph)
+        r[:, 1] += amp * w * np.cos(w * k * TS + ph)
+        r[:, 2] -= amp * w * w * np.sin(w * k * TS + ph)
+    return np.tile(r, (-(-n_ticks // N), 1))[:n_ticks]
+
+
+@pytest.mark.parametrize(("q", "g", "lead"), [((1.0,), 1.0, 1), ((0.25, 0.5, 0.25), 1.0, 2),
+                                              ((0.1, 0.2, 0.4, 0.2, 0.1), 0.5, 1)])
+def test_internal_model_steady_error_is_the_closed_form(q, g, lead) -> None:
+    """On a period-N reference the error settles to S R (1 - Q) / (1 - Q (1 - g z^l T))
+    at each harmonic: exactly zero with Q = 1 (the internal-model principle), the
+    closed form with a low-pass Q.  The convergence condition rho < 1 and the loop's
+    pole radius are computed first; the run lasts until the transient, which decays as
+    radius^k, is below 1e-12 of the amplitude (the tolerance, 1e-9 of it, leaves three
+    decades for the transient's constant)."""
+    N = 40
+    w = np.linspace(1e-4, np.pi, 4001)
+    rho = np.abs(_q_of(q, w) * (1 - g * np.exp(1j * w * lead) * _loop_t(w))).max()
+    radius = _pole_radius(N, q, g, lead)
+    assert rho < 1 and radius < 1
+    n_ticks = int(np.ceil(np.log(1e-12) / np.log(radius))) + N
+    harm = ((1, 1e-6, 0.3), (3, 0.4e-6, -1.0))
+    r = _periodic_ref(N, n_ticks, harm)
+    rc = Repetitive(LinearFeedback(kp=KP, ki=KI, Ts=TS, g_ff=1.0), N, gain=g, lead=lead, q=q,
+                    limit=1.0)
+    e = _hand_loop(rc, r)
+    k = np.arange(n_ticks - N, n_ticks)
+    expect = np.zeros(N)
+    for h, amp, ph in harm:
+        wh = 2 * np.pi * h / N
+        z = np.exp(1j * wh)
+        T = _loop_t(np.array([wh]))[0]
+        Q = _q_of(q, np.array([wh]))[0]
+        R = amp * np.exp(1j * (ph - np.pi / 2))  # the phasor of amp sin(w k + ph)
+        E = (1 - T) * (1 - Q) / (1 - Q * (1 - g * z**lead * T)) * R
+        expect += np.real(E * np.exp(1j * wh * k))
+    np.testing.assert_allclose(e[-N:], expect, rtol=0, atol=1e-9 * 1e-6)
+    if len(q) == 1:
+        assert np.abs(e[-N:]).max() <= 1e-9 * 1e-6
+    else:  # the low-pass Q leaves the closed form's error, not zero
+        assert np.abs(expect).max() > 1e-3 * 1e-6
+
+
+@pytest.mark.parametrize("delay", [1, 2, 3])
+def test_deadbeat_on_a_pure_delay_checks_the_rings_indexing(delay: int) -> None:
+    """Plant y_k = x_{k-d}, inner x = r~ (LinearFeedback g_ff = 1), gain 1, lead d, Q = 1:
+    e_k = r_k - r_{k-d} - u_{k-d} and u_k = u_{k-N} + e_{k-N+d} give e_k = 0 from the second
+    period on (an index off by one anywhere would leave an error of the reference's
+    increments).  In floats each e_k is a few roundings of values <= 2 max|r|:
+    |e_k| <= 16 eps max|r| bounds it generously."""
+    N = 25
+    r = _periodic_ref(N, 8 * N)
+    rc = Repetitive(LinearFeedback(kp=0.0, Ts=TS, g_ff=1.0), N, gain=1.0, lead=delay, q=(1.0,),
+                    limit=1.0)
+
+    def plant(xs, k):
+        return xs[k - delay] if k >= delay else 0.0
+
+    e = _hand_loop(rc, r, plant)
+    tol = 16 * np.finfo(float).eps * np.abs(r[:, 0]).max()
+    assert np.abs(e[N + delay + 1:]).max() <= tol
+    assert np.abs(e[:N]).max() > 1e3 * tol  # the first period is not learned yet
+
+
+def _rc_reference(r: np.ndarray, y: np.ndarray, valid: np.ndarray, N: int, g: float,
+                  lead: int, q: tuple[float, ...], limit: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The recursion with plain arrays (no rings): rows r~, r~', r~'' per tick, and
+    u_1..u_n."""
+    m = (len(q) - 1) // 2
+    n = r.shape[0]
+    off = N + m + 2  # u_{-off}.. and e_{-off}.. are zero
+    u = np.zeros(n + off + 2)
+    e = np.zeros(n + off + 2)
+    out = np.zeros((n, 3))
+    for k in range(n):
+        ek = r[k, 0] - y[k] if (np.isfinite(y[k]) and valid[k] != 0) else 0.0
+        e[k + off] = ek if np.isfinite(ek) else 0.0
+        acc = 0.0
+        for j in range(-m, m + 1):
+            acc += q[j + m] * (u[k + 1 - N + j + off] + g * e[k + 1 - N + j + lead + off])
+        acc = 0.0 if not np.isfinite(acc) else min(max(acc, -limit), limit)
+        u[k + 1 + off] = acc
+        uk, ukm1 = u[k + off], u[k - 1 + off]
+        out[k] = [r[k, 0] + uk, r[k, 1] + (acc - ukm1) / (2.0 * TS),
+                  r[k, 2] + (acc - 2.0 * uk + ukm1) / (TS * TS)]
+    return out, u[off + 1:off + n + 1]
+
+
+def test_repetitive_is_its_recursion_bit_for_bit() -> None:
+    """Tick by tick against the recursion written with plain arrays: r_shaped is r~, and
+    an InverseFeedforward with delay 1 and no feedback (x_cmd = r~ + Ts (r~' + Ts r~''/2))
+    sees r~' and r~''; NaN and invalid samples count as zero error; the limit clamps."""
+    N, g, lead, q, limit = 30, 0.7, 2, (0.1, 0.25, 0.3, 0.25, 0.1), 0.4e-6
+    inner = build_controller("ff", probe_model(), delay=1)
+    rc = Repetitive(inner, N, gain=g, lead=lead, q=q, limit=limit)
+    n = 200
+    r = _periodic_ref(N, n)
+    y = r[:, 0] + RNG.normal(size=n) * 0.3e-6
+    valid = np.ones(n)
+    y[50:53] = np.nan
+    valid[90:95] = 0.0
+    want, u_want = _rc_reference(r, y, valid, N, g, lead, q, limit)
+    s = rc.initial_state()
+    u, sig = np.zeros(1), np.zeros(len(rc.signal_names))
+    ix, ir = rc.signal_names.index("x_cmd"), rc.signal_names.index("r_shaped")
+    clamped = 0
+    for k in range(n):
+        rc.step(s, k, np.array([y[k], valid[k], 0.0]), r[k].reshape(3, 1).copy(),
+                np.full(3, np.nan), u, sig)
+        assert sig[ir] == want[k, 0], k
+        assert sig[ix] == want[k, 0] + TS * (want[k, 1] + 0.5 * TS * want[k, 2]), k
+        clamped += abs(want[k, 0] - r[k, 0]) == limit
+    assert clamped > 0
+    assert np.array_equal(rc.learned(s), u_want[-N:])  # u_{n-N+1}..u_n
+
+
+def test_repetitive_validation() -> None:
+    inner = build_controller("pid-ff", probe_model())
+    with pytest.raises(ParameterError, match="shorter than m \\+ lead \\+ 1"):
+        Repetitive(inner, 3, lead=2, q=(0.25, 0.5, 0.25))
+    with pytest.raises(ParameterError, match="symmetric"):
+        Repetitive(inner, 100, q=(0.2, 0.5, 0.3))
+    with pytest.raises(ParameterError, match="odd number"):
+        Repetitive(inner, 100, q=(0.5, 0.5))
+    with pytest.raises(ParameterError, match="sum to at most 1"):
+        Repetitive(inner, 100, q=(0.5, 0.5, 0.5))
+    with pytest.raises(ParameterError, match="gain"):
+        Repetitive(inner, 100, gain=2.5)
+    with pytest.raises(ParameterError, match="limit"):
+        Repetitive(inner, 100, limit=0.0)
+    with pytest.raises(PiezodobTypeError, match="period_ticks"):
+        Repetitive(inner, 100.0)  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="period Ts"):
+        Repetitive(OpenLoop(np.zeros(3)), 100)
+    with pytest.raises(ParameterError, match="itself a reference-shaping"):
+        Repetitive(Repetitive(inner, 100), 100)
+
+
+def _sine_at_rest(N: int) -> MultiSine:
+    """A period-N reference that starts at rest at 0 (the stage's rest): 120 - 100 cos +
+    a third harmonic, [m]."""
+    w = 2 * np.pi / (N * 1e-3)
+    return MultiSine(120e-6, [100e-6, 20e-6], [w, 3 * w], [-np.pi / 2, 0.3])
+
+
+def test_repetitive_reaches_the_sensor_floor_on_the_bench() -> None:
+    """pid-ff on the default bench, a 1 Hz reference with its third harmonic: the bare
+    loop's error is hundreds of nm; with repetitive control the steady error of the true
+    position falls to the floor of what the loop measures, the sensor's noise and ADC
+    quantization sqrt(sigma^2 + lsb^2 / 12) (2.2 nm here), which it cannot see: the
+    closed-form residual of the low-pass Q at 1-3 Hz, |S (1 - Q) R| / |1 - Q (1 - g z^l T)|
+    with 1 - Q ~ (w Ts)^2 / 4 ~ 1e-4, is below 0.1 nm."""
+    from piezodob.sim import Sensor
+
+    N = 1000
+    ref = _sine_at_rest(N)
+    inner = build_controller("pid-ff", probe_model())
+    base = simulate(PiezoActuator(), inner, ref, 6 * N * 1e-3)
+    rc = simulate(PiezoActuator(), Repetitive(inner, N, gain=0.3, lead=2), ref, 25 * N * 1e-3)
+    e_base = float(np.sqrt(np.mean((base.x - base.reference)[-2 * N:] ** 2)))
+    e_rc = float(np.sqrt(np.mean((rc.x - rc.reference)[-3 * N:] ** 2)))
+    s = Sensor()
+    floor = float(np.hypot(s.noise_rms, (s.hi - s.lo) / (2**s.bits - 1) / np.sqrt(12)))
+    assert e_rc <= floor, (e_rc, floor)
+    assert e_base >= 50 * e_rc, (e_base, e_rc)
+
+
+@pytest.mark.parametrize("name", ["pid-ff", "mdob-smc1", "adrc-ff"])
+def test_repetitive_python_and_compiled_engines_agree_bit_for_bit(name: str) -> None:
+    inner = build_controller(name, probe_model())
+    rc = Repetitive(inner, 200, gain=0.3, lead=1)
+    ref = _sine_at_rest(200)
+    a = simulate(PiezoActuator(), rc, ref, 0.6, engine="python")
+    b = simulate(PiezoActuator(), rc, ref, 0.6, engine="compiled")
+    assert a.params["engine"] == "python" and b.params["engine"] == "compiled"
+    assert a.v.tobytes() == b.v.tobytes()
+    for s in rc.signal_names:
+        assert a.signals[s].tobytes() == b.signals[s].tobytes(), s
+    assert not np.array_equal(a.signals["r_shaped"], a.reference)

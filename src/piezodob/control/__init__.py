@@ -13,7 +13,8 @@ designs: :class:`ADRC1Feedforward` (``adrc1-ff``), :class:`PiezoSMC1` (``smc1``,
 :class:`Guard` (the fault guard's settings), the velocity estimators.
 A loop's identified linear dynamics: :class:`DynamicsModel`.
 Reference shaping (feedforward tables, repetitive control) around any of them:
-:class:`Shaped`, :class:`FeedforwardTable`, :func:`save_table`, :func:`load_table`.
+:class:`Shaped`, :class:`Repetitive`, :class:`FeedforwardTable`, :func:`save_table`,
+:func:`load_table`.
 General control-affine plants:
 :class:`GeneralSMC` and :func:`smc`, :func:`dob_smc`, :func:`modified_dob_smc`.
 """
@@ -28,7 +29,13 @@ from piezodob.control.guard import Guard
 from piezodob.control.margins import LoopMargins, loop_margins
 from piezodob.control.pid import PIDFeedforward
 from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
-from piezodob.control.shaping import FeedforwardTable, Shaped, load_table, save_table
+from piezodob.control.shaping import (
+    FeedforwardTable,
+    Repetitive,
+    Shaped,
+    load_table,
+    save_table,
+)
 from piezodob.control.velocity import (
     FilteredDifference,
     LevantDifferentiator,
@@ -57,6 +64,7 @@ __all__ = [
     "PIDFeedforward",
     "PiezoSMC",
     "PiezoSMC1",
+    "Repetitive",
     "Shaped",
     "dob_smc",
     "load_table",

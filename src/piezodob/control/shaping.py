@@ -462,11 +462,13 @@ MAX_Q = 129
 
 
 def _check_q(q: object) -> np.ndarray:
-    try:
-        a = np.array(q, dtype=np.float64).ravel() if not isinstance(q, str) else None
-    except (TypeError, ValueError, OverflowError):
-        a = None
-    if a is None or np.ndim(q) != 1:
+    a: np.ndarray | None = None
+    if not isinstance(q, str | bytes):
+        try:
+            a = np.array(q, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            a = None
+    if a is None or a.ndim != 1:
         raise PiezodobTypeError(f"Repetitive: q must be a sequence of real numbers, got "
                                 f"{describe(q, 60)}")
     if a.size % 2 != 1 or a.size > MAX_Q or not np.isfinite(a).all():
@@ -508,8 +510,9 @@ class Repetitive(_Wrapper):
     period_ticks : int
         The reference's period ``N`` [ticks], ``m + lead + 1 <= N <=``
         :data:`MAX_PERIOD`.
-    gain : float, default 0.5
-        The learning gain ``g``, in [0, 2].
+    gain : float, default 0.3
+        The learning gain ``g``, in [0, 2] (0.3 with ``lead = 1`` converges around every
+        built-in controller on the default bench).
     lead : int, default 1
         The phase lead ``l`` [ticks] >= 0 (the loop's lag to compensate: about its delay
         plus its group delay).
@@ -535,7 +538,7 @@ class Repetitive(_Wrapper):
 
     inner: Any
     period_ticks: int
-    gain: float = 0.5
+    gain: float = 0.3
     lead: int = 1
     q: tuple[float, ...] = (0.25, 0.5, 0.25)
     limit: float = 10e-6
