@@ -105,7 +105,7 @@ DEFAULT_TS = 1e-3
 def bench_from(section: dict[str, Any], plant: dict[str, Any] | None = None) -> Bench:
     """The default P-615-class bench with the scenario's ``[bench]`` overrides and its
     ``[plant]`` (true ``m, c, k`` [kg, N s/m, N/m], ``hysteresis_scale``,
-    ``creep_scale``, ``creep = false`` for none).
+    ``creep_scale``, ``creep = false`` for none, ``[plant.mode]`` a resonant stage).
 
     Parameters
     ----------
@@ -119,6 +119,10 @@ def bench_from(section: dict[str, Any], plant: dict[str, Any] | None = None) -> 
     base = dataclasses.replace(PiezoActuator(), **{k: pl[k] for k in ("m", "c", "k") if k in pl})
     if pl.get("creep", True) is False:
         base = dataclasses.replace(base, creep=None)
+    if "mode" in pl:  # the resonant stage: a payload mode, [plant.mode]
+        from piezodob.experiments.config import mode_from
+
+        base = dataclasses.replace(base, second_mode=mode_from(pl["mode"]))
     true_plant = scaled_plant(base, hysteresis=pl.get("hysteresis_scale", 1.0),
                               creep=pl.get("creep_scale", 1.0))
     return Bench(

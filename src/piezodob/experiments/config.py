@@ -34,6 +34,9 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
     [plant]      the true actuator: m, c, k (Table 1 by default), hysteresis_scale
                  (Bouc-Wen gains d_p, A), creep_scale (creep weights), creep (false:
                  none)
+    [plant.mode] a resonant stage (plants.piezo.SecondMode): frequency_hz, zeta,
+                 mass (kg, default 0.1), sensed ("payload" by default: the sensor
+                 measures the platform; or "actuator")
     [bench]      noise_nm, adc_bits, dac_bits, delay, seed, n_sub, Ts
     [input]      v_min, v_max, cycles, period            (identification)
     [validation] reversals, rate, seed                   (identification)
@@ -52,11 +55,14 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from piezodob._io import read_text_file
 from piezodob._validation import describe as _show  # one-line, bounded repr
 from piezodob.errors import ScenarioError
+
+if TYPE_CHECKING:
+    from piezodob.plants.piezo import SecondMode
 
 __all__ = [
     "Scenario",
@@ -64,6 +70,7 @@ __all__ = [
     "apply_overrides",
     "builtin_names",
     "load_scenario",
+    "mode_from",
     "parse_scenario",
     "parse_toml",
     "read_toml",
@@ -109,6 +116,10 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "quick": {"time_scale": _POS, "cycles": _INT, "reversals": _INT},
     "windows": {},  # free names, each a pair
 }
+#: ``[plant.mode]``: the resonant stage's payload mode (required, optional keys)
+_MODE_KEYS = {"frequency_hz": _POS, "zeta": _POS, "mass": _POS, "sensed": _STR}
+_MODE_REQUIRED = ("frequency_hz", "zeta")
+_MODE_SENSED = ("payload", "actuator")
 _KINDS = ("tracking", "identification")
 #: a scenario name: it becomes a file name under --out, so no separators, no "..", no
 #: leading dot
@@ -129,6 +140,8 @@ _PHYSICAL: dict[str, tuple[float, str]] = {
     "plant.m": (1e6, "kg"), "plant.c": (1e12, "N s/m"), "plant.k": (1e12, "N/m"),
     "plant.hysteresis_scale": (1e3, ""), "plant.creep_scale": (1e3, ""),
     "bench.noise_nm": (1e9, "nm (1 m)"), "bench.Ts": (1.0, "s"),
+    "plant.mode.frequency_hz": (1e6, "Hz"), "plant.mode.zeta": (1e3, ""),
+    "plant.mode.mass": (1e6, "kg"),
     "input.v_min": (1e4, "V"), "input.v_max": (1e4, "V"),
     "validation.rate": (1e6, "V/s"),
     **{k: (3.2e7, "s (a year)") for k in ("duration", "reference.period", "reference.dwell",
@@ -294,6 +307,43 @@ def _check_gain_table(source: str, controller: str, table: dict[str, Any]) -> No
     check_gains(controller, table, f"{source}: [gains.{controller}]")
 
 
+def _check_mode_table(source: str, table: object) -> None:
+    """A ``[plant.mode]`` table: its keys, the required ones, a known sensed point and a
+    mode the plant accepts (:class:`~piezodob.plants.piezo.SecondMode`)."""
+    from piezodob.errors import ParameterError
+
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{source}: key 'plant.mode': expected a table [plant.mode] "
+                            f"with {', '.join(_MODE_KEYS)}, got {_show(table)}")
+    for sub, v in table.items():
+        rule = _MODE_KEYS.get(sub)
+        if rule is None:
+            raise ScenarioError(f"{source}: unknown key {_show(f'plant.mode.{sub}')}; allowed "
+                                f"in [plant.mode]: {', '.join(_MODE_KEYS)}")
+        _check(source, f"plant.mode.{sub}", v, rule)
+    for key in _MODE_REQUIRED:
+        if key not in table:
+            raise ScenarioError(f"{source}: missing key 'plant.mode.{key}' (a [plant.mode] "
+                                f"needs {' and '.join(_MODE_REQUIRED)})")
+    sensed = table.get("sensed", "payload")
+    if sensed not in _MODE_SENSED:
+        raise ScenarioError(f"{source}: key 'plant.mode.sensed': expected one of "
+                            f"{', '.join(_MODE_SENSED)}, got {_show(sensed)}")
+    try:
+        mode_from(table)
+    except ParameterError as exc:
+        raise ScenarioError(f"{source}: [plant.mode]: {exc}") from None
+
+
+def mode_from(table: dict[str, Any]) -> SecondMode:
+    """The :class:`~piezodob.plants.piezo.SecondMode` of a validated ``[plant.mode]``
+    table (``sensed`` "payload" and ``mass`` 0.1 kg by default)."""
+    from piezodob.plants.piezo import SecondMode
+
+    return SecondMode(mass=table.get("mass", 0.1), frequency_hz=table["frequency_hz"],
+                      damping_ratio=table["zeta"], sensed=table.get("sensed", "payload"))
+
+
 def _check_controllers_build(source: str, data: dict[str, Any]) -> None:
     """Build every controller of a tracking scenario with its gains on a probe model, so
     that a gain the constructor rejects (``L * Ts >= 1``, an infeasible bandwidth) is
@@ -350,6 +400,9 @@ def parse_scenario(data: dict[str, Any], source: str,
             for sub, v in value.items():
                 if key == "gains" and isinstance(v, dict):
                     _check_gain_table(source, sub, v)
+                    continue
+                if key == "plant" and sub == "mode":
+                    _check_mode_table(source, v)
                     continue
                 rule = _PAIR if key == "windows" else _SECTIONS[key].get(sub)
                 if rule is None:
