@@ -36,7 +36,7 @@ import scipy.signal
 from piezodob._validation import as_finite_1d, check_int, describe
 from piezodob.errors import ModelFileError, ParameterError, PiezodobTypeError
 
-__all__ = ["TS_MAX", "TS_MIN", "DynamicsModel"]
+__all__ = ["TS_MAX", "TS_MIN", "DynamicsModel", "delayed_filter"]
 
 #: the sampling periods a model may have [s] (0.1 us to 1 s)
 TS_MIN = 1e-7
@@ -44,6 +44,16 @@ TS_MAX = 1.0
 
 #: the poles' largest allowed modulus (strictly stable, with a margin for rounding)
 _STABLE = 1.0 - 1e-12
+
+
+def delayed_filter(num: Any, den: Any, delay: int, u: np.ndarray) -> np.ndarray:
+    """``z^-delay num(z^-1) / den(z^-1)`` applied to ``u`` from rest (the output has
+    ``u``'s length): the one implementation of :meth:`DynamicsModel.response`, also for
+    coefficients not (yet) validated, as the identification's iterations have them."""
+    y = np.zeros(u.size)
+    if delay < u.size:
+        y[delay:] = scipy.signal.lfilter(num, den, u[: u.size - delay])
+    return y
 
 
 def _coefficients(name: str, values: Any) -> tuple[float, ...]:
@@ -241,12 +251,7 @@ class DynamicsModel:
         DataError
             ``u`` not 1-D or not finite.
         """
-        x = as_finite_1d("u", u, min_length=0)
-        y = np.zeros_like(x)
-        d = self.delay
-        if d < x.size:
-            y[d:] = scipy.signal.lfilter(self.num, self.den, x[: x.size - d])
-        return y
+        return delayed_filter(self.num, self.den, self.delay, as_finite_1d("u", u, min_length=0))
 
     # -- data --------------------------------------------------------------------
 
