@@ -167,6 +167,15 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, help="the output folder")
     e.add_argument("--force", action="store_true",
                    help="write into a folder that holds other files")
+    e.add_argument("--feedforward", metavar="FILE",
+                   help="a feedforward table (piezodob-feedforward JSON): the controller is "
+                   "given the reference shaped by it, the table baked in")
+    e.add_argument("--rc-period-ticks", type=int, metavar="N",
+                   help="wrap the controller in repetitive control of period N ticks")
+    e.add_argument("--rc-gain", type=float, metavar="G",
+                   help="the repetitive controller's learning gain (0.3)")
+    e.add_argument("--rc-lead", type=int, metavar="L",
+                   help="the repetitive controller's phase lead [ticks] (1)")
     _add_montecarlo_parser(sub)
     _add_hw_parsers(sub)
     return p
@@ -537,8 +546,15 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
     if gains:
         gains = check_gains(args.controller, gains, "--set/--gains")
     model = load_model(args.model) if args.model else None
+    table = None
+    if args.feedforward:
+        from piezodob.control.shaping import load_table
+
+        table = load_table(args.feedforward)
     paths = export_c(args.controller, args.out, model=model, gains=gains or None, Ts=args.Ts,
-                     delay=args.delay, real=args.real, force=args.force)
+                     delay=args.delay, real=args.real, force=args.force, feedforward=table,
+                     rc_period_ticks=args.rc_period_ticks, rc_gain=args.rc_gain,
+                     rc_lead=args.rc_lead)
     print(f"{args.controller} exported: {', '.join(str(p) for p in paths.values())}")
     return 0
 

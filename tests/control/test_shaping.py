@@ -48,6 +48,8 @@ def test_row_semantics() -> None:
 def test_table_validation() -> None:
     with pytest.raises(DataError, match="shape"):
         FeedforwardTable(np.zeros((4, 2)), 1e-3, True)
+    with pytest.raises(DataError, match=r"delta\[1, 2\] \(delta_dd\).*at most 1e\+12"):
+        FeedforwardTable(np.array([[0, 0, 0], [0, 0, 2e12]]), 1e-3, True)
     with pytest.raises(DataError, match=r"delta\[2, 1\]"):
         FeedforwardTable(np.array([[0, 0, 0]] * 2 + [[0, np.nan, 0]]), 1e-3, True)
     with pytest.raises(ParameterError, match="Ts"):
@@ -57,15 +59,18 @@ def test_table_validation() -> None:
 
 
 def test_save_load_bit_for_bit(tmp_path: Path) -> None:
-    """Floats written with repr: the reloaded table is the same bit for bit (signed zeros,
-    subnormals and extremes included)."""
+    """Floats written with repr: the reloaded table is the same bit for bit (the extremes
+    included); magnitudes below 2**-126, signed zeros and subnormals, are stored as +0.0."""
     d = RNG.normal(size=(64, 3)) * 1e-6
-    d[0] = [-0.0, 5e-324, 1.7976931348623157e308]
-    d[1] = [0.1 + 0.2, -1e-300, 2.0**-1074 * 3]
+    d[0] = [-0.0, 5e-324, 1e12]
+    d[1] = [0.1 + 0.2, -1e-300, 2.0**-126]
+    d[2] = [-1.0, -1e6, np.nextafter(2.0**-126, 0)]
     t = FeedforwardTable(d, 1e-3 / 3, False, {"scenario": "x", "rms": [1.5, 2.5]})
     save_table(t, tmp_path / "t.json")
     u = load_table(tmp_path / "t.json")
     assert u.delta.tobytes() == t.delta.tobytes()
+    assert t.delta[0].tobytes() == np.array([0.0, 0.0, 1e12]).tobytes()
+    assert t.delta[1, 1:].tolist() == [0.0, 2.0**-126] and t.delta[2, 2] == 0.0
     assert u.Ts == t.Ts and u.periodic is False and dict(u.meta) == dict(t.meta)
     data = json.loads((tmp_path / "t.json").read_text())
     assert data["format"] == "piezodob-feedforward" and data["version"] == 1

@@ -77,6 +77,12 @@ MAX_ROWS = 2**24
 MAX_TABLE_BYTES = 1024 * 1024 * 1024
 #: the columns of a table: the shaping offset and its first two derivatives
 COLUMNS = ("delta", "delta_d", "delta_dd")
+#: largest ``|delta|`` [m], ``|delta'|`` [m/s], ``|delta''|`` [m/s^2] of a table: the piezo
+#: loop's reference limits (``piezodob.sim.loop.PIEZO_REFERENCE_LIMITS``)
+TABLE_LIMITS = (1.0, 1e6, 1e12)
+#: magnitudes below this (the smallest normal single-precision number) are stored as 0:
+#: no stage resolves them, and the single-precision export could not hold them
+TABLE_TINY = 2.0**-126
 
 #: where a wrapper's inner controller lies in the wrapper's vectors (the first block of
 #: every wrapper's parameter head): its kind, the offset and size of its parameters, the
@@ -107,7 +113,8 @@ class FeedforwardTable:
     ----------
     delta : array_like, shape (n, 3)
         The shaping offset and its first two derivatives at each tick [m, m/s,
-        m/s^2], finite, ``1 <= n <=`` :data:`MAX_ROWS`.
+        m/s^2], finite, within :data:`TABLE_LIMITS`, ``1 <= n <=`` :data:`MAX_ROWS`;
+        magnitudes below :data:`TABLE_TINY` (1.2e-38) are stored as +0.0.
     Ts : float
         The sampling period of the rows [s], in (0, 1].
     periodic : bool
@@ -120,7 +127,8 @@ class FeedforwardTable:
     Raises
     ------
     DataError
-        A ``delta`` of another shape, empty, too long or not finite.
+        A ``delta`` of another shape, empty, too long, not finite or beyond
+        :data:`TABLE_LIMITS`.
     ParameterError
         A bad ``Ts``.
     PiezodobTypeError
@@ -146,6 +154,13 @@ class FeedforwardTable:
             i, j = (int(v) for v in np.argwhere(bad)[0])
             raise DataError(f"FeedforwardTable.delta[{i}, {j}] ({COLUMNS[j]}) is "
                             f"{float(a[i, j])!r}; every value must be finite")
+        big = np.abs(a) > np.array(TABLE_LIMITS)
+        if big.any():
+            i, j = (int(v) for v in np.argwhere(big)[0])
+            raise DataError(f"FeedforwardTable.delta[{i}, {j}] ({COLUMNS[j]}) is "
+                            f"{float(a[i, j])!r}; at most {TABLE_LIMITS[j]:g} in magnitude "
+                            "(m, m/s, m/s^2: check the units)")
+        a[np.abs(a) < TABLE_TINY] = 0.0  # signed zeros and subnormals too: +0.0
         a.setflags(write=False)
         object.__setattr__(self, "delta", a)
         object.__setattr__(self, "Ts", _ts_ok(self.Ts, "FeedforwardTable.Ts"))

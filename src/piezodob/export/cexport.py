@@ -27,10 +27,10 @@ import numpy as np
 from piezodob._io import output_set
 from piezodob._validation import describe as _show
 from piezodob.control.adrc import ADRC_PARAMS, ADRC_STATE
-from piezodob.control.basic import IFF_PARAMS, IFF_SIGNALS, IFF_STATE
+from piezodob.control.basic import IFF_PARAMS, IFF_STATE
 from piezodob.control.guard import Guard
-from piezodob.control.pid import PID_PARAMS, PID_SIGNALS, PID_STATE
-from piezodob.control.piezo_smc import SMC_PARAMS, SMC_SIGNALS, SMC_STATE
+from piezodob.control.pid import PID_PARAMS, PID_STATE
+from piezodob.control.piezo_smc import SMC_PARAMS, SMC_STATE
 from piezodob.errors import OutputPathError, ParameterError
 from piezodob.experiments.gains import PHYSICAL_MARGIN
 from piezodob.export.csource import amalgamate, header, macros, real_array
@@ -59,6 +59,23 @@ _LAWS = {
     "pzd_law_smc.h": ("pzd_law_smc(q, s->x, (int64_t)pzd_elapsed(s), y, valid, ref, ref_d, "
                       "ref_dd, PZD_K(0.0), s->sig)"),
 }
+#: a reference-shaping wrapper's exported step: its pre-step (pzd_law_shaping.h) shapes the
+#: reference into r3, then the inner law runs on its blocks of the vectors
+#: (``PZD_INNER_P0``, ``PZD_INNER_S0``) with r3, and r_shaped follows its signals
+_PRE = {
+    "shaped": "pzd_shape_table(q, s->x, ref, ref_d, ref_dd, r3);",
+    "repetitive": "pzd_shape_repetitive(q, s->x, y, valid, ref, ref_d, ref_dd, r3);",
+}
+
+
+def _wrapped_law(law: str) -> str:
+    """The inner law's call of :data:`_LAWS` on the inner blocks and the shaped r3."""
+    call = _LAWS[law]
+    name, args = call.split("(", 1)
+    args = (args.replace("q, s->x", "q + PZD_INNER_P0, s->x + PZD_INNER_S0", 1)
+            .replace("ref, ref_d, ref_dd", "r3[0], r3[1], r3[2]", 1)
+            .replace("PZD_N_SIGNALS", "PZD_INNER_N_SIG"))
+    return f"{name}({args}"
 
 #: the thin wrappers of the exported API around the engine's law: the wrap-safe tick
 #: counter, pzd_init / pzd_reset / pzd_step
@@ -100,8 +117,8 @@ PZD_REAL pzd_step(pzd_state_t *s, const pzd_params_t *p, PZD_REAL y, int y_valid
 {
     const PZD_REAL *q = p->v;
     PZD_REAL valid = y_valid ? PZD_K(1.0) : PZD_K(0.0);
-    PZD_REAL v = @LAW@;
-    pzd_tick(s);
+@PRE@    PZD_REAL v = @LAW@;
+@POST@    pzd_tick(s);
     return v;
 }
 """
@@ -312,8 +329,9 @@ def check_export_gains(controller_name: str, gains: dict[str, float]) -> None:
 
 
 def _check_params(name: str, params: np.ndarray, layout: Any) -> None:
-    """Every parameter finite and, if not zero, a normal single-precision number."""
-    names = layout.names()
+    """Every parameter finite and, if not zero, a normal single-precision number
+    (``layout`` None: a table, its slots named by index)."""
+    names = layout.names() if layout is not None else ()
     for i, v in enumerate(params.tolist()):
         if not (math.isfinite(v) and (v == 0.0 or _FLOAT_TINY <= abs(v) <= _FLOAT_MAX)):
             where = names[i] if i < len(names) else f"tail[{i - len(names)}]"
@@ -351,44 +369,52 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
         raise ParameterError(f"export-c: controller name must be 1 to 64 letters, digits or "
                              f"'_.+-' (it is written into C), got "
                              f"{_show(name, 60) if isinstance(name, str) else type(name).__name__}")
-    from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
-    from piezodob.control.basic import InverseFeedforward
-    from piezodob.control.pid import PIDFeedforward
-    from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
-    from piezodob.control.velocity import OracleVelocity
+    from piezodob.control.shaping import Repetitive, Shaped
 
-    if isinstance(controller, PIDFeedforward):
-        p_lay, s_lay, signals, law = PID_PARAMS, PID_STATE, PID_SIGNALS.names(), "pzd_law_pid.h"
-    elif isinstance(controller, ADRCFeedforward | ADRC1Feedforward):
-        p_lay, s_lay, signals = ADRC_PARAMS, ADRC_STATE, tuple(controller.signal_names)
-        law = "pzd_law_adrc.h"
-    elif isinstance(controller, PiezoSMC | PiezoSMC1):
-        if isinstance(getattr(controller, "velocity", None), OracleVelocity):
-            raise ParameterError(f"export-c: {name} with OracleVelocity cannot be exported: a "
-                                 "real controller has no true velocity")
-        p_lay, s_lay, signals, law = SMC_PARAMS, SMC_STATE, SMC_SIGNALS.names(), "pzd_law_smc.h"
-    elif isinstance(controller, InverseFeedforward):
-        p_lay, s_lay, signals, law = IFF_PARAMS, IFF_STATE, IFF_SIGNALS.names(), "pzd_law_ff.h"
-    else:
-        raise ParameterError(f"export-c: {name} is not exported yet; exported: "
-                             f"{', '.join(EXPORTED)}")
+    wrapper = controller if isinstance(controller, Shaped | Repetitive) else None
+    inner = controller.inner if wrapper is not None else controller
+    p_lay, s_lay, law = _law_of(inner, name)
     params = np.asarray(controller.params(), dtype=np.float64)
     state = np.asarray(controller.initial_state(), dtype=np.float64)
-    _check_params(name, params, p_lay)
+    signals = tuple(controller.signal_names)
+    p0 = s0 = 0
+    pre = post = ""
+    if wrapper is not None:
+        w_lay, w_state = _wrapper_layouts(wrapper)
+        p0 = int(params[w_lay.index("inner.p0")])
+        s0 = int(params[w_lay.index("inner.s0")])
+        _check_params(name, params[:p0], w_lay)
+        _check_params(name, params[p0:p0 + inner.params().size], p_lay)
+        _check_params(name, params[p0 + inner.params().size:], None)
+        kind = "shaped" if isinstance(wrapper, Shaped) else "repetitive"
+        pre = f"    PZD_REAL r3[3];\n    {_PRE[kind]}\n"
+        post = "    s->sig[PZD_INNER_N_SIG] = r3[0];\n"
+        law_call = _wrapped_law(law)
+    else:
+        _check_params(name, params, p_lay)
+        law_call = _LAWS[law]
     if p_lay is SMC_PARAMS:  # the C's tick difference saturates at 2^31 (wrap-safe)
         from piezodob.control.piezo_smc import NEVER_TICK
 
-        k_on = float(params[SMC_PARAMS.index("k_on")])
+        k_on = float(params[p0 + SMC_PARAMS.index("k_on")])
         if 2.0**31 <= k_on < NEVER_TICK:
             raise ParameterError(f"export-c: {name}: the observer's switch-on tick {k_on:.0f} "
                                  "is beyond the C's 2**31-tick horizon (24.8 days at 1 kHz); "
                                  "switch it on sooner")
-    pm = [*macros("PZD_P", p_lay), f"#define PZD_P_HEAD {p_lay.size}"]
-    sm = [*macros("PZD_S", s_lay), f"#define PZD_S_HEAD {s_lay.size}"]
+    pm = [*macros("PZD_P", p_lay, p0), f"#define PZD_P_HEAD {p0 + p_lay.size}"]
+    sm = [*macros("PZD_S", s_lay, s0), f"#define PZD_S_HEAD {s0 + s_lay.size}"]
+    roots = [law]
+    if wrapper is not None:  # the wrapper's head (PZD_PW_*, PZD_SW_*) and the inner blocks
+        pm = [*pm, "/* the reference-shaping wrapper's head; the inner controller's block "
+              "(PZD_P_* above) at PZD_INNER_P0 */", *macros("PZD_PW", w_lay),
+              f"#define PZD_INNER_P0 {p0}"]
+        sm = [*sm, *macros("PZD_SW", w_state), f"#define PZD_INNER_S0 {s0}",
+              f"#define PZD_INNER_N_SIG {len(inner.signal_names)}"]
+        roots.append("pzd_law_shaping.h")
     if real not in ("double", "float"):
         raise ParameterError(f"export-c: real must be 'double' or 'float', got {real!r}")
     h = header(name, params.size, state.size, signals, pm, sm, real)
-    engine, _ = amalgamate([law], {"pzd_common.h"})
+    engine, _ = amalgamate(roots, {"pzd_common.h"})
     names = ", ".join(f'"{s}"' for s in signals) or '""'
     c = (f"/* piezodob_ctrl.c: the {name} controller, exported by piezodob.  Generated.\n"
          " * The law, guard, compensator and play chain below are piezodob's engine\n"
@@ -403,10 +429,47 @@ def c_sources(controller: Any, name: str, real: str = "double") -> dict[str, str
          + "\n}};\n\n"
          f"const char *const PZD_SIGNAL_NAMES[PZD_N_SIGNALS] = {{{names}}};\n\n"
          + "static const PZD_REAL " + real_array("PZD_INITIAL_STATE", state) + "\n"
-         + _WRAPPERS.replace("@LAW@", _LAWS[law]))
+         + _WRAPPERS.replace("@LAW@", law_call).replace("@PRE@", pre).replace("@POST@", post))
     return {"piezodob_ctrl.h": h, "piezodob_ctrl.c": c, "pzd_linux.c": _LINUX,
             "pzd_teensy/pzd_teensy.ino": _ARDUINO, "sfun_pzd.c": _SFUNCTION,
-            "README.md": _readme(name, controller, params.size, state.size, signals)}
+            "README.md": _readme(name, inner, params.size, state.size, signals, wrapper)}
+
+
+def _law_of(controller: Any, name: str) -> tuple[Any, Any, str]:
+    """The parameter and state layouts and the law header of a built-in controller."""
+    from piezodob.control.adrc import ADRC1Feedforward, ADRCFeedforward
+    from piezodob.control.basic import InverseFeedforward
+    from piezodob.control.pid import PIDFeedforward
+    from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
+    from piezodob.control.velocity import OracleVelocity
+
+    if isinstance(controller, PIDFeedforward):
+        return PID_PARAMS, PID_STATE, "pzd_law_pid.h"
+    if isinstance(controller, ADRCFeedforward | ADRC1Feedforward):
+        return ADRC_PARAMS, ADRC_STATE, "pzd_law_adrc.h"
+    if isinstance(controller, PiezoSMC | PiezoSMC1):
+        if isinstance(getattr(controller, "velocity", None), OracleVelocity):
+            raise ParameterError(f"export-c: {name} with OracleVelocity cannot be exported: a "
+                                 "real controller has no true velocity")
+        return SMC_PARAMS, SMC_STATE, "pzd_law_smc.h"
+    if isinstance(controller, InverseFeedforward):
+        return IFF_PARAMS, IFF_STATE, "pzd_law_ff.h"
+    raise ParameterError(f"export-c: {name} is not exported yet; exported: "
+                         f"{', '.join(EXPORTED)} (and Shaped / Repetitive around them)")
+
+
+def _wrapper_layouts(wrapper: Any) -> tuple[Any, Any]:
+    from piezodob.control.shaping import (
+        REPETITIVE_PARAMS,
+        REPETITIVE_STATE,
+        SHAPED_PARAMS,
+        SHAPED_STATE,
+        Shaped,
+    )
+
+    if isinstance(wrapper, Shaped):
+        return SHAPED_PARAMS, SHAPED_STATE
+    return REPETITIVE_PARAMS, REPETITIVE_STATE
 
 
 def _range_note(controller: Any) -> str:
@@ -453,8 +516,33 @@ def _faults_readme(controller: Any) -> str:
             f"{guard.effective_ramp_rate:g} V/s.{slew}")
 
 
+def _shaping_readme(wrapper: Any) -> str:
+    """The README's paragraph on a reference-shaping wrapper (empty without one)."""
+    if wrapper is None:
+        return ""
+    from piezodob.control.shaping import Shaped
+
+    if isinstance(wrapper, Shaped):
+        t = wrapper.table
+        rows = "periodic: row k % n" if t.periodic else "then zeros"
+        what = (f"a feedforward table of {t.n_rows} rows ({rows}) "
+                "baked into `PZD_PARAMS` (from `PZD_PW_TABLE0`, row-major: delta, delta', "
+                "delta''); the row is counted in the state (`PZD_SW_ROW`), from 0 at "
+                "`pzd_init`/`pzd_reset`")
+    else:
+        what = (f"repetitive control of period {wrapper.period_ticks} ticks (gain "
+                f"{wrapper.gain:g}, lead {wrapper.lead}, Q = {list(wrapper.q)}, |u| <= "
+                f"{wrapper.limit:g} m), learning from the error `ref - y` as it runs: its "
+                "rings of u and e are in the state (they restart from zero at "
+                "`pzd_init`/`pzd_reset`; pass the target reference, not a shaped one)")
+    return (f"\nReference shaping: the controller is given `ref + delta` (and its derivatives) "
+            f"by {what}. Signal `r_shaped` is the reference it was given; the inner "
+            "controller's parameters are at `PZD_INNER_P0` (its `PZD_P_*` include the "
+            "offset), its state at `PZD_INNER_S0`.\n")
+
+
 def _readme(name: str, controller: Any, n_params: int, n_state: int,
-            signals: tuple[str, ...]) -> str:
+            signals: tuple[str, ...], wrapper: Any = None) -> str:
     return f"""# {name}: exported by piezodob
 
 Build the library and the harnesses:
@@ -490,7 +578,7 @@ build, whose literals are all `float` too (`PZD_K`): it compiles clean under
 `-Wdouble-promotion -Wconversion -Wfloat-equal -Wshadow`.
 
 {_faults_readme(controller)}
-
+{_shaping_readme(wrapper)}
 Tick counter: `s.k` is an unsigned 32-bit count that wraps after 2^32 ticks (49.7 days
 at 1 kHz); every time comparison uses `s.k - s.k0`, wrap-safe (`-DPZD_K0=...` starts it
 elsewhere, to test the wrap).
@@ -503,7 +591,9 @@ elsewhere, to test the wrap).
 
 def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: Any = None,
              gains: dict[str, float] | None = None, Ts: float = 1e-3, delay: int = 0,
-             real: str = "double", force: bool = False) -> dict[str, Path]:
+             real: str = "double", force: bool = False, feedforward: Any = None,
+             rc_period_ticks: int | None = None, rc_gain: float | None = None,
+             rc_lead: int | None = None) -> dict[str, Path]:
     """Write a built-in controller as a C99 library into ``out_dir``.
 
     Parameters
@@ -525,6 +615,15 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
         The default ``PZD_REAL`` of the header.
     force : bool, default False
         Write into a folder that holds other files.
+    feedforward : FeedforwardTable, optional
+        Export the controller given the reference shaped by this table
+        (:class:`~piezodob.control.shaping.Shaped`; the table baked into ``PZD_PARAMS``;
+        its period must be ``Ts``).
+    rc_period_ticks : int, optional
+        Export it inside repetitive control of this period
+        (:class:`~piezodob.control.shaping.Repetitive`).
+    rc_gain, rc_lead : float, int, optional
+        The repetitive controller's gain and lead (its defaults when not given).
 
     Returns
     -------
@@ -536,7 +635,9 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
     ParameterError
         An unknown or not yet exported controller (its name echoed cut short), bad gains
         or gains outside their physical range (:func:`check_export_gains`), a folder
-        with other files.
+        with other files, a table of another period, bad repetitive settings, a table
+        and repetitive control together (one wrapper: fold the table into the learning,
+        or learn the table first).
     """
     from piezodob.experiments.registry import CONTROLLERS, build_controller
 
@@ -570,10 +671,11 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
     from piezodob.experiments.modelio import model_to_dict
 
     ctrl = build_controller(controller_name, model, Ts=Ts, delay=delay, gains=gains)
+    ctrl, shaping = _wrap(ctrl, feedforward, rc_period_ticks, rc_gain, rc_lead)
     files = c_sources(ctrl, controller_name, real)
     files["export.json"] = json.dumps(
         {"controller": controller_name, "Ts": Ts, "delay": delay, "real": real,
-         "gains": gains or {},
+         "gains": gains or {}, **({"shaping": shaping} if shaping else {}),
          "model": {"class": type(model).__name__, "source": source,
                    "n_operators": int(model.n_operators), **model_to_dict(model)}},
         indent=2) + "\n"
@@ -582,3 +684,38 @@ def export_c(controller_name: str, out_dir: str | os.PathLike[str], *, model: An
             (stage / fname).parent.mkdir(parents=True, exist_ok=True)
             (stage / fname).write_text(text, encoding="utf-8")
     return {fname: out / fname for fname in files}
+
+
+def _wrap(ctrl: Any, feedforward: Any, rc_period_ticks: int | None, rc_gain: float | None,
+          rc_lead: int | None) -> tuple[Any, dict[str, Any] | None]:
+    """The exported controller: ``ctrl``, or ``ctrl`` inside a reference-shaping wrapper,
+    and the wrapper's description for ``export.json``."""
+    from piezodob.control.shaping import FeedforwardTable, Repetitive, Shaped
+    from piezodob.errors import PiezodobTypeError
+
+    rc_extra = rc_gain is not None or rc_lead is not None
+    if feedforward is not None and (rc_period_ticks is not None or rc_extra):
+        raise ParameterError("export-c: a feedforward table and repetitive control cannot "
+                             "be exported together (one reference-shaping wrapper: learn "
+                             "the periodic shaping into the table, or use one of them)")
+    if feedforward is not None:
+        if not isinstance(feedforward, FeedforwardTable):
+            raise PiezodobTypeError(f"export-c: feedforward must be a FeedforwardTable, got "
+                                    f"{type(feedforward).__name__}")
+        w = Shaped(ctrl, feedforward)
+        return w, {"kind": "shaped", "n_rows": feedforward.n_rows,
+                   "periodic": feedforward.periodic, "Ts": feedforward.Ts,
+                   "meta": dict(feedforward.meta)}
+    if rc_period_ticks is None:
+        if rc_extra:
+            raise ParameterError("export-c: the repetitive controller's gain and lead need "
+                                 "its period (rc_period_ticks / --rc-period-ticks)")
+        return ctrl, None
+    kw: dict[str, Any] = {}
+    if rc_gain is not None:
+        kw["gain"] = rc_gain
+    if rc_lead is not None:
+        kw["lead"] = rc_lead
+    rc = Repetitive(ctrl, rc_period_ticks, **kw)
+    return rc, {"kind": "repetitive", "period_ticks": rc.period_ticks, "gain": rc.gain,
+                "lead": rc.lead, "q": list(rc.q), "limit": rc.limit}
