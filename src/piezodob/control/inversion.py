@@ -68,6 +68,9 @@ Method = Literal["zpetc", "exact"]
 #: default radius below which a zero is inverted causally (see the module docstring)
 DEFAULT_ZERO_RADIUS = 0.9
 
+#: distance from the unit circle within which a zero has no bounded inverse
+_ON_CIRCLE = 1e-9
+
 #: relative size below which an impulse response's tail is negligible (double precision)
 _NEGLIGIBLE = 1e-17
 
@@ -258,9 +261,15 @@ def design_inverse(model: DynamicsModel, *, method: Method = "zpetc",
         raise ParameterError(f"zero_radius must be in (0, 1], got {rho!r}")
     zeros = model.zeros
     mod = np.abs(zeros)
-    inside = mod < rho
-    outside = (mod > 1.0 / rho) if method == "exact" else np.zeros(zeros.size, bool)
-    near = ~inside & ~outside
+    # zero phase for the zeros of the annulus in the left half plane (high frequency:
+    # above a quarter of the sampling rate) and any on the circle; the others of the
+    # annulus are low-frequency zeros whose exact inverse is slow but accurate, while
+    # zero phase would divide by B_u(1)^2 ~ 0
+    on_circle = np.abs(mod - 1.0) <= _ON_CIRCLE
+    near = (((mod >= rho) & (mod <= 1.0 / rho) & (zeros.real <= 0.0)) | on_circle
+            if method == "exact" else mod >= rho)
+    inside = ~near & (mod < 1.0)
+    outside = ~near & ~inside
     b_s, b_u = _poly(zeros[inside]), _poly(zeros[near])
     z_o = zeros[outside]
     c = _poly(1.0 / z_o)

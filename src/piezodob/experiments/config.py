@@ -44,6 +44,12 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
                  observer, fault, windows -- are scaled by it; the reference is not:
                  a quick run is the first part of the full one), cycles, reversals
                  (identification)
+    [feedforward] (tracking) shapes every controller's reference
+                 (piezodob.experiments.feedforward): kind "inverse-dynamics" (the loop's
+                 dynamics identified on the bench, inverted stably): method ("exact" |
+                 "zpetc"), zero_radius, preview, f_max_hz, realisations, periods;
+                 kind "table": file (a feedforward table, relative to the scenario's
+                 folder)
 """
 
 from __future__ import annotations
@@ -62,6 +68,7 @@ from piezodob._validation import describe as _show  # one-line, bounded repr
 from piezodob.errors import ScenarioError
 
 if TYPE_CHECKING:
+    from piezodob.experiments.feedforward import FeedforwardSpec
     from piezodob.plants.piezo import SecondMode
 
 __all__ = [
@@ -114,6 +121,9 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "input": {"v_min": _NUM, "v_max": _NUM, "cycles": _INT, "period": _POS},
     "validation": {"reversals": _INT, "rate": _POS, "seed": _INT0},
     "quick": {"time_scale": _POS, "cycles": _INT, "reversals": _INT},
+    "feedforward": {"kind": _STR, "file": _STR, "method": _STR, "zero_radius": _POS,
+                    "preview": _INT0, "f_max_hz": _POS, "realisations": _INT,
+                    "periods": _INT},
     "windows": {},  # free names, each a pair
 }
 #: ``[plant.mode]``: the resonant stage's payload mode (required, optional keys)
@@ -226,6 +236,13 @@ class Scenario:
     def kind(self) -> str:
         """``"tracking"`` or ``"identification"``."""
         return self.data["kind"]
+
+    @property
+    def feedforward(self) -> FeedforwardSpec | None:
+        """The ``[feedforward]`` table as a validated spec (``None`` without one)."""
+        from piezodob.experiments.feedforward import spec_from
+
+        return spec_from(self.data, self.source, self.folder)
 
     def section(self, name: str) -> dict[str, Any]:
         """A table (empty if absent)."""
@@ -482,6 +499,13 @@ def parse_scenario(data: dict[str, Any], source: str,
             raise ScenarioError(f"{source}: key 'input.v_min' must be < input.v_max")
     if folder is None and not source.startswith("<"):
         folder = Path(source).resolve().parent
+    if "feedforward" in data:  # into its frozen spec once here, so that errors show now
+        from piezodob.experiments.feedforward import spec_from
+
+        if data["kind"] != "tracking":
+            raise ScenarioError(f"{source}: table [feedforward] applies to tracking "
+                                "scenarios only")
+        spec_from(data, source, None if folder is None else Path(folder))
     return Scenario(data, source, None if folder is None else Path(folder))
 
 

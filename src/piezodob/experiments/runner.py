@@ -25,6 +25,7 @@ from piezodob._validation import describe
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import Scenario, ScenarioError
+from piezodob.experiments.feedforward import FeedforwardSpec
 from piezodob.experiments.gains import gains_for
 from piezodob.experiments.identification import IdentificationOutcome, run_identification
 from piezodob.experiments.metrics import tracking_metrics
@@ -306,19 +307,34 @@ def check_tracking_memory(data: dict[str, Any], bench: Bench, names: Sequence[st
 
 
 def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
-                    name: str) -> tuple[SimulationResult, dict[str, Any]]:
-    """One controller on a (timed) tracking scenario: its run and metrics."""
+                    name: str, feedforward: FeedforwardSpec | None = None
+                    ) -> tuple[SimulationResult, dict[str, Any]]:
+    """One controller on a (timed) tracking scenario: its run and metrics (with a
+    ``feedforward``: the controller wrapped in :class:`~piezodob.control.shaping.Shaped`,
+    the metrics against the target, and a ``feedforward`` entry saying what ran)."""
     ref = reference_of(data)
     ctrl = build_controller(name, model, Ts=bench.Ts, delay=int(bench.delay),
                             observer_on=data.get("observer", {}).get("on", 0.0),
                             gains=gains_for(data, name))
+    info: dict[str, Any] | None = None
+    if feedforward is not None:
+        from piezodob.control.shaping import Shaped
+        from piezodob.experiments.feedforward import feedforward_table
+
+        table, info = feedforward_table(feedforward, bench, model, name, ref,
+                                        data["duration"], gains=gains_for(data, name))
+        ctrl = Shaped(ctrl, table)
     res = simulate(bench.plant, ctrl, ref, data["duration"], force=force_of(data),
                    faults=faults_of(data), **bench.kwargs())
-    return res, tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak, ref)
+    metrics = tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak, ref)
+    if info is not None:
+        metrics["feedforward"] = info
+    return res, metrics
 
 
 def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
-                  controllers: Sequence[str] | None = None
+                  controllers: Sequence[str] | None = None, *,
+                  feedforward: FeedforwardSpec | None = None
                   ) -> list[Job[tuple[SimulationResult, dict[str, Any]]]]:
     """One job per controller of a (timed) tracking scenario.
 
@@ -332,6 +348,9 @@ def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
         The identified model the controllers are built around.
     controllers : sequence of str, optional
         Default: the scenario's ``controllers``.
+    feedforward : FeedforwardSpec, optional
+        Shape each controller's reference (:attr:`Scenario.feedforward
+        <piezodob.experiments.config.Scenario.feedforward>`).
 
     Returns
     -------
@@ -341,7 +360,8 @@ def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
     """
     names = list(controllers or data["controllers"])
     check_tracking_memory(data, bench, names)
-    return [Job(_run_controller, (data, bench, model, name), label=f"{data['name']}: {name}",
+    return [Job(_run_controller, (data, bench, model, name, feedforward),
+                label=f"{data['name']}: {name}",
                 cost=data["duration"] / bench.Ts * bench.n_sub) for name in names]
 
 
@@ -358,14 +378,17 @@ def tracking_outcome(data: dict[str, Any], controllers: Sequence[str],
 
 def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                  controllers: list[str] | None = None,
-                 progress: Progress | None = None, *, workers: int = 1) -> TrackingOutcome:
+                 progress: Progress | None = None, *, workers: int = 1,
+                 feedforward: FeedforwardSpec | None = None) -> TrackingOutcome:
     """Run each controller of a (timed) tracking scenario on the bench.
 
     ``workers`` threads run the controllers concurrently (see :func:`run_jobs`);
-    the outcome is the same for any number.
+    the outcome is the same for any number.  ``feedforward`` shapes each controller's
+    reference (:func:`tracking_jobs`).
     """
     names = list(controllers or data["controllers"])
-    runs = run_jobs(tracking_jobs(data, bench, model, names), workers, progress)
+    runs = run_jobs(tracking_jobs(data, bench, model, names, feedforward=feedforward),
+                    workers, progress)
     return tracking_outcome(data, names, runs)
 
 
@@ -481,7 +504,8 @@ def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[s
     resolve_controllers(scenario, controllers or None)
     check_tracking_memory(data, bench, controllers or data["controllers"])
     model = model_for(data, identified, bench, scenario.source, scenario.folder)
-    return run_tracking(data, bench, model, controllers, progress, workers=workers)
+    return run_tracking(data, bench, model, controllers, progress, workers=workers,
+                        feedforward=scenario.feedforward)
 
 
 def jsonable(obj: Any) -> Any:
