@@ -124,6 +124,11 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="write metrics.json and traces CSV here")
     s.add_argument("--quick", action="store_true", help="shortened run")
     s.add_argument("--json", action="store_true", help="print metrics as JSON")
+    s.add_argument("--feedforward", metavar="inverse-dynamics|FILE",
+                   help="shape every controller's reference: by the stable inverse of its "
+                   "loop's dynamics, identified on the bench (inverse-dynamics), or by a "
+                   "feedforward table file (e.g. written by piezodob learn); metrics stay "
+                   "against the target")
     _add_sample_options(s)
     i = sub.add_parser("identify", help="identify a PI model from a measured record (CSV: "
                        "columns v, x, optionally t)")
@@ -636,21 +641,28 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.report.html import markdown_table
 
     if args.sample is not None or args.spread is not None:
+        if args.feedforward:
+            raise UsageError("--feedforward applies to a plain run, not to --sample/--spread")
         return _cmd_simulate_sample(args, progress)
     sc = load_scenario(args.scenario)
-    if sc.kind == "identification" and (args.controller or args.gains):
+    if sc.kind == "identification" and (args.controller or args.gains or args.feedforward):
         raise UsageError(f"{args.scenario} is an identification scenario: it runs no "
-                         "controller (--controller and --gains apply to tracking scenarios)")
+                         "controller (--controller, --gains and --feedforward apply to "
+                         "tracking scenarios)")
     if args.set:
         sc = apply_overrides(sc, args.set)
     if args.gains:
         sc = _with_gains(sc, args.gains, args.controller)
+    if args.feedforward:
+        sc = _with_feedforward(sc, args.feedforward)
     outcome = run_scenario(sc, quick=args.quick, controllers=args.controller,
                            progress=progress)
     progress.done()
     if isinstance(outcome, TrackingOutcome):
         metrics = {"version": 1, "quick": args.quick,
                    "scenarios": {sc.name: {"controllers": outcome.metrics}}}
+        if sc.feedforward is not None:
+            metrics["scenarios"][sc.name]["feedforward"] = sc.feedforward.describe()
     else:
         metrics = {"version": 1, "quick": args.quick,
                    "scenarios": {sc.name: outcome.metrics}}
@@ -664,7 +676,47 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
                 write_traces(stage / f"{sc.name}.csv", outcome)
             atomic_write(stage / "metrics.json", lambda tmp: Path(tmp).write_text(text))
     print(dumps(metrics) if args.json else markdown_table(metrics))
+    if not args.json and isinstance(outcome, TrackingOutcome) and sc.feedforward is not None:
+        print(_feedforward_line(sc.feedforward, outcome.metrics))
     return 0
+
+
+def _with_feedforward(sc: Any, value: str) -> Any:
+    """The scenario with ``--feedforward inverse-dynamics|FILE`` as its ``[feedforward]``
+    (inverse-dynamics keeps the scenario's own inversion settings)."""
+    from piezodob.experiments.config import parse_scenario
+
+    data = dict(sc.data)
+    own = dict(data.get("feedforward", {}))
+    if value == "inverse-dynamics":
+        keep = {k: v for k, v in own.items() if k not in ("kind", "file")} \
+            if own.get("kind") == "inverse-dynamics" else {}
+        data["feedforward"] = {"kind": "inverse-dynamics", **keep}
+    else:
+        path = Path(value)
+        if not path.is_file():
+            raise UsageError(f"--feedforward {value}: no such table file (or give "
+                             "'inverse-dynamics')")
+        data["feedforward"] = {"kind": "table", "file": str(path.resolve())}
+    return parse_scenario(data, f"{sc.source} (with --feedforward {value})", sc.folder)
+
+
+def _feedforward_line(spec: Any, metrics: dict[str, Any]) -> str:
+    """One line saying which feedforward ran (and, identified, each loop's order)."""
+    d = spec.describe()
+    if d["kind"] == "table":
+        return f"feedforward: table {d['file']}"
+    orders = []
+    for name, m in metrics.items():
+        ident = m.get("feedforward", {}).get("identification", {})
+        if "order" in ident:
+            n, nm, dl = ident["order"]
+            orders.append(f"{name} (n={n}, m={nm}, d={dl}, validation "
+                          f"{100 * ident['validation_rel_rms']:.1f} %)")
+        else:
+            orders.append(f"{name} ({ident.get('source', '?')})")
+    return (f"feedforward: inverse-dynamics ({d['method']}); loop models: "
+            + ", ".join(orders))
 
 
 @_interruptible
