@@ -213,6 +213,13 @@ def save_table(table: FeedforwardTable, path: str | os.PathLike[str]) -> None:
     ``periodic``, ``columns`` (``["delta", "delta_d", "delta_dd"]``), ``n_rows``,
     ``meta`` and ``delta`` (a list of ``[delta, delta', delta'']`` rows).
 
+    Parameters
+    ----------
+    table : FeedforwardTable
+        The table.
+    path : str or path-like
+        The file to write (its folder must exist).
+
     Raises
     ------
     PiezodobTypeError
