@@ -879,6 +879,13 @@ def _add_learn_parser(sub: Any) -> None:
     lp.add_argument("--q-cutoff", type=float, default=None, metavar="HZ",
                     help="Q filter cutoff [Hz] (default: the highest that converges "
                     "robustly)")
+    lp.add_argument("--q-order", type=int, default=4, metavar="N",
+                    help="order of the Q filter's roll-off (default 4)")
+    lp.add_argument("--robust-gain", type=float, default=0.2, metavar="FRACTION",
+                    help="relative gain error the learning must tolerate besides the "
+                    "model's identified bound (default 0.2)")
+    lp.add_argument("--robust-delay", type=int, default=1, metavar="SAMPLES",
+                    help="samples of unmodelled delay it must tolerate (default 1)")
     lp.add_argument("--lead", type=int, default=None, metavar="SAMPLES",
                     help="lead of the P/PD laws and of rc (default: from the loop model)")
     lp.add_argument("--kp", type=float, default=1.0, help="P gain of --law p/pd (1)")
@@ -909,9 +916,11 @@ def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.report.learning import iteration_table, write_outputs
 
     settings = LearningSettings(  # refuse bad settings before any simulation
-        args.method, args.law, args.iterations, args.gain, args.q_cutoff, args.lead,
-        args.kp, args.kd, "warn" if args.allow_nonmonotone else "refuse",
-        not args.no_guard)
+        method=args.method, law=args.law, iterations=args.iterations, gain=args.gain,
+        q_cutoff_hz=args.q_cutoff, lead=args.lead, kp=args.kp, kd=args.kd,
+        on_nonmonotone="warn" if args.allow_nonmonotone else "refuse",
+        guard=not args.no_guard, q_order=args.q_order, robust_gain=args.robust_gain,
+        robust_delay=args.robust_delay)
     sc = load_scenario(args.scenario)
     if args.set:
         sc = apply_overrides(sc, args.set)
@@ -927,7 +936,9 @@ def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
     progress.done()
     opts = [("--method", args.method), ("--law", args.law),
             ("--iterations", args.iterations), ("--gain", args.gain),
-            ("--q-cutoff", args.q_cutoff), ("--lead", args.lead), ("--kp", args.kp),
+            ("--q-cutoff", args.q_cutoff), ("--q-order", args.q_order),
+            ("--robust-gain", args.robust_gain), ("--robust-delay", args.robust_delay),
+            ("--lead", args.lead), ("--kp", args.kp),
             ("--kd", args.kd), ("--model", args.model), ("--gains", args.gains)]
     command = " ".join(shlex.quote(str(a)) for a in [
         "piezodob", "learn", args.scenario, "--controller", args.controller,

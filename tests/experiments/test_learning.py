@@ -4,6 +4,7 @@ the divergence guard, the convergence check's refusal, the trials on the simulat
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import warnings
@@ -146,7 +147,7 @@ def test_learn_on_the_triangle(setup: TrackingSetup) -> None:
     # at least a factor 4 over 4 trials (1/16 in theory), monotone within the noise
     rms = res.rms_per_iteration_um
     assert rms[res.best] < rms[0] / 4
-    assert all(b <= a * 1.05 for a, b in zip(rms, rms[1:], strict=False))
+    assert all(b <= a * 1.05 for a, b in itertools.pairwise(rms))
     assert res.stopped == "completed" and res.best == int(np.argmin(
         [it["measured_rms_error_um"] for it in res.iterations]))
     # the kept table replays its trial bit for bit (data, not code)
@@ -189,7 +190,7 @@ def test_learn_p_type_and_robustness(setup: TrackingSetup) -> None:
     v = learn("triangle", "dob-smc", model=ROUGH, setup=setup, quick=True, iterations=3,
               variant=Variant(m=1.2, k=1.2, c=0.8, delay=True))
     rms = v.rms_per_iteration_um
-    assert all(b <= a * 1.05 for a, b in zip(rms, rms[1:], strict=False))
+    assert all(b <= a * 1.05 for a, b in itertools.pairwise(rms))
     assert rms[-1] < rms[0] / 2 and v.variant.delay is True
 
 

@@ -20,7 +20,7 @@ Iterative learning control (``method="ilc"``)
 
     Before the first trial the loop's dynamics ``G`` (from the reference the controller
     is given to the measured position) are identified for that controller on the
-    scenario's nominal bench (:func:`piezodob.experiments.dynamics_id.identify_loop`),
+    scenario's nominal bench (:func:`identify_loop`, with :mod:`~piezodob.experiments.dynamics_id`),
     or taken from a given model, the learning filter is designed
     (:func:`piezodob.control.ilc.design_filter`) and its monotone-convergence condition
     is checked *with the uncertainty bound* ``W`` (the model's identified bound and the
@@ -43,8 +43,12 @@ Repetitive control (``method="rc"``)
     One long run of ``iterations + 1`` periods of a periodic reference with
     ``Repetitive(controller, period, gain, lead, q)`` (:mod:`piezodob.control.shaping`,
     the internal model of the period in the loop's input); the metrics of each period
-    are the iterations (period 0 is the first, still unlearned).  The learned table is
-    the correction of the last period, as a periodic table.
+    are the iterations (period 0 is the first, still unlearned; each over its samples
+    after the first 0.5 s, a period wholly within them over all of its samples, flagged
+    ``in_start_skip``).  The learned table is the correction of the last period, as a
+    periodic table.  The default lead is the loop model's half-rise sample
+    (:func:`piezodob.control.ilc.design_filter`'s P-law default), the ``Q`` filter
+    :class:`~piezodob.control.shaping.Repetitive`'s default.
 
 P/PD-type ILC
     ``law="p"`` or ``"pd"`` (``piezodob learn --law``): ``L = kp z^lead`` or ``(kp + kd
@@ -76,12 +80,12 @@ from piezodob.sim.result import SimulationResult
 if TYPE_CHECKING:
     from piezodob.control.base import Controller
     from piezodob.control.dynamics import DynamicsModel
-    from piezodob.control.ilc import ConvergenceCheck, LearningFilter
+    from piezodob.control.ilc import ConvergenceCheck, LearningFilter, Robustness
     from piezodob.control.shaping import FeedforwardTable
 
 __all__ = ["GUARD_TOLERANCE", "LEARN_FROM", "LEARN_RAMP", "METHODS", "ConvergenceWarning",
            "ILCRun", "LearningResult", "LearningSettings", "Trial", "guard_stop",
-           "iterate_ilc", "learn", "learning_window", "load_loop_model"]
+           "identify_loop", "iterate_ilc", "learn", "learning_window", "load_loop_model"]
 
 Progress = Callable[[str], None]
 
@@ -133,6 +137,13 @@ class LearningSettings:
         The divergence guard (module docstring).
     guard_tolerance : float, default GUARD_TOLERANCE
         Relative growth the guard counts, in ``[0, 1]``.
+    q_order : int, default 4
+        The order of ``Q``'s roll-off (:class:`piezodob.control.ilc.LearningFilter`), in
+        ``[1, 64]``.
+    robust_gain, robust_delay : float and int, default 0.2 and 1
+        The robustness envelope the design and the check require besides the model's
+        identified bound (:class:`piezodob.control.ilc.Robustness`): a relative gain
+        error in ``[0, 1)`` and samples of unmodelled delay.
 
     Raises
     ------
@@ -151,6 +162,9 @@ class LearningSettings:
     on_nonmonotone: str = "refuse"
     guard: bool = True
     guard_tolerance: float = GUARD_TOLERANCE
+    q_order: int = 4
+    robust_gain: float = 0.2
+    robust_delay: int = 1
 
     def __post_init__(self) -> None:
         from piezodob.control.ilc import LAWS
@@ -182,10 +196,19 @@ class LearningSettings:
         if not 0.0 <= tol <= 1.0:
             raise ParameterError(f"guard_tolerance must be in [0, 1], got {tol!r}")
         set_(self, "guard_tolerance", tol)
+        set_(self, "q_order", check_int("q_order", self.q_order, 1, 64))
+        self.robustness()  # its own checks, naming the field
 
     def as_dict(self) -> dict[str, Any]:
         """The settings as a plain dict."""
         return dataclasses.asdict(self)
+
+    def robustness(self) -> Robustness:
+        """The model error the design and the check must tolerate besides the identified
+        bound."""
+        from piezodob.control.ilc import Robustness
+
+        return Robustness(self.robust_gain, self.robust_delay)
 
 
 @dataclass(eq=False)
@@ -327,12 +350,56 @@ class _Bench:
                                 s.reference)
 
 
-def _loop_model(setup: TrackingSetup, controller: str, gains: Mapping[str, float] | None
-                ) -> DynamicsModel:
-    """The loop's dynamics for ``controller``, identified on the nominal bench."""
-    from piezodob.experiments.dynamics_id import identify_loop
+#: the excitation of the loop identification: peak amplitude [m], periods of the
+#: multisine, its period [s]
+IDENT_AMPLITUDE = 1e-6
+IDENT_PERIODS = 4
+IDENT_PERIOD = 0.5
 
-    return identify_loop(setup, controller, gains=gains)
+
+def identify_loop(setup: TrackingSetup, controller: str,
+                  gains: Mapping[str, float] | None = None) -> DynamicsModel:
+    """The loop's dynamics ``G`` for ``controller``, identified on the scenario's nominal
+    bench (:mod:`piezodob.experiments.dynamics_id`).
+
+    A multisine of :data:`IDENT_AMPLITUDE` peak, periodic in :data:`IDENT_PERIOD`, from
+    ``2 / IDENT_PERIOD`` to 0.45 of the sampling rate, around the middle of the
+    scenario's reference, is played through the loop (:func:`~piezodob.experiments.
+    dynamics_id.bench_record`); a chirp over the same band, with another noise seed, is
+    the validation record; the model (order, delay, uncertainty bound) is
+    :func:`~piezodob.experiments.dynamics_id.identify_record`'s.
+
+    Parameters
+    ----------
+    setup : TrackingSetup
+        The scenario's setup (bench, hysteresis model, gains).
+    controller : str
+        The controller whose loop is identified.
+    gains : mapping, optional
+        Its gains over the scenario's.
+
+    Returns
+    -------
+    DynamicsModel
+    """
+    from piezodob.experiments import dynamics_id as di
+
+    Ts = setup.bench.Ts
+    t = np.arange(round(setup.duration / Ts)) * Ts
+    x = setup.reference.evaluate(t)[:, 0, 0]
+    offset = 0.5 * (float(x.min()) + float(x.max()))
+    period = round(IDENT_PERIOD / Ts)
+    band = (2.0 / IDENT_PERIOD, 0.45 / Ts)
+    exc = di.multisine(Ts, f_min=band[0], f_max=band[1], period=period,
+                       periods=IDENT_PERIODS, amplitude=IDENT_AMPLITUDE)
+    val = di.chirp(Ts, f_min=band[0], f_max=band[1], duration=IDENT_PERIODS * IDENT_PERIOD,
+                   amplitude=IDENT_AMPLITUDE)
+    g = setup.gains(controller, gains)
+    rec = di.bench_record(setup.bench, setup.model, exc, loop=controller, offset=offset,
+                          gains=g)
+    rec2 = di.bench_record(setup.bench, setup.model, val, loop=controller, offset=offset,
+                           gains=g, seed=setup.bench.seed + 1)
+    return di.identify_record(rec, rec2).model
 
 
 def _check_model(model: DynamicsModel, setup: TrackingSetup) -> None:
@@ -352,8 +419,9 @@ def _design(settings: LearningSettings, model: DynamicsModel
 
     filt = design_filter(model, law=settings.law,  # type: ignore[arg-type]
                          gain=settings.gain, q_cutoff_hz=settings.q_cutoff_hz,
-                         kp=settings.kp, kd=settings.kd, lead=settings.lead)
-    check = convergence(filt, model)
+                         q_order=settings.q_order, kp=settings.kp, kd=settings.kd,
+                         lead=settings.lead, robustness=settings.robustness())
+    check = convergence(filt, model, robustness=settings.robustness())
     if not check.robust:
         msg = (f"the {filt.law} learning law (gain {filt.gain:g}, Q cutoff "
                f"{filt.q_cutoff_hz:.4g} Hz) does not converge monotonically on the loop "
@@ -415,7 +483,8 @@ def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc"
           q_cutoff_hz: float | None = None, lead: int | None = None, kp: float = 1.0,
           kd: float = 0.0, model: DynamicsModel | None = None,
           on_nonmonotone: str = "refuse", guard: bool = True,
-          guard_tolerance: float = GUARD_TOLERANCE, quick: bool = False,
+          guard_tolerance: float = GUARD_TOLERANCE, q_order: int = 4,
+          robust_gain: float = 0.2, robust_delay: int = 1, quick: bool = False,
           variant: Variant | None = None, gains: Mapping[str, float] | None = None,
           setup: TrackingSetup | None = None,
           progress: Progress | None = None) -> LearningResult:
@@ -432,7 +501,7 @@ def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc"
     iterations : int, default 10
         Learning updates (trials after the first, or periods after the first).
     law, gain, q_cutoff_hz, lead, kp, kd, on_nonmonotone, guard, guard_tolerance
-        :class:`LearningSettings`.
+        :class:`LearningSettings` (as are ``q_order``, ``robust_gain``, ``robust_delay``).
     model : DynamicsModel, optional
         The loop model (e.g. from a ``model.json``); default identified for the
         controller on the scenario's nominal bench.
@@ -463,8 +532,11 @@ def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc"
     from piezodob.experiments.runner import resolve_controllers
 
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    settings = LearningSettings(method, law, iterations, gain, q_cutoff_hz, lead, kp, kd,
-                                on_nonmonotone, guard, guard_tolerance)
+    settings = LearningSettings(
+        method=method, law=law, iterations=iterations, gain=gain, q_cutoff_hz=q_cutoff_hz,
+        lead=lead, kp=kp, kd=kd, on_nonmonotone=on_nonmonotone, guard=guard,
+        guard_tolerance=guard_tolerance, q_order=q_order, robust_gain=robust_gain,
+        robust_delay=robust_delay)
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if not isinstance(sc, Scenario):
         raise PiezodobTypeError(f"scenario must be a Scenario or a name, got "
@@ -483,7 +555,7 @@ def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc"
     if model is None:
         if progress:
             progress(f"{sc.name}: identifying the loop's dynamics for {controller_name}")
-        model, source = _loop_model(st, controller_name, gains), "identified"
+        model, source = identify_loop(st, controller_name, gains), "identified"
     else:
         source = "given"
     _check_model(model, st)
@@ -643,9 +715,7 @@ def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench
 
     periods = settings.iterations + 1
     lead = settings.lead if settings.lead is not None else _rc_lead(model)
-    q = settings.q_cutoff_hz
-    rc = Repetitive(bench.controller, N, settings.gain, lead,
-                    *(() if q is None else (q,)))
+    rc = Repetitive(bench.controller, N, settings.gain, lead)
     if progress:
         progress(f"{sc.name}: one run of {periods} periods with repetitive control")
     duration = periods * N * Ts
@@ -654,13 +724,16 @@ def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench
     iters: list[dict[str, Any]] = []
     e_true = res.x - res.reference
     e_meas = _measured_error(res)
-    for p in range(periods):
-        sl = slice(p * N, (p + 1) * N)
+    skip = round(WINDOW_SKIP / Ts)
+    for p in range(periods):  # the start skip as always; a period wholly in it: whole
+        start = p * N if (p + 1) * N <= skip else max(p * N, skip)
+        sl = slice(start, (p + 1) * N)
         t = res.t[sl]
         e = e_true[sl] if e_true.ndim == 1 else e_true[sl, 0]
         em = e_meas[sl]
         rm = reference_metrics(t, res.x[sl], res.reference[sl], st.reference, start=t[0])
         iters.append({"iteration": p, "seed": seed0, "start_s": float(t[0]),
+                      "in_start_skip": (p + 1) * N <= skip,
                       "rms_error_um": float(np.sqrt(np.mean(e**2))) * 1e6,
                       "max_error_um": float(np.max(np.abs(e))) * 1e6, **rm,
                       "measured_rms_error_um": float(np.sqrt(np.mean(em**2))) * 1e6})
@@ -682,12 +755,13 @@ def _rc_lead(model: DynamicsModel) -> int:
 
 
 def _rc_correction(res: SimulationResult, N: int) -> np.ndarray:
-    """The repetitive correction of the last period (the signal the RC plug-in
-    records), or zeros if it records none."""
-    for key in ("rc_delta", "delta", "correction"):
-        if key in res.signals:
-            return np.asarray(res.signals[key][-N:], dtype=float)
-    return np.zeros(N)
+    """The repetitive correction ``u`` of the last period: the shaped reference the
+    plug-in records (``r_shaped``) minus the target."""
+    from piezodob.control.shaping import R_SHAPED
+
+    r = np.asarray(res.reference, dtype=float)
+    u = np.asarray(res.signals[R_SHAPED], dtype=float) - (r if r.ndim == 1 else r[:, 0])
+    return np.where(np.isfinite(u), u, 0.0)[-N:]
 
 
 def load_loop_model(path: str | Path, controller: str) -> DynamicsModel:
