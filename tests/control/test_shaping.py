@@ -320,7 +320,7 @@ def test_deadbeat_on_a_pure_delay_checks_the_rings_indexing(delay: int) -> None:
 
 
 def _rc_reference(r: np.ndarray, y: np.ndarray, valid: np.ndarray, N: int, g: float,
-                  lead: int, q: tuple[float, ...], limit: float
+                  lead: int, q: tuple[float, ...], limit: float, start: int = 0
                   ) -> tuple[np.ndarray, np.ndarray]:
     """The recursion with plain arrays (no rings): rows r~, r~', r~'' per tick, and
     u_1..u_n."""
@@ -331,7 +331,7 @@ def _rc_reference(r: np.ndarray, y: np.ndarray, valid: np.ndarray, N: int, g: fl
     e = np.zeros(n + off + 2)
     out = np.zeros((n, 3))
     for k in range(n):
-        ek = r[k, 0] - y[k] if (np.isfinite(y[k]) and valid[k] != 0) else 0.0
+        ek = r[k, 0] - y[k] if (k >= start and np.isfinite(y[k]) and valid[k] != 0) else 0.0
         e[k + off] = ek if np.isfinite(ek) else 0.0
         acc = 0.0
         for j in range(-m, m + 1):
@@ -344,20 +344,23 @@ def _rc_reference(r: np.ndarray, y: np.ndarray, valid: np.ndarray, N: int, g: fl
     return out, u[off + 1:off + n + 1]
 
 
-def test_repetitive_is_its_recursion_bit_for_bit() -> None:
+@pytest.mark.parametrize("start", [0, 37])
+def test_repetitive_is_its_recursion_bit_for_bit(start: int) -> None:
     """Tick by tick against the recursion written with plain arrays: r_shaped is r~, and
     an InverseFeedforward with delay 1 and no feedback (x_cmd = r~ + Ts (r~' + Ts r~''/2))
-    sees r~' and r~''; NaN and invalid samples count as zero error; the limit clamps."""
+    sees r~' and r~''; NaN and invalid samples, and the ticks before start_tick, count as
+    zero error; the limit clamps."""
     N, g, lead, q, limit = 30, 0.7, 2, (0.1, 0.25, 0.3, 0.25, 0.1), 0.4e-6
     inner = build_controller("ff", probe_model(), delay=1)
-    rc = Repetitive(inner, N, gain=g, lead=lead, q=q, limit=limit)
+    rc = Repetitive(inner, N, gain=g, lead=lead, q=q, limit=limit, start_tick=start)
     n = 200
     r = _periodic_ref(N, n)
     y = r[:, 0] + RNG.normal(size=n) * 0.3e-6
     valid = np.ones(n)
     y[50:53] = np.nan
     valid[90:95] = 0.0
-    want, u_want = _rc_reference(r, y, valid, N, g, lead, q, limit)
+    want, u_want = _rc_reference(r, y, valid, N, g, lead, q, limit, start)
+    assert not np.any(want[:start + N - lead - 2, 0] - r[:start + N - lead - 2, 0])
     s = rc.initial_state()
     u, sig = np.zeros(1), np.zeros(len(rc.signal_names))
     ix, ir = rc.signal_names.index("x_cmd"), rc.signal_names.index("r_shaped")

@@ -473,10 +473,10 @@ class Shaped(_Wrapper):
 #: lengths ``lu``, ``le`` and offsets ``u0``, ``e0`` in the state
 REPETITIVE_PARAMS = Layout("repetitive_params", [
     ("inner", SHAPING_INNER), "period", "gain", "lead", "m", "q0", "limit", "Ts", "lu", "u0",
-    "le", "e0"])
-#: :class:`Repetitive` state head: the ring slots of ``u_k`` and of ``e_k`` (the rings
-#: follow, then the inner controller's state)
-REPETITIVE_STATE = Layout("repetitive_state", ["iu", "ie"])
+    "le", "e0", "start_tick"])
+#: :class:`Repetitive` state head: the ring slots of ``u_k`` and of ``e_k``, the ticks
+#: counted until ``start_tick`` (the rings follow, then the inner controller's state)
+REPETITIVE_STATE = Layout("repetitive_state", ["iu", "ie", "n"])
 #: the longest period of a repetitive controller [ticks] (its rings: 16 bytes a tick)
 MAX_PERIOD = 1_000_000
 #: the longest ``Q`` filter (``2 m + 1`` coefficients)
@@ -511,7 +511,7 @@ class Repetitive(_Wrapper):
     """Plug-in repetitive control around a built-in controller: the reference shaped
     by an internal model of the period ``N``, learned from the error as it runs.
 
-    With ``e_k = r_k - y_k`` (0 for a NaN or invalid sample),
+    With ``e_k = r_k - y_k`` (0 for a NaN or invalid sample, and before ``start_tick``),
 
     .. math::
 
@@ -543,6 +543,10 @@ class Repetitive(_Wrapper):
         (``(1,)``: the pure internal model).
     limit : float, default 10e-6
         The largest ``|u|`` [m], > 0.
+    start_tick : int, default 0
+        The first tick whose error is learned (``e_k = 0`` before it: a start from rest
+        that is not part of the periodic motion is not learned), 0 to
+        :data:`MAX_ROWS`.
 
     Raises
     ------
@@ -564,6 +568,7 @@ class Repetitive(_Wrapper):
     lead: int = 1
     q: tuple[float, ...] = (0.25, 0.5, 0.25)
     limit: float = 10e-6
+    start_tick: int = 0
 
     kind: ClassVar[int] = KIND_REPETITIVE
 
@@ -589,6 +594,9 @@ class Repetitive(_Wrapper):
         limit = check_positive("Repetitive: limit", self.limit)
         if limit > 1.0:
             raise ParameterError(f"Repetitive: limit must be at most 1 m, got {limit!r}")
+        start = check_int("Repetitive: start_tick", self.start_tick, minimum=0,
+                          maximum=MAX_ROWS)
+        object.__setattr__(self, "start_tick", start)
         object.__setattr__(self, "period_ticks", N)
         object.__setattr__(self, "lead", lead)
         object.__setattr__(self, "gain", gain)
@@ -602,7 +610,7 @@ class Repetitive(_Wrapper):
         head = REPETITIVE_PARAMS.pack(
             inner=self._inner_block(p0, s0), period=float(N), gain=gain, lead=float(lead),
             m=float(m), q0=float(q0), limit=limit, Ts=float(inner.Ts), lu=float(lu),
-            u0=float(u0), le=float(le), e0=float(e0))
+            u0=float(u0), le=float(le), e0=float(e0), start_tick=float(start))
         packed = np.concatenate([head, qa, np.asarray(inner.params(), dtype=np.float64)])
         packed.setflags(write=False)
         state0 = np.concatenate([np.zeros(s0), inner.initial_state()])

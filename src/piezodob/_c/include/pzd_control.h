@@ -356,9 +356,10 @@ static inline int pzd_repetitive_check(const double *p, int64_t n_p, int64_t n_s
     }
     if (!pzd_count_ok(p[PZD_REPETITIVE_PARAMS_PERIOD], 1, (int64_t)1 << 30)
         || !pzd_count_ok(p[PZD_REPETITIVE_PARAMS_M], 0, (int64_t)1 << 30)
-        || !pzd_count_ok(p[PZD_REPETITIVE_PARAMS_LEAD], 0, (int64_t)1 << 30)) {
-        *why = "the period, the filter's half-length m or the lead is not an integer in "
-               "range";
+        || !pzd_count_ok(p[PZD_REPETITIVE_PARAMS_LEAD], 0, (int64_t)1 << 30)
+        || !pzd_count_ok(p[PZD_REPETITIVE_PARAMS_START_TICK], 0, (int64_t)1 << 30)) {
+        *why = "the period, the filter's half-length m, the lead or the start tick is not "
+               "an integer in range";
         return 0;
     }
     N = (int64_t)p[PZD_REPETITIVE_PARAMS_PERIOD];

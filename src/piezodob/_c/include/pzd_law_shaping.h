@@ -49,8 +49,8 @@ static inline void pzd_shape_table(const PZD_REAL *p, PZD_REAL *s, PZD_REAL r0, 
     s[PZD_SHAPED_STATE_ROW] = (PZD_REAL)row;
 }
 
-/* Repetitive: e_k = r_k - y_k (0 for a NaN or invalid sample, or a non-finite error) into
- * its ring; u_{k+1} = sum_{j=-m..m} q_j (u_{k+1-N+j} + gain e_{k+1-N+j+lead}), |u| <=
+/* Repetitive: e_k = r_k - y_k (0 for a NaN or invalid sample, a non-finite error, or a
+ * tick before start_tick: the state counts the ticks up to it) into its ring; u_{k+1} = sum_{j=-m..m} q_j (u_{k+1-N+j} + gain e_{k+1-N+j+lead}), |u| <=
  * limit (0 if not finite), into its ring; out = (r + u_k, r' + (u_{k+1} - u_{k-1}) / (2 Ts),
  * r'' + (u_{k+1} - 2 u_k + u_{k-1}) / Ts^2).  u and e are 0 before tick 0 (the rings
  * start zeroed), so u_0 = 0. */
@@ -73,7 +73,12 @@ static inline void pzd_shape_repetitive(const PZD_REAL *p, PZD_REAL *s, PZD_REAL
     const int64_t ie = pzd_shaping_pos(s[PZD_REPETITIVE_STATE_IE], le);
     int64_t j, su, se, inext, iprev;
     PZD_REAL err, acc, uk, ukm1;
-    err = (isfinite(y) && !pzd_eq(valid, PZD_K(0.0))) ? r0 - y : PZD_K(0.0);
+    const PZD_REAL n = s[PZD_REPETITIVE_STATE_N];
+    const int learning = n >= p[PZD_REPETITIVE_PARAMS_START_TICK];
+    if (!learning) {
+        s[PZD_REPETITIVE_STATE_N] = n + PZD_K(1.0);
+    }
+    err = (learning && isfinite(y) && !pzd_eq(valid, PZD_K(0.0))) ? r0 - y : PZD_K(0.0);
     e[ie] = isfinite(err) ? err : PZD_K(0.0);
     acc = PZD_K(0.0);
     for (j = -m; j <= m; ++j) {
