@@ -11,6 +11,12 @@ estimator and play chain in them are the engine's own C headers, embedded verbat
 (:mod:`piezodob.export.csource`): the code the simulator runs, so the double build gives
 its voltages bit for bit; the export adds the parameters and the thin API (the tick
 counter, ``pzd_init``, ``pzd_reset``, ``pzd_step``).
+
+Each of them is exported inside a reference-shaping wrapper too
+(:class:`~piezodob.control.shaping.Shaped`: the feedforward table baked into
+``PZD_PARAMS``; :class:`~piezodob.control.shaping.Repetitive`: its rings in the state):
+``pzd_step`` then runs the wrapper's pre-step (``pzd_law_shaping.h``, embedded) and the
+inner law on its blocks of the vectors, as the engine does.
 """
 
 from __future__ import annotations
