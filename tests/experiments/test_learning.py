@@ -205,3 +205,19 @@ def test_learn_refuses_bad_input(setup: TrackingSetup) -> None:
     with pytest.raises(ParameterError, match="whole number of ticks"):
         learn("sine", "dob-smc", model=ROUGH, method="rc", quick=True)
     assert math.isfinite(ROUGH.dc_gain)
+
+
+def test_repetitive_control_per_period(setup: TrackingSetup) -> None:
+    """RC over one run of 9 periods: one entry per period, the learned table is the last
+    period's correction (periodic, N rows), and the last period's error is below half
+    the same controller's without RC over the same period."""
+    res = learn("triangle", "dob-smc", model=ROUGH, setup=setup, quick=True, method="rc",
+                iterations=8)
+    N = round(setup.reference.period / Ts)
+    assert [it["iteration"] for it in res.iterations] == list(range(9))
+    assert res.table.periodic and res.table.delta.shape == (N, 3)
+    assert res.final.t.size == 9 * N and res.check is None
+    e0 = (res.baseline.x - res.baseline.reference)[-N:]
+    assert res.iterations[-1]["rms_error_um"] < 0.5 * float(np.sqrt(np.mean(e0**2))) * 1e6
+    shaped = res.final.signals["r_shaped"][-N:] - res.final.reference[-N:]
+    np.testing.assert_array_equal(res.table.delta[:, 0], shaped)

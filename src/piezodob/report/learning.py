@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from piezodob._io import atomic_write, output_set
+from piezodob.experiments.config import WINDOW_SKIP
 from piezodob.experiments.learning import LearningResult
 from piezodob.experiments.runner import dumps
 from piezodob.report.html import table_html
@@ -79,6 +80,7 @@ def iterations_figure(result: LearningResult) -> Any:
         ax.semilogy(j, [it.get("lines", {}).get("rms_error_um", math.nan)
                         for it in result.iterations], "^:", ms=3, label="usable lines RMS")
     ax.axvline(result.best, color="0.6", ls=":", label="kept")
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_xlabel("period" if result.settings.method == "rc" else "trial")
     ax.set_ylabel("error [µm]")
     ax.set_title(f"Error per iteration: {result.controller} on {result.scenario}")
@@ -117,7 +119,7 @@ def error_figure(result: LearningResult) -> Any:
             else "with repetitive control")
     for res, label in ((result.baseline, "without learning"), (result.final, kept)):
         e = np.asarray(res.x) - np.asarray(res.reference)
-        ax.plot(res.t, (e if e.ndim == 1 else e[:, 0]) * 1e3, lw=0.7, label=label)
+        ax.plot(res.t, (e if e.ndim == 1 else e[:, 0]) * 1e9, lw=0.7, label=label)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("error x - r [nm]")
     rms0 = result.iterations[0]["rms_error_um"]
@@ -125,8 +127,9 @@ def error_figure(result: LearningResult) -> Any:
     ax.set_title(f"Tracking error: RMS {rms0 * 1e3:.3g} nm -> {rmsb * 1e3:.3g} nm")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    lim = 5.0 * max(float(np.max(np.abs(result.final.x - result.final.reference)[
-        result.final.t >= 0.5], initial=0.0)) * 1e3, 1e-3)
+    fin = result.final  # the limits: the kept run's error after the start skip
+    late = np.abs(np.asarray(fin.x) - np.asarray(fin.reference))[fin.t >= WINDOW_SKIP]
+    lim = 3.0 * max(float(np.max(late, initial=0.0)) * 1e9, 1.0)
     ax.set_ylim(-lim, lim)
     return fig
 
