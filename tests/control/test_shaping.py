@@ -438,3 +438,22 @@ def test_repetitive_python_and_compiled_engines_agree_bit_for_bit(name: str) -> 
     for s in rc.signal_names:
         assert a.signals[s].tobytes() == b.signals[s].tobytes(), s
     assert not np.array_equal(a.signals["r_shaped"], a.reference)
+
+
+def test_wrappers_pickle_and_run_in_a_batch() -> None:
+    """The wrappers pickle (Dask, processes) and run in simulate_batch (one kind, one
+    layout: tables of one size, one period), each run the single run's."""
+    import pickle
+
+    from piezodob.sim import simulate_batch
+
+    inner = build_controller("pid-ff", probe_model())
+    for cs in ([Shaped(inner, _table(50)) for _ in range(2)],
+               [Repetitive(inner, 100, gain=g) for g in (0.1, 0.3)]):
+        b = simulate_batch(PiezoActuator(), cs, REF, 0.3, seeds=[0, 0])
+        for i, c in enumerate(cs):
+            d = pickle.loads(pickle.dumps(c))
+            a = simulate(PiezoActuator(), d, REF, 0.3)
+            assert np.array_equal(a.v, simulate(PiezoActuator(), c, REF, 0.3).v)
+            assert b.rms_error[i] == pytest.approx(
+                float(np.sqrt(np.mean((a.x - a.reference) ** 2))), rel=1e-6)

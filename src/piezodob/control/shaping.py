@@ -49,7 +49,6 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
@@ -172,7 +171,7 @@ class FeedforwardTable:
                                                          for k in self.meta):
             raise PiezodobTypeError(f"FeedforwardTable.meta must be a mapping with string "
                                     f"keys, got {describe(self.meta, 60)}")
-        object.__setattr__(self, "meta", MappingProxyType(dict(self.meta)))
+        object.__setattr__(self, "meta", dict(self.meta))  # a copy (picklable)
 
     @property
     def n_rows(self) -> int:
