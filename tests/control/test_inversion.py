@@ -199,8 +199,9 @@ def test_zpetc_needs_only_its_lead() -> None:
     inv = design_inverse(g, method="zpetc")
     assert inv.lead == 4 and inv.preview_for(1e-12) == 4 and inv.truncation_error(4) == 0
     r = _smooth(300)
-    np.testing.assert_array_equal(stable_inverse(g, r, preview=4), stable_inverse(g, r))
-    np.testing.assert_array_equal(stable_inverse(g, r, preview=50), stable_inverse(g, r))
+    full = stable_inverse(g, r, method="zpetc")
+    np.testing.assert_array_equal(stable_inverse(g, r, preview=4, method="zpetc"), full)
+    np.testing.assert_array_equal(stable_inverse(g, r, preview=50, method="zpetc"), full)
 
 
 # -- tables -----------------------------------------------------------------------------

@@ -13,20 +13,24 @@ derivation, the error bounds and the preview needed are in ``docs/theory.md``
 the delay
     ``z^{d}``: ``u`` leads ``r`` by ``d`` samples (``u_k`` uses ``r_{k+d}``);
 the minimum-phase zeros
-    ``|z_i| < zero_radius``: ``1 / B_s`` run forward in time (causal, decays at
-    least as ``zero_radius^k``), together with the poles, ``A`` (a causal FIR);
-the zeros on or near the unit circle
-    ``zero_radius <= |z_i| <= 1 / zero_radius`` (the ``z = -1`` zero a ZOH
-    discretisation gives, a slightly non-minimum-phase fit), and with
-    ``method="zpetc"`` every zero with ``|z_i| >= zero_radius``: Tomizuka's zero-phase
-    error tracking, ``B_u(z) / B_u(1)^2`` (a non-causal FIR of ``m_u`` samples of lead):
-    ``G F = |B_u(e^{j w})|^2 / B_u(1)^2``, real and >= 0 (the phase is cancelled
-    exactly, the gain is exact at DC and falls towards the zeros' frequencies);
+    ``|z_i| < 1``: ``1 / B_s`` run forward in time (causal), together with the poles,
+    ``A`` (a causal FIR);
 the non-minimum-phase zeros
-    ``|z_i| > 1 / zero_radius`` with ``method="exact"``: ``1 / B_o`` expanded in
-    positive powers of ``z`` -- the unstable part of ``1 / B`` run backwards in time
-    from the end of the record (stable in reversed time, decays at least as
-    ``zero_radius^j`` into the past), which inverts them exactly.
+    ``|z_i| > 1``: ``1 / B_o`` expanded in positive powers of ``z`` -- the unstable part
+    of ``1 / B`` run backwards in time from the end of the record (stable in reversed
+    time), which inverts them exactly (``method="exact"``, the default); or, with
+    ``method="zpetc"``, Tomizuka's zero-phase error tracking ``B_u(z) / B_u(1)^2`` (a
+    non-causal FIR of ``m_u`` samples of lead): ``G F = |B_u(e^{j w})|^2 / B_u(1)^2``,
+    real and >= 0 (the phase cancelled exactly, the gain exact at DC and falling
+    towards the zeros' frequencies);
+the zeros on or near the unit circle
+    at high frequency (``zero_radius <= |z_i| <= 1 / zero_radius`` with ``Re z_i <= 0``:
+    the ``z = -1`` zero a ZOH discretisation gives, a fit's zero near it) and any on the
+    circle: zero phase as above, by both methods (an exact inverse would ring at the
+    zero's frequency, undamped on the circle, where the model is least certain).  A
+    low-frequency zero near the circle (``Re z_i > 0``, a near pole-zero cancellation
+    of a slow mode) is inverted exactly by both: zero phase would divide by
+    ``B_u(1)^2 ~ 0``.
 
 Boundary conditions: before the first sample the reference is held at ``r_0`` and the
 loop is at rest there (steady state); past the last sample ``r`` is held at its last
@@ -53,7 +57,13 @@ import numpy as np
 import numpy.typing as npt
 import scipy.signal
 
-from piezodob._validation import as_finite_1d, check_finite, check_int, check_positive
+from piezodob._validation import (
+    as_finite_1d,
+    check_finite,
+    check_int,
+    check_positive,
+    describe,
+)
 from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.shaping import MAX_ROWS, FeedforwardTable
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
@@ -226,7 +236,7 @@ def _check_preview(inv: Inverse, preview: object) -> int:
     return p - inv.lead
 
 
-def design_inverse(model: DynamicsModel, *, method: Method = "zpetc",
+def design_inverse(model: DynamicsModel, *, method: Method = "exact",
                    zero_radius: float = DEFAULT_ZERO_RADIUS) -> Inverse:
     """Factor ``model``'s inverse (see the module docstring).
 
@@ -234,13 +244,14 @@ def design_inverse(model: DynamicsModel, *, method: Method = "zpetc",
     ----------
     model : DynamicsModel
         The loop's dynamics.
-    method : {"zpetc", "exact"}, default "zpetc"
-        ``"zpetc"``: every zero with ``|z| >= zero_radius`` by zero-phase error tracking;
-        ``"exact"``: only those with ``zero_radius <= |z| <= 1 / zero_radius``, the ones
-        beyond inverted exactly by the backward run.
+    method : {"zpetc", "exact"}, default "exact"
+        ``"exact"``: the zeros outside the circle inverted exactly by the backward run;
+        ``"zpetc"``: by zero-phase error tracking.  Both: the high-frequency zeros on
+        or near the circle by zero phase (module docstring).
     zero_radius : float, default :data:`DEFAULT_ZERO_RADIUS`
-        In ``(0, 1]``.  ``1``: only zeros exactly on the circle are compensated (with
-        ``"exact"``: the exact stable inverse of any model without zeros on the circle).
+        In ``(0, 1]``: how near the circle a high-frequency zero is compensated by zero
+        phase.  ``1``: only zeros on the circle (with ``"exact"``: the exact stable
+        inverse of any model without zeros on the circle).
 
     Returns
     -------
@@ -262,17 +273,23 @@ def design_inverse(model: DynamicsModel, *, method: Method = "zpetc",
     zeros = model.zeros
     mod = np.abs(zeros)
     # zero phase for the zeros of the annulus in the left half plane (high frequency:
-    # above a quarter of the sampling rate) and any on the circle; the others of the
-    # annulus are low-frequency zeros whose exact inverse is slow but accurate, while
-    # zero phase would divide by B_u(1)^2 ~ 0
+    # above a quarter of the sampling rate), any on the circle, and (ZPETC) every zero
+    # outside it; a low-frequency zero inside the annulus is inverted exactly (its
+    # inverse is slow but accurate, while zero phase would divide by B_u(1)^2 ~ 0)
     on_circle = np.abs(mod - 1.0) <= _ON_CIRCLE
-    near = (((mod >= rho) & (mod <= 1.0 / rho) & (zeros.real <= 0.0)) | on_circle
-            if method == "exact" else mod >= rho)
+    high = (mod >= rho) & (zeros.real <= 0.0)
+    near = (high & (mod <= 1.0 / rho)) | on_circle
+    if method == "zpetc":
+        near |= mod > 1.0
     inside = ~near & (mod < 1.0)
     outside = ~near & ~inside
     b_s, b_u = _poly(zeros[inside]), _poly(zeros[near])
     z_o = zeros[outside]
     c = _poly(1.0 / z_o)
+    if not abs(float(np.sum(b_u))) > 1e-12:
+        raise ParameterError(f"the model has a zero at z = 1 (zeros "
+                             f"{describe(zeros.tolist())}): G(1) = 0, the loop passes no "
+                             "constant, and has no inverse")
     gain = model.num[0] * float(np.sum(b_u)) ** 2 * float(np.real(np.prod(-z_o)))
     return Inverse(model, method, rho, tuple(model.den), tuple(b_s.tolist()),
                    tuple(b_u.tolist()), tuple(c.tolist()), float(gain))
@@ -318,7 +335,7 @@ def _apply(inv: Inverse, r: np.ndarray, preview: int | None) -> np.ndarray:
 
 
 def stable_inverse(model: DynamicsModel, r: npt.ArrayLike, *, preview: int | None = None,
-                   method: Method = "zpetc",
+                   method: Method = "exact",
                    zero_radius: float = DEFAULT_ZERO_RADIUS) -> np.ndarray:
     """The input ``u`` with ``G u ~= r``, given the whole reference ``r``.
 
@@ -337,7 +354,7 @@ def stable_inverse(model: DynamicsModel, r: npt.ArrayLike, *, preview: int | Non
     preview : int, optional
         Samples of ``r`` ahead of ``k`` that ``u_k`` may use, ``>= Inverse.lead``;
         default: all of them (exact).  Only the backward run is truncated by it.
-    method : {"zpetc", "exact"}, default "zpetc"
+    method : {"zpetc", "exact"}, default "exact"
         See :func:`design_inverse`.
     zero_radius : float, default :data:`DEFAULT_ZERO_RADIUS`
         See :func:`design_inverse`.
@@ -366,7 +383,7 @@ def stable_inverse(model: DynamicsModel, r: npt.ArrayLike, *, preview: int | Non
 
 
 def inverse_table(model: DynamicsModel, reference: Any, duration: float, Ts: float, *,
-                  method: Method = "zpetc", preview: int | None = None,
+                  method: Method = "exact", preview: int | None = None,
                   zero_radius: float = DEFAULT_ZERO_RADIUS, periodic: bool = False,
                   meta: Mapping[str, Any] | None = None) -> FeedforwardTable:
     """The feedforward table that shapes ``reference`` by ``model``'s stable inverse.
