@@ -121,3 +121,47 @@ def test_repetitive_rings_and_lengths_checked() -> None:
         q = p.copy()
         q[lay.index(name)] = value
         assert _check(c, q) is not None, name
+
+
+@pytest.mark.parametrize("c", _wrappers(), ids=["shaped", "repetitive"])
+def test_random_corruptions_never_read_out_of_bounds(c) -> None:
+    """400 random corruptions of the head and of the inner controller's head (any slot,
+    values from a mix of plausible and absurd ones), with random state and signal sizes:
+    refused by the check, or a step that runs (a crash would end the test process)."""
+    rng = np.random.default_rng(11)
+    p0 = int(c.params()[SHAPING_INNER.index("p0")])
+    n_head = p0 + 40
+    values = [0.0, 1.0, -1.0, 0.5, 2.0**31, 2.0**53, -(2.0**62), np.nan, np.inf, 1e300]
+    n_s0, n_sig0 = c.initial_state().size, len(c.signal_names)
+    refused = ran = 0
+    for _ in range(400):
+        p = c.params()
+        for i in rng.choice(n_head, size=rng.integers(1, 4), replace=False):
+            p[i] = (float(rng.choice(values)) if rng.random() < 0.5
+                    else float(p[i] + rng.integers(-3, 4)))
+        n_s = int(n_s0 + rng.integers(-3, 3))
+        n_sig = int(n_sig0 + rng.integers(-2, 2))
+        if _check(c, p, n_s=max(n_s, 0), n_sig=max(n_sig, 0)) is not None:
+            refused += 1
+            continue
+        s = np.zeros(max(n_s, 0))
+        s[:min(n_s, n_s0)] = c.initial_state()[:min(n_s, n_s0)]
+        for k in range(3):
+            _control.step(c.kind, p, s, k, np.array([1e-6, 1.0, 0.0]), np.zeros((3, 1)),
+                          np.full(3, np.nan), np.zeros(1), np.zeros(max(n_sig, 0)))
+        ran += 1
+    assert refused > 100 and ran > 10
+
+
+@pytest.mark.parametrize("c", _wrappers(), ids=["shaped", "repetitive"])
+def test_a_corrupted_state_position_is_brought_into_range(c) -> None:
+    """The row / ring positions are read from the state, which the caller owns: NaN,
+    negative, huge or fractional values are taken as 0 (or truncated), never indexed."""
+    p = c.params()
+    for bad in (np.nan, -5.0, 1e9, -np.inf, 2.5, 2.0**63):
+        s = c.initial_state()
+        s[:3 if isinstance(c, Repetitive) else 1] = bad
+        u = np.zeros(1)
+        _control.step(c.kind, p, s, 0, np.array([1e-6, 1.0, 0.0]), np.zeros((3, 1)),
+                      np.full(3, np.nan), u, np.zeros(len(c.signal_names)))
+        assert np.isfinite(u[0])
