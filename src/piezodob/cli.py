@@ -210,7 +210,7 @@ def _add_hw_parsers(sub: argparse._SubParsersAction) -> None:
     sc.add_argument("--no-watchdog", action="store_true",
                     help="keep the stage's state when the client disconnects")
     hw = sub.add_parser("hw", help="a real stage through its PI controller (GCS over TCP): "
-                        "identify, feedforward, monitor")
+                        "identify, feedforward, learn, monitor")
     hs = hw.add_subparsers(dest="hw_command", required=True, parser_class=_Parser)
     common = _Parser(add_help=False)
     common.add_argument("--host", required=True, help="the controller's address")
@@ -251,6 +251,33 @@ def _add_hw_parsers(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--cycles", type=int, default=3, help="periods played (default 3)")
     f.add_argument("--out", default="hw-feedforward", help="output directory (default "
                    "./hw-feedforward)")
+    lr = hs.add_parser("learn", parents=[common, drive],
+                       help="learn a periodic reference across wave-generator cycles: "
+                       "play, record, update the table from the error, repeat")
+    lr.add_argument("--reference", required=True, metavar="SPEC",
+                    help="a periodic reference, as hw feedforward takes it")
+    lr.add_argument("--servo", choices=("off", "on"), default="off",
+                    help="off: learn the compensated command, sent as voltage through "
+                    "the model's hysteresis inverse (needs --model); on: learn the "
+                    "position target of the controller's servo (default off)")
+    lr.add_argument("--model", metavar="model.json", help="the hw identify model (the "
+                    "hysteresis; its dynamics section, if any, for the learning filter)")
+    lr.add_argument("--iterations", type=int, default=10,
+                    help="learning updates after iteration 0 (default 10)")
+    lr.add_argument("--cycles", type=int, default=None,
+                    help="periods played per iteration (default: --settle + 2)")
+    lr.add_argument("--settle", type=int, default=None,
+                    help="periods dropped at the start of each iteration (default 2 "
+                    "with the servo off, 1 with it on)")
+    lr.add_argument("--gain", type=float, default=0.8,
+                    help="learning gain in (0, 2) (default 0.8)")
+    lr.add_argument("--q-cutoff", type=float, default=None, metavar="HZ",
+                    help="Q filter cutoff [Hz] (default: the highest that converges "
+                    "robustly)")
+    lr.add_argument("--no-guard", action="store_true",
+                    help="no divergence guard (the limits still hold)")
+    lr.add_argument("--out", default="hw-learn", help="output directory (default "
+                    "./hw-learn)")
     m = hs.add_parser("monitor", parents=[common],
                       help="poll position and voltage (read-only; run it first)")
     m.add_argument("--rate", type=float, default=20.0, help="polls per second (default 20)")
@@ -316,6 +343,13 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.hw.client import connect
     from piezodob.hw.workflows import feedforward, identify, monitor
 
+    if args.hw_command == "learn":  # bad settings exit 2 before the connection
+        from piezodob.hw.tables import parse_reference
+
+        parse_reference(args.reference)
+        if args.servo == "off" and args.model is None:
+            raise UsageError("hw learn --servo off needs --model (the hw identify "
+                             "model: the hysteresis inverse the command is sent through)")
     link = connect(args.host, args.port, timeout=args.timeout, client=args.client)
     try:
         axis = Axis(link, args.axis)
@@ -347,6 +381,28 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
                     f"poor fit: RMS error {rep['rms_error_pct']:.2f} % of range; likely: "
                     f"{'; or '.join(rep['poor_fit'])}; the record and report are in "
                     f"{args.out}, model.json was not written (--accept-poor-fit)")
+            return 0
+        if args.hw_command == "learn":
+            from piezodob.hw.learn import learn
+
+            res = learn(axis, args.reference, args.out, servo=args.servo,
+                        iterations=args.iterations, model_path=args.model,
+                        cycles=args.cycles, settle=args.settle, gain=args.gain,
+                        q_cutoff_hz=args.q_cutoff, guard=not args.no_guard,
+                        allow_closed_loop=args.allow_closed_loop,
+                        allow_running=args.allow_running, progress=progress)
+            rep = res.report
+            if args.json:
+                print(json.dumps(rep, indent=2))
+            else:
+                for it in rep["iterations"]:
+                    print(f"iteration {it['iteration']:3d}: RMS {it['rms_error_um']:.4g} um, "
+                          f"max {it['max_error_um']:.4g} um"
+                          + (f", {it['clipped_points']} points clipped"
+                             if it["clipped_points"] else ""))
+                print(f"best: iteration {rep['best_iteration']}, RMS "
+                      f"{rep['rms_error_um']:.4g} um ({rep['rms_improvement']:.3g}x lower "
+                      f"than iteration 0); {rep['stopped']}; written to {args.out}")
             return 0
         ff = feedforward(axis, args.model, args.reference, args.out, cycles=args.cycles,
                          allow_closed_loop=args.allow_closed_loop,
