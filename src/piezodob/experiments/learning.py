@@ -46,9 +46,11 @@ Repetitive control (``method="rc"``)
     are the iterations (period 0 is the first, still unlearned; each over its samples
     after the first 0.5 s, a period wholly within them over all of its samples, flagged
     ``in_start_skip``).  The learned table is the correction of the last period, as a
-    periodic table.  The default lead is the loop model's half-rise sample
-    (:func:`piezodob.control.ilc.design_filter`'s P-law default), the ``Q`` filter
-    :class:`~piezodob.control.shaping.Repetitive`'s default.
+    periodic table.  Defaults: gain :data:`RC_GAIN`, lead :data:`RC_LEAD`, ``Q``
+    :class:`~piezodob.control.shaping.Repetitive`'s 3-tap filter; it learns from
+    ``LEARN_FROM + LEARN_RAMP`` on (``start_tick``: the start from rest is not part of
+    the period).  RC's stability condition ``|Q (1 - g z^lead G)| < 1`` (``docs/theory.md``
+    §14) is not checked before the run.
 
 P/PD-type ILC
     ``law="p"`` or ``"pd"`` (``piezodob learn --law``): ``L = kp z^lead`` or ``(kp + kd
@@ -83,9 +85,10 @@ if TYPE_CHECKING:
     from piezodob.control.ilc import ConvergenceCheck, LearningFilter, Robustness
     from piezodob.control.shaping import FeedforwardTable
 
-__all__ = ["GUARD_TOLERANCE", "LEARN_FROM", "LEARN_RAMP", "METHODS", "ConvergenceWarning",
-           "ILCRun", "LearningResult", "LearningSettings", "Trial", "guard_stop",
-           "identify_loop", "iterate_ilc", "learn", "learning_window", "load_loop_model"]
+__all__ = ["GUARD_TOLERANCE", "ILC_GAIN", "LEARN_FROM", "LEARN_RAMP", "METHODS", "RC_GAIN",
+           "RC_LEAD", "ConvergenceWarning", "ILCRun", "LearningResult", "LearningSettings",
+           "Trial", "guard_stop", "identify_loop", "iterate_ilc", "learn", "learning_window",
+           "load_loop_model"]
 
 Progress = Callable[[str], None]
 
@@ -102,6 +105,12 @@ LEARN_RAMP = 0.1
 GUARD_TOLERANCE = 0.05
 #: most trials (or periods) one learning runs
 MAX_ITERATIONS = 1000
+#: the default learning gains of ILC and RC, and RC's default lead [ticks]
+#: (:class:`~piezodob.control.shaping.Repetitive`: 0.3 with a lead of 1 converges around
+#: every built-in controller on the default bench)
+ILC_GAIN = 0.5
+RC_GAIN = 0.3
+RC_LEAD = 1
 
 
 class ConvergenceWarning(UserWarning):
@@ -122,13 +131,15 @@ class LearningSettings:
     iterations : int, default 10
         Learning updates (ILC: trials after trial 0; RC: periods after period 0), in
         ``[1, 1000]``.
-    gain : float, default 0.5
-        The learning gain ``g`` (ILC, in ``(0, 2)``; RC: the repetitive gain).
+    gain : float, optional
+        The learning gain ``g`` in ``(0, 2)``: ILC's (default :data:`ILC_GAIN`), or
+        RC's repetitive gain (default :data:`RC_GAIN`).
     q_cutoff_hz : float, optional
         ``Q``'s cutoff [Hz]; default: the highest for which the robust condition holds
         with a margin (:func:`piezodob.control.ilc.design_filter`).
     lead : int, optional
-        Samples of lead of the P/PD laws and of RC (default: from the model).
+        Samples of lead of the P/PD laws (default: from the model) and of RC (default
+        :data:`RC_LEAD`).
     kp, kd : float, default 1 and 0
         The P/PD gains.
     on_nonmonotone : {"refuse", "warn"}, default "refuse"
@@ -154,7 +165,7 @@ class LearningSettings:
     method: str = "ilc"
     law: str = "inverse"
     iterations: int = 10
-    gain: float = 0.5
+    gain: float | None = None
     q_cutoff_hz: float | None = None
     lead: int | None = None
     kp: float = 1.0
@@ -176,10 +187,11 @@ class LearningSettings:
         if self.law not in LAWS:
             raise ParameterError(f"law must be one of {', '.join(LAWS)}, got {self.law!r}")
         set_(self, "iterations", check_int("iterations", self.iterations, 1, MAX_ITERATIONS))
-        g = check_finite("gain", self.gain)
-        if not 0.0 < g < 2.0:
-            raise ParameterError(f"gain must be in (0, 2), got {g!r}")
-        set_(self, "gain", g)
+        if self.gain is not None:
+            g = check_finite("gain", self.gain)
+            if not 0.0 < g < 2.0:
+                raise ParameterError(f"gain must be in (0, 2), got {g!r}")
+            set_(self, "gain", g)
         if self.q_cutoff_hz is not None:
             set_(self, "q_cutoff_hz", check_positive("q_cutoff_hz", self.q_cutoff_hz))
         if self.lead is not None:
@@ -418,7 +430,8 @@ def _design(settings: LearningSettings, model: DynamicsModel
     from piezodob.control.ilc import convergence, design_filter
 
     filt = design_filter(model, law=settings.law,  # type: ignore[arg-type]
-                         gain=settings.gain, q_cutoff_hz=settings.q_cutoff_hz,
+                         gain=ILC_GAIN if settings.gain is None else settings.gain,
+                         q_cutoff_hz=settings.q_cutoff_hz,
                          q_order=settings.q_order, kp=settings.kp, kd=settings.kd,
                          lead=settings.lead, robustness=settings.robustness())
     check = convergence(filt, model, robustness=settings.robustness())
@@ -479,7 +492,7 @@ def _table(delta: np.ndarray, Ts: float, periodic: bool,
 
 
 def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc",
-          iterations: int = 10, law: str = "inverse", gain: float = 0.5,
+          iterations: int = 10, law: str = "inverse", gain: float | None = None,
           q_cutoff_hz: float | None = None, lead: int | None = None, kp: float = 1.0,
           kd: float = 0.0, model: DynamicsModel | None = None,
           on_nonmonotone: str = "refuse", guard: bool = True,
@@ -714,8 +727,10 @@ def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench
     from piezodob.experiments.scan_metrics import reference_metrics
 
     periods = settings.iterations + 1
-    lead = settings.lead if settings.lead is not None else _rc_lead(model)
-    rc = Repetitive(bench.controller, N, settings.gain, lead)
+    lead = settings.lead if settings.lead is not None else RC_LEAD
+    gain = RC_GAIN if settings.gain is None else settings.gain
+    rc = Repetitive(bench.controller, N, gain, lead,
+                    start_tick=round((LEARN_FROM + LEARN_RAMP) / Ts))
     if progress:
         progress(f"{sc.name}: one run of {periods} periods with repetitive control")
     duration = periods * N * Ts
@@ -743,15 +758,7 @@ def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench
     table = _table(corr, Ts, True, {**meta, "period_ticks": N})
     return LearningResult(sc.name, name, settings, quick, bench.variant, model, source,
                           None, None, iters, best, "completed", table, baseline, res,
-                          extra={"period_ticks": N, "rc_lead": lead})
-
-
-def _rc_lead(model: DynamicsModel) -> int:
-    """RC's default phase lead: the loop model's delay plus the sample at which its
-    step response reaches half its final value."""
-    from piezodob.control.ilc import design_filter
-
-    return int(design_filter(model, law="p", q_cutoff_hz=0.25 / model.Ts).lead)
+                          extra={"period_ticks": N, "rc_lead": lead, "rc_gain": gain})
 
 
 def _rc_correction(res: SimulationResult, N: int) -> np.ndarray:

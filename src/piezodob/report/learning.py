@@ -185,7 +185,7 @@ def _write_into(result: LearningResult, out: Path, command: str) -> list[str]:
                  "</p>")
     else:
         check = (f"<p>Repetitive control: period {result.extra.get('period_ticks')} ticks, "
-                 f"gain {s.gain:g}, lead {result.extra.get('rc_lead')}.</p>")
+                 f"gain {result.extra.get('rc_gain')}, lead {result.extra.get('rc_lead')}.</p>")
     parts = [
         "<!DOCTYPE html><html><head><meta charset='utf-8'>",
         f"<title>piezodob learn: {html.escape(result.controller)} on "
