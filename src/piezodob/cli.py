@@ -931,7 +931,8 @@ def _add_learn_parser(sub: Any) -> None:
     lp.add_argument("--iterations", type=int, default=10, metavar="N",
                     help="learning updates: trials after the first (ilc) or periods after "
                     "the first (rc); default 10")
-    lp.add_argument("--gain", type=float, default=0.5, help="learning gain (default 0.5)")
+    lp.add_argument("--gain", type=float, default=None,
+                    help="learning gain (default 0.5 for ilc, 0.3 for rc)")
     lp.add_argument("--q-cutoff", type=float, default=None, metavar="HZ",
                     help="Q filter cutoff [Hz] (default: the highest that converges "
                     "robustly)")
@@ -943,7 +944,8 @@ def _add_learn_parser(sub: Any) -> None:
     lp.add_argument("--robust-delay", type=int, default=1, metavar="SAMPLES",
                     help="samples of unmodelled delay it must tolerate (default 1)")
     lp.add_argument("--lead", type=int, default=None, metavar="SAMPLES",
-                    help="lead of the P/PD laws and of rc (default: from the loop model)")
+                    help="lead of the P/PD laws (default: from the loop model) and of rc "
+                    "(default 1)")
     lp.add_argument("--kp", type=float, default=1.0, help="P gain of --law p/pd (1)")
     lp.add_argument("--kd", type=float, default=0.0, help="D gain of --law pd (0)")
     lp.add_argument("--model", metavar="model.json",
