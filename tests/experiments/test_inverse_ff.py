@@ -1,0 +1,146 @@
+"""Inverse-dynamics feedforward in the loop: the exact model's inverse tracks to rounding,
+the identification recovers a linear loop, scenarios and the command line run it, a
+table file replays it."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from piezodob.cli import main
+from piezodob.control.dynamics import DynamicsModel
+from piezodob.control.inversion import inverse_table
+from piezodob.control.shaping import Shaped, load_table, save_table
+from piezodob.errors import ScenarioError
+from piezodob.experiments.bench import Bench, bench_from
+from piezodob.experiments.config import apply_overrides, load_scenario
+from piezodob.experiments.feedforward import FeedforwardSpec, identify_loop
+from piezodob.experiments.registry import build_controller, probe_model
+from piezodob.experiments.runner import run_scenario
+from piezodob.sim import simulate
+from piezodob.sim.reference import StepSequence
+
+#: 10 um steps from rest at 0: the open loop's inverse stays within the amplifier's range
+STEPS = StepSequence(np.array([0.0, 10, 20, 30, 40, 30, 20]) * 1e-6, dwell=0.1,
+                     rise_time=0.02)
+DURATION = 0.7
+
+
+@pytest.fixture(scope="module")
+def linear_bench() -> tuple[Bench, object]:
+    """A bench whose compensated open loop is exactly linear: the truth's hysteresis is
+    the compensator's own PI model, no creep, an ideal sensor and DAC (52 bits)."""
+    bench = bench_from({"noise_nm": 0.0, "adc_bits": 52, "dac_bits": 52}, {"creep": False})
+    hyst = probe_model()
+    plant = dataclasses.replace(bench.plant, pi_truth=hyst)
+    return dataclasses.replace(bench, plant=plant), hyst
+
+
+def _zoh_model(bench: Bench) -> DynamicsModel:
+    """The open loop x_cmd -> x: the ZOH discretisation of k / (m s^2 + c s + k)."""
+    p = bench.plant
+    num, den, _ = scipy.signal.cont2discrete(([p.k], [p.m, p.c, p.k]), bench.Ts,
+                                             method="zoh")
+    return DynamicsModel.from_transfer(np.ravel(num), den, bench.Ts)
+
+
+def test_the_exact_model_inverted_in_the_loop_tracks_to_rounding(linear_bench) -> None:
+    """Table rows at the ticks, the shaped command held (ZOH), the sample at t_k: with
+    the exact discretisation inverted, y_k = r_k to rounding (the baseline lags by um)."""
+    bench, hyst = linear_bench
+    g = _zoh_model(bench)
+    assert g.delay == 1  # x_cmd at t_k moves the position from t_k on: seen at t_{k+1}
+    ctrl = build_controller("ff", hyst, Ts=bench.Ts)
+    base = simulate(bench.plant, ctrl, STEPS, DURATION, **bench.kwargs())
+    table = inverse_table(g, STEPS, DURATION, bench.Ts)
+    res = simulate(bench.plant, Shaped(ctrl, table), STEPS, DURATION, **bench.kwargs())
+    assert np.max(np.abs(base.error)) > 1e-6
+    # rounding: 52-bit DAC steps of 140 V / 2^52 (3e-14 V, ~1e-19 m), float64 sums
+    assert np.max(np.abs(res.error)) < 1e-15
+    np.testing.assert_array_equal(res.reference, base.reference)  # scored on the target
+
+
+def test_identification_recovers_the_linear_open_loop(linear_bench) -> None:
+    bench, hyst = linear_bench
+    ident = identify_loop(bench, hyst, "ff", reference=STEPS, duration=DURATION)
+    want = _zoh_model(bench)
+    f = ident.f_hz
+    rel = np.abs(ident.model.frequency_response(f) / want.frequency_response(f) - 1.0)
+    # the loop is in the model class: the fit is exact to the averaged response's
+    # rounding (the multisines' periodic steady state after the dropped periods)
+    assert np.max(rel) < 1e-6
+    assert ident.model.dc_gain == pytest.approx(1.0, rel=1e-12)  # imposed, and true here
+    assert ident.validation_rel < 1e-6
+
+
+def test_scenario_feedforward_improves_the_staircase_and_says_so() -> None:
+    """The quick staircase, adrc1-ff: the feedforward leaves the set points (G(1) = 1),
+    so it can only act in the transitions, where it must not make the error larger than
+    without it; the metrics carry what ran."""
+    sc = load_scenario("staircase")
+    ff = apply_overrides(sc, ["feedforward.kind=inverse-dynamics"])
+    assert ff.feedforward == FeedforwardSpec("inverse-dynamics")
+    base = run_scenario(sc, quick=True, controllers=["adrc1-ff"]).metrics["adrc1-ff"]
+    with_ff = run_scenario(ff, quick=True, controllers=["adrc1-ff"]).metrics["adrc1-ff"]
+    assert with_ff["rms_error_um"] < base["rms_error_um"]
+    info = with_ff["feedforward"]
+    assert info["kind"] == "inverse-dynamics" and info["method"] == "exact"
+    assert info["identification"]["source"] == "simulated bench"
+    model = DynamicsModel.from_dict(info["identification"]["model"], "metrics")
+    assert model.dc_gain == pytest.approx(1.0, rel=1e-12)
+    assert "feedforward" not in base
+
+
+def test_cli_feedforward_inverse_dynamics_then_the_table_replays(tmp_path: Path,
+                                                                capsys) -> None:
+    """--feedforward inverse-dynamics, then the same table from a file: the same run."""
+    args = ["simulate", "staircase", "--quick", "--controller", "mdob-smc1", "--json"]
+    assert main([*args, "--feedforward", "inverse-dynamics"]) == 0
+    first = json.loads(capsys.readouterr().out)["scenarios"]["staircase"]
+    assert first["feedforward"]["kind"] == "inverse-dynamics"
+    m1 = first["controllers"]["mdob-smc1"]
+    # rebuild the table from the identified model (as the runner did) and save it
+    sc = load_scenario("staircase")
+    data = sc.timed(True)
+    model = DynamicsModel.from_dict(m1["feedforward"]["identification"]["model"], "json")
+    from piezodob.experiments.runner import reference_of
+
+    table = inverse_table(model, reference_of(data), data["duration"], model.Ts)
+    path = tmp_path / "ff.json"
+    save_table(table, path)
+    assert load_table(path).n_rows == table.n_rows
+    assert main([*args, "--feedforward", str(path)]) == 0
+    second = json.loads(capsys.readouterr().out)["scenarios"]["staircase"]
+    m2 = second["controllers"]["mdob-smc1"]
+    assert m2["feedforward"]["kind"] == "table"
+    assert m2["rms_error_um"] == m1["rms_error_um"]  # bit for bit: the same table
+    assert m2["max_error_um"] == m1["max_error_um"]
+    # the table line of the text output
+    assert main([*args[:-1], "--feedforward", str(path)]) == 0
+    assert f"feedforward: table {path.resolve()}" in capsys.readouterr().out
+
+
+def test_bad_feedforward_is_refused(tmp_path: Path, capsys) -> None:
+    assert main(["simulate", "staircase", "--quick", "--feedforward",
+                 str(tmp_path / "missing.json")]) == 2
+    assert "no such table file" in capsys.readouterr().err
+    assert main(["simulate", "identification", "--feedforward", "inverse-dynamics"]) == 2
+    assert "identification scenario" in capsys.readouterr().err
+    sc = load_scenario("staircase")
+    with pytest.raises(ScenarioError, match=r"feedforward\.kind"):
+        apply_overrides(sc, ["feedforward.kind=magic"])
+    with pytest.raises(ScenarioError, match=r"missing key 'feedforward\.file'"):
+        apply_overrides(sc, ["feedforward.kind=table"])
+    with pytest.raises(ScenarioError, match="does not apply to feedforward kind"):
+        apply_overrides(sc, ["feedforward.kind=inverse-dynamics", "feedforward.file=x"])
+    with pytest.raises(ScenarioError, match="method must be one of"):
+        apply_overrides(sc, ["feedforward.kind=inverse-dynamics",
+                             "feedforward.method=fast"])
+    with pytest.raises(ScenarioError, match="tracking scenarios only"):
+        apply_overrides(load_scenario("identification"),
+                        ["feedforward.kind=inverse-dynamics"])
