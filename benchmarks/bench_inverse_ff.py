@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         outcome = run_scenario(sc, quick=args.quick, controllers=names, workers=args.workers)
         out["time"][label] = {"wall_s": time.perf_counter() - w0,
                               "cpu_s": time.process_time() - c0}
-        results[label] = outcome.metrics  # type: ignore[union-attr]
+        results[label] = outcome.metrics
     for name in names:
         row = {label: _row(results[label][name]) for label in variants}
         row["improvement"] = (results["none"][name]["rms_error_um"]

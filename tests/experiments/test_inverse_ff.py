@@ -21,7 +21,7 @@ from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import apply_overrides, load_scenario
 from piezodob.experiments.feedforward import FeedforwardSpec, identify_loop
 from piezodob.experiments.registry import build_controller, probe_model
-from piezodob.experiments.runner import run_scenario
+from piezodob.experiments.runner import TrackingOutcome, run_scenario
 from piezodob.sim import simulate
 from piezodob.sim.reference import StepSequence
 
@@ -85,8 +85,9 @@ def test_scenario_feedforward_improves_the_staircase_and_says_so() -> None:
     sc = load_scenario("staircase")
     ff = apply_overrides(sc, ["feedforward.kind=inverse-dynamics"])
     assert ff.feedforward == FeedforwardSpec("inverse-dynamics")
-    base = run_scenario(sc, quick=True, controllers=["adrc1-ff"]).metrics["adrc1-ff"]
-    with_ff = run_scenario(ff, quick=True, controllers=["adrc1-ff"]).metrics["adrc1-ff"]
+    runs = [run_scenario(s, quick=True, controllers=["adrc1-ff"]) for s in (sc, ff)]
+    assert all(isinstance(r, TrackingOutcome) for r in runs)
+    base, with_ff = (r.metrics["adrc1-ff"] for r in runs if isinstance(r, TrackingOutcome))
     assert with_ff["rms_error_um"] < base["rms_error_um"]
     info = with_ff["feedforward"]
     assert info["kind"] == "inverse-dynamics" and info["method"] == "exact"
