@@ -116,10 +116,14 @@ def test_export_command_feedforward_and_rc(tmp_path: Path, capsys) -> None:
     """`export-c --feedforward FILE` and `--rc-period-ticks N --rc-gain G --rc-lead L`:
     the files, export.json's shaping record, the same parameters as the objects; bad
     input exits 2 with one line."""
+    from piezodob.experiments.modelio import save_model
+
     t = _table(True)
     save_table(t, tmp_path / "ff.json")
+    save_model(probe_model(), tmp_path / "model.json")
+    model = ["--model", str(tmp_path / "model.json")]  # not the bench's identification
     out = tmp_path / "ff"
-    assert main(["export-c", "--controller", "pid-ff", "--feedforward",
+    assert main(["export-c", "--controller", "pid-ff", *model, "--feedforward",
                  str(tmp_path / "ff.json"), "--out", str(out)]) == 0
     info = json.loads((out / "export.json").read_text())
     assert info["shaping"]["kind"] == "shaped" and info["shaping"]["n_rows"] == 150
@@ -129,7 +133,7 @@ def test_export_command_feedforward_and_rc(tmp_path: Path, capsys) -> None:
     assert baked[-t.delta.size:] == [real_literal(v) for v in t.delta.ravel()]
     assert "Reference shaping" in (out / "README.md").read_text()
     out = tmp_path / "rc"
-    assert main(["export-c", "--controller", "mdob-smc1", "--rc-period-ticks", "500",
+    assert main(["export-c", "--controller", "mdob-smc1", *model, "--rc-period-ticks", "500",
                  "--rc-gain", "0.25", "--rc-lead", "2", "--out", str(out)]) == 0
     info = json.loads((out / "export.json").read_text())
     assert info["shaping"] == {"kind": "repetitive", "period_ticks": 500, "gain": 0.25,
@@ -142,9 +146,9 @@ def test_export_command_feedforward_and_rc(tmp_path: Path, capsys) -> None:
             (["--rc-period-ticks", "100", "--feedforward", str(tmp_path / "ff.json")],
              "cannot be exported together"),
             (["--Ts", "2e-3", "--feedforward", str(tmp_path / "ff.json")], "period")):
-        assert main(["export-c", "--controller", "pid-ff", *argv, "--out",
+        assert main(["export-c", "--controller", "pid-ff", *model, *argv, "--out",
                      str(tmp_path / "bad")]) == 2, argv
         err = capsys.readouterr().err
         assert msg in err and err.count("\n") == 1, (argv, err)
     with pytest.raises(Exception, match="FeedforwardTable"):
-        export_c("pid-ff", tmp_path / "w", feedforward=np.zeros((3, 3)))
+        export_c("pid-ff", tmp_path / "w", model=probe_model(), feedforward=np.zeros((3, 3)))
