@@ -705,12 +705,12 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
         raise UsageError(f"{args.scenario} is an identification scenario: it runs no "
                          "controller (--controller, --gains and --feedforward apply to "
                          "tracking scenarios)")
+    if args.feedforward:  # before --set, which may tune it (feedforward.method=...)
+        sc = _with_feedforward(sc, args.feedforward)
     if args.set:
         sc = apply_overrides(sc, args.set)
     if args.gains:
         sc = _with_gains(sc, args.gains, args.controller)
-    if args.feedforward:
-        sc = _with_feedforward(sc, args.feedforward)
     outcome = run_scenario(sc, quick=args.quick, controllers=args.controller,
                            progress=progress)
     progress.done()
