@@ -145,3 +145,20 @@ def test_bad_feedforward_is_refused(tmp_path: Path, capsys) -> None:
     with pytest.raises(ScenarioError, match="tracking scenarios only"):
         apply_overrides(load_scenario("identification"),
                         ["feedforward.kind=inverse-dynamics"])
+
+
+def test_a_model_files_dynamics_are_inverted_instead_of_identifying(tmp_path: Path) -> None:
+    """[model].file with a ``dynamics`` section: the loop's stored model is inverted
+    (G(1) = 1 imposed, the stored DC gain reported), no identification on the bench."""
+    from piezodob.experiments.modelio import save_model
+
+    g = DynamicsModel(num=(0.2, 0.1), den=(1.0, -0.65), delay=1, Ts=1e-3)  # DC 6/7
+    save_model(probe_model(), tmp_path / "model.json", dynamics={"adrc1-ff": g})
+    sc = apply_overrides(load_scenario("staircase"), [
+        f"model.file={tmp_path / 'model.json'}", "feedforward.kind=inverse-dynamics"])
+    out = run_scenario(sc, quick=True, controllers=["adrc1-ff"])
+    assert isinstance(out, TrackingOutcome)
+    ident = out.metrics["adrc1-ff"]["feedforward"]["identification"]
+    assert ident["source"] == "model file"
+    assert DynamicsModel.from_dict(ident["model"], "metrics") == g
+    assert ident["dc_gain_identified"] == pytest.approx(0.3 / 0.35, rel=1e-12)

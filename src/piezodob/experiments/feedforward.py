@@ -332,8 +332,8 @@ def feedforward_table(spec: FeedforwardSpec, bench: Any, hysteresis: Any, contro
     metrics' ``feedforward`` entry).
 
     ``kind = "table"``: the file, loaded (its ``Ts`` must be the bench's).
-    ``kind = "inverse-dynamics"``: ``dynamics`` if given (a model file's), else
-    :func:`identify_loop` on the bench; then
+    ``kind = "inverse-dynamics"``: ``dynamics`` if given (a model file's, with
+    ``G(1) = 1`` imposed), else :func:`identify_loop` on the bench; then
     :func:`~piezodob.control.inversion.inverse_table` over ``duration``.
 
     Raises
@@ -359,8 +359,12 @@ def feedforward_table(spec: FeedforwardSpec, bench: Any, hysteresis: Any, contro
                               realisations=spec.realisations, periods=spec.periods)
         dynamics = ident.model
         info["identification"] = ident.summary()
-    else:
-        info["identification"] = {"source": "model file", "model": dynamics.to_dict()}
+    else:  # a model file's: G(1) = 1 imposed as on the bench's (module docstring)
+        info["identification"] = {"source": "model file", "model": dynamics.to_dict(),
+                                  "dc_gain_identified": dynamics.dc_gain}
+        dynamics = DynamicsModel(tuple(np.asarray(dynamics.num) / dynamics.dc_gain),
+                                 dynamics.den, dynamics.delay, dynamics.Ts,
+                                 dynamics.bound_freq_hz, dynamics.bound_rel)
     table = inverse_table(dynamics, reference, duration, bench.Ts,
                           method=spec.method,  # type: ignore[arg-type]
                           preview=spec.preview, zero_radius=spec.zero_radius,

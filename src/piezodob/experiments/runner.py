@@ -12,7 +12,7 @@ import json
 import math
 import os
 import threading
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +22,7 @@ import numpy as np
 
 from piezodob._resources import check_memory
 from piezodob._validation import describe
+from piezodob.control.dynamics import DynamicsModel
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import Scenario, ScenarioError
@@ -39,9 +40,9 @@ from piezodob.sim.faults import SensorFault
 from piezodob.sim.loop import run_bytes
 from piezodob.sim.reference import StepSequence, TriangleScan
 
-__all__ = ["Job", "JobResults", "TrackingOutcome", "default_workers", "iter_jobs",
-           "resolve_controllers", "run_jobs", "run_scenario", "run_tracking", "tracking_jobs",
-           "tracking_outcome"]
+__all__ = ["Job", "JobResults", "TrackingOutcome", "default_workers", "file_dynamics",
+           "iter_jobs", "resolve_controllers", "run_jobs", "run_scenario", "run_tracking",
+           "tracking_jobs", "tracking_outcome"]
 
 Progress = Callable[[str], None]
 T = TypeVar("T")
@@ -307,7 +308,8 @@ def check_tracking_memory(data: dict[str, Any], bench: Bench, names: Sequence[st
 
 
 def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
-                    name: str, feedforward: FeedforwardSpec | None = None
+                    name: str, feedforward: FeedforwardSpec | None = None,
+                    dynamics: Mapping[str, DynamicsModel] | None = None
                     ) -> tuple[SimulationResult, dict[str, Any]]:
     """One controller on a (timed) tracking scenario: its run and metrics (with a
     ``feedforward``: the controller wrapped in :class:`~piezodob.control.shaping.Shaped`,
@@ -321,8 +323,10 @@ def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
         from piezodob.control.shaping import Shaped
         from piezodob.experiments.feedforward import feedforward_table
 
+        loop = "open-loop" if name == "ff" else name  # the model file's loop names
         table, info = feedforward_table(feedforward, bench, model, name, ref,
-                                        data["duration"], gains=gains_for(data, name))
+                                        data["duration"], gains=gains_for(data, name),
+                                        dynamics=(dynamics or {}).get(loop))
         ctrl = Shaped(ctrl, table)
     res = simulate(bench.plant, ctrl, ref, data["duration"], force=force_of(data),
                    faults=faults_of(data), **bench.kwargs())
@@ -334,7 +338,8 @@ def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
 
 def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                   controllers: Sequence[str] | None = None, *,
-                  feedforward: FeedforwardSpec | None = None
+                  feedforward: FeedforwardSpec | None = None,
+                  dynamics: Mapping[str, DynamicsModel] | None = None
                   ) -> list[Job[tuple[SimulationResult, dict[str, Any]]]]:
     """One job per controller of a (timed) tracking scenario.
 
@@ -351,6 +356,11 @@ def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
     feedforward : FeedforwardSpec, optional
         Shape each controller's reference (:attr:`Scenario.feedforward
         <piezodob.experiments.config.Scenario.feedforward>`).
+    dynamics : mapping, optional
+        Identified loop dynamics by loop name (``"open-loop"`` for ``ff``; a model
+        file's, :func:`piezodob.experiments.modelio.load_all_dynamics`): the
+        inverse-dynamics feedforward of such a loop inverts it instead of identifying
+        the loop on the bench.
 
     Returns
     -------
@@ -360,7 +370,7 @@ def tracking_jobs(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
     """
     names = list(controllers or data["controllers"])
     check_tracking_memory(data, bench, names)
-    return [Job(_run_controller, (data, bench, model, name, feedforward),
+    return [Job(_run_controller, (data, bench, model, name, feedforward, dynamics),
                 label=f"{data['name']}: {name}",
                 cost=data["duration"] / bench.Ts * bench.n_sub) for name in names]
 
@@ -379,7 +389,8 @@ def tracking_outcome(data: dict[str, Any], controllers: Sequence[str],
 def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
                  controllers: list[str] | None = None,
                  progress: Progress | None = None, *, workers: int = 1,
-                 feedforward: FeedforwardSpec | None = None) -> TrackingOutcome:
+                 feedforward: FeedforwardSpec | None = None,
+                 dynamics: Mapping[str, DynamicsModel] | None = None) -> TrackingOutcome:
     """Run each controller of a (timed) tracking scenario on the bench.
 
     ``workers`` threads run the controllers concurrently (see :func:`run_jobs`);
@@ -387,8 +398,8 @@ def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
     reference (:func:`tracking_jobs`).
     """
     names = list(controllers or data["controllers"])
-    runs = run_jobs(tracking_jobs(data, bench, model, names, feedforward=feedforward),
-                    workers, progress)
+    runs = run_jobs(tracking_jobs(data, bench, model, names, feedforward=feedforward,
+                                  dynamics=dynamics), workers, progress)
     return tracking_outcome(data, names, runs)
 
 
@@ -504,8 +515,29 @@ def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[s
     resolve_controllers(scenario, controllers or None)
     check_tracking_memory(data, bench, controllers or data["controllers"])
     model = model_for(data, identified, bench, scenario.source, scenario.folder)
+    spec = scenario.feedforward
+    dynamics = (file_dynamics(data, scenario.source, scenario.folder)
+                if spec is not None and spec.kind == "inverse-dynamics" else None)
     return run_tracking(data, bench, model, controllers, progress, workers=workers,
-                        feedforward=scenario.feedforward)
+                        feedforward=spec, dynamics=dynamics)
+
+
+def file_dynamics(data: dict[str, Any], source: str, folder: str | Path | None = None
+                  ) -> dict[str, DynamicsModel]:
+    """The loop dynamics stored in the scenario's ``[model].file`` (relative to
+    ``folder`` as :func:`model_for` resolves it), by loop name; empty without a file or
+    a ``dynamics`` section."""
+    from piezodob.experiments.modelio import load_all_dynamics
+
+    mod = data.get("model", {})
+    if "file" not in mod:
+        return {}
+    path = Path(mod["file"])
+    if not path.is_absolute() and folder is not None:
+        path = Path(folder) / path
+    elif not path.is_absolute() and not source.startswith("<"):
+        path = Path(source).parent / path
+    return {loop: entry[0] for loop, entry in load_all_dynamics(path).items()}
 
 
 def jsonable(obj: Any) -> Any:
