@@ -61,8 +61,12 @@ def _oe_covariance(u: np.ndarray, sigma: float) -> np.ndarray:
 
     def sh(x: np.ndarray, s: int) -> np.ndarray:
         return np.r_[np.zeros(s), x[: x.size - s]]
-    J = np.column_stack([-sh(g, 1), -sh(g, 2), sh(w, D), sh(w, D + 1), np.ones(u.size),
-                         np.arange(u.size) * TS])
+    t = np.arange(u.size) / (u.size - 1)
+    h = scipy.signal.lfilter([1.0], A, np.r_[1.0, np.zeros(u.size - 1)])
+    # the nuisance: offset, quadratic drift, the initial state's free responses
+    # (max(n, d + m) = 3 of them)
+    nuisance = [np.ones(u.size), t, t * t, h, sh(h, 1), sh(h, 2)]
+    J = np.column_stack([-sh(g, 1), -sh(g, 2), sh(w, D), sh(w, D + 1), *nuisance])
     return np.asarray(sigma**2 * np.linalg.inv(J.T @ J))[:4, :4]
 
 
@@ -97,11 +101,11 @@ def test_an_overfit_is_flagged_and_not_selected() -> None:
     y2 = TRUE.response(u2) + sigma * rng.standard_normal(u2.size)
     # forced to 8 + 9 parameters on 120 noisy samples: it fits the noise
     res = identify_dynamics(u, y, TS, orders=[(8, 8)], delays=(2,), validation=(u2, y2),
-                            u_rest=0.0, trend=False)
+                            u_rest=0.0, trend=False, initial="rest")
     assert res.overfit and "overfit" in res.warnings[0]
     # given the choice, validation prefers the true structure's size
     res = identify_dynamics(u, y, TS, orders=[(2, 1), (8, 8)], delays=(2,),
-                            validation=(u2, y2), u_rest=0.0, trend=False)
+                            validation=(u2, y2), u_rest=0.0, trend=False, initial="rest")
     assert res.model.order == (2, 1)
     # and without a validation record the user is told
     res = identify_dynamics(u, y, TS, orders=[(2, 1)], delays=(2,), u_rest=0.0)

@@ -5,15 +5,19 @@ the hysteresis-compensated command ``x_cmd``) to the measured position
 (:mod:`piezodob.control.dynamics`).  The method (``docs/theory.md``, "Identifying the
 loop's dynamics"):
 
-1. **Records from rest.**  Before the record the loop rests at the input ``u_rest``
-   (the operating point); the model is ``y_k = G (u - u_rest)_k + c_0 + c_1 t_k``: the
-   output's operating point ``c_0`` and a drift ``c_1`` (the creep of the truth) are
-   nuisance parameters fitted with ``G``.
+1. **Records, and what is not ``G``.**  Around the operating point ``u_rest`` the
+   model is ``y_k = G (u - u_rest)_k + c_0 + c_1 t_k +
+   c_2 t_k^2``: the output's operating point ``c_0`` and a slow drift (the creep of the
+   truth, whose decay after the move to the operating point is smooth over a record)
+   are nuisance parameters fitted with ``G``, and so is the loop's state at the
+   record's start (its effect is a free response of ``1/A``; ``initial="rest"``
+   assumes rest instead).
 2. **ARX initialisation.**  For each candidate ``(n, m, d)``, linear least squares on
    ``y_k + a_1 y_{k-1} + ... + a_n y_{k-n} = b_0 u_{k-d} + ... + b_m u_{k-d-m} + c``
    (exact for noise-free data of a system in the model class).
 3. **Output-error refinement.**  :func:`scipy.optimize.least_squares` minimises the
-   *simulation* error ``y - (G (u - u_rest) + c_0 + c_1 t)`` from the ARX start: ARX
+   *simulation* error ``y - (G (u - u_rest) + c_0 + c_1 t + c_2 t^2)`` from the ARX
+   start: ARX
    weighs the equation error by ``A(q)``, which biases it with output noise (it
    over-weights high frequencies); the output error is the maximum-likelihood fit for
    white measurement noise, and what an inversion or a learning law will see.
@@ -47,6 +51,7 @@ loop of the simulated bench and returns the record.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -74,8 +79,10 @@ __all__ = [
     "Excitation",
     "bench_record",
     "chirp",
+    "default_band",
     "describe_table",
     "empirical_response",
+    "identify_bench_dynamics",
     "identify_dynamics",
     "identify_record",
     "make_excitation",
@@ -227,8 +234,9 @@ def make_excitation(kind: str, Ts: float, *, f_min: float, f_max: float, duratio
     lowest line); ``chirp``: one sweep; ``prbs``: ``periods`` periods of the shortest
     maximum-length sequence whose period reaches ``duration / periods`` (its lowest line
     is one over that period).  ``variant`` > 0 gives another record of
-    the same spectrum, for validation: random phases from that seed (multisine), the
-    sweep downwards (chirp), the sequence shifted by a third of its length (PRBS).
+    the same spectrum, for validation: time-reversed (multisine, ``variant`` 1: the
+    same crest factor too) or random phases from that seed (``variant`` > 1), the sweep
+    downwards (chirp), the sequence shifted by a third of its length (PRBS).
 
     Raises
     ------
@@ -241,9 +249,12 @@ def make_excitation(kind: str, Ts: float, *, f_min: float, f_max: float, duratio
     check_positive("duration", duration)
     if kind == "multisine":
         n = max(4, round(duration / periods / Ts))
-        return multisine(Ts, f_min=max(f_min, 1.0 / (n * Ts)), f_max=f_max, period=n,
-                         periods=periods, amplitude=amplitude,
-                         seed=variant if variant > 0 else None)
+        ex = multisine(Ts, f_min=max(f_min, 1.0 / (n * Ts)), f_max=f_max, period=n,
+                       periods=periods, amplitude=amplitude,
+                       seed=variant if variant > 1 else None)
+        if variant == 1:  # time-reversed: the same spectrum and crest factor
+            ex = dataclasses.replace(ex, u=np.ascontiguousarray(ex.u[::-1]))
+        return ex
     if kind == "chirp":
         return chirp(Ts, f_min=f_min, f_max=f_max, duration=duration, amplitude=amplitude,
                      down=variant % 2 == 1)
@@ -286,14 +297,16 @@ class DynamicsRecord:
 
 
 def bench_record(bench: Any, hysteresis: Any, excitation: Excitation, *,
-                 loop: str = OPEN_LOOP, offset: float = 150e-6, settle: float = 1.0,
+                 loop: str = OPEN_LOOP, offset: float = 150e-6, settle: float | None = None,
                  gains: dict[str, float] | None = None, seed: int | None = None
                  ) -> DynamicsRecord:
     """Play ``excitation`` around ``offset`` through a loop of the simulated bench.
 
     The loop's input ramps from the bench's rest (over ``settle / 2``, a raised cosine),
-    rests at ``offset`` for ``settle / 2``, then follows ``offset + excitation``; the
-    record is the excitation's part.
+    rests at ``offset`` for ``settle / 2``, then follows ``offset + excitation``, a
+    periodic one preceded by its last period (so that the record starts in the periodic
+    steady state: on a hysteretic truth the first cycles of an oscillation also move
+    the operating point); the record is the excitation's part.
 
     Parameters
     ----------
@@ -309,8 +322,10 @@ def bench_record(bench: Any, hysteresis: Any, excitation: Excitation, *,
         controller's name, the input being its reference.
     offset : float, default 150e-6
         The operating point [m].
-    settle : float, default 1
-        Ramp and rest before the excitation [s].
+    settle : float, optional
+        Ramp and rest before the excitation [s]: default 10 s for the open loop (the
+        creep after the move decays over decades: ten seconds leave a drift the fit's
+        quadratic takes), 1 s through a controller (which rejects it).
     gains : dict, optional
         The controller's gains (the scenario's).
     seed : int, optional
@@ -329,12 +344,16 @@ def bench_record(bench: Any, hysteresis: Any, excitation: Excitation, *,
     name = "ff" if loop == OPEN_LOOP else loop
     ctrl = build_controller(name, hysteresis, Ts=bench.Ts, delay=int(bench.delay),
                             gains=gains or {})
+    if settle is None:
+        settle = 10.0 if loop == OPEN_LOOP else 1.0
     n_ramp = max(2, round(0.5 * settle / bench.Ts))
     n_rest = max(1, round(0.5 * settle / bench.Ts))
     x0 = float(hysteresis.apply(np.array([0.0]))[0])  # the compensator's rest output
     ramp = x0 + (offset - x0) * 0.5 * (1.0 - np.cos(np.linspace(0.0, np.pi, n_ramp)))
-    r = np.concatenate([ramp, np.full(n_rest, offset), offset + excitation.u])
-    k0 = n_ramp + n_rest
+    warm = excitation.u[excitation.u.size - excitation.period:] if excitation.period else \
+        np.zeros(0)
+    r = np.concatenate([ramp, np.full(n_rest, offset), offset + warm, offset + excitation.u])
+    k0 = n_ramp + n_rest + warm.size
     smooth = excitation.kind != "prbs"
     ref = Sampled(r, bench.Ts, derivatives="central" if smooth else "none")
     kw = bench.kwargs()
@@ -342,13 +361,77 @@ def bench_record(bench: Any, hysteresis: Any, excitation: Excitation, *,
         kw["seed"] = int(seed)
     res = simulate(bench.plant, ctrl, ref, r.size * bench.Ts, **kw)
     u = res.signals["x_cmd"] if loop == OPEN_LOOP else r
-    u_rest = float(u[k0 - 1])
+    u_rest = float(u[n_ramp + n_rest - 1])  # the operating point, before the excitation
+    v = res.v[k0:]
+    sat = int(np.count_nonzero((v <= bench.plant.v_min) | (v >= bench.plant.v_max)))
     meta = {"loop": loop, "excitation": excitation.kind, "band_hz": list(excitation.band),
             "offset_um": offset * 1e6, "amplitude_um": float(np.max(np.abs(excitation.u)))
             * 1e6, "samples": int(r.size - k0), "Ts": bench.Ts, "source": "simulated bench",
-            "plant": _plant_summary(bench.plant)}
+            "saturated_ticks": sat, "plant": _plant_summary(bench.plant)}
     return DynamicsRecord(np.array(u[k0:]), np.array(res.y[k0:]), bench.Ts, u_rest,
                           excitation.period, excitation.band, meta)
+
+
+def default_band(Ts: float, loop: str) -> tuple[float, float]:
+    """The default excited band [Hz]: 1 Hz to ``0.45 / Ts`` for the open loop, to
+    ``0.1 / Ts`` through a controller (whose reference's second derivative, fed
+    forward, would drive the amplifier into its limits beyond)."""
+    return 1.0, (0.45 if loop == OPEN_LOOP else 0.1) / Ts
+
+
+def identify_bench_dynamics(bench: Any, hysteresis: Any, *, loop: str = OPEN_LOOP,
+                            excitation: str = "multisine", amplitude: float = 5e-6,
+                            band: tuple[float, float] | None = None, duration: float = 8.0,
+                            offset: float = 150e-6, gains: dict[str, float] | None = None,
+                            **fit: Any) -> tuple[DynamicsIdentification, dict[str, Any]]:
+    """Identify a loop of the simulated bench: two records (the excitation and another
+    realisation of its spectrum, ``make_excitation(variant=1)``, with another noise
+    seed), the fit on the first, the selection and the bound on the second.
+
+    Parameters
+    ----------
+    bench, hysteresis
+        As for :func:`bench_record`.
+    loop : str, default "open-loop"
+        The loop (:func:`bench_record`).
+    excitation : {"multisine", "chirp", "prbs"}
+        The kind.
+    amplitude : float, default 5e-6
+        Its peak [m].
+    band : (float, float), optional
+        Default :func:`default_band`.
+    duration : float, default 8
+        Each record's length [s].
+    offset : float, default 150e-6
+        The operating point [m].
+    gains : dict, optional
+        The controller's gains.
+    **fit
+        :func:`identify_dynamics`'s settings (orders, delays, tol, ...).
+
+    Returns
+    -------
+    (DynamicsIdentification, dict)
+        The result and what it was identified from (for the model file).
+    """
+    lo, hi = band if band is not None else default_band(bench.Ts, loop)
+    hi = min(hi, 0.5 / bench.Ts)
+    e1, e2 = (make_excitation(excitation, bench.Ts, f_min=lo, f_max=hi, duration=duration,
+                              amplitude=amplitude, variant=v) for v in (0, 1))
+    r1 = bench_record(bench, hysteresis, e1, loop=loop, offset=offset, gains=gains)
+    r2 = bench_record(bench, hysteresis, e2, loop=loop, offset=offset, gains=gains,
+                      seed=bench.seed + 1)
+    res = identify_record(r1, r2, **fit)
+    sat = r1.meta["saturated_ticks"] + r2.meta["saturated_ticks"]
+    if sat:
+        res = dataclasses.replace(res, warnings=(*res.warnings, (
+            f"the amplifier saturated on {sat} ticks of the records: the fit is not of a "
+            "linear loop; a lower amplitude or a narrower band")))
+    info = {**r1.meta, "validation": {"excitation": e2.kind, "variant": 1,
+                                      "seed": bench.seed + 1},
+            "saturated_ticks": sat, **{k: v for k, v in res.summary().items()
+                                       if k != "table"}}
+    return res, info
 
 
 def _plant_summary(plant: Any) -> dict[str, Any]:
@@ -565,27 +648,51 @@ class DynamicsIdentification:
         }
 
 
+def _mgs(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Thin QR by modified Gram-Schmidt, each column orthogonalised twice ("twice is
+    enough"): for the few columns here, vector operations beat a LAPACK call, whose
+    threads contend on a loaded machine."""
+    k = X.shape[1]
+    Q = np.array(X, dtype=float, order="F")
+    R = np.zeros((k, k))
+    for j in range(k):
+        v = Q[:, j]
+        for _ in range(2):
+            for i in range(j):
+                c = float(np.dot(Q[:, i], v))
+                R[i, j] += c
+                v -= c * Q[:, i]
+        nv = float(np.sqrt(np.dot(v, v)))
+        R[j, j] = nv
+        if nv > 0.0:
+            v /= nv
+    return Q, R
+
+
 def _regressors(t: np.ndarray, trend: bool) -> np.ndarray:
-    """The nuisance columns (offset, and drift if ``trend``), orthonormalised."""
-    cols = [np.ones_like(t)] + ([t - t[0]] if trend else [])
-    q, _ = np.linalg.qr(np.column_stack(cols))
-    return np.asarray(q)
+    """The nuisance columns (offset, and a quadratic drift if ``trend``),
+    orthonormalised."""
+    tt = (t - t[0]) / max(float(t[-1] - t[0]), 1e-300)
+    cols = [np.ones_like(t)] + ([tt, tt * tt] if trend else [])
+    return _mgs(np.column_stack(cols))[0]
 
 
-def _arx(u: np.ndarray, y: np.ndarray, Z: np.ndarray, n: int, m: int, d: int
-         ) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares ARX with the nuisance columns ``Z`` (u before the record: 0)."""
+def _arx(u: np.ndarray, y: np.ndarray, Z: np.ndarray, n: int, m: int, d: int,
+         rest: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares ARX with the nuisance columns ``Z``: from rest (``u`` before the
+    record is 0, the equations from ``k = n``) or from an unknown state (the equations
+    from ``k = max(n, d + m)``, on the record's own samples only)."""
     N = y.size
-    k = np.arange(n, N)
+    k = np.arange(n if rest else max(n, d + m), N)
     cols = [-y[k - i] for i in range(1, n + 1)]
     for j in range(m + 1):
         idx = k - d - j
         cols.append(np.where(idx >= 0, u[np.clip(idx, 0, None)], 0.0))
     X = np.column_stack([*cols, Z[k]])
-    q, r = np.linalg.qr(X)  # least squares by QR: as exact as the SVD, several times faster
-    try:
+    q, r = _mgs(X)  # least squares by QR: as exact as the SVD
+    if np.all(np.abs(np.diag(r)) > 1e-13 * np.abs(np.diag(r)).max()):
         theta = scipy.linalg.solve_triangular(r, q.T @ y[k])
-    except np.linalg.LinAlgError:  # a singular regression (an input without energy)
+    else:  # a singular regression (an input without energy)
         theta = np.linalg.lstsq(X, y[k], rcond=None)[0]
     a = np.concatenate([[1.0], theta[:n]])
     b = theta[n: n + m + 1]
@@ -609,12 +716,6 @@ def _max_pole(a: np.ndarray) -> float:
     return float(np.max(np.abs(np.roots(a)))) if a.size > 1 else 0.0
 
 
-def _nuisance(resid: np.ndarray, Z: np.ndarray) -> np.ndarray:
-    """The offset (and drift) of a residual: least squares on the columns ``Z``
-    (orthonormal, :func:`_regressors`), so the projection is ``Z^T r``."""
-    return Z.T @ resid
-
-
 def _shift(x: np.ndarray, s: int) -> np.ndarray:
     out = np.zeros_like(x)
     if s < x.size:
@@ -622,28 +723,47 @@ def _shift(x: np.ndarray, s: int) -> np.ndarray:
     return out
 
 
+def _basis(a: np.ndarray, Z: np.ndarray, n_ic: int) -> np.ndarray:
+    """Orthonormal columns of the nuisance: ``Z`` and, for an unknown initial state, the
+    free responses ``q^-i / A`` (``i < n_ic``): the effect of any state at the record's
+    start is ``(1/A) c`` with ``c`` nonzero only on its first ``max(n, d + m)``
+    samples."""
+    if n_ic == 0:
+        return Z
+    imp = np.zeros(Z.shape[0])
+    imp[0] = 1.0
+    h = scipy.signal.lfilter([1.0], a, imp)
+    return _mgs(np.column_stack([Z, *(_shift(h, i) for i in range(n_ic))]))[0]
+
+
+def _perp(x: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """``x`` minus its projection on the columns of ``Q`` (orthonormal)."""
+    return np.asarray(x - Q @ (Q.T @ x))
+
+
 def _refine(u: np.ndarray, y: np.ndarray, Z: np.ndarray, a0: np.ndarray, b0: np.ndarray,
-            d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Output-error least squares from the ARX start (normalised data), with the exact
-    Jacobian: ``dr/db_j = -q^-(d+j) u / A`` and ``dr/da_i = q^-i (B/A q^-d u) / A``."""
+            d: int, n_ic: int) -> tuple[np.ndarray, np.ndarray]:
+    """Output-error least squares from the ARX start (normalised data), the nuisance
+    (offset, drift, initial state) projected out at each step (variable projection),
+    with the Jacobian ``dr/db_j = -q^-(d+j) u / A``, ``dr/da_i = q^-i (B/A q^-d u) / A``
+    projected likewise (Kaufman's approximation)."""
     n, nb = a0.size - 1, b0.size
     big = 10.0 * (np.abs(y).max() + 1.0)
 
-    def split(th: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return np.concatenate([[1.0], th[:n]]), th[n: n + nb], th[n + nb:]
+    def split(th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.concatenate([[1.0], th[:n]]), th[n: n + nb]
 
     def resid(th: np.ndarray) -> np.ndarray:
-        a, b, c = split(th)
+        a, b = split(th)
         if n and _max_pole(a) >= 1.0:
             return np.full(y.size, big)
-        r = y - delayed_filter(b, a, d, u) - Z @ c
+        r = _perp(y - delayed_filter(b, a, d, u), _basis(a, Z, n_ic))
         return r if np.all(np.isfinite(r)) else np.full(y.size, big)
 
     def jac(th: np.ndarray) -> np.ndarray:
-        a, b, _ = split(th)
-        J = np.empty((y.size, th.size))
+        a, b = split(th)
+        J = np.zeros((y.size, th.size))
         if n and _max_pole(a) >= 1.0:
-            J[:] = 0.0
             return J
         w = scipy.signal.lfilter([1.0], a, u)
         g = scipy.signal.lfilter([1.0], a, _shift(scipy.signal.lfilter(b, a, u), d))
@@ -651,14 +771,12 @@ def _refine(u: np.ndarray, y: np.ndarray, Z: np.ndarray, a0: np.ndarray, b0: np.
             J[:, i] = _shift(g, i + 1)
         for j in range(nb):
             J[:, n + j] = -_shift(w, d + j)
-        J[:, n + nb:] = -Z
-        return J
+        return _perp(J, _basis(a, Z, n_ic))
 
-    c0 = _nuisance(y - delayed_filter(b0, a0, d, u), Z)
-    th0 = np.concatenate([a0[1:], b0, c0])
+    th0 = np.concatenate([a0[1:], b0])
     sol = scipy.optimize.least_squares(resid, th0, jac=jac, method="lm", x_scale="jac",
                                        xtol=1e-13, ftol=1e-13, gtol=1e-13,
-                                       max_nfev=50 * (th0.size + 1))
+                                       max_nfev=20 * (th0.size + 1))
     return split(sol.x)
 
 
@@ -687,8 +805,8 @@ def identify_dynamics(u: npt.ArrayLike, y: npt.ArrayLike, Ts: float, *,
                       validation: Any = None, u_rest: float | None = None,
                       period: int | None = None, band: tuple[float, float] | None = None,
                       trend: bool = True, tol: float = 0.05, safety: float = 1.5,
-                      overfit_ratio: float = 1.15, refine_delays: int = 2
-                      ) -> DynamicsIdentification:
+                      overfit_ratio: float = 1.15, refine_delays: int = 2,
+                      initial: str = "estimate") -> DynamicsIdentification:
     """Fit the loop's linear dynamics to a record (module docstring).
 
     Parameters
@@ -712,7 +830,7 @@ def identify_dynamics(u: npt.ArrayLike, y: npt.ArrayLike, Ts: float, *,
     band : (float, float), optional
         The excited band [Hz]: the bound is computed there.
     trend : bool, default True
-        Fit a linear drift of the output with the offset (the creep).
+        Fit a quadratic drift of the output with the offset (the creep).
     tol : float, default 0.05
         The parsimony rule's tolerance (relative to the best validation error).
     safety : float, default 1.5
@@ -721,6 +839,11 @@ def identify_dynamics(u: npt.ArrayLike, y: npt.ArrayLike, Ts: float, *,
         Validation RMS over fit RMS above which the result is flagged as an overfit (a
         correct model on white noise: ``sqrt((N + p) / (N - p))``, below 1.05 for
         ``N > 20 p``).
+    initial : {"estimate", "rest"}, default "estimate"
+        The loop's state at each record's start: estimated (the free responses it
+        causes are nuisance columns, projected out with the offset and the drift), or
+        at rest at ``u_rest`` (then exact from the first sample, as for a simulation
+        from rest).
     refine_delays : int, default 2
         Per order, the output-error refinement runs for this many delays, the best by
         the ARX model's simulation error (the others keep their ARX fit and are not
@@ -752,6 +875,9 @@ def identify_dynamics(u: npt.ArrayLike, y: npt.ArrayLike, Ts: float, *,
         raise ParameterError(f"tol must be >= 0, got {tol!r}")
     check_positive("overfit_ratio", overfit_ratio)
     refine_delays = check_int("refine_delays", refine_delays, 1)
+    if initial not in ("estimate", "rest"):
+        raise ParameterError(f"initial must be 'estimate' or 'rest', got {initial!r}")
+    from_rest = initial == "rest"
     p_max = max(n + m + 1 for n, m in cands) + 2
     if uu.size < 4 * p_max + max(dels):
         raise DataError(f"the record has {uu.size} samples, too few for {p_max} parameters "
@@ -773,15 +899,14 @@ def identify_dynamics(u: npt.ArrayLike, y: npt.ArrayLike, Ts: float, *,
         yv = val.y / sy
         Zv = _regressors(np.arange(val.u.size) * ts, trend)
         sy_v = _rms(val.y - val.y.mean()) or 1.0
-    def score(a: np.ndarray, b: np.ndarray, d: int) -> tuple[float, float, float]:
-        r = yn - delayed_filter(b, a, d, un)
-        r = r - Z @ _nuisance(r, Z)
-        vr = vp = math.nan
-        if val is not None:
-            rv = yv - delayed_filter(b, a, d, uv)
-            rv = rv - Zv @ _nuisance(rv, Zv)
-            vr = _rms(rv) * sy if np.all(np.isfinite(rv)) else math.inf
-            vp = 100.0 * vr / sy_v
+    def score(a: np.ndarray, b: np.ndarray, d: int, n_ic: int) -> tuple[float, float, float]:
+        with np.errstate(all="ignore"):
+            r = _perp(yn - delayed_filter(b, a, d, un), _basis(a, Z, n_ic))
+            vr = vp = math.nan
+            if val is not None:
+                rv = _perp(yv - delayed_filter(b, a, d, uv), _basis(a, Zv, n_ic))
+                vr = _rms(rv) * sy if np.all(np.isfinite(rv)) else math.inf
+                vp = 100.0 * vr / sy_v
         fr = _rms(r) * sy
         return (fr if math.isfinite(fr) else math.inf), vr, vp
 
@@ -793,15 +918,16 @@ def identify_dynamics(u: npt.ArrayLike, y: npt.ArrayLike, Ts: float, *,
         # move the delay, and the ARX ranking of delays is sharp)
         starts = []
         for d in dels:
-            a0, b0 = _arx(un, yn, Z, n, m, d)
+            n_ic = 0 if from_rest else max(n, d + m)
+            a0, b0 = _arx(un, yn, Z, n, m, d, from_rest)
             a0 = _stabilise(a0)
-            starts.append((score(a0, b0, d)[0], d, a0, b0))
+            starts.append((score(a0, b0, d, n_ic)[0], d, a0, b0, n_ic))
         starts.sort(key=lambda x: x[0])
-        for rank, (_fr0, d, a0, b0) in enumerate(starts):
+        for rank, (_fr0, d, a0, b0, n_ic) in enumerate(starts):
             refined = rank < refine_delays
-            a, b = _refine(un, yn, Z, a0, b0, d)[:2] if refined else (a0, b0)
+            a, b = _refine(un, yn, Z, a0, b0, d, n_ic) if refined else (a0, b0)
             stable = bool(_max_pole(a) < 1.0 - 1e-9 and b.size > 0 and b[0] != 0.0)
-            fr, vr, vp = score(a, b, d)
+            fr, vr, vp = score(a, b, d, n_ic)
             rows.append(CandidateFit(n, m, d, fr, 100.0 * fr / sy, vr, vp, stable, refined))
             fits.append((a, b))
     ok = [i for i, c in enumerate(rows) if c.stable and c.refined and math.isfinite(
