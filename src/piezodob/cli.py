@@ -126,7 +126,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print metrics as JSON")
     s.add_argument("--feedforward", metavar="inverse-dynamics|FILE",
                    help="shape every controller's reference: by the stable inverse of its "
-                   "loop's dynamics, identified on the bench (inverse-dynamics), or by a "
+                   "loop's dynamics, identified on the bench (inverse-dynamics; with --out "
+                   "each table is written as feedforward-<controller>.json), or by a "
                    "feedforward table file (e.g. written by piezodob learn); metrics stay "
                    "against the target")
     _add_sample_options(s)
@@ -730,6 +731,11 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
                 from piezodob.report.reproduce import write_traces
 
                 write_traces(stage / f"{sc.name}.csv", outcome)
+                if sc.feedforward is not None and sc.feedforward.kind == "inverse-dynamics":
+                    from piezodob.control.shaping import save_table
+
+                    for name, table in outcome.tables.items():  # for export-c --feedforward
+                        save_table(table, stage / f"feedforward-{name}.json")
             atomic_write(stage / "metrics.json", lambda tmp: Path(tmp).write_text(text))
     print(dumps(metrics) if args.json else markdown_table(metrics))
     if not args.json and isinstance(outcome, TrackingOutcome) and sc.feedforward is not None:

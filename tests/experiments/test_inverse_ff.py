@@ -15,7 +15,7 @@ import scipy.signal
 from piezodob.cli import main
 from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.inversion import inverse_table
-from piezodob.control.shaping import Shaped, load_table, save_table
+from piezodob.control.shaping import Shaped, load_table
 from piezodob.errors import ScenarioError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import apply_overrides, load_scenario
@@ -99,22 +99,25 @@ def test_scenario_feedforward_improves_the_staircase_and_says_so() -> None:
 
 def test_cli_feedforward_inverse_dynamics_then_the_table_replays(tmp_path: Path,
                                                                 capsys) -> None:
-    """--feedforward inverse-dynamics, then the same table from a file: the same run."""
+    """--feedforward inverse-dynamics --out writes each controller's table; replayed with
+    --feedforward FILE it gives the same run, bit for bit."""
     args = ["simulate", "staircase", "--quick", "--controller", "mdob-smc1", "--json"]
-    assert main([*args, "--feedforward", "inverse-dynamics"]) == 0
+    out = tmp_path / "out"
+    assert main([*args, "--feedforward", "inverse-dynamics", "--out", str(out)]) == 0
     first = json.loads(capsys.readouterr().out)["scenarios"]["staircase"]
     assert first["feedforward"]["kind"] == "inverse-dynamics"
     m1 = first["controllers"]["mdob-smc1"]
-    # rebuild the table from the identified model (as the runner did) and save it
+    path = out / "feedforward-mdob-smc1.json"
+    table = load_table(path)
+    assert table.meta["kind"] == "inverse-dynamics" and table.meta["controller"] == "mdob-smc1"
+    # the table is the identified model's inverse over the run
+    model = DynamicsModel.from_dict(m1["feedforward"]["identification"]["model"], "json")
     sc = load_scenario("staircase")
     data = sc.timed(True)
-    model = DynamicsModel.from_dict(m1["feedforward"]["identification"]["model"], "json")
     from piezodob.experiments.runner import reference_of
 
-    table = inverse_table(model, reference_of(data), data["duration"], model.Ts)
-    path = tmp_path / "ff.json"
-    save_table(table, path)
-    assert load_table(path).n_rows == table.n_rows
+    again = inverse_table(model, reference_of(data), data["duration"], model.Ts)
+    np.testing.assert_array_equal(again.delta, table.delta)
     assert main([*args, "--feedforward", str(path)]) == 0
     second = json.loads(capsys.readouterr().out)["scenarios"]["staircase"]
     m2 = second["controllers"]["mdob-smc1"]

@@ -23,6 +23,7 @@ import numpy as np
 from piezodob._resources import check_memory
 from piezodob._validation import describe
 from piezodob.control.dynamics import DynamicsModel
+from piezodob.control.shaping import FeedforwardTable
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import Scenario, ScenarioError
@@ -243,12 +244,14 @@ def run_jobs(jobs: Iterable[Job[T] | Callable[[], T]], workers: int | None = Non
 
 @dataclass(eq=False)
 class TrackingOutcome:
-    """Per-controller results and metrics of a tracking scenario."""
+    """Per-controller results and metrics of a tracking scenario (and, with a
+    feedforward, the table each controller's reference was shaped by)."""
 
     scenario: str
     data: dict[str, Any]
     results: dict[str, SimulationResult] = field(default_factory=dict)
     metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
+    tables: dict[str, FeedforwardTable] = field(default_factory=dict)
 
 
 def reference_of(data: dict[str, Any]) -> MultiSine | TriangleScan | StepSequence:
@@ -287,6 +290,9 @@ def faults_of(data: dict[str, Any]) -> tuple[SensorFault, ...]:
     return (SensorFault(f["kind"], f["t_start"], f["t_end"],
                         magnitude=f.get("magnitude_um", 0.0) * 1e-6, every=f.get("every", 1)),)
 
+
+#: where a run's feedforward table travels in its metrics until tracking_outcome
+_TABLE = "_table"
 
 #: channels a tracking run records (the plant's and up to this many signals)
 _RECORDED = 16
@@ -331,8 +337,8 @@ def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
     res = simulate(bench.plant, ctrl, ref, data["duration"], force=force_of(data),
                    faults=faults_of(data), **bench.kwargs())
     metrics = tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak, ref)
-    if info is not None:
-        metrics["feedforward"] = info
+    if info is not None:  # the table rides along to tracking_outcome, which takes it out
+        metrics["feedforward"] = {**info, _TABLE: table}
     return res, metrics
 
 
@@ -383,6 +389,9 @@ def tracking_outcome(data: dict[str, Any], controllers: Sequence[str],
     for name, (res, metrics) in zip(controllers, runs, strict=True):
         out.results[name] = res
         out.metrics[name] = metrics
+        table = metrics.get("feedforward", {}).pop(_TABLE, None)
+        if table is not None:
+            out.tables[name] = table
     return out
 
 
