@@ -286,10 +286,19 @@ class LearningResult:
         return [float(it["rms_error_um"]) for it in self.iterations]
 
     @property
+    def baseline_rms_um(self) -> float:
+        """The RMS error without learning [µm]: ILC, trial 0's; RC, the controller's
+        alone over the same period as the best one's (``extra["baseline_periods_um"]``)."""
+        periods = self.extra.get("baseline_periods_um")
+        if periods is not None:
+            return float(periods[self.best])
+        return float(self.iterations[0]["rms_error_um"])
+
+    @property
     def improvement(self) -> float:
-        """Iteration 0's RMS error over the best iteration's."""
-        rms = self.rms_per_iteration_um
-        return rms[0] / rms[self.best] if rms[self.best] > 0 else math.inf
+        """:attr:`baseline_rms_um` over the best iteration's RMS error."""
+        best = self.rms_per_iteration_um[self.best]
+        return self.baseline_rms_um / best if best > 0 else math.inf
 
     def convergence_summary(self) -> dict[str, Any] | None:
         """The check as JSON-able numbers (with the law's gain and ``Q`` cutoff)."""
@@ -312,7 +321,7 @@ class LearningResult:
             "iterations": self.iterations,
             "best_iteration": self.best, "stopped": self.stopped,
             "rms_error_um": self.iterations[self.best]["rms_error_um"],
-            "baseline_rms_error_um": self.iterations[0]["rms_error_um"],
+            "baseline_rms_error_um": self.baseline_rms_um,
             "improvement": self.improvement,
             "wall_s": self.wall_s, "cpu_s": self.cpu_s, **self.extra,
         }
@@ -740,25 +749,29 @@ def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench
     e_true = res.x - res.reference
     e_meas = _measured_error(res)
     skip = round(WINDOW_SKIP / Ts)
-    for p in range(periods):  # the start skip as always; a period wholly in it: whole
-        start = p * N if (p + 1) * N <= skip else max(p * N, skip)
-        sl = slice(start, (p + 1) * N)
+    # each period after the start skip, as always; a period wholly within it: all of it
+    slices = [slice(p * N if (p + 1) * N <= skip else max(p * N, skip), (p + 1) * N)
+              for p in range(periods)]
+    for p, sl in enumerate(slices):
         t = res.t[sl]
         e = e_true[sl] if e_true.ndim == 1 else e_true[sl, 0]
         em = e_meas[sl]
         rm = reference_metrics(t, res.x[sl], res.reference[sl], st.reference, start=t[0])
         iters.append({"iteration": p, "seed": seed0, "start_s": float(t[0]),
-                      "in_start_skip": (p + 1) * N <= skip,
+                      "in_start_skip": sl.start == p * N and (p + 1) * N <= skip,
                       "rms_error_um": float(np.sqrt(np.mean(e**2))) * 1e6,
                       "max_error_um": float(np.max(np.abs(e))) * 1e6, **rm,
                       "measured_rms_error_um": float(np.sqrt(np.mean(em**2))) * 1e6})
+    e_base = baseline.x - baseline.reference
+    base_periods = [float(np.sqrt(np.mean(e_base[sl] ** 2))) * 1e6 for sl in slices]
     rms = [it["measured_rms_error_um"] for it in iters]
     best = int(np.argmin(rms))
     corr = _rc_correction(res, N)
     table = _table(corr, Ts, True, {**meta, "period_ticks": N})
     return LearningResult(sc.name, name, settings, quick, bench.variant, model, source,
                           None, None, iters, best, "completed", table, baseline, res,
-                          extra={"period_ticks": N, "rc_lead": lead, "rc_gain": gain})
+                          extra={"period_ticks": N, "rc_lead": lead, "rc_gain": gain,
+                                 "baseline_periods_um": base_periods})
 
 
 def _rc_correction(res: SimulationResult, N: int) -> np.ndarray:

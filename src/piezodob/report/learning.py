@@ -122,7 +122,7 @@ def error_figure(result: LearningResult) -> Any:
         ax.plot(res.t, (e if e.ndim == 1 else e[:, 0]) * 1e9, lw=0.7, label=label)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("error x - r [nm]")
-    rms0 = result.iterations[0]["rms_error_um"]
+    rms0 = result.baseline_rms_um
     rmsb = result.iterations[result.best]["rms_error_um"]
     ax.set_title(f"Tracking error: RMS {rms0 * 1e3:.3g} nm -> {rmsb * 1e3:.3g} nm")
     ax.grid(True, alpha=0.3)
@@ -197,7 +197,7 @@ def _write_into(result: LearningResult, out: Path, command: str) -> list[str]:
         f"<h1>Learning ({html.escape(s.method)}): {html.escape(result.controller)} on "
         f"{html.escape(result.scenario)}</h1>",
         f"<p><code>{html.escape(command)}</code></p>",
-        f"<p>RMS error {_fmt(result.iterations[0]['rms_error_um'])} µm without learning, "
+        f"<p>RMS error {_fmt(result.baseline_rms_um)} µm without learning, "
         f"{_fmt(result.iterations[result.best]['rms_error_um'])} µm at iteration "
         f"{result.best} ({_fmt(result.improvement)}x lower); {html.escape(result.stopped)}"
         f"; loop model {html.escape(result.model_source)}; {result.wall_s:.1f} s. Errors "
