@@ -313,9 +313,54 @@ PZD_KIND_LOOP(loop_inverse_feedforward, PZD_KIND_INVERSE_FEEDFORWARD)
 PZD_KIND_LOOP(loop_piezo_smc, PZD_KIND_PIEZO_SMC)
 PZD_KIND_LOOP(loop_pid_ff, PZD_KIND_PID_FF)
 PZD_KIND_LOOP(loop_adrc_ff, PZD_KIND_ADRC_FF)
-PZD_KIND_LOOP(loop_shaped, PZD_KIND_SHAPED)
-PZD_KIND_LOOP(loop_repetitive, PZD_KIND_REPETITIVE)
 #undef PZD_KIND_LOOP
+
+/* the reference-shaping wrappers: one function per wrapper and inner kind (both
+ * constants, the inner law inlined as in the loops above) */
+static PZD_ALWAYS_INLINE int64_t run_wrapped(const int64_t kind, const int64_t inner,
+                                             pzd_piezo_ctx *c, int64_t n_ticks,
+                                             const double *cp, double *cs)
+{
+    int64_t k;
+    for (k = 0; k < n_ticks; ++k) {
+        if (!pzd_tick_sense(c, k)) {
+            return k;
+        }
+        pzd_ctrl_step_wrapped(kind, inner, cp, cs, k, c->y, c->ref + 3 * k, c->oracle, c->u,
+                              c->sig);
+        if (!pzd_tick_apply(c, k)) {
+            return k;
+        }
+    }
+    return n_ticks;
+}
+
+typedef int64_t (*pzd_wrapped_fn)(pzd_piezo_ctx *, int64_t, const double *, double *);
+/* the tables below are indexed by the inner kind: the kinds that wrap none are 0 .. 5 */
+typedef char pzd_inner_kinds_in_order[
+    (PZD_KIND_OPEN_LOOP == 0 && PZD_KIND_LINEAR_FEEDBACK == 1
+     && PZD_KIND_INVERSE_FEEDFORWARD == 2 && PZD_KIND_PIEZO_SMC == 3 && PZD_KIND_PID_FF == 4
+     && PZD_KIND_ADRC_FF == 5) ? 1 : -1];
+#define PZD_WRAPPED_LOOP(F, W, I)                                                            \
+    static PZD_NOINLINE int64_t F(pzd_piezo_ctx *c, int64_t n_ticks, const double *cp,       \
+                                  double *cs)                                                \
+    {                                                                                        \
+        return run_wrapped(W, I, c, n_ticks, cp, cs);                                        \
+    }
+#define PZD_WRAPPED_LOOPS(W, P)                                                              \
+    PZD_WRAPPED_LOOP(P##_open_loop, W, PZD_KIND_OPEN_LOOP)                                   \
+    PZD_WRAPPED_LOOP(P##_linear_feedback, W, PZD_KIND_LINEAR_FEEDBACK)                       \
+    PZD_WRAPPED_LOOP(P##_inverse_feedforward, W, PZD_KIND_INVERSE_FEEDFORWARD)               \
+    PZD_WRAPPED_LOOP(P##_piezo_smc, W, PZD_KIND_PIEZO_SMC)                                   \
+    PZD_WRAPPED_LOOP(P##_pid_ff, W, PZD_KIND_PID_FF)                                         \
+    PZD_WRAPPED_LOOP(P##_adrc_ff, W, PZD_KIND_ADRC_FF)                                       \
+    static const pzd_wrapped_fn P[] = {P##_open_loop, P##_linear_feedback,                   \
+                                       P##_inverse_feedforward, P##_piezo_smc, P##_pid_ff,   \
+                                       P##_adrc_ff};
+PZD_WRAPPED_LOOPS(PZD_KIND_SHAPED, loop_shaped)
+PZD_WRAPPED_LOOPS(PZD_KIND_REPETITIVE, loop_repetitive)
+#undef PZD_WRAPPED_LOOPS
+#undef PZD_WRAPPED_LOOP
 
 static PyObject *piezo_loop(PyObject *self, PyObject *args)
 {
@@ -354,9 +399,15 @@ static PyObject *piezo_loop(PyObject *self, PyObject *args)
         PZD_KIND_CASE(PZD_KIND_PIEZO_SMC, loop_piezo_smc)
         PZD_KIND_CASE(PZD_KIND_PID_FF, loop_pid_ff)
         PZD_KIND_CASE(PZD_KIND_ADRC_FF, loop_adrc_ff)
-        PZD_KIND_CASE(PZD_KIND_SHAPED, loop_shaped)
-        PZD_KIND_CASE(PZD_KIND_REPETITIVE, loop_repetitive)
 #undef PZD_KIND_CASE
+    case PZD_KIND_SHAPED: /* pzd_ctrl_check: the inner kind is in 0 .. PZD_KIND_ADRC_FF */
+        done = loop_shaped[pzd_ctrl_wrapped_inner(kind, PZD_D(*cp))](
+            &c, (int64_t)n_ticks, PZD_D(*cp), PZD_D(*cs));
+        break;
+    case PZD_KIND_REPETITIVE:
+        done = loop_repetitive[pzd_ctrl_wrapped_inner(kind, PZD_D(*cp))](
+            &c, (int64_t)n_ticks, PZD_D(*cp), PZD_D(*cs));
+        break;
     default:
         known = 0;
         break;

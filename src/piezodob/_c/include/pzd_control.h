@@ -36,60 +36,60 @@
 #include "pzd_law_adrc.h"
 #include "pzd_law_shaping.h"
 
-static inline void pzd_ctrl_step_open_loop(const double *p, int64_t n_p, double *s,
-                                           int64_t n_s, int64_t k, double *y,
-                                           const double *ref, const double *oracle,
-                                           double *u_out, double *sig, int64_t n_sig)
+PZD_HOT void pzd_ctrl_step_open_loop(const double *p, int64_t n_p, double *s,
+                                     int64_t n_s, int64_t k, double *y,
+                                     const double *ref, const double *oracle,
+                                     double *u_out, double *sig, int64_t n_sig)
 {
     (void)s; (void)n_s; (void)y; (void)ref; (void)oracle; (void)sig; (void)n_sig;
     u_out[0] = pzd_law_open_loop(p, n_p, k);
 }
 
 /* one coordinate (the piezo loop's): n = min(n_s, 1) */
-static inline void pzd_ctrl_step_linear_feedback(const double *p, int64_t n_p, double *s,
-                                                 int64_t n_s, int64_t k, double *y,
-                                                 const double *ref, const double *oracle,
-                                                 double *u_out, double *sig, int64_t n_sig)
+PZD_HOT void pzd_ctrl_step_linear_feedback(const double *p, int64_t n_p, double *s,
+                                           int64_t n_s, int64_t k, double *y,
+                                           const double *ref, const double *oracle,
+                                           double *u_out, double *sig, int64_t n_sig)
 {
     (void)n_p; (void)k; (void)oracle; (void)n_sig;
     pzd_law_linear_feedback(p, s, n_s < 1 ? n_s : 1, y, ref, u_out, sig);
 }
 
-static inline void pzd_ctrl_step_inverse_feedforward(const double *p, int64_t n_p,
-                                                     double *s, int64_t n_s, int64_t k,
-                                                     double *y, const double *ref,
-                                                     const double *oracle, double *u_out,
-                                                     double *sig, int64_t n_sig)
+PZD_HOT void pzd_ctrl_step_inverse_feedforward(const double *p, int64_t n_p,
+                                               double *s, int64_t n_s, int64_t k,
+                                               double *y, const double *ref,
+                                               const double *oracle, double *u_out,
+                                               double *sig, int64_t n_sig)
 {
     (void)n_p; (void)n_s; (void)k; (void)oracle; (void)n_sig;
     u_out[0] = pzd_law_ff(p, s, y[PZD_PIEZO_SAMPLE_VALUE], y[PZD_PIEZO_SAMPLE_VALID], ref[0],
                           ref[1], ref[2], sig);
 }
 
-static inline void pzd_ctrl_step_pid_ff(const double *p, int64_t n_p, double *s, int64_t n_s,
-                                        int64_t k, double *y, const double *ref,
-                                        const double *oracle, double *u_out, double *sig,
-                                        int64_t n_sig)
+PZD_HOT void pzd_ctrl_step_pid_ff(const double *p, int64_t n_p, double *s, int64_t n_s,
+                                  int64_t k, double *y, const double *ref,
+                                  const double *oracle, double *u_out, double *sig,
+                                  int64_t n_sig)
 {
     (void)n_p; (void)n_s; (void)k; (void)oracle; (void)n_sig;
     u_out[0] = pzd_law_pid(p, s, y[PZD_PIEZO_SAMPLE_VALUE], y[PZD_PIEZO_SAMPLE_VALID], ref[0],
                            ref[1], ref[2], sig);
 }
 
-static inline void pzd_ctrl_step_piezo_smc(const double *p, int64_t n_p, double *s,
-                                           int64_t n_s, int64_t k, double *y,
-                                           const double *ref, const double *oracle,
-                                           double *u_out, double *sig, int64_t n_sig)
+PZD_HOT void pzd_ctrl_step_piezo_smc(const double *p, int64_t n_p, double *s,
+                                     int64_t n_s, int64_t k, double *y,
+                                     const double *ref, const double *oracle,
+                                     double *u_out, double *sig, int64_t n_sig)
 {
     (void)n_p; (void)n_s; (void)n_sig;
     u_out[0] = pzd_law_smc(p, s, k, y[PZD_PIEZO_SAMPLE_VALUE], y[PZD_PIEZO_SAMPLE_VALID],
                            ref[0], ref[1], ref[2], oracle[PZD_PIEZO_ORACLE_XDOT], sig);
 }
 
-static inline void pzd_ctrl_step_adrc_ff(const double *p, int64_t n_p, double *s,
-                                         int64_t n_s, int64_t k, double *y,
-                                         const double *ref, const double *oracle,
-                                         double *u_out, double *sig, int64_t n_sig)
+PZD_HOT void pzd_ctrl_step_adrc_ff(const double *p, int64_t n_p, double *s,
+                                   int64_t n_s, int64_t k, double *y,
+                                   const double *ref, const double *oracle,
+                                   double *u_out, double *sig, int64_t n_sig)
 {
     (void)n_p; (void)n_s; (void)k; (void)oracle;
     u_out[0] = pzd_law_adrc(p, s, y[PZD_PIEZO_SAMPLE_VALUE], y[PZD_PIEZO_SAMPLE_VALID],
@@ -98,10 +98,10 @@ static inline void pzd_ctrl_step_adrc_ff(const double *p, int64_t n_p, double *s
 
 /* one tick of a built-in controller kind that wraps none (PZD_KIND_OPEN_LOOP ..
  * PZD_KIND_ADRC_FF); another kind does nothing (pzd_ctrl_check refuses it) */
-static inline void pzd_ctrl_step_builtin(int64_t kind, const double *p, int64_t n_p,
-                                         double *s, int64_t n_s, int64_t k, double *y,
-                                         const double *ref, const double *oracle,
-                                         double *u_out, double *sig, int64_t n_sig)
+PZD_HOT void pzd_ctrl_step_builtin(int64_t kind, const double *p, int64_t n_p,
+                                   double *s, int64_t n_s, int64_t k, double *y,
+                                   const double *ref, const double *oracle,
+                                   double *u_out, double *sig, int64_t n_sig)
 {
     switch (kind) {
     case PZD_KIND_OPEN_LOOP:
@@ -129,14 +129,14 @@ static inline void pzd_ctrl_step_builtin(int64_t kind, const double *p, int64_t 
 }
 
 /* the inner controller's step of a wrapper whose head's inner block is at p[h], given
- * the shaped reference r3; the shaped value is the signal after the inner's */
-static inline void pzd_ctrl_step_inner(const double *p, int64_t h, double *s, int64_t k,
-                                       double *y, const double *r3, const double *oracle,
-                                       double *u_out, double *sig)
+ * the shaped reference r3; inner_kind is the block's kind (the compiled loops pass it as a
+ * constant: the inner law inlined); the shaped value is the signal after the inner's */
+PZD_HOT void pzd_ctrl_step_inner(int64_t inner_kind, const double *p, int64_t h, double *s,
+                           int64_t k, double *y, const double *r3,
+                           const double *oracle, double *u_out, double *sig)
 {
     const int64_t n_sig = (int64_t)p[h + PZD_SHAPING_INNER_N_SIG];
-    pzd_ctrl_step_builtin((int64_t)p[h + PZD_SHAPING_INNER_KIND],
-                          p + (int64_t)p[h + PZD_SHAPING_INNER_P0],
+    pzd_ctrl_step_builtin(inner_kind, p + (int64_t)p[h + PZD_SHAPING_INNER_P0],
                           (int64_t)p[h + PZD_SHAPING_INNER_N_P],
                           s + (int64_t)p[h + PZD_SHAPING_INNER_S0],
                           (int64_t)p[h + PZD_SHAPING_INNER_N_S], k, y, r3, oracle, u_out, sig,
@@ -144,42 +144,45 @@ static inline void pzd_ctrl_step_inner(const double *p, int64_t h, double *s, in
     sig[n_sig] = r3[0];
 }
 
-static inline void pzd_ctrl_step_shaped(const double *p, int64_t n_p, double *s, int64_t n_s,
-                                        int64_t k, double *y, const double *ref,
-                                        const double *oracle, double *u_out, double *sig,
-                                        int64_t n_sig)
+/* a wrapper's tick (PZD_KIND_SHAPED or PZD_KIND_REPETITIVE) around the inner kind
+ * inner_kind (the one its head stores: pzd_ctrl_wrapped_inner) */
+PZD_HOT void pzd_ctrl_step_wrapped(int64_t kind, int64_t inner_kind, const double *p,
+                             double *s, int64_t k, double *y, const double *ref,
+                             const double *oracle, double *u_out, double *sig)
 {
     double r3[3];
-    (void)n_p; (void)n_s; (void)n_sig;
-    pzd_shape_table(p, s, ref[0], ref[1], ref[2], r3);
-    pzd_ctrl_step_inner(p, PZD_SHAPED_PARAMS_INNER, s, k, y, r3, oracle, u_out, sig);
+    if (kind == PZD_KIND_SHAPED) {
+        pzd_shape_table(p, s, ref[0], ref[1], ref[2], r3);
+        pzd_ctrl_step_inner(inner_kind, p, PZD_SHAPED_PARAMS_INNER, s, k, y, r3, oracle, u_out,
+                            sig);
+    } else {
+        pzd_shape_repetitive(p, s, y[PZD_PIEZO_SAMPLE_VALUE], y[PZD_PIEZO_SAMPLE_VALID],
+                             ref[0], ref[1], ref[2], r3);
+        pzd_ctrl_step_inner(inner_kind, p, PZD_REPETITIVE_PARAMS_INNER, s, k, y, r3, oracle,
+                            u_out, sig);
+    }
 }
 
-static inline void pzd_ctrl_step_repetitive(const double *p, int64_t n_p, double *s,
-                                            int64_t n_s, int64_t k, double *y,
-                                            const double *ref, const double *oracle,
-                                            double *u_out, double *sig, int64_t n_sig)
+/* the inner kind a wrapper's head stores */
+static inline int64_t pzd_ctrl_wrapped_inner(int64_t kind, const double *p)
 {
-    double r3[3];
-    (void)n_p; (void)n_s; (void)n_sig;
-    pzd_shape_repetitive(p, s, y[PZD_PIEZO_SAMPLE_VALUE], y[PZD_PIEZO_SAMPLE_VALID], ref[0],
-                         ref[1], ref[2], r3);
-    pzd_ctrl_step_inner(p, PZD_REPETITIVE_PARAMS_INNER, s, k, y, r3, oracle, u_out, sig);
+    return (int64_t)p[(kind == PZD_KIND_SHAPED ? PZD_SHAPED_PARAMS_INNER
+                                               : PZD_REPETITIVE_PARAMS_INNER)
+                      + PZD_SHAPING_INNER_KIND];
 }
 
 /* one tick of the built-in controller kind (PZD_KIND_*); an unknown kind does nothing
  * (pzd_ctrl_check refuses it) */
-static inline void pzd_ctrl_step(int64_t kind, const double *p, int64_t n_p, double *s,
-                                 int64_t n_s, int64_t k, double *y, const double *ref,
-                                 const double *oracle, double *u_out, double *sig,
-                                 int64_t n_sig)
+PZD_HOT void pzd_ctrl_step(int64_t kind, const double *p, int64_t n_p, double *s,
+                           int64_t n_s, int64_t k, double *y, const double *ref,
+                           const double *oracle, double *u_out, double *sig,
+                           int64_t n_sig)
 {
     switch (kind) {
     case PZD_KIND_SHAPED:
-        pzd_ctrl_step_shaped(p, n_p, s, n_s, k, y, ref, oracle, u_out, sig, n_sig);
-        break;
     case PZD_KIND_REPETITIVE:
-        pzd_ctrl_step_repetitive(p, n_p, s, n_s, k, y, ref, oracle, u_out, sig, n_sig);
+        pzd_ctrl_step_wrapped(kind, pzd_ctrl_wrapped_inner(kind, p), p, s, k, y, ref, oracle,
+                              u_out, sig);
         break;
     default:
         pzd_ctrl_step_builtin(kind, p, n_p, s, n_s, k, y, ref, oracle, u_out, sig, n_sig);

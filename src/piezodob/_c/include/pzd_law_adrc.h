@@ -13,9 +13,9 @@
 #include "pzd_compensator.h"
 
 /* one tick; returns the voltage; sig has n_sig entries (at least up to the fault's) */
-static inline PZD_REAL pzd_law_adrc(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y,
-                                    PZD_REAL valid, PZD_REAL r0, PZD_REAL r1, PZD_REAL r2,
-                                    PZD_REAL *sig, int64_t n_sig)
+PZD_HOT PZD_REAL pzd_law_adrc(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y,
+                              PZD_REAL valid, PZD_REAL r0, PZD_REAL r1, PZD_REAL r2,
+                              PZD_REAL *sig, int64_t n_sig)
 {
     const PZD_REAL *ph = p + PZD_ADRC_FF_PARAMS_PHI, *g = p + PZD_ADRC_FF_PARAMS_GAMMA;
     const PZD_REAL *L = p + PZD_ADRC_FF_PARAMS_L;

@@ -14,8 +14,8 @@
 /* one tick: the sample y (valid 0 on a dropout), the reference r0 and its derivatives
  * r1, r2; returns the voltage.  A NaN sample or a dropout counts as zero error; a
  * non-finite reference or command holds the last voltage, the state untouched. */
-static inline PZD_REAL pzd_law_ff(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y, PZD_REAL valid,
-                                  PZD_REAL r0, PZD_REAL r1, PZD_REAL r2, PZD_REAL *sig)
+PZD_HOT PZD_REAL pzd_law_ff(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y, PZD_REAL valid,
+                            PZD_REAL r0, PZD_REAL r1, PZD_REAL r2, PZD_REAL *sig)
 {
     PZD_REAL Ts, e, integral, xd, x_cmd, v;
     int bad;

@@ -13,8 +13,8 @@
 
 /* one tick (the sample y, valid 0 on a dropout; the reference and its derivatives);
  * returns the voltage; sig: all PZD_PID_FF_SIGNALS_SIZE signals */
-static inline PZD_REAL pzd_law_pid(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y, PZD_REAL valid,
-                                   PZD_REAL r0, PZD_REAL r1, PZD_REAL r2, PZD_REAL *sig)
+PZD_HOT PZD_REAL pzd_law_pid(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y, PZD_REAL valid,
+                             PZD_REAL r0, PZD_REAL r1, PZD_REAL r2, PZD_REAL *sig)
 {
     PZD_REAL kp, ki, kd, tau, Ts, xd, e, d, integral, x_cmd, x_app, v;
     int code, bad, sat;

@@ -27,8 +27,8 @@ static inline int64_t pzd_shaping_pos(PZD_REAL x, int64_t n)
 
 /* Shaped: out = r + table row of the tick; the row advances (k % n_rows periodic; else
  * the rows, then zeros): FeedforwardTable.row */
-static inline void pzd_shape_table(const PZD_REAL *p, PZD_REAL *s, PZD_REAL r0, PZD_REAL r1,
-                                   PZD_REAL r2, PZD_REAL *out)
+PZD_HOT void pzd_shape_table(const PZD_REAL *p, PZD_REAL *s, PZD_REAL r0, PZD_REAL r1,
+                             PZD_REAL r2, PZD_REAL *out)
 {
     const int64_t n = (int64_t)p[PZD_SHAPED_PARAMS_N_ROWS];
     int64_t row = pzd_shaping_pos(s[PZD_SHAPED_STATE_ROW], n + 1);
@@ -54,9 +54,9 @@ static inline void pzd_shape_table(const PZD_REAL *p, PZD_REAL *s, PZD_REAL r0, 
  * limit (0 if not finite), into its ring; out = (r + u_k, r' + (u_{k+1} - u_{k-1}) / (2 Ts),
  * r'' + (u_{k+1} - 2 u_k + u_{k-1}) / Ts^2).  u and e are 0 before tick 0 (the rings
  * start zeroed), so u_0 = 0. */
-static inline void pzd_shape_repetitive(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y,
-                                        PZD_REAL valid, PZD_REAL r0, PZD_REAL r1,
-                                        PZD_REAL r2, PZD_REAL *out)
+PZD_HOT void pzd_shape_repetitive(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y,
+                                  PZD_REAL valid, PZD_REAL r0, PZD_REAL r1,
+                                  PZD_REAL r2, PZD_REAL *out)
 {
     const int64_t N = (int64_t)p[PZD_REPETITIVE_PARAMS_PERIOD];
     const int64_t m = (int64_t)p[PZD_REPETITIVE_PARAMS_M];

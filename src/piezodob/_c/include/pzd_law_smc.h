@@ -64,9 +64,9 @@ static inline PZD_REAL pzd_smc_command(const PZD_REAL *p, PZD_REAL *s, PZD_REAL 
 }
 
 /* one tick of the first-order modes (PiezoSMC1): piezo_smc._first_order_tick */
-static inline PZD_REAL pzd_law_smc1(int mode, const PZD_REAL *p, PZD_REAL *s, int64_t k,
-                                    PZD_REAL y, PZD_REAL valid, PZD_REAL r0, PZD_REAL r1,
-                                    PZD_REAL r2, PZD_REAL *sig)
+PZD_HOT PZD_REAL pzd_law_smc1(int mode, const PZD_REAL *p, PZD_REAL *s, int64_t k,
+                              PZD_REAL y, PZD_REAL valid, PZD_REAL r0, PZD_REAL r1,
+                              PZD_REAL r2, PZD_REAL *sig)
 {
     PZD_REAL c = p[PZD_PIEZO_SMC_PARAMS_C], kk = p[PZD_PIEZO_SMC_PARAMS_K];
     PZD_REAL Ts = p[PZD_PIEZO_SMC_PARAMS_TS], a = p[PZD_PIEZO_SMC_PARAMS_A1];
@@ -126,9 +126,9 @@ static inline PZD_REAL pzd_law_smc1(int mode, const PZD_REAL *p, PZD_REAL *s, in
 
 /* one tick of PiezoSMC / PiezoSMC1 at tick k (xdot: the true velocity, read by the
  * oracle estimator only); returns the voltage: piezo_smc.piezo_smc_step */
-static inline PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL y,
-                                   PZD_REAL valid, PZD_REAL r0, PZD_REAL r1, PZD_REAL r2,
-                                   PZD_REAL xdot, PZD_REAL *sig)
+PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL y,
+                             PZD_REAL valid, PZD_REAL r0, PZD_REAL r1, PZD_REAL r2,
+                             PZD_REAL xdot, PZD_REAL *sig)
 {
     int mode, vel_kind, code, ok, observe;
     PZD_REAL m, c, kk, lam, L, Ts, bad_before, u_prev, yk, v_hat, tau, xd, vd, e, ed, S, pv;

@@ -32,8 +32,8 @@ static inline void pzd_model_predict(const PZD_REAL *q, int qo, const PZD_REAL *
 /* advance the estimator of kind with the sample y; returns the velocity estimate
  * (u_prev: the net force of the last period, for the model observer):
  * velocity.velocity_step */
-static inline PZD_REAL pzd_velocity_step(int kind, const PZD_REAL *q, int qo, PZD_REAL *s,
-                                         int so, PZD_REAL y, PZD_REAL u_prev)
+PZD_HOT PZD_REAL pzd_velocity_step(int kind, const PZD_REAL *q, int qo, PZD_REAL *s,
+                                   int so, PZD_REAL y, PZD_REAL u_prev)
 {
     PZD_REAL xp, vp, innov;
     if (pzd_eq(s[so + PZD_VELOCITY_STATE_STARTED], PZD_K(0.0))) {
