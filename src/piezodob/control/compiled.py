@@ -5,7 +5,10 @@ on ``kind`` by ``pzd_ctrl_step`` in ``pzd_control.h``), which the simulator's C 
 inlines and which :func:`piezodob._c._control.step` runs one tick of from Python (the
 ``step`` methods of the built-in controllers call it).  This module is the one place
 kinds are matched to their Python classes: :data:`COMPILED_KINDS`,
-:func:`builtin_classes`, :func:`builtin_class`.
+:func:`builtin_classes`, :func:`builtin_class`.  Two kinds wrap another:
+:class:`~piezodob.control.shaping.Shaped` and :class:`~piezodob.control.shaping.Repetitive`
+(the reference shaped, then the inner built-in controller's law on its block of the
+vectors: ``pzd_law_shaping.h``).
 """
 
 from __future__ import annotations
