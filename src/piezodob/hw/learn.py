@@ -33,8 +33,11 @@ The learning filter ``L``, ``Q``:
 - without: a P-type law ``L = kp z^lead``, designed after iteration 0 on a first-order
   lag with one sample of delay fitted to that iteration's steady response (its DC gain
   from the mean, its time constant from the phase at the reference's fundamental:
-  :func:`first_order_fit`); ``kp`` is the inverse of that DC gain, the lead the one
-  (of ``0 … 2 x`` the fit's half-rise time) that lets ``Q`` pass the widest band.
+  :func:`first_order_fit`); ``kp`` (the inverse of the fit's gain at DC or at the
+  fundamental) and the lead (16 from 0 to 1.5 x the fit's lag at the fundamental) are the
+  pair that leaves the least error after ten iterations at the reference's first five
+  harmonics (the robust contraction, and the fixed point where ``Q < 1``), ``Q``'s
+  cutoff the highest that converges robustly with them.
 
 With the servo off the mean of the error also drifts from one iteration to the next:
 the creep of the open-loop stage (its slow modes, minutes to hours), which no
@@ -200,29 +203,45 @@ def first_order_fit(command: np.ndarray, y: np.ndarray, Ts: float) -> DynamicsMo
     return model(0.5 * (lo + hi))
 
 
-def _p_type(fit: DynamicsModel, gain: float) -> tuple[LearningFilter, list[tuple[int, float]]]:
-    """The P-type law on a first-order fit: ``kp = 1 / K``, the lead of ``0 …`` twice
-    the half-rise with the widest ``Q``; the candidates' cutoffs."""
-    from piezodob.control.ilc import design_filter
+def _p_type(fit: DynamicsModel, gain: float, f0: float
+            ) -> tuple[LearningFilter, list[tuple[int, float, float]]]:
+    """The P-type law on a first-order fit: of ``kp = 1 / K`` or ``1 / |G(f0)|`` and
+    16 leads from 0 to 1.5 x the fit's lag at the fundamental ``f0``, the pair that
+    leaves the least error after ten iterations (the robust contraction's, and the
+    fixed point's where ``Q < 1``) at the first five harmonics of ``f0`` (where a
+    periodic error lives),
+    ``Q``'s cutoff the highest that converges robustly; the candidates' ``(lead,
+    cutoff, contraction)``."""
+    from piezodob.control.ilc import convergence, design_filter
     from piezodob.errors import ParameterError
 
-    kp = 1.0 / fit.dc_gain
-    half = int(design_filter(fit, law="p", q_cutoff_hz=0.25 / fit.Ts).lead)
-    best: LearningFilter | None = None
-    tried: list[tuple[int, float]] = []
-    for lead in range(0, 2 * half + 2):
-        try:
-            filt = design_filter(fit, law="p", gain=gain, kp=kp, lead=lead)
-        except ParameterError:
-            continue
-        tried.append((lead, filt.q_cutoff_hz))
-        if best is None or filt.q_cutoff_hz > best.q_cutoff_hz * (1 + 1e-9):
-            best = filt
+    g0 = complex(fit.frequency_response(np.array([f0]))[0])
+    lag = -math.atan2(g0.imag, g0.real) / (2.0 * math.pi * f0 * fit.Ts)
+    harmonics = f0 * np.arange(1, 6)
+    best: tuple[float, LearningFilter] | None = None
+    tried: list[tuple[int, float, float]] = []
+    for kp in (1.0 / fit.dc_gain, 1.0 / abs(g0)):
+        for lead in np.unique(np.round(np.linspace(0.0, max(2.0, 1.5 * lag), 16))):
+            try:
+                filt = design_filter(fit, law="p", gain=gain, kp=kp, lead=int(lead))
+            except ParameterError:
+                continue
+            # the error left after ten iterations: the contraction's, and the fixed
+            # point's where Q < 1 (e = (1 - Q) / (1 - Q (1 - g L G)) of the repeating
+            # error)
+            rho_r = convergence(filt, fit, f_hz=harmonics).rho_robust
+            q = filt.q_response(harmonics)
+            lg = filt.learning_response(harmonics) * fit.frequency_response(harmonics)
+            rest = np.abs(1.0 - q) / np.abs(1.0 - q * (1.0 - filt.gain * lg))
+            rho = float(np.max(rho_r**10 + rest))
+            tried.append((int(lead), filt.q_cutoff_hz, rho))
+            if best is None or rho < best[0] - 1e-9:
+                best = (rho, filt)
     if best is None:
         raise DataError(f"no P-type law with gain {gain:g} converges on the loop measured "
                         f"in iteration 0 (first-order fit, DC gain {fit.dc_gain:.4g}); "
                         "lower --gain")
-    return best, tried
+    return best[1], tried
 
 
 def _file_dynamics(model_path: str | Path | None, servo: str) -> DynamicsModel | None:
@@ -268,6 +287,11 @@ def _guard_stop(history: list[float], tol: float) -> str | None:
     return None
 
 
+def _inward(lo: float, hi: float) -> tuple[float, float]:
+    """``[lo, hi]`` rounded inwards to multiples of 1e-6 (what ``%.6f`` sends)."""
+    return math.ceil(lo * 1e6 - 1e-6) / 1e6, math.floor(hi * 1e6 + 1e-6) / 1e6
+
+
 class _Plant:
     """How one iteration's table is made from ``r + delta`` and clipped (module
     docstring), for the servo off (through the hysteresis inverse) or on."""
@@ -277,11 +301,13 @@ class _Plant:
         self.closed = session.closed_loop
         self.cycles = cycles
         self.hysteresis = hysteresis
+        # the limits rounded inwards to the 6 decimals a table is sent with (µm, V)
         if self.closed:
             lo, hi = axis.travel or axis.travel_limits()
-            self.lo, self.hi = lo * 1e-6, hi * 1e-6  # [m]
+            self.lo, self.hi = _inward(lo, hi)
+            self.lo, self.hi = self.lo * 1e-6, self.hi * 1e-6  # [m]
         else:
-            self.lo, self.hi = session.v_lo, session.v_hi  # [V]
+            self.lo, self.hi = _inward(session.v_lo, session.v_hi)  # [V]
 
     def table(self, command: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, float]:
         """``(table sent, the command it realises (one period) [m], points clipped,
@@ -499,14 +525,17 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
                     break
                 if filt is None:  # the P-type law, from iteration 0's steady response
                     fit = first_order_fit(r + delta, steady.mean(axis=0), dt)
-                    filt, tried = _p_type(fit, gain) if q_cutoff_hz is None else (
-                        design_filter(fit, law="p", gain=gain, kp=1.0 / fit.dc_gain,
-                                      q_cutoff_hz=q_cutoff_hz), [])
+                    filt, tried = _p_type(fit, gain, 1.0 / spec.period) if (
+                        q_cutoff_hz is None) else (design_filter(
+                            fit, law="p", gain=gain, kp=1.0 / fit.dc_gain,
+                            q_cutoff_hz=q_cutoff_hz), [])
                     check = convergence(filt, fit)
                     law = {"law": "p", "model": "first-order fit to iteration 0",
                            "fit_dc_gain": fit.dc_gain, "fit_den": list(fit.den),
                            "kp": filt.kp, "lead_samples": filt.lead,
-                           "leads_tried": [{"lead": a, "q_cutoff_hz": b} for a, b in tried]}
+                           "leads_tried": [{"lead": a, "q_cutoff_hz": b,
+                                            "harmonics_rho_robust": c}
+                                           for a, b, c in tried]}
                     if not check.monotone:
                         raise DataError(f"the P-type law does not converge on the loop "
                                         f"measured in iteration 0 (max |Q (1 - g L G)| = "
