@@ -132,8 +132,10 @@ def _parser() -> argparse.ArgumentParser:
                    "against the target")
     _add_sample_options(s)
     i = sub.add_parser("identify", help="identify a PI model from a measured record (CSV: "
-                       "columns v, x, optionally t)")
-    i.add_argument("data", metavar="DATA.csv")
+                       "columns v, x, optionally t); with --dynamics, a loop's linear "
+                       "dynamics on a scenario's simulated bench")
+    i.add_argument("data", metavar="DATA.csv", help="the record (with --dynamics: a "
+                   "scenario, built-in or a .toml file)")
     i.add_argument("--operators", type=int, default=10, help="play operators (default 10)")
     i.add_argument("--model", choices=("classical", "asymmetric"), default="classical")
     i.add_argument("--out", help="write the model as JSON here")
@@ -155,7 +157,9 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--reoffset", action="store_true",
                    help="with --validate: re-estimate the output offset on the other record")
     i.add_argument("--accept-poor-fit", action="store_true",
-                   help="write the model even when the fit is poor (RMS > 5 %% of range)")
+                   help="write the model even when the fit is poor (RMS > 5 %% of range; "
+                   "with --dynamics: an overfit)")
+    _add_dynamics_arguments(i, hw=False)
     sub.add_parser("scenarios", help="list the built-in scenarios")
     e = sub.add_parser("export-c", help="write a controller as a C99 library (with a Linux "
                        "real-time harness): the engine's own C sources")
@@ -285,6 +289,125 @@ def _add_hw_parsers(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--duration", type=float, default=10.0,
                    help="seconds (default 10; 0: until Ctrl-C)")
     m.add_argument("--plot", metavar="FILE.png", help="plot the polled values here")
+
+
+def _add_dynamics_arguments(p: argparse.ArgumentParser, *, hw: bool) -> None:
+    """The options of ``identify --dynamics`` and ``hw identify --dynamics``."""
+    g = p.add_argument_group("loop dynamics (--dynamics)")
+    g.add_argument("--dynamics", action="store_true",
+                   help="identify the loop's linear dynamics (input: the compensated command "
+                   "x_cmd, or a controller's reference; output: the position) and store "
+                   "them in the model file")
+    if hw:
+        g.add_argument("--servo", choices=("off", "on"), default="off",
+                       help="off: the hysteresis inverse of --model in open loop; on: the "
+                       "controller's own servo (default off)")
+        g.add_argument("--model-file", metavar="model.json", dest="model_file",
+                       help="the hysteresis model (servo off: its inverse drives the stage; "
+                       "the dynamics are added to it unless --out names another file)")
+    else:
+        g.add_argument("--controller", default="open-loop", metavar="NAME",
+                       help="the loop: open-loop (the hysteresis compensator alone) or a "
+                       "built-in controller (default open-loop)")
+    g.add_argument("--excitation", choices=("multisine", "chirp", "prbs"),
+                   default="multisine", help="the excitation (default multisine)")
+    g.add_argument("--amplitude", type=float, default=5.0, metavar="UM",
+                   help="its peak [um] (default 5)")
+    g.add_argument("--band", metavar="LO:HI", help="the excited band [Hz] (default 1 Hz to "
+                   "0.45/Ts open loop, 0.1/Ts through a controller)")
+    g.add_argument("--duration", type=float, default=8.0, metavar="S",
+                   help="each record's length [s] (default 8)")
+    g.add_argument("--offset", type=float, default=150.0, metavar="UM",
+                   help="the operating point [um] (default 150)")
+
+
+def _parse_band(text: str | None) -> tuple[float, float] | None:
+    import math
+
+    if text is None:
+        return None
+    lo, sep, hi = text.partition(":")
+    try:
+        out = (float(lo), float(hi))
+    except ValueError:
+        raise UsageError(f"--band: expected LO:HI in Hz, got {text!r}") from None
+    if not sep or not 0.0 < out[0] < out[1] or not math.isfinite(out[1]):
+        raise UsageError(f"--band: expected LO:HI with 0 < LO < HI, got {text!r}")
+    return out
+
+
+def _print_dynamics(args: argparse.Namespace, loop: str, res: Any, info: dict[str, Any],
+                    written: str | None) -> None:
+    import math
+
+    from piezodob.experiments.dynamics_id import describe_table
+
+    if args.json:
+        print(json.dumps({"loop": loop, "model": res.model.to_dict(), **res.summary(),
+                          "identified_from": info, "written": written}, indent=2))
+        return
+    g, s = res.model, res.selected
+    val = ("-" if math.isnan(s.validation_pct) else f"{s.validation_pct:.3g} %")
+    print(f"{loop}: G = z^-{g.delay} B/A, n = {g.order[0]}, m = {g.order[1]}; DC gain "
+          f"{g.dc_gain:.4g}; simulation error {s.fit_pct:.3g} % (fit), {val} (validation) "
+          f"of the output's RMS; bound {min(g.bound_rel):.3g}..{max(g.bound_rel):.3g} over "
+          f"{g.bound_freq_hz[0]:.3g}..{g.bound_freq_hz[-1]:.3g} Hz")
+    print(describe_table(res))
+    for w in res.warnings:
+        print(f"warning: {w}")
+    if written:
+        print(f"dynamics of {loop} written to {written}")
+
+
+def _cmd_identify_dynamics(args: argparse.Namespace) -> int:
+    import math
+
+    from piezodob.experiments.bench import bench_from
+    from piezodob.experiments.config import load_scenario
+    from piezodob.experiments.dynamics_id import OPEN_LOOP, identify_bench_dynamics
+    from piezodob.experiments.gains import gains_for
+    from piezodob.experiments.modelio import add_dynamics, load_model, save_model
+    from piezodob.experiments.registry import CONTROLLERS
+    from piezodob.experiments.runner import model_for
+
+    loop = args.controller
+    if loop != OPEN_LOOP and loop not in CONTROLLERS:
+        raise UsageError(f"--controller: expected open-loop or one of {', '.join(CONTROLLERS)}"
+                         f", got {loop!r}")
+    for name, v in (("--amplitude", args.amplitude), ("--duration", args.duration)):
+        if not (math.isfinite(v) and v > 0):
+            raise UsageError(f"{name} must be > 0, got {v!r}")
+    if not math.isfinite(args.offset):
+        raise UsageError(f"--offset must be finite, got {args.offset!r}")
+    band = _parse_band(args.band)
+    sc = load_scenario(args.data)
+    bench = bench_from(sc.section("bench"), sc.section("plant"))
+    merge = args.out is not None and Path(args.out).exists()
+    # the loop compensates the hysteresis model the dynamics are stored beside
+    hyst = (load_model(args.out) if merge else
+            model_for(sc.data, None, bench, sc.source, sc.folder))
+    gains = gains_for(sc.data, "ff" if loop == OPEN_LOOP else loop)
+    try:
+        res, info = identify_bench_dynamics(
+            bench, hyst, loop=loop, excitation=args.excitation,
+            amplitude=args.amplitude * 1e-6, band=band, duration=args.duration,
+            offset=args.offset * 1e-6, gains=gains)
+    except (DataError, ParameterError) as exc:
+        raise UsageError(f"identify --dynamics {args.data}: {exc}") from None
+    info["scenario"] = sc.name
+    if res.overfit and not args.accept_poor_fit:
+        raise UsageError(f"identify --dynamics {args.data} ({loop}): {res.warnings[-1]}; "
+                         "nothing written (--accept-poor-fit writes it anyway)")
+    written = None
+    if args.out:
+        if merge:
+            add_dynamics(args.out, loop, res.model, info)
+        else:
+            save_model(hyst, args.out, extra={"source": f"scenario {sc.name}"},
+                       dynamics={loop: (res.model, info)})
+        written = str(args.out)
+    _print_dynamics(args, loop, res, info, written)
+    return 0
 
 
 def _cmd_sim_controller(args: argparse.Namespace) -> int:
@@ -638,6 +761,9 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     from piezodob.experiments.csvdata import read_record
     from piezodob.experiments.fitrecord import fit_record, validate_record
     from piezodob.experiments.modelio import save_model
+
+    if args.dynamics:
+        return _cmd_identify_dynamics(args)
 
     if args.operators < 1:
         raise UsageError(f"--operators must be >= 1, got {args.operators}")

@@ -978,7 +978,8 @@ def describe_table(result: DynamicsIdentification, rows: Sequence[CandidateFit] 
                    ) -> str:
     """The selection table as text (one row per candidate, the selected one marked)."""
     lines = ["   n  m  d   fit %    validation %  stable  refined"]
-    for c in rows if rows is not None else result.table:
+    for c in sorted(rows if rows is not None else result.table,
+                    key=lambda c: (c.n, c.m, c.delay)):
         mark = "*" if c == result.selected else " "
         vp = "-" if math.isnan(c.validation_pct) else f"{c.validation_pct:12.4g}"
         lines.append(f"{mark} {c.n:2d} {c.m:2d} {c.delay:2d} {c.fit_pct:8.4g} {vp:>14} "
