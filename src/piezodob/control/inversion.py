@@ -119,9 +119,9 @@ class Inverse:
     model : DynamicsModel
         The inverted model.
     method : {"zpetc", "exact"}
-        How the zeros outside ``zero_radius`` are handled.
+        How the zeros outside the unit circle are handled.
     zero_radius : float
-        The radius that splits the zeros.
+        How near the circle a high-frequency zero is compensated by zero phase.
     a : tuple of float
         ``A(z^{-1})``, the model's denominator (a causal FIR of ``F``).
     b_s : tuple of float
