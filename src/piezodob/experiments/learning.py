@@ -25,7 +25,9 @@ Iterative learning control (``method="ilc"``)
     (:func:`piezodob.control.ilc.design_filter`) and its monotone-convergence condition
     is checked *with the uncertainty bound* ``W`` (the model's identified bound and the
     robustness envelope of ±20 % gain and one sample of unmodelled delay,
-    :class:`piezodob.control.ilc.Robustness`):
+    :class:`piezodob.control.ilc.Robustness`; above the highest frequency of the
+    identified bound, where the model was not validated, at least 100 %:
+    :class:`BandLimited`):
 
     .. math:: \max_f |Q| \left(|1 - g L G| + g |L G| W\right) < 1 .
 
@@ -86,7 +88,8 @@ if TYPE_CHECKING:
     from piezodob.control.shaping import FeedforwardTable
 
 __all__ = ["GUARD_TOLERANCE", "ILC_GAIN", "LEARN_FROM", "LEARN_RAMP", "METHODS", "RC_GAIN",
-           "RC_LEAD", "ConvergenceWarning", "ILCRun", "LearningResult", "LearningSettings",
+           "RC_LEAD", "BandLimited", "ConvergenceWarning",
+           "ILCRun", "LearningResult", "LearningSettings",
            "Trial", "guard_stop", "identify_loop", "iterate_ilc", "learn", "learning_window",
            "load_loop_model"]
 
@@ -433,11 +436,50 @@ def _check_model(model: DynamicsModel, setup: TrackingSetup) -> None:
                              f"scenario's bench Ts = {setup.bench.Ts:g} s")
 
 
-def _design(settings: LearningSettings, model: DynamicsModel
+#: the relative error assumed beyond the highest frequency of a model's identified bound
+#: (where the model was not validated): 100 %, so that ``Q`` stops learning there
+OUT_OF_BAND_BOUND = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class BandLimited:
+    """A loop model whose uncertainty is at least :data:`OUT_OF_BAND_BOUND` above the
+    highest frequency of its identified bound (a model without a bound is left as it is:
+    its only uncertainty is the robustness envelope).  What the learning design and the
+    convergence check use (:class:`piezodob.control.ilc.LoopModel`).
+
+    Parameters
+    ----------
+    model : DynamicsModel
+        The identified (or given) loop model.
+    """
+
+    model: DynamicsModel
+
+    @property
+    def Ts(self) -> float:  # noqa: N802 - the sampling period's usual name
+        """Sampling period [s]."""
+        return self.model.Ts
+
+    def frequency_response(self, f_hz: Any) -> np.ndarray:
+        """The model's complex response at ``f_hz`` [Hz]."""
+        return self.model.frequency_response(f_hz)
+
+    def uncertainty(self, f_hz: Any) -> np.ndarray:
+        """The identified bound, and at least :data:`OUT_OF_BAND_BOUND` beyond it."""
+        f = np.asarray(f_hz, dtype=float)
+        w = np.asarray(self.model.uncertainty(f), dtype=float)
+        if not self.model.bound_freq_hz:
+            return w
+        return np.where(f > self.model.bound_freq_hz[-1], np.maximum(w, OUT_OF_BAND_BOUND), w)
+
+
+def _design(settings: LearningSettings, dyn: DynamicsModel
             ) -> tuple[LearningFilter, ConvergenceCheck]:
     """The learning filter and its convergence check; refuse or warn on failure."""
     from piezodob.control.ilc import convergence, design_filter
 
+    model = BandLimited(dyn)
     filt = design_filter(model, law=settings.law,  # type: ignore[arg-type]
                          gain=ILC_GAIN if settings.gain is None else settings.gain,
                          q_cutoff_hz=settings.q_cutoff_hz,
