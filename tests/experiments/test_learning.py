@@ -221,3 +221,19 @@ def test_repetitive_control_per_period(setup: TrackingSetup) -> None:
     assert res.iterations[-1]["rms_error_um"] < 0.5 * float(np.sqrt(np.mean(e0**2))) * 1e6
     shaped = res.final.signals["r_shaped"][-N:] - res.final.reference[-N:]
     np.testing.assert_array_equal(res.table.delta[:, 0], shaped)
+
+
+def test_band_limited_bound() -> None:
+    """Above the highest frequency of the identified bound the design sees at least 100 %
+    relative error (the model was not validated there); inside, the model's own bound."""
+    from piezodob.experiments.learning import OUT_OF_BAND_BOUND, BandLimited
+
+    m = DynamicsModel(num=(0.7,), den=(1.0, -0.3), delay=0, Ts=Ts, bound_freq_hz=(1.0, 100.0),
+                      bound_rel=(0.05, 0.1))
+    b = BandLimited(m)
+    f = np.array([1.0, 50.0, 100.0, 101.0, 400.0])
+    w = b.uncertainty(f)
+    np.testing.assert_array_equal(w[:3], m.uncertainty(f[:3]))
+    assert np.all(w[3:] >= OUT_OF_BAND_BOUND)
+    np.testing.assert_array_equal(b.frequency_response(f), m.frequency_response(f))
+    np.testing.assert_array_equal(BandLimited(ROUGH).uncertainty(f), ROUGH.uncertainty(f))
