@@ -184,6 +184,43 @@ def test_servo_off_learning_converges(srv: SimController, model_file: Path,
     link.close()
 
 
+def test_the_model_files_dynamics_give_the_model_inverse_law(
+        srv: SimController, model_file: Path, tmp_path: Path) -> None:
+    import shutil
+
+    import scipy.signal
+
+    from piezodob.control.shaping import load_table
+    from piezodob.experiments.modelio import add_dynamics
+
+    # the compensated open loop's linear part: the mechanics k / (m s^2 + c s + k)
+    # sampled as the recorder samples the generator's linearly interpolated points (a
+    # triangle hold, scipy's "foh")
+    p = BENCH.plant
+    num, den, _ = scipy.signal.cont2discrete(([p.k], [p.m, p.c, p.k]), 1e-3, "foh")
+    g = DynamicsModel.from_transfer(np.ravel(num), np.ravel(den), 1e-3)
+    path = tmp_path / "model.json"
+    shutil.copy(model_file, path)
+    add_dynamics(path, "open-loop", g)
+    link = connect(*srv.address, client="builtin")
+    out = learn(Axis(link), SINE_OFF, tmp_path / "inv", servo="off", iterations=3,
+                model_path=path)
+    rep, its = out.report, out.iterations
+    assert rep["filter"]["law"] == "inverse" and rep["convergence"]["robust"]
+    filt = design_filter(g, law="inverse", gain=rep["gain"],
+                         q_cutoff_hz=rep["filter"]["q_cutoff_hz"])
+    rho = float(convergence(filt, g, f_hz=np.array([2.0])).rho_robust[0])
+    floor = 3.0 * max(it["nonrepeatable_rms_um"] for it in its) + 0.01
+    for j in range(1, len(its)):
+        ac = math.sqrt(max(its[j]["rms_error_um"] ** 2 - its[j]["mean_error_um"] ** 2, 0))
+        assert ac <= rho ** j * its[0]["rms_error_um"] + floor, (j, its, rho, floor)
+    # the learned table, in control.shaping's format: one period, periodic, bit for bit
+    table = load_table(tmp_path / "inv" / "table.json")
+    assert table.periodic and table.Ts == 1e-3 and table.meta["servo"] == "off"
+    np.testing.assert_array_equal(table.delta[:, 0], out.delta)
+    link.close()
+
+
 def test_tables_beyond_the_limits_are_clipped(srv: SimController, model_file: Path,
                                               tmp_path: Path) -> None:
     link = connect(*srv.address, client="builtin")

@@ -27,7 +27,8 @@ servo on (closed loop)
 
 The learning filter ``L``, ``Q``:
 
-- with the loop's identified dynamics (the model file's ``dynamics`` section, or given):
+- with the loop's identified dynamics (the model file's ``dynamics`` section: loop
+  ``"open-loop"`` with the servo off, ``"servo"`` with it on; or given):
   the model-inverse law, ``Q``'s cutoff the highest for which the robust convergence
   condition holds (:func:`~piezodob.control.ilc.design_filter`);
 - without: a P-type law ``L = kp z^lead``, designed after iteration 0 on a first-order
@@ -83,7 +84,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from piezodob.errors import DataError, ModelFileError, ModelRangeWarning, UsageError
+from piezodob.errors import DataError, ModelRangeWarning, UsageError
 from piezodob.hw.axis import Axis, Session, driven
 from piezodob.hw.tables import parse_reference, table_rate
 from piezodob.hw.workflows import RAMP_S, play_table
@@ -94,7 +95,7 @@ if TYPE_CHECKING:
     from piezodob.control.ilc import ConvergenceCheck, LearningFilter
     from piezodob.hysteresis.base import PlayHysteresis
 
-__all__ = ["GUARD_TOLERANCE", "MAX_ITERATIONS", "LearnOutcome", "first_order_fit", "learn"]
+__all__ = ["GUARD_TOLERANCE", "LOOPS", "MAX_ITERATIONS", "LearnOutcome", "first_order_fit", "learn"]
 
 Progress = Callable[[str], None]
 
@@ -244,35 +245,23 @@ def _p_type(fit: DynamicsModel, gain: float, f0: float
     return best[1], tried
 
 
+#: The loop names of the model file's ``dynamics`` section :func:`learn` uses: the
+#: hysteresis compensator alone (servo off), the controller's servo (servo on).
+LOOPS = {"off": ("open-loop",), "on": ("servo", "closed-loop")}
+
+
 def _file_dynamics(model_path: str | Path | None, servo: str) -> DynamicsModel | None:
-    """The loop's dynamics in the model file's ``dynamics`` section, if any: the one of
-    the open loop (servo off) or of the controller's servo (servo on)."""
+    """The loop's dynamics in the model file's ``dynamics`` section, if any (the loop of
+    :data:`LOOPS`)."""
     if model_path is None:
         return None
-    from piezodob.control.dynamics import DynamicsModel
+    from piezodob.experiments.modelio import load_all_dynamics
 
-    try:
-        data = json.loads(Path(model_path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise ModelFileError(f"{model_path}: cannot read: {exc}") from None
-    dyn = data.get("dynamics") if isinstance(data, dict) else None
-    if dyn is None:
-        return None
-    if not isinstance(dyn, dict):
-        raise ModelFileError(f"{model_path}: key 'dynamics' must be an object")
-    if "num" not in dyn:  # one model per loop
-        loops = ("servo", "closed-loop", "closed_loop", "on") if servo == "on" else (
-            "open-loop", "open_loop", "open", "off")
-        for key in loops:
-            if key in dyn:
-                dyn = dyn[key]
-                break
-        else:
-            return None
-    loop = str(dyn.get("loop", ""))
-    if loop and (loop.startswith("servo") or "closed" in loop) != (servo == "on"):
-        return None  # the other loop's
-    return DynamicsModel.from_dict(dyn, where=f"{model_path}: dynamics")
+    loops = load_all_dynamics(model_path)
+    for name in LOOPS[servo]:
+        if name in loops:
+            return loops[name][0]
+    return None
 
 
 def _guard_stop(history: list[float], tol: float) -> str | None:
