@@ -246,6 +246,7 @@ def _add_hw_parsers(sub: argparse._SubParsersAction) -> None:
                    help="flip the sign of the position (a sensor that reads the other way)")
     i.add_argument("--accept-poor-fit", action="store_true",
                    help="write model.json even for a poor fit")
+    _add_dynamics_arguments(i, hw=True)
     f = hs.add_parser("feedforward", parents=[common, drive],
                       help="play a model's exact inverse of a reference (and the linear "
                       "drive) in open loop; report the tracking errors")
@@ -300,11 +301,12 @@ def _add_dynamics_arguments(p: argparse.ArgumentParser, *, hw: bool) -> None:
                    "them in the model file")
     if hw:
         g.add_argument("--servo", choices=("off", "on"), default="off",
-                       help="off: the hysteresis inverse of --model in open loop; on: the "
-                       "controller's own servo (default off)")
+                       help="off: the hysteresis inverse of --model-file in open loop (loop "
+                       "open-loop); on: the controller's own servo (loop servo; default "
+                       "off)")
         g.add_argument("--model-file", metavar="model.json", dest="model_file",
-                       help="the hysteresis model (servo off: its inverse drives the stage; "
-                       "the dynamics are added to it unless --out names another file)")
+                       help="the hysteresis model (servo off: its inverse drives the stage); "
+                       "--out/model.json is a copy of it with the dynamics added")
     else:
         g.add_argument("--controller", default="open-loop", metavar="NAME",
                        help="the loop: open-loop (the hysteresis compensator alone) or a "
@@ -485,6 +487,27 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
 
                 fig = monitor_figure(t, x, v)
                 atomic_write(args.plot, lambda tmp: fig.savefig(tmp, format="png", dpi=90))
+            return 0
+        if args.hw_command == "identify" and args.dynamics:
+            from piezodob.hw.workflows import identify_dynamics
+
+            if args.model_file is None:
+                raise UsageError("hw identify --dynamics needs --model-file model.json (the "
+                                 "hysteresis model: its inverse drives the stage with the "
+                                 "servo off, and the dynamics are stored beside it)")
+            dyn = identify_dynamics(
+                axis, args.out, args.model_file, servo=args.servo,
+                excitation=args.excitation, amplitude_um=args.amplitude,
+                band=_parse_band(args.band), duration=args.duration, offset_um=args.offset,
+                allow_closed_loop=args.allow_closed_loop, allow_running=args.allow_running,
+                accept_poor_fit=args.accept_poor_fit, progress=progress)
+            written = str(Path(args.out) / "model.json") if dyn.report["model_written"] \
+                else None
+            _print_dynamics(args, dyn.loop, dyn.result, dyn.report, written)
+            if not dyn.report["model_written"]:
+                raise UsageError(f"hw identify --dynamics: {dyn.result.warnings[-1]}; the "
+                                 f"records and report are in {args.out}, model.json was not "
+                                 "written (--accept-poor-fit)")
             return 0
         if args.hw_command == "identify":
             res = identify(axis, args.out, v_range=_parse_range(args.range),

@@ -42,8 +42,8 @@ from piezodob.hw.tables import feedforward_tables, parse_reference, ramp, table_
 from piezodob.report.csvtext import write_csv
 from piezodob.report.figures import stage_feedforward_figure, stage_identification_figure
 
-__all__ = ["FeedforwardOutcome", "IdentifyOutcome", "feedforward", "identify",
-           "monitor", "play_table"]
+__all__ = ["HW_LOOPS", "DynamicsOutcome", "FeedforwardOutcome", "IdentifyOutcome",
+           "feedforward", "identify", "identify_dynamics", "monitor", "play_table"]
 
 #: Seconds of the ramp from the present voltage to a table's first point.
 RAMP_S = 0.5
@@ -257,6 +257,138 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
         (stage / "report.md").write_text(_markdown("Identification on the stage", rows)
                                          + "\n![identification](identification.png)\n")
     return IdentifyOutcome(report, t, vol, pos * 1e-6, poor)
+
+
+@dataclass(frozen=True, eq=False)
+class DynamicsOutcome:
+    """What :func:`identify_dynamics` measured and fitted (``report`` is
+    ``report.json``; ``result`` the :class:`~piezodob.experiments.dynamics_id.
+    DynamicsIdentification`)."""
+
+    report: dict[str, Any]
+    result: Any
+    loop: str
+
+
+#: the loop names :func:`identify_dynamics` stores (``piezodob hw learn`` reads them)
+HW_LOOPS = {"off": "open-loop", "on": "servo"}
+
+
+def identify_dynamics(axis: Axis, out: str | Path, model_path: str | Path, *,
+                      servo: Literal["off", "on"] = "off", excitation: str = "multisine",
+                      amplitude_um: float = 5.0, band: tuple[float, float] | None = None,
+                      duration: float = 8.0, offset_um: float = 150.0,
+                      allow_closed_loop: bool = False, allow_running: bool = False,
+                      accept_poor_fit: bool = False, progress: Progress = _quiet
+                      ) -> DynamicsOutcome:
+    """Identify the stage's loop dynamics: play an excitation and another realisation
+    of its spectrum through the wave generator, record, fit
+    (:func:`~piezodob.experiments.dynamics_id.identify_dynamics`), write ``model.json``
+    (the hysteresis model of ``model_path`` with the loop's dynamics added),
+    ``record.csv`` and ``report.json``/``report.md`` into ``out``.
+
+    With the servo off the table is the voltage of the hysteresis inverse of
+    ``offset + excitation`` (the loop's input: the compensated command ``x_cmd``; loop
+    ``"open-loop"``); with it on, the position targets of the controller's own servo
+    (loop ``"servo"``).  A periodic excitation is preceded by its last period (dropped).
+
+    Parameters
+    ----------
+    axis : Axis
+        The axis.
+    out : path
+        Output directory.
+    model_path : path
+        The hysteresis model (of ``hw identify``).
+    servo : {"off", "on"}
+        The loop.
+    excitation, amplitude_um, band, duration, offset_um
+        The excitation (:func:`~piezodob.experiments.dynamics_id.make_excitation`):
+        kind, peak [µm], band [Hz] (default 1 Hz to 0.45 / dt servo off, 0.1 / dt on),
+        each record's length [s], operating point [µm].
+    allow_closed_loop, allow_running, progress
+        As :func:`identify`.
+    accept_poor_fit : bool
+        Write the dynamics even when flagged as an overfit.
+
+    Returns
+    -------
+    DynamicsOutcome
+    """
+    from piezodob._io import output_set
+    from piezodob.experiments.dynamics_id import (
+        DynamicsRecord,
+        default_band,
+        identify_record,
+        make_excitation,
+    )
+    from piezodob.experiments.modelio import add_dynamics, load_model
+
+    if servo not in HW_LOOPS:
+        raise UsageError(f"--servo must be 'on' or 'off', got {servo!r}")
+    for name, v in (("--amplitude", amplitude_um), ("--duration", duration)):
+        if not (math.isfinite(v) and v > 0):
+            raise UsageError(f"{name} must be > 0, got {v!r}")
+    loop = HW_LOOPS[servo]
+    hyst = load_model(model_path)
+    closed = servo == "on"
+    with driven(axis, allow_closed_loop=allow_closed_loop or closed,
+                allow_running=allow_running, closed_loop=closed) as session:
+        rate = table_rate(duration * 1.25 + 2 * RAMP_S + SETTLE_S, session.servo_time,
+                          axis.max_wave_points())
+        dt = rate * session.servo_time
+        lo, hi = band if band is not None else default_band(dt, loop)
+        hi = min(hi, 0.5 / dt)
+        records = []
+        for variant in (0, 1):
+            ex = make_excitation(excitation, dt, f_min=lo, f_max=hi, duration=duration,
+                                 amplitude=amplitude_um * 1e-6, variant=variant)
+            warm = ex.u[ex.u.size - ex.period:] if ex.period else np.zeros(0)
+            u = offset_um * 1e-6 + np.concatenate([warm, ex.u])  # the loop's input [m]
+            table = u * 1e6 if closed else np.asarray(hyst.inverse().apply(u), float)
+            progress(f"identify --dynamics: {session.identity}; {loop}, {excitation} "
+                     f"{amplitude_um:g} um over {lo:.3g}..{hi:.3g} Hz, {duration:g} s, "
+                     f"points {dt * 1e3:g} ms apart (record {variant + 1} of 2)")
+            _, pos, vol = play_table(axis, session, table, rate,
+                                     what=f"dynamics record {variant + 1}",
+                                     dwell=SETTLE_S if variant == 0 else 1.0,
+                                     progress=progress)
+            k0 = warm.size
+            records.append((DynamicsRecord(u[k0:], pos[k0:] * 1e-6, dt, offset_um * 1e-6,
+                                           ex.period, ex.band), vol[k0:]))
+    (r1, v1), (r2, v2) = records
+    try:
+        res = identify_record(r1, r2)
+    except (DataError, ParameterError) as exc:
+        raise DataError(f"the records cannot be fitted: {exc}") from None
+    info = {"loop": loop, "source": "piezodob hw identify --dynamics",
+            "controller": session.identity, "servo": servo, "excitation": excitation,
+            "amplitude_um": amplitude_um, "band_hz": [lo, hi], "offset_um": offset_um,
+            "sample_time_s": dt, "samples": int(r1.u.size),
+            **{k: v for k, v in res.summary().items() if k != "table"}}
+    report = {**info, "table": res.summary()["table"], "model_file": str(model_path),
+              "dynamics": res.model.to_dict(),
+              "model_written": not res.overfit or accept_poor_fit}
+    t = np.arange(r1.u.size) * dt
+    with output_set(out, {"command": "hw identify --dynamics"}, prune=True) as stage:
+        _csv(stage / "record.csv", ["t [s]", "u [um]", "x [um]", "v [V]", "u2 [um]",
+                                    "x2 [um]", "v2 [V]"],
+             [t, r1.u * 1e6, r1.y * 1e6, v1, r2.u * 1e6, r2.y * 1e6, v2])
+        if report["model_written"]:
+            (stage / "model.json").write_bytes(Path(model_path).read_bytes())
+            add_dynamics(stage / "model.json", loop, res.model, info)
+        (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        g = res.model
+        rows = [("controller", session.identity), ("loop", loop),
+                ("excitation", f"{excitation}, {amplitude_um:g} um, {lo:.3g}..{hi:.3g} Hz"),
+                ("order (n, m), delay", f"{g.order}, {g.delay}"),
+                ("DC gain", f"{g.dc_gain:.4g}"),
+                ("fit / validation error", f"{res.selected.fit_pct:.3g} % / "
+                 f"{res.selected.validation_pct:.3g} % of the output's RMS"),
+                ("bound", f"{min(g.bound_rel):.3g} .. {max(g.bound_rel):.3g}"),
+                ("warnings", "; ".join(res.warnings) or "none")]
+        (stage / "report.md").write_text(_markdown("Loop dynamics on the stage", rows))
+    return DynamicsOutcome(report, res, loop)
 
 
 @dataclass(frozen=True, eq=False)
