@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from piezodob.cli import main
-from piezodob.control import FeedforwardTable, Repetitive, Shaped, save_table
+from piezodob.control import FeedforwardTable, Repetitive, Shaped, load_table, save_table
 from piezodob.experiments.registry import build_controller, probe_model
 from piezodob.export import c_sources, export_c
 from piezodob.export.csource import real_literal
@@ -60,6 +60,10 @@ def test_exported_wrapper_is_the_engine_bit_for_bit(tmp_path: Path, case: str) -
     included: a NaN burst, a dropout), gives the engine's voltages, positions and
     signals bit for bit; r_shaped differs from the target (the shaping is on)."""
     ctrl = CASES[case]
+    if isinstance(ctrl, Shaped):  # a table as a learning run leaves it: through its file
+        save_table(ctrl.table, tmp_path / "table.json")
+        ctrl = Shaped(ctrl.inner, load_table(tmp_path / "table.json"))
+        assert ctrl.params().tobytes() == CASES[case].params().tobytes()
     d = tmp_path / case
     d.mkdir()
     _write(d, c_sources(ctrl, case.split("-", 1)[1]))
