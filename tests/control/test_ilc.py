@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -99,7 +100,7 @@ def test_finite_trial_learning_decreases_the_error_monotonically() -> None:
         e = r - signal.lfilter(G.num, G.den, r + delta)
         norms.append(float(np.linalg.norm(e)))
         delta = update(filt, delta, e, periodic=False)
-    assert all(b <= a for a, b in zip(norms, norms[1:], strict=False))
+    assert all(b <= a for a, b in itertools.pairwise(norms))
     assert norms[-1] <= 1e-2 * norms[0]
 
 
