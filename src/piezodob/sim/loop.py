@@ -9,7 +9,10 @@ At ``t_k^-``
     left; the held input is still ``v_{k-1}`` (``v_{-1} = v0``, the voltage the
     actuator rested at before ``t = 0``).
 Sampling at ``t_k``
-    the sensor reads the true position, adds Gaussian noise ``n_k`` (drawn,
+    the sensor reads the true position (the piezo's actuator ``x1``, or with a
+    payload-sensed second mode the platform's ``x2``, :class:`~piezodob.plants.piezo.
+    SecondMode`: the recorded ``x`` and the metrics' error follow the sensed point),
+    adds Gaussian noise ``n_k`` (drawn,
     for every tick at once before the run, from ``numpy.random.default_rng(seed)``),
     then the ADC clips to its range and rounds to its grid: ``y_k``.  For the piezo
     the controller receives ``y = [y_k, valid]`` with a data-valid flag; injected

@@ -68,8 +68,8 @@ LOOP_STATE = Layout("piezo_loop_state", ["v_prev", "v_pending", "stuck", "f_tick
 CHANNELS = Layout("piezo_channels", ["x", "xdot", "y", "u", "v", "actuator_force",
                                      "external_force"])
 #: Per metric window ``[k0, k1)``: the sums the metrics are made of (tracking error
-#: ``x - x_d`` of the true position, voltage rate ``(v_k - v_{k-1}) / Ts``, ticks whose
-#: command the amplifier clipped).
+#: ``x - x_d`` of the true position at the sensed point, voltage rate
+#: ``(v_k - v_{k-1}) / Ts``, ticks whose command the amplifier clipped).
 WINDOW_METRICS = Layout("window_metrics", ["sum_e2", "max_abs_e", "count", "sum_dv2",
                                            "n_sat"])
 
