@@ -370,6 +370,8 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
         The learning gain ``g`` in ``(0, 2)``.
     q_cutoff_hz : float, optional
         ``Q``'s cutoff [Hz]; default the highest that converges robustly.
+    drift_gain : float, default :data:`DRIFT_GAIN`
+        The servo-off drift term's gain in ``[0, 1)`` (module docstring; 0: none).
     guard, guard_tolerance
         The divergence guard (module docstring).
     allow_closed_loop, allow_running, progress
@@ -411,6 +413,9 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
                          f"got {settle!r}")
     if not (isinstance(gain, int | float) and math.isfinite(gain) and 0 < gain < 2):
         raise UsageError(f"--gain must be in (0, 2), got {gain!r}")
+    if not (isinstance(drift_gain, int | float) and math.isfinite(drift_gain)
+            and 0 <= drift_gain < 1):
+        raise UsageError(f"drift_gain must be in [0, 1), got {drift_gain!r}")
     if not (math.isfinite(guard_tolerance) and 0 <= guard_tolerance <= 1):
         raise UsageError(f"guard_tolerance must be in [0, 1], got {guard_tolerance!r}")
     spec = parse_reference(reference)
@@ -431,6 +436,22 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
         load_model(model_path)  # a readable model file, or refused now
     model = dynamics if dynamics is not None else _file_dynamics(model_path, servo)
     point_time = model.Ts if model is not None else 1e-3
+    filt: LearningFilter | None = None
+    check: ConvergenceCheck | None = None
+    law: dict[str, Any] = {}
+    if model is not None:  # designed and checked before anything moves
+        try:
+            filt = design_filter(model, law="inverse", gain=gain, q_cutoff_hz=q_cutoff_hz)
+        except ParameterError as exc:
+            raise DataError(f"the learning law does not converge on the model's "
+                            f"dynamics: {exc}") from None
+        check = convergence(filt, model)
+        if not check.monotone:
+            raise DataError(f"the learning law does not converge on the model's dynamics "
+                            f"(max |Q (1 - g L G)| = {check.peak:.3g} at "
+                            f"{check.f_peak_hz:.3g} Hz); lower --gain or the Q cutoff")
+        law = {"law": "inverse", "model": "the model file's dynamics" if dynamics is None
+               else "given"}
     with driven(axis, allow_closed_loop=allow_closed_loop or servo == "on",
                 allow_running=allow_running, closed_loop=servo == "on") as session:
         rate = table_rate(cycles * spec.period + 2 * RAMP_S, session.servo_time,
@@ -447,22 +468,6 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
         t = np.arange(n) * dt
         r = spec.reference.evaluate(t)[:, 0, 0]
         plant = _Plant(session, axis, hysteresis, cycles)
-        filt: LearningFilter | None = None
-        check: ConvergenceCheck | None = None
-        law: dict[str, Any] = {}
-        if model is not None:
-            try:
-                filt = design_filter(model, law="inverse", gain=gain, q_cutoff_hz=q_cutoff_hz)
-            except ParameterError as exc:
-                raise DataError(f"the learning law does not converge on the model's "
-                                f"dynamics: {exc}") from None
-            check = convergence(filt, model)
-            if not check.monotone:
-                raise DataError(f"the learning law does not converge on the model's "
-                                f"dynamics (max |Q (1 - g L G)| = {check.peak:.3g} at "
-                                f"{check.f_peak_hz:.3g} Hz); lower --gain or the Q cutoff")
-            law = {"law": "inverse", "model": "the model file's dynamics" if dynamics is None
-                   else "given"}
         # iteration 0: hw feedforward's inverse table (the lag led), or the servo alone
         delta = (spec.reference.evaluate(t + lag)[:, 0, 0] - r) if servo == "off" else (
             np.zeros(n))
