@@ -51,3 +51,17 @@ def test_defaults_and_the_actuator_option() -> None:
 def test_bad_mode_tables_name_the_key(mode: object, match: str) -> None:
     with pytest.raises(ScenarioError, match=match):
         parse_scenario(_with_mode(mode), "<t>")
+
+
+def test_set_overrides_a_mode_key() -> None:
+    from piezodob.experiments.config import apply_overrides
+
+    sc = apply_overrides(load_scenario("triangle-resonant"), ["plant.mode.frequency_hz=800",
+                                                              "plant.mode.sensed=actuator"])
+    mode = bench_from({}, sc.section("plant")).plant.second_mode
+    assert mode == SecondMode(0.1, 800.0, 0.02, sensed="actuator")
+    sc = apply_overrides(load_scenario("triangle"), ["plant.mode.frequency_hz=800",
+                                                     "plant.mode.zeta=0.05"])
+    assert bench_from({}, sc.section("plant")).plant.second_mode is not None
+    with pytest.raises(ScenarioError, match=r"missing key 'plant\.mode\.zeta'"):
+        apply_overrides(load_scenario("triangle"), ["plant.mode.frequency_hz=800"])

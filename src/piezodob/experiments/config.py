@@ -122,8 +122,8 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "validation": {"reversals": _INT, "rate": _POS, "seed": _INT0},
     "quick": {"time_scale": _POS, "cycles": _INT, "reversals": _INT},
     "feedforward": {"kind": _STR, "file": _STR, "method": _STR, "zero_radius": _POS,
-                    "preview": _INT0, "f_max_hz": _POS, "realisations": _INT,
-                    "periods": _INT},
+                    "preview": _INT0, "robust": _BOOL, "f_max_hz": _POS,
+                    "realisations": _INT, "periods": _INT},
     "windows": {},  # free names, each a pair
 }
 #: ``[plant.mode]``: the resonant stage's payload mode (required, optional keys)
@@ -577,6 +577,8 @@ def _rule_of(parts: list[str]) -> str | None:
         return _TOP.get(parts[0])
     if len(parts) == 2:
         return _SECTIONS.get(parts[0], {}).get(parts[1])
+    if len(parts) == 3 and parts[:2] == ["plant", "mode"]:
+        return _MODE_KEYS.get(parts[2])
     return None
 
 
@@ -594,10 +596,16 @@ def apply_overrides(scenario: Scenario, settings: list[str]) -> Scenario:
         parts = key.strip().split(".")
         if _rule_of(parts) == _STR and not isinstance(value, str):
             value = text.strip()  # e.g. fault.kind=nan: the word, not the float
-        if len(parts) > 3 or (len(parts) == 3 and parts[0] != "gains"):
-            raise ScenarioError(f"--set {item!r}: key must be 'name', 'section.name' or "
-                                "'gains.<controller>.name'")
-        if len(parts) == 3:
+        if len(parts) > 3 or (len(parts) == 3 and parts[0] != "gains"
+                              and parts[:2] != ["plant", "mode"]):
+            raise ScenarioError(f"--set {item!r}: key must be 'name', 'section.name', "
+                                "'gains.<controller>.name' or 'plant.mode.name'")
+        if len(parts) == 3 and parts[0] == "plant":
+            sec = data.setdefault("plant", {})
+            if not isinstance(sec, dict) or not isinstance(sec.setdefault("mode", {}), dict):
+                raise ScenarioError(f"--set {item!r}: 'plant.mode' is not a table")
+            sec["mode"][parts[2]] = value
+        elif len(parts) == 3:
             sec = data.setdefault("gains", {})
             if not isinstance(sec, dict):
                 raise ScenarioError(f"--set {item!r}: 'gains' is not a table")
