@@ -122,8 +122,8 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "validation": {"reversals": _INT, "rate": _POS, "seed": _INT0},
     "quick": {"time_scale": _POS, "cycles": _INT, "reversals": _INT},
     "feedforward": {"kind": _STR, "file": _STR, "method": _STR, "zero_radius": _POS,
-                    "preview": _INT0, "robust": _BOOL, "f_max_hz": _POS,
-                    "realisations": _INT, "periods": _INT},
+                    "preview": _INT0, "f_max_hz": _POS, "realisations": _INT,
+                    "periods": _INT},
     "windows": {},  # free names, each a pair
 }
 #: ``[plant.mode]``: the resonant stage's payload mode (required, optional keys)
