@@ -279,3 +279,29 @@ def test_bad_arguments_are_refused() -> None:
 
     with pytest.raises(ParameterError, match="one coordinate"):
         inverse_table(g, Lissajous(0, 0, 1e-6, 1e-6, 1.0, 2.0), 0.2, TS)
+
+
+def test_robust_table_weighs_the_correction_by_the_models_trust() -> None:
+    """No bound: the weight is 1 (the plain inverse); on a sine the robust correction is
+    the plain one times Q(f) (zero phase: the same phase), Q = x^2 / (1 + x^2)."""
+    from piezodob.control.inversion import trust_weight
+
+    g = _model([0.5], [0.8], delay=1, b0=0.2)  # G(1) = 0.1 / 0.2 = 0.5
+    ref = MultiSine(0.0, np.array([1e-6]), np.array([2 * np.pi * 50.0]))
+    plain = inverse_table(g, ref, 2.0, TS)
+    np.testing.assert_array_equal(inverse_table(g, ref, 2.0, TS, robust=True).delta,
+                                  plain.delta)
+    gb = DynamicsModel(g.num, g.den, g.delay, TS, (1.0, 400.0), (0.3, 0.3))
+    robust = inverse_table(gb, ref, 2.0, TS, robust=True)
+    gg = gb.frequency_response(50.0)
+    x2 = (abs(1 - gg) / (0.3 * abs(gg))) ** 2
+    assert trust_weight(gb, 50.0) == pytest.approx(x2 / (1 + x2), rel=1e-12)
+    # far from the ends: the transform pads the record with its end values, whose kink
+    # leaks through Q's impulse response, which decays with the distance
+    inner = slice(800, 1200)
+    for j in range(3):
+        scale = np.max(np.abs(plain.delta[:, j]))
+        np.testing.assert_allclose(robust.delta[inner, j],
+                                   x2 / (1 + x2) * plain.delta[inner, j], rtol=0,
+                                   atol=1e-9 * scale)
+    assert robust.meta["robust"] is True

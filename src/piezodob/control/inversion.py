@@ -69,7 +69,7 @@ from piezodob.control.shaping import MAX_ROWS, FeedforwardTable
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError
 
 __all__ = ["DEFAULT_ZERO_RADIUS", "METHODS", "Inverse", "design_inverse", "inverse_table",
-           "stable_inverse"]
+           "stable_inverse", "trust_weight"]
 
 #: the ways the zeros outside ``zero_radius`` are handled
 METHODS = ("zpetc", "exact")
@@ -382,9 +382,44 @@ def stable_inverse(model: DynamicsModel, r: npt.ArrayLike, *, preview: int | Non
     return _apply(inv, as_finite_1d("r", r), preview)
 
 
+def trust_weight(model: DynamicsModel, f_hz: npt.ArrayLike) -> np.ndarray:
+    r"""The weight ``Q(f)`` of the robust inverse: ``x^2 / (1 + x^2)``, ``x = |1 - G| /
+    (W |G|)``, ``W`` the model's relative uncertainty (:meth:`DynamicsModel.uncertainty`;
+    1 everywhere without one).
+
+    The correction ``F r - r`` is worth applying where the model says the loop differs
+    from 1 (``|1 - G|``) by more than the model is uncertain (``W |G|``); where it does
+    not, the model cannot tell the loop's error from its own and the inverse could add
+    more error than it removes (``docs/theory.md`` §15).
+    """
+    f = np.asarray(f_hz, dtype=float)
+    g = model.frequency_response(f)
+    w = model.uncertainty(f) * np.abs(g)
+    x2 = (np.abs(1.0 - g) / np.where(w > 0, w, 1.0)) ** 2
+    out: np.ndarray = np.where(w > 0, x2 / (1.0 + x2), 1.0)
+    return out
+
+
+def _trusted(model: DynamicsModel, delta: np.ndarray) -> np.ndarray:
+    """The columns of ``delta`` filtered by :func:`trust_weight` (zero phase: in the
+    frequency domain, each column padded with its end values to four times its length)."""
+    n = delta.shape[0]
+    pad = n + 16
+    x = np.concatenate([np.repeat(delta[:1], pad, axis=0), delta,
+                        np.repeat(delta[-1:], pad, axis=0)])
+    m = 1 << math.ceil(math.log2(x.shape[0]))
+    f = np.fft.rfftfreq(m, model.Ts)
+    q = trust_weight(model, f)
+    X = np.fft.rfft(x, n=m, axis=0)
+    y = np.fft.irfft(X * q[:, None], n=m, axis=0)
+    out: np.ndarray = y[pad:pad + n]
+    return out
+
+
 def inverse_table(model: DynamicsModel, reference: Any, duration: float, Ts: float, *,
                   method: Method = "exact", preview: int | None = None,
                   zero_radius: float = DEFAULT_ZERO_RADIUS, periodic: bool = False,
+                  robust: bool = False,
                   meta: Mapping[str, Any] | None = None) -> FeedforwardTable:
     """The feedforward table that shapes ``reference`` by ``model``'s stable inverse.
 
@@ -411,6 +446,9 @@ def inverse_table(model: DynamicsModel, reference: Any, duration: float, Ts: flo
     periodic : bool, default False
         A table that repeats (the reference must repeat every ``n`` ticks; then the
         table is the inverse's periodic steady state).
+    robust : bool, default False
+        Apply the correction only where the model is trusted: ``delta`` filtered by
+        :func:`trust_weight` (zero phase, every row alike: it commutes with ``d/dt``).
     meta : mapping, optional
         Added to the table's ``meta`` (which says ``kind``, ``method``, ``preview``,
         ``zero_radius``, ``lead`` and the ``model``).
@@ -447,13 +485,16 @@ def inverse_table(model: DynamicsModel, reference: Any, duration: float, Ts: flo
     if rows.ndim != 3 or rows.shape[0] != k.size or rows.shape[1] < 3:
         raise DataError(f"reference.evaluate gave shape {rows.shape}, expected "
                         f"({k.size}, 3, 1)")
-    delta = np.empty((n, 3))
+    full = np.empty((k.size, 3))
     for j in range(3):
         s = rows[:, j, 0]
-        u = _apply(inv, s, preview)
-        delta[:, j] = (u - s)[back:back + n]
+        full[:, j] = _apply(inv, s, preview) - s
+    if robust and model.bound_rel:  # (without a bound the weight is 1)
+        full = _trusted(model, full)
+    delta = full[back:back + n]
     info: dict[str, Any] = {"kind": "inverse-dynamics", "method": inv.method,
                             "preview": preview, "zero_radius": inv.zero_radius,
+                            "robust": bool(robust),
                             "lead": inv.lead, "model": model.to_dict()}
     info.update(meta or {})
     return FeedforwardTable(delta, ts, bool(periodic), info)

@@ -47,7 +47,8 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
     [feedforward] (tracking) shapes every controller's reference
                  (piezodob.experiments.feedforward): kind "inverse-dynamics" (the loop's
                  dynamics identified on the bench, inverted stably): method ("exact" |
-                 "zpetc"), zero_radius, preview, f_max_hz, realisations, periods;
+                 "zpetc"), zero_radius, preview, robust, f_max_hz, realisations,
+                 periods;
                  kind "table": file (a feedforward table, relative to the scenario's
                  folder)
 """
@@ -122,8 +123,8 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "validation": {"reversals": _INT, "rate": _POS, "seed": _INT0},
     "quick": {"time_scale": _POS, "cycles": _INT, "reversals": _INT},
     "feedforward": {"kind": _STR, "file": _STR, "method": _STR, "zero_radius": _POS,
-                    "preview": _INT0, "f_max_hz": _POS, "realisations": _INT,
-                    "periods": _INT},
+                    "preview": _INT0, "robust": _BOOL, "f_max_hz": _POS,
+                    "realisations": _INT, "periods": _INT},
     "windows": {},  # free names, each a pair
 }
 #: ``[plant.mode]``: the resonant stage's payload mode (required, optional keys)

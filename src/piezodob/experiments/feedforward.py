@@ -55,8 +55,10 @@ FEEDFORWARD_KINDS = ("inverse-dynamics", "table")
 DEFAULT_METHOD = "exact"
 #: candidate orders ``(n, m, d)`` of the frequency-domain fit
 _ORDERS = tuple((n, n, 0) for n in range(2, 7)) + tuple((n, n - 1, 1) for n in range(2, 7))
-#: samples per period of the identification multisine (its resolution: 1 / (P Ts))
+#: the shortest and longest period of the identification multisine [s] (its resolution
+#: is 1 / period)
 _PERIOD_S = 0.4
+_MAX_PERIOD_S = 4.0
 #: below this frequency the multisine's amplitude stops growing as 1 / f [Hz]
 _KNEE_HZ = 10.0
 
@@ -77,6 +79,9 @@ class FeedforwardSpec:
         Zeros inside it are inverted causally.
     preview : int, optional
         Samples of reference the inverse may look ahead (default: the whole run).
+    robust : bool, default False
+        Apply the inverse's correction only where the identified model is trusted
+        (:func:`piezodob.control.inversion.trust_weight`).
     f_max_hz : float, default 150
         The identification's band: ``(1 / 0.4 s, f_max_hz]``.
     realisations : int, default 3
@@ -90,6 +95,7 @@ class FeedforwardSpec:
     method: str = DEFAULT_METHOD
     zero_radius: float = DEFAULT_ZERO_RADIUS
     preview: int | None = None
+    robust: bool = False
     f_max_hz: float = 150.0
     realisations: int = 3
     periods: int = 4
@@ -106,6 +112,8 @@ class FeedforwardSpec:
         rho = check_positive("zero_radius", self.zero_radius)
         if rho > 1.0:
             raise ParameterError(f"zero_radius must be in (0, 1], got {rho!r}")
+        if not isinstance(self.robust, bool):
+            raise ParameterError(f"robust must be true or false, got {describe(self.robust)}")
         if self.preview is not None:
             check_int("preview", self.preview, minimum=0)
         check_positive("f_max_hz", self.f_max_hz)
@@ -117,11 +125,11 @@ class FeedforwardSpec:
         if self.kind == "table":
             return {"kind": "table", "file": str(self.file)}
         return {"kind": self.kind, "method": self.method, "zero_radius": self.zero_radius,
-                "preview": self.preview}
+                "preview": self.preview, "robust": self.robust}
 
 
 #: the keys of [feedforward] per kind
-_KEYS = {"inverse-dynamics": ("method", "zero_radius", "preview", "f_max_hz",
+_KEYS = {"inverse-dynamics": ("method", "zero_radius", "preview", "robust", "f_max_hz",
                               "realisations", "periods"),
          "table": ("file",)}
 
@@ -221,13 +229,21 @@ def _fit_sk(f: np.ndarray, H: np.ndarray, Ts: float, n: int, m: int, d: int,
 def _excitation(reference: Any, duration: float, Ts: float, f_max: float,
                 seed: int) -> tuple[Any, int]:
     """A random-phase multisine around the reference's mean, the reference's velocity
-    scale, lines every 1 / 0.4 s up to ``f_max`` (analytic derivatives)."""
+    scale, lines every ``1 / period`` up to ``f_max`` (analytic derivatives), the period
+    from the reference's lowest significant frequency, in [0.4, 4] s."""
     from piezodob.sim.reference import MultiSine
 
     t = np.arange(round(duration / Ts) + 1) * Ts
     rows = reference.evaluate(t)
     x, v = rows[:, 0, 0], rows[:, 1, 0]
-    P = round(_PERIOD_S / Ts)
+    # the period: long enough for a line at the reference's lowest significant frequency
+    # (below it lies 1 % of its velocity's energy), within [0.4, 4] s
+    V = np.abs(np.fft.rfft(v - np.mean(v)))[1:] ** 2
+    period = _PERIOD_S
+    if V.size and float(np.sum(V)) > 0.0:
+        k_low = int(np.argmax(np.cumsum(V) >= 0.01 * float(np.sum(V)))) + 1
+        period = min(max(_PERIOD_S, t.size * Ts / k_low), _MAX_PERIOD_S)
+    P = round(period / Ts)
     df = 1.0 / (P * Ts)
     f = np.arange(1, int(min(f_max, 0.45 / Ts) / df) + 1) * df
     if f.size == 0:
@@ -284,10 +300,10 @@ def identify_loop(bench: Any, hysteresis: Any, controller: str, *, reference: An
     from piezodob.sim import simulate
 
     Ts = bench.Ts
-    settle = math.ceil(1.0 / _PERIOD_S)  # periods dropped: the start from rest
     emps = []
     for i in range(realisations + 1):
         ms, P = _excitation(reference, duration, Ts, f_max_hz, seed + i)
+        settle = math.ceil(1.0 / (P * Ts))  # periods dropped: the start from rest
         ctrl = build_controller(controller, hysteresis, Ts=Ts, delay=int(bench.delay),
                                 gains=dict(gains or {}))
         n = (settle + periods + 1) * P
@@ -368,6 +384,6 @@ def feedforward_table(spec: FeedforwardSpec, bench: Any, hysteresis: Any, contro
     table = inverse_table(dynamics, reference, duration, bench.Ts,
                           method=spec.method,  # type: ignore[arg-type]
                           preview=spec.preview, zero_radius=spec.zero_radius,
-                          meta={"controller": controller})
+                          robust=spec.robust, meta={"controller": controller})
     info["lead"] = table.meta["lead"]
     return table, info
