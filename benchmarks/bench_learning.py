@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         out["triangle_1hz"] = {name: _summary(learn("triangle", name, quick=quick),
                                               TRIANGLE_TARGET_UM)
                                for name in dict.fromkeys([c, "adrc1-ff", "dob-smc"])}
-    designs = {"default": {}, "robust_delay=0": {"robust_delay": 0}}
+    designs: dict[str, dict[str, Any]] = {"default": {}, "robust_delay=0": {"robust_delay": 0}}
     if want("resonant_10hz"):
         note("resonant_10hz")
         sc = _scenario(RESONANT)
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         setup_d = TrackingSetup.from_scenario(told, quick=quick)
         cases: dict[str, tuple[Scenario, TrackingSetup, Variant]] = {
             "nominal": (sc, setup, Variant()),
-            **{f"{k}{s:+.0%}": (sc, setup, Variant(**{k: 1.0 + s}))
+            **{f"{k}{s:+.0%}": (sc, setup, Variant(**{k: 1.0 + s}))  # type: ignore[arg-type]
                for k in ("m", "c", "k") for s in (-0.2, 0.2)},
             "delay": (told, setup_d, Variant()),
             "m+20%,c-20%,k-20%,delay": (told, setup_d, Variant(m=1.2, c=0.8, k=0.8)),

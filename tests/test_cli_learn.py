@@ -97,3 +97,19 @@ def test_learn_bad_scenario_controller_model(tmp_path: Path, model_file: Path,
                  str(tmp_path / "missing.json"), *base]) == 2
     assert "missing.json" in _err(capsys)
     assert not (tmp_path / "o").exists()
+
+
+def test_simulate_replays_the_learned_table(tmp_path: Path, model_file: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """`simulate --feedforward FILE` runs the controller with the learned table: the same
+    scenario, the same bench, another noise realisation, so about the learned error."""
+    out = tmp_path / "out"
+    assert main(["learn", "triangle", "--controller", "dob-smc", "--iterations", "3",
+                 "--quick", "--model", str(model_file), "--out", str(out), "--json"]) == 0
+    learned = json.loads(capsys.readouterr().out)
+    assert main(["simulate", "triangle", "--quick", "--controller", "dob-smc",
+                 "--feedforward", str(out / "feedforward.json"), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)["scenarios"]["triangle"]["controllers"]["dob-smc"]
+    best = learned["iterations"][learned["best_iteration"]]["rms_error_um"]
+    assert m["rms_error_um"] < 0.5 * learned["iterations"][0]["rms_error_um"]
+    assert abs(m["rms_error_um"] - best) < 0.5 * best

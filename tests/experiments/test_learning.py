@@ -213,7 +213,7 @@ def test_repetitive_control_per_period(setup: TrackingSetup) -> None:
     the same controller's without RC over the same period."""
     res = learn("triangle", "dob-smc", model=ROUGH, setup=setup, quick=True, method="rc",
                 iterations=8)
-    N = round(setup.reference.period / Ts)
+    N = round(setup.reference.period / Ts)  # type: ignore[union-attr]
     assert [it["iteration"] for it in res.iterations] == list(range(9))
     assert res.table.periodic and res.table.delta.shape == (N, 3)
     assert res.final.t.size == 9 * N and res.check is None
