@@ -953,7 +953,8 @@ def identify_dynamics(u: npt.ArrayLike, y: npt.ArrayLike, Ts: float, *,
         warnings.append(f"overfit: the validation RMS error {sel.validation_rms:.3g} is "
                         f"{sel.validation_rms / sel.fit_rms:.2g} times the fit's "
                         f"{sel.fit_rms:.3g} (above {overfit_ratio:g}): the model fits the "
-                        "record's noise or particulars; a longer record, a lower order")
+                        "record's noise or particulars (a longer record, lower orders), or "
+                        "the loop is not linear at this amplitude")
     src = val if val is not None else DynamicsRecord(uu, yy, ts, ur, period, band)
     emp = empirical_response(src.u, src.y, ts, period=src.period,
                              band=src.band if src.band is not None else band)
