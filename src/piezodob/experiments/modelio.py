@@ -133,6 +133,17 @@ def add_dynamics(path: str | Path, loop: str, model: DynamicsModel,
     """Add (or replace) the dynamics of ``loop`` in the model file ``path`` (atomically;
     the file becomes schema ``/3``, everything else is kept as it was).
 
+    Parameters
+    ----------
+    path : str or path-like
+        The model file (valid: :func:`load_model`'s checks).
+    loop : str
+        The loop's name.
+    model : DynamicsModel
+        Its identified dynamics.
+    identified_from : dict, optional
+        JSON-able: what it was identified from.
+
     Raises
     ------
     ModelFileError
@@ -152,6 +163,11 @@ def load_all_dynamics(path: str | Path) -> dict[str, tuple[DynamicsModel, dict[s
     """Every loop's dynamics in a model file: ``{loop: (model, identified_from)}`` (empty
     for a file without a ``dynamics`` section).
 
+    Parameters
+    ----------
+    path : str or path-like
+        The model file.
+
     Raises
     ------
     ModelFileError
@@ -161,8 +177,15 @@ def load_all_dynamics(path: str | Path) -> dict[str, tuple[DynamicsModel, dict[s
 
 
 def load_dynamics(path: str | Path, loop: str = "open-loop") -> DynamicsModel:
-    """The identified dynamics of ``loop`` (``"open-loop"``: the hysteresis compensator
-    alone; or a controller's name) in a model file.
+    """The identified dynamics of ``loop`` in a model file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The model file.
+    loop : str, default "open-loop"
+        ``"open-loop"`` (the hysteresis compensator alone), a controller's name, or
+        ``"servo"`` (a PI controller's own servo, of ``hw identify --dynamics``).
 
     Raises
     ------
