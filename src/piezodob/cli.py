@@ -1087,7 +1087,8 @@ def _add_learn_parser(sub: Any) -> None:
                     help="learning updates: trials after the first (ilc) or periods after "
                     "the first (rc); default 10")
     lp.add_argument("--gain", type=float, default=None,
-                    help="learning gain (default 0.5 for ilc, 0.3 for rc)")
+                    help="learning gain (default 0.5 for ilc; rc: the highest of 0.3, 0.2, "
+                    "0.1, 0.05 that passes the check)")
     lp.add_argument("--q-cutoff", type=float, default=None, metavar="HZ",
                     help="Q filter cutoff [Hz] (default: the highest that converges "
                     "robustly)")
@@ -1166,8 +1167,10 @@ def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
         print(iteration_table(result))
         conv = result.convergence_summary()
         if conv is not None:
-            print(f"\nconvergence check ({conv['law']}, gain {conv['gain']:g}, Q cutoff "
-                  f"{conv['q_cutoff_hz']:.4g} Hz): max |Q(1 - gLG)| = {conv['peak_rho']:.3g},"
+            q = ("FIR " + str(conv["q"]) if conv["q_cutoff_hz"] is None
+                 else f"cutoff {conv['q_cutoff_hz']:.4g} Hz")
+            print(f"\nconvergence check ({conv['law']}, gain {conv['gain']:g}, Q "
+                  f"{q}): max |Q(1 - gLG)| = {conv['peak_rho']:.3g},"
                   f" with the bound {conv['peak_rho_robust']:.3g}: "
                   f"{'monotone' if conv['robust'] else 'NOT monotone'}")
         print(f"{result.stopped}; kept iteration {result.best}: RMS "

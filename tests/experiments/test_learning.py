@@ -216,7 +216,8 @@ def test_repetitive_control_per_period(setup: TrackingSetup) -> None:
     N = round(setup.reference.period / Ts)  # type: ignore[union-attr]
     assert [it["iteration"] for it in res.iterations] == list(range(9))
     assert res.table.periodic and res.table.delta.shape == (N, 3)
-    assert res.final.t.size == 9 * N and res.check is None
+    assert res.final.t.size == 9 * N and res.check is not None and res.check.robust
+    assert res.convergence_summary()["law"] == "rc"  # type: ignore[index]
     e0 = (res.baseline.x - res.baseline.reference)[-N:]
     assert res.iterations[-1]["rms_error_um"] < 0.5 * float(np.sqrt(np.mean(e0**2))) * 1e6
     shaped = res.final.signals["r_shaped"][-N:] - res.final.reference[-N:]
@@ -237,3 +238,27 @@ def test_band_limited_bound() -> None:
     assert np.all(w[3:] >= OUT_OF_BAND_BOUND)
     np.testing.assert_array_equal(b.frequency_response(f), m.frequency_response(f))
     np.testing.assert_array_equal(BandLimited(ROUGH).uncertainty(f), ROUGH.uncertainty(f))
+
+
+@pytest.mark.parametrize(("q", "gain"), [((1.0,), 0.3), ((0.25, 0.5, 0.25), 0.5)])
+def test_rc_convergence_closed_form(q: tuple[float, ...], gain: float) -> None:
+    """G = z^-2 and lead 2: z^lead G = 1, so |Q (1 - g z^lead G)| = |Q| (1 - g) with the
+    FIR's |Q(f)| = |sum_j q_j e^{-j w j}| (0.5 + 0.5 cos w for the 3-tap filter), and
+    with the bound W: |Q| (1 - g + g W), W the robustness envelope (no identified bound)."""
+    from piezodob.control.ilc import Robustness
+    from piezodob.control.shaping import Repetitive
+    from piezodob.experiments.learning import rc_convergence
+    from piezodob.experiments.registry import build_controller, probe_model
+
+    G = DynamicsModel(num=(1.0,), den=(1.0,), delay=2, Ts=Ts)
+    rc = Repetitive(build_controller("pid-ff", probe_model()), 100, gain, 2, q)
+    rob = Robustness(0.2, 1)
+    check = rc_convergence(rc, G, rob)
+    w = 2 * np.pi * check.f_hz * Ts
+    Q = np.abs(sum(c * np.exp(-1j * w * j) for j, c in zip(range(-(len(q) // 2),
+                                                                   len(q) // 2 + 1), q,
+                                                             strict=True)))
+    np.testing.assert_allclose(check.rho, Q * (1 - gain), rtol=1e-12, atol=1e-15)
+    W = rob.envelope(check.f_hz, Ts)
+    np.testing.assert_allclose(check.rho_robust, Q * (1 - gain + gain * W), rtol=1e-12,
+                               atol=1e-15)

@@ -48,11 +48,13 @@ Repetitive control (``method="rc"``)
     are the iterations (period 0 is the first, still unlearned; each over its samples
     after the first 0.5 s, a period wholly within them over all of its samples, flagged
     ``in_start_skip``).  The learned table is the correction of the last period, as a
-    periodic table.  Defaults: gain :data:`RC_GAIN`, lead :data:`RC_LEAD`, ``Q``
+    periodic table.  Defaults: the highest gain of :data:`RC_GAINS` whose check (below)
+    passes, lead :data:`RC_LEAD`, ``Q``
     :class:`~piezodob.control.shaping.Repetitive`'s 3-tap filter; it learns from
     ``LEARN_FROM + LEARN_RAMP`` on (``start_tick``: the start from rest is not part of
-    the period).  RC's stability condition ``|Q (1 - g z^lead G)| < 1`` (``docs/theory.md``
-    §14) is not checked before the run.
+    the period).  Its stability condition ``|Q (1 - g z^lead G)| < 1`` (``docs/theory.md``
+    §14), with the bound ``W``, is checked before the run like ILC's
+    (:func:`rc_convergence`).
 
 P/PD-type ILC
     ``law="p"`` or ``"pd"`` (``piezodob learn --law``): ``L = kp z^lead`` or ``(kp + kd
@@ -85,13 +87,13 @@ if TYPE_CHECKING:
     from piezodob.control.base import Controller
     from piezodob.control.dynamics import DynamicsModel
     from piezodob.control.ilc import ConvergenceCheck, LearningFilter, Robustness
-    from piezodob.control.shaping import FeedforwardTable
+    from piezodob.control.shaping import FeedforwardTable, Repetitive
 
 __all__ = ["GUARD_TOLERANCE", "ILC_GAIN", "LEARN_FROM", "LEARN_RAMP", "METHODS", "RC_GAIN",
-           "RC_LEAD", "BandLimited", "ConvergenceWarning",
+           "RC_GAINS", "RC_LEAD", "BandLimited", "ConvergenceWarning",
            "ILCRun", "LearningResult", "LearningSettings",
            "Trial", "guard_stop", "identify_loop", "iterate_ilc", "learn", "learning_window",
-           "load_loop_model"]
+           "load_loop_model", "rc_convergence"]
 
 Progress = Callable[[str], None]
 
@@ -114,6 +116,9 @@ MAX_ITERATIONS = 1000
 ILC_GAIN = 0.5
 RC_GAIN = 0.3
 RC_LEAD = 1
+#: the gains RC tries without a given one, the first whose check passes (else the last,
+#: then refused or warned)
+RC_GAINS = (RC_GAIN, 0.2, 0.1, 0.05)
 
 
 class ConvergenceWarning(UserWarning):
@@ -136,7 +141,8 @@ class LearningSettings:
         ``[1, 1000]``.
     gain : float, optional
         The learning gain ``g`` in ``(0, 2)``: ILC's (default :data:`ILC_GAIN`), or
-        RC's repetitive gain (default :data:`RC_GAIN`).
+        RC's repetitive gain (default: the highest of :data:`RC_GAINS` that passes the
+        check).
     q_cutoff_hz : float, optional
         ``Q``'s cutoff [Hz]; default: the highest for which the robust condition holds
         with a margin (:func:`piezodob.control.ilc.design_filter`).
@@ -305,8 +311,12 @@ class LearningResult:
 
     def convergence_summary(self) -> dict[str, Any] | None:
         """The check as JSON-able numbers (with the law's gain and ``Q`` cutoff)."""
-        if self.check is None or self.filter is None:
+        if self.check is None:
             return None
+        if self.filter is None:  # RC: its gain, lead and FIR Q
+            return {**self.check.summary(), "law": "rc", "gain": self.extra.get("rc_gain"),
+                    "q_cutoff_hz": None, "lead": self.extra.get("rc_lead"),
+                    "q": self.extra.get("rc_q"), "refused_or_warned": not self.check.robust}
         return {**self.check.summary(), "law": self.filter.law, "gain": self.filter.gain,
                 "q_cutoff_hz": self.filter.q_cutoff_hz, "lead": self.filter.lead,
                 "refused_or_warned": not self.check.robust}
@@ -486,18 +496,61 @@ def _design(settings: LearningSettings, dyn: DynamicsModel
                          q_order=settings.q_order, kp=settings.kp, kd=settings.kd,
                          lead=settings.lead, robustness=settings.robustness())
     check = convergence(filt, model, robustness=settings.robustness())
-    if not check.robust:
-        msg = (f"the {filt.law} learning law (gain {filt.gain:g}, Q cutoff "
-               f"{filt.q_cutoff_hz:.4g} Hz) does not converge monotonically on the loop "
-               f"model with its uncertainty bound: max |Q| (|1 - g L G| + g |L G| W) = "
-               f"{check.peak_robust:.3g} >= 1 at {check.f_peak_hz:.4g} Hz (nominal max "
-               f"|Q (1 - g L G)| = {check.peak:.3g})")
-        if settings.on_nonmonotone == "refuse":
-            raise ParameterError(f"{msg}; lower the gain or the Q cutoff, or allow it "
-                                 "(on_nonmonotone='warn', --allow-nonmonotone)")
-        warnings.warn(ConvergenceWarning(f"{msg}; learning anyway, under the guard"),
-                      stacklevel=3)
+    _enforce(check, f"the {filt.law} learning law (gain {filt.gain:g}, Q cutoff "
+             f"{filt.q_cutoff_hz:.4g} Hz)", "lower the gain or the Q cutoff", settings)
     return filt, check
+
+
+def _enforce(check: ConvergenceCheck, what: str, advice: str,
+             settings: LearningSettings) -> None:
+    """Refuse (ParameterError) or warn (ConvergenceWarning) when ``check`` fails."""
+    if check.robust:
+        return
+    msg = (f"{what} does not converge monotonically on the loop model with its "
+           f"uncertainty bound: max |Q| (|1 - g L G| + g |L G| W) = {check.peak_robust:.3g}"
+           f" >= 1 at {check.f_peak_hz:.4g} Hz (nominal max |Q (1 - g L G)| = "
+           f"{check.peak:.3g})")
+    if settings.on_nonmonotone == "refuse":
+        raise ParameterError(f"{msg}; {advice}, or allow it (on_nonmonotone='warn', "
+                             "--allow-nonmonotone)")
+    warnings.warn(ConvergenceWarning(f"{msg}; learning anyway, under the guard"),
+                  stacklevel=4)
+
+
+def rc_convergence(rc: Repetitive, model: DynamicsModel,
+                   robustness: Robustness | None = None) -> ConvergenceCheck:
+    """The stability check of repetitive control on a loop model: §13's conditions with
+    ``L = z^lead`` and RC's zero-phase FIR ``Q(f) = sum_j q_j e^{-j 2 pi f Ts j}``
+    (``docs/theory.md`` §14: ``|Q (1 - g z^lead G)| < 1``, and with the bound ``W``).
+
+    The ``|1 - g L G|`` and ``g |L G| W`` terms are
+    :func:`piezodob.control.ilc.convergence`'s for the P-law ``kp = 1, lead`` (its own
+    ``Q`` divided out), the model seen through :class:`BandLimited`.
+
+    Parameters
+    ----------
+    rc : Repetitive
+        The plug-in (its gain, lead and ``q``).
+    model : DynamicsModel
+        The loop model.
+    robustness : Robustness, optional
+        Default ``Robustness()``.
+
+    Returns
+    -------
+    ConvergenceCheck
+    """
+    from piezodob.control.ilc import ConvergenceCheck, LearningFilter, convergence
+
+    p_law = LearningFilter(model.Ts, "p", rc.gain,  # its gain must be in (0, 2)
+                           0.5 / model.Ts, kp=1.0, lead=rc.lead)
+    base = convergence(p_law, BandLimited(model), robustness=robustness)
+    q = np.asarray(rc.q, dtype=float)
+    m = (q.size - 1) // 2
+    w = 2.0 * math.pi * base.f_hz * model.Ts
+    q_fir = np.abs(np.exp(-1j * np.outer(w, np.arange(-m, m + 1))) @ q)
+    scale = q_fir / p_law.q_response(base.f_hz)
+    return ConvergenceCheck(base.f_hz, base.rho * scale, base.rho_robust * scale, base.bound)
 
 
 def _iteration(j: int, seed: int, metrics: dict[str, Any], res: SimulationResult,
@@ -779,9 +832,14 @@ def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench
 
     periods = settings.iterations + 1
     lead = settings.lead if settings.lead is not None else RC_LEAD
-    gain = RC_GAIN if settings.gain is None else settings.gain
-    rc = Repetitive(bench.controller, N, gain, lead,
-                    start_tick=round((LEARN_FROM + LEARN_RAMP) / Ts))
+    for gain in (RC_GAINS if settings.gain is None else (settings.gain,)):
+        rc = Repetitive(bench.controller, N, gain, lead,
+                        start_tick=round((LEARN_FROM + LEARN_RAMP) / Ts))
+        check = rc_convergence(rc, model, settings.robustness())
+        if check.robust:  # the default: the highest of RC_GAINS that passes
+            break
+    _enforce(check, f"repetitive control (gain {gain:g}, lead {lead}, q {rc.q})",
+             "lower the gain or change the lead", settings)
     if progress:
         progress(f"{sc.name}: one run of {periods} periods with repetitive control")
     duration = periods * N * Ts
@@ -811,8 +869,9 @@ def _learn_rc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench
     corr = _rc_correction(res, N)
     table = _table(corr, Ts, True, {**meta, "period_ticks": N})
     return LearningResult(sc.name, name, settings, quick, bench.variant, model, source,
-                          None, None, iters, best, "completed", table, baseline, res,
+                          None, check, iters, best, "completed", table, baseline, res,
                           extra={"period_ticks": N, "rc_lead": lead, "rc_gain": gain,
+                                 "rc_q": list(rc.q),
                                  "baseline_periods_um": base_periods})
 
 

@@ -173,7 +173,14 @@ def _write_into(result: LearningResult, out: Path, command: str) -> list[str]:
             "tracking error": error_figure(result)}
     conv = result.convergence_summary()
     s = result.settings
-    if conv is not None:
+    if conv is not None and conv["law"] == "rc":
+        check = (f"<p>Repetitive control: period {result.extra.get('period_ticks')} ticks, "
+                 f"gain {conv['gain']:g}, lead {conv['lead']}, Q {conv['q']}. Before the "
+                 "run: max<sub>f</sub> |Q (1 - g z<sup>lead</sup> G)| = "
+                 f"{conv['peak_rho']:.3g}, with the bound W "
+                 f"{conv['peak_rho_robust']:.3g} at {conv['f_peak_hz']:.4g} Hz: "
+                 f"{'stable' if conv['robust'] else 'NOT shown stable'}.</p>")
+    elif conv is not None:
         check = (f"<p>Learning law <b>{html.escape(conv['law'])}</b>, gain {conv['gain']:g}, "
                  f"Q cutoff {conv['q_cutoff_hz']:.4g} Hz, lead {conv['lead']}. Before "
                  "learning: max<sub>f</sub> |Q (1 - g L G)| = "
