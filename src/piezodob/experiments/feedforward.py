@@ -237,8 +237,9 @@ def _excitation(reference: Any, duration: float, Ts: float, f_max: float,
     rows = reference.evaluate(t)
     x, v = rows[:, 0, 0], rows[:, 1, 0]
     # the period: long enough for a line at the reference's lowest significant frequency
-    # (below it lies 1 % of its velocity's energy), within [0.4, 4] s
-    V = np.abs(np.fft.rfft(v - np.mean(v)))[1:] ** 2
+    # (below it lies 1 % of its acceleration's energy: the transients, where the loop's
+    # dynamics matter), within [0.4, 4] s
+    V = np.abs(np.fft.rfft(rows[:, 2, 0] - np.mean(rows[:, 2, 0])))[1:] ** 2
     period = _PERIOD_S
     if V.size and float(np.sum(V)) > 0.0:
         k_low = int(np.argmax(np.cumsum(V) >= 0.01 * float(np.sum(V)))) + 1
