@@ -165,3 +165,19 @@ def test_a_model_files_dynamics_are_inverted_instead_of_identifying(tmp_path: Pa
     assert ident["source"] == "model file"
     assert DynamicsModel.from_dict(ident["model"], "metrics") == g
     assert ident["dc_gain_identified"] == pytest.approx(0.3 / 0.35, rel=1e-12)
+
+
+def test_identification_period_covers_the_references_lowest_frequency() -> None:
+    """The multisine's lines start at the reference's lowest significant frequency (1 %
+    of its acceleration's energy), within [0.4, 4] s of period: a 1 Hz scan gets a line
+    at 1 Hz; the staircase's transitions, 2.5 Hz lines."""
+    from piezodob.experiments.feedforward import _excitation
+    from piezodob.experiments.runner import reference_of
+    from piezodob.sim.reference import TriangleScan
+
+    scan = TriangleScan(30e-6, 270e-6, period=1.0, smoothing=0.1)
+    _, P = _excitation(scan, 5.0, 1e-3, 150.0, seed=1)
+    assert P == 1000
+    data = load_scenario("staircase").timed(False)
+    _, P = _excitation(reference_of(data), data["duration"], 1e-3, 150.0, seed=1)
+    assert P == 400
