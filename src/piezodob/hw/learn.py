@@ -95,7 +95,7 @@ if TYPE_CHECKING:
     from piezodob.control.ilc import ConvergenceCheck, LearningFilter
     from piezodob.hysteresis.base import PlayHysteresis
 
-__all__ = ["GUARD_TOLERANCE", "LOOPS", "MAX_ITERATIONS", "LearnOutcome", "first_order_fit", "learn"]
+__all__ = ["GUARD_TOLERANCE", "MAX_ITERATIONS", "LearnOutcome", "first_order_fit", "learn"]
 
 Progress = Callable[[str], None]
 
@@ -245,23 +245,16 @@ def _p_type(fit: DynamicsModel, gain: float, f0: float
     return best[1], tried
 
 
-#: The loop names of the model file's ``dynamics`` section :func:`learn` uses: the
-#: hysteresis compensator alone (servo off), the controller's servo (servo on).
-LOOPS = {"off": ("open-loop",), "on": ("servo", "closed-loop")}
-
-
 def _file_dynamics(model_path: str | Path | None, servo: str) -> DynamicsModel | None:
-    """The loop's dynamics in the model file's ``dynamics`` section, if any (the loop of
-    :data:`LOOPS`)."""
+    """The loop's dynamics in the model file's ``dynamics`` section, if any (the loop
+    ``hw identify --dynamics`` stores: :data:`piezodob.hw.workflows.HW_LOOPS`)."""
     if model_path is None:
         return None
     from piezodob.experiments.modelio import load_all_dynamics
+    from piezodob.hw.workflows import HW_LOOPS
 
-    loops = load_all_dynamics(model_path)
-    for name in LOOPS[servo]:
-        if name in loops:
-            return loops[name][0]
-    return None
+    entry = load_all_dynamics(model_path).get(HW_LOOPS[servo])
+    return None if entry is None else entry[0]
 
 
 def _guard_stop(history: list[float], tol: float) -> str | None:
