@@ -250,6 +250,27 @@ def test_step_metrics_hold_is_measured_to_the_last_sample_of_the_window() -> Non
             assert s["settling_time_abs_s"] == pytest.approx(0.5, abs=1e-12)
 
 
+def test_step_metrics_settling_is_the_first_stay_of_hold_not_undone_by_a_later_excursion(
+) -> None:
+    """``x`` enters the 10 nm band at 0.605 s, leaves it for one sample at 0.62 s (a
+    15-sample stay: shorter than the 20 ms hold, so not yet settled), enters again at
+    0.621 s and stays 100 ms, then one noise-like sample at 0.8 s lies outside: the
+    settling sample is 0.621 s (the first stay of at least ``hold``); the excursion
+    after it does not undo it; with a hold longer than every stay it never settles."""
+    t = np.arange(1000) * 1e-3
+    level = 1e-6
+    x = np.where(t < 0.6045, 0.0, level)
+    x[(t > 0.6195) & (t < 0.6205)] = level + 30e-9  # one sample out
+    x[(t > 0.7995) & (t < 0.8005)] = level - 30e-9  # a late excursion
+    s = step_metrics(t, x, np.where(t < 0.5, 0.0, level), [0.5], [0.0, level],
+                     hold=0.02)["steps"][0]
+    assert s["settled_abs"] is True
+    assert s["settling_time_abs_s"] == pytest.approx(0.121, abs=1e-12)
+    longest = float(t[-1] - t[801])  # the stay after the late excursion: 198 ms
+    s = step_metrics(t, x, x, [0.5], [0.0, level], hold=longest + 5e-4)["steps"][0]
+    assert s["settled_abs"] is False and math.isnan(s["settling_time_abs_s"])
+
+
 def test_step_metrics_settled_error_and_a_step_that_never_settles() -> None:
     """After 0.6 s ``x`` sits at ``20 um +- c`` (alternating), ``c = 50 nm``: inside the
     first step's 0.2 um band (settled, settled RMS ``c``) but outside its 10 nm band

@@ -18,9 +18,10 @@ Steps (:func:`step_metrics`)
     Step ``i`` starts at ``step_times[i]`` and moves from ``levels[i]`` to
     ``levels[i + 1]``; it has two settling bands about the new level, reported
     separately: ``band_abs`` (±10 nm) and ``band_rel |step|`` (±1 %).  In each it
-    settles at the first sample after which ``|x - level|`` stays within the band
-    until the next step (or the end of the record), provided that stay lasts at least
-    ``hold``.
+    settles at the first sample from which ``|x - level|`` stays within the band for
+    at least ``hold`` (the on-target rule of a motion controller: PI's ``ONT?`` reports
+    a position within its window for the settle time), before the next step (or the
+    end of the record).
 """
 
 from __future__ import annotations
@@ -179,13 +180,18 @@ def line_metrics(t: object, x: object, x_ref: object, period: float, usable: flo
 def _settling(tt: np.ndarray, lo: int, hi: int, dev: np.ndarray, band: float, t_step: float,
               hold: float) -> tuple[bool, float, int]:
     """Settling into ``|dev| <= band`` over samples ``lo:hi``: ``(settled, settling time
-    from t_step or NaN, index of the settling sample counted from lo)``; settled when
-    the samples from the settling one to the last of the window are all in the band
-    and span at least ``hold``."""
-    outside = np.flatnonzero(np.abs(dev) > band)
-    k = int(outside[-1]) + 1 if outside.size else 0
-    settled = k < dev.size and float(tt[hi - 1] - tt[lo + k]) >= hold
-    return settled, float(tt[lo + k] - t_step) if settled else math.nan, k
+    from t_step or NaN, index of the settling sample counted from lo)``; the settling
+    sample is the first of the first stay in the band that spans at least ``hold``
+    (a controller's on-target rule)."""
+    inside = np.abs(dev) <= band
+    edges = np.diff(np.r_[0, inside.view(np.int8), 0])
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)  # [a, b)
+    span = tt[lo + stops - 1] - tt[lo + starts]
+    long = np.flatnonzero(span >= hold)
+    if long.size == 0:
+        return False, math.nan, dev.size
+    k = int(starts[long[0]])
+    return True, float(tt[lo + k] - t_step), k
 
 
 def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels: object,
@@ -217,10 +223,10 @@ def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels
         Half-width of the relative band as a fraction of ``|step|``, ``> 0`` (±1 %).
         A zero step has no relative band (its ``_rel`` values are ``None``/``NaN``).
     hold : float, default 0.01
-        How long [s] ``x`` must have stayed in a band at the end of the step's window
-        (from the settling sample to the last sample before the next step, or of the
-        record) for the step to count as settled, ``>= 0``.  A record or dwell that
-        ends while the response passes through the band is thus not settled.
+        How long [s] ``x`` must stay in a band, without leaving it, for the step to
+        count as settled there, ``>= 0``: a response that passes through the band
+        (ringing) has not settled; a later excursion (the noise of a settled stage, or
+        the next move's preview) does not undo the settling.
 
     Returns
     -------
@@ -228,10 +234,9 @@ def step_metrics(t: object, x: object, x_ref: object, step_times: object, levels
         ``steps``: per step, ``time_s``, ``step_um`` (signed size), ``band_rel_um``
         (``band_rel |step|``; ``NaN`` for a zero step), and for each band ``B`` in
         ``abs``, ``rel``: ``settled_B`` (bool; ``None`` for the relative band of a zero
-        step), ``settling_time_B_s`` (from ``time_s`` to the first sample after which
-        ``|x - level|`` stays in the band up to the next step or the end of the
-        record; ``NaN`` when it is not settled: the last sample is outside, or the
-        stay in the band is shorter than ``hold``) and ``settled_rms_error_B_um`` (RMS
+        step), ``settling_time_B_s`` (from ``time_s`` to the first sample of the first stay of
+        ``|x - level|`` in the band that lasts at least ``hold``; ``NaN`` when there is
+        none before the next step or the end of the record) and ``settled_rms_error_B_um`` (RMS
         of ``x - x_ref`` from that settling sample to the next step; ``NaN`` if not
         settled); ``overshoot_um`` and ``overshoot_pct`` (the largest excursion beyond
         the new level in the direction of the step over the step's samples, ``>= 0``,
