@@ -37,7 +37,9 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
     [plant.mode] a resonant stage (plants.piezo.SecondMode): frequency_hz, zeta,
                  mass (kg, default 0.1), sensed ("payload" by default: the sensor
                  measures the platform; or "actuator")
-    [bench]      noise_nm, adc_bits, dac_bits, delay, seed, n_sub, Ts
+    [bench]      noise_nm, adc_bits, dac_bits, delay, seed, n_sub, Ts, told_delay
+                 (the delay the controllers are told: default ``delay``; ``delay =
+                 true, told_delay = false`` is an unannounced one-sample delay)
     [input]      v_min, v_max, cycles, period            (identification)
     [validation] reversals, rate, seed                   (identification)
     [quick]      time_scale (tracking: the duration and every switch time -- force,
@@ -82,6 +84,7 @@ __all__ = [
     "parse_scenario",
     "parse_toml",
     "read_toml",
+    "told_delay",
 ]
 
 WINDOW_SKIP = 0.5  # s skipped after every switch (window start, run start)
@@ -118,7 +121,7 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "plant": {"m": _POS, "c": _POS, "k": _POS, "hysteresis_scale": _POS,
               "creep_scale": _NONNEG, "creep": _BOOL},
     "bench": {"noise_nm": _NONNEG, "adc_bits": _BITS, "dac_bits": _BITS, "delay": _BOOL,
-              "seed": _INT0, "n_sub": _INT, "Ts": _POS},
+              "told_delay": _BOOL, "seed": _INT0, "n_sub": _INT, "Ts": _POS},
     "input": {"v_min": _NUM, "v_max": _NUM, "cycles": _INT, "period": _POS},
     "validation": {"reversals": _INT, "rate": _POS, "seed": _INT0},
     "quick": {"time_scale": _POS, "cycles": _INT, "reversals": _INT},
@@ -382,7 +385,7 @@ def _check_controllers_build(source: str, data: dict[str, Any]) -> None:
         if is_entry_point(name):  # the user's code: run only by a command that uses it
             continue
         try:
-            build_controller(name, probe_model(), Ts=Ts, delay=int(bench.get("delay", False)),
+            build_controller(name, probe_model(), Ts=Ts, delay=int(told_delay(data)),
                              observer_on=data.get("observer", {}).get("on", 0.0),
                              gains=gains_for(data, name))
         except (ParameterError, PiezodobTypeError) as exc:
@@ -508,6 +511,13 @@ def parse_scenario(data: dict[str, Any], source: str,
                                 "scenarios only")
         spec_from(data, source, None if folder is None else Path(folder))
     return Scenario(data, source, None if folder is None else Path(folder))
+
+
+def told_delay(data: dict[str, Any]) -> bool:
+    """The computation delay a scenario's controllers are told: ``[bench] told_delay``,
+    default the delay the bench applies (``[bench] delay``, default false)."""
+    bench = data.get("bench", {})
+    return bool(bench.get("told_delay", bench.get("delay", False)))
 
 
 def builtin_names() -> list[str]:

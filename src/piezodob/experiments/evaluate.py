@@ -70,7 +70,12 @@ class Variant:
     noise : float, default 1
         Scale of the sensor noise RMS, in ``[0, 1e3]`` (:data:`VARIANT_RANGE`).
     delay : bool or None, default None
-        One-sample computation delay; ``None`` keeps the scenario's ``[bench] delay``.
+        One-sample computation delay the bench applies; ``None`` keeps the scenario's
+        ``[bench] delay``.
+    told_delay : bool or None, default None
+        The delay the controller is told (built with); ``None`` keeps the scenario's
+        ``[bench] told_delay`` (default its ``delay``).  ``delay=True`` with the
+        controller told none is an *unannounced* one-sample delay.
 
     Raises
     ------
@@ -85,6 +90,7 @@ class Variant:
     creep: float = 1.0
     noise: float = 1.0
     delay: bool | None = None
+    told_delay: bool | None = None
 
     def __post_init__(self) -> None:
         for name in ("m", "c", "k", "hysteresis"):
@@ -99,11 +105,12 @@ class Variant:
                 raise ParameterError(f"variant {name} = {x:g}: a multiplier of the scenario's "
                                      f"value must be in [{lo:g}, {hi:g}] (for another bench, "
                                      "change the scenario's [plant] or [bench])")
-        if self.delay is not None and not isinstance(self.delay, bool | np.bool_):
-            raise PiezodobTypeError(f"variant delay must be a bool or None, got "
-                                    f"{self.delay!r}")
-        if self.delay is not None:
-            object.__setattr__(self, "delay", bool(self.delay))
+        for name in ("delay", "told_delay"):
+            x = getattr(self, name)
+            if x is not None and not isinstance(x, bool | np.bool_):
+                raise PiezodobTypeError(f"variant {name} must be a bool or None, got {x!r}")
+            if x is not None:
+                object.__setattr__(self, name, bool(x))
 
     def as_dict(self) -> dict[str, Any]:
         """The fields as a plain dict."""
@@ -211,20 +218,29 @@ class TrackingSetup:
         v = Variant() if variant is None else variant
         return self.bench.delay if v.delay is None else v.delay
 
+    def told_delay(self, variant: Variant | None = None) -> bool:
+        """The computation delay the controller of a run is told (built with)."""
+        from piezodob.experiments.config import told_delay
+
+        v = Variant() if variant is None else variant
+        return told_delay(self.data) if v.told_delay is None else v.told_delay
+
     def gains(self, name: str, gains: Mapping[str, float] | None = None) -> dict[str, float]:
         """The scenario's gains of controller ``name`` with ``gains`` over them."""
         out = gains_for(self.data, name)
         out.update(check_gains(name, gains or {}, f"gains of {name}"))
         return out
 
-    def controller(self, name: str, gains: Mapping[str, float] | None = None) -> Controller:
+    def controller(self, name: str, gains: Mapping[str, float] | None = None,
+                   variant: Variant | None = None) -> Controller:
         """Controller ``name`` with :meth:`gains`, built for the nominal bench: told the
-        scenario's ``[bench] delay``, whatever delay a :class:`Variant` gives the run
-        (so a variant with ``delay=True`` tests an unannounced delay)."""
+        scenario's ``[bench] told_delay`` (default its ``delay``) unless ``variant``
+        says otherwise (:meth:`told_delay`), whatever delay the variant applies (so a
+        variant with ``delay=True`` tests an unannounced delay)."""
         from piezodob.experiments.registry import build_controller
 
         return build_controller(name, self.model, Ts=self.bench.Ts,
-                                delay=int(self.bench.delay),
+                                delay=int(self.told_delay(variant)),
                                 observer_on=self.data.get("observer", {}).get("on", 0.0),
                                 gains=self.gains(name, gains))
 
@@ -239,7 +255,8 @@ class TrackingSetup:
         """One run with its full trace (``kwargs`` go to :func:`~piezodob.sim.simulate`,
         e.g. ``record=``)."""
         b = self.bench
-        return simulate(self.plant(variant), self.controller(name, gains), self.reference,
+        return simulate(self.plant(variant), self.controller(name, gains, variant),
+                        self.reference,
                         self.duration, sensor=self.sensor(variant), dac=b.dac, Ts=b.Ts,
                         n_sub=b.n_sub, delay=self.delay(variant),
                         seed=b.seed if seed is None else seed, force=self.force,
@@ -307,12 +324,13 @@ def evaluate(setup: TrackingSetup, controller: str,
             raise PiezodobTypeError(f"variants[{i}] must be a Variant, got {type(v).__name__}")
     s_list = [setup.bench.seed if s is None else int(s) if isinstance(s, np.integer) else s
               for s in _broadcast("seeds", seeds, K)]
-    built: dict[tuple[tuple[str, float], ...], Controller] = {}
+    built: dict[tuple[bool, tuple[tuple[str, float], ...]], Controller] = {}
     ctrls = []
-    for g in g_list:  # one build per distinct set of gains (robust runs repeat them)
-        key = tuple(sorted((g or {}).items()))
+    for g, v in zip(g_list, v_list, strict=True):  # one build per distinct set of gains
+        told = setup.told_delay(v)                   # and told delay (robust runs repeat)
+        key = (told, tuple(sorted((g or {}).items())))
         if key not in built:
-            built[key] = setup.controller(controller, g)
+            built[key] = setup.controller(controller, g, Variant(told_delay=told))
         ctrls.append(built[key])
     b = setup.bench
     res = simulate_batch([setup.plant(v) for v in v_list], ctrls, setup.reference,

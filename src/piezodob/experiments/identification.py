@@ -28,7 +28,7 @@ from piezodob.hysteresis.identify import fit_bytes
 from piezodob.sim import Constant, Sampled, simulate
 from piezodob.sim.loop import run_bytes
 
-__all__ = ["IdentificationOutcome", "identify_bench", "run_identification"]
+__all__ = ["IdentificationOutcome", "identified_model", "identify_bench", "run_identification"]
 
 DEFAULTS = {"v_min": -20.0, "v_max": 120.0, "cycles": 10, "period": 20.0,
             "reversals": 20, "rate": 10.0, "val_seed": 1, "operators": 10,
@@ -144,6 +144,35 @@ def run_identification(data: dict[str, Any], bench: Bench, *,
         "loop_compensated": {"x_d": x_d, "y": res.y[1:]},
     }
     return IdentificationOutcome(fit.model, metrics, traces)
+
+
+def identified_model(data: dict[str, Any], bench: Bench, *,
+                     cache: bool = True) -> PlayHysteresis:
+    """The model :func:`run_identification` identifies for ``data`` on ``bench``, through
+    the content-addressed disk cache (:mod:`piezodob.experiments.cache`): a second call
+    with the same bench, truth, excitation and seeds (in this process or another) reads
+    the model instead of running the experiment, bit for bit the same model.
+
+    Parameters
+    ----------
+    data : dict
+        The timed identification settings (``[input]``, ``[validation]``, ``[model]``).
+    bench : Bench
+        The simulated bench (its computation delay is not used).
+    cache : bool, default True
+        Use the cache (``False``: always identify).
+
+    Returns
+    -------
+    PlayHysteresis
+    """
+    from piezodob.experiments.cache import cached_model
+
+    bench = replace(bench, delay=False)  # the open-loop experiment does not use it
+    settings = {k: data.get(k, {}) for k in ("input", "validation", "model")}
+    model, _ = cached_model(bench, settings, lambda: run_identification(data, bench).model,
+                            directory=True if cache else None)
+    return model
 
 
 def identify_bench(*, quick: bool = False, operators: int | None = None,

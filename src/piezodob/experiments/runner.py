@@ -26,10 +26,14 @@ from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.shaping import FeedforwardTable
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
-from piezodob.experiments.config import Scenario, ScenarioError
+from piezodob.experiments.config import Scenario, ScenarioError, told_delay
 from piezodob.experiments.feedforward import FeedforwardSpec
 from piezodob.experiments.gains import gains_for
-from piezodob.experiments.identification import IdentificationOutcome, run_identification
+from piezodob.experiments.identification import (
+    IdentificationOutcome,
+    identified_model,
+    run_identification,
+)
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.modelio import load_model, load_model_meta
 from piezodob.experiments.registry import build_controller
@@ -321,7 +325,7 @@ def _run_controller(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
     ``feedforward``: the controller wrapped in :class:`~piezodob.control.shaping.Shaped`,
     the metrics against the target, and a ``feedforward`` entry saying what ran)."""
     ref = reference_of(data)
-    ctrl = build_controller(name, model, Ts=bench.Ts, delay=int(bench.delay),
+    ctrl = build_controller(name, model, Ts=bench.Ts, delay=int(told_delay(data)),
                             observer_on=data.get("observer", {}).get("on", 0.0),
                             gains=gains_for(data, name))
     info: dict[str, Any] | None = None
@@ -433,7 +437,7 @@ def model_for(data: dict[str, Any], identified: PlayHysteresis | None, bench: Be
         if (mod.get("operators", identified.n_operators) == identified.n_operators
                 and mod.get("kind", kind) == kind):
             return identified
-    return run_identification({"model": mod}, bench).model
+    return identified_model({"model": mod}, bench)  # cached by content
 
 
 def check_model_ranges(data: dict[str, Any], bench: Bench, meta: dict[str, Any],
