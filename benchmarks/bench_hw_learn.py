@@ -28,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Literal
 
 from piezodob.experiments.bench import bench_from
 from piezodob.hw.axis import Axis
@@ -35,9 +36,10 @@ from piezodob.hw.client import connect
 from piezodob.hw.learn import learn
 from piezodob.hw.server import SimController
 from piezodob.hw.stage import SimulatedStage
-from piezodob.hw.workflows import feedforward, identify
+from piezodob.hw.workflows import feedforward, identify, identify_dynamics
 
 REFERENCE = "sine:offset=150um,amplitude=120um,frequency=1"
+SERVOS: tuple[Literal["off", "on"], ...] = ("off", "on")
 
 
 def main() -> None:
@@ -61,7 +63,7 @@ def main() -> None:
             ff = feedforward(axis, model, REFERENCE, d / "ff", cycles=3)
             out["hw_feedforward_rms_um"] = ff.report["inverse"]["rms_error_um"]
             out["linear_drive_rms_um"] = ff.report["linear"]["rms_error_um"]
-            for servo in ("off", "on"):
+            for servo in SERVOS:
                 t1 = time.perf_counter()
                 res = learn(axis, REFERENCE, d / f"learn-{servo}", servo=servo,
                             iterations=iterations, model_path=model,
@@ -81,6 +83,31 @@ def main() -> None:
                     "convergence": rep["convergence"],
                     "clipped_points": rep["clipped_points_total"],
                     "wall_s": round(time.perf_counter() - t1, 1)}
+            # the loops' dynamics identified on the stage (hw identify --dynamics), then
+            # learned over with the model-inverse law
+            for servo in SERVOS:
+                t1 = time.perf_counter()
+                dyn = identify_dynamics(axis, d / f"dyn-{servo}", model, servo=servo)
+                ident = {"order": dyn.report["order"], "delay": dyn.report["delay"],
+                         "dc_gain": dyn.report["dc_gain"],
+                         "validation_error_pct": dyn.report["validation_error_pct"],
+                         "model_written": dyn.report["model_written"]}
+                entry: dict[str, object] = {"identified": ident}
+                if dyn.report["model_written"]:
+                    res = learn(axis, REFERENCE, d / f"learn-dyn-{servo}", servo=servo,
+                                iterations=iterations,
+                                model_path=d / f"dyn-{servo}" / "model.json",
+                                progress=lambda m: print(m, file=sys.stderr))
+                    rep = res.report
+                    entry.update({
+                        "rms_per_iteration_um": [round(it["rms_error_um"], 5)
+                                                 for it in res.iterations],
+                        "best_rms_um": rep["rms_error_um"],
+                        "improvement": rep["rms_improvement"], "stopped": rep["stopped"],
+                        "law": rep["filter"]["law"],
+                        "q_cutoff_hz": rep["filter"]["q_cutoff_hz"]})
+                entry["wall_s"] = round(time.perf_counter() - t1, 1)
+                out[f"servo_{servo}_identified_dynamics"] = entry
             out["wall_s"] = round(time.perf_counter() - t0, 1)
         link.close()
     finally:

@@ -127,6 +127,9 @@ def test_the_guard_rule() -> None:
     assert "two iterations" in (_guard_stop([1.0, 0.5, 0.6, 0.7], 0.05) or "")
     assert _guard_stop([1.0, 0.5, 0.52, 0.54], 0.05) is None  # within the noise's 5 %
     assert "iteration 0" in (_guard_stop([1.0, 1.2], 0.05) or "")
+    # growth within the non-repeating scatter of the iterations is not counted
+    assert _guard_stop([1.0, 0.04, 0.043, 0.05], 0.05, [0.1, 0.01, 0.01, 0.01]) is None
+    assert _guard_stop([1.0, 0.04, 0.06, 0.08], 0.05, [0.1, 0.01, 0.01, 0.01])
 
 
 def test_servo_on_learning_converges_and_leaves_the_servo_as_it_was(

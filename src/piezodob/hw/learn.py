@@ -67,7 +67,8 @@ correction up.
 
 The divergence guard stops the learning as soon as the recorded error grew for two
 iterations in a row (each time by more than :data:`GUARD_TOLERANCE` of the previous
-one: the noise's scatter is not growth), or exceeds iteration 0's; the table kept and
+one plus the iteration's non-repeating part, ``nonrepeatable_rms_um``: the noise's
+scatter is not growth), or exceeds iteration 0's; the table kept and
 written is the best iteration's.  The stage is restored on any exit (the
 :func:`~piezodob.hw.axis.driven` session: exceptions, Ctrl-C, faults).
 """
@@ -257,12 +258,17 @@ def _file_dynamics(model_path: str | Path | None, servo: str) -> DynamicsModel |
     return None if entry is None else entry[0]
 
 
-def _guard_stop(history: list[float], tol: float) -> str | None:
-    """Why the guard stops after the last iteration (``None``: go on)."""
+def _guard_stop(history: list[float], tol: float, scatter: list[float] | None = None
+                ) -> str | None:
+    """Why the guard stops after the last iteration (``None``: go on): the error grew
+    twice in a row, each time by more than ``tol`` of the previous one plus that
+    iteration's ``scatter`` (its part that does not repeat between periods: the noise's
+    own scatter is not growth), or it exceeds iteration 0's."""
     if len(history) >= 2 and history[-1] > history[0]:
         return (f"guard: the error {history[-1]:.4g} um exceeds iteration 0's "
                 f"{history[0]:.4g} um")
-    if len(history) >= 3 and all(history[-i] > (1.0 + tol) * history[-i - 1]
+    sc = scatter if scatter is not None else [0.0] * len(history)
+    if len(history) >= 3 and all(history[-i] > (1.0 + tol) * history[-i - 1] + sc[-i]
                                  for i in (1, 2)):
         return (f"guard: the error grew for two iterations in a row "
                 f"({history[-3]:.4g} -> {history[-2]:.4g} -> {history[-1]:.4g} um)")
@@ -505,7 +511,9 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
                 progress(f"learn: iteration {j}/{iterations}: RMS "
                          f"{it['rms_error_um']:.4g} um, max {it['max_error_um']:.4g} um"
                          + (f" ({n_clip} points clipped)" if n_clip else ""))
-                if j > 0 and guard and (why := _guard_stop(history, guard_tolerance)):
+                if j > 0 and guard and (why := _guard_stop(
+                        history, guard_tolerance,
+                        [it["nonrepeatable_rms_um"] for it in iters])):
                     stopped = why
                     break
                 if j == iterations:
