@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import signal
 import sys
@@ -40,19 +41,36 @@ class _Parser(argparse.ArgumentParser):
 
 
 class _Progress:
-    """A one-line progress display on stderr, only when it is a terminal."""
+    """Progress on stderr: on a terminal a one-line display rewritten in place; else
+    (a log, a pipe) a whole line at most every ``interval`` seconds (the first once
+    ``interval`` has passed: a command that ends sooner writes none), so that a long
+    command writing to a log is not silent."""
 
-    def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled and sys.stderr.isatty()
+    #: seconds between two lines when stderr is not a terminal
+    INTERVAL = 5.0
+
+    def __init__(self, enabled: bool, interval: float = INTERVAL) -> None:
+        self.tty = sys.stderr.isatty()
+        self.enabled = enabled
+        self.interval = interval
         self.t0 = time.monotonic()
+        self.last = self.t0
 
     def __call__(self, msg: str) -> None:
-        if self.enabled:
-            sys.stderr.write(f"\r[{time.monotonic() - self.t0:6.1f} s] {msg:<60}")
-            sys.stderr.flush()
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if self.tty:
+            sys.stderr.write(f"\r[{now - self.t0:6.1f} s] {msg:<60}")
+        elif now - self.last >= self.interval:
+            self.last = now
+            sys.stderr.write(f"[{now - self.t0:6.1f} s] {msg}\n")
+        else:
+            return
+        sys.stderr.flush()
 
     def done(self) -> None:
-        if self.enabled:
+        if self.enabled and self.tty:
             sys.stderr.write("\r" + " " * 72 + "\r")
             sys.stderr.flush()
 
@@ -101,7 +119,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true",
                    help="a model used beyond its identified range is an error, not a warning")
     p.add_argument("--quiet", action="store_true",
-                   help="no progress display (it only shows on a terminal anyway)")
+                   help="no progress on stderr (a line rewritten in place on a terminal, "
+                   "else a line every 5 s)")
     p.add_argument("--version", action="version", version=f"piezodob {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("reproduce", help="run every scenario; write metrics, traces, "
@@ -951,9 +970,18 @@ def _add_gains_argument(s: argparse.ArgumentParser) -> None:
 
 
 def _add_tune_parser(sub: Any) -> None:
-    t = sub.add_parser("tune", help="tune a controller's gains on a tracking scenario "
-                       "(differential evolution over batch runs)")
-    t.add_argument("scenario", metavar="NAME_OR_FILE")
+    t = sub.add_parser("tune", help="tune a controller's gains on a tracking scenario or a "
+                       "workload of several (differential evolution over batch runs)")
+    t.add_argument("scenario", metavar="NAME_OR_FILE", nargs="?", default=None,
+                   help="one tracking scenario (default: --on, --workload, or the built-in "
+                   "workload: sine 10 s, staircase, force-dob-on quick)")
+    t.add_argument("--on", metavar="S1,S2,...", default=None,
+                   help="a workload of these scenarios, each of weight 1")
+    t.add_argument("--workload", metavar="FILE.toml", default=None,
+                   help="a workload file: [[scenario]] tables with name, weight, set, quick")
+    t.add_argument("--rate-budget", type=float, default=None, metavar="V_PER_S",
+                   help="penalise an RMS voltage rate above this budget [V/s] (default: no "
+                   "rate penalty; closed loops need 90-900 V/s on the built-in scenarios)")
     t.add_argument("--controller", required=True, metavar="NAME", help="controller to tune")
     t.add_argument("--params", metavar="P1,P2,...",
                    help="gains to tune (default: every declared gain of the controller)")
@@ -1007,16 +1035,20 @@ def _short_int(n: int) -> str:
 
 @_interruptible
 def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
-    from piezodob.experiments.config import apply_overrides, load_scenario
-    from piezodob.experiments.evaluate import TrackingSetup
     from piezodob.experiments.runner import dumps
     from piezodob.experiments.tuning import (
+        DEFAULT_WORKLOAD,
         MAX_SEED,
         ROBUST_SETS,
+        WorkloadEntry,
+        WorkloadSpec,
+        build_workload,
         load_variants,
+        load_workload,
         population_size,
         resolve_params,
         tune,
+        workload_from_names,
     )
     from piezodob.report.tuning import before_after_table, write_outputs
 
@@ -1037,31 +1069,48 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     if not 0 <= args.seed <= MAX_SEED:
         raise UsageError(f"--seed must be in [0, 2**32 - 1] (the optimiser's seeds), got "
                          f"{_short_int(args.seed)}")
+    given = [n for n, v in (("NAME_OR_FILE", args.scenario), ("--on", args.on),
+                            ("--workload", args.workload)) if v is not None]
+    if len(given) > 1:
+        raise UsageError(f"piezodob tune: give one of a scenario, --on or --workload, got "
+                         f"{' and '.join(given)}")
+    if args.rate_budget is not None and not (math.isfinite(args.rate_budget)
+                                             and args.rate_budget > 0):
+        raise UsageError(f"--rate-budget must be a number > 0 [V/s], got {args.rate_budget}")
     robust: Any = None
     if args.robust is not None:
         robust = (args.robust if args.robust in ROBUST_SETS
                   else load_variants(args.robust, seed=args.seed))
-    sc = load_scenario(args.scenario)
-    if args.set:
-        sc = apply_overrides(sc, args.set)
-    if sc.kind != "tracking":
-        raise UsageError(f"{args.scenario}: tuning needs a tracking scenario, got kind "
-                         f"{sc.kind!r}")
-    progress(f"{sc.name}: building the setup (identification)")
-    setup = TrackingSetup.from_scenario(sc, quick=args.quick)
-    result = tune(setup, args.controller, list(space.names), budget=args.budget,
+    if args.workload is not None:
+        spec = load_workload(args.workload)
+    elif args.on is not None:
+        spec = workload_from_names(args.on)
+    elif args.scenario is not None:
+        spec = WorkloadSpec(args.scenario, (WorkloadEntry(args.scenario),))
+    else:
+        spec = DEFAULT_WORKLOAD
+    workload = build_workload(spec, overrides=args.set, quick=args.quick, progress=progress)
+    result = tune(workload.setups[0] if len(workload.setups) == 1 else workload,
+                  args.controller, list(space.names), budget=args.budget,
                   robust=robust, seed=args.seed, threads=args.threads, progress=progress,
                   bounds={n: (s.lo, s.hi) for n, s in zip(space.names, space.specs,
-                                                           strict=True)})
+                                                           strict=True)},
+                  rate_max=args.rate_budget)
     progress.done()
+    where = ([args.scenario] if args.scenario is not None
+             else ["--on", args.on] if args.on is not None
+             else ["--workload", args.workload] if args.workload is not None else [])
     command = " ".join(shlex.quote(a) for a in [
-        "piezodob", "tune", args.scenario, "--controller", args.controller,
+        "piezodob", "tune", *where, "--controller", args.controller,
         "--params", ",".join(space.names), *(f"--bounds={b}" for b in args.bounds),
         "--budget", str(args.budget), *(["--robust", args.robust] if args.robust else []),
+        *(["--rate-budget", f"{args.rate_budget:g}"] if args.rate_budget else []),
         "--seed", str(args.seed), *(f"--set={x}" for x in args.set),
         *(["--quick"] if args.quick else [])])
     paths = write_outputs(result, args.out, command)
-    if args.json:
+    if args.json:  # the table (stdout, table.md) lists the warnings otherwise
+        for w in result.warnings:
+            print(f"piezodob: warning: {w}", file=sys.stderr)
         print(dumps(result.to_dict() | {"written": {k: str(v) for k, v in paths.items()}}))
     else:
         print(before_after_table(result))

@@ -1,9 +1,19 @@
 r"""Gain tuning: differential evolution over batches of closed-loop runs.
 
-:func:`tune` searches the gains of one controller on one tracking scenario
-(:class:`~piezodob.experiments.evaluate.TrackingSetup`) for the smallest *cost*;
-every population of candidates is simulated as one batch
+:func:`tune` searches the gains of one controller on a *workload*
+(:class:`Workload`: one or more tracking scenarios, :class:`~piezodob.experiments.
+evaluate.TrackingSetup`, each with a weight) for the smallest *cost*; every population
+of candidates is simulated as one batch per scenario
 (:func:`~piezodob.experiments.evaluate.evaluate`, in-kernel metrics, no traces).
+
+Workload cost
+    .. math:: J = \frac{\sum_i w_i J_i}{\sum_i w_i}
+
+    with ``J_i`` the cost of scenario ``i`` (below; in robust mode its P95 over the
+    variants).  :data:`DEFAULT_WORKLOAD` (``piezodob tune`` without a scenario) is
+    tracking and disturbance rejection: ``sine`` shortened to 10 s, the whole
+    ``staircase`` and ``force-dob-on`` in its quick form (the 3 N force over the middle
+    third), weighted so that the default gains' costs count about equally.
 
 Search space
     The gains to tune (``params``, default every gain the controller declares in
@@ -15,23 +25,41 @@ Search space
 Cost of one run [m] (:class:`CostModel`)
     .. math::
 
-        J = e + e_\mathrm{pen}\left[\max\!\left(0, \frac{r}{r_\mathrm{max}} - 1\right)^2
-            + w_\mathrm{sat}\,\frac{n_\mathrm{sat}}{N}\right],
+        J = e + \underbrace{e_\mathrm{pen}\left[\max\!\left(0, \frac{r}{r_\mathrm{max}}
+            - 1\right)^2 + w_\mathrm{sat}\,\frac{n_\mathrm{sat}}{N}\right]}_{\text{penalty}},
         \qquad J = J_\mathrm{div} \text{ if the run diverged,}
 
     with ``e`` the RMS tracking error over the scenario's windows (each skips
     0.5 s after its start; the windows are pooled, weighted by their length), or over
     the whole run after the first 0.5 s when the scenario has none; ``r`` the RMS
-    voltage rate ``(v_k - v_{k-1}) / Ts`` [V/s] and ``r_max`` its budget,
-    :data:`RATE_FACTOR` times the rate the inverse-hysteresis feedforward alone needs
-    for this reference (a chattering loop pays quadratically beyond it);
+    voltage rate ``(v_k - v_{k-1}) / Ts`` [V/s] and ``r_max`` its budget, given by the
+    user (``rate_max``, ``--rate-budget``): by default there is none and the rate term
+    is 0.  (The old default, twice the rate of the feedforward alone, 180 V/s on
+    ``sine``, sat below what the closed loops need on steps and scans, so the penalty
+    outweighed the error: ``benchmarks/bench_tune_rates.py``.)  A chattering loop pays
+    quadratically beyond a given budget;
     ``n_sat / N`` the fraction of ticks the amplifier clipped.  ``e_pen`` =
     :data:`PENALTY_SCALE` (1 µm), ``w_sat`` = :data:`SATURATION_WEIGHT`,
     ``J_div`` = :data:`DIVERGED_COST` (1 mm: large, finite, so the optimiser can
     still rank the population).  Gains the controller rejects (e.g. an observer too
-    fast for ``Ts``) cost ``J_div`` too, without a run.
+    fast for ``Ts``) cost ``J_div`` too, without a run.  :meth:`CostModel.parts` gives
+    the tracking error and the penalty apart; the outputs show both.
 
-Robust mode
+Cliff check (:func:`cliff_check`)
+    Every result, before it is written, is run on :func:`check_variants`: the
+    unannounced one-sample delay (the bench delays, the controller is not told), the
+    8 corners of ±20 % in ``m, c, k``, and those corners with the unannounced delay.
+    The check gives their RMS errors and P95, the linearised loop margins
+    (:func:`piezodob.control.margins.loop_margins`: phase, gain and delay margin, on
+    the nominal linear plant with the delay the controller is told) and warnings:
+    P95 above :data:`CLIFF_RATIO` times the nominal error, a divergence, a delay margin
+    below one sample, a gain within :data:`BOUND_MARGIN` of a bound of its search
+    range (in the search coordinate: log for a log-scaled gain), a penalty larger than
+    the tracking error, an "improvement" of the cost that the tracking error does not
+    share.
+
+Robust mode (off by default: it multiplies the time by the number of variants, and
+the cliff check makes the cliff visible without it)
     With ``robust`` (a list of :class:`~piezodob.experiments.evaluate.Variant`, or
     the name of a built-in set, :func:`default_variants`) every candidate is run on each variant
     and its cost is the 95th percentile (linear interpolation) of the variants' costs.
@@ -76,7 +104,11 @@ from piezodob.experiments.evaluate import (
 from piezodob.experiments.gains import GainSpec, check_gains, default_gains, gain_specs
 
 __all__ = [
+    "BOUND_MARGIN",
+    "CLIFF_RATIO",
+    "DEFAULT_WORKLOAD",
     "DIVERGED_COST",
+    "MAX_SCENARIOS",
     "MAX_SEED",
     "MAX_VARIANTS",
     "PENALTY_SCALE",
@@ -90,21 +122,39 @@ __all__ = [
     "OptimiseResult",
     "ParamSpace",
     "TuneResult",
+    "Workload",
+    "WorkloadEntry",
+    "WorkloadSpec",
+    "build_workload",
+    "check_variants",
+    "cliff_check",
     "default_variants",
     "gains_toml",
     "load_variants",
+    "load_workload",
     "metrics_of",
     "optimise",
+    "parse_workload",
+    "penalty_warnings",
     "population_size",
     "read_gains_file",
     "resolve_params",
     "shipped_gains",
     "tune",
     "variants_from_spread",
+    "workload_cost",
+    "workload_from_names",
 ]
 
-#: voltage-rate budget, as a multiple of the rate the feedforward alone needs
+#: the old default voltage-rate budget, as a multiple of the rate the feedforward alone
+#: needs (:meth:`CostModel.for_setup` with ``rate_max="feedforward"``); no longer the
+#: default: closed loops need more (module docstring)
 RATE_FACTOR = 2.0
+#: the cliff check warns when the P95 over :func:`check_variants` exceeds this multiple
+#: of the nominal RMS error
+CLIFF_RATIO = 2.0
+#: the check warns when a gain lies within this fraction of its search range of a bound
+BOUND_MARGIN = 0.02
 #: scale of the penalties [m]
 PENALTY_SCALE = 1e-6
 #: weight of the excess of the P95 over ``ratio_limit`` times the nominal cost
@@ -251,8 +301,8 @@ class CostModel:
 
     Parameters
     ----------
-    rate_max : float
-        Voltage-rate budget ``r_max`` [V/s], > 0.
+    rate_max : float or None
+        Voltage-rate budget ``r_max`` [V/s], > 0; ``None``: no rate penalty.
     n_ticks : int
         Ticks of a run (for the saturated fraction).
     weights : tuple of float
@@ -262,28 +312,39 @@ class CostModel:
         See :data:`PENALTY_SCALE`, :data:`SATURATION_WEIGHT`, :data:`DIVERGED_COST`.
     """
 
-    rate_max: float
+    rate_max: float | None
     n_ticks: int
     weights: tuple[float, ...] = ()
     penalty_scale: float = PENALTY_SCALE
     saturation_weight: float = SATURATION_WEIGHT
     diverged_cost: float = DIVERGED_COST
 
+    def __post_init__(self) -> None:
+        r = self.rate_max
+        if r is not None and (isinstance(r, bool) or not isinstance(r, int | float)
+                              or not (math.isfinite(r) and r > 0)):
+            raise ParameterError(f"rate_max must be a number > 0 [V/s] or None (no rate "
+                                 f"penalty), got {_show(r)}")
+        if r is not None:
+            object.__setattr__(self, "rate_max", float(r))
+
     @classmethod
-    def for_setup(cls, setup: TrackingSetup, *, rate_max: float | None = None,
+    def for_setup(cls, setup: TrackingSetup, *, rate_max: float | str | None = None,
                   threads: int | None = None) -> CostModel:
-        """The cost model of a setup; ``rate_max`` default: :data:`RATE_FACTOR` times the
+        """The cost model of a setup; ``rate_max`` [V/s] default ``None`` (no rate
+        penalty); ``"feedforward"``: the old default, :data:`RATE_FACTOR` times the
         feedforward's RMS voltage rate on the nominal bench (one run)."""
-        if rate_max is None:
+        if rate_max == "feedforward":
             ff = evaluate(setup, "ff", threads=threads)
             rate_max = RATE_FACTOR * float(ff.rms_voltage_rate[0])
-        if not (math.isfinite(rate_max) and rate_max > 0):
-            raise ParameterError(f"rate_max must be a number > 0, got {rate_max!r}")
+        elif isinstance(rate_max, str):
+            raise ParameterError(f"rate_max must be a number > 0 [V/s], None or "
+                                 f"'feedforward', got {rate_max!r}")
         weights = tuple(max(0.0, min(b, setup.duration) - a - WINDOW_SKIP)
                         for a, b in setup.windows.values())
         if weights and sum(weights) <= 0:
             weights = ()
-        return cls(float(rate_max), round(setup.duration / setup.bench.Ts), weights)
+        return cls(rate_max, round(setup.duration / setup.bench.Ts), weights)
 
     def error(self, ev: Evaluation) -> np.ndarray:
         """Pooled RMS error over the windows (or the whole run) per run [m]."""
@@ -294,13 +355,22 @@ class CostModel:
         e2 = sum(wi * np.nan_to_num(c, nan=0.0) ** 2 for wi, c in zip(w, cols, strict=True))
         return np.sqrt(e2 / w.sum())
 
+    def parts(self, ev: Evaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tracking error, voltage-rate penalty and saturation penalty of each run [m]
+        (their sum is the cost of a run that did not diverge)."""
+        e = self.error(ev)
+        sat = np.asarray(ev.saturated_ticks, dtype=float) / max(self.n_ticks, 1)
+        if self.rate_max is None:
+            rate = np.zeros_like(e)
+        else:
+            r = np.asarray(ev.rms_voltage_rate, dtype=float)
+            rate = self.penalty_scale * np.maximum(0.0, r / self.rate_max - 1.0) ** 2
+        return e, rate, self.penalty_scale * self.saturation_weight * sat
+
     def __call__(self, ev: Evaluation) -> np.ndarray:
         """Cost of each run of an evaluation [m]."""
-        e = self.error(ev)
-        r = np.asarray(ev.rms_voltage_rate, dtype=float)
-        sat = np.asarray(ev.saturated_ticks, dtype=float) / max(self.n_ticks, 1)
-        over = np.maximum(0.0, r / self.rate_max - 1.0)
-        J = e + self.penalty_scale * (over**2 + self.saturation_weight * sat)
+        e, rate, sat = self.parts(ev)
+        J = e + rate + sat
         bad = np.asarray(ev.diverged, dtype=bool) | ~np.isfinite(J)
         return np.where(bad, self.diverged_cost, np.minimum(J, self.diverged_cost))
 
@@ -345,7 +415,7 @@ def default_variants(name: str = "default") -> tuple[Variant, ...]:
 
 
 _VARIANT_KEYS = {**{k: f"number in [{lo:g}, {hi:g}]" for k, (lo, hi) in VARIANT_RANGE.items()},
-                 "delay": "boolean"}
+                 "delay": "boolean", "told_delay": "boolean"}
 #: most variants a robust set may hold (every candidate runs on each of them)
 MAX_VARIANTS = 256
 #: largest optimiser seed: scipy's differential evolution seeds numpy's legacy
@@ -379,10 +449,11 @@ def load_variants(path: str | Path, *, seed: int = 0,
     """Variants from a TOML file.
 
     Either ``[[variant]]`` tables with keys ``m, c, k, hysteresis, creep, noise``
-    (multipliers of the scenario's values) and ``delay`` (boolean; absent: the
-    scenario's), or a Monte Carlo spread file (:mod:`piezodob.experiments.spread`,
-    when that module is installed), from which ``n`` variants are drawn with ``seed``
-    (:func:`variants_from_spread`).
+    (multipliers of the scenario's values), ``delay`` (the delay the bench applies,
+    boolean; absent: the scenario's) and ``told_delay`` (the delay the controller is
+    told; absent: the scenario's ``told_delay``), or a Monte Carlo spread file
+    (:mod:`piezodob.experiments.spread`, when that module is installed), from which
+    ``n`` variants are drawn with ``seed`` (:func:`variants_from_spread`).
 
     Raises
     ------
@@ -426,6 +497,294 @@ def load_variants(path: str | Path, *, seed: int = 0,
             kw[key] = value
         out.append(Variant(**kw))
     return tuple(out)
+
+
+# =========================================================================================
+# workloads
+# =========================================================================================
+#: most scenarios a workload may hold
+MAX_SCENARIOS = 32
+_ENTRY_KEYS = {"name": "non-empty string (a built-in scenario or a .toml path)",
+               "weight": "number > 0", "set": "list of 'key=value' strings",
+               "quick": "boolean"}
+
+
+@dataclass(frozen=True)
+class WorkloadEntry:
+    """One scenario of a :class:`WorkloadSpec`.
+
+    Parameters
+    ----------
+    scenario : str
+        A built-in scenario name or a scenario file path.
+    weight : float, default 1
+        Weight ``w_i`` > 0 of its cost.
+    overrides : tuple of str
+        ``key=value`` settings applied to it (as ``--set``).
+    quick : bool, default False
+        Its shortened form.
+
+    Raises
+    ------
+    ParameterError
+        An empty name, a weight that is not a finite number > 0, overrides that are
+        not strings, a ``quick`` that is not a bool.
+    """
+
+    scenario: str
+    weight: float = 1.0
+    overrides: tuple[str, ...] = ()
+    quick: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.scenario, str) or not self.scenario.strip():
+            raise ParameterError(f"workload scenario must be a non-empty name, got "
+                                 f"{_show(self.scenario)}")
+        w = self.weight
+        if (isinstance(w, bool) or not isinstance(w, int | float)
+                or not (math.isfinite(w) and w > 0)):
+            raise ParameterError(f"weight of {self.scenario!r} must be a number > 0, got "
+                                 f"{_show(w)}")
+        object.__setattr__(self, "weight", float(w))
+        if (not isinstance(self.overrides, tuple | list)
+                or not all(isinstance(o, str) for o in self.overrides)):
+            raise ParameterError(f"overrides of {self.scenario!r} must be 'key=value' "
+                                 f"strings, got {_show(self.overrides)}")
+        object.__setattr__(self, "overrides", tuple(self.overrides))
+        if not isinstance(self.quick, bool):
+            raise ParameterError(f"quick of {self.scenario!r} must be a bool, got "
+                                 f"{_show(self.quick)}")
+
+
+@dataclass(frozen=True)
+class WorkloadSpec:
+    """A workload as written: its scenarios, before any is loaded or identified.
+
+    Parameters
+    ----------
+    name : str
+        A label (reports).
+    entries : tuple of WorkloadEntry
+        1 to :data:`MAX_SCENARIOS` scenarios.
+    folder : Path, optional
+        Where relative scenario paths are resolved (the workload file's folder).
+    """
+
+    name: str
+    entries: tuple[WorkloadEntry, ...]
+    folder: Path | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ParameterError(f"workload name must be a non-empty string, got "
+                                 f"{_show(self.name)}")
+        ents = tuple(self.entries)
+        if not ents or not all(isinstance(e, WorkloadEntry) for e in ents):
+            raise ParameterError("a workload needs at least one WorkloadEntry")
+        if len(ents) > MAX_SCENARIOS:
+            raise ParameterError(f"a workload holds at most {MAX_SCENARIOS} scenarios, got "
+                                 f"{len(ents)}")
+        object.__setattr__(self, "entries", ents)
+
+
+#: the built-in workload (``piezodob tune --controller C`` without a scenario):
+#: harmonic tracking (``sine`` shortened to 10 s), step-and-settle moves (the whole
+#: ``staircase``) and disturbance rejection (``force-dob-on`` quick: the 3 N force from
+#: 2.5 s to 5 s of 7.5 s).  The weights make the default gains' costs count about
+#: equally (their nominal errors differ: benchmarks/bench_tune_rates.py)
+DEFAULT_WORKLOAD = WorkloadSpec("default", (
+    WorkloadEntry("sine", 1.0, ("duration=10",)),
+    WorkloadEntry("staircase", 0.1),
+    WorkloadEntry("force-dob-on", 1.0, quick=True)))
+
+
+def parse_workload(data: Mapping[str, Any], source: str,
+                   folder: str | Path | None = None) -> WorkloadSpec:
+    """A workload from parsed TOML: optional ``name``, then ``[[scenario]]`` tables with
+    ``name`` (required), ``weight`` (default 1), ``set`` (overrides) and ``quick``.
+
+    Raises
+    ------
+    ScenarioError
+        Unknown keys, missing names, bad values (one line naming ``source`` and the key).
+    """
+    extra = set(data) - {"name", "scenario"}
+    if extra:
+        raise ScenarioError(f"{source}: unknown key {sorted(extra)[0]!r}; a workload has "
+                            "'name' and [[scenario]] tables")
+    name = data.get("name", Path(source).stem if not source.startswith("<") else "workload")
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"{source}: key 'name': expected a non-empty string, got "
+                            f"{_show(name)}")
+    rows = data.get("scenario")
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
+        raise ScenarioError(f"{source}: expected at least one [[scenario]] table")
+    if len(rows) > MAX_SCENARIOS:
+        raise ScenarioError(f"{source}: key 'scenario': {len(rows)} tables; at most "
+                            f"{MAX_SCENARIOS}")
+    entries = []
+    for i, row in enumerate(rows):
+        for key in row:
+            if key not in _ENTRY_KEYS:
+                raise ScenarioError(f"{source}: key 'scenario[{i}].{key}': unknown; allowed: "
+                                    f"{', '.join(_ENTRY_KEYS)}")
+        if "name" not in row:
+            raise ScenarioError(f"{source}: key 'scenario[{i}].name': missing (a built-in "
+                                "scenario or a .toml path)")
+        checks = {
+            "name": lambda v: isinstance(v, str) and bool(v.strip()),
+            "weight": lambda v: (isinstance(v, int | float) and not isinstance(v, bool)
+                                 and math.isfinite(v) and v > 0),
+            "set": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+            "quick": lambda v: isinstance(v, bool)}
+        for key, value in row.items():
+            if not checks[key](value):
+                raise ScenarioError(f"{source}: key 'scenario[{i}].{key}': expected a "
+                                    f"{_ENTRY_KEYS[key]}, got {_show(value)}")
+        kw = {"scenario": row["name"], "weight": row.get("weight", 1.0),
+              "overrides": tuple(row.get("set", ())), "quick": row.get("quick", False)}
+        entries.append(WorkloadEntry(**kw))
+    return WorkloadSpec(name, tuple(entries), None if folder is None else Path(folder))
+
+
+def load_workload(path: str | Path) -> WorkloadSpec:
+    """A workload file (:func:`parse_workload`); relative scenario paths are resolved
+    against its folder.
+
+    Raises
+    ------
+    ScenarioError
+        Unreadable or invalid file (one line naming it and the key).
+    """
+    data = read_toml(path, ScenarioError)
+    return parse_workload(data, str(path), Path(path).parent)
+
+
+def workload_from_names(text: str) -> WorkloadSpec:
+    """A workload of comma-separated scenario names or files, each of weight 1
+    (``--on sine,staircase,force-dob-on``).
+
+    Raises
+    ------
+    ScenarioError
+        An empty list or an empty name.
+    """
+    names = [n.strip() for n in str(text).split(",")]
+    if not names or any(not n for n in names):
+        raise ScenarioError(f"--on {text!r}: expected comma-separated scenario names "
+                            "(e.g. sine,staircase,force-dob-on)")
+    if len(names) > MAX_SCENARIOS:
+        raise ScenarioError(f"--on: {len(names)} scenarios; at most {MAX_SCENARIOS}")
+    return WorkloadSpec(",".join(names), tuple(WorkloadEntry(n) for n in names))
+
+
+@dataclass(frozen=True, eq=False)
+class Workload:
+    """Built scenarios and their weights: what :func:`tune` optimises.
+
+    Parameters
+    ----------
+    name : str
+        A label.
+    setups : tuple of TrackingSetup
+        The scenarios, built (one identification per distinct bench, cached).
+    weights : tuple of float
+        One per setup, > 0; the cost uses them normalised to sum 1.
+    labels : tuple of str, optional
+        Distinct names for the outputs (default the scenarios' names, a repeated one
+        numbered).
+    """
+
+    name: str
+    setups: tuple[TrackingSetup, ...]
+    weights: tuple[float, ...]
+    labels: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        setups = tuple(self.setups)
+        if not setups or not all(isinstance(s, TrackingSetup) for s in setups):
+            raise ParameterError("a workload needs at least one TrackingSetup")
+        w = tuple(self.weights)
+        if len(w) != len(setups):
+            raise ParameterError(f"a workload has {len(setups)} setups and {len(w)} weights")
+        for x in w:
+            if (isinstance(x, bool) or not isinstance(x, int | float)
+                    or not (math.isfinite(x) and x > 0)):
+                raise ParameterError(f"workload weights must be numbers > 0, got {_show(x)}")
+        labels = tuple(self.labels)
+        if not labels:
+            seen: dict[str, int] = {}
+            out = []
+            for s in setups:
+                seen[s.name] = seen.get(s.name, 0) + 1
+                out.append(s.name if seen[s.name] == 1 else f"{s.name}#{seen[s.name]}")
+            labels = tuple(out)
+        if len(labels) != len(setups) or len(set(labels)) != len(labels):
+            raise ParameterError(f"workload labels must be distinct, one per setup, got "
+                                 f"{labels!r}")
+        object.__setattr__(self, "setups", setups)
+        object.__setattr__(self, "weights", tuple(float(x) for x in w))
+        object.__setattr__(self, "labels", labels)
+
+    @classmethod
+    def single(cls, setup: TrackingSetup) -> Workload:
+        """The workload of one scenario (weight 1)."""
+        return cls(setup.name, (setup,), (1.0,))
+
+    @property
+    def normalised(self) -> tuple[float, ...]:
+        """The weights divided by their sum."""
+        total = math.fsum(self.weights)
+        return tuple(w / total for w in self.weights)
+
+
+def _resolve(entry: WorkloadEntry, folder: Path | None) -> str:
+    from piezodob.experiments.config import builtin_names
+
+    name = entry.scenario
+    if name in builtin_names() or folder is None or Path(name).is_absolute():
+        return name
+    return str(folder / name)
+
+
+def build_workload(spec: WorkloadSpec, *, overrides: Sequence[str] = (),
+                   quick: bool = False, progress: Progress | None = None) -> Workload:
+    """Load, override and build every scenario of ``spec`` (identification through the
+    disk cache: one per distinct bench).
+
+    Parameters
+    ----------
+    spec : WorkloadSpec
+    overrides : sequence of str
+        ``key=value`` settings applied to every scenario after its own.
+    quick : bool
+        Every scenario's shortened form (an entry's ``quick`` applies anyway).
+    progress : callable, optional
+        Called with a message per scenario.
+
+    Raises
+    ------
+    ScenarioError
+        An unknown or invalid scenario, a scenario that is not a tracking one.
+    """
+    from piezodob.experiments.config import apply_overrides, load_scenario
+
+    scenarios = []
+    for i, e in enumerate(spec.entries):  # every scenario read and checked before any work
+        sc = load_scenario(_resolve(e, spec.folder))
+        settings = [*e.overrides, *overrides]
+        if settings:
+            sc = apply_overrides(sc, settings)
+        if sc.kind != "tracking":
+            raise ScenarioError(f"workload {spec.name!r}: scenario[{i}] {e.scenario!r} is "
+                                f"of kind {sc.kind!r}; tuning needs tracking scenarios")
+        scenarios.append(sc)
+    setups = []
+    for sc, e in zip(scenarios, spec.entries, strict=True):
+        if progress is not None:
+            progress(f"{sc.name}: building the setup (identification, cached)")
+        setups.append(TrackingSetup.from_scenario(sc, quick=quick or e.quick))
+    return Workload(spec.name, tuple(setups), tuple(e.weight for e in spec.entries))
 
 
 # =========================================================================================
@@ -557,6 +916,16 @@ class TuneResult:
     settings : dict
         ``budget``, ``seed``, ``population``, ``rate_max``, ``quick``, ``duration``,
         wall ``time_s``.
+    scenarios : dict
+        Per scenario of the workload (its label): ``weight`` (normalised), ``cost`` and
+        ``default_cost`` [m], ``metrics`` and ``default_metrics`` (:func:`metrics_of`).
+        ``cost``/``metrics`` above are the workload's cost and the *first* scenario's
+        metrics.
+    check, default_check : dict
+        The cliff check of the tuned and the default gains (:func:`cliff_check`).
+    warnings : tuple of str
+        What the check and the cost comparison flag (:func:`cliff_check`,
+        :func:`penalty_warnings`); empty: nothing.
     """
 
     scenario: str
@@ -574,6 +943,10 @@ class TuneResult:
     evaluations: int
     variants: tuple[Variant, ...] = ()
     settings: dict[str, Any] = field(default_factory=dict)
+    scenarios: dict[str, dict[str, Any]] = field(default_factory=dict)
+    check: dict[str, Any] = field(default_factory=dict)
+    default_check: dict[str, Any] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (µm for errors)."""
@@ -591,12 +964,19 @@ class TuneResult:
             "evaluations": self.evaluations,
             "variants": [_variant_dict(v) for v in self.variants],
             "settings": self.settings,
+            "scenarios": {k: {"weight": v["weight"], "cost_um": v["cost"] * 1e6,
+                              "default_cost_um": v["default_cost"] * 1e6,
+                              "metrics": v["metrics"],
+                              "default_metrics": v["default_metrics"]}
+                          for k, v in self.scenarios.items()},
+            "check": self.check, "default_check": self.default_check,
+            "warnings": list(self.warnings),
         }
 
 
 def _variant_dict(v: Variant) -> dict[str, Any]:
     return {k: getattr(v, k) for k in ("m", "c", "k", "hysteresis", "creep", "noise",
-                                        "delay")}
+                                        "delay", "told_delay")}
 
 
 def _grid(gains: Sequence[Mapping[str, float]],
@@ -648,11 +1028,16 @@ def metrics_of(setup: TrackingSetup, controller: str, gains: Mapping[str, float]
     cost : float
         As the optimiser sees it (P95 over ``variants`` if given, else nominal).
     metrics : dict
-        ``nominal``: ``rms_error_um``, ``max_error_um``, ``cost_um``, ``windows``
-        (``name -> rms_error_um``), ``rms_voltage_rate_v_s``, ``saturated_ticks``,
-        ``diverged``; with variants also ``variants``: per-variant ``rms_error_um``,
-        ``cost_um``, ``diverged`` lists, ``p95_rms_error_um``, ``max_rms_error_um``,
-        ``p95_cost_um``, ``n_diverged``, ``p95_over_nominal``.
+        ``nominal``: ``rms_error_um``, ``max_error_um``, ``cost_um``, ``tracking_um``
+        (the error part of the cost: over the windows), ``penalty_um`` (the rest:
+        voltage rate and saturation), ``rate_penalty_um``, ``saturation_penalty_um``,
+        ``windows`` (``name -> rms_error_um``), ``rms_voltage_rate_v_s``,
+        ``saturated_ticks``, ``diverged``; with variants also ``variants``: per-variant
+        ``rms_error_um``, ``cost_um``, ``diverged`` lists, ``p95_rms_error_um``,
+        ``max_rms_error_um``, ``p95_cost_um``, ``p95_tracking_um`` (the P95 of the
+        tracking error), ``p95_penalty_um`` (``p95_cost_um - p95_tracking_um``: the part
+        of the optimised cost the tracking error does not explain), ``n_diverged``,
+        ``p95_over_nominal``.
     """
     try:
         setup.controller(controller, gains)
@@ -661,7 +1046,7 @@ def metrics_of(setup: TrackingSetup, controller: str, gains: Mapping[str, float]
     vl = [Variant(), *variants]
     ev = evaluate(setup, controller, [dict(gains)] * len(vl), vl, threads=threads)
     J = model(ev)
-    e = model.error(ev)
+    e, rate, sat = model.parts(ev)
 
     def f(a: Any, i: int) -> float | None:
         x = float(np.asarray(a)[i])
@@ -678,6 +1063,10 @@ def metrics_of(setup: TrackingSetup, controller: str, gains: Mapping[str, float]
         "max_error_um": f_um(ev.max_error, 0),
         "window_error_um": f_um(e, 0),
         "cost_um": float(J[0]) * um,
+        "tracking_um": f_um(e, 0),
+        "penalty_um": f_um(rate + sat, 0),
+        "rate_penalty_um": f_um(rate, 0),
+        "saturation_penalty_um": f_um(sat, 0),
         "windows": {n: (f(w, 0) or math.nan) * um for n, w in ev.windows.items()},
         "rms_voltage_rate_v_s": f(ev.rms_voltage_rate, 0),
         "saturated_ticks": int(np.asarray(ev.saturated_ticks)[0]),
@@ -690,6 +1079,9 @@ def metrics_of(setup: TrackingSetup, controller: str, gains: Mapping[str, float]
                        np.nan_to_num(np.asarray(ev.rms_error, dtype=float)[1:], nan=np.inf))
         cost = float(np.percentile(J[1:], 95))
         p95 = float(np.percentile(rms, 95)) * um
+        e_v = np.where(np.asarray(ev.diverged, dtype=bool)[1:], np.inf,
+                       np.nan_to_num(np.asarray(e, dtype=float)[1:], nan=np.inf))
+        p95_e = float(np.percentile(e_v, 95)) * um
         out["variants"] = {
             "rms_error_um": [float(x) * um if math.isfinite(x) else None for x in rms],
             "cost_um": [float(x) * um for x in J[1:]],
@@ -697,6 +1089,9 @@ def metrics_of(setup: TrackingSetup, controller: str, gains: Mapping[str, float]
             "p95_rms_error_um": p95 if math.isfinite(p95) else None,
             "max_rms_error_um": float(np.max(rms)) * um if np.all(np.isfinite(rms)) else None,
             "p95_cost_um": cost * um,
+            "p95_tracking_um": p95_e if math.isfinite(p95_e) else None,
+            "p95_penalty_um": (max(0.0, cost * um - p95_e) if math.isfinite(p95_e)
+                               else None),
             "n_diverged": int(np.sum(np.asarray(ev.diverged)[1:])),
             "p95_over_nominal": (p95 / nominal["rms_error_um"]
                                  if math.isfinite(p95) and nominal["rms_error_um"] else None),
@@ -704,10 +1099,25 @@ def metrics_of(setup: TrackingSetup, controller: str, gains: Mapping[str, float]
     return cost, out
 
 
-def _sensitivity(setup: TrackingSetup, controller: str, space: ParamSpace,
-                 best: Mapping[str, float], variants: Sequence[Variant], model: CostModel,
+def workload_cost(workload: Workload, controller: str,
+                  candidates: Sequence[Mapping[str, float]], variants: Sequence[Variant],
+                  models: Sequence[CostModel], threads: int | None = None,
+                  ratio_limit: float | None = None) -> np.ndarray:
+    """The workload's cost of each candidate [m]: ``sum_i w_i J_i / sum_i w_i`` with
+    ``J_i`` the scenario's cost (P95 over ``variants`` when more than one; plus the
+    ratio penalty when ``ratio_limit`` is given)."""
+    total = np.zeros(len(candidates))
+    for setup, w, model in zip(workload.setups, workload.normalised, models, strict=True):
+        total += w * _costs(setup, controller, candidates, variants, model, threads,
+                            ratio_limit)[0]
+    return total
+
+
+def _sensitivity(workload: Workload, controller: str, space: ParamSpace,
+                 best: Mapping[str, float], variants: Sequence[Variant],
+                 models: Sequence[CostModel],
                  threads: int | None) -> dict[str, dict[str, list[float]]]:
-    """One-at-a-time sweeps of each tuned gain around ``best``, in one batch."""
+    """One-at-a-time sweeps of each tuned gain around ``best`` (the workload's cost)."""
     cands: list[dict[str, float]] = []
     owner: list[str] = []
     for s in space.specs:
@@ -721,7 +1131,8 @@ def _sensitivity(setup: TrackingSetup, controller: str, space: ParamSpace,
             g[s.name] = float(min(max(v, s.lo), s.hi))
             cands.append(g)
             owner.append(s.name)
-    costs, _, _ = _costs(setup, controller, cands, variants or [Variant()], model, threads)
+    costs = workload_cost(workload, controller, cands, variants or [Variant()], models,
+                          threads)
     out: dict[str, dict[str, list[float]]] = {}
     for g, name, c in zip(cands, owner, costs, strict=True):
         d = out.setdefault(name, {"values": [], "costs": []})
@@ -730,38 +1141,199 @@ def _sensitivity(setup: TrackingSetup, controller: str, space: ParamSpace,
     return out
 
 
-def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = None, *,
-         budget: int = 2000, robust: Sequence[Variant] | str | None = None, seed: int = 0,
-         threads: int | None = None, progress: Progress | None = None,
-         bounds: Mapping[str, object] | None = None, rate_max: float | None = None,
-         popsize: int = POPSIZE, sensitivity: bool = True,
-         ratio_limit: float | None = None) -> TuneResult:
-    """Tune the gains of ``controller`` on a tracking setup (module docstring).
+# =========================================================================================
+# the cliff check
+# =========================================================================================
+def check_variants(spread: float = 0.2) -> tuple[Variant, ...]:
+    """The cliff check's variants: the unannounced one-sample delay (``delay=True``, the
+    controller told none), the 8 corners ``(m, c, k) (1 +/- spread)`` on the scenario's
+    delay, and the same corners with the unannounced delay (17)."""
+    corners = [(m, c, k) for m in (1 - spread, 1 + spread) for c in (1 - spread, 1 + spread)
+               for k in (1 - spread, 1 + spread)]
+    return (Variant(delay=True, told_delay=False),
+            *(Variant(m=m, c=c, k=k) for m, c, k in corners),
+            *(Variant(m=m, c=c, k=k, delay=True, told_delay=False) for m, c, k in corners))
+
+
+def _margins_of(setup: TrackingSetup, controller: str,
+                gains: Mapping[str, float]) -> dict[str, Any] | None:
+    """Linearised loop margins on the scenario's nominal linear plant with the delay the
+    controller is told, and the closed loop's stability with one unannounced sample."""
+    from piezodob.control.margins import closed_loop_matrix, loop_margins
+
+    try:
+        ctrl = setup.controller(controller, gains)
+        p = setup.bench.plant
+        told = int(setup.told_delay())
+        lm = loop_margins(ctrl, told, m=p.m, c=p.c, k=p.k)
+        rho = (float(np.max(np.abs(np.linalg.eigvals(
+            closed_loop_matrix(ctrl, 1, m=p.m, c=p.c, k=p.k))))) if told == 0 else None)
+    except (PiezodobError, TypeError, ValueError, np.linalg.LinAlgError):
+        return None  # no linear form (a feedforward, an entry point): no margins
+
+    def num(x: float) -> float | None:
+        return float(x) if math.isfinite(x) else None
+
+    return {"phase_margin_deg": num(lm.phase_margin_deg),
+            "gain_margin": num(lm.gain_margin),
+            "delay_margin_samples": num(lm.delay_margin_samples),
+            "crossover_hz": num(lm.crossover_rad_s / (2 * math.pi)),
+            "stable": lm.stable, "spectral_radius": lm.spectral_radius,
+            "spectral_radius_unannounced_delay": rho}
+
+
+def cliff_check(workload: Workload | TrackingSetup, controller: str,
+                gains: Mapping[str, float], space: ParamSpace | None = None, *,
+                models: Sequence[CostModel] | None = None,
+                threads: int | None = None) -> dict[str, Any]:
+    """Evaluate ``gains`` off the nominal bench (module docstring, "Cliff check").
 
     Parameters
     ----------
-    setup : TrackingSetup
-        The scenario, built once.
+    workload : Workload or TrackingSetup
+    controller : str
+    gains : mapping
+        The gains to check (over each scenario's).
+    space : ParamSpace, optional
+        The search space: gains within :data:`BOUND_MARGIN` of a bound are flagged.
+    models : sequence of CostModel, optional
+        One per scenario (its tracking error pools the windows); default
+        :meth:`CostModel.for_setup` without a rate budget.
+    threads : int, optional
+
+    Returns
+    -------
+    dict
+        ``scenarios``: per label ``nominal_um`` (the tracking error, pooled over the
+        windows), ``unannounced_delay_um``, ``corners_um`` (8), ``corners_delay_um``
+        (8), ``p95_um`` (over the 17 variants), ``worst_um``, ``p95_over_nominal``,
+        ``n_diverged``, ``margins`` (:func:`~piezodob.control.margins.loop_margins`:
+        ``phase_margin_deg``, ``gain_margin``, ``delay_margin_samples``,
+        ``crossover_hz``, ``stable``, ``spectral_radius``,
+        ``spectral_radius_unannounced_delay``; ``None`` without a linear form);
+        ``bounds``: per tuned gain its position ``u`` in ``[0, 1]`` of the search range;
+        ``warnings``: list of one-line messages.
+    """
+    wl = Workload.single(workload) if isinstance(workload, TrackingSetup) else workload
+    cms = (list(models) if models is not None
+           else [CostModel.for_setup(s) for s in wl.setups])
+    vl = [Variant(), *check_variants()]
+    n_c = (len(vl) - 2) // 2
+    um = 1e6
+    warnings: list[str] = []
+    per: dict[str, Any] = {}
+    for label, setup, cm in zip(wl.labels, wl.setups, cms, strict=True):
+        try:
+            ev = evaluate(setup, controller, [dict(gains)] * len(vl), vl, threads=threads)
+        except PiezodobError as exc:
+            per[label] = {"rejected": str(exc)}
+            warnings.append(f"{label}: the gains are rejected: {exc}")
+            continue
+        div = np.asarray(ev.diverged, dtype=bool)
+        e = np.where(div, np.inf, np.nan_to_num(cm.error(ev), nan=np.inf)) * um
+
+        def fin(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        nominal = float(e[0])
+        p95 = float(np.percentile(e[1:], 95))
+        ratio = p95 / nominal if math.isfinite(p95) and nominal > 0 else None
+        row: dict[str, Any] = {
+            "nominal_um": fin(nominal), "unannounced_delay_um": fin(float(e[1])),
+            "corners_um": [fin(x) for x in e[2:2 + n_c]],
+            "corners_delay_um": [fin(x) for x in e[2 + n_c:]],
+            "p95_um": fin(p95), "worst_um": fin(float(np.max(e[1:]))),
+            "p95_over_nominal": ratio, "n_diverged": int(div[1:].sum()),
+            "margins": _margins_of(setup, controller, gains)}
+        per[label] = row
+        if row["n_diverged"]:
+            warnings.append(f"{label}: {row['n_diverged']} of {len(vl) - 1} check variants "
+                            "diverge (unannounced delay, ±20 % m, c, k)")
+        if ratio is None or ratio > CLIFF_RATIO:
+            warnings.append(
+                f"{label}: P95 over the unannounced delay and ±20 % m, c, k is "
+                f"{'not finite' if ratio is None else f'{p95:.4g} µm, {ratio:.3g}x'} the "
+                f"nominal {nominal:.4g} µm (limit {CLIFF_RATIO:g}x): a delay or plant cliff"
+                "; try --robust delay-mck")
+        mg = row["margins"]
+        if mg is not None and mg["stable"] and (mg["delay_margin_samples"] or 0) < 1.0:
+            warnings.append(f"{label}: the linearised loop's delay margin is "
+                            f"{mg['delay_margin_samples'] or 0:.3g} samples (< 1: one "
+                            "unannounced sample of delay destabilises it)")
+    bounds: dict[str, float] = {}
+    if space is not None:
+        u = space.to_unit({n: gains[n] for n in space.names})
+        for spec, ui in zip(space.specs, u, strict=True):
+            bounds[spec.name] = float(ui)
+            if ui <= BOUND_MARGIN or ui >= 1 - BOUND_MARGIN:
+                side = spec.lo if ui <= 0.5 else spec.hi
+                warnings.append(f"{spec.name} = {gains[spec.name]:.4g} sits within "
+                                f"{BOUND_MARGIN * 100:g} % of its search bound {side:g} "
+                                f"({spec.lo:g}:{spec.hi:g}): widen --bounds {spec.name}=LO:HI")
+    return {"scenarios": per, "bounds": bounds, "warnings": warnings}
+
+
+def penalty_warnings(scenarios: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Warnings on the cost's parts, per scenario (``TuneResult.scenarios`` layout):
+    the tuned gains' penalty above their tracking error, and a cost lowered while the
+    tracking error is not (an "improvement" that is penalty only).  In robust mode the
+    parts are the P95 ones (``p95_tracking_um``, ``p95_penalty_um``), as the cost is."""
+    out = []
+
+    def parts(m: Mapping[str, Any]) -> tuple[float | None, float | None]:
+        if "variants" in m:
+            return m["variants"].get("p95_tracking_um"), m["variants"].get("p95_penalty_um")
+        n = m.get("nominal", {})
+        return n.get("tracking_um"), n.get("penalty_um")
+
+    for label, sc in scenarios.items():
+        te, tp = parts(sc["metrics"])
+        de, _ = parts(sc["default_metrics"])
+        if te is not None and tp is not None and tp > te:
+            out.append(f"{label}: the penalty ({tp:.4g} µm: voltage rate, saturation) "
+                       f"dominates the tracking error ({te:.4g} µm)")
+        if (te is not None and de is not None and sc["cost"] < sc["default_cost"]
+                and te >= de):
+            out.append(f"{label}: the cost improved ({sc['default_cost'] * 1e6:.4g} -> "
+                       f"{sc['cost'] * 1e6:.4g} µm) but the tracking error did not "
+                       f"({de:.4g} -> {te:.4g} µm): the improvement is penalty only")
+    return out
+
+
+def tune(setup: TrackingSetup | Workload, controller: str,
+         params: Sequence[str] | None = None, *,
+         budget: int = 2000, robust: Sequence[Variant] | str | None = None, seed: int = 0,
+         threads: int | None = None, progress: Progress | None = None,
+         bounds: Mapping[str, object] | None = None, rate_max: float | str | None = None,
+         popsize: int = POPSIZE, sensitivity: bool = True,
+         ratio_limit: float | None = None, check: bool = True) -> TuneResult:
+    """Tune the gains of ``controller`` on a scenario or a workload (module docstring).
+
+    Parameters
+    ----------
+    setup : TrackingSetup or Workload
+        The scenario, or the weighted scenarios, built once.
     controller : str
         A controller with declared gains (:func:`~piezodob.experiments.gains.gain_specs`).
     params : sequence of str, optional
         Gains to tune; default all declared ones.
     budget : int, default 2000
-        Candidate evaluations (each on every variant in robust mode), at least one
+        Candidate evaluations (each on every scenario and variant), at least one
         population (:func:`population_size`).
     robust : sequence of Variant or str, optional
-        Variants every candidate is run on; the cost is their P95.  A name of
-        :data:`ROBUST_SETS`: :func:`default_variants`.
+        Variants every candidate is run on; a scenario's cost is their P95.  A name of
+        :data:`ROBUST_SETS`: :func:`default_variants`.  Default none (nominal only).
     seed : int, default 0
-        Optimiser seed (the noise seeds are the scenario's).
+        Optimiser seed (the noise seeds are the scenarios').
     threads : int, optional
         Threads of the batch runs (no effect on the result).
     progress : callable, optional
         Called with a message per generation.
     bounds : mapping, optional
         ``name -> "lo:hi"`` replacing declared bounds (see :func:`resolve_params`).
-    rate_max : float, optional
-        Voltage-rate budget [V/s] (default from the feedforward, :class:`CostModel`).
+    rate_max : float, "feedforward" or None, optional
+        Voltage-rate budget [V/s]; default none (no rate penalty); ``"feedforward"``:
+        the old default (:class:`CostModel`).
     popsize : int, default POPSIZE
         Population per tuned gain.
     sensitivity : bool, default True
@@ -770,10 +1342,13 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
         Robust mode: also keep the P95 within ``ratio_limit`` times the cost on the
         *first* variant (the nominal bench), by adding :data:`RATIO_WEIGHT` times the
         excess to the optimised cost (the reported metrics are unchanged).
+    check : bool, default True
+        Run the cliff check (:func:`cliff_check`) on the tuned and the default gains.
 
     Returns
     -------
     TuneResult
+        The default gains (the "before") are those of the workload's first scenario.
 
     Raises
     ------
@@ -805,36 +1380,60 @@ def tune(setup: TrackingSetup, controller: str, params: Sequence[str] | None = N
         raise ParameterError(f"budget {budget} is smaller than one population of "
                              f"{population_check} candidates for {len(space.specs)} "
                              f"parameters; give at least {population_check}")
-    model = CostModel.for_setup(setup, rate_max=rate_max, threads=threads)
-    base = default_gains(controller, setup.model, setup.bench.Ts, int(setup.bench.delay))
-    base.update(setup.gains(controller))  # the scenario's own gains, if it gives any
+    wl = Workload.single(setup) if isinstance(setup, TrackingSetup) else setup
+    if not isinstance(wl, Workload):
+        raise ParameterError(f"tune needs a TrackingSetup or a Workload, got "
+                             f"{type(setup).__name__}")
+    first = wl.setups[0]
+    models = [CostModel.for_setup(s, rate_max=rate_max, threads=threads) for s in wl.setups]
+    base = default_gains(controller, first.model, first.bench.Ts, int(first.told_delay()))
+    base.update(first.gains(controller))  # the scenario's own gains, if it gives any
     defaults = {n: float(base[n]) for n in space.names if n in base}
     x0 = space.to_unit(defaults) if len(defaults) == len(space.names) else None
     vl = list(variants) or [Variant()]
 
     def cost(U: np.ndarray) -> np.ndarray:
-        return _costs(setup, controller, [space.to_gains(u) for u in U], vl, model,
-                      threads, ratio_limit)[0]
+        return workload_cost(wl, controller, [space.to_gains(u) for u in U], vl, models,
+                             threads, ratio_limit)
 
     opt = optimise(cost, len(space.specs), int(budget), seed=int(seed), x0=x0,
                    popsize=popsize, progress=progress)
     best = space.to_gains(opt.u)
     if progress is not None:
-        progress("before/after metrics and sensitivity")
-    cost_best, m_best = metrics_of(setup, controller, best, variants, model, threads)
-    cost_def, m_def = metrics_of(setup, controller, defaults, variants, model, threads)
-    sens = (_sensitivity(setup, controller, space, best, variants, model, threads)
+        progress("before/after metrics, cliff check and sensitivity")
+    per: dict[str, dict[str, Any]] = {}
+    for label, s, w, cm in zip(wl.labels, wl.setups, wl.normalised, models, strict=True):
+        c_b, m_b = metrics_of(s, controller, best, variants, cm, threads)
+        c_d, m_d = metrics_of(s, controller, defaults, variants, cm, threads)
+        per[label] = {"weight": w, "cost": c_b, "default_cost": c_d, "metrics": m_b,
+                      "default_metrics": m_d}
+    cost_best = math.fsum(v["weight"] * v["cost"] for v in per.values())
+    cost_def = math.fsum(v["weight"] * v["default_cost"] for v in per.values())
+    warn = penalty_warnings(per)
+    chk = dchk = {}
+    if check:
+        if progress is not None:
+            progress("cliff check: unannounced delay, ±20 % m, c, k, loop margins")
+        chk = cliff_check(wl, controller, best, space, models=models, threads=threads)
+        dchk = cliff_check(wl, controller, defaults, None, models=models, threads=threads)
+        warn += chk["warnings"]
+    sens = (_sensitivity(wl, controller, space, best, variants, models, threads)
             if sensitivity else {})
+    first_label = wl.labels[0]
     return TuneResult(
-        scenario=setup.name, controller=controller, params=space.names,
+        scenario=first.name if len(wl.setups) == 1 else wl.name, controller=controller,
+        params=space.names,
         bounds={s.name: (s.lo, s.hi) for s in space.specs}, gains=best, cost=cost_best,
-        metrics=m_best, default_gains=defaults, default_cost=cost_def,
-        default_metrics=m_def, history=opt.history, sensitivity=sens,
-        evaluations=opt.evaluations, variants=variants,
+        metrics=per[first_label]["metrics"], default_gains=defaults, default_cost=cost_def,
+        default_metrics=per[first_label]["default_metrics"], history=opt.history,
+        sensitivity=sens, evaluations=opt.evaluations, variants=variants,
         settings={"budget": int(budget), "seed": int(seed),
                   "population": population_size(len(space.specs), popsize),
-                  "rate_max_v_s": model.rate_max, "duration_s": setup.duration,
-                  "ratio_limit": ratio_limit, "time_s": time.monotonic() - t0})
+                  "rate_max_v_s": models[0].rate_max, "duration_s": first.duration,
+                  "durations_s": {lb: s.duration for lb, s in zip(wl.labels, wl.setups,
+                                                                  strict=True)},
+                  "ratio_limit": ratio_limit, "time_s": time.monotonic() - t0},
+        scenarios=per, check=chk, default_check=dchk, warnings=tuple(warn))
 
 
 # =========================================================================================

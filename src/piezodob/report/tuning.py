@@ -32,34 +32,81 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _rows_of(d: dict[str, Any], b: dict[str, Any], label: str = ""
+             ) -> list[tuple[str, Any, Any]]:
+    """Rows of one scenario's metrics (``metrics_of`` layout), default vs tuned."""
+    at = f", {label}" if label else ""
+    dn, bn = d.get("nominal", {}), b.get("nominal", {})
+    rows: list[tuple[str, Any, Any]] = [
+        (f"tracking error{at} [µm]", dn.get("tracking_um"), bn.get("tracking_um")),
+        (f"penalty{at} [µm]", dn.get("penalty_um"), bn.get("penalty_um")),
+        (f"RMS error, whole run{at} [µm]", dn.get("rms_error_um"), bn.get("rms_error_um")),
+        (f"max error{at} [µm]", dn.get("max_error_um"), bn.get("max_error_um"))]
+    for w in bn.get("windows", {}):
+        rows.append((f"RMS error, {w}{at} [µm]", dn.get("windows", {}).get(w),
+                     bn["windows"][w]))
+    rows += [(f"RMS voltage rate{at} [V/s]", dn.get("rms_voltage_rate_v_s"),
+              bn.get("rms_voltage_rate_v_s")),
+             (f"saturated ticks{at}", dn.get("saturated_ticks"), bn.get("saturated_ticks")),
+             (f"diverged{at}", dn.get("diverged"), bn.get("diverged"))]
+    if "variants" in b:
+        dv, bv = d.get("variants", {}), b["variants"]
+        rows += [(f"P95 tracking error over the robust set{at} [µm]",
+                  dv.get("p95_tracking_um"), bv.get("p95_tracking_um")),
+                 (f"P95 RMS error over the robust set{at} [µm]", dv.get("p95_rms_error_um"),
+                  bv.get("p95_rms_error_um")),
+                 (f"worst RMS error over the robust set{at} [µm]", dv.get("max_rms_error_um"),
+                  bv.get("max_rms_error_um")),
+                 (f"P95 / nominal{at}", dv.get("p95_over_nominal"), bv.get("p95_over_nominal")),
+                 (f"robust variants diverged{at}", dv.get("n_diverged"), bv.get("n_diverged"))]
+    return rows
+
+
+def _check_rows(d: dict[str, Any], b: dict[str, Any], label: str = ""
+                ) -> list[tuple[str, Any, Any]]:
+    """Rows of one scenario's cliff check, default vs tuned."""
+    at = f", {label}" if label else ""
+    dm, bm = d.get("margins") or {}, b.get("margins") or {}
+    return [
+        (f"check: unannounced 1-sample delay{at} [µm]", d.get("unannounced_delay_um"),
+         b.get("unannounced_delay_um")),
+        (f"check: P95, delay and ±20 % m, c, k{at} [µm]", d.get("p95_um"), b.get("p95_um")),
+        (f"check: worst{at} [µm]", d.get("worst_um"), b.get("worst_um")),
+        (f"check: P95 / nominal{at}", d.get("p95_over_nominal"), b.get("p95_over_nominal")),
+        (f"check: diverged (of 17){at}", d.get("n_diverged"), b.get("n_diverged")),
+        (f"margins: phase [deg]{at}", dm.get("phase_margin_deg"), bm.get("phase_margin_deg")),
+        (f"margins: gain{at}", dm.get("gain_margin"), bm.get("gain_margin")),
+        (f"margins: delay [samples]{at}", dm.get("delay_margin_samples"),
+         bm.get("delay_margin_samples")),
+    ]
+
+
 def before_after_table(result: TuneResult) -> str:
-    """Markdown before/after table of a tuning result."""
-    d, b = result.default_metrics, result.metrics
+    """Markdown before/after table of a tuning result: the cost, the gains, then per
+    scenario the tracking error and the penalty apart, the metrics, and the cliff check
+    (unannounced delay, ±20 % m, c, k, loop margins); the warnings under it."""
+    multi = len(result.scenarios) > 1
     rows: list[tuple[str, Any, Any]] = [("cost [µm]", result.default_cost * 1e6,
                                          result.cost * 1e6)]
     for p in result.params:
         rows.append((f"{p}", result.default_gains.get(p), result.gains[p]))
-    dn, bn = d.get("nominal", {}), b.get("nominal", {})
-    rows += [("RMS error, whole run [µm]", dn.get("rms_error_um"), bn.get("rms_error_um")),
-             ("max error [µm]", dn.get("max_error_um"), bn.get("max_error_um"))]
-    for w in bn.get("windows", {}):
-        rows.append((f"RMS error, {w} [µm]", dn.get("windows", {}).get(w),
-                     bn["windows"][w]))
-    rows += [("RMS voltage rate [V/s]", dn.get("rms_voltage_rate_v_s"),
-              bn.get("rms_voltage_rate_v_s")),
-             ("saturated ticks", dn.get("saturated_ticks"), bn.get("saturated_ticks")),
-             ("diverged", dn.get("diverged"), bn.get("diverged"))]
-    if "variants" in b:
-        dv, bv = d.get("variants", {}), b["variants"]
-        rows += [("P95 RMS error over variants [µm]", dv.get("p95_rms_error_um"),
-                  bv.get("p95_rms_error_um")),
-                 ("worst RMS error over variants [µm]", dv.get("max_rms_error_um"),
-                  bv.get("max_rms_error_um")),
-                 ("P95 / nominal", dv.get("p95_over_nominal"), bv.get("p95_over_nominal")),
-                 ("variants diverged", dv.get("n_diverged"), bv.get("n_diverged"))]
+    scenarios = result.scenarios or {result.scenario: {
+        "metrics": result.metrics, "default_metrics": result.default_metrics,
+        "weight": 1.0, "cost": result.cost, "default_cost": result.default_cost}}
+    for label, sc in scenarios.items():
+        if multi:
+            rows.append((f"cost, {label} (weight {sc['weight']:.3g}) [µm]",
+                         sc["default_cost"] * 1e6, sc["cost"] * 1e6))
+        rows += _rows_of(sc["default_metrics"], sc["metrics"], label if multi else "")
+        chk = result.check.get("scenarios", {}).get(label)
+        dchk = result.default_check.get("scenarios", {}).get(label, {})
+        if chk is not None:
+            rows += _check_rows(dchk, chk, label if multi else "")
     lines = [f"| {result.controller} on {result.scenario} | default | tuned |",
              "|---|---|---|"]
     lines += [f"| {name} | {_fmt(x)} | {_fmt(y)} |" for name, x, y in rows]
+    if result.warnings:
+        lines += ["", *(f"warning: {w}" for w in result.warnings)]
     return "\n".join(lines)
 
 
@@ -102,6 +149,10 @@ def sensitivity_figure(result: TuneResult) -> Any:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     return fig
+
+
+def _budget(rate: float | None) -> str:
+    return "no voltage-rate penalty" if rate is None else f"voltage-rate budget {rate:.4g} V/s"
 
 
 def _png(fig: Any) -> bytes:
@@ -156,12 +207,15 @@ def _write_outputs_into(result: TuneResult, out: Path, command: str) -> list[str
         f"{html.escape(result.scenario)}</h1>",
         f"<p><code>{html.escape(command)}</code></p>",
         f"<p>{result.evaluations} candidates, population {result.settings.get('population')},"
-        f" {len(result.variants) or 1} variant(s) each; voltage-rate budget "
-        f"{result.settings.get('rate_max_v_s', 0):.4g} V/s; "
-        f"{result.settings.get('time_s', 0):.1f} s. Cost = RMS error over the windows + "
-        "penalties (voltage rate, saturation, divergence); robust mode: P95 over the "
-        "variants.</p>",
-        "<h2>Before / after</h2>", table_html(table),
+        f" {len(result.variants) or 1} variant(s) each; "
+        f"{_budget(result.settings.get('rate_max_v_s'))}; "
+        f"{result.settings.get('time_s', 0):.1f} s. Cost = tracking error (RMS over the "
+        "windows) + penalty (voltage rate, saturation; divergence 1 mm); robust mode: P95 "
+        "over the variants; a workload: the weighted mean of its scenarios' costs. The "
+        "check runs the gains with an unannounced one-sample delay and at the ±20 % m, c, "
+        "k corners (with and without it); margins of the linearised loop.</p>",
+        *([f"<p><b>warning:</b> {html.escape(w)}</p>" for w in result.warnings]),
+        "<h2>Before / after</h2>", table_html(table.split("\n\nwarning:")[0]),
         "<h2>Gains (TOML fragment)</h2>",
         f"<pre>{html.escape(gains_toml({result.controller: result.gains}))}</pre>",
         "<h2>Figures</h2>",
