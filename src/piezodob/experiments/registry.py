@@ -164,9 +164,11 @@ def _pid(model: Any, Ts: float, delay: int, gains: dict[str, Any], observer_on: 
     from piezodob.control.pid import PIDFeedforward
 
     if not {"kp", "ki"} <= set(gains):  # the bandwidth rule places the missing ones
-        base = PIDFeedforward.for_bandwidth(model, Ts=Ts, delay=delay,
-                                            kd=gains.get("kd", 0.0), tau_d=gains.get("tau_d"))
-        if not gains:
+        # placed without the delay whatever the delay: told of it, the same gains
+        # (placed on the delayed loop they are slower and track worse: theory.md 7.5)
+        base = PIDFeedforward.for_bandwidth(model, Ts=Ts, kd=gains.get("kd", 0.0),
+                                            tau_d=gains.get("tau_d"))
+        if not gains and not delay:
             return base
         gains = {"kp": base.kp, "ki": base.ki, "kd": base.kd, "tau_d": base.tau_d, **gains}
     return PIDFeedforward(model, Ts=Ts, delay=delay, **{"tau_d": Ts, **gains})
