@@ -42,11 +42,16 @@ The learning filter ``L``, ``Q``:
 
 With the servo off the mean of the error also drifts from one iteration to the next:
 the creep of the open-loop stage (its slow modes, minutes to hours), which no
-repeating correction removes.  A drift term integrates the mean error across
-iterations (gain :data:`DRIFT_GAIN` times ``L(0)``, from iteration :data:`DRIFT_FROM`
-on), so that a steady drift leaves no steady mean error (a proportional law alone
-leaves ``drift / (g L(0) G(0))``).  With the servo on the controller's own integrator
-removes it.
+repeating correction removes.  The learning law is an integrator across iterations,
+which leaves a steady drift ``d`` per iteration a steady mean error
+``d / (g L(0) G(0))``; a drift term ``p`` adds a second one at DC,
+``p_{j+1} = p_j + h L(0) mean(e_j)``, ``delta_{j+1} = Q (delta_j + g L e_j) + p_{j+1}``
+(``h`` = :data:`DRIFT_GAIN`, from iteration :data:`DRIFT_FROM` on), so that a steady
+drift leaves none (at DC the iteration-domain loop's poles are the roots of
+``z^2 - (2 - g - h) z + (1 - g)`` with ``g`` and ``h`` times ``L(0) G(0)``: 0.5 and
+0.4 for the defaults and ``L(0) G(0) = 1``, at most 0.78 in modulus for ``L(0) G(0)``
+from 0.5 to 1.5).  With the servo on the
+controller's own integrator removes the drift.
 
 The first ``settle`` periods of each iteration (default 2 with the servo off, 1 with
 it on) are dropped: after the pause between iterations (the record read, the next
