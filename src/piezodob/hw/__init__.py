@@ -11,6 +11,8 @@ controller.
     the voltage tables and the ``--reference`` language;
 :mod:`~piezodob.hw.workflows`
     ``hw identify``, ``hw feedforward``, ``hw monitor``;
+:mod:`~piezodob.hw.learn`
+    ``hw learn``: learning a periodic motion across wave-generator cycles;
 :mod:`~piezodob.hw.stage`, :mod:`~piezodob.hw.server`
     ``piezodob sim-controller``: the simulated bench at the servo rate, in real time,
     behind a GCS server on loopback.
@@ -20,9 +22,10 @@ from __future__ import annotations
 
 from piezodob.hw.axis import Axis, driven
 from piezodob.hw.client import Link, SocketLink, connect
+from piezodob.hw.learn import learn
 from piezodob.hw.server import ServerFault, SimController
 from piezodob.hw.stage import SimulatedStage
 from piezodob.hw.workflows import feedforward, identify, monitor
 
 __all__ = ["Axis", "Link", "ServerFault", "SimController", "SimulatedStage", "SocketLink",
-           "connect", "driven", "feedforward", "identify", "monitor"]
+           "connect", "driven", "feedforward", "identify", "learn", "monitor"]
