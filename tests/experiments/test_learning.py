@@ -8,6 +8,7 @@ import itertools
 import json
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -262,3 +263,33 @@ def test_rc_convergence_closed_form(q: tuple[float, ...], gain: float) -> None:
     W = rob.envelope(check.f_hz, Ts)
     np.testing.assert_allclose(check.rho_robust, Q * (1 - gain + gain * W), rtol=1e-12,
                                atol=1e-15)
+
+
+def test_learned_table_exported_to_c_replays_bit_for_bit(setup: TrackingSetup,
+                                                         tmp_path: Path) -> None:
+    """The table learn() keeps, baked into the exported C (export-c --feedforward's
+    sources) and run as the simulator's controller, gives the engine's kept trial bit
+    for bit (voltages and positions)."""
+    from piezodob.control.shaping import Shaped, load_table, save_table
+    from piezodob.export import c_sources
+    from piezodob.export.sil import CController, c_compiler, compile_shared
+    from piezodob.sim.loop import simulate
+
+    if c_compiler() is None:
+        pytest.skip("no C compiler on PATH")
+    res = learn("triangle", "dob-smc", model=ROUGH, setup=setup, quick=True, iterations=1)
+    save_table(res.table, tmp_path / "table.json")
+    ctrl = Shaped(setup.controller("dob-smc"), load_table(tmp_path / "table.json"))
+    d = tmp_path / "c"
+    d.mkdir()
+    for name, text in c_sources(ctrl, "dob-smc").items():
+        (d / name).parent.mkdir(parents=True, exist_ok=True)
+        (d / name).write_text(text)
+    c = CController(compile_shared(d, d / "lib.so"), ctrl.params().size,
+                    ctrl.initial_state().size, ctrl.signal_names, ctrl.Ts)
+    b = setup.bench
+    run = simulate(b.plant, c, setup.reference, setup.duration, sensor=b.sensor, dac=b.dac,
+                   Ts=b.Ts, n_sub=b.n_sub, delay=b.delay, seed=b.seed + res.best,
+                   force=setup.force)
+    assert run.v.tobytes() == res.final.v.tobytes()
+    assert run.x.tobytes() == res.final.x.tobytes()
