@@ -16,8 +16,12 @@ ROUGH = DynamicsModel(num=(0.7,), den=(1.0, -0.3), delay=0, Ts=1e-3)
 
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A model file (modelio's format) holding the loop dynamics of dob-smc."""
+    from piezodob.experiments.modelio import save_model
+    from piezodob.experiments.registry import probe_model
+
     p = tmp_path_factory.mktemp("model") / "model.json"
-    p.write_text(json.dumps({"dynamics": {"dob-smc": ROUGH.to_dict()}}))
+    save_model(probe_model(), p, dynamics={"dob-smc": ROUGH})
     return p
 
 
@@ -87,12 +91,12 @@ def test_learn_bad_scenario_controller_model(tmp_path: Path, model_file: Path,
     assert "unknown controller" in _err(capsys)
     assert main(["learn", "triangle", "--controller", "pid-ff", "--model", str(model_file),
                  *base]) == 2
-    assert "no dynamics for controller 'pid-ff'" in _err(capsys)
+    assert "no dynamics of loop 'pid-ff'" in _err(capsys)
     bad = tmp_path / "bad.json"
     bad.write_text("{")
     assert main(["learn", "triangle", "--controller", "dob-smc", "--model", str(bad),
                  *base]) == 2
-    assert "not JSON" in _err(capsys)
+    assert "bad.json" in _err(capsys)
     assert main(["learn", "triangle", "--controller", "dob-smc", "--model",
                  str(tmp_path / "missing.json"), *base]) == 2
     assert "missing.json" in _err(capsys)

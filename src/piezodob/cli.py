@@ -1154,8 +1154,9 @@ def _add_learn_parser(sub: Any) -> None:
     lp.add_argument("--kp", type=float, default=1.0, help="P gain of --law p/pd (1)")
     lp.add_argument("--kd", type=float, default=0.0, help="D gain of --law pd (0)")
     lp.add_argument("--model", metavar="model.json",
-                    help="take the loop's dynamics from this model file (default: identify "
-                    "them for the controller on the scenario's bench)")
+                    help="take the controller's loop dynamics from this model file (as "
+                    "identify --dynamics --controller C stores them; default: identify "
+                    "them on the scenario's bench)")
     lp.add_argument("--allow-nonmonotone", action="store_true",
                     help="learn (under the guard, with a warning) even when the convergence "
                     "check fails; default: refuse")

@@ -886,42 +886,16 @@ def _rc_correction(res: SimulationResult, N: int) -> np.ndarray:
 
 
 def load_loop_model(path: str | Path, controller: str) -> DynamicsModel:
-    """The loop model of ``controller`` stored in a model file.
-
-    The file's ``"dynamics"`` is either one model (the loop it was identified for
-    need not be named) or a table ``{controller: model}``; each model is
-    :meth:`DynamicsModel.to_dict <piezodob.control.dynamics.DynamicsModel.to_dict>`'s.
+    """The loop model of ``controller`` stored in a model file (``model.json`` with a
+    ``dynamics`` section, :func:`piezodob.experiments.modelio.load_dynamics`: written by
+    ``piezodob identify --dynamics --controller C``).
 
     Raises
     ------
     ModelFileError
-        Naming the file and the key: no such file, not JSON, no dynamics, none for
-        ``controller``, or a model that :class:`DynamicsModel` refuses.
+        Naming the file: not a model file, no dynamics of that loop (the loops it has),
+        a malformed entry.
     """
-    import json
+    from piezodob.experiments.modelio import load_dynamics
 
-    from piezodob._io import read_text_file
-    from piezodob.control.dynamics import DynamicsModel
-    from piezodob.errors import ModelFileError
-
-    text = read_text_file(path, ModelFileError, max_bytes=64 * 1024 * 1024)
-    try:
-        data = json.loads(text.removeprefix("\ufeff"))
-    except (ValueError, RecursionError) as exc:
-        raise ModelFileError(f"{path}: not JSON: {str(exc).splitlines()[0]}") from None
-    dyn = data.get("dynamics") if isinstance(data, dict) else None
-    if not isinstance(dyn, dict):
-        raise ModelFileError(f"{path}: no loop dynamics (key 'dynamics'); identify them "
-                             "with piezodob identify --dynamics")
-    where = f"{path}: dynamics"
-    if "num" not in dyn:
-        if controller not in dyn:
-            raise ModelFileError(f"{path}: no dynamics for controller {controller!r} (key "
-                                 f"'dynamics'; it has: {', '.join(map(str, dyn)) or '-'})")
-        dyn, where = dyn[controller], f"{where}.{controller}"
-        if not isinstance(dyn, dict):
-            raise ModelFileError(f"{where}: expected a table, got {type(dyn).__name__}")
-    try:
-        return DynamicsModel.from_dict(dyn, where)
-    except ParameterError as exc:
-        raise ModelFileError(f"{where}: {exc}") from None
+    return load_dynamics(path, controller)
