@@ -31,6 +31,7 @@ from piezodob.experiments.tuning import (
     WorkloadEntry,
     check_variants,
     cliff_check,
+    load_variants,
     parse_workload,
     penalty_warnings,
     resolve_params,
@@ -94,6 +95,21 @@ def test_cost_parts_add_up_and_no_rate_penalty_by_default(setups) -> None:
     np.testing.assert_array_equal(e, e2)
     with pytest.raises(ParameterError, match="rate_max must be a number > 0"):
         CostModel(rate_max=-1.0, n_ticks=10)
+
+
+def test_a_run_error_entry_scores_the_whole_run_transients_included(setups) -> None:
+    _, force = setups
+    ev = evaluate(force, "dob-smc1")
+    windows = CostModel.for_setup(force)
+    run = CostModel.for_setup(force, whole_run=True)
+    assert run.error(ev)[0] == ev.rms_error[0]  # the whole run after its first 0.5 s
+    w = np.array(windows.weights)  # the windows pooled by length
+    pooled = math.sqrt(sum(wi * float(ev.windows[k][0]) ** 2
+                           for wi, k in zip(w, force.windows, strict=True)) / w.sum())
+    assert windows.error(ev)[0] == pytest.approx(pooled, rel=1e-12)
+    wl = Workload("w", (force,), (1.0,), errors=("run",))
+    assert workload_cost(wl, "dob-smc1", [{}], [Variant()], wl.cost_models())[0] == \
+        pytest.approx(float(ev.rms_error[0]), rel=1e-12)
 
 
 def test_penalty_warnings_name_a_dominating_penalty_and_a_penalty_only_gain() -> None:
@@ -171,6 +187,15 @@ def test_a_told_delay_apart_from_the_applied_one_is_the_unannounced_variant(setu
     assert evaluate(told, "dob-smc1").rms_error[0] == c.rms_error[0]
 
 
+def test_variants_files_take_the_told_delay(tmp_path: Path) -> None:
+    p = tmp_path / "v.toml"
+    p.write_text("[[variant]]\ndelay = true\ntold_delay = false\n")
+    assert load_variants(p) == (Variant(delay=True, told_delay=False),)
+    p.write_text("[[variant]]\ntold_delay = 1\n")
+    with pytest.raises(ScenarioError, match=r"variant\[0\].told_delay': expected a boolean"):
+        load_variants(p)
+
+
 # ---- the model cache --------------------------------------------------------------------
 def test_cache_returns_the_identical_model_and_skips_identification(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -245,14 +270,15 @@ def test_cache_ignores_a_corrupt_entry_and_can_be_switched_off(tmp_path: Path) -
 def test_workload_files_are_validated_at_the_edge() -> None:
     spec = parse_workload({"name": "mine", "scenario": [
         {"name": "sine", "weight": 2, "set": ["duration=5"]},
-        {"name": "force-dob-on", "quick": True}]}, "w.toml")
+        {"name": "force-dob-on", "quick": True, "error": "run"}]}, "w.toml")
     assert spec.entries == (WorkloadEntry("sine", 2.0, ("duration=5",)),
-                            WorkloadEntry("force-dob-on", 1.0, (), True))
+                            WorkloadEntry("force-dob-on", 1.0, (), True, "run"))
     cases: list[tuple[dict[str, Any], str]] = [
         ({"scenario": [{"name": "sine", "weight": 0}]}, r"w.toml: key 'scenario\[0\].weight'"),
         ({"scenario": [{"name": "sine", "wieght": 1}]}, r"'scenario\[0\].wieght': unknown"),
         ({"scenario": [{"weight": 1}]}, r"'scenario\[0\].name': missing"),
         ({"scenario": [{"name": "sine", "set": "duration=5"}]}, r"scenario\[0\].set"),
+        ({"scenario": [{"name": "sine", "error": "max"}]}, r"scenario\[0\].error.*'run'"),
         ({"scenarios": []}, "unknown key 'scenarios'"),
         ({"name": "x"}, "at least one"),
     ]

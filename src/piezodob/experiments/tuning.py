@@ -330,18 +330,20 @@ class CostModel:
 
     @classmethod
     def for_setup(cls, setup: TrackingSetup, *, rate_max: float | str | None = None,
-                  threads: int | None = None) -> CostModel:
+                  threads: int | None = None, whole_run: bool = False) -> CostModel:
         """The cost model of a setup; ``rate_max`` [V/s] default ``None`` (no rate
         penalty); ``"feedforward"``: the old default, :data:`RATE_FACTOR` times the
-        feedforward's RMS voltage rate on the nominal bench (one run)."""
+        feedforward's RMS voltage rate on the nominal bench (one run).  ``whole_run``:
+        the tracking error over the whole run after its first 0.5 s, transients at
+        the windows' starts included, instead of the scenario's windows."""
         if rate_max == "feedforward":
             ff = evaluate(setup, "ff", threads=threads)
             rate_max = RATE_FACTOR * float(ff.rms_voltage_rate[0])
         elif isinstance(rate_max, str):
             raise ParameterError(f"rate_max must be a number > 0 [V/s], None or "
                                  f"'feedforward', got {rate_max!r}")
-        weights = tuple(max(0.0, min(b, setup.duration) - a - WINDOW_SKIP)
-                        for a, b in setup.windows.values())
+        weights = () if whole_run else tuple(max(0.0, min(b, setup.duration) - a - WINDOW_SKIP)
+                                             for a, b in setup.windows.values())
         if weights and sum(weights) <= 0:
             weights = ()
         return cls(rate_max, round(setup.duration / setup.bench.Ts), weights)
@@ -504,9 +506,11 @@ def load_variants(path: str | Path, *, seed: int = 0,
 # =========================================================================================
 #: most scenarios a workload may hold
 MAX_SCENARIOS = 32
+#: what a workload entry's tracking error is taken over
+ERROR_KINDS = ("windows", "run")
 _ENTRY_KEYS = {"name": "non-empty string (a built-in scenario or a .toml path)",
                "weight": "number > 0", "set": "list of 'key=value' strings",
-               "quick": "boolean"}
+               "quick": "boolean", "error": "'windows' or 'run'"}
 
 
 @dataclass(frozen=True)
@@ -523,18 +527,23 @@ class WorkloadEntry:
         ``key=value`` settings applied to it (as ``--set``).
     quick : bool, default False
         Its shortened form.
+    error : {"windows", "run"}, default "windows"
+        The tracking error of its cost: pooled over the scenario's windows (each after
+        its 0.5 s skip), or over the whole run after its first 0.5 s ("run": the
+        transients at a force's switching, which the windows skip, included).
 
     Raises
     ------
     ParameterError
         An empty name, a weight that is not a finite number > 0, overrides that are
-        not strings, a ``quick`` that is not a bool.
+        not strings, a ``quick`` that is not a bool, another ``error``.
     """
 
     scenario: str
     weight: float = 1.0
     overrides: tuple[str, ...] = ()
     quick: bool = False
+    error: str = "windows"
 
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, str) or not self.scenario.strip():
@@ -554,6 +563,9 @@ class WorkloadEntry:
         if not isinstance(self.quick, bool):
             raise ParameterError(f"quick of {self.scenario!r} must be a bool, got "
                                  f"{_show(self.quick)}")
+        if self.error not in ERROR_KINDS:
+            raise ParameterError(f"error of {self.scenario!r} must be one of "
+                                 f"{', '.join(map(repr, ERROR_KINDS))}, got {_show(self.error)}")
 
 
 @dataclass(frozen=True)
@@ -590,18 +602,21 @@ class WorkloadSpec:
 #: the built-in workload (``piezodob tune --controller C`` without a scenario):
 #: harmonic tracking (``sine`` shortened to 10 s), step-and-settle moves (the whole
 #: ``staircase``) and disturbance rejection (``force-dob-on`` quick: the 3 N force from
-#: 2.5 s to 5 s of 7.5 s).  The weights make the default gains' costs count about
-#: equally (their nominal errors differ: benchmarks/bench_tune_rates.py)
+#: 2.5 s to 5 s of 7.5 s, its error over the whole run so that the rejection of the
+#: force's steps, which the windows skip, counts).  The weights make the default gains'
+#: costs count about equally (their nominal errors differ: the staircase's and the
+#: force run's are 10-20 times the sine's, benchmarks/bench_tune_rates.py)
 DEFAULT_WORKLOAD = WorkloadSpec("default", (
     WorkloadEntry("sine", 1.0, ("duration=10",)),
     WorkloadEntry("staircase", 0.1),
-    WorkloadEntry("force-dob-on", 1.0, quick=True)))
+    WorkloadEntry("force-dob-on", 0.1, quick=True, error="run")))
 
 
 def parse_workload(data: Mapping[str, Any], source: str,
                    folder: str | Path | None = None) -> WorkloadSpec:
     """A workload from parsed TOML: optional ``name``, then ``[[scenario]]`` tables with
-    ``name`` (required), ``weight`` (default 1), ``set`` (overrides) and ``quick``.
+    ``name`` (required), ``weight`` (default 1), ``set`` (overrides), ``quick`` and
+    ``error`` (``"windows"`` or ``"run"``, :class:`WorkloadEntry`).
 
     Raises
     ------
@@ -636,13 +651,15 @@ def parse_workload(data: Mapping[str, Any], source: str,
             "weight": lambda v: (isinstance(v, int | float) and not isinstance(v, bool)
                                  and math.isfinite(v) and v > 0),
             "set": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
-            "quick": lambda v: isinstance(v, bool)}
+            "quick": lambda v: isinstance(v, bool),
+            "error": lambda v: v in ERROR_KINDS}
         for key, value in row.items():
             if not checks[key](value):
                 raise ScenarioError(f"{source}: key 'scenario[{i}].{key}': expected a "
                                     f"{_ENTRY_KEYS[key]}, got {_show(value)}")
         kw = {"scenario": row["name"], "weight": row.get("weight", 1.0),
-              "overrides": tuple(row.get("set", ())), "quick": row.get("quick", False)}
+              "overrides": tuple(row.get("set", ())), "quick": row.get("quick", False),
+              "error": row.get("error", "windows")}
         entries.append(WorkloadEntry(**kw))
     return WorkloadSpec(name, tuple(entries), None if folder is None else Path(folder))
 
@@ -693,12 +710,16 @@ class Workload:
     labels : tuple of str, optional
         Distinct names for the outputs (default the scenarios' names, a repeated one
         numbered).
+    errors : tuple of str, optional
+        Per setup, what its tracking error is taken over (:class:`WorkloadEntry`);
+        default ``"windows"`` for all.
     """
 
     name: str
     setups: tuple[TrackingSetup, ...]
     weights: tuple[float, ...]
     labels: tuple[str, ...] = ()
+    errors: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         setups = tuple(self.setups)
@@ -722,9 +743,21 @@ class Workload:
         if len(labels) != len(setups) or len(set(labels)) != len(labels):
             raise ParameterError(f"workload labels must be distinct, one per setup, got "
                                  f"{labels!r}")
+        errors = tuple(self.errors) or ("windows",) * len(setups)
+        if len(errors) != len(setups) or not all(e in ERROR_KINDS for e in errors):
+            raise ParameterError(f"workload errors must be one of {', '.join(ERROR_KINDS)} "
+                                 f"per setup, got {errors!r}")
         object.__setattr__(self, "setups", setups)
         object.__setattr__(self, "weights", tuple(float(x) for x in w))
         object.__setattr__(self, "labels", labels)
+        object.__setattr__(self, "errors", errors)
+
+    def cost_models(self, rate_max: float | str | None = None,
+                    threads: int | None = None) -> list[CostModel]:
+        """One :class:`CostModel` per setup (its error over its windows or the run)."""
+        return [CostModel.for_setup(s, rate_max=rate_max, threads=threads,
+                                    whole_run=e == "run")
+                for s, e in zip(self.setups, self.errors, strict=True)]
 
     @classmethod
     def single(cls, setup: TrackingSetup) -> Workload:
@@ -784,7 +817,8 @@ def build_workload(spec: WorkloadSpec, *, overrides: Sequence[str] = (),
         if progress is not None:
             progress(f"{sc.name}: building the setup (identification, cached)")
         setups.append(TrackingSetup.from_scenario(sc, quick=quick or e.quick))
-    return Workload(spec.name, tuple(setups), tuple(e.weight for e in spec.entries))
+    return Workload(spec.name, tuple(setups), tuple(e.weight for e in spec.entries),
+                    errors=tuple(e.error for e in spec.entries))
 
 
 # =========================================================================================
@@ -1215,12 +1249,12 @@ def cliff_check(workload: Workload | TrackingSetup, controller: str,
         ``warnings``: list of one-line messages.
     """
     wl = Workload.single(workload) if isinstance(workload, TrackingSetup) else workload
-    cms = (list(models) if models is not None
-           else [CostModel.for_setup(s) for s in wl.setups])
+    cms = list(models) if models is not None else wl.cost_models()
     vl = [Variant(), *check_variants()]
     n_c = (len(vl) - 2) // 2
     um = 1e6
     warnings: list[str] = []
+    margin_msgs: dict[str, list[str]] = {}
     per: dict[str, Any] = {}
     for label, setup, cm in zip(wl.labels, wl.setups, cms, strict=True):
         try:
@@ -1257,9 +1291,11 @@ def cliff_check(workload: Workload | TrackingSetup, controller: str,
                 "; try --robust delay-mck")
         mg = row["margins"]
         if mg is not None and mg["stable"] and (mg["delay_margin_samples"] or 0) < 1.0:
-            warnings.append(f"{label}: the linearised loop's delay margin is "
-                            f"{mg['delay_margin_samples'] or 0:.3g} samples (< 1: one "
-                            "unannounced sample of delay destabilises it)")
+            margin_msgs.setdefault(
+                f"the linearised loop's delay margin is {mg['delay_margin_samples'] or 0:.3g} "
+                "samples (< 1: one unannounced sample of delay destabilises it)",
+                []).append(label)  # the same loop on scenarios sharing a bench: once
+    warnings += [f"{', '.join(labels)}: {msg}" for msg, labels in margin_msgs.items()]
     bounds: dict[str, float] = {}
     if space is not None:
         u = space.to_unit({n: gains[n] for n in space.names})
@@ -1385,7 +1421,7 @@ def tune(setup: TrackingSetup | Workload, controller: str,
         raise ParameterError(f"tune needs a TrackingSetup or a Workload, got "
                              f"{type(setup).__name__}")
     first = wl.setups[0]
-    models = [CostModel.for_setup(s, rate_max=rate_max, threads=threads) for s in wl.setups]
+    models = wl.cost_models(rate_max, threads)
     base = default_gains(controller, first.model, first.bench.Ts, int(first.told_delay()))
     base.update(first.gains(controller))  # the scenario's own gains, if it gives any
     defaults = {n: float(base[n]) for n in space.names if n in base}
