@@ -48,8 +48,15 @@ held and the observer frozen; after a timeout the voltage ramps to a safe value.
 The command is never NaN.
 
 Computation delay (``delay = 1``, the command computed at ``t_k`` acts from
-``t_{k+1}``): the observer integrates the force applied over each period (the one
-computed a tick earlier, kept in ``u_pend``) and the reference is previewed by ``Ts``.
+``t_{k+1}``), when compensated (``compensate``; ``docs/theory.md`` §7.5): the law acts
+on the state at ``t_{k+1}``, predicted by the nominal model's exact ZOH step from
+``(y_k, v_k)`` under the net force applied meanwhile, ``u_pend - d_hat`` (a one-step
+Smith predictor), with the reference there (previewed by ``Ts``); the observer
+integrates the force applied over each period (the one computed a tick earlier, kept
+in ``u_pend``).  Previewing the reference without predicting the state (the earlier
+behaviour) asked the loop for a lead of one sample it had not lost: 3x worse.
+Uncompensated, a told law runs its delay-0 law (measured better for ``smc`` and
+``dob-smc``: :data:`COMPENSATED_MODES`).
 
 First-order modes (``smc1``, ``dob-smc1``, ``mdob-smc1``; :class:`PiezoSMC1`, modes
 3–5 of the same C law): ``S = e`` on ``c x' + k x = u - d``, a velocity-free observer
@@ -93,12 +100,13 @@ from piezodob.control.velocity import (
     ModelObserver,
     OracleVelocity,
 )
+from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.layout import Layout
 
-__all__ = ["KIND_PIEZO_SMC", "SMC1_DEFAULTS", "SMC_PARAMS", "SMC_SIGNALS", "SMC_STATE", "PiezoSMC",
-           "PiezoSMC1"]
+__all__ = ["COMPENSATED_MODES", "KIND_PIEZO_SMC", "SMC1_DEFAULTS", "SMC_PARAMS", "SMC_SIGNALS",
+           "SMC_STATE", "PiezoSMC", "PiezoSMC1", "nominal_zoh"]
 
 KIND_PIEZO_SMC = 3
 MODES = {"smc": 0, "dob-smc": 1, "mdob-smc": 2}
@@ -117,15 +125,15 @@ MODES1 = {"smc1": 3, "dob-smc1": 4, "mdob-smc1": 5}
 #: compensator's blocks.
 SMC_PARAMS = Layout("piezo_smc_params", [
     "mode", "m", "c", "k", "lam", "eta1", "eta2", "phi", "L", "gamma", "Ts", "k_on",
-    "vel_kind", "anti_windup", "preview", "delay", "a1", "q1", "ell",
-    ("velocity", N_VEL_PARAMS), ("guard", GUARD_PARAMS), ("cb", COMPENSATOR)])
+    "vel_kind", "anti_windup", "preview", "delay", "a1", "q1", "ell", ("pred_ad", 4),
+    ("pred_bd", 2), ("velocity", N_VEL_PARAMS), ("guard", GUARD_PARAMS), ("cb", COMPENSATOR)])
 #: State head (the compensator's play states follow it): the observer's ``z``, the
 #: force applied over the last period, the last ``d_hat``, whether the observer is on,
 #: the force waiting out the computation delay, the last position used and whether it
 #: was a valid sample, the last ``S`` (first-order modes), then the velocity
 #: estimator's and the guard's blocks.
 SMC_STATE = Layout("piezo_smc_state", ["z", "u_eff", "d_hat", "active", "u_pend", "y_prev",
-                                       "prev_ok", "S_prev",
+                                       "prev_ok", "S_prev", "x_model",
                                        ("velocity", VEL_STATE), ("guard", GUARD_STATE)])
 #: Recorded signals.
 SMC_SIGNALS = Layout("piezo_smc_signals", ["S", "d_hat", "u_force", "v_hat", "fault"])
@@ -146,14 +154,42 @@ def switch_on_tick(t_on: float, Ts: float) -> int:
     return NEVER_TICK if not ticks < NEVER_TICK else round(ticks)
 
 
+def nominal_zoh(m: float, c: float, k: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """``Ad`` (2x2, row-major) and ``Bd`` (2) of the exact ZOH discretization of the
+    nominal model ``m x'' + c x' + k x = u`` (state ``[x, x']``, input the net force):
+    the one-step predictor of the told delay (``docs/theory.md`` §7.5)."""
+    A = np.array([[0.0, 1.0], [-k / m, -c / m]])
+    B = np.array([0.0, 1.0 / m])
+    Ad, Bd = zoh(A, B, Ts)
+    return Ad.ravel(), Bd.ravel()
+
+
+#: the modes whose told delay is compensated by default (``compensate=None``): the ones
+#: the one-step predictor helps, measured (``python benchmarks/bench_delay.py``;
+#: ``docs/theory.md`` §7.5); the others run their delay-0 law when told
+COMPENSATED_MODES = frozenset({"mdob-smc", "smc1", "dob-smc1", "mdob-smc1"})
+
+
 def _check_model_mode_delay(ctrl: PiezoSMC | PiezoSMC1, modes: dict[str, int]) -> int:
-    """The checks both sliding-mode classes share first: the model, the mode (one of
-    ``modes``) and the delay (stored; returned)."""
+    """The checks both sliding-mode classes share first: the mode (one of ``modes``),
+    the delay and ``compensate`` (``None`` resolved by :data:`COMPENSATED_MODES`;
+    stored).  Returns the delay."""
     if ctrl.mode not in modes:
         raise ParameterError(f"mode must be one of {tuple(modes)}, got {ctrl.mode!r}")
     delay = check_int("delay", ctrl.delay, 0, 1)
     object.__setattr__(ctrl, "delay", delay)
+    if ctrl.compensate is None:
+        object.__setattr__(ctrl, "compensate", ctrl.mode in COMPENSATED_MODES)
+    elif not isinstance(ctrl.compensate, bool):
+        raise PiezodobTypeError(f"compensate must be True, False or None, got "
+                                f"{ctrl.compensate!r}")
     return delay
+
+
+def _law_delay(ctrl: PiezoSMC | PiezoSMC1) -> float:
+    """The delay the C law compensates: ``delay`` if ``compensate``, else 0 (the
+    delay-0 law)."""
+    return float(ctrl.delay) if ctrl.compensate else 0.0
 
 
 def _check_gains_and_limits(ctrl: PiezoSMC | PiezoSMC1, positive: tuple[str, ...]) -> None:
@@ -226,22 +262,29 @@ class PiezoSMC(KernelStep):
         the zero-order hold's average delay; default 0 (the paper's law).
     delay : {0, 1}, default 0
         Samples of computation delay the controller runs with (the bench's
-        ``simulate(..., delay=True)`` is 1): the observer and the model-based velocity
-        estimator integrate the force really applied over each period (the one computed
-        a tick earlier), and the reference is previewed by ``delay * Ts`` more.
+        ``simulate(..., delay=True)`` is 1).
+    compensate : bool or None, default None
+        With ``delay = 1``: compensate it (the law on the state at ``t_{k+1}`` predicted
+        by the nominal model's exact ZOH step under ``u_pend - d_hat``, the reference
+        previewed by ``Ts`` more, the observer and the model-based velocity estimator fed
+        the force really applied over each period), or run the delay-0 law.  ``None``:
+        the measured choice, :data:`COMPENSATED_MODES` (``mdob-smc`` only: for ``smc``
+        and ``dob-smc`` every predictor tried tracked worse on the delayed bench than
+        the delay-0 law, whose loop absorbs the sample; ``docs/theory.md`` §7.5).
 
     Notes
     -----
     Loop margins of the Table 1 defaults on the nominal linear plant
     (:func:`piezodob.control.margins.loop_margins`; ``docs/theory.md`` §7.5), phase
-    margin [deg] / delay margin [samples] / gain margin:
+    margin [deg] / delay margin [samples] / gain margin, told of the delay (``smc``,
+    ``dob-smc``: the delay-0 law with the delay; ``mdob-smc``: compensated):
 
     ==========  ===================  ===================
     mode        delay 0              delay 1
     ==========  ===================  ===================
     smc         95.5 / 6.74 / 8.99   81.3 / 5.74 / 3.05
-    dob-smc     87.1 / 5.89 / 8.80   73.3 / 5.08 / 3.04
-    mdob-smc    53.6 / 16.4 / 2.09   51.4 / 16.1 / 1.97
+    dob-smc     87.1 / 5.89 / 8.80   72.3 / 4.89 / 2.97
+    mdob-smc    53.6 / 16.4 / 2.09   66.9 / 14.1 / 6.46
     ==========  ===================  ===================
     """
 
@@ -266,6 +309,7 @@ class PiezoSMC(KernelStep):
     preview: float = 0.0
     guard: Guard = field(default_factory=Guard)
     delay: int = 0
+    compensate: bool | None = None
 
     kind: ClassVar[int] = KIND_PIEZO_SMC
     signal_names: ClassVar[tuple[str, ...]] = SMC_SIGNALS.names()
@@ -297,12 +341,13 @@ class PiezoSMC(KernelStep):
         block, tail = compensator_block(self.model, self.v_min, self.v_max,
                                         SMC_PARAMS.size)
         vel_kind, vel_q = self.velocity.arrays(self.m, self.c, self.k, self.Ts)
+        pred_ad, pred_bd = nominal_zoh(self.m, self.c, self.k, self.Ts)
         head = SMC_PARAMS.pack(
             mode=MODES[self.mode], m=self.m, c=self.c, k=self.k, lam=self.lam,
             eta1=self.eta1, eta2=self.eta2, phi=self.phi, L=self.L, gamma=self.gamma,
             Ts=self.Ts, k_on=switch_on_tick(self.observer_on, self.Ts), vel_kind=vel_kind,
             anti_windup=1.0 if self.anti_windup else 0.0, preview=self.preview,
-            delay=float(self.delay), velocity=vel_q,
+            delay=_law_delay(self), pred_ad=pred_ad, pred_bd=pred_bd, velocity=vel_q,
             guard=self.guard.array(self.Ts, self.v_min, self.v_max),
             cb=block)
         return np.concatenate([head, tail])
@@ -371,8 +416,12 @@ class PiezoSMC1(KernelStep):
        ``d_hat_k = (1 - ell) d_hat_{k-1} + ell d_meas - gamma Ts S_{k-1}``,
        ``ell = 1 - exp(-L Ts)`` (the exact image of ``d_hat' = L (d - d_hat)``), the
        last term only in ``mdob-smc1`` (Theorem 3: ``d_hat' = L (d - d_hat) - gamma S``);
-    3. with ``delay = 1`` the position at ``t_{k+1}`` is predicted with the force
-       applied meanwhile and the reference taken there;
+    3. with ``delay = 1`` (compensated) the position at ``t_{k+1}`` is predicted with
+       the force applied meanwhile, ``a y_k + (1 - a)(u_pend - d_hat_k) / k``, and the
+       reference taken there; ``smc1`` (``d_hat = 0``) uses the classic Smith predictor
+       instead, ``y_k`` plus the increment of the nominal model run in parallel on the
+       applied force (state ``x_model``), whose prediction error vanishes at rest
+       (the d-blind prediction doubled the static error: ``docs/theory.md`` §7.5);
     4. law (the ZOH-exact image of the continuous law: on the nominal model with
        ``d_hat = d`` and ``eta2 = 0``, ``S_{k+1} = q S_k``, ``q = exp(-eta1 Ts / c)``)::
 
@@ -429,6 +478,13 @@ class PiezoSMC1(KernelStep):
         Measurement supervision; on by default.
     delay : {0, 1}, default 0
         Samples of computation delay the controller runs with.
+    compensate : bool or None, default None
+        With ``delay = 1``: compensate it (step 3) or run the delay-0 law.  ``None``:
+        :data:`COMPENSATED_MODES`, all three modes (``smc1``'s told law tracks
+        1.0-1.5x worse on the nominal delayed bench than its delay-0 law, but keeps PM
+        56.6 deg and 2.85 samples of delay margin where the delay-0 law has 30.0 deg,
+        1.03 samples and a gain margin of 1.01 on the worst +-20 % corner;
+        ``docs/theory.md`` §7.5).
 
     Notes
     -----
@@ -439,7 +495,7 @@ class PiezoSMC1(KernelStep):
     ==========  ==============  ==============
     mode        delay 0         delay 1
     ==========  ==============  ==============
-    smc1        59.1 / 2.03     58.4 / 2.99
+    smc1        59.1 / 2.03     56.6 / 2.85
     dob-smc1    40.4 / 1.32     36.5 / 1.76
     mdob-smc1   36.6 / 1.31     34.3 / 1.80
     ==========  ==============  ==============
@@ -466,6 +522,7 @@ class PiezoSMC1(KernelStep):
     anti_windup: bool = True
     guard: Guard = field(default_factory=Guard)
     delay: int = 0
+    compensate: bool | None = None
 
     kind: ClassVar[int] = KIND_PIEZO_SMC
     signal_names: ClassVar[tuple[str, ...]] = SMC_SIGNALS.names()
@@ -494,7 +551,7 @@ class PiezoSMC1(KernelStep):
             mode=MODES1[self.mode], m=self.m, c=self.c, k=self.k, eta1=eta1,
             eta2=self.eta2, phi=self.phi, L=L, gamma=gamma, Ts=Ts,
             k_on=switch_on_tick(self.observer_on, Ts),
-            anti_windup=1.0 if self.anti_windup else 0.0, delay=float(delay),
+            anti_windup=1.0 if self.anti_windup else 0.0, delay=_law_delay(self),
             a1=math.exp(-self.k * Ts / self.c), q1=math.exp(-eta1 * Ts / self.c),
             ell=-math.expm1(-L * Ts), guard=self.guard.array(Ts, self.v_min, self.v_max),
             cb=block)

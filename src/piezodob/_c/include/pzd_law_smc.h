@@ -104,7 +104,17 @@ PZD_HOT PZD_REAL pzd_law_smc1(int mode, const PZD_REAL *p, PZD_REAL *s, int64_t 
     if (p[PZD_PIEZO_SMC_PARAMS_DELAY] > PZD_K(0.0)) {
         /* the command acts from t_{k+1}: the position there, predicted with the force
          * applied meanwhile, and the reference there */
-        x0 = a * yk + b * (s[PZD_PIEZO_SMC_STATE_U_PEND] - dhat) / kk;
+        if (mode == PZD_SMC_MODE_SMC1) {
+            /* no observer: the classic Smith predictor, y_k plus the increment of the
+             * nominal model run in parallel on the applied force (exact at rest: the
+             * static error of the undelayed law) */
+            PZD_REAL xm = s[PZD_PIEZO_SMC_STATE_X_MODEL];
+            PZD_REAL xm1 = a * xm + b * s[PZD_PIEZO_SMC_STATE_U_PEND] / kk;
+            x0 = yk + (xm1 - xm);
+            s[PZD_PIEZO_SMC_STATE_X_MODEL] = xm1;
+        } else {
+            x0 = a * yk + b * (s[PZD_PIEZO_SMC_STATE_U_PEND] - dhat) / kk;
+        }
         r0 = r0 + Ts * (r1 + PZD_K(0.5) * Ts * r2);
         r1 = r1 + Ts * r2;
     }
@@ -132,6 +142,7 @@ PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL
 {
     int mode, vel_kind, code, ok, observe;
     PZD_REAL m, c, kk, lam, L, Ts, bad_before, u_prev, yk, v_hat, tau, xd, vd, e, ed, S, pv;
+    PZD_REAL x0, v0;
     PZD_REAL dhat = PZD_K(0.0), u, v, u_eff, u_app;
     if (!pzd_ref_finite(r0, r1, r2)) { /* a reference fault: hold, state untouched */
         sig[PZD_PIEZO_SMC_SIGNALS_FAULT] = (PZD_REAL)PZD_GUARD_FAULT_REFERENCE;
@@ -170,13 +181,6 @@ PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL
                 : pzd_velocity_hold(vel_kind, p, PZD_PIEZO_SMC_PARAMS_VELOCITY, s,
                                     PZD_PIEZO_SMC_STATE_VELOCITY, yk, u_prev);
     }
-    /* the reference previewed by tau (with delay the command acts from t_{k+1}) */
-    tau = p[PZD_PIEZO_SMC_PARAMS_PREVIEW] + p[PZD_PIEZO_SMC_PARAMS_DELAY] * Ts;
-    xd = r0 + tau * (r1 + PZD_K(0.5) * tau * r2);
-    vd = r1 + tau * r2;
-    e = yk - xd;
-    ed = v_hat - vd;
-    S = ed + lam * e;
     observe = mode != PZD_SMC_MODE_SMC && pzd_smc_reached(p, k);
     pv = -L * m * v_hat;
     if (observe) {
@@ -186,7 +190,26 @@ PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL
         }
         dhat = s[PZD_PIEZO_SMC_STATE_Z] + pv;
     }
-    u = c * v_hat + kk * yk + m * (r2 - lam * ed) + dhat - p[PZD_PIEZO_SMC_PARAMS_ETA1] * S;
+    /* the state the law acts on: y_k, v_k; with delay the state at t_{k+1}, where the
+     * command acts: the nominal model's exact ZOH step from (y_k, v_k) under the net
+     * force applied meanwhile, u_pend - d_hat (a one-step Smith predictor) */
+    x0 = yk;
+    v0 = v_hat;
+    if (p[PZD_PIEZO_SMC_PARAMS_DELAY] > PZD_K(0.0)) {
+        const PZD_REAL *ad = p + PZD_PIEZO_SMC_PARAMS_PRED_AD;
+        const PZD_REAL *bd = p + PZD_PIEZO_SMC_PARAMS_PRED_BD;
+        PZD_REAL un = s[PZD_PIEZO_SMC_STATE_U_PEND] - dhat;
+        x0 = ad[0] * yk + ad[1] * v_hat + bd[0] * un;
+        v0 = ad[2] * yk + ad[3] * v_hat + bd[1] * un;
+    }
+    /* the reference previewed by tau (with delay the command acts from t_{k+1}) */
+    tau = p[PZD_PIEZO_SMC_PARAMS_PREVIEW] + p[PZD_PIEZO_SMC_PARAMS_DELAY] * Ts;
+    xd = r0 + tau * (r1 + PZD_K(0.5) * tau * r2);
+    vd = r1 + tau * r2;
+    e = x0 - xd;
+    ed = v0 - vd;
+    S = ed + lam * e;
+    u = c * v0 + kk * x0 + m * (r2 - lam * ed) + dhat - p[PZD_PIEZO_SMC_PARAMS_ETA1] * S;
     /* the exact inverse from the forward memory; the limits; the force really commanded */
     v = pzd_smc_command(p, s, u, S, mode != PZD_SMC_MODE_MDOB, &code, &u_eff, &u_app);
     if (observe && ok) { /* the observer, frozen on bad samples */
