@@ -1,0 +1,133 @@
+"""Told vs untold on the delayed bench: every built-in controller, built for the delay it
+is told (``delay=1``, its delay-1 defaults) or not (``delay=0``), run on the bench with
+one sample of computation delay applied (``[bench] delay = true``).
+
+    python benchmarks/bench_delay.py [--scenarios sine,staircase,force-dob-on]
+                                     [--seeds 0,1,2] [--controllers pid-ff,...] [--full]
+                                     [--scale 1.2,0.8,1.2 | --corners]
+
+Prints one JSON object: per scenario, controller and noise seed the RMS tracking error
+[um] untold and told (``--delay-free``: also untold on the bench without the delay;
+``--compensate true|false``: the told sliding-mode controllers' ``compensate`` instead
+of their default), their ratio told / untold (worst over the seeds), and the CPU and
+wall time of the run (the quick settings unless ``--full``).  ``--scale`` multiplies the
+plant's ``m, c, k`` (the controllers keep the nominal model); ``--corners`` runs the eight
++-20 % corners (the first seed) and prints, per scenario and controller, the worst told
+and untold RMS over them.  ``docs/theory.md`` §7.5 quotes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import time
+from typing import Any
+
+from piezodob.experiments.bench import bench_from, scaled_plant
+from piezodob.experiments.config import load_scenario
+from piezodob.experiments.metrics import tracking_metrics
+from piezodob.experiments.registry import build_controller
+from piezodob.experiments.runner import force_of, model_for, reference_of
+from piezodob.sim import simulate
+
+CONTROLLERS = ("pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
+               "dob-smc1", "mdob-smc1")
+SCENARIOS = ("sine", "staircase", "force-dob-on")
+
+
+def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: bool = True,
+                scale: dict[str, float] | None = None, compensate: bool | None = None,
+                delay_free: bool = False) -> dict[str, tuple[float, ...]]:
+    """RMS error [um] ``(untold, told)`` per controller on ``scenario`` with the bench's
+    delay applied and noise seed ``seed`` (and, with ``delay_free``, the untold one on
+    the bench without the delay third); ``scale`` multiplies the plant's ``m, c, k``
+    (the truth; the controllers keep the nominal model); ``compensate`` is given to the
+    told sliding-mode controllers (None: their default)."""
+    sc = load_scenario(scenario)
+    data = sc.timed(quick)
+    bench = bench_from(data.get("bench", {}), data.get("plant"))
+    model = model_for(data, None, bench, sc.source, sc.folder)
+    bench = dataclasses.replace(bench, delay=True, seed=seed)
+    plant = scaled_plant(bench.plant, **scale) if scale else bench.plant
+    ref = reference_of(data)
+    on = data.get("observer", {}).get("on", 0.0)
+    out: dict[str, tuple[float, ...]] = {}
+    for name in controllers:
+        rms = []
+        smc = name.endswith(("smc", "smc1"))
+        for told, bd in ((0, True), (1, True)) + (((0, False),) if delay_free else ()):
+            extra = {"compensate": compensate} if told and smc and compensate is not None \
+                else None
+            ctrl = build_controller(name, model, Ts=bench.Ts, delay=told, observer_on=on,
+                                    extra=extra)
+            kw = {**bench.kwargs(), "delay": bd}
+            res = simulate(plant, ctrl, ref, data["duration"], force=force_of(data), **kw)
+            metrics = tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak, ref)
+            rms.append(float(metrics["rms_error_um"]))  # type: ignore[arg-type]
+        out[name] = tuple(rms)
+    return out
+
+
+def main() -> None:
+    """Parse the arguments, run, print the JSON object."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS))
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--full", action="store_true", help="full durations, not quick")
+    ap.add_argument("--scale", default="", help="plant m,c,k factors, e.g. 1.2,0.8,1.2")
+    ap.add_argument("--corners", action="store_true", help="the eight +-20 %% corners")
+    ap.add_argument("--compensate", choices=("default", "true", "false"), default="default",
+                    help="the told sliding-mode controllers' compensate")
+    ap.add_argument("--delay-free", action="store_true",
+                    help="also the untold controllers on the bench without the delay")
+    a = ap.parse_args()
+    comp = {"default": None, "true": True, "false": False}[a.compensate]
+    ctrls = tuple(a.controllers.split(","))
+    seeds = [int(s) for s in a.seeds.split(",")]
+    scale = None
+    if a.scale:
+        scale = dict(zip(("m", "c", "k"), (float(f) for f in a.scale.split(",")),
+                         strict=True))
+    w0, c0 = time.perf_counter(), time.process_time()
+    if a.corners:
+        corners: dict[str, Any] = {}
+        for scen in a.scenarios.split(","):
+            worst: dict[str, dict[str, float]] = {
+                c: {"untold": 0.0, "told": 0.0, "ratio": 0.0} for c in ctrls}
+            for f in itertools.product((0.8, 1.2), repeat=3):
+                runs = told_untold(scen, ctrls, seeds[0], not a.full,
+                                   dict(zip(("m", "c", "k"), f, strict=True)), comp)
+                for c, (u, t) in runs.items():
+                    w = worst[c]
+                    w["untold"], w["told"] = max(w["untold"], u), max(w["told"], t)
+                    w["ratio"] = max(w["ratio"], t / u)
+            corners[scen] = worst
+        print(json.dumps({"corners": corners, "seed": seeds[0], "quick": not a.full,
+                          "wall_s": round(time.perf_counter() - w0, 2),
+                          "cpu_s": round(time.process_time() - c0, 2)}))
+        return
+    result: dict[str, Any] = {"seeds": seeds, "quick": not a.full, "scale": scale,
+                              "compensate": a.compensate, "scenarios": {}}
+    for scen in a.scenarios.split(","):
+        per: dict[str, Any] = {c: {"untold": [], "told": []} for c in ctrls}
+        for seed in seeds:
+            for c, r in told_untold(scen, ctrls, seed, not a.full, scale, comp,
+                                    a.delay_free).items():
+                per[c]["untold"].append(r[0])
+                per[c]["told"].append(r[1])
+                if a.delay_free:
+                    per[c].setdefault("delay_free", []).append(r[2])
+        for c in ctrls:
+            per[c]["worst_ratio"] = max(t / u for u, t in zip(per[c]["untold"],
+                                                              per[c]["told"], strict=True))
+        result["scenarios"][scen] = per
+    result["wall_s"] = round(time.perf_counter() - w0, 2)
+    result["cpu_s"] = round(time.process_time() - c0, 2)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
