@@ -194,6 +194,10 @@ class PIDFeedforward(KernelStep):
     plant (:func:`piezodob.control.margins.loop_margins`; ``docs/theory.md`` §7.5):
     delay 0: PM 62.7 deg, delay margin 5.01 samples, GM 12.0; placed for delay 1
     (``kp = 6.824``, ``ki = 486.5``): PM 54.4 deg, delay margin 5.37 samples, GM 4.79.
+    Told of its delay with the delay-0 gains (what the registry's ``pid-ff`` does: the
+    lower placed gains track worse on the delayed bench than the delay-0 ones untold),
+    the loop is the delay-0 design's with the delay, PM 50.2 deg; the feedforward's
+    preview makes it track better than untold (``docs/theory.md`` §7.5).
     """
 
     model: Any
