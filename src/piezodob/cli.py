@@ -978,10 +978,11 @@ def _add_tune_parser(sub: Any) -> None:
     t.add_argument("--on", metavar="S1,S2,...", default=None,
                    help="a workload of these scenarios, each of weight 1")
     t.add_argument("--workload", metavar="FILE.toml", default=None,
-                   help="a workload file: [[scenario]] tables with name, weight, set, quick")
+                   help="a workload file: [[scenario]] tables with name, weight, set, quick, "
+                   "error")
     t.add_argument("--rate-budget", type=float, default=None, metavar="V_PER_S",
                    help="penalise an RMS voltage rate above this budget [V/s] (default: no "
-                   "rate penalty; closed loops need 90-900 V/s on the built-in scenarios)")
+                   "rate penalty; closed loops need 90-4000 V/s on the built-in scenarios)")
     t.add_argument("--controller", required=True, metavar="NAME", help="controller to tune")
     t.add_argument("--params", metavar="P1,P2,...",
                    help="gains to tune (default: every declared gain of the controller)")
@@ -993,7 +994,8 @@ def _add_tune_parser(sub: Any) -> None:
                    help="cost = P95 over plant variants: 'default' (delay, ±20 %% m, c, k, "
                    "hysteresis ±5 %%, noise x0.5-2), 'delay-mck' (delay, ±20 %% m, c, k), "
                    "a file of [[variant]] tables, or a Monte Carlo spread file (16 "
-                   "variants drawn with --seed)")
+                   "variants drawn with --seed); default none (every result is checked "
+                   "with the unannounced delay and ±20 %% m, c, k anyway)")
     t.add_argument("--seed", type=int, default=0, help="optimiser seed (default 0)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key, e.g. duration=10")
