@@ -16,7 +16,7 @@ from piezodob.cli import main
 from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.inversion import inverse_table
 from piezodob.control.shaping import Shaped, load_table
-from piezodob.errors import ScenarioError
+from piezodob.errors import ParameterError, ScenarioError
 from piezodob.experiments.bench import Bench, bench_from
 from piezodob.experiments.config import apply_overrides, load_scenario
 from piezodob.experiments.feedforward import FeedforwardSpec, identify_loop
@@ -181,3 +181,93 @@ def test_identification_period_covers_the_references_lowest_frequency() -> None:
     data = load_scenario("staircase").timed(False)
     _, P = _excitation(reference_of(data), data["duration"], 1e-3, 150.0, seed=1)
     assert P == 400
+
+
+# ---- the fit behind identify_loop: exact in its class, G(1) = 1 a constraint, the
+# lines weighted by the run's reference (docs/theory.md §15, "Which lines matter") ----
+
+def _lines(Ts: float, df: float, f_max: float) -> np.ndarray:
+    return np.arange(1, int(f_max / df) + 1) * df
+
+
+def test_the_weighted_fit_is_exact_in_its_class_and_keeps_g1_equal_1() -> None:
+    """H = z^-1 B / A with B(1) = A(1): the weighted residual vanishes at the true
+    coefficients whatever the (positive) weights, so the least squares recover them; the
+    constraint B(1) = A(1) holds to rounding."""
+    from piezodob.experiments.feedforward import _fit_sk
+
+    Ts = 1e-3
+    a = np.poly([0.8, 0.5 + 0.3j, 0.5 - 0.3j]).real
+    b = np.array([0.6, -0.25, 0.0])
+    b[2] = np.sum(a) - b[0] - b[1]  # G(1) = 1
+    f = _lines(Ts, 2.5, 150.0)
+    q = np.exp(-2j * np.pi * f * Ts)
+    H = q * np.polyval(b[::-1], q) / np.polyval(a[::-1], q)
+    weights = np.random.default_rng(3).uniform(0.01, 1.0, f.size)
+    bf, af = _fit_sk(f, H, Ts, 3, 2, 1, weight=weights)
+    np.testing.assert_allclose(af, a, atol=1e-9)
+    np.testing.assert_allclose(bf, b, atol=1e-9)
+    assert abs(np.sum(bf) - np.sum(af)) < 1e-14
+
+
+def test_g1_is_a_constraint_of_the_fit_even_where_the_data_break_it() -> None:
+    """A response with a 1 % gain error at low frequency (outside the class G(1) = 1):
+    the fit still has G(1) = 1 to rounding (b_m is eliminated, not rescaled after)."""
+    from piezodob.experiments.feedforward import _fit_sk
+
+    Ts = 1e-3
+    a = np.array([1.0, -1.2, 0.36])  # a double pole at 0.6
+    b = np.array([np.sum(a)])
+    f = _lines(Ts, 2.5, 150.0)
+    q = np.exp(-2j * np.pi * f * Ts)
+    G = q * b[0] / np.polyval(a[::-1], q)
+    H = G * (1.0 + 0.01 / (1.0 + (f / 20.0) ** 2))  # the gain 1 % high at low frequency
+    bf, af = _fit_sk(f, H, Ts, 2, 1, 1)
+    assert abs(np.sum(bf) - np.sum(af)) < 1e-14
+    assert np.all(np.abs(np.roots(af)) < 1.0)
+
+
+def test_line_weights_are_the_reference_amplitude_per_line() -> None:
+    """Two sines on bins of the run's DFT (5 Hz, 2 um; 20 Hz, 0.5 um): |R| = N a / 2 in
+    their bins, nothing elsewhere, so the weights are 1 and 0.25 at their lines and the
+    floor at every other."""
+    from piezodob.experiments.feedforward import _WEIGHT_FLOOR, _line_weights
+    from piezodob.sim.reference import MultiSine
+
+    Ts, duration = 1e-3, 1.999  # 2000 samples: bins every 0.5 Hz
+    ref = MultiSine(50e-6, np.array([2e-6, 0.5e-6]), 2 * np.pi * np.array([5.0, 20.0]),
+                    np.array([0.3, 1.1]))
+    f = _lines(Ts, 2.5, 150.0)
+    w = _line_weights(ref, duration, Ts, f)
+    want = np.full(f.size, _WEIGHT_FLOOR)
+    want[np.isclose(f, 5.0)] = 1.0
+    want[np.isclose(f, 20.0)] = 0.25
+    np.testing.assert_allclose(w, want, rtol=1e-9, atol=1e-9)
+
+
+def test_reference_weighting_recovers_the_linear_open_loop_too(linear_bench) -> None:
+    """The loop in the model class: the weighted, constrained fit is exact as the
+    uniform one is (the weights move no minimiser of a zero residual), G(1) = 1 without
+    a rescaling, the order the true one (the fewest parameters within 5 %)."""
+    bench, hyst = linear_bench
+    ident = identify_loop(bench, hyst, "ff", reference=STEPS, duration=DURATION,
+                          weighting="reference")
+    want = _zoh_model(bench)
+    f = ident.f_hz
+    rel = np.abs(ident.model.frequency_response(f) / want.frequency_response(f) - 1.0)
+    assert np.max(rel) < 1e-6
+    assert ident.model.dc_gain == pytest.approx(1.0, rel=1e-12)
+    assert ident.validation_weighted < 1e-6
+    assert ident.weights is not None and np.max(ident.weights) == 1.0
+
+
+def test_an_unknown_weighting_is_refused_naming_it() -> None:
+    with pytest.raises(ParameterError, match="weighting.*'flat'"):
+        FeedforwardSpec("inverse-dynamics", weighting="flat")
+    sc = load_scenario("staircase")
+    with pytest.raises(ScenarioError, match="weighting"):
+        apply_overrides(sc, ["feedforward.kind=inverse-dynamics",
+                             "feedforward.weighting=flat"])
+    ok = apply_overrides(sc, ["feedforward.kind=inverse-dynamics",
+                              "feedforward.weighting=reference"])
+    assert ok.feedforward is not None and ok.feedforward.weighting == "reference"

@@ -50,7 +50,7 @@ Schema (``[quick]`` holds the shortened values ``--quick`` uses)::
                  (piezodob.experiments.feedforward): kind "inverse-dynamics" (the loop's
                  dynamics identified on the bench, inverted stably): method ("exact" |
                  "zpetc"), zero_radius, preview, robust, f_max_hz, realisations,
-                 periods;
+                 periods, weighting ("uniform" | "reference");
                  kind "table": file (a feedforward table, relative to the scenario's
                  folder)
 """
@@ -127,7 +127,7 @@ _SECTIONS: dict[str, dict[str, str]] = {
     "quick": {"time_scale": _POS, "cycles": _INT, "reversals": _INT},
     "feedforward": {"kind": _STR, "file": _STR, "method": _STR, "zero_radius": _POS,
                     "preview": _INT0, "robust": _BOOL, "f_max_hz": _POS,
-                    "realisations": _INT, "periods": _INT},
+                    "realisations": _INT, "periods": _INT, "weighting": _STR},
     "windows": {},  # free names, each a pair
 }
 #: ``[plant.mode]``: the resonant stage's payload mode (required, optional keys)

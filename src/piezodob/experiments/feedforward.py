@@ -46,13 +46,15 @@ from piezodob.control.inversion import DEFAULT_ZERO_RADIUS, METHODS, inverse_tab
 from piezodob.control.shaping import FeedforwardTable, load_table
 from piezodob.errors import DataError, ParameterError, ScenarioError
 
-__all__ = ["DEFAULT_METHOD", "FEEDFORWARD_KINDS", "FeedforwardSpec", "LoopIdentification",
-           "feedforward_table", "identify_loop", "spec_from"]
+__all__ = ["DEFAULT_METHOD", "FEEDFORWARD_KINDS", "WEIGHTINGS", "FeedforwardSpec",
+           "LoopIdentification", "feedforward_table", "identify_loop", "spec_from"]
 
 #: what a scenario's ``[feedforward].kind`` may be
 FEEDFORWARD_KINDS = ("inverse-dynamics", "table")
 #: the inversion a scenario uses unless it says otherwise (docs/theory.md)
 DEFAULT_METHOD = "exact"
+#: how the identification weighs its lines (:func:`identify_loop`)
+WEIGHTINGS = ("uniform", "reference")
 #: candidate orders ``(n, m, d)`` of the frequency-domain fit
 _ORDERS = tuple((n, n, 0) for n in range(2, 7)) + tuple((n, n - 1, 1) for n in range(2, 7))
 #: the shortest and longest period of the identification multisine [s] (its resolution
@@ -61,6 +63,13 @@ _PERIOD_S = 0.4
 _MAX_PERIOD_S = 4.0
 #: below this frequency the multisine's amplitude stops growing as 1 / f [Hz]
 _KNEE_HZ = 10.0
+#: the smallest weight of a line in the fit and the order's selection (relative to the
+#: line where the reference has most amplitude): a line the run does not excite still
+#: counts for a little, so that the model stays sane where the reference is quiet
+_WEIGHT_FLOOR = 0.01
+#: an order is selected if no order with fewer parameters is within this fraction of
+#: its validation error
+_PARSIMONY = 0.05
 
 
 @dataclass(frozen=True)
@@ -88,6 +97,8 @@ class FeedforwardSpec:
         Random-phase multisines averaged (one more validates the order).
     periods : int, default 4
         Periods of each played after the first (the transient).
+    weighting : {"uniform", "reference"}, default "uniform"
+        How the identification weighs its lines (:func:`identify_loop`).
     """
 
     kind: str
@@ -99,6 +110,7 @@ class FeedforwardSpec:
     f_max_hz: float = 150.0
     realisations: int = 3
     periods: int = 4
+    weighting: str = "uniform"
 
     def __post_init__(self) -> None:
         if self.kind not in FEEDFORWARD_KINDS:
@@ -119,18 +131,22 @@ class FeedforwardSpec:
         check_positive("f_max_hz", self.f_max_hz)
         check_int("realisations", self.realisations, minimum=1, maximum=100)
         check_int("periods", self.periods, minimum=2, maximum=1000)
+        if self.weighting not in WEIGHTINGS:
+            raise ParameterError(f"feedforward weighting must be one of "
+                                 f"{', '.join(WEIGHTINGS)}, got {describe(self.weighting)}")
 
     def describe(self) -> dict[str, Any]:
         """What ran, for metrics and reports."""
         if self.kind == "table":
             return {"kind": "table", "file": str(self.file)}
         return {"kind": self.kind, "method": self.method, "zero_radius": self.zero_radius,
-                "preview": self.preview, "robust": self.robust}
+                "preview": self.preview, "robust": self.robust,
+                "weighting": self.weighting}
 
 
 #: the keys of [feedforward] per kind
 _KEYS = {"inverse-dynamics": ("method", "zero_radius", "preview", "robust", "f_max_hz",
-                              "realisations", "periods"),
+                              "realisations", "periods", "weighting"),
          "table": ("file",)}
 
 
@@ -189,7 +205,13 @@ class LoopIdentification:
     f_hz, G_emp : numpy.ndarray
         The averaged empirical response.
     candidates : list of dict
-        Each order tried: ``n, m, d, validation_rel`` (``inf``: unstable).
+        Each order tried: ``n, m, d, validation_rel, validation_weighted`` (``inf``:
+        unstable).
+    validation_weighted : float
+        The same RMS weighted by the run's reference (:func:`_line_weights`): what
+        selects the order.
+    weights : numpy.ndarray
+        The lines' weights in the fit and the selection.
     """
 
     model: DynamicsModel
@@ -198,32 +220,76 @@ class LoopIdentification:
     f_hz: np.ndarray
     G_emp: np.ndarray
     candidates: list[dict[str, Any]] = field(default_factory=list)
+    validation_weighted: float = math.nan
+    weights: np.ndarray | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready: the model, the order, the validation error."""
         return {"source": "simulated bench", "order": list(self.order),
-                "validation_rel_rms": self.validation_rel, "model": self.model.to_dict(),
+                "validation_rel_rms": self.validation_rel,
+                "validation_weighted_rms": self.validation_weighted,
+                "model": self.model.to_dict(),
                 "band_hz": [float(self.f_hz[0]), float(self.f_hz[-1])]}
 
 
 def _fit_sk(f: np.ndarray, H: np.ndarray, Ts: float, n: int, m: int, d: int,
+            weight: np.ndarray | None = None, constrained: bool = True,
             iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
-    """Sanathanan-Koerner fit of ``z^-d B / A`` to ``H`` at ``f``, relative error.
+    """Sanathanan-Koerner fit of ``z^-d B / A`` to ``H`` at ``f``.
 
     Private helper (a frequency-domain fit; piezodob.experiments.dynamics_id fits in the
-    time domain): linear least squares on ``(H A - z^-d B) / (A_prev |H|)``, iterated."""
+    time domain): linear least squares on ``weight (H A - z^-d B) / (A_prev |H|)``
+    (the relative error, weighted per line), iterated.  ``constrained``: ``B(1) =
+    A(1)`` (``G(1) = 1``) is a constraint of the least squares (``b_m`` eliminated),
+    not a rescaling after it, which would move ``1 - G`` by the fit's DC error at the
+    low frequencies where ``1 - G`` is smallest (theory §15)."""
     q = np.exp(-2j * np.pi * f * Ts)
-    w = 1.0 / np.maximum(np.abs(H), 1e-12)
+    w = (np.ones(f.size) if weight is None else weight) / np.maximum(np.abs(H), 1e-12)
     a_prev = np.ones(f.size, complex)
     a, b = np.ones(1), np.zeros(m + 1)
+    # unknowns a_1..a_n, b_0..b_m; constrained: b_m = 1 + sum(a_i) - sum_{j<m} b_j, so
+    # H - z^-(d+m) = sum a_i (z^-(d+m) - H z^-i) + sum_{j<m} b_j (z^-(d+j) - z^-(d+m))
+    qm = q ** (d + m) if constrained else np.zeros(f.size, complex)
+    n_b = m if constrained else m + 1
     for _ in range(iterations):
-        cols = [-H * q**i for i in range(1, n + 1)] + [q ** (d + j) for j in range(m + 1)]
+        cols = ([qm - H * q**i for i in range(1, n + 1)]
+                + [q ** (d + j) - qm for j in range(n_b)])
         M = np.array(cols).T * (w / a_prev)[:, None]
-        rhs = H * w / a_prev
+        rhs = (H - qm) * w / a_prev
         th = np.linalg.lstsq(np.r_[M.real, M.imag], np.r_[rhs.real, rhs.imag], rcond=None)[0]
-        a, b = np.r_[1.0, th[:n]], th[n:]
+        a = np.r_[1.0, th[:n]]
+        b = th[n:]
+        if constrained:
+            b = np.r_[b, float(np.sum(a)) - float(np.sum(b))]
         a_prev = np.polyval(a[::-1], q)
     return b, a
+
+
+def _line_weights(reference: Any, duration: float, Ts: float, f: np.ndarray) -> np.ndarray:
+    """How much each identification line matters to the run: the reference's amplitude
+    spectrum summed over the line's band ``(f_k - df/2, f_k + df/2]`` (from its analytic
+    velocity, ``|R| = |V| / (2 pi f)``: no leakage from a record that does not end where
+    it starts), relative to the largest, floored at :data:`_WEIGHT_FLOOR`.
+
+    With the exact inverse of ``G`` and the loop ``G (1 + Delta)``, the run's error is
+    ``-Delta R`` line by line (theory §15): a line's relative model error costs in
+    proportion to the reference's amplitude there."""
+    t = np.arange(round(duration / Ts) + 1) * Ts
+    v = np.asarray(reference.evaluate(t), dtype=float)[:, 1, 0]
+    V = np.fft.rfft(v)
+    fr = np.fft.rfftfreq(v.size, Ts)
+    R2 = np.zeros(fr.size)
+    R2[1:] = np.abs(V[1:]) ** 2 / (2 * np.pi * fr[1:]) ** 2
+    df = float(f[1] - f[0]) if f.size > 1 else float(f[0])
+    edges = np.asarray(np.searchsorted(fr, np.r_[f - df / 2, f[-1] + df / 2],
+                                       side="right"))
+    cum = np.r_[0.0, np.cumsum(R2)]
+    E = cum[edges[1:]] - cum[edges[:-1]]
+    top = float(np.max(E)) if E.size else 0.0
+    if not top > 0.0:
+        return np.ones(f.size)
+    out: np.ndarray = np.maximum(np.sqrt(E / top), _WEIGHT_FLOOR)
+    return out
 
 
 def _excitation(reference: Any, duration: float, Ts: float, f_max: float,
@@ -261,7 +327,7 @@ def _excitation(reference: Any, duration: float, Ts: float, f_max: float,
 def identify_loop(bench: Any, hysteresis: Any, controller: str, *, reference: Any,
                   duration: float, gains: Mapping[str, Any] | None = None,
                   f_max_hz: float = 150.0, realisations: int = 3, periods: int = 4,
-                  seed: int = 1) -> LoopIdentification:
+                  seed: int = 1, weighting: str = "uniform") -> LoopIdentification:
     """Identify a loop's dynamics ``G`` on the simulated bench (module docstring).
 
     Parameters
@@ -286,6 +352,12 @@ def identify_loop(bench: Any, hysteresis: Any, controller: str, *, reference: An
         Periods of each, after the transient.
     seed : int, default 1
         Seed of the phases.
+    weighting : {"uniform", "reference"}, default "uniform"
+        ``"uniform"``: every line alike, the fit rescaled to ``G(1) = 1``, the order
+        of the smallest validation error.  ``"reference"``: each line weighted by the
+        run's reference amplitude there (:func:`_line_weights`), ``G(1) = 1`` a
+        constraint of the fit, the order of the fewest parameters within
+        :data:`_PARSIMONY` of the smallest weighted validation error (theory §15).
 
     Returns
     -------
@@ -295,8 +367,14 @@ def identify_loop(bench: Any, hysteresis: Any, controller: str, *, reference: An
     ------
     DataError
         No stable fit.
+    ParameterError
+        An unknown ``weighting``.
     """
     from piezodob.experiments.dynamics_id import empirical_response
+
+    if weighting not in WEIGHTINGS:
+        raise ParameterError(f"weighting must be one of {', '.join(WEIGHTINGS)}, got "
+                             f"{describe(weighting)}")
     from piezodob.experiments.registry import build_controller
     from piezodob.sim import simulate
 
@@ -315,29 +393,44 @@ def identify_loop(bench: Any, hysteresis: Any, controller: str, *, reference: An
     f = emps[0].f_hz
     H = np.mean([e.G for e in emps[:-1]], axis=0)
     Hv = emps[-1].G
+    by_reference = weighting == "reference"
+    wt = (_line_weights(reference, duration, Ts, f) if by_reference
+          else np.ones(f.size))
     cands: list[dict[str, Any]] = []
-    best: tuple[float, DynamicsModel, tuple[int, int, int]] | None = None
+    fits: list[tuple[float, DynamicsModel, tuple[int, int, int], float]] = []
     for n, m, d in _ORDERS:
-        b, a = _fit_sk(f, H, Ts, n, m, d)
+        b, a = _fit_sk(f, H, Ts, n, m, d, weight=wt, constrained=by_reference)
         try:
             g = DynamicsModel.from_transfer(b, a, Ts, delay=d)
             g = DynamicsModel(tuple(np.asarray(g.num) / g.dc_gain), g.den, g.delay, Ts)
         except (ParameterError, ZeroDivisionError):
-            cands.append({"n": n, "m": m, "d": d, "validation_rel": math.inf})
+            cands.append({"n": n, "m": m, "d": d, "validation_rel": math.inf,
+                          "validation_weighted": math.inf})
             continue
         rel = np.abs(g.frequency_response(f) - Hv) / np.abs(g.frequency_response(f))
         err = float(np.sqrt(np.mean(rel**2)))
-        cands.append({"n": n, "m": m, "d": d, "validation_rel": err})
-        if math.isfinite(err) and (best is None or err < best[0]):
-            best = (err, g, (n, m, d))
-    if best is None:
+        # the selection: the error the model would leave on this run (-Delta R)
+        werr = float(np.sqrt(np.sum((wt * rel) ** 2) / np.sum(wt**2)))
+        cands.append({"n": n, "m": m, "d": d, "validation_rel": err,
+                      "validation_weighted": werr})
+        if math.isfinite(werr):
+            fits.append((werr, g, (n, m, d), err))
+    if not fits:
         raise DataError(f"loop {controller!r}: no stable fit of its dynamics (orders "
                         f"{_ORDERS})")
-    err, g, order = best
+    # parsimony: the fewest parameters within _PARSIMONY of the best (a higher order
+    # that gains less fits the realisations' nonlinear scatter, typically with a
+    # nearly cancelling, nearly undamped pole-zero pair whose inverse rings)
+    # ("uniform": the smallest validation error, as before the weighting existed)
+    top = min(x[0] for x in fits)
+    tol = _PARSIMONY if by_reference else 0.0
+    werr, g, order, err = min((x for x in fits if x[0] <= (1.0 + tol) * top),
+                              key=lambda x: ((x[2][0] + x[2][1]) if by_reference else 0,
+                                             x[0]))
     rel = np.maximum(np.abs(g.frequency_response(f) - Hv) / np.abs(g.frequency_response(f)),
                      1e-4)
     model = DynamicsModel(g.num, g.den, g.delay, Ts, tuple(f.tolist()), tuple(rel.tolist()))
-    return LoopIdentification(model, order, err, f, H, cands)
+    return LoopIdentification(model, order, err, f, H, cands, werr, wt)
 
 
 def feedforward_table(spec: FeedforwardSpec, bench: Any, hysteresis: Any, controller: str,
@@ -373,7 +466,8 @@ def feedforward_table(spec: FeedforwardSpec, bench: Any, hysteresis: Any, contro
     if dynamics is None:
         ident = identify_loop(bench, hysteresis, controller, reference=reference,
                               duration=duration, gains=gains, f_max_hz=spec.f_max_hz,
-                              realisations=spec.realisations, periods=spec.periods)
+                              realisations=spec.realisations, periods=spec.periods,
+                              weighting=spec.weighting)
         dynamics = ident.model
         info["identification"] = ident.summary()
     else:  # a model file's: G(1) = 1 imposed as on the bench's (module docstring)
