@@ -9,7 +9,8 @@ one sample of computation delay applied (``[bench] delay = true``).
 Prints one JSON object: per scenario, controller and noise seed the RMS tracking error
 [um] untold and told (``--delay-free``: also untold on the bench without the delay;
 ``--compensate true|false``: the told sliding-mode controllers' ``compensate`` instead
-of their default), their ratio told / untold (worst over the seeds), and the CPU and
+of their default; ``--same-gains``: the told first-order SMCs with the untold gains),
+their ratio told / untold (worst over the seeds), and the CPU and
 wall time of the run (the quick settings unless ``--full``).  ``--scale`` multiplies the
 plant's ``m, c, k`` (the controllers keep the nominal model); ``--corners`` runs the eight
 +-20 % corners (the first seed) and prints, per scenario and controller, the worst told
@@ -27,6 +28,7 @@ from typing import Any
 
 from piezodob.experiments.bench import bench_from, scaled_plant
 from piezodob.experiments.config import load_scenario
+from piezodob.experiments.gains import gain_specs
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import build_controller
 from piezodob.experiments.runner import force_of, model_for, reference_of
@@ -39,10 +41,13 @@ SCENARIOS = ("sine", "staircase", "force-dob-on")
 
 def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: bool = True,
                 scale: dict[str, float] | None = None, compensate: bool | None = None,
-                delay_free: bool = False) -> dict[str, tuple[float, ...]]:
+                delay_free: bool = False, same_gains: bool = False
+                ) -> dict[str, tuple[float, ...]]:
     """RMS error [um] ``(untold, told)`` per controller on ``scenario`` with the bench's
     delay applied and noise seed ``seed`` (and, with ``delay_free``, the untold one on
-    the bench without the delay third); ``scale`` multiplies the plant's ``m, c, k``
+    the bench without the delay third; ``same_gains``: the told first-order SMCs with the
+    untold defaults' ``eta1, L, gamma``, not their delay-1 defaults); ``scale``
+    multiplies the plant's ``m, c, k``
     (the truth; the controllers keep the nominal model); ``compensate`` is given to the
     told sliding-mode controllers (None: their default)."""
     sc = load_scenario(scenario)
@@ -60,8 +65,13 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
         for told, bd in ((0, True), (1, True)) + (((0, False),) if delay_free else ()):
             extra = {"compensate": compensate} if told and smc and compensate is not None \
                 else None
+            gains = None
+            if told and same_gains and name.endswith("smc1"):
+                untold = build_controller(name, model, Ts=bench.Ts, observer_on=on)
+                gains = {g.name: float(getattr(untold, g.name)) for g in gain_specs(name)
+                         if g.name in ("eta1", "L", "gamma")}
             ctrl = build_controller(name, model, Ts=bench.Ts, delay=told, observer_on=on,
-                                    extra=extra)
+                                    extra=extra, gains=gains)
             kw = {**bench.kwargs(), "delay": bd}
             res = simulate(plant, ctrl, ref, data["duration"], force=force_of(data), **kw)
             metrics = tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak, ref)
@@ -81,6 +91,8 @@ def main() -> None:
     ap.add_argument("--corners", action="store_true", help="the eight +-20 %% corners")
     ap.add_argument("--compensate", choices=("default", "true", "false"), default="default",
                     help="the told sliding-mode controllers' compensate")
+    ap.add_argument("--same-gains", action="store_true",
+                    help="the told first-order SMCs with the untold defaults' gains")
     ap.add_argument("--delay-free", action="store_true",
                     help="also the untold controllers on the bench without the delay")
     a = ap.parse_args()
@@ -115,7 +127,7 @@ def main() -> None:
         per: dict[str, Any] = {c: {"untold": [], "told": []} for c in ctrls}
         for seed in seeds:
             for c, r in told_untold(scen, ctrls, seed, not a.full, scale, comp,
-                                    a.delay_free).items():
+                                    a.delay_free, a.same_gains).items():
                 per[c]["untold"].append(r[0])
                 per[c]["told"].append(r[1])
                 if a.delay_free:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -87,6 +88,31 @@ def test_told_without_compensation_is_the_delay_0_law_bit_for_bit(mode: str) -> 
     a = cls(LINEAR, mode=mode, guard=NO_GUARD, **gains)
     b = cls(LINEAR, mode=mode, guard=NO_GUARD, delay=1, compensate=False, **gains)
     assert np.array_equal(_run_nominal(a, 1, 50e-6, 200), _run_nominal(b, 1, 50e-6, 200))
+
+
+@pytest.mark.parametrize(("mode", "observer_on"), [("smc1", 0.0), ("dob-smc1", 1.0)])
+def test_the_smith_predictor_keeps_the_undelayed_static_error(mode: str,
+                                                              observer_on: float) -> None:
+    # without an observer (smc1, or dob-smc1 before its switch-on) the told law predicts
+    # y_k + (xm_{k+1} - xm_k): on the exact first-order plant c x' + k x = u - d with a
+    # constant d the loop settles at the delay-free S = -(b/k) d / (1 - q); the d-blind
+    # a y_k + b u_pend / k would settle at (1 + a - q) times that (docs/theory.md 7.5)
+    a = math.exp(-K * TS / C)
+    b = 1.0 - a
+    ctrl = PiezoSMC1(LINEAR, mode=mode, eta1=2e6, eta2=0.0, guard=NO_GUARD, delay=1,
+                     observer_on=observer_on)
+    assert ctrl.compensate
+    q = math.exp(-ctrl.eta1 * TS / C)
+    s = ctrl.initial_state()
+    x, pending, d, ref = 0.0, 0.0, 2.0, 50e-6
+    u = np.empty(1)
+    sig = np.empty(len(ctrl.signal_names))
+    for k in range(600):
+        ctrl.step(s, k, np.array([x, 1.0]), np.array([[ref], [0.0], [0.0]]), np.zeros(3), u,
+                  sig)
+        force, pending = pending, K * W * float(u[0])
+        x = a * x + b * (force - d) / K
+    assert x - ref == pytest.approx(-(b / K) * d / (1.0 - q), rel=1e-9)
 
 
 def test_compensate_defaults_and_validation() -> None:

@@ -418,10 +418,11 @@ class PiezoSMC1(KernelStep):
        last term only in ``mdob-smc1`` (Theorem 3: ``d_hat' = L (d - d_hat) - gamma S``);
     3. with ``delay = 1`` (compensated) the position at ``t_{k+1}`` is predicted with
        the force applied meanwhile, ``a y_k + (1 - a)(u_pend - d_hat_k) / k``, and the
-       reference taken there; ``smc1`` (``d_hat = 0``) uses the classic Smith predictor
-       instead, ``y_k`` plus the increment of the nominal model run in parallel on the
-       applied force (state ``x_model``), whose prediction error vanishes at rest
-       (the d-blind prediction doubled the static error: ``docs/theory.md`` §7.5);
+       reference taken there; without an observer (``smc1``, or before
+       ``observer_on``) the classic Smith predictor instead, ``y_k`` plus the increment
+       of the nominal model run in parallel on the applied force (state ``x_model``),
+       whose prediction error vanishes at rest (the d-blind prediction multiplied the
+       static error by ``1 + a - q``: ``docs/theory.md`` §7.5);
     4. law (the ZOH-exact image of the continuous law: on the nominal model with
        ``d_hat = d`` and ``eta2 = 0``, ``S_{k+1} = q S_k``, ``q = exp(-eta1 Ts / c)``)::
 

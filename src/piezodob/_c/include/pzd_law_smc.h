@@ -104,16 +104,17 @@ PZD_HOT PZD_REAL pzd_law_smc1(int mode, const PZD_REAL *p, PZD_REAL *s, int64_t 
     if (p[PZD_PIEZO_SMC_PARAMS_DELAY] > PZD_K(0.0)) {
         /* the command acts from t_{k+1}: the position there, predicted with the force
          * applied meanwhile, and the reference there */
-        if (mode == PZD_SMC_MODE_SMC1) {
-            /* no observer: the classic Smith predictor, y_k plus the increment of the
-             * nominal model run in parallel on the applied force (exact at rest: the
-             * static error of the undelayed law) */
-            PZD_REAL xm = s[PZD_PIEZO_SMC_STATE_X_MODEL];
-            PZD_REAL xm1 = a * xm + b * s[PZD_PIEZO_SMC_STATE_U_PEND] / kk;
-            x0 = yk + (xm1 - xm);
-            s[PZD_PIEZO_SMC_STATE_X_MODEL] = xm1;
-        } else {
+        /* the nominal model run in parallel on the applied force (kept every tick) */
+        PZD_REAL xm = s[PZD_PIEZO_SMC_STATE_X_MODEL];
+        PZD_REAL xm1 = a * xm + b * s[PZD_PIEZO_SMC_STATE_U_PEND] / kk;
+        s[PZD_PIEZO_SMC_STATE_X_MODEL] = xm1;
+        if (observe) { /* with the observer's d_hat */
             x0 = a * yk + b * (s[PZD_PIEZO_SMC_STATE_U_PEND] - dhat) / kk;
+        } else {
+            /* no observer (smc1, or before it is switched on): the classic Smith
+             * predictor, y_k plus the model's increment (exact at rest: the static
+             * error of the undelayed law; a y_k + b u_pend / k would double it) */
+            x0 = yk + (xm1 - xm);
         }
         r0 = r0 + Ts * (r1 + PZD_K(0.5) * Ts * r2);
         r1 = r1 + Ts * r2;
