@@ -13,9 +13,10 @@ learning, wall and CPU time of the learning, identification of the loop included
     settings; target <= 0.006 µm RMS within 10 iterations.
 ``resonant_10hz``
     ``triangle-resonant`` (10 Hz, 100-200 µm, [plant.mode] 500 Hz, zeta 0.02 sensed at the
-    platform), ILC: default settings, and the design that drops the one-sample delay
-    envelope (``robust_delay=0``; the model's identified bound and 20 % gain kept);
-    target >= 50x lower RMS than the same controller without learning.
+    platform), ILC: default settings (the loop identified on this bench: no delay
+    envelope), and the design that also requires one sample of unmodelled delay
+    (``robust_delay=1``, the default with a model from elsewhere); target >= 50x lower
+    RMS than the same controller without learning.
 ``raster_20hz``
     a 20 Hz raster's fast axis on the same stage: a triangle of period 50 ms (40 lines/s),
     125-175 µm (a 100 µm line saturates the amplifier at -20 V at this rate), turnarounds
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         out["triangle_1hz"] = {name: _summary(learn("triangle", name, quick=quick),
                                               TRIANGLE_TARGET_UM)
                                for name in dict.fromkeys([c, "adrc1-ff", "dob-smc"])}
-    designs: dict[str, dict[str, Any]] = {"default": {}, "robust_delay=0": {"robust_delay": 0}}
+    designs: dict[str, dict[str, Any]] = {"default": {}, "robust_delay=1": {"robust_delay": 1}}
     if want("resonant_10hz"):
         note("resonant_10hz")
         sc = _scenario(RESONANT)

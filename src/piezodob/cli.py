@@ -1138,7 +1138,7 @@ def _add_learn_parser(sub: Any) -> None:
                     help="learning updates: trials after the first (ilc) or periods after "
                     "the first (rc); default 10")
     lp.add_argument("--gain", type=float, default=None,
-                    help="learning gain (default 0.5 for ilc; rc: the highest of 0.3, 0.2, "
+                    help="learning gain (default 0.6 for ilc; rc: the highest of 0.3, 0.2, "
                     "0.1, 0.05 that passes the check)")
     lp.add_argument("--q-cutoff", type=float, default=None, metavar="HZ",
                     help="Q filter cutoff [Hz] (default: the highest that converges "
@@ -1148,8 +1148,10 @@ def _add_learn_parser(sub: Any) -> None:
     lp.add_argument("--robust-gain", type=float, default=0.2, metavar="FRACTION",
                     help="relative gain error the learning must tolerate besides the "
                     "model's identified bound (default 0.2)")
-    lp.add_argument("--robust-delay", type=int, default=1, metavar="SAMPLES",
-                    help="samples of unmodelled delay it must tolerate (default 1)")
+    lp.add_argument("--robust-delay", type=int, default=None, metavar="SAMPLES",
+                    help="samples of unmodelled delay it must tolerate (default 0 when "
+                    "the loop's dynamics are identified on the scenario's bench, 1 with "
+                    "--model)")
     lp.add_argument("--lead", type=int, default=None, metavar="SAMPLES",
                     help="lead of the P/PD laws (default: from the loop model) and of rc "
                     "(default 1)")

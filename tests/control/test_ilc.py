@@ -15,6 +15,7 @@ from piezodob.control.ilc import (
     convergence,
     derivatives,
     design_filter,
+    noise_cutoff,
     update,
 )
 from piezodob.errors import DataError, ParameterError
@@ -181,3 +182,25 @@ def test_bad_input_names_what_is_wrong() -> None:
         update(filt, np.zeros(5), np.zeros(6), periodic=True)
     with pytest.raises(DataError, match="index 2"):
         update(filt, np.zeros(5), [0, 0, np.nan, 0, 0], periodic=False)
+
+
+def test_noise_cutoff_stops_above_the_repeating_lines() -> None:
+    """Lines at 5, 10 and 20 Hz (1 um) under white noise (0.1 um RMS, independent in the
+    two records): learning pays up to the third-octave band holding 20 Hz and no higher
+    (the bands above hold noise only: their repeating power estimate is Re(A conj B), of
+    mean zero and a spread far below g / (2 - g) of the noise over their many bins)."""
+    n = 4000  # 0.25 Hz bins
+    t = np.arange(n) * TS
+    rep = 1e-6 * sum(np.sin(2 * math.pi * f * t + f) for f in (5.0, 10.0, 20.0))
+    rng = np.random.default_rng(7)
+    a = rep + 1e-7 * rng.standard_normal(n)
+    b = rep + 1e-7 * rng.standard_normal(n)
+    fc = noise_cutoff(a, b, TS, gain=0.6)
+    band = math.floor(3 * math.log2(20.0 / 0.25))  # third octaves from the first bin
+    assert fc == pytest.approx(0.25 * 2 ** ((band + 1) / 3), rel=1e-12)
+    # without noise learning adds nothing, so it pays in every band (up to Nyquist)
+    assert noise_cutoff(rep, rep, TS, gain=0.6) == 0.5 / TS
+    with pytest.raises(DataError, match="same length"):
+        noise_cutoff(a, b[:-1], TS, gain=0.6)
+    with pytest.raises(ParameterError, match="gain"):
+        noise_cutoff(a, b, TS, gain=2.0)

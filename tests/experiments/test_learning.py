@@ -293,3 +293,16 @@ def test_learned_table_exported_to_c_replays_bit_for_bit(setup: TrackingSetup,
                    force=setup.force)
     assert run.v.tobytes() == res.final.v.tobytes()
     assert run.x.tobytes() == res.final.x.tobytes()
+
+
+def test_the_delay_envelope_follows_where_the_model_comes_from() -> None:
+    """No unmodelled delay is required of a model identified on the very bench the
+    trials run on (its delay is in it); one sample of a model from elsewhere; an explicit
+    setting wins."""
+    from piezodob.experiments.learning import ROBUST_DELAY, LearningSettings
+
+    auto = LearningSettings()
+    assert auto.resolved(model_identified_here=True).robustness().delay == 0
+    assert auto.resolved(model_identified_here=False).robustness().delay == ROBUST_DELAY == 1
+    fixed = LearningSettings(robust_delay=2)
+    assert fixed.resolved(model_identified_here=True).robustness().delay == 2

@@ -50,6 +50,7 @@ __all__ = [
     "convergence",
     "derivatives",
     "design_filter",
+    "noise_cutoff",
     "update",
 ]
 
@@ -482,3 +483,64 @@ def derivatives(delta: Any, Ts: float, *, periodic: bool) -> np.ndarray:
             dd[:] = 0.0
         out[:, 2] = dd
     return out
+
+
+def noise_cutoff(error_a: Any, error_b: Any, Ts: float, *, gain: float,
+                 per_octave: int = 3) -> float | None:
+    """The highest frequency up to which learning pays against the noise, from two
+    errors of the same trial under independent noise.
+
+    With ``A``, ``B`` the spectra of the two errors, the noise's power per bin is
+    ``N = |A - B|^2 / 2`` (the difference holds twice one realisation's noise) and the
+    repeating error's ``R = |(A + B) / 2|^2 - N / 2``.  Learning a band where
+    ``L G = 1`` removes ``R`` and injects the noise the correction accumulates, in the
+    steady state ``g / (2 - g)`` of ``N`` (the recursion ``delta <- delta + g L e`` on
+    white noise), so it pays where ``R > g / (2 - g) N``.  Both powers are summed over
+    bands of ``1 / per_octave`` octave (a line spectrum against a flat one).
+
+    Parameters
+    ----------
+    error_a, error_b : array_like
+        The two errors ``(n,)`` [m] (windowed as the learning sees them).
+    Ts : float
+        Sampling period [s].
+    gain : float
+        The learning gain ``g`` in ``(0, 2)``.
+    per_octave : int, default 3
+        Bands per octave.
+
+    Returns
+    -------
+    float or None
+        The upper edge [Hz] of the highest band where learning pays (at most Nyquist),
+        or ``None`` when none does.
+    """
+    a = _signal("error_a", error_a)
+    b = _signal("error_b", error_b)
+    if a.size != b.size:
+        raise DataError(f"error_a and error_b must have the same length, got {a.size} and "
+                        f"{b.size}")
+    Ts = check_positive("Ts", Ts)
+    g = check_finite("gain", gain)
+    if not 0.0 < g < 2.0:
+        raise ParameterError(f"gain must be in (0, 2), got {g!r}")
+    per_octave = check_int("per_octave", per_octave, minimum=1)
+    A, B = np.fft.rfft(a), np.fft.rfft(b)
+    f = np.fft.rfftfreq(a.size, Ts)
+    noise = np.abs(A - B) ** 2 / 2.0
+    rep = np.abs((A + B) / 2.0) ** 2 - noise / 2.0
+    nyq = 0.5 / Ts
+    f_lo = max(f[1] if f.size > 1 else nyq, nyq * 2.0 ** -12)
+    n_bands = math.ceil(per_octave * math.log2(nyq / f_lo)) if nyq > f_lo else 1
+    edges = f_lo * 2.0 ** (np.arange(n_bands + 1) / per_octave)
+    edges[-1] = nyq
+    band = np.minimum(np.searchsorted(edges, f, side="right") - 1, n_bands - 1)  # -1: below
+    keep = (band >= 0) & (band < n_bands)
+    r = np.bincount(band[keep], weights=rep[keep], minlength=n_bands)
+    n = np.bincount(band[keep], weights=noise[keep], minlength=n_bands)
+    below = f < f_lo  # the lowest bins (DC): learned with the first band
+    if below.any():
+        r[0] += rep[below].sum()
+        n[0] += noise[below].sum()
+    pays = np.flatnonzero(r > g / (2.0 - g) * n)
+    return float(edges[pays[-1] + 1]) if pays.size else None

@@ -24,9 +24,9 @@ Iterative learning control (``method="ilc"``)
     or taken from a given model, the learning filter is designed
     (:func:`piezodob.control.ilc.design_filter`) and its monotone-convergence condition
     is checked *with the uncertainty bound* ``W`` (the model's identified bound and the
-    robustness envelope of ±20 % gain and one sample of unmodelled delay,
-    :class:`piezodob.control.ilc.Robustness`; above the highest frequency of the
-    identified bound, where the model was not validated, at least 100 %:
+    robustness envelope of ±20 % gain and, when the model may miss a delay, one sample
+    of unmodelled delay, :class:`piezodob.control.ilc.Robustness`; above the highest
+    frequency of the identified bound, where the model was not validated, at least 100 %:
     :class:`BandLimited`):
 
     .. math:: \max_f |Q| \left(|1 - g L G| + g |L G| W\right) < 1 .
@@ -90,7 +90,7 @@ if TYPE_CHECKING:
     from piezodob.control.shaping import FeedforwardTable, Repetitive
 
 __all__ = ["GUARD_TOLERANCE", "ILC_GAIN", "LEARN_FROM", "LEARN_RAMP", "METHODS", "RC_GAIN",
-           "RC_GAINS", "RC_LEAD", "BandLimited", "ConvergenceWarning",
+           "RC_GAINS", "RC_LEAD", "ROBUST_DELAY", "BandLimited", "ConvergenceWarning",
            "ILCRun", "LearningResult", "LearningSettings",
            "Trial", "guard_stop", "identify_loop", "iterate_ilc", "learn", "learning_window",
            "load_loop_model", "rc_convergence"]
@@ -112,13 +112,24 @@ GUARD_TOLERANCE = 0.05
 MAX_ITERATIONS = 1000
 #: the default learning gains of ILC and RC, and RC's default lead [ticks]
 #: (:class:`~piezodob.control.shaping.Repetitive`: 0.3 with a lead of 1 converges around
-#: every built-in controller on the default bench)
-ILC_GAIN = 0.5
+#: every built-in controller on the default bench).  ILC's 0.6: where ``L G = 1`` the
+#: error contracts by ``1 - g`` per trial and the correction's steady noise is
+#: ``g / (2 - g)`` of the noise's power (:func:`piezodob.control.ilc.noise_cutoff`): 0.6
+#: reaches the floor in 3-5 trials for +43 % of noise power in the learned band, 0.5 in
+#: 4-6 for +33 % (``benchmarks/bench_learning.py``: the 20 Hz raster line on the resonant
+#: stage 50x with 0.5, 57x with 0.6 in 10 trials; the 1 Hz triangle 1.7-1.8 nm either way)
+ILC_GAIN = 0.6
 RC_GAIN = 0.3
 RC_LEAD = 1
 #: the gains RC tries without a given one, the first whose check passes (else the last,
 #: then refused or warned)
 RC_GAINS = (RC_GAIN, 0.2, 0.1, 0.05)
+#: samples of unmodelled delay the design tolerates when the loop model may miss one (a
+#: given model, or trials on a variant of the bench it was identified on)
+ROBUST_DELAY = 1
+#: the noise seed of the repeat of trial 0 that measures the noise (bench seed + this:
+#: beyond every trial's seed)
+NOISE_SEED_OFFSET = MAX_ITERATIONS + 1
 
 
 class ConvergenceWarning(UserWarning):
@@ -160,10 +171,17 @@ class LearningSettings:
     q_order : int, default 4
         The order of ``Q``'s roll-off (:class:`piezodob.control.ilc.LearningFilter`), in
         ``[1, 64]``.
-    robust_gain, robust_delay : float and int, default 0.2 and 1
-        The robustness envelope the design and the check require besides the model's
-        identified bound (:class:`piezodob.control.ilc.Robustness`): a relative gain
-        error in ``[0, 1)`` and samples of unmodelled delay.
+    robust_gain : float, default 0.2
+        The relative gain error in ``[0, 1)`` the design and the check require besides
+        the model's identified bound (:class:`piezodob.control.ilc.Robustness`).
+    robust_delay : int or None, default None
+        Samples of unmodelled delay they require.  ``None``: 0 when the loop model was
+        identified on the very bench the trials run on (its delay is then in the model,
+        and its identified bound covers the rest), 1 otherwise (a given model, or
+        trials on a variant of the bench the model was identified on): an unmodelled
+        sample of delay costs 36 degrees of phase at 100 Hz and 90 at 250 Hz, so
+        requiring it caps ``Q`` near 170 Hz, which a stage whose mode sits near Nyquist
+        needs to learn above (``docs/theory.md`` §17).
 
     Raises
     ------
@@ -184,7 +202,7 @@ class LearningSettings:
     guard_tolerance: float = GUARD_TOLERANCE
     q_order: int = 4
     robust_gain: float = 0.2
-    robust_delay: int = 1
+    robust_delay: int | None = None
 
     def __post_init__(self) -> None:
         from piezodob.control.ilc import LAWS
@@ -229,7 +247,16 @@ class LearningSettings:
         bound."""
         from piezodob.control.ilc import Robustness
 
-        return Robustness(self.robust_gain, self.robust_delay)
+        return Robustness(self.robust_gain,
+                          ROBUST_DELAY if self.robust_delay is None else self.robust_delay)
+
+    def resolved(self, model_identified_here: bool) -> LearningSettings:
+        """These settings with ``robust_delay`` decided (0 for a model identified on the
+        very bench the trials run on, else :data:`ROBUST_DELAY`) when it is ``None``."""
+        if self.robust_delay is not None:
+            return self
+        return dataclasses.replace(self, robust_delay=0 if model_identified_here
+                                   else ROBUST_DELAY)
 
 
 @dataclass(eq=False)
@@ -484,9 +511,11 @@ class BandLimited:
         return np.where(f > self.model.bound_freq_hz[-1], np.maximum(w, OUT_OF_BAND_BOUND), w)
 
 
-def _design(settings: LearningSettings, dyn: DynamicsModel
+def _design(settings: LearningSettings, dyn: DynamicsModel, noise_hz: float | None = None
             ) -> tuple[LearningFilter, ConvergenceCheck]:
-    """The learning filter and its convergence check; refuse or warn on failure."""
+    """The learning filter and its convergence check; refuse or warn on failure.
+    ``noise_hz``: with the automatic cutoff, at most this (where learning stops paying
+    against the noise: :func:`piezodob.control.ilc.noise_cutoff`)."""
     from piezodob.control.ilc import convergence, design_filter
 
     model = BandLimited(dyn)
@@ -495,6 +524,8 @@ def _design(settings: LearningSettings, dyn: DynamicsModel
                          q_cutoff_hz=settings.q_cutoff_hz,
                          q_order=settings.q_order, kp=settings.kp, kd=settings.kd,
                          lead=settings.lead, robustness=settings.robustness())
+    if settings.q_cutoff_hz is None and noise_hz is not None and noise_hz < filt.q_cutoff_hz:
+        filt = dataclasses.replace(filt, q_cutoff_hz=noise_hz)
     check = convergence(filt, model, robustness=settings.robustness())
     _enforce(check, f"the {filt.law} learning law (gain {filt.gain:g}, Q cutoff "
              f"{filt.q_cutoff_hz:.4g} Hz)", "lower the gain or the Q cutoff", settings)
@@ -601,7 +632,7 @@ def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc"
           kd: float = 0.0, model: DynamicsModel | None = None,
           on_nonmonotone: str = "refuse", guard: bool = True,
           guard_tolerance: float = GUARD_TOLERANCE, q_order: int = 4,
-          robust_gain: float = 0.2, robust_delay: int = 1, quick: bool = False,
+          robust_gain: float = 0.2, robust_delay: int | None = None, quick: bool = False,
           variant: Variant | None = None, gains: Mapping[str, float] | None = None,
           setup: TrackingSetup | None = None,
           progress: Progress | None = None) -> LearningResult:
@@ -676,6 +707,7 @@ def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc"
     else:
         source = "given"
     _check_model(model, st)
+    settings = settings.resolved(source == "identified" and v == Variant())
     meta = {"scenario": sc.name, "controller": controller_name, "method": method,
             "law": law if method == "ilc" else "rc", "quick": quick, "Ts": st.bench.Ts}
     runner = _learn_ilc if method == "ilc" else _learn_rc
@@ -722,7 +754,7 @@ class ILCRun:
 def iterate_ilc(trial: Callable[[int, np.ndarray], Trial], filt: LearningFilter, n: int,
                 iterations: int, *, weight: np.ndarray | None = None, guard: bool = True,
                 guard_tolerance: float = GUARD_TOLERANCE,
-                progress: Progress | None = None) -> ILCRun:
+                progress: Progress | None = None, first: Trial | None = None) -> ILCRun:
     """Iterate trials and learning updates (the ILC loop, whatever runs a trial).
 
     Trial ``j`` is ``trial(j, delta_j)`` with ``delta_0 = 0`` and ``delta_{j+1} =
@@ -748,6 +780,8 @@ def iterate_ilc(trial: Callable[[int, np.ndarray], Trial], filt: LearningFilter,
         Relative growth the guard counts.
     progress : callable, optional
         Called after each trial with a short message.
+    first : Trial, optional
+        Trial 0 if it has already run (``trial(0, zeros)``).
 
     Returns
     -------
@@ -757,7 +791,7 @@ def iterate_ilc(trial: Callable[[int, np.ndarray], Trial], filt: LearningFilter,
 
     w = np.ones(n) if weight is None else np.asarray(weight, dtype=float)
     delta = np.zeros(n)
-    trials, deltas = [trial(0, delta)], [delta]
+    trials, deltas = [trial(0, delta) if first is None else first], [delta]
     best, stopped = 0, "completed"
     for j in range(1, iterations + 1):
         delta = update(filt, delta, w * trials[-1].error, periodic=False)
@@ -776,11 +810,12 @@ def iterate_ilc(trial: Callable[[int, np.ndarray], Trial], filt: LearningFilter,
 def _learn_ilc(sc: Scenario, name: str, settings: LearningSettings, bench: _Bench,
                model: DynamicsModel, source: str, meta: dict[str, Any], quick: bool,
                progress: Progress | None) -> LearningResult:
+    from piezodob.control.ilc import noise_cutoff
     from piezodob.control.shaping import Shaped
 
-    filt, check = _design(settings, model)
     Ts, seed0 = bench.setup.bench.Ts, bench.setup.bench.seed
     n = round(bench.setup.duration / Ts)
+    window = learning_window(np.arange(n) * Ts)
 
     def trial(j: int, delta: np.ndarray) -> Trial:
         ctrl = (bench.controller if j == 0
@@ -790,10 +825,20 @@ def _learn_ilc(sc: Scenario, name: str, settings: LearningSettings, bench: _Benc
         return Trial(_measured_error(res), it["measured_rms_error_um"],
                      {"iteration": it, "run": res})
 
+    first, noise_hz = trial(0, np.zeros(n)), None
+    if settings.q_cutoff_hz is None:
+        # trial 0 again under other noise: where the repeating error is above the noise
+        if progress:
+            progress(f"{sc.name}: trial 0 again, for the noise")
+        again = _measured_error(bench.run(bench.controller, seed0 + NOISE_SEED_OFFSET))
+        noise_hz = noise_cutoff(window * first.error, window * again, Ts,
+                                gain=ILC_GAIN if settings.gain is None else settings.gain)
+    filt, check = _design(settings, model, noise_hz)
+    meta = {**meta, "noise_cutoff_hz": noise_hz}
     sub = None if progress is None else (lambda m: progress(f"{sc.name}: {m}"))
-    run = iterate_ilc(trial, filt, n, settings.iterations,
-                      weight=learning_window(np.arange(n) * Ts), guard=settings.guard,
-                      guard_tolerance=settings.guard_tolerance, progress=sub)
+    run = iterate_ilc(trial, filt, n, settings.iterations, weight=window,
+                      guard=settings.guard, guard_tolerance=settings.guard_tolerance,
+                      progress=sub, first=first)
     iters = [t.info["iteration"] for t in run.trials]
     table = _table(run.deltas[run.best], Ts, False, {**meta, "iteration": run.best})
     return LearningResult(sc.name, name, settings, quick, bench.variant, model, source,
