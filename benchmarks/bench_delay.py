@@ -4,17 +4,18 @@ one sample of computation delay applied (``[bench] delay = true``).
 
     python benchmarks/bench_delay.py [--scenarios sine,staircase,force-dob-on]
                                      [--seeds 0,1,2] [--controllers pid-ff,...] [--full]
-                                     [--scale 1.2,0.8,1.2 | --corners]
+                                     [--scale 1.2,0.8,1.2 | --corners] [--delay-free]
+                                     [--compensate true|false] [--same-gains] [--shipped]
 
 Prints one JSON object: per scenario, controller and noise seed the RMS tracking error
 [um] untold and told (``--delay-free``: also untold on the bench without the delay;
 ``--compensate true|false``: the told sliding-mode controllers' ``compensate`` instead
-of their default; ``--same-gains``: the told first-order SMCs with the untold gains),
-their ratio told / untold (worst over the seeds), and the CPU and
-wall time of the run (the quick settings unless ``--full``).  ``--scale`` multiplies the
-plant's ``m, c, k`` (the controllers keep the nominal model); ``--corners`` runs the eight
-+-20 % corners (the first seed) and prints, per scenario and controller, the worst told
-and untold RMS over them.  ``docs/theory.md`` §7.5 quotes it.
+of their default; ``--same-gains``: the told first-order SMCs with the untold gains;
+``--shipped``: the shipped tuned gains), their ratio told / untold (worst over the
+seeds), and the CPU and wall time of the run (the quick settings unless ``--full``).
+``--scale`` multiplies the plant's ``m, c, k`` (the controllers keep the nominal model);
+``--corners`` runs the eight +-20 % corners (the first seed) and prints, per scenario and
+controller, the worst told and untold RMS over them.  ``docs/theory.md`` §7.5 quotes it.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from piezodob.experiments.gains import gain_specs
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import build_controller
 from piezodob.experiments.runner import force_of, model_for, reference_of
+from piezodob.experiments.tuning import shipped_gains
 from piezodob.sim import simulate
 
 CONTROLLERS = ("pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
@@ -41,12 +43,13 @@ SCENARIOS = ("sine", "staircase", "force-dob-on")
 
 def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: bool = True,
                 scale: dict[str, float] | None = None, compensate: bool | None = None,
-                delay_free: bool = False, same_gains: bool = False
+                delay_free: bool = False, same_gains: bool = False, shipped: bool = False
                 ) -> dict[str, tuple[float, ...]]:
     """RMS error [um] ``(untold, told)`` per controller on ``scenario`` with the bench's
     delay applied and noise seed ``seed`` (and, with ``delay_free``, the untold one on
     the bench without the delay third; ``same_gains``: the told first-order SMCs with the
-    untold defaults' ``eta1, L, gamma``, not their delay-1 defaults); ``scale``
+    untold defaults' ``eta1, L, gamma``, not their delay-1 defaults; ``shipped``: every
+    controller, told and untold, with the shipped tuned gains); ``scale``
     multiplies the plant's ``m, c, k``
     (the truth; the controllers keep the nominal model); ``compensate`` is given to the
     told sliding-mode controllers (None: their default)."""
@@ -58,6 +61,7 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
     plant = scaled_plant(bench.plant, **scale) if scale else bench.plant
     ref = reference_of(data)
     on = data.get("observer", {}).get("on", 0.0)
+    tuned = shipped_gains() if shipped else {}
     out: dict[str, tuple[float, ...]] = {}
     for name in controllers:
         rms = []
@@ -65,8 +69,8 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
         for told, bd in ((0, True), (1, True)) + (((0, False),) if delay_free else ()):
             extra = {"compensate": compensate} if told and smc and compensate is not None \
                 else None
-            gains = None
-            if told and same_gains and name.endswith("smc1"):
+            gains = tuned.get(name) if shipped else None
+            if told and same_gains and not shipped and name.endswith("smc1"):
                 untold = build_controller(name, model, Ts=bench.Ts, observer_on=on)
                 gains = {g.name: float(getattr(untold, g.name)) for g in gain_specs(name)
                          if g.name in ("eta1", "L", "gamma")}
@@ -93,6 +97,8 @@ def main() -> None:
                     help="the told sliding-mode controllers' compensate")
     ap.add_argument("--same-gains", action="store_true",
                     help="the told first-order SMCs with the untold defaults' gains")
+    ap.add_argument("--shipped", action="store_true",
+                    help="the shipped tuned gains (experiments/tuned.toml) told and untold")
     ap.add_argument("--delay-free", action="store_true",
                     help="also the untold controllers on the bench without the delay")
     a = ap.parse_args()
@@ -122,12 +128,13 @@ def main() -> None:
                           "cpu_s": round(time.process_time() - c0, 2)}))
         return
     result: dict[str, Any] = {"seeds": seeds, "quick": not a.full, "scale": scale,
-                              "compensate": a.compensate, "scenarios": {}}
+                              "compensate": a.compensate, "shipped": a.shipped,
+                              "scenarios": {}}
     for scen in a.scenarios.split(","):
         per: dict[str, Any] = {c: {"untold": [], "told": []} for c in ctrls}
         for seed in seeds:
             for c, r in told_untold(scen, ctrls, seed, not a.full, scale, comp,
-                                    a.delay_free, a.same_gains).items():
+                                    a.delay_free, a.same_gains, a.shipped).items():
                 per[c]["untold"].append(r[0])
                 per[c]["told"].append(r[1])
                 if a.delay_free:
