@@ -18,7 +18,7 @@ import pytest
 from piezodob import cli
 from piezodob.control.basic import OpenLoop
 from piezodob.control.dynamics import DynamicsModel
-from piezodob.control.ilc import convergence, design_filter
+from piezodob.control.ilc import convergence, design_filter, guard_stop
 from piezodob.errors import DeviceConnectionError, GCSError, UsageError
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.csvdata import VXRecord
@@ -27,7 +27,7 @@ from piezodob.experiments.modelio import save_model
 from piezodob.hw import gcs
 from piezodob.hw.axis import Axis
 from piezodob.hw.client import SocketLink, connect
-from piezodob.hw.learn import _guard_stop, first_order_fit, learn
+from piezodob.hw.learn import first_order_fit, learn
 from piezodob.hw.server import ServerFault, SimController
 from piezodob.hw.stage import travel
 from piezodob.hw.tables import ramp
@@ -123,13 +123,14 @@ def test_first_order_fit_recovers_a_first_order_loop() -> None:
 
 
 def test_the_guard_rule() -> None:
-    assert _guard_stop([1.0, 0.5, 0.6], 0.05) is None  # one growth
-    assert "two iterations" in (_guard_stop([1.0, 0.5, 0.6, 0.7], 0.05) or "")
-    assert _guard_stop([1.0, 0.5, 0.52, 0.54], 0.05) is None  # within the noise's 5 %
-    assert "iteration 0" in (_guard_stop([1.0, 1.2], 0.05) or "")
+    assert guard_stop([1.0, 0.5, 0.6], 0.05, what="iteration") is None  # one growth
+    assert "two iterations" in (guard_stop([1.0, 0.5, 0.6, 0.7], 0.05, what="iteration")
+                                or "")
+    assert guard_stop([1.0, 0.5, 0.52, 0.54], 0.05) is None  # within the noise's 5 %
+    assert "first iteration's" in (guard_stop([1.0, 1.2], 0.05, what="iteration") or "")
     # growth within the non-repeating scatter of the iterations is not counted
-    assert _guard_stop([1.0, 0.04, 0.043, 0.05], 0.05, [0.1, 0.01, 0.01, 0.01]) is None
-    assert _guard_stop([1.0, 0.04, 0.06, 0.08], 0.05, [0.1, 0.01, 0.01, 0.01])
+    assert guard_stop([1.0, 0.04, 0.043, 0.05], 0.05, [0.1, 0.01, 0.01, 0.01]) is None
+    assert guard_stop([1.0, 0.04, 0.06, 0.08], 0.05, [0.1, 0.01, 0.01, 0.01])
 
 
 def test_servo_on_learning_converges_and_leaves_the_servo_as_it_was(

@@ -42,6 +42,7 @@ from piezodob._validation import check_finite, check_in_range, check_int, check_
 from piezodob.errors import DataError, ParameterError
 
 __all__ = [
+    "GUARD_TOLERANCE",
     "LAWS",
     "ConvergenceCheck",
     "LearningFilter",
@@ -50,6 +51,7 @@ __all__ = [
     "convergence",
     "derivatives",
     "design_filter",
+    "guard_stop",
     "noise_cutoff",
     "update",
 ]
@@ -58,6 +60,9 @@ __all__ = [
 LAWS = ("inverse", "p", "pd")
 Law = Literal["inverse", "p", "pd"]
 
+#: relative growth of the error from one trial to the next that the divergence guard
+#: counts as growth (the trial-to-trial scatter of a noisy RMS is below it)
+GUARD_TOLERANCE = 0.05
 #: the robust condition's margin: rho_W <= 1 - MARGIN where Q passes (design)
 MARGIN = 0.1
 #: frequencies of the convergence check, per decade, from 1e-3 of Nyquist to Nyquist
@@ -544,3 +549,38 @@ def noise_cutoff(error_a: Any, error_b: Any, Ts: float, *, gain: float,
         n[0] += noise[below].sum()
     pays = np.flatnonzero(r > g / (2.0 - g) * n)
     return float(edges[pays[-1] + 1]) if pays.size else None
+
+
+def guard_stop(history: list[float], tol: float = GUARD_TOLERANCE,
+               scatter: list[float] | None = None, *, what: str = "trial") -> str | None:
+    """Why the divergence guard stops the learning after the last trial (``None``: go
+    on): the last error exceeds the first's (learning made it worse than not learning),
+    or it grew twice in a row, each time by more than ``tol`` of the one before plus that
+    trial's ``scatter`` (the part of its error that does not repeat, when it is measured:
+    the noise's own scatter is not growth).
+
+    Parameters
+    ----------
+    history : list of float
+        The watched error (an RMS) of each trial so far, the first (unlearned) first.
+    tol : float, default GUARD_TOLERANCE
+        Relative growth that counts.
+    scatter : list of float, optional
+        Per trial, an allowance added to the growth threshold (default none).
+    what : str, default "trial"
+        What a trial is called in the reason ("trial", "iteration").
+
+    Returns
+    -------
+    str or None
+        The reason, one line.
+    """
+    if len(history) >= 2 and history[-1] > history[0]:
+        return (f"guard: the measured error {history[-1]:.4g} um exceeds the first "
+                f"{what}'s {history[0]:.4g} um")
+    sc = [0.0] * len(history) if scatter is None else scatter
+    if len(history) >= 3 and all(history[-i] > (1.0 + tol) * history[-i - 1] + sc[-i]
+                                 for i in (1, 2)):
+        return (f"guard: the measured error grew for two {what}s in a row "
+                f"({history[-3]:.4g} -> {history[-2]:.4g} -> {history[-1]:.4g} um)")
+    return None

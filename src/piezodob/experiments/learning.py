@@ -76,6 +76,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from piezodob._validation import check_finite, check_int, check_positive
+from piezodob.control.ilc import GUARD_TOLERANCE, guard_stop
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.experiments.config import WINDOW_SKIP, Scenario, ScenarioError
 from piezodob.experiments.evaluate import TrackingSetup, Variant
@@ -105,9 +106,6 @@ ON_NONMONOTONE = ("refuse", "warn")
 LEARN_FROM = 0.1
 #: the raised-cosine ramp of the learning window after :data:`LEARN_FROM` [s]
 LEARN_RAMP = 0.1
-#: relative growth of the measured error from one trial to the next that the guard
-#: counts as growth (the trial-to-trial scatter of the noise is below it)
-GUARD_TOLERANCE = 0.05
 #: most trials (or periods) one learning runs
 MAX_ITERATIONS = 1000
 #: the default learning gains of ILC and RC, and RC's default lead [ticks]
@@ -590,32 +588,6 @@ def _iteration(j: int, seed: int, metrics: dict[str, Any], res: SimulationResult
             "measured_rms_error_um": _measured_rms_um(res),
             "delta_rms_um": float(np.sqrt(np.mean(delta**2))) * 1e6,
             "delta_max_um": float(np.max(np.abs(delta))) * 1e6}
-
-
-def guard_stop(history: list[float], tol: float = GUARD_TOLERANCE) -> str | None:
-    """Why the divergence guard stops after the last trial (``None``: go on).
-
-    Parameters
-    ----------
-    history : list of float
-        The watched error of each trial so far, trial 0 first.
-    tol : float
-        Relative growth that counts.
-
-    Returns
-    -------
-    str or None
-        The reason: the last error exceeds trial 0's, or it grew (each time by more
-        than ``tol`` of the one before) over the last two trials.
-    """
-    if len(history) >= 2 and history[-1] > history[0]:
-        return (f"guard: the measured error {history[-1]:.4g} um exceeds the first "
-                f"trial's {history[0]:.4g} um")
-    if len(history) >= 3 and all(history[-i] > (1.0 + tol) * history[-i - 1]
-                                 for i in (1, 2)):
-        return (f"guard: the measured error grew for two trials in a row "
-                f"({history[-3]:.4g} -> {history[-2]:.4g} -> {history[-1]:.4g} um)")
-    return None
 
 
 def _table(delta: np.ndarray, Ts: float, periodic: bool,

@@ -90,6 +90,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from piezodob.control.ilc import GUARD_TOLERANCE, guard_stop
 from piezodob.errors import DataError, ModelRangeWarning, UsageError
 from piezodob.hw.axis import Axis, Session, driven
 from piezodob.hw.tables import parse_reference, table_rate
@@ -105,8 +106,6 @@ __all__ = ["GUARD_TOLERANCE", "MAX_ITERATIONS", "LearnOutcome", "first_order_fit
 
 Progress = Callable[[str], None]
 
-#: Relative growth of the error from one iteration to the next that the guard counts.
-GUARD_TOLERANCE = 0.05
 #: The most learning iterations of one run.
 MAX_ITERATIONS = 200
 #: The learning gain by default (model inverse; P-type).
@@ -261,23 +260,6 @@ def _file_dynamics(model_path: str | Path | None, servo: str) -> DynamicsModel |
 
     entry = load_all_dynamics(model_path).get(HW_LOOPS[servo])
     return None if entry is None else entry[0]
-
-
-def _guard_stop(history: list[float], tol: float, scatter: list[float] | None = None
-                ) -> str | None:
-    """Why the guard stops after the last iteration (``None``: go on): the error grew
-    twice in a row, each time by more than ``tol`` of the previous one plus that
-    iteration's ``scatter`` (its part that does not repeat between periods: the noise's
-    own scatter is not growth), or it exceeds iteration 0's."""
-    if len(history) >= 2 and history[-1] > history[0]:
-        return (f"guard: the error {history[-1]:.4g} um exceeds iteration 0's "
-                f"{history[0]:.4g} um")
-    sc = scatter if scatter is not None else [0.0] * len(history)
-    if len(history) >= 3 and all(history[-i] > (1.0 + tol) * history[-i - 1] + sc[-i]
-                                 for i in (1, 2)):
-        return (f"guard: the error grew for two iterations in a row "
-                f"({history[-3]:.4g} -> {history[-2]:.4g} -> {history[-1]:.4g} um)")
-    return None
 
 
 def _inward(lo: float, hi: float) -> tuple[float, float]:
@@ -516,9 +498,9 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
                 progress(f"learn: iteration {j}/{iterations}: RMS "
                          f"{it['rms_error_um']:.4g} um, max {it['max_error_um']:.4g} um"
                          + (f" ({n_clip} points clipped)" if n_clip else ""))
-                if j > 0 and guard and (why := _guard_stop(
+                if j > 0 and guard and (why := guard_stop(
                         history, guard_tolerance,
-                        [it["nonrepeatable_rms_um"] for it in iters])):
+                        [it["nonrepeatable_rms_um"] for it in iters], what="iteration")):
                     stopped = why
                     break
                 if j == iterations:
