@@ -24,7 +24,7 @@ def test_builtins_parse_and_quick_scales_times() -> None:
     assert builtin_names() == ["faults-dropout", "faults-nan", "faults-saturation",
                                "faults-spike", "faults-stuck", "force-dob-late",
                                "force-dob-on", "identification", "multisine", "sine",
-                               "staircase", "triangle"]
+                               "staircase", "triangle", "triangle-resonant"]
     sc = load_scenario("force-dob-late")
     full, quick = sc.timed(False), sc.timed(True)
     assert full["force"]["t_on"] == 23.0 and full["observer"]["on"] == 47.0
