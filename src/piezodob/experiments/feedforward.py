@@ -27,7 +27,11 @@ to ``f_max_hz``); the order is selected on one more realisation.  ``G(1) = 1`` i
 imposed: every built-in closed loop passes constants exactly (integral action, or the
 disturbance observer's estimate of a constant), and the open loop's DC error is the
 hysteresis model's, which the inverse of a linear model cannot fix; an identified
-``G(1) != 1`` would move every set point by ``1 / G(1) - 1``.
+``G(1) != 1`` would move every set point by ``1 / G(1) - 1``.  ``weighting =
+"reference"`` weighs each line by the run's reference amplitude there (the run's error
+is the model's relative error times the reference, line by line), imposes ``G(1) = 1``
+inside the fit and selects the order by parsimony on the weighted validation error
+(docs/theory.md §15: better for loops that are nearly linear, worse for the others).
 """
 
 from __future__ import annotations
