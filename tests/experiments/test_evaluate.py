@@ -195,3 +195,20 @@ def test_gains_the_constructor_rejects_are_refused_when_the_scenario_is_parsed()
               bench={"Ts": 2e-4})
     with pytest.raises(ScenarioError, match=r"controller 'mdob-smc1' with its gains"):
         _scenario(controllers=["mdob-smc1"], gains={"mdob-smc1": {"L": 4000.0}})
+
+
+def test_a_scenario_with_feedforward_is_refused_by_the_studies() -> None:
+    """tune, montecarlo and learn build their runs through TrackingSetup: a scenario's
+    [feedforward] (which only simulate and reproduce apply) is refused there, not
+    silently dropped."""
+    import copy
+
+    from piezodob.errors import ScenarioError
+    from piezodob.experiments.config import load_scenario, parse_scenario
+    from piezodob.experiments.evaluate import TrackingSetup
+
+    data = copy.deepcopy(load_scenario("staircase").data)
+    data["feedforward"] = {"kind": "inverse-dynamics"}
+    sc = parse_scenario(data, "<test>")
+    with pytest.raises(ScenarioError, match=r"\[feedforward\] shapes the reference"):
+        TrackingSetup.from_scenario(sc, quick=True)

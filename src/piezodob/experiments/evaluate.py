@@ -192,6 +192,11 @@ class TrackingSetup:
         if scenario.kind != "tracking":
             raise ScenarioError(f"{scenario.source}: a tracking scenario is needed, got kind "
                                 f"{scenario.kind!r}")
+        if "feedforward" in scenario.data:
+            raise ScenarioError(
+                f"{scenario.source}: [feedforward] shapes the reference in simulate and "
+                "reproduce only; tune, montecarlo and learn evaluate the controller alone "
+                "(remove the table, or replay a learned table with simulate --feedforward)")
         data = scenario.timed(quick)
         bench = bench_from(data.get("bench", {}), data.get("plant", {}))
         mdl = model if model is not None else model_for(data, None, bench, scenario.source,
