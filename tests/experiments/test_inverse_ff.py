@@ -262,7 +262,7 @@ def test_reference_weighting_recovers_the_linear_open_loop_too(linear_bench) -> 
 
 
 def test_an_unknown_weighting_is_refused_naming_it() -> None:
-    with pytest.raises(ParameterError, match="weighting.*'flat'"):
+    with pytest.raises(ParameterError, match=r"weighting.*'flat'"):
         FeedforwardSpec("inverse-dynamics", weighting="flat")
     sc = load_scenario("staircase")
     with pytest.raises(ScenarioError, match="weighting"):
