@@ -33,8 +33,8 @@ from piezodob.experiments.gains import gain_specs
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import build_controller
 from piezodob.experiments.runner import force_of, model_for, reference_of
-from piezodob.experiments.tuning import shipped_gains
 from piezodob.sim import simulate
+from piezodob.studies.tuning import shipped_gains
 
 CONTROLLERS = ("pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "smc1",
                "dob-smc1", "mdob-smc1")

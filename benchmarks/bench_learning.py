@@ -49,8 +49,8 @@ import time
 from typing import Any
 
 from piezodob.experiments.config import Scenario, apply_overrides, load_scenario
-from piezodob.experiments.evaluate import TrackingSetup, Variant
-from piezodob.experiments.learning import GUARD_TOLERANCE, identify_loop, learn
+from piezodob.studies.evaluate import TrackingSetup, Variant
+from piezodob.studies.learning import GUARD_TOLERANCE, identify_loop, learn
 
 TRIANGLE_TARGET_UM = 0.006
 FACTOR_TARGET = 50.0

@@ -53,8 +53,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from piezodob.experiments.config import apply_overrides, load_scenario
-from piezodob.experiments.montecarlo import MonteCarloStudy, run_montecarlo
-from piezodob.experiments.spread import load_spread
+from piezodob.studies.montecarlo import MonteCarloStudy, run_montecarlo
+from piezodob.studies.spread import load_spread
 
 
 def _spin(n: int) -> float:

@@ -22,10 +22,10 @@ import sys
 import time
 
 from piezodob.experiments.config import apply_overrides, load_scenario
-from piezodob.experiments.evaluate import TrackingSetup, evaluate
 from piezodob.experiments.gains import gain_specs
 from piezodob.experiments.registry import CONTROLLERS
-from piezodob.experiments.tuning import tune
+from piezodob.studies.evaluate import TrackingSetup, evaluate
+from piezodob.studies.tuning import tune
 
 TARGETS_UM = {"sine": 0.004, "multisine": 0.008, "force-dob-on": 0.006}
 MDOB_SINE_TARGET_UM = 0.010

@@ -18,9 +18,9 @@ import json
 import time
 
 from piezodob.experiments.config import builtin_names, load_scenario
-from piezodob.experiments.evaluate import TrackingSetup, evaluate
 from piezodob.experiments.gains import gain_specs
 from piezodob.experiments.registry import CONTROLLERS
+from piezodob.studies.evaluate import TrackingSetup, evaluate
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,7 +14,8 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "piezodob"
 PACKAGES = ["piezodob.hysteresis", "piezodob.plants", "piezodob.control", "piezodob.sim",
-            "piezodob.experiments", "piezodob.export", "piezodob.report", "piezodob.errors"]
+            "piezodob.experiments", "piezodob.studies", "piezodob.export", "piezodob.report",
+            "piezodob.errors"]
 
 
 def _public() -> list[tuple[str, object]]:

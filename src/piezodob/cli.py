@@ -30,7 +30,7 @@ from piezodob.errors import (
 )
 
 if TYPE_CHECKING:
-    from piezodob.experiments.montecarlo import MonteCarloStudy
+    from piezodob.studies.montecarlo import MonteCarloStudy
 
 __all__ = ["main"]
 
@@ -634,8 +634,8 @@ def _mc_gains(arg: str | None, controller: str) -> dict[str, float] | None:
 def _mc_study(args: argparse.Namespace, n: int, batch: int | None = None
               ) -> MonteCarloStudy:
     from piezodob.experiments.config import load_scenario
-    from piezodob.experiments.montecarlo import MonteCarloStudy
-    from piezodob.experiments.spread import load_spread
+    from piezodob.studies.montecarlo import MonteCarloStudy
+    from piezodob.studies.spread import load_spread
 
     sc = load_scenario(args.scenario)
     spread = load_spread(args.spread)
@@ -647,10 +647,10 @@ def _mc_study(args: argparse.Namespace, n: int, batch: int | None = None
 @_interruptible
 def _cmd_montecarlo(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob._io import atomic_write
-    from piezodob.experiments.mcstore import MANIFEST
-    from piezodob.experiments.montecarlo import MAX_SEED, parse_dask_address, run_montecarlo
     from piezodob.experiments.runner import dumps
     from piezodob.report.montecarlo import write_montecarlo_report
+    from piezodob.studies.mcstore import MANIFEST
+    from piezodob.studies.montecarlo import MAX_SEED, parse_dask_address, run_montecarlo
 
     if args.n < 1:
         raise UsageError(f"--n must be >= 1, got {_short_int(args.n)}")
@@ -698,12 +698,12 @@ def _cmd_montecarlo(args: argparse.Namespace, progress: _Progress) -> int:
 
 def _cmd_simulate_sample(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.metrics import tracking_metrics
-    from piezodob.experiments.montecarlo import sample_metrics, worker_setup
     from piezodob.experiments.runner import dumps
+    from piezodob.studies.montecarlo import sample_metrics, worker_setup
 
     if args.sample is None or args.spread is None:
         raise UsageError("--sample and --spread go together (re-run one Monte Carlo sample)")
-    from piezodob.experiments.montecarlo import MAX_SEED
+    from piezodob.studies.montecarlo import MAX_SEED
 
     if args.sample < 0:
         raise UsageError(f"--sample must be >= 0, got {_short_int(args.sample)}")
@@ -717,7 +717,7 @@ def _cmd_simulate_sample(args: argparse.Namespace, progress: _Progress) -> int:
     study = _mc_study(args, args.sample + 1)
     info = sample_metrics(study, args.sample)
     setup = worker_setup(study.scenario, study.quick)
-    from piezodob.experiments.evaluate import Variant
+    from piezodob.studies.evaluate import Variant
 
     res = setup.run(study.controller, study.gains, Variant(**info["variant"]),
                     info["noise_seed"])
@@ -1010,7 +1010,7 @@ def _add_tune_parser(sub: Any) -> None:
 
 
 def _gain_tables(spec: str) -> dict[str, dict[str, float]]:
-    from piezodob.experiments.tuning import read_gains_file, shipped_gains
+    from piezodob.studies.tuning import read_gains_file, shipped_gains
 
     return shipped_gains() if spec == "tuned" else read_gains_file(spec)
 
@@ -1038,7 +1038,8 @@ def _short_int(n: int) -> str:
 @_interruptible
 def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.runner import dumps
-    from piezodob.experiments.tuning import (
+    from piezodob.report.tuning import before_after_table, write_outputs
+    from piezodob.studies.tuning import (
         DEFAULT_WORKLOAD,
         MAX_SEED,
         ROBUST_SETS,
@@ -1052,7 +1053,6 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
         tune,
         workload_from_names,
     )
-    from piezodob.report.tuning import before_after_table, write_outputs
 
     bounds = {}
     for item in args.bounds:
@@ -1179,9 +1179,9 @@ def _add_learn_parser(sub: Any) -> None:
 @_interruptible
 def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.config import apply_overrides, load_scenario
-    from piezodob.experiments.learning import LearningSettings, learn, load_loop_model
     from piezodob.experiments.runner import dumps, resolve_controllers
     from piezodob.report.learning import iteration_table, write_outputs
+    from piezodob.studies.learning import LearningSettings, learn, load_loop_model
 
     settings = LearningSettings(  # refuse bad settings before any simulation
         method=args.method, law=args.law, iterations=args.iterations, gain=args.gain,

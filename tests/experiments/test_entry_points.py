@@ -107,8 +107,8 @@ def test_reading_a_scenario_imports_nothing(tmp_path: Path, clean_modules) -> No
     """A module that fails on import: the scenario reads, and a study or a bench of it
     builds, without importing it (before: imported when read, refused)."""
     from piezodob.experiments.config import load_scenario
-    from piezodob.experiments.montecarlo import MonteCarloStudy
-    from piezodob.experiments.spread import load_spread
+    from piezodob.studies.montecarlo import MonteCarloStudy
+    from piezodob.studies.spread import load_spread
 
     path = _scenario(tmp_path, "ep_lazy", "make", body="raise RuntimeError('imported!')\n")
     sc = load_scenario(str(path))

@@ -27,8 +27,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from piezodob.cli import main
-from piezodob.experiments.mcstore import MANIFEST, ResultStore, StoreError
-from piezodob.experiments.montecarlo import MonteCarloError
+from piezodob.studies.mcstore import MANIFEST, ResultStore, StoreError
+from piezodob.studies.montecarlo import MonteCarloError
 
 SRC = str(Path(__file__).resolve().parents[2] / "src")
 
@@ -120,7 +120,7 @@ def test_n_is_refused_by_a_memory_estimate(tmp_path: Path, capsys) -> None:
 
 def test_workers_are_bounded(tmp_path: Path, capsys) -> None:
     """Before: as many processes as asked (each a few hundred MB) were started."""
-    from piezodob.experiments.montecarlo import max_workers
+    from piezodob.studies.montecarlo import max_workers
 
     n = max_workers() + 1
     assert main(["montecarlo", "sine", "--controller", "ff", "--n", "2", "--spread",
@@ -149,7 +149,7 @@ def test_malformed_dask_addresses_are_refused(tmp_path: Path, capsys, address: s
 
 
 def test_dask_address_forms() -> None:
-    from piezodob.experiments.montecarlo import parse_dask_address
+    from piezodob.studies.montecarlo import parse_dask_address
 
     assert parse_dask_address("tcp://127.0.0.1:8786") == ("127.0.0.1", 8786)
     assert parse_dask_address("sched.example.org:1") == ("sched.example.org", 1)
@@ -198,7 +198,7 @@ def silent_peer() -> Iterator[str]:
 def test_a_peer_that_is_not_a_scheduler_is_refused(garbage_peer: str, silent_peer: str,
                                                    tmp_path: Path) -> None:
     """Before: the client tried to allocate what the garbage said, or waited for good."""
-    from piezodob.experiments.montecarlo import probe_scheduler
+    from piezodob.studies.montecarlo import probe_scheduler
 
     with pytest.raises(MonteCarloError, match=r"is not a Dask scheduler: expected a Dask "
                        r"scheduler's handshake, got a first frame of 18446744073709551615"):
@@ -209,8 +209,8 @@ def test_a_peer_that_is_not_a_scheduler_is_refused(garbage_peer: str, silent_pee
         probe_scheduler(silent_peer, 0.3)
     assert time.monotonic() - t0 < 30.0  # bounded (the value is the timeout's)
     from piezodob.experiments.config import load_scenario
-    from piezodob.experiments.montecarlo import MonteCarloStudy, run_montecarlo
-    from piezodob.experiments.spread import load_spread
+    from piezodob.studies.montecarlo import MonteCarloStudy, run_montecarlo
+    from piezodob.studies.spread import load_spread
 
     study = MonteCarloStudy(load_scenario("sine"), "ff", 2, load_spread("default"),
                             quick=True)
@@ -228,7 +228,7 @@ def test_a_real_scheduler_passes_the_probe() -> None:
     from distributed import Scheduler
     from distributed.utils import LoopRunner
 
-    from piezodob.experiments.montecarlo import probe_scheduler
+    from piezodob.studies.montecarlo import probe_scheduler
 
     runner = LoopRunner(asynchronous=False)
     runner.start()
@@ -336,7 +336,7 @@ def test_batches_in_flight_are_bounded(tmp_path: Path, monkeypatch) -> None:
     """Before: every batch was a future from the start."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from piezodob.experiments import montecarlo as mc
+    from piezodob.studies import montecarlo as mc
 
     seen: list[int] = []
     submit = ThreadPoolExecutor.submit
@@ -354,7 +354,7 @@ def test_batches_in_flight_are_bounded(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(mc, "check_spread", lambda study: None)
     monkeypatch.setattr(mc, "summarize", lambda study, cols, **k: {})
     from piezodob.experiments.config import load_scenario
-    from piezodob.experiments.spread import load_spread
+    from piezodob.studies.spread import load_spread
 
     study = mc.MonteCarloStudy(load_scenario("sine"), "ff", 40, load_spread("default"),
                                batch_size=1, quick=True)

@@ -21,8 +21,8 @@ from piezodob.errors import ParameterError
 from piezodob.experiments import cache as cache_mod
 from piezodob.experiments.bench import bench_from
 from piezodob.experiments.config import ScenarioError, apply_overrides, load_scenario
-from piezodob.experiments.evaluate import TrackingSetup, Variant, evaluate
-from piezodob.experiments.tuning import (
+from piezodob.studies.evaluate import TrackingSetup, Variant, evaluate
+from piezodob.studies.tuning import (
     BOUND_MARGIN,
     DEFAULT_WORKLOAD,
     PENALTY_SCALE,

@@ -16,9 +16,9 @@ import numpy as np
 
 from piezodob._io import atomic_write, output_set
 from piezodob.experiments.config import WINDOW_SKIP
-from piezodob.experiments.learning import LearningResult
 from piezodob.experiments.runner import dumps
 from piezodob.report.html import table_html
+from piezodob.studies.learning import LearningResult
 
 __all__ = ["TABLE_FILE", "convergence_figure", "error_figure", "iteration_table",
            "iterations_figure", "write_outputs"]

@@ -51,7 +51,6 @@ from piezodob.experiments.runner import (
     tracking_jobs,
     tracking_outcome,
 )
-from piezodob.experiments.tuning import SHIPPED_FILE, shipped_gains
 from piezodob.report.csvtext import write_csv
 from piezodob.report.figures import comparison_figure, identification_figure, tracking_figure
 from piezodob.report.html import (
@@ -61,6 +60,7 @@ from piezodob.report.html import (
     render_report,
     tuned_table,
 )
+from piezodob.studies.tuning import SHIPPED_FILE, shipped_gains
 
 __all__ = ["METRICS_VERSION", "TRACKING_SCENARIOS", "reproduce", "write_traces"]
 
@@ -294,7 +294,7 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
 
 def _tuned_plan(plan: _Plan, tracking: list[Any]) -> list[tuple[str, list[str], slice]]:
     """Jobs running each tracking scenario's controllers with the shipped tuned gains
-    (:func:`piezodob.experiments.tuning.shipped_gains`), after every other job."""
+    (:func:`piezodob.studies.tuning.shipped_gains`), after every other job."""
     tables = shipped_gains()
     out = []
     for name, data, bench, model, names, _ in tracking:

@@ -14,8 +14,8 @@ import numpy as np
 
 from piezodob._io import atomic_write, output_set
 from piezodob.experiments.runner import dumps
-from piezodob.experiments.tuning import TuneResult, gains_toml
 from piezodob.report.html import table_html
+from piezodob.studies.tuning import TuneResult, gains_toml
 
 __all__ = ["before_after_table", "convergence_figure", "sensitivity_figure", "write_outputs"]
 

@@ -18,14 +18,14 @@ import pytest
 
 from piezodob.cli import main
 from piezodob.experiments.config import load_scenario
-from piezodob.experiments.mcstore import MANIFEST, StoreError
-from piezodob.experiments.montecarlo import (
+from piezodob.studies.mcstore import MANIFEST, StoreError
+from piezodob.studies.montecarlo import (
     MonteCarloError,
     MonteCarloStudy,
     run_montecarlo,
     sample_metrics,
 )
-from piezodob.experiments.spread import (
+from piezodob.studies.spread import (
     DEFAULT_SPREAD_TOML,
     Choice,
     Fixed,
@@ -382,8 +382,8 @@ def test_gains_reach_the_runs(serial, files, tmp_path) -> None:
 
 def test_summary_counts_divergence_and_saturation_and_orders_the_worst(files, tmp_path
                                                                         ) -> None:
-    from piezodob.experiments.montecarlo import summarize
     from piezodob.report.montecarlo import write_montecarlo_report
+    from piezodob.studies.montecarlo import summarize
 
     st = _study(files, n=5)
     n = 5

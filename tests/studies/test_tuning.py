@@ -12,9 +12,9 @@ import pytest
 from piezodob.cli import main
 from piezodob.errors import ParameterError
 from piezodob.experiments.config import ScenarioError, load_scenario
-from piezodob.experiments.evaluate import Evaluation, TrackingSetup, Variant
 from piezodob.experiments.gains import GainSpec, gain_specs
-from piezodob.experiments.tuning import (
+from piezodob.studies.evaluate import Evaluation, TrackingSetup, Variant
+from piezodob.studies.tuning import (
     DIVERGED_COST,
     PENALTY_SCALE,
     CostModel,
@@ -270,7 +270,7 @@ def test_tune_improves_on_the_defaults_within_bounds(sine_quick: TrackingSetup) 
 
 
 def test_shipped_gains_do_not_diverge_with_delay_and_mck(sine_quick: TrackingSetup) -> None:
-    from piezodob.experiments.evaluate import evaluate
+    from piezodob.studies.evaluate import evaluate
 
     variants = default_variants("delay-mck")
     for c, g in shipped_gains().items():
@@ -304,8 +304,8 @@ def test_cli_tune_then_simulate_with_the_file(tmp_path: pytest.TempPathFactory,
 def test_ratio_limit_penalises_a_p95_above_the_nominal_multiple(monkeypatch) -> None:
     """The robust objective with ``ratio_limit``: P95 + RATIO_WEIGHT * max(0, P95 - r J_0),
     J_0 the first (nominal) variant's cost; the plain P95 otherwise."""
-    import piezodob.experiments.tuning as tuning_mod
-    from piezodob.experiments.evaluate import Variant
+    import piezodob.studies.tuning as tuning_mod
+    from piezodob.studies.evaluate import Variant
 
     J = np.array([[1.0, 1.5, 3.0], [1.0, 1.5, 1.9]])
 

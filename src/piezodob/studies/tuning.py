@@ -4,7 +4,7 @@ r"""Gain tuning: differential evolution over batches of closed-loop runs.
 (:class:`Workload`: one or more tracking scenarios, :class:`~piezodob.experiments.
 evaluate.TrackingSetup`, each with a weight) for the smallest *cost*; every population
 of candidates is simulated as one batch per scenario
-(:func:`~piezodob.experiments.evaluate.evaluate`, in-kernel metrics, no traces).
+(:func:`~piezodob.studies.evaluate.evaluate`, in-kernel metrics, no traces).
 
 Workload cost
     .. math:: J = \frac{\sum_i w_i J_i}{\sum_i w_i}
@@ -60,7 +60,7 @@ Cliff check (:func:`cliff_check`)
 
 Robust mode (off by default: it multiplies the time by the number of variants, and
 the cliff check makes the cliff visible without it)
-    With ``robust`` (a list of :class:`~piezodob.experiments.evaluate.Variant`, or
+    With ``robust`` (a list of :class:`~piezodob.studies.evaluate.Variant`, or
     the name of a built-in set, :func:`default_variants`) every candidate is run on each variant
     and its cost is the 95th percentile (linear interpolation) of the variants' costs.
 
@@ -94,14 +94,14 @@ import numpy as np
 from piezodob._validation import describe as _show
 from piezodob.errors import ParameterError, PiezodobError
 from piezodob.experiments.config import WINDOW_SKIP, ScenarioError, read_toml
-from piezodob.experiments.evaluate import (
+from piezodob.experiments.gains import GainSpec, check_gains, default_gains, gain_specs
+from piezodob.studies.evaluate import (
     VARIANT_RANGE,
     Evaluation,
     TrackingSetup,
     Variant,
     evaluate,
 )
-from piezodob.experiments.gains import GainSpec, check_gains, default_gains, gain_specs
 
 __all__ = [
     "BOUND_MARGIN",
@@ -434,7 +434,7 @@ def variants_from_spread(spread: Any, n: int = ROBUST_SAMPLES,
     """``n`` variants drawn from a Monte Carlo spread.
 
     ``spread`` is anything with ``samples(seed, indices)`` returning objects with a
-    ``variant`` attribute (:class:`piezodob.experiments.spread.Spread`); the samples'
+    ``variant`` attribute (:class:`piezodob.studies.spread.Spread`); the samples'
     noise seeds are not used: a tuning keeps the scenario's noise (common random
     numbers, so candidates are compared on the same realisations).
     """
@@ -454,7 +454,7 @@ def load_variants(path: str | Path, *, seed: int = 0,
     (multipliers of the scenario's values), ``delay`` (the delay the bench applies,
     boolean; absent: the scenario's) and ``told_delay`` (the delay the controller is
     told; absent: the scenario's ``told_delay``), or a Monte Carlo spread file
-    (:mod:`piezodob.experiments.spread`, when that module is installed), from which
+    (:mod:`piezodob.studies.spread`, when that module is installed), from which
     ``n`` variants are drawn with ``seed`` (:func:`variants_from_spread`).
 
     Raises
@@ -465,7 +465,7 @@ def load_variants(path: str | Path, *, seed: int = 0,
     """
     data = read_toml(path, ScenarioError)
     if "variant" not in data:
-        from piezodob.experiments.spread import parse_spread
+        from piezodob.studies.spread import parse_spread
 
         return variants_from_spread(parse_spread(data, str(path)), n, seed)
     extra = set(data) - {"variant"}

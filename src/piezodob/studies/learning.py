@@ -79,10 +79,10 @@ from piezodob._validation import check_finite, check_int, check_positive
 from piezodob.control.ilc import GUARD_TOLERANCE, guard_stop
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.experiments.config import WINDOW_SKIP, Scenario, ScenarioError
-from piezodob.experiments.evaluate import TrackingSetup, Variant
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.sim.loop import simulate
 from piezodob.sim.result import SimulationResult
+from piezodob.studies.evaluate import TrackingSetup, Variant
 
 if TYPE_CHECKING:
     from piezodob.control.base import Controller

@@ -1,4 +1,4 @@
-"""piezodob.experiments.learning: the ILC loop on a linear loop with a closed-form inverse,
+"""piezodob.studies.learning: the ILC loop on a linear loop with a closed-form inverse,
 the divergence guard, the convergence check's refusal, the trials on the simulated bench
 (trial 0 is `simulate`'s run, the learned table is data and replays)."""
 
@@ -17,8 +17,9 @@ from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.ilc import LearningFilter
 from piezodob.errors import ParameterError
 from piezodob.experiments.config import load_scenario
-from piezodob.experiments.evaluate import TrackingSetup, Variant
-from piezodob.experiments.learning import (
+from piezodob.experiments.runner import dumps
+from piezodob.studies.evaluate import TrackingSetup, Variant
+from piezodob.studies.learning import (
     LEARN_FROM,
     LEARN_RAMP,
     ConvergenceWarning,
@@ -29,7 +30,6 @@ from piezodob.experiments.learning import (
     learn,
     learning_window,
 )
-from piezodob.experiments.runner import dumps
 
 Ts = 1e-3
 
@@ -228,7 +228,7 @@ def test_repetitive_control_per_period(setup: TrackingSetup) -> None:
 def test_band_limited_bound() -> None:
     """Above the highest frequency of the identified bound the design sees at least 100 %
     relative error (the model was not validated there); inside, the model's own bound."""
-    from piezodob.experiments.learning import OUT_OF_BAND_BOUND, BandLimited
+    from piezodob.studies.learning import OUT_OF_BAND_BOUND, BandLimited
 
     m = DynamicsModel(num=(0.7,), den=(1.0, -0.3), delay=0, Ts=Ts, bound_freq_hz=(1.0, 100.0),
                       bound_rel=(0.05, 0.1))
@@ -248,8 +248,8 @@ def test_rc_convergence_closed_form(q: tuple[float, ...], gain: float) -> None:
     with the bound W: |Q| (1 - g + g W), W the robustness envelope (no identified bound)."""
     from piezodob.control.ilc import Robustness
     from piezodob.control.shaping import Repetitive
-    from piezodob.experiments.learning import rc_convergence
     from piezodob.experiments.registry import build_controller, probe_model
+    from piezodob.studies.learning import rc_convergence
 
     G = DynamicsModel(num=(1.0,), den=(1.0,), delay=2, Ts=Ts)
     rc = Repetitive(build_controller("pid-ff", probe_model()), 100, gain, 2, q)
@@ -299,7 +299,7 @@ def test_the_delay_envelope_follows_where_the_model_comes_from() -> None:
     """No unmodelled delay is required of a model identified on the very bench the
     trials run on (its delay is in it); one sample of a model from elsewhere; an explicit
     setting wins."""
-    from piezodob.experiments.learning import ROBUST_DELAY, LearningSettings
+    from piezodob.studies.learning import ROBUST_DELAY, LearningSettings
 
     auto = LearningSettings()
     assert auto.resolved(model_identified_here=True).robustness().delay == 0

@@ -1,6 +1,6 @@
 """Spread files: how the plant and bench vary across the runs of a Monte Carlo study.
 
-A spread gives, for each parameter of :class:`~piezodob.experiments.evaluate.Variant`,
+A spread gives, for each parameter of :class:`~piezodob.studies.evaluate.Variant`,
 a distribution of its value, and says how the runs' sensor-noise seeds are chosen.
 Spread files are TOML, parsed with :mod:`tomllib` only and validated in one place
 (:func:`parse_spread`); every problem is a :class:`SpreadError` (a ``ValueError``)
@@ -14,7 +14,7 @@ Parameters (all multipliers of the scenario's nominal value, except ``delay``)::
     noise         the sensor noise RMS                               in [0, 1e3]
     delay         one-sample computation delay       true / false / "scenario"
 
-(the ranges of :data:`~piezodob.experiments.evaluate.VARIANT_RANGE`: a spread varies
+(the ranges of :data:`~piezodob.studies.evaluate.VARIANT_RANGE`: a spread varies
 the scenario's bench; another bench is the scenario's ``[plant]`` and ``[bench]``).
 A spread file must set at least one parameter or ``noise_seed`` (an empty one is
 refused).
@@ -77,7 +77,7 @@ from scipy.special import ndtr, ndtri
 
 from piezodob._validation import describe as _show
 from piezodob.experiments.config import ScenarioError, read_toml
-from piezodob.experiments.evaluate import VARIANT_RANGE, Variant
+from piezodob.studies.evaluate import VARIANT_RANGE, Variant
 
 __all__ = [
     "DEFAULT_SPREAD_TOML",

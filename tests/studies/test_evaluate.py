@@ -11,13 +11,13 @@ import pytest
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import bench_from, scaled_plant
 from piezodob.experiments.config import ScenarioError, apply_overrides, parse_scenario
-from piezodob.experiments.evaluate import TrackingSetup, Variant, evaluate
 from piezodob.experiments.gains import check_gains, default_gains, gain_specs, gains_for
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import CONTROLLERS, build_controller
 from piezodob.hysteresis import BoucWenHysteresis, fit_pi
 from piezodob.hysteresis.signals import decreasing_triangle
 from piezodob.plants.piezo import PiezoActuator
+from piezodob.studies.evaluate import TrackingSetup, Variant, evaluate
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +205,7 @@ def test_a_scenario_with_feedforward_is_refused_by_the_studies() -> None:
 
     from piezodob.errors import ScenarioError
     from piezodob.experiments.config import load_scenario, parse_scenario
-    from piezodob.experiments.evaluate import TrackingSetup
+    from piezodob.studies.evaluate import TrackingSetup
 
     data = copy.deepcopy(load_scenario("staircase").data)
     data["feedforward"] = {"kind": "inverse-dynamics"}

@@ -1,13 +1,13 @@
 """Monte Carlo studies: N closed-loop runs on plants and benches drawn from a spread.
 
 A study (:class:`MonteCarloStudy`) is a tracking scenario, a controller with its gains,
-a :class:`~piezodob.experiments.spread.Spread`, a seed and ``N``.  Sample ``i`` (its
-:class:`~piezodob.experiments.evaluate.Variant` and noise seed) is computed from the
+a :class:`~piezodob.studies.spread.Spread`, a seed and ``N``.  Sample ``i`` (its
+:class:`~piezodob.studies.evaluate.Variant` and noise seed) is computed from the
 seed and ``i`` alone (:meth:`Spread.sample`), so the results never depend on the batch
 size, the pool or the workers.
 
 The samples run in batches of ``batch_size`` consecutive indices, each one
-:func:`~piezodob.experiments.evaluate.evaluate` call (0.1–1 s of work), on
+:func:`~piezodob.studies.evaluate.evaluate` call (0.1–1 s of work), on
 
 * a local process pool (default; ``pool="processes"``, ``workers`` processes, each
   running its batches on one thread with single-threaded BLAS);
@@ -17,11 +17,11 @@ The samples run in batches of ``batch_size`` consecutive indices, each one
   with one thread each, bound to 127.0.0.1; ``dask="tcp://host:8786"`` uses a running
   scheduler), with ``client.map`` over the batches and ``as_completed``.
 
-Each worker builds the scenario's :class:`~piezodob.experiments.evaluate.TrackingSetup`
+Each worker builds the scenario's :class:`~piezodob.studies.evaluate.TrackingSetup`
 (identification included) once and keeps it in a small per-process cache keyed by the
 scenario's content (:func:`worker_setup`); the tasks carry only the study description.
 Finished batches are written by the calling process, one Parquet file each, to the
-store (:mod:`piezodob.experiments.mcstore`) as they complete; ``resume=True`` skips the
+store (:mod:`piezodob.studies.mcstore`) as they complete; ``resume=True`` skips the
 finished ones, so an interrupted study loses at most the batches in flight.
 
 Row ``i`` of the store is exactly what ``piezodob simulate SCENARIO --controller NAME
@@ -62,9 +62,9 @@ from piezodob._io import directory_lock
 from piezodob._validation import describe as _show
 from piezodob.errors import ParameterError, PiezodobError
 from piezodob.experiments.config import Scenario, parse_scenario
-from piezodob.experiments.evaluate import TrackingSetup, evaluate
-from piezodob.experiments.mcstore import ResultStore
-from piezodob.experiments.spread import Sample, Spread
+from piezodob.studies.evaluate import TrackingSetup, evaluate
+from piezodob.studies.mcstore import ResultStore
+from piezodob.studies.spread import Sample, Spread
 
 __all__ = [
     "METRICS",
@@ -542,7 +542,7 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
     ----------
     study : MonteCarloStudy
     out : path-like
-        The store directory (see :mod:`piezodob.experiments.mcstore`).
+        The store directory (see :mod:`piezodob.studies.mcstore`).
     resume : bool, default False
         Continue the study already in ``out`` (skipping its finished batches).
     workers : int, optional
