@@ -58,9 +58,8 @@ from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.inversion import inverse_table
 from piezodob.control.shaping import FeedforwardTable, Shaped
 from piezodob.experiments.bench import Bench, bench_from
-from piezodob.experiments.config import Scenario, apply_overrides, load_scenario
+from piezodob.experiments.config import Scenario, apply_overrides, gains_for, load_scenario
 from piezodob.experiments.feedforward import FeedforwardSpec, feedforward_table
-from piezodob.experiments.gains import gains_for
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import CONTROLLERS, build_controller
 from piezodob.experiments.runner import (

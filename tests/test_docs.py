@@ -147,6 +147,22 @@ def _imports(path: Path) -> list[tuple[str, list[str]]]:
     return out
 
 
+def test_gains_import_neither_the_scenario_parser_nor_the_registry() -> None:
+    """The gains are declared in one module that the scenario parser and the controller
+    registry use, one way: no import circle among config, gains and registry (registry
+    imports gains; config imports both; gains imports neither)."""
+    exp = SRC / "experiments"
+    edges = {name: {m.split(".")[-1] for m, _ in _imports(exp / f"{name}.py")
+                    if m.startswith("piezodob.experiments.")}
+             for name in ("config", "gains", "registry")}
+    assert not edges["gains"] & {"config", "registry"}, edges
+    assert "config" not in edges["registry"], edges
+    from piezodob.experiments.gains import declared_controllers
+    from piezodob.experiments.registry import CONTROLLERS
+
+    assert declared_controllers() == CONTROLLERS  # each built-in declares its gains
+
+
 def test_no_layer_imports_a_higher_one_or_a_private_name_of_another() -> None:
     bad = []
     for path in sorted(SRC.rglob("*.py")):

@@ -384,9 +384,8 @@ def _cmd_identify_dynamics(args: argparse.Namespace) -> int:
     import math
 
     from piezodob.experiments.bench import bench_from
-    from piezodob.experiments.config import load_scenario
+    from piezodob.experiments.config import gains_for, load_scenario
     from piezodob.experiments.dynamics_id import OPEN_LOOP, identify_bench_dynamics
-    from piezodob.experiments.gains import gains_for
     from piezodob.experiments.modelio import add_dynamics, load_model, save_model
     from piezodob.experiments.registry import CONTROLLERS
     from piezodob.experiments.runner import model_for

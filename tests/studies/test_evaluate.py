@@ -10,10 +10,10 @@ import pytest
 
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import bench_from, scaled_plant
-from piezodob.experiments.config import ScenarioError, apply_overrides, parse_scenario
-from piezodob.experiments.gains import check_gains, default_gains, gain_specs, gains_for
+from piezodob.experiments.config import ScenarioError, apply_overrides, gains_for, parse_scenario
+from piezodob.experiments.gains import check_gains, gain_specs
 from piezodob.experiments.metrics import tracking_metrics
-from piezodob.experiments.registry import CONTROLLERS, build_controller
+from piezodob.experiments.registry import CONTROLLERS, build_controller, default_gains
 from piezodob.hysteresis import BoucWenHysteresis, fit_pi
 from piezodob.hysteresis.signals import decreasing_triangle
 from piezodob.plants.piezo import PiezoActuator

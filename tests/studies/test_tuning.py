@@ -229,6 +229,13 @@ def test_gains_toml_round_trip(tmp_path: pytest.TempPathFactory) -> None:
     p.write_text("[gains.dob-smc]\nlamda = 3\n")
     with pytest.raises(ScenarioError, match="unknown gain"):
         read_gains_file(p)
+    # a gains file's table is checked by the scenario's check (one function, one message)
+    p.write_text("[gains.lqr]\nk = 1.0\n")
+    with pytest.raises(ScenarioError, match=r"table \[gains.lqr\]: unknown controller 'lqr'"):
+        read_gains_file(p)
+    p.write_text("[gains]\nsmc = 3.0\n")
+    with pytest.raises(ScenarioError, match=r"key 'gains.smc': expected a table of gains"):
+        read_gains_file(p)
 
 
 def test_shipped_gains_cover_the_controllers_with_gains() -> None:

@@ -34,7 +34,7 @@ from typing import Any
 from piezodob.control.velocity import OracleVelocity
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench
-from piezodob.experiments.gains import gains_for
+from piezodob.experiments.config import gains_for
 from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import build_controller
 from piezodob.experiments.runner import Job, force_of, reference_of, run_jobs

@@ -61,6 +61,7 @@ import copy
 import math
 import re
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -79,6 +80,7 @@ __all__ = [
     "ScenarioError",
     "apply_overrides",
     "builtin_names",
+    "gains_for",
     "load_scenario",
     "mode_from",
     "parse_scenario",
@@ -313,8 +315,8 @@ def _check_kind_keys(source: str, section: str, table: dict[str, Any],
 
 def _check_gain_table(source: str, controller: str, table: dict[str, Any]) -> None:
     """A ``[gains.<controller>]`` table: a known controller and its declared gains."""
-    from piezodob.experiments.gains import check_gains
-    from piezodob.experiments.registry import CONTROLLERS, is_entry_point
+    from piezodob.experiments.gains import check_gain_table
+    from piezodob.experiments.registry import is_entry_point
 
     if is_entry_point(controller):  # its factory's own keyword arguments: numbers
         for key, v in table.items():
@@ -322,10 +324,43 @@ def _check_gain_table(source: str, controller: str, table: dict[str, Any]) -> No
                 raise ScenarioError(f"{source}: [gains.\"{controller}\"]: gain {key!r}: "
                                     f"expected a finite number, got {_show(v)}")
         return
-    if controller not in CONTROLLERS:
-        raise ScenarioError(f"{source}: table [gains.{controller}]: unknown controller "
-                            f"{_show(controller)}; known: {', '.join(CONTROLLERS)}")
-    check_gains(controller, table, f"{source}: [gains.{controller}]")
+    check_gain_table(source, controller, table)
+
+
+def gains_for(data: Mapping[str, Any], controller: str) -> dict[str, float]:
+    """The gains a (validated) scenario gives ``controller``: the flat ``[gains]`` keys
+    that it declares (sliding-mode controllers only), overridden by its
+    ``[gains.<controller>]`` table.
+
+    Parameters
+    ----------
+    data : mapping
+        The validated tables of a scenario (:attr:`Scenario.data`).
+    controller : str
+        A controller name of the registry, or an entry point (whose table is its
+        factory's keyword arguments, taken as they are).
+
+    Raises
+    ------
+    ParameterError
+        For a built-in name with no declared gains.
+    """
+    from piezodob.experiments.gains import FLAT_GAIN_CONTROLLERS, gain_specs
+    from piezodob.experiments.registry import is_entry_point
+
+    section = data.get("gains", {}) or {}
+    if is_entry_point(controller):  # its own gains: whatever its factory takes
+        table = section.get(controller)
+        return {k: float(v) for k, v in table.items()} if isinstance(table, Mapping) else {}
+    names = {s.name for s in gain_specs(controller)}
+    out: dict[str, float] = {}
+    if controller in FLAT_GAIN_CONTROLLERS:
+        out.update({k: float(v) for k, v in section.items()
+                    if not isinstance(v, Mapping) and k in names})
+    table = section.get(controller)
+    if isinstance(table, Mapping):
+        out.update({k: float(v) for k, v in table.items()})
+    return out
 
 
 def _check_mode_table(source: str, table: object) -> None:
@@ -371,7 +406,6 @@ def _check_controllers_build(source: str, data: dict[str, Any]) -> None:
     refused when the scenario is read, before any identification or simulation."""
     from piezodob.errors import ParameterError, PiezodobTypeError
     from piezodob.experiments.bench import DEFAULT_TS
-    from piezodob.experiments.gains import gains_for
     from piezodob.experiments.registry import build_controller, is_entry_point, probe_model
     from piezodob.sim.loop import check_period
 

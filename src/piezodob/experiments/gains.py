@@ -12,6 +12,12 @@ or ``export-c`` accepts is the *physical range*, the search range widened
 :data:`PHYSICAL_MARGIN` times each way (:meth:`GainSpec.physical_range`), checked in
 one place, :func:`check_gains`; inside it the controller's own constructor validates
 the combination (``L * Ts < 1``, a feasible bandwidth).
+
+This module imports neither the scenario parser nor the controller registry: the
+dependency is one way, :mod:`~piezodob.experiments.registry` builds controllers with
+gains checked here and :mod:`~piezodob.experiments.config` validates a scenario's
+``[gains]`` with :func:`check_gain_table`, the one check of a ``[gains.<controller>]``
+table (of a scenario, a gains file, ``--gains``).
 """
 
 from __future__ import annotations
@@ -22,16 +28,16 @@ from dataclasses import dataclass
 from typing import Any
 
 from piezodob._validation import describe as _show
-from piezodob.errors import ParameterError
+from piezodob.errors import ParameterError, ScenarioError
 
 __all__ = [
     "FLAT_GAIN_CONTROLLERS",
     "PHYSICAL_MARGIN",
     "GainSpec",
+    "check_gain_table",
     "check_gains",
-    "default_gains",
+    "declared_controllers",
     "gain_specs",
-    "gains_for",
     "register_gains",
     "with_gain_tables",
 ]
@@ -117,15 +123,15 @@ _SPECS: dict[str, tuple[GainSpec, ...]] = {
         _g("kd", 0.0, 0.05, False, "s", "derivative gain"),
         _g("tau_d", 0.0, 0.01, False, "s", "derivative filter time constant"),
     ),
-    "adrc-ff": (
-        _g("omega_c", 10.0, 1500.0, True, "rad/s", "controller bandwidth"),
-        _g("omega_o", 20.0, 3000.0, True, "rad/s", "observer bandwidth"),
-    ),
     "smc": (*_SMC_COMMON[:2], *_SMC_COMMON[3:], *_SWITCHING),
     "dob-smc": (*_SMC_COMMON, *_SWITCHING),
     "mdob-smc": (*_SMC_COMMON,
                  _g("gamma", 1.0e-3, 1.0e7, True, "N/m", "sliding-surface feedback of the "
                     "modified observer")),
+    "adrc-ff": (
+        _g("omega_c", 10.0, 1500.0, True, "rad/s", "controller bandwidth"),
+        _g("omega_o", 20.0, 3000.0, True, "rad/s", "observer bandwidth"),
+    ),
     "adrc1-ff": (
         _g("omega_c", 50.0, 1200.0, True, "rad/s", "controller bandwidth (error pole)"),
         _g("omega_o", 50.0, 2500.0, True, "rad/s", "observer bandwidth"),
@@ -189,8 +195,6 @@ def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[s
     ParameterError
         Naming the key and what is allowed.
     """
-    from piezodob.experiments.config import ScenarioError
-
     specs = {s.name: s for s in gain_specs(controller)}
     if not isinstance(gains, Mapping):
         raise ScenarioError(f"{where}: expected a table of gains, got {_show(gains)}")
@@ -221,41 +225,30 @@ def check_gains(controller: str, gains: Mapping[str, Any], where: str) -> dict[s
     return out
 
 
-def gains_for(data: Mapping[str, Any], controller: str) -> dict[str, float]:
-    """The gains a (validated) scenario gives ``controller``: the flat ``[gains]`` keys
-    that it declares (sliding-mode controllers only), overridden by its
-    ``[gains.<controller>]`` table."""
-    from piezodob.experiments.registry import is_entry_point
-
-    section = data.get("gains", {}) or {}
-    if is_entry_point(controller):  # its own gains: whatever its factory takes
-        table = section.get(controller)
-        return {k: float(v) for k, v in table.items()} if isinstance(table, Mapping) else {}
-    names = {s.name for s in gain_specs(controller)}
-    out: dict[str, float] = {}
-    if controller in FLAT_GAIN_CONTROLLERS:
-        out.update({k: float(v) for k, v in section.items()
-                    if not isinstance(v, Mapping) and k in names})
-    table = section.get(controller)
-    if isinstance(table, Mapping):
-        out.update({k: float(v) for k, v in table.items()})
-    return out
+def declared_controllers() -> tuple[str, ...]:
+    """The controller names whose gains are declared (the registry's built-in ones), in
+    the registry's order."""
+    return tuple(_SPECS)
 
 
-def default_gains(controller: str, model: Any, Ts: float = 1e-3,
-                  delay: int = 0) -> dict[str, float]:
-    """The value of each declared gain of ``controller`` when none is given (read off
-    the controller :func:`~piezodob.experiments.registry.build_controller` builds)."""
-    from piezodob.experiments.registry import build_controller
+def check_gain_table(source: str, controller: str, table: object) -> dict[str, float]:
+    """Validate one ``[gains.<controller>]`` table of a scenario, a gains file or
+    ``--gains``: a controller whose gains are declared, a table, and its gains
+    (:func:`check_gains`).  The one check of such a table.
 
-    ctrl = build_controller(controller, model, Ts=Ts, delay=delay)
-    out = {}
-    for s in gain_specs(controller):
-        if s.name == "vel_hz":
-            out[s.name] = float(ctrl.velocity.cutoff_hz)  # type: ignore[attr-defined]
-        else:
-            out[s.name] = float(getattr(ctrl, s.name))
-    return out
+    ``source`` names the file in messages.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the table, the key and what is allowed.
+    """
+    if controller not in _SPECS:
+        raise ScenarioError(f"{source}: table [gains.{controller}]: unknown controller "
+                            f"{_show(controller)}; known: {', '.join(_SPECS)}")
+    if not isinstance(table, Mapping):
+        raise ScenarioError(f"{source}: key 'gains.{controller}': expected a table of gains")
+    return check_gains(controller, table, f"{source}: [gains.{controller}]")
 
 
 def with_gain_tables(data: Mapping[str, Any],

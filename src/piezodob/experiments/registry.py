@@ -24,7 +24,7 @@ predictors account for it (``docs/theory.md`` 7.5).
 
 Every controller's tunable gains are declared in :mod:`piezodob.experiments.gains`;
 :func:`build_controller` takes any of them (the others keep their defaults, which
-:func:`piezodob.experiments.gains.default_gains` lists).
+:func:`default_gains` lists).
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ from piezodob._validation import describe
 from piezodob.control.base import Controller
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError, TimebaseError
 
-__all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller", "is_entry_point",
-           "probe_model", "resolve_entry_point"]
+__all__ = ["CONTROLLERS", "OBSERVER_BASED", "build_controller", "default_gains",
+           "is_entry_point", "probe_model", "resolve_entry_point"]
 
 #: A controller named by a Python entry point, ``"package.module:factory"``.
 _IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
@@ -273,3 +273,31 @@ def build_controller(name: str, model: Any, *, Ts: float = 1e-3, delay: int = 0,
                              f"{', '.join(CONTROLLERS)}")
     g = check_gains(name, gains or {}, f"gains of {name}")
     return builder(model, Ts, int(delay), g, observer_on, dict(extra or {}))
+
+
+def default_gains(controller: str, model: Any, Ts: float = 1e-3,
+                  delay: int = 0) -> dict[str, float]:
+    """The value of each declared gain of ``controller`` when none is given (read off
+    the controller :func:`build_controller` builds).
+
+    Parameters
+    ----------
+    controller : str
+        A built-in controller name.
+    model : PrandtlIshlinskii
+        The identified hysteresis model.
+    Ts : float
+        Sampling period [s].
+    delay : {0, 1}
+        Samples of computation delay.
+    """
+    from piezodob.experiments.gains import gain_specs
+
+    ctrl = build_controller(controller, model, Ts=Ts, delay=delay)
+    out = {}
+    for s in gain_specs(controller):
+        if s.name == "vel_hz":
+            out[s.name] = float(ctrl.velocity.cutoff_hz)  # type: ignore[attr-defined]
+        else:
+            out[s.name] = float(getattr(ctrl, s.name))
+    return out

@@ -26,9 +26,8 @@ from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.shaping import FeedforwardTable
 from piezodob.errors import ParameterError
 from piezodob.experiments.bench import Bench, bench_from
-from piezodob.experiments.config import Scenario, ScenarioError, told_delay
+from piezodob.experiments.config import Scenario, ScenarioError, gains_for, told_delay
 from piezodob.experiments.feedforward import FeedforwardSpec
-from piezodob.experiments.gains import gains_for
 from piezodob.experiments.identification import (
     IdentificationOutcome,
     identified_model,

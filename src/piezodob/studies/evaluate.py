@@ -30,8 +30,8 @@ from piezodob._validation import check_nonnegative, check_positive
 from piezodob.control.base import Controller
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.experiments.bench import Bench, bench_from, scaled_plant
-from piezodob.experiments.config import WINDOW_SKIP, Scenario, ScenarioError
-from piezodob.experiments.gains import check_gains, gains_for
+from piezodob.experiments.config import WINDOW_SKIP, Scenario, ScenarioError, gains_for
+from piezodob.experiments.gains import check_gains
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.plants.forces import Force
 from piezodob.plants.piezo import PiezoActuator

@@ -94,7 +94,8 @@ import numpy as np
 from piezodob._validation import describe as _show
 from piezodob.errors import ParameterError, PiezodobError
 from piezodob.experiments.config import WINDOW_SKIP, ScenarioError, read_toml
-from piezodob.experiments.gains import GainSpec, check_gains, default_gains, gain_specs
+from piezodob.experiments.gains import GainSpec, check_gain_table, gain_specs
+from piezodob.experiments.registry import default_gains
 from piezodob.studies.evaluate import (
     VARIANT_RANGE,
     Evaluation,
@@ -1501,8 +1502,6 @@ def gains_toml(tables: Mapping[str, Mapping[str, float]], header: Sequence[str] 
 
 
 def _parse_gains(data: Mapping[str, Any], source: str) -> dict[str, dict[str, float]]:
-    from piezodob.experiments.registry import CONTROLLERS
-
     extra = set(data) - {"gains"}
     if extra:
         raise ScenarioError(f"{source}: unknown key {sorted(extra)[0]!r}; a gains file holds "
@@ -1512,12 +1511,7 @@ def _parse_gains(data: Mapping[str, Any], source: str) -> dict[str, dict[str, fl
         raise ScenarioError(f"{source}: expected [gains.<controller>] tables")
     out = {}
     for ctrl, g in tables.items():
-        if ctrl not in CONTROLLERS:
-            raise ScenarioError(f"{source}: key 'gains.{ctrl}': unknown controller; known: "
-                                f"{', '.join(CONTROLLERS)}")
-        if not isinstance(g, dict):
-            raise ScenarioError(f"{source}: key 'gains.{ctrl}': expected a table of gains")
-        out[ctrl] = check_gains(ctrl, g, f"{source}: [gains.{ctrl}]")
+        out[ctrl] = check_gain_table(source, ctrl, g)
     return out
 
 
