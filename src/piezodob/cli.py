@@ -550,13 +550,13 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
         if args.hw_command == "learn":
             from piezodob.hw.learn import learn
 
-            res = learn(axis, args.reference, args.out, servo=args.servo,
-                        iterations=args.iterations, model_path=args.model,
-                        cycles=args.cycles, settle=args.settle, gain=args.gain,
-                        q_cutoff_hz=args.q_cutoff, guard=not args.no_guard,
-                        allow_closed_loop=args.allow_closed_loop,
-                        allow_running=args.allow_running, progress=progress)
-            rep = res.report
+            learned = learn(axis, args.reference, args.out, servo=args.servo,
+                            iterations=args.iterations, model_path=args.model,
+                            cycles=args.cycles, settle=args.settle, gain=args.gain,
+                            q_cutoff_hz=args.q_cutoff, guard=not args.no_guard,
+                            allow_closed_loop=args.allow_closed_loop,
+                            allow_running=args.allow_running, progress=progress)
+            rep = learned.report
             if args.json:
                 print(json.dumps(rep, indent=2))
             else:
