@@ -10,6 +10,7 @@ import pytest
 from scipy import signal
 
 from piezodob.control.ilc import (
+    MIN_BAND_BINS,
     LearningFilter,
     Robustness,
     convergence,
@@ -196,11 +197,25 @@ def test_noise_cutoff_stops_above_the_repeating_lines() -> None:
     a = rep + 1e-7 * rng.standard_normal(n)
     b = rep + 1e-7 * rng.standard_normal(n)
     fc = noise_cutoff(a, b, TS, gain=0.6)
-    band = math.floor(3 * math.log2(20.0 / 0.25))  # third octaves from the first bin
-    assert fc == pytest.approx(0.25 * 2 ** ((band + 1) / 3), rel=1e-12)
+    f_lo = MIN_BAND_BINS * 0.25  # one band below 32 bins, then third octaves
+    band = math.floor(3 * math.log2(20.0 / f_lo))
+    assert fc == pytest.approx(f_lo * 2 ** ((band + 1) / 3), rel=1e-12)
     # without noise learning adds nothing, so it pays in every band (up to Nyquist)
     assert noise_cutoff(rep, rep, TS, gain=0.6) == 0.5 / TS
+    # noise alone: no band pays beyond its scatter (three standard deviations; these two
+    # records, seeded, pass none), so Q is left with the lowest band's lower edge
+    assert noise_cutoff(a - rep, b - rep, TS, gain=0.6) == pytest.approx(f_lo, rel=1e-12)
     with pytest.raises(DataError, match="same length"):
         noise_cutoff(a, b[:-1], TS, gain=0.6)
     with pytest.raises(ParameterError, match="gain"):
         noise_cutoff(a, b, TS, gain=2.0)
+
+
+def test_a_finite_trial_keeps_a_constant_correction_up_to_its_ends() -> None:
+    """With no error, Q on a constant correction (a DC signal, where Q = 1) returns it
+    unchanged at every sample, the trial's ends included (held, not zero-padded)."""
+    filt = LearningFilter(TS, "p", 0.5, 50.0)
+    delta = np.full(300, 1e-6)
+    for _ in range(10):
+        delta = update(filt, delta, np.zeros(300), periodic=False)
+    np.testing.assert_allclose(delta, 1e-6, rtol=1e-9)

@@ -457,3 +457,16 @@ def test_wrappers_pickle_and_run_in_a_batch() -> None:
             assert np.array_equal(a.v, simulate(PiezoActuator(), c, REF, 0.3).v)
             assert b.rms_error[i] == pytest.approx(
                 float(np.sqrt(np.mean((a.x - a.reference) ** 2))), rel=1e-6)
+
+
+def test_a_control_affine_loop_refuses_the_shaping_wrappers() -> None:
+    """The wrappers shape coordinate 0 of the piezo loop's reference; the XY stage's loop
+    says so instead of failing at tick 0."""
+    from piezodob.control import OpenLoop, Shaped
+    from piezodob.control.shaping import FeedforwardTable
+    from piezodob.plants.examples import xy_stage
+    from piezodob.sim.reference import Constant
+
+    ctrl = Shaped(OpenLoop(np.zeros(10)), FeedforwardTable.zeros(10, 1e-3))
+    with pytest.raises(ParameterError, match="control-affine plant's loop does not run it"):
+        simulate(xy_stage(), ctrl, Constant(np.array([1e-6, 1e-6])), 0.05)

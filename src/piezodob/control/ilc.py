@@ -9,8 +9,10 @@ the loop's input (:mod:`piezodob.control.shaping`).  The next correction is
 with ``L`` the learning filter (the loop model's regularised inverse, or a P/PD-type
 law with a lead), ``g`` the learning gain and ``Q`` a zero-phase low-pass robustness
 filter.  Both filters act in the frequency domain: exactly (circulant) on one period of
-a periodic signal, and on a finite trial after zero padding to twice its length, so
-that ``L``'s non-causal lead and ``Q``'s two-sided impulse response do not wrap around.
+a periodic signal; on a finite trial ``L`` acts on the error zero-padded to twice its
+length (its non-causal lead does not wrap around) and ``Q`` on ``delta + g L e`` held at
+its end values beyond the trial (so that ``Q`` does not pull the correction towards the
+zeros of a padding at both ends of every trial).
 
 Convergence (``docs/theory.md``, "Iterative learning control"): with the loop
 ``y = G (r + delta)`` plus a repeating part, the error obeys
@@ -44,6 +46,7 @@ from piezodob.errors import DataError, ParameterError
 __all__ = [
     "GUARD_TOLERANCE",
     "LAWS",
+    "MIN_BAND_BINS",
     "ConvergenceCheck",
     "LearningFilter",
     "LoopModel",
@@ -63,6 +66,8 @@ Law = Literal["inverse", "p", "pd"]
 #: relative growth of the error from one trial to the next that the divergence guard
 #: counts as growth (the trial-to-trial scatter of a noisy RMS is below it)
 GUARD_TOLERANCE = 0.05
+#: bins below which :func:`noise_cutoff` makes one band of the lowest frequencies
+MIN_BAND_BINS = 32
 #: the robust condition's margin: rho_W <= 1 - MARGIN where Q passes (design)
 MARGIN = 0.1
 #: frequencies of the convergence check, per decade, from 1e-3 of Nyquist to Nyquist
@@ -425,7 +430,8 @@ def update(filt: LearningFilter, delta: Any, error: Any, *,
         Its error ``r - y``, ``(n,)`` [m].
     periodic : bool
         ``True``: one period of a periodic signal (circular filtering); ``False``: a
-        finite trial (zero-padded to ``2 n``).
+        finite trial (``L`` on the error zero-padded to ``2 n``, ``Q`` on the result
+        held at its end values beyond the trial).
 
     Returns
     -------
@@ -437,13 +443,31 @@ def update(filt: LearningFilter, delta: Any, error: Any, *,
     if d.size != e.size:
         raise DataError(f"delta and error must have the same length, got {d.size} and "
                         f"{e.size}")
-    D, n_fft = _spectra(d, periodic)
-    E, _ = _spectra(e, periodic)
+    if periodic:
+        D, n_fft = _spectra(d, True)
+        E, _ = _spectra(e, True)
+        f = np.fft.rfftfreq(n_fft, filt.Ts)
+        return _real_irfft(filt.q_response(f) * (D + filt.gain * filt.learning_response(f)
+                                                 * E), n_fft)
+    # a trial: L on the zero-padded error (its lead must not wrap around); Q on
+    # delta + g L e held at its end values beyond the trial, so that Q does not pull the
+    # correction towards the zeros of a padding at both ends of every trial
+    n = d.size
+    E, n_fft = _spectra(e, False)
     f = np.fft.rfftfreq(n_fft, filt.Ts)
-    out = filt.q_response(f) * (D + filt.gain * filt.learning_response(f) * E)
-    if n_fft % 2 == 0:  # the Nyquist bin of a real signal is real
-        out[-1] = out[-1].real
-    return np.fft.irfft(out, n_fft)[: d.size]
+    v = d + _real_irfft(filt.gain * filt.learning_response(f) * E, n_fft)[:n]
+    pad = n // 2 + 1
+    held = np.concatenate([np.full(pad, v[0]), v, np.full(pad, v[-1])])
+    f_held = np.fft.rfftfreq(held.size, filt.Ts)
+    return _real_irfft(filt.q_response(f_held) * np.fft.rfft(held), held.size)[pad:pad + n]
+
+
+def _real_irfft(spectrum: np.ndarray, n: int) -> np.ndarray:
+    """``irfft`` of a real signal's spectrum (an even length's Nyquist bin taken real)."""
+    if n % 2 == 0:
+        spectrum = spectrum.copy()
+        spectrum[-1] = spectrum[-1].real
+    return np.fft.irfft(spectrum, n)
 
 
 def derivatives(delta: Any, Ts: float, *, periodic: bool) -> np.ndarray:
@@ -491,7 +515,7 @@ def derivatives(delta: Any, Ts: float, *, periodic: bool) -> np.ndarray:
 
 
 def noise_cutoff(error_a: Any, error_b: Any, Ts: float, *, gain: float,
-                 per_octave: int = 3) -> float | None:
+                 per_octave: int = 3) -> float:
     """The highest frequency up to which learning pays against the noise, from two
     errors of the same trial under independent noise.
 
@@ -501,7 +525,13 @@ def noise_cutoff(error_a: Any, error_b: Any, Ts: float, *, gain: float,
     ``L G = 1`` removes ``R`` and injects the noise the correction accumulates, in the
     steady state ``g / (2 - g)`` of ``N`` (the recursion ``delta <- delta + g L e`` on
     white noise), so it pays where ``R > g / (2 - g) N``.  Both powers are summed over
-    bands of ``1 / per_octave`` octave (a line spectrum against a flat one).
+    bands of ``1 / per_octave`` octave (a line spectrum against a flat one; the
+    frequencies below :data:`MIN_BAND_BINS` bins make one band), and a band must pay by
+    more than the estimate's own scatter: on ``M`` bins of noise alone the
+    estimate of ``R`` is ``sum Re(A conj(B))``, of mean 0 and standard deviation
+    ``sqrt(M / 2)`` times one bin's noise power, i.e. ``1 / sqrt(2 M)`` of ``N``, so a
+    band pays when ``R > (g / (2 - g) + 3 / sqrt(2 M)) N`` (three standard deviations:
+    a band of noise alone passes about once in 700).
 
     Parameters
     ----------
@@ -516,9 +546,10 @@ def noise_cutoff(error_a: Any, error_b: Any, Ts: float, *, gain: float,
 
     Returns
     -------
-    float or None
-        The upper edge [Hz] of the highest band where learning pays (at most Nyquist),
-        or ``None`` when none does.
+    float
+        The upper edge [Hz] of the highest band where learning pays (at most Nyquist);
+        when none does, the lowest band's lower edge (``Q`` then passes little more than
+        the trial's mean).
     """
     a = _signal("error_a", error_a)
     b = _signal("error_b", error_b)
@@ -535,7 +566,9 @@ def noise_cutoff(error_a: Any, error_b: Any, Ts: float, *, gain: float,
     noise = np.abs(A - B) ** 2 / 2.0
     rep = np.abs((A + B) / 2.0) ** 2 - noise / 2.0
     nyq = 0.5 / Ts
-    f_lo = max(f[1] if f.size > 1 else nyq, nyq * 2.0 ** -12)
+    # bands of at least ~8 bins (a third octave at f spans 0.26 f): below 32 bins, one
+    # band; the ratio of the two estimates is far from normal over fewer bins
+    f_lo = min(max(MIN_BAND_BINS * (f[1] if f.size > 1 else nyq), nyq * 2.0 ** -12), nyq)
     n_bands = math.ceil(per_octave * math.log2(nyq / f_lo)) if nyq > f_lo else 1
     edges = f_lo * 2.0 ** (np.arange(n_bands + 1) / per_octave)
     edges[-1] = nyq
@@ -547,8 +580,10 @@ def noise_cutoff(error_a: Any, error_b: Any, Ts: float, *, gain: float,
     if below.any():
         r[0] += rep[below].sum()
         n[0] += noise[below].sum()
-    pays = np.flatnonzero(r > g / (2.0 - g) * n)
-    return float(edges[pays[-1] + 1]) if pays.size else None
+    m = np.bincount(band[keep], minlength=n_bands).astype(float)
+    m[0] += np.count_nonzero(below)
+    pays = np.flatnonzero(r > (g / (2.0 - g) + 3.0 / np.sqrt(2.0 * np.maximum(m, 1.0))) * n)
+    return float(edges[pays[-1] + 1]) if pays.size else float(edges[0])
 
 
 def guard_stop(history: list[float], tol: float = GUARD_TOLERANCE,

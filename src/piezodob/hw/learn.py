@@ -61,7 +61,8 @@ settle.
 Either way the monotone-convergence check (:func:`~piezodob.control.ilc.convergence`,
 with the model's bound and ±20 % gain, one sample of delay) runs before any learned
 table is sent, and is reported; a law that does not converge on its own model is
-refused.
+refused, and one that converges on it but not robustly (a ``q_cutoff_hz`` or ``gain``
+beyond what the design would choose) runs with a warning, under the guard.
 
 Limits: every table sent stays within the axis's limits: the voltage limits with the
 servo off, the travel (``TMN?``/``TMX?``) with it on.  A command beyond them is
@@ -262,6 +263,17 @@ def _file_dynamics(model_path: str | Path | None, servo: str) -> DynamicsModel |
     return None if entry is None else entry[0]
 
 
+def _warn_not_robust(check: ConvergenceCheck, progress: Progress) -> None:
+    """Say so when a law converges on its model but not for every loop within the bound
+    (a ``--q-cutoff`` or ``--gain`` beyond what the design would choose): it runs, under
+    the guard."""
+    if not check.robust:
+        progress(f"learn: warning: the law converges on its model but not robustly (max "
+                 f"|Q| (|1 - g L G| + g |L G| W) = {check.peak_robust:.3g} at "
+                 f"{check.f_peak_hz:.3g} Hz): a model error within the bound may make it "
+                 "diverge; the guard watches")
+
+
 def _inward(lo: float, hi: float) -> tuple[float, float]:
     """``[lo, hi]`` rounded inwards to multiples of 1e-6 (what ``%.6f`` sends)."""
     return math.ceil(lo * 1e6 - 1e-6) / 1e6, math.floor(hi * 1e6 + 1e-6) / 1e6
@@ -438,6 +450,7 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
                             f"{check.f_peak_hz:.3g} Hz); lower --gain or the Q cutoff")
         law = {"law": "inverse", "model": "the model file's dynamics" if dynamics is None
                else "given"}
+        _warn_not_robust(check, progress)
     with driven(axis, allow_closed_loop=allow_closed_loop or servo == "on",
                 allow_running=allow_running, closed_loop=servo == "on") as session:
         rate = table_rate(cycles * spec.period + 2 * RAMP_S, session.servo_time,
@@ -522,6 +535,7 @@ def learn(axis: Axis, reference: str, out: str | Path, *,
                         raise DataError(f"the P-type law does not converge on the loop "
                                         f"measured in iteration 0 (max |Q (1 - g L G)| = "
                                         f"{check.peak:.3g}); lower --gain")
+                    _warn_not_robust(check, progress)
                 delta = update(filt, delta, e, periodic=True)
                 if servo == "off" and j >= DRIFT_FROM and drift_gain > 0:
                     # the open loop's creep: the mean drifts from one iteration to the

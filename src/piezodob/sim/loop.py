@@ -88,7 +88,13 @@ import numpy as np
 import piezodob
 from piezodob._resources import check_memory
 from piezodob._validation import check_finite, check_int, check_positive, describe
-from piezodob.control.base import PIEZO_ORACLE, Controller, check_controller
+from piezodob.control.base import (
+    KIND_REPETITIVE,
+    KIND_SHAPED,
+    PIEZO_ORACLE,
+    Controller,
+    check_controller,
+)
 from piezodob.errors import DataError, ParameterError, PiezodobTypeError, SimulationDivergedError
 from piezodob.plants.forces import (
     ContactForce,
@@ -659,6 +665,10 @@ def _simulate_piezo(plant, controller, plan, ref, t, Ts, n_sub, sensor, dac, for
 
 def _simulate_affine(plant, controller, plan, ref, t, Ts, n_sub, sensor, dac, force, delay,
                      seed, v0, engine) -> SimulationResult:
+    if controller.kind in (KIND_SHAPED, KIND_REPETITIVE):
+        raise ParameterError(f"{type(controller).__name__} shapes the reference of the piezo "
+                             "loop's controllers (one coordinate); a control-affine plant's "
+                             "loop does not run it")
     m, order = plant.n_coords, plant.order
     sensor = Sensor.ideal() if sensor is None else sensor
     dac = DAC.ideal() if dac is None else dac

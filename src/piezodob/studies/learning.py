@@ -797,7 +797,7 @@ def _learn_ilc(sc: Scenario, name: str, settings: LearningSettings, bench: _Benc
         return Trial(_measured_error(res), it["measured_rms_error_um"],
                      {"iteration": it, "run": res})
 
-    first, noise_hz = trial(0, np.zeros(n)), None
+    first, noise_hz = trial(0, np.zeros(n)), None  # None: no cap
     if settings.q_cutoff_hz is None:
         # trial 0 again under other noise: where the repeating error is above the noise
         if progress:
