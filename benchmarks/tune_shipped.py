@@ -2,127 +2,296 @@
 
 Usage::
 
-    python benchmarks/tune_shipped.py [--budget N] [--controllers a,b] [--out FILE]
+    python benchmarks/tune_shipped.py [--budget N] [--controllers a,b] [--jobs 2] [--out FILE]
 
-Every registered controller with declared gains is tuned on ``sine`` (10 s) with the
-robust cost over the ``delay-mck`` set (nominal bench with and without the one-sample
-computation delay, the 8 corners of ±20 % m, c, k with the delay; cost = P95 over
-them, plus ten times its excess over twice the nominal cost: the issue's target
-P95 <= 2x nominal), seed 0.  The result is checked on every tracking scenario of ``piezodob
-reproduce`` (nominal bench, and the same variants): the nominal RMS error, the P95 and
-worst RMS error over the variants, their ratio and any divergence.  The gains file is
-written atomically, headed by this command and the check on ``sine``; the whole check
-is printed as JSON (stdout).  Progress goes to stderr.
+Every registered controller with declared gains is tuned on the built-in default
+workload (``piezodob tune --controller C`` without a scenario: ``sine`` 10 s weight 1,
+``staircase`` weight 0.1, ``force-dob-on`` quick weight 0.1 with its error over the
+whole run) with the robust cost over the ``delay-mck`` set (the nominal bench with and
+without the one-sample computation delay, the 8 corners of ±20 % m, c, k with the
+delay; a scenario's cost is the P95 over them, plus ten times its excess over twice the
+nominal cost: the issue's target P95 <= 2x nominal), no voltage-rate penalty, optimiser
+seed 0.  The budget is ``BUDGET_PER_GAIN`` candidates per tuned gain (15 generations of
+the population of 10 per gain), between ``BUDGET_MIN`` and ``BUDGET_MAX``, unless
+``--budget`` gives one for all.
+
+Then the transfer check: each controller's tuned gains against its defaults on every
+built-in tracking scenario, quick, each on its own noise seed and on ``SEEDS`` seeds
+(the defaults' seed-to-seed spread).  A controller's tuned gains ship only if on no
+scenario their RMS error (the scenario's seed) exceeds the defaults' by more than the
+tolerance :func:`tolerance` (twice the relative seed-to-seed standard deviation of the
+defaults' RMS error on that scenario, at least ``TOL_MIN``); otherwise its table is
+written empty (``[gains.C]`` with no keys: the controller's own defaults on any bench)
+and the header says so.  ``tests/experiments/test_shipped_gains.py`` checks the file
+by the same rule.
+
+The gains file is written atomically, headed by the command, the settings, the cliff
+check (unannounced delay, ±20 % m, c, k: P95 over nominal, divergences) and the
+per-scenario table.  The whole result is printed as JSON (stdout), with wall and CPU
+time.  Progress goes to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import shlex
 import sys
 import time
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from piezodob._io import atomic_write
-from piezodob.experiments.config import apply_overrides, load_scenario
-from piezodob.experiments.evaluate import TrackingSetup
+from piezodob.experiments.config import builtin_names, load_scenario
 from piezodob.experiments.gains import gain_specs
 from piezodob.experiments.registry import CONTROLLERS
-from piezodob.experiments.tuning import (
-    CostModel,
-    default_variants,
+from piezodob.studies.evaluate import TrackingSetup, evaluate
+from piezodob.studies.tuning import (
+    DEFAULT_WORKLOAD,
+    build_workload,
     gains_toml,
-    metrics_of,
+    read_gains_file,
     tune,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "src" / "piezodob" / "experiments" / "tuned.toml"
-CHECK_SCENARIOS = ("sine", "multisine", "force-dob-late", "force-dob-on")
 ROBUST = "delay-mck"
 #: the issue's robustness target: P95 over the variants <= 2x the nominal error
 RATIO = 2.0
+BUDGET_PER_GAIN = 150
+BUDGET_MIN = 300
+BUDGET_MAX = 900
+#: noise seeds of the defaults' seed-to-seed spread (the transfer tolerance)
+SEEDS = 8
+#: the smallest transfer tolerance (relative)
+TOL_MIN = 0.01
 
 
 def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def tracking_scenarios() -> list[str]:
+    """The built-in tracking scenarios (the transfer check's)."""
+    return [n for n in builtin_names() if load_scenario(n).kind == "tracking"]
+
+
+def tolerance(default_rms: Sequence[float]) -> float:
+    """Transfer tolerance from the defaults' RMS errors over several noise seeds:
+    ``max(TOL_MIN, 2 std/mean)`` (two standard deviations of one seed's error)."""
+    r = np.asarray(default_rms, dtype=float)
+    return max(TOL_MIN, 2.0 * float(np.std(r, ddof=1) / np.mean(r)))
+
+
+def check_setups() -> dict[str, TrackingSetup]:
+    """The transfer check's setups: every built-in tracking scenario, quick (built
+    before the tuning, so that the check runs on the code the tuning ran on)."""
+    return {n: TrackingSetup.from_scenario(load_scenario(n), quick=True)
+            for n in tracking_scenarios()}
+
+
+def target_setups() -> dict[str, TrackingSetup]:
+    """The targets' setups: the scenarios of :data:`TARGETS`, full length."""
+    return {n: TrackingSetup.from_scenario(load_scenario(n)) for n in TARGETS}
+
+
+def transfer_check(tables: Mapping[str, Mapping[str, float]],
+                   setups: Mapping[str, TrackingSetup] | None = None, seeds: int = SEEDS,
+                   threads: int | None = None) -> dict[str, dict[str, dict[str, Any]]]:
+    """Per scenario and controller: default and tuned RMS error [µm] on the
+    scenario's seed (quick), the defaults' tolerance over ``seeds`` seeds and whether
+    the tuned gains pass (``tuned <= default (1 + tol)``)."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for scen, setup in (setups or check_setups()).items():
+        seed0 = int(setup.bench.seed)
+        sl = [seed0, *[seed0 + 1 + i for i in range(seeds - 1)]]
+        out[scen] = {}
+        for name, tuned in tables.items():
+            ev = evaluate(setup, name, [{}] * len(sl) + [dict(tuned)], seeds=[*sl, seed0],
+                          threads=threads)
+            rms = np.where(np.asarray(ev.diverged, dtype=bool), np.inf,
+                           np.asarray(ev.rms_error, dtype=float)) * 1e6
+            d, t = float(rms[0]), float(rms[-1])
+            tol = tolerance(list(rms[:len(sl)])) if np.all(np.isfinite(rms[:len(sl)])) else math.inf
+            out[scen][name] = {"default_um": d, "tuned_um": t, "ratio": t / d, "tol": tol,
+                               "pass": bool(t <= d * (1 + tol))}
+    return out
+
+
+#: the issue's targets: scenario (full length) -> best shipped RMS error [µm]
+TARGETS = {"sine": 0.0045, "multisine": 0.010, "force-dob-on": 0.007}
+
+
+def targets(tables: Mapping[str, Mapping[str, float]],
+            setups: Mapping[str, TrackingSetup] | None = None, threads: int | None = None
+            ) -> dict[str, dict[str, Any]]:
+    """The issue's targets on the full-length scenarios (default bench, its seed): per
+    scenario each controller's RMS error [µm] with the defaults and with ``tables``,
+    the best shipped one and whether it meets :data:`TARGETS`."""
+    out: dict[str, dict[str, Any]] = {}
+    for scen, setup in (setups or target_setups()).items():
+        limit = TARGETS[scen]
+        rows = {}
+        for name, g in tables.items():
+            ev = evaluate(setup, name, [{}, dict(g)], threads=threads)
+            r = np.where(np.asarray(ev.diverged, dtype=bool), np.inf,
+                         np.asarray(ev.rms_error, dtype=float)) * 1e6
+            rows[name] = {"default_um": float(r[0]), "shipped_um": float(r[1])}
+        best = min(rows, key=lambda n: rows[n]["shipped_um"])
+        out[scen] = {"controllers": rows, "best": best,
+                     "best_um": rows[best]["shipped_um"], "target_um": limit,
+                     "met": bool(rows[best]["shipped_um"] <= limit)}
+    return out
+
+
+def _budget(name: str, budget: int | None) -> int:
+    if budget is not None:
+        return budget
+    return min(BUDGET_MAX, max(BUDGET_MIN, BUDGET_PER_GAIN * len(gain_specs(name))))
+
+
+def _tune_one(name: str, budget: int, seed: int, t0: float, threads: int | None
+              ) -> dict[str, Any]:
+    c0 = time.process_time()
+    t1 = time.monotonic()
+    wl = build_workload(DEFAULT_WORKLOAD)
+    res = tune(wl, name, budget=budget, robust=ROBUST, seed=seed, threads=threads,
+               sensitivity=False, ratio_limit=RATIO, check=True,
+               progress=lambda m: _log(f"[{time.monotonic() - t0:7.1f} s] {name}: {m}"))
+    _log(f"[{time.monotonic() - t0:7.1f} s] {name}: cost {res.cost * 1e6:.4g} µm "
+         f"(defaults {res.default_cost * 1e6:.4g})")
+
+    def cliff(chk: Mapping[str, Any]) -> dict[str, Any]:
+        return {lb: {k: row.get(k) for k in ("nominal_um", "p95_um", "worst_um",
+                                              "p95_over_nominal", "n_diverged")}
+                for lb, row in chk.get("scenarios", {}).items()}
+
+    return {"gains": res.gains, "default_gains": res.default_gains, "budget": budget,
+            "cost_um": res.cost * 1e6, "default_cost_um": res.default_cost * 1e6,
+            "cliff": cliff(res.check), "default_cliff": cliff(res.default_check),
+            "warnings": list(res.warnings), "wall_s": time.monotonic() - t1,
+            "cpu_s": time.process_time() - c0}
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}" if math.isfinite(x) else "inf"
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Tune, check, write the gains file; print the check as JSON."""
+    """Tune, check the transfer, write the gains file; print the result as JSON."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--budget", type=int, default=2000)
+    p.add_argument("--budget", type=int, default=None, help="candidates per controller "
+                   f"(default {BUDGET_PER_GAIN} per gain, {BUDGET_MIN} to {BUDGET_MAX})")
     p.add_argument("--controllers", default=None, help="comma-separated (default: all "
                    "registered controllers with declared gains)")
+    p.add_argument("--jobs", type=int, default=2, help="controllers tuned in parallel "
+                   "(processes, one thread each; 1: in this process, all threads)")
     p.add_argument("--out", default=str(DEFAULT_OUT))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tunes", metavar="FILE.json", default=None, help="where the tuning "
+                   "results are saved as soon as they are made; if the file exists, its "
+                   "results are used instead of tuning again (same settings)")
+    p.add_argument("--check", metavar="FILE.toml", default=None, help="no tuning: the "
+                   "transfer check and the targets of a gains file (e.g. the shipped one), "
+                   "as JSON")
     args = p.parse_args(argv)
     names = (args.controllers.split(",") if args.controllers
              else [c for c in CONTROLLERS if gain_specs(c)])
     t0 = time.monotonic()
-    sine = TrackingSetup.from_scenario(apply_overrides(load_scenario("sine"),
-                                                       ["duration=10"]))
-    variants = default_variants(ROBUST)
-    tables: dict[str, dict[str, float]] = {}
-    report: dict[str, object] = {"robust": ROBUST, "budget": args.budget,
-                                 "seed": args.seed, "controllers": {}}
-    for name in names:
-        t1 = time.monotonic()
-        res = tune(sine, name, budget=args.budget, robust=variants, seed=args.seed,
-                   sensitivity=False, ratio_limit=RATIO,
-                   progress=lambda m, n=name: _log(f"[{time.monotonic() - t0:7.1f} s] "
-                                                   f"{n}: {m}"))
-        tables[name] = res.gains
-        report["controllers"][name] = {  # type: ignore[index]
-            "gains": res.gains, "tune_cost_um": res.cost * 1e6,
-            "default_cost_um": res.default_cost * 1e6,
-            "tune_time_s": time.monotonic() - t1}
-        _log(f"{name}: cost {res.cost * 1e6:.4g} µm (defaults {res.default_cost * 1e6:.4g})")
-    # the check: every tracking scenario of reproduce, nominal and the variants
-    model = sine.model
-    check: dict[str, dict[str, object]] = {}
-    for scen in CHECK_SCENARIOS:
-        setup = TrackingSetup.from_scenario(load_scenario(scen), model=model)
-        cm = CostModel.for_setup(setup)
-        check[scen] = {}
-        for name in names:
-            _log(f"check {scen}: {name}")
-            _, m_tuned = metrics_of(setup, name, tables[name], variants, cm)
-            _, m_def = metrics_of(setup, name, {}, variants, cm)
-            row = {}
-            for label, m in (("default", m_def), ("tuned", m_tuned)):
-                v = m["variants"]
-                row[label] = {"rms_error_um": m["nominal"]["rms_error_um"],
-                              "windows_um": m["nominal"]["windows"],
-                              "p95_rms_error_um": v["p95_rms_error_um"],
-                              "max_rms_error_um": v["max_rms_error_um"],
-                              "p95_over_nominal": v["p95_over_nominal"],
-                              "n_diverged": v["n_diverged"]}
-            check[scen][name] = row
-    report["check"] = check
+    c0 = time.process_time()
+    csetups, tsetups = check_setups(), target_setups()
+    if args.check is not None:
+        given = read_gains_file(args.check)
+        tabs = {n: given[n] for n in names if n in given}
+        chk = transfer_check(tabs, csetups)
+        print(json.dumps({"file": args.check, "transfer": chk,
+                          "targets": targets(tabs, tsetups),
+                          "passes": {n: all(chk[s][n]["pass"] for s in chk) for n in tabs},
+                          "wall_s": time.monotonic() - t0,
+                          "cpu_s": time.process_time() - c0}, indent=2))
+        return 0
+    results: dict[str, dict[str, Any]] = {}
+    saved = Path(args.tunes) if args.tunes else None
+    if saved is not None and saved.is_file():
+        results = {n: r for n, r in json.loads(saved.read_text(encoding="utf-8")).items()
+                   if n in names}
+        _log(f"tuning results of {', '.join(results)} read from {saved}")
+    todo = [n for n in names if n not in results]
+    if args.jobs > 1 and todo:
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            futs = {n: pool.submit(_tune_one, n, _budget(n, args.budget), args.seed, t0, 1)
+                    for n in todo}
+            for n in todo:
+                results[n] = futs[n].result()
+    else:
+        for n in todo:
+            results[n] = _tune_one(n, _budget(n, args.budget), args.seed, t0, None)
+    if saved is not None and todo:
+        text_r = json.dumps(results, default=str)
+        atomic_write(saved, lambda tmp: Path(tmp).write_text(text_r, encoding="utf-8"))
+    _log(f"[{time.monotonic() - t0:7.1f} s] transfer check")
+    tuned = {n: results[n]["gains"] for n in names}
+    check = transfer_check(tuned, csetups)
+    ships = {n: all(check[s][n]["pass"] for s in check) for n in names}
+    tables: dict[str, dict[str, float]] = {n: (dict(tuned[n]) if ships[n] else {})
+                                          for n in names}
+    _log(f"[{time.monotonic() - t0:7.1f} s] targets (full-length runs)")
+    goals = targets(tables, tsetups)
+    cpu_children = sum(r["cpu_s"] for r in results.values()) if args.jobs > 1 else 0.0
+    wall, cpu = time.monotonic() - t0, time.process_time() - c0 + cpu_children
     command = "python benchmarks/tune_shipped.py" + "".join(
         f" {shlex.quote(a)}" for a in (argv if argv is not None else sys.argv[1:]))
     header = [
         "Tuned gains shipped with piezodob (piezodob simulate ... --gains tuned; piezodob "
         "reproduce shows them beside the defaults).",
-        f"made by: {command}",
-        f"tuned on sine (10 s), robust set {ROBUST!r} (cost = P95 over 10 variants: "
-        "nominal with/without one-sample delay, ±20 % m, c, k corners with delay, "
-        f"plus a penalty on a P95 above {RATIO:g}x the nominal cost), "
-        f"budget {args.budget}, seed {args.seed}.",
-        "check on sine (20 s): nominal RMS / P95 RMS over the variants [µm], ratio, diverged:",
+        f"made by: {command}  ({wall:.0f} s wall, {cpu:.0f} s CPU)",
+        "tuned on the default workload (sine 10 s w 1, staircase w 0.1, force-dob-on quick "
+        "w 0.1 scored over the whole run), robust set 'delay-mck' (a scenario's cost = P95 "
+        "over 10 variants: nominal with/without the one-sample delay, the ±20 % m, c, k "
+        f"corners with it, plus {10:g}x its excess over {RATIO:g}x the nominal), no "
+        f"voltage-rate penalty, optimiser seed {args.seed}, budget per controller: "
+        + ", ".join(f"{n} {results[n]['budget']}" for n in names) + ".",
+        "transfer check: every built-in tracking scenario (quick, its own noise seed), "
+        "tuned RMS error <= defaults' x (1 + tol), tol = max(1 %, 2x the defaults' "
+        f"relative seed-to-seed std over {SEEDS} seeds); a controller failing it on any "
+        "scenario ships an empty table (its defaults).",
+        "ships tuned: " + (", ".join(n for n in names if ships[n]) or "none"),
+        "ships defaults (empty table): " + (", ".join(
+            f"{n} (worse on " + ", ".join(
+                f"{s} {_fmt(check[s][n]['default_um'])} -> {_fmt(check[s][n]['tuned_um'])}"
+                for s in check if not check[s][n]["pass"]) + ")"
+            for n in names if not ships[n]) or "none"),
+        "cliff check of the shipped gains on the workload (unannounced delay, ±20 % m, c, "
+        "k; 17 variants): P95/nominal per scenario, diverged:",
     ]
-    for name in names:
-        t = check["sine"][name]["tuned"]  # type: ignore[index]
-        header.append(f"  {name}: {t['rms_error_um']:.4g} / {t['p95_rms_error_um']:.4g}, "
-                      f"x{t['p95_over_nominal']:.2f}, {t['n_diverged']} diverged")
+    for n in names:
+        cl = results[n]["cliff" if ships[n] else "default_cliff"]
+        header.append(f"  {n}: " + ", ".join(
+            f"{lb} x{(row['p95_over_nominal'] or math.inf):.2f}/{row['n_diverged']}"
+            for lb, row in cl.items()))
+    header.append("targets, full-length runs (best shipped RMS error [µm] <= target): " + ", ".join(
+        f"{sc} {g['best']} {g['best_um']:.4g} <= {g['target_um']:g}: "
+        f"{'met' if g['met'] else 'NOT met'}" for sc, g in goals.items()))
+    header.append("RMS error [µm], default -> shipped, per scenario (quick):")
+    for s in check:
+        header.append(f"  {s}: " + ", ".join(
+            f"{n} {_fmt(check[s][n]['default_um'])}"
+            f"->{_fmt(check[s][n]['tuned_um'] if ships[n] else check[s][n]['default_um'])}"
+            for n in names))
     text = gains_toml(tables, header)
     atomic_write(args.out, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
-    report["written"] = str(args.out)
-    report["time_s"] = time.monotonic() - t0
+    report = {"robust": ROBUST, "seed": args.seed, "jobs": args.jobs,
+              "controllers": results, "transfer": check, "ships_tuned": ships,
+              "targets": goals,
+              "written": str(args.out), "wall_s": wall, "cpu_s": cpu,
+              "cpus": os.cpu_count()}
     print(json.dumps(report, indent=2, default=lambda o: float(o) if isinstance(
         o, np.floating) else str(o)))
     return 0
