@@ -332,7 +332,7 @@ def _rc_reference(r: np.ndarray, y: np.ndarray, valid: np.ndarray, N: int, g: fl
     out = np.zeros((n, 3))
     for k in range(n):
         ek = r[k, 0] - y[k] if (k >= start and np.isfinite(y[k]) and valid[k] != 0) else 0.0
-        e[k + off] = ek if np.isfinite(ek) else 0.0
+        e[k + off] = ek if (np.isfinite(ek) and abs(ek) <= limit) else 0.0
         acc = 0.0
         for j in range(-m, m + 1):
             acc += q[j + m] * (u[k + 1 - N + j + off] + g * e[k + 1 - N + j + lead + off])
@@ -348,14 +348,17 @@ def _rc_reference(r: np.ndarray, y: np.ndarray, valid: np.ndarray, N: int, g: fl
 def test_repetitive_is_its_recursion_bit_for_bit(start: int) -> None:
     """Tick by tick against the recursion written with plain arrays: r_shaped is r~, and
     an InverseFeedforward with delay 1 and no feedback (x_cmd = r~ + Ts (r~' + Ts r~''/2))
-    sees r~' and r~''; NaN and invalid samples, and the ticks before start_tick, count as
-    zero error; the limit clamps."""
+    sees r~' and r~''; NaN and invalid samples, errors beyond the limit, and the ticks
+    before start_tick, count as zero error; the limit clamps."""
     N, g, lead, q, limit = 30, 0.7, 2, (0.1, 0.25, 0.3, 0.25, 0.1), 0.4e-6
     inner = build_controller("ff", probe_model(), delay=1)
     rc = Repetitive(inner, N, gain=g, lead=lead, q=q, limit=limit, start_tick=start)
     n = 200
     r = _periodic_ref(N, n)
-    y = r[:, 0] + RNG.normal(size=n) * 0.3e-6
+    # a repeating lag of 0.3 um (below the limit: learned, until the clamp) and noise;
+    # a few samples beyond the limit (not learned)
+    y = r[:, 0] - 0.3e-6 + RNG.normal(size=n) * 0.05e-6
+    y[[20, 120]] += 2e-6
     valid = np.ones(n)
     y[50:53] = np.nan
     valid[90:95] = 0.0
@@ -470,3 +473,26 @@ def test_a_control_affine_loop_refuses_the_shaping_wrappers() -> None:
     ctrl = Shaped(OpenLoop(np.zeros(10)), FeedforwardTable.zeros(10, 1e-3))
     with pytest.raises(ParameterError, match="control-affine plant's loop does not run it"):
         simulate(xy_stage(), ctrl, Constant(np.array([1e-6, 1e-6])), 0.05)
+
+
+def test_repetitive_does_not_learn_a_spike() -> None:
+    """A sample whose error exceeds the correction's limit (a 1 mm spike) counts as zero
+    error, as an invalid sample does: the learned period is the same as without it."""
+    inner = build_controller("ff", probe_model(), delay=1)
+    N, n = 30, 200
+    r = _periodic_ref(N, n)
+    y = r[:, 0] + RNG.normal(size=n) * 0.1e-6
+    spiked = y.copy()
+    spiked[77] += 1e-3
+
+    def learned(ys: np.ndarray) -> np.ndarray:
+        rc = Repetitive(inner, N, gain=0.5, lead=1, limit=1e-6)
+        s = rc.initial_state()
+        u, sig = np.zeros(1), np.zeros(len(rc.signal_names))
+        for k in range(n):
+            rc.step(s, k, np.array([ys[k], 1.0, 0.0]), r[k].reshape(3, 1).copy(),
+                    np.full(3, np.nan), u, sig)
+        return rc.learned(s)
+
+    clean = learned(np.where(np.arange(n) == 77, r[:, 0], y))  # zero error at tick 77
+    assert np.array_equal(learned(spiked), clean)

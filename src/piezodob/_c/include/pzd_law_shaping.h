@@ -79,7 +79,10 @@ PZD_HOT void pzd_shape_repetitive(const PZD_REAL *p, PZD_REAL *s, PZD_REAL y,
         s[PZD_REPETITIVE_STATE_N] = n + PZD_K(1.0);
     }
     err = (learning && isfinite(y) && !pzd_eq(valid, PZD_K(0.0))) ? r0 - y : PZD_K(0.0);
-    e[ie] = isfinite(err) ? err : PZD_K(0.0);
+    /* an error beyond the correction's limit is no repeating error the correction could
+     * learn (a spike, a fault the inner guard will reject): it counts as zero, as an
+     * invalid sample does, rather than being replayed every period */
+    e[ie] = (isfinite(err) && PZD_FABS(err) <= limit) ? err : PZD_K(0.0);
     acc = PZD_K(0.0);
     for (j = -m; j <= m; ++j) {
         su = iu + 1 - N + j; /* u_{k+1-N+j}: in (-lu, 0] relative to iu, checked */
