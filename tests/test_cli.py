@@ -359,3 +359,12 @@ def test_an_error_without_a_signal_behind_it_stays_an_internal_error(
     monkeypatch.setattr(cli, "_dispatch", dispatch)
     assert main(["scenarios"]) == 1
     assert "internal error (ImportError: initialization failed)" in capsys.readouterr().err
+
+
+def test_the_tuned_table_says_when_no_gains_ship() -> None:
+    """An empty shipped table is the controller's defaults: reproduce runs nothing twice
+    and its table says that none ship, instead of an empty table."""
+    from piezodob.report.html import tuned_table
+
+    text = tuned_table({"tuned": {"scenarios": {}}, "scenarios": {}})
+    assert "none shipped" in text and "--gains tuned runs the defaults" in text

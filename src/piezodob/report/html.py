@@ -119,8 +119,13 @@ def faults_table(faults: dict[str, Any]) -> str:
 def tuned_table(metrics: dict[str, Any]) -> str:
     """Markdown table of the default and the tuned gains' RMS errors [µm] side by side
     (``metrics["tuned"]``, written by ``piezodob reproduce``): ``default → tuned`` per
-    scenario (and window) and controller."""
+    scenario (and window) and controller; one row saying so when no controller ships
+    tuned gains (their tables are empty: the defaults)."""
     tuned = metrics.get("tuned", {}).get("scenarios", {})
+    if not tuned:
+        return ("| tuned gains | none shipped: each controller's tuned candidate lost to "
+                "its defaults on some built-in scenario (see tuned.toml's header), so "
+                "--gains tuned runs the defaults |\n|---|---|")
     ctrls: list[str] = []
     for s in tuned.values():
         for c in s["controllers"]:

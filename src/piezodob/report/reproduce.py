@@ -298,7 +298,9 @@ def _tuned_plan(plan: _Plan, tracking: list[Any]) -> list[tuple[str, list[str], 
     tables = shipped_gains()
     out = []
     for name, data, bench, model, names, _ in tracking:
-        tnames = [c for c in names if c in tables]
+        # an empty table ships the controller's defaults: its runs would repeat the default
+        # ones (the table says "default -> default" without running them twice)
+        tnames = [c for c in names if tables.get(c)]
         if not tnames:
             continue
         tdata = with_gain_tables(data, {c: tables[c] for c in tnames})
