@@ -402,7 +402,8 @@ def trust_weight(model: DynamicsModel, f_hz: npt.ArrayLike) -> np.ndarray:
 
 def _trusted(model: DynamicsModel, delta: np.ndarray) -> np.ndarray:
     """The columns of ``delta`` filtered by :func:`trust_weight` (zero phase: in the
-    frequency domain, each column padded with its end values to four times its length)."""
+    frequency domain, each column padded with its end values by ``n + 16`` samples at each
+    end, about three times its length)."""
     n = delta.shape[0]
     pad = n + 16
     x = np.concatenate([np.repeat(delta[:1], pad, axis=0), delta,
@@ -436,8 +437,9 @@ def inverse_table(model: DynamicsModel, reference: Any, duration: float, Ts: flo
     reference : Reference
         One coordinate (``evaluate(t) -> (N, 3, 1)``).
     duration : float
-        ``[s]``: ``n = round(duration / Ts) + 1`` rows (ticks 0 .. N of a run of that
-        duration); with ``periodic``, ``duration`` is the period and ``n = round(duration
+        ``[s]``: ``n = round(duration / Ts) + 1`` rows, one more than the ticks
+        ``0 .. N - 1`` a run of that duration has (``simulate`` never reads the last);
+        with ``periodic``, ``duration`` is the period and ``n = round(duration
         / Ts)``.
     Ts : float
         The sampling period [s].
