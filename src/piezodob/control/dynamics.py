@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import scipy.signal
 
 from piezodob._validation import as_finite_1d, check_int, describe
 from piezodob.errors import ModelFileError, ParameterError, PiezodobTypeError
@@ -50,6 +49,8 @@ def delayed_filter(num: Any, den: Any, delay: int, u: np.ndarray) -> np.ndarray:
     """``z^-delay num(z^-1) / den(z^-1)`` applied to ``u`` from rest (the output has
     ``u``'s length): the one implementation of :meth:`DynamicsModel.response`, also for
     coefficients not (yet) validated, as the identification's iterations have them."""
+    import scipy.signal  # here: its import (0.3-0.7 s) would delay every command
+
     y = np.zeros(u.size)
     if delay < u.size:
         y[delay:] = scipy.signal.lfilter(num, den, u[: u.size - delay])

@@ -55,7 +55,6 @@ from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-import scipy.signal
 
 from piezodob._validation import (
     as_finite_1d,
@@ -159,6 +158,8 @@ class Inverse:
     def backward_response(self, n: int) -> np.ndarray:
         """The first ``n`` samples ``h_0, h_1, ...`` of ``1 / C(z) = sum_j h_j z^j`` (the
         backward-run factor's impulse response into the future)."""
+        import scipy.signal  # here: its import (0.3-0.7 s) would delay every command
+
         n = check_int("n", n, minimum=1)
         imp = np.zeros(n)
         imp[0] = 1.0
@@ -316,6 +317,8 @@ def _apply(inv: Inverse, r: np.ndarray, preview: int | None) -> np.ndarray:
 
     def causal(b: Sequence[float] | np.ndarray, a: Sequence[float] | np.ndarray,
                s: np.ndarray) -> np.ndarray:
+        import scipy.signal  # here: its import would delay every command
+
         if len(b) == 1 and len(a) == 1:
             return s * (b[0] / a[0])
         zi = scipy.signal.lfilter_zi(b, a) * s[0]  # at rest on s[0] before the start
