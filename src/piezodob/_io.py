@@ -42,7 +42,7 @@ from piezodob.errors import OutputBusyError, OutputPathError
 
 __all__ = ["LOCK_NAME", "MANIFEST_NAME", "MAX_INPUT_BYTES", "OutputBusyError",
            "OutputPathError", "atomic_write", "directory_lock", "output_set",
-           "read_text_file"]
+           "read_text_file", "write_output"]
 
 #: the lock file of an output directory, and the manifest written last
 LOCK_NAME = ".piezodob.lock"
@@ -109,6 +109,13 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[str], object]) -
         Path(tmp).unlink(missing_ok=True)
         raise
     return Path(path)
+
+
+def write_output(path: str | os.PathLike[str], data: bytes | str) -> Path:
+    """Write ``data`` (bytes, or text as UTF-8) to ``path`` atomically
+    (:func:`atomic_write`); returns ``path``."""
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(raw))
 
 
 def read_text_file(path: str | os.PathLike[str], error: type[Exception],

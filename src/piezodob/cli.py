@@ -343,18 +343,7 @@ def _add_dynamics_arguments(p: argparse.ArgumentParser, *, hw: bool) -> None:
 
 
 def _parse_band(text: str | None) -> tuple[float, float] | None:
-    import math
-
-    if text is None:
-        return None
-    lo, sep, hi = text.partition(":")
-    try:
-        out = (float(lo), float(hi))
-    except ValueError:
-        raise UsageError(f"--band: expected LO:HI in Hz, got {text!r}") from None
-    if not sep or not 0.0 < out[0] < out[1] or not math.isfinite(out[1]):
-        raise UsageError(f"--band: expected LO:HI with 0 < LO < HI, got {text!r}")
-    return out
+    return _parse_pair(text, "--band", "in Hz", positive=True)
 
 
 def _print_dynamics(args: argparse.Namespace, loop: str, res: Any, info: dict[str, Any],
@@ -470,15 +459,26 @@ def _cmd_sim_controller(args: argparse.Namespace) -> int:
 
 
 def _parse_range(text: str | None) -> tuple[float, float] | None:
+    return _parse_pair(text, "--range", "in volts", positive=False)
+
+
+def _parse_pair(text: str | None, option: str, unit: str, *, positive: bool
+                ) -> tuple[float, float] | None:
+    """``LO:HI`` of an option as two finite floats with ``LO < HI`` (and ``0 < LO`` when
+    ``positive``); ``None`` stays ``None``."""
+    import math
+
     if text is None:
         return None
     lo, sep, hi = text.partition(":")
     try:
         out = (float(lo), float(hi))
     except ValueError:
-        raise UsageError(f"--range: expected LO:HI in volts, got {text!r}") from None
-    if not sep or not out[0] < out[1]:
-        raise UsageError(f"--range: expected LO:HI with LO < HI, got {text!r}")
+        raise UsageError(f"{option}: expected LO:HI {unit}, got {text!r}") from None
+    ordered = (0.0 < out[0] < out[1]) if positive else (out[0] < out[1])
+    if not sep or not ordered or not all(math.isfinite(v) for v in out):
+        raise UsageError(f"{option}: expected LO:HI with {'0 < ' if positive else ''}LO < HI, "
+                         f"got {text!r}")
     return out
 
 

@@ -223,12 +223,7 @@ class Axis:
         """
         if self.limits is None:
             raise UnsafeStateError("the voltage limits have not been read (VMI?/VMA?)")
-        lo, hi = self.limits
-        bad = np.nonzero(~np.isfinite(values) | (values < lo) | (values > hi))[0]
-        if bad.size:
-            i = int(bad[0])
-            raise UnsafeStateError(f"{what}: point {i} is {values[i]:g} V, outside the "
-                                   f"controller's limits [{lo:g}, {hi:g}] V; nothing sent")
+        _check_within(values, self.limits, what, "V", "limits")
 
     def check_positions(self, values: np.ndarray, what: str) -> None:
         """Refuse a position table [µm] outside the travel read (or not finite).
@@ -240,12 +235,7 @@ class Axis:
         """
         if self.travel is None:
             raise UnsafeStateError("the travel has not been read (TMN?/TMX?)")
-        lo, hi = self.travel
-        bad = np.nonzero(~np.isfinite(values) | (values < lo) | (values > hi))[0]
-        if bad.size:
-            i = int(bad[0])
-            raise UnsafeStateError(f"{what}: point {i} is {values[i]:g} um, outside the "
-                                   f"controller's travel [{lo:g}, {hi:g}] um; nothing sent")
+        _check_within(values, self.travel, what, "um", "travel")
 
     def set_open_loop(self, v: float) -> None:
         """``SVA`` [V], within the limits read."""
@@ -427,3 +417,14 @@ def _restore(axis: Axis, s: Session) -> None:
     if errors:
         warnings.warn(f"could not restore the controller's state: {errors[0]}",
                       stacklevel=3)
+
+
+def _check_within(values: np.ndarray, bounds: tuple[float, float], what: str, unit: str,
+                  name: str) -> None:
+    """Refuse a table with a point outside ``bounds`` or not finite, naming the first."""
+    lo, hi = bounds
+    bad = np.nonzero(~np.isfinite(values) | (values < lo) | (values > hi))[0]
+    if bad.size:
+        i = int(bad[0])
+        raise UnsafeStateError(f"{what}: point {i} is {values[i]:g} {unit}, outside the "
+                               f"controller's {name} [{lo:g}, {hi:g}] {unit}; nothing sent")

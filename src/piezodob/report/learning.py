@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from piezodob._io import atomic_write, output_set
+from piezodob._io import output_set, write_output
 from piezodob.experiments.config import WINDOW_SKIP
 from piezodob.experiments.runner import dumps
 from piezodob.report.html import table_html
@@ -159,8 +159,7 @@ def _write_into(result: LearningResult, out: Path, command: str) -> list[str]:
     paths: dict[str, Path] = {}
 
     def put(name: str, data: bytes | str) -> None:
-        raw = data.encode("utf-8") if isinstance(data, str) else data
-        paths[name] = atomic_write(out / name, lambda tmp: Path(tmp).write_bytes(raw))
+        paths[name] = write_output(out / name, data)
 
     save_table(result.table, out / TABLE_FILE)
     paths[TABLE_FILE] = out / TABLE_FILE

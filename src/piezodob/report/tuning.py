@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from piezodob._io import atomic_write, output_set
+from piezodob._io import output_set, write_output
 from piezodob.experiments.runner import dumps
 from piezodob.report.html import table_html
 from piezodob.studies.tuning import TuneResult, gains_toml
@@ -180,8 +180,7 @@ def _write_outputs_into(result: TuneResult, out: Path, command: str) -> list[str
     paths: dict[str, Path] = {}
 
     def put(name: str, data: bytes | str) -> None:
-        raw = data.encode("utf-8") if isinstance(data, str) else data
-        paths[name] = atomic_write(out / name, lambda tmp: Path(tmp).write_bytes(raw))
+        paths[name] = write_output(out / name, data)
 
     header = [f"made by: {command}",
               f"cost {result.cost * 1e6:.4g} µm (default gains {result.default_cost * 1e6:.4g}"

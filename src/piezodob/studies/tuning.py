@@ -447,6 +447,17 @@ def variants_from_spread(spread: Any, n: int = ROBUST_SAMPLES,
     return out
 
 
+def _table_rows(data: Mapping[str, Any], key: str, source: object, most: int, noun: str,
+                why: str = "") -> list[dict[str, Any]]:
+    """The ``[[key]]`` tables of a TOML file: at least one, at most ``most``."""
+    rows = data.get(key)
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
+        raise ScenarioError(f"{source}: expected at least one [[{key}]] table")
+    if len(rows) > most:
+        raise ScenarioError(f"{source}: key '{key}': {len(rows)} {noun}; at most {most}{why}")
+    return rows
+
+
 def load_variants(path: str | Path, *, seed: int = 0,
                   n: int = ROBUST_SAMPLES) -> tuple[Variant, ...]:
     """Variants from a TOML file.
@@ -473,12 +484,8 @@ def load_variants(path: str | Path, *, seed: int = 0,
     if extra:
         raise ScenarioError(f"{path}: unknown key {sorted(extra)[0]!r}; expected [[variant]] "
                             "tables")
-    rows = data.get("variant")
-    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
-        raise ScenarioError(f"{path}: expected at least one [[variant]] table")
-    if len(rows) > MAX_VARIANTS:
-        raise ScenarioError(f"{path}: key 'variant': {len(rows)} [[variant]] tables; at most "
-                            f"{MAX_VARIANTS} (every candidate runs on each)")
+    rows = _table_rows(data, "variant", path, MAX_VARIANTS, "[[variant]] tables",
+                       " (every candidate runs on each)")
     out = []
     for i, row in enumerate(rows):
         kw: dict[str, Any] = {}
@@ -632,12 +639,7 @@ def parse_workload(data: Mapping[str, Any], source: str,
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{source}: key 'name': expected a non-empty string, got "
                             f"{_show(name)}")
-    rows = data.get("scenario")
-    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
-        raise ScenarioError(f"{source}: expected at least one [[scenario]] table")
-    if len(rows) > MAX_SCENARIOS:
-        raise ScenarioError(f"{source}: key 'scenario': {len(rows)} tables; at most "
-                            f"{MAX_SCENARIOS}")
+    rows = _table_rows(data, "scenario", source, MAX_SCENARIOS, "tables")
     entries = []
     for i, row in enumerate(rows):
         for key in row:
