@@ -28,7 +28,8 @@ Parts (``--only``):
     and asymmetric (modified PI) with 10.
 ``oracle``
     The truth's hysteresis equal to the identified PI model (the compensator exact):
-    what the same feedforward gives without the model-class error.
+    what the same feedforward gives without the model-class error; and also without
+    creep (which the transition's excursion of ``x_h`` drives too).
 ``bandwidth``
     ``mdob-smc1``'s observer bandwidth ``L`` raised (375, the default, to 2900, near
     ``pi / Ts``), the feedforward re-identified for each loop.
@@ -38,6 +39,15 @@ Parts (``--only``):
     after, the default 375 in the dwell (a Python wrapper that passes the shared state
     to the two compiled laws; the observer keeps ``d_hat`` in its state, so the switch
     is bumpless); the feedforward identified on the high-``L`` loop.
+``excursion``
+    Why the model error matters so much here: per step of the feedforward run (the
+    first controller), the net voltage step, how far the voltage overshoots its final
+    value inside the transition (the stage's ``x_h = x + (c/k) x' + (m/k) x''``: with
+    ``c/k`` = 43 ms a 20 um step in 20 ms needs ``x_h`` about 80 um past ``x``), and the
+    change across the transition (from just before it to 20 ms after its end) of the
+    static model error ``H_truth(v) - H_model(v)`` on the run's own voltage (the
+    truth's Bouc-Wen map without creep): the disturbance the loop must reject within the
+    transition.  Medians and largest magnitudes.
 ``metric``
     The default feedforward run's settling measured on the sampled, quantized
     position (what a controller's on-target rule reads) beside the true one.
@@ -67,7 +77,12 @@ from piezodob.experiments.metrics import tracking_metrics
 from piezodob.experiments.registry import build_controller
 from piezodob.experiments.runner import jsonable, model_for, reference_of, told_delay
 from piezodob.experiments.scan_metrics import reference_metrics
-from piezodob.hysteresis import decreasing_triangle, fit_pi, random_quasistatic
+from piezodob.hysteresis import (
+    BoucWenHysteresis,
+    decreasing_triangle,
+    fit_pi,
+    random_quasistatic,
+)
 from piezodob.hysteresis.base import PlayHysteresis
 from piezodob.sim import simulate
 
@@ -83,7 +98,7 @@ TARGET_SETTLE_S = _bif.TARGET_SETTLE_S
 SECOND = ["reference.levels_um=[100,105,115,145,135,165,160,130,120,150,180,170,140,110,100]",
           "reference.dwell=0.3", "duration=4.5"]
 WORKLOADS = {"default": [], "second": SECOND}
-PARTS = ("models", "oracle", "bandwidth", "scheduled", "metric")
+PARTS = ("models", "oracle", "bandwidth", "scheduled", "excursion", "metric")
 SPEC = FeedforwardSpec("inverse-dynamics")
 
 
@@ -183,10 +198,13 @@ def _models(setups: dict[str, Any], names: list[str]) -> dict[str, Any]:
 
 
 def _oracle(setups: dict[str, Any], names: list[str]) -> dict[str, Any]:
-    def one(d: dict[str, Any], b: Bench, m: PlayHysteresis, n: str) -> dict[str, Any]:
-        bb = replace(b, plant=replace(b.plant, pi_truth=m))
-        return _summary(_ff_run(d, bb, m, n)[1])
-    return {n: _both(lambda d, b, m, n=n: one(d, b, m, n), setups) for n in names}
+    def one(d: dict[str, Any], b: Bench, m: PlayHysteresis, n: str,
+            creep: bool) -> dict[str, Any]:
+        plant = replace(b.plant, pi_truth=m, **({} if creep else {"creep": None}))
+        return _summary(_ff_run(d, replace(b, plant=plant), m, n)[1])
+    return {f"{n}{'' if creep else ', no creep'}": _both(
+        lambda d, b, m, n=n, creep=creep: one(d, b, m, n, creep), setups)
+        for n in names for creep in (True, False)}
 
 
 def _bandwidth(setups: dict[str, Any]) -> dict[str, Any]:
@@ -213,6 +231,37 @@ def _scheduled(setups: dict[str, Any]) -> dict[str, Any]:
     return {f"L={L:g} for {h:g} ms after each move, 375 in the dwell": _both(
         lambda d, b, m, L=L, h=h: _scheduled_run(d, b, m, L, h), setups)
         for L in (1000.0, 2000.0, 2900.0) for h in (10.0, 20.0)}
+
+
+def _excursion_one(d: dict[str, Any], b: Bench, m: PlayHysteresis,
+                   name: str) -> dict[str, Any]:
+    res, _ = _ff_run(d, b, m, name)
+    v = np.asarray(res.v, float).reshape(-1)
+    err = (BoucWenHysteresis(b.plant.hysteresis).apply(v) - np.asarray(m.apply(v))) * 1e9
+    ref = d["reference"]
+    levels, n_dwell = np.asarray(ref["levels_um"], float), round(ref["dwell"] / b.Ts)
+    n_rise, n_after = round(ref["rise_time"] / b.Ts), round((ref["rise_time"] + 0.02) / b.Ts)
+    net, over, change = [], [], []
+    for i in range(1, levels.size):
+        i0 = i * n_dwell
+        if i0 + n_after >= v.size:
+            break
+        s = math.copysign(1.0, levels[i] - levels[i - 1])
+        seg, v_end = v[i0:i0 + n_rise + 1], v[i0 + n_after]
+        net.append(v_end - v[i0 - 1])
+        over.append(float(np.max(s * (seg - v_end))))
+        change.append(err[i0 + n_after] - err[i0 - 1])
+    k, c = b.plant.k, b.plant.c
+    peak_speed = 1.875 * float(np.max(np.abs(np.diff(levels)))) / ref["rise_time"]  # um/s
+    return {"net_step_v_median": float(np.median(np.abs(net))),
+            "overshoot_v_median": float(np.median(over)), "overshoot_v_max": max(over),
+            "model_error_change_nm_median": float(np.median(np.abs(change))),
+            "model_error_change_nm_max": float(np.max(np.abs(change))),
+            "lead_um_largest_step": c / k * peak_speed}
+
+
+def _excursion(setups: dict[str, Any], names: list[str]) -> dict[str, Any]:
+    return _both(lambda d, b, m: _excursion_one(d, b, m, names[0]), setups)
 
 
 def _metric(setups: dict[str, Any], names: list[str]) -> dict[str, Any]:
@@ -245,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, Callable[[], dict[str, Any]]] = {
         "models": lambda: _models(setups, names), "oracle": lambda: _oracle(setups, names),
         "bandwidth": lambda: _bandwidth(setups), "scheduled": lambda: _scheduled(setups),
+        "excursion": lambda: _excursion(setups, names),
         "metric": lambda: _metric(setups, names)}
     for part in parts:
         out[part] = runs[part]()
