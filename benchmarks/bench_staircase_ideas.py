@@ -31,14 +31,15 @@ Parts (``--only``):
     what the same feedforward gives without the model-class error; and also without
     creep (which the transition's excursion of ``x_h`` drives too).
 ``bandwidth``
-    ``mdob-smc1``'s observer bandwidth ``L`` raised (375, the default, to 2900, near
-    ``pi / Ts``), the feedforward re-identified for each loop.
+    The observer bandwidth raised: ``mdob-smc1``'s ``L`` (default 375 1/s) to 1000,
+    2000 and 2900 (near ``pi / Ts``), ``adrc1-ff``'s ``omega_o`` (default 600 rad/s)
+    to 1000, 1500 and 2500; the feedforward re-identified for each loop.
 ``scheduled``
-    An experiment, not a library option: ``mdob-smc1`` with ``L`` switched by the
-    known reference -- the high ``L`` while the reference moves and for ``hold`` ms
-    after, the default 375 in the dwell (a Python wrapper that passes the shared state
-    to the two compiled laws; the observer keeps ``d_hat`` in its state, so the switch
-    is bumpless); the feedforward identified on the high-``L`` loop.
+    An experiment, not a library option: the observer bandwidth switched by the known
+    reference -- the high value while the reference moves and for ``hold`` (5, 10, 20)
+    ms after, the default in the dwell (a Python wrapper that passes the shared state to
+    the two compiled laws; the observers keep their estimates in the state, so the
+    switch is bumpless); the feedforward identified on the high-bandwidth loop.
 ``excursion``
     Why the model error matters so much here: per step of the feedforward run (the
     first controller), the net voltage step, how far the voltage overshoots its final
@@ -207,30 +208,36 @@ def _oracle(setups: dict[str, Any], names: list[str]) -> dict[str, Any]:
         for n in names for creep in (True, False)}
 
 
+#: the observer-bandwidth gain of each controller the bandwidth parts vary: its name,
+#: its default, the raised values
+BANDWIDTH = {"mdob-smc1": ("L", 375.0, (1000.0, 2000.0, 2900.0)),
+             "adrc1-ff": ("omega_o", 600.0, (1000.0, 1500.0, 2500.0))}
+
+
 def _bandwidth(setups: dict[str, Any]) -> dict[str, Any]:
-    return {f"L={L:g}": _both(lambda d, b, m, L=L: _summary(
-        _ff_run(d, b, m, "mdob-smc1", {"L": L})[1]), setups)
-        for L in (375.0, 1000.0, 2000.0, 2900.0)}
+    return {f"{n} {key}={val:g}": _both(lambda d, b, m, n=n, key=key, val=val: _summary(
+        _ff_run(d, b, m, n, {key: val})[1]), setups)
+        for n, (key, _, values) in BANDWIDTH.items() for val in values}
 
 
-def _scheduled_run(d: dict[str, Any], b: Bench, m: PlayHysteresis, L_hi: float,
-                   hold_ms: float) -> dict[str, Any]:
-    name, ref = "mdob-smc1", reference_of(d)
+def _scheduled_run(d: dict[str, Any], b: Bench, m: PlayHysteresis, name: str,
+                   value: float, hold_ms: float) -> dict[str, Any]:
+    ref, key = reference_of(d), BANDWIDTH[name][0]
     g, delay = gains_for(d, name), int(told_delay(d))
-    table, _ = feedforward_table(SPEC, b, m, name, ref, d["duration"],
-                                 gains={**g, "L": L_hi})
+    high = {**g, key: value}
+    table, _ = feedforward_table(SPEC, b, m, name, ref, d["duration"], gains=high)
     lo = Shaped(build_controller(name, m, Ts=b.Ts, delay=delay, gains=g), table)
-    hi = Shaped(build_controller(name, m, Ts=b.Ts, delay=delay, gains={**g, "L": L_hi}),
-                table)
+    hi = Shaped(build_controller(name, m, Ts=b.Ts, delay=delay, gains=high), table)
     ctrl = ScheduledL(lo, hi, round(hold_ms * 1e-3 / b.Ts))
     res = simulate(b.plant, ctrl, ref, d["duration"], **b.kwargs())
     return _summary(tracking_metrics(res, {}, ref.peak_to_peak, ref))
 
 
 def _scheduled(setups: dict[str, Any]) -> dict[str, Any]:
-    return {f"L={L:g} for {h:g} ms after each move, 375 in the dwell": _both(
-        lambda d, b, m, L=L, h=h: _scheduled_run(d, b, m, L, h), setups)
-        for L in (1000.0, 2000.0, 2900.0) for h in (10.0, 20.0)}
+    return {f"{n} {key}={val:g} for {h:g} ms after each move, {low:g} in the dwell": _both(
+        lambda d, b, m, n=n, val=val, h=h: _scheduled_run(d, b, m, n, val, h), setups)
+        for n, (key, low, values) in BANDWIDTH.items() for val in values[1:]
+        for h in (5.0, 10.0, 20.0)}
 
 
 def _excursion_one(d: dict[str, Any], b: Bench, m: PlayHysteresis,
