@@ -41,14 +41,18 @@ Parts (``--only``):
     the two compiled laws; the observers keep their estimates in the state, so the
     switch is bumpless); the feedforward identified on the high-bandwidth loop.
 ``excursion``
-    Why the model error matters so much here: per step of the feedforward run (the
-    first controller), the net voltage step, how far the voltage overshoots its final
-    value inside the transition (the stage's ``x_h = x + (c/k) x' + (m/k) x''``: with
-    ``c/k`` = 43 ms a 20 um step in 20 ms needs ``x_h`` about 80 um past ``x``), and the
-    change across the transition (from just before it to 20 ms after its end) of the
-    static model error ``H_truth(v) - H_model(v)`` on the run's own voltage (the
-    truth's Bouc-Wen map without creep): the disturbance the loop must reject within the
-    transition.  Medians and largest magnitudes.
+    Per step of the feedforward run (the first controller): the net voltage step, how
+    far the voltage overshoots its final value inside the transition (the stage's
+    ``x_h = x + (c/k) x' + (m/k) x''``: with ``c/k`` = 43 ms a 20 um step in 20 ms needs
+    ``x_h`` up to 80 um past ``x``, so every transition holds a reversal of the
+    voltage), and the change across the transition (from just before it to 20 ms after
+    its end) of the static model error ``H_truth(v) - H_model(v)`` on the run's own
+    voltage (the truth's Bouc-Wen map without creep): the disturbance the loop must
+    reject.  Medians and largest magnitudes.
+``rise``
+    The same workloads with slower transitions (20, 40, 60, 100 ms; the target then
+    5 ms after each): whether the overshoot, rather than the small move after a
+    reversal, sets the model error.
 ``metric``
     The default feedforward run's settling measured on the sampled, quantized
     position (what a controller's on-target rule reads) beside the true one.
@@ -99,7 +103,7 @@ TARGET_SETTLE_S = _bif.TARGET_SETTLE_S
 SECOND = ["reference.levels_um=[100,105,115,145,135,165,160,130,120,150,180,170,140,110,100]",
           "reference.dwell=0.3", "duration=4.5"]
 WORKLOADS = {"default": [], "second": SECOND}
-PARTS = ("models", "oracle", "bandwidth", "scheduled", "excursion", "metric")
+PARTS = ("models", "oracle", "bandwidth", "scheduled", "excursion", "rise", "metric")
 SPEC = FeedforwardSpec("inverse-dynamics")
 
 
@@ -140,12 +144,12 @@ def _setup(sets: list[str]) -> tuple[dict[str, Any], Bench, PlayHysteresis]:
     return data, bench, model_for(data, None, bench, sc.source, sc.folder)
 
 
-def _summary(m: dict[str, Any]) -> dict[str, Any]:
+def _summary(m: dict[str, Any], settle_s: float = TARGET_SETTLE_S) -> dict[str, Any]:
     out: dict[str, Any] = _bif._settling(m)
     each = [s["settling_time_abs_s"] * 1e3 for s in m.get("steps", {}).get("steps", [])]
     out["settling_each_ms"] = [round(x, 1) for x in each]
     out["meets_target"] = bool(m["rms_error_um"] <= TARGET_RMS_UM and each
-                               and max(each) <= TARGET_SETTLE_S * 1e3)
+                               and max(each) <= settle_s * 1e3)
     return out
 
 
@@ -271,6 +275,18 @@ def _excursion(setups: dict[str, Any], names: list[str]) -> dict[str, Any]:
     return _both(lambda d, b, m: _excursion_one(d, b, m, names[0]), setups)
 
 
+def _rise(setups: dict[str, Any], names: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for rise in (0.02, 0.04, 0.06, 0.1):
+        sets = {w: _setup([*WORKLOADS[w], f"reference.rise_time={rise}"]) for w in setups}
+        for n in names:
+            out[f"{n}, rise_time {rise * 1e3:g} ms"] = _both(
+                lambda d, b, m, n=n, rise=rise: {
+                    **_summary(_ff_run(d, b, m, n)[1], rise + 0.005),
+                    **_excursion_one(d, b, m, n)}, sets)
+    return out
+
+
 def _metric(setups: dict[str, Any], names: list[str]) -> dict[str, Any]:
     def one(d: dict[str, Any], b: Bench, m: PlayHysteresis, n: str) -> dict[str, Any]:
         res, met = _ff_run(d, b, m, n)
@@ -301,7 +317,7 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, Callable[[], dict[str, Any]]] = {
         "models": lambda: _models(setups, names), "oracle": lambda: _oracle(setups, names),
         "bandwidth": lambda: _bandwidth(setups), "scheduled": lambda: _scheduled(setups),
-        "excursion": lambda: _excursion(setups, names),
+        "excursion": lambda: _excursion(setups, names), "rise": lambda: _rise(setups, names),
         "metric": lambda: _metric(setups, names)}
     for part in parts:
         out[part] = runs[part]()
