@@ -126,7 +126,7 @@ def test_the_example_runs_from_a_scenario(tmp_path: Path, capsys) -> None:
 
 # --- the layers of DESIGN.md: a lower layer never imports a higher one ---------------
 LAYERS = ["hysteresis", "plants", "control", "sim", "experiments", "studies", "export",
-          "report", "hw", "cli"]
+          "report", "hw", "ui", "cli"]
 
 
 def _layer(module: str) -> int | None:

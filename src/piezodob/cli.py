@@ -207,6 +207,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the repetitive controller's phase lead [ticks] (1)")
     _add_montecarlo_parser(sub)
     _add_hw_parsers(sub)
+    _add_ui_parser(sub)
     return p
 
 
@@ -1237,6 +1238,44 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled like SIGINT (exit code 143)."""
 
 
+# ---- the live tuning page (piezodob ui) -------------------------------------------------
+def _add_ui_parser(sub: argparse._SubParsersAction) -> None:
+    u = sub.add_parser("ui", help="the live tuning page in the browser: gain sliders, the "
+                       "time response and Bode plot, a live stage (loopback, a token)")
+    u.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (default 127.0.0.1; others need --allow-remote)")
+    u.add_argument("--port", type=int, default=0, help="TCP port (default 0: any free one)")
+    u.add_argument("--allow-remote", action="store_true",
+                   help="allow a non-loopback --host (the token, sent in clear over HTTP, is "
+                   "then the only protection)")
+    u.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    u.add_argument("--scenario", metavar="NAME", help="the scenario the page starts with")
+
+
+def _cmd_ui(args: argparse.Namespace) -> int:
+    import webbrowser
+
+    from piezodob.hw.server import is_loopback
+    from piezodob.ui.app import UIServer
+
+    server = UIServer(args.host, args.port, allow_remote=args.allow_remote,
+                      scenario=args.scenario)
+    if not is_loopback(args.host):
+        print(f"piezodob ui: warning: serving on {args.host}, not loopback: anyone who can "
+              "reach it and sees the URL controls the page (and an armed stage)",
+              file=sys.stderr, flush=True)
+    print(f"piezodob ui: {server.url}", flush=True)
+    print("piezodob ui: open the address above; Ctrl-C stops", file=sys.stderr, flush=True)
+    if not args.no_browser:
+        threading.Timer(0.5, webbrowser.open, (server.url,)).start()
+    try:
+        server.serve_forever()  # uvicorn stops gracefully on Ctrl-C / SIGTERM ...
+    except KeyboardInterrupt:  # ... and raises the signal again once it has
+        pass
+    print("piezodob ui: stopped", file=sys.stderr)
+    return 0
+
+
 def _on_sigterm(signum: int, frame: object) -> None:
     raise _Terminated
 
@@ -1334,6 +1373,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _cmd_sim_controller(args)
     if args.command == "hw":
         return _cmd_hw(args, progress)
+    if args.command == "ui":
+        return _cmd_ui(args)
     return _cmd_reproduce(args, progress)
 
 
