@@ -62,18 +62,21 @@
       if (UI.plots[k]) { UI.plots[k].destroy(); delete UI.plots[k]; }
     }
     makePlot("plot-position", "Reference and position", [
-      {label: "reference [µm]", stroke: "#333", dash: [6, 4]},
-      {label: "position [µm]", stroke: color, width: 1.5}], {ylabel: "µm"});
+      {label: "position [µm]", stroke: color, width: 2},
+      {label: "reference [µm]", stroke: "#222", width: 1, dash: [5, 5]}], {ylabel: "µm"});
     makePlot("plot-error", "Error x - x_d (after the start skip)", [
       {label: "error [nm]", stroke: color}], {ylabel: "nm"});
     makePlot("plot-voltage", "Voltage (held)", [
       {label: "voltage [V]", stroke: color}], {ylabel: "V"});
     makePlot("plot-mag", "Loop L(z): magnitude", [
-      {label: "|L| [dB]", stroke: color}], {logx: true, xlabel: "f [Hz]", ylabel: "dB",
-                                             height: 170});
+      {label: "|L| [dB]", stroke: color, width: 1.5},
+      {label: "0 dB", stroke: "#999", dash: [4, 4]}],
+      {logx: true, xlabel: "f [Hz]", ylabel: "dB", height: 170});
     makePlot("plot-phase", "Loop L(z): phase", [
-      {label: "arg L [deg]", stroke: color}], {logx: true, xlabel: "f [Hz]", ylabel: "deg",
-                                               height: 170, hooks: {draw: [onLastDraw]}});
+      {label: "arg L [deg]", stroke: color, width: 1.5},
+      {label: "-180°", stroke: "#999", dash: [4, 4]}],
+      {logx: true, xlabel: "f [Hz]", ylabel: "deg", height: 170,
+       hooks: {draw: [onLastDraw]}});
   }
 
   // ---- the tuning tab ---------------------------------------------------------------
@@ -178,11 +181,11 @@
     UI.last = d;
     const T = d.time, B = d.bode;
     stamp = s;
-    UI.plots.position.setData([T.t, T.reference, T.position]);
+    UI.plots.position.setData([T.t, T.position, T.reference]);
     UI.plots.error.setData([T.t.slice(T.error_start), T.error_nm]);
     UI.plots.voltage.setData([T.t, T.voltage]);
-    UI.plots.mag.setData([B.freq_hz, B.mag_db]);
-    UI.plots.phase.setData([B.freq_hz, B.phase_deg]);
+    UI.plots.mag.setData([B.freq_hz, B.mag_db, B.freq_hz.map(() => 0)]);
+    UI.plots.phase.setData([B.freq_hz, B.phase_deg, B.freq_hz.map(() => -180)]);
     const st = $("m-stable");
     st.textContent = B.stable ? "stable" : "UNSTABLE";
     st.className = B.stable ? "stable" : "unstable";
