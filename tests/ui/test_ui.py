@@ -15,6 +15,7 @@ import signal
 import statistics
 import subprocess
 import sys
+import time
 import tomllib
 import urllib.error
 import urllib.request
@@ -294,3 +295,38 @@ def test_live_tab_reads_a_sim_controller_and_refuses_a_move_while_disarmed(
     finally:
         srv.stop()
     assert page.errors == []
+
+
+def test_the_static_files_are_package_data() -> None:
+    """Every file of the page is declared in pyproject.toml's package data, so that an
+    installed wheel serves it (the page loads nothing from elsewhere)."""
+    import fnmatch
+
+    root = Path(__file__).parents[2]
+    patterns = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"]["piezodob"]
+    static = root / "src" / "piezodob" / "ui" / "static"
+    files = [p.relative_to(root / "src" / "piezodob").as_posix()
+             for p in static.rglob("*") if p.is_file()]
+    assert len(files) >= 6
+    for f in files:
+        assert any(fnmatch.fnmatch(f, pat) and f.count("/") == pat.count("/")
+                   for pat in patterns), f
+
+
+def test_live_stage_disarms_a_page_that_stopped_polling() -> None:
+    from piezodob.experiments.bench import bench_from
+    from piezodob.hw.server import SimController
+    from piezodob.hw.stage import SimulatedStage
+
+    with SimController(SimulatedStage(bench_from({})), "127.0.0.1", 0, speed=1.0) as srv:
+        live = LiveStage(arm_timeout=0.2)
+        assert live.connect(*srv.address)["connected"]
+        live.arm(True)
+        live.set_servo(True)
+        time.sleep(0.4)  # no state() meanwhile
+        with pytest.raises(UsageError, match="had not polled"):
+            live.move(50.0)
+        assert not live.armed and srv.stage.target_um != 50.0
+        live.disconnect()
+        assert live.state() == {"connected": False, "armed": False}

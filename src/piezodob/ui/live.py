@@ -30,6 +30,9 @@ class LiveStage:
     ----------
     timeout : float, default 2
         Seconds per GCS reply.
+    arm_timeout : float, default 5
+        Seconds without a :meth:`state` after which the armed stage is disarmed (the
+        page polls four times a second).
 
     Notes
     -----
@@ -37,9 +40,13 @@ class LiveStage:
     thread pool; a GCS link is one conversation).
     """
 
-    def __init__(self, timeout: float = 2.0) -> None:
+    def __init__(self, timeout: float = 2.0, arm_timeout: float = 5.0) -> None:
+        from piezodob._validation import check_positive
+
         self._lock = threading.Lock()
-        self._timeout = float(timeout)
+        self._timeout = check_positive("timeout", timeout)
+        self._arm_timeout = check_positive("arm_timeout", arm_timeout)
+        self._seen = 0.0
         self._link: Link | None = None
         self._axis: Axis | None = None
         self._address = ""
@@ -111,6 +118,7 @@ class LiveStage:
         with self._lock:
             if self._axis is None:
                 return {"connected": False, "armed": False}
+            self._seen = time.monotonic()
             ax = self._axis
             try:
                 x, v, servo = ax.position_um(), ax.voltage(), ax.servo()
@@ -136,11 +144,16 @@ class LiveStage:
         with self._lock:
             if on:
                 self._require()
+                self._seen = time.monotonic()
             self._armed = bool(on)
         return self.state()
 
     def _armed_axis(self, what: str) -> Axis:
         ax = self._require()
+        if self._armed and time.monotonic() - self._seen > self._arm_timeout:
+            self._armed = False
+            raise UsageError(f"{what} refused: disarmed, the page had not polled the stage "
+                             f"for {self._arm_timeout:g} s; arm it again")
         if not self._armed:
             raise UsageError(f"{what} refused: the stage is not armed (read-only); arm it "
                              "first")
