@@ -276,7 +276,7 @@
     $("live-mov").textContent = s.target_um === null ? "-" : `${s.target_um.toFixed(4)} µm`;
     $("live-err").textContent = s.error_nm === null ? "- (servo off)" : `${s.error_nm.toFixed(1)} nm`;
     $("live-travel").textContent = s.travel_um.length ?
-      `${s.travel_um[0]} … ${s.travel_um[1]} µm` : "-";
+      `${s.travel_um[0].toFixed(2)} … ${s.travel_um[1].toFixed(2)} µm` : "-";
     liveT.push(s.t); liveX.push(s.position_um); liveTarget.push(s.target_um);
     liveV.push(s.voltage);
     for (const a of [liveT, liveX, liveTarget, liveV]) if (a.length > LIVE_N) a.shift();
