@@ -206,6 +206,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--rc-lead", type=int, metavar="L",
                    help="the repetitive controller's phase lead [ticks] (1)")
     _add_montecarlo_parser(sub)
+    _add_analyze_parser(sub)
     _add_hw_parsers(sub)
     return p
 
@@ -1119,6 +1120,75 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
     return 0
 
 
+# ---- loop analysis: piezodob analyze ---------------------------------------------------
+def _add_analyze_parser(sub: Any) -> None:
+    a = sub.add_parser("analyze", help="a controller's linearised loop on a scenario's "
+                       "bench: margins, Bode of L, S, T and disturbance to error, Nyquist, "
+                       "step; nominal, +-20 %% m, c, k corners, one-sample delay")
+    a.add_argument("scenario", metavar="NAME_OR_FILE", help="a tracking scenario")
+    a.add_argument("--controller", required=True, metavar="NAME",
+                   help="a built-in feedback controller")
+    _add_gains_argument(a)
+    a.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. plant.m=2.4")
+    a.add_argument("--out", metavar="DIR", help="write report.html, margins.json and the "
+                   "figures (PNG) here")
+    a.add_argument("--json", action="store_true", help="print the margins as one JSON object")
+
+
+def _cmd_analyze(args: argparse.Namespace, progress: _Progress) -> int:
+    from piezodob.experiments.config import apply_overrides, load_scenario
+    from piezodob.experiments.registry import CONTROLLERS
+    from piezodob.report.analysis import loop_analysis
+
+    if args.controller not in CONTROLLERS or args.controller == "ff":
+        raise UsageError(f"--controller {args.controller}: "
+                         + ("the feedforward alone has no loop" if args.controller == "ff"
+                            else "unknown") + "; choose one of "
+                         + ", ".join(c for c in CONTROLLERS if c != "ff"))
+    sc = load_scenario(args.scenario)
+    if args.set:
+        sc = apply_overrides(sc, args.set)
+    gains = _mc_gains(args.gains, args.controller)
+    progress("linearising the loop")
+    analysis = loop_analysis(sc, args.controller, gains)
+    result = analysis.to_dict()
+    if args.out:
+        from piezodob.report.analysis import write_analysis_report
+
+        progress("drawing the figures")
+        command = " ".join(shlex.quote(a) for a in [
+            "piezodob", "analyze", args.scenario, "--controller", args.controller,
+            *(["--gains", args.gains] if args.gains else []),
+            *(f"--set={x}" for x in args.set), "--out", args.out])
+        paths = write_analysis_report(analysis, args.out, command)
+        result["written"] = {k: str(v) for k, v in paths.items()}
+    progress.done()
+    if args.json:
+        print(json.dumps(result))
+        return 0
+
+    def fmt(x: float | None, spec: str) -> str:
+        return "-" if x is None else format(x, spec)
+
+    print(f"{args.controller} on {result['scenario']} (m {result['plant']['m']:g} kg, c "
+          f"{result['plant']['c']:g} N s/m, k {result['plant']['k']:g} N/m, Ts "
+          f"{result['Ts'] * 1e3:g} ms, delay {result['delay']}, told {result['told_delay']})")
+    print(f"{'loop':30s} {'PM [deg]':>9s} {'GM':>7s} {'DM [samples]':>13s} "
+          f"{'crossover [Hz]':>15s} {'stable':>7s}")
+    rows = [("nominal", result["nominal"])]
+    rows += [(f"m {c['m']:g}, c {c['c']:g}, k {c['k']:g}", c) for c in result["corners"]]
+    if result["delayed"] is not None:
+        rows.append(("+1 sample delay (unannounced)", result["delayed"]))
+    for label, m in rows:
+        print(f"{label:30s} {fmt(m['phase_margin_deg'], '9.1f')} "
+              f"{fmt(m['gain_margin'], '7.2f')} {fmt(m['delay_margin_samples'], '13.2f')} "
+              f"{fmt(m['crossover_hz'], '15.1f')} {'yes' if m['stable'] else 'NO':>7s}")
+    if args.out:
+        print(f"written: {', '.join(result['written'].values())}")
+    return 0
+
+
 # ---- learning: piezodob learn ----------------------------------------------------------
 def _add_learn_parser(sub: Any) -> None:
     lp = sub.add_parser("learn", help="learn a controller's input correction on a tracking "
@@ -1334,6 +1404,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _cmd_sim_controller(args)
     if args.command == "hw":
         return _cmd_hw(args, progress)
+    if args.command == "analyze":
+        return _cmd_analyze(args, progress)
     return _cmd_reproduce(args, progress)
 
 
