@@ -259,8 +259,9 @@ class LoopPoint:
         """
         import control as ct
 
-        g = self.plant(input)
-        return -ct.feedback(g, -(self._delay_system() * self.controller_system()))
+        scale = self._input_scale(input)  # G_in = scale G: the loop closes through G
+        return -scale * ct.feedback(self.plant(), -(self._delay_system()
+                                                    * self.controller_system()))
 
     def to_statesp(self, path: str = "loop") -> control.StateSpace:
         """One of the systems, by name, as a python-control ``StateSpace``.
