@@ -115,7 +115,7 @@ def test_step_response_settles_at_the_dc_gain(name: str) -> None:
     rho^n of its start (rho the closed loop's spectral radius)."""
     p = LoopPoint(build_controller(name, LINEAR, Ts=TS))
     rho = p.margins().spectral_radius
-    n = int(math.ceil(math.log(1e-10) / math.log(rho)))
+    n = math.ceil(math.log(1e-10) / math.log(rho))
     t, y = p.step_response(n)
     assert t[1] == pytest.approx(TS) and t.size == n
     dc = complex(p.complementary_sensitivity()(1.0)).real
