@@ -20,6 +20,8 @@ JSON's ``parent_dont_write_bytecode`` says whether this shell had it).
 
 - ``reproduce --quick``: cold (``--cold`` runs) and warm (``--repeats`` runs);
 - ``simulate sine --quick``: cold and warm;
+- ``analyze sine --controller mdob-smc1 --json`` (margins only: python-control is not
+  imported) and ``... --out`` (the report: python-control and the figures): cold and warm;
 - with ``--full``: the full ``reproduce``, cold and warm;
 - with ``--suite``: the whole test suite (``python -m pytest -q``), once, warm.
 
@@ -97,7 +99,11 @@ def main(argv: list[str] | None = None) -> int:
     # bytecode caches written as on a user's machine (see the module docstring)
     base_env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     commands = {"reproduce --quick": ["reproduce", "--quick"],
-                "simulate sine --quick": ["simulate", "sine", "--quick"]}
+                "simulate sine --quick": ["simulate", "sine", "--quick"],
+                "analyze sine --controller mdob-smc1 --json":
+                    ["analyze", "sine", "--controller", "mdob-smc1", "--json"],
+                "analyze sine --controller mdob-smc1 --out":
+                    ["analyze", "sine", "--controller", "mdob-smc1"]}
     if args.full:
         commands["reproduce"] = ["reproduce"]
     if args.only:
@@ -113,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
         for label, sub in commands.items():
             entry: dict[str, Any] = {}
             out = Path(tmp) / "out"
-            extra = ["--out", str(out)] if sub[0] == "reproduce" else []
+            extra = ["--out", str(out)] if sub[0] == "reproduce" or label.endswith(
+                "--out") else []
             # every command's first run after an install (no JIT: the full run's too)
             cold = []
             for i in range(args.cold):

@@ -8,7 +8,9 @@ Piezo actuator: :class:`PiezoSMC` (``smc``, ``dob-smc``, ``mdob-smc``),
 :class:`ADRCFeedforward` (``adrc-ff``); reduced-order (first-order model)
 designs: :class:`ADRC1Feedforward` (``adrc1-ff``), :class:`PiezoSMC1` (``smc1``,
 ``dob-smc1``, ``mdob-smc1``).  Loop margins of any of them:
-:func:`loop_margins`.  Their parts, for controllers of your own:
+:func:`loop_margins`; the linearised loop as python-control systems (``C``, ``G``,
+``L``, ``S``, ``T``, disturbance to error): :class:`LoopPoint`.  Their parts, for
+controllers of your own:
 :class:`HysteresisCompensator` (the exact inverse with anti-windup memory),
 :class:`Guard` (the fault guard's settings), the velocity estimators.
 A loop's identified linear dynamics: :class:`DynamicsModel`.
@@ -26,6 +28,7 @@ from piezodob.control.compensator import HysteresisCompensator
 from piezodob.control.dynamics import DynamicsModel
 from piezodob.control.general import GeneralSMC, dob_smc, modified_dob_smc, smc
 from piezodob.control.guard import Guard
+from piezodob.control.loop import LoopPoint
 from piezodob.control.margins import LoopMargins, loop_margins
 from piezodob.control.pid import PIDFeedforward
 from piezodob.control.piezo_smc import PiezoSMC, PiezoSMC1
@@ -58,6 +61,7 @@ __all__ = [
     "LevantDifferentiator",
     "LinearFeedback",
     "LoopMargins",
+    "LoopPoint",
     "ModelObserver",
     "OpenLoop",
     "OracleVelocity",
