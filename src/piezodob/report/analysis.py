@@ -262,8 +262,7 @@ def _curves(analyses: Sequence[LoopAnalysis], variants: bool) -> list[_Curve]:
                      for i, p in enumerate(a.corners)]
         if a.delayed is not None:
             todo.append(("delayed", a.delayed, {"color": col, "lw": 1.2, "ls": "--"},
-                         f"{name} +1 sample delay" if many
-                         else "+1 sample delay (unannounced)"))
+                         "" if many else "+1 sample delay (unannounced)"))
         for kind, p, st, label in todo:
             f = _grid(p.Ts)
             out.append(_Curve(kind, p, lms[id(p)], st, label, f,
@@ -289,6 +288,21 @@ def _title(analyses: Sequence[LoopAnalysis], what: str) -> str:
     return f"{what}: {', '.join(sorted({a.scenario for a in analyses}))}"
 
 
+def _legend(ax: Any, curves: Sequence[_Curve], loc: str = "best") -> None:
+    """One entry per labelled curve; with several controllers, outside the axes on the
+    right (one per controller, and one saying what the dashed lines are)."""
+    if _single(curves):
+        ax.legend(fontsize=8, loc=loc)
+        return
+    if any(cv.kind == "delayed" for cv in curves):
+        ax.plot([], [], color="0.3", ls="--", lw=1.2, label="dashed: +1 sample delay")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+
+
+def _single(curves: Sequence[_Curve]) -> bool:
+    return sum(cv.kind == "nominal" for cv in curves) == 1
+
+
 def _db(x: np.ndarray) -> np.ndarray:
     return 20 * np.log10(np.maximum(np.abs(x), 1e-300))
 
@@ -308,8 +322,10 @@ def _bode_loop(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
             col = cv.style["color"]
             ax_m.plot([fc], [0.0], "o", color=col, ms=5)
             ax_p.plot([fc], [ph], "o", color=col, ms=5)
-            ax_p.annotate(f"PM {lm.phase_margin_deg:.1f}° at {fc:.3g} Hz", (fc, ph),
-                          textcoords="offset points", xytext=(6, 6), fontsize=8, color=col)
+            if _single(curves):  # several: the table gives the numbers
+                ax_p.annotate(f"PM {lm.phase_margin_deg:.1f}° at {fc:.3g} Hz", (fc, ph),
+                              textcoords="offset points", xytext=(6, 6), fontsize=8,
+                              color=col)
     ax_m.axhline(0.0, color="0.4", lw=0.8)
     for a in (ax_m, ax_p):
         a.grid(True, which="both", alpha=0.3)
@@ -317,7 +333,7 @@ def _bode_loop(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
     ax_p.set_ylabel("phase of L [deg]")
     ax_p.set_xlabel("frequency [Hz]")
     ax_m.set_title(_title(analyses, "Loop L = -C G z^-d"))
-    ax_m.legend(fontsize=8, loc="best")
+    _legend(ax_m, curves)
     return fig
 
 
@@ -333,7 +349,7 @@ def _sensitivity(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
         a.set_ylabel(name)
     ax_t.set_xlabel("frequency [Hz]")
     ax_s.set_title(_title(analyses, "S = 1/(1+L) and T = L/(1+L)"))
-    ax_s.legend(fontsize=8, loc="best")
+    _legend(ax_s, curves)
     return fig
 
 
@@ -346,7 +362,7 @@ def _disturbance(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("|e / F| [nm/N]")
     ax.set_title(_title(analyses, "Force at the plant input to position error"))
-    ax.legend(fontsize=8, loc="best")
+    _legend(ax, curves)
     return fig
 
 
@@ -356,10 +372,12 @@ def _nyquist(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
     th = np.linspace(0, 2 * math.pi, 361)
     ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8, label="unit circle")
     ax.plot([-1.0], [0.0], "k+", ms=12, mew=2)
+    single = _single(curves)
     for cv in curves:
         st = cv.style
         ax.plot(cv.L.real, cv.L.imag, label=cv.label, **st)
-        ax.plot(cv.L.real, -cv.L.imag, **{**st, "alpha": 0.25 * st.get("alpha", 1.0)})
+        if single:  # the negative frequencies, faint
+            ax.plot(cv.L.real, -cv.L.imag, **{**st, "alpha": 0.25 * st.get("alpha", 1.0)})
         if cv.kind != "nominal":
             continue
         lm, col = cv.margins, st["color"]
@@ -368,13 +386,16 @@ def _nyquist(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
                            cv.point.Ts)[0]
             ax.plot([0, Lc.real], [0, Lc.imag], color=col, lw=0.8, ls=":")
             ax.plot([Lc.real], [Lc.imag], "o", color=col, ms=6)
-            ax.annotate(f"PM {lm.phase_margin_deg:.1f}°", (Lc.real, Lc.imag),
-                        textcoords="offset points", xytext=(6, -12), fontsize=8, color=col)
+            if single:
+                ax.annotate(f"PM {lm.phase_margin_deg:.1f}°", (Lc.real, Lc.imag),
+                            textcoords="offset points", xytext=(6, -12), fontsize=8,
+                            color=col)
         if math.isfinite(lm.gain_margin):
             x = -1.0 / lm.gain_margin
             ax.plot([x], [0.0], "s", color=col, ms=6)
-            ax.annotate(f"GM {lm.gain_margin:.2f}", (x, 0.0), textcoords="offset points",
-                        xytext=(4, 6), fontsize=8, color=col)
+            if single:
+                ax.annotate(f"GM {lm.gain_margin:.2f}", (x, 0.0), textcoords="offset points",
+                            xytext=(4, 6), fontsize=8, color=col)
     ax.set_xlim(-2.5, 1.5)
     ax.set_ylim(-2.0, 2.0)
     ax.set_aspect("equal")
@@ -382,7 +403,7 @@ def _nyquist(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
     ax.set_xlabel("Re L")
     ax.set_ylabel("Im L")
     ax.set_title(_title(analyses, "Nyquist of L (-1 marked +)"))
-    ax.legend(fontsize=7, loc="lower left")
+    _legend(ax, curves, loc="lower left")
     return fig
 
 
@@ -410,7 +431,7 @@ def _step(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
     ax.set_xlabel("time [ms]")
     ax.set_ylabel("output / step")
     ax.set_title(_title(analyses, "Closed-loop step response T (linear)"))
-    ax.legend(fontsize=8, loc="best")
+    _legend(ax, curves)
     return fig
 
 
