@@ -17,12 +17,14 @@ def test_json_prints_one_object_of_margins(capsys: pytest.CaptureFixture[str]) -
     out = capsys.readouterr().out
     d = json.loads(out)
     assert {"scenario", "controller", "gains", "Ts", "plant", "delay", "told_delay",
-            "nominal", "corners", "delayed", "worst"} <= set(d)
-    assert len(d["corners"]) == 8
-    for m in (d["nominal"], d["delayed"], *d["corners"]):
+            "nominal", "corners", "delayed", "corners_delayed", "worst"} <= set(d)
+    assert len(d["corners"]) == len(d["corners_delayed"]) == 8
+    for m in (d["nominal"], d["delayed"], *d["corners"], *d["corners_delayed"], d["worst"]):
         assert {"phase_margin_deg", "gain_margin", "delay_margin_samples",
-                "crossover_rad_s", "crossover_hz", "spectral_radius", "stable"} <= set(m)
+                "spectral_radius", "stable"} <= set(m)
     assert d["nominal"]["stable"] is True
+    # two corners of mdob-smc1 do not survive the unannounced sample (theory §18)
+    assert d["worst"]["stable"] is False and d["delayed"]["stable"] is True
 
 
 @pytest.mark.parametrize(("argv", "what"), [

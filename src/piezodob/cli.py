@@ -1180,10 +1180,14 @@ def _cmd_analyze(args: argparse.Namespace, progress: _Progress) -> int:
     rows += [(f"m {c['m']:g}, c {c['c']:g}, k {c['k']:g}", c) for c in result["corners"]]
     if result["delayed"] is not None:
         rows.append(("+1 sample delay (unannounced)", result["delayed"]))
+        rows += [(f"m {c['m']:g}, c {c['c']:g}, k {c['k']:g}, +1", c)
+                 for c in result["corners_delayed"]]
     for label, m in rows:
         print(f"{label:30s} {fmt(m['phase_margin_deg'], '9.1f')} "
-              f"{fmt(m['gain_margin'], '7.2f')} {fmt(m['delay_margin_samples'], '13.2f')} "
+              f"{fmt(m['gain_margin'], '7.2f')} "
+              f"{fmt(m['delay_margin_samples'] if m['stable'] else None, '13.2f')} "
               f"{fmt(m['crossover_hz'], '15.1f')} {'yes' if m['stable'] else 'NO':>7s}")
+    print("(an unstable loop has no delay margin: -)")
     if args.out:
         print(f"written: {', '.join(result['written'].values())}")
     return 0

@@ -38,7 +38,9 @@ def test_the_analysis_is_the_scenarios_loop(pid: LoopAnalysis) -> None:
         [m.phase_margin_deg for _, m in corner_margins(ctrl, 0.2, n_freq=4000)], rel=1e-9)
     assert d["delayed"]["phase_margin_deg"] == pytest.approx(
         loop_margins(ctrl, 1).phase_margin_deg)
-    every = [d["nominal"], *d["corners"], d["delayed"]]
+    assert [c["phase_margin_deg"] for c in d["corners_delayed"]] == pytest.approx(
+        [m.phase_margin_deg for _, m in corner_margins(ctrl, 0.2, 1, n_freq=4000)], rel=1e-9)
+    every = [d["nominal"], *d["corners"], d["delayed"], *d["corners_delayed"]]
     assert d["worst"]["phase_margin_deg"] == min(m["phase_margin_deg"] for m in every)
     assert d["worst"]["stable"] is True
     json.dumps(d, allow_nan=False)  # plain JSON: no inf, no NaN

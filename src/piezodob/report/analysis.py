@@ -76,6 +76,9 @@ class LoopAnalysis:
     delayed : LoopPoint or None
         The nominal plant with one sample of delay the controller is not told;
         ``None`` when the bench already applies one (the analysis covers 0 or 1).
+    corners_delayed : tuple of LoopPoint
+        The corners with that delay (derived; empty without ``delayed``): the cliff
+        check's variants (``piezodob tune``).
     margins : tuple of LoopMargins
         Of :meth:`points`, in order (computed at construction).
     """
@@ -86,20 +89,26 @@ class LoopAnalysis:
     nominal: LoopPoint
     corners: tuple[LoopPoint, ...]
     delayed: LoopPoint | None
+    corners_delayed: tuple[LoopPoint, ...] = field(init=False, repr=False, compare=False)
     margins: tuple[LoopMargins, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if len(self.corners) != 8:
             raise ParameterError(f"corners must be the 8 corners of (m, c, k), got "
                                  f"{len(self.corners)}")
+        object.__setattr__(self, "corners_delayed", () if self.delayed is None else tuple(
+            p.with_delay(self.delayed.d) for p in self.corners))
         object.__setattr__(self, "margins", tuple(p.margins() for _, p in self.points()))
 
     def points(self) -> list[tuple[str, LoopPoint]]:
-        """``(label, point)`` of the nominal loop, the corners and the delayed loop."""
+        """``(label, point)`` of the nominal loop, the corners, the delayed loop and the
+        delayed corners."""
         out = [("nominal", self.nominal)]
         out += [(_corner_label(self.nominal, p), p) for p in self.corners]
         if self.delayed is not None:
             out.append(("+1 sample delay", self.delayed))
+            out += [(_corner_label(self.nominal, p) + ", +1 sample delay", p)
+                    for p in self.corners_delayed]
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -110,29 +119,26 @@ class LoopAnalysis:
         dict
             ``scenario``, ``controller``, ``gains``, ``Ts``, ``plant`` (``m, c, k``),
             ``delay`` (the bench's), ``told_delay``, ``nominal``, ``corners`` (8, each
-            with its ``m, c, k``), ``delayed`` (or ``None``), ``worst`` (smallest margins
-            and largest spectral radius over all of them; ``stable``: all are); each
-            set of margins as :func:`margins_dict`.
+            with its ``m, c, k``), ``delayed`` (or ``None``), ``corners_delayed`` (8, or
+            ``None``), ``worst`` (smallest margins and largest spectral radius over all
+            of them; ``stable``: all are); each set of margins as :func:`margins_dict`.
         """
         nom = self.nominal
         every = [margins_dict(m) for m in self.margins]
         corners = [{"m": p.m, "c": p.c, "k": p.k, **m}
                    for p, m in zip(self.corners, every[1:9], strict=True)]
         delayed = every[9] if self.delayed is not None else None
-
-        def low(key: str) -> float | None:  # None: no crossover anywhere (infinite)
-            return min((m[key] for m in every if m[key] is not None), default=None)
+        corners_delayed = None if self.delayed is None else [
+            {"m": p.m, "c": p.c, "k": p.k, **m}
+            for p, m in zip(self.corners_delayed, every[10:], strict=True)]
 
         return {"scenario": self.scenario, "controller": self.controller,
                 "gains": dict(self.gains), "Ts": nom.Ts,
                 "plant": {"m": nom.m, "c": nom.c, "k": nom.k}, "delay": nom.d,
                 "told_delay": int(getattr(nom.controller, "delay", 0)),
                 "nominal": every[0], "corners": corners, "delayed": delayed,
-                "worst": {"phase_margin_deg": low("phase_margin_deg"),
-                          "gain_margin": low("gain_margin"),
-                          "delay_margin_samples": low("delay_margin_samples"),
-                          "spectral_radius": max(m["spectral_radius"] for m in every),
-                          "stable": all(m["stable"] for m in every)}}
+                "corners_delayed": corners_delayed,
+                "worst": {k: v for k, v in _worst(every).items() if k != "crossover_hz"}}
 
 
 def _corner_label(nom: LoopPoint, p: LoopPoint) -> str:
@@ -470,26 +476,29 @@ def _fmt(x: Any, spec: str) -> str:
     return "–" if x is None else format(x, spec)
 
 
+def _worst(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Smallest margins, largest spectral radius of ``rows`` (:func:`margins_dict`; a
+    margin ``None``, infinite, counts only if all are)."""
+    def low(key: str) -> float | None:
+        return min((r[key] for r in rows if r[key] is not None), default=None)
+
+    return {"phase_margin_deg": low("phase_margin_deg"), "gain_margin": low("gain_margin"),
+            "delay_margin_samples": low("delay_margin_samples"), "crossover_hz": None,
+            "spectral_radius": max(r["spectral_radius"] for r in rows),
+            "stable": all(r["stable"] for r in rows)}
+
+
 def _margins_table(analyses: Sequence[LoopAnalysis]) -> str:
     rows = ["<table><tr><th>controller</th><th>loop</th><th>phase margin [deg]</th>"
             "<th>gain margin</th><th>delay margin [samples]</th><th>crossover [Hz]</th>"
             "<th>closed-loop spectral radius</th><th>stable</th></tr>"]
     for a in analyses:
         d = a.to_dict()
-
-        def low(key: str, d: dict[str, Any] = d) -> float | None:
-            return min((c[key] for c in d["corners"] if c[key] is not None), default=None)
-
         entries = [("nominal", d["nominal"]),
-                   ("worst of the ±20 % corners", {
-                       "phase_margin_deg": low("phase_margin_deg"),
-                       "gain_margin": low("gain_margin"),
-                       "delay_margin_samples": low("delay_margin_samples"),
-                       "crossover_hz": None,
-                       "spectral_radius": max(c["spectral_radius"] for c in d["corners"]),
-                       "stable": all(c["stable"] for c in d["corners"])})]
+                   ("worst of the ±20 % corners", _worst(d["corners"]))]
         if d["delayed"] is not None:
-            entries.append(("+1 sample delay (unannounced)", d["delayed"]))
+            entries += [("+1 sample delay (unannounced)", d["delayed"]),
+                        ("worst corner, +1 sample delay", _worst(d["corners_delayed"]))]
         entries.append(("worst of all", {**d["worst"], "crossover_hz": None}))
         for label, m in entries:
             rows.append(
@@ -497,7 +506,7 @@ def _margins_table(analyses: Sequence[LoopAnalysis]) -> str:
                 f"{html.escape(a.controller)}</b></td><td>{html.escape(label)}</td>"
                 f"<td>{_fmt(m['phase_margin_deg'], '.1f')}</td>"
                 f"<td>{_fmt(m['gain_margin'], '.2f')}</td>"
-                f"<td>{_fmt(m['delay_margin_samples'], '.2f')}</td>"
+                f"<td>{_fmt(m['delay_margin_samples'] if m['stable'] else None, '.2f')}</td>"
                 f"<td>{_fmt(m['crossover_hz'], '.1f')}</td>"
                 f"<td>{m['spectral_radius']:.4f}</td>"
                 f"<td>{'yes' if m['stable'] else '<b>NO</b>'}</td></tr>")
@@ -544,8 +553,8 @@ def analysis_section(analyses: Sequence[LoopAnalysis], *, heading: str = "Loop a
              f"Ts = {a0.Ts * 1e3:g} ms; the loop L = -C G z<sup>-d</sup> is broken at the "
              "plant input. Margins at the nominal plant, over the 8 corners ±20 % m, c, k "
              "and with one sample of delay the controller is not told. The delay margin is "
-             "the extra delay that destabilises the loop; below 1 sample, one unannounced "
-             "sample does.</p>",
+             "the extra delay that destabilises the loop (below 1 sample, one unannounced "
+             "sample does; an unstable loop has none: –).</p>",
              _margins_table(analyses)]
     h = min(level + 1, 6)
     for name, png in figs.items():
