@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,8 +38,8 @@ from piezodob.discrete import zoh
 from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.pi import PrandtlIshlinskii
 
-__all__ = ["LoopMargins", "closed_loop_matrix", "corner_margins", "linearize", "loop_margins",
-           "plant_zoh"]
+__all__ = ["LoopMargins", "closed_loop_matrix", "corner_margins", "frequency_response",
+           "linearize", "loop_margins", "margin_grid", "margins_on", "plant_zoh"]
 
 #: gain of the linear model used for the analysis [m/V] (any value: it cancels)
 _W = 3.0e-6
@@ -221,7 +222,7 @@ def loop_margins(controller: object, delay: int | None = None, *, m: float = 2.0
         The true linear plant [kg, N s/m, N/m]; default Table 1.
     n_freq : int, default 4000
         Log-spaced frequencies from 0.1 rad/s to Nyquist (crossovers are refined by
-        bisection).
+        Brent's method).
 
     Returns
     -------
@@ -253,44 +254,83 @@ def corner_margins(controller: object, spread: float = 0.2, delay: int | None = 
     return out
 
 
-def _margins(lin: Linear, Ts: float, d: int, m: float, c: float, k: float,
-             n_freq: int) -> LoopMargins:
+def frequency_response(lin: Linear, Ts: float, d: int, m: float, c: float, k: float,
+                       w: np.ndarray) -> np.ndarray:
+    r"""The loop ``L(e^{j omega Ts}) = -C_c G z^{-d}`` at the frequencies ``w`` (module
+    docstring): the one place the loop's frequency response is computed.
+
+    Parameters
+    ----------
+    lin : tuple of ndarray
+        ``(A, B, C, D)`` of the controller (:func:`linearize`).
+    Ts : float
+        Sampling period [s].
+    d : int
+        Samples of computation delay.
+    m, c, k : float
+        The linear plant [kg, N s/m, N/m].
+    w : ndarray
+        Frequencies [rad/s], below Nyquist.
+
+    Returns
+    -------
+    ndarray of complex
+    """
     Ac, Bc, Cc, Dc = lin
     Ad, Bd = plant_zoh(m, c, k, Ts)
+    z = np.exp(1j * np.asarray(w, dtype=float) * Ts)
     n = Ac.shape[0]
-    eye_c, eye_p = np.eye(n), np.eye(2)
-
-    def loops(w: np.ndarray) -> np.ndarray:
-        z = np.exp(1j * w * Ts)
-        Cz = np.linalg.solve(z[:, None, None] * eye_c - Ac,
+    if n:
+        Cz = np.linalg.solve(z[:, None, None] * np.eye(n) - Ac,
                              np.broadcast_to(Bc.astype(complex), (z.size, n))[..., None])
-        Gz = np.linalg.solve(z[:, None, None] * eye_p - Ad,
-                             np.broadcast_to(Bd.astype(complex), (z.size, 2))[..., None])
-        return -(Cz[:, :, 0] @ Cc + complex(Dc)) * Gz[:, 0, 0] * z ** (-d)
+        ctrl = Cz[:, :, 0] @ Cc + complex(Dc)
+    else:
+        ctrl = np.full(z.size, complex(Dc))
+    Gz = np.linalg.solve(z[:, None, None] * np.eye(2) - Ad,
+                         np.broadcast_to(Bd.astype(complex), (z.size, 2))[..., None])
+    return np.asarray(-ctrl * Gz[:, 0, 0] * z ** (-d))
 
-    def loop(w: float) -> complex:
-        return complex(loops(np.array([w]))[0])
 
-    nyq = math.pi / Ts
-    ws = np.geomspace(0.1, nyq * (1 - 1e-9), n_freq)
-    Ls = loops(ws)
-    mag = np.abs(Ls)
+def margin_grid(n_freq: int, Ts: float) -> np.ndarray:
+    """The ``n_freq`` log-spaced frequencies [rad/s] from 0.1 rad/s to (just below)
+    Nyquist on which the margins' crossovers are bracketed."""
+    return np.geomspace(0.1, math.pi / Ts * (1 - 1e-9), n_freq)
 
-    def refine(f, lo: float, hi: float) -> float:
-        flo = f(lo)
-        for _ in range(60):
-            mid = math.sqrt(lo * hi)
-            fm = f(mid)
-            if (fm > 0) == (flo > 0):
-                lo, flo = mid, fm
-            else:
-                hi = mid
-        return math.sqrt(lo * hi)
 
+def margins_on(lin: Linear, Ts: float, d: int, m: float, c: float, k: float,
+               w: np.ndarray) -> tuple[np.ndarray, LoopMargins]:
+    """The loop's response on the increasing grid ``w`` and its margins, each crossover
+    bracketed by the grid and refined on the exact response (Brent's method, relative
+    tolerance ``1e-12``).
+
+    Parameters
+    ----------
+    lin, Ts, d, m, c, k
+        As :func:`frequency_response`.
+    w : ndarray
+        Increasing frequencies [rad/s] (:func:`margin_grid`); a crossover between two
+        of them is found, one that two neighbours hide (an even number of crossings
+        within one interval) is not.
+
+    Returns
+    -------
+    L : ndarray of complex
+        ``frequency_response`` on ``w``.
+    margins : LoopMargins
+    """
+    from scipy.optimize import brentq
+
+    def loop(x: float) -> complex:
+        return complex(frequency_response(lin, Ts, d, m, c, k, np.array([x]))[0])
+
+    def refine(f: Callable[[float], float], lo: float, hi: float) -> float:
+        return float(brentq(f, lo, hi, xtol=1e-300, rtol=1e-12, maxiter=200))
+
+    Ls = frequency_response(lin, Ts, d, m, c, k, w)
     pm, wpm, dm = math.inf, math.nan, math.inf
-    g = mag - 1.0
+    g = np.abs(Ls) - 1.0
     for i in np.nonzero(np.sign(g[:-1]) != np.sign(g[1:]))[0]:
-        wc = refine(lambda w: abs(loop(w)) - 1.0, ws[i], ws[i + 1])
+        wc = refine(lambda x: abs(loop(x)) - 1.0, w[i], w[i + 1])
         ph = math.degrees(np.angle(loop(wc)))
         margin = (ph + 180.0 + 180.0) % 360.0 - 180.0
         if margin < pm:
@@ -302,9 +342,14 @@ def _margins(lin: Linear, Ts: float, d: int, m: float, c: float, k: float,
     for i in np.nonzero(np.sign(im[:-1]) != np.sign(im[1:]))[0]:
         if Ls[i].real >= 0.0 and Ls[i + 1].real >= 0.0:
             continue
-        wp = refine(lambda w: loop(w).imag, ws[i], ws[i + 1])
+        wp = refine(lambda x: loop(x).imag, w[i], w[i + 1])
         Lp = loop(wp)
         if Lp.real < 0.0:
             gm = min(gm, 1.0 / abs(Lp))
     rho = float(np.max(np.abs(np.linalg.eigvals(_closed_loop(lin, Ts, d, m, c, k)))))
-    return LoopMargins(float(pm), float(wpm), float(dm), float(gm), rho)
+    return Ls, LoopMargins(float(pm), float(wpm), float(dm), float(gm), rho)
+
+
+def _margins(lin: Linear, Ts: float, d: int, m: float, c: float, k: float,
+             n_freq: int) -> LoopMargins:
+    return margins_on(lin, Ts, d, m, c, k, margin_grid(n_freq, Ts))[1]

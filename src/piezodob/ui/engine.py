@@ -5,16 +5,15 @@ scenario (the identified model, the bench, the reference; built once, on first u
 and answers :meth:`TuningEngine.evaluate`: the controller with the page's gains run for
 a short window of the scenario (:data:`WINDOW_SKIP` plus ``window`` seconds, the same
 engine and tick functions as ``simulate``), and the loop ``L(z)`` broken at the plant
-input on the scenario's nominal linear plant (:func:`loop_response`).
+input on the scenario's nominal linear plant (:func:`bode_margins`).
 
 The loop is the one :mod:`piezodob.control.margins` defines: the controller linearised
 from its compiled kernel (:func:`~piezodob.control.margins.linearize`), the plant held
 by a ZOH (:func:`~piezodob.control.margins.plant_zoh`), the bench's computation delay
-``z^-d``.  The margins here are read off the same frequency grid the page plots
-(crossovers interpolated linearly in ``log omega``), so that a slider move costs a few
-milliseconds; :func:`~piezodob.control.margins.loop_margins` refines them by bisection
-(tested to agree within the grid's resolution).  Stability is decided by the
-eigenvalues of the closed loop (:func:`~piezodob.control.margins.closed_loop_matrix`).
+``z^-d``.  The margins are :func:`~piezodob.control.margins.margins_on` on the grid
+the page plots: the crossovers it brackets, refined on the exact response, with the
+closed loop's eigenvalues deciding stability -- the same computation as
+:func:`~piezodob.control.margins.loop_margins`, on a coarser grid.
 """
 
 from __future__ import annotations
@@ -28,14 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from piezodob.control.margins import closed_loop_matrix, linearize, plant_zoh
+from piezodob.control.margins import linearize, margin_grid, margins_on
 from piezodob.errors import ParameterError, ScenarioError
 from piezodob.experiments.config import WINDOW_SKIP, builtin_names, load_scenario
 from piezodob.experiments.gains import check_gains, gain_specs
 from piezodob.studies.evaluate import TrackingSetup
 
 __all__ = ["MAX_WINDOW", "BodeData", "TuningEngine", "bode_margins", "gains_toml",
-           "loop_response", "tracking_scenarios"]
+           "tracking_scenarios"]
 
 #: the longest window a page may ask for [s] (beyond the start skip)
 MAX_WINDOW = 10.0
@@ -53,43 +52,6 @@ def tracking_scenarios() -> list[str]:
         if sc.kind == "tracking" and "feedforward" not in sc.data:
             out.append(name)
     return out
-
-
-def loop_response(lin: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], Ts: float,
-                  delay: int, m: float, c: float, k: float, w: np.ndarray) -> np.ndarray:
-    r"""``L(e^{j omega Ts})`` of the loop broken at the plant input (negative feedback),
-    :math:`L(z) = -C_c(z) G(z) z^{-d}` as :mod:`piezodob.control.margins` defines it.
-
-    Parameters
-    ----------
-    lin : tuple of ndarray
-        ``(A, B, C, D)`` of the controller, :func:`~piezodob.control.margins.linearize`.
-    Ts : float
-        Sampling period [s].
-    delay : int
-        Samples of computation delay the bench applies.
-    m, c, k : float
-        The linear plant [kg, N s/m, N/m].
-    w : ndarray
-        Frequencies [rad/s], below Nyquist.
-
-    Returns
-    -------
-    ndarray of complex
-    """
-    Ac, Bc, Cc, Dc = lin
-    Ad, Bd = plant_zoh(m, c, k, Ts)
-    z = np.exp(1j * np.asarray(w, dtype=float) * Ts)
-    n = Ac.shape[0]
-    if n:
-        Cz = np.linalg.solve(z[:, None, None] * np.eye(n) - Ac,
-                             np.broadcast_to(Bc.astype(complex), (z.size, n))[..., None])
-        ctrl = Cz[:, :, 0] @ Cc + complex(Dc)
-    else:
-        ctrl = np.full(z.size, complex(Dc))
-    Gz = np.linalg.solve(z[:, None, None] * np.eye(2) - Ad,
-                         np.broadcast_to(Bd.astype(complex), (z.size, 2))[..., None])
-    return np.asarray(-ctrl * Gz[:, 0, 0] * z ** (-delay))
 
 
 @dataclass(frozen=True)
@@ -130,13 +92,6 @@ class BodeData:
         return self.spectral_radius < 1.0
 
 
-def _crossing(x: np.ndarray, f: np.ndarray, i: int) -> float:
-    """The zero of ``f`` between samples ``i`` and ``i + 1``, linear in ``x``."""
-    f0, f1 = f[i], f[i + 1]
-    s = f0 / (f0 - f1) if f0 != f1 else 0.5
-    return float(x[i] + s * (x[i + 1] - x[i]))
-
-
 def bode_margins(controller: object, delay: int, m: float, c: float, k: float,
                  n_freq: int = N_FREQ) -> BodeData:
     """Bode data and margins of ``controller`` on the linear plant ``(m, c, k)`` with
@@ -158,35 +113,15 @@ def bode_margins(controller: object, delay: int, m: float, c: float, k: float,
     BodeData
     """
     Ts = float(controller.Ts)  # type: ignore[attr-defined]
-    lin = linearize(controller)
-    w = np.geomspace(0.1, math.pi / Ts * (1 - 1e-9), n_freq)
-    L = loop_response(lin, Ts, delay, m, c, k, w)
-    mag = np.abs(L)
+    w = margin_grid(n_freq, Ts)
+    L, lm = margins_on(linearize(controller), Ts, delay, m, c, k, w)
     with np.errstate(divide="ignore"):
-        mag_db = 20.0 * np.log10(mag)
+        mag_db = 20.0 * np.log10(np.abs(L))
     phase = np.degrees(np.unwrap(np.angle(L)))
-    lw = np.log(w)
-    pm, wgc, dm = math.inf, math.nan, math.inf
-    g = np.log(np.maximum(mag, 1e-300))
-    for i in np.nonzero(np.sign(g[:-1]) != np.sign(g[1:]))[0]:
-        wc = math.exp(_crossing(lw, g, int(i)))
-        ph = phase[i] + (phase[i + 1] - phase[i]) * (math.log(wc) - lw[i]) / (lw[i + 1] - lw[i])
-        margin = (ph + 360.0) % 360.0 - 180.0
-        if margin < pm:
-            pm, wgc = margin, wc
-        dm = min(dm, math.radians(margin % 360.0) / wc / Ts)
-    gm = math.inf
-    im = L.imag
-    for i in np.nonzero(np.sign(im[:-1]) != np.sign(im[1:]))[0]:
-        s = im[i] / (im[i] - im[i + 1])
-        re = L.real[i] + s * (L.real[i + 1] - L.real[i])
-        if re < 0.0:
-            gm = min(gm, 1.0 / abs(re))
-    rho = float(np.max(np.abs(np.linalg.eigvals(
-        closed_loop_matrix(controller, delay, m=m, c=c, k=k)))))
-    return BodeData(w / (2 * math.pi), mag_db, phase, float(pm), float(wgc / (2 * math.pi)),
-                    float(20.0 * math.log10(gm)) if math.isfinite(gm) else math.inf,
-                    float(dm), rho)
+    gm_db = 20.0 * math.log10(lm.gain_margin) if math.isfinite(lm.gain_margin) else math.inf
+    return BodeData(w / (2 * math.pi), mag_db, phase, lm.phase_margin_deg,
+                    lm.crossover_rad_s / (2 * math.pi), gm_db, lm.delay_margin_samples,
+                    lm.spectral_radius)
 
 
 def _num(x: float) -> float | None:
