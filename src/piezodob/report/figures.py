@@ -1,8 +1,9 @@
 """The paper's figures (8-13) and a controller comparison, from experiment outcomes.
 
 Every function returns a :class:`matplotlib.figure.Figure` built without pyplot
-(no display needed) on the Agg canvas, with fixed margins (no layout engine);
-positions in µm, time in s.
+(no display needed) on the Agg canvas with matplotlib's constrained layout (every
+label, tick label and legend inside the canvas); positions in µm, time in s; every
+controller drawn in its fixed colour (:func:`piezodob.report.palette.color_of`).
 
 Long traces (a 75 s run at 1 kHz is 75 000 samples per line) are decimated before
 plotting by :func:`decimate`: per bucket of consecutive samples, only the samples
@@ -21,16 +22,16 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from piezodob.errors import DataError, ParameterError
+from piezodob.report.palette import color_of
 
-__all__ = ["DECIMATE_BUCKETS", "comparison_figure", "decimate", "identification_figure",
-           "monitor_figure", "stage_feedforward_figure", "stage_identification_figure",
-           "tracking_figure"]
+__all__ = ["DECIMATE_BUCKETS", "best_controllers", "comparison_figure", "decimate",
+           "identification_figure", "monitor_figure", "overlay_figure", "png_bytes",
+           "stage_feedforward_figure", "stage_identification_figure", "tracking_figure"]
 
 UM = 1e6
+NM = 1e9
 #: buckets per line of :func:`decimate` (the figures are about 900 px wide at 90 dpi)
 DECIMATE_BUCKETS = 1000
-COLORS = {"ff": "#7f7f7f", "pid-ff": "#9467bd", "smc": "#1f77b4", "dob-smc": "#ff7f0e",
-          "mdob-smc": "#d62728", "adrc-ff": "#2ca02c"}
 
 
 def decimate(*columns: np.ndarray,
@@ -84,23 +85,23 @@ def decimate(*columns: np.ndarray,
     return tuple(c[idx] for c in cols)
 
 
-# Fixed margins [in], about what constrained layout finds for these figures: a layout
-# engine measures every text first, which costs about half as much as drawing.
-_LEFT, _RIGHT, _TOP = 0.7, 0.1, 0.3
-
-
-def _figure(size: tuple[float, float], rows: int = 1, cols: int = 1, *, bottom: float = 0.5,
-            hgap: float = 0.15, wgap: float = 0.0, sharex: bool = False) -> tuple[Figure, Any]:
-    """A figure on the Agg canvas and its grid of axes, with fixed margins and gaps
-    (``bottom``, ``hgap`` between rows, ``wgap`` between columns, in inches)."""
-    w, h = size
-    fig = Figure(figsize=size)
+def _figure(size: tuple[float, float], rows: int = 1, cols: int = 1, *,
+            sharex: bool = False, height_ratios: list[float] | None = None
+            ) -> tuple[Figure, Any]:
+    """A figure on the Agg canvas with constrained layout and its grid of axes."""
+    fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
-    ax_h = (h - _TOP - bottom - (rows - 1) * hgap) / rows
-    ax_w = (w - _LEFT - _RIGHT - (cols - 1) * wgap) / cols
-    fig.subplots_adjust(left=_LEFT / w, right=1 - _RIGHT / w, bottom=bottom / h,
-                        top=1 - _TOP / h, hspace=hgap / ax_h, wspace=wgap / ax_w)
-    return fig, fig.subplots(rows, cols, sharex=sharex)
+    kw = {"height_ratios": height_ratios} if height_ratios else None
+    return fig, fig.subplots(rows, cols, sharex=sharex, gridspec_kw=kw)
+
+
+def png_bytes(fig: Figure, dpi: int = 90) -> bytes:
+    """The figure as PNG bytes (at ``dpi``)."""
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
 
 
 def identification_figure(traces: dict[str, dict[str, np.ndarray]]) -> Figure:
@@ -110,7 +111,7 @@ def identification_figure(traces: dict[str, dict[str, np.ndarray]]) -> Figure:
     ----------
     traces : dict
         The identification outcome's traces (``IdentificationOutcome.traces``)."""
-    fig, ax = _figure((11, 7.5), 2, 2, hgap=0.75, wgap=0.7)
+    fig, ax = _figure((11, 7.5), 2, 2)
     idt = traces["identification"]
     t = np.arange(idt["v"].size) * 1e-3
     ax[0, 0].plot(*decimate(t, idt["v"]), lw=0.8)
@@ -138,11 +139,33 @@ def identification_figure(traces: dict[str, dict[str, np.ndarray]]) -> Figure:
     return fig
 
 
+def best_controllers(metrics: dict[str, Any], n: int = 2) -> list[str]:
+    """The ``n`` controllers of a scenario's metrics with the lowest whole-run RMS error
+    (ties: the first listed), best first."""
+    ok = [(float(m["rms_error_um"]), i, c) for i, (c, m) in enumerate(metrics.items())
+          if isinstance(m.get("rms_error_um"), int | float)
+          and np.isfinite(m["rms_error_um"])]
+    return [c for _, _, c in sorted(ok)[:n]]
+
+
+def _error_limit(errors_um: list[np.ndarray], skip: int = 500) -> float:
+    """A symmetric error axis holding 99.5 % of each trace after ``skip`` samples."""
+    lims = [float(np.nanpercentile(np.abs(e[skip:] if e.size > skip else e), 99.5))
+            for e in errors_um if e.size]
+    lim = max([x for x in lims if np.isfinite(x)] or [1.0])
+    return 1.5 * lim if lim > 0 else 1.0
+
+
 def tracking_figure(outcome: Any, title: str, controllers: list[str] | None = None,
                     show_voltage: bool = False,
-                    switches: list[float] | None = None) -> Figure:
+                    switches: list[float] | None = None,
+                    best: list[str] | None = None) -> Figure:
     """Tracking and error of selected controllers (Figs. 9, 10, 12, 13); with
     ``show_voltage`` also the applied voltage (Fig. 11).
+
+    The position and the error [µm] panels show ``controllers`` and ``best``; below
+    them, each of ``best`` has its own error panel in nm, at its own scale (an error
+    of a few nm is a flat line on the µm scale of ``ff``).
 
     Parameters
     ----------
@@ -155,30 +178,83 @@ def tracking_figure(outcome: Any, title: str, controllers: list[str] | None = No
     show_voltage : bool, default False
         Add the applied voltage.
     switches : list of float, optional
-        Times [s] marked with vertical lines (force switches)."""
-    names = controllers or list(outcome.results)
-    rows = 3 if show_voltage else 2
-    fig, axes = _figure((11, 2.8 * rows + 0.5), rows, sharex=True)
+        Times [s] marked with vertical lines (force switches).
+    best : list of str, optional
+        Controllers (e.g. :func:`best_controllers`) whose error gets its own nm panel."""
+    best = [b for b in (best or []) if b in outcome.results]
+    names = list(controllers or list(outcome.results))
+    names += [b for b in best if b not in names]
+    rows = 2 + len(best) + (1 if show_voltage else 0)
+    ratios = [1.4, 1.0] + [0.8] * len(best) + ([1.0] if show_voltage else [])
+    fig, axes = _figure((11, 1.5 + 2.2 * rows), rows, sharex=True, height_ratios=ratios)
     first = outcome.results[names[0]]
     axes[0].plot(*decimate(first.t, first.reference * UM), "k--", lw=1.0, label="reference")
     for n in names:
         r = outcome.results[n]
-        axes[0].plot(*decimate(r.t, r.x * UM), lw=0.8, color=COLORS.get(n), label=n)
-        axes[1].plot(*decimate(r.t, r.error * UM), lw=0.8, color=COLORS.get(n), label=n)
-        if show_voltage:
-            axes[2].plot(*decimate(r.t, r.v), lw=0.6, color=COLORS.get(n), label=n)
-    axes[0].set(ylabel="position [µm]", title=title)
+        axes[0].plot(*decimate(r.t, r.x * UM), lw=0.8, color=color_of(n), label=n)
+        axes[1].plot(*decimate(r.t, r.error * UM), lw=0.8, color=color_of(n), label=n)
+    axes[0].set(ylabel="position [µm]")
+    axes[0].set_title(title)
     axes[1].set(ylabel="error [µm]")
-    lim = max(np.percentile(np.abs(outcome.results[n].error[500:]) * UM, 99.5) for n in names)
-    axes[1].set_ylim(-1.5 * lim, 1.5 * lim)
+    lim = _error_limit([outcome.results[n].error * UM for n in names])
+    axes[1].set_ylim(-lim, lim)
+    for i, b in enumerate(best):
+        r = outcome.results[b]
+        ax = axes[2 + i]
+        ax.plot(*decimate(r.t, r.error * NM), lw=0.8, color=color_of(b), label=b)
+        lim = _error_limit([r.error * NM])
+        ax.set_ylim(-lim, lim)
+        ax.set(ylabel=f"{b}\nerror [nm]")
     if show_voltage:
-        axes[2].set(ylabel="voltage [V]")
+        for n in names:
+            r = outcome.results[n]
+            axes[-1].plot(*decimate(r.t, r.v), lw=0.6, color=color_of(n), label=n)
+        axes[-1].set(ylabel="voltage [V]")
     axes[-1].set_xlabel("time [s]")
     for a in axes:
         for s in switches or []:
             a.axvline(s, color="k", lw=0.6, alpha=0.4)
         a.grid(True, alpha=0.3)
-        a.legend(loc="upper right", fontsize=8, ncol=3)
+    # one legend beside the panels (it hides no line); the nm panels name their run
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    for i in range(len(best)):
+        axes[2 + i].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    return fig
+
+
+def overlay_figure(default: Any, tuned: Any, title: str, controller: str) -> Figure:
+    """A controller's run with its default and its tuned gains, overlaid: position and
+    reference [µm], error [nm] and voltage [V] against time [s].
+
+    Parameters
+    ----------
+    default, tuned : SimulationResult
+        The two runs of one controller on one scenario.
+    title : str
+        The figure's title.
+    controller : str
+        Its name: both runs are drawn in its colour, the default dashed."""
+    fig, ax = _figure((11, 8.0), 3, 1, sharex=True, height_ratios=[1.2, 1.0, 0.8])
+    ax[0].plot(*decimate(default.t, default.reference * UM), "k--", lw=1.0,
+               label="reference")
+    colour = color_of(controller)
+    for r, label, style, alpha in ((default, f"{controller}, default gains", "--", 0.7),
+                                   (tuned, f"{controller}, tuned gains", "-", 1.0)):
+        ax[0].plot(*decimate(r.t, r.x * UM), style, lw=0.8, color=colour, alpha=alpha,
+                   label=label)
+        ax[1].plot(*decimate(r.t, r.error * NM), style, lw=0.8, color=colour, alpha=alpha,
+                   label=label)
+        ax[2].plot(*decimate(r.t, r.v), style, lw=0.6, color=colour, alpha=alpha,
+                   label=label)
+    lim = _error_limit([default.error * NM, tuned.error * NM])
+    ax[1].set_ylim(-lim, lim)
+    ax[0].set(ylabel="position [µm]")
+    ax[0].set_title(title)
+    ax[1].set(ylabel="error [nm]")
+    ax[2].set(xlabel="time [s]", ylabel="voltage [V]")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    ax[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return fig
 
 
@@ -195,27 +271,28 @@ def comparison_figure(metrics: dict[str, dict[str, Any]]) -> Figure:
         for c in metrics[s]["controllers"]:
             if c not in ctrls:
                 ctrls.append(c)
-    fig, ax = _figure((11, 4.5), bottom=0.3)
+    fig, ax = _figure((11, 4.5))
     width = 0.8 / max(len(ctrls), 1)
     x = np.arange(len(scen))
     for i, c in enumerate(ctrls):
         vals = [metrics[s]["controllers"].get(c, {}).get("rms_error_um", np.nan) for s in scen]
         ax.bar(x + (i - (len(ctrls) - 1) / 2) * width, vals, width, label=c,
-               color=COLORS.get(c))
+               color=color_of(c))
     ax.set_xticks(x, scen)
     ax.set_yscale("log")
     ax.set(ylabel="RMS error [µm]", title="controller comparison (whole run after 0.5 s)")
     ax.grid(True, axis="y", alpha=0.3)
-    ax.legend(ncol=6, fontsize=8)
+    # beside the axes, not over them: no bar is hidden
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return fig
 
 
 def monitor_figure(t: np.ndarray, x_um: np.ndarray, v: np.ndarray) -> Figure:
     """``piezodob hw monitor --plot``: position [µm] and voltage [V] against time [s]."""
-    fig, ax = _figure((9, 5), 2, 1, hgap=0.2, sharex=True)
+    fig, ax = _figure((9, 5), 2, 1, sharex=True)
     ax[0].plot(t, x_um, lw=0.8)
     ax[0].set(ylabel="position [µm]", title="hw monitor")
-    ax[1].plot(t, v, lw=0.8, color="#d62728")
+    ax[1].plot(t, v, lw=0.8, color="#d62728")  # not a controller: the voltage
     ax[1].set(xlabel="time [s]", ylabel="voltage [V]")
     for a in ax:
         a.grid(True, alpha=0.3)
@@ -226,7 +303,7 @@ def stage_identification_figure(t: np.ndarray, v: np.ndarray, x: np.ndarray,
                                 x_model: np.ndarray) -> Figure:
     """``piezodob hw identify``: the voltage played and the measured loops with the
     fitted model's (positions [m], NaN where the model has no prediction)."""
-    fig, ax = _figure((11, 4.2), 1, 2, wgap=0.8)
+    fig, ax = _figure((11, 4.2), 1, 2)
     ax[0].plot(*decimate(t, v), lw=0.8)
     ax[0].set(xlabel="time [s]", ylabel="voltage [V]", title="played on the stage")
     ax[1].plot(*decimate(v, x * UM), lw=0.8, label="measured")
@@ -243,9 +320,10 @@ def stage_feedforward_figure(t: np.ndarray, x_d: np.ndarray, x_inverse: np.ndarr
                              x_linear: np.ndarray) -> Figure:
     """``piezodob hw feedforward``: the positions [m] against time and against the
     desired position (the paper's Figs. 5/7 on the stage)."""
-    fig, ax = _figure((11, 4.2), 1, 2, wgap=0.8)
+    fig, ax = _figure((11, 4.2), 1, 2)
     ax[0].plot(*decimate(t, x_d * UM), "k:", lw=0.8, label="desired")
-    ax[0].plot(*decimate(t, x_linear * UM), lw=0.8, color="#7f7f7f", label="linear drive")
+    ax[0].plot(*decimate(t, x_linear * UM), lw=0.8, color="#7f7f7f",
+               label="linear drive")
     ax[0].plot(*decimate(t, x_inverse * UM), lw=0.8, color="#d62728",
                label="inverse feedforward")
     ax[0].set(xlabel="time [s]", ylabel="position [µm]", title="tracking on the stage")

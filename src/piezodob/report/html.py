@@ -1,14 +1,52 @@
-"""The self-contained HTML report (figures embedded as base64 PNG)."""
+"""The self-contained HTML report (figures embedded as base64 PNG).
+
+The Markdown tables mark the best value of a row (``**value**``) when asked
+(``mark_best=True``): :func:`table_html` turns a marked cell into
+``<td class='best'>``.  Every table of a page sits in a horizontally scrolling
+wrapper, so a table wider than the window scrolls instead of being cut.
+"""
 
 from __future__ import annotations
 
 import base64
 import html
 import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["budget_table", "faults_table", "markdown_table", "render_report", "table_html",
-           "tuned_table"]
+import piezodob
+from piezodob.errors import ParameterError
+
+__all__ = ["PAGE_STYLE", "ReportSection", "budget_table", "faults_table", "figure_html",
+           "markdown_table", "render_report", "table_html", "tuned_table"]
+
+#: the CSS of every piezodob HTML page (tables scroll in their wrapper; best cells bold)
+PAGE_STYLE = (
+    "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;"
+    "line-height:1.4}.table-wrap{overflow-x:auto;max-width:100%;margin:1em 0}"
+    "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:3px 8px;"
+    "text-align:right;white-space:nowrap}th{background:#eee}td.best{background:#e6f4ea;"
+    "font-weight:bold}td:first-child,th:first-child{text-align:left}"
+    "img{max-width:100%;height:auto}pre{overflow-x:auto;white-space:pre}"
+    "code.cmd{white-space:nowrap}.claim{border-left:4px solid #bbb;padding:0.2em 0.8em;"
+    "margin:0.8em 0}.claim.holds{border-color:#2ca02c}.claim.fails{border-color:#d62728}"
+    ".claim.unknown{border-color:#bcbd22}.verdict{font-weight:bold}"
+    ".holds .verdict{color:#1b7a1b}.fails .verdict{color:#b22222}"
+    ".unknown .verdict{color:#7a7a00}</style>")
+
+
+def _mark(values: Sequence[Any], cells: list[str]) -> list[str]:
+    """``cells`` with the smallest finite numeric of ``values`` (each tie too) marked
+    ``**cell**``; unchanged when fewer than two values are numbers."""
+    nums = [float(v) if isinstance(v, int | float) and not isinstance(v, bool)
+            and math.isfinite(v) else None for v in values]
+    ok = [v for v in nums if v is not None]
+    if len(ok) < 2:
+        return cells
+    lo = min(ok)
+    return [f"**{c}**" if v is not None and v == lo else c
+            for v, c in zip(nums, cells, strict=True)]
 
 
 def _fmt(v: Any) -> str:
@@ -19,8 +57,16 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def markdown_table(metrics: dict[str, Any]) -> str:
-    """A short Markdown results table (RMS error in µm per scenario and controller)."""
+def markdown_table(metrics: dict[str, Any], *, mark_best: bool = False) -> str:
+    """A short Markdown results table (RMS error in µm per scenario and controller).
+
+    Parameters
+    ----------
+    metrics : dict
+        ``metrics.json``'s contents (its ``scenarios``).
+    mark_best : bool, default False
+        Mark each row's lowest error (and the motion tables' lowest value per row)
+        ``**value**``."""
     scen = [s for s, m in metrics["scenarios"].items() if "controllers" in m]
     ctrls: list[str] = []
     for s in scen:
@@ -31,14 +77,18 @@ def markdown_table(metrics: dict[str, Any]) -> str:
              "|---|" + "---|" * len(ctrls)]
     for s in scen:
         row: dict[str, Any] = metrics["scenarios"][s]["controllers"]
-        lines.append(f"| {s} | " + " | ".join(
-            _fmt(row.get(c, {}).get("rms_error_um")) for c in ctrls) + " |")
+        vals = [row.get(c, {}).get("rms_error_um") for c in ctrls]
+        cells = [_fmt(v) for v in vals]
+        lines.append(f"| {s} | " + " | ".join(_mark(vals, cells) if mark_best else cells)
+                     + " |")
         first: dict[str, Any] = next(iter(row.values()), {})
         for w in first.get("windows", {}):
+            vals = [row.get(c, {}).get("windows", {}).get(w, {}).get("rms_error_um")
+                    for c in ctrls]
+            cells = [_fmt(v) for v in vals]
             lines.append(f"| {s} / {w} | " + " | ".join(
-                _fmt(row.get(c, {}).get("windows", {}).get(w, {}).get("rms_error_um"))
-                for c in ctrls) + " |")
-    motion = _motion_table(metrics, scen)
+                _mark(vals, cells) if mark_best else cells) + " |")
+    motion = _motion_table(metrics, scen, mark_best)
     if motion:
         lines += ["", *motion]
     ident = metrics["scenarios"].get("identification")
@@ -65,7 +115,8 @@ _MOTION_ROWS = (
 )
 
 
-def _motion_table(metrics: dict[str, Any], scen: list[str]) -> list[str]:
+def _motion_table(metrics: dict[str, Any], scen: list[str],
+                  mark_best: bool = False) -> list[str]:
     """Markdown lines of the line-scan and step metrics of the scenarios that have them
     (``–``: not settled, or nothing to measure)."""
     out: list[str] = []
@@ -79,48 +130,67 @@ def _motion_table(metrics: dict[str, Any], scen: list[str]) -> list[str]:
         for group, key, label, scale in _MOTION_ROWS:
             if group not in groups:
                 continue
-            cells = []
+            cells, vals = [], []
             for c in ctrls:
                 v = row[c].get(group, {}).get(key)
                 ok = isinstance(v, int | float) and math.isfinite(v)
                 cells.append(_fmt(float(v) * scale) if ok else "–")
+                vals.append(float(v) if ok else None)
+            if mark_best:
+                cells = _mark(vals, cells)
             out.append(f"| {label} | " + " | ".join(cells) + " |")
     return out
 
 
-def budget_table(rows: list[dict[str, Any]]) -> str:
-    """Markdown table of an error budget (see ``experiments.budget``)."""
+def budget_table(rows: list[dict[str, Any]], *, mark_best: bool = False) -> str:
+    """Markdown table of an error budget (see ``experiments.budget``); with
+    ``mark_best``, each error column's lowest value (the cause whose removal helps
+    most) is marked ``**value**``: a row of a budget is one variant, so its best is
+    down the column."""
     wins = list(rows[0]["windows"]) if rows else []
     head = "| cause removed | how | RMS [µm] | change | " + " | ".join(
         f"{w} [µm] | change" for w in wins) + " |"
     lines = [head, "|---|---|---|---|" + "---|---|" * len(wins)]
-    for r in rows:
-        cells = [r["cause"], r["how"], _fmt(r["rms_error_um"]), f"{r['change_pct']:+.0f} %"]
-        for w in wins:
-            cells += [_fmt(r["windows"][w]), f"{r['windows_change_pct'][w]:+.0f} %"]
+    cols = [[r["rms_error_um"] for r in rows]] + [[r["windows"][w] for r in rows]
+                                                  for w in wins]
+    marked = [_mark(c, [_fmt(v) for v in c]) if mark_best else [_fmt(v) for v in c]
+              for c in cols]
+    for i, r in enumerate(rows):
+        cells = [r["cause"], r["how"], marked[0][i], f"{r['change_pct']:+.0f} %"]
+        for j, w in enumerate(wins):
+            cells += [marked[j + 1][i], f"{r['windows_change_pct'][w]:+.0f} %"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def faults_table(faults: dict[str, Any]) -> str:
-    """Markdown table of the fault-injection runs."""
+def faults_table(faults: dict[str, Any], *, mark_best: bool = False) -> str:
+    """Markdown table of the fault-injection runs; with ``mark_best``, the shortest
+    recovery and the smallest error after the fault of each scenario's controllers
+    are marked ``**value**`` (one row per controller: the comparison is down a
+    scenario's rows)."""
     lines = ["| scenario | controller | injected | detected | v finite, in limits | "
              "recovery [s] | max error after [µm] |", "|---|---|---|---|---|---|---|"]
     for scen, ctrls in faults.items():
-        for c, m in ctrls.items():
+        ms = list(ctrls.values())
+        rec = [_fmt(m["recovery_s"]) for m in ms]
+        err = [_fmt(m["max_error_um_after"]) for m in ms]
+        if mark_best:
+            rec = _mark([m["recovery_s"] for m in ms], rec)
+            err = _mark([m["max_error_um_after"] for m in ms], err)
+        for i, (c, m) in enumerate(ctrls.items()):
             inj = ", ".join(f"{k} {v}" for k, v in m["injected"].items() if v) or "–"
             det = ", ".join(f"{k} {v}" for k, v in m["counts"].items() if v) or "–"
             ok = "yes" if m["v_finite"] and m["v_within_limits"] else "NO"
-            lines.append(f"| {scen} | {c} | {inj} | {det} | {ok} | {_fmt(m['recovery_s'])} |"
-                         f" {_fmt(m['max_error_um_after'])} |")
+            lines.append(f"| {scen} | {c} | {inj} | {det} | {ok} | {rec[i]} | {err[i]} |")
     return "\n".join(lines)
 
 
-def tuned_table(metrics: dict[str, Any]) -> str:
+def tuned_table(metrics: dict[str, Any], *, mark_best: bool = False) -> str:
     """Markdown table of the default and the tuned gains' RMS errors [µm] side by side
     (``metrics["tuned"]``, written by ``piezodob reproduce``): ``default → tuned`` per
     scenario (and window) and controller; one row saying so when no controller ships
-    tuned gains (their tables are empty: the defaults)."""
+    tuned gains (their tables are empty: the defaults).  With ``mark_best``, the cell
+    of each row whose tuned error is lowest is marked ``**cell**``."""
     tuned = metrics.get("tuned", {}).get("scenarios", {})
     if not tuned:
         return ("| tuned gains | none shipped: each controller's tuned candidate lost to "
@@ -137,40 +207,103 @@ def tuned_table(metrics: dict[str, Any]) -> str:
         d_row = metrics["scenarios"].get(name, {}).get("controllers", {})
         t_row: dict[str, Any] = s["controllers"]
 
-        def cell(c: str, w: str | None, d_row: Any = d_row, t_row: Any = t_row) -> str:
+        def cell(c: str, w: str | None, d_row: Any = d_row,
+                 t_row: Any = t_row) -> tuple[str, Any]:
             if c not in t_row:
-                return "–"
+                return "–", None
             d, t = d_row.get(c, {}), t_row[c]
             if w is not None:
                 d, t = d.get("windows", {}).get(w, {}), t.get("windows", {}).get(w, {})
-            return f"{_fmt(d.get('rms_error_um'))} → {_fmt(t.get('rms_error_um'))}"
+            return (f"{_fmt(d.get('rms_error_um'))} → {_fmt(t.get('rms_error_um'))}",
+                    t.get("rms_error_um"))
 
-        lines.append(f"| {name} | " + " | ".join(cell(c, None) for c in ctrls) + " |")
+        def row_of(w: str | None) -> str:
+            got = [cell(c, w) for c in ctrls]
+            cells = [g[0] for g in got]
+            if mark_best:
+                cells = _mark([g[1] for g in got], cells)
+            return " | ".join(cells)
+
+        lines.append(f"| {name} | " + row_of(None) + " |")
         first: dict[str, Any] = next(iter(t_row.values()), {})
         for w in first.get("windows", {}):
-            lines.append(f"| {name} / {w} | " + " | ".join(cell(c, w) for c in ctrls) + " |")
+            lines.append(f"| {name} / {w} | " + row_of(w) + " |")
     return "\n".join(lines)
 
 
 def table_html(md: str) -> str:
+    """HTML of the Markdown tables in ``md`` (blank-line separated), each in a
+    scrolling wrapper; a cell marked ``**value**`` becomes ``<td class='best'>``."""
     out = []
     for block in md.split("\n\n"):
         rows = [r for r in block.splitlines() if r.strip() and not set(r) <= set("|-")]
         if not rows:
             continue
-        out.append("<table>")
+        out.append("<div class='table-wrap'><table>")
         for i, r in enumerate(rows):
-            cells = [html.escape(c.strip()) for c in r.strip("|").split("|")]
             tag = "th" if i == 0 else "td"
-            out.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
-        out.append("</table>")
+            cells = []
+            for c in r.strip().strip("|").split("|"):
+                c = c.strip()
+                best = len(c) > 4 and c.startswith("**") and c.endswith("**")
+                text = html.escape(c[2:-2] if best else c)
+                cls = " class='best' title='best of the row'" if best and tag == "td" else ""
+                cells.append(f"<{tag}{cls}>{text}</{tag}>")
+            out.append("<tr>" + "".join(cells) + "</tr>")
+        out.append("</table></div>")
     return "\n".join(out)
 
 
+def figure_html(name: str, png: bytes) -> str:
+    """A figure's ``<h3>`` heading and its PNG embedded as a data URL."""
+    b64 = base64.b64encode(png).decode("ascii")
+    return (f"<h3>{html.escape(name)}</h3><img alt='{html.escape(name)}' "
+            f"src='data:image/png;base64,{b64}'>")
+
+
+@dataclass(frozen=True)
+class ReportSection:
+    """An extra section of ``report.html`` (e.g. the loop analysis).
+
+    Parameters
+    ----------
+    heading : str
+        Its ``<h2>`` heading (plain text, escaped).
+    html : str
+        Its body, HTML as is (the caller escapes what it quotes).
+    figures : mapping of str to bytes, optional
+        Title -> PNG bytes, embedded after the body, in order.
+    """
+
+    heading: str
+    html: str
+    figures: Mapping[str, bytes] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.heading, str) or not self.heading.strip():
+            raise ParameterError(f"ReportSection: heading must be a non-empty string, got "
+                                 f"{self.heading!r}")
+        if not isinstance(self.html, str):
+            raise ParameterError(f"ReportSection {self.heading!r}: html must be a string, "
+                                 f"got {type(self.html).__name__}")
+        for k, v in self.figures.items():
+            if not isinstance(k, str) or not isinstance(v, bytes | bytearray):
+                raise ParameterError(f"ReportSection {self.heading!r}: figures must map "
+                                     f"titles to PNG bytes, got {k!r}: {type(v).__name__}")
+
+    def render(self) -> str:
+        """The section's HTML: heading, body, figures."""
+        return "\n".join([f"<h2>{html.escape(self.heading)}</h2>", self.html,
+                          *(figure_html(n, bytes(p)) for n, p in self.figures.items())])
+
+
 def render_report(metrics: dict[str, Any], figures: dict[str, bytes],
-                  sections: list[tuple[str, str]]) -> str:
-    """HTML text: title, the results tables, extra ``(heading, markdown-table)``
-    sections, then every figure (PNG bytes) embedded.
+                  sections: list[tuple[str, str]], *, narrative: str = "",
+                  extra: Sequence[ReportSection] = ()) -> str:
+    """HTML text of ``report.html``: title, the package version, the narrative (what
+    the paper claims and whether this run bears it out), the results tables with each
+    row's best marked, the ``(heading, markdown-table)`` sections, every figure (PNG
+    bytes) embedded, then the ``extra`` sections.
 
     Parameters
     ----------
@@ -179,28 +312,41 @@ def render_report(metrics: dict[str, Any], figures: dict[str, bytes],
     figures : dict
         Title -> PNG bytes.
     sections : list of (str, str)
-        Extra ``(heading, markdown table)`` sections."""
+        Extra ``(heading, markdown table)`` sections (their best cells marked as given).
+    narrative : str, optional
+        HTML of the claims section (:func:`piezodob.report.narrative.narrative_html`).
+    extra : sequence of ReportSection, optional
+        Sections appended after the figures, each with its own HTML and figures: the
+        way to add e.g. the loop analysis::
+
+            render_report(metrics, figs, sections,
+                          extra=[ReportSection("Loop analysis", body, {"Bode": png})])
+    """
     parts = [
-        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
-        "<title>piezodob reproduction report</title>",
-        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
-        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
-        "padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}</style>",
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<meta name='viewport' content='width=device-width, initial-scale=1'>",
+        "<title>piezodob reproduction report</title>", PAGE_STYLE,
         "</head><body>",
         "<h1>piezodob: reproduction of the paper's experiments</h1>",
-        f"<p>piezodob {html.escape(str(metrics.get('piezodob_version', 'unknown')))}"
+        f"<p>piezodob {html.escape(piezodob.__version__)}"
         f" (metrics schema {html.escape(str(metrics.get('version')))})"
         f"{', quick mode: shortened runs' if metrics.get('quick') else ''}. "
         "Errors are of the true position; whole-run figures skip the first 0.5 s, "
-        "windows skip 0.5 s after each switch.</p>",
-        "<h2>Results</h2>", table_html(markdown_table(metrics)),
+        "windows skip 0.5 s after each switch. In every table the best value of a row "
+        "is marked (bold, green).</p>",
     ]
+    if narrative:
+        parts.append(narrative)
+    parts += ["<h2>Results</h2>", table_html(markdown_table(metrics, mark_best=True))]
     for heading, md in sections:
         parts += [f"<h2>{html.escape(heading)}</h2>", table_html(md)]
     parts.append("<h2>Figures</h2>")
     for name, png in figures.items():
-        b64 = base64.b64encode(png).decode("ascii")
-        parts.append(f"<h3>{html.escape(name)}</h3><img alt='{html.escape(name)}' "
-                     f"src='data:image/png;base64,{b64}'>")
+        parts.append(figure_html(name, png))
+    for sec in extra:
+        if not isinstance(sec, ReportSection):
+            raise ParameterError(f"render_report: extra sections must be ReportSection, "
+                                 f"got {type(sec).__name__}")
+        parts.append(sec.render())
     parts.append("</body></html>")
     return "\n".join(parts)

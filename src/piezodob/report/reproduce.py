@@ -8,8 +8,12 @@ into place when the run has finished, ``DIR/manifest.json`` last; a second run i
                                fault-injection results and, under "tuned", the tracking
                                scenarios run with the shipped tuned gains)
     DIR/traces/<scenario>.csv  t, reference and, per controller, x, v (and d_hat)
-    DIR/figures/*.png          fig08 ... fig13 and the controller comparison
-    DIR/report.html            self-contained (figures embedded)
+    DIR/figures/*.png          fig08 ... fig13, the controller comparison and (when
+                               tuned gains are shipped) default vs tuned overlays
+    DIR/report.html            self-contained (figures embedded): the paper's claims
+                               judged on this run's metrics
+                               (:mod:`piezodob.report.narrative`), the tables with each
+                               row's best marked, the figures, default vs tuned
 
 After the identification, every simulation (each controller of each tracking
 scenario, the error-budget variants, the fault scenarios) is independent: they are
@@ -25,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, cast
 
@@ -52,14 +56,24 @@ from piezodob.experiments.runner import (
     tracking_outcome,
 )
 from piezodob.report.csvtext import write_csv
-from piezodob.report.figures import comparison_figure, identification_figure, tracking_figure
+from piezodob.report.figures import (
+    best_controllers,
+    comparison_figure,
+    identification_figure,
+    overlay_figure,
+    tracking_figure,
+)
 from piezodob.report.html import (
+    ReportSection,
     budget_table,
     faults_table,
+    figure_html,
     markdown_table,
     render_report,
+    table_html,
     tuned_table,
 )
+from piezodob.report.narrative import narrative_html
 from piezodob.studies.tuning import SHIPPED_FILE, shipped_gains
 
 __all__ = ["METRICS_VERSION", "TRACKING_SCENARIOS", "reproduce", "write_traces"]
@@ -84,6 +98,9 @@ FIGURES = (
      "Fig. 13: force from 25 s to 50 s, observer on", False),
 )
 FIGURE_CONTROLLERS = ("ff", "smc", "mdob-smc")
+#: the best controllers of a scenario (lowest RMS error) drawn beside those, each with
+#: its error in nm at its own scale
+FIGURE_BEST = 2
 
 Progress = Callable[[str], None]
 
@@ -153,7 +170,9 @@ def _scenario(name: str, quick: bool, model: Any) -> tuple[dict[str, Any], Any, 
 
 
 def reproduce(out_dir: str | Path, *, quick: bool = False,
-              progress: Progress | None = None, workers: int | None = None) -> dict[str, Any]:
+              progress: Progress | None = None, workers: int | None = None,
+              extra_sections: Callable[[dict[str, Any]], Sequence[ReportSection]]
+              | None = None) -> dict[str, Any]:
     """Run every scenario and write the outputs; return the metrics dictionary.
 
     Parameters
@@ -168,6 +187,10 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
     workers : int, optional
         Threads for the simulations (default ``os.cpu_count()``; 1 runs everything
         in the calling thread).  The outputs are the same for any number.
+    extra_sections : callable, optional
+        Called with the metrics once every run is done; the sections it returns
+        (:class:`~piezodob.report.html.ReportSection`, e.g. the loop analysis) are
+        appended to ``report.html``.
 
     Returns
     -------
@@ -184,11 +207,12 @@ def reproduce(out_dir: str | Path, *, quick: bool = False,
         raise ParameterError(f"workers must be >= 1, got {workers}")
     info = {"command": "reproduce", "quick": quick, "piezodob_version": piezodob.__version__}
     with output_set(out_dir, info) as stage:
-        return _reproduce_into(stage, quick, progress, n_workers)
+        return _reproduce_into(stage, quick, progress, n_workers, extra_sections)
 
 
-def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
-                    n_workers: int) -> dict[str, Any]:
+def _reproduce_into(out: Path, quick: bool, progress: Progress | None, n_workers: int,
+                    extra_sections: Callable[[dict[str, Any]], Sequence[ReportSection]]
+                    | None = None) -> dict[str, Any]:
     """The body of :func:`reproduce`, writing into the staging directory ``out``."""
     (out / "figures").mkdir(parents=True, exist_ok=True)
     (out / "traces").mkdir(parents=True, exist_ok=True)
@@ -252,7 +276,7 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
                 if scen == name:
                     pngs[label] = _write_png(out / "figures" / fname, tracking_figure(
                         oc, title, [c for c in FIGURE_CONTROLLERS if c in oc.results], volt,
-                        _switches(data)))
+                        _switches(data), best=best_controllers(oc.metrics, FIGURE_BEST)))
         # every tracking metric is in: the comparison too, while the rest runs
         pngs["controller comparison"] = _write_png(
             out / "figures" / "comparison.png", comparison_figure(metrics["scenarios"]))
@@ -272,18 +296,21 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None,
                 c: fault_metrics(r, span["t_start"], span["t_end"], -20.0, 120.0)
                 | {"windows": oc.metrics[c]["windows"]} for c, r in oc.results.items()}
 
-        metrics["tuned"] = _tuned_metrics(tuned, take)
+        metrics["tuned"], tuned_runs = _tuned_metrics(tuned, take)
+        tuned_pngs = _overlays(out, outcomes, tuned_runs)
 
     figures = {label: pngs[label] for label in ("fig08 identification",
                                                 *(f[0] for f in FIGURES),
                                                 "controller comparison")}
     _write_text(out / "metrics.json", json.dumps(jsonable(metrics), indent=2) + "\n")
-    sections = [(f"Error budget, {BUDGET_CONTROLLER}, {name}", budget_table(rows))
-                for name, rows in budget.items()]
-    sections.append(("Fault injection", faults_table(metrics["faults"])))
-    sections.append(("Default and tuned gains (RMS error [µm], default → tuned)",
-                     tuned_table(metrics)))
-    _write_text(out / "report.html", render_report(metrics, figures, sections))
+    sections = [(f"Error budget, {BUDGET_CONTROLLER}, {name}",
+                 budget_table(rows, mark_best=True)) for name, rows in budget.items()]
+    sections.append(("Fault injection", faults_table(metrics["faults"], mark_best=True)))
+    extra = [_tuned_section(metrics, tuned_pngs)]
+    if extra_sections is not None:
+        extra += list(extra_sections(metrics))
+    _write_text(out / "report.html", render_report(
+        metrics, figures, sections, narrative=narrative_html(metrics), extra=extra))
     metrics["markdown"] = markdown_table(metrics) + "\n\n" + "\n\n".join(
         f"Error budget, {BUDGET_CONTROLLER}, {name}:\n\n{budget_table(rows)}"
         for name, rows in budget.items()) + "\n\nFault injection:\n\n" + faults_table(
@@ -311,13 +338,54 @@ def _tuned_plan(plan: _Plan, tracking: list[Any]) -> list[tuple[str, list[str], 
 
 
 def _tuned_metrics(tuned: list[tuple[str, list[str], slice]],
-                   take: Callable[[slice], list[Any]]) -> dict[str, Any]:
-    """metrics.json's ``tuned`` entry: the gains used and each run's metrics."""
+                   take: Callable[[slice], list[Any]]
+                   ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """metrics.json's ``tuned`` entry (the gains used and each run's metrics) and the
+    runs themselves (scenario -> controller -> SimulationResult)."""
     tables = shipped_gains()
     used = sorted({c for _, names, _ in tuned for c in names})
     scen = {}
+    runs: dict[str, dict[str, Any]] = {}
     for name, names, sl in tuned:
-        scen[name] = {"controllers": {c: m for c, (_, m) in zip(names, take(sl),
-                                                                strict=True)}}
-    return {"gains_file": f"piezodob/experiments/{SHIPPED_FILE}",
-            "gains": {c: tables[c] for c in used}, "scenarios": scen}
+        got = take(sl)
+        scen[name] = {"controllers": {c: m for c, (_, m) in zip(names, got, strict=True)}}
+        runs[name] = {c: r for c, (r, _) in zip(names, got, strict=True)}
+    return ({"gains_file": f"piezodob/experiments/{SHIPPED_FILE}",
+             "gains": {c: tables[c] for c in used}, "scenarios": scen}, runs)
+
+
+def _overlays(out: Path, outcomes: dict[str, TrackingOutcome],
+              tuned_runs: dict[str, dict[str, Any]]) -> dict[str, bytes]:
+    """One default-vs-tuned figure per controller with shipped tuned gains, on the
+    first tracking scenario it ran on (``figures/tuned_<controller>.png``)."""
+    pngs: dict[str, bytes] = {}
+    done: set[str] = set()
+    for scen, runs in tuned_runs.items():
+        for c, r in runs.items():
+            if c in done or c not in outcomes[scen].results:
+                continue
+            done.add(c)
+            pngs[f"{c} on {scen}: default and tuned gains"] = _write_png(
+                out / "figures" / f"tuned_{c}.png", overlay_figure(
+                    outcomes[scen].results[c], r, f"{c} on {scen}: default and tuned gains",
+                    c))
+    return pngs
+
+
+def _tuned_section(metrics: dict[str, Any], pngs: dict[str, bytes]) -> ReportSection:
+    """The report's default-vs-tuned section: a sentence when no tuned gains are
+    shipped (no empty table or figure), else the table and the overlays."""
+    heading = "Default and tuned gains"
+    if not metrics.get("tuned", {}).get("scenarios"):
+        return ReportSection(heading, (
+            f"<p>No tuned gains are shipped with this release: "
+            f"<code>piezodob/experiments/{SHIPPED_FILE}</code> holds empty tables "
+            "(each controller's tuned candidate lost to its defaults on some built-in "
+            "scenario; the file's header lists the losses), so <code>--gains tuned</code> "
+            "runs the defaults and there is nothing to overlay. <code>piezodob tune</code> "
+            "tunes for your own workload.</p>"))
+    body = ("<p>RMS error [µm], default → tuned, with the shipped tuned gains "
+            f"(<code>piezodob/experiments/{SHIPPED_FILE}</code>); each row's best tuned "
+            "value is marked.</p>" + table_html(tuned_table(metrics, mark_best=True)))
+    return ReportSection(heading, body + "\n" + "\n".join(
+        figure_html(n, p) for n, p in pngs.items()))
