@@ -1108,7 +1108,8 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
         *(["--rate-budget", f"{args.rate_budget:g}"] if args.rate_budget else []),
         "--seed", str(args.seed), *(f"--set={x}" for x in args.set),
         *(["--quick"] if args.quick else [])])
-    paths = write_outputs(result, args.out, command)
+    paths = write_outputs(result, args.out, command, setup=workload.setups[0],
+                          threads=args.threads)
     if args.json:  # the table (stdout, table.md) lists the warnings otherwise
         for w in result.warnings:
             print(f"piezodob: warning: {w}", file=sys.stderr)

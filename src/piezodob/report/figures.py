@@ -233,13 +233,15 @@ def overlay_figure(default: Any, tuned: Any, title: str, controller: str) -> Fig
     title : str
         The figure's title.
     controller : str
-        Its name: both runs are drawn in its colour, the default dashed."""
+        Its name: the tuned run is drawn in its colour, the default one in dark grey."""
     fig, ax = _figure((11, 8.0), 3, 1, sharex=True, height_ratios=[1.2, 1.0, 0.8])
     ax[0].plot(*decimate(default.t, default.reference * UM), "k--", lw=1.0,
                label="reference")
-    colour = color_of(controller)
-    for r, label, style, alpha in ((default, f"{controller}, default gains", "--", 0.7),
-                                   (tuned, f"{controller}, tuned gains", "-", 1.0)):
+    # the tuned run in the controller's colour, the default one dark grey under it
+    for r, label, colour, alpha in ((default, f"{controller}, default gains", "#333333", 0.6),
+                                    (tuned, f"{controller}, tuned gains",
+                                     color_of(controller), 0.9)):
+        style = "-"
         ax[0].plot(*decimate(r.t, r.x * UM), style, lw=0.8, color=colour, alpha=alpha,
                    label=label)
         ax[1].plot(*decimate(r.t, r.error * NM), style, lw=0.8, color=colour, alpha=alpha,
