@@ -141,6 +141,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="override a scenario key, e.g. force.magnitude_n=5")
     _add_gains_argument(s)
     s.add_argument("--out", help="write metrics.json and traces CSV here")
+    s.add_argument("--plot", action="store_true", help="also write the standard figures "
+                   "(tracking.png, error_nm.png, voltage.png) into --out (default "
+                   "./piezodob-simulate when --out is not given)")
     s.add_argument("--quick", action="store_true", help="shortened run")
     s.add_argument("--json", action="store_true", help="print metrics as JSON")
     s.add_argument("--feedforward", metavar="inverse-dynamics|FILE",
@@ -879,6 +882,11 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
         sc = apply_overrides(sc, args.set)
     if args.gains:
         sc = _with_gains(sc, args.gains, args.controller)
+    if args.plot and sc.kind == "identification":
+        raise UsageError(f"--plot: {args.scenario} is an identification scenario (the "
+                         "standard figures are of a tracking run)")
+    if args.plot and not args.out:
+        args.out = "piezodob-simulate"
     outcome = run_scenario(sc, quick=args.quick, controllers=args.controller,
                            progress=progress)
     progress.done()
@@ -903,6 +911,10 @@ def _cmd_simulate(args: argparse.Namespace, progress: _Progress) -> int:
 
                     for name, table in outcome.tables.items():  # for export-c --feedforward
                         save_table(table, stage / f"feedforward-{name}.json")
+                if args.plot:
+                    from piezodob.report.figures import write_standard_figures
+
+                    write_standard_figures(stage, outcome, sc.name)
             atomic_write(stage / "metrics.json", lambda tmp: Path(tmp).write_text(text))
     print(dumps(metrics) if args.json else markdown_table(metrics))
     if not args.json and isinstance(outcome, TrackingOutcome) and sc.feedforward is not None:

@@ -26,7 +26,8 @@ from piezodob.report.palette import color_of
 
 __all__ = ["DECIMATE_BUCKETS", "best_controllers", "comparison_figure", "decimate",
            "identification_figure", "monitor_figure", "overlay_figure", "png_bytes",
-           "stage_feedforward_figure", "stage_identification_figure", "tracking_figure"]
+           "stage_feedforward_figure", "stage_identification_figure", "standard_figures",
+           "tracking_figure", "write_standard_figures"]
 
 UM = 1e6
 NM = 1e9
@@ -341,3 +342,55 @@ def stage_feedforward_figure(t: np.ndarray, x_d: np.ndarray, x_inverse: np.ndarr
     for a in ax:
         a.grid(True, alpha=0.3)
     return fig
+
+
+def standard_figures(outcome: Any, title: str) -> dict[str, Figure]:
+    """The standard figures of a tracking run (``piezodob simulate --plot``), every
+    controller of ``outcome`` in its colour: ``tracking.png`` (reference and
+    positions [µm]), ``error_nm.png`` (each controller's error [nm] in a panel of its
+    own, at its own scale) and ``voltage.png`` (the applied voltage [V])."""
+    names = list(outcome.results)
+    first = outcome.results[names[0]]
+    track, ax = _figure((11, 4.5))
+    ax.plot(*decimate(first.t, first.reference * UM), "k--", lw=1.0, label="reference")
+    for n in names:
+        r = outcome.results[n]
+        ax.plot(*decimate(r.t, r.x * UM), lw=0.8, color=color_of(n), label=n)
+    ax.set(xlabel="time [s]", ylabel="position [µm]", title=f"{title}: tracking")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    err, axes = _figure((11, 1.2 + 1.9 * len(names)), len(names), 1, sharex=True)
+    axes = np.atleast_1d(axes)
+    for a, n in zip(axes, names, strict=True):
+        r = outcome.results[n]
+        a.plot(*decimate(r.t, r.error * NM), lw=0.8, color=color_of(n))
+        lim = _error_limit([r.error * NM])
+        a.set_ylim(-lim, lim)
+        a.set_ylabel(f"{n}\n[nm]")
+        a.grid(True, alpha=0.3)
+    axes[0].set_title(f"{title}: error of the true position [nm]")
+    axes[-1].set_xlabel("time [s]")
+    volt, ax = _figure((11, 4.5))
+    for n in names:
+        r = outcome.results[n]
+        ax.plot(*decimate(r.t, r.v), lw=0.6, color=color_of(n), label=n)
+    ax.set(xlabel="time [s]", ylabel="voltage [V]", title=f"{title}: control input")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    return {"tracking.png": track, "error_nm.png": err, "voltage.png": volt}
+
+
+def write_standard_figures(out: Any, outcome: Any, title: str) -> list[Any]:
+    """Write :func:`standard_figures` as PNG files into the directory ``out``
+    (atomically); return their paths."""
+    from pathlib import Path
+
+    from piezodob._io import atomic_write
+
+    paths = []
+    for name, fig in standard_figures(outcome, title).items():
+        data = png_bytes(fig)
+        path = Path(out) / name
+        atomic_write(path, lambda tmp, data=data: Path(tmp).write_bytes(data))
+        paths.append(path)
+    return paths

@@ -17,7 +17,7 @@ import numpy as np
 from piezodob._io import output_set, write_output
 from piezodob.experiments.config import WINDOW_SKIP
 from piezodob.experiments.runner import dumps
-from piezodob.report.html import table_html
+from piezodob.report.html import PAGE_STYLE, table_html
 from piezodob.studies.learning import LearningResult
 
 __all__ = ["TABLE_FILE", "convergence_figure", "error_figure", "iteration_table",
@@ -63,9 +63,9 @@ def _figure(w: float = 7.0, h: float = 3.6) -> tuple[Any, Any]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(w, h))
+    fig = Figure(figsize=(w, h), layout="constrained")  # every label inside the canvas
     FigureCanvasAgg(fig)
-    return fig, fig.add_axes((0.12, 0.15, 0.84, 0.75))
+    return fig, fig.add_subplot()
 
 
 def iterations_figure(result: LearningResult) -> Any:
@@ -193,16 +193,14 @@ def _write_into(result: LearningResult, out: Path, command: str) -> list[str]:
         check = (f"<p>Repetitive control: period {result.extra.get('period_ticks')} ticks, "
                  f"gain {result.extra.get('rc_gain')}, lead {result.extra.get('rc_lead')}.</p>")
     parts = [
-        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<meta name='viewport' content='width=device-width, initial-scale=1'>",
         f"<title>piezodob learn: {html.escape(result.controller)} on "
-        f"{html.escape(result.scenario)}</title>",
-        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
-        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
-        "padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}</style>",
+        f"{html.escape(result.scenario)}</title>", PAGE_STYLE,
         "</head><body>",
         f"<h1>Learning ({html.escape(s.method)}): {html.escape(result.controller)} on "
         f"{html.escape(result.scenario)}</h1>",
-        f"<p><code>{html.escape(command)}</code></p>",
+        f"<pre>{html.escape(command)}</pre>",
         f"<p>RMS error {_fmt(result.baseline_rms_um)} µm without learning, "
         f"{_fmt(result.iterations[result.best]['rms_error_um'])} µm at iteration "
         f"{result.best} ({_fmt(result.improvement)}x lower); {html.escape(result.stopped)}"
