@@ -1,0 +1,140 @@
+"""Every HTML report rendered in a real browser (Chromium through playwright).
+
+Each report is made once for the module, by its command on its shortest settings
+(``reproduce --quick``, ``tune`` with one population, ``montecarlo`` with a few
+samples, ``learn`` with one iteration; ``simulate --plot`` writes PNGs, no HTML), then
+loaded in Chromium: no console error, every image decoded (``naturalWidth > 0``), no
+text clipped (no element hiding overflow whose content is larger than its box), and
+the page no wider than the window (a wide table scrolls inside its wrapper).
+
+Chromium: Debian's ``/usr/bin/chromium`` (or ``PIEZODOB_CHROMIUM``).  Without it the
+tests are skipped, except under CI (the ``CI`` environment variable set), where a
+missing browser fails them: ``.ci/run`` installs it.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from piezodob.cli import main
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+#: a laptop-sized window: the reports' 1100 px column and its tables must fit or scroll
+VIEWPORT = {"width": 1024, "height": 768}
+
+
+def _chromium() -> str | None:
+    path = os.environ.get("PIEZODOB_CHROMIUM") or shutil.which("chromium") \
+        or ("/usr/bin/chromium" if Path("/usr/bin/chromium").is_file() else None)
+    return path
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    exe = _chromium()
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:  # pragma: no cover - a dev dependency
+        sync_playwright = None
+    if exe is None or sync_playwright is None:
+        why = "no chromium" if exe is None else "playwright is not installed"
+        if os.environ.get("CI"):
+            pytest.fail(f"browser tests need Chromium and playwright under CI: {why}")
+        pytest.skip(why)
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture(scope="module")
+def reports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Each command's report.html, made once (as cheaply as the commands allow)."""
+    root = tmp_path_factory.mktemp("reports")
+    runs = {
+        "reproduce": (["reproduce", "--quick", "--out", str(root / "rep")],
+                      root / "rep" / "report.html"),
+        "tune": (["tune", "sine", "--quick", "--controller", "adrc1-ff", "--budget", "20",
+                  "--out", str(root / "tune")], root / "tune" / "report.html"),
+        "montecarlo": (["montecarlo", "sine", "--quick", "--controller", "mdob-smc1",
+                        "--n", "8", "--spread", "default", "--workers", "1",
+                        "--out", str(root / "mc")], root / "mc" / "montecarlo.html"),
+        "learn": (["learn", "triangle", "--quick", "--controller", "mdob-smc1",
+                   "--iterations", "1", "--out", str(root / "learn")],
+                  root / "learn" / "report.html"),
+    }
+    out = {}
+    for name, (argv, path) in runs.items():
+        assert main(argv) == 0, name
+        assert path.is_file(), name
+        out[name] = path
+    return out
+
+
+_CLIPPED_JS = """() => {
+  const bad = [];
+  const hides = v => v === 'hidden' || v === 'clip';
+  for (const el of document.querySelectorAll('body *')) {
+    const cs = getComputedStyle(el);
+    if (!(hides(cs.overflowX) || hides(cs.overflowY) || cs.textOverflow === 'ellipsis'))
+      continue;
+    if (el.scrollWidth > el.clientWidth + 1 || el.scrollHeight > el.clientHeight + 1)
+      bad.push(el.tagName + ': ' + (el.textContent || '').slice(0, 80));
+  }
+  // a table wider than its column must sit in a wrapper that scrolls
+  for (const t of document.querySelectorAll('table')) {
+    const p = t.parentElement;
+    const scrolls = ['auto', 'scroll'].includes(getComputedStyle(p).overflowX);
+    if (t.getBoundingClientRect().width > p.clientWidth + 1 && !scrolls)
+      bad.push('TABLE cut: ' + (t.textContent || '').slice(0, 80));
+  }
+  const doc = document.documentElement;
+  if (doc.scrollWidth > window.innerWidth + 1)
+    bad.push('page wider than the window: ' + doc.scrollWidth + ' > ' + window.innerWidth);
+  return bad;
+}"""
+
+_IMAGES_JS = """() => Array.from(document.images).map(
+  i => [i.alt, i.complete && i.naturalWidth > 0])"""
+
+
+@pytest.mark.parametrize("name", ["reproduce", "tune", "montecarlo", "learn"])
+def test_report_renders_cleanly(name: str, browser: Any, reports: dict[str, Path]) -> None:
+    page = browser.new_page(viewport=VIEWPORT)
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        page.goto(reports[name].as_uri(), wait_until="load")
+        images = page.evaluate(_IMAGES_JS)
+        clipped = page.evaluate(_CLIPPED_JS)
+    finally:
+        page.close()
+    assert errors == []
+    assert images, f"{name}: no figure"
+    assert [alt for alt, ok in images if not ok] == []
+    assert clipped == []
+
+
+def test_reproduce_report_says_what_holds(browser: Any, reports: dict[str, Path]) -> None:
+    """The claims section is there, each claim with a verdict; best cells are marked."""
+    page = browser.new_page(viewport=VIEWPORT)
+    try:
+        page.goto(reports["reproduce"].as_uri(), wait_until="load")
+        verdicts = page.locator(".claim .verdict").all_inner_texts()
+        best = page.locator("td.best").count()
+    finally:
+        page.close()
+    assert len(verdicts) >= 8
+    assert set(verdicts) <= {"holds in this run", "does NOT hold in this run",
+                             "not measured in this run"}
+    assert best > 0
