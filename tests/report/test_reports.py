@@ -239,3 +239,53 @@ def test_montecarlo_scatter_and_constant_columns(tmp_path: Path) -> None:
     assert "the k scale is 1 in every run (not sampled by this spread)" in text
     assert "alt='each metric against each sampled parameter'" in text
     assert f"<pre># sample 3\n{summary['worst'][0]['command']}</pre>" in text
+
+
+# ---- tune --------------------------------------------------------------------------------
+def _tune_result(variants: tuple[Any, ...] = ()) -> Any:
+    from piezodob.studies.tuning import TuneResult
+
+    nominal = {"nominal": {"tracking_um": 0.005, "rms_error_um": 0.005}}
+    margins = {"phase_margin_deg": 34.0, "gain_margin": 3.8, "delay_margin_samples": 1.27,
+               "crossover_hz": 76.0, "stable": True,
+               "spectral_radius_unannounced_delay": 0.99}
+    check = {"scenarios": {"sine": {"nominal_um": 0.005, "unannounced_delay_um": 0.5,
+                                    "p95_um": 7.0, "margins": margins}}}
+    return TuneResult("sine", "mdob-smc1", ("eta1", "L", "gamma"), {},
+                      {"eta1": 2e5, "L": 300.0, "gamma": 1e5}, 4e-9, nominal,
+                      {"eta1": 1e5, "L": 200.0, "gamma": 1e4}, 5e-9, nominal, (5e-9, 4e-9),
+                      {}, 20, variants=variants, check=check, default_check=check)
+
+
+def test_tune_table_has_units_and_the_mode_is_named_right() -> None:
+    from piezodob.report.tuning import before_after_table, check_table, mode_text
+    from piezodob.studies.evaluate import Variant
+
+    r = _tune_result()
+    table = before_after_table(r)
+    # the units mdob-smc1 declares in experiments/gains.py
+    for row in ("| eta1 [N/m] |", "| L [1/s] |", "| gamma [N/(m s)] |"):
+        assert row in table
+    assert mode_text(r).startswith("nominal mode")
+    assert mode_text(_tune_result((Variant(), Variant(delay=True)))).startswith(
+        "robust mode: the cost is the P95 over 2 variants")
+    chk = check_table(r)
+    assert "| check: unannounced 1-sample delay [µm] | 0.5 | 0.5 |" in chk
+    assert "| margins: delay [samples] | 1.27 | 1.27 |" in chk
+    assert "| margins: stable with an unannounced delay (spectral radius < 1) | yes |" in chk
+
+
+# ---- simulate --plot ---------------------------------------------------------------------
+def test_simulate_plot_writes_the_standard_figures(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]
+                                                   ) -> None:
+    from piezodob.cli import main
+
+    out = tmp_path / "sim"
+    assert main(["simulate", "sine", "--quick", "--controller", "ff", "--controller",
+                 "mdob-smc1", "--plot", "--out", str(out)]) == 0
+    capsys.readouterr()
+    for name in ("tracking.png", "error_nm.png", "voltage.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["simulate", "identification", "--plot"]) == 2
+    assert "--plot" in capsys.readouterr().err

@@ -387,10 +387,12 @@ def write_standard_figures(out: Any, outcome: Any, title: str) -> list[Any]:
 
     from piezodob._io import atomic_write
 
+    def writer(data: bytes) -> Any:
+        return lambda tmp: Path(tmp).write_bytes(data)
+
     paths = []
     for name, fig in standard_figures(outcome, title).items():
-        data = png_bytes(fig)
         path = Path(out) / name
-        atomic_write(path, lambda tmp, data=data: Path(tmp).write_bytes(data))
+        atomic_write(path, writer(png_bytes(fig)))
         paths.append(path)
     return paths
