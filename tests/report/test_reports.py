@@ -289,3 +289,18 @@ def test_simulate_plot_writes_the_standard_figures(tmp_path: Path,
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["simulate", "identification", "--plot"]) == 2
     assert "--plot" in capsys.readouterr().err
+
+
+def test_default_and_tuned_section_says_none_shipped_or_overlays() -> None:
+    from piezodob.report.reproduce import _tuned_section
+
+    none = _tuned_section({"tuned": {"scenarios": {}}, "scenarios": {}}, {}).render()
+    assert "No tuned gains are shipped" in none and "<img" not in none
+    assert "<table" not in none
+    m = {"scenarios": {"sine": {"controllers": {"pid-ff": _c(0.05), "adrc-ff": _c(0.15)}}},
+         "tuned": {"scenarios": {"sine": {"controllers": {"pid-ff": _c(0.04),
+                                                          "adrc-ff": _c(0.1)}}}}}
+    some = _tuned_section(m, {"pid-ff on sine: default and tuned gains": b"\x89PNG"}).render()
+    assert "0.05 → 0.04" in some and "<td class='best' title='best of the row'>0.05 → 0.04" \
+        in some
+    assert "alt='pid-ff on sine: default and tuned gains'" in some

@@ -138,3 +138,22 @@ def test_reproduce_report_says_what_holds(browser: Any, reports: dict[str, Path]
     assert set(verdicts) <= {"holds in this run", "does NOT hold in this run",
                              "not measured in this run"}
     assert best > 0
+
+
+def test_the_clipping_check_sees_clipped_text_and_a_cut_table(browser: Any) -> None:
+    """The check itself: a box hiding its overflowing text and a table wider than its
+    unscrolled parent are both found; the same table in the reports' wrapper is not."""
+    wide = "<table><tr>" + "<td style='white-space:nowrap'>a long cell</td>" * 40 + "</tr></table>"
+    page = browser.new_page(viewport=VIEWPORT)
+    try:
+        page.set_content("<div style='width:80px;overflow:hidden;white-space:nowrap'>"
+                         "a text longer than its box</div><div style='overflow:hidden'>"
+                         f"{wide}</div>")
+        bad = page.evaluate(_CLIPPED_JS)
+        page.set_content(f"<div style='overflow-x:auto'>{wide}</div>")
+        ok = page.evaluate(_CLIPPED_JS)
+    finally:
+        page.close()
+    assert any(b.startswith("DIV: a text longer") for b in bad)
+    assert any(b.startswith("TABLE cut") for b in bad)
+    assert ok == []

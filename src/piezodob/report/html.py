@@ -29,8 +29,9 @@ PAGE_STYLE = (
     "text-align:right;white-space:nowrap}th{background:#eee}td.best{background:#e6f4ea;"
     "font-weight:bold}td:first-child,th:first-child{text-align:left}"
     "img{max-width:100%;height:auto}pre{overflow-x:auto;white-space:pre}"
-    "code.cmd{white-space:nowrap}.claim{border-left:4px solid #bbb;padding:0.2em 0.8em;"
-    "margin:0.8em 0}.claim.holds{border-color:#2ca02c}.claim.fails{border-color:#d62728}"
+    "code.cmd{white-space:nowrap}.claim{border-left:4px solid #bbb;padding:0.1em 0.8em;"
+    "margin:0.6em 0}.claim p{margin:0.25em 0}.claim code{font-size:85%;"
+    "overflow-wrap:anywhere}.claim.holds{border-color:#2ca02c}.claim.fails{border-color:#d62728}"
     ".claim.unknown{border-color:#bcbd22}.verdict{font-weight:bold}"
     ".holds .verdict{color:#1b7a1b}.fails .verdict{color:#b22222}"
     ".unknown .verdict{color:#7a7a00}</style>")

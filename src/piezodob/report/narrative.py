@@ -171,8 +171,9 @@ def _baseline_claims(metrics: Mapping[str, Any]) -> list[Claim]:
     causes = metrics.get("error_budget", {}).get("scenarios", {}).get("sine", [])
     resid = _budget_row(metrics, "sine", "hysteresis-model residual")
     if resid is None:
-        out.append(Claim("The hysteresis-model residual dominates", "", "not measured in "
-                         "this run (error_budget.scenarios.sine)",
+        out.append(Claim("The hysteresis-model residual dominates",
+                         f"In {PROPOSED}'s error budget on the sine, the hysteresis-model "
+                         "residual is the largest cause.", "not measured in this run",
                          ("error_budget.scenarios.sine",), None))
     else:
         others = [r for r in causes if r["cause"] not in ("baseline", resid["cause"])
@@ -180,7 +181,8 @@ def _baseline_claims(metrics: Mapping[str, Any]) -> list[Claim]:
                   and r["cause"] != "observer bandwidth"]
         worst_other = min(others, key=lambda r: r["change_pct"], default=None)
         holds = worst_other is None or resid["change_pct"] < worst_other["change_pct"]
-        ev = f"removing it: {resid['change_pct']:+.0f} % ({_um(resid['rms_error_um'])})"
+        ev = (f"removing it: {resid['change_pct']:+.0f} % "
+              f"({_um(resid['rms_error_um'])})")
         if worst_other is not None:
             ev += (f"; the next cause ({worst_other['cause']}): "
                    f"{worst_other['change_pct']:+.0f} %")
@@ -189,7 +191,9 @@ def _baseline_claims(metrics: Mapping[str, Any]) -> list[Claim]:
             f"In {PROPOSED}'s error budget on the sine, removing the hysteresis-model "
             "residual (a truth equal to the identified model) removes more error than "
             "removing any other cause of the bench (noise, creep, sampling, velocity).", ev,
-            ("error_budget.scenarios.sine",), bool(holds)))
+            ("error_budget.scenarios.sine[*].change_pct",), bool(holds),
+            "The observer sees the residual as a disturbance and follows it with its "
+            "bandwidth L: what it has not followed yet is the tracking error."))
     obs = _budget_row(metrics, "sine", "observer bandwidth")
     if obs is not None:
         out.append(Claim(
@@ -197,7 +201,10 @@ def _baseline_claims(metrics: Mapping[str, Any]) -> list[Claim]:
             f"Raising the observer gain fivefold ({obs['how']}) at least halves "
             f"{PROPOSED}'s error on the sine.",
             f"{obs['change_pct']:+.0f} % ({_um(obs['rms_error_um'])})",
-            ("error_budget.scenarios.sine",), obs["change_pct"] <= -50.0))
+            ("error_budget.scenarios.sine[cause=observer bandwidth].change_pct",),
+            obs["change_pct"] <= -50.0,
+            "Theorem 2 bounds the observer's error by |d'| / L; L Ts = 0.1 at L = 100 "
+            "is still well inside the stability limit 1."))
     fast = _budget_row(metrics, "sine", "sampling and hold, ideal sensor")
     ideal = _budget_row(metrics, "sine", "sensor noise and quantization")
     if fast is not None and ideal is not None:
@@ -207,7 +214,12 @@ def _baseline_claims(metrics: Mapping[str, Any]) -> list[Claim]:
             "With an ideal sensor, a 10x faster loop tracks the sine no better than the "
             "1 kHz loop (within 10 %).",
             f"Ts = 0.1 ms {_um(a)}, 1 kHz {_um(b)} (both with an ideal sensor)",
-            ("error_budget.scenarios.sine",), a >= 0.9 * b))
+            ("error_budget.scenarios.sine[cause=sampling and hold, ideal sensor]"
+             ".rms_error_um",
+             "error_budget.scenarios.sine[cause=sensor noise and quantization]"
+             ".rms_error_um"), a >= 0.9 * b,
+            "With the real 16-bit sensor a faster loop is worse: the velocity difference "
+            "quotient turns the 6.9 nm ADC steps into ten times larger velocity noise."))
     out.append(_claim(
         "The error grows with the reference speed",
         f"{PROPOSED}'s error on the multisine is larger than on the sine.",
