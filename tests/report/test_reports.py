@@ -254,7 +254,8 @@ def _tune_result(variants: tuple[Any, ...] = ()) -> Any:
     return TuneResult("sine", "mdob-smc1", ("eta1", "L", "gamma"), {},
                       {"eta1": 2e5, "L": 300.0, "gamma": 1e5}, 4e-9, nominal,
                       {"eta1": 1e5, "L": 200.0, "gamma": 1e4}, 5e-9, nominal, (5e-9, 4e-9),
-                      {}, 20, variants=variants, check=check, default_check=check)
+                      {}, 20, variants=variants, check=check,
+                      default_check=copy.deepcopy(check))
 
 
 def test_tune_table_has_units_and_the_mode_is_named_right() -> None:
@@ -269,6 +270,12 @@ def test_tune_table_has_units_and_the_mode_is_named_right() -> None:
     assert mode_text(r).startswith("nominal mode")
     assert mode_text(_tune_result((Variant(), Variant(delay=True)))).startswith(
         "robust mode: the cost is the P95 over 2 variants")
+    marked = before_after_table(r, mark_best=True)
+    assert "| cost [µm] | 0.005 | **0.004** |" in marked  # the smaller error
+    assert "| eta1 [N/m] | 1e+05 | 2e+05 |" in marked  # a gain is no better or worse
+    worse = _tune_result()
+    worse.default_check["scenarios"]["sine"] = {"margins": {"phase_margin_deg": 50.0}}
+    assert "| margins: phase [deg] | **50** | 34 |" in check_table(worse, mark_best=True)
     chk = check_table(r)
     assert "| check: unannounced 1-sample delay [µm] | 0.5 | 0.5 |" in chk
     assert "| margins: delay [samples] | 1.27 | 1.27 |" in chk

@@ -333,8 +333,10 @@ def render_report(metrics: dict[str, Any], figures: dict[str, bytes],
         f" (metrics schema {html.escape(str(metrics.get('version')))})"
         f"{', quick mode: shortened runs' if metrics.get('quick') else ''}. "
         "Errors are of the true position; whole-run figures skip the first 0.5 s, "
-        "windows skip 0.5 s after each switch. In every table the best value of a row "
-        "is marked (bold, green).</p>",
+        "windows skip 0.5 s after each switch. The best value is marked (bold, on green): "
+        "of each row of controllers; in an error budget, of each error column (the "
+        "cause whose removal helps most); in the fault table, of each scenario's "
+        "controllers.</p>",
     ]
     if narrative:
         parts.append(narrative)

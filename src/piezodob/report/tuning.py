@@ -107,10 +107,31 @@ def _check_rows(d: dict[str, Any], b: dict[str, Any], label: str = ""
     ]
 
 
-def before_after_table(result: TuneResult) -> str:
-    """Markdown before/after table of a tuning result: the cost, the gains, then per
-    scenario the tracking error and the penalty apart, the metrics, and the cliff check
-    (unannounced delay, ±20 % m, c, k, loop margins); the warnings under it."""
+#: rows whose larger value is the better one (the loop margins)
+_HIGHER_IS_BETTER = ("margins: phase", "margins: gain", "margins: delay")
+
+
+def _cells(name: str, x: Any, y: Any, mark_best: bool) -> str:
+    """``| name | x | y |`` with the better of two numbers marked ``**value**`` (the
+    smaller, or the larger for a margin; not for gains, a crossover or yes/no rows)."""
+    a, b = _fmt(x), _fmt(y)
+    nums = all(isinstance(v, int | float) and not isinstance(v, bool)
+               and math.isfinite(v) for v in (x, y))
+    if mark_best and nums and x != y and "crossover" not in name:
+        higher = name.startswith(_HIGHER_IS_BETTER)
+        if (y > x) == higher:
+            b = f"**{b}**"
+        else:
+            a = f"**{a}**"
+    return f"| {name} | {a} | {b} |"
+
+
+def before_after_table(result: TuneResult, *, mark_best: bool = False) -> str:
+    """Markdown before/after table of a tuning result: the cost, the gains (with their
+    units), then per scenario the tracking error and the penalty apart, the metrics, and
+    the cliff check (unannounced delay, ±20 % m, c, k, loop margins); the warnings under
+    it.  With ``mark_best``, the better of default and tuned is marked ``**value**`` on
+    each row of a metric (the smaller; the larger for a margin)."""
     multi = len(result.scenarios) > 1
     rows: list[tuple[str, Any, Any]] = [("cost [µm]", result.default_cost * 1e6,
                                          result.cost * 1e6)]
@@ -131,17 +152,19 @@ def before_after_table(result: TuneResult) -> str:
             rows += _check_rows(dchk, chk, label if multi else "")
     lines = [f"| {result.controller} on {result.scenario} | default | tuned |",
              "|---|---|---|"]
-    lines += [f"| {name} | {_fmt(x)} | {_fmt(y)} |" for name, x, y in rows]
+    gains = {gain_label(result.controller, p) for p in result.params}
+    lines += [_cells(name, x, y, mark_best and name not in gains) for name, x, y in rows]
     if result.warnings:
         lines += ["", *(f"warning: {w}" for w in result.warnings)]
     return "\n".join(lines)
 
 
-def check_table(result: TuneResult) -> str:
+def check_table(result: TuneResult, *, mark_best: bool = False) -> str:
     """Markdown table of the cliff check and the loop margins alone (default vs tuned,
     per scenario): the unannounced one-sample delay, the ±20 % m, c, k corners with and
     without it, and the phase, gain and delay margins of the linearised loop; a row
-    saying so when the tuning carries no check."""
+    saying so when the tuning carries no check.  ``mark_best`` as in
+    :func:`before_after_table`."""
     multi = len(result.scenarios) > 1
     rows: list[tuple[str, Any, Any]] = []
     for label, chk in result.check.get("scenarios", {}).items():
@@ -160,7 +183,7 @@ def check_table(result: TuneResult) -> str:
     if not rows:
         return "| cliff check | not run for this tuning |\n|---|---|"
     lines = [f"| {result.controller}: check and margins | default | tuned |", "|---|---|---|"]
-    lines += [f"| {name} | {_fmt(x)} | {_fmt(y)} |" for name, x, y in rows]
+    lines += [_cells(name, x, y, mark_best) for name, x, y in rows]
     return "\n".join(lines)
 
 
@@ -312,15 +335,18 @@ def _write_outputs_into(result: TuneResult, out: Path, command: str,
         "weighted mean of its scenarios' costs. Each gain is shown in the unit its "
         "controller declares.</p>",
         *([f"<p><b>warning:</b> {html.escape(w)}</p>" for w in result.warnings]),
-        "<h2>Before / after</h2>", table_html("\n".join(
-            r for r in table.split("\n\nwarning:")[0].splitlines()
-            if not r.startswith(("| check:", "| margins:")))),
+        "<h2>Before / after</h2>",
+        "<p>The better of default and tuned is marked on each row of a metric.</p>",
+        table_html("\n".join(
+            r for r in before_after_table(result, mark_best=True).split(
+                "\n\nwarning:")[0].splitlines()
+            if not r.startswith(("| check:", "| margins:", "| **check:")))),
         "<h2>Delay check and margins</h2>",
         "<p>The check runs both gain sets with an unannounced one-sample delay (the "
         "controller is not told of it) and at the 8 corners of ±20 % m, c, k, with and "
         "without that delay (17 runs with the nominal one); the margins are those of the "
         "loop linearised at the nominal plant (phase margin [deg], gain margin as a "
-        "factor, delay margin in samples).</p>", table_html(check_table(result)),
+        "factor, delay margin in samples).</p>", table_html(check_table(result, mark_best=True)),
         "<h2>Gains (TOML fragment)</h2>",
         f"<pre>{html.escape(gains_toml({result.controller: result.gains}))}</pre>",
         "<h2>Figures</h2>",
