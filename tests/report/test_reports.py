@@ -311,3 +311,18 @@ def test_default_and_tuned_section_says_none_shipped_or_overlays() -> None:
     assert "0.05 → 0.04" in some and "<td class='best' title='best of the row'>0.05 → 0.04" \
         in some
     assert "alt='pid-ff on sine: default and tuned gains'" in some
+
+
+def test_overlays_draw_each_tuned_controller_once(tmp_path: Path) -> None:
+    from piezodob.report.reproduce import _overlays
+
+    (tmp_path / "figures").mkdir()
+    oc = _outcome()
+    outcomes = {"sine": oc, "multisine": oc}
+    tuned = {"sine": {"smc": oc.results["mdob-smc"]},
+             "multisine": {"smc": oc.results["mdob-smc"], "ff": oc.results["smc"]}}
+    pngs = _overlays(tmp_path, outcomes, tuned)  # type: ignore[arg-type]
+    assert list(pngs) == ["smc on sine: default and tuned gains",
+                          "ff on multisine: default and tuned gains"]
+    assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == ["tuned_ff.png",
+                                                                       "tuned_smc.png"]

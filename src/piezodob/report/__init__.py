@@ -1,8 +1,11 @@
 """Report layer: figures (matplotlib, headless) and the self-contained HTML report.
 
 ``piezodob reproduce`` is :func:`piezodob.report.reproduce.reproduce` (its module has
-the same name, so it is not re-exported here).  The figure functions are imported on
-first use, so that importing the package does not load matplotlib.
+the same name, so it is not re-exported here); its ``report.html`` judges the paper's
+claims on the run's metrics (:mod:`piezodob.report.narrative`) and takes extra sections
+(:class:`piezodob.report.html.ReportSection`, ``render_report(..., extra=[...])``).  The
+figure functions are imported on first use, so that importing the package does not load
+matplotlib.
 """
 
 from __future__ import annotations
