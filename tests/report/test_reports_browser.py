@@ -28,6 +28,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 #: a laptop-sized window: the reports' 1100 px column and its tables must fit or scroll
 VIEWPORT = {"width": 1024, "height": 768}
+NARROW = {"width": 640, "height": 768}
 
 
 def _chromium() -> str | None:
@@ -117,12 +118,15 @@ def test_report_renders_cleanly(name: str, browser: Any, reports: dict[str, Path
         page.goto(reports[name].as_uri(), wait_until="load")
         images = page.evaluate(_IMAGES_JS)
         clipped = page.evaluate(_CLIPPED_JS)
+        page.set_viewport_size(NARROW)  # a half-screen window: tables scroll, text wraps
+        clipped_narrow = page.evaluate(_CLIPPED_JS)
     finally:
         page.close()
     assert errors == []
     assert images, f"{name}: no figure"
     assert [alt for alt, ok in images if not ok] == []
     assert clipped == []
+    assert clipped_narrow == []
 
 
 def test_reproduce_report_says_what_holds(browser: Any, reports: dict[str, Path]) -> None:
