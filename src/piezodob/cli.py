@@ -1395,12 +1395,33 @@ def _interrupted(exc: KeyboardInterrupt, argv: Sequence[str]) -> int:
     return 143 if isinstance(exc, _Terminated) else 130
 
 
+#: the BLAS libraries' thread-count variables the command sets to 1 unless the user set them
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
+def _one_blas_thread() -> None:
+    """Run BLAS on one thread unless the user chose otherwise: piezodob's matrices are
+    small (a 3x3 ``expm``, 2x2 to 20x20 solves) and its parallelism is its own (worker
+    threads, Dask processes), so BLAS threads only spin on the other cores: with them,
+    ``reproduce --quick`` took 16.4 s of CPU against 10.3 s without (load 8).  Takes
+    effect only before numpy is first imported (the console script; not a ``main()``
+    called from a Python session that has numpy)."""
+    import os
+
+    for name in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``piezodob`` console script; returns the exit code.
+
+    BLAS runs on one thread unless ``OPENBLAS_NUM_THREADS`` (``MKL_``, ``BLIS_``) is set
+    (:data:`BLAS_THREAD_VARIABLES`).
 
     SIGTERM is handled like SIGINT: the run stops, its staged outputs are discarded and
     the output directory keeps its previous complete set (exit 143; 130 for SIGINT).
     """
+    _one_blas_thread()
     if threading.current_thread() is not threading.main_thread():
         return _main(argv)
     old = signal.signal(signal.SIGTERM, _on_sigterm)

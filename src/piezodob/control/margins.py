@@ -276,8 +276,14 @@ def frequency_response(lin: Linear, Ts: float, d: int, m: float, c: float, k: fl
     -------
     ndarray of complex
     """
+    return _response(lin, plant_zoh(m, c, k, Ts), Ts, d, w)
+
+
+def _response(lin: Linear, plant: tuple[np.ndarray, np.ndarray], Ts: float, d: int,
+              w: np.ndarray) -> np.ndarray:
+    """:func:`frequency_response` with the plant's ZOH ``(Ad, Bd)`` given."""
     Ac, Bc, Cc, Dc = lin
-    Ad, Bd = plant_zoh(m, c, k, Ts)
+    Ad, Bd = plant
     z = np.exp(1j * np.asarray(w, dtype=float) * Ts)
     n = Ac.shape[0]
     if n:
@@ -320,13 +326,15 @@ def margins_on(lin: Linear, Ts: float, d: int, m: float, c: float, k: float,
     """
     from scipy.optimize import brentq
 
+    plant = plant_zoh(m, c, k, Ts)
+
     def loop(x: float) -> complex:
-        return complex(frequency_response(lin, Ts, d, m, c, k, np.array([x]))[0])
+        return complex(_response(lin, plant, Ts, d, np.array([x]))[0])
 
     def refine(f: Callable[[float], float], lo: float, hi: float) -> float:
         return float(brentq(f, lo, hi, xtol=1e-300, rtol=1e-12, maxiter=200))
 
-    Ls = frequency_response(lin, Ts, d, m, c, k, w)
+    Ls = _response(lin, plant, Ts, d, w)
     pm, wpm, dm = math.inf, math.nan, math.inf
     g = np.abs(Ls) - 1.0
     for i in np.nonzero(np.sign(g[:-1]) != np.sign(g[1:]))[0]:

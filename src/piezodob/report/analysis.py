@@ -43,6 +43,7 @@ from piezodob.control.loop import LoopPoint
 from piezodob.control.margins import LoopMargins
 from piezodob.errors import ParameterError
 from piezodob.hysteresis.pi import PrandtlIshlinskii
+from piezodob.report.html import PAGE_STYLE
 from piezodob.report.palette import color_of
 
 __all__ = ["FIGURES", "LoopAnalysis", "analysis_figures", "analysis_section",
@@ -489,7 +490,8 @@ def _worst(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _margins_table(analyses: Sequence[LoopAnalysis]) -> str:
-    rows = ["<table><tr><th>controller</th><th>loop</th><th>phase margin [deg]</th>"
+    rows = ["<div class='table-wrap'><table><tr><th>controller</th><th>loop</th>"
+            "<th>phase margin [deg]</th>"
             "<th>gain margin</th><th>delay margin [samples]</th><th>crossover [Hz]</th>"
             "<th>closed-loop spectral radius</th><th>stable</th></tr>"]
     for a in analyses:
@@ -510,7 +512,7 @@ def _margins_table(analyses: Sequence[LoopAnalysis]) -> str:
                 f"<td>{_fmt(m['crossover_hz'], '.1f')}</td>"
                 f"<td>{m['spectral_radius']:.4f}</td>"
                 f"<td>{'yes' if m['stable'] else '<b>NO</b>'}</td></tr>")
-    rows.append("</table>")
+    rows.append("</table></div>")
     return "\n".join(rows)
 
 
@@ -524,6 +526,8 @@ def analysis_section(analyses: Sequence[LoopAnalysis], *, heading: str = "Loop a
     analyses : sequence of LoopAnalysis
         One per controller (:func:`loop_analysis`); ``ff`` has none, leave it out.
     heading : str, default "Loop analysis"
+        The section's heading; empty: none (the caller gives it, e.g. a
+        :class:`~piezodob.report.html.ReportSection`).
     level : int, default 2
         The heading's level (``<h2>``; the figures' titles one below).
     variants : bool, optional
@@ -546,8 +550,8 @@ def analysis_section(analyses: Sequence[LoopAnalysis], *, heading: str = "Loop a
     figs = {f"{prefix}{name}.png": _png(fig)
             for name, fig in analysis_figures(analyses, variants=variants).items()}
     a0 = analyses[0].nominal
-    parts = [f"<h{level}>{html.escape(heading)}</h{level}>",
-             "<p>Each controller linearised from its compiled kernel about rest (linear "
+    parts = [f"<h{level}>{html.escape(heading)}</h{level}>"] if heading else []
+    parts += ["<p>Each controller linearised from its compiled kernel about rest (linear "
              "hysteresis model, no clamping or switching beyond the boundary layer) on the "
              f"ZOH actuator m = {a0.m:g} kg, c = {a0.c:g} N s/m, k = {a0.k:g} N/m at "
              f"Ts = {a0.Ts * 1e3:g} ms; the loop L = -C G z<sup>-d</sup> is broken at the "
@@ -590,9 +594,7 @@ def write_analysis_report(analysis: LoopAnalysis, out_dir: str | Path,
         "<!DOCTYPE html><html><head><meta charset='utf-8'>",
         f"<title>piezodob analyze: {html.escape(a.controller)} on "
         f"{html.escape(a.scenario)}</title>",
-        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
-        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
-        "padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}</style>",
+        PAGE_STYLE,
         "</head><body>",
         f"<h1>Loop analysis: {html.escape(a.controller)} on {html.escape(a.scenario)}</h1>",
         f"<p><code>{html.escape(command)}</code></p>",

@@ -8,12 +8,14 @@ into place when the run has finished, ``DIR/manifest.json`` last; a second run i
                                fault-injection results and, under "tuned", the tracking
                                scenarios run with the shipped tuned gains)
     DIR/traces/<scenario>.csv  t, reference and, per controller, x, v (and d_hat)
-    DIR/figures/*.png          fig08 ... fig13, the controller comparison and (when
-                               tuned gains are shipped) default vs tuned overlays
+    DIR/figures/*.png          fig08 ... fig13, the controller comparison, (when
+                               tuned gains are shipped) default vs tuned overlays and
+                               the loop analysis (analysis-*.png)
     DIR/report.html            self-contained (figures embedded): the paper's claims
                                judged on this run's metrics
                                (:mod:`piezodob.report.narrative`), the tables with each
-                               row's best marked, the figures, default vs tuned
+                               row's best marked, the figures, default vs tuned, the
+                               loop analysis of mdob-smc and the sine's two best
 
 After the identification, every simulation (each controller of each tracking
 scenario, the error-budget variants, the fault scenarios) is independent: they are
@@ -101,6 +103,8 @@ FIGURE_CONTROLLERS = ("ff", "smc", "mdob-smc")
 #: the best controllers of a scenario (lowest RMS error) drawn beside those, each with
 #: its error in nm at its own scale
 FIGURE_BEST = 2
+#: the scenario whose controllers (the paper's and its two best) the loop analysis shows
+LOOP_SCENARIO = "sine"
 
 Progress = Callable[[str], None]
 
@@ -109,12 +113,31 @@ def _write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
+def _write_bytes(path: Path, data: bytes) -> None:
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
 def _write_png(path: Path, fig: Any) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
     data = buf.getvalue()
-    atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+    _write_bytes(path, data)
     return data
+
+
+def _loop_section(out: Path, metrics: dict[str, Any]) -> ReportSection:
+    """The loop analysis (:mod:`piezodob.report.analysis`) of the paper's controller and
+    the two best of the sine (``figures/analysis-*.png`` beside the report)."""
+    from piezodob.report.analysis import analysis_section, loop_analysis
+
+    sine = metrics["scenarios"].get(LOOP_SCENARIO, {}).get("controllers", {})
+    names = [c for c in dict.fromkeys([BUDGET_CONTROLLER, *best_controllers(sine, 2)])
+             if c != "ff"]
+    body, figs = analysis_section([loop_analysis(LOOP_SCENARIO, c) for c in names],
+                                  heading="", variants=False)
+    for name, png in figs.items():
+        _write_bytes(out / "figures" / name, png)
+    return ReportSection(f"Loop analysis: {', '.join(names)} on {LOOP_SCENARIO}", body)
 
 
 def write_traces(path: Path, outcome: TrackingOutcome) -> None:
@@ -306,7 +329,7 @@ def _reproduce_into(out: Path, quick: bool, progress: Progress | None, n_workers
     sections = [(f"Error budget, {BUDGET_CONTROLLER}, {name}",
                  budget_table(rows, mark_best=True)) for name, rows in budget.items()]
     sections.append(("Fault injection", faults_table(metrics["faults"], mark_best=True)))
-    extra = [_tuned_section(metrics, tuned_pngs)]
+    extra = [_tuned_section(metrics, tuned_pngs), _loop_section(out, metrics)]
     if extra_sections is not None:
         extra += list(extra_sections(metrics))
     _write_text(out / "report.html", render_report(
