@@ -2,7 +2,7 @@
 
 Each report is made once for the module, by its command on its shortest settings
 (``reproduce --quick``, ``tune`` with one population, ``montecarlo`` with a few
-samples, ``learn`` with one iteration; ``simulate --plot`` writes PNGs, no HTML), then
+samples, ``learn`` with one iteration, ``analyze``; ``simulate --plot`` writes PNGs, no HTML), then
 loaded in Chromium: no console error, every image decoded (``naturalWidth > 0``), no
 text clipped (no element hiding overflow whose content is larger than its box), and
 the page no wider than the window (a wide table scrolls inside its wrapper).
@@ -72,6 +72,8 @@ def reports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "learn": (["learn", "triangle", "--quick", "--controller", "mdob-smc1",
                    "--iterations", "1", "--out", str(root / "learn")],
                   root / "learn" / "report.html"),
+        "analyze": (["analyze", "sine", "--controller", "mdob-smc1", "--out",
+                     str(root / "analyze")], root / "analyze" / "report.html"),
     }
     out = {}
     for name, (argv, path) in runs.items():
@@ -108,7 +110,7 @@ _IMAGES_JS = """() => Array.from(document.images).map(
   i => [i.alt, i.complete && i.naturalWidth > 0])"""
 
 
-@pytest.mark.parametrize("name", ["reproduce", "tune", "montecarlo", "learn"])
+@pytest.mark.parametrize("name", ["reproduce", "tune", "montecarlo", "learn", "analyze"])
 def test_report_renders_cleanly(name: str, browser: Any, reports: dict[str, Path]) -> None:
     page = browser.new_page(viewport=VIEWPORT)
     errors: list[str] = []
