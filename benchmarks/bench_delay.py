@@ -6,13 +6,17 @@ one sample of computation delay applied (``[bench] delay = true``).
                                      [--seeds 0,1,2] [--controllers pid-ff,...] [--full]
                                      [--scale 1.2,0.8,1.2 | --corners] [--delay-free]
                                      [--compensate true|false] [--same-gains] [--shipped]
+                                     [--truth-model] [--no-creep] [--after T]
 
 Prints one JSON object: per scenario, controller and noise seed the RMS tracking error
 [um] untold and told (``--delay-free``: also untold on the bench without the delay;
 ``--compensate true|false``: the told sliding-mode controllers' ``compensate`` instead
 of their default; ``--same-gains``: the told first-order SMCs with the untold gains;
-``--shipped``: the shipped tuned gains), their ratio told / untold (worst over the
-seeds), and the CPU and wall time of the run (the quick settings unless ``--full``).
+``--shipped``: the shipped tuned gains; ``--truth-model``: the true hysteresis is the
+controllers' identified PI model, no residual; ``--no-creep``: no creep; ``--after T``:
+the RMS error over ``t > T`` s instead of the whole-run metric), their ratio
+told / untold (worst over the seeds), and the CPU and wall time of the run (the quick
+settings unless ``--full``).
 ``--scale`` multiplies the plant's ``m, c, k`` (the controllers keep the nominal model);
 ``--corners`` runs the eight +-20 % corners (the first seed) and prints, per scenario and
 controller, the worst told and untold RMS over them.  ``docs/theory.md`` §7.5 quotes it.
@@ -26,6 +30,8 @@ import itertools
 import json
 import time
 from typing import Any
+
+import numpy as np
 
 from piezodob.experiments.bench import bench_from, scaled_plant
 from piezodob.experiments.config import load_scenario
@@ -43,14 +49,17 @@ SCENARIOS = ("sine", "staircase", "force-dob-on")
 
 def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: bool = True,
                 scale: dict[str, float] | None = None, compensate: bool | None = None,
-                delay_free: bool = False, same_gains: bool = False, shipped: bool = False
+                delay_free: bool = False, same_gains: bool = False, shipped: bool = False,
+                truth_model: bool = False, creep: bool = True, after: float | None = None
                 ) -> dict[str, tuple[float, ...]]:
     """RMS error [um] ``(untold, told)`` per controller on ``scenario`` with the bench's
     delay applied and noise seed ``seed`` (and, with ``delay_free``, the untold one on
     the bench without the delay third; ``same_gains``: the told first-order SMCs with the
     untold defaults' ``eta1, L, gamma``, not their delay-1 defaults; ``shipped``: every
     controller, told and untold, with the shipped tuned gains); ``scale``
-    multiplies the plant's ``m, c, k``
+    multiplies the plant's ``m, c, k``; ``truth_model``: the true hysteresis is the
+    identified PI model (``PiezoActuator.pi_truth``); ``creep``: False for none;
+    ``after``: the RMS error over ``t > after`` s, not the whole-run metric
     (the truth; the controllers keep the nominal model); ``compensate`` is given to the
     told sliding-mode controllers (None: their default)."""
     sc = load_scenario(scenario)
@@ -59,6 +68,10 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
     model = model_for(data, None, bench, sc.source, sc.folder)
     bench = dataclasses.replace(bench, delay=True, seed=seed)
     plant = scaled_plant(bench.plant, **scale) if scale else bench.plant
+    if truth_model:
+        plant = dataclasses.replace(plant, pi_truth=model)
+    if not creep:
+        plant = dataclasses.replace(plant, creep=None)
     ref = reference_of(data)
     on = data.get("observer", {}).get("on", 0.0)
     tuned = shipped_gains() if shipped else {}
@@ -78,6 +91,10 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
                                     extra=extra, gains=gains)
             kw = {**bench.kwargs(), "delay": bd}
             res = simulate(plant, ctrl, ref, data["duration"], force=force_of(data), **kw)
+            if after is not None:
+                e = (res.x - res.reference)[res.t > after]
+                rms.append(float(np.sqrt(np.mean(e ** 2))) * 1e6)
+                continue
             metrics = tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak, ref)
             rms.append(float(metrics["rms_error_um"]))  # type: ignore[arg-type]
         out[name] = tuple(rms)
@@ -99,6 +116,11 @@ def main() -> None:
                     help="the told first-order SMCs with the untold defaults' gains")
     ap.add_argument("--shipped", action="store_true",
                     help="the shipped tuned gains (experiments/tuned.toml) told and untold")
+    ap.add_argument("--truth-model", action="store_true",
+                    help="the true hysteresis is the identified PI model (no residual)")
+    ap.add_argument("--no-creep", action="store_true", help="a bench without creep")
+    ap.add_argument("--after", type=float, default=None,
+                    help="the RMS error over t > AFTER s, not the whole-run metric")
     ap.add_argument("--delay-free", action="store_true",
                     help="also the untold controllers on the bench without the delay")
     a = ap.parse_args()
@@ -129,12 +151,15 @@ def main() -> None:
         return
     result: dict[str, Any] = {"seeds": seeds, "quick": not a.full, "scale": scale,
                               "compensate": a.compensate, "shipped": a.shipped,
+                              "truth_model": a.truth_model, "creep": not a.no_creep,
+                              "after": a.after,
                               "scenarios": {}}
     for scen in a.scenarios.split(","):
         per: dict[str, Any] = {c: {"untold": [], "told": []} for c in ctrls}
         for seed in seeds:
             for c, r in told_untold(scen, ctrls, seed, not a.full, scale, comp,
-                                    a.delay_free, a.same_gains, a.shipped).items():
+                                    a.delay_free, a.same_gains, a.shipped,
+                                    a.truth_model, not a.no_creep, a.after).items():
                 per[c]["untold"].append(r[0])
                 per[c]["told"].append(r[1])
                 if a.delay_free:

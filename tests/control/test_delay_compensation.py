@@ -8,8 +8,14 @@ bit for bit.  Then the measured target on the bench: told <= untold, with the sa
 gains (and with the told defaults), for every built-in controller on ``sine``,
 ``staircase`` and ``force-dob-on`` (quick settings, the bench's one-sample delay
 applied, three noise seeds), but ``smc1``: without an observer its Smith predictor
-restores the delay-free loop, which tracks up to 1.5x worse than the delayed one but
-keeps its margins (checked: better on the worst +-20 % corner).
+restores the delay-free loop, whose disturbance response (derived in theory.md 7.5 and
+checked here on the exact first-order plant) is the delay-free one times at most
+``max |(z^2 - q z - (a - q)) / (z (z - a))|`` (1.46, the plant's open-loop pole in the
+disturbance path), and the delay-free loop itself tracks worse on this bench than the
+delayed one (the untold loop's ringing works as a dither on the hysteresis residual):
+with the identified model as the true hysteresis told beats untold on ``sine`` and
+``staircase``; on the bench told stays within that bound of the delay-free loop and
+keeps its margins (better on the worst +-20 % corner).
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy import signal
 
 from piezodob.control import PiezoSMC, PiezoSMC1
 from piezodob.control.guard import Guard
@@ -115,6 +122,57 @@ def test_the_smith_predictor_keeps_the_undelayed_static_error(mode: str,
     assert x - ref == pytest.approx(-(b / K) * d / (1.0 - q), rel=1e-9)
 
 
+def _smith_peak(a: float, q: float) -> float:
+    """``max_w |(z^2 - q z - (a - q)) / (z (z - a))|`` on ``z = exp(j w)``: the largest
+    factor by which the told ``smc1`` (Smith predictor) amplifies a disturbance over the
+    delay-free loop (theory.md 7.5), on a fine grid (it peaks near 30 Hz at 1 kHz)."""
+    z = np.exp(1j * np.linspace(1e-5, np.pi, 100001))
+    return float(np.max(np.abs((z * z - q * z - (a - q)) / (z * (z - a)))))
+
+
+def test_smc1_disturbance_responses_are_the_derived_transfer_functions() -> None:
+    # exact first-order plant x_{k+1} = a x_k + beta (U_k - d_k), beta = b / k, at rest
+    # with x_d = 0: the error is the response to d alone.  Derived (theory.md 7.5):
+    # delay-free  E/D = -beta / (z - q);  untold, delayed  -beta z / (z^2 - a z + a - q);
+    # told (Smith predictor = a d-estimate filtered by the plant's own pole a)
+    # -beta (z^2 - q z - (a - q)) / (z (z - q) (z - a)).  Reference: scipy's lfilter.
+    a = math.exp(-K * TS / C)
+    b = 1.0 - a
+    beta = b / K
+    rng = np.random.default_rng(0)
+    n = 400
+    d = np.where(np.arange(n) >= 10, 1.0, 0.0) + 0.5 * rng.standard_normal(n) * (
+        np.arange(n) > 50)
+    for delay, told in ((0, 0), (1, 0), (1, 1)):
+        ctrl = PiezoSMC1(LINEAR, mode="smc1", eta1=2e6, eta2=0.0, guard=NO_GUARD,
+                         delay=told)
+        q = math.exp(-ctrl.eta1 * TS / C)
+        s = ctrl.initial_state()
+        x, pending = 0.0, 0.0
+        u = np.empty(1)
+        sig = np.empty(len(ctrl.signal_names))
+        e = []
+        for k in range(n):
+            ctrl.step(s, k, np.array([x, 1.0]), np.zeros((3, 1)), np.zeros(3), u, sig)
+            force = K * W * float(u[0])
+            if delay:
+                force, pending = pending, force
+            e.append(x)
+            x = a * x + b * (force - d[k]) / K
+        num, den = {(0, 0): ([-beta], [1.0, -q]),
+                    (1, 0): ([-beta, 0.0], [1.0, -a, a - q]),
+                    (1, 1): (list(np.polymul([-beta], [1.0, -q, -(a - q)])),
+                             list(np.polymul([1.0, 0.0], np.polymul([1.0, -q], [1.0, -a]))))
+                    }[(delay, told)]
+        num = [0.0] * (len(den) - len(num)) + list(num)  # same degree: powers of z^-1
+        ref = signal.lfilter(num, den, d)
+        assert np.max(np.abs(ref)) > 1e-6  # it responded
+        np.testing.assert_allclose(e, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+    # the Smith predictor's price: up to 1.46x the delay-free response (near 30 Hz,
+    # where the plant's pole a is in the disturbance path); 1 at DC
+    assert 1.4 < _smith_peak(a, q) < 1.5
+
+
 def test_compensate_defaults_and_validation() -> None:
     for mode in ("smc", "dob-smc", "mdob-smc"):
         assert PiezoSMC(LINEAR, mode=mode, delay=1).compensate is (mode in COMPENSATED_MODES)
@@ -145,8 +203,8 @@ def scenario_runs(request) -> tuple[str, dict[str, list[tuple[float, float]]]]:
     ref = reference_of(data)
     on = data.get("observer", {}).get("on", 0.0)
     # per controller and seed: untold, and the worse of told with its told defaults and
-    # told with the untold gains
-    runs: dict[str, list[tuple[float, float]]] = {c: [] for c in CONTROLLERS}
+    # told with the untold gains (smc1: also the delay-free loop, third)
+    runs: dict[str, list[tuple[float, ...]]] = {c: [] for c in CONTROLLERS}
     for seed in SEEDS:
         bench = dataclasses.replace(bench0, delay=True, seed=seed)
         for name in CONTROLLERS:
@@ -164,19 +222,57 @@ def scenario_runs(request) -> tuple[str, dict[str, list[tuple[float, float]]]]:
                                **bench.kwargs())
                 rms.append(tracking_metrics(res, data.get("windows", {}), ref.peak_to_peak,
                                             ref)["rms_error_um"])
-            runs[name].append((float(rms[0]), float(max(rms[1:]))))
+            free: tuple[float, ...] = ()
+            if name == "smc1":
+                ctrl = build_controller(name, model, Ts=bench.Ts, observer_on=on)
+                res = simulate(bench.plant, ctrl, ref, data["duration"], force=force_of(data),
+                               **{**bench.kwargs(), "delay": False})
+                free = (float(tracking_metrics(res, {}, ref.peak_to_peak, ref)
+                              ["rms_error_um"]),)
+            runs[name].append((float(rms[0]), float(max(rms[1:])), *free))
     return request.param, runs
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_told_is_no_worse_than_untold_on_the_delayed_bench(scenario_runs, name: str) -> None:
     scen, runs = scenario_runs
-    for seed, (untold, told) in zip(SEEDS, runs[name], strict=True):
-        if name == "smc1":  # the exception (theory.md 7.5): the Smith predictor's cost
-            assert np.isfinite(told) and told <= untold * 1.5, (scen, seed, untold, told)
+    for seed, (untold, told, *free) in zip(SEEDS, runs[name], strict=True):
+        if name == "smc1":  # the exception (theory.md 7.5): the delay-free loop, restored
+            # by the Smith predictor up to its disturbance amplification, is itself worse
+            # than the delayed one here; told <= untold holds with the model as the truth
+            # (the next test) and with compensate=False (bit for bit, the last test)
+            peak = _smith_peak(math.exp(-K * TS / C), math.exp(-2e6 * TS / C))
+            assert np.isfinite(told) and told <= peak * free[0], (scen, seed, free, told)
             continue
         assert np.isfinite(told) and told <= untold * (1.0 + TOL), (scen, name, seed, untold,
                                                                      told)
+
+
+@pytest.mark.parametrize("scen", ["sine", "staircase"])
+def test_smc1_told_beats_untold_when_the_truth_is_the_model(scen: str) -> None:
+    # the bench with the controllers' identified PI model as its true hysteresis (creep
+    # and the mass kept): no hysteresis residual for the untold loop's ringing to dither,
+    # and the Smith predictor's told smc1 tracks better than untold with the same gains.
+    # Tolerance: the seed-to-seed spread of the untold error, measured on two seeds
+    sc = load_scenario(scen)
+    data = sc.timed(True)
+    bench0 = bench_from(data.get("bench", {}), data.get("plant"))
+    model = model_for(data, None, bench0, sc.source, sc.folder)
+    plant = dataclasses.replace(bench0.plant, pi_truth=model)
+    ref = reference_of(data)
+    runs = []
+    for seed in (0, 1):
+        bench = dataclasses.replace(bench0, delay=True, seed=seed)
+        rms = []
+        for told in (0, 1):
+            ctrl = build_controller("smc1", model, Ts=bench.Ts, delay=told)
+            res = simulate(plant, ctrl, ref, data["duration"], **bench.kwargs())
+            rms.append(float(tracking_metrics(res, {}, ref.peak_to_peak, ref)
+                             ["rms_error_um"]))
+        runs.append(rms)
+    spread = abs(runs[0][0] - runs[1][0]) / min(runs[0][0], runs[1][0])
+    for untold, told in runs:
+        assert told <= untold * (1.0 + spread), (scen, runs, spread)
 
 
 def test_smc1_told_uncompensated_is_untold_and_the_predictor_buys_the_corners() -> None:
