@@ -7,6 +7,7 @@ one sample of computation delay applied (``[bench] delay = true``).
                                      [--scale 1.2,0.8,1.2 | --corners] [--delay-free]
                                      [--compensate true|false] [--same-gains] [--shipped]
                                      [--truth-model] [--no-creep] [--after T]
+                                     [--told-gains eta1=3e6,...]
 
 Prints one JSON object: per scenario, controller and noise seed the RMS tracking error
 [um] untold and told (``--delay-free``: also untold on the bench without the delay;
@@ -14,7 +15,8 @@ Prints one JSON object: per scenario, controller and noise seed the RMS tracking
 of their default; ``--same-gains``: the told first-order SMCs with the untold gains;
 ``--shipped``: the shipped tuned gains; ``--truth-model``: the true hysteresis is the
 controllers' identified PI model, no residual; ``--no-creep``: no creep; ``--after T``:
-the RMS error over ``t > T`` s instead of the whole-run metric), their ratio
+the RMS error over ``t > T`` s instead of the whole-run metric; ``--told-gains``: these
+gains for the told controllers), their ratio
 told / untold (worst over the seeds), and the CPU and wall time of the run (the quick
 settings unless ``--full``).
 ``--scale`` multiplies the plant's ``m, c, k`` (the controllers keep the nominal model);
@@ -50,18 +52,20 @@ SCENARIOS = ("sine", "staircase", "force-dob-on")
 def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: bool = True,
                 scale: dict[str, float] | None = None, compensate: bool | None = None,
                 delay_free: bool = False, same_gains: bool = False, shipped: bool = False,
-                truth_model: bool = False, creep: bool = True, after: float | None = None
+                truth_model: bool = False, creep: bool = True, after: float | None = None,
+                told_gains: dict[str, float] | None = None
                 ) -> dict[str, tuple[float, ...]]:
     """RMS error [um] ``(untold, told)`` per controller on ``scenario`` with the bench's
     delay applied and noise seed ``seed`` (and, with ``delay_free``, the untold one on
     the bench without the delay third; ``same_gains``: the told first-order SMCs with the
     untold defaults' ``eta1, L, gamma``, not their delay-1 defaults; ``shipped``: every
     controller, told and untold, with the shipped tuned gains); ``scale``
-    multiplies the plant's ``m, c, k``; ``truth_model``: the true hysteresis is the
-    identified PI model (``PiezoActuator.pi_truth``); ``creep``: False for none;
-    ``after``: the RMS error over ``t > after`` s, not the whole-run metric
-    (the truth; the controllers keep the nominal model); ``compensate`` is given to the
-    told sliding-mode controllers (None: their default)."""
+    multiplies the plant's ``m, c, k`` (the truth; the controllers keep the nominal
+    model); ``compensate`` is given to the told sliding-mode controllers (None: their
+    default); ``truth_model``: the true hysteresis is the identified PI model
+    (``PiezoActuator.pi_truth``); ``creep``: False for none; ``after``: the RMS error
+    over ``t > after`` s, not the whole-run metric; ``told_gains``: gains for the told
+    controllers (over the others)."""
     sc = load_scenario(scenario)
     data = sc.timed(quick)
     bench = bench_from(data.get("bench", {}), data.get("plant"))
@@ -87,6 +91,8 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
                 untold = build_controller(name, model, Ts=bench.Ts, observer_on=on)
                 gains = {g.name: float(getattr(untold, g.name)) for g in gain_specs(name)
                          if g.name in ("eta1", "L", "gamma")}
+            if told and told_gains:
+                gains = {**(gains or {}), **told_gains}
             ctrl = build_controller(name, model, Ts=bench.Ts, delay=told, observer_on=on,
                                     extra=extra, gains=gains)
             kw = {**bench.kwargs(), "delay": bd}
@@ -121,10 +127,13 @@ def main() -> None:
     ap.add_argument("--no-creep", action="store_true", help="a bench without creep")
     ap.add_argument("--after", type=float, default=None,
                     help="the RMS error over t > AFTER s, not the whole-run metric")
+    ap.add_argument("--told-gains", default="",
+                    help="gains for the told controllers, e.g. eta1=3e6")
     ap.add_argument("--delay-free", action="store_true",
                     help="also the untold controllers on the bench without the delay")
     a = ap.parse_args()
     comp = {"default": None, "true": True, "false": False}[a.compensate]
+    told_gains = {k: float(v) for k, v in (g.split("=") for g in a.told_gains.split(",") if g)}
     ctrls = tuple(a.controllers.split(","))
     seeds = [int(s) for s in a.seeds.split(",")]
     scale = None
@@ -152,14 +161,15 @@ def main() -> None:
     result: dict[str, Any] = {"seeds": seeds, "quick": not a.full, "scale": scale,
                               "compensate": a.compensate, "shipped": a.shipped,
                               "truth_model": a.truth_model, "creep": not a.no_creep,
-                              "after": a.after,
+                              "after": a.after, "told_gains": told_gains,
                               "scenarios": {}}
     for scen in a.scenarios.split(","):
         per: dict[str, Any] = {c: {"untold": [], "told": []} for c in ctrls}
         for seed in seeds:
             for c, r in told_untold(scen, ctrls, seed, not a.full, scale, comp,
                                     a.delay_free, a.same_gains, a.shipped,
-                                    a.truth_model, not a.no_creep, a.after).items():
+                                    a.truth_model, not a.no_creep, a.after,
+                                    told_gains).items():
                 per[c]["untold"].append(r[0])
                 per[c]["told"].append(r[1])
                 if a.delay_free:
