@@ -7,7 +7,7 @@ one sample of computation delay applied (``[bench] delay = true``).
                                      [--scale 1.2,0.8,1.2 | --corners] [--delay-free]
                                      [--compensate true|false] [--same-gains] [--shipped]
                                      [--truth-model] [--no-creep] [--after T]
-                                     [--told-gains eta1=3e6,...]
+                                     [--told-gains eta1=3e6,...] [--bench-set adc_bits=32,...]
 
 Prints one JSON object: per scenario, controller and noise seed the RMS tracking error
 [um] untold and told (``--delay-free``: also untold on the bench without the delay;
@@ -16,7 +16,8 @@ of their default; ``--same-gains``: the told first-order SMCs with the untold ga
 ``--shipped``: the shipped tuned gains; ``--truth-model``: the true hysteresis is the
 controllers' identified PI model, no residual; ``--no-creep``: no creep; ``--after T``:
 the RMS error over ``t > T`` s instead of the whole-run metric; ``--told-gains``: these
-gains for the told controllers), their ratio
+gains for the told controllers; ``--bench-set``: these ``[bench]`` settings, e.g.
+``noise_nm=0,adc_bits=32,dac_bits=32`` for ideal converters), their ratio
 told / untold (worst over the seeds), and the CPU and wall time of the run (the quick
 settings unless ``--full``).
 ``--scale`` multiplies the plant's ``m, c, k`` (the controllers keep the nominal model);
@@ -53,7 +54,8 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
                 scale: dict[str, float] | None = None, compensate: bool | None = None,
                 delay_free: bool = False, same_gains: bool = False, shipped: bool = False,
                 truth_model: bool = False, creep: bool = True, after: float | None = None,
-                told_gains: dict[str, float] | None = None
+                told_gains: dict[str, float] | None = None,
+                bench_set: dict[str, float] | None = None
                 ) -> dict[str, tuple[float, ...]]:
     """RMS error [um] ``(untold, told)`` per controller on ``scenario`` with the bench's
     delay applied and noise seed ``seed`` (and, with ``delay_free``, the untold one on
@@ -65,10 +67,11 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
     default); ``truth_model``: the true hysteresis is the identified PI model
     (``PiezoActuator.pi_truth``); ``creep``: False for none; ``after``: the RMS error
     over ``t > after`` s, not the whole-run metric; ``told_gains``: gains for the told
-    controllers (over the others)."""
+    controllers (over the others); ``bench_set``: ``[bench]`` settings over the
+    scenario's."""
     sc = load_scenario(scenario)
     data = sc.timed(quick)
-    bench = bench_from(data.get("bench", {}), data.get("plant"))
+    bench = bench_from({**data.get("bench", {}), **(bench_set or {})}, data.get("plant"))
     model = model_for(data, None, bench, sc.source, sc.folder)
     bench = dataclasses.replace(bench, delay=True, seed=seed)
     plant = scaled_plant(bench.plant, **scale) if scale else bench.plant
@@ -107,6 +110,11 @@ def told_untold(scenario: str, controllers: tuple[str, ...], seed: int, quick: b
     return out
 
 
+def _pairs(text: str) -> dict[str, float]:
+    """``"a=1,b=2"`` as ``{"a": 1.0, "b": 2.0}``."""
+    return {k: float(v) for k, v in (g.split("=") for g in text.split(",") if g)}
+
+
 def main() -> None:
     """Parse the arguments, run, print the JSON object."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -129,11 +137,15 @@ def main() -> None:
                     help="the RMS error over t > AFTER s, not the whole-run metric")
     ap.add_argument("--told-gains", default="",
                     help="gains for the told controllers, e.g. eta1=3e6")
+    ap.add_argument("--bench-set", default="",
+                    help="[bench] settings, e.g. noise_nm=0,adc_bits=32,dac_bits=32")
     ap.add_argument("--delay-free", action="store_true",
                     help="also the untold controllers on the bench without the delay")
     a = ap.parse_args()
     comp = {"default": None, "true": True, "false": False}[a.compensate]
-    told_gains = {k: float(v) for k, v in (g.split("=") for g in a.told_gains.split(",") if g)}
+    told_gains = _pairs(a.told_gains)
+    bench_set: dict[str, float] = {k: (int(v) if k.endswith("bits") else v)
+                                   for k, v in _pairs(a.bench_set).items()}
     ctrls = tuple(a.controllers.split(","))
     seeds = [int(s) for s in a.seeds.split(",")]
     scale = None
@@ -162,6 +174,7 @@ def main() -> None:
                               "compensate": a.compensate, "shipped": a.shipped,
                               "truth_model": a.truth_model, "creep": not a.no_creep,
                               "after": a.after, "told_gains": told_gains,
+                              "bench_set": bench_set,
                               "scenarios": {}}
     for scen in a.scenarios.split(","):
         per: dict[str, Any] = {c: {"untold": [], "told": []} for c in ctrls}
@@ -169,7 +182,7 @@ def main() -> None:
             for c, r in told_untold(scen, ctrls, seed, not a.full, scale, comp,
                                     a.delay_free, a.same_gains, a.shipped,
                                     a.truth_model, not a.no_creep, a.after,
-                                    told_gains).items():
+                                    told_gains, bench_set).items():
                 per[c]["untold"].append(r[0])
                 per[c]["told"].append(r[1])
                 if a.delay_free:
