@@ -484,8 +484,10 @@ class PiezoSMC1(KernelStep):
         :data:`COMPENSATED_MODES`, all three modes (``smc1``'s told law tracks
         1.0-1.5x worse on the nominal delayed bench than its delay-0 law, but keeps PM
         56.6 deg and 2.85 samples of delay margin where the delay-0 law has 30.0 deg,
-        1.03 samples and a gain margin of 1.01 on the worst +-20 % corner;
-        ``docs/theory.md`` §7.5).
+        1.03 samples and a gain margin of 1.01 on the worst +-20 % corner: the
+        delay-free loop it restores tracks worse there than the delayed one, whose
+        ringing dithers the hysteresis residual; ``docs/theory.md`` §7.5, "``smc1``:
+        told against untold").
 
     Notes
     -----
