@@ -44,35 +44,81 @@ class _Progress:
     """Progress on stderr: on a terminal a one-line display rewritten in place; else
     (a log, a pipe) a whole line at most every ``interval`` seconds (the first once
     ``interval`` has passed: a command that ends sooner writes none), so that a long
-    command writing to a log is not silent."""
+    command writing to a log is not silent.
+
+    A heartbeat thread, started by the first message, repeats the latest one with the
+    clock moved on (every ``tick`` seconds on a terminal, every ``interval`` in a log)
+    while a single step runs longer than that: a fit, an identification or the worker
+    start-up of a study calls no callback while it runs, and its silence would
+    otherwise read as a hang.  A thread rather than intermediate calls: the long steps
+    are inside numpy, scipy and the C engine, where no callback reaches.  :meth:`done`
+    stops it and clears the line; call it before printing any result.
+    """
 
     #: seconds between two lines when stderr is not a terminal
     INTERVAL = 5.0
+    #: seconds between two refreshes of the terminal line while nothing new is said
+    TICK = 1.0
 
-    def __init__(self, enabled: bool, interval: float = INTERVAL) -> None:
-        self.tty = sys.stderr.isatty()
+    def __init__(self, enabled: bool, interval: float = INTERVAL, *,
+                 stream: Any = None, tick: float = TICK) -> None:
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = bool(self.stream.isatty())
         self.enabled = enabled
         self.interval = interval
+        self.tick = tick
         self.t0 = time.monotonic()
         self.last = self.t0
+        self.msg: str | None = None
+        self.shown = False  # a terminal line is on screen
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._beat: threading.Thread | None = None
 
     def __call__(self, msg: str) -> None:
         if not self.enabled:
             return
-        now = time.monotonic()
+        with self._lock:
+            self.msg = msg
+            self._write(time.monotonic())
+        if self._beat is None:
+            self._stop.clear()
+            self._beat = threading.Thread(target=self._heartbeat, daemon=True,
+                                          name="piezodob-progress")
+            self._beat.start()
+
+    def _write(self, now: float, gap: float | None = None) -> None:
+        """Show ``self.msg`` (under the lock); in a log only ``gap`` (default
+        ``interval``) seconds after the last line."""
         if self.tty:
-            sys.stderr.write(f"\r[{now - self.t0:6.1f} s] {msg:<60}")
-        elif now - self.last >= self.interval:
+            self.stream.write(f"\r[{now - self.t0:6.1f} s] {self.msg:<60}")
+            self.shown = True
+        elif now - self.last >= (self.interval if gap is None else gap):
             self.last = now
-            sys.stderr.write(f"[{now - self.t0:6.1f} s] {msg}\n")
+            self.stream.write(f"[{now - self.t0:6.1f} s] {self.msg}\n")
         else:
             return
-        sys.stderr.flush()
+        self.stream.flush()
+
+    def _heartbeat(self) -> None:
+        wait = self.tick if self.tty else max(0.05, min(self.tick, self.interval / 10))
+        while not self._stop.wait(wait):
+            with self._lock:
+                if self.msg is not None and not self._stop.is_set():
+                    self._write(time.monotonic(), max(self.interval, self.tick))
 
     def done(self) -> None:
-        if self.enabled and self.tty:
-            sys.stderr.write("\r" + " " * 72 + "\r")
-            sys.stderr.flush()
+        """Stop the heartbeat and clear the terminal line (idempotent)."""
+        beat, self._beat = self._beat, None
+        if beat is not None:
+            self._stop.set()
+            beat.join()
+        with self._lock:
+            self.msg = None
+            if self.enabled and self.tty and self.shown:
+                self.stream.write("\r" + " " * 72 + "\r")
+                self.stream.flush()
+            self.shown = False
 
 
 _Handler = TypeVar("_Handler", bound=Callable[..., int])
@@ -369,7 +415,7 @@ def _print_dynamics(args: argparse.Namespace, loop: str, res: Any, info: dict[st
         print(f"dynamics of {loop} written to {written}")
 
 
-def _cmd_identify_dynamics(args: argparse.Namespace) -> int:
+def _cmd_identify_dynamics(args: argparse.Namespace, progress: _Progress) -> int:
     import math
 
     from piezodob.experiments.bench import bench_from
@@ -394,8 +440,10 @@ def _cmd_identify_dynamics(args: argparse.Namespace) -> int:
     merge = args.out is not None and Path(args.out).exists()
     # the loop compensates the hysteresis model the dynamics are stored beside
     hyst = (load_model(args.out) if merge else
-            model_for(sc.data, None, bench, sc.source, sc.folder))
+            model_for(sc.data, None, bench, sc.source, sc.folder, progress=progress))
     gains = gains_for(sc.data, "ff" if loop == OPEN_LOOP else loop)
+    progress(f"identify --dynamics {sc.name}: {loop}, {args.excitation} records of "
+             f"{args.duration:g} s on the simulated bench, then the fit")
     try:
         res, info = identify_bench_dynamics(
             bench, hyst, loop=loop, excitation=args.excitation,
@@ -403,6 +451,7 @@ def _cmd_identify_dynamics(args: argparse.Namespace) -> int:
             offset=args.offset * 1e-6, gains=gains)
     except (DataError, ParameterError) as exc:
         raise UsageError(f"identify --dynamics {args.data}: {exc}") from None
+    progress.done()
     info["scenario"] = sc.name
     if res.overfit and not args.accept_poor_fit:
         raise UsageError(f"identify --dynamics {args.data} ({loop}): {res.warnings[-1]}; "
@@ -519,6 +568,7 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
                 band=_parse_band(args.band), duration=args.duration, offset_um=args.offset,
                 allow_closed_loop=args.allow_closed_loop, allow_running=args.allow_running,
                 accept_poor_fit=args.accept_poor_fit, progress=progress)
+            progress.done()
             written = str(Path(args.out) / "model.json") if dyn.report["model_written"] \
                 else None
             _print_dynamics(args, dyn.loop, dyn.result, dyn.report, written)
@@ -534,6 +584,7 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
                            allow_closed_loop=args.allow_closed_loop,
                            allow_running=args.allow_running,
                            accept_poor_fit=args.accept_poor_fit, progress=progress)
+            progress.done()
             rep = res.report
             if args.json:
                 print(json.dumps(rep, indent=2))
@@ -556,6 +607,7 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
                             q_cutoff_hz=args.q_cutoff, guard=not args.no_guard,
                             allow_closed_loop=args.allow_closed_loop,
                             allow_running=args.allow_running, progress=progress)
+            progress.done()
             rep = learned.report
             if args.json:
                 print(json.dumps(rep, indent=2))
@@ -572,6 +624,7 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
         ff = feedforward(axis, args.model, args.reference, args.out, cycles=args.cycles,
                          allow_closed_loop=args.allow_closed_loop,
                          allow_running=args.allow_running, progress=progress)
+        progress.done()
         rep = ff.report
         if args.json:
             print(json.dumps(rep, indent=2))
@@ -798,13 +851,13 @@ def _parse_columns(text: str | None) -> dict[str, str] | None:
 
 
 @_interruptible
-def _cmd_identify(args: argparse.Namespace) -> int:
+def _cmd_identify(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.csvdata import read_record
     from piezodob.experiments.fitrecord import fit_record, validate_record
     from piezodob.experiments.modelio import save_model
 
     if args.dynamics:
-        return _cmd_identify_dynamics(args)
+        return _cmd_identify_dynamics(args, progress)
 
     if args.operators < 1:
         raise UsageError(f"--operators must be >= 1, got {args.operators}")
@@ -817,9 +870,11 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     try:
         res = fit_record(rec, operators=args.operators, model=args.model,
                          initial_state=args.initial_state, lag=args.lag,
-                         invert_x=args.invert_x)
+                         invert_x=args.invert_x, progress=progress)
     except (DataError, ParameterError) as exc:
         raise UsageError(f"{args.data}: {exc}") from None
+    finally:
+        progress.done()
     info: dict[str, Any] = {"model": args.model, "initial_state": args.initial_state,
                             **res.report(), "x_unit": rec.x_unit,
                             "delimiter": rec.delimiter, "columns": rec.columns}
@@ -1316,6 +1371,13 @@ def _one_line_warning(message: Warning | str, category: type[Warning], filename:
 
 def _dispatch(args: argparse.Namespace) -> int:
     progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
+    try:
+        return _run_command(args, progress)
+    finally:  # an error's message, too, starts on a clear line
+        progress.done()
+
+
+def _run_command(args: argparse.Namespace, progress: _Progress) -> int:
     if args.command == "tune":
         return _cmd_tune(args, progress)
     if args.command == "learn":
@@ -1323,7 +1385,7 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "scenarios":
         return _cmd_scenarios(args)
     if args.command == "identify":
-        return _cmd_identify(args)
+        return _cmd_identify(args, progress)
     if args.command == "simulate":
         return _cmd_simulate(args, progress)
     if args.command == "montecarlo":

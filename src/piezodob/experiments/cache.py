@@ -162,7 +162,9 @@ def _read(path: Path) -> PlayHysteresis | None:
 
 def cached_model(bench: Any, settings: Mapping[str, Any],
                  compute: Callable[[], PlayHysteresis], *,
-                 directory: Path | bool | None = True) -> tuple[PlayHysteresis, bool]:
+                 directory: Path | bool | None = True,
+                 progress: Callable[[str], None] | None = None
+                 ) -> tuple[PlayHysteresis, bool]:
     """The model for ``(bench, settings)``: from the cache, else ``compute()`` (then
     stored).
 
@@ -176,6 +178,9 @@ def cached_model(bench: Any, settings: Mapping[str, Any],
         Runs the identification; called only on a miss.
     directory : path, None or True, default True
         The cache folder; ``True``: :func:`cache_dir`; ``None``: no cache.
+    progress : callable, optional
+        Told, before ``compute()`` runs, that the model is being identified and where
+        it will be cached (a first run waits for it; default: quiet).
 
     Returns
     -------
@@ -188,6 +193,8 @@ def cached_model(bench: Any, settings: Mapping[str, Any],
 
     root = cache_dir() if directory is True else directory
     if root is None or root is False:
+        if progress is not None:
+            progress(f"identifying the bench's model (no cache: ${CACHE_ENV} is empty)")
         return compute(), False
     try:
         key = model_key(bench, settings)
@@ -197,6 +204,8 @@ def cached_model(bench: Any, settings: Mapping[str, Any],
     hit = _read(path)
     if hit is not None:
         return hit, True
+    if progress is not None:
+        progress(f"identifying the bench's model (first run; cached in {root})")
     model = compute()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

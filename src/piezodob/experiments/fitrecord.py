@@ -4,6 +4,7 @@ quality, and validation on a second record (what ``piezodob identify`` does)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -104,7 +105,8 @@ def parse_lag(text: str, dt: float | None) -> int | Literal["auto"]:
 def fit_record(rec: VXRecord, *, operators: int = 10,
                model: Literal["classical", "asymmetric"] = "classical",
                initial_state: Literal["relaxed", "estimate", "warmup"] = "estimate",
-               lag: str | int = 0, invert_x: bool = False) -> RecordFit:
+               lag: str | int = 0, invert_x: bool = False,
+               progress: Callable[[str], None] | None = None) -> RecordFit:
     """Fit a PI model to a measured record.
 
     Parameters
@@ -121,6 +123,9 @@ def fit_record(rec: VXRecord, *, operators: int = 10,
         Samples (or ``"auto"``, or ``"0.015s"``) by which ``x`` lags ``v``.
     invert_x : bool, default False
         Flip the sign of ``x`` first (a sensor that reads the other way).
+    progress : callable, optional
+        Called with a one-line message at each step (the lag search, the fit; default:
+        quiet).
 
     Returns
     -------
@@ -134,7 +139,12 @@ def fit_record(rec: VXRecord, *, operators: int = 10,
         n = rec.v.size
         cap = n // 4 - 1
         max_lag = min(cap, round(MAX_AUTO_LAG_S / dt)) if dt is not None else cap
-        L = estimate_lag(rec.v, x, max(0, max_lag), n_operators=min(operators, 20)).lag
+        L = estimate_lag(rec.v, x, max(0, max_lag), n_operators=min(operators, 20),
+                         progress=progress).lag
+    if progress is not None:
+        progress(f"fitting the {model} PI model: {rec.v.size} samples, {operators} "
+                 f"operators, lag {L}" + (", initial memory estimated (about 85 fits)"
+                                          if initial_state == "estimate" else ""))
     fit = fit_pi(rec.v, x, operators, model=model, initial_state=initial_state, lag=L)
     poor: list[str] = []
     if fit.report.rms_error_pct > POOR_FIT_PCT:

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -147,7 +148,8 @@ def run_identification(data: dict[str, Any], bench: Bench, *,
 
 
 def identified_model(data: dict[str, Any], bench: Bench, *,
-                     cache: bool = True) -> PlayHysteresis:
+                     cache: bool = True,
+                     progress: Callable[[str], None] | None = None) -> PlayHysteresis:
     """The model :func:`run_identification` identifies for ``data`` on ``bench``, through
     the content-addressed disk cache (:mod:`piezodob.experiments.cache`): a second call
     with the same bench, truth, excitation and seeds (in this process or another) reads
@@ -161,6 +163,9 @@ def identified_model(data: dict[str, Any], bench: Bench, *,
         The simulated bench (its computation delay is not used).
     cache : bool, default True
         Use the cache (``False``: always identify).
+    progress : callable, optional
+        Told when the model is identified rather than read from the cache (default:
+        quiet).
 
     Returns
     -------
@@ -171,7 +176,7 @@ def identified_model(data: dict[str, Any], bench: Bench, *,
     bench = replace(bench, delay=False)  # the open-loop experiment does not use it
     settings = {k: data.get(k, {}) for k in ("input", "validation", "model")}
     model, _ = cached_model(bench, settings, lambda: run_identification(data, bench).model,
-                            directory=True if cache else None)
+                            directory=True if cache else None, progress=progress)
     return model
 
 

@@ -416,11 +416,13 @@ def run_tracking(data: dict[str, Any], bench: Bench, model: PlayHysteresis,
 
 
 def model_for(data: dict[str, Any], identified: PlayHysteresis | None, bench: Bench,
-              source: str, folder: str | Path | None = None) -> PlayHysteresis:
+              source: str, folder: str | Path | None = None, *,
+              progress: Callable[[str], None] | None = None) -> PlayHysteresis:
     """The model a tracking scenario uses: its ``[model].file`` (relative to ``folder``,
     the scenario file's, default the parent of ``source``); else ``identified``
     when it matches the scenario's ``[model]`` settings (operators, kind); else a
-    fresh identification with those settings."""
+    fresh identification with those settings (cached: ``progress`` is told when the
+    cache does not hold it yet)."""
     mod = data.get("model", {})
     if "file" in mod:
         path = Path(mod["file"])
@@ -436,7 +438,7 @@ def model_for(data: dict[str, Any], identified: PlayHysteresis | None, bench: Be
         if (mod.get("operators", identified.n_operators) == identified.n_operators
                 and mod.get("kind", kind) == kind):
             return identified
-    return identified_model({"model": mod}, bench)  # cached by content
+    return identified_model({"model": mod}, bench, progress=progress)  # cached by content
 
 
 def check_model_ranges(data: dict[str, Any], bench: Bench, meta: dict[str, Any],
@@ -526,7 +528,8 @@ def run_scenario(scenario: Scenario, *, quick: bool = False, controllers: list[s
         return run_identification(data, bench, workers=workers)
     resolve_controllers(scenario, controllers or None)
     check_tracking_memory(data, bench, controllers or data["controllers"])
-    model = model_for(data, identified, bench, scenario.source, scenario.folder)
+    model = model_for(data, identified, bench, scenario.source, scenario.folder,
+                      progress=progress)
     spec = scenario.feedforward
     dynamics = (file_dynamics(data, scenario.source, scenario.folder)
                 if spec is not None and spec.kind == "inverse-dynamics" else None)

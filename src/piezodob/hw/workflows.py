@@ -218,8 +218,10 @@ def identify(axis: Axis, out: str | Path, *, v_range: tuple[float, float] | None
         "cycles": cycles, "period_s": period, "sample_time_s": dt, "samples": pos.size,
         "model": model, "invert_x": invert_x}
     try:
+        progress(f"identify: record of {pos.size} samples played; fitting it (the lag "
+                 "search, then the model: tens of seconds on a long record)")
         res = fit_record(rec, operators=operators, model=model, initial_state="estimate",
-                         lag="auto", invert_x=invert_x)
+                         lag="auto", invert_x=invert_x, progress=progress)
     except (DataError, ParameterError) as exc:  # keep the record: it cost a run
         report["fit_error"] = str(exc)
         with output_set(out, {"command": "hw identify"}, prune=True) as stage:
@@ -357,6 +359,7 @@ def identify_dynamics(axis: Axis, out: str | Path, model_path: str | Path, *,
             records.append((DynamicsRecord(u[k0:], pos[k0:] * 1e-6, dt, offset_um * 1e-6,
                                            ex.period, ex.band), vol[k0:]))
     (r1, v1), (r2, v2) = records
+    progress("identify --dynamics: records played; fitting the loop's orders")
     try:
         res = identify_record(r1, r2)
     except (DataError, ParameterError) as exc:

@@ -9,6 +9,7 @@ that minimises the fit's residual.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +46,8 @@ class LagEstimate:
 
 
 def estimate_lag(v: np.ndarray, x: np.ndarray, max_lag: int, *,
-                 n_operators: int = 10) -> LagEstimate:
+                 n_operators: int = 10,
+                 progress: Callable[[str], None] | None = None) -> LagEstimate:
     """The lag of ``x`` behind ``v`` that minimises a classical PI fit's residual.
 
     The residual is taken from the input's first reversal on (the first branch depends
@@ -60,6 +62,8 @@ def estimate_lag(v: np.ndarray, x: np.ndarray, max_lag: int, *,
         The largest lag tried [samples], below ``N / 2``.
     n_operators : int, default 10
         Play operators of the fit.
+    progress : callable, optional
+        Called with a one-line message after each lag evaluated (default: quiet).
 
     Returns
     -------
@@ -96,10 +100,14 @@ def estimate_lag(v: np.ndarray, x: np.ndarray, max_lag: int, *,
             w, c = _fit_classical_scaled(A, b)
             e = A @ w + c - b
             cache[L] = 100.0 * float(np.sqrt(np.mean(e * e)))
+            if progress is not None:
+                progress(f"lag search: {len(cache)} of about {planned} lags fitted "
+                         f"(0..{L_max} samples)")
         return cache[L]
 
     step = max(1, L_max // 24)
     coarse = list(range(0, L_max + 1, step))
+    planned = len(coarse) + 2 * step
     best = min(coarse, key=rms)
     for L in range(max(0, best - step), min(L_max, best + step) + 1):
         rms(L)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence, Sized
+from collections.abc import Callable, Mapping, Sequence, Sized
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -183,10 +183,12 @@ class TrackingSetup:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, *, quick: bool = False,
-                      model: PlayHysteresis | None = None) -> TrackingSetup:
+                      model: PlayHysteresis | None = None,
+                      progress: Callable[[str], None] | None = None) -> TrackingSetup:
         """The setup of a tracking ``scenario`` (``quick``: its shortened form); the
         model is identified on the scenario's bench unless ``model`` is given (or the
-        scenario names a model file)."""
+        scenario names a model file; ``progress`` is told when the identification is
+        not cached yet)."""
         from piezodob.experiments.runner import faults_of, force_of, model_for, reference_of
 
         if scenario.kind != "tracking":
@@ -200,7 +202,7 @@ class TrackingSetup:
         data = scenario.timed(quick)
         bench = bench_from(data.get("bench", {}), data.get("plant", {}))
         mdl = model if model is not None else model_for(data, None, bench, scenario.source,
-                                                        scenario.folder)
+                                                        scenario.folder, progress=progress)
         windows = {k: (float(a), float(b)) for k, (a, b) in data.get("windows", {}).items()}
         return cls(scenario.name, data, bench, mdl, float(data["duration"]),
                    reference_of(data), force_of(data), faults_of(data), windows)

@@ -670,7 +670,8 @@ def learn(scenario: Scenario | str, controller_name: str, *, method: str = "ilc"
         raise PiezodobTypeError(f"variant must be a Variant, got {type(v).__name__}")
     if progress:
         progress(f"{sc.name}: setup (hysteresis identification)")
-    st = setup if setup is not None else TrackingSetup.from_scenario(sc, quick=quick)
+    st = setup if setup is not None else TrackingSetup.from_scenario(sc, quick=quick,
+                                                                     progress=progress)
     bench = _Bench(st, v, st.controller(controller_name, gains))
     if model is None:
         if progress:

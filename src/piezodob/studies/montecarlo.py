@@ -473,14 +473,25 @@ def _dask_client(dask: str, workers: int, timeout: float) -> tuple[Any, Any]:
     return client, None
 
 
-def _progress_line(done: int, n: int, t0: float) -> str:
+def _progress_line(done: int, n: int, first: tuple[float, int] | None,
+                   now: float | None = None) -> str:
+    """The progress line after ``done`` of ``n`` runs; ``first`` is (the time, the runs
+    done) when every worker had returned its first batch.  The rate and the time left are measured
+    from then on, over the work completed since: the start-up before it (worker
+    processes importing and building the scenario's setup, the first batches running)
+    says nothing about the rate, and counting it made the first estimate several
+    times too long.  Until a batch has come back after that no time left is given."""
     width = 24
     filled = int(width * done / n) if n else width
-    dt = time.monotonic() - t0
-    rate = done / dt if dt > 0 else 0.0
-    eta = (n - done) / rate if rate > 0 else float("nan")
-    return (f"montecarlo [{'#' * filled}{'.' * (width - filled)}] {done}/{n} runs, "
-            f"{rate:.0f}/s" + (f", {eta:.0f} s left" if math.isfinite(eta) else ""))
+    line = f"montecarlo [{'#' * filled}{'.' * (width - filled)}] {done}/{n} runs"
+    if first is None:
+        return line
+    t = time.monotonic() if now is None else now
+    dt, runs = t - first[0], done - first[1]
+    if dt <= 0 or runs <= 0:
+        return line + ", measuring the rate"
+    rate = runs / dt
+    return line + f", {rate:.0f}/s, {(n - done) / rate:.0f} s left"
 
 
 @contextlib.contextmanager
@@ -595,15 +606,27 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
             todo = [b for b in range(study.n_batches) if b not in store.finished()]
             if dask == "local" and todo:
                 client, cluster = _dask_client(dask, n_workers, connect_timeout)
-            t0 = time.monotonic()
             n_todo = sum(len(study.batch_range(b)) for b in todo)
-            state = {"done": 0}
+            state: dict[str, Any] = {"done": 0, "batches": 0, "first": None}
+            serial = client is None and pool == "threads" and n_workers == 1
+            # the rate is measured once every worker has returned a batch (its start-up
+            # behind it); a Dask cluster's worker count is not known here: its first
+            n_round = 1 if serial or client is not None else min(n_workers, len(todo))
+            if progress is not None and todo:
+                where = ("Dask" if client is not None else "this process" if serial else
+                         f"{n_round} worker "
+                         f"{'threads' if pool == 'threads' else 'processes'}")
+                progress(f"montecarlo: {n_todo} runs in {len(todo)} batches on {where}; "
+                         "starting (each worker builds the scenario's setup first)")
 
             def store_batch(b: int, cols: dict[str, np.ndarray]) -> None:
                 store.write_batch(b, cols)
                 state["done"] += len(cols["sample"])
+                state["batches"] += 1
+                if state["first"] is None and state["batches"] >= n_round:
+                    state["first"] = (time.monotonic(), state["done"])
                 if progress is not None:
-                    progress(_progress_line(state["done"], n_todo, t0))
+                    progress(_progress_line(state["done"], n_todo, state["first"]))
                 if on_batch is not None:
                     on_batch(b, len(store.finished()))
 

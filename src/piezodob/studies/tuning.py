@@ -819,7 +819,8 @@ def build_workload(spec: WorkloadSpec, *, overrides: Sequence[str] = (),
     for sc, e in zip(scenarios, spec.entries, strict=True):
         if progress is not None:
             progress(f"{sc.name}: building the setup (identification, cached)")
-        setups.append(TrackingSetup.from_scenario(sc, quick=quick or e.quick))
+        setups.append(TrackingSetup.from_scenario(sc, quick=quick or e.quick,
+                                                  progress=progress))
     return Workload(spec.name, tuple(setups), tuple(e.weight for e in spec.entries),
                     errors=tuple(e.error for e in spec.entries))
 
