@@ -5,11 +5,12 @@ Usage::
     python benchmarks/bench_silence.py [--only NAME,NAME] [--speed S]
 
 Each command runs as a child process (``python -m piezodob``, the tree on
-``PYTHONPATH``) with stderr to a pipe, as a log or a CI job sees it (not a terminal:
-``_Progress`` writes a line every 5 s there).  Every stderr line is timestamped as it
-arrives; a command's longest silence is the longest gap between its start, its stderr
-lines and its end.  The target of issue 27: no silence above 2 s on a terminal, i.e.
-no gap above the 5 s log cadence plus a little in a log.
+``PYTHONPATH``) with stderr to a pipe, as a log or a CI job sees it (``_Progress``
+writes a line every 5 s there), or with ``--tty`` to a pseudo-terminal (the line is
+rewritten in place: each ``\\r`` is an update).  Every stderr update is timestamped as
+it arrives; a command's longest silence is the longest gap between its start, its
+updates and its end.  The targets of issue 27: no silence above 2 s on a terminal; in
+a log no gap above the 5 s cadence (plus the polling slack of the heartbeat).
 
 The commands, in order, share a fresh model cache (``PIEZODOB_CACHE_DIR`` in a
 temporary directory), so the first one (``simulate``) pays the bench's model
@@ -25,8 +26,8 @@ identification, as a first run after installing does:
   on the record it wrote, ``hw feedforward`` with its model, ``hw learn --iterations 2``.
 
 For each: ``wall_s``, ``cpu_s`` (the child's user + system, ``os.wait4``),
-``max_silence_s`` and when it began (``silence_from_s``), the number of stderr lines and
-the exit code.  Nothing is asserted.
+``max_silence_s`` and when it began (``silence_from_s``), the number of stderr updates
+and the exit code.  Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import argparse
 import itertools
 import json
 import os
+import pty
 import subprocess
 import sys
 import tempfile
@@ -45,42 +47,65 @@ from typing import Any
 SINE = "sine"
 
 
-def run_timed(cmd: list[str], env: dict[str, str], cwd: Path) -> dict[str, Any]:
-    """Run ``cmd``; the timestamps of its stderr lines, its wall and CPU time."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE)
-    stamps: list[float] = []
-    lines: list[str] = []
+def _lines_pipe(p: subprocess.Popen[bytes], t0: float) -> list[float]:
     assert p.stderr is not None
-    for raw in iter(p.stderr.readline, b""):
-        stamps.append(time.perf_counter() - t0)
-        lines.append(raw.decode(errors="replace").rstrip())
+    return [time.perf_counter() - t0 for _ in iter(p.stderr.readline, b"")]
+
+
+def _lines_tty(fd: int, t0: float) -> list[float]:
+    """The times of the updates written to a terminal (``\\r`` or ``\\n`` ends one)."""
+    stamps: list[float] = []
+    while True:
+        try:
+            chunk = os.read(fd, 4096)
+        except OSError:  # EIO: the child closed its end
+            break
+        if not chunk:
+            break
+        now = time.perf_counter() - t0
+        stamps.extend(now for _ in range(chunk.count(b"\r") + chunk.count(b"\n")))
+    return stamps
+
+
+def run_timed(cmd: list[str], env: dict[str, str], cwd: Path, tty: bool = False
+              ) -> dict[str, Any]:
+    """Run ``cmd``; the times of its stderr updates, its wall and CPU time."""
+    t0 = time.perf_counter()
+    if tty:
+        master, slave = pty.openpty()
+        p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL,
+                             stderr=slave)
+        os.close(slave)
+        stamps = _lines_tty(master, t0)
+        os.close(master)
+    else:
+        p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE)
+        stamps = _lines_pipe(p, t0)
     _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t0
     p.returncode = os.waitstatus_to_exitcode(status)
     edges = [0.0, *stamps, wall]
     gaps = [(b - a, a) for a, b in itertools.pairwise(edges)]
     gap, start = max(gaps)
-    out: dict[str, Any] = {"wall_s": round(wall, 2),
-                           "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
-                           "max_silence_s": round(gap, 2), "silence_from_s": round(start, 2),
-                           "stderr_lines": len(lines), "exit": p.returncode}
-    if p.returncode != 0:
-        out["stderr_tail"] = lines[-3:]
-    return out
+    return {"wall_s": round(wall, 2), "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
+            "max_silence_s": round(gap, 2), "silence_from_s": round(start, 2),
+            "stderr_updates": len(stamps), "exit": p.returncode}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", default=None, help="comma-separated command names")
+    ap.add_argument("--tty", action="store_true",
+                    help="stderr to a pseudo-terminal (the line rewritten in place) "
+                    "instead of a pipe")
     ap.add_argument("--speed", type=float, default=20.0,
                     help="the sim-controller's speed (default 20x real time)")
     a = ap.parse_args()
     only = set(a.only.split(",")) if a.only else None
     py = [sys.executable, "-m", "piezodob"]
     results: dict[str, Any] = {"load1_before": round(os.getloadavg()[0], 2),
-                               "speed": a.speed}
+                               "speed": a.speed, "stderr": "tty" if a.tty else "pipe"}
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         env = {**os.environ, "PIEZODOB_CACHE_DIR": str(d / "cache"),
@@ -115,7 +140,7 @@ def main() -> None:
             for name, args in commands:
                 if only is not None and name not in only:
                     continue
-                results[name] = run_timed([*py, *args], env, d)
+                results[name] = run_timed([*py, *args], env, d, a.tty)
                 print(f"{name}: {results[name]}", file=sys.stderr, flush=True)
         finally:
             srv.terminate()

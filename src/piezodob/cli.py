@@ -864,6 +864,7 @@ def _cmd_identify(args: argparse.Namespace, progress: _Progress) -> int:
     if args.reoffset and not args.validate:
         raise UsageError("--reoffset applies to --validate")
     columns = _parse_columns(args.columns)
+    progress(f"identify: reading {args.data}")
     rec = read_record(args.data, columns=columns, x_unit=args.x_unit)
     other = (read_record(args.validate, columns=columns, x_unit=args.x_unit)
              if args.validate else None)
@@ -873,17 +874,17 @@ def _cmd_identify(args: argparse.Namespace, progress: _Progress) -> int:
                          invert_x=args.invert_x, progress=progress)
     except (DataError, ParameterError) as exc:
         raise UsageError(f"{args.data}: {exc}") from None
-    finally:
-        progress.done()
     info: dict[str, Any] = {"model": args.model, "initial_state": args.initial_state,
                             **res.report(), "x_unit": rec.x_unit,
                             "delimiter": rec.delimiter, "columns": rec.columns}
     if other is not None:
+        progress(f"identify: predicting {args.validate} with the fitted model")
         try:
             info["validation"] = {"file": str(args.validate), **validate_record(
                 res, other, invert_x=args.invert_x, reoffset=args.reoffset)}
         except (DataError, ParameterError) as exc:
             raise UsageError(f"{args.validate}: {exc}") from None
+    progress.done()
     if res.poor and not args.accept_poor_fit:
         raise UsageError(
             f"{args.data}: poor fit: RMS error {res.fit.report.rms_error_pct:.2f} % of range "
