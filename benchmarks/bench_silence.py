@@ -18,7 +18,7 @@ identification, as a first run after installing does:
 
 - ``simulate sine --quick``, ``reproduce --quick``;
 - ``tune sine --controller smc --budget 60 --quick``;
-- ``montecarlo sine --controller smc --n 64 --spread default --quick``;
+- ``montecarlo sine --controller smc --n 256 --spread default --quick``;
 - ``learn sine --controller smc --iterations 3 --quick``;
 - ``export-c --controller smc``;
 - against a ``sim-controller`` started on loopback at ``--speed`` (default 20) times
@@ -27,7 +27,8 @@ identification, as a first run after installing does:
 
 For each: ``wall_s``, ``cpu_s`` (the child's user + system, ``os.wait4``),
 ``max_silence_s`` and when it began (``silence_from_s``), the number of stderr updates
-and the exit code.  Nothing is asserted.
+and the exit code; where a command gave a time left, ``first_eta``: the first one
+(``eta_s``), when it was said and how long the command then really took.  Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import itertools
 import json
 import os
 import pty
+import re
 import subprocess
 import sys
 import tempfile
@@ -47,14 +49,19 @@ from typing import Any
 SINE = "sine"
 
 
-def _lines_pipe(p: subprocess.Popen[bytes], t0: float) -> list[float]:
+Update = tuple[float, str]
+
+
+def _lines_pipe(p: subprocess.Popen[bytes], t0: float) -> list[Update]:
     assert p.stderr is not None
-    return [time.perf_counter() - t0 for _ in iter(p.stderr.readline, b"")]
+    return [(time.perf_counter() - t0, raw.decode(errors="replace").strip())
+            for raw in iter(p.stderr.readline, b"")]
 
 
-def _lines_tty(fd: int, t0: float) -> list[float]:
-    """The times of the updates written to a terminal (``\\r`` or ``\\n`` ends one)."""
-    stamps: list[float] = []
+def _lines_tty(fd: int, t0: float) -> list[Update]:
+    """The updates written to a terminal (``\\r`` or ``\\n`` ends one), timed."""
+    out: list[Update] = []
+    rest = b""
     while True:
         try:
             chunk = os.read(fd, 4096)
@@ -63,8 +70,19 @@ def _lines_tty(fd: int, t0: float) -> list[float]:
         if not chunk:
             break
         now = time.perf_counter() - t0
-        stamps.extend(now for _ in range(chunk.count(b"\r") + chunk.count(b"\n")))
-    return stamps
+        *done, rest = re.split(rb"[\r\n]", rest + chunk)
+        out.extend((now, d.decode(errors="replace").strip()) for d in done)
+    return out
+
+
+def _first_eta(updates: list[Update], wall: float) -> dict[str, float] | None:
+    """The first "N s left" a command said, when, and how long it then really took."""
+    for t, text in updates:
+        m = re.search(r"(\d+) s left", text)
+        if m:
+            return {"said_at_s": round(t, 2), "eta_s": float(m.group(1)),
+                    "actual_left_s": round(wall - t, 2)}
+    return None
 
 
 def run_timed(cmd: list[str], env: dict[str, str], cwd: Path, tty: bool = False
@@ -76,21 +94,28 @@ def run_timed(cmd: list[str], env: dict[str, str], cwd: Path, tty: bool = False
         p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL,
                              stderr=slave)
         os.close(slave)
-        stamps = _lines_tty(master, t0)
+        updates = _lines_tty(master, t0)
         os.close(master)
     else:
         p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE)
-        stamps = _lines_pipe(p, t0)
+        updates = _lines_pipe(p, t0)
     _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t0
     p.returncode = os.waitstatus_to_exitcode(status)
-    edges = [0.0, *stamps, wall]
+    edges = [0.0, *(t for t, _ in updates), wall]
     gaps = [(b - a, a) for a, b in itertools.pairwise(edges)]
     gap, start = max(gaps)
-    return {"wall_s": round(wall, 2), "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
-            "max_silence_s": round(gap, 2), "silence_from_s": round(start, 2),
-            "stderr_updates": len(stamps), "exit": p.returncode}
+    out: dict[str, Any] = {
+        "wall_s": round(wall, 2), "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
+        "max_silence_s": round(gap, 2), "silence_from_s": round(start, 2),
+        "stderr_updates": len(updates), "exit": p.returncode}
+    eta = _first_eta(updates, wall)
+    if eta is not None:
+        out["first_eta"] = eta
+    if p.returncode != 0:
+        out["stderr_tail"] = [u for _, u in updates[-3:]]
+    return out
 
 
 def main() -> None:
@@ -124,7 +149,7 @@ def main() -> None:
                 ("reproduce", ["reproduce", "--quick", "--out", "rep"]),
                 ("tune", ["tune", SINE, "--controller", "smc", "--budget", "60", "--quick",
                           "--out", "tune"]),
-                ("montecarlo", ["montecarlo", SINE, "--controller", "smc", "--n", "64",
+                ("montecarlo", ["montecarlo", SINE, "--controller", "smc", "--n", "256",
                                 "--spread", "default", "--quick", "--out", "mc"]),
                 ("learn", ["learn", SINE, "--controller", "smc", "--iterations", "3",
                            "--quick", "--out", "learn"]),
