@@ -178,3 +178,25 @@ def test_the_montecarlo_eta_comes_from_the_work_completed_after_the_start_up() -
     # 20 runs in the 10 s after the mark: 2 runs/s, 70 runs to go: 35 s
     line = _progress_line(30, 100, (10.0, 10), now=20.0)
     assert line.endswith("30/100 runs, 2/s, 35 s left")
+
+
+def test_a_warning_is_written_on_its_own_line() -> None:
+    tty = FakeTTY()
+    p = _Progress(True, stream=tty, tick=3600.0)
+    p("running")
+    p.interject("piezodob: warning: beyond the model's range")
+    assert tty.getvalue().endswith("\r" + " " * 72 + "\rpiezodob: warning: beyond the "
+                                   "model's range\n")
+    p.done()
+    assert _line_clear(tty.getvalue())
+
+
+def test_export_c_prints_on_a_clear_line(monkeypatch: pytest.MonkeyPatch,
+                                         tmp_path: Path) -> None:
+    tty = FakeTTY()
+    out = CheckedStdout(tty)
+    monkeypatch.setattr("sys.stderr", tty)
+    monkeypatch.setattr("sys.stdout", out)
+    assert cli.main(["export-c", "--controller", "smc", "--out", str(tmp_path / "c")]) == 0
+    assert "piezodob export-c: starting" in tty.getvalue()
+    assert "smc exported" in out.getvalue() and out.onto_progress == []

@@ -107,6 +107,16 @@ class _Progress:
                 if self.msg is not None and not self._stop.is_set():
                     self._write(time.monotonic(), max(self.interval, self.tick))
 
+    def interject(self, line: str) -> None:
+        """Write a whole ``line`` (a warning) on stderr, the progress line cleared
+        first on a terminal (the heartbeat redraws it)."""
+        with self._lock:
+            if self.enabled and self.tty and self.shown:
+                self.stream.write("\r" + " " * 72 + "\r")
+                self.shown = False
+            self.stream.write(line + "\n")
+            self.stream.flush()
+
     def done(self) -> None:
         """Stop the heartbeat and clear the terminal line (idempotent)."""
         beat, self._beat = self._beat, None
@@ -806,7 +816,7 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_export_c(args: argparse.Namespace) -> int:
+def _cmd_export_c(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.gains import check_gains
     from piezodob.experiments.modelio import load_model
     from piezodob.export import export_c
@@ -834,6 +844,7 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
                      delay=args.delay, real=args.real, force=args.force, feedforward=table,
                      rc_period_ticks=args.rc_period_ticks, rc_gain=args.rc_gain,
                      rc_lead=args.rc_lead)
+    progress.done()
     print(f"{args.controller} exported: {', '.join(str(p) for p in paths.values())}")
     return 0
 
@@ -1372,6 +1383,17 @@ def _one_line_warning(message: Warning | str, category: type[Warning], filename:
 
 def _dispatch(args: argparse.Namespace) -> int:
     progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
+    if args.command not in ("scenarios", "sim-controller") and \
+            getattr(args, "hw_command", None) != "monitor":  # those print as they go
+        # the imports and the setup before a command's first word take seconds on a
+        # loaded machine: the heartbeat's clock covers them
+        progress(f"piezodob {args.command}: starting")
+    if warnings.showwarning is _one_line_warning:  # a warning does not land on the line
+        def show(message: Warning | str, category: type[Warning], filename: str,
+                 lineno: int, file: Any = None, line: str | None = None) -> None:
+            progress.interject(f"piezodob: warning: {str(message).splitlines()[0]}")
+
+        warnings.showwarning = show
     try:
         return _run_command(args, progress)
     finally:  # an error's message, too, starts on a clear line
@@ -1392,7 +1414,7 @@ def _run_command(args: argparse.Namespace, progress: _Progress) -> int:
     if args.command == "montecarlo":
         return _cmd_montecarlo(args, progress)
     if args.command == "export-c":
-        return _cmd_export_c(args)
+        return _cmd_export_c(args, progress)
     if args.command == "sim-controller":
         return _cmd_sim_controller(args)
     if args.command == "hw":
