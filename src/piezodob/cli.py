@@ -736,11 +736,12 @@ def _cmd_montecarlo(args: argparse.Namespace, progress: _Progress) -> int:
                          dask=args.dask, progress=progress,
                          extra={"spread_arg": args.spread, "gains_arg": args.gains,
                                 "command": " ".join(["piezodob", *sys.argv[1:]])})
-    progress.done()
+    progress(f"montecarlo: writing the summary and the report to {out}")
     summary = res.summary
     text = dumps(summary) + "\n"
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(text))
     report = write_montecarlo_report(out, summary, res.columns)
+    progress.done()
     if args.json:
         print(json.dumps(json.loads(dumps(summary))))
     else:
@@ -1164,7 +1165,7 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
                   bounds={n: (s.lo, s.hi) for n, s in zip(space.names, space.specs,
                                                            strict=True)},
                   rate_max=args.rate_budget)
-    progress.done()
+    progress(f"tune: writing the report and figures to {args.out}")
     where = ([args.scenario] if args.scenario is not None
              else ["--on", args.on] if args.on is not None
              else ["--workload", args.workload] if args.workload is not None else [])
@@ -1176,6 +1177,7 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
         "--seed", str(args.seed), *(f"--set={x}" for x in args.set),
         *(["--quick"] if args.quick else [])])
     paths = write_outputs(result, args.out, command)
+    progress.done()
     if args.json:  # the table (stdout, table.md) lists the warnings otherwise
         for w in result.warnings:
             print(f"piezodob: warning: {w}", file=sys.stderr)
@@ -1267,7 +1269,7 @@ def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
     model = None if args.model is None else load_loop_model(args.model, args.controller)
     result = learn(sc, args.controller, model=model, quick=args.quick, progress=progress,
                    **{k: v for k, v in settings.as_dict().items()})
-    progress.done()
+    progress(f"learn: writing the report and figures to {args.out}")
     opts = [("--method", args.method), ("--law", args.law),
             ("--iterations", args.iterations), ("--gain", args.gain),
             ("--q-cutoff", args.q_cutoff), ("--q-order", args.q_order),
@@ -1281,6 +1283,7 @@ def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
         *(["--allow-nonmonotone"] if args.allow_nonmonotone else []),
         *(["--no-guard"] if args.no_guard else []), *(["--quick"] if args.quick else [])])
     paths = write_outputs(result, args.out, command)
+    progress.done()
     if args.json:
         print(dumps(result.to_dict() | {"written": {k: str(v) for k, v in paths.items()}}))
     else:
@@ -1383,10 +1386,12 @@ def _one_line_warning(message: Warning | str, category: type[Warning], filename:
 
 def _dispatch(args: argparse.Namespace) -> int:
     progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
-    if args.command not in ("scenarios", "sim-controller") and \
+    if progress.tty and args.command not in ("scenarios", "sim-controller") and \
             getattr(args, "hw_command", None) != "monitor":  # those print as they go
         # the imports and the setup before a command's first word take seconds on a
-        # loaded machine: the heartbeat's clock covers them
+        # loaded machine: the heartbeat's clock covers them (on a terminal; a log's
+        # first line waits for the command's own first message, and a bad input's
+        # error stays the only line)
         progress(f"piezodob {args.command}: starting")
     if warnings.showwarning is _one_line_warning:  # a warning does not land on the line
         def show(message: Warning | str, category: type[Warning], filename: str,

@@ -476,11 +476,12 @@ def _dask_client(dask: str, workers: int, timeout: float) -> tuple[Any, Any]:
 def _progress_line(done: int, n: int, first: tuple[float, int] | None,
                    now: float | None = None) -> str:
     """The progress line after ``done`` of ``n`` runs; ``first`` is (the time, the runs
-    done) when every worker had returned its first batch.  The rate and the time left are measured
-    from then on, over the work completed since: the start-up before it (worker
-    processes importing and building the scenario's setup, the first batches running)
-    says nothing about the rate, and counting it made the first estimate several
-    times too long.  Until a batch has come back after that no time left is given."""
+    done) when every worker had returned its first batch.  The rate and the time left
+    are measured from then on, over the work completed since: the start-up before it
+    (worker processes importing and building the scenario's setup, the first batches
+    running) says nothing about the rate, and counting it made the first estimate
+    several times too long.  The caller passes ``first`` once a whole round of batches (one per
+    worker) has come back after that mark; until then no time left is given."""
     width = 24
     filled = int(width * done / n) if n else width
     line = f"montecarlo [{'#' * filled}{'.' * (width - filled)}] {done}/{n} runs"
@@ -624,9 +625,14 @@ def run_montecarlo(study: MonteCarloStudy, out: str | os.PathLike[str], *,
                 state["done"] += len(cols["sample"])
                 state["batches"] += 1
                 if state["first"] is None and state["batches"] >= n_round:
-                    state["first"] = (time.monotonic(), state["done"])
+                    state["first"] = (time.monotonic(), state["done"], state["batches"])
                 if progress is not None:
-                    progress(_progress_line(state["done"], n_todo, state["first"]))
+                    # the rate over one more whole round: a partial round measures the
+                    # workers' staggered finishes, not their speed
+                    mark = state["first"]
+                    steady = mark is not None and state["batches"] >= mark[2] + n_round
+                    progress(_progress_line(state["done"], n_todo,
+                                            mark[:2] if steady else None))
                 if on_batch is not None:
                     on_batch(b, len(store.finished()))
 
