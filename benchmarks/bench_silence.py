@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_silence.py [--only NAME,NAME] [--speed S]
+    python benchmarks/bench_silence.py [--tty] [--only NAME,NAME] [--speed S] [--mc-n N]
 
 Each command runs as a child process (``python -m piezodob``, the tree on
 ``PYTHONPATH``) with stderr to a pipe, as a log or a CI job sees it (``_Progress``
@@ -76,12 +76,16 @@ def _lines_tty(fd: int, t0: float) -> list[Update]:
 
 
 def _first_eta(updates: list[Update], wall: float) -> dict[str, float] | None:
-    """The first "N s left" a command said, when, and how long it then really took."""
+    """The first "N s left" a command said, when, and how long the work it counted
+    (the runs: until the first "N/N runs" update) then really took; ``to_exit_s``: to
+    the command's end (the report written, the process gone)."""
+    done = next((t for t, text in updates
+                 if (m := re.search(r"(\d+)/(\d+) runs", text)) and m[1] == m[2]), wall)
     for t, text in updates:
         m = re.search(r"(\d+) s left", text)
         if m:
             return {"said_at_s": round(t, 2), "eta_s": float(m.group(1)),
-                    "actual_left_s": round(wall - t, 2)}
+                    "actual_left_s": round(done - t, 2), "to_exit_s": round(wall - t, 2)}
     return None
 
 
@@ -124,6 +128,7 @@ def main() -> None:
     ap.add_argument("--tty", action="store_true",
                     help="stderr to a pseudo-terminal (the line rewritten in place) "
                     "instead of a pipe")
+    ap.add_argument("--mc-n", type=int, default=256, help="montecarlo's --n (256)")
     ap.add_argument("--speed", type=float, default=20.0,
                     help="the sim-controller's speed (default 20x real time)")
     a = ap.parse_args()
@@ -149,7 +154,7 @@ def main() -> None:
                 ("reproduce", ["reproduce", "--quick", "--out", "rep"]),
                 ("tune", ["tune", SINE, "--controller", "smc", "--budget", "60", "--quick",
                           "--out", "tune"]),
-                ("montecarlo", ["montecarlo", SINE, "--controller", "smc", "--n", "256",
+                ("montecarlo", ["montecarlo", SINE, "--controller", "smc", "--n", str(a.mc_n),
                                 "--spread", "default", "--quick", "--out", "mc"]),
                 ("learn", ["learn", SINE, "--controller", "smc", "--iterations", "3",
                            "--quick", "--out", "learn"]),
