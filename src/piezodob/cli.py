@@ -44,35 +44,91 @@ class _Progress:
     """Progress on stderr: on a terminal a one-line display rewritten in place; else
     (a log, a pipe) a whole line at most every ``interval`` seconds (the first once
     ``interval`` has passed: a command that ends sooner writes none), so that a long
-    command writing to a log is not silent."""
+    command writing to a log is not silent.
+
+    A heartbeat thread, started by the first message, repeats the latest one with the
+    clock moved on (every ``tick`` seconds on a terminal, every ``interval`` in a log)
+    while a single step runs longer than that: a fit, an identification or the worker
+    start-up of a study calls no callback while it runs, and its silence would
+    otherwise read as a hang.  A thread rather than intermediate calls: the long steps
+    are inside numpy, scipy and the C engine, where no callback reaches.  :meth:`done`
+    stops it and clears the line; call it before printing any result.
+    """
 
     #: seconds between two lines when stderr is not a terminal
     INTERVAL = 5.0
+    #: seconds between two refreshes of the terminal line while nothing new is said
+    TICK = 1.0
 
-    def __init__(self, enabled: bool, interval: float = INTERVAL) -> None:
-        self.tty = sys.stderr.isatty()
+    def __init__(self, enabled: bool, interval: float = INTERVAL, *,
+                 stream: Any = None, tick: float = TICK) -> None:
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = bool(self.stream.isatty())
         self.enabled = enabled
         self.interval = interval
+        self.tick = tick
         self.t0 = time.monotonic()
         self.last = self.t0
+        self.msg: str | None = None
+        self.shown = False  # a terminal line is on screen
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._beat: threading.Thread | None = None
 
     def __call__(self, msg: str) -> None:
         if not self.enabled:
             return
-        now = time.monotonic()
+        with self._lock:
+            self.msg = msg
+            self._write(time.monotonic())
+        if self._beat is None:
+            self._stop.clear()
+            self._beat = threading.Thread(target=self._heartbeat, daemon=True,
+                                          name="piezodob-progress")
+            self._beat.start()
+
+    def _write(self, now: float, gap: float | None = None) -> None:
+        """Show ``self.msg`` (under the lock); in a log only ``gap`` (default
+        ``interval``) seconds after the last line."""
         if self.tty:
-            sys.stderr.write(f"\r[{now - self.t0:6.1f} s] {msg:<60}")
-        elif now - self.last >= self.interval:
+            self.stream.write(f"\r[{now - self.t0:6.1f} s] {self.msg:<60}")
+            self.shown = True
+        elif now - self.last >= (self.interval if gap is None else gap):
             self.last = now
-            sys.stderr.write(f"[{now - self.t0:6.1f} s] {msg}\n")
+            self.stream.write(f"[{now - self.t0:6.1f} s] {self.msg}\n")
         else:
             return
-        sys.stderr.flush()
+        self.stream.flush()
+
+    def _heartbeat(self) -> None:
+        wait = self.tick if self.tty else max(0.05, min(self.tick, self.interval / 10))
+        while not self._stop.wait(wait):
+            with self._lock:
+                if self.msg is not None and not self._stop.is_set():
+                    self._write(time.monotonic(), max(self.interval, self.tick))
+
+    def interject(self, line: str) -> None:
+        """Write a whole ``line`` (a warning) on stderr, the progress line cleared
+        first on a terminal (the heartbeat redraws it)."""
+        with self._lock:
+            if self.enabled and self.tty and self.shown:
+                self.stream.write("\r" + " " * 72 + "\r")
+                self.shown = False
+            self.stream.write(line + "\n")
+            self.stream.flush()
 
     def done(self) -> None:
-        if self.enabled and self.tty:
-            sys.stderr.write("\r" + " " * 72 + "\r")
-            sys.stderr.flush()
+        """Stop the heartbeat and clear the terminal line (idempotent)."""
+        beat, self._beat = self._beat, None
+        if beat is not None:
+            self._stop.set()
+            beat.join()
+        with self._lock:
+            self.msg = None
+            if self.enabled and self.tty and self.shown:
+                self.stream.write("\r" + " " * 72 + "\r")
+                self.stream.flush()
+            self.shown = False
 
 
 _Handler = TypeVar("_Handler", bound=Callable[..., int])
@@ -374,7 +430,7 @@ def _print_dynamics(args: argparse.Namespace, loop: str, res: Any, info: dict[st
         print(f"dynamics of {loop} written to {written}")
 
 
-def _cmd_identify_dynamics(args: argparse.Namespace) -> int:
+def _cmd_identify_dynamics(args: argparse.Namespace, progress: _Progress) -> int:
     import math
 
     from piezodob.experiments.bench import bench_from
@@ -399,8 +455,10 @@ def _cmd_identify_dynamics(args: argparse.Namespace) -> int:
     merge = args.out is not None and Path(args.out).exists()
     # the loop compensates the hysteresis model the dynamics are stored beside
     hyst = (load_model(args.out) if merge else
-            model_for(sc.data, None, bench, sc.source, sc.folder))
+            model_for(sc.data, None, bench, sc.source, sc.folder, progress=progress))
     gains = gains_for(sc.data, "ff" if loop == OPEN_LOOP else loop)
+    progress(f"identify --dynamics {sc.name}: {loop}, {args.excitation} records of "
+             f"{args.duration:g} s on the simulated bench, then the fit")
     try:
         res, info = identify_bench_dynamics(
             bench, hyst, loop=loop, excitation=args.excitation,
@@ -408,6 +466,7 @@ def _cmd_identify_dynamics(args: argparse.Namespace) -> int:
             offset=args.offset * 1e-6, gains=gains)
     except (DataError, ParameterError) as exc:
         raise UsageError(f"identify --dynamics {args.data}: {exc}") from None
+    progress.done()
     info["scenario"] = sc.name
     if res.overfit and not args.accept_poor_fit:
         raise UsageError(f"identify --dynamics {args.data} ({loop}): {res.warnings[-1]}; "
@@ -524,6 +583,7 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
                 band=_parse_band(args.band), duration=args.duration, offset_um=args.offset,
                 allow_closed_loop=args.allow_closed_loop, allow_running=args.allow_running,
                 accept_poor_fit=args.accept_poor_fit, progress=progress)
+            progress.done()
             written = str(Path(args.out) / "model.json") if dyn.report["model_written"] \
                 else None
             _print_dynamics(args, dyn.loop, dyn.result, dyn.report, written)
@@ -539,6 +599,7 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
                            allow_closed_loop=args.allow_closed_loop,
                            allow_running=args.allow_running,
                            accept_poor_fit=args.accept_poor_fit, progress=progress)
+            progress.done()
             rep = res.report
             if args.json:
                 print(json.dumps(rep, indent=2))
@@ -561,6 +622,7 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
                             q_cutoff_hz=args.q_cutoff, guard=not args.no_guard,
                             allow_closed_loop=args.allow_closed_loop,
                             allow_running=args.allow_running, progress=progress)
+            progress.done()
             rep = learned.report
             if args.json:
                 print(json.dumps(rep, indent=2))
@@ -577,6 +639,7 @@ def _cmd_hw(args: argparse.Namespace, progress: _Progress) -> int:
         ff = feedforward(axis, args.model, args.reference, args.out, cycles=args.cycles,
                          allow_closed_loop=args.allow_closed_loop,
                          allow_running=args.allow_running, progress=progress)
+        progress.done()
         rep = ff.report
         if args.json:
             print(json.dumps(rep, indent=2))
@@ -678,11 +741,12 @@ def _cmd_montecarlo(args: argparse.Namespace, progress: _Progress) -> int:
                          dask=args.dask, progress=progress,
                          extra={"spread_arg": args.spread, "gains_arg": args.gains,
                                 "command": " ".join(["piezodob", *sys.argv[1:]])})
-    progress.done()
+    progress(f"montecarlo: writing the summary and the report to {out}")
     summary = res.summary
     text = dumps(summary) + "\n"
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(text))
     report = write_montecarlo_report(out, summary, res.columns)
+    progress.done()
     if args.json:
         print(json.dumps(json.loads(dumps(summary))))
     else:
@@ -758,7 +822,7 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_export_c(args: argparse.Namespace) -> int:
+def _cmd_export_c(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.gains import check_gains
     from piezodob.experiments.modelio import load_model
     from piezodob.export import export_c
@@ -786,6 +850,7 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
                      delay=args.delay, real=args.real, force=args.force, feedforward=table,
                      rc_period_ticks=args.rc_period_ticks, rc_gain=args.rc_gain,
                      rc_lead=args.rc_lead)
+    progress.done()
     print(f"{args.controller} exported: {', '.join(str(p) for p in paths.values())}")
     return 0
 
@@ -803,37 +868,40 @@ def _parse_columns(text: str | None) -> dict[str, str] | None:
 
 
 @_interruptible
-def _cmd_identify(args: argparse.Namespace) -> int:
+def _cmd_identify(args: argparse.Namespace, progress: _Progress) -> int:
     from piezodob.experiments.csvdata import read_record
     from piezodob.experiments.fitrecord import fit_record, validate_record
     from piezodob.experiments.modelio import save_model
 
     if args.dynamics:
-        return _cmd_identify_dynamics(args)
+        return _cmd_identify_dynamics(args, progress)
 
     if args.operators < 1:
         raise UsageError(f"--operators must be >= 1, got {args.operators}")
     if args.reoffset and not args.validate:
         raise UsageError("--reoffset applies to --validate")
     columns = _parse_columns(args.columns)
+    progress(f"identify: reading {args.data}")
     rec = read_record(args.data, columns=columns, x_unit=args.x_unit)
     other = (read_record(args.validate, columns=columns, x_unit=args.x_unit)
              if args.validate else None)
     try:
         res = fit_record(rec, operators=args.operators, model=args.model,
                          initial_state=args.initial_state, lag=args.lag,
-                         invert_x=args.invert_x)
+                         invert_x=args.invert_x, progress=progress)
     except (DataError, ParameterError) as exc:
         raise UsageError(f"{args.data}: {exc}") from None
     info: dict[str, Any] = {"model": args.model, "initial_state": args.initial_state,
                             **res.report(), "x_unit": rec.x_unit,
                             "delimiter": rec.delimiter, "columns": rec.columns}
     if other is not None:
+        progress(f"identify: predicting {args.validate} with the fitted model")
         try:
             info["validation"] = {"file": str(args.validate), **validate_record(
                 res, other, invert_x=args.invert_x, reoffset=args.reoffset)}
         except (DataError, ParameterError) as exc:
             raise UsageError(f"{args.validate}: {exc}") from None
+    progress.done()
     if res.poor and not args.accept_poor_fit:
         raise UsageError(
             f"{args.data}: poor fit: RMS error {res.fit.report.rms_error_pct:.2f} % of range "
@@ -1111,7 +1179,7 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
                   bounds={n: (s.lo, s.hi) for n, s in zip(space.names, space.specs,
                                                            strict=True)},
                   rate_max=args.rate_budget)
-    progress.done()
+    progress(f"tune: writing the report and figures to {args.out}")
     where = ([args.scenario] if args.scenario is not None
              else ["--on", args.on] if args.on is not None
              else ["--workload", args.workload] if args.workload is not None else [])
@@ -1124,6 +1192,7 @@ def _cmd_tune(args: argparse.Namespace, progress: _Progress) -> int:
         *(["--quick"] if args.quick else [])])
     paths = write_outputs(result, args.out, command, setup=workload.setups[0],
                           threads=args.threads)
+    progress.done()
     if args.json:  # the table (stdout, table.md) lists the warnings otherwise
         for w in result.warnings:
             print(f"piezodob: warning: {w}", file=sys.stderr)
@@ -1288,7 +1357,7 @@ def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
     model = None if args.model is None else load_loop_model(args.model, args.controller)
     result = learn(sc, args.controller, model=model, quick=args.quick, progress=progress,
                    **{k: v for k, v in settings.as_dict().items()})
-    progress.done()
+    progress(f"learn: writing the report and figures to {args.out}")
     opts = [("--method", args.method), ("--law", args.law),
             ("--iterations", args.iterations), ("--gain", args.gain),
             ("--q-cutoff", args.q_cutoff), ("--q-order", args.q_order),
@@ -1302,6 +1371,7 @@ def _cmd_learn(args: argparse.Namespace, progress: _Progress) -> int:
         *(["--allow-nonmonotone"] if args.allow_nonmonotone else []),
         *(["--no-guard"] if args.no_guard else []), *(["--quick"] if args.quick else [])])
     paths = write_outputs(result, args.out, command)
+    progress.done()
     if args.json:
         print(dumps(result.to_dict() | {"written": {k: str(v) for k, v in paths.items()}}))
     else:
@@ -1463,6 +1533,26 @@ def _one_line_warning(message: Warning | str, category: type[Warning], filename:
 
 def _dispatch(args: argparse.Namespace) -> int:
     progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
+    if progress.tty and args.command not in ("scenarios", "sim-controller") and \
+            getattr(args, "hw_command", None) != "monitor":  # those print as they go
+        # the imports and the setup before a command's first word take seconds on a
+        # loaded machine: the heartbeat's clock covers them (on a terminal; a log's
+        # first line waits for the command's own first message, and a bad input's
+        # error stays the only line)
+        progress(f"piezodob {args.command}: starting")
+    if warnings.showwarning is _one_line_warning:  # a warning does not land on the line
+        def show(message: Warning | str, category: type[Warning], filename: str,
+                 lineno: int, file: Any = None, line: str | None = None) -> None:
+            progress.interject(f"piezodob: warning: {str(message).splitlines()[0]}")
+
+        warnings.showwarning = show
+    try:
+        return _run_command(args, progress)
+    finally:  # an error's message, too, starts on a clear line
+        progress.done()
+
+
+def _run_command(args: argparse.Namespace, progress: _Progress) -> int:
     if args.command == "tune":
         return _cmd_tune(args, progress)
     if args.command == "learn":
@@ -1470,13 +1560,13 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "scenarios":
         return _cmd_scenarios(args)
     if args.command == "identify":
-        return _cmd_identify(args)
+        return _cmd_identify(args, progress)
     if args.command == "simulate":
         return _cmd_simulate(args, progress)
     if args.command == "montecarlo":
         return _cmd_montecarlo(args, progress)
     if args.command == "export-c":
-        return _cmd_export_c(args)
+        return _cmd_export_c(args, progress)
     if args.command == "sim-controller":
         return _cmd_sim_controller(args)
     if args.command == "hw":
