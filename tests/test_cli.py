@@ -12,6 +12,7 @@ import pytest
 
 from piezodob.cli import main
 from piezodob.hysteresis import BoucWenHysteresis, decreasing_triangle
+from piezodob.report.analysis import FIGURES as ANALYSIS_FIGURES
 
 CONTROLLERS = {"ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "mdob-smc1"}
 WINDOWS = {"force-dob-late": {"before_force", "force_no_dob", "force_dob"},
@@ -41,7 +42,10 @@ def test_reproduce_writes_every_output(quick_run) -> None:
     for row in ("usable part of the lines: RMS", "slowest settling into ±10 nm",
                 "largest overshoot"):
         assert row in html
-    assert html.count("data:image/png;base64,") == 7 and "<img" in html
+    # the paper's 7 figures and the loop analysis (its figures also beside the report)
+    assert {f"analysis-{f}.png" for f in ANALYSIS_FIGURES} <= names
+    assert html.count("data:image/png;base64,") == 7 + len(ANALYSIS_FIGURES)
+    assert "Loop analysis: mdob-smc" in html
     assert "src='http" not in html  # self-contained
     assert not [p for p in out.rglob("*.tmp")]
     import piezodob
