@@ -29,8 +29,11 @@ code   fault       test
                    voltage is held and the law's state is not updated
 =====  ==========  ==================================================================
 
-On a bad sample the controller (see :mod:`piezodob.control.piezo_smc`) uses
-``y_pred`` instead, holds its velocity estimate, and freezes its observer; after
+On a bad sample the controller does not use it and freezes its observer (its disturbance
+estimate is held): the full-order sliding-mode laws (:mod:`piezodob.control.piezo_smc`)
+act on the state the nominal model reaches from the last one under the net force applied
+(its exact ZOH step), the first-order ones on the model's one-step prediction, ADRC on its
+observer's prediction, PID on its last error (the integral and derivative frozen); after
 ``timeout`` of consecutive bad samples it ramps the voltage to ``v_safe`` and holds it
 until valid samples return.  After any fault the command's slew is limited to
 ``recovery_slew`` until the law's command has stayed within one tick's step of the

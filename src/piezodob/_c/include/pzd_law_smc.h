@@ -174,9 +174,31 @@ PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL
                 ? xdot
                 : pzd_velocity_step(vel_kind, p, PZD_PIEZO_SMC_PARAMS_VELOCITY, s,
                                     PZD_PIEZO_SMC_STATE_VELOCITY, yk, u_prev);
-    } else { /* a bad sample: predict it, hold the velocity */
-        yk = s[PZD_PIEZO_SMC_STATE_GUARD_LAST]
-             + s[PZD_PIEZO_SMC_STATE_VELOCITY_V] * Ts * s[PZD_PIEZO_SMC_STATE_GUARD_BAD];
+    } else if (k > 0) {
+        /* a bad sample: the state the nominal model reaches from the last one under the
+         * net force applied over the period just ended (its exact ZOH step), not the
+         * last sample extrapolated at a held velocity: the law then acts on a state that
+         * answers its own commands, so the stage follows the feedforward of the model
+         * whatever the gains, instead of being pushed by the gain times a fictitious
+         * error (a stuck sensor: the samples before the guard caught it slowed the
+         * velocity estimate, which the extrapolation kept) */
+        const PZD_REAL *ad = p + PZD_PIEZO_SMC_PARAMS_PRED_AD;
+        const PZD_REAL *bd = p + PZD_PIEZO_SMC_PARAMS_PRED_BD;
+        PZD_REAL yp = s[PZD_PIEZO_SMC_STATE_Y_PREV];
+        PZD_REAL vp = vel_kind == PZD_VEL_ORACLE ? s[PZD_PIEZO_SMC_STATE_S_PREV]
+                                                 : s[PZD_PIEZO_SMC_STATE_VELOCITY_V];
+        PZD_REAL vm = ad[2] * yp + ad[3] * vp + bd[1] * u_prev;
+        yk = ad[0] * yp + ad[1] * vp + bd[0] * u_prev;
+        if (vel_kind == PZD_VEL_ORACLE) {
+            v_hat = xdot;
+        } else {
+            (void)pzd_velocity_hold(vel_kind, p, PZD_PIEZO_SMC_PARAMS_VELOCITY, s,
+                                    PZD_PIEZO_SMC_STATE_VELOCITY, yk, u_prev);
+            s[PZD_PIEZO_SMC_STATE_VELOCITY_V] = vm;
+            v_hat = vm;
+        }
+    } else { /* no sample yet: at rest at the last valid one (none: 0) */
+        yk = s[PZD_PIEZO_SMC_STATE_GUARD_LAST];
         v_hat = vel_kind == PZD_VEL_ORACLE
                 ? xdot
                 : pzd_velocity_hold(vel_kind, p, PZD_PIEZO_SMC_PARAMS_VELOCITY, s,
@@ -188,8 +210,13 @@ PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL
         if (pzd_eq(s[PZD_PIEZO_SMC_STATE_ACTIVE], PZD_K(0.0))) { /* bumpless: d_hat = 0 */
             s[PZD_PIEZO_SMC_STATE_Z] = -pv;
             s[PZD_PIEZO_SMC_STATE_ACTIVE] = PZD_K(1.0);
+            dhat = s[PZD_PIEZO_SMC_STATE_Z] + pv;
+        } else if (!ok) { /* frozen on a bad sample: d_hat kept, z so that it stays */
+            dhat = s[PZD_PIEZO_SMC_STATE_D_HAT];
+            s[PZD_PIEZO_SMC_STATE_Z] = dhat - pv;
+        } else {
+            dhat = s[PZD_PIEZO_SMC_STATE_Z] + pv;
         }
-        dhat = s[PZD_PIEZO_SMC_STATE_Z] + pv;
     }
     /* the state the law acts on: y_k, v_k; with delay the state at t_{k+1}, where the
      * command acts: the nominal model's exact ZOH step from (y_k, v_k) under the net
@@ -222,6 +249,10 @@ PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL
     }
     s[PZD_PIEZO_SMC_STATE_U_EFF] = u_app;
     s[PZD_PIEZO_SMC_STATE_D_HAT] = dhat;
+    s[PZD_PIEZO_SMC_STATE_Y_PREV] = yk; /* the state a bad sample's prediction starts */
+    if (vel_kind == PZD_VEL_ORACLE) { /* from (S_prev: the velocity, unused here) */
+        s[PZD_PIEZO_SMC_STATE_S_PREV] = v_hat;
+    }
     sig[PZD_PIEZO_SMC_SIGNALS_S] = S;
     sig[PZD_PIEZO_SMC_SIGNALS_D_HAT] = dhat;
     sig[PZD_PIEZO_SMC_SIGNALS_U_FORCE] = u_eff;
