@@ -157,13 +157,14 @@ def _budget(name: str, budget: int | None) -> int:
     return min(BUDGET_MAX, max(BUDGET_MIN, BUDGET_PER_GAIN * len(gain_specs(name))))
 
 
-def _tune_one(name: str, budget: int, seed: int, t0: float, threads: int | None
-              ) -> dict[str, Any]:
+def _tune_one(name: str, budget: int, seed: int, t0: float, threads: int | None,
+              robust: bool = True) -> dict[str, Any]:
     c0 = time.process_time()
     t1 = time.monotonic()
     wl = build_workload(DEFAULT_WORKLOAD)
-    res = tune(wl, name, budget=budget, robust=ROBUST, seed=seed, threads=threads,
-               sensitivity=False, ratio_limit=RATIO, check=True,
+    res = tune(wl, name, budget=budget, robust=ROBUST if robust else None, seed=seed,
+               threads=threads, sensitivity=False, ratio_limit=RATIO if robust else None,
+               check=True,
                progress=lambda m: _log(f"[{time.monotonic() - t0:7.1f} s] {name}: {m}"))
     _log(f"[{time.monotonic() - t0:7.1f} s] {name}: cost {res.cost * 1e6:.4g} µm "
          f"(defaults {res.default_cost * 1e6:.4g})")
@@ -174,10 +175,103 @@ def _tune_one(name: str, budget: int, seed: int, t0: float, threads: int | None
                 for lb, row in chk.get("scenarios", {}).items()}
 
     return {"gains": res.gains, "default_gains": res.default_gains, "budget": budget,
+            "robust": robust,
             "cost_um": res.cost * 1e6, "default_cost_um": res.default_cost * 1e6,
             "cliff": cliff(res.check), "default_cliff": cliff(res.default_check),
             "warnings": list(res.warnings), "wall_s": time.monotonic() - t1,
             "cpu_s": time.process_time() - c0}
+
+
+#: the selection's path from the defaults (0) to the tuner's optimum (1), in log gain
+PATH = (1.0, 0.75, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05)
+#: the selection's margin: a candidate is kept only within this fraction of the
+#: check's tolerance, on the scenario's seed and on the next one
+SELECT_MARGIN = 0.5
+
+
+def candidates(defaults: Mapping[str, float], tuned: Mapping[str, float]
+               ) -> list[tuple[str, dict[str, float]]]:
+    """The selection's candidates between the defaults and the tuner's optimum: the
+    log-gain path :data:`PATH` (linear for a gain with a zero end), the optimum with one
+    gain reset to its default, and the defaults with one gain tuned."""
+    def mix(a: float) -> dict[str, float]:
+        out = {}
+        for k, t in tuned.items():
+            d = float(defaults[k])
+            out[k] = (d ** (1 - a) * t ** a if d > 0 and t > 0 else (1 - a) * d + a * t)
+        return out
+
+    out = [(f"path {a:g}", mix(a)) for a in PATH]
+    out += [(f"tuned but {k}", {**tuned, k: float(defaults[k])}) for k in tuned]
+    out += [(f"defaults but {k}", {**defaults, k: float(tuned[k])}) for k in tuned]
+    return out
+
+
+def _select_one(name: str, defaults: Mapping[str, float], tuned: Mapping[str, float],
+                threads: int | None, robust: bool = True) -> dict[str, Any]:
+    """The transfer-constrained choice for one controller (:func:`select`)."""
+    from piezodob.studies.evaluate import Variant
+    from piezodob.studies.tuning import cliff_check, default_variants, workload_cost
+
+    c0, t1 = time.process_time(), time.monotonic()
+    cands = candidates(defaults, tuned)
+    gl = [g for _, g in cands]
+    ok = np.ones(len(cands), dtype=bool)
+    worst: list[str] = [""] * len(cands)
+    for scen, setup in check_setups().items():
+        seed0 = int(setup.bench.seed)
+        sl = [seed0, *[seed0 + 1 + i for i in range(SEEDS - 1)]]
+        ev = evaluate(setup, name, [{}] * len(sl) + gl + gl,
+                      seeds=[*sl, *([seed0] * len(gl)), *([seed0 + 1] * len(gl))],
+                      threads=threads)
+        rms = np.where(np.asarray(ev.diverged, dtype=bool), np.inf,
+                       np.asarray(ev.rms_error, dtype=float))
+        d0, d1 = rms[0], rms[1]
+        tol = tolerance(list(rms[:len(sl)]))
+        t0s, t1s = rms[len(sl):len(sl) + len(gl)], rms[len(sl) + len(gl):]
+        lim = 1 + SELECT_MARGIN * tol
+        bad = (t0s > d0 * lim) | (t1s > d1 * lim)
+        for i in np.nonzero(bad & ok)[0]:
+            worst[i] = f"{scen} {d0 * 1e6:.4g} -> {t0s[i] * 1e6:.4g}"
+        ok &= ~bad
+    wl = build_workload(DEFAULT_WORKLOAD)
+    models = wl.cost_models(None, threads)
+    var = list(default_variants(ROBUST)) if robust else [Variant()]
+    cost = workload_cost(wl, name, [dict(defaults), *gl], var, models, threads,
+                         RATIO if robust else None) * 1e6
+    c_def = float(cost[0])
+    rows = [{"label": lb, "gains": g, "cost_um": float(c), "passes": bool(k), "fails": w}
+            for (lb, g), c, k, w in zip(cands, cost[1:], ok, worst, strict=True)]
+    good = [r for r in rows if r["passes"] and r["cost_um"] < c_def]
+    best = min(good, key=lambda r: r["cost_um"]) if good else None
+    chosen = dict(best["gains"]) if best else {}
+    chk = cliff_check(wl, name, {**defaults, **chosen}, None, models=models, threads=threads)
+    cliff = {lb: {k: row.get(k) for k in ("nominal_um", "p95_um", "worst_um",
+                                          "p95_over_nominal", "n_diverged")}
+             for lb, row in chk.get("scenarios", {}).items()}
+    return {"robust": robust, "default_cost_um": c_def, "candidates": rows,
+            "chosen": best["label"] if best else None, "gains": chosen,
+            "cost_um": best["cost_um"] if best else c_def, "cliff": cliff,
+            "wall_s": time.monotonic() - t1, "cpu_s": time.process_time() - c0}
+
+
+def select(results: Mapping[str, Mapping[str, Any]], jobs: int
+           ) -> dict[str, dict[str, Any]]:
+    """The transfer rule as a constraint of the tuning: per controller, among
+    :func:`candidates` between its defaults and the tuner's optimum, the one of least
+    workload cost (the tuner's own, robust set and ratio penalty included) that is no
+    worse than the defaults on every check scenario within :data:`SELECT_MARGIN` of
+    the check's tolerance, on the scenario's noise seed and on the next; none (the
+    defaults) if no candidate beats the defaults' workload cost."""
+    names = list(results)
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futs = {n: pool.submit(_select_one, n, results[n]["default_gains"],
+                                   results[n]["gains"], 1, results[n].get("robust", True))
+                    for n in names}
+            return {n: futs[n].result() for n in names}
+    return {n: _select_one(n, results[n]["default_gains"], results[n]["gains"], None,
+                           results[n].get("robust", True)) for n in names}
 
 
 def _fmt(x: float) -> str:
@@ -201,9 +295,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", metavar="FILE.toml", default=None, help="no tuning: the "
                    "transfer check and the targets of a gains file (e.g. the shipped one), "
                    "as JSON")
+    p.add_argument("--nominal", default="", metavar="A,B", help="controllers tuned and "
+                   "chosen on the nominal bench (no robust set, no ratio penalty), e.g. "
+                   "the reduced-order designs, whose P95 target conflicts with the "
+                   "transfer rule (benchmarks/bench_reduced_cliff.py)")
     args = p.parse_args(argv)
     names = (args.controllers.split(",") if args.controllers
              else [c for c in CONTROLLERS if gain_specs(c)])
+    nominal = {n for n in args.nominal.split(",") if n}
     t0 = time.monotonic()
     c0 = time.process_time()
     csetups, tsetups = check_setups(), target_setups()
@@ -221,30 +320,39 @@ def main(argv: list[str] | None = None) -> int:
     saved = Path(args.tunes) if args.tunes else None
     if saved is not None and saved.is_file():
         results = {n: r for n, r in json.loads(saved.read_text(encoding="utf-8")).items()
-                   if n in names}
+                   if n in names and r.get("robust", True) == (n not in nominal)}
         _log(f"tuning results of {', '.join(results)} read from {saved}")
+    else:
+        results = {}
     todo = [n for n in names if n not in results]
     if args.jobs > 1 and todo:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            futs = {n: pool.submit(_tune_one, n, _budget(n, args.budget), args.seed, t0, 1)
-                    for n in todo}
+            futs = {n: pool.submit(_tune_one, n, _budget(n, args.budget), args.seed, t0, 1,
+                                   n not in nominal) for n in todo}
             for n in todo:
                 results[n] = futs[n].result()
     else:
         for n in todo:
-            results[n] = _tune_one(n, _budget(n, args.budget), args.seed, t0, None)
+            results[n] = _tune_one(n, _budget(n, args.budget), args.seed, t0, None,
+                                   n not in nominal)
     if saved is not None and todo:
-        text_r = json.dumps(results, default=str)
+        old_r = (json.loads(saved.read_text(encoding="utf-8")) if saved.is_file() else {})
+        text_r = json.dumps({**{k: v for k, v in old_r.items()
+                                if k not in results or k not in todo}, **results},
+                            default=str)
         atomic_write(saved, lambda tmp: Path(tmp).write_text(text_r, encoding="utf-8"))
+    _log(f"[{time.monotonic() - t0:7.1f} s] transfer-constrained choice")
+    chosen = select({n: results[n] for n in names}, args.jobs)
     _log(f"[{time.monotonic() - t0:7.1f} s] transfer check")
-    tuned = {n: results[n]["gains"] for n in names}
+    tuned = {n: chosen[n]["gains"] for n in names}
     check = transfer_check(tuned, csetups)
-    ships = {n: all(check[s][n]["pass"] for s in check) for n in names}
+    ships = {n: bool(tuned[n]) and all(check[s][n]["pass"] for s in check) for n in names}
     tables: dict[str, dict[str, float]] = {n: (dict(tuned[n]) if ships[n] else {})
                                           for n in names}
     _log(f"[{time.monotonic() - t0:7.1f} s] targets (full-length runs)")
     goals = targets(tables, tsetups)
-    cpu_children = sum(r["cpu_s"] for r in results.values()) if args.jobs > 1 else 0.0
+    cpu_children = (sum(results[n]["cpu_s"] for n in todo)
+                    + sum(c["cpu_s"] for c in chosen.values())) if args.jobs > 1 else 0.0
     wall, cpu = time.monotonic() - t0, time.process_time() - c0 + cpu_children
     command = "python benchmarks/tune_shipped.py" + "".join(
         f" {shlex.quote(a)}" for a in (argv if argv is not None else sys.argv[1:]))
@@ -257,22 +365,33 @@ def main(argv: list[str] | None = None) -> int:
         "over 10 variants: nominal with/without the one-sample delay, the ±20 % m, c, k "
         f"corners with it, plus {10:g}x its excess over {RATIO:g}x the nominal), no "
         f"voltage-rate penalty, optimiser seed {args.seed}, budget per controller: "
-        + ", ".join(f"{n} {results[n]['budget']}" for n in names) + ".",
+        + ", ".join(f"{n} {results[n]['budget']}" for n in names) + "."
+        + (" Tuned and chosen on the nominal bench instead (no robust set): "
+           + ", ".join(sorted(nominal & set(names))) + "." if nominal & set(names) else ""),
+        "transfer rule as a constraint: among candidates between the defaults and the "
+        "tuner's optimum (the log-gain path, the optimum with one gain reset, the defaults "
+        "with one gain tuned) the one of least workload cost that is no worse than the "
+        f"defaults on every check scenario within {SELECT_MARGIN:g}x the check's tolerance, "
+        "on the scenario's noise seed and the next one; chosen: " + ", ".join(
+            f"{n} {chosen[n]['chosen'] or 'none (defaults)'}" for n in names) + ".",
         "transfer check: every built-in tracking scenario (quick, its own noise seed), "
         "tuned RMS error <= defaults' x (1 + tol), tol = max(1 %, 2x the defaults' "
         f"relative seed-to-seed std over {SEEDS} seeds); a controller failing it on any "
         "scenario ships an empty table (its defaults).",
         "ships tuned: " + (", ".join(n for n in names if ships[n]) or "none"),
         "ships defaults (empty table): " + (", ".join(
-            f"{n} (worse on " + ", ".join(
+            (f"{n} (worse on " + ", ".join(
                 f"{s} {_fmt(check[s][n]['default_um'])} -> {_fmt(check[s][n]['tuned_um'])}"
-                for s in check if not check[s][n]["pass"]) + ")"
+                for s in check if not check[s][n]["pass"]) + ")") if tuned[n] else
+            (f"{n} (no candidate both no worse than the defaults everywhere and of less "
+             f"workload cost: the tuner's optimum " + ", ".join(
+                 r["fails"] for r in chosen[n]["candidates"][:1] if r["fails"]) + ")")
             for n in names if not ships[n]) or "none"),
         "cliff check of the shipped gains on the workload (unannounced delay, ±20 % m, c, "
         "k; 17 variants): P95/nominal per scenario, diverged:",
     ]
     for n in names:
-        cl = results[n]["cliff" if ships[n] else "default_cliff"]
+        cl = chosen[n]["cliff"] if ships[n] else results[n]["default_cliff"]
         header.append(f"  {n}: " + ", ".join(
             f"{lb} x{(row['p95_over_nominal'] or math.inf):.2f}/{row['n_diverged']}"
             for lb, row in cl.items()))
@@ -288,7 +407,8 @@ def main(argv: list[str] | None = None) -> int:
     text = gains_toml(tables, header)
     atomic_write(args.out, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
     report = {"robust": ROBUST, "seed": args.seed, "jobs": args.jobs,
-              "controllers": results, "transfer": check, "ships_tuned": ships,
+              "controllers": results, "chosen": chosen, "transfer": check,
+              "ships_tuned": ships, "nominal": sorted(nominal),
               "targets": goals,
               "written": str(args.out), "wall_s": wall, "cpu_s": cpu,
               "cpus": os.cpu_count()}

@@ -7,9 +7,14 @@ RMS error, where ``tol`` is twice the relative seed-to-seed standard deviation o
 defaults' RMS error over ``SEEDS`` noise seeds, at least 1 %.  Why that tolerance: both
 runs share the seed, so what separates them is the gains, but a gain change also moves
 which noise samples land where in the error; a difference inside two seed-to-seed
-standard deviations is not distinguishable from the noise on one seed.  A controller
-whose table is empty ships its defaults (the test then checks the run is the defaults'
-bit for bit).
+standard deviations is not distinguishable from the noise on one seed.
+
+How the test stays fast and as strict: ``tol`` is never below :data:`TOL_MIN`, so a
+tuned run within ``1 + TOL_MIN`` of the defaults passes the rule whatever the spread;
+only a pair outside it pays for the ``SEEDS`` runs of the defaults' spread (the full
+rule).  A controller whose table is empty ships its defaults: nothing to compare (the
+table test below checks every controller has one, and ``test_empty_table_is_defaults``
+that an empty table changes no gain).
 """
 
 from __future__ import annotations
@@ -41,19 +46,20 @@ def test_tuned_no_worse_than_defaults(scenario: str) -> None:
     setup = _setup(scenario)
     tables = shipped_gains()
     seed0 = int(setup.bench.seed)
-    seeds = [seed0, *range(seed0 + 1, seed0 + SEEDS)]
     worse = []
     for c in TUNED:
         g = tables[c]
-        ev = evaluate(setup, c, [{}] * SEEDS + [g], seeds=[*seeds, seed0])
-        assert not np.asarray(ev.diverged).any(), c
-        rms = np.asarray(ev.rms_error, dtype=float)
-        assert np.all(np.isfinite(rms)), c
-        d, t = rms[0], rms[-1]
         if not g:  # an empty table: the defaults themselves
-            assert t == d, c
             continue
-        tol = max(TOL_MIN, 2.0 * float(np.std(rms[:SEEDS], ddof=1) / np.mean(rms[:SEEDS])))
+        ev = evaluate(setup, c, [{}, g], seeds=[seed0, seed0])
+        assert not np.asarray(ev.diverged).any(), c
+        d, t = (float(x) for x in ev.rms_error)
+        assert np.isfinite(d) and np.isfinite(t), c
+        if t <= d * (1 + TOL_MIN):  # within the smallest tolerance: passes the rule
+            continue
+        seeds = [seed0, *range(seed0 + 1, seed0 + SEEDS)]
+        spread = np.asarray(evaluate(setup, c, [{}] * SEEDS, seeds=seeds).rms_error)
+        tol = max(TOL_MIN, 2.0 * float(np.std(spread, ddof=1) / np.mean(spread)))
         if t > d * (1 + tol):
             worse.append(f"{c}: {d * 1e6:.4g} -> {t * 1e6:.4g} µm (tol {tol:.1%})")
     assert not worse, f"{scenario}: tuned worse than the defaults: {'; '.join(worse)}"
@@ -61,3 +67,11 @@ def test_tuned_no_worse_than_defaults(scenario: str) -> None:
 
 def test_every_controller_has_a_table() -> None:
     assert set(TUNED) <= set(shipped_gains())
+
+
+def test_empty_table_is_defaults() -> None:
+    # an empty table changes no gain: the controller runs its defaults
+    setup, tables = _setup("sine"), shipped_gains()
+    for c in TUNED:
+        if not tables[c]:
+            assert setup.gains(c, tables[c]) == setup.gains(c), c
