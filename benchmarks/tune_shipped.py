@@ -187,6 +187,10 @@ PATH = (1.0, 0.75, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05)
 #: the selection's margin: a candidate is kept only within this fraction of the
 #: check's tolerance, on the scenario's seed and on the next one
 SELECT_MARGIN = 0.5
+#: a design chosen on the nominal bench (``--nominal``) may not let its robust cost
+#: (the P95 over the ``delay-mck`` set, the workload's weights) grow beyond this many
+#: times the defaults': the nominal gain must not be bought with a much deeper cliff
+P95_GROWTH = 1.5
 
 
 def candidates(defaults: Mapping[str, float], tuned: Mapping[str, float]
@@ -232,7 +236,9 @@ def _select_one(name: str, defaults: Mapping[str, float], tuned: Mapping[str, fl
         lim = 1 + SELECT_MARGIN * tol
         bad = (t0s > d0 * lim) | (t1s > d1 * lim)
         for i in np.nonzero(bad & ok)[0]:
-            worst[i] = f"{scen} {d0 * 1e6:.4g} -> {t0s[i] * 1e6:.4g}"
+            worst[i] = (f"{scen} {d0 * 1e6:.4g} -> {t0s[i] * 1e6:.4g}"
+                        if t0s[i] > d0 * lim else
+                        f"{scen} (next seed) {d1 * 1e6:.4g} -> {t1s[i] * 1e6:.4g}")
         ok &= ~bad
     wl = build_workload(DEFAULT_WORKLOAD)
     models = wl.cost_models(None, threads)
@@ -240,8 +246,18 @@ def _select_one(name: str, defaults: Mapping[str, float], tuned: Mapping[str, fl
     cost = workload_cost(wl, name, [dict(defaults), *gl], var, models, threads,
                          RATIO if robust else None) * 1e6
     c_def = float(cost[0])
-    rows = [{"label": lb, "gains": g, "cost_um": float(c), "passes": bool(k), "fails": w}
-            for (lb, g), c, k, w in zip(cands, cost[1:], ok, worst, strict=True)]
+    p95 = np.full(len(cands), math.nan)
+    p95_def = math.nan
+    if not robust:  # the cliff's growth bound (P95_GROWTH)
+        rc = workload_cost(wl, name, [dict(defaults), *gl], list(default_variants(ROBUST)),
+                           models, threads, None) * 1e6
+        p95_def, p95 = float(rc[0]), rc[1:]
+        for i in np.nonzero(ok & (p95 > P95_GROWTH * p95_def))[0]:
+            worst[i] = f"robust P95 {p95_def:.4g} -> {p95[i]:.4g}"
+        ok &= ~(p95 > P95_GROWTH * p95_def)
+    rows = [{"label": lb, "gains": g, "cost_um": float(c), "passes": bool(k), "fails": w,
+             "robust_p95_um": None if math.isnan(q) else float(q)}
+            for (lb, g), c, k, w, q in zip(cands, cost[1:], ok, worst, p95, strict=True)]
     good = [r for r in rows if r["passes"] and r["cost_um"] < c_def]
     best = min(good, key=lambda r: r["cost_um"]) if good else None
     chosen = dict(best["gains"]) if best else {}
@@ -249,7 +265,9 @@ def _select_one(name: str, defaults: Mapping[str, float], tuned: Mapping[str, fl
     cliff = {lb: {k: row.get(k) for k in ("nominal_um", "p95_um", "worst_um",
                                           "p95_over_nominal", "n_diverged")}
              for lb, row in chk.get("scenarios", {}).items()}
-    return {"robust": robust, "default_cost_um": c_def, "candidates": rows,
+    return {"robust": robust, "default_cost_um": c_def,
+            "default_robust_p95_um": None if math.isnan(p95_def) else p95_def,
+            "candidates": rows,
             "chosen": best["label"] if best else None, "gains": chosen,
             "cost_um": best["cost_um"] if best else c_def, "cliff": cliff,
             "wall_s": time.monotonic() - t1, "cpu_s": time.process_time() - c0}
@@ -366,7 +384,8 @@ def main(argv: list[str] | None = None) -> int:
         f"corners with it, plus {10:g}x its excess over {RATIO:g}x the nominal), no "
         f"voltage-rate penalty, optimiser seed {args.seed}, budget per controller: "
         + ", ".join(f"{n} {results[n]['budget']}" for n in names) + "."
-        + (" Tuned and chosen on the nominal bench instead (no robust set): "
+        + (" Tuned and chosen on the nominal bench instead (no robust set; their robust "
+           f"cost, the P95 over 'delay-mck', at most {P95_GROWTH:g}x the defaults'): "
            + ", ".join(sorted(nominal & set(names))) + "." if nominal & set(names) else ""),
         "transfer rule as a constraint: among candidates between the defaults and the "
         "tuner's optimum (the log-gain path, the optimum with one gain reset, the defaults "
