@@ -284,12 +284,18 @@ def test_shipped_gains_do_not_diverge_with_delay_and_mck(sine_quick: TrackingSet
         ev = evaluate(sine_quick, c, [g] * len(variants), list(variants))
         assert not ev.diverged.any(), c
         assert np.all(np.isfinite(ev.rms_error)), c
-        # gains tuned on this very set (with the 2x-nominal ratio penalty) stay within
-        # 1 um (the sine's amplitude is tens of um); an empty table ships the defaults,
-        # which are not made robust to an unannounced delay (the reduced-order laws
-        # chatter at several um with it, docs/user-guide "Shipped tuned gains")
-        if g:
+        if not g:  # an empty table ships the defaults
+            continue
+        # where the defaults stay within 1 um on this set (the sine's amplitude is tens
+        # of um), so do the shipped gains; where they do not (the reduced-order laws
+        # chatter at several um with an unannounced delay; their shipped gains are
+        # chosen on the nominal bench, docs/user-guide "Shipped tuned gains"), the
+        # shipped gains' P95 over the set grows by at most tune_shipped's bound, 1.5x
+        d = evaluate(sine_quick, c, [{}] * len(variants), list(variants)).rms_error
+        if d.max() < 1e-6:
             assert ev.rms_error.max() < 1e-6, c
+        else:
+            assert np.percentile(ev.rms_error, 95) <= 1.5 * np.percentile(d, 95), c
 
 
 def test_cli_tune_then_simulate_with_the_file(tmp_path: pytest.TempPathFactory,
