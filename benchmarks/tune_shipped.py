@@ -3,6 +3,7 @@
 Usage::
 
     python benchmarks/tune_shipped.py [--budget N] [--controllers a,b] [--jobs 2] [--out FILE]
+                                      [--nominal a,b] [--tunes FILE.json] [--check FILE.toml]
 
 Every registered controller with declared gains is tuned on the built-in default
 workload (``piezodob tune --controller C`` without a scenario: ``sine`` 10 s weight 1,
@@ -15,7 +16,22 @@ seed 0.  The budget is ``BUDGET_PER_GAIN`` candidates per tuned gain (15 generat
 the population of 10 per gain), between ``BUDGET_MIN`` and ``BUDGET_MAX``, unless
 ``--budget`` gives one for all.
 
-Then the transfer check: each controller's tuned gains against its defaults on every
+``--nominal A,B`` tunes those controllers on the nominal bench instead (no robust set, no
+ratio penalty): the reduced-order designs, whose P95 target conflicts with the transfer
+rule (``benchmarks/bench_reduced_cliff.py``).
+
+Then the choice, the transfer rule as a constraint (:func:`select`): among
+:func:`candidates` between the defaults and the tuner's optimum, the one of least
+workload cost (the tuner's own) that is no worse than the defaults, within
+``SELECT_MARGIN`` of the tolerance below, on the scenario's noise seed and the next one,
+on every check scenario and on each fault scenario with its fault moved by
+``FAULT_SHIFTS`` (a fault's response depends on where it falls; a choice made on one
+fault time fits that time); a ``--nominal`` design's robust cost may grow at most
+``P95_GROWTH`` times.  None better than the defaults: the defaults.  The optimiser
+itself is not constrained (a transfer check per candidate would multiply its cost by
+the dozens of check scenarios); the choice among candidates is.
+
+Then the transfer check: each controller's chosen gains against its defaults on every
 built-in tracking scenario, quick, each on its own noise seed and on ``SEEDS`` seeds
 (the defaults' seed-to-seed spread).  A controller's tuned gains ship only if on no
 scenario their RMS error (the scenario's seed) exceeds the defaults' by more than the
@@ -95,6 +111,31 @@ def check_setups() -> dict[str, TrackingSetup]:
     before the tuning, so that the check runs on the code the tuning ran on)."""
     return {n: TrackingSetup.from_scenario(load_scenario(n), quick=True)
             for n in tracking_scenarios()}
+
+
+#: the choice's extra scenarios: each fault scenario with its fault moved by these [s]
+#: (the fault's response depends on where in the reference it falls, and a choice made
+#: on one fault time alone fits that time: tested on other times, see the report)
+FAULT_SHIFTS = (-0.8, -0.4, 0.4, 0.8)
+
+
+def select_setups() -> dict[str, TrackingSetup]:
+    """The choice's constraint scenarios (:func:`select`): the check's, plus each
+    built-in scenario with a ``[fault]`` table with its fault moved by
+    :data:`FAULT_SHIFTS` (same length)."""
+    from piezodob.experiments.config import apply_overrides
+
+    out = check_setups()
+    for n in tracking_scenarios():
+        sc = load_scenario(n)
+        fault = sc.data.get("fault")
+        if not isinstance(fault, dict) or "t_start" not in fault:
+            continue
+        a, b = float(fault["t_start"]), float(fault["t_end"])
+        for d in FAULT_SHIFTS:
+            moved = apply_overrides(sc, [f"fault.t_start={a + d:g}", f"fault.t_end={b + d:g}"])
+            out[f"{n} fault at {a + d:g} s"] = TrackingSetup.from_scenario(moved, quick=True)
+    return out
 
 
 def target_setups() -> dict[str, TrackingSetup]:
@@ -222,7 +263,7 @@ def _select_one(name: str, defaults: Mapping[str, float], tuned: Mapping[str, fl
     gl = [g for _, g in cands]
     ok = np.ones(len(cands), dtype=bool)
     worst: list[str] = [""] * len(cands)
-    for scen, setup in check_setups().items():
+    for scen, setup in select_setups().items():
         seed0 = int(setup.bench.seed)
         sl = [seed0, *[seed0 + 1 + i for i in range(SEEDS - 1)]]
         ev = evaluate(setup, name, [{}] * len(sl) + gl + gl,
@@ -390,8 +431,10 @@ def main(argv: list[str] | None = None) -> int:
         "transfer rule as a constraint: among candidates between the defaults and the "
         "tuner's optimum (the log-gain path, the optimum with one gain reset, the defaults "
         "with one gain tuned) the one of least workload cost that is no worse than the "
-        f"defaults on every check scenario within {SELECT_MARGIN:g}x the check's tolerance, "
-        "on the scenario's noise seed and the next one; chosen: " + ", ".join(
+        f"defaults on every check scenario, and on each fault scenario with its fault moved "
+        f"by {', '.join(f'{d:+g}' for d in FAULT_SHIFTS)} s, within {SELECT_MARGIN:g}x the "
+        "check's tolerance, on the scenario's noise seed and the next one; chosen: "
+        + ", ".join(
             f"{n} {chosen[n]['chosen'] or 'none (defaults)'}" for n in names) + ".",
         "transfer check: every built-in tracking scenario (quick, its own noise seed), "
         "tuned RMS error <= defaults' x (1 + tol), tol = max(1 %, 2x the defaults' "
