@@ -21,7 +21,8 @@ code   fault       test
                    began (the implausibility test: a stuck sensor is caught before the
                    feedback drives the stage to a rail; the net displacement, so that a
                    command chattering at rest never adds up; a dropout or NaN sample
-                   restarts it)
+                   restarts it); once called stuck, the run of equal samples stays
+                   stuck until the value changes
 6      command     the controller's own command is not finite (a NaN or infinite gain,
                    an overflow): the last voltage is held (ramped to ``v_safe`` after
                    ``timeout``), never clamped to a rail
@@ -83,7 +84,9 @@ GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_t
                                        "stuck_travel", "timeout_ticks", "v_safe", "ramp",
                                        "slew", "plausible", "recovery_slew",
                                        "recovery_ticks"])
-#: Guard state: last valid sample, whether there is one, the last value seen, its
+#: Guard state: last valid sample, whether there is one (2: there is, and the current
+#: run of equal samples was called stuck, which it stays until the value changes), the
+#: last value seen, its
 #: repeat count and the reference travel meanwhile, consecutive bad samples, the last
 #: voltage and whether there is one, the valid sample before the last (re-spaced), the
 #: model's position of the last voltage and that position when the current run of equal

@@ -67,8 +67,17 @@ PZD_HOT int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int go,
                                - g[go + PZD_GUARD_STATE_MODEL_START])
                           >= q[qo + PZD_GUARD_PARAMS_PLAUSIBLE]) {
             code = PZD_GUARD_FAULT_STUCK; /* the model moved the stage, the sensor did not */
+        } else if (g[go + PZD_GUARD_STATE_HAVE] > PZD_K(1.0)
+                   && g[go + PZD_GUARD_STATE_REPEAT] > PZD_K(0.0)) {
+            /* the run of equal samples was called stuck: it stays stuck until the value
+             * changes (else a law that keeps the model near the frozen value while
+             * blind releases the test, and takes the frozen sample as valid) */
+            code = PZD_GUARD_FAULT_STUCK;
         } else {
             code = PZD_GUARD_FAULT_NONE;
+        }
+        if (code == PZD_GUARD_FAULT_STUCK) {
+            g[go + PZD_GUARD_STATE_HAVE] = PZD_K(2.0); /* latched (have stays true) */
         }
     }
     if (code == PZD_GUARD_FAULT_NONE) {
