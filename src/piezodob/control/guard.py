@@ -21,7 +21,8 @@ code   fault       test
                    began (the implausibility test: a stuck sensor is caught before the
                    feedback drives the stage to a rail; the net displacement, so that a
                    command chattering at rest never adds up; a dropout or NaN sample
-                   restarts it)
+                   restarts it); once called stuck, the run of equal samples stays
+                   stuck until the value changes
 6      command     the controller's own command is not finite (a NaN or infinite gain,
                    an overflow): the last voltage is held (ramped to ``v_safe`` after
                    ``timeout``), never clamped to a rail
@@ -29,8 +30,11 @@ code   fault       test
                    voltage is held and the law's state is not updated
 =====  ==========  ==================================================================
 
-On a bad sample the controller (see :mod:`piezodob.control.piezo_smc`) uses
-``y_pred`` instead, holds its velocity estimate, and freezes its observer; after
+On a bad sample the controller does not use it and freezes its observer (its disturbance
+estimate is held): the full-order sliding-mode laws (:mod:`piezodob.control.piezo_smc`)
+act on the state the nominal model reaches from the last one under the net force applied
+(its exact ZOH step), the first-order ones on the model's one-step prediction, ADRC on its
+observer's prediction, PID on its last error (the integral and derivative frozen); after
 ``timeout`` of consecutive bad samples it ramps the voltage to ``v_safe`` and holds it
 until valid samples return.  After any fault the command's slew is limited to
 ``recovery_slew`` until the law's command has stayed within one tick's step of the
@@ -80,7 +84,9 @@ GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_t
                                        "stuck_travel", "timeout_ticks", "v_safe", "ramp",
                                        "slew", "plausible", "recovery_slew",
                                        "recovery_ticks"])
-#: Guard state: last valid sample, whether there is one, the last value seen, its
+#: Guard state: last valid sample, whether there is one (2: there is, and the current
+#: run of equal samples was called stuck, which it stays until the value changes), the
+#: last value seen, its
 #: repeat count and the reference travel meanwhile, consecutive bad samples, the last
 #: voltage and whether there is one, the valid sample before the last (re-spaced), the
 #: model's position of the last voltage and that position when the current run of equal
