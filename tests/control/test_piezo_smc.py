@@ -110,12 +110,13 @@ def _linear_closed_loop_matrix(ctrl: PiezoSMC) -> np.ndarray:
     x0 = np.concatenate([[0.0, 0.0], s0])
     f0 = step(x0)
     J = np.zeros((2 + n_c, 2 + n_c))
-    # the guard's tick counters (post-fault recovery, non-finite commands) and its flag
-    # "have" (0, 1, or 2: a stuck run latched) are discrete: a 1e-9 of them is no state
+    # the guard's tick counters (post-fault recovery, non-finite commands) and its flags
+    # (a valid sample seen; a stuck run latched) are discrete: a 1e-9 of them is no state
     # the loop can reach (their columns stay 0)
     from piezodob.control.piezo_smc import SMC_STATE
 
-    discrete = {2 + SMC_STATE.index(f"guard.{f}") for f in ("recover", "cmd_bad", "have")}
+    discrete = {2 + SMC_STATE.index(f"guard.{f}") for f in ("recover", "cmd_bad", "have",
+                                                               "stuck")}
     for i in range(2 + n_c):
         if i in discrete:
             continue

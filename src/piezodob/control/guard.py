@@ -84,9 +84,7 @@ GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_t
                                        "stuck_travel", "timeout_ticks", "v_safe", "ramp",
                                        "slew", "plausible", "recovery_slew",
                                        "recovery_ticks"])
-#: Guard state: last valid sample, whether there is one (2: there is, and the current
-#: run of equal samples was called stuck, which it stays until the value changes), the
-#: last value seen, its
+#: Guard state: last valid sample, whether there is one, the last value seen, its
 #: repeat count and the reference travel meanwhile, consecutive bad samples, the last
 #: voltage and whether there is one, the valid sample before the last (re-spaced), the
 #: model's position of the last voltage and that position when the current run of equal
@@ -95,7 +93,7 @@ GUARD_PARAMS = Layout("guard_params", ["on", "y_min", "y_max", "spike", "stuck_t
 #: non-finite commands.
 GUARD_STATE = Layout("guard_state", ["last", "have", "seen", "repeat", "travel", "bad",
                                      "v_prev", "have_v", "last2", "x_model", "model_start",
-                                     "recover", "cmd_bad"])
+                                     "recover", "cmd_bad", "stuck"])
 #: the guard state slot ``guard_start`` sets
 _GS_HAVE_V = GUARD_STATE.index("have_v")
 #: bad ticks in a row after which a sample is no longer tested for a spike (taken to

@@ -133,7 +133,7 @@ SMC_PARAMS = Layout("piezo_smc_params", [
 #: was a valid sample, the last ``S`` (first-order modes), then the velocity
 #: estimator's and the guard's blocks.
 SMC_STATE = Layout("piezo_smc_state", ["z", "u_eff", "d_hat", "active", "u_pend", "y_prev",
-                                       "prev_ok", "S_prev", "x_model",
+                                       "prev_ok", "S_prev", "x_model", "v_prev",
                                        ("velocity", VEL_STATE), ("guard", GUARD_STATE)])
 #: Recorded signals.
 SMC_SIGNALS = Layout("piezo_smc_signals", ["S", "d_hat", "u_force", "v_hat", "fault"])

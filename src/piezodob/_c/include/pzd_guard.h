@@ -67,7 +67,7 @@ PZD_HOT int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int go,
                                - g[go + PZD_GUARD_STATE_MODEL_START])
                           >= q[qo + PZD_GUARD_PARAMS_PLAUSIBLE]) {
             code = PZD_GUARD_FAULT_STUCK; /* the model moved the stage, the sensor did not */
-        } else if (g[go + PZD_GUARD_STATE_HAVE] > PZD_K(1.0)
+        } else if (g[go + PZD_GUARD_STATE_STUCK] > PZD_K(0.0)
                    && g[go + PZD_GUARD_STATE_REPEAT] > PZD_K(0.0)) {
             /* the run of equal samples was called stuck: it stays stuck until the value
              * changes (else a law that keeps the model near the frozen value while
@@ -76,9 +76,9 @@ PZD_HOT int pzd_guard_sample(const PZD_REAL *q, int qo, PZD_REAL *g, int go,
         } else {
             code = PZD_GUARD_FAULT_NONE;
         }
-        if (code == PZD_GUARD_FAULT_STUCK) {
-            g[go + PZD_GUARD_STATE_HAVE] = PZD_K(2.0); /* latched (have stays true) */
-        }
+        /* latched while the run of equal samples lasts (cleared by a new value) */
+        g[go + PZD_GUARD_STATE_STUCK] = code == PZD_GUARD_FAULT_STUCK ? PZD_K(1.0)
+                                                                      : PZD_K(0.0);
     }
     if (code == PZD_GUARD_FAULT_NONE) {
         /* the previous valid sample, re-spaced to one tick before this one */

@@ -185,7 +185,7 @@ PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL
         const PZD_REAL *ad = p + PZD_PIEZO_SMC_PARAMS_PRED_AD;
         const PZD_REAL *bd = p + PZD_PIEZO_SMC_PARAMS_PRED_BD;
         PZD_REAL yp = s[PZD_PIEZO_SMC_STATE_Y_PREV];
-        PZD_REAL vp = vel_kind == PZD_VEL_ORACLE ? s[PZD_PIEZO_SMC_STATE_S_PREV]
+        PZD_REAL vp = vel_kind == PZD_VEL_ORACLE ? s[PZD_PIEZO_SMC_STATE_V_PREV]
                                                  : s[PZD_PIEZO_SMC_STATE_VELOCITY_V];
         PZD_REAL vm = ad[2] * yp + ad[3] * vp + bd[1] * u_prev;
         yk = ad[0] * yp + ad[1] * vp + bd[0] * u_prev;
@@ -250,8 +250,8 @@ PZD_HOT PZD_REAL pzd_law_smc(const PZD_REAL *p, PZD_REAL *s, int64_t k, PZD_REAL
     s[PZD_PIEZO_SMC_STATE_U_EFF] = u_app;
     s[PZD_PIEZO_SMC_STATE_D_HAT] = dhat;
     s[PZD_PIEZO_SMC_STATE_Y_PREV] = yk; /* the state a bad sample's prediction starts */
-    if (vel_kind == PZD_VEL_ORACLE) { /* from (S_prev: the velocity, unused here) */
-        s[PZD_PIEZO_SMC_STATE_S_PREV] = v_hat;
+    if (vel_kind == PZD_VEL_ORACLE) { /* and the oracle's velocity it starts from */
+        s[PZD_PIEZO_SMC_STATE_V_PREV] = v_hat;
     }
     sig[PZD_PIEZO_SMC_SIGNALS_S] = S;
     sig[PZD_PIEZO_SMC_SIGNALS_D_HAT] = dhat;
