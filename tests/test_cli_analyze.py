@@ -25,6 +25,18 @@ def test_json_prints_one_object_of_margins(capsys: pytest.CaptureFixture[str]) -
     assert d["nominal"]["stable"] is True
     # two corners of mdob-smc1 do not survive the unannounced sample (theory §18)
     assert d["worst"]["stable"] is False and d["delayed"]["stable"] is True
+    # an unstable loop has no delay margin: none is printed for it, nor for the worst
+    for m in (*d["corners_delayed"], d["worst"]):
+        if not m["stable"]:
+            assert m["delay_margin_samples"] is None
+
+
+def test_a_delay_the_controller_is_told_is_not_called_unannounced(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["analyze", "sine", "--controller", "mdob-smc1", "--set",
+                 "bench.told_delay=true", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["told_delay"] == 1 and d["delayed"] is None and d["corners_delayed"] is None
 
 
 @pytest.mark.parametrize(("argv", "what"), [

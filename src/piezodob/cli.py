@@ -1533,7 +1533,7 @@ def _one_line_warning(message: Warning | str, category: type[Warning], filename:
 
 def _dispatch(args: argparse.Namespace) -> int:
     progress = _Progress(enabled=not (getattr(args, "json", False) or args.quiet))
-    if progress.tty and args.command not in ("scenarios", "sim-controller") and \
+    if progress.tty and args.command not in ("scenarios", "sim-controller", "ui") and \
             getattr(args, "hw_command", None) != "monitor":  # those print as they go
         # the imports and the setup before a command's first word take seconds on a
         # loaded machine: the heartbeat's clock covers them (on a terminal; a log's

@@ -323,6 +323,35 @@ def test_a_feedback_running_away_on_a_stuck_sample_is_caught(guard_parts) -> Non
                             Guard(stuck_time=10.0, plausible_travel=0.0)) == STUCK).any()
 
 
+def test_a_stuck_run_stays_stuck_until_the_value_changes(guard_parts) -> None:
+    """Once the run of equal samples is called stuck (the model ran away 24 um), it
+    stays stuck even when the model comes back to the frozen value (a law holding the
+    stage near it while blind) and across a dropout; the first new value clears it."""
+    from piezodob.control.guard import GUARD_PARAMS, GUARD_STATE, guard_start
+
+    lib, ptr = guard_parts
+    q = np.ascontiguousarray(Guard(stuck_time=10.0).array(1e-3), dtype=np.float64)
+    assert q.size == GUARD_PARAMS.size
+    g = np.zeros(GUARD_STATE.size)
+    guard_start(g, 0)
+    g[GUARD_STATE.index("x_model")] = 100e-6
+    qp, gp = q.ctypes.data_as(ptr), g.ctypes.data_as(ptr)
+
+    def tick(y: float, x_model: float, valid: float = 1.0) -> int:
+        code = int(lib.sample(qp, gp, y, valid, 0.0, 1e-3))
+        lib.model(gp, x_model)
+        return code
+
+    codes = [tick(100e-6, 100e-6 + 6e-6 * k) for k in range(1, 6)]
+    assert codes[-1] == STUCK
+    # the model back at the frozen value: the implausibility test alone would release
+    assert [tick(100e-6, 100e-6) for _ in range(5)] == [STUCK] * 5
+    assert tick(np.nan, 100e-6, valid=0.0) != 0  # a dropout: a fault of its own
+    assert tick(100e-6, 100e-6) == STUCK  # the same frozen value after it: still stuck
+    assert tick(101e-6, 101e-6) == 0  # a new value: valid again
+    assert g[GUARD_STATE.index("stuck")] == 0.0
+
+
 def test_one_reference_rule_for_every_kernel() -> None:
     # the rule of fault 7 is one function (pzd_ref_finite: the tick's column of the
     # reference and its two derivatives), used by every law of the C engine

@@ -326,3 +326,20 @@ def test_overlays_draw_each_tuned_controller_once(tmp_path: Path) -> None:
                           "ff on multisine: default and tuned gains"]
     assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == ["tuned_ff.png",
                                                                        "tuned_smc.png"]
+
+
+def test_claims_of_a_partial_run_are_not_measured_and_never_divide_by_zero() -> None:
+    """A run without the proposed controller, or whose error is 0, judges what it can
+    and says "not measured" for the rest, instead of taking the report down."""
+    from piezodob.report.narrative import claims
+
+    win = {"force_no_dob": {"rms_error_um": 1.0}, "force_dob": {"rms_error_um": 0.0}}
+    m = {"scenarios": {"sine": {"controllers": {"pid-ff": {"rms_error_um": 0.01}}},
+                       "force-dob-late": {"controllers": {"mdob-smc": {"windows": win}}}}}
+    by = {c.topic: c for c in claims(m)}
+    assert by["Baselines beat the proposed controller"].holds is None
+    assert "not measured" in by["Baselines beat the proposed controller"].evidence
+    # no error at all with the observer: an unbounded reduction, which holds
+    assert by["Observer switched on (Fig. 12)"].holds is True
+    m["scenarios"]["sine"]["controllers"] = {}
+    assert claims(m)  # an empty row too

@@ -46,10 +46,10 @@ def engine() -> TuningEngine:
 
 @pytest.mark.parametrize("name", ["pid-ff", "adrc1-ff", "mdob-smc", "mdob-smc1"])
 def test_grid_margins_agree_with_loop_margins(engine: TuningEngine, name: str) -> None:
-    """The page's margins, read off its 400-point grid by linear interpolation in
-    log omega, agree with loop_margins' bisection to the grid's resolution: adjacent
-    frequencies differ by 2.6 %; the interpolation error of a smooth |L| and phase over
-    such a step is second order, well under 1 % of the crossover and under a degree."""
+    """The page's margins are margins_on on its 400-point grid: the crossovers it
+    brackets, refined on the exact response (Brent, relative tolerance 1e-12), the same
+    crossings as loop_margins' 4000-point grid finds; they agree to the refinement's
+    tolerance, not the grid's spacing."""
     s = engine.setup(SCENARIO)
     ctrl = s.controller(name)
     p = s.plant()
@@ -57,10 +57,10 @@ def test_grid_margins_agree_with_loop_margins(engine: TuningEngine, name: str) -
     got = bode_margins(ctrl, 0, p.m, p.c, p.k)
     assert got.stable == ref.stable
     assert got.spectral_radius == pytest.approx(ref.spectral_radius, rel=1e-12)
-    assert abs(got.phase_margin_deg - ref.phase_margin_deg) < 1.0
-    assert got.crossover_hz == pytest.approx(ref.crossover_rad_s / (2 * math.pi), rel=0.01)
-    assert got.gain_margin_db == pytest.approx(20 * math.log10(ref.gain_margin), abs=0.2)
-    assert got.delay_margin_samples == pytest.approx(ref.delay_margin_samples, rel=0.03)
+    assert got.phase_margin_deg == pytest.approx(ref.phase_margin_deg, rel=1e-8, abs=1e-8)
+    assert got.crossover_hz == pytest.approx(ref.crossover_rad_s / (2 * math.pi), rel=1e-8)
+    assert got.gain_margin_db == pytest.approx(20 * math.log10(ref.gain_margin), rel=1e-8)
+    assert got.delay_margin_samples == pytest.approx(ref.delay_margin_samples, rel=1e-8)
 
 
 def test_evaluate_answers_and_refuses(engine: TuningEngine) -> None:
@@ -131,6 +131,8 @@ def test_every_request_needs_the_token(server: UIServer) -> None:
         assert _status(base + path, data, json_h) == 403, path
         assert _status(f"{base}{path}?token=wrong", data, json_h) == 403, path
         assert _status(base + path, data, {**json_h, "X-Piezodob-Token": "x"}) == 403, path
+        # a token that is no latin-1 text is refused too, not a server error
+        assert _status(f"{base}{path}?token=%E2%82%AC", data, json_h) == 403, path
     assert _status(server.url) == 200
     assert _status(f"{base}static/app.js?token={server.token}") == 200
     assert _status(f"{base}api/scenarios", None, {"X-Piezodob-Token": server.token}) == 200
@@ -320,13 +322,22 @@ def test_live_stage_disarms_a_page_that_stopped_polling() -> None:
     from piezodob.hw.stage import SimulatedStage
 
     with SimController(SimulatedStage(bench_from({})), "127.0.0.1", 0, speed=1.0) as srv:
-        live = LiveStage(arm_timeout=0.2)
+        # a command first after the lapse: refused, disarmed
+        live = LiveStage(arm_timeout=1.0)
         assert live.connect(*srv.address)["connected"]
         live.arm(True)
         live.set_servo(True)
-        time.sleep(0.4)  # no state() meanwhile
+        time.sleep(2.0)  # no state() meanwhile
         with pytest.raises(UsageError, match="had not polled"):
             live.move(50.0)
         assert not live.armed and srv.stage.target_um != 50.0
+        # a poll first after the lapse (a throttled background tab resuming): it reports
+        # the stage disarmed, and the next command is refused
+        live.arm(True)
+        time.sleep(2.0)
+        assert live.state()["armed"] is False
+        with pytest.raises(UsageError, match="not armed"):
+            live.move(50.0)
+        assert srv.stage.target_um != 50.0
         live.disconnect()
         assert live.state() == {"connected": False, "armed": False}

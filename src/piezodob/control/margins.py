@@ -332,6 +332,11 @@ def margins_on(lin: Linear, Ts: float, d: int, m: float, c: float, k: float,
         return complex(_response(lin, plant, Ts, d, np.array([x]))[0])
 
     def refine(f: Callable[[float], float], lo: float, hi: float) -> float:
+        # the grid's batched response and the one-point one differ in the last bits:
+        # a grid point within rounding of the crossing may show no sign change here
+        flo, fhi = f(lo), f(hi)
+        if flo == 0.0 or fhi == 0.0 or (flo > 0.0) == (fhi > 0.0):
+            return lo if abs(flo) <= abs(fhi) else hi
         return float(brentq(f, lo, hi, xtol=1e-300, rtol=1e-12, maxiter=200))
 
     Ls = _response(lin, plant, Ts, d, w)

@@ -159,13 +159,15 @@ def margins_dict(lm: LoopMargins) -> dict[str, Any]:
     dict
         ``phase_margin_deg``, ``gain_margin``, ``delay_margin_samples``,
         ``crossover_rad_s``, ``crossover_hz``, ``spectral_radius``, ``stable``; an
-        infinite or undefined margin (no crossover) is ``None``.
+        infinite or undefined margin (no crossover) is ``None``, and so is the delay
+        margin of an unstable loop (it has none: no extra delay is needed to
+        destabilise it).
     """
     def num(x: float) -> float | None:
         return float(x) if math.isfinite(x) else None
 
     return {"phase_margin_deg": num(lm.phase_margin_deg), "gain_margin": num(lm.gain_margin),
-            "delay_margin_samples": num(lm.delay_margin_samples),
+            "delay_margin_samples": num(lm.delay_margin_samples) if lm.stable else None,
             "crossover_rad_s": num(lm.crossover_rad_s),
             "crossover_hz": num(lm.crossover_rad_s / (2 * math.pi)),
             "spectral_radius": float(lm.spectral_radius), "stable": bool(lm.stable)}
@@ -213,7 +215,10 @@ def loop_analysis(scenario: Any, controller: str,
     ctrl = setup.controller(controller, gains)
     p = setup.bench.plant
     nominal = LoopPoint(ctrl, m=p.m, c=p.c, k=p.k, delay=int(setup.delay()))
-    delayed = nominal.with_delay(1) if nominal.d == 0 else None
+    # one sample more than the bench applies, unannounced: only where the controller is
+    # told of none (a controller told of a delay the bench lacks has it announced)
+    told = int(getattr(ctrl, "delay", 0))
+    delayed = nominal.with_delay(1) if nominal.d == 0 and told == 0 else None
     return LoopAnalysis(sc.name, controller, all_gains, nominal,
                         tuple(nominal.corners(SPREAD)), delayed)
 
@@ -479,14 +484,16 @@ def _fmt(x: Any, spec: str) -> str:
 
 def _worst(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Smallest margins, largest spectral radius of ``rows`` (:func:`margins_dict`; a
-    margin ``None``, infinite, counts only if all are)."""
+    margin ``None``, infinite, counts only if all are; with an unstable row the delay
+    margin is ``None``: there is none)."""
     def low(key: str) -> float | None:
         return min((r[key] for r in rows if r[key] is not None), default=None)
 
+    stable = all(r["stable"] for r in rows)
     return {"phase_margin_deg": low("phase_margin_deg"), "gain_margin": low("gain_margin"),
-            "delay_margin_samples": low("delay_margin_samples"), "crossover_hz": None,
-            "spectral_radius": max(r["spectral_radius"] for r in rows),
-            "stable": all(r["stable"] for r in rows)}
+            "delay_margin_samples": low("delay_margin_samples") if stable else None,
+            "crossover_hz": None,
+            "spectral_radius": max(r["spectral_radius"] for r in rows), "stable": stable}
 
 
 def _margins_table(analyses: Sequence[LoopAnalysis]) -> str:

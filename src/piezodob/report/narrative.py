@@ -84,6 +84,11 @@ def _budget_row(metrics: Mapping[str, Any], scen: str, cause: str,
     return None
 
 
+def _times(a: float, b: float) -> str:
+    """`` (a/b x)`` for a positive ``b``, else nothing."""
+    return f" ({a / b:.3g}x)" if b > 0 else ""
+
+
 def _claim(topic: str, statement: str, paths: tuple[str, ...], metrics: Mapping[str, Any],
            test: Callable[..., tuple[bool, str]], why: str = "") -> Claim:
     vals = [_get(metrics, p) for p in paths]
@@ -114,16 +119,15 @@ def claims(metrics: Mapping[str, Any]) -> list[Claim]:
         (f"{ident}.hysteresis_pct_open_loop", f"{ident}.hysteresis_pct_compensated"),
         metrics,
         lambda o, c: (c <= 0 or o / c >= 10.0,
-                      f"{o:.3g} % open loop, {c:.3g} % compensated"
-                      + (f" ({o / c:.3g}x)" if c > 0 else ""))))
+                      f"{o:.3g} % open loop, {c:.3g} % compensated{_times(o, c)}")))
     out.append(_claim(
         "Observer switched on (Fig. 12)",
         f"In force-dob-late, switching on the modified observer reduces {PROPOSED}'s "
         "error under the force at least tenfold.",
         (_ctrl("force-dob-late", PROPOSED, "force_no_dob"),
          _ctrl("force-dob-late", PROPOSED, "force_dob")), metrics,
-        lambda a, b: (b > 0 and a / b >= 10.0,
-                      f"{_um(a)} without the observer, {_um(b)} with it ({a / b:.3g}x)")))
+        lambda a, b: (b <= 0 or a / b >= 10.0,
+                      f"{_um(a)} without the observer, {_um(b)} with it{_times(a, b)}")))
     out.append(_claim(
         "Force rejected (Fig. 13)",
         f"In force-dob-on, {PROPOSED} tracks as well during the force as before it "
@@ -137,8 +141,8 @@ def claims(metrics: Mapping[str, Any]) -> list[Claim]:
         "smc (no observer).",
         (_ctrl("force-dob-on", "smc", "during_force"),
          _ctrl("force-dob-on", PROPOSED, "during_force")), metrics,
-        lambda s, p: (p > 0 and s / p >= 10.0,
-                      f"smc {_um(s)}, {PROPOSED} {_um(p)} ({s / p:.3g}x)")))
+        lambda s, p: (p <= 0 or s / p >= 10.0,
+                      f"smc {_um(s)}, {PROPOSED} {_um(p)}{_times(s, p)}")))
     out += _baseline_claims(metrics)
     out.append(_best_claim(metrics))
     return out
@@ -148,7 +152,10 @@ def _baseline_claims(metrics: Mapping[str, Any]) -> list[Claim]:
     """The README's "baselines beat the proposed controller, and why"."""
     out: list[Claim] = []
     row = metrics.get("scenarios", {}).get("sine", {}).get("controllers", {})
-    paths = tuple(_ctrl("sine", c) for c in (PROPOSED, *BASELINES) if c in row)
+    present = [c for c in BASELINES if c in row]
+    # the proposed controller and at least one baseline, else "not measured" (all paths)
+    paths = tuple(_ctrl("sine", c) for c in (
+        (PROPOSED, *present) if PROPOSED in row and present else (PROPOSED, *BASELINES)))
     why = ("The dominant error is the hysteresis-model residual, which the observer treats "
            "as a disturbance; at L = 20 1/s it follows it slowly (Theorem 2: |d - d_hat| "
            "<= |d'| / L, and on the surface |e| <= |d - d_hat| / (eta1 lambda)), while "
@@ -156,9 +163,8 @@ def _baseline_claims(metrics: Mapping[str, Any]) -> list[Claim]:
            "at the residual's frequencies.")
 
     def beaten(p: float, *others: float) -> tuple[bool, str]:
-        names = [c for c in BASELINES if c in row]
-        better = [f"{n} {_um(v)}" for n, v in zip(names, others, strict=True) if v < p]
-        worse = [f"{n} {_um(v)}" for n, v in zip(names, others, strict=True) if v >= p]
+        better = [f"{n} {_um(v)}" for n, v in zip(present, others, strict=True) if v < p]
+        worse = [f"{n} {_um(v)}" for n, v in zip(present, others, strict=True) if v >= p]
         text = f"{PROPOSED} {_um(p)}; better: {', '.join(better) or 'none'}"
         if worse:
             text += f"; not better: {', '.join(worse)}"

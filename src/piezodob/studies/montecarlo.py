@@ -492,7 +492,8 @@ def _progress_line(done: int, n: int, first: tuple[float, int] | None,
     if dt <= 0 or runs <= 0:
         return line + ", measuring the rate"
     rate = runs / dt
-    return line + f", {rate:.0f}/s, {(n - done) / rate:.0f} s left"
+    per_s = f"{rate:.0f}" if rate >= 10 else f"{rate:.2g}"  # never "0/s" for a slow study
+    return line + f", {per_s}/s, {(n - done) / rate:.0f} s left"
 
 
 @contextlib.contextmanager

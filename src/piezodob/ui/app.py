@@ -39,7 +39,8 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 _HEADERS = [(b"cache-control", b"no-store"), (b"referrer-policy", b"no-referrer"),
             (b"x-frame-options", b"DENY"), (b"x-content-type-options", b"nosniff"),
             (b"content-security-policy",
-             b"default-src 'self'; img-src 'self' data: blob:; frame-ancestors 'none'")]
+             b"default-src 'self'; img-src 'self' data: blob:; frame-ancestors 'none'; "
+             b"base-uri 'none'; form-action 'none'")]
 
 
 class _TokenGate:
@@ -54,7 +55,7 @@ class _TokenGate:
         for key, value in scope.get("headers", []):
             if key == TOKEN_HEADER.encode():
                 return bytes(value)
-        q = parse_qs(scope.get("query_string", b"").decode("latin-1"))
+        q = parse_qs(scope.get("query_string", b"").decode("latin-1"), encoding="latin-1")
         return q.get("token", [""])[0].encode("latin-1")
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:

@@ -118,7 +118,10 @@ class LiveStage:
         with self._lock:
             if self._axis is None:
                 return {"connected": False, "armed": False}
-            self._seen = time.monotonic()
+            now = time.monotonic()
+            if self._armed and now - self._seen > self._arm_timeout:
+                self._armed = False  # a page that stopped polling lost its arming
+            self._seen = now
             ax = self._axis
             try:
                 x, v, servo = ax.position_um(), ax.voltage(), ax.servo()
@@ -141,11 +144,13 @@ class LiveStage:
         UsageError
             Arming without a connection.
         """
+        if not on:  # disarming never waits for a poll in progress
+            self._armed = False
+            return self.state()
         with self._lock:
-            if on:
-                self._require()
-                self._seen = time.monotonic()
-            self._armed = bool(on)
+            self._require()
+            self._seen = time.monotonic()
+            self._armed = True
         return self.state()
 
     def _armed_axis(self, what: str) -> Axis:

@@ -286,17 +286,24 @@
 
   let liveGen = 0;  // bumped by every command: a poll begun before it is stale
   async function liveCall(path, body) {
-    liveGen += 1;
+    const gen = ++liveGen;  // a later command's answer wins over this one's
     $("live-error").textContent = "";
     try {
-      liveUI(await api(path, body));
+      const s = await api(path, body);
+      if (gen === liveGen) liveUI(s);
     } catch (e) {
+      if (gen !== liveGen) return;
       $("live-error").textContent = String(e.message || e);
-      try { liveUI(await api("/api/live/state")); } catch (e2) { liveUI({connected: false}); }
+      let s = {connected: false};
+      try { s = await api("/api/live/state"); } catch (e2) { /* shown as not connected */ }
+      if (gen === liveGen) liveUI(s);
     }
   }
 
+  let polling = false;  // one poll in flight at a time: a slow link never queues them
   async function poll() {
+    if (polling) return;
+    polling = true;
     const gen = liveGen;
     try {
       const s = await api("/api/live/state");
@@ -308,6 +315,8 @@
       $("live-error").textContent = `connection lost: ${e.message || e} (disarmed)`;
       liveUI({connected: false});
       stopPolling();
+    } finally {
+      polling = false;
     }
   }
   function stopPolling() { if (liveTimer !== null) { clearInterval(liveTimer); liveTimer = null; } }
@@ -341,8 +350,15 @@
   });
   $("live-arm").addEventListener("change", () =>
     liveCall("/api/live/arm", {armed: $("live-arm").checked}));
-  $("live-move").addEventListener("click", () =>
-    liveCall("/api/live/move", {target_um: Number($("live-target").value)}));
+  $("live-move").addEventListener("click", () => {
+    const text = $("live-target").value.trim();  // Number("") is 0: never a silent move
+    const target = text === "" ? NaN : Number(text);
+    if (!Number.isFinite(target)) {
+      $("live-error").textContent = `target "${text}" is not a number of µm`;
+      return;
+    }
+    liveCall("/api/live/move", {target_um: target});
+  });
   $("live-servo-on").addEventListener("click", () => liveCall("/api/live/servo", {on: true}));
   $("live-servo-off").addEventListener("click", () => liveCall("/api/live/servo", {on: false}));
 
