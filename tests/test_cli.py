@@ -12,7 +12,7 @@ import pytest
 
 from piezodob.cli import main
 from piezodob.hysteresis import BoucWenHysteresis, decreasing_triangle
-from piezodob.report.analysis import FIGURES as ANALYSIS_FIGURES
+from piezodob.report.reproduce import LOOP_FIGURES as ANALYSIS_FIGURES
 
 CONTROLLERS = {"ff", "pid-ff", "smc", "dob-smc", "mdob-smc", "adrc-ff", "adrc1-ff", "mdob-smc1"}
 WINDOWS = {"force-dob-late": {"before_force", "force_no_dob", "force_dob"},

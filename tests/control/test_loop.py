@@ -134,6 +134,19 @@ def test_disturbance_to_error_is_minus_g_s(pid: LoopPoint) -> None:
     assert abs(complex(pid.disturbance_to_error()(1.0))) < 1e-12
 
 
+@pytest.mark.parametrize("delay", [0, 1])
+def test_the_figures_numpy_responses_are_python_controls(pid: LoopPoint, delay: int) -> None:
+    """responses() (what the figures draw, without python-control) equals the
+    python-control systems' frequency responses to rounding."""
+    p = pid.with_delay(delay)
+    w = np.geomspace(1.0, 0.99 * math.pi / p.Ts, 50)
+    L, S, E = p.responses(w)
+    for got, system in ((L, p.loop()), (S, p.sensitivity()),
+                        (E, p.disturbance_to_error("force"))):
+        ref = np.asarray(system(np.exp(1j * w * p.Ts))).ravel()
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+
+
 def test_closed_loop_poles_are_the_margins_spectral_radius(pid: LoopPoint) -> None:
     for point in (pid, pid.with_delay(1), pid.with_plant(2.4, 2400.0, 84000.0)):
         rho = float(np.max(np.abs(np.linalg.eigvals(point.sensitivity().A))))

@@ -48,7 +48,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from piezodob._validation import check_int, check_positive
-from piezodob.control.margins import _W, Linear, LoopMargins, _delay_of, _margins, linearize
+from piezodob.control.margins import (
+    _W,
+    Linear,
+    LoopMargins,
+    _delay_of,
+    _margins,
+    frequency_response,
+    linearize,
+    plant_response,
+)
 from piezodob.control.margins import plant_zoh as _plant_zoh
 from piezodob.errors import ParameterError
 
@@ -262,6 +271,22 @@ class LoopPoint:
         scale = self._input_scale(input)  # G_in = scale G: the loop closes through G
         return -scale * ct.feedback(self.plant(), -(self._delay_system()
                                                     * self.controller_system()))
+
+    def responses(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``L``, ``S`` and the force-to-error path at the frequencies ``w`` [rad/s]
+        (numpy, without python-control: what the figures draw; equal to the responses
+        of :meth:`loop`, :meth:`sensitivity` and :meth:`disturbance_to_error` to
+        rounding, tested).
+
+        Returns
+        -------
+        L, S, E : ndarray of complex
+            ``E`` in [m/N].
+        """
+        L = frequency_response(self._lin, self.Ts, self.d, self.m, self.c, self.k, w)
+        S = 1.0 / (1.0 + L)
+        G = plant_response(self.m, self.c, self.k, self.Ts, w)
+        return L, S, -self._input_scale("force") * G * S
 
     def to_statesp(self, path: str = "loop") -> control.StateSpace:
         """One of the systems, by name, as a python-control ``StateSpace``.

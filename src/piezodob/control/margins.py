@@ -39,7 +39,8 @@ from piezodob.errors import ParameterError, PiezodobTypeError
 from piezodob.hysteresis.pi import PrandtlIshlinskii
 
 __all__ = ["LoopMargins", "closed_loop_matrix", "corner_margins", "frequency_response",
-           "linearize", "loop_margins", "margin_grid", "margins_on", "plant_zoh"]
+           "linearize", "loop_margins", "margin_grid", "margins_on", "plant_response",
+           "plant_zoh"]
 
 #: gain of the linear model used for the analysis [m/V] (any value: it cancels)
 _W = 3.0e-6
@@ -283,7 +284,6 @@ def _response(lin: Linear, plant: tuple[np.ndarray, np.ndarray], Ts: float, d: i
               w: np.ndarray) -> np.ndarray:
     """:func:`frequency_response` with the plant's ZOH ``(Ad, Bd)`` given."""
     Ac, Bc, Cc, Dc = lin
-    Ad, Bd = plant
     z = np.exp(1j * np.asarray(w, dtype=float) * Ts)
     n = Ac.shape[0]
     if n:
@@ -292,9 +292,35 @@ def _response(lin: Linear, plant: tuple[np.ndarray, np.ndarray], Ts: float, d: i
         ctrl = Cz[:, :, 0] @ Cc + complex(Dc)
     else:
         ctrl = np.full(z.size, complex(Dc))
+    return np.asarray(-ctrl * _plant_response(plant, z) * z ** (-d))
+
+
+def _plant_response(plant: tuple[np.ndarray, np.ndarray], z: np.ndarray) -> np.ndarray:
+    """The held voltage to position ``G(z)`` of the ZOH plant ``(Ad, Bd)`` at ``z``."""
+    Ad, Bd = plant
     Gz = np.linalg.solve(z[:, None, None] * np.eye(2) - Ad,
                          np.broadcast_to(Bd.astype(complex), (z.size, 2))[..., None])
-    return np.asarray(-ctrl * Gz[:, 0, 0] * z ** (-d))
+    return np.asarray(Gz[:, 0, 0])
+
+
+def plant_response(m: float, c: float, k: float, Ts: float, w: np.ndarray) -> np.ndarray:
+    """``G(e^{j omega Ts})`` of the ZOH plant :func:`plant_zoh` (held voltage through the
+    analysis gain to position), the factor of :func:`frequency_response`'s loop.
+
+    Parameters
+    ----------
+    m, c, k : float
+        The linear plant [kg, N s/m, N/m].
+    Ts : float
+        Sampling period [s].
+    w : ndarray
+        Frequencies [rad/s], below Nyquist.
+
+    Returns
+    -------
+    ndarray of complex
+    """
+    return _plant_response(plant_zoh(m, c, k, Ts), np.exp(1j * np.asarray(w, float) * Ts))
 
 
 def margin_grid(n_freq: int, Ts: float) -> np.ndarray:

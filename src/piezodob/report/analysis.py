@@ -245,19 +245,6 @@ def _grid(Ts: float) -> np.ndarray:
     return np.geomspace(0.1 / (2 * math.pi), 0.5 / Ts * (1 - 1e-6), _N_FREQ)  # [Hz]
 
 
-def _response(sys: Any, f_hz: np.ndarray, Ts: float) -> np.ndarray:
-    """A SISO python-control ``StateSpace``'s response at ``z = exp(2 pi j f Ts)``
-    (batched solves)."""
-    A, B, C, D = (np.asarray(x, dtype=float) for x in (sys.A, sys.B, sys.C, sys.D))
-    z = np.exp(2j * math.pi * np.asarray(f_hz, dtype=float) * Ts)
-    n = A.shape[0]
-    if n == 0:
-        return np.full(z.shape, complex(D[0, 0]))
-    X = np.linalg.solve(z[:, None, None] * np.eye(n) - A,
-                        np.broadcast_to(B[:, :1].astype(complex), (z.size, n, 1)))
-    return (X[:, :, 0] @ C[0].astype(complex)) + D[0, 0]
-
-
 def _curves(analyses: Sequence[LoopAnalysis], variants: bool) -> list[_Curve]:
     many = len(analyses) > 1
     out = []
@@ -278,9 +265,7 @@ def _curves(analyses: Sequence[LoopAnalysis], variants: bool) -> list[_Curve]:
         for kind, p, st, label in todo:
             f = _grid(p.Ts)
             out.append(_Curve(kind, p, lms[id(p)], st, label, f,
-                              _response(p.loop(), f, p.Ts),
-                              _response(p.sensitivity(), f, p.Ts),
-                              _response(p.disturbance_to_error("force"), f, p.Ts)))
+                              *p.responses(2 * math.pi * f)))
     return out
 
 
@@ -394,8 +379,7 @@ def _nyquist(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
             continue
         lm, col = cv.margins, st["color"]
         if math.isfinite(lm.crossover_rad_s):
-            Lc = _response(cv.point.loop(), np.array([lm.crossover_rad_s / (2 * math.pi)]),
-                           cv.point.Ts)[0]
+            Lc = cv.point.responses(np.array([lm.crossover_rad_s]))[0][0]
             ax.plot([0, Lc.real], [0, Lc.imag], color=col, lw=0.8, ls=":")
             ax.plot([Lc.real], [Lc.imag], "o", color=col, ms=6)
             if single:
@@ -447,8 +431,8 @@ def _step(analyses: Sequence[LoopAnalysis], curves: list[_Curve]) -> Any:
     return fig
 
 
-def analysis_figures(analyses: Sequence[LoopAnalysis], *,
-                     variants: bool | None = None) -> dict[str, Any]:
+def analysis_figures(analyses: Sequence[LoopAnalysis], *, variants: bool | None = None,
+                     figures: Sequence[str] = FIGURES) -> dict[str, Any]:
     """The loop-analysis figures (module docstring) of one or more analyses.
 
     Parameters
@@ -457,19 +441,24 @@ def analysis_figures(analyses: Sequence[LoopAnalysis], *,
         Drawn in their controllers' colours.
     variants : bool, optional
         Draw the corners too; default: with one analysis only.
+    figures : sequence of str, default FIGURES
+        Which of :data:`FIGURES` to draw, in that order.
 
     Returns
     -------
     dict of str to matplotlib.figure.Figure
-        Keyed by :data:`FIGURES`.
+        Keyed by the names of ``figures``.
     """
     if not analyses:
         raise ParameterError("analysis_figures: no analysis given")
+    unknown = [f for f in figures if f not in FIGURES]
+    if unknown or not figures:
+        raise ParameterError(f"analysis_figures: figures must be some of "
+                             f"{', '.join(FIGURES)}, got {list(figures)!r}")
     curves = _curves(analyses, len(analyses) == 1 if variants is None else variants)
-    return {"bode_loop": _bode_loop(analyses, curves),
-            "sensitivity": _sensitivity(analyses, curves),
-            "disturbance": _disturbance(analyses, curves),
-            "nyquist": _nyquist(analyses, curves), "step": _step(analyses, curves)}
+    draw = {"bode_loop": _bode_loop, "sensitivity": _sensitivity,
+            "disturbance": _disturbance, "nyquist": _nyquist, "step": _step}
+    return {name: draw[name](analyses, curves) for name in FIGURES if name in figures}
 
 
 def _png(fig: Any) -> bytes:
@@ -525,7 +514,8 @@ def _margins_table(analyses: Sequence[LoopAnalysis]) -> str:
 
 def analysis_section(analyses: Sequence[LoopAnalysis], *, heading: str = "Loop analysis",
                      level: int = 2, variants: bool | None = None,
-                     prefix: str = "analysis-") -> tuple[str, dict[str, bytes]]:
+                     prefix: str = "analysis-",
+                     figures: Sequence[str] = FIGURES) -> tuple[str, dict[str, bytes]]:
     """The loop analysis of one or more controllers as an HTML section for a report.
 
     Parameters
@@ -541,6 +531,8 @@ def analysis_section(analyses: Sequence[LoopAnalysis], *, heading: str = "Loop a
         As :func:`analysis_figures` (default: the corners with one analysis only).
     prefix : str, default "analysis-"
         Of the figures' file names in the returned dict.
+    figures : sequence of str, default FIGURES
+        Which figures (:func:`analysis_figures`).
 
     Returns
     -------
@@ -555,7 +547,8 @@ def analysis_section(analyses: Sequence[LoopAnalysis], *, heading: str = "Loop a
     if not 1 <= level <= 5:
         raise ParameterError(f"level must be 1 to 5 (an HTML heading), got {level!r}")
     figs = {f"{prefix}{name}.png": _png(fig)
-            for name, fig in analysis_figures(analyses, variants=variants).items()}
+            for name, fig in analysis_figures(analyses, variants=variants,
+                                              figures=figures).items()}
     a0 = analyses[0].nominal
     parts = [f"<h{level}>{html.escape(heading)}</h{level}>"] if heading else []
     parts += ["<p>Each controller linearised from its compiled kernel about rest (linear "

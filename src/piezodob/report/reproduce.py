@@ -10,7 +10,8 @@ into place when the run has finished, ``DIR/manifest.json`` last; a second run i
     DIR/traces/<scenario>.csv  t, reference and, per controller, x, v (and d_hat)
     DIR/figures/*.png          fig08 ... fig13, the controller comparison, (when
                                tuned gains are shipped) default vs tuned overlays and
-                               the loop analysis (analysis-*.png)
+                               the loop analysis (analysis-bode_loop.png,
+                               analysis-disturbance.png)
     DIR/report.html            self-contained (figures embedded): the paper's claims
                                judged on this run's metrics
                                (:mod:`piezodob.report.narrative`), the tables with each
@@ -105,6 +106,9 @@ FIGURE_CONTROLLERS = ("ff", "smc", "mdob-smc")
 FIGURE_BEST = 2
 #: the scenario whose controllers (the paper's and its two best) the loop analysis shows
 LOOP_SCENARIO = "sine"
+#: its figures in the report (``piezodob analyze --out`` draws all five): the loop with
+#: its margins and the force's path to the error
+LOOP_FIGURES = ("bode_loop", "disturbance")
 
 Progress = Callable[[str], None]
 
@@ -134,7 +138,7 @@ def _loop_section(out: Path, metrics: dict[str, Any]) -> ReportSection:
     names = [c for c in dict.fromkeys([BUDGET_CONTROLLER, *best_controllers(sine, 2)])
              if c != "ff"]
     body, figs = analysis_section([loop_analysis(LOOP_SCENARIO, c) for c in names],
-                                  heading="", variants=False)
+                                  heading="", variants=False, figures=LOOP_FIGURES)
     for name, png in figs.items():
         _write_bytes(out / "figures" / name, png)
     return ReportSection(f"Loop analysis: {', '.join(names)} on {LOOP_SCENARIO}", body)
