@@ -14,8 +14,6 @@ missing browser fails them: ``.ci/run`` installs it.
 
 from __future__ import annotations
 
-import os
-import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -23,38 +21,16 @@ from typing import Any
 import pytest
 
 from piezodob.cli import main
+from tests._browser import launch_chromium
 
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 #: a laptop-sized window: the reports' 1100 px column and its tables must fit or scroll
 VIEWPORT = {"width": 1024, "height": 768}
 NARROW = {"width": 640, "height": 768}
 
 
-def _chromium() -> str | None:
-    path = os.environ.get("PIEZODOB_CHROMIUM") or shutil.which("chromium") \
-        or ("/usr/bin/chromium" if Path("/usr/bin/chromium").is_file() else None)
-    return path
-
-
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    exe = _chromium()
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:  # pragma: no cover - a dev dependency
-        sync_playwright = None
-    if exe is None or sync_playwright is None:
-        why = "no chromium" if exe is None else "playwright is not installed"
-        if os.environ.get("CI"):
-            pytest.fail(f"browser tests need Chromium and playwright under CI: {why}")
-        pytest.skip(why)
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
+    yield from launch_chromium()
 
 
 @pytest.fixture(scope="module")

@@ -31,10 +31,8 @@ from piezodob.experiments.gains import check_gain_table
 from piezodob.ui.app import UIServer
 from piezodob.ui.engine import TuningEngine, bode_margins, gains_toml
 from piezodob.ui.live import LiveStage
+from tests._browser import launch_chromium
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run"]
 SCENARIO, CONTROLLER = "sine", "mdob-smc1"
 
 
@@ -161,16 +159,7 @@ def test_the_command_prints_its_url_and_stops_on_ctrl_c() -> None:
 # ---- the page, in Chromium -------------------------------------------------------------
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    if not Path(CHROMIUM).exists():
-        if os.environ.get("CI"):
-            pytest.fail(f"{CHROMIUM} is missing (CI installs Debian's chromium)")
-        pytest.skip(f"{CHROMIUM} is missing")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
+    yield from launch_chromium()
 
 
 @pytest.fixture(scope="module")
