@@ -1473,7 +1473,8 @@ def _one_blas_thread() -> None:
     """Run BLAS on one thread unless the user chose otherwise: piezodob's matrices are
     small (a 3x3 ``expm``, 2x2 to 20x20 solves) and its parallelism is its own (worker
     threads, Dask processes), so BLAS threads only spin on the other cores: with them,
-    ``reproduce --quick`` took 16.4 s of CPU against 10.3 s without (load 8).  Takes
+    ``reproduce --quick`` took a median 12.2 s of CPU with two BLAS threads against 9.4 s
+    with one (``benchmarks/bench_commands.py``, load 0.4-1.0).  Takes
     effect only before numpy is first imported (the console script; not a ``main()``
     called from a Python session that has numpy)."""
     import os
